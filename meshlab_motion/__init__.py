@@ -1,0 +1,30 @@
+"""meshlab-motion: motion-aware compression of mesh animation sequences.
+
+Importing the package is cheap: it pulls in numpy only. pymeshlab is imported when frames are read,
+open3d only by the viewer and the renderer.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .errors import (  # noqa: E402
+    BitstreamError,
+    MeshlabMotionError,
+    ParameterError,
+    SequenceError,
+    UnsupportedVersionError,
+)
+from .sequence import Animation, Cleaning, restore_input_field, restore_input_order  # noqa: E402
+
+__all__ = [
+    "Animation",
+    "BitstreamError",
+    "Cleaning",
+    "MeshlabMotionError",
+    "ParameterError",
+    "SequenceError",
+    "UnsupportedVersionError",
+    "restore_input_field",
+    "restore_input_order",
+]
