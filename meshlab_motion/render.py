@@ -1,0 +1,607 @@
+"""Headless rendering of an animation with a per-vertex field as colours: PNG frames, GIF or MP4.
+
+The layout is original | reconstruction side by side (two copies of the mesh offset across the image),
+coloured by one field on one scale fixed over the whole sequence, seen by one fixed camera that frames
+every frame. Text (frame, field, scale, KG error) and a colour legend are drawn onto the captured
+images with PIL.
+
+Drawing happens in a child process (:mod:`meshlab_motion.render_worker`, open3d's legacy Visualizer)
+under an Xvfb server this module starts when ``DISPLAY`` is unset. A progress-based watchdog kills a
+worker that produces no frame for ``frame_timeout`` seconds, retries once from the first missing
+frame, and then raises :class:`RenderError`: rendering never hangs. This module itself imports neither
+open3d nor pymeshlab.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshlabMotionError, ParameterError
+from .fields import FieldScale
+
+
+class RenderError(MeshlabMotionError):
+    """Headless rendering failed (no X server, worker crashed or stalled twice)."""
+
+
+# ----------------------------------------------------------------------------------------------- camera
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera in open3d's convention (x right, y down, looking along +z).
+
+    Attributes
+    ----------
+    extrinsic : (4, 4) float64
+        World to camera transform.
+    intrinsic : (3, 3) float64
+        ``[[f, 0, cx], [0, f, cy], [0, 0, 1]]`` in pixels.
+    width, height : int
+    """
+
+    extrinsic: np.ndarray
+    intrinsic: np.ndarray
+    width: int
+    height: int
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixel coordinates of world points ``(..., 3)``: ``(u, v, depth)``, each ``(...)`` float64.
+
+        ``u`` is the column and ``v`` the row (pixel centres at integers), ``depth`` the distance along
+        the view axis.
+        """
+        p = np.asarray(points, dtype=np.float64)
+        cam = p @ self.extrinsic[:3, :3].T + self.extrinsic[:3, 3]
+        z = cam[..., 2]
+        u = self.intrinsic[0, 0] * cam[..., 0] / z + self.intrinsic[0, 2]
+        v = self.intrinsic[1, 1] * cam[..., 1] / z + self.intrinsic[1, 2]
+        return u, v, z
+
+
+def view_axes(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A side view of a bounding box: ``(front, up, right)``, each a ``(3,)`` unit axis.
+
+    The camera looks along ``-front`` at the box's largest face (``front`` is the axis of smallest
+    extent); ``up`` is +y unless y is the view axis (then +z); ``right = up x front``, the image's
+    horizontal axis.
+    """
+    extent = np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)
+    axis = int(np.argmin(extent))
+    front = np.eye(3)[axis]
+    up = np.eye(3)[1] if axis != 1 else np.eye(3)[2]
+    right = np.cross(up, front)
+    return front, up, right
+
+
+def side_by_side(
+    original: np.ndarray, reconstructed: np.ndarray | None, faces: np.ndarray, right: np.ndarray,
+    *, gap: float = 0.15,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two copies of a mesh sequence placed side by side along ``right``.
+
+    Parameters
+    ----------
+    original : (F, N, 3) float array
+    reconstructed : (F, N, 3) float array or None
+        None gives the original alone.
+    faces : (M, 3) int array
+    right : (3,) float array
+        Unit axis along which the reconstruction is shifted (it appears to the right).
+    gap : float
+        Space between the copies, as a fraction of the sequence's extent along ``right``.
+
+    Returns
+    -------
+    vertices : (F, N, 3) or (F, 2N, 3) float64
+    faces : (M, 3) or (2M, 3) int64
+    offset : (3,) float64
+        The shift applied to the reconstruction.
+    """
+    A = np.asarray(original, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if reconstructed is None:
+        return A, faces, np.zeros(3)
+    B = np.asarray(reconstructed, dtype=np.float64)
+    if B.shape != A.shape:
+        raise ParameterError(f"reconstruction has shape {B.shape}, the original {A.shape}")
+    along = np.concatenate([A.reshape(-1, 3), B.reshape(-1, 3)]) @ right
+    width = float(along.max() - along.min())
+    offset = np.asarray(right, dtype=np.float64) * width * (1.0 + gap)
+    vertices = np.concatenate([A, B + offset], axis=1)
+    return vertices, np.concatenate([faces, faces + A.shape[1]]), offset
+
+
+def frame_camera(
+    points: np.ndarray, width: int, height: int, *, front: np.ndarray, up: np.ndarray,
+    fov_deg: float = 30.0, margin: float = 0.05,
+) -> Camera:
+    """A fixed camera that sees every point of a whole sequence.
+
+    Parameters
+    ----------
+    points : (..., 3) float array
+        Every vertex position of every frame (e.g. ``(F, V, 3)``).
+    width, height : int
+        Image size in pixels.
+    front, up : (3,) float arrays
+        The camera sits on the ``+front`` side and looks along ``-front``, with ``up`` up in the image.
+    fov_deg : float
+        Vertical field of view.
+    margin : float
+        Fraction of the half-width/half-height kept free at the borders.
+
+    Returns
+    -------
+    Camera
+        Looking at the centre of the points' bounding box from the distance at which the box's corners
+        just fit inside the image (minus the margin).
+    """
+    if width < 16 or height < 16:
+        raise ParameterError(f"image size must be at least 16x16, got {width}x{height}")
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    front = np.asarray(front, dtype=np.float64) / np.linalg.norm(front)
+    up = np.asarray(up, dtype=np.float64) - np.dot(up, front) * front
+    up /= np.linalg.norm(up)
+    right = np.cross(up, front)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    center = 0.5 * (lo + hi)
+    corners = np.stack(np.meshgrid(*zip(lo, hi, strict=True), indexing="ij"), axis=-1).reshape(-1, 3) - center
+    f = 0.5 * height / np.tan(np.radians(fov_deg) / 2.0)
+    x, y, z = corners @ right, corners @ up, corners @ front
+    need_x = z + np.abs(x) * f / (0.5 * width * (1.0 - margin))
+    need_y = z + np.abs(y) * f / (0.5 * height * (1.0 - margin))
+    dist = float(max(need_x.max(), need_y.max(), 1e-9))
+    eye = center + front * dist
+    R = np.stack([right, -up, -front])  # rows: camera x, y, z axes in world coordinates
+    extrinsic = np.eye(4)
+    extrinsic[:3, :3] = R
+    extrinsic[:3, 3] = -R @ eye
+    intrinsic = np.array([[f, 0.0, width / 2.0 - 0.5], [0.0, f, height / 2.0 - 0.5], [0.0, 0.0, 1.0]])
+    return Camera(extrinsic, intrinsic, int(width), int(height))
+
+
+# ------------------------------------------------------------------------------------ X server, worker
+class _Xvfb:
+    """An Xvfb server on a free display number (``-displayfd``), stopped by :meth:`stop`."""
+
+    def __init__(self, width: int, height: int, timeout: float = 20.0):
+        exe = shutil.which("Xvfb")
+        if exe is None:
+            raise RenderError("no DISPLAY and no Xvfb found: install xvfb (Debian: apt-get install xvfb)")
+        r, w = os.pipe()
+        screen = f"{max(1280, width)}x{max(1024, height)}x24"
+        try:
+            self.proc = subprocess.Popen(
+                [exe, "-displayfd", str(w), "-screen", "0", screen, "-nolisten", "tcp", "-noreset"],
+                pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            )
+        finally:
+            os.close(w)
+        try:
+            data = b""
+            deadline = time.monotonic() + timeout
+            while not data.endswith(b"\n"):
+                left = deadline - time.monotonic()
+                if left <= 0 or not select.select([r], [], [], left)[0]:
+                    self.stop()
+                    raise RenderError(f"Xvfb did not start within {timeout:.0f} s")
+                chunk = os.read(r, 64)
+                if not chunk:
+                    self.stop()
+                    raise RenderError("Xvfb exited before reporting its display")
+                data += chunk
+        finally:
+            os.close(r)
+        self.display = f":{int(data.strip())}"
+
+    def stop(self) -> None:
+        _kill(self.proc)
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    """Stop a child we started (its own process group), escalating to SIGKILL."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=3)
+    except (ProcessLookupError, PermissionError):
+        pass
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=3)
+
+
+def _pump(stream, q: queue.Queue) -> None:
+    for line in iter(stream.readline, ""):
+        q.put(line.strip())
+    q.put(None)
+
+
+@dataclass
+class RenderStats:
+    """What a render cost: ``attempts`` (1 or 2), ``seconds`` of drawing, ``frames`` drawn."""
+
+    attempts: int = 0
+    seconds: float = 0.0
+    frames: int = 0
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else float("nan")
+
+
+def render_meshes(
+    vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, camera: Camera, *,
+    light: bool = True, background=(1.0, 1.0, 1.0), startup_timeout: float = 60.0,
+    frame_timeout: float = 15.0, retries: int = 1, progress: bool = False, use_xvfb: bool | None = None,
+    stats: RenderStats | None = None,
+) -> np.ndarray:
+    """Draw a coloured mesh sequence with a fixed camera in a watched child process.
+
+    Parameters
+    ----------
+    vertices : (F, V, 3) float array
+    faces : (M, 3) int array
+    colors : (F, V, 3) float array in [0, 1]
+        Per-vertex colours of every frame.
+    camera : Camera
+    light : bool
+        Shade with open3d's default lighting (False: flat, the exact vertex colours).
+    background : (3,) floats in [0, 1]
+    startup_timeout, frame_timeout : float
+        Seconds the watchdog waits for the first frame, then for each next one.
+    retries : int
+        Extra attempts after a stall or crash; each resumes at the first frame not yet drawn.
+    progress : bool
+        A tqdm bar on stderr.
+    use_xvfb : bool, optional
+        Start a private Xvfb server; by default only when ``DISPLAY`` is unset.
+    stats : RenderStats, optional
+        Filled with attempts, drawing time and frame count.
+
+    Returns
+    -------
+    (F, H, W, 3) uint8 array
+
+    Raises
+    ------
+    RenderError
+        When the worker fails or stalls more than ``retries`` times.
+    """
+    V = np.asarray(vertices, dtype=np.float32)
+    C = np.asarray(colors, dtype=np.float32)
+    faces = np.asarray(faces)
+    if V.ndim != 3 or V.shape[2] != 3 or C.shape != V.shape:
+        raise ParameterError(f"vertices and colours must both be (F, V, 3), got {V.shape} and {C.shape}")
+    bad_index = faces.size and (faces.min() < 0 or faces.max() >= V.shape[1])
+    if faces.ndim != 2 or faces.shape[1] != 3 or bad_index:
+        raise ParameterError(f"faces must be (M, 3) indices into {V.shape[1]} vertices")
+    n_frames = V.shape[0]
+    use_xvfb = (not os.environ.get("DISPLAY")) if use_xvfb is None else use_xvfb
+    stats = RenderStats() if stats is None else stats
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_frames, desc="render", unit="frame", file=sys.stderr, leave=False)
+    with tempfile.TemporaryDirectory(prefix="mm-render-") as tmp:
+        job = Path(tmp) / "job.npz"
+        out_path = Path(tmp) / "frames.npy"
+        np.savez(
+            job, vertices=V, faces=faces.astype(np.int32), colors=np.clip(C, 0, 1),
+            extrinsic=camera.extrinsic, intrinsic=camera.intrinsic,
+            size=np.array([camera.width, camera.height]), light=np.array([bool(light)]),
+            background=np.asarray(background, dtype=np.float64),
+        )
+        out = np.lib.format.open_memmap(
+            out_path, mode="w+", dtype=np.uint8, shape=(n_frames, camera.height, camera.width, 3)
+        )
+        done = 0
+        reasons = []
+        t0 = time.monotonic()
+        try:
+            for _attempt in range(retries + 1):
+                stats.attempts += 1
+                reason = _run_worker(job, out_path, done, n_frames, use_xvfb, camera, startup_timeout,
+                                     frame_timeout, bar)
+                if isinstance(reason, int):
+                    done = reason
+                    if done == n_frames:
+                        break
+                    reasons.append(f"stopped at frame {done + 1}")
+                else:
+                    done, why = reason
+                    reasons.append(why)
+            else:
+                raise RenderError(
+                    f"headless rendering failed after {retries + 1} attempts ({'; '.join(reasons)})"
+                )
+        finally:
+            if bar is not None:
+                bar.close()
+        stats.seconds += time.monotonic() - t0
+        stats.frames += n_frames
+        result = np.array(out)
+        del out
+    return result
+
+
+def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeout, frame_timeout, bar):
+    """One worker attempt. Returns the frame count reached, or ``(count, reason)`` after a failure."""
+    xvfb = None
+    env = dict(os.environ)
+    try:
+        if use_xvfb:
+            xvfb = _Xvfb(camera.width, camera.height)
+            env["DISPLAY"] = xvfb.display
+        env.setdefault("XDG_RUNTIME_DIR", tempfile.gettempdir())
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "meshlab_motion.render_worker", str(job), str(out_path),
+             "--start", str(start)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+        )
+        q: queue.Queue = queue.Queue()
+        err_lines: list[str] = []
+        threading.Thread(target=_pump, args=(proc.stdout, q), daemon=True).start()
+        threading.Thread(
+            target=lambda: err_lines.extend(proc.stderr.read().splitlines()), daemon=True
+        ).start()
+        done = start
+        timeout = startup_timeout
+        try:
+            while done < n_frames:
+                try:
+                    line = q.get(timeout=timeout)
+                except queue.Empty:
+                    return done, f"no frame for {timeout:.0f} s after frame {done} (killed)"
+                if line is None:
+                    proc.wait(timeout=5)
+                    last = next((ln for ln in reversed(err_lines) if ln.strip()), "")
+                    return done, f"worker exited with status {proc.returncode} at frame {done + 1}" + (
+                        f": {last.strip()}" if last else "")
+                if line.startswith("frame "):
+                    done = int(line.split()[1]) + 1
+                    timeout = frame_timeout
+                    if bar is not None:
+                        bar.update(1)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass  # every frame is in; a worker stuck in teardown is simply killed below
+            return done
+        finally:
+            _kill(proc)
+    except RenderError as exc:
+        return start, str(exc)
+    finally:
+        if xvfb is not None:
+            xvfb.stop()
+
+
+# ------------------------------------------------------------------------------------------- overlays
+def _font(size: int):
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1
+        return ImageFont.load_default()
+
+
+TOP_BAR = 26
+BOTTOM_BAR = 46
+
+
+def annotate_image(
+    image: np.ndarray, scale: FieldScale, *, title: str = "", labels: tuple[str, ...] = (),
+    label_x: tuple[float, ...] = (),
+) -> np.ndarray:
+    """An image with a text line above and a colour legend below.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 array
+    scale : FieldScale
+        The legend: colour bar from ``scale.lo`` to ``scale.hi`` with its end values and field name.
+    title : str
+        Text drawn in the top bar (frame number, field, KG error).
+    labels, label_x : sequences
+        Texts drawn just under the top bar, centred on the given column (pixels).
+
+    Returns
+    -------
+    (H + 26 + 46, W, 3) uint8 array
+    """
+    from PIL import Image, ImageDraw
+
+    from . import colormap
+
+    H, W = image.shape[:2]
+    canvas = np.full((H + TOP_BAR + BOTTOM_BAR, W, 3), 255, dtype=np.uint8)
+    canvas[TOP_BAR:TOP_BAR + H] = image
+    bar_w = max(32, int(0.6 * W))
+    x0 = (W - bar_w) // 2
+    y0 = TOP_BAR + H + 6
+    if scale.kind == "categorical":
+        ids = np.arange(int(scale.lo), int(scale.hi) + 1)
+        t = np.floor(np.linspace(0, ids.size, bar_w, endpoint=False)).astype(np.int64)
+        strip = colormap.categorical(ids[t])
+    else:
+        strip = scale.colors(np.linspace(scale.lo, scale.hi, bar_w))
+    canvas[y0:y0 + 14, x0:x0 + bar_w] = colormap.to_uint8(strip)[None]
+    canvas[y0 - 1, x0 - 1:x0 + bar_w + 1] = 0
+    canvas[y0 + 14, x0 - 1:x0 + bar_w + 1] = 0
+    canvas[y0 - 1:y0 + 15, x0 - 1] = 0
+    canvas[y0 - 1:y0 + 15, x0 + bar_w] = 0
+    img = Image.fromarray(canvas)
+    draw = ImageDraw.Draw(img)
+    font = _font(14)
+    small = _font(12)
+    draw.text((6, 5), title, fill=(0, 0, 0), font=font)
+    for text, x in zip(labels, label_x, strict=True):
+        draw.text((x, TOP_BAR + 4), text, fill=(60, 60, 60), font=small, anchor="ma")
+    if scale.kind == "categorical":
+        lo_txt, hi_txt = f"{int(scale.lo)}", f"{int(scale.hi)}"
+    else:
+        lo_txt, hi_txt = f"{scale.lo:.3g}", f"{scale.hi:.3g}"
+    ty = y0 + 16
+    draw.text((x0, ty), lo_txt, fill=(0, 0, 0), font=small, anchor="la")
+    draw.text((x0 + bar_w, ty), hi_txt, fill=(0, 0, 0), font=small, anchor="ra")
+    draw.text((W // 2, ty), scale.name, fill=(0, 0, 0), font=small, anchor="ma")
+    return np.asarray(img)
+
+
+# ------------------------------------------------------------------------------------------ animation
+@dataclass(frozen=True)
+class Layout:
+    """Geometry and camera of a side-by-side rendering (see :func:`layout`).
+
+    ``vertices (F, V, 3)``, ``faces (M, 3)``, ``camera``, ``n_vertices`` (N, per copy), ``copies`` (1 or
+    2) and ``label_x`` (image column of each copy's centre).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    camera: Camera
+    n_vertices: int
+    copies: int
+    label_x: tuple[float, ...]
+
+
+def layout(
+    original: np.ndarray, reconstructed: np.ndarray | None, faces: np.ndarray, *, width: int = 640,
+    height: int = 480, show: str = "both",
+) -> Layout:
+    """Place the copies and frame them with one camera for the whole sequence.
+
+    ``show`` is ``"both"`` (original left, reconstruction right), ``"original"`` or ``"reconstructed"``.
+    """
+    if show not in ("both", "original", "reconstructed"):
+        raise ParameterError(f"show must be 'both', 'original' or 'reconstructed', got {show!r}")
+    if show != "original" and reconstructed is None:
+        raise ParameterError(f"show={show!r} needs a reconstruction")
+    A = np.asarray(original, dtype=np.float64)
+    flat = A.reshape(-1, 3)
+    front, up, right = view_axes(flat.min(axis=0), flat.max(axis=0))
+    if show == "both":
+        verts, fcs, offset = side_by_side(A, reconstructed, faces, right)
+    else:
+        verts = A if show == "original" else np.asarray(reconstructed, dtype=np.float64)
+        fcs, offset = np.asarray(faces, dtype=np.int64), np.zeros(3)
+    cam = frame_camera(verts, width, height, front=front, up=up)
+    n = A.shape[1]
+    centers = [A.reshape(-1, 3).mean(axis=0)]
+    if show == "both":
+        centers.append(centers[0] + offset)
+    u, _, _ = cam.project(np.stack(centers))
+    return Layout(verts, fcs, cam, n, len(centers), tuple(float(x) for x in u))
+
+
+def render_field(
+    original: np.ndarray, reconstructed: np.ndarray | None, faces: np.ndarray, values: np.ndarray,
+    scale: FieldScale, *, names=None, per_frame_kg=None, width: int = 640, height: int = 480,
+    show: str = "both", light: bool = True, overlay: bool = True, progress: bool = False,
+    stats: RenderStats | None = None, **worker_options,
+) -> np.ndarray:
+    """Images of a sequence coloured by one field: the layout of :func:`layout` with overlays.
+
+    Parameters
+    ----------
+    original : (F, N, 3) float array
+    reconstructed : (F, N, 3) float array or None
+    faces : (M, 3) int array
+    values : (F, N) float array
+        The field, coloured with ``scale`` on every copy.
+    scale : FieldScale
+    names : sequence of str, optional
+        Frame names for the title.
+    per_frame_kg : (F,) float array, optional
+        KG error (percent) of each frame, shown in the title.
+    width, height : int
+        Size of the 3-D view; the overlays add 72 rows.
+    show, light, progress, stats, **worker_options
+        See :func:`layout` and :func:`render_meshes`.
+    overlay : bool
+        Draw the title and legend (False returns the bare ``(F, height, width, 3)`` renders).
+
+    Returns
+    -------
+    (F, H', width, 3) uint8 array
+    """
+    values = np.asarray(values, dtype=np.float64)
+    A = np.asarray(original, dtype=np.float64)
+    if values.shape != A.shape[:2]:
+        raise ParameterError(f"field has shape {values.shape}, expected {A.shape[:2]}")
+    lay = layout(A, reconstructed, faces, width=width, height=height, show=show)
+    colors = scale.colors(values)
+    if lay.copies == 2:
+        colors = np.concatenate([colors, colors], axis=1)
+    images = render_meshes(lay.vertices, lay.faces, colors, lay.camera, light=light, progress=progress,
+                           stats=stats, **worker_options)
+    if not overlay:
+        return images
+    F = A.shape[0]
+    labels = {"both": ("original", "reconstruction"), "original": ("original",),
+              "reconstructed": ("reconstruction",)}[show]
+    out = []
+    for i in range(F):
+        title = f"frame {i + 1}/{F}"
+        if names is not None:
+            title += f" ({names[i]})"
+        title += f"   field: {scale.name}"
+        if per_frame_kg is not None:
+            title += f"   KG error {float(per_frame_kg[i]):.4g} %"
+        out.append(annotate_image(images[i], scale, title=title, labels=labels, label_x=lay.label_x))
+    return np.stack(out)
+
+
+def write_images(images: np.ndarray, out, *, fps: float = 12.0, names=None) -> Path:
+    """Write rendered frames ``(F, H, W, 3) uint8`` as a GIF, an MP4, or PNGs in a folder.
+
+    ``out`` ending in ``.gif`` or ``.mp4`` gives one file; anything else is a folder (created) with one
+    ``<frame stem>.png`` per frame (``names`` give the stems; default ``0001.png`` ...).
+    """
+    import imageio.v2 as imageio
+
+    out = Path(out)
+    if fps <= 0:
+        raise ParameterError(f"fps must be positive, got {fps}")
+    suffix = out.suffix.lower()
+    if suffix == ".gif":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimsave(out, list(images), duration=1000.0 / fps, loop=0)
+    elif suffix == ".mp4":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        F, H, W, _ = images.shape
+        pad = np.full((F, -(-H // 16) * 16, -(-W // 16) * 16, 3), 255, dtype=np.uint8)
+        pad[:, :H, :W] = images
+        with imageio.get_writer(out, fps=fps, codec="libx264", quality=8, macro_block_size=16,
+                                ffmpeg_log_level="error") as w:
+            for frame in pad:
+                w.append_data(frame)
+    elif suffix:
+        raise ParameterError(f"output {out} must end in .gif or .mp4, or be a folder (no suffix)")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        if names is None:
+            names = [f"{i + 1:04d}" for i in range(len(images))]
+        stems = [Path(n).stem for n in names]
+        for stem, frame in zip(stems, images, strict=True):
+            imageio.imwrite(out / f"{stem}.png", frame)
+    return out
