@@ -1,0 +1,189 @@
+"""Quality-annotated exports for MeshLab: PLY per frame and field, MeshLab projects and filter scripts.
+
+MeshLab reads one per-vertex scalar from a PLY, its ``quality``; pymeshlab neither writes custom
+attributes to PLY nor reads extra PLY properties back. So for every field :func:`annotate_sequence`
+writes, in the input's vertex order and connectivity::
+
+    OUTDIR/<field>/<frame stem>.ply     quality = field, colours baked with the field's fixed scale
+    OUTDIR/<field>.mlp                  MeshLab project opening the whole sequence as layers
+    OUTDIR/recolor_<field>.mlx          "Colorize by vertex Quality" with that field's fixed scale
+    OUTDIR/recolor_by_quality.mlx       the same filter with MeshLab's automatic (per-mesh) range
+    OUTDIR/all_fields/<frame stem>.ply  every field as an extra float vertex property (quality = error)
+
+File formats: the ``.mlp`` is the XML MeshLab and pymeshlab write (``MeshLabProject`` / ``MeshGroup`` /
+``MLMesh filename label visible`` / ``MLMatrix44``); the ``.mlx`` is a ``FilterScript`` with the filter
+``Colorize by vertex Quality`` (pymeshlab: ``compute_color_from_scalar_per_vertex``; parameters
+``minVal``, ``maxVal``, ``perc``, ``zeroSym``, ``colorMap`` with ``Turbo`` = 4 in MeshLab 2023.12+).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from . import colormap
+from .errors import ParameterError
+from .fields import FIELD_NAMES, FieldScale, field_scales
+from .sequence import restore_input_field, restore_input_order
+
+# MeshLab's "Colorize by vertex Quality" colour-map enum (MeshLab 2023.12 .. 2025.07).
+MESHLAB_COLORMAPS = ("RGB", "Viridis", "Plasma", "Cividis", "Turbo", "RdPu")
+
+
+def mlp_text(mesh_files, labels) -> str:
+    """The XML of a MeshLab project that opens ``mesh_files`` (paths relative to the project) as layers."""
+    mesh_files, labels = list(mesh_files), list(labels)
+    if len(mesh_files) != len(labels):
+        raise ParameterError(f"{len(mesh_files)} mesh files for {len(labels)} labels")
+    identity = "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1 "
+    lines = ["<!DOCTYPE MeshLabDocument>", "<MeshLabProject>", " <MeshGroup>"]
+    for i, (path, label) in enumerate(zip(mesh_files, labels, strict=True)):
+        lines += [
+            f"  <MLMesh idInFile=\"-1\" filename={quoteattr(Path(path).as_posix())}"
+            f" label={quoteattr(str(label))} visible=\"{1 if i == 0 else 0}\">",
+            "   <MLMatrix44>",
+            identity,
+            "</MLMatrix44>",
+            "  </MLMesh>",
+        ]
+    lines += [" </MeshGroup>", " <RasterGroup/>", "</MeshLabProject>", ""]
+    return "\n".join(lines)
+
+
+def mlx_text(*, lo: float = 0.0, hi: float = 0.0, percentile: float = 0.0, zero_symmetric: bool = False,
+             colormap_name: str = "Turbo") -> str:
+    """The XML of a MeshLab filter script that colours a mesh from its vertex quality.
+
+    Parameters
+    ----------
+    lo, hi : float
+        Quality values at the two ends of the colour map; ``lo == hi == 0`` lets MeshLab use each
+        mesh's own range.
+    percentile : float
+        MeshLab's percentile crop (0 = none).
+    zero_symmetric : bool
+        Widen the range to be symmetric around zero (signed fields).
+    colormap_name : str
+        One of :data:`MESHLAB_COLORMAPS`.
+    """
+    if colormap_name not in MESHLAB_COLORMAPS:
+        raise ParameterError(f"MeshLab colour map must be one of {MESHLAB_COLORMAPS}, got {colormap_name!r}")
+    if not 0.0 <= percentile <= 100.0:
+        raise ParameterError(f"percentile must be in [0, 100], got {percentile}")
+    enum = " ".join(f'enum_val{i}="{name}"' for i, name in enumerate(MESHLAB_COLORMAPS))
+    return "\n".join([
+        "<!DOCTYPE FilterScript>",
+        "<FilterScript>",
+        ' <filter name="Colorize by vertex Quality">',
+        f'  <Param type="RichFloat" value="{float(lo)!r}" name="minVal" description="Min"/>',
+        f'  <Param type="RichFloat" value="{float(hi)!r}" name="maxVal" description="Max"/>',
+        f'  <Param type="RichDynamicFloat" value="{float(percentile)!r}" min="0" max="100" name="perc"'
+        ' description="Percentile Crop [0..100]"/>',
+        f'  <Param type="RichBool" value="{"true" if zero_symmetric else "false"}" name="zeroSym"'
+        ' description="Zero Symmetric"/>',
+        f'  <Param type="RichEnum" value="{MESHLAB_COLORMAPS.index(colormap_name)}" name="colorMap"'
+        f' description="Color Map" enum_cardinality="{len(MESHLAB_COLORMAPS)}" {enum}/>',
+        " </filter>",
+        "</FilterScript>",
+        "",
+    ])
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def annotate_sequence(
+    anim, fields: dict[str, np.ndarray], outdir, *, scales: dict[str, FieldScale] | None = None,
+    geometry: np.ndarray | None = None, overwrite: bool = False, inputs=None, progress: bool = False,
+) -> dict:
+    """Write the quality-annotated PLY files, MeshLab projects and filter scripts of a sequence.
+
+    Parameters
+    ----------
+    anim : Animation
+        Gives the frame names, the cleaning record (to write in the input's vertex order and
+        connectivity: ``anim.cleaning.original_faces``) and, by default, the vertex positions.
+    fields : dict[str, (F, N) float array]
+        Fields on the cleaned vertices, e.g. from :func:`meshlab_motion.fields.vertex_fields`.
+    outdir : path
+        Output folder (created; must be empty unless ``overwrite``; never an input folder).
+    scales : dict[str, FieldScale], optional
+        Colour scales; by default :func:`meshlab_motion.fields.field_scales` of ``fields``.
+    geometry : (F, N, 3) float array, optional
+        Positions to write (e.g. the reconstruction); default ``anim.frames``.
+    overwrite : bool
+    inputs : list of paths, optional
+        Input files or folders, which ``outdir`` must not be.
+    progress : bool
+        A tqdm bar on stderr.
+
+    Returns
+    -------
+    dict
+        ``{"fields": {name: {"folder", "project", "script", "lo", "hi"}}, "all_fields": folder,
+        "recolor": script, "frames": F}`` with paths relative to ``outdir``.
+    """
+    from .io import check_output_dir, write_ply
+
+    if not fields:
+        raise ParameterError("no fields to annotate")
+    F, N = anim.n_frames, anim.n_vertices
+    for name, values in fields.items():
+        if np.shape(values) != (F, N):
+            raise ParameterError(f"field {name!r} has shape {np.shape(values)}, expected {(F, N)}")
+    scales = field_scales(fields) if scales is None else scales
+    out = check_output_dir(outdir, inputs=inputs, overwrite=overwrite)
+    cleaning = anim.cleaning
+    positions = restore_input_order(anim.frames if geometry is None else geometry, cleaning)
+    faces = cleaning.original_faces
+    stems = [Path(n).stem for n in anim.names]
+    if len(set(stems)) != len(stems):
+        raise ParameterError("frame names are not unique once their extension is removed")
+    restored = {name: restore_input_field(np.asarray(v, dtype=np.float64), cleaning)
+                for name, v in fields.items()}
+    colors = {name: colormap.to_uint8(scales[name].colors(v)) for name, v in restored.items()}
+
+    names = list(fields)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=F * (len(names) + 1), desc="annotate", unit="file", file=sys.stderr,
+                   leave=False)
+    summary: dict = {"fields": {}, "frames": F}
+    for name in names:
+        (out / name).mkdir(parents=True, exist_ok=True)
+        for i, stem in enumerate(stems):
+            write_ply(out / name / f"{stem}.ply", positions[i], faces, quality=restored[name][i],
+                      colors=colors[name][i])
+            if bar is not None:
+                bar.update(1)
+        files = [f"{name}/{stem}.ply" for stem in stems]
+        _write_text(out / f"{name}.mlp", mlp_text(files, stems))
+        sc = scales[name]
+        _write_text(out / f"recolor_{name}.mlx",
+                    mlx_text(lo=sc.lo, hi=sc.hi, zero_symmetric=sc.kind == "diverging"))
+        summary["fields"][name] = {"folder": name, "project": f"{name}.mlp", "script": f"recolor_{name}.mlx",
+                                   "lo": sc.lo, "hi": sc.hi}
+    (out / "all_fields").mkdir(exist_ok=True)
+    main = "error" if "error" in restored else names[0]
+    for i, stem in enumerate(stems):
+        write_ply(out / "all_fields" / f"{stem}.ply", positions[i], faces, quality=restored[main][i],
+                  colors=colors[main][i], extra={name: restored[name][i] for name in names})
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    _write_text(out / "recolor_by_quality.mlx", mlx_text())
+    summary["all_fields"] = "all_fields"
+    summary["recolor"] = "recolor_by_quality.mlx"
+    return summary
+
+
+__all__ = ["FIELD_NAMES", "MESHLAB_COLORMAPS", "annotate_sequence", "mlp_text", "mlx_text"]
