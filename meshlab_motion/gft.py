@@ -1,0 +1,311 @@
+"""Graph Fourier transform on mesh segments: Laplacians, deterministic eigenbases, transforms.
+
+A segment is a set of vertices (one label of a spatial segmentation). Its graph has the mesh edges
+whose two ends are both in the segment; its combinatorial Laplacian is ``L = D - A``. The eigenvectors
+of ``L`` (columns ordered by ascending eigenvalue) are the segment's basis; coefficients are
+``U.T @ x`` per axis and frame, the inverse is ``U @ coefficients``.
+
+The basis depends only on the faces and the labels, so a decoder rebuilds it with this same code
+(the encoder and the decoder both call :func:`segment_bases`). To make that rebuild bit-stable:
+
+* ``eigh`` runs under ``threadpoolctl.threadpool_limits(1)`` so the thread count cannot change bits;
+* eigenvalues closer than a tolerance form one eigenspace, whose basis is replaced by a canonical one
+  computed from the projector ``Q Q^T`` only (greedy pivoted Gram-Schmidt on its rows, ties broken by
+  the lowest vertex index), so a symmetric segment rebuilds the same basis whatever LAPACK returned;
+* each eigenvector's sign is fixed: its entry of largest magnitude is positive (ties within a relative
+  ``1e-8`` broken by the lowest index).
+
+The whole mesh is never decomposed densely: callers cap segment sizes (``spatial.split_large``), and
+:func:`segment_bases` refuses segments larger than ``max_vertices``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
+
+from .errors import ParameterError
+
+#: Default largest segment :func:`segment_bases` will decompose densely (eigh costs ~n^3).
+MAX_DENSE_VERTICES = 4000
+
+_EIG_TOL = 1e-8  # relative tolerance that makes two eigenvalues "equal"
+_TIE_TOL = 1e-8  # relative tolerance for ties in sign / pivot choices
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentBasis:
+    """The GFT basis of one segment.
+
+    Attributes
+    ----------
+    vertices : (n,) int64 array
+        Sorted mesh vertex indices of the segment.
+    U : (n, n) float64 array
+        Orthonormal eigenvectors of the segment Laplacian, one per column, by ascending eigenvalue.
+    eigenvalues : (n,) float64 array
+        The matching eigenvalues (>= 0 up to rounding).
+    """
+
+    vertices: np.ndarray
+    U: np.ndarray
+    eigenvalues: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.vertices.shape[0])
+
+
+def mesh_edges(faces: np.ndarray) -> np.ndarray:
+    """Unique undirected edges of a triangle list.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+
+    Returns
+    -------
+    (E, 2) int64 array
+        Edges ``(a, b)`` with ``a < b``, sorted lexicographically; degenerate edges dropped.
+    """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
+    e.sort(axis=1)
+    e = e[e[:, 0] != e[:, 1]]
+    if e.shape[0] == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    return np.unique(e, axis=0)
+
+
+def laplacian(n: int, edges: np.ndarray) -> sp.csr_matrix:
+    """Combinatorial Laplacian ``L = D - A`` of a graph.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes.
+    edges : (E, 2) int array
+        Unique undirected edges, 0-based local indices (no self loops).
+
+    Returns
+    -------
+    (n, n) float64 scipy.sparse CSR matrix
+    """
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    rows = np.concatenate([edges[:, 0], edges[:, 1]])
+    cols = np.concatenate([edges[:, 1], edges[:, 0]])
+    A = sp.csr_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(n, n))
+    A.data[:] = 1.0  # in case of duplicates
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    return (sp.diags(deg) - A).tocsr()
+
+
+def _canonical_eigenspace(Q: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of span(Q) that depends only on the projector ``Q Q^T``.
+
+    Rows ``w_j = Q[j, :]`` have Gram matrix ``Q Q^T``; a greedy pivoted Gram-Schmidt over them picks
+    vertices by largest residual norm (ties: lowest index). The projector's columns at those pivots
+    are then orthonormalized (QR with a positive diagonal).
+    """
+    n, m = Q.shape
+    W = Q.copy()  # residual rows, (n, m)
+    piv = []
+    for _ in range(m):
+        norms = np.einsum("ij,ij->i", W, W)
+        top = norms.max()
+        j = int(np.flatnonzero(norms >= top * (1.0 - _TIE_TOL))[0])
+        piv.append(j)
+        q = W[j] / np.sqrt(norms[j])
+        W -= np.outer(W @ q, q)
+    B = Q @ Q[piv, :].T  # (n, m) = P[:, piv]
+    Qc, R = np.linalg.qr(B)
+    s = np.sign(np.diag(R))
+    s[s == 0] = 1.0
+    return Qc * s
+
+
+def _fix_signs(U: np.ndarray) -> np.ndarray:
+    """Make each column's entry of largest magnitude positive (ties: lowest row index)."""
+    A = np.abs(U)
+    top = A.max(axis=0, keepdims=True)
+    first = np.argmax(A >= top * (1.0 - _TIE_TOL), axis=0)
+    s = np.sign(U[first, np.arange(U.shape[1])])
+    s[s == 0] = 1.0
+    return U * s
+
+
+def laplacian_basis(L) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic eigendecomposition of a (small) graph Laplacian.
+
+    Parameters
+    ----------
+    L : (n, n) array or sparse matrix, symmetric
+
+    Returns
+    -------
+    eigenvalues : (n,) float64, ascending
+    U : (n, n) float64, orthonormal columns, canonical inside repeated eigenvalues, signs fixed.
+    """
+    Ld = L.toarray() if sp.issparse(L) else np.asarray(L, dtype=np.float64)
+    n = Ld.shape[0]
+    if n == 0:
+        return np.zeros(0), np.zeros((0, 0))
+    if n == 1:
+        return np.zeros(1), np.ones((1, 1))
+    with threadpool_limits(1):
+        w, U = scipy.linalg.eigh(Ld, driver="evd", check_finite=False)
+        # Eigenspaces of (numerically) repeated eigenvalues: replace by a canonical basis.
+        tol = _EIG_TOL * max(1.0, float(abs(w[-1])))
+        breaks = np.flatnonzero(np.diff(w) > tol) + 1
+        starts = np.concatenate([[0], breaks])
+        ends = np.concatenate([breaks, [n]])
+        for a, b in zip(starts, ends, strict=True):
+            if b - a > 1:
+                U[:, a:b] = _canonical_eigenspace(U[:, a:b])
+                w[a:b] = w[a:b].mean()
+    return w, _fix_signs(U)
+
+
+def _segment_key(vertices: np.ndarray, edges: np.ndarray) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    h.update(np.int64(vertices.shape[0]).tobytes())
+    h.update(np.ascontiguousarray(vertices, dtype=np.int64).tobytes())
+    h.update(np.ascontiguousarray(edges, dtype=np.int64).tobytes())
+    return h.digest()
+
+
+def segment_bases(
+    faces: np.ndarray,
+    labels: np.ndarray,
+    *,
+    cache: dict | None = None,
+    max_vertices: int = MAX_DENSE_VERTICES,
+    edges: np.ndarray | None = None,
+) -> list[SegmentBasis]:
+    """The GFT basis of every segment of a labelling.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+        Mesh triangles (0-based).
+    labels : (N,) int array
+        Segment label of every vertex, ``0..K-1`` (every label used). Vertices that are in no face are
+        isolated nodes of their segment's graph and still get basis vectors.
+    cache : dict, optional
+        Shared between calls (e.g. across temporal clusters) so a segment with the same vertex set and
+        edges is decomposed once. Keys are digests of the vertex set and its edges.
+    max_vertices : int
+        Largest segment decomposed densely; a larger one raises ``ParameterError``.
+    edges : (E, 2) int array, optional
+        ``mesh_edges(faces)`` if already computed.
+
+    Returns
+    -------
+    list of SegmentBasis
+        One per label, ordered by label.
+    """
+    labels = np.asarray(labels)
+    if labels.ndim != 1 or labels.size == 0:
+        raise ParameterError(f"labels must be a non-empty 1-D array, got shape {labels.shape}")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise ParameterError(f"labels must be integers, got {labels.dtype}")
+    labels = labels.astype(np.int64)
+    K = int(labels.max()) + 1
+    if labels.min() < 0:
+        raise ParameterError("labels must be >= 0")
+    counts = np.bincount(labels, minlength=K)
+    if (counts == 0).any():
+        raise ParameterError(f"segment label {int(np.flatnonzero(counts == 0)[0])} has no vertex")
+    if counts.max() > max_vertices:
+        raise ParameterError(
+            f"segment {int(np.argmax(counts))} has {int(counts.max())} vertices, more than "
+            f"max_vertices={max_vertices} (split large segments first)"
+        )
+    N = labels.shape[0]
+    E = mesh_edges(faces) if edges is None else np.asarray(edges, dtype=np.int64)
+    if E.size and E.max() >= N:
+        raise ParameterError(f"faces index vertex {int(E.max())} but labels has only {N} entries")
+    # local index of every vertex inside its segment (vertices sorted inside each label)
+    order = np.argsort(labels, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    local = np.empty(N, dtype=np.int64)
+    local[order] = np.arange(N) - starts[labels[order]]
+    # intra-segment edges grouped by label
+    inside = labels[E[:, 0]] == labels[E[:, 1]] if E.size else np.zeros(0, dtype=bool)
+    Ei = E[inside]
+    elab = labels[Ei[:, 0]]
+    eorder = np.argsort(elab, kind="stable")
+    Ei, elab = Ei[eorder], elab[eorder]
+    estarts = np.searchsorted(elab, np.arange(K + 1))
+    out = []
+    for k in range(K):
+        verts = order[starts[k] : starts[k + 1]]
+        e_loc = local[Ei[estarts[k] : estarts[k + 1]]]
+        key = _segment_key(verts, e_loc) if cache is not None else None
+        if key is not None and key in cache:
+            out.append(cache[key])
+            continue
+        w, U = laplacian_basis(laplacian(verts.shape[0], e_loc))
+        verts = verts.copy()
+        for a in (verts, U, w):
+            a.setflags(write=False)
+        basis = SegmentBasis(vertices=verts, U=U, eigenvalues=w)
+        if key is not None:
+            cache[key] = basis
+        out.append(basis)
+    return out
+
+
+def forward(X: np.ndarray, bases: list[SegmentBasis]) -> list[np.ndarray]:
+    """GFT coefficients of every segment.
+
+    Parameters
+    ----------
+    X : (F, N, 3) float array
+        Vertex positions of the frames of one temporal cluster.
+    bases : list of SegmentBasis
+        Covering the N vertices (as returned by :func:`segment_bases`).
+
+    Returns
+    -------
+    list of (F, n_k, 3) float64 arrays
+        ``coeffs[k][f, :, a] = U_k.T @ X[f, vertices_k, a]``.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 3 or X.shape[2] != 3:
+        raise ParameterError(f"X must have shape (F, N, 3), got {X.shape}")
+    return [np.einsum("vk,fva->fka", b.U, X[:, b.vertices, :], optimize=True) for b in bases]
+
+
+def inverse(coeffs: list[np.ndarray], bases: list[SegmentBasis], n_vertices: int) -> np.ndarray:
+    """Positions from GFT coefficients (the inverse of :func:`forward`).
+
+    Parameters
+    ----------
+    coeffs : list of (F, n_k, 3) float arrays
+    bases : list of SegmentBasis
+    n_vertices : int
+        N, the vertex count of the mesh.
+
+    Returns
+    -------
+    (F, N, 3) float64 array
+        Vertices covered by no basis are 0.
+    """
+    if len(coeffs) != len(bases):
+        raise ParameterError(f"{len(coeffs)} coefficient blocks for {len(bases)} bases")
+    if not coeffs:
+        raise ParameterError("no coefficient blocks")
+    F = int(np.asarray(coeffs[0]).shape[0])
+    out = np.zeros((F, int(n_vertices), 3), dtype=np.float64)
+    for c, b in zip(coeffs, bases, strict=True):
+        c = np.asarray(c, dtype=np.float64)
+        if c.shape != (F, b.size, 3):
+            raise ParameterError(f"coefficient block of shape {c.shape}, expected {(F, b.size, 3)}")
+        out[:, b.vertices, :] = np.einsum("vk,fka->fva", b.U, c, optimize=True)
+    return out
