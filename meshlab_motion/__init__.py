@@ -15,6 +15,7 @@ from .errors import (  # noqa: E402
     SequenceError,
     UnsupportedVersionError,
 )
+from .io import clean_sequence, load_sequence, require_frames, write_obj_sequence, write_ply  # noqa: E402
 from .sequence import Animation, Cleaning, restore_input_field, restore_input_order  # noqa: E402
 
 __all__ = [
@@ -25,6 +26,11 @@ __all__ = [
     "ParameterError",
     "SequenceError",
     "UnsupportedVersionError",
+    "clean_sequence",
+    "load_sequence",
+    "require_frames",
+    "write_obj_sequence",
+    "write_ply",
     "restore_input_field",
     "restore_input_order",
 ]

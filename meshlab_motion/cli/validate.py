@@ -1,0 +1,128 @@
+"""``meshlab-motion validate INPUT...`` and ``meshlab-motion clean INPUT... -o OUTDIR``.
+
+``validate`` loads the frame set, checks it (shared connectivity, finite coordinates, face indices,
+triangles only) and prints frames, vertices, faces, bounding box and what cleaning would change;
+``--json`` prints the same as JSON. ``clean`` applies the cleaning and writes one OBJ per frame with
+the input's file names (``.off``/``.ply`` become ``.obj``).
+"""
+
+from __future__ import annotations
+
+import json
+
+
+def _add_input_options(p) -> None:
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="a folder of frames, a glob pattern (quoted), or frame files (natural-sorted)",
+    )
+    p.add_argument(
+        "--frames",
+        default=None,
+        metavar="SEL",
+        help="frame selection: N (the first N) or start:stop:step (0-based, like Python)",
+    )
+    p.add_argument(
+        "--max-vertices",
+        type=int,
+        default=None,
+        metavar="K",
+        help="quick trials: keep the first K vertices and the faces entirely among them",
+    )
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "validate",
+        help="check a frame set and print what cleaning would change",
+        description=__doc__.split("\n\n")[1],
+    )
+    _add_input_options(p)
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run_validate)
+
+    c = subparsers.add_parser(
+        "clean", help="clean a frame set identically in every frame and write OBJ frames"
+    )
+    _add_input_options(c)
+    c.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    c.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
+    c.add_argument(
+        "--precision",
+        type=int,
+        default=None,
+        metavar="DIGITS",
+        help="significant digits of written coordinates (default 17: exact)",
+    )
+    c.set_defaults(func=run_clean)
+
+
+def _source(args):
+    return args.inputs[0] if len(args.inputs) == 1 else list(args.inputs)
+
+
+def format_summary(s: dict) -> str:
+    """The human-readable form of ``io.sequence_summary``."""
+    c = s["cleaning"]
+    lo = ", ".join(f"{x:.6g}" for x in s["bbox"]["min"])
+    hi = ", ".join(f"{x:.6g}" for x in s["bbox"]["max"])
+    names = s["frame_order"]
+    order = ", ".join(names[:4]) + (f", ..., {names[-1]}" if len(names) > 4 else "")
+    lines = [
+        f"frames:   {s['frames']}  ({order})",
+        f"vertices: {s['vertices']}",
+        f"faces:    {s['faces']}",
+        f"bbox:     min ({lo})  max ({hi})  diagonal {s['bbox']['diagonal']:.6g}",
+        "cleaning: "
+        + ", ".join(
+            f"{c[k]} {k.replace('_', ' ')}"
+            for k in ("merged_vertices", "unreferenced_vertices", "degenerate_faces", "duplicate_faces")
+        ),
+    ]
+    for g in c["merged_groups"][:10]:
+        lines.append(f"          coincide in every frame (merged): vertices {', '.join(map(str, g))}")
+    if c["n_merged_groups"] > 10:
+        lines.append(f"          ... {c['n_merged_groups'] - 10} more merged groups")
+    if c["coincide_in_frame1_only"]:
+        lines.append(
+            f"          {c['coincide_in_frame1_only']} vertices coincide in frame 1 but separate later "
+            "(kept apart)"
+        )
+    lines.append(f"after cleaning: {c['vertices_after']} vertices, {c['faces_after']} faces")
+    return "\n".join(lines)
+
+
+def run_validate(args) -> int:
+    from .. import io
+
+    summary = io.read_sequence_summary(_source(args), frames=args.frames, max_vertices=args.max_vertices)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_summary(summary))
+    return 0
+
+
+def run_clean(args) -> int:
+    from .. import io
+
+    source = _source(args)
+    paths = io.resolve_frame_paths(source)
+    # refuse a bad output folder before the (possibly long) load
+    io.check_output_dir(args.output, inputs=paths, overwrite=args.overwrite)
+    anim = io.load_sequence(source, frames=args.frames, max_vertices=args.max_vertices)
+    written = io.write_obj_sequence(
+        args.output,
+        anim.frames,
+        anim.faces,
+        anim.names,
+        overwrite=args.overwrite,
+        inputs=paths,
+        precision=args.precision,
+    )
+    c = anim.cleaning.counts
+    print("cleaned: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items()))
+    print(f"wrote {len(written)} frames ({anim.n_vertices} vertices, {anim.n_faces} faces) to {args.output}")
+    return 0
