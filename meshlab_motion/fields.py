@@ -163,3 +163,113 @@ def vertex_fields(anim, analysis, reconstructed: np.ndarray) -> dict[str, np.nda
 def field_scales(fields: dict[str, np.ndarray]) -> dict[str, FieldScale]:
     """The fixed scale of every field in ``fields`` (see :func:`field_scale`)."""
     return {name: field_scale(name, values) for name, values in fields.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Inspection:
+    """Everything the viewer, renderer and exporter show about one compressed sequence.
+
+    Attributes
+    ----------
+    anim : Animation
+        The original (cleaned vertices).
+    reconstructed : (F, N, 3) float64
+        The reconstruction on the same vertices.
+    analysis : pipeline.Analysis
+    fields : dict[str, (F, N) float64]
+        :func:`vertex_fields`.
+    scales : dict[str, FieldScale]
+        One fixed scale per field.
+    per_frame_kg : (F,) float64
+        KG error of each frame (percent).
+    kg_error : float
+        KG error of the whole sequence (percent).
+    source : str
+        Where the reconstruction came from: ``"pipeline"``, a folder or an ``.mmc`` file.
+    """
+
+    anim: object
+    reconstructed: np.ndarray
+    analysis: object
+    fields: dict
+    scales: dict
+    per_frame_kg: np.ndarray
+    kg_error: float
+    source: str
+
+
+def _on_clean_vertices(frames: np.ndarray, anim, where: str) -> np.ndarray:
+    """Reconstructed frames on the input's vertices or on the cleaned ones, as ``(F, N, 3)`` cleaned."""
+    F, N = anim.n_frames, anim.n_vertices
+    if frames.shape[0] != F:
+        raise ParameterError(f"{where}: {frames.shape[0]} frames, the input has {F}")
+    if frames.shape[1] == N:
+        return frames
+    cleaning = anim.cleaning
+    if frames.shape[1] == cleaning.n_original:
+        keep = np.flatnonzero(cleaning.to_clean >= 0)
+        first = np.full(N, -1, dtype=np.int64)
+        first[cleaning.to_clean[keep[::-1]]] = keep[::-1]  # lowest input index of each cleaned vertex
+        return frames[:, first]
+    raise ParameterError(
+        f"{where}: {frames.shape[1]} vertices per frame, the input has {cleaning.n_original} "
+        f"({N} after cleaning)"
+    )
+
+
+def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -> Inspection:
+    """Load a sequence and its reconstruction and compute every field.
+
+    Parameters
+    ----------
+    source : folder, glob or list of OBJ frames
+        The original sequence (see ``io.load_sequence``).
+    reconstruction : None, folder of frames, or ``.mmc`` file
+        None runs ``pipeline.run`` with ``params``; a folder is read as frames with the same
+        connectivity (in the input's vertex order or the cleaned one) and analysed with ``params``;
+        an ``.mmc`` file is decoded with ``codec.decode_bytes`` and its own analysis is used.
+    params : pipeline.Params, optional
+        Default ``pipeline.Params()``.
+    frames : None, int, slice or "start:stop:step"
+        Frame selection (applied to the input and to a reconstruction folder).
+
+    Returns
+    -------
+    Inspection
+    """
+    from pathlib import Path
+
+    from . import io, metrics, pipeline
+
+    params = pipeline.Params() if params is None else params
+    anim = io.load_sequence(source, frames=frames)
+    if reconstruction is None:
+        result = pipeline.run(anim, params)
+        recon, analysis, where = result.frames, result.analysis, "pipeline"
+    else:
+        path = Path(reconstruction)
+        where = str(reconstruction)
+        if path.suffix.lower() == ".mmc" and not path.is_dir():
+            try:
+                from .codec import decode_bytes
+            except ImportError as exc:
+                raise ParameterError(f"{where}: this build cannot read .mmc files yet ({exc})") from exc
+            if frames is not None:
+                raise ParameterError(f"{where}: frame selection is not supported with an .mmc file")
+            decoded = decode_bytes(path.read_bytes())
+            recon = np.asarray(decoded.animation.frames, dtype=np.float64)
+            analysis = decoded.analysis
+        else:
+            rec = io.load_sequence(path, frames=frames, clean=False)
+            if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(
+                    rec.faces, anim.faces):
+                raise ParameterError(f"{where}: faces differ from the input's; not a reconstruction of it")
+            recon = rec.frames
+            analysis = pipeline.analyse(anim, params)
+        recon = _on_clean_vertices(np.asarray(recon, dtype=np.float64), anim, where)
+    flds = vertex_fields(anim, analysis, recon)
+    return Inspection(
+        anim=anim, reconstructed=recon, analysis=analysis, fields=flds, scales=field_scales(flds),
+        per_frame_kg=np.asarray(metrics.per_frame_kg(anim.frames, recon), dtype=np.float64),
+        kg_error=float(metrics.kg_error(anim.frames, recon)), source=where,
+    )
