@@ -1,0 +1,133 @@
+"""PLY writer proven by reading back with pymeshlab; OFF/PLY frame sets read through pymeshlab."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshlab_motion import io
+from meshlab_motion.errors import ParameterError, SequenceError
+
+try:  # the tests folder is not a package (pytest puts it on sys.path)
+    from test_io import animate, octahedron
+except ImportError:  # pragma: no cover - if tests/ becomes a package
+    from tests.test_io import animate, octahedron
+
+pymeshlab = pytest.importorskip("pymeshlab")
+
+
+def read_ply_with_pymeshlab(path):
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(path))
+    return ms, ms.current_mesh()  # the MeshSet must outlive the mesh
+
+
+def read_ply_properties(path):
+    """A tiny independent reader of our binary PLY vertex block (name -> array)."""
+    data = path.read_bytes()
+    head, body = data.split(b"end_header\n", 1)
+    lines = head.decode().splitlines()
+    assert lines[1] == "format binary_little_endian 1.0"
+    n = int(next(x for x in lines if x.startswith("element vertex")).split()[-1])
+    types = {"double": "<f8", "float": "<f4", "uchar": "u1"}
+    props = []
+    for x in lines:
+        if x.startswith("element face"):
+            break
+        if x.startswith("property "):
+            _, t, name = x.split()
+            props.append((name, types[t]))
+    return np.frombuffer(body, dtype=props, count=n)
+
+
+def test_ply_quality_colors_and_extra_round_trip(tmp_path):
+    v, f = octahedron()
+    v = v * 1.123456789 + 0.1
+    q = np.linspace(-1.5, 2.5, 6)
+    colors = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [10, 20, 30], [1, 2, 3], [200, 100, 50]])
+    path = tmp_path / "frame.ply"
+    extra = {"torsion": q * 2, "seg": q * 0}
+    io.write_ply(path, v, f, quality=q, colors=colors.astype(np.uint8), extra=extra)
+    _ms, m = read_ply_with_pymeshlab(path)
+    np.testing.assert_array_equal(m.vertex_matrix(), v)  # doubles: exact
+    np.testing.assert_array_equal(m.face_matrix(), f)
+    assert m.has_vertex_scalar() and m.has_vertex_color()
+    np.testing.assert_allclose(m.vertex_scalar_array(), q, rtol=1e-6)
+    np.testing.assert_array_equal(np.rint(m.vertex_color_matrix()[:, :3] * 255), colors)
+    props = read_ply_properties(path)
+    np.testing.assert_allclose(props["torsion"], q * 2, rtol=1e-6)
+    np.testing.assert_array_equal(props["seg"], 0)
+    assert not [p for p in tmp_path.iterdir() if p.name != "frame.ply"]
+
+
+def test_ply_float_colors_and_geometry_only(tmp_path):
+    v, f = octahedron()
+    io.write_ply(tmp_path / "a.ply", v, f, colors=np.full((6, 4), 0.5))
+    _ms, m = read_ply_with_pymeshlab(tmp_path / "a.ply")
+    np.testing.assert_allclose(m.vertex_color_matrix(), 128 / 255, atol=1e-6)
+    io.write_ply(tmp_path / "b.ply", v, f)
+    _ms, m = read_ply_with_pymeshlab(tmp_path / "b.ply")
+    assert m.vertex_number() == 6 and m.face_number() == 8
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"quality": np.zeros(5)}, r"quality must have shape \(6,\)"),
+        ({"colors": np.zeros((6, 2))}, "colors must have shape"),
+        ({"colors": np.full((6, 3), 2.0)}, r"float colors must lie in \[0, 1\]"),
+        ({"colors": np.full((6, 3), 300)}, "integer colors must lie in 0..255"),
+        ({"extra": {"quality": np.zeros(6)}}, "not a valid, free PLY property name"),
+        ({"extra": {"bad name": np.zeros(6)}}, "not a valid, free PLY property name"),
+        ({"extra": {"k": np.zeros(4)}}, r"extra property 'k' must have shape \(6,\)"),
+    ],
+)
+def test_ply_rejects_bad_fields(tmp_path, kwargs, match):
+    v, f = octahedron()
+    with pytest.raises(ParameterError, match=match):
+        io.write_ply(tmp_path / "x.ply", v, f, **kwargs)
+    assert not list(tmp_path.iterdir())
+
+
+def test_ply_frame_set_loads_through_pymeshlab(tmp_path):
+    v, f = octahedron()
+    frames = animate(v, 4)
+    for k in range(4):
+        io.write_ply(tmp_path / f"f{k + 1}.ply", frames[k], f)
+    anim = io.load_sequence(tmp_path)
+    assert anim.names == ("f1.ply", "f2.ply", "f3.ply", "f4.ply")
+    np.testing.assert_array_equal(anim.frames, frames)
+    np.testing.assert_array_equal(anim.faces, f)
+
+
+def write_off(path, v, f):
+    lines = ["OFF", f"{len(v)} {len(f)} 0"]
+    lines += [f"{x!r} {y!r} {z!r}" for x, y, z in v.tolist()]
+    lines += [f"3 {a} {b} {c}" for a, b, c in f.tolist()]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_off_frame_set_and_connectivity_check(tmp_path):
+    v, f = octahedron()
+    frames = animate(v, 3)
+    for k in range(3):
+        write_off(tmp_path / f"p-{k + 1:02d}.off", frames[k], f)
+    anim = io.load_sequence(tmp_path)
+    np.testing.assert_allclose(anim.frames, frames)
+    np.testing.assert_array_equal(anim.faces, f)
+    g = f.copy()
+    g[[2, 3]] = g[[3, 2]]
+    write_off(tmp_path / "p-02.off", frames[1], g)
+    with pytest.raises(SequenceError, match=r"^p-02\.off \(frame 2\): connectivity differs from p-01\.off"):
+        io.load_sequence(tmp_path)
+
+
+def test_garbled_and_empty_off(tmp_path):
+    v, f = octahedron()
+    write_off(tmp_path / "1.off", v, f)
+    (tmp_path / "2.off").write_text("OFF\nthis is not a mesh\n")
+    with pytest.raises(SequenceError, match=r"^2\.off \(frame 2\): "):
+        io.load_sequence(tmp_path)
+    (tmp_path / "2.off").write_text("")
+    with pytest.raises(SequenceError, match=r"^2\.off \(frame 2\): empty file$"):
+        io.load_sequence(tmp_path)
