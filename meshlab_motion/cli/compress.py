@@ -1,0 +1,303 @@
+"""``meshlab-motion compress INPUT -S 3 -K 8 --factor 90 --reconstruct OUTDIR --report r.json``
+
+Runs the motion-aware method (Yang et al. 2019): motion strength -> temporal clusters -> spatial
+segments -> per-segment graph Fourier transform -> zero the ``factor`` percent smallest coefficients
+-> inverse transform. Writes the reconstructed OBJ frames (input names, vertex order and connectivity)
+and a JSON report (counts, clusters, segment sizes, KG error, RMSE, max error, per-frame KG, seconds per
+stage), and prints a short summary.
+
+The parts are reusable by other sub-commands that add outputs to this one: :func:`add_input_arguments`,
+:func:`add_method_arguments`, :func:`params_from_args`, :func:`load_input`, :class:`StageProgress`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ..errors import ParameterError
+
+
+# --------------------------------------------------------------------------------------------------
+# Arguments shared with other commands
+# --------------------------------------------------------------------------------------------------
+def add_input_arguments(p) -> None:
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="a folder of frames, a glob pattern (quoted), or frame files (natural-sorted)",
+    )
+    p.add_argument(
+        "--frames",
+        default=None,
+        metavar="SEL",
+        help="frame selection: N (the first N) or start:stop:step (0-based, like Python)",
+    )
+    p.add_argument(
+        "--max-vertices",
+        type=int,
+        default=None,
+        metavar="K",
+        help="quick trials: keep the first K vertices and the faces entirely among them",
+    )
+
+
+def add_method_arguments(p) -> None:
+    """The method's parameters (everything in ``pipeline.Params``)."""
+    from ..pipeline import DEFAULT_MAX_SEGMENT_VERTICES, Params
+
+    d = Params()
+    g = p.add_argument_group("method")
+    g.add_argument(
+        "-S", "--clusters", type=int, default=d.clusters, help=f"temporal clusters (default {d.clusters})"
+    )
+    g.add_argument(
+        "-K",
+        "--segments",
+        type=int,
+        default=d.segments,
+        help=f"spatial segments per cluster (default {d.segments})",
+    )
+    g.add_argument(
+        "--alpha", type=float, default=d.alpha, help=f"position weight in [0, 1] (default {d.alpha})"
+    )
+    g.add_argument(
+        "--factor",
+        type=float,
+        default=d.factor,
+        help=f"compression factor: percent of GFT coefficients zeroed, 0-99 (default {d.factor:g})",
+    )
+    g.add_argument("--seed", type=int, default=d.random_state, help="k-means seed (default 0)")
+    g.add_argument(
+        "--temporal",
+        choices=("contiguous", "kmeans"),
+        default="contiguous" if d.contiguous else "kmeans",
+        help="temporal clusters as runs of consecutive frames (default) or plain k-means labels",
+    )
+    g.add_argument(
+        "--scaling",
+        choices=("log1p", "robust", "none"),
+        default=d.scaling,
+        help=f"curvature/torsion feature scaling (default {d.scaling})",
+    )
+    g.add_argument(
+        "--max-segment-vertices",
+        type=int,
+        default=DEFAULT_MAX_SEGMENT_VERTICES,
+        metavar="N",
+        help=f"split segments larger than N vertices (default {DEFAULT_MAX_SEGMENT_VERTICES})",
+    )
+    g.add_argument(
+        "--truncation",
+        choices=("cluster", "global"),
+        default=d.truncation_scope,
+        help="rank coefficients per temporal cluster (default) or over the whole animation",
+    )
+
+
+def params_from_args(args):
+    """``pipeline.Params`` from parsed arguments (raises ``ParameterError``)."""
+    from ..pipeline import Params
+
+    return Params(
+        clusters=args.clusters,
+        segments=args.segments,
+        alpha=args.alpha,
+        factor=args.factor,
+        contiguous=args.temporal == "contiguous",
+        scaling=args.scaling,
+        random_state=args.seed,
+        max_segment_vertices=args.max_segment_vertices,
+        truncation_scope=args.truncation,
+    )
+
+
+def input_source(args):
+    return args.inputs[0] if len(args.inputs) == 1 else list(args.inputs)
+
+
+def load_input(args):
+    """The ``Animation`` named by the input arguments."""
+    from .. import io
+
+    return io.load_sequence(input_source(args), frames=args.frames, max_vertices=args.max_vertices)
+
+
+class StageProgress:
+    """A tqdm bar over named stages on stderr (hidden when stderr is not a terminal)."""
+
+    def __init__(self, stages: list[str], *, enabled: bool | None = None):
+        from tqdm import tqdm
+
+        self.stages = list(stages)
+        disable = (not sys.stderr.isatty()) if enabled is None else not enabled
+        self.bar = tqdm(total=len(self.stages), file=sys.stderr, disable=disable, leave=False, unit="stage")
+        self.done = 0
+
+    def __call__(self, name: str) -> None:
+        if name in self.stages:
+            k = self.stages.index(name)
+            if k > self.done:
+                self.bar.update(k - self.done)
+                self.done = k
+        self.bar.set_description(name)
+
+    def close(self) -> None:
+        self.bar.update(len(self.stages) - self.done)
+        self.bar.close()
+
+
+STAGES = ["load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write"]
+
+
+def write_json(path, payload: dict) -> None:
+    """Write JSON atomically (temp file + rename); non-finite floats become null."""
+
+    def clean(x):
+        if isinstance(x, float) and not (x == x and abs(x) != float("inf")):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    path = Path(path)
+    if path.is_dir():
+        raise ParameterError(f"{path}: report path is a folder")
+    if not path.parent.exists():
+        raise ParameterError(f"{path}: folder {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(clean(payload), fh, indent=1, allow_nan=False)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _ranges(frames: list[int]) -> str:
+    """``[0, 1, 2, 5]`` -> ``"1-3, 6"`` (1-based)."""
+    out, start, prev = [], None, None
+    for f in frames:
+        if start is None:
+            start = prev = f
+        elif f == prev + 1:
+            prev = f
+        else:
+            out.append(f"{start + 1}-{prev + 1}" if prev > start else f"{start + 1}")
+            start = prev = f
+    if start is not None:
+        out.append(f"{start + 1}-{prev + 1}" if prev > start else f"{start + 1}")
+    return ", ".join(out)
+
+
+def format_summary(report: dict, source: str) -> str:
+    segs = report["segments"]
+    sizes = [s for c in segs for s in c]
+    lines = [
+        f"{source}: {report['frames']} frames, {report['vertices']} vertices, {report['faces']} faces",
+        f"temporal clusters: {len(report['clusters'])}  ("
+        + "; ".join(f"frames {_ranges(c)}" for c in report["clusters"])
+        + ")",
+        f"spatial segments:  {', '.join(str(len(c)) for c in segs)} per cluster "
+        f"(sizes {min(sizes)}-{max(sizes)} vertices)",
+        f"factor {report['params']['factor']:g}%: KG error {report['kg_error']:.4g}%, "
+        f"RMSE {report['rmse']:.4g} ({100 * report['rmse_rel']:.3g}% of bbox diagonal), "
+        f"max error {100 * report['max_error']:.3g}% of bbox diagonal",
+    ]
+    return "\n".join(lines)
+
+
+def compress_analysis(args, *, progress=None):
+    """Load and run the method; returns ``(anim, result, seconds)``. Shared with file-writing commands."""
+    from .. import pipeline
+
+    params = params_from_args(args)
+    t = time.perf_counter()
+    if progress is not None:
+        progress("load")
+    anim = load_input(args)
+    load_s = time.perf_counter() - t
+    result = pipeline.run(anim, params, progress=progress)
+    return anim, result, load_s
+
+
+def run_compress(args) -> int:
+    from .. import io, metrics
+    from ..sequence import restore_input_order
+
+    t0 = time.perf_counter()
+    params_from_args(args)  # bad parameters fail before anything is read
+    paths = io.resolve_frame_paths(input_source(args))
+    if args.reconstruct is not None:
+        io.check_output_dir(args.reconstruct, inputs=paths, overwrite=args.overwrite)
+    if args.report is not None and Path(args.report).is_dir():
+        raise ParameterError(f"{args.report}: report path is a folder")
+    bar = StageProgress(STAGES, enabled=False if args.quiet else None)
+    try:
+        anim, result, load_s = compress_analysis(args, progress=bar)
+        report = dict(result.report)
+        seconds = {"load": round(load_s, 4), **report.pop("seconds")}
+        # Errors over the vertices as written (the input's order; identical when nothing was cleaned).
+        cl = anim.cleaning
+        if not cl.is_identity:
+            A0 = restore_input_order(anim.frames, cl)
+            B0 = restore_input_order(result.frames, cl)
+            report.update(metrics.error_report(A0, B0))
+            report["errors_over"] = "input vertices"
+        else:
+            report["errors_over"] = "input vertices (no cleaning)"
+        report["cleaning"] = dict(cl.counts)
+        if args.reconstruct is not None:
+            t = time.perf_counter()
+            bar("write")
+            io.write_obj_sequence(
+                args.reconstruct,
+                restore_input_order(result.frames, cl),
+                cl.original_faces,
+                anim.names,
+                overwrite=args.overwrite,
+                inputs=paths,
+            )
+            seconds["write"] = round(time.perf_counter() - t, 4)
+    finally:
+        bar.close()
+    seconds["total"] = round(time.perf_counter() - t0, 4)
+    report = {"input": str(input_source(args)), "names": list(anim.names), **report, "seconds": seconds}
+    if args.report is not None:
+        write_json(args.report, report)
+    if not args.quiet:
+        print(format_summary(report, str(input_source(args))))
+        outs = []
+        if args.reconstruct is not None:
+            outs.append(f"wrote {anim.n_frames} frames to {args.reconstruct}")
+        if args.report is not None:
+            outs.append(f"report {args.report}")
+        print(("; ".join(outs) + "; " if outs else "") + f"{seconds['total']:.2f} s")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "compress",
+        help="run the motion-aware method: reconstruct at a compression factor and report the error",
+        description=__doc__.split("\n\n")[1],
+    )
+    add_input_arguments(p)
+    add_method_arguments(p)
+    o = p.add_argument_group("outputs")
+    o.add_argument(
+        "--reconstruct", metavar="OUTDIR", default=None, help="write the reconstructed OBJ frames here"
+    )
+    o.add_argument("--report", metavar="JSON", default=None, help="write the JSON report here")
+    o.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
+    o.add_argument("-q", "--quiet", action="store_true", help="print nothing (no summary, no progress bar)")
+    p.set_defaults(func=run_compress)
