@@ -5,7 +5,7 @@ Three kinds, one per kind of field:
 ``sequential``  Turbo (Google, 2019), from its published polynomial approximation: error, curvature.
 ``diverging``   Moreland's cool-warm (matplotlib's ``coolwarm``), sampled at 17 points and
                 interpolated linearly: signed fields such as torsion, white-grey at zero.
-``categorical`` the 20 colours of matplotlib's ``tab20``, cycled: segment and cluster ids.
+``categorical`` the 20 colours of matplotlib's ``tab20`` (strong ones first), cycled: segment and cluster ids.
 
 Every function takes values of any shape ``(...)`` and returns ``(..., 3) float64`` in ``[0, 1]``.
 """
@@ -41,8 +41,9 @@ _COOLWARM = np.array(
     ]
 )
 
-# matplotlib's tab20 qualitative palette.
-_TAB20 = np.array(
+# matplotlib's tab20 qualitative palette, reordered: the 10 strong colours first, then their light pairs,
+# so that neighbouring ids (0, 1, 2, ...) get clearly different colours.
+_TAB20_MPL = np.array(
     [
         [0.1216, 0.4667, 0.7059], [0.6824, 0.7804, 0.9098], [1.0, 0.498, 0.0549], [1.0, 0.7333, 0.4706],
         [0.1725, 0.6275, 0.1725], [0.5961, 0.8745, 0.5412], [0.8392, 0.1529, 0.1569],
@@ -53,6 +54,7 @@ _TAB20 = np.array(
         [0.6196, 0.8549, 0.898],
     ]
 )
+_TAB20 = np.concatenate([_TAB20_MPL[0::2], _TAB20_MPL[1::2]])
 
 KINDS = ("sequential", "diverging", "categorical")
 

@@ -1,0 +1,176 @@
+"""``meshlab-motion view | render | annotate``: see where a compression hurts.
+
+All three take ``INPUT`` (the original frames) and optionally a reconstruction: a folder of OBJ frames
+with the same connectivity, or an ``.mmc`` file. Without one, the reconstruction is computed with the
+method's default parameters (or those given by the flags).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ..errors import ParameterError
+from ..fields import FIELD_NAMES
+from .compress import add_method_arguments, params_from_args
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", metavar="INPUT", help="folder (or glob) of the original OBJ frames")
+    p.add_argument("reconstruction", metavar="RECONSTRUCTION", nargs="?", default=None,
+                   help="anim.mmc file or folder of reconstructed OBJ frames (default: run the method)")
+    p.add_argument("--frames", default=None, metavar="SEL",
+                   help="frame selection: N (the first N) or start:stop:step (0-based, like Python)")
+    add_method_arguments(p)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 800x400, got {text!r}") from None
+    if w < 16 or h < 16 or w > 8192 or h > 8192:
+        raise argparse.ArgumentTypeError(f"size must be between 16x16 and 8192x8192, got {text!r}")
+    return w, h
+
+
+def _inspect(args):
+    from ..fields import inspect_sequence
+
+    params = params_from_args(args)
+    frames = args.frames
+    print(f"meshlab-motion: analysing {args.input}" + (f" against {args.reconstruction}"
+          if args.reconstruction else " (computing the reconstruction)"), file=sys.stderr)
+    return inspect_sequence(args.input, args.reconstruction, params=params, frames=frames)
+
+
+def plot_path(out: Path) -> Path:
+    """Where ``render`` writes the per-frame KG plot: next to a file output, inside a folder output."""
+    out = Path(out)
+    return out.with_suffix(".per_frame_kg.png") if out.suffix else out / "per_frame_kg.png"
+
+
+def run_render(args) -> int:
+    from ..plots import per_frame_kg_plot
+    from ..render import RenderStats, render_field, write_images
+
+    out = Path(args.output)
+    if out.suffix.lower() not in ("", ".gif", ".mp4"):
+        raise ParameterError(f"{out}: output must end in .gif or .mp4, or be a folder")
+    ins = _inspect(args)
+    width, height = args.size
+    stats = RenderStats()
+    images = render_field(
+        ins.anim.frames, None if args.show == "original" else ins.reconstructed, ins.anim.faces,
+        ins.fields[args.field], ins.scales[args.field], names=ins.anim.names, per_frame_kg=ins.per_frame_kg,
+        width=width, height=height, show=args.show, light=not args.flat, progress=True, stats=stats,
+        frame_timeout=args.timeout,
+    )
+    write_images(images, out, fps=args.fps, names=ins.anim.names)
+    print(f"meshlab-motion: rendered {stats.frames} frames in {stats.seconds:.2f} s ({stats.fps:.1f} fps, "
+          f"{stats.attempts} attempt{'s' if stats.attempts > 1 else ''}) -> {out}", file=sys.stderr)
+    if not args.no_plot:
+        p = per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, plot_path(out),
+                              title=f"{Path(args.input).name}: KG error {ins.kg_error:.3f} %")
+        print(f"meshlab-motion: per-frame KG error plot -> {p}", file=sys.stderr)
+    return 0
+
+
+def run_annotate(args) -> int:
+    import json
+
+    from ..annotate import annotate_sequence
+    from ..plots import per_frame_kg_plot
+
+    ins = _inspect(args)
+    names = args.fields.split(",") if args.fields else list(FIELD_NAMES)
+    bad = [n for n in names if n not in ins.fields]
+    if bad:
+        raise ParameterError(f"unknown field(s) {', '.join(bad)}; choose from {', '.join(FIELD_NAMES)}")
+    t = time.perf_counter()
+    summary = annotate_sequence(
+        ins.anim, {n: ins.fields[n] for n in names}, args.output, scales=ins.scales,
+        geometry=ins.reconstructed if args.geometry == "reconstructed" else None,
+        overwrite=args.overwrite, inputs=[args.input], progress=True,
+    )
+    out = Path(args.output)
+    per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, out / "per_frame_kg.png",
+                      title=f"{Path(args.input).name}: KG error {ins.kg_error:.3f} %")
+    summary.update(kg_error=ins.kg_error, reconstruction=ins.source, geometry=args.geometry,
+                   plot="per_frame_kg.png")
+    (out / "annotate.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"meshlab-motion: wrote {len(names)} fields x {ins.anim.n_frames} frames to {out} in "
+          f"{time.perf_counter() - t:.1f} s (open {out / names[0]}.mlp in MeshLab)", file=sys.stderr)
+    return 0
+
+
+def run_view(args) -> int:
+    from ..viewer import NO_DISPLAY, NoDisplayError, has_display, view
+
+    if not has_display():  # before any loading: fail in a second, not after the analysis
+        raise NoDisplayError(NO_DISPLAY)
+    ins = _inspect(args)
+    width, height = args.size
+    view(ins, field=args.field, show=args.show, fps=args.fps, width=width, height=height,
+         exit_after=args.exit_after, screenshot_dir=args.screenshot_dir)
+    return 0
+
+
+def register(subparsers) -> None:
+    from ..viewer import keys_help
+
+    fmt = argparse.RawDescriptionHelpFormatter
+    v = subparsers.add_parser(
+        "view", help="play original and reconstruction in an open3d window with a heatmap",
+        description="Play the animation in an open3d window: original and reconstruction side by side or "
+                    "toggled, coloured by a per-vertex field on one scale fixed over the sequence.\n"
+                    "Needs a display; without one, use `meshlab-motion render`.",
+        epilog="keys:\n" + keys_help(), formatter_class=fmt,
+    )
+    _common(v)
+    v.add_argument("--field", choices=FIELD_NAMES, default="error", help="field shown first (default error)")
+    v.add_argument("--show", choices=("both", "original", "reconstructed"), default="both")
+    v.add_argument("--fps", type=float, default=12.0, help="playback speed (default 12)")
+    v.add_argument("--size", type=_size, default=(1280, 640), help="window size WxH (default 1280x640)")
+    v.add_argument("--screenshot-dir", default=".", help="where S saves screenshots (default .)")
+    v.add_argument("--exit-after", type=int, default=None, metavar="N",
+                   help="debug: close after playing N frames, saving a screenshot")
+    v.set_defaults(func=run_view)
+
+    r = subparsers.add_parser(
+        "render", help="render the heatmap headless to a GIF, an MP4 or PNG frames",
+        description="Render original | reconstruction with a per-vertex field as colours, a fixed camera "
+                    "framing the whole sequence, a colour legend and text overlays, with no display "
+                    "(a private Xvfb is started when DISPLAY is unset). Also writes the per-frame KG "
+                    "error plot next to the output.", formatter_class=fmt,
+    )
+    _common(r)
+    r.add_argument("-o", "--output", required=True, help="out.gif, out.mp4, or a folder for PNG frames")
+    r.add_argument("--field", choices=FIELD_NAMES, default="error", help="field to colour by (default error)")
+    r.add_argument("--show", choices=("both", "original", "reconstructed"), default="both")
+    r.add_argument("--size", type=_size, default=(800, 400), help="3-D view size WxH (default 800x400)")
+    r.add_argument("--fps", type=float, default=12.0, help="frames per second of the GIF/MP4 (default 12)")
+    r.add_argument("--flat", action="store_true", help="no lighting: the exact field colours")
+    r.add_argument("--timeout", type=float, default=15.0,
+                   help="watchdog: seconds without a new frame before the renderer is restarted (default 15)")
+    r.add_argument("--no-plot", action="store_true", help="do not write the per-frame KG error plot")
+    r.set_defaults(func=run_render)
+
+    a = subparsers.add_parser(
+        "annotate", help="write quality-annotated PLY files, MeshLab projects and filter scripts",
+        description="For each field, OUTDIR/<field>/<frame>.ply (vertex quality = field, colours baked "
+                    "with Turbo on the field's fixed scale) and OUTDIR/<field>.mlp (the sequence as MeshLab "
+                    "layers); OUTDIR/recolor_<field>.mlx and recolor_by_quality.mlx (Colorize by vertex "
+                    "Quality); OUTDIR/all_fields/<frame>.ply with every field as an extra vertex property; "
+                    "per_frame_kg.png and annotate.json. Written in the input's vertex order and faces.",
+        formatter_class=fmt,
+    )
+    _common(a)
+    a.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    a.add_argument("--fields", default=None, help=f"comma-separated subset of {','.join(FIELD_NAMES)}")
+    a.add_argument("--geometry", choices=("original", "reconstructed"), default="original",
+                   help="vertex positions written (default original)")
+    a.add_argument("--overwrite", action="store_true", help="write into a non-empty OUTDIR")
+    a.set_defaults(func=run_annotate)
