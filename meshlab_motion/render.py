@@ -235,15 +235,27 @@ def _pump(stream, q: queue.Queue) -> None:
 
 @dataclass
 class RenderStats:
-    """What a render cost: ``attempts`` (1 or 2), ``seconds`` of drawing, ``frames`` drawn."""
+    """What a render cost.
+
+    ``attempts`` (1 = no retry), ``seconds`` from launch to the last frame (X server, worker start and
+    drawing), ``startup`` seconds from launch to the first frame of the last attempt, ``frames`` drawn.
+    """
 
     attempts: int = 0
     seconds: float = 0.0
+    startup: float = 0.0
     frames: int = 0
 
     @property
     def fps(self) -> float:
+        """Frames per second including start-up."""
         return self.frames / self.seconds if self.seconds > 0 else float("nan")
+
+    @property
+    def drawing_fps(self) -> float:
+        """Frames per second after the first frame (steady drawing rate)."""
+        dt = self.seconds - self.startup
+        return (self.frames - 1) / dt if self.frames > 1 and dt > 0 else float("nan")
 
 
 def render_meshes(
@@ -318,8 +330,12 @@ def render_meshes(
         try:
             for _attempt in range(retries + 1):
                 stats.attempts += 1
+                t_launch = time.monotonic()
+                first: list[float] = []
                 reason = _run_worker(job, out_path, done, n_frames, use_xvfb, camera, startup_timeout,
-                                     frame_timeout, bar)
+                                     frame_timeout, bar, first)
+                if first:
+                    stats.startup = first[0] - t_launch
                 if isinstance(reason, int):
                     done = reason
                     if done == n_frames:
@@ -342,7 +358,8 @@ def render_meshes(
     return result
 
 
-def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeout, frame_timeout, bar):
+def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeout, frame_timeout, bar,
+                first: list):
     """One worker attempt. Returns the frame count reached, or ``(count, reason)`` after a failure."""
     xvfb = None
     env = dict(os.environ)
@@ -376,6 +393,8 @@ def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeou
                     return done, f"worker exited with status {proc.returncode} at frame {done + 1}" + (
                         f": {last.strip()}" if last else "")
                 if line.startswith("frame "):
+                    if not first:
+                        first.append(time.monotonic())
                     done = int(line.split()[1]) + 1
                     timeout = frame_timeout
                     if bar is not None:
