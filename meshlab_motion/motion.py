@@ -53,12 +53,15 @@ def trajectory_derivatives(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     Returns
     -------
     d1, d2, d3 : (F, N, 3) float64 arrays
-        ``r'``, ``r''``, ``r'''`` by repeated ``np.gradient`` along axis 0.
+        ``r'``, ``r''``, ``r'''`` by repeated ``np.gradient`` along axis 0 (second-order one-sided
+        differences at the ends). ``r''`` is 0 when F < 3 and ``r'''`` is 0 when F < 4.
     """
     X = _check_frames(X)
+    F = X.shape[0]
     d1 = _grad(X)
-    d2 = _grad(d1)
-    d3 = _grad(d2)
+    # A k-th derivative needs k + 1 samples: with fewer it is exactly 0, not rounding noise.
+    d2 = _grad(d1) if F >= 3 else np.zeros_like(X)
+    d3 = _grad(d2) if F >= 4 else np.zeros_like(X)
     return d1, d2, d3
 
 

@@ -26,6 +26,7 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
+from threadpoolctl import threadpool_limits
 
 from .errors import ParameterError
 from .gft import mesh_edges
@@ -271,7 +272,8 @@ def segment_vertices(
         from sklearn.cluster import KMeans
         from sklearn.exceptions import ConvergenceWarning
 
-        with warnings.catch_warnings():
+        # One thread: the same bits whatever the machine's core count, and no OpenMP oversubscription.
+        with warnings.catch_warnings(), threadpool_limits(1):
             warnings.simplefilter("ignore", ConvergenceWarning)
             km = KMeans(n_clusters=K, n_init=int(n_init), random_state=int(random_state)).fit(rows)
         raw = km.labels_.astype(np.int64)

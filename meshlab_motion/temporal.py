@@ -17,6 +17,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .errors import ParameterError
 
@@ -186,7 +187,8 @@ def cluster_frames(
     from sklearn.cluster import KMeans
     from sklearn.exceptions import ConvergenceWarning
 
-    with warnings.catch_warnings():
+    # One thread: the same bits whatever the machine's core count, and no OpenMP oversubscription.
+    with warnings.catch_warnings(), threadpool_limits(1):
         warnings.simplefilter("ignore", ConvergenceWarning)
         km = KMeans(n_clusters=S, n_init=int(n_init), random_state=int(random_state)).fit(rows)
     return relabel_by_first_occurrence(km.labels_)
