@@ -32,6 +32,11 @@ import numpy as np
 from .errors import MeshlabMotionError, ParameterError
 from .fields import FieldScale
 
+# Fault injection (tests of the watchdog): the worker reads FAULT_ENV ("stall:K" or "crash:K"); a value
+# in FAULT_ONCE_ENV is passed to the first attempt only.
+FAULT_ENV = "MESHLAB_MOTION_RENDER_FAULT"
+FAULT_ONCE_ENV = "MESHLAB_MOTION_RENDER_FAULT_ONCE"
+
 
 class RenderError(MeshlabMotionError):
     """Headless rendering failed (no X server, worker crashed or stalled twice)."""
@@ -333,7 +338,7 @@ def render_meshes(
                 t_launch = time.monotonic()
                 first: list[float] = []
                 reason = _run_worker(job, out_path, done, n_frames, use_xvfb, camera, startup_timeout,
-                                     frame_timeout, bar, first)
+                                     frame_timeout, bar, first, _attempt == 0)
                 if first:
                     stats.startup = first[0] - t_launch
                 if isinstance(reason, int):
@@ -359,7 +364,7 @@ def render_meshes(
 
 
 def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeout, frame_timeout, bar,
-                first: list):
+                first: list, first_attempt: bool):
     """One worker attempt. Returns the frame count reached, or ``(count, reason)`` after a failure."""
     xvfb = None
     env = dict(os.environ)
@@ -368,6 +373,9 @@ def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeou
             xvfb = _Xvfb(camera.width, camera.height)
             env["DISPLAY"] = xvfb.display
         env.setdefault("XDG_RUNTIME_DIR", tempfile.gettempdir())
+        once = env.pop(FAULT_ONCE_ENV, None)
+        if once and first_attempt:  # fault injection for tests: only the first attempt misbehaves
+            env[FAULT_ENV] = once
         proc = subprocess.Popen(
             [sys.executable, "-m", "meshlab_motion.render_worker", str(job), str(out_path),
              "--start", str(start)],

@@ -12,6 +12,10 @@ created (opened here as a memory map). Frames ``K..F-1`` are drawn in order; aft
 watchdog signal. The first line is ``ready`` once the window exists. Exit status 3 means the window or
 the camera could not be set up (the reason is on stderr).
 
+Fault injection for the watchdog's tests: the environment variable ``MESHLAB_MOTION_RENDER_FAULT`` set
+to ``stall:K`` makes the worker hang before drawing frame ``K`` (0-based), ``crash:K`` makes it exit
+with status 1 there.
+
 Why this design (measured on open3d 0.20 with Mesa's software drivers): the new ``OffscreenRenderer``
 stalled after the first frame once the geometry changed and after pymeshlab ran in the same process;
 the legacy ``Visualizer`` under Xvfb did not, and a separate process can always be killed.
@@ -20,9 +24,13 @@ the legacy ``Visualizer`` under Xvfb did not, and a separate process can always 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import time
 
 import numpy as np
+
+FAULT_ENV = "MESHLAB_MOTION_RENDER_FAULT"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,7 +78,15 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     print("ready", flush=True)
 
+    fault, _, at = os.environ.get(FAULT_ENV, "").partition(":")
+    fault_at = int(at) if fault in ("stall", "crash") and at.isdigit() else -1
     for i in range(args.start, vertices.shape[0]):
+        if i == fault_at:
+            if fault == "crash":
+                print(f"injected crash at frame {i}", file=sys.stderr, flush=True)
+                return 1
+            while True:  # injected stall: only the parent's watchdog ends this
+                time.sleep(60)
         mesh.vertices = o3d.utility.Vector3dVector(vertices[i].astype(np.float64))
         mesh.vertex_colors = o3d.utility.Vector3dVector(colors[i].astype(np.float64))
         mesh.compute_vertex_normals()
