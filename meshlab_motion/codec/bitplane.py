@@ -1,0 +1,227 @@
+"""Embedded bit-plane coder of quantized (temporal x spectral x axis) coefficients.
+
+Each temporal cluster ``c`` contributes an integer array ``Q_c (T_c, N, 3)``: axis 0 is the temporal
+frequency (or frame) index inside the cluster, axis 1 runs over the cluster's segments one after the
+other, each in ascending graph frequency, axis 2 is x, y, z. Magnitudes are coded from the most
+significant bit-plane ``P-1`` down to plane 0, SPIHT-style:
+
+* **significance pass**: for every coefficient not yet significant, one bit "becomes significant in
+  this plane"; a newly significant coefficient then sends its sign (p = 1/2);
+* **refinement pass**: every coefficient significant before this plane sends its bit of this plane.
+
+Probabilities come from contexts that depend only on previously coded planes, so a whole plane of a
+cluster is coded in one vectorized ANS call:
+
+* significance: spectral band (``0, 1, 2-3, 4-7, ...`` of the index inside the segment, 12 bands) x
+  temporal band (``0, 1, 2-3, 4-7, 8-15, 16+``, 6 bands) x neighbourhood (0..4: significant other
+  axes of the same coefficient, capped at 2, + any significant spectral neighbour ``j +- 1`` in the
+  same segment + any significant temporal neighbour ``t +- 1``) -> 360 contexts;
+* refinement: planes since the coefficient became significant (1, 2, 3+) -> 3 contexts.
+
+The encoder counts, per plane, every context over *all* clusters and chooses a quantized probability
+level (``entropy.LEVELS``); the ``(P, C)`` level table travels in the index before any coefficient
+chunk, so every chunk (plane, cluster) decodes on its own given the previous planes of its cluster.
+Levels 0 and ``LEVELS-1`` mean "all 0" / "all 1": those bits are not coded at all.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import BitstreamError
+from .entropy import LEVEL_P, LEVELS, StreamReader, StreamWriter, binary_levels
+
+N_SPECTRAL_BANDS = 12
+N_TEMPORAL_BANDS = 6
+N_NEIGHBOUR = 5
+N_SIG_CONTEXTS = N_SPECTRAL_BANDS * N_TEMPORAL_BANDS * N_NEIGHBOUR
+N_REF_CONTEXTS = 3
+N_CONTEXTS = N_SIG_CONTEXTS + N_REF_CONTEXTS
+
+
+def _band(idx: np.ndarray, n_bands: int) -> np.ndarray:
+    """0 for index 0, else 1 + floor(log2(idx)), capped at ``n_bands - 1``."""
+    idx = np.asarray(idx, dtype=np.int64)
+    b = np.zeros(idx.shape, dtype=np.int64)
+    nz = idx > 0
+    # exact bit length of positive ints (floats are exact below 2**53)
+    b[nz] = np.frexp(idx[nz].astype(np.float64))[1]
+    return np.minimum(b, n_bands - 1)
+
+
+class Layout:
+    """Context geometry of one cluster: shape and the position of every coefficient in its segment.
+
+    Parameters
+    ----------
+    n_times : int
+        T, the length of the temporal axis.
+    spectral_index : (N,) int64 array
+        Index of each coefficient inside its segment's spectrum (0 = lowest frequency); a segment
+        starts wherever the index is 0.
+    """
+
+    def __init__(self, n_times: int, spectral_index: np.ndarray):
+        s = np.asarray(spectral_index, dtype=np.int64)
+        self.shape = (int(n_times), int(s.shape[0]), 3)
+        self.has_prev = s > 0  # position i-1 is in the same segment
+        sb = _band(s, N_SPECTRAL_BANDS)
+        tb = _band(np.arange(n_times), N_TEMPORAL_BANDS)
+        self.base = (sb[None, :] * N_TEMPORAL_BANDS + tb[:, None]) * N_NEIGHBOUR  # (T, N)
+
+    def significance_contexts(self, sig: np.ndarray) -> np.ndarray:
+        """Context ``(T, N)`` of the not-yet-significant coefficients at every position."""
+        ax = sig.sum(axis=2)
+        anys = ax > 0
+        nb_s = np.zeros(anys.shape, dtype=bool)
+        hp = self.has_prev[1:]
+        nb_s[:, 1:] |= anys[:, :-1] & hp
+        nb_s[:, :-1] |= anys[:, 1:] & hp
+        nb_t = np.zeros(anys.shape, dtype=bool)
+        nb_t[1:] |= anys[:-1]
+        nb_t[:-1] |= anys[1:]
+        return self.base + np.minimum(ax, 2) + nb_s + nb_t
+
+
+def n_planes_of(Qs: list[np.ndarray]) -> int:
+    """Bit-planes needed for the largest magnitude (0 when everything is zero)."""
+    top = max((int(np.abs(q).max()) if q.size else 0) for q in Qs)
+    return int(top).bit_length()
+
+
+def _refinement_contexts(first_plane: np.ndarray, p: int) -> np.ndarray:
+    age = first_plane - p  # >= 1
+    return N_SIG_CONTEXTS + np.minimum(age, N_REF_CONTEXTS) - 1
+
+
+def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.ndarray, list[list[bytes]]]:
+    """Code the clusters' quantized coefficients plane by plane.
+
+    Parameters
+    ----------
+    Qs : list of (T_c, N, 3) int64 arrays
+    layouts : list of Layout, one per cluster
+
+    Returns
+    -------
+    n_planes : int
+    levels : (n_planes, N_CONTEXTS) uint8 array
+        Probability level of every context in every plane (row 0 = plane ``n_planes - 1``).
+    chunks : list (per plane, top first) of list (per cluster) of bytes
+    """
+    P = n_planes_of(Qs)
+    mags = [np.abs(q).astype(np.int64) for q in Qs]
+    negs = [q < 0 for q in Qs]
+    sigs = [np.zeros(q.shape, dtype=bool) for q in Qs]
+    first = [np.full(q.shape, -1, dtype=np.int64) for q in Qs]
+    levels = np.zeros((P, N_CONTEXTS), dtype=np.uint8)
+    chunks: list[list[bytes]] = []
+    for row in range(P):
+        p = P - 1 - row
+        per = []
+        n_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
+        k_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
+        for mag, sig, fp, lay in zip(mags, sigs, first, layouts, strict=True):
+            bit = ((mag >> p) & 1).astype(bool)
+            cand = ~sig
+            ctx_pos = lay.significance_contexts(sig)
+            ctx_s = np.broadcast_to(ctx_pos[:, :, None], sig.shape)[cand]
+            b_s = bit[cand]
+            ctx_r = _refinement_contexts(fp[sig], p)
+            b_r = bit[sig]
+            ctx = np.concatenate([ctx_s, ctx_r])
+            b = np.concatenate([b_s, b_r])
+            n_ctx += np.bincount(ctx, minlength=N_CONTEXTS)
+            k_ctx += np.bincount(ctx[b], minlength=N_CONTEXTS)
+            per.append((cand, ctx_s, b_s, ctx_r, b_r, bit))
+        lev = binary_levels(n_ctx, k_ctx)
+        levels[row] = lev
+        row_chunks = []
+        for (cand, ctx_s, b_s, ctx_r, b_r, bit), neg, sig, fp in zip(per, negs, sigs, first, strict=True):
+            w = StreamWriter()
+            ls = lev[ctx_s]
+            coded = (ls > 0) & (ls < LEVELS - 1)
+            w.bits(b_s[coded], LEVEL_P[ls[coded]])
+            newly = cand & bit
+            w.bits(neg[newly], 0.5)
+            lr = lev[ctx_r]
+            coded = (lr > 0) & (lr < LEVELS - 1)
+            w.bits(b_r[coded], LEVEL_P[lr[coded]])
+            row_chunks.append(w.finish())
+            sig |= newly
+            fp[newly] = p
+        chunks.append(row_chunks)
+    return P, levels, chunks
+
+
+def decode_planes(
+    layouts: list[Layout],
+    n_planes: int,
+    levels: np.ndarray,
+    chunks: list[list[bytes | None]],
+    clusters: list[int] | None = None,
+) -> tuple[list[np.ndarray | None], list[int]]:
+    """Decode the chunks present, cluster by cluster.
+
+    Parameters
+    ----------
+    layouts : list of Layout, one per cluster
+    n_planes : int
+    levels : (n_planes, N_CONTEXTS) int array
+    chunks : list (per plane, top first) of list (per cluster) of bytes or None
+        ``None`` marks a chunk that is not available (cut off): that cluster stops at the plane
+        before it.
+    clusters : list of int, optional
+        Clusters to decode (default all); the others are returned as ``None``.
+
+    Returns
+    -------
+    Q : list of (T_c, N, 3) int64 arrays (signed magnitudes, unknown low bits zero) or None
+    low_plane : list of int
+        Lowest plane decoded per cluster (``n_planes`` when none).
+    """
+    S = len(layouts)
+    todo = range(S) if clusters is None else clusters
+    out: list[np.ndarray | None] = [None] * S
+    low = [n_planes] * S
+    for c in todo:
+        lay = layouts[c]
+        mag = np.zeros(lay.shape, dtype=np.int64)
+        neg = np.zeros(lay.shape, dtype=bool)
+        sig = np.zeros(lay.shape, dtype=bool)
+        fp = np.full(lay.shape, -1, dtype=np.int64)
+        for row in range(n_planes):
+            data = chunks[row][c]
+            if data is None:
+                break
+            p = n_planes - 1 - row
+            lev = np.asarray(levels[row], dtype=np.int64)
+            what = f"coefficient chunk (plane {p}, cluster {c})"
+            r = StreamReader(data, what=what)
+            cand = ~sig
+            ctx_s = np.broadcast_to(lay.significance_contexts(sig)[:, :, None], sig.shape)[cand]
+            ls = lev[ctx_s]
+            coded = (ls > 0) & (ls < LEVELS - 1)
+            b_s = ls == LEVELS - 1
+            b_s[coded] = r.bits(int(coded.sum()), LEVEL_P[ls[coded]]).astype(bool)
+            newly = np.zeros(lay.shape, dtype=bool)
+            newly[cand] = b_s
+            neg[newly] = r.bits(int(newly.sum()), 0.5).astype(bool)
+            ctx_r = _refinement_contexts(fp[sig], p)
+            lr = lev[ctx_r]
+            coded = (lr > 0) & (lr < LEVELS - 1)
+            b_r = lr == LEVELS - 1
+            b_r[coded] = r.bits(int(coded.sum()), LEVEL_P[lr[coded]]).astype(bool)
+            ref = np.zeros(lay.shape, dtype=bool)
+            ref[sig] = b_r
+            mag |= (newly | ref).astype(np.int64) << p
+            sig |= newly
+            fp[newly] = p
+            low[c] = p
+        out[c] = np.where(neg, -mag, mag)
+    return out, low
+
+
+def check_levels(levels: np.ndarray) -> None:
+    if levels.size and int(levels.max()) >= LEVELS:
+        raise BitstreamError(f"index section: probability level {int(levels.max())} out of range")

@@ -1,0 +1,373 @@
+"""The encoder: Animation -> analysis -> per-cluster (DCT x GFT) coefficients -> quantized -> file.
+
+Rate control (one of):
+
+* ``step``: the quantization step, in coordinate units of the orthonormal transform domain;
+* ``quality``: ``step = bbox_diagonal * 2**-quality`` (default ``DEFAULT_QUALITY``);
+* ``target_kg``: the largest step whose *decoded* file has KG error <= the target (bisection on the
+  step in log scale; the final file is decoded again with :func:`decode.decode_bytes` to check);
+* ``target_bpvf``: the finest step whose file holds at most ``target_bpvf`` bits per vertex per frame
+  (vertices of the input files).
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import metrics
+from ..errors import ParameterError
+from ..sequence import Animation
+from . import bitplane
+from .bitstream import (
+    BASIS_GFT_COMBINATORIAL,
+    CODER_BITPLANE_CONTEXT,
+    SECTION_CLEANING,
+    SECTION_COEFFICIENTS,
+    SECTION_CONNECTIVITY,
+    SECTION_HEADER,
+    SECTION_INDEX,
+    SECTION_LABELS,
+    SECTION_NAMES,
+    SECTION_NAMES_BY_ID,
+    TEMPORAL_DCT,
+    TEMPORAL_NONE,
+    Header,
+    pack_header,
+    write_container,
+)
+from .connectivity import encode_faces
+from .entropy import write_uvarints
+from .quantize import dequantize, quantize
+from .records import encode_cleaning, encode_labels, encode_names
+from .transform import build_bases, derive_clean_faces, forward_cluster, inverse_cluster, layout_of
+
+DEFAULT_QUALITY = 11.0
+DEFAULT_ROUNDING = 0.40
+DEFAULT_BIAS = 0.50
+TEMPORAL_IDS = {"dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
+
+
+@dataclass
+class Prepared:
+    """Everything that does not depend on the quantization step (reused by rate control)."""
+
+    anim: Animation
+    analysis: object
+    bases: list
+    coeffs: list  # per cluster (T_c, N, 3) float64
+    layouts: list
+    temporal: int
+    fixed_sections: dict  # section id -> bytes (everything but header, index, coefficients)
+    seconds: dict = field(default_factory=dict)
+
+
+def prepare(anim: Animation, params, *, analysis=None, temporal: str = "dct", progress=None) -> Prepared:
+    """Analysis, bases, transform and the step-independent sections of a file."""
+    from ..pipeline import analyse
+
+    if temporal not in TEMPORAL_IDS:
+        raise ParameterError(f"temporal transform must be one of {sorted(TEMPORAL_IDS)}, got {temporal!r}")
+    tid = TEMPORAL_IDS[temporal]
+    sec: dict = {}
+    t = time.perf_counter()
+    if analysis is None:
+        analysis = analyse(anim, params, seconds=sec, progress=progress)
+    sec["analysis"] = time.perf_counter() - t
+    t = time.perf_counter()
+    labels = [np.asarray(s, dtype=np.int64) for s in analysis.segment_labels]
+    bases = build_bases(anim.faces, labels)
+    sec["bases"] = time.perf_counter() - t
+    t = time.perf_counter()
+    fl = np.asarray(analysis.frame_labels, dtype=np.int64)
+    coeffs, layouts = [], []
+    for c in range(len(labels)):
+        J = np.flatnonzero(fl == c)
+        coeffs.append(forward_cluster(anim.frames[J], bases[c], tid))
+        layouts.append(layout_of(bases[c], J.size))
+    sec["transform"] = time.perf_counter() - t
+    t = time.perf_counter()
+    cl = anim.cleaning
+    fixed = {
+        SECTION_NAMES: encode_names(anim.names),
+        SECTION_CONNECTIVITY: encode_faces(cl.original_faces),
+        SECTION_LABELS: encode_labels(fl, labels),
+    }
+    derived = derive_clean_faces(cl.original_faces, cl.to_clean)
+    record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
+    cleaning = write_uvarints([len(record)]) + record
+    if np.array_equal(derived, anim.faces):
+        cleaning += b"\x00"
+    else:  # cleaned faces not derivable from the input faces: store them too
+        cleaning += b"\x01" + encode_faces(anim.faces)
+    fixed[SECTION_CLEANING] = cleaning
+    sec["side_info"] = time.perf_counter() - t
+    return Prepared(anim, analysis, bases, coeffs, layouts, tid, fixed, sec)
+
+
+def _quantize_all(prep: Prepared, step: float, rounding: float) -> list[np.ndarray]:
+    return [quantize(C, step, rounding) for C in prep.coeffs]
+
+
+def reconstruct(
+    prep: Prepared, Qs: list[np.ndarray], step: float, rounding: float, bias: float
+) -> np.ndarray:
+    """Frames ``(F, N, 3)`` the decoder rebuilds from fully decoded quantized coefficients."""
+    anim = prep.anim
+    out = np.empty_like(anim.frames)
+    fl = np.asarray(prep.analysis.frame_labels)
+    for c, Q in enumerate(Qs):
+        C = dequantize(Q, step, rounding, bias, 0)
+        out[fl == c] = inverse_cluster(C, prep.bases[c], prep.temporal, anim.n_vertices)
+    return out
+
+
+def assemble(prep: Prepared, step: float, rounding: float, bias: float, Qs=None) -> tuple[bytes, dict]:
+    """The file for one step, and its report (bytes by section)."""
+    anim = prep.anim
+    if Qs is None:
+        Qs = _quantize_all(prep, step, rounding)
+    t = time.perf_counter()
+    P, levels, chunks = bitplane.encode_planes(Qs, prep.layouts)
+    t_code = time.perf_counter() - t
+    S = len(Qs)
+    header = Header(
+        n_frames=anim.n_frames,
+        n_vertices=anim.n_vertices,
+        n_original=anim.cleaning.n_original,
+        n_faces=anim.n_faces,
+        n_original_faces=int(anim.cleaning.original_faces.shape[0]),
+        n_clusters=S,
+        n_planes=P,
+        temporal=prep.temporal,
+        basis=BASIS_GFT_COMBINATORIAL,
+        coder=CODER_BITPLANE_CONTEXT,
+        step=float(step),
+        rounding=rounding,
+        bias=bias,
+        max_segment=max(b.size for bs in prep.bases for b in bs),
+    )
+    lengths = np.array([[len(b) for b in row] for row in chunks], dtype=np.int64).reshape(P, S)
+    crcs = [zlib.crc32(b) for row in chunks for b in row if len(b)]
+    lev_blob = zlib.compress(levels.astype(np.uint8).tobytes(), 9)
+    index = (
+        write_uvarints([P, S, bitplane.N_CONTEXTS, len(lev_blob)])
+        + lev_blob
+        + write_uvarints(lengths.ravel())
+        + struct.pack(f"<{len(crcs)}I", *crcs)
+    )
+    coeff = b"".join(b for row in chunks for b in row)
+    sections = [
+        (SECTION_HEADER, pack_header(header)),
+        (SECTION_NAMES, prep.fixed_sections[SECTION_NAMES]),
+        (SECTION_CONNECTIVITY, prep.fixed_sections[SECTION_CONNECTIVITY]),
+        (SECTION_CLEANING, prep.fixed_sections[SECTION_CLEANING]),
+        (SECTION_LABELS, prep.fixed_sections[SECTION_LABELS]),
+        (SECTION_INDEX, index),
+        (SECTION_COEFFICIENTS, coeff),
+    ]
+    data = write_container(sections)
+    by_section = {SECTION_NAMES_BY_ID[sid]: len(p) for sid, p in sections}
+    by_section["container"] = len(data) - sum(by_section.values())
+    report = {
+        "bytes": len(data),
+        "bpvf": bpvf(len(data), anim.n_frames, anim.cleaning.n_original),
+        "bytes_by_section": by_section,
+        "step": float(step),
+        "planes": P,
+        "seconds_coding": t_code,
+    }
+    return data, report
+
+
+def bpvf(n_bytes: int, n_frames: int, n_vertices: int) -> float:
+    """Bits per vertex per frame of a file of ``n_bytes``."""
+    return 8.0 * n_bytes / (n_frames * n_vertices)
+
+
+def _check_rate_args(step, quality, target_kg, target_bpvf):
+    given = [
+        n
+        for n, v in (
+            ("step", step),
+            ("quality", quality),
+            ("target_kg", target_kg),
+            ("target_bpvf", target_bpvf),
+        )
+        if v is not None
+    ]
+    if len(given) > 1:
+        raise ParameterError(f"give at most one of step, quality, target_kg, target_bpvf (got {given})")
+    for name, v in (("step", step), ("target_kg", target_kg), ("target_bpvf", target_bpvf)):
+        if v is not None and not (np.isfinite(v) and v > 0):
+            raise ParameterError(f"{name} must be a positive number, got {v}")
+    if quality is not None and not (np.isfinite(quality) and 0 <= quality <= 40):
+        raise ParameterError(f"quality must be in [0, 40], got {quality}")
+
+
+def encode_animation(
+    anim: Animation,
+    params,
+    *,
+    step: float | None = None,
+    quality: float | None = None,
+    target_kg: float | None = None,
+    target_bpvf: float | None = None,
+    analysis=None,
+    temporal: str = "dct",
+    rounding: float = DEFAULT_ROUNDING,
+    bias: float = DEFAULT_BIAS,
+    return_report: bool = False,
+    progress=None,
+):
+    """Compress an animation to the bytes of an ``.mmc`` file.
+
+    Parameters
+    ----------
+    anim : Animation
+        ``frames (F, N, 3)``, ``faces (M, 3)``, names, cleaning record.
+    params : pipeline.Params
+        Method parameters (clusters, segments, alpha, seeds, ...).
+    step, quality, target_kg, target_bpvf : float, optional
+        Rate control, at most one (see the module docstring); default ``quality=DEFAULT_QUALITY``.
+    analysis : pipeline.Analysis, optional
+        Reuse an analysis already computed for ``anim`` with ``params``.
+    temporal : {"dct", "none"}
+        Transform along time inside each temporal cluster.
+    rounding, bias : float
+        Quantizer rounding offset and reconstruction point (see ``quantize``).
+    return_report : bool
+        Also return a JSON-ready dict: ``bytes``, ``bpvf``, ``bytes_by_section``, ``step``, ``kg``
+        (of the decoded file vs ``anim.frames``), seconds.
+
+    Returns
+    -------
+    bytes, or (bytes, dict) with ``return_report``
+    """
+    if not isinstance(anim, Animation):
+        raise ParameterError(f"anim must be an Animation, got {type(anim).__name__}")
+    _check_rate_args(step, quality, target_kg, target_bpvf)
+    if not 0.0 <= rounding <= 0.5 or not 0.0 <= bias <= 1.0:
+        raise ParameterError(f"rounding must be in [0, 0.5] and bias in [0, 1], got {rounding}, {bias}")
+    t0 = time.perf_counter()
+    prep = prepare(anim, params, analysis=analysis, temporal=temporal, progress=progress)
+    diag = max(anim.bbox_diagonal(), 1e-300)
+    search = {}
+    if target_kg is not None:
+        step = _step_for_kg(prep, target_kg, rounding, bias, diag, search)
+    elif target_bpvf is not None:
+        step = _step_for_bpvf(prep, target_bpvf, rounding, bias, diag, search)
+    elif step is None:
+        step = diag * 2.0 ** -(DEFAULT_QUALITY if quality is None else quality)
+    data, report = assemble(prep, step, rounding, bias)
+    if target_bpvf is not None and report["bpvf"] > target_bpvf:  # pragma: no cover - search guarantees
+        raise ParameterError(f"cannot reach {target_bpvf} bpvf")
+    report["seconds_encode"] = time.perf_counter() - t0
+    if target_kg is not None or return_report:
+        from .decode import decode_bytes
+
+        dec = decode_bytes(data, _bases=prep.bases)
+        kg = metrics.kg_error(anim.frames, dec.animation.frames)
+        report["kg"] = kg
+        if target_kg is not None and kg > target_kg:
+            # bisection ran on the same reconstruction, so this only guards against surprises
+            while kg > target_kg:
+                step *= 0.9
+                data, report = assemble(prep, step, rounding, bias)
+                dec = decode_bytes(data, _bases=prep.bases)
+                kg = metrics.kg_error(anim.frames, dec.animation.frames)
+                report["kg"] = kg
+    report["seconds"] = dict(prep.seconds)
+    report["rate_search"] = search
+    return (data, report) if return_report else data
+
+
+def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo: float = 0.0, hi: float = 40.0, iters: int = 8):
+    """Bisection in quality ``q`` (``step = diag * 2**-q``) for a monotone predicate.
+
+    ``ok_above``: ``ok(q)`` holds for every q above the boundary (KG target) -- else below it (rate
+    target). Returns the q on the ok side of the boundary closest to it, or None if never ok.
+    """
+    d = 2.0 if ok_above else -2.0  # direction towards "ok"
+    q = q0
+    good = ok(q)
+    log.append([q, good])
+    if good:
+        good_q, bad_q = q, None
+        while bad_q is None:
+            q2 = q - d
+            if not lo <= q2 <= hi:
+                return good_q
+            q = q2
+            if ok(q):
+                good_q = q
+                log.append([q, True])
+            else:
+                bad_q = q
+                log.append([q, False])
+    else:
+        bad_q, good_q = q, None
+        while good_q is None:
+            q2 = q + d
+            if not lo <= q2 <= hi:
+                return None
+            q = q2
+            if ok(q):
+                good_q = q
+                log.append([q, True])
+            else:
+                bad_q = q
+                log.append([q, False])
+    for _ in range(iters):
+        mid = 0.5 * (good_q + bad_q)
+        g = ok(mid)
+        log.append([mid, g])
+        if g:
+            good_q = mid
+        else:
+            bad_q = mid
+    return good_q
+
+
+def _step_for_kg(prep, target, rounding, bias, diag, log) -> float:
+    """Largest step whose reconstruction has KG <= target."""
+    frames = prep.anim.frames
+    evals = log.setdefault("kg_evaluations", [])
+
+    def ok(q):
+        step = diag * 2.0**-q
+        e = metrics.kg_error(
+            frames, reconstruct(prep, _quantize_all(prep, step, rounding), step, rounding, bias)
+        )
+        evals.append([q, e])
+        return e <= target
+
+    q = _boundary(ok, DEFAULT_QUALITY, True, log.setdefault("kg_steps", []))
+    if q is None:
+        raise ParameterError(f"target KG {target} cannot be reached even at the finest step")
+    return diag * 2.0**-q
+
+
+def _step_for_bpvf(prep, target, rounding, bias, diag, log) -> float:
+    """Finest step whose whole file is <= target bpvf."""
+    anim = prep.anim
+    evals = log.setdefault("bpvf_evaluations", [])
+
+    def ok(q):
+        _, rep = assemble(prep, diag * 2.0**-q, rounding, bias)
+        evals.append([q, rep["bpvf"]])
+        return rep["bpvf"] <= target
+
+    q = _boundary(ok, DEFAULT_QUALITY, False, log.setdefault("bpvf_steps", []), iters=6)
+    if q is None:
+        fixed = sum(len(b) for b in prep.fixed_sections.values())
+        raise ParameterError(
+            f"target {target} bpvf cannot be reached: the side information alone (connectivity, "
+            f"labels, names, cleaning map: {fixed} bytes) is "
+            f"{bpvf(fixed, anim.n_frames, anim.cleaning.n_original):.3f} bpvf"
+        )
+    return diag * 2.0**-q

@@ -1,0 +1,259 @@
+"""Entropy coding primitives over constriction's ANS coder, vectorized.
+
+Every model here is *static*: the encoder counts symbol frequencies, sends a small table, then codes a
+whole array of symbols in one call of ``constriction.stream.stack.AnsCoder`` with per-symbol
+probabilities. Probabilities are computed from integers with one fixed float64 formula, so the encoder
+and any decoder (any machine, any thread count) build bit-identical model parameters.
+
+Streams are sequences of little-endian ``uint32`` words (constriction's native unit). A stream holds
+several arrays coded one after the other; decode them in the same order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import BitstreamError
+
+try:  # constriction is a hard dependency; import it once here.
+    import constriction
+
+    _ANS = constriction.stream.stack.AnsCoder
+    _BERNOULLI = constriction.stream.model.Bernoulli(perfect=False)
+    _CATEGORICAL = constriction.stream.model.Categorical(perfect=False)
+except ImportError as exc:  # pragma: no cover - declared dependency
+    raise ImportError("meshlab_motion.codec needs the 'constriction' package") from exc
+
+#: Quantized probability levels of a binary context (index 0 and LEVELS-1 are "certain" and skip coding).
+LEVELS = 64
+_LOGIT = (np.arange(1, LEVELS - 1, dtype=np.float64) - (LEVELS - 1) / 2.0) * 0.5  # log2 odds
+#: p(bit = 1) of levels 1..LEVELS-2 (levels 0 and LEVELS-1 mean "all 0" / "all 1": nothing coded).
+LEVEL_P = np.concatenate([[0.0], 1.0 / (1.0 + np.exp2(-_LOGIT)), [1.0]])
+
+
+# ----------------------------------------------------------------------------------------------------
+# varints and raw bytes
+# ----------------------------------------------------------------------------------------------------
+
+
+def write_uvarints(values) -> bytes:
+    """LEB128 encoding of non-negative integers (vectorized over the values)."""
+    v = np.asarray(values, dtype=np.uint64).ravel()
+    if v.size == 0:
+        return b""
+    nbytes = np.ones(v.size, dtype=np.int64)
+    t = v >> np.uint64(7)
+    while t.any():
+        nbytes += t > 0
+        t >>= np.uint64(7)
+    total = int(nbytes.sum())
+    out = np.empty(total, dtype=np.uint8)
+    start = np.concatenate([[0], np.cumsum(nbytes)[:-1]])
+    for k in range(int(nbytes.max())):
+        has = nbytes > k
+        byte = ((v[has] >> np.uint64(7 * k)) & np.uint64(0x7F)).astype(np.uint8)
+        more = (nbytes[has] > k + 1).astype(np.uint8) << 7
+        out[start[has] + k] = byte | more
+    return out.tobytes()
+
+
+def read_uvarints(buf: bytes, count: int, pos: int = 0, *, what: str = "varints") -> tuple[np.ndarray, int]:
+    """Read ``count`` LEB128 integers from ``buf[pos:]``; return ``(values int64, new_pos)``."""
+    if count == 0:
+        return np.zeros(0, dtype=np.int64), pos
+    arr = np.frombuffer(buf, dtype=np.uint8, offset=pos)
+    ends = np.flatnonzero(arr < 0x80)
+    if ends.size < count:
+        raise BitstreamError(f"{what}: truncated ({ends.size} of {count} values)")
+    ends = ends[:count]
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    lengths = ends - starts + 1
+    if lengths.max() > 9:
+        raise BitstreamError(f"{what}: value longer than 63 bits")
+    vals = np.zeros(count, dtype=np.int64)
+    for k in range(int(lengths.max())):
+        has = lengths > k
+        vals[has] |= (arr[starts[has] + k].astype(np.int64) & 0x7F) << (7 * k)
+    return vals, pos + int(ends[-1]) + 1
+
+
+def zigzag(v: np.ndarray) -> np.ndarray:
+    """Signed -> unsigned: 0, -1, 1, -2, ... -> 0, 1, 2, 3, ..."""
+    v = np.asarray(v, dtype=np.int64)
+    return np.where(v >= 0, 2 * v, -2 * v - 1)
+
+
+def unzigzag(u: np.ndarray) -> np.ndarray:
+    u = np.asarray(u, dtype=np.int64)
+    return np.where(u % 2 == 0, u // 2, -(u + 1) // 2)
+
+
+# ----------------------------------------------------------------------------------------------------
+# ANS streams
+# ----------------------------------------------------------------------------------------------------
+
+
+class StreamWriter:
+    """Collects arrays of symbols with their models; :meth:`finish` codes them into one word stream.
+
+    The decoder reads them back in the same order with :class:`StreamReader`.
+    """
+
+    def __init__(self):
+        self._parts = []  # (kind, symbols, params)
+
+    def bits(self, bits: np.ndarray, p: np.ndarray | float) -> None:
+        """Binary symbols with p(1) per symbol (scalar or array of the same length)."""
+        bits = np.asarray(bits, dtype=np.int32).ravel()
+        if bits.size == 0:
+            return
+        p = np.broadcast_to(np.asarray(p, dtype=np.float64), bits.shape)
+        self._parts.append(("b", bits, np.ascontiguousarray(p)))
+
+    def categorical(self, symbols: np.ndarray, probs: np.ndarray) -> None:
+        """Symbols ``0..n-1`` with one probability row ``(m, n)`` per symbol (or one row ``(n,)``)."""
+        symbols = np.asarray(symbols, dtype=np.int32).ravel()
+        if symbols.size == 0:
+            return
+        probs = np.asarray(probs, dtype=np.float64)
+        if probs.ndim == 1:
+            probs = np.broadcast_to(probs, (symbols.size, probs.size))
+        self._parts.append(("c", symbols, np.ascontiguousarray(probs)))
+
+    def finish(self) -> bytes:
+        if not self._parts:
+            return b""
+        coder = _ANS()
+        for kind, sym, par in reversed(self._parts):
+            coder.encode_reverse(sym, _BERNOULLI if kind == "b" else _CATEGORICAL, par)
+        return coder.get_compressed().astype("<u4").tobytes()
+
+
+class StreamReader:
+    """Reads back, in order, what a :class:`StreamWriter` coded."""
+
+    def __init__(self, data: bytes, *, what: str = "stream"):
+        if len(data) % 4:
+            raise BitstreamError(f"{what}: length {len(data)} is not a multiple of 4")
+        self.what = what
+        words = np.frombuffer(data, dtype="<u4").astype(np.uint32)
+        try:
+            self._coder = _ANS(words)
+        except Exception as exc:  # constriction rejects e.g. a zero top word
+            raise BitstreamError(f"{what}: corrupt entropy-coded stream ({exc})") from None
+
+    def bits(self, n: int, p: np.ndarray | float) -> np.ndarray:
+        if n == 0:
+            return np.zeros(0, dtype=np.int64)
+        p = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=np.float64), (n,)))
+        try:
+            return self._coder.decode(_BERNOULLI, p).astype(np.int64)
+        except Exception as exc:
+            raise BitstreamError(f"{self.what}: corrupt entropy-coded stream ({exc})") from None
+
+    def categorical(self, n: int, probs: np.ndarray) -> np.ndarray:
+        if n == 0:
+            return np.zeros(0, dtype=np.int64)
+        probs = np.asarray(probs, dtype=np.float64)
+        if probs.ndim == 1:
+            probs = np.broadcast_to(probs, (n, probs.size))
+        try:
+            return self._coder.decode(_CATEGORICAL, np.ascontiguousarray(probs)).astype(np.int64)
+        except Exception as exc:
+            raise BitstreamError(f"{self.what}: corrupt entropy-coded stream ({exc})") from None
+
+
+# ----------------------------------------------------------------------------------------------------
+# probability tables
+# ----------------------------------------------------------------------------------------------------
+
+
+def binary_levels(n: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Best quantized level (``0..LEVELS-1``) per context with ``n`` symbols of which ``k`` are ones.
+
+    Level 0 means "every symbol is 0" and LEVELS-1 "every symbol is 1" (then nothing is coded);
+    otherwise the level of least coded size is chosen.
+    """
+    n = np.asarray(n, dtype=np.float64)
+    k = np.asarray(k, dtype=np.float64)
+    p = LEVEL_P[1:-1]
+    cost = -(k[:, None] * np.log2(p)[None, :] + (n - k)[:, None] * np.log2(1 - p)[None, :])
+    lev = np.argmin(cost, axis=1) + 1
+    lev = np.where(k == 0, 0, lev)
+    lev = np.where((k == n) & (n > 0), LEVELS - 1, lev)
+    return lev.astype(np.int64)
+
+
+def probabilities_from_counts(counts: np.ndarray) -> np.ndarray:
+    """Rows of a count table ``(C, n)`` as float64 probabilities (zero rows become uniform)."""
+    counts = np.asarray(counts, dtype=np.float64)
+    tot = counts.sum(axis=-1, keepdims=True)
+    return np.where(tot > 0, counts / np.where(tot > 0, tot, 1.0), 1.0 / counts.shape[-1])
+
+
+def write_count_table(counts: np.ndarray) -> bytes:
+    """A non-negative integer table as varints (count of entries implied by the caller)."""
+    return write_uvarints(np.asarray(counts, dtype=np.int64).ravel())
+
+
+# ----------------------------------------------------------------------------------------------------
+# unsigned integers: Elias-gamma-like classes, class coded with counts, mantissa raw
+# ----------------------------------------------------------------------------------------------------
+
+_MAX_CLASS = 48
+
+
+def encode_uints(values: np.ndarray) -> bytes:
+    """Self-describing coding of non-negative int64 values (count stored by the caller).
+
+    Layout: varint number of classes ``C``, ``C`` varint class counts, then one ANS stream with the
+    class of each value (categorical) and its mantissa bits (p = 1/2).
+    """
+    v = np.asarray(values, dtype=np.int64).ravel()
+    if v.size == 0:
+        return write_uvarints([0])
+    if v.min() < 0:
+        raise ValueError("encode_uints takes non-negative values")
+    cls = np.zeros(v.size, dtype=np.int64)
+    nz = v > 0
+    cls[nz] = np.floor(np.log2(v[nz].astype(np.float64))).astype(np.int64) + 1
+    # fix float rounding of log2 near powers of two
+    cls[nz] += (v[nz] >= (np.int64(1) << cls[nz])).astype(np.int64)
+    cls[nz] -= (v[nz] < (np.int64(1) << (cls[nz] - 1))).astype(np.int64)
+    C = int(cls.max()) + 1
+    counts = np.bincount(cls, minlength=C)
+    w = StreamWriter()
+    w.categorical(cls, probabilities_from_counts(counts[None, :])[0])
+    nb = np.maximum(cls - 1, 0)
+    if nb.any():
+        # mantissa bits below the leading one, MSB first
+        rep = np.repeat(np.arange(v.size), nb)
+        offs = np.arange(rep.size) - np.repeat(np.cumsum(nb) - nb, nb)
+        shift = nb[rep] - 1 - offs
+        bits = (v[rep] >> shift) & 1
+        w.bits(bits, 0.5)
+    return write_uvarints([C]) + write_uvarints(counts) + w.finish()
+
+
+def decode_uints(buf: bytes, count: int, *, what: str = "integers") -> np.ndarray:
+    """Inverse of :func:`encode_uints` for ``count`` values."""
+    (C,), pos = read_uvarints(buf, 1, 0, what=what)
+    if count == 0:
+        return np.zeros(0, dtype=np.int64)
+    if not 1 <= C <= _MAX_CLASS:
+        raise BitstreamError(f"{what}: bad class count {C}")
+    counts, pos = read_uvarints(buf, int(C), pos, what=what)
+    if counts.sum() != count:
+        raise BitstreamError(f"{what}: class counts sum to {int(counts.sum())}, expected {count}")
+    r = StreamReader(buf[pos:], what=what)
+    cls = r.categorical(count, probabilities_from_counts(counts[None, :])[0])
+    nb = np.maximum(cls - 1, 0)
+    v = np.where(cls > 0, np.int64(1) << np.maximum(cls - 1, 0), 0).astype(np.int64)
+    total = int(nb.sum())
+    if total:
+        bits = r.bits(total, 0.5)
+        rep = np.repeat(np.arange(count), nb)
+        offs = np.arange(total) - np.repeat(np.cumsum(nb) - nb, nb)
+        shift = nb[rep] - 1 - offs
+        np.add.at(v, rep, bits << shift)
+    return v

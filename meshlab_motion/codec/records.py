@@ -1,0 +1,238 @@
+"""Small records of a file: frame names, cluster and segment labels, the cleaning map.
+
+Each ``encode_*`` returns the bytes of one section and each ``decode_*`` checks what it reads against
+the counts of the header, raising ``BitstreamError`` with the section's name.
+"""
+
+from __future__ import annotations
+
+import re
+import zlib
+
+import numpy as np
+
+from ..errors import BitstreamError
+from .bitstream import NAMES_LIST, NAMES_PATTERN
+from .entropy import (
+    StreamReader,
+    StreamWriter,
+    decode_uints,
+    encode_uints,
+    probabilities_from_counts,
+    read_uvarints,
+    write_uvarints,
+)
+
+# ----------------------------------------------------------------------------------------------------
+# names
+# ----------------------------------------------------------------------------------------------------
+
+_PAT = re.compile(r"^(.*?)(\d+)(\D*)$", re.S)
+
+
+def _blob(b: bytes) -> bytes:
+    return write_uvarints([len(b)]) + b
+
+
+def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
+    (n,), pos = read_uvarints(buf, 1, pos, what=what)
+    if pos + n > len(buf):
+        raise BitstreamError(f"{what}: truncated")
+    return buf[pos : pos + n], pos + n
+
+
+def encode_names(names) -> bytes:
+    """Frame names: a ``prefix + counter + suffix`` pattern when they follow one, else a zlib list."""
+    names = list(names)
+    m = _PAT.match(names[0]) if names else None
+    if m:
+        prefix, digits, suffix = m.groups()
+        width = len(digits) if digits.startswith("0") and len(digits) > 1 else 0
+        start = int(digits)
+        fmt = [f"{prefix}{start + i:0{width}d}{suffix}" for i in range(len(names))]
+        if fmt == names:
+            enc = [s.encode("utf-8") for s in (prefix, suffix)]
+            return bytes([NAMES_PATTERN]) + _blob(enc[0]) + _blob(enc[1]) + write_uvarints([start, width])
+    return bytes([NAMES_LIST]) + zlib.compress("\n".join(names).encode("utf-8"), 9)
+
+
+def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
+    what = "names section"
+    if not buf:
+        raise BitstreamError(f"{what}: empty")
+    try:
+        if buf[0] == NAMES_PATTERN:
+            prefix, pos = _read_blob(buf, 1, what)
+            suffix, pos = _read_blob(buf, pos, what)
+            (start, width), pos = read_uvarints(buf, 2, pos, what=what)
+            if width > 32:
+                raise BitstreamError(f"{what}: implausible counter width {width}")
+            p, s = prefix.decode("utf-8"), suffix.decode("utf-8")
+            return tuple(f"{p}{int(start) + i:0{int(width)}d}{s}" for i in range(n_frames))
+        if buf[0] == NAMES_LIST:
+            d = zlib.decompressobj()
+            text = d.decompress(buf[1:], 1 << 24).decode("utf-8")
+            names = tuple(text.split("\n"))
+            if len(names) != n_frames:
+                raise BitstreamError(f"{what}: {len(names)} names for {n_frames} frames")
+            return names
+    except (UnicodeDecodeError, zlib.error) as exc:
+        raise BitstreamError(f"{what}: corrupt ({exc})") from None
+    raise BitstreamError(f"{what}: unknown names mode {buf[0]}")
+
+
+# ----------------------------------------------------------------------------------------------------
+# labels
+# ----------------------------------------------------------------------------------------------------
+
+
+def _encode_label_array(labels: np.ndarray, n_labels: int) -> bytes:
+    """Labels in ``0..n_labels-1``: a "changes from the previous entry" bit per entry (counted
+    probability), then the new label at each change (categorical over the labels, counted)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    change = np.concatenate([[True], labels[1:] != labels[:-1]])
+    vals = labels[change]
+    counts = np.bincount(vals, minlength=n_labels)
+    n_change = int(change.sum())
+    w = StreamWriter()
+    p = n_change / labels.size
+    if 0 < n_change < labels.size:
+        w.bits(change[1:], min(max(p, 1e-6), 1 - 1e-6))
+    if n_labels > 1:
+        w.categorical(vals, probabilities_from_counts(counts[None, :])[0])
+    return write_uvarints([n_change]) + write_uvarints(counts) + _blob(w.finish())
+
+
+def _decode_label_array(buf: bytes, pos: int, n: int, n_labels: int, what: str) -> tuple[np.ndarray, int]:
+    (n_change,), pos = read_uvarints(buf, 1, pos, what=what)
+    if not 1 <= n_change <= n:
+        raise BitstreamError(f"{what}: {n_change} label changes for {n} entries")
+    counts, pos = read_uvarints(buf, n_labels, pos, what=what)
+    if counts.sum() != n_change:
+        raise BitstreamError(f"{what}: label counts do not add up")
+    stream, pos = _read_blob(buf, pos, what)
+    r = StreamReader(stream, what=what)
+    change = np.ones(n, dtype=bool)
+    if n_change < n:
+        p = min(max(n_change / n, 1e-6), 1 - 1e-6)
+        change[1:] = r.bits(n - 1, p).astype(bool)
+        if int(change.sum()) != n_change:
+            raise BitstreamError(f"{what}: corrupt label changes")
+    if n_labels > 1:
+        vals = r.categorical(n_change, probabilities_from_counts(counts[None, :])[0])
+    else:
+        vals = np.zeros(n_change, dtype=np.int64)
+    return vals[np.cumsum(change) - 1], pos
+
+
+def encode_labels(frame_labels: np.ndarray, segment_labels: list[np.ndarray]) -> bytes:
+    """Frame labels ``(F,)`` in ``0..S-1`` and one segment labelling ``(N,)`` per cluster."""
+    S = len(segment_labels)
+    out = [_encode_label_array(frame_labels, S)]
+    ks = [int(np.max(s)) + 1 for s in segment_labels]
+    out.insert(0, write_uvarints(ks))
+    for s, k in zip(segment_labels, ks, strict=True):
+        out.append(_encode_label_array(s, k))
+    return b"".join(out)
+
+
+def decode_labels(
+    buf: bytes, n_frames: int, n_vertices: int, n_clusters: int
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    what = "labels section"
+    ks, pos = read_uvarints(buf, n_clusters, 0, what=what)
+    if (ks < 1).any() or (ks > n_vertices).any():
+        raise BitstreamError(f"{what}: implausible segment count")
+    frame_labels, pos = _decode_label_array(buf, pos, n_frames, n_clusters, what)
+    if not np.array_equal(np.unique(frame_labels), np.arange(n_clusters)):
+        raise BitstreamError(f"{what}: a temporal cluster has no frame")
+    segs = []
+    for c, k in enumerate(ks):
+        s, pos = _decode_label_array(buf, pos, n_vertices, int(k), f"{what} (cluster {c})")
+        if np.bincount(s, minlength=int(k)).min() == 0:
+            raise BitstreamError(f"{what} (cluster {c}): a segment has no vertex")
+        segs.append(s)
+    if pos != len(buf):
+        raise BitstreamError(f"{what}: {len(buf) - pos} trailing bytes")
+    return frame_labels, segs
+
+
+# ----------------------------------------------------------------------------------------------------
+# cleaning map
+# ----------------------------------------------------------------------------------------------------
+
+CLEAN_IDENTITY = 0
+CLEAN_MAP = 1
+
+
+def encode_cleaning(to_clean: np.ndarray, removed_positions: np.ndarray, identity: bool) -> bytes:
+    """``to_clean (N0,)`` (cleaned index or -1) and ``removed_positions (F, U, 3)`` (float64, exact).
+
+    The map is coded as one symbol per input vertex: 0 "next cleaned index" (running max + 1),
+    1 "removed" (-1), 2 "an earlier cleaned index" (a merged duplicate, then ``max - index`` follows).
+    """
+    if identity:
+        return bytes([CLEAN_IDENTITY])
+    t = np.asarray(to_clean, dtype=np.int64)
+    runmax = np.concatenate([[-1], np.maximum.accumulate(t)[:-1]])
+    sym = np.where(t == runmax + 1, 0, np.where(t < 0, 1, 2))
+    if (sym == 2).any() and (t[sym == 2] > runmax[sym == 2]).any():
+        raise ValueError("cleaning map skips a cleaned index")
+    counts = np.bincount(sym, minlength=3)
+    w = StreamWriter()
+    w.categorical(sym, probabilities_from_counts(counts[None, :])[0])
+    back = encode_uints(runmax[sym == 2] - t[sym == 2])
+    rp = np.ascontiguousarray(removed_positions, dtype="<f8")
+    pos_blob = zlib.compress(rp.tobytes(), 9)
+    return (
+        bytes([CLEAN_MAP])
+        + write_uvarints(counts)
+        + _blob(w.finish())
+        + _blob(back)
+        + write_uvarints([rp.shape[1]])
+        + _blob(pos_blob)
+    )
+
+
+def decode_cleaning(
+    buf: bytes, n_original: int, n_vertices: int, n_frames: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Returns ``to_clean (N0,) int64`` and ``removed_positions (F, U, 3) float64``."""
+    what = "cleaning section"
+    if not buf:
+        raise BitstreamError(f"{what}: empty")
+    if buf[0] == CLEAN_IDENTITY:
+        if n_original != n_vertices:
+            raise BitstreamError(f"{what}: identity map but {n_original} input vertices for {n_vertices}")
+        return np.arange(n_original, dtype=np.int64), np.zeros((n_frames, 0, 3))
+    if buf[0] != CLEAN_MAP:
+        raise BitstreamError(f"{what}: unknown mode {buf[0]}")
+    counts, pos = read_uvarints(buf, 3, 1, what=what)
+    if counts.sum() != n_original or counts[0] != n_vertices:
+        raise BitstreamError(f"{what}: map counts do not match the header")
+    stream, pos = _read_blob(buf, pos, what)
+    sym = StreamReader(stream, what=what).categorical(
+        n_original, probabilities_from_counts(counts[None, :])[0]
+    )
+    if np.bincount(sym, minlength=3).tolist() != counts.tolist():
+        raise BitstreamError(f"{what}: corrupt map")
+    back_blob, pos = _read_blob(buf, pos, what)
+    back = decode_uints(back_blob, int(counts[2]), what=what)
+    after = np.cumsum(sym == 0) - 1
+    before = np.concatenate([[-1], after[:-1]])
+    t = np.where(sym == 0, before + 1, -1)
+    t[sym == 2] = before[sym == 2] - back
+    if (t[sym == 2] < 0).any():
+        raise BitstreamError(f"{what}: merged vertex points before the first vertex")
+    (U,), pos = read_uvarints(buf, 1, pos, what=what)
+    if U != counts[1]:
+        raise BitstreamError(f"{what}: {U} removed positions for {int(counts[1])} removed vertices")
+    pos_blob, pos = _read_blob(buf, pos, what)
+    try:
+        raw = zlib.decompressobj().decompress(pos_blob, n_frames * int(U) * 24 + 1)
+    except zlib.error as exc:
+        raise BitstreamError(f"{what}: corrupt positions ({exc})") from None
+    if len(raw) != n_frames * int(U) * 24:
+        raise BitstreamError(f"{what}: removed positions have the wrong size")
+    rp = np.frombuffer(raw, dtype="<f8").astype(np.float64).reshape(n_frames, int(U), 3)
+    return t, rp

@@ -1,0 +1,97 @@
+"""What encoder and decoder must compute identically: bases, coefficient layout, the time transform.
+
+Coefficients of cluster ``c`` are one array ``(T_c, N, 3)``: the segments' GFT coefficients one after
+the other (segment 0 first, each by ascending eigenvalue), then (optionally) an orthonormal DCT-II
+along time. Both directions run under ``threadpool_limits(1)`` so the BLAS thread count cannot change
+a bit of the result.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.fft
+from threadpoolctl import threadpool_limits
+
+from .. import gft
+from ..errors import BitstreamError
+from .bitplane import Layout
+from .bitstream import TEMPORAL_DCT, TEMPORAL_NONE
+
+
+def derive_clean_faces(original_faces: np.ndarray, to_clean: np.ndarray) -> np.ndarray:
+    """Cleaned faces from the input faces and the cleaning map, as ``io.clean_sequence`` builds them.
+
+    Faces are mapped through ``to_clean``; faces with a repeated index (degenerate) are dropped, then
+    repeated faces (same vertex set) keep their first occurrence; input order is kept.
+
+    Parameters
+    ----------
+    original_faces : (M0, 3) int64 array
+    to_clean : (N0,) int64 array
+
+    Returns
+    -------
+    (M, 3) int64 array
+    """
+    f = np.asarray(to_clean, dtype=np.int64)[np.asarray(original_faces, dtype=np.int64)]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2]) & (f >= 0).all(axis=1)
+    idx = np.flatnonzero(keep)
+    if idx.size == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    _, first = np.unique(np.sort(f[idx], axis=1), axis=0, return_index=True)
+    return f[idx[np.sort(first)]]
+
+
+def check_segments(segment_labels: list[np.ndarray]) -> None:
+    """Refuse (as a corrupt file) a labelling whose segments are too big to rebuild densely."""
+    for c, lab in enumerate(segment_labels):
+        big = int(np.bincount(lab).max())
+        if big > gft.MAX_DENSE_VERTICES:
+            raise BitstreamError(
+                f"labels section: cluster {c} has a segment of {big} vertices "
+                f"(more than {gft.MAX_DENSE_VERTICES}, corrupt or forged file)"
+            )
+
+
+def build_bases(faces: np.ndarray, segment_labels: list[np.ndarray], cache: dict | None = None) -> list:
+    """Per cluster, the list of SegmentBasis (``pipeline.bases_for``: the one shared builder)."""
+    from ..pipeline import bases_for
+
+    with threadpool_limits(1):
+        return bases_for(faces, list(segment_labels), cache=cache)
+
+
+def layout_of(bases: list, n_times: int) -> Layout:
+    spec = np.concatenate([np.arange(b.size, dtype=np.int64) for b in bases])
+    return Layout(n_times, spec)
+
+
+def forward_cluster(X: np.ndarray, bases: list, temporal: int) -> np.ndarray:
+    """``(T, N, 3)`` positions of one cluster -> ``(T, N, 3)`` coefficients (layout above)."""
+    with threadpool_limits(1):
+        T = X.shape[0]
+        blocks = []
+        for b in bases:
+            Xm = X[:, b.vertices, :].transpose(1, 0, 2).reshape(b.size, T * 3)
+            blocks.append((b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2))
+        C = np.concatenate(blocks, axis=1)
+        if temporal == TEMPORAL_DCT:
+            C = scipy.fft.dct(C, type=2, norm="ortho", axis=0, workers=1)
+    return C
+
+
+def inverse_cluster(C: np.ndarray, bases: list, temporal: int, n_vertices: int) -> np.ndarray:
+    """Inverse of :func:`forward_cluster`."""
+    with threadpool_limits(1):
+        if temporal == TEMPORAL_DCT:
+            C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
+        elif temporal != TEMPORAL_NONE:
+            raise BitstreamError(f"unknown temporal transform {temporal}")
+        out = np.zeros((C.shape[0], n_vertices, 3), dtype=np.float64)
+        start = 0
+        for b in bases:
+            T = C.shape[0]
+            Cm = C[:, start : start + b.size, :].transpose(1, 0, 2).reshape(b.size, T * 3)
+            out[:, b.vertices, :] = (b.U @ Cm).reshape(b.size, T, 3).transpose(1, 0, 2)
+            start += b.size
+    return out
