@@ -373,6 +373,13 @@ def pca_prepare(frames: np.ndarray, faces: np.ndarray, bits: int) -> PcaPrepared
     )
 
 
+def pca_useful_components(prepared: PcaPrepared) -> int:
+    """Number of leading components whose quantized basis rows are not all zero (more add nothing)."""
+    q = np.abs(prepared.basis) >= 0.5 * prepared.step
+    nz = np.flatnonzero(q.any(axis=1))
+    return int(nz[-1] + 1) if nz.size else 0
+
+
 def pca_encode(frames: np.ndarray, faces: np.ndarray, k: int, bits: int, weight_bits: int, *,
                prepared: PcaPrepared | None = None) -> PcaEncoded:
     """Encode an animation with the PCA baseline.
@@ -409,9 +416,10 @@ def pca_encode(frames: np.ndarray, faces: np.ndarray, k: int, bits: int, weight_
         w = np.zeros((n_frames, 0))
     w_step = 2.0 ** -int(weight_bits)
     q_w = np.round(w / w_step).astype(np.int64)
-    # basis: columns are (component, axis) signals over vertices, predicted over the mesh
+    # basis: columns are (component, axis) signals over vertices, predicted over the mesh; stored
+    # column-major (one signal after the other: 5-9 % smaller under LZMA than vertex-major)
     cols = q_basis.reshape(k, n, 3).transpose(1, 0, 2).reshape(n, 3 * k)
-    basis_data, basis_small = _pack_ints(_predict_residuals(cols, prepared.neighbours))
+    basis_data, basis_small = _pack_ints(_predict_residuals(cols, prepared.neighbours).T)
     weights_data, weights_small = _pack_ints(np.diff(q_w, axis=0, prepend=0))
     centroids_data = prepared.centroids.astype("<f4").tobytes()
     sections = {
@@ -457,7 +465,7 @@ def pca_decode(data: bytes) -> tuple[np.ndarray, np.ndarray]:
     centroids = np.frombuffer(parts["centroids"], dtype="<f4").astype(np.float64).reshape(n_frames, 3)
     q_w = np.cumsum(_unpack_ints(parts["weights"], bool(flags & 2), n_frames * k).reshape(n_frames, k),
                     axis=0)
-    r = _unpack_ints(parts["basis"], bool(flags & 1), n * 3 * k).reshape(n, 3 * k)
+    r = _unpack_ints(parts["basis"], bool(flags & 1), n * 3 * k).reshape(3 * k, n).T
     cols = _rebuild_from_residuals(r, _earlier_neighbours(faces, n))
     b_hat = cols.reshape(n, k, 3).transpose(1, 0, 2).reshape(k, 3 * n) * step
     z = (q_w * w_step) @ b_hat

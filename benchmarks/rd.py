@@ -1,0 +1,443 @@
+"""Rate–distortion benchmark: meshlab-motion's codec against Draco per frame and a PCA codec.
+
+Usage (from the project root)::
+
+    .venv/bin/python benchmarks/rd.py [--sequences sample horse cow] [--quick] [--out benchmarks/results]
+
+For every sequence it writes ``rd_<seq>.md`` and ``rd_<seq>.json`` (every setting of every codec:
+bytes, bpvf, KG error, encode and decode wall-clock seconds), and ``rd.png`` (KG error against bpvf,
+log-log, one panel per sequence) plus ``rd_summary.md`` (bpvf of each codec at KG 0.1/0.2/0.5/1 %
+interpolated in log-log on each codec's Pareto front, the ratios against the issue's targets, and
+the absolute targets as pass/fail lines).
+
+Every codec is judged the same way, in the input files' vertex order and vertex count ``N0``:
+
+* bpvf = 8 × (every byte of the file(s)) / (frames × N0);
+* KG error = ``metrics.kg_error(original, decoded)``, cross-checked against an independent
+  implementation (``baselines.kg_independent``); the run stops if they disagree.
+
+Sequences missing on this machine are skipped with a message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import baselines as bl  # noqa: E402
+
+SEQUENCES = {
+    "sample": None,  # resolved by _sample_dir(): the bundled sample in samples/
+    "horse": ROOT / ".." / "shared" / "data" / "horse-gallop",
+    "cow": ROOT / ".." / "shared" / "data" / "cow",
+}
+KG_LEVELS = (0.1, 0.2, 0.5, 1.0)
+RATIO_TARGETS = {"draco": 1 / 6, "pca": 1 / 2}
+ABSOLUTE_TARGETS = {"horse": (0.2, 1.5), "cow": (0.5, 2.0)}  # KG % at most, at bpvf at most
+CODEC_LABELS = {"ours": "meshlab-motion", "draco": "Draco per frame", "pca": "PCA + Draco mesh"}
+
+FULL = {
+    "draco_bits": list(range(6, 15)),  # 6 and 7 below the issue's 8..14, so KG 1 % is covered
+    "pca_bits": [8, 9, 10, 11, 12, 13, 14],
+    "pca_k": [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128],
+    "pca_weight_bits": [9, 12],
+}
+QUICK = {
+    "draco_bits": [8, 11, 14],
+    "pca_bits": [10, 12],
+    "pca_k": [4, 16, 32],
+    "pca_weight_bits": [10],
+}
+
+
+# ------------------------------------------------------------------------------------- sequences
+
+
+def _sample_dir() -> Path | None:
+    samples = ROOT / "samples"
+    if not samples.is_dir():
+        return None
+    if any(samples.glob("*.obj")):
+        return samples
+    dirs = sorted(d for d in samples.iterdir() if d.is_dir() and any(d.glob("*.obj")))
+    return dirs[0] if dirs else None
+
+
+def sequence_path(name: str) -> Path | None:
+    """Folder of a benchmark sequence, or None when it is not on this machine."""
+    if name == "sample":
+        return _sample_dir()
+    path = SEQUENCES[name].resolve()
+    return path if path.is_dir() else None
+
+
+def load_reference(path: Path):
+    """Read a sequence with the package's loader.
+
+    Returns
+    -------
+    anim : Animation (cleaned, as the codec receives it)
+    original : (F, N0, 3) float64 array, the input files' positions in their vertex order
+    faces : (M0, 3) int64 array, the input files' triangles
+    """
+    from meshlab_motion.io import load_sequence
+    from meshlab_motion.sequence import restore_input_order
+
+    anim = load_sequence(path)
+    original = restore_input_order(anim.frames, anim.cleaning)
+    return anim, original, np.asarray(anim.cleaning.original_faces, dtype=np.int64)
+
+
+def kg_checked(original: np.ndarray, decoded: np.ndarray) -> tuple[float, float]:
+    """KG error (percent) by the package's metric, and by the independent implementation."""
+    from meshlab_motion.metrics import kg_error
+
+    a = kg_error(original, decoded)
+    b = bl.kg_independent(original, decoded)
+    if not np.isclose(a, b, rtol=1e-9, atol=1e-12):
+        raise RuntimeError(f"KG cross-check failed: metrics.kg_error={a!r}, independent={b!r}")
+    return a, b
+
+
+def _point(codec, setting, n_bytes, shape, kg, kg_check, encode_s, decode_s, **extra) -> dict:
+    n_frames, n_vertices = shape[:2]
+    return {
+        "codec": codec, "setting": setting, "bytes": int(n_bytes),
+        "bpvf": 8.0 * n_bytes / (n_frames * n_vertices), "kg": kg, "kg_independent": kg_check,
+        "encode_s": encode_s, "decode_s": decode_s, **extra,
+    }
+
+
+# ---------------------------------------------------------------------------------------- codecs
+
+
+def run_draco(original, faces, grid, log) -> list[dict]:
+    points = []
+    for q in grid["draco_bits"]:
+        r = bl.draco_run(original, faces, q)
+        kg, kg2 = kg_checked(original, r.decoded)
+        points.append(_point("draco", f"q={q} cl={r.compression_level}", r.n_bytes, original.shape,
+                             kg, kg2, r.encode_s, r.decode_s, quantization_bits=q))
+        log(f"  draco q={q:2d}: {points[-1]['bpvf']:7.3f} bpvf  KG {kg:.4f} %")
+    return points
+
+
+def run_pca(original, faces, grid, log) -> list[dict]:
+    points = []
+    n_frames = original.shape[0]
+    ks = sorted({min(k, n_frames) for k in grid["pca_k"]})
+    for bits in grid["pca_bits"]:
+        t0 = time.perf_counter()
+        prep = bl.pca_prepare(original, faces, bits)
+        prep_s = time.perf_counter() - t0
+        useful = bl.pca_useful_components(prep)  # beyond it the basis quantizes to zeros
+        for k in sorted({k for k in ks if k < useful} | {useful}):
+            for wb in grid["pca_weight_bits"]:
+                t0 = time.perf_counter()
+                enc = bl.pca_encode(original, faces, k, bits, wb, prepared=prep)
+                enc_s = time.perf_counter() - t0 + prep_s
+                t0 = time.perf_counter()
+                dec, _ = bl.pca_decode(enc.data)
+                dec_s = time.perf_counter() - t0
+                out = np.empty_like(dec)
+                out[:, enc.order] = dec
+                kg, kg2 = kg_checked(original, out)
+                points.append(_point("pca", f"k={k} bits={bits} wbits={wb}", len(enc.data), original.shape,
+                                     kg, kg2, enc_s, dec_s, k=k, bits=bits, weight_bits=wb,
+                                     sections=enc.sections))
+        best = min((p for p in points if p["bits"] == bits), key=lambda p: p["kg"])
+        log(f"  pca bits={bits}: best KG {best['kg']:.4f} % at {best['bpvf']:.3f} bpvf ({best['setting']})")
+    return points
+
+
+def ours_settings(quick: bool) -> list[dict]:
+    """The codec settings swept (keyword arguments of ``encode_animation`` besides ``params``).
+
+    ``quality`` sets the quantization step to ``bbox_diagonal * 2**-quality``.
+    """
+    qualities = [7, 9, 11] if quick else [6, 7, 8, 8.5, 9, 9.5, 10, 11, 12, 13]
+    return [{"quality": float(q)} for q in qualities]
+
+
+def run_ours(anim, original, settings, log, *, repeats: int = 1) -> list[dict]:
+    from meshlab_motion.codec import decode_bytes, encode_animation, file_info
+    from meshlab_motion.pipeline import Params
+    from meshlab_motion.sequence import restore_input_order
+
+    params = Params()
+    points = []
+    for kw in settings:
+        enc_t, dec_t = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            data = encode_animation(anim, params, **kw)
+            enc_t.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            dec = decode_bytes(data)
+            dec_t.append(time.perf_counter() - t0)
+        frames = np.asarray(dec.animation.frames, dtype=np.float64)
+        if frames.shape != original.shape:
+            frames = restore_input_order(frames, dec.animation.cleaning)
+        kg, kg2 = kg_checked(original, frames)
+        setting = " ".join(f"{k}={v:g}" for k, v in kw.items())
+        sections = {s["name"]: s["length"] for s in file_info(data)["sections"]}
+        sections["container"] = len(data) - sum(sections.values())
+        points.append(_point("ours", setting, len(data), original.shape, kg, kg2,
+                             statistics.median(enc_t), statistics.median(dec_t), sections=sections, **kw))
+        log(f"  ours {setting}: {points[-1]['bpvf']:7.3f} bpvf  KG {kg:.4f} %  "
+            f"enc {points[-1]['encode_s']:.2f} s  dec {points[-1]['decode_s']:.2f} s")
+    return points
+
+
+# -------------------------------------------------------------------------------------- analysis
+
+
+def pareto_front(points: list[dict]) -> list[dict]:
+    """The points no other point beats on both bpvf and KG, by increasing bpvf (decreasing KG)."""
+    front, best = [], np.inf
+    for p in sorted(points, key=lambda p: (p["bpvf"], p["kg"])):
+        if p["kg"] < best:
+            front.append(p)
+            best = p["kg"]
+    return front
+
+
+def bpvf_at_kg(front: list[dict], kg: float) -> float | None:
+    """bpvf needed for KG error ``kg``, interpolated in log-log on a Pareto front (None: not covered)."""
+    if not front:
+        return None
+    r = np.log([p["bpvf"] for p in front])
+    d = np.log([p["kg"] for p in front])  # decreasing along the front
+    x = np.log(kg)
+    if x > d[0] or x < d[-1]:
+        return None
+    i = int(np.searchsorted(-d, -x))  # first index with d[i] <= x
+    if d[i] == x or i == 0:
+        return float(np.exp(r[i]))
+    t = (d[i - 1] - x) / (d[i - 1] - d[i])
+    return float(np.exp(r[i - 1] + t * (r[i] - r[i - 1])))
+
+
+def compare(points: list[dict]) -> list[dict]:
+    fronts = {c: pareto_front([p for p in points if p["codec"] == c]) for c in CODEC_LABELS}
+    rows = []
+    for kg in KG_LEVELS:
+        row = {"kg": kg} | {c: bpvf_at_kg(fronts[c], kg) for c in CODEC_LABELS}
+        for other, target in RATIO_TARGETS.items():
+            if row["ours"] is not None and row[other] is not None:
+                ratio = row["ours"] / row[other]
+                row[f"ours/{other}"] = ratio
+                row[f"ours/{other} pass"] = bool(ratio <= target)
+            else:
+                row[f"ours/{other}"] = None
+                row[f"ours/{other} pass"] = None
+        rows.append(row)
+    return rows
+
+
+def absolute_target(name: str, points: list[dict]) -> dict | None:
+    if name not in ABSOLUTE_TARGETS:
+        return None
+    kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
+    ours = [p for p in points if p["codec"] == "ours"]
+    if not ours:
+        return {"kg_max": kg_max, "bpvf_max": bpvf_max, "pass": None, "note": "codec not run"}
+    meeting = [p for p in ours if p["kg"] <= kg_max and p["bpvf"] <= bpvf_max]
+    at_kg = bpvf_at_kg(pareto_front(ours), kg_max)
+    return {
+        "kg_max": kg_max, "bpvf_max": bpvf_max, "pass": bool(meeting),
+        "files_meeting": [p["setting"] for p in meeting], "ours_bpvf_at_kg_max": at_kg,
+    }
+
+
+# --------------------------------------------------------------------------------------- reports
+
+
+def _fmt(v, spec=".3f"):
+    return "—" if v is None else format(v, spec)
+
+
+def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict], target, checks) -> str:
+    lines = [
+        f"# Rate–distortion: {name}",
+        "",
+        f"`{info['path']}`: {info['frames']} frames × {info['vertices']} vertices × {info['faces']} "
+        f"triangles (input files). bpvf = 8·bytes / (frames × vertices); KG in percent.",
+        "",
+        "| codec | setting | bytes | bpvf | KG % | encode s | decode s | on front |",
+        "|---|---|---:|---:|---:|---:|---:|:---:|",
+    ]
+    for codec in CODEC_LABELS:
+        mine = [p for p in points if p["codec"] == codec]
+        front = {id(p) for p in pareto_front(mine)}
+        for p in sorted(mine, key=lambda p: p["bpvf"]):
+            lines.append(
+                f"| {CODEC_LABELS[codec]} | {p['setting']} | {p['bytes']} | {p['bpvf']:.3f} | "
+                f"{p['kg']:.4f} | {p['encode_s']:.2f} | {p['decode_s']:.2f} | "
+                f"{'✓' if id(p) in front else ''} |"
+            )
+    lines += ["", comparison_table(rows)]
+    if target is not None:
+        lines += ["", absolute_line(name, target)]
+    if checks:
+        lines += ["", "Draco vertex-order check (frame 1: normal decode vs `preserve_order` decode):", "",
+                  "| bits | exact match | same triangles | coincident quantized vertices | max nn distance |",
+                  "|---:|:---:|:---:|---:|---:|"]
+        for c in checks:
+            lines.append(f"| {c['quantization_bits']} | {c['exact_match']} | {c['same_faces']} | "
+                         f"{c.get('coincident_quantized_vertices', '—')} | {c['max_nn_distance']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+def comparison_table(rows: list[dict]) -> str:
+    lines = [
+        "| KG % | ours bpvf | Draco bpvf | PCA bpvf | ours/Draco (≤ 0.167) | ours/PCA (≤ 0.5) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def ratio(row, other):
+        v, ok = row[f"ours/{other}"], row[f"ours/{other} pass"]
+        return "—" if v is None else f"{v:.3f} {'pass' if ok else 'FAIL'}"
+
+    for row in rows:
+        lines.append(f"| {row['kg']:g} | {_fmt(row['ours'])} | {_fmt(row['draco'])} | {_fmt(row['pca'])} | "
+                     f"{ratio(row, 'draco')} | {ratio(row, 'pca')} |")
+    return "\n".join(lines)
+
+
+def absolute_line(name: str, t: dict) -> str:
+    verdict = {True: "PASS", False: "FAIL", None: "not measured"}[t["pass"]]
+    at = t.get("ours_bpvf_at_kg_max")
+    extra = f" (ours needs {at:.3f} bpvf for KG {t['kg_max']} %)" if at is not None else ""
+    return f"Target {name}: KG ≤ {t['kg_max']} % at ≤ {t['bpvf_max']} bpvf: **{verdict}**{extra}"
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(results)
+    fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4.4), squeeze=False)
+    style = {"ours": ("tab:red", "o"), "draco": ("tab:blue", "s"), "pca": ("tab:green", "^")}
+    for ax, name in zip(axes[0], names, strict=True):
+        pts = results[name]["points"]
+        for codec, (color, marker) in style.items():
+            mine = [p for p in pts if p["codec"] == codec]
+            if not mine:
+                continue
+            ax.scatter([p["bpvf"] for p in mine], [p["kg"] for p in mine], s=9, color=color, alpha=0.3,
+                       marker=marker, linewidths=0)
+            front = pareto_front(mine)
+            ax.plot([p["bpvf"] for p in front], [p["kg"] for p in front], color=color, marker=marker,
+                    ms=4, label=CODEC_LABELS[codec])
+        if name in ABSOLUTE_TARGETS:
+            kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
+            ax.plot([bpvf_max], [kg_max], marker="*", color="k", ms=12, ls="none",
+                    label=f"target (KG ≤ {kg_max}% at ≤ {bpvf_max} bpvf)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_ylim(0.005, 50)
+        ax.grid(True, which="both", alpha=0.3)
+        info = results[name]["info"]
+        ax.set_title(f"{name}: {info['frames']} frames × {info['vertices']} vertices")
+        ax.set_xlabel("bits per vertex per frame (bpvf)")
+        ax.set_ylabel("KG error (%)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------ main
+
+
+def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours: bool, log) -> dict:
+    t0 = time.perf_counter()
+    anim, original, faces = load_reference(path)
+    log(f"{name}: {original.shape[0]} frames × {original.shape[1]} vertices, loaded in "
+        f"{time.perf_counter() - t0:.1f} s")
+    info = {"path": str(path.relative_to(ROOT.parent)) if path.is_relative_to(ROOT.parent) else str(path),
+            "frames": int(original.shape[0]), "vertices": int(original.shape[1]),
+            "faces": int(faces.shape[0]), "cleaned_vertices": anim.n_vertices}
+    checks = [bl.draco_order_check(original[0], faces, q) for q in (grid["draco_bits"][0], 11, 14)]
+    points = run_draco(original, faces, grid, log)
+    points += run_pca(original, faces, grid, log)
+    ours_status = "skipped (--skip-ours)"
+    if not skip_ours:
+        try:
+            import meshlab_motion.codec as codec
+
+            if not hasattr(codec, "encode_animation"):
+                raise ImportError("meshlab_motion.codec has no encode_animation yet")
+        except ImportError as exc:
+            ours_status = f"not run: {exc}"
+            log(f"  ours {ours_status}")
+        else:
+            points += run_ours(anim, original, ours_settings(quick), log)
+            ours_status = "run"
+    rows = compare(points)
+    target = absolute_target(name, points)
+    return {"info": info, "points": points, "comparison": rows, "target": target,
+            "draco_order_check": checks, "ours": ours_status}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sequences", nargs="+", default=["sample", "horse", "cow"], choices=list(SEQUENCES))
+    ap.add_argument("--quick", action="store_true", help="a few settings per codec (a smoke run)")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--skip-ours", action="store_true", help="baselines only")
+    args = ap.parse_args(argv)
+    grid = QUICK if args.quick else FULL
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def log(msg):
+        print(msg, flush=True)
+
+    results = {}
+    t_start = time.perf_counter()
+    for name in args.sequences:
+        path = sequence_path(name)
+        if path is None:
+            where = "samples/" if name == "sample" else SEQUENCES[name].resolve()
+            log(f"{name}: skipped, no frames at {where}")
+            continue
+        res = benchmark_sequence(name, path, grid, args.quick, args.skip_ours, log)
+        results[name] = res
+        (args.out / f"rd_{name}.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
+        (args.out / f"rd_{name}.md").write_text(
+            markdown_sequence(name, res["info"], res["points"], res["comparison"], res["target"],
+                              res["draco_order_check"]))
+    if not results:
+        log("no sequence found: nothing written")
+        return 1
+    plot(results, args.out / "rd.png")
+    summary = ["# Rate–distortion summary", "",
+               f"Command: `.venv/bin/python benchmarks/rd.py --sequences {' '.join(results)}"
+               f"{' --quick' if args.quick else ''}` ({time.perf_counter() - t_start:.0f} s on "
+               f"{platform.machine()}, {platform.python_version()}). Plot: `benchmarks/results/rd.png`.", ""]
+    for name, res in results.items():
+        summary += [f"## {name}", "", comparison_table(res["comparison"]), ""]
+        if res["target"] is not None:
+            summary += [absolute_line(name, res["target"]), ""]
+        if res["ours"] != "run":
+            summary += [f"Our codec: {res['ours']}.", ""]
+    (args.out / "rd_summary.md").write_text("\n".join(summary))
+    log(f"wrote {args.out} in {time.perf_counter() - t_start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
