@@ -309,7 +309,7 @@ def _read_obj(path: Path, frame: int | None, ref_face_text: bytes | None = None)
     if b"\0" in data[:4096]:
         raise SequenceError(f"{where}: not a text OBJ file (binary data)")
     lines = data.splitlines()
-    if any(line[:1] in (b" ", b"\t") for line in lines[:50]) or b"\t" in data[:4096]:
+    if b"\t" in data or data[:1] == b" " or b"\n " in data or b"\r " in data:
         lines = [line.strip().replace(b"\t", b" ") for line in lines]
     vlines = [line for line in lines if line[:2] == b"v "]
     flines = [line for line in lines if line[:2] == b"f "]
@@ -374,7 +374,36 @@ def _read_with_pymeshlab(path: Path, frame: int | None, ms=None):
         raise SequenceError(f"{where}: no vertices in the file")
     if faces.shape[0] == 0:
         raise SequenceError(f"{where}: no faces in the file")
+    declared = _declared_face_count(path)
+    if declared is not None and faces.shape[0] > declared:
+        raise SequenceError(
+            f"{where}: the file's {declared} faces include polygons (pymeshlab made {faces.shape[0]} "
+            "triangles of them); only triangles are supported: triangulate the frames first"
+        )
     return verts, faces
+
+
+def _declared_face_count(path: Path) -> int | None:
+    """The face count an OFF or PLY header declares (``None`` when it cannot be told)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8192)
+    except OSError:
+        return None
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        m = re.search(rb"^element\s+face\s+(\d+)\s*$", head.split(b"end_header")[0], re.M)
+        return int(m.group(1)) if m else None
+    if suffix == ".off":
+        text = b"\n".join(line.split(b"#")[0] for line in head.splitlines()[:20])
+        toks = text.split()
+        if not toks or not toks[0].endswith(b"OFF") or b"BINARY" in toks[:2]:
+            return None
+        try:
+            return int(toks[2])
+        except (IndexError, ValueError):
+            return None
+    return None
 
 
 def read_frame(path, frame: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -433,3 +433,13 @@ def test_write_rejects_bad_arrays(tmp_path):
     with pytest.raises(ParameterError, match="plain file name"):
         io.write_obj_sequence(tmp_path / "x", animate(v, 2), f, ["a.obj", "../b.obj"])
     assert not (tmp_path / "x").exists()
+
+
+def test_obj_indented_lines_anywhere(tmp_path):
+    v, f = octahedron()
+    lines = [f"v {x} {y} {z}" for x, y, z in v.tolist()]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f.tolist()]
+    lines = [("   " + x if k > 9 else x) for k, x in enumerate(lines)]
+    (tmp_path / "i.obj").write_text("\n".join(lines))
+    verts, faces = io.read_frame(tmp_path / "i.obj")
+    np.testing.assert_array_equal(faces, f)

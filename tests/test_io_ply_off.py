@@ -131,3 +131,35 @@ def test_garbled_and_empty_off(tmp_path):
     (tmp_path / "2.off").write_text("")
     with pytest.raises(SequenceError, match=r"^2\.off \(frame 2\): empty file$"):
         io.load_sequence(tmp_path)
+
+
+def test_off_quad_is_rejected(tmp_path):
+    v, f = octahedron()
+    write_off(tmp_path / "1.off", v, f)
+    text = (tmp_path / "1.off").read_text().replace("3 0 2 4\n", "4 0 2 4 1\n")
+    (tmp_path / "1.off").write_text(text)
+    with pytest.raises(SequenceError, match=r"^1\.off \(frame 1\): the file's 8 faces include polygons"):
+        io.load_sequence(tmp_path)
+
+
+def test_our_cleaning_agrees_with_pymeshlab_filters_on_a_static_mesh(tmp_path):
+    """When every frame is the same, welding in all frames equals pymeshlab's per-mesh cleaning."""
+    try:
+        from test_io import messy
+    except ImportError:  # pragma: no cover
+        from tests.test_io import messy
+    frames, faces = messy()
+    static = np.repeat(frames[:1], 3, axis=0)
+    static[:, 7] = static[:, 2]  # now vertex 7 coincides with vertex 2 in every frame too
+    cf, cfaces, c = io.clean_sequence(static, faces)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(static[0], faces.astype(np.int32)))
+    ms.meshing_remove_duplicate_vertices()
+    ms.meshing_remove_null_faces()
+    ms.meshing_remove_duplicate_faces()
+    ms.meshing_remove_unreferenced_vertices()
+    m = ms.current_mesh()
+    assert (m.vertex_number(), m.face_number()) == (cf.shape[1], cfaces.shape[0])
+    ours = {tuple(sorted(map(tuple, np.round(cf[0][t], 9).tolist()))) for t in cfaces}
+    theirs = {tuple(sorted(map(tuple, np.round(m.vertex_matrix()[t], 9).tolist()))) for t in m.face_matrix()}
+    assert ours == theirs
