@@ -8,7 +8,8 @@ of ``L`` (columns ordered by ascending eigenvalue) are the segment's basis; coef
 The basis depends only on the faces and the labels, so a decoder rebuilds it with this same code
 (the encoder and the decoder both call :func:`segment_bases`). To make that rebuild bit-stable:
 
-* ``eigh`` runs under ``threadpoolctl.threadpool_limits(1)`` so the thread count cannot change bits;
+* ``eigh`` (and the transforms) run with BLAS limited to one thread (``threadpoolctl``) so the thread
+  count cannot change bits;
 * eigenvalues closer than a tolerance form one eigenspace, whose basis is replaced by a canonical one
   computed from the projector ``Q Q^T`` only (greedy pivoted Gram-Schmidt on its rows, ties broken by
   the lowest vertex index), so a symmetric segment rebuilds the same basis whatever LAPACK returned;
@@ -22,12 +23,13 @@ The whole mesh is never decomposed densely: callers cap segment sizes (``spatial
 from __future__ import annotations
 
 import hashlib
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from .errors import ParameterError
 
@@ -36,6 +38,22 @@ MAX_DENSE_VERTICES = 4000
 
 _EIG_TOL = 1e-8  # relative tolerance that makes two eigenvalues "equal"
 _TIE_TOL = 1e-8  # relative tolerance for ties in sign / pivot choices
+
+
+_CONTROLLER: ThreadpoolController | None = None
+_N_MODULES = 0
+
+
+def single_thread():
+    """Context manager limiting BLAS/OpenMP to one thread (the same bits on every machine).
+
+    The thread-pool controller is created once: discovering the loaded libraries is the slow part.
+    """
+    global _CONTROLLER, _N_MODULES
+    if _CONTROLLER is None or len(sys.modules) != _N_MODULES:  # new libraries may have been loaded
+        _CONTROLLER = ThreadpoolController()
+        _N_MODULES = len(sys.modules)
+    return _CONTROLLER.limit(limits=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,7 +175,7 @@ def laplacian_basis(L) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(0), np.zeros((0, 0))
     if n == 1:
         return np.zeros(1), np.ones((1, 1))
-    with threadpool_limits(1):
+    with single_thread():
         w, U = scipy.linalg.eigh(Ld, driver="evd", check_finite=False)
         # Eigenspaces of (numerically) repeated eigenvalues: replace by a canonical basis.
         tol = _EIG_TOL * max(1.0, float(abs(w[-1])))
@@ -279,7 +297,14 @@ def forward(X: np.ndarray, bases: list[SegmentBasis]) -> list[np.ndarray]:
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 3 or X.shape[2] != 3:
         raise ParameterError(f"X must have shape (F, N, 3), got {X.shape}")
-    return [np.einsum("vk,fva->fka", b.U, X[:, b.vertices, :], optimize=True) for b in bases]
+    F = X.shape[0]
+    Xt = np.ascontiguousarray(X.transpose(1, 0, 2)).reshape(X.shape[1], F * 3)  # (N, F*3)
+    out = []
+    with single_thread():
+        for b in bases:
+            c = b.U.T @ Xt[b.vertices]  # (n, F*3)
+            out.append(np.ascontiguousarray(c.reshape(b.size, F, 3).transpose(1, 0, 2)))
+    return out
 
 
 def inverse(coeffs: list[np.ndarray], bases: list[SegmentBasis], n_vertices: int) -> np.ndarray:
@@ -302,10 +327,11 @@ def inverse(coeffs: list[np.ndarray], bases: list[SegmentBasis], n_vertices: int
     if not coeffs:
         raise ParameterError("no coefficient blocks")
     F = int(np.asarray(coeffs[0]).shape[0])
-    out = np.zeros((F, int(n_vertices), 3), dtype=np.float64)
+    out = np.zeros((int(n_vertices), F * 3), dtype=np.float64)  # vertex-major while filling
     for c, b in zip(coeffs, bases, strict=True):
         c = np.asarray(c, dtype=np.float64)
         if c.shape != (F, b.size, 3):
             raise ParameterError(f"coefficient block of shape {c.shape}, expected {(F, b.size, 3)}")
-        out[:, b.vertices, :] = np.einsum("vk,fka->fva", b.U, c, optimize=True)
-    return out
+        with single_thread():
+            out[b.vertices] = b.U @ c.transpose(1, 0, 2).reshape(b.size, F * 3)
+    return np.ascontiguousarray(out.reshape(int(n_vertices), F, 3).transpose(1, 0, 2))

@@ -316,8 +316,12 @@ def _zero_smallest(blocks: list[np.ndarray], factor: float, mode: str) -> tuple[
     out = [b.copy() for b in blocks]
     if k == 0:
         return out, 0, total
-    drop = np.zeros(total, dtype=bool)
-    drop[np.argsort(mags, kind="stable")[:k]] = True
+    # The k smallest magnitudes; ties at the threshold are taken in index order (as a stable sort
+    # would), so the choice is deterministic. O(n) with a partition instead of a sort.
+    thr = np.partition(mags, k - 1)[k - 1]
+    drop = mags < thr
+    tie = np.flatnonzero(mags == thr)
+    drop[tie[: k - int(drop.sum())]] = True
     pos = 0
     for b in out:
         m = b.size if mode == "scalar" else b.size // 3

@@ -26,10 +26,9 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
-from threadpoolctl import threadpool_limits
 
 from .errors import ParameterError
-from .gft import mesh_edges
+from .gft import mesh_edges, single_thread
 from .temporal import relabel_by_first_occurrence, scale_motion
 
 
@@ -273,7 +272,7 @@ def segment_vertices(
         from sklearn.exceptions import ConvergenceWarning
 
         # One thread: the same bits whatever the machine's core count, and no OpenMP oversubscription.
-        with warnings.catch_warnings(), threadpool_limits(1):
+        with warnings.catch_warnings(), single_thread():
             warnings.simplefilter("ignore", ConvergenceWarning)
             km = KMeans(n_clusters=K, n_init=int(n_init), random_state=int(random_state)).fit(rows)
         raw = km.labels_.astype(np.int64)

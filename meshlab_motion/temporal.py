@@ -17,9 +17,9 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from .errors import ParameterError
+from .gft import single_thread
 
 SCALINGS = ("log1p", "robust", "none")
 
@@ -188,7 +188,7 @@ def cluster_frames(
     from sklearn.exceptions import ConvergenceWarning
 
     # One thread: the same bits whatever the machine's core count, and no OpenMP oversubscription.
-    with warnings.catch_warnings(), threadpool_limits(1):
+    with warnings.catch_warnings(), single_thread():
         warnings.simplefilter("ignore", ConvergenceWarning)
         km = KMeans(n_clusters=S, n_init=int(n_init), random_state=int(random_state)).fit(rows)
     return relabel_by_first_occurrence(km.labels_)

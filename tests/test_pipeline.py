@@ -155,3 +155,12 @@ def test_horse_subset(horse_dir):
     assert 0.1 < res.report["kg_error"] < 10.0
     exact = pipeline.run(anim, pipeline.Params(clusters=2, segments=8, factor=0.0))
     assert exact.report["kg_error"] < 1e-9
+
+
+def test_truncation_ties_are_taken_in_index_order():
+    blocks = [np.array([[[1.0, 2.0, 1.0], [1.0, 5.0, 3.0]]])]  # magnitudes 1,2,1,1,5,3
+    (out,), k = pipeline.truncate([blocks], 50.0)
+    assert k == 3
+    np.testing.assert_array_equal(out[0], [[[0.0, 2.0, 0.0], [0.0, 5.0, 3.0]]])
+    (out,), _ = pipeline.truncate([blocks], 30.0)  # k = 1: only the first of the tied 1s
+    np.testing.assert_array_equal(out[0], [[[0.0, 2.0, 1.0], [1.0, 5.0, 3.0]]])

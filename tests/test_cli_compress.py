@@ -1,0 +1,150 @@
+"""The ``compress`` command: outputs in the input's order, the report, errors and exit status 2."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshlab_motion import io
+from meshlab_motion.cli import main
+
+
+def grid(nx: int, ny: int):
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    idx = i * ny + j
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    V = np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], 1).astype(float) / max(nx, ny)
+    return V, faces
+
+
+def read_objs(folder: Path):
+    names = sorted(p.name for p in folder.glob("*.obj"))
+    frames, faces = [], None
+    for n in names:
+        v, f = [], []
+        for line in (folder / n).read_text().splitlines():
+            if line.startswith("v "):
+                v.append([float(x) for x in line.split()[1:4]])
+            elif line.startswith("f "):
+                f.append([int(x.split("/")[0]) - 1 for x in line.split()[1:4]])
+        frames.append(v)
+        faces = f if faces is None else faces
+    return names, np.array(frames), np.array(faces)
+
+
+def kg(A, B):
+    return 100 * np.linalg.norm(A - B) / np.linalg.norm(A - A.mean(axis=1, keepdims=True))
+
+
+@pytest.fixture
+def sheet(tmp_path) -> Path:
+    """20 frames of a waving sheet, plus one vertex in no face (removed by cleaning, restored on write)."""
+    V, faces = grid(16, 12)
+    F = 20
+    t = np.linspace(0, 2 * np.pi, F)[:, None]
+    X = np.repeat(V[None], F, axis=0)
+    X[..., 2] = 0.2 * np.sin(3 * V[None, :, 0] + t) * V[None, :, 1]
+    X = np.concatenate([X, np.full((F, 1, 3), 0.5)], axis=1)  # unreferenced vertex
+    folder = tmp_path / "sheet"
+    io.write_obj_sequence(folder, X, faces, [f"{k + 1}.obj" for k in range(F)])
+    return folder
+
+
+def test_compress_writes_frames_and_report(sheet, tmp_path, capsys):
+    out, rep = tmp_path / "out", tmp_path / "r.json"
+    argv = [str(sheet), "--clusters", "2", "--segments", "3", "--factor", "90"]
+    code = main(["compress", *argv, "--reconstruct", str(out), "--report", str(rep)])
+    assert code == 0
+    r = json.loads(rep.read_text())
+    for key in (
+        "frames",
+        "vertices",
+        "faces",
+        "clusters",
+        "segments",
+        "kg_error",
+        "rmse",
+        "max_error",
+        "per_frame_kg",
+        "seconds",
+    ):
+        assert key in r
+    assert r["frames"] == 20 and len(r["per_frame_kg"]) == 20 and len(r["clusters"]) == 2
+    names_in, A, faces_in = read_objs(sheet)
+    names_out, B, faces_out = read_objs(out)
+    assert names_out == names_in
+    np.testing.assert_array_equal(faces_out, faces_in)
+    assert B.shape == A.shape  # the unreferenced vertex is written back in place
+    np.testing.assert_array_equal(B[:, -1], A[:, -1])
+    assert kg(A, B) == pytest.approx(r["kg_error"], rel=1e-6)
+    summary = capsys.readouterr().out
+    assert "KG error" in summary and "wrote 20 frames" in summary
+
+
+def test_factor_zero_is_exact_through_files(sheet, tmp_path):
+    out = tmp_path / "out0"
+    code = main(
+        ["compress", str(sheet), "-S", "3", "-K", "4", "--factor", "0", "--reconstruct", str(out), "-q"]
+    )
+    assert code == 0
+    _, A, _ = read_objs(sheet)
+    _, B, _ = read_objs(out)
+    assert kg(A, B) < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--clusters", "21"], "larger than the number of frames"),
+        (["--segments", "100000"], "larger than the number of vertices"),
+        (["--alpha", "1.2"], "alpha"),
+        (["--factor", "99.9"], "factor"),
+        (["--factor", "-5"], "factor"),
+        (["--max-segment-vertices", "0"], "max_segment_vertices"),
+    ],
+)
+def test_bad_parameters_exit_2_with_one_line(sheet, args, match, capsys):
+    assert main(["compress", str(sheet), *args, "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0]
+
+
+def test_output_folder_rules(sheet, tmp_path, capsys):
+    out = tmp_path / "busy"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    assert main(["compress", str(sheet), "-S", "1", "-K", "2", "--reconstruct", str(out), "-q"]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert (
+        main(["compress", str(sheet), "-S", "1", "-K", "2", "--reconstruct", str(out), "-q", "--overwrite"])
+        == 0
+    )
+    assert len(list(out.glob("*.obj"))) == 20
+    assert main(["compress", str(sheet), "-S", "1", "-K", "2", "--reconstruct", str(sheet), "-q"]) == 2
+
+
+def test_same_seed_same_report(sheet, tmp_path):
+    reps = []
+    for k in range(2):
+        rep = tmp_path / f"r{k}.json"
+        argv = ["compress", str(sheet), "-S", "3", "-K", "5", "--temporal", "kmeans", "--seed", "3"]
+        assert main([*argv, "--report", str(rep), "-q"]) == 0
+        r = json.loads(rep.read_text())
+        reps.append((r["clusters"], r["segments"], r["kg_error"]))
+    assert reps[0] == reps[1]
+
+
+@pytest.mark.realdata
+def test_horse_frames_subset(horse_dir, tmp_path):
+    out, rep = tmp_path / "h", tmp_path / "h.json"
+    argv = ["compress", str(horse_dir), "--frames", "0:48:6", "-S", "2", "-K", "8", "--factor", "90"]
+    assert main([*argv, "--reconstruct", str(out), "--report", str(rep), "-q"]) == 0
+    r = json.loads(rep.read_text())
+    assert r["frames"] == 8 and r["vertices"] == 8431
+    names = sorted(p.name for p in out.glob("*.obj"))
+    assert names == [f"{k:04d}.obj" for k in range(1, 49, 6)]
+    assert 0.1 < r["kg_error"] < 10
