@@ -6,15 +6,16 @@ the first one, cleans the mesh identically in every frame and returns an ``Anima
 
 Reading
     OBJ frames are parsed with numpy (``v`` and ``f`` lines; ``f`` entries may be ``a``, ``a/b``,
-    ``a/b/c`` or ``a//c`` and negative/relative indices). This is about 3x faster than pymeshlab's
-    ``load_new_mesh`` per frame (see ``benchmarks/load_speed.py``). OFF and PLY frames are read through
-    pymeshlab (its own import, so any polygon it triangulates is checked against frame 1 like any other
-    face list).
+    ``a/b/c`` or ``a//c`` and negative/relative indices; ``vt``/``vn``/``g``/``o``/comments are
+    ignored). That is a little faster than pymeshlab's ``load_new_mesh`` (about 13 vs 16 ms per
+    horse-gallop frame, see ``benchmarks/load_speed.py``), keeps the file's vertex order exactly, skips
+    re-parsing face lines that are byte-identical to frame 1's and gives line-exact error messages.
+    OFF and PLY frames are read through pymeshlab.
 Polygons
-    OBJ faces with more than three corners are rejected with a message naming the file, frame, face and
-    line: triangulating them would be identical in every frame, but an animation tool that wrote quads
-    expects quads back, and we cannot write them back. Triangulate the frames first (e.g. MeshLab's
-    "Turn into a pure triangular mesh").
+    Faces with more than three corners are rejected with a message naming the file, frame and face
+    (for OFF/PLY: when pymeshlab returns more triangles than the header declares faces). Fan
+    triangulation would be identical in every frame, but results could not be written back with the
+    input's faces, so we ask for triangulated frames (e.g. MeshLab "Turn into a pure triangular mesh").
 Cleaning (``clean_sequence``)
     Vertices are merged only when their coordinates are *exactly* equal in *every* frame (``-0.0``
     equals ``0.0``), so two vertices that touch in some frames and separate in others stay apart and the

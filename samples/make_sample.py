@@ -14,6 +14,7 @@ Deterministic: the only randomness (a small fixed "fur" roughness of the rest sh
 ``numpy.random.default_rng(seed)``. Coordinates are written with 6 significant digits.
 
     python samples/make_sample.py                # writes samples/creature/0001.obj ... 0050.obj
+    python samples/make_sample.py --preview samples/creature-preview.png
     python samples/make_sample.py --out /tmp/c --frames 80 --freq 20
 """
 
@@ -212,15 +213,45 @@ def write_frames(out: Path, frames: np.ndarray, faces: np.ndarray, digits: int =
     tmp.rename(out)
 
 
+def save_preview(path: Path, frames: np.ndarray, faces: np.ndarray, picks=(0, 6, 12, 18)) -> None:
+    """A strip of flat-shaded side views of some frames (matplotlib, headless)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    fig = plt.figure(figsize=(4 * len(picks), 3.4))
+    light = unit([0.3, -0.5, 0.8])
+    for i, k in enumerate(picks):
+        ax = fig.add_subplot(1, len(picks), i + 1, projection="3d")
+        tri = frames[k][:, [0, 2, 1]][faces]  # y up
+        n = unit(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) + 1e-15)
+        shade = 0.25 + 0.75 * np.clip(n @ light, 0, 1)
+        ax.add_collection3d(Poly3DCollection(tri, facecolors=plt.cm.copper(shade), edgecolor="none"))
+        ax.set_xlim(-2, 2)
+        ax.set_ylim(-2, 2)
+        ax.set_zlim(-1.6, 1.6)
+        ax.view_init(12, -65)
+        ax.set_axis_off()
+        ax.set_title(f"frame {k + 1}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=70)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=HERE / "creature")
     ap.add_argument("--frames", type=int, default=50)
     ap.add_argument("--freq", type=int, default=17, help="edge subdivisions: 10*freq^2+2 vertices")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--preview", type=Path, default=None, metavar="PNG", help="also save a picture strip")
     args = ap.parse_args(argv)
     frames, faces = make_creature(args.frames, args.freq, args.seed)
     write_frames(args.out, frames, faces)
+    if args.preview:
+        save_preview(args.preview, frames, faces)
     size = sum(p.stat().st_size for p in args.out.iterdir())
     print(f"wrote {frames.shape[0]} frames x {frames.shape[1]} vertices x {faces.shape[0]} faces "
           f"to {args.out} ({size / 1e6:.1f} MB)")
