@@ -101,7 +101,7 @@ run_tests() {
 run_demo() {
     export PATH="$VENV/bin:$PATH"
     # ---- DEMO: the main job on the bundled sample (one line; later issues change it) ----
-    meshlab-motion validate samples/creature
+    meshlab-motion compress samples/creature --clusters 3 --segments 8 --factor 90 --reconstruct out/demo/creature-f90 --overwrite --report out/demo/creature-f90.json
 }
 
 mode="${1:-}"

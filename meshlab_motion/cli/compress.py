@@ -170,8 +170,7 @@ def write_json(path, payload: dict) -> None:
     path = Path(path)
     if path.is_dir():
         raise ParameterError(f"{path}: report path is a folder")
-    if not path.parent.exists():
-        raise ParameterError(f"{path}: folder {path.parent} does not exist")
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as fh:
