@@ -35,6 +35,7 @@ SECTION_CLEANING = 4
 SECTION_LABELS = 5
 SECTION_INDEX = 6
 SECTION_COEFFICIENTS = 7
+SECTION_TEMPORAL = 8
 
 SECTION_NAMES_BY_ID = {
     SECTION_HEADER: "header",
@@ -44,6 +45,7 @@ SECTION_NAMES_BY_ID = {
     SECTION_LABELS: "labels",
     SECTION_INDEX: "index",
     SECTION_COEFFICIENTS: "coefficients",
+    SECTION_TEMPORAL: "temporal",
 }
 #: Sections every version-1 file holds, in this order.
 SECTION_ORDER = (
@@ -52,12 +54,14 @@ SECTION_ORDER = (
     SECTION_CONNECTIVITY,
     SECTION_CLEANING,
     SECTION_LABELS,
+    SECTION_TEMPORAL,
     SECTION_INDEX,
     SECTION_COEFFICIENTS,
 )
 
 TEMPORAL_NONE = 0  # coefficients coded frame by frame
 TEMPORAL_DCT = 1  # orthonormal DCT-II along time inside each temporal cluster
+TEMPORAL_KLT = 2  # per-cluster temporal PCA basis, sent quantized in the TEMPORAL section
 
 BASIS_GFT_COMBINATORIAL = 1  # gft.segment_bases: eigenvectors of L = D - A per segment
 
@@ -170,7 +174,7 @@ def unpack_header(buf: bytes) -> Header:
         (h.n_frames * h.n_original * 3 <= MAX_VALUES, f"{h.n_frames} frames x {h.n_original} vertices"),
         (1 <= h.n_clusters <= min(MAX_CLUSTERS, h.n_frames), f"cluster count {h.n_clusters}"),
         (h.n_planes <= MAX_PLANES, f"plane count {h.n_planes}"),
-        (h.temporal in (TEMPORAL_NONE, TEMPORAL_DCT), f"temporal transform id {h.temporal}"),
+        (h.temporal in (TEMPORAL_NONE, TEMPORAL_DCT, TEMPORAL_KLT), f"temporal transform id {h.temporal}"),
         (h.basis == BASIS_GFT_COMBINATORIAL, f"basis id {h.basis}"),
         (h.coder == CODER_BITPLANE_CONTEXT, f"coder id {h.coder}"),
         (h.step > 0 and h.step < float("inf"), f"quantization step {h.step}"),

@@ -17,8 +17,9 @@ Layout of mode ``MODE_SYMBOLS``: varint ``n_escapes``, the count tables (varints
 the escape block, the escape block (:func:`entropy.encode_uints`), then the ANS stream of the symbols.
 
 Some files number vertices in an order unrelated to their face order (the horse of Sumner & Popovic:
-3.6 bytes/face with the symbols above); mode ``MODE_LZMA`` then codes the zigzagged corner-to-corner
-differences as little-endian ``uint32`` with LZMA (xz container), which reaches ~1.9 bytes/face there.
+3.6 bytes/face with the symbols above); mode ``MODE_LZMA`` then codes, per face, the zigzagged
+``a - a_prev``, ``b - a``, ``c - a`` (``uint16`` when they fit, else ``uint32``, little-endian) with raw
+LZMA2 (preset 9e, lc=1 lp=1 pb=1), which reaches 1.6 bytes/face there (2.1 on the cow).
 :func:`encode_faces` writes whichever is smaller; the first byte names the mode.
 """
 
@@ -85,22 +86,37 @@ def encode_faces(faces: np.ndarray) -> bytes:
     return a if len(a) <= len(b) else b
 
 
+_LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME, "lc": 1, "lp": 1, "pb": 1}]
+
+
+def _face_deltas(faces: np.ndarray) -> np.ndarray:
+    """``(M, 3)``: first corner minus the previous face's first corner, then ``b - a``, ``c - a``."""
+    a = faces[:, 0]
+    return np.stack([np.diff(np.concatenate([[0], a])), faces[:, 1] - a, faces[:, 2] - a], axis=1)
+
+
 def _encode_lzma(faces: np.ndarray) -> bytes:
-    d = np.diff(np.concatenate([[0], faces.ravel()]))
-    return lzma.compress(zigzag(d).astype("<u4").tobytes(), preset=9 | lzma.PRESET_EXTREME)
+    z = zigzag(_face_deltas(faces).ravel())
+    width = 2 if (z.size == 0 or z.max() < 1 << 16) else 4
+    raw = z.astype("<u2" if width == 2 else "<u4").tobytes()
+    return bytes([width]) + lzma.compress(raw, format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)
 
 
 def _decode_lzma(buf: bytes, M: int, n_vertices: int) -> np.ndarray:
     what = "connectivity section"
+    if not buf or buf[0] not in (2, 4):
+        raise BitstreamError(f"{what}: bad LZMA value width")
+    width = buf[0]
     try:
-        dec = lzma.LZMADecompressor()
-        raw = dec.decompress(buf, max_length=12 * M + 1)
+        dec = lzma.LZMADecompressor(format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)
+        raw = dec.decompress(buf[1:], max_length=3 * width * M + 1)
     except lzma.LZMAError as exc:
         raise BitstreamError(f"{what}: corrupt LZMA block ({exc})") from None
-    if len(raw) != 12 * M:
-        raise BitstreamError(f"{what}: {len(raw)} bytes of corners, expected {12 * M}")
-    d = unzigzag(np.frombuffer(raw, dtype="<u4").astype(np.int64))
-    faces = np.cumsum(d).reshape(M, 3)
+    if len(raw) != 3 * width * M:
+        raise BitstreamError(f"{what}: {len(raw)} bytes of corners, expected {3 * width * M}")
+    d = unzigzag(np.frombuffer(raw, dtype="<u2" if width == 2 else "<u4").astype(np.int64)).reshape(M, 3)
+    a = np.cumsum(d[:, 0])
+    faces = np.stack([a, a + d[:, 1], a + d[:, 2]], axis=1)
     if M and (faces.min() < 0 or faces.max() >= n_vertices):
         raise BitstreamError(f"{what}: face index out of range 0..{n_vertices - 1}")
     return faces

@@ -25,15 +25,25 @@ from .bitstream import (
     SECTION_INDEX,
     SECTION_LABELS,
     SECTION_NAMES,
+    SECTION_TEMPORAL,
+    TEMPORAL_KLT,
     Header,
     read_container,
     unpack_header,
 )
 from .connectivity import decode_faces
-from .entropy import read_uvarints
+from .entropy import decode_uints, read_uvarints, unzigzag
 from .quantize import dequantize
 from .records import decode_cleaning, decode_labels, decode_names
-from .transform import build_bases, check_segments, derive_clean_faces, inverse_cluster, layout_of
+from .transform import (
+    KLT_MAX_BITS,
+    build_bases,
+    check_segments,
+    derive_clean_faces,
+    inverse_cluster,
+    klt_from_quantized,
+    layout_of,
+)
 
 
 @dataclass(frozen=True)
@@ -110,6 +120,36 @@ def _read_index(buf: bytes, h: Header) -> tuple[np.ndarray, np.ndarray, list[int
     return levels, lengths, crcs
 
 
+def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], list]:
+    """Per cluster: number of coded temporal rows, and the KLT basis ``(T_c, k)`` (or None)."""
+    what = "temporal section"
+    if h.temporal != TEMPORAL_KLT:
+        if buf:
+            raise BitstreamError(f"{what}: {len(buf)} bytes, expected none for this transform")
+        return [int(t) for t in T], [None] * len(T)
+    rows, bases = [], []
+    pos = 0
+    for c, Tc in enumerate(T):
+        (k,), pos = read_uvarints(buf, 1, pos, what=what)
+        if not 1 <= k <= Tc:
+            raise BitstreamError(f"{what}: cluster {c} keeps {k} of {int(Tc)} temporal components")
+        bits, pos = read_uvarints(buf, int(k), pos, what=what)
+        if (bits < 1).any() or (bits > KLT_MAX_BITS).any():
+            raise BitstreamError(f"{what}: cluster {c}: bad basis precision")
+        (n,), pos = read_uvarints(buf, 1, pos, what=what)
+        if pos + n > len(buf):
+            raise BitstreamError(f"{what}: truncated")
+        q = unzigzag(decode_uints(buf[pos : pos + n], int(k * Tc), what=what)).reshape(int(k), int(Tc)).T
+        pos += n
+        if (np.abs(q) > (1 << int(bits.max()))).any():
+            raise BitstreamError(f"{what}: cluster {c}: basis entry out of range")
+        rows.append(int(k))
+        bases.append(klt_from_quantized(q, bits))
+    if pos != len(buf):
+        raise BitstreamError(f"{what}: {len(buf) - pos} trailing bytes")
+    return rows, bases
+
+
 def _frame_selection(frames, F: int) -> np.ndarray:
     if frames is None:
         return np.arange(F)
@@ -172,7 +212,8 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
     clusters = sorted({int(c) for c in frame_labels[sel]})
     bases = _bases if _bases is not None else build_bases(faces, seg_labels)
     T = np.bincount(frame_labels, minlength=h.n_clusters)
-    layouts = [layout_of(bases[c], int(T[c])) for c in range(h.n_clusters)]
+    rows, tbases = _read_temporal(sections[SECTION_TEMPORAL].data, h, T)
+    layouts = [layout_of(bases[c], rows[c]) for c in range(h.n_clusters)]
     # chunks present
     coeff = sections[SECTION_COEFFICIENTS].data
     chunks: list[list[bytes | None]] = []
@@ -206,7 +247,7 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
     for c in clusters:
         J = np.flatnonzero(frame_labels == c)
         C = dequantize(Qs[c], h.step, h.rounding, h.bias, low[c])
-        X = inverse_cluster(C, bases[c], h.temporal, h.n_vertices)
+        X = inverse_cluster(C, bases[c], h.temporal, h.n_vertices, tbases[c])
         take = [i for i, f in enumerate(J) if int(f) in where]
         out[[where[int(J[i])] for i in take]] = X[take]
         planes[c] = h.n_planes - low[c]

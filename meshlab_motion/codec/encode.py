@@ -34,22 +34,35 @@ from .bitstream import (
     SECTION_LABELS,
     SECTION_NAMES,
     SECTION_NAMES_BY_ID,
+    SECTION_TEMPORAL,
     TEMPORAL_DCT,
+    TEMPORAL_KLT,
     TEMPORAL_NONE,
     Header,
     pack_header,
     write_container,
 )
 from .connectivity import encode_faces
-from .entropy import write_uvarints
+from .entropy import encode_uints, write_uvarints, zigzag
 from .quantize import dequantize, quantize
 from .records import encode_cleaning, encode_labels, encode_names
-from .transform import build_bases, derive_clean_faces, forward_cluster, inverse_cluster, layout_of
+from .transform import (
+    build_bases,
+    derive_clean_faces,
+    forward_cluster,
+    inverse_cluster,
+    klt_basis,
+    klt_bits,
+    klt_from_quantized,
+    klt_quantize,
+    layout_of,
+)
 
 DEFAULT_QUALITY = 11.0
 DEFAULT_ROUNDING = 0.40
 DEFAULT_BIAS = 0.50
-TEMPORAL_IDS = {"dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
+TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
+DEFAULT_TEMPORAL = "klt"
 
 
 @dataclass
@@ -59,14 +72,16 @@ class Prepared:
     anim: Animation
     analysis: object
     bases: list
-    coeffs: list  # per cluster (T_c, N, 3) float64
-    layouts: list
+    coeffs: list  # per cluster (T_c, N, 3) float64 (GFT only for the KLT, else GFT + DCT/none)
+    klt: list  # per cluster (V (T, T), energies (T,)) for the KLT, else None
     temporal: int
     fixed_sections: dict  # section id -> bytes (everything but header, index, coefficients)
     seconds: dict = field(default_factory=dict)
 
 
-def prepare(anim: Animation, params, *, analysis=None, temporal: str = "dct", progress=None) -> Prepared:
+def prepare(
+    anim: Animation, params, *, analysis=None, temporal: str = DEFAULT_TEMPORAL, progress=None
+) -> Prepared:
     """Analysis, bases, transform and the step-independent sections of a file."""
     from ..pipeline import analyse
 
@@ -84,11 +99,12 @@ def prepare(anim: Animation, params, *, analysis=None, temporal: str = "dct", pr
     sec["bases"] = time.perf_counter() - t
     t = time.perf_counter()
     fl = np.asarray(analysis.frame_labels, dtype=np.int64)
-    coeffs, layouts = [], []
+    coeffs, klt = [], []
     for c in range(len(labels)):
         J = np.flatnonzero(fl == c)
-        coeffs.append(forward_cluster(anim.frames[J], bases[c], tid))
-        layouts.append(layout_of(bases[c], J.size))
+        C = forward_cluster(anim.frames[J], bases[c], TEMPORAL_NONE if tid == TEMPORAL_KLT else tid)
+        coeffs.append(C)
+        klt.append(klt_basis(C) if tid == TEMPORAL_KLT else None)
     sec["transform"] = time.perf_counter() - t
     t = time.perf_counter()
     cl = anim.cleaning
@@ -106,33 +122,74 @@ def prepare(anim: Animation, params, *, analysis=None, temporal: str = "dct", pr
         cleaning += b"\x01" + encode_faces(anim.faces)
     fixed[SECTION_CLEANING] = cleaning
     sec["side_info"] = time.perf_counter() - t
-    return Prepared(anim, analysis, bases, coeffs, layouts, tid, fixed, sec)
+    return Prepared(anim, analysis, bases, coeffs, klt, tid, fixed, sec)
 
 
-def _quantize_all(prep: Prepared, step: float, rounding: float) -> list[np.ndarray]:
-    return [quantize(C, step, rounding) for C in prep.coeffs]
+@dataclass
+class Quantized:
+    """The step-dependent part: quantized coefficients and, for the KLT, the sent temporal bases."""
+
+    Qs: list  # per cluster (T'_c, N, 3) int64 (T'_c = k_c kept KLT components, else T_c)
+    tq: list  # per cluster (T, k) int64 quantized KLT basis, or None
+    tbits: list  # per cluster (k,) int64, or None
+    tbasis: list  # per cluster (T, k) float64 orthonormal basis the decoder rebuilds, or None
 
 
-def reconstruct(
-    prep: Prepared, Qs: list[np.ndarray], step: float, rounding: float, bias: float
-) -> np.ndarray:
+def _quantize_all(prep: Prepared, step: float, rounding: float) -> Quantized:
+    Qs, tq, tbits, tbasis = [], [], [], []
+    for C, kl in zip(prep.coeffs, prep.klt, strict=True):
+        if kl is None:
+            Qs.append(quantize(C, step, rounding))
+            tq.append(None)
+            tbits.append(None)
+            tbasis.append(None)
+            continue
+        V, energies = kl
+        T = C.shape[0]
+        bits = klt_bits(energies, step, C.shape[1] * 3)
+        q = klt_quantize(V, bits)
+        Qf = klt_from_quantized(q, bits)
+        Q = quantize((Qf.T @ C.reshape(T, -1)).reshape(C.shape), step, rounding)
+        nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
+        k = int(nz[-1]) + 1 if nz.size else 1
+        Qs.append(Q[:k])
+        tq.append(q[:, :k])
+        tbits.append(bits[:k])
+        tbasis.append(klt_from_quantized(q[:, :k], bits[:k]))
+    return Quantized(Qs, tq, tbits, tbasis)
+
+
+def temporal_section(qz: Quantized) -> bytes:
+    """TEMPORAL section: per KLT cluster ``k``, ``k`` column bit counts, the quantized basis."""
+    out = []
+    for q, bits in zip(qz.tq, qz.tbits, strict=True):
+        if q is None:
+            continue
+        blob = encode_uints(zigzag(q.T.ravel()))
+        out.append(write_uvarints([q.shape[1]]) + write_uvarints(bits) + write_uvarints([len(blob)]) + blob)
+    return b"".join(out)
+
+
+def reconstruct(prep: Prepared, qz: Quantized, step: float, rounding: float, bias: float) -> np.ndarray:
     """Frames ``(F, N, 3)`` the decoder rebuilds from fully decoded quantized coefficients."""
     anim = prep.anim
     out = np.empty_like(anim.frames)
     fl = np.asarray(prep.analysis.frame_labels)
-    for c, Q in enumerate(Qs):
+    for c, Q in enumerate(qz.Qs):
         C = dequantize(Q, step, rounding, bias, 0)
-        out[fl == c] = inverse_cluster(C, prep.bases[c], prep.temporal, anim.n_vertices)
+        out[fl == c] = inverse_cluster(C, prep.bases[c], prep.temporal, anim.n_vertices, qz.tbasis[c])
     return out
 
 
-def assemble(prep: Prepared, step: float, rounding: float, bias: float, Qs=None) -> tuple[bytes, dict]:
+def assemble(prep: Prepared, step: float, rounding: float, bias: float, qz=None) -> tuple[bytes, dict]:
     """The file for one step, and its report (bytes by section)."""
     anim = prep.anim
-    if Qs is None:
-        Qs = _quantize_all(prep, step, rounding)
+    if qz is None:
+        qz = _quantize_all(prep, step, rounding)
+    Qs = qz.Qs
     t = time.perf_counter()
-    P, levels, chunks = bitplane.encode_planes(Qs, prep.layouts)
+    layouts = [layout_of(b, Q.shape[0]) for b, Q in zip(prep.bases, Qs, strict=True)]
+    P, levels, chunks = bitplane.encode_planes(Qs, layouts)
     t_code = time.perf_counter() - t
     S = len(Qs)
     header = Header(
@@ -167,6 +224,7 @@ def assemble(prep: Prepared, step: float, rounding: float, bias: float, Qs=None)
         (SECTION_CONNECTIVITY, prep.fixed_sections[SECTION_CONNECTIVITY]),
         (SECTION_CLEANING, prep.fixed_sections[SECTION_CLEANING]),
         (SECTION_LABELS, prep.fixed_sections[SECTION_LABELS]),
+        (SECTION_TEMPORAL, temporal_section(qz)),
         (SECTION_INDEX, index),
         (SECTION_COEFFICIENTS, coeff),
     ]
@@ -218,7 +276,7 @@ def encode_animation(
     target_kg: float | None = None,
     target_bpvf: float | None = None,
     analysis=None,
-    temporal: str = "dct",
+    temporal: str = DEFAULT_TEMPORAL,
     rounding: float = DEFAULT_ROUNDING,
     bias: float = DEFAULT_BIAS,
     return_report: bool = False,
@@ -236,8 +294,9 @@ def encode_animation(
         Rate control, at most one (see the module docstring); default ``quality=DEFAULT_QUALITY``.
     analysis : pipeline.Analysis, optional
         Reuse an analysis already computed for ``anim`` with ``params``.
-    temporal : {"dct", "none"}
-        Transform along time inside each temporal cluster.
+    temporal : {"klt", "dct", "none"}
+        Transform along time inside each temporal cluster: a temporal PCA whose basis is sent
+        (default), an orthonormal DCT-II, or none.
     rounding, bias : float
         Quantizer rounding offset and reconstruction point (see ``quantize``).
     return_report : bool

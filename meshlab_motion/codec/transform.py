@@ -15,7 +15,7 @@ from threadpoolctl import threadpool_limits
 from .. import gft
 from ..errors import BitstreamError
 from .bitplane import Layout
-from .bitstream import TEMPORAL_DCT, TEMPORAL_NONE
+from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE
 
 
 def derive_clean_faces(original_faces: np.ndarray, to_clean: np.ndarray) -> np.ndarray:
@@ -66,32 +66,99 @@ def layout_of(bases: list, n_times: int) -> Layout:
     return Layout(n_times, spec)
 
 
-def forward_cluster(X: np.ndarray, bases: list, temporal: int) -> np.ndarray:
-    """``(T, N, 3)`` positions of one cluster -> ``(T, N, 3)`` coefficients (layout above)."""
+def forward_spatial(X: np.ndarray, bases: list) -> np.ndarray:
+    """``(T, N, 3)`` positions -> ``(T, N, 3)`` GFT coefficients, segments one after the other."""
+    T = X.shape[0]
     with threadpool_limits(1):
-        T = X.shape[0]
         blocks = []
         for b in bases:
             Xm = X[:, b.vertices, :].transpose(1, 0, 2).reshape(b.size, T * 3)
             blocks.append((b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2))
-        C = np.concatenate(blocks, axis=1)
-        if temporal == TEMPORAL_DCT:
-            C = scipy.fft.dct(C, type=2, norm="ortho", axis=0, workers=1)
-    return C
+    return np.concatenate(blocks, axis=1)
 
 
-def inverse_cluster(C: np.ndarray, bases: list, temporal: int, n_vertices: int) -> np.ndarray:
-    """Inverse of :func:`forward_cluster`."""
+def inverse_spatial(C: np.ndarray, bases: list, n_vertices: int) -> np.ndarray:
+    T = C.shape[0]
+    out = np.zeros((T, n_vertices, 3), dtype=np.float64)
+    start = 0
     with threadpool_limits(1):
-        if temporal == TEMPORAL_DCT:
-            C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
-        elif temporal != TEMPORAL_NONE:
-            raise BitstreamError(f"unknown temporal transform {temporal}")
-        out = np.zeros((C.shape[0], n_vertices, 3), dtype=np.float64)
-        start = 0
         for b in bases:
-            T = C.shape[0]
             Cm = C[:, start : start + b.size, :].transpose(1, 0, 2).reshape(b.size, T * 3)
             out[:, b.vertices, :] = (b.U @ Cm).reshape(b.size, T, 3).transpose(1, 0, 2)
             start += b.size
     return out
+
+
+def forward_cluster(X: np.ndarray, bases: list, temporal: int) -> np.ndarray:
+    """``(T, N, 3)`` positions of one cluster -> ``(T, N, 3)`` coefficients (DCT or none in time)."""
+    C = forward_spatial(X, bases)
+    if temporal == TEMPORAL_DCT:
+        C = scipy.fft.dct(C, type=2, norm="ortho", axis=0, workers=1)
+    return C
+
+
+def inverse_cluster(
+    C: np.ndarray, bases: list, temporal: int, n_vertices: int, tbasis: np.ndarray | None = None
+) -> np.ndarray:
+    """Inverse of :func:`forward_cluster`; for the KLT, ``C`` is ``(k, N, 3)`` and ``tbasis (T, k)``."""
+    if temporal == TEMPORAL_DCT:
+        C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
+    elif temporal == TEMPORAL_KLT:
+        k = C.shape[0]
+        with threadpool_limits(1):
+            C = (tbasis @ C.reshape(k, -1)).reshape(tbasis.shape[0], C.shape[1], 3)
+    elif temporal != TEMPORAL_NONE:
+        raise BitstreamError(f"unknown temporal transform {temporal}")
+    return inverse_spatial(C, bases, n_vertices)
+
+
+# ---------------------------------------------------------------------------------------------------
+# temporal KLT: basis from the data, sent quantized, re-orthonormalized identically on both sides
+# ---------------------------------------------------------------------------------------------------
+
+#: Leakage budget: quantizing a basis column may move at most this fraction of one component's
+#: worth of quantization noise into the other components.
+KLT_LEAKAGE = 0.05
+KLT_MAX_BITS = 24
+
+
+def klt_basis(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Temporal PCA of a cluster's coefficients ``(T, N, 3)``.
+
+    Returns
+    -------
+    V : (T, T) float64, orthonormal columns by decreasing energy, largest entry of each positive
+    energies : (T,) float64, ``||V[:, j] . C||^2``
+    """
+    T = C.shape[0]
+    M = C.reshape(T, -1)
+    with threadpool_limits(1):
+        w, V = np.linalg.eigh(M @ M.T)
+    w, V = w[::-1].copy(), V[:, ::-1].copy()
+    j = np.argmax(np.abs(V), axis=0)
+    V *= np.where(V[j, np.arange(T)] < 0, -1.0, 1.0)
+    return V, np.maximum(w, 0.0)
+
+
+def klt_bits(energies: np.ndarray, step: float, n_spatial: int) -> np.ndarray:
+    """Bits per basis column (sign included) so that quantizing it leaks little energy."""
+    T = energies.shape[0]
+    e = np.maximum(energies, 1e-300)
+    dv2 = KLT_LEAKAGE * n_spatial * step**2 / (e * T)
+    b = 1 + np.ceil(-0.5 * np.log2(dv2))
+    return np.clip(b, 6, KLT_MAX_BITS).astype(np.int64)
+
+
+def klt_quantize(V: np.ndarray, bits: np.ndarray) -> np.ndarray:
+    """Integer basis ``round(V * 2**(bits-1))`` per column, ``(T, k) int64``."""
+    return np.round(V * np.exp2(bits - 1)[None, :]).astype(np.int64)
+
+
+def klt_from_quantized(q: np.ndarray, bits: np.ndarray) -> np.ndarray:
+    """Orthonormal ``(T, k)`` basis from the quantized one (QR, positive diagonal of R)."""
+    Vq = q.astype(np.float64) / np.exp2(np.asarray(bits, dtype=np.float64) - 1)[None, :]
+    with threadpool_limits(1):
+        Q, R = np.linalg.qr(Vq)
+    d = np.sign(np.diag(R))
+    d[d == 0] = 1.0
+    return Q * d[None, :]
