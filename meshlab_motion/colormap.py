@@ -5,9 +5,10 @@ Three kinds, one per kind of field:
 ``sequential``  Turbo (Google, 2019): error, curvature.
 ``diverging``   Moreland's cool-warm (matplotlib's ``coolwarm``): signed fields such as torsion, grey
                 at zero.
+``categorical`` the 20 colours of matplotlib's ``tab20`` (strong ones first), cycled: segment and
+                cluster ids.
 
-Both are matplotlib's tables sampled at 33 points and interpolated linearly.
-``categorical`` the 20 colours of matplotlib's ``tab20`` (strong ones first), cycled: segment and cluster ids.
+Turbo and cool-warm are matplotlib's tables sampled at 33 points and interpolated linearly.
 
 Every function takes values of any shape ``(...)`` and returns ``(..., 3) float64`` in ``[0, 1]``.
 """

@@ -282,7 +282,8 @@ def render_meshes(
         Shade with open3d's default lighting (False: flat, the exact vertex colours).
     background : (3,) floats in [0, 1]
     startup_timeout, frame_timeout : float
-        Seconds the watchdog waits for the first frame, then for each next one.
+        Seconds the watchdog waits for the worker to set up its window (``ready``), then for each
+        frame.
     retries : int
         Extra attempts after a stall or crash; each resumes at the first frame not yet drawn.
     progress : bool
@@ -384,9 +385,10 @@ def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeou
         q: queue.Queue = queue.Queue()
         err_lines: list[str] = []
         threading.Thread(target=_pump, args=(proc.stdout, q), daemon=True).start()
-        threading.Thread(
+        err_thread = threading.Thread(
             target=lambda: err_lines.extend(proc.stderr.read().splitlines()), daemon=True
-        ).start()
+        )
+        err_thread.start()
         done = start
         timeout = startup_timeout
         try:
@@ -397,10 +399,13 @@ def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeou
                     return done, f"no frame for {timeout:.0f} s after frame {done} (killed)"
                 if line is None:
                     proc.wait(timeout=5)
+                    err_thread.join(timeout=2)
                     last = next((ln for ln in reversed(err_lines) if ln.strip()), "")
                     return done, f"worker exited with status {proc.returncode} at frame {done + 1}" + (
                         f": {last.strip()}" if last else "")
-                if line.startswith("frame "):
+                if line == "ready":  # window and camera are set up: from now on, per-frame patience
+                    timeout = frame_timeout
+                elif line.startswith("frame "):
                     if not first:
                         first.append(time.monotonic())
                     done = int(line.split()[1]) + 1

@@ -54,11 +54,13 @@ def main(argv: list[str] | None = None) -> int:
     if not vis.create_window(window_name="meshlab-motion render", width=width, height=height, visible=False):
         print("open3d could not create a window (is the X display usable?)", file=sys.stderr)
         return 3
+    # Always set up with frame 0 (not the resume frame): the legacy renderer places its lights from the
+    # bounding box of the geometry first added, so a resumed run then draws the same pixels.
     mesh = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(vertices[args.start].astype(np.float64)),
+        o3d.utility.Vector3dVector(vertices[0].astype(np.float64)),
         o3d.utility.Vector3iVector(faces.astype(np.int32)),
     )
-    mesh.vertex_colors = o3d.utility.Vector3dVector(colors[args.start].astype(np.float64))
+    mesh.vertex_colors = o3d.utility.Vector3dVector(colors[0].astype(np.float64))
     mesh.compute_vertex_normals()
     vis.add_geometry(mesh)
     opt = vis.get_render_option()

@@ -1,0 +1,187 @@
+"""Headless rendering: camera framing (pure numpy), and real renders in the watched worker (small, fast).
+
+Reruns are compared for exact equality: Mesa's llvmpipe is deterministic on one machine (20 of 20
+horse-gallop runs were bit-identical, see benchmarks/render_reliability.py).
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from meshlab_motion import ParameterError, colormap
+from meshlab_motion.fields import FieldScale, field_scale
+from meshlab_motion.render import (
+    FAULT_ENV,
+    FAULT_ONCE_ENV,
+    RenderError,
+    RenderStats,
+    annotate_image,
+    frame_camera,
+    layout,
+    render_field,
+    render_meshes,
+    view_axes,
+    write_images,
+)
+
+needs_xvfb = pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb not installed")
+
+
+def grid_mesh(n: int = 21):
+    """A flat n x n grid in the x-y plane, z = 0: vertices (n*n, 3), faces (2(n-1)^2, 3)."""
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n), indexing="xy")
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="xy")
+    a = (j * n + i).ravel()
+    faces = np.concatenate([np.stack([a, a + 1, a + n], 1), np.stack([a + 1, a + n + 1, a + n], 1)])
+    return V, faces
+
+
+def hot_spot_sequence(F: int = 3, n: int = 21):
+    """A grid sliding in x, with a field that is 1 at one vertex, falling off as a Gaussian."""
+    V, faces = grid_mesh(n)
+    frames = np.stack([V + [0.1 * k, 0, 0] for k in range(F)])
+    hot = np.array([n * (n // 2) + n // 3 + 2 * k for k in range(F)])  # one hot vertex per frame
+    d2 = ((V[None, :, :2] - V[hot][:, None, :2]) ** 2).sum(-1)
+    values = np.exp(-d2 / 0.3)
+    return frames, faces, values, hot
+
+
+def test_view_axes_side_view_of_a_horse_like_box():
+    front, up, right = view_axes(np.array([-0.2, 0.0, -1.3]), np.array([0.2, 1.4, 0.8]))
+    np.testing.assert_array_equal(front, [1, 0, 0])
+    np.testing.assert_array_equal(up, [0, 1, 0])
+    np.testing.assert_array_equal(right, [0, 0, -1])
+
+
+def test_frame_camera_sees_every_point_of_every_frame():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(7, 500, 3)) * [3.0, 1.0, 0.2] + [5, -2, 1]
+    front, up, _ = view_axes(pts.reshape(-1, 3).min(0), pts.reshape(-1, 3).max(0))
+    cam = frame_camera(pts, 320, 200, front=front, up=up, margin=0.05)
+    u, v, z = cam.project(pts)
+    assert (z > 0).all()
+    assert u.min() >= 0 and u.max() <= 319 and v.min() >= 0 and v.max() <= 199
+    # tight: some point is near the border along the limiting axis
+    half_u, half_v = max(u.max() - 159.5, 159.5 - u.min()), max(v.max() - 99.5, 99.5 - v.min())
+    assert half_u > 0.85 * 160 or half_v > 0.85 * 100
+    with pytest.raises(ParameterError, match="16x16"):
+        frame_camera(pts, 8, 200, front=front, up=up)
+
+
+def test_layout_puts_the_reconstruction_right_of_the_original():
+    frames, faces, _, _ = hot_spot_sequence()
+    lay = layout(frames, frames + 0.01, faces, width=200, height=100)
+    assert lay.copies == 2 and lay.vertices.shape == (3, 2 * frames.shape[1], 3)
+    assert lay.label_x[0] < 100 < lay.label_x[1]
+    with pytest.raises(ParameterError, match="needs a reconstruction"):
+        layout(frames, None, faces, show="both")
+
+
+def test_annotate_image_adds_title_and_legend():
+    img = np.full((60, 200, 3), 255, np.uint8)
+    out = annotate_image(img, FieldScale("error", 0.0, 2.0, "sequential"), title="frame 1/1")
+    assert out.shape == (60 + 26 + 46, 200, 3)
+    legend_row = out[26 + 60 + 12]
+    hot = colormap.to_uint8(colormap.turbo(np.array([1.0])))[0]
+    assert np.abs(legend_row.astype(int) - hot).sum(axis=1).min() <= 12  # the bar reaches the hot end
+    assert (out[:26] < 128).any()  # title text drawn
+
+
+@pytest.mark.render
+@needs_xvfb
+def test_render_colours_follow_the_field_and_reruns_are_identical():
+    frames, faces, values, hot = hot_spot_sequence()
+    scale = field_scale("error", values, percentile=100)
+    lay = layout(frames, None, faces, width=160, height=120, show="original")
+    colors = scale.colors(values)
+    stats = RenderStats()
+    a = render_meshes(lay.vertices, lay.faces, colors, lay.camera, light=False, stats=stats)
+    b = render_meshes(lay.vertices, lay.faces, colors, lay.camera, light=False)
+    assert a.shape == (3, 120, 160, 3) and a.dtype == np.uint8
+    assert stats.attempts == 1 and stats.frames == 3
+    np.testing.assert_array_equal(a, b)
+    hot_rgb = colormap.to_uint8(scale.colors(np.array([scale.hi])))[0].astype(int)
+    cold_rgb = colormap.to_uint8(scale.colors(np.array([scale.lo])))[0].astype(int)
+    for f in range(3):
+        img = a[f].astype(int)
+        assert (img != 255).any(axis=-1).mean() > 0.2  # not blank: the grid covers the view
+        u, v, _ = lay.camera.project(lay.vertices[f, hot[f]])
+        r, c = int(round(float(v))), int(round(float(u)))
+        patch = img[r - 1:r + 2, c - 1:c + 2].reshape(-1, 3)
+        assert np.abs(patch - hot_rgb).sum(axis=1).min() <= 20, (f, patch, hot_rgb)
+        # the hottest-looking pixel of the image is at the projected hot vertex
+        dist = np.abs(img - hot_rgb).sum(-1)
+        rr, cc = np.unravel_index(np.argmin(dist), dist.shape)
+        assert abs(rr - r) <= 3 and abs(cc - c) <= 3
+        # a far corner of the grid is at the cold end
+        u0, v0, _ = lay.camera.project(lay.vertices[f, 0])
+        corner = img[int(round(float(v0))) - 3, int(round(float(u0))) + 3]
+        assert np.abs(corner - cold_rgb).sum() < np.abs(corner - hot_rgb).sum() / 4
+
+
+@pytest.mark.render
+@needs_xvfb
+def test_render_field_with_lighting_side_by_side(tmp_path):
+    frames, faces, values, hot = hot_spot_sequence(F=2)
+    scale = field_scale("error", values, percentile=100)
+    imgs = render_field(frames, frames, faces, values, scale, names=["a.obj", "b.obj"],
+                        per_frame_kg=np.array([0.5, 0.7]), width=200, height=100)
+    assert imgs.shape == (2, 100 + 26 + 46, 200, 3)
+    lay = layout(frames, frames, faces, width=200, height=100)
+    for copy in (0, 1):  # hot vertex is red-dominant in both copies, under lighting
+        u, v, _ = lay.camera.project(lay.vertices[0, hot[0] + copy * frames.shape[1]])
+        px = imgs[0, 26 + int(round(float(v))), int(round(float(u)))].astype(int)
+        assert px[0] > px[1] + 40 and px[0] > px[2] + 40, px
+    for out in ("x.gif", "x.mp4", "pngs"):
+        path = write_images(imgs, tmp_path / out, fps=5, names=["a.obj", "b.obj"])
+        assert path.exists()
+    assert sorted(p.name for p in (tmp_path / "pngs").iterdir()) == ["a.png", "b.png"]
+    import imageio.v2 as imageio
+
+    np.testing.assert_array_equal(imageio.imread(tmp_path / "pngs" / "b.png"), imgs[1])
+    with pytest.raises(ParameterError, match="gif or .mp4"):
+        write_images(imgs, tmp_path / "x.avi")
+
+
+@pytest.mark.render
+@needs_xvfb
+def test_watchdog_kills_a_stalled_worker_and_fails_clearly(monkeypatch):
+    frames, faces, values, _ = hot_spot_sequence(F=3, n=5)
+    lay = layout(frames, None, faces, width=64, height=48, show="original")
+    monkeypatch.setenv(FAULT_ENV, "stall:1")
+    stats = RenderStats()
+    with pytest.raises(RenderError, match=r"after 2 attempts .*no frame for 2 s"):
+        render_meshes(lay.vertices, lay.faces, np.full(lay.vertices.shape, 0.5), lay.camera,
+                      frame_timeout=2, stats=stats)
+    assert stats.attempts == 2
+
+
+@pytest.mark.render
+@needs_xvfb
+def test_watchdog_retry_resumes_and_gives_the_same_images(monkeypatch):
+    frames, faces, values, _ = hot_spot_sequence(F=4, n=5)
+    lay = layout(frames, None, faces, width=64, height=48, show="original")
+    colors = field_scale("error", values).colors(values)
+    clean = render_meshes(lay.vertices, lay.faces, colors, lay.camera)
+    monkeypatch.setenv(FAULT_ONCE_ENV, "stall:2")
+    stats = RenderStats()
+    again = render_meshes(lay.vertices, lay.faces, colors, lay.camera, frame_timeout=2, stats=stats)
+    assert stats.attempts == 2
+    np.testing.assert_array_equal(again, clean)
+    monkeypatch.delenv(FAULT_ONCE_ENV)
+    monkeypatch.setenv(FAULT_ENV, "crash:0")
+    with pytest.raises(RenderError, match="exited with status 1 .*injected crash"):
+        render_meshes(lay.vertices, lay.faces, colors, lay.camera, retries=0)
+
+
+def test_render_meshes_rejects_bad_arrays():
+    frames, faces, values, _ = hot_spot_sequence(F=2, n=5)
+    lay = layout(frames, None, faces, width=64, height=48, show="original")
+    with pytest.raises(ParameterError, match="colours"):
+        render_meshes(lay.vertices, lay.faces, np.zeros((2, 3, 3)), lay.camera)
+    with pytest.raises(ParameterError, match="faces"):
+        render_meshes(lay.vertices, lay.faces + 100, np.zeros(lay.vertices.shape), lay.camera)
