@@ -82,13 +82,15 @@ def run_annotate(args) -> int:
     import json
 
     from ..annotate import annotate_sequence
+    from ..io import check_output_dir
     from ..plots import per_frame_kg_plot
 
-    ins = _inspect(args)
     names = args.fields.split(",") if args.fields else list(FIELD_NAMES)
-    bad = [n for n in names if n not in ins.fields]
+    bad = [n for n in names if n not in FIELD_NAMES]
     if bad:
         raise ParameterError(f"unknown field(s) {', '.join(bad)}; choose from {', '.join(FIELD_NAMES)}")
+    check_output_dir(args.output, inputs=[args.input], overwrite=args.overwrite)  # fail before the analysis
+    ins = _inspect(args)
     t = time.perf_counter()
     summary = annotate_sequence(
         ins.anim, {n: ins.fields[n] for n in names}, args.output, scales=ins.scales,
