@@ -160,12 +160,14 @@ def _quantize_all(prep: Prepared, step: float, rounding: float) -> Quantized:
 
 
 def temporal_section(qz: Quantized) -> bytes:
-    """TEMPORAL section: per KLT cluster ``k``, ``k`` column bit counts, the quantized basis."""
+    """TEMPORAL section: per KLT cluster ``k``, ``k`` column bit counts, the quantized basis
+    (column by column, first differences along time, zigzag, :func:`entropy.encode_uints`)."""
     out = []
     for q, bits in zip(qz.tq, qz.tbits, strict=True):
         if q is None:
             continue
-        blob = encode_uints(zigzag(q.T.ravel()))
+        # columns are smooth in time: code each column's first differences
+        blob = encode_uints(zigzag(np.diff(q.T, axis=1, prepend=0).ravel()))
         out.append(write_uvarints([q.shape[1]]) + write_uvarints(bits) + write_uvarints([len(blob)]) + blob)
     return b"".join(out)
 

@@ -1,0 +1,124 @@
+"""``meshlab-motion decompress anim.mmc -o OUTDIR`` and ``meshlab-motion info anim.mmc``.
+
+``decompress`` rebuilds the OBJ frames from the file alone, with the input's names, vertex order and
+connectivity; ``--max-bytes N`` / ``--bpvf B`` decode only a prefix of the progressive stream (a
+coarser animation), ``--frames a:b`` only the frames a..b-1 (0-based, like Python) and the temporal
+clusters that hold them. ``info`` prints the header, the sections with their sizes and CRCs, and the
+bytes per bit-plane; ``--json`` prints the same as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..errors import ParameterError
+
+
+def _read(path) -> bytes:
+    p = Path(path)
+    if p.is_dir():
+        raise ParameterError(f"{path}: is a folder, expected an .mmc file")
+    return p.read_bytes()
+
+
+def run_decompress(args) -> int:
+    import time
+
+    from .. import codec, io
+    from ..sequence import restore_input_order
+
+    t0 = time.perf_counter()
+    if args.max_bytes is not None and args.bpvf is not None:
+        raise ParameterError("give --max-bytes or --bpvf, not both")
+    data = _read(args.file)
+    io.check_output_dir(args.output, inputs=[args.file], overwrite=args.overwrite)
+    max_bytes = args.max_bytes
+    if args.bpvf is not None:
+        if not args.bpvf > 0:
+            raise ParameterError(f"--bpvf must be positive, got {args.bpvf}")
+        h = codec.file_info(data)["header"]
+        max_bytes = int(args.bpvf * h["n_frames"] * h["n_original"] / 8)
+    if max_bytes is not None and max_bytes < 0:
+        raise ParameterError(f"--max-bytes must be >= 0, got {max_bytes}")
+    dec = codec.decode_bytes(data, max_bytes=max_bytes, frames=args.frames)
+    anim = dec.animation
+    cl = anim.cleaning
+    io.write_obj_sequence(
+        args.output,
+        restore_input_order(anim.frames, cl),
+        cl.original_faces,
+        anim.names,
+        overwrite=args.overwrite,
+    )
+    if not args.quiet:
+        used = dec.bytes_used
+        h = dec.header
+        planes = [p for p in dec.planes_decoded if p is not None]
+        print(
+            f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {used} of {len(data)} bytes "
+            f"({codec.bpvf(used, h.n_frames, h.n_original):.3f} bpvf), "
+            f"bit-planes {min(planes)}-{max(planes)} "
+            f"of {h.n_planes}{'' if dec.complete else ' (progressive prefix)'}; wrote {args.output} "
+            f"in {time.perf_counter() - t0:.2f} s"
+        )
+    return 0
+
+
+def format_info(info: dict) -> str:
+    h = info["header"]
+    lines = [
+        f"meshlab-motion file, format version {info['format_version']}: {info['bytes']} bytes, "
+        f"{info['bpvf']:.4f} bpvf",
+        f"  frames {h['n_frames']}, vertices {h['n_vertices']} (input {h['n_original']}), "
+        f"faces {h['n_faces']} "
+        f"(input {h['n_original_faces']}), temporal clusters {h['n_clusters']}",
+        f"  step {h['step']:.6g}, rounding {h['rounding']:.4g}, bias {h['bias']:.4g}, "
+        f"bit-planes {h['n_planes']}, "
+        f"temporal transform {h['temporal']}, basis {h['basis']}, coder {h['coder']}",
+        "  sections:",
+    ]
+    for s in info["sections"]:
+        lines.append(
+            f"    {s['name']:<13} offset {s['offset']:>9}  length {s['length']:>9}  crc32 {s['crc32']}"
+            + ("  TRUNCATED" if s["truncated"] else "")
+        )
+    if "plane_bytes" in info:
+        lines.append(
+            "  coefficient bytes per bit-plane (top first): " + " ".join(map(str, info["plane_bytes"]))
+        )
+    return "\n".join(lines)
+
+
+def run_info(args) -> int:
+    from .. import codec
+
+    info = codec.file_info(_read(args.file))
+    if args.json:
+        json.dump(info, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_info(info))
+    return 0
+
+
+def register(subparsers) -> None:
+    doc = __doc__.split("\n\n")[1]
+    p = subparsers.add_parser("decompress", help="rebuild OBJ frames from an .mmc file", description=doc)
+    p.add_argument("file", metavar="FILE", help="an .mmc file written by compress -o")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the OBJ frames")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--max-bytes", type=int, default=None, metavar="N", help="decode only the first N bytes")
+    g.add_argument(
+        "--bpvf", type=float, default=None, metavar="B", help="decode only B bits per vertex per frame"
+    )
+    p.add_argument("--frames", default=None, metavar="a:b", help="decode frames a..b-1 only (0-based)")
+    p.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing")
+    p.set_defaults(func=run_decompress)
+
+    q = subparsers.add_parser("info", help="print the header and sections of an .mmc file", description=doc)
+    q.add_argument("file", metavar="FILE", help="an .mmc file")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=run_info)
