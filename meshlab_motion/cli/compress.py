@@ -273,6 +273,11 @@ def run_compress(args) -> int:
     report = {"input": str(input_source(args)), "names": list(anim.names), **report, "seconds": seconds}
     if args.report is not None:
         write_json(args.report, report)
+        from ..plots import per_frame_kg_plot  # the per-frame KG error plot next to the JSON
+
+        per_frame_kg_plot(report["per_frame_kg"], result.analysis.frame_labels,
+                          Path(args.report).with_suffix(".per_frame_kg.png"),
+                          title=f"{Path(str(input_source(args))).name}: KG error {report['kg_error']:.3f} %")
     if not args.quiet:
         print(format_summary(report, str(input_source(args))))
         outs = []
