@@ -320,7 +320,9 @@ def _read_obj(path: Path, frame: int | None, ref_face_text: bytes | None = None)
         raise SequenceError(f"{where}: no faces ('f' lines) in the file")
     verts = _obj_vertices(vlines, where)
     face_text = b"\n".join(flines)
-    if ref_face_text is not None and face_text == ref_face_text:
+    # byte-identical face lines mean identical faces (unless relative indices depend on where the
+    # v lines are), so skip re-parsing them
+    if ref_face_text is not None and face_text == ref_face_text and b"-" not in face_text:
         return verts, None, face_text
 
     state: dict = {}

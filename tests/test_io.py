@@ -443,3 +443,55 @@ def test_obj_indented_lines_anywhere(tmp_path):
     (tmp_path / "i.obj").write_text("\n".join(lines))
     verts, faces = io.read_frame(tmp_path / "i.obj")
     np.testing.assert_array_equal(faces, f)
+
+
+# ------------------------------------------------------------------------------------------------
+# property: cleaning invariants on random messy sequences
+# ------------------------------------------------------------------------------------------------
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n_frames=st.integers(1, 5),
+    n_dups=st.integers(0, 4),
+    n_touch=st.integers(0, 3),
+    n_extra_faces=st.integers(0, 6),
+)
+def test_cleaning_invariants(seed, n_frames, n_dups, n_touch, n_extra_faces):
+    rng = np.random.default_rng(seed)
+    v, f = octahedron()
+    frames = animate(v, n_frames, seed=seed % 1000)
+    n = frames.shape[1]
+    # duplicates that coincide in every frame, and "touching" copies that separate in the last frame
+    src = rng.integers(0, n, size=n_dups + n_touch)
+    extra = frames[:, src].copy()
+    if n_frames > 1:
+        extra[-1, n_dups:] += 0.5
+    frames = np.concatenate([frames, extra], axis=1)
+    total = frames.shape[1]
+    faces = np.concatenate([f, rng.integers(0, total, size=(n_extra_faces, 3))])
+    cf, cfaces, c = io.clean_sequence(frames, faces)
+    # exact restoration of the input vertex order
+    np.testing.assert_array_equal(restore_input_order(cf, c), frames)
+    # every kept face is a triangle of distinct vertices, no two share a vertex set
+    assert (cfaces[:, 0] != cfaces[:, 1]).all() and (cfaces[:, 1] != cfaces[:, 2]).all()
+    assert (cfaces[:, 0] != cfaces[:, 2]).all()
+    assert len({tuple(sorted(t)) for t in cfaces.tolist()}) == len(cfaces)
+    # every cleaned vertex is referenced; counts add up
+    assert np.array_equal(np.unique(cfaces), np.arange(cf.shape[1]))
+    k = c.counts
+    assert cf.shape[1] == total - k["merged_vertices"] - k["unreferenced_vertices"]
+    assert cfaces.shape[0] == faces.shape[0] - k["degenerate_faces"] - k["duplicate_faces"]
+    # merged vertices coincide in every frame; vertices kept apart differ in some frame
+    kept = c.to_clean >= 0
+    np.testing.assert_array_equal(cf[:, c.to_clean[kept]], frames[:, kept])
+    if n_frames > 1 and n_touch:
+        touch = np.arange(n + n_dups, total)
+        t, s = c.to_clean[touch], c.to_clean[src[n_dups:]]
+        assert ((t != s) | (t == -1)).all()
+    # idempotent
+    cf2, cfaces2, c2 = io.clean_sequence(cf, cfaces)
+    assert c2.is_identity and np.array_equal(cfaces2, cfaces)
