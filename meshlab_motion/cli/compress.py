@@ -152,7 +152,7 @@ class StageProgress:
         self.bar.close()
 
 
-STAGES = ["load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write"]
+STAGES = ["load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "encode", "write"]
 
 
 def write_json(path, payload: dict) -> None:
@@ -229,6 +229,81 @@ def compress_analysis(args, *, progress=None):
     return anim, result, load_s
 
 
+def add_rate_arguments(p) -> None:
+    """Rate control of the compressed file (``-o``): at most one of the four."""
+    from ..codec.encode import DEFAULT_QUALITY, DEFAULT_TEMPORAL, TEMPORAL_IDS
+
+    g = p.add_argument_group("compressed file (-o)")
+    r = g.add_mutually_exclusive_group()
+    r.add_argument(
+        "--target-kg", type=float, default=None, metavar="E",
+        help="largest step whose decoded file has KG error <= E percent (closed loop)",
+    )
+    r.add_argument(
+        "--target-bpvf", type=float, default=None, metavar="B",
+        help="finest step whose file holds <= B bits per vertex per frame",
+    )
+    r.add_argument(
+        "--step", type=float, default=None, metavar="S", help="quantization step (coordinate units)"
+    )
+    r.add_argument(
+        "--quality", type=float, default=None, metavar="Q",
+        help=f"step = bbox diagonal * 2^-Q (default {DEFAULT_QUALITY:g})",
+    )
+    g.add_argument(
+        "--time-transform", choices=sorted(TEMPORAL_IDS), default=DEFAULT_TEMPORAL,
+        help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
+    )
+
+
+def write_compressed_file(args, anim, analysis, seconds: dict) -> dict:
+    """Encode ``anim`` to ``args.output`` (atomic); returns the report fields of the file."""
+    from .. import codec, metrics
+    from ..io import _atomic_write_bytes
+    from ..sequence import restore_input_order
+
+    t = time.perf_counter()
+    data, rep = codec.encode_animation(
+        anim, params_from_args(args), analysis=analysis, step=args.step, quality=args.quality,
+        target_kg=args.target_kg, target_bpvf=args.target_bpvf, temporal=args.time_transform,
+        return_report=True,
+    )
+    out = Path(args.output)
+    if out.is_dir():
+        raise ParameterError(f"{args.output}: is a folder, expected a file name")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write_bytes(out, data)
+    seconds["encode"] = round(time.perf_counter() - t, 4)
+    t = time.perf_counter()
+    dec = codec.decode_bytes(data)
+    seconds["decode"] = round(time.perf_counter() - t, 4)
+    cl = anim.cleaning
+    kg = metrics.kg_error(
+        restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl)
+    )
+    rate = {
+        k: v
+        for k, v in (
+            ("target_kg", args.target_kg),
+            ("target_bpvf", args.target_bpvf),
+            ("step", args.step),
+            ("quality", args.quality),
+        )
+        if v is not None
+    }
+    return {
+        "path": str(out),
+        "bytes": rep["bytes"],
+        "bpvf": rep["bpvf"],
+        "bytes_by_section": rep["bytes_by_section"],
+        "step": rep["step"],
+        "bit_planes": rep["planes"],
+        "kg_error": kg,
+        "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
+        "time_transform": args.time_transform,
+    }
+
+
 def run_compress(args) -> int:
     from .. import io, metrics
     from ..sequence import restore_input_order
@@ -255,6 +330,9 @@ def run_compress(args) -> int:
         else:
             report["errors_over"] = "input vertices (no cleaning)"
         report["cleaning"] = dict(cl.counts)
+        if getattr(args, "output", None) is not None:
+            bar("encode")
+            report["file"] = write_compressed_file(args, anim, result.analysis, seconds)
         if args.reconstruct is not None:
             t = time.perf_counter()
             bar("write")
@@ -281,6 +359,12 @@ def run_compress(args) -> int:
     if not args.quiet:
         print(format_summary(report, str(input_source(args))))
         outs = []
+        if getattr(args, "output", None) is not None:
+            f = report["file"]
+            print(
+                f"file {args.output}: {f['bytes']} bytes, {f['bpvf']:.4f} bpvf, "
+                f"KG error of the decoded file {f['kg_error']:.4g}%"
+            )
         if args.reconstruct is not None:
             outs.append(f"wrote {anim.n_frames} frames to {args.reconstruct}")
         if args.report is not None:
@@ -301,7 +385,11 @@ def register(subparsers) -> None:
     o.add_argument(
         "--reconstruct", metavar="OUTDIR", default=None, help="write the reconstructed OBJ frames here"
     )
+    o.add_argument(
+        "-o", "--output", metavar="FILE.mmc", default=None, help="write the compressed file (see decompress)"
+    )
     o.add_argument("--report", metavar="JSON", default=None, help="write the JSON report here")
+    add_rate_arguments(p)
     o.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     o.add_argument("-q", "--quiet", action="store_true", help="print nothing (no summary, no progress bar)")
     p.set_defaults(func=run_compress)
