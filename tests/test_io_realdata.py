@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,3 +66,29 @@ def test_camel_remeshed_rejected_naming_first_differing_frame(camel_dir, capsys)
     assert main(["validate", str(camel_dir)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "camel-gallop-02.off (frame 2)" in err[0]
+
+
+FRAGMENT = Path(__file__).resolve().parents[1] / "docs" / "readme-foundation.md"
+
+
+def fragment_blocks(lang):
+    text = FRAGMENT.read_text()
+    return re.findall(rf"```{lang}\n(.*?)```", text, re.S)
+
+
+def test_fragment_validate_examples_match_the_cli(horse_dir, cow_dir, camel_dir, capsys):
+    """The `$ meshlab-motion validate ../shared/data/...` blocks show what the command prints."""
+    root = Path(__file__).resolve().parents[1]
+    checked = 0
+    for block in fragment_blocks("text"):
+        for m in re.finditer(r"^\$ meshlab-motion validate ([^\s;]+)(.*)\n((?:(?!\$ ).*\n)*)", block, re.M):
+            target, expected = m.group(1), m.group(3)
+            expected = "\n".join(x for x in expected.splitlines() if x and not x.startswith("exit "))
+            code = main(["validate", str((root / target).resolve())])
+            out = capsys.readouterr()
+            got = (out.out + out.err).strip().replace(str((root / target).resolve()), target)
+            assert got == expected.strip(), f"fragment example for {target} is stale"
+            assert code == (2 if "error" in expected else 0)
+            checked += 1
+    assert checked == 3
+

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import re
 from pathlib import Path
 
 import numpy as np
@@ -95,3 +96,10 @@ def test_sample_motion_is_articulated_and_non_rigid(creature):
     mid = np.abs(X[0, :, 0]) < 0.3
     width = X[:, mid, 2].max(axis=1) - X[:, mid, 2].min(axis=1)
     assert width.max() / width.min() > 1.03
+
+
+def test_readme_fragment_python_example_runs(monkeypatch):
+    fragment = ROOT / "docs" / "readme-foundation.md"
+    (block,) = re.findall(r"```python\n(.*?)```", fragment.read_text(), re.S)
+    monkeypatch.chdir(ROOT)
+    exec(compile(block, str(fragment), "exec"), {})
