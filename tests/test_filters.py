@@ -1,0 +1,113 @@
+"""Each filters/ script: --help, and a real run on a few frames of the bundled sample."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FILTERS = ROOT / "filters"
+SCRIPTS = ("preprocess", "inspect_errors", "export_meshlab")
+
+
+@pytest.fixture
+def sample_dir() -> Path:
+    path = ROOT / "samples" / "creature"
+    if not path.is_dir():
+        pytest.skip(f"bundled sample not present at {path}")
+    return path
+
+
+def run(script: str, *args, timeout: float = 300, env=None):
+    return subprocess.run([sys.executable, str(FILTERS / f"{script}.py"), *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_help(script):
+    r = run(script, "--help", timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert f"python filters/{script}.py" in r.stdout and "-o OUTDIR" in r.stdout
+
+
+def messy_copy(sample_dir: Path, dest: Path, n: int = 3) -> Path:
+    """The first n sample frames with one unreferenced vertex appended and one face repeated."""
+    dest.mkdir()
+    for src in sorted(sample_dir.glob("*.obj"))[:n]:
+        lines = src.read_text().splitlines()
+        first_face = next(ln for ln in lines if ln.startswith("f "))
+        (dest / src.name).write_text("\n".join([*lines, "v 0 0 0", first_face]) + "\n")
+    return dest
+
+
+def test_preprocess_cleans_and_summarises(tmp_path, sample_dir):
+    messy = messy_copy(sample_dir, tmp_path / "messy")
+    r = run("preprocess", messy, "-o", tmp_path / "clean")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "clean" / "summary.json").read_text())
+    assert summary["frames"] == 3
+    assert summary["cleaning"]["unreferenced_vertices"] == 1
+    assert summary["cleaning"]["duplicate_faces"] == 1
+    from meshlab_motion import io
+
+    cleaned = io.load_sequence(tmp_path / "clean")
+    original = io.load_sequence(sample_dir, frames=3)
+    assert cleaned.names == original.names
+    np.testing.assert_allclose(cleaned.frames, original.frames, atol=1e-9)
+    assert cleaned.n_faces == original.n_faces
+
+
+def test_preprocess_rejects_a_broken_set_in_one_line(tmp_path, sample_dir):
+    bad = messy_copy(sample_dir, tmp_path / "bad")
+    victim = sorted(bad.glob("*.obj"))[1]
+    text = victim.read_text().splitlines()
+    victim.write_text("\n".join(ln for ln in text if not ln.startswith("f ")) + "\n")
+    r = run("preprocess", bad, "-o", tmp_path / "out")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("preprocess: error:") and victim.name in lines[0]
+
+
+@pytest.mark.render
+@pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb not installed")
+def test_inspect_errors_renders_heatmaps_and_the_plot(tmp_path, sample_dir):
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    r = run("inspect_errors", sample_dir, "-o", tmp_path / "ins", "--frames", 4, "--size", "320x160", env=env)
+    assert r.returncode == 0, r.stderr
+    pngs = sorted((tmp_path / "ins" / "error").glob("*.png"))
+    assert [p.name for p in pngs] == ["0001.png", "0002.png", "0003.png", "0004.png"]
+    import imageio.v2 as imageio
+
+    img = imageio.imread(pngs[0])
+    assert img.shape == (160 + 26 + 46, 320, 3)
+    assert (img[26:186] != 255).any(axis=-1).mean() > 0.02
+    assert (tmp_path / "ins" / "per_frame_kg.png").stat().st_size > 1000
+    rep = json.loads((tmp_path / "ins" / "errors.json").read_text())
+    assert len(rep["per_frame_kg"]) == 4 and rep["kg_error"] > 0
+
+
+def test_export_meshlab_quality_is_the_error_field(tmp_path, sample_dir):
+    pymeshlab = pytest.importorskip("pymeshlab")
+    r = run("export_meshlab", sample_dir, "-o", tmp_path / "exp", "--frames", 4, "--fields", "error,cluster")
+    assert r.returncode == 0, r.stderr
+    from meshlab_motion.fields import inspect_sequence
+    from meshlab_motion.sequence import restore_input_field
+
+    ins = inspect_sequence(sample_dir, frames=4)
+    err = restore_input_field(ins.fields["error"], ins.anim.cleaning)
+    ms = pymeshlab.MeshSet()
+    ms.load_project(str(tmp_path / "exp" / "error.mlp"))
+    assert ms.mesh_number() == 4
+    for i in range(4):
+        ms.set_current_mesh(i)
+        np.testing.assert_array_equal(ms.current_mesh().vertex_scalar_array(), err[i].astype(np.float32))
+    assert not (tmp_path / "exp" / "torsion").exists()
+    r = run("export_meshlab", sample_dir, "-o", tmp_path / "exp2", "--fields", "heat")
+    assert r.returncode == 2 and "fields must be among" in r.stderr
