@@ -16,6 +16,7 @@ Run from the project root (real data in ../shared/data)::
     .venv/bin/python benchmarks/pipeline_grid.py                    # grid on horse-gallop and cow
     .venv/bin/python benchmarks/pipeline_grid.py --study choices
     .venv/bin/python benchmarks/pipeline_grid.py --study cap
+    .venv/bin/python benchmarks/pipeline_grid.py --sequences cow -S 1 3 --cap 4000 --tag cow_uncapped
 
 Prints markdown tables and writes JSON to ``benchmarks/results/pipeline_<study>.json``.
 """
@@ -113,11 +114,14 @@ def study_grid(args) -> dict:
         rows = []
         for S in args.S:
             for K in args.K:
-                p = pipeline.Params(clusters=S, segments=K)
+                p = pipeline.Params(clusters=S, segments=K, max_segment_vertices=args.cap)
                 rows += evaluate(anim, p, args.factors)
                 print(f"  {name} S={S} K={K} done", file=sys.stderr)
         out[name] = rows
-        print(f"\n### {name} ({anim.n_frames} frames, {anim.n_vertices} vertices): KG error (%)\n")
+        print(
+            f"\n### {name} ({anim.n_frames} frames, {anim.n_vertices} vertices, "
+            f"max_segment_vertices={args.cap}): KG error (%)\n"
+        )
         print("| S | K | " + " | ".join(f"{f:g}%" for f in args.factors) + " | segments/cluster |")
         print("|---|---|" + "---|" * len(args.factors) + "---|")
         for S in args.S:
@@ -196,11 +200,18 @@ def main(argv=None) -> int:
     ap.add_argument("-S", type=int, nargs="+", default=[1, 2, 3, 5])
     ap.add_argument("-K", type=int, nargs="+", default=[1, 4, 8, 16, 20])
     ap.add_argument("--factors", type=float, nargs="+", default=[50.0, 80.0, 90.0, 95.0, 99.0])
+    ap.add_argument(
+        "--cap",
+        type=int,
+        default=pipeline.DEFAULT_MAX_SEGMENT_VERTICES,
+        help="max_segment_vertices (grid study); 4000 leaves cow's k-means segments unsplit",
+    )
+    ap.add_argument("--tag", default="", help="suffix of the JSON file name")
     args = ap.parse_args(argv)
     t = time.perf_counter()
     res = {"grid": study_grid, "choices": study_choices, "cap": study_cap}[args.study](args)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"pipeline_{args.study}.json"
+    path = RESULTS / f"pipeline_{args.study}{'_' + args.tag if args.tag else ''}.json"
     payload = {"study": args.study, "argv": sys.argv[1:], "seconds": round(time.perf_counter() - t, 1), **res}
     path.write_text(json.dumps(payload, indent=1))
     print(f"\nwrote {path.relative_to(ROOT)} ({payload['seconds']} s)", file=sys.stderr)
