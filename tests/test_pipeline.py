@@ -164,3 +164,21 @@ def test_truncation_ties_are_taken_in_index_order():
     np.testing.assert_array_equal(out[0], [[[0.0, 2.0, 0.0], [0.0, 5.0, 3.0]]])
     (out,), _ = pipeline.truncate([blocks], 30.0)  # k = 1: only the first of the tied 1s
     np.testing.assert_array_equal(out[0], [[[0.0, 2.0, 1.0], [1.0, 5.0, 3.0]]])
+
+
+def test_readme_method_python_example_runs(monkeypatch, capsys):
+    """The Python snippet of docs/readme-method.md runs as written (on the bundled sample)."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / "samples" / "creature").is_dir():
+        pytest.skip("bundled sample samples/creature is missing")
+    text = (root / "docs" / "readme-method.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "no python example in docs/readme-method.md"
+    monkeypatch.chdir(root)
+    for code in blocks:
+        exec(compile(code, "readme-method.md", "exec"), {})
+    out = capsys.readouterr().out.split()
+    assert 0.1 < float(out[0]) < 20
