@@ -199,25 +199,26 @@ def _where(path: Path, frame: int | None) -> str:
     return f"{path.name} (frame {frame})" if frame is not None else path.name
 
 
-def _obj_slow_vertices(lines: list[bytes], where: str) -> np.ndarray:
-    """Parse ``v`` lines one by one to find the first bad one (only runs when the fast path fails)."""
+def _obj_slow_vertices(lines: list[bytes], where: str, line_of_vertex) -> np.ndarray:
+    """Parse ``v`` lines one by one (when the fast path fails: extra values, or a bad line)."""
     out = np.empty((len(lines), 3))
     for i, line in enumerate(lines):
         toks = line.split()[1:]
+        shown = line[:60].decode(errors="replace")
         if len(toks) < 3:
             raise SequenceError(
-                f"{where}: vertex {i + 1} has {len(toks)} coordinates: {line[:60].decode(errors='replace')!r}"
+                f"{where}: vertex {i + 1} (line {line_of_vertex(i)}) has {len(toks)} coordinates: {shown!r}"
             )
         try:
             out[i] = [float(t) for t in toks[:3]]
         except ValueError:
             raise SequenceError(
-                f"{where}: cannot parse vertex {i + 1}: {line[:60].decode(errors='replace')!r}"
+                f"{where}: cannot parse vertex {i + 1} (line {line_of_vertex(i)}): {shown!r}"
             ) from None
     return out
 
 
-def _obj_vertices(vlines: list[bytes], where: str) -> np.ndarray:
+def _obj_vertices(vlines: list[bytes], where: str, line_of_vertex) -> np.ndarray:
     if not vlines:
         return np.zeros((0, 3))
     # Each v line must have x y z (optionally w or r g b after them, ignored).
@@ -229,18 +230,19 @@ def _obj_vertices(vlines: list[bytes], where: str) -> np.ndarray:
                 return flat.reshape(-1, 3)
         except ValueError:
             pass
-    return _obj_slow_vertices(vlines, where)
+    return _obj_slow_vertices(vlines, where, line_of_vertex)
 
 
-def _obj_slow_faces(flines: list[bytes], where: str) -> None:
+def _obj_slow_faces(flines: list[bytes], where: str, line_of_face) -> None:
     for i, line in enumerate(flines):
         for tok in line.split()[1:]:
             head = tok.split(b"/")[0]
             try:
                 int(head)
             except ValueError:
+                shown = line[:60].decode(errors="replace")
                 raise SequenceError(
-                    f"{where}: cannot parse face {i + 1}: {line[:60].decode(errors='replace')!r}"
+                    f"{where}: cannot parse face {i + 1} (line {line_of_face(i)}): {shown!r}"
                 ) from None
     raise SequenceError(f"{where}: cannot parse the face lines")  # pragma: no cover
 
@@ -270,7 +272,7 @@ def _obj_faces(
     except ValueError:
         flat = None
     if flat is None or flat.size != 3 * len(flines):
-        _obj_slow_faces(flines, where)
+        _obj_slow_faces(flines, where, line_of_face)
     faces = flat.reshape(-1, 3)
     if (faces == 0).any():
         i = int(np.flatnonzero((faces == 0).any(axis=1))[0])
@@ -314,31 +316,38 @@ def _read_obj(path: Path, frame: int | None, ref_face_text: bytes | None = None)
         lines = [line.strip().replace(b"\t", b" ") for line in lines]
     vlines = [line for line in lines if line[:2] == b"v "]
     flines = [line for line in lines if line[:2] == b"f "]
+    if b"#" in data:  # trailing comments on v/f lines
+        vlines = [line.split(b"#", 1)[0].rstrip() if b"#" in line else line for line in vlines]
+        flines = [line.split(b"#", 1)[0].rstrip() if b"#" in line else line for line in flines]
     if not vlines:
         raise SequenceError(f"{where}: no vertices ('v' lines) in the file")
     if not flines:
         raise SequenceError(f"{where}: no faces ('f' lines) in the file")
-    verts = _obj_vertices(vlines, where)
-    face_text = b"\n".join(flines)
-    # byte-identical face lines mean identical faces (unless relative indices depend on where the
-    # v lines are), so skip re-parsing them
-    if ref_face_text is not None and face_text == ref_face_text and b"-" not in face_text:
-        return verts, None, face_text
-
     state: dict = {}
 
-    def layout():
+    def layout():  # line numbers of v and f lines, vertices defined before each f line (lazy)
         if not state:
             kind = np.array(
                 [1 if line[:2] == b"v " else 2 if line[:2] == b"f " else 0 for line in lines], dtype=np.int8
             )
             fpos = np.flatnonzero(kind == 2)
+            state["vline"] = np.flatnonzero(kind == 1) + 1
             state["fline"] = fpos + 1
             state["nv_before"] = np.cumsum(kind == 1)[fpos]
         return state
 
+    def line_of_vertex(i):
+        return int(layout()["vline"][i])
+
     def line_of_face(i):
         return int(layout()["fline"][i])
+
+    verts = _obj_vertices(vlines, where, line_of_vertex)
+    face_text = b"\n".join(flines)
+    # byte-identical face lines mean identical faces (unless relative indices depend on where the
+    # v lines are), so skip re-parsing them
+    if ref_face_text is not None and face_text == ref_face_text and b"-" not in face_text:
+        return verts, None, face_text
 
     needs_rel = b"-" in face_text
     nv_before = layout()["nv_before"] if needs_rel else None

@@ -132,6 +132,16 @@ def test_obj_slashes_negative_indices_comments_and_extras(tmp_path):
     np.testing.assert_array_equal(faces, f)
 
 
+def test_obj_trailing_comments(tmp_path):
+    v, f = octahedron()
+    lines = ["# header"] + [f"v {x} {y} {z} # vertex" for x, y, z in v.tolist()]
+    lines += [f"f {a + 1} {b + 1} {c + 1}  # face" for a, b, c in f.tolist()]
+    (tmp_path / "c.obj").write_text("\n".join(lines))
+    verts, faces = io.read_frame(tmp_path / "c.obj")
+    np.testing.assert_array_equal(verts, v)
+    np.testing.assert_array_equal(faces, f)
+
+
 def test_obj_vertex_colors_are_ignored(tmp_path):
     v, f = octahedron()
     lines = [f"v {x} {y} {z} 0.5 0.5 0.5" for x, y, z in v.tolist()]
@@ -179,7 +189,8 @@ def test_garbled_vertex(seq):
     text = (folder / "2.obj").read_text().splitlines()
     text[3] = "v 0.5 abc 1"
     (folder / "2.obj").write_text("\n".join(text))
-    with pytest.raises(SequenceError, match=r"^2\.obj \(frame 2\): cannot parse vertex 4: 'v 0.5 abc 1'$"):
+    msg = r"^2\.obj \(frame 2\): cannot parse vertex 4 \(line 4\): 'v 0.5 abc 1'$"
+    with pytest.raises(SequenceError, match=msg):
         io.load_sequence(folder)
 
 
@@ -193,7 +204,8 @@ def test_binary_garbage(seq):
 def test_garbled_face(seq):
     folder = seq[0]
     corrupt(folder, "2.obj", lambda t: t.replace("f 3 2 5", "f 3 two 5"))
-    with pytest.raises(SequenceError, match=r"^2\.obj \(frame 2\): cannot parse face 2: 'f 3 two 5'$"):
+    msg = r"^2\.obj \(frame 2\): cannot parse face 2 \(line 8\): 'f 3 two 5'$"
+    with pytest.raises(SequenceError, match=msg):
         io.load_sequence(folder)
 
 
