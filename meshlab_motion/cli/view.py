@@ -57,9 +57,13 @@ def run_render(args) -> int:
     from ..render import RenderStats, render_field, write_images
 
     out = Path(args.output)
-    if out.suffix.lower() not in ("", ".gif", ".mp4"):
-        raise ParameterError(f"{out}: output must end in .gif or .mp4, or be a folder")
+    if out.suffix.lower() not in ("", ".gif", ".mp4", ".png"):
+        raise ParameterError(f"{out}: output must end in .gif, .mp4 or .png (one still), or be a folder")
     ins = _inspect(args)
+    if out.suffix.lower() == ".png":
+        still = ins.anim.n_frames // 2 + 1 if args.still is None else args.still
+        if not 1 <= still <= ins.anim.n_frames:
+            raise ParameterError(f"--still must be in 1..{ins.anim.n_frames}, got {still}")
     width, height = args.size
     stats = RenderStats()
     images = render_field(
@@ -68,7 +72,13 @@ def run_render(args) -> int:
         width=width, height=height, show=args.show, light=not args.flat, progress=True, stats=stats,
         frame_timeout=args.timeout,
     )
-    write_images(images, out, fps=args.fps, names=ins.anim.names)
+    if out.suffix.lower() == ".png":
+        import imageio.v2 as imageio
+
+        out.parent.mkdir(parents=True, exist_ok=True)
+        imageio.imwrite(out, images[still - 1])
+    else:
+        write_images(images, out, fps=args.fps, names=ins.anim.names)
     print(f"meshlab-motion: rendered {stats.frames} frames in {stats.seconds:.2f} s ({stats.fps:.1f} fps, "
           f"{stats.attempts} attempt{'s' if stats.attempts > 1 else ''}) -> {out}", file=sys.stderr)
     if not args.no_plot:
@@ -149,7 +159,10 @@ def register(subparsers) -> None:
                     "error plot next to the output.", formatter_class=fmt,
     )
     _common(r)
-    r.add_argument("-o", "--output", required=True, help="out.gif, out.mp4, or a folder for PNG frames")
+    r.add_argument("-o", "--output", required=True,
+                   help="out.gif, out.mp4, a folder for PNG frames, or still.png (one frame, see --still)")
+    r.add_argument("--still", type=int, default=None, metavar="N",
+                   help="frame written to a .png output (1-based; default the middle frame)")
     r.add_argument("--field", choices=FIELD_NAMES, default="error", help="field to colour by (default error)")
     r.add_argument("--show", choices=("both", "original", "reconstructed"), default="both")
     r.add_argument("--size", type=_size, default=(800, 400), help="3-D view size WxH (default 800x400)")
