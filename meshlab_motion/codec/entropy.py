@@ -26,7 +26,7 @@ except ImportError as exc:  # pragma: no cover - declared dependency
 
 #: Quantized probability levels of a binary context (index 0 and LEVELS-1 are "certain" and skip coding).
 LEVELS = 64
-_LOGIT = (np.arange(1, LEVELS - 1, dtype=np.float64) - (LEVELS - 1) / 2.0) * 0.5  # log2 odds
+_LOGIT = (np.arange(1, LEVELS - 1, dtype=np.float64) - LEVELS // 2 + 1) * 0.5  # log2 odds, level 31 = 1/2
 #: p(bit = 1) of levels 1..LEVELS-2 (levels 0 and LEVELS-1 mean "all 0" / "all 1": nothing coded).
 LEVEL_P = np.concatenate([[0.0], 1.0 / (1.0 + np.exp2(-_LOGIT)), [1.0]])
 
@@ -116,6 +116,8 @@ class StreamWriter:
         if symbols.size == 0:
             return
         probs = np.asarray(probs, dtype=np.float64)
+        if probs.shape[-1] == 1:  # a one-symbol alphabet carries no information
+            return
         if probs.ndim == 1:
             probs = np.broadcast_to(probs, (symbols.size, probs.size))
         self._parts.append(("c", symbols, np.ascontiguousarray(probs)))
@@ -155,6 +157,8 @@ class StreamReader:
         if n == 0:
             return np.zeros(0, dtype=np.int64)
         probs = np.asarray(probs, dtype=np.float64)
+        if probs.shape[-1] == 1:
+            return np.zeros(n, dtype=np.int64)
         if probs.ndim == 1:
             probs = np.broadcast_to(probs, (n, probs.size))
         try:

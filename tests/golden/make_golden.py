@@ -1,0 +1,68 @@
+"""Regenerate the golden .mmc file(s) of this folder: ``python tests/golden/make_golden.py``.
+
+The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed, so re-encoding it
+must give the committed bytes exactly while the format version stays the same. Regenerate only on a
+deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+GOLDEN = HERE / "wave-grid-v1.mmc"
+EXPECTED = HERE / "wave-grid-v1.decoded.npy"
+STEP = 1e-3
+
+
+def grid_faces(n: int) -> np.ndarray:
+    """Triangles of an ``n x n`` vertex grid, ``(2 (n-1)^2, 3) int64``, row by row."""
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    b, c, d = a + 1, a + n, a + n + 1
+    return np.stack([np.stack([a, b, d], 1), np.stack([a, d, c], 1)], 1).reshape(-1, 3).astype(np.int64)
+
+
+def wave_grid(n: int = 9, frames: int = 12) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """A grid waving in z then bending: frames ``(F, n*n, 3)``, faces, names ``0001.obj...``."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    t = np.linspace(0, 1, frames)[:, None, None]
+    x = np.broadcast_to(u, (frames, n, n))
+    y = np.broadcast_to(v, (frames, n, n))
+    z = 0.2 * np.sin(2 * np.pi * (u + t)) * np.where(t < 0.5, 1.0, 0.3) + 0.4 * (t - 0.5) ** 2 * v
+    X = np.stack([x, y, z], -1).reshape(frames, n * n, 3)
+    return X, grid_faces(n), tuple(f"{k + 1:04d}.obj" for k in range(frames))
+
+
+def golden_animation():
+    from meshlab_motion import Animation
+
+    X, faces, names = wave_grid()
+    return Animation(X, faces, names)
+
+
+def golden_params():
+    from meshlab_motion.pipeline import Params
+
+    return Params(clusters=2, segments=2, max_segment_vertices=60)
+
+
+def encode_golden() -> bytes:
+    from meshlab_motion.codec import encode_animation
+
+    return encode_animation(golden_animation(), golden_params(), step=STEP)
+
+
+def main() -> None:
+    from meshlab_motion.codec import decode_bytes
+
+    data = encode_golden()
+    GOLDEN.write_bytes(data)
+    np.save(EXPECTED, decode_bytes(data).animation.frames)
+    print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
+
+
+if __name__ == "__main__":
+    main()

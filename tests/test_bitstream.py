@@ -1,0 +1,342 @@
+"""Container, header checks, entropy primitives, quantizer, bit-plane coder, side-information records."""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from meshlab_motion.codec import bitplane, bitstream, connectivity, entropy, records
+from meshlab_motion.codec.quantize import dequantize, quantize
+from meshlab_motion.codec.transform import derive_clean_faces
+from meshlab_motion.errors import BitstreamError, ParameterError, UnsupportedVersionError
+
+# --------------------------------------------------------------------------------------------------
+# container
+# --------------------------------------------------------------------------------------------------
+
+
+def _container():
+    return bitstream.write_container([(1, b"abc"), (2, b""), (7, b"0123456789")])
+
+
+def test_container_round_trip():
+    data = _container()
+    assert data[:4] == bitstream.MAGIC
+    assert struct.unpack_from("<H", data, 4)[0] == bitstream.FORMAT_VERSION
+    with pytest.raises(BitstreamError, match="missing section"):
+        bitstream.read_container(data)  # not all version-1 sections
+
+
+def _full(payloads=None):
+    payloads = payloads or {}
+    return bitstream.write_container(
+        [(sid, payloads.get(sid, b"x" * sid)) for sid in bitstream.SECTION_ORDER]
+    )
+
+
+def test_container_sections_and_truncated_last():
+    data = _full()
+    secs = bitstream.read_container(data)
+    assert [s.name for s in secs.values()][0] == "header"
+    assert secs[bitstream.SECTION_COEFFICIENTS].data == b"x" * 7
+    cut = bitstream.read_container(data[:-3])
+    assert cut[bitstream.SECTION_COEFFICIENTS].truncated
+    with pytest.raises(BitstreamError, match="truncated in section index"):
+        bitstream.read_container(data[: secs[bitstream.SECTION_INDEX].offset + 2])
+
+
+def test_container_rejects_bad_magic_version_and_crc():
+    data = bytearray(_full())
+    with pytest.raises(BitstreamError, match="not a meshlab-motion file"):
+        bitstream.read_container(b"PK\x03\x04" + bytes(data[4:]))
+    with pytest.raises(BitstreamError, match="too short"):
+        bitstream.read_container(b"MM")
+    v2 = bytearray(data)
+    v2[4:6] = struct.pack("<H", bitstream.FORMAT_VERSION + 1)
+    with pytest.raises(UnsupportedVersionError, match="format version 2 is not supported"):
+        bitstream.read_container(bytes(v2))
+    d = bytearray(data)
+    d[10] ^= 0x40  # inside the directory
+    with pytest.raises(BitstreamError, match="section directory"):
+        bitstream.read_container(bytes(d))
+    secs = bitstream.read_container(bytes(data))
+    off = secs[bitstream.SECTION_LABELS].offset
+    d = bytearray(data)
+    d[off] ^= 1
+    with pytest.raises(BitstreamError, match="CRC mismatch in section labels"):
+        bitstream.read_container(bytes(d))
+    with pytest.raises(BitstreamError, match="unexpected bytes"):
+        bitstream.read_container(bytes(data) + b"\0")
+
+
+def _header(**kw):
+    base = dict(
+        n_frames=10,
+        n_vertices=100,
+        n_original=100,
+        n_faces=150,
+        n_original_faces=150,
+        n_clusters=2,
+        n_planes=12,
+        temporal=bitstream.TEMPORAL_KLT,
+        basis=1,
+        coder=1,
+        step=0.01,
+        rounding=0.25,
+        bias=0.5,
+        max_segment=50,
+    )
+    base.update(kw)
+    return bitstream.Header(**base)
+
+
+def test_header_round_trip_and_forged_counts():
+    h = _header()
+    assert bitstream.unpack_header(bitstream.pack_header(h)) == h
+    for bad, msg in [
+        (dict(n_vertices=2**31 - 1, n_original=2**31 - 1), "vertex count"),
+        (dict(n_frames=0), "frame count"),
+        (dict(n_frames=100_000, n_vertices=5_000_000, n_original=5_000_000), "frames x"),
+        (dict(n_clusters=11), "cluster count"),
+        (dict(n_planes=200), "plane count"),
+        (dict(temporal=9), "temporal transform"),
+        (dict(step=0.0), "quantization step"),
+        (dict(step=float("nan")), "quantization step"),
+        (dict(n_original=50), "input vertex count"),
+    ]:
+        with pytest.raises(BitstreamError, match=msg):
+            bitstream.unpack_header(bitstream.pack_header(_header(**bad)))
+    with pytest.raises(BitstreamError, match="header section"):
+        bitstream.unpack_header(b"\0" * 5)
+
+
+# --------------------------------------------------------------------------------------------------
+# entropy primitives
+# --------------------------------------------------------------------------------------------------
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.integers(min_value=0, max_value=2**62), max_size=50))
+def test_uvarints_round_trip(values):
+    buf = entropy.write_uvarints(values)
+    out, pos = entropy.read_uvarints(buf, len(values))
+    assert out.tolist() == values and pos == len(buf)
+
+
+def test_uvarints_truncated():
+    with pytest.raises(BitstreamError, match="truncated"):
+        entropy.read_uvarints(entropy.write_uvarints([300, 5])[:-1], 2)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.integers(min_value=0, max_value=2**40), max_size=200))
+def test_uints_round_trip(values):
+    buf = entropy.encode_uints(np.array(values, dtype=np.int64))
+    assert entropy.decode_uints(buf, len(values)).tolist() == values
+
+
+def test_zigzag():
+    v = np.array([0, -1, 1, -2, 2, -(2**40)])
+    assert entropy.zigzag(v).tolist()[:5] == [0, 1, 2, 3, 4]
+    assert np.array_equal(entropy.unzigzag(entropy.zigzag(v)), v)
+
+
+def test_stream_mixed_round_trip_and_rate():
+    rng = np.random.default_rng(0)
+    bits = (rng.random(20000) < 0.05).astype(np.int64)
+    cats = rng.integers(0, 5, 300)
+    w = entropy.StreamWriter()
+    w.bits(bits, 0.05)
+    w.categorical(cats, np.full(5, 0.2))
+    data = w.finish()
+    r = entropy.StreamReader(data)
+    assert np.array_equal(r.bits(bits.size, 0.05), bits)
+    assert np.array_equal(r.categorical(cats.size, np.full(5, 0.2)), cats)
+    # the binary part costs about its entropy (0.286 bits/symbol), not 1 bit
+    assert len(data) * 8 < 1.1 * (20000 * 0.2864 + 300 * np.log2(5)) + 64
+
+
+def test_binary_levels_extremes():
+    lev = entropy.binary_levels(np.array([10, 10, 0, 1000]), np.array([0, 10, 0, 500]))
+    assert lev[0] == 0 and lev[1] == entropy.LEVELS - 1 and lev[2] == 0
+    assert abs(entropy.LEVEL_P[lev[3]] - 0.5) < 0.01
+
+
+# --------------------------------------------------------------------------------------------------
+# quantizer
+# --------------------------------------------------------------------------------------------------
+
+
+def test_quantize_round_trip_precision_and_deadzone():
+    rng = np.random.default_rng(1)
+    c = rng.normal(size=1000) * 10
+    for r in (0.5, 0.25, 0.0):
+        q = quantize(c, 0.1, r)
+        d = dequantize(q, 0.1, r, 0.5)
+        big = np.abs(c) > 0.2
+        assert np.abs(d - c)[big].max() <= 0.05 + 1e-12 + 0.1 * abs(0.5 - r)
+    q = quantize(np.array([0.07, -0.07, 0.13]), 0.1, 0.25)
+    assert q.tolist() == [0, 0, 1]  # |c| < (1 - r) step falls in the deadzone
+    with pytest.raises(ParameterError, match="step"):
+        quantize(c, 0.0)
+    with pytest.raises(ParameterError, match="rounding"):
+        quantize(c, 0.1, 0.7)
+
+
+def test_dequantize_partial_planes_midpoint():
+    # magnitude 13 = 0b1101 known down to plane 2 -> 12, interval [12, 16): midpoint 14 (r = 0)
+    assert dequantize(np.array([12, -12]), 1.0, 0.0, 0.5, 2).tolist() == [14.0, -14.0]
+
+
+# --------------------------------------------------------------------------------------------------
+# bit-plane coder
+# --------------------------------------------------------------------------------------------------
+
+
+def _spectra(seed=0, T=6, sizes=(40, 25, 35)):
+    rng = np.random.default_rng(seed)
+    spec = np.concatenate([np.arange(n) for n in sizes])
+    scale = 200.0 / (1 + spec[None, :, None]) ** 1.3 / (1 + np.arange(T)[:, None, None]) ** 1.5
+    Q = np.round(rng.laplace(size=(T, spec.size, 3)) * scale).astype(np.int64)
+    return Q, bitplane.Layout(T, spec)
+
+
+def test_bitplane_round_trip_exact():
+    Q1, L1 = _spectra(0)
+    Q2, L2 = _spectra(1, T=3)
+    P, levels, chunks = bitplane.encode_planes([Q1, Q2], [L1, L2])
+    assert P == int(max(np.abs(Q1).max(), np.abs(Q2).max())).bit_length()
+    out, low = bitplane.decode_planes([L1, L2], P, levels, chunks)
+    assert np.array_equal(out[0], Q1) and np.array_equal(out[1], Q2) and low == [0, 0]
+
+
+def test_bitplane_prefix_gives_top_bits_and_cluster_subset():
+    Q, L = _spectra(2)
+    Q2, L2 = _spectra(3)
+    P, levels, chunks = bitplane.encode_planes([Q, Q2], [L, L2])
+    keep = 4
+    cut = [[b if row < keep else None for b in r] for row, r in enumerate(chunks)]
+    out, low = bitplane.decode_planes([L, L2], P, levels, cut, clusters=[1])
+    assert out[0] is None and low[1] == P - keep
+    shift = P - keep
+    expect = np.sign(Q2) * ((np.abs(Q2) >> shift) << shift)
+    assert np.array_equal(out[1], expect)
+
+
+def test_bitplane_all_zero():
+    Q = np.zeros((2, 5, 3), dtype=np.int64)
+    L = bitplane.Layout(2, np.arange(5))
+    P, levels, chunks = bitplane.encode_planes([Q], [L])
+    assert P == 0 and chunks == []
+    out, _ = bitplane.decode_planes([L], P, levels, chunks)
+    assert not out[0].any()
+
+
+# --------------------------------------------------------------------------------------------------
+# connectivity and records
+# --------------------------------------------------------------------------------------------------
+
+
+def _strip_faces(n=30):
+    i = np.arange(n)
+    return np.stack([i, i + 1, i + 2], 1)
+
+
+@pytest.mark.parametrize("mode", [connectivity.MODE_SYMBOLS, connectivity.MODE_LZMA])
+@pytest.mark.parametrize("kind", ["strip", "random", "grid", "one"])
+def test_connectivity_round_trip_both_modes(mode, kind):
+    rng = np.random.default_rng(5)
+    from golden.make_golden import grid_faces
+
+    faces = {
+        "strip": _strip_faces(),
+        "random": rng.integers(0, 70000, (300, 3)),
+        "grid": grid_faces(12),
+        "one": np.array([[4, 2, 0]]),
+    }[kind]
+    body = (
+        connectivity._encode_symbols(faces)
+        if mode == connectivity.MODE_SYMBOLS
+        else connectivity._encode_lzma(faces)
+    )
+    buf = bytes([mode]) + body
+    n = int(faces.max()) + 1
+    assert np.array_equal(connectivity.decode_faces(buf, faces.shape[0], n), faces)
+    best = connectivity.encode_faces(faces)
+    assert len(best) <= len(buf)
+    assert np.array_equal(connectivity.decode_faces(best, faces.shape[0], n), faces)
+
+
+def test_connectivity_rejects_out_of_range_and_garbage():
+    faces = _strip_faces()
+    buf = connectivity.encode_faces(faces)
+    with pytest.raises(BitstreamError, match="connectivity"):
+        connectivity.decode_faces(buf, faces.shape[0], 10)
+    with pytest.raises(BitstreamError, match="connectivity"):
+        connectivity.decode_faces(b"\x07" + buf[1:], faces.shape[0], 40)
+    with pytest.raises(BitstreamError, match="connectivity"):
+        connectivity.decode_faces(bytes([connectivity.MODE_LZMA, 2]) + b"garbage", faces.shape[0], 40)
+
+
+@pytest.mark.parametrize(
+    "names",
+    [
+        [f"{i:04d}.obj" for i in range(1, 49)],
+        [f"{i}.obj" for i in range(1, 205)],
+        ["frame_a.obj", "frame_b.obj"],
+        ["walk-07.obj", "walk-08.obj", "walk-10.obj"],
+    ],
+)
+def test_names_round_trip(names):
+    buf = records.encode_names(names)
+    assert list(records.decode_names(buf, len(names))) == names
+    if names[0] == "0001.obj":
+        assert len(buf) < 12
+
+
+def test_labels_round_trip():
+    rng = np.random.default_rng(3)
+    fl = np.repeat([0, 1, 2], [5, 4, 7])
+    segs = [np.sort(rng.integers(0, 6, 200)), rng.integers(0, 3, 200), np.zeros(200, dtype=np.int64)]
+    for s in segs[:2]:
+        s[: s.max() + 1] = np.arange(s.max() + 1)  # every label used
+    buf = records.encode_labels(fl, segs)
+    f2, s2 = records.decode_labels(buf, 16, 200, 3)
+    assert np.array_equal(f2, fl) and all(np.array_equal(a, b) for a, b in zip(s2, segs, strict=True))
+    with pytest.raises(BitstreamError, match="labels section"):
+        records.decode_labels(buf[:-2], 16, 200, 3)
+
+
+def test_cleaning_map_round_trip():
+    to_clean = np.array([0, 1, -1, 2, 1, 3, -1, 4, 0])
+    removed = np.arange(2 * 2 * 3, dtype=np.float64).reshape(2, 2, 3) / 7
+    buf = records.encode_cleaning(to_clean, removed, identity=False)
+    t, rp = records.decode_cleaning(buf, 9, 5, 2)
+    assert np.array_equal(t, to_clean) and np.array_equal(rp, removed)
+    t, rp = records.decode_cleaning(records.encode_cleaning(np.arange(4), np.zeros((3, 0, 3)), True), 4, 4, 3)
+    assert np.array_equal(t, np.arange(4)) and rp.shape == (3, 0, 3)
+    with pytest.raises(BitstreamError, match="cleaning section"):
+        records.decode_cleaning(buf, 9, 6, 2)
+
+
+def test_derive_clean_faces_matches_io_cleaning():
+    from meshlab_motion.io import clean_sequence
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(3, 8, 3))
+    X[:, 5] = X[:, 2]  # 5 duplicates 2 in every frame
+    faces = np.array([[0, 1, 2], [0, 1, 5], [2, 3, 4], [2, 5, 4], [3, 4, 1], [4, 3, 1]])
+    _, cleaned, cl = clean_sequence(X, faces)
+    assert np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), cleaned)
+
+
+def test_crc_is_zlib_crc32():
+    data = _full()
+    secs = bitstream.read_container(data)
+    s = secs[bitstream.SECTION_NAMES]
+    assert s.crc == zlib.crc32(s.data)
