@@ -17,6 +17,7 @@ cluster    temporal cluster of the frame, the same for every vertex    categoric
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -227,7 +228,8 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
     reconstruction : None, folder of frames, or ``.mmc`` file
         None runs ``pipeline.run`` with ``params``; a folder is read as frames with the same
         connectivity (in the input's vertex order or the cleaned one) and analysed with ``params``;
-        an ``.mmc`` file is decoded with ``codec.decode_bytes`` and its own analysis is used.
+        an ``.mmc`` file is decoded with ``codec.decode_bytes``; its frame and segment labels are used,
+        with curvature and torsion computed from the original.
     params : pipeline.Params, optional
         Default ``pipeline.Params()``.
     frames : None, int, slice or "start:stop:step"
@@ -250,15 +252,19 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
         path = Path(reconstruction)
         where = str(reconstruction)
         if path.suffix.lower() == ".mmc" and not path.is_dir():
-            try:
-                from .codec import decode_bytes
-            except ImportError as exc:
-                raise ParameterError(f"{where}: this build cannot read .mmc files yet ({exc})") from exc
-            if frames is not None:
-                raise ParameterError(f"{where}: frame selection is not supported with an .mmc file")
+            from . import motion
+            from .codec import decode_bytes
+
             decoded = decode_bytes(path.read_bytes())
             recon = np.asarray(decoded.animation.frames, dtype=np.float64)
-            analysis = decoded.analysis
+            labels = np.asarray(decoded.analysis.frame_labels, dtype=np.int64)
+            if frames is not None:  # the same selection on the decoded frames and the file's labels
+                keep = np.asarray(io.select_frames(list(range(recon.shape[0])), frames), dtype=np.int64)
+                recon, labels = recon[keep], labels[keep]
+            # The file carries the labels; curvature and torsion are features of the original motion.
+            kappa, tau = motion.motion_strength(anim.frames, rel_tol=params.motion_rel_tol)
+            analysis = SimpleNamespace(frame_labels=labels, kappa=kappa, tau=tau,
+                                       segment_labels=list(decoded.analysis.segment_labels))
         else:
             rec = io.load_sequence(path, frames=frames, clean=False)
             if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(

@@ -142,3 +142,27 @@ def test_inspect_sequence_pipeline_and_folder_agree(tmp_path, sample_dir):
                           cl.original_faces, ins.anim.names[:4])
     with pytest.raises(ParameterError, match="4 frames, the input has 8"):
         inspect_sequence(sample_dir, tmp_path / "short", frames=8)
+
+
+def test_inspect_sequence_reads_an_mmc_file(tmp_path, sample_dir):
+    import subprocess
+    import sys
+
+    mmc = tmp_path / "a.mmc"
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "compress", str(sample_dir), "--frames", "8",
+                        "-o", str(mmc), "-q"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    from meshlab_motion.codec import decode_bytes
+    from meshlab_motion.fields import inspect_sequence
+
+    dec = decode_bytes(mmc.read_bytes())
+    ins = inspect_sequence(sample_dir, mmc, frames=8)
+    np.testing.assert_array_equal(ins.reconstructed, dec.animation.frames)
+    np.testing.assert_array_equal(ins.analysis.frame_labels, dec.analysis.frame_labels)
+    labels = np.asarray(dec.analysis.frame_labels)
+    np.testing.assert_array_equal(ins.fields["cluster"][:, 0], labels)
+    part = inspect_sequence(sample_dir, mmc, frames="2:6")
+    np.testing.assert_array_equal(part.reconstructed, dec.animation.frames[2:6])
+    np.testing.assert_array_equal(part.fields["segment"], ins.fields["segment"][2:6])
+    with pytest.raises(ParameterError, match="8 frames, the input has 50"):
+        inspect_sequence(sample_dir, mmc)
