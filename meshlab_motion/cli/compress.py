@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -136,7 +137,16 @@ class StageProgress:
 
         self.stages = list(stages)
         disable = (not sys.stderr.isatty()) if enabled is None else not enabled
-        self.bar = tqdm(total=len(self.stages), file=sys.stderr, disable=disable, leave=False, unit="stage")
+        cols = shutil.get_terminal_size((80, 24)).columns  # falls back when the tty reports 0 columns
+        self.bar = tqdm(
+            total=len(self.stages),
+            file=sys.stderr,
+            disable=disable,
+            leave=False,
+            unit="stage",
+            ncols=min(cols, 100),
+            bar_format="{desc:<10} {bar} {n_fmt}/{total_fmt} stages [{elapsed}]",
+        )
         self.done = 0
 
     def __call__(self, name: str) -> None:
