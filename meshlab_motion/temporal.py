@@ -108,11 +108,15 @@ def contiguous_segmentation(rows: np.ndarray, n_segments: int) -> np.ndarray:
     S = int(n_segments)
     if not 1 <= S <= F:
         raise ParameterError(f"cannot split {F} frames into {S} contiguous fragments")
-    # Centre for numerical stability; prefix sums P[j] = sum of rows[:j].
+    # Centre for numerical stability. With prefix sums P[j] = sum of rows[:j], the cost of run [a, b)
+    # is sq[b] - sq[a] - |P[b] - P[a]|^2 / (b - a); the Gram matrix G = P P^T is the doubly cumulated
+    # Gram matrix of the rows, so P (as large as the features) is never formed.
     X = rows - rows.mean(axis=0)
-    P = np.concatenate([np.zeros((1, X.shape[1])), np.cumsum(X, axis=0)])
-    sq = np.concatenate([[0.0], np.cumsum(np.einsum("ij,ij->i", X, X))])
-    G = P @ P.T
+    with single_thread():
+        Kx = X @ X.T  # (F, F)
+    G = np.zeros((F + 1, F + 1))
+    G[1:, 1:] = np.cumsum(np.cumsum(Kx, axis=0), axis=1)
+    sq = np.concatenate([[0.0], np.cumsum(np.diag(Kx))])
     dg = np.diag(G)
     i = np.arange(F + 1)
     length = i[None, :] - i[:, None]  # (F+1, F+1): run [a, b) has length b - a

@@ -116,3 +116,16 @@ def test_bad_parameters_raise():
         spatial.segment_vertices(X, kappa, tau, faces, 17)
     with pytest.raises(ParameterError, match="alpha"):
         spatial.segment_vertices(X, kappa, tau, faces, 2, alpha=1.5)
+
+
+@pytest.mark.realdata
+def test_horse_segments_connected_and_capped(horse_dir):
+    from meshlab_motion import io
+
+    anim = io.load_sequence(horse_dir, frames="0:48:6")
+    kappa, tau = motion.motion_strength(anim.frames)
+    lab = spatial.segment_vertices(anim.frames, kappa, tau, anim.faces, 20, max_vertices=500)
+    sizes = np.bincount(lab)
+    assert sizes.max() <= 500 and sizes.sum() == anim.n_vertices
+    assert sizes.min() >= int(0.1 * anim.n_vertices / 20)  # tiny islands were merged
+    assert_connected(lab, anim.faces)
