@@ -50,7 +50,7 @@ FULL = {
     "draco_bits": list(range(6, 15)),  # 6 and 7 below the issue's 8..14, so KG 1 % is covered
     "pca_bits": [8, 9, 10, 11, 12, 13, 14],
     "pca_k": [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128],
-    "pca_weight_bits": [9, 12],
+    "pca_weight_bits": [11],
 }
 QUICK = {
     "draco_bits": [8, 11, 14],
@@ -160,13 +160,18 @@ def run_pca(original, faces, grid, log) -> list[dict]:
     return points
 
 
-def ours_settings(quick: bool) -> list[dict]:
+def ours_settings(name: str, quick: bool) -> list[dict]:
     """The codec settings swept (keyword arguments of ``encode_animation`` besides ``params``).
 
-    ``quality`` sets the quantization step to ``bbox_diagonal * 2**-quality``.
+    ``quality`` sets the quantization step to ``bbox_diagonal * 2**-quality``; on a sequence with an
+    absolute target the codec's own rate control is also run at the target's KG and at its bpvf.
     """
-    qualities = [7, 9, 11] if quick else [6, 7, 8, 8.5, 9, 9.5, 10, 11, 12, 13]
-    return [{"quality": float(q)} for q in qualities]
+    qualities = [7, 9, 11] if quick else [5, 6, 7, 8, 8.5, 9, 9.5, 10, 11, 12, 13]
+    settings = [{"quality": float(q)} for q in qualities]
+    if name in ABSOLUTE_TARGETS:
+        kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
+        settings += [{"target_kg": kg_max}, {"target_bpvf": bpvf_max}]
+    return settings
 
 
 def run_ours(anim, original, settings, log, *, repeats: int = 1) -> list[dict]:
@@ -197,6 +202,26 @@ def run_ours(anim, original, settings, log, *, repeats: int = 1) -> list[dict]:
         log(f"  ours {setting}: {points[-1]['bpvf']:7.3f} bpvf  KG {kg:.4f} %  "
             f"enc {points[-1]['encode_s']:.2f} s  dec {points[-1]['decode_s']:.2f} s")
     return points
+
+
+def speed_ours(anim, repeats: int, log) -> dict:
+    """Median wall-clock encode / decode time of the codec at its default quality."""
+    from meshlab_motion.codec import DEFAULT_QUALITY, decode_bytes, encode_animation
+    from meshlab_motion.pipeline import Params
+
+    enc_t, dec_t = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        data = encode_animation(anim, Params(), quality=DEFAULT_QUALITY)
+        enc_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        decode_bytes(data)
+        dec_t.append(time.perf_counter() - t0)
+    out = {"quality": DEFAULT_QUALITY, "runs": repeats, "encode_s": statistics.median(enc_t),
+           "decode_s": statistics.median(dec_t), "encode_runs": enc_t, "decode_runs": dec_t}
+    log(f"  ours speed at quality={DEFAULT_QUALITY:g}: encode {out['encode_s']:.2f} s, decode "
+        f"{out['decode_s']:.2f} s (median of {repeats})")
+    return out
 
 
 # -------------------------------------------------------------------------------------- analysis
@@ -267,7 +292,8 @@ def _fmt(v, spec=".3f"):
     return "—" if v is None else format(v, spec)
 
 
-def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict], target, checks) -> str:
+def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict], target, checks,
+                      speed=None) -> str:
     lines = [
         f"# Rate–distortion: {name}",
         "",
@@ -289,6 +315,8 @@ def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict
     lines += ["", comparison_table(rows)]
     if target is not None:
         lines += ["", absolute_line(name, target)]
+    if speed:
+        lines += ["", speed_line(name, speed)]
     if checks:
         lines += ["", "Draco vertex-order check (frame 1: normal decode vs `preserve_order` decode):", "",
                   "| bits | exact match | same triangles | coincident quantized vertices | max nn distance |",
@@ -320,6 +348,16 @@ def absolute_line(name: str, t: dict) -> str:
     at = t.get("ours_bpvf_at_kg_max")
     extra = f" (ours needs {at:.3f} bpvf for KG {t['kg_max']} %)" if at is not None else ""
     return f"Target {name}: KG ≤ {t['kg_max']} % at ≤ {t['bpvf_max']} bpvf: **{verdict}**{extra}"
+
+
+def speed_line(name: str, speed: dict) -> str:
+    line = (f"Speed of our codec on {name} at quality {speed['quality']:g} (median of {speed['runs']}): "
+            f"encode {speed['encode_s']:.2f} s, decode {speed['decode_s']:.2f} s")
+    if name == "horse":
+        ok_e, ok_d = speed["encode_s"] < 15.0, speed["decode_s"] < 3.0
+        line += (f" — targets encode < 15 s **{'PASS' if ok_e else 'FAIL'}**, decode < 3 s "
+                 f"**{'PASS' if ok_d else 'FAIL'}**")
+    return line
 
 
 def plot(results: dict, path: Path) -> None:
@@ -375,6 +413,7 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
     points = run_draco(original, faces, grid, log)
     points += run_pca(original, faces, grid, log)
     ours_status = "skipped (--skip-ours)"
+    speed = None
     if not skip_ours:
         try:
             import meshlab_motion.codec as codec
@@ -385,12 +424,28 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
             ours_status = f"not run: {exc}"
             log(f"  ours {ours_status}")
         else:
-            points += run_ours(anim, original, ours_settings(quick), log)
+            points += run_ours(anim, original, ours_settings(name, quick), log)
             ours_status = "run"
+            speed = speed_ours(anim, 1 if quick else 3, log)
     rows = compare(points)
     target = absolute_target(name, points)
     return {"info": info, "points": points, "comparison": rows, "target": target,
-            "draco_order_check": checks, "ours": ours_status}
+            "draco_order_check": checks, "ours": ours_status, "speed": speed}
+
+
+def codec_revision() -> str:
+    """Last commit touching ``meshlab_motion/codec`` and whether the working tree differs from it."""
+    import subprocess
+
+    def git(*a):
+        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+    try:
+        rev = git("log", "-1", "--format=%h %cI", "--", "meshlab_motion/codec")
+        dirty = git("status", "--porcelain", "--", "meshlab_motion/codec", "meshlab_motion/pipeline.py")
+    except OSError:
+        return "unknown (no git)"
+    return f"{rev or 'uncommitted'}{' + uncommitted changes' if dirty else ''}"
 
 
 def main(argv=None) -> int:
@@ -419,7 +474,7 @@ def main(argv=None) -> int:
         (args.out / f"rd_{name}.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
         (args.out / f"rd_{name}.md").write_text(
             markdown_sequence(name, res["info"], res["points"], res["comparison"], res["target"],
-                              res["draco_order_check"]))
+                              res["draco_order_check"], res["speed"]))
     if not results:
         log("no sequence found: nothing written")
         return 1
@@ -427,11 +482,14 @@ def main(argv=None) -> int:
     summary = ["# Rate–distortion summary", "",
                f"Command: `.venv/bin/python benchmarks/rd.py --sequences {' '.join(results)}"
                f"{' --quick' if args.quick else ''}` ({time.perf_counter() - t_start:.0f} s on "
-               f"{platform.machine()}, {platform.python_version()}). Plot: `benchmarks/results/rd.png`.", ""]
+               f"{platform.machine()}, {platform.python_version()}). Plot: `benchmarks/results/rd.png`.",
+               f"Codec revision: `meshlab_motion/codec` at {codec_revision()}.", ""]
     for name, res in results.items():
         summary += [f"## {name}", "", comparison_table(res["comparison"]), ""]
         if res["target"] is not None:
             summary += [absolute_line(name, res["target"]), ""]
+        if res["speed"]:
+            summary += [speed_line(name, res["speed"]), ""]
         if res["ours"] != "run":
             summary += [f"Our codec: {res['ours']}.", ""]
     (args.out / "rd_summary.md").write_text("\n".join(summary))
