@@ -58,6 +58,9 @@ def test_validate_json_matches_library(messy_seq, capsys):
     assert got["cleaning"]["merged_vertices"] == 1 and got["cleaning"]["duplicate_faces"] == 2
     assert got["cleaning"]["vertices_after"] == 7
     assert got["vertices"] == 9 and got["frames"] == 5
+    topo = got["topology"]  # the extra face (8, 2, 5) hangs on edge 2-5: two boundary edges
+    assert topo["connected_components"] == 1 and topo["boundary_edges"] == 2
+    assert topo["non_manifold_edges"] == 1
 
 
 def test_validate_frame_selection_and_file_list(seq, capsys):

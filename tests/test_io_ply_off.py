@@ -163,3 +163,23 @@ def test_our_cleaning_agrees_with_pymeshlab_filters_on_a_static_mesh(tmp_path):
     ours = {tuple(sorted(map(tuple, np.round(cf[0][t], 9).tolist()))) for t in cfaces}
     theirs = {tuple(sorted(map(tuple, np.round(m.vertex_matrix()[t], 9).tolist()))) for t in m.face_matrix()}
     assert ours == theirs
+
+
+def test_mesh_topology_pinch_and_agreement_with_pymeshlab():
+    v, f = octahedron()
+    t = io.mesh_topology(f)
+    assert t == {"connected_components": 1, "boundary_edges": 0, "non_manifold_edges": 0,
+                 "non_manifold_vertices": 0, "euler_characteristic": 2, "closed": True, "two_manifold": True}
+    # two octahedra sharing one vertex: a pinch point; a third face on an edge: a non-manifold edge
+    g = np.concatenate([f, f + 5])  # vertex 5 of the first is vertex 0 of the second
+    t = io.mesh_topology(g)
+    assert t["non_manifold_vertices"] == 1 and t["connected_components"] == 1 and t["closed"]
+    h = np.concatenate([f, [[0, 2, 6]]])
+    t = io.mesh_topology(h, 7)
+    assert t["non_manifold_edges"] == 1 and t["boundary_edges"] == 2
+    ms = pymeshlab.MeshSet()
+    verts = np.concatenate([v, v[1:] + [0, 0, -2]])  # 11 vertices: the second shares vertex 5
+    ms.add_mesh(pymeshlab.Mesh(verts, g.astype(np.int32)))
+    pm = ms.get_topological_measures()
+    assert pm["non_two_manifold_vertices"] == 1  # (pymeshlab counts face-connected components: 2)
+    assert pm["boundary_edges"] == 0

@@ -45,6 +45,8 @@ def test_cow_numeric_order_and_one_coincident_pair(cow_dir, capsys):
     assert c["merged_vertices"] == 1 and c["n_merged_groups"] == 1 and len(c["merged_groups"][0]) == 2
     assert c["unreferenced_vertices"] == 0 and c["degenerate_faces"] == 0
     assert s["vertices"] == 2904 and c["vertices_after"] == 2903
+    # the coincident pair is a pinch point: merged, it is the mesh's one non-manifold vertex
+    assert s["topology"]["non_manifold_vertices"] == 1 and s["topology"]["connected_components"] == 1
 
 
 def test_cow_pair_coincides_in_every_frame_and_restores(cow_dir):
@@ -92,3 +94,19 @@ def test_fragment_validate_examples_match_the_cli(horse_dir, cow_dir, camel_dir,
             checked += 1
     assert checked == 3
 
+
+
+@pytest.mark.parametrize("name", ["horse-gallop", "cow"])
+def test_topology_agrees_with_pymeshlab(name):
+    from conftest import shared_sequence
+
+    pymeshlab = pytest.importorskip("pymeshlab")
+    anim = io.load_sequence(shared_sequence(name), frames=1)
+    ours = io.mesh_topology(anim.faces, anim.n_vertices)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(anim.frames[0], anim.faces.astype(np.int32)))
+    pm = ms.get_topological_measures()
+    assert ours["connected_components"] == pm["connected_components_number"]
+    assert ours["boundary_edges"] == pm["boundary_edges"]
+    assert ours["non_manifold_edges"] == pm["non_two_manifold_edges"] == 0
+    assert ours["non_manifold_vertices"] == pm["non_two_manifold_vertices"]

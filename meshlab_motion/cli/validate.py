@@ -91,6 +91,13 @@ def format_summary(s: dict) -> str:
             "(kept apart)"
         )
     lines.append(f"after cleaning: {c['vertices_after']} vertices, {c['faces_after']} faces")
+    t = s.get("topology")
+    if t:
+        lines.append(
+            f"topology: {t['connected_components']} component(s), {t['boundary_edges']} boundary edges, "
+            f"{t['non_manifold_edges']} non-manifold edges, "
+            f"{t['non_manifold_vertices']} non-manifold vertices"
+        )
     return "\n".join(lines)
 
 
