@@ -9,6 +9,8 @@ the input's file names (``.off``/``.ply`` become ``.obj``).
 from __future__ import annotations
 
 import json
+import os
+import sys
 
 
 def _add_input_options(p) -> None:
@@ -101,14 +103,20 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _emit(text: str) -> None:
+    """Print ``text``; a closed pipe (``validate --json | head``) is not an error."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail too
+
+
 def run_validate(args) -> int:
     from .. import io
 
     summary = io.read_sequence_summary(_source(args), frames=args.frames, max_vertices=args.max_vertices)
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(format_summary(summary))
+    _emit(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
 
 
