@@ -23,7 +23,9 @@ The whole mesh is never decomposed densely: callers cap segment sizes (``spatial
 from __future__ import annotations
 
 import hashlib
+import os
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,6 +159,26 @@ def _fix_signs(U: np.ndarray) -> np.ndarray:
     return U * s
 
 
+def _eigenbasis(Ld: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`laplacian_basis` of a dense array; the caller limits BLAS threads."""
+    n = Ld.shape[0]
+    if n == 0:
+        return np.zeros(0), np.zeros((0, 0))
+    if n == 1:
+        return np.zeros(1), np.ones((1, 1))
+    w, U = scipy.linalg.eigh(Ld, driver="evd", check_finite=False)
+    # Eigenspaces of (numerically) repeated eigenvalues: replace by a canonical basis.
+    tol = _EIG_TOL * max(1.0, float(abs(w[-1])))
+    breaks = np.flatnonzero(np.diff(w) > tol) + 1
+    starts = np.concatenate([[0], breaks])
+    ends = np.concatenate([breaks, [n]])
+    for a, b in zip(starts, ends, strict=True):
+        if b - a > 1:
+            U[:, a:b] = _canonical_eigenspace(U[:, a:b])
+            w[a:b] = w[a:b].mean()
+    return w, _fix_signs(U)
+
+
 def laplacian_basis(L) -> tuple[np.ndarray, np.ndarray]:
     """Deterministic eigendecomposition of a (small) graph Laplacian.
 
@@ -170,23 +192,17 @@ def laplacian_basis(L) -> tuple[np.ndarray, np.ndarray]:
     U : (n, n) float64, orthonormal columns, canonical inside repeated eigenvalues, signs fixed.
     """
     Ld = L.toarray() if sp.issparse(L) else np.asarray(L, dtype=np.float64)
-    n = Ld.shape[0]
-    if n == 0:
-        return np.zeros(0), np.zeros((0, 0))
-    if n == 1:
-        return np.zeros(1), np.ones((1, 1))
     with single_thread():
-        w, U = scipy.linalg.eigh(Ld, driver="evd", check_finite=False)
-        # Eigenspaces of (numerically) repeated eigenvalues: replace by a canonical basis.
-        tol = _EIG_TOL * max(1.0, float(abs(w[-1])))
-        breaks = np.flatnonzero(np.diff(w) > tol) + 1
-        starts = np.concatenate([[0], breaks])
-        ends = np.concatenate([breaks, [n]])
-        for a, b in zip(starts, ends, strict=True):
-            if b - a > 1:
-                U[:, a:b] = _canonical_eigenspace(U[:, a:b])
-                w[a:b] = w[a:b].mean()
-    return w, _fix_signs(U)
+        return _eigenbasis(Ld)
+
+
+def default_workers() -> int:
+    """Threads used to build bases: the usable cores, at most 4 (LAPACK releases the GIL)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        n = os.cpu_count() or 1
+    return max(1, min(4, n))
 
 
 def _segment_key(vertices: np.ndarray, edges: np.ndarray) -> bytes:
@@ -197,35 +213,16 @@ def _segment_key(vertices: np.ndarray, edges: np.ndarray) -> bytes:
     return h.digest()
 
 
-def segment_bases(
+def segment_graphs(
     faces: np.ndarray,
     labels: np.ndarray,
     *,
-    cache: dict | None = None,
     max_vertices: int = MAX_DENSE_VERTICES,
     edges: np.ndarray | None = None,
-) -> list[SegmentBasis]:
-    """The GFT basis of every segment of a labelling.
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The sub-graph of every segment: ``(vertices (n,) int64 sorted, local edges (e, 2) int64)``.
 
-    Parameters
-    ----------
-    faces : (M, 3) int array
-        Mesh triangles (0-based).
-    labels : (N,) int array
-        Segment label of every vertex, ``0..K-1`` (every label used). Vertices that are in no face are
-        isolated nodes of their segment's graph and still get basis vectors.
-    cache : dict, optional
-        Shared between calls (e.g. across temporal clusters) so a segment with the same vertex set and
-        edges is decomposed once. Keys are digests of the vertex set and its edges.
-    max_vertices : int
-        Largest segment decomposed densely; a larger one raises ``ParameterError``.
-    edges : (E, 2) int array, optional
-        ``mesh_edges(faces)`` if already computed.
-
-    Returns
-    -------
-    list of SegmentBasis
-        One per label, ordered by label.
+    Validates ``labels`` (see :func:`segment_bases`) and returns one pair per label, ordered by label.
     """
     labels = np.asarray(labels)
     if labels.ndim != 1 or labels.size == 0:
@@ -245,7 +242,7 @@ def segment_bases(
             f"max_vertices={max_vertices} (split large segments first)"
         )
     N = labels.shape[0]
-    E = mesh_edges(faces) if edges is None else np.asarray(edges, dtype=np.int64)
+    E = mesh_edges(faces) if edges is None else np.asarray(edges, dtype=np.int64).reshape(-1, 2)
     if E.size and E.max() >= N:
         raise ParameterError(f"faces index vertex {int(E.max())} but labels has only {N} entries")
     # local index of every vertex inside its segment (vertices sorted inside each label)
@@ -254,29 +251,103 @@ def segment_bases(
     local = np.empty(N, dtype=np.int64)
     local[order] = np.arange(N) - starts[labels[order]]
     # intra-segment edges grouped by label
-    inside = labels[E[:, 0]] == labels[E[:, 1]] if E.size else np.zeros(0, dtype=bool)
-    Ei = E[inside]
+    Ei = E[labels[E[:, 0]] == labels[E[:, 1]]]
     elab = labels[Ei[:, 0]]
     eorder = np.argsort(elab, kind="stable")
     Ei, elab = Ei[eorder], elab[eorder]
     estarts = np.searchsorted(elab, np.arange(K + 1))
-    out = []
-    for k in range(K):
-        verts = order[starts[k] : starts[k + 1]]
-        e_loc = local[Ei[estarts[k] : estarts[k + 1]]]
-        key = _segment_key(verts, e_loc) if cache is not None else None
-        if key is not None and key in cache:
-            out.append(cache[key])
-            continue
-        w, U = laplacian_basis(laplacian(verts.shape[0], e_loc))
-        verts = verts.copy()
-        for a in (verts, U, w):
-            a.setflags(write=False)
-        basis = SegmentBasis(vertices=verts, U=U, eigenvalues=w)
-        if key is not None:
-            cache[key] = basis
-        out.append(basis)
-    return out
+    return [
+        (order[starts[k] : starts[k + 1]].copy(), local[Ei[estarts[k] : estarts[k + 1]]]) for k in range(K)
+    ]
+
+
+def build_bases(
+    graphs: list[tuple[np.ndarray, np.ndarray]],
+    *,
+    cache: dict | None = None,
+    workers: int | None = None,
+) -> list[SegmentBasis]:
+    """Bases of many segment graphs; identical graphs are decomposed once.
+
+    Parameters
+    ----------
+    graphs : list of (vertices (n,) int64, local edges (e, 2) int64)
+        As returned by :func:`segment_graphs` (possibly concatenated over several labellings).
+    cache : dict, optional
+        Kept across calls; keys are digests of vertices and edges.
+    workers : int, optional
+        Threads decomposing segments in parallel (default :func:`default_workers`). Every ``eigh``
+        runs with single-threaded BLAS, so the result is bit-identical for any ``workers``.
+
+    Returns
+    -------
+    list of SegmentBasis, one per graph, in order.
+    """
+    cache = {} if cache is None else cache
+    keys = [_segment_key(v, e) for v, e in graphs]
+    todo: dict[bytes, int] = {}
+    for i, key in enumerate(keys):
+        if key not in cache and key not in todo:
+            todo[key] = i
+
+    def one(i: int) -> SegmentBasis:
+        verts, e_loc = graphs[i]
+        w, U = _eigenbasis(laplacian(verts.shape[0], e_loc).toarray())
+        verts = np.array(verts, dtype=np.int64)
+        for arr in (verts, U, w):
+            arr.setflags(write=False)
+        return SegmentBasis(vertices=verts, U=U, eigenvalues=w)
+
+    idx = list(todo.values())
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    with single_thread():
+        if n_workers > 1 and len(idx) >= 4:
+            # biggest first, so the threads finish together
+            idx.sort(key=lambda i: -graphs[i][0].shape[0])
+            with ThreadPoolExecutor(max_workers=n_workers) as ex:
+                built = dict(zip(idx, ex.map(one, idx), strict=True))
+        else:
+            built = {i: one(i) for i in idx}
+    for key, i in todo.items():
+        cache[key] = built[i]
+    return [cache[k] for k in keys]
+
+
+def segment_bases(
+    faces: np.ndarray,
+    labels: np.ndarray,
+    *,
+    cache: dict | None = None,
+    max_vertices: int = MAX_DENSE_VERTICES,
+    edges: np.ndarray | None = None,
+    workers: int | None = None,
+) -> list[SegmentBasis]:
+    """The GFT basis of every segment of a labelling.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+        Mesh triangles (0-based).
+    labels : (N,) int array
+        Segment label of every vertex, ``0..K-1`` (every label used). Vertices that are in no face are
+        isolated nodes of their segment's graph and still get basis vectors.
+    cache : dict, optional
+        Shared between calls (e.g. across temporal clusters) so a segment with the same vertex set and
+        edges is decomposed once. Keys are digests of the vertex set and its edges.
+    max_vertices : int
+        Largest segment decomposed densely; a larger one raises ``ParameterError``.
+    edges : (E, 2) int array, optional
+        ``mesh_edges(faces)`` if already computed.
+    workers : int, optional
+        Threads (see :func:`build_bases`); the result does not depend on it.
+
+    Returns
+    -------
+    list of SegmentBasis
+        One per label, ordered by label.
+    """
+    graphs = segment_graphs(faces, labels, max_vertices=max_vertices, edges=edges)
+    return build_bases(graphs, cache=cache, workers=workers)
 
 
 def forward(X: np.ndarray, bases: list[SegmentBasis]) -> list[np.ndarray]:

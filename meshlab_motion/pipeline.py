@@ -277,6 +277,7 @@ def bases_for(
     analysis_or_labels,
     *,
     cache: dict | None = None,
+    workers: int | None = None,
 ) -> list[list[gft.SegmentBasis]]:
     """The GFT bases of every segment of every temporal cluster (encoder and decoder share this).
 
@@ -286,7 +287,9 @@ def bases_for(
     analysis_or_labels : Analysis or list of (N,) int arrays
         The analysis, or just its ``segment_labels``.
     cache : dict, optional
-        Reused across clusters (and calls): identical segments are decomposed once.
+        Kept across calls; within a call identical segments (in any clusters) are decomposed once.
+    workers : int, optional
+        Threads building bases (default ``gft.default_workers()``); the bases do not depend on it.
 
     Returns
     -------
@@ -295,9 +298,14 @@ def bases_for(
     labels = (
         analysis_or_labels.segment_labels if isinstance(analysis_or_labels, Analysis) else analysis_or_labels
     )
-    cache = {} if cache is None else cache
     edges = gft.mesh_edges(faces)
-    return [gft.segment_bases(faces, lab, cache=cache, edges=edges) for lab in labels]
+    graphs = [gft.segment_graphs(faces, lab, edges=edges) for lab in labels]
+    flat = gft.build_bases([g for gs in graphs for g in gs], cache=cache, workers=workers)
+    out, pos = [], 0
+    for gs in graphs:
+        out.append(flat[pos : pos + len(gs)])
+        pos += len(gs)
+    return out
 
 
 def transform(frames: np.ndarray, analysis: Analysis, bases: list) -> list[list[np.ndarray]]:

@@ -146,3 +146,15 @@ def test_bad_labels_and_oversized_segments_raise():
     bases = gft.segment_bases(faces, np.zeros(25, dtype=np.int64))
     with pytest.raises(ParameterError, match="expected"):
         gft.inverse([np.zeros((2, 24, 3))], bases, 25)
+
+
+def test_parallel_build_is_bitwise_identical_to_serial():
+    V, faces = grid(30, 20)
+    labels = (V[:, 0] // 5).astype(np.int64) + 6 * (V[:, 1] // 10).astype(np.int64)
+    serial = gft.segment_bases(faces, labels, workers=1)
+    parallel = gft.segment_bases(faces, labels, workers=3)
+    assert len(serial) == 12
+    for a, b in zip(serial, parallel, strict=True):
+        np.testing.assert_array_equal(a.U, b.U)
+        np.testing.assert_array_equal(a.eigenvalues, b.eigenvalues)
+        np.testing.assert_array_equal(a.vertices, b.vertices)
