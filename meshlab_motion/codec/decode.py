@@ -41,8 +41,8 @@ from .transform import (
     check_segments,
     derive_clean_faces,
     inverse_cluster,
-    klt_from_quantized,
     layout_of,
+    temporal_basis,
 )
 
 
@@ -130,22 +130,22 @@ def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], lis
     rows, bases = [], []
     pos = 0
     for c, Tc in enumerate(T):
-        (k,), pos = read_uvarints(buf, 1, pos, what=what)
-        if not 1 <= k <= Tc:
-            raise BitstreamError(f"{what}: cluster {c} keeps {k} of {int(Tc)} temporal components")
-        bits, pos = read_uvarints(buf, int(k), pos, what=what)
+        (k1, nrows), pos = read_uvarints(buf, 2, pos, what=what)
+        if not (1 <= nrows <= Tc and k1 <= nrows):
+            raise BitstreamError(f"{what}: cluster {c}: {k1} columns, {nrows} rows of {int(Tc)} frames")
+        bits, pos = read_uvarints(buf, int(k1), pos, what=what)
         if (bits < 1).any() or (bits > KLT_MAX_BITS).any():
             raise BitstreamError(f"{what}: cluster {c}: bad basis precision")
         (n,), pos = read_uvarints(buf, 1, pos, what=what)
         if pos + n > len(buf):
             raise BitstreamError(f"{what}: truncated")
-        d = unzigzag(decode_uints(buf[pos : pos + n], int(k * Tc), what=what)).reshape(int(k), int(Tc))
+        d = unzigzag(decode_uints(buf[pos : pos + n], int(k1 * Tc), what=what)).reshape(int(k1), int(Tc))
         q = np.cumsum(d, axis=1).T
         pos += n
-        if (np.abs(q) > (1 << int(bits.max()))).any():
+        if k1 and (np.abs(q) > (1 << int(bits.max()))).any():
             raise BitstreamError(f"{what}: cluster {c}: basis entry out of range")
-        rows.append(int(k))
-        bases.append(klt_from_quantized(q, bits))
+        rows.append(int(nrows))
+        bases.append(temporal_basis(q, bits, int(Tc), int(nrows)))
     if pos != len(buf):
         raise BitstreamError(f"{what}: {len(buf) - pos} trailing bytes")
     return rows, bases

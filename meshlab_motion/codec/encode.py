@@ -53,9 +53,9 @@ from .transform import (
     inverse_cluster,
     klt_basis,
     klt_bits,
-    klt_from_quantized,
     klt_quantize,
     layout_of,
+    temporal_basis,
 )
 
 DEFAULT_QUALITY = 11.0
@@ -77,6 +77,7 @@ class Prepared:
     temporal: int
     fixed_sections: dict  # section id -> bytes (everything but header, index, coefficients)
     seconds: dict = field(default_factory=dict)
+    k1: list | None = None  # per cluster, KLT columns sent (the rest: DCT complement); None = all
 
 
 def prepare(
@@ -129,47 +130,78 @@ def prepare(
 class Quantized:
     """The step-dependent part: quantized coefficients and, for the KLT, the sent temporal bases."""
 
-    Qs: list  # per cluster (T'_c, N, 3) int64 (T'_c = k_c kept KLT components, else T_c)
-    tq: list  # per cluster (T, k) int64 quantized KLT basis, or None
-    tbits: list  # per cluster (k,) int64, or None
-    tbasis: list  # per cluster (T, k) float64 orthonormal basis the decoder rebuilds, or None
+    Qs: list  # per cluster (rows_c, N, 3) int64 (rows_c temporal rows coded, T_c without the KLT)
+    tq: list  # per cluster (T, k1) int64 quantized KLT columns, or None
+    tbits: list  # per cluster (k1,) int64, or None
+    rows: list  # per cluster, temporal rows coded
+    tbasis: list  # per cluster (T, rows) float64 orthonormal basis the decoder rebuilds, or None
 
 
-def _quantize_all(prep: Prepared, step: float, rounding: float) -> Quantized:
-    Qs, tq, tbits, tbasis = [], [], [], []
-    for C, kl in zip(prep.coeffs, prep.klt, strict=True):
+def _quantize_all(prep: Prepared, step: float, rounding: float, k1s: list | None = None) -> Quantized:
+    k1s = prep.k1 if k1s is None else k1s
+    out = Quantized([], [], [], [], [])
+    for c, (C, kl) in enumerate(zip(prep.coeffs, prep.klt, strict=True)):
         if kl is None:
-            Qs.append(quantize(C, step, rounding))
-            tq.append(None)
-            tbits.append(None)
-            tbasis.append(None)
+            out.Qs.append(quantize(C, step, rounding))
+            out.tq.append(None)
+            out.tbits.append(None)
+            out.rows.append(C.shape[0])
+            out.tbasis.append(None)
             continue
         V, energies = kl
         T = C.shape[0]
-        bits = klt_bits(energies, step, C.shape[1] * 3)
-        q = klt_quantize(V, bits)
-        Qf = klt_from_quantized(q, bits)
-        Q = quantize((Qf.T @ C.reshape(T, -1)).reshape(C.shape), step, rounding)
+        k1 = T if k1s is None else min(int(k1s[c]), T)
+        bits = klt_bits(energies[:k1], step, C.shape[1] * 3)
+        q = klt_quantize(V[:, :k1], bits)
+        B = temporal_basis(q, bits, T, T)
+        Q = quantize((B.T @ C.reshape(T, -1)).reshape(C.shape), step, rounding)
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
-        k = int(nz[-1]) + 1 if nz.size else 1
-        Qs.append(Q[:k])
-        tq.append(q[:, :k])
-        tbits.append(bits[:k])
-        tbasis.append(klt_from_quantized(q[:, :k], bits[:k]))
-    return Quantized(Qs, tq, tbits, tbasis)
+        rows = int(nz[-1]) + 1 if nz.size else 1
+        k1 = min(k1, rows)
+        out.Qs.append(Q[:rows])
+        out.tq.append(q[:, :k1])
+        out.tbits.append(bits[:k1])
+        out.rows.append(rows)
+        out.tbasis.append(temporal_basis(q[:, :k1], bits[:k1], T, rows))
+    return out
 
 
 def temporal_section(qz: Quantized) -> bytes:
-    """TEMPORAL section: per KLT cluster ``k``, ``k`` column bit counts, the quantized basis
-    (column by column, first differences along time, zigzag, :func:`entropy.encode_uints`)."""
+    """TEMPORAL section: per KLT cluster ``k1`` (columns sent), ``rows`` (temporal rows coded), ``k1``
+    column bit counts, the quantized columns (first differences along time, zigzag,
+    :func:`entropy.encode_uints`)."""
     out = []
-    for q, bits in zip(qz.tq, qz.tbits, strict=True):
+    for q, bits, rows in zip(qz.tq, qz.tbits, qz.rows, strict=True):
         if q is None:
             continue
-        # columns are smooth in time: code each column's first differences
         blob = encode_uints(zigzag(np.diff(q.T, axis=1, prepend=0).ravel()))
-        out.append(write_uvarints([q.shape[1]]) + write_uvarints(bits) + write_uvarints([len(blob)]) + blob)
+        out.append(
+            write_uvarints([q.shape[1], rows]) + write_uvarints(bits) + write_uvarints([len(blob)]) + blob
+        )
     return b"".join(out)
+
+
+def choose_klt_columns(prep: Prepared, step: float, rounding: float, bias: float, log: dict) -> list:
+    """KLT columns to send per cluster: the candidate (all, then halving: ..., 4, 2, 1, 0) of smallest
+    file; the search stops once two candidates in a row are larger than the best (sizes are unimodal
+    in practice)."""
+    Tmax = max(C.shape[0] for C in prep.coeffs)
+    cands = sorted({0, Tmax} | {1 << i for i in range(Tmax.bit_length()) if 1 << i < Tmax}, reverse=True)
+    sizes, tried = [], []
+    worse = 0
+    for k in cands:
+        data, _ = assemble(
+            prep, step, rounding, bias, _quantize_all(prep, step, rounding, [k] * len(prep.coeffs))
+        )
+        worse = worse + 1 if sizes and len(data) > min(sizes) else 0
+        sizes.append(len(data))
+        tried.append(k)
+        if worse >= 2:
+            break
+    best = tried[int(np.argmin(sizes))]
+    cands = tried
+    log["klt_columns"] = {"candidates": cands, "bytes": sizes, "chosen": best}
+    return [min(best, C.shape[0]) for C in prep.coeffs]
 
 
 def reconstruct(prep: Prepared, qz: Quantized, step: float, rounding: float, bias: float) -> np.ndarray:
@@ -318,12 +350,22 @@ def encode_animation(
     prep = prepare(anim, params, analysis=analysis, temporal=temporal, progress=progress)
     diag = max(anim.bbox_diagonal(), 1e-300)
     search = {}
+    klt = prep.temporal == TEMPORAL_KLT
     if target_kg is not None:
-        step = _step_for_kg(prep, target_kg, rounding, bias, diag, search)
+        step = _step_for_kg(prep, target_kg, rounding, bias, diag, search, iters=4 if klt else 8)
+        if klt:  # choose the KLT columns at that step, then search the step again with them
+            prep.k1 = choose_klt_columns(prep, step, rounding, bias, search)
+            q1 = -np.log2(step / diag)
+            step = _step_for_kg(prep, target_kg, rounding, bias, diag, search, q0=q1, d0=0.25, iters=5)
     elif target_bpvf is not None:
+        if klt:
+            prep.k1 = choose_klt_columns(prep, diag * 2.0**-DEFAULT_QUALITY, rounding, bias, search)
         step = _step_for_bpvf(prep, target_bpvf, rounding, bias, diag, search)
-    elif step is None:
-        step = diag * 2.0 ** -(DEFAULT_QUALITY if quality is None else quality)
+    else:
+        if step is None:
+            step = diag * 2.0 ** -(DEFAULT_QUALITY if quality is None else quality)
+        if klt:
+            prep.k1 = choose_klt_columns(prep, step, rounding, bias, search)
     data, report = assemble(prep, step, rounding, bias)
     if target_bpvf is not None and report["bpvf"] > target_bpvf:  # pragma: no cover - search guarantees
         raise ParameterError(f"cannot reach {target_bpvf} bpvf")
@@ -347,13 +389,23 @@ def encode_animation(
     return (data, report) if return_report else data
 
 
-def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo: float = 0.0, hi: float = 40.0, iters: int = 8):
+def _boundary(
+    ok,
+    q0: float,
+    ok_above: bool,
+    log: list,
+    *,
+    lo: float = 0.0,
+    hi: float = 40.0,
+    iters: int = 8,
+    d0: float = 2.0,
+):
     """Bisection in quality ``q`` (``step = diag * 2**-q``) for a monotone predicate.
 
     ``ok_above``: ``ok(q)`` holds for every q above the boundary (KG target) -- else below it (rate
     target). Returns the q on the ok side of the boundary closest to it, or None if never ok.
     """
-    d = 2.0 if ok_above else -2.0  # direction towards "ok"
+    d = d0 if ok_above else -d0  # direction towards "ok"
     q = q0
     good = ok(q)
     log.append([q, good])
@@ -394,7 +446,9 @@ def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo: float = 0.0, hi: 
     return good_q
 
 
-def _step_for_kg(prep, target, rounding, bias, diag, log) -> float:
+def _step_for_kg(
+    prep, target, rounding, bias, diag, log, q0: float = DEFAULT_QUALITY, d0: float = 2.0, iters: int = 8
+) -> float:
     """Largest step whose reconstruction has KG <= target."""
     frames = prep.anim.frames
     evals = log.setdefault("kg_evaluations", [])
@@ -407,7 +461,7 @@ def _step_for_kg(prep, target, rounding, bias, diag, log) -> float:
         evals.append([q, e])
         return e <= target
 
-    q = _boundary(ok, DEFAULT_QUALITY, True, log.setdefault("kg_steps", []))
+    q = _boundary(ok, q0, True, log.setdefault("kg_steps", []), d0=d0, iters=iters)
     if q is None:
         raise ParameterError(f"target KG {target} cannot be reached even at the finest step")
     return diag * 2.0**-q

@@ -162,3 +162,48 @@ def klt_from_quantized(q: np.ndarray, bits: np.ndarray) -> np.ndarray:
     d = np.sign(np.diag(R))
     d[d == 0] = 1.0
     return Q * d[None, :]
+
+
+def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
+    """Orthonormal basis ``(T, T - k)`` of the complement of ``span(Qk)``, built from DCT-II columns.
+
+    Pivoted Gram-Schmidt on the DCT basis projected off ``Qk``: each step takes the column of largest
+    residual norm (ties: lowest frequency), so the result is well conditioned and depends only on
+    ``Qk``; the chosen columns are returned in DCT frequency order.
+    """
+    k = Qk.shape[1]
+    if k >= T:
+        return np.zeros((T, 0))
+    with threadpool_limits(1):
+        D = scipy.fft.idct(np.eye(T), type=2, norm="ortho", axis=0, workers=1)  # columns: DCT atoms
+        R = D - Qk @ (Qk.T @ D)
+        R = R - Qk @ (Qk.T @ R)
+        chosen, vecs = [], []
+        avail = np.ones(T, dtype=bool)
+        for _ in range(T - k):
+            norms = np.where(avail, np.einsum("ij,ij->j", R, R), -1.0)
+            top = norms.max()
+            j = int(np.flatnonzero(norms >= top * (1.0 - 1e-9))[0])
+            v = R[:, j] / np.sqrt(norms[j])
+            chosen.append(j)
+            vecs.append(v)
+            avail[j] = False
+            R = R - np.outer(v, v @ R)
+        B = np.stack(vecs, axis=1)
+        # one more orthogonalization pass against Qk and among themselves (QR keeps the order)
+        B = B - Qk @ (Qk.T @ B)
+        B, Rr = np.linalg.qr(B)
+        d = np.sign(np.diag(Rr))
+        d[d == 0] = 1.0
+        B = B * d[None, :]
+    order = np.argsort(np.asarray(chosen), kind="stable")
+    return B[:, order]
+
+
+def temporal_basis(q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.ndarray:
+    """The ``(T, rows)`` temporal basis of a KLT cluster: ``k1`` sent columns, then the complement."""
+    k1 = q.shape[1]
+    Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
+    if rows <= k1:
+        return Qk[:, :rows]
+    return np.concatenate([Qk, complement_basis(Qk, T)[:, : rows - k1]], axis=1)
