@@ -31,6 +31,9 @@ def main(argv=None) -> int:
     p.add_argument("--frames", default=None, help="frame selection (default all)")
     p.add_argument("--timeout", type=float, default=15.0, help="watchdog seconds per frame")
     p.add_argument("--no-pymeshlab", action="store_true", help="skip the pymeshlab work between runs")
+    p.add_argument("--backend", choices=("auto", "xvfb", "egl"), default="auto",
+                   help="auto: private Xvfb when DISPLAY is unset (the default path); xvfb: always a "
+                        "private Xvfb; egl: no X server at all (open3d's EGL offscreen fallback)")
     p.add_argument("--json", default=None, help="write the per-run results here")
     args = p.parse_args(argv)
 
@@ -39,6 +42,11 @@ def main(argv=None) -> int:
     from meshlab_motion.render import RenderError, RenderStats, render_field
 
     w, h = (int(x) for x in args.size.split("x"))
+    use_xvfb = {"auto": None, "xvfb": True, "egl": False}[args.backend]
+    if args.backend == "egl":
+        import os
+
+        os.environ.pop("DISPLAY", None)
     ins = inspect_sequence(args.input, params=pipeline.Params(), frames=args.frames)
     first_path = sorted(io.resolve_frame_paths(args.input))[0]
     runs, reference = [], None
@@ -57,7 +65,7 @@ def main(argv=None) -> int:
             images = render_field(
                 ins.anim.frames, ins.reconstructed, ins.anim.faces, ins.fields["error"], ins.scales["error"],
                 names=ins.anim.names, per_frame_kg=ins.per_frame_kg, width=w, height=h, stats=stats,
-                frame_timeout=args.timeout,
+                frame_timeout=args.timeout, use_xvfb=use_xvfb,
             )
             row.update(ok=True, blank=bool(images.min() == images.max()))
             if reference is None:
@@ -67,7 +75,8 @@ def main(argv=None) -> int:
                        differing_pixels=int((diff.max(axis=-1) > 0).sum()))
         except RenderError as exc:
             row.update(ok=False, error=str(exc))
-        row.update(attempts=stats.attempts, seconds=round(time.perf_counter() - t, 3),
+        row.update(displays=stats.displays, attempts=stats.attempts,
+                   seconds=round(time.perf_counter() - t, 3),
                    startup=round(stats.startup, 3), frames=stats.frames,
                    fps=round(stats.fps, 2), drawing_fps=round(stats.drawing_fps, 2))
         runs.append(row)
@@ -75,7 +84,7 @@ def main(argv=None) -> int:
     ok = [r for r in runs if r["ok"]]
     summary = {
         "input": str(args.input), "frames": ins.anim.n_frames, "vertices_per_copy": ins.anim.n_vertices,
-        "size": args.size, "runs": args.runs, "succeeded": len(ok),
+        "size": args.size, "backend": args.backend, "runs": args.runs, "succeeded": len(ok),
         "succeeded_first_attempt": sum(r["attempts"] == 1 for r in ok),
         "identical_to_run_1": sum(r.get("identical", False) for r in ok),
         "median_seconds": float(np.median([r["seconds"] for r in ok])) if ok else None,

@@ -24,7 +24,7 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -243,13 +243,15 @@ class RenderStats:
     """What a render cost.
 
     ``attempts`` (1 = no retry), ``seconds`` from launch to the last frame (X server, worker start and
-    drawing), ``startup`` seconds from launch to the first frame of the last attempt, ``frames`` drawn.
+    drawing), ``startup`` seconds from launch to the first frame of the last attempt, ``frames`` drawn,
+    ``displays`` the X display of each attempt (``"egl"``: none, open3d's EGL offscreen context).
     """
 
     attempts: int = 0
     seconds: float = 0.0
     startup: float = 0.0
     frames: int = 0
+    displays: list = field(default_factory=list)
 
     @property
     def fps(self) -> float:
@@ -289,7 +291,9 @@ def render_meshes(
     progress : bool
         A tqdm bar on stderr.
     use_xvfb : bool, optional
-        Start a private Xvfb server; by default only when ``DISPLAY`` is unset.
+        Start a private Xvfb server. By default: when ``DISPLAY`` is unset and Xvfb is installed;
+        without either, the worker runs with no display and open3d 0.20 falls back to an EGL offscreen
+        context. A retry after a failure uses a private Xvfb whenever Xvfb is installed.
     stats : RenderStats, optional
         Filled with attempts, drawing time and frame count.
 
@@ -311,7 +315,9 @@ def render_meshes(
     if faces.ndim != 2 or faces.shape[1] != 3 or bad_index:
         raise ParameterError(f"faces must be (M, 3) indices into {V.shape[1]} vertices")
     n_frames = V.shape[0]
-    use_xvfb = (not os.environ.get("DISPLAY")) if use_xvfb is None else use_xvfb
+    have_xvfb = shutil.which("Xvfb") is not None
+    if use_xvfb is None:  # no DISPLAY: a private Xvfb, or open3d's own EGL context when there is no Xvfb
+        use_xvfb = not os.environ.get("DISPLAY") and have_xvfb
     stats = RenderStats() if stats is None else stats
     bar = None
     if progress:
@@ -338,8 +344,10 @@ def render_meshes(
                 stats.attempts += 1
                 t_launch = time.monotonic()
                 first: list[float] = []
-                reason = _run_worker(job, out_path, done, n_frames, use_xvfb, camera, startup_timeout,
-                                     frame_timeout, bar, first, _attempt == 0)
+                # A retry on a given DISPLAY that failed moves to a private Xvfb when there is one.
+                xvfb_now = use_xvfb or (_attempt > 0 and have_xvfb)
+                reason = _run_worker(job, out_path, done, n_frames, xvfb_now, camera, startup_timeout,
+                                     frame_timeout, bar, first, _attempt == 0, stats)
                 if first:
                     stats.startup = first[0] - t_launch
                 if isinstance(reason, int):
@@ -365,7 +373,7 @@ def render_meshes(
 
 
 def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeout, frame_timeout, bar,
-                first: list, first_attempt: bool):
+                first: list, first_attempt: bool, stats):
     """One worker attempt. Returns the frame count reached, or ``(count, reason)`` after a failure."""
     xvfb = None
     env = dict(os.environ)
@@ -374,6 +382,7 @@ def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeou
             xvfb = _Xvfb(camera.width, camera.height)
             env["DISPLAY"] = xvfb.display
         env.setdefault("XDG_RUNTIME_DIR", tempfile.gettempdir())
+        stats.displays.append(env.get("DISPLAY") or "egl")
         once = env.pop(FAULT_ONCE_ENV, None)
         if once and first_attempt:  # fault injection for tests: only the first attempt misbehaves
             env[FAULT_ENV] = once

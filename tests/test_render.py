@@ -185,3 +185,33 @@ def test_render_meshes_rejects_bad_arrays():
         render_meshes(lay.vertices, lay.faces, np.zeros((2, 3, 3)), lay.camera)
     with pytest.raises(ParameterError, match="faces"):
         render_meshes(lay.vertices, lay.faces + 100, np.zeros(lay.vertices.shape), lay.camera)
+
+
+@pytest.mark.render
+@needs_xvfb
+def test_a_failed_attempt_on_a_display_retries_on_a_private_xvfb(monkeypatch):
+    frames, faces, values, _ = hot_spot_sequence(F=2, n=5)
+    lay = layout(frames, None, faces, width=64, height=48, show="original")
+    monkeypatch.setenv("DISPLAY", ":987")  # no such server (open3d would fall back to EGL)
+    monkeypatch.setenv(FAULT_ONCE_ENV, "crash:0")
+    stats = RenderStats()
+    imgs = render_meshes(lay.vertices, lay.faces, np.full(lay.vertices.shape, 0.5), lay.camera, stats=stats)
+    assert stats.attempts == 2 and imgs.shape == (2, 48, 64, 3)
+    assert stats.displays[0] == ":987" and stats.displays[1] not in (":987", "egl")
+    assert (imgs != 255).any()
+
+
+@pytest.mark.render
+def test_without_x_the_worker_uses_open3d_egl_and_draws_the_same(monkeypatch):
+    """No DISPLAY and no Xvfb wanted: open3d 0.20's legacy Visualizer falls back to EGL offscreen."""
+    frames, faces, values, _ = hot_spot_sequence(F=2, n=9)
+    lay = layout(frames, None, faces, width=64, height=48, show="original")
+    colors = field_scale("error", values).colors(values)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    stats = RenderStats()
+    egl = render_meshes(lay.vertices, lay.faces, colors, lay.camera, light=False, use_xvfb=False, stats=stats)
+    assert stats.displays == ["egl"] and stats.attempts == 1
+    assert (egl != 255).any(axis=-1).mean() > 0.2
+    if shutil.which("Xvfb"):
+        x = render_meshes(lay.vertices, lay.faces, colors, lay.camera, light=False, use_xvfb=True)
+        assert np.abs(x.astype(int) - egl.astype(int)).max() <= 2  # same rasteriser (llvmpipe)
