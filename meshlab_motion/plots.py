@@ -81,8 +81,34 @@ def per_frame_kg_plot(per_frame_kg, frame_labels, path, *, title: str | None = N
     return path
 
 
+def curves_from_points(points, *, rate: str = "bpvf", distortion: str = "kg", by: str = "codec") -> dict:
+    """Group operating points (dicts, e.g. a sweep's JSON rows) into ``{name: (rates, distortions)}``."""
+    curves: dict = {}
+    for row in points:
+        try:
+            name, r, d = str(row[by]), float(row[rate]), float(row[distortion])
+        except (KeyError, TypeError, ValueError) as exc:
+            msg = f"operating point {row!r} lacks a numeric {rate!r}/{distortion!r} or {by!r}"
+            raise ParameterError(msg) from exc
+        rs, ds = curves.setdefault(name, ([], []))
+        rs.append(r)
+        ds.append(d)
+    return {k: (np.array(v[0]), np.array(v[1])) for k, v in curves.items()}
+
+
+def pareto_front(rates: np.ndarray, distortions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points no other point beats in both rate and distortion, sorted by rate: ``(rates, dists)``."""
+    r = np.asarray(rates, dtype=np.float64)
+    d = np.asarray(distortions, dtype=np.float64)
+    order = np.lexsort((d, r))
+    r, d = r[order], d[order]
+    keep = d < np.minimum.accumulate(np.r_[np.inf, d[:-1]])
+    return r[keep], d[keep]
+
+
 def rd_curve_plot(curves: dict, path, *, title: str | None = None, rate_label: str = "rate (bpvf)",
-                  distortion_label: str = "KG error (%)", log_distortion: bool = False) -> Path:
+                  distortion_label: str = "KG error (%)", log_distortion: bool = False,
+                  pareto: bool = False) -> Path:
     """Plot rate-distortion curves, one line per method.
 
     Parameters
@@ -94,6 +120,8 @@ def rd_curve_plot(curves: dict, path, *, title: str | None = None, rate_label: s
     title, rate_label, distortion_label : str
     log_distortion : bool
         Logarithmic distortion axis.
+    pareto : bool
+        Draw each method's Pareto front (its best settings) instead of every point.
 
     Returns
     -------
@@ -108,8 +136,10 @@ def rd_curve_plot(curves: dict, path, *, title: str | None = None, rate_label: s
         d = np.asarray(dists, dtype=np.float64)
         if r.shape != d.shape or r.ndim != 1:
             raise ParameterError(f"curve {name!r}: rates {r.shape} and distortions {d.shape} must be (P,)")
+        if pareto:
+            r, d = pareto_front(r, d)
         order = np.argsort(r)
-        ax.plot(r[order], d[order], marker="o", ms=4, lw=1.5, color=colormap.categorical(2 * i), label=name)
+        ax.plot(r[order], d[order], marker="o", ms=4, lw=1.5, color=colormap.categorical(i), label=name)
     ax.set_xlabel(rate_label)
     ax.set_ylabel(distortion_label)
     if log_distortion:

@@ -63,3 +63,17 @@ def test_compress_report_writes_the_per_frame_plot(tmp_path):
     assert r.returncode == 0, r.stderr
     assert report.exists()
     assert png_size(tmp_path / "r.per_frame_kg.png") == (800, 320)
+
+
+def test_pareto_front_and_curves_from_points(tmp_path):
+    from meshlab_motion.plots import curves_from_points, pareto_front
+
+    r, d = pareto_front(np.array([3.0, 1.0, 2.0, 2.5, 4.0]), np.array([0.5, 2.0, 1.0, 1.5, 0.5]))
+    assert r.tolist() == [1.0, 2.0, 3.0] and d.tolist() == [2.0, 1.0, 0.5]
+    pts = [{"codec": "a", "bpvf": 1, "kg": 2.0}, {"codec": "b", "bpvf": 2, "kg": 1.0},
+           {"codec": "a", "bpvf": 3, "kg": 0.5}]
+    curves = curves_from_points(pts)
+    assert set(curves) == {"a", "b"} and curves["a"][0].tolist() == [1.0, 3.0]
+    assert png_size(rd_curve_plot(curves, tmp_path / "rd.png", pareto=True)) == (600, 400)
+    with pytest.raises(ParameterError, match="lacks"):
+        curves_from_points([{"codec": "a", "kg": 1.0}])
