@@ -10,6 +10,9 @@ Studies (``--study``):
   none), temporal clusters (contiguous / k-means), truncation scope (cluster / global) and mode
   (scalar / vector).
 * ``cap``: ``max_segment_vertices`` in {250, 500, 1000, 2000}: seconds to build every basis, KG error.
+* ``figure``: one cow frame rendered headless (open3d, Xvfb): the original, then reconstructions with
+  1 and 20 segments (cap lifted) at factors 95 and 99, coloured by segment ->
+  ``benchmarks/results/crack_cow.png``.
 
 Run from the project root (real data in ../shared/data)::
 
@@ -17,6 +20,7 @@ Run from the project root (real data in ../shared/data)::
     .venv/bin/python benchmarks/pipeline_grid.py --study choices
     .venv/bin/python benchmarks/pipeline_grid.py --study cap
     .venv/bin/python benchmarks/pipeline_grid.py --sequences cow -S 1 3 --cap 4000 --tag cow_uncapped
+    .venv/bin/python benchmarks/pipeline_grid.py --study figure
 
 Prints markdown tables and writes JSON to ``benchmarks/results/pipeline_<study>.json``.
 """
@@ -193,9 +197,41 @@ def study_cap(args) -> dict:
     return out
 
 
+def study_figure(args) -> dict:
+    import imageio.v2 as imageio
+
+    from meshlab_motion import colormap, render
+
+    anim = load("cow")
+    f = 100
+    cam = render.layout(
+        anim.frames[f : f + 1], None, anim.faces, width=360, height=300, show="original"
+    ).camera
+    panels = [("original", anim.frames[f], np.full((anim.n_vertices, 3), 0.7))]
+    rows = []
+    for K, factor in ((1, 95.0), (20, 95.0), (1, 99.0), (20, 99.0)):
+        p = pipeline.Params(clusters=1, segments=K, factor=factor, max_segment_vertices=4000)
+        r = pipeline.run(anim, p)
+        lab = r.analysis.segment_labels[0]
+        panels.append((f"K={K}, {factor:g}%", r.frames[f], colormap.categorical(lab)))
+        rows.append(
+            {"K": K, "factor": factor, "segments": int(lab.max()) + 1, "kg_error": r.report["kg_error"]}
+        )
+    images = []
+    for _, verts, cols in panels:
+        images.append(render.render_meshes(verts[None], anim.faces, cols[None], cam)[0])
+    path = RESULTS / "crack_cow.png"
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    imageio.imwrite(path, np.concatenate(images, axis=1))
+    print(f"\n{path.relative_to(ROOT)}: frame {f + 1} of cow; panels: " + ", ".join(p[0] for p in panels))
+    for r in rows:
+        print(f"  K={r['K']} factor {r['factor']:g}%: {r['segments']} segments, KG {r['kg_error']:.3f} %")
+    return {"cow": rows, "image": str(path.relative_to(ROOT))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", choices=("grid", "choices", "cap"), default="grid")
+    ap.add_argument("--study", choices=("grid", "choices", "cap", "figure"), default="grid")
     ap.add_argument("--sequences", nargs="+", default=["horse-gallop", "cow"])
     ap.add_argument("-S", type=int, nargs="+", default=[1, 2, 3, 5])
     ap.add_argument("-K", type=int, nargs="+", default=[1, 4, 8, 16, 20])
@@ -209,7 +245,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tag", default="", help="suffix of the JSON file name")
     args = ap.parse_args(argv)
     t = time.perf_counter()
-    res = {"grid": study_grid, "choices": study_choices, "cap": study_cap}[args.study](args)
+    studies = {"grid": study_grid, "choices": study_choices, "cap": study_cap, "figure": study_figure}
+    res = studies[args.study](args)
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"pipeline_{args.study}{'_' + args.tag if args.tag else ''}.json"
     payload = {"study": args.study, "argv": sys.argv[1:], "seconds": round(time.perf_counter() - t, 1), **res}
