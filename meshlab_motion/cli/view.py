@@ -59,6 +59,10 @@ def run_render(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in ("", ".gif", ".mp4", ".png"):
         raise ParameterError(f"{out}: output must end in .gif, .mp4 or .png (one still), or be a folder")
+    if not out.suffix:  # a folder of PNGs: never the input folder
+        from ..io import check_output_dir
+
+        check_output_dir(out, inputs=[args.input], overwrite=True)
     ins = _inspect(args)
     if out.suffix.lower() == ".png":
         still = ins.anim.n_frames // 2 + 1 if args.still is None else args.still
