@@ -94,6 +94,16 @@ class Params:
                 isinstance(v, (int, np.integer)) and not isinstance(v, bool),
                 f"{name} must be an integer, got {v!r}",
             )
+        for name in ("alpha", "factor", "min_segment_fraction", "motion_rel_tol"):
+            v = getattr(self, name)
+            need(
+                isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool),
+                f"{name} must be a number, got {v!r}",
+            )
+        need(
+            isinstance(self.contiguous, (bool, np.bool_)),
+            f"contiguous must be True or False, got {self.contiguous!r}",
+        )
         need(self.clusters >= 1, f"clusters must be >= 1, got {self.clusters}")
         need(self.segments >= 1, f"segments must be >= 1, got {self.segments}")
         need(self.random_state >= 0, f"random_state (seed) must be >= 0, got {self.random_state}")

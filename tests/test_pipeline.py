@@ -113,6 +113,9 @@ def test_segment_cap_is_respected():
         ({"scaling": "cube"}, "scaling"),
         ({"truncation_scope": "frame"}, "truncation_scope"),
         ({"max_segment_vertices": 10**6}, "max_segment_vertices"),
+        ({"alpha": "0.5"}, "alpha must be a number"),
+        ({"factor": None}, "factor must be a number"),
+        ({"contiguous": "yes"}, "contiguous"),
     ],
 )
 def test_bad_params_raise(kwargs, match):
@@ -182,3 +185,13 @@ def test_readme_method_python_example_runs(monkeypatch, capsys):
         exec(compile(code, "readme-method.md", "exec"), {})
     out = capsys.readouterr().out.split()
     assert 0.1 < float(out[0]) < 20
+
+
+def test_static_animation_is_finite_and_exact_at_factor_zero():
+    anim = waving_sheet(F=6)
+    still = Animation(np.repeat(anim.frames[:1], 6, axis=0), anim.faces, anim.names)
+    res = pipeline.run(still, pipeline.Params(clusters=3, segments=4, factor=0.0))
+    assert (res.analysis.kappa == 0).all() and (res.analysis.tau == 0).all()
+    assert res.report["kg_error"] < 1e-9
+    res = pipeline.run(still, pipeline.Params(clusters=3, segments=4, factor=95.0))
+    assert np.isfinite(res.frames).all() and np.isfinite(res.report["kg_error"])
