@@ -247,7 +247,9 @@ def _strip_faces(n=30):
     return np.stack([i, i + 1, i + 2], 1)
 
 
-@pytest.mark.parametrize("mode", [connectivity.MODE_SYMBOLS, connectivity.MODE_LZMA])
+@pytest.mark.parametrize(
+    "mode", [connectivity.MODE_SYMBOLS, connectivity.MODE_LZMA, connectivity.MODE_COPY_LZMA]
+)
 @pytest.mark.parametrize("kind", ["strip", "random", "grid", "one"])
 def test_connectivity_round_trip_both_modes(mode, kind):
     rng = np.random.default_rng(5)
@@ -259,11 +261,11 @@ def test_connectivity_round_trip_both_modes(mode, kind):
         "grid": grid_faces(12),
         "one": np.array([[4, 2, 0]]),
     }[kind]
-    body = (
-        connectivity._encode_symbols(faces)
-        if mode == connectivity.MODE_SYMBOLS
-        else connectivity._encode_lzma(faces)
-    )
+    body = {
+        connectivity.MODE_SYMBOLS: connectivity._encode_symbols,
+        connectivity.MODE_LZMA: connectivity._encode_lzma,
+        connectivity.MODE_COPY_LZMA: connectivity._encode_copy_lzma,
+    }[mode](faces)
     buf = bytes([mode]) + body
     n = int(faces.max()) + 1
     assert np.array_equal(connectivity.decode_faces(buf, faces.shape[0], n), faces)

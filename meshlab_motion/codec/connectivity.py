@@ -20,7 +20,11 @@ Some files number vertices in an order unrelated to their face order (the horse 
 3.6 bytes/face with the symbols above); mode ``MODE_LZMA`` then codes, per face, the zigzagged
 ``a - a_prev``, ``b - a``, ``c - a`` (``uint16`` when they fit, else ``uint32``, little-endian) with raw
 LZMA2 (preset 9e, lc=1 lp=1 pb=1), which reaches 1.6 bytes/face there (2.1 on the cow).
-:func:`encode_faces` writes whichever is smaller; the first byte names the mode.
+Mode ``MODE_COPY_LZMA`` combines both: corners that copy a corner of the two previous faces are
+context-coded symbols (as above, with one ``LITERAL`` symbol for all others), and only the literal
+corners' deltas go to LZMA2 (1.65 bytes/face on the cow, 1.59 on the horse). The decoder resolves
+``value = offset + value[pointer]`` chains by pointer jumping.
+:func:`encode_faces` writes whichever of the three is smallest; the first byte names the mode.
 """
 
 from __future__ import annotations
@@ -76,14 +80,94 @@ def _symbols(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 MODE_SYMBOLS = 0  # frozen on-disk IDs
 MODE_LZMA = 1
+MODE_COPY_LZMA = 2
+LITERAL = NEW  # in MODE_COPY_LZMA: every corner that is not a copy
+N_COPY_SYMBOLS = LITERAL + 1
 
 
 def encode_faces(faces: np.ndarray) -> bytes:
     """Code a triangle list ``(M, 3) int`` (indices >= 0) exactly, order included (mode byte first)."""
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    a = bytes([MODE_SYMBOLS]) + _encode_symbols(faces)
-    b = bytes([MODE_LZMA]) + _encode_lzma(faces)
-    return a if len(a) <= len(b) else b
+    cands = [
+        bytes([MODE_SYMBOLS]) + _encode_symbols(faces),
+        bytes([MODE_LZMA]) + _encode_lzma(faces),
+        bytes([MODE_COPY_LZMA]) + _encode_copy_lzma(faces),
+    ]
+    return min(cands, key=len)
+
+
+def _corner_contexts(sym: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Count table ``(1 + 2 n, n)`` of corner symbols: corner 0; corner 1 | corner 0; 2 | 1."""
+    counts = np.zeros((1 + 2 * n, n), dtype=np.int64)
+    counts[0] = np.bincount(sym[:, 0], minlength=n)
+    np.add.at(counts, (1 + sym[:, 0], sym[:, 1]), 1)
+    np.add.at(counts, (1 + n + sym[:, 1], sym[:, 2]), 1)
+    return counts, probabilities_from_counts(counts)
+
+
+def _encode_copy_lzma(faces: np.ndarray) -> bytes:
+    """Copies from the ``WINDOW`` previous faces as context-coded symbols; the other corners'
+    per-face deltas (as in ``MODE_LZMA``) with LZMA2."""
+    M = faces.shape[0]
+    if M == 0:
+        return write_uvarints([0])
+    sym, _ = _symbols(faces)
+    sym = np.where(sym < NEW, sym, LITERAL)
+    counts, probs = _corner_contexts(sym, N_COPY_SYMBOLS)
+    w = StreamWriter()
+    w.categorical(sym[:, 0], probs[0])
+    w.categorical(sym[:, 1], probs[1 + sym[:, 0]])
+    w.categorical(sym[:, 2], probs[1 + N_COPY_SYMBOLS + sym[:, 1]])
+    lit = _lzma_values(_face_deltas(faces)[sym == LITERAL])
+    stream = w.finish()
+    return write_uvarints(counts.ravel()) + write_uvarints([len(stream)]) + stream + lit
+
+
+def _decode_copy_lzma(buf: bytes, M: int, n_vertices: int) -> np.ndarray:
+    what = "connectivity section"
+    n = N_COPY_SYMBOLS
+    counts, pos = read_uvarints(buf, (1 + 2 * n) * n, 0, what=what)
+    counts = counts.reshape(1 + 2 * n, n)
+    if counts[0].sum() != M:
+        raise BitstreamError(f"{what}: symbol counts do not match {M} faces")
+    (slen,), pos = read_uvarints(buf, 1, pos, what=what)
+    if pos + slen > len(buf):
+        raise BitstreamError(f"{what}: truncated symbol stream")
+    probs = probabilities_from_counts(counts)
+    r = StreamReader(buf[pos : pos + slen], what=what)
+    sym = np.empty((M, 3), dtype=np.int64)
+    sym[:, 0] = r.categorical(M, probs[0])
+    sym[:, 1] = r.categorical(M, probs[1 + sym[:, 0]])
+    sym[:, 2] = r.categorical(M, probs[1 + n + sym[:, 1]])
+    flat = sym.ravel()
+    is_lit = flat == LITERAL
+    d = _unlzma_values(buf[pos + slen :], int(is_lit.sum()))
+    # val[x] = off[x] + val[ptr[x]], resolved by pointer jumping towards a zero node Z
+    idx = np.arange(3 * M)
+    face, j = np.divmod(idx, 3)
+    Z = 3 * M
+    ptr = np.empty(3 * M + 1, dtype=np.int64)
+    off = np.zeros(3 * M + 1, dtype=np.int64)
+    dd, k = np.divmod(flat, 3)
+    ptr[:-1] = np.where(is_lit, np.where(j == 0, (face - 1) * 3, face * 3), (face - 1 - dd) * 3 + k)
+    ptr[:-1][is_lit & (idx == 0)] = Z
+    ptr[Z] = Z
+    off[:-1][is_lit] = d
+    if (ptr[:-1] < 0).any():
+        raise BitstreamError(f"{what}: a corner refers to a face before the first one")
+    if not is_lit[0]:
+        raise BitstreamError(f"{what}: the first corner is a copy")
+    for _ in range(64):
+        if (ptr == Z).all():
+            break
+        off = off + off[ptr]
+        ptr = ptr[ptr]
+    else:
+        raise BitstreamError(f"{what}: unresolvable corner references")
+    faces = off[:-1].reshape(M, 3)
+    if faces.min() < 0 or faces.max() >= n_vertices:
+        raise BitstreamError(f"{what}: face index out of range 0..{n_vertices - 1}")
+    return faces
 
 
 _LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME, "lc": 1, "lp": 1, "pb": 1}]
@@ -95,30 +179,41 @@ def _face_deltas(faces: np.ndarray) -> np.ndarray:
     return np.stack([np.diff(np.concatenate([[0], a])), faces[:, 1] - a, faces[:, 2] - a], axis=1)
 
 
-def _encode_lzma(faces: np.ndarray) -> bytes:
-    z = zigzag(_face_deltas(faces).ravel())
+def _lzma_values(values: np.ndarray) -> bytes:
+    """Signed integers, zigzagged, ``uint16`` when they fit else ``uint32`` (width byte first), LZMA2."""
+    z = zigzag(np.asarray(values, dtype=np.int64).ravel())
+    if z.size and z.max() >= 1 << 32:
+        raise ValueError("connectivity value does not fit in 32 bits")
     width = 2 if (z.size == 0 or z.max() < 1 << 16) else 4
     raw = z.astype("<u2" if width == 2 else "<u4").tobytes()
     return bytes([width]) + lzma.compress(raw, format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)
 
 
-def _decode_lzma(buf: bytes, M: int, n_vertices: int) -> np.ndarray:
+def _unlzma_values(buf: bytes, count: int) -> np.ndarray:
     what = "connectivity section"
     if not buf or buf[0] not in (2, 4):
         raise BitstreamError(f"{what}: bad LZMA value width")
     width = buf[0]
     try:
         dec = lzma.LZMADecompressor(format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)
-        raw = dec.decompress(buf[1:], max_length=3 * width * M + 1)
+        raw = dec.decompress(buf[1:], max_length=width * count + 1)
     except lzma.LZMAError as exc:
         raise BitstreamError(f"{what}: corrupt LZMA block ({exc})") from None
-    if len(raw) != 3 * width * M:
-        raise BitstreamError(f"{what}: {len(raw)} bytes of corners, expected {3 * width * M}")
-    d = unzigzag(np.frombuffer(raw, dtype="<u2" if width == 2 else "<u4").astype(np.int64)).reshape(M, 3)
+    if len(raw) != width * count:
+        raise BitstreamError(f"{what}: {len(raw)} bytes of values, expected {width * count}")
+    return unzigzag(np.frombuffer(raw, dtype="<u2" if width == 2 else "<u4").astype(np.int64))
+
+
+def _encode_lzma(faces: np.ndarray) -> bytes:
+    return _lzma_values(_face_deltas(faces))
+
+
+def _decode_lzma(buf: bytes, M: int, n_vertices: int) -> np.ndarray:
+    d = _unlzma_values(buf, 3 * M).reshape(M, 3)
     a = np.cumsum(d[:, 0])
     faces = np.stack([a, a + d[:, 1], a + d[:, 2]], axis=1)
     if M and (faces.min() < 0 or faces.max() >= n_vertices):
-        raise BitstreamError(f"{what}: face index out of range 0..{n_vertices - 1}")
+        raise BitstreamError(f"connectivity section: face index out of range 0..{n_vertices - 1}")
     return faces
 
 
@@ -161,6 +256,8 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
         raise BitstreamError(f"{what}: empty")
     if buf[0] == MODE_LZMA:
         return _decode_lzma(buf[1:], M, n_vertices)
+    if buf[0] == MODE_COPY_LZMA:
+        return _decode_copy_lzma(buf[1:], M, n_vertices)
     if buf[0] != MODE_SYMBOLS:
         raise BitstreamError(f"{what}: unknown coding mode {buf[0]}")
     buf = buf[1:]
