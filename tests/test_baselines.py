@@ -161,3 +161,52 @@ def test_pca_rejects_bad_files(anim):
         bl.pca_decode(data[:-3])
     with pytest.raises(ValueError, match="too short"):
         bl.pca_decode(data[:10])
+
+
+def _load_rd():
+    name = "benchmarks_rd"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "rd.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _pt(codec, bpvf, kg):
+    return {"codec": codec, "bpvf": bpvf, "kg": kg}
+
+
+def test_pareto_front_keeps_only_undominated_points():
+    rd = _load_rd()
+    pts = [_pt("x", 1.0, 1.0), _pt("x", 2.0, 0.5), _pt("x", 1.5, 2.0), _pt("x", 3.0, 0.5),
+           _pt("x", 0.5, 3.0), _pt("x", 4.0, 0.1)]
+    front = rd.pareto_front(pts)
+    assert [(p["bpvf"], p["kg"]) for p in front] == [(0.5, 3.0), (1.0, 1.0), (2.0, 0.5), (4.0, 0.1)]
+
+
+def test_bpvf_at_kg_interpolates_in_log_log():
+    rd = _load_rd()
+    # a power law kg = 2 * bpvf**-1.5 is a straight line in log-log: interpolation is exact
+    front = [_pt("x", b, 2.0 * b**-1.5) for b in (0.5, 1.0, 4.0, 10.0)]
+    for kg in (0.1, 0.3, 1.0, 2.0):
+        assert rd.bpvf_at_kg(front, kg) == pytest.approx((kg / 2.0) ** (-1 / 1.5), rel=1e-12)
+    assert rd.bpvf_at_kg(front, 10.0) is None  # coarser than the sweep
+    assert rd.bpvf_at_kg(front, 1e-3) is None  # finer than the sweep
+    assert rd.bpvf_at_kg([], 0.1) is None
+
+
+def test_compare_ratios_and_pass_fail():
+    rd = _load_rd()
+    pts = [_pt("draco", b, 10.0 / b) for b in (5.0, 200.0)]
+    pts += [_pt("pca", b, 1.0 / b) for b in (0.5, 20.0)]
+    pts += [_pt("ours", b, 0.4 / b) for b in (0.2, 8.0)]
+    rows = {r["kg"]: r for r in rd.compare(pts)}
+    r = rows[0.2]
+    assert r["draco"] == pytest.approx(50.0) and r["pca"] == pytest.approx(5.0)
+    assert r["ours"] == pytest.approx(2.0)
+    assert r["ours/draco"] == pytest.approx(0.04) and r["ours/draco pass"] is True
+    assert r["ours/pca"] == pytest.approx(0.4) and r["ours/pca pass"] is True
+    target = rd.absolute_target("horse", pts)  # KG <= 0.2 at <= 1.5 bpvf: ours needs 2.0
+    assert target["pass"] is False and target["ours_bpvf_at_kg_max"] == pytest.approx(2.0)
