@@ -350,6 +350,31 @@ def absolute_line(name: str, t: dict) -> str:
     return f"Target {name}: KG ≤ {t['kg_max']} % at ≤ {t['bpvf_max']} bpvf: **{verdict}**{extra}"
 
 
+def breakdown_table(res: dict) -> str | None:
+    """Where our codec's bytes go (bpvf by section) at its rate-control settings and default quality."""
+    info = res["info"]
+    scale = 8.0 / (info["frames"] * info["vertices"])
+    ours = [p for p in res["points"] if p["codec"] == "ours" and "sections" in p]
+    chosen = [p for p in ours if "target_kg" in p or "target_bpvf" in p] or ours[len(ours) // 2:][:1]
+    if not chosen:
+        return None
+    names = ["connectivity", "labels", "temporal", "coefficients"]
+    lines = ["| setting | KG % | bpvf | " + " | ".join(names) + " | other |",
+             "|---|---:|---:|" + "---:|" * (len(names) + 1)]
+    for p in chosen:
+        sec = p["sections"]
+        other = sum(v for k, v in sec.items() if k not in names)
+        cells = " | ".join(f"{scale * sec.get(n, 0):.3f}" for n in names)
+        lines.append(f"| {p['setting']} | {p['kg']:.3f} | {p['bpvf']:.3f} | {cells} | {scale * other:.3f} |")
+    mesh = [p for p in res["points"] if p["codec"] == "pca" and "sections" in p]
+    if mesh:
+        low = min(mesh, key=lambda p: p["bits"])
+        lines += ["", f"For comparison, Draco codes this connectivity together with the mean shape at "
+                  f"{low['bits']} bits in {low['sections']['mesh']} bytes "
+                  f"({scale * low['sections']['mesh']:.3f} bpvf; PCA's `mesh` section)."]
+    return "\n".join(lines)
+
+
 def speed_line(name: str, speed: dict) -> str:
     line = (f"Speed of our codec on {name} at quality {speed['quality']:g} (median of {speed['runs']}): "
             f"encode {speed['encode_s']:.2f} s, decode {speed['decode_s']:.2f} s")
@@ -490,6 +515,9 @@ def main(argv=None) -> int:
             summary += [absolute_line(name, res["target"]), ""]
         if res["speed"]:
             summary += [speed_line(name, res["speed"]), ""]
+        table = breakdown_table(res)
+        if table:
+            summary += ["Where our bytes go (bpvf by section):", "", table, ""]
         if res["ours"] != "run":
             summary += [f"Our codec: {res['ours']}.", ""]
     (args.out / "rd_summary.md").write_text("\n".join(summary))
