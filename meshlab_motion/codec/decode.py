@@ -139,7 +139,8 @@ def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], lis
         (n,), pos = read_uvarints(buf, 1, pos, what=what)
         if pos + n > len(buf):
             raise BitstreamError(f"{what}: truncated")
-        q = unzigzag(decode_uints(buf[pos : pos + n], int(k1 * Tc), what=what)).reshape(int(k1), int(Tc)).T
+        d = unzigzag(decode_uints(buf[pos : pos + n], int(k1 * Tc), what=what)).reshape(int(k1), int(Tc))
+        q = np.cumsum(d, axis=1).T
         pos += n
         if k1 and (np.abs(q) > (1 << int(bits.max()))).any():
             raise BitstreamError(f"{what}: cluster {c}: basis entry out of range")

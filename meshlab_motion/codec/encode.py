@@ -168,13 +168,13 @@ def _quantize_all(prep: Prepared, step: float, rounding: float, k1s: list | None
 
 def temporal_section(qz: Quantized) -> bytes:
     """TEMPORAL section: per KLT cluster ``k1`` (columns sent), ``rows`` (temporal rows coded), ``k1``
-    column bit counts, the quantized columns (DCT domain, column by column, zigzag,
-    :func:`entropy.encode_uints`)."""
+    column bit counts, the quantized columns (column by column, first differences along time,
+    zigzag, :func:`entropy.encode_uints`)."""
     out = []
     for q, bits, rows in zip(qz.tq, qz.tbits, qz.rows, strict=True):
         if q is None:
             continue
-        blob = encode_uints(zigzag(q.T.ravel()))
+        blob = encode_uints(zigzag(np.diff(q.T, axis=1, prepend=0).ravel()))
         out.append(
             write_uvarints([q.shape[1], rows]) + write_uvarints(bits) + write_uvarints([len(blob)]) + blob
         )

@@ -118,7 +118,7 @@ def inverse_cluster(
 
 #: Leakage budget: quantizing a basis column may move at most this fraction of one component's
 #: worth of quantization noise into the other components.
-KLT_LEAKAGE = 0.2
+KLT_LEAKAGE = 0.05
 KLT_MAX_BITS = 24
 
 
@@ -150,17 +150,16 @@ def klt_bits(energies: np.ndarray, step: float, n_spatial: int) -> np.ndarray:
 
 
 def klt_quantize(V: np.ndarray, bits: np.ndarray) -> np.ndarray:
-    """Integer basis ``(T, k) int64``: each column's orthonormal DCT-II along time, times
-    ``2**(bits-1)``, rounded (smooth columns have few non-zero entries)."""
-    D = scipy.fft.dct(V, type=2, norm="ortho", axis=0, workers=1)
-    return np.round(D * np.exp2(bits - 1)[None, :]).astype(np.int64)
+    """Integer basis ``round(V * 2**(bits-1))`` per column, ``(T, k) int64``.
+
+    (Quantizing the columns' DCT instead costs 2 % more coefficient bytes on the horse, measured.)
+    """
+    return np.round(V * np.exp2(bits - 1)[None, :]).astype(np.int64)
 
 
 def klt_from_quantized(q: np.ndarray, bits: np.ndarray) -> np.ndarray:
-    """Orthonormal ``(T, k)`` basis from the quantized one (inverse DCT, then QR with a positive
-    diagonal of R)."""
-    Dq = q.astype(np.float64) / np.exp2(np.asarray(bits, dtype=np.float64) - 1)[None, :]
-    Vq = scipy.fft.idct(Dq, type=2, norm="ortho", axis=0, workers=1)
+    """Orthonormal ``(T, k)`` basis from the quantized one (QR, positive diagonal of R)."""
+    Vq = q.astype(np.float64) / np.exp2(np.asarray(bits, dtype=np.float64) - 1)[None, :]
     with threadpool_limits(1):
         Q, R = np.linalg.qr(Vq)
     d = np.sign(np.diag(R))
