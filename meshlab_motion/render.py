@@ -189,7 +189,7 @@ class _Xvfb:
         screen = f"{max(1280, width)}x{max(1024, height)}x24"
         try:
             self.proc = subprocess.Popen(
-                [exe, "-displayfd", str(w), "-screen", "0", screen, "-nolisten", "tcp", "-noreset"],
+                [exe, "-displayfd", str(w), "-screen", "0", screen, "-nolisten", "tcp", "-terminate"],
                 pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
             )
         finally:
