@@ -21,16 +21,19 @@ def grid(nx: int, ny: int):
 
 
 def two_motions(nx=20, ny=12, F=16):
-    """Left half (x < nx/2) moves on helices, right half on straight lines."""
+    """Bottom half (y < ny/2) moves on helices, top half on straight lines.
+
+    The grid is longer in x, so a position-only split cuts it across x, a motion-only split across y.
+    """
     V, faces = grid(nx, ny)
     t = 0.3 * np.arange(F)[:, None]
     X = np.repeat(V[None], F, axis=0)
-    left = V[:, 0] < nx / 2
-    X[:, left, 0] += np.cos(t)
-    X[:, left, 1] += np.sin(t)
-    X[:, left, 2] += 0.2 * t
-    X[:, ~left, 2] += 0.5 * t
-    return X, faces, left
+    low = V[:, 1] < ny / 2
+    X[:, low, 0] += np.cos(t)
+    X[:, low, 1] += np.sin(t)
+    X[:, low, 2] += 0.2 * t
+    X[:, ~low, 2] += 0.5 * t
+    return X, faces, low
 
 
 def assert_connected(labels, faces):
@@ -44,13 +47,16 @@ def assert_connected(labels, faces):
 
 
 def test_alpha_zero_segments_by_motion_and_one_by_position():
-    X, faces, left = two_motions()
+    X, faces, low = two_motions()
     kappa, tau = motion.motion_strength(X)
     lab = spatial.segment_vertices(X, kappa, tau, faces, 2, alpha=0.0)
-    assert set(np.unique(lab[left])) != set(np.unique(lab[~left]))
-    assert len(np.unique(lab[left])) == 1 and len(np.unique(lab[~left])) == 1
-    # alpha = 1: positions only -> two compact halves of the (mean) shape, not the motion split
+    assert len(np.unique(lab)) == 2
+    assert len(np.unique(lab[low])) == 1 and len(np.unique(lab[~low])) == 1  # the motion split
+    # alpha = 1: positions only -> the mean shape is cut across its long (x) axis instead
     lab1 = spatial.segment_vertices(X, kappa, tau, faces, 2, alpha=1.0)
+    xbar = X.mean(axis=0)[:, 0]
+    assert len(np.unique(lab1)) == 2
+    assert xbar[lab1 == lab1[np.argmin(xbar)]].max() < xbar[lab1 == lab1[np.argmax(xbar)]].min()
     assert_connected(lab1, faces)
 
 
