@@ -59,6 +59,10 @@ class Params:
         k-means restarts.
     motion_rel_tol : float
         Relative threshold below which curvature/torsion are 0 (see ``motion.motion_strength``).
+    shared_segments : bool
+        False (the paper): segment the vertices inside every temporal cluster. True: one segmentation
+        from all frames, used by every cluster, so each basis is built once (a decoder rebuilds 1/S of
+        the bases); see docs/readme-method.md for what it costs in KG error.
     """
 
     clusters: int = 3
@@ -75,6 +79,7 @@ class Params:
     temporal_n_init: int = 10
     spatial_n_init: int = 3
     motion_rel_tol: float = motion.DEFAULT_REL_TOL
+    shared_segments: bool = False
 
     def __post_init__(self):
         def need(cond: bool, msg: str) -> None:
@@ -100,10 +105,9 @@ class Params:
                 isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool),
                 f"{name} must be a number, got {v!r}",
             )
-        need(
-            isinstance(self.contiguous, (bool, np.bool_)),
-            f"contiguous must be True or False, got {self.contiguous!r}",
-        )
+        for name in ("contiguous", "shared_segments"):
+            v = getattr(self, name)
+            need(isinstance(v, (bool, np.bool_)), f"{name} must be True or False, got {v!r}")
         need(self.clusters >= 1, f"clusters must be >= 1, got {self.clusters}")
         need(self.segments >= 1, f"segments must be >= 1, got {self.segments}")
         need(self.random_state >= 0, f"random_state (seed) must be >= 0, got {self.random_state}")
@@ -259,25 +263,29 @@ def analyse(
     t = time.perf_counter()
     _stage(progress, "spatial")
     edges = gft.mesh_edges(anim.faces)
-    seg = []
-    for c in range(int(frame_labels.max()) + 1):
-        J = np.flatnonzero(frame_labels == c)
-        seg.append(
-            spatial.segment_vertices(
-                anim.frames[J],
-                kappa[J],
-                tau[J],
-                anim.faces,
-                params.segments,
-                alpha=params.alpha,
-                scaling=params.scaling,
-                random_state=params.random_state,
-                n_init=params.spatial_n_init,
-                min_fraction=params.min_segment_fraction,
-                max_vertices=params.max_segment_vertices,
-                edges=edges,
-            )
+    n_clusters = int(frame_labels.max()) + 1
+
+    def segment(J: np.ndarray) -> np.ndarray:
+        return spatial.segment_vertices(
+            anim.frames[J],
+            kappa[J],
+            tau[J],
+            anim.faces,
+            params.segments,
+            alpha=params.alpha,
+            scaling=params.scaling,
+            random_state=params.random_state,
+            n_init=params.spatial_n_init,
+            min_fraction=params.min_segment_fraction,
+            max_vertices=params.max_segment_vertices,
+            edges=edges,
         )
+
+    if params.shared_segments:
+        one = segment(np.arange(anim.n_frames))
+        seg = [one.copy() for _ in range(n_clusters)]
+    else:
+        seg = [segment(np.flatnonzero(frame_labels == c)) for c in range(n_clusters)]
     sec["spatial"] = time.perf_counter() - t
     return Analysis(frame_labels=frame_labels, segment_labels=seg, kappa=kappa, tau=tau)
 

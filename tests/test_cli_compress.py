@@ -148,3 +148,12 @@ def test_horse_frames_subset(horse_dir, tmp_path):
     names = sorted(p.name for p in out.glob("*.obj"))
     assert names == [f"{k:04d}.obj" for k in range(1, 49, 6)]
     assert 0.1 < r["kg_error"] < 10
+
+
+def test_shared_segments_flag(sheet, tmp_path):
+    rep = tmp_path / "s.json"
+    argv = ["compress", str(sheet), "-S", "3", "-K", "3", "--shared-segments", "--report", str(rep), "-q"]
+    assert main(argv) == 0
+    r = json.loads(rep.read_text())
+    assert r["params"]["shared_segments"] is True
+    assert r["segments"][0] == r["segments"][1] == r["segments"][2]

@@ -195,3 +195,18 @@ def test_static_animation_is_finite_and_exact_at_factor_zero():
     assert res.report["kg_error"] < 1e-9
     res = pipeline.run(still, pipeline.Params(clusters=3, segments=4, factor=95.0))
     assert np.isfinite(res.frames).all() and np.isfinite(res.report["kg_error"])
+
+
+def test_shared_segments_reuse_one_segmentation_and_its_bases():
+    anim = waving_sheet()
+    p = pipeline.Params(clusters=3, segments=4, shared_segments=True)
+    a = pipeline.analyse(anim, p)
+    assert a.n_clusters == 3
+    for lab in a.segment_labels[1:]:
+        np.testing.assert_array_equal(lab, a.segment_labels[0])
+    cache: dict = {}
+    bases = pipeline.bases_for(anim.faces, a, cache=cache)
+    assert len(cache) == len(bases[0])
+    assert all(x is y for x, y in zip(bases[0], bases[2], strict=True))
+    res = pipeline.run(anim, pipeline.Params(clusters=3, segments=4, shared_segments=True, factor=0.0))
+    assert res.report["kg_error"] < 1e-9

@@ -94,6 +94,11 @@ def add_method_arguments(p) -> None:
         help=f"split segments larger than N vertices (default {DEFAULT_MAX_SEGMENT_VERTICES})",
     )
     g.add_argument(
+        "--shared-segments",
+        action="store_true",
+        help="one spatial segmentation from all frames for every cluster (bases built once)",
+    )
+    g.add_argument(
         "--truncation",
         choices=("cluster", "global"),
         default=d.truncation_scope,
@@ -115,6 +120,7 @@ def params_from_args(args):
         random_state=args.seed,
         max_segment_vertices=args.max_segment_vertices,
         truncation_scope=args.truncation,
+        shared_segments=args.shared_segments,
     )
 
 
@@ -246,22 +252,33 @@ def add_rate_arguments(p) -> None:
     g = p.add_argument_group("compressed file (-o)")
     r = g.add_mutually_exclusive_group()
     r.add_argument(
-        "--target-kg", type=float, default=None, metavar="E",
+        "--target-kg",
+        type=float,
+        default=None,
+        metavar="E",
         help="largest step whose decoded file has KG error <= E percent (closed loop)",
     )
     r.add_argument(
-        "--target-bpvf", type=float, default=None, metavar="B",
+        "--target-bpvf",
+        type=float,
+        default=None,
+        metavar="B",
         help="finest step whose file holds <= B bits per vertex per frame",
     )
     r.add_argument(
         "--step", type=float, default=None, metavar="S", help="quantization step (coordinate units)"
     )
     r.add_argument(
-        "--quality", type=float, default=None, metavar="Q",
+        "--quality",
+        type=float,
+        default=None,
+        metavar="Q",
         help=f"step = bbox diagonal * 2^-Q (default {DEFAULT_QUALITY:g})",
     )
     g.add_argument(
-        "--time-transform", choices=sorted(TEMPORAL_IDS), default=DEFAULT_TEMPORAL,
+        "--time-transform",
+        choices=sorted(TEMPORAL_IDS),
+        default=DEFAULT_TEMPORAL,
         help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
     )
 
@@ -274,8 +291,14 @@ def write_compressed_file(args, anim, analysis, seconds: dict) -> dict:
 
     t = time.perf_counter()
     data, rep = codec.encode_animation(
-        anim, params_from_args(args), analysis=analysis, step=args.step, quality=args.quality,
-        target_kg=args.target_kg, target_bpvf=args.target_bpvf, temporal=args.time_transform,
+        anim,
+        params_from_args(args),
+        analysis=analysis,
+        step=args.step,
+        quality=args.quality,
+        target_kg=args.target_kg,
+        target_bpvf=args.target_bpvf,
+        temporal=args.time_transform,
         return_report=True,
     )
     out = Path(args.output)
@@ -288,9 +311,7 @@ def write_compressed_file(args, anim, analysis, seconds: dict) -> dict:
     dec = codec.decode_bytes(data)
     seconds["decode"] = round(time.perf_counter() - t, 4)
     cl = anim.cleaning
-    kg = metrics.kg_error(
-        restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl)
-    )
+    kg = metrics.kg_error(restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl))
     rate = {
         k: v
         for k, v in (
@@ -363,9 +384,12 @@ def run_compress(args) -> int:
         write_json(args.report, report)
         from ..plots import per_frame_kg_plot  # the per-frame KG error plot next to the JSON
 
-        per_frame_kg_plot(report["per_frame_kg"], result.analysis.frame_labels,
-                          Path(args.report).with_suffix(".per_frame_kg.png"),
-                          title=f"{Path(str(input_source(args))).name}: KG error {report['kg_error']:.3f} %")
+        per_frame_kg_plot(
+            report["per_frame_kg"],
+            result.analysis.frame_labels,
+            Path(args.report).with_suffix(".per_frame_kg.png"),
+            title=f"{Path(str(input_source(args))).name}: KG error {report['kg_error']:.3f} %",
+        )
     if not args.quiet:
         print(format_summary(report, str(input_source(args))))
         outs = []
