@@ -307,11 +307,14 @@ def test_labels_round_trip():
     segs = [np.sort(rng.integers(0, 6, 200)), rng.integers(0, 3, 200), np.zeros(200, dtype=np.int64)]
     for s in segs[:2]:
         s[: s.max() + 1] = np.arange(s.max() + 1)  # every label used
-    buf = records.encode_labels(fl, segs)
-    f2, s2 = records.decode_labels(buf, 16, 200, 3)
+    from golden.make_golden import grid_faces
+
+    faces = grid_faces(14)[:300]  # 196 vertices in faces, 4 isolated ones
+    buf = records.encode_labels(fl, segs, faces)
+    f2, s2 = records.decode_labels(buf, 16, 200, 3, faces)
     assert np.array_equal(f2, fl) and all(np.array_equal(a, b) for a, b in zip(s2, segs, strict=True))
     with pytest.raises(BitstreamError, match="labels section"):
-        records.decode_labels(buf[:-2], 16, 200, 3)
+        records.decode_labels(buf[:-2], 16, 200, 3, faces)
 
 
 def test_cleaning_map_round_trip():

@@ -19,8 +19,10 @@ cluster is coded in one vectorized ANS call:
 * refinement: planes since the coefficient became significant (1, 2, 3+) -> 3 contexts.
 
 The encoder counts, per plane, every context over *all* clusters and chooses a quantized probability
-level (``entropy.LEVELS``); the ``(P, C)`` level table travels in the index before any coefficient
-chunk, so every chunk (plane, cluster) decodes on its own given the previous planes of its cluster.
+level (``entropy.LEVELS``), keeping the previous plane's level when a new one would save less than
+``SNAP_BITS``; the ``(P, C)`` level table travels in the index (as differences from the previous
+plane, modulo ``LEVELS``, zlib-compressed) before any coefficient chunk, so every chunk
+(plane, cluster) decodes on its own given the previous planes of its cluster.
 Levels 0 and ``LEVELS-1`` mean "all 0" / "all 1": those bits are not coded at all.
 """
 
@@ -37,6 +39,8 @@ N_NEIGHBOUR = 5
 N_SIG_CONTEXTS = N_SPECTRAL_BANDS * N_TEMPORAL_BANDS * N_NEIGHBOUR
 N_REF_CONTEXTS = 3
 N_CONTEXTS = N_SIG_CONTEXTS + N_REF_CONTEXTS
+#: A context keeps the previous plane's level unless a new one saves more than this many bits.
+SNAP_BITS = 8.0
 
 
 def _band(idx: np.ndarray, n_bands: int) -> np.ndarray:
@@ -134,7 +138,9 @@ def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.
             n_ctx += np.bincount(ctx, minlength=N_CONTEXTS)
             k_ctx += np.bincount(ctx[b], minlength=N_CONTEXTS)
             per.append((cand, ctx_s, b_s, ctx_r, b_r, bit))
-        lev = binary_levels(n_ctx, k_ctx)
+        lev = binary_levels(
+            n_ctx, k_ctx, levels[row - 1] if row else np.zeros(N_CONTEXTS, np.int64), SNAP_BITS
+        )
         levels[row] = lev
         row_chunks = []
         for (cand, ctx_s, b_s, ctx_r, b_r, bit), neg, sig, fp in zip(per, negs, sigs, first, strict=True):
@@ -220,6 +226,22 @@ def decode_planes(
             low[c] = p
         out[c] = np.where(neg, -mag, mag)
     return out, low
+
+
+def pack_levels(levels: np.ndarray) -> bytes:
+    """The level table as row-to-row differences modulo LEVELS (row -1 = zeros), zlib."""
+    import zlib
+
+    L = np.asarray(levels, dtype=np.int64)
+    prev = np.vstack([np.zeros((1, L.shape[1]), np.int64), L[:-1]]) if L.size else L
+    return zlib.compress(((L - prev) % LEVELS).astype(np.uint8).tobytes(), 9)
+
+
+def unpack_levels(raw: bytes, P: int, C: int) -> np.ndarray:
+    D = np.frombuffer(raw, dtype=np.uint8).reshape(P, C).astype(np.int64)
+    if D.size and int(D.max()) >= LEVELS:
+        raise BitstreamError(f"index section: probability level difference {int(D.max())} out of range")
+    return np.cumsum(D, axis=0) % LEVELS
 
 
 def check_levels(levels: np.ndarray) -> None:

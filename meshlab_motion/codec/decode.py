@@ -108,7 +108,7 @@ def _read_index(buf: bytes, h: Header) -> tuple[np.ndarray, np.ndarray, list[int
         raise BitstreamError(f"{what}: corrupt level table ({exc})") from None
     if len(raw) != P * C:
         raise BitstreamError(f"{what}: level table of {len(raw)} bytes, expected {P * C}")
-    levels = np.frombuffer(raw, dtype=np.uint8).reshape(P, C).astype(np.int64)
+    levels = bitplane.unpack_levels(raw, P, C)
     bitplane.check_levels(levels)
     pos += nlev
     lengths, pos = read_uvarints(buf, P * S, pos, what=what)
@@ -205,7 +205,7 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
     # the cleaning record is followed by one flag byte (+ explicit cleaned faces when set)
     to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces)
     frame_labels, seg_labels = decode_labels(
-        sections[SECTION_LABELS].data, h.n_frames, h.n_vertices, h.n_clusters
+        sections[SECTION_LABELS].data, h.n_frames, h.n_vertices, h.n_clusters, faces
     )
     check_segments(seg_labels)
     levels, lengths, crcs = _read_index(sections[SECTION_INDEX].data, h)

@@ -112,7 +112,7 @@ def prepare(
     fixed = {
         SECTION_NAMES: encode_names(anim.names),
         SECTION_CONNECTIVITY: encode_faces(cl.original_faces),
-        SECTION_LABELS: encode_labels(fl, labels),
+        SECTION_LABELS: encode_labels(fl, labels, anim.faces),
     }
     derived = derive_clean_faces(cl.original_faces, cl.to_clean)
     record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
@@ -244,7 +244,7 @@ def assemble(prep: Prepared, step: float, rounding: float, bias: float, qz=None)
     )
     lengths = np.array([[len(b) for b in row] for row in chunks], dtype=np.int64).reshape(P, S)
     crcs = [zlib.crc32(b) for row in chunks for b in row if len(b)]
-    lev_blob = zlib.compress(levels.astype(np.uint8).tobytes(), 9)
+    lev_blob = bitplane.pack_levels(levels)
     index = (
         write_uvarints([P, S, bitplane.N_CONTEXTS, len(lev_blob)])
         + lev_blob

@@ -172,19 +172,32 @@ class StreamReader:
 # ----------------------------------------------------------------------------------------------------
 
 
-def binary_levels(n: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """Best quantized level (``0..LEVELS-1``) per context with ``n`` symbols of which ``k`` are ones.
-
-    Level 0 means "every symbol is 0" and LEVELS-1 "every symbol is 1" (then nothing is coded);
-    otherwise the level of least coded size is chosen.
-    """
+def _level_costs(n: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Coded bits ``(C, LEVELS)`` of every context at every level (inf where a level cannot code)."""
     n = np.asarray(n, dtype=np.float64)
     k = np.asarray(k, dtype=np.float64)
     p = LEVEL_P[1:-1]
-    cost = -(k[:, None] * np.log2(p)[None, :] + (n - k)[:, None] * np.log2(1 - p)[None, :])
-    lev = np.argmin(cost, axis=1) + 1
-    lev = np.where(k == 0, 0, lev)
-    lev = np.where((k == n) & (n > 0), LEVELS - 1, lev)
+    mid = -(k[:, None] * np.log2(p)[None, :] + (n - k)[:, None] * np.log2(1 - p)[None, :])
+    zero = np.where(k == 0, 0.0, np.inf)[:, None]
+    one = np.where(k == n, 0.0, np.inf)[:, None]
+    return np.concatenate([zero, mid, one], axis=1)
+
+
+def binary_levels(n: np.ndarray, k: np.ndarray, prev: np.ndarray | None = None, snap_bits: float = 0.0):
+    """Quantized level (``0..LEVELS-1``) per context with ``n`` symbols of which ``k`` are ones.
+
+    Level 0 means "every symbol is 0" and LEVELS-1 "every symbol is 1" (then nothing is coded);
+    otherwise the level of least coded size. With ``prev`` (the levels of the previous plane), a
+    context keeps its previous level when that costs less than ``snap_bits`` more (the level table is
+    sent as differences from the previous plane, so repeated levels are nearly free); empty contexts
+    always keep it.
+    """
+    cost = _level_costs(n, k)
+    lev = np.argmin(cost, axis=1)
+    if prev is not None:
+        prev = np.asarray(prev, dtype=np.int64)
+        keep = cost[np.arange(lev.size), prev] <= cost[np.arange(lev.size), lev] + snap_bits
+        lev = np.where(keep, prev, lev)
     return lev.astype(np.int64)
 
 

@@ -125,19 +125,107 @@ def _decode_label_array(buf: bytes, pos: int, n: int, n_labels: int, what: str) 
     return vals[np.cumsum(change) - 1], pos
 
 
-def encode_labels(frame_labels: np.ndarray, segment_labels: list[np.ndarray]) -> bytes:
-    """Frame labels ``(F,)`` in ``0..S-1`` and one segment labelling ``(N,)`` per cluster."""
-    S = len(segment_labels)
-    out = [_encode_label_array(frame_labels, S)]
+def spanning_parents(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Parent of every vertex in a breadth-first spanning forest of the mesh, ``(N,) int64``.
+
+    Each connected component (isolated vertices included) is rooted at its lowest vertex index; a
+    root's parent is ``-1``. Built from ``gft.mesh_edges`` (sorted) with scipy's breadth-first search
+    from a virtual node joined to every root, so encoder and decoder get the same forest.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    from ..gft import mesh_edges
+
+    N = int(n_vertices)
+    E = mesh_edges(faces)
+    A = sp.csr_matrix((np.ones(2 * len(E)), (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(N, N))
+    _, comp = connected_components(A, directed=False)
+    _, roots = np.unique(comp, return_index=True)
+    V = N  # virtual node
+    rows = np.r_[E[:, 0], E[:, 1], np.full(roots.size, V), roots]
+    cols = np.r_[E[:, 1], E[:, 0], roots, np.full(roots.size, V)]
+    G = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(N + 1, N + 1))
+    G.sum_duplicates()
+    G.sort_indices()
+    _, pred = breadth_first_order(G, V, directed=False, return_predecessors=True)
+    parent = pred[:N].astype(np.int64)
+    parent[parent == V] = -1
+    if (parent < -1).any() or (parent[roots] != -1).any():  # pragma: no cover - scipy contract
+        raise RuntimeError("spanning forest does not cover the mesh")
+    return parent
+
+
+def _encode_tree_labels(labels: np.ndarray, n_labels: int, parent: np.ndarray) -> bytes:
+    """Segment labels along a spanning forest: one "differs from the parent" bit per non-root vertex
+    (counted probability), then the label of every root and differing vertex (categorical, counted)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    root = parent < 0
+    change = root.copy()
+    change[~root] = labels[~root] != labels[parent[~root]]
+    vals = labels[change]
+    counts = np.bincount(vals, minlength=n_labels)
+    n_flag = int((~root).sum())
+    k = int(change[~root].sum())
+    w = StreamWriter()
+    if 0 < k < n_flag:
+        w.bits(change[~root], k / n_flag)
+    if n_labels > 1:
+        w.categorical(vals, probabilities_from_counts(counts[None, :])[0])
+    return write_uvarints([k]) + write_uvarints(counts) + _blob(w.finish())
+
+
+def _decode_tree_labels(
+    buf: bytes, pos: int, parent: np.ndarray, n_labels: int, what: str
+) -> tuple[np.ndarray, int]:
+    N = parent.shape[0]
+    root = parent < 0
+    n_flag = int((~root).sum())
+    (k,), pos = read_uvarints(buf, 1, pos, what=what)
+    if k > n_flag:
+        raise BitstreamError(f"{what}: {k} label changes for {n_flag} vertices")
+    counts, pos = read_uvarints(buf, n_labels, pos, what=what)
+    n_change = int(k) + int(root.sum())
+    if counts.sum() != n_change:
+        raise BitstreamError(f"{what}: label counts do not add up")
+    stream, pos = _read_blob(buf, pos, what)
+    r = StreamReader(stream, what=what)
+    change = root.copy()
+    if 0 < k < n_flag:
+        change[~root] = r.bits(n_flag, k / n_flag).astype(bool)
+        if int(change[~root].sum()) != k:
+            raise BitstreamError(f"{what}: corrupt label changes")
+    elif k == n_flag:
+        change[:] = True
+    vals = (
+        r.categorical(n_change, probabilities_from_counts(counts[None, :])[0])
+        if n_labels > 1
+        else np.zeros(n_change, dtype=np.int64)
+    )
+    lab = np.full(N, -1, dtype=np.int64)
+    lab[change] = vals
+    ptr = np.where(change, np.arange(N), parent)
+    for _ in range(64):  # pointer jumping up the forest to the nearest vertex with a coded label
+        nxt = ptr[ptr]
+        if np.array_equal(nxt, ptr):
+            break
+        ptr = nxt
+    return lab[ptr], pos
+
+
+def encode_labels(frame_labels: np.ndarray, segment_labels: list[np.ndarray], faces: np.ndarray) -> bytes:
+    """Frame labels ``(F,)`` in ``0..S-1`` (runs in frame order) and one segment labelling ``(N,)``
+    per cluster (along the mesh's spanning forest, :func:`spanning_parents` of the cleaned faces)."""
     ks = [int(np.max(s)) + 1 for s in segment_labels]
-    out.insert(0, write_uvarints(ks))
+    parent = spanning_parents(faces, segment_labels[0].shape[0])
+    out = [write_uvarints(ks), _encode_label_array(frame_labels, len(segment_labels))]
     for s, k in zip(segment_labels, ks, strict=True):
-        out.append(_encode_label_array(s, k))
+        out.append(_encode_tree_labels(s, k, parent))
     return b"".join(out)
 
 
 def decode_labels(
-    buf: bytes, n_frames: int, n_vertices: int, n_clusters: int
+    buf: bytes, n_frames: int, n_vertices: int, n_clusters: int, faces: np.ndarray
 ) -> tuple[np.ndarray, list[np.ndarray]]:
     what = "labels section"
     ks, pos = read_uvarints(buf, n_clusters, 0, what=what)
@@ -146,9 +234,10 @@ def decode_labels(
     frame_labels, pos = _decode_label_array(buf, pos, n_frames, n_clusters, what)
     if not np.array_equal(np.unique(frame_labels), np.arange(n_clusters)):
         raise BitstreamError(f"{what}: a temporal cluster has no frame")
+    parent = spanning_parents(faces, n_vertices)
     segs = []
     for c, k in enumerate(ks):
-        s, pos = _decode_label_array(buf, pos, n_vertices, int(k), f"{what} (cluster {c})")
+        s, pos = _decode_tree_labels(buf, pos, parent, int(k), f"{what} (cluster {c})")
         if np.bincount(s, minlength=int(k)).min() == 0:
             raise BitstreamError(f"{what} (cluster {c}): a segment has no vertex")
         segs.append(s)
