@@ -10,6 +10,8 @@ Studies (``--study``):
   none), temporal clusters (contiguous / k-means), truncation scope (cluster / global) and mode
   (scalar / vector).
 * ``cap``: ``max_segment_vertices`` in {250, 500, 1000, 2000}: seconds to build every basis, KG error.
+* ``shared``: per-cluster vs one shared segmentation (``Params.shared_segments``) at S = 3, 5, K = 8,
+  factor 90: KG error and seconds to build the bases.
 * ``figure``: one cow frame rendered headless (open3d, Xvfb): the original, then reconstructions with
   1 and 20 segments (cap lifted) at factors 95 and 99, coloured by segment ->
   ``benchmarks/results/crack_cow.png``.
@@ -20,6 +22,7 @@ Run from the project root (real data in ../shared/data)::
     .venv/bin/python benchmarks/pipeline_grid.py --study choices
     .venv/bin/python benchmarks/pipeline_grid.py --study cap
     .venv/bin/python benchmarks/pipeline_grid.py --sequences cow -S 1 3 --cap 4000 --tag cow_uncapped
+    .venv/bin/python benchmarks/pipeline_grid.py --study shared
     .venv/bin/python benchmarks/pipeline_grid.py --study figure
 
 Prints markdown tables and writes JSON to ``benchmarks/results/pipeline_<study>.json``.
@@ -197,6 +200,30 @@ def study_cap(args) -> dict:
     return out
 
 
+def study_shared(args) -> dict:
+    out = {}
+    print("\n### per-cluster vs shared segmentation, K=8, factor 90\n")
+    print("| sequence | S | per-cluster KG % | bases s | shared KG % | bases s |")
+    print("|---|---|---|---|---|---|")
+    for name in args.sequences:
+        anim = load(name)
+        rows = []
+        for S in (3, 5):
+            pair = []
+            for shared in (False, True):
+                p = pipeline.Params(clusters=S, segments=8, shared_segments=shared)
+                (r,) = evaluate(anim, p, [90.0], crack=False)
+                r["shared_segments"] = shared
+                rows.append(r)
+                pair.append(r)
+            print(
+                f"| {name} | {S} | {pair[0]['kg_error']:.3f} | {pair[0]['seconds_bases']:.2f} | "
+                f"{pair[1]['kg_error']:.3f} | {pair[1]['seconds_bases']:.2f} |"
+            )
+        out[name] = rows
+    return out
+
+
 def study_figure(args) -> dict:
     import imageio.v2 as imageio
 
@@ -231,7 +258,7 @@ def study_figure(args) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", choices=("grid", "choices", "cap", "figure"), default="grid")
+    ap.add_argument("--study", choices=("grid", "choices", "cap", "shared", "figure"), default="grid")
     ap.add_argument("--sequences", nargs="+", default=["horse-gallop", "cow"])
     ap.add_argument("-S", type=int, nargs="+", default=[1, 2, 3, 5])
     ap.add_argument("-K", type=int, nargs="+", default=[1, 4, 8, 16, 20])
@@ -245,7 +272,13 @@ def main(argv=None) -> int:
     ap.add_argument("--tag", default="", help="suffix of the JSON file name")
     args = ap.parse_args(argv)
     t = time.perf_counter()
-    studies = {"grid": study_grid, "choices": study_choices, "cap": study_cap, "figure": study_figure}
+    studies = {
+        "grid": study_grid,
+        "choices": study_choices,
+        "cap": study_cap,
+        "shared": study_shared,
+        "figure": study_figure,
+    }
     res = studies[args.study](args)
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"pipeline_{args.study}{'_' + args.tag if args.tag else ''}.json"
