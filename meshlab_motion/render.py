@@ -269,8 +269,8 @@ def render_meshes(
     vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, camera: Camera, *,
     light: bool = True, background=(1.0, 1.0, 1.0), startup_timeout: float = 60.0,
     frame_timeout: float = 15.0, retries: int = 1, progress: bool = False, use_xvfb: bool | None = None,
-    stats: RenderStats | None = None,
-) -> np.ndarray:
+    stats: RenderStats | None = None, depth: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Draw a coloured mesh sequence with a fixed camera in a watched child process.
 
     Parameters
@@ -296,10 +296,14 @@ def render_meshes(
         context. A retry after a failure uses a private Xvfb whenever Xvfb is installed.
     stats : RenderStats, optional
         Filled with attempts, drawing time and frame count.
+    depth : bool
+        Also return the depth buffers (to tell visible vertices from hidden ones).
 
     Returns
     -------
-    (F, H, W, 3) uint8 array
+    images : (F, H, W, 3) uint8 array
+    depths : (F, H, W) float32 array, only with ``depth=True``
+        Distance along the view axis of the drawn surface at each pixel, 0 for the background.
 
     Raises
     ------
@@ -336,6 +340,11 @@ def render_meshes(
         out = np.lib.format.open_memmap(
             out_path, mode="w+", dtype=np.uint8, shape=(n_frames, camera.height, camera.width, 3)
         )
+        depth_path = None
+        if depth:
+            depth_path = Path(tmp) / "depth.npy"
+            np.lib.format.open_memmap(depth_path, mode="w+", dtype=np.float32,
+                                      shape=(n_frames, camera.height, camera.width)).flush()
         done = 0
         reasons = []
         t0 = time.monotonic()
@@ -346,8 +355,8 @@ def render_meshes(
                 first: list[float] = []
                 # A retry on a given DISPLAY that failed moves to a private Xvfb when there is one.
                 xvfb_now = use_xvfb or (_attempt > 0 and have_xvfb)
-                reason = _run_worker(job, out_path, done, n_frames, xvfb_now, camera, startup_timeout,
-                                     frame_timeout, bar, first, _attempt == 0, stats)
+                reason = _run_worker(job, out_path, depth_path, done, n_frames, xvfb_now, camera,
+                                     startup_timeout, frame_timeout, bar, first, _attempt == 0, stats)
                 if first:
                     stats.startup = first[0] - t_launch
                 if isinstance(reason, int):
@@ -369,11 +378,13 @@ def render_meshes(
         stats.frames += n_frames
         result = np.array(out)
         del out
+        if depth_path is not None:
+            return result, np.load(depth_path)
     return result
 
 
-def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeout, frame_timeout, bar,
-                first: list, first_attempt: bool, stats):
+def _run_worker(job, out_path, depth_path, start, n_frames, use_xvfb, camera, startup_timeout,
+                frame_timeout, bar, first: list, first_attempt: bool, stats):
     """One worker attempt. Returns the frame count reached, or ``(count, reason)`` after a failure."""
     xvfb = None
     env = dict(os.environ)
@@ -388,7 +399,7 @@ def _run_worker(job, out_path, start, n_frames, use_xvfb, camera, startup_timeou
             env[FAULT_ENV] = once
         proc = subprocess.Popen(
             [sys.executable, "-m", "meshlab_motion.render_worker", str(job), str(out_path),
-             "--start", str(start)],
+             "--start", str(start)] + (["--depth", str(depth_path)] if depth_path is not None else []),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
         )
         q: queue.Queue = queue.Queue()

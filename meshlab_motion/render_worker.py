@@ -2,15 +2,16 @@
 
 Run by :func:`meshlab_motion.render.render_meshes`, never imported by the package::
 
-    python -m meshlab_motion.render_worker JOB.npz OUT.npy [--start K]
+    python -m meshlab_motion.render_worker JOB.npz OUT.npy [--start K] [--depth DEPTH.npy]
 
 ``JOB.npz`` holds ``vertices (F, V, 3) float32``, ``faces (M, 3) int32``, ``colors (F, V, 3) float32``
 in ``[0, 1]``, ``extrinsic (4, 4)``, ``intrinsic (3, 3)``, ``size (2,) int`` (width, height),
 ``light (1,) bool`` and ``background (3,)``. ``OUT.npy`` is a ``(F, H, W, 3) uint8`` array the parent
 created (opened here as a memory map). Frames ``K..F-1`` are drawn in order; after each one is in
 ``OUT.npy`` the worker prints ``frame <i>`` on stdout and flushes, which is the parent's progress and
-watchdog signal. The first line is ``ready`` once the window exists. Exit status 3 means the window or
-the camera could not be set up (the reason is on stderr).
+watchdog signal. With ``--depth``, each frame's depth buffer (distance along the view axis, 0 for the
+background) goes into ``DEPTH.npy`` ``(F, H, W) float32`` first. The first line is ``ready`` once the
+window exists. Exit status 3 means the window or the camera could not be set up (reason on stderr).
 
 Fault injection for the watchdog's tests: the environment variable ``MESHLAB_MOTION_RENDER_FAULT`` set
 to ``stall:K`` makes the worker hang before drawing frame ``K`` (0-based), ``crash:K`` makes it exit
@@ -38,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("job")
     parser.add_argument("out")
     parser.add_argument("--start", type=int, default=0)
+    parser.add_argument("--depth", default=None, help="(F, H, W) float32 .npy for the depth buffers")
     args = parser.parse_args(argv)
 
     job = np.load(args.job)
@@ -46,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     colors = job["colors"]
     width, height = (int(x) for x in job["size"])
     out = np.load(args.out, mmap_mode="r+")
+    depth = np.load(args.depth, mmap_mode="r+") if args.depth else None
 
     import open3d as o3d
 
@@ -97,8 +100,12 @@ def main(argv: list[str] | None = None) -> int:
         vis.update_renderer()
         img = np.asarray(vis.capture_screen_float_buffer(do_render=True))
         out[i] = np.rint(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
+        if depth is not None:  # distance along the view axis, 0 where nothing is drawn
+            depth[i] = np.asarray(vis.capture_depth_float_buffer(do_render=False), dtype=np.float32)
         print(f"frame {i}", flush=True)
     out.flush()
+    if depth is not None:
+        depth.flush()
     vis.destroy_window()
     return 0
 

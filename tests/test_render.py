@@ -215,3 +215,44 @@ def test_without_x_the_worker_uses_open3d_egl_and_draws_the_same(monkeypatch):
     if shutil.which("Xvfb"):
         x = render_meshes(lay.vertices, lay.faces, colors, lay.camera, light=False, use_xvfb=True)
         assert np.abs(x.astype(int) - egl.astype(int)).max() <= 2  # same rasteriser (llvmpipe)
+
+
+@pytest.mark.render
+@needs_xvfb
+def test_real_error_field_the_worst_visible_vertex_is_drawn_hot():
+    """Sample creature, real reconstruction: the worst vertex that the camera sees shows its own colour."""
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[1] / "samples" / "creature"
+    if not sample.is_dir():
+        pytest.skip("bundled sample not present")
+    from meshlab_motion.fields import inspect_sequence
+
+    ins = inspect_sequence(sample, frames=6)
+    err, scale = ins.fields["error"], ins.scales["error"]
+    lay = layout(ins.anim.frames, ins.reconstructed, ins.anim.faces, width=480, height=240)
+    colors = np.concatenate([scale.colors(err)] * 2, axis=1)
+    imgs, depth = render_meshes(lay.vertices, lay.faces, colors, lay.camera, light=False, depth=True)
+    assert depth.shape == imgs.shape[:3] and (depth > 0).mean() > 0.05
+    hot = colormap.to_uint8(scale.colors(np.array([scale.hi])))[0].astype(int)
+    u, v, z = lay.camera.project(lay.vertices)
+    r, c = np.rint(v).astype(int), np.rint(u).astype(int)
+    checked = 0
+    for f in range(imgs.shape[0]):
+        ok = (r[f] >= 1) & (r[f] < 239) & (c[f] >= 1) & (c[f] < 479)
+        d = np.stack([depth[f, np.clip(r[f] + dr, 0, 239), np.clip(c[f] + dc, 0, 479)]
+                      for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
+        visible = ok & (np.abs(d - z[f]) < 0.002 * z[f]).all(axis=0)  # not hidden, not on a silhouette
+        e = np.concatenate([err[f], err[f]])
+        e_vis = np.where(visible, e, -1.0)
+        k = int(np.argmax(e_vis))
+        assert visible[k]
+        want = colormap.to_uint8(scale.colors(np.array([e[k]])))[0].astype(int)
+        patch = imgs[f, r[f, k] - 1:r[f, k] + 2, c[f, k] - 1:c[f, k] + 2].reshape(-1, 3).astype(int)
+        # within 60 (sum over RGB) of its colour: the colour varies inside the pixel around the vertex;
+        # hot and cold ends are ~300 apart
+        assert np.abs(patch - want).sum(axis=1).min() <= 60, (f, k, patch, want)
+        if e[k] >= scale.hi:
+            assert np.abs(patch - hot).sum(axis=1).min() <= 60
+            checked += 1
+    assert checked >= 1  # at least one frame's worst visible vertex is beyond the scale: the hot end
