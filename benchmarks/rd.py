@@ -22,8 +22,10 @@ Sequences missing on this machine are skipped with a message.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import platform
+import shutil
 import statistics
 import sys
 import time
@@ -44,12 +46,16 @@ SEQUENCES = {
 KG_LEVELS = (0.1, 0.2, 0.5, 1.0)
 RATIO_TARGETS = {"draco": 1 / 6, "pca": 1 / 2}
 ABSOLUTE_TARGETS = {"horse": (0.2, 1.5), "cow": (0.5, 2.0)}  # KG % at most, at bpvf at most
-CODEC_LABELS = {"ours": "meshlab-motion", "draco": "Draco per frame", "pca": "PCA + Draco mesh"}
+CODEC_LABELS = {"ours": "meshlab-motion", "ours_s1": "meshlab-motion S=1", "draco": "Draco per frame",
+                "pca": "PCA + Draco mesh"}
+#: Params of our codec that are benchmarked: the defaults (the verdicts), and one temporal cluster
+#: (``clusters=1``), which codes horse and cow smaller at equal error with the codec of 2026-12-12.
+OURS_VARIANTS = {"ours": {}, "ours_s1": {"clusters": 1}}
 
 FULL = {
     "draco_bits": list(range(6, 15)),  # 6 and 7 below the issue's 8..14, so KG 1 % is covered
     "pca_bits": [8, 9, 10, 11, 12, 13, 14],
-    "pca_k": [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128],
+    "pca_k": [1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96, 128],
     "pca_weight_bits": [11],
 }
 QUICK = {
@@ -166,7 +172,7 @@ def ours_settings(name: str, quick: bool) -> list[dict]:
     ``quality`` sets the quantization step to ``bbox_diagonal * 2**-quality``; on a sequence with an
     absolute target the codec's own rate control is also run at the target's KG and at its bpvf.
     """
-    qualities = [7, 9, 11] if quick else [5, 6, 7, 8, 8.5, 9, 9.5, 10, 11, 12, 13]
+    qualities = [7, 9, 11] if quick else [5, 6, 7, 8, 9, 10, 11, 12, 13]
     settings = [{"quality": float(q)} for q in qualities]
     if name in ABSOLUTE_TARGETS:
         kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
@@ -174,12 +180,14 @@ def ours_settings(name: str, quick: bool) -> list[dict]:
     return settings
 
 
-def run_ours(anim, original, settings, log, *, repeats: int = 1) -> list[dict]:
+def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=None,
+             repeats: int = 1) -> list[dict]:
     from meshlab_motion.codec import decode_bytes, encode_animation, file_info
     from meshlab_motion.pipeline import Params
     from meshlab_motion.sequence import restore_input_order
 
-    params = Params()
+    params_kw = dict(params_kw or {})
+    params = Params(**params_kw)
     points = []
     for kw in settings:
         enc_t, dec_t = [], []
@@ -197,9 +205,10 @@ def run_ours(anim, original, settings, log, *, repeats: int = 1) -> list[dict]:
         setting = " ".join(f"{k}={v:g}" for k, v in kw.items())
         sections = {s["name"]: s["length"] for s in file_info(data)["sections"]}
         sections["container"] = len(data) - sum(sections.values())
-        points.append(_point("ours", setting, len(data), original.shape, kg, kg2,
-                             statistics.median(enc_t), statistics.median(dec_t), sections=sections, **kw))
-        log(f"  ours {setting}: {points[-1]['bpvf']:7.3f} bpvf  KG {kg:.4f} %  "
+        points.append(_point(codec, setting, len(data), original.shape, kg, kg2,
+                             statistics.median(enc_t), statistics.median(dec_t), sections=sections,
+                             params=params_kw, **kw))
+        log(f"  {codec} {setting}: {points[-1]['bpvf']:7.3f} bpvf  KG {kg:.4f} %  "
             f"enc {points[-1]['encode_s']:.2f} s  dec {points[-1]['decode_s']:.2f} s")
     return points
 
@@ -258,29 +267,30 @@ def compare(points: list[dict]) -> list[dict]:
     rows = []
     for kg in KG_LEVELS:
         row = {"kg": kg} | {c: bpvf_at_kg(fronts[c], kg) for c in CODEC_LABELS}
-        for other, target in RATIO_TARGETS.items():
-            if row["ours"] is not None and row[other] is not None:
-                ratio = row["ours"] / row[other]
-                row[f"ours/{other}"] = ratio
-                row[f"ours/{other} pass"] = bool(ratio <= target)
-            else:
-                row[f"ours/{other}"] = None
-                row[f"ours/{other} pass"] = None
+        for mine in OURS_VARIANTS:
+            for other, target in RATIO_TARGETS.items():
+                if row[mine] is not None and row[other] is not None:
+                    ratio = row[mine] / row[other]
+                    row[f"{mine}/{other}"] = ratio
+                    row[f"{mine}/{other} pass"] = bool(ratio <= target)
+                else:
+                    row[f"{mine}/{other}"] = None
+                    row[f"{mine}/{other} pass"] = None
         rows.append(row)
     return rows
 
 
-def absolute_target(name: str, points: list[dict]) -> dict | None:
+def absolute_target(name: str, points: list[dict], codec: str = "ours") -> dict | None:
     if name not in ABSOLUTE_TARGETS:
         return None
     kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
-    ours = [p for p in points if p["codec"] == "ours"]
+    ours = [p for p in points if p["codec"] == codec]
     if not ours:
         return {"kg_max": kg_max, "bpvf_max": bpvf_max, "pass": None, "note": "codec not run"}
     meeting = [p for p in ours if p["kg"] <= kg_max and p["bpvf"] <= bpvf_max]
     at_kg = bpvf_at_kg(pareto_front(ours), kg_max)
     return {
-        "kg_max": kg_max, "bpvf_max": bpvf_max, "pass": bool(meeting),
+        "codec": codec, "kg_max": kg_max, "bpvf_max": bpvf_max, "pass": bool(meeting),
         "files_meeting": [p["setting"] for p in meeting], "ours_bpvf_at_kg_max": at_kg,
     }
 
@@ -313,8 +323,8 @@ def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict
                 f"{'✓' if id(p) in front else ''} |"
             )
     lines += ["", comparison_table(rows)]
-    if target is not None:
-        lines += ["", absolute_line(name, target)]
+    for t in target or []:
+        lines += ["", absolute_line(name, t)]
     if speed:
         lines += ["", speed_line(name, speed)]
     if checks:
@@ -329,17 +339,20 @@ def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict
 
 def comparison_table(rows: list[dict]) -> str:
     lines = [
-        "| KG % | ours bpvf | Draco bpvf | PCA bpvf | ours/Draco (≤ 0.167) | ours/PCA (≤ 0.5) |",
-        "|---:|---:|---:|---:|---:|---:|",
+        "| KG % | ours bpvf | ours S=1 bpvf | Draco bpvf | PCA bpvf | ours/Draco (≤ 0.167) | "
+        "ours/PCA (≤ 0.5) | S=1/Draco | S=1/PCA |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
 
-    def ratio(row, other):
-        v, ok = row[f"ours/{other}"], row[f"ours/{other} pass"]
+    def ratio(row, mine, other):
+        v, ok = row.get(f"{mine}/{other}"), row.get(f"{mine}/{other} pass")
         return "—" if v is None else f"{v:.3f} {'pass' if ok else 'FAIL'}"
 
     for row in rows:
-        lines.append(f"| {row['kg']:g} | {_fmt(row['ours'])} | {_fmt(row['draco'])} | {_fmt(row['pca'])} | "
-                     f"{ratio(row, 'draco')} | {ratio(row, 'pca')} |")
+        lines.append(
+            f"| {row['kg']:g} | {_fmt(row['ours'])} | {_fmt(row.get('ours_s1'))} | {_fmt(row['draco'])} | "
+            f"{_fmt(row['pca'])} | {ratio(row, 'ours', 'draco')} | {ratio(row, 'ours', 'pca')} | "
+            f"{ratio(row, 'ours_s1', 'draco')} | {ratio(row, 'ours_s1', 'pca')} |")
     return "\n".join(lines)
 
 
@@ -347,25 +360,29 @@ def absolute_line(name: str, t: dict) -> str:
     verdict = {True: "PASS", False: "FAIL", None: "not measured"}[t["pass"]]
     at = t.get("ours_bpvf_at_kg_max")
     extra = f" (ours needs {at:.3f} bpvf for KG {t['kg_max']} %)" if at is not None else ""
-    return f"Target {name}: KG ≤ {t['kg_max']} % at ≤ {t['bpvf_max']} bpvf: **{verdict}**{extra}"
+    who = CODEC_LABELS[t.get("codec", "ours")]
+    return f"Target {name} ({who}): KG ≤ {t['kg_max']} % at ≤ {t['bpvf_max']} bpvf: **{verdict}**{extra}"
 
 
 def breakdown_table(res: dict) -> str | None:
     """Where our codec's bytes go (bpvf by section) at its rate-control settings and default quality."""
     info = res["info"]
     scale = 8.0 / (info["frames"] * info["vertices"])
-    ours = [p for p in res["points"] if p["codec"] == "ours" and "sections" in p]
-    chosen = [p for p in ours if "target_kg" in p or "target_bpvf" in p] or ours[len(ours) // 2:][:1]
+    chosen = []
+    for codec in OURS_VARIANTS:
+        ours = [p for p in res["points"] if p["codec"] == codec and "sections" in p]
+        chosen += [p for p in ours if "target_kg" in p or "target_bpvf" in p] or ours[len(ours) // 2:][:1]
     if not chosen:
         return None
     names = ["connectivity", "labels", "temporal", "coefficients"]
-    lines = ["| setting | KG % | bpvf | " + " | ".join(names) + " | other |",
-             "|---|---:|---:|" + "---:|" * (len(names) + 1)]
+    lines = ["| codec | setting | KG % | bpvf | " + " | ".join(names) + " | other |",
+             "|---|---|---:|---:|" + "---:|" * (len(names) + 1)]
     for p in chosen:
         sec = p["sections"]
         other = sum(v for k, v in sec.items() if k not in names)
         cells = " | ".join(f"{scale * sec.get(n, 0):.3f}" for n in names)
-        lines.append(f"| {p['setting']} | {p['kg']:.3f} | {p['bpvf']:.3f} | {cells} | {scale * other:.3f} |")
+        lines.append(f"| {CODEC_LABELS[p['codec']]} | {p['setting']} | {p['kg']:.3f} | {p['bpvf']:.3f} | "
+                     f"{cells} | {scale * other:.3f} |")
     mesh = [p for p in res["points"] if p["codec"] == "pca" and "sections" in p]
     if mesh:
         low = min(mesh, key=lambda p: p["bits"])
@@ -393,7 +410,8 @@ def plot(results: dict, path: Path) -> None:
 
     names = list(results)
     fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4.4), squeeze=False)
-    style = {"ours": ("tab:red", "o"), "draco": ("tab:blue", "s"), "pca": ("tab:green", "^")}
+    style = {"ours": ("tab:red", "o"), "ours_s1": ("tab:orange", "D"), "draco": ("tab:blue", "s"),
+             "pca": ("tab:green", "^")}
     for ax, name in zip(axes[0], names, strict=True):
         pts = results[name]["points"]
         for codec, (color, marker) in style.items():
@@ -449,13 +467,38 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
             ours_status = f"not run: {exc}"
             log(f"  ours {ours_status}")
         else:
-            points += run_ours(anim, original, ours_settings(name, quick), log)
+            for variant, kw in OURS_VARIANTS.items():
+                points += run_ours(anim, original, ours_settings(name, quick), log, codec=variant,
+                                   params_kw=kw)
             ours_status = "run"
             speed = speed_ours(anim, 1 if quick else 3, log)
     rows = compare(points)
-    target = absolute_target(name, points)
+    target = [absolute_target(name, points, c) for c in OURS_VARIANTS] if name in ABSOLUTE_TARGETS else None
     return {"info": info, "points": points, "comparison": rows, "target": target,
             "draco_order_check": checks, "ours": ours_status, "speed": speed}
+
+
+def use_committed_package(rev: str) -> str:
+    """Import ``meshlab_motion`` from a clean ``git archive`` of ``rev`` instead of the working tree."""
+    import io
+    import subprocess
+    import tarfile
+    import tempfile
+
+    sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    blob = subprocess.run(["git", "archive", sha, "meshlab_motion"], cwd=ROOT, capture_output=True,
+                          check=True).stdout
+    where = Path(tempfile.mkdtemp(prefix=f"rd-{sha}-"))
+    atexit.register(shutil.rmtree, where, ignore_errors=True)
+    with tarfile.open(fileobj=io.BytesIO(blob)) as tar:
+        tar.extractall(where, filter="data")
+    sys.path.insert(0, str(where))
+    import meshlab_motion
+
+    if not Path(meshlab_motion.__file__).resolve().is_relative_to(where.resolve()):
+        raise RuntimeError(f"meshlab_motion imported from {meshlab_motion.__file__}, not from {where}")
+    return f"commit {sha} (`--codec-rev {rev}`: a clean `git archive` of meshlab_motion/)"
 
 
 def codec_revision() -> str:
@@ -479,7 +522,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a few settings per codec (a smoke run)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--skip-ours", action="store_true", help="baselines only")
+    ap.add_argument("--codec-rev", metavar="REV",
+                    help="benchmark the package as committed at REV (e.g. HEAD), not the working tree")
     args = ap.parse_args(argv)
+    revision = (use_committed_package(args.codec_rev) if args.codec_rev
+                else f"working tree; `meshlab_motion/codec` last committed at {codec_revision()}")
     grid = QUICK if args.quick else FULL
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -495,24 +542,26 @@ def main(argv=None) -> int:
             log(f"{name}: skipped, no frames at {where}")
             continue
         res = benchmark_sequence(name, path, grid, args.quick, args.skip_ours, log)
+        res["package"] = revision
         results[name] = res
         (args.out / f"rd_{name}.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
-        (args.out / f"rd_{name}.md").write_text(
-            markdown_sequence(name, res["info"], res["points"], res["comparison"], res["target"],
-                              res["draco_order_check"], res["speed"]))
+        md = markdown_sequence(name, res["info"], res["points"], res["comparison"], res["target"],
+                               res["draco_order_check"], res["speed"])
+        (args.out / f"rd_{name}.md").write_text(md + f"\nPackage measured: {revision}.\n")
     if not results:
         log("no sequence found: nothing written")
         return 1
     plot(results, args.out / "rd.png")
+    cmd = " ".join(sys.argv[1:] if argv is None else argv)
     summary = ["# Rate–distortion summary", "",
-               f"Command: `.venv/bin/python benchmarks/rd.py --sequences {' '.join(results)}"
-               f"{' --quick' if args.quick else ''}` ({time.perf_counter() - t_start:.0f} s on "
+               f"Command: `.venv/bin/python benchmarks/rd.py {cmd}`"
+               f" ({time.perf_counter() - t_start:.0f} s on "
                f"{platform.machine()}, {platform.python_version()}). Plot: `benchmarks/results/rd.png`.",
-               f"Codec revision: `meshlab_motion/codec` at {codec_revision()}.", ""]
+               f"Package measured: {revision}.", ""]
     for name, res in results.items():
         summary += [f"## {name}", "", comparison_table(res["comparison"]), ""]
-        if res["target"] is not None:
-            summary += [absolute_line(name, res["target"]), ""]
+        for t in res["target"] or []:
+            summary += [absolute_line(name, t), ""]
         if res["speed"]:
             summary += [speed_line(name, res["speed"]), ""]
         table = breakdown_table(res)
