@@ -101,7 +101,8 @@ def contiguous_segmentation(rows: np.ndarray, n_segments: int) -> np.ndarray:
     Returns
     -------
     (F,) int64 array
-        Non-decreasing labels ``0..n_segments-1``, every label used.
+        Non-decreasing labels ``0..n_segments-1``, every label used. Among (near-)equal costs the most
+        even run lengths win (so rows without information are split evenly).
     """
     rows = np.asarray(rows, dtype=np.float64)
     F = rows.shape[0]
@@ -123,6 +124,12 @@ def contiguous_segmentation(rows: np.ndarray, n_segments: int) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         cost = (sq[None, :] - sq[:, None]) - (dg[None, :] + dg[:, None] - 2 * G) / length
     cost = np.where(length > 0, np.maximum(cost, 0.0), np.inf)
+    # Ties (e.g. rows without information: a static or rigidly translating sequence) go to runs of
+    # equal length: a penalty of 1e-9 of the total sum of squares per squared run length / F^2,
+    # far below any real difference in cost.
+    total = float(sq[-1])
+    w = (1e-9 * total if total > 0 else 1.0) / float(F * F)
+    cost = cost + w * length.astype(np.float64) ** 2
     # D[s, b]: best cost of the first b frames in s+1 runs; back[s, b]: start of the last run.
     D = np.full((S, F + 1), np.inf)
     back = np.zeros((S, F + 1), dtype=np.int64)

@@ -76,7 +76,7 @@ def test_bad_cluster_counts_raise():
 def test_static_rows_still_give_s_fragments():
     z = np.zeros((6, 10))
     labels = temporal.cluster_frames(z, z, 3)
-    assert (np.diff(labels) >= 0).all() and labels.max() == 2
+    np.testing.assert_array_equal(labels, [0, 0, 1, 1, 2, 2])  # no information: even fragments
     labels = temporal.cluster_frames(z, z, 3, contiguous=False)
     assert (labels == 0).all()  # k-means finds one distinct row: empty clusters dropped
 
