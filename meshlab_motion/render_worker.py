@@ -96,9 +96,10 @@ def main(argv: list[str] | None = None) -> int:
         mesh.vertex_colors = o3d.utility.Vector3dVector(colors[i].astype(np.float64))
         mesh.compute_vertex_normals()
         vis.update_geometry(mesh)
-        vis.poll_events()
-        vis.update_renderer()
+        # One draw per frame: the capture renders the new state (and clears the redraw flag), then
+        # the window's events are processed.
         img = np.asarray(vis.capture_screen_float_buffer(do_render=True))
+        vis.poll_events()
         out[i] = np.rint(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
         if depth is not None:  # distance along the view axis, 0 where nothing is drawn
             depth[i] = np.asarray(vis.capture_depth_float_buffer(do_render=False), dtype=np.float32)
