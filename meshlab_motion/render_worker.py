@@ -99,10 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         # One draw per frame: the capture renders the new state (and clears the redraw flag), then
         # the window's events are processed.
         img = np.asarray(vis.capture_screen_float_buffer(do_render=True))
+        if depth is not None:  # distance along the view axis (its own draw: a read without one is wrong)
+            depth[i] = np.asarray(vis.capture_depth_float_buffer(do_render=True), dtype=np.float32)
         vis.poll_events()
         out[i] = np.rint(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
-        if depth is not None:  # distance along the view axis, 0 where nothing is drawn
-            depth[i] = np.asarray(vis.capture_depth_float_buffer(do_render=False), dtype=np.float32)
         print(f"frame {i}", flush=True)
     out.flush()
     if depth is not None:
