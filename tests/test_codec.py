@@ -321,3 +321,18 @@ def test_cow_subset_round_trip_keeps_input_connectivity(cow_dir):
     )
     assert kg <= 0.5 + 0.01
     assert rep["bytes_by_section"]["connectivity"] < 2.5 * anim.cleaning.original_faces.shape[0]
+
+
+@pytest.mark.parametrize("k1", [0, 1, 3, 100])
+def test_decoder_matches_encoder_reconstruction_for_every_klt_column_count(wave, params, k1):
+    from meshlab_motion.codec import encode as E
+
+    prep = E.prepare(wave, params)
+    prep.k1 = [k1] * len(prep.coeffs)
+    step = 1e-3
+    qz = E._quantize_all(prep, step, E.DEFAULT_ROUNDING)
+    data, _ = E.assemble(prep, step, E.DEFAULT_ROUNDING, E.DEFAULT_BIAS, qz)
+    expect = E.reconstruct(prep, qz, step, E.DEFAULT_ROUNDING, E.DEFAULT_BIAS)
+    out = decode_bytes(data).animation.frames
+    np.testing.assert_allclose(out, expect, rtol=0, atol=1e-12)
+    assert metrics.kg_error(wave.frames, out) < 1.0

@@ -140,7 +140,7 @@ def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], lis
         if pos + n > len(buf):
             raise BitstreamError(f"{what}: truncated")
         d = unzigzag(decode_uints(buf[pos : pos + n], int(k1 * Tc), what=what)).reshape(int(k1), int(Tc))
-        q = np.cumsum(d, axis=1).T
+        q = np.cumsum(np.cumsum(d, axis=1), axis=1).T
         pos += n
         if k1 and (np.abs(q) > (1 << int(bits.max()))).any():
             raise BitstreamError(f"{what}: cluster {c}: basis entry out of range")

@@ -59,10 +59,19 @@ from .transform import (
 )
 
 DEFAULT_QUALITY = 11.0
-DEFAULT_ROUNDING = 0.25
-DEFAULT_BIAS = 0.50
+
+
+def header_fraction(x: float) -> float:
+    """``x`` as the header stores it (a multiple of 2**-16): encoder and decoder use this value."""
+    return round(float(x) * 65536) / 65536
+
+
+DEFAULT_ROUNDING = header_fraction(0.15)
+DEFAULT_BIAS = header_fraction(0.45)
 TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
+#: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
+KLT_LEAKAGE_CHOICES = (0.03, 0.3, 0.6)
 
 
 @dataclass
@@ -78,6 +87,7 @@ class Prepared:
     fixed_sections: dict  # section id -> bytes (everything but header, index, coefficients)
     seconds: dict = field(default_factory=dict)
     k1: list | None = None  # per cluster, KLT columns sent (the rest: DCT complement); None = all
+    leakage: float | None = None  # KLT column precision budget (None: transform.KLT_LEAKAGE)
 
 
 def prepare(
@@ -151,7 +161,7 @@ def _quantize_all(prep: Prepared, step: float, rounding: float, k1s: list | None
         V, energies = kl
         T = C.shape[0]
         k1 = T if k1s is None else min(int(k1s[c]), T)
-        bits = klt_bits(energies[:k1], step, C.shape[1] * 3)
+        bits = klt_bits(energies[:k1], step, C.shape[1] * 3, prep.leakage)
         q = klt_quantize(V[:, :k1], bits)
         B = temporal_basis(q, bits, T, T)
         Q = quantize((B.T @ C.reshape(T, -1)).reshape(C.shape), step, rounding)
@@ -168,13 +178,14 @@ def _quantize_all(prep: Prepared, step: float, rounding: float, k1s: list | None
 
 def temporal_section(qz: Quantized) -> bytes:
     """TEMPORAL section: per KLT cluster ``k1`` (columns sent), ``rows`` (temporal rows coded), ``k1``
-    column bit counts, the quantized columns (column by column, first differences along time,
+    column bit counts, the quantized columns (column by column, second differences along time,
     zigzag, :func:`entropy.encode_uints`)."""
     out = []
     for q, bits, rows in zip(qz.tq, qz.tbits, qz.rows, strict=True):
         if q is None:
             continue
-        blob = encode_uints(zigzag(np.diff(q.T, axis=1, prepend=0).ravel()))
+        d2 = np.diff(np.diff(q.T, axis=1, prepend=0), axis=1, prepend=0)
+        blob = encode_uints(zigzag(d2.ravel()))
         out.append(
             write_uvarints([q.shape[1], rows]) + write_uvarints(bits) + write_uvarints([len(blob)]) + blob
         )
@@ -199,9 +210,27 @@ def choose_klt_columns(prep: Prepared, step: float, rounding: float, bias: float
         if worse >= 2:
             break
     best = tried[int(np.argmin(sizes))]
+    for k in sorted({best + best // 2, (best * 3) // 4} - set(tried)):  # between the powers of two
+        if 0 < k < Tmax:
+            data, _ = assemble(
+                prep, step, rounding, bias, _quantize_all(prep, step, rounding, [k] * len(prep.coeffs))
+            )
+            sizes.append(len(data))
+            tried.append(k)
+    best = tried[int(np.argmin(sizes))]
     cands = tried
     log["klt_columns"] = {"candidates": cands, "bytes": sizes, "chosen": best}
-    return [min(best, C.shape[0]) for C in prep.coeffs]
+    k1 = [min(best, C.shape[0]) for C in prep.coeffs]
+    # column precision: the leakage budget of smallest file (the default was measured above)
+    base = min(sizes)
+    leaks = {None: base}
+    for leak in KLT_LEAKAGE_CHOICES:
+        prep.leakage = leak
+        data, _ = assemble(prep, step, rounding, bias, _quantize_all(prep, step, rounding, k1))
+        leaks[leak] = len(data)
+    prep.leakage = min(leaks, key=lambda x: leaks[x])
+    log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": prep.leakage}
+    return k1
 
 
 def reconstruct(prep: Prepared, qz: Quantized, step: float, rounding: float, bias: float) -> np.ndarray:
@@ -346,6 +375,7 @@ def encode_animation(
     _check_rate_args(step, quality, target_kg, target_bpvf)
     if not 0.0 <= rounding <= 0.5 or not 0.0 <= bias <= 1.0:
         raise ParameterError(f"rounding must be in [0, 0.5] and bias in [0, 1], got {rounding}, {bias}")
+    rounding, bias = header_fraction(rounding), header_fraction(bias)
     t0 = time.perf_counter()
     prep = prepare(anim, params, analysis=analysis, temporal=temporal, progress=progress)
     diag = max(anim.bbox_diagonal(), 1e-300)
@@ -356,7 +386,7 @@ def encode_animation(
         if klt:  # choose the KLT columns at that step, then search the step again with them
             prep.k1 = choose_klt_columns(prep, step, rounding, bias, search)
             q1 = -np.log2(step / diag)
-            step = _step_for_kg(prep, target_kg, rounding, bias, diag, search, q0=q1, d0=0.25, iters=5)
+            step = _step_for_kg(prep, target_kg, rounding, bias, diag, search, q0=q1, d0=0.25, iters=7)
     elif target_bpvf is not None:
         if klt:
             prep.k1 = choose_klt_columns(prep, diag * 2.0**-DEFAULT_QUALITY, rounding, bias, search)

@@ -118,7 +118,7 @@ def inverse_cluster(
 
 #: Leakage budget: quantizing a basis column may move at most this fraction of one component's
 #: worth of quantization noise into the other components.
-KLT_LEAKAGE = 0.05
+KLT_LEAKAGE = 0.1
 KLT_MAX_BITS = 24
 
 
@@ -140,11 +140,11 @@ def klt_basis(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return V, np.maximum(w, 0.0)
 
 
-def klt_bits(energies: np.ndarray, step: float, n_spatial: int) -> np.ndarray:
+def klt_bits(energies: np.ndarray, step: float, n_spatial: int, leakage: float | None = None) -> np.ndarray:
     """Bits per basis column (sign included) so that quantizing it leaks little energy."""
     T = energies.shape[0]
     e = np.maximum(energies, 1e-300)
-    dv2 = KLT_LEAKAGE * n_spatial * step**2 / (e * T)
+    dv2 = (KLT_LEAKAGE if leakage is None else leakage) * n_spatial * step**2 / (e * T)
     b = 1 + np.ceil(-0.5 * np.log2(dv2))
     return np.clip(b, 6, KLT_MAX_BITS).astype(np.int64)
 
