@@ -179,9 +179,14 @@ def frame_camera(
 
 # ------------------------------------------------------------------------------------ X server, worker
 class _Xvfb:
-    """An Xvfb server on a free display number (``-displayfd``), stopped by :meth:`stop`."""
+    """An Xvfb server on a free display number (``-displayfd``), stopped by :meth:`stop`.
 
-    def __init__(self, width: int, height: int, timeout: float = 20.0):
+    With ``terminate`` (the renderer's private server) it also exits by itself when its last client
+    disconnects, so nothing outlives a killed renderer; a shared server (tests of the viewer) keeps
+    running until :meth:`stop`.
+    """
+
+    def __init__(self, width: int, height: int, timeout: float = 20.0, *, terminate: bool = True):
         exe = shutil.which("Xvfb")
         if exe is None:
             raise RenderError("no DISPLAY and no Xvfb found: install xvfb (Debian: apt-get install xvfb)")
@@ -189,7 +194,8 @@ class _Xvfb:
         screen = f"{max(1280, width)}x{max(1024, height)}x24"
         try:
             self.proc = subprocess.Popen(
-                [exe, "-displayfd", str(w), "-screen", "0", screen, "-nolisten", "tcp", "-terminate"],
+                [exe, "-displayfd", str(w), "-screen", "0", screen, "-nolisten", "tcp",
+                 "-terminate" if terminate else "-noreset"],
                 pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
             )
         finally:

@@ -11,6 +11,8 @@ VisualizerWithKeyCallback``. open3d is imported only by :func:`view`.
 from __future__ import annotations
 
 import os
+import re
+import socket
 import sys
 import time
 from pathlib import Path
@@ -45,13 +47,54 @@ class NoDisplayError(MeshlabMotionError):
     """No display to open a window on."""
 
 
+def x_display_reachable(display: str, timeout: float = 2.0) -> bool:
+    """True when an X server accepts connections at ``display`` (``:N``, ``:N.S``, ``host:N``).
+
+    Needed because open3d 0.20 silently falls back to an invisible EGL context when the X server is
+    unreachable, which would leave the viewer playing where nobody can see or close it.
+    """
+    m = re.fullmatch(r"(?P<host>[^:]*):(?P<num>\d+)(?:\.\d+)?", display.strip())
+    if m is None:
+        return Path(display.split(":")[0]).exists() if display.startswith("/") else False
+    host, num = m.group("host"), int(m.group("num"))
+    if host.startswith("/"):  # launchd-style socket path (macOS XQuartz)
+        return Path(host).exists()
+    if host in ("", "unix"):
+        for address in (f"/tmp/.X11-unix/X{num}", f"\0/tmp/.X11-unix/X{num}"):  # file, then abstract
+            try:
+                with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+                    sock.settimeout(timeout)
+                    sock.connect(address)
+                return True
+            except OSError:
+                continue
+        if host == "unix":
+            return False
+        host = "localhost"
+    try:
+        with socket.create_connection((host, 6000 + num), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
 def has_display() -> bool:
-    """True when an X11 or Wayland display is configured."""
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    """True when ``DISPLAY`` names an X server that accepts connections (open3d's windows are X11)."""
+    display = os.environ.get("DISPLAY", "")
+    return bool(display) and x_display_reachable(display)
 
 
 NO_DISPLAY = ("no display to open a window on (DISPLAY is unset); "
               "use `meshlab-motion render` for images/GIF/MP4")
+
+
+def no_display_message() -> str:
+    """The one-line error for a machine where the viewer cannot open a window."""
+    display = os.environ.get("DISPLAY", "")
+    if not display:
+        return NO_DISPLAY
+    return (f"no X server answers at DISPLAY={display}; "
+            "use `meshlab-motion render` for images/GIF/MP4")
 
 
 class Player:
@@ -180,7 +223,7 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
     from .render import annotate_image, layout
 
     if not has_display():
-        raise NoDisplayError(NO_DISPLAY)
+        raise NoDisplayError(no_display_message())
     import open3d as o3d
 
     ins = inspection

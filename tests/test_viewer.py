@@ -86,6 +86,32 @@ def test_view_without_display_fails_in_one_line_pointing_to_render():
     assert len(lines) == 1 and "no display" in lines[0] and "meshlab-motion render" in lines[0]
 
 
+def test_view_with_an_unreachable_display_fails_instead_of_playing_invisibly():
+    """open3d would fall back to an invisible EGL context; the viewer must refuse instead."""
+    env = {**no_display_env(), "DISPLAY": ":987"}
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "view", str(SAMPLE)], capture_output=True,
+                       text=True, timeout=60, env=env)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "DISPLAY=:987" in lines[0] and "meshlab-motion render" in lines[0]
+
+
+def test_x_display_reachable():
+    from meshlab_motion.viewer import x_display_reachable
+
+    assert not x_display_reachable(":987")
+    assert not x_display_reachable("unix:987.0")
+    assert not x_display_reachable("garbage")
+    if shutil.which("Xvfb"):
+        from meshlab_motion.render import _Xvfb
+
+        x = _Xvfb(64, 64, terminate=False)
+        try:
+            assert x_display_reachable(x.display) and x_display_reachable(x.display + ".0")
+        finally:
+            x.stop()
+
+
 def test_view_function_without_display_raises(monkeypatch):
     from meshlab_motion.viewer import NoDisplayError, view
 
@@ -102,7 +128,7 @@ def test_view_plays_under_xvfb_and_saves_a_screenshot(tmp_path):
         pytest.skip("bundled sample not present")
     from meshlab_motion.render import _Xvfb
 
-    x = _Xvfb(640, 360)
+    x = _Xvfb(640, 360, terminate=False)  # the display check connects before open3d does
     try:
         env = {**no_display_env(), "DISPLAY": x.display}
         r = subprocess.run(

@@ -123,10 +123,10 @@ def run_annotate(args) -> int:
 
 
 def run_view(args) -> int:
-    from ..viewer import NO_DISPLAY, NoDisplayError, has_display, view
+    from ..viewer import NoDisplayError, has_display, no_display_message, view
 
     if not has_display():  # before any loading: fail in a second, not after the analysis
-        raise NoDisplayError(NO_DISPLAY)
+        raise NoDisplayError(no_display_message())
     ins = _inspect(args)
     width, height = args.size
     view(ins, field=args.field, show=args.show, fps=args.fps, width=width, height=height,
