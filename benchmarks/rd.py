@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import atexit
 import json
+import os
 import platform
 import shutil
 import statistics
@@ -227,7 +228,8 @@ def speed_ours(anim, repeats: int, log) -> dict:
         decode_bytes(data)
         dec_t.append(time.perf_counter() - t0)
     out = {"quality": DEFAULT_QUALITY, "runs": repeats, "encode_s": statistics.median(enc_t),
-           "decode_s": statistics.median(dec_t), "encode_runs": enc_t, "decode_runs": dec_t}
+           "decode_s": statistics.median(dec_t), "encode_runs": enc_t, "decode_runs": dec_t,
+           "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count()}
     log(f"  ours speed at quality={DEFAULT_QUALITY:g}: encode {out['encode_s']:.2f} s, decode "
         f"{out['decode_s']:.2f} s (median of {repeats})")
     return out
@@ -395,6 +397,8 @@ def breakdown_table(res: dict) -> str | None:
 def speed_line(name: str, speed: dict) -> str:
     line = (f"Speed of our codec on {name} at quality {speed['quality']:g} (median of {speed['runs']}): "
             f"encode {speed['encode_s']:.2f} s, decode {speed['decode_s']:.2f} s")
+    if "load_average_1min" in speed:
+        line += f" [load average {speed['load_average_1min']:.1f} on {speed['cpus']} CPUs]"
     if name == "horse":
         ok_e, ok_d = speed["encode_s"] < 15.0, speed["decode_s"] < 3.0
         line += (f" — targets encode < 15 s **{'PASS' if ok_e else 'FAIL'}**, decode < 3 s "
@@ -498,7 +502,10 @@ def use_committed_package(rev: str) -> str:
 
     if not Path(meshlab_motion.__file__).resolve().is_relative_to(where.resolve()):
         raise RuntimeError(f"meshlab_motion imported from {meshlab_motion.__file__}, not from {where}")
-    return f"commit {sha} (`--codec-rev {rev}`: a clean `git archive` of meshlab_motion/)"
+    codec_sha = subprocess.run(["git", "log", "-1", "--format=%h", sha, "--", "meshlab_motion/codec"],
+                               cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    return (f"commit {sha}, codec last changed in {codec_sha} (`--codec-rev {rev}`: a clean "
+            f"`git archive` of meshlab_motion/)")
 
 
 def codec_revision() -> str:
