@@ -13,7 +13,7 @@ Run from the project root (real data in ../shared/data)::
     .venv/bin/python benchmarks/stage_times.py --sequences horse-gallop -S 3 -K 8 --factor 90
 
 Prints markdown tables, writes ``benchmarks/results/stage_times.json``. Timings depend on the machine
-and its load; the numbers in docs/readme-method.md were taken on the 2-core project machine.
+and its load; the numbers in docs/method.md were taken on the 2-core project machine.
 """
 
 from __future__ import annotations

@@ -62,7 +62,7 @@ class Params:
     shared_segments : bool
         False (the paper): segment the vertices inside every temporal cluster. True: one segmentation
         from all frames, used by every cluster, so each basis is built once (a decoder rebuilds 1/S of
-        the bases); see docs/readme-method.md for what it costs in KG error.
+        the bases); see docs/method.md for what it costs in KG error.
     """
 
     clusters: int = 3

@@ -70,7 +70,7 @@ def test_camel_remeshed_rejected_naming_first_differing_frame(camel_dir, capsys)
     assert len(err) == 1 and "camel-gallop-02.off (frame 2)" in err[0]
 
 
-FRAGMENT = Path(__file__).resolve().parents[1] / "docs" / "readme-foundation.md"
+FRAGMENT = Path(__file__).resolve().parents[1] / "docs" / "loading.md"
 
 
 def fragment_blocks(lang):

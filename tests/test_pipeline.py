@@ -170,19 +170,19 @@ def test_truncation_ties_are_taken_in_index_order():
 
 
 def test_readme_method_python_example_runs(monkeypatch, capsys):
-    """The Python snippet of docs/readme-method.md runs as written (on the bundled sample)."""
+    """The Python snippet of docs/method.md runs as written (on the bundled sample)."""
     import re
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     if not (root / "samples" / "creature").is_dir():
         pytest.skip("bundled sample samples/creature is missing")
-    text = (root / "docs" / "readme-method.md").read_text()
+    text = (root / "docs" / "method.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert blocks, "no python example in docs/readme-method.md"
+    assert blocks, "no python example in docs/method.md"
     monkeypatch.chdir(root)
     for code in blocks:
-        exec(compile(code, "readme-method.md", "exec"), {})
+        exec(compile(code, "method.md", "exec"), {})
     out = capsys.readouterr().out.split()
     assert 0.1 < float(out[0]) < 20
 

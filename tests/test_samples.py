@@ -99,7 +99,7 @@ def test_sample_motion_is_articulated_and_non_rigid(creature):
 
 
 def test_readme_fragment_python_example_runs(monkeypatch):
-    fragment = ROOT / "docs" / "readme-foundation.md"
+    fragment = ROOT / "docs" / "loading.md"
     (block,) = re.findall(r"```python\n(.*?)```", fragment.read_text(), re.S)
     monkeypatch.chdir(ROOT)
     exec(compile(block, str(fragment), "exec"), {})
