@@ -95,11 +95,17 @@ def run_info(args) -> int:
     from .. import codec
 
     info = codec.file_info(_read(args.file))
-    if args.json:
-        json.dump(info, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(format_info(info))
+    try:
+        if args.json:
+            json.dump(info, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            print(format_info(info))
+        sys.stdout.flush()
+    except BrokenPipeError:  # e.g. `meshlab-motion info f.mmc | head -1`
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
 
 

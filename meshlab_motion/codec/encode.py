@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import metrics
 from ..errors import ParameterError
-from ..sequence import Animation
+from ..sequence import Animation, restore_input_order
 from . import bitplane
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
@@ -305,6 +305,16 @@ def assemble(prep: Prepared, step: float, rounding: float, bias: float, qz=None)
     return data, report
 
 
+def input_kg(anim: Animation, frames: np.ndarray) -> float:
+    """KG error (percent) of cleaned ``frames`` against ``anim``, over the vertices of the input files
+    (``sequence.restore_input_order``: merged duplicates counted as often as the input lists them,
+    removed vertices exact); the plain KG when nothing was cleaned."""
+    cl = anim.cleaning
+    if cl.is_identity:
+        return metrics.kg_error(anim.frames, frames)
+    return metrics.kg_error(restore_input_order(anim.frames, cl), restore_input_order(frames, cl))
+
+
 def bpvf(n_bytes: int, n_frames: int, n_vertices: int) -> float:
     """Bits per vertex per frame of a file of ``n_bytes``."""
     return 8.0 * n_bytes / (n_frames * n_vertices)
@@ -364,7 +374,8 @@ def encode_animation(
         Quantizer rounding offset and reconstruction point (see ``quantize``).
     return_report : bool
         Also return a JSON-ready dict: ``bytes``, ``bpvf``, ``bytes_by_section``, ``step``, ``kg``
-        (of the decoded file vs ``anim.frames``), seconds.
+        (of the decoded file vs ``anim.frames``, over the input's vertices: :func:`input_kg`),
+        seconds.
 
     Returns
     -------
@@ -404,7 +415,7 @@ def encode_animation(
         from .decode import decode_bytes
 
         dec = decode_bytes(data, _bases=prep.bases)
-        kg = metrics.kg_error(anim.frames, dec.animation.frames)
+        kg = input_kg(anim, dec.animation.frames)
         report["kg"] = kg
         if target_kg is not None and kg > target_kg:
             # bisection ran on the same reconstruction, so this only guards against surprises
@@ -412,7 +423,7 @@ def encode_animation(
                 step *= 0.9
                 data, report = assemble(prep, step, rounding, bias)
                 dec = decode_bytes(data, _bases=prep.bases)
-                kg = metrics.kg_error(anim.frames, dec.animation.frames)
+                kg = input_kg(anim, dec.animation.frames)
                 report["kg"] = kg
     report["seconds"] = dict(prep.seconds)
     report["rate_search"] = search
@@ -479,15 +490,12 @@ def _boundary(
 def _step_for_kg(
     prep, target, rounding, bias, diag, log, q0: float = DEFAULT_QUALITY, d0: float = 2.0, iters: int = 8
 ) -> float:
-    """Largest step whose reconstruction has KG <= target."""
-    frames = prep.anim.frames
+    """Largest step whose reconstruction has KG <= target (over the input's vertices)."""
     evals = log.setdefault("kg_evaluations", [])
 
     def ok(q):
         step = diag * 2.0**-q
-        e = metrics.kg_error(
-            frames, reconstruct(prep, _quantize_all(prep, step, rounding), step, rounding, bias)
-        )
+        e = input_kg(prep.anim, reconstruct(prep, _quantize_all(prep, step, rounding), step, rounding, bias))
         evals.append([q, e])
         return e <= target
 
