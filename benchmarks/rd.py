@@ -523,6 +523,32 @@ def codec_revision() -> str:
     return f"{rev or 'uncommitted'}{' + uncommitted changes' if dirty else ''}"
 
 
+def speed_report(args, revision: str, log) -> int:
+    """``--speed-only``: median encode/decode time of our codec per sequence, to ``rd_speed.md/json``."""
+    out = {}
+    for name in args.sequences:
+        path = sequence_path(name)
+        if path is None:
+            log(f"{name}: skipped, not on this machine")
+            continue
+        anim, _, _ = load_reference(path)
+        log(f"{name}:")
+        out[name] = speed_ours(anim, args.speed_only, log)
+    if not out:
+        return 1
+    (args.out / "rd_speed.json").write_text(json.dumps({"package": revision} | out, indent=1) + "\n")
+    rev_flag = f" --codec-rev {args.codec_rev}" if args.codec_rev else ""
+    cmd = f"--sequences {' '.join(out)} --speed-only {args.speed_only}{rev_flag}"
+    lines = ["# Speed of our codec", "", f"Command: `.venv/bin/python benchmarks/rd.py {cmd}`.",
+             f"Package measured: {revision}.", ""]
+    for name, sp in out.items():
+        enc = ", ".join(f"{t:.2f}" for t in sp["encode_runs"])
+        dec = ", ".join(f"{t:.2f}" for t in sp["decode_runs"])
+        lines += [f"{speed_line(name, sp)}; runs: encode {enc} s, decode {dec} s", ""]
+    (args.out / "rd_speed.md").write_text("\n".join(lines))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sequences", nargs="+", default=["sample", "horse", "cow"], choices=list(SEQUENCES))
@@ -531,6 +557,8 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-ours", action="store_true", help="baselines only")
     ap.add_argument("--codec-rev", metavar="REV",
                     help="benchmark the package as committed at REV (e.g. HEAD), not the working tree")
+    ap.add_argument("--speed-only", type=int, metavar="RUNS", default=0,
+                    help="only time our codec (RUNS encodes/decodes at the default quality) -> rd_speed.md")
     args = ap.parse_args(argv)
     revision = (use_committed_package(args.codec_rev) if args.codec_rev
                 else f"working tree; `meshlab_motion/codec` last committed at {codec_revision()}")
@@ -540,6 +568,8 @@ def main(argv=None) -> int:
     def log(msg):
         print(msg, flush=True)
 
+    if args.speed_only:
+        return speed_report(args, revision, log)
     results = {}
     t_start = time.perf_counter()
     for name in args.sequences:
