@@ -294,6 +294,14 @@ def test_cli_compress_decompress_info(tmp_path, wave):
         "0003.obj",
         "0004.obj",
     ]
+    info = json.loads(_cli("info", mmc, "--json").stdout)
+    coeff = next(x for x in info["sections"] if x["name"] == "coefficients")
+    r = _cli(
+        "decompress", mmc, "-o", tmp_path / "prefix", "--max-bytes", coeff["offset"] + coeff["length"] // 2
+    )
+    assert r.returncode == 0 and "progressive prefix" in r.stdout, r.stderr
+    coarse = load_sequence(tmp_path / "prefix")
+    assert metrics.kg_error(wave.frames, coarse.frames) > metrics.kg_error(wave.frames, back.frames)
     bad = tmp_path / "bad.mmc"
     bad.write_bytes(mmc.read_bytes()[:-1][:60])
     r = _cli("decompress", bad, "-o", tmp_path / "o2")
