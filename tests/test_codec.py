@@ -344,3 +344,30 @@ def test_decoder_matches_encoder_reconstruction_for_every_klt_column_count(wave,
     out = decode_bytes(data).animation.frames
     np.testing.assert_allclose(out, expect, rtol=0, atol=1e-12)
     assert metrics.kg_error(wave.frames, out) < 1.0
+
+
+def test_forged_sections_with_valid_crcs_raise_only_bitstream_errors(coded):
+    """Mutate one section (bit flips, cuts, random bytes) and recompute every CRC: the decoder must
+    either decode or raise BitstreamError -- never IndexError, ValueError from numpy, MemoryError."""
+    data, _ = coded
+    secs = read_container(data)
+    ids = [sid for sid, s in secs.items() if s.length]
+    rng = np.random.default_rng(7)
+    raised = 0
+    for _ in range(150):
+        sid = ids[rng.integers(len(ids))]
+        payload = bytearray(secs[sid].data)
+        kind = rng.integers(3)
+        if kind == 0:
+            for _ in range(rng.integers(1, 4)):
+                payload[rng.integers(len(payload))] ^= 1 << int(rng.integers(8))
+        elif kind == 1:
+            payload = payload[: rng.integers(len(payload))]
+        else:
+            payload[rng.integers(len(payload))] = int(rng.integers(256))
+        forged = bitstream.write_container([(s, bytes(payload) if s == sid else secs[s].data) for s in secs])
+        try:
+            decode_bytes(forged)
+        except BitstreamError:
+            raised += 1
+    assert raised > 100
