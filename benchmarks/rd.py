@@ -47,11 +47,12 @@ SEQUENCES = {
 KG_LEVELS = (0.1, 0.2, 0.5, 1.0)
 RATIO_TARGETS = {"draco": 1 / 6, "pca": 1 / 2}
 ABSOLUTE_TARGETS = {"horse": (0.2, 1.5), "cow": (0.5, 2.0)}  # KG % at most, at bpvf at most
-CODEC_LABELS = {"ours": "meshlab-motion", "ours_s1": "meshlab-motion S=1", "draco": "Draco per frame",
-                "pca": "PCA + Draco mesh"}
-#: Params of our codec that are benchmarked: the defaults (the verdicts), and one temporal cluster
-#: (``clusters=1``), which codes horse and cow smaller at equal error with the codec of 2026-12-12.
-OURS_VARIANTS = {"ours": {}, "ours_s1": {"clusters": 1}}
+CODEC_LABELS = {"ours": "meshlab-motion defaults", "ours_rec": "meshlab-motion S=1 K=1 (recommended)",
+                "draco": "Draco per frame", "pca": "PCA + Draco mesh"}
+#: Params of our codec that are benchmarked: the defaults (``Params()``), and the codec engineer's
+#: recommendation in docs/readme-codec.md (one temporal cluster, one k-means segment, segments of at
+#: most 1000 vertices) -- the same settings on every sequence, no per-sequence tuning.
+OURS_VARIANTS = {"ours": {}, "ours_rec": {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}}
 
 FULL = {
     "draco_bits": list(range(6, 15)),  # 6 and 7 below the 8..14, so KG 1 % is covered
@@ -341,8 +342,8 @@ def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict
 
 def comparison_table(rows: list[dict]) -> str:
     lines = [
-        "| KG % | ours bpvf | ours S=1 bpvf | Draco bpvf | PCA bpvf | ours/Draco (≤ 0.167) | "
-        "ours/PCA (≤ 0.5) | S=1/Draco | S=1/PCA |",
+        "| KG % | ours bpvf | ours rec. bpvf | Draco bpvf | PCA bpvf | ours/Draco (≤ 0.167) | "
+        "ours/PCA (≤ 0.5) | rec./Draco | rec./PCA |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
 
@@ -352,9 +353,9 @@ def comparison_table(rows: list[dict]) -> str:
 
     for row in rows:
         lines.append(
-            f"| {row['kg']:g} | {_fmt(row['ours'])} | {_fmt(row.get('ours_s1'))} | {_fmt(row['draco'])} | "
+            f"| {row['kg']:g} | {_fmt(row['ours'])} | {_fmt(row.get('ours_rec'))} | {_fmt(row['draco'])} | "
             f"{_fmt(row['pca'])} | {ratio(row, 'ours', 'draco')} | {ratio(row, 'ours', 'pca')} | "
-            f"{ratio(row, 'ours_s1', 'draco')} | {ratio(row, 'ours_s1', 'pca')} |")
+            f"{ratio(row, 'ours_rec', 'draco')} | {ratio(row, 'ours_rec', 'pca')} |")
     return "\n".join(lines)
 
 
@@ -414,7 +415,7 @@ def plot(results: dict, path: Path) -> None:
 
     names = list(results)
     fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4.4), squeeze=False)
-    style = {"ours": ("tab:red", "o"), "ours_s1": ("tab:orange", "D"), "draco": ("tab:blue", "s"),
+    style = {"ours": ("tab:red", "o"), "ours_rec": ("tab:orange", "D"), "draco": ("tab:blue", "s"),
              "pca": ("tab:green", "^")}
     for ax, name in zip(axes[0], names, strict=True):
         pts = results[name]["points"]
