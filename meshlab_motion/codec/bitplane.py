@@ -13,9 +13,10 @@ Probabilities come from contexts that depend only on previously coded planes, so
 cluster is coded in one vectorized ANS call:
 
 * significance: spectral band (``0, 1, 2-3, 4-7, ...`` of the index inside the segment, 12 bands) x
-  temporal band (``0, 1, 2-3, 4-7, 8-15, 16+``, 6 bands) x neighbourhood (0..4: significant other
+  temporal band (``0, 1, 2-3, 4-7, ..., 256+``, 10 bands; the KLT keeps a hundred rows on the cow,
+  and 10 bands instead of 6 make its file 6 % smaller) x neighbourhood (0..4: significant other
   axes of the same coefficient, capped at 2, + any significant spectral neighbour ``j +- 1`` in the
-  same segment + any significant temporal neighbour ``t +- 1``) -> 360 contexts;
+  same segment + any significant temporal neighbour ``t +- 1``) -> 600 contexts;
 * refinement: planes since the coefficient became significant (1, 2, 3+) -> 3 contexts.
 
 The encoder counts, per plane, every context over *all* clusters and chooses a quantized probability
@@ -34,7 +35,7 @@ from ..errors import BitstreamError
 from .entropy import LEVEL_P, LEVELS, StreamReader, StreamWriter, binary_levels
 
 N_SPECTRAL_BANDS = 12
-N_TEMPORAL_BANDS = 6
+N_TEMPORAL_BANDS = 10
 N_NEIGHBOUR = 5
 N_SIG_CONTEXTS = N_SPECTRAL_BANDS * N_TEMPORAL_BANDS * N_NEIGHBOUR
 N_REF_CONTEXTS = 3
