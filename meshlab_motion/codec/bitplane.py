@@ -13,10 +13,11 @@ Probabilities come from contexts that depend only on previously coded planes, so
 cluster is coded in one vectorized ANS call:
 
 * significance: spectral band (``0, 1, 2-3, 4-7, ...`` of the index inside the segment, 12 bands) x
-  temporal band (``0, 1, 2-3, 4-7, ..., 256+``, 10 bands; the KLT keeps a hundred rows on the cow,
-  and 10 bands instead of 6 make its file 6 % smaller) x neighbourhood (0..4: significant other
-  axes of the same coefficient, capped at 2, + any significant spectral neighbour ``j +- 1`` in the
-  same segment + any significant temporal neighbour ``t +- 1``) -> 600 contexts;
+  temporal band (half octaves of the row index t: 0, then the bit length of t**2, capped at 16: 17
+  bands; the KLT keeps a hundred rows on the cow: these bands instead of 6 octaves up to 16+ make its
+  file 7 % smaller) x neighbourhood (0..4: significant other axes of the same coefficient, capped at
+  2, + any significant spectral neighbour ``j +- 1`` in the same segment + any significant temporal
+  neighbour ``t +- 1``) -> 1020 contexts;
 * refinement: planes since the coefficient became significant (1, 2, 3+) -> 3 contexts.
 
 The encoder counts, per plane, every context over *all* clusters and chooses a quantized probability
@@ -35,7 +36,7 @@ from ..errors import BitstreamError
 from .entropy import LEVEL_P, LEVELS, StreamReader, StreamWriter, binary_levels
 
 N_SPECTRAL_BANDS = 12
-N_TEMPORAL_BANDS = 10
+N_TEMPORAL_BANDS = 17
 N_NEIGHBOUR = 5
 N_SIG_CONTEXTS = N_SPECTRAL_BANDS * N_TEMPORAL_BANDS * N_NEIGHBOUR
 N_REF_CONTEXTS = 3
@@ -51,6 +52,16 @@ def _band(idx: np.ndarray, n_bands: int) -> np.ndarray:
     nz = idx > 0
     # exact bit length of positive ints (floats are exact below 2**53)
     b[nz] = np.frexp(idx[nz].astype(np.float64))[1]
+    return np.minimum(b, n_bands - 1)
+
+
+def _half_band(idx: np.ndarray, n_bands: int) -> np.ndarray:
+    """Half-octave bands: 0 for index 0, else the bit length of ``idx**2`` (= 1 + floor(2 log2 idx)),
+    capped at ``n_bands - 1`` (exact integer arithmetic)."""
+    idx = np.asarray(idx, dtype=np.int64)
+    b = np.zeros(idx.shape, dtype=np.int64)
+    nz = idx > 0
+    b[nz] = np.frexp((idx[nz] * idx[nz]).astype(np.float64))[1]
     return np.minimum(b, n_bands - 1)
 
 
@@ -71,7 +82,7 @@ class Layout:
         self.shape = (int(n_times), int(s.shape[0]), 3)
         self.has_prev = s > 0  # position i-1 is in the same segment
         sb = _band(s, N_SPECTRAL_BANDS)
-        tb = _band(np.arange(n_times), N_TEMPORAL_BANDS)
+        tb = _half_band(np.arange(n_times), N_TEMPORAL_BANDS)
         self.base = (sb[None, :] * N_TEMPORAL_BANDS + tb[:, None]) * N_NEIGHBOUR  # (T, N)
 
     def significance_contexts(self, sig: np.ndarray) -> np.ndarray:
