@@ -42,6 +42,16 @@ def run_decompress(args) -> int:
         max_bytes = int(args.bpvf * h["n_frames"] * h["n_original"] / 8)
     if max_bytes is not None and max_bytes < 0:
         raise ParameterError(f"--max-bytes must be >= 0, got {max_bytes}")
+    if max_bytes is not None:
+        info = codec.file_info(data)
+        first = next(x["offset"] for x in info["sections"] if x["name"] == "coefficients")
+        if max_bytes < first:
+            h = info["header"]
+            raise ParameterError(
+                f"{args.file}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header and "
+                f"side information ({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); "
+                "ask for more"
+            )
     dec = codec.decode_bytes(data, max_bytes=max_bytes, frames=args.frames)
     anim = dec.animation
     cl = anim.cleaning
