@@ -101,7 +101,7 @@ run_tests() {
 run_demo() {
     export PATH="$VENV/bin:$PATH"
     # ---- DEMO: the main job on the bundled sample (one line; later issues change it) ----
-    meshlab-motion compress samples/creature --clusters 1 --segments 8 -o out/demo/creature.mmc --target-kg 0.5 --report out/demo/creature.json --overwrite && meshlab-motion decompress out/demo/creature.mmc -o out/demo/creature-decoded --overwrite
+    meshlab-motion compress samples/creature -o out/demo/creature.mmc --report out/demo/creature.json --overwrite && meshlab-motion decompress out/demo/creature.mmc -o out/demo/creature-decoded --overwrite
 }
 
 mode="${1:-}"

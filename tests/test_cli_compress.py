@@ -157,3 +157,31 @@ def test_shared_segments_flag(sheet, tmp_path):
     r = json.loads(rep.read_text())
     assert r["params"]["shared_segments"] is True
     assert r["segments"][0] == r["segments"][1] == r["segments"][2]
+
+
+def test_file_mode_reports_and_writes_the_decoded_file(sheet, tmp_path, capsys):
+    """With -o, --reconstruct and every error figure of the report are those of the decoded file."""
+    from meshlab_motion import codec
+    from meshlab_motion.cli.compress import FILE_DEFAULTS
+
+    assert FILE_DEFAULTS == codec.RECOMMENDED_PARAMS
+    mmc, out, rep = tmp_path / "a.mmc", tmp_path / "rec", tmp_path / "r.json"
+    argv = ["compress", str(sheet), "-o", str(mmc), "--quality", "8", "--reconstruct", str(out)]
+    assert main([*argv, "--report", str(rep)]) == 0
+    report = json.loads(rep.read_text())
+    assert report["errors_of"] == "decoded file"
+    assert report["params"]["clusters"] == 1 and report["params"]["segments"] == 1  # file defaults
+    assert report["kg_error"] == pytest.approx(report["file"]["kg_error"], rel=1e-12)
+    _, A, _ = read_objs(sheet)
+    _, B, _ = read_objs(out)
+    assert kg(A, B) == pytest.approx(report["kg_error"], rel=1e-3)
+    dec = tmp_path / "dec"
+    assert main(["decompress", str(mmc), "-o", str(dec)]) == 0
+    np.testing.assert_allclose(read_objs(dec)[1], B, atol=1e-12)
+    assert "decoded file: KG error" in capsys.readouterr().out
+    # an existing file is not replaced without --overwrite; explicit -S/-K win over the file defaults
+    assert main([*argv, "--overwrite", "-S", "2", "-K", "2", "--report", str(rep)]) == 0
+    assert json.loads(rep.read_text())["params"]["clusters"] == 2
+    capsys.readouterr()
+    assert main(["compress", str(sheet), "-o", str(mmc)]) == 2
+    assert "file exists" in capsys.readouterr().err

@@ -22,6 +22,9 @@ from pathlib import Path
 
 from ..errors import ParameterError
 
+#: ``compress -o`` defaults: the codec's ``RECOMMENDED_PARAMS`` (repeated so ``--help`` imports no codec).
+FILE_DEFAULTS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
+
 
 # --------------------------------------------------------------------------------------------------
 # Arguments shared with other commands
@@ -55,14 +58,19 @@ def add_method_arguments(p) -> None:
     d = Params()
     g = p.add_argument_group("method")
     g.add_argument(
-        "-S", "--clusters", type=int, default=d.clusters, help=f"temporal clusters (default {d.clusters})"
+        "-S",
+        "--clusters",
+        type=int,
+        default=None,
+        help=f"temporal clusters (default {d.clusters}; {FILE_DEFAULTS['clusters']} with compress -o)",
     )
     g.add_argument(
         "-K",
         "--segments",
         type=int,
-        default=d.segments,
-        help=f"spatial segments per cluster (default {d.segments})",
+        default=None,
+        help=f"spatial segments per cluster (default {d.segments}; "
+        f"{FILE_DEFAULTS['segments']} with compress -o)",
     )
     g.add_argument(
         "--alpha", type=float, default=d.alpha, help=f"position weight in [0, 1] (default {d.alpha})"
@@ -89,9 +97,10 @@ def add_method_arguments(p) -> None:
     g.add_argument(
         "--max-segment-vertices",
         type=int,
-        default=DEFAULT_MAX_SEGMENT_VERTICES,
+        default=None,
         metavar="N",
-        help=f"split segments larger than N vertices (default {DEFAULT_MAX_SEGMENT_VERTICES})",
+        help=f"split segments larger than N vertices (default {DEFAULT_MAX_SEGMENT_VERTICES}; "
+        f"{FILE_DEFAULTS['max_segment_vertices']} with compress -o)",
     )
     g.add_argument(
         "--shared-segments",
@@ -106,19 +115,30 @@ def add_method_arguments(p) -> None:
     )
 
 
-def params_from_args(args):
-    """``pipeline.Params`` from parsed arguments (raises ``ParameterError``)."""
+def params_from_args(args, defaults: dict | None = None):
+    """``pipeline.Params`` from parsed arguments (raises ``ParameterError``).
+
+    ``-S``, ``-K`` and ``--max-segment-vertices`` left out on the command line take their value from
+    ``defaults`` (``compress -o`` passes the codec's measured ``RECOMMENDED_PARAMS``), else from
+    ``pipeline.Params``.
+    """
     from ..pipeline import Params
 
+    d = {**Params().to_dict(), **(defaults or {})}
+
+    def pick(name):
+        value = getattr(args, name, None)
+        return d[name] if value is None else value
+
     return Params(
-        clusters=args.clusters,
-        segments=args.segments,
+        clusters=pick("clusters"),
+        segments=pick("segments"),
         alpha=args.alpha,
         factor=args.factor,
         contiguous=args.temporal == "contiguous",
         scaling=args.scaling,
         random_state=args.seed,
-        max_segment_vertices=args.max_segment_vertices,
+        max_segment_vertices=pick("max_segment_vertices"),
         truncation_scope=args.truncation,
         shared_segments=args.shared_segments,
     )
@@ -224,10 +244,20 @@ def format_summary(report: dict, source: str) -> str:
         + ")",
         f"spatial segments:  {', '.join(str(len(c)) for c in segs)} per cluster "
         f"(sizes {min(sizes)}-{max(sizes)} vertices)",
-        f"factor {report['params']['factor']:g}%: KG error {report['kg_error']:.4g}%, "
-        f"RMSE {report['rmse']:.4g} ({100 * report['rmse_rel']:.3g}% of bbox diagonal), "
-        f"max error {100 * report['max_error']:.3g}% of bbox diagonal",
     ]
+    errors = (
+        f"KG error {report['kg_error']:.4g}%, "
+        f"RMSE {report['rmse']:.4g} ({100 * report['rmse_rel']:.3g}% of bbox diagonal), "
+        f"max error {100 * report['max_error']:.3g}% of bbox diagonal"
+    )
+    f = report.get("file")
+    if f is None:
+        lines.append(f"factor {report['params']['factor']:g}%: {errors}")
+    else:
+        lines.append(
+            f"file {f['path']}: {f['bytes']} bytes, {f['bpvf']:.4g} bpvf (bits per vertex per frame)"
+        )
+        lines.append(f"decoded file: {errors}")
     return "\n".join(lines)
 
 
@@ -283,8 +313,12 @@ def add_rate_arguments(p) -> None:
     )
 
 
-def write_compressed_file(args, anim, analysis, seconds: dict) -> dict:
-    """Encode ``anim`` to ``args.output`` (atomic); returns the report fields of the file."""
+def write_compressed_file(args, anim, params, analysis, seconds: dict):
+    """Encode ``anim`` to ``args.output`` (atomic) and decode the file again.
+
+    Returns ``(file_report, decoded)``: the report fields of the file and the decoded frames
+    ``(F, N, 3)`` (cleaned vertices), which are what a user of the file gets.
+    """
     from .. import codec, metrics
     from ..io import _atomic_write_bytes
     from ..sequence import restore_input_order
@@ -292,7 +326,7 @@ def write_compressed_file(args, anim, analysis, seconds: dict) -> dict:
     t = time.perf_counter()
     data, rep = codec.encode_animation(
         anim,
-        params_from_args(args),
+        params,
         analysis=analysis,
         step=args.step,
         quality=args.quality,
@@ -332,44 +366,86 @@ def write_compressed_file(args, anim, analysis, seconds: dict) -> dict:
         "kg_error": kg,
         "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
         "time_transform": args.time_transform,
+    }, dec.animation.frames
+
+
+def _file_mode_report(anim, params, analysis, seconds: dict) -> dict:
+    """The report's counts and labels when the method's output is the coded file (no ``factor``)."""
+    return {
+        "frames": anim.n_frames,
+        "vertices": anim.n_vertices,
+        "faces": anim.n_faces,
+        "clusters": analysis.clusters(),
+        "segments": analysis.segment_sizes(),
+        "params": params.to_dict(),
+        "seconds": {k: round(v, 4) for k, v in seconds.items()},
     }
 
 
 def run_compress(args) -> int:
-    from .. import io, metrics
+    """``compress``: without ``-o``, the method in memory at ``--factor``; with ``-o``, a real file.
+
+    With ``-o`` the reconstruction written by ``--reconstruct`` and every error figure of the report
+    (``kg_error``, ``rmse``, ``max_error``, ``per_frame_kg``) are those of the *decoded file*, and
+    ``--factor`` plays no part (the quantization step decides what is kept).
+    """
+    from .. import io, metrics, pipeline
     from ..sequence import restore_input_order
 
     t0 = time.perf_counter()
-    params_from_args(args)  # bad parameters fail before anything is read
+    file_mode = getattr(args, "output", None) is not None
+    params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad parameters fail first
     paths = io.resolve_frame_paths(input_source(args))
     if args.reconstruct is not None:
         io.check_output_dir(args.reconstruct, inputs=paths, overwrite=args.overwrite)
     if args.report is not None and Path(args.report).is_dir():
         raise ParameterError(f"{args.report}: report path is a folder")
-    bar = StageProgress(STAGES, enabled=False if args.quiet else None)
+    if file_mode:
+        out = Path(args.output).resolve()
+        if out.is_dir():
+            raise ParameterError(f"{args.output}: is a folder, expected a file name")
+        if any(out == Path(q).resolve() for q in paths):
+            raise ParameterError(f"{args.output}: is one of the input frames; choose another file name")
+        if out.exists() and not args.overwrite:
+            raise ParameterError(f"{args.output}: file exists; pass --overwrite to replace it")
+    stages = [s for s in STAGES if s not in (("bases", "transform") if file_mode else ("encode",))]
+    bar = StageProgress(stages, enabled=False if args.quiet else None)
     try:
-        anim, result, load_s = compress_analysis(args, progress=bar)
-        report = dict(result.report)
-        seconds = {"load": round(load_s, 4), **report.pop("seconds")}
-        # Errors over the vertices as written (the input's order; identical when nothing was cleaned).
-        cl = anim.cleaning
-        if not cl.is_identity:
-            A0 = restore_input_order(anim.frames, cl)
-            B0 = restore_input_order(result.frames, cl)
-            report.update(metrics.error_report(A0, B0))
-            report["errors_over"] = "input vertices"
-        else:
-            report["errors_over"] = "input vertices (no cleaning)"
-        report["cleaning"] = dict(cl.counts)
-        if getattr(args, "output", None) is not None:
+        if file_mode:
+            bar("load")
+            t = time.perf_counter()
+            anim = load_input(args)
+            sec = {"load": time.perf_counter() - t}
+            analysis = pipeline.analyse(anim, params, seconds=sec, progress=bar)
+            report = _file_mode_report(anim, params, analysis, sec)
+            seconds = report.pop("seconds")
             bar("encode")
-            report["file"] = write_compressed_file(args, anim, result.analysis, seconds)
+            report["file"], frames_hat = write_compressed_file(args, anim, params, analysis, seconds)
+        else:
+            anim, result, load_s = compress_analysis(args, progress=bar)
+            analysis, frames_hat = result.analysis, result.frames
+            report = dict(result.report)
+            seconds = {"load": round(load_s, 4), **report.pop("seconds")}
+        # Errors over the vertices as written (the input's order; identical when nothing was cleaned).
+        bar("metrics")
+        cl = anim.cleaning
+        t = time.perf_counter()
+        if file_mode or not cl.is_identity:
+            report.update(
+                metrics.error_report(
+                    restore_input_order(anim.frames, cl), restore_input_order(frames_hat, cl)
+                )
+            )
+            seconds["metrics"] = round(seconds.get("metrics", 0.0) + time.perf_counter() - t, 4)
+        report["errors_over"] = "input vertices" if not cl.is_identity else "input vertices (no cleaning)"
+        report["errors_of"] = "decoded file" if file_mode else f"factor {params.factor:g}% in memory"
+        report["cleaning"] = dict(cl.counts)
         if args.reconstruct is not None:
             t = time.perf_counter()
             bar("write")
             io.write_obj_sequence(
                 args.reconstruct,
-                restore_input_order(result.frames, cl),
+                restore_input_order(frames_hat, cl),
                 cl.original_faces,
                 anim.names,
                 overwrite=args.overwrite,
@@ -386,19 +462,13 @@ def run_compress(args) -> int:
 
         per_frame_kg_plot(
             report["per_frame_kg"],
-            result.analysis.frame_labels,
+            analysis.frame_labels,
             Path(args.report).with_suffix(".per_frame_kg.png"),
             title=f"{Path(str(input_source(args))).name}: KG error {report['kg_error']:.3f} %",
         )
     if not args.quiet:
         print(format_summary(report, str(input_source(args))))
         outs = []
-        if getattr(args, "output", None) is not None:
-            f = report["file"]
-            print(
-                f"file {args.output}: {f['bytes']} bytes, {f['bpvf']:.4f} bpvf, "
-                f"KG error of the decoded file {f['kg_error']:.4g}%"
-            )
         if args.reconstruct is not None:
             outs.append(f"wrote {anim.n_frames} frames to {args.reconstruct}")
         if args.report is not None:
@@ -424,6 +494,8 @@ def register(subparsers) -> None:
     )
     o.add_argument("--report", metavar="JSON", default=None, help="write the JSON report here")
     add_rate_arguments(p)
-    o.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
+    o.add_argument(
+        "--overwrite", action="store_true", help="allow a non-empty output folder / replace an existing file"
+    )
     o.add_argument("-q", "--quiet", action="store_true", help="print nothing (no summary, no progress bar)")
     p.set_defaults(func=run_compress)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .bitstream import FORMAT_VERSION, MAGIC
 from .decode import CodedLabels, Decoded, decode_bytes, file_info
-from .encode import DEFAULT_QUALITY, bpvf, encode_animation
+from .encode import DEFAULT_QUALITY, RECOMMENDED_PARAMS, bpvf, encode_animation
 
 
 def read_file(path) -> bytes:
@@ -26,6 +26,7 @@ def info(path) -> dict:
 
 __all__ = [
     "DEFAULT_QUALITY",
+    "RECOMMENDED_PARAMS",
     "FORMAT_VERSION",
     "MAGIC",
     "CodedLabels",

@@ -60,6 +60,12 @@ from .transform import (
 
 DEFAULT_QUALITY = 11.0
 
+#: Method parameters ``compress -o`` uses unless given: one temporal cluster (one temporal KLT over all
+#: frames compacts the motion better than three), one k-means segment split into connected pieces of at
+#: most 1000 vertices. Measured with benchmarks/rd.py: horse-gallop 1.485 bpvf at KG 0.2 %, cow 1.866 bpvf
+#: at KG 0.5 %, against 2.119 and 2.138 with the method's defaults (S = 3, K = 8, pieces <= 500).
+RECOMMENDED_PARAMS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
+
 
 def header_fraction(x: float) -> float:
     """``x`` as the header stores it (a multiple of 2**-16): encoder and decoder use this value."""
