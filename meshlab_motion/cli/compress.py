@@ -1,10 +1,12 @@
-"""``meshlab-motion compress INPUT -S 3 -K 8 --factor 90 --reconstruct OUTDIR --report r.json``
+"""``meshlab-motion compress INPUT [-o anim.mmc] [--reconstruct OUTDIR] [--report r.json]``
 
 Runs the motion-aware method (Yang et al. 2019): motion strength -> temporal clusters -> spatial
-segments -> per-segment graph Fourier transform -> zero the ``factor`` percent smallest coefficients
--> inverse transform. Writes the reconstructed OBJ frames (input names, vertex order and connectivity)
-and a JSON report (counts, clusters, segment sizes, KG error, RMSE, max error, per-frame KG, seconds per
-stage), and prints a short summary.
+segments -> per-segment graph Fourier transform. With -o it writes a real compressed file (quantized,
+progressive bit-plane coded; rate control with --target-kg, --target-bpvf, --quality or --step) and
+reports the error of the decoded file; without -o it zeroes the --factor percent smallest coefficients
+in memory (the paper's experiment). --reconstruct writes the reconstructed OBJ frames (input names,
+vertex order and connectivity); --report a JSON report (counts, clusters, segment sizes, KG error, RMSE,
+max error, per-frame KG, bytes, seconds per stage) and a per-frame KG plot beside it.
 
 The parts are reusable by other sub-commands that add outputs to this one: :func:`add_input_arguments`,
 :func:`add_method_arguments`, :func:`params_from_args`, :func:`load_input`, :class:`StageProgress`.
@@ -480,7 +482,7 @@ def run_compress(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "compress",
-        help="run the motion-aware method: reconstruct at a compression factor and report the error",
+        help="compress to an .mmc file (-o), or reconstruct at a compression factor in memory",
         description=__doc__.split("\n\n")[1],
     )
     add_input_arguments(p)
