@@ -174,7 +174,7 @@ def ours_settings(name: str, quick: bool) -> list[dict]:
     ``quality`` sets the quantization step to ``bbox_diagonal * 2**-quality``; on a sequence with an
     absolute target the codec's own rate control is also run at the target's KG and at its bpvf.
     """
-    qualities = [7, 9, 11] if quick else [5.5, 7, 8, 9, 10, 11, 12]
+    qualities = [7, 9, 11] if quick else [5.5, 7, 8, 9, 10, 11, 12, 13]
     settings = [{"quality": float(q)} for q in qualities]
     if name in ABSOLUTE_TARGETS:
         kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
