@@ -454,7 +454,7 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
     anim, original, faces = load_reference(path)
     log(f"{name}: {original.shape[0]} frames × {original.shape[1]} vertices, loaded in "
         f"{time.perf_counter() - t0:.1f} s")
-    info = {"path": str(path.relative_to(ROOT.parent)) if path.is_relative_to(ROOT.parent) else str(path),
+    info = {"path": os.path.relpath(path, ROOT),
             "frames": int(original.shape[0]), "vertices": int(original.shape[1]),
             "faces": int(faces.shape[0]), "cleaned_vertices": anim.n_vertices}
     checks = [bl.draco_order_check(original[0], faces, q) for q in (grid["draco_bits"][0], 11, 14)]
