@@ -47,12 +47,21 @@ SEQUENCES = {
 KG_LEVELS = (0.1, 0.2, 0.5, 1.0)
 RATIO_TARGETS = {"draco": 1 / 6, "pca": 1 / 2}
 ABSOLUTE_TARGETS = {"horse": (0.2, 1.5), "cow": (0.5, 2.0)}  # KG % at most, at bpvf at most
-CODEC_LABELS = {"ours": "meshlab-motion defaults", "ours_rec": "meshlab-motion S=1 K=1 (recommended)",
+CODEC_LABELS = {"ours": "meshlab-motion Params()", "ours_rec": "meshlab-motion recommended (compress -o)",
                 "draco": "Draco per frame", "pca": "PCA + Draco mesh"}
-#: Params of our codec that are benchmarked: the defaults (``Params()``), and the codec engineer's
-#: recommendation in docs/readme-codec.md (one temporal cluster, one k-means segment, segments of at
-#: most 1000 vertices) -- the same settings on every sequence, no per-sequence tuning.
+#: Params of our codec that are benchmarked, the same on every sequence: the library defaults
+#: (``Params()``), and ``codec.RECOMMENDED_PARAMS``, the codec engineer's measured settings that
+#: ``meshlab-motion compress -o`` uses by default (one temporal cluster, one k-means segment, pieces of
+#: at most 1000 vertices; the literal below is used when the codec does not export them).
 OURS_VARIANTS = {"ours": {}, "ours_rec": {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}}
+
+
+def ours_variants() -> dict:
+    """``OURS_VARIANTS`` with the codec's own ``RECOMMENDED_PARAMS`` when it exports them."""
+    import meshlab_motion.codec as codec
+
+    rec = getattr(codec, "RECOMMENDED_PARAMS", None)
+    return OURS_VARIANTS | ({"ours_rec": dict(rec)} if rec else {})
 
 FULL = {
     "draco_bits": list(range(6, 15)),  # 6 and 7 below the issue's 8..14, so KG 1 % is covered
@@ -472,7 +481,7 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
             ours_status = f"not run: {exc}"
             log(f"  ours {ours_status}")
         else:
-            for variant, kw in OURS_VARIANTS.items():
+            for variant, kw in ours_variants().items():
                 points += run_ours(anim, original, ours_settings(name, quick), log, codec=variant,
                                    params_kw=kw)
             ours_status = "run"
