@@ -58,7 +58,12 @@ def identity_cleaning(n_frames: int, n_vertices: int, faces: np.ndarray) -> Clea
         to_clean=np.arange(n_vertices, dtype=np.int64),
         original_faces=np.asarray(faces, dtype=np.int64).copy(),
         removed_positions=np.zeros((n_frames, 0, 3)),
-        counts={"merged_vertices": 0, "unreferenced_vertices": 0, "degenerate_faces": 0, "duplicate_faces": 0},
+        counts={
+            "merged_vertices": 0,
+            "unreferenced_vertices": 0,
+            "degenerate_faces": 0,
+            "duplicate_faces": 0,
+        },
     )
 
 

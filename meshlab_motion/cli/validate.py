@@ -12,27 +12,7 @@ import json
 import os
 import sys
 
-
-def _add_input_options(p) -> None:
-    p.add_argument(
-        "inputs",
-        nargs="+",
-        metavar="INPUT",
-        help="a folder of frames, a glob pattern (quoted), or frame files (natural-sorted)",
-    )
-    p.add_argument(
-        "--frames",
-        default=None,
-        metavar="SEL",
-        help="frame selection: N (the first N) or start:stop:step (0-based, like Python)",
-    )
-    p.add_argument(
-        "--max-vertices",
-        type=int,
-        default=None,
-        metavar="K",
-        help="quick trials: keep the first K vertices and the faces entirely among them",
-    )
+from .compress import add_input_arguments  # the same INPUT, --frames, --max-vertices everywhere
 
 
 def register(subparsers) -> None:
@@ -41,14 +21,14 @@ def register(subparsers) -> None:
         help="check a frame set and print what cleaning would change",
         description=__doc__.split("\n\n")[1],
     )
-    _add_input_options(p)
+    add_input_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run_validate)
 
     c = subparsers.add_parser(
         "clean", help="clean a frame set identically in every frame and write OBJ frames"
     )
-    _add_input_options(c)
+    add_input_arguments(c)
     c.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     c.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     c.add_argument(
