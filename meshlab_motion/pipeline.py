@@ -240,6 +240,9 @@ def analyse(
     -------
     Analysis
     """
+    from .io import require_frames  # a 1-frame sequence is a bad input (SequenceError naming it)
+
+    require_frames(anim, 2, "(the method follows every vertex over time)")
     params.check(anim.n_frames, anim.n_vertices)
     sec = seconds if seconds is not None else {}
     t = time.perf_counter()

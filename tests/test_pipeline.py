@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from meshlab_motion import Animation, gft, metrics, pipeline
-from meshlab_motion.errors import ParameterError
+from meshlab_motion.errors import ParameterError, SequenceError
 
 
 def grid(nx: int, ny: int):
@@ -136,7 +136,7 @@ def test_two_frames_run_and_one_frame_is_refused():
     res = pipeline.run(anim, pipeline.Params(clusters=2, segments=3, factor=50.0))
     assert np.isfinite(res.frames).all()
     one = Animation(anim.frames[:1], anim.faces, anim.names[:1])
-    with pytest.raises(ParameterError, match="at least 2 frames"):
+    with pytest.raises(SequenceError, match=r"^the sequence \(.*\) needs at least 2 frames .*, got 1$"):
         pipeline.run(one, pipeline.Params(clusters=1, segments=1))
 
 
