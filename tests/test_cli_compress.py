@@ -7,18 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from meshes import grid
 
 from meshlab_motion import io
 from meshlab_motion.cli import main
 
-
-def grid(nx: int, ny: int):
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    idx = i * ny + j
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    V = np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], 1).astype(float) / max(nx, ny)
-    return V, faces
 
 
 def read_objs(folder: Path):
@@ -43,7 +36,7 @@ def kg(A, B):
 @pytest.fixture
 def sheet(tmp_path) -> Path:
     """20 frames of a waving sheet, plus one vertex in no face (removed by cleaning, restored on write)."""
-    V, faces = grid(16, 12)
+    V, faces = grid(16, 12, unit=True)
     F = 20
     t = np.linspace(0, 2 * np.pi, F)[:, None]
     X = np.repeat(V[None], F, axis=0)

@@ -4,19 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from meshes import grid
 
 from meshlab_motion import gft
 from meshlab_motion.errors import ParameterError
-
-
-def grid(nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
-    """A flat triangulated grid: vertices (nx*ny, 3), faces (2(nx-1)(ny-1), 3)."""
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    idx = i * ny + j
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    V = np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], 1).astype(float)
-    return V, faces
 
 
 def ring(n: int) -> np.ndarray:

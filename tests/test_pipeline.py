@@ -4,22 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from meshes import grid
 
 from meshlab_motion import Animation, gft, metrics, pipeline
 from meshlab_motion.errors import ParameterError, SequenceError
 
 
-def grid(nx: int, ny: int):
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    idx = i * ny + j
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    V = np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], 1).astype(float) / max(nx, ny)
-    return V, faces
-
 
 def waving_sheet(F=24, nx=24, ny=18) -> Animation:
-    V, faces = grid(nx, ny)
+    V, faces = grid(nx, ny, unit=True)
     t = np.linspace(0, 2 * np.pi, F)[:, None]
     X = np.repeat(V[None], F, axis=0)
     X[..., 2] = 0.2 * np.sin(3 * V[None, :, 0] + t) * V[None, :, 1]

@@ -5,19 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from meshes import grid
 from scipy.sparse import csgraph
 
 from meshlab_motion import gft, motion, spatial
 from meshlab_motion.errors import ParameterError
-
-
-def grid(nx: int, ny: int):
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    idx = i * ny + j
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    V = np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], 1).astype(float)
-    return V, faces
 
 
 def two_motions(nx=20, ny=12, F=16):
