@@ -13,7 +13,6 @@ from meshlab_motion import io
 from meshlab_motion.cli import main
 
 
-
 def read_objs(folder: Path):
     names = sorted(p.name for p in folder.glob("*.obj"))
     frames, faces = [], None

@@ -10,7 +10,6 @@ from meshlab_motion import Animation, gft, metrics, pipeline
 from meshlab_motion.errors import ParameterError, SequenceError
 
 
-
 def waving_sheet(F=24, nx=24, ny=18) -> Animation:
     V, faces = grid(nx, ny, unit=True)
     t = np.linspace(0, 2 * np.pi, F)[:, None]
