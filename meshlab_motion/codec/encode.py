@@ -454,34 +454,21 @@ def _boundary(
     """
     d = d0 if ok_above else -d0  # direction towards "ok"
     q = q0
-    good = ok(q)
-    log.append([q, good])
-    if good:
-        good_q, bad_q = q, None
-        while bad_q is None:
-            q2 = q - d
-            if not lo <= q2 <= hi:
-                return good_q
-            q = q2
-            if ok(q):
-                good_q = q
-                log.append([q, True])
-            else:
-                bad_q = q
-                log.append([q, False])
-    else:
-        bad_q, good_q = q, None
-        while good_q is None:
-            q2 = q + d
-            if not lo <= q2 <= hi:
-                return None
-            q = q2
-            if ok(q):
-                good_q = q
-                log.append([q, True])
-            else:
-                bad_q = q
-                log.append([q, False])
+    first = ok(q)
+    log.append([q, first])
+    # Bracket the boundary: walk away from "ok" while ok, towards it while not.
+    good_q, bad_q = (q, None) if first else (None, q)
+    walk = -d if first else d
+    while (bad_q if first else good_q) is None:
+        q += walk
+        if not lo <= q <= hi:
+            return good_q
+        g = ok(q)
+        log.append([q, g])
+        if g:
+            good_q = q
+        else:
+            bad_q = q
     for _ in range(iters):
         mid = 0.5 * (good_q + bad_q)
         g = ok(mid)
