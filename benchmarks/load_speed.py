@@ -28,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from meshlab_motion import io  # noqa: E402
+from meshlab_motion import exchange  # noqa: E402
 
 DEFAULT = [ROOT / ".." / "shared" / "data" / "horse-gallop", ROOT / ".." / "shared" / "data" / "cow",
            ROOT / "samples" / "creature"]
@@ -78,12 +78,12 @@ def main(argv=None) -> int:
     print("|---|---|---|---:|---:|")
     for seq in seqs:
         seq = seq.resolve()
-        paths = [str(p) for p in io.resolve_frame_paths(seq)]
-        anim = io.load_sequence(seq, clean=False)  # warm-up (file cache), and the sizes
+        paths = [str(p) for p in exchange.resolve_frame_paths(seq)]
+        anim = exchange.load_sequence(seq, clean=False)  # warm-up (file cache), and the sizes
         size = f"{anim.n_frames} x {anim.n_vertices}"
         methods = [
-            ("load_sequence", lambda seq=seq: io.load_sequence(seq)),
-            ("load_sequence clean=False", lambda seq=seq: io.load_sequence(seq, clean=False)),
+            ("load_sequence", lambda seq=seq: exchange.load_sequence(seq)),
+            ("load_sequence clean=False", lambda seq=seq: exchange.load_sequence(seq, clean=False)),
         ]
         if not args.no_pymeshlab:
             methods += [

@@ -42,7 +42,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from meshlab_motion import gft, io, metrics, pipeline  # noqa: E402
+from meshlab_motion import exchange, gft, method, metrics  # noqa: E402
 
 DATA = ROOT / ".." / "shared" / "data"
 RESULTS = ROOT / "benchmarks" / "results"
@@ -74,20 +74,20 @@ def crack_ratio(anim, analysis, frames_hat) -> float:
     return (b_sum / b_n) / (i_sum / i_n)
 
 
-def evaluate(anim, params: pipeline.Params, factors, *, crack: bool = True) -> list[dict]:
+def evaluate(anim, params: method.Params, factors, *, crack: bool = True) -> list[dict]:
     """Analyse once, then truncate at every factor; one row per factor."""
     t = time.perf_counter()
-    analysis = pipeline.analyse(anim, params)
+    analysis = method.analyse(anim, params)
     t_an = time.perf_counter() - t
     t = time.perf_counter()
-    bases = pipeline.bases_for(anim.faces, analysis)
+    bases = method.bases_for(anim.faces, analysis)
     t_b = time.perf_counter() - t
-    coeffs = pipeline.transform(anim.frames, analysis, bases)
+    coeffs = method.transform(anim.frames, analysis, bases)
     sizes = [s for c in analysis.segment_sizes() for s in c]
     rows = []
     for f in factors:
-        kept, _ = pipeline.truncate(coeffs, f, scope=params.truncation_scope, mode=params.truncation_mode)
-        rec = pipeline.reconstruct(kept, analysis, bases, anim.n_vertices)
+        kept, _ = method.truncate(coeffs, f, scope=params.truncation_scope, mode=params.truncation_mode)
+        rec = method.reconstruct(kept, analysis, bases, anim.n_vertices)
         rows.append(
             {
                 "S": params.clusters,
@@ -111,7 +111,7 @@ def load(name: str, frames=None):
     path = DATA / name
     if not path.is_dir():
         sys.exit(f"real data {name!r} not found at {path} (run from the project root)")
-    return io.load_sequence(path, frames=frames)
+    return exchange.load_sequence(path, frames=frames)
 
 
 def study_grid(args) -> dict:
@@ -121,7 +121,7 @@ def study_grid(args) -> dict:
         rows = []
         for S in args.S:
             for K in args.K:
-                p = pipeline.Params(clusters=S, segments=K, max_segment_vertices=args.cap)
+                p = method.Params(clusters=S, segments=K, max_segment_vertices=args.cap)
                 rows += evaluate(anim, p, args.factors)
                 print(f"  {name} S={S} K={K} done", file=sys.stderr)
         out[name] = rows
@@ -146,7 +146,7 @@ def study_grid(args) -> dict:
 
 
 def study_choices(args) -> dict:
-    base = pipeline.Params(clusters=3, segments=8)
+    base = method.Params(clusters=3, segments=8)
     variants = {
         "default (log1p, contiguous, cluster, scalar)": base,
         "scaling=robust": replace(base, scaling="robust"),
@@ -182,7 +182,7 @@ def study_cap(args) -> dict:
         anim = load(name)
         rows = []
         for cap in (250, 500, 1000, 2000):
-            p = pipeline.Params(clusters=3, segments=8, max_segment_vertices=cap)
+            p = method.Params(clusters=3, segments=8, max_segment_vertices=cap)
             for r in evaluate(anim, p, [90.0, 95.0], crack=False):
                 r["cap"] = cap
                 rows.append(r)
@@ -211,7 +211,7 @@ def study_shared(args) -> dict:
         for S in (3, 5):
             pair = []
             for shared in (False, True):
-                p = pipeline.Params(clusters=S, segments=8, shared_segments=shared)
+                p = method.Params(clusters=S, segments=8, shared_segments=shared)
                 (r,) = evaluate(anim, p, [90.0], crack=False)
                 r["shared_segments"] = shared
                 rows.append(r)
@@ -237,8 +237,8 @@ def study_figure(args) -> dict:
     panels = [("original", anim.frames[f], np.full((anim.n_vertices, 3), 0.7))]
     rows = []
     for K, factor in ((1, 95.0), (20, 95.0), (1, 99.0), (20, 99.0)):
-        p = pipeline.Params(clusters=1, segments=K, factor=factor, max_segment_vertices=4000)
-        r = pipeline.run(anim, p)
+        p = method.Params(clusters=1, segments=K, factor=factor, max_segment_vertices=4000)
+        r = method.run(anim, p)
         lab = r.analysis.segment_labels[0]
         panels.append((f"K={K}, {factor:g}%", r.frames[f], colormap.categorical(lab)))
         rows.append(
@@ -266,7 +266,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--cap",
         type=int,
-        default=pipeline.DEFAULT_MAX_SEGMENT_VERTICES,
+        default=method.DEFAULT_MAX_SEGMENT_VERTICES,
         help="max_segment_vertices (grid study); 4000 leaves cow's k-means segments unsplit",
     )
     ap.add_argument("--tag", default="", help="suffix of the JSON file name")

@@ -108,6 +108,7 @@ def load_reference(path: Path):
     faces : (M0, 3) int64 array, the input files' triangles
     """
     from meshlab_motion.io import load_sequence
+
     from meshlab_motion.sequence import restore_input_order
 
     anim = load_sequence(path)
@@ -191,10 +192,19 @@ def ours_settings(name: str, quick: bool) -> list[dict]:
     return settings
 
 
+def _params_class():
+    """``Params`` of the codec revision under test (``method.py``; ``pipeline.py`` before the rename)."""
+    try:
+        from meshlab_motion.method import Params
+    except ImportError:  # a revision from before the method/pipeline split
+        from meshlab_motion.pipeline import Params
+    return Params
+
+
 def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=None,
              repeats: int = 1) -> list[dict]:
     from meshlab_motion.codec import decode_bytes, encode_animation, file_info
-    from meshlab_motion.pipeline import Params
+    Params = _params_class()
     from meshlab_motion.sequence import restore_input_order
 
     params_kw = dict(params_kw or {})
@@ -227,7 +237,7 @@ def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=No
 def speed_ours(anim, repeats: int, log) -> dict:
     """Median wall-clock encode / decode time of the codec at its default quality."""
     from meshlab_motion.codec import DEFAULT_QUALITY, decode_bytes, encode_animation
-    from meshlab_motion.pipeline import Params
+    Params = _params_class()
 
     enc_t, dec_t = [], []
     for _ in range(repeats):
@@ -527,7 +537,7 @@ def codec_revision() -> str:
 
     try:
         rev = git("log", "-1", "--format=%h %cI", "--", "meshlab_motion/codec")
-        dirty = git("status", "--porcelain", "--", "meshlab_motion/codec", "meshlab_motion/pipeline.py")
+        dirty = git("status", "--porcelain", "--", "meshlab_motion/codec", "meshlab_motion/method.py")
     except OSError:
         return "unknown (no git)"
     return f"{rev or 'uncommitted'}{' + uncommitted changes' if dirty else ''}"

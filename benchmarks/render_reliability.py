@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None, help="write the per-run results here")
     args = p.parse_args(argv)
 
-    from meshlab_motion import io, pipeline
+    from meshlab_motion import exchange, method
     from meshlab_motion.fields import inspect_sequence
     from meshlab_motion.render import RenderError, RenderStats, render_field
 
@@ -47,8 +47,8 @@ def main(argv=None) -> int:
         import os
 
         os.environ.pop("DISPLAY", None)
-    ins = inspect_sequence(args.input, params=pipeline.Params(), frames=args.frames)
-    first_path = sorted(io.resolve_frame_paths(args.input))[0]
+    ins = inspect_sequence(args.input, params=method.Params(), frames=args.frames)
+    first_path = sorted(exchange.resolve_frame_paths(args.input))[0]
     runs, reference = [], None
     for k in range(args.runs):
         if not args.no_pymeshlab:

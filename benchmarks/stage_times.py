@@ -32,7 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from meshlab_motion import gft, io, spatial  # noqa: E402
+from meshlab_motion import exchange, gft, spatial  # noqa: E402
 from meshlab_motion.cli import main as cli_main  # noqa: E402
 
 DATA = ROOT / ".." / "shared" / "data"
@@ -75,7 +75,7 @@ def compress_times(path: Path, S: int, K: int, factor: float, repeat: int) -> di
 
 
 def eigh_times(repeat: int) -> list[dict]:
-    anim = io.load_sequence(DATA / "horse-gallop", frames=1)
+    anim = exchange.load_sequence(DATA / "horse-gallop", frames=1)
     out = []
     for n in (250, 500, 1000, 2000):
         # a connected piece of about n vertices: split the whole mesh with cap n, take the largest part

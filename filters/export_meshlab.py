@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--overwrite", action="store_true")
     args = p.parse_args(argv)
 
-    from meshlab_motion import MeshlabMotionError, ParameterError, io, pipeline
+    from meshlab_motion import MeshlabMotionError, ParameterError, exchange, method
     from meshlab_motion.annotate import annotate_sequence
     from meshlab_motion.fields import inspect_sequence
 
@@ -44,8 +44,8 @@ def main(argv=None) -> int:
         bad = [n for n in names if n not in FIELD_NAMES]
         if bad or not names:
             raise ParameterError(f"fields must be among {', '.join(FIELD_NAMES)}, got {args.fields!r}")
-        io.check_output_dir(args.output, inputs=[args.input], overwrite=args.overwrite)
-        params = pipeline.Params() if args.factor is None else pipeline.Params(factor=args.factor)
+        exchange.check_output_dir(args.output, inputs=[args.input], overwrite=args.overwrite)
+        params = method.Params() if args.factor is None else method.Params(factor=args.factor)
         ins = inspect_sequence(args.input, args.reconstruction, params=params, frames=args.frames)
         summary = annotate_sequence(
             ins.anim, {n: ins.fields[n] for n in names}, args.output, scales=ins.scales,

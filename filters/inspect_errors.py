@@ -40,7 +40,7 @@ def main(argv=None) -> int:
 
     from pathlib import Path
 
-    from meshlab_motion import MeshlabMotionError, pipeline
+    from meshlab_motion import MeshlabMotionError, method
     from meshlab_motion.fields import inspect_sequence
     from meshlab_motion.plots import per_frame_kg_plot
     from meshlab_motion.render import RenderStats, render_field, write_images
@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     except ValueError:
         p.error(f"--size must look like 800x400, got {args.size!r}")
     try:
-        params = pipeline.Params() if args.factor is None else pipeline.Params(factor=args.factor)
+        params = method.Params() if args.factor is None else method.Params(factor=args.factor)
         ins = inspect_sequence(args.input, args.reconstruction, params=params, frames=args.frames)
         out = Path(args.output)
         scale = ins.scales[args.field]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+from .clean import clean_sequence
 from .errors import (  # noqa: E402
     BitstreamError,
     MeshlabMotionError,
@@ -15,7 +16,7 @@ from .errors import (  # noqa: E402
     SequenceError,
     UnsupportedVersionError,
 )
-from .io import clean_sequence, load_sequence, require_frames, write_obj_sequence, write_ply  # noqa: E402
+from .exchange import load_sequence, require_frames, write_obj_sequence, write_ply  # noqa: E402
 from .sequence import Animation, Cleaning, restore_input_field, restore_input_order  # noqa: E402
 
 __all__ = [

@@ -129,7 +129,7 @@ def annotate_sequence(
         ``{"fields": {name: {"folder", "project", "script", "lo", "hi"}}, "all_fields": folder,
         "recolor": script, "frames": F}`` with paths relative to ``outdir``.
     """
-    from .io import check_output_dir, write_ply
+    from .exchange import check_output_dir, write_ply
 
     if not fields:
         raise ParameterError("no fields to annotate")

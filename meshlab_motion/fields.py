@@ -121,7 +121,7 @@ def vertex_fields(anim, analysis, reconstructed: np.ndarray) -> dict[str, np.nda
     ----------
     anim : Animation
         The original: ``frames (F, N, 3) float64``.
-    analysis : pipeline.Analysis
+    analysis : method.Analysis
         With ``frame_labels (F,) int``, ``segment_labels`` (a list, one ``(N,) int`` array per temporal
         cluster, indexed by cluster id), ``kappa (F, N)`` and ``tau (F, N)``.
     reconstructed : (F, N, 3) float array
@@ -176,7 +176,7 @@ class Inspection:
         The original (cleaned vertices).
     reconstructed : (F, N, 3) float64
         The reconstruction on the same vertices.
-    analysis : pipeline.Analysis
+    analysis : method.Analysis
     fields : dict[str, (F, N) float64]
         :func:`vertex_fields`.
     scales : dict[str, FieldScale]
@@ -224,14 +224,14 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
     Parameters
     ----------
     source : folder, glob or list of OBJ frames
-        The original sequence (see ``io.load_sequence``).
+        The original sequence (see ``exchange.load_sequence``).
     reconstruction : None, folder of frames, or ``.mmc`` file
-        None runs ``pipeline.run`` with ``params``; a folder is read as frames with the same
+        None runs ``method.run`` with ``params``; a folder is read as frames with the same
         connectivity (in the input's vertex order or the cleaned one) and analysed with ``params``;
         an ``.mmc`` file is decoded with ``codec.decode_bytes``; its frame and segment labels are used,
         with curvature and torsion computed from the original.
-    params : pipeline.Params, optional
-        Default ``pipeline.Params()``.
+    params : method.Params, optional
+        Default ``method.Params()``.
     frames : None, int, slice or "start:stop:step"
         Frame selection (applied to the input and to a reconstruction folder).
 
@@ -241,12 +241,12 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
     """
     from pathlib import Path
 
-    from . import io, metrics, pipeline
+    from . import exchange, method, metrics
 
-    params = pipeline.Params() if params is None else params
-    anim = io.load_sequence(source, frames=frames)
+    params = method.Params() if params is None else params
+    anim = exchange.load_sequence(source, frames=frames)
     if reconstruction is None:
-        result = pipeline.run(anim, params)
+        result = method.run(anim, params)
         recon, analysis, where = result.frames, result.analysis, "pipeline"
     else:
         path = Path(reconstruction)
@@ -259,19 +259,19 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
             recon = np.asarray(decoded.animation.frames, dtype=np.float64)
             labels = np.asarray(decoded.analysis.frame_labels, dtype=np.int64)
             if frames is not None:  # the same selection on the decoded frames and the file's labels
-                keep = np.asarray(io.select_frames(list(range(recon.shape[0])), frames), dtype=np.int64)
+                keep = np.asarray(exchange.select_frames(list(range(recon.shape[0])), frames), dtype=np.int64)
                 recon, labels = recon[keep], labels[keep]
             # The file carries the labels; curvature and torsion are features of the original motion.
             kappa, tau = motion.motion_strength(anim.frames, rel_tol=params.motion_rel_tol)
             analysis = SimpleNamespace(frame_labels=labels, kappa=kappa, tau=tau,
                                        segment_labels=list(decoded.analysis.segment_labels))
         else:
-            rec = io.load_sequence(path, frames=frames, clean=False)
+            rec = exchange.load_sequence(path, frames=frames, clean=False)
             if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(
                     rec.faces, anim.faces):
                 raise ParameterError(f"{where}: faces differ from the input's; not a reconstruction of it")
             recon = rec.frames
-            analysis = pipeline.analyse(anim, params)
+            analysis = method.analyse(anim, params)
         recon = _on_clean_vertices(np.asarray(recon, dtype=np.float64), anim, where)
     flds = vertex_fields(anim, analysis, recon)
     return Inspection(

@@ -201,7 +201,7 @@ def make_creature(n_frames: int = 50, freq: int = 17, seed: int = 7):
 def write_frames(out: Path, frames: np.ndarray, faces: np.ndarray, digits: int = 6) -> None:
     """One OBJ per frame, ``0001.obj ...``, written to a temporary folder and then moved into place."""
     sys.path.insert(0, str(HERE.parent))
-    from meshlab_motion.io import write_obj_sequence
+    from meshlab_motion.exchange import write_obj_sequence
 
     tmp = out.with_name(out.name + ".tmp")
     if tmp.exists():

@@ -50,7 +50,7 @@ def read_ply_vertices(path: Path) -> np.ndarray:
 
 def messy_animation():
     """Frames whose cleaning is not the identity: vertex 3 duplicates vertex 1, vertex 6 is unreferenced."""
-    from meshlab_motion import io
+    from meshlab_motion import clean
 
     rng = np.random.default_rng(3)
     base = rng.random((7, 3))
@@ -58,7 +58,7 @@ def messy_animation():
     frames = np.stack([base + 0.05 * k for k in range(4)])
     faces = np.array([[0, 1, 2], [3, 4, 5], [0, 2, 4]])
     names = [f"f{k:02d}.obj" for k in range(4)]
-    cf, cfaces, cleaning = io.clean_sequence(frames, faces, names)
+    cf, cfaces, cleaning = clean.clean_sequence(frames, faces, names)
     return Animation(cf, cfaces, names, cleaning), frames, faces
 
 

@@ -330,7 +330,7 @@ def test_cleaning_map_round_trip():
 
 
 def test_derive_clean_faces_matches_io_cleaning():
-    from meshlab_motion.io import clean_sequence
+    from meshlab_motion.clean import clean_sequence
 
     rng = np.random.default_rng(0)
     X = rng.normal(size=(3, 8, 3))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from meshes import grid
 
-from meshlab_motion import io
+from meshlab_motion import exchange
 from meshlab_motion.cli import main
 
 
@@ -42,7 +42,7 @@ def sheet(tmp_path) -> Path:
     X[..., 2] = 0.2 * np.sin(3 * V[None, :, 0] + t) * V[None, :, 1]
     X = np.concatenate([X, np.full((F, 1, 3), 0.5)], axis=1)  # unreferenced vertex
     folder = tmp_path / "sheet"
-    io.write_obj_sequence(folder, X, faces, [f"{k + 1}.obj" for k in range(F)])
+    exchange.write_obj_sequence(folder, X, faces, [f"{k + 1}.obj" for k in range(F)])
     return folder
 
 

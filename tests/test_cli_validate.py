@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from meshlab_motion import io
+from meshlab_motion import exchange, summary
 from meshlab_motion.cli import main
 
 try:  # the tests folder is not a package (pytest puts it on sys.path)
@@ -23,7 +23,11 @@ def run_module(*args, cwd=None):
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     return subprocess.run(
         [sys.executable, "-m", "meshlab_motion", *map(str, args)],
-        capture_output=True, text=True, cwd=cwd, env=env, timeout=120,
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=120,
     )
 
 
@@ -54,7 +58,7 @@ def test_validate_prints_summary(seq, capsys):
 def test_validate_json_matches_library(messy_seq, capsys):
     assert main(["validate", str(messy_seq), "--json"]) == 0
     got = json.loads(capsys.readouterr().out)
-    assert got == json.loads(json.dumps(io.read_sequence_summary(str(messy_seq))))
+    assert got == json.loads(json.dumps(summary.read_sequence_summary(str(messy_seq))))
     assert got["cleaning"]["merged_vertices"] == 1 and got["cleaning"]["duplicate_faces"] == 2
     assert got["cleaning"]["vertices_after"] == 7
     assert got["vertices"] == 9 and got["frames"] == 5
@@ -84,14 +88,22 @@ def one_error_line(capsys, code):
     ("plant", "match"),
     [
         (lambda d: (d / "2.obj").write_text(""), "2.obj (frame 2): empty file"),
-        (lambda d: (d / "3.obj").write_text((d / "3.obj").read_text().replace("f 3 2 5", "f 3 2 5 6")),
-         "3.obj (frame 3): face 2 (line 8) has 4 vertices; only triangles are supported"),
-        (lambda d: (d / "4.obj").write_text((d / "4.obj").read_text().replace("f 3 2 5", "f 3 2 9")),
-         "4.obj (frame 4): face 2 (line 8) refers to vertex 9 but the file has 6 vertices"),
-        (lambda d: (d / "5.obj").write_text("v nan 0 0\n" + (d / "5.obj").read_text().split("\n", 1)[1]),
-         "5.obj (frame 5): non-finite coordinate at vertex 1"),
-        (lambda d: (d / "6.obj").write_text("v 1 2 3\n" + (d / "6.obj").read_text()),
-         "6.obj (frame 6): connectivity differs from 1.obj (frame 1): 7 vertices vs 6"),
+        (
+            lambda d: (d / "3.obj").write_text((d / "3.obj").read_text().replace("f 3 2 5", "f 3 2 5 6")),
+            "3.obj (frame 3): face 2 (line 8) has 4 vertices; only triangles are supported",
+        ),
+        (
+            lambda d: (d / "4.obj").write_text((d / "4.obj").read_text().replace("f 3 2 5", "f 3 2 9")),
+            "4.obj (frame 4): face 2 (line 8) refers to vertex 9 but the file has 6 vertices",
+        ),
+        (
+            lambda d: (d / "5.obj").write_text("v nan 0 0\n" + (d / "5.obj").read_text().split("\n", 1)[1]),
+            "5.obj (frame 5): non-finite coordinate at vertex 1",
+        ),
+        (
+            lambda d: (d / "6.obj").write_text("v 1 2 3\n" + (d / "6.obj").read_text()),
+            "6.obj (frame 6): connectivity differs from 1.obj (frame 1): 7 vertices vs 6",
+        ),
     ],
 )
 def test_validate_planted_problems(seq, capsys, plant, match):
@@ -132,10 +144,12 @@ def test_clean_writes_cleaned_frames(messy_seq, tmp_path, capsys):
     assert (
         "cleaned: 1 merged vertices, 1 unreferenced vertices, 1 degenerate faces, 2 duplicate faces" in text
     )
-    back = io.load_sequence(out)
-    assert back.n_vertices == 7 and back.n_faces == 9 and back.names == io.load_sequence(messy_seq).names
+    back = exchange.load_sequence(out)
+    assert (
+        back.n_vertices == 7 and back.n_faces == 9 and back.names == exchange.load_sequence(messy_seq).names
+    )
     assert back.cleaning.is_identity  # cleaning is idempotent
-    np.testing.assert_array_equal(back.frames, io.load_sequence(messy_seq).frames)
+    np.testing.assert_array_equal(back.frames, exchange.load_sequence(messy_seq).frames)
 
 
 def test_clean_refuses_input_folder_and_non_empty_output(messy_seq, tmp_path, capsys):

@@ -15,7 +15,7 @@ from meshlab_motion import Animation, metrics
 from meshlab_motion.codec import bitstream, decode_bytes, encode_animation, file_info
 from meshlab_motion.codec.bitstream import SECTION_ORDER, read_container
 from meshlab_motion.errors import BitstreamError, ParameterError, UnsupportedVersionError
-from meshlab_motion.pipeline import Params
+from meshlab_motion.method import Params
 from meshlab_motion.sequence import restore_input_order
 
 
@@ -187,7 +187,7 @@ def test_cleaning_map_and_input_order_survive(params):
     X, faces, names = make_golden.wave_grid()
     X0 = np.concatenate([X, X[:, [3]], X[:, :1] * 0 + 5.0], axis=1)  # a duplicate and an unused vertex
     faces0 = np.concatenate([faces, [[81, 4, 13]]])  # a face on the duplicate of vertex 3
-    from meshlab_motion.io import clean_sequence
+    from meshlab_motion.clean import clean_sequence
 
     Xc, fc, cl = clean_sequence(X0, faces0)
     anim = Animation(Xc, fc, names, cl)
@@ -251,7 +251,7 @@ def _cli(*args):
 
 
 def test_cli_compress_decompress_info(tmp_path, wave):
-    from meshlab_motion.io import load_sequence, write_obj_sequence
+    from meshlab_motion.exchange import load_sequence, write_obj_sequence
 
     src = tmp_path / "in"
     write_obj_sequence(src, wave.frames, wave.faces, wave.names)
@@ -315,7 +315,7 @@ def test_cli_compress_decompress_info(tmp_path, wave):
 
 @pytest.mark.realdata
 def test_cow_subset_round_trip_keeps_input_connectivity(cow_dir):
-    from meshlab_motion.io import load_sequence
+    from meshlab_motion.exchange import load_sequence
 
     anim = load_sequence(cow_dir, frames=16)
     assert not anim.cleaning.is_identity  # two vertices coincide

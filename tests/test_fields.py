@@ -92,7 +92,8 @@ def _toy():
     analysis = SimpleNamespace(
         frame_labels=np.array([0, 0, 1, 1, 1]),
         segment_labels=[np.array([0, 0, 0, 1, 1, 1]), np.array([0, 1, 1, 2, 2, 2])],
-        kappa=rng.random((F, N)), tau=rng.normal(size=(F, N)),
+        kappa=rng.random((F, N)),
+        tau=rng.normal(size=(F, N)),
     )
     return anim, analysis, B
 
@@ -125,7 +126,7 @@ def test_vertex_fields_rejects_mismatches():
 
 def test_inspect_sequence_pipeline_and_folder_agree(tmp_path, sample_dir):
     """A reconstruction written as OBJ frames (input order) gives the same fields as the pipeline's."""
-    from meshlab_motion import io, metrics
+    from meshlab_motion import exchange, metrics
     from meshlab_motion.fields import inspect_sequence
     from meshlab_motion.sequence import restore_input_order
 
@@ -133,13 +134,18 @@ def test_inspect_sequence_pipeline_and_folder_agree(tmp_path, sample_dir):
     np.testing.assert_allclose(ins.fields["error"], metrics.vertex_error(ins.anim.frames, ins.reconstructed))
     assert ins.kg_error == pytest.approx(metrics.kg_error(ins.anim.frames, ins.reconstructed))
     cl = ins.anim.cleaning
-    io.write_obj_sequence(tmp_path / "rec", restore_input_order(ins.reconstructed, cl), cl.original_faces,
-                          ins.anim.names)
+    exchange.write_obj_sequence(
+        tmp_path / "rec", restore_input_order(ins.reconstructed, cl), cl.original_faces, ins.anim.names
+    )
     again = inspect_sequence(sample_dir, tmp_path / "rec", frames=8)
     np.testing.assert_allclose(again.reconstructed, ins.reconstructed, atol=1e-6)
     np.testing.assert_array_equal(again.fields["segment"], ins.fields["segment"])
-    io.write_obj_sequence(tmp_path / "short", restore_input_order(ins.reconstructed[:4], cl),
-                          cl.original_faces, ins.anim.names[:4])
+    exchange.write_obj_sequence(
+        tmp_path / "short",
+        restore_input_order(ins.reconstructed[:4], cl),
+        cl.original_faces,
+        ins.anim.names[:4],
+    )
     with pytest.raises(ParameterError, match="4 frames, the input has 8"):
         inspect_sequence(sample_dir, tmp_path / "short", frames=8)
 
@@ -149,8 +155,23 @@ def test_inspect_sequence_reads_an_mmc_file(tmp_path, sample_dir):
     import sys
 
     mmc = tmp_path / "a.mmc"
-    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "compress", str(sample_dir), "--frames", "8",
-                        "-o", str(mmc), "-q"], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "meshlab_motion",
+            "compress",
+            str(sample_dir),
+            "--frames",
+            "8",
+            "-o",
+            str(mmc),
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     from meshlab_motion.codec import decode_bytes
     from meshlab_motion.fields import inspect_sequence

@@ -55,10 +55,10 @@ def test_preprocess_cleans_and_summarises(tmp_path, sample_dir):
     assert summary["frames"] == 3
     assert summary["cleaning"]["unreferenced_vertices"] == 1
     assert summary["cleaning"]["duplicate_faces"] == 1
-    from meshlab_motion import io
+    from meshlab_motion import exchange, summary
 
-    cleaned = io.load_sequence(tmp_path / "clean")
-    original = io.load_sequence(sample_dir, frames=3)
+    cleaned = exchange.load_sequence(tmp_path / "clean")
+    original = exchange.load_sequence(sample_dir, frames=3)
     assert cleaned.names == original.names
     np.testing.assert_allclose(cleaned.frames, original.frames, atol=1e-9)
     assert cleaned.n_faces == original.n_faces

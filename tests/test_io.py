@@ -1,4 +1,4 @@
-"""Loading, validation, cleaning and writers of meshlab_motion.io, on synthetic messy sequences."""
+"""Loading, validation, cleaning and writers of meshlab_motion.exchange, on synthetic messy sequences."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshlab_motion import io
+from meshlab_motion import clean, exchange, summary
 from meshlab_motion.errors import ParameterError, SequenceError
 from meshlab_motion.sequence import Animation, restore_input_field, restore_input_order
 
@@ -54,8 +54,8 @@ def seq(tmp_path):
 # ------------------------------------------------------------------------------------------------
 def test_natural_sort_orders_numbers_by_value():
     names = ["10.obj", "2.obj", "1.obj", "frame_100.obj", "frame_20.obj", "frame_3.obj", "0001.obj"]
-    assert io.natural_sorted(["10.obj", "2.obj", "1.obj"]) == ["1.obj", "2.obj", "10.obj"]
-    got = io.natural_sorted(names)
+    assert exchange.natural_sorted(["10.obj", "2.obj", "1.obj"]) == ["1.obj", "2.obj", "10.obj"]
+    got = exchange.natural_sorted(names)
     assert got[:4] == ["0001.obj", "1.obj", "2.obj", "10.obj"]
     assert got[4:] == ["frame_3.obj", "frame_20.obj", "frame_100.obj"]
 
@@ -64,7 +64,7 @@ def test_folder_is_loaded_in_natural_order(tmp_path):
     v, f = octahedron()
     frames = animate(v, 12)
     write_frames(tmp_path / "s", frames, f)
-    anim = io.load_sequence(tmp_path / "s")
+    anim = exchange.load_sequence(tmp_path / "s")
     assert anim.names[:3] == ("1.obj", "2.obj", "3.obj") and anim.names[-1] == "12.obj"
     np.testing.assert_array_equal(anim.frames, frames)
     np.testing.assert_array_equal(anim.faces, f)
@@ -72,10 +72,10 @@ def test_folder_is_loaded_in_natural_order(tmp_path):
 
 def test_glob_and_list_sources(seq):
     folder, frames, f = seq
-    a = io.load_sequence(str(folder / "*.obj"))
-    b = io.load_sequence([folder / "3.obj", folder / "1.obj", folder / "2.obj"])
+    a = exchange.load_sequence(str(folder / "*.obj"))
+    b = exchange.load_sequence([folder / "3.obj", folder / "1.obj", folder / "2.obj"])
     assert a.n_frames == 5 and b.names == ("1.obj", "2.obj", "3.obj")
-    c = io.load_sequence([folder / "3.obj", folder / "1.obj"], sort=False)
+    c = exchange.load_sequence([folder / "3.obj", folder / "1.obj"], sort=False)
     assert c.names == ("3.obj", "1.obj")
     np.testing.assert_array_equal(c.frames[0], frames[2])
 
@@ -87,7 +87,7 @@ def test_glob_and_list_sources(seq):
 )
 def test_frame_selection(seq, sel, expected):
     folder, frames, _ = seq
-    anim = io.load_sequence(folder, frames=sel)
+    anim = exchange.load_sequence(folder, frames=sel)
     assert list(anim.names) == expected
     idx = [int(n.split(".")[0]) - 1 for n in expected]
     np.testing.assert_array_equal(anim.frames, frames[idx])
@@ -96,12 +96,12 @@ def test_frame_selection(seq, sel, expected):
 @pytest.mark.parametrize("sel", [0, -1, "a:b", "1:2:3:4", "7:9", "::0", 2.5])
 def test_bad_frame_selection(seq, sel):
     with pytest.raises(ParameterError):
-        io.load_sequence(seq[0], frames=sel)
+        exchange.load_sequence(seq[0], frames=sel)
 
 
 def test_max_vertices_keeps_first_vertices_and_their_faces(seq):
     folder, frames, f = seq
-    anim = io.load_sequence(folder, max_vertices=5, clean=False)
+    anim = exchange.load_sequence(folder, max_vertices=5, clean=False)
     keep = (f < 5).all(axis=1)
     assert anim.n_vertices == 5
     np.testing.assert_array_equal(anim.faces, f[keep])
@@ -127,7 +127,7 @@ def test_obj_slashes_negative_indices_comments_and_extras(tmp_path):
         else:
             lines.append(f"f  {a + 1}/1\t{b + 1}/2 {c + 1}/3 ")
     (tmp_path / "a.obj").write_text("\r\n".join(lines) + "\r\n")
-    verts, faces = io.read_frame(tmp_path / "a.obj")
+    verts, faces = exchange.read_frame(tmp_path / "a.obj")
     np.testing.assert_array_equal(verts, v)
     np.testing.assert_array_equal(faces, f)
 
@@ -137,7 +137,7 @@ def test_obj_trailing_comments(tmp_path):
     lines = ["# header"] + [f"v {x} {y} {z} # vertex" for x, y, z in v.tolist()]
     lines += [f"f {a + 1} {b + 1} {c + 1}  # face" for a, b, c in f.tolist()]
     (tmp_path / "c.obj").write_text("\n".join(lines))
-    verts, faces = io.read_frame(tmp_path / "c.obj")
+    verts, faces = exchange.read_frame(tmp_path / "c.obj")
     np.testing.assert_array_equal(verts, v)
     np.testing.assert_array_equal(faces, f)
 
@@ -147,7 +147,7 @@ def test_obj_vertex_colors_are_ignored(tmp_path):
     lines = [f"v {x} {y} {z} 0.5 0.5 0.5" for x, y, z in v.tolist()]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f.tolist()]
     (tmp_path / "c.obj").write_text("\n".join(lines))
-    verts, faces = io.read_frame(tmp_path / "c.obj")
+    verts, faces = exchange.read_frame(tmp_path / "c.obj")
     np.testing.assert_array_equal(verts, v)
     np.testing.assert_array_equal(faces, f)
 
@@ -162,26 +162,26 @@ def corrupt(folder: Path, name: str, edit):
 
 def test_missing_folder(tmp_path):
     with pytest.raises(SequenceError, match=r"nope: no such folder or file"):
-        io.load_sequence(tmp_path / "nope")
+        exchange.load_sequence(tmp_path / "nope")
 
 
 def test_empty_folder(tmp_path):
     (tmp_path / "empty").mkdir()
     (tmp_path / "empty" / "notes.txt").write_text("x")
     with pytest.raises(SequenceError, match=r"empty: folder holds no frame files"):
-        io.load_sequence(tmp_path / "empty")
+        exchange.load_sequence(tmp_path / "empty")
 
 
 def test_glob_matching_nothing(tmp_path):
     with pytest.raises(SequenceError, match=r"pattern matches no frame files"):
-        io.load_sequence(str(tmp_path / "*.obj"))
+        exchange.load_sequence(str(tmp_path / "*.obj"))
 
 
 def test_empty_file(seq):
     folder = seq[0]
     (folder / "3.obj").write_text("")
     with pytest.raises(SequenceError, match=r"^3\.obj \(frame 3\): empty file$"):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_garbled_vertex(seq):
@@ -191,14 +191,14 @@ def test_garbled_vertex(seq):
     (folder / "2.obj").write_text("\n".join(text))
     msg = r"^2\.obj \(frame 2\): cannot parse vertex 4 \(line 4\): 'v 0.5 abc 1'$"
     with pytest.raises(SequenceError, match=msg):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_binary_garbage(seq):
     folder = seq[0]
     (folder / "4.obj").write_bytes(bytes(range(256)) * 4)
     with pytest.raises(SequenceError, match=r"^4\.obj \(frame 4\): "):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_garbled_face(seq):
@@ -206,7 +206,7 @@ def test_garbled_face(seq):
     corrupt(folder, "2.obj", lambda t: t.replace("f 3 2 5", "f 3 two 5"))
     msg = r"^2\.obj \(frame 2\): cannot parse face 2 \(line 8\): 'f 3 two 5'$"
     with pytest.raises(SequenceError, match=msg):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_nan_coordinate(seq):
@@ -215,7 +215,7 @@ def test_nan_coordinate(seq):
     text[2] = "v 0.0 nan 1.0"
     (folder / "4.obj").write_text("\n".join(text))
     with pytest.raises(SequenceError, match=r"^4\.obj \(frame 4\): non-finite coordinate at vertex 3$"):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_vertex_count_differs(seq):
@@ -225,7 +225,7 @@ def test_vertex_count_differs(seq):
         SequenceError,
         match=r"^3\.obj \(frame 3\): connectivity differs from 1\.obj \(frame 1\): 7 vertices vs 6$",
     ):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_faces_differ(seq):
@@ -236,14 +236,14 @@ def test_faces_differ(seq):
         match=r"^5\.obj \(frame 5\): connectivity differs from 1\.obj \(frame 1\): "
         r"face 7 is \(4, 6, 2\), expected \(4, 2, 6\)$",
     ):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_face_count_differs(seq):
     folder = seq[0]
     corrupt(folder, "2.obj", lambda t: t + "f 1 2 3\n")
     with pytest.raises(SequenceError, match=r"^2\.obj \(frame 2\): connectivity differs .*: 9 faces vs 8$"):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_index_out_of_range(seq):
@@ -253,14 +253,14 @@ def test_index_out_of_range(seq):
         SequenceError,
         match=r"^1\.obj \(frame 1\): face 2 \(line 8\) refers to vertex 7 but the file has 6 vertices$",
     ):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_index_zero(seq):
     folder = seq[0]
     corrupt(folder, "1.obj", lambda t: t.replace("f 3 2 5", "f 3 0 5"))
     with pytest.raises(SequenceError, match=r"uses vertex index 0 \(OBJ indices start at 1\)"):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_quad_is_rejected(seq):
@@ -269,14 +269,14 @@ def test_quad_is_rejected(seq):
     with pytest.raises(
         SequenceError, match=r"^1\.obj \(frame 1\): face 2 \(line 8\) has 4 vertices; only triangles"
     ):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_no_faces(seq):
     folder = seq[0]
     corrupt(folder, "1.obj", lambda t: "\n".join(x for x in t.splitlines() if not x.startswith("f")))
     with pytest.raises(SequenceError, match=r"^1\.obj \(frame 1\): no faces"):
-        io.load_sequence(folder)
+        exchange.load_sequence(folder)
 
 
 def test_duplicate_names_in_list(seq, tmp_path):
@@ -285,15 +285,15 @@ def test_duplicate_names_in_list(seq, tmp_path):
     other.mkdir()
     (other / "1.obj").write_text((folder / "1.obj").read_text())
     with pytest.raises(SequenceError, match=r"two frames are named '1\.obj'"):
-        io.load_sequence([folder / "1.obj", other / "1.obj"])
+        exchange.load_sequence([folder / "1.obj", other / "1.obj"])
 
 
 def test_require_frames():
     v, f = octahedron()
     anim = Animation(animate(v, 2), f, ["a.obj", "b.obj"])
-    io.require_frames(anim, 2, "for curvature")
+    exchange.require_frames(anim, 2, "for curvature")
     with pytest.raises(SequenceError, match=r"needs at least 3 frames for torsion, got 2$"):
-        io.require_frames(anim, 3, "for torsion")
+        exchange.require_frames(anim, 3, "for torsion")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -323,7 +323,7 @@ def messy():
 
 def test_cleaning_merges_only_what_coincides_in_every_frame():
     frames, faces = messy()
-    cf, cfaces, c = io.clean_sequence(frames, faces)
+    cf, cfaces, c = clean.clean_sequence(frames, faces)
     assert c.counts == {"merged_vertices": 1, "unreferenced_vertices": 1, "degenerate_faces": 1,
                         "duplicate_faces": 2}
     assert cf.shape == (5, 7, 3) and cfaces.shape == (9, 3)
@@ -344,7 +344,7 @@ def test_per_frame_cleaning_would_break_connectivity_but_ours_does_not():
     # vertex 7 coincides with vertex 2 in frames 0,1,2,4 only: per-frame welding would drop it there
     for k in (0, 1, 2, 4):
         assert np.array_equal(frames[k, 7], frames[k, 2])
-    cf, cfaces, c = io.clean_sequence(frames, faces)
+    cf, cfaces, c = clean.clean_sequence(frames, faces)
     assert cf.shape[1] == 7  # one vertex count for all frames
 
 
@@ -354,13 +354,13 @@ def test_negative_zero_equals_zero():
     frames = np.concatenate([frames, frames[:, :1]], axis=1)
     frames[:, 6] = 0.0
     frames[:, 0] = -0.0
-    cf, cfaces, c = io.clean_sequence(frames, np.concatenate([f, [[6, 2, 4]]]))
+    cf, cfaces, c = clean.clean_sequence(frames, np.concatenate([f, [[6, 2, 4]]]))
     assert c.counts["merged_vertices"] == 1
 
 
 def test_clean_identity_on_clean_mesh(seq):
     folder, frames, f = seq
-    anim = io.load_sequence(folder)
+    anim = exchange.load_sequence(folder)
     assert anim.cleaning.is_identity
     assert anim.cleaning.counts == {"merged_vertices": 0, "unreferenced_vertices": 0, "degenerate_faces": 0,
                                     "duplicate_faces": 0}
@@ -369,11 +369,11 @@ def test_clean_identity_on_clean_mesh(seq):
 def test_load_cleans_from_disk(tmp_path):
     frames, faces = messy()
     write_frames(tmp_path / "m", frames, faces)
-    anim = io.load_sequence(tmp_path / "m")
-    raw = io.load_sequence(tmp_path / "m", clean=False)
+    anim = exchange.load_sequence(tmp_path / "m")
+    raw = exchange.load_sequence(tmp_path / "m", clean=False)
     assert anim.n_vertices == 7 and raw.n_vertices == 9
     np.testing.assert_array_equal(restore_input_order(anim.frames, anim.cleaning), raw.frames)
-    s = io.sequence_summary(anim)
+    s = summary.sequence_summary(anim)
     assert s["vertices"] == 9 and s["faces"] == 12 and s["frames"] == 5
     assert s["cleaning"]["merged_groups"] == [[1, 7]]
     assert s["cleaning"]["coincide_in_frame1_only"] == 2
@@ -385,11 +385,11 @@ def test_load_cleans_from_disk(tmp_path):
 # ------------------------------------------------------------------------------------------------
 def test_obj_sequence_round_trip_is_exact(seq, tmp_path):
     folder, frames, f = seq
-    anim = io.load_sequence(folder)
+    anim = exchange.load_sequence(folder)
     out = tmp_path / "out"
-    written = io.write_obj_sequence(out, anim.frames, anim.faces, anim.names)
+    written = exchange.write_obj_sequence(out, anim.frames, anim.faces, anim.names)
     assert [p.name for p in written] == list(anim.names)
-    back = io.load_sequence(out)
+    back = exchange.load_sequence(out)
     np.testing.assert_array_equal(back.frames, anim.frames)
     np.testing.assert_array_equal(back.faces, anim.faces)
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
@@ -398,23 +398,23 @@ def test_obj_sequence_round_trip_is_exact(seq, tmp_path):
 def test_obj_precision(tmp_path):
     v, f = octahedron()
     frames = animate(v, 2) + 1e-9
-    io.write_obj_sequence(tmp_path / "p", frames, f, ["a.obj", "b.off"], precision=6)
+    exchange.write_obj_sequence(tmp_path / "p", frames, f, ["a.obj", "b.off"], precision=6)
     assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["a.obj", "b.obj"]
-    back = io.load_sequence(tmp_path / "p")
+    back = exchange.load_sequence(tmp_path / "p")
     np.testing.assert_allclose(back.frames, frames, rtol=1e-5, atol=1e-6)
 
 
 def test_write_refuses_input_folder_and_non_empty(seq, tmp_path):
     folder, frames, f = seq
-    paths = io.resolve_frame_paths(folder)
+    paths = exchange.resolve_frame_paths(folder)
     with pytest.raises(ParameterError, match="output folder is the input folder"):
-        io.write_obj_sequence(folder, frames, f, [p.name for p in paths], inputs=paths, overwrite=True)
+        exchange.write_obj_sequence(folder, frames, f, [p.name for p in paths], inputs=paths, overwrite=True)
     out = tmp_path / "o"
     out.mkdir()
     (out / "keep.txt").write_text("x")
     with pytest.raises(ParameterError, match="not empty"):
-        io.write_obj_sequence(out, frames, f, [p.name for p in paths])
-    io.write_obj_sequence(out, frames, f, [p.name for p in paths], overwrite=True)
+        exchange.write_obj_sequence(out, frames, f, [p.name for p in paths])
+    exchange.write_obj_sequence(out, frames, f, [p.name for p in paths], overwrite=True)
     assert (out / "keep.txt").read_text() == "x" and (out / "5.obj").exists()
 
 
@@ -422,7 +422,9 @@ def test_write_leaves_nothing_on_error(tmp_path, monkeypatch):
     v, f = octahedron()
     frames = animate(v, 4)
     calls = {"n": 0}
-    real = io._obj_bytes
+    from meshlab_motion.exchange import obj as obj_module
+
+    real = obj_module._obj_bytes
 
     def failing(*a, **k):
         calls["n"] += 1
@@ -430,9 +432,9 @@ def test_write_leaves_nothing_on_error(tmp_path, monkeypatch):
             raise OSError("disk full")
         return real(*a, **k)
 
-    monkeypatch.setattr(io, "_obj_bytes", failing)
+    monkeypatch.setattr(obj_module, "_obj_bytes", failing)
     with pytest.raises(OSError, match="disk full"):
-        io.write_obj_sequence(tmp_path / "w", frames, f, ["1.obj", "2.obj", "3.obj", "4.obj"])
+        exchange.write_obj_sequence(tmp_path / "w", frames, f, ["1.obj", "2.obj", "3.obj", "4.obj"])
     assert list((tmp_path / "w").iterdir()) == []
 
 
@@ -441,9 +443,9 @@ def test_write_rejects_bad_arrays(tmp_path):
     frames = animate(v, 2)
     frames[1, 0, 0] = np.nan
     with pytest.raises(SequenceError, match="non-finite"):
-        io.write_obj_sequence(tmp_path / "x", frames, f, ["a.obj", "b.obj"])
+        exchange.write_obj_sequence(tmp_path / "x", frames, f, ["a.obj", "b.obj"])
     with pytest.raises(ParameterError, match="plain file name"):
-        io.write_obj_sequence(tmp_path / "x", animate(v, 2), f, ["a.obj", "../b.obj"])
+        exchange.write_obj_sequence(tmp_path / "x", animate(v, 2), f, ["a.obj", "../b.obj"])
     assert not (tmp_path / "x").exists()
 
 
@@ -453,7 +455,7 @@ def test_obj_indented_lines_anywhere(tmp_path):
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f.tolist()]
     lines = [("   " + x if k > 9 else x) for k, x in enumerate(lines)]
     (tmp_path / "i.obj").write_text("\n".join(lines))
-    verts, faces = io.read_frame(tmp_path / "i.obj")
+    verts, faces = exchange.read_frame(tmp_path / "i.obj")
     np.testing.assert_array_equal(faces, f)
 
 
@@ -485,7 +487,7 @@ def test_cleaning_invariants(seed, n_frames, n_dups, n_touch, n_extra_faces):
     frames = np.concatenate([frames, extra], axis=1)
     total = frames.shape[1]
     faces = np.concatenate([f, rng.integers(0, total, size=(n_extra_faces, 3))])
-    cf, cfaces, c = io.clean_sequence(frames, faces)
+    cf, cfaces, c = clean.clean_sequence(frames, faces)
     # exact restoration of the input vertex order
     np.testing.assert_array_equal(restore_input_order(cf, c), frames)
     # every kept face is a triangle of distinct vertices, no two share a vertex set
@@ -505,5 +507,5 @@ def test_cleaning_invariants(seed, n_frames, n_dups, n_touch, n_extra_faces):
         t, s = c.to_clean[touch], c.to_clean[src[n_dups:]]
         assert ((t != s) | (t == -1)).all()
     # idempotent
-    cf2, cfaces2, c2 = io.clean_sequence(cf, cfaces)
+    cf2, cfaces2, c2 = clean.clean_sequence(cf, cfaces)
     assert c2.is_identity and np.array_equal(cfaces2, cfaces)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshlab_motion import io
+from meshlab_motion import clean, exchange, summary
 from meshlab_motion.errors import ParameterError, SequenceError
 
 try:  # the tests folder is not a package (pytest puts it on sys.path)
@@ -47,7 +47,7 @@ def test_ply_quality_colors_and_extra_round_trip(tmp_path):
     colors = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [10, 20, 30], [1, 2, 3], [200, 100, 50]])
     path = tmp_path / "frame.ply"
     extra = {"torsion": q * 2, "seg": q * 0}
-    io.write_ply(path, v, f, quality=q, colors=colors.astype(np.uint8), extra=extra)
+    exchange.write_ply(path, v, f, quality=q, colors=colors.astype(np.uint8), extra=extra)
     _ms, m = read_ply_with_pymeshlab(path)
     np.testing.assert_array_equal(m.vertex_matrix(), v)  # doubles: exact
     np.testing.assert_array_equal(m.face_matrix(), f)
@@ -62,10 +62,10 @@ def test_ply_quality_colors_and_extra_round_trip(tmp_path):
 
 def test_ply_float_colors_and_geometry_only(tmp_path):
     v, f = octahedron()
-    io.write_ply(tmp_path / "a.ply", v, f, colors=np.full((6, 4), 0.5))
+    exchange.write_ply(tmp_path / "a.ply", v, f, colors=np.full((6, 4), 0.5))
     _ms, m = read_ply_with_pymeshlab(tmp_path / "a.ply")
     np.testing.assert_allclose(m.vertex_color_matrix(), 128 / 255, atol=1e-6)
-    io.write_ply(tmp_path / "b.ply", v, f)
+    exchange.write_ply(tmp_path / "b.ply", v, f)
     _ms, m = read_ply_with_pymeshlab(tmp_path / "b.ply")
     assert m.vertex_number() == 6 and m.face_number() == 8
 
@@ -85,7 +85,7 @@ def test_ply_float_colors_and_geometry_only(tmp_path):
 def test_ply_rejects_bad_fields(tmp_path, kwargs, match):
     v, f = octahedron()
     with pytest.raises(ParameterError, match=match):
-        io.write_ply(tmp_path / "x.ply", v, f, **kwargs)
+        exchange.write_ply(tmp_path / "x.ply", v, f, **kwargs)
     assert not list(tmp_path.iterdir())
 
 
@@ -93,8 +93,8 @@ def test_ply_frame_set_loads_through_pymeshlab(tmp_path):
     v, f = octahedron()
     frames = animate(v, 4)
     for k in range(4):
-        io.write_ply(tmp_path / f"f{k + 1}.ply", frames[k], f)
-    anim = io.load_sequence(tmp_path)
+        exchange.write_ply(tmp_path / f"f{k + 1}.ply", frames[k], f)
+    anim = exchange.load_sequence(tmp_path)
     assert anim.names == ("f1.ply", "f2.ply", "f3.ply", "f4.ply")
     np.testing.assert_array_equal(anim.frames, frames)
     np.testing.assert_array_equal(anim.faces, f)
@@ -112,14 +112,14 @@ def test_off_frame_set_and_connectivity_check(tmp_path):
     frames = animate(v, 3)
     for k in range(3):
         write_off(tmp_path / f"p-{k + 1:02d}.off", frames[k], f)
-    anim = io.load_sequence(tmp_path)
+    anim = exchange.load_sequence(tmp_path)
     np.testing.assert_allclose(anim.frames, frames)
     np.testing.assert_array_equal(anim.faces, f)
     g = f.copy()
     g[[2, 3]] = g[[3, 2]]
     write_off(tmp_path / "p-02.off", frames[1], g)
     with pytest.raises(SequenceError, match=r"^p-02\.off \(frame 2\): connectivity differs from p-01\.off"):
-        io.load_sequence(tmp_path)
+        exchange.load_sequence(tmp_path)
 
 
 def test_garbled_and_empty_off(tmp_path):
@@ -127,10 +127,10 @@ def test_garbled_and_empty_off(tmp_path):
     write_off(tmp_path / "1.off", v, f)
     (tmp_path / "2.off").write_text("OFF\nthis is not a mesh\n")
     with pytest.raises(SequenceError, match=r"^2\.off \(frame 2\): "):
-        io.load_sequence(tmp_path)
+        exchange.load_sequence(tmp_path)
     (tmp_path / "2.off").write_text("")
     with pytest.raises(SequenceError, match=r"^2\.off \(frame 2\): empty file$"):
-        io.load_sequence(tmp_path)
+        exchange.load_sequence(tmp_path)
 
 
 def test_off_quad_is_rejected(tmp_path):
@@ -139,7 +139,7 @@ def test_off_quad_is_rejected(tmp_path):
     text = (tmp_path / "1.off").read_text().replace("3 0 2 4\n", "4 0 2 4 1\n")
     (tmp_path / "1.off").write_text(text)
     with pytest.raises(SequenceError, match=r"^1\.off \(frame 1\): the file's 8 faces include polygons"):
-        io.load_sequence(tmp_path)
+        exchange.load_sequence(tmp_path)
 
 
 def test_our_cleaning_agrees_with_pymeshlab_filters_on_a_static_mesh(tmp_path):
@@ -151,7 +151,7 @@ def test_our_cleaning_agrees_with_pymeshlab_filters_on_a_static_mesh(tmp_path):
     frames, faces = messy()
     static = np.repeat(frames[:1], 3, axis=0)
     static[:, 7] = static[:, 2]  # now vertex 7 coincides with vertex 2 in every frame too
-    cf, cfaces, c = io.clean_sequence(static, faces)
+    cf, cfaces, c = clean.clean_sequence(static, faces)
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(static[0], faces.astype(np.int32)))
     ms.meshing_remove_duplicate_vertices()
@@ -167,15 +167,15 @@ def test_our_cleaning_agrees_with_pymeshlab_filters_on_a_static_mesh(tmp_path):
 
 def test_mesh_topology_pinch_and_agreement_with_pymeshlab():
     v, f = octahedron()
-    t = io.mesh_topology(f)
+    t = summary.mesh_topology(f)
     assert t == {"connected_components": 1, "boundary_edges": 0, "non_manifold_edges": 0,
                  "non_manifold_vertices": 0, "euler_characteristic": 2, "closed": True, "two_manifold": True}
     # two octahedra sharing one vertex: a pinch point; a third face on an edge: a non-manifold edge
     g = np.concatenate([f, f + 5])  # vertex 5 of the first is vertex 0 of the second
-    t = io.mesh_topology(g)
+    t = summary.mesh_topology(g)
     assert t["non_manifold_vertices"] == 1 and t["connected_components"] == 1 and t["closed"]
     h = np.concatenate([f, [[0, 2, 6]]])
-    t = io.mesh_topology(h, 7)
+    t = summary.mesh_topology(h, 7)
     assert t["non_manifold_edges"] == 1 and t["boundary_edges"] == 2
     ms = pymeshlab.MeshSet()
     verts = np.concatenate([v, v[1:] + [0, 0, -2]])  # 11 vertices: the second shares vertex 5

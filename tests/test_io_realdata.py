@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshlab_motion import io
+from meshlab_motion import exchange, summary
 from meshlab_motion.cli import main
 from meshlab_motion.errors import SequenceError
 from meshlab_motion.sequence import restore_input_order
@@ -27,7 +27,7 @@ def test_horse_gallop_counts(horse_dir, capsys):
 
 def test_horse_matches_pymeshlab(horse_dir):
     pymeshlab = pytest.importorskip("pymeshlab")
-    anim = io.load_sequence(horse_dir, frames="0:48:23")
+    anim = exchange.load_sequence(horse_dir, frames="0:48:23")
     ms = pymeshlab.MeshSet()
     for k, name in enumerate(anim.names):
         ms.load_new_mesh(str(horse_dir / name))
@@ -50,8 +50,8 @@ def test_cow_numeric_order_and_one_coincident_pair(cow_dir, capsys):
 
 
 def test_cow_pair_coincides_in_every_frame_and_restores(cow_dir):
-    anim = io.load_sequence(cow_dir, frames=40)
-    raw = io.load_sequence(cow_dir, frames=40, clean=False)
+    anim = exchange.load_sequence(cow_dir, frames=40)
+    raw = exchange.load_sequence(cow_dir, frames=40, clean=False)
     shared = np.flatnonzero(np.bincount(anim.cleaning.to_clean[anim.cleaning.to_clean >= 0]) == 2)
     assert shared.size == 1
     pair = np.flatnonzero(anim.cleaning.to_clean == shared[0])
@@ -64,7 +64,7 @@ def test_cow_pair_coincides_in_every_frame_and_restores(cow_dir):
 def test_camel_remeshed_rejected_naming_first_differing_frame(camel_dir, capsys):
     with pytest.raises(SequenceError, match=r"^camel-gallop-02\.off \(frame 2\): connectivity differs from "
                                             r"camel-gallop-01\.off \(frame 1\): \d+ vertices vs 4999$"):
-        io.load_sequence(camel_dir)
+        exchange.load_sequence(camel_dir)
     assert main(["validate", str(camel_dir)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "camel-gallop-02.off (frame 2)" in err[0]
@@ -101,8 +101,8 @@ def test_topology_agrees_with_pymeshlab(name):
     from conftest import shared_sequence
 
     pymeshlab = pytest.importorskip("pymeshlab")
-    anim = io.load_sequence(shared_sequence(name), frames=1)
-    ours = io.mesh_topology(anim.faces, anim.n_vertices)
+    anim = exchange.load_sequence(shared_sequence(name), frames=1)
+    ours = summary.mesh_topology(anim.faces, anim.n_vertices)
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(anim.frames[0], anim.faces.astype(np.int32)))
     pm = ms.get_topological_measures()

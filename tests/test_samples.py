@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshlab_motion import io
+from meshlab_motion import exchange
 
 ROOT = Path(__file__).resolve().parents[1]
 CREATURE = ROOT / "samples" / "creature"
@@ -24,7 +24,7 @@ def load_generator():
 
 @pytest.fixture(scope="module")
 def creature():
-    return io.load_sequence(CREATURE)
+    return exchange.load_sequence(CREATURE)
 
 
 def test_sample_size_and_order(creature):

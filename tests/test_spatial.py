@@ -118,9 +118,9 @@ def test_bad_parameters_raise():
 
 @pytest.mark.realdata
 def test_horse_segments_connected_and_capped(horse_dir):
-    from meshlab_motion import io
+    from meshlab_motion import exchange
 
-    anim = io.load_sequence(horse_dir, frames="0:48:6")
+    anim = exchange.load_sequence(horse_dir, frames="0:48:6")
     kappa, tau = motion.motion_strength(anim.frames)
     lab = spatial.segment_vertices(anim.frames, kappa, tau, anim.faces, 20, max_vertices=500)
     sizes = np.bincount(lab)

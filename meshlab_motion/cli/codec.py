@@ -26,14 +26,14 @@ def _read(path) -> bytes:
 def run_decompress(args) -> int:
     import time
 
-    from .. import codec, io
+    from .. import codec, exchange
     from ..sequence import restore_input_order
 
     t0 = time.perf_counter()
     if args.max_bytes is not None and args.bpvf is not None:
         raise ParameterError("give --max-bytes or --bpvf, not both")
     data = _read(args.file)
-    io.check_output_dir(args.output, inputs=[args.file], overwrite=args.overwrite)
+    exchange.check_output_dir(args.output, inputs=[args.file], overwrite=args.overwrite)
     max_bytes = args.max_bytes
     if args.bpvf is not None:
         if not args.bpvf > 0:
@@ -55,7 +55,7 @@ def run_decompress(args) -> int:
     dec = codec.decode_bytes(data, max_bytes=max_bytes, frames=args.frames)
     anim = dec.animation
     cl = anim.cleaning
-    io.write_obj_sequence(
+    exchange.write_obj_sequence(
         args.output,
         restore_input_order(anim.frames, cl),
         cl.original_faces,

@@ -54,8 +54,8 @@ def add_input_arguments(p) -> None:
 
 
 def add_method_arguments(p) -> None:
-    """The method's parameters (everything in ``pipeline.Params``)."""
-    from ..pipeline import DEFAULT_MAX_SEGMENT_VERTICES, Params
+    """The method's parameters (everything in ``method.Params``)."""
+    from ..method import DEFAULT_MAX_SEGMENT_VERTICES, Params
 
     d = Params()
     g = p.add_argument_group("method")
@@ -118,13 +118,13 @@ def add_method_arguments(p) -> None:
 
 
 def params_from_args(args, defaults: dict | None = None):
-    """``pipeline.Params`` from parsed arguments (raises ``ParameterError``).
+    """``method.Params`` from parsed arguments (raises ``ParameterError``).
 
     ``-S``, ``-K`` and ``--max-segment-vertices`` left out on the command line take their value from
     ``defaults`` (``compress -o`` passes the codec's measured ``RECOMMENDED_PARAMS``), else from
-    ``pipeline.Params``.
+    ``method.Params``.
     """
-    from ..pipeline import Params
+    from ..method import Params
 
     d = {**Params().to_dict(), **(defaults or {})}
 
@@ -152,9 +152,9 @@ def input_source(args):
 
 def load_input(args):
     """The ``Animation`` named by the input arguments."""
-    from .. import io
+    from .. import exchange
 
-    return io.load_sequence(input_source(args), frames=args.frames, max_vertices=args.max_vertices)
+    return exchange.load_sequence(input_source(args), frames=args.frames, max_vertices=args.max_vertices)
 
 
 class StageProgress:
@@ -265,7 +265,7 @@ def format_summary(report: dict, source: str) -> str:
 
 def compress_analysis(args, *, progress=None):
     """Load and run the method; returns ``(anim, result, seconds)``. Shared with file-writing commands."""
-    from .. import pipeline
+    from .. import method
 
     params = params_from_args(args)
     t = time.perf_counter()
@@ -273,7 +273,7 @@ def compress_analysis(args, *, progress=None):
         progress("load")
     anim = load_input(args)
     load_s = time.perf_counter() - t
-    result = pipeline.run(anim, params, progress=progress)
+    result = method.run(anim, params, progress=progress)
     return anim, result, load_s
 
 
@@ -322,7 +322,7 @@ def write_compressed_file(args, anim, params, analysis, seconds: dict):
     ``(F, N, 3)`` (cleaned vertices), which are what a user of the file gets.
     """
     from .. import codec, metrics
-    from ..io import _atomic_write_bytes
+    from ..exchange import atomic_write_bytes
     from ..sequence import restore_input_order
 
     t = time.perf_counter()
@@ -341,7 +341,7 @@ def write_compressed_file(args, anim, params, analysis, seconds: dict):
     if out.is_dir():
         raise ParameterError(f"{args.output}: is a folder, expected a file name")
     out.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write_bytes(out, data)
+    atomic_write_bytes(out, data)
     seconds["encode"] = round(time.perf_counter() - t, 4)
     t = time.perf_counter()
     dec = codec.decode_bytes(data)
@@ -391,15 +391,15 @@ def run_compress(args) -> int:
     (``kg_error``, ``rmse``, ``max_error``, ``per_frame_kg``) are those of the *decoded file*, and
     ``--factor`` plays no part (the quantization step decides what is kept).
     """
-    from .. import io, metrics, pipeline
+    from .. import exchange, method, metrics
     from ..sequence import restore_input_order
 
     t0 = time.perf_counter()
     file_mode = getattr(args, "output", None) is not None
     params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad parameters fail first
-    paths = io.resolve_frame_paths(input_source(args))
+    paths = exchange.resolve_frame_paths(input_source(args))
     if args.reconstruct is not None:
-        io.check_output_dir(args.reconstruct, inputs=paths, overwrite=args.overwrite)
+        exchange.check_output_dir(args.reconstruct, inputs=paths, overwrite=args.overwrite)
     if args.report is not None and Path(args.report).is_dir():
         raise ParameterError(f"{args.report}: report path is a folder")
     if file_mode:
@@ -418,7 +418,7 @@ def run_compress(args) -> int:
             t = time.perf_counter()
             anim = load_input(args)
             sec = {"load": time.perf_counter() - t}
-            analysis = pipeline.analyse(anim, params, seconds=sec, progress=bar)
+            analysis = method.analyse(anim, params, seconds=sec, progress=bar)
             report = _file_mode_report(anim, params, analysis, sec)
             seconds = report.pop("seconds")
             bar("encode")
@@ -445,7 +445,7 @@ def run_compress(args) -> int:
         if args.reconstruct is not None:
             t = time.perf_counter()
             bar("write")
-            io.write_obj_sequence(
+            exchange.write_obj_sequence(
                 args.reconstruct,
                 restore_input_order(frames_hat, cl),
                 cl.original_faces,

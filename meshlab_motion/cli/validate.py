@@ -46,7 +46,7 @@ def _source(args):
 
 
 def format_summary(s: dict) -> str:
-    """The human-readable form of ``io.sequence_summary``."""
+    """The human-readable form of ``summary.sequence_summary``."""
     c = s["cleaning"]
     lo = ", ".join(f"{x:.6g}" for x in s["bbox"]["min"])
     hi = ", ".join(f"{x:.6g}" for x in s["bbox"]["max"])
@@ -93,22 +93,22 @@ def _emit(text: str) -> None:
 
 
 def run_validate(args) -> int:
-    from .. import io
+    from .. import summary
 
-    summary = io.read_sequence_summary(_source(args), frames=args.frames, max_vertices=args.max_vertices)
+    summary = summary.read_sequence_summary(_source(args), frames=args.frames, max_vertices=args.max_vertices)
     _emit(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
 
 
 def run_clean(args) -> int:
-    from .. import io
+    from .. import exchange
 
     source = _source(args)
-    paths = io.resolve_frame_paths(source)
+    paths = exchange.resolve_frame_paths(source)
     # refuse a bad output folder before the (possibly long) load
-    io.check_output_dir(args.output, inputs=paths, overwrite=args.overwrite)
-    anim = io.load_sequence(source, frames=args.frames, max_vertices=args.max_vertices)
-    written = io.write_obj_sequence(
+    exchange.check_output_dir(args.output, inputs=paths, overwrite=args.overwrite)
+    anim = exchange.load_sequence(source, frames=args.frames, max_vertices=args.max_vertices)
+    written = exchange.write_obj_sequence(
         args.output,
         anim.frames,
         anim.faces,

@@ -60,7 +60,7 @@ def run_render(args) -> int:
     if out.suffix.lower() not in ("", ".gif", ".mp4", ".png"):
         raise ParameterError(f"{out}: output must end in .gif, .mp4 or .png (one still), or be a folder")
     if not out.suffix:  # a folder of PNGs: never the input folder
-        from ..io import check_output_dir
+        from ..exchange import check_output_dir
 
         check_output_dir(out, inputs=[args.input], overwrite=True)
     ins = _inspect(args)
@@ -96,7 +96,7 @@ def run_annotate(args) -> int:
     import json
 
     from ..annotate import annotate_sequence
-    from ..io import check_output_dir
+    from ..exchange import check_output_dir
     from ..plots import per_frame_kg_plot
 
     names = args.fields.split(",") if args.fields else list(FIELD_NAMES)

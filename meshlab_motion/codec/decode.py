@@ -48,7 +48,7 @@ from .transform import (
 
 @dataclass(frozen=True)
 class CodedLabels:
-    """The labels a file carries (duck-compatible with ``pipeline.Analysis`` for labels)."""
+    """The labels a file carries (duck-compatible with ``method.Analysis`` for labels)."""
 
     frame_labels: np.ndarray
     segment_labels: list
@@ -154,7 +154,7 @@ def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], lis
 def _frame_selection(frames, F: int) -> np.ndarray:
     if frames is None:
         return np.arange(F)
-    from ..io import select_frames
+    from ..exchange import select_frames
 
     if isinstance(frames, tuple) and len(frames) == 2:
         frames = slice(*frames)
@@ -178,7 +178,7 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
     max_bytes : int, optional
         Decode only ``data[:max_bytes]`` (progressive decoding: a coarser animation).
     frames : None, int, slice, (start, stop) or "start:stop[:step]"
-        Frames to decode (0-based, Python slice semantics as in ``io.select_frames``); only the
+        Frames to decode (0-based, Python slice semantics as in ``exchange.select_frames``); only the
         temporal clusters holding them are decoded.
 
     Returns

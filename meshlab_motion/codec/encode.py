@@ -100,7 +100,7 @@ def prepare(
     anim: Animation, params, *, analysis=None, temporal: str = DEFAULT_TEMPORAL, progress=None
 ) -> Prepared:
     """Analysis, bases, transform and the step-independent sections of a file."""
-    from ..pipeline import analyse
+    from ..method import analyse
 
     if temporal not in TEMPORAL_IDS:
         raise ParameterError(f"temporal transform must be one of {sorted(TEMPORAL_IDS)}, got {temporal!r}")
@@ -367,11 +367,11 @@ def encode_animation(
     ----------
     anim : Animation
         ``frames (F, N, 3)``, ``faces (M, 3)``, names, cleaning record.
-    params : pipeline.Params
+    params : method.Params
         Method parameters (clusters, segments, alpha, seeds, ...).
     step, quality, target_kg, target_bpvf : float, optional
         Rate control, at most one (see the module docstring); default ``quality=DEFAULT_QUALITY``.
-    analysis : pipeline.Analysis, optional
+    analysis : method.Analysis, optional
         Reuse an analysis already computed for ``anim`` with ``params``.
     temporal : {"klt", "dct", "none"}
         Transform along time inside each temporal cluster: a temporal PCA whose basis is sent

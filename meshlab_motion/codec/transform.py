@@ -19,7 +19,7 @@ from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE
 
 
 def derive_clean_faces(original_faces: np.ndarray, to_clean: np.ndarray) -> np.ndarray:
-    """Cleaned faces from the input faces and the cleaning map, as ``io.clean_sequence`` builds them.
+    """Cleaned faces from the input faces and the cleaning map, as ``clean.clean_sequence`` builds them.
 
     Faces are mapped through ``to_clean``; faces with a repeated index (degenerate) are dropped, then
     repeated faces (same vertex set) keep their first occurrence; input order is kept.
@@ -54,8 +54,8 @@ def check_segments(segment_labels: list[np.ndarray]) -> None:
 
 
 def build_bases(faces: np.ndarray, segment_labels: list[np.ndarray], cache: dict | None = None) -> list:
-    """Per cluster, the list of SegmentBasis (``pipeline.bases_for``: the one shared builder)."""
-    from ..pipeline import bases_for
+    """Per cluster, the list of SegmentBasis (``method.bases_for``: the one shared builder)."""
+    from ..method import bases_for
 
     with threadpool_limits(1):
         return bases_for(faces, list(segment_labels), cache=cache)

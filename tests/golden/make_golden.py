@@ -44,7 +44,7 @@ def golden_animation():
 
 
 def golden_params():
-    from meshlab_motion.pipeline import Params
+    from meshlab_motion.method import Params
 
     return Params(clusters=2, segments=2, max_segment_vertices=60)
 

@@ -240,7 +240,7 @@ def analyse(
     -------
     Analysis
     """
-    from .io import require_frames  # a 1-frame sequence is a bad input (SequenceError naming it)
+    from .exchange import require_frames  # a 1-frame sequence is a bad input (SequenceError naming it)
 
     require_frames(anim, 2, "(the method follows every vertex over time)")
     params.check(anim.n_frames, anim.n_vertices)

@@ -1,0 +1,44 @@
+"""Reading and writing mesh animations: one module per format, reader beside writer.
+
+``paths``    which frame files a source names, natural order, frame selection, output folders
+``obj``      Wavefront OBJ frames (numpy reader, writer)
+``meshlab``  OFF/PLY frames read through pymeshlab
+``ply``      PLY writer (MeshLab's per-vertex quality and colours)
+``load``     ``load_sequence``: frames -> checked, cleaned ``Animation``
+``atomic``   the one atomic-write helper every writer uses
+"""
+
+from __future__ import annotations
+
+from .atomic import AtomicFiles, atomic_write_bytes, atomic_write_text, write_json
+from .load import cap_vertices, load_sequence, read_frame, require_frames
+from .obj import write_obj, write_obj_sequence
+from .paths import (
+    FRAME_SUFFIXES,
+    check_output_dir,
+    natural_key,
+    natural_sorted,
+    resolve_frame_paths,
+    select_frames,
+)
+from .ply import write_ply
+
+__all__ = [
+    "FRAME_SUFFIXES",
+    "AtomicFiles",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "cap_vertices",
+    "check_output_dir",
+    "load_sequence",
+    "natural_key",
+    "natural_sorted",
+    "read_frame",
+    "require_frames",
+    "resolve_frame_paths",
+    "select_frames",
+    "write_json",
+    "write_obj",
+    "write_obj_sequence",
+    "write_ply",
+]

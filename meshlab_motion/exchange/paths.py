@@ -1,0 +1,167 @@
+"""Frame files: which files a source names, their natural order, frame selection, output folders."""
+
+from __future__ import annotations
+
+import glob as _glob
+import os
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ParameterError, SequenceError
+
+FRAME_SUFFIXES = (".obj", ".off", ".ply")
+_GLOB_CHARS = re.compile(r"[*?\[]")
+_DIGITS = re.compile(r"(\d+)")
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key that orders digit runs by value: ``1.obj < 2.obj < 10.obj``.
+
+    Case-insensitive; the name itself breaks ties so the order is total.
+    """
+    parts = _DIGITS.split(str(name).lower())
+    key = tuple((0, int(p), "") if i % 2 else (1, 0, p) for i, p in enumerate(parts) if p != "")
+    return key, str(name)
+
+
+def natural_sorted(items: Iterable) -> list:
+    """``items`` (strings or paths) in natural order of their file names, then of their full paths."""
+    return sorted(items, key=lambda p: (natural_key(os.path.basename(str(p))), natural_key(str(p))))
+
+
+def resolve_frame_paths(source, *, sort: bool = True) -> list[Path]:
+    """The frame files named by ``source``, as absolute paths in natural order.
+
+    Parameters
+    ----------
+    source : str or os.PathLike or sequence of them
+        A folder (its ``.obj``/``.off``/``.ply`` files, hidden files skipped), a glob pattern
+        (``"run/*.obj"``), one file, or a list of files (or of folders/globs, concatenated).
+    sort : bool
+        Natural-sort the files by name (default). With ``False`` a list keeps the given order.
+
+    Raises
+    ------
+    SequenceError
+        Missing folder or file, empty folder, glob matching nothing, unsupported file type, or two
+        frames with the same file name (the names are used when writing results).
+    """
+    if isinstance(source, (str, os.PathLike)):
+        items = [source]
+        single = True
+    elif isinstance(source, Sequence) and not isinstance(source, bytes):
+        items = list(source)
+        single = False
+        if not items:
+            raise SequenceError("no input frames given (empty list)")
+    else:
+        raise ParameterError(
+            f"source must be a folder, a glob or a list of files, got {type(source).__name__}"
+        )
+
+    paths: list[Path] = []
+    for item in items:
+        text = os.fspath(item)
+        p = Path(text)
+        if p.is_dir():
+            found = [
+                c
+                for c in p.iterdir()
+                if c.is_file() and not c.name.startswith(".") and c.suffix.lower() in FRAME_SUFFIXES
+            ]
+            if not found:
+                raise SequenceError(f"{text}: folder holds no frame files ({', '.join(FRAME_SUFFIXES)})")
+            paths.extend(natural_sorted(found))
+        elif p.is_file():
+            if p.suffix.lower() not in FRAME_SUFFIXES:
+                raise SequenceError(
+                    f"{text}: unsupported frame file type (expected {', '.join(FRAME_SUFFIXES)})"
+                )
+            paths.append(p)
+        elif _GLOB_CHARS.search(text):
+            found = [Path(c) for c in _glob.glob(text) if Path(c).is_file()]
+            found = [c for c in found if c.suffix.lower() in FRAME_SUFFIXES]
+            if not found:
+                raise SequenceError(f"{text}: pattern matches no frame files")
+            paths.extend(natural_sorted(found))
+        else:
+            raise SequenceError(f"{text}: no such folder or file")
+    paths = [p.resolve() for p in paths]
+    if sort and not single:
+        paths = natural_sorted(paths)
+    names = [p.name for p in paths]
+    if len(set(names)) != len(names):
+        seen: set[str] = set()
+        dup = next(n for n in names if n in seen or seen.add(n))
+        raise SequenceError(f"two frames are named {dup!r}; frame file names must be unique")
+    return paths
+
+
+def select_frames(items: Sequence, frames=None) -> list:
+    """Apply a frame selection to the ordered frame list.
+
+    ``frames`` is ``None`` (all), an int ``n`` (the first ``n``), a slice, or a string
+    ``"start:stop:step"`` (Python slice syntax, 0-based, e.g. ``"0:48:2"``; a plain ``"10"`` means
+    the first 10).
+    """
+    items = list(items)
+    if frames is None:
+        return items
+    if isinstance(frames, bool):
+        raise ParameterError(f"frames must be an int, a slice or 'start:stop:step', got {frames!r}")
+    if isinstance(frames, (int, np.integer)):
+        if frames < 1:
+            raise ParameterError(f"frames must be at least 1, got {int(frames)}")
+        sel = slice(0, int(frames))
+    elif isinstance(frames, slice):
+        sel = frames
+    elif isinstance(frames, str):
+        text = frames.strip()
+        try:
+            if ":" not in text:
+                return select_frames(items, int(text))
+            parts = text.split(":")
+            if len(parts) > 3:
+                raise ValueError
+            nums = [int(p) if p.strip() else None for p in parts]
+        except ValueError:
+            raise ParameterError(f"frame selection {frames!r} is not N or start:stop:step") from None
+        sel = slice(*nums)
+    else:
+        raise ParameterError(f"frames must be an int, a slice or 'start:stop:step', got {frames!r}")
+    if sel.step is not None and sel.step <= 0:
+        raise ParameterError(f"frame selection step must be positive, got {sel.step}")
+    chosen = items[sel]
+    if not chosen:
+        raise ParameterError(f"frame selection {frames!r} selects none of the {len(items)} frames")
+    return chosen
+
+
+
+def check_output_dir(outdir, *, inputs=None, overwrite: bool = False) -> Path:
+    """Refuse an output folder that is an input folder, or that is not empty (unless ``overwrite``).
+
+    ``inputs`` are the input frame files (or folders); the folder of any of them is refused.
+    Returns the absolute output path. Raises ``ParameterError``.
+    """
+    out = Path(outdir).expanduser().resolve()
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"{outdir}: output exists and is not a folder")
+    for item in inputs or ():
+        p = Path(item).resolve()
+        folder = p if p.is_dir() else p.parent
+        if folder == out:
+            raise ParameterError(f"{outdir}: output folder is the input folder; choose another one")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise ParameterError(f"{outdir}: output folder is not empty (use --overwrite to replace files)")
+    return out
+
+
+
+
+def where(path: Path, frame: int | None) -> str:
+    """``"0007.obj (frame 7)"``: how error messages name a frame file."""
+    return f"{Path(path).name} (frame {frame})" if frame is not None else Path(path).name
