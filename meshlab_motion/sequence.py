@@ -1,9 +1,18 @@
-"""The Animation value: F frames of N vertices sharing one triangle list.
+"""The Animation value: F frames of N vertices sharing one triangle list, and what the input carried.
 
 Everything downstream works on plain arrays: ``frames`` is ``(F, N, 3) float64`` with the time axis
 first, ``faces`` is ``(M, 3) int64`` (0-based, into the cleaned vertices). ``cleaning`` records how the
 cleaned vertices relate to the vertices of the input files, so every result can be written back in the
-input's vertex order and connectivity.
+input's vertex order and connectivity. ``surface`` (a :class:`Surface`) holds what the input carried
+besides moving positions — its own polygons, UVs, normals, groups, materials, colours — in the input's
+layout, so writers give the mesh back as it was.
+
+Polygons
+    The core stages work on one triangulation fixed for the whole sequence and derived from the polygons
+    alone (connectivity, never geometry), so a decoder rebuilds it: :func:`fan_triangulate` splits a
+    polygon ``(c0, c1, ..., ck-1)`` into ``(c0, ci, ci+1)``, i = 1..k-2, in face order. For a triangle
+    mesh it is the identity. ``Cleaning.original_faces`` holds these triangles (input vertex indices);
+    :func:`polygons_from_fan` inverts it given the corner counts.
 """
 
 from __future__ import annotations
@@ -67,18 +76,228 @@ def identity_cleaning(n_frames: int, n_vertices: int, faces: np.ndarray) -> Clea
     )
 
 
+def fan_triangulate(face_sizes, face_corners) -> tuple[np.ndarray, np.ndarray]:
+    """One fixed triangulation of polygons, from connectivity alone.
+
+    Parameters
+    ----------
+    face_sizes : (P,) int array
+        Corners of every polygon (>= 3).
+    face_corners : (C,) int array
+        Vertex of every corner, polygon after polygon (``C = face_sizes.sum()``).
+
+    Returns
+    -------
+    triangles : (M, 3) int64 array
+        ``(c0, ci, ci+1)`` for i = 1..k-2 of every polygon, in polygon order (``M = sum(k - 2)``).
+    polygon_of_triangle : (M,) int64 array
+        The polygon each triangle comes from.
+    """
+    k = np.asarray(face_sizes, dtype=np.int64)
+    c = np.asarray(face_corners, dtype=np.int64)
+    if k.ndim != 1 or c.ndim != 1 or int(k.sum()) != c.size:
+        raise SequenceError(f"face sizes sum to {int(k.sum())} but there are {c.size} corners")
+    if k.size and k.min() < 3:
+        raise SequenceError(f"polygon {int(np.flatnonzero(k < 3)[0]) + 1} has fewer than 3 corners")
+    start = np.concatenate([[0], np.cumsum(k)[:-1]])
+    n_tri = k - 2
+    poly = np.repeat(np.arange(k.size, dtype=np.int64), n_tri)
+    # i = 1..k-2 inside each polygon
+    i = np.arange(poly.size, dtype=np.int64) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri) + 1
+    s0 = start[poly]
+    tri = np.stack([c[s0], c[s0 + i], c[s0 + i + 1]], axis=1)
+    return tri, poly
+
+
+def polygons_from_fan(triangles, face_sizes) -> np.ndarray:
+    """Polygon corners ``(C,) int64`` from their fan triangles (the inverse of :func:`fan_triangulate`)."""
+    t = np.asarray(triangles, dtype=np.int64)
+    k = np.asarray(face_sizes, dtype=np.int64)
+    n_tri = k - 2
+    if int(n_tri.sum()) != t.shape[0]:
+        raise SequenceError(f"{t.shape[0]} triangles for polygons that need {int(n_tri.sum())}")
+    first = np.cumsum(n_tri) - n_tri  # first triangle of each polygon
+    out = np.empty(int(k.sum()), dtype=np.int64)
+    start = np.concatenate([[0], np.cumsum(k)[:-1]])
+    out[start] = t[first, 0]
+    out[start + 1] = t[first, 1]
+    # corner i+1 (i >= 1) is the third corner of the polygon's triangle i-1
+    poly = np.repeat(np.arange(k.size), n_tri)
+    j = np.arange(t.shape[0]) - first[poly]
+    out[start[poly] + j + 2] = t[:, 2]
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """What a mesh carries besides its moving positions, in the input's layout (the same in every frame).
+
+    Indices are 0-based and refer to the *input* vertices (before cleaning), like
+    ``Cleaning.original_faces``. Every field but the polygons is optional (``None``: the input had none).
+
+    Attributes
+    ----------
+    face_sizes : (P,) int64 array
+        Corners of every input polygon, in the input's face order.
+    face_corners : (C,) int64 array
+        Input vertex of every corner, polygon after polygon, in the input's corner order.
+    uv : (T, 2) float64 array or None
+        Texture coordinates (OBJ ``vt``; a third ``w`` value, if any, is kept in ``uv_w``).
+    uv_index : (C,) int64 array or None
+        Texture coordinate of every corner; ``-1`` where a corner has none.
+    normals : (Q, 3) float64 array or None
+        Normals as the input stored them (OBJ ``vn``). They move with the mesh: writers of moved
+        positions recompute them (see :func:`recompute_normals`) in the same layout.
+    normal_index : (C,) int64 array or None
+        Normal of every corner; ``-1`` where a corner has none.
+    colors : (N0, 3) or (N0, 4) float64 array in [0, 1], or None
+        Per-vertex colours (OBJ ``v x y z r g b``, PLY ``red green blue [alpha]``).
+    statements : tuple of (int, str, str)
+        OBJ state statements in file order: ``(faces_before, keyword, rest_of_line)`` for ``o``, ``g``,
+        ``s``, ``usemtl`` (and ``mtllib``, kept per frame in ``mtllib``); ``faces_before`` is the number of
+        faces that precede the statement, so a writer puts each back where it was.
+    mtllib : tuple of tuple of str
+        Per frame, the material library file names its ``mtllib`` lines name (Blender writes one ``.mtl``
+        per frame; a shared library repeats the same name).
+    materials : dict of str -> bytes
+        The contents of every material library file read, by file name (texture file names inside are
+        left as they are).
+    extras : dict
+        Format-specific data a writer of the same format can put back (e.g. USD prim path and frame rate,
+        point-cache header fields); JSON-ready values.
+    """
+
+    face_sizes: np.ndarray
+    face_corners: np.ndarray
+    uv: np.ndarray | None = None
+    uv_index: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    normal_index: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    statements: tuple = ()
+    mtllib: tuple = ()
+    materials: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("face_sizes", "face_corners", "uv_index", "normal_index"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, np.asarray(v, dtype=np.int64))
+        for name in ("uv", "normals", "colors"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, np.asarray(v, dtype=np.float64))
+        c = int(self.face_corners.size)
+        if int(self.face_sizes.sum()) != c:
+            raise SequenceError(f"face sizes sum to {int(self.face_sizes.sum())} but there are {c} corners")
+        for vals, idx, what in ((self.uv, self.uv_index, "uv"), (self.normals, self.normal_index, "normal")):
+            if (vals is None) != (idx is None):
+                raise SequenceError(f"{what} values and {what} indices must be given together")
+            if idx is not None:
+                if idx.shape != (c,):
+                    raise SequenceError(f"{what} indices: one per corner ({c}) expected, got {idx.shape}")
+                if idx.size and (idx.min() < -1 or idx.max() >= vals.shape[0]):
+                    raise SequenceError(f"{what} index out of range 0..{vals.shape[0] - 1}")
+        object.__setattr__(self, "statements", tuple(tuple(s) for s in self.statements))
+        object.__setattr__(self, "mtllib", tuple(tuple(m) for m in self.mtllib))
+
+    @property
+    def n_polygons(self) -> int:
+        return int(self.face_sizes.size)
+
+    @property
+    def is_triangles(self) -> bool:
+        return bool((self.face_sizes == 3).all())
+
+    @property
+    def is_plain(self) -> bool:
+        """Triangles and nothing else: writing ``v``/``f`` lines loses nothing."""
+        return (
+            self.is_triangles
+            and self.uv is None
+            and self.normals is None
+            and self.colors is None
+            and not self.statements
+            and not self.mtllib
+            and not self.materials
+        )
+
+    def size_counts(self) -> dict[int, int]:
+        """``{corners: number of polygons}``, e.g. ``{3: 120, 4: 3800, 5: 2}``."""
+        sizes, counts = np.unique(self.face_sizes, return_counts=True)
+        return {int(s): int(n) for s, n in zip(sizes, counts, strict=True)}
+
+    def triangles(self) -> tuple[np.ndarray, np.ndarray]:
+        """The fixed fan triangulation ``(M, 3)`` and the polygon of each triangle ``(M,)``."""
+        return fan_triangulate(self.face_sizes, self.face_corners)
+
+    def face_runs(self, keyword: str) -> tuple[tuple[str, ...], np.ndarray]:
+        """Per polygon, which ``keyword`` statement (``"usemtl"``, ``"g"``, ``"o"``, ``"s"``) applies.
+
+        Returns ``(values, index (P,) int64)``: ``values[index[p]]`` is the statement's text in force at
+        polygon ``p`` (``index`` is ``-1`` before the first such statement).
+        """
+        pos = [(n, v) for n, k, v in self.statements if k == keyword]
+        values = tuple(dict.fromkeys(v for _, v in pos))
+        index = np.full(self.n_polygons, -1, dtype=np.int64)
+        for n, v in pos:  # statements, not faces: a short loop
+            index[n:] = values.index(v)
+        return values, index
+
+
+def triangle_surface(faces) -> Surface:
+    """The :class:`Surface` of a plain triangle mesh ``faces (M, 3)`` (input vertex indices)."""
+    f = np.asarray(faces, dtype=np.int64)
+    return Surface(face_sizes=np.full(f.shape[0], 3, dtype=np.int64), face_corners=f.reshape(-1))
+
+
+def recompute_normals(positions, surface: Surface) -> np.ndarray | None:
+    """Normals ``(Q, 3)`` in ``surface``'s layout for moved input-vertex ``positions (N0, 3)``.
+
+    The rule: every stored normal becomes the normalized, area-weighted sum of the normals of the
+    polygons whose corners use it. A face exported flat has its own normal used by all its corners, so it
+    gets its face normal; a smooth one shares a normal with its neighbours, so it gets their average.
+    Polygon normals are those of the fan triangles (Newell's method for planar polygons). Normals no
+    corner uses keep their input value. ``None`` when the surface has no normals.
+    """
+    if surface.normals is None:
+        return None
+    p = np.asarray(positions, dtype=np.float64)
+    tri, poly = surface.triangles()
+    tn = 0.5 * np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])  # area-weighted
+    pn = np.zeros((surface.n_polygons, 3))
+    np.add.at(pn, poly, tn)
+    corner_poly = np.repeat(np.arange(surface.n_polygons), surface.face_sizes)
+    idx = surface.normal_index
+    ok = idx >= 0
+    out = np.zeros_like(surface.normals)
+    np.add.at(out, idx[ok], pn[corner_poly[ok]])
+    length = np.linalg.norm(out, axis=1)
+    used = np.zeros(out.shape[0], dtype=bool)
+    used[idx[ok]] = True
+    good = used & (length > 0)
+    out[good] /= length[good, None]
+    out[~good] = surface.normals[~good]
+    return out
+
+
 @dataclass(frozen=True)
 class Animation:
     """A mesh animation: ``frames (F, N, 3) float64``, ``faces (M, 3) int64``, one name per frame.
 
     ``names`` are the input file names (basenames, e.g. ``"0001.obj"``), used when writing results;
-    ``cleaning`` maps back to the input's vertex order (identity when nothing was cleaned).
+    ``cleaning`` maps back to the input's vertex order (identity when nothing was cleaned); ``surface``
+    is what the input carried besides positions (``None``: a plain triangle mesh, see :class:`Surface`);
+    ``notices`` are one-line remarks the loader made (e.g. flipped quad diagonals it made consistent).
     """
 
     frames: np.ndarray
     faces: np.ndarray
     names: tuple[str, ...]
     cleaning: Cleaning | None = None
+    surface: Surface | None = None
+    notices: tuple[str, ...] = ()
 
     def __post_init__(self):
         frames = np.asarray(self.frames, dtype=np.float64)
@@ -91,6 +310,12 @@ class Animation:
             object.__setattr__(
                 self, "cleaning", identity_cleaning(frames.shape[0], frames.shape[1], faces)
             )
+        object.__setattr__(self, "notices", tuple(self.notices))
+
+    @property
+    def polygons(self) -> Surface:
+        """The input's polygons (and attributes): ``surface``, or the triangles when there is none."""
+        return self.surface if self.surface is not None else triangle_surface(self.cleaning.original_faces)
 
     @property
     def n_frames(self) -> int:
