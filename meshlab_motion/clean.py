@@ -89,3 +89,14 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     return out_frames, out_faces, cleaning
 
 
+
+
+def cleaned_surface(anim):
+    """The input's polygons of ``anim`` on its cleaned vertices (what ``clean`` writes).
+
+    For now: the cleaned triangles (attributes are not carried yet). # TODO(issue 8): polygons, UVs,
+    normals, statements mapped through ``anim.cleaning.to_clean``.
+    """
+    from .sequence import triangle_surface
+
+    return triangle_surface(anim.faces)

@@ -32,6 +32,7 @@ __all__ = [
     "check_output_dir",
     "load_sequence",
     "natural_key",
+    "output_format",
     "natural_sorted",
     "read_frame",
     "require_frames",
@@ -41,4 +42,5 @@ __all__ = [
     "write_obj",
     "write_obj_sequence",
     "write_ply",
+    "write_sequence",
 ]

@@ -30,13 +30,17 @@ Vertex cap (``max_vertices=K``)
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
+import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..clean import clean_sequence
 from ..errors import ParameterError, SequenceError
-from ..sequence import Animation
+from ..sequence import Animation, Surface, triangle_surface
 from .meshlab import _read_with_pymeshlab
 from .obj import _read_obj
 from .paths import resolve_frame_paths, select_frames
@@ -65,6 +69,76 @@ def _first_difference(faces: np.ndarray, ref: np.ndarray) -> str:
     got = ", ".join(str(int(x) + 1) for x in faces[i])
     exp = ", ".join(str(int(x) + 1) for x in ref[i])
     return f"face {i + 1} is ({got}), expected ({exp})"
+
+
+@dataclass(frozen=True, eq=False)
+class RawSequence:
+    """A sequence as read, before capping and cleaning: what every reader returns.
+
+    Attributes
+    ----------
+    frames : (F, N0, 3) float64 array
+        Positions of the input vertices in every frame.
+    surface : Surface
+        The input's polygons and static attributes (input vertex indices).
+    names : tuple of F str
+        Frame names (file basenames for frame folders; ``"<stem>.<frame>"``-style names for one-file
+        formats, as their reader documents).
+    numbers : tuple of F int
+        1-based frame numbers used in messages (position in the ordered listing / time samples).
+    notices : tuple of str
+        One-line remarks the reader made (what it repaired or ignored).
+    """
+
+    frames: np.ndarray
+    surface: Surface
+    names: tuple
+    numbers: tuple
+    notices: tuple = ()
+
+
+#: One-file animation formats: suffix -> module of this package with ``read_sequence(path, *, frames,
+#: **options) -> RawSequence`` (and ``write_sequence``). Imported only when such a file is read.
+SEQUENCE_FORMATS = {
+    ".usd": "usd",
+    ".usda": "usd",
+    ".usdc": "usd",
+    ".pc2": "pointcache",
+    ".mdd": "pointcache",
+    ".abc": "alembic",
+    ".glb": "gltf",
+    ".gltf": "gltf",
+}
+
+
+def sequence_format(source) -> str | None:
+    """The one-file format module that reads ``source`` (``None``: a frame folder, glob or list)."""
+    if isinstance(source, (str, os.PathLike)):
+        suffix = Path(source).suffix.lower()
+        if suffix in SEQUENCE_FORMATS:
+            return SEQUENCE_FORMATS[suffix]
+    return None
+
+
+def read_raw(source, *, frames=None, sort: bool = True, **options) -> RawSequence:
+    """Read ``source`` (frame files, or one animation file) without capping or cleaning."""
+    fmt = sequence_format(source)
+    if fmt is not None:
+        if not Path(source).is_file():
+            raise SequenceError(f"{source}: no such file")
+        module = importlib.import_module(f"{__package__}.{fmt}")
+        return module.read_sequence(Path(source), frames=frames, **options)
+    if options:
+        raise ParameterError(
+            f"option(s) {', '.join('--' + k.replace('_', '-') for k in options)} apply to one-file formats "
+            f"({', '.join(sorted(SEQUENCE_FORMATS))}), not to frame files"
+        )
+    all_paths = resolve_frame_paths(source, sort=sort)
+    chosen = select_frames(range(len(all_paths)), frames)
+    paths = [all_paths[i] for i in chosen]
+    numbers = [i + 1 for i in chosen]
+    data, faces = _read_frames(paths, numbers)
+    return RawSequence(data, triangle_surface(faces), tuple(p.name for p in paths), tuple(numbers))
 
 
 def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -107,29 +181,39 @@ def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, np.
 # Loading, cleaning
 # --------------------------------------------------------------------------------------------------
 def load_sequence(
-    source, *, frames=None, max_vertices: int | None = None, clean: bool = True, sort: bool = True
+    source,
+    *,
+    frames=None,
+    max_vertices: int | None = None,
+    clean: bool = True,
+    sort: bool = True,
+    **options,
 ) -> Animation:
-    """Read a frame set into an ``Animation``.
+    """Read a frame set (or one animation file) into an ``Animation``.
 
     Parameters
     ----------
     source : folder, glob pattern, file, or list of files
-        See ``resolve_frame_paths``. Frames are ordered by natural sort of their file names.
+        See ``resolve_frame_paths``. Frames are ordered by natural sort of their file names. One file
+        of a format in ``SEQUENCE_FORMATS`` (USD, point caches, ...) holds the whole animation.
     frames : None, int, slice or "start:stop:step"
         Which frames to read (see ``select_frames``); only the selected files are opened.
     max_vertices : int, optional
         Keep the first ``max_vertices`` vertices (file order) and the faces entirely among them.
     clean : bool
-        Clean the mesh in every frame the same way (see ``clean_sequence``). The returned arrays are
-        then the cleaned ones and ``anim.cleaning`` maps back to the input vertices.
+        Clean the mesh in every frame the same way (see ``clean.clean_sequence``). The returned arrays
+        are then the cleaned ones and ``anim.cleaning`` maps back to the input vertices.
     sort : bool
         Natural-sort a list of files (default); ``False`` keeps a list's order.
+    **options
+        Options of one-file formats (``prim=`` for USD, ``topology=`` for point caches).
 
     Returns
     -------
     Animation
-        ``frames (F, N, 3) float64``, ``faces (M, 3) int64``, ``names`` (file basenames),
-        ``cleaning``.
+        ``frames (F, N, 3) float64``, ``faces (M, 3) int64`` (the fixed triangulation of the input's
+        polygons, cleaned), ``names``, ``cleaning``, ``surface`` (the input's polygons and attributes),
+        ``notices``.
 
     Raises
     ------
@@ -139,32 +223,51 @@ def load_sequence(
     ParameterError
         A bad ``frames`` or ``max_vertices``.
     """
-    all_paths = resolve_frame_paths(source, sort=sort)
-    chosen = select_frames(range(len(all_paths)), frames)
-    paths = [all_paths[i] for i in chosen]
-    numbers = [i + 1 for i in chosen]
-    data, faces = _read_frames(paths, numbers)
-    names = tuple(p.name for p in paths)
+    return finish_sequence(
+        read_raw(source, frames=frames, sort=sort, **options), max_vertices=max_vertices, clean=clean
+    )
+
+
+def finish_sequence(raw: RawSequence, *, max_vertices: int | None = None, clean: bool = True) -> Animation:
+    """Cap, check and clean a :class:`RawSequence` into an ``Animation`` (what every reader shares)."""
+    data, surface = raw.frames, raw.surface
     if max_vertices is not None:
-        data, faces = cap_vertices(data, faces, max_vertices)
-    _check_finite(data, names, numbers)
+        data, surface = cap_vertices(data, surface, max_vertices)
+    _check_finite(data, raw.names, raw.numbers)
+    triangles, _ = surface.triangles()
     if not clean:
-        return Animation(data, faces, names)
-    cframes, cfaces, cleaning = clean_sequence(data, faces, names)
-    return Animation(cframes, cfaces, names, cleaning)
+        return Animation(data, triangles, raw.names, surface=surface, notices=raw.notices)
+    cframes, cfaces, cleaning = clean_sequence(data, triangles, raw.names)
+    return Animation(cframes, cfaces, raw.names, cleaning, surface=surface, notices=raw.notices)
 
 
-def cap_vertices(frames: np.ndarray, faces: np.ndarray, max_vertices: int):
-    """The first ``max_vertices`` vertices ``(F, K, 3)`` and the faces ``(M', 3)`` entirely among them."""
+def cap_vertices(frames: np.ndarray, surface: Surface, max_vertices: int) -> tuple[np.ndarray, Surface]:
+    """The first ``max_vertices`` vertices ``(F, K, 3)`` and the polygons entirely among them."""
     if isinstance(max_vertices, bool) or not isinstance(max_vertices, (int, np.integer)) or max_vertices < 3:
         raise ParameterError(f"max_vertices must be an int >= 3, got {max_vertices!r}")
     k = int(max_vertices)
     if k >= frames.shape[1]:
-        return frames, faces
-    keep = (faces < k).all(axis=1)
+        return frames, surface
+    sizes = surface.face_sizes
+    poly_of_corner = np.repeat(np.arange(sizes.size), sizes)
+    outside = np.zeros(sizes.size, dtype=bool)
+    outside[poly_of_corner[surface.face_corners >= k]] = True
+    keep = ~outside
     if not keep.any():
-        raise ParameterError(f"max_vertices={k} keeps no face: the first {k} vertices form no triangle")
-    return np.ascontiguousarray(frames[:, :k]), faces[keep]
+        raise ParameterError(f"max_vertices={k} keeps no face: the first {k} vertices form no polygon")
+    corner_keep = keep[poly_of_corner]
+    before = np.concatenate([[0], np.cumsum(keep)])  # kept polygons before polygon i
+    sub = lambda a: None if a is None else a[corner_keep]  # noqa: E731
+    capped = dataclasses.replace(
+        surface,
+        face_sizes=sizes[keep],
+        face_corners=surface.face_corners[corner_keep],
+        uv_index=sub(surface.uv_index),
+        normal_index=sub(surface.normal_index),
+        colors=None if surface.colors is None else surface.colors[:k],
+        statements=tuple((int(before[min(n, sizes.size)]), kw, v) for n, kw, v in surface.statements),
+    )
+    return np.ascontiguousarray(frames[:, :k]), capped
 
 
 def _check_finite(frames: np.ndarray, names, numbers) -> None:
@@ -173,7 +276,6 @@ def _check_finite(frames: np.ndarray, names, numbers) -> None:
         f = int(np.flatnonzero(~ok)[0])
         v = int(np.flatnonzero(~np.isfinite(frames[f]).all(axis=1))[0])
         raise SequenceError(f"{names[f]} (frame {numbers[f]}): non-finite coordinate at vertex {v + 1}")
-
 
 
 def require_frames(anim: Animation, n: int, why: str) -> None:
@@ -188,5 +290,3 @@ def require_frames(anim: Animation, n: int, why: str) -> None:
         raise SequenceError(
             f"the sequence{first} needs at least {n} frames {why}, got {got}".replace("  ", " ")
         )
-
-

@@ -203,8 +203,6 @@ def write_obj(path, vertices, faces, *, precision: int | None = None, header: st
     atomic_write_bytes(Path(path), _obj_bytes(vertices, faces, precision, header))
 
 
-
-
 def obj_file_names(names) -> list[str]:
     """The OBJ file name of every frame name (``.off``/``.ply`` become ``.obj``); checked plain and unique."""
     finals = []
@@ -249,3 +247,20 @@ def write_obj_sequence(
         for k, name in enumerate(finals):
             files.write(name, _obj_bytes(frames[k], faces, precision, None))
     return files.written
+
+
+def write_sequence(
+    output, frames, surface, names, *, moved=True, overwrite=False, inputs=None, precision=None
+):
+    """The OBJ-folder writer ``write.write_sequence`` dispatches to (triangles only for now)."""
+    if not surface.is_triangles:  # TODO(issue 8): polygons and attributes
+        raise ParameterError("writing polygons is not supported yet")
+    return write_obj_sequence(
+        output,
+        frames,
+        surface.face_corners.reshape(-1, 3),
+        names,
+        overwrite=overwrite,
+        inputs=inputs,
+        precision=precision,
+    )

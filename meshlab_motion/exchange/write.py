@@ -1,0 +1,97 @@
+"""Writing a sequence: the output path chooses the format (a folder means OBJ frames).
+
+``write_sequence(output, anim, positions)`` is what every command that writes a sequence calls
+(``clean``, ``compress --reconstruct``, ``decompress``, the ``gui``'s save, ``filters/``): it puts the
+positions back in the input's vertex order and hands them, with the input's polygons and attributes
+(``anim.surface``), to the format's writer.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ParameterError
+from ..sequence import Animation, restore_input_order
+from .load import SEQUENCE_FORMATS
+
+__all__ = ["output_format", "write_sequence"]
+
+
+def output_format(output) -> str:
+    """``"obj"`` for a folder (existing, or a path without a known animation suffix), else the module
+    name in ``load.SEQUENCE_FORMATS`` (``"usd"``, ``"pointcache"``, ``"gltf"``, ...)."""
+    p = Path(output)
+    suffix = p.suffix.lower()
+    if suffix in SEQUENCE_FORMATS and not p.is_dir():
+        return SEQUENCE_FORMATS[suffix]
+    if suffix in (".obj", ".ply", ".off", ".mmc") and not p.is_dir():
+        raise ParameterError(
+            f"{output}: a sequence is written to a folder (OBJ frames) or to one of "
+            f"{', '.join(sorted(SEQUENCE_FORMATS))}, not to a single {suffix} file"
+        )
+    return "obj"
+
+
+def write_sequence(
+    output,
+    anim: Animation,
+    positions=None,
+    *,
+    layout: str = "input",
+    overwrite: bool = False,
+    inputs=None,
+    precision: int | None = None,
+) -> list[Path]:
+    """Write an animation in the format its output path names.
+
+    Parameters
+    ----------
+    output : str or PathLike
+        A folder (OBJ frames named after ``anim.names``) or a one-file format (``.usdc``, ``.pc2``, ...).
+    anim : Animation
+        Names, cleaning record and surface (polygons, UVs, normals, materials) of the sequence.
+    positions : (F, N, 3) float array, optional
+        Positions of ``anim``'s cleaned vertices to write instead of ``anim.frames`` (a reconstruction
+        or a decoded file). Normals are then recomputed from them (``sequence.recompute_normals``).
+    layout : {"input", "cleaned"}
+        ``"input"``: the input's vertex order, polygons and attributes (results of the method, decoded
+        files). ``"cleaned"``: the cleaned vertices with the input's polygons mapped onto them
+        (``clean``).
+    overwrite, inputs
+        Refuse an output that is an input, or that exists, unless ``overwrite`` (see
+        ``paths.check_output_dir``).
+    precision : int, optional
+        Significant digits of coordinates in text formats (``None``: exact).
+
+    Returns
+    -------
+    list of Path written (all-or-nothing: see ``atomic``).
+    """
+    if layout not in ("input", "cleaned"):
+        raise ParameterError(f"layout must be 'input' or 'cleaned', got {layout!r}")
+    moved = positions is not None
+    frames = np.asarray(anim.frames if positions is None else positions, dtype=np.float64)
+    if frames.shape[1:] != anim.frames.shape[1:] or frames.shape[0] != anim.n_frames:
+        raise ParameterError(f"positions have shape {frames.shape}, the animation {anim.frames.shape}")
+    if layout == "input":
+        frames = restore_input_order(frames, anim.cleaning)
+        surface = anim.polygons
+    else:
+        from ..clean import cleaned_surface
+
+        surface = cleaned_surface(anim)
+    fmt = output_format(output)
+    module = importlib.import_module(f"{__package__}.{fmt}")
+    return module.write_sequence(
+        output,
+        frames,
+        surface,
+        anim.names,
+        moved=moved,
+        overwrite=overwrite,
+        inputs=inputs,
+        precision=precision,
+    )
