@@ -1,0 +1,116 @@
+"""What the one-file animation formats share (USD, PC2/MDD, glTF, Alembic): output checks, frame
+selection over time samples, frame names, optional dependencies, the one-line "dropped" warning.
+
+Frame names
+    A one-file animation has no file per frame, so its frames are named ``"<stem>.<k>.obj"`` (``k`` the
+    1-based sample number in the file, zero-padded to 4 digits): written to a folder they become OBJ
+    files of those names, and a writer that can store names (USD, glTF) stores the input's own names
+    and its reader gives them back.
+Timing (``Surface.extras``)
+    Readers put what they know of the timing into ``extras``: ``"fps"`` (frames per second) and
+    ``"start_frame"`` (frame number of the first frame, in the source's own time code), plus a
+    sub-dictionary per format (``extras["usd"]``, ``extras["pc2"]``, ...) with its header fields.
+    Writers of another format use ``fps``/``start_frame`` when they have no header of their own
+    (defaults: 24 fps, the format's usual first frame).
+"""
+
+from __future__ import annotations
+
+import importlib
+import warnings
+from pathlib import Path
+
+from .. import errors
+from ..errors import ParameterError, SequenceError
+from .paths import select_frames
+
+#: fps written when the input carried none (USD's and Blender's default).
+DEFAULT_FPS = 24.0
+
+
+def check_output_file(output, *, inputs=None, overwrite: bool = False) -> Path:
+    """Refuse an output file that is a folder, one of ``inputs``, or exists (unless ``overwrite``).
+
+    Returns the absolute path. Raises ``ParameterError``.
+    """
+    out = Path(output).expanduser().resolve()
+    if out.is_dir():
+        raise ParameterError(f"{output}: is a folder, expected a file name")
+    for item in inputs or ():
+        if Path(item).expanduser().resolve() == out:
+            raise ParameterError(f"{output}: output is an input file; choose another file name")
+    if out.exists() and not overwrite:
+        raise ParameterError(f"{output}: file exists; pass --overwrite to replace it")
+    return out
+
+
+def chosen_samples(path: Path, n_total: int, frames) -> list[int]:
+    """0-based indices of the samples ``frames`` selects (``paths.select_frames`` semantics)."""
+    if n_total < 1:
+        raise SequenceError(f"{path.name}: the file holds no frames")
+    return select_frames(range(n_total), frames)
+
+
+def sample_names(path: Path, chosen) -> tuple[str, ...]:
+    """``("walk.0001.obj", ...)``: the names of samples ``chosen`` (0-based) of the file ``path``."""
+    return tuple(f"{Path(path).stem}.{k + 1:04d}.obj" for k in chosen)
+
+
+def names_from_file(stored, path: Path, chosen, n_total: int) -> tuple[str, ...]:
+    """The stored names of the ``chosen`` samples if there is one per sample, else :func:`sample_names`."""
+    if stored is not None and len(stored) == n_total and len(set(stored)) == n_total:
+        return tuple(str(stored[k]) for k in chosen)
+    return sample_names(path, chosen)
+
+
+def require(module: str, extra: str, what: str):
+    """Import an optional dependency or raise one line naming the extra that installs it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        pip = module.split(".")[0].replace("_", "-")
+        raise SequenceError(
+            f"{what} needs the optional package {pip}: pip install 'meshlab-motion[{extra}]'"
+        ) from None
+
+
+def warn_dropped(message: str) -> None:
+    """One warning line for something a writer cannot keep (``errors.DroppedDataWarning``)."""
+    category = getattr(errors, "DroppedDataWarning", UserWarning)
+    warnings.warn(message, category, stacklevel=3)
+
+
+def fps_and_start(extras: dict, default_start: float) -> tuple[float, float]:
+    """``(fps, start_frame)`` from ``Surface.extras`` (defaults :data:`DEFAULT_FPS`, ``default_start``)."""
+    fps = extras.get("fps")
+    fps = float(fps) if isinstance(fps, (int, float)) and fps > 0 else DEFAULT_FPS
+    start = extras.get("start_frame")
+    start = float(start) if isinstance(start, (int, float)) else float(default_start)
+    return fps, start
+
+
+def frame_times(extras: dict, key: str, n: int):
+    """``extras[fmt][key]`` when it is a list of ``n`` numbers (one per frame written), else ``None``."""
+    fmt, _, name = key.partition(".")
+    values = (extras.get(fmt) or {}).get(name)
+    if isinstance(values, (list, tuple)) and len(values) == n:
+        try:
+            return [float(v) for v in values]
+        except (TypeError, ValueError):
+            return None
+    return None
+
+
+def describe_dropped(surface, *, polygons: bool = True) -> list[str]:
+    """What of ``surface`` a positions-only (or triangles-only) format loses, as short phrases."""
+    lost = []
+    if polygons and surface.n_polygons:
+        lost.append("polygons")
+    for name, label in (("uv", "UVs"), ("normals", "normals"), ("colors", "vertex colours")):
+        if getattr(surface, name) is not None:
+            lost.append(label)
+    if any(k in ("g", "o") for _, k, _ in surface.statements):
+        lost.append("groups")
+    if any(k == "usemtl" for _, k, _ in surface.statements) or surface.materials:
+        lost.append("materials")
+    return lost
