@@ -28,8 +28,14 @@ def wave(n_frames=5, nx=4, ny=3):
 def reference_pc2(frames, start, rate) -> bytes:
     """PC2 written value by value with struct (independent of the module's numpy code)."""
     F, N, _ = frames.shape
-    out = [b"POINTCACHE2\x00", struct.pack("<i", 1), struct.pack("<i", N), struct.pack("<f", start),
-           struct.pack("<f", rate), struct.pack("<i", F)]
+    out = [
+        b"POINTCACHE2\x00",
+        struct.pack("<i", 1),
+        struct.pack("<i", N),
+        struct.pack("<f", start),
+        struct.pack("<f", rate),
+        struct.pack("<i", F),
+    ]
     for f in range(F):
         for v in range(N):
             out.append(struct.pack("<fff", *frames[f, v]))
@@ -161,7 +167,8 @@ def test_write_sequence_round_trip_keeps_the_header(tmp_path, rest_obj, suffix):
         written = write_sequence(out, anim, anim.frames + 0.5, inputs=[src])
     assert written == [out.resolve()]
     assert out.read_bytes() == (
-        reference_pc2(frames + 0.5, 7.0, 1.0) if suffix == ".pc2"
+        reference_pc2(frames + 0.5, 7.0, 1.0)
+        if suffix == ".pc2"
         else reference_mdd(frames + 0.5, (np.arange(5) + 7) / 25.0, rest=True)
     )
     back = exchange.load_sequence(out, topology=rest_obj)

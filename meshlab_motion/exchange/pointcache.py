@@ -98,8 +98,14 @@ def read_pc2(path) -> tuple[np.ndarray, dict]:
         raise SequenceError(f"{path.name}: PC2 header declares {n_samples} samples of {n_points} points")
     frames = _blocks(path, data, PC2_HEADER.size, n_samples, n_points, "<f4")
     extra = len(data) - PC2_HEADER.size - 12 * n_points * n_samples
-    header = {"version": version, "points": n_points, "start_frame": float(start),
-              "sample_rate": float(rate), "samples": n_samples, "trailing_bytes": extra}
+    header = {
+        "version": version,
+        "points": n_points,
+        "start_frame": float(start),
+        "sample_rate": float(rate),
+        "samples": n_samples,
+        "trailing_bytes": extra,
+    }
     return frames, header
 
 
