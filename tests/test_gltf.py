@@ -1,0 +1,268 @@
+"""glTF morph-target animations: the writer's output read by pygltflib and decoded here independently
+(GLB chunks + accessors by hand), spec constraints, round trips, foreign files (built with pygltflib)."""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+import warnings
+
+import numpy as np
+import pytest
+from meshes import grid
+
+from meshlab_motion import exchange
+from meshlab_motion.errors import ParameterError, SequenceError
+from meshlab_motion.exchange.load import read_raw
+from meshlab_motion.exchange.write import write_sequence
+from meshlab_motion.sequence import Surface
+
+pygltflib = pytest.importorskip(
+    "pygltflib", reason="pygltflib not installed (pip install 'meshlab-motion[gltf]')"
+)
+
+
+def quad_anim(n_frames=5):
+    P = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0], [3, 0.5, 0]], float)
+    sizes = np.array([4, 4, 3])
+    corners = np.array([0, 1, 4, 3, 1, 2, 5, 4, 2, 6, 5])
+    frames = np.repeat(P[None], n_frames, axis=0)
+    frames[:, :, 2] = 0.1 * np.arange(n_frames)[:, None] * P[None, :, 0]
+    # a UV seam: vertex 1 and 4 have different UVs in the first and second quad
+    uv = np.array([[0, 0], [0.5, 0], [0, 1], [0.5, 1], [0.6, 0], [1, 0], [1, 1], [0.6, 1], [1, 0.5]], float)
+    uvi = np.array([0, 1, 3, 2, 4, 5, 6, 7, 5, 8, 6])
+    surface = Surface(
+        sizes,
+        corners,
+        uv=uv,
+        uv_index=uvi,
+        extras={"fps": 12.0},
+        statements=((0, "usemtl", "skin"), (1, "usemtl", "cloth"), (2, "usemtl", "skin")),
+        materials={"m.mtl": b"newmtl skin\nKd 0.8 0.6 0.5\nnewmtl cloth\nKd 0 0 1\n"},
+    )
+    return frames, surface
+
+
+def parse_glb(data: bytes):
+    """(json dict, bin chunk) of a GLB, by the spec's layout (independent of pygltflib)."""
+    magic, version, length = struct.unpack_from("<4sII", data)
+    assert magic == b"glTF" and version == 2 and length == len(data)
+    jlen, jtype = struct.unpack_from("<II", data, 12)
+    assert jtype == 0x4E4F534A
+    doc = json.loads(data[20 : 20 + jlen])
+    blen, btype = struct.unpack_from("<II", data, 20 + jlen)
+    assert btype == 0x004E4942 and (20 + jlen + 8) % 4 == 0
+    return doc, data[28 + jlen : 28 + jlen + blen]
+
+
+def accessor(doc, blob, i):
+    a = doc["accessors"][i]
+    v = doc["bufferViews"][a["bufferView"]]
+    n = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[a["type"]]
+    dt = {5126: "<f4", 5125: "<u4"}[a["componentType"]]
+    off = v.get("byteOffset", 0) + a.get("byteOffset", 0)
+    assert off % 4 == 0 and "byteStride" not in v
+    return np.frombuffer(blob, dtype=dt, count=a["count"] * n, offset=off).reshape(a["count"], n)
+
+
+def test_glb_layout_and_playback_by_hand(tmp_path):
+    frames, surface = quad_anim()
+    from meshlab_motion.exchange import gltf
+
+    names = [f"f{k}.obj" for k in range(5)]
+    with pytest.warns(
+        UserWarning, match=r"3 polygons are stored as fan triangles.*materials skin, cloth mapped"
+    ):
+        (out,) = gltf.write_sequence(tmp_path / "a.glb", frames, surface, names, moved=False)
+    doc, blob = parse_glb(out.read_bytes())
+    assert doc["asset"]["version"] == "2.0"
+    (mesh,) = doc["meshes"]
+    assert mesh["extras"]["targetNames"] == names[1:]
+    assert [p["material"] for p in mesh["primitives"]] == [0, 1]
+    assert [m["name"] for m in doc["materials"]] == ["skin", "cloth"]
+    assert doc["materials"][1]["pbrMetallicRoughness"]["baseColorFactor"] == [0.0, 0.0, 1.0, 1.0]
+    prim = mesh["primitives"][0]
+    pos = accessor(doc, blob, prim["attributes"]["POSITION"])
+    acc = doc["accessors"][prim["attributes"]["POSITION"]]
+    np.testing.assert_allclose(acc["min"], pos.min(axis=0)) and np.testing.assert_allclose(
+        acc["max"], pos.max(axis=0)
+    )
+    assert pos.shape[0] == 9  # 7 vertices, 2 of them split at the UV seam
+    assert len(prim["targets"]) == 4 and all(p["targets"] == prim["targets"] for p in mesh["primitives"])
+    for t in prim["targets"]:
+        ta = doc["accessors"][t["POSITION"]]
+        assert "min" in ta and "max" in ta
+    (anim,) = doc["animations"]
+    s = anim["samplers"][0]
+    assert s["interpolation"] == "LINEAR" and anim["channels"][0]["target"] == {"node": 0, "path": "weights"}
+    times = accessor(doc, blob, s["input"]).ravel()
+    np.testing.assert_allclose(times, np.arange(5) / 12.0, rtol=1e-6)
+    w = accessor(doc, blob, s["output"]).reshape(5, 4)
+    # what a player shows at key k: base + sum_j w_kj * target_j, then through the triangles
+    targets = np.stack([accessor(doc, blob, t["POSITION"]) for t in prim["targets"]])
+    shown = pos[None] + np.einsum("kt,tnd->knd", w, targets)
+    idx = np.concatenate([accessor(doc, blob, p["indices"]).ravel() for p in mesh["primitives"]])
+    tri_pos = shown[:, idx]
+    uv = accessor(doc, blob, prim["attributes"]["TEXCOORD_0"])
+    from meshlab_motion.sequence import fan_triangulate
+
+    ref_tri, _ = fan_triangulate(surface.face_sizes, surface.face_corners)
+    ref_uv_tri, _ = fan_triangulate(surface.face_sizes, surface.uv_index)
+    order = np.array([0, 1, 4, 2, 3])  # skin triangles (quad 1, triangle) then cloth (quad 2)
+    np.testing.assert_allclose(tri_pos, frames[:, ref_tri[order].ravel()], atol=1e-6)
+    np.testing.assert_allclose(uv[idx] * [1, -1] + [0, 1], surface.uv[ref_uv_tri[order].ravel()], atol=1e-7)
+
+
+def test_round_trip_restores_polygons_uvs_names(tmp_path):
+    frames, surface = quad_anim()
+    from meshlab_motion.exchange import gltf
+
+    names = [f"f{k}.obj" for k in range(5)]
+    for suffix in (".glb", ".gltf"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            gltf.write_sequence(tmp_path / f"a{suffix}", frames, surface, names, moved=False)
+        raw = read_raw(tmp_path / f"a{suffix}")
+        np.testing.assert_allclose(raw.frames, frames, atol=1e-6)
+        s = raw.surface
+        np.testing.assert_array_equal(s.face_sizes, surface.face_sizes)
+        np.testing.assert_array_equal(s.face_corners, surface.face_corners)
+        np.testing.assert_allclose(s.uv[s.uv_index], surface.uv[surface.uv_index], atol=1e-7)
+        assert s.statements == surface.statements and s.materials == surface.materials
+        assert raw.names == tuple(names) and s.extras["fps"] == 12.0
+    sel = read_raw(tmp_path / "a.glb", frames="2:5")
+    np.testing.assert_allclose(sel.frames, frames[2:5], atol=1e-6)
+    assert sel.names == tuple(names[2:5]) and sel.numbers == (3, 4, 5)
+
+
+def test_pygltflib_reads_the_gltf_text_file(tmp_path):
+    frames, surface = quad_anim()
+    from meshlab_motion.exchange import gltf
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gltf.write_sequence(tmp_path / "a.gltf", frames, surface, list("abcde"), moved=True)
+    doc = pygltflib.GLTF2().load(str(tmp_path / "a.gltf"))
+    assert doc.buffers[0].uri.startswith("data:application/octet-stream;base64,")
+    assert (
+        len(doc.meshes[0].primitives[0].targets) == 4
+        and doc.animations[0].channels[0].target.path == "weights"
+    )
+
+
+def foreign_glb(path, *, with_animation=True, cubic=False, two_meshes=False):
+    """A glTF as another tool would write it: a triangle, two morph targets, a weights animation."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    T = np.array([[[0, 0, 1], [0, 0, 0], [0, 0, 0]], [[0, 0, 0], [0, 0, 2], [0, 0, 0]]], np.float32)
+    idx = np.array([0, 1, 2], np.uint16)
+    times = np.array([0.0, 0.5, 1.0], np.float32)
+    w = np.array([[0, 0], [1, 0], [0.5, 0.5]], np.float32)
+    if cubic:
+        w = np.stack([np.zeros_like(w), w, np.zeros_like(w)], axis=1)
+    parts = [
+        V.tobytes(),
+        T[0].tobytes(),
+        T[1].tobytes(),
+        idx.tobytes() + b"\0\0",
+        times.tobytes(),
+        w.tobytes(),
+    ]
+    offs = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).tolist()
+    blob = b"".join(parts)
+    g = pygltflib
+    views = [g.BufferView(buffer=0, byteOffset=offs[i], byteLength=len(parts[i])) for i in range(6)]
+    acc = [
+        g.Accessor(bufferView=0, componentType=5126, count=3, type="VEC3", min=[0, 0, 0], max=[1, 1, 0]),
+        g.Accessor(bufferView=1, componentType=5126, count=3, type="VEC3", min=[0, 0, 0], max=[0, 0, 1]),
+        g.Accessor(bufferView=2, componentType=5126, count=3, type="VEC3", min=[0, 0, 0], max=[0, 0, 2]),
+        g.Accessor(bufferView=3, componentType=5123, count=3, type="SCALAR"),
+        g.Accessor(bufferView=4, componentType=5126, count=3, type="SCALAR", min=[0], max=[1]),
+        g.Accessor(bufferView=5, componentType=5126, count=w.size, type="SCALAR"),
+    ]
+    prim = g.Primitive(
+        attributes=g.Attributes(POSITION=0),
+        indices=3,
+        targets=[g.Attributes(POSITION=1), g.Attributes(POSITION=2)],
+    )
+    meshes = [g.Mesh(name="Tri", primitives=[prim])]
+    if two_meshes:
+        meshes.append(
+            g.Mesh(name="Other", primitives=[g.Primitive(attributes=g.Attributes(POSITION=0), indices=3)])
+        )
+    anims = []
+    if with_animation:
+        anims = [
+            g.Animation(
+                samplers=[
+                    g.AnimationSampler(input=4, output=5, interpolation="CUBICSPLINE" if cubic else "LINEAR")
+                ],
+                channels=[
+                    g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=0, path="weights"))
+                ],
+            )
+        ]
+    doc = g.GLTF2(
+        scene=0,
+        scenes=[g.Scene(nodes=[0])],
+        nodes=[g.Node(mesh=0)],
+        meshes=meshes,
+        accessors=acc,
+        bufferViews=views,
+        buffers=[g.Buffer(byteLength=len(blob))],
+        animations=anims,
+    )
+    doc.set_binary_blob(blob)
+    doc.save(str(path))
+    return V.astype(float), T.astype(float)
+
+
+@pytest.mark.parametrize("cubic", [False, True])
+def test_foreign_morph_animation(tmp_path, cubic):
+    V, T = foreign_glb(tmp_path / "f.glb", cubic=cubic)
+    w = np.array([[0, 0], [1, 0], [0.5, 0.5]])
+    raw = read_raw(tmp_path / "f.glb")
+    np.testing.assert_allclose(raw.frames, V[None] + np.einsum("kt,tnd->knd", w, T), atol=1e-7)
+    assert raw.names == ("f.0001.obj", "f.0002.obj", "f.0003.obj")
+    assert raw.surface.extras["fps"] == 2.0 and raw.surface.extras["gltf"]["mesh"] == "Tri"
+    np.testing.assert_array_equal(raw.surface.face_corners, [0, 1, 2])
+
+
+def test_foreign_without_animation_and_several_meshes(tmp_path):
+    V, T = foreign_glb(tmp_path / "s.glb", with_animation=False)
+    raw = read_raw(tmp_path / "s.glb")
+    np.testing.assert_allclose(raw.frames, np.stack([V, V + T[0], V + T[1]]), atol=1e-7)
+    assert any("no weights animation" in n for n in raw.notices)
+    foreign_glb(tmp_path / "two.glb", two_meshes=True)
+    with pytest.raises(SequenceError, match=r"2 meshes \(Tri, Other\); pick one with --prim NAME"):
+        read_raw(tmp_path / "two.glb")
+    assert read_raw(tmp_path / "two.glb", prim="Tri").frames.shape == (3, 3, 3)
+    with pytest.raises(SequenceError, match="no mesh named Nope"):
+        read_raw(tmp_path / "two.glb", prim="Nope")
+
+
+def test_bad_files_and_missing_library(tmp_path, monkeypatch):
+    (tmp_path / "junk.glb").write_bytes(b"glTF\x02\0\0\0garbage")
+    with pytest.raises(SequenceError, match=r"junk\.glb: cannot read as glTF"):
+        read_raw(tmp_path / "junk.glb")
+    foreign_glb(tmp_path / "ok.glb")
+    monkeypatch.setitem(sys.modules, "pygltflib", None)
+    with pytest.raises(SequenceError, match=r"needs the optional package pygltflib.*meshlab-motion\[gltf\]"):
+        read_raw(tmp_path / "ok.glb")
+
+
+def test_obj_frames_to_glb_and_back_through_write_sequence(tmp_path):
+    V, faces = grid(5, 4)
+    F = 4
+    frames = np.repeat(V[None], F, axis=0)
+    frames[:, :, 2] = np.cos(np.arange(F)[:, None] + V[None, :, 1])
+    exchange.write_obj_sequence(tmp_path / "objs", frames, faces, [f"{k:04d}.obj" for k in range(1, F + 1)])
+    anim = exchange.load_sequence(tmp_path / "objs")
+    written = write_sequence(tmp_path / "a.glb", anim, anim.frames * 2, inputs=[tmp_path / "objs"])
+    assert written == [(tmp_path / "a.glb").resolve()]
+    back = exchange.load_sequence(tmp_path / "a.glb")
+    np.testing.assert_allclose(back.frames, frames * 2, atol=1e-5)
+    np.testing.assert_array_equal(back.faces, faces)
+    assert back.names == anim.names
+    with pytest.raises(ParameterError, match="file exists"):
+        write_sequence(tmp_path / "a.glb", anim)
