@@ -246,28 +246,33 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     out = base[None] + np.einsum("kt,tnd->knd", weights[chosen], targets)
 
     ours = (mesh.extras or {}).get(EXTRAS_KEY) if isinstance(mesh.extras, dict) else None
-    attrs = prims[0].attributes
-    shared = len(pos_ids) == 1 and all(
-        (p.attributes.TEXCOORD_0, p.attributes.NORMAL, p.attributes.COLOR_0)
-        == (attrs.TEXCOORD_0, attrs.NORMAL, attrs.COLOR_0)
-        for p in prims
-    )
-    uv = (
-        _accessor(gltf, bufs, attrs.TEXCOORD_0)[:, :2] * [1.0, -1.0] + [0.0, 1.0]
-        if shared and attrs.TEXCOORD_0 is not None
-        else None
-    )
-    nrm = _accessor(gltf, bufs, attrs.NORMAL)[:, :3] if shared and attrs.NORMAL is not None else None
-    col = _accessor(gltf, bufs, attrs.COLOR_0) if shared and attrs.COLOR_0 is not None else None
-    if not shared and any(p.attributes.TEXCOORD_0 is not None for p in prims):
-        notices.append(f"{path.name}: primitives with separate vertex sets: UVs/normals/colours not carried")
+    def vertex_attribute(name: str, width: int):
+        """Attribute ``name`` over the concatenated vertex sets (``None`` unless every set has it)."""
+        parts = []
+        for a in pos_ids:
+            ids = {getattr(p.attributes, name) for p in prims if p.attributes.POSITION == a}
+            if len(ids) != 1 or None in ids:
+                return None
+            v = _accessor(gltf, bufs, ids.pop())
+            if v.shape[0] != base_parts[pos_ids.index(a)].shape[0]:
+                return None
+            parts.append(v[:, :width])
+        return np.concatenate(parts)
+
+    uv = vertex_attribute("TEXCOORD_0", 2)
+    if uv is not None:
+        uv = uv * [1.0, -1.0] + [0.0, 1.0]
+    nrm = vertex_attribute("NORMAL", 3)
+    col = vertex_attribute("COLOR_0", 4)
+    if uv is None and any(p.attributes.TEXCOORD_0 is not None for p in prims):
+        notices.append(f"{path.name}: TEXCOORD_0 not on every vertex set: UVs not carried")
     mat_names = [
         (gltf.materials[p.material].name or f"material_{p.material}") if p.material is not None else None
         for p in prims
     ]
     extras = {}
     if times is not None and times.size > 1 and (np.diff(times) > 0).all():
-        extras["fps"] = float(np.round(1.0 / np.median(np.diff(times)), 6))
+        extras["fps"] = float(np.round(1.0 / np.median(np.diff(times)), 3))  # float32 times
     gx = {
         "mesh": mesh.name or str(mi),
         "animation": anim_name,
