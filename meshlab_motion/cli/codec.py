@@ -26,14 +26,15 @@ def _read(path) -> bytes:
 def run_decompress(args) -> int:
     import time
 
-    from .. import codec, exchange
-    from ..sequence import restore_input_order
+    from .. import codec
 
     t0 = time.perf_counter()
     if args.max_bytes is not None and args.bpvf is not None:
         raise ParameterError("give --max-bytes or --bpvf, not both")
     data = _read(args.file)
-    exchange.check_output_dir(args.output, inputs=[args.file], overwrite=args.overwrite)
+    from .args import check_sequence_output
+
+    check_sequence_output(args.output, inputs=[args.file], overwrite=args.overwrite)
     max_bytes = args.max_bytes
     if args.bpvf is not None:
         if not args.bpvf > 0:
@@ -54,14 +55,9 @@ def run_decompress(args) -> int:
             )
     dec = codec.decode_bytes(data, max_bytes=max_bytes, frames=args.frames)
     anim = dec.animation
-    cl = anim.cleaning
-    exchange.write_obj_sequence(
-        args.output,
-        restore_input_order(anim.frames, cl),
-        cl.original_faces,
-        anim.names,
-        overwrite=args.overwrite,
-    )
+    from ..exchange.write import write_sequence  # the output path picks the format
+
+    write_sequence(args.output, anim, anim.frames, overwrite=args.overwrite, inputs=[args.file])
     if not args.quiet:
         used = dec.bytes_used
         h = dec.header
@@ -123,7 +119,13 @@ def register(subparsers) -> None:
     doc = __doc__.split("\n\n")[1]
     p = subparsers.add_parser("decompress", help="rebuild OBJ frames from an .mmc file", description=doc)
     p.add_argument("file", metavar="FILE", help="an .mmc file written by compress -o")
-    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the OBJ frames")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="OUTPUT",
+        help="a folder (OBJ frames) or one file: .usd/.usdc/.usda, .pc2/.mdd, .glb/.gltf, .abc",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--max-bytes", type=int, default=None, metavar="N", help="decode only the first N bytes")
     g.add_argument(

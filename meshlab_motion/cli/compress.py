@@ -51,6 +51,9 @@ def add_input_arguments(p) -> None:
         metavar="K",
         help="quick trials: keep the first K vertices and the faces entirely among them",
     )
+    from .args import add_format_arguments  # --prim, --topology (one-file formats)
+
+    add_format_arguments(p)
 
 
 def add_method_arguments(p) -> None:
@@ -153,8 +156,11 @@ def input_source(args):
 def load_input(args):
     """The ``Animation`` named by the input arguments."""
     from .. import exchange
+    from .args import load_options
 
-    return exchange.load_sequence(input_source(args), frames=args.frames, max_vertices=args.max_vertices)
+    return exchange.load_sequence(
+        input_source(args), frames=args.frames, max_vertices=args.max_vertices, **load_options(args)
+    )
 
 
 class StageProgress:
@@ -391,15 +397,17 @@ def run_compress(args) -> int:
     (``kg_error``, ``rmse``, ``max_error``, ``per_frame_kg``) are those of the *decoded file*, and
     ``--factor`` plays no part (the quantization step decides what is kept).
     """
-    from .. import exchange, method, metrics
+    from .. import method, metrics
     from ..sequence import restore_input_order
 
     t0 = time.perf_counter()
     file_mode = getattr(args, "output", None) is not None
     params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad parameters fail first
-    paths = exchange.resolve_frame_paths(input_source(args))
+    from .args import check_sequence_output, input_paths, load_options
+
+    paths = input_paths(input_source(args), load_options(args))
     if args.reconstruct is not None:
-        exchange.check_output_dir(args.reconstruct, inputs=paths, overwrite=args.overwrite)
+        check_sequence_output(args.reconstruct, inputs=paths, overwrite=args.overwrite)
     if args.report is not None and Path(args.report).is_dir():
         raise ParameterError(f"{args.report}: report path is a folder")
     if file_mode:
@@ -445,14 +453,9 @@ def run_compress(args) -> int:
         if args.reconstruct is not None:
             t = time.perf_counter()
             bar("write")
-            exchange.write_obj_sequence(
-                args.reconstruct,
-                restore_input_order(frames_hat, cl),
-                cl.original_faces,
-                anim.names,
-                overwrite=args.overwrite,
-                inputs=paths,
-            )
+            from ..exchange.write import write_sequence  # the output path picks the format
+
+            write_sequence(args.reconstruct, anim, frames_hat, overwrite=args.overwrite, inputs=paths)
             seconds["write"] = round(time.perf_counter() - t, 4)
     finally:
         bar.close()
@@ -489,7 +492,10 @@ def register(subparsers) -> None:
     add_method_arguments(p)
     o = p.add_argument_group("outputs")
     o.add_argument(
-        "--reconstruct", metavar="OUTDIR", default=None, help="write the reconstructed OBJ frames here"
+        "--reconstruct",
+        metavar="OUTDIR",
+        default=None,
+        help="write the reconstruction here: a folder (OBJ frames) or .usd/.usdc/.usda/.pc2/.mdd/.glb/.abc",
     )
     o.add_argument(
         "-o", "--output", metavar="FILE.mmc", default=None, help="write the compressed file (see decompress)"

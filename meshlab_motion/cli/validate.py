@@ -29,7 +29,10 @@ def register(subparsers) -> None:
         "clean", help="clean a frame set identically in every frame and write OBJ frames"
     )
     add_input_arguments(c)
-    c.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    c.add_argument(
+        "-o", "--output", required=True, metavar="OUTPUT",
+        help="output folder (OBJ frames) or one file (.usdc, .pc2, .glb, .abc, ...)",
+    )
     c.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     c.add_argument(
         "--precision",
@@ -93,31 +96,41 @@ def _emit(text: str) -> None:
 
 
 def run_validate(args) -> int:
-    from .. import summary
+    from .. import exchange, summary
+    from .args import load_options
 
-    summary = summary.read_sequence_summary(_source(args), frames=args.frames, max_vertices=args.max_vertices)
+    if load_options(args):  # one-file formats' options (--prim, --topology)
+        anim = exchange.load_sequence(
+            _source(args), frames=args.frames, max_vertices=args.max_vertices, **load_options(args)
+        )
+        summary = summary.sequence_summary(anim, _source(args))
+    else:
+        summary = summary.read_sequence_summary(
+            _source(args), frames=args.frames, max_vertices=args.max_vertices
+        )
     _emit(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
 
 
 def run_clean(args) -> int:
     from .. import exchange
+    from ..exchange.write import write_sequence
+    from .args import check_sequence_output, input_paths, load_options
 
     source = _source(args)
-    paths = exchange.resolve_frame_paths(source)
-    # refuse a bad output folder before the (possibly long) load
-    exchange.check_output_dir(args.output, inputs=paths, overwrite=args.overwrite)
-    anim = exchange.load_sequence(source, frames=args.frames, max_vertices=args.max_vertices)
-    written = exchange.write_obj_sequence(
-        args.output,
-        anim.frames,
-        anim.faces,
-        anim.names,
-        overwrite=args.overwrite,
-        inputs=paths,
-        precision=args.precision,
+    paths = input_paths(source, load_options(args))
+    # refuse a bad output before the (possibly long) load
+    check_sequence_output(args.output, inputs=paths, overwrite=args.overwrite)
+    opts = load_options(args)
+    anim = exchange.load_sequence(source, frames=args.frames, max_vertices=args.max_vertices, **opts)
+    written = write_sequence(
+        args.output, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision
     )
     c = anim.cleaning.counts
     print("cleaned: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items()))
-    print(f"wrote {len(written)} frames ({anim.n_vertices} vertices, {anim.n_faces} faces) to {args.output}")
+    what = f"{len(written)} files" if len(written) != 1 else "1 file"
+    print(
+        f"wrote {anim.n_frames} frames ({anim.n_vertices} vertices, {anim.n_faces} faces) "
+        f"to {args.output} ({what})"
+    )
     return 0
