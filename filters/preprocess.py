@@ -1,64 +1,105 @@
-"""Preprocess a messy OBJ frame set: validate it, clean every frame the same way, write the cleaned
-sequence and a JSON summary of what was found and changed.
+"""Preprocess a messy sequence: load it, clean every frame the same way, cross-check the cleaning with
+MeshLab's own filters on frame 1, write the cleaned sequence and a JSON summary.
 
-    python filters/preprocess.py INPUT -o OUTDIR [--frames SEL] [--max-vertices K] [--overwrite]
+    python filters/preprocess.py INPUT... -o OUTPUT [--frames SEL] [--max-vertices K]
+        [--prim PATH] [--topology MESH] [--precision DIGITS] [--overwrite]
 
-INPUT is a folder (or quoted glob) of frames sharing one connectivity. Cleaning (pymeshlab reading,
-merged duplicate vertices, removed unreferenced vertices, degenerate and duplicate faces) is
-``meshlab_motion.exchange.load_sequence(..., clean=True)``; OUTDIR receives one OBJ per frame with the
-input's file names (``exchange.write_obj_sequence``) and ``summary.json`` (``summary.sequence_summary``).
-A frame set that cannot be used (missing frame, connectivity not shared, NaN) is reported in one line,
-exit status 2.
+INPUT is a folder, glob or list of frames sharing one connectivity, or one animation file (.usd/.usdc,
+.abc, .glb, .pc2/.mdd with --topology). OUTPUT is a folder (one OBJ per frame, the input's names) or
+one file whose suffix picks the format (.usdc, .glb, .abc, .pc2, ...). Cleaning is meshlab_motion's
+(vertices merged only where they coincide in every frame, degenerate and duplicate faces and
+unreferenced vertices removed); the frames also go to a pymeshlab MeshSet
+(meshlab_motion.meshset) where MeshLab's "Remove Duplicate Vertices", "Remove Duplicate Faces",
+"Remove Zero Area Faces" and "Remove Unreferenced Vertices" run on frame 1: their counts are an upper
+bound of ours (MeshLab merges vertices that touch in frame 1 even if they separate later) and are
+reported beside them. summary.json goes into the OUTPUT folder (or beside an OUTPUT file, as
+<OUTPUT stem>.summary.json). A sequence that cannot be used (missing frame, connectivity not shared,
+NaN) is reported in one line, exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 
-def main(argv=None) -> int:
+def parser() -> argparse.ArgumentParser:
+    from meshlab_motion.cli.compress import add_input_arguments
+
     p = argparse.ArgumentParser(
         prog="python filters/preprocess.py",
         description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=__doc__.split("\n\n", 1)[1],
     )
-    p.add_argument("input", metavar="INPUT", help="folder or quoted glob of OBJ frames")
-    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the cleaned frames")
-    p.add_argument("--frames", default=None, metavar="SEL", help="N (first N) or start:stop:step (0-based)")
-    p.add_argument("--max-vertices", type=int, default=None, metavar="K", help="keep the first K vertices")
-    p.add_argument("--overwrite", action="store_true", help="write into a non-empty OUTDIR")
-    args = p.parse_args(argv)
+    add_input_arguments(p)
+    p.add_argument("-o", "--output", required=True, metavar="OUTPUT", help="folder or one animation file")
+    p.add_argument("--precision", type=int, default=None, metavar="DIGITS", help="OBJ significant digits")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty folder / replace a file")
+    return p
 
-    from meshlab_motion import MeshlabMotionError, exchange, summary
 
-    try:
-        paths = exchange.resolve_frame_paths(args.input)
-        out = exchange.check_output_dir(args.output, inputs=paths, overwrite=args.overwrite)
-        anim = exchange.load_sequence(
-            args.input, frames=args.frames, max_vertices=args.max_vertices, clean=True
-        )
-        exchange.write_obj_sequence(
-            out, anim.frames, anim.faces, anim.names, overwrite=args.overwrite, inputs=paths
-        )
-        summary = summary.sequence_summary(anim, args.input)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    except (MeshlabMotionError, OSError) as exc:
-        print(f"preprocess: error: {exc}", file=sys.stderr)
-        return 2
-    c = summary["cleaning"]
+def meshlab_cleaning_counts(anim) -> dict:
+    """What MeshLab's cleaning filters remove from frame 1 of ``anim`` (input vertices, fan triangles)."""
+    from meshlab_motion import meshset
+
+    ms = meshset.meshset_from_animation(anim, polygons=False, layers=[0])
+    m = ms.current_mesh()
+    counts = {}
+    for key, step in (
+        ("duplicate_vertices", ms.meshing_remove_duplicate_vertices),
+        ("duplicate_faces", ms.meshing_remove_duplicate_faces),
+        ("zero_area_faces", ms.meshing_remove_null_faces),
+        ("unreferenced_vertices", ms.meshing_remove_unreferenced_vertices),
+    ):
+        v, f = m.vertex_number(), m.face_number()
+        step()
+        m = ms.current_mesh()
+        counts[key] = (v - m.vertex_number()) if key.endswith("vertices") else (f - m.face_number())
+    return counts
+
+
+def run(args) -> int:
+    from meshlab_motion import summary
+    from meshlab_motion.cli.args import check_sequence_output, input_paths, load_options
+    from meshlab_motion.cli.compress import input_source, load_input
+    from meshlab_motion.exchange import write_json
+    from meshlab_motion.exchange.write import output_format, write_sequence
+
+    source = input_source(args)
+    paths = input_paths(source, load_options(args))
+    out = check_sequence_output(args.output, inputs=paths, overwrite=args.overwrite)
+    report_path = (
+        out / "summary.json" if output_format(out) == "obj" else out.with_name(out.stem + ".summary.json")
+    )
+    anim = load_input(args)  # read and cleaned by meshlab_motion (identically in every frame)
+    meshlab = meshlab_cleaning_counts(anim)
+    written = write_sequence(
+        out, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision
+    )
+    report = summary.sequence_summary(anim, source)
+    report["meshlab_frame1"] = meshlab
+    report["written"] = [str(p) for p in written]
+    write_json(report_path, report)
+    c = report["cleaning"]
     print(
-        f"{anim.n_frames} frames, {summary['vertices']} -> {c['vertices_after']} vertices, "
-        f"{summary['faces']} -> {c['faces_after']} faces "
-        f"(merged {c.get('merged_vertices', 0)}, unreferenced {c.get('unreferenced_vertices', 0)}, "
-        f"degenerate {c.get('degenerate_faces', 0)}, duplicate faces {c.get('duplicate_faces', 0)}); "
-        f"wrote {Path(out)}"
+        f"{anim.n_frames} frames, {report['vertices']} -> {c['vertices_after']} vertices, "
+        f"{report['faces']} -> {c['faces_after']} faces (merged {c.get('merged_vertices', 0)}, unreferenced "
+        f"{c.get('unreferenced_vertices', 0)}, degenerate {c.get('degenerate_faces', 0)}, duplicate faces "
+        f"{c.get('duplicate_faces', 0)}; MeshLab on frame 1: {meshlab['duplicate_vertices']} duplicate "
+        f"vertices, {meshlab['duplicate_faces'] + meshlab['zero_area_faces']} faces); "
+        f"wrote {out}, {report_path.name}"
     )
     return 0
 
 
+def main(argv=None) -> int:
+    from meshlab_motion.cli.args import run_script
+
+    return run_script("preprocess", parser(), run, argv)
+
+
 if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
     sys.exit(main())

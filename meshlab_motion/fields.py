@@ -218,7 +218,7 @@ def _on_clean_vertices(frames: np.ndarray, anim, where: str) -> np.ndarray:
     )
 
 
-def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -> Inspection:
+def inspect_sequence(source, reconstruction=None, *, params=None, frames=None, **load_options) -> Inspection:
     """Load a sequence and its reconstruction and compute every field.
 
     Parameters
@@ -234,6 +234,8 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
         Default ``method.Params()``.
     frames : None, int, slice or "start:stop:step"
         Frame selection (applied to the input and to a reconstruction folder).
+    **load_options
+        Options of one-file inputs (``prim=``, ``topology=``; see ``exchange.load_sequence``).
 
     Returns
     -------
@@ -244,7 +246,7 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
     from . import exchange, method, metrics
 
     params = method.Params() if params is None else params
-    anim = exchange.load_sequence(source, frames=frames)
+    anim = exchange.load_sequence(source, frames=frames, **load_options)
     if reconstruction is None:
         result = method.run(anim, params)
         recon, analysis, where = result.frames, result.analysis, "pipeline"

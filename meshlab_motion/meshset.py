@@ -187,6 +187,7 @@ def meshset_from_animation(
     name_layers: bool = True,
     colormap: str | None = None,
     polygons: bool = True,
+    layers=None,
 ):
     """A ``pymeshlab.MeshSet`` with one layer per frame (see the module docstring).
 
@@ -209,6 +210,8 @@ def meshset_from_animation(
         Give MeshLab the input's polygons (default). pymeshlab's polygon constructor rounds vertex
         coordinates to float32 (about 1e-8 relative); ``False`` gives the fan triangles with exact
         float64 coordinates (a triangle mesh is always given exactly).
+    layers : sequence of int, optional
+        Only these frames (0-based), in this order (default: every frame).
 
     Returns
     -------
@@ -248,8 +251,11 @@ def meshset_from_animation(
     surface = anim.polygons
     kwargs, poly_list = _mesh_topology(surface, polygons)
     ms = pymeshlab.MeshSet()
+    chosen = range(anim.n_frames) if layers is None else [int(k) for k in layers]
+    if any(not 0 <= k < anim.n_frames for k in chosen):
+        raise ParameterError(f"layers must be frame indices in 0..{anim.n_frames - 1}")
     with _keep_cwd():
-        for k in range(anim.n_frames):
+        for k in chosen:
             extra = dict(kwargs)
             if quality is not None:
                 extra["v_scalar_array"] = quality[k]
@@ -299,11 +305,14 @@ def _mesh_topology(surface: Surface, polygons: bool = True):
     return kw, polygons
 
 
-def save_project(ms, path, *, overwrite: bool = False, inputs=None, binary: bool = True) -> list[Path]:
-    """Write every layer of ``ms`` as ``<label>.ply`` (quality, colours) beside the project ``path`` (.mlp).
+def save_project(
+    ms, path, *, layer_folder: str | None = None, overwrite: bool = False, inputs=None, binary: bool = True
+) -> list[Path]:
+    """Write every layer of ``ms`` as ``<label>.ply`` (quality, colours) and the MeshLab project ``path``.
 
-    All-or-nothing (``exchange.AtomicFiles``): refuses a project file that exists (unless ``overwrite``)
-    or a folder that holds any of ``inputs``. Returns the files written, the project last.
+    The PLY files go beside the project, or into its sub-folder ``layer_folder``. All-or-nothing
+    (``exchange.AtomicFiles``): refuses a project file that exists (unless ``overwrite``) or a folder
+    that holds any of ``inputs``. Returns the files written, the project last.
     """
     from .exchange.atomic import AtomicFiles
     from .exchange.paths import check_output_dir
@@ -320,11 +329,16 @@ def save_project(ms, path, *, overwrite: bool = False, inputs=None, binary: bool
     if len(set(labels)) != len(labels):
         raise ParameterError("layer labels must be unique to name their files")
     current = ms.current_mesh_id()
+    sub = "" if not layer_folder else str(layer_folder).strip("/") + "/"
+    if sub and (os.path.isabs(str(layer_folder)) or ".." in Path(sub).parts):
+        raise ParameterError(f"layer_folder must be a relative sub-folder name, got {layer_folder!r}")
     with tempfile.TemporaryDirectory(prefix=".mlp-") as tmp, _keep_cwd():
+        if sub:
+            os.makedirs(os.path.join(tmp, sub))
         for i, label in zip(ids, labels, strict=True):
             ms.set_current_mesh(i)
             ms.save_current_mesh(
-                os.path.join(tmp, f"{label}.ply"),
+                os.path.join(tmp, f"{sub}{label}.ply"),
                 binary=binary,
                 save_vertex_quality=True,
                 save_vertex_color=True,
@@ -333,6 +347,6 @@ def save_project(ms, path, *, overwrite: bool = False, inputs=None, binary: bool
         ms.set_current_mesh(current)
         with AtomicFiles(folder) as files:
             for label in labels:
-                files.write(f"{label}.ply", Path(tmp, f"{label}.ply").read_bytes())
+                files.write(f"{sub}{label}.ply", Path(tmp, f"{sub}{label}.ply").read_bytes())
             files.write(path.name, Path(tmp, path.name).read_bytes())
     return files.written

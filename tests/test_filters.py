@@ -1,4 +1,5 @@
-"""Each filters/ script: --help, and a real run on a few frames of the bundled sample."""
+"""Each filters/ script: --help, a real run on a few frames of the bundled sample (and on real data when
+present), and the CLI's refusals (an input's folder as output, bad fields) in one line."""
 
 from __future__ import annotations
 
@@ -26,15 +27,22 @@ def sample_dir() -> Path:
 
 
 def run(script: str, *args, timeout: float = 300, env=None):
-    return subprocess.run([sys.executable, str(FILTERS / f"{script}.py"), *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, str(FILTERS / f"{script}.py"), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_help(script):
     r = run(script, "--help", timeout=60)
     assert r.returncode == 0, r.stderr
-    assert f"python filters/{script}.py" in r.stdout and "-o OUTDIR" in r.stdout
+    assert f"python filters/{script}.py" in r.stdout and "-o" in r.stdout
+    # the shared input arguments (the CLI's): frame selection and the one-file format options
+    assert all(flag in r.stdout for flag in ("--frames", "--max-vertices", "--prim", "--topology"))
 
 
 def messy_copy(sample_dir: Path, dest: Path, n: int = 3) -> Path:
@@ -55,6 +63,9 @@ def test_preprocess_cleans_and_summarises(tmp_path, sample_dir):
     assert summary["frames"] == 3
     assert summary["cleaning"]["unreferenced_vertices"] == 1
     assert summary["cleaning"]["duplicate_faces"] == 1
+    # MeshLab's own filters on frame 1 find the same repeated face and the unreferenced vertex
+    assert summary["meshlab_frame1"]["duplicate_faces"] == 1
+    assert summary["meshlab_frame1"]["unreferenced_vertices"] == 1
     from meshlab_motion import exchange, summary
 
     cleaned = exchange.load_sequence(tmp_path / "clean")
@@ -91,6 +102,9 @@ def test_inspect_errors_renders_heatmaps_and_the_plot(tmp_path, sample_dir):
     assert (tmp_path / "ins" / "per_frame_kg.png").stat().st_size > 1000
     rep = json.loads((tmp_path / "ins" / "errors.json").read_text())
     assert len(rep["per_frame_kg"]) == 4 and rep["kg_error"] > 0
+    # MeshLab's Hausdorff distance (vertex to surface) never exceeds our vertex-to-vertex error
+    hd = [h["max"] for h in rep["meshlab_hausdorff"]]
+    assert all(0 < h <= e * (1 + 1e-5) for h, e in zip(hd, rep["max_vertex_error"], strict=True))
 
 
 def test_export_meshlab_quality_is_the_error_field(tmp_path, sample_dir):
@@ -107,7 +121,101 @@ def test_export_meshlab_quality_is_the_error_field(tmp_path, sample_dir):
     assert ms.mesh_number() == 4
     for i in range(4):
         ms.set_current_mesh(i)
-        np.testing.assert_array_equal(ms.current_mesh().vertex_scalar_array(), err[i].astype(np.float32))
+        np.testing.assert_allclose(ms.current_mesh().vertex_scalar_array(), err[i], rtol=1e-12)  # doubles
     assert not (tmp_path / "exp" / "torsion").exists()
     r = run("export_meshlab", sample_dir, "-o", tmp_path / "exp2", "--fields", "heat")
     assert r.returncode == 2 and "fields must be among" in r.stderr
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_an_input_folder_is_refused_as_output(tmp_path, sample_dir, script):
+    frames = tmp_path / "frames"
+    shutil.copytree(sample_dir, frames)
+    before = sorted(p.name for p in frames.iterdir())
+    r = run(script, frames, "-o", frames, "--overwrite", "--frames", 3)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert (
+        len(lines) == 1
+        and lines[0] == f"{script}: error: {frames}: output folder is the input folder; choose another one"
+    )
+    assert sorted(p.name for p in frames.iterdir()) == before
+
+
+def test_preprocess_one_file_input_to_one_file_output(tmp_path):
+    pytest.importorskip("pxr")
+    src = ROOT / "tests" / "data" / "blender-usd" / "anim.usdc"
+    if not src.exists():
+        pytest.skip("Blender USD fixture not present")
+    r = run("preprocess", src, "-o", tmp_path / "clean.usda", "--frames", "0:10:2")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "clean.summary.json").read_text())
+    assert summary["frames"] == 5
+    from meshlab_motion import exchange
+
+    back = exchange.load_sequence(tmp_path / "clean.usda")
+    orig = exchange.load_sequence(src, frames="0:10:2")
+    assert back.n_frames == 5 and back.n_vertices == orig.n_vertices
+    np.testing.assert_allclose(back.frames, orig.frames, atol=1e-6)
+    r = run("preprocess", src, "-o", src.parent, "--overwrite")
+    assert r.returncode == 2 and "output folder is the input folder" in r.stderr
+
+
+def test_export_meshlab_colours_are_meshlabs_on_the_fixed_scale(tmp_path, sample_dir):
+    pymeshlab = pytest.importorskip("pymeshlab")
+    r = run("export_meshlab", sample_dir, "-o", tmp_path / "exp", "--frames", 3, "--fields", "error")
+    assert r.returncode == 0, r.stderr
+    from meshlab_motion.fields import inspect_sequence
+
+    ins = inspect_sequence(sample_dir, frames=3)
+    sc = ins.scales["error"]
+    ms = pymeshlab.MeshSet()
+    ms.load_project(str(tmp_path / "exp" / "error.mlp"))
+    for i in range(3):
+        ms.set_current_mesh(i)
+        m = ms.current_mesh()
+        ref = pymeshlab.MeshSet()
+        ref.add_mesh(
+            pymeshlab.Mesh(
+                vertex_matrix=m.vertex_matrix(),
+                face_matrix=m.face_matrix(),
+                v_scalar_array=m.vertex_scalar_array(),
+            ),
+            "ref",
+        )
+        ref.compute_color_from_scalar_per_vertex(minval=sc.lo, maxval=sc.hi, colormap="Turbo")
+        np.testing.assert_allclose(
+            m.vertex_color_matrix(), ref.current_mesh().vertex_color_matrix(), atol=1 / 255
+        )
+    assert (tmp_path / "exp" / "recolor_error.mlx").is_file() and (tmp_path / "exp" / "all_fields").is_dir()
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_filters_on_real_data(tmp_path, horse_dir):
+    r = run("preprocess", horse_dir, "-o", tmp_path / "clean", "--frames", 8)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "clean" / "summary.json").read_text())
+    assert summary["frames"] == 8 and summary["vertices"] == 8431
+    assert len(list((tmp_path / "clean").glob("*.obj"))) == 8
+    r = run("export_meshlab", horse_dir, "-o", tmp_path / "exp", "--frames", 8, "--fields", "error")
+    assert r.returncode == 0, r.stderr
+    assert len(list((tmp_path / "exp" / "error").glob("*.ply"))) == 8
+    r = run("export_meshlab", horse_dir, "-o", horse_dir, "--overwrite")
+    assert r.returncode == 2 and "output folder is the input folder" in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+@pytest.mark.render
+@pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb not installed")
+def test_inspect_errors_on_real_data(tmp_path, horse_dir):
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    r = run("inspect_errors", horse_dir, "-o", tmp_path / "ins", "--frames", 6, "--size", "240x120", env=env)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((tmp_path / "ins" / "errors.json").read_text())
+    assert len(rep["per_frame_kg"]) == 6 and len(list((tmp_path / "ins" / "error").glob("*.png"))) == 6
+    assert all(
+        h["max"] <= e * (1 + 1e-5)
+        for h, e in zip(rep["meshlab_hausdorff"], rep["max_vertex_error"], strict=True)
+    )

@@ -87,3 +87,27 @@ def check_file_output(output, *, inputs=(), overwrite: bool = False, what: str =
         raise ParameterError(f"{output}: file exists; pass --overwrite to replace it")
     return out
 
+
+def run_script(prog: str, parser, run, argv=None) -> int:
+    """Parse ``argv`` with ``parser``, call ``run(args)``; what the package raises on purpose and file
+    errors become one line ``"<prog>: error: ..."`` (exit status 2), each warning one line
+    ``"<prog>: warning: ..."`` — the command line's behaviour, for ``filters/`` scripts."""
+    import sys
+    import warnings
+
+    from ..errors import MeshlabMotionError
+
+    args = parser.parse_args(argv)
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"{prog}: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        try:
+            return int(run(args) or 0)
+        except (MeshlabMotionError, OSError) as exc:
+            name = getattr(exc, "filename", None)
+            text = f"{name}: {exc.strerror or exc}" if isinstance(exc, OSError) and name else str(exc)
+            print(f"{prog}: error: {text}", file=sys.stderr)
+            return 2
