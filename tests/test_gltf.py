@@ -97,7 +97,7 @@ def test_glb_layout_and_playback_by_hand(tmp_path):
     s = anim["samplers"][0]
     assert s["interpolation"] == "LINEAR" and anim["channels"][0]["target"] == {"node": 0, "path": "weights"}
     times = accessor(doc, blob, s["input"]).ravel()
-    np.testing.assert_allclose(times, np.arange(5) / 12.0, rtol=1e-6)
+    np.testing.assert_allclose(times, (1 + np.arange(5)) / 12.0, rtol=1e-6)  # Blender's frame = t * fps
     w = accessor(doc, blob, s["output"]).reshape(5, 4)
     # what a player shows at key k: base + sum_j w_kj * target_j, then through the triangles
     targets = np.stack([accessor(doc, blob, t["POSITION"]) for t in prim["targets"]])

@@ -3,8 +3,10 @@
 Writing
     One mesh whose base positions are frame 1 and whose morph targets are frames 2..F (target ``k``
     holds ``frame k+1 - frame 1``, float32), driven by a ``weights`` animation with a ``LINEAR`` sampler
-    at ``k / fps`` seconds whose key ``k`` is one-hot on target ``k``: three.js, Blender and every
-    player show frame ``k`` exactly at its time and blend two neighbouring frames linearly in between.
+    whose key ``k`` (at ``(start_frame + k) / fps`` seconds: Blender's importer shows time ``t`` at
+    frame ``t * fps``, so frame numbers survive; ``start_frame`` 1 and 24 fps by default) is one-hot on
+    target ``k``: three.js, Blender and every player show frame ``k`` exactly at its time and blend two
+    neighbouring frames linearly in between.
     ``mesh.extras.targetNames`` names the targets after the frames (Blender's shape keys, three.js'
     ``morphTargetDictionary``).
     glTF has per-vertex attributes and triangles only: a vertex is written once per distinct
@@ -246,6 +248,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     out = base[None] + np.einsum("kt,tnd->knd", weights[chosen], targets)
 
     ours = (mesh.extras or {}).get(EXTRAS_KEY) if isinstance(mesh.extras, dict) else None
+
     def vertex_attribute(name: str, width: int):
         """Attribute ``name`` over the concatenated vertex sets (``None`` unless every set has it)."""
         parts = []
@@ -530,7 +533,7 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     node = lib.Node(name=str(mesh_name), mesh=0)
     animations = []
     if targets:
-        times = (np.arange(n_frames) / fps).astype(np.float32)
+        times = ((start + np.arange(n_frames)) / fps).astype(np.float32)  # Blender: frame = t * fps
         w = np.zeros((n_frames, len(targets)), dtype=np.float32)
         w[np.arange(1, n_frames), np.arange(len(targets))] = 1.0
         ti = blob.add(times.reshape(-1, 1), "SCALAR", _FLOAT, minmax=True)

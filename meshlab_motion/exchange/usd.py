@@ -13,7 +13,8 @@ Reading
     ``framesPerSecond``, the time codes read, ``upAxis``, ``metersPerUnit``, ``orientation``,
     ``subdivisionScheme``, material paths; ``extras["fps"]``/``["start_frame"]`` for other writers.
 Writing
-    ``/<Root>/<Mesh>`` (the prim path read, else ``/Root/mesh``) with ``points`` time-sampled at the
+    ``/<Root>/<Mesh>`` (the prim path read, else ``/Root/mesh``; ``metersPerUnit`` as read, else 1:
+    USD's fallback is centimetres, which Blender scales by 0.01) with ``points`` time-sampled at the
     input's time codes (else ``start_frame + k``) and frame rate (24 fps by default), ``extent`` per
     frame, the polygons, ``primvars:st`` (faceVarying, indexed), normals (recomputed per frame when the
     positions moved), ``displayColor``, and one ``GeomSubset`` + ``Material`` per ``usemtl`` name.
@@ -424,8 +425,9 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     stage.SetStartTimeCode(codes[0])
     stage.SetEndTimeCode(codes[-1])
     UsdGeom.SetStageUpAxis(stage, "Z" if usd_x.get("upAxis") == "Z" else "Y")
-    if isinstance(usd_x.get("metersPerUnit"), (int, float)) and usd_x["metersPerUnit"] > 0:
-        UsdGeom.SetStageMetersPerUnit(stage, float(usd_x["metersPerUnit"]))
+    mpu = usd_x.get("metersPerUnit")
+    # authored always: USD's fallback is centimetres, which Blender's importer scales by 0.01
+    UsdGeom.SetStageMetersPerUnit(stage, float(mpu) if isinstance(mpu, (int, float)) and mpu > 0 else 1.0)
     mpath = Sdf.Path(_mesh_path(extras))
     for anc in reversed(mpath.GetParentPath().GetPrefixes()):
         UsdGeom.Xform.Define(stage, anc)
