@@ -119,6 +119,17 @@ def test_blender_point_caches(tmp_path, obj_truth, name):
         )
     else:
         np.testing.assert_allclose(head["times"], m["mdd_header"]["times"], rtol=1e-6)
+    import importlib.util
+
+    if importlib.util.find_spec("pxr"):  # Blender's USD of the same mesh has the same vertices: a topology
+        anim = exchange.load_sequence(
+            fixture("blender-cache") / name, topology=fixture("blender-usd") / "anim.usdc"
+        )
+        np.testing.assert_allclose(anim.frames, pos, atol=2e-6)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            write_sequence(tmp_path / f"usd-{name}", anim)
+        assert (tmp_path / f"usd-{name}").read_bytes() == (fixture("blender-cache") / name).read_bytes()
     # with the rest mesh's polygons (a quad OBJ: needs polygon OBJ reading, issue 8)
     try:
         raw = read_raw(fixture("blender-cache") / name, topology=fixture("blender-cache") / "rest.obj")

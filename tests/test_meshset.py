@@ -204,3 +204,24 @@ def test_save_project_opens_in_pymeshlab_and_keeps_cwd(tmp_path):
         np.testing.assert_allclose(loaded.current_mesh().vertex_scalar_array(), field[k], rtol=1e-6)
     again = meshset.animation_from_meshset(loaded)
     np.testing.assert_allclose(again.frames, frames, atol=1e-12)
+
+
+def test_docs_formats_example_runs(tmp_path, monkeypatch):
+    """The pymeshlab example in docs/formats.md, run as written (in a folder holding the sample)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "formats.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    if not (root / "samples" / "creature").is_dir():
+        pytest.skip("bundled sample not present")
+    (tmp_path / "samples").symlink_to(root / "samples")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "docs/formats.md", "exec"), {})
+    assert (
+        len(list((tmp_path / "annotated").glob("*.ply"))) == 8
+        and (tmp_path / "annotated" / "error.mlp").is_file()
+    )
+    loaded = pymeshlab.MeshSet()
+    loaded.load_project(str(tmp_path / "annotated" / "error.mlp"))
+    assert loaded.mesh_number() == 8 and loaded.current_mesh().has_vertex_scalar()
