@@ -249,7 +249,7 @@ def meshset_from_animation(
             raise ParameterError(f"scale needs lo < hi, got {lo} .. {hi}")
     cmap = colormap or MESHLAB_COLORMAP.get(kind, "Turbo")
     surface = anim.polygons
-    kwargs, poly_list = _mesh_topology(surface, polygons)
+    kwargs, poly_list = _mesh_topology(surface, polygons, frames.shape[1])
     ms = pymeshlab.MeshSet()
     chosen = range(anim.n_frames) if layers is None else [int(k) for k in layers]
     if any(not 0 <= k < anim.n_frames for k in chosen):
@@ -275,14 +275,13 @@ def meshset_from_animation(
     return ms
 
 
-def _mesh_topology(surface: Surface, polygons: bool = True):
+def _mesh_topology(surface: Surface, polygons: bool, n_vertices: int):
     """``(Mesh keyword arguments, polygon list or None)`` for the pymeshlab constructor."""
     corners = surface.face_corners
     uv_per_vertex = None
     if surface.uv is not None:
         ok = surface.uv_index >= 0
-        n0 = int(corners.max()) + 1
-        first = np.full(n0, -1, dtype=np.int64)
+        first = np.full(n_vertices, -1, dtype=np.int64)
         first[corners[ok][::-1]] = surface.uv_index[ok][::-1]
         if ok.all() and np.array_equal(surface.uv[first[corners]], surface.uv[surface.uv_index]):
             uv_per_vertex = surface.uv[np.maximum(first, 0)]

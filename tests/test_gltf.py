@@ -266,3 +266,15 @@ def test_obj_frames_to_glb_and_back_through_write_sequence(tmp_path):
     assert back.names == anim.names
     with pytest.raises(ParameterError, match="file exists"):
         write_sequence(tmp_path / "a.glb", anim)
+
+
+def test_unreferenced_vertices_survive(tmp_path):
+    from meshlab_motion.exchange import gltf
+
+    frames, surface = quad_anim()
+    frames = np.concatenate([frames, np.full((5, 1, 3), 7.0)], axis=1)  # vertex 8: in no face
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gltf.write_sequence(tmp_path / "u.glb", frames, surface, list("abcde"), moved=False)
+    raw = read_raw(tmp_path / "u.glb")
+    np.testing.assert_allclose(raw.frames, frames, atol=1e-6)

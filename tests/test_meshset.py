@@ -225,3 +225,14 @@ def test_docs_formats_example_runs(tmp_path, monkeypatch):
     loaded = pymeshlab.MeshSet()
     loaded.load_project(str(tmp_path / "annotated" / "error.mlp"))
     assert loaded.mesh_number() == 8 and loaded.current_mesh().has_vertex_scalar()
+
+
+def test_uvs_with_an_unreferenced_vertex():
+    frames, faces = wave(2)
+    frames = np.concatenate([frames, np.full((2, 1, 3), 5.0)], axis=1)  # vertex 21: in no face
+    uv = frames[0, :, :2] / 5
+    s = Surface(np.full(len(faces), 3), faces.ravel(), uv=uv, uv_index=faces.ravel())
+    anim = finish_sequence(RawSequence(frames, s, ("a.obj", "b.obj"), (1, 2)))
+    ms = meshset.meshset_from_animation(anim)
+    assert ms.current_mesh().vertex_number() == 21
+    np.testing.assert_array_equal(ms.current_mesh().vertex_matrix(), frames[1])

@@ -463,6 +463,11 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     key = np.stack(cols, axis=1)
     uniq, corner_g = np.unique(key, axis=0, return_inverse=True)
     corner_g = corner_g.reshape(C)
+    unused = np.setdiff1d(np.arange(n0), uniq[:, 0])  # vertices no face uses: kept, referenced by none
+    if unused.size:
+        pad = np.full((unused.size, uniq.shape[1]), -1, dtype=np.int64)
+        pad[:, 0] = unused
+        uniq = np.concatenate([uniq, pad])
     vertex_of = uniq[:, 0]
     tri, poly = fan_triangulate(surface.face_sizes, corner_g)
     values, per_poly = surface.face_runs("usemtl")
