@@ -11,67 +11,31 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
-
-from ..errors import ParameterError
 
 
 def _read(path) -> bytes:
-    p = Path(path)
-    if p.is_dir():
-        raise ParameterError(f"{path}: is a folder, expected an .mmc file")
-    return p.read_bytes()
+    from ..pipeline import read_mmc
+
+    return read_mmc(path)[0]
 
 
 def run_decompress(args) -> int:
-    import time
+    """``decompress``: ``pipeline.decompress`` with the command line's settings; prints one line."""
+    from .. import codec, pipeline
 
-    from .. import codec, exchange
-    from ..sequence import restore_input_order
-
-    t0 = time.perf_counter()
-    if args.max_bytes is not None and args.bpvf is not None:
-        raise ParameterError("give --max-bytes or --bpvf, not both")
-    data = _read(args.file)
-    exchange.check_output_dir(args.output, inputs=[args.file], overwrite=args.overwrite)
-    max_bytes = args.max_bytes
-    if args.bpvf is not None:
-        if not args.bpvf > 0:
-            raise ParameterError(f"--bpvf must be positive, got {args.bpvf}")
-        h = codec.file_info(data)["header"]
-        max_bytes = int(args.bpvf * h["n_frames"] * h["n_original"] / 8)
-    if max_bytes is not None and max_bytes < 0:
-        raise ParameterError(f"--max-bytes must be >= 0, got {max_bytes}")
-    if max_bytes is not None:
-        info = codec.file_info(data)
-        first = next(x["offset"] for x in info["sections"] if x["name"] == "coefficients")
-        if max_bytes < first:
-            h = info["header"]
-            raise ParameterError(
-                f"{args.file}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header and "
-                f"side information ({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); "
-                "ask for more"
-            )
-    dec = codec.decode_bytes(data, max_bytes=max_bytes, frames=args.frames)
-    anim = dec.animation
-    cl = anim.cleaning
-    exchange.write_obj_sequence(
-        args.output,
-        restore_input_order(anim.frames, cl),
-        cl.original_faces,
-        anim.names,
+    res = pipeline.decompress(
+        args.file, args.output, frames=args.frames, max_bytes=args.max_bytes, bpvf=args.bpvf,
         overwrite=args.overwrite,
     )
     if not args.quiet:
-        used = dec.bytes_used
-        h = dec.header
+        dec, anim, h = res.decoded, res.animation, res.decoded.header
         planes = [p for p in dec.planes_decoded if p is not None]
         print(
-            f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {used} of {len(data)} bytes "
-            f"({codec.bpvf(used, h.n_frames, h.n_original):.3f} bpvf), "
+            f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {dec.bytes_used} of "
+            f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf), "
             f"bit-planes {min(planes)}-{max(planes)} "
             f"of {h.n_planes}{'' if dec.complete else ' (progressive prefix)'}; wrote {args.output} "
-            f"in {time.perf_counter() - t0:.2f} s"
+            f"in {res.seconds:.2f} s"
         )
     return 0
 

@@ -22,6 +22,7 @@ from .paths import (
     select_frames,
 )
 from .ply import write_ply
+from .write import output_format, write_sequence
 
 __all__ = [
     "FRAME_SUFFIXES",

@@ -1,0 +1,241 @@
+"""Arguments and checks shared by every front end: the CLI's commands, ``filters/`` and ``gui``.
+
+One place defines INPUT / ``--frames`` / ``--max-vertices``, the method's parameters (everything in
+``method.Params``) and the compressed file's rate control, and turns parsed arguments into the library's
+values (:func:`params_from_args`, :func:`encode_options`, :func:`load_options`), so the front ends cannot
+drift apart.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+
+from ..errors import ParameterError
+
+#: ``compress -o`` defaults: the codec's ``RECOMMENDED_PARAMS`` (repeated so ``--help`` imports no codec).
+FILE_DEFAULTS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
+
+
+def add_input_arguments(p) -> None:
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="a folder of frames, a glob pattern (quoted), or frame files (natural-sorted)",
+    )
+    p.add_argument(
+        "--frames",
+        default=None,
+        metavar="SEL",
+        help="frame selection: N (the first N) or start:stop:step (0-based, like Python)",
+    )
+    p.add_argument(
+        "--max-vertices",
+        type=int,
+        default=None,
+        metavar="K",
+        help="quick trials: keep the first K vertices and the faces entirely among them",
+    )
+
+
+def add_method_arguments(p) -> None:
+    """The method's parameters (everything in ``method.Params``)."""
+    from ..method import DEFAULT_MAX_SEGMENT_VERTICES, Params
+
+    d = Params()
+    g = p.add_argument_group("method")
+    g.add_argument(
+        "-S",
+        "--clusters",
+        type=int,
+        default=None,
+        help=f"temporal clusters (default {d.clusters}; {FILE_DEFAULTS['clusters']} with compress -o)",
+    )
+    g.add_argument(
+        "-K",
+        "--segments",
+        type=int,
+        default=None,
+        help=f"spatial segments per cluster (default {d.segments}; "
+        f"{FILE_DEFAULTS['segments']} with compress -o)",
+    )
+    g.add_argument(
+        "--alpha", type=float, default=d.alpha, help=f"position weight in [0, 1] (default {d.alpha})"
+    )
+    g.add_argument(
+        "--factor",
+        type=float,
+        default=d.factor,
+        help=f"compression factor: percent of GFT coefficients zeroed, 0-99 (default {d.factor:g})",
+    )
+    g.add_argument("--seed", type=int, default=d.random_state, help="k-means seed (default 0)")
+    g.add_argument(
+        "--temporal",
+        choices=("contiguous", "kmeans"),
+        default="contiguous" if d.contiguous else "kmeans",
+        help="temporal clusters as runs of consecutive frames (default) or plain k-means labels",
+    )
+    g.add_argument(
+        "--scaling",
+        choices=("log1p", "robust", "none"),
+        default=d.scaling,
+        help=f"curvature/torsion feature scaling (default {d.scaling})",
+    )
+    g.add_argument(
+        "--max-segment-vertices",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"split segments larger than N vertices (default {DEFAULT_MAX_SEGMENT_VERTICES}; "
+        f"{FILE_DEFAULTS['max_segment_vertices']} with compress -o)",
+    )
+    g.add_argument(
+        "--shared-segments",
+        action="store_true",
+        help="one spatial segmentation from all frames for every cluster (bases built once)",
+    )
+    g.add_argument(
+        "--truncation",
+        choices=("cluster", "global"),
+        default=d.truncation_scope,
+        help="rank coefficients per temporal cluster (default) or over the whole animation",
+    )
+
+
+def params_from_args(args, defaults: dict | None = None):
+    """``method.Params`` from parsed arguments (raises ``ParameterError``).
+
+    ``-S``, ``-K`` and ``--max-segment-vertices`` left out on the command line take their value from
+    ``defaults`` (``compress -o`` passes the codec's measured ``RECOMMENDED_PARAMS``), else from
+    ``method.Params``.
+    """
+    from ..method import Params
+
+    d = {**Params().to_dict(), **(defaults or {})}
+
+    def pick(name):
+        value = getattr(args, name, None)
+        return d[name] if value is None else value
+
+    return Params(
+        clusters=pick("clusters"),
+        segments=pick("segments"),
+        alpha=args.alpha,
+        factor=args.factor,
+        contiguous=args.temporal == "contiguous",
+        scaling=args.scaling,
+        random_state=args.seed,
+        max_segment_vertices=pick("max_segment_vertices"),
+        truncation_scope=args.truncation,
+        shared_segments=args.shared_segments,
+    )
+
+
+def input_source(args):
+    return args.inputs[0] if len(args.inputs) == 1 else list(args.inputs)
+
+
+class StageProgress:
+    """A tqdm bar over named stages on stderr (hidden when stderr is not a terminal)."""
+
+    def __init__(self, stages: list[str], *, enabled: bool | None = None):
+        from tqdm import tqdm
+
+        self.stages = list(stages)
+        disable = (not sys.stderr.isatty()) if enabled is None else not enabled
+        cols = shutil.get_terminal_size((80, 24)).columns  # falls back when the tty reports 0 columns
+        self.bar = tqdm(
+            total=len(self.stages),
+            file=sys.stderr,
+            disable=disable,
+            leave=False,
+            unit="stage",
+            ncols=min(cols, 100),
+            bar_format="{desc:<10} {bar} {n_fmt}/{total_fmt} stages [{elapsed}]",
+        )
+        self.done = 0
+
+    def __call__(self, name: str) -> None:
+        if name in self.stages:
+            k = self.stages.index(name)
+            if k > self.done:
+                self.bar.update(k - self.done)
+                self.done = k
+        self.bar.set_description(name)
+
+    def close(self) -> None:
+        self.bar.update(len(self.stages) - self.done)
+        self.bar.close()
+
+
+def add_rate_arguments(p) -> None:
+    """Rate control of the compressed file (``-o``): at most one of the four."""
+    from ..codec.encode import DEFAULT_QUALITY, DEFAULT_TEMPORAL, TEMPORAL_IDS
+
+    g = p.add_argument_group("compressed file (-o)")
+    r = g.add_mutually_exclusive_group()
+    r.add_argument(
+        "--target-kg",
+        type=float,
+        default=None,
+        metavar="E",
+        help="largest step whose decoded file has KG error <= E percent (closed loop)",
+    )
+    r.add_argument(
+        "--target-bpvf",
+        type=float,
+        default=None,
+        metavar="B",
+        help="finest step whose file holds <= B bits per vertex per frame",
+    )
+    r.add_argument(
+        "--step", type=float, default=None, metavar="S", help="quantization step (coordinate units)"
+    )
+    r.add_argument(
+        "--quality",
+        type=float,
+        default=None,
+        metavar="Q",
+        help=f"step = bbox diagonal * 2^-Q (default {DEFAULT_QUALITY:g})",
+    )
+    g.add_argument(
+        "--time-transform",
+        choices=sorted(TEMPORAL_IDS),
+        default=DEFAULT_TEMPORAL,
+        help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
+    )
+
+
+def rate_options(args) -> dict:
+    """The rate-control keywords of ``codec.encode_animation`` given on the command line."""
+    out = {k: getattr(args, k, None) for k in ("step", "quality", "target_kg", "target_bpvf")}
+    out = {k: v for k, v in out.items() if v is not None}
+    if getattr(args, "time_transform", None) is not None:
+        out["temporal"] = args.time_transform
+    return out
+
+
+def load_options(args) -> dict:
+    """``frames``/``max_vertices`` (and one-file format options) for ``exchange.load_sequence``."""
+    out = {"frames": getattr(args, "frames", None), "max_vertices": getattr(args, "max_vertices", None)}
+    for name in ("prim", "topology"):
+        if getattr(args, name, None) is not None:
+            out[name] = getattr(args, name)
+    return out
+
+
+def refuse_inputs_as_output(output, inputs) -> None:
+    """``ParameterError`` when ``output`` is one of the ``inputs`` or an input's folder."""
+    from pathlib import Path
+
+    out = Path(output).expanduser().resolve()
+    for item in inputs or ():
+        p = Path(item).resolve()
+        if out == p or out == (p if p.is_dir() else p.parent):
+            raise ParameterError(f"{output}: is an input (or an input's folder); choose another output")
+
+
+def require_positive(name: str, value) -> None:
+    if value is not None and not value > 0:
+        raise ParameterError(f"{name} must be positive, got {value}")

@@ -1,0 +1,374 @@
+"""The job, once: compress and decompress over sequences and files.
+
+Every front end (the CLI, ``filters/``, the ``gui`` window, ``batch``) calls these and only prints what
+they return; the orchestration — check the outputs, load, analyse, encode, decode, measure, write —
+lives here and goes down the house one way: files -> ``Animation`` -> ``method`` -> ``codec`` ->
+file -> ``exchange`` writers.
+
+``compress(source, output=None, ...)``
+    Without ``output``: the paper's experiment in memory (``method.run``: the ``factor`` percent
+    smallest GFT coefficients zeroed). With ``output``: a real ``.mmc`` file (``codec.encode_animation``
+    with rate control), decoded again so that every error figure and the ``reconstruct`` output are
+    those of the decoded file, i.e. of what a user of the file gets.
+``decompress(source, output=None, ...)``
+    An ``.mmc`` file (or its bytes) back to frames, optionally written in the format ``output`` names.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import exchange, method, metrics
+from .errors import ParameterError
+from .sequence import Animation, restore_input_order
+
+#: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
+STAGES_METHOD = ("load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write")
+STAGES_FILE = ("load", "motion", "temporal", "spatial", "encode", "metrics", "write")
+
+
+@dataclass(frozen=True, eq=False)
+class CompressResult:
+    """What :func:`compress` returns.
+
+    Attributes
+    ----------
+    anim : Animation
+        The loaded (cleaned) input.
+    frames : (F, N, 3) float64 array
+        The reconstruction on ``anim``'s cleaned vertices: the decoded file with ``output``, the
+        in-memory method's result without.
+    analysis : method.Analysis
+        Frame labels, segment labels, curvature and torsion.
+    report : dict
+        JSON-ready: input, names, counts, clusters, segment sizes, KG error, RMSE, max error,
+        per-frame KG (over the input's vertices), the file's bytes/bpvf/sections, seconds per stage.
+    data : bytes or None
+        The ``.mmc`` file written (file mode).
+    written : dict
+        ``{"output": Path, "reconstruct": [Path, ...], "report": [Path, Path]}`` for what was written.
+    """
+
+    anim: Animation
+    frames: np.ndarray
+    analysis: object
+    report: dict
+    data: bytes | None = None
+    written: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class DecompressResult:
+    """What :func:`decompress` returns: the ``codec.Decoded`` value, what was written, seconds."""
+
+    decoded: object
+    written: list
+    seconds: float
+    file_bytes: int
+
+    @property
+    def animation(self) -> Animation:
+        return self.decoded.animation
+
+
+def _stage(progress, name: str) -> None:
+    if progress is not None:
+        progress(name)
+
+
+def source_paths(source) -> list[Path]:
+    """The input files a source names (to refuse writing over them); empty for in-memory input."""
+    if isinstance(source, Animation):
+        return []
+    if exchange.load.sequence_format(source) is not None:
+        return [Path(source).resolve()]
+    return exchange.resolve_frame_paths(source)
+
+
+def check_outputs(
+    source, *, output=None, reconstruct=None, report=None, overwrite: bool = False
+) -> list[Path]:
+    """Refuse bad outputs before any work: returns the input paths.
+
+    An output may not be an input (or an input's folder), an existing file is only replaced with
+    ``overwrite``, a report path may not be a folder, a reconstruction folder must be empty unless
+    ``overwrite``.
+    """
+    inputs = source_paths(source)
+    if reconstruct is not None:
+        if exchange.output_format(reconstruct) == "obj":
+            exchange.check_output_dir(reconstruct, inputs=inputs, overwrite=overwrite)
+        else:
+            _check_output_file(reconstruct, inputs, overwrite)
+    if report is not None and Path(report).is_dir():
+        raise ParameterError(f"{report}: report path is a folder")
+    if output is not None:
+        _check_output_file(output, inputs, overwrite)
+    return inputs
+
+
+def _check_output_file(path, inputs, overwrite: bool) -> None:
+    out = Path(path).resolve()
+    if out.is_dir():
+        raise ParameterError(f"{path}: is a folder, expected a file name")
+    if any(out == Path(q).resolve() for q in inputs):
+        raise ParameterError(f"{path}: is one of the inputs; choose another file name")
+    if out.exists() and not overwrite:
+        raise ParameterError(f"{path}: file exists; pass --overwrite to replace it")
+
+
+def load(source, *, frames=None, max_vertices=None, **options) -> Animation:
+    """``source`` as an ``Animation`` (an ``Animation`` is returned as it is)."""
+    if isinstance(source, Animation):
+        if frames is not None or max_vertices is not None or options:
+            raise ParameterError("frames/max_vertices/format options apply to files, not to an Animation")
+        return source
+    return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices, **options)
+
+
+def compress(
+    source,
+    output=None,
+    *,
+    params: method.Params | None = None,
+    encode_options: dict | None = None,
+    reconstruct=None,
+    report=None,
+    frames=None,
+    max_vertices=None,
+    overwrite: bool = False,
+    progress: Callable[[str], None] | None = None,
+    load_options: dict | None = None,
+) -> CompressResult:
+    """Compress a sequence: to an ``.mmc`` file (``output``), or in memory at ``params.factor``.
+
+    Parameters
+    ----------
+    source : folder, glob, file(s), one animation file, or Animation
+    output : path, optional
+        The ``.mmc`` file to write (refused if it exists, unless ``overwrite``).
+    params : method.Params, optional
+        Default: ``codec.RECOMMENDED_PARAMS`` with ``output``, ``method.Params()`` without.
+    encode_options : dict, optional
+        Keywords of ``codec.encode_animation`` (``step``, ``quality``, ``target_kg``, ``target_bpvf``,
+        ``temporal``, ...); file mode only.
+    reconstruct : path, optional
+        Write the reconstruction here, in the input's layout (a folder: OBJ frames; or a one-file
+        format by its suffix).
+    report : path, optional
+        Write the JSON report here, and the per-frame KG plot beside it (``.per_frame_kg.png``).
+    frames, max_vertices, load_options
+        Passed to ``exchange.load_sequence``.
+    overwrite : bool
+        Replace existing outputs.
+    progress : callable, optional
+        Called with each stage's name (``STAGES_FILE`` / ``STAGES_METHOD``).
+
+    Returns
+    -------
+    CompressResult
+    """
+    from . import codec
+
+    t0 = time.perf_counter()
+    file_mode = output is not None
+    if params is None:
+        params = method.Params(**codec.RECOMMENDED_PARAMS) if file_mode else method.Params()
+    if encode_options and not file_mode:
+        raise ParameterError(
+            "rate control (--step/--quality/--target-kg/--target-bpvf) needs an output file (-o)"
+        )
+    inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite)
+    seconds: dict = {}
+    t = time.perf_counter()
+    _stage(progress, "load")
+    anim = load(source, **{"frames": frames, "max_vertices": max_vertices, **(load_options or {})})
+    seconds["load"] = time.perf_counter() - t
+    data = None
+    if file_mode:
+        analysis = method.analyse(anim, params, seconds=seconds, progress=progress)
+        _stage(progress, "encode")
+        file_report, frames_hat, data = _encode_file(
+            anim, params, analysis, output, encode_options or {}, seconds
+        )
+        rep = _counts_report(anim, params, analysis)
+        rep["file"] = file_report
+    else:
+        result = method.run(anim, params, progress=progress)
+        analysis, frames_hat = result.analysis, result.frames
+        rep = dict(result.report)
+        seconds.update(rep.pop("seconds"))
+    # Errors over the vertices as written: the input's order (identical when nothing was cleaned).
+    _stage(progress, "metrics")
+    t = time.perf_counter()
+    cl = anim.cleaning
+    if file_mode or not cl.is_identity:
+        rep.update(
+            metrics.error_report(restore_input_order(anim.frames, cl), restore_input_order(frames_hat, cl))
+        )
+    seconds["metrics"] = seconds.get("metrics", 0.0) + time.perf_counter() - t
+    rep["errors_over"] = "input vertices" if not cl.is_identity else "input vertices (no cleaning)"
+    rep["errors_of"] = "decoded file" if file_mode else f"factor {params.factor:g}% in memory"
+    rep["cleaning"] = dict(cl.counts)
+    if anim.notices:
+        rep["notices"] = list(anim.notices)
+    written: dict = {}
+    if file_mode:
+        written["output"] = Path(output)
+    if reconstruct is not None:
+        _stage(progress, "write")
+        t = time.perf_counter()
+        written["reconstruct"] = exchange.write_sequence(
+            reconstruct, anim, frames_hat, overwrite=overwrite, inputs=inputs
+        )
+        seconds["write"] = time.perf_counter() - t
+    seconds["total"] = time.perf_counter() - t0
+    rep = {
+        "input": _describe(source),
+        "names": list(anim.names),
+        **rep,
+        "seconds": {k: round(v, 4) for k, v in seconds.items()},
+    }
+    if report is not None:
+        written["report"] = write_report(
+            report, rep, analysis.frame_labels, title=Path(_describe(source)).name
+        )
+    return CompressResult(
+        anim=anim, frames=frames_hat, analysis=analysis, report=rep, data=data, written=written
+    )
+
+
+def _describe(source) -> str:
+    if isinstance(source, Animation):
+        return source.names[0] if source.names else "<animation>"
+    if isinstance(source, (list, tuple)):
+        return str([str(s) for s in source]) if len(source) > 1 else str(source[0])
+    return str(source)
+
+
+def _counts_report(anim: Animation, params, analysis) -> dict:
+    return {
+        "frames": anim.n_frames,
+        "vertices": anim.n_vertices,
+        "faces": anim.n_faces,
+        "clusters": analysis.clusters(),
+        "segments": analysis.segment_sizes(),
+        "params": params.to_dict(),
+    }
+
+
+def _encode_file(anim, params, analysis, output, options: dict, seconds: dict):
+    """Encode, write atomically, decode the bytes again: ``(file_report, decoded frames, data)``."""
+    from . import codec
+
+    t = time.perf_counter()
+    data, rep = codec.encode_animation(anim, params, analysis=analysis, return_report=True, **options)
+    exchange.atomic_write_bytes(output, data)
+    seconds["encode"] = time.perf_counter() - t
+    t = time.perf_counter()
+    dec = codec.decode_bytes(data)
+    seconds["decode"] = time.perf_counter() - t
+    cl = anim.cleaning
+    kg = metrics.kg_error(restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl))
+    rate = {
+        k: options[k] for k in ("target_kg", "target_bpvf", "step", "quality") if options.get(k) is not None
+    }
+    file_report = {
+        "path": str(output),
+        "bytes": rep["bytes"],
+        "bpvf": rep["bpvf"],
+        "bytes_by_section": rep["bytes_by_section"],
+        "step": rep["step"],
+        "bit_planes": rep["planes"],
+        "kg_error": kg,
+        "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
+        "time_transform": options.get("temporal", codec.encode.DEFAULT_TEMPORAL),
+    }
+    return file_report, dec.animation.frames, data
+
+
+def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:
+    """The JSON report and, beside it, the per-frame KG plot (``<report>.per_frame_kg.png``)."""
+    from .plots import per_frame_kg_plot
+
+    path = Path(path)
+    written = [exchange.write_json(path, report)]
+    plot = path.with_suffix(".per_frame_kg.png")
+    per_frame_kg_plot(
+        report["per_frame_kg"], frame_labels, plot, title=f"{title}: KG error {report['kg_error']:.3f} %"
+    )
+    written.append(plot)
+    return written
+
+
+def read_mmc(source) -> tuple[bytes, str]:
+    """``(bytes, name)`` of an ``.mmc`` path or of bytes."""
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        return bytes(source), "<bytes>"
+    p = Path(source)
+    if p.is_dir():
+        raise ParameterError(f"{source}: is a folder, expected an .mmc file")
+    return p.read_bytes(), str(source)
+
+
+def prefix_bytes(data: bytes, *, max_bytes=None, bpvf=None, name: str = "file") -> int | None:
+    """The prefix length a ``max_bytes`` or ``bpvf`` request means; refuses one shorter than the side
+    information (a prefix must hold everything before the coefficients)."""
+    from . import codec
+
+    if max_bytes is not None and bpvf is not None:
+        raise ParameterError("give max_bytes (--max-bytes) or bpvf (--bpvf), not both")
+    if bpvf is not None:
+        if not bpvf > 0:
+            raise ParameterError(f"--bpvf must be positive, got {bpvf}")
+        h = codec.file_info(data)["header"]
+        max_bytes = int(bpvf * h["n_frames"] * h["n_original"] / 8)
+    if max_bytes is None:
+        return None
+    if max_bytes < 0:
+        raise ParameterError(f"--max-bytes must be >= 0, got {max_bytes}")
+    info = codec.file_info(data)
+    first = next(x["offset"] for x in info["sections"] if x["name"] == "coefficients")
+    if max_bytes < first:
+        h = info["header"]
+        raise ParameterError(
+            f"{name}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header and "
+            f"side information ({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); ask for more"
+        )
+    return int(max_bytes)
+
+
+def decompress(
+    source, output=None, *, frames=None, max_bytes=None, bpvf=None, overwrite: bool = False
+) -> DecompressResult:
+    """Decode an ``.mmc`` file (path or bytes); write it to ``output`` in the input's layout.
+
+    ``max_bytes`` / ``bpvf`` decode a prefix of the progressive stream (a coarser animation);
+    ``frames`` (``"a:b"``, 0-based) only those frames. ``output`` is a folder (OBJ frames) or a
+    one-file format by its suffix.
+    """
+    from . import codec
+
+    t0 = time.perf_counter()
+    data, name = read_mmc(source)
+    inputs = [Path(source)] if not isinstance(source, (bytes, bytearray, memoryview)) else []
+    if output is not None:
+        if exchange.output_format(output) == "obj":
+            exchange.check_output_dir(output, inputs=inputs, overwrite=overwrite)
+        else:
+            _check_output_file(output, inputs, overwrite)
+    cut = prefix_bytes(data, max_bytes=max_bytes, bpvf=bpvf, name=name)
+    dec = codec.decode_bytes(data, max_bytes=cut, frames=frames)
+    written = []
+    if output is not None:
+        written = exchange.write_sequence(
+            output, dec.animation, dec.animation.frames, overwrite=overwrite, inputs=inputs
+        )
+    return DecompressResult(
+        decoded=dec, written=written, seconds=time.perf_counter() - t0, file_bytes=len(data)
+    )
