@@ -17,3 +17,15 @@ def grid(nx: int, ny: int, *, unit: bool = False) -> tuple[np.ndarray, np.ndarra
     faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
     V = np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], 1).astype(float)
     return (V / max(nx, ny) if unit else V), faces
+
+
+def write_wave(folder, *, nx: int = 12, ny: int = 10, n_frames: int = 12, speed: float = 1.0):
+    """Write a waving-sheet OBJ sequence (``1.obj`` ...) into ``folder`` and return the folder."""
+    from meshlab_motion import exchange
+
+    V, faces = grid(nx, ny, unit=True)
+    t = np.linspace(0, 2 * np.pi, n_frames)[:, None]
+    X = np.repeat(V[None], n_frames, axis=0)
+    X[..., 2] = 0.2 * np.sin(3 * V[None, :, 0] + speed * t) * V[None, :, 1]
+    exchange.write_obj_sequence(folder, X, faces, [f"{k + 1}.obj" for k in range(n_frames)])
+    return folder

@@ -1,0 +1,71 @@
+"""``meshlab-motion batch INPUT... -o OUTDIR``: compress a library of sequences.
+
+Each INPUT is a sequence (a folder of frames, or an animation file) or a folder of them. Every
+sequence becomes OUTDIR/<name>.mmc; a bad sequence is reported and skipped, the others go on.
+OUTDIR/summary.json and a printed table give frames, vertices, bytes, bpvf, KG error and seconds per
+sequence. Exit status 0 when every sequence succeeded, 1 when some failed, 2 for a bad call.
+``--workers N`` compresses N sequences at a time in local processes; ``--scheduler ADDRESS`` sends them
+to a Dask distributed cluster. The files do not depend on either.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from .args import FILE_DEFAULTS, add_method_arguments, add_rate_arguments, params_from_args, rate_options
+
+
+def run_batch(args) -> int:
+    from .. import batch
+
+    params = params_from_args(args, FILE_DEFAULTS)
+    total = {"n": 0}
+
+    def done(i, row):
+        total["n"] += 1
+        if not args.quiet and sys.stderr.isatty():
+            state = "ok" if row["status"] == "ok" else "FAILED"
+            print(f"  [{total['n']}] {row['name']}: {state}", file=sys.stderr)
+
+    summary = batch.batch(
+        args.inputs,
+        args.output,
+        params=params,
+        encode_options=rate_options(args),
+        workers=args.workers,
+        scheduler=args.scheduler,
+        overwrite=args.overwrite,
+        on_done=done,
+    )
+    if not args.quiet:
+        print(batch.format_table(summary))
+    else:
+        for row in summary["sequences"]:
+            if row["status"] != "ok":
+                print(f"meshlab-motion: {row['name']}: {row['error']}", file=sys.stderr)
+    return 0 if summary["failed"] == 0 else 1
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "batch",
+        help="compress a library of sequences, one .mmc each, with a summary table",
+        description=__doc__.split("\n\n")[1],
+    )
+    p.add_argument(
+        "inputs", nargs="+", metavar="INPUT", help="sequence folders, animation files, or folders of them"
+    )
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the .mmc files")
+    add_method_arguments(p)
+    add_rate_arguments(p)
+    g = p.add_argument_group("parallel")
+    g.add_argument("--workers", type=int, default=1, metavar="N", help="sequences at a time, local processes")
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask distributed scheduler (e.g. tcp://host:8786); needs meshlab-motion[dask]",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace existing .mmc files and summary.json")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only failures")
+    p.set_defaults(func=run_batch)
