@@ -82,6 +82,10 @@ def test_find_sequences_names_and_collisions(tmp_path):
         batch.find_sequences([tmp_path / "empty"])
 
 
+def _bytes(folder, name):
+    return (folder / f"{name}.mmc").read_bytes()
+
+
 @pytest.mark.slow
 def test_files_identical_for_1_and_2_workers_and_dask(library, tmp_path):
     good = [library / "wave", library / "fast"]
@@ -89,7 +93,7 @@ def test_files_identical_for_1_and_2_workers_and_dask(library, tmp_path):
     two = batch.batch(good, tmp_path / "w2", encode_options={"quality": 9}, workers=2)
     assert one["ok"] == two["ok"] == 2
     for name in ("wave", "fast"):
-        assert (tmp_path / "w1" / f"{name}.mmc").read_bytes() == (tmp_path / "w2" / f"{name}.mmc").read_bytes()
+        assert _bytes(tmp_path / "w1", name) == _bytes(tmp_path / "w2", name)
     distributed = pytest.importorskip("distributed", reason="Dask distributed not installed (extra [dask])")
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
@@ -97,4 +101,4 @@ def test_files_identical_for_1_and_2_workers_and_dask(library, tmp_path):
         dk = batch.batch(good, tmp_path / "dk", encode_options={"quality": 9}, scheduler=client)
     assert dk["ok"] == 2
     for name in ("wave", "fast"):
-        assert (tmp_path / "w1" / f"{name}.mmc").read_bytes() == (tmp_path / "dk" / f"{name}.mmc").read_bytes()
+        assert _bytes(tmp_path / "w1", name) == _bytes(tmp_path / "dk", name)
