@@ -1,0 +1,889 @@
+"""Blender-made fixtures for meshlab-motion, and Blender's view of files for the interop tests.
+
+Run with a Python that has Blender as a module (``bpy`` 5.0.1 installs on Python 3.11 only; keep it in its
+own virtual environment, see docs/blender.md)::
+
+    python3.11 -m venv /work/bpyenv && /work/bpyenv/bin/pip install bpy==5.0.1
+    /work/bpyenv/bin/python samples/blender_export.py export                 # -> tests/data/blender-*/
+    /work/bpyenv/bin/python samples/blender_export.py export --out DIR --frames 10
+    /work/bpyenv/bin/python samples/blender_export.py probe obj FILE.obj ... --json OUT.json
+    /work/bpyenv/bin/python samples/blender_export.py probe usd|abc|gltf FILE --json OUT.json
+    /work/bpyenv/bin/python samples/blender_export.py probe cache REST.obj CACHE.pc2|.mdd --json OUT.json
+
+``export`` builds one small animated creature in an empty Blender scene and writes it with Blender's own
+exporters: a body of revolution (16 segments x 13 rings) whose sides are quads, closed by a fan of 16
+triangles at the bottom and one 16-corner n-gon at the top; four UV islands cut by marked seams and
+unwrapped by Blender; two materials ("Cloth" below the waist and on the bottom cap, "Skin" above, with an
+image texture named in the .mtl); flat faces (both caps and a two-segment panel) among smooth ones; a
+vertex group ``upper_body``; a colour attribute ``Col``. Three shape keys (TwistL, TwistR, Bend), keyed on
+every frame, twist it one way, then the other, while it bends forward and back; the twist reverses the
+shear of the side quads, so the shorter diagonal Blender's "Triangulate Faces" picks flips between frames.
+
+Everything is deterministic: no randomness, geometry from closed formulas, keyed weights on every frame.
+
+Written (``--out``, default ``tests/data`` beside this repository's ``samples/``):
+
+* ``blender-quads/``  OBJ sequence, File > Export > Wavefront OBJ with "Animation" ticked, defaults
+  otherwise (quads and n-gons, ``vt``, ``vn``, ``usemtl``, one ``.mtl`` per frame);
+* ``blender-tris/``   the same with "Triangulate Faces";
+* ``blender-vcolor/`` the same as ``blender-quads`` with "Colors" ticked (``v x y z r g b``);
+* ``blender-usd/anim.usdc`` USD with time-sampled ``points`` (shape keys evaluated, not UsdSkel);
+* ``blender-abc/anim.abc``  Alembic;
+* ``blender-gltf/anim.glb`` glTF 2.0 with the shape keys as morph targets and their weight animation;
+* ``blender-cache/anim.pc2``, ``anim.mdd`` and ``rest.obj``: point caches of Blender-evaluated positions.
+  Blender 5.0.1 ships no PC2 or MDD exporter (the old add-ons became extensions); the two writers below
+  are small numpy functions documented where they are defined. The caches are in the OBJ files'
+  coordinates (Y up, -Z forward), so that ``rest.obj`` plus a cache gives the OBJ export's positions;
+  they are read back into Blender with the Mesh Cache modifier before the script reports success;
+* ``blender-manifest.json`` the ground truth the tests compare against, computed from Blender's own
+  data (mesh, evaluated frames, bmesh triangulation), not by parsing the written files.
+
+Every export is read back in this run (OBJ/USD/Alembic/glTF importers, Mesh Cache modifier) and its
+positions compared with the evaluated frames; the largest differences go into the manifest.
+
+``probe`` imports files with Blender's importers into an empty scene and writes what Blender sees (per
+polygon corner counts, per-corner positions and UVs, per-polygon material names, per-frame vertex
+positions) as JSON; tests/test_blender_interop.py runs it in a subprocess.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import struct
+import sys
+from pathlib import Path
+
+import bmesh
+import bpy  # noqa: I001  (bpy first: it puts bmesh on the path)
+import numpy as np
+
+# ----------------------------------------------------------------------------------------------------
+# the creature
+
+SEGMENTS = 16  # around
+RINGS = 13  # along the height
+HEIGHT = 2.0
+FPS = 24
+FRAME_START = 1
+OBJECT_NAME = "Creature"
+MESH_NAME = "CreatureMesh"
+FLAT_SEGMENTS = (6, 7)  # a flat-shaded panel of side quads
+SEAM_SEGMENTS = (0, 8)  # two vertical seams: front and back UV islands
+CLOTH_RINGS = 6  # side quads of rings 0..5 (and the bottom cap) get "Cloth", the rest "Skin"
+TWIST_DEGREES = 50.0
+BEND_DEGREES = 70.0
+TEXTURE_NAME = "skin_diffuse.png"
+VCOLOR_FRAMES = 4  # blender-vcolor holds only the first frames (the colours are static; keeps it small)
+
+# OBJ defaults (forward -Z, up Y): Blender (x, y, z) is written as (x, z, -y)
+OBJ_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def radius_profile(t):
+    """Radius of the body at relative height t in [0, 1]: hips, waist, chest, neck, head."""
+    return 0.32 + 0.08 * np.cos(2.0 * math.pi * 1.5 * t) + 0.05 * np.sin(2.0 * math.pi * t)
+
+
+def rest_geometry():
+    """Rest positions and faces of the creature.
+
+    Returns
+    -------
+    V : (RINGS * SEGMENTS + 1, 3) float64
+        Ring vertices ring by ring (z = 0 upwards), then the centre of the bottom cap.
+    faces : list of tuple of int
+        Side quads ring by ring, then the bottom triangle fan, then the top n-gon, all wound outwards.
+    """
+    t = np.linspace(0.0, 1.0, RINGS)
+    a = 2.0 * math.pi * np.arange(SEGMENTS) / SEGMENTS
+    r = radius_profile(t)[:, None]
+    ring = np.stack(
+        [r * np.cos(a)[None, :], r * np.sin(a)[None, :], np.repeat(HEIGHT * t[:, None], SEGMENTS, axis=1)],
+        axis=-1,
+    ).reshape(-1, 3)
+    V = np.vstack([ring, [[0.0, 0.0, 0.0]]])
+    centre = RINGS * SEGMENTS
+
+    def vid(j, i):
+        return j * SEGMENTS + (i % SEGMENTS)
+
+    faces = []
+    for j in range(RINGS - 1):
+        for i in range(SEGMENTS):
+            faces.append((vid(j, i), vid(j, i + 1), vid(j + 1, i + 1), vid(j + 1, i)))
+    for i in range(SEGMENTS):
+        faces.append((centre, vid(0, i + 1), vid(0, i)))
+    faces.append(tuple(vid(RINGS - 1, i) for i in range(SEGMENTS)))
+    return V, faces
+
+
+def twist(V, degrees):
+    """Rotate about the z axis by an angle growing linearly with height (degrees at the top)."""
+    th = np.radians(degrees) * V[:, 2] / HEIGHT
+    c, s = np.cos(th), np.sin(th)
+    return np.stack([c * V[:, 0] - s * V[:, 1], s * V[:, 0] + c * V[:, 1], V[:, 2]], axis=1)
+
+
+def bend(V, degrees):
+    """Bend the column in the x-z plane along a circular arc of the given total angle."""
+    beta = np.radians(degrees)
+    rho = HEIGHT / beta
+    ang = V[:, 2] / rho
+    d = rho - V[:, 0]
+    return np.stack([rho - d * np.cos(ang), V[:, 1], d * np.sin(ang)], axis=1)
+
+
+def frame_weights(n_frames):
+    """Shape-key weights per frame: twist one way, then the other (never zero), while bending.
+
+    Returns
+    -------
+    dict of str to (n_frames,) float64
+    """
+    s = np.arange(n_frames) / max(n_frames - 1, 1)
+    w = np.cos(math.pi * s)  # 1 .. -1; zero only at s = 1/2, which an even frame count never hits
+    return {"TwistL": np.maximum(w, 0.0), "TwistR": np.maximum(-w, 0.0), "Bend": np.sin(math.pi * s)}
+
+
+def reset_scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    sc.render.fps = FPS
+    sc.render.fps_base = 1.0
+    return sc
+
+
+def make_material(name, rgba, texture=None):
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    bsdf = mat.node_tree.nodes.get("Principled BSDF")
+    bsdf.inputs["Base Color"].default_value = rgba
+    bsdf.inputs["Roughness"].default_value = 0.6
+    mat.diffuse_color = rgba
+    if texture:
+        img = bpy.data.images.new(texture, 4, 4)
+        img.filepath = "//textures/" + texture
+        img.source = "FILE"
+        node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+        node.image = img
+        mat.node_tree.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
+    return mat
+
+
+def build_creature(n_frames):
+    """Build the animated creature in the current (empty) scene and return its object."""
+    V, faces = rest_geometry()
+    me = bpy.data.meshes.new(MESH_NAME)
+    me.from_pydata(V.tolist(), [], faces)
+    me.validate(verbose=False)
+    me.update()
+    ob = bpy.data.objects.new(OBJECT_NAME, me)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    ob.select_set(True)
+
+    n_side = (RINGS - 1) * SEGMENTS
+    side_ring = np.repeat(np.arange(RINGS - 1), SEGMENTS)
+    side_seg = np.tile(np.arange(SEGMENTS), RINGS - 1)
+
+    # materials: Cloth (slot 1) on the lower rings and the bottom cap, Skin (slot 0) elsewhere
+    me.materials.append(make_material("Skin", (0.8, 0.55, 0.45, 1.0), texture=TEXTURE_NAME))
+    me.materials.append(make_material("Cloth", (0.15, 0.25, 0.6, 1.0)))
+    mat_index = np.zeros(len(faces), dtype=np.int32)
+    mat_index[:n_side][side_ring < CLOTH_RINGS] = 1
+    mat_index[n_side : n_side + SEGMENTS] = 1
+    me.polygons.foreach_set("material_index", mat_index)
+
+    # shading: caps and a side panel flat, the rest smooth
+    smooth = np.ones(len(faces), dtype=bool)
+    smooth[:n_side][np.isin(side_seg, FLAT_SEGMENTS)] = False
+    smooth[n_side:] = False
+    me.polygons.foreach_set("use_smooth", smooth)
+
+    # seams: two vertical cuts and the rims of both caps
+    bm = bmesh.new()
+    bm.from_mesh(me)
+    bm.verts.ensure_lookup_table()
+    centre = RINGS * SEGMENTS
+    for e in bm.edges:
+        a, b = sorted(v.index for v in e.verts)
+        if b == centre:
+            continue
+        ja, ia = divmod(a, SEGMENTS)
+        jb, ib = divmod(b, SEGMENTS)
+        vertical = ia == ib and jb == ja + 1
+        rim = ja == jb and ja in (0, RINGS - 1)
+        if (vertical and ia in SEAM_SEGMENTS) or rim:
+            e.seam = True
+    bm.to_mesh(me)
+    bm.free()
+
+    # UVs: Blender's own unwrap along the seams
+    me.uv_layers.new(name="UVMap")
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.uv.unwrap(method="ANGLE_BASED", margin=0.02)
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+    # vertex group and colour attribute
+    vg = ob.vertex_groups.new(name="upper_body")
+    w = np.clip((V[:, 2] / HEIGHT - 0.4) / 0.6, 0.0, 1.0)
+    for k in np.flatnonzero(w > 0):
+        vg.add([int(k)], float(w[k]), "REPLACE")
+    col = me.color_attributes.new("Col", "FLOAT_COLOR", "POINT")
+    t = V[:, 2] / HEIGHT
+    ang = np.arctan2(V[:, 1], V[:, 0])
+    rgba = np.stack([t, 0.5 + 0.5 * np.cos(ang), 1.0 - t, np.ones_like(t)], axis=1)
+    col.data.foreach_set("color", rgba.astype(np.float32).ravel())
+    me.color_attributes.active_color = col
+
+    # shape keys keyed on every frame
+    ob.shape_key_add(name="Basis", from_mix=False)
+    targets = {
+        "TwistL": twist(V, TWIST_DEGREES),
+        "TwistR": twist(V, -TWIST_DEGREES),
+        "Bend": bend(V, BEND_DEGREES),
+    }
+    for name, P in targets.items():
+        kb = ob.shape_key_add(name=name, from_mix=False)
+        kb.data.foreach_set("co", P.astype(np.float32).ravel())
+    weights = frame_weights(n_frames)
+    for k in range(n_frames):
+        for name, wk in weights.items():
+            kb = me.shape_keys.key_blocks[name]
+            kb.value = float(wk[k])
+            kb.keyframe_insert("value", frame=FRAME_START + k)
+    sc = bpy.context.scene
+    sc.frame_start = FRAME_START
+    sc.frame_end = FRAME_START + n_frames - 1
+    sc.frame_set(FRAME_START)
+    return ob
+
+
+# ----------------------------------------------------------------------------------------------------
+# what Blender holds (used for the manifest and by probe)
+
+
+def mesh_arrays(me):
+    """Plain arrays of a bpy Mesh.
+
+    Returns
+    -------
+    dict with ``co`` (N, 3) f32, ``loop_total`` (P,) i32, ``corner_verts`` (L,) i32, ``material_index``
+    (P,) i32, ``use_smooth`` (P,) bool, ``uv`` (L, 2) f32 or None (active UV layer).
+    """
+    n, p, loops = len(me.vertices), len(me.polygons), len(me.loops)
+    co = np.empty(3 * n, np.float32)
+    me.vertices.foreach_get("co", co)
+    loop_total = np.empty(p, np.int32)
+    me.polygons.foreach_get("loop_total", loop_total)
+    loop_start = np.empty(p, np.int32)
+    me.polygons.foreach_get("loop_start", loop_start)
+    corner_verts = np.empty(loops, np.int32)
+    me.loops.foreach_get("vertex_index", corner_verts)
+    mat = np.empty(p, np.int32)
+    me.polygons.foreach_get("material_index", mat)
+    smooth = np.empty(p, bool)
+    me.polygons.foreach_get("use_smooth", smooth)
+    uv = None
+    if me.uv_layers.active is not None:
+        uv = np.empty(2 * loops, np.float32)
+        me.uv_layers.active.data.foreach_get("uv", uv)
+        uv = uv.reshape(-1, 2)
+    if not np.array_equal(loop_start, np.concatenate([[0], np.cumsum(loop_total)[:-1]]).astype(np.int32)):
+        raise RuntimeError("polygon loops are not stored in polygon order")
+    return {
+        "co": co.reshape(-1, 3),
+        "loop_total": loop_total,
+        "corner_verts": corner_verts,
+        "material_index": mat,
+        "use_smooth": smooth,
+        "uv": uv,
+    }
+
+
+def corner_histogram(loop_total):
+    k, c = np.unique(loop_total, return_counts=True)
+    return {str(int(a)): int(b) for a, b in zip(k, c, strict=True)}
+
+
+def uv_islands(arr):
+    """Number of UV islands: polygons connected through corners that share a vertex and a UV value."""
+    lt, cv, uv = arr["loop_total"], arr["corner_verts"], arr["uv"]
+    poly_of_loop = np.repeat(np.arange(len(lt)), lt)
+    keys = {}
+    parent = list(range(len(lt)))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for loop, (v, p) in enumerate(zip(cv.tolist(), poly_of_loop.tolist(), strict=True)):
+        key = (v, float(uv[loop, 0]), float(uv[loop, 1]))
+        if key in keys:
+            ra, rb = find(keys[key]), find(p)
+            if ra != rb:
+                parent[ra] = rb
+        else:
+            keys[key] = p
+    return len({find(p) for p in range(len(lt))})
+
+
+def evaluated_positions(ob, n_frames):
+    """(F, N, 3) float32 vertex positions of the evaluated object (Blender coordinates) per frame."""
+    sc = bpy.context.scene
+    out = []
+    for k in range(n_frames):
+        sc.frame_set(FRAME_START + k)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ob_eval = ob.evaluated_get(dg)
+        me = ob_eval.to_mesh()
+        co = np.empty(3 * len(me.vertices), np.float32)
+        me.vertices.foreach_get("co", co)
+        mw = np.array(ob_eval.matrix_world, dtype=np.float64)
+        ob_eval.to_mesh_clear()
+        co = co.reshape(-1, 3).astype(np.float64) @ mw[:3, :3].T + mw[:3, 3]
+        out.append(co.astype(np.float32))
+    sc.frame_set(FRAME_START)
+    return np.stack(out)
+
+
+def obj_triangulation(ob, n_frames):
+    """Per frame, the triangles Blender's OBJ exporter makes with "Triangulate Faces".
+
+    Older exporters (3.x) called ``BM_mesh_triangulate(NGON_BEAUTY, QUAD_SHORTEDGE)``; what Blender 5.0.1's
+    exporter writes is matched, frame by frame and triangle by triangle, by quads split with "Beauty" and
+    n-gons with "Clip" (found by trying every method of the Triangulate node against the written files;
+    ``check_exports`` repeats that comparison on every run). This applies
+    ``bmesh.ops.triangulate(quad_method="BEAUTY", ngon_method="EAR_CLIP")`` to the evaluated mesh.
+
+    Returns
+    -------
+    list (per frame) of list (per source polygon) of frozenset of sorted vertex triples
+    """
+    sc = bpy.context.scene
+    frames = []
+    for k in range(n_frames):
+        sc.frame_set(FRAME_START + k)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ob_eval = ob.evaluated_get(dg)
+        me = ob_eval.to_mesh()
+        bm = bmesh.new()
+        bm.from_mesh(me)
+        ob_eval.to_mesh_clear()
+        bm.faces.ensure_lookup_table()
+        src = {f: f.index for f in bm.faces}
+        res = bmesh.ops.triangulate(bm, faces=list(bm.faces), quad_method="BEAUTY", ngon_method="EAR_CLIP")
+        per_poly = [set() for _ in range(len(src))]
+        face_map = res["face_map"]
+        for f in bm.faces:
+            origin = face_map.get(f, f)
+            per_poly[src[origin]].add(tuple(sorted(v.index for v in f.verts)))
+        bm.free()
+        frames.append([frozenset(s) for s in per_poly])
+    sc.frame_set(FRAME_START)
+    return frames
+
+
+# ----------------------------------------------------------------------------------------------------
+# point caches (Blender 5.0.1 has no exporter for either)
+
+
+def write_pc2(path, frames, start_frame, sampling=1.0):
+    """Write a PC2 point cache (3ds Max / Blender Mesh Cache layout, little-endian).
+
+    Layout: ``char[12] "POINTCACHE2\\0"``, ``int32 version = 1``, ``int32 points``, ``float32 start
+    frame``, ``float32 sampling`` (frames between samples), ``int32 samples``, then ``samples x points x 3``
+    float32 positions, sample by sample.
+
+    Parameters
+    ----------
+    frames : (F, N, 3) float
+    start_frame : float
+        Scene frame of the first sample.
+    sampling : float
+        Frames between two samples.
+    """
+    frames = np.asarray(frames)
+    head = struct.pack("<12siiffi", b"POINTCACHE2\0", 1, frames.shape[1], float(start_frame), float(sampling),
+                       frames.shape[0])
+    Path(path).write_bytes(head + np.ascontiguousarray(frames, dtype="<f4").tobytes())
+
+
+def write_mdd(path, frames, fps):
+    """Write an MDD point cache (LightWave Motion Designer layout, big-endian).
+
+    Layout: ``int32 frames``, ``int32 points``, ``frames`` float32 times in seconds (here k / fps, the
+    first frame at 0 as the old Blender add-on wrote), then ``frames x points x 3`` float32 positions.
+    Unlike the old add-on this writes no extra rest block before the frames (Blender's Mesh Cache
+    modifier reads block k as frame k, so such a block would shift the animation by one frame) and keeps
+    the coordinates as given (the add-on swapped y and z).
+
+    Parameters
+    ----------
+    frames : (F, N, 3) float
+    fps : float
+    """
+    frames = np.asarray(frames)
+    n_frames = frames.shape[0]
+    head = struct.pack(">ii", n_frames, frames.shape[1])
+    times = (np.arange(n_frames, dtype=np.float64) / float(fps)).astype(">f4").tobytes()
+    Path(path).write_bytes(head + times + np.ascontiguousarray(frames, dtype=">f4").tobytes())
+
+
+# ----------------------------------------------------------------------------------------------------
+# reading files back with Blender (probe, and the checks of export)
+
+
+def import_obj(path):
+    """Import one OBJ into an empty scene; returns the mesh objects created (Blender's defaults)."""
+    reset_scene()
+    bpy.ops.wm.obj_import(filepath=str(path))
+    return [o for o in bpy.context.scene.objects if o.type == "MESH"]
+
+
+def describe_obj(path):
+    obs = import_obj(path)
+    if len(obs) != 1:
+        return {"file": str(path), "objects": [o.name for o in obs], "error": "expected one mesh object"}
+    ob = obs[0]
+    arr = mesh_arrays(ob.data)
+    slots = [s.material.name if s.material else None for s in ob.material_slots]
+    co = arr["co"].astype(np.float64) @ np.array(ob.matrix_world)[:3, :3].T + np.array(ob.matrix_world)[:3, 3]
+    return {
+        "file": str(path),
+        "object": ob.name,
+        "objects": [ob.name],
+        "vertices": int(len(co)),
+        "loop_total": arr["loop_total"].tolist(),
+        "corner_verts": arr["corner_verts"].tolist(),
+        "corner_positions": co[arr["corner_verts"]].tolist(),
+        "positions": co.tolist(),
+        "uv": None if arr["uv"] is None else arr["uv"].tolist(),
+        "uv_layers": [u.name for u in ob.data.uv_layers],
+        "material_slots": slots,
+        "material_index": arr["material_index"].tolist(),
+        "polygon_materials": [slots[i] if i < len(slots) else None for i in arr["material_index"].tolist()],
+        "use_smooth": arr["use_smooth"].tolist(),
+        "color_attributes": [c.name for c in ob.data.color_attributes],
+    }
+
+
+def animated_frames(ob, first, last):
+    """(F, N, 3) world positions of an imported, animated object for scene frames first..last."""
+    sc = bpy.context.scene
+    out = []
+    for f in range(first, last + 1):
+        sc.frame_set(f)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ob_eval = ob.evaluated_get(dg)
+        me = ob_eval.to_mesh()
+        co = np.empty(3 * len(me.vertices), np.float32)
+        me.vertices.foreach_get("co", co)
+        mw = np.array(ob_eval.matrix_world, dtype=np.float64)
+        ob_eval.to_mesh_clear()
+        out.append(co.reshape(-1, 3).astype(np.float64) @ mw[:3, :3].T + mw[:3, 3])
+    return np.stack(out)
+
+
+def only_mesh(kind, path):
+    obs = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    if len(obs) != 1:
+        raise RuntimeError(f"{path}: {kind} import made {len(obs)} mesh objects, expected one")
+    return obs[0]
+
+
+def describe_animation(kind, path, rest=None, frames=None):
+    """Import an animated file (usd, abc, gltf) or a rest OBJ plus a point cache; evaluate every frame.
+
+    Positions are in Blender's world coordinates (Z up) as the importer leaves them.
+    """
+    reset_scene()
+    path = str(path)
+    if kind == "usd":
+        bpy.ops.wm.usd_import(filepath=path)
+    elif kind == "abc":
+        bpy.ops.wm.alembic_import(filepath=path)
+    elif kind == "gltf":
+        bpy.ops.import_scene.gltf(filepath=path, merge_vertices=True)
+    elif kind == "cache":
+        bpy.ops.wm.obj_import(filepath=str(rest))
+    else:
+        raise ValueError(kind)
+    ob = only_mesh(kind, path)
+    sc = bpy.context.scene
+    info = {"file": path, "kind": kind, "object": ob.name}
+    if kind == "cache":
+        fmt, n_frames, header = read_cache_header(path)
+        mod = ob.modifiers.new("MeshCache", "MESH_CACHE")
+        mod.cache_format = fmt
+        mod.filepath = path
+        # The caches hold the OBJ file's coordinates, like the rest mesh. Blender's OBJ importer keeps
+        # those as the object's local coordinates (the Y-up -> Z-up turn goes into the object's rotation),
+        # and the modifier works in local coordinates, so its default axes (no conversion) are right.
+        # In FRAME mode the modifier reads block (scene frame - frame_start): frame_start = 1 puts the
+        # first block on scene frame 1 (the PC2 header's start frame is not used for that).
+        mod.forward_axis = "POS_Y"
+        mod.up_axis = "POS_Z"
+        mod.time_mode = "FRAME"
+        mod.frame_start = float(FRAME_START)
+        first, last = FRAME_START, FRAME_START + n_frames - 1
+        info["header"] = header
+    elif kind == "gltf":
+        # the glTF importer leaves the scene range alone; it keys the first sample (t = 0) on frame 1
+        first, last = (int(round(f)) for f in ob.data.shape_keys.animation_data.action.frame_range)
+    else:
+        first, last = sc.frame_start, sc.frame_end
+    if frames is not None:
+        first, last = frames
+    P = animated_frames(ob, first, last)
+    arr = mesh_arrays(ob.data)
+    info.update({
+        "frame_range": [int(first), int(last)],
+        "frames": int(last - first + 1),
+        "vertices": int(P.shape[1]),
+        "loop_total": arr["loop_total"].tolist(),
+        "positions": P.tolist(),
+        "fps": sc.render.fps / sc.render.fps_base,
+    })
+    return info
+
+
+def read_cache_header(path):
+    data = Path(path).read_bytes()
+    if data[:12] == b"POINTCACHE2\0":
+        _, version, n, start, sampling, samples = struct.unpack("<12siiffi", data[:32])
+        return "PC2", samples, {"version": version, "points": n, "start": start, "sampling": sampling,
+                                "samples": samples}
+    frames, n = struct.unpack(">ii", data[:8])
+    times = np.frombuffer(data[8 : 8 + 4 * frames], ">f4")
+    return "MDD", frames, {"frames": frames, "points": n, "times": times.astype(float).tolist()}
+
+
+# ----------------------------------------------------------------------------------------------------
+# reading what the OBJ exporter wrote (only to check the files against Blender's data)
+
+
+def parse_obj_faces(path):
+    """Vertex triples/tuples of the ``f`` lines (0-based), in file order."""
+    out = []
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("f "):
+            out.append(tuple(int(c.split("/")[0]) - 1 for c in line.split()[1:]))
+    return out
+
+
+def obj_statements(path):
+    counts = {}
+    for line in Path(path).read_text().splitlines():
+        key = line.split(" ", 1)[0] if line else ""
+        counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
+def parse_obj_vertices(path):
+    rows = [line.split()[1:] for line in Path(path).read_text().splitlines() if line.startswith("v ")]
+    return np.array(rows, dtype=np.float64)
+
+
+def glb_json(path):
+    data = Path(path).read_bytes()
+    magic, _version, _length = struct.unpack("<4sII", data[:12])
+    if magic != b"glTF":
+        raise RuntimeError(f"{path}: not a GLB file")
+    n, kind = struct.unpack("<I4s", data[12:20])
+    return json.loads(data[20 : 20 + n].decode())
+
+
+# ----------------------------------------------------------------------------------------------------
+# export
+
+
+def export_all(out: Path, n_frames: int) -> dict:
+    reset_scene()
+    ob = build_creature(n_frames)
+    last = FRAME_START + n_frames - 1
+    folders = {k: out / k for k in ("blender-quads", "blender-tris", "blender-vcolor", "blender-usd",
+                                     "blender-abc", "blender-gltf", "blender-cache")}
+    for d in folders.values():
+        if d.exists():
+            shutil.rmtree(d)
+        d.mkdir(parents=True)
+
+    arr = mesh_arrays(ob.data)
+    slots = [m.name for m in ob.data.materials]
+    P_blender = evaluated_positions(ob, n_frames)  # (F, N, 3) Blender coordinates
+    P_obj = P_blender.astype(np.float64) @ OBJ_AXES.T  # the OBJ exporter's coordinates
+    tri = obj_triangulation(ob, n_frames)
+
+    obj_common = dict(export_animation=True, start_frame=FRAME_START, end_frame=last)
+    options = {
+        "blender-quads": dict(obj_common),
+        "blender-tris": dict(obj_common, export_triangulated_mesh=True),
+        "blender-vcolor": dict(obj_common, end_frame=FRAME_START + VCOLOR_FRAMES - 1, export_colors=True),
+    }
+    for key, opts in options.items():
+        bpy.ops.wm.obj_export(filepath=str(folders[key] / "creature.obj"), **opts)
+    # export_shapekeys=False: shape keys evaluated into time-sampled points (True writes UsdSkel blend
+    # shapes with static points); export_textures_mode="KEEP": refer to the texture, copy nothing
+    usd_opts = dict(export_animation=True, export_shapekeys=False, export_textures_mode="KEEP")
+    bpy.ops.wm.usd_export(filepath=str(folders["blender-usd"] / "anim.usdc"), **usd_opts)
+    abc_opts = dict(start=FRAME_START, end=last)
+    bpy.ops.wm.alembic_export(filepath=str(folders["blender-abc"] / "anim.abc"), **abc_opts)
+    gltf_opts = dict(export_format="GLB", export_morph=True, export_morph_animation=True,
+                     export_animations=True, export_force_sampling=True)
+    bpy.ops.export_scene.gltf(filepath=str(folders["blender-gltf"] / "anim.glb"), **gltf_opts)
+
+    # point caches and the rest mesh (shape keys muted = the basis, same vertex order)
+    write_pc2(folders["blender-cache"] / "anim.pc2", P_obj, start_frame=FRAME_START)
+    write_mdd(folders["blender-cache"] / "anim.mdd", P_obj, fps=FPS)
+    ob.data.shape_keys.use_relative = True
+    ob.show_only_shape_key = True
+    ob.active_shape_key_index = 0
+    bpy.ops.wm.obj_export(filepath=str(folders["blender-cache"] / "rest.obj"), export_animation=False)
+    ob.show_only_shape_key = False
+    rest_blender = np.array([v.co for v in ob.data.shape_keys.key_blocks["Basis"].data], dtype=np.float64)
+
+    # ------------------------------------------------------------------ ground truth from Blender
+    lt = arr["loop_total"]
+    mat_counts = {slots[i]: int(np.sum(arr["material_index"] == i)) for i in range(len(slots))}
+    tri_mat_counts = {slots[i]: int(np.sum((lt - 2)[arr["material_index"] == i])) for i in range(len(slots))}
+    uv_unique = int(len(np.unique(arr["uv"], axis=0)))
+    frame_files = [f"creature{FRAME_START + k:04d}.obj" for k in range(n_frames)]
+    mtl_files = [f"creature{FRAME_START + k:04d}.mtl" for k in range(n_frames)]
+    bbox_lo, bbox_hi = P_obj.reshape(-1, 3).min(0), P_obj.reshape(-1, 3).max(0)
+    common = {
+        "object": OBJECT_NAME,
+        "mesh": MESH_NAME,
+        "frames": n_frames,
+        "frame_start": FRAME_START,
+        "fps": FPS,
+        "vertices": int(len(arr["co"])),
+        "material_slots": slots,
+        "vertex_groups": [g.name for g in ob.vertex_groups],
+        "shape_keys": [k.name for k in ob.data.shape_keys.key_blocks],
+        "bbox_min": bbox_lo.tolist(),
+        "bbox_max": bbox_hi.tolist(),
+        "bbox_diagonal": float(np.linalg.norm(bbox_hi - bbox_lo)),
+    }
+    polygons = {
+        "polygons": int(len(lt)),
+        "polygons_by_corners": corner_histogram(lt),
+        "corners": int(lt.sum()),
+        "uv_coordinates": uv_unique,
+        "uv_islands": uv_islands(arr),
+        "materials": mat_counts,
+        "flat_polygons": int(np.sum(~arr["use_smooth"])),
+        "smooth_polygons": int(np.sum(arr["use_smooth"])),
+    }
+    changed_polys = [int(sum(a != b for a, b in zip(tri[0], tri[k], strict=True))) for k in range(n_frames)]
+    changed_prev = [0] + [
+        int(sum(a != b for a, b in zip(tri[k - 1], tri[k], strict=True))) for k in range(1, n_frames)
+    ]
+    changed_by_corners = []
+    for k in range(n_frames):
+        ch = np.array([a != b for a, b in zip(tri[0], tri[k], strict=True)])
+        changed_by_corners.append(corner_histogram(lt[ch]) if ch.any() else {})
+    triangles = {
+        "polygons": int(np.sum(lt - 2)),
+        "polygons_by_corners": {"3": int(np.sum(lt - 2))},
+        "corners": int(3 * np.sum(lt - 2)),
+        "uv_coordinates": uv_unique,
+        "uv_islands": polygons["uv_islands"],
+        "materials": tri_mat_counts,
+        "source_polygons": polygons["polygons_by_corners"],
+        "split_changes_vs_first_frame": changed_polys,
+        "split_changes_by_corners": changed_by_corners,
+        "split_changes_vs_previous_frame": changed_prev,
+    }
+    manifest = {
+        "generator": f"samples/blender_export.py export --frames {n_frames}",
+        "blender_version": bpy.app.version_string,
+        "coordinates": "OBJ, PC2, MDD: the OBJ exporter's defaults (forward -Z, up Y): Blender (x, y, z) -> "
+                       "(x, z, -y). USD: Blender's Z up. Alembic and glTF: Y up (their exporters convert).",
+        "fixtures": {
+            "blender-quads": {**common, **polygons, "files": frame_files, "mtl_files": mtl_files,
+                              "export": {"operator": "bpy.ops.wm.obj_export", **options["blender-quads"]}},
+            "blender-tris": {**common, **triangles, "files": frame_files, "mtl_files": mtl_files,
+                             "export": {"operator": "bpy.ops.wm.obj_export", **options["blender-tris"]}},
+            "blender-vcolor": {**common, **polygons, "frames": VCOLOR_FRAMES,
+                               "files": frame_files[:VCOLOR_FRAMES],
+                               "mtl_files": mtl_files[:VCOLOR_FRAMES],
+                               "color_attribute": "Col", "color_domain": "POINT",
+                               "export": {"operator": "bpy.ops.wm.obj_export", **options["blender-vcolor"]}},
+            "blender-usd": {**common, **polygons, "files": ["anim.usdc"],
+                            "export": {"operator": "bpy.ops.wm.usd_export", **usd_opts}},
+            "blender-abc": {**common, **polygons, "files": ["anim.abc"],
+                            "export": {"operator": "bpy.ops.wm.alembic_export", **abc_opts}},
+            "blender-gltf": {**common, "files": ["anim.glb"], "morph_targets": ["TwistL", "TwistR", "Bend"],
+                             "export": {"operator": "bpy.ops.export_scene.gltf", **gltf_opts}},
+            "blender-cache": {**common, **polygons, "files": ["anim.pc2", "anim.mdd", "rest.obj"],
+                              "rest": "rest.obj (the Basis shape, written by wm.obj_export with defaults)",
+                              "pc2_header": {"start_frame": float(FRAME_START), "sampling": 1.0,
+                                             "samples": n_frames},
+                              "mdd_header": {"frames": n_frames,
+                                             "times": (np.arange(n_frames) / FPS).tolist()},
+                              "export": {"writer": "write_pc2 / write_mdd in samples/blender_export.py"}},
+        },
+    }
+    # the colours (static): the attribute holds linear floats; the OBJ exporter writes them sRGB-encoded
+    col = np.empty(4 * len(arr["co"]), np.float32)
+    ob.data.color_attributes["Col"].data.foreach_get("color", col)
+    srgb = np.empty(4 * len(arr["co"]), np.float32)
+    ob.data.color_attributes["Col"].data.foreach_get("color_srgb", srgb)
+    vc = manifest["fixtures"]["blender-vcolor"]
+    lo, hi = P_obj[:VCOLOR_FRAMES].reshape(-1, 3).min(0), P_obj[:VCOLOR_FRAMES].reshape(-1, 3).max(0)
+    vc.update(bbox_min=lo.tolist(), bbox_max=hi.tolist(), bbox_diagonal=float(np.linalg.norm(hi - lo)))
+    vc["colors_linear"] = col.reshape(-1, 4)[:, :3].round(6).tolist()
+    vc["colors_srgb"] = srgb.reshape(-1, 4)[:, :3].round(6).tolist()
+
+    checks = check_exports(folders, frame_files, P_obj, P_blender, rest_blender, tri, arr, n_frames,
+                           srgb.reshape(-1, 4)[:, :3])
+    manifest["checks"] = checks
+    (out / "blender-manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    return manifest
+
+
+def check_exports(folders, frame_files, P_obj, P_blender, rest_blender, tri, arr, n_frames, colors_srgb):
+    """Read every export back and compare with Blender's own data; raise when something disagrees."""
+    checks = {}
+    diag = float(np.linalg.norm(np.ptp(P_obj.reshape(-1, 3), axis=0)))
+
+    # OBJ: vertex order and coordinates as evaluated (6 decimals), faces as the mesh's polygons
+    worst = 0.0
+    for key in ("blender-quads", "blender-tris", "blender-vcolor"):
+        for k, name in enumerate(frame_files[: VCOLOR_FRAMES if key == "blender-vcolor" else None]):
+            V = parse_obj_vertices(folders[key] / name)
+            worst = max(worst, float(np.abs(V[:, :3] - P_obj[k]).max()))
+    checks["obj_positions_max_abs_diff"] = worst
+    if worst > 1e-5:
+        raise RuntimeError(f"OBJ positions differ from the evaluated frames by {worst}")
+    V = parse_obj_vertices(folders["blender-vcolor"] / frame_files[0])
+    checks["vcolor_obj_columns"] = int(V.shape[1])
+    checks["vcolor_obj_vs_srgb_max_abs_diff"] = float(np.abs(V[:, 3:6] - colors_srgb).max())
+    if V.shape[1] != 6 or checks["vcolor_obj_vs_srgb_max_abs_diff"] > 6e-5:
+        raise RuntimeError("blender-vcolor: v lines do not carry the sRGB colours")
+
+    # the exporter writes the polygons grouped by material slot, in mesh order inside a slot
+    polys = np.split(arr["corner_verts"], np.cumsum(arr["loop_total"])[:-1])
+    order = np.argsort(arr["material_index"], kind="stable")
+    quads = parse_obj_faces(folders["blender-quads"] / frame_files[0])
+    if [tuple(polys[i].tolist()) for i in order] != quads:
+        raise RuntimeError("blender-quads faces are not the mesh's polygons (stable-sorted by material)")
+    checks["quads_faces_are_mesh_polygons_sorted_by_material"] = True
+    checks["quads_face_order_equals_mesh_order"] = bool(np.array_equal(order, np.arange(len(order))))
+
+    # tris: the file's triangles are the bmesh triangulation of the same frame; count flips in the files
+    first = parse_obj_faces(folders["blender-tris"] / frame_files[0])
+    rows_differing, match = [], True
+    for k, name in enumerate(frame_files):
+        faces = parse_obj_faces(folders["blender-tris"] / name)
+        rows_differing.append(int(sum(a != b for a, b in zip(first, faces, strict=True))))
+        expect = sorted(t for s in tri[k] for t in s)
+        match &= sorted(tuple(sorted(f)) for f in faces) == expect
+    checks["tris_match_bmesh_quad_beauty_ngon_clip"] = bool(match)
+    checks["tris_face_rows_differing_vs_first_frame"] = rows_differing
+    if not match:
+        raise RuntimeError("the exporter's triangles differ from bmesh.ops.triangulate(BEAUTY, EAR_CLIP)")
+
+    # statements per file
+    checks["obj_statements_frame1"] = {k: obj_statements(folders[k] / frame_files[0])
+                                       for k in ("blender-quads", "blender-tris", "blender-vcolor")}
+
+    # OBJ importer: round trip of the quads file
+    d = describe_obj(folders["blender-quads"] / frame_files[0])
+    imp = np.array(d["positions"])
+    checks["obj_import_vertex_order_kept"] = bool(
+        imp.shape == P_blender[0].shape and np.abs(imp - P_blender[0]).max() < 1e-5)
+    if not checks["obj_import_vertex_order_kept"]:
+        raise RuntimeError("Blender's OBJ importer did not keep the vertex order")
+
+    # USD, Alembic, glTF, caches: Blender's importers, every frame
+    def compare(kind, path, rest=None, frames=None):
+        info = describe_animation(kind, path, rest=rest, frames=frames)
+        Q = np.array(info["positions"])
+        res = {"frames": info["frames"], "vertices": info["vertices"], "frame_range": info["frame_range"]}
+        if Q.shape == P_blender.shape:
+            res["max_abs_diff"] = float(np.abs(Q - P_blender).max())
+        else:  # vertices split or reordered (glTF): nearest rest vertex per imported vertex at frame 1
+            idx = np.argmin(((Q[0][:, None, :] - P_blender[0][None, :, :]) ** 2).sum(-1), axis=1)
+            same_f = Q.shape[0] == n_frames
+            res["max_abs_diff"] = float(np.abs(Q - P_blender[:, idx]).max()) if same_f else None
+            res["vertex_map"] = "nearest at the first frame"
+        res["relative_to_diagonal"] = None if res["max_abs_diff"] is None else res["max_abs_diff"] / diag
+        if "header" in info:
+            res["header"] = info["header"]
+        return res
+
+    checks["usd_import"] = compare("usd", folders["blender-usd"] / "anim.usdc")
+    checks["abc_import"] = compare("abc", folders["blender-abc"] / "anim.abc")
+    checks["gltf_import"] = compare("gltf", folders["blender-gltf"] / "anim.glb")
+    checks["pc2_mesh_cache"] = compare("cache", folders["blender-cache"] / "anim.pc2",
+                                       rest=folders["blender-cache"] / "rest.obj")
+    checks["mdd_mesh_cache"] = compare("cache", folders["blender-cache"] / "anim.mdd",
+                                       rest=folders["blender-cache"] / "rest.obj")
+    rest = parse_obj_vertices(folders["blender-cache"] / "rest.obj")
+    checks["rest_obj_is_basis"] = float(np.abs(rest - rest_blender @ OBJ_AXES.T).max())
+    for key in ("usd_import", "abc_import", "pc2_mesh_cache", "mdd_mesh_cache"):
+        c = checks[key]
+        if c["frames"] != n_frames or c["max_abs_diff"] is None or c["max_abs_diff"] > 1e-4:
+            raise RuntimeError(f"{key}: read back into Blender does not match: {c}")
+
+    g = glb_json(folders["blender-gltf"] / "anim.glb")
+    prim = g["meshes"][0]["primitives"]
+    checks["gltf_file"] = {
+        "primitives": len(prim),
+        "morph_targets_per_primitive": [len(p.get("targets", [])) for p in prim],
+        "target_names": g["meshes"][0].get("extras", {}).get("targetNames"),
+        "vertices_per_primitive": [g["accessors"][p["attributes"]["POSITION"]]["count"] for p in prim],
+        "animations": [
+            {"name": a.get("name"), "paths": sorted({c["target"]["path"] for c in a["channels"]}),
+             "keyframes": [g["accessors"][s["input"]]["count"] for s in a["samplers"]]}
+            for a in g.get("animations", [])
+        ],
+    }
+    return checks
+
+
+def main(argv=None):
+    here = Path(__file__).resolve().parent
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    ex = sub.add_parser("export", help="build the creature and write the fixtures and the manifest")
+    ex.add_argument("--out", type=Path, default=here.parent / "tests" / "data", help="fixture root folder")
+    ex.add_argument("--frames", type=int, default=10, help="frames (default 10; an even count)")
+    pr = sub.add_parser("probe", help="import files with Blender and write what it sees as JSON")
+    pr.add_argument("kind", choices=["obj", "usd", "abc", "gltf", "cache"])
+    pr.add_argument("files", nargs="+", type=Path, help="obj: frame files; cache: REST.obj CACHE; else FILE")
+    pr.add_argument("--json", type=Path, required=True, help="where to write the result")
+    pr.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), help="scene frames to evaluate")
+    args = ap.parse_args(argv)
+
+    if args.command == "export":
+        if args.frames < 3 or args.frames % 2:
+            ap.error("--frames must be an even number >= 4 (the twist must never pass through zero)")
+        m = export_all(args.out, args.frames)
+        print(json.dumps(m["checks"], indent=1))
+        return 0
+    if args.kind == "obj":
+        result = {"blender_version": bpy.app.version_string, "files": [describe_obj(p) for p in args.files]}
+    elif args.kind == "cache":
+        if len(args.files) != 2:
+            ap.error("probe cache takes REST.obj CACHE")
+        result = describe_animation("cache", args.files[1], rest=args.files[0])
+    else:
+        if len(args.files) != 1:
+            ap.error(f"probe {args.kind} takes one file")
+        result = describe_animation(args.kind, args.files[0], frames=args.frames)
+    result["blender_version"] = bpy.app.version_string
+    args.json.write_text(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:] if "--" not in sys.argv else sys.argv[sys.argv.index("--") + 1 :]))
