@@ -56,9 +56,11 @@ import struct
 import sys
 from pathlib import Path
 
-import bmesh
-import bpy  # noqa: I001  (bpy first: it puts bmesh on the path)
+import bpy  # first: importing bpy puts Blender's own modules (bmesh) on the path
 import numpy as np
+
+# isort: split
+import bmesh
 
 # ----------------------------------------------------------------------------------------------------
 # the creature
