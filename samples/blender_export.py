@@ -51,6 +51,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import struct
 import sys
@@ -457,10 +458,31 @@ def describe_obj(path):
     arr = mesh_arrays(ob.data)
     slots = [s.material.name if s.material else None for s in ob.material_slots]
     co = arr["co"].astype(np.float64) @ np.array(ob.matrix_world)[:3, :3].T + np.array(ob.matrix_world)[:3, 3]
+    materials = {}
+    for s in ob.material_slots:
+        m = s.material
+        if m is None:
+            continue
+        nodes = m.node_tree.nodes if m.node_tree else []
+        bsdf = next((n for n in nodes if n.type == "BSDF_PRINCIPLED"), None)
+        materials[m.name] = {
+            "base_color": list(bsdf.inputs["Base Color"].default_value) if bsdf else list(m.diffuse_color),
+            # relative to the OBJ's folder, so that a copy elsewhere compares equal
+            "images": sorted(os.path.relpath(bpy.path.abspath(n.image.filepath), Path(path).resolve().parent)
+                             for n in nodes if n.type == "TEX_IMAGE" and n.image),
+        }
+    colors = None
+    if len(ob.data.color_attributes):
+        ca = ob.data.color_attributes[0]
+        c = np.empty(4 * len(ca.data), np.float32)
+        ca.data.foreach_get("color_srgb", c)
+        colors = {"name": ca.name, "domain": ca.domain, "srgb": c.reshape(-1, 4)[:, :3].tolist()}
     return {
         "file": str(path),
         "object": ob.name,
         "objects": [ob.name],
+        "materials": materials,
+        "colors": colors,
         "vertices": int(len(co)),
         "loop_total": arr["loop_total"].tolist(),
         "corner_verts": arr["corner_verts"].tolist(),
@@ -472,7 +494,6 @@ def describe_obj(path):
         "material_index": arr["material_index"].tolist(),
         "polygon_materials": [slots[i] if i < len(slots) else None for i in arr["material_index"].tolist()],
         "use_smooth": arr["use_smooth"].tolist(),
-        "color_attributes": [c.name for c in ob.data.color_attributes],
     }
 
 
