@@ -79,6 +79,7 @@ CLOTH_RINGS = 6  # side quads of rings 0..5 (and the bottom cap) get "Cloth", th
 TWIST_DEGREES = 50.0
 BEND_DEGREES = 70.0
 TEXTURE_NAME = "skin_diffuse.png"
+FLAT_NORMAL_TOL = 0.03  # probe: a face is flat when its corner normals agree this well
 VCOLOR_FRAMES = 4  # blender-vcolor holds only the first frames (the colours are static; keeps it small)
 
 # OBJ defaults (forward -Z, up Y): Blender (x, y, z) is written as (x, z, -y)
@@ -477,11 +478,25 @@ def describe_obj(path):
         c = np.empty(4 * len(ca.data), np.float32)
         ca.data.foreach_get("color_srgb", c)
         colors = {"name": ca.name, "domain": ca.domain, "srgb": c.reshape(-1, 4)[:, :3].tolist()}
+    # Blender's OBJ importer marks every face smooth and keeps the file's vn as custom corner normals,
+    # so a face written flat shows up as a face whose corner normals are all equal
+    nrm = np.empty(3 * len(ob.data.loops), np.float32)
+    ob.data.corner_normals.foreach_get("vector", nrm)
+    nrm = nrm.reshape(-1, 3)
+    poly_of_loop = np.repeat(np.arange(len(arr["loop_total"])), arr["loop_total"])
+    first_corner = np.concatenate([[0], np.cumsum(arr["loop_total"])[:-1]])
+    dev = np.abs(nrm - nrm[first_corner][poly_of_loop]).max(axis=1)
+    flat = np.full(len(arr["loop_total"]), True)
+    # corner normals of a flat face differ by up to 0.01 here (custom normals are stored compressed),
+    # those of smooth faces by 0.1 or more
+    np.logical_and.at(flat, poly_of_loop, dev <= FLAT_NORMAL_TOL)
     return {
         "file": str(path),
         "object": ob.name,
         "objects": [ob.name],
         "materials": materials,
+        "corner_normals": nrm.tolist(),
+        "flat": flat.tolist(),
         "colors": colors,
         "vertices": int(len(co)),
         "loop_total": arr["loop_total"].tolist(),
@@ -719,6 +734,8 @@ def export_all(out: Path, n_frames: int) -> dict:
         "uv_coordinates": uv_unique,
         "uv_islands": polygons["uv_islands"],
         "materials": tri_mat_counts,
+        "flat_polygons": int(np.sum((lt - 2)[~arr["use_smooth"]])),
+        "smooth_polygons": int(np.sum((lt - 2)[arr["use_smooth"]])),
         "source_polygons": polygons["polygons_by_corners"],
         "split_changes_vs_first_frame": changed_polys,
         "split_changes_by_corners": changed_by_corners,

@@ -41,6 +41,7 @@ UV_STEPS = 8192  # UVs may move by at most 1/8192 of the UV range (issue 8)
 LOSSY = 0.01  # lossy outputs: positions within 1 % of the bounding-box diagonal
 PRINT_TOL = 1e-6  # lossless outputs: the inputs carry 6 decimals; both sides are parsed to float32
 COLOR_TOL = 0.5 / 255  # vertex colours: half an 8-bit step
+NORMAL_TOL = 2e-4  # lossless outputs: Blender writes vn with 4 decimals (and normalizes on import)
 
 pytestmark = pytest.mark.slow
 
@@ -135,6 +136,7 @@ def test_manifest_describes_blender_inputs(bpy_python, module_tmp):
             assert material_counts(v) == truth["materials"]
             assert v["material_slots"] == truth["material_slots"]
             assert len({tuple(u) for u in v["uv"]}) == truth["uv_coordinates"]
+            assert sum(v["flat"]) == truth["flat_polygons"]
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -235,8 +237,11 @@ def check_polygon_output(got: list[dict], ref: list[dict], truth: dict, tol: flo
         check_counts(g, truth, where)
         check_same_polygons(g, r, where)
         check_same_attributes(g, r, where)
-        assert g["use_smooth"] == r["use_smooth"], f"{where}: flat/smooth shading differs"
+        assert g["flat"] == r["flat"], f"{where}: flat/smooth shading differs"
         check_positions(g, r, tol, where)
+        if tol <= PRINT_TOL:  # lossless: the input's normals themselves (vn carry 4 decimals)
+            dn = np.abs(np.asarray(g["corner_normals"]) - np.asarray(r["corner_normals"])).max()
+            assert dn <= NORMAL_TOL, f"{where}: normals changed by {dn:.3g}"
         if r["colors"] is not None:
             assert g["colors"] is not None, f"{where}: vertex colours lost"
             dc = np.abs(np.asarray(g["colors"]["srgb"]) - np.asarray(r["colors"]["srgb"])).max()
@@ -250,11 +255,11 @@ def check_consistent_split_output(got: list[dict], ref: list[dict], truth: dict,
     corner UVs; the split must be the same in every frame; counts as in the manifest.
     """
     assert len(got) == len(ref) == truth["frames"], f"{what}: {len(got)} frames, expected {truth['frames']}"
-    seen: dict[frozenset, tuple[str, dict[int, tuple[float, float]]]] = {}
+    seen: dict[frozenset, tuple[str, dict[int, tuple[float, float]], bool]] = {}
     for r in ref:
         uv = np.asarray(r["uv"])
         for t, (tri, mat) in enumerate(zip(polygons(r), r["polygon_materials"], strict=True)):
-            seen[frozenset(tri)] = (mat, {v: tuple(uv[3 * t + c]) for c, v in enumerate(tri)})
+            seen[frozenset(tri)] = (mat, {v: tuple(uv[3 * t + c]) for c, v in enumerate(tri)}, r["flat"][t])
     tol_uv = uv_tolerance(ref[0])
     first = [frozenset(t) for t in polygons(got[0])]
     for k, (g, r) in enumerate(zip(got, ref, strict=True)):
@@ -269,6 +274,7 @@ def check_consistent_split_output(got: list[dict], ref: list[dict], truth: dict,
             key = frozenset(tri)
             assert key in seen, f"{where}: triangle {tri} is in no input frame"
             assert mat == seen[key][0], f"{where}: triangle {tri} changed material"
+            assert g["flat"][t] == seen[key][2], f"{where}: triangle {tri} changed flat/smooth shading"
             for c, v in enumerate(tri):
                 du = np.abs(uv[3 * t + c] - np.asarray(seen[key][1][v])).max()
                 assert du <= tol_uv, f"{where}: UV of vertex {v} in {tri} moved by {du:.3g}"
@@ -337,6 +343,14 @@ def drop_uvs(k, name, text):
                      for line in lines)
 
 
+def smooth_everything(k, name, text):
+    """Drop the normals and mark every face smooth: Blender then shades the flat panel smooth."""
+    lines = [line for line in text.split("\n") if not line.startswith("vn ")]
+    lines = ["s 1" if line.startswith("s ") else line for line in lines]
+    return "\n".join(re.sub(r"(\d+)/(\d+)/\d+", r"\1/\2", line) if line.startswith("f ") else line
+                     for line in lines)
+
+
 def swap_materials(k, name, text):
     return text.replace("usemtl Skin", "usemtl TMP").replace("usemtl Cloth", "usemtl Skin").replace(
         "usemtl TMP", "usemtl Cloth")
@@ -375,6 +389,9 @@ def test_polygon_checks_accept_the_input_and_catch_losses(bpy_python, module_tmp
     no_uv = copy_fixture(fixture, tmp_path / "nouv", drop_uvs)
     with pytest.raises(AssertionError, match="UV"):
         check_polygon_output(view(no_uv), ref, truth, PRINT_TOL, "UVs dropped")
+    all_smooth = copy_fixture(fixture, tmp_path / "smooth", smooth_everything)
+    with pytest.raises(AssertionError, match="flat/smooth"):
+        check_polygon_output(view(all_smooth), ref, truth, 0.0011, "flat faces made smooth")
     tris = DATA / "blender-tris"
     triangulated = copy_fixture(fixture, tmp_path / "tri", lambda k, n, t: (tris / n).read_text())
     with pytest.raises(AssertionError, match="polygons by corners"):
