@@ -17,7 +17,8 @@ unwrapped by Blender; two materials ("Cloth" below the waist and on the bottom c
 image texture named in the .mtl); flat faces (both caps and a two-segment panel) among smooth ones; a
 vertex group ``upper_body``; a colour attribute ``Col``. Three shape keys (TwistL, TwistR, Bend), keyed on
 every frame, twist it one way, then the other, while it bends forward and back; the twist reverses the
-shear of the side quads, so the shorter diagonal Blender's "Triangulate Faces" picks flips between frames.
+shear of the side quads, so the diagonal Blender's "Triangulate Faces" picks for them (by its "Beauty"
+rule, close to the shorter diagonal) flips between frames: all 192 quads by the last frame.
 
 Everything is deterministic: no randomness, geometry from closed formulas, keyed weights on every frame.
 
@@ -26,7 +27,7 @@ Written (``--out``, default ``tests/data`` beside this repository's ``samples/``
 * ``blender-quads/``  OBJ sequence, File > Export > Wavefront OBJ with "Animation" ticked, defaults
   otherwise (quads and n-gons, ``vt``, ``vn``, ``usemtl``, one ``.mtl`` per frame);
 * ``blender-tris/``   the same with "Triangulate Faces";
-* ``blender-vcolor/`` the same as ``blender-quads`` with "Colors" ticked (``v x y z r g b``);
+* ``blender-vcolor/`` the first 4 frames of ``blender-quads`` with "Colors" ticked (``v x y z r g b``);
 * ``blender-usd/anim.usdc`` USD with time-sampled ``points`` (shape keys evaluated, not UsdSkel);
 * ``blender-abc/anim.abc``  Alembic;
 * ``blender-gltf/anim.glb`` glTF 2.0 with the shape keys as morph targets and their weight animation;
@@ -905,7 +906,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     if args.command == "export":
-        if args.frames < 3 or args.frames % 2:
+        if args.frames < 4 or args.frames % 2:
             ap.error("--frames must be an even number >= 4 (the twist must never pass through zero)")
         m = export_all(args.out, args.frames)
         print(json.dumps(m["checks"], indent=1))
