@@ -93,15 +93,16 @@ MTLLIB_NAMES = 0  # one name per frame, records.encode_names (pattern or list)
 MTLLIB_SAME = 1  # every frame names the same libraries
 MTLLIB_LISTS = 2  # per-frame counts + all names (compressed text)
 
-# corner-index symbols, in the order the encoder tries them (first match wins)
+# corner-index symbols: the encoder takes the first that matches in the order NONE, SAME1, SAME2,
+# SAME3, PREV, VERTEX; every other corner is a literal: NEW or ESCAPE, relative to the previous literal
 SYM_NONE = 0  # -1: the corner has no value
-SYM_NEW = 1  # running max + 1
+SYM_NEW = 1  # the previous literal's value + 1 (-1 + 1 = 0 for the first)
 SYM_SAME1 = 2  # same as the 1st, 2nd, 3rd most recent earlier corner of the same vertex
 SYM_SAME2 = 3
 SYM_SAME3 = 4
 SYM_PREV = 5  # same as the previous corner (corner order)
 SYM_VERTEX = 6  # equal to the corner's vertex index
-SYM_ESCAPE = 7  # zigzag(value - (running max + 1)) follows
+SYM_ESCAPE = 7  # a literal at e = value - (previous literal + 1) != 0; zigzag(e) follows
 N_SYM = 8
 N_CTX = 12  # min(earlier corners of the vertex, 3) * 3 + min(position in polygon, 2)
 
@@ -310,26 +311,35 @@ def _corner_contexts(face_sizes: np.ndarray, corners: np.ndarray) -> tuple[np.nd
 
 
 def _encode_index(idx: np.ndarray, face_sizes: np.ndarray, corners: np.ndarray) -> bytes:
+    """Per-corner indices; the smaller of the codings with and without the VERTEX symbol (files that
+    number UVs like vertices want it; elsewhere its chance matches break runs of NEW)."""
+    return min((_encode_index_symbols(idx, face_sizes, corners, v) for v in (False, True)), key=len)
+
+
+def _encode_index_symbols(
+    idx: np.ndarray, face_sizes: np.ndarray, corners: np.ndarray, vertex: bool
+) -> bytes:
     C = idx.size
     ctx, prev = _corner_contexts(face_sizes, corners)
-    before = np.concatenate([[-1], np.maximum.accumulate(idx)[:-1]]) if C else idx
-    sym = np.full(C, SYM_ESCAPE, dtype=np.int64)
-    open_ = np.ones(C, dtype=bool)
+    sym = np.full(C, -1, dtype=np.int64)
 
     def take(mask, s):
-        m = mask & open_
+        m = mask & (sym < 0)
         sym[m] = s
-        open_[m] = False
 
     take(idx < 0, SYM_NONE)
-    take(idx == before + 1, SYM_NEW)
     for k in range(3):
         p = prev[k]
         take((p >= 0) & (idx == idx[np.maximum(p, 0)]), SYM_SAME1 + k)
     if C:
         take(np.concatenate([[False], idx[1:] == idx[:-1]]), SYM_PREV)
-    take(idx == corners, SYM_VERTEX)
-    esc = idx[sym == SYM_ESCAPE] - (before[sym == SYM_ESCAPE] + 1)
+    if vertex:
+        take(idx == corners, SYM_VERTEX)
+    lit = sym < 0  # literals: relative to the previous literal's value
+    lv = idx[lit]
+    e = lv - np.concatenate([[-1], lv[:-1]]) - 1
+    sym[lit] = np.where(e == 0, SYM_NEW, SYM_ESCAPE)
+    esc = e[e != 0]
     counts = np.zeros((N_CTX, N_SYM), dtype=np.int64)
     np.add.at(counts, (ctx, sym), 1)
     probs = probabilities_from_counts(counts)
@@ -356,6 +366,8 @@ def _decode_index(r: _Reader, face_sizes: np.ndarray, corners: np.ndarray, n_val
             f"{r.what}: {n_esc} escape values for {int(counts[:, SYM_ESCAPE].sum())} escapes"
         )
     esc = unzigzag(_uints(r, n_esc))
+    if (esc == 0).any():
+        raise BitstreamError(f"{r.what}: an escape codes a new index")
     stream = _stream(r)
     r.end()
     probs = probabilities_from_counts(counts)
@@ -378,18 +390,11 @@ def _decode_index(r: _Reader, face_sizes: np.ndarray, corners: np.ndarray, n_val
     if C and m[0]:
         raise BitstreamError(f"{r.what}: the first corner copies a previous corner")
     ptr[m] = at[m] - 1
-    # running max before every corner: after_c = max(after_{c-1} + g_c, h_c), solved in closed form
-    is_esc = sym == SYM_ESCAPE
-    e = np.zeros(C, dtype=np.int64)
-    e[is_esc] = esc
-    g = np.where(sym == SYM_NEW, 1, np.where(is_esc & (e >= 0), 1 + e, 0))
-    h = np.where(sym == SYM_VERTEX, corners, np.int64(-(1 << 62)))
-    G = np.cumsum(g)
-    after = G + np.maximum(-1, np.maximum.accumulate(h - G)) if C else G
-    before = np.concatenate([[-1], after[:-1]]) if C else after
     val = np.full(C, -1, dtype=np.int64)
-    lit = (sym == SYM_NEW) | is_esc
-    val[lit] = before[lit] + 1 + e[lit]
+    lit = (sym == SYM_NEW) | (sym == SYM_ESCAPE)
+    step = np.ones(int(lit.sum()), dtype=np.int64)
+    step[sym[lit] == SYM_ESCAPE] += esc
+    val[lit] = np.cumsum(step) - 1
     val[sym == SYM_VERTEX] = corners[sym == SYM_VERTEX]
     for _ in range(64):  # pointer jumping: copy chains of length L resolve in log2(L) steps
         nxt = ptr[ptr]
