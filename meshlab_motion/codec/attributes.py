@@ -87,7 +87,7 @@ PRED_TREE = 2  # colours: parent in the breadth-first spanning forest of the inp
 
 TEXT_STORED = 0
 TEXT_DEFLATE = 1  # raw deflate (zlib wbits -15, level 9)
-TEXT_LZMA = 2  # raw LZMA2, preset 9 | extreme
+TEXT_LZMA = 2  # raw LZMA2, preset 9 | extreme, 4 MiB dictionary
 
 MTLLIB_NAMES = 0  # one name per frame, records.encode_names (pattern or list)
 MTLLIB_SAME = 1  # every frame names the same libraries
@@ -118,7 +118,7 @@ MAX_UV_LEVELS = 1 << 30
 # ---------------------------------------------------------------------------------------------------
 
 WHAT = "attributes section"
-_LZMA_TEXT = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME}]
+_LZMA_TEXT = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME, "dict_size": 1 << 22}]
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -310,17 +310,16 @@ def _corner_contexts(face_sizes: np.ndarray, corners: np.ndarray) -> tuple[np.nd
     return np.minimum(occ, 3) * 3 + np.minimum(pos, 2), prev
 
 
-def _encode_index(idx: np.ndarray, face_sizes: np.ndarray, corners: np.ndarray) -> bytes:
+def _encode_index(idx: np.ndarray, corners: np.ndarray, contexts) -> bytes:
     """Per-corner indices; the smaller of the codings with and without the VERTEX symbol (files that
-    number UVs like vertices want it; elsewhere its chance matches break runs of NEW)."""
-    return min((_encode_index_symbols(idx, face_sizes, corners, v) for v in (False, True)), key=len)
+    number UVs like vertices want it; elsewhere its chance matches break runs of NEW).
+    ``contexts`` is :func:`_corner_contexts` of the polygons."""
+    return min((_encode_index_symbols(idx, corners, contexts, v) for v in (False, True)), key=len)
 
 
-def _encode_index_symbols(
-    idx: np.ndarray, face_sizes: np.ndarray, corners: np.ndarray, vertex: bool
-) -> bytes:
+def _encode_index_symbols(idx: np.ndarray, corners: np.ndarray, contexts, vertex: bool) -> bytes:
     C = idx.size
-    ctx, prev = _corner_contexts(face_sizes, corners)
+    ctx, prev = contexts
     sym = np.full(C, -1, dtype=np.int64)
 
     def take(mask, s):
@@ -354,9 +353,9 @@ def _encode_index_symbols(
     )
 
 
-def _decode_index(r: _Reader, face_sizes: np.ndarray, corners: np.ndarray, n_values: int) -> np.ndarray:
+def _decode_index(r: _Reader, corners: np.ndarray, contexts, n_values: int) -> np.ndarray:
     C = corners.size
-    ctx, prev = _corner_contexts(face_sizes, corners)
+    ctx, prev = contexts
     counts = _uints(r, N_CTX * N_SYM).reshape(N_CTX, N_SYM)
     if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=N_CTX)):
         raise BitstreamError(f"{r.what}: symbol counts do not match the {C} corners")
@@ -1066,19 +1065,22 @@ def encode_surface(
     _check_surface(surface, n_original)
     levels = (int(uv_precision) + 1) // 2
     sizes, corners = surface.face_sizes, surface.face_corners
+    contexts = (
+        _corner_contexts(sizes, corners) if surface.uv is not None or surface.normals is not None else None
+    )
     parts = []
     if not surface.is_triangles:
         parts.append((PART_SIZES, _encode_sizes(sizes)))
     if surface.uv is not None:
         parts.append(
-            (PART_UV_INDEX, _varint(surface.uv.shape[0]) + _encode_index(surface.uv_index, sizes, corners))
+            (PART_UV_INDEX, _varint(surface.uv.shape[0]) + _encode_index(surface.uv_index, corners, contexts))
         )
         parts.append((PART_UV, _encode_uv(surface.uv, sizes, surface.uv_index, exact, levels)))
     if surface.normals is not None:
         parts.append(
             (
                 PART_NORMAL_INDEX,
-                _varint(surface.normals.shape[0]) + _encode_index(surface.normal_index, sizes, corners),
+                _varint(surface.normals.shape[0]) + _encode_index(surface.normal_index, corners, contexts),
             )
         )
     if surface.colors is not None:
@@ -1162,10 +1164,11 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
     except SequenceError as exc:
         raise BitstreamError(f"{WHAT}: {exc}") from None
     uv = uv_index = normals = normal_index = colors = None
+    contexts = _corner_contexts(sizes, corners) if PART_UV in parts or PART_NORMAL_INDEX in parts else None
     if PART_UV in parts:
         r = reader(PART_UV_INDEX)
         T = r.varint(MAX_VALUES, "UV count")
-        uv_index = _decode_index(r, sizes, corners, T)
+        uv_index = _decode_index(r, corners, contexts, T)
         r = reader(PART_UV)
         if r.varint() != T:
             raise BitstreamError(f"{r.what}: UV count differs from the UV index part's {T}")
@@ -1173,7 +1176,7 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
     if PART_NORMAL_INDEX in parts:
         r = reader(PART_NORMAL_INDEX)
         Q = r.varint(MAX_VALUES, "normal count")
-        normal_index = _decode_index(r, sizes, corners, Q)
+        normal_index = _decode_index(r, corners, contexts, Q)
         normals = np.zeros((Q, 3))
     if PART_COLORS in parts:
         colors = _decode_colors(reader(PART_COLORS), tri if M0 else None, int(n_original))
