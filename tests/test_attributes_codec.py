@@ -60,7 +60,8 @@ def quad_grid(nx: int, ny: int, islands: int = 3, slit: bool = True, warp: float
     u = np.cos(ang) * x - np.sin(ang) * y + warp * np.sin(3 * y) + 1.3 * b + 0.02 * s
     w = np.sin(ang) * x + np.cos(ang) * y + warp * np.cos(2 * x)
     uv = np.stack([u, 0.7 * w], axis=1)
-    pos = np.stack([x * (nx - 1), y * (ny - 1), np.sin(x * 3) * np.cos(y * 2)], axis=1).astype(float)
+    gx, gy = np.divmod(np.arange(nx * ny), ny)
+    pos = np.stack([gx, gy, np.sin(gx / (nx - 1) * 3) * np.cos(gy / (ny - 1) * 2)], axis=1).astype(float)
     return pos, Surface(face_sizes=np.full(P, 4), face_corners=corners, uv=uv, uv_index=uv_index)
 
 
@@ -291,6 +292,36 @@ def test_index_layouts_and_mtllib_modes(layout):
     buf, d = roundtrip(s2, n, n_frames=F)
     assert np.array_equal(d.uv_index, s2.uv_index) and d.mtllib == s2.mtllib
     assert uv_error(s2.uv, d.uv) <= 1 / 8192 * (1 + 1e-9)
+
+
+@pytest.mark.parametrize(
+    "case", ["no_polygons", "no_uv_values", "one_uv", "normals_unused", "empty_mtllib", "colours_only"]
+)
+def test_degenerate_surfaces_round_trip(case):
+    tri = np.array([[0, 1, 2], [0, 2, 3]])
+    rng = np.random.default_rng(3)
+    colors = rng.integers(0, 256, (4, 3)) / 255.0
+    none = np.zeros(0, dtype=np.int64)
+    s, faces, F = {
+        "no_polygons": (Surface(none, none, colors=colors, statements=((0, "o", "x"),)), np.zeros((0, 3)), 1),
+        "no_uv_values": (Surface([3, 3], tri.ravel(), uv=np.zeros((0, 2)), uv_index=np.full(6, -1)), tri, 1),
+        "one_uv": (Surface([3, 3], tri.ravel(), uv=[[0.25, 0.5]], uv_index=np.zeros(6)), tri, 1),
+        "normals_unused": (
+            Surface([3, 3], tri.ravel(), normals=np.ones((2, 3)), normal_index=np.full(6, -1)),
+            tri,
+            1,
+        ),
+        "empty_mtllib": (Surface([3, 3], tri.ravel(), mtllib=((),) * 5), tri, 5),
+        "colours_only": (Surface([3, 3], tri.ravel(), colors=colors), tri, 1),
+    }[case]
+    for exact in (False, True):
+        buf = encode_surface(s, 4, exact=exact)
+        d = decode_surface(buf, faces, 4, F)
+        assert np.array_equal(d.face_corners, s.face_corners) and np.array_equal(d.face_sizes, s.face_sizes)
+        for name in ("uv", "uv_index", "normal_index", "colors"):
+            a, b = getattr(s, name), getattr(d, name)
+            assert (a is None and b is None) or np.array_equal(a, b), name
+        assert d.statements == s.statements and d.mtllib == s.mtllib
 
 
 def test_encoding_is_deterministic():

@@ -305,7 +305,7 @@ def _corner_contexts(face_sizes: np.ndarray, corners: np.ndarray) -> tuple[np.nd
         p = np.full(C, -1, dtype=np.int64)
         p[ok] = order[at[ok] - k]
         prev[k - 1, order] = p
-    start = np.concatenate([[0], np.cumsum(face_sizes)[:-1]]).astype(np.int64)
+    start = (np.cumsum(face_sizes) - face_sizes).astype(np.int64)
     pos = at - np.repeat(start, face_sizes)
     return np.minimum(occ, 3) * 3 + np.minimum(pos, 2), prev
 
@@ -611,7 +611,7 @@ def uv_schedule(face_sizes, uv_index, n_uv: int) -> dict:
         # every parallelogram that can predict a UV: (c, a, b, o), sorted by c (CSR)
         corner = tri.ravel()
         pc, pa, pb, po = corner[h1], ea[h1], eb[h1], corner[h2]
-        start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        start = np.cumsum(sizes) - sizes
         quads = start[sizes == 4][:, None] + np.arange(4)
         qv = uvi[quads] if quads.size else np.zeros((0, 4), dtype=np.int64)
         qv = qv[
@@ -808,8 +808,15 @@ def _tree_decode(parent: np.ndarray, res: np.ndarray) -> np.ndarray:
 
 def _encode_colors(colors: np.ndarray, original_faces, exact: bool) -> bytes:
     N, k = colors.shape
-    if not exact and np.isfinite(colors).all() and colors.min() >= 0 and colors.max() <= 1:
-        mode, header, q = VALUES_8BIT, b"", np.rint(colors * 255.0).astype(np.int64)
+    q8 = None
+    if np.isfinite(colors).all() and (colors.size == 0 or (colors.min() >= 0 and colors.max() <= 1)):
+        q8 = np.rint(colors * 255.0).astype(np.int64)
+        if exact and not np.array_equal(
+            (q8 / 255.0).view(np.int64), np.ascontiguousarray(colors).view(np.int64)
+        ):
+            q8 = None  # 8 bits would lose something
+    if q8 is not None:
+        mode, header, q = VALUES_8BIT, b"", q8
     else:
         mode, header, q = _exact_ints(colors)
     cands = []
@@ -1045,8 +1052,11 @@ def encode_surface(
     n_original : int
         N0, vertices of the input files.
     exact : bool
-        Store UV and colour values exactly (bit-exact float64 for decimal values such as OBJ's
-        ``vt 0.625000 0.500000``, else bit-exact float32) instead of quantized.
+        Store UV and colour values exactly instead of quantized: bit-exact float64 for values that
+        are decimals with at most 15 digits (OBJ's ``vt 0.625000 0.500000``) and for colours that are
+        exactly ``k / 255``, else rounded to float32 and bit-exact float32. Without it, colours are
+        8 bits per channel (exact for 8-bit inputs), UVs quantized; values the default cannot hold
+        (non-finite UVs, colours outside [0, 1]) are stored exactly anyway.
     uv_precision : int
         Default quantization: no UV moves by more than ``1 / uv_precision`` of its axis' range
         (``L = ceil(uv_precision / 2)`` steps per range), up to float64 rounding.
@@ -1160,7 +1170,7 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
             raise BitstreamError(f"{WHAT}: no polygon sizes but {P} polygons for {M0} triangles")
         sizes = np.full(P, 3, dtype=np.int64)
     try:
-        corners = polygons_from_fan(tri, sizes)
+        corners = polygons_from_fan(tri, sizes) if P else np.zeros(0, dtype=np.int64)
     except SequenceError as exc:
         raise BitstreamError(f"{WHAT}: {exc}") from None
     uv = uv_index = normals = normal_index = colors = None
