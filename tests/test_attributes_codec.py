@@ -250,6 +250,7 @@ def test_ngons_mixed_sizes_missing_uvs_normals_colours_statements_materials_extr
     info = surface_info(buf)
     assert info["statements"] == len(s.statements) and info["materials"] == 12 and info["mtllib_frames"] == F
     assert info["color_channels"] == 4 and info["normal_count"] == s.normals.shape[0]
+    assert info["polygon_sizes"] == s.size_counts()
     # identical .mtl contents are stored once: 12 frames cost little more than 2 distinct libraries
     two = Surface(**{**_fields(s), "mtllib": s.mtllib[:1], "materials": dict(list(s.materials.items())[:1])})
     one_frame = len(encode_surface(two, pos.shape[0]))
@@ -366,6 +367,12 @@ def test_bad_calls_raise_parameter_error():
         encode_surface(Surface(**{**_fields(s), "statements": ((10**6, "g", "x"),)}), n)
     with pytest.raises(ParameterError, match="corners index vertices"):
         encode_surface(Surface(**{**_fields(s), "colors": None}), n - 1)
+    tri = s.triangles()[0]
+    assert encode_surface(s, n, original_faces=tri, n_frames=F) == encode_surface(s, n)
+    with pytest.raises(ParameterError, match="do not fan-triangulate"):
+        encode_surface(s, n, original_faces=tri[::-1])
+    with pytest.raises(ParameterError, match="mtllib has 12 entries for 11 frames"):
+        encode_surface(s, n, n_frames=F - 1)
 
 
 def test_counts_that_do_not_match_the_header_raise():

@@ -1039,7 +1039,13 @@ def _check_surface(surface: Surface, n_original: int) -> None:
 
 
 def encode_surface(
-    surface: Surface | None, n_original: int, *, exact: bool = False, uv_precision: int = 8192
+    surface: Surface | None,
+    n_original: int,
+    *,
+    exact: bool = False,
+    uv_precision: int = 8192,
+    original_faces=None,
+    n_frames: int | None = None,
 ) -> bytes:
     """The ATTRIBUTES section of a sequence: ``b""`` for a plain triangle mesh.
 
@@ -1060,6 +1066,11 @@ def encode_surface(
     uv_precision : int
         Default quantization: no UV moves by more than ``1 / uv_precision`` of its axis' range
         (``L = ceil(uv_precision / 2)`` steps per range), up to float64 rounding.
+    original_faces : (M0, 3) int array, optional
+        The connectivity section's triangles; when given, checked against the surface's fan
+        triangles (the decoder rebuilds the polygons from them).
+    n_frames : int, optional
+        F; when given, ``surface.mtllib`` must hold one entry per frame (or none).
 
     Returns
     -------
@@ -1073,6 +1084,15 @@ def encode_surface(
     if _is_empty(surface):
         return b""
     _check_surface(surface, n_original)
+    if original_faces is not None:
+        fan = surface.triangles()[0]
+        if not np.array_equal(fan, np.asarray(original_faces, dtype=np.int64).reshape(-1, 3)):
+            raise ParameterError(
+                "surface polygons do not fan-triangulate to the connectivity's faces "
+                f"({fan.shape[0]} fan triangles, {len(original_faces)} faces)"
+            )
+    if n_frames is not None and surface.mtllib and len(surface.mtllib) != int(n_frames):
+        raise ParameterError(f"surface mtllib has {len(surface.mtllib)} entries for {int(n_frames)} frames")
     levels = (int(uv_precision) + 1) // 2
     sizes, corners = surface.face_sizes, surface.face_corners
     contexts = (
@@ -1228,6 +1248,12 @@ def surface_info(buf: bytes) -> dict:
         return info
     P, C, parts = _parts(buf)
     info.update(polygons=P, corners=C)
+    if PART_SIZES in parts:
+        sizes = _decode_sizes(_Reader(parts[PART_SIZES], f"{WHAT} (sizes)"), P, C)
+        k, n = np.unique(sizes, return_counts=True)
+        info["polygon_sizes"] = {int(a): int(b) for a, b in zip(k, n, strict=True)}
+    else:
+        info["polygon_sizes"] = {3: P} if P else {}
     for pid, p in parts.items():
         name = "text" if pid == PART_MTLLIB else PART_NAMES[pid]
         info["bytes"][name] += len(p)
