@@ -9,16 +9,17 @@ What is stored (field by field: ``docs/bitstream-attributes.md``):
 
 * polygon corner counts (the corners themselves are the connectivity section's fan triangles,
   :func:`~meshlab_motion.sequence.polygons_from_fan`);
-* per-corner UV and normal indices, coded against the corner's vertex (the UV index the same vertex
-  had at its last corners), the previous corner, "next new index" and the vertex index itself, with
-  static models in 12 contexts that depend on the connectivity alone;
+* per-corner UV and normal indices, coded against the corner's vertex (the index the same vertex had
+  at its last corners), the previous corner, "the previous new index + 1" and the vertex index
+  itself, with static models in 12 contexts that depend on the connectivity alone;
 * UV values: quantized by default so that no value moves by more than ``1 / uv_precision`` of its
   axis' range (``exact=True``: exactly, see below), predicted by parallelograms over the UV mesh in a
   breadth-first order both sides rebuild from the indices, residuals entropy-coded;
 * normal *values* are not stored: they move with the mesh, so the decoder returns zeros of the right
   count ``(Q, 3)`` and writers recompute them from decoded positions
   (:func:`~meshlab_motion.sequence.recompute_normals`);
-* vertex colours, 8 bits per channel by default (exact for 8-bit inputs), delta-coded;
+* vertex colours, 8 bits per channel by default (exact for 8-bit inputs), delta-coded along the
+  vertex order or the mesh's spanning forest;
 * OBJ statements, material libraries (identical contents once), ``extras`` (JSON): compressed text;
   ``mtllib`` names per frame, as a name pattern when they follow one (``0001.mtl`` ...).
 
@@ -106,8 +107,6 @@ SYM_ESCAPE = 7  # a literal at e = value - (previous literal + 1) != 0; zigzag(e
 N_SYM = 8
 N_CTX = 12  # min(earlier corners of the vertex, 3) * 3 + min(position in polygon, 2)
 
-KIND_SEED, KIND_MID, KIND_PARA = 0, 1, 2
-
 STATEMENT_KEYWORDS = ("o", "g", "s", "usemtl")
 KEYWORD_OTHER = 255
 
@@ -118,6 +117,7 @@ MAX_UV_LEVELS = 1 << 30
 # ---------------------------------------------------------------------------------------------------
 
 WHAT = "attributes section"
+_POW10 = np.array([float(10**d) for d in range(MAX_DIGITS + 1)])  # exact: 10^15 < 2^53
 _LZMA_TEXT = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME, "dict_size": 1 << 22}]
 
 
@@ -434,11 +434,11 @@ def _decimal_ints(x: np.ndarray) -> tuple[bytes, np.ndarray] | None:
     ks, ds = [], []
     for col in x.T:
         for d in range(MAX_DIGITS + 1):
-            s = col * 10.0**d
+            s = col * _POW10[d]
             if s.size and np.abs(s).max() >= 2.0**53:
                 return None
             k = np.rint(s)
-            if np.array_equal(k / 10.0**d, col):
+            if np.array_equal(k / _POW10[d], col):
                 ks.append(k.astype(np.int64))
                 ds.append(d)
                 break
@@ -505,7 +505,7 @@ def _ints_to_values(r: _Reader, mode: int, state, q: np.ndarray) -> np.ndarray:
         ds, neg = state
         if q.size and np.abs(q).max() >= 1 << 53:
             raise BitstreamError(f"{r.what}: decimal value out of range")
-        x = q.astype(np.float64) / 10.0 ** np.asarray(ds, dtype=np.float64)
+        x = q.astype(np.float64) / _POW10[np.asarray(ds, dtype=np.int64)]
         flat = x.reshape(-1)
         if neg.size and (flat[neg] != 0).any():
             raise BitstreamError(f"{r.what}: negative zero at a non-zero value")
