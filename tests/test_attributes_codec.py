@@ -448,8 +448,9 @@ def test_forged_counts_are_checked_before_allocating():
 def test_bytes_on_a_10k_vertex_quad_grid():
     """A 100 x 100 vertex quad grid with 3 UV islands, seams and a slit: measured bytes per vertex.
 
-    With codec d689737+: about 0.40 bytes/vertex for UVs quantized to 1/8192 of the range, 0.02 for
-    the UV indices, 0.001 for the polygon sizes; exact float32 UVs about 2.3 bytes/vertex.
+    Measured on h-attrs 272c5c7: 0.31 bytes/vertex for the 10217 UVs quantized to 1/8192 of the range,
+    0.03 for the UV indices, 10 bytes for the polygon sizes; exact (float32) UVs 2.09 bytes/vertex, and
+    1.03 when they are 6-digit decimals (decimal mode, bit-exact float64).
     """
     pos, s = quad_grid(100, 100)
     N = pos.shape[0]
@@ -460,6 +461,9 @@ def test_bytes_on_a_10k_vertex_quad_grid():
     assert q["bytes"]["sizes"] < 16
     assert e["bytes"]["uv"] / N < 3.0
     assert q["bytes"]["uv"] < 0.35 * e["bytes"]["uv"]
+    s6 = Surface(s.face_sizes, s.face_corners, uv=np.round(s.uv, 6), uv_index=s.uv_index)
+    d = surface_info(encode_surface(s6, N, exact=True))
+    assert d["uv_mode"] == "decimal" and d["bytes"]["uv"] < 0.7 * e["bytes"]["uv"]
 
 
 # ----------------------------------------------------------------------------------------------------
