@@ -95,6 +95,8 @@ def fan_triangulate(face_sizes, face_corners) -> tuple[np.ndarray, np.ndarray]:
     """
     k = np.asarray(face_sizes, dtype=np.int64)
     c = np.asarray(face_corners, dtype=np.int64)
+    if k.size == 0 and c.size == 0:
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
     if k.ndim != 1 or c.ndim != 1 or int(k.sum()) != c.size:
         raise SequenceError(f"face sizes sum to {int(k.sum())} but there are {c.size} corners")
     if k.size and k.min() < 3:
@@ -111,8 +113,10 @@ def fan_triangulate(face_sizes, face_corners) -> tuple[np.ndarray, np.ndarray]:
 
 def polygons_from_fan(triangles, face_sizes) -> np.ndarray:
     """Polygon corners ``(C,) int64`` from their fan triangles (the inverse of :func:`fan_triangulate`)."""
-    t = np.asarray(triangles, dtype=np.int64)
-    k = np.asarray(face_sizes, dtype=np.int64)
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    k = np.asarray(face_sizes, dtype=np.int64).reshape(-1)
+    if k.size == 0:
+        return np.zeros(0, dtype=np.int64)
     n_tri = k - 2
     if int(n_tri.sum()) != t.shape[0]:
         raise SequenceError(f"{t.shape[0]} triangles for polygons that need {int(n_tri.sum())}")
@@ -142,7 +146,7 @@ class Surface:
     face_corners : (C,) int64 array
         Input vertex of every corner, polygon after polygon, in the input's corner order.
     uv : (T, 2) float64 array or None
-        Texture coordinates (OBJ ``vt``; a third ``w`` value, if any, is kept in ``uv_w``).
+        Texture coordinates (OBJ ``vt`` u, v; a third ``w`` value is not kept: readers say so).
     uv_index : (C,) int64 array or None
         Texture coordinate of every corner; ``-1`` where a corner has none.
     normals : (Q, 3) float64 array or None
