@@ -25,7 +25,7 @@ from pathlib import Path
 
 
 def parser() -> argparse.ArgumentParser:
-    from meshlab_motion.cli.compress import add_input_arguments, add_method_arguments
+    from meshlab_motion.cli.args import add_input_arguments, add_method_arguments
     from meshlab_motion.fields import FIELD_NAMES
 
     p = argparse.ArgumentParser(
@@ -60,8 +60,7 @@ def run(args) -> int:
 
     from meshlab_motion import meshset
     from meshlab_motion.annotate import mlx_text
-    from meshlab_motion.cli.args import input_paths, load_options
-    from meshlab_motion.cli.compress import input_source, params_from_args
+    from meshlab_motion.cli.args import format_options, input_paths, input_source, params_from_args
     from meshlab_motion.errors import ParameterError
     from meshlab_motion.exchange import AtomicFiles, check_output_dir, write_ply
     from meshlab_motion.fields import FIELD_NAMES, inspect_sequence
@@ -71,10 +70,10 @@ def run(args) -> int:
     if not names or any(n not in FIELD_NAMES for n in names):
         raise ParameterError(f"fields must be among {', '.join(FIELD_NAMES)}, got {args.fields!r}")
     source = input_source(args)
-    inputs = input_paths(source, load_options(args))
+    inputs = input_paths(source, format_options(args))
     out = check_output_dir(args.output, inputs=inputs, overwrite=args.overwrite)
     ins = inspect_sequence(
-        source, args.reconstruction, params=params_from_args(args), frames=args.frames, **load_options(args)
+        source, args.reconstruction, params=params_from_args(args), frames=args.frames, **format_options(args)
     )
     anim = ins.anim
     geometry = ins.reconstructed if args.geometry == "reconstructed" else None

@@ -21,7 +21,7 @@ from pathlib import Path
 
 
 def parser() -> argparse.ArgumentParser:
-    from meshlab_motion.cli.compress import add_input_arguments, add_method_arguments
+    from meshlab_motion.cli.args import add_input_arguments, add_method_arguments
     from meshlab_motion.fields import FIELD_NAMES
 
     p = argparse.ArgumentParser(
@@ -71,8 +71,7 @@ def meshlab_hausdorff(ins) -> list[dict]:
 def run(args) -> int:
     import numpy as np
 
-    from meshlab_motion.cli.args import input_paths, load_options
-    from meshlab_motion.cli.compress import input_source, params_from_args
+    from meshlab_motion.cli.args import format_options, input_paths, input_source, params_from_args
     from meshlab_motion.errors import ParameterError
     from meshlab_motion.exchange import check_output_dir, write_json
     from meshlab_motion.fields import inspect_sequence
@@ -84,11 +83,11 @@ def run(args) -> int:
     except ValueError:
         raise ParameterError(f"--size must look like 800x400, got {args.size!r}") from None
     source = input_source(args)
-    inputs = input_paths(source, load_options(args))
+    inputs = input_paths(source, format_options(args))
     out = check_output_dir(args.output, inputs=inputs, overwrite=args.overwrite)  # never an input's folder
     params = params_from_args(args)
     ins = inspect_sequence(
-        source, args.reconstruction, params=params, frames=args.frames, **load_options(args)
+        source, args.reconstruction, params=params, frames=args.frames, **format_options(args)
     )
     scale = ins.scales[args.field]
     stats = RenderStats()

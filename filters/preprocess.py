@@ -25,7 +25,7 @@ from pathlib import Path
 
 
 def parser() -> argparse.ArgumentParser:
-    from meshlab_motion.cli.compress import add_input_arguments
+    from meshlab_motion.cli.args import add_input_arguments
 
     p = argparse.ArgumentParser(
         prog="python filters/preprocess.py",
@@ -61,19 +61,24 @@ def meshlab_cleaning_counts(anim) -> dict:
 
 
 def run(args) -> int:
-    from meshlab_motion import summary
-    from meshlab_motion.cli.args import check_sequence_output, input_paths, load_options
-    from meshlab_motion.cli.compress import input_source, load_input
+    from meshlab_motion import exchange, summary
+    from meshlab_motion.cli.args import (
+        check_sequence_output,
+        format_options,
+        input_paths,
+        input_source,
+        load_options,
+    )
     from meshlab_motion.exchange import write_json
     from meshlab_motion.exchange.write import output_format, write_sequence
 
     source = input_source(args)
-    paths = input_paths(source, load_options(args))
+    paths = input_paths(source, format_options(args))
     out = check_sequence_output(args.output, inputs=paths, overwrite=args.overwrite)
     report_path = (
         out / "summary.json" if output_format(out) == "obj" else out.with_name(out.stem + ".summary.json")
     )
-    anim = load_input(args)  # read and cleaned by meshlab_motion (identically in every frame)
+    anim = exchange.load_sequence(source, **load_options(args))  # read and cleaned identically in every frame
     meshlab = meshlab_cleaning_counts(anim)
     written = write_sequence(
         out, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision

@@ -12,7 +12,7 @@ import json
 import os
 import sys
 
-from .compress import add_input_arguments  # the same INPUT, --frames, --max-vertices everywhere
+from .args import add_input_arguments  # the same INPUT, --frames, --max-vertices, --prim, --topology
 
 
 def register(subparsers) -> None:
@@ -97,12 +97,10 @@ def _emit(text: str) -> None:
 
 def run_validate(args) -> int:
     from .. import exchange, summary
-    from .args import load_options
+    from .args import format_options, load_options
 
-    if load_options(args):  # one-file formats' options (--prim, --topology)
-        anim = exchange.load_sequence(
-            _source(args), frames=args.frames, max_vertices=args.max_vertices, **load_options(args)
-        )
+    if format_options(args):  # one-file formats' options (--prim, --topology)
+        anim = exchange.load_sequence(_source(args), **load_options(args))
         summary = summary.sequence_summary(anim, _source(args))
     else:
         summary = summary.read_sequence_summary(
@@ -115,14 +113,13 @@ def run_validate(args) -> int:
 def run_clean(args) -> int:
     from .. import exchange
     from ..exchange.write import write_sequence
-    from .args import check_sequence_output, input_paths, load_options
+    from .args import check_sequence_output, format_options, input_paths, load_options
 
     source = _source(args)
-    paths = input_paths(source, load_options(args))
+    paths = input_paths(source, format_options(args))
     # refuse a bad output before the (possibly long) load
     check_sequence_output(args.output, inputs=paths, overwrite=args.overwrite)
-    opts = load_options(args)
-    anim = exchange.load_sequence(source, frames=args.frames, max_vertices=args.max_vertices, **opts)
+    anim = exchange.load_sequence(source, **load_options(args))
     written = write_sequence(
         args.output, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision
     )
