@@ -509,3 +509,21 @@ def test_cleaning_invariants(seed, n_frames, n_dups, n_touch, n_extra_faces):
     # idempotent
     cf2, cfaces2, c2 = clean.clean_sequence(cf, cfaces)
     assert c2.is_identity and np.array_equal(cfaces2, cfaces)
+
+
+def test_written_files_have_ordinary_permissions(tmp_path):
+    """The atomic writer's temporary files (mkstemp: 0600) end up with the umask's permissions."""
+    import os
+    import stat
+
+    from meshlab_motion.exchange import atomic
+
+    mask = os.umask(0o022)
+    try:
+        p = atomic.atomic_write_text(tmp_path / "a.txt", "x")
+        with atomic.AtomicFiles(tmp_path / "many") as files:
+            files.write("b.obj", b"v 0 0 0\n")
+    finally:
+        os.umask(mask)
+    for f in (p, tmp_path / "many" / "b.obj"):
+        assert stat.S_IMODE(f.stat().st_mode) == 0o644

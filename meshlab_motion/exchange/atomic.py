@@ -19,8 +19,17 @@ from ..errors import ParameterError
 __all__ = ["AtomicFiles", "atomic_write_bytes", "atomic_write_text", "json_ready", "write_json"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _temp_beside(path: Path):
+    """A temporary file beside ``path``, with the permissions a plain ``open`` would give it
+    (``mkstemp`` makes 0600 files; a written frame must be readable like any other file)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    os.fchmod(fd, 0o666 & ~_umask())
     return os.fdopen(fd, "wb"), Path(tmp)
 
 
