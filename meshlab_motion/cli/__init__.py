@@ -12,7 +12,6 @@ import importlib
 import sys
 
 from .. import __version__
-from ..errors import MeshlabMotionError
 
 # Sub-command modules, in the order ``--help`` lists them.
 COMMAND_MODULES = ["validate", "compress", "codec", "view", "batch"]
@@ -37,15 +36,12 @@ def fail(message: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run a sub-command: errors the package raises on purpose and file errors are one line and exit 2,
+    warnings one line each (``cli.args.run_script``, which ``filters/`` scripts use too)."""
+    from .args import run_script
+
     try:
-        return int(args.func(args) or 0)
-    except MeshlabMotionError as exc:
-        return fail(str(exc))
-    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
-        name = exc.filename if exc.filename else ""
-        return fail(f"{name}: {exc.strerror or exc}" if name else str(exc))
+        return run_script("meshlab-motion", build_parser(), lambda args: args.func(args), argv)
     except KeyboardInterrupt:
         print("meshlab-motion: interrupted", file=sys.stderr)
         return 130
