@@ -5,6 +5,9 @@
 ``BitstreamError``  a compressed file that is truncated, corrupt or forged.
 ``UnsupportedVersionError`` a compressed file of a format version this build does not read.
 ``ParameterError``  a call with parameters out of range (S > frames, alpha outside [0, 1], ...).
+``DroppedDataWarning`` (a warning, not an error) something the input carries that a reader or writer
+                    cannot keep (an attribute a format cannot hold, an OBJ statement that is not a polygon):
+                    one line naming what is dropped, never a silent loss.
 
 All derive from ``MeshlabMotionError`` and from ``ValueError``, so library users can catch
 either; the CLI turns any of them into one line on stderr and exit status 2.
@@ -31,3 +34,7 @@ class UnsupportedVersionError(BitstreamError):
 
 class ParameterError(MeshlabMotionError):
     """Parameters out of their valid range for the data they are applied to."""
+
+
+class DroppedDataWarning(UserWarning):
+    """Something the input carries cannot be kept (read or written); the message names it in one line."""

@@ -90,7 +90,7 @@ def one_error_line(capsys, code):
         (lambda d: (d / "2.obj").write_text(""), "2.obj (frame 2): empty file"),
         (
             lambda d: (d / "3.obj").write_text((d / "3.obj").read_text().replace("f 3 2 5", "f 3 2 5 6")),
-            "3.obj (frame 3): face 2 (line 8) has 4 vertices; only triangles are supported",
+            "3.obj (frame 3): connectivity differs from 1.obj (frame 1): face 2 has 4 corners, expected 3",
         ),
         (
             lambda d: (d / "4.obj").write_text((d / "4.obj").read_text().replace("f 3 2 5", "f 3 2 9")),

@@ -263,11 +263,19 @@ def test_index_zero(seq):
         exchange.load_sequence(folder)
 
 
-def test_quad_is_rejected(seq):
-    folder = seq[0]
-    corrupt(folder, "1.obj", lambda t: t.replace("f 3 2 5", "f 3 2 5 6"))
+def test_quads_are_accepted_and_a_changed_polygon_is_named(seq):
+    folder, frames, _ = seq
+    for k in range(1, 6):  # faces 2 and 3 of the octahedron, (3, 2, 5) and (2, 4, 5), joined into a quad
+        corrupt(folder, f"{k}.obj", lambda t: t.replace("f 3 2 5\nf 2 4 5\n", "f 3 2 4 5\n"))
+    anim = exchange.load_sequence(folder)
+    assert anim.polygons.size_counts() == {3: 6, 4: 1}
+    np.testing.assert_array_equal(anim.faces[1:3], [[2, 1, 3], [2, 3, 4]])  # the quad's fan triangles
+    np.testing.assert_array_equal(anim.frames, frames)
+    corrupt(folder, "4.obj", lambda t: t.replace("f 3 2 4 5\n", "f 3 2 4\n"))
     with pytest.raises(
-        SequenceError, match=r"^1\.obj \(frame 1\): face 2 \(line 8\) has 4 vertices; only triangles"
+        SequenceError,
+        match=r"^4\.obj \(frame 4\): connectivity differs from 1\.obj \(frame 1\): face 2 has 3 corners, "
+        r"expected 4$",
     ):
         exchange.load_sequence(folder)
 
@@ -424,7 +432,7 @@ def test_write_leaves_nothing_on_error(tmp_path, monkeypatch):
     calls = {"n": 0}
     from meshlab_motion.exchange import obj as obj_module
 
-    real = obj_module._obj_bytes
+    real = obj_module._frame_bytes
 
     def failing(*a, **k):
         calls["n"] += 1
@@ -432,7 +440,7 @@ def test_write_leaves_nothing_on_error(tmp_path, monkeypatch):
             raise OSError("disk full")
         return real(*a, **k)
 
-    monkeypatch.setattr(obj_module, "_obj_bytes", failing)
+    monkeypatch.setattr(obj_module, "_frame_bytes", failing)
     with pytest.raises(OSError, match="disk full"):
         exchange.write_obj_sequence(tmp_path / "w", frames, f, ["1.obj", "2.obj", "3.obj", "4.obj"])
     assert list((tmp_path / "w").iterdir()) == []

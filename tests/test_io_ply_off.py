@@ -133,13 +133,17 @@ def test_garbled_and_empty_off(tmp_path):
         exchange.load_sequence(tmp_path)
 
 
-def test_off_quad_is_rejected(tmp_path):
+def test_off_quad_is_read_as_a_polygon(tmp_path):
     v, f = octahedron()
     write_off(tmp_path / "1.off", v, f)
     text = (tmp_path / "1.off").read_text().replace("3 0 2 4\n", "4 0 2 4 1\n")
     (tmp_path / "1.off").write_text(text)
-    with pytest.raises(SequenceError, match=r"^1\.off \(frame 1\): the file's 8 faces include polygons"):
-        exchange.load_sequence(tmp_path)
+    anim = exchange.load_sequence(tmp_path)
+    assert anim.polygons.size_counts() == {3: 7, 4: 1}
+    np.testing.assert_array_equal(anim.polygons.face_corners[:4], [0, 2, 4, 1])
+    _ms, m = read_ply_with_pymeshlab(tmp_path / "1.off")  # pymeshlab triangulates the quad: 9 triangles
+    assert m.face_number() == anim.n_faces == 9
+    np.testing.assert_array_equal(m.vertex_matrix(), anim.frames[0])
 
 
 def test_our_cleaning_agrees_with_pymeshlab_filters_on_a_static_mesh(tmp_path):

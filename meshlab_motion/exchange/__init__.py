@@ -1,17 +1,20 @@
 """Reading and writing mesh animations: one module per format, reader beside writer.
 
 ``paths``    which frame files a source names, natural order, frame selection, output folders
-``obj``      Wavefront OBJ frames (numpy reader, writer)
-``meshlab``  OFF/PLY frames read through pymeshlab
-``ply``      PLY writer (MeshLab's per-vertex quality and colours)
-``load``     ``load_sequence``: frames -> checked, cleaned ``Animation``
+``obj``      Wavefront OBJ frames: numpy reader (polygons, vt/vn, colours, groups, materials), writer
+``ply``      PLY frames: reader (plyfile: polygons, colours, texture coordinates, normals), writer
+``off``      OFF frames: numpy reader (polygons)
+``meshlab``  frames read through pymeshlab (OFF variants the numpy reader does not handle)
+``frame``    ``FrameMesh``: one frame file as a reader returns it
+``load``     ``load_sequence``: frames -> checked, cleaned ``Animation`` (flipped diagonals, renumbering)
+``write``    ``write_sequence``: an ``Animation`` -> the format its output path names
 ``atomic``   the one atomic-write helper every writer uses
 """
 
 from __future__ import annotations
 
 from .atomic import AtomicFiles, atomic_write_bytes, atomic_write_text, write_json
-from .load import cap_vertices, load_sequence, read_frame, require_frames
+from .load import cap_vertices, load_sequence, read_frame, read_frame_mesh, require_frames
 from .obj import write_obj, write_obj_sequence
 from .paths import (
     FRAME_SUFFIXES,
@@ -22,6 +25,7 @@ from .paths import (
     select_frames,
 )
 from .ply import write_ply
+from .write import output_format, write_sequence
 
 __all__ = [
     "FRAME_SUFFIXES",
@@ -35,6 +39,7 @@ __all__ = [
     "output_format",
     "natural_sorted",
     "read_frame",
+    "read_frame_mesh",
     "require_frames",
     "resolve_frame_paths",
     "select_frames",

@@ -1,29 +1,40 @@
 """Loading a frame set: read every frame, check shared connectivity, cap, clean -> ``Animation``.
 
-A mesh animation on disk is a folder (or glob, or list) of frame files that share one triangle list.
+A mesh animation on disk is a folder (or glob, or list) of frame files that share one polygon list.
 ``load_sequence`` reads them in natural order, checks that every frame has the same connectivity as
 the first one, cleans the mesh identically in every frame and returns an ``Animation``.
 
 Reading
-    OBJ frames are parsed with numpy (``v`` and ``f`` lines; ``f`` entries may be ``a``, ``a/b``,
-    ``a/b/c`` or ``a//c`` and negative/relative indices; ``vt``/``vn``/``g``/``o``/comments are
-    ignored). That is a little faster than pymeshlab's ``load_new_mesh`` (about 13 vs 16 ms per
-    horse-gallop frame, see ``benchmarks/load_speed.py``), keeps the file's vertex order exactly, skips
-    re-parsing face lines that are byte-identical to frame 1's and gives line-exact error messages.
-    OFF and PLY frames are read through pymeshlab.
-Polygons
-    Faces with more than three corners are rejected with a message naming the file, frame and face
-    (for OFF/PLY: when pymeshlab returns more triangles than the header declares faces). Fan
-    triangulation would be identical in every frame, but results could not be written back with the
-    input's faces, so we ask for triangulated frames (e.g. MeshLab "Turn into a pure triangular mesh").
-Cleaning (``clean_sequence``)
+    OBJ frames are parsed with numpy (``exchange.obj``: polygons of any size, ``vt``/``vn`` with their
+    per-corner indices, colours, ``o``/``g``/``s``/``usemtl``, ``mtllib`` and the ``.mtl`` files), PLY
+    frames with ``plyfile`` (``exchange.ply``: polygons, colours, texture coordinates, normals) and OFF
+    frames with numpy (``exchange.off``; pymeshlab only for OFF variants it does not read). Frame 1's
+    polygons and attributes become the sequence's ``Surface``; later frames are checked against it, and
+    parts byte-identical to frame 1's are not parsed again.
+Connectivity checks (``_read_frames``)
+    Every frame must have frame 1's vertex count and polygons. Two differences are repaired, each with
+    one notice (``Animation.notices``), see docs/polygons.md:
+
+    * **flipped diagonals**: triangulated frames whose triangles differ from frame 1's only in how
+      polygons were split (the differing triangles form groups with the same vertices and the same
+      oriented boundary in both frames, :func:`split_difference`): frame 1's split is used for every frame;
+    * **renumbered vertices**: frames whose faces correspond one to one, corner by corner, to frame 1's
+      but name other vertex numbers, through a consistent one-to-one map (:func:`renumbering`): their
+      positions are re-indexed to frame 1's numbering.
+
+    Anything else is a ``SequenceError`` naming the frame and the first differing face. Texture
+    coordinates, statements and colours that differ from frame 1's are named in one notice (frame 1's
+    are kept); normals move with the mesh, so differing ``vn`` values are expected: the layout kept is
+    the finest one every frame agrees with, and writers recompute the values.
+Cleaning (``clean.clean_sequence``)
     Vertices are merged only when their coordinates are *exactly* equal in *every* frame (``-0.0``
     equals ``0.0``), so two vertices that touch in some frames and separate in others stay apart and the
     connectivity stays shared. Then faces that became degenerate (a repeated vertex index) and duplicate
     faces (the same vertex set, whatever the orientation; the first one is kept) are removed, and
-    finally vertices no face references. One map is applied to every frame; ``Cleaning`` records it.
+    finally vertices no face references. It runs on the fixed fan triangulation of the polygons
+    (``sequence.fan_triangulate``); one map is applied to every frame; ``Cleaning`` records it.
 Vertex cap (``max_vertices=K``)
-    Keeps the first ``K`` vertices in file order and the faces whose three corners are all among them;
+    Keeps the first ``K`` vertices in file order and the polygons whose corners are all among them;
     cleaning then runs on that sub-mesh (vertices left without faces count as unreferenced). The cap is
     for quick trials only.
 """
@@ -33,18 +44,40 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..clean import clean_sequence
-from ..errors import ParameterError, SequenceError
-from ..sequence import Animation, Surface, triangle_surface
-from .meshlab import _read_with_pymeshlab
-from .obj import _read_obj
+from ..errors import DroppedDataWarning, ParameterError, SequenceError
+from ..sequence import Animation, Surface, fan_triangulate
+from .frame import FrameMesh
 from .paths import resolve_frame_paths, select_frames
 from .paths import where as _where
+
+
+def read_frame_mesh(path, frame: int | None = None, ref: FrameMesh | None = None) -> FrameMesh:
+    """Read one frame file (OBJ, PLY or OFF) with its polygons and attributes (see ``frame.FrameMesh``).
+
+    ``ref``, an earlier frame of the same format, lets the reader skip parts identical to it.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        from .obj import read_obj_frame
+
+        return read_obj_frame(path, frame, ref)
+    if suffix == ".ply":
+        from .ply import read_ply_frame
+
+        return read_ply_frame(path, frame)
+    if suffix == ".off":
+        from .off import read_off_frame
+
+        return read_off_frame(path, frame)
+    raise SequenceError(f"{_where(path, frame)}: unsupported frame file type {suffix!r}")
 
 
 def read_frame(path, frame: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -53,22 +86,412 @@ def read_frame(path, frame: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     vertices : (N, 3) float64 array
-    faces : (M, 3) int64 array, 0-based
+    faces : (M, 3) int64 array, 0-based: the polygons' fan triangles (``sequence.fan_triangulate``)
 
     Raises ``SequenceError`` naming the file (and ``frame``, 1-based, when given).
     """
-    path = Path(path)
-    if path.suffix.lower() == ".obj":
-        verts, faces, _ = _read_obj(path, frame)
-        return verts, faces
-    return _read_with_pymeshlab(path, frame)
+    m = read_frame_mesh(path, frame)
+    return m.vertices, fan_triangulate(m.face_sizes, m.face_corners)[0]
 
 
-def _first_difference(faces: np.ndarray, ref: np.ndarray) -> str:
-    i = int(np.flatnonzero((faces != ref).any(axis=1))[0])
-    got = ", ".join(str(int(x) + 1) for x in faces[i])
-    exp = ", ".join(str(int(x) + 1) for x in ref[i])
-    return f"face {i + 1} is ({got}), expected ({exp})"
+def _face_text(sizes: np.ndarray, corners: np.ndarray, start: np.ndarray, i: int) -> str:
+    c = corners[start[i] : start[i] + sizes[i]]
+    return "(" + ", ".join(str(int(x) + 1) for x in c) + ")"
+
+
+def _first_difference(sizes, corners, ref_corners, row: int | None = None) -> str:
+    """``"face 7 is (4, 6, 2), expected (4, 2, 6)"`` for the first differing face (or face ``row``)."""
+    start = np.cumsum(sizes) - sizes
+    if row is None:
+        c = int(np.flatnonzero(corners != ref_corners)[0])
+        row = int(np.searchsorted(start, c, side="right") - 1)
+    got = _face_text(sizes, corners, start, row)
+    exp = _face_text(sizes, ref_corners, start, row)
+    return f"face {row + 1} is {got}, expected {exp}"
+
+
+def split_difference(tri, ref, n_vertices: int) -> tuple[np.ndarray, int | None]:
+    """Do triangles ``tri (M, 3)`` differ from ``ref (M, 3)`` only in how polygons are split?
+
+    The rows that differ are grouped, in each frame separately, into the connected sets of triangles
+    joined across edges that the other frame's differing triangles do not have (the diagonals that
+    changed). The split alone differs when the groups of the two frames pair up one to one with the same
+    oriented boundary (the boundary chain: edges not cancelled by their reverse inside the group) and the
+    same vertices, in the same rows (a re-split stays in place). A re-started (rotated) triangle is a
+    group of one that pairs with itself; a reversed one does not (its boundary runs the other way), nor do
+    triangles that trade places. Vectorized: ``np.unique``, ``searchsorted``
+    and scipy's connected components over the differing rows only.
+
+    Returns
+    -------
+    rows : (D,) int64 array
+        The differing rows (empty: identical).
+    bad : int or None
+        ``None`` when the difference is only in the split; else the first row of a group that is not a
+        re-split.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    tri = np.asarray(tri, dtype=np.int64)
+    ref = np.asarray(ref, dtype=np.int64)
+    rows = np.flatnonzero((tri != ref).any(axis=1))
+    m = rows.size
+    if m == 0:
+        return rows, None
+    n = np.int64(n_vertices)
+    a, b = ref[rows], tri[rows]
+    tri_of = np.repeat(np.arange(m), 3)
+
+    def edges(t):
+        u, v = t.ravel(), t[:, [1, 2, 0]].ravel()
+        return u, v, np.minimum(u, v) * n + np.maximum(u, v)
+
+    ua, va, ka = edges(a)
+    ub, vb, kb = edges(b)
+
+    def groups(k, other):
+        changed = ~np.isin(k, other)
+        kk, tt = k[changed], tri_of[changed]
+        o = np.argsort(kk, kind="stable")
+        kk, tt = kk[o], tt[o]
+        same = kk[1:] == kk[:-1]
+        g = coo_matrix((np.ones(int(same.sum())), (tt[:-1][same], tt[1:][same])), shape=(m, m))
+        return connected_components(g, directed=False)[1]
+
+    la, lb = groups(ka, kb), groups(kb, ka)
+
+    def boundary(lab, u, v, k):
+        # the boundary chain of every group: sum of +-1 per undirected edge, zeros dropped
+        comp = lab[tri_of]
+        sign = np.where(u < v, 1, -1)
+        order = np.lexsort((k, comp))
+        comp, k, sign = comp[order], k[order], sign[order]
+        start = np.flatnonzero(np.r_[True, (comp[1:] != comp[:-1]) | (k[1:] != k[:-1])])
+        coeff = np.add.reduceat(sign, start)
+        keep = coeff != 0
+        return comp[start][keep], k[start][keep], coeff[keep]
+
+    ca, ea, sa = boundary(la, ua, va, ka)
+    cb, eb, sb = boundary(lb, ub, vb, kb)
+    na, nb = int(la.max()) + 1, int(lb.max()) + 1
+    bad_a = np.zeros(na, dtype=bool)
+    bad_b = np.zeros(nb, dtype=bool)
+    big = np.abs(sa) >= 8
+    bad_a[ca[big]] = True
+    bad_b[cb[np.abs(sb) >= 8]] = True
+    key_a = ea * 16 + np.clip(sa, -7, 7) + 8
+    key_b = eb * 16 + np.clip(sb, -7, 7) + 8
+    ob = np.argsort(key_b, kind="stable")
+    kbs = key_b[ob]
+    dup_b = np.zeros(kbs.size, dtype=bool)
+    dup_b[1:] = kbs[1:] == kbs[:-1]
+    dup_b[:-1] |= dup_b[1:]
+    bad_b[cb[ob][dup_b]] = True  # ambiguous (non-manifold): not proven
+    pos = np.clip(np.searchsorted(kbs, key_a), 0, max(kbs.size - 1, 0))
+    found = kbs.size > 0
+    found = (kbs[pos] == key_a) if found else np.zeros(key_a.size, dtype=bool)
+    bad_a[ca[~found]] = True
+    partner = np.where(found, cb[ob][pos] if kbs.size else -1, -1)
+    # every group of a pairs with exactly one group of b, and the other way round
+    pairs = np.unique(np.stack([ca[found], partner[found]], axis=1), axis=0)
+    for col, bad, other_bad in ((0, bad_a, bad_b), (1, bad_b, bad_a)):
+        ids, cnt = np.unique(pairs[:, col], return_counts=True)
+        multi = ids[cnt > 1]
+        bad[multi] = True
+        other_bad[pairs[np.isin(pairs[:, col], multi), 1 - col]] = True
+    mapped = np.full(na, -1, dtype=np.int64)
+    mapped[pairs[:, 0]] = pairs[:, 1]
+    hit_b = np.zeros(nb, dtype=bool)
+    hit_b[pairs[:, 1]] = True
+    bad_a[mapped < 0] = True  # no boundary, or not found
+    bad_b[~hit_b] = True
+    # same number of boundary entries in paired groups
+    cnt_a = np.bincount(ca, minlength=na)
+    cnt_b = np.bincount(cb, minlength=nb)
+    ok_map = mapped >= 0
+    bad_a[ok_map & (cnt_a != cnt_b[np.maximum(mapped, 0)])] = True
+    # the same vertices
+    corner_a = la[tri_of]
+    use = mapped[corner_a] >= 0  # (unpaired groups are bad already)
+    va_key = np.unique(mapped[corner_a[use]] * n + a.ravel()[use])
+    vb_key = np.unique(lb[tri_of] * n + b.ravel())
+    only_a = np.setdiff1d(va_key, vb_key, assume_unique=True)
+    only_b = np.setdiff1d(vb_key, va_key, assume_unique=True)
+    bad_b[(np.concatenate([only_a, only_b]) // n).astype(np.int64)] = True
+    inv = np.full(nb, -1, dtype=np.int64)
+    inv[mapped[ok_map]] = np.flatnonzero(ok_map)
+    bad_a[inv[bad_b & (inv >= 0)]] = True
+    # a re-split stays in place: the partner of every row's group is the group of the same row
+    bad_a[la[mapped[la] != lb]] = True
+    bad_rows = bad_a[la] | bad_b[lb]
+    if bad_rows.any():
+        return rows, int(rows[np.flatnonzero(bad_rows)[0]])
+    return rows, None
+
+
+def renumbering(corners, ref_corners, n_vertices: int) -> np.ndarray | None:
+    """The vertex map of a frame whose corners correspond one to one to frame 1's, or ``None``.
+
+    ``corners[c]`` (this frame's vertex at corner ``c``) must map to ``ref_corners[c]`` through one
+    consistent bijection: no vertex of either frame may pair with two different vertices of the other.
+    Vertices no corner uses (in both frames) are paired in file order.
+
+    Returns ``perm (n_vertices,) int64`` with ``positions_in_frame1_numbering = positions[perm]``.
+    """
+    c = np.asarray(corners, dtype=np.int64)
+    r = np.asarray(ref_corners, dtype=np.int64)
+    n = int(n_vertices)
+    perm = np.full(n, -1, dtype=np.int64)  # frame-1 vertex -> this frame's vertex
+    perm[r] = c
+    back = np.full(n, -1, dtype=np.int64)
+    back[c] = r
+    if not (np.array_equal(perm[r], c) and np.array_equal(back[c], r)):
+        return None
+    free_ref, free = np.flatnonzero(perm < 0), np.flatnonzero(back < 0)
+    if free_ref.size != free.size:  # pragma: no cover - both equal n minus the corners' vertices
+        return None
+    perm[free_ref] = free
+    return perm
+
+
+class _Differences:
+    """What later frames do differently from frame 1 (one notice per kind, naming the first frame)."""
+
+    def __init__(self):
+        self.frames: dict[str, list[str]] = {}
+
+    def add(self, kind: str, where: str) -> None:
+        self.frames.setdefault(kind, []).append(where)
+
+    def count(self, kind: str) -> int:
+        return len(self.frames.get(kind, ()))
+
+    def first(self, kind: str) -> str:
+        return self.frames[kind][0]
+
+    def fact(self, kind: str) -> dict:
+        return {"frames": self.count(kind), "first": self.first(kind)}
+
+
+def _refine(label: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """The partition of corners by ``(label, other)`` pairs, as labels (corners with label -1 stay -1)."""
+    ok = label >= 0
+    out = np.full(label.shape, -1, dtype=np.int64)
+    pair = np.stack([label[ok], other[ok]], axis=1)
+    out[ok] = np.unique(pair, axis=0, return_inverse=True)[1].ravel()
+    return out
+
+
+def _normal_layout(normals, normal_index, label) -> tuple[np.ndarray, np.ndarray]:
+    """Frame 1's normals split where later frames split them: corners sharing a label share a normal.
+
+    Each frame-1 normal keeps its index for the group of its first corner; the other groups get new
+    normals (frame 1's value) appended in order of their first corner.
+    """
+    ok = normal_index >= 0
+    labs, first = np.unique(np.where(ok, label, np.iinfo(np.int64).max), return_index=True)
+    if labs.size and labs[-1] == np.iinfo(np.int64).max:
+        labs, first = labs[:-1], first[:-1]
+    q = normal_index[first]  # frame-1 normal of every group
+    order = np.lexsort((first, q))
+    q_sorted = q[order]
+    keeps = np.r_[True, q_sorted[1:] != q_sorted[:-1]]
+    new_index = np.empty(labs.size, dtype=np.int64)
+    new_index[order[keeps]] = q_sorted[keeps]
+    extra = order[~keeps]
+    extra = extra[np.argsort(first[extra], kind="stable")]
+    new_index[extra] = normals.shape[0] + np.arange(extra.size)
+    out = np.full(normal_index.shape, -1, dtype=np.int64)
+    out[ok] = new_index[np.searchsorted(labs, label[ok])]
+    values = np.concatenate([normals, normals[q[extra]]]) if extra.size else normals
+    return values, out
+
+
+def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Surface, tuple[str, ...]]:
+    """Read every frame; check shared connectivity; return ``(frames (F, N, 3), surface, notices)``."""
+    first = read_frame_mesh(paths[0], numbers[0])
+    w0 = _where(paths[0], numbers[0])
+    n = first.n_vertices
+    sizes0, corners0 = first.face_sizes, first.face_corners
+    all_tri = bool((sizes0 == 3).all())
+    tri0 = corners0.reshape(-1, 3) if all_tri else None
+    out = np.empty((len(paths), n, 3), dtype=np.float64)
+    out[0] = first.vertices
+    diff = _Differences()
+    split_rows: list[np.ndarray] = []
+    label = first.normal_index.copy() if first.normal_index is not None else None
+    vary = False
+    mtllib = [first.mtllib]
+    materials = dict(first.materials)
+    missing = [(paths[0].name, first.missing_mtl)] if first.missing_mtl else []
+    unknown, dropped = dict(first.unknown), dict(first.dropped)
+    notes = {x: w0 for x in first.notes}
+    lost = {x: w0 for x in first.lost}
+    same_format = [p.suffix.lower() == paths[0].suffix.lower() for p in paths]
+    for k in range(1, len(paths)):
+        p = paths[k]
+        where = _where(p, numbers[k])
+        m = read_frame_mesh(p, numbers[k], first if same_format[k] else None)
+        if m.n_vertices != n:
+            raise SequenceError(f"{where}: connectivity differs from {w0}: {m.n_vertices} vertices vs {n}")
+        positions, colors = m.vertices, m.colors
+        split = None  # differing rows when only the split differs
+        same_faces = "faces" in m.same or m.face_corners is corners0
+        if not same_faces and not np.array_equal(m.face_corners, corners0):
+            if m.face_sizes.size != sizes0.size:
+                raise SequenceError(
+                    f"{where}: connectivity differs from {w0}: {m.face_sizes.size} faces vs {sizes0.size}"
+                )
+            if not np.array_equal(m.face_sizes, sizes0):
+                row = int(np.flatnonzero(m.face_sizes != sizes0)[0])
+                raise SequenceError(
+                    f"{where}: connectivity differs from {w0}: face {row + 1} has {int(m.face_sizes[row])} "
+                    f"corners, expected {int(sizes0[row])}"
+                )
+            bad = None
+            if all_tri:
+                rows, bad = split_difference(m.face_corners.reshape(-1, 3), tri0, n)
+                if bad is None:
+                    split = rows
+                    split_rows.append(rows)
+                    diff.add("split", where)
+            if split is None:
+                perm = renumbering(m.face_corners, corners0, n)
+                if perm is None:
+                    raise SequenceError(
+                        f"{where}: connectivity differs from {w0}: "
+                        f"{_first_difference(sizes0, m.face_corners, corners0, bad)}"
+                    )
+                positions = positions[perm]
+                colors = None if colors is None else colors[perm]
+                diff.add("renumbered", where)
+        out[k] = positions
+        # attributes: frame 1's are kept; say where later frames differ
+        if "uv" not in m.same and not _same_array(m.uv, first.uv):
+            diff.add("uv", where)
+        if "faces" not in m.same and not _same_corner_index(m.uv_index, first.uv_index, split, m, first):
+            diff.add("uv", where)
+        if "statements" not in m.same and m.statements != first.statements:
+            diff.add("statements", where)
+        if not _same_array(colors, first.colors):
+            diff.add("colors", where)
+        if first.normals is not None:
+            if "normals" not in m.same and (m.normals is None or not _same_array(m.normals, first.normals)):
+                vary = True
+            if label is not None and not same_faces and m.normal_index is not None:
+                nk = m.normal_index
+                if split is not None:  # flipped rows: the normal of the same vertex in this frame's split
+                    nk = nk.copy()
+                    corner = (split[:, None] * 3 + np.arange(3)).ravel()
+                    by_vertex = np.full(n, -1, dtype=np.int64)
+                    by_vertex[m.face_corners[corner]] = m.normal_index[corner]
+                    nk[corner] = by_vertex[corners0[corner]]
+                if not np.array_equal(nk, first.normal_index):
+                    label = _refine(label, nk)
+        elif m.normal_index is not None and m.n_normals:
+            diff.add("normals added", where)
+        mtllib.append(m.mtllib)
+        for name, payload in m.materials.items():
+            materials.setdefault(name, payload)
+        if m.missing_mtl:
+            missing.append((p.name, m.missing_mtl))
+        for total, part in ((unknown, m.unknown), (dropped, m.dropped)):
+            for kw, c in part.items():
+                total[kw] = total.get(kw, 0) + c
+        for x in m.notes:
+            notes.setdefault(x, where)
+        for x in m.lost:
+            lost.setdefault(x, where)
+
+    normals, normal_index = first.normals, first.normal_index
+    if label is not None and normals is not None and not np.array_equal(label, first.normal_index):
+        normals, normal_index = _normal_layout(first.normals, first.normal_index, label)
+    extras = dict(first.extras)
+    facts: dict = {}
+    if vary:
+        extras["normals_vary"] = True
+    notices = []
+    if split_rows:
+        n_faces = int(np.unique(np.concatenate(split_rows)).size)
+        notices.append(
+            f"{n_faces} faces in {diff.count('split')} frames (first: {diff.first('split')}) differ from "
+            "frame 1 only in how quads/polygons are split into triangles; frame 1's split is used for "
+            "every frame"
+        )
+        facts["split_differs"] = {"faces": n_faces, **diff.fact("split")}
+    if diff.count("renumbered"):
+        notices.append(
+            f"{diff.count('renumbered')} frames (first: {diff.first('renumbered')}) number their vertices "
+            "differently from frame 1 but their faces correspond one to one; their positions were re-indexed "
+            "to frame 1's numbering"
+        )
+        facts["renumbered"] = diff.fact("renumbered")
+    for kind, what in (("uv", "texture coordinates"), ("statements", "o/g/s/usemtl statements"),
+                       ("colors", "vertex colours"), ("normals added", "normals")):
+        if diff.count(kind):
+            notices.append(
+                f"{what} differ from frame 1 in {diff.count(kind)} frames (first: {diff.first(kind)}); "
+                "frame 1's are used for every frame"
+            )
+            facts.setdefault("attributes_differ", {})[kind] = diff.fact(kind)
+    if missing:
+        shown = ", ".join(f"{name} ({', '.join(libs)})" for name, libs in missing[:3])
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        notices.append(
+            f"material libraries missing for {len(missing)} of {len(paths)} frames: {shown}{more}; "
+            "their mtllib lines are kept, the files cannot be written back"
+        )
+        facts["missing_mtl"] = [[name, list(libs)] for name, libs in missing]
+    for x, where in notes.items():
+        notices.append(f"{x} (first: {where})")
+    if unknown:
+        facts["unknown_statements"] = dict(sorted(unknown.items()))
+    if dropped:
+        facts["dropped_statements"] = dict(sorted(dropped.items()))
+        listed = ", ".join(f"'{kw}' ({c})" for kw, c in sorted(dropped.items()))
+        warnings.warn(
+            f"{w0} ...: {listed} statements (points, lines, curves or surfaces, not polygons) are dropped",
+            DroppedDataWarning, stacklevel=3,
+        )
+    if lost:
+        listed = "; ".join(f"{x} (first: {where})" for x, where in lost.items())
+        warnings.warn(f"not kept: {listed}", DroppedDataWarning, stacklevel=3)
+        facts["not_kept"] = list(lost)
+    if facts:
+        extras["load"] = facts
+    surface = Surface(
+        face_sizes=sizes0, face_corners=corners0, uv=first.uv, uv_index=first.uv_index,
+        normals=normals, normal_index=normal_index, colors=first.colors, statements=first.statements,
+        mtllib=tuple(mtllib) if any(mtllib) else (), materials=materials, extras=extras,
+    )
+    return out, surface, tuple(notices)
+
+
+def _same_array(a, b) -> bool:
+    if a is b:
+        return True
+    if a is None or b is None:
+        return False
+    return a.shape == b.shape and bool(np.array_equal(a, b))
+
+
+def _same_corner_index(idx, ref, split, m: FrameMesh, first: FrameMesh) -> bool:
+    """Per-corner indices equal to frame 1's; on rows split differently, the same (vertex, index) pairs."""
+    if idx is ref:
+        return True
+    if idx is None or ref is None:
+        return idx is None and ref is None
+    if split is None:
+        return bool(np.array_equal(idx, ref))
+    corner = (split[:, None] * 3 + np.arange(3)).ravel()
+    keep = np.ones(idx.size, dtype=bool)
+    keep[corner] = False
+    if not np.array_equal(idx[keep], ref[keep]):
+        return False
+    a = np.unique(np.stack([m.face_corners[corner], idx[corner]], axis=1), axis=0)
+    b = np.unique(np.stack([first.face_corners[corner], ref[corner]], axis=1), axis=0)
+    return a.shape == b.shape and bool(np.array_equal(a, b))
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,44 +560,8 @@ def read_raw(source, *, frames=None, sort: bool = True, **options) -> RawSequenc
     chosen = select_frames(range(len(all_paths)), frames)
     paths = [all_paths[i] for i in chosen]
     numbers = [i + 1 for i in chosen]
-    data, faces = _read_frames(paths, numbers)
-    return RawSequence(data, triangle_surface(faces), tuple(p.name for p in paths), tuple(numbers))
-
-
-def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, np.ndarray]:
-    """Read every frame; check shared connectivity; return ``(frames (F,N,3), faces (M,3))``."""
-    first = paths[0]
-    w0 = _where(first, numbers[0])
-    ms = None
-    is_obj = [p.suffix.lower() == ".obj" for p in paths]
-    if not all(is_obj):
-        import pymeshlab
-
-        ms = pymeshlab.MeshSet()
-    ref_text = None
-    if is_obj[0]:
-        v0, f0, ref_text = _read_obj(first, numbers[0])
-    else:
-        v0, f0 = _read_with_pymeshlab(first, numbers[0], ms)
-    n, m = v0.shape[0], f0.shape[0]
-    out = np.empty((len(paths), n, 3), dtype=np.float64)
-    out[0] = v0
-    for k in range(1, len(paths)):
-        p = paths[k]
-        where = _where(p, numbers[k])
-        if is_obj[k]:
-            v, f, _ = _read_obj(p, numbers[k], ref_text)
-        else:
-            v, f = _read_with_pymeshlab(p, numbers[k], ms)
-        if v.shape[0] != n:
-            raise SequenceError(f"{where}: connectivity differs from {w0}: {v.shape[0]} vertices vs {n}")
-        if f is not None:
-            if f.shape[0] != m:
-                raise SequenceError(f"{where}: connectivity differs from {w0}: {f.shape[0]} faces vs {m}")
-            if not np.array_equal(f, f0):
-                raise SequenceError(f"{where}: connectivity differs from {w0}: {_first_difference(f, f0)}")
-        out[k] = v
-    return out, f0
+    data, surface, notices = _read_frames(paths, numbers)
+    return RawSequence(data, surface, tuple(p.name for p in paths), tuple(numbers), notices)
 
 
 # --------------------------------------------------------------------------------------------------

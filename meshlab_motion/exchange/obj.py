@@ -1,125 +1,345 @@
-"""Wavefront OBJ frames: the numpy reader and the writer."""
+"""Wavefront OBJ frames: the numpy reader and the writer.
+
+Reading (:func:`read_obj_frame`)
+    ``v x y z [r g b [a]]``, ``vt u [v [w]]``, ``vn x y z`` and ``f`` lines with polygons of any size, each
+    corner ``a``, ``a/b``, ``a//c`` or ``a/b/c`` (1-based or negative = relative indices); ``o``, ``g``,
+    ``s``, ``usemtl`` statements with the number of faces before them; ``mtllib`` names, whose files are
+    read from beside the frame. CRLF line ends, ``\\`` line continuations, tabs, indented lines and ``#``
+    comments (whole-line and trailing) are accepted. Other statements are ignored and counted by
+    keyword; those that describe geometry a polygon mesh cannot hold (``l``, ``p``, free-form curves and
+    surfaces, ``call``) are counted apart so the loader names them in one warning.
+
+    Speed: the face lines are grouped by corner count and every group is parsed with one
+    ``np.fromstring`` call (no Python loop per face in the common case of one index form per file).
+    Given the previous frame's result (``ref``), a frame whose face lines and other non-``v`` lines are
+    byte-identical to it reuses its polygons and attributes and parses only its ``v`` lines.
+
+Writing (:func:`write_sequence`)
+    Every frame gets its ``mtllib`` lines, the ``o``/``g``/``s``/``usemtl`` statements back at their face
+    positions, ``v`` (with colours), ``vt``, ``vn`` and ``f`` lines with the input's polygon sizes, corner
+    order and index forms; the ``.mtl`` files are written beside the frames. Only the ``v`` (and, for
+    moved positions, ``vn``) lines change from frame to frame; everything else is formatted once.
+"""
 
 from __future__ import annotations
 
 import os
 import re
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError, SequenceError
-from ..sequence import validate_arrays
+from ..errors import DroppedDataWarning, ParameterError, SequenceError
+from ..sequence import Surface, recompute_normals, triangle_surface, validate_arrays
 from .atomic import AtomicFiles, atomic_write_bytes
+from .frame import FrameMesh
 from .paths import check_output_dir
 from .paths import where as _where
 
-_SLASH_TAIL = re.compile(rb"/\S*")
+__all__ = ["obj_file_names", "read_obj_frame", "write_obj", "write_obj_sequence", "write_sequence"]
+
+_VF = (b"v ", b"f ")
+#: Statements kept with their face positions (``mtllib`` is kept per frame, apart).
+STATE_KEYWORDS = ("o", "g", "s", "usemtl")
+#: Statements that describe geometry a polygon mesh cannot hold: dropped, with one warning.
+GEOMETRY_KEYWORDS = frozenset(
+    "l p curv curv2 surf cstype deg bmat step parm trim hole scrv sp end con vp fo call".split()
+)
+_ABSENT = np.int64(-(2**62))  # an index field a corner does not have (``a//c`` has no texture index)
+_CONT = re.compile(rb"\\[ \t]*\r?\n")
+_TWO_SLASHES = re.compile(rb"/[^\s/]*/")
+_THREE_SLASHES = re.compile(rb"/[^\s/]*/[^\s/]*/")
+# corner forms: (has texture index, has normal index) -> token
+_FORMS = {(False, False): "%d", (True, False): "%d/%d", (False, True): "%d//%d", (True, True): "%d/%d/%d"}
 
 
-def _obj_slow_vertices(lines: list[bytes], where: str, line_of_vertex) -> np.ndarray:
-    """Parse ``v`` lines one by one (when the fast path fails: extra values, or a bad line)."""
-    out = np.empty((len(lines), 3))
+def _fromstring(text: bytes, dtype) -> np.ndarray | None:
+    """``np.fromstring(text, sep=" ")``, ``None`` when it cannot be read to its end."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # unmatched data -> an error, not a warning
+        try:
+            return np.fromstring(text, sep=" ", dtype=dtype)
+        except (ValueError, DeprecationWarning):
+            return None
+
+
+def _shown(line: bytes) -> str:
+    return repr(line[:60].decode(errors="replace"))
+
+
+# --------------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------------
+_KIND = {b"v ": 1, b"f ": 2, b"vt": 3, b"vn": 4}  # by the first two bytes of a line
+
+
+class _Lines:
+    """The lines of a file and what kind each one is: 1 ``v``, 2 ``f``, 3 ``vt``, 4 ``vn``, 0 anything
+    else (one classification pass; selections through an object array, no Python loop per line)."""
+
+    def __init__(self, data: bytes):
+        if b"\\" in data and (b"\\\n" in data or b"\\\r" in data):
+            data = _CONT.sub(b" ", data)
+        lines = data.splitlines()
+        if b"\t" in data or data[:1] == b" ":
+            lines = [ln.replace(b"\t", b" ").strip() for ln in lines]
+        self._classify(lines)
+        if any(ln[:1] == b" " for ln in self.select(0)):  # indented lines somewhere: strip them all
+            self._classify([ln.strip() for ln in lines])
+        for k, head in ((3, b"\nvt "), (4, b"\nvn ")):  # 'vt'/'vn' must be followed by a space
+            sel = self.select(k)
+            if sel and (b"\n".join(sel).count(head) != len(sel) - 1 or sel[0][2:3] != b" "):
+                bad = np.flatnonzero(self.kind == k)[[ln[2:3] != b" " for ln in sel]]
+                self.kind[bad] = 0
+
+    def _classify(self, lines: list[bytes]) -> None:
+        self.lines = lines
+        self.array = np.array(lines, dtype=object) if lines else np.zeros(0, dtype=object)
+        heads = [ln[:2] for ln in lines]
+        self.kind = np.fromiter(map(_KIND.get, heads, [0] * len(heads)), dtype=np.int8, count=len(heads))
+
+    def select(self, kind: int) -> list[bytes]:
+        return self.array[self.kind == kind].tolist()
+
+    def line_of(self, kind: int, i: int) -> int:
+        """1-based line number of the ``i``-th (0-based) line of ``kind``."""
+        return int(np.flatnonzero(self.kind == kind)[i]) + 1
+
+    def before(self, kind: int, at: np.ndarray) -> np.ndarray:
+        """How many lines of ``kind`` precede each line index ``at``."""
+        return np.cumsum(self.kind == kind)[at] - (self.kind[at] == kind)
+
+    def defined_before_faces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per ``f`` line: how many ``v``, ``vt``, ``vn`` lines precede it (for relative indices)."""
+        fpos = np.flatnonzero(self.kind == 2)
+        return tuple(self.before(c, fpos) for c in (1, 3, 4))
+
+
+def _strip_comments(lines: list[bytes]) -> list[bytes]:
+    return [ln.split(b"#", 1)[0].rstrip() if b"#" in ln else ln for ln in lines]
+
+
+def _token_counts(lines: list[bytes], skip: int) -> np.ndarray:
+    """Whitespace-separated tokens per line after the first ``skip`` bytes (vectorized over the bytes)."""
+    text = b"\n".join([ln[skip:] for ln in lines]) if skip else b"\n".join(lines)
+    a = np.frombuffer(text, dtype=np.uint8)
+    if a.size == 0:
+        return np.zeros(len(lines), dtype=np.int64)
+    space = a <= 32
+    starts = np.flatnonzero(~space[1:] & space[:-1]) + 1
+    if not space[0]:
+        starts = np.r_[0, starts]
+    line = np.searchsorted(np.flatnonzero(a == 10), starts)
+    return np.bincount(line, minlength=len(lines))
+
+
+def _slow_rows(lines: list[bytes], width: tuple[int, int], what: str, where: str, line_of) -> np.ndarray:
+    """Parse ``v``/``vt``/``vn`` lines one by one into ``(n, width[1])`` (missing values: ``nan``)."""
+    lo, hi = width
+    out = np.full((len(lines), hi), np.nan)
     for i, line in enumerate(lines):
         toks = line.split()[1:]
-        shown = line[:60].decode(errors="replace")
-        if len(toks) < 3:
+        if not lo <= len(toks) <= hi:
             raise SequenceError(
-                f"{where}: vertex {i + 1} (line {line_of_vertex(i)}) has {len(toks)} coordinates: {shown!r}"
+                f"{where}: {what} {i + 1} (line {line_of(i)}) has {len(toks)} values: {_shown(line)}"
             )
         try:
-            out[i] = [float(t) for t in toks[:3]]
+            out[i, : len(toks)] = [float(t) for t in toks]
         except ValueError:
             raise SequenceError(
-                f"{where}: cannot parse vertex {i + 1} (line {line_of_vertex(i)}): {shown!r}"
+                f"{where}: cannot parse {what} {i + 1} (line {line_of(i)}): {_shown(line)}"
             ) from None
     return out
 
 
-def _obj_vertices(vlines: list[bytes], where: str, line_of_vertex) -> np.ndarray:
-    if not vlines:
-        return np.zeros((0, 3))
-    # Each v line must have x y z (optionally w or r g b after them, ignored).
-    ntok = np.fromiter((len(line.split()) for line in vlines), dtype=np.int64, count=len(vlines))
-    if (ntok == 4).all():
-        try:
-            flat = np.fromstring(b"\n".join([line[2:] for line in vlines]), sep=" ")
-            if flat.size == 3 * len(vlines):
-                return flat.reshape(-1, 3)
-        except ValueError:
-            pass
-    return _obj_slow_vertices(vlines, where, line_of_vertex)
+def _rows(lines, skip: int, width: tuple[int, int], what: str, where: str, line_of) -> np.ndarray:
+    """The values of ``v``/``vt``/``vn`` lines as ``(n, k)`` float64: one ``np.fromstring`` call when every
+    line has the same number ``k`` of values, else line by line (``nan`` for missing values)."""
+    if not lines:
+        return np.zeros((0, width[1]))
+    n = len(lines)
+    ntok = _token_counts(lines, skip)
+    k = int(ntok[0])
+    if width[0] <= k <= width[1] and (ntok == k).all():
+        flat = _fromstring(b"\n".join([ln[skip:] for ln in lines]), np.float64)
+        if flat is not None and flat.size == n * k:
+            return flat.reshape(n, k)
+    return _slow_rows(lines, width, what, where, line_of)
 
 
-def _obj_slow_faces(flines: list[bytes], where: str, line_of_face) -> None:
-    for i, line in enumerate(flines):
-        for tok in line.split()[1:]:
-            head = tok.split(b"/")[0]
-            try:
-                int(head)
-            except ValueError:
-                shown = line[:60].decode(errors="replace")
+def _face_fields(text: bytes, k: int, n_lines: int) -> tuple[int, tuple[bool, bool]] | None:
+    """Which index form every corner of these ``n_lines`` ``k``-corner face lines uses, from slash counts:
+    ``(fields per corner, (has texture index, has normal index))``; ``None`` when forms are mixed."""
+    corners = k * n_lines
+    slashes = text.count(b"/")
+    if slashes == 0:
+        return 1, (False, False)
+    if slashes == corners and not _TWO_SLASHES.search(text):
+        return 2, (True, False)
+    if slashes == 2 * corners and not _THREE_SLASHES.search(text):
+        doubles = text.count(b"//")
+        if doubles == corners:
+            return 2, (False, True)
+        if doubles == 0:
+            return 3, (True, True)
+    return None
+
+
+def _slow_faces(lines: list[bytes], where: str, face_no, line_of) -> np.ndarray:
+    """Face lines of one corner count, one by one: ``(n, k, 3)`` int64, ``_ABSENT`` for missing fields."""
+    k = len(lines[0].split()) - 1
+    out = np.full((len(lines), k, 3), _ABSENT, dtype=np.int64)
+    for i, line in enumerate(lines):
+        toks = line.split()[1:]
+        forms = set()
+        for j, tok in enumerate(toks):
+            parts = tok.split(b"/")
+            if len(parts) > 3 or not parts[0]:
                 raise SequenceError(
-                    f"{where}: cannot parse face {i + 1} (line {line_of_face(i)}): {shown!r}"
+                    f"{where}: cannot parse face {face_no(i)} (line {line_of(i)}): {_shown(line)}"
+                )
+            forms.add(tuple(bool(p) for p in parts[1:]) + (False,) * (3 - len(parts)))
+            try:
+                out[i, j, : len(parts)] = [int(p) if p else _ABSENT for p in parts]
+            except ValueError:
+                raise SequenceError(
+                    f"{where}: cannot parse face {face_no(i)} (line {line_of(i)}): {_shown(line)}"
                 ) from None
-    raise SequenceError(f"{where}: cannot parse the face lines")  # pragma: no cover
-
-
-def _obj_faces(
-    flines: list[bytes], nv_before: np.ndarray | None, n_vertices: int, where: str, line_of_face
-) -> np.ndarray:
-    """Triangles ``(M, 3) int64`` (0-based) of the ``f`` lines; polygons and bad indices raise."""
-    if not flines:
-        return np.zeros((0, 3), dtype=np.int64)
-    ntok = np.fromiter((len(line.split()) for line in flines), dtype=np.int64, count=len(flines))
-    bad = np.flatnonzero(ntok != 4)
-    if bad.size:
-        i = int(bad[0])
-        k = int(ntok[i]) - 1
-        if k > 3:
+        if len(forms) > 1:
             raise SequenceError(
-                f"{where}: face {i + 1} (line {line_of_face(i)}) has {k} vertices; only triangles are "
-                "supported: triangulate the frames first (e.g. MeshLab 'Turn into a pure triangular mesh')"
+                f"{where}: face {face_no(i)} (line {line_of(i)}) mixes corner forms (a, a/b, a//c, a/b/c): "
+                f"{_shown(line)}"
             )
-        raise SequenceError(f"{where}: face {i + 1} (line {line_of_face(i)}) has only {k} vertices")
-    text = b"\n".join([line[2:] for line in flines])
-    if b"/" in text:
-        text = _SLASH_TAIL.sub(b"", text)
-    try:
-        flat = np.fromstring(text, sep=" ", dtype=np.int64)
-    except ValueError:
-        flat = None
-    if flat is None or flat.size != 3 * len(flines):
-        _obj_slow_faces(flines, where, line_of_face)
-    faces = flat.reshape(-1, 3)
-    if (faces == 0).any():
-        i = int(np.flatnonzero((faces == 0).any(axis=1))[0])
-        raise SequenceError(
-            f"{where}: face {i + 1} (line {line_of_face(i)}) uses vertex index 0 (OBJ indices start at 1)"
-        )
-    neg = faces < 0
-    if neg.any():
-        # relative index -k means the k-th vertex defined before this face line
-        faces = np.where(neg, nv_before[:, None] + faces, faces - 1)
-    else:
-        faces = faces - 1
-    out = (faces < 0) | (faces >= n_vertices)
-    if out.any():
-        i = int(np.flatnonzero(out.any(axis=1))[0])
-        j = int(np.flatnonzero(out[i])[0])
-        raise SequenceError(
-            f"{where}: face {i + 1} (line {line_of_face(i)}) refers to vertex {int(faces[i, j]) + 1} "
-            f"but the file has {n_vertices} vertices"
-        )
-    return faces
+    return out
 
 
-def _read_obj(path: Path, frame: int | None, ref_face_text: bytes | None = None):
-    """Parse an OBJ file; return ``(vertices (N,3) f64, faces (M,3) i64 or None, face_text)``.
+def _parse_faces(flines: list[bytes], where: str, info: _Lines, counts: tuple[int, int, int]):
+    """Polygons of the ``f`` lines: ``(sizes (P,), v (C,), vt (C,) or None, vn (C,) or None)``, 0-based.
 
-    ``faces`` is ``None`` when the face lines are byte-identical to ``ref_face_text`` (the caller's
-    frame 1), which skips re-parsing them.
+    Lines are grouped by corner count; each group is parsed with one ``np.fromstring`` call when all its
+    corners use one form (``a``, ``a/b``, ``a//c``, ``a/b/c``), line by line otherwise. ``counts`` are the
+    numbers of ``v``, ``vt``, ``vn`` lines of the file (for range checks).
     """
+
+    def line_of_face(i):
+        return info.line_of(2, i)
+
+    sizes = _token_counts(flines, 2)
+    short = np.flatnonzero(sizes < 3)
+    if short.size:
+        i = int(short[0])
+        raise SequenceError(
+            f"{where}: face {i + 1} (line {line_of_face(i)}) has only {int(sizes[i])} vertices"
+        )
+    start = np.cumsum(sizes) - sizes
+    fields = np.full((int(sizes.sum()), 3), _ABSENT, dtype=np.int64)
+    ks = np.unique(sizes)
+    for k in ks.tolist():  # one pass per distinct corner count (a handful)
+        idx = np.arange(sizes.size) if ks.size == 1 else np.flatnonzero(sizes == k)
+        group = flines if ks.size == 1 else [flines[i] for i in idx.tolist()]
+        text = b"\n".join([ln[2:] for ln in group])
+        form = _face_fields(text, k, len(group))
+        arr = None
+        if form is not None:
+            nf, (has_t, has_n) = form
+            flat = _fromstring(text.replace(b"//", b" ").replace(b"/", b" ") if nf > 1 else text, np.int64)
+            if flat is not None and flat.size == len(group) * k * nf:
+                flat = flat.reshape(len(group), k, nf)
+                arr = np.full((len(group), k, 3), _ABSENT, dtype=np.int64)
+                arr[:, :, 0] = flat[:, :, 0]
+                if has_t:
+                    arr[:, :, 1] = flat[:, :, 1]
+                if has_n:
+                    arr[:, :, 2] = flat[:, :, nf - 1]
+        if arr is None:
+            arr = _slow_faces(
+                group, where, lambda i, idx=idx: int(idx[i]) + 1, lambda i, idx=idx: line_of_face(int(idx[i]))
+            )
+        pos = (start[idx][:, None] + np.arange(k)).ravel()
+        fields[pos] = arr.reshape(-1, 3)
+    face_of_corner = np.repeat(np.arange(sizes.size), sizes)
+    before = None
+    out = []
+    for col, (what, n) in enumerate(zip(("vertex", "texture coordinate", "normal"), counts, strict=True)):
+        raw = fields[:, col]
+        present = raw != _ABSENT
+        if col and not present.any():
+            out.append(None)
+            continue
+        zero = present & (raw == 0)
+        if zero.any():
+            i = int(face_of_corner[np.flatnonzero(zero)[0]])
+            raise SequenceError(
+                f"{where}: face {i + 1} (line {line_of_face(i)}) uses {what} index 0 (OBJ indices start at 1)"
+            )
+        idx = np.where(present, raw - 1, -1)
+        neg = present & (raw < 0)
+        if neg.any():  # relative index -j: the j-th such element defined before this face line
+            if before is None:
+                before = info.defined_before_faces()
+            idx = np.where(neg, before[col][face_of_corner] + raw, idx)
+        bad = present & ((idx < 0) | (idx >= n))
+        if bad.any():
+            c = int(np.flatnonzero(bad)[0])
+            i = int(face_of_corner[c])
+            plural = "vertices" if col == 0 else f"{what}s"
+            raise SequenceError(
+                f"{where}: face {i + 1} (line {line_of_face(i)}) refers to {what} {int(idx[c]) + 1} "
+                f"but the file has {n} {plural}"
+            )
+        out.append(idx)
+    return sizes, out[0], out[1], out[2]
+
+
+def _mtl_names(rest: str, folder: Path) -> tuple[str, ...]:
+    """The library names of an ``mtllib`` line: the whole rest if that file exists (a name with spaces),
+    else its whitespace-separated names."""
+    if not rest:
+        return ()
+    if " " in rest and (folder / rest).is_file():
+        return (rest,)
+    return tuple(rest.split())
+
+
+@dataclass(eq=False)
+class _ObjKey:
+    """What the next frame's reader compares against (byte-identical parts are not parsed again)."""
+
+    face_text: bytes
+    other_lines: list
+    other_pos: list
+    vt_text: bytes
+    vn_text: bytes
+    statements: tuple
+    relative: bool
+
+
+def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None) -> FrameMesh:
+    """Read one OBJ frame file.
+
+    Parameters
+    ----------
+    path : str or PathLike
+    frame : int, optional
+        1-based frame number, used in messages.
+    ref : FrameMesh, optional
+        An earlier frame of the same sequence read by this function: parts byte-identical to its parts
+        are taken from it instead of being parsed again (and listed in the result's ``same``). Normals
+        that differ from ``ref``'s are then not parsed (``normals`` is ``None``; they move with the mesh).
+
+    Returns
+    -------
+    FrameMesh
+        Positions, polygons (0-based), ``vt``/``vn`` with per-corner indices (``-1``: none), colours,
+        statements with face positions, ``mtllib`` names and the ``.mtl`` files found beside the frame,
+        counts of ignored and dropped statements. ``extras["obj"]["statement_counts"]`` holds, per
+        statement, how many ``v``/``vt``/``vn`` lines precede it, so a writer keeps the blocks in order.
+
+    Raises ``SequenceError`` naming the file (and frame), the face or line, and what is wrong.
+    """
+    path = Path(path)
     where = _where(path, frame)
     try:
         data = path.read_bytes()
@@ -129,48 +349,383 @@ def _read_obj(path: Path, frame: int | None, ref_face_text: bytes | None = None)
         raise SequenceError(f"{where}: empty file")
     if b"\0" in data[:4096]:
         raise SequenceError(f"{where}: not a text OBJ file (binary data)")
-    lines = data.splitlines()
-    if b"\t" in data or data[:1] == b" " or b"\n " in data or b"\r " in data:
-        lines = [line.strip().replace(b"\t", b" ") for line in lines]
-    vlines = [line for line in lines if line[:2] == b"v "]
-    flines = [line for line in lines if line[:2] == b"f "]
-    if b"#" in data:  # trailing comments on v/f lines
-        vlines = [line.split(b"#", 1)[0].rstrip() if b"#" in line else line for line in vlines]
-        flines = [line.split(b"#", 1)[0].rstrip() if b"#" in line else line for line in flines]
+    info = _Lines(data)
+    vlines, flines = info.select(1), info.select(2)
+    other_pos = np.flatnonzero((info.kind != 1) & (info.kind != 2))  # vt, vn, statements, comments, ...
+    other_raw = info.array[other_pos].tolist()
+    # '#' anywhere but at the start of a line: trailing comments
+    comments = b"#" in data
+    if comments and data.count(b"#") > data.count(b"\n#") + (data[:1] == b"#"):
+        vlines, flines = _strip_comments(vlines), _strip_comments(flines)
     if not vlines:
         raise SequenceError(f"{where}: no vertices ('v' lines) in the file")
     if not flines:
         raise SequenceError(f"{where}: no faces ('f' lines) in the file")
-    state: dict = {}
 
-    def layout():  # line numbers of v and f lines, vertices defined before each f line (lazy)
-        if not state:
-            kind = np.array(
-                [1 if line[:2] == b"v " else 2 if line[:2] == b"f " else 0 for line in lines], dtype=np.int8
-            )
-            fpos = np.flatnonzero(kind == 2)
-            state["vline"] = np.flatnonzero(kind == 1) + 1
-            state["fline"] = fpos + 1
-            state["nv_before"] = np.cumsum(kind == 1)[fpos]
-        return state
-
-    def line_of_vertex(i):
-        return int(layout()["vline"][i])
-
-    def line_of_face(i):
-        return int(layout()["fline"][i])
-
-    verts = _obj_vertices(vlines, where, line_of_vertex)
+    vrows = _rows(vlines, 2, (3, 7), "vertex", where, lambda i: info.line_of(1, i))
+    notes: list[str] = []
+    lost: list[str] = []
+    vertices, colors = _split_vertex_rows(vrows, notes, lost)
+    key = ref.key if ref is not None and isinstance(ref.key, _ObjKey) else None
     face_text = b"\n".join(flines)
-    # byte-identical face lines mean identical faces (unless relative indices depend on where the
-    # v lines are), so skip re-parsing them
-    if ref_face_text is not None and face_text == ref_face_text and b"-" not in face_text:
-        return verts, None, face_text
+    same: set[str] = set()
+    if key is not None and not key.relative and face_text == key.face_text:
+        same.add("faces")
+        if other_raw == key.other_lines and np.array_equal(other_pos, key.other_pos):
+            # everything but the v lines is byte-identical to the reference frame
+            same.update(("uv", "normals", "statements"))
+            return FrameMesh(
+                vertices=vertices, face_sizes=ref.face_sizes, face_corners=ref.face_corners,
+                uv=ref.uv, uv_index=ref.uv_index, normals=ref.normals, normal_index=ref.normal_index,
+                n_normals=ref.n_normals, colors=colors, statements=ref.statements, mtllib=ref.mtllib,
+                materials=ref.materials, missing_mtl=ref.missing_mtl, unknown=dict(ref.unknown),
+                dropped=dict(ref.dropped), notes=notes, lost=lost, same=same, extras=ref.extras, key=key,
+            )
 
-    needs_rel = b"-" in face_text
-    nv_before = layout()["nv_before"] if needs_rel else None
-    faces = _obj_faces(flines, nv_before, len(verts), where, line_of_face)
-    return verts, faces, face_text
+    # the other lines: vt, vn, statements, comments, unknown
+    vt_lines, vn_lines = info.select(3), info.select(4)
+    if comments:
+        vt_lines, vn_lines = _strip_comments(vt_lines), _strip_comments(vn_lines)
+    misc_pos = np.flatnonzero(info.kind == 0)
+    misc_raw = info.array[misc_pos].tolist()
+    misc = [(j, ln) for j, ln in zip(misc_pos.tolist(), _strip_comments(misc_raw) if comments else misc_raw,
+                                     strict=True) if ln]
+    statements, stmt_pos, mtllib, unknown, dropped = [], [], [], {}, {}
+    for j, ln in misc:  # statements and unknown lines: few
+        parts = ln.split(None, 1)
+        kw = parts[0].decode("utf-8", errors="replace")
+        text = parts[1].strip().decode("utf-8", errors="replace") if len(parts) > 1 else ""
+        if kw in STATE_KEYWORDS:
+            statements.append((kw, text))
+            stmt_pos.append(j)
+        elif kw == "mtllib":
+            mtllib.extend(_mtl_names(text, path.parent))
+        elif kw in ("v", "vt", "vn", "f"):
+            raise SequenceError(f"{where}: '{kw}' line without values (line {j + 1})")
+        elif kw in GEOMETRY_KEYWORDS:
+            dropped[kw] = dropped.get(kw, 0) + 1
+        else:
+            unknown[kw] = unknown.get(kw, 0) + 1
+    if statements:
+        fb = info.before(2, np.asarray(stmt_pos, dtype=np.int64))  # faces before each statement
+        statements = tuple((int(n), kw, text) for n, (kw, text) in zip(fb.tolist(), statements, strict=True))
+    else:
+        statements = ()
+    if key is not None and statements == key.statements:
+        same.add("statements")
+
+    vt_text, vn_text = b"\n".join(vt_lines), b"\n".join(vn_lines)
+    uv = None
+    if key is not None and vt_text == key.vt_text:
+        uv = ref.uv
+        same.add("uv")
+    elif vt_lines:
+        t = _rows(vt_lines, 3, (1, 3), "texture coordinate", where, lambda i: info.line_of(3, i))
+        t = np.nan_to_num(t, nan=0.0)  # 'vt u' means v = 0
+        if t.shape[1] == 3 and (t[:, 2] != 0).any():
+            lost.append("the third texture coordinate (w of 'vt u v w')")
+        uv = np.ascontiguousarray(t[:, :2]) if t.shape[1] >= 2 else np.concatenate([t, 0 * t], axis=1)
+    normals = None
+    if key is not None and vn_text == key.vn_text:
+        normals = ref.normals
+        same.add("normals")
+    elif key is None and vn_lines:
+        normals = _rows(vn_lines, 3, (3, 3), "normal", where, lambda i: info.line_of(4, i))
+    # (a later frame whose normals differ: not parsed, they move with the mesh; frame 1's are kept)
+
+    if "faces" in same:
+        sizes, corners = ref.face_sizes, ref.face_corners
+        uv_index, normal_index = ref.uv_index, ref.normal_index
+    else:
+        sizes, corners, uv_index, normal_index = _parse_faces(
+            flines, where, info, (len(vlines), len(vt_lines), len(vn_lines))
+        )
+    if uv is not None and uv_index is None:
+        uv_index = np.full(corners.size, -1, dtype=np.int64)
+    if vn_lines and normal_index is None:
+        normal_index = np.full(corners.size, -1, dtype=np.int64)
+
+    if key is not None and tuple(mtllib) == ref.mtllib:
+        materials, missing = ref.materials, list(ref.missing_mtl)
+    else:
+        materials, missing = {}, []
+        for name in mtllib:
+            try:
+                materials[name] = (path.parent / name).read_bytes()
+            except OSError:
+                missing.append(name)
+    if key is not None and "statements" in same:
+        extras = ref.extras
+    elif statements:
+        at = np.asarray(stmt_pos, dtype=np.int64)
+        counts = np.stack([info.before(c, at) for c in (1, 3, 4)], axis=1)
+        extras = {"obj": {"statement_counts": counts.tolist()}}
+    else:
+        extras = {}
+    new_key = _ObjKey(face_text, other_raw, other_pos, vt_text, vn_text, statements, b"-" in face_text)
+    return FrameMesh(
+        vertices=vertices, face_sizes=sizes, face_corners=corners, uv=uv, uv_index=uv_index,
+        normals=normals, normal_index=normal_index, n_normals=len(vn_lines), colors=colors,
+        statements=statements, mtllib=tuple(mtllib), materials=materials, missing_mtl=tuple(missing),
+        unknown=unknown, dropped=dropped, notes=notes, lost=lost, same=same, extras=extras, key=new_key,
+    )
+
+
+def _split_vertex_rows(rows: np.ndarray, notes: list, lost: list) -> tuple[np.ndarray, np.ndarray | None]:
+    """``v`` values -> positions ``(N, 3)`` and colours ``(N, 3|4)`` in [0, 1] (or None)."""
+    xyz = np.ascontiguousarray(rows[:, :3])
+    width = rows.shape[1]
+    if width == 3:
+        return xyz, None
+    extra = rows[:, 3:]
+    have = ~np.isnan(extra)
+    if width == 4:  # v x y z w: a rational weight, meaningless for polygons
+        if have.any() and (extra[have] != 1).any():
+            lost.append("vertex weights (w of 'v x y z w')")
+        return xyz, None
+    n_have = have.sum(axis=1)
+    if not (n_have == n_have[0]).all() or n_have[0] not in (3, 4):
+        lost.append("vertex colours given for only some vertices")
+        return xyz, None
+    c = extra[:, : int(n_have[0])]
+    if not np.isfinite(c).all() or c.min() < 0:
+        lost.append("vertex colours outside [0, 1]")
+        return xyz, None
+    if c.max() > 1:
+        if c.max() > 255:
+            lost.append("vertex colours outside [0, 255]")
+            return xyz, None
+        c = c / 255.0
+        notes.append("vertex colours in 0..255 were scaled to [0, 1]")
+    return xyz, np.ascontiguousarray(c)
+
+
+# --------------------------------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------------------------------
+def obj_file_names(names) -> list[str]:
+    """The OBJ file name of every frame name (``.off``/``.ply`` become ``.obj``); checked plain and unique."""
+    finals = []
+    for n in (str(n) for n in names):
+        if not n or os.path.basename(n) != n or n in (".", ".."):
+            raise ParameterError(f"frame name {n!r} must be a plain file name")
+        p = Path(n)
+        finals.append(p.name if p.suffix.lower() == ".obj" else p.stem + ".obj")
+    if len(set(finals)) != len(finals):
+        raise ParameterError("frame names must be unique")
+    return finals
+
+
+def _digits_exact(values: np.ndarray) -> int:
+    """The fewest significant digits (6..17) with which ``%g`` text reads back to exactly ``values``."""
+    flat = np.asarray(values, dtype=np.float64).ravel()
+    if flat.size == 0:
+        return 6
+    items = tuple(flat.tolist())
+    for p in (6, 7, 8, 9, 10, 12, 15, 17):
+        back = np.fromstring((f"%.{p}g " * flat.size) % items, sep=" ")
+        if np.array_equal(back, flat):
+            return p
+    return 17  # pragma: no cover - 17 digits always round-trip a float64
+
+
+def _rows_text(prefix: str, values: np.ndarray, digits: int) -> list[str]:
+    """One line ``prefix x y ...`` per row of ``values (n, k)``."""
+    n, k = values.shape
+    if n == 0:
+        return []
+    fmt = prefix + " " + " ".join([f"%.{digits}g"] * k) + "\n"
+    return ((fmt * n) % tuple(values.ravel().tolist())).splitlines(keepends=True)
+
+
+def _corner_form(index: np.ndarray | None, start: np.ndarray, what: str) -> np.ndarray:
+    """Per polygon, whether its corners carry ``what`` indices (all or none: one OBJ form per face)."""
+    if index is None:
+        return np.zeros(start.size, dtype=bool)
+    has = index >= 0
+    some, every = np.logical_or.reduceat(has, start), np.logical_and.reduceat(has, start)
+    partial = np.flatnonzero(some != every)
+    if partial.size:
+        raise ParameterError(f"polygon {int(partial[0]) + 1} has {what} indices on some corners only")
+    return some
+
+
+def _face_lines(surface: Surface) -> list[str]:
+    """The ``f`` line of every polygon (input sizes, corner order and index forms), in face order."""
+    sizes = surface.face_sizes
+    start = np.cumsum(sizes) - sizes
+    has_t = _corner_form(surface.uv_index, start, "texture")
+    has_n = _corner_form(surface.normal_index, start, "normal")
+    cols = [surface.face_corners + 1]
+    cols.append(surface.uv_index + 1 if surface.uv_index is not None else None)
+    cols.append(surface.normal_index + 1 if surface.normal_index is not None else None)
+    out = np.empty(sizes.size, dtype=object)
+    group = sizes * 4 + has_t * 2 + has_n
+    for g in np.unique(group).tolist():  # one format string per (size, form): a handful
+        k, ft, fn = g // 4, bool(g & 2), bool(g & 1)
+        idx = np.flatnonzero(group == g)
+        pos = (start[idx][:, None] + np.arange(k)).ravel()
+        vals = np.stack([c[pos] for c, use in zip(cols, (True, ft, fn), strict=True) if use], axis=1)
+        fmt = "f " + " ".join([_FORMS[(ft, fn)]] * k) + "\n"
+        out[idx] = ((fmt * idx.size) % tuple(vals.ravel().tolist())).splitlines(keepends=True)
+    return out.tolist()
+
+
+class _ObjLayout:
+    """The parts of an OBJ frame that are the same in every frame, formatted once.
+
+    Blocks are emitted in the input's order: for every statement, the ``v``, ``vt``, ``vn`` and ``f``
+    lines that came before it in the input (``extras["obj"]["statement_counts"]`` and the statements'
+    face positions), then the statement; then what remains.
+    """
+
+    def __init__(self, surface: Surface, n_vertices: int, *, precision: int | None, static_normals: bool):
+        self.surface = surface
+        self.n = n_vertices
+        self.vdigits = 17 if precision is None else int(precision)
+        self.ndigits = 8 if precision is None else int(precision)
+        P = surface.n_polygons
+        T = 0 if surface.uv is None else surface.uv.shape[0]
+        Q = 0 if surface.normals is None else surface.normals.shape[0]
+        st = surface.statements
+        counts = surface.extras.get("obj", {}).get("statement_counts") if surface.extras else None
+        if counts is None or len(counts) != len(st):
+            counts = [[n_vertices, T, Q]] * len(st)
+        ends = np.array([[min(c[0], n_vertices), min(c[1], T), min(c[2], Q), min(s[0], P)]
+                         for c, s in zip(counts, st, strict=True)] + [[n_vertices, T, Q, P]], dtype=np.int64)
+        self.ends = np.maximum.accumulate(ends, axis=0)  # block boundaries, never going back
+        self.statement_lines = [f"{kw} {rest}\n" if rest else f"{kw}\n" for _, kw, rest in st]
+        faces = _face_lines(surface)
+        uv = [] if surface.uv is None else _rows_text("vt", surface.uv, _digits_exact(surface.uv))
+        nrm = []
+        if surface.normals is not None and static_normals:
+            nrm = _rows_text("vn", surface.normals, _digits_exact(surface.normals))
+        self.colors = surface.colors
+        self.cdigits = _digits_exact(surface.colors) if surface.colors is not None else 0
+        # static pieces between the per-frame v (and vn) blocks
+        self.blocks = []
+        lo = np.zeros(4, dtype=np.int64)
+        for i, hi in enumerate(self.ends):
+            self.blocks.append(
+                (
+                    (int(lo[0]), int(hi[0])),
+                    "".join(uv[lo[1]:hi[1]]),
+                    (int(lo[2]), int(hi[2])),
+                    "".join(nrm[lo[2]:hi[2]]) if nrm else None,
+                    "".join(faces[lo[3]:hi[3]]) + (self.statement_lines[i] if i < len(st) else ""),
+                )
+            )
+            lo = hi
+
+    def frame_text(self, positions: np.ndarray, normals: np.ndarray | None, mtllib) -> str:
+        p = self.vdigits
+        if self.colors is not None:
+            vals = np.concatenate([positions, self.colors], axis=1)
+            vfmt = "v " + " ".join([f"%.{p}g"] * 3 + [f"%.{self.cdigits}g"] * self.colors.shape[1]) + "\n"
+        else:
+            vals = positions
+            vfmt = f"v %.{p}g %.{p}g %.{p}g\n"
+        parts = [f"mtllib {name}\n" for name in mtllib]
+        nfmt = f"vn %.{self.ndigits}g %.{self.ndigits}g %.{self.ndigits}g\n"
+        for (a, b), uv_text, (na, nb), nrm_text, tail in self.blocks:
+            if b > a:
+                parts.append((vfmt * (b - a)) % tuple(vals[a:b].ravel().tolist()))
+            parts.append(uv_text)
+            if nrm_text is not None:
+                parts.append(nrm_text)
+            elif normals is not None and nb > na:
+                parts.append((nfmt * (nb - na)) % tuple(normals[na:nb].ravel().tolist()))
+            parts.append(tail)
+        return "".join(parts)
+
+
+def _mtl_outputs(surface: Surface, n_frames: int) -> tuple[list[tuple[str, ...]], dict[str, bytes]]:
+    """Per written frame, the ``mtllib`` names to write, and the ``.mtl`` files to write beside them."""
+    libs = list(surface.mtllib)
+    if len(libs) != n_frames:
+        libs = [libs[0] if libs else ()] * n_frames
+    per_frame, files, clash = [], {}, []
+    for names in libs:
+        row = []
+        for name in names:
+            plain = Path(name).name if (os.path.isabs(name) or Path(name).name != name) else name
+            row.append(plain)
+            if name in surface.materials:
+                if plain in files and files[plain] != surface.materials[name]:
+                    clash.append(name)
+                    continue
+                files[plain] = surface.materials[name]
+        per_frame.append(tuple(row))
+    if clash:
+        warnings.warn(
+            f"material libraries {', '.join(sorted(set(clash)))} have the same file name as others with "
+            "other contents; only the first is written", DroppedDataWarning, stacklevel=3,
+        )
+    return per_frame, files
+
+
+def write_sequence(
+    output, frames, surface: Surface, names, *, moved: bool = True, overwrite: bool = False, inputs=None,
+    precision: int | None = None,
+) -> list[Path]:
+    """Write one OBJ file per frame into the folder ``output``, with the input's polygons and attributes.
+
+    Parameters
+    ----------
+    output : str or PathLike
+        Output folder; created if missing; refused if it is the folder of any of ``inputs``, or not empty
+        unless ``overwrite`` (files with other names are left alone).
+    frames : (F, N0, 3) float array
+        Positions in the input's vertex order (the vertices ``surface`` indexes).
+    surface : Surface
+        Polygons, ``vt``/``vn`` with their per-corner indices, colours, statements, ``mtllib`` per frame and
+        ``.mtl`` contents.
+    names : sequence of F str
+        Frame file names (basenames); a ``.off``/``.ply`` suffix becomes ``.obj``.
+    moved : bool
+        Positions differ from the input's: normals are recomputed for every frame from its positions
+        (``sequence.recompute_normals``) in the input's layout. So are they when the input's normals
+        differed between frames (``surface.extras["normals_vary"]``). Otherwise they are written as read.
+    precision : int, optional
+        Significant digits of ``v`` (and recomputed ``vn``) values; ``None``: 17 (exact round trip).
+        ``vt``, colours and unchanged ``vn`` are always written with the fewest digits that read back
+        exactly.
+
+    Returns
+    -------
+    list of Path, the frame files and then the ``.mtl`` files written (all-or-nothing, see
+    ``atomic.AtomicFiles``). The ``.mtl`` files are written as read (texture names unchanged) under their
+    file names beside the frames (a library named with a folder part is written, and named in
+    ``mtllib``, by its file name only).
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    names = list(names)
+    if frames.ndim != 3 or frames.shape[2] != 3:
+        raise ParameterError(f"frames must have shape (F, N, 3), got {frames.shape}")
+    tri, _ = surface.triangles()
+    validate_arrays(frames, tri, names)
+    n = frames.shape[1]
+    if surface.colors is not None and surface.colors.shape[0] != n:
+        raise ParameterError(f"{surface.colors.shape[0]} vertex colours for {n} vertices")
+    finals = obj_file_names(names)
+    out = check_output_dir(output, inputs=inputs, overwrite=overwrite)
+    recompute = surface.normals is not None and (moved or bool(surface.extras.get("normals_vary")))
+    layout = _ObjLayout(surface, n, precision=precision, static_normals=not recompute)
+    mtl_per_frame, mtl_files = _mtl_outputs(surface, len(finals))
+    taken = sorted(set(mtl_files) & set(finals))
+    if taken:
+        raise ParameterError(f"a material library is named like a frame file: {taken[0]}")
+    with AtomicFiles(out) as files:
+        for k, name in enumerate(finals):
+            normals = recompute_normals(frames[k], surface) if recompute else None
+            files.write(name, _frame_bytes(layout, frames[k], normals, mtl_per_frame[k]))
+        for name, payload in mtl_files.items():
+            files.write(name, payload)
+    return files.written
+
+
+def _frame_bytes(layout: _ObjLayout, positions, normals, mtllib) -> bytes:
+    return layout.frame_text(positions, normals, mtllib).encode("utf-8")
 
 
 def _obj_bytes(vertices: np.ndarray, faces: np.ndarray, precision: int | None, header: str | None) -> bytes:
@@ -185,7 +740,7 @@ def _obj_bytes(vertices: np.ndarray, faces: np.ndarray, precision: int | None, h
 
 
 def write_obj(path, vertices, faces, *, precision: int | None = None, header: str | None = None) -> None:
-    """Write one OBJ file atomically.
+    """Write one triangle-mesh OBJ file atomically.
 
     Parameters
     ----------
@@ -203,23 +758,10 @@ def write_obj(path, vertices, faces, *, precision: int | None = None, header: st
     atomic_write_bytes(Path(path), _obj_bytes(vertices, faces, precision, header))
 
 
-def obj_file_names(names) -> list[str]:
-    """The OBJ file name of every frame name (``.off``/``.ply`` become ``.obj``); checked plain and unique."""
-    finals = []
-    for n in (str(n) for n in names):
-        if not n or os.path.basename(n) != n or n in (".", ".."):
-            raise ParameterError(f"frame name {n!r} must be a plain file name")
-        p = Path(n)
-        finals.append(p.name if p.suffix.lower() == ".obj" else p.stem + ".obj")
-    if len(set(finals)) != len(finals):
-        raise ParameterError("frame names must be unique")
-    return finals
-
-
 def write_obj_sequence(
     outdir, frames, faces, names, *, overwrite: bool = False, inputs=None, precision: int | None = None
 ) -> list[Path]:
-    """Write one OBJ file per frame into ``outdir``; all-or-nothing, each file atomic.
+    """Write one triangle-mesh OBJ file per frame into ``outdir``; all-or-nothing, each file atomic.
 
     Parameters
     ----------
@@ -235,32 +777,13 @@ def write_obj_sequence(
 
     Returns
     -------
-    list of Path, the files written (see ``atomic.AtomicFiles``: nothing is renamed into place until
-    every frame is written).
+    list of Path, the files written. For polygons and attributes use :func:`write_sequence` (or
+    ``exchange.write_sequence`` with an ``Animation``).
     """
-    frames = np.asarray(frames, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    validate_arrays(frames, faces, list(names))
-    finals = obj_file_names(names)
-    out = check_output_dir(outdir, inputs=inputs, overwrite=overwrite)
-    with AtomicFiles(out) as files:
-        for k, name in enumerate(finals):
-            files.write(name, _obj_bytes(frames[k], faces, precision, None))
-    return files.written
-
-
-def write_sequence(
-    output, frames, surface, names, *, moved=True, overwrite=False, inputs=None, precision=None
-):
-    """The OBJ-folder writer ``write.write_sequence`` dispatches to (triangles only for now)."""
-    if not surface.is_triangles:  # TODO(issue 8): polygons and attributes
-        raise ParameterError("writing polygons is not supported yet")
-    return write_obj_sequence(
-        output,
-        frames,
-        surface.face_corners.reshape(-1, 3),
-        names,
-        overwrite=overwrite,
-        inputs=inputs,
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise SequenceError(f"faces must have shape (M, 3), got {faces.shape}")
+    return write_sequence(
+        outdir, frames, triangle_surface(faces), names, moved=False, overwrite=overwrite, inputs=inputs,
         precision=precision,
     )
