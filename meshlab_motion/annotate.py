@@ -18,14 +18,16 @@ File formats: the ``.mlp`` is the XML MeshLab and pymeshlab write (``MeshLabProj
 
 from __future__ import annotations
 
+import dataclasses
 import sys
+import warnings
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
 from . import colormap
-from .errors import ParameterError
+from .errors import DroppedDataWarning, ParameterError
 from .fields import FIELD_NAMES, FieldScale, field_scales
 from .sequence import restore_input_field, restore_input_order
 
@@ -92,12 +94,6 @@ def mlx_text(*, lo: float = 0.0, hi: float = 0.0, percentile: float = 0.0, zero_
     ])
 
 
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-
-
 def annotate_sequence(
     anim, fields: dict[str, np.ndarray], outdir, *, scales: dict[str, FieldScale] | None = None,
     geometry: np.ndarray | None = None, overwrite: bool = False, inputs=None, progress: bool = False,
@@ -107,8 +103,11 @@ def annotate_sequence(
     Parameters
     ----------
     anim : Animation
-        Gives the frame names, the cleaning record (to write in the input's vertex order and
-        connectivity: ``anim.cleaning.original_faces``) and, by default, the vertex positions.
+        Gives the frame names, the cleaning record (to write in the input's vertex order), the input's
+        polygons (``anim.polygons``: written with their own sizes, and their texture coordinates as
+        MeshLab's per-corner ``texcoord``) and, by default, the vertex positions. What a PLY cannot hold
+        here (normals, groups, materials; vertex colours, replaced by the field's) is named in one
+        ``DroppedDataWarning``.
     fields : dict[str, (F, N) float array]
         Fields on the cleaned vertices, e.g. from :func:`meshlab_motion.fields.vertex_fields`.
     outdir : path
@@ -129,7 +128,7 @@ def annotate_sequence(
         ``{"fields": {name: {"folder", "project", "script", "lo", "hi"}}, "all_fields": folder,
         "recolor": script, "frames": F}`` with paths relative to ``outdir``.
     """
-    from .exchange import check_output_dir, write_ply
+    from .exchange import atomic_write_text, check_output_dir, write_ply
 
     if not fields:
         raise ParameterError("no fields to annotate")
@@ -141,7 +140,32 @@ def annotate_sequence(
     out = check_output_dir(outdir, inputs=inputs, overwrite=overwrite)
     cleaning = anim.cleaning
     positions = restore_input_order(anim.frames if geometry is None else geometry, cleaning)
-    faces = cleaning.original_faces
+    faces = anim.polygons
+    from .exchange.ply import ply_uvs
+
+    has_statement = {k for _, k, _ in faces.statements}
+    uv_ok = faces.uv is None or any(x is not None for x in ply_uvs(faces, cleaning.n_original))
+    if not uv_ok:
+        faces = dataclasses.replace(faces, uv=None, uv_index=None)
+    left = [
+        what
+        for what, has in (
+            ("texture coordinates (seams on polygons)", not uv_ok),
+            ("normals", faces.normals is not None),
+            ("groups", bool(has_statement & {"o", "g", "s"})),
+            ("materials", bool(faces.mtllib) or "usemtl" in has_statement),
+            ("vertex colours", faces.colors is not None),
+        )
+        if has
+    ]
+    if left:
+        warnings.warn(
+            "annotate's PLY files keep the input's polygons"
+            + ("" if not uv_ok or faces.uv is None else " and texture coordinates")
+            + ", not its " + ", ".join(left),
+            DroppedDataWarning,
+            stacklevel=2,
+        )
     stems = [Path(n).stem for n in anim.names]
     if len(set(stems)) != len(stems):
         raise ParameterError("frame names are not unique once their extension is removed")
@@ -165,9 +189,9 @@ def annotate_sequence(
             if bar is not None:
                 bar.update(1)
         files = [f"{name}/{stem}.ply" for stem in stems]
-        _write_text(out / f"{name}.mlp", mlp_text(files, stems))
+        atomic_write_text(out / f"{name}.mlp", mlp_text(files, stems))
         sc = scales[name]
-        _write_text(out / f"recolor_{name}.mlx",
+        atomic_write_text(out / f"recolor_{name}.mlx",
                     mlx_text(lo=sc.lo, hi=sc.hi, zero_symmetric=sc.kind == "diverging"))
         summary["fields"][name] = {"folder": name, "project": f"{name}.mlp", "script": f"recolor_{name}.mlx",
                                    "lo": sc.lo, "hi": sc.hi}
@@ -180,7 +204,7 @@ def annotate_sequence(
             bar.update(1)
     if bar is not None:
         bar.close()
-    _write_text(out / "recolor_by_quality.mlx", mlx_text())
+    atomic_write_text(out / "recolor_by_quality.mlx", mlx_text())
     summary["all_fields"] = "all_fields"
     summary["recolor"] = "recolor_by_quality.mlx"
     return summary

@@ -1,12 +1,16 @@
 """Cleaning a sequence identically in every frame: welding, degenerate and duplicate faces, unreferenced
-vertices, and the map back to the input (``sequence.Cleaning``)."""
+vertices, and the map back to the input (``sequence.Cleaning``); the input's polygons and attributes on
+the cleaned vertices (:func:`cleaned_surface`, what ``clean`` writes)."""
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
+
 import numpy as np
 
-from .errors import SequenceError
-from .sequence import Cleaning, validate_arrays
+from .errors import DroppedDataWarning, SequenceError
+from .sequence import Cleaning, Surface, fan_triangulate, triangle_surface, validate_arrays
 
 
 def _coincident_groups(frames: np.ndarray) -> np.ndarray:
@@ -23,6 +27,17 @@ def _coincident_groups(frames: np.ndarray) -> np.ndarray:
     _, first, inv2 = np.unique(rows, axis=0, return_index=True, return_inverse=True)
     rep[cand] = cand[first[inv2.ravel()]]
     return rep
+
+
+def _kept_faces(f: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Which triangles ``f (M, 3)`` (welded vertex ids) survive: not degenerate (a repeated vertex) and the
+    first of those with the same vertex set. Returns ``(keep (M,) bool, n_degenerate, n_duplicate)``."""
+    degenerate = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    kept_idx = np.flatnonzero(~degenerate)
+    _, first = np.unique(np.sort(f[kept_idx], axis=1), axis=0, return_index=True)
+    keep = np.zeros(f.shape[0], dtype=bool)
+    keep[kept_idx[first]] = True
+    return keep, int(degenerate.sum()), int(kept_idx.size - first.size)
 
 
 def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, Cleaning]:
@@ -55,15 +70,8 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     n0 = frames.shape[1]
     rep = _coincident_groups(frames)
     f = rep[faces]
-    degenerate = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    keep = ~degenerate
-    kept_idx = np.flatnonzero(keep)
-    _, first = np.unique(np.sort(f[kept_idx], axis=1), axis=0, return_index=True)
-    unique_mask = np.zeros(kept_idx.size, dtype=bool)
-    unique_mask[first] = True
-    n_duplicate = int(kept_idx.size - first.size)
-    kept_idx = kept_idx[unique_mask]
-    f = f[kept_idx]
+    keep, degenerate, n_duplicate = _kept_faces(f)
+    f = f[keep]
     if f.shape[0] == 0:
         raise SequenceError("no faces left after cleaning (every face is degenerate)")
     referenced = np.zeros(n0, dtype=bool)
@@ -76,7 +84,7 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     counts = {
         "merged_vertices": int((~removed).sum() - referenced.sum()),
         "unreferenced_vertices": int(removed.sum()),
-        "degenerate_faces": int(degenerate.sum()),
+        "degenerate_faces": int(degenerate),
         "duplicate_faces": n_duplicate,
     }
     cleaning = Cleaning(
@@ -89,14 +97,112 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     return out_frames, out_faces, cleaning
 
 
+def cleaned_surface(anim) -> Surface:
+    """The input's polygons and attributes of ``anim`` on its cleaned vertices (what ``clean`` writes).
 
+    Corners are mapped through ``anim.cleaning.to_clean`` (merged vertices share an index). Polygons
+    follow ``clean_sequence``'s triangle rules exactly, so that the fan triangulation of the result *is*
+    ``anim.faces`` (same triangles, same order):
 
-def cleaned_surface(anim):
-    """The input's polygons of ``anim`` on its cleaned vertices (what ``clean`` writes).
+    * a polygon all of whose fan triangles survive is kept whole (its corners, ``vt``/``vn`` indices);
+    * one none of whose fan triangles survive (collapsed below 3 distinct corners, or a duplicate of an
+      earlier polygon) is dropped;
+    * one that lost some: its corners with cyclically repeated neighbours removed, when that polygon's
+      fan is exactly the surviving triangles (a collapsed edge: a quad becomes a triangle); otherwise
+      its surviving triangles, as triangles.
 
-    For now: the cleaned triangles (attributes are not carried yet). # TODO(issue 8): polygons, UVs,
-    normals, statements mapped through ``anim.cleaning.to_clean``.
+    Statements' face positions are shifted to the polygons kept; per-vertex colours are those of the
+    first input vertex of every cleaned vertex (one ``DroppedDataWarning`` when merged vertices had other
+    colours). Texture coordinates, normals, materials are unchanged.
+
+    Returns
+    -------
+    Surface, with vertex indices of the cleaned vertices (``0 .. anim.n_vertices - 1``).
     """
-    from .sequence import triangle_surface
-
-    return triangle_surface(anim.faces)
+    s = anim.polygons
+    c = anim.cleaning
+    to_clean = c.to_clean
+    if c.is_identity and not any(c.counts.values()):
+        return s
+    pos_tri, poly = fan_triangulate(s.face_sizes, np.arange(s.face_corners.size))  # corner positions
+    mapped = to_clean[s.face_corners]
+    t = mapped[pos_tri]
+    keep, _, _ = _kept_faces(t)
+    keep &= (t >= 0).all(axis=1)
+    if not np.array_equal(t[keep], anim.faces):
+        # the animation was not cleaned from these polygons: all we know is its triangles
+        warnings.warn(
+            "the cleaned triangles do not come from the input's polygons; writing triangles only",
+            DroppedDataWarning, stacklevel=2,
+        )
+        return triangle_surface(anim.faces)
+    sizes = s.face_sizes
+    P = sizes.size
+    start = np.cumsum(sizes) - sizes
+    kept_count = np.bincount(poly[keep], minlength=P)
+    full = kept_count == sizes - 2
+    partial = ~full & (kept_count > 0)
+    poly_of_corner = np.repeat(np.arange(P), sizes)
+    # partial polygons: drop corners equal to the previous corner (cyclically)
+    prev = np.arange(mapped.size) - 1
+    prev[start] = start + sizes - 1
+    q_corner = partial[poly_of_corner] & (mapped != mapped[prev])
+    q_sizes = np.bincount(poly_of_corner[q_corner], minlength=P)
+    as_q = partial & (q_sizes == kept_count + 2)
+    if as_q.any():  # is the shortened polygon's fan exactly the surviving triangles?
+        qp = np.flatnonzero(as_q)
+        q_pos = np.flatnonzero(q_corner & as_q[poly_of_corner])
+        q_tri, q_of = fan_triangulate(q_sizes[qp], mapped[q_pos])
+        want = t[keep & as_q[poly]]
+        same = (q_tri == want).all(axis=1)
+        bad = np.bincount(q_of[~same], minlength=qp.size) > 0
+        as_q[qp[bad]] = False
+    as_tri = partial & ~as_q
+    # output polygons: (owner polygon, order inside it, corner positions)
+    corner_pos = [np.flatnonzero(full[poly_of_corner]), np.flatnonzero(q_corner & as_q[poly_of_corner])]
+    owners = [poly_of_corner[corner_pos[0]], poly_of_corner[corner_pos[1]]]
+    out_sizes = [sizes[full], q_sizes[as_q]]
+    out_owner = [np.flatnonzero(full), np.flatnonzero(as_q)]
+    out_sub = [np.zeros(int(full.sum()), np.int64), np.zeros(int(as_q.sum()), np.int64)]
+    tri_keep = np.flatnonzero(keep & as_tri[poly])
+    corner_pos.append(pos_tri[tri_keep].ravel())
+    owners.append(np.repeat(poly[tri_keep], 3))
+    out_sizes.append(np.full(tri_keep.size, 3, np.int64))
+    out_owner.append(poly[tri_keep])
+    out_sub.append(tri_keep)
+    o_owner, o_sub, o_size = (np.concatenate(x) for x in (out_owner, out_sub, out_sizes))
+    order = np.lexsort((o_sub, o_owner))
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    corner_of = np.repeat(np.arange(o_size.size), o_size)  # output polygon of every listed corner
+    pos = np.concatenate(corner_pos)[np.argsort(rank[corner_of], kind="stable")]
+    per_input = np.bincount(o_owner, minlength=P)
+    before = np.concatenate([[0], np.cumsum(per_input)])
+    statements = tuple((int(before[min(n, P)]), kw, v) for n, kw, v in s.statements)
+    # colours and the v-line positions of statements, on cleaned vertices
+    kept_v = np.flatnonzero(to_clean >= 0)
+    first = np.full(anim.n_vertices, -1, dtype=np.int64)
+    first[to_clean[kept_v[::-1]]] = kept_v[::-1]  # the first input vertex of every cleaned vertex
+    colors = None
+    if s.colors is not None:
+        colors = s.colors[first]
+        if not np.array_equal(colors[to_clean[kept_v]], s.colors[kept_v]):
+            warnings.warn(
+                "merged vertices had other colours than the vertex they were merged into: the first "
+                "vertex's colour is kept", DroppedDataWarning, stacklevel=2,
+            )
+    extras = dict(s.extras)
+    counts = extras.get("obj", {}).get("statement_counts")
+    if counts is not None and len(counts) == len(s.statements):
+        new = [[int(np.searchsorted(first, v)), vt, vn] for v, vt, vn in counts]
+        extras["obj"] = {**extras["obj"], "statement_counts": new}
+    return dataclasses.replace(
+        s,
+        face_sizes=o_size[order],
+        face_corners=mapped[pos],
+        uv_index=None if s.uv_index is None else s.uv_index[pos],
+        normal_index=None if s.normal_index is None else s.normal_index[pos],
+        colors=colors,
+        statements=statements,
+        extras=extras,
+    )

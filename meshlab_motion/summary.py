@@ -1,10 +1,15 @@
-"""What ``validate`` reports: mesh topology and a JSON-ready summary of a loaded sequence."""
+"""What ``validate`` reports: mesh topology and a JSON-ready summary of a loaded sequence (counts, bbox,
+cleaning, polygons by size, attributes, loader notices, ignored statements, gaps in frame numbering)."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
-from .sequence import Animation, restore_input_order
+from .sequence import Animation, Surface, restore_input_order
+
+_LAST_NUMBER = re.compile(r"^(.*?)(\d+)(\D*)$")
 
 
 def mesh_topology(faces, n_vertices: int | None = None) -> dict:
@@ -95,6 +100,7 @@ def sequence_summary(anim: Animation, source=None, *, topology: bool = True) -> 
         "frames": anim.n_frames,
         "vertices": int(c.n_original),
         "faces": int(c.original_faces.shape[0]),
+        "polygon_count": anim.polygons.n_polygons,
         "bbox": {"min": lo.tolist(), "max": hi.tolist(), "diagonal": float(np.linalg.norm(hi - lo))},
         "cleaning": {
             **{k: int(v) for k, v in c.counts.items()},
@@ -105,10 +111,93 @@ def sequence_summary(anim: Animation, source=None, *, topology: bool = True) -> 
             "faces_after": anim.n_faces,
         },
         "frame_order": list(anim.names),
+        "frame_number_gaps": frame_number_gaps(anim.names),
+        "polygons": surface_summary(anim.polygons),
+        "notices": list(anim.notices),
+        "statements": {
+            k: dict(v)
+            for k, v in (anim.polygons.extras.get("load", {}) or {}).items()
+            if k in ("unknown_statements", "dropped_statements")
+        },
     }
     if topology:
         summary["topology"] = mesh_topology(anim.faces, anim.n_vertices)
     return summary
+
+
+def frame_number_gaps(names) -> list[list[int]]:
+    """Where the numbers in frame names jump: ``[[4, 6]]`` for ``0001 .. 0010`` without ``0005``.
+
+    The number is the last run of digits in a name's stem, and every name must have one with the same text
+    around it (``anim_0001.obj``, ``anim_0002.obj``, ...); numbers must increase. The regular step is the
+    smallest difference between neighbours (so every second frame, ``0, 2, 4, ...``, has no gaps). Returns
+    ``[]`` when the names carry no such numbering.
+    """
+    parts = [_LAST_NUMBER.match(str(n).rsplit(".", 1)[0]) for n in names]
+    if len(parts) < 2 or not all(parts):
+        return []
+    if len({(m.group(1), m.group(3)) for m in parts}) != 1:
+        return []
+    nums = np.array([int(m.group(2)) for m in parts], dtype=np.int64)
+    step = np.diff(nums)
+    if (step <= 0).any():
+        return []
+    jumps = np.flatnonzero(step > step.min())
+    return [[int(nums[i]), int(nums[i + 1])] for i in jumps]
+
+
+def _uv_islands(surface: Surface) -> int:
+    """Connected groups of texture coordinates joined by polygon edges (corners without one excluded)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    idx = surface.uv_index
+    start = np.cumsum(surface.face_sizes) - surface.face_sizes
+    nxt = np.arange(idx.size) + 1
+    nxt[start + surface.face_sizes - 1] = start
+    ok = (idx >= 0) & (idx[nxt] >= 0)
+    t = surface.uv.shape[0]
+    g = coo_matrix((np.ones(int(ok.sum())), (idx[ok], idx[nxt][ok])), shape=(t, t))
+    _, labels = connected_components(g, directed=False)
+    used = np.unique(idx[idx >= 0])
+    return int(np.unique(labels[used]).size)
+
+
+def surface_summary(surface: Surface) -> dict:
+    """JSON-ready: polygons by size and what the input carries besides positions."""
+    def names(kw):
+        return list(dict.fromkeys(v for _, k, v in surface.statements if k == kw))
+
+    libs = [name for frame in surface.mtllib for name in frame]
+    uv = normals = None
+    if surface.uv is not None:
+        used = surface.uv_index >= 0
+        uv = {
+            "values": int(surface.uv.shape[0]),
+            "corners_with": int(used.sum()),
+            "islands": _uv_islands(surface),
+        }
+    if surface.normals is not None:
+        normals = {
+            "values": int(surface.normals.shape[0]),
+            "corners_with": int((surface.normal_index >= 0).sum()),
+            "vary_between_frames": bool(surface.extras.get("normals_vary", False)),
+        }
+    return {
+        "by_size": {str(k): v for k, v in surface.size_counts().items()},
+        "uv": uv,
+        "normals": normals,
+        "colors": None if surface.colors is None else int(surface.colors.shape[1]),
+        "materials": names("usemtl"),
+        "objects": names("o"),
+        "groups": names("g"),
+        "smoothing": names("s"),
+        "mtllib": {
+            "names": list(dict.fromkeys(libs)),
+            "frames_with": sum(1 for frame in surface.mtllib if frame),
+            "read": sorted(n for n in dict.fromkeys(libs) if n in surface.materials),
+        },
+    }
 
 
 def read_sequence_summary(source, *, frames=None, max_vertices=None, sort: bool = True) -> dict:

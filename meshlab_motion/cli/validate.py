@@ -1,9 +1,10 @@
 """``meshlab-motion validate INPUT...`` and ``meshlab-motion clean INPUT... -o OUTDIR``.
 
-``validate`` loads the frame set, checks it (shared connectivity, finite coordinates, face indices,
-triangles only) and prints frames, vertices, faces, bounding box and what cleaning would change;
-``--json`` prints the same as JSON. ``clean`` applies the cleaning and writes one OBJ per frame with
-the input's file names (``.off``/``.ply`` become ``.obj``).
+``validate`` loads the frame set, checks it (shared connectivity, finite coordinates, face indices) and
+prints frames, vertices, polygons by size, attributes, bounding box, what cleaning would change and what
+the loader repaired or ignored; ``--json`` prints the same as JSON. ``clean`` applies the cleaning and
+writes one OBJ per frame with the input's file names (``.off``/``.ply`` become ``.obj``), polygons, UVs,
+normals, groups and materials.
 """
 
 from __future__ import annotations
@@ -45,6 +46,42 @@ def _source(args):
     return args.inputs[0] if len(args.inputs) == 1 else list(args.inputs)
 
 
+_SIZE_NAMES = {3: "triangle", 4: "quad"}
+
+
+def _polygon_line(by_size: dict) -> str:
+    """``"120 triangles, 3800 quads, 2 5-gons"``."""
+    parts = [f"{n} {_SIZE_NAMES.get(int(k), f'{k}-gon')}{'s' if n != 1 else ''}" for k, n in by_size.items()]
+    return ", ".join(parts)
+
+
+def _attribute_lines(p: dict) -> list[str]:
+    """The attributes part of ``format_summary``."""
+    out = []
+    if p["uv"]:
+        u = p["uv"]
+        out.append(
+            f"{u['values']} texture coordinates on {u['corners_with']} corners, {u['islands']} UV island(s)"
+        )
+    if p["normals"]:
+        nrm = p["normals"]
+        vary = ", moving with the mesh (recomputed when written)" if nrm["vary_between_frames"] else ""
+        out.append(f"{nrm['values']} normals on {nrm['corners_with']} corners{vary}")
+    if p["colors"]:
+        out.append("vertex colours (" + ("RGBA" if p["colors"] == 4 else "RGB") + ")")
+    for key, what in (("materials", "materials"), ("objects", "objects"), ("groups", "groups"),
+                      ("smoothing", "smoothing groups")):
+        if p[key]:
+            shown = ", ".join(p[key][:6]) + (f", ... ({len(p[key])})" if len(p[key]) > 6 else "")
+            out.append(f"{what}: {shown}")
+    m = p["mtllib"]
+    if m["names"]:
+        out.append(
+            f"material libraries: {len(m['names'])} named by {m['frames_with']} frames, {len(m['read'])} read"
+        )
+    return out
+
+
 def format_summary(s: dict) -> str:
     """The human-readable form of ``summary.sequence_summary``."""
     c = s["cleaning"]
@@ -52,10 +89,26 @@ def format_summary(s: dict) -> str:
     hi = ", ".join(f"{x:.6g}" for x in s["bbox"]["max"])
     names = s["frame_order"]
     order = ", ".join(names[:4]) + (f", ..., {names[-1]}" if len(names) > 4 else "")
+    p = s.get("polygons")
     lines = [
         f"frames:   {s['frames']}  ({order})",
         f"vertices: {s['vertices']}",
-        f"faces:    {s['faces']}",
+    ]
+    if p and set(p["by_size"]) != {"3"}:
+        lines.append(
+            f"faces:    {s['polygon_count']} polygons ({_polygon_line(p['by_size'])}); "
+            f"{s['faces']} triangles in the fixed triangulation"
+        )
+    else:
+        lines.append(f"faces:    {s['faces']}")
+    for gap in s.get("frame_number_gaps", []):
+        lines.append(f"          frame numbers jump from {gap[0]} to {gap[1]}")
+    if p:
+        attrs = _attribute_lines(p)
+        if attrs:
+            lines.append("carries:  " + attrs[0])
+            lines += ["          " + a for a in attrs[1:]]
+    lines += [
         f"bbox:     min ({lo})  max ({hi})  diagonal {s['bbox']['diagonal']:.6g}",
         "cleaning: "
         + ", ".join(
@@ -80,6 +133,13 @@ def format_summary(s: dict) -> str:
             f"{t['non_manifold_edges']} non-manifold edges, "
             f"{t['non_manifold_vertices']} non-manifold vertices"
         )
+    for notice in s.get("notices", []):
+        lines.append(f"notice:   {notice}")
+    st = s.get("statements", {})
+    for key, what in (("unknown_statements", "ignored"), ("dropped_statements", "dropped (not polygons)")):
+        if st.get(key):
+            counts = ", ".join(f"{kw} ({n})" for kw, n in st[key].items())
+            lines.append(f"statements {what}: {counts}")
     return "\n".join(lines)
 
 
@@ -108,16 +168,16 @@ def run_clean(args) -> int:
     # refuse a bad output folder before the (possibly long) load
     exchange.check_output_dir(args.output, inputs=paths, overwrite=args.overwrite)
     anim = exchange.load_sequence(source, frames=args.frames, max_vertices=args.max_vertices)
-    written = exchange.write_obj_sequence(
-        args.output,
-        anim.frames,
-        anim.faces,
-        anim.names,
-        overwrite=args.overwrite,
-        inputs=paths,
-        precision=args.precision,
+    for notice in anim.notices:
+        print(f"notice: {notice}")
+    written = exchange.write_sequence(
+        args.output, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision
     )
     c = anim.cleaning.counts
+    n_frames = sum(1 for p in written if p.suffix.lower() == ".obj")
+    extra = len(written) - n_frames
+    libs = f" and {extra} material librar{'y' if extra == 1 else 'ies'}" if extra else ""
     print("cleaned: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items()))
-    print(f"wrote {len(written)} frames ({anim.n_vertices} vertices, {anim.n_faces} faces) to {args.output}")
+    shape = f"{anim.n_vertices} vertices, {anim.n_faces} faces"
+    print(f"wrote {n_frames} frames ({shape}){libs} to {args.output}")
     return 0

@@ -326,6 +326,7 @@ def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Sur
     materials = dict(first.materials)
     missing = [(paths[0].name, first.missing_mtl)] if first.missing_mtl else []
     unknown, dropped = dict(first.unknown), dict(first.dropped)
+    dropped_in = [w0] if first.dropped else []
     notes = {x: w0 for x in first.notes}
     lost = {x: w0 for x in first.lost}
     same_format = [p.suffix.lower() == paths[0].suffix.lower() for p in paths]
@@ -396,6 +397,8 @@ def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Sur
             materials.setdefault(name, payload)
         if m.missing_mtl:
             missing.append((p.name, m.missing_mtl))
+        if m.dropped:
+            dropped_in.append(where)
         for total, part in ((unknown, m.unknown), (dropped, m.dropped)):
             for kw, c in part.items():
                 total[kw] = total.get(kw, 0) + c
@@ -451,8 +454,8 @@ def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Sur
         facts["dropped_statements"] = dict(sorted(dropped.items()))
         listed = ", ".join(f"'{kw}' ({c})" for kw, c in sorted(dropped.items()))
         warnings.warn(
-            f"{w0} ...: {listed} statements (points, lines, curves or surfaces, not polygons) are dropped",
-            DroppedDataWarning, stacklevel=3,
+            f"dropped: {listed} statements in {len(dropped_in)} frames (first: {dropped_in[0]}): points, "
+            "lines, curves and surfaces are not polygons", DroppedDataWarning, stacklevel=3,
         )
     if lost:
         listed = "; ".join(f"{x} (first: {where})" for x, where in lost.items())

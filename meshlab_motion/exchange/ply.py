@@ -17,11 +17,12 @@ kept in a :class:`~meshlab_motion.sequence.Surface`: the loader names them in on
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError, SequenceError
+from ..errors import DroppedDataWarning, ParameterError, SequenceError
 from ..sequence import Surface, validate_arrays
 from .atomic import atomic_write_bytes
 from .frame import FrameMesh
@@ -29,7 +30,8 @@ from .paths import where as _where
 
 __all__ = ["read_ply_frame", "write_ply"]
 
-_PLY_RESERVED = {"x", "y", "z", "red", "green", "blue", "alpha", "quality", "vertex_indices", "texcoord"}
+_PLY_RESERVED = {"x", "y", "z", "red", "green", "blue", "alpha", "quality", "vertex_indices", "texcoord",
+                 "texture_u", "texture_v"}
 _PLY_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _UV_NAMES = (("s", "t"), ("u", "v"), ("texture_u", "texture_v"), ("texture_s", "texture_t"))
 
@@ -200,6 +202,35 @@ def _face_block(sizes: np.ndarray, corners: np.ndarray, texcoords: np.ndarray | 
     return buf.tobytes()
 
 
+def ply_uvs(surface: Surface, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The texture coordinates of ``surface`` as a MeshLab-readable PLY holds them: ``(per corner (C, 2)
+    or None, per vertex (n, 2) or None)``; per corner (``texcoord``) for triangles, per vertex
+    (``texture_u texture_v``) for polygons whose vertices have one each; else neither."""
+    if surface.uv is None:
+        return None, None
+    idx = surface.uv_index
+    per_corner = np.where((idx >= 0)[:, None], surface.uv[np.maximum(idx, 0)], 0.0)
+    if surface.is_triangles:
+        return per_corner, None
+    per_vertex = np.zeros((n, 2))
+    per_vertex[surface.face_corners] = per_corner
+    if np.array_equal(per_vertex[surface.face_corners], per_corner):
+        return None, per_vertex
+    return None, None
+
+
+def _ply_uvs(surface: Surface, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    texcoords, vertex_uv = ply_uvs(surface, n)
+    if texcoords is None and vertex_uv is None:
+        warnings.warn(
+            "PLY polygons: texture coordinates with seams (several per vertex) are not written (MeshLab "
+            "reads per-corner texture coordinates of triangles only)",
+            DroppedDataWarning,
+            stacklevel=3,
+        )
+    return texcoords, vertex_uv
+
+
 def write_ply(path, vertices, faces, *, quality=None, colors=None, extra=None) -> None:
     """Write a binary little-endian PLY that MeshLab reads with per-vertex quality and colours.
 
@@ -209,8 +240,10 @@ def write_ply(path, vertices, faces, *, quality=None, colors=None, extra=None) -
     vertices : (N, 3) float array (stored as float64 ``double x, y, z``)
     faces : (M, 3) int array (0-based), or a ``Surface``
         A :class:`~meshlab_motion.sequence.Surface` writes its polygons with their own sizes
-        (``property list uchar int vertex_indices``) and, when it has texture coordinates, MeshLab's
-        per-corner ``property list uchar float texcoord``.
+        (``property list uchar int vertex_indices``) and its texture coordinates as MeshLab reads them:
+        per corner (``property list uchar float texcoord``) for triangles, per vertex (``float
+        texture_u, texture_v``) for polygons whose vertices have one each; MeshLab cannot read seams
+        on polygons, so those are not written (one ``DroppedDataWarning``).
     quality : (N,) float array, optional
         The per-vertex scalar MeshLab shows (``float quality``).
     colors : (N, 3) or (N, 4) array, optional
@@ -222,13 +255,12 @@ def write_ply(path, vertices, faces, *, quality=None, colors=None, extra=None) -
     Written atomically (temporary file, then ``os.replace``).
     """
     v = np.asarray(vertices, dtype=np.float64)
-    texcoords = None
+    texcoords = vertex_uv = None
     if isinstance(faces, Surface):
         sizes, corners = faces.face_sizes, faces.face_corners
         tri, _ = faces.triangles()
         if faces.uv is not None:
-            idx = faces.uv_index
-            texcoords = np.where((idx >= 0)[:, None], faces.uv[np.maximum(idx, 0)], 0.0)
+            texcoords, vertex_uv = _ply_uvs(faces, v.shape[0])
     else:
         f = np.asarray(faces, dtype=np.int64)
         tri, sizes, corners = f, np.full(f.shape[0] if f.ndim == 2 else 0, 3), f.reshape(-1)
@@ -241,6 +273,9 @@ def write_ply(path, vertices, faces, *, quality=None, colors=None, extra=None) -
         for i, name in enumerate(("red", "green", "blue", "alpha")):
             fields.append((name, "u1"))
             values[name] = c[:, i]
+    if vertex_uv is not None:
+        fields += [("texture_u", "<f4"), ("texture_v", "<f4")]
+        values["texture_u"], values["texture_v"] = vertex_uv[:, 0], vertex_uv[:, 1]
     if quality is not None:
         q = np.asarray(quality, dtype=np.float64)
         if q.shape != (n,):
