@@ -255,24 +255,41 @@ def triangle_surface(faces) -> Surface:
 def recompute_normals(positions, surface: Surface) -> np.ndarray | None:
     """Normals ``(Q, 3)`` in ``surface``'s layout for moved input-vertex ``positions (N0, 3)``.
 
-    The rule: every stored normal becomes the normalized, area-weighted sum of the normals of the
-    polygons whose corners use it. A face exported flat has its own normal used by all its corners, so it
-    gets its face normal; a smooth one shares a normal with its neighbours, so it gets their average.
-    Polygon normals are those of the fan triangles (Newell's method for planar polygons). Normals no
-    corner uses keep their input value. ``None`` when the surface has no normals.
+    The rule: every stored normal becomes the normalized sum, over the polygon corners that use it, of the
+    corner's polygon normal weighted by the corner's angle (the rule Blender uses for its vertex and
+    corner normals; on Blender-exported sequences it reproduces the exported ``vn`` to their 4 printed
+    decimals, where area weights are off by up to 0.06). A face exported flat has its own normal used by
+    all its corners, so it gets its face normal; a smooth one shares a normal with its neighbours, so it
+    gets their average. Polygon normals are the normalized sums of their fan triangles' (Newell's method
+    for planar polygons). Normals no corner uses keep their input value. ``None`` when the surface has no
+    normals.
     """
     if surface.normals is None:
         return None
     p = np.asarray(positions, dtype=np.float64)
     tri, poly = surface.triangles()
-    tn = 0.5 * np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])  # area-weighted
+    tn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
     pn = np.zeros((surface.n_polygons, 3))
     np.add.at(pn, poly, tn)
-    corner_poly = np.repeat(np.arange(surface.n_polygons), surface.face_sizes)
+    plen = np.linalg.norm(pn, axis=1, keepdims=True)
+    pn = np.divide(pn, plen, out=np.zeros_like(pn), where=plen > 0)
+    # the angle of every corner between its two polygon edges
+    sizes, c = surface.face_sizes, surface.face_corners
+    start = np.cumsum(sizes) - sizes
+    nxt = np.arange(c.size) + 1
+    nxt[start + sizes - 1] = start
+    prv = np.arange(c.size) - 1
+    prv[start] = start + sizes - 1
+    e1, e2 = p[c[nxt]] - p[c], p[c[prv]] - p[c]
+    l1, l2 = np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1)
+    ok_len = (l1 > 0) & (l2 > 0)
+    cos = np.einsum("ij,ij->i", e1, e2) / np.where(ok_len, l1 * l2, 1.0)
+    angle = np.where(ok_len, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)
+    corner_poly = np.repeat(np.arange(surface.n_polygons), sizes)
     idx = surface.normal_index
     ok = idx >= 0
     out = np.zeros_like(surface.normals)
-    np.add.at(out, idx[ok], pn[corner_poly[ok]])
+    np.add.at(out, idx[ok], pn[corner_poly[ok]] * angle[ok, None])
     length = np.linalg.norm(out, axis=1)
     used = np.zeros(out.shape[0], dtype=bool)
     used[idx[ok]] = True

@@ -283,6 +283,20 @@ def _refine(label: np.ndarray, other: np.ndarray) -> np.ndarray:
     return out
 
 
+def _ignore_corners(label: np.ndarray, other: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """``other`` with the values at ``corners`` replaced so that refining ``label`` by it splits no group
+    there: each takes the value of the first other corner of its group (or one shared value)."""
+    out = other.copy()
+    excl = np.zeros(other.size, dtype=bool)
+    excl[corners] = True
+    rep = np.full(int(label.max()) + 2, np.iinfo(np.int64).min, dtype=np.int64)
+    free = np.flatnonzero(~excl & (label >= 0))
+    labs, first = np.unique(label[free], return_index=True)
+    rep[labs] = other[free[first]]
+    out[excl] = rep[label[excl]]
+    return out
+
+
 def _normal_layout(normals, normal_index, label) -> tuple[np.ndarray, np.ndarray]:
     """Frame 1's normals split where later frames split them: corners sharing a label share a normal.
 
@@ -369,9 +383,7 @@ def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Sur
                 diff.add("renumbered", where)
         out[k] = positions
         # attributes: frame 1's are kept; say where later frames differ
-        if "uv" not in m.same and not _same_array(m.uv, first.uv):
-            diff.add("uv", where)
-        if "faces" not in m.same and not _same_corner_index(m.uv_index, first.uv_index, split, m, first):
+        if not ("uv" in m.same and same_faces) and not _same_corner_values(m, first, split):
             diff.add("uv", where)
         if "statements" not in m.same and m.statements != first.statements:
             diff.add("statements", where)
@@ -382,12 +394,8 @@ def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Sur
                 vary = True
             if label is not None and not same_faces and m.normal_index is not None:
                 nk = m.normal_index
-                if split is not None:  # flipped rows: the normal of the same vertex in this frame's split
-                    nk = nk.copy()
-                    corner = (split[:, None] * 3 + np.arange(3)).ravel()
-                    by_vertex = np.full(n, -1, dtype=np.int64)
-                    by_vertex[m.face_corners[corner]] = m.normal_index[corner]
-                    nk[corner] = by_vertex[corners0[corner]]
+                if split is not None:  # rows split differently say nothing about frame 1's corners
+                    nk = _ignore_corners(label, nk, (split[:, None] * 3 + np.arange(3)).ravel())
                 if not np.array_equal(nk, first.normal_index):
                     label = _refine(label, nk)
         elif m.normal_index is not None and m.n_normals:
@@ -479,22 +487,29 @@ def _same_array(a, b) -> bool:
     return a.shape == b.shape and bool(np.array_equal(a, b))
 
 
-def _same_corner_index(idx, ref, split, m: FrameMesh, first: FrameMesh) -> bool:
-    """Per-corner indices equal to frame 1's; on rows split differently, the same (vertex, index) pairs."""
-    if idx is ref:
-        return True
-    if idx is None or ref is None:
-        return idx is None and ref is None
-    if split is None:
-        return bool(np.array_equal(idx, ref))
-    corner = (split[:, None] * 3 + np.arange(3)).ravel()
-    keep = np.ones(idx.size, dtype=bool)
-    keep[corner] = False
-    if not np.array_equal(idx[keep], ref[keep]):
+def _same_corner_values(m: FrameMesh, first: FrameMesh, split) -> bool:
+    """The texture coordinate of every corner equals frame 1's (whatever the ``vt`` numbering: Blender
+    lists them in another order when its per-frame triangulation changes); on rows split differently,
+    the same (vertex, texture coordinate) pairs."""
+    if (m.uv is None) != (first.uv is None):
         return False
-    a = np.unique(np.stack([m.face_corners[corner], idx[corner]], axis=1), axis=0)
-    b = np.unique(np.stack([first.face_corners[corner], ref[corner]], axis=1), axis=0)
-    return a.shape == b.shape and bool(np.array_equal(a, b))
+    if m.uv is None:
+        return True
+
+    def per_corner(f: FrameMesh):
+        return np.where((f.uv_index >= 0)[:, None], f.uv[np.maximum(f.uv_index, 0)], np.nan)
+
+    a, b = per_corner(m), per_corner(first)
+    if split is None:
+        return bool(np.array_equal(a, b, equal_nan=True))
+    corner = (split[:, None] * 3 + np.arange(3)).ravel()
+    keep = np.ones(a.shape[0], dtype=bool)
+    keep[corner] = False
+    if not np.array_equal(a[keep], b[keep], equal_nan=True):
+        return False
+    pa = np.unique(np.column_stack([m.face_corners[corner], np.nan_to_num(a[corner], nan=-1.0)]), axis=0)
+    pb = np.unique(np.column_stack([first.face_corners[corner], np.nan_to_num(b[corner], nan=-1.0)]), axis=0)
+    return pa.shape == pb.shape and bool(np.array_equal(pa, pb))
 
 
 @dataclass(frozen=True, eq=False)

@@ -456,12 +456,16 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
                 missing.append(name)
     if key is not None and "statements" in same:
         extras = ref.extras
-    elif statements:
-        at = np.asarray(stmt_pos, dtype=np.int64)
-        counts = np.stack([info.before(c, at) for c in (1, 3, 4)], axis=1)
-        extras = {"obj": {"statement_counts": counts.tolist()}}
     else:
-        extras = {}
+        obj_layout = {}
+        if statements:
+            at = np.asarray(stmt_pos, dtype=np.int64)
+            counts = np.stack([info.before(c, at) for c in (1, 3, 4)], axis=1)
+            obj_layout["statement_counts"] = counts.tolist()
+        decimals = _fixed_decimals(vn_text) if key is None and vn_lines else None
+        if decimals is not None:
+            obj_layout["vn_decimals"] = decimals
+        extras = {"obj": obj_layout} if obj_layout else {}
     new_key = _ObjKey(face_text, other_raw, other_pos, vt_text, vn_text, statements, b"-" in face_text)
     return FrameMesh(
         vertices=vertices, face_sizes=sizes, face_corners=corners, uv=uv, uv_index=uv_index,
@@ -469,6 +473,19 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
         statements=statements, mtllib=tuple(mtllib), materials=materials, missing_mtl=tuple(missing),
         unknown=unknown, dropped=dropped, notes=notes, lost=lost, same=same, extras=extras, key=new_key,
     )
+
+
+def _fixed_decimals(text: bytes) -> int | None:
+    """The number of decimals when every value of these ``vn`` lines is printed with the same count
+    (Blender writes ``%.4f``), else ``None``."""
+    toks = text.split()
+    values = [t for t in toks if t != b"vn"]
+    if not values or b"." not in values[0] or b"e" in text or b"E" in text:
+        return None
+    d = len(values[0]) - values[0].index(b".") - 1
+    if all(len(t) - t.find(b".") - 1 == d and b"." in t for t in values):
+        return d
+    return None
 
 
 def _split_vertex_rows(rows: np.ndarray, notes: list, lost: list) -> tuple[np.ndarray, np.ndarray | None]:
@@ -583,7 +600,13 @@ class _ObjLayout:
         self.surface = surface
         self.n = n_vertices
         self.vdigits = 17 if precision is None else int(precision)
-        self.ndigits = 8 if precision is None else int(precision)
+        decimals = surface.extras.get("obj", {}).get("vn_decimals") if surface.extras else None
+        if precision is not None:
+            self.nfmt = "vn " + " ".join([f"%.{int(precision)}g"] * 3) + "\n"
+        elif decimals is not None:  # recomputed normals printed like the input's (Blender: 4 decimals)
+            self.nfmt = "vn " + " ".join([f"%.{int(decimals)}f"] * 3) + "\n"
+        else:
+            self.nfmt = "vn %.8g %.8g %.8g\n"
         P = surface.n_polygons
         T = 0 if surface.uv is None else surface.uv.shape[0]
         Q = 0 if surface.normals is None else surface.normals.shape[0]
@@ -593,7 +616,17 @@ class _ObjLayout:
             counts = [[n_vertices, T, Q]] * len(st)
         ends = np.array([[min(c[0], n_vertices), min(c[1], T), min(c[2], Q), min(s[0], P)]
                          for c, s in zip(counts, st, strict=True)] + [[n_vertices, T, Q, P]], dtype=np.int64)
-        self.ends = np.maximum.accumulate(ends, axis=0)  # block boundaries, never going back
+        ends = np.maximum.accumulate(ends, axis=0)  # block boundaries, never going back
+        # no forward references: every v/vt/vn a segment's faces use is written before them
+        start = np.cumsum(surface.face_sizes) - surface.face_sizes
+        seg = np.searchsorted(ends[:, 3], np.arange(P), side="right")  # segment of every polygon
+        for col, index in enumerate((surface.face_corners, surface.uv_index, surface.normal_index)):
+            if index is None or P == 0:
+                continue
+            need = np.zeros(ends.shape[0], dtype=np.int64)
+            np.maximum.at(need, seg, np.maximum.reduceat(index, start) + 1)
+            ends[:, col] = np.maximum(ends[:, col], np.maximum.accumulate(need))
+        self.ends = ends
         self.statement_lines = [f"{kw} {rest}\n" if rest else f"{kw}\n" for _, kw, rest in st]
         faces = _face_lines(surface)
         uv = [] if surface.uv is None else _rows_text("vt", surface.uv, _digits_exact(surface.uv))
@@ -626,7 +659,7 @@ class _ObjLayout:
             vals = positions
             vfmt = f"v %.{p}g %.{p}g %.{p}g\n"
         parts = [f"mtllib {name}\n" for name in mtllib]
-        nfmt = f"vn %.{self.ndigits}g %.{self.ndigits}g %.{self.ndigits}g\n"
+        nfmt = self.nfmt
         for (a, b), uv_text, (na, nb), nrm_text, tail in self.blocks:
             if b > a:
                 parts.append((vfmt * (b - a)) % tuple(vals[a:b].ravel().tolist()))
