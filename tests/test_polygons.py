@@ -202,8 +202,10 @@ def test_read_write_read_keeps_polygons_uvs_statements_and_mtl_bytes(grid_seq, t
 
 def test_blocks_of_several_objects_stay_in_place(tmp_path):
     """Blender writes o, v, vt, vn, s, usemtl, f per object: the writer keeps that order."""
-    a = "o A\nv 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvn 0 0 1\ns 0\nusemtl red\nf 1/1/1 2/2/1 3/3/1\n"
-    b = "o B\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nvt 0 1\nvn 0 0 -1\ns 1\nusemtl blue\nf 4/4/2 5/4/2 6/4/2 7/4/2\n"
+    a = "o A\nv 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvn 0 0 1\ns 0\nusemtl red\n"
+    a += "f 1/1/1 2/2/1 3/3/1\n"
+    b = "o B\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nvt 0 1\nvn 0 0 -1\ns 1\nusemtl blue\n"
+    b += "f 4/4/2 5/4/2 6/4/2 7/4/2\n"
     for k in (1, 2):
         (tmp_path / "in").mkdir(exist_ok=True)
         (tmp_path / "in" / f"{k}.obj").write_text("# two objects\nmtllib m.mtl\n" + a + b)
@@ -220,7 +222,7 @@ def test_blocks_of_several_objects_stay_in_place(tmp_path):
     exchange.write_sequence(tmp_path / "out", anim)
     text = (tmp_path / "out" / "1.obj").read_text()
     assert skeleton(text) == skeleton((tmp_path / "in" / "1.obj").read_text())
-    assert text == "mtllib m.mtl\n" + a + b.replace("-1", "-1")
+    assert text == "mtllib m.mtl\n" + a + b
 
 
 def test_index_forms_are_written_as_the_input_used_them(tmp_path):
@@ -337,8 +339,9 @@ def test_flipped_diagonals_are_made_consistent_with_one_notice(tmp_path, capsys)
     n_frames = sum(n > 0 for n in n_diff)
     first = 1 + next(k for k, n in enumerate(n_diff) if n)
     assert anim.notices == (
-        f"{rows.size} faces in {n_frames} frames (first: {first:04d}.obj (frame {first})) differ from frame 1 "
-        "only in how quads/polygons are split into triangles; frame 1's split is used for every frame",
+        f"{rows.size} faces in {n_frames} frames (first: {first:04d}.obj (frame {first})) differ from "
+        "frame 1 only in how quads/polygons are split into triangles; frame 1's split is used for "
+        "every frame",
     )
     np.testing.assert_array_equal(anim.faces, tris[0])
     np.testing.assert_array_equal(anim.frames, frames)
@@ -368,8 +371,8 @@ def test_a_real_difference_among_flips_is_still_an_error(tmp_path):
     with pytest.raises(
         SequenceError,
         match=re.escape(
-            f"{k + 1}.obj (frame {k + 1}): connectivity differs from 1.obj (frame 1): face {r + 1} is ({got}), "
-            f"expected ({exp})"
+            f"{k + 1}.obj (frame {k + 1}): connectivity differs from 1.obj (frame 1): "
+            f"face {r + 1} is ({got}), expected ({exp})"
         ),
     ):
         exchange.load_sequence(tmp_path)

@@ -476,14 +476,14 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
 
 
 def _fixed_decimals(text: bytes) -> int | None:
-    """The number of decimals when every value of these ``vn`` lines is printed with the same count
+    """The number of decimals (4 or more) when every value of these ``vn`` lines is printed with that many
     (Blender writes ``%.4f``), else ``None``."""
     toks = text.split()
     values = [t for t in toks if t != b"vn"]
     if not values or b"." not in values[0] or b"e" in text or b"E" in text:
         return None
     d = len(values[0]) - values[0].index(b".") - 1
-    if all(len(t) - t.find(b".") - 1 == d and b"." in t for t in values):
+    if d >= 4 and all(len(t) - t.find(b".") - 1 == d and b"." in t for t in values):
         return d
     return None
 
