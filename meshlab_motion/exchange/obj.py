@@ -83,6 +83,9 @@ class _Lines:
         if b"\\" in data and (b"\\\n" in data or b"\\\r" in data):
             data = _CONT.sub(b" ", data)
         lines = data.splitlines()
+        self.trailing_comments = False
+        if b"\t" not in data and self._classify_bytes(data, lines):
+            return
         if b"\t" in data or data[:1] == b" ":
             lines = [ln.replace(b"\t", b" ").strip() for ln in lines]
         self._classify(lines)
@@ -93,12 +96,38 @@ class _Lines:
             if sel and (b"\n".join(sel).count(head) != len(sel) - 1 or sel[0][2:3] != b" "):
                 bad = np.flatnonzero(self.kind == k)[[ln[2:3] != b" " for ln in sel]]
                 self.kind[bad] = 0
+        hashes = data.count(b"#")
+        self.trailing_comments = hashes > sum(1 for ln in self.select(0) if ln[:1] == b"#")
 
     def _classify(self, lines: list[bytes]) -> None:
         self.lines = lines
         self.array = np.array(lines, dtype=object) if lines else np.zeros(0, dtype=object)
         heads = [ln[:2] for ln in lines]
         self.kind = np.fromiter(map(_KIND.get, heads, [0] * len(heads)), dtype=np.int8, count=len(heads))
+
+    def _classify_bytes(self, data: bytes, lines: list[bytes]) -> bool:
+        """Classify from the first bytes of every line, vectorized (``False``: lines are not the
+        ``\\n``-separated ones, or some are indented; the caller classifies line by line)."""
+        a = np.frombuffer(data, dtype=np.uint8)
+        starts = np.concatenate([[0], np.flatnonzero(a == 10) + 1])
+        starts = starts[starts < a.size]
+        if starts.size != len(lines) or a.size == 0:  # bare CR line ends
+            return False
+        last = a.size - 1
+        c0, c1, c2 = a[starts], a[np.minimum(starts + 1, last)], a[np.minimum(starts + 2, last)]
+        if (c0 == 32).any():
+            return False
+        v = c0 == ord("v")
+        kind = np.zeros(starts.size, dtype=np.int8)
+        kind[v & (c1 == 32)] = 1
+        kind[(c0 == ord("f")) & (c1 == 32)] = 2
+        kind[v & (c1 == ord("t")) & (c2 == 32)] = 3
+        kind[v & (c1 == ord("n")) & (c2 == 32)] = 4
+        self.lines = lines
+        self.array = np.array(lines, dtype=object)
+        self.kind = kind
+        self.trailing_comments = data.count(b"#") > int((c0 == ord("#")).sum())
+        return True
 
     def select(self, kind: int) -> list[bytes]:
         return self.array[self.kind == kind].tolist()
@@ -353,9 +382,8 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
     vlines, flines = info.select(1), info.select(2)
     other_pos = np.flatnonzero((info.kind != 1) & (info.kind != 2))  # vt, vn, statements, comments, ...
     other_raw = info.array[other_pos].tolist()
-    # '#' anywhere but at the start of a line: trailing comments
-    comments = b"#" in data
-    if comments and data.count(b"#") > data.count(b"\n#") + (data[:1] == b"#"):
+    comments = info.trailing_comments  # '#' anywhere but at the start of a line
+    if comments:
         vlines, flines = _strip_comments(vlines), _strip_comments(flines)
     if not vlines:
         raise SequenceError(f"{where}: no vertices ('v' lines) in the file")
@@ -388,8 +416,11 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
         vt_lines, vn_lines = _strip_comments(vt_lines), _strip_comments(vn_lines)
     misc_pos = np.flatnonzero(info.kind == 0)
     misc_raw = info.array[misc_pos].tolist()
-    misc = [(j, ln) for j, ln in zip(misc_pos.tolist(), _strip_comments(misc_raw) if comments else misc_raw,
-                                     strict=True) if ln]
+    misc = [
+        (j, ln)
+        for j, ln in zip(misc_pos.tolist(), _strip_comments(misc_raw) if comments else misc_raw, strict=True)
+        if ln and ln[:1] != b"#"
+    ]
     statements, stmt_pos, mtllib, unknown, dropped = [], [], [], {}, {}
     for j, ln in misc:  # statements and unknown lines: few
         parts = ln.split(None, 1)
