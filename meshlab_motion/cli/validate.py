@@ -125,7 +125,8 @@ def format_summary(s: dict) -> str:
             f"          {c['coincide_in_frame1_only']} vertices coincide in frame 1 but separate later "
             "(kept apart)"
         )
-    lines.append(f"after cleaning: {c['vertices_after']} vertices, {c['faces_after']} faces")
+    kind = "faces" if not p or set(p["by_size"]) == {"3"} else "triangles"
+    lines.append(f"after cleaning: {c['vertices_after']} vertices, {c['faces_after']} {kind}")
     t = s.get("topology")
     if t:
         lines.append(
@@ -161,7 +162,7 @@ def run_validate(args) -> int:
 
 
 def run_clean(args) -> int:
-    from .. import exchange
+    from .. import clean, exchange
 
     source = _source(args)
     paths = exchange.resolve_frame_paths(source)
@@ -178,6 +179,10 @@ def run_clean(args) -> int:
     extra = len(written) - n_frames
     libs = f" and {extra} material librar{'y' if extra == 1 else 'ies'}" if extra else ""
     print("cleaned: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items()))
-    shape = f"{anim.n_vertices} vertices, {anim.n_faces} faces"
+    surface = anim.polygons
+    if surface.is_triangles:
+        shape = f"{anim.n_vertices} vertices, {anim.n_faces} faces"
+    else:
+        shape = f"{anim.n_vertices} vertices, {clean.cleaned_surface(anim).n_polygons} polygons"
     print(f"wrote {n_frames} frames ({shape}){libs} to {args.output}")
     return 0
