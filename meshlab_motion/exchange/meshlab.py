@@ -1,4 +1,6 @@
-"""OFF and PLY frames read through pymeshlab (imported only when such a file is read)."""
+"""Frames read through pymeshlab (imported only when such a file is read): the fallback for OFF variants
+the numpy reader does not handle (``OFF BINARY``, ...). pymeshlab splits polygons into triangles on load;
+``_read_with_pymeshlab`` says when it did, so the caller can name the loss."""
 
 from __future__ import annotations
 
@@ -13,7 +15,10 @@ from .paths import where as _where
 
 
 def _read_with_pymeshlab(path: Path, frame: int | None, ms=None):
-    """Read an OFF/PLY (or any pymeshlab-readable) file; return ``(vertices, faces)``."""
+    """Read an OFF/PLY (or any pymeshlab-readable) file; return ``(vertices, triangles, split)``.
+
+    ``split`` is True when the header declares fewer faces than pymeshlab made triangles (it split
+    polygons)."""
     import pymeshlab
 
     where = _where(path, frame)
@@ -44,12 +49,7 @@ def _read_with_pymeshlab(path: Path, frame: int | None, ms=None):
     if faces.shape[0] == 0:
         raise SequenceError(f"{where}: no faces in the file")
     declared = _declared_face_count(path)
-    if declared is not None and faces.shape[0] > declared:
-        raise SequenceError(
-            f"{where}: the file's {declared} faces include polygons (pymeshlab made {faces.shape[0]} "
-            "triangles of them); only triangles are supported: triangulate the frames first"
-        )
-    return verts, faces
+    return verts, faces, declared is not None and faces.shape[0] > declared
 
 
 def _declared_face_count(path: Path) -> int | None:

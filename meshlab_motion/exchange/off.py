@@ -149,7 +149,9 @@ def read_off_frame(path, frame: int | None = None) -> FrameMesh:
 def _with_pymeshlab(path: Path, frame: int | None) -> FrameMesh:
     from .meshlab import _read_with_pymeshlab
 
-    verts, faces = _read_with_pymeshlab(path, frame)
+    verts, faces, split = _read_with_pymeshlab(path, frame)
+    lost = ["polygons of OFF files read through pymeshlab (it splits them into triangles)"] if split else []
     return FrameMesh(
-        vertices=verts, face_sizes=np.full(faces.shape[0], 3, dtype=np.int64), face_corners=faces.reshape(-1)
+        vertices=verts, face_sizes=np.full(faces.shape[0], 3, dtype=np.int64), face_corners=faces.reshape(-1),
+        lost=lost,
     )
