@@ -631,6 +631,7 @@ class _ObjLayout:
         self.surface = surface
         self.n = n_vertices
         self.vdigits = 17 if precision is None else int(precision)
+        self.short_digits = None  # see frame_text
         decimals = surface.extras.get("obj", {}).get("vn_decimals") if surface.extras else None
         if precision is not None:
             self.nfmt = "vn " + " ".join([f"%.{int(precision)}g"] * 3) + "\n"
@@ -681,19 +682,29 @@ class _ObjLayout:
             )
             lo = hi
 
-    def frame_text(self, positions: np.ndarray, normals: np.ndarray | None, mtllib) -> str:
-        p = self.vdigits
+    def _vfmt(self, digits: int) -> str:
+        fields = [f"%.{digits}g"] * 3
         if self.colors is not None:
-            vals = np.concatenate([positions, self.colors], axis=1)
-            vfmt = "v " + " ".join([f"%.{p}g"] * 3 + [f"%.{self.cdigits}g"] * self.colors.shape[1]) + "\n"
-        else:
-            vals = positions
-            vfmt = f"v %.{p}g %.{p}g %.{p}g\n"
+            fields += [f"%.{self.cdigits}g"] * self.colors.shape[1]
+        return "v " + " ".join(fields) + "\n"
+
+    def frame_text(self, positions: np.ndarray, normals: np.ndarray | None, mtllib) -> str:
+        """One frame's OBJ text. With ``short_digits`` set, ``v`` values are written with that many
+        significant digits when they read back exactly (checked block by block), else with 17."""
+        vals = positions if self.colors is None else np.concatenate([positions, self.colors], axis=1)
+        short = self.short_digits
+        vfmt = self._vfmt(self.vdigits if short is None else short)
         parts = [f"mtllib {name}\n" for name in mtllib]
         nfmt = self.nfmt
         for (a, b), uv_text, (na, nb), nrm_text, tail in self.blocks:
             if b > a:
-                parts.append((vfmt * (b - a)) % tuple(vals[a:b].ravel().tolist()))
+                block = vals[a:b]
+                text = (vfmt * (b - a)) % tuple(block.ravel().tolist())
+                if short is not None:
+                    back = np.fromstring(text.replace("v ", " "), sep=" ")
+                    if not np.array_equal(back, block.ravel()):
+                        text = (self._vfmt(17) * (b - a)) % tuple(block.ravel().tolist())
+                parts.append(text)
             parts.append(uv_text)
             if nrm_text is not None:
                 parts.append(nrm_text)
@@ -751,9 +762,10 @@ def write_sequence(
         (``sequence.recompute_normals``) in the input's layout. So are they when the input's normals
         differed between frames (``surface.extras["normals_vary"]``). Otherwise they are written as read.
     precision : int, optional
-        Significant digits of ``v`` (and recomputed ``vn``) values; ``None``: 17 (exact round trip).
-        ``vt``, colours and unchanged ``vn`` are always written with the fewest digits that read back
-        exactly.
+        Significant digits of ``v`` (and recomputed ``vn``) values. ``None``: exact; positions that did not
+        move are written with the fewest digits (from frame 1) that read back exactly in every block of
+        lines, checked per frame (17 where they do not), moved ones with 17. ``vt``, colours and
+        unchanged ``vn`` are always written with the fewest digits that read back exactly.
 
     Returns
     -------
@@ -775,6 +787,10 @@ def write_sequence(
     out = check_output_dir(output, inputs=inputs, overwrite=overwrite)
     recompute = surface.normals is not None and (moved or bool(surface.extras.get("normals_vary")))
     layout = _ObjLayout(surface, n, precision=precision, static_normals=not recompute)
+    if precision is None and not moved:
+        # the input's own values: as few digits as read back exactly (frame 1 decides, every block checks)
+        digits = _digits_exact(frames[0])
+        layout.short_digits = digits if digits < 17 else None
     mtl_per_frame, mtl_files = _mtl_outputs(surface, len(finals))
     taken = sorted(set(mtl_files) & set(finals))
     if taken:
