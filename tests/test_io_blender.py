@@ -87,6 +87,9 @@ def test_blender_quads_clean_gives_the_files_back(tmp_path):
         a = (src / name).read_text().splitlines()
         b = (tmp_path / name).read_text().splitlines()
         assert [x for x in b if x[:2] == "f "] == [x for x in a if x[:2] == "f "]
+        # positions with as few digits as read back exactly: no line longer than Blender's %.6f
+        vb, va = [x for x in b if x[:2] == "v "], [y for y in a if y[:2] == "v "]
+        assert all(len(x) <= len(y) for x, y in zip(vb, va, strict=True))
         keep = ("o ", "s ", "us", "mt", "g ")
         assert [x for x in b if x[:2] in keep] == [x for x in a if x[:2] in keep]
         assert (tmp_path / name.replace(".obj", ".mtl")).read_bytes() == (
