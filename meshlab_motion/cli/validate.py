@@ -1,9 +1,10 @@
 """``meshlab-motion validate INPUT...`` and ``meshlab-motion clean INPUT... -o OUTDIR``.
 
-``validate`` loads the frame set, checks it (shared connectivity, finite coordinates, face indices,
-triangles only) and prints frames, vertices, faces, bounding box and what cleaning would change;
-``--json`` prints the same as JSON. ``clean`` applies the cleaning and writes one OBJ per frame with
-the input's file names (``.off``/``.ply`` become ``.obj``).
+``validate`` loads the frame set, checks it (shared connectivity, finite coordinates, face indices) and
+prints frames, vertices, polygons by size, attributes, bounding box, what cleaning would change and what
+the loader repaired or ignored; ``--json`` prints the same as JSON. ``clean`` applies the cleaning and
+writes one OBJ per frame with the input's file names (``.off``/``.ply`` become ``.obj``), polygons, UVs,
+normals, groups and materials.
 """
 
 from __future__ import annotations
@@ -48,6 +49,42 @@ def _source(args):
     return args.inputs[0] if len(args.inputs) == 1 else list(args.inputs)
 
 
+_SIZE_NAMES = {3: "triangle", 4: "quad"}
+
+
+def _polygon_line(by_size: dict) -> str:
+    """``"120 triangles, 3800 quads, 2 5-gons"``."""
+    parts = [f"{n} {_SIZE_NAMES.get(int(k), f'{k}-gon')}{'s' if n != 1 else ''}" for k, n in by_size.items()]
+    return ", ".join(parts)
+
+
+def _attribute_lines(p: dict) -> list[str]:
+    """The attributes part of ``format_summary``."""
+    out = []
+    if p["uv"]:
+        u = p["uv"]
+        out.append(
+            f"{u['values']} texture coordinates on {u['corners_with']} corners, {u['islands']} UV island(s)"
+        )
+    if p["normals"]:
+        nrm = p["normals"]
+        vary = ", moving with the mesh (recomputed when written)" if nrm["vary_between_frames"] else ""
+        out.append(f"{nrm['values']} normals on {nrm['corners_with']} corners{vary}")
+    if p["colors"]:
+        out.append("vertex colours (" + ("RGBA" if p["colors"] == 4 else "RGB") + ")")
+    for key, what in (("materials", "materials"), ("objects", "objects"), ("groups", "groups"),
+                      ("smoothing", "smoothing groups")):
+        if p[key]:
+            shown = ", ".join(p[key][:6]) + (f", ... ({len(p[key])})" if len(p[key]) > 6 else "")
+            out.append(f"{what}: {shown}")
+    m = p["mtllib"]
+    if m["names"]:
+        out.append(
+            f"material libraries: {len(m['names'])} named by {m['frames_with']} frames, {len(m['read'])} read"
+        )
+    return out
+
+
 def format_summary(s: dict) -> str:
     """The human-readable form of ``summary.sequence_summary``."""
     c = s["cleaning"]
@@ -55,10 +92,26 @@ def format_summary(s: dict) -> str:
     hi = ", ".join(f"{x:.6g}" for x in s["bbox"]["max"])
     names = s["frame_order"]
     order = ", ".join(names[:4]) + (f", ..., {names[-1]}" if len(names) > 4 else "")
+    p = s.get("polygons")
     lines = [
         f"frames:   {s['frames']}  ({order})",
         f"vertices: {s['vertices']}",
-        f"faces:    {s['faces']}",
+    ]
+    if p and set(p["by_size"]) != {"3"}:
+        lines.append(
+            f"faces:    {s['polygon_count']} polygons ({_polygon_line(p['by_size'])}); "
+            f"{s['faces']} triangles in the fixed triangulation"
+        )
+    else:
+        lines.append(f"faces:    {s['faces']}")
+    for gap in s.get("frame_number_gaps", []):
+        lines.append(f"          frame numbers jump from {gap[0]} to {gap[1]}")
+    if p:
+        attrs = _attribute_lines(p)
+        if attrs:
+            lines.append("carries:  " + attrs[0])
+            lines += ["          " + a for a in attrs[1:]]
+    lines += [
         f"bbox:     min ({lo})  max ({hi})  diagonal {s['bbox']['diagonal']:.6g}",
         "cleaning: "
         + ", ".join(
@@ -75,7 +128,8 @@ def format_summary(s: dict) -> str:
             f"          {c['coincide_in_frame1_only']} vertices coincide in frame 1 but separate later "
             "(kept apart)"
         )
-    lines.append(f"after cleaning: {c['vertices_after']} vertices, {c['faces_after']} faces")
+    kind = "faces" if not p or set(p["by_size"]) == {"3"} else "triangles"
+    lines.append(f"after cleaning: {c['vertices_after']} vertices, {c['faces_after']} {kind}")
     t = s.get("topology")
     if t:
         lines.append(
@@ -83,6 +137,13 @@ def format_summary(s: dict) -> str:
             f"{t['non_manifold_edges']} non-manifold edges, "
             f"{t['non_manifold_vertices']} non-manifold vertices"
         )
+    for notice in s.get("notices", []):
+        lines.append(f"notice:   {notice}")
+    st = s.get("statements", {})
+    for key, what in (("unknown_statements", "ignored"), ("dropped_statements", "dropped (not polygons)")):
+        if st.get(key):
+            counts = ", ".join(f"{kw} ({n})" for kw, n in st[key].items())
+            lines.append(f"statements {what}: {counts}")
     return "\n".join(lines)
 
 
@@ -111,7 +172,7 @@ def run_validate(args) -> int:
 
 
 def run_clean(args) -> int:
-    from .. import exchange
+    from .. import clean, exchange
     from ..exchange.write import write_sequence
     from .args import check_sequence_output, format_options, input_paths, load_options
 
@@ -120,14 +181,21 @@ def run_clean(args) -> int:
     # refuse a bad output before the (possibly long) load
     check_sequence_output(args.output, inputs=paths, overwrite=args.overwrite)
     anim = exchange.load_sequence(source, **load_options(args))
+    for notice in anim.notices:
+        print(f"notice: {notice}")
     written = write_sequence(
         args.output, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision
     )
     c = anim.cleaning.counts
+    n_frames = sum(1 for p in written if p.suffix.lower() == ".obj")
+    extra = len(written) - n_frames
+    libs = f" and {extra} material librar{'y' if extra == 1 else 'ies'}" if extra else ""
     print("cleaned: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items()))
+    surface = anim.polygons
+    if surface.is_triangles:
+        shape = f"{anim.n_vertices} vertices, {anim.n_faces} faces"
+    else:
+        shape = f"{anim.n_vertices} vertices, {clean.cleaned_surface(anim).n_polygons} polygons"
     what = f"{len(written)} files" if len(written) != 1 else "1 file"
-    print(
-        f"wrote {anim.n_frames} frames ({anim.n_vertices} vertices, {anim.n_faces} faces) "
-        f"to {args.output} ({what})"
-    )
+    print(f"wrote {anim.n_frames} frames ({shape}){libs} to {args.output} ({what})")
     return 0
