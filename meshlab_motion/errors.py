@@ -38,3 +38,9 @@ class ParameterError(MeshlabMotionError):
 
 class DroppedDataWarning(UserWarning):
     """Something the input carries cannot be kept (read or written); the message names it in one line."""
+
+
+class LoadNotice(UserWarning):
+    """A one-line remark of the loader about something it accepted and repaired (flipped quad diagonals
+    made consistent, renumbered frames, missing material libraries); also kept in ``Animation.notices``.
+    Front ends print it as a note, not as a problem."""

@@ -86,6 +86,8 @@ def test_truncated_before_coefficients_is_rejected(coded):
     secs = read_container(data)
     for sid in SECTION_ORDER[:-1]:
         s = secs[sid]
+        if not s.length:  # an empty section (attributes of a triangle mesh) cannot be cut inside
+            continue
         with pytest.raises(BitstreamError, match=f"truncated in section {s.name}|truncated inside"):
             decode_bytes(data[: s.offset + max(s.length - 1, 0)] if s.length else data[: s.offset - 1])
     with pytest.raises(BitstreamError, match="too short|truncated"):
@@ -219,6 +221,29 @@ def test_golden_file_reencodes_identically_and_decodes_to_expected_frames():
     expected = np.load(make_golden.EXPECTED)
     out = decode_bytes(golden).animation.frames
     np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+
+
+def test_version_1_golden_file_still_decodes_to_the_same_frames():
+    old = make_golden.GOLDEN_V1.read_bytes()
+    assert old[4] == 1
+    dec = decode_bytes(old)
+    np.testing.assert_allclose(dec.animation.frames, np.load(make_golden.EXPECTED), rtol=0, atol=1e-12)
+    assert dec.animation.surface is None and file_info(old)["format_version"] == 1
+
+
+def test_quad_golden_file_keeps_polygons_uvs_and_materials():
+    golden = make_golden.GOLDEN_QUADS.read_bytes()
+    assert make_golden.encode_golden_quads() == golden
+    dec = decode_bytes(golden)
+    want = make_golden.quad_animation().surface
+    got = dec.animation.surface
+    np.testing.assert_array_equal(got.face_sizes, want.face_sizes)
+    np.testing.assert_array_equal(got.face_corners, want.face_corners)
+    np.testing.assert_array_equal(got.uv_index, want.uv_index)
+    assert np.abs(got.uv - want.uv).max() <= 1 / 8192
+    assert got.statements == want.statements
+    np.testing.assert_allclose(dec.animation.frames, np.load(make_golden.EXPECTED), rtol=0, atol=1e-12)
+    assert file_info(golden)["attributes"]["polygon_sizes"] == {4: 64}
 
 
 def test_file_info(coded, wave):

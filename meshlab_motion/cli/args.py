@@ -216,6 +216,11 @@ def add_rate_arguments(p) -> None:
         default=DEFAULT_TEMPORAL,
         help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
     )
+    g.add_argument(
+        "--exact-attributes",
+        action="store_true",
+        help="store UVs bit-exact (default: quantized to 1/8192 of their range, half a texel at 4K)",
+    )
 
 
 def rate_options(args) -> dict:
@@ -224,6 +229,8 @@ def rate_options(args) -> dict:
     out = {k: v for k, v in out.items() if v is not None}
     if getattr(args, "time_transform", None) is not None:
         out["temporal"] = args.time_transform
+    if getattr(args, "exact_attributes", False):
+        out["exact_attributes"] = True
     return out
 
 
@@ -328,8 +335,11 @@ def run_script(prog: str, parser, run, argv=None) -> int:
 
     args = parser.parse_args(argv)
 
+    from ..errors import LoadNotice
+
     def show(message, category, filename, lineno, file=None, line=None):
-        print(f"{prog}: warning: {message}", file=sys.stderr)
+        kind = "note" if issubclass(category, LoadNotice) else "warning"
+        print(f"{prog}: {kind}: {message}", file=sys.stderr)
 
     with warnings.catch_warnings():
         warnings.showwarning = show

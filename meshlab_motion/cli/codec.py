@@ -58,6 +58,11 @@ def format_info(info: dict) -> str:
             f"    {s['name']:<13} offset {s['offset']:>9}  length {s['length']:>9}  crc32 {s['crc32']}"
             + ("  TRUNCATED" if s["truncated"] else "")
         )
+    a = info.get("attributes")
+    if a and not a["empty"]:
+        parts = ", ".join(f"{k} {v}" for k, v in a["bytes"].items() if v)
+        sizes = " ".join(f"{k}:{n}" for k, n in a["polygon_sizes"].items())
+        lines.append(f"  attributes: {a['total']} bytes ({parts}); polygons by corners {sizes}")
     if "plane_bytes" in info:
         lines.append(
             "  coefficient bytes per bit-plane (top first): " + " ".join(map(str, info["plane_bytes"]))

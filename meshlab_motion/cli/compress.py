@@ -80,10 +80,6 @@ def format_summary(report: dict, source: str) -> str:
     return "\n".join(lines)
 
 
-def format_notices(notices) -> str:
-    return "\n".join(f"note: {n}" for n in notices)
-
-
 def run_compress(args) -> int:
     """``compress``: ``pipeline.compress`` with the command line's settings; prints the summary."""
     from .. import pipeline

@@ -156,10 +156,20 @@ def _emit(text: str) -> None:
         os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail too
 
 
+def _notices_in_report() -> None:
+    """validate and clean print the loader's notices in their report: not again as warnings."""
+    import warnings
+
+    from ..errors import LoadNotice
+
+    warnings.simplefilter("ignore", LoadNotice)
+
+
 def run_validate(args) -> int:
     from .. import exchange, summary
     from .args import format_options, load_options
 
+    _notices_in_report()
     if format_options(args):  # one-file formats' options (--prim, --topology)
         anim = exchange.load_sequence(_source(args), **load_options(args))
         summary = summary.sequence_summary(anim, _source(args))
@@ -176,6 +186,7 @@ def run_clean(args) -> int:
     from ..exchange.write import write_sequence
     from .args import check_sequence_output, format_options, input_paths, load_options
 
+    _notices_in_report()
     source = _source(args)
     paths = input_paths(source, format_options(args))
     # refuse a bad output before the (possibly long) load

@@ -26,7 +26,9 @@ from ..errors import BitstreamError, UnsupportedVersionError
 # Frozen on-disk constants. DO NOT CHANGE: files in the wild depend on them. Add new IDs, never reuse.
 # ---------------------------------------------------------------------------------------------------
 MAGIC = b"MMC\x1a"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions this build reads (version 1: no attributes section).
+READABLE_VERSIONS = (1, 2)
 
 SECTION_HEADER = 1
 SECTION_NAMES = 2
@@ -36,6 +38,7 @@ SECTION_LABELS = 5
 SECTION_INDEX = 6
 SECTION_COEFFICIENTS = 7
 SECTION_TEMPORAL = 8
+SECTION_ATTRIBUTES = 9  # version 2: polygons, UVs, normal layout, colours, statements, materials
 
 SECTION_NAMES_BY_ID = {
     SECTION_HEADER: "header",
@@ -46,9 +49,10 @@ SECTION_NAMES_BY_ID = {
     SECTION_INDEX: "index",
     SECTION_COEFFICIENTS: "coefficients",
     SECTION_TEMPORAL: "temporal",
+    SECTION_ATTRIBUTES: "attributes",
 }
 #: Sections every version-1 file holds, in this order.
-SECTION_ORDER = (
+SECTION_ORDER_V1 = (
     SECTION_HEADER,
     SECTION_NAMES,
     SECTION_CONNECTIVITY,
@@ -58,6 +62,19 @@ SECTION_ORDER = (
     SECTION_INDEX,
     SECTION_COEFFICIENTS,
 )
+#: Sections every version-2 file holds, in this order (the attributes section may be empty).
+SECTION_ORDER = (
+    SECTION_HEADER,
+    SECTION_NAMES,
+    SECTION_CONNECTIVITY,
+    SECTION_CLEANING,
+    SECTION_ATTRIBUTES,
+    SECTION_LABELS,
+    SECTION_TEMPORAL,
+    SECTION_INDEX,
+    SECTION_COEFFICIENTS,
+)
+SECTION_ORDERS = {1: SECTION_ORDER_V1, 2: SECTION_ORDER}
 
 TEMPORAL_NONE = 0  # coefficients coded frame by frame
 TEMPORAL_DCT = 1  # orthonormal DCT-II along time inside each temporal cluster
@@ -208,6 +225,11 @@ def write_container(sections: list[tuple[int, bytes]]) -> bytes:
     return prefix + directory + dir_crc + b"".join(p for _, p in sections)
 
 
+def container_version(data: bytes) -> int:
+    """The format version in a file's prefix (checked by :func:`read_container`)."""
+    return int(_PREFIX.unpack_from(bytes(data[: _PREFIX.size]), 0)[1]) if len(data) >= _PREFIX.size else 0
+
+
 def read_container(data: bytes, *, allow_truncated_last: bool = True) -> dict[int, Section]:
     """Parse the container and verify CRCs.
 
@@ -231,9 +253,10 @@ def read_container(data: bytes, *, allow_truncated_last: bool = True) -> dict[in
     magic, version, n = _PREFIX.unpack_from(data, 0)
     if magic != MAGIC:
         raise BitstreamError(f"not a meshlab-motion file (magic {magic!r}, expected {MAGIC!r})")
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise UnsupportedVersionError(
-            f"format version {version} is not supported (this build reads version {FORMAT_VERSION})"
+            f"format version {version} is not supported (this build reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))})"
         )
     if not 1 <= n <= 64:
         raise BitstreamError(f"implausible section count {n}")
@@ -263,7 +286,7 @@ def read_container(data: bytes, *, allow_truncated_last: bool = True) -> dict[in
         pos += length
     if pos < len(data):
         raise BitstreamError(f"{len(data) - pos} unexpected bytes after the last section")
-    for sid in SECTION_ORDER:
+    for sid in SECTION_ORDERS[version]:
         if sid not in out:
             raise BitstreamError(f"missing section {SECTION_NAMES_BY_ID[sid]}")
     return out

@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import BitstreamError, ParameterError
 from ..sequence import Animation, Cleaning
-from . import bitplane
+from . import attributes, bitplane
 from .bitstream import (
+    SECTION_ATTRIBUTES,
     SECTION_CLEANING,
     SECTION_COEFFICIENTS,
     SECTION_CONNECTIVITY,
@@ -259,7 +260,14 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
         removed_positions=np.ascontiguousarray(removed[sel]),
         counts={},
     )
-    anim = Animation(out, faces, tuple(names[i] for i in sel), cleaning)
+    surface = (
+        attributes.decode_surface(sections[SECTION_ATTRIBUTES].data, original_faces, h.n_original, h.n_frames)
+        if SECTION_ATTRIBUTES in sections
+        else None
+    )
+    if surface is not None and surface.mtllib:
+        surface = replace(surface, mtllib=tuple(surface.mtllib[int(i)] for i in sel))
+    anim = Animation(out, faces, tuple(names[i] for i in sel), cleaning, surface=surface)
     return Decoded(
         animation=anim,
         analysis=CodedLabels(frame_labels, seg_labels),
@@ -300,10 +308,10 @@ def file_info(data: bytes) -> dict:
     data = bytes(data)
     sections = read_container(data)
     h = unpack_header(sections[SECTION_HEADER].data)
-    from .bitstream import FORMAT_VERSION
+    from .bitstream import container_version
 
     info = {
-        "format_version": FORMAT_VERSION,
+        "format_version": container_version(data),
         "bytes": len(data),
         "bpvf": 8.0 * len(data) / (h.n_frames * h.n_original),
         "header": {k: getattr(h, k) for k in h.__dataclass_fields__},
@@ -319,6 +327,8 @@ def file_info(data: bytes) -> dict:
             for s in sections.values()
         ],
     }
+    if SECTION_ATTRIBUTES in sections:
+        info["attributes"] = attributes.surface_info(sections[SECTION_ATTRIBUTES].data)
     try:
         levels, lengths, _ = _read_index(sections[SECTION_INDEX].data, h)
         info["plane_bytes"] = lengths.sum(axis=1).tolist()

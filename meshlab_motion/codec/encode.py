@@ -22,10 +22,11 @@ import numpy as np
 from .. import metrics
 from ..errors import ParameterError
 from ..sequence import Animation, restore_input_order
-from . import bitplane
+from . import attributes, bitplane
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
+    SECTION_ATTRIBUTES,
     SECTION_CLEANING,
     SECTION_COEFFICIENTS,
     SECTION_CONNECTIVITY,
@@ -97,9 +98,18 @@ class Prepared:
 
 
 def prepare(
-    anim: Animation, params, *, analysis=None, temporal: str = DEFAULT_TEMPORAL, progress=None
+    anim: Animation,
+    params,
+    *,
+    analysis=None,
+    temporal: str = DEFAULT_TEMPORAL,
+    progress=None,
+    exact_attributes: bool = False,
 ) -> Prepared:
-    """Analysis, bases, transform and the step-independent sections of a file."""
+    """Analysis, bases, transform and the step-independent sections of a file.
+
+    ``exact_attributes`` stores UVs bit-exact (see ``attributes.encode_surface``) instead of within
+    1/8192 of their range."""
     from ..method import analyse
 
     if temporal not in TEMPORAL_IDS:
@@ -138,6 +148,18 @@ def prepare(
     else:  # cleaned faces not derivable from the input faces: store them too
         cleaning += b"\x01" + encode_faces(anim.faces)
     fixed[SECTION_CLEANING] = cleaning
+    surface = anim.surface if anim.surface is not None and not anim.surface.is_plain else None
+    fixed[SECTION_ATTRIBUTES] = (
+        attributes.encode_surface(
+            surface,
+            cl.n_original,
+            exact=exact_attributes,
+            original_faces=cl.original_faces,
+            n_frames=anim.n_frames,
+        )
+        if surface is not None
+        else b""
+    )
     sec["side_info"] = time.perf_counter() - t
     return Prepared(anim, analysis, bases, coeffs, klt, tid, fixed, sec)
 
@@ -292,6 +314,7 @@ def assemble(prep: Prepared, step: float, rounding: float, bias: float, qz=None)
         (SECTION_NAMES, prep.fixed_sections[SECTION_NAMES]),
         (SECTION_CONNECTIVITY, prep.fixed_sections[SECTION_CONNECTIVITY]),
         (SECTION_CLEANING, prep.fixed_sections[SECTION_CLEANING]),
+        (SECTION_ATTRIBUTES, prep.fixed_sections[SECTION_ATTRIBUTES]),
         (SECTION_LABELS, prep.fixed_sections[SECTION_LABELS]),
         (SECTION_TEMPORAL, temporal_section(qz)),
         (SECTION_INDEX, index),
@@ -360,6 +383,7 @@ def encode_animation(
     bias: float = DEFAULT_BIAS,
     return_report: bool = False,
     progress=None,
+    exact_attributes: bool = False,
 ):
     """Compress an animation to the bytes of an ``.mmc`` file.
 
@@ -394,7 +418,10 @@ def encode_animation(
         raise ParameterError(f"rounding must be in [0, 0.5] and bias in [0, 1], got {rounding}, {bias}")
     rounding, bias = header_fraction(rounding), header_fraction(bias)
     t0 = time.perf_counter()
-    prep = prepare(anim, params, analysis=analysis, temporal=temporal, progress=progress)
+    prep = prepare(
+        anim, params, analysis=analysis, temporal=temporal, progress=progress,
+        exact_attributes=exact_attributes,
+    )
     diag = max(anim.bbox_diagonal(), 1e-300)
     search = {}
     klt = prep.temporal == TEMPORAL_KLT

@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from ..clean import clean_sequence
-from ..errors import DroppedDataWarning, ParameterError, SequenceError
+from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
 from ..sequence import Animation, Surface, fan_triangulate
 from .frame import FrameMesh
 from .paths import resolve_frame_paths, select_frames
@@ -634,7 +634,12 @@ def load_sequence(
 
 
 def finish_sequence(raw: RawSequence, *, max_vertices: int | None = None, clean: bool = True) -> Animation:
-    """Cap, check and clean a :class:`RawSequence` into an ``Animation`` (what every reader shares)."""
+    """Cap, check and clean a :class:`RawSequence` into an ``Animation`` (what every reader shares).
+
+    Each of the reader's notices is also issued as a ``errors.LoadNotice`` warning, so every front end
+    shows it in one line without asking for it."""
+    for notice in raw.notices:
+        warnings.warn(notice, LoadNotice, stacklevel=3)
     data, surface = raw.frames, raw.surface
     if max_vertices is not None:
         data, surface = cap_vertices(data, surface, max_vertices)

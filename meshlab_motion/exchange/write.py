@@ -25,7 +25,9 @@ def output_format(output) -> str:
     name in ``load.SEQUENCE_FORMATS`` (``"usd"``, ``"pointcache"``, ``"gltf"``, ...)."""
     p = Path(output)
     suffix = p.suffix.lower()
-    if suffix in SEQUENCE_FORMATS and not p.is_dir():
+    if suffix in SEQUENCE_FORMATS:
+        if p.is_dir():
+            raise ParameterError(f"{output}: is a folder; a {suffix} output is one file")
         return SEQUENCE_FORMATS[suffix]
     if suffix in (".obj", ".ply", ".off", ".mmc") and not p.is_dir():
         raise ParameterError(

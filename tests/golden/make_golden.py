@@ -1,8 +1,14 @@
-"""Regenerate the golden .mmc file(s) of this folder: ``python tests/golden/make_golden.py``.
+"""Regenerate the golden .mmc files of this folder: ``python tests/golden/make_golden.py``.
 
 The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed, so re-encoding it
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
-deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
+deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``); the
+files of older versions stay, and must still decode to the same frames:
+
+``wave-grid-v1.mmc``      version 1 (no attributes section), decode-only since version 2
+``wave-grid-v2.mmc``      the same triangle grid, current version (empty attributes section)
+``quad-grid-v2.mmc``      the grid as quads with UVs, two materials and an object name (attributes)
+``wave-grid-v1.decoded.npy`` the frames all three decode to
 """
 
 from __future__ import annotations
@@ -12,7 +18,9 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN = HERE / "wave-grid-v1.mmc"
+GOLDEN_V1 = HERE / "wave-grid-v1.mmc"
+GOLDEN = HERE / "wave-grid-v2.mmc"
+GOLDEN_QUADS = HERE / "quad-grid-v2.mmc"
 EXPECTED = HERE / "wave-grid-v1.decoded.npy"
 STEP = 1e-3
 
@@ -43,6 +51,28 @@ def golden_animation():
     return Animation(X, faces, names)
 
 
+def quad_animation():
+    """The wave grid as 64 quads with per-vertex UVs (u, v), materials ``top``/``bottom``, object ``grid``."""
+    from meshlab_motion import Animation
+    from meshlab_motion.sequence import Surface
+
+    X, _, names = wave_grid()
+    n = 9
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    quads = np.stack([a, a + n, a + n + 1, a + 1], 1)
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    surface = Surface(
+        face_sizes=np.full(len(quads), 4),
+        face_corners=quads.ravel(),
+        uv=np.stack([u.ravel(), v.ravel()], 1),
+        uv_index=quads.ravel(),
+        statements=((0, "o", "grid"), (0, "usemtl", "top"), (32, "usemtl", "bottom")),
+    )
+    triangles, _ = surface.triangles()
+    return Animation(X, triangles, names, surface=surface)
+
+
 def golden_params():
     from meshlab_motion.method import Params
 
@@ -55,13 +85,21 @@ def encode_golden() -> bytes:
     return encode_animation(golden_animation(), golden_params(), step=STEP)
 
 
+def encode_golden_quads() -> bytes:
+    from meshlab_motion.codec import encode_animation
+
+    return encode_animation(quad_animation(), golden_params(), step=STEP)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
     data = encode_golden()
     GOLDEN.write_bytes(data)
-    np.save(EXPECTED, decode_bytes(data).animation.frames)
-    print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
+    GOLDEN_QUADS.write_bytes(encode_golden_quads())
+    if not EXPECTED.exists():  # the frames are pinned since version 1: never rewritten
+        np.save(EXPECTED, decode_bytes(data).animation.frames)
+    print(f"wrote {GOLDEN} ({len(data)} bytes) and {GOLDEN_QUADS}")
 
 
 if __name__ == "__main__":
