@@ -58,7 +58,8 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(b"MM")
     v2 = bytearray(data)
     v2[4:6] = struct.pack("<H", bitstream.FORMAT_VERSION + 1)
-    with pytest.raises(UnsupportedVersionError, match=f"format version {bitstream.FORMAT_VERSION + 1} is not"):
+    newer = bitstream.FORMAT_VERSION + 1
+    with pytest.raises(UnsupportedVersionError, match=f"format version {newer} is not supported"):
         bitstream.read_container(bytes(v2))
     d = bytearray(data)
     d[10] ^= 0x40  # inside the directory
