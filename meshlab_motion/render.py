@@ -1,9 +1,12 @@
 """Headless rendering of an animation with a per-vertex field as colours: PNG frames, GIF or MP4.
 
 The layout is original | reconstruction side by side (two copies of the mesh offset across the image),
-coloured by one field on one scale fixed over the whole sequence, seen by one fixed camera that frames
-every frame. Text (frame, field, scale, KG error) and a colour legend are drawn onto the captured
-images with PIL.
+coloured by one field on one scale fixed over the whole sequence, seen by one camera: fixed (framing
+every frame of the whole trajectory) or following a travelling model (:func:`follow_shifts`: the
+bounding-box centres smoothed over time, constant zoom), chosen automatically (``camera="auto"``) when
+the model travels more than its own size; the view direction is ``side``, ``front``, ``top`` or any
+``x,y,z`` (:func:`view_axes`). Text (frame, field, scale, KG error) and a colour legend are drawn
+onto the captured images with PIL.
 
 Drawing happens in a child process (:mod:`meshlab_motion.render_worker`, open3d's legacy Visualizer)
 under an Xvfb server this module starts when ``DISPLAY`` is unset. A progress-based watchdog kills a
@@ -75,24 +78,122 @@ class Camera:
         return u, v, z
 
 
-def view_axes(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A side view of a bounding box: ``(front, up, right)``, each a ``(3,)`` unit axis.
+VIEWS = ("side", "front", "top")
+CAMERAS = ("fixed", "follow", "auto")
+#: ``camera="auto"`` follows a model whose bounding-box centre travels more than this many times the
+#: model's own size (median bounding-box diagonal of a frame).
+FOLLOW_TRAVEL = 1.0
+#: Temporal smoothing of the follow camera: Gaussian sigma in frames.
+FOLLOW_SIGMA = 4.0
 
-    The camera looks along ``-front`` at the box's largest face (``front`` is the axis of smallest
-    extent); ``up`` is +y unless y is the view axis (then +z); ``right = up x front``, the image's
-    horizontal axis.
+
+def parse_view(view) -> str | np.ndarray:
+    """Check a view direction: ``"side"``, ``"front"``, ``"top"``, or ``"x,y,z"`` / a (3,) vector.
+
+    Returns the name, or the direction as a ``(3,)`` unit vector (the camera sits on that side of the
+    model and looks back along it).
+    """
+    if isinstance(view, str) and view in VIEWS:
+        return view
+    try:
+        v = np.array([float(x) for x in view.split(",")] if isinstance(view, str) else view, dtype=np.float64)
+    except (TypeError, ValueError):
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.isfinite(v).all() or not np.linalg.norm(v) > 0:
+        raise ParameterError(f"view must be side, front, top or a direction x,y,z (not all 0), got {view!r}")
+    return v / np.linalg.norm(v)
+
+
+def view_axes(lo: np.ndarray, hi: np.ndarray, view="side") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The camera axes for a view of a model whose bounding box is ``lo..hi``: ``(front, up, right)``.
+
+    The world's up axis is +y unless y is the box's smallest extent (then +z). ``front`` is where the
+    camera sits (it looks along ``-front``); ``right = up x front`` is the image's horizontal axis.
+
+    ``"side"`` (default): along the smallest extent, i.e. at the box's largest face (a walking animal in
+    profile). ``"front"``: along the larger horizontal extent (the animal head-on). ``"top"``: from
+    above, the larger horizontal extent across the image. A direction ``x,y,z``: from there, world up
+    up in the image (or the side axis when the direction is vertical).
     """
     extent = np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)
-    axis = int(np.argmin(extent))
-    front = np.eye(3)[axis]
-    up = np.eye(3)[1] if axis != 1 else np.eye(3)[2]
+    side = int(np.argmin(extent))
+    up_axis = 1 if side != 1 else 2
+    (long_axis,) = {0, 1, 2} - {side, up_axis}
+    eye = np.eye(3)
+    view = parse_view(view)
+    up = eye[up_axis]
+    if isinstance(view, np.ndarray):
+        front = view
+        if abs(float(front @ up)) > 0.999:
+            up = eye[side]
+    elif view == "side":
+        front = eye[side]
+    elif view == "front":
+        front = eye[long_axis]
+    else:  # top
+        front, up = eye[up_axis], eye[side]
+    up = up - (up @ front) * front
+    up /= np.linalg.norm(up)
     right = np.cross(up, front)
     return front, up, right
 
 
+def frame_boxes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame bounding boxes of ``points (F, V, 3)``: ``lo (F, 3)``, ``hi (F, 3)``."""
+    p = np.asarray(points, dtype=np.float64)
+    return p.min(axis=1), p.max(axis=1)
+
+
+def travel_ratio(points: np.ndarray) -> float:
+    """How far a model travels relative to its size: the extent of the path of its bounding-box centre
+    over the median diagonal of one frame's bounding box (``points (F, V, 3)``; 0 for a still model)."""
+    lo, hi = frame_boxes(points)
+    c = 0.5 * (lo + hi)
+    size = float(np.median(np.linalg.norm(hi - lo, axis=1)))
+    path = float(np.linalg.norm(c.max(axis=0) - c.min(axis=0)))
+    return path / size if size > 0 else 0.0
+
+
+def choose_camera(points: np.ndarray, camera: str = "auto") -> str:
+    """``"fixed"`` or ``"follow"``: ``auto`` follows when :func:`travel_ratio` exceeds
+    :data:`FOLLOW_TRAVEL` (the model travels more than its own size)."""
+    if camera not in CAMERAS:
+        raise ParameterError(f"camera must be one of {', '.join(CAMERAS)}, got {camera!r}")
+    if camera != "auto":
+        return camera
+    return "follow" if travel_ratio(points) > FOLLOW_TRAVEL else "fixed"
+
+
+def follow_shifts(points: np.ndarray, *, sigma: float = FOLLOW_SIGMA) -> np.ndarray:
+    """Where a follow camera looks in each frame: the bounding-box centres smoothed over time.
+
+    Parameters
+    ----------
+    points : (F, V, 3) float array
+    sigma : float
+        Gaussian smoothing along time, in frames (0: no smoothing; the ends are held, not mirrored).
+
+    Returns
+    -------
+    (F, 3) float64
+        Subtracting ``shifts[f]`` from frame ``f`` keeps the model in place for one fixed camera: the
+        equivalent of a camera that translates with the model (same orientation and zoom), without
+        the frame-to-frame jitter of the raw centres.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    if not sigma >= 0:
+        raise ParameterError(f"sigma must be >= 0, got {sigma}")
+    lo, hi = frame_boxes(points)
+    c = 0.5 * (lo + hi)
+    if sigma == 0 or c.shape[0] < 2:
+        return c
+    return gaussian_filter1d(c, sigma, axis=0, mode="nearest")
+
+
 def side_by_side(
     original: np.ndarray, reconstructed: np.ndarray | None, faces: np.ndarray, right: np.ndarray,
-    *, gap: float = 0.15,
+    *, gap: float = 0.15, per_frame: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Two copies of a mesh sequence placed side by side along ``right``.
 
@@ -106,6 +207,9 @@ def side_by_side(
         Unit axis along which the reconstruction is shifted (it appears to the right).
     gap : float
         Space between the copies, as a fraction of the sequence's extent along ``right``.
+    per_frame : bool
+        Measure that extent frame by frame (the largest one) instead of over the whole sequence: for a
+        travelling model seen by a follow camera, the copies stay one model-width apart.
 
     Returns
     -------
@@ -121,8 +225,12 @@ def side_by_side(
     B = np.asarray(reconstructed, dtype=np.float64)
     if B.shape != A.shape:
         raise ParameterError(f"reconstruction has shape {B.shape}, the original {A.shape}")
-    along = np.concatenate([A.reshape(-1, 3), B.reshape(-1, 3)]) @ right
-    width = float(along.max() - along.min())
+    if per_frame:
+        along = np.concatenate([A, B], axis=1) @ right  # (F, 2N)
+        width = float((along.max(axis=1) - along.min(axis=1)).max())
+    else:
+        along = np.concatenate([A.reshape(-1, 3), B.reshape(-1, 3)]) @ right
+        width = float(along.max() - along.min())
     offset = np.asarray(right, dtype=np.float64) * width * (1.0 + gap)
     vertices = np.concatenate([A, B + offset], axis=1)
     return vertices, np.concatenate([faces, faces + A.shape[1]]), offset
@@ -530,8 +638,11 @@ def annotate_image(
 class Layout:
     """Geometry and camera of a side-by-side rendering (see :func:`layout`).
 
-    ``vertices (F, V, 3)``, ``faces (M, 3)``, ``camera``, ``n_vertices`` (N, per copy), ``copies`` (1 or
-    2) and ``label_x`` (image column of each copy's centre).
+    ``vertices (F, V, 3)`` as drawn (follow camera: each frame moved by ``-shifts[f]``), ``faces (M, 3)``,
+    ``camera`` (one camera for every frame, in drawing coordinates), ``n_vertices`` (N, per copy),
+    ``copies`` (1 or 2), ``label_x`` (image column of each copy's centre), ``mode`` (``"fixed"`` or
+    ``"follow"``), ``shifts (F, 3)`` (zero for a fixed camera) and ``offset (3,)`` (the
+    reconstruction's shift beside the original).
     """
 
     vertices: np.ndarray
@@ -540,42 +651,77 @@ class Layout:
     n_vertices: int
     copies: int
     label_x: tuple[float, ...]
+    mode: str = "fixed"
+    shifts: np.ndarray | None = None
+    offset: np.ndarray | None = None
+
+    def to_view(self, points: np.ndarray, frame: int, copy: int = 0) -> np.ndarray:
+        """Drawing coordinates of world points ``(..., 3)`` of the original (``copy=0``) or the
+        reconstruction (``copy=1``) in ``frame``."""
+        p = np.asarray(points, dtype=np.float64)
+        if self.shifts is not None:
+            p = p - self.shifts[frame]
+        if copy == 1 and self.offset is not None:
+            p = p + self.offset
+        return p
 
 
 def layout(
     original: np.ndarray, reconstructed: np.ndarray | None, faces: np.ndarray, *, width: int = 640,
-    height: int = 480, show: str = "both",
+    height: int = 480, show: str = "both", camera: str = "fixed", view="side",
+    sigma: float = FOLLOW_SIGMA, margin: float = 0.05,
 ) -> Layout:
-    """Place the copies and frame them with one camera for the whole sequence.
+    """Place the copies and frame them with one camera.
 
-    ``show`` is ``"both"`` (original left, reconstruction right), ``"original"`` or ``"reconstructed"``.
+    Parameters
+    ----------
+    original : (F, N, 3) float array
+    reconstructed : (F, N, 3) float array or None
+    faces : (M, 3) int array
+    width, height : int
+        Image size.
+    show : {"both", "original", "reconstructed"}
+        Original left and reconstruction right, or one of them.
+    camera : {"fixed", "follow", "auto"}
+        ``fixed``: one camera sees every vertex of every frame (the whole trajectory). ``follow``: the
+        camera moves with the model (:func:`follow_shifts`, smoothed over ``sigma`` frames) at the
+        constant distance where every frame fits. ``auto``: follow when the model travels more than
+        its own size (:func:`choose_camera`).
+    view : "side", "front", "top" or "x,y,z"
+        View direction (:func:`view_axes`), from the median per-frame extent of the original.
     """
     if show not in ("both", "original", "reconstructed"):
         raise ParameterError(f"show must be 'both', 'original' or 'reconstructed', got {show!r}")
     if show != "original" and reconstructed is None:
         raise ParameterError(f"show={show!r} needs a reconstruction")
     A = np.asarray(original, dtype=np.float64)
-    flat = A.reshape(-1, 3)
-    front, up, right = view_axes(flat.min(axis=0), flat.max(axis=0))
+    mode = choose_camera(A, camera)
+    lo, hi = frame_boxes(A)
+    ext = np.median(hi - lo, axis=0)
+    front, up, right = view_axes(np.zeros(3), ext, view)
+    shifts = follow_shifts(A, sigma=sigma) if mode == "follow" else np.zeros((A.shape[0], 3))
+    A_view = A - shifts[:, None]
+    R = None if reconstructed is None else np.asarray(reconstructed, dtype=np.float64) - shifts[:, None]
+    offset = np.zeros(3)
     if show == "both":
-        verts, fcs, offset = side_by_side(A, reconstructed, faces, right)
+        verts, fcs, offset = side_by_side(A_view, R, faces, right, per_frame=mode == "follow")
     else:
-        verts = A if show == "original" else np.asarray(reconstructed, dtype=np.float64)
-        fcs, offset = np.asarray(faces, dtype=np.int64), np.zeros(3)
-    cam = frame_camera(verts, width, height, front=front, up=up)
-    n = A.shape[1]
-    centers = [A.reshape(-1, 3).mean(axis=0)]
+        verts = A_view if show == "original" else R
+        fcs = np.asarray(faces, dtype=np.int64)
+    cam = frame_camera(verts, width, height, front=front, up=up, margin=margin)
+    centers = [A_view.reshape(-1, 3).mean(axis=0)]
     if show == "both":
         centers.append(centers[0] + offset)
     u, _, _ = cam.project(np.stack(centers))
-    return Layout(verts, fcs, cam, n, len(centers), tuple(float(x) for x in u))
+    return Layout(verts, fcs, cam, A.shape[1], len(centers), tuple(float(x) for x in u), mode,
+                  shifts, offset if show == "both" else None)
 
 
 def render_field(
     original: np.ndarray, reconstructed: np.ndarray | None, faces: np.ndarray, values: np.ndarray,
     scale: FieldScale, *, names=None, per_frame_kg=None, width: int = 640, height: int = 480,
     show: str = "both", light: bool = True, overlay: bool = True, progress: bool = False,
-    stats: RenderStats | None = None, **worker_options,
+    stats: RenderStats | None = None, camera: str = "fixed", view="side", **worker_options,
 ) -> np.ndarray:
     """Images of a sequence coloured by one field: the layout of :func:`layout` with overlays.
 
@@ -593,7 +739,7 @@ def render_field(
         KG error (percent) of each frame, shown in the title.
     width, height : int
         Size of the 3-D view; the overlays add 72 rows.
-    show, light, progress, stats, **worker_options
+    show, camera, view, light, progress, stats, **worker_options
         See :func:`layout` and :func:`render_meshes`.
     overlay : bool
         Draw the title and legend (False returns the bare ``(F, height, width, 3)`` renders).
@@ -606,7 +752,7 @@ def render_field(
     A = np.asarray(original, dtype=np.float64)
     if values.shape != A.shape[:2]:
         raise ParameterError(f"field has shape {values.shape}, expected {A.shape[:2]}")
-    lay = layout(A, reconstructed, faces, width=width, height=height, show=show)
+    lay = layout(A, reconstructed, faces, width=width, height=height, show=show, camera=camera, view=view)
     colors = scale.colors(values)
     if lay.copies == 2:
         colors = np.concatenate([colors, colors], axis=1)

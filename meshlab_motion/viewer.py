@@ -1,11 +1,13 @@
 """Interactive playback with open3d: original and reconstruction with a per-vertex field as a heatmap.
 
 The window shows the layout of :func:`meshlab_motion.render.layout` (original | reconstruction, or one
-of them) coloured by one field on its fixed scale, with a colour bar under the models. Frame, field,
-scale and KG error are printed on one status line of the terminal (the legacy open3d window cannot draw
-text); screenshots carry them as overlays. Playback state lives in :class:`Player`, which has no open3d
-dependency and is tested on its own; :func:`view` wires it to ``open3d.visualization.
-VisualizerWithKeyCallback``. open3d is imported only by :func:`view`.
+of them; fixed or follow camera, view direction) coloured by one field on its fixed scale, with a colour
+bar under the models. Frame, field, scale and KG error are printed on one status line of the terminal
+(the legacy open3d window cannot draw text); screenshots carry them as overlays, with the overlay's
+legend (its numbers) in place of the unlabelled 3-D colour bar, so a screenshot shows one legend.
+Playback state lives in :class:`Player`, which has no open3d dependency and is tested on its own;
+:func:`view` wires it to ``open3d.visualization.VisualizerWithKeyCallback``. open3d is imported only
+by :func:`view`.
 """
 
 from __future__ import annotations
@@ -192,7 +194,8 @@ def _legend_mesh(scale, lo: np.ndarray, hi: np.ndarray, right: np.ndarray, up: n
 
 
 def view(inspection, *, field: str = "error", show: str = "both", fps: float = 12.0, width: int = 1280,
-         height: int = 640, exit_after: int | None = None, screenshot_dir=".", out=sys.stderr) -> int:
+         height: int = 640, exit_after: int | None = None, screenshot_dir=".", out=sys.stderr,
+         camera: str = "auto", view="side") -> int:
     """Open the interactive window and play the sequence until it is closed.
 
     Parameters
@@ -209,6 +212,8 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
         Where ``S`` saves ``meshlab-motion-<frame>-<field>.png``.
     out : text stream
         Where the key list and the status line go.
+    camera, view :
+        Camera mode (``fixed``, ``follow`` or ``auto``) and view direction (see ``render.layout``).
 
     Returns
     -------
@@ -229,7 +234,7 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
     ins = inspection
     player = Player(ins.anim.n_frames, list(ins.fields), field=field, show=show, fps=fps)
     layouts = {s: layout(ins.anim.frames, ins.reconstructed, ins.anim.faces, width=width, height=height,
-                         show=s) for s in Player.SHOWS}
+                         show=s, camera=camera, view=view) for s in Player.SHOWS}
     vis = o3d.visualization.VisualizerWithKeyCallback()
     if not vis.create_window(window_name="meshlab-motion view", width=width, height=height):
         raise NoDisplayError("open3d could not create a window on this display; use `meshlab-motion render`")
@@ -284,7 +289,12 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
         vis.update_geometry(mesh)
 
     def screenshot():
+        # One legend, with its numbers: the overlay's. The unlabelled 3-D strip is hidden for the capture.
+        if state["legend"] is not None:
+            vis.remove_geometry(state["legend"], reset_bounding_box=False)
         img = np.asarray(vis.capture_screen_float_buffer(do_render=True))
+        if state["legend"] is not None:
+            vis.add_geometry(state["legend"], reset_bounding_box=False)
         img = np.rint(np.clip(img, 0, 1) * 255).astype(np.uint8)
         lay = layouts[player.show]
         labels = {"both": ("original", "reconstruction"), "original": ("original",),

@@ -16,6 +16,7 @@ Deterministic: the only randomness (a small fixed "fur" roughness of the rest sh
     python samples/make_sample.py                # writes samples/creature/0001.obj ... 0050.obj
     python samples/make_sample.py --preview samples/creature-preview.png
     python samples/make_sample.py --out /tmp/c --frames 80 --freq 20
+    python samples/make_sample.py --out /tmp/walk --frames 400 --travel 12   # walks across its scene
 """
 
 from __future__ import annotations
@@ -191,11 +192,18 @@ def animate(rest: np.ndarray, limb_data: dict, n_frames: int, cycles: float = 2.
     return out
 
 
-def make_creature(n_frames: int = 50, freq: int = 17, seed: int = 7):
-    """The sample: ``frames (F, N, 3) float64`` and ``faces (M, 3) int64``."""
+def make_creature(n_frames: int = 50, freq: int = 17, seed: int = 7, travel: float = 0.0):
+    """The sample: ``frames (F, N, 3) float64`` and ``faces (M, 3) int64``.
+
+    ``travel``: the creature walks this many of its own lengths along +x over the clip (0: on the spot).
+    """
     sphere, faces = geodesic_sphere(freq)
     rest, limbs = rest_shape(sphere, seed)
-    return animate(rest, limbs, n_frames), faces
+    frames = animate(rest, limbs, n_frames)
+    if travel:
+        length = float(np.ptp(rest[:, 0]))
+        frames[:, :, 0] += (travel * length * np.arange(n_frames) / max(n_frames - 1, 1))[:, None]
+    return frames, faces
 
 
 def write_frames(out: Path, frames: np.ndarray, faces: np.ndarray, digits: int = 6) -> None:
@@ -246,9 +254,11 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=50)
     ap.add_argument("--freq", type=int, default=17, help="edge subdivisions: 10*freq^2+2 vertices")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--travel", type=float, default=0.0, metavar="L",
+                    help="walk L creature lengths along +x over the clip (default 0: on the spot)")
     ap.add_argument("--preview", type=Path, default=None, metavar="PNG", help="also save a picture strip")
     args = ap.parse_args(argv)
-    frames, faces = make_creature(args.frames, args.freq, args.seed)
+    frames, faces = make_creature(args.frames, args.freq, args.seed, args.travel)
     write_frames(args.out, frames, faces)
     if args.preview:
         save_preview(args.preview, frames, faces)

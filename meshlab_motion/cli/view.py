@@ -26,6 +26,23 @@ def _common(p: argparse.ArgumentParser) -> None:
     add_method_arguments(p)
 
 
+def _camera_arguments(p: argparse.ArgumentParser) -> None:
+    from ..render import CAMERAS
+
+    p.add_argument("--camera", choices=CAMERAS, default="auto",
+                   help="fixed: frame the whole trajectory; follow: move with the model (smoothed, constant "
+                        "zoom); auto (default): follow when the model travels more than its own size")
+    p.add_argument("--view", default="side", metavar="DIR",
+                   help="view direction: side (default, the largest face of the model's box), front, top, "
+                        "or x,y,z (the camera sits on that side)")
+
+
+def _view_arg(text: str):
+    from ..render import parse_view
+
+    return parse_view(text)
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(x) for x in text.lower().split("x"))
@@ -63,6 +80,7 @@ def run_render(args) -> int:
         from ..exchange import check_output_dir
 
         check_output_dir(out, inputs=[args.input], overwrite=True)
+    view_dir = _view_arg(args.view)  # a bad --view fails before the analysis
     ins = _inspect(args)
     if out.suffix.lower() == ".png":
         still = ins.anim.n_frames // 2 + 1 if args.still is None else args.still
@@ -74,7 +92,7 @@ def run_render(args) -> int:
         ins.anim.frames, None if args.show == "original" else ins.reconstructed, ins.anim.faces,
         ins.fields[args.field], ins.scales[args.field], names=ins.anim.names, per_frame_kg=ins.per_frame_kg,
         width=width, height=height, show=args.show, light=not args.flat, progress=True, stats=stats,
-        frame_timeout=args.timeout,
+        frame_timeout=args.timeout, camera=args.camera, view=view_dir,
     )
     if out.suffix.lower() == ".png":
         import imageio.v2 as imageio
@@ -127,10 +145,11 @@ def run_view(args) -> int:
 
     if not has_display():  # before any loading: fail in a second, not after the analysis
         raise NoDisplayError(no_display_message())
+    view_dir = _view_arg(args.view)  # a bad --view fails before the analysis too
     ins = _inspect(args)
     width, height = args.size
     view(ins, field=args.field, show=args.show, fps=args.fps, width=width, height=height,
-         exit_after=args.exit_after, screenshot_dir=args.screenshot_dir)
+         exit_after=args.exit_after, screenshot_dir=args.screenshot_dir, camera=args.camera, view=view_dir)
     return 0
 
 
@@ -151,14 +170,16 @@ def register(subparsers) -> None:
     v.add_argument("--fps", type=float, default=12.0, help="playback speed (default 12)")
     v.add_argument("--size", type=_size, default=(1280, 640), help="window size WxH (default 1280x640)")
     v.add_argument("--screenshot-dir", default=".", help="where S saves screenshots (default .)")
+    _camera_arguments(v)
     v.add_argument("--exit-after", type=int, default=None, metavar="N",
                    help="debug: close after playing N frames, saving a screenshot")
     v.set_defaults(func=run_view)
 
     r = subparsers.add_parser(
         "render", help="render the heatmap headless to a GIF, an MP4 or PNG frames",
-        description="Render original | reconstruction with a per-vertex field as colours, a fixed camera "
-                    "framing the whole sequence, a colour legend and text overlays, with no display "
+        description="Render original | reconstruction with a per-vertex field as colours, a camera "
+                    "framing the whole sequence or following a travelling model (--camera), a colour "
+                    "legend and text overlays, with no display "
                     "(a private Xvfb is started when DISPLAY is unset). Also writes the per-frame KG "
                     "error plot next to the output.", formatter_class=fmt,
     )
@@ -172,6 +193,7 @@ def register(subparsers) -> None:
     r.add_argument("--size", type=_size, default=(800, 400), help="3-D view size WxH (default 800x400)")
     r.add_argument("--fps", type=float, default=12.0, help="frames per second of the GIF/MP4 (default 12)")
     r.add_argument("--flat", action="store_true", help="no lighting: the exact field colours")
+    _camera_arguments(r)
     r.add_argument("--timeout", type=float, default=15.0,
                    help="watchdog: seconds without a new frame before the renderer is restarted (default 15)")
     r.add_argument("--no-plot", action="store_true", help="do not write the per-frame KG error plot")
