@@ -218,6 +218,63 @@ def _on_clean_vertices(frames: np.ndarray, anim, where: str) -> np.ndarray:
     )
 
 
+def load_reconstruction(anim, reconstruction, *, params=None, frames=None):
+    """A reconstruction of a loaded sequence, read from a folder of frames or an ``.mmc`` file.
+
+    Parameters
+    ----------
+    anim : Animation
+        The original, as loaded with the same ``frames`` selection.
+    reconstruction : folder of frames, or ``.mmc`` file
+        A folder is read as frames with the same connectivity (in the input's vertex order or the
+        cleaned one) and analysed with ``params``; an ``.mmc`` file is decoded with
+        ``codec.decode_bytes``; its frame and segment labels are used, with curvature and torsion
+        computed from the original.
+    params : method.Params, optional
+        Default ``method.Params()``.
+    frames : None, int, slice or "start:stop:step"
+        The selection ``anim`` was loaded with (applied to the reconstruction too).
+
+    Returns
+    -------
+    recon : (F, N, 3) float64
+        On ``anim``'s cleaned vertices.
+    analysis : method.Analysis or a namespace with ``frame_labels``, ``segment_labels``, ``kappa``, ``tau``
+    where : str
+        The reconstruction's path.
+    """
+    from pathlib import Path
+
+    from . import exchange, method
+
+    params = method.Params() if params is None else params
+    path = Path(reconstruction)
+    where = str(reconstruction)
+    if path.suffix.lower() == ".mmc" and not path.is_dir():
+        from . import motion
+        from .codec import decode_bytes
+
+        decoded = decode_bytes(path.read_bytes())
+        recon = np.asarray(decoded.animation.frames, dtype=np.float64)
+        labels = np.asarray(decoded.analysis.frame_labels, dtype=np.int64)
+        if frames is not None:  # the same selection on the decoded frames and the file's labels
+            keep = np.asarray(exchange.select_frames(list(range(recon.shape[0])), frames), dtype=np.int64)
+            recon, labels = recon[keep], labels[keep]
+        # The file carries the labels; curvature and torsion are features of the original motion.
+        kappa, tau = motion.motion_strength(anim.frames, rel_tol=params.motion_rel_tol)
+        analysis = SimpleNamespace(frame_labels=labels, kappa=kappa, tau=tau,
+                                   segment_labels=list(decoded.analysis.segment_labels))
+    else:
+        rec = exchange.load_sequence(path, frames=frames, clean=False)
+        if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(
+                rec.faces, anim.faces):
+            raise ParameterError(f"{where}: faces differ from the input's; not a reconstruction of it")
+        recon = rec.frames
+        analysis = method.analyse(anim, params)
+    recon = _on_clean_vertices(np.asarray(recon, dtype=np.float64), anim, where)
+    return recon, analysis, where
+
+
 def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -> Inspection:
     """Load a sequence and its reconstruction and compute every field.
 
@@ -226,10 +283,7 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
     source : folder, glob or list of OBJ frames
         The original sequence (see ``exchange.load_sequence``).
     reconstruction : None, folder of frames, or ``.mmc`` file
-        None runs ``method.run`` with ``params``; a folder is read as frames with the same
-        connectivity (in the input's vertex order or the cleaned one) and analysed with ``params``;
-        an ``.mmc`` file is decoded with ``codec.decode_bytes``; its frame and segment labels are used,
-        with curvature and torsion computed from the original.
+        None runs ``method.run`` with ``params``; otherwise see :func:`load_reconstruction`.
     params : method.Params, optional
         Default ``method.Params()``.
     frames : None, int, slice or "start:stop:step"
@@ -239,8 +293,6 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
     -------
     Inspection
     """
-    from pathlib import Path
-
     from . import exchange, method, metrics
 
     params = method.Params() if params is None else params
@@ -249,30 +301,7 @@ def inspect_sequence(source, reconstruction=None, *, params=None, frames=None) -
         result = method.run(anim, params)
         recon, analysis, where = result.frames, result.analysis, "pipeline"
     else:
-        path = Path(reconstruction)
-        where = str(reconstruction)
-        if path.suffix.lower() == ".mmc" and not path.is_dir():
-            from . import motion
-            from .codec import decode_bytes
-
-            decoded = decode_bytes(path.read_bytes())
-            recon = np.asarray(decoded.animation.frames, dtype=np.float64)
-            labels = np.asarray(decoded.analysis.frame_labels, dtype=np.int64)
-            if frames is not None:  # the same selection on the decoded frames and the file's labels
-                keep = np.asarray(exchange.select_frames(list(range(recon.shape[0])), frames), dtype=np.int64)
-                recon, labels = recon[keep], labels[keep]
-            # The file carries the labels; curvature and torsion are features of the original motion.
-            kappa, tau = motion.motion_strength(anim.frames, rel_tol=params.motion_rel_tol)
-            analysis = SimpleNamespace(frame_labels=labels, kappa=kappa, tau=tau,
-                                       segment_labels=list(decoded.analysis.segment_labels))
-        else:
-            rec = exchange.load_sequence(path, frames=frames, clean=False)
-            if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(
-                    rec.faces, anim.faces):
-                raise ParameterError(f"{where}: faces differ from the input's; not a reconstruction of it")
-            recon = rec.frames
-            analysis = method.analyse(anim, params)
-        recon = _on_clean_vertices(np.asarray(recon, dtype=np.float64), anim, where)
+        recon, analysis, where = load_reconstruction(anim, reconstruction, params=params, frames=frames)
     flds = vertex_fields(anim, analysis, recon)
     return Inspection(
         anim=anim, reconstructed=recon, analysis=analysis, fields=flds, scales=field_scales(flds),
