@@ -18,7 +18,8 @@ cd "$ROOT"
 VENV="$ROOT/.venv"
 STAMP="$VENV/.setup-stamp"
 PYTHON="${PYTHON:-python3}"
-DEB_PACKAGES=(libusb-1.0-0 libgl1 libegl1 libgomp1 mesa-vulkan-drivers libvulkan1 xvfb xauth)
+DEB_PACKAGES=(libusb-1.0-0 libgl1 libegl1 libgomp1 mesa-vulkan-drivers libvulkan1 xvfb xauth
+              libx11-6 libxrandr2 libxinerama1 libxcursor1 libxi6)  # the last five: the gui's GLFW window
 
 say() { printf 'bootstrap: %s\n' "$*" >&2; }
 die() { say "error: $*"; exit 1; }

@@ -15,7 +15,7 @@ from .. import __version__
 from ..errors import MeshlabMotionError
 
 # Sub-command modules, in the order ``--help`` lists them.
-COMMAND_MODULES = ["validate", "compress", "codec", "view"]
+COMMAND_MODULES = ["validate", "compress", "codec", "view", "gui"]
 
 
 def build_parser() -> argparse.ArgumentParser:

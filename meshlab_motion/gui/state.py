@@ -1,0 +1,668 @@
+"""The gui's window state and the panel's actions, as plain methods: no toolkit is imported here.
+
+:class:`GuiState` holds what the window shows (the loaded sequence, the panel's settings, the results
+of the last reconstructions, playback, field, camera) and every action of the panel is one method that
+returns the line the panel (and ``--do``) prints, or raises a ``MeshlabMotionError`` whose text is the
+one-line error (:func:`error_line` formats it as the CLI does). Tests drive it directly; the window
+(:mod:`.window`) only draws it and calls these methods.
+
+The library calls that do the work are in one place, :func:`compute` (and :func:`load` /
+:func:`reconstruction_from_path`), so the job can move to ``pipeline.compress`` without touching the
+panel.
+"""
+
+from __future__ import annotations
+
+import shlex
+import time
+from dataclasses import dataclass, field, fields, replace
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from .. import metrics
+from ..errors import MeshlabMotionError, ParameterError
+from ..fields import FIELD_NAMES
+
+CODECS = ("off", "quality", "target-kg", "target-bpvf")
+TEMPORAL = ("contiguous", "kmeans")
+SHOWS = ("both", "original", "reconstructed")
+HISTORY = 8  # results kept for comparison
+
+#: Stages reported by a reconstruction, in order (``progress`` fractions are positions in this list).
+STAGES_FACTOR = ["load", "motion", "temporal", "spatial", "bases", "transform", "metrics"]
+STAGES_FILE = ["load", "motion", "temporal", "spatial", "encode", "decode", "metrics"]
+
+
+def error_line(exc: BaseException) -> str:
+    """The one line the CLI prints for an error (``meshlab-motion: error: ...``)."""
+    if isinstance(exc, OSError) and getattr(exc, "filename", None):
+        return f"meshlab-motion: error: {exc.filename}: {exc.strerror or exc}"
+    return f"meshlab-motion: error: {exc}"
+
+
+# ------------------------------------------------------------------------------------------ settings
+@dataclass(frozen=True)
+class Settings:
+    """The panel's method and codec fields (what ``set`` changes).
+
+    ``codec`` is ``"off"`` (the paper's experiment: zero ``factor`` percent of the GFT coefficients in
+    memory, as ``compress`` without ``-o``) or the rate control of a real ``.mmc`` file (as
+    ``compress -o``): ``quality`` (step = bbox diagonal * 2^-quality), ``target-kg`` or ``target-bpvf``;
+    the reconstruction is then the decoded file, and ``factor`` plays no part.
+    """
+
+    clusters: int = 3
+    segments: int = 8
+    alpha: float = 0.5
+    factor: float = 90.0
+    seed: int = 0
+    temporal: str = "contiguous"
+    max_segment_vertices: int = 500
+    codec: str = "off"
+    quality: float = 11.0
+    target_kg: float = 0.5
+    target_bpvf: float = 4.0
+
+    def params(self):
+        """``method.Params`` of these settings (raises ``ParameterError``)."""
+        from ..method import Params
+
+        if self.temporal not in TEMPORAL:
+            raise ParameterError(f"temporal must be one of {', '.join(TEMPORAL)}, got {self.temporal!r}")
+        return Params(clusters=self.clusters, segments=self.segments, alpha=self.alpha, factor=self.factor,
+                      random_state=self.seed, contiguous=self.temporal == "contiguous",
+                      max_segment_vertices=self.max_segment_vertices)
+
+    def rate(self) -> dict | None:
+        """Rate control of the file (``None`` when ``codec`` is off)."""
+        if self.codec not in CODECS:
+            raise ParameterError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
+        if self.codec == "off":
+            return None
+        key = self.codec.replace("-", "_")
+        value = float(getattr(self, key))
+        if key == "quality" and not (np.isfinite(value) and 0 <= value <= 40):
+            raise ParameterError(f"quality must be in [0, 40], got {value:g}")
+        if key != "quality" and not (np.isfinite(value) and value > 0):
+            raise ParameterError(f"{self.codec} must be a positive number, got {value:g}")
+        return {key: value}
+
+    def check(self) -> None:
+        self.params()
+        self.rate()
+
+
+#: ``set`` names (the panel's fields), with the short forms the CLI uses.
+SET_NAMES = {
+    "clusters": "clusters", "s": "clusters", "segments": "segments", "k": "segments", "alpha": "alpha",
+    "factor": "factor", "seed": "seed", "temporal": "temporal",
+    "max-segment-vertices": "max_segment_vertices",
+    "max_segment_vertices": "max_segment_vertices", "codec": "codec", "quality": "quality",
+    "target-kg": "target_kg", "target_kg": "target_kg", "target-bpvf": "target_bpvf",
+    "target_bpvf": "target_bpvf",
+}
+VIEW_NAMES = ("field", "show", "fps", "camera", "view")
+
+
+def ranges(n_frames: int | None, n_vertices: int | None) -> dict:
+    """Valid range of every numeric setting for a sequence of this size (the panel's sliders)."""
+    from ..gft import MAX_DENSE_VERTICES
+
+    return {
+        "clusters": (1, max(1, n_frames or 1)), "segments": (1, max(1, min(n_vertices or 1, 256))),
+        "alpha": (0.0, 1.0), "factor": (0.0, 99.0), "seed": (0, 2**31 - 1),
+        "max_segment_vertices": (1, MAX_DENSE_VERTICES), "quality": (0.0, 40.0),
+        "target_kg": (1e-4, 100.0), "target_bpvf": (0.01, 200.0),
+    }
+
+
+# ------------------------------------------------------------------------------------------- results
+@dataclass(eq=False)
+class Result:
+    """One reconstruction (a row of the comparison list).
+
+    ``frames_hat (F, N, 3)`` on the cleaned vertices; ``analysis`` (frame and segment labels, kappa,
+    tau); ``report`` as ``compress`` builds it (``kg_error``, ``rmse``, ``max_error``, ``per_frame_kg``,
+    ``clusters``, ``segments``, ``params``, and ``file`` with bytes and bpvf for a coded file);
+    ``data`` the ``.mmc`` bytes (coded results only); ``settings`` that produced it; ``seconds`` wall
+    time; ``source`` ``"method"``, ``"file"`` or the path it was read from.
+    """
+
+    frames_hat: np.ndarray
+    analysis: object
+    report: dict
+    settings: Settings | None
+    seconds: float
+    source: str
+    data: bytes | None = None
+    number: int = 0
+    anim: object = field(default=None, repr=False)
+
+    @property
+    def kg_error(self) -> float:
+        return float(self.report["kg_error"])
+
+    @property
+    def per_frame_kg(self) -> np.ndarray:
+        return np.asarray(self.report["per_frame_kg"], dtype=np.float64)
+
+    @property
+    def bpvf(self) -> float | None:
+        f = self.report.get("file")
+        return None if f is None else float(f["bpvf"])
+
+    @property
+    def n_bytes(self) -> int | None:
+        f = self.report.get("file")
+        return None if f is None else int(f["bytes"])
+
+    @cached_property
+    def fields(self) -> dict:
+        from ..fields import vertex_fields
+
+        return vertex_fields(self.anim, self.analysis, self.frames_hat)
+
+    @cached_property
+    def scales(self) -> dict:
+        from ..fields import field_scales
+
+        return field_scales(self.fields)
+
+    def line(self, source: str) -> str:
+        """The error lines as ``compress`` prints them (``format_summary``'s last lines), one line."""
+        from ..cli.compress import format_summary
+
+        lines = format_summary(self.report, source).splitlines()[3:]
+        if self.settings is None and self.report.get("file") is None:  # a folder read back: no factor
+            lines = [lines[0].split(": ", 1)[1]]
+        return "; ".join(lines)
+
+    def describe(self) -> str:
+        """One row of the comparison list."""
+        s = self.settings
+        if s is None:
+            what = "read " + Path(self.source).name
+        else:
+            value = None if s.codec == "off" else next(iter(s.rate().values()))
+            rate = f"factor {s.factor:g}%" if value is None else f"{s.codec} {value:g}"
+            what = f"S={s.clusters} K={s.segments} a={s.alpha:g} {rate}"
+        rate = "" if self.bpvf is None else f"  {self.bpvf:.3g} bpvf ({self.n_bytes} B)"
+        return (f"#{self.number} {what}: KG {self.kg_error:.4g}%  RMSE {self.report['rmse']:.3g}  "
+                f"max {100 * self.report['max_error']:.3g}%{rate}  {self.seconds:.1f} s")
+
+
+# --------------------------------------------------------------------------------- the library calls
+def load(source, *, frames=None, max_vertices=None):
+    """The loaded ``Animation`` (``exchange.load_sequence``)."""
+    from .. import exchange
+
+    return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices)
+
+
+def _errors_over_input(anim, frames_hat) -> dict:
+    from ..sequence import restore_input_order
+
+    cl = anim.cleaning
+    return metrics.error_report(restore_input_order(anim.frames, cl), restore_input_order(frames_hat, cl))
+
+
+def compute(anim, settings: Settings, progress=None) -> Result:
+    """Reconstruct ``anim`` with the panel's settings: THE place where the gui calls the method.
+
+    ``codec`` off: ``method.run`` at ``factor`` (``compress`` without ``-o``); otherwise the ``.mmc``
+    file of ``codec.encode_animation`` decoded again (``compress -o``). Errors are those ``compress``
+    reports: over the input's vertices when cleaning changed anything. ``progress(stage)`` is called at
+    each stage. (When ``pipeline.compress`` lands, it replaces the body of this function.)
+    """
+    from .. import codec, method
+
+    params = settings.params()
+    rate = settings.rate()
+    t0 = time.perf_counter()
+    if rate is None:
+        res = method.run(anim, params, progress=progress)
+        report = dict(res.report)
+        report.pop("seconds", None)
+        if progress is not None:
+            progress("metrics")
+        if not anim.cleaning.is_identity:
+            report.update(_errors_over_input(anim, res.frames))
+        frames_hat, analysis, data, source = res.frames, res.analysis, None, "method"
+    else:
+        analysis = method.analyse(anim, params, progress=progress)
+        if progress is not None:
+            progress("encode")
+        data, rep = codec.encode_animation(anim, params, analysis=analysis, return_report=True, **rate)
+        if progress is not None:
+            progress("decode")
+        frames_hat = np.asarray(codec.decode_bytes(data).animation.frames, dtype=np.float64)
+        if progress is not None:
+            progress("metrics")
+        report = {"frames": anim.n_frames, "vertices": anim.n_vertices, "faces": anim.n_faces,
+                  "clusters": analysis.clusters(), "segments": analysis.segment_sizes(),
+                  "params": params.to_dict(), **_errors_over_input(anim, frames_hat),
+                  "file": {"path": "(not saved)", "bytes": rep["bytes"], "bpvf": rep["bpvf"],
+                           "step": rep["step"]}}
+        source = "file"
+    return Result(frames_hat=frames_hat, analysis=analysis, report=report, settings=settings,
+                  seconds=time.perf_counter() - t0, source=source, data=data, anim=anim)
+
+
+def reconstruction_from_path(anim, path, settings: Settings, frames=None) -> Result:
+    """A reconstruction read from a folder of frames or an ``.mmc`` file (``gui INPUT RECONSTRUCTION``)."""
+    from ..fields import load_reconstruction
+
+    t0 = time.perf_counter()
+    recon, analysis, where = load_reconstruction(anim, path, params=settings.params(), frames=frames)
+    report = {"frames": anim.n_frames, "vertices": anim.n_vertices, "faces": anim.n_faces,
+              "clusters": [np.flatnonzero(np.asarray(analysis.frame_labels) == c).tolist()
+                           for c in range(len(analysis.segment_labels))],
+              "segments": [np.bincount(np.asarray(s)).tolist() for s in analysis.segment_labels],
+              "params": settings.params().to_dict(), **_errors_over_input(anim, recon)}
+    p = Path(path)
+    if p.suffix.lower() == ".mmc" and p.is_file():
+        data = p.read_bytes()
+        from ..codec.encode import bpvf
+
+        report["file"] = {"path": str(p), "bytes": len(data), "bpvf": bpvf(len(data), anim.n_frames,
+                                                                           anim.n_vertices)}
+    else:
+        data = None
+    return Result(frames_hat=recon, analysis=analysis, report=report, settings=None,
+                  seconds=time.perf_counter() - t0, source=where, data=data, anim=anim)
+
+
+# ------------------------------------------------------------------------------------------- the state
+class GuiState:
+    """Everything the window shows, and the panel's actions.
+
+    Parameters
+    ----------
+    fps : float
+        Playback speed.
+    camera, view :
+        Camera mode (``fixed``, ``follow``, ``auto``) and view direction (``side``, ``front``, ``top``,
+        ``x,y,z``), as for ``render``.
+    """
+
+    def __init__(self, *, fps: float = 12.0, camera: str = "auto", view: str = "side"):
+        from ..render import CAMERAS, parse_view
+
+        if camera not in CAMERAS:
+            raise ParameterError(f"camera must be one of {', '.join(CAMERAS)}, got {camera!r}")
+        parse_view(view)
+        self.source = None            # what was loaded (path as given)
+        self.frames_sel = None        # frame selection as given
+        self.max_vertices = None
+        self.anim = None
+        self.loaded = ""              # the load line (what was loaded, what cleaning changed)
+        self.settings = Settings()
+        self.results: list[Result] = []   # newest last, at most HISTORY
+        self.current: Result | None = None
+        self.counter = 0
+        self.frame = 0
+        self.playing = False
+        self.fps = float(fps)
+        self.field = "error"
+        self.show = "both"
+        self.camera = camera
+        self.view = view
+        self.marker: tuple[int, int] | None = None  # (frame, vertex) of the located hottest vertex
+        self.error = ""               # the last error line ("" when the last action succeeded)
+        self.log: list[str] = []      # every result line, in order
+        self.screenshot_hook = None   # set by the window: path -> None
+        self.version = 0              # bumped when what the 3-D view shows changes (geometry/colours)
+        self._elapsed = 0.0
+
+    # -------------------------------------------------------------------------------- running actions
+    def do(self, action: str, *args, **kwargs) -> str | None:
+        """Run one action; its line goes to ``log``, an error to ``error`` (returned as ``None``)."""
+        try:
+            line = getattr(self, action)(*args, **kwargs)
+        except (MeshlabMotionError, OSError) as exc:
+            self.error = error_line(exc)
+            self.log.append(self.error)
+            return None
+        self.error = ""
+        if line:
+            self.log.append(line)
+        return line
+
+    def _need_anim(self):
+        if self.anim is None:
+            raise ParameterError("nothing loaded: give a sequence (folder of frames) and press Load")
+        return self.anim
+
+    def _need_result(self) -> Result:
+        self._need_anim()
+        if self.current is None:
+            raise ParameterError("no reconstruction yet: press Reconstruct")
+        return self.current
+
+    # ----------------------------------------------------------------------------------------- load
+    def load(self, source, frames=None, max_vertices=None) -> str:
+        """Load a sequence; on failure the previous one stays (the error is the CLI's line)."""
+        if source is None or not str(source).strip():
+            raise ParameterError("no input given: type a folder of frames (or a glob) in the path field")
+        if frames is not None and str(frames).strip() == "":
+            frames = None
+        if max_vertices is not None:
+            if isinstance(max_vertices, str):
+                if not max_vertices.strip():
+                    max_vertices = None
+                else:
+                    try:
+                        max_vertices = int(max_vertices)
+                    except ValueError:
+                        raise ParameterError(f"vertex cap must be an integer, got {max_vertices!r}") from None
+            if max_vertices is not None and max_vertices < 3:
+                raise ParameterError(f"vertex cap must be at least 3, got {max_vertices}")
+        source = str(source).strip()
+        anim = load(source, frames=frames, max_vertices=max_vertices)
+        self.anim, self.source, self.frames_sel, self.max_vertices = anim, source, frames, max_vertices
+        self.results, self.current, self.frame, self.marker = [], None, 0, None
+        self.show = "original"
+        self.version += 1
+        c = anim.cleaning.counts
+        changed = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items() if v)
+        clean = f"cleaning: {changed}" if changed else "cleaning: nothing to change"
+        raw_v, raw_f = anim.cleaning.n_original, anim.cleaning.original_faces.shape[0]
+        sizes = f"{anim.n_frames} frames, {raw_v} vertices, {raw_f} faces"
+        if (raw_v, raw_f) != (anim.n_vertices, anim.n_faces):
+            sizes += f" ({anim.n_vertices} vertices, {anim.n_faces} faces after cleaning)"
+        notes = "".join(f"; {n}" for n in anim.notices)
+        self.loaded = f"loaded {source}: {sizes}; {clean}{notes}"
+        return self.loaded
+
+    def load_reconstruction(self, path) -> str:
+        """Show a reconstruction read from a folder of frames or an ``.mmc`` file."""
+        anim = self._need_anim()
+        res = reconstruction_from_path(anim, path, self.settings, frames=self.frames_sel)
+        self._add(res)
+        return f"read {path}: " + res.line(self.source)
+
+    # ------------------------------------------------------------------------------------ settings
+    def set(self, **values) -> str:
+        """Change panel fields: ``clusters, segments, alpha, factor, seed, temporal,
+        max_segment_vertices, codec, quality, target_kg, target_bpvf`` (short: ``S``, ``K``) and the
+        view's ``field, show, fps, camera, view``. All or nothing: a bad value changes none."""
+        changes, view_changes = {}, {}
+        for key, value in values.items():
+            k = key.lower()
+            if k in VIEW_NAMES:
+                view_changes[k] = value
+                continue
+            name = SET_NAMES.get(k)
+            if name is None:
+                known = ", ".join(sorted({*SET_NAMES.values(), *VIEW_NAMES}))
+                raise ParameterError(f"unknown setting {key!r}; settings are {known}")
+            kind = type(getattr(Settings(), name))
+            try:
+                changes[name] = kind(value) if kind is not int else int(str(value))
+            except (TypeError, ValueError):
+                want = {int: "an integer", float: "a number"}.get(kind, "text")
+                raise ParameterError(f"{name} must be {want}, got {value!r}") from None
+        new = replace(self.settings, **changes)
+        new.check()
+        if self.anim is not None:
+            new.params().check(self.anim.n_frames, self.anim.n_vertices)
+        for k, v in view_changes.items():
+            {"field": self.set_field, "show": self.set_show, "fps": self.set_fps, "camera": self.set_camera,
+             "view": self.set_view}[k](v)
+        self.settings = new
+        shown = {**{k: getattr(new, k) for k in changes}, **view_changes}
+        return "set " + " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                 for k, v in shown.items())
+
+    def set_field(self, name) -> str:
+        if name not in FIELD_NAMES:
+            raise ParameterError(f"field must be one of {', '.join(FIELD_NAMES)}, got {name!r}")
+        self.field = name
+        self.version += 1
+        if self.current is None:
+            return f"field {name} (shown after a reconstruction)"
+        return "field " + self.current.scales[name].describe()
+
+    def set_show(self, which) -> str:
+        if which not in SHOWS:
+            raise ParameterError(f"show must be one of {', '.join(SHOWS)}, got {which!r}")
+        if which != "original":
+            self._need_result()
+        self.show = which
+        self.version += 1
+        return f"show {which}"
+
+    def set_fps(self, fps) -> str:
+        try:
+            fps = float(fps)
+        except (TypeError, ValueError):
+            raise ParameterError(f"speed must be a number of frames per second, got {fps!r}") from None
+        if not 0.25 <= fps <= 240:
+            raise ParameterError(f"speed must be in [0.25, 240] frames per second, got {fps:g}")
+        self.fps = fps
+        return f"speed {fps:g} fps"
+
+    def set_camera(self, mode) -> str:
+        from ..render import CAMERAS, choose_camera
+
+        if mode not in CAMERAS:
+            raise ParameterError(f"camera must be one of {', '.join(CAMERAS)}, got {mode!r}")
+        self.camera = mode
+        self.version += 1
+        if self.anim is None:
+            return f"camera {mode}"
+        return f"camera {mode} ({choose_camera(self.anim.frames, mode)})"
+
+    def set_view(self, view) -> str:
+        from ..render import parse_view
+
+        parse_view(view)
+        self.view = view
+        self.version += 1
+        return f"view {view}"
+
+    # -------------------------------------------------------------------------------- reconstruct
+    def reconstruct(self, progress=None) -> str:
+        """Reconstruct with the panel's settings, here and now (the window uses :meth:`start`)."""
+        anim = self._need_anim()
+        self.settings.params().check(anim.n_frames, anim.n_vertices)
+        res = compute(anim, self.settings, progress=progress)
+        return self.finish(res)
+
+    def finish(self, res: Result) -> str:
+        """Make a finished reconstruction the shown one and list it; returns its ``compress`` line."""
+        self._add(res)
+        return res.line(self.source)
+
+    def _add(self, res: Result) -> None:
+        self.counter += 1
+        res.number = self.counter
+        res.anim = self.anim
+        self.results = (self.results + [res])[-HISTORY:]
+        self.current = res
+        if self.show == "original":
+            self.show = "both"
+        self.marker = None
+        self.version += 1
+
+    def choose(self, number: int) -> str:
+        """Show an earlier result of the list again (by its number)."""
+        for r in self.results:
+            if r.number == int(number):
+                self.current = r
+                self.marker = None
+                self.version += 1
+                return "showing " + r.describe()
+        raise ParameterError(f"no result #{number} in the list (results: "
+                             f"{', '.join('#' + str(r.number) for r in self.results) or 'none'})")
+
+    # ------------------------------------------------------------------------------------ playback
+    @property
+    def n_frames(self) -> int:
+        return 0 if self.anim is None else self.anim.n_frames
+
+    def goto(self, n) -> str:
+        """Go to frame ``n`` (1-based) and pause."""
+        anim = self._need_anim()
+        try:
+            n = int(n)
+        except (TypeError, ValueError):
+            raise ParameterError(f"frame must be an integer 1..{anim.n_frames}, got {n!r}") from None
+        if not 1 <= n <= anim.n_frames:
+            raise ParameterError(f"frame must be in 1..{anim.n_frames}, got {n}")
+        self.frame = n - 1
+        self.playing = False
+        self.version += 1
+        return self.frame_line()
+
+    def step(self, delta: int = 1) -> str:
+        anim = self._need_anim()
+        self.frame = (self.frame + int(delta)) % anim.n_frames
+        self.playing = False
+        self.version += 1
+        return self.frame_line()
+
+    def play(self, on: bool | None = None) -> str:
+        self._need_anim()
+        self.playing = (not self.playing) if on is None else bool(on)
+        self._elapsed = 0.0
+        return "playing" if self.playing else "paused at " + self.frame_line()
+
+    def tick(self, elapsed: float) -> bool:
+        """Advance playback by ``elapsed`` seconds (whole frames); True when the frame changed."""
+        if not self.playing or self.anim is None:
+            return False
+        self._elapsed += elapsed
+        steps = int(self._elapsed * self.fps)
+        if steps <= 0:
+            return False
+        self._elapsed -= steps / self.fps
+        self.frame = (self.frame + steps) % self.anim.n_frames
+        self.version += 1
+        return True
+
+    def frame_line(self) -> str:
+        anim = self._need_anim()
+        text = f"frame {self.frame + 1}/{anim.n_frames} ({anim.names[self.frame]})"
+        if self.current is not None:
+            text += f": KG error {self.current.per_frame_kg[self.frame]:.4g} %"
+        return text
+
+    def hottest(self) -> str:
+        """Locate the vertex with the largest value of the shown field in this frame (marker)."""
+        res = self._need_result()
+        values = res.fields[self.field][self.frame]
+        v = int(np.argmax(values))
+        self.marker = (self.frame, v)
+        self.version += 1
+        inputs = np.flatnonzero(self.anim.cleaning.to_clean == v)
+        where = res.frames_hat[self.frame, v]
+        first = int(inputs[0]) + 1 if inputs.size else "-"
+        return (f"frame {self.frame + 1}: hottest vertex {v + 1} (input vertex {first}) "
+                f"{self.field} {values[v]:.4g} at ({where[0]:.4g}, {where[1]:.4g}, {where[2]:.4g})")
+
+    # ------------------------------------------------------------------------------------ saving
+    def save_frames(self, out, overwrite: bool = False) -> str:
+        """Write the shown reconstruction as frames (the input's names, order and faces)."""
+        from .. import exchange
+        from ..exchange.write import write_sequence
+
+        res = self._need_result()
+        paths = exchange.resolve_frame_paths(self.source)
+        written = write_sequence(out, self.anim, res.frames_hat, overwrite=overwrite, inputs=paths)
+        return f"wrote {len(written)} files to {out} (KG error {res.kg_error:.4g}% against the input)"
+
+    def save_mmc(self, path, overwrite: bool = False) -> str:
+        """Write the ``.mmc`` file: the shown result's bytes, or, for an in-memory (factor) result, the
+        file coded now with the result's method settings and the panel's codec (default quality)."""
+        from .. import exchange
+
+        res = self._need_result()
+        p = Path(path)
+        if p.is_dir():
+            raise ParameterError(f"{path}: is a folder, expected a file name")
+        if p.exists() and not overwrite:
+            raise ParameterError(f"{path}: file exists; pass overwrite to replace it")
+        data, note = res.data, ""
+        if data is None:
+            s = res.settings or self.settings
+            if s.codec == "off":
+                s = replace(s, codec="quality")
+            coded = compute(self.anim, s)
+            data = coded.data
+            note = (f"; coded now with {s.codec} {s.rate()[s.codec.replace('-', '_')]:g}: decoded KG error "
+                    f"{coded.kg_error:.4g}% (the shown result is factor {res.settings.factor:g}% in memory)"
+                    if res.settings else "")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        exchange.atomic_write_bytes(p, data)
+        from ..codec.encode import bpvf
+
+        rate = bpvf(len(data), self.anim.n_frames, self.anim.n_vertices)
+        return f"wrote {path}: {len(data)} bytes, {rate:.4g} bpvf{note}"
+
+    def save_annotated(self, out, overwrite: bool = False) -> str:
+        """The MeshLab export of ``annotate``: per-field PLY files, .mlp projects, .mlx scripts."""
+        from .. import exchange
+        from ..annotate import annotate_sequence
+        from ..plots import per_frame_kg_plot
+
+        res = self._need_result()
+        paths = exchange.resolve_frame_paths(self.source)
+        exchange.check_output_dir(out, inputs=paths, overwrite=overwrite)
+        annotate_sequence(self.anim, res.fields, out, scales=res.scales, overwrite=overwrite, inputs=paths)
+        per_frame_kg_plot(res.per_frame_kg, res.analysis.frame_labels, Path(out) / "per_frame_kg.png",
+                          title=f"{Path(self.source).name}: KG error {res.kg_error:.3f} %")
+        return (f"wrote {len(res.fields)} fields x {self.anim.n_frames} frames to {out} "
+                f"(open {Path(out) / 'error.mlp'} in MeshLab)")
+
+    def screenshot(self, path) -> str:
+        if self.screenshot_hook is None:
+            raise ParameterError("screenshot needs the window (gui), not just its state")
+        self.screenshot_hook(Path(path))
+        return f"saved screenshot {path}"
+
+    def command_line(self, output=None) -> str:
+        """The ``meshlab-motion compress`` command that reproduces the shown result (or the panel)."""
+        s = self.current.settings if self.current is not None and self.current.settings else self.settings
+        src = self.source if self.source is not None else "INPUT"
+        cmd = ["meshlab-motion", "compress", src]
+        if self.frames_sel is not None:
+            cmd += ["--frames", str(self.frames_sel)]
+        if self.max_vertices is not None:
+            cmd += ["--max-vertices", str(self.max_vertices)]
+        cmd += ["--clusters", str(s.clusters), "--segments", str(s.segments), "--alpha", f"{s.alpha:g}"]
+        if s.codec == "off":
+            cmd += ["--factor", f"{s.factor:g}"]
+        cmd += ["--seed", str(s.seed), "--temporal", s.temporal,
+                "--max-segment-vertices", str(s.max_segment_vertices)]
+        if s.codec != "off":
+            (key, value), = s.rate().items()
+            cmd += ["-o", str(output or "out.mmc"), f"--{key.replace('_', '-')}", f"{value:g}"]
+        return shlex.join(cmd)
+
+    def command(self) -> str:
+        return self.command_line()
+
+    def results_text(self) -> str:
+        """The comparison list, one result per line (newest last; ``*`` marks the shown one)."""
+        if not self.results:
+            return "no results yet"
+        return "\n".join(("* " if r is self.current else "  ") + r.describe() for r in self.results)
+
+    def play_frames(self, n) -> str:
+        """Advance ``n`` frames as playback would (the window draws each one)."""
+        anim = self._need_anim()
+        try:
+            n = int(n)
+        except (TypeError, ValueError):
+            raise ParameterError(f"play takes a number of frames, got {n!r}") from None
+        if n < 1:
+            raise ParameterError(f"play takes a positive number of frames, got {n}")
+        self.frame = (self.frame + n) % anim.n_frames
+        self.version += 1
+        return f"played {n} frames; " + self.frame_line()
+
+    def settings_dict(self) -> dict:
+        return {f.name: getattr(self.settings, f.name) for f in fields(Settings)}

@@ -1,0 +1,772 @@
+"""The ``gui`` window: polyscope (OpenGL 3, imgui panel), the control panel beside the 3-D view.
+
+Everything the panel does is a method of :class:`~meshlab_motion.gui.state.GuiState`; this module
+draws the state (mesh, colours, marker, legend, plot, lists) and queues the panel's button presses,
+which the main loop runs between frames (so a screenshot or a save never happens inside a draw).
+Reconstructions run in a child process (:mod:`.worker`) while the loop keeps drawing.
+
+Why polyscope (measured, see docs/gui.md): on this machine's software OpenGL, open3d's GUI drew 30
+frames of horse-gallop in about 50 s (Filament on Mesa's Vulkan llvmpipe), polyscope in about 3 s; both
+its GLFW (X11, Xvfb) and EGL (no X server) backends ran 20 out of 20 trials.
+
+polyscope is imported only here (``pip install meshlab-motion[gui]``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MeshlabMotionError, ParameterError
+from ..fields import FIELD_NAMES
+from .state import CODECS, SHOWS, TEMPORAL, GuiState, ranges
+
+PANEL_WIDTH = 430
+MISSING = "the gui needs polyscope: pip install 'meshlab-motion[gui]' (or: pip install polyscope)"
+
+# (label, imgui key names, action, help), in the order listed by --help and in the window.
+KEYS = (
+    ("space", ("Space",), "play", "play / pause"),
+    ("right / left", ("RightArrow", "LeftArrow"), "step", "next / previous frame (pauses)"),
+    ("+ / -", ("Equal", "KeypadAdd", "Minus", "KeypadSubtract"), "speed", "faster / slower playback (x1.5)"),
+    ("F", ("F",), "field", "next field: " + ", ".join(FIELD_NAMES)),
+    ("O / R / B", ("O", "R", "B"), "show", "original only / reconstruction only / both"),
+    ("Enter", ("Enter",), "reconstruct", "reconstruct with the panel's settings"),
+    ("Esc", ("Escape",), "cancel", "cancel the running reconstruction"),
+    ("H", ("H",), "hottest", "locate the hottest vertex of the frame"),
+    ("S", ("S",), "screenshot", "save a screenshot (panel and 3-D view)"),
+    ("C", ("C",), "copy", "copy the equivalent `meshlab-motion compress` command"),
+    ("Q", ("Q",), "quit", "close the window"),
+)
+
+
+def keys_help() -> str:
+    """The key bindings, one per line."""
+    return "\n".join(f"  {label:<13} {text}" for label, _, _, text in KEYS)
+
+
+class GuiError(MeshlabMotionError):
+    """The window could not be opened (no display, no polyscope, no OpenGL)."""
+
+
+def _import_polyscope():
+    try:
+        import polyscope as ps
+        import polyscope.imgui as psim
+        import polyscope.implot as psplot
+    except ImportError:
+        raise GuiError(MISSING) from None
+    return ps, psim, psplot
+
+
+def choose_backend(script: bool) -> str:
+    """``"glfw"`` with a reachable X display; ``"egl"`` (no window on screen) for a script without one."""
+    from ..viewer import has_display, no_display_message
+
+    if has_display():
+        return "glfw"
+    if script:
+        return "egl"
+    raise GuiError(no_display_message().replace("`meshlab-motion render` for images/GIF/MP4",
+                                                "`meshlab-motion gui INPUT --do ...` (EGL) or `render`"))
+
+
+def _rgba(c, a=1.0):
+    return (float(c[0]), float(c[1]), float(c[2]), a)
+
+
+def _u32(c, a=1.0) -> int:
+    r, g, b = (int(round(255 * float(x))) for x in c[:3])
+    return (int(round(255 * a)) << 24) | (b << 16) | (g << 8) | r
+
+
+class Window:
+    """The window around a :class:`GuiState`.
+
+    Parameters
+    ----------
+    state : GuiState
+    size : (int, int)
+        Window size in pixels (the panel takes :data:`PANEL_WIDTH` on the left).
+    backend : {"glfw", "egl"}
+    out, err : text streams
+        Where result lines and errors go (besides the panel).
+    """
+
+    def __init__(self, state: GuiState, *, size=(1440, 820), backend: str = "glfw", out=sys.stdout,
+                 err=sys.stderr):
+        self.state = state
+        self.size = (int(size[0]), int(size[1]))
+        self.backend = backend
+        self.out, self.err = out, err
+        self.pending: list[tuple] = []   # (method, args, kwargs) queued by the panel
+        self.job = None                  # worker.Job running
+        self.job_line = ""
+        self.quit = False
+        self._drawn = -1
+        self._layout_key = None
+        self._lay = None
+        self._mesh = None
+        self._shots = 0
+        self.frames_drawn = 0
+        # text fields of the panel
+        self.f_path = state.source or ""
+        self.f_frames = "" if state.frames_sel is None else str(state.frames_sel)
+        self.f_cap = "" if state.max_vertices is None else str(state.max_vertices)
+        self.f_recon = ""
+        self.f_frames_out = "reconstructed"
+        self.f_mmc = "out.mmc"
+        self.f_annot = "annotated"
+        self.f_shot = "meshlab-motion-gui.png"
+        self.f_view = state.view if isinstance(state.view, str) else ",".join(f"{x:g}" for x in state.view)
+        self.overwrite = False
+        self._browse = None
+
+    # ------------------------------------------------------------------------------------- set-up
+    def open(self):
+        ps, _, psplot = _import_polyscope()
+        self.ps, self.psplot = ps, psplot
+        ps.set_program_name("meshlab-motion gui")
+        ps.set_verbosity(0)
+        ps.set_use_prefs_file(False)
+        ps.set_allow_headless_backends(True)
+        ps.set_window_size(*self.size)
+        ps.set_errors_throw_exceptions(True)
+        try:
+            ps.init("openGL3_egl" if self.backend == "egl" else "openGL3_glfw")
+        except Exception as exc:  # noqa: BLE001 - any failure to get a GL context is one line
+            raise GuiError(f"could not open the window ({self.backend}): {exc}") from None
+        ps.set_build_default_gui_panels(False)
+        ps.set_ground_plane_mode("none")
+        ps.set_background_color((1.0, 1.0, 1.0))
+        ps.set_navigation_style("turntable")
+        ps.set_vertical_fov_degrees(30.0)
+        ps.set_automatically_compute_scene_extents(False)
+        ps.set_open_imgui_window_for_user_callback(False)
+        ps.set_user_callback(self._panel)
+        self.state.screenshot_hook = self._screenshot
+        from .worker import Job
+
+        Job.context()  # start the forkserver now, not at the first Reconstruct
+
+    def close(self):
+        if self.job is not None and not self.job.finished:
+            self.job.cancel()
+        try:
+            self.ps.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+
+    # ------------------------------------------------------------------------------------ the loop
+    def run(self, steps=None, *, timeout: float = 600.0) -> int:
+        """Run until closed (or the script ends). Returns the exit status (2 after a script error)."""
+        steps = list(steps) if steps is not None else None
+        last = time.monotonic()
+        playing_left = 0
+        waiting = False
+        t_start = time.monotonic()
+        try:
+            while not self.quit:
+                if self.backend == "glfw" and self.ps.window_requests_close():
+                    break
+                now = time.monotonic()
+                dt, last = now - last, now
+                self._poll_job()
+                if steps is not None and now - t_start > timeout:
+                    print(f"meshlab-motion: error: --do did not finish in {timeout:g} s", file=self.err)
+                    return 2
+                if steps is None:
+                    self.state.tick(dt)
+                while self.pending:
+                    method, args, kwargs = self.pending.pop(0)
+                    self._run_action(method, args, kwargs, echo=steps is not None)
+                if steps is not None:
+                    if waiting and self.job is None:
+                        waiting = False
+                        if self.state.error:
+                            print(self.state.error, file=self.err)
+                            return 2
+                    if playing_left > 0:
+                        self.state.play_frames(1)
+                        playing_left -= 1
+                    elif not waiting:
+                        if not steps:
+                            break
+                        step = steps.pop(0)
+                        if step.verb == "quit":
+                            break
+                        if step.verb == "play":
+                            playing_left = int(step.args[0])
+                            if playing_left < 1:
+                                print("meshlab-motion: error: play takes a positive number of frames, "
+                                      f"got {playing_left}", file=self.err)
+                                return 2
+                            continue
+                        self._update_scene()
+                        self.ps.frame_tick()  # the state is on screen before the action runs
+                        if step.verb == "reconstruct":
+                            if not self._start_job():
+                                print(self.state.error, file=self.err)
+                                return 2
+                            waiting = True
+                        else:
+                            line = self.state.do(step.method, *step.args, **step.kwargs)
+                            if line is None:
+                                print(self.state.error, file=self.err)
+                                return 2
+                            print(line, file=self.out, flush=True)
+                self._update_scene()
+                self.ps.frame_tick()
+                self.frames_drawn += 1
+        finally:
+            self.close()
+        return 0
+
+    def _run_action(self, method, args, kwargs, echo=False):
+        if method == "reconstruct":
+            self._start_job()
+            return
+        if method == "cancel":
+            if self.job is not None:
+                self.job.cancel()
+                self.job = None
+                self.state.error = ""
+                self.job_line = "reconstruction cancelled (the previous result stays)"
+                self.state.log.append(self.job_line)
+            return
+        if method == "quit":
+            self.quit = True
+            return
+        if method == "copy":
+            line = self.state.command_line()
+            self.ps.imgui.SetClipboardText(line)
+            self.state.log.append(line)
+            print(line, file=self.out, flush=True)
+            return
+        line = self.state.do(method, *args, **kwargs)
+        if line is not None and (echo or method in ("command_line",)):
+            print(line, file=self.out, flush=True)
+
+    def _start_job(self) -> bool:
+        from .worker import Job
+
+        st = self.state
+        try:
+            anim = st._need_anim()
+            st.settings.check()
+            st.settings.params().check(anim.n_frames, anim.n_vertices)
+        except MeshlabMotionError as exc:
+            from .state import error_line
+
+            st.error = error_line(exc)
+            st.log.append(st.error)
+            return False
+        if self.job is not None:
+            self.job.cancel()
+        self.job = Job(anim, st.settings)
+        st.error = ""
+        self.job_line = "reconstructing ..."
+        return True
+
+    def _poll_job(self):
+        if self.job is None:
+            return
+        kind, *payload = self.job.poll()
+        if kind == "running":
+            return
+        st = self.state
+        if kind == "done":
+            line = st.finish(payload[0])
+            st.error = ""
+            st.log.append(line)
+            self.job_line = line
+            print(line, file=self.out, flush=True)
+        elif kind == "error":
+            st.error = payload[0]
+            st.log.append(st.error)
+            self.job_line = ""
+        self.job = None
+
+    # ----------------------------------------------------------------------------------- the scene
+    def _view_size(self):
+        return max(64, self.size[0] - PANEL_WIDTH), self.size[1]
+
+    def _update_scene(self):
+        st = self.state
+        if st.version == self._drawn:
+            return
+        self._drawn = st.version
+        ps = self.ps
+        if st.anim is None:
+            if self._mesh is not None:
+                ps.remove_all_structures()
+                self._mesh, self._layout_key = None, None
+            return
+        from ..render import layout, view_axes
+
+        res = st.current
+        show = st.show if res is not None else "original"
+        key = (id(st.anim), id(res), show, st.camera, str(st.view))
+        if key != self._layout_key:
+            w, h = self._view_size()
+            recon = res.frames_hat if res is not None else None
+            self._lay = layout(st.anim.frames, recon, st.anim.faces, width=w, height=h, show=show,
+                               camera=st.camera, view=st.view)
+            ps.remove_all_structures()
+            self._mesh = ps.register_surface_mesh("mesh", self._lay.vertices[st.frame], self._lay.faces,
+                                                  smooth_shade=True, back_face_policy="identical")
+            lo, hi = self._lay.vertices.reshape(-1, 3).min(0), self._lay.vertices.reshape(-1, 3).max(0)
+            ps.set_bounding_box(lo, hi)
+            ps.set_length_scale(float(np.linalg.norm(hi - lo)))
+            front, up, _ = view_axes(np.zeros(3), np.ptp(st.anim.frames[0], axis=0), st.view)
+            world_up = np.argmax(np.abs(up)) if not isinstance(st.view, str) or st.view != "top" else 1
+            ps.set_up_dir(["x_up", "y_up", "z_up"][int(world_up)])
+            self._apply_camera(self._lay)
+            self._layout_key = key
+        else:
+            self._mesh.update_vertex_positions(self._lay.vertices[st.frame])
+        lay = self._lay
+        if res is not None:
+            scale = res.scales[st.field]
+            colors = np.tile(scale.colors(res.fields[st.field][st.frame]), (lay.copies, 1))
+        else:
+            colors = np.full((lay.vertices.shape[1], 3), 0.72)
+        self._mesh.add_color_quantity("field", colors, enabled=True)
+        if st.marker is not None and st.marker[0] == st.frame and res is not None:
+            f, v = st.marker
+            pts = [lay.to_view(st.anim.frames[f, v], f, 0)] if show != "reconstructed" else []
+            if show == "both":
+                pts.append(lay.to_view(res.frames_hat[f, v], f, 1))
+            elif show == "reconstructed":
+                pts.append(lay.to_view(res.frames_hat[f, v], f, 0))
+            ps.register_point_cloud("hottest", np.array(pts), radius=0.012, color=(1.0, 0.0, 1.0))
+        elif ps.has_point_cloud("hottest"):
+            ps.remove_point_cloud("hottest")
+
+    def _apply_camera(self, lay):
+        """The layout's camera, moved so the model is centred in the area right of the panel."""
+        cam = lay.camera
+        flip = np.diag([1.0, -1.0, -1.0, 1.0])  # open3d camera (y down, z forward) -> OpenGL
+        view = flip @ cam.extrinsic
+        pts = lay.vertices.reshape(-1, 3)
+        target = 0.5 * (pts.min(0) + pts.max(0))
+        depth = float((cam.extrinsic[:3, :3] @ target + cam.extrinsic[:3, 3])[2])
+        f = cam.intrinsic[1, 1]
+        view = view.copy()
+        view[0, 3] += 0.5 * PANEL_WIDTH * depth / f
+        self.ps.set_view_center_raw(target)
+        self.ps.set_camera_view_matrix(view)
+
+    def _screenshot(self, path: Path):
+        import imageio.v2 as imageio
+
+        self._update_scene()
+        self.ps.frame_tick()
+        img = self.ps.screenshot_to_buffer(transparent_bg=False, include_UI=True)
+        path = Path(path)
+        if path.suffix.lower() != ".png":
+            raise ParameterError(f"{path}: screenshots are PNG files (name ending in .png)")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        imageio.imwrite(path, np.ascontiguousarray(img[..., :3]))
+        self._shots += 1
+
+    # ----------------------------------------------------------------------------------- the panel
+    def _queue(self, method, *args, **kwargs):
+        self.pending.append((method, args, kwargs))
+
+    def _panel(self):
+        import polyscope.imgui as psim
+
+        st = self.state
+        psim.SetNextWindowPos((0.0, 0.0))
+        psim.SetNextWindowSize((float(PANEL_WIDTH), float(self.size[1])))
+        flags = (psim.ImGuiWindowFlags_NoMove | psim.ImGuiWindowFlags_NoResize
+                 | psim.ImGuiWindowFlags_NoCollapse)
+        psim.Begin("meshlab-motion", True, flags)
+        psim.PushItemWidth(200)
+        self._panel_load(psim)
+        self._panel_method(psim)
+        self._panel_result(psim)
+        self._panel_playback(psim)
+        self._panel_save(psim)
+        if psim.CollapsingHeader("Keys"):
+            for label, _, _, text in KEYS:
+                psim.TextUnformatted(f"{label:<13} {text}")
+        psim.Separator()
+        if st.error:
+            psim.PushTextWrapPos(PANEL_WIDTH - 10)
+            psim.TextColored((0.85, 0.0, 0.0, 1.0), st.error)
+            psim.PopTextWrapPos()
+        elif st.log:
+            psim.PushTextWrapPos(PANEL_WIDTH - 10)
+            psim.TextUnformatted(st.log[-1])
+            psim.PopTextWrapPos()
+        psim.PopItemWidth()
+        psim.End()
+        self._overlay(psim)
+        self._keys(psim)
+
+    def _panel_load(self, psim):
+        st = self.state
+        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
+        if not psim.CollapsingHeader("Load"):
+            return
+        _, self.f_path = psim.InputText("input", self.f_path)
+        if self._browse_available():
+            psim.SameLine()
+            if psim.Button("Browse"):
+                self._start_browse()
+        _, self.f_frames = psim.InputText("frames (N or a:b:c)", self.f_frames)
+        _, self.f_cap = psim.InputText("vertex cap", self.f_cap)
+        if psim.Button("Load"):
+            self._queue("load", self.f_path, frames=self.f_frames or None, max_vertices=self.f_cap or None)
+        if st.loaded:
+            psim.PushTextWrapPos(PANEL_WIDTH - 10)
+            psim.TextUnformatted(st.loaded)
+            psim.PopTextWrapPos()
+        _, self.f_recon = psim.InputText("reconstruction", self.f_recon)
+        psim.SameLine()
+        if psim.Button("Read"):
+            self._queue("load_reconstruction", self.f_recon)
+        self._poll_browse()
+
+    def _panel_method(self, psim):
+        st = self.state
+        s = st.settings
+        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
+        if not psim.CollapsingHeader("Method and codec"):
+            return
+        r = ranges(st.n_frames or None, None if st.anim is None else st.anim.n_vertices)
+        changes = {}
+        ch, v = psim.SliderInt("S clusters", s.clusters, *r["clusters"])
+        if ch:
+            changes["clusters"] = v
+        ch, v = psim.SliderInt("K segments", s.segments, *r["segments"])
+        if ch:
+            changes["segments"] = v
+        ch, v = psim.SliderFloat("alpha", s.alpha, 0.0, 1.0, "%.2f")
+        if ch:
+            changes["alpha"] = round(v, 3)
+        ch, v = psim.SliderFloat("factor %", s.factor, 0.0, 99.0, "%.1f")
+        if ch:
+            changes["factor"] = round(v, 1)
+        ch, v = psim.InputInt("seed", s.seed)
+        if ch:
+            changes["seed"] = max(0, v)
+        ch, v = psim.Combo("temporal", TEMPORAL.index(s.temporal), list(TEMPORAL))
+        if ch:
+            changes["temporal"] = TEMPORAL[v]
+        ch, v = psim.InputInt("max segment size", s.max_segment_vertices, 50, 500)
+        if ch:
+            changes["max_segment_vertices"] = int(np.clip(v, *r["max_segment_vertices"]))
+        ch, v = psim.Combo("codec", CODECS.index(s.codec), ["off (factor, in memory)", "file: quality",
+                                                          "file: target KG %", "file: target bpvf"])
+        if ch:
+            changes["codec"] = CODECS[v]
+        if s.codec == "quality":
+            ch, v = psim.SliderFloat("quality", s.quality, 0.0, 40.0, "%.1f")
+            if ch:
+                changes["quality"] = round(v, 2)
+        elif s.codec == "target-kg":
+            ch, v = psim.InputFloat("target KG %", s.target_kg, 0.05, 0.5, "%.3f")
+            if ch:
+                changes["target_kg"] = max(1e-4, v)
+        elif s.codec == "target-bpvf":
+            ch, v = psim.InputFloat("target bpvf", s.target_bpvf, 0.5, 2.0, "%.2f")
+            if ch:
+                changes["target_bpvf"] = max(0.01, v)
+        if changes:
+            st.do("set", **changes)
+        running = self.job is not None
+        psim.BeginDisabled(running or st.anim is None)
+        if psim.Button("Reconstruct (Enter)"):
+            self._queue("reconstruct")
+        psim.EndDisabled()
+        if running:
+            psim.SameLine()
+            if psim.Button("Cancel (Esc)"):
+                self._queue("cancel")
+            psim.ProgressBar(self.job.fraction, (-1.0, 0.0), f"{self.job.stage}  {self.job.elapsed:.1f} s")
+
+    def _panel_result(self, psim):
+        st = self.state
+        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
+        if not psim.CollapsingHeader("Results"):
+            return
+        res = st.current
+        if res is None:
+            psim.TextUnformatted("no reconstruction yet")
+            return
+        psim.PushTextWrapPos(PANEL_WIDTH - 10)
+        psim.TextUnformatted(res.line(st.source))
+        psim.PopTextWrapPos()
+        for r in st.results[::-1]:
+            if psim.Selectable(r.describe(), r is res):
+                self._queue("choose", r.number)
+        self._kg_plot(res)
+
+    def _kg_plot(self, res):
+        from .. import colormap
+        from ..plots import cluster_spans
+
+        psplot = self.psplot
+        st = self.state
+        kg = res.per_frame_kg
+        x = np.arange(1, kg.size + 1, dtype=np.float64)
+        top = float(max(kg.max(), 1e-9)) * 1.1
+        spans = cluster_spans(res.analysis.frame_labels)
+        if psplot.BeginPlot("per-frame KG error, temporal clusters shaded", (PANEL_WIDTH - 20, 170),
+                            psplot.ImPlotFlags_NoLegend):
+            psplot.SetupAxes("frame", "KG %")
+            psplot.SetupAxesLimits(0.5, kg.size + 0.5, 0.0, top, psplot.ImPlotCond_Always)
+            for a, b, lab in spans:
+                xs = np.array([a + 0.5, b + 0.5], dtype=np.float64)
+                psplot.SetNextFillStyle(_rgba(colormap.categorical(lab), 0.35))
+                psplot.PlotShaded(f"cluster {lab}##{a}", xs, np.array([top, top]), 0.0, 0)
+            psplot.SetNextLineStyle((0.0, 0.0, 0.0, 1.0), 1.5)
+            psplot.PlotLine("KG", x, kg)
+            psplot.SetNextLineStyle((0.85, 0.0, 0.0, 1.0), 1.0)
+            psplot.PlotInfLines("frame", np.array([st.frame + 1.0]))
+            if psplot.IsPlotHovered() and self.ps.imgui.IsMouseClicked(0):
+                fx = psplot.GetPlotMousePos()[0]
+                self._queue("goto", int(np.clip(round(fx), 1, kg.size)))
+            psplot.EndPlot()
+        import polyscope.imgui as psim
+
+        psim.TextUnformatted("clusters:")
+        for a, b, lab in spans[:12]:
+            psim.SameLine()
+            text = f"{lab}: {a + 1}-{b}" if b > a + 1 else f"{lab}: {a + 1}"
+            psim.TextColored(_rgba(colormap.categorical(lab)), text)
+        if len(spans) > 12:
+            psim.SameLine()
+            psim.TextUnformatted(f"... ({len(spans)} runs)")
+
+    def _panel_playback(self, psim):
+        st = self.state
+        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
+        if not psim.CollapsingHeader("Playback and view") or st.anim is None:
+            return
+        if psim.Button("Pause" if st.playing else "Play"):
+            st.do("play")
+        psim.SameLine()
+        if psim.Button("<"):
+            st.do("step", -1)
+        psim.SameLine()
+        if psim.Button(">"):
+            st.do("step", 1)
+        ch, v = psim.SliderInt("frame", st.frame + 1, 1, st.n_frames)
+        if ch:
+            st.do("goto", v)
+        ch, v = psim.SliderFloat("speed fps", st.fps, 0.25, 60.0, "%.2f")
+        if ch:
+            st.do("set_fps", v)
+        psim.TextUnformatted(st.frame_line())
+        for which in SHOWS:
+            if psim.RadioButton(which, st.show == which) and which != st.show:
+                st.do("set_show", which)
+            psim.SameLine()
+        psim.NewLine()
+        ch, v = psim.Combo("field", FIELD_NAMES.index(st.field), list(FIELD_NAMES))
+        if ch:
+            st.do("set_field", FIELD_NAMES[v])
+        cams = ("auto", "fixed", "follow")
+        ch, v = psim.Combo("camera", cams.index(st.camera), list(cams))
+        if ch:
+            st.do("set_camera", cams[v])
+        ch, txt = psim.InputText("view (side/front/top/x,y,z)", self.f_view,
+                                 psim.ImGuiInputTextFlags_EnterReturnsTrue)
+        self.f_view = txt
+        if ch:
+            st.do("set_view", txt)
+        if psim.Button("Reset camera"):
+            self._layout_key = None
+            st.version += 1
+        psim.SameLine()
+        psim.BeginDisabled(st.current is None)
+        if psim.Button("Hottest vertex (H)"):
+            st.do("hottest")
+        psim.EndDisabled()
+
+    def _overlay(self, psim):
+        """Over the 3-D view: a title line, a label over each copy, and the one colour legend."""
+        st = self.state
+        if st.anim is None or self._lay is None:
+            return
+        dl = psim.GetForegroundDrawList()
+        black, grey = _u32((0, 0, 0)), _u32((0.3, 0.3, 0.3))
+        x0 = float(PANEL_WIDTH)
+        width, height = self.size[0] - PANEL_WIDTH, self.size[1]
+        res = st.current
+        mode = self._lay.mode
+        title = st.frame_line() + f"   field: {st.field}" * (res is not None) + f"   camera: {mode}"
+        dl.AddText((x0 + 10, 8), black, title)
+        # labels over the copies, projected with the current (orbited, zoomed) view
+        lay = self._lay
+        names = {"both": ("original", "reconstruction"), "original": ("original",),
+                 "reconstructed": ("reconstruction",)}[st.show if res is not None else "original"]
+        centers = [lay.to_view(st.anim.frames[st.frame].mean(0), st.frame, 0)]
+        if len(names) == 2:
+            centers.append(lay.to_view(res.frames_hat[st.frame].mean(0), st.frame, 1))
+        tops = [lay.to_view(st.anim.frames[st.frame], st.frame, k) for k in range(len(names))]
+        view = np.asarray(self.ps.get_camera_view_matrix())
+        f = 0.5 * height / np.tan(np.radians(30.0) / 2)
+        for name, c, pts in zip(names, centers, tops, strict=True):
+            pc = view[:3, :3] @ c + view[:3, 3]
+            pp = pts @ view[:3, :3].T + view[:3, 3]
+            if pc[2] >= 0 or (pp[:, 2] >= 0).any():
+                continue
+            u = self.size[0] / 2 + f * pc[0] / -pc[2]
+            v_top = height / 2 - f * (pp[:, 1] / -pp[:, 2]).max()
+            tw = psim.CalcTextSize(name)[0]
+            dl.AddText((float(u - tw / 2), float(max(28.0, v_top - 22))), grey, name)
+        if res is None:
+            return
+        scale = res.scales[st.field]
+        bar_w = 0.6 * width
+        bx, by, bh = x0 + (width - bar_w) / 2, height - 58.0, 14.0
+        if scale.kind == "categorical":
+            from .. import colormap
+
+            ids = np.arange(int(scale.lo), int(scale.hi) + 1)
+            n = ids.size
+            for k, i in enumerate(ids):
+                c = _u32(colormap.categorical(i))
+                dl.AddRectFilled((bx + bar_w * k / n, by), (bx + bar_w * (k + 1) / n, by + bh), c)
+            ticks = ids if n <= 12 else ids[np.linspace(0, n - 1, 7).round().astype(int)]
+            pos = [(t - ids[0] + 0.5) / n for t in ticks]
+            texts = [str(int(t)) for t in ticks]
+        else:
+            n = 64
+            t = np.linspace(scale.lo, scale.hi, n + 1)
+            cols = scale.colors(t)
+            for k in range(n):
+                a, b = _u32(cols[k]), _u32(cols[k + 1])
+                left, right = bx + bar_w * k / n, bx + bar_w * (k + 1) / n + 0.5
+                dl.AddRectFilledMultiColor((left, by), (right, by + bh), a, b, b, a)
+            pos = np.linspace(0.0, 1.0, 5)
+            texts = [f"{scale.lo + p * (scale.hi - scale.lo):.3g}" for p in pos]
+        dl.AddRect((bx - 1, by - 1), (bx + bar_w + 1, by + bh + 1), black)
+        for p, text in zip(pos, texts, strict=True):
+            x = bx + bar_w * float(p)
+            dl.AddLine((x, by + bh), (x, by + bh + 4), black)
+            tw = psim.CalcTextSize(text)[0]
+            dl.AddText((float(x - tw / 2), by + bh + 5), black, text)
+        unit = {"error": " (distance |A - A^|)", "curvature": " (kappa)", "torsion": " (tau)",
+                "segment": " (spatial segment id)", "cluster": " (temporal cluster id)"}.get(scale.name, "")
+        if scale.kind == "categorical":
+            label = f"{scale.name}{unit}: ids {int(scale.lo)} .. {int(scale.hi)}"
+        else:
+            label = f"{scale.name}{unit}: clipped to {scale.lo:.3g} .. {scale.hi:.3g}"
+        tw = psim.CalcTextSize(label)[0]
+        dl.AddText((float(x0 + width / 2 - tw / 2), by + bh + 22), black, label)
+
+    def _panel_save(self, psim):
+        st = self.state
+        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
+        if not psim.CollapsingHeader("Save"):
+            return
+        psim.BeginDisabled(st.current is None)
+        _, self.f_frames_out = psim.InputText("##frames_out", self.f_frames_out)
+        psim.SameLine()
+        if psim.Button("Save frames"):
+            self._queue("save_frames", self.f_frames_out, overwrite=self.overwrite)
+        _, self.f_mmc = psim.InputText("##mmc", self.f_mmc)
+        psim.SameLine()
+        if psim.Button("Save .mmc"):
+            self._queue("save_mmc", self.f_mmc, overwrite=self.overwrite)
+        _, self.f_annot = psim.InputText("##annot", self.f_annot)
+        psim.SameLine()
+        if psim.Button("Save MeshLab export"):
+            self._queue("save_annotated", self.f_annot, overwrite=self.overwrite)
+        psim.EndDisabled()
+        _, self.f_shot = psim.InputText("##shot", self.f_shot)
+        psim.SameLine()
+        if psim.Button("Screenshot (S)"):
+            self._queue("screenshot", self.f_shot)
+        _, self.overwrite = psim.Checkbox("overwrite", self.overwrite)
+        cmd = st.command_line()
+        psim.PushTextWrapPos(PANEL_WIDTH - 10)
+        psim.TextUnformatted(cmd)
+        psim.PopTextWrapPos()
+        if psim.Button("Copy command (C)"):
+            psim.SetClipboardText(cmd)
+            self._queue("command_line")
+
+    def _keys(self, psim):
+        io = psim.GetIO()
+        if io.WantCaptureKeyboard or io.WantTextInput:
+            return
+        st = self.state
+
+        def pressed(name, repeat=False):
+            return psim.IsKeyPressed(getattr(psim, f"ImGuiKey_{name}"), repeat)
+
+        if pressed("Space"):
+            st.do("play")
+        if pressed("RightArrow", True):
+            st.do("step", 1)
+        if pressed("LeftArrow", True):
+            st.do("step", -1)
+        if pressed("Equal") or pressed("KeypadAdd"):
+            st.do("set_fps", min(st.fps * 1.5, 240.0))
+        if pressed("Minus") or pressed("KeypadSubtract"):
+            st.do("set_fps", max(st.fps / 1.5, 0.25))
+        if pressed("F") and st.current is not None:
+            st.do("set_field", FIELD_NAMES[(FIELD_NAMES.index(st.field) + 1) % len(FIELD_NAMES)])
+        for key, which in (("O", "original"), ("R", "reconstructed"), ("B", "both")):
+            if pressed(key):
+                st.do("set_show", which)
+        if pressed("Enter") and self.job is None:
+            self._queue("reconstruct")
+        if pressed("Escape") and self.job is not None:
+            self._queue("cancel")
+        if pressed("H"):
+            st.do("hottest")
+        if pressed("S"):
+            self._queue("screenshot", self._next_shot_name())
+        if pressed("C"):
+            self._queue("copy")
+        if pressed("Q"):
+            self._queue("quit")
+
+    def _next_shot_name(self) -> str:
+        st = self.state
+        return f"meshlab-motion-gui-{st.frame + 1:04d}-{st.field}.png"
+
+    # ------------------------------------------------------------------------------- file dialog
+    @staticmethod
+    def _browse_available() -> bool:
+        import importlib.util
+
+        return importlib.util.find_spec("tkinter") is not None
+
+    def _start_browse(self):
+        import subprocess
+
+        if self._browse is not None:
+            return
+        code = ("import tkinter, tkinter.filedialog as fd; r = tkinter.Tk(); r.withdraw(); "
+                "print(fd.askdirectory(title='meshlab-motion: folder of frames') or '')")
+        self._browse = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                                        stderr=subprocess.DEVNULL, text=True)
+
+    def _poll_browse(self):
+        if self._browse is None or self._browse.poll() is None:
+            return
+        path = (self._browse.stdout.read() or "").strip()
+        self._browse = None
+        if path:
+            self.f_path = path
+
+
+def run_gui(state: GuiState, *, steps=None, size=(1440, 820), out=sys.stdout, err=sys.stderr,
+            timeout: float = 600.0) -> int:
+    """Open the window on ``state`` and run it (``steps``: a parsed ``--do`` script)."""
+    backend = choose_backend(steps is not None)
+    win = Window(state, size=size, backend=backend, out=out, err=err)
+    win.open()
+    return win.run(steps, timeout=timeout)
