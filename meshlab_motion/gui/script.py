@@ -6,7 +6,9 @@
 Statements are separated by ``;`` (or new lines); each is an action name and its arguments, split like
 a shell line (quote paths with spaces). Every action is a method of
 :class:`~meshlab_motion.gui.state.GuiState`, run by the window in order (so ``screenshot`` captures the
-real window). :func:`parse` checks the whole script before anything runs.
+real window). An action that fails ends the script with its one-line error (exit 2), unless it is
+written ``try ACTION``: then its error line is printed and the script goes on (the window survives a
+bad input; tests use this). :func:`parse` checks the whole script before anything runs.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ ACTIONS = {
     "command": ("command", (), "command: print the equivalent `meshlab-motion compress` command"),
     "quit": ("quit", (), "quit: close the window (exit 0)"),
 }
+TRY_HELP = "try ACTION ...: run ACTION; on an error print its line and go on (instead of exit 2)"
 
 
 #: ``NAME=VALUE`` options of the actions that take them.
@@ -59,11 +62,12 @@ class Step:
     args: tuple
     kwargs: dict
     text: str
+    tolerant: bool = False  # ``try ACTION``: print its error line and go on
 
 
 def help_text() -> str:
     """The actions, one per line (for ``--help``)."""
-    return "\n".join(f"  {h}" for _, _, h in ACTIONS.values())
+    return "\n".join(f"  {h}" for h in [*(h for _, _, h in ACTIONS.values()), TRY_HELP])
 
 
 def parse(script: str) -> list[Step]:
@@ -77,6 +81,11 @@ def parse(script: str) -> list[Step]:
             words = shlex.split(text)
         except ValueError as exc:
             raise ParameterError(f"--do: cannot parse {text!r}: {exc}") from None
+        tolerant = words[0].lower() == "try"
+        if tolerant:
+            words = words[1:]
+            if not words:
+                raise ParameterError(f"--do: try needs an action, got {text!r}")
         verb, rest = words[0].lower(), words[1:]
         if verb not in ACTIONS:
             raise ParameterError(f"--do: unknown action {verb!r} in {text!r}; actions: {', '.join(ACTIONS)}")
@@ -103,5 +112,5 @@ def parse(script: str) -> list[Step]:
             args = [1 if verb == "next" else -1]
         if "overwrite" in kwargs:
             kwargs["overwrite"] = kwargs["overwrite"].lower() in ("1", "true", "yes")
-        steps.append(Step(verb, method, tuple(args), kwargs, text))
+        steps.append(Step(verb, method, tuple(args), kwargs, text, tolerant))
     return steps

@@ -651,15 +651,21 @@ class GuiState:
             return "no results yet"
         return "\n".join(("* " if r is self.current else "  ") + r.describe() for r in self.results)
 
-    def play_frames(self, n) -> str:
-        """Advance ``n`` frames as playback would (the window draws each one)."""
-        anim = self._need_anim()
+    def play_count(self, n) -> int:
+        """Check the frame count of ``play N``."""
+        self._need_anim()
         try:
             n = int(n)
         except (TypeError, ValueError):
             raise ParameterError(f"play takes a number of frames, got {n!r}") from None
         if n < 1:
             raise ParameterError(f"play takes a positive number of frames, got {n}")
+        return n
+
+    def play_frames(self, n) -> str:
+        """Advance ``n`` frames as playback would (the window draws each one)."""
+        anim = self._need_anim()
+        n = self.play_count(n)
         self.frame = (self.frame + n) % anim.n_frames
         self.version += 1
         return f"played {n} frames; " + self.frame_line()

@@ -167,6 +167,9 @@ class Window:
         last = time.monotonic()
         playing_left = 0
         waiting = False
+        tolerant = False
+        play_line = False
+        n = 0
         t_start = time.monotonic()
         try:
             while not self.quit:
@@ -187,36 +190,53 @@ class Window:
                     if waiting and self.job is None:
                         waiting = False
                         if self.state.error:
-                            print(self.state.error, file=self.err)
-                            return 2
+                            if not tolerant:
+                                print(self.state.error, file=self.err)
+                                return 2
+                            print(self.state.error, file=self.out, flush=True)
                     if playing_left > 0:
                         self.state.play_frames(1)
                         playing_left -= 1
+                        if playing_left == 0 and play_line:
+                            play_line = False
+                            print(f"played {n} frames; " + self.state.frame_line(), file=self.out, flush=True)
                     elif not waiting:
                         if not steps:
                             break
                         step = steps.pop(0)
+                        tolerant = step.tolerant
                         if step.verb == "quit":
                             break
-                        if step.verb == "play":
-                            playing_left = int(step.args[0])
-                            if playing_left < 1:
-                                print("meshlab-motion: error: play takes a positive number of frames, "
-                                      f"got {playing_left}", file=self.err)
-                                return 2
-                            continue
                         self._update_scene()
                         self.ps.frame_tick()  # the state is on screen before the action runs
-                        if step.verb == "reconstruct":
-                            if not self._start_job():
+                        if step.verb == "play":
+                            try:
+                                n = self.state.play_count(step.args[0])
+                            except MeshlabMotionError as exc:
+                                from .state import error_line
+
+                                self.state.error = error_line(exc)
+                                print(self.state.error, file=self.out if tolerant else self.err, flush=True)
+                                if not tolerant:
+                                    return 2
+                            else:
+                                playing_left = n  # drawn one by one below, then the line
+                                play_line = True
+                        elif step.verb == "reconstruct":
+                            if self._start_job():
+                                waiting = True
+                            elif not tolerant:
                                 print(self.state.error, file=self.err)
                                 return 2
-                            waiting = True
+                            else:
+                                print(self.state.error, file=self.out, flush=True)
                         else:
                             line = self.state.do(step.method, *step.args, **step.kwargs)
                             if line is None:
-                                print(self.state.error, file=self.err)
-                                return 2
+                                if not tolerant:
+                                    print(self.state.error, file=self.err)
+                                    return 2
+                                line = self.state.error
                             print(line, file=self.out, flush=True)
                 self._update_scene()
                 self.ps.frame_tick()
@@ -387,6 +407,17 @@ class Window:
                  | psim.ImGuiWindowFlags_NoCollapse)
         psim.Begin("meshlab-motion", True, flags)
         psim.PushItemWidth(200)
+        # the last action's line (its error in red) first, where it is always seen
+        psim.PushTextWrapPos(PANEL_WIDTH - 10)
+        if st.error:
+            psim.TextColored((1.0, 0.25, 0.25, 1.0), st.error)
+        elif self.job is not None:
+            psim.TextUnformatted(f"reconstructing ({self.job.stage}, {self.job.elapsed:.0f} s); "
+                                 "the previous result stays shown")
+        elif st.log:
+            psim.TextUnformatted(st.log[-1].splitlines()[-1])
+        psim.PopTextWrapPos()
+        psim.Separator()
         self._panel_load(psim)
         self._panel_method(psim)
         self._panel_result(psim)
@@ -395,15 +426,6 @@ class Window:
         if psim.CollapsingHeader("Keys"):
             for label, _, _, text in KEYS:
                 psim.TextUnformatted(f"{label:<13} {text}")
-        psim.Separator()
-        if st.error:
-            psim.PushTextWrapPos(PANEL_WIDTH - 10)
-            psim.TextColored((0.85, 0.0, 0.0, 1.0), st.error)
-            psim.PopTextWrapPos()
-        elif st.log:
-            psim.PushTextWrapPos(PANEL_WIDTH - 10)
-            psim.TextUnformatted(st.log[-1])
-            psim.PopTextWrapPos()
         psim.PopItemWidth()
         psim.End()
         self._overlay(psim)

@@ -1,0 +1,255 @@
+"""The gui's panel actions as plain functions over the window state, compared with the CLI's results."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshlab_motion import ParameterError
+from meshlab_motion.gui.script import parse
+from meshlab_motion.gui.state import GuiState, Settings
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "samples" / "creature"
+
+
+def cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "meshlab_motion", *map(str, args)], capture_output=True,
+                          text=True, timeout=600, cwd=cwd)
+
+
+def kg_line(stdout: str) -> str:
+    """The error line(s) of `compress` output, joined as the gui prints them."""
+    lines = stdout.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith(("factor ", "file ")))
+    end = start + (2 if lines[start].startswith("file ") else 1)
+    return "; ".join(lines[start:end])
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    if not SAMPLE.is_dir():
+        pytest.skip("bundled sample not present")
+    st = GuiState()
+    assert st.do("load", str(SAMPLE)) is not None, st.error
+    return st
+
+
+@pytest.fixture(scope="module")
+def reconstructed(loaded):
+    st = loaded
+    assert st.do("set", clusters=3, segments=8, factor=90) == "set clusters=3 segments=8 factor=90"
+    line = st.do("reconstruct")
+    assert line is not None, st.error
+    return st, line
+
+
+def test_load_reports_what_was_loaded(loaded):
+    assert loaded.loaded.startswith(f"loaded {SAMPLE}: 50 frames, 2892 vertices, 5780 faces")
+    assert "cleaning: nothing to change" in loaded.loaded
+    assert loaded.n_frames == 50 and loaded.current is None and loaded.show == "original"
+
+
+def test_reconstruct_gives_the_kg_line_of_compress(reconstructed):
+    st, line = reconstructed
+    r = cli("compress", SAMPLE, "--clusters", 3, "--segments", 8, "--factor", 90)
+    assert r.returncode == 0, r.stderr
+    assert line == kg_line(r.stdout)  # the same KG error, RMSE and max error, printed the same way
+    assert line.startswith("factor 90%: KG error ")
+
+
+def test_the_command_line_reproduces_the_result(reconstructed, tmp_path):
+    import shlex
+
+    st, line = reconstructed
+    cmd = shlex.split(st.command_line())
+    assert cmd[:3] == ["meshlab-motion", "compress", str(SAMPLE)]
+    r = cli(*cmd[1:])
+    assert r.returncode == 0, r.stderr
+    assert kg_line(r.stdout) == line
+
+
+def test_a_larger_factor_gives_a_larger_error_and_both_are_listed(reconstructed):
+    st, line = reconstructed
+    first = st.current
+    assert st.do("set", factor=99) is not None
+    assert st.do("reconstruct") is not None, st.error
+    assert st.current.kg_error > first.kg_error
+    assert [r.settings.factor for r in st.results[-2:]] == [90.0, 99.0]
+    text = st.results_text()
+    assert f"KG {first.kg_error:.4g}%" in text and f"KG {st.current.kg_error:.4g}%" in text
+    assert st.do("choose", first.number).startswith("showing #")
+    assert st.current is first
+    st.do("set", factor=90)
+
+
+def test_playback_steps_and_wraps(reconstructed):
+    st, _ = reconstructed
+    assert st.do("goto", 20).startswith("frame 20/50 (0020.obj): KG error ")
+    assert st.frame == 19 and not st.playing
+    st.do("step", 1)
+    assert st.frame == 20
+    st.do("goto", 50)
+    st.do("step", 1)
+    assert st.frame == 0
+    st.do("play")
+    st.do("set_fps", 10)
+    assert st.tick(0.35) and st.frame == 3
+    assert not st.tick(0.04)  # less than a frame's worth, kept for the next tick
+    assert st.tick(0.07) and st.frame == 4
+    st.do("play")
+    assert not st.tick(1.0)
+    assert st.do("goto", 51) is None and st.error == "meshlab-motion: error: frame must be in 1..50, got 51"
+
+
+def test_fields_and_hottest_vertex(reconstructed):
+    st, _ = reconstructed
+    st.do("goto", 20)
+    for name in ("error", "curvature", "torsion", "segment", "cluster"):
+        assert st.do("set_field", name) is not None
+    st.do("set_field", "error")
+    line = st.do("hottest")
+    err = st.current.fields["error"][19]
+    v = int(np.argmax(err))
+    assert st.marker == (19, v)
+    assert f"hottest vertex {v + 1} " in line and f"error {err[v]:.4g}" in line
+    assert st.do("set_field", "heat") is None and "field must be one of" in st.error
+
+
+def test_save_frames_writes_what_validate_accepts_with_the_panels_kg(reconstructed, tmp_path):
+    from meshlab_motion import exchange, metrics
+
+    st, _ = reconstructed
+    out = tmp_path / "recon"
+    line = st.do("save_frames", str(out))
+    assert line is not None, st.error
+    assert sorted(p.name for p in out.iterdir()) == list(st.anim.names)
+    r = cli("validate", out)
+    assert r.returncode == 0, r.stderr
+    back = exchange.load_sequence(out)
+    kg = metrics.kg_error(st.anim.frames, back.frames)
+    assert kg == pytest.approx(st.current.kg_error, rel=1e-4)  # OBJ text keeps enough digits
+    assert f"KG error {st.current.kg_error:.4g}%" in line
+    assert st.do("save_frames", str(out)) is None and "not empty" in st.error  # never overwritten silently
+    assert st.do("save_frames", str(SAMPLE)) is None and "input folder" in st.error
+
+
+def test_save_mmc_and_read_it_back(reconstructed, tmp_path):
+    st, _ = reconstructed
+    path = tmp_path / "a.mmc"
+    line = st.do("save_mmc", str(path))
+    assert line is not None, st.error
+    assert line.startswith(f"wrote {path}: {path.stat().st_size} bytes, ")
+    assert "coded now with quality 11" in line  # the shown result is the in-memory factor experiment
+    shown = st.current
+    assert st.do("load_reconstruction", str(path)) is not None, st.error
+    assert st.current.source == str(path) and st.current.n_bytes == path.stat().st_size
+    assert st.current.kg_error < shown.kg_error  # quality 11 is far finer than zeroing 90 %
+    st.do("choose", shown.number)
+
+
+def test_errors_are_one_line_and_keep_the_state(reconstructed, tmp_path):
+    st, _ = reconstructed
+    before = (st.anim, st.current)
+    r = cli("compress", "/nonexistent/frames")
+    assert st.do("load", "/nonexistent/frames") is None
+    assert st.error == r.stderr.strip()
+    bad = tmp_path / "bad.mmc"
+    bad.write_bytes(b"MMC\x00 definitely not a file")
+    assert st.do("load_reconstruction", str(bad)) is None
+    assert st.error.startswith("meshlab-motion: error: ") and "\n" not in st.error
+    assert (st.anim, st.current) == before
+    assert st.do("set", clusters=99) is None and "larger than the number of frames (50)" in st.error
+    assert st.do("set", factor=120) is None and "factor must be in [0, 99]" in st.error
+    assert st.do("set", sparkle=1) is None and "unknown setting 'sparkle'" in st.error
+    assert st.settings.clusters == 3 and st.settings.factor == 90
+
+
+@pytest.mark.realdata
+def test_camel_remeshed_gives_the_clis_line(camel_dir, reconstructed):
+    st, _ = reconstructed
+    before = st.anim
+    r = cli("compress", camel_dir)
+    assert r.returncode == 2
+    assert st.do("load", str(camel_dir)) is None
+    assert st.error == r.stderr.strip().splitlines()[-1]
+    assert "connectivity differs" in st.error and st.anim is before
+
+
+def test_actions_need_a_sequence_and_a_result():
+    st = GuiState()
+    assert st.do("reconstruct") is None and "nothing loaded" in st.error
+    assert st.do("load", "") is None and "no input given" in st.error
+    st2 = GuiState()
+    if SAMPLE.is_dir():
+        st2.load(str(SAMPLE), frames="0:10")
+        assert st2.n_frames == 10
+        assert st2.do("save_frames", "/tmp/never") is None and "no reconstruction yet" in st2.error
+        assert "--frames 0:10" in st2.command_line()
+
+
+def test_settings_check_and_rate():
+    assert Settings().rate() is None
+    assert Settings(codec="target-kg", target_kg=0.3).rate() == {"target_kg": 0.3}
+    with pytest.raises(ParameterError, match="quality must be in"):
+        Settings(codec="quality", quality=50).check()
+    with pytest.raises(ParameterError, match="temporal must be"):
+        Settings(temporal="random").check()
+    st = GuiState()
+    st.set(codec="target-bpvf", target_bpvf=3)
+    assert "-o out.mmc --target-bpvf 3" in st.command_line() and "--factor" not in st.command_line()
+
+
+@pytest.mark.slow
+def test_file_mode_matches_compress_o(tmp_path):
+    if not SAMPLE.is_dir():
+        pytest.skip("bundled sample not present")
+    st = GuiState()
+    st.load(str(SAMPLE), frames="0:20")
+    st.set(clusters=2, segments=4, codec="quality", quality=9)
+    line = st.do("reconstruct")
+    assert line is not None, st.error
+    import shlex
+
+    cmd = shlex.split(st.command_line(output=tmp_path / "cli.mmc"))
+    r = cli(*cmd[1:])
+    assert r.returncode == 0, r.stderr
+    want = kg_line(r.stdout).replace(f"file {tmp_path / 'cli.mmc'}:", "file (not saved):")
+    assert line == want
+    assert st.current.n_bytes == (tmp_path / "cli.mmc").stat().st_size
+    st.do("save_mmc", str(tmp_path / "gui.mmc"))
+    assert (tmp_path / "gui.mmc").read_bytes() == (tmp_path / "cli.mmc").read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_horse_panel_kg_equals_compress(horse_dir):
+    st = GuiState()
+    st.load(str(horse_dir))
+    st.set(clusters=3, segments=8, factor=90)
+    line90 = st.do("reconstruct")
+    r = cli("compress", horse_dir, "--clusters", 3, "--segments", 8, "--factor", 90)
+    assert line90 == kg_line(r.stdout)
+    st.set(factor=99)
+    st.do("reconstruct")
+    assert st.current.kg_error > st.results[0].kg_error and len(st.results) == 2
+
+
+def test_script_parsing():
+    steps = parse("set clusters=3 segments=8 factor=90; reconstruct; frame 20; field error; "
+                  "screenshot 'my shot.png'; save-frames OUT overwrite; try load /x frames=0:4; quit")
+    assert [s.verb for s in steps] == ["set", "reconstruct", "frame", "field", "screenshot", "save-frames",
+                                       "load", "quit"]
+    assert steps[0].kwargs == {"clusters": "3", "segments": "8", "factor": "90"}
+    assert steps[4].args == ("my shot.png",)
+    assert steps[5].kwargs == {"overwrite": True}
+    assert steps[6].tolerant and steps[6].kwargs == {"frames": "0:4"} and steps[6].args == ("/x",)
+    for bad, match in (("dance", "unknown action 'dance'"), ("frame", "frame takes N"),
+                       ("set", "set takes NAME=VALUE"), ("set factor", "set takes NAME=VALUE"),
+                       ("screenshot 'open", "cannot parse"), ("try", "try needs an action")):
+        with pytest.raises(ParameterError, match=match):
+            parse(bad)

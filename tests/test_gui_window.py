@@ -1,0 +1,203 @@
+"""The real gui window (polyscope) under Xvfb and on EGL: reconstruct, play, screenshot, save, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "samples" / "creature"
+PANEL = 430  # gui.window.PANEL_WIDTH
+
+needs_polyscope = pytest.mark.skipif(
+    __import__("importlib").util.find_spec("polyscope") is None,
+    reason="polyscope not installed (pip install 'meshlab-motion[gui]')")
+needs_xvfb = pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb not installed")
+
+
+def no_display_env() -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env.setdefault("XDG_RUNTIME_DIR", "/tmp")
+    return env
+
+
+def run(args, *, display: str | None, cwd, timeout=300) -> subprocess.CompletedProcess:
+    env = no_display_env()
+    if display:
+        env["DISPLAY"] = display
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "gui", *map(str, args)], capture_output=True,
+                       text=True, timeout=timeout, env=env, cwd=cwd)
+    if "could not open the window" in r.stderr:
+        pytest.skip(f"no OpenGL window here: {r.stderr.strip().splitlines()[-1]}")
+    return r
+
+
+@pytest.fixture
+def xvfb():
+    from meshlab_motion.render import _Xvfb
+
+    x = _Xvfb(1440, 900, terminate=False)
+    try:
+        yield x.display
+    finally:
+        x.stop()
+
+
+def check_screenshot(path: Path, size=(1100, 700)):
+    """The panel is drawn on the left, a coloured mesh and a legend on the right."""
+    import imageio.v2 as imageio
+
+    img = imageio.imread(path)[..., :3].astype(np.int32)
+    assert img.shape == (size[1], size[0], 3)
+    panel = img[:, :PANEL - 10]
+    dark = (panel.max(axis=-1) < 110).mean()
+    assert dark > 0.4, f"panel not drawn ({dark:.2f} dark)"
+    view = img[40:-90, PANEL + 5:]
+    drawn = (np.abs(view - 255).sum(-1) > 40)
+    assert drawn.mean() > 0.03, f"no mesh in the 3-D view ({drawn.mean():.3f} of pixels)"
+    spread = view[drawn].max(-1) - view[drawn].min(-1)
+    assert (spread > 80).mean() > 0.2  # coloured by the field, not plain grey
+    legend = img[-70:-40, PANEL + 5:]
+    colourful = (legend.max(-1) - legend.min(-1)) > 80
+    assert colourful.any(axis=0).sum() > 0.3 * legend.shape[1], "no colour legend under the view"
+    return img
+
+
+def test_gui_help_lists_keys_and_actions():
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "gui", "--help"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0
+    for word in ("space", "play / pause", "Enter", "screenshot", "save-frames", "save-mmc", "--camera",
+                 "--view", "try ACTION"):
+        assert word in r.stdout
+
+
+def test_gui_without_display_fails_in_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "gui", str(SAMPLE)], capture_output=True,
+                       text=True, timeout=120, env=no_display_env(), cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no display" in lines[0] and "--do" in lines[0]
+
+
+@needs_polyscope
+def test_a_script_error_exits_2_with_the_panels_line(tmp_path):
+    r = run([SAMPLE, "--size", "1100x700", "--do", "frame 3; frame 99; quit"], display=None, cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1] == "meshlab-motion: error: frame must be in 1..50, got 99"
+    assert "frame 3/50 (0003.obj)" in r.stdout
+    r = run(["/nonexistent/frames", "--do", "quit"], display=None, cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.strip() == "meshlab-motion: error: /nonexistent/frames: no such folder or file"
+
+
+SCRIPT = ("set clusters=3 segments=8 factor=90; reconstruct; play 4; frame 20; field error; hottest; "
+          "screenshot shot.png; save-frames OUT; save-mmc out.mmc; command; quit")
+
+
+def _check_session(r, tmp_path):
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith(f"loaded {SAMPLE}: 50 frames")
+    kg = next(ln for ln in lines if ln.startswith("factor 90%: KG error "))
+    ref = subprocess.run([sys.executable, "-m", "meshlab_motion", "compress", str(SAMPLE), "--clusters", "3",
+                          "--segments", "8", "--factor", "90"], capture_output=True, text=True, timeout=300)
+    assert kg in ref.stdout.splitlines()
+    assert any(ln.startswith("played 4 frames; frame 5/50") for ln in lines)
+    assert "saved screenshot shot.png" in lines
+    assert len(list((tmp_path / "OUT").glob("*.obj"))) == 50 and (tmp_path / "out.mmc").stat().st_size > 0
+    assert lines[-1].startswith("meshlab-motion compress ")
+    check_screenshot(tmp_path / "shot.png")
+
+
+@needs_polyscope
+@needs_xvfb
+@pytest.mark.render
+def test_window_under_xvfb_reconstructs_plays_screenshots_and_saves(tmp_path, xvfb):
+    r = run([SAMPLE, "--size", "1100x700", "--do", SCRIPT], display=xvfb, cwd=tmp_path)
+    _check_session(r, tmp_path)
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_window_on_egl_without_any_x_server(tmp_path):
+    r = run([SAMPLE, "--size", "1100x700", "--do", SCRIPT], display=None, cwd=tmp_path)
+    _check_session(r, tmp_path)
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_the_window_survives_bad_inputs_and_shows_the_error(tmp_path):
+    from conftest import DATA
+
+    (tmp_path / "bad.mmc").write_bytes(b"MMC2 this is not a compressed animation" * 10)
+    camel = DATA / "camel-remeshed"
+    steps = ["set clusters=2 segments=4 factor=80", "reconstruct", "try load /nonexistent/frames",
+             "try read bad.mmc"]
+    if camel.is_dir():
+        steps.append(f"try load {camel}")
+    steps += ["frame 3", "try frame 0", "screenshot err.png", "quit"]
+    r = run([SAMPLE, "--size", "1100x700", "--do", "; ".join(steps)], display=None, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    errors = [ln for ln in r.stdout.splitlines() if ln.startswith("meshlab-motion: error: ")]
+    assert errors[0] == "meshlab-motion: error: /nonexistent/frames: no such folder or file"
+    assert "bad.mmc" in errors[1] or "not a meshlab-motion file" in errors[1]
+    if camel.is_dir():
+        assert "connectivity differs" in errors[2]
+    assert errors[-1] == "meshlab-motion: error: frame must be in 1..50, got 0"
+    assert "frame 3/50 (0003.obj): KG error" in r.stdout  # the sample is still loaded and reconstructed
+    img = check_screenshot(tmp_path / "err.png")
+    top = img[:60, :PANEL - 10]
+    red = (top[..., 0] > 180) & (top[..., 1] < 120) & (top[..., 2] < 120)
+    assert red.sum() > 30, "the error line is not shown at the top of the panel"
+
+
+BACKGROUND = r"""
+import json, sys, time
+from meshlab_motion.gui.state import GuiState
+from meshlab_motion.gui.window import Window
+st = GuiState()
+st.load(sys.argv[1])
+win = Window(st, size=(1000, 640), backend="egl")
+win.open()
+st.set(clusters=3, segments=8, factor=90)
+win._start_job()
+drawn = 0
+t0 = time.monotonic()
+while win.job is not None:
+    win._poll_job(); win._update_scene(); win.ps.frame_tick(); drawn += 1
+first = st.current
+seconds = time.monotonic() - t0
+st.set(factor=50)
+win._start_job()
+proc = win.job._proc
+t1 = time.monotonic()
+while time.monotonic() - t1 < 0.5:
+    win._poll_job(); win.ps.frame_tick()
+win._run_action("cancel", (), {})
+print(json.dumps({"drawn": drawn, "seconds": seconds, "kept": st.current is first,
+                  "alive": proc.is_alive(), "results": len(st.results), "job": win.job is None,
+                  "line": win.job_line}))
+win.close()
+"""
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_reconstruct_in_the_background_keeps_drawing_and_cancel_keeps_the_previous_result(tmp_path):
+    env = no_display_env()
+    r = subprocess.run([sys.executable, "-c", BACKGROUND, str(SAMPLE)], capture_output=True, text=True,
+                       timeout=300, env=env, cwd=tmp_path)
+    if "could not open the window" in r.stderr:
+        pytest.skip("no OpenGL context on EGL here")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["drawn"] >= 5 * out["seconds"] / 2  # the window kept drawing (>= 2.5 frames/s) meanwhile
+    assert out["kept"] and out["results"] == 1 and out["job"] and not out["alive"]
+    assert out["line"].startswith("reconstruction cancelled")
