@@ -171,7 +171,8 @@ def follow_shifts(points: np.ndarray, *, sigma: float = FOLLOW_SIGMA) -> np.ndar
     ----------
     points : (F, V, 3) float array
     sigma : float
-        Gaussian smoothing along time, in frames (0: no smoothing; the ends are held, not mirrored).
+        Gaussian smoothing along time, in frames (0: no smoothing). The path is extended past its ends
+        by point reflection, so constant motion is followed exactly to the last frame.
 
     Returns
     -------
@@ -186,9 +187,14 @@ def follow_shifts(points: np.ndarray, *, sigma: float = FOLLOW_SIGMA) -> np.ndar
         raise ParameterError(f"sigma must be >= 0, got {sigma}")
     lo, hi = frame_boxes(points)
     c = 0.5 * (lo + hi)
-    if sigma == 0 or c.shape[0] < 2:
+    F = c.shape[0]
+    if sigma == 0 or F < 3:
         return c
-    return gaussian_filter1d(c, sigma, axis=0, mode="nearest")
+    # Extend each end by its point reflection (2 c[0] - c[k]) so a steady walk stays a straight line up
+    # to the last frame (a held or mirrored end would make the camera brake and lag there).
+    pad = min(F - 1, int(np.ceil(4 * sigma)))
+    ext = np.concatenate([2 * c[0] - c[pad:0:-1], c, 2 * c[-1] - c[-2:-pad - 2:-1]])
+    return gaussian_filter1d(ext, sigma, axis=0, mode="nearest")[pad:pad + F]
 
 
 def side_by_side(

@@ -94,7 +94,8 @@ def test_a_script_error_exits_2_with_the_panels_line(tmp_path):
     assert r.stderr.strip().splitlines()[-1] == "meshlab-motion: error: frame must be in 1..50, got 99"
     assert "frame 3/50 (0003.obj)" in r.stdout
     r = run(["/nonexistent/frames", "--do", "quit"], display=None, cwd=tmp_path)
-    assert r.returncode == 2 and r.stderr.strip() == "meshlab-motion: error: /nonexistent/frames: no such folder or file"
+    assert r.returncode == 2
+    assert r.stderr.strip() == "meshlab-motion: error: /nonexistent/frames: no such folder or file"
 
 
 SCRIPT = ("set clusters=3 segments=8 factor=90; reconstruct; play 4; frame 20; field error; hottest; "

@@ -256,3 +256,88 @@ def test_real_error_field_the_worst_visible_vertex_is_drawn_hot():
             assert np.abs(patch - hot).sum(axis=1).min() <= 60
             checked += 1
     assert checked >= 1  # at least one frame's worst visible vertex is beyond the scale: the hot end
+
+
+# ------------------------------------------------------------------------------- the follow camera
+def walking_creature(frames: int = 120, travel: float = 8.0):
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "samples"))
+    from make_sample import make_creature
+
+    return make_creature(frames, 6, 7, travel=travel)
+
+
+def test_views_and_their_axes():
+    from meshlab_motion.render import parse_view
+
+    lo, hi = np.array([-0.2, 0.0, -1.3]), np.array([0.2, 1.4, 0.8])  # a horse: thin in x, long in z
+    for view, front, up in (("side", [1, 0, 0], [0, 1, 0]), ("front", [0, 0, 1], [0, 1, 0]),
+                            ("top", [0, 1, 0], [1, 0, 0])):
+        f, u, r = view_axes(lo, hi, view)
+        np.testing.assert_allclose(f, front)
+        np.testing.assert_allclose(u, up)
+        np.testing.assert_allclose(r, np.cross(u, f))
+    f, u, _ = view_axes(lo, hi, "1,0,1")
+    np.testing.assert_allclose(f, np.array([1, 0, 1]) / np.sqrt(2))
+    np.testing.assert_allclose(u, [0, 1, 0], atol=1e-12)
+    f, u, _ = view_axes(lo, hi, "0,-2,0")  # straight down the up axis: the side axis is up instead
+    np.testing.assert_allclose(u @ f, 0, atol=1e-12)
+    for bad in ("diagonal", "1,2", "0,0,0", "a,b,c"):
+        with pytest.raises(ParameterError, match="view must be"):
+            parse_view(bad)
+
+
+def test_auto_follows_a_travelling_model_and_not_one_in_place():
+    from meshlab_motion.render import choose_camera, travel_ratio
+
+    walk, _ = walking_creature(60, travel=6.0)
+    still, _ = walking_creature(60, travel=0.0)
+    assert travel_ratio(walk) > 3 and travel_ratio(still) < 0.3
+    assert choose_camera(walk) == "follow" and choose_camera(still) == "fixed"
+    assert choose_camera(walk, "fixed") == "fixed"
+    with pytest.raises(ParameterError, match="camera must be"):
+        choose_camera(walk, "orbit")
+
+
+def test_follow_shifts_track_the_model_without_jitter():
+    from meshlab_motion.render import follow_shifts, frame_boxes
+
+    walk, faces = walking_creature(120, travel=8.0)
+    lo, hi = frame_boxes(walk)
+    raw = 0.5 * (lo + hi)
+    s = follow_shifts(walk)
+    assert np.abs(s - raw).max() < 0.1 * np.linalg.norm(hi - lo, axis=1).min()  # it keeps up with the walk
+    jerk = lambda c: np.abs(np.diff(c, 2, axis=0)).max()  # noqa: E731 - frame-to-frame acceleration
+    assert jerk(s) < 0.25 * jerk(raw)  # smoothed: the trot's bobbing does not shake the camera
+    lay = layout(walk, walk, faces, width=400, height=200, camera="follow")
+    assert lay.mode == "follow"
+    centres = 0.5 * (lay.vertices.min(1) + lay.vertices.max(1))
+    assert np.ptp(centres, axis=0).max() < 0.2 * np.ptp(raw, axis=0).max()  # drawn in place
+    u, v, z = lay.camera.project(lay.vertices)
+    assert (z > 0).all() and u.min() >= 0 and u.max() <= 399 and v.min() >= 0 and v.max() <= 199
+    # to_view maps a world point of a frame to where it is drawn
+    np.testing.assert_allclose(lay.to_view(walk[7, 5], 7, 0), lay.vertices[7, 5])
+    np.testing.assert_allclose(lay.to_view(walk[7, 5], 7, 1), lay.vertices[7, walk.shape[1] + 5])
+
+
+@needs_xvfb
+@pytest.mark.render
+def test_a_walking_creature_fills_the_frame_with_the_follow_camera():
+    """The issue's 'drawn 50 pixels long in an 800-pixel frame', measured on non-background pixels."""
+    walk, faces = walking_creature(120, travel=12.0)
+    picks = [0, 40, 80, 119]
+    fill = {}
+    for mode in ("fixed", "auto"):
+        lay = layout(walk, None, faces, width=400, height=200, show="original", camera=mode)
+        imgs = render_meshes(lay.vertices[picks], lay.faces, np.full((len(picks), walk.shape[1], 3), 0.6),
+                             lay.camera)
+        boxes = []
+        for im in imgs:
+            ys, xs = np.nonzero((im != 255).any(-1))
+            boxes.append(((np.ptp(xs) + 1) / im.shape[1], (np.ptp(ys) + 1) / im.shape[0]))
+        fill[mode] = np.array(boxes)
+    assert (fill["fixed"][:, 0] < 0.12).all()  # the whole trajectory framed: a speck
+    print({k: np.round(v, 3).tolist() for k, v in fill.items()})
+    assert (fill["auto"][:, 0] > 0.5).all() and (fill["auto"][:, 1] > 0.4).all()  # follow: fills it
+    assert np.ptp(fill["auto"][:, 0]) < 0.1  # same zoom in every frame

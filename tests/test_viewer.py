@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from meshlab_motion import ParameterError
@@ -133,7 +134,8 @@ def test_view_plays_under_xvfb_and_saves_a_screenshot(tmp_path):
         env = {**no_display_env(), "DISPLAY": x.display}
         r = subprocess.run(
             [sys.executable, "-m", "meshlab_motion", "view", str(SAMPLE), "--frames", "6",
-             "--exit-after", "4", "--size", "640x320", "--screenshot-dir", str(tmp_path)],
+             "--exit-after", "4", "--size", "640x320", "--screenshot-dir", str(tmp_path), "--camera", "follow",
+             "--view", "side"],
             capture_output=True, text=True, timeout=240, env=env,
         )
     finally:
@@ -148,3 +150,8 @@ def test_view_plays_under_xvfb_and_saves_a_screenshot(tmp_path):
     assert img.shape == (320 + 26 + 46, 640, 3)
     view = img[26:26 + 320]
     assert (view != 255).any(axis=-1).mean() > 0.02  # the meshes are drawn, not a blank window
+    # One legend, with its numbers (the overlay's, below the view): inside the 3-D view the drawn rows
+    # form one band (the models), not a second one (the unlabelled in-scene colour bar, hidden for it).
+    rows = (view[24:] != 255).any(axis=-1).any(axis=-1)  # below the copy labels
+    starts = np.flatnonzero(np.diff(rows.astype(int)) == 1)
+    assert len(starts) + int(rows[0]) == 1, f"{len(starts)} bands of drawn rows in the 3-D view"
