@@ -134,8 +134,8 @@ def test_view_plays_under_xvfb_and_saves_a_screenshot(tmp_path):
         env = {**no_display_env(), "DISPLAY": x.display}
         r = subprocess.run(
             [sys.executable, "-m", "meshlab_motion", "view", str(SAMPLE), "--frames", "6",
-             "--exit-after", "4", "--size", "640x320", "--screenshot-dir", str(tmp_path), "--camera", "follow",
-             "--view", "side"],
+             "--exit-after", "4", "--size", "640x320", "--screenshot-dir", str(tmp_path),
+             "--camera", "follow", "--view", "side"],
             capture_output=True, text=True, timeout=240, env=env,
         )
     finally:
