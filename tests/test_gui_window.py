@@ -167,12 +167,16 @@ st = GuiState()
 st.load(sys.argv[1])
 win = Window(st, size=(1000, 640), backend="egl")
 win.open()
-st.set(clusters=3, segments=8, factor=90)
+st.set(clusters=3, segments=8, factor=90, fps=30)
+st.play(True)  # play the original while the method runs: every new frame is drawn
 win._start_job()
 drawn = 0
-t0 = time.monotonic()
+t0 = last = time.monotonic()
 while win.job is not None:
-    win._poll_job(); win._update_scene(); win.ps.frame_tick(); drawn += 1
+    now = time.monotonic()
+    drawn += st.tick(now - last)
+    last = now
+    win._poll_job(); win._update_scene(); win.ps.frame_tick()
 first = st.current
 seconds = time.monotonic() - t0
 st.set(factor=50)
@@ -199,6 +203,6 @@ def test_reconstruct_in_the_background_keeps_drawing_and_cancel_keeps_the_previo
         pytest.skip("no OpenGL context on EGL here")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["drawn"] >= 5 * out["seconds"] / 2  # the window kept drawing (>= 2.5 frames/s) meanwhile
+    assert out["drawn"] >= 3 * out["seconds"]  # the window kept playing (>= 3 new frames/s) meanwhile
     assert out["kept"] and out["results"] == 1 and out["job"] and not out["alive"]
     assert out["line"].startswith("reconstruction cancelled")

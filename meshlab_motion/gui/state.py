@@ -311,6 +311,7 @@ class GuiState:
         self.view = view
         self.marker: tuple[int, int] | None = None  # (frame, vertex) of the located hottest vertex
         self.error = ""               # the last error line ("" when the last action succeeded)
+        self.load_error = ""          # the last load's error line (shown in the Load section)
         self.log: list[str] = []      # every result line, in order
         self.screenshot_hook = None   # set by the window: path -> None
         self.version = 0              # bumped when what the 3-D view shows changes (geometry/colours)
@@ -324,8 +325,12 @@ class GuiState:
         except (MeshlabMotionError, OSError) as exc:
             self.error = error_line(exc)
             self.log.append(self.error)
+            if action in ("load", "load_reconstruction"):
+                self.load_error = self.error  # stays in the Load section until the next load
             return None
         self.error = ""
+        if action in ("load", "load_reconstruction"):
+            self.load_error = ""
         if line:
             self.log.append(line)
         return line
@@ -488,10 +493,12 @@ class GuiState:
         self.version += 1
 
     def choose(self, number: int) -> str:
-        """Show an earlier result of the list again (by its number)."""
+        """Show an earlier result of the list again (by its number), its settings back in the panel."""
         for r in self.results:
             if r.number == int(number):
                 self.current = r
+                if r.settings is not None:  # the panel shows the settings of what is shown
+                    self.settings = r.settings
                 self.marker = None
                 self.version += 1
                 return "showing " + r.describe()

@@ -445,10 +445,12 @@ class Window:
         _, self.f_cap = psim.InputText("vertex cap", self.f_cap)
         if psim.Button("Load"):
             self._queue("load", self.f_path, frames=self.f_frames or None, max_vertices=self.f_cap or None)
+        psim.PushTextWrapPos(PANEL_WIDTH - 10)
+        if st.load_error:
+            psim.TextColored((1.0, 0.25, 0.25, 1.0), st.load_error)
         if st.loaded:
-            psim.PushTextWrapPos(PANEL_WIDTH - 10)
-            psim.TextUnformatted(st.loaded)
-            psim.PopTextWrapPos()
+            psim.TextUnformatted(("still shown: " if st.load_error else "") + st.loaded)
+        psim.PopTextWrapPos()
         _, self.f_recon = psim.InputText("reconstruction", self.f_recon)
         psim.SameLine()
         if psim.Button("Read"):
