@@ -206,3 +206,13 @@ def test_reconstruct_in_the_background_keeps_drawing_and_cancel_keeps_the_previo
     assert out["drawn"] >= 3 * out["seconds"]  # the window kept playing (>= 3 new frames/s) meanwhile
     assert out["kept"] and out["results"] == 1 and out["job"] and not out["alive"]
     assert out["line"].startswith("reconstruction cancelled")
+
+
+def test_without_polyscope_the_error_names_the_extra(monkeypatch):
+    from meshlab_motion.gui import window
+
+    for name in ("polyscope", "polyscope.imgui", "polyscope.implot"):
+        monkeypatch.setitem(sys.modules, name, None)  # import fails as if not installed
+    with pytest.raises(window.GuiError, match=r"pip install 'meshlab-motion\[gui\]'"):
+        window._import_polyscope()
+    import meshlab_motion.cli.gui  # noqa: F401 - the command itself loads without polyscope
