@@ -150,7 +150,10 @@ class Window:
         self.state.screenshot_hook = self._screenshot
         from .worker import Job
 
-        Job.context()  # start the forkserver now, not at the first Reconstruct
+        if Job.context().get_start_method() == "forkserver":  # start it now, not at the first Reconstruct
+            from multiprocessing import forkserver
+
+            forkserver.ensure_running()
 
     def close(self):
         if self.job is not None and not self.job.finished:
@@ -262,7 +265,10 @@ class Window:
             return
         if method == "copy":
             line = self.state.command_line()
-            self.ps.imgui.SetClipboardText(line)
+            try:
+                self.ps.imgui.SetClipboardText(line)
+            except Exception:  # noqa: BLE001 - no clipboard (EGL): the line is printed anyway
+                pass
             self.state.log.append(line)
             print(line, file=self.out, flush=True)
             return
@@ -341,9 +347,9 @@ class Window:
             lo, hi = self._lay.vertices.reshape(-1, 3).min(0), self._lay.vertices.reshape(-1, 3).max(0)
             ps.set_bounding_box(lo, hi)
             ps.set_length_scale(float(np.linalg.norm(hi - lo)))
-            front, up, _ = view_axes(np.zeros(3), np.ptp(st.anim.frames[0], axis=0), st.view)
-            world_up = np.argmax(np.abs(up)) if not isinstance(st.view, str) or st.view != "top" else 1
-            ps.set_up_dir(["x_up", "y_up", "z_up"][int(world_up)])
+            lo_f, hi_f = st.anim.frames.min(axis=1), st.anim.frames.max(axis=1)
+            _, world_up, _ = view_axes(np.zeros(3), np.median(hi_f - lo_f, axis=0), "side")  # as layout
+            ps.set_up_dir(["x_up", "y_up", "z_up"][int(np.argmax(np.abs(world_up)))])  # orbit about it
             self._apply_camera(self._lay)
             self._layout_key = key
         else:
