@@ -131,6 +131,64 @@ def load(source, *, frames=None, max_vertices=None, **options) -> Animation:
     return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices, **options)
 
 
+def _check_mode(encode_options, file: bool) -> None:
+    if encode_options and not file:
+        raise ParameterError(
+            "rate control (--step/--quality/--target-kg/--target-bpvf) needs an output file (-o)"
+        )
+
+
+def run(
+    anim: Animation,
+    params: method.Params | None = None,
+    *,
+    encode_options: dict | None = None,
+    file: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> CompressResult:
+    """The job in memory: no file is read or written (what ``compress`` and the ``gui`` share).
+
+    ``file=False``: the method at ``params.factor`` (``method.run``). ``file=True``: the ``.mmc`` bytes
+    (``codec.encode_animation`` with ``encode_options``), decoded again; the errors and ``frames`` are
+    those of the decoded file and ``data`` holds the bytes. Errors are measured over the input's
+    vertices (cleaning undone), as everything written is.
+    """
+    from . import codec
+
+    if params is None:
+        params = method.Params(**codec.RECOMMENDED_PARAMS) if file else method.Params()
+    _check_mode(encode_options, file)
+    seconds: dict = {}
+    data = None
+    if file:
+        analysis = method.analyse(anim, params, seconds=seconds, progress=progress)
+        _stage(progress, "encode")
+        file_report, frames_hat, data = _encode(anim, params, analysis, encode_options or {}, seconds)
+        rep = _counts_report(anim, params, analysis)
+        rep["file"] = file_report
+    else:
+        result = method.run(anim, params, progress=progress)
+        analysis, frames_hat = result.analysis, result.frames
+        rep = dict(result.report)
+        seconds.update(rep.pop("seconds"))
+    # Errors over the vertices as written: the input's order (identical when nothing was cleaned).
+    _stage(progress, "metrics")
+    t = time.perf_counter()
+    cl = anim.cleaning
+    if file or not cl.is_identity:
+        rep.update(
+            metrics.error_report(restore_input_order(anim.frames, cl), restore_input_order(frames_hat, cl))
+        )
+    seconds["metrics"] = seconds.get("metrics", 0.0) + time.perf_counter() - t
+    rep["errors_over"] = "input vertices" if not cl.is_identity else "input vertices (no cleaning)"
+    rep["errors_of"] = "decoded file" if file else f"factor {params.factor:g}% in memory"
+    rep["cleaning"] = dict(cl.counts)
+    if anim.notices:
+        rep["notices"] = list(anim.notices)
+    rep["seconds"] = seconds
+    return CompressResult(anim=anim, frames=frames_hat, analysis=analysis, report=rep, data=data)
+
+
 def compress(
     source,
     output=None,
@@ -179,44 +237,21 @@ def compress(
     file_mode = output is not None
     if params is None:
         params = method.Params(**codec.RECOMMENDED_PARAMS) if file_mode else method.Params()
-    if encode_options and not file_mode:
-        raise ParameterError(
-            "rate control (--step/--quality/--target-kg/--target-bpvf) needs an output file (-o)"
-        )
+    _check_mode(encode_options, file_mode)  # bad calls fail before any work
     inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite)
     seconds: dict = {}
     t = time.perf_counter()
     _stage(progress, "load")
     anim = load(source, **{"frames": frames, "max_vertices": max_vertices, **(load_options or {})})
     seconds["load"] = time.perf_counter() - t
-    data = None
+    res = run(anim, params, encode_options=encode_options, file=file_mode, progress=progress)
+    rep, frames_hat, analysis, data = dict(res.report), res.frames, res.analysis, res.data
+    seconds.update(rep.pop("seconds"))
     if file_mode:
-        analysis = method.analyse(anim, params, seconds=seconds, progress=progress)
-        _stage(progress, "encode")
-        file_report, frames_hat, data = _encode_file(
-            anim, params, analysis, output, encode_options or {}, seconds
-        )
-        rep = _counts_report(anim, params, analysis)
-        rep["file"] = file_report
-    else:
-        result = method.run(anim, params, progress=progress)
-        analysis, frames_hat = result.analysis, result.frames
-        rep = dict(result.report)
-        seconds.update(rep.pop("seconds"))
-    # Errors over the vertices as written: the input's order (identical when nothing was cleaned).
-    _stage(progress, "metrics")
-    t = time.perf_counter()
-    cl = anim.cleaning
-    if file_mode or not cl.is_identity:
-        rep.update(
-            metrics.error_report(restore_input_order(anim.frames, cl), restore_input_order(frames_hat, cl))
-        )
-    seconds["metrics"] = seconds.get("metrics", 0.0) + time.perf_counter() - t
-    rep["errors_over"] = "input vertices" if not cl.is_identity else "input vertices (no cleaning)"
-    rep["errors_of"] = "decoded file" if file_mode else f"factor {params.factor:g}% in memory"
-    rep["cleaning"] = dict(cl.counts)
-    if anim.notices:
-        rep["notices"] = list(anim.notices)
+        t = time.perf_counter()
+        exchange.atomic_write_bytes(output, data)
+        seconds["write_file"] = time.perf_counter() - t
+        rep["file"]["path"] = str(output)
     written: dict = {}
     if file_mode:
         written["output"] = Path(output)
@@ -262,13 +297,12 @@ def _counts_report(anim: Animation, params, analysis) -> dict:
     }
 
 
-def _encode_file(anim, params, analysis, output, options: dict, seconds: dict):
-    """Encode, write atomically, decode the bytes again: ``(file_report, decoded frames, data)``."""
+def _encode(anim, params, analysis, options: dict, seconds: dict):
+    """Encode, decode the bytes again: ``(file_report, decoded frames, data)``."""
     from . import codec
 
     t = time.perf_counter()
     data, rep = codec.encode_animation(anim, params, analysis=analysis, return_report=True, **options)
-    exchange.atomic_write_bytes(output, data)
     seconds["encode"] = time.perf_counter() - t
     t = time.perf_counter()
     dec = codec.decode_bytes(data)
@@ -279,7 +313,7 @@ def _encode_file(anim, params, analysis, output, options: dict, seconds: dict):
         k: options[k] for k in ("target_kg", "target_bpvf", "step", "quality") if options.get(k) is not None
     }
     file_report = {
-        "path": str(output),
+        "path": None,
         "bytes": rep["bytes"],
         "bpvf": rep["bpvf"],
         "bytes_by_section": rep["bytes_by_section"],

@@ -211,41 +211,22 @@ def _errors_over_input(anim, frames_hat) -> dict:
 def compute(anim, settings: Settings, progress=None) -> Result:
     """Reconstruct ``anim`` with the panel's settings: THE place where the gui calls the method.
 
-    ``codec`` off: ``method.run`` at ``factor`` (``compress`` without ``-o``); otherwise the ``.mmc``
-    file of ``codec.encode_animation`` decoded again (``compress -o``). Errors are those ``compress``
-    reports: over the input's vertices when cleaning changed anything. ``progress(stage)`` is called at
-    each stage. (When ``pipeline.compress`` lands, it replaces the body of this function.)
+    ``pipeline.run``, the job ``compress`` runs: ``codec`` off, the method at ``factor`` (``compress``
+    without ``-o``); otherwise the ``.mmc`` file decoded again (``compress -o``), its bytes kept for
+    "save .mmc". Errors are those ``compress`` reports (over the input's vertices).
+    ``progress(stage)`` is called at each stage.
     """
-    from .. import codec, method
+    from .. import pipeline
 
-    params = settings.params()
     rate = settings.rate()
     t0 = time.perf_counter()
-    if rate is None:
-        res = method.run(anim, params, progress=progress)
-        report = dict(res.report)
-        report.pop("seconds", None)
-        if progress is not None:
-            progress("metrics")
-        if not anim.cleaning.is_identity:
-            report.update(_errors_over_input(anim, res.frames))
-        frames_hat, analysis, data, source = res.frames, res.analysis, None, "method"
-    else:
-        analysis = method.analyse(anim, params, progress=progress)
-        if progress is not None:
-            progress("encode")
-        data, rep = codec.encode_animation(anim, params, analysis=analysis, return_report=True, **rate)
-        if progress is not None:
-            progress("decode")
-        frames_hat = np.asarray(codec.decode_bytes(data).animation.frames, dtype=np.float64)
-        if progress is not None:
-            progress("metrics")
-        report = {"frames": anim.n_frames, "vertices": anim.n_vertices, "faces": anim.n_faces,
-                  "clusters": analysis.clusters(), "segments": analysis.segment_sizes(),
-                  "params": params.to_dict(), **_errors_over_input(anim, frames_hat),
-                  "file": {"path": "(not saved)", "bytes": rep["bytes"], "bpvf": rep["bpvf"],
-                           "step": rep["step"]}}
-        source = "file"
+    res = pipeline.run(anim, settings.params(), encode_options=rate, file=rate is not None, progress=progress)
+    report = dict(res.report)
+    report.pop("seconds", None)
+    if rate is not None:
+        report["file"] = {**report["file"], "path": "(not saved)"}
+    frames_hat, analysis, data = res.frames, res.analysis, res.data
+    source = "method" if rate is None else "file"
     return Result(frames_hat=frames_hat, analysis=analysis, report=report, settings=settings,
                   seconds=time.perf_counter() - t0, source=source, data=data, anim=anim)
 
