@@ -243,8 +243,8 @@ def test_ngons_mixed_sizes_missing_uvs_normals_colours_statements_materials_extr
     assert np.array_equal(d.normal_index, s.normal_index)
     assert d.normals.shape == s.normals.shape and not d.normals.any()  # values are recomputed, not stored
     assert np.allclose(recompute_normals(pos, d), recompute_normals(pos, s))
-    assert np.array_equal(d.colors[:, :3], s.colors[:, :3])  # 8-bit inputs: exact
-    assert np.abs(d.colors[:, 3] - s.colors[:, 3]).max() <= 0.5 / 255 + 1e-12
+    # colours are always kept: 8-bit RGB beside a float alpha are stored as float32 values
+    assert np.abs(d.colors - s.colors).max() <= 1e-7
     assert d.statements == s.statements and d.mtllib == s.mtllib and d.extras == s.extras
     assert d.materials == s.materials and list(d.materials) == list(s.materials)
     info = surface_info(buf)

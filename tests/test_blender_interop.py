@@ -217,11 +217,12 @@ def run_command(mode: str, fixture: str, tmp: Path) -> tuple[Path, float]:
         cli("compress", src, "-o", mmc, "--report", report, "-q")
         cli("decompress", mmc, "-o", out, "-q")
     elif mode == "reconstruct":
-        # in memory; factor 50 (not the default 90) keeps a 209-vertex mesh inside the 1 % bound
-        cli("compress", src, "--factor", "50", "--reconstruct", out, "--report", report, "-q")
+        # in memory; factor 30 (not the default 90) keeps a 209-vertex mesh inside the 1 % bound
+        cli("compress", src, "--factor", "30", "--reconstruct", out, "--report", report, "-q")
     else:
         raise ValueError(mode)
-    reported = json.loads(report.read_text())["max_error"]
+    rep = json.loads(report.read_text())
+    reported = rep["max_error"] * rep["bbox_diagonal"]  # the report gives it as a fraction of the diagonal
     assert reported <= LOSSY * diag, f"{mode}: the tool itself reports {reported:.3g} > 1 % of the diagonal"
     return out, min(LOSSY * diag, reported + PRINT_TOL)
 

@@ -18,8 +18,8 @@ What is stored (field by field: ``docs/bitstream-attributes.md``):
 * normal *values* are not stored: they move with the mesh, so the decoder returns zeros of the right
   count ``(Q, 3)`` and writers recompute them from decoded positions
   (:func:`~meshlab_motion.sequence.recompute_normals`);
-* vertex colours, 8 bits per channel by default (exact for 8-bit inputs), delta-coded along the
-  vertex order or the mesh's spanning forest;
+* vertex colours, always exact: 8 bits per channel when every value is ``k / 255``, else as the exact
+  values below; delta-coded along the vertex order or the mesh's spanning forest;
 * OBJ statements, material libraries (identical contents once), ``extras`` (JSON): compressed text;
   ``mtllib`` names per frame, as a name pattern when they follow one (``0001.mtl`` ...).
 
@@ -811,10 +811,8 @@ def _encode_colors(colors: np.ndarray, original_faces, exact: bool) -> bytes:
     q8 = None
     if np.isfinite(colors).all() and (colors.size == 0 or (colors.min() >= 0 and colors.max() <= 1)):
         q8 = np.rint(colors * 255.0).astype(np.int64)
-        if exact and not np.array_equal(
-            (q8 / 255.0).view(np.int64), np.ascontiguousarray(colors).view(np.int64)
-        ):
-            q8 = None  # 8 bits would lose something
+        if not np.array_equal((q8 / 255.0).view(np.int64), np.ascontiguousarray(colors).view(np.int64)):
+            q8 = None  # 8 bits would lose something: colours are always kept exactly (they are small)
     if q8 is not None:
         mode, header, q = VALUES_8BIT, b"", q8
     else:
@@ -1058,11 +1056,10 @@ def encode_surface(
     n_original : int
         N0, vertices of the input files.
     exact : bool
-        Store UV and colour values exactly instead of quantized: bit-exact float64 for values that
-        are decimals with at most 15 digits (OBJ's ``vt 0.625000 0.500000``) and for colours that are
-        exactly ``k / 255``, else rounded to float32 and bit-exact float32. Without it, colours are
-        8 bits per channel (exact for 8-bit inputs), UVs quantized; values the default cannot hold
-        (non-finite UVs, colours outside [0, 1]) are stored exactly anyway.
+        Store UV values exactly instead of quantized: bit-exact float64 for values that are decimals
+        with at most 15 digits (OBJ's ``vt 0.625000 0.500000``), else rounded to float32 and
+        bit-exact float32. Without it UVs are quantized; values the default cannot hold (non-finite
+        UVs) are stored exactly anyway. Colours are always exact (8 bits when they are ``k / 255``).
     uv_precision : int
         Default quantization: no UV moves by more than ``1 / uv_precision`` of its axis' range
         (``L = ceil(uv_precision / 2)`` steps per range), up to float64 rounding.
