@@ -45,7 +45,6 @@ NORMAL_TOL = 2e-4  # lossless outputs: Blender writes vn with 4 decimals (and no
 
 pytestmark = pytest.mark.slow
 
-ISSUE_11 = pytest.mark.xfail(strict=False, reason="issue 11 not merged yet")
 
 
 def blender_python() -> str:
@@ -452,7 +451,6 @@ def compress_decompress(src, out: Path, tmp: Path, *extra) -> Path:
     return out
 
 
-@ISSUE_11
 @pytest.mark.parametrize("suffix", [".usdc", ".usda"])
 def test_usd_written_by_us_into_blender(bpy_python, tmp_path, suffix):
     truth = MANIFEST["fixtures"]["blender-usd"]
@@ -479,7 +477,6 @@ def cache_header(path: Path) -> dict:
     return {"points": n, "frames": frames, "times": np.frombuffer(data[8 : 8 + 4 * frames], ">f4").tolist()}
 
 
-@ISSUE_11
 @pytest.mark.parametrize("cache_name", ["anim.pc2", "anim.mdd"])
 def test_point_cache_written_by_us_into_blender_mesh_cache(bpy_python, tmp_path, cache_name):
     truth = MANIFEST["fixtures"]["blender-cache"]
@@ -493,7 +490,6 @@ def test_point_cache_written_by_us_into_blender_mesh_cache(bpy_python, tmp_path,
     animation_error(got, ref, LOSSY * truth["bbox_diagonal"], f"decompress -o {out.name}")
 
 
-@ISSUE_11
 def test_gltf_morph_targets_written_by_us_into_blender(bpy_python, module_tmp, tmp_path):
     truth = MANIFEST["fixtures"]["blender-quads"]
     ref_frames = input_view(bpy_python, "blender-quads", module_tmp)
@@ -505,7 +501,6 @@ def test_gltf_morph_targets_written_by_us_into_blender(bpy_python, module_tmp, t
     animation_error(got, ref, LOSSY * truth["bbox_diagonal"], "decompress -o out.glb", by_nearest=True)
 
 
-@ISSUE_11
 def test_obj_usd_mmc_usd_obj_round_trip_keeps_polygons_uvs_names(bpy_python, module_tmp, tmp_path):
     """OBJ -> USD -> .mmc -> USD -> OBJ: names, polygons and UVs as Blender sees them."""
     fixture = "blender-quads"

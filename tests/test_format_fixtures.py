@@ -130,11 +130,9 @@ def test_blender_point_caches(tmp_path, obj_truth, name):
             warnings.simplefilter("ignore")
             write_sequence(tmp_path / f"usd-{name}", anim)
         assert (tmp_path / f"usd-{name}").read_bytes() == (fixture("blender-cache") / name).read_bytes()
-    # with the rest mesh's polygons (a quad OBJ: needs polygon OBJ reading, issue 8)
-    try:
-        raw = read_raw(fixture("blender-cache") / name, topology=fixture("blender-cache") / "rest.obj")
-    except exchange.load.SequenceError as exc:
-        pytest.xfail(f"rest mesh not readable on this branch: {exc}")
+    # with the rest mesh's polygons (a quad OBJ)
+    raw = read_raw(fixture("blender-cache") / name, topology=fixture("blender-cache") / "rest.obj")
+    assert len(raw.surface.mtllib) == raw.frames.shape[0]  # the rest mesh's library serves every frame
     np.testing.assert_allclose(raw.frames, pos, atol=2e-6)
     anim = exchange.load_sequence(
         fixture("blender-cache") / name, topology=fixture("blender-cache") / "rest.obj"

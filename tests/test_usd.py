@@ -255,10 +255,6 @@ def test_obj_usd_mmc_usd_obj_triangles(tmp_path):
     assert np.abs(out.frames - frames).max() < 0.01 * np.ptp(frames.reshape(-1, 3), axis=0).max()
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="needs polygon OBJ support from issue 8 (h-obj) and the .mmc attributes section (h-attrs)",
-)
 def test_obj_usd_mmc_usd_obj_polygons_and_uvs(tmp_path):
     from meshlab_motion import codec, method
 
@@ -281,7 +277,8 @@ def test_obj_usd_mmc_usd_obj_polygons_and_uvs(tmp_path):
     assert back.names == anim.names
     np.testing.assert_array_equal(back.surface.face_sizes, sizes)
     np.testing.assert_array_equal(back.surface.face_corners, corners)
+    uv_range = np.ptp(anim.surface.uv, axis=0).max()  # the .mmc keeps UVs within 1/8192 of their range
     np.testing.assert_allclose(
-        back.surface.uv[back.surface.uv_index], anim.surface.uv[anim.surface.uv_index], atol=1e-6
+        back.surface.uv[back.surface.uv_index], anim.surface.uv[anim.surface.uv_index], atol=uv_range / 8192
     )
     assert [s for s in back.surface.statements] == [s for s in anim.surface.statements]

@@ -221,7 +221,9 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
         extras["mdd"] = ext
         if head["rest_frame"]:
             notices.append(f"{path.name}: skipped the rest-pose block stored before the {len(times)} frames")
-    surface = dataclasses.replace(surface, extras=extras)
+    # the rest mesh's material library serves every frame of the cache
+    mtllib = tuple(surface.mtllib[0] for _ in chosen) if surface.mtllib else ()
+    surface = dataclasses.replace(surface, extras=extras, mtllib=mtllib)
     return RawSequence(
         np.ascontiguousarray(data[chosen]),
         surface,
