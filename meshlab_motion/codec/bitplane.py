@@ -110,6 +110,85 @@ def _refinement_contexts(first_plane: np.ndarray, p: int) -> np.ndarray:
     return N_SIG_CONTEXTS + np.minimum(age, N_REF_CONTEXTS) - 1
 
 
+def significance_planes(mag: np.ndarray) -> np.ndarray:
+    """Plane in which every magnitude becomes significant: ``bit_length(mag) - 1`` (-1 for 0), int8.
+
+    Parameters
+    ----------
+    mag : (...) int64 array, 0 <= mag < 2**52
+    """
+    # frexp is exact on integers below 2**53: mag = m * 2**e with 0.5 <= m < 1, so e = bit_length
+    return (np.frexp(mag.astype(np.float64))[1] - 1).astype(np.int8)
+
+
+def _position_thresholds(f: np.ndarray, has_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Planes above which a spectral / temporal neighbour of each position is significant.
+
+    With ``g = f.max(axis=2)`` (a position is significant before plane ``p`` when ``g > p``), the
+    spectral neighbour flag of :meth:`Layout.significance_contexts` at plane ``p`` is ``gs > p`` and the
+    temporal one ``gt > p``. Returns ``gs, gt`` as ``(T, N)`` int8 arrays (-1: never).
+    """
+    g = np.maximum(np.maximum(f[:, :, 0], f[:, :, 1]), f[:, :, 2])
+    gs = np.full(g.shape, -1, dtype=np.int8)
+    hp = has_prev[1:]
+    np.maximum(gs[:, 1:], np.where(hp, g[:, :-1], -1), out=gs[:, 1:])
+    np.maximum(gs[:, :-1], np.where(hp, g[:, 1:], -1), out=gs[:, :-1])
+    gt = np.full(g.shape, -1, dtype=np.int8)
+    np.maximum(gt[1:], g[:-1], out=gt[1:])
+    np.maximum(gt[:-1], g[1:], out=gt[:-1])
+    return gs, gt
+
+
+class _ClusterPlanes:
+    """Per-plane symbols of one cluster, from its magnitudes alone (no state carried between planes).
+
+    A coefficient is a significance candidate in plane ``p`` while ``f <= p`` (``f``: its
+    :func:`significance_planes`), its significance bit is ``f == p`` and its sign is sent then; it is
+    refined in every plane below ``f``. Its significance context is ``base + (#other axes with
+    f > p) + (gs > p) + (gt > p)``: exactly :meth:`Layout.significance_contexts` of the state before
+    plane ``p``, computed without replaying the planes above.
+    """
+
+    def __init__(self, Q: np.ndarray, layout: Layout):
+        T, N, _ = Q.shape
+        mag = np.abs(Q)
+        self.mag = mag.reshape(-1)
+        self.neg = (Q < 0).reshape(-1)
+        f = significance_planes(mag)
+        self.f = f.reshape(-1)
+        self.f_pos = f.reshape(T * N, 3)
+        gs, gt = _position_thresholds(f, layout.has_prev)
+        self.gs = gs.reshape(-1)
+        self.gt = gt.reshape(-1)
+        self.base = layout.base.reshape(-1).astype(np.int16)
+        self.top = int(f.max()) if f.size else -1
+
+    def plane(self, p: int):
+        """``(ctx_s, b_s, newly, ctx_r, b_r)`` of plane ``p`` (C order over ``(T, N, 3)``)."""
+        f = self.f
+        # position context = base + significant axes (a candidate's own axis is not) + neighbours
+        fp = self.f_pos
+        h = (fp[:, 0] > p).view(np.int8) + (fp[:, 1] > p).view(np.int8)
+        h += (fp[:, 2] > p).view(np.int8)
+        h += (self.gs > p).view(np.int8)
+        h += (self.gt > p).view(np.int8)
+        ctx_pos = self.base + h
+        if self.top < p:  # nothing significant yet, nothing becomes significant here
+            n = f.size
+            return np.repeat(ctx_pos, 3), np.zeros(n, dtype=bool), None, None, None
+        cand = f <= p
+        ctx_s = np.repeat(ctx_pos, 3)[cand]
+        newly = f == p
+        b_s = newly[cand]
+        ref = f > p
+        if ref.any():
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(f[ref] - p, N_REF_CONTEXTS).astype(np.int16)
+            b_r = ((self.mag[ref] >> p) & 1).astype(bool)
+        else:
+            ctx_r = b_r = None
+        return ctx_s, b_s, newly, ctx_r, b_r
+
+
 def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.ndarray, list[list[bytes]]]:
     """Code the clusters' quantized coefficients plane by plane.
 
@@ -126,48 +205,40 @@ def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.
     chunks : list (per plane, top first) of list (per cluster) of bytes
     """
     P = n_planes_of(Qs)
-    mags = [np.abs(q).astype(np.int64) for q in Qs]
-    negs = [q < 0 for q in Qs]
-    sigs = [np.zeros(q.shape, dtype=bool) for q in Qs]
-    first = [np.full(q.shape, -1, dtype=np.int64) for q in Qs]
+    clusters = [_ClusterPlanes(q, lay) for q, lay in zip(Qs, layouts, strict=True)]
     levels = np.zeros((P, N_CONTEXTS), dtype=np.uint8)
     chunks: list[list[bytes]] = []
     for row in range(P):
         p = P - 1 - row
-        per = []
+        per = [cl.plane(p) for cl in clusters]
         n_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
         k_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
-        for mag, sig, fp, lay in zip(mags, sigs, first, layouts, strict=True):
-            bit = ((mag >> p) & 1).astype(bool)
-            cand = ~sig
-            ctx_pos = lay.significance_contexts(sig)
-            ctx_s = np.broadcast_to(ctx_pos[:, :, None], sig.shape)[cand]
-            b_s = bit[cand]
-            ctx_r = _refinement_contexts(fp[sig], p)
-            b_r = bit[sig]
-            ctx = np.concatenate([ctx_s, ctx_r])
-            b = np.concatenate([b_s, b_r])
-            n_ctx += np.bincount(ctx, minlength=N_CONTEXTS)
-            k_ctx += np.bincount(ctx[b], minlength=N_CONTEXTS)
-            per.append((cand, ctx_s, b_s, ctx_r, b_r, bit))
+        for ctx_s, b_s, _, ctx_r, b_r in per:
+            n_ctx += np.bincount(ctx_s, minlength=N_CONTEXTS)
+            if ctx_r is not None:
+                n_ctx += np.bincount(ctx_r, minlength=N_CONTEXTS)
+            if b_s.any():
+                k_ctx += np.bincount(ctx_s[b_s], minlength=N_CONTEXTS)
+            if ctx_r is not None:
+                k_ctx += np.bincount(ctx_r[b_r], minlength=N_CONTEXTS)
         lev = binary_levels(
             n_ctx, k_ctx, levels[row - 1] if row else np.zeros(N_CONTEXTS, np.int64), SNAP_BITS
         )
         levels[row] = lev
+        coded_tab = (lev > 0) & (lev < LEVELS - 1)
+        p_tab = LEVEL_P[lev]
         row_chunks = []
-        for (cand, ctx_s, b_s, ctx_r, b_r, bit), neg, sig, fp in zip(per, negs, sigs, first, strict=True):
+        for (ctx_s, b_s, newly, ctx_r, b_r), cl in zip(per, clusters, strict=True):
             w = StreamWriter()
-            ls = lev[ctx_s]
-            coded = (ls > 0) & (ls < LEVELS - 1)
-            w.bits(b_s[coded], LEVEL_P[ls[coded]])
-            newly = cand & bit
-            w.bits(neg[newly], 0.5)
-            lr = lev[ctx_r]
-            coded = (lr > 0) & (lr < LEVELS - 1)
-            w.bits(b_r[coded], LEVEL_P[lr[coded]])
+            coded = coded_tab[ctx_s]
+            cs = ctx_s[coded]
+            w.bits(b_s[coded], p_tab[cs])
+            if newly is not None:
+                w.bits(cl.neg[newly], 0.5)
+            if ctx_r is not None:
+                coded = coded_tab[ctx_r]
+                w.bits(b_r[coded], p_tab[ctx_r[coded]])
             row_chunks.append(w.finish())
-            sig |= newly
-            fp[newly] = p
         chunks.append(row_chunks)
     return P, levels, chunks
 
@@ -204,39 +275,66 @@ def decode_planes(
     low = [n_planes] * S
     for c in todo:
         lay = layouts[c]
-        mag = np.zeros(lay.shape, dtype=np.int64)
-        neg = np.zeros(lay.shape, dtype=bool)
-        sig = np.zeros(lay.shape, dtype=bool)
-        fp = np.full(lay.shape, -1, dtype=np.int64)
+        T, N, _ = lay.shape
+        n = T * N * 3
+        mag = np.zeros(n, dtype=np.int64)
+        neg = np.zeros(n, dtype=bool)
+        sig = np.zeros(n, dtype=bool)
+        fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
+        ax = np.zeros((T, N), dtype=np.int8)  # significant axes of each position
+        base = lay.base.astype(np.int16)
+        hp = lay.has_prev[1:]
         for row in range(n_planes):
             data = chunks[row][c]
             if data is None:
                 break
             p = n_planes - 1 - row
             lev = np.asarray(levels[row], dtype=np.int64)
+            coded_tab = (lev > 0) & (lev < LEVELS - 1)
+            ones_tab = lev == LEVELS - 1
+            p_tab = LEVEL_P[lev]
             what = f"coefficient chunk (plane {p}, cluster {c})"
             r = StreamReader(data, what=what)
+            # the state before this plane: Layout.significance_contexts(sig), in small integers
+            anys = ax > 0
+            h = ax.copy()
+            nb = np.zeros((T, N), dtype=bool)
+            nb[:, 1:] |= anys[:, :-1] & hp
+            nb[:, :-1] |= anys[:, 1:] & hp
+            h += nb.view(np.int8)
+            nb[:] = False
+            nb[1:] |= anys[:-1]
+            nb[:-1] |= anys[1:]
+            h += nb.view(np.int8)
             cand = ~sig
-            ctx_s = np.broadcast_to(lay.significance_contexts(sig)[:, :, None], sig.shape)[cand]
-            ls = lev[ctx_s]
-            coded = (ls > 0) & (ls < LEVELS - 1)
-            b_s = ls == LEVELS - 1
-            b_s[coded] = r.bits(int(coded.sum()), LEVEL_P[ls[coded]]).astype(bool)
-            newly = np.zeros(lay.shape, dtype=bool)
+            ctx_s = np.repeat((base + h).reshape(-1), 3)[cand]
+            coded = coded_tab[ctx_s]
+            b_s = ones_tab[ctx_s]
+            b_s[coded] = r.bits(int(coded.sum()), p_tab[ctx_s[coded]]).astype(bool)
+            newly = np.zeros(n, dtype=bool)
             newly[cand] = b_s
-            neg[newly] = r.bits(int(newly.sum()), 0.5).astype(bool)
-            ctx_r = _refinement_contexts(fp[sig], p)
-            lr = lev[ctx_r]
-            coded = (lr > 0) & (lr < LEVELS - 1)
-            b_r = lr == LEVELS - 1
-            b_r[coded] = r.bits(int(coded.sum()), LEVEL_P[lr[coded]]).astype(bool)
-            ref = np.zeros(lay.shape, dtype=bool)
-            ref[sig] = b_r
-            mag |= (newly | ref).astype(np.int64) << p
-            sig |= newly
-            fp[newly] = p
+            n_new = int(b_s.sum())
+            neg[newly] = r.bits(n_new, 0.5).astype(bool)
+            if sig.any():
+                ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(fp[sig] - p, N_REF_CONTEXTS).astype(np.int16)
+                coded = coded_tab[ctx_r]
+                b_r = ones_tab[ctx_r]
+                b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
+                ref = np.zeros(n, dtype=bool)
+                ref[sig] = b_r
+                mag[newly | ref] |= np.int64(1) << p
+            elif n_new:
+                mag[newly] |= np.int64(1) << p
+            if n_new:
+                sig |= newly
+                fp[newly] = p
+                nv = newly.reshape(T, N, 3).view(np.int8)
+                ax += nv[:, :, 0]
+                ax += nv[:, :, 1]
+                ax += nv[:, :, 2]
             low[c] = p
-        out[c] = np.where(neg, -mag, mag)
+        mag = mag.reshape(lay.shape)
+        out[c] = np.where(neg.reshape(lay.shape), -mag, mag)
     return out, low
 
 

@@ -47,7 +47,9 @@ from .entropy import encode_uints, write_uvarints, zigzag
 from .quantize import dequantize, quantize
 from .records import encode_cleaning, encode_labels, encode_names
 from .transform import (
+    KG_EXACT_MARGIN,
     build_bases,
+    coefficient_kg,
     derive_clean_faces,
     forward_cluster,
     inverse_cluster,
@@ -488,7 +490,10 @@ def _step_for_kg(
 
     def ok(q):
         step = diag * 2.0**-q
-        e = input_kg(prep.anim, reconstruct(prep, _quantize_all(prep, step, rounding), step, rounding, bias))
+        qz = _quantize_all(prep, step, rounding)
+        e = coefficient_kg(prep, qz, step, rounding, bias)  # no inverse GFT; exact near the target:
+        if e is None or abs(e - target) <= KG_EXACT_MARGIN * target:
+            e = input_kg(prep.anim, reconstruct(prep, qz, step, rounding, bias))
         evals.append([q, e])
         return e <= target
 

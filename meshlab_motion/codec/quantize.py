@@ -31,12 +31,17 @@ def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
     if not 0.0 <= rounding <= 0.5:
         raise ParameterError(f"rounding offset must be in [0, 0.5], got {rounding}")
     c = np.asarray(c, dtype=np.float64)
-    mag = np.floor(np.abs(c) / step + rounding)
+    # floor(|c| / step + r) with its sign, in place (the same operations, one temporary)
+    mag = np.abs(c)
+    mag /= step
+    mag += rounding
+    np.floor(mag, out=mag)
     if mag.size and mag.max() >= 2.0**52:
         raise ParameterError(
             f"quantization step {step} is too small for coefficients up to {np.abs(c).max()}"
         )
-    return (np.sign(c) * mag).astype(np.int64)
+    np.copysign(mag, c, out=mag)  # -0.0 for c = -0.0 converts to 0
+    return mag.astype(np.int64)
 
 
 def dequantize(
@@ -59,6 +64,14 @@ def dequantize(
     """
     q = np.asarray(q, dtype=np.int64)
     m = np.abs(q).astype(np.float64)
-    width = np.exp2(np.asarray(low_plane, dtype=np.float64))
-    val = np.where(m > 0, np.maximum(m - rounding + bias * width, 0.0), 0.0)
-    return np.sign(q) * val * step
+    zero = m == 0
+    m -= rounding
+    if np.ndim(low_plane) == 0:
+        m += bias * float(np.exp2(np.float64(low_plane)))
+    else:
+        m += bias * np.exp2(np.asarray(low_plane, dtype=np.float64))
+    np.maximum(m, 0.0, out=m)
+    m *= step  # sign(q) * val * step == sign(q) * (val * step) exactly
+    m[zero] = 0.0
+    np.copysign(m, q, out=m)  # q = 0 gives +0.0, as sign(0) * 0 does
+    return m
