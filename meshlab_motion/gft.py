@@ -285,9 +285,12 @@ def build_bases(
     """
     cache = {} if cache is None else cache
     keys = [_segment_key(v, e) for v, e in graphs]
+    recent = _RECENT
     todo: dict[bytes, int] = {}
     for i, key in enumerate(keys):
-        if key not in cache and key not in todo:
+        if key not in cache and key in recent:
+            cache[key] = recent[key]
+        elif key not in cache and key not in todo:
             todo[key] = i
 
     def one(i: int) -> SegmentBasis:
@@ -310,7 +313,25 @@ def build_bases(
             built = {i: one(i) for i in idx}
     for key, i in todo.items():
         cache[key] = built[i]
-    return [cache[k] for k in keys]
+    out = [cache[k] for k in keys]
+    _remember(dict(zip(keys, out, strict=True)))
+    return out
+
+
+#: The bases of the last :func:`build_bases` call, by digest: a decoder of the file just encoded (the
+#: CLI checks every file it writes) or of the next fragment of the same mesh finds them here instead of
+#: decomposing again. One call's worth of memory at most; bases are read-only, keys digest the graph.
+_RECENT: dict[bytes, SegmentBasis] = {}
+
+
+def _remember(bases: dict[bytes, SegmentBasis]) -> None:
+    global _RECENT
+    _RECENT = bases
+
+
+def clear_recent_bases() -> None:
+    """Forget the bases kept from the last :func:`build_bases` call (to time a cold rebuild)."""
+    _remember({})
 
 
 def segment_bases(

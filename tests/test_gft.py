@@ -55,14 +55,29 @@ def test_rebuild_is_bitwise_identical_and_cache_reuses():
     V, faces = grid(15, 15)
     labels = (np.hypot(V[:, 0] - 7, V[:, 1] - 7) > 4).astype(np.int64)  # symmetric segments
     b1 = gft.segment_bases(faces, labels)
+    gft.clear_recent_bases()  # rebuild for real, not from the last call's bases
     cache: dict = {}
     b2 = gft.segment_bases(faces, labels, cache=cache)
     b3 = gft.segment_bases(faces, labels, cache=cache)
     for x, y, z in zip(b1, b2, b3, strict=True):
+        assert x is not y
         np.testing.assert_array_equal(x.U, y.U)
         np.testing.assert_array_equal(x.eigenvalues, y.eigenvalues)
         assert y is z  # second call came from the cache
     assert len(cache) == 2
+
+
+def test_last_build_is_reused_and_can_be_forgotten():
+    V, faces = grid(12, 12)
+    labels = (V[:, 0] > 5).astype(np.int64)
+    b1 = gft.segment_bases(faces, labels)
+    b2 = gft.segment_bases(faces, labels)  # e.g. the CLI decoding the file it just wrote
+    assert all(x is y for x, y in zip(b1, b2, strict=True))
+    other = gft.segment_bases(faces, (V[:, 1] > 5).astype(np.int64))  # replaces the kept bases
+    assert not any(x is y for x, y in zip(b1, other, strict=True))
+    gft.clear_recent_bases()
+    b3 = gft.segment_bases(faces, labels)
+    assert all(x is not y and np.array_equal(x.U, y.U) for x, y in zip(b1, b3, strict=True))
 
 
 def test_symmetric_graph_has_canonical_eigenspaces():
@@ -143,7 +158,9 @@ def test_parallel_build_is_bitwise_identical_to_serial():
     V, faces = grid(30, 20)
     labels = (V[:, 0] // 5).astype(np.int64) + 6 * (V[:, 1] // 10).astype(np.int64)
     serial = gft.segment_bases(faces, labels, workers=1)
+    gft.clear_recent_bases()
     parallel = gft.segment_bases(faces, labels, workers=3)
+    assert parallel[0] is not serial[0]
     assert len(serial) == 12
     for a, b in zip(serial, parallel, strict=True):
         np.testing.assert_array_equal(a.U, b.U)
