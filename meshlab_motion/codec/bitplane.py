@@ -144,49 +144,73 @@ class _ClusterPlanes:
 
     A coefficient is a significance candidate in plane ``p`` while ``f <= p`` (``f``: its
     :func:`significance_planes`), its significance bit is ``f == p`` and its sign is sent then; it is
-    refined in every plane below ``f``. Its significance context is ``base + (#other axes with
-    f > p) + (gs > p) + (gt > p)``: exactly :meth:`Layout.significance_contexts` of the state before
-    plane ``p``, computed without replaying the planes above.
+    refined in every plane below ``f``. The significance context of a position ``(t, i)`` is ``base +
+    (#axes with f > p) + (gs > p) + (gt > p)`` (a candidate's own axis is not significant): exactly
+    :meth:`Layout.significance_contexts` of the state before plane ``p``, computed without replaying
+    the planes above, once per position (the three axes share it).
     """
 
     def __init__(self, Q: np.ndarray, layout: Layout):
-        T, N, _ = Q.shape
         mag = np.abs(Q)
         self.mag = mag.reshape(-1)
         self.neg = (Q < 0).reshape(-1)
         f = significance_planes(mag)
         self.f = f.reshape(-1)
-        self.f_pos = f.reshape(T * N, 3)
+        self.f3 = f.reshape(-1, 3)
         gs, gt = _position_thresholds(f, layout.has_prev)
         self.gs = gs.reshape(-1)
         self.gt = gt.reshape(-1)
-        self.base = layout.base.reshape(-1).astype(np.int16)
+        self.base = layout.base.reshape(-1).astype(np.intp)
         self.top = int(f.max()) if f.size else -1
+        self.base_counts = 3 * np.bincount(self.base, minlength=N_CONTEXTS)
 
-    def plane(self, p: int):
-        """``(ctx_s, b_s, newly, ctx_r, b_r)`` of plane ``p`` (C order over ``(T, N, 3)``)."""
-        f = self.f
-        # position context = base + significant axes (a candidate's own axis is not) + neighbours
-        fp = self.f_pos
-        h = (fp[:, 0] > p).view(np.int8) + (fp[:, 1] > p).view(np.int8)
-        h += (fp[:, 2] > p).view(np.int8)
-        h += (self.gs > p).view(np.int8)
+    def contexts(self, p: int) -> tuple[np.ndarray, np.ndarray]:
+        """Context ``(T*N,) intp`` of every position in plane ``p`` and its candidate axes ``(T*N,) int8``."""
+        f3 = self.f3
+        a = (f3[:, 0] > p).view(np.int8) + (f3[:, 1] > p).view(np.int8)
+        a += (f3[:, 2] > p).view(np.int8)
+        h = a + (self.gs > p).view(np.int8)
         h += (self.gt > p).view(np.int8)
-        ctx_pos = self.base + h
-        if self.top < p:  # nothing significant yet, nothing becomes significant here
-            n = f.size
-            return np.repeat(ctx_pos, 3), np.zeros(n, dtype=bool), None, None, None
-        cand = f <= p
-        ctx_s = np.repeat(ctx_pos, 3)[cand]
-        newly = f == p
-        b_s = newly[cand]
-        ref = f > p
-        if ref.any():
-            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(f[ref] - p, N_REF_CONTEXTS).astype(np.int16)
+        return self.base + h, 3 - a
+
+    def count(self, p: int, n_ctx: np.ndarray, k_ctx: np.ndarray):
+        """Add plane ``p``'s symbols per context to ``n_ctx`` / its ones to ``k_ctx``; return the state
+        :meth:`emit` needs."""
+        if self.top < p:  # nothing significant yet, nothing becomes significant: all contexts at base
+            n_ctx += self.base_counts
+            return self.base, None, None
+        ctx_pos, ncand = self.contexts(p)
+        keys = np.bincount(ctx_pos * 4 + ncand, minlength=4 * N_CONTEXTS).reshape(N_CONTEXTS, 4)
+        n_ctx += keys @ np.arange(4)
+        newly = np.flatnonzero(self.f == p)
+        k_ctx += np.bincount(ctx_pos[newly // 3], minlength=N_CONTEXTS)
+        ref = np.flatnonzero(self.f > p)
+        if ref.size:
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.f[ref] - p, N_REF_CONTEXTS).astype(np.intp)
             b_r = ((self.mag[ref] >> p) & 1).astype(bool)
+            n_ctx += np.bincount(ctx_r, minlength=N_CONTEXTS)
+            k_ctx += np.bincount(ctx_r[b_r], minlength=N_CONTEXTS)
+            return ctx_pos, newly, (ctx_r, b_r)
+        return ctx_pos, newly, None
+
+    def emit(self, p: int, state, coded_tab: np.ndarray, p_tab: np.ndarray) -> bytes:
+        """The chunk of plane ``p``: coded significance bits, signs, coded refinement bits."""
+        ctx_pos, newly, refine = state
+        w = StreamWriter()
+        sel = np.repeat(coded_tab[ctx_pos], 3)
+        if newly is None:  # every coefficient is a candidate and its bit is 0
+            idx = np.flatnonzero(sel)
+            w.bits(np.zeros(idx.size, dtype=np.int32), p_tab[ctx_pos[idx // 3]])
         else:
-            ctx_r = b_r = None
-        return ctx_s, b_s, newly, ctx_r, b_r
+            sel &= self.f <= p
+            idx = np.flatnonzero(sel)
+            w.bits(self.f[idx] == p, p_tab[ctx_pos[idx // 3]])
+            w.bits(self.neg[newly], 0.5)
+        if refine is not None:
+            ctx_r, b_r = refine
+            coded = coded_tab[ctx_r]
+            w.bits(b_r[coded], p_tab[ctx_r[coded]])
+        return w.finish()
 
 
 def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.ndarray, list[list[bytes]]]:
@@ -210,36 +234,16 @@ def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.
     chunks: list[list[bytes]] = []
     for row in range(P):
         p = P - 1 - row
-        per = [cl.plane(p) for cl in clusters]
         n_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
         k_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
-        for ctx_s, b_s, _, ctx_r, b_r in per:
-            n_ctx += np.bincount(ctx_s, minlength=N_CONTEXTS)
-            if ctx_r is not None:
-                n_ctx += np.bincount(ctx_r, minlength=N_CONTEXTS)
-            if b_s.any():
-                k_ctx += np.bincount(ctx_s[b_s], minlength=N_CONTEXTS)
-            if ctx_r is not None:
-                k_ctx += np.bincount(ctx_r[b_r], minlength=N_CONTEXTS)
+        states = [cl.count(p, n_ctx, k_ctx) for cl in clusters]
         lev = binary_levels(
             n_ctx, k_ctx, levels[row - 1] if row else np.zeros(N_CONTEXTS, np.int64), SNAP_BITS
         )
         levels[row] = lev
         coded_tab = (lev > 0) & (lev < LEVELS - 1)
         p_tab = LEVEL_P[lev]
-        row_chunks = []
-        for (ctx_s, b_s, newly, ctx_r, b_r), cl in zip(per, clusters, strict=True):
-            w = StreamWriter()
-            coded = coded_tab[ctx_s]
-            cs = ctx_s[coded]
-            w.bits(b_s[coded], p_tab[cs])
-            if newly is not None:
-                w.bits(cl.neg[newly], 0.5)
-            if ctx_r is not None:
-                coded = coded_tab[ctx_r]
-                w.bits(b_r[coded], p_tab[ctx_r[coded]])
-            row_chunks.append(w.finish())
-        chunks.append(row_chunks)
+        chunks.append([cl.emit(p, st, coded_tab, p_tab) for cl, st in zip(clusters, states, strict=True)])
     return P, levels, chunks
 
 
@@ -282,8 +286,9 @@ def decode_planes(
         sig = np.zeros(n, dtype=bool)
         fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
         ax = np.zeros((T, N), dtype=np.int8)  # significant axes of each position
-        base = lay.base.astype(np.int16)
+        base = lay.base.reshape(-1).astype(np.intp)
         hp = lay.has_prev[1:]
+        nb = np.zeros((T, N), dtype=bool)
         for row in range(n_planes):
             data = chunks[row][c]
             if data is None:
@@ -291,14 +296,12 @@ def decode_planes(
             p = n_planes - 1 - row
             lev = np.asarray(levels[row], dtype=np.int64)
             coded_tab = (lev > 0) & (lev < LEVELS - 1)
-            ones_tab = lev == LEVELS - 1
             p_tab = LEVEL_P[lev]
-            what = f"coefficient chunk (plane {p}, cluster {c})"
-            r = StreamReader(data, what=what)
-            # the state before this plane: Layout.significance_contexts(sig), in small integers
+            r = StreamReader(data, what=f"coefficient chunk (plane {p}, cluster {c})")
+            # the state before this plane: Layout.significance_contexts(sig), once per position
             anys = ax > 0
             h = ax.copy()
-            nb = np.zeros((T, N), dtype=bool)
+            nb[:] = False
             nb[:, 1:] |= anys[:, :-1] & hp
             nb[:, :-1] |= anys[:, 1:] & hp
             h += nb.view(np.int8)
@@ -306,32 +309,30 @@ def decode_planes(
             nb[1:] |= anys[:-1]
             nb[:-1] |= anys[1:]
             h += nb.view(np.int8)
+            ctx_pos = base + h.reshape(-1)
             cand = ~sig
-            ctx_s = np.repeat((base + h).reshape(-1), 3)[cand]
-            coded = coded_tab[ctx_s]
-            b_s = ones_tab[ctx_s]
-            b_s[coded] = r.bits(int(coded.sum()), p_tab[ctx_s[coded]]).astype(bool)
+            idx = np.flatnonzero(np.repeat(coded_tab[ctx_pos], 3) & cand)
+            bits = r.bits(idx.size, p_tab[ctx_pos[idx // 3]]).astype(bool)
             newly = np.zeros(n, dtype=bool)
-            newly[cand] = b_s
-            n_new = int(b_s.sum())
-            neg[newly] = r.bits(n_new, 0.5).astype(bool)
-            if sig.any():
-                ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(fp[sig] - p, N_REF_CONTEXTS).astype(np.int16)
-                coded = coded_tab[ctx_r]
-                b_r = ones_tab[ctx_r]
+            newly[idx[bits]] = True
+            ones = np.flatnonzero(np.repeat(lev[ctx_pos] == LEVELS - 1, 3) & cand)
+            newly[ones] = True
+            new_idx = np.flatnonzero(newly)
+            neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
+            bit = np.int64(1) << p
+            old = np.flatnonzero(sig)  # refined: significant before this plane
+            if old.size:
+                ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(fp[old] - p, N_REF_CONTEXTS).astype(np.intp)
+                lr = lev[ctx_r]
+                coded = (lr > 0) & (lr < LEVELS - 1)
+                b_r = lr == LEVELS - 1
                 b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
-                ref = np.zeros(n, dtype=bool)
-                ref[sig] = b_r
-                mag[newly | ref] |= np.int64(1) << p
-            elif n_new:
-                mag[newly] |= np.int64(1) << p
-            if n_new:
-                sig |= newly
-                fp[newly] = p
-                nv = newly.reshape(T, N, 3).view(np.int8)
-                ax += nv[:, :, 0]
-                ax += nv[:, :, 1]
-                ax += nv[:, :, 2]
+                mag[old[b_r]] |= bit
+            if new_idx.size:
+                mag[new_idx] |= bit
+                sig[new_idx] = True
+                fp[new_idx] = p
+                ax += np.bincount(new_idx // 3, minlength=T * N).reshape(T, N).astype(np.int8)
             low[c] = p
         mag = mag.reshape(lay.shape)
         out[c] = np.where(neg.reshape(lay.shape), -mag, mag)
