@@ -139,6 +139,32 @@ def _position_thresholds(f: np.ndarray, has_prev: np.ndarray) -> tuple[np.ndarra
     return gs, gt
 
 
+#: A plane is handled sparsely (only the positions with a significant axis or neighbour, plus the
+#: quiet positions of coded base contexts, sorted back into C order) while those are fewer than this
+#: fraction of the positions; below, every position is scanned.
+SPARSE_FRACTION = 0.25
+
+
+class _BaseGroups:
+    """Positions grouped by their base (neighbourhood-free) context, each group in ascending order."""
+
+    def __init__(self, base: np.ndarray):
+        self.order = np.argsort(base, kind="stable")
+        self.start = np.searchsorted(base[self.order], np.arange(N_CONTEXTS + 1))
+        self.sizes = np.diff(self.start)
+
+    def size(self, ctx_mask: np.ndarray) -> int:
+        """Number of positions whose base context is set in ``ctx_mask (N_CONTEXTS,) bool``."""
+        return int(self.sizes[ctx_mask].sum())
+
+    def positions(self, ctx_mask: np.ndarray) -> np.ndarray:
+        """Positions whose base context is set in ``ctx_mask`` (grouped by context, not sorted)."""
+        b = np.flatnonzero(ctx_mask & (self.sizes > 0))
+        if b.size == 0:
+            return np.zeros(0, dtype=np.intp)
+        return np.concatenate([self.order[self.start[x] : self.start[x + 1]] for x in b])
+
+
 class _ClusterPlanes:
     """Per-plane symbols of one cluster, from its magnitudes alone (no state carried between planes).
 
@@ -147,7 +173,9 @@ class _ClusterPlanes:
     refined in every plane below ``f``. The significance context of a position ``(t, i)`` is ``base +
     (#axes with f > p) + (gs > p) + (gt > p)`` (a candidate's own axis is not significant): exactly
     :meth:`Layout.significance_contexts` of the state before plane ``p``, computed without replaying
-    the planes above, once per position (the three axes share it).
+    the planes above, once per position (the three axes share it). A position is *quiet* in plane
+    ``p`` while ``max(f, gs, gt) <= p``: its context is its base and its three axes are candidates;
+    high planes are mostly quiet and are handled from the few other positions (``SPARSE_FRACTION``).
     """
 
     def __init__(self, Q: np.ndarray, layout: Layout):
@@ -161,50 +189,86 @@ class _ClusterPlanes:
         self.gs = gs.reshape(-1)
         self.gt = gt.reshape(-1)
         self.base = layout.base.reshape(-1).astype(np.intp)
+        self.base4 = 4 * self.base
+        self.n_pos = self.base.size
         self.top = int(f.max()) if f.size else -1
         self.base_counts = 3 * np.bincount(self.base, minlength=N_CONTEXTS)
+        self.groups = _BaseGroups(self.base)
+        # positions by the plane above which they stop being quiet, latest first
+        m = np.maximum(np.maximum(self.f3.max(axis=1), self.gs), self.gt) if self.n_pos else self.gs
+        self.m = m
+        self.by_m = np.argsort(-m.astype(np.int16), kind="stable")
+        hist = np.bincount(m.astype(np.intp) + 1, minlength=64)
+        self.n_above = np.cumsum(hist[::-1])[::-1]  # n_above[p + 2] = #positions with m > p
 
-    def contexts(self, p: int) -> tuple[np.ndarray, np.ndarray]:
-        """Context ``(T*N,) intp`` of every position in plane ``p`` and its candidate axes ``(T*N,) int8``."""
-        f3 = self.f3
+    def keys(self, p: int, q: np.ndarray | None = None) -> np.ndarray:
+        """``4 * context + candidate axes`` in plane ``p`` of every position (or of positions ``q``)."""
+        if q is None:
+            f3, gs, gt, base4 = self.f3, self.gs, self.gt, self.base4
+        else:
+            f3, gs, gt, base4 = self.f3[q], self.gs[q], self.gt[q], self.base4[q]
         a = (f3[:, 0] > p).view(np.int8) + (f3[:, 1] > p).view(np.int8)
         a += (f3[:, 2] > p).view(np.int8)
-        h = a + (self.gs > p).view(np.int8)
-        h += (self.gt > p).view(np.int8)
-        return self.base + h, 3 - a
+        h = a + (gs > p).view(np.int8)
+        h += (gt > p).view(np.int8)
+        h *= 4
+        h += 3
+        h -= a  # 4 * (significant axes + neighbours) + candidate axes, < 32
+        return base4 + h
+
+    def _active(self, p: int) -> int:
+        return int(self.n_above[p + 2]) if p + 2 < self.n_above.size else 0
 
     def count(self, p: int, n_ctx: np.ndarray, k_ctx: np.ndarray):
         """Add plane ``p``'s symbols per context to ``n_ctx`` / its ones to ``k_ctx``; return the state
         :meth:`emit` needs."""
-        if self.top < p:  # nothing significant yet, nothing becomes significant: all contexts at base
+        if self.top < p:  # nothing significant yet, nothing becomes significant: every position quiet
             n_ctx += self.base_counts
-            return self.base, None, None
-        ctx_pos, ncand = self.contexts(p)
-        keys = np.bincount(ctx_pos * 4 + ncand, minlength=4 * N_CONTEXTS).reshape(N_CONTEXTS, 4)
-        n_ctx += keys @ np.arange(4)
+            return None, None, None, None
+        k = self._active(p)
+        if k <= SPARSE_FRACTION * self.n_pos:
+            act = self.by_m[:k]
+            keys = self.keys(p, act)
+            n_ctx += 3 * (self.base_counts // 3 - np.bincount(self.base[act], minlength=N_CONTEXTS))
+        else:
+            act = None
+            keys = self.keys(p)
+        n_ctx += np.bincount(keys, minlength=4 * N_CONTEXTS).reshape(N_CONTEXTS, 4) @ np.arange(4)
         newly = np.flatnonzero(self.f == p)
-        k_ctx += np.bincount(ctx_pos[newly // 3], minlength=N_CONTEXTS)
+        k_ctx += np.bincount(self.keys(p, newly // 3) >> 2, minlength=N_CONTEXTS)
         ref = np.flatnonzero(self.f > p)
+        refine = None
         if ref.size:
             ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.f[ref] - p, N_REF_CONTEXTS).astype(np.intp)
             b_r = ((self.mag[ref] >> p) & 1).astype(bool)
             n_ctx += np.bincount(ctx_r, minlength=N_CONTEXTS)
             k_ctx += np.bincount(ctx_r[b_r], minlength=N_CONTEXTS)
-            return ctx_pos, newly, (ctx_r, b_r)
-        return ctx_pos, newly, None
+            refine = (ctx_r, b_r)
+        return act, keys, newly, refine
 
     def emit(self, p: int, state, coded_tab: np.ndarray, p_tab: np.ndarray) -> bytes:
         """The chunk of plane ``p``: coded significance bits, signs, coded refinement bits."""
-        ctx_pos, newly, refine = state
+        act, keys, newly, refine = state
         w = StreamWriter()
-        sel = np.repeat(coded_tab[ctx_pos], 3)
-        if newly is None:  # every coefficient is a candidate and its bit is 0
-            idx = np.flatnonzero(sel)
-            w.bits(np.zeros(idx.size, dtype=np.int32), p_tab[ctx_pos[idx // 3]])
+        sparse = keys is None or act is not None
+        if sparse:  # the active positions with coded candidates, and the quiet ones of coded bases
+            n_quiet = self.groups.size(coded_tab)
+            sparse = n_quiet <= SPARSE_FRACTION * self.n_pos
+        if sparse:
+            q = self.groups.positions(coded_tab)
+            parts = [q[self.m[q] <= p]]
+            if keys is not None:
+                parts.append(act[coded_tab[keys >> 2] & ((keys & 3) > 0)])
+            pos = np.sort(np.concatenate(parts))
+            kp = self.keys(p, pos)
         else:
-            sel &= self.f <= p
-            idx = np.flatnonzero(sel)
-            w.bits(self.f[idx] == p, p_tab[ctx_pos[idx // 3]])
+            if act is not None or keys is None:
+                keys = self.keys(p)
+            pos = np.flatnonzero(coded_tab[keys >> 2] & ((keys & 3) > 0))  # positions, coded candidates
+            kp = keys[pos]
+        f = self.f3[pos]  # (m, 3): candidates in C order are the row-major True entries
+        w.bits(f[f <= p] == p, np.repeat(p_tab[kp >> 2], kp & 3))
+        if newly is not None:
             w.bits(self.neg[newly], 0.5)
         if refine is not None:
             ctx_r, b_r = refine
@@ -358,3 +422,42 @@ def unpack_levels(raw: bytes, P: int, C: int) -> np.ndarray:
 def check_levels(levels: np.ndarray) -> None:
     if levels.size and int(levels.max()) >= LEVELS:
         raise BitstreamError(f"index section: probability level {int(levels.max())} out of range")
+
+
+def estimate_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.ndarray, np.ndarray]:
+    """What :func:`encode_planes` would choose and roughly write, without entropy coding.
+
+    The levels are exactly those :func:`encode_planes` chooses; each chunk's size is its information
+    content under those levels (signs 1 bit each) in 32-bit words plus one word of coder state. Used
+    to compare candidate quantizations quickly (an ANS stream comes within a few words of this).
+
+    Returns
+    -------
+    n_planes : int
+    levels : (n_planes, N_CONTEXTS) uint8 array
+    chunk_bytes : (n_planes, S) int64 array, estimated byte length of every chunk
+    """
+    P = n_planes_of(Qs)
+    clusters = [_ClusterPlanes(q, lay) for q, lay in zip(Qs, layouts, strict=True)]
+    levels = np.zeros((P, N_CONTEXTS), dtype=np.uint8)
+    sizes = np.zeros((P, len(Qs)), dtype=np.int64)
+    lp1 = np.concatenate([[0.0], -np.log2(LEVEL_P[1:-1]), [0.0]])
+    lp0 = np.concatenate([[0.0], -np.log2(1.0 - LEVEL_P[1:-1]), [0.0]])
+    for row in range(P):
+        p = P - 1 - row
+        per = []
+        for cl in clusters:
+            n_c = np.zeros(N_CONTEXTS, dtype=np.int64)
+            k_c = np.zeros(N_CONTEXTS, dtype=np.int64)
+            _, _, newly, _ = cl.count(p, n_c, k_c)
+            per.append((n_c, k_c, 0 if newly is None else newly.size))
+        n_ctx = sum(x[0] for x in per)
+        k_ctx = sum(x[1] for x in per)
+        lev = binary_levels(
+            n_ctx, k_ctx, levels[row - 1] if row else np.zeros(N_CONTEXTS, np.int64), SNAP_BITS
+        )
+        levels[row] = lev
+        for c, (n_c, k_c, n_new) in enumerate(per):
+            bits = float(k_c @ lp1[lev] + (n_c - k_c) @ lp0[lev]) + n_new
+            sizes[row, c] = 4 * (int(np.ceil(bits / 32.0)) + 1) if bits > 0 else 0
+    return P, levels, sizes

@@ -2,8 +2,8 @@
 
 Coefficients of cluster ``c`` are one array ``(T_c, N, 3)``: the segments' GFT coefficients one after
 the other (segment 0 first, each by ascending eigenvalue), then (optionally) an orthonormal DCT-II
-along time. Both directions run under ``threadpool_limits(1)`` so the BLAS thread count cannot change
-a bit of the result.
+along time. Both directions run with single-threaded BLAS (``gft.single_thread``) so the thread count
+cannot change a bit of the result.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import weakref
 
 import numpy as np
 import scipy.fft
-from threadpoolctl import threadpool_limits
 
 from .. import gft
 from ..errors import BitstreamError
@@ -60,7 +59,7 @@ def build_bases(faces: np.ndarray, segment_labels: list[np.ndarray], cache: dict
     """Per cluster, the list of SegmentBasis (``pipeline.bases_for``: the one shared builder)."""
     from ..pipeline import bases_for
 
-    with threadpool_limits(1):
+    with gft.single_thread():
         return bases_for(faces, list(segment_labels), cache=cache)
 
 
@@ -72,19 +71,21 @@ def layout_of(bases: list, n_times: int) -> Layout:
 def forward_spatial(X: np.ndarray, bases: list) -> np.ndarray:
     """``(T, N, 3)`` positions -> ``(T, N, 3)`` GFT coefficients, segments one after the other."""
     T = X.shape[0]
-    with threadpool_limits(1):
-        blocks = []
+    out = np.empty((T, sum(b.size for b in bases), 3))  # time-major (C order), what the coders read
+    start = 0
+    with gft.single_thread():
         for b in bases:
             Xm = X[:, b.vertices, :].transpose(1, 0, 2).reshape(b.size, T * 3)
-            blocks.append((b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2))
-    return np.concatenate(blocks, axis=1)
+            out[:, start : start + b.size] = (b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2)
+            start += b.size
+    return out
 
 
 def inverse_spatial(C: np.ndarray, bases: list, n_vertices: int) -> np.ndarray:
     T = C.shape[0]
     out = np.zeros((T, n_vertices, 3), dtype=np.float64)
     start = 0
-    with threadpool_limits(1):
+    with gft.single_thread():
         for b in bases:
             Cm = C[:, start : start + b.size, :].transpose(1, 0, 2).reshape(b.size, T * 3)
             out[:, b.vertices, :] = (b.U @ Cm).reshape(b.size, T, 3).transpose(1, 0, 2)
@@ -108,7 +109,7 @@ def inverse_cluster(
         C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
     elif temporal == TEMPORAL_KLT:
         k = C.shape[0]
-        with threadpool_limits(1):
+        with gft.single_thread():
             C = (tbasis @ C.reshape(k, -1)).reshape(tbasis.shape[0], C.shape[1], 3)
     elif temporal != TEMPORAL_NONE:
         raise BitstreamError(f"unknown temporal transform {temporal}")
@@ -135,7 +136,7 @@ def klt_basis(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     T = C.shape[0]
     M = C.reshape(T, -1)
-    with threadpool_limits(1):
+    with gft.single_thread():
         w, V = np.linalg.eigh(M @ M.T)
     w, V = w[::-1].copy(), V[:, ::-1].copy()
     j = np.argmax(np.abs(V), axis=0)
@@ -163,7 +164,7 @@ def klt_quantize(V: np.ndarray, bits: np.ndarray) -> np.ndarray:
 def klt_from_quantized(q: np.ndarray, bits: np.ndarray) -> np.ndarray:
     """Orthonormal ``(T, k)`` basis from the quantized one (QR, positive diagonal of R)."""
     Vq = q.astype(np.float64) / np.exp2(np.asarray(bits, dtype=np.float64) - 1)[None, :]
-    with threadpool_limits(1):
+    with gft.single_thread():
         Q, R = np.linalg.qr(Vq)
     d = np.sign(np.diag(R))
     d[d == 0] = 1.0
@@ -180,7 +181,7 @@ def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
     k = Qk.shape[1]
     if k >= T:
         return np.zeros((T, 0))
-    with threadpool_limits(1):
+    with gft.single_thread():
         D = scipy.fft.idct(np.eye(T), type=2, norm="ortho", axis=0, workers=1)  # columns: DCT atoms
         R = D - Qk @ (Qk.T @ D)
         R = R - Qk @ (Qk.T @ R)
@@ -194,7 +195,7 @@ def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
             chosen.append(j)
             vecs.append(v)
             avail[j] = False
-            R = R - np.outer(v, v @ R)
+            R -= np.outer(v, v @ R)
         B = np.stack(vecs, axis=1)
         # one more orthogonalization pass against Qk and among themselves (QR keeps the order)
         B = B - Qk @ (Qk.T @ B)
@@ -206,13 +207,30 @@ def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
     return B[:, order]
 
 
+#: The last few full temporal bases, by their quantized columns: the encoder asks for the same basis
+#: twice in a row (all ``T`` rows to quantize, then the rows it codes).
+_TEMPORAL_MEMO: dict = {}
+_TEMPORAL_MEMO_SIZE = 4
+
+
 def temporal_basis(q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.ndarray:
     """The ``(T, rows)`` temporal basis of a KLT cluster: ``k1`` sent columns, then the complement."""
     k1 = q.shape[1]
-    Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
     if rows <= k1:
+        Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
         return Qk[:, :rows]
-    return np.concatenate([Qk, complement_basis(Qk, T)[:, : rows - k1]], axis=1)
+    q = np.ascontiguousarray(q, dtype=np.int64)
+    bits = np.ascontiguousarray(bits, dtype=np.int64)
+    key = (int(T), q.shape, q.tobytes(), bits.tobytes())
+    full = _TEMPORAL_MEMO.get(key)
+    if full is None:  # the complement of the k1 columns: a deterministic function of q, bits, T
+        Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
+        full = np.concatenate([Qk, complement_basis(Qk, T)], axis=1)
+        full.setflags(write=False)
+        if len(_TEMPORAL_MEMO) >= _TEMPORAL_MEMO_SIZE:
+            del _TEMPORAL_MEMO[next(iter(_TEMPORAL_MEMO))]
+        _TEMPORAL_MEMO[key] = full
+    return np.ascontiguousarray(full[:, :rows])
 
 
 # ---------------------------------------------------------------------------------------------------
