@@ -342,65 +342,111 @@ def decode_planes(
     out: list[np.ndarray | None] = [None] * S
     low = [n_planes] * S
     for c in todo:
-        lay = layouts[c]
-        T, N, _ = lay.shape
-        n = T * N * 3
-        mag = np.zeros(n, dtype=np.int64)
-        neg = np.zeros(n, dtype=bool)
-        sig = np.zeros(n, dtype=bool)
-        fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
-        ax = np.zeros((T, N), dtype=np.int8)  # significant axes of each position
-        base = lay.base.reshape(-1).astype(np.intp)
-        hp = lay.has_prev[1:]
-        nb = np.zeros((T, N), dtype=bool)
-        for row in range(n_planes):
-            data = chunks[row][c]
-            if data is None:
-                break
-            p = n_planes - 1 - row
-            lev = np.asarray(levels[row], dtype=np.int64)
-            coded_tab = (lev > 0) & (lev < LEVELS - 1)
-            p_tab = LEVEL_P[lev]
-            r = StreamReader(data, what=f"coefficient chunk (plane {p}, cluster {c})")
-            # the state before this plane: Layout.significance_contexts(sig), once per position
-            anys = ax > 0
-            h = ax.copy()
-            nb[:] = False
-            nb[:, 1:] |= anys[:, :-1] & hp
-            nb[:, :-1] |= anys[:, 1:] & hp
-            h += nb.view(np.int8)
-            nb[:] = False
-            nb[1:] |= anys[:-1]
-            nb[:-1] |= anys[1:]
-            h += nb.view(np.int8)
-            ctx_pos = base + h.reshape(-1)
-            cand = ~sig
-            idx = np.flatnonzero(np.repeat(coded_tab[ctx_pos], 3) & cand)
-            bits = r.bits(idx.size, p_tab[ctx_pos[idx // 3]]).astype(bool)
-            newly = np.zeros(n, dtype=bool)
-            newly[idx[bits]] = True
-            ones = np.flatnonzero(np.repeat(lev[ctx_pos] == LEVELS - 1, 3) & cand)
-            newly[ones] = True
-            new_idx = np.flatnonzero(newly)
-            neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
-            bit = np.int64(1) << p
-            old = np.flatnonzero(sig)  # refined: significant before this plane
-            if old.size:
-                ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(fp[old] - p, N_REF_CONTEXTS).astype(np.intp)
-                lr = lev[ctx_r]
-                coded = (lr > 0) & (lr < LEVELS - 1)
-                b_r = lr == LEVELS - 1
-                b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
-                mag[old[b_r]] |= bit
-            if new_idx.size:
-                mag[new_idx] |= bit
-                sig[new_idx] = True
-                fp[new_idx] = p
-                ax += np.bincount(new_idx // 3, minlength=T * N).reshape(T, N).astype(np.int8)
-            low[c] = p
-        mag = mag.reshape(lay.shape)
-        out[c] = np.where(neg.reshape(lay.shape), -mag, mag)
+        rows = [chunks[row][c] for row in range(n_planes)]
+        n_rows = next((i for i, d in enumerate(rows) if d is None), n_planes)
+        out[c] = _decode_cluster(layouts[c], n_planes, levels, rows[:n_rows], c)
+        if n_rows:
+            low[c] = n_planes - n_rows
     return out, low
+
+
+def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[bytes], c: int) -> np.ndarray:
+    """Signed magnitudes ``(T, N, 3)`` of one cluster from its first ``len(rows)`` plane chunks.
+
+    The state before each plane gives every position's context (:meth:`Layout.significance_contexts`);
+    positions with no significant axis and no significant neighbour (*quiet*) have their base context,
+    so while few positions are not quiet a plane is decoded from those and from the quiet positions of
+    the base contexts that carry symbols (``SPARSE_FRACTION``), else from a scan of all positions.
+    """
+    T, N, _ = lay.shape
+    n_pos = T * N
+    n = 3 * n_pos
+    mag = np.zeros(n, dtype=np.int64)
+    neg = np.zeros(n, dtype=bool)
+    sig = np.zeros(n, dtype=bool)
+    sig3 = sig.reshape(n_pos, 3)
+    fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
+    ax = np.zeros(n_pos, dtype=np.int8)  # significant axes of each position
+    act = np.zeros(n_pos, dtype=bool)  # a significant axis or neighbour: not quiet
+    base = lay.base.reshape(-1).astype(np.intp)
+    hp = lay.has_prev
+    i_of = np.tile(np.arange(N), T)
+    hp_prev = hp[i_of]  # (t, i - 1) is a spectral neighbour
+    hp_next = np.zeros(n_pos, dtype=bool)  # (t, i + 1) is one
+    hp_next[:-1] = hp[(i_of[:-1] + 1) % N] & (i_of[:-1] < N - 1)
+    groups = None
+    axes = np.arange(3)
+
+    def contexts(q: np.ndarray) -> np.ndarray:
+        """Context of positions ``q`` in the current state."""
+        anys = ax > 0
+        h = ax[q].copy()
+        nb = np.zeros(q.size, dtype=bool)
+        m = hp_prev[q]
+        nb[m] = anys[q[m] - 1]
+        m = hp_next[q]
+        nb[m] |= anys[q[m] + 1]
+        h += nb.view(np.int8)
+        nb[:] = False
+        m = q >= N
+        nb[m] = anys[q[m] - N]
+        m = q < n_pos - N
+        nb[m] |= anys[q[m] + N]
+        h += nb.view(np.int8)
+        return base[q] + h
+
+    for row, data in enumerate(rows):
+        p = n_planes - 1 - row
+        lev = np.asarray(levels[row], dtype=np.int64)
+        coded_tab = (lev > 0) & (lev < LEVELS - 1)
+        ones_tab = lev == LEVELS - 1
+        some_tab = lev > 0  # contexts whose candidates are coded or all ones
+        p_tab = LEVEL_P[lev]
+        r = StreamReader(data, what=f"coefficient chunk (plane {p}, cluster {c})")
+        n_act = int(np.count_nonzero(act))
+        sparse = n_act <= SPARSE_FRACTION * n_pos
+        if sparse:
+            groups = groups or _BaseGroups(base)
+            sparse = groups.size(some_tab) <= SPARSE_FRACTION * n_pos
+        if sparse:
+            A = np.flatnonzero(act)
+            ctx_a = contexts(A)
+            q = groups.positions(some_tab)
+            pos = np.sort(np.concatenate([q[~act[q]], A[some_tab[ctx_a] & (ax[A] < 3)]]))
+        else:
+            pos = np.arange(n_pos)
+        ctx = contexts(pos)
+        keep = some_tab[ctx] & (ax[pos] < 3)
+        pos, ctx = pos[keep], ctx[keep]
+        cand = ~sig3[pos]  # (m, 3): candidates in C order are the row-major True entries
+        cctx = np.repeat(ctx, 3 - ax[pos])
+        coded = coded_tab[cctx]
+        bits = ones_tab[cctx]
+        bits[coded] = r.bits(int(np.count_nonzero(coded)), p_tab[cctx[coded]]).astype(bool)
+        new_idx = (3 * pos[:, None] + axes)[cand][bits]  # ascending
+        neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
+        bit = np.int64(1) << p
+        old = np.flatnonzero(sig)  # refined: significant before this plane
+        if old.size:
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(fp[old] - p, N_REF_CONTEXTS).astype(np.intp)
+            lr = lev[ctx_r]
+            coded = (lr > 0) & (lr < LEVELS - 1)
+            b_r = lr == LEVELS - 1
+            b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
+            mag[old[b_r]] |= bit
+        if new_idx.size:
+            mag[new_idx] |= bit
+            sig[new_idx] = True
+            fp[new_idx] = p
+            u, cnt = np.unique(new_idx // 3, return_counts=True)
+            ax[u] += cnt.astype(np.int8)
+            act[u] = True
+            act[u[hp_prev[u]] - 1] = True
+            act[u[hp_next[u]] + 1] = True
+            act[u[u >= N] - N] = True
+            act[u[u < n_pos - N] + N] = True
+    mag = mag.reshape(lay.shape)
+    return np.where(neg.reshape(lay.shape), -mag, mag)
 
 
 def pack_levels(levels: np.ndarray) -> bytes:
