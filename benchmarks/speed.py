@@ -29,6 +29,8 @@ Results: ``benchmarks/results/speed.json`` and ``speed.md``.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import hashlib
 import json
 import os
 import platform
@@ -54,7 +56,7 @@ SEQUENCES = {"horse": DATA / "horse-gallop", "cow": DATA / "cow", "sample": ROOT
 TARGET_KG = 0.2
 #: The generated sequence benchmarked by default: not the one the kernels were profiled on
 #: (``make_sample.py --frames 200 --freq 32 --seed 1``).
-DEFAULT_GENERATED = "300x30"
+DEFAULT_GENERATED = "180x32"  # about the 175 x 10k sequence of issue 10
 GENERATED_SEED = 11
 GOALS = {"encode_vfps": 300_000, "decode_vfps": 1_000_000}
 
@@ -198,7 +200,7 @@ def ours_library(anim) -> dict:
     }
 
 
-def bench_sequence(name: str, path: Path, repeats: int, tmp: Path) -> dict:
+def bench_sequence(name: str, path: Path, repeats: int, tmp: Path, proposal: bool = False) -> dict:
     with Timer() as tl:
         anim, original, faces = load_reference(path)
     F, N0 = original.shape[:2]
@@ -266,7 +268,60 @@ def bench_sequence(name: str, path: Path, repeats: int, tmp: Path) -> dict:
         for k in runs[0]["ours"]["decode_warm"]["stages"]}
     summary["bytes_ours_over_draco"] = first["bytes"] / runs[0]["draco"]["bytes"]
     summary["runs"] = runs
+    if proposal:
+        summary["proposal_estimated_klt_search"] = proposal_estimates(anim)
     return summary
+
+
+@contextlib.contextmanager
+def estimated_klt_search():
+    """PROPOSAL, not the codec: ``choose_klt_columns`` ranks its candidates by
+    ``bitplane.estimate_planes`` (exact levels, chunk sizes from information content) instead of
+    entropy-coding each one; the final file is coded as usual. Files may differ when two candidates
+    are within the estimate's error (~0.02 %) of each other."""
+    from meshlab_motion.codec import bitplane, encode
+
+    real_choose, real_planes = encode.choose_klt_columns, bitplane.encode_planes
+
+    def fake_planes(Qs, layouts):
+        P, levels, sizes = bitplane.estimate_planes(Qs, layouts)
+        return P, levels, [[bytes(int(n)) for n in row] for row in sizes]
+
+    def choose(*a, **k):
+        bitplane.encode_planes = fake_planes
+        try:
+            return real_choose(*a, **k)
+        finally:
+            bitplane.encode_planes = real_planes
+
+    encode.choose_klt_columns = choose
+    try:
+        yield
+    finally:
+        encode.choose_klt_columns = real_choose
+
+
+def proposal_estimates(anim) -> dict:
+    """The KLT column search with estimated sizes against the codec's exact one (CPU seconds)."""
+    from meshlab_motion import gft
+    from meshlab_motion.codec import encode
+    from meshlab_motion.pipeline import Params
+
+    params = Params(**encode.RECOMMENDED_PARAMS)
+    out = {}
+    for mode in ("exact", "estimated"):
+        gft.clear_recent_bases()
+        with contextlib.ExitStack() as stack:
+            if mode == "estimated":
+                stack.enter_context(estimated_klt_search())
+            with Timer() as t:
+                data, rep = encode.encode_animation(anim, params, target_kg=TARGET_KG, return_report=True)
+        rs = rep["rate_search"]
+        out[mode] = {"cpu": t.cpu, "wall": t.wall, "bytes": len(data), "kg": rep["kg"],
+                     "klt_columns": rs["klt_columns"]["chosen"], "klt_leakage": rs["klt_leakage"]["chosen"],
+                     "md5": hashlib.md5(data).hexdigest()}
+    out["same_file"] = out["exact"]["md5"] == out["estimated"]["md5"]
+    return out
 
 
 def load_reference(path: Path):
@@ -348,6 +403,18 @@ def markdown(results: dict, meta: dict) -> str:
             f"goal {'met' if ec['ours_decode_warm'] >= GOALS['decode_vfps'] else 'NOT met'}; same file from "
             f"the process and the library: {r['ours_file']['same_file_process_and_library']}"
         )
+    if any("proposal_estimated_klt_search" in r for r in results.values()):
+        lines += ["", "PROPOSAL (not what the codec does): the KLT column search on estimated sizes "
+                  "(`estimated_klt_search`), library encode, CPU s:", "",
+                  "| sequence | exact: CPU s, bytes, k1, leakage | estimated: CPU s, bytes, k1, leakage | "
+                  "same file |", "|---|---|---|---|"]
+        for name, r in results.items():
+            pr = r.get("proposal_estimated_klt_search")
+            if pr:
+                a, b = pr["exact"], pr["estimated"]
+                lines.append(f"| {name} | {a['cpu']:.2f}, {a['bytes']}, {a['klt_columns']}, "
+                             f"{a['klt_leakage']} | {b['cpu']:.2f}, {b['bytes']}, {b['klt_columns']}, "
+                             f"{b['klt_leakage']} | {pr['same_file']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -359,6 +426,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--work", type=Path, default=None, help="folder for generated sequences and files")
+    ap.add_argument("--proposal", action="store_true",
+                    help="also time the KLT column search on estimated sizes (a proposal: docs/profile.md)")
     args = ap.parse_args(argv)
     work = args.work or Path(tempfile.mkdtemp(prefix="mm-speed-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -379,7 +448,7 @@ def main(argv=None) -> int:
             if not path.is_dir():
                 print(f"{name}: {path} not present, skipped")
                 continue
-        results[key] = bench_sequence(key, path, args.repeats, work)
+        results[key] = bench_sequence(key, path, args.repeats, work, args.proposal)
     meta["load_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "speed.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1))

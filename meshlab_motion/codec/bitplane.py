@@ -149,7 +149,7 @@ class _BaseGroups:
     """Positions grouped by their base (neighbourhood-free) context, each group in ascending order."""
 
     def __init__(self, base: np.ndarray):
-        self.order = np.argsort(base, kind="stable")
+        self.order = np.argsort(base.astype(np.int16), kind="stable")  # radix sort: contexts < 2**15
         self.start = np.searchsorted(base[self.order], np.arange(N_CONTEXTS + 1))
         self.sizes = np.diff(self.start)
 
@@ -195,7 +195,8 @@ class _ClusterPlanes:
         self.base_counts = 3 * np.bincount(self.base, minlength=N_CONTEXTS)
         self.groups = _BaseGroups(self.base)
         # positions by the plane above which they stop being quiet, latest first
-        m = np.maximum(np.maximum(self.f3.max(axis=1), self.gs), self.gt) if self.n_pos else self.gs
+        f3 = self.f3
+        m = np.maximum(np.maximum(np.maximum(f3[:, 0], f3[:, 1]), np.maximum(f3[:, 2], self.gs)), self.gt)
         self.m = m
         self.by_m = np.argsort(-m.astype(np.int16), kind="stable")
         hist = np.bincount(m.astype(np.intp) + 1, minlength=64)

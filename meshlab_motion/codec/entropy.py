@@ -172,12 +172,15 @@ class StreamReader:
 # ----------------------------------------------------------------------------------------------------
 
 
+_LOG2_P = np.log2(LEVEL_P[1:-1])[None, :]
+_LOG2_1MP = np.log2(1 - LEVEL_P[1:-1])[None, :]
+
+
 def _level_costs(n: np.ndarray, k: np.ndarray) -> np.ndarray:
     """Coded bits ``(C, LEVELS)`` of every context at every level (inf where a level cannot code)."""
     n = np.asarray(n, dtype=np.float64)
     k = np.asarray(k, dtype=np.float64)
-    p = LEVEL_P[1:-1]
-    mid = -(k[:, None] * np.log2(p)[None, :] + (n - k)[:, None] * np.log2(1 - p)[None, :])
+    mid = -(k[:, None] * _LOG2_P + (n - k)[:, None] * _LOG2_1MP)
     zero = np.where(k == 0, 0.0, np.inf)[:, None]
     one = np.where(k == n, 0.0, np.inf)[:, None]
     return np.concatenate([zero, mid, one], axis=1)
