@@ -185,3 +185,31 @@ def test_coefficient_kg_counts_merged_vertices_like_the_input(cow_dir):
     fast = coefficient_kg(prep, qz, step, r, b)
     exact = encode.input_kg(anim, encode.reconstruct(prep, qz, step, r, b))
     assert abs(fast - exact) <= 1e-3 * KG_EXACT_MARGIN * exact
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_encoder_bytes_do_not_depend_on_thread_count(threads):
+    from threadpoolctl import threadpool_limits
+
+    from meshlab_motion import gft
+
+    anim = make_golden.golden_animation()
+    params = Params(clusters=2, segments=3, max_segment_vertices=60)
+    gft.clear_recent_bases()
+    with threadpool_limits(1):
+        one = encode.encode_animation(anim, params, target_kg=0.5)
+    gft.clear_recent_bases()
+    with threadpool_limits(threads):
+        other = encode.encode_animation(anim, params, target_kg=0.5)
+    assert one == other
+
+
+def test_estimate_planes_has_the_coder_levels_and_close_sizes():
+    rng = np.random.default_rng(3)
+    Qs, layouts = _random_clusters(rng)
+    Qs = [q * 40 for q in Qs]  # enough symbols per chunk for the estimate to mean something
+    P, levels, chunks = bitplane.encode_planes(Qs, layouts)
+    eP, elevels, sizes = bitplane.estimate_planes(Qs, layouts)
+    actual = np.array([[len(b) for b in row] for row in chunks])
+    assert eP == P and np.array_equal(elevels, levels)
+    assert np.abs(sizes - actual).max() <= 8  # within two 32-bit words per chunk
