@@ -414,11 +414,21 @@ def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[b
             ctx_a = contexts(A)
             q = groups.positions(some_tab)
             pos = np.sort(np.concatenate([q[~act[q]], A[some_tab[ctx_a] & (ax[A] < 3)]]))
-        else:
-            pos = np.arange(n_pos)
-        ctx = contexts(pos)
-        keep = some_tab[ctx] & (ax[pos] < 3)
-        pos, ctx = pos[keep], ctx[keep]
+            ctx = contexts(pos)
+        else:  # every position: the neighbours by shifted slices of the flat (T*N,) arrays
+            anys = ax > 0
+            h = ax.copy()
+            nb = np.zeros(n_pos, dtype=bool)
+            nb[1:] = anys[:-1] & hp_prev[1:]
+            nb[:-1] |= anys[1:] & hp_next[:-1]
+            h += nb.view(np.int8)
+            nb[:] = False
+            nb[N:] = anys[:-N]
+            nb[:-N] |= anys[N:]
+            h += nb.view(np.int8)
+            ctx = base + h
+            pos = np.flatnonzero(some_tab[ctx] & (ax < 3))
+            ctx = ctx[pos]
         cand = ~sig3[pos]  # (m, 3): candidates in C order are the row-major True entries
         cctx = np.repeat(ctx, 3 - ax[pos])
         coded = coded_tab[cctx]

@@ -9,6 +9,7 @@ cannot change a bit of the result.
 from __future__ import annotations
 
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.fft
@@ -72,24 +73,40 @@ def forward_spatial(X: np.ndarray, bases: list) -> np.ndarray:
     """``(T, N, 3)`` positions -> ``(T, N, 3)`` GFT coefficients, segments one after the other."""
     T = X.shape[0]
     out = np.empty((T, sum(b.size for b in bases), 3))  # time-major (C order), what the coders read
-    start = 0
-    with gft.single_thread():
-        for b in bases:
-            Xm = X[:, b.vertices, :].transpose(1, 0, 2).reshape(b.size, T * 3)
-            out[:, start : start + b.size] = (b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2)
-            start += b.size
+
+    def one(k: int, start: int) -> None:
+        b = bases[k]
+        Xm = X[:, b.vertices, :].transpose(1, 0, 2).reshape(b.size, T * 3)
+        out[:, start : start + b.size] = (b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2)
+
+    _each_segment(one, bases, T * sum(b.size**2 for b in bases))
     return out
+
+
+def _each_segment(fn, bases: list, work: int) -> None:
+    """``fn(k, start)`` for every segment ``k`` (its first coefficient at ``start``), in threads when
+    there is enough work: every product runs on single-threaded BLAS, so the bits are the same."""
+    starts = np.concatenate([[0], np.cumsum([b.size for b in bases])[:-1]]).astype(int).tolist()
+    n_workers = gft.default_workers()
+    with gft.single_thread():
+        if n_workers > 1 and len(bases) >= 2 and work >= 1 << 22:
+            with ThreadPoolExecutor(max_workers=n_workers) as ex:
+                list(ex.map(fn, range(len(bases)), starts))
+        else:
+            for k, start in enumerate(starts):
+                fn(k, start)
 
 
 def inverse_spatial(C: np.ndarray, bases: list, n_vertices: int) -> np.ndarray:
     T = C.shape[0]
     out = np.zeros((T, n_vertices, 3), dtype=np.float64)
-    start = 0
-    with gft.single_thread():
-        for b in bases:
-            Cm = C[:, start : start + b.size, :].transpose(1, 0, 2).reshape(b.size, T * 3)
-            out[:, b.vertices, :] = (b.U @ Cm).reshape(b.size, T, 3).transpose(1, 0, 2)
-            start += b.size
+
+    def one(k: int, start: int) -> None:
+        b = bases[k]
+        Cm = C[:, start : start + b.size, :].transpose(1, 0, 2).reshape(b.size, T * 3)
+        out[:, b.vertices, :] = (b.U @ Cm).reshape(b.size, T, 3).transpose(1, 0, 2)
+
+    _each_segment(one, bases, T * sum(b.size**2 for b in bases))
     return out
 
 
