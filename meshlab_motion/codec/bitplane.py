@@ -118,7 +118,17 @@ def significance_planes(mag: np.ndarray) -> np.ndarray:
     mag : (...) int64 array, 0 <= mag < 2**52
     """
     # frexp is exact on integers below 2**53: mag = m * 2**e with 0.5 <= m < 1, so e = bit_length
-    return (np.frexp(mag.astype(np.float64))[1] - 1).astype(np.int8)
+    flat = np.asarray(mag).reshape(-1)
+    out = np.empty(flat.shape, dtype=np.int8)
+    block = 1 << 14
+    buf = np.empty(min(block, flat.size))
+    for a in range(0, flat.size, block):  # block by block: the temporaries stay in cache
+        m = buf[: min(block, flat.size - a)]
+        m[:] = flat[a : a + block]
+        e = np.frexp(m)[1]
+        e -= 1
+        out[a : a + block] = e
+    return out.reshape(np.shape(mag))
 
 
 def _position_thresholds(f: np.ndarray, has_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -146,12 +156,29 @@ SPARSE_FRACTION = 0.25
 
 
 class _BaseGroups:
-    """Positions grouped by their base (neighbourhood-free) context, each group in ascending order."""
+    """Positions ``t * N + i`` grouped by their base (neighbourhood-free) context, each group in
+    ascending order.
+
+    The base context is ``(spectral band(i) * 17 + temporal band(t)) * 5`` (:class:`Layout`), so the
+    group of a (spectral, temporal) band pair is the outer sum of the band's times and indices: no sort.
+    """
 
     def __init__(self, base: np.ndarray):
-        self.order = np.argsort(base.astype(np.int16), kind="stable")  # radix sort: contexts < 2**15
-        self.start = np.searchsorted(base[self.order], np.arange(N_CONTEXTS + 1))
-        self.sizes = np.diff(self.start)
+        T, N = base.shape
+        tband = (base[:, 0] // N_NEIGHBOUR) % N_TEMPORAL_BANDS
+        sband = (base[0, :] // N_NEIGHBOUR) // N_TEMPORAL_BANDS
+        times = [np.flatnonzero(tband == b) for b in range(N_TEMPORAL_BANDS)]
+        index = [np.flatnonzero(sband == a) for a in range(N_SPECTRAL_BANDS)]
+        sizes = np.zeros(N_CONTEXTS, dtype=np.int64)
+        blocks = []
+        for a in range(N_SPECTRAL_BANDS):
+            for b in range(N_TEMPORAL_BANDS):
+                if times[b].size and index[a].size:
+                    blocks.append((times[b][:, None] * N + index[a][None, :]).ravel())
+                    sizes[(a * N_TEMPORAL_BANDS + b) * N_NEIGHBOUR] = blocks[-1].size
+        self.order = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.intp)
+        self.start = np.concatenate([[0], np.cumsum(sizes)])
+        self.sizes = sizes
 
     def size(self, ctx_mask: np.ndarray) -> int:
         """Number of positions whose base context is set in ``ctx_mask (N_CONTEXTS,) bool``."""
@@ -193,12 +220,11 @@ class _ClusterPlanes:
         self.n_pos = self.base.size
         self.top = int(f.max()) if f.size else -1
         self.base_counts = 3 * np.bincount(self.base, minlength=N_CONTEXTS)
-        self.groups = _BaseGroups(self.base)
+        self.groups = _BaseGroups(layout.base)
         # positions by the plane above which they stop being quiet, latest first
         f3 = self.f3
         m = np.maximum(np.maximum(np.maximum(f3[:, 0], f3[:, 1]), np.maximum(f3[:, 2], self.gs)), self.gt)
         self.m = m
-        self.by_m = np.argsort(-m.astype(np.int16), kind="stable")
         hist = np.bincount(m.astype(np.intp) + 1, minlength=64)
         self.n_above = np.cumsum(hist[::-1])[::-1]  # n_above[p + 2] = #positions with m > p
 
@@ -228,7 +254,7 @@ class _ClusterPlanes:
             return None, None, None, None
         k = self._active(p)
         if k <= SPARSE_FRACTION * self.n_pos:
-            act = self.by_m[:k]
+            act = np.flatnonzero(self.m > p)
             keys = self.keys(p, act)
             n_ctx += 3 * (self.base_counts // 3 - np.bincount(self.base[act], minlength=N_CONTEXTS))
         else:
@@ -407,7 +433,7 @@ def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[b
         n_act = int(np.count_nonzero(act))
         sparse = n_act <= SPARSE_FRACTION * n_pos
         if sparse:
-            groups = groups or _BaseGroups(base)
+            groups = groups or _BaseGroups(lay.base)
             sparse = groups.size(some_tab) <= SPARSE_FRACTION * n_pos
         if sparse:
             A = np.flatnonzero(act)

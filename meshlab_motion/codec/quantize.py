@@ -12,6 +12,9 @@ import numpy as np
 
 from ..errors import ParameterError
 
+#: Elements per block of the element-wise loops (their temporaries stay in cache).
+BLOCK = 1 << 14
+
 
 def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
     """Quantized integers of coefficients.
@@ -31,17 +34,25 @@ def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
     if not 0.0 <= rounding <= 0.5:
         raise ParameterError(f"rounding offset must be in [0, 0.5], got {rounding}")
     c = np.asarray(c, dtype=np.float64)
-    # floor(|c| / step + r) with its sign, in place (the same operations, one temporary)
-    mag = np.abs(c)
-    mag /= step
-    mag += rounding
-    np.floor(mag, out=mag)
-    if mag.size and mag.max() >= 2.0**52:
+    flat = c.reshape(-1)
+    out = np.empty(flat.shape, dtype=np.int64)
+    buf = np.empty(min(BLOCK, flat.size))
+    top = 0.0
+    for a in range(0, flat.size, BLOCK):  # floor(|c| / step + r) with its sign, block by block (cache)
+        x = flat[a : a + BLOCK]
+        mag = buf[: x.size]
+        np.abs(x, out=mag)
+        mag /= step
+        mag += rounding
+        np.floor(mag, out=mag)
+        top = max(top, float(mag.max()))
+        np.copysign(mag, x, out=mag)  # -0.0 for c = -0.0 converts to 0
+        out[a : a + BLOCK] = mag
+    if top >= 2.0**52:
         raise ParameterError(
             f"quantization step {step} is too small for coefficients up to {np.abs(c).max()}"
         )
-    np.copysign(mag, c, out=mag)  # -0.0 for c = -0.0 converts to 0
-    return mag.astype(np.int64)
+    return out.reshape(c.shape)
 
 
 def dequantize(
@@ -63,15 +74,28 @@ def dequantize(
     (...) float64 array
     """
     q = np.asarray(q, dtype=np.int64)
-    m = np.abs(q).astype(np.float64)
-    zero = m == 0
-    m -= rounding
-    if np.ndim(low_plane) == 0:
-        m += bias * float(np.exp2(np.float64(low_plane)))
-    else:
+    if np.ndim(low_plane) != 0:
+        m = np.abs(q).astype(np.float64)
+        zero = m == 0
+        m -= rounding
         m += bias * np.exp2(np.asarray(low_plane, dtype=np.float64))
-    np.maximum(m, 0.0, out=m)
-    m *= step  # sign(q) * val * step == sign(q) * (val * step) exactly
-    m[zero] = 0.0
-    np.copysign(m, q, out=m)  # q = 0 gives +0.0, as sign(0) * 0 does
-    return m
+        np.maximum(m, 0.0, out=m)
+        m *= step  # sign(q) * val * step == sign(q) * (val * step) exactly
+        m[zero] = 0.0
+        np.copysign(m, q, out=m)  # q = 0 gives +0.0, as sign(0) * 0 does
+        return m
+    half = bias * float(np.exp2(np.float64(low_plane)))
+    flat = q.reshape(-1)
+    out = np.empty(flat.shape, dtype=np.float64)
+    for a in range(0, flat.size, BLOCK):  # the same operations, block by block (cache)
+        x = flat[a : a + BLOCK]
+        m = out[a : a + BLOCK]
+        np.abs(x, out=m, casting="unsafe")
+        zero = m == 0
+        m -= rounding
+        m += half
+        np.maximum(m, 0.0, out=m)
+        m *= step
+        m[zero] = 0.0
+        np.copysign(m, x, out=m)
+    return out.reshape(q.shape)

@@ -258,6 +258,7 @@ def temporal_basis(q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.nda
 #: error instead of :func:`coefficient_kg`; the two agree to ~1e-9 relative (tests/test_speed.py).
 KG_EXACT_MARGIN = 1e-6
 
+_KG_COLUMNS = 1 << 13  # columns of (T, 3N) per block in coefficient_kg
 _KG_DENOMINATORS: dict = {}  # id(anim) -> (weakref(anim), value); Animation is not hashable
 
 
@@ -309,22 +310,28 @@ def coefficient_kg(prep, qz, step: float, rounding: float, bias: float) -> float
     total = 0.0
     with gft.single_thread():
         for c, (C, Q) in enumerate(zip(prep.coeffs, qz.Qs, strict=True)):
-            D = dequantize(Q, step, rounding, bias, 0)
             T = C.shape[0]
-            if prep.temporal == TEMPORAL_KLT:
-                tb = qz.tbasis[c]
-                err = C.reshape(T, -1) - tb @ D.reshape(D.shape[0], -1)
-            else:
-                err = C.reshape(T, -1) - D.reshape(T, -1)
-            e = err.ravel()
-            total += float(np.dot(e, e))
+            Cf, Qf = C.reshape(T, -1), Q.reshape(Q.shape[0], -1)
+            tb = qz.tbasis[c] if prep.temporal == TEMPORAL_KLT else None
+
+            def err(a: int, b: int, Cf=Cf, Qf=Qf, tb=tb) -> np.ndarray:
+                """Coefficient error ``(T, b - a)`` of flat columns ``a:b`` (vertex-major, x y z)."""
+                q = Qf[:, a:b]
+                if not q.any():
+                    return Cf[:, a:b]
+                d = dequantize(q, step, rounding, bias, 0)
+                return Cf[:, a:b] - (d if tb is None else tb @ d)
+
+            for a in range(0, Cf.shape[1], _KG_COLUMNS):  # column blocks that stay in cache
+                e = err(a, a + _KG_COLUMNS)
+                total += float(np.einsum("ij,ij->", e, e))
             if extra.size:  # merged duplicates: their position error once more (per time, per axis)
-                err = err.reshape(T, -1, 3)
                 start = 0
                 for b in prep.bases[c]:
                     hit = np.flatnonzero(np.isin(b.vertices, extra))
                     if hit.size:
-                        ev = np.einsum("kn,tna->kta", b.U[hit], err[:, start : start + b.size])
+                        es = err(3 * start, 3 * (start + b.size)).reshape(T, b.size, 3)
+                        ev = np.einsum("kn,tna->kta", b.U[hit], es)
                         w = weights[b.vertices[hit]] - 1
                         total += float(np.einsum("k,kta,kta->", w.astype(np.float64), ev, ev))
                     start += b.size
