@@ -402,7 +402,6 @@ def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[b
     hp_next = np.zeros(n_pos, dtype=bool)  # (t, i + 1) is one
     hp_next[:-1] = hp[(i_of[:-1] + 1) % N] & (i_of[:-1] < N - 1)
     groups = None
-    axes = np.arange(3)
 
     def contexts(q: np.ndarray) -> np.ndarray:
         """Context of positions ``q`` in the current state."""
@@ -460,7 +459,10 @@ def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[b
         coded = coded_tab[cctx]
         bits = ones_tab[cctx]
         bits[coded] = r.bits(int(np.count_nonzero(coded)), p_tab[cctx[coded]]).astype(bool)
-        new_idx = (3 * pos[:, None] + axes)[cand][bits]  # ascending
+        hit = np.zeros(cand.shape, dtype=bool)
+        hit[cand] = bits
+        f = np.flatnonzero(hit)  # (position slot, axis) of the newly significant, ascending
+        new_idx = 3 * pos[f // 3] + f % 3
         neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
         bit = np.int64(1) << p
         old = np.flatnonzero(sig)  # refined: significant before this plane
@@ -475,8 +477,10 @@ def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[b
             mag[new_idx] |= bit
             sig[new_idx] = True
             fp[new_idx] = p
-            u, cnt = np.unique(new_idx // 3, return_counts=True)
-            ax[u] += cnt.astype(np.int8)
+            q = new_idx // 3  # ascending: runs of one position
+            first = np.flatnonzero(np.concatenate([[True], q[1:] != q[:-1]]))
+            u = q[first]
+            ax[u] += np.diff(np.append(first, q.size)).astype(np.int8)
             act[u] = True
             act[u[hp_prev[u]] - 1] = True
             act[u[hp_next[u]] + 1] = True
