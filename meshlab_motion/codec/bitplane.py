@@ -221,7 +221,7 @@ class _ClusterPlanes:
         self.top = int(f.max()) if f.size else -1
         self.base_counts = 3 * np.bincount(self.base, minlength=N_CONTEXTS)
         self.groups = _BaseGroups(layout.base)
-        # positions by the plane above which they stop being quiet, latest first
+        # m: the plane above which a position is not quiet (its axes' and its neighbours' f)
         f3 = self.f3
         m = np.maximum(np.maximum(np.maximum(f3[:, 0], f3[:, 1]), np.maximum(f3[:, 2], self.gs)), self.gt)
         self.m = m
