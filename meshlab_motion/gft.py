@@ -320,13 +320,16 @@ def build_bases(
 
 #: The bases of the last :func:`build_bases` call, by digest: a decoder of the file just encoded (the
 #: CLI checks every file it writes) or of the next fragment of the same mesh finds them here instead of
-#: decomposing again. One call's worth of memory at most; bases are read-only, keys digest the graph.
+#: decomposing again. One call's worth of memory, and only when its matrices take at most
+#: ``RECENT_BASES_MAX_BYTES``; bases are read-only, keys digest the graph.
 _RECENT: dict[bytes, SegmentBasis] = {}
+RECENT_BASES_MAX_BYTES = 512 * 2**20
 
 
 def _remember(bases: dict[bytes, SegmentBasis]) -> None:
     global _RECENT
-    _RECENT = bases
+    size = sum(b.U.nbytes for b in bases.values())
+    _RECENT = bases if size <= RECENT_BASES_MAX_BYTES else {}
 
 
 def clear_recent_bases() -> None:

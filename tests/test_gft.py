@@ -166,3 +166,12 @@ def test_parallel_build_is_bitwise_identical_to_serial():
         np.testing.assert_array_equal(a.U, b.U)
         np.testing.assert_array_equal(a.eigenvalues, b.eigenvalues)
         np.testing.assert_array_equal(a.vertices, b.vertices)
+
+
+def test_last_build_is_not_kept_beyond_the_memory_cap(monkeypatch):
+    V, faces = grid(10, 10)
+    labels = (V[:, 0] > 4).astype(np.int64)
+    monkeypatch.setattr(gft, "RECENT_BASES_MAX_BYTES", 100)  # smaller than these bases
+    b1 = gft.segment_bases(faces, labels)
+    b2 = gft.segment_bases(faces, labels)
+    assert all(x is not y and np.array_equal(x.U, y.U) for x, y in zip(b1, b2, strict=True))
