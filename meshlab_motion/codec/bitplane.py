@@ -110,6 +110,200 @@ def _refinement_contexts(first_plane: np.ndarray, p: int) -> np.ndarray:
     return N_SIG_CONTEXTS + np.minimum(age, N_REF_CONTEXTS) - 1
 
 
+def significance_planes(mag: np.ndarray) -> np.ndarray:
+    """Plane in which every magnitude becomes significant: ``bit_length(mag) - 1`` (-1 for 0), int8.
+
+    Parameters
+    ----------
+    mag : (...) int64 array, 0 <= mag < 2**52
+    """
+    # frexp is exact on integers below 2**53: mag = m * 2**e with 0.5 <= m < 1, so e = bit_length
+    flat = np.asarray(mag).reshape(-1)
+    out = np.empty(flat.shape, dtype=np.int8)
+    block = 1 << 14
+    buf = np.empty(min(block, flat.size))
+    for a in range(0, flat.size, block):  # block by block: the temporaries stay in cache
+        m = buf[: min(block, flat.size - a)]
+        m[:] = flat[a : a + block]
+        e = np.frexp(m)[1]
+        e -= 1
+        out[a : a + block] = e
+    return out.reshape(np.shape(mag))
+
+
+def _position_thresholds(f: np.ndarray, has_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Planes above which a spectral / temporal neighbour of each position is significant.
+
+    With ``g = f.max(axis=2)`` (a position is significant before plane ``p`` when ``g > p``), the
+    spectral neighbour flag of :meth:`Layout.significance_contexts` at plane ``p`` is ``gs > p`` and the
+    temporal one ``gt > p``. Returns ``gs, gt`` as ``(T, N)`` int8 arrays (-1: never).
+    """
+    g = np.maximum(np.maximum(f[:, :, 0], f[:, :, 1]), f[:, :, 2])
+    gs = np.full(g.shape, -1, dtype=np.int8)
+    hp = has_prev[1:]
+    np.maximum(gs[:, 1:], np.where(hp, g[:, :-1], -1), out=gs[:, 1:])
+    np.maximum(gs[:, :-1], np.where(hp, g[:, 1:], -1), out=gs[:, :-1])
+    gt = np.full(g.shape, -1, dtype=np.int8)
+    np.maximum(gt[1:], g[:-1], out=gt[1:])
+    np.maximum(gt[:-1], g[1:], out=gt[:-1])
+    return gs, gt
+
+
+#: A plane is handled sparsely (only the positions with a significant axis or neighbour, plus the
+#: quiet positions of coded base contexts, sorted back into C order) while those are fewer than this
+#: fraction of the positions; below, every position is scanned.
+SPARSE_FRACTION = 0.25
+
+
+class _BaseGroups:
+    """Positions ``t * N + i`` grouped by their base (neighbourhood-free) context, each group in
+    ascending order.
+
+    The base context is ``(spectral band(i) * 17 + temporal band(t)) * 5`` (:class:`Layout`), so the
+    group of a (spectral, temporal) band pair is the outer sum of the band's times and indices: no sort.
+    """
+
+    def __init__(self, base: np.ndarray):
+        T, N = base.shape
+        tband = (base[:, 0] // N_NEIGHBOUR) % N_TEMPORAL_BANDS
+        sband = (base[0, :] // N_NEIGHBOUR) // N_TEMPORAL_BANDS
+        times = [np.flatnonzero(tband == b) for b in range(N_TEMPORAL_BANDS)]
+        index = [np.flatnonzero(sband == a) for a in range(N_SPECTRAL_BANDS)]
+        sizes = np.zeros(N_CONTEXTS, dtype=np.int64)
+        blocks = []
+        for a in range(N_SPECTRAL_BANDS):
+            for b in range(N_TEMPORAL_BANDS):
+                if times[b].size and index[a].size:
+                    blocks.append((times[b][:, None] * N + index[a][None, :]).ravel())
+                    sizes[(a * N_TEMPORAL_BANDS + b) * N_NEIGHBOUR] = blocks[-1].size
+        self.order = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.intp)
+        self.start = np.concatenate([[0], np.cumsum(sizes)])
+        self.sizes = sizes
+
+    def size(self, ctx_mask: np.ndarray) -> int:
+        """Number of positions whose base context is set in ``ctx_mask (N_CONTEXTS,) bool``."""
+        return int(self.sizes[ctx_mask].sum())
+
+    def positions(self, ctx_mask: np.ndarray) -> np.ndarray:
+        """Positions whose base context is set in ``ctx_mask`` (grouped by context, not sorted)."""
+        b = np.flatnonzero(ctx_mask & (self.sizes > 0))
+        if b.size == 0:
+            return np.zeros(0, dtype=np.intp)
+        return np.concatenate([self.order[self.start[x] : self.start[x + 1]] for x in b])
+
+
+class _ClusterPlanes:
+    """Per-plane symbols of one cluster, from its magnitudes alone (no state carried between planes).
+
+    A coefficient is a significance candidate in plane ``p`` while ``f <= p`` (``f``: its
+    :func:`significance_planes`), its significance bit is ``f == p`` and its sign is sent then; it is
+    refined in every plane below ``f``. The significance context of a position ``(t, i)`` is ``base +
+    (#axes with f > p) + (gs > p) + (gt > p)`` (a candidate's own axis is not significant): exactly
+    :meth:`Layout.significance_contexts` of the state before plane ``p``, computed without replaying
+    the planes above, once per position (the three axes share it). A position is *quiet* in plane
+    ``p`` while ``max(f, gs, gt) <= p``: its context is its base and its three axes are candidates;
+    high planes are mostly quiet and are handled from the few other positions (``SPARSE_FRACTION``).
+    """
+
+    def __init__(self, Q: np.ndarray, layout: Layout):
+        mag = np.abs(Q)
+        self.mag = mag.reshape(-1)
+        self.neg = (Q < 0).reshape(-1)
+        f = significance_planes(mag)
+        self.f = f.reshape(-1)
+        self.f3 = f.reshape(-1, 3)
+        gs, gt = _position_thresholds(f, layout.has_prev)
+        self.gs = gs.reshape(-1)
+        self.gt = gt.reshape(-1)
+        self.base = layout.base.reshape(-1).astype(np.intp)
+        self.base4 = 4 * self.base
+        self.n_pos = self.base.size
+        self.top = int(f.max()) if f.size else -1
+        self.base_counts = 3 * np.bincount(self.base, minlength=N_CONTEXTS)
+        self.groups = _BaseGroups(layout.base)
+        # m: the plane above which a position is not quiet (its axes' and its neighbours' f)
+        f3 = self.f3
+        m = np.maximum(np.maximum(np.maximum(f3[:, 0], f3[:, 1]), np.maximum(f3[:, 2], self.gs)), self.gt)
+        self.m = m
+        hist = np.bincount(m.astype(np.intp) + 1, minlength=64)
+        self.n_above = np.cumsum(hist[::-1])[::-1]  # n_above[p + 2] = #positions with m > p
+
+    def keys(self, p: int, q: np.ndarray | None = None) -> np.ndarray:
+        """``4 * context + candidate axes`` in plane ``p`` of every position (or of positions ``q``)."""
+        if q is None:
+            f3, gs, gt, base4 = self.f3, self.gs, self.gt, self.base4
+        else:
+            f3, gs, gt, base4 = self.f3[q], self.gs[q], self.gt[q], self.base4[q]
+        a = (f3[:, 0] > p).view(np.int8) + (f3[:, 1] > p).view(np.int8)
+        a += (f3[:, 2] > p).view(np.int8)
+        h = a + (gs > p).view(np.int8)
+        h += (gt > p).view(np.int8)
+        h *= 4
+        h += 3
+        h -= a  # 4 * (significant axes + neighbours) + candidate axes, < 32
+        return base4 + h
+
+    def _active(self, p: int) -> int:
+        return int(self.n_above[p + 2]) if p + 2 < self.n_above.size else 0
+
+    def count(self, p: int, n_ctx: np.ndarray, k_ctx: np.ndarray):
+        """Add plane ``p``'s symbols per context to ``n_ctx`` / its ones to ``k_ctx``; return the state
+        :meth:`emit` needs."""
+        if self.top < p:  # nothing significant yet, nothing becomes significant: every position quiet
+            n_ctx += self.base_counts
+            return None, None, None, None
+        k = self._active(p)
+        if k <= SPARSE_FRACTION * self.n_pos:
+            act = np.flatnonzero(self.m > p)
+            keys = self.keys(p, act)
+            n_ctx += 3 * (self.base_counts // 3 - np.bincount(self.base[act], minlength=N_CONTEXTS))
+        else:
+            act = None
+            keys = self.keys(p)
+        n_ctx += np.bincount(keys, minlength=4 * N_CONTEXTS).reshape(N_CONTEXTS, 4) @ np.arange(4)
+        newly = np.flatnonzero(self.f == p)
+        k_ctx += np.bincount(self.keys(p, newly // 3) >> 2, minlength=N_CONTEXTS)
+        ref = np.flatnonzero(self.f > p)
+        refine = None
+        if ref.size:
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.f[ref] - p, N_REF_CONTEXTS).astype(np.intp)
+            b_r = ((self.mag[ref] >> p) & 1).astype(bool)
+            n_ctx += np.bincount(ctx_r, minlength=N_CONTEXTS)
+            k_ctx += np.bincount(ctx_r[b_r], minlength=N_CONTEXTS)
+            refine = (ctx_r, b_r)
+        return act, keys, newly, refine
+
+    def emit(self, p: int, state, coded_tab: np.ndarray, p_tab: np.ndarray) -> bytes:
+        """The chunk of plane ``p``: coded significance bits, signs, coded refinement bits."""
+        act, keys, newly, refine = state
+        w = StreamWriter()
+        sparse = keys is None or act is not None
+        if sparse:  # the active positions with coded candidates, and the quiet ones of coded bases
+            n_quiet = self.groups.size(coded_tab)
+            sparse = n_quiet <= SPARSE_FRACTION * self.n_pos
+        if sparse:
+            q = self.groups.positions(coded_tab)
+            parts = [q[self.m[q] <= p]]
+            if keys is not None:
+                parts.append(act[coded_tab[keys >> 2] & ((keys & 3) > 0)])
+            pos = np.sort(np.concatenate(parts))
+            kp = self.keys(p, pos)
+        else:
+            if act is not None or keys is None:
+                keys = self.keys(p)
+            pos = np.flatnonzero(coded_tab[keys >> 2] & ((keys & 3) > 0))  # positions, coded candidates
+            kp = keys[pos]
+        f = self.f3[pos]  # (m, 3): candidates in C order are the row-major True entries
+        w.bits(f[f <= p] == p, np.repeat(p_tab[kp >> 2], kp & 3))
+        if newly is not None:
+            w.bits(self.neg[newly], 0.5)
+        if refine is not None:
+            ctx_r, b_r = refine
+            coded = coded_tab[ctx_r]
+            w.bits(b_r[coded], p_tab[ctx_r[coded]])
+        return w.finish()
+
+
 def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.ndarray, list[list[bytes]]]:
     """Code the clusters' quantized coefficients plane by plane.
 
@@ -126,49 +320,21 @@ def encode_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.
     chunks : list (per plane, top first) of list (per cluster) of bytes
     """
     P = n_planes_of(Qs)
-    mags = [np.abs(q).astype(np.int64) for q in Qs]
-    negs = [q < 0 for q in Qs]
-    sigs = [np.zeros(q.shape, dtype=bool) for q in Qs]
-    first = [np.full(q.shape, -1, dtype=np.int64) for q in Qs]
+    clusters = [_ClusterPlanes(q, lay) for q, lay in zip(Qs, layouts, strict=True)]
     levels = np.zeros((P, N_CONTEXTS), dtype=np.uint8)
     chunks: list[list[bytes]] = []
     for row in range(P):
         p = P - 1 - row
-        per = []
         n_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
         k_ctx = np.zeros(N_CONTEXTS, dtype=np.int64)
-        for mag, sig, fp, lay in zip(mags, sigs, first, layouts, strict=True):
-            bit = ((mag >> p) & 1).astype(bool)
-            cand = ~sig
-            ctx_pos = lay.significance_contexts(sig)
-            ctx_s = np.broadcast_to(ctx_pos[:, :, None], sig.shape)[cand]
-            b_s = bit[cand]
-            ctx_r = _refinement_contexts(fp[sig], p)
-            b_r = bit[sig]
-            ctx = np.concatenate([ctx_s, ctx_r])
-            b = np.concatenate([b_s, b_r])
-            n_ctx += np.bincount(ctx, minlength=N_CONTEXTS)
-            k_ctx += np.bincount(ctx[b], minlength=N_CONTEXTS)
-            per.append((cand, ctx_s, b_s, ctx_r, b_r, bit))
+        states = [cl.count(p, n_ctx, k_ctx) for cl in clusters]
         lev = binary_levels(
             n_ctx, k_ctx, levels[row - 1] if row else np.zeros(N_CONTEXTS, np.int64), SNAP_BITS
         )
         levels[row] = lev
-        row_chunks = []
-        for (cand, ctx_s, b_s, ctx_r, b_r, bit), neg, sig, fp in zip(per, negs, sigs, first, strict=True):
-            w = StreamWriter()
-            ls = lev[ctx_s]
-            coded = (ls > 0) & (ls < LEVELS - 1)
-            w.bits(b_s[coded], LEVEL_P[ls[coded]])
-            newly = cand & bit
-            w.bits(neg[newly], 0.5)
-            lr = lev[ctx_r]
-            coded = (lr > 0) & (lr < LEVELS - 1)
-            w.bits(b_r[coded], LEVEL_P[lr[coded]])
-            row_chunks.append(w.finish())
-            sig |= newly
-            fp[newly] = p
-        chunks.append(row_chunks)
+        coded_tab = (lev > 0) & (lev < LEVELS - 1)
+        p_tab = LEVEL_P[lev]
+        chunks.append([cl.emit(p, st, coded_tab, p_tab) for cl, st in zip(clusters, states, strict=True)])
     return P, levels, chunks
 
 
@@ -203,41 +369,125 @@ def decode_planes(
     out: list[np.ndarray | None] = [None] * S
     low = [n_planes] * S
     for c in todo:
-        lay = layouts[c]
-        mag = np.zeros(lay.shape, dtype=np.int64)
-        neg = np.zeros(lay.shape, dtype=bool)
-        sig = np.zeros(lay.shape, dtype=bool)
-        fp = np.full(lay.shape, -1, dtype=np.int64)
-        for row in range(n_planes):
-            data = chunks[row][c]
-            if data is None:
-                break
-            p = n_planes - 1 - row
-            lev = np.asarray(levels[row], dtype=np.int64)
-            what = f"coefficient chunk (plane {p}, cluster {c})"
-            r = StreamReader(data, what=what)
-            cand = ~sig
-            ctx_s = np.broadcast_to(lay.significance_contexts(sig)[:, :, None], sig.shape)[cand]
-            ls = lev[ctx_s]
-            coded = (ls > 0) & (ls < LEVELS - 1)
-            b_s = ls == LEVELS - 1
-            b_s[coded] = r.bits(int(coded.sum()), LEVEL_P[ls[coded]]).astype(bool)
-            newly = np.zeros(lay.shape, dtype=bool)
-            newly[cand] = b_s
-            neg[newly] = r.bits(int(newly.sum()), 0.5).astype(bool)
-            ctx_r = _refinement_contexts(fp[sig], p)
+        rows = [chunks[row][c] for row in range(n_planes)]
+        n_rows = next((i for i, d in enumerate(rows) if d is None), n_planes)
+        out[c] = _decode_cluster(layouts[c], n_planes, levels, rows[:n_rows], c)
+        if n_rows:
+            low[c] = n_planes - n_rows
+    return out, low
+
+
+def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[bytes], c: int) -> np.ndarray:
+    """Signed magnitudes ``(T, N, 3)`` of one cluster from its first ``len(rows)`` plane chunks.
+
+    The state before each plane gives every position's context (:meth:`Layout.significance_contexts`);
+    positions with no significant axis and no significant neighbour (*quiet*) have their base context,
+    so while few positions are not quiet a plane is decoded from those and from the quiet positions of
+    the base contexts that carry symbols (``SPARSE_FRACTION``), else from a scan of all positions.
+    """
+    T, N, _ = lay.shape
+    n_pos = T * N
+    n = 3 * n_pos
+    mag = np.zeros(n, dtype=np.int64)
+    neg = np.zeros(n, dtype=bool)
+    sig = np.zeros(n, dtype=bool)
+    sig3 = sig.reshape(n_pos, 3)
+    fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
+    ax = np.zeros(n_pos, dtype=np.int8)  # significant axes of each position
+    act = np.zeros(n_pos, dtype=bool)  # a significant axis or neighbour: not quiet
+    base = lay.base.reshape(-1).astype(np.intp)
+    hp = lay.has_prev
+    i_of = np.tile(np.arange(N), T)
+    hp_prev = hp[i_of]  # (t, i - 1) is a spectral neighbour
+    hp_next = np.zeros(n_pos, dtype=bool)  # (t, i + 1) is one
+    hp_next[:-1] = hp[(i_of[:-1] + 1) % N] & (i_of[:-1] < N - 1)
+    groups = None
+
+    def contexts(q: np.ndarray) -> np.ndarray:
+        """Context of positions ``q`` in the current state."""
+        anys = ax > 0
+        h = ax[q].copy()
+        nb = np.zeros(q.size, dtype=bool)
+        m = hp_prev[q]
+        nb[m] = anys[q[m] - 1]
+        m = hp_next[q]
+        nb[m] |= anys[q[m] + 1]
+        h += nb.view(np.int8)
+        nb[:] = False
+        m = q >= N
+        nb[m] = anys[q[m] - N]
+        m = q < n_pos - N
+        nb[m] |= anys[q[m] + N]
+        h += nb.view(np.int8)
+        return base[q] + h
+
+    for row, data in enumerate(rows):
+        p = n_planes - 1 - row
+        lev = np.asarray(levels[row], dtype=np.int64)
+        coded_tab = (lev > 0) & (lev < LEVELS - 1)
+        ones_tab = lev == LEVELS - 1
+        some_tab = lev > 0  # contexts whose candidates are coded or all ones
+        p_tab = LEVEL_P[lev]
+        r = StreamReader(data, what=f"coefficient chunk (plane {p}, cluster {c})")
+        n_act = int(np.count_nonzero(act))
+        sparse = n_act <= SPARSE_FRACTION * n_pos
+        if sparse:
+            groups = groups or _BaseGroups(lay.base)
+            sparse = groups.size(some_tab) <= SPARSE_FRACTION * n_pos
+        if sparse:
+            A = np.flatnonzero(act)
+            ctx_a = contexts(A)
+            q = groups.positions(some_tab)
+            pos = np.sort(np.concatenate([q[~act[q]], A[some_tab[ctx_a] & (ax[A] < 3)]]))
+            ctx = contexts(pos)
+        else:  # every position: the neighbours by shifted slices of the flat (T*N,) arrays
+            anys = ax > 0
+            h = ax.copy()
+            nb = np.zeros(n_pos, dtype=bool)
+            nb[1:] = anys[:-1] & hp_prev[1:]
+            nb[:-1] |= anys[1:] & hp_next[:-1]
+            h += nb.view(np.int8)
+            nb[:] = False
+            nb[N:] = anys[:-N]
+            nb[:-N] |= anys[N:]
+            h += nb.view(np.int8)
+            ctx = base + h
+            pos = np.flatnonzero(some_tab[ctx] & (ax < 3))
+            ctx = ctx[pos]
+        cand = ~sig3[pos]  # (m, 3): candidates in C order are the row-major True entries
+        cctx = np.repeat(ctx, 3 - ax[pos])
+        coded = coded_tab[cctx]
+        bits = ones_tab[cctx]
+        bits[coded] = r.bits(int(np.count_nonzero(coded)), p_tab[cctx[coded]]).astype(bool)
+        hit = np.zeros(cand.shape, dtype=bool)
+        hit[cand] = bits
+        f = np.flatnonzero(hit)  # (position slot, axis) of the newly significant, ascending
+        new_idx = 3 * pos[f // 3] + f % 3
+        neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
+        bit = np.int64(1) << p
+        old = np.flatnonzero(sig)  # refined: significant before this plane
+        if old.size:
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(fp[old] - p, N_REF_CONTEXTS).astype(np.intp)
             lr = lev[ctx_r]
             coded = (lr > 0) & (lr < LEVELS - 1)
             b_r = lr == LEVELS - 1
-            b_r[coded] = r.bits(int(coded.sum()), LEVEL_P[lr[coded]]).astype(bool)
-            ref = np.zeros(lay.shape, dtype=bool)
-            ref[sig] = b_r
-            mag |= (newly | ref).astype(np.int64) << p
-            sig |= newly
-            fp[newly] = p
-            low[c] = p
-        out[c] = np.where(neg, -mag, mag)
-    return out, low
+            b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
+            mag[old[b_r]] |= bit
+        if new_idx.size:
+            mag[new_idx] |= bit
+            sig[new_idx] = True
+            fp[new_idx] = p
+            q = new_idx // 3  # ascending: runs of one position
+            first = np.flatnonzero(np.concatenate([[True], q[1:] != q[:-1]]))
+            u = q[first]
+            ax[u] += np.diff(np.append(first, q.size)).astype(np.int8)
+            act[u] = True
+            act[u[hp_prev[u]] - 1] = True
+            act[u[hp_next[u]] + 1] = True
+            act[u[u >= N] - N] = True
+            act[u[u < n_pos - N] + N] = True
+    mag = mag.reshape(lay.shape)
+    return np.where(neg.reshape(lay.shape), -mag, mag)
 
 
 def pack_levels(levels: np.ndarray) -> bytes:
@@ -259,3 +509,42 @@ def unpack_levels(raw: bytes, P: int, C: int) -> np.ndarray:
 def check_levels(levels: np.ndarray) -> None:
     if levels.size and int(levels.max()) >= LEVELS:
         raise BitstreamError(f"index section: probability level {int(levels.max())} out of range")
+
+
+def estimate_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, np.ndarray, np.ndarray]:
+    """What :func:`encode_planes` would choose and roughly write, without entropy coding.
+
+    The levels are exactly those :func:`encode_planes` chooses; each chunk's size is its information
+    content under those levels (signs 1 bit each) in 32-bit words plus one word of coder state. Used
+    to compare candidate quantizations quickly (an ANS stream comes within a few words of this).
+
+    Returns
+    -------
+    n_planes : int
+    levels : (n_planes, N_CONTEXTS) uint8 array
+    chunk_bytes : (n_planes, S) int64 array, estimated byte length of every chunk
+    """
+    P = n_planes_of(Qs)
+    clusters = [_ClusterPlanes(q, lay) for q, lay in zip(Qs, layouts, strict=True)]
+    levels = np.zeros((P, N_CONTEXTS), dtype=np.uint8)
+    sizes = np.zeros((P, len(Qs)), dtype=np.int64)
+    lp1 = np.concatenate([[0.0], -np.log2(LEVEL_P[1:-1]), [0.0]])
+    lp0 = np.concatenate([[0.0], -np.log2(1.0 - LEVEL_P[1:-1]), [0.0]])
+    for row in range(P):
+        p = P - 1 - row
+        per = []
+        for cl in clusters:
+            n_c = np.zeros(N_CONTEXTS, dtype=np.int64)
+            k_c = np.zeros(N_CONTEXTS, dtype=np.int64)
+            _, _, newly, _ = cl.count(p, n_c, k_c)
+            per.append((n_c, k_c, 0 if newly is None else newly.size))
+        n_ctx = sum(x[0] for x in per)
+        k_ctx = sum(x[1] for x in per)
+        lev = binary_levels(
+            n_ctx, k_ctx, levels[row - 1] if row else np.zeros(N_CONTEXTS, np.int64), SNAP_BITS
+        )
+        levels[row] = lev
+        for c, (n_c, k_c, n_new) in enumerate(per):
+            bits = float(k_c @ lp1[lev] + (n_c - k_c) @ lp0[lev]) + n_new
+            sizes[row, c] = 4 * (int(np.ceil(bits / 32.0)) + 1) if bits > 0 else 0
+    return P, levels, sizes

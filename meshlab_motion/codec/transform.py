@@ -2,20 +2,23 @@
 
 Coefficients of cluster ``c`` are one array ``(T_c, N, 3)``: the segments' GFT coefficients one after
 the other (segment 0 first, each by ascending eigenvalue), then (optionally) an orthonormal DCT-II
-along time. Both directions run under ``threadpool_limits(1)`` so the BLAS thread count cannot change
-a bit of the result.
+along time. Both directions run with single-threaded BLAS (``gft.single_thread``) so the thread count
+cannot change a bit of the result.
 """
 
 from __future__ import annotations
 
+import weakref
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import scipy.fft
-from threadpoolctl import threadpool_limits
 
 from .. import gft
 from ..errors import BitstreamError
 from .bitplane import Layout
 from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE
+from .quantize import dequantize
 
 
 def derive_clean_faces(original_faces: np.ndarray, to_clean: np.ndarray) -> np.ndarray:
@@ -57,7 +60,7 @@ def build_bases(faces: np.ndarray, segment_labels: list[np.ndarray], cache: dict
     """Per cluster, the list of SegmentBasis (``method.bases_for``: the one shared builder)."""
     from ..method import bases_for
 
-    with threadpool_limits(1):
+    with gft.single_thread():
         return bases_for(faces, list(segment_labels), cache=cache)
 
 
@@ -69,23 +72,41 @@ def layout_of(bases: list, n_times: int) -> Layout:
 def forward_spatial(X: np.ndarray, bases: list) -> np.ndarray:
     """``(T, N, 3)`` positions -> ``(T, N, 3)`` GFT coefficients, segments one after the other."""
     T = X.shape[0]
-    with threadpool_limits(1):
-        blocks = []
-        for b in bases:
-            Xm = X[:, b.vertices, :].transpose(1, 0, 2).reshape(b.size, T * 3)
-            blocks.append((b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2))
-    return np.concatenate(blocks, axis=1)
+    out = np.empty((T, sum(b.size for b in bases), 3))  # time-major (C order), what the coders read
+
+    def one(k: int, start: int) -> None:
+        b = bases[k]
+        Xm = X[:, b.vertices, :].transpose(1, 0, 2).reshape(b.size, T * 3)
+        out[:, start : start + b.size] = (b.U.T @ Xm).reshape(b.size, T, 3).transpose(1, 0, 2)
+
+    _each_segment(one, bases, T * sum(b.size**2 for b in bases))
+    return out
+
+
+def _each_segment(fn, bases: list, work: int) -> None:
+    """``fn(k, start)`` for every segment ``k`` (its first coefficient at ``start``), in threads when
+    there is enough work: every product runs on single-threaded BLAS, so the bits are the same."""
+    starts = np.concatenate([[0], np.cumsum([b.size for b in bases])[:-1]]).astype(int).tolist()
+    n_workers = gft.default_workers()
+    with gft.single_thread():
+        if n_workers > 1 and len(bases) >= 2 and work >= 1 << 22:
+            with ThreadPoolExecutor(max_workers=n_workers) as ex:
+                list(ex.map(fn, range(len(bases)), starts))
+        else:
+            for k, start in enumerate(starts):
+                fn(k, start)
 
 
 def inverse_spatial(C: np.ndarray, bases: list, n_vertices: int) -> np.ndarray:
     T = C.shape[0]
     out = np.zeros((T, n_vertices, 3), dtype=np.float64)
-    start = 0
-    with threadpool_limits(1):
-        for b in bases:
-            Cm = C[:, start : start + b.size, :].transpose(1, 0, 2).reshape(b.size, T * 3)
-            out[:, b.vertices, :] = (b.U @ Cm).reshape(b.size, T, 3).transpose(1, 0, 2)
-            start += b.size
+
+    def one(k: int, start: int) -> None:
+        b = bases[k]
+        Cm = C[:, start : start + b.size, :].transpose(1, 0, 2).reshape(b.size, T * 3)
+        out[:, b.vertices, :] = (b.U @ Cm).reshape(b.size, T, 3).transpose(1, 0, 2)
+
+    _each_segment(one, bases, T * sum(b.size**2 for b in bases))
     return out
 
 
@@ -105,7 +126,7 @@ def inverse_cluster(
         C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
     elif temporal == TEMPORAL_KLT:
         k = C.shape[0]
-        with threadpool_limits(1):
+        with gft.single_thread():
             C = (tbasis @ C.reshape(k, -1)).reshape(tbasis.shape[0], C.shape[1], 3)
     elif temporal != TEMPORAL_NONE:
         raise BitstreamError(f"unknown temporal transform {temporal}")
@@ -132,7 +153,7 @@ def klt_basis(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     T = C.shape[0]
     M = C.reshape(T, -1)
-    with threadpool_limits(1):
+    with gft.single_thread():
         w, V = np.linalg.eigh(M @ M.T)
     w, V = w[::-1].copy(), V[:, ::-1].copy()
     j = np.argmax(np.abs(V), axis=0)
@@ -160,7 +181,7 @@ def klt_quantize(V: np.ndarray, bits: np.ndarray) -> np.ndarray:
 def klt_from_quantized(q: np.ndarray, bits: np.ndarray) -> np.ndarray:
     """Orthonormal ``(T, k)`` basis from the quantized one (QR, positive diagonal of R)."""
     Vq = q.astype(np.float64) / np.exp2(np.asarray(bits, dtype=np.float64) - 1)[None, :]
-    with threadpool_limits(1):
+    with gft.single_thread():
         Q, R = np.linalg.qr(Vq)
     d = np.sign(np.diag(R))
     d[d == 0] = 1.0
@@ -177,7 +198,7 @@ def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
     k = Qk.shape[1]
     if k >= T:
         return np.zeros((T, 0))
-    with threadpool_limits(1):
+    with gft.single_thread():
         D = scipy.fft.idct(np.eye(T), type=2, norm="ortho", axis=0, workers=1)  # columns: DCT atoms
         R = D - Qk @ (Qk.T @ D)
         R = R - Qk @ (Qk.T @ R)
@@ -191,7 +212,7 @@ def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
             chosen.append(j)
             vecs.append(v)
             avail[j] = False
-            R = R - np.outer(v, v @ R)
+            R -= np.outer(v, v @ R)
         B = np.stack(vecs, axis=1)
         # one more orthogonalization pass against Qk and among themselves (QR keeps the order)
         B = B - Qk @ (Qk.T @ B)
@@ -203,10 +224,115 @@ def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
     return B[:, order]
 
 
+#: The last few full temporal bases, by their quantized columns: the encoder asks for the same basis
+#: twice in a row (all ``T`` rows to quantize, then the rows it codes).
+_TEMPORAL_MEMO: dict = {}
+_TEMPORAL_MEMO_SIZE = 4
+
+
 def temporal_basis(q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.ndarray:
     """The ``(T, rows)`` temporal basis of a KLT cluster: ``k1`` sent columns, then the complement."""
     k1 = q.shape[1]
-    Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
     if rows <= k1:
+        Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
         return Qk[:, :rows]
-    return np.concatenate([Qk, complement_basis(Qk, T)[:, : rows - k1]], axis=1)
+    q = np.ascontiguousarray(q, dtype=np.int64)
+    bits = np.ascontiguousarray(bits, dtype=np.int64)
+    key = (int(T), q.shape, q.tobytes(), bits.tobytes())
+    full = _TEMPORAL_MEMO.get(key)
+    if full is None:  # the complement of the k1 columns: a deterministic function of q, bits, T
+        Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
+        full = np.concatenate([Qk, complement_basis(Qk, T)], axis=1)
+        full.setflags(write=False)
+        if len(_TEMPORAL_MEMO) >= _TEMPORAL_MEMO_SIZE:
+            del _TEMPORAL_MEMO[next(iter(_TEMPORAL_MEMO))]
+        _TEMPORAL_MEMO[key] = full
+    return np.ascontiguousarray(full[:, :rows])
+
+
+# ---------------------------------------------------------------------------------------------------
+# rate control: the KG error of a quantization without going back to vertex positions
+# ---------------------------------------------------------------------------------------------------
+
+#: Relative distance to a KG target within which the rate search asks for the exact (vertex-domain)
+#: error instead of :func:`coefficient_kg`; the two agree to ~1e-9 relative (tests/test_speed.py).
+KG_EXACT_MARGIN = 1e-6
+
+_KG_COLUMNS = 1 << 13  # columns of (T, 3N) per block in coefficient_kg
+_KG_DENOMINATORS: dict = {}  # id(anim) -> (weakref(anim), value); Animation is not hashable
+
+
+def _input_denominator(anim) -> tuple[float, np.ndarray]:
+    """``||A - E(A)||_F`` over the input's vertices, and the multiplicity ``(N,)`` of every cleaned
+    vertex among them (cached per Animation)."""
+    hit = _KG_DENOMINATORS.get(id(anim))
+    if hit is not None and hit[0]() is anim:
+        return hit[1]
+    from ..sequence import restore_input_order
+
+    cl = anim.cleaning
+    A = anim.frames if cl.is_identity else restore_input_order(anim.frames, cl)
+    den = float(np.linalg.norm((A - A.mean(axis=1, keepdims=True)).ravel()))
+    keep = cl.to_clean >= 0
+    weights = np.bincount(cl.to_clean[keep], minlength=anim.n_vertices) if not cl.is_identity else None
+    for k in [k for k, (ref, _) in _KG_DENOMINATORS.items() if ref() is None]:
+        del _KG_DENOMINATORS[k]
+    _KG_DENOMINATORS[id(anim)] = (weakref.ref(anim), (den, weights))
+    return den, weights
+
+
+def coefficient_kg(prep, qz, step: float, rounding: float, bias: float) -> float | None:
+    """KG error (percent, over the input's vertices) of a quantization, from the coefficients alone.
+
+    The spatial GFT bases are orthonormal and cover every vertex, and the temporal transforms (DCT,
+    the KLT basis ``tbasis``) have orthonormal columns, so the squared position error of a cluster is
+    ``||C - tbasis @ dequantize(Q)||^2`` in GFT coefficients (``||C - dequantize(Q)||^2`` for DCT or
+    none): no inverse GFT. Merged input vertices (cleaning) count once more each through their row of
+    ``U``; removed vertices are exact. Equal to ``encode.input_kg`` of ``encode.reconstruct`` up to
+    rounding (~1e-9 relative): the rate search uses it away from the target (``KG_EXACT_MARGIN``).
+
+    Parameters
+    ----------
+    prep : encode.Prepared
+        ``anim``, ``coeffs`` (per cluster ``(T_c, N, 3)``), ``bases``, ``temporal``.
+    qz : encode.Quantized
+        ``Qs`` (per cluster ``(rows_c, N, 3)`` int64) and ``tbasis`` (``(T_c, rows_c)`` or None).
+    step, rounding, bias : float
+
+    Returns
+    -------
+    float, or None when the reference has no spread (the caller measures exactly).
+    """
+    den, weights = _input_denominator(prep.anim)
+    if not den > 0:
+        return None
+    extra = np.flatnonzero(weights != 1) if weights is not None else np.zeros(0, dtype=np.int64)
+    total = 0.0
+    with gft.single_thread():
+        for c, (C, Q) in enumerate(zip(prep.coeffs, qz.Qs, strict=True)):
+            T = C.shape[0]
+            Cf, Qf = C.reshape(T, -1), Q.reshape(Q.shape[0], -1)
+            tb = qz.tbasis[c] if prep.temporal == TEMPORAL_KLT else None
+
+            def err(a: int, b: int, Cf=Cf, Qf=Qf, tb=tb) -> np.ndarray:
+                """Coefficient error ``(T, b - a)`` of flat columns ``a:b`` (vertex-major, x y z)."""
+                q = Qf[:, a:b]
+                if not q.any():
+                    return Cf[:, a:b]
+                d = dequantize(q, step, rounding, bias, 0)
+                return Cf[:, a:b] - (d if tb is None else tb @ d)
+
+            for a in range(0, Cf.shape[1], _KG_COLUMNS):  # column blocks that stay in cache
+                e = err(a, a + _KG_COLUMNS)
+                total += float(np.einsum("ij,ij->", e, e))
+            if extra.size:  # merged duplicates: their position error once more (per time, per axis)
+                start = 0
+                for b in prep.bases[c]:
+                    hit = np.flatnonzero(np.isin(b.vertices, extra))
+                    if hit.size:
+                        es = err(3 * start, 3 * (start + b.size)).reshape(T, b.size, 3)
+                        ev = np.einsum("kn,tna->kta", b.U[hit], es)
+                        w = weights[b.vertices[hit]] - 1
+                        total += float(np.einsum("k,kta,kta->", w.astype(np.float64), ev, ev))
+                    start += b.size
+    return 100.0 * float(np.sqrt(total)) / den
