@@ -327,6 +327,7 @@ def proposal_estimates(anim) -> dict:
 def load_reference(path: Path):
     """The cleaned Animation, the input positions ``(F, N0, 3)`` and the input faces ``(M0, 3)``."""
     from meshlab_motion.io import load_sequence
+
     from meshlab_motion.sequence import restore_input_order
 
     anim = load_sequence(path)
