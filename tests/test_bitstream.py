@@ -20,22 +20,26 @@ from meshlab_motion.errors import BitstreamError, ParameterError, UnsupportedVer
 # --------------------------------------------------------------------------------------------------
 
 
-def _container():
-    return bitstream.write_container([(1, b"abc"), (2, b""), (7, b"0123456789")])
+def _container(version=bitstream.VERSION_1):
+    return bitstream.write_container([(1, b"abc"), (2, b""), (7, b"0123456789")], version)
 
 
 def test_container_round_trip():
     data = _container()
     assert data[:4] == bitstream.MAGIC
-    assert struct.unpack_from("<H", data, 4)[0] == bitstream.FORMAT_VERSION
+    assert struct.unpack_from("<H", data, 4)[0] == 1
     with pytest.raises(BitstreamError, match="missing section"):
         bitstream.read_container(data)  # not all version-1 sections
+    v2 = _container(bitstream.FORMAT_VERSION)
+    assert struct.unpack_from("<H", v2, 4)[0] == bitstream.FORMAT_VERSION == 2
+    with pytest.raises(BitstreamError, match="unknown section coefficients in a version-2 file"):
+        bitstream.read_container(v2)
 
 
 def _full(payloads=None):
     payloads = payloads or {}
     return bitstream.write_container(
-        [(sid, payloads.get(sid, b"x" * sid)) for sid in bitstream.SECTION_ORDER]
+        [(sid, payloads.get(sid, b"x" * sid)) for sid in bitstream.SECTION_ORDER], bitstream.VERSION_1
     )
 
 
@@ -56,10 +60,10 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(b"PK\x03\x04" + bytes(data[4:]))
     with pytest.raises(BitstreamError, match="too short"):
         bitstream.read_container(b"MM")
-    v2 = bytearray(data)
-    v2[4:6] = struct.pack("<H", bitstream.FORMAT_VERSION + 1)
-    with pytest.raises(UnsupportedVersionError, match="format version 2 is not supported"):
-        bitstream.read_container(bytes(v2))
+    v3 = bytearray(data)
+    v3[4:6] = struct.pack("<H", bitstream.FORMAT_VERSION + 1)
+    with pytest.raises(UnsupportedVersionError, match="format version 3 is not supported"):
+        bitstream.read_container(bytes(v3))
     d = bytearray(data)
     d[10] ^= 0x40  # inside the directory
     with pytest.raises(BitstreamError, match="section directory"):
@@ -74,45 +78,24 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(bytes(data) + b"\0")
 
 
-def _header(**kw):
-    base = dict(
-        n_frames=10,
-        n_vertices=100,
-        n_original=100,
-        n_faces=150,
-        n_original_faces=150,
-        n_clusters=2,
-        n_planes=12,
-        temporal=bitstream.TEMPORAL_KLT,
-        basis=1,
-        coder=1,
-        step=0.01,
-        rounding=0.25,
-        bias=0.5,
-        max_segment=50,
-    )
-    base.update(kw)
-    return bitstream.Header(**base)
-
-
-def test_header_round_trip_and_forged_counts():
-    h = _header()
-    assert bitstream.unpack_header(bitstream.pack_header(h)) == h
-    for bad, msg in [
-        (dict(n_vertices=2**31 - 1, n_original=2**31 - 1), "vertex count"),
-        (dict(n_frames=0), "frame count"),
-        (dict(n_frames=100_000, n_vertices=5_000_000, n_original=5_000_000), "frames x"),
-        (dict(n_clusters=11), "cluster count"),
-        (dict(n_planes=200), "plane count"),
-        (dict(temporal=9), "temporal transform"),
-        (dict(step=0.0), "quantization step"),
-        (dict(step=float("nan")), "quantization step"),
-        (dict(n_original=50), "input vertex count"),
-    ]:
-        with pytest.raises(BitstreamError, match=msg):
-            bitstream.unpack_header(bitstream.pack_header(_header(**bad)))
-    with pytest.raises(BitstreamError, match="header section"):
-        bitstream.unpack_header(b"\0" * 5)
+def test_frozen_section_ids():
+    # on-disk IDs never change (files in the wild depend on them); 9 is the attributes section
+    ids = {
+        "header": 1,
+        "names": 2,
+        "connectivity": 3,
+        "cleaning": 4,
+        "labels": 5,
+        "index": 6,
+        "coefficients": 7,
+        "temporal": 8,
+        "attributes": 9,
+        "fragment table": 10,
+        "shapes": 11,
+    }
+    assert {v: k for k, v in bitstream.SECTION_NAMES_BY_ID.items()} == ids
+    assert bitstream.SECTION_ATTRIBUTES == 9 and bitstream.SECTION_FRAGMENTS == 10
+    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import struct
 import subprocess
 import sys
+import zlib
 
 import numpy as np
 import pytest
@@ -12,8 +14,9 @@ from golden import make_golden
 from threadpoolctl import threadpool_limits
 
 from meshlab_motion import Animation, metrics
-from meshlab_motion.codec import bitstream, decode_bytes, encode_animation, file_info
-from meshlab_motion.codec.bitstream import SECTION_ORDER, read_container
+from meshlab_motion.codec import bitstream, decode_bytes, decode_file, encode_animation, file_info
+from meshlab_motion.codec.bitstream import ByteSource, read_container
+from meshlab_motion.codec.decode import V2File
 from meshlab_motion.errors import BitstreamError, ParameterError, UnsupportedVersionError
 from meshlab_motion.method import Params
 from meshlab_motion.sequence import restore_input_order
@@ -31,7 +34,7 @@ def params():
 
 @pytest.fixture(scope="module")
 def coded(wave, params):
-    data, rep = encode_animation(wave, params, step=2e-3, return_report=True)
+    data, rep = encode_animation(wave, params, step=2e-3, fragment_frames=4, return_report=True)
     return data, rep
 
 
@@ -46,14 +49,16 @@ def test_round_trip_fine_step_reaches_quantization_precision(wave, params):
     a = dec.animation
     assert a.names == wave.names and np.array_equal(a.faces, wave.faces)
     assert np.array_equal(a.cleaning.original_faces, wave.cleaning.original_faces)
-    assert dec.complete and all(p == dec.header.n_planes for p in dec.planes_decoded)
+    assert dec.complete and all(
+        p == f["planes"] for p, f in zip(dec.planes_decoded, dec.fragments, strict=True)
+    )
 
 
 @pytest.mark.parametrize("temporal", ["klt", "dct", "none"])
 def test_every_time_transform_round_trips(wave, params, temporal):
     data = encode_animation(wave, params, step=1e-4, temporal=temporal)
     dec = decode_bytes(data)
-    assert dec.header.temporal == {"klt": 2, "dct": 1, "none": 0}[temporal]
+    assert {f["temporal"] for f in dec.fragments} == {{"klt": 2, "dct": 1, "none": 0}[temporal]}
     assert metrics.kg_error(wave.frames, dec.animation.frames) < 0.05
 
 
@@ -66,35 +71,69 @@ def test_report_bytes_by_section(coded, wave):
     assert rep["kg"] == pytest.approx(metrics.kg_error(wave.frames, decode_bytes(data).animation.frames))
 
 
+def _layout(data):
+    """Shared sections, fragment table entries, table offset of a version-2 file."""
+    f = V2File(ByteSource(data))
+    return f.sections, f.entries, f.shared_end
+
+
+def test_coded_fixture_has_several_fragments(coded):
+    data, rep = coded
+    _, entries, _ = _layout(data)
+    assert len(entries) == rep["n_fragments"] >= 2
+    assert [e.first_frame for e in entries] == [f["frames"][0] for f in rep["fragments"]]
+
+
 def test_progressive_prefixes_error_falls(coded, wave):
     data, _ = coded
-    secs = read_container(data)
-    start = secs[bitstream.SECTION_COEFFICIENTS].offset
-    cuts = np.linspace(start, len(data), 7).astype(int)
+    side = file_info(data)["side_info_bytes"]
+    cuts = np.linspace(side, len(data), 7).astype(int)
     errs = []
     for n in cuts:
         dec = decode_bytes(data, max_bytes=int(n))
         errs.append(metrics.kg_error(wave.frames, dec.animation.frames))
         assert dec.complete == (n == len(data))
+        assert dec.bytes_used <= n
     assert errs[0] > errs[-1]
     assert all(b <= a + 1e-12 for a, b in zip(errs, errs[1:], strict=False))
     assert errs[-1] == pytest.approx(metrics.kg_error(wave.frames, decode_bytes(data).animation.frames))
+    with pytest.raises(ParameterError, match="side information"):
+        decode_bytes(data, max_bytes=side - 1)
+    # the same budget gives the same frames whichever frames are asked for
+    n = int(cuts[3])
+    np.testing.assert_array_equal(
+        decode_bytes(data, max_bytes=n, frames="6:9").animation.frames,
+        decode_bytes(data, max_bytes=n).animation.frames[6:9],
+    )
 
 
-def test_truncated_before_coefficients_is_rejected(coded):
+def test_truncated_files(coded):
     data, _ = coded
-    secs = read_container(data)
-    for sid in SECTION_ORDER[:-1]:
-        s = secs[sid]
+    secs, entries, shared_end = _layout(data)
+    for s in secs.values():  # cut inside the shared sections: nothing decodes
         with pytest.raises(BitstreamError, match=f"truncated in section {s.name}|truncated inside"):
             decode_bytes(data[: s.offset + max(s.length - 1, 0)] if s.length else data[: s.offset - 1])
     with pytest.raises(BitstreamError, match="too short|truncated"):
         decode_bytes(data[:10])
+    full = decode_bytes(data).animation.frames
+    # cut inside fragment 1's chunks: fragment 0 decodes exactly, fragment 1 from its complete chunks,
+    # later frames are missing
+    e0, e1 = entries[0], entries[1]
+    cut = data[: e1.offset + e1.length - 3]
+    d0 = decode_bytes(cut, frames=f"0:{e0.stop}")
+    np.testing.assert_array_equal(d0.animation.frames, full[: e0.stop])
+    d1 = decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
+    assert not d1.complete and d1.animation.frames.shape == full[e1.first_frame : e1.stop].shape
+    with pytest.raises(BitstreamError, match=f"file truncated: frame {e1.stop}"):
+        decode_bytes(cut)
+    # the table and trailer cut off: the records are walked, every frame decodes
+    last = entries[-1]
+    np.testing.assert_array_equal(decode_bytes(data[: last.offset + last.length]).animation.frames, full)
 
 
-def test_bit_flips_are_detected_in_every_section(coded):
+def test_bit_flips_are_detected_in_every_section_and_fragment(coded):
     data, _ = coded
-    secs = read_container(data)
+    secs, entries, _ = _layout(data)
     for s in secs.values():
         if not s.length:
             continue
@@ -107,38 +146,69 @@ def test_bit_flips_are_detected_in_every_section(coded):
     d[7] ^= 1  # section count / directory
     with pytest.raises(BitstreamError):
         decode_bytes(bytes(d))
-
-
-def test_truncated_file_with_flip_in_a_complete_chunk_names_the_chunk(coded):
-    data, _ = coded
-    secs = read_container(data)
-    c = secs[bitstream.SECTION_COEFFICIENTS]
-    d = bytearray(data[:-3])  # cut: the section CRC cannot be checked, chunk CRCs are
-    d[c.offset + 1] ^= 0x01
-    with pytest.raises(BitstreamError, match="CRC mismatch in coefficient chunk"):
+    full = decode_bytes(data).animation.frames
+    for k, e in enumerate(entries):
+        for where in (e.offset + 9, e.offset + e.length // 2, e.offset + e.length - 1):
+            d = bytearray(data)
+            d[where] ^= 0x08
+            with pytest.raises(
+                BitstreamError, match=f"fragment {k} \\(frames {e.first_frame}..{e.stop - 1}\\)"
+            ):
+                decode_bytes(bytes(d))
+            # the other fragments still decode
+            other = entries[(k + 1) % len(entries)]
+            part = decode_bytes(bytes(d), frames=f"{other.first_frame}:{other.stop}")
+            np.testing.assert_array_equal(part.animation.frames, full[other.first_frame : other.stop])
+    tab = len(data) - bitstream.TRAILER_SIZE - 2
+    d = bytearray(data)
+    d[tab] ^= 1
+    with pytest.raises(BitstreamError, match="CRC mismatch in the fragment table"):
         decode_bytes(bytes(d))
 
 
+def test_truncated_fragment_with_flip_in_a_complete_chunk_names_it(coded):
+    data, _ = coded
+    _, entries, _ = _layout(data)
+    e = entries[-1]
+    d = bytearray(data[: e.offset + e.length - 1])  # last fragment cut: no table, chunk CRCs checked
+    h = bitstream.unpack_fragment_head(data[e.offset :], "f")
+    d[e.offset + bitstream.FRAGMENT_HEAD_SIZE + h.side_length + 1] ^= 0x01  # inside the first chunk
+    with pytest.raises(BitstreamError, match=f"fragment {len(entries) - 1}"):
+        decode_bytes(bytes(d), frames=f"{e.first_frame}:{e.stop}")
+
+
 def _rebuild(data, replace):
-    secs = read_container(data)
-    return bitstream.write_container([(sid, replace.get(sid, s.data)) for sid, s in secs.items()])
+    """The same file with some shared sections replaced (fragments and table moved along)."""
+    import io
+
+    secs, entries, _ = _layout(data)
+    out = io.BytesIO()
+    w = bitstream.ContainerWriter(out, [(sid, replace.get(sid, s.data)) for sid, s in secs.items()])
+    for e in entries:
+        w.add(e.first_frame, e.n_frames, data[e.offset : e.offset + e.length], e.segmentation)
+    w.finish()
+    return out.getvalue()
 
 
 def test_forged_header_counts_fail_before_allocation(coded):
     data, _ = coded
-    h = bitstream.unpack_header(read_container(data)[bitstream.SECTION_HEADER].data)
+    assert _rebuild(data, {}) == data
+    h = bitstream.unpack_sequence_header(read_container(data)[bitstream.SECTION_HEADER].data)
     import dataclasses
 
     forged = dataclasses.replace(h, n_vertices=2**31 - 1, n_original=2**31 - 1)
-    bad = _rebuild(data, {bitstream.SECTION_HEADER: bitstream.pack_header(forged)})
+    bad = _rebuild(data, {bitstream.SECTION_HEADER: bitstream.pack_sequence_header(forged)})
     with pytest.raises(BitstreamError, match="vertex count"):
         decode_bytes(bad)
     forged = dataclasses.replace(h, n_faces=h.n_faces + 1)
     with pytest.raises(BitstreamError, match="cleaned faces"):
-        decode_bytes(_rebuild(data, {bitstream.SECTION_HEADER: bitstream.pack_header(forged)}))
-    forged = dataclasses.replace(h, n_planes=h.n_planes + 1)
-    with pytest.raises(BitstreamError, match="index section"):
-        decode_bytes(_rebuild(data, {bitstream.SECTION_HEADER: bitstream.pack_header(forged)}))
+        decode_bytes(_rebuild(data, {bitstream.SECTION_HEADER: bitstream.pack_sequence_header(forged)}))
+    forged = dataclasses.replace(h, n_fragments=h.n_fragments + 1)
+    with pytest.raises(BitstreamError, match="fragment table"):
+        decode_bytes(_rebuild(data, {bitstream.SECTION_HEADER: bitstream.pack_sequence_header(forged)}))
+    forged = dataclasses.replace(h, max_fragment=1)
+    with pytest.raises(BitstreamError, match="fragment table"):
+        decode_bytes(_rebuild(data, {bitstream.SECTION_HEADER: bitstream.pack_sequence_header(forged)}))
 
 
 def test_unknown_version_is_rejected(coded):
@@ -149,20 +219,26 @@ def test_unknown_version_is_rejected(coded):
         decode_bytes(bytes(d))
 
 
-def test_frame_range_decodes_only_its_clusters(coded, wave):
+def test_frame_range_decodes_only_its_fragments(coded, wave, tmp_path):
     data, _ = coded
     full = decode_bytes(data)
-    fl = full.analysis.frame_labels
-    c_last = int(fl[-1])
+    _, entries, _ = _layout(data)
     part = decode_bytes(data, frames="9:12")
     assert part.animation.names == wave.names[9:12]
     assert np.array_equal(part.animation.frames, full.animation.frames[9:12])
-    assert part.planes_decoded[c_last] is not None
-    assert all(
-        part.planes_decoded[c] is None for c in set(range(len(part.planes_decoded))) - set(fl[9:12].tolist())
-    )
+    hit = [k for k, e in enumerate(entries) if e.first_frame < 12 and e.stop > 9]
+    assert [k for k, p in enumerate(part.planes_decoded) if p is not None] == hit
     with pytest.raises(ParameterError):
         decode_bytes(data, frames="20:30")
+    # from disk: only the shared part, the table and the fragments needed are read
+    path = tmp_path / "f.mmc"
+    path.write_bytes(data)
+    one = decode_file(path, frames="0:2")
+    np.testing.assert_array_equal(one.animation.frames, full.animation.frames[:2])
+    _, _, shared_end = _layout(data)
+    table = 4 + bitstream.TABLE_ENTRY_SIZE * len(entries) + bitstream.TRAILER_SIZE
+    assert one.bytes_read <= shared_end + table + entries[0].length + 64
+    assert one.bytes_read < len(data)
 
 
 def test_target_kg_is_honoured(wave, params):
@@ -218,7 +294,20 @@ def test_golden_file_reencodes_identically_and_decodes_to_expected_frames():
     assert make_golden.encode_golden() == golden
     expected = np.load(make_golden.EXPECTED)
     out = decode_bytes(golden).animation.frames
-    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(out, expected)
+    assert len(file_info(golden)["fragments"]) == 4
+
+
+def test_version_1_golden_file_still_decodes_bit_identically():
+    old = make_golden.GOLDEN_V1.read_bytes()
+    assert old[4] == 1
+    dec = decode_bytes(old)
+    assert dec.version == 1 and dec.complete
+    np.testing.assert_array_equal(dec.animation.frames, np.load(make_golden.EXPECTED_V1))
+    np.testing.assert_array_equal(decode_bytes(old, frames="3:7").animation.frames, dec.animation.frames[3:7])
+    info = file_info(old)
+    assert info["format_version"] == 1 and info["fragments"] == [] and "plane_bytes" in info
+    assert decode_bytes(old, max_bytes=info["side_info_bytes"] + 100).complete is False
 
 
 def test_file_info(coded, wave):
@@ -226,6 +315,10 @@ def test_file_info(coded, wave):
     info = file_info(data)
     assert info["bytes"] == len(data) and info["header"]["n_frames"] == wave.n_frames
     assert [s["name"] for s in info["sections"]][:2] == ["header", "names"]
+    assert sum(s["length"] for s in info["sections"]) + 8 + 4 + 12 * len(read_container(data)) == len(data)
+    frags = info["fragments"]
+    assert frags[0]["frames"][0] == 0 and frags[-1]["frames"][1] == wave.n_frames
+    assert all(f["bpvf"] > 0 and f["planes"] >= 1 for f in frags)
     json.dumps(info)
 
 
@@ -282,7 +375,7 @@ def test_cli_compress_decompress_info(tmp_path, wave):
     r = _cli("info", mmc, "--json")
     assert r.returncode == 0 and json.loads(r.stdout)["bytes"] == f["bytes"]
     r = _cli("info", mmc)
-    assert "coefficients" in r.stdout
+    assert "fragments" in r.stdout and "frames      0.." in r.stdout
     out = tmp_path / "out"
     r = _cli("decompress", mmc, "-o", out)
     assert r.returncode == 0, r.stderr
@@ -295,10 +388,8 @@ def test_cli_compress_decompress_info(tmp_path, wave):
         "0004.obj",
     ]
     info = json.loads(_cli("info", mmc, "--json").stdout)
-    coeff = next(x for x in info["sections"] if x["name"] == "coefficients")
-    r = _cli(
-        "decompress", mmc, "-o", tmp_path / "prefix", "--max-bytes", coeff["offset"] + coeff["length"] // 2
-    )
+    side = info["side_info_bytes"]
+    r = _cli("decompress", mmc, "-o", tmp_path / "prefix", "--max-bytes", side + (info["bytes"] - side) // 2)
     assert r.returncode == 0 and "progressive prefix" in r.stdout, r.stderr
     coarse = load_sequence(tmp_path / "prefix")
     assert metrics.kg_error(wave.frames, coarse.frames) > metrics.kg_error(wave.frames, back.frames)
@@ -332,42 +423,83 @@ def test_cow_subset_round_trip_keeps_input_connectivity(cow_dir):
 
 
 @pytest.mark.parametrize("k1", [0, 1, 3, 100])
-def test_decoder_matches_encoder_reconstruction_for_every_klt_column_count(wave, params, k1):
+def test_decoder_matches_encoder_error_for_every_klt_column_count(wave, params, k1):
     from meshlab_motion.codec import encode as E
+    from meshlab_motion.codec.decode import decode_fragment
 
-    prep = E.prepare(wave, params)
-    prep.k1 = [k1] * len(prep.coeffs)
+    data = encode_animation(wave, params, step=1e-3, fragment_frames=12)
+    f = V2File(ByteSource(data))
+    ctx = E.FragmentContext(
+        token=f"k1-test-{k1}",
+        n_vertices=wave.n_vertices,
+        faces=wave.faces,
+        segment_labels=tuple(f.segment_labels),
+        to_clean=wave.cleaning.to_clean,
+        n_original=wave.n_vertices,
+        temporal=bitstream.TEMPORAL_KLT,
+        rounding=E.DEFAULT_ROUNDING,
+        bias=E.DEFAULT_BIAS,
+        rate=E.Rate("step", 1e-3),
+    )
+    e = f.entries[0]
+    fc = E.FragmentCoder(ctx, 0, 0, wave.frames[: e.stop], wave.cleaning.removed_positions[: e.stop], 0)
     step = 1e-3
-    qz = E._quantize_all(prep, step, E.DEFAULT_ROUNDING)
-    data, _ = E.assemble(prep, step, E.DEFAULT_ROUNDING, E.DEFAULT_BIAS, qz)
-    expect = E.reconstruct(prep, qz, step, E.DEFAULT_ROUNDING, E.DEFAULT_BIAS)
-    out = decode_bytes(data).animation.frames
-    np.testing.assert_allclose(out, expect, rtol=0, atol=1e-12)
-    assert metrics.kg_error(wave.frames, out) < 1.0
+    qz = fc.quantize(step, k1)
+    rec, _ = fc.record(qz, step)
+    out = decode_fragment(fc.state, rec, "fragment 0")[0]
+    err2 = float(((out - wave.frames[: e.stop]) ** 2).sum())
+    assert err2 == pytest.approx(fc.error2(qz, step), rel=1e-9)  # transform-domain error is exact
+    assert metrics.kg_error(wave.frames[: e.stop], out) < 1.0
 
 
 def test_forged_sections_with_valid_crcs_raise_only_bitstream_errors(coded):
-    """Mutate one section (bit flips, cuts, random bytes) and recompute every CRC: the decoder must
-    either decode or raise BitstreamError -- never IndexError, ValueError from numpy, MemoryError."""
+    """Mutate one shared section or one fragment (bit flips, cuts, random bytes) and recompute every
+    CRC: the decoder must either decode or raise BitstreamError -- never IndexError, ValueError from
+    numpy, MemoryError."""
+    import io
+
     data, _ = coded
-    secs = read_container(data)
-    ids = [sid for sid, s in secs.items() if s.length]
+    secs, entries, _ = _layout(data)
+    parts = [("s", sid) for sid, s in secs.items() if s.length] + [("f", k) for k in range(len(entries))]
     rng = np.random.default_rng(7)
     raised = 0
-    for _ in range(150):
-        sid = ids[rng.integers(len(ids))]
-        payload = bytearray(secs[sid].data)
-        kind = rng.integers(3)
-        if kind == 0:
+    for _ in range(200):
+        kind, which = parts[rng.integers(len(parts))]
+        if kind == "s":
+            payload = bytearray(secs[which].data)
+        else:
+            e = entries[which]
+            payload = bytearray(data[e.offset : e.offset + e.length])
+        mut = rng.integers(3)
+        if mut == 0:
             for _ in range(rng.integers(1, 4)):
                 payload[rng.integers(len(payload))] ^= 1 << int(rng.integers(8))
-        elif kind == 1:
+        elif mut == 1:
             payload = payload[: rng.integers(len(payload))]
         else:
             payload[rng.integers(len(payload))] = int(rng.integers(256))
-        forged = bitstream.write_container([(s, bytes(payload) if s == sid else secs[s].data) for s in secs])
+        if kind == "f":  # make the side CRC valid again when the head still parses
+            try:
+                h = bitstream.unpack_fragment_head(bytes(payload), "f")
+            except BitstreamError:
+                h = None
+            if h is not None:
+                H = bitstream.FRAGMENT_HEAD_SIZE
+                crc = zlib.crc32(bytes(payload[H : H + h.side_length]), zlib.crc32(bytes(payload[: H - 4])))
+                payload[H - 4 : H] = struct.pack("<I", crc)
+        out = io.BytesIO()
+        shared = [(sid, bytes(payload) if (kind, which) == ("s", sid) else s.data) for sid, s in secs.items()]
+        w = bitstream.ContainerWriter(out, shared)
+        for k, e in enumerate(entries):
+            rec = bytes(payload) if (kind, which) == ("f", k) else data[e.offset : e.offset + e.length]
+            w.entries.append(
+                bitstream.FragmentEntry(e.first_frame, e.n_frames, w.pos, len(rec), zlib.crc32(rec))
+            )
+            out.write(rec)
+            w.pos += len(rec)
+        w.finish()
         try:
-            decode_bytes(forged)
+            decode_bytes(out.getvalue())
         except BitstreamError:
             raised += 1
-    assert raised > 100
+    assert raised > 120

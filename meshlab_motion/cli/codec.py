@@ -2,9 +2,9 @@
 
 ``decompress`` rebuilds the OBJ frames from the file alone, with the input's names, vertex order and
 connectivity; ``--max-bytes N`` / ``--bpvf B`` decode only a prefix of the progressive stream (a
-coarser animation), ``--frames a:b`` only the frames a..b-1 (0-based, like Python) and the temporal
-clusters that hold them. ``info`` prints the header, the sections with their sizes and CRCs, and the
-bytes per bit-plane; ``--json`` prints the same as JSON.
+coarser animation), ``--frames a:b`` only the frames a..b-1 (0-based, like Python): only the fragments
+that hold them are read from disk and decoded. ``info`` prints the header, the sections with their
+sizes and CRCs, and the fragments (frames, bytes, bpvf); ``--json`` prints the same as JSON.
 """
 
 from __future__ import annotations
@@ -16,13 +16,6 @@ from pathlib import Path
 from ..errors import ParameterError
 
 
-def _read(path) -> bytes:
-    p = Path(path)
-    if p.is_dir():
-        raise ParameterError(f"{path}: is a folder, expected an .mmc file")
-    return p.read_bytes()
-
-
 def run_decompress(args) -> int:
     import time
 
@@ -32,27 +25,28 @@ def run_decompress(args) -> int:
     t0 = time.perf_counter()
     if args.max_bytes is not None and args.bpvf is not None:
         raise ParameterError("give --max-bytes or --bpvf, not both")
-    data = _read(args.file)
+    path = Path(args.file)
+    if path.is_dir():
+        raise ParameterError(f"{args.file}: is a folder, expected an .mmc file")
     exchange.check_output_dir(args.output, inputs=[args.file], overwrite=args.overwrite)
     max_bytes = args.max_bytes
-    if args.bpvf is not None:
-        if not args.bpvf > 0:
-            raise ParameterError(f"--bpvf must be positive, got {args.bpvf}")
-        h = codec.file_info(data)["header"]
-        max_bytes = int(args.bpvf * h["n_frames"] * h["n_original"] / 8)
+    if args.bpvf is not None and not args.bpvf > 0:
+        raise ParameterError(f"--bpvf must be positive, got {args.bpvf}")
     if max_bytes is not None and max_bytes < 0:
         raise ParameterError(f"--max-bytes must be >= 0, got {max_bytes}")
-    if max_bytes is not None:
-        info = codec.file_info(data)
-        first = next(x["offset"] for x in info["sections"] if x["name"] == "coefficients")
+    if max_bytes is not None or args.bpvf is not None:
+        info = codec.file_info(path)
+        h = info["header"]
+        if args.bpvf is not None:
+            max_bytes = int(args.bpvf * h["n_frames"] * h["n_original"] / 8)
+        first = info["side_info_bytes"]
         if max_bytes < first:
-            h = info["header"]
             raise ParameterError(
                 f"{args.file}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header and "
                 f"side information ({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); "
                 "ask for more"
             )
-    dec = codec.decode_bytes(data, max_bytes=max_bytes, frames=args.frames)
+    dec = codec.decode_file(path, max_bytes=max_bytes, frames=args.frames)
     anim = dec.animation
     cl = anim.cleaning
     exchange.write_obj_sequence(
@@ -65,12 +59,13 @@ def run_decompress(args) -> int:
     if not args.quiet:
         used = dec.bytes_used
         h = dec.header
+        size = path.stat().st_size
         planes = [p for p in dec.planes_decoded if p is not None]
         print(
-            f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {used} of {len(data)} bytes "
-            f"({codec.bpvf(used, h.n_frames, h.n_original):.3f} bpvf), "
+            f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {used} of {size} bytes "
+            f"({codec.bpvf(used, h.n_frames, h.n_original):.3f} bpvf; read {dec.bytes_read}), "
             f"bit-planes {min(planes)}-{max(planes)} "
-            f"of {h.n_planes}{'' if dec.complete else ' (progressive prefix)'}; wrote {args.output} "
+            f"of {dec.n_planes}{'' if dec.complete else ' (progressive prefix)'}; wrote {args.output} "
             f"in {time.perf_counter() - t0:.2f} s"
         )
     return 0
@@ -83,10 +78,19 @@ def format_info(info: dict) -> str:
         f"{info['bpvf']:.4f} bpvf",
         f"  frames {h['n_frames']}, vertices {h['n_vertices']} (input {h['n_original']}), "
         f"faces {h['n_faces']} "
-        f"(input {h['n_original_faces']}), temporal clusters {h['n_clusters']}",
-        f"  step {h['step']:.6g}, rounding {h['rounding']:.4g}, bias {h['bias']:.4g}, "
-        f"bit-planes {h['n_planes']}, "
-        f"temporal transform {h['temporal']}, basis {h['basis']}, coder {h['coder']}",
+        f"(input {h['n_original_faces']}), "
+        + (
+            f"temporal clusters {h['n_clusters']}"
+            if "n_clusters" in h
+            else f"fragments {h['n_fragments']}, segmentations {h['n_segmentations']}, shapes {h['n_shapes']}"
+        ),
+        (
+            f"  step {h['step']:.6g}, rounding {h['rounding']:.4g}, bias {h['bias']:.4g}, "
+            f"bit-planes {h['n_planes']}, "
+            f"temporal transform {h['temporal']}, basis {h['basis']}, coder {h['coder']}"
+            if "step" in h
+            else f"  basis {h['basis']}, coder {h['coder']}, longest fragment {h['max_fragment']} frames"
+        ),
         "  sections:",
     ]
     for s in info["sections"]:
@@ -98,13 +102,25 @@ def format_info(info: dict) -> str:
         lines.append(
             "  coefficient bytes per bit-plane (top first): " + " ".join(map(str, info["plane_bytes"]))
         )
+    if info.get("fragments"):
+        lines.append(
+            f"  fragments: {len(info['fragments'])}" + ("  (file cut short)" if info.get("truncated") else "")
+        )
+        for f in info["fragments"]:
+            a, b = f["frames"]
+            lines.append(
+                f"    {f['index']:>4}  frames {a:>6}..{b - 1:<6} {f['bytes']:>9} bytes  "
+                f"{f['bpvf']:8.4f} bpvf  step {f['step']:.4g}  planes {f['planes']}"
+            )
     return "\n".join(lines)
 
 
 def run_info(args) -> int:
     from .. import codec
 
-    info = codec.file_info(_read(args.file))
+    if Path(args.file).is_dir():
+        raise ParameterError(f"{args.file}: is a folder, expected an .mmc file")
+    info = codec.file_info(Path(args.file))
     try:
         if args.json:
             json.dump(info, sys.stdout, indent=2)

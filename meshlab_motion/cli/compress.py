@@ -279,7 +279,14 @@ def compress_analysis(args, *, progress=None):
 
 def add_rate_arguments(p) -> None:
     """Rate control of the compressed file (``-o``): at most one of the four."""
-    from ..codec.encode import DEFAULT_QUALITY, DEFAULT_TEMPORAL, TEMPORAL_IDS
+    from ..codec.encode import (
+        DEFAULT_BOUNDARIES,
+        DEFAULT_FRAGMENT_FRAMES,
+        DEFAULT_QUALITY,
+        DEFAULT_TEMPORAL,
+        TEMPORAL_IDS,
+    )
+    from ..codec.fragments import BOUNDARIES
 
     g = p.add_argument_group("compressed file (-o)")
     r = g.add_mutually_exclusive_group()
@@ -313,6 +320,29 @@ def add_rate_arguments(p) -> None:
         default=DEFAULT_TEMPORAL,
         help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
     )
+    g.add_argument(
+        "--fragment-frames",
+        type=int,
+        default=DEFAULT_FRAGMENT_FRAMES,
+        metavar="N",
+        help=f"longest temporal fragment, each decodable on its own (default {DEFAULT_FRAGMENT_FRAMES}; "
+        ">= the frame count: one block)",
+    )
+    g.add_argument(
+        "--fragment-boundaries",
+        choices=BOUNDARIES,
+        default=DEFAULT_BOUNDARIES,
+        help=f"cut fragments where the motion changes or at equal lengths (default {DEFAULT_BOUNDARIES})",
+    )
+    g.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="code fragments in N local processes"
+    )
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="code fragments on a Dask cluster (tcp://host:8786; needs the dask extra)",
+    )
 
 
 def write_compressed_file(args, anim, params, analysis, seconds: dict):
@@ -335,6 +365,10 @@ def write_compressed_file(args, anim, params, analysis, seconds: dict):
         target_kg=args.target_kg,
         target_bpvf=args.target_bpvf,
         temporal=args.time_transform,
+        fragment_frames=args.fragment_frames,
+        boundaries=args.fragment_boundaries,
+        workers=args.workers,
+        scheduler=args.scheduler,
         return_report=True,
     )
     out = Path(args.output)
@@ -368,6 +402,7 @@ def write_compressed_file(args, anim, params, analysis, seconds: dict):
         "kg_error": kg,
         "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
         "time_transform": args.time_transform,
+        "fragments": [{k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg")} for f in rep["fragments"]],
     }, dec.animation.frames
 
 

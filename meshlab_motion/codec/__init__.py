@@ -1,17 +1,31 @@
-"""Real compressed files (``.mmc``): quantization, embedded bit-plane coding, container, decoder.
+"""Real compressed files (``.mmc``): fragments, quantization, embedded bit-plane coding, container, decoder.
 
-``encode_animation(anim, params, ...) -> bytes`` writes a self-contained file; ``decode_bytes(data)``
-rebuilds the animation from it alone; ``file_info(data)`` lists its header and sections. The format
-is specified field by field in ``docs/bitstream.md``.
+``encode_animation(anim, params, ...) -> bytes`` writes a self-contained file (format version 2:
+temporal fragments, each decodable on its own); ``encode_stream(source, params, output)`` does the same
+reading frames fragment by fragment and writing the file as it goes (``workers=`` local processes,
+``scheduler=`` a Dask cluster). ``decode_bytes(data)`` / ``decode_file(path, frames=...)`` rebuild the
+animation (only the fragments holding the frames asked for), ``iter_decode(path)`` fragment by
+fragment; ``file_info(data)`` lists the header, sections and fragments. Version-1 files are still
+read. The format is specified field by field in ``docs/bitstream.md``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .bitstream import FORMAT_VERSION, MAGIC
-from .decode import CodedLabels, Decoded, decode_bytes, file_info
-from .encode import DEFAULT_QUALITY, RECOMMENDED_PARAMS, bpvf, encode_animation
+from .bitstream import FORMAT_VERSION, MAGIC, READ_VERSIONS
+from .decode import CodedLabels, Decoded, decode_bytes, decode_file, file_info, iter_decode
+from .encode import (
+    DEFAULT_BOUNDARIES,
+    DEFAULT_FRAGMENT_FRAMES,
+    DEFAULT_QUALITY,
+    DEFAULT_SHAPES,
+    RECOMMENDED_PARAMS,
+    bpvf,
+    encode_animation,
+    encode_stream,
+)
+from .fragments import FrameSource
 
 
 def read_file(path) -> bytes:
@@ -20,21 +34,29 @@ def read_file(path) -> bytes:
 
 
 def info(path) -> dict:
-    """:func:`file_info` of a file on disk."""
-    return file_info(read_file(path))
+    """:func:`file_info` of a file on disk (reads only the header, sections and fragment heads)."""
+    return file_info(Path(path))
 
 
 __all__ = [
+    "DEFAULT_BOUNDARIES",
+    "DEFAULT_FRAGMENT_FRAMES",
     "DEFAULT_QUALITY",
+    "DEFAULT_SHAPES",
     "RECOMMENDED_PARAMS",
     "FORMAT_VERSION",
     "MAGIC",
+    "READ_VERSIONS",
     "CodedLabels",
     "Decoded",
+    "FrameSource",
     "bpvf",
     "decode_bytes",
+    "decode_file",
     "encode_animation",
+    "encode_stream",
     "file_info",
     "info",
+    "iter_decode",
     "read_file",
 ]

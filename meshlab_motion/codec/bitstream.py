@@ -1,17 +1,25 @@
-"""The ``.mmc`` container: magic, version, section directory with lengths and CRC32s, header record.
+"""The ``.mmc`` container: magic, version, section directory with lengths and CRC32s, header records.
 
 Layout (all integers little-endian; see ``docs/bitstream.md``)::
 
     magic        4 bytes  b"MMC\\x1a"
-    version      u16      FORMAT_VERSION
+    version      u16      1 or 2 (FORMAT_VERSION = 2 is written)
     n_sections   u16
     directory    n_sections x (id u16, flags u16, length u32, crc32 u32)
     dir_crc      u32      CRC32 of the 8 bytes before the directory and of the directory
     sections     their bytes, in directory order, back to back
+    -- version 2 only --
+    fragments    one self-delimiting record per temporal fragment (FragmentHead + side + chunks)
+    table        the fragment table (frame range, offset, length, CRC32 of every fragment)
+    trailer      20 bytes: table offset u64, table length u32, table CRC32 u32, b"\\x1aCMM"
 
-The last section (COEFFICIENTS) may be cut short: :func:`read_container` then reports it as truncated
-instead of failing, so the decoder can decode the complete chunks it holds (progressive decoding).
-A cut anywhere before it, a bad CRC, an unknown version or a forged count raises ``BitstreamError``.
+Version 1 (one temporal block, frozen): the last section (COEFFICIENTS) may be cut short:
+:func:`read_container` then reports it as truncated instead of failing, so the decoder can decode the
+complete chunks it holds (progressive decoding). Version 2 puts the shared side information in the
+sections and every fragment after them; a writer can stream fragments out as they are coded and write
+the table last (:class:`ContainerWriter`); a reader seeks (:class:`ByteSource`) to the trailer, the
+table, and the fragments it needs. A bad CRC, an unknown version or a forged count raises
+``BitstreamError``.
 """
 
 from __future__ import annotations
@@ -26,7 +34,11 @@ from ..errors import BitstreamError, UnsupportedVersionError
 # Frozen on-disk constants. DO NOT CHANGE: files in the wild depend on them. Add new IDs, never reuse.
 # ---------------------------------------------------------------------------------------------------
 MAGIC = b"MMC\x1a"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the version written
+VERSION_1 = 1  # one temporal block (still read)
+READ_VERSIONS = (1, 2)
+FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
+TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
 
 SECTION_HEADER = 1
 SECTION_NAMES = 2
@@ -36,6 +48,9 @@ SECTION_LABELS = 5
 SECTION_INDEX = 6
 SECTION_COEFFICIENTS = 7
 SECTION_TEMPORAL = 8
+SECTION_ATTRIBUTES = 9  # version 2: the input's polygons/attributes (codec/attributes.py); optional
+SECTION_FRAGMENTS = 10  # version 2: the fragment table (after the fragments, located by the trailer)
+SECTION_SHAPES = 11  # version 2: shapes shared by every fragment (optional)
 
 SECTION_NAMES_BY_ID = {
     SECTION_HEADER: "header",
@@ -46,6 +61,9 @@ SECTION_NAMES_BY_ID = {
     SECTION_INDEX: "index",
     SECTION_COEFFICIENTS: "coefficients",
     SECTION_TEMPORAL: "temporal",
+    SECTION_ATTRIBUTES: "attributes",
+    SECTION_FRAGMENTS: "fragment table",
+    SECTION_SHAPES: "shapes",
 }
 #: Sections every version-1 file holds, in this order.
 SECTION_ORDER = (
@@ -58,6 +76,17 @@ SECTION_ORDER = (
     SECTION_INDEX,
     SECTION_COEFFICIENTS,
 )
+#: Version 2: shared sections, in this order; the first five are required, the others optional.
+SECTION_ORDER_V2 = (
+    SECTION_HEADER,
+    SECTION_NAMES,
+    SECTION_CONNECTIVITY,
+    SECTION_CLEANING,
+    SECTION_LABELS,
+    SECTION_ATTRIBUTES,
+    SECTION_SHAPES,
+)
+REQUIRED_V2 = SECTION_ORDER_V2[:5]
 
 TEMPORAL_NONE = 0  # coefficients coded frame by frame
 TEMPORAL_DCT = 1  # orthonormal DCT-II along time inside each temporal cluster
@@ -71,12 +100,15 @@ NAMES_PATTERN = 0  # prefix + counter (+ zero padding) + suffix
 NAMES_LIST = 1  # zlib-compressed, newline-separated UTF-8
 
 # Sanity limits checked before any allocation (a forged header must not exhaust memory).
-MAX_FRAMES = 1 << 20
+MAX_FRAMES = 1 << 20  # version 1
 MAX_VERTICES = 1 << 24
 MAX_FACES = 1 << 26
-MAX_VALUES = 1 << 28  # frames * vertices * 3 doubles held by the decoder
+MAX_VALUES = 1 << 28  # version 1: frames * vertices * 3; version 2: per fragment
 MAX_CLUSTERS = 4096
 MAX_PLANES = 60
+MAX_FRAMES_V2 = 1 << 24  # version 2: frames of a file (each fragment: MAX_VALUES)
+MAX_SEGMENTATIONS = 4096
+MAX_SHAPES = 1024
 # ---------------------------------------------------------------------------------------------------
 
 _PREFIX = struct.Struct("<4sHH")
@@ -200,23 +232,100 @@ class Section:
         return len(self.data) < self.length
 
 
-def write_container(sections: list[tuple[int, bytes]]) -> bytes:
-    """Assemble a file from ``(section_id, payload)`` pairs (in file order)."""
-    prefix = _PREFIX.pack(MAGIC, FORMAT_VERSION, len(sections))
+def write_container(sections: list[tuple[int, bytes]], version: int = FORMAT_VERSION) -> bytes:
+    """Magic, version, directory and ``(section_id, payload)`` sections (in file order).
+
+    Version 1: the whole file. Version 2: the shared part; fragments, table and trailer follow
+    (:class:`ContainerWriter`).
+    """
+    prefix = _PREFIX.pack(MAGIC, version, len(sections))
     directory = b"".join(_ENTRY.pack(sid, 0, len(p), zlib.crc32(p)) for sid, p in sections)
     dir_crc = struct.pack("<I", zlib.crc32(prefix + directory))
     return prefix + directory + dir_crc + b"".join(p for _, p in sections)
 
 
-def read_container(data: bytes, *, allow_truncated_last: bool = True) -> dict[int, Section]:
+class ByteSource:
+    """Random access to the bytes of a file: an in-memory buffer or a seekable binary file.
+
+    ``read(offset, n)`` returns at most ``n`` bytes (fewer at the end of the file); ``size`` is the
+    length of what is available. Files are read with ``seek`` + ``read``, so only the ranges asked
+    for are read from disk; ``bytes_read`` counts them.
+    """
+
+    def __init__(self, data_or_file):
+        self.bytes_read = 0
+        if isinstance(data_or_file, (bytes, bytearray, memoryview)):
+            self._buf = memoryview(bytes(data_or_file))
+            self._fh = None
+            self.size = len(self._buf)
+        else:
+            self._buf = None
+            self._fh = data_or_file
+            self._fh.seek(0, 2)
+            self.size = self._fh.tell()
+
+    def read(self, offset: int, n: int) -> bytes:
+        offset = max(0, int(offset))
+        n = max(0, min(int(n), self.size - offset))
+        self.bytes_read += n
+        if self._buf is not None:
+            return bytes(self._buf[offset : offset + n])
+        self._fh.seek(offset)
+        return self._fh.read(n)
+
+
+def read_prefix(src: ByteSource) -> tuple[int, int]:
+    """Magic and version of a file: ``(version, n_sections)`` (checked)."""
+    head = src.read(0, _PREFIX.size)
+    if len(head) < _PREFIX.size:
+        raise BitstreamError(f"not a meshlab-motion file: {src.size} bytes, too short")
+    magic, version, n = _PREFIX.unpack(head)
+    if magic != MAGIC:
+        raise BitstreamError(f"not a meshlab-motion file (magic {magic!r}, expected {MAGIC!r})")
+    if version not in READ_VERSIONS:
+        raise UnsupportedVersionError(
+            f"format version {version} is not supported (this build reads versions "
+            f"{', '.join(map(str, READ_VERSIONS))})"
+        )
+    if not 1 <= n <= 64:
+        raise BitstreamError(f"implausible section count {n}")
+    return version, n
+
+
+def read_directory(src: ByteSource) -> tuple[int, list[tuple[int, str, int, int, int]], int]:
+    """The section directory: ``(version, [(id, name, offset, length, crc)], end_of_sections)``."""
+    version, n = read_prefix(src)
+    dir_end = _PREFIX.size + n * _ENTRY.size
+    raw = src.read(0, dir_end + 4)
+    if len(raw) < dir_end + 4:
+        raise BitstreamError("file truncated inside the section directory")
+    (dir_crc,) = struct.unpack_from("<I", raw, dir_end)
+    if zlib.crc32(raw[:dir_end]) != dir_crc:
+        raise BitstreamError("CRC mismatch in the section directory (corrupt file)")
+    out = []
+    seen = set()
+    pos = dir_end + 4
+    for i in range(n):
+        sid, _flags, length, crc = _ENTRY.unpack_from(raw, _PREFIX.size + i * _ENTRY.size)
+        name = SECTION_NAMES_BY_ID.get(sid, f"#{sid}")
+        if sid in seen:
+            raise BitstreamError(f"section {name} appears twice")
+        seen.add(sid)
+        out.append((sid, name, pos, length, crc))
+        pos += length
+    return version, out, pos
+
+
+def read_container(data, *, allow_truncated_last: bool = True) -> dict[int, Section]:
     """Parse the container and verify CRCs.
 
     Returns
     -------
     dict section id -> Section
-        Every section in the file, in file order. When the file is cut short inside its last
-        section and ``allow_truncated_last`` is true, that section's ``data`` is the prefix present
-        (its CRC cannot be checked: the coder's per-chunk CRCs are).
+        Every section in the file, in file order. Version 1: when the file is cut short inside its
+        last section and ``allow_truncated_last`` is true, that section's ``data`` is the prefix
+        present (its CRC cannot be checked: the coder's per-chunk CRCs are). Version 2: the shared
+        sections only (every one complete); the fragments after them are read by the decoder.
 
     Raises
     ------
@@ -225,45 +334,340 @@ def read_container(data: bytes, *, allow_truncated_last: bool = True) -> dict[in
     UnsupportedVersionError
         A format version this build does not read.
     """
-    data = bytes(data)
-    if len(data) < _PREFIX.size:
-        raise BitstreamError(f"not a meshlab-motion file: {len(data)} bytes, too short")
-    magic, version, n = _PREFIX.unpack_from(data, 0)
-    if magic != MAGIC:
-        raise BitstreamError(f"not a meshlab-motion file (magic {magic!r}, expected {MAGIC!r})")
-    if version != FORMAT_VERSION:
-        raise UnsupportedVersionError(
-            f"format version {version} is not supported (this build reads version {FORMAT_VERSION})"
-        )
-    if not 1 <= n <= 64:
-        raise BitstreamError(f"implausible section count {n}")
-    dir_end = _PREFIX.size + n * _ENTRY.size
-    if len(data) < dir_end + 4:
-        raise BitstreamError("file truncated inside the section directory")
-    (dir_crc,) = struct.unpack_from("<I", data, dir_end)
-    if zlib.crc32(data[:dir_end]) != dir_crc:
-        raise BitstreamError("CRC mismatch in the section directory (corrupt file)")
+    src = data if isinstance(data, ByteSource) else ByteSource(data)
+    version, entries, end = read_directory(src)
     out: dict[int, Section] = {}
-    pos = dir_end + 4
-    for i in range(n):
-        sid, _flags, length, crc = _ENTRY.unpack_from(data, _PREFIX.size + i * _ENTRY.size)
-        name = SECTION_NAMES_BY_ID.get(sid, f"#{sid}")
-        if sid in out:
-            raise BitstreamError(f"section {name} appears twice")
-        chunk = data[pos : pos + length]
-        last = i == n - 1
+    v1 = version == VERSION_1
+    for i, (sid, name, pos, length, crc) in enumerate(entries):
+        chunk = src.read(pos, length)
+        last = i == len(entries) - 1
         if len(chunk) < length:
-            if not (last and allow_truncated_last):
+            if not (v1 and last and allow_truncated_last):
                 raise BitstreamError(
                     f"file truncated in section {name} ({len(chunk)} of {length} bytes present)"
                 )
         elif zlib.crc32(chunk) != crc:
             raise BitstreamError(f"CRC mismatch in section {name} (corrupt file)")
         out[sid] = Section(sid, name, pos, length, crc, chunk)
-        pos += length
-    if pos < len(data):
-        raise BitstreamError(f"{len(data) - pos} unexpected bytes after the last section")
-    for sid in SECTION_ORDER:
+    if v1:
+        if end < src.size:
+            raise BitstreamError(f"{src.size - end} unexpected bytes after the last section")
+        required, known = SECTION_ORDER, SECTION_ORDER
+    else:
+        required, known = REQUIRED_V2, SECTION_ORDER_V2
+    for sid in out:
+        if sid not in known:
+            raise BitstreamError(f"unknown section {out[sid].name} in a version-{version} file")
+    for sid in required:
         if sid not in out:
             raise BitstreamError(f"missing section {SECTION_NAMES_BY_ID[sid]}")
     return out
+
+
+def file_version(data) -> int:
+    """Format version of a file (magic and version checked)."""
+    return read_prefix(data if isinstance(data, ByteSource) else ByteSource(data))[0]
+
+
+# ---------------------------------------------------------------------------------------------------
+# version 2: sequence header, fragment records, fragment table, trailer
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SequenceHeader:
+    """The HEADER section of a version-2 file: counts shared by every fragment.
+
+    Attributes
+    ----------
+    n_frames, n_vertices, n_original, n_faces, n_original_faces : int
+        F, N (cleaned), N0 (input), M (cleaned), M0 (input).
+    n_fragments : int
+        Temporal fragments (each decodable on its own, see :class:`FragmentHead`).
+    n_segmentations : int
+        Spatial segmentations in the LABELS section (each fragment uses one).
+    basis, coder : int
+        ``BASIS_*`` spatial transform and ``CODER_*`` coefficient coder of every fragment.
+    max_segment : int
+        Largest segment allowed when rebuilding bases.
+    max_fragment : int
+        Frames of the longest fragment (``max_fragment * n_original * 3 <= MAX_VALUES``).
+    n_shapes : int
+        Rows of the SHAPES section (0 when absent).
+    flags : int
+        Reserved, 0.
+    """
+
+    n_frames: int
+    n_vertices: int
+    n_original: int
+    n_faces: int
+    n_original_faces: int
+    n_fragments: int
+    n_segmentations: int
+    basis: int
+    coder: int
+    max_segment: int
+    max_fragment: int
+    n_shapes: int
+    flags: int = 0
+
+
+_HEADER_V2 = struct.Struct("<IIIIIIHBBIIHH")
+
+
+def pack_sequence_header(h: SequenceHeader) -> bytes:
+    return _HEADER_V2.pack(*(getattr(h, f.name) for f in fields(SequenceHeader)))
+
+
+def unpack_sequence_header(buf: bytes) -> SequenceHeader:
+    """Parse and sanity-check a version-2 HEADER section (before anything is allocated from it)."""
+    if len(buf) != _HEADER_V2.size:
+        raise BitstreamError(f"header section: {len(buf)} bytes, expected {_HEADER_V2.size}")
+    h = SequenceHeader(*_HEADER_V2.unpack(buf))
+    check = [
+        (1 <= h.n_frames <= MAX_FRAMES_V2, f"frame count {h.n_frames}"),
+        (1 <= h.n_vertices <= MAX_VERTICES, f"vertex count {h.n_vertices}"),
+        (h.n_vertices <= h.n_original <= MAX_VERTICES, f"input vertex count {h.n_original}"),
+        (h.n_faces <= MAX_FACES, f"face count {h.n_faces}"),
+        (h.n_original_faces <= MAX_FACES, f"input face count {h.n_original_faces}"),
+        (1 <= h.n_fragments <= h.n_frames, f"fragment count {h.n_fragments}"),
+        (1 <= h.n_segmentations <= MAX_SEGMENTATIONS, f"segmentation count {h.n_segmentations}"),
+        (h.basis == BASIS_GFT_COMBINATORIAL, f"basis id {h.basis}"),
+        (h.coder == CODER_BITPLANE_CONTEXT, f"coder id {h.coder}"),
+        (1 <= h.max_segment <= MAX_VERTICES, f"max segment size {h.max_segment}"),
+        (1 <= h.max_fragment <= h.n_frames, f"longest fragment {h.max_fragment}"),
+        (
+            h.max_fragment * h.n_original * 3 <= MAX_VALUES,
+            f"fragment of {h.max_fragment} frames x {h.n_original} vertices",
+        ),
+        (h.n_shapes <= MAX_SHAPES, f"shape count {h.n_shapes}"),
+        (h.flags == 0, f"flags {h.flags}"),
+    ]
+    for ok, what in check:
+        if not ok:
+            raise BitstreamError(f"header section: implausible {what}")
+    return h
+
+
+@dataclass(frozen=True)
+class FragmentHead:
+    """The fixed head of a fragment record (version 2).
+
+    A fragment record is ``head | side | chunks``: ``side`` (``side_length`` bytes) holds the
+    fragment's shape weights, temporal basis and coefficient index, ``chunks`` (``coeff_length``
+    bytes) its bit-plane chunks, top plane first. ``side_crc`` is the CRC32 of the head's bytes
+    before it and of the side block; every chunk has its own CRC32 in the index.
+    """
+
+    index: int
+    first_frame: int
+    n_frames: int
+    step: float
+    rounding: float
+    bias: float
+    n_planes: int
+    temporal: int
+    segmentation: int
+    n_shapes: int
+    side_length: int
+    coeff_length: int
+    side_crc: int = 0
+
+    @property
+    def length(self) -> int:
+        """Bytes of the whole record."""
+        return FRAGMENT_HEAD_SIZE + self.side_length + self.coeff_length
+
+    @property
+    def stop(self) -> int:
+        return self.first_frame + self.n_frames
+
+
+_FRAG_HEAD = struct.Struct("<4sIIIdHHBBBBHHIII")
+FRAGMENT_HEAD_SIZE = _FRAG_HEAD.size
+
+
+def _head_fields(h: FragmentHead) -> tuple:
+    return (
+        FRAGMENT_MAGIC,
+        h.index,
+        h.first_frame,
+        h.n_frames,
+        h.step,
+        int(round(h.rounding * 65536)) & 0xFFFF,
+        int(round(h.bias * 65536)) & 0xFFFF,
+        h.n_planes,
+        h.temporal,
+        0,
+        0,
+        h.segmentation,
+        h.n_shapes,
+        h.side_length,
+        h.coeff_length,
+    )
+
+
+def pack_fragment(h: FragmentHead, side: bytes, chunks: bytes) -> bytes:
+    """A whole fragment record; ``side_crc`` is computed here."""
+    head = _FRAG_HEAD.pack(*_head_fields(h), 0)[:-4]
+    crc = zlib.crc32(side, zlib.crc32(head))
+    return head + struct.pack("<I", crc) + side + chunks
+
+
+def unpack_fragment_head(buf: bytes, what: str) -> FragmentHead:
+    """Parse and sanity-check a fragment head (the CRC is checked with the side block)."""
+    if len(buf) < FRAGMENT_HEAD_SIZE:
+        raise BitstreamError(f"{what}: truncated head ({len(buf)} of {FRAGMENT_HEAD_SIZE} bytes)")
+    v = _FRAG_HEAD.unpack_from(buf, 0)
+    if v[0] != FRAGMENT_MAGIC:
+        raise BitstreamError(f"{what}: not a fragment record (magic {v[0]!r})")
+    if v[9] or v[10]:
+        raise BitstreamError(f"{what}: reserved bytes are not zero")
+    h = FragmentHead(
+        index=v[1],
+        first_frame=v[2],
+        n_frames=v[3],
+        step=v[4],
+        rounding=v[5] / 65536.0,
+        bias=v[6] / 65536.0,
+        n_planes=v[7],
+        temporal=v[8],
+        segmentation=v[11],
+        n_shapes=v[12],
+        side_length=v[13],
+        coeff_length=v[14],
+        side_crc=v[15],
+    )
+    check = [
+        (h.n_frames >= 1, f"frame count {h.n_frames}"),
+        (h.n_planes <= MAX_PLANES, f"plane count {h.n_planes}"),
+        (h.temporal in (TEMPORAL_NONE, TEMPORAL_DCT, TEMPORAL_KLT), f"temporal transform id {h.temporal}"),
+        (h.step > 0 and h.step < float("inf"), f"quantization step {h.step}"),
+        (h.n_shapes <= MAX_SHAPES, f"shape count {h.n_shapes}"),
+    ]
+    for ok, name in check:
+        if not ok:
+            raise BitstreamError(f"{what}: implausible {name}")
+    return h
+
+
+def check_fragment_side(buf: bytes, h: FragmentHead, what: str) -> None:
+    """Verify ``side_crc`` over the head's bytes and the side block ``buf``."""
+    head = buf[: FRAGMENT_HEAD_SIZE - 4]
+    side = buf[FRAGMENT_HEAD_SIZE : FRAGMENT_HEAD_SIZE + h.side_length]
+    if len(side) < h.side_length:
+        raise BitstreamError(f"{what}: truncated side information")
+    if zlib.crc32(side, zlib.crc32(head)) != h.side_crc:
+        raise BitstreamError(f"CRC mismatch in {what} (head or side information)")
+
+
+@dataclass(frozen=True)
+class FragmentEntry:
+    """One row of the fragment table."""
+
+    first_frame: int
+    n_frames: int
+    offset: int
+    length: int
+    crc: int
+    segmentation: int = 0
+
+    @property
+    def stop(self) -> int:
+        return self.first_frame + self.n_frames
+
+
+_TABLE_ENTRY = struct.Struct("<IIQIIHH")
+TABLE_ENTRY_SIZE = _TABLE_ENTRY.size
+_TRAILER = struct.Struct("<QII4s")
+TRAILER_SIZE = _TRAILER.size
+
+
+def pack_table(entries: list[FragmentEntry]) -> bytes:
+    return struct.pack("<I", len(entries)) + b"".join(
+        _TABLE_ENTRY.pack(e.first_frame, e.n_frames, e.offset, e.length, e.crc, e.segmentation, 0)
+        for e in entries
+    )
+
+
+def unpack_table(buf: bytes, h: SequenceHeader, first_offset: int, table_offset: int) -> list[FragmentEntry]:
+    """Parse and check the fragment table against the header and the file layout."""
+    what = "fragment table"
+    if len(buf) < 4:
+        raise BitstreamError(f"{what}: truncated")
+    (n,) = struct.unpack_from("<I", buf, 0)
+    if n != h.n_fragments or len(buf) != 4 + n * _TABLE_ENTRY.size:
+        raise BitstreamError(
+            f"{what}: {n} entries in {len(buf)} bytes, header says {h.n_fragments} fragments"
+        )
+    out = []
+    frame, pos = 0, first_offset
+    for k in range(n):
+        *v, reserved = _TABLE_ENTRY.unpack_from(buf, 4 + k * _TABLE_ENTRY.size)
+        e = FragmentEntry(*v)
+        if reserved or e.segmentation >= h.n_segmentations:
+            raise BitstreamError(f"{what}: fragment {k} uses segmentation {e.segmentation}")
+        if e.first_frame != frame or not 1 <= e.n_frames <= h.max_fragment:
+            raise BitstreamError(f"{what}: fragment {k} covers frames {e.first_frame}+{e.n_frames}")
+        if e.offset != pos or e.length < FRAGMENT_HEAD_SIZE:
+            raise BitstreamError(f"{what}: fragment {k} at offset {e.offset}, length {e.length}")
+        frame, pos = e.stop, e.offset + e.length
+        out.append(e)
+    if frame != h.n_frames or pos != table_offset:
+        raise BitstreamError(f"{what}: fragments cover {frame} of {h.n_frames} frames, end at {pos}")
+    return out
+
+
+def pack_trailer(table_offset: int, table: bytes) -> bytes:
+    return _TRAILER.pack(table_offset, len(table), zlib.crc32(table), TRAILER_MAGIC)
+
+
+def unpack_trailer(buf: bytes, size: int) -> tuple[int, int, int] | None:
+    """``(table_offset, table_length, table_crc)`` of a complete file, or None when the last bytes
+    are not a plausible trailer (a file cut short)."""
+    if len(buf) != TRAILER_SIZE:
+        return None
+    off, length, crc, magic = _TRAILER.unpack(buf)
+    if magic != TRAILER_MAGIC or off + length + TRAILER_SIZE != size:
+        return None
+    return off, length, crc
+
+
+class ContainerWriter:
+    """Writes a version-2 file as it goes: shared sections first, then each fragment record as it is
+    appended, the fragment table and the trailer on :meth:`finish`.
+
+    Parameters
+    ----------
+    out : binary file object
+        Written sequentially (no seek needed: a pipe works).
+    sections : list of (section id, bytes)
+        The shared sections, HEADER first.
+    """
+
+    def __init__(self, out, sections: list[tuple[int, bytes]]):
+        self.out = out
+        self.entries: list[FragmentEntry] = []
+        head = write_container(sections, FORMAT_VERSION)
+        out.write(head)
+        self.pos = len(head)
+        self.shared_bytes = len(head)
+        self.next_frame = 0
+
+    def add(self, first_frame: int, n_frames: int, record: bytes, segmentation: int = 0) -> FragmentEntry:
+        if first_frame != self.next_frame:
+            raise ValueError(f"fragment starts at frame {first_frame}, expected {self.next_frame}")
+        e = FragmentEntry(first_frame, n_frames, self.pos, len(record), zlib.crc32(record), segmentation)
+        self.out.write(record)
+        self.pos += len(record)
+        self.next_frame += n_frames
+        self.entries.append(e)
+        return e
+
+    def finish(self) -> int:
+        """Write the table and the trailer; returns the file's size."""
+        table = pack_table(self.entries)
+        self.out.write(table + pack_trailer(self.pos, table))
+        self.pos += len(table) + TRAILER_SIZE
+        return self.pos

@@ -1,16 +1,30 @@
 """The decoder: file -> header, side information -> bases rebuilt from faces + labels -> frames.
 
-Truncation (documented in ``docs/bitstream.md``): a file cut inside the COEFFICIENTS section (the last
-one) decodes progressively: every cluster uses its complete, CRC-valid chunks up to its first missing
-one. A file cut anywhere before that section raises ``BitstreamError``. ``max_bytes`` decodes the
-prefix ``data[:max_bytes]`` exactly as if the file had been cut there.
+Version 2 (fragments, ``docs/bitstream.md``): the shared sections are read first; the fragment table
+(located by the trailer) gives every fragment's frame range, offset, length and CRC32, so
+:func:`decode_file` reads from disk only the shared part and the fragments overlapping the frames
+asked for, and :func:`iter_decode` yields the frames fragment by fragment. A corrupt fragment fails
+only its own frames (``BitstreamError`` naming the fragment). A file cut short (no valid trailer) is
+read by walking the fragment records: complete fragments decode, the one cut decodes from its complete
+chunks, the frames after it are missing.
+
+``max_bytes=N`` (progressive decoding): version 1 decodes ``data[:N]`` exactly as if the file had been
+cut there. Version 2 keeps all side information ``S`` (shared sections, every fragment's head, weights,
+temporal basis and index, the table) and decodes every fragment from the same fraction
+``phi = (N - S) / (sum of the fragments' chunk bytes)`` of its coefficient chunks (plane-major, so a
+prefix of them holds whole top planes): a budget gives the same coarser quality everywhere, whichever
+frames are decoded; ``bytes_used`` reports ``S + sum floor(phi * chunks_k)``.
+
+Version 1 (one temporal block, still read): a file cut inside the COEFFICIENTS section decodes
+progressively; a cut anywhere before it raises ``BitstreamError``.
 """
 
 from __future__ import annotations
 
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -18,29 +32,54 @@ from ..errors import BitstreamError, ParameterError
 from ..sequence import Animation, Cleaning
 from . import bitplane
 from .bitstream import (
+    FRAGMENT_HEAD_SIZE,
+    SECTION_ATTRIBUTES,
     SECTION_CLEANING,
     SECTION_COEFFICIENTS,
     SECTION_CONNECTIVITY,
+    SECTION_FRAGMENTS,
     SECTION_HEADER,
     SECTION_INDEX,
     SECTION_LABELS,
     SECTION_NAMES,
+    SECTION_SHAPES,
     SECTION_TEMPORAL,
+    TEMPORAL_DCT,
     TEMPORAL_KLT,
+    TRAILER_SIZE,
+    VERSION_1,
+    ByteSource,
+    FragmentEntry,
+    FragmentHead,
     Header,
+    check_fragment_side,
     read_container,
+    unpack_fragment_head,
     unpack_header,
+    unpack_sequence_header,
+    unpack_table,
+    unpack_trailer,
 )
 from .connectivity import decode_faces
 from .entropy import decode_uints, read_uvarints, unzigzag
 from .quantize import dequantize
-from .records import decode_cleaning, decode_labels, decode_names
+from .records import (
+    decode_cleaning,
+    decode_labels,
+    decode_names,
+    decode_segmentations,
+    read_planes_index,
+    read_temporal_block,
+    read_weights,
+    split_chunks,
+)
 from .transform import (
     KLT_MAX_BITS,
     build_bases,
     check_segments,
     derive_clean_faces,
     inverse_cluster,
+    inverse_spatial,
     layout_of,
     temporal_basis,
 )
@@ -48,7 +87,11 @@ from .transform import (
 
 @dataclass(frozen=True)
 class CodedLabels:
-    """The labels a file carries (duck-compatible with ``method.Analysis`` for labels)."""
+    """The labels a file carries (duck-compatible with ``method.Analysis`` for labels).
+
+    ``frame_labels (F,)``: the temporal cluster of every frame (version 2: the segmentation its
+    fragment uses), indexing ``segment_labels``.
+    """
 
     frame_labels: np.ndarray
     segment_labels: list
@@ -63,7 +106,7 @@ class CodedLabels:
 
 @dataclass(frozen=True)
 class Decoded:
-    """What :func:`decode_bytes` returns.
+    """What :func:`decode_bytes` / :func:`decode_file` return.
 
     Attributes
     ----------
@@ -72,25 +115,47 @@ class Decoded:
         record (``removed_positions`` of the selected frames): write it back in input order with
         ``sequence.restore_input_order``.
     analysis : CodedLabels
-        ``frame_labels (F,)`` and ``segment_labels`` (per cluster) of the whole file.
-    header : Header
+        ``frame_labels (F,)`` and ``segment_labels`` (per cluster / segmentation) of the whole file.
+    header : Header (version 1) or SequenceHeader (version 2)
     frames : (F',) int64 array
         Indices of the decoded frames in the file.
     planes_decoded : list of int
-        Per cluster, how many bit-planes were decoded (``None`` for clusters not decoded).
+        Per cluster (version 1) or fragment (version 2), how many bit-planes were decoded (``None``
+        for those not decoded).
     bytes_used : int
-        Bytes of the file that the decoded data came from (the whole prefix given).
+        Bytes of the file the decoded data came from (version 1: the prefix given; version 2: see the
+        module docstring).
     complete : bool
-        True when every chunk of every decoded cluster was present.
+        True when every chunk of every decoded cluster / fragment was present.
+    version : int
+        Format version of the file.
+    fragments : tuple of dict
+        Version 2: every fragment of the file (``index``, ``frames`` [start, stop), ``offset``,
+        ``bytes``); empty for version 1.
+    attributes : bytes or None
+        Version 2: the ATTRIBUTES section's payload (``codec/attributes.py`` decodes it), if any.
+    bytes_read : int
+        Bytes read from the file or buffer to decode (the shared part and the fragments needed).
     """
 
     animation: Animation
     analysis: CodedLabels
-    header: Header
+    header: object
     frames: np.ndarray
     planes_decoded: list
     bytes_used: int
     complete: bool
+    version: int = 2
+    fragments: tuple = ()
+    attributes: bytes | None = None
+    bytes_read: int = 0
+
+    @property
+    def n_planes(self) -> int:
+        """Most bit-planes of the file (version 1: the header's; version 2: of the decoded fragments)."""
+        if isinstance(self.header, Header):
+            return self.header.n_planes
+        return max((f["planes"] for f in self.fragments if "planes" in f), default=0)
 
 
 def _read_index(buf: bytes, h: Header) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -161,39 +226,9 @@ def _frame_selection(frames, F: int) -> np.ndarray:
     return np.asarray(select_frames(list(range(F)), frames), dtype=np.int64)
 
 
-def parse(data: bytes) -> dict:
-    """Container + header of a file (no decoding of the coefficients)."""
-    sections = read_container(data)
-    h = unpack_header(sections[SECTION_HEADER].data)
-    return {"sections": sections, "header": h}
-
-
-def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
-    """Decode an ``.mmc`` file (or a prefix of it).
-
-    Parameters
-    ----------
-    data : bytes
-        The file.
-    max_bytes : int, optional
-        Decode only ``data[:max_bytes]`` (progressive decoding: a coarser animation).
-    frames : None, int, slice, (start, stop) or "start:stop[:step]"
-        Frames to decode (0-based, Python slice semantics as in ``exchange.select_frames``); only the
-        temporal clusters holding them are decoded.
-
-    Returns
-    -------
-    Decoded
-
-    Raises
-    ------
-    BitstreamError, UnsupportedVersionError
-        Corrupt, forged, or truncated before the coefficient section.
-    """
-    data = bytes(data)
+def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
+    """Decode a version-1 file (one temporal block; see ``docs/bitstream.md`` section 11)."""
     if max_bytes is not None:
-        if int(max_bytes) < 0:
-            raise ParameterError(f"max_bytes must be >= 0, got {max_bytes}")
         data = data[: int(max_bytes)]
     sections = read_container(data)
     h = unpack_header(sections[SECTION_HEADER].data)
@@ -268,6 +303,7 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
         planes_decoded=planes,
         bytes_used=len(data),
         complete=complete,
+        version=VERSION_1,
     )
 
 
@@ -295,15 +331,497 @@ def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray)
     return to_clean, removed, faces
 
 
-def file_info(data: bytes) -> dict:
-    """Header fields, sections (offset, length, CRC) and sizes of a file, JSON-ready."""
-    data = bytes(data)
+# ---------------------------------------------------------------------------------------------------
+# version 2: shared part, fragment table, fragments
+# ---------------------------------------------------------------------------------------------------
+
+
+def _what(k: int, first: int, n: int) -> str:
+    return f"fragment {k} (frames {first}..{first + n - 1})"
+
+
+@dataclass
+class SharedState:
+    """What every fragment of a file needs: faces, segmentations and (built on first use) their bases,
+    and the shared shapes. The encoder builds the same object, so both sides rebuild identically."""
+
+    n_vertices: int
+    faces: np.ndarray
+    segment_labels: list
+    shapes: np.ndarray | None = None  # (r, N, 3) dequantized shapes, GFT domain of segmentation 0
+    bases: dict = field(default_factory=dict)
+    multiplicity: np.ndarray | None = None  # encoder: input vertices per cleaned vertex
+    dup_rows: dict = field(default_factory=dict)  # encoder: see encode._dup_rows
+
+    def bases_of(self, g: int) -> list:
+        if g not in self.bases:
+            self.bases[g] = build_bases(self.faces, [self.segment_labels[g]])[0]
+        return self.bases[g]
+
+
+def decode_fragment(state: SharedState, record: bytes, what: str, head: FragmentHead | None = None):
+    """Frames of one fragment record (possibly cut short inside its chunks).
+
+    Returns
+    -------
+    X : (T, N, 3) float64 array
+    head : FragmentHead
+    planes : int
+        Bit-planes decoded.
+    complete : bool
+    """
+    h = head if head is not None else unpack_fragment_head(record, what)
+    check_fragment_side(record, h, what)
+    if h.segmentation >= len(state.segment_labels):
+        raise BitstreamError(f"{what}: segmentation {h.segmentation} of {len(state.segment_labels)}")
+    n_sh = 0 if state.shapes is None else state.shapes.shape[0]
+    if h.n_shapes > n_sh or (h.n_shapes and h.segmentation != 0):
+        raise BitstreamError(f"{what}: uses {h.n_shapes} shapes, the file has {n_sh}")
+    side = record[FRAGMENT_HEAD_SIZE : FRAGMENT_HEAD_SIZE + h.side_length]
+    T, N = h.n_frames, state.n_vertices
+    pos = 0
+    A = None
+    if h.n_shapes:
+        A, pos = read_weights(side, pos, T, h.n_shapes, what)
+    tbasis = None
+    rows = T
+    if h.temporal == TEMPORAL_KLT:
+        rows, q, bits, pos = read_temporal_block(side, pos, T, KLT_MAX_BITS, what)
+        tbasis = temporal_basis(q, bits, T, rows)
+    levels, lengths, crcs, pos = read_planes_index(side, pos, h.n_planes, what)
+    if pos != len(side):
+        raise BitstreamError(f"{what}: {len(side) - pos} trailing bytes of side information")
+    if int(lengths.sum()) != h.coeff_length:
+        raise BitstreamError(f"{what}: chunks of {int(lengths.sum())} bytes, head says {h.coeff_length}")
+    chunks, complete = split_chunks(record[FRAGMENT_HEAD_SIZE + h.side_length :], lengths, crcs, what)
+    bases = state.bases_of(h.segmentation)
+    layout = layout_of(bases, rows)
+    Qs, low = bitplane.decode_planes([layout], h.n_planes, levels, [[c] for c in chunks])
+    C = dequantize(Qs[0], h.step, h.rounding, h.bias, low[0])
+    if h.temporal == TEMPORAL_KLT:
+        C = (tbasis @ C.reshape(rows, -1)).reshape(T, N, 3)
+    elif h.temporal == TEMPORAL_DCT:
+        import scipy.fft
+
+        C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
+    if A is not None:
+        C = C + (A @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(T, N, 3)
+    return inverse_spatial(C, bases, N), h, h.n_planes - low[0], complete
+
+
+def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes section") -> np.ndarray:
+    """The SHAPES section: ``(r, N, 3)`` dequantized shapes (GFT domain of segmentation 0)."""
+    (r,), pos = read_uvarints(buf, 1, 0, what=what)
+    if r != n_shapes or r < 1:
+        raise BitstreamError(f"{what}: {r} shapes, header says {n_shapes}")
+    if pos + 13 > len(buf):
+        raise BitstreamError(f"{what}: truncated")
+    step, rnd, bias, P = struct.unpack_from("<dHHB", buf, pos)
+    pos += 13
+    if not (0 < step < float("inf")) or P > 60:
+        raise BitstreamError(f"{what}: implausible step {step} or {P} planes")
+    levels, lengths, crcs, pos = read_planes_index(buf, pos, P, what)
+    if pos + int(lengths.sum()) != len(buf):
+        raise BitstreamError(
+            f"{what}: {len(buf) - pos} bytes of chunks, the index describes {int(lengths.sum())}"
+        )
+    chunks, _ = split_chunks(buf[pos:], lengths, crcs, what)
+    Qs, low = bitplane.decode_planes([layout_of(bases, int(r))], P, levels, [[c] for c in chunks])
+    return dequantize(Qs[0], step, rnd / 65536.0, bias / 65536.0, 0)
+
+
+class V2File:
+    """An open version-2 file: shared sections parsed, fragment table loaded (or the records walked
+    when the file is cut short). Fragments are read from the source only when decoded."""
+
+    def __init__(self, src: ByteSource):
+        self.src = src
+        sections = read_container(src)
+        self.sections = sections
+        last = list(sections.values())[-1]
+        self.shared_end = last.offset + last.length
+        h = unpack_sequence_header(sections[SECTION_HEADER].data)
+        self.header = h
+        self.names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
+        self.original_faces = decode_faces(
+            sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original
+        )
+        cbuf = sections[SECTION_CLEANING].data
+        if not cbuf:
+            raise BitstreamError("cleaning section: empty")
+        self.to_clean, self.removed, self.faces = _decode_cleaning_section(cbuf, h, self.original_faces)
+        self.segment_labels = decode_segmentations(
+            sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, self.faces
+        )
+        check_segments(self.segment_labels)
+        if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
+            raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
+        att = sections.get(SECTION_ATTRIBUTES)
+        self.attributes = att.data if att is not None else None
+        self.state = SharedState(h.n_vertices, self.faces, self.segment_labels)
+        self.entries, self.truncated = self._fragment_table()
+
+    def _fragment_table(self) -> tuple[list[FragmentEntry], bool]:
+        """The table (complete file) or the records found by walking the file (cut short)."""
+        src, h = self.src, self.header
+        tr = unpack_trailer(src.read(src.size - TRAILER_SIZE, TRAILER_SIZE), src.size)
+        if tr is not None:
+            off, length, crc = tr
+            buf = src.read(off, length)
+            if zlib.crc32(buf) != crc:
+                raise BitstreamError("CRC mismatch in the fragment table (corrupt file)")
+            return unpack_table(buf, h, self.shared_end, off), False
+        # no trailer: walk the records (each head says how long its record is)
+        entries, pos, frame = [], self.shared_end, 0
+        while frame < h.n_frames and pos + FRAGMENT_HEAD_SIZE <= src.size:
+            k = len(entries)
+            what = f"fragment {k}"
+            fh = unpack_fragment_head(src.read(pos, FRAGMENT_HEAD_SIZE), what)
+            if fh.index != k or fh.first_frame != frame or fh.n_frames > h.max_fragment:
+                raise BitstreamError(f"{what}: head says fragment {fh.index} at frame {fh.first_frame}")
+            entries.append(FragmentEntry(frame, fh.n_frames, pos, fh.length, -1, fh.segmentation))
+            pos += fh.length
+            frame += fh.n_frames
+        return entries, True
+
+    @property
+    def frame_labels(self) -> np.ndarray:
+        """Segmentation of every frame (from the fragment heads; -1 where no fragment is present)."""
+        if not hasattr(self, "_frame_labels"):
+            fl = np.full(self.header.n_frames, -1, dtype=np.int64)
+            for e in self.entries:
+                fl[e.first_frame : e.stop] = e.segmentation
+            self._frame_labels = fl
+        return self._frame_labels
+
+    def _head(self, k: int) -> FragmentHead:
+        e = self.entries[k]
+        return unpack_fragment_head(
+            self.src.read(e.offset, FRAGMENT_HEAD_SIZE), _what(k, e.first_frame, e.n_frames)
+        )
+
+    def shapes(self) -> np.ndarray | None:
+        if self.header.n_shapes and self.state.shapes is None:
+            self.state.shapes = read_shapes(
+                self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0)
+            )
+        return self.state.shapes
+
+    def coefficient_bytes(self) -> list[int]:
+        """Chunk bytes of every fragment (from the heads, read once)."""
+        if not hasattr(self, "_coeff"):
+            self._coeff = [self._head(k).coeff_length for k in range(len(self.entries))]
+        return self._coeff
+
+    def side_bytes(self) -> int:
+        """Every byte of the file but the fragments' chunks: what any budget must hold."""
+        return self.src.size - sum(self.coefficient_bytes())
+
+    def keep_fraction(self, max_bytes: int | None) -> float | None:
+        """phi of the module docstring (None: whole fragments)."""
+        if max_bytes is None:
+            return None
+        if self.truncated:
+            raise ParameterError("max_bytes needs a complete file (with its fragment table)")
+        total = sum(self.coefficient_bytes())
+        outside = self.side_bytes()
+        if max_bytes < outside:
+            raise ParameterError(
+                f"a budget of {max_bytes} bytes does not hold the {outside} bytes of side information "
+                "(shared sections, fragment heads, bases and indexes, fragment table); ask for more"
+            )
+        return 1.0 if total == 0 else min(1.0, (max_bytes - outside) / total)
+
+    def kept_bytes(self, k: int, phi: float | None) -> int:
+        """Bytes of fragment ``k``'s record decoded under ``phi``."""
+        e = self.entries[k]
+        if phi is None:
+            return e.length
+        c = self.coefficient_bytes()[k]
+        return e.length - c + int(np.floor(phi * c))
+
+    def fragments_for(self, sel: np.ndarray) -> list[int]:
+        """Fragments holding any of the frames ``sel``; BitstreamError when some are missing."""
+        starts = np.array([e.first_frame for e in self.entries], dtype=np.int64)
+        have = self.entries[-1].stop if self.entries else 0
+        if sel.size and int(sel.max()) >= have:
+            first_missing = int(sel[sel >= have].min())
+            raise BitstreamError(
+                f"file truncated: frame {first_missing} (and every frame from {have} on) is missing; "
+                f"frames 0..{have - 1} can be decoded"
+            )
+        return sorted({int(k) for k in np.searchsorted(starts, sel, side="right") - 1})
+
+    def decode_fragment(self, k: int, phi: float | None = None):
+        """``(X (T, N, 3), head, planes, complete)`` of fragment ``k``."""
+        e = self.entries[k]
+        what = _what(k, e.first_frame, e.n_frames)
+        n = self.kept_bytes(k, phi)
+        record = self.src.read(e.offset, n)
+        head = unpack_fragment_head(record, what)
+        if (
+            head.index != k
+            or head.first_frame != e.first_frame
+            or head.n_frames != e.n_frames
+            or head.segmentation != e.segmentation
+        ):
+            raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
+        if len(record) < FRAGMENT_HEAD_SIZE + head.side_length:
+            raise BitstreamError(f"{what}: truncated side information")
+        if phi is None and e.crc >= 0 and zlib.crc32(record) != e.crc:
+            raise BitstreamError(f"CRC mismatch in {what} (corrupt file)")
+        if head.n_shapes:
+            self.shapes()
+        return decode_fragment(self.state, record, what, head)
+
+    def fragment_list(self) -> tuple:
+        return tuple(
+            {"index": k, "frames": [e.first_frame, e.stop], "offset": e.offset, "bytes": e.length}
+            for k, e in enumerate(self.entries)
+        )
+
+
+def _open(source) -> tuple[ByteSource, object]:
+    """A ByteSource over bytes, a path or an open binary file (and the file to close, if opened)."""
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        return ByteSource(source), None
+    if isinstance(source, (str, Path)):
+        p = Path(source)
+        if p.is_dir():
+            raise ParameterError(f"{source}: is a folder, expected an .mmc file")
+        if not p.exists():
+            raise ParameterError(f"{source}: no such file")
+        fh = open(p, "rb")  # noqa: SIM115 - closed by the caller
+        return ByteSource(fh), fh
+    return ByteSource(source), None
+
+
+def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None) -> Decoded:
+    f = V2File(src)
+    h = f.header
+    sel = _frame_selection(frames, h.n_frames)
+    phi = f.keep_fraction(max_bytes)
+    todo = f.fragments_for(sel)
+    out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64)
+    planes: list = [None] * len(f.entries)
+    complete = True
+    frag_info = list(f.fragment_list())
+    for k in todo:
+        X, head, pl, ok = f.decode_fragment(k, phi)
+        e = f.entries[k]
+        m = (sel >= e.first_frame) & (sel < e.stop)
+        out[m] = X[sel[m] - e.first_frame]
+        planes[k] = pl
+        frag_info[k] = dict(frag_info[k], planes=head.n_planes, step=head.step, temporal=head.temporal)
+        complete &= ok
+    used = src.size
+    if phi is not None:
+        used = src.size - sum(e.length for e in f.entries)
+        used += sum(f.kept_bytes(k, phi) for k in range(len(f.entries)))
+        complete = complete and phi >= 1.0
+    cleaning = Cleaning(
+        n_original=h.n_original,
+        to_clean=f.to_clean,
+        original_faces=f.original_faces,
+        removed_positions=np.ascontiguousarray(f.removed[sel]),
+        counts={},
+    )
+    anim = Animation(out, f.faces, tuple(f.names[i] for i in sel), cleaning)
+    return Decoded(
+        animation=anim,
+        analysis=CodedLabels(f.frame_labels, f.segment_labels),
+        header=h,
+        frames=sel,
+        planes_decoded=planes,
+        bytes_used=used,
+        complete=complete,
+        version=2,
+        fragments=tuple(frag_info),
+        attributes=f.attributes,
+        bytes_read=src.bytes_read,
+    )
+
+
+def _decode_source(src: ByteSource, *, max_bytes=None, frames=None, _bases=None) -> Decoded:
+    from .bitstream import read_prefix
+
+    if max_bytes is not None and int(max_bytes) < 0:
+        raise ParameterError(f"max_bytes must be >= 0, got {max_bytes}")
+    version, _ = read_prefix(src)
+    if version == VERSION_1:
+        data = src.read(0, src.size)
+        return _decode_v1(data, max_bytes=max_bytes, frames=frames, _bases=_bases)
+    return _decode_v2(src, max_bytes=None if max_bytes is None else int(max_bytes), frames=frames)
+
+
+def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
+    """Decode an ``.mmc`` file held in memory (or a prefix of it).
+
+    Parameters
+    ----------
+    data : bytes
+        The file (version 1 or 2).
+    max_bytes : int, optional
+        Progressive decoding with a byte budget (a coarser animation): version 1 decodes
+        ``data[:max_bytes]``; version 2 cuts every fragment to the same fraction of its record (see
+        the module docstring).
+    frames : None, int, slice, (start, stop) or "start:stop[:step]"
+        Frames to decode (0-based, Python slice semantics as in ``exchange.select_frames``); only the
+        fragments (version 1: temporal clusters) holding them are decoded.
+
+    Returns
+    -------
+    Decoded
+
+    Raises
+    ------
+    BitstreamError, UnsupportedVersionError
+        Corrupt, forged or truncated; a corrupt fragment fails only when its frames are asked for.
+    ParameterError
+        A frame selection outside the file, a budget smaller than the side information.
+    """
+    return _decode_source(ByteSource(data), max_bytes=max_bytes, frames=frames, _bases=_bases)
+
+
+def decode_file(path, *, max_bytes: int | None = None, frames=None) -> Decoded:
+    """Decode an ``.mmc`` file on disk, reading only what the frames asked for need.
+
+    Version 2: the shared sections, the trailer and table, and the fragments overlapping ``frames``
+    are read (``Decoded.bytes_read`` says how much); version 1 files are read whole. Parameters as
+    :func:`decode_bytes`.
+    """
+    src, fh = _open(path)
+    try:
+        return _decode_source(src, max_bytes=max_bytes, frames=frames)
+    finally:
+        if fh is not None:
+            fh.close()
+
+
+def iter_decode(source, *, frames=None, max_bytes: int | None = None):
+    """Decode fragment by fragment: yields ``(frame_indices (f,) int64, frames (f, N, 3))``.
+
+    Parameters
+    ----------
+    source : bytes, path, or binary file object
+    frames, max_bytes
+        As :func:`decode_bytes`; only the fragments holding the selected frames are read and decoded,
+        one at a time, so memory holds one fragment. A version-1 file is decoded at once (one item).
+    """
+    src, fh = _open(source)
+    try:
+        from .bitstream import read_prefix
+
+        version, _ = read_prefix(src)
+        if version == VERSION_1:
+            dec = _decode_v1(src.read(0, src.size), max_bytes=max_bytes, frames=frames)
+            yield dec.frames, dec.animation.frames
+            return
+        f = V2File(src)
+        sel = _frame_selection(frames, f.header.n_frames)
+        phi = f.keep_fraction(max_bytes)
+        for k in f.fragments_for(sel):
+            e = f.entries[k]
+            X = f.decode_fragment(k, phi)[0]
+            m = sel[(sel >= e.first_frame) & (sel < e.stop)]
+            yield m, X[m - e.first_frame]
+    finally:
+        if fh is not None:
+            fh.close()
+
+
+def file_info(data) -> dict:
+    """Header fields, sections (offset, length, CRC), fragments and sizes of a file, JSON-ready.
+
+    ``data``: the bytes, or a path (version 2 files are then read only where needed).
+    """
+    src, fh = _open(data)
+    try:
+        return _file_info(src)
+    finally:
+        if fh is not None:
+            fh.close()
+
+
+def _file_info(src: ByteSource) -> dict:
+    from .bitstream import read_prefix
+
+    version, _ = read_prefix(src)
+    if version == VERSION_1:
+        return _file_info_v1(src.read(0, src.size))
+    f = V2File(src)
+    h = f.header
+    F, N0 = h.n_frames, h.n_original
+    secs = [
+        {
+            "name": s.name,
+            "id": s.id,
+            "offset": s.offset,
+            "length": s.length,
+            "crc32": f"{s.crc:08x}",
+            "truncated": False,
+        }
+        for s in f.sections.values()
+    ]
+    frag_total = sum(e.length for e in f.entries)
+    if f.entries:
+        secs.append(
+            {
+                "name": "fragments",
+                "id": 0,
+                "offset": f.shared_end,
+                "length": frag_total,
+                "crc32": "",
+                "truncated": f.truncated,
+            }
+        )
+    if not f.truncated:
+        secs.append(
+            {
+                "name": "fragment table",
+                "id": SECTION_FRAGMENTS,
+                "offset": f.shared_end + frag_total,
+                "length": src.size - f.shared_end - frag_total,
+                "crc32": "",
+                "truncated": False,
+            }
+        )
+    frags = []
+    for k, e in enumerate(f.entries):
+        head = f._head(k)
+        frags.append(
+            {
+                "index": k,
+                "frames": [e.first_frame, e.stop],
+                "offset": e.offset,
+                "bytes": e.length,
+                "bpvf": 8.0 * e.length / (e.n_frames * N0),
+                "step": head.step,
+                "planes": head.n_planes,
+                "temporal": head.temporal,
+                "segmentation": head.segmentation,
+                "shapes": head.n_shapes,
+                "crc32": f"{e.crc:08x}" if e.crc >= 0 else None,
+            }
+        )
+    return {
+        "format_version": version,
+        "bytes": src.size,
+        "bpvf": 8.0 * src.size / (F * N0),
+        "header": {k: getattr(h, k) for k in h.__dataclass_fields__},
+        "sections": secs,
+        "side_info_bytes": f.side_bytes(),
+        "fragments": frags,
+        "truncated": f.truncated,
+    }
+
+
+def _file_info_v1(data: bytes) -> dict:
+    """:func:`file_info` of a version-1 file."""
     sections = read_container(data)
     h = unpack_header(sections[SECTION_HEADER].data)
-    from .bitstream import FORMAT_VERSION
-
     info = {
-        "format_version": FORMAT_VERSION,
+        "format_version": VERSION_1,
         "bytes": len(data),
         "bpvf": 8.0 * len(data) / (h.n_frames * h.n_original),
         "header": {k: getattr(h, k) for k in h.__dataclass_fields__},
@@ -318,6 +836,8 @@ def file_info(data: bytes) -> dict:
             }
             for s in sections.values()
         ],
+        "side_info_bytes": sections[SECTION_COEFFICIENTS].offset,
+        "fragments": [],
     }
     try:
         levels, lengths, _ = _read_index(sections[SECTION_INDEX].data, h)

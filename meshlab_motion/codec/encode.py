@@ -1,56 +1,84 @@
-"""The encoder: Animation -> analysis -> per-cluster (DCT x GFT) coefficients -> quantized -> file.
+"""The encoder: frames -> temporal fragments -> per fragment (GFT x time) coefficients -> quantized -> file.
 
-Rate control (one of):
+The sequence is cut into contiguous fragments (``fragments.py``: at the motion or at equal lengths, at
+most ``fragment_frames`` frames each). What every fragment shares is stored once: names, connectivity,
+cleaning map, spatial segmentations (the decoder rebuilds their GFT bases), attributes, and optionally
+a few *shapes* (``shapes=r``: the top principal shapes of a frame sample in the GFT domain; every
+fragment then codes its weights on them and the residual). Each fragment is coded on its own (its own
+temporal KLT, quantization step, probability tables and bit-planes), so fragments are independent
+jobs: :func:`encode_stream` runs them in this process, in ``workers`` local processes or on a Dask
+cluster (``scheduler``) with byte-identical output, and writes the file as they come back.
+
+Rate control (one of, applied **per fragment**, see ``docs/codec.md``):
 
 * ``step``: the quantization step, in coordinate units of the orthonormal transform domain;
-* ``quality``: ``step = bbox_diagonal * 2**-quality`` (default ``DEFAULT_QUALITY``);
-* ``target_kg``: the largest step whose *decoded* file has KG error <= the target (bisection on the
-  step in log scale; the final file is decoded again with :func:`decode.decode_bytes` to check);
-* ``target_bpvf``: the finest step whose file holds at most ``target_bpvf`` bits per vertex per frame
-  (vertices of the input files).
+* ``quality``: ``step = bbox_diagonal * 2**-quality`` (default ``DEFAULT_QUALITY``; the box of every
+  frame);
+* ``target_kg``: every fragment takes the largest step whose *decoded* frames have KG error <= the
+  target over its own frames (so the whole file does too; the KG denominator of a fragment is its
+  frames' spread around their centroids, which hardly changes along a sequence, so this is close to a
+  common step). The bisection measures the error in the orthonormal transform domain (no inverse
+  transform per step, only the few merged-duplicate vertices in the vertex domain); the transform, the
+  temporal KLT and the bases are computed once per fragment and reused by every step; the fragment is
+  decoded once at the end to check.
+* ``target_bpvf``: the whole file holds at most ``target_bpvf`` bits per vertex per frame: every
+  fragment gets the bytes of its frames' share after the side information, and takes the finest step
+  that fits.
 """
 
 from __future__ import annotations
 
-import struct
+import hashlib
+import io
+import os
 import time
-import zlib
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from .. import metrics
 from ..errors import ParameterError
-from ..sequence import Animation, restore_input_order
-from . import bitplane
+from ..sequence import Animation
+from . import fragments as fr
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
+    FRAGMENT_HEAD_SIZE,
+    SECTION_ATTRIBUTES,
     SECTION_CLEANING,
-    SECTION_COEFFICIENTS,
     SECTION_CONNECTIVITY,
     SECTION_HEADER,
-    SECTION_INDEX,
     SECTION_LABELS,
     SECTION_NAMES,
     SECTION_NAMES_BY_ID,
-    SECTION_TEMPORAL,
+    SECTION_SHAPES,
+    TABLE_ENTRY_SIZE,
     TEMPORAL_DCT,
     TEMPORAL_KLT,
     TEMPORAL_NONE,
-    Header,
-    pack_header,
+    TRAILER_SIZE,
+    ContainerWriter,
+    FragmentHead,
+    SequenceHeader,
+    pack_fragment,
+    pack_sequence_header,
     write_container,
 )
 from .connectivity import encode_faces
-from .entropy import encode_uints, write_uvarints, zigzag
+from .entropy import write_uvarints
 from .quantize import dequantize, quantize
-from .records import encode_cleaning, encode_labels, encode_names
+from .records import (
+    encode_cleaning,
+    encode_names,
+    encode_planes_block,
+    encode_segmentations,
+    encode_temporal_block,
+    encode_weights,
+    weights_value,
+)
 from .transform import (
-    build_bases,
     derive_clean_faces,
-    forward_cluster,
-    inverse_cluster,
+    forward_spatial,
     klt_basis,
     klt_bits,
     klt_quantize,
@@ -60,11 +88,18 @@ from .transform import (
 
 DEFAULT_QUALITY = 11.0
 
-#: Method parameters ``compress -o`` uses unless given: one temporal cluster (one temporal KLT over all
-#: frames compacts the motion better than three), one k-means segment split into connected pieces of at
-#: most 1000 vertices. Measured with benchmarks/rd.py: horse-gallop 1.485 bpvf at KG 0.2 %, cow 1.866 bpvf
-#: at KG 0.5 %, against 2.119 and 2.138 with the method's defaults (S = 3, K = 8, pieces <= 500).
+#: Method parameters ``compress -o`` uses unless given: one temporal cluster (one temporal KLT per
+#: fragment compacts the motion better than three clusters), one k-means segment split into connected
+#: pieces of at most 1000 vertices. Measured with benchmarks/rd.py (version 1, one block): horse-gallop
+#: 1.485 bpvf at KG 0.2 %, cow 1.866 bpvf at KG 0.5 %, against 2.119 and 2.138 with the method's defaults.
 RECOMMENDED_PARAMS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
+
+#: Longest fragment (frames). Measured in benchmarks/fragments.py: see docs/codec.md.
+DEFAULT_FRAGMENT_FRAMES = 64
+#: Where fragment boundaries go: "motion" (curvature/torsion) or "fixed" (equal lengths).
+DEFAULT_BOUNDARIES = "motion"
+#: Shared shapes (0: none). Measured in benchmarks/fragments.py: see docs/codec.md.
+DEFAULT_SHAPES = 0
 
 
 def header_fraction(x: float) -> float:
@@ -78,243 +113,435 @@ TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
 KLT_LEAKAGE_CHOICES = (0.03, 0.3, 0.6)
+#: Shape weights are quantized so that their error moves at most this fraction of the shapes'
+#: quantization noise into a frame.
+WEIGHT_LEAKAGE = 0.1
+#: Shapes are quantized with ``step * SHAPE_STEP_FACTOR`` (the fragments' first step).
+SHAPE_STEP_FACTOR = 1.0 / 16
 
 
-@dataclass
-class Prepared:
-    """Everything that does not depend on the quantization step (reused by rate control)."""
+# ---------------------------------------------------------------------------------------------------
+# what a fragment job receives
+# ---------------------------------------------------------------------------------------------------
 
-    anim: Animation
-    analysis: object
-    bases: list
-    coeffs: list  # per cluster (T_c, N, 3) float64 (GFT only for the KLT, else GFT + DCT/none)
-    klt: list  # per cluster (V (T, T), energies (T,)) for the KLT, else None
+
+@dataclass(frozen=True)
+class Rate:
+    """Rate control of a fragment: ``kind`` "step" (``value`` = step), "kg" (target percent) or
+    "bytes" (``value`` = bytes per frame of the fragment's record)."""
+
+    kind: str
+    value: float
+
+
+@dataclass(frozen=True, eq=False)
+class FragmentContext:
+    """Everything a fragment job needs besides its frames (picklable, sent once per worker).
+
+    ``token`` identifies it: a worker builds the bases, shapes and duplicate rows once per token.
+    """
+
+    token: str
+    n_vertices: int
+    faces: np.ndarray
+    segment_labels: tuple
+    to_clean: np.ndarray
+    n_original: int
     temporal: int
-    fixed_sections: dict  # section id -> bytes (everything but header, index, coefficients)
-    seconds: dict = field(default_factory=dict)
-    k1: list | None = None  # per cluster, KLT columns sent (the rest: DCT complement); None = all
-    leakage: float | None = None  # KLT column precision budget (None: transform.KLT_LEAKAGE)
+    rounding: float
+    bias: float
+    rate: Rate
+    shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
+    shapes_step: float = 0.0
+    klt_search: bool = True
 
 
-def prepare(
-    anim: Animation, params, *, analysis=None, temporal: str = DEFAULT_TEMPORAL, progress=None
-) -> Prepared:
-    """Analysis, bases, transform and the step-independent sections of a file."""
-    from ..method import analyse
+_STATES: dict = {}
 
-    if temporal not in TEMPORAL_IDS:
-        raise ParameterError(f"temporal transform must be one of {sorted(TEMPORAL_IDS)}, got {temporal!r}")
-    tid = TEMPORAL_IDS[temporal]
-    sec: dict = {}
-    t = time.perf_counter()
-    if analysis is None:
-        analysis = analyse(anim, params, seconds=sec, progress=progress)
-    sec["analysis"] = time.perf_counter() - t
-    t = time.perf_counter()
-    labels = [np.asarray(s, dtype=np.int64) for s in analysis.segment_labels]
-    bases = build_bases(anim.faces, labels)
-    sec["bases"] = time.perf_counter() - t
-    t = time.perf_counter()
-    fl = np.asarray(analysis.frame_labels, dtype=np.int64)
-    coeffs, klt = [], []
-    for c in range(len(labels)):
-        J = np.flatnonzero(fl == c)
-        C = forward_cluster(anim.frames[J], bases[c], TEMPORAL_NONE if tid == TEMPORAL_KLT else tid)
-        coeffs.append(C)
-        klt.append(klt_basis(C) if tid == TEMPORAL_KLT else None)
-    sec["transform"] = time.perf_counter() - t
-    t = time.perf_counter()
-    cl = anim.cleaning
-    fixed = {
-        SECTION_NAMES: encode_names(anim.names),
-        SECTION_CONNECTIVITY: encode_faces(cl.original_faces),
-        SECTION_LABELS: encode_labels(fl, labels, anim.faces),
-    }
-    derived = derive_clean_faces(cl.original_faces, cl.to_clean)
-    record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
-    cleaning = write_uvarints([len(record)]) + record
-    if np.array_equal(derived, anim.faces):
-        cleaning += b"\x00"
-    else:  # cleaned faces not derivable from the input faces: store them too
-        cleaning += b"\x01" + encode_faces(anim.faces)
-    fixed[SECTION_CLEANING] = cleaning
-    sec["side_info"] = time.perf_counter() - t
-    return Prepared(anim, analysis, bases, coeffs, klt, tid, fixed, sec)
+
+def shared_state(ctx: FragmentContext):
+    """The decoder's :class:`~meshlab_motion.codec.decode.SharedState` for ``ctx`` (cached per token)."""
+    from .decode import SharedState
+
+    st = _STATES.get(ctx.token)
+    if st is None:
+        shapes = None
+        if ctx.shapes_q is not None:
+            shapes = dequantize(ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, 0)
+        st = SharedState(ctx.n_vertices, ctx.faces, list(ctx.segment_labels), shapes)
+        keep = ctx.to_clean >= 0
+        st.multiplicity = np.bincount(ctx.to_clean[keep], minlength=ctx.n_vertices)
+        if len(_STATES) >= 2:
+            _STATES.clear()
+        _STATES[ctx.token] = st
+    return st
+
+
+def _dup_rows(st, g: int):
+    """Vertices counted more than once in the input (merged duplicates) and, per vertex, the GFT row
+    mapping its segment's coefficients to its position: ``[(vertex, weight m-1, start, U row)]``."""
+    if g not in st.dup_rows:
+        dup = np.flatnonzero(st.multiplicity > 1)
+        rows = []
+        if dup.size:
+            start = 0
+            for b in st.bases_of(g):
+                loc = np.flatnonzero(np.isin(b.vertices, dup))
+                for li in loc:
+                    v = int(b.vertices[li])
+                    rows.append((v, float(st.multiplicity[v] - 1), start, b.U[li].copy()))
+                start += b.size
+        st.dup_rows[g] = rows
+    return st.dup_rows[g]
+
+
+# ---------------------------------------------------------------------------------------------------
+# one fragment
+# ---------------------------------------------------------------------------------------------------
 
 
 @dataclass
-class Quantized:
-    """The step-dependent part: quantized coefficients and, for the KLT, the sent temporal bases."""
-
-    Qs: list  # per cluster (rows_c, N, 3) int64 (rows_c temporal rows coded, T_c without the KLT)
-    tq: list  # per cluster (T, k1) int64 quantized KLT columns, or None
-    tbits: list  # per cluster (k1,) int64, or None
-    rows: list  # per cluster, temporal rows coded
-    tbasis: list  # per cluster (T, rows) float64 orthonormal basis the decoder rebuilds, or None
+class _Quantized:
+    Q: np.ndarray  # (T, N, 3) int64, zero rows after ``rows``
+    rows: int
+    tq: np.ndarray | None  # (T, k1) KLT columns sent
+    tbits: np.ndarray | None
+    B: np.ndarray | None  # (T, T) the encoder's orthonormal temporal basis
 
 
-def _quantize_all(prep: Prepared, step: float, rounding: float, k1s: list | None = None) -> Quantized:
-    k1s = prep.k1 if k1s is None else k1s
-    out = Quantized([], [], [], [], [])
-    for c, (C, kl) in enumerate(zip(prep.coeffs, prep.klt, strict=True)):
-        if kl is None:
-            out.Qs.append(quantize(C, step, rounding))
-            out.tq.append(None)
-            out.tbits.append(None)
-            out.rows.append(C.shape[0])
-            out.tbasis.append(None)
-            continue
-        V, energies = kl
-        T = C.shape[0]
-        k1 = T if k1s is None else min(int(k1s[c]), T)
-        bits = klt_bits(energies[:k1], step, C.shape[1] * 3, prep.leakage)
-        q = klt_quantize(V[:, :k1], bits)
-        B = temporal_basis(q, bits, T, T)
-        Q = quantize((B.T @ C.reshape(T, -1)).reshape(C.shape), step, rounding)
+class FragmentCoder:
+    """The step-independent work of one fragment, reused by every rate-control evaluation.
+
+    Parameters
+    ----------
+    ctx : FragmentContext
+    index, first : int
+        Fragment number and first frame.
+    frames : (T, N, 3) float array
+    removed : (T, U, 3) float array
+        Positions of the input vertices the cleaning removed (for the KG over the input's vertices).
+    segmentation : int
+    """
+
+    def __init__(self, ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int):
+        t0 = time.perf_counter()
+        self.ctx, self.index, self.first, self.g = ctx, int(index), int(first), int(segmentation)
+        self.state = st = shared_state(ctx)
+        X = np.asarray(frames, dtype=np.float64)
+        self.X = X
+        self.T, N = X.shape[:2]
+        self.bases = st.bases_of(self.g)
+        C = forward_spatial(X, self.bases)
+        D = 3 * N
+        self.r = 0
+        self.wq = self.we = None
+        if st.shapes is not None and self.g == 0:
+            Z = st.shapes.reshape(st.shapes.shape[0], D)
+            norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
+            use = norms > 0
+            self.r = int(np.flatnonzero(use)[-1]) + 1 if use.any() else 0
+        if self.r:
+            Z = st.shapes[: self.r].reshape(self.r, D)
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(1):
+                A = np.linalg.lstsq(Z.T, C.reshape(self.T, D).T, rcond=None)[0].T  # (T, r)
+            norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
+            delta = np.sqrt(WEIGHT_LEAKAGE * D) * ctx.shapes_step / np.maximum(norms, 1e-300)
+            self.we = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
+            self.wq = np.round(A / np.exp2(self.we)[None, :]).astype(np.int64)
+            Ahat = weights_value(self.wq, self.we)
+            with threadpool_limits(1):
+                C = C - (Ahat @ Z).reshape(C.shape)
+        self.R = C
+        self.tid = ctx.temporal
+        self.V = self.energies = None
+        if self.tid == TEMPORAL_KLT:
+            self.V, self.energies = klt_basis(C)
+            self.Y = None
+        elif self.tid == TEMPORAL_DCT:
+            import scipy.fft
+
+            self.Y = scipy.fft.dct(C, type=2, norm="ortho", axis=0, workers=1)
+        else:
+            self.Y = C
+        # KG denominator over the input's vertices (removed ones included)
+        keep = ctx.to_clean >= 0
+        Xin = np.empty((self.T, ctx.n_original, 3))
+        Xin[:, keep] = X[:, ctx.to_clean[keep]]
+        if (~keep).any():
+            Xin[:, ~keep] = removed
+        self.den = float(((Xin - Xin.mean(axis=1, keepdims=True)) ** 2).sum())
+        lo, hi = X.reshape(-1, 3).min(axis=0), X.reshape(-1, 3).max(axis=0)
+        self.diag = max(float(np.linalg.norm(hi - lo)), 1e-300)
+        self.k1 = self.T
+        self.leakage = None
+        self._bases_cache: dict = {}
+        self.seconds = {"prepare": time.perf_counter() - t0}
+
+    # -- quantization and error -------------------------------------------------------------------
+
+    def quantize(self, step: float, k1: int | None = None, leakage=None) -> _Quantized:
+        rnd = self.ctx.rounding
+        T = self.T
+        if self.tid != TEMPORAL_KLT:
+            return _Quantized(quantize(self.Y, step, rnd), T, None, None, None)
+        k1 = min(self.k1 if k1 is None else int(k1), T)
+        bits = klt_bits(self.energies[:k1], step, self.R.shape[1] * 3, leakage)
+        key = (k1, bits.tobytes())
+        if key not in self._bases_cache:
+            q = klt_quantize(self.V[:, :k1], bits)
+            self._bases_cache[key] = (q, temporal_basis(q, bits, T, T))
+        q, B = self._bases_cache[key]
+        Yb = (B.T @ self.R.reshape(T, -1)).reshape(self.R.shape)
+        Q = quantize(Yb, step, rnd)
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
-        k1 = min(k1, rows)
-        out.Qs.append(Q[:rows])
-        out.tq.append(q[:, :k1])
-        out.tbits.append(bits[:k1])
-        out.rows.append(rows)
-        out.tbasis.append(temporal_basis(q[:, :k1], bits[:k1], T, rows))
-    return out
+        k = min(k1, rows)
+        qz = _Quantized(Q, rows, q[:, :k], bits[:k], B)
+        qz.Yb = Yb
+        return qz
 
+    def error2(self, qz: _Quantized, step: float) -> float:
+        """Squared error over the input's vertices of the decoded fragment (transform domain)."""
+        Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
+        E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        err = float(np.einsum("ijk,ijk->", E, E))
+        rows = _dup_rows(self.state, self.g)
+        if rows:
+            T = self.T
+            for _v, w, start, u in rows:
+                Es = E[:, start : start + u.size, :]  # (T, n, 3) coefficient errors of the segment
+                if self.tid == TEMPORAL_KLT:
+                    Es = (qz.B @ Es.reshape(T, -1)).reshape(Es.shape)
+                elif self.tid == TEMPORAL_DCT:
+                    import scipy.fft
 
-def temporal_section(qz: Quantized) -> bytes:
-    """TEMPORAL section: per KLT cluster ``k1`` (columns sent), ``rows`` (temporal rows coded), ``k1``
-    column bit counts, the quantized columns (column by column, second differences along time,
-    zigzag, :func:`entropy.encode_uints`)."""
-    out = []
-    for q, bits, rows in zip(qz.tq, qz.tbits, qz.rows, strict=True):
-        if q is None:
-            continue
-        d2 = np.diff(np.diff(q.T, axis=1, prepend=0), axis=1, prepend=0)
-        blob = encode_uints(zigzag(d2.ravel()))
-        out.append(
-            write_uvarints([q.shape[1], rows]) + write_uvarints(bits) + write_uvarints([len(blob)]) + blob
+                    Es = scipy.fft.idct(Es, type=2, norm="ortho", axis=0, workers=1)
+                ev = np.einsum("n,tnk->tk", u, Es)
+                err += w * float(np.einsum("tk,tk->", ev, ev))
+        return err
+
+    def record(self, qz: _Quantized, step: float) -> tuple[bytes, dict]:
+        """The fragment record and its sizes."""
+        t = time.perf_counter()
+        Qr = qz.Q[: qz.rows]
+        P, index, chunks = encode_planes_block(Qr, layout_of(self.bases, qz.rows))
+        weights = encode_weights(self.wq, self.we) if self.r else b""
+        temporal = encode_temporal_block(qz.tq, qz.tbits, qz.rows) if self.tid == TEMPORAL_KLT else b""
+        side = weights + temporal + index
+        head = FragmentHead(
+            index=self.index,
+            first_frame=self.first,
+            n_frames=self.T,
+            step=float(step),
+            rounding=self.ctx.rounding,
+            bias=self.ctx.bias,
+            n_planes=P,
+            temporal=self.tid,
+            segmentation=self.g,
+            n_shapes=self.r,
+            side_length=len(side),
+            coeff_length=len(chunks),
         )
-    return b"".join(out)
+        rec = pack_fragment(head, side, chunks)
+        self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
+        sizes = {
+            "fragment heads": FRAGMENT_HEAD_SIZE,
+            "weights": len(weights),
+            "temporal": len(temporal),
+            "index": len(index),
+            "coefficients": len(chunks),
+        }
+        return rec, {"planes": P, "rows": qz.rows, "sizes": sizes}
 
+    def size(self, step: float, k1=None, leakage=None) -> int:
+        return len(self.record(self.quantize(step, k1, leakage), step)[0])
 
-def choose_klt_columns(prep: Prepared, step: float, rounding: float, bias: float, log: dict) -> list:
-    """KLT columns to send per cluster: the candidate (all, then halving: ..., 4, 2, 1, 0) of smallest
-    file; the search stops once two candidates in a row are larger than the best (sizes are unimodal
-    in practice)."""
-    Tmax = max(C.shape[0] for C in prep.coeffs)
-    cands = sorted({0, Tmax} | {1 << i for i in range(Tmax.bit_length()) if 1 << i < Tmax}, reverse=True)
-    sizes, tried = [], []
-    worse = 0
-    for k in cands:
-        data, _ = assemble(
-            prep, step, rounding, bias, _quantize_all(prep, step, rounding, [k] * len(prep.coeffs))
-        )
-        worse = worse + 1 if sizes and len(data) > min(sizes) else 0
-        sizes.append(len(data))
-        tried.append(k)
-        if worse >= 2:
-            break
-    best = tried[int(np.argmin(sizes))]
-    for k in sorted({best + best // 2, (best * 3) // 4} - set(tried)):  # between the powers of two
-        if 0 < k < Tmax:
-            data, _ = assemble(
-                prep, step, rounding, bias, _quantize_all(prep, step, rounding, [k] * len(prep.coeffs))
-            )
-            sizes.append(len(data))
+    # -- choices by coded size ----------------------------------------------------------------------
+
+    def choose_klt(self, step: float, log: dict) -> None:
+        """KLT columns to send (the candidate of smallest record: all, then halving ..., 2, 1, 0; the
+        search stops once two candidates in a row are larger than the best), then the column
+        precision (leakage budget) of smallest record."""
+        if self.tid != TEMPORAL_KLT or not self.ctx.klt_search:
+            return
+        T = self.T
+        cands = sorted({0, T} | {1 << i for i in range(T.bit_length()) if 1 << i < T}, reverse=True)
+        sizes, tried = [], []
+        worse = 0
+        for k in cands:
+            n = self.size(step, k)
+            worse = worse + 1 if sizes and n > min(sizes) else 0
+            sizes.append(n)
             tried.append(k)
-    best = tried[int(np.argmin(sizes))]
-    cands = tried
-    log["klt_columns"] = {"candidates": cands, "bytes": sizes, "chosen": best}
-    k1 = [min(best, C.shape[0]) for C in prep.coeffs]
-    # column precision: the leakage budget of smallest file (the default was measured above)
-    base = min(sizes)
-    leaks = {None: base}
-    for leak in KLT_LEAKAGE_CHOICES:
-        prep.leakage = leak
-        data, _ = assemble(prep, step, rounding, bias, _quantize_all(prep, step, rounding, k1))
-        leaks[leak] = len(data)
-    prep.leakage = min(leaks, key=lambda x: leaks[x])
-    log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": prep.leakage}
-    return k1
+            if worse >= 2:
+                break
+        best = tried[int(np.argmin(sizes))]
+        for k in sorted({best + best // 2, (best * 3) // 4} - set(tried)):  # between the powers of two
+            if 0 < k < T:
+                sizes.append(self.size(step, k))
+                tried.append(k)
+        best = tried[int(np.argmin(sizes))]
+        log["klt_columns"] = {"candidates": tried, "bytes": sizes, "chosen": best}
+        self.k1 = best
+        leaks = {None: min(sizes)}
+        for leak in KLT_LEAKAGE_CHOICES:
+            leaks[leak] = self.size(step, best, leak)
+        self.leakage = min(leaks, key=lambda x: leaks[x])
+        log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
 
 
-def reconstruct(prep: Prepared, qz: Quantized, step: float, rounding: float, bias: float) -> np.ndarray:
-    """Frames ``(F, N, 3)`` the decoder rebuilds from fully decoded quantized coefficients."""
-    anim = prep.anim
-    out = np.empty_like(anim.frames)
-    fl = np.asarray(prep.analysis.frame_labels)
-    for c, Q in enumerate(qz.Qs):
-        C = dequantize(Q, step, rounding, bias, 0)
-        out[fl == c] = inverse_cluster(C, prep.bases[c], prep.temporal, anim.n_vertices, qz.tbasis[c])
-    return out
+def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo=0.0, hi=40.0, iters=8, d0=2.0):
+    """Bisection in quality ``q`` (``step = diag * 2**-q``) for a monotone predicate.
+
+    ``ok_above``: ``ok(q)`` holds for every q above the boundary (KG target) -- else below it (rate
+    target). Returns the q on the ok side of the boundary closest to it, or None if never ok.
+    """
+    d = d0 if ok_above else -d0  # direction towards "ok"
+    q = q0
+    first = ok(q)
+    log.append([q, first])
+    good_q, bad_q = (q, None) if first else (None, q)
+    walk = -d if first else d
+    while (bad_q if first else good_q) is None:
+        q += walk
+        if not lo <= q <= hi:
+            return good_q
+        g = ok(q)
+        log.append([q, g])
+        if g:
+            good_q = q
+        else:
+            bad_q = q
+    for _ in range(iters):
+        mid = 0.5 * (good_q + bad_q)
+        g = ok(mid)
+        log.append([mid, g])
+        if g:
+            good_q = mid
+        else:
+            bad_q = mid
+    return good_q
 
 
-def assemble(prep: Prepared, step: float, rounding: float, bias: float, qz=None) -> tuple[bytes, dict]:
-    """The file for one step, and its report (bytes by section)."""
-    anim = prep.anim
-    if qz is None:
-        qz = _quantize_all(prep, step, rounding)
-    Qs = qz.Qs
-    t = time.perf_counter()
-    layouts = [layout_of(b, Q.shape[0]) for b, Q in zip(prep.bases, Qs, strict=True)]
-    P, levels, chunks = bitplane.encode_planes(Qs, layouts)
-    t_code = time.perf_counter() - t
-    S = len(Qs)
-    header = Header(
-        n_frames=anim.n_frames,
-        n_vertices=anim.n_vertices,
-        n_original=anim.cleaning.n_original,
-        n_faces=anim.n_faces,
-        n_original_faces=int(anim.cleaning.original_faces.shape[0]),
-        n_clusters=S,
-        n_planes=P,
-        temporal=prep.temporal,
-        basis=BASIS_GFT_COMBINATORIAL,
-        coder=CODER_BITPLANE_CONTEXT,
-        step=float(step),
-        rounding=rounding,
-        bias=bias,
-        max_segment=max(b.size for bs in prep.bases for b in bs),
-    )
-    lengths = np.array([[len(b) for b in row] for row in chunks], dtype=np.int64).reshape(P, S)
-    crcs = [zlib.crc32(b) for row in chunks for b in row if len(b)]
-    lev_blob = bitplane.pack_levels(levels)
-    index = (
-        write_uvarints([P, S, bitplane.N_CONTEXTS, len(lev_blob)])
-        + lev_blob
-        + write_uvarints(lengths.ravel())
-        + struct.pack(f"<{len(crcs)}I", *crcs)
-    )
-    coeff = b"".join(b for row in chunks for b in row)
-    sections = [
-        (SECTION_HEADER, pack_header(header)),
-        (SECTION_NAMES, prep.fixed_sections[SECTION_NAMES]),
-        (SECTION_CONNECTIVITY, prep.fixed_sections[SECTION_CONNECTIVITY]),
-        (SECTION_CLEANING, prep.fixed_sections[SECTION_CLEANING]),
-        (SECTION_LABELS, prep.fixed_sections[SECTION_LABELS]),
-        (SECTION_TEMPORAL, temporal_section(qz)),
-        (SECTION_INDEX, index),
-        (SECTION_COEFFICIENTS, coeff),
-    ]
-    data = write_container(sections)
-    by_section = {SECTION_NAMES_BY_ID[sid]: len(p) for sid, p in sections}
-    by_section["container"] = len(data) - sum(by_section.values())
+def _input_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> float:
+    """Squared error over the input's vertices (merged duplicates counted as often as listed,
+    removed vertices exact)."""
+    D = X - Xhat
+    e = np.einsum("tnk,tnk->n", D, D)
+    keep = ctx.to_clean >= 0
+    m = np.bincount(ctx.to_clean[keep], minlength=X.shape[1])
+    return float((e * m).sum())
+
+
+def encode_fragment(ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int = 0):
+    """Code one fragment: returns ``(record bytes, report dict)``.
+
+    The report holds the fragment's ``frames`` [first, stop), ``bytes``, ``step``, ``planes``, KLT
+    choices, ``err2`` / ``den`` (squared error and KG denominator of the decoded record over the
+    input's vertices), ``kg`` and seconds.
+    """
+    from .decode import decode_fragment
+
+    t0 = time.perf_counter()
+    fc = FragmentCoder(ctx, index, first, frames, removed, segmentation)
+    rate = ctx.rate
+    log: dict = {}
+    if rate.kind == "step":
+        step = float(rate.value)
+        fc.choose_klt(step, log)
+    elif rate.kind == "kg":
+        target2 = (rate.value / 100.0) ** 2 * fc.den
+        evals = log.setdefault("kg_evaluations", [])
+
+        def ok(q, k1=None, leak=None):
+            step = fc.diag * 2.0**-q
+            e2 = fc.error2(fc.quantize(step, k1, leak), step)
+            evals.append([q, 100.0 * np.sqrt(e2 / fc.den) if fc.den > 0 else None])
+            return e2 <= target2
+
+        if fc.den <= 0:  # every frame a single point: code finely
+            step = fc.diag * 2.0**-30
+            fc.choose_klt(step, log)
+        else:
+            q = _boundary(ok, DEFAULT_QUALITY, True, log.setdefault("kg_steps", []), iters=4)
+            if q is None:
+                raise ParameterError(
+                    f"fragment {index}: target KG {rate.value} cannot be reached even at the finest step"
+                )
+            fc.choose_klt(fc.diag * 2.0**-q, log)
+            q = _boundary(lambda x: ok(x, fc.k1, fc.leakage), q, True, log["kg_steps"], d0=0.25, iters=7)
+            step = fc.diag * 2.0**-q
+    elif rate.kind == "bytes":
+        budget = int(np.floor(rate.value * fc.T))
+        fc.choose_klt(fc.diag * 2.0**-DEFAULT_QUALITY, log)
+        evals = log.setdefault("size_evaluations", [])
+
+        def fits(q):
+            n = fc.size(fc.diag * 2.0**-q, fc.k1, fc.leakage)
+            evals.append([q, n])
+            return n <= budget
+
+        q = _boundary(fits, DEFAULT_QUALITY, False, log.setdefault("size_steps", []), iters=6)
+        if q is None:
+            raise ParameterError(
+                f"fragment {index} (frames {first}..{first + fc.T - 1}): {budget} bytes cannot hold it "
+                "even at the coarsest step"
+            )
+        step = fc.diag * 2.0**-q
+    else:  # pragma: no cover - built by encode_stream
+        raise ParameterError(f"unknown rate control {rate.kind!r}")
+    qz = fc.quantize(step, fc.k1, fc.leakage)
+    rec, info = fc.record(qz, step)
+    # decode the record exactly as a reader will, for the report (and the KG target's guarantee)
+    what = f"fragment {index}"
+    while True:
+        Xhat = decode_fragment(fc.state, rec, what)[0]
+        err2 = _input_error2(ctx, fc.X, Xhat)
+        if rate.kind != "kg" or fc.den <= 0 or err2 <= (rate.value / 100.0) ** 2 * fc.den:
+            break
+        step *= 0.99  # the bisection measured the same error: only rounding can land here
+        qz = fc.quantize(step, fc.k1, fc.leakage)
+        rec, info = fc.record(qz, step)
+    fc.seconds["total"] = time.perf_counter() - t0
     report = {
-        "bytes": len(data),
-        "bpvf": bpvf(len(data), anim.n_frames, anim.cleaning.n_original),
-        "bytes_by_section": by_section,
+        "index": int(index),
+        "frames": [int(first), int(first) + fc.T],
+        "bytes": len(rec),
         "step": float(step),
-        "planes": P,
-        "seconds_coding": t_code,
+        "planes": info["planes"],
+        "rows": info["rows"],
+        "klt_columns": int(qz.tq.shape[1]) if qz.tq is not None else None,
+        "shapes": fc.r,
+        "sizes": info["sizes"],
+        "err2": err2,
+        "den": fc.den,
+        "kg": 100.0 * np.sqrt(err2 / fc.den) if fc.den > 0 else (0.0 if err2 == 0 else float("inf")),
+        "rate_search": log,
+        "seconds": fc.seconds,
     }
-    return data, report
+    return rec, report
+
+
+def _encode_job(ctx: FragmentContext, job: tuple, frames, removed):
+    """The unit of work run by :mod:`~meshlab_motion.codec.jobs` (importable by worker processes)."""
+    index, first, _stop, g = job
+    return encode_fragment(ctx, index, first, frames, removed, g)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the file
+# ---------------------------------------------------------------------------------------------------
 
 
 def input_kg(anim: Animation, frames: np.ndarray) -> float:
     """KG error (percent) of cleaned ``frames`` against ``anim``, over the vertices of the input files
     (``sequence.restore_input_order``: merged duplicates counted as often as the input lists them,
     removed vertices exact); the plain KG when nothing was cleaned."""
+    from .. import metrics
+    from ..sequence import restore_input_order
+
     cl = anim.cleaning
     if cl.is_identity:
         return metrics.kg_error(anim.frames, frames)
@@ -346,6 +573,393 @@ def _check_rate_args(step, quality, target_kg, target_bpvf):
         raise ParameterError(f"quality must be in [0, 40], got {quality}")
 
 
+def _shapes_section(samples: np.ndarray, bases: list, r: int, step_z: float, rounding: float, bias: float):
+    """The SHAPES section from sampled frames ``(m, N, 3)``: the top ``r`` principal shapes of their
+    GFT coefficients (RMS-scaled: ``sigma_j v_j / sqrt(m)``), quantized with ``step_z``.
+
+    Returns ``(section bytes, Q (r, N, 3) int64)``.
+    """
+    import struct
+
+    from threadpoolctl import threadpool_limits
+
+    C = forward_spatial(samples, bases)
+    m = C.shape[0]
+    with threadpool_limits(1):
+        _, s, Wt = np.linalg.svd(C.reshape(m, -1), full_matrices=False)
+    r = min(int(r), s.size)
+    # deterministic signs: the largest entry of every shape positive
+    j = np.argmax(np.abs(Wt[:r]), axis=1)
+    sign = np.where(Wt[np.arange(r), j] < 0, -1.0, 1.0)
+    Z = (sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]
+    Q = quantize(Z.reshape(r, *C.shape[1:]), step_z, rounding)
+    P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
+    head = write_uvarints([r]) + struct.pack(
+        "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
+    )
+    return head + index + chunks, Q
+
+
+def _token(*parts) -> str:
+    h = hashlib.sha1()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            h.update(str(p.shape).encode())
+            h.update(np.ascontiguousarray(p).tobytes())
+        else:
+            h.update(repr(p).encode())
+    return h.hexdigest()
+
+
+@dataclass
+class _Plan:
+    """What the parent decides before any fragment is coded."""
+
+    analysis: object
+    sections: list
+    ctx: FragmentContext
+    jobs: list
+    header: SequenceHeader
+    seconds: dict = field(default_factory=dict)
+
+
+def _prepare(
+    source: fr.FrameSource,
+    params,
+    *,
+    step,
+    quality,
+    target_kg,
+    target_bpvf,
+    analysis,
+    temporal,
+    rounding,
+    bias,
+    fragment_frames,
+    boundaries,
+    shapes,
+    attributes,
+    klt_search,
+    progress,
+) -> _Plan:
+    if temporal not in TEMPORAL_IDS:
+        raise ParameterError(f"temporal transform must be one of {sorted(TEMPORAL_IDS)}, got {temporal!r}")
+    tid = TEMPORAL_IDS[temporal]
+    fr.check_plan_args(fragment_frames, boundaries)
+    if isinstance(shapes, bool) or not isinstance(shapes, (int, np.integer)) or not 0 <= shapes <= 256:
+        raise ParameterError(f"shapes must be an integer in [0, 256], got {shapes!r}")
+    if attributes is not None and not isinstance(attributes, (bytes, bytearray)):
+        raise ParameterError("attributes must be the bytes of an ATTRIBUTES section")
+    sec: dict = {}
+    F, N = source.n_frames, source.n_vertices
+    # one scan when the box (quality), the motion (boundaries, clusters) or samples (shapes) are needed
+    need_motion = (analysis is None and params.clusters > 1) or (
+        boundaries == "motion" and F > fragment_frames
+    )
+    need_samples = shapes > 0 or (analysis is None and params.segments > 1)
+    need_box = step is None and target_kg is None and target_bpvf is None
+    scanned = None
+    if need_motion or need_samples or need_box:
+        scanned = fr.scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
+    t = time.perf_counter()
+    ca = fr.analyse_source(
+        source,
+        params,
+        fragment_frames=fragment_frames,
+        boundaries=boundaries,
+        analysis=analysis,
+        scanned=scanned,
+        progress=progress,
+    )
+    sec.update(ca.seconds)
+    sec["analysis"] = time.perf_counter() - t
+    seg = ca.segment_labels
+    t = time.perf_counter()
+    cl = source.cleaning
+    sections = [
+        (SECTION_NAMES, encode_names(source.names)),
+        (SECTION_CONNECTIVITY, encode_faces(cl.original_faces)),
+    ]
+    derived = derive_clean_faces(cl.original_faces, cl.to_clean)
+    record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
+    cleaning = write_uvarints([len(record)]) + record
+    if np.array_equal(derived, source.faces):
+        cleaning += b"\x00"
+    else:  # cleaned faces not derivable from the input faces: store them too
+        cleaning += b"\x01" + encode_faces(source.faces)
+    sections.append((SECTION_CLEANING, cleaning))
+    sections.append((SECTION_LABELS, encode_segmentations(seg, source.faces)))
+    if attributes:
+        sections.append((SECTION_ATTRIBUTES, bytes(attributes)))
+    # rate control of the fragments
+    if target_kg is not None:
+        rate = Rate("kg", float(target_kg))
+    elif target_bpvf is not None:
+        rate = Rate("bytes", 0.0)  # filled in below, once the side information is known
+    else:
+        if step is None:
+            diag = max(scanned.diagonal, 1e-300)
+            step = diag * 2.0 ** -(DEFAULT_QUALITY if quality is None else quality)
+        rate = Rate("step", float(step))
+    shapes_q, step_z = None, 0.0
+    if shapes > 0:
+        if len(seg) > 1:
+            raise ParameterError("shared shapes need one spatial segmentation (clusters = 1)")
+        from .decode import SharedState
+
+        st = SharedState(N, source.faces, list(seg))
+        bases0 = st.bases_of(0)
+        step_z = _pilot_step(source, ca, st, rate, tid, rounding, bias, cl) * SHAPE_STEP_FACTOR
+        payload, shapes_q = _shapes_section(scanned.samples, bases0, shapes, step_z, rounding, bias)
+        sections.append((SECTION_SHAPES, payload))
+    frags = ca.fragments()
+    header = SequenceHeader(
+        n_frames=F,
+        n_vertices=N,
+        n_original=cl.n_original,
+        n_faces=int(source.faces.shape[0]),
+        n_original_faces=int(cl.original_faces.shape[0]),
+        n_fragments=len(frags),
+        n_segmentations=len(seg),
+        basis=BASIS_GFT_COMBINATORIAL,
+        coder=CODER_BITPLANE_CONTEXT,
+        max_segment=max(int(np.bincount(s).max()) for s in seg),
+        max_fragment=max(b - a for a, b, _ in frags),
+        n_shapes=0 if shapes_q is None else int(shapes_q.shape[0]),
+    )
+    sections.insert(0, (SECTION_HEADER, pack_sequence_header(header)))
+    if rate.kind == "bytes":
+        outside = len(write_container(sections)) + 4 + TABLE_ENTRY_SIZE * len(frags) + TRAILER_SIZE
+        per_frame = (target_bpvf * F * cl.n_original / 8.0 - outside) / F
+        if per_frame <= 0:
+            raise ParameterError(
+                f"target {target_bpvf} bpvf cannot be reached: the side information alone (connectivity, "
+                f"labels, names, cleaning map, fragment table: {outside} bytes) is "
+                f"{bpvf(outside, F, cl.n_original):.3f} bpvf"
+            )
+        rate = Rate("bytes", per_frame)
+    ctx = FragmentContext(
+        token=_token(source.faces, *seg, cl.to_clean, shapes_q, step_z, tid, rounding, bias, rate),
+        n_vertices=N,
+        faces=source.faces,
+        segment_labels=tuple(seg),
+        to_clean=np.asarray(cl.to_clean, dtype=np.int64),
+        n_original=cl.n_original,
+        temporal=tid,
+        rounding=rounding,
+        bias=bias,
+        rate=rate,
+        shapes_q=shapes_q,
+        shapes_step=step_z,
+        klt_search=klt_search,
+    )
+    sec["side_info"] = time.perf_counter() - t
+    jobs = [(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
+    return _Plan(ca, sections, ctx, jobs, header, sec)
+
+
+def _pilot_step(source, ca, st, rate: Rate, tid, rounding, bias, cl) -> float:
+    """The step the first fragment would take without shapes (the shapes are quantized relative to it)."""
+    if rate.kind == "step":
+        return rate.value
+    a, b, g = ca.fragments()[0]
+    pilot_rate = rate if rate.kind == "kg" else Rate("bytes", rate.value or 1e9)
+    ctx = FragmentContext(
+        token=_token("pilot", source.faces, *ca.segment_labels, tid, rounding, bias, pilot_rate),
+        n_vertices=source.n_vertices,
+        faces=source.faces,
+        segment_labels=tuple(ca.segment_labels),
+        to_clean=np.asarray(cl.to_clean, dtype=np.int64),
+        n_original=cl.n_original,
+        temporal=tid,
+        rounding=rounding,
+        bias=bias,
+        rate=pilot_rate,
+        klt_search=False,
+    )
+    keep = ctx.to_clean >= 0
+    st.multiplicity = np.bincount(ctx.to_clean[keep], minlength=ctx.n_vertices)
+    _STATES[ctx.token] = st
+    _, rep = encode_fragment(ctx, 0, a, source.frames(a, b), cl.removed_positions[a:b], g)
+    return rep["step"]
+
+
+def encode_stream(
+    source,
+    params,
+    output=None,
+    *,
+    step: float | None = None,
+    quality: float | None = None,
+    target_kg: float | None = None,
+    target_bpvf: float | None = None,
+    analysis=None,
+    temporal: str = DEFAULT_TEMPORAL,
+    rounding: float = DEFAULT_ROUNDING,
+    bias: float = DEFAULT_BIAS,
+    fragment_frames: int = DEFAULT_FRAGMENT_FRAMES,
+    boundaries: str = DEFAULT_BOUNDARIES,
+    shapes: int = DEFAULT_SHAPES,
+    attributes: bytes | None = None,
+    workers: int | None = None,
+    scheduler=None,
+    klt_search: bool = True,
+    progress=None,
+) -> dict:
+    """Compress a sequence read fragment by fragment, writing the file as the fragments are coded.
+
+    Parameters
+    ----------
+    source : FrameSource or Animation
+        The frames (``FrameSource.read(start, stop)`` is called once per fragment, plus once over the
+        whole sequence by the analysis when the motion, the box or frame samples are needed).
+    params : method.Params
+        Method parameters (clusters, segments, seeds, segment sizes, ...).
+    output : path, binary file object, or None
+        Where the file goes: a path is written atomically (temporary file beside it, renamed when
+        complete); a file object is written sequentially (a pipe works); None keeps the bytes in the
+        report (``report["data"]``).
+    step, quality, target_kg, target_bpvf : float, optional
+        Rate control, at most one (see the module docstring); default ``quality=DEFAULT_QUALITY``.
+    analysis : method.Analysis, optional
+        Use its temporal clusters and spatial segments (each cluster's runs are split into fragments).
+    temporal : {"klt", "dct", "none"}
+        Transform along time inside each fragment.
+    rounding, bias : float
+        Quantizer rounding offset and reconstruction point (see ``quantize``).
+    fragment_frames : int
+        Longest fragment; ``>= F`` gives one fragment (one temporal block, as version 1 coded).
+    boundaries : {"motion", "fixed"}
+        Fragment boundaries at the motion (curvature/torsion, ``fragments.motion_cuts``) or at equal
+        lengths.
+    shapes : int
+        Shared shapes (0: none).
+    attributes : bytes, optional
+        Payload of the ATTRIBUTES section (``codec/attributes.py``), stored once.
+    workers : int, optional
+        Local worker processes coding fragments (``None`` / 1: this process).
+    scheduler : str or dask.distributed.Client, optional
+        Run the fragment jobs on a Dask cluster (address, or a client); needs the ``dask`` extra.
+    klt_search : bool
+        Choose the KLT columns and their precision by coded size (True) or send them all.
+    progress : callable, optional
+        Called with a short status string ("fragment 3/8") as work advances.
+
+    Returns
+    -------
+    dict
+        ``bytes``, ``bpvf``, ``bytes_by_section``, ``step`` (median over fragments), ``planes``,
+        ``kg`` (of the decoded file over the input's vertices), ``fragments`` (per fragment: frames,
+        bytes, bpvf, step, kg, KLT columns), ``analysis`` (the CodecAnalysis), ``seconds``; and
+        ``data`` when ``output`` is None.
+    """
+    from . import jobs as jobs_mod
+
+    if isinstance(source, Animation):
+        source = fr.FrameSource.from_animation(source)
+    if not isinstance(source, fr.FrameSource):
+        raise ParameterError(f"source must be a FrameSource or an Animation, got {type(source).__name__}")
+    _check_rate_args(step, quality, target_kg, target_bpvf)
+    if not 0.0 <= rounding <= 0.5 or not 0.0 <= bias <= 1.0:
+        raise ParameterError(f"rounding must be in [0, 0.5] and bias in [0, 1], got {rounding}, {bias}")
+    rounding, bias = header_fraction(rounding), header_fraction(bias)
+    jobs_mod.check_workers(workers, scheduler)
+    t0 = time.perf_counter()
+    plan = _prepare(
+        source,
+        params,
+        step=step,
+        quality=quality,
+        target_kg=target_kg,
+        target_bpvf=target_bpvf,
+        analysis=analysis,
+        temporal=temporal,
+        rounding=rounding,
+        bias=bias,
+        fragment_frames=fragment_frames,
+        boundaries=boundaries,
+        shapes=shapes,
+        attributes=attributes,
+        klt_search=klt_search,
+        progress=progress,
+    )
+    t_enc = time.perf_counter()
+    cl = source.cleaning
+
+    def job_inputs():
+        for job in plan.jobs:
+            _, a, b, _ = job
+            yield job, source.frames(a, b), np.ascontiguousarray(cl.removed_positions[a:b])
+
+    path = tmp = None
+    if output is None:
+        out = io.BytesIO()
+    elif isinstance(output, (str, Path)):
+        path = Path(output)
+        if path.is_dir():
+            raise ParameterError(f"{output}: is a folder, expected a file name")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        from ..exchange.atomic import _temp_beside
+
+        out, tmp = _temp_beside(path)
+    else:
+        out = output
+    reports = []
+    try:
+        writer = ContainerWriter(out, plan.sections)
+        n = len(plan.jobs)
+        for k, (rec, rep) in enumerate(
+            jobs_mod.run_ordered(_encode_job, plan.ctx, job_inputs(), workers, scheduler)
+        ):
+            job = plan.jobs[k]
+            writer.add(job[1], job[2] - job[1], rec, job[3])
+            reports.append(rep)
+            if progress is not None:
+                progress(f"fragment {k + 1}/{n}")
+        size = writer.finish()
+        if path is not None:
+            out.close()
+            os.replace(tmp, path)
+    except BaseException:
+        if path is not None:
+            out.close()
+            tmp.unlink(missing_ok=True)
+        raise
+    seconds = dict(plan.seconds)
+    seconds["fragments"] = time.perf_counter() - t_enc
+    seconds["encode"] = time.perf_counter() - t0
+    N0 = cl.n_original
+    by_section = {SECTION_NAMES_BY_ID[sid]: len(p) for sid, p in plan.sections}
+    for key in ("fragment heads", "weights", "temporal", "index", "coefficients"):
+        by_section[key] = sum(r["sizes"][key] for r in reports)
+    by_section["fragment table"] = 4 + TABLE_ENTRY_SIZE * len(reports) + TRAILER_SIZE
+    by_section["container"] = size - sum(by_section.values())
+    err2 = sum(r["err2"] for r in reports)
+    den = sum(r["den"] for r in reports)
+    for r in reports:
+        r["bpvf"] = bpvf(r["bytes"], r["frames"][1] - r["frames"][0], N0)
+    report = {
+        "bytes": size,
+        "bpvf": bpvf(size, source.n_frames, N0),
+        "bytes_by_section": by_section,
+        "step": float(np.median([r["step"] for r in reports])),
+        "planes": max(r["planes"] for r in reports),
+        "kg": 100.0 * np.sqrt(err2 / den) if den > 0 else (0.0 if err2 == 0 else float("inf")),
+        "n_fragments": len(reports),
+        "fragment_frames": int(fragment_frames),
+        "boundaries": boundaries,
+        "shapes": plan.header.n_shapes,
+        "fragments": reports,
+        "analysis": plan.analysis,
+        "seconds": seconds,
+    }
+    if output is None:
+        report["data"] = out.getvalue()
+    if target_bpvf is not None and report["bpvf"] > target_bpvf:  # pragma: no cover - budgets guarantee
+        raise ParameterError(f"cannot reach {target_bpvf} bpvf")
+    return report
+
+
 def encode_animation(
     anim: Animation,
     params,
@@ -360,28 +974,24 @@ def encode_animation(
     bias: float = DEFAULT_BIAS,
     return_report: bool = False,
     progress=None,
+    **options,
 ):
-    """Compress an animation to the bytes of an ``.mmc`` file.
+    """Compress an in-memory animation to the bytes of an ``.mmc`` file (format version 2).
 
     Parameters
     ----------
     anim : Animation
         ``frames (F, N, 3)``, ``faces (M, 3)``, names, cleaning record.
     params : method.Params
-        Method parameters (clusters, segments, alpha, seeds, ...).
-    step, quality, target_kg, target_bpvf : float, optional
-        Rate control, at most one (see the module docstring); default ``quality=DEFAULT_QUALITY``.
-    analysis : method.Analysis, optional
-        Reuse an analysis already computed for ``anim`` with ``params``.
-    temporal : {"klt", "dct", "none"}
-        Transform along time inside each temporal cluster: a temporal PCA whose basis is sent
-        (default), an orthonormal DCT-II, or none.
-    rounding, bias : float
-        Quantizer rounding offset and reconstruction point (see ``quantize``).
+    step, quality, target_kg, target_bpvf, analysis, temporal, rounding, bias
+        As :func:`encode_stream`.
     return_report : bool
-        Also return a JSON-ready dict: ``bytes``, ``bpvf``, ``bytes_by_section``, ``step``, ``kg``
-        (of the decoded file vs ``anim.frames``, over the input's vertices: :func:`input_kg`),
-        seconds.
+        Also return the JSON-ready report: ``bytes``, ``bpvf``, ``bytes_by_section``, ``step``,
+        ``kg`` (of the decoded file vs ``anim.frames``, over the input's vertices), ``fragments``,
+        seconds, ``rate_search`` (per fragment).
+    **options
+        ``fragment_frames``, ``boundaries``, ``shapes``, ``attributes``, ``workers``, ``scheduler``,
+        ``klt_search`` of :func:`encode_stream`.
 
     Returns
     -------
@@ -389,131 +999,25 @@ def encode_animation(
     """
     if not isinstance(anim, Animation):
         raise ParameterError(f"anim must be an Animation, got {type(anim).__name__}")
-    _check_rate_args(step, quality, target_kg, target_bpvf)
-    if not 0.0 <= rounding <= 0.5 or not 0.0 <= bias <= 1.0:
-        raise ParameterError(f"rounding must be in [0, 0.5] and bias in [0, 1], got {rounding}, {bias}")
-    rounding, bias = header_fraction(rounding), header_fraction(bias)
-    t0 = time.perf_counter()
-    prep = prepare(anim, params, analysis=analysis, temporal=temporal, progress=progress)
-    diag = max(anim.bbox_diagonal(), 1e-300)
-    search = {}
-    klt = prep.temporal == TEMPORAL_KLT
-    if target_kg is not None:
-        step = _step_for_kg(prep, target_kg, rounding, bias, diag, search, iters=4 if klt else 8)
-        if klt:  # choose the KLT columns at that step, then search the step again with them
-            prep.k1 = choose_klt_columns(prep, step, rounding, bias, search)
-            q1 = -np.log2(step / diag)
-            step = _step_for_kg(prep, target_kg, rounding, bias, diag, search, q0=q1, d0=0.25, iters=7)
-    elif target_bpvf is not None:
-        if klt:
-            prep.k1 = choose_klt_columns(prep, diag * 2.0**-DEFAULT_QUALITY, rounding, bias, search)
-        step = _step_for_bpvf(prep, target_bpvf, rounding, bias, diag, search)
-    else:
-        if step is None:
-            step = diag * 2.0 ** -(DEFAULT_QUALITY if quality is None else quality)
-        if klt:
-            prep.k1 = choose_klt_columns(prep, step, rounding, bias, search)
-    data, report = assemble(prep, step, rounding, bias)
-    if target_bpvf is not None and report["bpvf"] > target_bpvf:  # pragma: no cover - search guarantees
-        raise ParameterError(f"cannot reach {target_bpvf} bpvf")
-    report["seconds_encode"] = time.perf_counter() - t0
-    if target_kg is not None or return_report:
-        from .decode import decode_bytes
-
-        dec = decode_bytes(data, _bases=prep.bases)
-        kg = input_kg(anim, dec.animation.frames)
-        report["kg"] = kg
-        if target_kg is not None and kg > target_kg:
-            # bisection ran on the same reconstruction, so this only guards against surprises
-            while kg > target_kg:
-                step *= 0.9
-                data, report = assemble(prep, step, rounding, bias)
-                dec = decode_bytes(data, _bases=prep.bases)
-                kg = input_kg(anim, dec.animation.frames)
-                report["kg"] = kg
-    report["seconds"] = dict(prep.seconds)
-    report["rate_search"] = search
-    return (data, report) if return_report else data
-
-
-def _boundary(
-    ok,
-    q0: float,
-    ok_above: bool,
-    log: list,
-    *,
-    lo: float = 0.0,
-    hi: float = 40.0,
-    iters: int = 8,
-    d0: float = 2.0,
-):
-    """Bisection in quality ``q`` (``step = diag * 2**-q``) for a monotone predicate.
-
-    ``ok_above``: ``ok(q)`` holds for every q above the boundary (KG target) -- else below it (rate
-    target). Returns the q on the ok side of the boundary closest to it, or None if never ok.
-    """
-    d = d0 if ok_above else -d0  # direction towards "ok"
-    q = q0
-    first = ok(q)
-    log.append([q, first])
-    # Bracket the boundary: walk away from "ok" while ok, towards it while not.
-    good_q, bad_q = (q, None) if first else (None, q)
-    walk = -d if first else d
-    while (bad_q if first else good_q) is None:
-        q += walk
-        if not lo <= q <= hi:
-            return good_q
-        g = ok(q)
-        log.append([q, g])
-        if g:
-            good_q = q
-        else:
-            bad_q = q
-    for _ in range(iters):
-        mid = 0.5 * (good_q + bad_q)
-        g = ok(mid)
-        log.append([mid, g])
-        if g:
-            good_q = mid
-        else:
-            bad_q = mid
-    return good_q
-
-
-def _step_for_kg(
-    prep, target, rounding, bias, diag, log, q0: float = DEFAULT_QUALITY, d0: float = 2.0, iters: int = 8
-) -> float:
-    """Largest step whose reconstruction has KG <= target (over the input's vertices)."""
-    evals = log.setdefault("kg_evaluations", [])
-
-    def ok(q):
-        step = diag * 2.0**-q
-        e = input_kg(prep.anim, reconstruct(prep, _quantize_all(prep, step, rounding), step, rounding, bias))
-        evals.append([q, e])
-        return e <= target
-
-    q = _boundary(ok, q0, True, log.setdefault("kg_steps", []), d0=d0, iters=iters)
-    if q is None:
-        raise ParameterError(f"target KG {target} cannot be reached even at the finest step")
-    return diag * 2.0**-q
-
-
-def _step_for_bpvf(prep, target, rounding, bias, diag, log) -> float:
-    """Finest step whose whole file is <= target bpvf."""
-    anim = prep.anim
-    evals = log.setdefault("bpvf_evaluations", [])
-
-    def ok(q):
-        _, rep = assemble(prep, diag * 2.0**-q, rounding, bias)
-        evals.append([q, rep["bpvf"]])
-        return rep["bpvf"] <= target
-
-    q = _boundary(ok, DEFAULT_QUALITY, False, log.setdefault("bpvf_steps", []), iters=6)
-    if q is None:
-        fixed = sum(len(b) for b in prep.fixed_sections.values())
-        raise ParameterError(
-            f"target {target} bpvf cannot be reached: the side information alone (connectivity, "
-            f"labels, names, cleaning map: {fixed} bytes) is "
-            f"{bpvf(fixed, anim.n_frames, anim.cleaning.n_original):.3f} bpvf"
-        )
-    return diag * 2.0**-q
+    rep = encode_stream(
+        fr.FrameSource.from_animation(anim),
+        params,
+        None,
+        step=step,
+        quality=quality,
+        target_kg=target_kg,
+        target_bpvf=target_bpvf,
+        analysis=analysis,
+        temporal=temporal,
+        rounding=rounding,
+        bias=bias,
+        progress=progress,
+        **options,
+    )
+    data = rep.pop("data")
+    if not return_report:
+        return data
+    rep.pop("analysis")
+    rep["seconds_encode"] = rep["seconds"]["encode"]
+    rep["rate_search"] = [r.pop("rate_search") for r in rep["fragments"]]
+    return data, rep

@@ -1,4 +1,5 @@
-"""Small records of a file: frame names, cluster and segment labels, the cleaning map.
+"""Small records of a file: frame names, cluster and segment labels, the cleaning map, and (version 2)
+the blocks of a fragment record (bit-plane index, temporal basis, shape weights).
 
 Each ``encode_*`` returns the bytes of one section and each ``decode_*`` checks what it reads against
 the counts of the header, raising ``BitstreamError`` with the section's name.
@@ -20,7 +21,9 @@ from .entropy import (
     encode_uints,
     probabilities_from_counts,
     read_uvarints,
+    unzigzag,
     write_uvarints,
+    zigzag,
 )
 
 # ----------------------------------------------------------------------------------------------------
@@ -325,3 +328,167 @@ def decode_cleaning(
         raise BitstreamError(f"{what}: removed positions have the wrong size")
     rp = np.frombuffer(raw, dtype="<f8").astype(np.float64).reshape(n_frames, int(U), 3)
     return t, rp
+
+
+# ----------------------------------------------------------------------------------------------------
+# version 2: segmentations, bit-plane blocks, temporal bases, shape weights, shared shapes
+# ----------------------------------------------------------------------------------------------------
+
+
+def encode_segmentations(segment_labels: list[np.ndarray], faces: np.ndarray) -> bytes:
+    """LABELS section of a version-2 file: ``varint G``, ``G`` segment counts, then every labelling
+    along the mesh's spanning forest (as in version 1; the frame labels are the fragments')."""
+    ks = [int(np.max(s)) + 1 for s in segment_labels]
+    parent = spanning_parents(faces, segment_labels[0].shape[0])
+    out = [write_uvarints([len(ks)]), write_uvarints(ks)]
+    for s, k in zip(segment_labels, ks, strict=True):
+        out.append(_encode_tree_labels(s, k, parent))
+    return b"".join(out)
+
+
+def decode_segmentations(buf: bytes, n_segmentations: int, n_vertices: int, faces: np.ndarray) -> list:
+    what = "labels section"
+    (G,), pos = read_uvarints(buf, 1, 0, what=what)
+    if G != n_segmentations:
+        raise BitstreamError(f"{what}: {G} segmentations, header says {n_segmentations}")
+    ks, pos = read_uvarints(buf, int(G), pos, what=what)
+    if (ks < 1).any() or (ks > n_vertices).any():
+        raise BitstreamError(f"{what}: implausible segment count")
+    parent = spanning_parents(faces, n_vertices)
+    segs = []
+    for g, k in enumerate(ks):
+        s, pos = _decode_tree_labels(buf, pos, parent, int(k), f"{what} (segmentation {g})")
+        if np.bincount(s, minlength=int(k)).min() == 0:
+            raise BitstreamError(f"{what} (segmentation {g}): a segment has no vertex")
+        segs.append(s)
+    if pos != len(buf):
+        raise BitstreamError(f"{what}: {len(buf) - pos} trailing bytes")
+    return segs
+
+
+def encode_planes_block(Q: np.ndarray, layout) -> tuple[int, bytes, bytes]:
+    """Bit-plane code one block of quantized coefficients ``(rows, N, 3)``.
+
+    Returns ``(P, index, chunks)``: ``index`` = ``varint C`` (contexts), ``varint`` length + zlib
+    level table (``bitplane.pack_levels``), ``P`` varint chunk lengths (top plane first), one ``u32``
+    CRC32 per non-empty chunk; ``chunks`` = the chunks back to back.
+    """
+    import struct
+
+    from . import bitplane
+
+    P, levels, chunks = bitplane.encode_planes([Q], [layout])
+    flat = [row[0] for row in chunks]
+    lev = bitplane.pack_levels(levels)
+    crcs = [zlib.crc32(c) for c in flat if c]
+    index = (
+        write_uvarints([bitplane.N_CONTEXTS, len(lev)])
+        + lev
+        + write_uvarints([len(c) for c in flat])
+        + struct.pack(f"<{len(crcs)}I", *crcs)
+    )
+    return P, index, b"".join(flat)
+
+
+def read_planes_index(buf: bytes, pos: int, n_planes: int, what: str):
+    """Inverse of the index of :func:`encode_planes_block`: ``(levels, lengths, crcs, pos)``."""
+    import struct
+
+    from . import bitplane
+
+    (C, nlev), pos = read_uvarints(buf, 2, pos, what=what)
+    if C != bitplane.N_CONTEXTS:
+        raise BitstreamError(f"{what}: {C} contexts, this coder has {bitplane.N_CONTEXTS}")
+    if pos + nlev > len(buf):
+        raise BitstreamError(f"{what}: truncated level table")
+    P = int(n_planes)
+    try:
+        raw = zlib.decompressobj().decompress(buf[pos : pos + nlev], P * C + 1)
+    except zlib.error as exc:
+        raise BitstreamError(f"{what}: corrupt level table ({exc})") from None
+    if len(raw) != P * C:
+        raise BitstreamError(f"{what}: level table of {len(raw)} bytes, expected {P * C}")
+    levels = bitplane.unpack_levels(raw, P, int(C))
+    bitplane.check_levels(levels)
+    pos += int(nlev)
+    lengths, pos = read_uvarints(buf, P, pos, what=what)
+    n_crc = int((lengths > 0).sum())
+    if pos + 4 * n_crc > len(buf):
+        raise BitstreamError(f"{what}: truncated chunk CRCs")
+    crcs = np.array(struct.unpack_from(f"<{n_crc}I", buf, pos), dtype=np.int64)
+    return levels, lengths, crcs, pos + 4 * n_crc
+
+
+def split_chunks(data: bytes, lengths: np.ndarray, crcs: np.ndarray, what: str) -> tuple[list, bool]:
+    """Chunks of ``data`` (possibly cut short): the complete ones CRC-checked, ``None`` from the first
+    incomplete one on. Returns ``(chunks, complete)``."""
+    out: list = []
+    pos, k = 0, 0
+    complete = True
+    for p, n in enumerate(int(x) for x in lengths):
+        piece = data[pos : pos + n]
+        if not complete or len(piece) < n:
+            complete = False
+            out.append(None)
+            continue
+        if n and zlib.crc32(piece) != int(crcs[k]):
+            raise BitstreamError(f"CRC mismatch in {what} chunk (plane {len(lengths) - 1 - p})")
+        out.append(piece)
+        if n:
+            k += 1
+        pos += n
+    return out, complete
+
+
+def encode_temporal_block(q: np.ndarray, bits: np.ndarray, rows: int) -> bytes:
+    """A KLT temporal basis as in version 1: ``varint k1``, ``varint rows``, ``k1`` varint bits,
+    ``varint`` length + the columns' second differences along time (zigzag, ``encode_uints``)."""
+    d2 = np.diff(np.diff(q.T, axis=1, prepend=0), axis=1, prepend=0)
+    blob = encode_uints(zigzag(d2.ravel()))
+    return write_uvarints([q.shape[1], rows]) + write_uvarints(bits) + _blob(blob)
+
+
+def read_temporal_block(buf: bytes, pos: int, T: int, max_bits: int, what: str):
+    """Inverse of :func:`encode_temporal_block`: ``(rows, q (T, k1), bits (k1,), pos)``."""
+    (k1, rows), pos = read_uvarints(buf, 2, pos, what=what)
+    if not (1 <= rows <= T and k1 <= rows):
+        raise BitstreamError(f"{what}: {k1} basis columns, {rows} rows of {T} frames")
+    bits, pos = read_uvarints(buf, int(k1), pos, what=what)
+    if (bits < 1).any() or (bits > max_bits).any():
+        raise BitstreamError(f"{what}: bad basis precision")
+    blob, pos = _read_blob(buf, pos, what)
+    d = unzigzag(decode_uints(blob, int(k1 * T), what=what)).reshape(int(k1), T)
+    q = np.cumsum(np.cumsum(d, axis=1), axis=1).T
+    if k1 and (np.abs(q) > (1 << int(bits.max()))).any():
+        raise BitstreamError(f"{what}: basis entry out of range")
+    return int(rows), q, bits, pos
+
+
+#: Shape weights are sent as ``w * 2**e`` with ``|e| <= WEIGHT_MAX_EXPONENT``.
+WEIGHT_MAX_EXPONENT = 60
+
+
+def encode_weights(w: np.ndarray, e: np.ndarray) -> bytes:
+    """Shape weights ``(T, r)`` integers and their column exponents ``(r,)``: ``r`` zigzag varints
+    ``e``, ``varint`` length + second differences along time of every column (zigzag, ``encode_uints``)."""
+    d2 = np.diff(np.diff(np.asarray(w, dtype=np.int64).T, axis=1, prepend=0), axis=1, prepend=0)
+    return write_uvarints(zigzag(np.asarray(e, dtype=np.int64))) + _blob(encode_uints(zigzag(d2.ravel())))
+
+
+def read_weights(buf: bytes, pos: int, T: int, r: int, what: str) -> tuple[np.ndarray, int]:
+    """Inverse of :func:`encode_weights`: the dequantized weights ``(T, r)`` float64 and ``pos``."""
+    e, pos = read_uvarints(buf, r, pos, what=what)
+    e = unzigzag(e)
+    if (np.abs(e) > WEIGHT_MAX_EXPONENT).any():
+        raise BitstreamError(f"{what}: shape weight exponent out of range")
+    blob, pos = _read_blob(buf, pos, what)
+    d = unzigzag(decode_uints(blob, int(r * T), what=what)).reshape(r, T)
+    w = np.cumsum(np.cumsum(d, axis=1), axis=1).T
+    if (np.abs(w) > (1 << 52)).any():
+        raise BitstreamError(f"{what}: shape weight out of range")
+    return weights_value(w, e), pos
+
+
+def weights_value(w: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``w * 2**e`` per column, float64 (shared by both sides)."""
+    return np.asarray(w, dtype=np.float64) * np.exp2(np.asarray(e, dtype=np.float64))[None, :]

@@ -1,8 +1,13 @@
-"""Regenerate the golden .mmc file(s) of this folder: ``python tests/golden/make_golden.py``.
+"""Regenerate the golden .mmc file of this folder: ``python tests/golden/make_golden.py``.
 
 The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed, so re-encoding it
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
 deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
+
+``wave-grid-v2.mmc`` (format version 2: two temporal clusters, four fragments) is what this script
+writes. ``wave-grid-v1.mmc`` is frozen: written by the version-1 encoder (one temporal block, commit
+416b61c) and never regenerated; the test suite checks that it still decodes to
+``wave-grid-v1.decoded.npy`` bit for bit.
 """
 
 from __future__ import annotations
@@ -12,9 +17,12 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN = HERE / "wave-grid-v1.mmc"
-EXPECTED = HERE / "wave-grid-v1.decoded.npy"
+GOLDEN = HERE / "wave-grid-v2.mmc"
+EXPECTED = HERE / "wave-grid-v2.decoded.npy"
+GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
+EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 STEP = 1e-3
+FRAGMENT_FRAMES = 4
 
 
 def grid_faces(n: int) -> np.ndarray:
@@ -52,7 +60,9 @@ def golden_params():
 def encode_golden() -> bytes:
     from meshlab_motion.codec import encode_animation
 
-    return encode_animation(golden_animation(), golden_params(), step=STEP)
+    return encode_animation(
+        golden_animation(), golden_params(), step=STEP, fragment_frames=FRAGMENT_FRAMES, boundaries="motion"
+    )
 
 
 def main() -> None:

@@ -1,0 +1,484 @@
+"""Temporal fragments: frames read on demand, fragment boundaries, and the codec's own analysis.
+
+A version-2 file codes the sequence as contiguous fragments of at most ``fragment_frames`` frames,
+each decodable on its own. This module decides them without holding the sequence in memory:
+
+* :class:`FrameSource` is what the encoder reads: ``read(start, stop) -> (stop - start, N, 3)``
+  cleaned positions plus the static parts (faces, names, cleaning map). ``FrameSource.from_animation``
+  wraps an in-memory :class:`~meshlab_motion.sequence.Animation`; a loader can supply a lazy one (OBJ
+  frames read per fragment).
+* :func:`scan` reads the frames once, a chunk at a time, keeping only the bounding box, the
+  trajectories of a fixed subsample of vertices (``SUBSAMPLE_VERTICES``) and a few evenly spaced
+  frames (``SAMPLE_FRAMES``).
+* :func:`motion_cuts` places ``n`` boundaries where the motion changes: the contiguous split of the
+  frames' curvature/torsion feature rows (``temporal.frame_features`` of the subsample) minimising
+  the within-fragment sum of squares (the paper's contiguous temporal clustering), with every fragment
+  at most ``max_frames`` long, by dynamic programming over a band of the frames' Gram matrix
+  (``O(F L D)`` time, ``O(F L)`` memory); :func:`equal_cuts` is the fixed-length alternative.
+* :func:`plan` turns a method analysis (or :func:`analyse_source`'s) into fragments: every run of
+  frames of one temporal cluster is split into ``ceil(run / max_frames)`` fragments, and every fragment
+  refers to its cluster's spatial segmentation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ParameterError, SequenceError
+from ..sequence import Animation, Cleaning, identity_cleaning
+
+#: Vertices whose trajectories feed the motion features of the fragment boundaries.
+SUBSAMPLE_VERTICES = 1024
+#: Evenly spaced frames kept by the scan (spatial segmentation when K > 1, shared shapes).
+SAMPLE_FRAMES = 64
+#: Frames read at a time by the scan.
+SCAN_CHUNK = 64
+BOUNDARIES = ("motion", "fixed")
+
+
+@dataclass(frozen=True, eq=False)
+class FrameSource:
+    """A sequence whose frames are read on demand.
+
+    Attributes
+    ----------
+    read : callable ``(start, stop) -> (stop - start, N, 3) float array``
+        Cleaned vertex positions of frames ``start..stop-1``. Called with increasing, possibly
+        overlapping ranges; must return the same values for the same frame every time.
+    n_frames : int
+    faces : (M, 3) int64 array
+        Cleaned faces (the fixed triangulation of every frame).
+    names : tuple of str
+        One name per frame.
+    cleaning : Cleaning
+        Map back to the input's vertices; ``removed_positions`` is ``(F, U, 3)``.
+    surface : Surface or None
+        What the input carried besides positions (stored once, see ``codec/attributes.py``).
+    """
+
+    read: object
+    n_frames: int
+    faces: np.ndarray
+    names: tuple
+    cleaning: Cleaning | None = None
+    surface: object = None
+    n_vertices: int = field(default=0)
+
+    def __post_init__(self):
+        faces = np.asarray(self.faces, dtype=np.int64)
+        object.__setattr__(self, "faces", faces)
+        object.__setattr__(self, "names", tuple(self.names))
+        F = int(self.n_frames)
+        object.__setattr__(self, "n_frames", F)
+        if F < 1:
+            raise ParameterError(f"a frame source needs at least one frame, got {F}")
+        if len(self.names) != F:
+            raise SequenceError(f"{len(self.names)} frame names for {F} frames")
+        if not self.n_vertices:
+            n = int(faces.max()) + 1 if faces.size else 0
+            if self.cleaning is not None:
+                n = int(self.cleaning.to_clean.max()) + 1
+            object.__setattr__(self, "n_vertices", n)
+        if self.cleaning is None:
+            object.__setattr__(self, "cleaning", identity_cleaning(F, self.n_vertices, faces))
+
+    @classmethod
+    def from_animation(cls, anim: Animation) -> FrameSource:
+        """The frames of an in-memory animation (views, no copy)."""
+        frames = anim.frames
+
+        def read(start: int, stop: int) -> np.ndarray:
+            return frames[start:stop]
+
+        return cls(read, anim.n_frames, anim.faces, anim.names, anim.cleaning, anim.surface, anim.n_vertices)
+
+    def frames(self, start: int, stop: int) -> np.ndarray:
+        """``read(start, stop)`` checked: shape ``(stop - start, N, 3)``, finite, float64."""
+        X = np.asarray(self.read(int(start), int(stop)), dtype=np.float64)
+        if X.shape != (stop - start, self.n_vertices, 3):
+            raise SequenceError(
+                f"frame source returned shape {X.shape} for frames {start}..{stop - 1}, "
+                f"expected {(stop - start, self.n_vertices, 3)}"
+            )
+        bad = ~np.isfinite(X).all(axis=(1, 2))
+        if bad.any():
+            f = start + int(np.flatnonzero(bad)[0])
+            raise SequenceError(f"{self.names[f]} (frame {f + 1}): non-finite coordinate")
+        return X
+
+
+# ---------------------------------------------------------------------------------------------------
+# boundaries
+# ---------------------------------------------------------------------------------------------------
+
+
+def n_fragments_for(n_frames: int, max_frames: int) -> int:
+    """``ceil(n_frames / max_frames)``."""
+    return -(-int(n_frames) // int(max_frames))
+
+
+def equal_cuts(n_frames: int, n: int) -> np.ndarray:
+    """Boundaries ``(n + 1,)`` of ``n`` fragments of (almost) equal length: ``round(k F / n)``."""
+    return np.round(np.arange(n + 1) * (n_frames / n)).astype(np.int64)
+
+
+def motion_cuts(rows: np.ndarray, n: int, max_frames: int) -> np.ndarray:
+    """Boundaries of the contiguous split of ``rows`` into ``n`` runs of at most ``max_frames`` rows
+    that minimises the within-run sum of squared distances to the run mean.
+
+    Parameters
+    ----------
+    rows : (F, D) float array
+        One feature row per frame (``temporal.frame_features``).
+    n : int
+        Fragments, ``ceil(F / max_frames) <= n <= F``.
+    max_frames : int
+
+    Returns
+    -------
+    (n + 1,) int64 array
+        ``0 = c_0 < c_1 < ... < c_n = F``. Among (near-)equal costs the most even lengths win (a
+        penalty of 1e-9 of the total sum of squares on the squared lengths, as in
+        ``temporal.contiguous_segmentation``).
+    """
+    X = np.asarray(rows, dtype=np.float64)
+    F = X.shape[0]
+    L = min(int(max_frames), F)
+    if not n_fragments_for(F, L) <= n <= F:
+        raise ParameterError(f"cannot split {F} frames into {n} fragments of at most {max_frames}")
+    X = X - X.mean(axis=0)
+    # band of the Gram matrix: K[d][i] = <x_i, x_{i+d}>, d < L
+    K = np.zeros((L, F))
+    for d in range(L):
+        K[d, : F - d] = np.einsum("ij,ij->i", X[: F - d], X[d:])
+    diag = K[0]
+    total = float(diag.sum())
+    w = (1e-9 * total if total > 0 else 1.0) / float(F * F)
+    # cost[l - 1, a] of run [a, a + l): sum of squares - |sum|^2 / l, built up over l
+    cost = np.full((L, F), np.inf)
+    S = np.zeros(F)  # sum of the Gram block of [a, a + l)
+    sq = np.zeros(F)
+    col = np.zeros(F)  # col[b] = sum_{d=1}^{l-1} K[d, b - d]
+    for ln in range(1, L + 1):
+        m = F - ln + 1  # runs starting at a = 0..m-1
+        b = np.arange(ln - 1, F)  # their last row
+        if ln > 1:
+            col[ln - 1 :] += K[ln - 1, : F - ln + 1]
+        S[:m] = S[:m] + 2.0 * col[b] + diag[b]
+        sq[:m] = sq[:m] + diag[b]
+        cost[ln - 1, :m] = np.maximum(sq[:m] - S[:m] / ln, 0.0) + w * ln * ln
+    # D[b]: best cost of the first b rows in s + 1 runs; back[s, b]: length of the last run
+    D = np.full(F + 1, np.inf)
+    D[1 : L + 1] = cost[np.arange(L), 0]
+    back = np.zeros((n, F + 1), dtype=np.int64)
+    back[0, 1 : L + 1] = np.arange(1, L + 1)
+    lengths = np.arange(1, L + 1)
+    for s in range(1, n):
+        a = np.arange(F + 1)[None, :] - lengths[:, None]  # (L, F + 1): start of the last run
+        ok = a >= 0
+        prev = np.where(ok, D[np.maximum(a, 0)], np.inf)
+        c = np.where(ok, cost[lengths[:, None] - 1, np.maximum(a, 0)], np.inf)
+        tot = prev + c
+        k = np.argmin(tot, axis=0)
+        D = tot[k, np.arange(F + 1)]
+        back[s] = k + 1
+    if not np.isfinite(D[F]):  # pragma: no cover - guarded by the count check
+        raise ParameterError(f"cannot split {F} frames into {n} fragments of at most {max_frames}")
+    cuts = [F]
+    b = F
+    for s in range(n - 1, -1, -1):
+        b -= int(back[s, b])
+        cuts.append(b)
+    return np.asarray(cuts[::-1], dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the codec's analysis: one pass over the frames
+# ---------------------------------------------------------------------------------------------------
+
+
+def vertex_subsample(n_vertices: int, m: int = SUBSAMPLE_VERTICES) -> np.ndarray:
+    """``min(N, m)`` evenly spaced vertex indices (deterministic)."""
+    return np.unique(np.round(np.linspace(0, n_vertices - 1, min(n_vertices, m))).astype(np.int64))
+
+
+def sample_frames(n_frames: int, m: int = SAMPLE_FRAMES) -> np.ndarray:
+    """``min(F, m)`` evenly spaced frame indices (deterministic)."""
+    return np.unique(np.round(np.linspace(0, n_frames - 1, min(n_frames, m))).astype(np.int64))
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """What one pass over the frames keeps.
+
+    Attributes
+    ----------
+    lo, hi : (3,) float64 arrays
+        Bounding box over every frame.
+    vertices : (M,) int64 array
+        The vertex subsample.
+    trajectories : (F, M, 3) float64 array or None
+        Their positions in every frame (None when not asked for).
+    sample_index : (m,) int64 array
+        The sampled frames.
+    samples : (m, N, 3) float64 array or None
+    seconds : float
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    vertices: np.ndarray
+    trajectories: np.ndarray | None
+    sample_index: np.ndarray
+    samples: np.ndarray | None
+    seconds: float
+
+    @property
+    def diagonal(self) -> float:
+        return float(np.linalg.norm(self.hi - self.lo))
+
+
+def scan(source: FrameSource, *, trajectories: bool = True, samples: bool = False, progress=None) -> Scan:
+    """Read every frame once, ``SCAN_CHUNK`` at a time, keeping the box, subsample and samples."""
+    t = time.perf_counter()
+    F, N = source.n_frames, source.n_vertices
+    sub = vertex_subsample(N)
+    si = sample_frames(F)
+    traj = np.empty((F, sub.size, 3)) if trajectories else None
+    smp = np.empty((si.size, N, 3)) if samples else None
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for a in range(0, F, SCAN_CHUNK):
+        b = min(F, a + SCAN_CHUNK)
+        X = source.frames(a, b)
+        flat = X.reshape(-1, 3)
+        lo = np.minimum(lo, flat.min(axis=0))
+        hi = np.maximum(hi, flat.max(axis=0))
+        if traj is not None:
+            traj[a:b] = X[:, sub]
+        if smp is not None:
+            k = np.flatnonzero((si >= a) & (si < b))
+            smp[k] = X[si[k] - a]
+        if progress is not None:
+            progress(f"scan {b}/{F}")
+    return Scan(lo, hi, sub, traj, si, smp, time.perf_counter() - t)
+
+
+@dataclass(frozen=True, eq=False)
+class CodecAnalysis:
+    """Temporal clusters and spatial segments the codec uses (duck-compatible with ``method.Analysis``
+    for ``frame_labels`` / ``segment_labels``), with the fragments cut from them.
+
+    Attributes
+    ----------
+    frame_labels : (F,) int64 array
+        Temporal cluster of every frame (the segmentation its fragment uses).
+    segment_labels : list of (N,) int64 arrays
+        One spatial segmentation per cluster.
+    cuts : (n + 1,) int64 array
+        Fragment boundaries: fragment k holds frames ``cuts[k]..cuts[k+1]-1``.
+    boundaries : str
+        "motion" or "fixed".
+    features : (F, D) float64 array or None
+        The motion feature rows the motion boundaries were placed with.
+    seconds : dict
+    """
+
+    frame_labels: np.ndarray
+    segment_labels: list
+    cuts: np.ndarray
+    boundaries: str
+    features: np.ndarray | None = None
+    seconds: dict = field(default_factory=dict)
+
+    @property
+    def n_clusters(self) -> int:
+        return len(self.segment_labels)
+
+    @property
+    def n_fragments(self) -> int:
+        return int(self.cuts.size - 1)
+
+    def cluster_frames(self, c: int) -> np.ndarray:
+        return np.flatnonzero(self.frame_labels == c)
+
+    def fragments(self) -> list[tuple[int, int, int]]:
+        """``(start, stop, segmentation)`` of every fragment."""
+        return [
+            (int(a), int(b), int(self.frame_labels[a]))
+            for a, b in zip(self.cuts[:-1], self.cuts[1:], strict=True)
+        ]
+
+
+def motion_rows(trajectories: np.ndarray, params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Curvature, torsion ``(F, M)`` of subsampled trajectories and their feature rows ``(F, 2M)``."""
+    from .. import motion, temporal
+
+    kappa, tau = motion.motion_strength(trajectories, rel_tol=params.motion_rel_tol)
+    return kappa, tau, temporal.frame_features(kappa, tau, params.scaling)
+
+
+def plan(
+    frame_labels: np.ndarray, max_frames: int, boundaries: str, rows: np.ndarray | None = None
+) -> np.ndarray:
+    """Fragment boundaries: every run of equal ``frame_labels`` split into ``ceil(run / max_frames)``
+    fragments, at the motion (``rows`` required) or at equal lengths."""
+    fl = np.asarray(frame_labels, dtype=np.int64)
+    F = fl.size
+    starts = np.flatnonzero(np.r_[True, fl[1:] != fl[:-1]])
+    ends = np.r_[starts[1:], F]
+    cuts = [0]
+    for a, b in zip(starts, ends, strict=True):
+        n = n_fragments_for(b - a, max_frames)
+        if n == 1:
+            c = np.array([0, b - a])
+        elif boundaries == "motion":
+            c = motion_cuts(rows[a:b], n, max_frames)
+        else:
+            c = equal_cuts(b - a, n)
+        cuts.extend((a + c[1:]).tolist())
+    return np.asarray(cuts, dtype=np.int64)
+
+
+def check_plan_args(fragment_frames, boundaries) -> None:
+    if boundaries not in BOUNDARIES:
+        raise ParameterError(f"fragment boundaries must be one of {BOUNDARIES}, got {boundaries!r}")
+    if isinstance(fragment_frames, bool) or not isinstance(fragment_frames, (int, np.integer)):
+        raise ParameterError(f"fragment_frames must be an integer, got {fragment_frames!r}")
+    if fragment_frames < 1:
+        raise ParameterError(f"fragment_frames must be >= 1, got {fragment_frames}")
+
+
+def analyse_source(
+    source: FrameSource,
+    params,
+    *,
+    fragment_frames: int,
+    boundaries: str = "motion",
+    analysis=None,
+    scanned: Scan | None = None,
+    progress=None,
+) -> CodecAnalysis:
+    """Clusters, segments and fragments of a sequence read through ``source``.
+
+    Parameters
+    ----------
+    source : FrameSource
+    params : method.Params
+        ``clusters``, ``segments``, ``contiguous``, ``scaling``, seeds, segment sizes, ``motion_rel_tol``.
+    fragment_frames : int
+        Longest fragment.
+    boundaries : {"motion", "fixed"}
+    analysis : method.Analysis, optional
+        Use its ``frame_labels`` and ``segment_labels`` (the method's analysis of the same frames)
+        instead of computing them; the fragment boundaries are still placed here.
+    scanned : Scan, optional
+        A :func:`scan` already made (with ``trajectories`` when the motion is needed).
+
+    Returns
+    -------
+    CodecAnalysis
+
+    Notes
+    -----
+    Without ``analysis``: the temporal clusters come from ``temporal.cluster_frames`` on the
+    curvature/torsion of ``SUBSAMPLE_VERTICES`` vertices (all frames); each cluster's segmentation
+    from ``spatial.segment_vertices`` on up to ``SAMPLE_FRAMES`` evenly spaced frames of it (with
+    ``segments = 1`` it depends on the faces only, so no frame is needed). So memory does not grow
+    with ``F x N``; with ``clusters = 1, segments = 1`` the result equals ``method.analyse``'s.
+    """
+    from .. import gft, spatial, temporal
+
+    check_plan_args(fragment_frames, boundaries)
+    F, N = source.n_frames, source.n_vertices
+    sec: dict = {}
+    if analysis is not None:
+        fl = np.asarray(analysis.frame_labels, dtype=np.int64)
+        seg = [np.asarray(s, dtype=np.int64) for s in analysis.segment_labels]
+        if fl.shape != (F,) or any(s.shape != (N,) for s in seg):
+            raise ParameterError("the analysis given does not match the sequence (frame or vertex count)")
+    else:
+        params.check(F, N)
+    need_clusters = analysis is None and params.clusters > 1
+    need_motion = need_clusters or (boundaries == "motion" and F > fragment_frames)
+    need_samples = analysis is None and params.segments > 1
+    rows = None
+    kappa = tau = None
+    if need_motion or need_samples:
+        if (
+            scanned is None
+            or (need_motion and scanned.trajectories is None)
+            or (need_samples and scanned.samples is None)
+        ):
+            scanned = scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
+        sec["scan"] = scanned.seconds
+    t = time.perf_counter()
+    if need_motion:
+        if F < 2:
+            raise SequenceError("motion boundaries need at least 2 frames")
+        kappa, tau, rows = motion_rows(scanned.trajectories, params)
+    sec["motion"] = time.perf_counter() - t
+    if analysis is None:
+        t = time.perf_counter()
+        if need_clusters:
+            fl = temporal.cluster_frames(
+                kappa,
+                tau,
+                params.clusters,
+                contiguous=params.contiguous,
+                scaling=params.scaling,
+                random_state=params.random_state,
+                n_init=params.temporal_n_init,
+            )
+        else:
+            fl = np.zeros(F, dtype=np.int64)
+        sec["temporal"] = time.perf_counter() - t
+        t = time.perf_counter()
+        edges = gft.mesh_edges(source.faces)
+        seg = []
+        for c in range(int(fl.max()) + 1):
+            if params.segments > 1:
+                si = scanned.sample_index
+                J = np.flatnonzero(fl[si] == c)
+                if J.size < 2:  # a short cluster: its own frames
+                    fr = np.flatnonzero(fl == c)
+                    Xc = source.frames(int(fr[0]), int(fr[0]) + min(fr.size, SAMPLE_FRAMES))
+                else:
+                    Xc = scanned.samples[J]
+                from .. import motion
+
+                kc, tc = (
+                    motion.motion_strength(Xc, rel_tol=params.motion_rel_tol)
+                    if Xc.shape[0] >= 2
+                    else (
+                        np.zeros(Xc.shape[:2]),
+                        np.zeros(Xc.shape[:2]),
+                    )
+                )
+            else:
+                Xc = np.zeros((1, N, 3))
+                kc = tc = np.zeros((1, N))
+            seg.append(
+                spatial.segment_vertices(
+                    Xc,
+                    kc,
+                    tc,
+                    source.faces,
+                    params.segments,
+                    alpha=params.alpha,
+                    scaling=params.scaling,
+                    random_state=params.random_state,
+                    n_init=params.spatial_n_init,
+                    min_fraction=params.min_segment_fraction,
+                    max_vertices=params.max_segment_vertices,
+                    edges=edges,
+                )
+            )
+        sec["spatial"] = time.perf_counter() - t
+    t = time.perf_counter()
+    cuts = plan(fl, fragment_frames, boundaries, rows)
+    sec["plan"] = time.perf_counter() - t
+    return CodecAnalysis(fl, seg, cuts, boundaries, rows, sec)
