@@ -28,6 +28,7 @@ Rate control (one of, applied **per fragment**, see ``docs/codec.md``):
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import os
@@ -98,8 +99,9 @@ RECOMMENDED_PARAMS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000
 DEFAULT_FRAGMENT_FRAMES = 64
 #: Where fragment boundaries go: "motion" (curvature/torsion) or "fixed" (equal lengths).
 DEFAULT_BOUNDARIES = "motion"
-#: Shared shapes (0: none). Measured in benchmarks/fragments.py: see docs/codec.md.
-DEFAULT_SHAPES = 0
+#: Most shared shapes (0: none); whether they are used and their precision is chosen by measured size
+#: on the first fragment. Measured in benchmarks/fragments.py: see docs/codec.md.
+DEFAULT_SHAPES = 32
 
 
 def header_fraction(x: float) -> float:
@@ -116,8 +118,6 @@ KLT_LEAKAGE_CHOICES = (0.03, 0.3, 0.6)
 #: Shape weights are quantized so that their error moves at most this fraction of the shapes'
 #: quantization noise into a frame.
 WEIGHT_LEAKAGE = 0.1
-#: Shapes are quantized with ``step * SHAPE_STEP_FACTOR`` (the fragments' first step).
-SHAPE_STEP_FACTOR = 1.0 / 16
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -573,14 +573,10 @@ def _check_rate_args(step, quality, target_kg, target_bpvf):
         raise ParameterError(f"quality must be in [0, 40], got {quality}")
 
 
-def _shapes_section(samples: np.ndarray, bases: list, r: int, step_z: float, rounding: float, bias: float):
-    """The SHAPES section from sampled frames ``(m, N, 3)``: the top ``r`` principal shapes of their
-    GFT coefficients (RMS-scaled: ``sigma_j v_j / sqrt(m)``), quantized with ``step_z``.
-
-    Returns ``(section bytes, Q (r, N, 3) int64)``.
-    """
-    import struct
-
+def sample_shapes(samples: np.ndarray, bases: list, r: int) -> np.ndarray:
+    """The top ``r`` principal shapes ``(r, N, 3)`` of sampled frames ``(m, N, 3)`` in the GFT domain,
+    RMS-scaled (``sigma_j v_j / sqrt(m)``: a frame is about ``sum_j w_j Z_j`` with weights of order 1),
+    the largest entry of every shape positive."""
     from threadpoolctl import threadpool_limits
 
     C = forward_spatial(samples, bases)
@@ -588,11 +584,21 @@ def _shapes_section(samples: np.ndarray, bases: list, r: int, step_z: float, rou
     with threadpool_limits(1):
         _, s, Wt = np.linalg.svd(C.reshape(m, -1), full_matrices=False)
     r = min(int(r), s.size)
-    # deterministic signs: the largest entry of every shape positive
     j = np.argmax(np.abs(Wt[:r]), axis=1)
     sign = np.where(Wt[np.arange(r), j] < 0, -1.0, 1.0)
-    Z = (sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]
-    Q = quantize(Z.reshape(r, *C.shape[1:]), step_z, rounding)
+    return ((sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]).reshape(r, *C.shape[1:])
+
+
+def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
+    """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
+    step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
+
+    Returns ``(section bytes, Q (r, N, 3) int64)``.
+    """
+    import struct
+
+    r = Z.shape[0]
+    Q = quantize(Z, step_z, rounding)
     P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
     head = write_uvarints([r]) + struct.pack(
         "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
@@ -621,6 +627,7 @@ class _Plan:
     jobs: list
     header: SequenceHeader
     seconds: dict = field(default_factory=dict)
+    log: dict = field(default_factory=dict)
 
 
 def _prepare(
@@ -651,12 +658,13 @@ def _prepare(
     if attributes is not None and not isinstance(attributes, (bytes, bytearray)):
         raise ParameterError("attributes must be the bytes of an ATTRIBUTES section")
     sec: dict = {}
+    log: dict = {}
     F, N = source.n_frames, source.n_vertices
     # one scan when the box (quality), the motion (boundaries, clusters) or samples (shapes) are needed
     need_motion = (analysis is None and params.clusters > 1) or (
         boundaries == "motion" and F > fragment_frames
     )
-    need_samples = shapes > 0 or (analysis is None and params.segments > 1)
+    need_samples = (shapes > 0 and F > fragment_frames) or (analysis is None and params.segments > 1)
     need_box = step is None and target_kg is None and target_bpvf is None
     scanned = None
     if need_motion or need_samples or need_box:
@@ -701,17 +709,6 @@ def _prepare(
             diag = max(scanned.diagonal, 1e-300)
             step = diag * 2.0 ** -(DEFAULT_QUALITY if quality is None else quality)
         rate = Rate("step", float(step))
-    shapes_q, step_z = None, 0.0
-    if shapes > 0:
-        if len(seg) > 1:
-            raise ParameterError("shared shapes need one spatial segmentation (clusters = 1)")
-        from .decode import SharedState
-
-        st = SharedState(N, source.faces, list(seg))
-        bases0 = st.bases_of(0)
-        step_z = _pilot_step(source, ca, st, rate, tid, rounding, bias, cl) * SHAPE_STEP_FACTOR
-        payload, shapes_q = _shapes_section(scanned.samples, bases0, shapes, step_z, rounding, bias)
-        sections.append((SECTION_SHAPES, payload))
     frags = ca.fragments()
     header = SequenceHeader(
         n_frames=F,
@@ -725,9 +722,10 @@ def _prepare(
         coder=CODER_BITPLANE_CONTEXT,
         max_segment=max(int(np.bincount(s).max()) for s in seg),
         max_fragment=max(b - a for a, b, _ in frags),
-        n_shapes=0 if shapes_q is None else int(shapes_q.shape[0]),
+        n_shapes=0,
     )
     sections.insert(0, (SECTION_HEADER, pack_sequence_header(header)))
+    per_frame = 0.0
     if rate.kind == "bytes":
         outside = len(write_container(sections)) + 4 + TABLE_ENTRY_SIZE * len(frags) + TRAILER_SIZE
         per_frame = (target_bpvf * F * cl.n_original / 8.0 - outside) / F
@@ -739,7 +737,7 @@ def _prepare(
             )
         rate = Rate("bytes", per_frame)
     ctx = FragmentContext(
-        token=_token(source.faces, *seg, cl.to_clean, shapes_q, step_z, tid, rounding, bias, rate),
+        token=_token(source.faces, *seg, cl.to_clean, tid, rounding, bias, rate),
         n_vertices=N,
         faces=source.faces,
         segment_labels=tuple(seg),
@@ -749,39 +747,131 @@ def _prepare(
         rounding=rounding,
         bias=bias,
         rate=rate,
-        shapes_q=shapes_q,
-        shapes_step=step_z,
         klt_search=klt_search,
     )
+    if shapes > 0 and len(seg) == 1 and len(frags) > 1:
+        from .decode import SharedState
+
+        base = SharedState(N, source.faces, list(seg))
+        base.multiplicity = shared_state(ctx).multiplicity
+        Z = sample_shapes(scanned.samples, base.bases_of(0), shapes)
+        a, b, g = frags[0]
+        pilot = (0, a, source.frames(a, b), np.ascontiguousarray(cl.removed_positions[a:b]), g)
+
+        def budget(shapes_bytes: int) -> float:
+            """Bytes per frame left to the fragments with a SHAPES section of ``shapes_bytes``."""
+            # the directory grows by one entry, the section varint-free: exact
+            return per_frame - (shapes_bytes + 12) / F
+
+        payload, Q, step_z = _choose_shapes(ctx, base, Z, pilot, len(frags), log, budget)
+        if payload is not None:
+            sections.append((SECTION_SHAPES, payload))
+            header = dataclasses.replace(header, n_shapes=int(Q.shape[0]))
+            sections[0] = (SECTION_HEADER, pack_sequence_header(header))
+            if rate.kind == "bytes":  # the shapes take their share of the budget
+                outside = len(write_container(sections)) + 4 + TABLE_ENTRY_SIZE * len(frags) + TRAILER_SIZE
+                rate = Rate("bytes", (target_bpvf * F * cl.n_original / 8.0 - outside) / F)
+                if rate.value <= 0:  # pragma: no cover - the choice checked the budget
+                    raise ParameterError(f"target {target_bpvf} bpvf cannot be reached")
+            ctx = dataclasses.replace(ctx, shapes_q=Q, shapes_step=step_z, rate=rate)
+            ctx = dataclasses.replace(ctx, token=_token(ctx.token, Q, step_z, rate))
     sec["side_info"] = time.perf_counter() - t
     jobs = [(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
-    return _Plan(ca, sections, ctx, jobs, header, sec)
+    return _Plan(ca, sections, ctx, jobs, header, sec, log)
 
 
-def _pilot_step(source, ca, st, rate: Rate, tid, rounding, bias, cl) -> float:
-    """The step the first fragment would take without shapes (the shapes are quantized relative to it)."""
-    if rate.kind == "step":
-        return rate.value
-    a, b, g = ca.fragments()[0]
-    pilot_rate = rate if rate.kind == "kg" else Rate("bytes", rate.value or 1e9)
-    ctx = FragmentContext(
-        token=_token("pilot", source.faces, *ca.segment_labels, tid, rounding, bias, pilot_rate),
-        n_vertices=source.n_vertices,
-        faces=source.faces,
-        segment_labels=tuple(ca.segment_labels),
-        to_clean=np.asarray(cl.to_clean, dtype=np.int64),
-        n_original=cl.n_original,
-        temporal=tid,
-        rounding=rounding,
-        bias=bias,
-        rate=pilot_rate,
-        klt_search=False,
+def _context_like(ctx: FragmentContext, base_state, **changes) -> FragmentContext:
+    """A context differing from ``ctx`` in ``changes``, whose worker state shares ``base_state``'s
+    bases (so trying shapes does not rebuild them)."""
+    import dataclasses
+
+    from .decode import SharedState
+
+    new = dataclasses.replace(ctx, **changes)
+    new = dataclasses.replace(
+        new, token=_token(ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search)
     )
-    keep = ctx.to_clean >= 0
-    st.multiplicity = np.bincount(ctx.to_clean[keep], minlength=ctx.n_vertices)
-    _STATES[ctx.token] = st
-    _, rep = encode_fragment(ctx, 0, a, source.frames(a, b), cl.removed_positions[a:b], g)
-    return rep["step"]
+    shapes = None
+    if new.shapes_q is not None:
+        shapes = dequantize(new.shapes_q, new.shapes_step, new.rounding, new.bias, 0)
+    st = SharedState(
+        base_state.n_vertices, base_state.faces, base_state.segment_labels, shapes, base_state.bases
+    )
+    st.multiplicity = base_state.multiplicity
+    _STATES[new.token] = st
+    return new
+
+
+def _choose_shapes(ctx: FragmentContext, base_state, Z, pilot, n_fragments: int, log: dict, budget=None):
+    """Shapes worth sharing, by measured size on the first fragment (the pilot).
+
+    Without shapes the pilot takes step ``s0``; shapes quantized with ``s0 * 2**-k`` are tried (k = 1,
+    2, ... while the score falls, then halves and quarters around the best), each scored by
+    ``shapes bytes / fragments + pilot bytes`` (``step`` and ``target_kg``) or by the pilot's error
+    with its budget reduced by the shapes' share (``target_bpvf``: a candidate whose pilot side
+    information takes more than half the pilot's budget is refused); the best is kept only if it beats
+    no shapes. Returns ``(section bytes or None, Q or None, step_z)``.
+    """
+    index, first, frames, removed, g = pilot
+    bases0 = base_state.bases_of(0)
+    c0 = _context_like(ctx, base_state, klt_search=False)
+    rec, rep = encode_fragment(c0, index, first, frames, removed, g)
+    T = frames.shape[0]
+    bytes_mode = ctx.rate.kind == "bytes"
+    score0 = rep["err2"] if bytes_mode else len(rec)
+    tried = [{"k": None, "shapes_bytes": 0, "pilot_bytes": len(rec), "pilot_kg": rep["kg"], "score": score0}]
+    best = (score0, None, None, 0.0)
+    scores: dict = {}
+
+    def trial(k: float):
+        nonlocal best
+        if k in scores or not 0.5 <= k <= 8:
+            return scores.get(k, np.inf)
+        step_z = rep["step"] * 2.0**-k
+        payload, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
+        rate = ctx.rate
+        if bytes_mode:
+            rate = Rate("bytes", budget(len(payload)))
+            if rate.value <= 0:
+                scores[k] = np.inf
+                return np.inf
+        c = _context_like(ctx, base_state, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
+        try:
+            rec_k, rep_k = encode_fragment(c, index, first, frames, removed, g)
+        except ParameterError:  # the budget left cannot hold the pilot
+            scores[k] = np.inf
+            return np.inf
+        if bytes_mode and len(rec_k) - rep_k["sizes"]["coefficients"] > 0.5 * rate.value * T:
+            scores[k] = np.inf  # side information would leave too little for the other fragments
+            return np.inf
+        score = rep_k["err2"] if bytes_mode else len(payload) / n_fragments + len(rec_k)
+        tried.append(
+            {
+                "k": k,
+                "shapes_bytes": len(payload),
+                "pilot_bytes": len(rec_k),
+                "pilot_kg": rep_k["kg"],
+                "score": score,
+            }
+        )
+        scores[k] = score
+        if score < best[0]:
+            best = (score, payload, Q, step_z)
+        return score
+
+    # integer k up from 1 while the score falls (or twice more), then halves and quarters around the best
+    worse = 0
+    for k in range(1, 9):
+        sc = trial(float(k))
+        worse = worse + 1 if sc > min(scores.values()) else 0
+        if worse >= 2:
+            break
+    for d in (0.5, 0.25):
+        kb = min(scores, key=scores.get)
+        trial(kb - d)
+        trial(kb + d)
+    log["shapes"] = {"pilot_step": rep["step"], "tried": tried}
+    return best[1], best[2], best[3]
 
 
 def encode_stream(
@@ -950,6 +1040,7 @@ def encode_stream(
         "boundaries": boundaries,
         "shapes": plan.header.n_shapes,
         "fragments": reports,
+        "choices": plan.log,
         "analysis": plan.analysis,
         "seconds": seconds,
     }

@@ -1,0 +1,387 @@
+"""Temporal fragments (format version 2): boundaries, lazy frame reading, streaming writer, random
+access, shared shapes, parallel and distributed coding with byte-identical output."""
+
+from __future__ import annotations
+
+import itertools
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshlab_motion import Animation, metrics
+from meshlab_motion.codec import (
+    FrameSource,
+    bitstream,
+    decode_bytes,
+    decode_file,
+    encode_animation,
+    encode_stream,
+    file_info,
+    iter_decode,
+)
+from meshlab_motion.codec import fragments as fr
+from meshlab_motion.errors import BitstreamError, ParameterError
+from meshlab_motion.method import Params
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
+import make_sample  # noqa: E402
+
+PARAMS = Params(clusters=1, segments=1, max_segment_vertices=200)
+
+
+def creature(n_frames: int, period: float, freq: int = 5, seed: int = 3) -> Animation:
+    """The sample creature (``10 freq^2 + 2`` vertices) trotting with one gait cycle per ``period``."""
+    sphere, faces = make_sample.geodesic_sphere(freq)
+    rest, limbs = make_sample.rest_shape(sphere, seed)
+    X = make_sample.animate(rest, limbs, n_frames, cycles=n_frames / period)
+    return Animation(X, faces, tuple(f"{i + 1:04d}.obj" for i in range(n_frames)))
+
+
+@pytest.fixture(scope="module")
+def trot():
+    return creature(72, 24.0)
+
+
+@pytest.fixture(scope="module")
+def coded(trot):
+    return encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=16, return_report=True)
+
+
+# --------------------------------------------------------------------------------------------------
+# boundaries
+# --------------------------------------------------------------------------------------------------
+
+
+def _run_cost(X, cuts):
+    return sum(((X[a:b] - X[a:b].mean(0)) ** 2).sum() for a, b in zip(cuts[:-1], cuts[1:], strict=True))
+
+
+def test_motion_cuts_unconstrained_match_the_temporal_clustering():
+    from meshlab_motion.temporal import contiguous_segmentation
+
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        F, D, n = int(rng.integers(4, 40)), int(rng.integers(1, 6)), int(rng.integers(1, 6))
+        n = min(n, F)
+        X = rng.normal(size=(F, D)) + np.repeat(rng.normal(size=(5, D)) * 4, -(-F // 5), axis=0)[:F]
+        lab = contiguous_segmentation(X, n)
+        ref = np.r_[0, np.flatnonzero(np.diff(lab)) + 1, F]
+        np.testing.assert_array_equal(fr.motion_cuts(X, n, F), ref)
+
+
+def test_motion_cuts_with_a_longest_fragment_are_optimal():
+    rng = np.random.default_rng(2)
+    for _ in range(25):
+        F, n = int(rng.integers(4, 14)), int(rng.integers(2, 5))
+        n = min(n, F)
+        L = int(rng.integers(-(-F // n), F + 1))
+        X = rng.normal(size=(F, 3)) * rng.uniform(0.1, 3, size=(F, 1))
+        best = min(
+            (_run_cost(X, (0, *c, F)), (0, *c, F))
+            for c in itertools.combinations(range(1, F), n - 1)
+            if max(np.diff((0, *c, F))) <= L
+        )
+        cuts = fr.motion_cuts(X, n, L)
+        assert np.diff(cuts).max() <= L and cuts[0] == 0 and cuts[-1] == F and len(cuts) == n + 1
+        assert _run_cost(X, cuts) == pytest.approx(best[0], rel=1e-9, abs=1e-12)
+    with pytest.raises(ParameterError, match="cannot split"):
+        fr.motion_cuts(np.zeros((10, 2)), 2, 4)
+
+
+def test_motion_cuts_find_a_change_of_motion_and_split_evenly_without_one():
+    X = np.r_[np.zeros((30, 4)), np.ones((10, 4))]
+    assert fr.motion_cuts(X, 2, 32).tolist() == [0, 30, 40]
+    assert fr.motion_cuts(np.zeros((40, 4)), 4, 16).tolist() == [0, 10, 20, 30, 40]
+
+
+def test_plan_splits_every_cluster_run():
+    fl = np.r_[np.zeros(10, int), np.ones(25, int), np.zeros(3, int)]
+    cuts = fr.plan(fl, 8, "fixed")
+    assert cuts.tolist() == [0, 5, 10, 16, 22, 29, 35, 38]
+    assert fr.equal_cuts(100, 3).tolist() == [0, 33, 67, 100]
+
+
+def test_fragment_frames_at_least_the_frame_count_gives_one_block(trot):
+    data, rep = encode_animation(trot, PARAMS, step=1e-3, fragment_frames=trot.n_frames, return_report=True)
+    assert rep["n_fragments"] == 1 and "shapes" not in rep["bytes_by_section"]
+    assert len(file_info(data)["fragments"]) == 1
+
+
+def test_fragments_respect_the_longest_length(coded, trot):
+    data, rep = coded
+    lengths = [b - a for a, b in (f["frames"] for f in rep["fragments"])]
+    assert max(lengths) <= 16 and sum(lengths) == trot.n_frames and len(lengths) == -(-trot.n_frames // 16)
+    with pytest.raises(ParameterError, match="fragment_frames"):
+        encode_animation(trot, PARAMS, step=1e-3, fragment_frames=0)
+    with pytest.raises(ParameterError, match="boundaries"):
+        encode_animation(trot, PARAMS, step=1e-3, boundaries="random")
+
+
+# --------------------------------------------------------------------------------------------------
+# lazy frames, streaming writer
+# --------------------------------------------------------------------------------------------------
+
+
+class CountingSource:
+    """A FrameSource reader that records every range it is asked for."""
+
+    def __init__(self, frames):
+        self.frames = frames
+        self.calls = []
+
+    def __call__(self, start, stop):
+        self.calls.append((start, stop))
+        return self.frames[start:stop].copy()
+
+
+def test_stream_reads_frames_lazily_and_writes_the_same_file(trot, tmp_path, coded):
+    data, _ = coded
+    reader = CountingSource(trot.frames)
+    src = FrameSource(reader, trot.n_frames, trot.faces, trot.names)
+    out = tmp_path / "s.mmc"
+    rep = encode_stream(src, PARAMS, out, target_kg=0.5, fragment_frames=16)
+    assert out.read_bytes() == data and rep["bytes"] == len(data)
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic: the temporary file was renamed
+    # never more than a scan chunk or a fragment at a time; every frame read at most three times
+    # (scan, shapes pilot, its fragment)
+    assert max(b - a for a, b in reader.calls) <= max(fr.SCAN_CHUNK, 16)
+    reads = np.zeros(trot.n_frames, int)
+    for a, b in reader.calls:
+        reads[a:b] += 1
+    assert reads.min() >= 1 and reads.max() <= 3
+    # a file object works too (sequential writes only)
+    import io
+
+    class NoSeek(io.RawIOBase):
+        def __init__(self):
+            self.buf = bytearray()
+
+        def writable(self):
+            return True
+
+        def write(self, b):
+            self.buf += b
+            return len(b)
+
+    sink = NoSeek()
+    encode_stream(src, PARAMS, sink, target_kg=0.5, fragment_frames=16)
+    assert bytes(sink.buf) == data
+
+
+def test_frame_source_checks_what_it_reads(trot):
+    src = FrameSource(lambda a, b: trot.frames[a:b, :-1], trot.n_frames, trot.faces, trot.names)
+    with pytest.raises(Exception, match="shape"):
+        encode_stream(src, PARAMS, None, step=1e-3)
+    bad = trot.frames.copy()
+    bad[5, 3, 1] = np.nan
+    src = FrameSource(lambda a, b: bad[a:b], trot.n_frames, trot.faces, trot.names)
+    with pytest.raises(Exception, match="0006.obj"):
+        encode_stream(src, PARAMS, None, step=1e-3)
+
+
+def test_a_failed_stream_leaves_no_file(trot, tmp_path):
+    def broken(a, b):
+        if a >= 32:
+            raise OSError("disk gone")
+        return trot.frames[a:b]
+
+    src = FrameSource(broken, trot.n_frames, trot.faces, trot.names)
+    out = tmp_path / "x.mmc"
+    with pytest.raises(OSError, match="disk gone"):
+        encode_stream(src, PARAMS, out, step=1e-3, fragment_frames=16, boundaries="fixed", shapes=0)
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+# --------------------------------------------------------------------------------------------------
+# rate control per fragment
+# --------------------------------------------------------------------------------------------------
+
+
+def test_target_kg_holds_in_every_fragment(coded, trot):
+    data, rep = coded
+    dec = decode_bytes(data).animation.frames
+    assert metrics.kg_error(trot.frames, dec) <= 0.5 and rep["kg"] == pytest.approx(
+        metrics.kg_error(trot.frames, dec)
+    )
+    for f in rep["fragments"]:
+        a, b = f["frames"]
+        assert metrics.kg_error(trot.frames[a:b], dec[a:b]) <= 0.5 + 1e-9
+        assert f["kg"] == pytest.approx(metrics.kg_error(trot.frames[a:b], dec[a:b]))
+
+
+def test_rate_control_reuses_the_transform(trot, monkeypatch):
+    from meshlab_motion.codec import encode as E
+
+    calls = []
+    real = E.forward_spatial
+    monkeypatch.setattr(E, "forward_spatial", lambda X, b: calls.append(X.shape[0]) or real(X, b))
+    _, rep = encode_animation(
+        trot, PARAMS, target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0, return_report=True
+    )
+    evals = sum(len(r["kg_evaluations"]) for r in rep["rate_search"])
+    assert evals > 3 * rep["n_fragments"]  # many steps tried ...
+    assert calls == [24, 24, 24]  # ... one spatial transform per fragment
+
+
+def test_target_bpvf_with_fragments(trot):
+    data, rep = encode_animation(trot, PARAMS, target_bpvf=3.0, fragment_frames=16, return_report=True)
+    assert 8 * len(data) / (trot.n_frames * trot.n_vertices) <= 3.0
+    assert rep["bpvf"] > 2.0  # the budget is used
+
+
+# --------------------------------------------------------------------------------------------------
+# random access, iteration, progressive budgets
+# --------------------------------------------------------------------------------------------------
+
+
+def test_decode_file_reads_only_the_fragments_asked_for(coded, tmp_path):
+    data, rep = coded
+    path = tmp_path / "a.mmc"
+    path.write_bytes(data)
+    full = decode_bytes(data)
+    frags = file_info(data)["fragments"]
+    for a, b in [(0, 1), (20, 30), (71, 72)]:
+        part = decode_file(path, frames=f"{a}:{b}")
+        np.testing.assert_array_equal(part.animation.frames, full.animation.frames[a:b])
+        need = sum(f["bytes"] for f in frags if f["frames"][0] < b and f["frames"][1] > a)
+        assert part.bytes_read <= file_info(data)["side_info_bytes"] + need
+        assert part.bytes_read < len(data)
+    assert decode_file(path, frames="0:1").bytes_read < decode_file(path).bytes_read
+    np.testing.assert_array_equal(
+        decode_file(path, frames="::7").animation.frames, full.animation.frames[::7]
+    )
+
+
+def test_iter_decode_yields_fragment_by_fragment(coded, tmp_path):
+    data, rep = coded
+    full = decode_bytes(data).animation.frames
+    items = list(iter_decode(data))
+    assert [int(i[0]) for i, _ in items] == [f["frames"][0] for f in rep["fragments"]]
+    np.testing.assert_array_equal(np.concatenate([x for _, x in items]), full)
+    path = tmp_path / "a.mmc"
+    path.write_bytes(data)
+    sub = list(iter_decode(path, frames="10:40"))
+    idx = np.concatenate([i for i, _ in sub])
+    assert idx.tolist() == list(range(10, 40))
+    np.testing.assert_array_equal(np.concatenate([x for _, x in sub]), full[10:40])
+
+
+def test_progressive_budget_is_shared_by_every_fragment(coded, trot):
+    data, _ = coded
+    side = file_info(data)["side_info_bytes"]
+    half = decode_bytes(data, max_bytes=side + (len(data) - side) // 2)
+    planes = [p for p in half.planes_decoded if p is not None]
+    assert len(planes) == len(half.fragments) and not half.complete
+    full = decode_bytes(data)
+    assert all(p < f["planes"] or f["planes"] <= 2 for p, f in zip(planes, full.fragments, strict=True))
+    err_half = metrics.per_frame_kg(trot.frames, half.animation.frames)
+    err_full = metrics.per_frame_kg(trot.frames, full.animation.frames)
+    assert err_half.mean() > err_full.mean()
+    assert metrics.kg_error(trot.frames, half.animation.frames) > metrics.kg_error(
+        trot.frames, full.animation.frames
+    )
+
+
+def test_a_corrupt_fragment_on_disk_fails_only_its_frames(coded, tmp_path):
+    data, _ = coded
+    frags = file_info(data)["fragments"]
+    f2 = frags[2]
+    d = bytearray(data)
+    d[f2["offset"] + f2["bytes"] // 2] ^= 0x20
+    path = tmp_path / "bad.mmc"
+    path.write_bytes(bytes(d))
+    a, b = f2["frames"]
+    with pytest.raises(BitstreamError, match=f"fragment 2 \\(frames {a}..{b - 1}\\)"):
+        decode_file(path, frames=f"{a}:{b}")
+    with pytest.raises(BitstreamError, match="fragment 2"):
+        list(iter_decode(path))
+    ok = decode_file(path, frames=f"0:{a}")
+    np.testing.assert_array_equal(ok.animation.frames, decode_bytes(data, frames=f"0:{a}").animation.frames)
+
+
+# --------------------------------------------------------------------------------------------------
+# shared shapes
+# --------------------------------------------------------------------------------------------------
+
+
+def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
+    slow = creature(96, 48.0)
+    with_shapes, r1 = encode_animation(slow, PARAMS, target_kg=0.3, fragment_frames=16, return_report=True)
+    without, r0 = encode_animation(
+        slow, PARAMS, target_kg=0.3, fragment_frames=16, shapes=0, return_report=True
+    )
+    assert r1["shapes"] > 0 and "shapes" in r1["bytes_by_section"]
+    assert len(with_shapes) < 0.9 * len(without)
+    dec = decode_bytes(with_shapes)
+    assert metrics.kg_error(slow.frames, dec.animation.frames) <= 0.3
+    np.testing.assert_array_equal(
+        decode_bytes(with_shapes, frames="40:50").animation.frames, dec.animation.frames[40:50]
+    )
+    info = file_info(with_shapes)
+    assert info["header"]["n_shapes"] == r1["shapes"] and any(f["shapes"] for f in info["fragments"])
+    tried = r1["choices"]["shapes"]["tried"]
+    assert tried[0]["k"] is None and len(tried) > 3  # chosen by measured size against no shapes
+
+
+def test_shapes_section_corruption_is_a_bitstream_error():
+    slow = creature(64, 48.0)
+    data = encode_animation(slow, PARAMS, target_kg=0.3, fragment_frames=16)
+    s = bitstream.read_container(data)[bitstream.SECTION_SHAPES]
+    d = bytearray(data)
+    d[s.offset + s.length // 2] ^= 1
+    with pytest.raises(BitstreamError, match="CRC mismatch in section shapes"):
+        decode_bytes(bytes(d), frames="0:2")
+
+
+# --------------------------------------------------------------------------------------------------
+# parallel and distributed
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_output_is_byte_identical_for_any_worker_count_and_dask(trot, coded):
+    data, _ = coded
+    kw = dict(target_kg=0.5, fragment_frames=16)
+    assert encode_animation(trot, PARAMS, workers=2, **kw) == data
+    distributed = pytest.importorskip("distributed")
+    with (
+        distributed.LocalCluster(
+            n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+        ) as c,
+        distributed.Client(c) as client,
+    ):
+        assert encode_animation(trot, PARAMS, scheduler=client, **kw) == data
+        assert encode_animation(trot, PARAMS, scheduler=c.scheduler_address, **kw) == data
+
+
+def test_workers_and_scheduler_are_validated(trot, monkeypatch):
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ParameterError, match="workers"):
+            encode_animation(trot, PARAMS, step=1e-3, workers=bad)
+    with pytest.raises(ParameterError, match="not both"):
+        encode_animation(trot, PARAMS, step=1e-3, workers=2, scheduler="tcp://127.0.0.1:1")
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # as if the extra were not installed
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(ParameterError, match=r'the "dask" extra .*pip install "meshlab-motion\[dask\]"'):
+        encode_animation(trot, PARAMS, step=1e-3, scheduler="tcp://127.0.0.1:1")
+
+
+def test_decoding_time_grows_with_the_frames_asked_for(tmp_path):
+    long = creature(192, 24.0, freq=6)
+    data = encode_animation(long, PARAMS, step=2e-3, fragment_frames=16, shapes=0)
+    path = tmp_path / "long.mmc"
+    path.write_bytes(data)
+
+    def best(frames):
+        ts = []
+        for _ in range(3):
+            t = time.perf_counter()
+            decode_file(path, frames=frames)
+            ts.append(time.perf_counter() - t)
+        return min(ts)
+
+    decode_file(path, frames="0:1")  # warm up imports
+    assert best("100:110") < 0.5 * best(None)
