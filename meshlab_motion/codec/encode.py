@@ -114,7 +114,7 @@ DEFAULT_BIAS = header_fraction(0.45)
 TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
-KLT_LEAKAGE_CHOICES = (0.03, 0.3, 0.6)
+KLT_LEAKAGE_CHOICES = (0.3, 0.6)
 #: Shape weights are quantized so that their error moves at most this fraction of the shapes'
 #: quantization noise into a frame.
 WEIGHT_LEAKAGE = 0.1
@@ -154,9 +154,11 @@ class FragmentContext:
     shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
     shapes_step: float = 0.0
     klt_search: bool = True
+    bases_token: str = ""  # identifies faces + segmentations: contexts sharing it share their bases
 
 
-_STATES: dict = {}
+_STATES: dict = {}  # token -> SharedState (at most 2 kept)
+_BASES: dict = {}  # bases token -> {segmentation: bases} (one kept: a process codes one file at a time)
 
 
 def shared_state(ctx: FragmentContext):
@@ -168,7 +170,11 @@ def shared_state(ctx: FragmentContext):
         shapes = None
         if ctx.shapes_q is not None:
             shapes = dequantize(ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, 0)
-        st = SharedState(ctx.n_vertices, ctx.faces, list(ctx.segment_labels), shapes)
+        key = ctx.bases_token or ctx.token
+        if key not in _BASES:
+            _BASES.clear()
+            _BASES[key] = {}
+        st = SharedState(ctx.n_vertices, ctx.faces, list(ctx.segment_labels), shapes, _BASES[key])
         keep = ctx.to_clean >= 0
         st.multiplicity = np.bincount(ctx.to_clean[keep], minlength=ctx.n_vertices)
         if len(_STATES) >= 2:
@@ -738,6 +744,7 @@ def _prepare(
         rate = Rate("bytes", per_frame)
     ctx = FragmentContext(
         token=_token(source.faces, *seg, cl.to_clean, tid, rounding, bias, rate),
+        bases_token=_token(source.faces, *seg),
         n_vertices=N,
         faces=source.faces,
         segment_labels=tuple(seg),
@@ -750,11 +757,8 @@ def _prepare(
         klt_search=klt_search,
     )
     if shapes > 0 and len(seg) == 1 and len(frags) > 1:
-        from .decode import SharedState
 
-        base = SharedState(N, source.faces, list(seg))
-        base.multiplicity = shared_state(ctx).multiplicity
-        Z = sample_shapes(scanned.samples, base.bases_of(0), shapes)
+        Z = sample_shapes(scanned.samples, shared_state(ctx).bases_of(0), shapes)
         a, b, g = frags[0]
         pilot = (0, a, source.frames(a, b), np.ascontiguousarray(cl.removed_positions[a:b]), g)
 
@@ -763,7 +767,7 @@ def _prepare(
             # the directory grows by one entry, the section varint-free: exact
             return per_frame - (shapes_bytes + 12) / F
 
-        payload, Q, step_z = _choose_shapes(ctx, base, Z, pilot, len(frags), log, budget)
+        payload, Q, step_z = _choose_shapes(ctx, Z, pilot, len(frags), log, budget)
         if payload is not None:
             sections.append((SECTION_SHAPES, payload))
             header = dataclasses.replace(header, n_shapes=int(Q.shape[0]))
@@ -780,41 +784,28 @@ def _prepare(
     return _Plan(ca, sections, ctx, jobs, header, sec, log)
 
 
-def _context_like(ctx: FragmentContext, base_state, **changes) -> FragmentContext:
-    """A context differing from ``ctx`` in ``changes``, whose worker state shares ``base_state``'s
-    bases (so trying shapes does not rebuild them)."""
-    import dataclasses
-
-    from .decode import SharedState
-
+def _context_like(ctx: FragmentContext, **changes) -> FragmentContext:
+    """A context differing from ``ctx`` in ``changes`` (its own token, the same bases)."""
     new = dataclasses.replace(ctx, **changes)
-    new = dataclasses.replace(
+    return dataclasses.replace(
         new, token=_token(ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search)
     )
-    shapes = None
-    if new.shapes_q is not None:
-        shapes = dequantize(new.shapes_q, new.shapes_step, new.rounding, new.bias, 0)
-    st = SharedState(
-        base_state.n_vertices, base_state.faces, base_state.segment_labels, shapes, base_state.bases
-    )
-    st.multiplicity = base_state.multiplicity
-    _STATES[new.token] = st
-    return new
 
 
-def _choose_shapes(ctx: FragmentContext, base_state, Z, pilot, n_fragments: int, log: dict, budget=None):
+def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, budget=None):
     """Shapes worth sharing, by measured size on the first fragment (the pilot).
 
-    Without shapes the pilot takes step ``s0``; shapes quantized with ``s0 * 2**-k`` are tried (k = 1,
-    2, ... while the score falls, then halves and quarters around the best), each scored by
+    Without shapes the pilot takes step ``s0``; shapes quantized with ``s0 * 2**-k`` are tried (k = 2,
+    3, 4, on while the score falls, then halves and quarters around the best; only k = 2, 3, 4 when
+    none beats no shapes), each scored by
     ``shapes bytes / fragments + pilot bytes`` (``step`` and ``target_kg``) or by the pilot's error
     with its budget reduced by the shapes' share (``target_bpvf``: a candidate whose pilot side
     information takes more than half the pilot's budget is refused); the best is kept only if it beats
     no shapes. Returns ``(section bytes or None, Q or None, step_z)``.
     """
     index, first, frames, removed, g = pilot
-    bases0 = base_state.bases_of(0)
-    c0 = _context_like(ctx, base_state, klt_search=False)
+    bases0 = shared_state(ctx).bases_of(0)
+    c0 = _context_like(ctx, klt_search=False)
     rec, rep = encode_fragment(c0, index, first, frames, removed, g)
     T = frames.shape[0]
     bytes_mode = ctx.rate.kind == "bytes"
@@ -835,7 +826,7 @@ def _choose_shapes(ctx: FragmentContext, base_state, Z, pilot, n_fragments: int,
             if rate.value <= 0:
                 scores[k] = np.inf
                 return np.inf
-        c = _context_like(ctx, base_state, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
+        c = _context_like(ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
         try:
             rec_k, rep_k = encode_fragment(c, index, first, frames, removed, g)
         except ParameterError:  # the budget left cannot hold the pilot
@@ -859,17 +850,23 @@ def _choose_shapes(ctx: FragmentContext, base_state, Z, pilot, n_fragments: int,
             best = (score, payload, Q, step_z)
         return score
 
-    # integer k up from 1 while the score falls (or twice more), then halves and quarters around the best
-    worse = 0
-    for k in range(1, 9):
-        sc = trial(float(k))
-        worse = worse + 1 if sc > min(scores.values()) else 0
-        if worse >= 2:
-            break
-    for d in (0.5, 0.25):
+    # k = 2, 3, 4; none better than no shapes: stop. Else walk on in the better direction while the
+    # score falls, then halves and quarters around the best.
+    for k in (3.0, 2.0, 4.0):
+        trial(k)
+    if min(scores.values()) < score0:
         kb = min(scores, key=scores.get)
-        trial(kb - d)
-        trial(kb + d)
+        d = 1.0 if kb >= 3.0 else -1.0
+        k = kb + d
+        while True:
+            before = min(scores.values())
+            if trial(k) >= before:
+                break
+            k += d
+        for d in (0.5, 0.25):
+            kb = min(scores, key=scores.get)
+            trial(kb - d)
+            trial(kb + d)
     log["shapes"] = {"pilot_step": rep["step"], "tried": tried}
     return best[1], best[2], best[3]
 
