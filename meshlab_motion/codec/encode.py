@@ -97,8 +97,9 @@ RECOMMENDED_PARAMS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000
 
 #: Longest fragment (frames). Measured in benchmarks/fragments.py: see docs/codec.md.
 DEFAULT_FRAGMENT_FRAMES = 64
-#: Where fragment boundaries go: "motion" (curvature/torsion) or "fixed" (equal lengths).
-DEFAULT_BOUNDARIES = "motion"
+#: Where fragment boundaries go: "motion" (curvature/torsion) or "fixed" (equal lengths). Equal lengths
+#: measured as small or smaller on the tuning sequences and need no pass over the frames before coding.
+DEFAULT_BOUNDARIES = "fixed"
 #: Most shared shapes (0: none); whether they are used and their precision is chosen by measured size
 #: on the first fragment. Measured in benchmarks/fragments.py: see docs/codec.md.
 DEFAULT_SHAPES = 32
@@ -441,12 +442,15 @@ def _input_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> floa
     return float((e * m).sum())
 
 
-def encode_fragment(ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int = 0):
+def encode_fragment(
+    ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int = 0, verify: bool = True
+):
     """Code one fragment: returns ``(record bytes, report dict)``.
 
     The report holds the fragment's ``frames`` [first, stop), ``bytes``, ``step``, ``planes``, KLT
     choices, ``err2`` / ``den`` (squared error and KG denominator of the decoded record over the
-    input's vertices), ``kg`` and seconds.
+    input's vertices), ``kg`` and seconds. ``verify=False`` skips the decoding check (the errors are
+    then the transform-domain ones).
     """
     from .decode import decode_fragment
 
@@ -502,7 +506,8 @@ def encode_fragment(ctx: FragmentContext, index: int, first: int, frames, remove
     rec, info = fc.record(qz, step)
     # decode the record exactly as a reader will, for the report (and the KG target's guarantee)
     what = f"fragment {index}"
-    while True:
+    err2 = fc.error2(qz, step)  # without verify: the transform-domain measure
+    while verify:
         Xhat = decode_fragment(fc.state, rec, what)[0]
         err2 = _input_error2(ctx, fc.X, Xhat)
         if rate.kind != "kg" or fc.den <= 0 or err2 <= (rate.value / 100.0) ** 2 * fc.den:
@@ -673,8 +678,10 @@ def _prepare(
     need_samples = (shapes > 0 and F > fragment_frames) or (analysis is None and params.segments > 1)
     need_box = step is None and target_kg is None and target_bpvf is None
     scanned = None
-    if need_motion or need_samples or need_box:
+    if need_motion or need_box:
         scanned = fr.scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
+    elif need_samples:  # equal-length fragments: the samples alone, no pass over the frames
+        scanned = fr.sample(source)
     t = time.perf_counter()
     ca = fr.analyse_source(
         source,
@@ -757,7 +764,6 @@ def _prepare(
         klt_search=klt_search,
     )
     if shapes > 0 and len(seg) == 1 and len(frags) > 1:
-
         Z = sample_shapes(scanned.samples, shared_state(ctx).bases_of(0), shapes)
         a, b, g = frags[0]
         pilot = (0, a, source.frames(a, b), np.ascontiguousarray(cl.removed_positions[a:b]), g)
@@ -796,8 +802,8 @@ def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, 
     """Shapes worth sharing, by measured size on the first fragment (the pilot).
 
     Without shapes the pilot takes step ``s0``; shapes quantized with ``s0 * 2**-k`` are tried (k = 2,
-    3, 4, on while the score falls, then halves and quarters around the best; only k = 2, 3, 4 when
-    none beats no shapes), each scored by
+    3, 4, on while the score falls, then a half and a quarter step; only k = 2, 3, 4 when none beats no
+    shapes; the pilot is coded without the KLT search and not decoded to check), each scored by
     ``shapes bytes / fragments + pilot bytes`` (``step`` and ``target_kg``) or by the pilot's error
     with its budget reduced by the shapes' share (``target_bpvf``: a candidate whose pilot side
     information takes more than half the pilot's budget is refused); the best is kept only if it beats
@@ -806,7 +812,7 @@ def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, 
     index, first, frames, removed, g = pilot
     bases0 = shared_state(ctx).bases_of(0)
     c0 = _context_like(ctx, klt_search=False)
-    rec, rep = encode_fragment(c0, index, first, frames, removed, g)
+    rec, rep = encode_fragment(c0, index, first, frames, removed, g, verify=False)
     T = frames.shape[0]
     bytes_mode = ctx.rate.kind == "bytes"
     score0 = rep["err2"] if bytes_mode else len(rec)
@@ -828,7 +834,7 @@ def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, 
                 return np.inf
         c = _context_like(ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
         try:
-            rec_k, rep_k = encode_fragment(c, index, first, frames, removed, g)
+            rec_k, rep_k = encode_fragment(c, index, first, frames, removed, g, verify=False)
         except ParameterError:  # the budget left cannot hold the pilot
             scores[k] = np.inf
             return np.inf
@@ -851,7 +857,7 @@ def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, 
         return score
 
     # k = 2, 3, 4; none better than no shapes: stop. Else walk on in the better direction while the
-    # score falls, then halves and quarters around the best.
+    # score falls, then a half and a quarter step.
     for k in (3.0, 2.0, 4.0):
         trial(k)
     if min(scores.values()) < score0:
@@ -863,10 +869,9 @@ def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, 
             if trial(k) >= before:
                 break
             k += d
-        for d in (0.5, 0.25):
+        for d in (1.0, 0.5):  # a half then a quarter step, towards the better neighbour of the best
             kb = min(scores, key=scores.get)
-            trial(kb - d)
-            trial(kb + d)
+            trial(kb + (d / 2 if scores.get(kb + d, np.inf) < scores.get(kb - d, np.inf) else -d / 2))
     log["shapes"] = {"pilot_step": rep["step"], "tried": tried}
     return best[1], best[2], best[3]
 

@@ -267,6 +267,16 @@ def scan(source: FrameSource, *, trajectories: bool = True, samples: bool = Fals
     return Scan(lo, hi, sub, traj, si, smp, time.perf_counter() - t)
 
 
+def sample(source: FrameSource) -> Scan:
+    """Only the sampled frames, read one by one (no pass over the sequence); the box is theirs."""
+    t = time.perf_counter()
+    si = sample_frames(source.n_frames)
+    smp = np.stack([source.frames(int(i), int(i) + 1)[0] for i in si])
+    flat = smp.reshape(-1, 3)
+    sub = vertex_subsample(source.n_vertices)
+    return Scan(flat.min(axis=0), flat.max(axis=0), sub, None, si, smp, time.perf_counter() - t)
+
+
 @dataclass(frozen=True, eq=False)
 class CodecAnalysis:
     """Temporal clusters and spatial segments the codec uses (duck-compatible with ``method.Analysis``
