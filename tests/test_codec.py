@@ -363,6 +363,8 @@ def test_cli_compress_decompress_info(tmp_path, wave):
         mmc,
         "--target-kg",
         "0.5",
+        "--fragment-frames",
+        "4",
         "--report",
         rep,
         "-q",
@@ -371,6 +373,7 @@ def test_cli_compress_decompress_info(tmp_path, wave):
     report = json.loads(rep.read_text())
     f = report["file"]
     assert f["bytes"] == mmc.stat().st_size and f["kg_error"] <= 0.5
+    assert [x["frames"] for x in f["fragments"]] == [[0, 3], [3, 6], [6, 9], [9, 12]]
     assert set(f["bytes_by_section"]) >= {"header", "connectivity", "cleaning", "labels", "coefficients"}
     r = _cli("info", mmc, "--json")
     assert r.returncode == 0 and json.loads(r.stdout)["bytes"] == f["bytes"]

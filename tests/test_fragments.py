@@ -145,13 +145,13 @@ def test_stream_reads_frames_lazily_and_writes_the_same_file(trot, tmp_path, cod
     rep = encode_stream(src, PARAMS, out, target_kg=0.5, fragment_frames=16)
     assert out.read_bytes() == data and rep["bytes"] == len(data)
     assert not list(tmp_path.glob(".*.tmp"))  # atomic: the temporary file was renamed
-    # never more than a scan chunk or a fragment at a time; every frame read at most three times
-    # (scan, shapes pilot, its fragment)
+    # never more than a scan chunk or a fragment at a time; every frame read at most four times (shape
+    # sample, shapes pilot (the first fragment), the error curves of the global rate control, its fragment)
     assert max(b - a for a, b in reader.calls) <= max(fr.SCAN_CHUNK, 16)
     reads = np.zeros(trot.n_frames, int)
     for a, b in reader.calls:
         reads[a:b] += 1
-    assert reads.min() >= 1 and reads.max() <= 3
+    assert reads.min() >= 2 and reads.max() <= 4
     # a file object works too (sequential writes only)
     import io
 
@@ -200,16 +200,34 @@ def test_a_failed_stream_leaves_no_file(trot, tmp_path):
 # --------------------------------------------------------------------------------------------------
 
 
-def test_target_kg_holds_in_every_fragment(coded, trot):
+def test_target_kg_over_the_file_with_a_common_step(coded, trot):
     data, rep = coded
     dec = decode_bytes(data).animation.frames
-    assert metrics.kg_error(trot.frames, dec) <= 0.5 and rep["kg"] == pytest.approx(
-        metrics.kg_error(trot.frames, dec)
+    kg = metrics.kg_error(trot.frames, dec)
+    assert 0.45 <= kg <= 0.5 and rep["kg"] == pytest.approx(kg)
+    for f in rep["fragments"]:
+        a, b = f["frames"]
+        assert f["kg"] == pytest.approx(metrics.kg_error(trot.frames[a:b], dec[a:b]))
+    # without shapes every fragment codes its residual: (nearly) one step for the whole file
+    _, rep = encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=16, shapes=0, return_report=True)
+    steps = [f["step"] for f in rep["fragments"]]
+    assert max(steps) / min(steps) < 1.3 and rep["kg"] <= 0.5
+    common = rep["choices"]["global_rate"]["common_step"]
+    assert all(abs(np.log2(s / common)) < 0.5 for s in steps)
+
+
+def test_target_kg_per_fragment(trot):
+    data, rep = encode_animation(
+        trot, PARAMS, target_kg=0.5, fragment_frames=16, rate_scope="fragment", return_report=True
     )
+    dec = decode_bytes(data).animation.frames
+    assert metrics.kg_error(trot.frames, dec) <= 0.5
     for f in rep["fragments"]:
         a, b = f["frames"]
         assert metrics.kg_error(trot.frames[a:b], dec[a:b]) <= 0.5 + 1e-9
-        assert f["kg"] == pytest.approx(metrics.kg_error(trot.frames[a:b], dec[a:b]))
+    assert "global_rate" not in rep["choices"]
+    with pytest.raises(ParameterError, match="rate_scope"):
+        encode_animation(trot, PARAMS, target_kg=0.5, rate_scope="frame")
 
 
 def test_rate_control_reuses_the_transform(trot, monkeypatch):
@@ -219,11 +237,21 @@ def test_rate_control_reuses_the_transform(trot, monkeypatch):
     real = E.forward_spatial
     monkeypatch.setattr(E, "forward_spatial", lambda X, b: calls.append(X.shape[0]) or real(X, b))
     _, rep = encode_animation(
-        trot, PARAMS, target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0, return_report=True
+        trot,
+        PARAMS,
+        target_kg=0.5,
+        fragment_frames=24,
+        boundaries="fixed",
+        shapes=0,
+        rate_scope="fragment",
+        return_report=True,
     )
     evals = sum(len(r["kg_evaluations"]) for r in rep["rate_search"])
     assert evals > 3 * rep["n_fragments"]  # many steps tried ...
     assert calls == [24, 24, 24]  # ... one spatial transform per fragment
+    calls.clear()  # global: one more per fragment (the error curves of the first pass)
+    encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0)
+    assert calls == [24, 24, 24] * 2
 
 
 def test_target_bpvf_with_fragments(trot):

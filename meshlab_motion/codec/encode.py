@@ -103,6 +103,9 @@ DEFAULT_BOUNDARIES = "fixed"
 #: Most shared shapes (0: none); whether they are used and their precision is chosen by measured size
 #: on the first fragment. Measured in benchmarks/fragments.py: see docs/codec.md.
 DEFAULT_SHAPES = 32
+#: ``target_kg`` over the whole file with a common step ("global", two passes) or per fragment.
+RATE_SCOPES = ("global", "fragment")
+DEFAULT_RATE_SCOPE = "global"
 
 
 def header_fraction(x: float) -> float:
@@ -443,14 +446,22 @@ def _input_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> floa
 
 
 def encode_fragment(
-    ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int = 0, verify: bool = True
+    ctx: FragmentContext,
+    index: int,
+    first: int,
+    frames,
+    removed,
+    segmentation: int = 0,
+    verify: bool = True,
+    target2: float | None = None,
 ):
     """Code one fragment: returns ``(record bytes, report dict)``.
 
     The report holds the fragment's ``frames`` [first, stop), ``bytes``, ``step``, ``planes``, KLT
     choices, ``err2`` / ``den`` (squared error and KG denominator of the decoded record over the
     input's vertices), ``kg`` and seconds. ``verify=False`` skips the decoding check (the errors are
-    then the transform-domain ones).
+    then the transform-domain ones). ``target2`` (rate "kg" only): the fragment's budget of squared
+    error over the input's vertices instead of ``(target / 100)**2 * den`` (the global rate control).
     """
     from .decode import decode_fragment
 
@@ -462,7 +473,8 @@ def encode_fragment(
         step = float(rate.value)
         fc.choose_klt(step, log)
     elif rate.kind == "kg":
-        target2 = (rate.value / 100.0) ** 2 * fc.den
+        if target2 is None:
+            target2 = (rate.value / 100.0) ** 2 * fc.den
         evals = log.setdefault("kg_evaluations", [])
 
         def ok(q, k1=None, leak=None):
@@ -510,7 +522,7 @@ def encode_fragment(
     while verify:
         Xhat = decode_fragment(fc.state, rec, what)[0]
         err2 = _input_error2(ctx, fc.X, Xhat)
-        if rate.kind != "kg" or fc.den <= 0 or err2 <= (rate.value / 100.0) ** 2 * fc.den:
+        if rate.kind != "kg" or fc.den <= 0 or err2 <= target2:
             break
         step *= 0.99  # the bisection measured the same error: only rounding can land here
         qz = fc.quantize(step, fc.k1, fc.leakage)
@@ -537,8 +549,67 @@ def encode_fragment(
 
 def _encode_job(ctx: FragmentContext, job: tuple, frames, removed):
     """The unit of work run by :mod:`~meshlab_motion.codec.jobs` (importable by worker processes)."""
-    index, first, _stop, g = job
-    return encode_fragment(ctx, index, first, frames, removed, g)
+    index, first, _stop, g, target2 = job
+    return encode_fragment(ctx, index, first, frames, removed, g, target2=target2)
+
+
+#: Global rate control: each fragment's squared error is measured at steps ``2**d`` times the step of
+#: its own KG target, ``d`` in this grid (a common step of the file lies within their range).
+CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.25))
+
+
+def _curve_job(ctx: FragmentContext, job: tuple, frames, removed) -> dict:
+    """Pass 1 of the global rate control: the fragment's squared error (transform domain, all KLT
+    columns) at a grid of steps around the step of its own KG target, and its KG denominator."""
+    index, first, _stop, g, _ = job
+    fc = FragmentCoder(ctx, index, first, frames, removed, g)
+    if fc.den <= 0:
+        return {"den": 0.0, "log_steps": [], "log_err2": []}
+    target2 = (ctx.rate.value / 100.0) ** 2 * fc.den
+
+    def ok(q):
+        step = fc.diag * 2.0**-q
+        return fc.error2(fc.quantize(step), step) <= target2
+
+    q = _boundary(ok, DEFAULT_QUALITY, True, [], iters=5)
+    if q is None:
+        raise ParameterError(
+            f"fragment {index}: target KG {ctx.rate.value} cannot be reached even at the finest step"
+        )
+    ls = np.log2(fc.diag) - q + np.asarray(CURVE_GRID)
+    e2 = [fc.error2(fc.quantize(2.0**x), 2.0**x) for x in ls]
+    return {"den": fc.den, "log_steps": ls.tolist(), "log_err2": np.log(np.maximum(e2, 1e-300)).tolist()}
+
+
+def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[float | None]]:
+    """The common step ``s*`` at which the fragments' squared errors add up to the KG target over the
+    whole file, and each fragment's error at ``s*`` (its budget; None for degenerate fragments).
+
+    Each curve is interpolated linearly in (log2 step, log error), extended by its end slopes.
+    """
+    den = sum(c["den"] for c in curves)
+    goal = (target / 100.0) ** 2 * den
+    live = [c for c in curves if c["den"] > 0]
+
+    def at(c, x):
+        xs, ys = np.asarray(c["log_steps"]), np.asarray(c["log_err2"])
+        if x <= xs[0]:
+            y = ys[0] + (x - xs[0]) * (ys[1] - ys[0]) / (xs[1] - xs[0])
+        elif x >= xs[-1]:
+            y = ys[-1] + (x - xs[-1]) * (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
+        else:
+            y = np.interp(x, xs, ys)
+        return float(np.exp(y))
+
+    lo = min(c["log_steps"][0] for c in live)
+    hi = max(c["log_steps"][-1] for c in live)
+    for _ in range(60):  # total error grows with the step: bisection in log2(step)
+        mid = 0.5 * (lo + hi)
+        if sum(at(c, mid) for c in live) <= goal:
+            lo = mid
+        else:
+            hi = mid
+    return 2.0**lo, [at(c, lo) if c["den"] > 0 else None for c in curves]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -786,7 +857,7 @@ def _prepare(
             ctx = dataclasses.replace(ctx, shapes_q=Q, shapes_step=step_z, rate=rate)
             ctx = dataclasses.replace(ctx, token=_token(ctx.token, Q, step_z, rate))
     sec["side_info"] = time.perf_counter() - t
-    jobs = [(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
+    jobs = [(k, a, b, g, None) for k, (a, b, g) in enumerate(frags)]
     return _Plan(ca, sections, ctx, jobs, header, sec, log)
 
 
@@ -896,6 +967,7 @@ def encode_stream(
     workers: int | None = None,
     scheduler=None,
     klt_search: bool = True,
+    rate_scope: str = DEFAULT_RATE_SCOPE,
     progress=None,
 ) -> dict:
     """Compress a sequence read fragment by fragment, writing the file as the fragments are coded.
@@ -934,6 +1006,10 @@ def encode_stream(
         Run the fragment jobs on a Dask cluster (address, or a client); needs the ``dask`` extra.
     klt_search : bool
         Choose the KLT columns and their precision by coded size (True) or send them all.
+    rate_scope : {"global", "fragment"}
+        ``target_kg`` over the whole file with (nearly) one common step -- a first pass measures every
+        fragment's error curve, each fragment then gets its error at the common step as its budget, so
+        the frames are read twice -- or over every fragment on its own (one pass).
     progress : callable, optional
         Called with a short status string ("fragment 3/8") as work advances.
 
@@ -956,6 +1032,8 @@ def encode_stream(
         raise ParameterError(f"rounding must be in [0, 0.5] and bias in [0, 1], got {rounding}, {bias}")
     rounding, bias = header_fraction(rounding), header_fraction(bias)
     jobs_mod.check_workers(workers, scheduler)
+    if rate_scope not in RATE_SCOPES:
+        raise ParameterError(f"rate_scope must be one of {RATE_SCOPES}, got {rate_scope!r}")
     t0 = time.perf_counter()
     plan = _prepare(
         source,
@@ -980,8 +1058,17 @@ def encode_stream(
 
     def job_inputs():
         for job in plan.jobs:
-            _, a, b, _ = job
+            _, a, b, _, _ = job
             yield job, source.frames(a, b), np.ascontiguousarray(cl.removed_positions[a:b])
+
+    if rate_scope == "global" and plan.ctx.rate.kind == "kg" and len(plan.jobs) > 1:
+        # pass 1: every fragment's error curve; then one common step and each fragment's error there
+        t = time.perf_counter()
+        curves = list(jobs_mod.run_ordered(_curve_job, plan.ctx, job_inputs(), workers, scheduler))
+        s_star, budgets = common_step_budgets(curves, target_kg)
+        plan.jobs = [(*job[:4], b) for job, b in zip(plan.jobs, budgets, strict=True)]
+        plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
+        plan.seconds["rate_pass"] = time.perf_counter() - t
 
     path = tmp = None
     if output is None:
@@ -1084,7 +1171,7 @@ def encode_animation(
         seconds, ``rate_search`` (per fragment).
     **options
         ``fragment_frames``, ``boundaries``, ``shapes``, ``attributes``, ``workers``, ``scheduler``,
-        ``klt_search`` of :func:`encode_stream`.
+        ``klt_search``, ``rate_scope`` of :func:`encode_stream`.
 
     Returns
     -------
