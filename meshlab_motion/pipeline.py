@@ -322,6 +322,9 @@ def _encode(anim, params, analysis, options: dict, seconds: dict):
         "kg_error": kg,
         "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
         "time_transform": options.get("temporal", codec.encode.DEFAULT_TEMPORAL),
+        "fragments": [
+            {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f} for f in rep.get("fragments", ())
+        ],
     }
     return file_report, dec.animation.frames, data
 
@@ -340,36 +343,36 @@ def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:
     return written
 
 
-def read_mmc(source) -> tuple[bytes, str]:
-    """``(bytes, name)`` of an ``.mmc`` path or of bytes."""
-    if isinstance(source, (bytes, bytearray, memoryview)):
-        return bytes(source), "<bytes>"
+def mmc_path(source) -> Path:
+    """An ``.mmc`` path, checked to be a file."""
     p = Path(source)
     if p.is_dir():
         raise ParameterError(f"{source}: is a folder, expected an .mmc file")
-    return p.read_bytes(), str(source)
+    if not p.is_file():
+        raise ParameterError(f"{source}: no such file")
+    return p
 
 
-def prefix_bytes(data: bytes, *, max_bytes=None, bpvf=None, name: str = "file") -> int | None:
-    """The prefix length a ``max_bytes`` or ``bpvf`` request means; refuses one shorter than the side
-    information (a prefix must hold everything before the coefficients)."""
+def prefix_bytes(source, *, max_bytes=None, bpvf=None, name: str = "file") -> int | None:
+    """The prefix length a ``max_bytes`` or ``bpvf`` request means (``source``: path or bytes); refuses
+    one shorter than the header and side information (a prefix must hold everything before the
+    coefficients)."""
     from . import codec
 
     if max_bytes is not None and bpvf is not None:
         raise ParameterError("give max_bytes (--max-bytes) or bpvf (--bpvf), not both")
-    if bpvf is not None:
-        if not bpvf > 0:
-            raise ParameterError(f"--bpvf must be positive, got {bpvf}")
-        h = codec.file_info(data)["header"]
-        max_bytes = int(bpvf * h["n_frames"] * h["n_original"] / 8)
-    if max_bytes is None:
-        return None
-    if max_bytes < 0:
+    if bpvf is not None and not bpvf > 0:
+        raise ParameterError(f"--bpvf must be positive, got {bpvf}")
+    if max_bytes is not None and max_bytes < 0:
         raise ParameterError(f"--max-bytes must be >= 0, got {max_bytes}")
-    info = codec.file_info(data)
-    first = next(x["offset"] for x in info["sections"] if x["name"] == "coefficients")
+    if max_bytes is None and bpvf is None:
+        return None
+    info = codec.file_info(source)
+    h = info["header"]
+    if bpvf is not None:
+        max_bytes = int(bpvf * h["n_frames"] * h["n_original"] / 8)
+    first = info["side_info_bytes"]
     if max_bytes < first:
-        h = info["header"]
         raise ParameterError(
             f"{name}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header and "
             f"side information ({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); ask for more"
@@ -389,20 +392,26 @@ def decompress(
     from . import codec
 
     t0 = time.perf_counter()
-    data, name = read_mmc(source)
-    inputs = [Path(source)] if not isinstance(source, (bytes, bytearray, memoryview)) else []
+    in_memory = isinstance(source, (bytes, bytearray, memoryview))
+    src = bytes(source) if in_memory else mmc_path(source)
+    inputs = [] if in_memory else [src]
     if output is not None:
         if exchange.output_format(output) == "obj":
             exchange.check_output_dir(output, inputs=inputs, overwrite=overwrite)
         else:
             _check_output_file(output, inputs, overwrite)
-    cut = prefix_bytes(data, max_bytes=max_bytes, bpvf=bpvf, name=name)
-    dec = codec.decode_bytes(data, max_bytes=cut, frames=frames)
+    name = "<bytes>" if in_memory else str(source)
+    cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
+    # from a file, only the fragments holding the frames asked for are read
+    dec = codec.decode_bytes(src, max_bytes=cut, frames=frames) if in_memory else codec.decode_file(
+        src, max_bytes=cut, frames=frames
+    )
     written = []
     if output is not None:
         written = exchange.write_sequence(
             output, dec.animation, dec.animation.frames, overwrite=overwrite, inputs=inputs
         )
+    size = len(src) if in_memory else src.stat().st_size
     return DecompressResult(
-        decoded=dec, written=written, seconds=time.perf_counter() - t0, file_bytes=len(data)
+        decoded=dec, written=written, seconds=time.perf_counter() - t0, file_bytes=size
     )

@@ -216,6 +216,23 @@ def add_rate_arguments(p) -> None:
         default=DEFAULT_TEMPORAL,
         help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
     )
+    from ..codec.encode import DEFAULT_BOUNDARIES, DEFAULT_FRAGMENT_FRAMES
+    from ..codec.fragments import BOUNDARIES
+
+    g.add_argument(
+        "--fragment-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"longest temporal fragment, each decodable on its own (default {DEFAULT_FRAGMENT_FRAMES}; "
+        ">= the frame count: one block)",
+    )
+    g.add_argument(
+        "--fragment-boundaries",
+        choices=BOUNDARIES,
+        default=None,
+        help=f"cut fragments where the motion changes or at equal lengths (default {DEFAULT_BOUNDARIES})",
+    )
     g.add_argument(
         "--exact-attributes",
         action="store_true",
@@ -231,6 +248,32 @@ def rate_options(args) -> dict:
         out["temporal"] = args.time_transform
     if getattr(args, "exact_attributes", False):
         out["exact_attributes"] = True
+    if getattr(args, "fragment_frames", None) is not None:
+        out["fragment_frames"] = args.fragment_frames
+    if getattr(args, "fragment_boundaries", None) is not None:
+        out["boundaries"] = args.fragment_boundaries
+    return out
+
+
+def add_parallel_arguments(p, what: str = "fragments") -> None:
+    """``--workers N`` and ``--scheduler ADDRESS``: where independent jobs run (files do not change)."""
+    g = p.add_argument_group("parallel")
+    g.add_argument("--workers", type=int, default=None, metavar="N", help=f"code {what} in N local processes")
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help=f"code {what} on a Dask cluster (tcp://host:8786); needs pip install 'meshlab-motion[dask]'",
+    )
+
+
+def parallel_options(args) -> dict:
+    """``workers``/``scheduler`` given on the command line (for ``codec.encode_animation``)."""
+    out = {}
+    if getattr(args, "workers", None) is not None:
+        out["workers"] = args.workers
+    if getattr(args, "scheduler", None) is not None:
+        out["scheduler"] = args.scheduler
     return out
 
 

@@ -12,7 +12,14 @@ from __future__ import annotations
 
 import sys
 
-from .args import FILE_DEFAULTS, add_method_arguments, add_rate_arguments, params_from_args, rate_options
+from .args import (
+    FILE_DEFAULTS,
+    add_method_arguments,
+    add_parallel_arguments,
+    add_rate_arguments,
+    params_from_args,
+    rate_options,
+)
 
 
 def run_batch(args) -> int:
@@ -32,7 +39,7 @@ def run_batch(args) -> int:
         args.output,
         params=params,
         encode_options=rate_options(args),
-        workers=args.workers,
+        workers=args.workers or 1,
         scheduler=args.scheduler,
         overwrite=args.overwrite,
         on_done=done,
@@ -58,14 +65,7 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the .mmc files")
     add_method_arguments(p)
     add_rate_arguments(p)
-    g = p.add_argument_group("parallel")
-    g.add_argument("--workers", type=int, default=1, metavar="N", help="sequences at a time, local processes")
-    g.add_argument(
-        "--scheduler",
-        default=None,
-        metavar="ADDRESS",
-        help="Dask distributed scheduler (e.g. tcp://host:8786); needs meshlab-motion[dask]",
-    )
+    add_parallel_arguments(p, "sequences")
     p.add_argument("--overwrite", action="store_true", help="replace existing .mmc files and summary.json")
     p.add_argument("-q", "--quiet", action="store_true", help="print only failures")
     p.set_defaults(func=run_batch)

@@ -13,12 +13,6 @@ import json
 import sys
 
 
-def _read(path) -> bytes:
-    from ..pipeline import read_mmc
-
-    return read_mmc(path)[0]
-
-
 def run_decompress(args) -> int:
     """``decompress``: ``pipeline.decompress`` with the command line's settings; prints one line."""
     from .. import codec, pipeline
@@ -30,12 +24,13 @@ def run_decompress(args) -> int:
     if not args.quiet:
         dec, anim, h = res.decoded, res.animation, res.decoded.header
         planes = [p for p in dec.planes_decoded if p is not None]
+        read = getattr(dec, "bytes_read", res.file_bytes)
         print(
             f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {dec.bytes_used} of "
-            f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf), "
-            f"bit-planes {min(planes)}-{max(planes)} "
-            f"of {h.n_planes}{'' if dec.complete else ' (progressive prefix)'}; wrote {args.output} "
-            f"in {res.seconds:.2f} s"
+            f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf; "
+            f"read {read}), bit-planes {min(planes)}-{max(planes)} "
+            f"of {getattr(dec, 'n_planes', None) or h.n_planes}{'' if dec.complete else ' (progressive prefix)'}; "
+            f"wrote {args.output} in {res.seconds:.2f} s"
         )
     return 0
 
@@ -47,10 +42,19 @@ def format_info(info: dict) -> str:
         f"{info['bpvf']:.4f} bpvf",
         f"  frames {h['n_frames']}, vertices {h['n_vertices']} (input {h['n_original']}), "
         f"faces {h['n_faces']} "
-        f"(input {h['n_original_faces']}), temporal clusters {h['n_clusters']}",
-        f"  step {h['step']:.6g}, rounding {h['rounding']:.4g}, bias {h['bias']:.4g}, "
-        f"bit-planes {h['n_planes']}, "
-        f"temporal transform {h['temporal']}, basis {h['basis']}, coder {h['coder']}",
+        f"(input {h['n_original_faces']}), "
+        + (
+            f"temporal clusters {h['n_clusters']}"
+            if "n_clusters" in h
+            else f"fragments {h['n_fragments']}, segmentations {h['n_segmentations']}, shapes {h['n_shapes']}"
+        ),
+        (
+            f"  step {h['step']:.6g}, rounding {h['rounding']:.4g}, bias {h['bias']:.4g}, "
+            f"bit-planes {h['n_planes']}, "
+            f"temporal transform {h['temporal']}, basis {h['basis']}, coder {h['coder']}"
+            if "step" in h
+            else f"  basis {h['basis']}, coder {h['coder']}, longest fragment {h['max_fragment']} frames"
+        ),
         "  sections:",
     ]
     for s in info["sections"]:
@@ -58,22 +62,33 @@ def format_info(info: dict) -> str:
             f"    {s['name']:<13} offset {s['offset']:>9}  length {s['length']:>9}  crc32 {s['crc32']}"
             + ("  TRUNCATED" if s["truncated"] else "")
         )
+    if "plane_bytes" in info:
+        lines.append(
+            "  coefficient bytes per bit-plane (top first): " + " ".join(map(str, info["plane_bytes"]))
+        )
     a = info.get("attributes")
     if a and not a["empty"]:
         parts = ", ".join(f"{k} {v}" for k, v in a["bytes"].items() if v)
         sizes = " ".join(f"{k}:{n}" for k, n in a["polygon_sizes"].items())
         lines.append(f"  attributes: {a['total']} bytes ({parts}); polygons by corners {sizes}")
-    if "plane_bytes" in info:
+    if info.get("fragments"):
         lines.append(
-            "  coefficient bytes per bit-plane (top first): " + " ".join(map(str, info["plane_bytes"]))
+            f"  fragments: {len(info['fragments'])}" + ("  (file cut short)" if info.get("truncated") else "")
         )
+        for f in info["fragments"]:
+            a, b = f["frames"]
+            lines.append(
+                f"    {f['index']:>4}  frames {a:>6}..{b - 1:<6} {f['bytes']:>9} bytes  "
+                f"{f['bpvf']:8.4f} bpvf  step {f['step']:.4g}  planes {f['planes']}"
+            )
     return "\n".join(lines)
 
 
 def run_info(args) -> int:
     from .. import codec
+    from ..pipeline import mmc_path
 
-    info = codec.file_info(_read(args.file))
+    info = codec.file_info(mmc_path(args.file))
     try:
         if args.json:
             json.dump(info, sys.stdout, indent=2)

@@ -19,9 +19,11 @@ from .args import (
     StageProgress,
     add_input_arguments,
     add_method_arguments,
+    add_parallel_arguments,
     add_rate_arguments,
     input_source,
     load_options,
+    parallel_options,
     params_from_args,
     rate_options,
 )
@@ -95,7 +97,7 @@ def run_compress(args) -> int:
             input_source(args),
             args.output,
             params=params,
-            encode_options=rate_options(args) if file_mode else None,
+            encode_options={**rate_options(args), **parallel_options(args)} if file_mode else None,
             reconstruct=args.reconstruct,
             report=args.report,
             overwrite=args.overwrite,
@@ -133,6 +135,7 @@ def register(subparsers) -> None:
     )
     o.add_argument("--report", metavar="JSON", default=None, help="write the JSON report here")
     add_rate_arguments(p)
+    add_parallel_arguments(p)
     o.add_argument(
         "--overwrite", action="store_true", help="allow a non-empty output folder / replace an existing file"
     )

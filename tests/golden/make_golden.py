@@ -1,14 +1,13 @@
-"""Regenerate the golden .mmc files of this folder: ``python tests/golden/make_golden.py``.
+"""Regenerate the golden .mmc file of this folder: ``python tests/golden/make_golden.py``.
 
 The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed, so re-encoding it
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
-deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``); the
-files of older versions stay, and must still decode to the same frames:
+deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
 
-``wave-grid-v1.mmc``      version 1 (no attributes section), decode-only since version 2
-``wave-grid-v2.mmc``      the same triangle grid, current version (empty attributes section)
-``quad-grid-v2.mmc``      the grid as quads with UVs, two materials and an object name (attributes)
-``wave-grid-v1.decoded.npy`` the frames all three decode to
+``wave-grid-v2.mmc`` (format version 2: two temporal clusters, four fragments) is what this script
+writes. ``wave-grid-v1.mmc`` is frozen: written by the version-1 encoder (one temporal block, commit
+416b61c) and never regenerated; the test suite checks that it still decodes to
+``wave-grid-v1.decoded.npy`` bit for bit.
 """
 
 from __future__ import annotations
@@ -18,11 +17,13 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN_V1 = HERE / "wave-grid-v1.mmc"
 GOLDEN = HERE / "wave-grid-v2.mmc"
-GOLDEN_QUADS = HERE / "quad-grid-v2.mmc"
-EXPECTED = HERE / "wave-grid-v1.decoded.npy"
+EXPECTED = HERE / "wave-grid-v2.decoded.npy"
+GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
+EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
+GOLDEN_QUADS = HERE / "quad-grid-v2.mmc"  # the grid as quads with UVs, materials, an object name
 STEP = 1e-3
+FRAGMENT_FRAMES = 4
 
 
 def grid_faces(n: int) -> np.ndarray:
@@ -82,13 +83,15 @@ def golden_params():
 def encode_golden() -> bytes:
     from meshlab_motion.codec import encode_animation
 
-    return encode_animation(golden_animation(), golden_params(), step=STEP)
+    return encode_animation(
+        golden_animation(), golden_params(), step=STEP, fragment_frames=FRAGMENT_FRAMES, boundaries="motion"
+    )
 
 
 def encode_golden_quads() -> bytes:
     from meshlab_motion.codec import encode_animation
 
-    return encode_animation(quad_animation(), golden_params(), step=STEP)
+    return encode_animation(quad_animation(), golden_params(), step=STEP, fragment_frames=FRAGMENT_FRAMES)
 
 
 def main() -> None:
@@ -97,9 +100,8 @@ def main() -> None:
     data = encode_golden()
     GOLDEN.write_bytes(data)
     GOLDEN_QUADS.write_bytes(encode_golden_quads())
-    if not EXPECTED.exists():  # the frames are pinned since version 1: never rewritten
-        np.save(EXPECTED, decode_bytes(data).animation.frames)
-    print(f"wrote {GOLDEN} ({len(data)} bytes) and {GOLDEN_QUADS}")
+    np.save(EXPECTED, decode_bytes(data).animation.frames)
+    print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
 if __name__ == "__main__":
