@@ -323,7 +323,8 @@ def _encode(anim, params, analysis, options: dict, seconds: dict):
         "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
         "time_transform": options.get("temporal", codec.encode.DEFAULT_TEMPORAL),
         "fragments": [
-            {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f} for f in rep.get("fragments", ())
+            {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
+            for f in rep.get("fragments", ())
         ],
     }
     return file_report, dec.animation.frames, data
