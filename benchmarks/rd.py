@@ -107,8 +107,10 @@ def load_reference(path: Path):
     original : (F, N0, 3) float64 array, the input files' positions in their vertex order
     faces : (M0, 3) int64 array, the input files' triangles
     """
-    from meshlab_motion.io import load_sequence
-
+    try:
+        from meshlab_motion.exchange import load_sequence
+    except ImportError:  # a revision from before the io.py split (--codec-rev)
+        from meshlab_motion.io import load_sequence
     from meshlab_motion.sequence import restore_input_order
 
     anim = load_sequence(path)

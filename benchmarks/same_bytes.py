@@ -37,11 +37,16 @@ SETTINGS = [
 WORKER = r"""
 import hashlib, json, sys
 import numpy as np
-from meshlab_motion import io, codec
-from meshlab_motion.pipeline import Params
+from meshlab_motion import codec
+try:  # this tree, or a revision from before the io/pipeline split
+    from meshlab_motion.exchange import load_sequence
+    from meshlab_motion.method import Params
+except ImportError:
+    from meshlab_motion.io import load_sequence
+    from meshlab_motion.pipeline import Params
 from meshlab_motion.codec.encode import RECOMMENDED_PARAMS
 path, settings = sys.argv[1], json.loads(sys.argv[2])
-anim = io.load_sequence(path)
+anim = load_sequence(path)
 out = {}
 for tag, kw in settings:
     kw = dict(kw)

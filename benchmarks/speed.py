@@ -158,7 +158,7 @@ def ours_library(anim) -> dict:
     from meshlab_motion import gft
     from meshlab_motion.codec import bitplane, decode, encode, transform
     from meshlab_motion.codec.encode import RECOMMENDED_PARAMS
-    from meshlab_motion.pipeline import Params
+    from meshlab_motion.method import Params
 
     params = Params(**RECOMMENDED_PARAMS)
     gft.clear_recent_bases()
@@ -305,7 +305,7 @@ def proposal_estimates(anim) -> dict:
     """The KLT column search with estimated sizes against the codec's exact one (CPU seconds)."""
     from meshlab_motion import gft
     from meshlab_motion.codec import encode
-    from meshlab_motion.pipeline import Params
+    from meshlab_motion.method import Params
 
     params = Params(**encode.RECOMMENDED_PARAMS)
     out = {}
@@ -326,8 +326,7 @@ def proposal_estimates(anim) -> dict:
 
 def load_reference(path: Path):
     """The cleaned Animation, the input positions ``(F, N0, 3)`` and the input faces ``(M0, 3)``."""
-    from meshlab_motion.io import load_sequence
-
+    from meshlab_motion.exchange import load_sequence
     from meshlab_motion.sequence import restore_input_order
 
     anim = load_sequence(path)

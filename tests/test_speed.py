@@ -15,8 +15,7 @@ from golden import make_golden
 from meshlab_motion.codec import bitplane, encode
 from meshlab_motion.codec.entropy import LEVEL_P, LEVELS, StreamReader, StreamWriter, binary_levels
 from meshlab_motion.codec.quantize import dequantize, quantize
-from meshlab_motion.codec.transform import KG_EXACT_MARGIN, coefficient_kg
-from meshlab_motion.pipeline import Params
+from meshlab_motion.method import Params
 
 
 def _reference_encode_planes(Qs, layouts):
@@ -158,33 +157,6 @@ def test_quantize_and_dequantize_match_reference_bit_for_bit():
                 a = dequantize(q, step, r, bias, low)
                 b = _reference_dequantize(q, step, r, bias, low)
                 assert np.array_equal(a.view(np.int64), b.view(np.int64))  # same bits, signed zeros too
-
-
-@pytest.mark.parametrize("temporal", ["klt", "dct", "none"])
-def test_coefficient_kg_equals_vertex_domain_kg(temporal):
-    anim = make_golden.golden_animation()
-    prep = encode.prepare(anim, Params(clusters=2, segments=3, max_segment_vertices=60), temporal=temporal)
-    r, b = encode.DEFAULT_ROUNDING, encode.DEFAULT_BIAS
-    for q in (4.0, 8.0, 12.0):
-        step = anim.bbox_diagonal() * 2.0**-q
-        qz = encode._quantize_all(prep, step, r)
-        fast = coefficient_kg(prep, qz, step, r, b)
-        exact = encode.input_kg(anim, encode.reconstruct(prep, qz, step, r, b))
-        assert exact > 0 and abs(fast - exact) <= 1e-3 * KG_EXACT_MARGIN * exact
-
-
-def test_coefficient_kg_counts_merged_vertices_like_the_input(cow_dir):
-    from meshlab_motion import io
-
-    anim = io.load_sequence(cow_dir, frames="0:40")
-    assert not anim.cleaning.is_identity  # the cow has a welded duplicate vertex
-    prep = encode.prepare(anim, Params(**encode.RECOMMENDED_PARAMS))
-    r, b = encode.DEFAULT_ROUNDING, encode.DEFAULT_BIAS
-    step = anim.bbox_diagonal() * 2.0**-9
-    qz = encode._quantize_all(prep, step, r)
-    fast = coefficient_kg(prep, qz, step, r, b)
-    exact = encode.input_kg(anim, encode.reconstruct(prep, qz, step, r, b))
-    assert abs(fast - exact) <= 1e-3 * KG_EXACT_MARGIN * exact
 
 
 @pytest.mark.parametrize("threads", [1, 2])

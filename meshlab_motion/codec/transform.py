@@ -8,7 +8,6 @@ cannot change a bit of the result.
 
 from __future__ import annotations
 
-import weakref
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -18,7 +17,6 @@ from .. import gft
 from ..errors import BitstreamError
 from .bitplane import Layout
 from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE
-from .quantize import dequantize
 
 
 def derive_clean_faces(original_faces: np.ndarray, to_clean: np.ndarray) -> np.ndarray:
@@ -248,91 +246,3 @@ def temporal_basis(q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.nda
             del _TEMPORAL_MEMO[next(iter(_TEMPORAL_MEMO))]
         _TEMPORAL_MEMO[key] = full
     return np.ascontiguousarray(full[:, :rows])
-
-
-# ---------------------------------------------------------------------------------------------------
-# rate control: the KG error of a quantization without going back to vertex positions
-# ---------------------------------------------------------------------------------------------------
-
-#: Relative distance to a KG target within which the rate search asks for the exact (vertex-domain)
-#: error instead of :func:`coefficient_kg`; the two agree to ~1e-9 relative (tests/test_speed.py).
-KG_EXACT_MARGIN = 1e-6
-
-_KG_COLUMNS = 1 << 13  # columns of (T, 3N) per block in coefficient_kg
-_KG_DENOMINATORS: dict = {}  # id(anim) -> (weakref(anim), value); Animation is not hashable
-
-
-def _input_denominator(anim) -> tuple[float, np.ndarray]:
-    """``||A - E(A)||_F`` over the input's vertices, and the multiplicity ``(N,)`` of every cleaned
-    vertex among them (cached per Animation)."""
-    hit = _KG_DENOMINATORS.get(id(anim))
-    if hit is not None and hit[0]() is anim:
-        return hit[1]
-    from ..sequence import restore_input_order
-
-    cl = anim.cleaning
-    A = anim.frames if cl.is_identity else restore_input_order(anim.frames, cl)
-    den = float(np.linalg.norm((A - A.mean(axis=1, keepdims=True)).ravel()))
-    keep = cl.to_clean >= 0
-    weights = np.bincount(cl.to_clean[keep], minlength=anim.n_vertices) if not cl.is_identity else None
-    for k in [k for k, (ref, _) in _KG_DENOMINATORS.items() if ref() is None]:
-        del _KG_DENOMINATORS[k]
-    _KG_DENOMINATORS[id(anim)] = (weakref.ref(anim), (den, weights))
-    return den, weights
-
-
-def coefficient_kg(prep, qz, step: float, rounding: float, bias: float) -> float | None:
-    """KG error (percent, over the input's vertices) of a quantization, from the coefficients alone.
-
-    The spatial GFT bases are orthonormal and cover every vertex, and the temporal transforms (DCT,
-    the KLT basis ``tbasis``) have orthonormal columns, so the squared position error of a cluster is
-    ``||C - tbasis @ dequantize(Q)||^2`` in GFT coefficients (``||C - dequantize(Q)||^2`` for DCT or
-    none): no inverse GFT. Merged input vertices (cleaning) count once more each through their row of
-    ``U``; removed vertices are exact. Equal to ``encode.input_kg`` of ``encode.reconstruct`` up to
-    rounding (~1e-9 relative): the rate search uses it away from the target (``KG_EXACT_MARGIN``).
-
-    Parameters
-    ----------
-    prep : encode.Prepared
-        ``anim``, ``coeffs`` (per cluster ``(T_c, N, 3)``), ``bases``, ``temporal``.
-    qz : encode.Quantized
-        ``Qs`` (per cluster ``(rows_c, N, 3)`` int64) and ``tbasis`` (``(T_c, rows_c)`` or None).
-    step, rounding, bias : float
-
-    Returns
-    -------
-    float, or None when the reference has no spread (the caller measures exactly).
-    """
-    den, weights = _input_denominator(prep.anim)
-    if not den > 0:
-        return None
-    extra = np.flatnonzero(weights != 1) if weights is not None else np.zeros(0, dtype=np.int64)
-    total = 0.0
-    with gft.single_thread():
-        for c, (C, Q) in enumerate(zip(prep.coeffs, qz.Qs, strict=True)):
-            T = C.shape[0]
-            Cf, Qf = C.reshape(T, -1), Q.reshape(Q.shape[0], -1)
-            tb = qz.tbasis[c] if prep.temporal == TEMPORAL_KLT else None
-
-            def err(a: int, b: int, Cf=Cf, Qf=Qf, tb=tb) -> np.ndarray:
-                """Coefficient error ``(T, b - a)`` of flat columns ``a:b`` (vertex-major, x y z)."""
-                q = Qf[:, a:b]
-                if not q.any():
-                    return Cf[:, a:b]
-                d = dequantize(q, step, rounding, bias, 0)
-                return Cf[:, a:b] - (d if tb is None else tb @ d)
-
-            for a in range(0, Cf.shape[1], _KG_COLUMNS):  # column blocks that stay in cache
-                e = err(a, a + _KG_COLUMNS)
-                total += float(np.einsum("ij,ij->", e, e))
-            if extra.size:  # merged duplicates: their position error once more (per time, per axis)
-                start = 0
-                for b in prep.bases[c]:
-                    hit = np.flatnonzero(np.isin(b.vertices, extra))
-                    if hit.size:
-                        es = err(3 * start, 3 * (start + b.size)).reshape(T, b.size, 3)
-                        ev = np.einsum("kn,tna->kta", b.U[hit], es)
-                        w = weights[b.vertices[hit]] - 1
-                        total += float(np.einsum("k,kta,kta->", w.astype(np.float64), ev, ev))
-                    start += b.size
-    return 100.0 * float(np.sqrt(total)) / den
