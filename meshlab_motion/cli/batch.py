@@ -39,7 +39,7 @@ def run_batch(args) -> int:
         args.output,
         params=params,
         encode_options=rate_options(args),
-        workers=args.workers or 1,
+        workers=1 if args.workers is None else args.workers,
         scheduler=args.scheduler,
         overwrite=args.overwrite,
         on_done=done,

@@ -124,10 +124,13 @@ def _run_dask(fn, context, inputs, scheduler) -> Iterator:
     client = Client(scheduler) if own else scheduler
     try:
         n = max(1, len(client.scheduler_info().get("workers", {})))
-        ctx_future = client.scatter(context, broadcast=True)
+        # hash=False: identical payloads must not share a key (releasing one would lose the other's)
+        ctx_future = client.scatter(context, broadcast=True, hash=False)
 
         def submit(item):
-            data = [client.scatter(x) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x for x in item]
+            data = [
+                client.scatter(x, hash=False) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x for x in item
+            ]
             return client.submit(fn, ctx_future, *data, pure=False)
 
         yield from _bounded(submit, inputs, 2 * n, lambda f: f.result())
