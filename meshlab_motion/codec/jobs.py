@@ -129,7 +129,8 @@ def _run_dask(fn, context, inputs, scheduler) -> Iterator:
 
         def submit(item):
             data = [
-                client.scatter(x, hash=False) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x for x in item
+                client.scatter(x, hash=False) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x
+                for x in item
             ]
             return client.submit(fn, ctx_future, *data, pure=False)
 
