@@ -37,7 +37,14 @@ import numpy as np
 from ..errors import ParameterError, SequenceError
 from ..sequence import Surface, recompute_normals
 from .atomic import atomic_write_bytes
-from .onefile import check_output_file, chosen_samples, fps_and_start, sample_names, warn_dropped
+from .onefile import (
+    check_output_file,
+    chosen_samples,
+    fps_and_start,
+    normals_move,
+    sample_names,
+    warn_dropped,
+)
 
 EXTRA_HINT = (
     "pip install 'meshlab-motion[alembic]' (PyAlembic wheels, 'alembic3d'), or convert the file "
@@ -259,6 +266,7 @@ def _write_archive(filename: str, frames, surface: Surface, name: str, shape: st
             AbcGeom.GeometryScope.kFacevaryingScope,
         )
     n_idx = None
+    recompute = normals_move(surface, moved)
     if surface.normals is not None:
         n_idx = uint_array(
             reverse_winding(sizes, np.where(surface.normal_index < 0, 0, surface.normal_index))
@@ -271,7 +279,7 @@ def _write_archive(filename: str, frames, surface: Surface, name: str, shape: st
         if n_idx is not None:
             if len(args) == 3:
                 args.append(AbcGeom.OV2fGeomParamSample())
-            normals = recompute_normals(frames[k], surface) if moved else surface.normals
+            normals = recompute_normals(frames[k], surface) if recompute else surface.normals
             args.append(
                 AbcGeom.ON3fGeomParamSample(
                     imath.V3fArrayFromBuffer(np.ascontiguousarray(normals, dtype=np.float32)),

@@ -39,7 +39,15 @@ import numpy as np
 from ..errors import ParameterError, SequenceError
 from ..sequence import Surface, fan_triangulate, polygons_from_fan, recompute_normals
 from .atomic import atomic_write_bytes
-from .onefile import check_output_file, chosen_samples, fps_and_start, names_from_file, require, warn_dropped
+from .onefile import (
+    check_output_file,
+    chosen_samples,
+    fps_and_start,
+    names_from_file,
+    normals_move,
+    require,
+    warn_dropped,
+)
 
 EXTRAS_KEY = "meshlab_motion"
 _DTYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
@@ -445,7 +453,8 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     surface : Surface
     names : sequence of F str
     moved : bool
-        Recompute the normals (when the surface has some) from ``frames``.
+        Recompute the normals (when the surface has some) from ``frames``; so are they when the
+        input's normals moved with the mesh (``extras["normals_vary"]``).
 
     Returns
     -------
@@ -485,7 +494,10 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     if surface.normals is not None:
         ncol = 2 if surface.uv is not None else 1
         nidx = uniq[:, ncol]
-        per_frame = [recompute_normals(f[k], surface) if moved else surface.normals for k in range(n_frames)]
+        recompute = normals_move(surface, moved)
+        per_frame = [
+            recompute_normals(f[k], surface) if recompute else surface.normals for k in range(n_frames)
+        ]
         normals = np.stack(
             [np.where(nidx[:, None] >= 0, nk[np.maximum(nidx, 0)], [0.0, 0.0, 1.0]) for nk in per_frame]
         )

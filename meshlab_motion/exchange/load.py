@@ -54,6 +54,7 @@ from ..clean import clean_sequence
 from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
 from ..sequence import Animation, Surface, fan_triangulate
 from .frame import FrameMesh
+from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
 from .paths import where as _where
 
@@ -568,7 +569,9 @@ def read_raw(source, *, frames=None, sort: bool = True, **options) -> RawSequenc
         if not Path(source).is_file():
             raise SequenceError(f"{source}: no such file")
         module = importlib.import_module(f"{__package__}.{fmt}")
-        return module.read_sequence(Path(source), frames=frames, **options)
+        raw = module.read_sequence(Path(source), frames=frames, **options)
+        # the file's normals are those of one time: they move with the mesh (writers recompute them)
+        return dataclasses.replace(raw, surface=mark_moving_normals(raw.frames, raw.surface))
     if options:
         raise ParameterError(
             f"option(s) {', '.join('--' + k.replace('_', '-') for k in options)} apply to one-file formats "

@@ -16,9 +16,12 @@ Timing (``Surface.extras``)
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import warnings
 from pathlib import Path
+
+import numpy as np
 
 from .. import errors
 from ..errors import ParameterError, SequenceError
@@ -114,3 +117,26 @@ def describe_dropped(surface, *, polygons: bool = True) -> list[str]:
     if any(k == "usemtl" for _, k, _ in surface.statements) or surface.materials:
         lost.append("materials")
     return lost
+
+
+def mark_moving_normals(frames, surface):
+    """``surface`` with ``extras["normals_vary"]`` set when it has normals and ``frames (F, N, 3)`` move.
+
+    A one-file animation stores (or its reader keeps) the normals of one time only, while its positions
+    change from frame to frame; the normals move with the mesh, so writers recompute them per frame
+    (``normals_move``) even when the positions are written unchanged (``clean``), as the OBJ frames
+    reader arranges for sequences whose ``vn`` differ between frames.
+    """
+    if surface.normals is None or surface.extras.get("normals_vary"):
+        return surface
+    f = np.asarray(frames)
+    if f.shape[0] < 2 or bool((f == f[:1]).all()):
+        return surface
+    return dataclasses.replace(surface, extras={**surface.extras, "normals_vary": True})
+
+
+def normals_move(surface, moved: bool) -> bool:
+    """Whether a writer recomputes ``surface``'s normals per frame: positions ``moved``, or the input's
+    normals moved with the mesh (``extras["normals_vary"]``)."""
+    return surface.normals is not None and (bool(moved) or bool(surface.extras.get("normals_vary")))
+

@@ -41,6 +41,7 @@ from .onefile import (
     fps_and_start,
     frame_times,
     names_from_file,
+    normals_move,
     require,
     warn_dropped,
 )
@@ -407,7 +408,8 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     surface : Surface
     names : sequence of F str
     moved : bool
-        Recompute the normals from ``frames`` (the positions differ from the input's).
+        Recompute the normals from ``frames`` (the positions differ from the input's); so are they
+        when the input's normals moved with the mesh (``extras["normals_vary"]``).
     """
     Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
     f = np.asarray(frames, dtype=np.float64)
@@ -463,7 +465,7 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
             idx = np.where(idx < 0, 0, idx)
             dropped.append("'no normal' on some corners")
         nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
-        if moved:
+        if normals_move(surface, moved):
             for k, t in enumerate(codes):
                 nv.Set(Vt.Vec3fArray.FromNumpy(recompute_normals(f[k], surface).astype(np.float32)), t)
         else:

@@ -1,0 +1,93 @@
+"""Normals of one-file animations move with the mesh: every writer recomputes them per frame when the
+input's positions move, also where they are written unchanged (found on held-out Blender exports: a
+clean of Blender's USD/Alembic wrote frame 1's normals in every frame)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from meshes import quad_grid
+
+from meshlab_motion import exchange
+from meshlab_motion.sequence import Surface, recompute_normals
+
+NX, NY, F = 7, 3, 5
+
+
+def bending_strip():
+    """A quad strip lying flat in frame 1, bending upwards (and twisting a little) more in every later frame.
+
+    Returns ``frames (F, N, 3)``, ``sizes (P,)``, ``corners (C,)``; quad 0 is the flat one.
+    """
+    V, quads = quad_grid(NX, NY)
+    V[:, 0] /= NX - 1
+    frames = np.repeat(V[None], F, axis=0)
+    for k in range(F):
+        frames[k, :, 2] = 0.6 * k * V[:, 0] ** 2 * (1.0 + 0.3 * V[:, 1])
+    return frames, np.full(quads.shape[0], 4), quads.ravel()
+
+
+def reference_layout(sizes, corners, n):
+    """Smooth normals per vertex, except quad 0 which is flat (one normal of its own)."""
+    idx = corners.copy()
+    idx[: sizes[0]] = n
+    return Surface(face_sizes=sizes, face_corners=corners, normals=np.zeros((n + 1, 3)), normal_index=idx)
+
+
+def expected_corner_normals(frames, sizes, corners):
+    ref = reference_layout(sizes, corners, frames.shape[1])
+    return np.stack([recompute_normals(f, ref)[ref.normal_index] for f in frames])
+
+
+def corner_normals_of_obj(path):
+    """Per-corner ``vn`` values of an OBJ file, read line by line (not with meshlab_motion's reader)."""
+    vn, out = [], []
+    for line in path.read_text().splitlines():
+        if line.startswith("vn "):
+            vn.append([float(x) for x in line.split()[1:]])
+        elif line.startswith("f "):
+            out += [vn[int(tok.split("/")[2]) - 1] for tok in line.split()[1:]]
+    return np.array(out)
+
+
+def test_usd_vertex_normals_are_recomputed_when_positions_move(tmp_path):
+    """``clean`` writes positions as read; the normals must still follow them in every frame."""
+    pytest.importorskip("pxr", reason="usd-core not installed (pip install 'meshlab-motion[usd]')")
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    frames, sizes, corners = bending_strip()
+    frames = frames.astype(np.float32).astype(float)
+    smooth = Surface(face_sizes=sizes, face_corners=corners, normals=np.zeros((frames.shape[1], 3)),
+                     normal_index=corners)
+    want = np.stack([recompute_normals(f, smooth) for f in frames])
+    stage = Usd.Stage.CreateNew(str(tmp_path / "v.usda"))
+    mesh = UsdGeom.Mesh.Define(stage, "/root/Strip")
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray(sizes.tolist()))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(corners.tolist()))
+    nv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, "vertex")
+    for k in range(F):
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(frames[k].astype(np.float32)), 1.0 + k)
+        nv.Set(Vt.Vec3fArray.FromNumpy(want[k].astype(np.float32)), 1.0 + k)
+    stage.GetRootLayer().Save()
+    anim = exchange.load_sequence(tmp_path / "v.usda")
+    assert anim.surface.extras["normals_vary"]
+    exchange.write_sequence(tmp_path / "clean", anim, layout="cleaned")
+    for k in range(F):
+        got = corner_normals_of_obj(tmp_path / "clean" / f"v.{k + 1:04d}.obj")
+        np.testing.assert_allclose(got, want[k][corners], atol=2e-6)
+    assert np.abs(want[-1] - want[0]).max() > 0.3  # frame 1's normals would be far off
+    for out in ("out.usda", "out.glb"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            exchange.write_sequence(tmp_path / out, anim, layout="cleaned")
+    st = Usd.Stage.Open(str(tmp_path / "out.usda"))  # kept alive while its prims are used
+    pv = UsdGeom.PrimvarsAPI(UsdGeom.Mesh(st.GetPrimAtPath("/root/Strip"))).GetPrimvar("normals")
+    for k in (0, F - 1):
+        np.testing.assert_allclose(np.asarray(pv.ComputeFlattened(1.0 + k)), want[k][corners], atol=2e-6)
+    if __import__("importlib").util.find_spec("pygltflib") is not None:
+        back = exchange.load_sequence(tmp_path / "out.glb")
+        exchange.write_sequence(tmp_path / "from_glb", back, layout="cleaned")
+        got = corner_normals_of_obj(tmp_path / "from_glb" / f"v.{F:04d}.obj")
+        np.testing.assert_allclose(got, want[-1][corners], atol=2e-6)
