@@ -1,6 +1,7 @@
-"""Normals of one-file animations move with the mesh: every writer recomputes them per frame when the
-input's positions move, also where they are written unchanged (found on held-out Blender exports: a
-clean of Blender's USD/Alembic wrote frame 1's normals in every frame)."""
+"""Normals of one-file animations move with the mesh: USD/Alembic per-corner normals and UVs are welded
+per vertex, and every writer recomputes the normals per frame when the input's positions move (found on
+held-out Blender exports: a clean of Blender's USD/Alembic wrote frame 1's normals in every frame, and
+once recomputed every face came out flat-shaded)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import pytest
 from meshes import quad_grid
 
 from meshlab_motion import exchange
+from meshlab_motion.exchange.load import read_raw
+from meshlab_motion.exchange.onefile import weld_corner_values
 from meshlab_motion.sequence import Surface, recompute_normals
 
 NX, NY, F = 7, 3, 5
@@ -50,6 +53,102 @@ def corner_normals_of_obj(path):
         elif line.startswith("f "):
             out += [vn[int(tok.split("/")[2]) - 1] for tok in line.split()[1:]]
     return np.array(out)
+
+
+def test_weld_corner_values_shares_equal_values_of_one_vertex_only():
+    corners = np.array([0, 1, 2, 0, 2, 3])
+    vals = np.array([[0, 0], [1, 0], [1, 1], [0, 0], [1, 1], [5, 5]], float)
+    v, idx = weld_corner_values(corners, vals, np.arange(6))
+    np.testing.assert_array_equal(idx, [0, 1, 2, 0, 2, 3])
+    np.testing.assert_array_equal(v, vals[[0, 1, 2, 5]])
+    # equal values on different vertices stay apart; a seam (same vertex, other value) too
+    vals2 = np.array([[0, 0], [0, 0], [1, 1], [0.5, 0], [1, 1], [0, 0]], float)
+    v2, idx2 = weld_corner_values(corners, vals2, np.arange(6))
+    np.testing.assert_array_equal(idx2, [0, 1, 2, 3, 2, 4])
+    np.testing.assert_array_equal(v2[idx2], vals2)
+    # an indexed layout (entries shared already) is the file's own: unchanged
+    shared = np.array([0, 1, 2, 0, 2, 0])
+    v3, idx3 = weld_corner_values(corners, vals, shared)
+    assert idx3 is shared and v3 is vals
+
+
+def author_blender_like_usd(path, frames, sizes, corners):
+    """Time-sampled points, non-indexed faceVarying ``st`` and ``normals``, as Blender 5 writes them."""
+    pxr = pytest.importorskip("pxr", reason="usd-core not installed (pip install 'meshlab-motion[usd]')")
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    del pxr
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(24.0)
+    mesh = UsdGeom.Mesh.Define(stage, "/root/Strip")
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray(sizes.tolist()))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(corners.tolist()))
+    mesh.CreateSubdivisionSchemeAttr("none")
+    nrm = expected_corner_normals(frames, sizes, corners)
+    api = UsdGeom.PrimvarsAPI(mesh)
+    st = api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, "faceVarying")
+    uv = frames[0, corners, :2].copy()
+    uv[:4] += 0.5  # quad 0 is an island of its own: a seam around it
+    st.Set(Vt.Vec2fArray.FromNumpy(uv.astype(np.float32)))
+    nv = api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, "faceVarying")
+    for k in range(F):
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(frames[k].astype(np.float32)), 1.0 + k)
+        nv.Set(Vt.Vec3fArray.FromNumpy(nrm[k].astype(np.float32)), 1.0 + k)
+    stage.GetRootLayer().Save()
+    return uv
+
+
+def test_usd_facevarying_normals_and_uvs_are_welded_and_move(tmp_path):
+    frames, sizes, corners = bending_strip()
+    frames = frames.astype(np.float32).astype(float)
+    uv = author_blender_like_usd(tmp_path / "a.usda", frames, sizes, corners)
+    raw = read_raw(tmp_path / "a.usda")
+    s = raw.surface
+    n = frames.shape[1]
+    n_seam = np.intersect1d(corners[:4], corners[4:]).size  # on the island's rim: a UV on each side
+    assert n_seam == 3 and s.uv.shape[0] == n + n_seam
+    np.testing.assert_allclose(s.uv[s.uv_index], uv, atol=1e-7)
+    # smooth corners share their vertex's normal; the flat quad's corners each keep theirs
+    n_smooth = np.unique(corners[4:]).size
+    assert s.normals.shape[0] == n_smooth + 4
+    assert s.extras["normals_vary"]
+    anim = exchange.load_sequence(tmp_path / "a.usda")
+    want = expected_corner_normals(frames, sizes, corners)
+    exchange.write_sequence(tmp_path / "clean", anim, layout="cleaned")
+    for k in range(F):
+        got = corner_normals_of_obj(tmp_path / "clean" / f"a.{k + 1:04d}.obj")
+        np.testing.assert_allclose(got, want[k], atol=2e-6)
+    # USD -> USD: time-sampled normals recomputed, not frame 1's repeated
+    from pxr import Usd, UsdGeom
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        exchange.write_sequence(tmp_path / "out.usda", anim, layout="cleaned")
+    stage = Usd.Stage.Open(str(tmp_path / "out.usda"))  # kept alive while its prims are used
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/root/Strip"))
+    pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
+    for k in (0, F - 1):
+        got = np.asarray(pv.ComputeFlattened(1.0 + k))
+        np.testing.assert_allclose(got, want[k], atol=2e-6)
+
+
+def test_alembic_normals_are_welded_and_move(tmp_path):
+    pytest.importorskip("alembic3d", reason="alembic3d not installed (pip install 'meshlab-motion[alembic]')")
+    frames, sizes, corners = bending_strip()
+    frames = frames.astype(np.float32).astype(float)
+    author_blender_like_usd(tmp_path / "a.usda", frames, sizes, corners)
+    anim = exchange.load_sequence(tmp_path / "a.usda")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        exchange.write_sequence(tmp_path / "a.abc", anim, layout="cleaned")
+    back = exchange.load_sequence(tmp_path / "a.abc")
+    assert back.surface.normals.shape[0] == np.unique(corners[4:]).size + 4
+    assert back.surface.extras["normals_vary"]
+    want = expected_corner_normals(frames, sizes, corners)
+    exchange.write_sequence(tmp_path / "clean", back, layout="cleaned")
+    for k in range(F):
+        got = corner_normals_of_obj(tmp_path / "clean" / f"a.{k + 1:04d}.obj")
+        np.testing.assert_allclose(got, want[k], atol=2e-6)
 
 
 def test_usd_vertex_normals_are_recomputed_when_positions_move(tmp_path):

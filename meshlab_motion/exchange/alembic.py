@@ -14,10 +14,10 @@ Reading
     positions is a frame; the face counts and indices must be the same in every frame read. Alembic
     polygons wind clockwise, so each polygon's corners are reversed (as Blender's importer does) to
     give the counter-clockwise order OBJ, USD and glTF use. UVs (``uv`` geom param; face-varying,
-    vertex or uniform, indexed or not), normals (first frame) and face sets (as ``usemtl`` runs named
-    after the face set) are kept; the transforms of the parent ``Xform``\\ s are applied at each sample
-    time. Kept in ``extras["abc"]``: the object path, sample times (seconds); ``extras["fps"]`` and
-    ``["start_frame"]`` from a uniform time sampling.
+    vertex or uniform, indexed or not), normals (first frame; non-indexed ones welded per vertex) and
+    face sets (as ``usemtl`` runs named after the face set) are kept; the transforms of the parent
+    ``Xform``\\ s are applied at each sample time. Kept in ``extras["abc"]``: the object path, sample
+    times (seconds); ``extras["fps"]`` and ``["start_frame"]`` from a uniform time sampling.
 Writing
     ``/<name>/<name>Shape`` with one uniform time sampling (``1 / fps`` from ``start_frame / fps``),
     positions per frame, polygons (reversed to Alembic's winding), face-varying indexed UVs, normals
@@ -44,6 +44,7 @@ from .onefile import (
     normals_move,
     sample_names,
     warn_dropped,
+    weld_corner_values,
 )
 
 EXTRA_HINT = (
@@ -203,6 +204,11 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     sel0 = at(chosen[0])
     uv = _param(schema.getUVsParam(), sel0, sizes, corners, out.shape[1], 2, Abc, AbcGeom)
     nrm = _param(schema.getNormalsParam(), sel0, sizes, corners, out.shape[1], 3, Abc, AbcGeom)
+    uv = None if uv is None else weld_corner_values(corners, *uv)
+    if nrm is not None:  # welded where the corners' normals agree in every sample
+        later = [_param(schema.getNormalsParam(), at(k), sizes, corners, out.shape[1], 3, Abc, AbcGeom)
+                 for k in chosen[1:]]
+        nrm = weld_corner_values(corners, *nrm, more=[g[0] for g in later if g is not None])
     notices = []
     statements = []
     names_fs = schema.getFaceSetNames()

@@ -140,3 +140,46 @@ def normals_move(surface, moved: bool) -> bool:
     normals moved with the mesh (``extras["normals_vary"]``)."""
     return surface.normals is not None and (bool(moved) or bool(surface.extras.get("normals_vary")))
 
+
+def weld_corner_values(face_corners, values, index, more=()):
+    """Share per-corner values: corners of one vertex with identical values get one entry.
+
+    USD's non-indexed ``faceVarying`` primvars (what Blender writes for ``st`` and ``normals``) and
+    Alembic's non-indexed normals give every corner an entry of its own, so a UV seam cannot be told
+    from a shared UV, nor a smooth normal (shared by the corners of a vertex, recomputed from their
+    faces when the mesh moves) from a flat one (recomputed from its own face alone): without this,
+    every face would come out flat-shaded once the positions move. Only a layout where no two corners
+    share an entry is welded; an indexed layout is the file's own and is kept as it is. Values of
+    other times (``more``: time-sampled normals) must agree too: a flat face lying in the plane of its
+    smooth neighbours in one frame only is not welded to them.
+
+    Parameters
+    ----------
+    face_corners : (C,) int array
+        Vertex of every corner.
+    values : (V, D) float array
+    index : (C,) int array
+        Entry of every corner (``-1``: none).
+    more : sequence of (V, D) float arrays
+        The same entries at other times (ignored when their shape differs from ``values``').
+
+    Returns
+    -------
+    (values (V', D), index (C,)): entries in the order of their first corner.
+    """
+    idx = np.asarray(index, dtype=np.int64)
+    ok = idx >= 0
+    if not ok.any() or np.unique(idx[ok]).size != int(ok.sum()):
+        return values, index
+    vals = np.asarray(values)
+    cols = [np.asarray(face_corners, dtype=np.float64)[ok, None], vals[idx[ok]]]
+    cols += [np.asarray(m)[idx[ok]] for m in more if np.shape(m) == vals.shape]
+    key = np.concatenate(cols, axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # groups by first corner
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    out = np.full(idx.shape, -1, dtype=np.int64)
+    out[ok] = rank[inverse.ravel()]
+    return vals[idx[ok][first[order]]], out
+

@@ -5,7 +5,8 @@ Reading
     time-sampled ``points``: every time sample of ``points`` is a frame (a static mesh is one frame).
     ``faceVertexCounts``/``faceVertexIndices`` are the polygons (they must not change over time);
     ``primvars:st`` (or the first texture-coordinate primvar) gives UVs — ``faceVarying`` (indexed or
-    not), ``vertex``/``varying`` or ``uniform``; ``normals`` / ``primvars:normals`` (first frame read)
+    not), ``vertex``/``varying`` or ``uniform``; ``normals`` / ``primvars:normals`` (first frame read;
+    non-indexed per-corner UVs and normals are welded per vertex, ``onefile.weld_corner_values``)
     give normals; ``primvars:displayColor`` with ``vertex`` interpolation gives vertex colours; face
     ``GeomSubset``\\ s of the ``materialBind`` family become ``usemtl`` runs named after their bound
     material. Points are taken to world space (the prim's local-to-world transform at each time code),
@@ -44,6 +45,7 @@ from .onefile import (
     normals_move,
     require,
     warn_dropped,
+    weld_corner_values,
 )
 
 CUSTOM_KEY = "meshlab_motion"
@@ -281,14 +283,15 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         vals = np.asarray(st.Get(t0), dtype=np.float64)
         got = _corner_values(st, vals.reshape(-1, 2), sizes, corners, base, t0)
         if got is not None:
-            uv, uv_index = got
+            uv, uv_index = weld_corner_values(corners, *got)
     napi = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
+    nattr = mesh.GetNormalsAttr()
     if napi and napi.HasValue():
         got = _corner_values(
             napi, np.asarray(napi.Get(t0), dtype=np.float64).reshape(-1, 3), sizes, corners, base, t0
         )
-    elif mesh.GetNormalsAttr().HasValue():
-        nattr = mesh.GetNormalsAttr()
+        nattr = napi.GetAttr()
+    elif nattr.HasValue():
         vals = np.asarray(nattr.Get(t0), dtype=np.float64).reshape(-1, 3)
         interp = mesh.GetNormalsInterpolation()
         got = (
@@ -302,7 +305,10 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     else:
         got = None
     if got is not None:
-        normals, normal_index = got
+        later = []  # time-sampled normals: corners are welded only where they agree at every time
+        if nattr.GetNumTimeSamples() > 1:
+            later = [np.asarray(nattr.Get(times[k]), dtype=np.float64).reshape(-1, 3) for k in chosen[1:]]
+        normals, normal_index = weld_corner_values(corners, *got, more=later)
     dc = mesh.GetDisplayColorPrimvar()
     extras_usd = {}
     if dc and dc.HasValue():
