@@ -1,19 +1,22 @@
 """Normals of one-file animations move with the mesh: USD/Alembic per-corner normals and UVs are welded
-per vertex, and every writer recomputes the normals per frame when the input's positions move (found on
-held-out Blender exports: a clean of Blender's USD/Alembic wrote frame 1's normals in every frame, and
-once recomputed every face came out flat-shaded)."""
+per vertex, point caches' rest meshes lose the normals they share by coincidence, and every writer
+recomputes the normals per frame when the input's positions move (found on held-out Blender exports: a
+clean of Blender's USD/Alembic wrote frame 1's normals in every frame, flat-shaded everywhere, and a
+PC2 + rest.obj wrote normals off by up to 1.6)."""
 
 from __future__ import annotations
 
+import dataclasses
+import struct
 import warnings
 
 import numpy as np
 import pytest
-from meshes import quad_grid
+from meshes import obj_text, quad_grid
 
 from meshlab_motion import exchange
 from meshlab_motion.exchange.load import read_raw
-from meshlab_motion.exchange.onefile import weld_corner_values
+from meshlab_motion.exchange.onefile import split_pose_normals, weld_corner_values
 from meshlab_motion.sequence import Surface, recompute_normals
 
 NX, NY, F = 7, 3, 5
@@ -70,6 +73,60 @@ def test_weld_corner_values_shares_equal_values_of_one_vertex_only():
     shared = np.array([0, 1, 2, 0, 2, 0])
     v3, idx3 = weld_corner_values(corners, vals, shared)
     assert idx3 is shared and v3 is vals
+
+
+def test_split_pose_normals_separates_coincident_vertex_normals():
+    frames, sizes, corners = bending_strip()
+    # one normal per column of vertices (equal in the straight pose), one for the flat quad 0
+    col = corners // NY
+    idx = np.where(np.repeat(np.arange(sizes.size), sizes) == 0, NX, col)
+    s = Surface(face_sizes=sizes, face_corners=corners, normals=np.tile([[0.0, 0.0, 1.0]], (NX + 1, 1)),
+                normal_index=idx)
+    out = split_pose_normals(s)
+    # the flat quad keeps its one normal; every other normal serves one vertex
+    assert np.unique(out.normal_index[:4]).size == 1
+    rest = out.normal_index[4:]
+    for n in np.unique(rest):
+        assert np.unique(corners[4:][rest == n]).size == 1
+    assert out.normals.shape[0] == 1 + np.unique(corners[4:]).size
+    np.testing.assert_array_equal(out.normals[out.normal_index], s.normals[s.normal_index])
+    # a layout without coincidences comes back as it is
+    good = reference_layout(sizes, corners, frames.shape[1])
+    assert split_pose_normals(good) is good
+    # "s 1" marks faces smooth even when all their corners share a normal
+    one = dataclasses.replace(s, normal_index=np.zeros_like(idx), statements=((0, "s", "1"),))
+    assert np.unique(split_pose_normals(one).normal_index[:4]).size == 4
+    flat = dataclasses.replace(one, statements=((0, "s", "off"),))
+    assert np.unique(split_pose_normals(flat).normal_index[:4]).size == 1
+
+
+def write_pc2(path, frames):
+    head = struct.pack("<12siiffi", b"POINTCACHE2\0", 1, frames.shape[1], 1.0, 1.0, frames.shape[0])
+    path.write_bytes(head + frames.astype("<f4").tobytes())
+
+
+def test_point_cache_with_deduplicated_rest_normals(tmp_path):
+    """The rest mesh shares normals as Blender's OBJ exporter does in a straight pose (by value)."""
+    frames, sizes, corners = bending_strip()
+    polys = corners.reshape(-1, 4).tolist()
+    col = (corners // NY).reshape(-1, 4)
+    n_idx = np.where(np.arange(len(polys))[:, None] == 0, NX, col).tolist()
+    normals = [[0.0, 0.0, 1.0]] * NX + [[0.0, 0.0, 1.0]]
+    (tmp_path / "rest.obj").write_text(obj_text(
+        frames[0], polys, normals=normals, normal_index=n_idx,
+        statements=[(0, "s", "0"), (1, "s", "1")],
+    ))
+    write_pc2(tmp_path / "a.pc2", frames)
+    anim = exchange.load_sequence(tmp_path / "a.pc2", topology=tmp_path / "rest.obj")
+    assert anim.surface.extras["normals_vary"]
+    out = tmp_path / "clean"
+    exchange.write_sequence(out, anim, layout="cleaned")
+    want = expected_corner_normals(frames.astype(np.float32).astype(float), sizes, corners)
+    for k in range(F):
+        got = corner_normals_of_obj(out / f"a.{k + 1:04d}.obj")
+        np.testing.assert_allclose(got, want[k], atol=2e-6)
+    # before: the shared column normals were the average of the whole column's faces
+    assert np.abs(want[-1][4:] - want[-1][4:].mean(axis=0)).max() > 0.3
 
 
 def author_blender_like_usd(path, frames, sizes, corners):

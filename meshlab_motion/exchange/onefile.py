@@ -183,3 +183,42 @@ def weld_corner_values(face_corners, values, index, more=()):
     out[ok] = rank[inverse.ravel()]
     return vals[idx[ok][first[order]]], out
 
+
+def split_pose_normals(surface):
+    """``surface`` with normals shared across vertices by coincidence split apart.
+
+    A mesh file of one pose (a point cache's ``--topology`` rest mesh) may share one normal among
+    corners of different vertices only because their values were equal in that pose: Blender's OBJ
+    exporter de-duplicates ``vn`` by value, so on a straight body every vertex of a line along it uses
+    one normal. When the cache moves those vertices apart, one shared normal cannot follow them all
+    (``sequence.recompute_normals`` would give them the average of all their faces). So a normal keeps
+    only the corners of one vertex, or of one flat face: a face whose corners all use one normal (and
+    that no ``s`` statement marks smooth: ``s 0``/``s off`` or none) keeps that normal as its face
+    normal. Each normal keeps its index for its first group of corners; the others get new normals
+    (the same value) appended, so a layout without such sharing comes back unchanged.
+    """
+    from .load import _normal_layout, _refine
+
+    idx = surface.normal_index
+    if surface.normals is None or idx is None:
+        return surface
+    sizes = surface.face_sizes
+    ok = idx >= 0
+    if not ok.any():
+        return surface
+    start = np.cumsum(sizes) - sizes
+    safe = np.where(ok, idx, -1)
+    one_normal = (np.minimum.reduceat(safe, start) == np.maximum.reduceat(safe, start)) & (
+        np.minimum.reduceat(safe, start) >= 0
+    )
+    values, per_poly = surface.face_runs("s")
+    if values:
+        smooth_value = np.array([v.strip().lower() not in ("0", "off") for v in values] + [False])
+        one_normal &= ~smooth_value[per_poly]  # per_poly -1 (before any s) picks the False
+    corner_face = np.repeat(np.arange(sizes.size), sizes)
+    key = np.where(one_normal[corner_face], -1 - corner_face, surface.face_corners)
+    label = _refine(idx, key)
+    if np.unique(label[ok]).size == np.unique(idx[ok]).size:
+        return surface
+    normals, normal_index = _normal_layout(surface.normals, idx, label)
+    return dataclasses.replace(surface, normals=normals, normal_index=normal_index)

@@ -47,6 +47,7 @@ from .onefile import (
     fps_and_start,
     frame_times,
     sample_names,
+    split_pose_normals,
     warn_dropped,
 )
 
@@ -198,7 +199,8 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
         ext = {"times": head["times"], "rest_frame": head["rest_frame"]}
     else:
         raise ParameterError(f"{path.name}: not a point cache (.pc2 or .mdd)")
-    surface = _rest_surface(path, topology, data.shape[1])
+    # the rest mesh is one pose: normals it shares between vertices by coincidence must come apart
+    surface = split_pose_normals(_rest_surface(path, topology, data.shape[1]))
     chosen = chosen_samples(path, data.shape[0], frames)
     extras = dict(surface.extras)
     notices = []
