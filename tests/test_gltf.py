@@ -13,7 +13,7 @@ import pytest
 from meshes import grid
 
 from meshlab_motion import exchange
-from meshlab_motion.errors import ParameterError, SequenceError
+from meshlab_motion.errors import DroppedDataWarning, ParameterError, SequenceError
 from meshlab_motion.exchange.load import read_raw
 from meshlab_motion.exchange.write import write_sequence
 from meshlab_motion.sequence import Surface
@@ -151,8 +151,9 @@ def test_pygltflib_reads_the_gltf_text_file(tmp_path):
     )
 
 
-def foreign_glb(path, *, with_animation=True, cubic=False, two_meshes=False):
-    """A glTF as another tool would write it: a triangle, two morph targets, a weights animation."""
+def foreign_glb(path, *, with_animation=True, cubic=False, two_meshes=False, skinned=False):
+    """A glTF as another tool would write it: a triangle, two morph targets, a weights animation
+    (``skinned``: also a skin of one joint, and a rotation animation of that joint)."""
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
     T = np.array([[[0, 0, 1], [0, 0, 0], [0, 0, 0]], [[0, 0, 0], [0, 0, 2], [0, 0, 0]]], np.float32)
     idx = np.array([0, 1, 2], np.uint16)
@@ -202,10 +203,24 @@ def foreign_glb(path, *, with_animation=True, cubic=False, two_meshes=False):
                 ],
             )
         ]
+    nodes, skins = [g.Node(mesh=0)], []
+    if skinned:  # a joint node, its skin, and an animation turning it (times reused as keys)
+        nodes = [g.Node(mesh=0, skin=0), g.Node(name="joint")]
+        skins = [g.Skin(joints=[1])]
+        anims = anims + [
+            g.Animation(
+                name="Wag",
+                samplers=[g.AnimationSampler(input=4, output=5)],
+                channels=[
+                    g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=1, path="rotation"))
+                ],
+            )
+        ]
     doc = g.GLTF2(
         scene=0,
         scenes=[g.Scene(nodes=[0])],
-        nodes=[g.Node(mesh=0)],
+        nodes=nodes,
+        skins=skins,
         meshes=meshes,
         accessors=acc,
         bufferViews=views,
@@ -239,6 +254,21 @@ def test_foreign_without_animation_and_several_meshes(tmp_path):
     assert read_raw(tmp_path / "two.glb", prim="Tri").frames.shape == (3, 3, 3)
     with pytest.raises(SequenceError, match="no mesh named Nope"):
         read_raw(tmp_path / "two.glb", prim="Nope")
+
+
+def test_skinned_mesh_is_read_in_bind_pose_with_one_warning(tmp_path):
+    """A skinned, node-animated glTF (what Blender exports for an armature) is not silently static."""
+    V, T = foreign_glb(tmp_path / "k.glb", skinned=True)
+    with pytest.warns(DroppedDataWarning) as got:
+        raw = read_raw(tmp_path / "k.glb")
+    msgs = [str(w.message) for w in got if issubclass(w.category, DroppedDataWarning)]
+    assert len(msgs) == 1
+    assert msgs[0].startswith("k.glb: skinning (1 joints) and node animation ('Wag') not applied")
+    assert raw.frames.shape == (3, 3, 3)  # the morph targets still play
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DroppedDataWarning)
+        foreign_glb(tmp_path / "plain.glb")
+        read_raw(tmp_path / "plain.glb")
 
 
 def test_bad_files_and_missing_library(tmp_path, monkeypatch):

@@ -25,7 +25,8 @@ Reading
     per morph target. A file written by this module comes back with the input's vertices, polygons,
     UVs and names; another glTF as triangles on its own vertices (coincident seam vertices are merged
     by ``load.finish_sequence``'s cleaning), with ``TEXCOORD_0``, ``NORMAL`` and ``COLOR_0`` kept and
-    each primitive's material as a ``usemtl`` run. Node transforms are not applied (mesh space).
+    each primitive's material as a ``usemtl`` run. Node transforms are not applied (mesh space), nor
+    skinning: a skinned or node-animated mesh is read in its bind pose, with one warning line.
 """
 
 from __future__ import annotations
@@ -179,6 +180,24 @@ def _weights_track(gltf, bufs, mesh_index: int, n_targets: int, path: Path):
     return None
 
 
+def _unapplied_motion(gltf, mesh_index: int) -> list[str]:
+    """What moves the mesh that this reader does not apply: its skin, node (TRS) animations."""
+    nodes = [n for n in gltf.nodes or [] if n.mesh == mesh_index]
+    out = []
+    skins = {n.skin for n in nodes if n.skin is not None}
+    if skins:
+        joints = sum(len(gltf.skins[s].joints or []) for s in skins if s < len(gltf.skins or []))
+        out.append(f"skinning ({joints} joints)")
+    moving = [
+        a for a in gltf.animations or []
+        if any(ch.target.path in ("translation", "rotation", "scale") for ch in a.channels)
+    ]
+    if moving:
+        names = ", ".join(repr(a.name or f"#{i}") for i, a in enumerate(moving[:3]))
+        out.append(f"node animation ({names})")
+    return out
+
+
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read a glTF morph-target animation into a ``load.RawSequence`` (see the module docstring)."""
     from .load import RawSequence
@@ -243,6 +262,13 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     tri_prim = np.concatenate(tri_prim)
     track = _weights_track(gltf, bufs, mi, n_targets, path)
     notices = []
+    unapplied = _unapplied_motion(gltf, mi)
+    if unapplied:
+        warn_dropped(
+            f"{path.name}: {' and '.join(unapplied)} not applied: mesh {mesh.name or mi} is read in its "
+            "own space and bind pose, morph targets only; export the deformation as shape keys / morph "
+            "targets, USD, Alembic or a point cache to read it"
+        )
     if track is not None:
         times, weights, anim_name = track
         order = np.argsort(times, kind="stable")
