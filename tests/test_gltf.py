@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import struct
 import sys
@@ -16,7 +17,7 @@ from meshlab_motion import exchange
 from meshlab_motion.errors import DroppedDataWarning, ParameterError, SequenceError
 from meshlab_motion.exchange.load import read_raw
 from meshlab_motion.exchange.write import write_sequence
-from meshlab_motion.sequence import Surface
+from meshlab_motion.sequence import Surface, recompute_normals
 
 pygltflib = pytest.importorskip(
     "pygltflib", reason="pygltflib not installed (pip install 'meshlab-motion[gltf]')"
@@ -269,6 +270,78 @@ def test_skinned_mesh_is_read_in_bind_pose_with_one_warning(tmp_path):
         warnings.simplefilter("error", DroppedDataWarning)
         foreign_glb(tmp_path / "plain.glb")
         read_raw(tmp_path / "plain.glb")
+
+
+def seam_glb(path):
+    """A foreign glb: a 3 x 2 triangle strip whose middle column is split into two copies with other UVs
+    (a seam, as every exporter writes it), smooth normals, frames as one-hot morph targets bending it.
+
+    Returns ``(frames (F, 6, 3), faces (4, 3))`` of the strip without the copies.
+    """
+    P = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], float)
+    faces = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]])
+    frames = np.repeat(P[None], 4, axis=0)
+    frames[:, :, 2] = 0.4 * np.arange(4)[:, None] * (P[None, :, 0] - 1.0) ** 2
+    copy_of = np.array([0, 1, 3, 4, 1, 2, 4, 5])  # glTF vertex -> strip vertex; 4, 6 copy 1, 4
+    tri = np.array([[0, 1, 3], [0, 3, 2], [4, 5, 7], [4, 7, 6]], np.uint16)
+    uv = np.array([[0, 0], [0.4, 0], [0, 1], [0.4, 1], [0.6, 0], [1, 0], [0.6, 1], [1, 1]], np.float32)
+    G = frames[:, copy_of].astype(np.float32)
+    nrm = np.tile(np.float32([0, 0, 1]), (8, 1))
+    times = np.arange(4, dtype=np.float32) / 24
+    w = np.eye(4, dtype=np.float32)[:, 1:]  # key k: target k - 1 (frame k) one-hot; key 0 the base
+    parts = [G[0].tobytes(), nrm.tobytes(), uv.tobytes(), tri.tobytes()] + [
+        (G[k] - G[0]).tobytes() for k in (1, 2, 3)
+    ] + [times.tobytes(), w.tobytes()]
+    offs = np.concatenate([[0], np.cumsum([len(x) for x in parts])]).tolist()
+    g = pygltflib
+    views = [g.BufferView(buffer=0, byteOffset=offs[i], byteLength=len(parts[i])) for i in range(len(parts))]
+    lo, hi = G.reshape(-1, 3).min(0).tolist(), G.reshape(-1, 3).max(0).tolist()
+    acc = [
+        g.Accessor(bufferView=0, componentType=5126, count=8, type="VEC3", min=lo, max=hi),
+        g.Accessor(bufferView=1, componentType=5126, count=8, type="VEC3"),
+        g.Accessor(bufferView=2, componentType=5126, count=8, type="VEC2"),
+        g.Accessor(bufferView=3, componentType=5123, count=12, type="SCALAR"),
+    ]
+    acc += [g.Accessor(bufferView=4 + j, componentType=5126, count=8, type="VEC3") for j in range(3)]
+    acc += [
+        g.Accessor(bufferView=7, componentType=5126, count=4, type="SCALAR", min=[0], max=[float(times[-1])]),
+        g.Accessor(bufferView=8, componentType=5126, count=12, type="SCALAR"),
+    ]
+    prim = g.Primitive(attributes=g.Attributes(POSITION=0, NORMAL=1, TEXCOORD_0=2), indices=3,
+                       targets=[g.Attributes(POSITION=4 + j) for j in range(3)])
+    anim = g.Animation(samplers=[g.AnimationSampler(input=7, output=8)],
+                       channels=[g.AnimationChannel(sampler=0,
+                                                    target=g.AnimationChannelTarget(node=0, path="weights"))])
+    doc = g.GLTF2(scene=0, scenes=[g.Scene(nodes=[0])], nodes=[g.Node(mesh=0)],
+                  meshes=[g.Mesh(name="Strip", primitives=[prim])], accessors=acc, bufferViews=views,
+                  buffers=[g.Buffer(byteLength=offs[-1])], animations=[anim])
+    doc.set_binary_blob(b"".join(parts))
+    doc.save(str(path))
+    return frames.astype(np.float32).astype(float), faces
+
+
+def test_foreign_seam_copies_share_their_normal(tmp_path):
+    """Copies of a vertex split at a UV seam share one normal: recomputed from the faces on both sides
+    (before, each side's copy got its own side's average: a shading crease along every seam)."""
+    frames, faces = seam_glb(tmp_path / "seam.glb")
+    raw = read_raw(tmp_path / "seam.glb")
+    np.testing.assert_allclose(raw.frames[:, [0, 1, 5, 2, 3, 7]], frames, atol=1e-6)
+    s = raw.surface
+    assert s.normals.shape[0] == 6 and s.uv.shape[0] == 8  # 2 copies share a normal, not a UV
+    anim = exchange.load_sequence(tmp_path / "seam.glb")
+    assert anim.n_vertices == 6
+    smooth = Surface(np.full(4, 3), faces.ravel(), normals=np.zeros((6, 3)), normal_index=faces.ravel())
+    exchange.write_sequence(tmp_path / "clean", anim, layout="cleaned")
+    back = exchange.load_sequence(tmp_path / "clean", clean=False)
+    for k in range(4):
+        text = (tmp_path / "clean" / back.names[k]).read_text().splitlines()
+        vn = np.array([[float(x) for x in line.split()[1:]] for line in text if line.startswith("vn ")])
+        rows = [line.split()[1:] for line in text if line.startswith("f ")]
+        v_of = [[int(t.split("/")[0]) - 1 for t in r] for r in rows]
+        n_of = [[int(t.split("/")[2]) - 1 for t in r] for r in rows]
+        want = recompute_normals(back.frames[k], dataclasses.replace(
+            smooth, face_corners=np.array(v_of).ravel(), normal_index=np.array(v_of).ravel()))
+        np.testing.assert_allclose(vn[np.array(n_of).ravel()], want[np.array(v_of).ravel()], atol=1e-6)
 
 
 def test_bad_files_and_missing_library(tmp_path, monkeypatch):

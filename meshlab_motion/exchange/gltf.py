@@ -24,9 +24,10 @@ Reading
     time; ``CUBICSPLINE`` values taken at the keys). Without an animation, the base and then one frame
     per morph target. A file written by this module comes back with the input's vertices, polygons,
     UVs and names; another glTF as triangles on its own vertices (coincident seam vertices are merged
-    by ``load.finish_sequence``'s cleaning), with ``TEXCOORD_0``, ``NORMAL`` and ``COLOR_0`` kept and
-    each primitive's material as a ``usemtl`` run. Node transforms are not applied (mesh space), nor
-    skinning: a skinned or node-animated mesh is read in its bind pose, with one warning line.
+    by ``load.finish_sequence``'s cleaning, and share their UV and normal entries where equal), with
+    ``TEXCOORD_0``, ``NORMAL`` and ``COLOR_0`` kept and each primitive's material as a ``usemtl`` run.
+    Node transforms are not applied (mesh space), nor skinning: a skinned or node-animated mesh is
+    read in its bind pose, with one warning line.
 """
 
 from __future__ import annotations
@@ -180,6 +181,24 @@ def _weights_track(gltf, bufs, mesh_index: int, n_targets: int, path: Path):
     return None
 
 
+def _shared_across_copies(frames: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(values (V', D), index (N,))``: one entry for glTF vertices that coincide in every frame and
+    carry equal values.
+
+    glTF splits a vertex wherever its UV, normal or material differs (Blender's glb: 353 vertices for
+    209), and the loader's cleaning merges the copies again; their attributes must then be shared too,
+    or a smooth normal at a UV seam is recomputed from the faces on one side of the seam only (a
+    shading crease along every seam once the mesh moves).
+    """
+    n = frames.shape[1]
+    key = np.concatenate([frames.transpose(1, 0, 2).reshape(n, -1), values], axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    return values[first[order]], rank[inverse.ravel()]
+
+
 def _unapplied_motion(gltf, mesh_index: int) -> list[str]:
     """What moves the mesh that this reader does not apply: its skin, node (TRS) animations."""
     nodes = [n for n in gltf.nodes or [] if n.mesh == mesh_index]
@@ -329,13 +348,20 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
             if first is not None and mat_names[k] is not None and mat_names[k] != prev:
                 stmts.append((first, "usemtl", mat_names[k]))
             prev = mat_names[k]
+        uv_index = nrm_index = None
+        if uv is not None:
+            uv, per_vertex = _shared_across_copies(out, uv)
+            uv_index = per_vertex[corners]
+        if nrm is not None:
+            nrm, per_vertex = _shared_across_copies(out, nrm)
+            nrm_index = per_vertex[corners]
         surface = Surface(
             face_sizes=sizes,
             face_corners=corners,
             uv=uv,
-            uv_index=None if uv is None else corners,
+            uv_index=uv_index,
             normals=nrm,
-            normal_index=None if nrm is None else corners,
+            normal_index=nrm_index,
             colors=None if col is None else np.clip(col[:, :4], 0, 1),
             statements=tuple(stmts),
             extras=extras,
