@@ -282,3 +282,19 @@ def test_obj_usd_mmc_usd_obj_polygons_and_uvs(tmp_path):
         back.surface.uv[back.surface.uv_index], anim.surface.uv[anim.surface.uv_index], atol=uv_range / 8192
     )
     assert [s for s in back.surface.statements] == [s for s in anim.surface.statements]
+
+
+def test_warning_about_many_material_libraries_stays_short(tmp_path):
+    """Blender writes one .mtl per frame: the warning names a few of 80, not all of them."""
+    from meshlab_motion.exchange import usd
+
+    frames, sizes, corners = quad_strip(4)
+    surface = Surface(sizes, corners, materials={f"a{k:04d}.mtl": b"newmtl m\n" for k in range(1, 81)})
+    with pytest.warns(UserWarning) as got:
+        usd.write_sequence(tmp_path / "m.usda", frames, surface, [f"{k}.obj" for k in range(4)])
+    msg = next(str(w.message) for w in got if ".mtl definitions" in str(w.message))
+    assert ".mtl definitions (80 files: a0001.mtl, a0002.mtl, ..., a0080.mtl) as USD shading" in msg
+    assert len(msg) < 300
+    with pytest.warns(UserWarning, match=r"\.mtl definitions \(x\.mtl\) as USD shading"):
+        usd.write_sequence(tmp_path / "one.usda", frames, Surface(sizes, corners, materials={
+            "x.mtl": b"newmtl m\n"}), [f"{k}.obj" for k in range(4)])

@@ -509,10 +509,11 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
         UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
     if surface.materials:
-        dropped.append(
-            f".mtl definitions ({', '.join(sorted(surface.materials))}) as USD shading "
-            "(kept as text in customData)"
-        )
+        libs = sorted(surface.materials)  # Blender writes one per frame: name a few, not hundreds
+        shown = ", ".join(libs)
+        if len(libs) > 3:
+            shown = f"{len(libs)} files: {libs[0]}, {libs[1]}, ..., {libs[-1]}"
+        dropped.append(f".mtl definitions ({shown}) as USD shading (kept as text in customData)")
     custom = {"frame_names": [str(n) for n in names]}
     if surface.statements:
         custom["statements"] = [[int(n), kw, v] for n, kw, v in surface.statements]
