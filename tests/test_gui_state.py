@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -253,3 +254,42 @@ def test_script_parsing():
                        ("screenshot 'open", "cannot parse"), ("try", "try needs an action")):
         with pytest.raises(ParameterError, match=match):
             parse(bad)
+
+
+DATA = ROOT / "tests" / "data"
+
+
+def test_one_file_inputs_load_save_and_reproduce(tmp_path):
+    """A point cache needs --topology in the gui too; saving frames of a one-file input works (it
+    failed with 'unsupported frame file type'), and refuses to overwrite the input file."""
+    from meshlab_motion import exchange
+
+    st = GuiState()
+    cache, rest = DATA / "blender-cache" / "anim.pc2", DATA / "blender-cache" / "rest.obj"
+    assert st.do("load", str(cache)) is None and "--topology MESH" in st.error
+    assert st.do("load", str(cache), topology=str(rest)) is not None, st.error
+    assert st.do("load", str(cache)) is not None, st.error  # the same path again keeps its topology
+    assert st.do("set", clusters=1, segments=2, factor=50) is not None
+    assert st.do("reconstruct") is not None, st.error
+    line = st.do("save_frames", str(tmp_path / "frames"))
+    assert line is not None, st.error
+    assert sorted(p.name for p in (tmp_path / "frames").glob("*.obj")) == sorted(st.anim.names)
+    assert f"--topology {rest}" in st.command_line()
+    r = cli(*shlex.split(st.command_line())[1:])
+    assert r.returncode == 0, r.stderr
+    with pytest.warns(UserWarning, match="stores positions only"):
+        assert st.do("save_frames", str(tmp_path / "out.pc2")) is not None, st.error
+    assert exchange.load_sequence(tmp_path / "out.pc2", topology=rest).n_frames == st.n_frames
+    assert st.do("save_frames", str(cache), overwrite=True) is None and "input" in st.error
+    pytest.importorskip("pxr", reason="usd-core not installed (pip install 'meshlab-motion[usd]')")
+    usd = DATA / "blender-usd" / "anim.usdc"
+    assert st.do("load", str(usd)) is not None, st.error
+    assert st.do("reconstruct") is not None, st.error
+    assert st.do("save_frames", str(tmp_path / "usd-frames")) is not None, st.error
+    assert st.do("save_annotated", str(tmp_path / "ann")) is not None, st.error
+    assert (tmp_path / "ann" / "error.mlp").is_file()
+
+
+def test_script_load_takes_format_options():
+    step = parse("load x.pc2 topology=rest.obj frames=5")[0]
+    assert step.kwargs == {"topology": "rest.obj", "frames": "5"}

@@ -25,6 +25,7 @@ def run_gui(args) -> int:
     from ..gui.script import parse
     from ..gui.state import GuiState
     from ..gui.window import run_gui as open_window
+    from .args import format_options
 
     steps = parse(args.do) if args.do is not None else None  # a bad script fails before the window
     state = GuiState(fps=args.fps, camera=args.camera, view=args.view)
@@ -40,7 +41,8 @@ def run_gui(args) -> int:
         state.set(**settings)  # bad values: one line, exit 2 (before the window)
     scripted = steps is not None
     if args.input is not None:
-        line = state.do("load", args.input, frames=args.frames, max_vertices=args.max_vertices)
+        line = state.do("load", args.input, frames=args.frames, max_vertices=args.max_vertices,
+                        **format_options(args))
         if line is None and scripted:
             print(state.error, file=sys.stderr)
             return 2
@@ -69,6 +71,7 @@ def register(subparsers) -> None:
     from ..gui.script import help_text
     from ..gui.window import keys_help
     from ..render import CAMERAS
+    from .args import add_format_arguments
 
     g = subparsers.add_parser(
         "gui", help="the interactive window: load, set S/K/alpha/factor, reconstruct, compare, inspect, save",
@@ -92,6 +95,7 @@ def register(subparsers) -> None:
     g.add_argument("--frames", default=None, metavar="SEL",
                    help="frame selection: N (the first N) or start:stop:step (0-based)")
     g.add_argument("--max-vertices", type=int, default=None, metavar="K", help="vertex cap for quick trials")
+    add_format_arguments(g)
     m = g.add_argument_group("method (the panel's initial values)")
     m.add_argument("-S", "--clusters", type=int, default=None, help="temporal clusters (default 3)")
     m.add_argument("-K", "--segments", type=int, default=None,

@@ -20,7 +20,8 @@ from ..errors import ParameterError
 
 #: action -> (GuiState method, positional argument names, help). ``k=v`` words are keyword arguments.
 ACTIONS = {
-    "load": ("load", ("path",), "load PATH [frames=SEL] [max-vertices=K]: load a sequence"),
+    "load": ("load", ("path",), "load PATH [frames=SEL] [max-vertices=K] [prim=PATH] [topology=MESH]: load a "
+                                "sequence"),
     "read": ("load_reconstruction", ("path",), "read PATH: show a reconstruction (.mmc or folder)"),
     "set": ("set", (), "set NAME=VALUE ...: clusters (S), segments (K), alpha, factor, seed, temporal, "
                        "max-segment-vertices, codec, quality, target-kg, target-bpvf, field, show, fps, "
@@ -49,8 +50,8 @@ TRY_HELP = "try ACTION ...: run ACTION; on an error print its line and go on (in
 
 
 #: ``NAME=VALUE`` options of the actions that take them.
-OPTIONS = {"load": ("frames", "max-vertices"), "save-frames": ("overwrite",), "save-mmc": ("overwrite",),
-           "save-annotated": ("overwrite",)}
+OPTIONS = {"load": ("frames", "max-vertices", "prim", "topology"), "save-frames": ("overwrite",),
+           "save-mmc": ("overwrite",), "save-annotated": ("overwrite",)}
 
 
 @dataclass(frozen=True)

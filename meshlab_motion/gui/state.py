@@ -194,11 +194,11 @@ class Result:
 
 
 # --------------------------------------------------------------------------------- the library calls
-def load(source, *, frames=None, max_vertices=None):
-    """The loaded ``Animation`` (``exchange.load_sequence``)."""
+def load(source, *, frames=None, max_vertices=None, **options):
+    """The loaded ``Animation`` (``exchange.load_sequence``; ``options``: ``prim``, ``topology``)."""
     from .. import exchange
 
-    return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices)
+    return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices, **options)
 
 
 def _errors_over_input(anim, frames_hat) -> dict:
@@ -275,6 +275,7 @@ class GuiState:
             raise ParameterError(f"camera must be one of {', '.join(CAMERAS)}, got {camera!r}")
         parse_view(view)
         self.source = None            # what was loaded (path as given)
+        self.load_options = {}        # its one-file format options (prim, topology)
         self.frames_sel = None        # frame selection as given
         self.max_vertices = None
         self.anim = None
@@ -328,8 +329,12 @@ class GuiState:
         return self.current
 
     # ----------------------------------------------------------------------------------------- load
-    def load(self, source, frames=None, max_vertices=None) -> str:
-        """Load a sequence; on failure the previous one stays (the error is the CLI's line)."""
+    def load(self, source, frames=None, max_vertices=None, **options) -> str:
+        """Load a sequence; on failure the previous one stays (the error is the CLI's line).
+
+        ``options`` are the one-file formats' (``prim=`` USD/Alembic/glTF, ``topology=`` point caches);
+        loading the same path again without any reuses the last ones (the panel has no field for them).
+        """
         if source is None or not str(source).strip():
             raise ParameterError("no input given: type a folder of frames (or a glob) in the path field")
         if frames is not None and str(frames).strip() == "":
@@ -346,8 +351,12 @@ class GuiState:
             if max_vertices is not None and max_vertices < 3:
                 raise ParameterError(f"vertex cap must be at least 3, got {max_vertices}")
         source = str(source).strip()
-        anim = load(source, frames=frames, max_vertices=max_vertices)
+        options = {k: v for k, v in options.items() if v is not None and str(v).strip()}
+        if not options and source == self.source:
+            options = dict(self.load_options)
+        anim = load(source, frames=frames, max_vertices=max_vertices, **options)
         self.anim, self.source, self.frames_sel, self.max_vertices = anim, source, frames, max_vertices
+        self.load_options = options
         self.results, self.current, self.frame, self.marker = [], None, 0, None
         self.show = "original"
         self.version += 1
@@ -554,11 +563,11 @@ class GuiState:
     # ------------------------------------------------------------------------------------ saving
     def save_frames(self, out, overwrite: bool = False) -> str:
         """Write the shown reconstruction as frames (the input's names, order and faces)."""
-        from .. import exchange
         from ..exchange.write import write_sequence
+        from ..pipeline import source_paths
 
         res = self._need_result()
-        paths = exchange.resolve_frame_paths(self.source)
+        paths = source_paths(self.source)  # frame files, or the one animation file (USD, glTF, ...)
         written = write_sequence(out, self.anim, res.frames_hat, overwrite=overwrite, inputs=paths)
         return f"wrote {len(written)} files to {out} (KG error {res.kg_error:.4g}% against the input)"
 
@@ -594,10 +603,11 @@ class GuiState:
         """The MeshLab export of ``annotate``: per-field PLY files, .mlp projects, .mlx scripts."""
         from .. import exchange
         from ..annotate import annotate_sequence
+        from ..pipeline import source_paths
         from ..plots import per_frame_kg_plot
 
         res = self._need_result()
-        paths = exchange.resolve_frame_paths(self.source)
+        paths = source_paths(self.source)
         exchange.check_output_dir(out, inputs=paths, overwrite=overwrite)
         annotate_sequence(self.anim, res.fields, out, scales=res.scales, overwrite=overwrite, inputs=paths)
         per_frame_kg_plot(res.per_frame_kg, res.analysis.frame_labels, Path(out) / "per_frame_kg.png",
@@ -620,6 +630,8 @@ class GuiState:
             cmd += ["--frames", str(self.frames_sel)]
         if self.max_vertices is not None:
             cmd += ["--max-vertices", str(self.max_vertices)]
+        for key, value in self.load_options.items():
+            cmd += [f"--{key}", str(value)]
         cmd += ["--clusters", str(s.clusters), "--segments", str(s.segments), "--alpha", f"{s.alpha:g}"]
         if s.codec == "off":
             cmd += ["--factor", f"{s.factor:g}"]
