@@ -168,3 +168,22 @@ def test_cli_annotate_on_the_sample(tmp_path, sample_dir):
     r2 = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r2.returncode == 2
     assert re.search(r"error: .*not empty", r2.stderr) and len(r2.stderr.strip().splitlines()) <= 2
+
+
+def test_cli_annotate_and_render_take_a_point_cache_with_its_topology(tmp_path):
+    """annotate/render/view take one-file inputs with --topology/--prim like compress (they refused
+    --topology, so a point cache could not be inspected)."""
+    cache = ROOT / "tests" / "data" / "blender-cache"
+    out = tmp_path / "ann"
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "annotate", str(cache / "anim.pc2"),
+                        "--topology", str(cache / "rest.obj"), "-o", str(out), "--fields", "error",
+                        "--factor", "50"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    ply = sorted((out / "error").glob("*.ply"))
+    assert [p.name for p in ply] == [f"anim.{k:04d}.ply" for k in range(1, 11)]
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(ply[3]))
+    assert ms.current_mesh().vertex_number() == 209
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "render", str(cache / "anim.pc2"), "-o",
+                        str(tmp_path / "x.png")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "--topology MESH" in r.stderr.strip().splitlines()[-1]

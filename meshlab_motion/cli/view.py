@@ -14,15 +14,18 @@ from pathlib import Path
 
 from ..errors import ParameterError
 from ..fields import FIELD_NAMES
+from .args import add_format_arguments, format_options
 from .compress import add_method_arguments, params_from_args
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", metavar="INPUT", help="folder (or glob) of the original OBJ frames")
+    p.add_argument("input", metavar="INPUT",
+                   help="folder (or glob) of the original frames, or one animation file (USD, glTF, ...)")
     p.add_argument("reconstruction", metavar="RECONSTRUCTION", nargs="?", default=None,
                    help="anim.mmc file or folder of reconstructed OBJ frames (default: run the method)")
     p.add_argument("--frames", default=None, metavar="SEL",
                    help="frame selection: N (the first N) or start:stop:step (0-based, like Python)")
+    add_format_arguments(p)  # --prim, --topology: as for compress
     add_method_arguments(p)
 
 
@@ -60,7 +63,8 @@ def _inspect(args):
     frames = args.frames
     print(f"meshlab-motion: analysing {args.input}" + (f" against {args.reconstruction}"
           if args.reconstruction else " (computing the reconstruction)"), file=sys.stderr)
-    return inspect_sequence(args.input, args.reconstruction, params=params, frames=frames)
+    return inspect_sequence(args.input, args.reconstruction, params=params, frames=frames,
+                            **format_options(args))
 
 
 def plot_path(out: Path) -> Path:
