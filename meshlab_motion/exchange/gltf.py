@@ -24,8 +24,10 @@ Reading
     time; ``CUBICSPLINE`` values taken at the keys). Without an animation, the base and then one frame
     per morph target. A file written by this module comes back with the input's vertices, polygons,
     UVs and names; another glTF as triangles on its own vertices (coincident seam vertices are merged
-    by ``load.finish_sequence``'s cleaning), with ``TEXCOORD_0``, ``NORMAL`` and ``COLOR_0`` kept and
-    each primitive's material as a ``usemtl`` run. Node transforms are not applied (mesh space).
+    by ``load.finish_sequence``'s cleaning, and share their UV and normal entries where equal), with
+    ``TEXCOORD_0``, ``NORMAL`` and ``COLOR_0`` kept and each primitive's material as a ``usemtl`` run.
+    Node transforms are not applied (mesh space), nor skinning: a skinned or node-animated mesh is
+    read in its bind pose, with one warning line.
 """
 
 from __future__ import annotations
@@ -39,7 +41,15 @@ import numpy as np
 from ..errors import ParameterError, SequenceError
 from ..sequence import Surface, fan_triangulate, polygons_from_fan, recompute_normals
 from .atomic import atomic_write_bytes
-from .onefile import check_output_file, chosen_samples, fps_and_start, names_from_file, require, warn_dropped
+from .onefile import (
+    check_output_file,
+    chosen_samples,
+    fps_and_start,
+    names_from_file,
+    normals_move,
+    require,
+    warn_dropped,
+)
 
 EXTRAS_KEY = "meshlab_motion"
 _DTYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
@@ -171,6 +181,42 @@ def _weights_track(gltf, bufs, mesh_index: int, n_targets: int, path: Path):
     return None
 
 
+def _shared_across_copies(frames: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(values (V', D), index (N,))``: one entry for glTF vertices that coincide in every frame and
+    carry equal values.
+
+    glTF splits a vertex wherever its UV, normal or material differs (Blender's glb: 353 vertices for
+    209), and the loader's cleaning merges the copies again; their attributes must then be shared too,
+    or a smooth normal at a UV seam is recomputed from the faces on one side of the seam only (a
+    shading crease along every seam once the mesh moves).
+    """
+    n = frames.shape[1]
+    key = np.concatenate([frames.transpose(1, 0, 2).reshape(n, -1), values], axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    return values[first[order]], rank[inverse.ravel()]
+
+
+def _unapplied_motion(gltf, mesh_index: int) -> list[str]:
+    """What moves the mesh that this reader does not apply: its skin, node (TRS) animations."""
+    nodes = [n for n in gltf.nodes or [] if n.mesh == mesh_index]
+    out = []
+    skins = {n.skin for n in nodes if n.skin is not None}
+    if skins:
+        joints = sum(len(gltf.skins[s].joints or []) for s in skins if s < len(gltf.skins or []))
+        out.append(f"skinning ({joints} joints)")
+    moving = [
+        a for a in gltf.animations or []
+        if any(ch.target.path in ("translation", "rotation", "scale") for ch in a.channels)
+    ]
+    if moving:
+        names = ", ".join(repr(a.name or f"#{i}") for i, a in enumerate(moving[:3]))
+        out.append(f"node animation ({names})")
+    return out
+
+
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read a glTF morph-target animation into a ``load.RawSequence`` (see the module docstring)."""
     from .load import RawSequence
@@ -235,6 +281,13 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     tri_prim = np.concatenate(tri_prim)
     track = _weights_track(gltf, bufs, mi, n_targets, path)
     notices = []
+    unapplied = _unapplied_motion(gltf, mi)
+    if unapplied:
+        warn_dropped(
+            f"{path.name}: {' and '.join(unapplied)} not applied: mesh {mesh.name or mi} is read in its "
+            "own space and bind pose, morph targets only; export the deformation as shape keys / morph "
+            "targets, USD, Alembic or a point cache to read it"
+        )
     if track is not None:
         times, weights, anim_name = track
         order = np.argsort(times, kind="stable")
@@ -295,13 +348,20 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
             if first is not None and mat_names[k] is not None and mat_names[k] != prev:
                 stmts.append((first, "usemtl", mat_names[k]))
             prev = mat_names[k]
+        uv_index = nrm_index = None
+        if uv is not None:
+            uv, per_vertex = _shared_across_copies(out, uv)
+            uv_index = per_vertex[corners]
+        if nrm is not None:
+            nrm, per_vertex = _shared_across_copies(out, nrm)
+            nrm_index = per_vertex[corners]
         surface = Surface(
             face_sizes=sizes,
             face_corners=corners,
             uv=uv,
-            uv_index=None if uv is None else corners,
+            uv_index=uv_index,
             normals=nrm,
-            normal_index=None if nrm is None else corners,
+            normal_index=nrm_index,
             colors=None if col is None else np.clip(col[:, :4], 0, 1),
             statements=tuple(stmts),
             extras=extras,
@@ -445,7 +505,8 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     surface : Surface
     names : sequence of F str
     moved : bool
-        Recompute the normals (when the surface has some) from ``frames``.
+        Recompute the normals (when the surface has some) from ``frames``; so are they when the
+        input's normals moved with the mesh (``extras["normals_vary"]``).
 
     Returns
     -------
@@ -485,7 +546,10 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     if surface.normals is not None:
         ncol = 2 if surface.uv is not None else 1
         nidx = uniq[:, ncol]
-        per_frame = [recompute_normals(f[k], surface) if moved else surface.normals for k in range(n_frames)]
+        recompute = normals_move(surface, moved)
+        per_frame = [
+            recompute_normals(f[k], surface) if recompute else surface.normals for k in range(n_frames)
+        ]
         normals = np.stack(
             [np.where(nidx[:, None] >= 0, nk[np.maximum(nidx, 0)], [0.0, 0.0, 1.0]) for nk in per_frame]
         )

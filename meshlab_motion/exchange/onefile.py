@@ -16,9 +16,12 @@ Timing (``Surface.extras``)
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import warnings
 from pathlib import Path
+
+import numpy as np
 
 from .. import errors
 from ..errors import ParameterError, SequenceError
@@ -114,3 +117,108 @@ def describe_dropped(surface, *, polygons: bool = True) -> list[str]:
     if any(k == "usemtl" for _, k, _ in surface.statements) or surface.materials:
         lost.append("materials")
     return lost
+
+
+def mark_moving_normals(frames, surface):
+    """``surface`` with ``extras["normals_vary"]`` set when it has normals and ``frames (F, N, 3)`` move.
+
+    A one-file animation stores (or its reader keeps) the normals of one time only, while its positions
+    change from frame to frame; the normals move with the mesh, so writers recompute them per frame
+    (``normals_move``) even when the positions are written unchanged (``clean``), as the OBJ frames
+    reader arranges for sequences whose ``vn`` differ between frames.
+    """
+    if surface.normals is None or surface.extras.get("normals_vary"):
+        return surface
+    f = np.asarray(frames)
+    if f.shape[0] < 2 or bool((f == f[:1]).all()):
+        return surface
+    return dataclasses.replace(surface, extras={**surface.extras, "normals_vary": True})
+
+
+def normals_move(surface, moved: bool) -> bool:
+    """Whether a writer recomputes ``surface``'s normals per frame: positions ``moved``, or the input's
+    normals moved with the mesh (``extras["normals_vary"]``)."""
+    return surface.normals is not None and (bool(moved) or bool(surface.extras.get("normals_vary")))
+
+
+def weld_corner_values(face_corners, values, index, more=()):
+    """Share per-corner values: corners of one vertex with identical values get one entry.
+
+    USD's non-indexed ``faceVarying`` primvars (what Blender writes for ``st`` and ``normals``) and
+    Alembic's non-indexed normals give every corner an entry of its own, so a UV seam cannot be told
+    from a shared UV, nor a smooth normal (shared by the corners of a vertex, recomputed from their
+    faces when the mesh moves) from a flat one (recomputed from its own face alone): without this,
+    every face would come out flat-shaded once the positions move. Only a layout where no two corners
+    share an entry is welded; an indexed layout is the file's own and is kept as it is. Values of
+    other times (``more``: time-sampled normals) must agree too: a flat face lying in the plane of its
+    smooth neighbours in one frame only is not welded to them.
+
+    Parameters
+    ----------
+    face_corners : (C,) int array
+        Vertex of every corner.
+    values : (V, D) float array
+    index : (C,) int array
+        Entry of every corner (``-1``: none).
+    more : sequence of (V, D) float arrays
+        The same entries at other times (ignored when their shape differs from ``values``').
+
+    Returns
+    -------
+    (values (V', D), index (C,)): entries in the order of their first corner.
+    """
+    idx = np.asarray(index, dtype=np.int64)
+    ok = idx >= 0
+    if not ok.any() or np.unique(idx[ok]).size != int(ok.sum()):
+        return values, index
+    vals = np.asarray(values)
+    cols = [np.asarray(face_corners, dtype=np.float64)[ok, None], vals[idx[ok]]]
+    cols += [np.asarray(m)[idx[ok]] for m in more if np.shape(m) == vals.shape]
+    key = np.concatenate(cols, axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # groups by first corner
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    out = np.full(idx.shape, -1, dtype=np.int64)
+    out[ok] = rank[inverse.ravel()]
+    return vals[idx[ok][first[order]]], out
+
+
+def split_pose_normals(surface):
+    """``surface`` with normals shared across vertices by coincidence split apart.
+
+    A mesh file of one pose (a point cache's ``--topology`` rest mesh) may share one normal among
+    corners of different vertices only because their values were equal in that pose: Blender's OBJ
+    exporter de-duplicates ``vn`` by value, so on a straight body every vertex of a line along it uses
+    one normal. When the cache moves those vertices apart, one shared normal cannot follow them all
+    (``sequence.recompute_normals`` would give them the average of all their faces). So a normal keeps
+    only the corners of one vertex, or of one flat face: a face whose corners all use one normal (and
+    that no ``s`` statement marks smooth: ``s 0``/``s off`` or none) keeps that normal as its face
+    normal. Each normal keeps its index for its first group of corners; the others get new normals
+    (the same value) appended, so a layout without such sharing comes back unchanged.
+    """
+    from .load import _normal_layout, _refine
+
+    idx = surface.normal_index
+    if surface.normals is None or idx is None:
+        return surface
+    sizes = surface.face_sizes
+    ok = idx >= 0
+    if not ok.any():
+        return surface
+    start = np.cumsum(sizes) - sizes
+    safe = np.where(ok, idx, -1)
+    one_normal = (np.minimum.reduceat(safe, start) == np.maximum.reduceat(safe, start)) & (
+        np.minimum.reduceat(safe, start) >= 0
+    )
+    values, per_poly = surface.face_runs("s")
+    if values:
+        smooth_value = np.array([v.strip().lower() not in ("0", "off") for v in values] + [False])
+        one_normal &= ~smooth_value[per_poly]  # per_poly -1 (before any s) picks the False
+    corner_face = np.repeat(np.arange(sizes.size), sizes)
+    key = np.where(one_normal[corner_face], -1 - corner_face, surface.face_corners)
+    label = _refine(idx, key)
+    if np.unique(label[ok]).size == np.unique(idx[ok]).size:
+        return surface
+    normals, normal_index = _normal_layout(surface.normals, idx, label)
+    return dataclasses.replace(surface, normals=normals, normal_index=normal_index)

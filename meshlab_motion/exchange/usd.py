@@ -5,7 +5,8 @@ Reading
     time-sampled ``points``: every time sample of ``points`` is a frame (a static mesh is one frame).
     ``faceVertexCounts``/``faceVertexIndices`` are the polygons (they must not change over time);
     ``primvars:st`` (or the first texture-coordinate primvar) gives UVs — ``faceVarying`` (indexed or
-    not), ``vertex``/``varying`` or ``uniform``; ``normals`` / ``primvars:normals`` (first frame read)
+    not), ``vertex``/``varying`` or ``uniform``; ``normals`` / ``primvars:normals`` (first frame read;
+    non-indexed per-corner UVs and normals are welded per vertex, ``onefile.weld_corner_values``)
     give normals; ``primvars:displayColor`` with ``vertex`` interpolation gives vertex colours; face
     ``GeomSubset``\\ s of the ``materialBind`` family become ``usemtl`` runs named after their bound
     material. Points are taken to world space (the prim's local-to-world transform at each time code),
@@ -41,8 +42,10 @@ from .onefile import (
     fps_and_start,
     frame_times,
     names_from_file,
+    normals_move,
     require,
     warn_dropped,
+    weld_corner_values,
 )
 
 CUSTOM_KEY = "meshlab_motion"
@@ -280,14 +283,15 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         vals = np.asarray(st.Get(t0), dtype=np.float64)
         got = _corner_values(st, vals.reshape(-1, 2), sizes, corners, base, t0)
         if got is not None:
-            uv, uv_index = got
+            uv, uv_index = weld_corner_values(corners, *got)
     napi = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
+    nattr = mesh.GetNormalsAttr()
     if napi and napi.HasValue():
         got = _corner_values(
             napi, np.asarray(napi.Get(t0), dtype=np.float64).reshape(-1, 3), sizes, corners, base, t0
         )
-    elif mesh.GetNormalsAttr().HasValue():
-        nattr = mesh.GetNormalsAttr()
+        nattr = napi.GetAttr()
+    elif nattr.HasValue():
         vals = np.asarray(nattr.Get(t0), dtype=np.float64).reshape(-1, 3)
         interp = mesh.GetNormalsInterpolation()
         got = (
@@ -301,7 +305,10 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     else:
         got = None
     if got is not None:
-        normals, normal_index = got
+        later = []  # time-sampled normals: corners are welded only where they agree at every time
+        if nattr.GetNumTimeSamples() > 1:
+            later = [np.asarray(nattr.Get(times[k]), dtype=np.float64).reshape(-1, 3) for k in chosen[1:]]
+        normals, normal_index = weld_corner_values(corners, *got, more=later)
     dc = mesh.GetDisplayColorPrimvar()
     extras_usd = {}
     if dc and dc.HasValue():
@@ -407,7 +414,8 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     surface : Surface
     names : sequence of F str
     moved : bool
-        Recompute the normals from ``frames`` (the positions differ from the input's).
+        Recompute the normals from ``frames`` (the positions differ from the input's); so are they
+        when the input's normals moved with the mesh (``extras["normals_vary"]``).
     """
     Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
     f = np.asarray(frames, dtype=np.float64)
@@ -463,7 +471,7 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
             idx = np.where(idx < 0, 0, idx)
             dropped.append("'no normal' on some corners")
         nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
-        if moved:
+        if normals_move(surface, moved):
             for k, t in enumerate(codes):
                 nv.Set(Vt.Vec3fArray.FromNumpy(recompute_normals(f[k], surface).astype(np.float32)), t)
         else:
@@ -501,10 +509,11 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
         UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
     if surface.materials:
-        dropped.append(
-            f".mtl definitions ({', '.join(sorted(surface.materials))}) as USD shading "
-            "(kept as text in customData)"
-        )
+        libs = sorted(surface.materials)  # Blender writes one per frame: name a few, not hundreds
+        shown = ", ".join(libs)
+        if len(libs) > 3:
+            shown = f"{len(libs)} files: {libs[0]}, {libs[1]}, ..., {libs[-1]}"
+        dropped.append(f".mtl definitions ({shown}) as USD shading (kept as text in customData)")
     custom = {"frame_names": [str(n) for n in names]}
     if surface.statements:
         custom["statements"] = [[int(n), kw, v] for n, kw, v in surface.statements]
