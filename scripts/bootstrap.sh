@@ -58,6 +58,15 @@ setup_debian() {
     fi
 }
 
+# pip's own notes (index locations, setuptools' build warnings) go to a log; shown only when pip fails
+quiet_pip() {
+    local log="$VENV/pip.log"
+    if ! "$VENV/bin/python" -m pip "$@" >"$log" 2>&1; then
+        tail -n 30 "$log" >&2
+        die "pip $* failed (full log: $log)"
+    fi
+}
+
 setup_venv() {
     command -v "$PYTHON" >/dev/null 2>&1 || die "$PYTHON not found (install python3 >= 3.10 or set PYTHON=...)"
     "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 10))' \
@@ -71,7 +80,7 @@ setup_venv() {
         fi
         say "creating $VENV"
         "$PYTHON" -m venv "$VENV"
-        "$VENV/bin/python" -m pip install -q --upgrade pip
+        quiet_pip install --upgrade pip
     fi
     local want have=""
     want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
@@ -79,7 +88,7 @@ setup_venv() {
     if [ "$want" != "$have" ] || ! "$VENV/bin/python" -c 'import meshlab_motion' >/dev/null 2>&1 \
         || [ ! -x "$VENV/bin/meshlab-motion" ]; then
         say "pip install -e .[dev] (pyproject.toml changed or package missing)"
-        "$VENV/bin/python" -m pip install -q -e ".[dev]"
+        quiet_pip install -e ".[dev]"
         printf '%s\n' "$want" > "$STAMP"
     fi
 }
