@@ -202,6 +202,7 @@ def compress(
     overwrite: bool = False,
     progress: Callable[[str], None] | None = None,
     load_options: dict | None = None,
+    load_progress: Callable[[int, int], None] | None = None,
 ) -> CompressResult:
     """Compress a sequence: to an ``.mmc`` file (``output``), or in memory at ``params.factor``.
 
@@ -226,6 +227,8 @@ def compress(
         Replace existing outputs.
     progress : callable, optional
         Called with each stage's name (``STAGES_FILE`` / ``STAGES_METHOD``).
+    load_progress : callable, optional
+        ``load_progress(done, total)`` as frame files are read.
 
     Returns
     -------
@@ -242,7 +245,10 @@ def compress(
     seconds: dict = {}
     t = time.perf_counter()
     _stage(progress, "load")
-    anim = load(source, **{"frames": frames, "max_vertices": max_vertices, **(load_options or {})})
+    opts = {"frames": frames, "max_vertices": max_vertices, **(load_options or {})}
+    if load_progress is not None and not isinstance(source, Animation):
+        opts["progress"] = load_progress
+    anim = load(source, **opts)
     seconds["load"] = time.perf_counter() - t
     res = run(anim, params, encode_options=encode_options, file=file_mode, progress=progress)
     rep, frames_hat, analysis, data = dict(res.report), res.frames, res.analysis, res.data

@@ -177,3 +177,12 @@ def test_file_mode_reports_and_writes_the_decoded_file(sheet, tmp_path, capsys):
     capsys.readouterr()
     assert main(["compress", str(sheet), "-o", str(mmc)]) == 2
     assert "file exists" in capsys.readouterr().err
+
+
+def test_frames_read_are_reported_for_the_progress_bar(sheet):
+    """``load_progress(done, total)`` is called once per frame file read, ending at the frame count."""
+    from meshlab_motion import pipeline
+
+    calls = []
+    res = pipeline.compress(sheet, load_progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(k + 1, 20) for k in range(20)] and res.anim.n_frames == 20

@@ -180,6 +180,31 @@ class StageProgress:
         self.bar.close()
 
 
+class FrameProgress:
+    """A tqdm bar of frames read, on stderr, shown only on a terminal (``load_progress`` callback)."""
+
+    def __init__(self, *, enabled: bool | None = None, desc: str = "frames"):
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.desc = desc
+        self.bar = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            cols = shutil.get_terminal_size((80, 24)).columns
+            self.bar = tqdm(
+                total=total, file=sys.stderr, leave=False, unit="frame", desc=self.desc, ncols=min(cols, 100)
+            )
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def add_rate_arguments(p) -> None:
     """Rate control of the compressed file (``-o``): at most one of the four."""
     from ..codec.encode import DEFAULT_QUALITY, DEFAULT_TEMPORAL, TEMPORAL_IDS

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from .args import (
     FILE_DEFAULTS,
+    FrameProgress,
     StageProgress,
     add_input_arguments,
     add_method_arguments,
@@ -88,6 +89,7 @@ def run_compress(args) -> int:
 
     file_mode = getattr(args, "output", None) is not None
     params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad parameters fail first
+    frames_bar = FrameProgress(enabled=False if args.quiet else None, desc="loading")
     bar = StageProgress(
         list(pipeline.STAGES_FILE if file_mode else pipeline.STAGES_METHOD),
         enabled=False if args.quiet else None,
@@ -103,8 +105,10 @@ def run_compress(args) -> int:
             overwrite=args.overwrite,
             progress=bar,
             load_options=load_options(args),
+            load_progress=frames_bar,
         )
     finally:
+        frames_bar.close()
         bar.close()
     if not args.quiet:
         report = res.report

@@ -323,9 +323,15 @@ def _normal_layout(normals, normal_index, label) -> tuple[np.ndarray, np.ndarray
     return values, out
 
 
-def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Surface, tuple[str, ...]]:
-    """Read every frame; check shared connectivity; return ``(frames (F, N, 3), surface, notices)``."""
+def _read_frames(
+    paths: list[Path], numbers: list[int], progress=None
+) -> tuple[np.ndarray, Surface, tuple[str, ...]]:
+    """Read every frame; check shared connectivity; return ``(frames (F, N, 3), surface, notices)``.
+
+    ``progress(done, total)`` is called after each frame (for a progress bar)."""
     first = read_frame_mesh(paths[0], numbers[0])
+    if progress is not None:
+        progress(1, len(paths))
     w0 = _where(paths[0], numbers[0])
     n = first.n_vertices
     sizes0, corners0 = first.face_sizes, first.face_corners
@@ -383,6 +389,8 @@ def _read_frames(paths: list[Path], numbers: list[int]) -> tuple[np.ndarray, Sur
                 colors = None if colors is None else colors[perm]
                 diff.add("renumbered", where)
         out[k] = positions
+        if progress is not None:
+            progress(k + 1, len(paths))
         # attributes: frame 1's are kept; say where later frames differ
         if not ("uv" in m.same and same_faces) and not _same_corner_values(m, first, split):
             diff.add("uv", where)
@@ -562,7 +570,7 @@ def sequence_format(source) -> str | None:
     return None
 
 
-def read_raw(source, *, frames=None, sort: bool = True, **options) -> RawSequence:
+def read_raw(source, *, frames=None, sort: bool = True, progress=None, **options) -> RawSequence:
     """Read ``source`` (frame files, or one animation file) without capping or cleaning."""
     fmt = sequence_format(source)
     if fmt is not None:
@@ -581,7 +589,7 @@ def read_raw(source, *, frames=None, sort: bool = True, **options) -> RawSequenc
     chosen = select_frames(range(len(all_paths)), frames)
     paths = [all_paths[i] for i in chosen]
     numbers = [i + 1 for i in chosen]
-    data, surface, notices = _read_frames(paths, numbers)
+    data, surface, notices = _read_frames(paths, numbers, progress)
     return RawSequence(data, surface, tuple(p.name for p in paths), tuple(numbers), notices)
 
 
@@ -595,6 +603,7 @@ def load_sequence(
     max_vertices: int | None = None,
     clean: bool = True,
     sort: bool = True,
+    progress=None,
     **options,
 ) -> Animation:
     """Read a frame set (or one animation file) into an ``Animation``.
@@ -613,6 +622,8 @@ def load_sequence(
         are then the cleaned ones and ``anim.cleaning`` maps back to the input vertices.
     sort : bool
         Natural-sort a list of files (default); ``False`` keeps a list's order.
+    progress : callable, optional
+        ``progress(done, total)`` after each frame file is read (frame folders).
     **options
         Options of one-file formats (``prim=`` for USD, ``topology=`` for point caches).
 
@@ -632,7 +643,9 @@ def load_sequence(
         A bad ``frames`` or ``max_vertices``.
     """
     return finish_sequence(
-        read_raw(source, frames=frames, sort=sort, **options), max_vertices=max_vertices, clean=clean
+        read_raw(source, frames=frames, sort=sort, progress=progress, **options),
+        max_vertices=max_vertices,
+        clean=clean,
     )
 
 
