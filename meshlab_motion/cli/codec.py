@@ -25,10 +25,11 @@ def run_decompress(args) -> int:
         dec, anim, h = res.decoded, res.animation, res.decoded.header
         planes = [p for p in dec.planes_decoded if p is not None]
         read = getattr(dec, "bytes_read", res.file_bytes)
+        read_note = f"; read {read} bytes" if read < res.file_bytes else ""
         print(
             f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {dec.bytes_used} of "
-            f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf; "
-            f"read {read}), bit-planes {min(planes)}-{max(planes)} "
+            f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf"
+            f"{read_note}), bit-planes {min(planes)}-{max(planes)} "
             f"of {getattr(dec, 'n_planes', None) or h.n_planes}"
             f"{'' if dec.complete else ' (progressive prefix)'}; "
             f"wrote {args.output} in {res.seconds:.2f} s"
