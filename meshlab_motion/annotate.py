@@ -179,7 +179,7 @@ def annotate_sequence(
         from tqdm import tqdm
 
         bar = tqdm(total=F * (len(names) + 1), desc="annotate", unit="file", file=sys.stderr,
-                   leave=False)
+                   leave=False, disable=not sys.stderr.isatty())  # quiet when piped
     summary: dict = {"fields": {}, "frames": F}
     for name in names:
         (out / name).mkdir(parents=True, exist_ok=True)

@@ -447,7 +447,8 @@ def render_meshes(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_frames, desc="render", unit="frame", file=sys.stderr, leave=False)
+        bar = tqdm(total=n_frames, desc="render", unit="frame", file=sys.stderr, leave=False,
+                   disable=not sys.stderr.isatty())  # quiet when piped
     with tempfile.TemporaryDirectory(prefix="mm-render-") as tmp:
         job = Path(tmp) / "job.npz"
         out_path = Path(tmp) / "frames.npy"
