@@ -400,7 +400,8 @@ def analyse_source(
     ``segments = 1`` it depends on the faces only, so no frame is needed). So memory does not grow
     with ``F x N``; with ``clusters = 1, segments = 1`` the result equals ``method.analyse``'s.
     """
-    from .. import gft, spatial, temporal
+    from .. import gft, temporal
+    from ..method import segment_with
 
     check_plan_args(fragment_frames, boundaries)
     F, N = source.n_frames, source.n_vertices
@@ -471,22 +472,7 @@ def analyse_source(
             else:
                 Xc = np.zeros((1, N, 3))
                 kc = tc = np.zeros((1, N))
-            seg.append(
-                spatial.segment_vertices(
-                    Xc,
-                    kc,
-                    tc,
-                    source.faces,
-                    params.segments,
-                    alpha=params.alpha,
-                    scaling=params.scaling,
-                    random_state=params.random_state,
-                    n_init=params.spatial_n_init,
-                    min_fraction=params.min_segment_fraction,
-                    max_vertices=params.max_segment_vertices,
-                    edges=edges,
-                )
-            )
+            seg.append(segment_with(params, Xc, kc, tc, source.faces, edges=edges))
         sec["spatial"] = time.perf_counter() - t
     t = time.perf_counter()
     cuts = plan(fl, fragment_frames, boundaries, rows)
