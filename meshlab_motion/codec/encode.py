@@ -121,7 +121,7 @@ DEFAULT_TEMPORAL = "klt"
 KLT_LEAKAGE_CHOICES = (0.3, 0.6)
 #: Shape weights are quantized so that their error moves at most this fraction of the shapes'
 #: quantization noise into a frame.
-WEIGHT_LEAKAGE = 0.1
+WEIGHT_LEAKAGE = 0.2
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -219,6 +219,16 @@ class _Quantized:
     B: np.ndarray | None  # (T, T) the encoder's orthonormal temporal basis
 
 
+def quantize_weights(A: np.ndarray, Z: np.ndarray, step_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer shape weights ``(T, r)`` and column exponents ``(r,)`` of weights ``A (T, r)`` on shapes
+    ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(WEIGHT_LEAKAGE * D)
+    * step_z / |Z_j|``."""
+    norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
+    delta = np.sqrt(WEIGHT_LEAKAGE * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
+    e = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
+    return np.round(A / np.exp2(e)[None, :]).astype(np.int64), e
+
+
 class FragmentCoder:
     """The step-independent work of one fragment, reused by every rate-control evaluation.
 
@@ -256,10 +266,7 @@ class FragmentCoder:
 
             with threadpool_limits(1):
                 A = np.linalg.lstsq(Z.T, C.reshape(self.T, D).T, rcond=None)[0].T  # (T, r)
-            norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
-            delta = np.sqrt(WEIGHT_LEAKAGE * D) * ctx.shapes_step / np.maximum(norms, 1e-300)
-            self.we = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
-            self.wq = np.round(A / np.exp2(self.we)[None, :]).astype(np.int64)
+            self.wq, self.we = quantize_weights(A, Z, ctx.shapes_step)
             Ahat = weights_value(self.wq, self.we)
             with threadpool_limits(1):
                 C = C - (Ahat @ Z).reshape(C.shape)
@@ -474,7 +481,7 @@ def encode_fragment(
         fc.choose_klt(step, log)
     elif rate.kind == "kg":
         if target2 is None:
-            target2 = (rate.value / 100.0) ** 2 * fc.den
+            target2 = (rate.value / 100.0) ** 2 * fc.den * (1.0 - BUDGET_MARGIN)
         evals = log.setdefault("kg_evaluations", [])
 
         def ok(q, k1=None, leak=None):
@@ -519,12 +526,15 @@ def encode_fragment(
     # decode the record exactly as a reader will, for the report (and the KG target's guarantee)
     what = f"fragment {index}"
     err2 = fc.error2(qz, step)  # without verify: the transform-domain measure
+    tries = 0
     while verify:
         Xhat = decode_fragment(fc.state, rec, what)[0]
         err2 = _input_error2(ctx, fc.X, Xhat)
-        if rate.kind != "kg" or fc.den <= 0 or err2 <= target2:
+        if rate.kind != "kg" or fc.den <= 0 or err2 <= target2 * (1.0 + ROUNDING_TOLERANCE):
             break
-        step *= 0.99  # the bisection measured the same error: only rounding can land here
+        # the bisection measured the same error in the transform domain: only rounding lands here
+        tries += 1
+        step *= 0.9 if tries > 2 else 0.99
         qz = fc.quantize(step, fc.k1, fc.leakage)
         rec, info = fc.record(qz, step)
     fc.seconds["total"] = time.perf_counter() - t0
@@ -553,6 +563,11 @@ def _encode_job(ctx: FragmentContext, job: tuple, frames, removed):
     return encode_fragment(ctx, index, first, frames, removed, g, target2=target2)
 
 
+#: Error budgets are this much below the KG target, and a decoded fragment may exceed its budget by
+#: ``ROUNDING_TOLERANCE`` (float rounding between the transform-domain measure and the decoder), so the
+#: file stays within the target.
+BUDGET_MARGIN = 1e-7
+ROUNDING_TOLERANCE = 1e-9
 #: Global rate control: each fragment's squared error is measured at steps ``2**d`` times the step of
 #: its own KG target, ``d`` in this grid (a common step of the file lies within their range).
 CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.25))
@@ -588,7 +603,7 @@ def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[
     Each curve is interpolated linearly in (log2 step, log error), extended by its end slopes.
     """
     den = sum(c["den"] for c in curves)
-    goal = (target / 100.0) ** 2 * den
+    goal = (target / 100.0) ** 2 * den * (1.0 - BUDGET_MARGIN)
     live = [c for c in curves if c["den"] > 0]
 
     def at(c, x):
@@ -658,7 +673,7 @@ def _check_rate_args(step, quality, target_kg, target_bpvf):
 def sample_shapes(samples: np.ndarray, bases: list, r: int) -> np.ndarray:
     """The top ``r`` principal shapes ``(r, N, 3)`` of sampled frames ``(m, N, 3)`` in the GFT domain,
     RMS-scaled (``sigma_j v_j / sqrt(m)``: a frame is about ``sum_j w_j Z_j`` with weights of order 1),
-    the largest entry of every shape positive."""
+    the largest entry of every shape positive; and the samples' GFT coefficients ``(m, N, 3)``."""
     from threadpoolctl import threadpool_limits
 
     C = forward_spatial(samples, bases)
@@ -668,7 +683,7 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> np.ndarray:
     r = min(int(r), s.size)
     j = np.argmax(np.abs(Wt[:r]), axis=1)
     sign = np.where(Wt[np.arange(r), j] < 0, -1.0, 1.0)
-    return ((sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]).reshape(r, *C.shape[1:])
+    return ((sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]).reshape(r, *C.shape[1:]), C
 
 
 def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
@@ -835,7 +850,9 @@ def _prepare(
         klt_search=klt_search,
     )
     if shapes > 0 and len(seg) == 1 and len(frags) > 1:
-        Z = sample_shapes(scanned.samples, shared_state(ctx).bases_of(0), shapes)
+        Z, Cs = sample_shapes(scanned.samples, shared_state(ctx).bases_of(0), shapes)
+        Xs = scanned.samples
+        den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
         a, b, g = frags[0]
         pilot = (0, a, source.frames(a, b), np.ascontiguousarray(cl.removed_positions[a:b]), g)
 
@@ -844,7 +861,7 @@ def _prepare(
             # the directory grows by one entry, the section varint-free: exact
             return per_frame - (shapes_bytes + 12) / F
 
-        payload, Q, step_z = _choose_shapes(ctx, Z, pilot, len(frags), log, budget)
+        payload, Q, step_z = _choose_shapes(ctx, Z, (Cs, den_s), pilot, len(frags), log, budget)
         if payload is not None:
             sections.append((SECTION_SHAPES, payload))
             header = dataclasses.replace(header, n_shapes=int(Q.shape[0]))
@@ -869,16 +886,33 @@ def _context_like(ctx: FragmentContext, **changes) -> FragmentContext:
     )
 
 
-def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, budget=None):
-    """Shapes worth sharing, by measured size on the first fragment (the pilot).
+def _samples_kg(Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias) -> float:
+    """KG (percent) of the sampled frames rebuilt from the shapes quantized with ``step_z`` alone
+    (their quantized least-squares weights, no residual): what the shapes leave to the fragments."""
+    from threadpoolctl import threadpool_limits
 
-    Without shapes the pilot takes step ``s0``; shapes quantized with ``s0 * 2**-k`` are tried (k = 2,
-    3, 4, on while the score falls, then a half and a quarter step; only k = 2, 3, 4 when none beats no
-    shapes; the pilot is coded without the KLT search and not decoded to check), each scored by
-    ``shapes bytes / fragments + pilot bytes`` (``step`` and ``target_kg``) or by the pilot's error
-    with its budget reduced by the shapes' share (``target_bpvf``: a candidate whose pilot side
-    information takes more than half the pilot's budget is refused); the best is kept only if it beats
-    no shapes. Returns ``(section bytes or None, Q or None, step_z)``.
+    m, r = Cs.shape[0], Z.shape[0]
+    Zq = dequantize(quantize(Z, step_z, rounding), step_z, rounding, bias, 0).reshape(r, -1)
+    C = Cs.reshape(m, -1)
+    with threadpool_limits(1):
+        A = np.linalg.lstsq(Zq.T, C.T, rcond=None)[0].T
+        w, e = quantize_weights(A, Zq, step_z)
+        E = C - weights_value(w, e) @ Zq
+    return 100.0 * float(np.sqrt(np.einsum("ij,ij->", E, E) / den)) if den > 0 else 0.0
+
+
+def _choose_shapes(ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, log: dict, budget=None):
+    """Shapes worth sharing and their quantization step.
+
+    Without shapes the first fragment (the pilot) takes step ``s0`` and KG ``e0`` (the target, for
+    ``target_kg``). The shapes are quantized with ``s0 * 2**-k_s``, ``k_s`` the coarsest (to 1/8) whose
+    shapes alone rebuild the *sampled frames* (spread over the whole sequence) with KG ``e0``: coarser
+    shapes make every fragment code a residual, finer ones leave the fragments below the target (both
+    measured on the tuning sequences). They are kept if the pilot (coded without the KLT search, not
+    decoded to check) then scores better than without: ``shapes bytes / fragments + pilot bytes``
+    (``step`` and ``target_kg``), or the pilot's error with its budget reduced by the shapes' share
+    (``target_bpvf``; refused when the pilot's side information takes more than half its budget).
+    Returns ``(section bytes or None, Q or None, step_z)``.
     """
     index, first, frames, removed, g = pilot
     bases0 = shared_state(ctx).bases_of(0)
@@ -893,7 +927,7 @@ def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, 
 
     def trial(k: float):
         nonlocal best
-        if k in scores or not 0.5 <= k <= 8:
+        if k in scores or not 0.0 <= k <= 8:
             return scores.get(k, np.inf)
         step_z = rep["step"] * 2.0**-k
         payload, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
@@ -927,23 +961,19 @@ def _choose_shapes(ctx: FragmentContext, Z, pilot, n_fragments: int, log: dict, 
             best = (score, payload, Q, step_z)
         return score
 
-    # k = 2, 3, 4; none better than no shapes: stop. Else walk on in the better direction while the
-    # score falls, then a half and a quarter step.
-    for k in (3.0, 2.0, 4.0):
-        trial(k)
-    if min(scores.values()) < score0:
-        kb = min(scores, key=scores.get)
-        d = 1.0 if kb >= 3.0 else -1.0
-        k = kb + d
-        while True:
-            before = min(scores.values())
-            if trial(k) >= before:
-                break
-            k += d
-        for d in (1.0, 0.5):  # a half then a quarter step, towards the better neighbour of the best
-            kb = min(scores, key=scores.get)
-            trial(kb + (d / 2 if scores.get(kb + d, np.inf) < scores.get(kb - d, np.inf) else -d / 2))
-    log["shapes"] = {"pilot_step": rep["step"], "tried": tried}
+    # k_s: shapes alone at the pilot's KG on the samples (bisection on k, KG falls as k grows)
+    Cs, den_s = sampled
+    goal = ctx.rate.value if ctx.rate.kind == "kg" else rep["kg"]
+    lo, hi = 0.0, 8.0
+    for _ in range(7):
+        mid = 0.5 * (lo + hi)
+        if _samples_kg(Cs, den_s, Z, bases0, rep["step"] * 2.0**-mid, ctx.rounding, ctx.bias) <= goal:
+            hi = mid
+        else:
+            lo = mid
+    k_s = round(hi * 8) / 8
+    trial(k_s)  # against no shapes (on the pilot, the first fragment, scores of neighbouring k misled)
+    log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1], best[2], best[3]
 
 

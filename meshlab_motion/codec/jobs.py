@@ -124,13 +124,18 @@ def _run_dask(fn, context, inputs, scheduler) -> Iterator:
     client = Client(scheduler) if own else scheduler
     try:
         n = max(1, len(client.scheduler_info().get("workers", {})))
-        ctx_future = client.scatter(context, broadcast=True)
+        # unique keys (hash=False): a later run scattering the same context must not share its key
+        ctx_future = client.scatter(context, broadcast=True, hash=False)
 
         def submit(item):
-            data = [client.scatter(x) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x for x in item]
-            return client.submit(fn, ctx_future, *data, pure=False)
+            data = [
+                client.scatter(x, hash=False) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x
+                for x in item
+            ]
+            # keep the scattered inputs referenced until the result is back (else Dask may drop them)
+            return client.submit(fn, ctx_future, *data, pure=False), data
 
-        yield from _bounded(submit, inputs, 2 * n, lambda f: f.result())
+        yield from _bounded(submit, inputs, 2 * n, lambda pair: pair[0].result())
     finally:
         if own:
             client.close()
