@@ -570,7 +570,7 @@ BUDGET_MARGIN = 1e-7
 ROUNDING_TOLERANCE = 1e-9
 #: Global rate control: each fragment's squared error is measured at steps ``2**d`` times the step of
 #: its own KG target, ``d`` in this grid (a common step of the file lies within their range).
-CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.25))
+CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.5))
 
 
 def _curve_job(ctx: FragmentContext, job: tuple, frames, removed) -> dict:
@@ -586,7 +586,7 @@ def _curve_job(ctx: FragmentContext, job: tuple, frames, removed) -> dict:
         step = fc.diag * 2.0**-q
         return fc.error2(fc.quantize(step), step) <= target2
 
-    q = _boundary(ok, DEFAULT_QUALITY, True, [], iters=5)
+    q = _boundary(ok, DEFAULT_QUALITY, True, [], iters=3)
     if q is None:
         raise ParameterError(
             f"fragment {index}: target KG {ctx.rate.value} cannot be reached even at the finest step"
