@@ -359,12 +359,17 @@ class SharedState:
         return self.bases[g]
 
 
-def decode_fragment(state: SharedState, record: bytes, what: str, head: FragmentHead | None = None):
+def decode_fragment(
+    state: SharedState, record: bytes, what: str, head: FragmentHead | None = None, frames=None
+):
     """Frames of one fragment record (possibly cut short inside its chunks).
+
+    ``frames``: indices inside the fragment to rebuild (default all): every chunk is still decoded,
+    but only those frames go through the inverse transforms.
 
     Returns
     -------
-    X : (T, N, 3) float64 array
+    X : (T, N, 3) float64 array (or ``(len(frames), N, 3)``)
     head : FragmentHead
     planes : int
         Bit-planes decoded.
@@ -398,14 +403,17 @@ def decode_fragment(state: SharedState, record: bytes, what: str, head: Fragment
     layout = layout_of(bases, rows)
     Qs, low = bitplane.decode_planes([layout], h.n_planes, levels, [[c] for c in chunks])
     C = dequantize(Qs[0], h.step, h.rounding, h.bias, low[0])
+    sel = np.arange(T) if frames is None else np.asarray(frames, dtype=np.int64)
     if h.temporal == TEMPORAL_KLT:
-        C = (tbasis @ C.reshape(rows, -1)).reshape(T, N, 3)
+        C = (tbasis[sel] @ C.reshape(rows, -1)).reshape(sel.size, N, 3)
     elif h.temporal == TEMPORAL_DCT:
         import scipy.fft
 
-        C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
+        C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)[sel]
+    else:
+        C = C[sel]
     if A is not None:
-        C = C + (A @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(T, N, 3)
+        C = C + (A[sel] @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(sel.size, N, 3)
     return inverse_spatial(C, bases, N), h, h.n_planes - low[0], complete
 
 
@@ -430,9 +438,38 @@ def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes sect
     return dequantize(Qs[0], step, rnd / 65536.0, bias / 65536.0, 0)
 
 
+_SHARED_CACHE: dict = {}
+
+
+def _shared_key(sections: dict) -> tuple:
+    """Identifies shared sections by their IDs, lengths and CRCs (checked when read)."""
+    return tuple((s.id, s.length, s.crc) for s in sections.values())
+
+
+def _parse_shared(sections: dict) -> tuple:
+    """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
+    the (lazily filled) SharedState of a version-2 file's shared sections."""
+    h = unpack_sequence_header(sections[SECTION_HEADER].data)
+    names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
+    original_faces = decode_faces(sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original)
+    cbuf = sections[SECTION_CLEANING].data
+    if not cbuf:
+        raise BitstreamError("cleaning section: empty")
+    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces)
+    segment_labels = decode_segmentations(
+        sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, faces
+    )
+    check_segments(segment_labels)
+    if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
+        raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
+    state = SharedState(h.n_vertices, faces, segment_labels)
+    return h, names, original_faces, to_clean, removed, faces, segment_labels, state
+
+
 class V2File:
     """An open version-2 file: shared sections parsed, fragment table loaded (or the records walked
-    when the file is cut short). Fragments are read from the source only when decoded."""
+    when the file is cut short). Fragments are read from the source only when decoded; the bases and
+    shapes (the fixed cost of decoding) are kept for the next file with the same side information."""
 
     def __init__(self, src: ByteSource):
         self.src = src
@@ -440,25 +477,27 @@ class V2File:
         self.sections = sections
         last = list(sections.values())[-1]
         self.shared_end = last.offset + last.length
-        h = unpack_sequence_header(sections[SECTION_HEADER].data)
-        self.header = h
-        self.names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
-        self.original_faces = decode_faces(
-            sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original
-        )
-        cbuf = sections[SECTION_CLEANING].data
-        if not cbuf:
-            raise BitstreamError("cleaning section: empty")
-        self.to_clean, self.removed, self.faces = _decode_cleaning_section(cbuf, h, self.original_faces)
-        self.segment_labels = decode_segmentations(
-            sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, self.faces
-        )
-        check_segments(self.segment_labels)
-        if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
-            raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
+        # the parsed side information, bases and shapes of the same shared sections (same CRCs) are
+        # reused across calls in this process: a player seeking in a long file pays them once
+        key = _shared_key(sections)
+        cached = _SHARED_CACHE.get(key)
+        if cached is None:
+            cached = _parse_shared(sections)
+            if len(_SHARED_CACHE) >= 2:
+                _SHARED_CACHE.pop(next(iter(_SHARED_CACHE)))
+            _SHARED_CACHE[key] = cached
+        (
+            self.header,
+            self.names,
+            self.original_faces,
+            self.to_clean,
+            self.removed,
+            self.faces,
+            self.segment_labels,
+            self.state,
+        ) = cached
         att = sections.get(SECTION_ATTRIBUTES)
         self.attributes = att.data if att is not None else None
-        self.state = SharedState(h.n_vertices, self.faces, self.segment_labels)
         self.entries, self.truncated = self._fragment_table()
 
     def _fragment_table(self) -> tuple[list[FragmentEntry], bool]:
@@ -552,8 +591,8 @@ class V2File:
             )
         return sorted({int(k) for k in np.searchsorted(starts, sel, side="right") - 1})
 
-    def decode_fragment(self, k: int, phi: float | None = None):
-        """``(X (T, N, 3), head, planes, complete)`` of fragment ``k``."""
+    def decode_fragment(self, k: int, phi: float | None = None, frames=None):
+        """``(X (T, N, 3), head, planes, complete)`` of fragment ``k`` (``frames``: local indices)."""
         e = self.entries[k]
         what = _what(k, e.first_frame, e.n_frames)
         n = self.kept_bytes(k, phi)
@@ -572,7 +611,7 @@ class V2File:
             raise BitstreamError(f"CRC mismatch in {what} (corrupt file)")
         if head.n_shapes:
             self.shapes()
-        return decode_fragment(self.state, record, what, head)
+        return decode_fragment(self.state, record, what, head, frames)
 
     def fragment_list(self) -> tuple:
         return tuple(
@@ -607,10 +646,10 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None) -> Decoded:
     complete = True
     frag_info = list(f.fragment_list())
     for k in todo:
-        X, head, pl, ok = f.decode_fragment(k, phi)
         e = f.entries[k]
         m = (sel >= e.first_frame) & (sel < e.stop)
-        out[m] = X[sel[m] - e.first_frame]
+        X, head, pl, ok = f.decode_fragment(k, phi, sel[m] - e.first_frame)
+        out[m] = X
         planes[k] = pl
         frag_info[k] = dict(frag_info[k], planes=head.n_planes, step=head.step, temporal=head.temporal)
         complete &= ok
@@ -722,9 +761,8 @@ def iter_decode(source, *, frames=None, max_bytes: int | None = None):
         phi = f.keep_fraction(max_bytes)
         for k in f.fragments_for(sel):
             e = f.entries[k]
-            X = f.decode_fragment(k, phi)[0]
             m = sel[(sel >= e.first_frame) & (sel < e.stop)]
-            yield m, X[m - e.first_frame]
+            yield m, f.decode_fragment(k, phi, m - e.first_frame)[0]
     finally:
         if fh is not None:
             fh.close()
