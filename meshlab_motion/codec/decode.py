@@ -403,17 +403,18 @@ def decode_fragment(
     layout = layout_of(bases, rows)
     Qs, low = bitplane.decode_planes([layout], h.n_planes, levels, [[c] for c in chunks])
     C = dequantize(Qs[0], h.step, h.rounding, h.bias, low[0])
-    sel = np.arange(T) if frames is None else np.asarray(frames, dtype=np.int64)
+    # the products along time run on every frame (a one-row product would take another BLAS path and
+    # round differently); only the selected frames go through the inverse GFT (exact per column)
     if h.temporal == TEMPORAL_KLT:
-        C = (tbasis[sel] @ C.reshape(rows, -1)).reshape(sel.size, N, 3)
+        C = (tbasis @ C.reshape(rows, -1)).reshape(T, N, 3)
     elif h.temporal == TEMPORAL_DCT:
         import scipy.fft
 
-        C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)[sel]
-    else:
-        C = C[sel]
+        C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
     if A is not None:
-        C = C + (A[sel] @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(sel.size, N, 3)
+        C = C + (A @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(T, N, 3)
+    if frames is not None:
+        C = C[np.asarray(frames, dtype=np.int64)]
     return inverse_spatial(C, bases, N), h, h.n_planes - low[0], complete
 
 
