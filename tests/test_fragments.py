@@ -351,7 +351,7 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     info = file_info(with_shapes)
     assert info["header"]["n_shapes"] == r1["shapes"] and any(f["shapes"] for f in info["fragments"])
     tried = r1["choices"]["shapes"]["tried"]
-    assert tried[0]["k"] is None and len(tried) == 2  # kept by measured size against no shapes
+    assert tried[0]["k"] is None and len(tried) == 3  # kept by measured size against no shapes
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
 
 

@@ -119,6 +119,10 @@ TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
 KLT_LEAKAGE_CHOICES = (0.3, 0.6)
+#: Besides the shapes that alone rebuild the sampled frames at the target KG, finer ones (at this
+#: fraction of it) are tried: when the target is met only just, many fragments code a plane of residual,
+#: which costs more than finer shapes (measured on the tuning sequences).
+SHAPES_KG_MARGIN = 0.95
 #: Shape weights are quantized so that their error moves at most this fraction of the shapes'
 #: quantization noise into a frame.
 WEIGHT_LEAKAGE = 0.2
@@ -961,18 +965,24 @@ def _choose_shapes(ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, lo
             best = (score, payload, Q, step_z)
         return score
 
-    # k_s: shapes alone at the pilot's KG on the samples (bisection on k, KG falls as k grows)
+    # k: the coarsest shapes alone at the pilot's KG (and at SHAPES_KG_MARGIN of it) on the samples,
+    # by bisection on k (KG falls as k grows); both tried on the pilot
     Cs, den_s = sampled
-    goal = ctx.rate.value if ctx.rate.kind == "kg" else rep["kg"]
-    lo, hi = 0.0, 8.0
-    for _ in range(7):
-        mid = 0.5 * (lo + hi)
-        if _samples_kg(Cs, den_s, Z, bases0, rep["step"] * 2.0**-mid, ctx.rounding, ctx.bias) <= goal:
-            hi = mid
-        else:
-            lo = mid
-    k_s = round(hi * 8) / 8
-    trial(k_s)  # against no shapes (on the pilot, the first fragment, scores of neighbouring k misled)
+    e0 = ctx.rate.value if ctx.rate.kind == "kg" else rep["kg"]
+
+    def coarsest(goal: float) -> float:
+        lo, hi = 0.0, 8.0
+        for _ in range(10):
+            mid = 0.5 * (lo + hi)
+            if _samples_kg(Cs, den_s, Z, bases0, rep["step"] * 2.0**-mid, ctx.rounding, ctx.bias) <= goal:
+                hi = mid
+            else:
+                lo = mid
+        return hi
+
+    k_s = coarsest(e0)
+    trial(k_s)
+    trial(coarsest(SHAPES_KG_MARGIN * e0))
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1], best[2], best[3]
 
