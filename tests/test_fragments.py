@@ -414,3 +414,22 @@ def test_decoding_time_grows_with_the_frames_asked_for(tmp_path):
 
     decode_file(path, frames="0:1")  # warm up imports
     assert best("100:110") < 0.5 * best(None)
+
+
+def test_attributes_section_is_stored_once_and_returned(trot):
+    data = encode_animation(trot, PARAMS, step=1e-3, fragment_frames=24, attributes=b"\x01polygons")
+    secs = bitstream.read_container(data)
+    assert secs[bitstream.SECTION_ATTRIBUTES].data == b"\x01polygons"
+    assert decode_bytes(data, frames="30:31").attributes == b"\x01polygons"
+    assert decode_bytes(encode_animation(trot, PARAMS, step=1e-3)).attributes is None
+    with pytest.raises(ParameterError, match="attributes"):
+        encode_animation(trot, PARAMS, step=1e-3, attributes="text")
+
+
+def test_iter_decode_of_a_version_1_file_is_one_item():
+    from golden import make_golden
+
+    old = make_golden.GOLDEN_V1.read_bytes()
+    items = list(iter_decode(old, frames="2:5"))
+    assert len(items) == 1 and items[0][0].tolist() == [2, 3, 4]
+    np.testing.assert_array_equal(items[0][1], np.load(make_golden.EXPECTED_V1)[2:5])

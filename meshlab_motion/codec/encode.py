@@ -9,18 +9,21 @@ temporal KLT, quantization step, probability tables and bit-planes), so fragment
 jobs: :func:`encode_stream` runs them in this process, in ``workers`` local processes or on a Dask
 cluster (``scheduler``) with byte-identical output, and writes the file as they come back.
 
-Rate control (one of, applied **per fragment**, see ``docs/codec.md``):
+Rate control (one of; see ``docs/codec.md``):
 
-* ``step``: the quantization step, in coordinate units of the orthonormal transform domain;
+* ``step``: the quantization step, in coordinate units of the orthonormal transform domain, for every
+  fragment;
 * ``quality``: ``step = bbox_diagonal * 2**-quality`` (default ``DEFAULT_QUALITY``; the box of every
-  frame);
-* ``target_kg``: every fragment takes the largest step whose *decoded* frames have KG error <= the
-  target over its own frames (so the whole file does too; the KG denominator of a fragment is its
-  frames' spread around their centroids, which hardly changes along a sequence, so this is close to a
-  common step). The bisection measures the error in the orthonormal transform domain (no inverse
-  transform per step, only the few merged-duplicate vertices in the vertex domain); the transform, the
-  temporal KLT and the bases are computed once per fragment and reused by every step; the fragment is
-  decoded once at the end to check.
+  frame, from one pass over them);
+* ``target_kg``: the decoded file has KG error <= the target over the input's vertices. With
+  ``rate_scope="global"`` (default) a first pass measures every fragment's error curve, one common
+  step makes the errors add up to the target, and each fragment's error at that step is its budget
+  (equal slope: the cheapest way to a total error); ``"fragment"``: every fragment meets the target on
+  its own frames (one pass). Per fragment, the bisection measures the error in the orthonormal
+  transform domain (no inverse transform per step; only the few merged-duplicate vertices of the
+  cleaning in the vertex domain); the GFT, the temporal KLT, the shape weights and the KG denominator
+  are computed once per fragment and reused by every step, the temporal bases cached by (columns,
+  precision); the fragment is decoded once at the end to check.
 * ``target_bpvf``: the whole file holds at most ``target_bpvf`` bits per vertex per frame: every
   fragment gets the bytes of its frames' share after the side information, and takes the finest step
   that fits.
