@@ -351,7 +351,8 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     info = file_info(with_shapes)
     assert info["header"]["n_shapes"] == r1["shapes"] and any(f["shapes"] for f in info["fragments"])
     tried = r1["choices"]["shapes"]["tried"]
-    assert tried[0]["k"] is None and len(tried) > 3  # chosen by measured size against no shapes
+    assert tried[0]["k"] is None and len(tried) == 3  # kept by measured size against no shapes
+    assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
 
 
 def test_shapes_section_corruption_is_a_bitstream_error():
@@ -413,3 +414,30 @@ def test_decoding_time_grows_with_the_frames_asked_for(tmp_path):
 
     decode_file(path, frames="0:1")  # warm up imports
     assert best("100:110") < 0.5 * best(None)
+
+
+def test_attributes_section_is_stored_once_and_returned():
+    from meshlab_motion.codec.encode import attributes_section
+    from meshlab_motion.exchange import load_sequence
+
+    anim = load_sequence(Path(__file__).parent / "data" / "blender-quads")
+    section = attributes_section(anim)
+    data = encode_animation(anim, PARAMS, step=1e-3, fragment_frames=4, attributes=section)
+    secs = bitstream.read_container(data)
+    assert section and secs[bitstream.SECTION_ATTRIBUTES].data == section
+    assert sum(section in data[i : i + len(section)] for i in range(len(data) - len(section) + 1)) == 1
+    part = decode_bytes(data, frames="5:6")
+    assert part.attributes == section and part.animation.surface is not None
+    assert part.animation.surface.face_sizes.tolist() == anim.surface.face_sizes.tolist()
+    assert decode_bytes(encode_animation(creature(8, 4), PARAMS, step=1e-3)).attributes is None
+    with pytest.raises(ParameterError, match="attributes"):
+        encode_animation(anim, PARAMS, step=1e-3, attributes="text")
+
+
+def test_iter_decode_of_a_version_1_file_is_one_item():
+    from golden import make_golden
+
+    old = make_golden.GOLDEN_V1.read_bytes()
+    items = list(iter_decode(old, frames="2:5"))
+    assert len(items) == 1 and items[0][0].tolist() == [2, 3, 4]
+    np.testing.assert_array_equal(items[0][1], np.load(make_golden.EXPECTED_V1)[2:5])

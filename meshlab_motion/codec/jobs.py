@@ -124,7 +124,7 @@ def _run_dask(fn, context, inputs, scheduler) -> Iterator:
     client = Client(scheduler) if own else scheduler
     try:
         n = max(1, len(client.scheduler_info().get("workers", {})))
-        # hash=False: identical payloads must not share a key (releasing one would lose the other's)
+        # unique keys (hash=False): a later run scattering the same context must not share its key
         ctx_future = client.scatter(context, broadcast=True, hash=False)
 
         def submit(item):
@@ -132,9 +132,10 @@ def _run_dask(fn, context, inputs, scheduler) -> Iterator:
                 client.scatter(x, hash=False) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x
                 for x in item
             ]
-            return client.submit(fn, ctx_future, *data, pure=False)
+            # keep the scattered inputs referenced until the result is back (else Dask may drop them)
+            return client.submit(fn, ctx_future, *data, pure=False), data
 
-        yield from _bounded(submit, inputs, 2 * n, lambda f: f.result())
+        yield from _bounded(submit, inputs, 2 * n, lambda pair: pair[0].result())
     finally:
         if own:
             client.close()
