@@ -13,19 +13,22 @@ from .errors import DroppedDataWarning, SequenceError
 from .sequence import Cleaning, Surface, fan_triangulate, triangle_surface, validate_arrays
 
 
-def _coincident_groups(frames: np.ndarray) -> np.ndarray:
-    """``rep (N,) int64``: the smallest index of the vertex group that coincides in every frame."""
-    n = frames.shape[1]
+def _coincident_groups(first: np.ndarray, trajectories) -> np.ndarray:
+    """``rep (N,) int64``: the smallest index of the vertex group that coincides in every frame.
+
+    ``first (N, 3)``: frame 1; ``trajectories(index) -> (F, len(index), 3)``: those vertices in every
+    frame (asked for the candidates only)."""
+    n = first.shape[0]
     rep = np.arange(n, dtype=np.int64)
     # Candidates: vertices whose frame-1 position is shared (cheap); then verify over all frames.
-    p0 = frames[0] + 0.0  # -0.0 -> 0.0
+    p0 = first + 0.0  # -0.0 -> 0.0
     _, inv, cnt = np.unique(p0, axis=0, return_inverse=True, return_counts=True)
     cand = np.flatnonzero(cnt[inv.ravel()] > 1)
     if cand.size == 0:
         return rep
-    rows = frames[:, cand].transpose(1, 0, 2).reshape(cand.size, -1) + 0.0
-    _, first, inv2 = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-    rep[cand] = cand[first[inv2.ravel()]]
+    rows = trajectories(cand).transpose(1, 0, 2).reshape(cand.size, -1) + 0.0
+    _, first_row, inv2 = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    rep[cand] = cand[first_row[inv2.ravel()]]
     return rep
 
 
@@ -67,8 +70,48 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     frames = np.asarray(frames, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     validate_arrays(frames, faces, names)
-    n0 = frames.shape[1]
-    rep = _coincident_groups(frames)
+    rep = _coincident_groups(frames[0], lambda idx: frames[:, idx])
+    referenced, out_faces, to_clean, counts = _plan(rep, faces)
+    removed = to_clean < 0
+    cleaning = Cleaning(
+        n_original=frames.shape[1],
+        to_clean=to_clean,
+        original_faces=faces.copy(),
+        removed_positions=np.ascontiguousarray(frames[:, removed]),
+        counts=counts,
+    )
+    return np.ascontiguousarray(frames[:, referenced]), out_faces, cleaning
+
+
+def clean_store(store, faces) -> tuple[np.ndarray, np.ndarray, Cleaning]:
+    """:func:`clean_sequence` of frames kept on disk (``exchange.store.FrameStore``), without
+    reading them into memory: frame 1 and the trajectories of the weld candidates are read.
+
+    Returns
+    -------
+    kept : (N,) int64 array
+        Input vertex of every cleaned vertex (cleaned frames are ``store.read(a, b)[:, kept]``).
+    faces : (M, 3) int64 array
+    cleaning : Cleaning
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    n0 = store.shape[1]
+    rep = _coincident_groups(store[0], store.columns)
+    referenced, out_faces, to_clean, counts = _plan(rep, faces)
+    removed = to_clean < 0
+    cleaning = Cleaning(
+        n_original=n0,
+        to_clean=to_clean,
+        original_faces=faces.copy(),
+        removed_positions=store.columns(np.flatnonzero(removed)),
+        counts=counts,
+    )
+    return np.flatnonzero(referenced), out_faces, cleaning
+
+
+def _plan(rep: np.ndarray, faces: np.ndarray):
+    """From the weld map ``rep``: ``(referenced (N0,) bool, cleaned faces, to_clean, counts)``."""
+    n0 = rep.size
     f = rep[faces]
     keep, degenerate, n_duplicate = _kept_faces(f)
     f = f[keep]
@@ -79,7 +122,6 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     new_index = np.cumsum(referenced) - 1
     to_clean = np.where(referenced[rep], new_index[rep], -1).astype(np.int64)
     out_faces = new_index[f].astype(np.int64)
-    out_frames = np.ascontiguousarray(frames[:, referenced])
     removed = to_clean < 0
     counts = {
         "merged_vertices": int((~removed).sum() - referenced.sum()),
@@ -87,14 +129,7 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
         "degenerate_faces": int(degenerate),
         "duplicate_faces": n_duplicate,
     }
-    cleaning = Cleaning(
-        n_original=n0,
-        to_clean=to_clean,
-        original_faces=faces.copy(),
-        removed_positions=np.ascontiguousarray(frames[:, removed]),
-        counts=counts,
-    )
-    return out_frames, out_faces, cleaning
+    return referenced, out_faces, to_clean, counts
 
 
 def cleaned_surface(anim) -> Surface:

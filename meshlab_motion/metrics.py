@@ -92,6 +92,53 @@ def max_error(A: np.ndarray, B: np.ndarray) -> float:
     return float(_ratio(m, bbox_diagonal(A)) / 100.0)
 
 
+class ErrorAccumulator:
+    """The figures of :func:`error_report` accumulated block of frames by block (a long sequence
+    decoded fragment by fragment): ``add(A, B)`` for consecutive blocks ``(f, N, 3)``, then
+    ``report()``."""
+
+    def __init__(self):
+        self.num2 = self.den2 = self.sum_e2 = 0.0
+        self.count = 0
+        self.max_e2 = 0.0
+        self.lo = np.full(3, np.inf)
+        self.hi = np.full(3, -np.inf)
+        self.per_frame: list[float] = []
+
+    def add(self, A: np.ndarray, B: np.ndarray) -> None:
+        A, B = _pair(A, B)
+        D = A - B
+        e2 = np.einsum("fik,fik->fi", D, D)  # squared vertex distances (F, N)
+        C = A - A.mean(axis=1, keepdims=True)
+        num_f = e2.sum(axis=1)
+        den_f = np.einsum("fik,fik->f", C, C)
+        self.num2 += float(num_f.sum())
+        self.den2 += float(den_f.sum())
+        self.sum_e2 += float(e2.sum())
+        self.count += e2.size
+        if e2.size:
+            self.max_e2 = max(self.max_e2, float(e2.max()))
+            flat = A.reshape(-1, 3)
+            self.lo = np.minimum(self.lo, flat.min(axis=0))
+            self.hi = np.maximum(self.hi, flat.max(axis=0))
+        self.per_frame.extend(float(x) for x in _ratio(np.sqrt(num_f), np.sqrt(den_f)))
+
+    def report(self) -> dict:
+        """As :func:`error_report` (without ``vertex_error``)."""
+        if not self.count:
+            raise ParameterError("no frames were compared")
+        diag = float(np.linalg.norm(self.hi - self.lo))
+        r = float(np.sqrt(self.sum_e2 / self.count))
+        return {
+            "kg_error": float(_ratio(np.sqrt(self.num2), np.sqrt(self.den2))),
+            "rmse": r,
+            "rmse_rel": float(_ratio(r, diag) / 100.0),
+            "max_error": float(_ratio(float(np.sqrt(self.max_e2)), diag) / 100.0),
+            "bbox_diagonal": diag,
+            "per_frame_kg": list(self.per_frame),
+        }
+
+
 def error_report(A: np.ndarray, B: np.ndarray, *, with_vertex_error: bool = False) -> dict:
     """All error figures in one dict.
 

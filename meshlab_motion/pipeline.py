@@ -7,15 +7,24 @@ file -> ``exchange`` writers.
 
 ``compress(source, output=None, ...)``
     Without ``output``: the paper's experiment in memory (``method.run``: the ``factor`` percent
-    smallest GFT coefficients zeroed). With ``output``: a real ``.mmc`` file (``codec.encode_animation``
+    smallest GFT coefficients zeroed). With ``output``: a real ``.mmc`` file (``codec.encode_stream``
     with rate control), decoded again so that every error figure and the ``reconstruct`` output are
     those of the decoded file, i.e. of what a user of the file gets.
+
+    **Streaming.** With ``output``, frame files, one temporal cluster and one spatial segmentation
+    (the file defaults) and no ``reconstruct``, nothing holds the sequence: the frames are parsed once
+    into a temporary file on disk (``exchange.open_sequence``), coded fragment by fragment, the file
+    written as the fragments come back, then decoded again fragment by fragment for the error figures
+    (``metrics.ErrorAccumulator``). Peak memory is set by the fragment length and the mesh, not by the
+    number of frames. Otherwise (``reconstruct``, clusters or segments > 1, one-file formats, an
+    ``Animation``) the sequence is held in memory; the file is the same either way.
 ``decompress(source, output=None, ...)``
     An ``.mmc`` file (or its bytes) back to frames, optionally written in the format ``output`` names.
 """
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -145,6 +154,7 @@ def run(
     encode_options: dict | None = None,
     file: bool = False,
     progress: Callable[[str], None] | None = None,
+    fragment_progress: Callable[[int, int], None] | None = None,
 ) -> CompressResult:
     """The job in memory: no file is read or written (what ``compress`` and the ``gui`` share).
 
@@ -163,7 +173,9 @@ def run(
     if file:
         analysis = method.analyse(anim, params, seconds=seconds, progress=progress)
         _stage(progress, "encode")
-        file_report, frames_hat, data = _encode(anim, params, analysis, encode_options or {}, seconds)
+        file_report, frames_hat, data = _encode(
+            anim, params, analysis, encode_options or {}, seconds, fragment_progress
+        )
         rep = _counts_report(anim, params, analysis)
         rep["file"] = file_report
     else:
@@ -203,6 +215,7 @@ def compress(
     progress: Callable[[str], None] | None = None,
     load_options: dict | None = None,
     load_progress: Callable[[int, int], None] | None = None,
+    fragment_progress: Callable[[int, int], None] | None = None,
 ) -> CompressResult:
     """Compress a sequence: to an ``.mmc`` file (``output``), or in memory at ``params.factor``.
 
@@ -229,10 +242,15 @@ def compress(
         Called with each stage's name (``STAGES_FILE`` / ``STAGES_METHOD``).
     load_progress : callable, optional
         ``load_progress(done, total)`` as frame files are read.
+    fragment_progress : callable, optional
+        ``fragment_progress(done, total)`` as fragments are measured, coded and checked (file mode;
+        each pass starts again from 0).
 
     Returns
     -------
     CompressResult
+        When streamed (see the module docstring) ``anim`` is the ``FrameSource`` read, and ``frames``
+        and ``data`` are None (the file is on disk).
     """
     from . import codec
 
@@ -248,15 +266,32 @@ def compress(
     opts = {"frames": frames, "max_vertices": max_vertices, **(load_options or {})}
     if load_progress is not None and not isinstance(source, Animation):
         opts["progress"] = load_progress
-    anim = load(source, **opts)
-    seconds["load"] = time.perf_counter() - t
-    res = run(anim, params, encode_options=encode_options, file=file_mode, progress=progress)
-    rep, frames_hat, analysis, data = dict(res.report), res.frames, res.analysis, res.data
-    seconds.update(rep.pop("seconds"))
+    stream = (
+        file_mode
+        and reconstruct is None
+        and params.clusters == 1
+        and params.segments == 1
+        and not isinstance(source, Animation)
+        and exchange.load.sequence_format(source) is None
+    )
+    if stream:
+        anim = exchange.open_sequence(source, **opts)
+        seconds["load"] = time.perf_counter() - t
+        rep, analysis = _encode_streamed(anim, params, output, encode_options or {}, seconds, progress,
+                                         fragment_progress)
+        frames_hat = data = None
+    else:
+        anim = load(source, **opts)
+        seconds["load"] = time.perf_counter() - t
+        res = run(anim, params, encode_options=encode_options, file=file_mode, progress=progress,
+                  fragment_progress=fragment_progress)
+        rep, frames_hat, analysis, data = dict(res.report), res.frames, res.analysis, res.data
+        seconds.update(rep.pop("seconds"))
     if file_mode:
-        t = time.perf_counter()
-        exchange.atomic_write_bytes(output, data)
-        seconds["write_file"] = time.perf_counter() - t
+        if not stream:
+            t = time.perf_counter()
+            exchange.atomic_write_bytes(output, data)
+            seconds["write_file"] = time.perf_counter() - t
         rep["file"]["path"] = str(output)
     written: dict = {}
     if file_mode:
@@ -303,18 +338,90 @@ def _counts_report(anim: Animation, params, analysis) -> dict:
     }
 
 
-def _encode(anim, params, analysis, options: dict, seconds: dict):
+def _fragment_counter(fragment_progress):
+    """The codec's status strings (``"fragment 3/8"``, ``"measured 3/8"``) as ``(done, total)`` calls."""
+    if fragment_progress is None:
+        return None
+    pattern = re.compile(r"(\d+)/(\d+)$")
+
+    def status(text: str) -> None:
+        m = pattern.search(str(text))
+        if m:
+            fragment_progress(int(m.group(1)), int(m.group(2)))
+
+    return status
+
+
+def _encode(anim, params, analysis, options: dict, seconds: dict, fragment_progress=None):
     """Encode, decode the bytes again: ``(file_report, decoded frames, data)``."""
     from . import codec
 
     t = time.perf_counter()
-    data, rep = codec.encode_animation(anim, params, analysis=analysis, return_report=True, **options)
+    data, rep = codec.encode_animation(
+        anim, params, analysis=analysis, return_report=True, progress=_fragment_counter(fragment_progress),
+        **options,
+    )
     seconds["encode"] = time.perf_counter() - t
     t = time.perf_counter()
     dec = codec.decode_bytes(data)
     seconds["decode"] = time.perf_counter() - t
     cl = anim.cleaning
     kg = metrics.kg_error(restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl))
+    return _file_report(rep, options, kg), dec.animation.frames, data
+
+
+def _encode_streamed(source, params, output, options: dict, seconds: dict, progress, fragment_progress):
+    """Encode a ``FrameSource`` straight to ``output``, then decode the file fragment by fragment for
+    the error figures: ``(report, analysis)`` (see the module docstring, "Streaming")."""
+    from . import codec
+
+    options = dict(options)
+    exact = options.pop("exact_attributes", False)
+    if "attributes" not in options:
+        options["attributes"] = codec.encode.attributes_section(source, exact=exact)
+    _stage(progress, "encode")
+    t = time.perf_counter()
+    status = _fragment_counter(fragment_progress)
+    rep = codec.encode_stream(source, params, output, progress=status, **options)
+    analysis = rep.pop("analysis")
+    seconds["encode"] = time.perf_counter() - t
+    _stage(progress, "metrics")
+    t = time.perf_counter()
+    cl = source.cleaning
+    acc = metrics.ErrorAccumulator()
+    n = rep["n_fragments"]
+    for k, (idx, Xhat) in enumerate(codec.iter_decode(output)):
+        a, b = int(idx[0]), int(idx[-1]) + 1
+        X = source.frames(a, b)
+        removed = cl.removed_positions[a:b]
+        acc.add(restore_input_order(X, cl, removed), restore_input_order(Xhat, cl, removed))
+        if status is not None:
+            status(f"checked {k + 1}/{n}")
+    seconds["decode"] = time.perf_counter() - t
+    errors = acc.report()
+    file_report = _file_report(rep, options, errors["kg_error"])
+    out = {
+        "frames": source.n_frames,
+        "vertices": source.n_vertices,
+        "faces": int(source.faces.shape[0]),
+        "clusters": analysis.clusters(),
+        "segments": analysis.segment_sizes(),
+        "params": params.to_dict(),
+        "file": file_report,
+        **errors,
+        "errors_over": "input vertices" if not cl.is_identity else "input vertices (no cleaning)",
+        "errors_of": "decoded file",
+        "cleaning": dict(cl.counts),
+        "streamed": True,
+    }
+    if source.notices:
+        out["notices"] = list(source.notices)
+    return out, analysis
+
+
+def _file_report(rep: dict, options: dict, kg: float) -> dict:
+    from . import codec
+
     rate = {
         k: options[k] for k in ("target_kg", "target_bpvf", "step", "quality") if options.get(k) is not None
     }
@@ -333,7 +440,7 @@ def _encode(anim, params, analysis, options: dict, seconds: dict):
             for f in rep.get("fragments", ())
         ],
     }
-    return file_report, dec.animation.frames, data
+    return file_report
 
 
 def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:

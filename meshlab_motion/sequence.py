@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SequenceError
+from .errors import ParameterError, SequenceError
 
 
 @dataclass(frozen=True)
@@ -382,14 +382,17 @@ def validate_arrays(frames: np.ndarray, faces: np.ndarray, names=None) -> None:
         )
 
 
-def restore_input_order(frames: np.ndarray, cleaning: Cleaning) -> np.ndarray:
-    """Cleaned positions ``(F, N, 3)`` back in the input's vertex order: ``(F, n_original, 3)``."""
+def restore_input_order(frames: np.ndarray, cleaning: Cleaning, removed=None) -> np.ndarray:
+    """Cleaned positions ``(F, N, 3)`` back in the input's vertex order: ``(F, n_original, 3)``.
+
+    ``removed (F, U, 3)``: the removed vertices' positions in these frames (default: the cleaning's,
+    for every frame; give the rows of a block of frames)."""
     frames = np.asarray(frames, dtype=np.float64)
     keep = cleaning.to_clean >= 0
     out = np.empty((frames.shape[0], cleaning.n_original, 3), dtype=np.float64)
     out[:, keep] = frames[:, cleaning.to_clean[keep]]
     if (~keep).any():
-        out[:, ~keep] = cleaning.removed_positions
+        out[:, ~keep] = cleaning.removed_positions if removed is None else removed
     return out
 
 
@@ -400,3 +403,88 @@ def restore_input_field(values: np.ndarray, cleaning: Cleaning, fill: float = 0.
     out = np.full(values.shape[:-1] + (cleaning.n_original,), fill, dtype=values.dtype)
     out[..., keep] = values[..., cleaning.to_clean[keep]]
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class FrameSource:
+    """A sequence whose frames are read on demand.
+
+    Attributes
+    ----------
+    read : callable ``(start, stop) -> (stop - start, N, 3) float array``
+        Cleaned vertex positions of frames ``start..stop-1``. Called with increasing, possibly
+        overlapping ranges; must return the same values for the same frame every time.
+    n_frames : int
+    faces : (M, 3) int64 array
+        Cleaned faces (the fixed triangulation of every frame).
+    names : tuple of str
+        One name per frame.
+    cleaning : Cleaning
+        Map back to the input's vertices; ``removed_positions`` is ``(F, U, 3)``.
+    surface : Surface or None
+        What the input carried besides positions (stored once, see ``codec/attributes.py``).
+    n_vertices : int
+        Cleaned vertices (default: from the cleaning map or the faces).
+    notices : tuple of str
+        The loader's one-line remarks (as ``Animation.notices``).
+    """
+
+    read: object
+    n_frames: int
+    faces: np.ndarray
+    names: tuple
+    cleaning: Cleaning | None = None
+    surface: object = None
+    n_vertices: int = field(default=0)
+    notices: tuple = ()
+
+    def __post_init__(self):
+        faces = np.asarray(self.faces, dtype=np.int64)
+        object.__setattr__(self, "faces", faces)
+        object.__setattr__(self, "notices", tuple(self.notices))
+        object.__setattr__(self, "names", tuple(self.names))
+        F = int(self.n_frames)
+        object.__setattr__(self, "n_frames", F)
+        if F < 1:
+            raise ParameterError(f"a frame source needs at least one frame, got {F}")
+        if len(self.names) != F:
+            raise SequenceError(f"{len(self.names)} frame names for {F} frames")
+        if not self.n_vertices:
+            n = int(faces.max()) + 1 if faces.size else 0
+            if self.cleaning is not None:
+                n = int(self.cleaning.to_clean.max()) + 1
+            object.__setattr__(self, "n_vertices", n)
+        if self.cleaning is None:
+            object.__setattr__(self, "cleaning", identity_cleaning(F, self.n_vertices, faces))
+
+    @classmethod
+    def from_animation(cls, anim: Animation) -> FrameSource:
+        """The frames of an in-memory animation (views, no copy)."""
+        frames = anim.frames
+
+        def read(start: int, stop: int) -> np.ndarray:
+            return frames[start:stop]
+
+        return cls(
+            read, anim.n_frames, anim.faces, anim.names, anim.cleaning, anim.surface, anim.n_vertices,
+            anim.notices,
+        )
+
+    @property
+    def polygons(self) -> Surface:
+        """The input's polygons (and attributes), as ``Animation.polygons``."""
+        return self.surface if self.surface is not None else triangle_surface(self.cleaning.original_faces)
+
+    def frames(self, start: int, stop: int) -> np.ndarray:
+        """``read(start, stop)`` checked: shape ``(stop - start, N, 3)``, finite, float64."""
+        X = np.asarray(self.read(int(start), int(stop)), dtype=np.float64)
+        if X.shape != (stop - start, self.n_vertices, 3):
+            raise SequenceError(
+                f"frame source returned shape {X.shape} for frames {start}..{stop - 1}, "
+                f"expected {(stop - start, self.n_vertices, 3)}"
+            )
+        bad = ~np.isfinite(X).all(axis=(1, 2))
+        if bad.any():
+            f = start + int(np.flatnonzero(bad)[0])
+            raise SequenceError(f"{self.names[f]} (frame {f + 1}): non-finite coordinate")
+        return X

@@ -181,11 +181,13 @@ class StageProgress:
 
 
 class FrameProgress:
-    """A tqdm bar of frames read, on stderr, shown only on a terminal (``load_progress`` callback)."""
+    """A tqdm bar of frames read (or fragments coded: ``unit="fragment"``), on stderr, shown only on a
+    terminal (a ``progress(done, total)`` callback)."""
 
-    def __init__(self, *, enabled: bool | None = None, desc: str = "frames"):
+    def __init__(self, *, enabled: bool | None = None, desc: str = "frames", unit: str = "frame"):
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self.desc = desc
+        self.unit = unit
         self.bar = None
 
     def __call__(self, done: int, total: int) -> None:
@@ -196,8 +198,11 @@ class FrameProgress:
 
             cols = shutil.get_terminal_size((80, 24)).columns
             self.bar = tqdm(
-                total=total, file=sys.stderr, leave=False, unit="frame", desc=self.desc, ncols=min(cols, 100)
+                total=total, file=sys.stderr, leave=False, unit=self.unit, desc=self.desc,
+                ncols=min(cols, 100),
             )
+        if total != self.bar.total or done < self.bar.n:  # a new pass (measuring, then coding)
+            self.bar.reset(total=total)
         self.bar.update(done - self.bar.n)
 
     def close(self) -> None:

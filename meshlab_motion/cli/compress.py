@@ -90,6 +90,7 @@ def run_compress(args) -> int:
     file_mode = getattr(args, "output", None) is not None
     params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad parameters fail first
     frames_bar = FrameProgress(enabled=False if args.quiet else None, desc="loading")
+    fragments_bar = FrameProgress(enabled=False if args.quiet else None, desc="fragments", unit="fragment")
     bar = StageProgress(
         list(pipeline.STAGES_FILE if file_mode else pipeline.STAGES_METHOD),
         enabled=False if args.quiet else None,
@@ -106,9 +107,11 @@ def run_compress(args) -> int:
             progress=bar,
             load_options=load_options(args),
             load_progress=frames_bar,
+            fragment_progress=fragments_bar if file_mode else None,
         )
     finally:
         frames_bar.close()
+        fragments_bar.close()
         bar.close()
     if not args.quiet:
         report = res.report

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
-from ..sequence import Animation, Cleaning, identity_cleaning
+from ..sequence import Animation, Cleaning, FrameSource, identity_cleaning  # noqa: F401 (FrameSource re-exported)
 
 #: Vertices whose trajectories feed the motion features of the fragment boundaries.
 SUBSAMPLE_VERTICES = 1024
@@ -37,77 +37,6 @@ SAMPLE_FRAMES = 64
 #: Frames read at a time by the scan.
 SCAN_CHUNK = 64
 BOUNDARIES = ("motion", "fixed")
-
-
-@dataclass(frozen=True, eq=False)
-class FrameSource:
-    """A sequence whose frames are read on demand.
-
-    Attributes
-    ----------
-    read : callable ``(start, stop) -> (stop - start, N, 3) float array``
-        Cleaned vertex positions of frames ``start..stop-1``. Called with increasing, possibly
-        overlapping ranges; must return the same values for the same frame every time.
-    n_frames : int
-    faces : (M, 3) int64 array
-        Cleaned faces (the fixed triangulation of every frame).
-    names : tuple of str
-        One name per frame.
-    cleaning : Cleaning
-        Map back to the input's vertices; ``removed_positions`` is ``(F, U, 3)``.
-    surface : Surface or None
-        What the input carried besides positions (stored once, see ``codec/attributes.py``).
-    """
-
-    read: object
-    n_frames: int
-    faces: np.ndarray
-    names: tuple
-    cleaning: Cleaning | None = None
-    surface: object = None
-    n_vertices: int = field(default=0)
-
-    def __post_init__(self):
-        faces = np.asarray(self.faces, dtype=np.int64)
-        object.__setattr__(self, "faces", faces)
-        object.__setattr__(self, "names", tuple(self.names))
-        F = int(self.n_frames)
-        object.__setattr__(self, "n_frames", F)
-        if F < 1:
-            raise ParameterError(f"a frame source needs at least one frame, got {F}")
-        if len(self.names) != F:
-            raise SequenceError(f"{len(self.names)} frame names for {F} frames")
-        if not self.n_vertices:
-            n = int(faces.max()) + 1 if faces.size else 0
-            if self.cleaning is not None:
-                n = int(self.cleaning.to_clean.max()) + 1
-            object.__setattr__(self, "n_vertices", n)
-        if self.cleaning is None:
-            object.__setattr__(self, "cleaning", identity_cleaning(F, self.n_vertices, faces))
-
-    @classmethod
-    def from_animation(cls, anim: Animation) -> FrameSource:
-        """The frames of an in-memory animation (views, no copy)."""
-        frames = anim.frames
-
-        def read(start: int, stop: int) -> np.ndarray:
-            return frames[start:stop]
-
-        return cls(read, anim.n_frames, anim.faces, anim.names, anim.cleaning, anim.surface, anim.n_vertices)
-
-    def frames(self, start: int, stop: int) -> np.ndarray:
-        """``read(start, stop)`` checked: shape ``(stop - start, N, 3)``, finite, float64."""
-        X = np.asarray(self.read(int(start), int(stop)), dtype=np.float64)
-        if X.shape != (stop - start, self.n_vertices, 3):
-            raise SequenceError(
-                f"frame source returned shape {X.shape} for frames {start}..{stop - 1}, "
-                f"expected {(stop - start, self.n_vertices, 3)}"
-            )
-        bad = ~np.isfinite(X).all(axis=(1, 2))
-        if bad.any():
-            f = start + int(np.flatnonzero(bad)[0])
-            raise SequenceError(f"{self.names[f]} (frame {f + 1}): non-finite coordinate")
-        return X
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -314,6 +243,14 @@ class CodecAnalysis:
 
     def cluster_frames(self, c: int) -> np.ndarray:
         return np.flatnonzero(self.frame_labels == c)
+
+    def clusters(self) -> list[list[int]]:
+        """Frame indices of every cluster (JSON-ready, as ``method.Analysis.clusters``)."""
+        return [self.cluster_frames(c).tolist() for c in range(self.n_clusters)]
+
+    def segment_sizes(self) -> list[list[int]]:
+        """Vertex count of every segment of every cluster (JSON-ready)."""
+        return [np.bincount(lab).tolist() for lab in self.segment_labels]
 
     def fragments(self) -> list[tuple[int, int, int]]:
         """``(start, stop, segmentation)`` of every fragment."""

@@ -6,7 +6,9 @@
 ``off``      OFF frames: numpy reader (polygons)
 ``meshlab``  frames read through pymeshlab (OFF variants the numpy reader does not handle)
 ``frame``    ``FrameMesh``: one frame file as a reader returns it
-``load``     ``load_sequence``: frames -> checked, cleaned ``Animation`` (flipped diagonals, renumbering)
+``load``     ``load_sequence``: frames -> checked, cleaned ``Animation`` (flipped diagonals, renumbering);
+           ``open_sequence``: the same checks, frames kept on disk (``FrameSource``, long sequences)
+``store``    ``FrameStore``: frames in a temporary file, read back fragment by fragment
 ``write``    ``write_sequence``: an ``Animation`` -> the format its output path names
 ``atomic``   the one atomic-write helper every writer uses
 """
@@ -14,7 +16,7 @@
 from __future__ import annotations
 
 from .atomic import AtomicFiles, atomic_write_bytes, atomic_write_text, write_json
-from .load import cap_vertices, load_sequence, read_frame, read_frame_mesh, require_frames
+from .load import cap_vertices, load_sequence, open_sequence, read_frame, read_frame_mesh, require_frames
 from .obj import write_obj, write_obj_sequence
 from .paths import (
     FRAME_SUFFIXES,
@@ -35,6 +37,7 @@ __all__ = [
     "cap_vertices",
     "check_output_dir",
     "load_sequence",
+    "open_sequence",
     "natural_key",
     "output_format",
     "natural_sorted",

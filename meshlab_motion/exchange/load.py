@@ -50,13 +50,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..clean import clean_sequence
+from ..clean import clean_sequence, clean_store
 from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
-from ..sequence import Animation, Surface, fan_triangulate
+from ..sequence import Animation, FrameSource, Surface, fan_triangulate
 from .frame import FrameMesh
 from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
 from .paths import where as _where
+from .store import FrameStore
 
 
 def read_frame_mesh(path, frame: int | None = None, ref: FrameMesh | None = None) -> FrameMesh:
@@ -324,11 +325,13 @@ def _normal_layout(normals, normal_index, label) -> tuple[np.ndarray, np.ndarray
 
 
 def _read_frames(
-    paths: list[Path], numbers: list[int], progress=None
+    paths: list[Path], numbers: list[int], progress=None, lazy: bool = False
 ) -> tuple[np.ndarray, Surface, tuple[str, ...]]:
     """Read every frame; check shared connectivity; return ``(frames (F, N, 3), surface, notices)``.
 
-    ``progress(done, total)`` is called after each frame (for a progress bar)."""
+    ``progress(done, total)`` is called after each frame (for a progress bar). ``lazy``: the frames
+    go to a ``store.FrameStore`` on disk as they are read (returned instead of the array), each
+    checked to be finite."""
     first = read_frame_mesh(paths[0], numbers[0])
     if progress is not None:
         progress(1, len(paths))
@@ -337,8 +340,19 @@ def _read_frames(
     sizes0, corners0 = first.face_sizes, first.face_corners
     all_tri = bool((sizes0 == 3).all())
     tri0 = corners0.reshape(-1, 3) if all_tri else None
-    out = np.empty((len(paths), n, 3), dtype=np.float64)
-    out[0] = first.vertices
+    if lazy:
+        out = FrameStore(len(paths), n)
+
+        def put(k, x):
+            _check_finite(x[None], [paths[k].name], [numbers[k]])
+            out.append(x)
+    else:
+        out = np.empty((len(paths), n, 3), dtype=np.float64)
+
+        def put(k, x):
+            out[k] = x
+
+    put(0, first.vertices)
     diff = _Differences()
     split_rows: list[np.ndarray] = []
     label = first.normal_index.copy() if first.normal_index is not None else None
@@ -388,7 +402,7 @@ def _read_frames(
                 positions = positions[perm]
                 colors = None if colors is None else colors[perm]
                 diff.add("renumbered", where)
-        out[k] = positions
+        put(k, positions)
         if progress is not None:
             progress(k + 1, len(paths))
         # attributes: frame 1's are kept; say where later frames differ
@@ -585,12 +599,49 @@ def read_raw(source, *, frames=None, sort: bool = True, progress=None, **options
             f"option(s) {', '.join('--' + k.replace('_', '-') for k in options)} apply to one-file formats "
             f"({', '.join(sorted(SEQUENCE_FORMATS))}), not to frame files"
         )
-    all_paths = resolve_frame_paths(source, sort=sort)
-    chosen = select_frames(range(len(all_paths)), frames)
-    paths = [all_paths[i] for i in chosen]
-    numbers = [i + 1 for i in chosen]
+    paths, numbers = _frame_files(source, frames, sort)
     data, surface, notices = _read_frames(paths, numbers, progress)
     return RawSequence(data, surface, tuple(p.name for p in paths), tuple(numbers), notices)
+
+
+def _frame_files(source, frames, sort: bool) -> tuple[list[Path], list[int]]:
+    all_paths = resolve_frame_paths(source, sort=sort)
+    chosen = select_frames(range(len(all_paths)), frames)
+    return [all_paths[i] for i in chosen], [i + 1 for i in chosen]
+
+
+def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort: bool = True,
+                  progress=None, **options) -> FrameSource:
+    """:func:`load_sequence` for sequences too long to hold: a ``FrameSource`` whose frames stay on disk.
+
+    Frame files are parsed once and checked exactly as ``load_sequence`` checks them (connectivity,
+    flipped diagonals, renumbering, attributes, finite coordinates); their positions go to a
+    temporary ``store.FrameStore`` (``F x N x 24`` bytes of disk, not memory), and the cleaning is
+    computed from it (frame 1 and the weld candidates' trajectories). ``source.frames(a, b)`` then
+    reads cleaned frames back, so memory holds what the caller asks for at a time. The store is
+    deleted with the returned object. One-file formats and ``max_vertices`` load the sequence in
+    memory (``FrameSource.from_animation``). Same parameters and errors as :func:`load_sequence`.
+    """
+    if sequence_format(source) is not None or max_vertices is not None:
+        anim = load_sequence(source, frames=frames, max_vertices=max_vertices, sort=sort, progress=progress,
+                             **options)
+        return FrameSource.from_animation(anim)
+    if options:
+        read_raw(source, frames=frames, sort=sort, **options)  # the same refusal as load_sequence
+    paths, numbers = _frame_files(source, frames, sort)
+    store, surface, notices = _read_frames(paths, numbers, progress, lazy=True)
+    for notice in notices:
+        warnings.warn(notice, LoadNotice, stacklevel=2)
+    triangles, _ = surface.triangles()
+    kept, faces, cleaning = clean_store(store, triangles)
+    every = kept.size == store.n_vertices
+
+    def read(start: int, stop: int) -> np.ndarray:
+        X = store.read(start, stop)
+        return X if every else np.ascontiguousarray(X[:, kept])
+
+    return FrameSource(read, len(paths), faces, tuple(p.name for p in paths), cleaning, surface,
+                       int(kept.size), notices)
 
 
 # --------------------------------------------------------------------------------------------------
