@@ -20,6 +20,8 @@ import numpy as np
 from ..errors import SequenceError
 
 ROW = 3 * 8  # bytes of one vertex
+#: Frames read at a time when gathering a few vertices' trajectories.
+COLUMN_CHUNK = 16
 
 
 def _tmpdir() -> str | None:
@@ -78,10 +80,12 @@ class FrameStore:
             got += k
         return np.frombuffer(buf, dtype="<f8").reshape(stop - start, self.n_vertices, 3)
 
-    def columns(self, index: np.ndarray, chunk: int = 64) -> np.ndarray:
+    def columns(self, index: np.ndarray, chunk: int = COLUMN_CHUNK) -> np.ndarray:
         """``frames[:, index]`` for every stored frame, ``(F, len(index), 3)``, read ``chunk`` at a time."""
         index = np.asarray(index, dtype=np.int64)
         out = np.empty((self.count, index.size, 3), dtype=np.float64)
+        if index.size == 0:
+            return out
         for a in range(0, self.count, chunk):
             b = min(a + chunk, self.count)
             out[a:b] = self.read(a, b)[:, index]
