@@ -495,13 +495,15 @@ def prefix_bytes(source, *, max_bytes=None, bpvf=None, name: str = "file") -> in
 
 
 def decompress(
-    source, output=None, *, frames=None, max_bytes=None, bpvf=None, overwrite: bool = False
+    source, output=None, *, frames=None, max_bytes=None, bpvf=None, overwrite: bool = False,
+    fragment_progress: Callable[[int, int], None] | None = None,
 ) -> DecompressResult:
     """Decode an ``.mmc`` file (path or bytes); write it to ``output`` in the input's layout.
 
     ``max_bytes`` / ``bpvf`` decode a prefix of the progressive stream (a coarser animation);
     ``frames`` (``"a:b"``, 0-based) only those frames. ``output`` is a folder (OBJ frames) or a
-    one-file format by its suffix.
+    one-file format by its suffix. ``fragment_progress(done, total)`` after each fragment decoded
+    (from a file).
     """
     from . import codec
 
@@ -518,7 +520,7 @@ def decompress(
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
     # from a file, only the fragments holding the frames asked for are read
     dec = codec.decode_bytes(src, max_bytes=cut, frames=frames) if in_memory else codec.decode_file(
-        src, max_bytes=cut, frames=frames
+        src, max_bytes=cut, frames=frames, progress=fragment_progress
     )
     written = []
     if output is not None:

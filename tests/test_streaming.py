@@ -150,3 +150,14 @@ def test_cli_fragment_bar_is_quiet_when_piped(tmp_path):
     assert r.stderr == ""  # no bar, no warnings on a pipe
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["streamed"] is True and len(rep["file"]["fragments"]) == 4
+
+
+def test_decompress_reports_every_fragment_it_decodes(tmp_path):
+    src = write_wave(tmp_path / "wave", n_frames=20)
+    pipeline.compress(src, tmp_path / "w.mmc", encode_options={"target_kg": 0.5, "fragment_frames": 5})
+    calls = []
+    pipeline.decompress(tmp_path / "w.mmc", tmp_path / "out", fragment_progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    calls.clear()
+    res = pipeline.decompress(tmp_path / "w.mmc", frames="6:9", fragment_progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(1, 1)] and res.animation.n_frames == 3

@@ -16,11 +16,16 @@ import sys
 def run_decompress(args) -> int:
     """``decompress``: ``pipeline.decompress`` with the command line's settings; prints one line."""
     from .. import codec, pipeline
+    from .args import FrameProgress
 
-    res = pipeline.decompress(
-        args.file, args.output, frames=args.frames, max_bytes=args.max_bytes, bpvf=args.bpvf,
-        overwrite=args.overwrite,
-    )
+    bar = FrameProgress(enabled=False if args.quiet else None, desc="decoding", unit="fragment")
+    try:
+        res = pipeline.decompress(
+            args.file, args.output, frames=args.frames, max_bytes=args.max_bytes, bpvf=args.bpvf,
+            overwrite=args.overwrite, fragment_progress=bar,
+        )
+    finally:
+        bar.close()
     if not args.quiet:
         dec, anim, h = res.decoded, res.animation, res.decoded.header
         planes = [p for p in dec.planes_decoded if p is not None]

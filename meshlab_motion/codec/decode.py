@@ -649,7 +649,7 @@ def _open(source) -> tuple[ByteSource, object]:
     return ByteSource(source), None
 
 
-def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None) -> Decoded:
+def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -> Decoded:
     f = V2File(src)
     h = f.header
     sel = _frame_selection(frames, h.n_frames)
@@ -659,7 +659,7 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None) -> Decoded:
     planes: list = [None] * len(f.entries)
     complete = True
     frag_info = list(f.fragment_list())
-    for k in todo:
+    for done, k in enumerate(todo, 1):
         e = f.entries[k]
         m = (sel >= e.first_frame) & (sel < e.stop)
         X, head, pl, ok = f.decode_fragment(k, phi, sel[m] - e.first_frame)
@@ -667,6 +667,8 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None) -> Decoded:
         planes[k] = pl
         frag_info[k] = dict(frag_info[k], planes=head.n_planes, step=head.step, temporal=head.temporal)
         complete &= ok
+        if progress is not None:
+            progress(done, len(todo))
     used = src.size
     if phi is not None:
         used = src.size - sum(e.length for e in f.entries)
@@ -695,7 +697,7 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None) -> Decoded:
     )
 
 
-def _decode_source(src: ByteSource, *, max_bytes=None, frames=None, _bases=None) -> Decoded:
+def _decode_source(src: ByteSource, *, max_bytes=None, frames=None, _bases=None, progress=None) -> Decoded:
     from .bitstream import read_prefix
 
     if max_bytes is not None and int(max_bytes) < 0:
@@ -704,7 +706,9 @@ def _decode_source(src: ByteSource, *, max_bytes=None, frames=None, _bases=None)
     if version == VERSION_1:
         data = src.read(0, src.size)
         return _decode_v1(data, max_bytes=max_bytes, frames=frames, _bases=_bases)
-    return _decode_v2(src, max_bytes=None if max_bytes is None else int(max_bytes), frames=frames)
+    return _decode_v2(
+        src, max_bytes=None if max_bytes is None else int(max_bytes), frames=frames, progress=progress
+    )
 
 
 def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
@@ -736,16 +740,16 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
     return _decode_source(ByteSource(data), max_bytes=max_bytes, frames=frames, _bases=_bases)
 
 
-def decode_file(path, *, max_bytes: int | None = None, frames=None) -> Decoded:
+def decode_file(path, *, max_bytes: int | None = None, frames=None, progress=None) -> Decoded:
     """Decode an ``.mmc`` file on disk, reading only what the frames asked for need.
 
     Version 2: the shared sections, the trailer and table, and the fragments overlapping ``frames``
     are read (``Decoded.bytes_read`` says how much); version 1 files are read whole. Parameters as
-    :func:`decode_bytes`.
+    :func:`decode_bytes`; ``progress(done, total)`` after each fragment decoded (version 2).
     """
     src, fh = _open(path)
     try:
-        return _decode_source(src, max_bytes=max_bytes, frames=frames)
+        return _decode_source(src, max_bytes=max_bytes, frames=frames, progress=progress)
     finally:
         if fh is not None:
             fh.close()
