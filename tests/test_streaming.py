@@ -156,8 +156,12 @@ def test_decompress_reports_every_fragment_it_decodes(tmp_path):
     src = write_wave(tmp_path / "wave", n_frames=20)
     pipeline.compress(src, tmp_path / "w.mmc", encode_options={"target_kg": 0.5, "fragment_frames": 5})
     calls = []
-    pipeline.decompress(tmp_path / "w.mmc", tmp_path / "out", fragment_progress=lambda d, t: calls.append((d, t)))
+
+    def note(done, total):
+        calls.append((done, total))
+
+    pipeline.decompress(tmp_path / "w.mmc", tmp_path / "out", fragment_progress=note)
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     calls.clear()
-    res = pipeline.decompress(tmp_path / "w.mmc", frames="6:9", fragment_progress=lambda d, t: calls.append((d, t)))
+    res = pipeline.decompress(tmp_path / "w.mmc", frames="6:9", fragment_progress=note)
     assert calls == [(1, 1)] and res.animation.n_frames == 3
