@@ -155,11 +155,15 @@ def rotation(axis: str, angle: np.ndarray) -> np.ndarray:
     return np.moveaxis(np.array(m), (0, 1), (-2, -1))
 
 
-def animate(rest: np.ndarray, limb_data: dict, n_frames: int, cycles: float = 2.0) -> np.ndarray:
-    """Frames ``(F, N, 3)``: skinned limb swings plus non-rigid breathing, spine bend, tail curl."""
-    t = np.arange(n_frames) / n_frames  # [0, 1)
+def animate(rest: np.ndarray, limb_data: dict, n_frames: int, cycles: float = 2.0, frames=None) -> np.ndarray:
+    """Frames ``(F, N, 3)``: skinned limb swings plus non-rigid breathing, spine bend, tail curl.
+
+    ``frames``: only these frame indices of the ``n_frames`` clip (``(f, N, 3)``; a long clip is made a
+    chunk at a time)."""
+    idx = np.arange(n_frames) if frames is None else np.asarray(frames)
+    t = idx / n_frames  # [0, 1)
     phase = 2 * np.pi * cycles * t
-    out = np.repeat(rest[None], n_frames, axis=0)
+    out = np.repeat(rest[None], idx.size, axis=0)
     body_w = np.ones(rest.shape[0])
     for name, (s, base, _D) in limb_data.items():
         axis, amp, ph, curl = LIMBS[name][5:]
@@ -192,30 +196,58 @@ def animate(rest: np.ndarray, limb_data: dict, n_frames: int, cycles: float = 2.
     return out
 
 
-def make_creature(n_frames: int = 50, freq: int = 17, seed: int = 7, travel: float = 0.0):
+#: Frames per gait cycle when ``--cycles`` is not given (the bundled 50-frame sample trots twice).
+FRAMES_PER_CYCLE = 25
+#: Frames computed at a time when a clip is written (memory: about 30 x N x 24 bytes per frame).
+CHUNK = 32
+
+
+def make_creature(n_frames: int = 50, freq: int = 17, seed: int = 7, travel: float = 0.0, cycles=None):
     """The sample: ``frames (F, N, 3) float64`` and ``faces (M, 3) int64``.
 
     ``travel``: the creature walks this many of its own lengths along +x over the clip (0: on the spot).
+    ``cycles``: gait cycles over the clip (default ``n_frames / FRAMES_PER_CYCLE``).
     """
+    faces, chunk = creature_frames(n_frames, freq, seed, travel, cycles)
+    return chunk(0, n_frames), faces
+
+
+def creature_frames(n_frames: int, freq: int = 17, seed: int = 7, travel: float = 0.0, cycles=None):
+    """``(faces, chunk)``: ``chunk(a, b)`` computes frames ``a..b-1`` of the clip on demand."""
     sphere, faces = geodesic_sphere(freq)
     rest, limbs = rest_shape(sphere, seed)
-    frames = animate(rest, limbs, n_frames)
-    if travel:
-        length = float(np.ptp(rest[:, 0]))
-        frames[:, :, 0] += (travel * length * np.arange(n_frames) / max(n_frames - 1, 1))[:, None]
-    return frames, faces
+    cycles = n_frames / FRAMES_PER_CYCLE if cycles is None else float(cycles)
+    length = float(np.ptp(rest[:, 0]))
+
+    def chunk(a: int, b: int) -> np.ndarray:
+        idx = np.arange(a, b)
+        X = animate(rest, limbs, n_frames, cycles, frames=idx)
+        if travel:
+            X[:, :, 0] += (travel * length * idx / max(n_frames - 1, 1))[:, None]
+        return X
+
+    return faces, chunk
 
 
-def write_frames(out: Path, frames: np.ndarray, faces: np.ndarray, digits: int = 6) -> None:
-    """One OBJ per frame, ``0001.obj ...``, written to a temporary folder and then moved into place."""
+def write_frames(out: Path, frames, faces: np.ndarray, digits: int = 6, n_frames=None) -> None:
+    """One OBJ per frame, ``0001.obj ...``, written to a temporary folder and then moved into place.
+
+    ``frames``: an ``(F, N, 3)`` array, or ``chunk(a, b)`` with ``n_frames`` (written ``CHUNK`` frames
+    at a time, so a long clip never sits in memory)."""
     sys.path.insert(0, str(HERE.parent))
     from meshlab_motion.exchange import write_obj_sequence
 
     tmp = out.with_name(out.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
-    names = [f"{k + 1:04d}.obj" for k in range(frames.shape[0])]
-    write_obj_sequence(tmp, frames, faces, names, precision=digits)
+    if not callable(frames):
+        arr, n_frames = frames, frames.shape[0]
+        frames = lambda a, b: arr[a:b]  # noqa: E731
+    width = max(4, len(str(n_frames)))
+    for a in range(0, n_frames, CHUNK):
+        b = min(a + CHUNK, n_frames)
+        names = [f"{k + 1:0{width}d}.obj" for k in range(a, b)]
+        write_obj_sequence(tmp, frames(a, b), faces, names, precision=digits, overwrite=True)
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)
@@ -256,14 +288,17 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--travel", type=float, default=0.0, metavar="L",
                     help="walk L creature lengths along +x over the clip (default 0: on the spot)")
+    ap.add_argument("--cycles", type=float, default=None, metavar="C",
+                    help=f"gait cycles over the clip (default: one per {FRAMES_PER_CYCLE} frames)")
     ap.add_argument("--preview", type=Path, default=None, metavar="PNG", help="also save a picture strip")
     args = ap.parse_args(argv)
-    frames, faces = make_creature(args.frames, args.freq, args.seed, args.travel)
-    write_frames(args.out, frames, faces)
+    faces, chunk = creature_frames(args.frames, args.freq, args.seed, args.travel, args.cycles)
+    write_frames(args.out, chunk, faces, n_frames=args.frames)  # a chunk at a time: any length fits
     if args.preview:
-        save_preview(args.preview, frames, faces)
+        save_preview(args.preview, chunk(0, min(args.frames, 19)), faces)
     size = sum(p.stat().st_size for p in args.out.iterdir())
-    print(f"wrote {frames.shape[0]} frames x {frames.shape[1]} vertices x {faces.shape[0]} faces "
+    n = chunk(0, 1).shape[1]
+    print(f"wrote {args.frames} frames x {n} vertices x {faces.shape[0]} faces "
           f"to {args.out} ({size / 1e6:.1f} MB)")
     return 0
 
