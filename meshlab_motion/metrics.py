@@ -157,17 +157,9 @@ def error_report(A: np.ndarray, B: np.ndarray, *, with_vertex_error: bool = Fals
         percent), and ``vertex_error`` when asked.
     """
     A, B = _pair(A, B)
-    ve = vertex_error(A, B)
-    diag = bbox_diagonal(A)
-    r = float(np.sqrt(np.mean(ve * ve)))
-    out = {
-        "kg_error": kg_error(A, B),
-        "rmse": r,
-        "rmse_rel": float(_ratio(r, diag) / 100.0),
-        "max_error": float(_ratio(float(ve.max()), diag) / 100.0),
-        "bbox_diagonal": diag,
-        "per_frame_kg": [float(x) for x in per_frame_kg(A, B)],
-    }
+    acc = ErrorAccumulator()
+    acc.add(A, B)
+    out = acc.report()
     if with_vertex_error:
-        out["vertex_error"] = ve
+        out["vertex_error"] = vertex_error(A, B)
     return out
