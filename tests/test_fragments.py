@@ -249,7 +249,11 @@ def test_rate_control_reuses_the_transform(trot, monkeypatch):
     evals = sum(len(r["kg_evaluations"]) for r in rep["rate_search"])
     assert evals > 3 * rep["n_fragments"]  # many steps tried ...
     assert calls == [24, 24, 24]  # ... one spatial transform per fragment
-    calls.clear()  # global: one more per fragment (the error curves of the first pass)
+    calls.clear()  # global: the first pass (the error curves) keeps its coders for the second
+    encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0)
+    assert calls == [24, 24, 24]
+    calls.clear()  # ... only while they fit in the cache
+    monkeypatch.setattr(E, "CODER_CACHE_BYTES", 0)
     encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0)
     assert calls == [24, 24, 24] * 2
 
@@ -297,8 +301,9 @@ def test_iter_decode_yields_fragment_by_fragment(coded, tmp_path):
     np.testing.assert_array_equal(np.concatenate([x for _, x in sub]), full[10:40])
 
 
-def test_progressive_budget_is_shared_by_every_fragment(coded, trot):
-    data, _ = coded
+def test_progressive_budget_is_shared_by_every_fragment(trot):
+    # without shapes every fragment codes bit-planes (with them, the shapes alone may meet the target)
+    data = encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=16, shapes=0)
     side = file_info(data)["side_info_bytes"]
     half = decode_bytes(data, max_bytes=side + (len(data) - side) // 2)
     planes = [p for p in half.planes_decoded if p is not None]

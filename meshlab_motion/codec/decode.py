@@ -355,8 +355,34 @@ class SharedState:
 
     def bases_of(self, g: int) -> list:
         if g not in self.bases:
-            self.bases[g] = build_bases(self.faces, [self.segment_labels[g]])[0]
+            self.bases[g] = segmentation_bases(self.faces, self.segment_labels[g])
         return self.bases[g]
+
+
+#: The bases of the last few (faces, segment labels) built in this process, by content: the encoder's
+#: fragments and the check decode of the file it wrote (or a player reopening it) build them once.
+_BASES_CACHE: dict = {}
+_BASES_CACHE_SIZE = 2
+
+
+def segmentation_bases(faces: np.ndarray, labels: np.ndarray) -> list:
+    """The SegmentBasis list of one segmentation (``transform.build_bases``), cached per process by
+    the content of ``faces`` and ``labels`` (at most ``_BASES_CACHE_SIZE`` kept)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=20)
+    for a in (faces, labels):
+        a = np.ascontiguousarray(a, dtype=np.int64)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    key = h.digest()
+    bases = _BASES_CACHE.get(key)
+    if bases is None:
+        bases = build_bases(faces, [labels])[0]
+        while len(_BASES_CACHE) >= _BASES_CACHE_SIZE:
+            _BASES_CACHE.pop(next(iter(_BASES_CACHE)))
+        _BASES_CACHE[key] = bases
+    return bases
 
 
 def decode_fragment(

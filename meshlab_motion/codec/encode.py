@@ -70,7 +70,7 @@ from .bitstream import (
 )
 from .connectivity import encode_faces
 from .entropy import write_uvarints
-from .quantize import dequantize, quantize
+from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .records import (
     encode_cleaning,
     encode_names,
@@ -126,6 +126,12 @@ KLT_LEAKAGE_CHOICES = (0.3, 0.6)
 #: fraction of it) are tried: when the target is met only just, many fragments code a plane of residual,
 #: which costs more than finer shapes (measured on the tuning sequences).
 SHAPES_KG_MARGIN = 0.95
+#: Rate searches estimate the error on about this many columns of a fragment's ``(T, 3N)`` coefficients
+#: (every ``3N // SUBSAMPLE_COLUMNS``-th, all rows) before measuring it exactly at the end.
+SUBSAMPLE_COLUMNS = 4096
+#: Quality (``log2(diag / step)``) resolution of the KG step searches: the step of the first search
+#: (all KLT columns, where the columns are chosen), of the estimate, and of the exact boundary.
+KG_TOLERANCES = (1 / 8, 1 / 128, 1 / 512)
 #: Shape weights are quantized so that their error moves at most this fraction of the shapes'
 #: quantization noise into a frame.
 WEIGHT_LEAKAGE = 0.2
@@ -194,6 +200,34 @@ def shared_state(ctx: FragmentContext):
     return st
 
 
+#: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
+#: while they hold at most this many bytes in all (the first fragments of a long sequence).
+CODER_CACHE_BYTES = 256 << 20
+_CODERS: dict = {}  # (context token, fragment, frames digest) -> FragmentCoder
+
+
+def _coder(ctx: FragmentContext, index, first, frames, removed, segmentation, keep: bool):
+    """A FragmentCoder for these frames: the one the first pass kept (taken out of the cache) or a new
+    one; ``keep``: keep it for the next pass if the cache has room."""
+    X = np.ascontiguousarray(frames, dtype=np.float64)
+    h = hashlib.blake2b(digest_size=20)
+    for a in (X, np.ascontiguousarray(removed, dtype=np.float64)):
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    key = (ctx.token, int(index), int(first), int(segmentation), h.digest())
+    for k in [k for k in _CODERS if k[0] != ctx.token]:  # another file: forget its coders
+        del _CODERS[k]
+    fc = _CODERS.pop(key, None)
+    if fc is None:
+        fc = FragmentCoder(ctx, index, first, X, removed, segmentation)
+    if keep:
+        fc._yb = None
+        size = fc.nbytes()
+        if size + sum(c.nbytes() for c in _CODERS.values()) <= CODER_CACHE_BYTES:
+            _CODERS[key] = fc
+    return fc
+
+
 def _dup_rows(st, g: int):
     """Vertices counted more than once in the input (merged duplicates) and, per vertex, the GFT row
     mapping its segment's coefficients to its position: ``[(vertex, weight m-1, start, U row)]``."""
@@ -224,6 +258,33 @@ class _Quantized:
     tq: np.ndarray | None  # (T, k1) KLT columns sent
     tbits: np.ndarray | None
     B: np.ndarray | None  # (T, T) the encoder's orthonormal temporal basis
+
+
+def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Least-squares weights ``A (m, r)`` of rows ``C (m, D)`` on shapes ``Z (r, D)`` (``C ~ A Z``).
+
+    Normal equations with a Cholesky factor of the Gram matrix of the non-zero shapes (the weights are
+    quantized and sent, so the encoder may solve them any way; a zero shape -- coarsely quantized --
+    gets weight 0, as the minimum-norm solution gives it); ``lstsq`` when that matrix is ill-conditioned.
+    """
+    import scipy.linalg
+
+    G = Z @ Z.T
+    d = np.diag(G)
+    live = np.flatnonzero(d > 0)
+    A = np.zeros((C.shape[0], Z.shape[0]))
+    if live.size == 0:
+        return A
+    Gl = G[np.ix_(live, live)]
+    try:
+        cf = scipy.linalg.cho_factor(Gl, lower=False, check_finite=False)
+        L = np.abs(np.diag(cf[0]))
+        if L.min() > 1e-6 * L.max():  # condition number below about 1e12
+            A[:, live] = scipy.linalg.cho_solve(cf, Z[live] @ C.T, check_finite=False).T
+            return A
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
 
 
 def quantize_weights(A: np.ndarray, Z: np.ndarray, step_z: float) -> tuple[np.ndarray, np.ndarray]:
@@ -272,7 +333,7 @@ class FragmentCoder:
             from threadpoolctl import threadpool_limits
 
             with threadpool_limits(1):
-                A = np.linalg.lstsq(Z.T, C.reshape(self.T, D).T, rcond=None)[0].T  # (T, r)
+                A = least_squares_weights(Z, C.reshape(self.T, D))  # (T, r)
             self.wq, self.we = quantize_weights(A, Z, ctx.shapes_step)
             Ahat = weights_value(self.wq, self.we)
             with threadpool_limits(1):
@@ -301,6 +362,32 @@ class FragmentCoder:
         self.k1 = self.T
         self.leakage = None
         self._bases_cache: dict = {}
+        self._yb = None  # (basis key, Yb): the last full product B.T @ R
+        # what the searches estimate the error on: the columns of the (T, 3N) coefficients of most energy
+        # (the temporal basis is orthonormal: a column keeps its energy), measured, and a deterministic
+        # strided sample of the others (see estimate_error2)
+        Dc = 3 * N
+        n_top = SUBSAMPLE_COLUMNS // 4
+        stride = max(1, (Dc - n_top) // (SUBSAMPLE_COLUMNS - n_top))
+        if stride > 1 and stride % 3 == 0:  # every coordinate sampled
+            stride += 1
+        self.stride = stride
+        self._sub = None
+        if stride > 1:
+            src = (self.R if self.tid == TEMPORAL_KLT else self.Y).reshape(self.T, Dc)
+            energy = np.einsum("tj,tj->j", src, src)
+            top = np.sort(np.argpartition(-energy, n_top)[:n_top])
+            rest = np.ones(Dc, dtype=bool)
+            rest[top] = False
+            rest = np.flatnonzero(rest)
+            cols = rest[stride // 2 :: stride]
+            self._sub = (
+                np.ascontiguousarray(src[:, top]),
+                np.ascontiguousarray(src[:, cols]),
+                rest.size / cols.size,
+                float(energy[rest].sum()),
+                float(energy[cols].sum()),
+            )
         self.seconds = {"prepare": time.perf_counter() - t0}
 
     # -- quantization and error -------------------------------------------------------------------
@@ -310,14 +397,9 @@ class FragmentCoder:
         T = self.T
         if self.tid != TEMPORAL_KLT:
             return _Quantized(quantize(self.Y, step, rnd), T, None, None, None)
-        k1 = min(self.k1 if k1 is None else int(k1), T)
-        bits = klt_bits(self.energies[:k1], step, self.R.shape[1] * 3, leakage)
-        key = (k1, bits.tobytes())
-        if key not in self._bases_cache:
-            q = klt_quantize(self.V[:, :k1], bits)
-            self._bases_cache[key] = (q, temporal_basis(q, bits, T, T))
-        q, B = self._bases_cache[key]
-        Yb = (B.T @ self.R.reshape(T, -1)).reshape(self.R.shape)
+        key, bits, q, B = self._basis(step, k1, leakage)
+        k1 = q.shape[1]
+        Yb = self._product(key, B)
         Q = quantize(Yb, step, rnd)
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
@@ -325,6 +407,65 @@ class FragmentCoder:
         qz = _Quantized(Q, rows, q[:, :k], bits[:k], B)
         qz.Yb = Yb
         return qz
+
+    def nbytes(self) -> int:
+        """Bytes of the arrays held."""
+        arrays = [self.X, self.R, self.Y, self.V, *(self._sub[:2] if self._sub else ())]
+        if self._yb is not None:
+            arrays.append(self._yb[1])
+        return sum(a.nbytes for a in arrays if a is not None)
+
+    def _basis(self, step: float, k1=None, leakage=None):
+        """The KLT basis at ``step``: ``(key, bits, quantized columns (T, k1), B (T, T))``, cached."""
+        T = self.T
+        k1 = min(self.k1 if k1 is None else int(k1), T)
+        bits = klt_bits(self.energies[:k1], step, self.R.shape[1] * 3, leakage)
+        key = (k1, bits.tobytes())
+        if key not in self._bases_cache:
+            q = klt_quantize(self.V[:, :k1], bits)
+            self._bases_cache[key] = (q, temporal_basis(q, bits, T, T))
+        q, B = self._bases_cache[key]
+        return key, bits, q, B
+
+    def _product(self, key, B) -> np.ndarray:
+        """``B.T @ R`` as ``(T, N, 3)``; the last one is kept (the search ends where it quantizes)."""
+        if self._yb is not None and self._yb[0] == key:
+            return self._yb[1]
+        T = self.T
+        Yb = (B.T @ self.R.reshape(T, -1)).reshape(self.R.shape)
+        self._yb = (key, Yb)
+        return Yb
+
+    def estimate_error2(self, step: float, k1=None, leakage=None) -> float:
+        """Squared error of the fragment at ``step`` estimated on the column subsample (scaled to every
+        column; the merged duplicates' extra weight left out): what the searches use before the exact
+        measure."""
+        if self._sub is None:
+            return self.exact_error2(step, k1, leakage)
+        top, sample, scale, e_rest, e_sample = self._sub
+        if self.tid == TEMPORAL_KLT:
+            _, _, _, B = self._basis(step, k1, leakage)
+            top, sample = B.T @ top, B.T @ sample
+        rnd, bias = self.ctx.rounding, self.ctx.bias
+        # the sample's error scaled by the column count, corrected by the share of the sample's energy
+        # left in the zero bin times the sample's miss of the other columns' energy: exact when every
+        # value is in the zero bin (a fragment the shapes rebuild), the plain estimate when none is
+        e_s, zero_s = quantization_error2_parts(sample, step, rnd, bias)
+        z = zero_s / e_sample if e_sample > 0 else 1.0
+        rest = scale * e_s + z * (e_rest - scale * e_sample)
+        return quantization_error2(top, step, rnd, bias) + max(rest, 0.0)
+
+    def exact_error2(self, step: float, k1=None, leakage=None) -> float:
+        """``error2(quantize(step, k1, leakage), step)`` without the quantized arrays when no merged
+        duplicates need the vertex-domain term (same per-element operations; the sum's order differs)."""
+        if _dup_rows(self.state, self.g):
+            return self.error2(self.quantize(step, k1, leakage), step)
+        if self.tid == TEMPORAL_KLT:
+            key, _, _, B = self._basis(step, k1, leakage)
+            Y = self._product(key, B)
+        else:
+            Y = self.Y
+        return quantization_error2(Y, step, self.ctx.rounding, self.ctx.bias)
 
     def error2(self, qz: _Quantized, step: float) -> float:
         """Squared error over the input's vertices of the decoded fragment (transform domain)."""
@@ -449,6 +590,79 @@ def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo=0.0, hi=40.0, iter
     return good_q
 
 
+def _search(g, q0: float, tol: float, log: list, *, lo=0.0, hi=40.0, max_evals=24):
+    """The smallest quality ``q`` (to ``tol``) with ``g(q) <= 0``, for ``g`` decreasing in ``q``.
+
+    ``g`` is the log of error over its budget (about ``-2 ln 2`` per unit of ``q`` at fine steps): a
+    secant (regula falsi) search in ``q`` that aims just beside the estimated root, so it usually ends
+    in two or three evaluations once near it. Until both sides are known, every further evaluation on
+    the same side moves at least 4 times farther (a flat error -- everything in the zero bin -- still
+    brackets quickly); once bracketed, bisection after 3 secant steps. Returns the ok ``q`` closest to a
+    non-ok one within ``tol`` (or the best ok one after ``max_evals``), None if no ok ``q`` was found in
+    ``[lo, hi]``.
+    """
+    slope0 = -2.0 * np.log(2.0)
+    good = bad = None  # (q, g) closest to the boundary on each side
+    pts: list = []
+
+    def ev(q):
+        nonlocal good, bad
+        v = float(g(q))
+        log.append([float(q), v <= 0])
+        pts.append((q, v))
+        if v <= 0:
+            if good is None or q < good[0]:
+                good = (q, v)
+            if bad is not None and bad[0] >= q:  # not monotone: forget the contradicted side
+                bad = None
+        else:
+            if bad is None or q > bad[0]:
+                bad = (q, v)
+            if good is not None and good[0] <= q:
+                good = None
+
+    ev(float(q0))
+    bracketed = 0
+    while True:
+        if good is not None and bad is not None and good[0] - bad[0] <= tol:
+            return good[0]
+        if len(pts) >= max_evals:
+            return None if good is None else good[0]
+        if good is not None and bad is not None:
+            w = good[0] - bad[0]
+            bracketed += 1
+            if w <= 2 * tol or bracketed > 3:
+                q = 0.5 * (good[0] + bad[0])
+            else:
+                r = bad[0] + w * bad[1] / (bad[1] - good[1]) if np.isfinite(good[1]) else good[0] - tol
+                q = r + 0.5 * tol if good[0] - r > r - bad[0] else r - 0.5 * tol
+                q = min(max(q, bad[0] + 0.25 * tol), good[0] - 0.25 * tol)
+        else:
+            p = good if good is not None else bad
+            s = slope0
+            if len(pts) >= 2 and pts[-1][0] != pts[-2][0] and all(np.isfinite(v) for _, v in pts[-2:]):
+                est = (pts[-1][1] - pts[-2][1]) / (pts[-1][0] - pts[-2][0])
+                if est < 0:
+                    s = min(max(est, 4 * slope0), slope0 / 64)  # flat: nearly everything in the zero bin
+            r = p[0] - p[1] / s if np.isfinite(p[1]) else p[0] - 4.0
+            same = 0
+            while same < len(pts) and (pts[-1 - same][1] <= 0) == (bad is None):
+                same += 1
+            move = min(tol * 4.0 ** (same - 1), 4.0)
+            if bad is None:  # only ok points: look for a non-ok one below
+                q = max(min(r - 0.5 * tol, p[0] - move), p[0] - 4.0, lo)
+            else:
+                q = min(max(r + 0.5 * tol, p[0] + move), p[0] + 4.0, hi)
+            if q == p[0]:  # at the end of the range
+                return None if good is None else good[0]
+        ev(q)
+
+
+def _kg_ratio(e2: float, goal: float) -> float:
+    """``log(e2 / goal)`` (-inf for no error): the function the KG searches find the root of."""
+    return float(np.log(e2 / goal)) if e2 > 0 else -np.inf
+
+
 def _input_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> float:
     """Squared error over the input's vertices (merged duplicates counted as often as listed,
     removed vertices exact)."""
@@ -477,10 +691,17 @@ def encode_fragment(
     then the transform-domain ones). ``target2`` (rate "kg" only): the fragment's budget of squared
     error over the input's vertices instead of ``(target / 100)**2 * den`` (the global rate control).
     """
+    from .. import gft
+
+    with gft.single_thread():  # the products are small: threads only cost (and workers share cores)
+        return _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, target2)
+
+
+def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, target2):
     from .decode import decode_fragment
 
     t0 = time.perf_counter()
-    fc = FragmentCoder(ctx, index, first, frames, removed, segmentation)
+    fc = _coder(ctx, index, first, frames, removed, segmentation, keep=False)
     rate = ctx.rate
     log: dict = {}
     if rate.kind == "step":
@@ -490,24 +711,39 @@ def encode_fragment(
         if target2 is None:
             target2 = (rate.value / 100.0) ** 2 * fc.den * (1.0 - BUDGET_MARGIN)
         evals = log.setdefault("kg_evaluations", [])
+        # a budget from the global pass may equal an error measured otherwise to the last bits (a
+        # fragment the shapes rebuild: every value in the zero bin): within the check's tolerance is ok
+        goal2 = target2 * (1.0 + ROUNDING_TOLERANCE)
 
-        def ok(q, k1=None, leak=None):
-            step = fc.diag * 2.0**-q
-            e2 = fc.error2(fc.quantize(step, k1, leak), step)
-            evals.append([q, 100.0 * np.sqrt(e2 / fc.den) if fc.den > 0 else None])
-            return e2 <= target2
+        def ratio(measure, k1=None, leak=None):
+            def g(q):
+                e2 = measure(fc.diag * 2.0**-q, k1, leak)
+                evals.append([q, 100.0 * np.sqrt(e2 / fc.den), measure is fc.exact_error2])
+                return _kg_ratio(e2, goal2)
+
+            return g
 
         if fc.den <= 0:  # every frame a single point: code finely
             step = fc.diag * 2.0**-30
             fc.choose_klt(step, log)
         else:
-            q = _boundary(ok, DEFAULT_QUALITY, True, log.setdefault("kg_steps", []), iters=4)
+            # the step with every KLT column (estimated), the columns chosen there, then the boundary
+            # with them: estimated, then measured exactly from there
+            tol_cols, tol_est, tol_exact = KG_TOLERANCES
+            steps = log.setdefault("kg_steps", [])
+            q = _search(ratio(fc.estimate_error2), DEFAULT_QUALITY, tol_cols, steps)
             if q is None:
                 raise ParameterError(
                     f"fragment {index}: target KG {rate.value} cannot be reached even at the finest step"
                 )
             fc.choose_klt(fc.diag * 2.0**-q, log)
-            q = _boundary(lambda x: ok(x, fc.k1, fc.leakage), q, True, log["kg_steps"], d0=0.25, iters=7)
+            if fc.stride > 1:
+                q = _search(ratio(fc.estimate_error2, fc.k1, fc.leakage), q, tol_est, steps) or q
+            q = _search(ratio(fc.exact_error2, fc.k1, fc.leakage), q, tol_exact, steps)
+            if q is None:
+                raise ParameterError(
+                    f"fragment {index}: target KG {rate.value} cannot be reached even at the finest step"
+                )
             step = fc.diag * 2.0**-q
     elif rate.kind == "bytes":
         budget = int(np.floor(rate.value * fc.T))
@@ -583,23 +819,26 @@ CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.5))
 def _curve_job(ctx: FragmentContext, job: tuple, frames, removed) -> dict:
     """Pass 1 of the global rate control: the fragment's squared error (transform domain, all KLT
     columns) at a grid of steps around the step of its own KG target, and its KG denominator."""
+    from .. import gft
+
+    with gft.single_thread():
+        return _curve(ctx, job, frames, removed)
+
+
+def _curve(ctx: FragmentContext, job: tuple, frames, removed) -> dict:
     index, first, _stop, g, _ = job
-    fc = FragmentCoder(ctx, index, first, frames, removed, g)
+    fc = _coder(ctx, index, first, frames, removed, g, keep=True)
     if fc.den <= 0:
         return {"den": 0.0, "log_steps": [], "log_err2": []}
     target2 = (ctx.rate.value / 100.0) ** 2 * fc.den
-
-    def ok(q):
-        step = fc.diag * 2.0**-q
-        return fc.error2(fc.quantize(step), step) <= target2
-
-    q = _boundary(ok, DEFAULT_QUALITY, True, [], iters=3)
+    q = _search(lambda x: _kg_ratio(fc.estimate_error2(fc.diag * 2.0**-x), target2), DEFAULT_QUALITY,
+                KG_TOLERANCES[0], [])
     if q is None:
         raise ParameterError(
             f"fragment {index}: target KG {ctx.rate.value} cannot be reached even at the finest step"
         )
     ls = np.log2(fc.diag) - q + np.asarray(CURVE_GRID)
-    e2 = [fc.error2(fc.quantize(2.0**x), 2.0**x) for x in ls]
+    e2 = [fc.estimate_error2(2.0**x) for x in ls]
     return {"den": fc.den, "log_steps": ls.tolist(), "log_err2": np.log(np.maximum(e2, 1e-300)).tolist()}
 
 
@@ -902,7 +1141,7 @@ def _samples_kg(Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float,
     Zq = dequantize(quantize(Z, step_z, rounding), step_z, rounding, bias, 0).reshape(r, -1)
     C = Cs.reshape(m, -1)
     with threadpool_limits(1):
-        A = np.linalg.lstsq(Zq.T, C.T, rcond=None)[0].T
+        A = least_squares_weights(Zq, C)
         w, e = quantize_weights(A, Zq, step_z)
         E = C - weights_value(w, e) @ Zq
     return 100.0 * float(np.sqrt(np.einsum("ij,ij->", E, E) / den)) if den > 0 else 0.0

@@ -99,3 +99,64 @@ def dequantize(
         m[zero] = 0.0
         np.copysign(m, x, out=m)
     return out.reshape(q.shape)
+
+
+def quantization_error2(c: np.ndarray, step: float, rounding: float = 0.5, bias: float = 0.5) -> float:
+    """``sum((c - dequantize(quantize(c, step, rounding), step, rounding, bias)) ** 2)`` without the
+    integer and dequantized arrays (fully decoded values: ``low_plane = 0``).
+
+    Every element's error is computed with the same floating-point operations as the two functions
+    (``|c| - (floor(|c| / step + r) - r + bias) * step``, 0 in the zero bin), so only the order of the
+    final sum differs (block by block).
+
+    Parameters
+    ----------
+    c : (...) float array
+    step : float > 0
+    rounding, bias : float
+
+    Returns
+    -------
+    float
+    """
+    return quantization_error2_parts(c, step, rounding, bias)[0]
+
+
+def quantization_error2_parts(c: np.ndarray, step: float, rounding: float = 0.5, bias: float = 0.5):
+    """``(quantization_error2(c, ...), sum of c**2 over the values quantized to 0)``."""
+    if not (np.isfinite(step) and step > 0):
+        raise ParameterError(f"quantization step must be a positive number, got {step}")
+    if not 0.0 <= rounding <= 0.5:
+        raise ParameterError(f"rounding offset must be in [0, 0.5], got {rounding}")
+    flat = np.asarray(c, dtype=np.float64).reshape(-1)
+    n = min(BLOCK, flat.size)
+    a_buf, m_buf = np.empty(n), np.empty(n)
+    z_buf = np.empty(n, dtype=bool)
+    half = float(bias)
+    total = zero_energy = 0.0
+    top = 0.0
+    for s in range(0, flat.size, BLOCK):  # no BLAS (a threaded dot on small blocks is slow)
+        x = flat[s : s + BLOCK]
+        a, m, coded = a_buf[: x.size], m_buf[: x.size], z_buf[: x.size]
+        np.abs(x, out=a)
+        np.divide(a, step, out=m)
+        m += rounding
+        np.floor(m, out=m)  # the quantized magnitude
+        top = max(top, float(m.max()))
+        np.greater(m, 0.0, out=coded)
+        m -= rounding
+        m += half
+        np.maximum(m, 0.0, out=m)
+        m *= step
+        np.multiply(m, coded, out=m)  # 0 in the zero bin (m >= 0: exactly what dequantize gives)
+        a -= m
+        np.multiply(a, a, out=a)
+        block = float(a.sum())
+        total += block
+        np.multiply(a, coded, out=m)
+        zero_energy += block - float(m.sum())  # the zero bin's error is its energy
+    if top >= 2.0**52:
+        raise ParameterError(
+            f"quantization step {step} is too small for coefficients up to {np.abs(flat).max()}"
+        )
+    return total, zero_energy

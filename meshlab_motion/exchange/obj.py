@@ -150,18 +150,21 @@ def _strip_comments(lines: list[bytes]) -> list[bytes]:
     return [ln.split(b"#", 1)[0].rstrip() if b"#" in ln else ln for ln in lines]
 
 
-def _token_counts(lines: list[bytes], skip: int) -> np.ndarray:
-    """Whitespace-separated tokens per line after the first ``skip`` bytes (vectorized over the bytes)."""
+def _token_counts(lines: list[bytes], skip: int, n_lines: int | None = None) -> np.ndarray:
+    """Whitespace-separated tokens per line after the first ``skip`` bytes (vectorized over the bytes);
+    ``n_lines``: ``lines`` is one text of that many ``\\n``-separated lines."""
     text = b"\n".join([ln[skip:] for ln in lines]) if skip else b"\n".join(lines)
+    if n_lines is None:
+        n_lines = len(lines)
     a = np.frombuffer(text, dtype=np.uint8)
     if a.size == 0:
-        return np.zeros(len(lines), dtype=np.int64)
+        return np.zeros(n_lines, dtype=np.int64)
     space = a <= 32
     starts = np.flatnonzero(~space[1:] & space[:-1]) + 1
     if not space[0]:
         starts = np.r_[0, starts]
     line = np.searchsorted(np.flatnonzero(a == 10), starts)
-    return np.bincount(line, minlength=len(lines))
+    return np.bincount(line, minlength=n_lines)
 
 
 def _slow_rows(lines: list[bytes], width: tuple[int, int], what: str, where: str, line_of) -> np.ndarray:
@@ -343,6 +346,71 @@ class _ObjKey:
     vn_text: bytes
     statements: tuple
     relative: bool
+    # the bytes before and after the ``v`` lines when they are one block of ``n_v`` lines of ``v_width``
+    # values (plain ``\n`` lines, no comments): a frame with the same bytes around its ``v`` block is
+    # read from that block alone (``_same_but_vertices``)
+    head: bytes | None = None
+    tail: bytes | None = None
+    n_v: int = 0
+    v_width: int = 0
+
+
+def _vertex_block(data: bytes, info, vwidth: int) -> tuple[bytes, bytes] | None:
+    """``(head, tail)``: the bytes around the ``v`` lines of ``data`` when they are one block of plain
+    lines (None otherwise)."""
+    vpos = np.flatnonzero(info.kind == 1)
+    if (
+        vwidth == 0
+        or info.trailing_comments
+        or vpos.size == 0
+        or vpos[-1] - vpos[0] + 1 != vpos.size
+        or any(c in data for c in (b"\r", b"\t", b"\\"))
+    ):
+        return None
+    lines = info.lines
+    a, b = int(vpos[0]), int(vpos[-1])
+    head = b"".join(ln + b"\n" for ln in lines[:a])
+    end = b"\n" if data.endswith(b"\n") else b""
+    tail = b"\n" + b"\n".join(lines[b + 1 :]) + end if b + 1 < len(lines) else end
+    body = len(data) - len(head) - len(tail)
+    if body <= 0 or not (data.startswith(head) and data.endswith(tail)):
+        return None
+    return head, tail
+
+
+def _same_but_vertices(data: bytes, ref: FrameMesh, key: _ObjKey):
+    """The frame when ``data`` is ``key.head + v lines + key.tail`` with ``key.n_v`` lines of
+    ``key.v_width`` values each (the other lines byte-identical to the reference's), else None."""
+    h, t = key.head, key.tail
+    if len(data) <= len(h) + len(t) or not (data.startswith(h) and data.endswith(t)):
+        return None
+    block = data[len(h) : len(data) - len(t)]
+    n = key.n_v
+    if (
+        not block.startswith(b"v ")
+        or block.count(b"\n") != n - 1
+        or block.count(b"v ") != n  # every "v " starts a line
+        or block.count(b"\nv ") != n - 1
+        or any(c in block for c in (b"#", b"\r", b"\t", b"\\"))
+    ):
+        return None
+    ntok = _token_counts([block], 0, n_lines=n)
+    if not (ntok == key.v_width + 1).all():
+        return None
+    flat = _fromstring(block.replace(b"v ", b"  "), np.float64)
+    if flat is None or flat.size != n * key.v_width:
+        return None
+    notes: list[str] = []
+    lost: list[str] = []
+    vertices, colors = _split_vertex_rows(flat.reshape(n, key.v_width), notes, lost)
+    return FrameMesh(
+        vertices=vertices, face_sizes=ref.face_sizes, face_corners=ref.face_corners,
+        uv=ref.uv, uv_index=ref.uv_index, normals=ref.normals, normal_index=ref.normal_index,
+        n_normals=ref.n_normals, colors=colors, statements=ref.statements, mtllib=ref.mtllib,
+        materials=ref.materials, missing_mtl=ref.missing_mtl, unknown=dict(ref.unknown),
+        dropped=dict(ref.dropped), notes=notes, lost=lost, same={"faces", "uv", "normals", "statements"},
+        extras=ref.extras, key=key,
+    )
 
 
 def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None) -> FrameMesh:
@@ -378,6 +446,10 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
         raise SequenceError(f"{where}: empty file")
     if b"\0" in data[:4096]:
         raise SequenceError(f"{where}: not a text OBJ file (binary data)")
+    if ref is not None and isinstance(ref.key, _ObjKey) and ref.key.head is not None:
+        fast = _same_but_vertices(data, ref, ref.key)
+        if fast is not None:
+            return fast
     info = _Lines(data)
     vlines, flines = info.select(1), info.select(2)
     other_pos = np.flatnonzero((info.kind != 1) & (info.kind != 2))  # vt, vn, statements, comments, ...
@@ -498,6 +570,10 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
             obj_layout["vn_decimals"] = decimals
         extras = {"obj": obj_layout} if obj_layout else {}
     new_key = _ObjKey(face_text, other_raw, other_pos, vt_text, vn_text, statements, b"-" in face_text)
+    block = _vertex_block(data, info, vrows.shape[1] if not np.isnan(vrows).any() else 0)
+    if block is not None and not new_key.relative:
+        new_key.head, new_key.tail = block
+        new_key.n_v, new_key.v_width = len(vlines), int(vrows.shape[1])
     return FrameMesh(
         vertices=vertices, face_sizes=sizes, face_corners=corners, uv=uv, uv_index=uv_index,
         normals=normals, normal_index=normal_index, n_normals=len(vn_lines), colors=colors,
