@@ -164,13 +164,20 @@ def test_encoder_bytes_do_not_depend_on_thread_count(threads):
     from threadpoolctl import threadpool_limits
 
     from meshlab_motion import gft
+    from meshlab_motion.codec import decode
+
+    def forget():  # every basis rebuilt under the thread count given
+        gft.clear_recent_bases()
+        decode.clear_caches()
+        encode._BASES.clear()
+        encode._STATES.clear()
 
     anim = make_golden.golden_animation()
     params = Params(clusters=2, segments=3, max_segment_vertices=60)
-    gft.clear_recent_bases()
+    forget()
     with threadpool_limits(1):
         one = encode.encode_animation(anim, params, target_kg=0.5)
-    gft.clear_recent_bases()
+    forget()
     with threadpool_limits(threads):
         other = encode.encode_animation(anim, params, target_kg=0.5)
     assert one == other
@@ -185,3 +192,199 @@ def test_estimate_planes_has_the_coder_levels_and_close_sizes():
     actual = np.array([[len(b) for b in row] for row in chunks])
     assert eP == P and np.array_equal(elevels, levels)
     assert np.abs(sizes - actual).max() <= 8  # within two 32-bit words per chunk
+
+
+# ---------------------------------------------------------------------------------------------------
+# rate control: the fused error kernel, the estimates, the searches, the shape weights
+# ---------------------------------------------------------------------------------------------------
+
+
+def test_fused_quantization_error_matches_quantize_then_dequantize():
+    from meshlab_motion.codec.quantize import quantization_error2, quantization_error2_parts
+
+    rng = np.random.default_rng(11)
+    c = rng.laplace(size=(7, 3001, 3)) * 10.0 ** rng.integers(-3, 3, size=(7, 3001, 3))
+    c.reshape(-1)[::13] = 0.0
+    for step in (1e-3, 0.37, 5.0, 1e4):
+        for r, bias in ((0.15, 0.45), (0.5, 0.5), (0.0, 0.0)):
+            q = quantize(c, step, r)
+            E = c - dequantize(q, step, r, bias, 0)
+            want = float(np.einsum("ijk,ijk->", E, E))
+            total, zero = quantization_error2_parts(c, step, r, bias)
+            assert total == pytest.approx(want, rel=1e-12)
+            assert quantization_error2(c, step, r, bias) == total
+            assert zero == pytest.approx(float((c[q == 0] ** 2).sum()), rel=1e-12, abs=1e-300)
+    with pytest.raises(encode.ParameterError):
+        quantization_error2(c, 1e-300)
+
+
+def test_least_squares_weights_match_lstsq_with_zero_and_dependent_shapes():
+    rng = np.random.default_rng(5)
+    Z = rng.normal(size=(6, 500))
+    C = rng.normal(size=(9, 6)) @ Z + 0.01 * rng.normal(size=(9, 500))
+    want = np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
+    np.testing.assert_allclose(encode.least_squares_weights(Z, C), want, rtol=1e-9, atol=1e-12)
+    Z[2] = 0.0  # a shape quantized to nothing: weight 0, as the minimum-norm solution
+    want = np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
+    got = encode.least_squares_weights(Z, C)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert np.all(got[:, 2] == 0)
+    Z[4] = Z[3]  # dependent shapes: the factorization is refused, lstsq answers
+    np.testing.assert_allclose(
+        encode.least_squares_weights(Z, C), np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T, rtol=1e-9, atol=1e-9
+    )
+
+
+@pytest.mark.parametrize(
+    "e2",
+    [
+        lambda q: 3.0 * 2.0 ** (-2 * q),  # fine steps: error ~ step^2
+        lambda q: 1.0 + 2.0 ** (-2 * q),  # nearly flat (most values in the zero bin) ...
+        lambda q: 5.0 if q < 6.3 else 5.0 * 2.0 ** (-(q - 6.3)),  # ... or exactly flat below a step
+    ],
+)
+def test_search_finds_the_quality_boundary_to_its_tolerance(e2):
+    for goal in (e2(7.77), e2(2.2)):
+        for q0 in (0.0, 11.0, 30.0):
+            log = []
+            q = encode._search(lambda x, goal=goal: np.log(e2(x) / goal), q0, 1 / 512, log)
+            assert q is not None and e2(q) <= goal
+            if q > 0:  # (0: ok at the coarsest step already)
+                assert any(not ok and q - 1 / 512 <= x < q for x, ok in log)  # failing within tol below
+            assert len(log) <= 32
+    smooth = []
+    encode._search(lambda x: np.log(3.0 * 2.0 ** (-2 * x) / (3.0 * 2.0**-15.4)), 7.5, 1 / 512, smooth)
+    assert len(smooth) <= 5  # the secant lands beside the root at once
+    assert encode._search(lambda x: 1.0, 11.0, 1 / 8, []) is None  # never ok in [0, 40]
+    assert encode._search(lambda x: -1.0, 11.0, 1 / 8, []) == 0.0  # ok everywhere: the coarsest
+
+
+def _big_wave_coder(shapes_like_zero=False):
+    from meshlab_motion import Animation
+    from meshlab_motion.codec import bitstream
+    from meshlab_motion.codec.fragments import FrameSource
+
+    X, faces, names = make_golden.wave_grid(n=64, frames=10)
+    X = X + 1e-3 * np.random.default_rng(2).normal(size=X.shape)
+    anim = Animation(X, faces, names)
+    src = FrameSource.from_animation(anim)
+    labels = np.zeros(X.shape[1], dtype=np.int64)
+    labels[X.shape[1] // 2 :] = 1
+    ctx = encode.FragmentContext(
+        token="speed-test-coder",
+        n_vertices=X.shape[1],
+        faces=faces,
+        segment_labels=(labels,),
+        to_clean=np.asarray(src.cleaning.to_clean, dtype=np.int64),
+        n_original=X.shape[1],
+        temporal=bitstream.TEMPORAL_KLT,
+        rounding=encode.DEFAULT_ROUNDING,
+        bias=encode.DEFAULT_BIAS,
+        rate=encode.Rate("kg", 0.2),
+    )
+    return encode.FragmentCoder(ctx, 0, 0, X, np.zeros((10, 0, 3)), 0)
+
+
+def test_estimated_error_is_close_and_exact_when_everything_is_in_the_zero_bin():
+    fc = _big_wave_coder()
+    assert fc.stride > 1  # 3N = 12288 columns: a sample of them
+    for q in (4.0, 8.0, 11.0, 14.0):
+        step = fc.diag * 2.0**-q
+        exact = fc.error2(fc.quantize(step), step)
+        assert fc.exact_error2(step) == pytest.approx(exact, rel=1e-11)
+        assert fc.estimate_error2(step) == pytest.approx(exact, rel=0.1)
+        assert fc.exact_error2(step, 3, 0.6) == pytest.approx(
+            fc.error2(fc.quantize(step, 3, 0.6), step), rel=1e-11
+        )
+    huge = 1e3 * fc.diag  # every coefficient in the zero bin: the error is the energy, exactly
+    assert fc.estimate_error2(huge) == pytest.approx(fc.exact_error2(huge), rel=1e-12)
+
+
+def test_kg_target_is_met_and_the_search_uses_few_exact_measures():
+    from meshlab_motion import Animation
+
+    X, faces, names = make_golden.wave_grid(n=64, frames=40)
+    X = X + 1e-3 * np.random.default_rng(4).normal(size=X.shape)
+    anim = Animation(X, faces, names)
+    params = Params(**encode.RECOMMENDED_PARAMS)
+    data, rep = encode.encode_animation(anim, params, target_kg=0.3, fragment_frames=20, return_report=True)
+    assert rep["kg"] <= 0.3
+    assert rep["kg"] > 0.29  # the budget is used
+    for rs in rep["rate_search"]:
+        exact = [e for e in rs["kg_evaluations"] if e[2]]
+        assert 1 <= len(exact) <= 10
+
+
+def test_bases_are_built_once_for_the_encoder_and_the_check_decode(monkeypatch):
+    from meshlab_motion import gft
+    from meshlab_motion.codec import decode
+
+    calls = []
+    real = decode.build_bases
+    monkeypatch.setattr(decode, "build_bases", lambda f, s: calls.append(1) or real(f, s))
+    decode.clear_caches()
+    gft.clear_recent_bases()
+    anim = make_golden.golden_animation()
+    data = encode.encode_animation(anim, make_golden.golden_params(), target_kg=0.5)
+    n = len(calls)  # one per segmentation
+    assert n >= 1
+    decode._SHARED_CACHE.clear()  # the parsed side information forgotten, not the bases
+    out = decode.decode_bytes(data).animation.frames
+    assert len(calls) == n
+    decode.clear_caches()
+    np.testing.assert_array_equal(decode.decode_bytes(data).animation.frames, out)  # rebuilt: same
+    assert len(calls) == 2 * n
+
+
+# ---------------------------------------------------------------------------------------------------
+# OBJ frames that differ from the first only in their v lines
+# ---------------------------------------------------------------------------------------------------
+
+
+def _write_obj(path, X, faces, head=b"# made by a test\nmtllib none.mtl\n", colors=None):
+    rows = [
+        "v " + " ".join(f"{v:.6f}" for v in x) + ("" if c is None else " " + " ".join(f"{v:.3f}" for v in c))
+        for x, c in zip(X, colors if colors is not None else [None] * len(X), strict=True)
+    ]
+    body = "\n".join(rows) + "\nvt 0.5 0.5\nusemtl skin\n"
+    body += "\n".join("f " + " ".join(f"{i + 1}/1" for i in f) for f in faces) + "\n"
+    path.write_bytes(head + body.encode())
+
+
+@pytest.mark.parametrize("colors", [False, True])
+def test_obj_frames_read_from_their_vertex_block_equal_a_full_parse(tmp_path, monkeypatch, colors):
+    from meshlab_motion.exchange import obj
+
+    X, faces, _ = make_golden.wave_grid(n=5, frames=4)
+    col = np.random.default_rng(0).uniform(size=X.shape[1:]) if colors else None
+    paths = []
+    for i, x in enumerate(X):
+        paths.append(tmp_path / f"f{i}.obj")
+        _write_obj(paths[-1], x, faces, colors=col)
+    # frame 3: a comment in the v block; frame 4: one vertex fewer (an error the full parse reports)
+    text = paths[2].read_bytes().replace(b"\nv ", b"\n# moved\nv ", 1)
+    paths[2].write_bytes(text)
+    ref = obj.read_obj_frame(paths[0], 1)
+    assert ref.key.head is not None
+    fast = [obj.read_obj_frame(p, i + 1, ref) for i, p in enumerate(paths[:3])]
+    monkeypatch.setattr(obj, "_same_but_vertices", lambda *a: None)
+    slow = [obj.read_obj_frame(p, i + 1, ref) for i, p in enumerate(paths[:3])]
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+        assert a.same == b.same and a.notes == b.notes and a.lost == b.lost
+        assert (a.colors is None) == (b.colors is None)
+        if a.colors is not None:
+            np.testing.assert_array_equal(a.colors, b.colors)
+        np.testing.assert_array_equal(a.face_corners, b.face_corners)
+    np.testing.assert_allclose(fast[1].vertices, X[1], atol=1e-6)
+    monkeypatch.undo()
+    lines = paths[3].read_bytes().split(b"\n")
+    short = b"\n".join(ln for ln in lines if ln != lines[3])  # drop one v line
+    paths[3].write_bytes(short)
+    got = obj.read_obj_frame(paths[3], 4, ref)  # not the fast path: parsed in full
+    assert got.vertices.shape[0] == X.shape[1] - 1
+    # a v line with a missing value is not read as the next line's
+    bad = paths[1].read_bytes().replace(b"\nv ", b"\nv 1 ", 1)
+    bad_path = tmp_path / "bad.obj"
+    bad_path.write_bytes(bad)
+    assert obj._same_but_vertices(bad, ref, ref.key) is None

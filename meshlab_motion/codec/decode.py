@@ -365,6 +365,12 @@ _BASES_CACHE: dict = {}
 _BASES_CACHE_SIZE = 2
 
 
+def clear_caches() -> None:
+    """Forget the bases and parsed side information kept in this process (tests, benchmarks)."""
+    _BASES_CACHE.clear()
+    _SHARED_CACHE.clear()
+
+
 def segmentation_bases(faces: np.ndarray, labels: np.ndarray) -> list:
     """The SegmentBasis list of one segmentation (``transform.build_bases``), cached per process by
     the content of ``faces`` and ``labels`` (at most ``_BASES_CACHE_SIZE`` kept)."""

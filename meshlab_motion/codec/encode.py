@@ -204,6 +204,7 @@ def shared_state(ctx: FragmentContext):
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
 CODER_CACHE_BYTES = 256 << 20
 _CODERS: dict = {}  # (context token, fragment, frames digest) -> FragmentCoder
+_SPATIAL: dict = {}  # "key": (bases token, segmentation, frames digest), "C": its GFT coefficients
 
 
 def _coder(ctx: FragmentContext, index, first, frames, removed, segmentation, keep: bool):
@@ -214,12 +215,13 @@ def _coder(ctx: FragmentContext, index, first, frames, removed, segmentation, ke
     for a in (X, np.ascontiguousarray(removed, dtype=np.float64)):
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
-    key = (ctx.token, int(index), int(first), int(segmentation), h.digest())
+    digest = h.digest()
+    key = (ctx.token, int(index), int(first), int(segmentation), digest)
     for k in [k for k in _CODERS if k[0] != ctx.token]:  # another file: forget its coders
         del _CODERS[k]
     fc = _CODERS.pop(key, None)
     if fc is None:
-        fc = FragmentCoder(ctx, index, first, X, removed, segmentation)
+        fc = FragmentCoder(ctx, index, first, X, removed, segmentation, digest)
     if keep:
         fc._yb = None
         size = fc.nbytes()
@@ -311,7 +313,9 @@ class FragmentCoder:
     segmentation : int
     """
 
-    def __init__(self, ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int):
+    def __init__(
+        self, ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int, digest=None
+    ):
         t0 = time.perf_counter()
         self.ctx, self.index, self.first, self.g = ctx, int(index), int(first), int(segmentation)
         self.state = st = shared_state(ctx)
@@ -319,7 +323,15 @@ class FragmentCoder:
         self.X = X
         self.T, N = X.shape[:2]
         self.bases = st.bases_of(self.g)
-        C = forward_spatial(X, self.bases)
+        # the GFT coefficients of the last frames seen (the shapes' pilot fragment is coded 3 or 4 times)
+        skey = (ctx.bases_token or ctx.token, self.g, digest) if digest is not None else None
+        if skey is not None and _SPATIAL.get("key") == skey:
+            C = _SPATIAL["C"]
+        else:
+            C = forward_spatial(X, self.bases)
+            if skey is not None:
+                C.setflags(write=False)
+                _SPATIAL.update(key=skey, C=C)
         D = 3 * N
         self.r = 0
         self.wq = self.we = None
@@ -363,6 +375,7 @@ class FragmentCoder:
         self.leakage = None
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
+        self._weights_bytes = None
         # what the searches estimate the error on: the columns of the (T, 3N) coefficients of most energy
         # (the temporal basis is orthonormal: a column keeps its energy), measured, and a deterministic
         # strided sample of the others (see estimate_error2)
@@ -523,6 +536,27 @@ class FragmentCoder:
     def size(self, step: float, k1=None, leakage=None) -> int:
         return len(self.record(self.quantize(step, k1, leakage), step)[0])
 
+    def estimated_size(self, step: float, k1=None, leakage=None) -> int:
+        """:meth:`size` with the chunks' sizes estimated (``bitplane.estimate_planes``: the same plane
+        levels, each chunk its information content; an ANS stream comes within a few words of it) and
+        the side information exact: what the KLT choices compare (about 4 times faster than coding)."""
+        from . import bitplane
+
+        qz = self.quantize(step, k1, leakage)
+        _, levels, sizes = bitplane.estimate_planes([qz.Q[: qz.rows]], [layout_of(self.bases, qz.rows)])
+        chunks = sizes[:, 0]
+        lev = bitplane.pack_levels(levels)
+        index = (
+            len(write_uvarints([bitplane.N_CONTEXTS, len(lev)]))
+            + len(lev)
+            + len(write_uvarints(chunks.tolist()))
+            + 4 * int(np.count_nonzero(chunks))
+        )
+        if self._weights_bytes is None:
+            self._weights_bytes = len(encode_weights(self.wq, self.we)) if self.r else 0
+        temporal = len(encode_temporal_block(qz.tq, qz.tbits, qz.rows)) if self.tid == TEMPORAL_KLT else 0
+        return FRAGMENT_HEAD_SIZE + self._weights_bytes + temporal + index + int(chunks.sum())
+
     # -- choices by coded size ----------------------------------------------------------------------
 
     def choose_klt(self, step: float, log: dict) -> None:
@@ -536,7 +570,7 @@ class FragmentCoder:
         sizes, tried = [], []
         worse = 0
         for k in cands:
-            n = self.size(step, k)
+            n = self.estimated_size(step, k)
             worse = worse + 1 if sizes and n > min(sizes) else 0
             sizes.append(n)
             tried.append(k)
@@ -545,14 +579,14 @@ class FragmentCoder:
         best = tried[int(np.argmin(sizes))]
         for k in sorted({best + best // 2, (best * 3) // 4} - set(tried)):  # between the powers of two
             if 0 < k < T:
-                sizes.append(self.size(step, k))
+                sizes.append(self.estimated_size(step, k))
                 tried.append(k)
         best = tried[int(np.argmin(sizes))]
         log["klt_columns"] = {"candidates": tried, "bytes": sizes, "chosen": best}
         self.k1 = best
         leaks = {None: min(sizes)}
         for leak in KLT_LEAKAGE_CHOICES:
-            leaks[leak] = self.size(step, best, leak)
+            leaks[leak] = self.estimated_size(step, best, leak)
         self.leakage = min(leaks, key=lambda x: leaks[x])
         log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
 
@@ -590,7 +624,7 @@ def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo=0.0, hi=40.0, iter
     return good_q
 
 
-def _search(g, q0: float, tol: float, log: list, *, lo=0.0, hi=40.0, max_evals=24):
+def _search(g, q0: float, tol: float, log: list, *, lo=0.0, hi=40.0, max_evals=32):
     """The smallest quality ``q`` (to ``tol``) with ``g(q) <= 0``, for ``g`` decreasing in ``q``.
 
     ``g`` is the log of error over its budget (about ``-2 ln 2`` per unit of ``q`` at fine steps): a
@@ -718,7 +752,7 @@ def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, t
         def ratio(measure, k1=None, leak=None):
             def g(q):
                 e2 = measure(fc.diag * 2.0**-q, k1, leak)
-                evals.append([q, 100.0 * np.sqrt(e2 / fc.den), measure is fc.exact_error2])
+                evals.append([q, 100.0 * np.sqrt(e2 / fc.den), measure == fc.exact_error2])
                 return _kg_ratio(e2, goal2)
 
             return g
