@@ -64,6 +64,7 @@ def encode_all(pkg_root: Path, seq: Path) -> dict:
     res = subprocess.run(
         [sys.executable, "-c", WORKER, str(seq), json.dumps(SETTINGS)],
         env={"PYTHONPATH": str(pkg_root), "PATH": "/usr/bin:/bin"},
+        cwd=str(pkg_root),  # `python -c` puts the current folder first on sys.path
         capture_output=True, text=True, check=True,
     )
     return json.loads(res.stdout)
@@ -94,7 +95,9 @@ def main(argv=None) -> int:
         for tag, _ in SETTINGS:
             same_file, same_frames = old[tag][1] == new[tag][1], old[tag][2] == new[tag][2]
             bad += not (same_file and same_frames)
-            print(f"{name} {tag}: {new[tag][0]} bytes, file {'same' if same_file else 'DIFFERENT'}, "
+            change = 100 * (new[tag][0] / old[tag][0] - 1)
+            was = "" if same_file else f" ({args.rev}: {old[tag][0]}, {change:+.3f} %)"
+            print(f"{name} {tag}: {new[tag][0]} bytes{was}, file {'same' if same_file else 'DIFFERENT'}, "
                   f"decoded frames {'same' if same_frames else 'DIFFERENT'}")
     print(f"{'all identical' if not bad else f'{bad} differ'} (against {args.rev}, "
           f"sha256 {hashlib.sha256(archive).hexdigest()[:12]} of its package)")

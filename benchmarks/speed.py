@@ -155,13 +155,12 @@ def draco_bits_for(original: np.ndarray, faces: np.ndarray, kg_max: float) -> tu
 
 def ours_library(anim) -> dict:
     """One in-library encode and decode of ours, with stages."""
-    from meshlab_motion import gft
     from meshlab_motion.codec import bitplane, decode, encode, transform
     from meshlab_motion.codec.encode import RECOMMENDED_PARAMS
     from meshlab_motion.method import Params
 
     params = Params(**RECOMMENDED_PARAMS)
-    gft.clear_recent_bases()
+    forget_bases()
     with Timer() as te:
         data, rep = encode.encode_animation(anim, params, target_kg=TARGET_KG, return_report=True)
     sec = rep["seconds"]
@@ -181,14 +180,14 @@ def ours_library(anim) -> dict:
         "bpvf": rep["bpvf"],
         "kg": rep["kg"],
     }
-    gft.clear_recent_bases()
+    forget_bases()
     stages = {"bases": (decode, "build_bases"), "bit_planes": (bitplane, "decode_planes"),
               "inverse_transform": (decode, "inverse_cluster")}
     with StageTimes(stages) as st, Timer() as tc:
         decode.decode_bytes(data)
     with StageTimes(stages) as sw, Timer() as tw:
         dec = decode.decode_bytes(data)
-    gft.clear_recent_bases()
+    forget_bases()
     with Timer() as tb:
         transform.build_bases(dec.animation.faces, dec.analysis.segment_labels)
     return {
@@ -274,46 +273,46 @@ def bench_sequence(name: str, path: Path, repeats: int, tmp: Path, proposal: boo
 
 
 @contextlib.contextmanager
-def estimated_klt_search():
-    """PROPOSAL, not the codec: ``choose_klt_columns`` ranks its candidates by
-    ``bitplane.estimate_planes`` (exact levels, chunk sizes from information content) instead of
-    entropy-coding each one; the final file is coded as usual. Files may differ when two candidates
-    are within the estimate's error (~0.02 %) of each other."""
-    from meshlab_motion.codec import bitplane, encode
+def exact_klt_search():
+    """The KLT column and leakage choices on exactly coded sizes (``FragmentCoder.size``: every candidate
+    entropy-coded), as the codec chose them before it compared estimated sizes
+    (``FragmentCoder.estimated_size``, ``bitplane.estimate_planes``). Files may differ when two
+    candidates are within the estimate's error (~0.02 %) of each other."""
+    from meshlab_motion.codec import encode
 
-    real_choose, real_planes = encode.choose_klt_columns, bitplane.encode_planes
-
-    def fake_planes(Qs, layouts):
-        P, levels, sizes = bitplane.estimate_planes(Qs, layouts)
-        return P, levels, [[bytes(int(n)) for n in row] for row in sizes]
-
-    def choose(*a, **k):
-        bitplane.encode_planes = fake_planes
-        try:
-            return real_choose(*a, **k)
-        finally:
-            bitplane.encode_planes = real_planes
-
-    encode.choose_klt_columns = choose
+    real = encode.FragmentCoder.estimated_size
+    encode.FragmentCoder.estimated_size = encode.FragmentCoder.size
     try:
         yield
     finally:
-        encode.choose_klt_columns = real_choose
+        encode.FragmentCoder.estimated_size = real
+
+
+def forget_bases() -> None:
+    """Every cache of bases and shared state in this process emptied (a cold encode or decode)."""
+    from meshlab_motion import gft
+    from meshlab_motion.codec import decode, encode
+
+    gft.clear_recent_bases()
+    decode.clear_caches()
+    encode._BASES.clear()
+    encode._STATES.clear()
+    encode._CODERS.clear()
+    encode._SPATIAL.clear()
 
 
 def proposal_estimates(anim) -> dict:
-    """The KLT column search with estimated sizes against the codec's exact one (CPU seconds)."""
-    from meshlab_motion import gft
+    """The codec's KLT column search (estimated sizes) against the exactly coded one (CPU seconds)."""
     from meshlab_motion.codec import encode
     from meshlab_motion.method import Params
 
     params = Params(**encode.RECOMMENDED_PARAMS)
     out = {}
     for mode in ("exact", "estimated"):
-        gft.clear_recent_bases()
+        forget_bases()
         with contextlib.ExitStack() as stack:
-            if mode == "estimated":
-                stack.enter_context(estimated_klt_search())
+            if mode == "exact":
+                stack.enter_context(exact_klt_search())
             with Timer() as t:
                 data, rep = encode.encode_animation(anim, params, target_kg=TARGET_KG, return_report=True)
         rs = rep["rate_search"]
@@ -404,8 +403,8 @@ def markdown(results: dict, meta: dict) -> str:
             f"the process and the library: {r['ours_file']['same_file_process_and_library']}"
         )
     if any("proposal_estimated_klt_search" in r for r in results.values()):
-        lines += ["", "PROPOSAL (not what the codec does): the KLT column search on estimated sizes "
-                  "(`estimated_klt_search`), library encode, CPU s:", "",
+        lines += ["", "The KLT column search on exactly coded sizes (`exact_klt_search`, what the codec did "
+                  "before) against the codec's, on estimated sizes; library encode, CPU s:", "",
                   "| sequence | exact: CPU s, bytes, k1, leakage | estimated: CPU s, bytes, k1, leakage | "
                   "same file |", "|---|---|---|---|"]
         for name, r in results.items():
@@ -427,7 +426,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--work", type=Path, default=None, help="folder for generated sequences and files")
     ap.add_argument("--proposal", action="store_true",
-                    help="also time the KLT column search on estimated sizes (a proposal: docs/profile.md)")
+                    help="also time the KLT search on exactly coded sizes against the codec's estimated one")
     args = ap.parse_args(argv)
     work = args.work or Path(tempfile.mkdtemp(prefix="mm-speed-"))
     work.mkdir(parents=True, exist_ok=True)
