@@ -41,7 +41,7 @@ STAGES = [
     ("  KLT choices (choose_klt)", "codec/encode.py", "choose_klt"),
     ("  quantization, all calls (FragmentCoder.quantize)", "codec/encode.py", "quantize"),
     ("  bit-plane coding, all calls (encode_planes)", "codec/bitplane.py", "encode_planes"),
-    ("  encoder's check of each record (decode_fragment)", "codec/decode.py", "decode_fragment"),
+    ("  fragment decodes: the encoder's checks (decode_fragment)", "codec/decode.py", "decode_fragment"),
     ("decode_bytes, all calls", "codec/decode.py", "decode_bytes"),
     ("  bit-plane decoding (decode_planes)", "codec/bitplane.py", "decode_planes"),
     ("  inverse GFT (inverse_spatial)", "codec/transform.py", "inverse_spatial"),

@@ -1420,6 +1420,9 @@ def encode_stream(
             out.close()
             tmp.unlink(missing_ok=True)
         raise
+    finally:  # this process's coders and coefficients of the file are of no use to the next one
+        _CODERS.clear()
+        _SPATIAL.clear()
     seconds = dict(plan.seconds)
     seconds["fragments"] = time.perf_counter() - t_enc
     seconds["encode"] = time.perf_counter() - t0
