@@ -19,11 +19,15 @@ Rate control (one of; see ``docs/codec.md``):
   ``rate_scope="global"`` (default) a first pass measures every fragment's error curve, one common
   step makes the errors add up to the target, and each fragment's error at that step is its budget
   (equal slope: the cheapest way to a total error); ``"fragment"``: every fragment meets the target on
-  its own frames (one pass). Per fragment, the bisection measures the error in the orthonormal
-  transform domain (no inverse transform per step; only the few merged-duplicate vertices of the
-  cleaning in the vertex domain); the GFT, the temporal KLT, the shape weights and the KG denominator
-  are computed once per fragment and reused by every step, the temporal bases cached by (columns,
-  precision); the fragment is decoded once at the end to check.
+  its own frames (one pass). Per fragment, a secant search in quality (``_search``) measures the error
+  in the orthonormal transform domain (no inverse transform per step; only the few merged-duplicate
+  vertices of the cleaning in the vertex domain): first *estimated* on the coefficient columns of most
+  energy and a strided sample of the others (``FragmentCoder.estimate_error2``; the first pass's
+  curves use the estimate alone), then exactly with a fused kernel (``quantize.quantization_error2``)
+  to the final resolution; the GFT, the temporal KLT, the shape weights and the KG denominator are
+  computed once per fragment (and kept from the first pass for the second while they fit in
+  ``CODER_CACHE_BYTES``), the temporal bases cached by (columns, precision); the KLT columns are chosen
+  on estimated coded sizes; the fragment is decoded once at the end to check.
 * ``target_bpvf``: the whole file holds at most ``target_bpvf`` bits per vertex per frame: every
   fragment gets the bytes of its frames' share after the side information, and takes the finest step
   that fits.
