@@ -123,6 +123,25 @@ class ErrorAccumulator:
             self.hi = np.maximum(self.hi, flat.max(axis=0))
         self.per_frame.extend(float(x) for x in _ratio(np.sqrt(num_f), np.sqrt(den_f)))
 
+    def state(self) -> dict:
+        """What has been accumulated, JSON-ready (to merge elsewhere: :meth:`merge`)."""
+        return {
+            "num2": self.num2, "den2": self.den2, "sum_e2": self.sum_e2, "count": self.count,
+            "max_e2": self.max_e2, "lo": self.lo.tolist(), "hi": self.hi.tolist(),
+            "per_frame": list(self.per_frame),
+        }
+
+    def merge(self, state: dict) -> None:
+        """Add the frames another accumulator saw (:meth:`state`), after the ones seen here."""
+        self.num2 += state["num2"]
+        self.den2 += state["den2"]
+        self.sum_e2 += state["sum_e2"]
+        self.count += state["count"]
+        self.max_e2 = max(self.max_e2, state["max_e2"])
+        self.lo = np.minimum(self.lo, state["lo"])
+        self.hi = np.maximum(self.hi, state["hi"])
+        self.per_frame.extend(state["per_frame"])
+
     def report(self) -> dict:
         """As :func:`error_report` (without ``vertex_error``)."""
         if not self.count:

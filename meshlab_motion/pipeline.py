@@ -14,8 +14,8 @@ file -> ``exchange`` writers.
     **Streaming.** With ``output``, frame files, one temporal cluster and one spatial segmentation
     (the file defaults) and no ``reconstruct``, nothing holds the sequence: the frames are parsed once
     into a temporary file on disk (``exchange.open_sequence``), coded fragment by fragment, the file
-    written as the fragments come back, then decoded again fragment by fragment for the error figures
-    (``metrics.ErrorAccumulator``). Peak memory is set by the fragment length and the mesh, not by the
+    written as the fragments come back; the error figures are those of every fragment as the encoder
+    decodes it from the record it writes (``metrics.ErrorAccumulator``, merged over the fragments). Peak memory is set by the fragment length and the mesh, not by the
     number of frames. Otherwise (``reconstruct``, clusters or segments > 1, one-file formats, an
     ``Animation``) the sequence is held in memory; the file is the same either way.
 ``decompress(source, output=None, ...)``
@@ -342,7 +342,7 @@ def _fragment_counter(fragment_progress):
     """The codec's status strings (``"fragment 3/8"``, ``"measured 3/8"``) as ``(done, total)`` calls."""
     if fragment_progress is None:
         return None
-    pattern = re.compile(r"(\d+)/(\d+)$")
+    pattern = re.compile(r"^(?:measured|fragment|checked) (\d+)/(\d+)$")  # not "scan k/F" (frames)
 
     def status(text: str) -> None:
         m = pattern.search(str(text))
@@ -371,8 +371,9 @@ def _encode(anim, params, analysis, options: dict, seconds: dict, fragment_progr
 
 
 def _encode_streamed(source, params, output, options: dict, seconds: dict, progress, fragment_progress):
-    """Encode a ``FrameSource`` straight to ``output``, then decode the file fragment by fragment for
-    the error figures: ``(report, analysis)`` (see the module docstring, "Streaming")."""
+    """Encode a ``FrameSource`` straight to ``output``: ``(report, analysis)`` (see the module docstring,
+    "Streaming"). The error figures are those of the decoded fragments, which the encoder decodes from
+    the records it writes (or, when it did not, of the file decoded again fragment by fragment)."""
     from . import codec
 
     options = dict(options)
@@ -388,17 +389,19 @@ def _encode_streamed(source, params, output, options: dict, seconds: dict, progr
     _stage(progress, "metrics")
     t = time.perf_counter()
     cl = source.cleaning
-    acc = metrics.ErrorAccumulator()
-    n = rep["n_fragments"]
-    for k, (idx, Xhat) in enumerate(codec.iter_decode(output)):
-        a, b = int(idx[0]), int(idx[-1]) + 1
-        X = source.frames(a, b)
-        removed = cl.removed_positions[a:b]
-        acc.add(restore_input_order(X, cl, removed), restore_input_order(Xhat, cl, removed))
-        if status is not None:
-            status(f"checked {k + 1}/{n}")
+    errors = rep.pop("errors", None)  # every fragment was decoded and measured by the encoder
+    if errors is None:
+        acc = metrics.ErrorAccumulator()
+        n = rep["n_fragments"]
+        for k, (idx, Xhat) in enumerate(codec.iter_decode(output)):
+            a, b = int(idx[0]), int(idx[-1]) + 1
+            X = source.frames(a, b)
+            removed = cl.removed_positions[a:b]
+            acc.add(restore_input_order(X, cl, removed), restore_input_order(Xhat, cl, removed))
+            if status is not None:
+                status(f"checked {k + 1}/{n}")
+        errors = acc.report()
     seconds["decode"] = time.perf_counter() - t
-    errors = acc.report()
     file_report = _file_report(rep, options, errors["kg_error"])
     out = {
         "frames": source.n_frames,

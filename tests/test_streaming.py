@@ -165,3 +165,14 @@ def test_decompress_reports_every_fragment_it_decodes(tmp_path):
     calls.clear()
     res = pipeline.decompress(tmp_path / "w.mmc", frames="6:9", fragment_progress=note)
     assert calls == [(1, 1)] and res.animation.n_frames == 3
+
+
+def test_compress_reports_fragments_measured_coded_and_checked(tmp_path):
+    src = write_wave(tmp_path / "wave", n_frames=20)
+    calls = []
+    pipeline.compress(
+        src, tmp_path / "w.mmc", encode_options={"target_kg": 0.5, "fragment_frames": 5},
+        fragment_progress=lambda d, t: calls.append((d, t)),
+    )
+    passes = [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert calls == passes * 2  # the global rate pass, coding (each fragment decoded as it is coded)

@@ -818,6 +818,13 @@ def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, t
         step *= 0.9 if tries > 2 else 0.99
         qz = fc.quantize(step, fc.k1, fc.leakage)
         rec, info = fc.record(qz, step)
+    errors = None
+    if verify:  # the report's figures of the decoded fragment over the input's vertices
+        from ..metrics import ErrorAccumulator
+
+        acc = ErrorAccumulator()
+        acc.add(_input_order(ctx, fc.X, removed), _input_order(ctx, Xhat, removed))
+        errors = acc.state()
     fc.seconds["total"] = time.perf_counter() - t0
     report = {
         "index": int(index),
@@ -834,8 +841,19 @@ def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, t
         "kg": 100.0 * np.sqrt(err2 / fc.den) if fc.den > 0 else (0.0 if err2 == 0 else float("inf")),
         "rate_search": log,
         "seconds": fc.seconds,
+        "errors": errors,
     }
     return rec, report
+
+
+def _input_order(ctx: FragmentContext, X: np.ndarray, removed) -> np.ndarray:
+    """Cleaned positions ``(T, N, 3)`` in the input's vertex order, removed vertices as given."""
+    keep = ctx.to_clean >= 0
+    out = np.empty((X.shape[0], ctx.n_original, 3))
+    out[:, keep] = X[:, ctx.to_clean[keep]]
+    if (~keep).any():
+        out[:, ~keep] = removed
+    return out
 
 
 def _encode_job(ctx: FragmentContext, job: tuple, frames, removed):
@@ -1331,7 +1349,8 @@ def encode_stream(
         fragment's error curve, each fragment then gets its error at the common step as its budget, so
         the frames are read twice -- or over every fragment on its own (one pass).
     progress : callable, optional
-        Called with a short status string ("fragment 3/8") as work advances.
+        Called with a short status string as work advances: "measured 3/8" (the global rate pass),
+        "fragment 3/8" (coded and written).
 
     Returns
     -------
@@ -1384,7 +1403,11 @@ def encode_stream(
     if rate_scope == "global" and plan.ctx.rate.kind == "kg" and len(plan.jobs) > 1:
         # pass 1: every fragment's error curve; then one common step and each fragment's error there
         t = time.perf_counter()
-        curves = list(jobs_mod.run_ordered(_curve_job, plan.ctx, job_inputs(), workers, scheduler))
+        curves = []
+        for curve in jobs_mod.run_ordered(_curve_job, plan.ctx, job_inputs(), workers, scheduler):
+            curves.append(curve)
+            if progress is not None:
+                progress(f"measured {len(curves)}/{len(plan.jobs)}")
         s_star, budgets = common_step_budgets(curves, target_kg)
         plan.jobs = [(*job[:4], b) for job, b in zip(plan.jobs, budgets, strict=True)]
         plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
@@ -1438,6 +1461,17 @@ def encode_stream(
     by_section["container"] = size - sum(by_section.values())
     err2 = sum(r["err2"] for r in reports)
     den = sum(r["den"] for r in reports)
+    errors = None
+    if all(r.get("errors") for r in reports):  # every fragment decoded and measured: the file's figures
+        from ..metrics import ErrorAccumulator
+
+        acc = ErrorAccumulator()
+        for r in reports:
+            acc.merge(r.pop("errors"))
+        errors = acc.report()
+    else:
+        for r in reports:
+            r.pop("errors", None)
     for r in reports:
         r["bpvf"] = bpvf(r["bytes"], r["frames"][1] - r["frames"][0], N0)
     report = {
@@ -1452,6 +1486,7 @@ def encode_stream(
         "boundaries": boundaries,
         "shapes": plan.header.n_shapes,
         "fragments": reports,
+        "errors": errors,
         "choices": plan.log,
         "analysis": plan.analysis,
         "seconds": seconds,
