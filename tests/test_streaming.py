@@ -176,3 +176,15 @@ def test_compress_reports_fragments_measured_coded_and_checked(tmp_path):
     )
     passes = [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert calls == passes * 2  # the global rate pass, coding (each fragment decoded as it is coded)
+
+
+def test_decompress_prints_a_file_whose_fragments_have_no_bit_planes(tmp_path):
+    # a coarse step zeroes every coefficient: every fragment codes 0 planes (shapes can do the same)
+    src = write_wave(tmp_path / "wave", n_frames=12)
+    mmc = tmp_path / "w.mmc"
+    run = [sys.executable, "-m", "meshlab_motion"]
+    subprocess.run([*run, "compress", str(src), "-o", str(mmc), "--step", "1000", "-q"], check=True, cwd=ROOT)
+    r = subprocess.run([*run, "decompress", str(mmc), "-o", str(tmp_path / "out")], capture_output=True,
+                       text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "bit-planes 0-0 of 0" in r.stdout

@@ -35,7 +35,7 @@ def run_decompress(args) -> int:
             f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {dec.bytes_used} of "
             f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf"
             f"{read_note}), bit-planes {min(planes)}-{max(planes)} "
-            f"of {getattr(dec, 'n_planes', None) or h.n_planes}"
+            f"of {dec.n_planes}"
             f"{'' if dec.complete else ' (progressive prefix)'}; "
             f"wrote {args.output} in {res.seconds:.2f} s"
         )
