@@ -232,13 +232,7 @@ def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases
         data = data[: int(max_bytes)]
     sections = read_container(data)
     h = unpack_header(sections[SECTION_HEADER].data)
-    names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
-    original_faces = decode_faces(sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original)
-    cbuf = sections[SECTION_CLEANING].data
-    if not cbuf:
-        raise BitstreamError("cleaning section: empty")
-    # the cleaning record is followed by one flag byte (+ explicit cleaned faces when set)
-    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces)
+    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h)
     frame_labels, seg_labels = decode_labels(
         sections[SECTION_LABELS].data, h.n_frames, h.n_vertices, h.n_clusters, faces
     )
@@ -479,16 +473,23 @@ def _shared_key(sections: dict) -> tuple:
     return tuple((s.id, s.length, s.crc) for s in sections.values())
 
 
-def _parse_shared(sections: dict) -> tuple:
-    """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
-    the (lazily filled) SharedState of a version-2 file's shared sections."""
-    h = unpack_sequence_header(sections[SECTION_HEADER].data)
+def _names_faces_cleaning(sections: dict, h) -> tuple:
+    """The sections both versions share: names, input faces, cleaning map, removed positions, cleaned
+    faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set)."""
     names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
     original_faces = decode_faces(sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original)
     cbuf = sections[SECTION_CLEANING].data
     if not cbuf:
         raise BitstreamError("cleaning section: empty")
     to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces)
+    return names, original_faces, to_clean, removed, faces
+
+
+def _parse_shared(sections: dict) -> tuple:
+    """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
+    the (lazily filled) SharedState of a version-2 file's shared sections."""
+    h = unpack_sequence_header(sections[SECTION_HEADER].data)
+    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h)
     segment_labels = decode_segmentations(
         sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, faces
     )
