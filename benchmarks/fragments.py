@@ -11,8 +11,8 @@ whole file is counted. Two sets of sequences:
   one of ``samples/make_sample.py``) and other lengths and motions, never used for tuning.
 
 Generated sequences are the sample creature of ``samples/make_sample.py`` (a geodesic-sphere animal,
-``10 freq^2 + 2`` vertices): ``slow`` is exactly ``make_sample.py --frames F`` (two gait cycles over the
-clip, whatever its length), ``trot`` has one gait cycle every 40 frames, ``varying`` changes gait speed
+``10 freq^2 + 2`` vertices): ``slow`` is ``make_sample.py --frames F --cycles 2`` (two gait cycles over
+the clip, whatever its length), ``trot`` has one gait cycle every 40 frames, ``varying`` changes gait speed
 five times (runs of whole cycles with periods 30, 80, 45, 120 and 25 frames), so its motion has places
 where it changes -- where motion-chosen boundaries could help.
 
