@@ -8,16 +8,17 @@ file -> ``exchange`` writers.
 ``compress(source, output=None, ...)``
     Without ``output``: the paper's experiment in memory (``method.run``: the ``factor`` percent
     smallest GFT coefficients zeroed). With ``output``: a real ``.mmc`` file (``codec.encode_stream``
-    with rate control), decoded again so that every error figure and the ``reconstruct`` output are
-    those of the decoded file, i.e. of what a user of the file gets.
+    with rate control); every error figure and the ``reconstruct`` output are those of the decoded
+    file, i.e. of what a user of the file gets.
 
     **Streaming.** With ``output``, frame files, one temporal cluster and one spatial segmentation
     (the file defaults) and no ``reconstruct``, nothing holds the sequence: the frames are parsed once
     into a temporary file on disk (``exchange.open_sequence``), coded fragment by fragment, the file
     written as the fragments come back; the error figures are those of every fragment as the encoder
-    decodes it from the record it writes (``metrics.ErrorAccumulator``, merged over the fragments). Peak memory is set by the fragment length and the mesh, not by the
-    number of frames. Otherwise (``reconstruct``, clusters or segments > 1, one-file formats, an
-    ``Animation``) the sequence is held in memory; the file is the same either way.
+    decodes it from the record it writes (``metrics.ErrorAccumulator``, merged over the fragments).
+    Peak memory is set by the fragment length and the mesh, not by the number of frames. Otherwise
+    (``reconstruct``, clusters or segments > 1, one-file formats, an ``Animation``) the sequence is
+    held in memory; the file is the same either way.
 ``decompress(source, output=None, ...)``
     An ``.mmc`` file (or its bytes) back to frames, optionally written in the format ``output`` names.
 """
