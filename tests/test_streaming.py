@@ -188,3 +188,24 @@ def test_decompress_prints_a_file_whose_fragments_have_no_bit_planes(tmp_path):
                        text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert "bit-planes 0-0 of 0" in r.stdout
+
+
+def test_a_failure_while_streaming_leaves_the_old_file_and_no_temporary(tmp_path):
+    from meshlab_motion.codec import encode_stream
+    from meshlab_motion.method import Params
+
+    src = exchange.open_sequence(write_wave(tmp_path / "wave", n_frames=20))
+
+    def read(a, b):
+        if b > 15:
+            raise SequenceError("frame 16: the disk went away")
+        return src.frames(a, b)
+
+    broken = FrameSource(read, src.n_frames, src.faces, src.names, src.cleaning, src.surface)
+    out = tmp_path / "out" / "w.mmc"
+    out.parent.mkdir()
+    out.write_bytes(b"old")
+    with pytest.raises(SequenceError, match="disk went away"):
+        encode_stream(broken, Params(clusters=1, segments=1), out, target_kg=0.5, fragment_frames=5,
+                      rate_scope="fragment")
+    assert out.read_bytes() == b"old" and [p.name for p in out.parent.iterdir()] == ["w.mmc"]

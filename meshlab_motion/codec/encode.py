@@ -35,10 +35,10 @@ Rate control (one of; see ``docs/codec.md``):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import io
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -1413,40 +1413,29 @@ def encode_stream(
         plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
         plan.seconds["rate_pass"] = time.perf_counter() - t
 
-    path = tmp = None
     if output is None:
-        out = io.BytesIO()
+        sink = contextlib.nullcontext(io.BytesIO())
     elif isinstance(output, (str, Path)):
-        path = Path(output)
-        if path.is_dir():
-            raise ParameterError(f"{output}: is a folder, expected a file name")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        from ..exchange.atomic import _temp_beside
+        from ..exchange.atomic import atomic_open
 
-        out, tmp = _temp_beside(path)
+        sink = atomic_open(output)  # appears at ``output`` only once complete
     else:
-        out = output
+        sink = contextlib.nullcontext(output)
     reports = []
     try:
-        writer = ContainerWriter(out, plan.sections)
-        n = len(plan.jobs)
-        for k, (rec, rep) in enumerate(
-            jobs_mod.run_ordered(_encode_job, plan.ctx, job_inputs(), workers, scheduler)
-        ):
-            job = plan.jobs[k]
-            writer.add(job[1], job[2] - job[1], rec, job[3])
-            reports.append(rep)
-            if progress is not None:
-                progress(f"fragment {k + 1}/{n}")
-        size = writer.finish()
-        if path is not None:
-            out.close()
-            os.replace(tmp, path)
-    except BaseException:
-        if path is not None:
-            out.close()
-            tmp.unlink(missing_ok=True)
-        raise
+        with sink as out:
+            writer = ContainerWriter(out, plan.sections)
+            n = len(plan.jobs)
+            for k, (rec, rep) in enumerate(
+                jobs_mod.run_ordered(_encode_job, plan.ctx, job_inputs(), workers, scheduler)
+            ):
+                job = plan.jobs[k]
+                writer.add(job[1], job[2] - job[1], rec, job[3])
+                reports.append(rep)
+                if progress is not None:
+                    progress(f"fragment {k + 1}/{n}")
+            size = writer.finish()
+            data = out.getvalue() if output is None else None
     finally:  # this process's coders and coefficients of the file are of no use to the next one
         _CODERS.clear()
         _SPATIAL.clear()
@@ -1492,7 +1481,7 @@ def encode_stream(
         "seconds": seconds,
     }
     if output is None:
-        report["data"] = out.getvalue()
+        report["data"] = data
     if target_bpvf is not None and report["bpvf"] > target_bpvf:  # pragma: no cover - budgets guarantee
         raise ParameterError(f"cannot reach {target_bpvf} bpvf")
     return report

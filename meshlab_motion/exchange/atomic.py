@@ -9,6 +9,7 @@ temporary file is removed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -16,7 +17,9 @@ from pathlib import Path
 
 from ..errors import ParameterError
 
-__all__ = ["AtomicFiles", "atomic_write_bytes", "atomic_write_text", "json_ready", "write_json"]
+__all__ = [
+    "AtomicFiles", "atomic_open", "atomic_write_bytes", "atomic_write_text", "json_ready", "write_json",
+]
 
 
 def _umask() -> int:
@@ -33,8 +36,11 @@ def _temp_beside(path: Path):
     return os.fdopen(fd, "wb"), Path(tmp)
 
 
-def atomic_write_bytes(path, payload: bytes) -> Path:
-    """Write ``payload`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+@contextlib.contextmanager
+def atomic_open(path):
+    """``with atomic_open(path) as fh: fh.write(...)``: a binary file written in pieces (a stream
+    coded as it goes) that appears at ``path`` only when the block ends without an error; on an
+    error the temporary file is removed and an existing ``path`` is left as it was."""
     path = Path(path)
     if path.is_dir():
         raise ParameterError(f"{path}: is a folder, expected a file name")
@@ -42,12 +48,18 @@ def atomic_write_bytes(path, payload: bytes) -> Path:
     fh, tmp = _temp_beside(path)
     try:
         with fh:
-            fh.write(payload)
+            yield fh
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return path
+
+
+def atomic_write_bytes(path, payload: bytes) -> Path:
+    """Write ``payload`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+    with atomic_open(path) as fh:
+        fh.write(payload)
+    return Path(path)
 
 
 def atomic_write_text(path, text: str) -> Path:
