@@ -25,17 +25,10 @@ from pathlib import Path
 
 
 def parser() -> argparse.ArgumentParser:
-    from meshlab_motion.cli.args import add_input_arguments, add_method_arguments
+    from meshlab_motion.cli.args import add_method_arguments, filter_parser
     from meshlab_motion.fields import FIELD_NAMES
 
-    p = argparse.ArgumentParser(
-        prog="python filters/export_meshlab.py",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=__doc__.split("\n\n", 1)[1],
-    )
-    add_input_arguments(p)
-    p.add_argument("-o", "--output", required=True, metavar="OUTDIR")
+    p = filter_parser("export_meshlab.py", __doc__)
     p.add_argument(
         "-r",
         "--reconstruction",

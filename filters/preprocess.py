@@ -25,16 +25,11 @@ from pathlib import Path
 
 
 def parser() -> argparse.ArgumentParser:
-    from meshlab_motion.cli.args import add_input_arguments
+    from meshlab_motion.cli.args import filter_parser
 
-    p = argparse.ArgumentParser(
-        prog="python filters/preprocess.py",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=__doc__.split("\n\n", 1)[1],
+    p = filter_parser(
+        "preprocess.py", __doc__, output_metavar="OUTPUT", output_help="folder or one animation file"
     )
-    add_input_arguments(p)
-    p.add_argument("-o", "--output", required=True, metavar="OUTPUT", help="folder or one animation file")
     p.add_argument("--precision", type=int, default=None, metavar="DIGITS", help="OBJ significant digits")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty folder / replace a file")
     return p

@@ -27,6 +27,23 @@ from ..errors import ParameterError
 FILE_DEFAULTS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
 
 
+def filter_parser(script: str, doc: str, *, output_metavar: str = "OUTDIR", output_help: str | None = None):
+    """The parser of a ``filters/`` script: ``prog`` ``python filters/<script>``, the module docstring's
+    first paragraph as description and the rest as epilog, the input arguments of the CLI, and
+    ``-o OUTPUT``."""
+    import argparse
+
+    p = argparse.ArgumentParser(
+        prog=f"python filters/{script}",
+        description=doc.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=doc.split("\n\n", 1)[1],
+    )
+    add_input_arguments(p)
+    p.add_argument("-o", "--output", required=True, metavar=output_metavar, help=output_help)
+    return p
+
+
 def add_input_arguments(p) -> None:
     p.add_argument(
         "inputs",
