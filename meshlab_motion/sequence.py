@@ -386,7 +386,8 @@ def restore_input_order(frames: np.ndarray, cleaning: Cleaning, removed=None) ->
     """Cleaned positions ``(F, N, 3)`` back in the input's vertex order: ``(F, n_original, 3)``.
 
     ``removed (F, U, 3)``: the removed vertices' positions in these frames (default: the cleaning's,
-    for every frame; give the rows of a block of frames)."""
+    for every frame; give the rows of a block of frames). ``cleaning`` needs only ``to_clean`` and
+    ``n_original`` when ``removed`` is given (the encoder's fragment context has them)."""
     frames = np.asarray(frames, dtype=np.float64)
     keep = cleaning.to_clean >= 0
     out = np.empty((frames.shape[0], cleaning.n_original, 3), dtype=np.float64)

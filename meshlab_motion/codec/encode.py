@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError
-from ..sequence import Animation
+from ..sequence import Animation, restore_input_order
 from . import fragments as fr
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
@@ -367,11 +367,7 @@ class FragmentCoder:
         else:
             self.Y = C
         # KG denominator over the input's vertices (removed ones included)
-        keep = ctx.to_clean >= 0
-        Xin = np.empty((self.T, ctx.n_original, 3))
-        Xin[:, keep] = X[:, ctx.to_clean[keep]]
-        if (~keep).any():
-            Xin[:, ~keep] = removed
+        Xin = restore_input_order(X, ctx, removed)
         self.den = float(((Xin - Xin.mean(axis=1, keepdims=True)) ** 2).sum())
         lo, hi = X.reshape(-1, 3).min(axis=0), X.reshape(-1, 3).max(axis=0)
         self.diag = max(float(np.linalg.norm(hi - lo)), 1e-300)
@@ -823,7 +819,7 @@ def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, t
         from ..metrics import ErrorAccumulator
 
         acc = ErrorAccumulator()
-        acc.add(_input_order(ctx, fc.X, removed), _input_order(ctx, Xhat, removed))
+        acc.add(restore_input_order(fc.X, ctx, removed), restore_input_order(Xhat, ctx, removed))
         errors = acc.state()
     fc.seconds["total"] = time.perf_counter() - t0
     report = {
@@ -844,16 +840,6 @@ def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, t
         "errors": errors,
     }
     return rec, report
-
-
-def _input_order(ctx: FragmentContext, X: np.ndarray, removed) -> np.ndarray:
-    """Cleaned positions ``(T, N, 3)`` in the input's vertex order, removed vertices as given."""
-    keep = ctx.to_clean >= 0
-    out = np.empty((X.shape[0], ctx.n_original, 3))
-    out[:, keep] = X[:, ctx.to_clean[keep]]
-    if (~keep).any():
-        out[:, ~keep] = removed
-    return out
 
 
 def _encode_job(ctx: FragmentContext, job: tuple, frames, removed):
@@ -939,7 +925,6 @@ def input_kg(anim: Animation, frames: np.ndarray) -> float:
     (``sequence.restore_input_order``: merged duplicates counted as often as the input lists them,
     removed vertices exact); the plain KG when nothing was cleaned."""
     from .. import metrics
-    from ..sequence import restore_input_order
 
     cl = anim.cleaning
     if cl.is_identity:
