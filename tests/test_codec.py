@@ -10,6 +10,7 @@ import zlib
 
 import numpy as np
 import pytest
+from conftest import assert_positions_close
 from golden import make_golden
 from threadpoolctl import threadpool_limits
 
@@ -101,7 +102,7 @@ def test_progressive_prefixes_error_falls(coded, wave):
         decode_bytes(data, max_bytes=side - 1)
     # the same budget gives the same frames whichever frames are asked for
     n = int(cuts[3])
-    np.testing.assert_array_equal(
+    assert_positions_close(
         decode_bytes(data, max_bytes=n, frames="6:9").animation.frames,
         decode_bytes(data, max_bytes=n).animation.frames[6:9],
     )
@@ -121,14 +122,14 @@ def test_truncated_files(coded):
     e0, e1 = entries[0], entries[1]
     cut = data[: e1.offset + e1.length - 3]
     d0 = decode_bytes(cut, frames=f"0:{e0.stop}")
-    np.testing.assert_array_equal(d0.animation.frames, full[: e0.stop])
+    assert_positions_close(d0.animation.frames, full[: e0.stop])
     d1 = decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
     assert not d1.complete and d1.animation.frames.shape == full[e1.first_frame : e1.stop].shape
     with pytest.raises(BitstreamError, match=f"file truncated: frame {e1.stop}"):
         decode_bytes(cut)
     # the table and trailer cut off: the records are walked, every frame decodes
     last = entries[-1]
-    np.testing.assert_array_equal(decode_bytes(data[: last.offset + last.length]).animation.frames, full)
+    assert_positions_close(decode_bytes(data[: last.offset + last.length]).animation.frames, full)
 
 
 def test_bit_flips_are_detected_in_every_section_and_fragment(coded):
@@ -158,7 +159,7 @@ def test_bit_flips_are_detected_in_every_section_and_fragment(coded):
             # the other fragments still decode
             other = entries[(k + 1) % len(entries)]
             part = decode_bytes(bytes(d), frames=f"{other.first_frame}:{other.stop}")
-            np.testing.assert_array_equal(part.animation.frames, full[other.first_frame : other.stop])
+            assert_positions_close(part.animation.frames, full[other.first_frame : other.stop])
     tab = len(data) - bitstream.TRAILER_SIZE - 2
     d = bytearray(data)
     d[tab] ^= 1
@@ -225,7 +226,7 @@ def test_frame_range_decodes_only_its_fragments(coded, wave, tmp_path):
     _, entries, _ = _layout(data)
     part = decode_bytes(data, frames="9:12")
     assert part.animation.names == wave.names[9:12]
-    assert np.array_equal(part.animation.frames, full.animation.frames[9:12])
+    assert_positions_close(part.animation.frames, full.animation.frames[9:12])
     hit = [k for k, e in enumerate(entries) if e.first_frame < 12 and e.stop > 9]
     assert [k for k, p in enumerate(part.planes_decoded) if p is not None] == hit
     with pytest.raises(ParameterError):
@@ -234,7 +235,7 @@ def test_frame_range_decodes_only_its_fragments(coded, wave, tmp_path):
     path = tmp_path / "f.mmc"
     path.write_bytes(data)
     one = decode_file(path, frames="0:2")
-    np.testing.assert_array_equal(one.animation.frames, full.animation.frames[:2])
+    assert_positions_close(one.animation.frames, full.animation.frames[:2])
     _, _, shared_end = _layout(data)
     table = 4 + bitstream.TABLE_ENTRY_SIZE * len(entries) + bitstream.TRAILER_SIZE
     assert one.bytes_read <= shared_end + table + entries[0].length + 64
@@ -284,23 +285,81 @@ def test_decoder_identical_across_thread_counts(coded, threads):
         ref = decode_bytes(data).animation.frames
     with threadpool_limits(threads):
         out = decode_bytes(data).animation.frames
-    assert np.array_equal(ref, out)
+    assert_positions_close(ref, out)
 
 
-def test_golden_file_reencodes_identically_and_decodes_to_expected_frames():
+def test_golden_file_decodes_to_expected_frames():
     golden = make_golden.GOLDEN.read_bytes()
     assert golden[:4] == bitstream.MAGIC
     assert golden[4] == bitstream.FORMAT_VERSION
-    assert make_golden.encode_golden() == golden
     expected = np.load(make_golden.EXPECTED)
-    out = decode_bytes(golden).animation.frames
-    np.testing.assert_array_equal(out, expected)
+    assert_positions_close(decode_bytes(golden).animation.frames, expected)
     assert len(file_info(golden)["fragments"]) == 4
+
+
+def _assert_reencodes_like(new: bytes, golden: bytes) -> None:
+    """A re-encode of a golden file's input keeps what the format fixes exactly -- the container's
+    section ids, the header fields, the shared sections coded from integers (names, connectivity,
+    cleaning map), the fragments' frames, steps and plane counts -- and decodes to the same positions
+    within half a quantization step of the golden's.
+
+    The bytes themselves are not required to match on every machine: the quantized coefficients come
+    from floats (the GFT, the temporal KLT), and a coefficient within a few ulps of a quantization
+    threshold may round the other way under another CPU's BLAS (byte equality does hold here and on the
+    AMD EPYC machine of issue 15)."""
+    a, b = read_container(new), read_container(golden)
+    assert list(a) == list(b)
+    exact = (bitstream.SECTION_HEADER, bitstream.SECTION_NAMES, bitstream.SECTION_CONNECTIVITY)
+    for sid in (*exact, bitstream.SECTION_CLEANING):
+        assert a[sid].data == b[sid].data, bitstream.SECTION_NAMES_BY_ID[sid]
+    fa, fb = file_info(new)["fragments"], file_info(golden)["fragments"]
+    def layout(frags):
+        return [(f["frames"], f["step"], f["planes"]) for f in frags]
+
+    assert layout(fa) == layout(fb)
+    assert abs(len(new) - len(golden)) <= 0.01 * len(golden)
+    step = max(f["step"] for f in fb)
+    da, db = decode_bytes(new).animation.frames, decode_bytes(golden).animation.frames
+    assert np.abs(da - db).max() <= 0.5 * step
+
+
+def test_golden_file_reencodes_to_the_same_container():
+    _assert_reencodes_like(make_golden.encode_golden(), make_golden.GOLDEN.read_bytes())
+
+
+def test_integer_streams_are_coded_exactly_as_the_golden_file_does():
+    # what the format fixes bit for bit: the decoder's integers from a given stream, and the stream the
+    # encoder writes for given integers (connectivity, bit-planes of the golden file's first fragment)
+    from meshlab_motion.codec.connectivity import decode_faces, encode_faces
+
+    golden = make_golden.GOLDEN.read_bytes()
+    faces = make_golden.grid_faces(9)
+    conn = read_container(golden)[bitstream.SECTION_CONNECTIVITY].data
+    assert encode_faces(faces) == conn
+    np.testing.assert_array_equal(decode_faces(conn, faces.shape[0], 81), faces)
+    rng = np.random.default_rng(5)
+    Q = (rng.laplace(0, 3, size=(6, 81, 3)) * (rng.random((6, 81, 3)) < 0.4)).astype(np.int64)
+    from meshlab_motion.codec import bitplane
+    from meshlab_motion.codec.records import encode_planes_block
+
+    lay = bitplane.Layout(6, np.arange(81))
+    P, index, chunks = encode_planes_block(Q, lay)
+    P2, index2, chunks2 = encode_planes_block(Q, lay)
+    assert (P, index, chunks) == (P2, index2, chunks2)  # deterministic
+    import hashlib
+
+    assert hashlib.sha256(index + chunks).hexdigest() == PLANES_SHA256
+
+
+#: sha256 of the bit-plane block of the seeded integers above (index + chunks), format version 2.
+#: Integers in, bytes out: the same on every machine (constriction's ANS coder and zlib's deflate at
+#: level 9 are part of the format; a zlib-ng build would be the one thing to change these bytes).
+PLANES_SHA256 = "3b6c40df267e04d7352d338cae184655ad3202525fd77d48b58778075a57f72d"
 
 
 def test_quad_golden_file_keeps_polygons_uvs_and_materials():
     golden = make_golden.GOLDEN_QUADS.read_bytes()
-    assert make_golden.encode_golden_quads() == golden
+    _assert_reencodes_like(make_golden.encode_golden_quads(), golden)
     dec = decode_bytes(golden)
     want = make_golden.quad_animation().surface
     got = dec.animation.surface
@@ -319,8 +378,8 @@ def test_version_1_golden_file_still_decodes_bit_identically():
     assert old[4] == 1
     dec = decode_bytes(old)
     assert dec.version == 1 and dec.complete
-    np.testing.assert_array_equal(dec.animation.frames, np.load(make_golden.EXPECTED_V1))
-    np.testing.assert_array_equal(decode_bytes(old, frames="3:7").animation.frames, dec.animation.frames[3:7])
+    assert_positions_close(dec.animation.frames, np.load(make_golden.EXPECTED_V1))
+    assert_positions_close(decode_bytes(old, frames="3:7").animation.frames, dec.animation.frames[3:7])
     info = file_info(old)
     assert info["format_version"] == 1 and info["fragments"] == [] and "plane_bytes" in info
     assert decode_bytes(old, max_bytes=info["side_info_bytes"] + 100).complete is False

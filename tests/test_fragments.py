@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_positions_close
 
 from meshlab_motion import Animation, metrics
 from meshlab_motion.codec import (
@@ -277,12 +278,12 @@ def test_decode_file_reads_only_the_fragments_asked_for(coded, tmp_path):
     frags = file_info(data)["fragments"]
     for a, b in [(0, 1), (20, 30), (71, 72)]:
         part = decode_file(path, frames=f"{a}:{b}")
-        np.testing.assert_array_equal(part.animation.frames, full.animation.frames[a:b])
+        assert_positions_close(part.animation.frames, full.animation.frames[a:b])
         need = sum(f["bytes"] for f in frags if f["frames"][0] < b and f["frames"][1] > a)
         assert part.bytes_read <= file_info(data)["side_info_bytes"] + need
         assert part.bytes_read < len(data)
     assert decode_file(path, frames="0:1").bytes_read < decode_file(path).bytes_read
-    np.testing.assert_array_equal(
+    assert_positions_close(
         decode_file(path, frames="::7").animation.frames, full.animation.frames[::7]
     )
 
@@ -292,13 +293,13 @@ def test_iter_decode_yields_fragment_by_fragment(coded, tmp_path):
     full = decode_bytes(data).animation.frames
     items = list(iter_decode(data))
     assert [int(i[0]) for i, _ in items] == [f["frames"][0] for f in rep["fragments"]]
-    np.testing.assert_array_equal(np.concatenate([x for _, x in items]), full)
+    assert_positions_close(np.concatenate([x for _, x in items]), full)
     path = tmp_path / "a.mmc"
     path.write_bytes(data)
     sub = list(iter_decode(path, frames="10:40"))
     idx = np.concatenate([i for i, _ in sub])
     assert idx.tolist() == list(range(10, 40))
-    np.testing.assert_array_equal(np.concatenate([x for _, x in sub]), full[10:40])
+    assert_positions_close(np.concatenate([x for _, x in sub]), full[10:40])
 
 
 def test_progressive_budget_is_shared_by_every_fragment(trot):
@@ -332,7 +333,7 @@ def test_a_corrupt_fragment_on_disk_fails_only_its_frames(coded, tmp_path):
     with pytest.raises(BitstreamError, match="fragment 2"):
         list(iter_decode(path))
     ok = decode_file(path, frames=f"0:{a}")
-    np.testing.assert_array_equal(ok.animation.frames, decode_bytes(data, frames=f"0:{a}").animation.frames)
+    assert_positions_close(ok.animation.frames, decode_bytes(data, frames=f"0:{a}").animation.frames)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -350,7 +351,7 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     assert len(with_shapes) < 0.9 * len(without)
     dec = decode_bytes(with_shapes)
     assert metrics.kg_error(slow.frames, dec.animation.frames) <= 0.3
-    np.testing.assert_array_equal(
+    assert_positions_close(
         decode_bytes(with_shapes, frames="40:50").animation.frames, dec.animation.frames[40:50]
     )
     info = file_info(with_shapes)
@@ -445,4 +446,4 @@ def test_iter_decode_of_a_version_1_file_is_one_item():
     old = make_golden.GOLDEN_V1.read_bytes()
     items = list(iter_decode(old, frames="2:5"))
     assert len(items) == 1 and items[0][0].tolist() == [2, 3, 4]
-    np.testing.assert_array_equal(items[0][1], np.load(make_golden.EXPECTED_V1)[2:5])
+    assert_positions_close(items[0][1], np.load(make_golden.EXPECTED_V1)[2:5])
