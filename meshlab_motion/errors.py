@@ -44,3 +44,8 @@ class LoadNotice(UserWarning):
     """A one-line remark of the loader about something it accepted and repaired (flipped quad diagonals
     made consistent, renumbered frames, missing material libraries); also kept in ``Animation.notices``.
     Front ends print it as a note, not as a problem."""
+
+
+class CacheWarning(UserWarning):
+    """The on-disk basis cache cannot be used (a folder that cannot be written, a bad setting); the
+    process goes on without it. One line naming the folder and the reason."""

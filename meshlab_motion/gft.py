@@ -33,6 +33,7 @@ import scipy.linalg
 import scipy.sparse as sp
 from threadpoolctl import ThreadpoolController
 
+from .basis_store import BasisStore
 from .errors import ParameterError
 
 #: Default largest segment :func:`segment_bases` will decompose densely (eigh costs ~n^3).
@@ -94,12 +95,18 @@ def mesh_edges(faces: np.ndarray) -> np.ndarray:
         Edges ``(a, b)`` with ``a < b``, sorted lexicographically; degenerate edges dropped.
     """
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
-    e.sort(axis=1)
-    e = e[e[:, 0] != e[:, 1]]
-    if e.shape[0] == 0:
+    u = faces.ravel()
+    v = faces[:, [1, 2, 0]].ravel()
+    a, b = np.minimum(u, v), np.maximum(u, v)
+    keep = a != b
+    a, b = a[keep], b[keep]
+    if a.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return np.unique(e, axis=0)
+    # unique rows through one int64 key per edge (a * n + b keeps the lexicographic order): several
+    # times faster than sorting the pairs and np.unique(axis=0), and the same array
+    n = int(b.max()) + 1
+    key = np.unique(a * n + b)
+    return np.stack([key // n, key % n], axis=1)
 
 
 def laplacian(n: int, edges: np.ndarray) -> sp.csr_matrix:
@@ -266,6 +273,7 @@ def build_bases(
     *,
     cache: dict | None = None,
     workers: int | None = None,
+    store: BasisStore | str | None = "environment",
 ) -> list[SegmentBasis]:
     """Bases of many segment graphs; identical graphs are decomposed once.
 
@@ -278,6 +286,12 @@ def build_bases(
     workers : int, optional
         Threads decomposing segments in parallel (default :func:`default_workers`). Every ``eigh``
         runs with single-threaded BLAS, so the result is bit-identical for any ``workers``.
+    store : BasisStore, "environment" or None
+        Bases kept on disk between processes (:mod:`~meshlab_motion.basis_store`): read instead of
+        decomposed when present, written when built (segments of at least ``STORE_MIN_VERTICES``).
+        ``"environment"`` (default): the store ``MESHLAB_MOTION_CACHE`` names, the user's cache
+        folder unless it says ``off``. A stored basis is bit-identical to a rebuilt one on the same
+        machine, so the result does not depend on it.
 
     Returns
     -------
@@ -293,9 +307,18 @@ def build_bases(
         elif key not in cache and key not in todo:
             todo[key] = i
 
+    disk = BasisStore.from_environment() if store == "environment" else store
+
     def one(i: int) -> SegmentBasis:
         verts, e_loc = graphs[i]
-        w, U = _eigenbasis(laplacian(verts.shape[0], e_loc).toarray())
+        n = verts.shape[0]
+        found = disk.get(keys[i], n) if disk is not None and n > 1 else None
+        if found is None:
+            w, U = _eigenbasis(laplacian(n, e_loc).toarray())
+            if disk is not None and n >= STORE_MIN_VERTICES:
+                disk.put(keys[i], w, U)
+        else:
+            w, U = found
         verts = np.array(verts, dtype=np.int64)
         for arr in (verts, U, w):
             arr.setflags(write=False)
@@ -317,6 +340,10 @@ def build_bases(
     _remember(dict(zip(keys, out, strict=True)))
     return out
 
+
+#: Smallest segment whose basis goes to the disk store: below it a decomposition costs less than
+#: reading the file (a 100-vertex ``eigh`` takes ~1 ms).
+STORE_MIN_VERTICES = 128
 
 #: The bases of the last :func:`build_bases` call, by digest: a decoder of the file just encoded (the
 #: CLI checks every file it writes) or of the next fragment of the same mesh finds them here instead of
@@ -345,6 +372,7 @@ def segment_bases(
     max_vertices: int = MAX_DENSE_VERTICES,
     edges: np.ndarray | None = None,
     workers: int | None = None,
+    store: BasisStore | str | None = "environment",
 ) -> list[SegmentBasis]:
     """The GFT basis of every segment of a labelling.
 
@@ -364,6 +392,8 @@ def segment_bases(
         ``mesh_edges(faces)`` if already computed.
     workers : int, optional
         Threads (see :func:`build_bases`); the result does not depend on it.
+    store : BasisStore, "environment" or None
+        Bases on disk (see :func:`build_bases`).
 
     Returns
     -------
@@ -371,7 +401,7 @@ def segment_bases(
         One per label, ordered by label.
     """
     graphs = segment_graphs(faces, labels, max_vertices=max_vertices, edges=edges)
-    return build_bases(graphs, cache=cache, workers=workers)
+    return build_bases(graphs, cache=cache, workers=workers, store=store)
 
 
 def forward(X: np.ndarray, bases: list[SegmentBasis]) -> list[np.ndarray]:

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# The on-disk basis cache (meshlab_motion.basis_store) of the test run lives in a folder of its own,
+# never in the user's cache folder; child processes (CLI tests) inherit it.
+os.environ.setdefault("MESHLAB_MOTION_CACHE", tempfile.mkdtemp(prefix="meshlab-motion-test-cache-"))
 DATA = (ROOT / ".." / "shared" / "data").resolve()
 SAMPLES = ROOT / "samples"
 
