@@ -168,25 +168,6 @@ class Header:
 _HEADER = struct.Struct("<IIIIIHBBBBdHHI")
 
 
-def pack_header(h: Header) -> bytes:
-    return _HEADER.pack(
-        h.n_frames,
-        h.n_vertices,
-        h.n_original,
-        h.n_faces,
-        h.n_original_faces,
-        h.n_clusters,
-        h.n_planes,
-        h.temporal,
-        h.basis,
-        h.coder,
-        h.step,
-        int(round(h.rounding * 65536)) & 0xFFFF,
-        int(round(h.bias * 65536)) & 0xFFFF,
-        h.max_segment,
-    )
-
-
 def unpack_header(buf: bytes) -> Header:
     """Parse and sanity-check the HEADER section (before anything is allocated from it)."""
     if len(buf) != _HEADER.size:
@@ -362,11 +343,6 @@ def read_container(data, *, allow_truncated_last: bool = True) -> dict[int, Sect
         if sid not in out:
             raise BitstreamError(f"missing section {SECTION_NAMES_BY_ID[sid]}")
     return out
-
-
-def file_version(data) -> int:
-    """Format version of a file (magic and version checked)."""
-    return read_prefix(data if isinstance(data, ByteSource) else ByteSource(data))[0]
 
 
 # ---------------------------------------------------------------------------------------------------

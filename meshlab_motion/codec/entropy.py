@@ -211,11 +211,6 @@ def probabilities_from_counts(counts: np.ndarray) -> np.ndarray:
     return np.where(tot > 0, counts / np.where(tot > 0, tot, 1.0), 1.0 / counts.shape[-1])
 
 
-def write_count_table(counts: np.ndarray) -> bytes:
-    """A non-negative integer table as varints (count of entries implied by the caller)."""
-    return write_uvarints(np.asarray(counts, dtype=np.int64).ravel())
-
-
 # ----------------------------------------------------------------------------------------------------
 # unsigned integers: Elias-gamma-like classes, class coded with counts, mantissa raw
 # ----------------------------------------------------------------------------------------------------
