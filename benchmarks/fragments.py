@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT / "samples"))
 import make_sample  # noqa: E402
 
 from meshlab_motion import Animation  # noqa: E402
-from meshlab_motion.codec import decode_bytes, encode_animation  # noqa: E402
+from meshlab_motion.codec import EncodeOptions, decode_bytes, encode_animation  # noqa: E402
 from meshlab_motion.codec.encode import input_kg  # noqa: E402
 from meshlab_motion.method import Params  # noqa: E402
 
@@ -119,7 +119,7 @@ def run(set_name: str, kg: float, only: list[str] | None, log) -> list[dict]:
         base = None
         for cname, kw in CONFIGS[set_name]:
             t = time.perf_counter()
-            data, rep = encode_animation(anim, PARAMS, target_kg=kg, return_report=True, **kw)
+            data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg, **kw), return_report=True)
             enc = time.perf_counter() - t
             t = time.perf_counter()
             dec = decode_bytes(data)

@@ -70,7 +70,7 @@ class Generated:
 
 
 def child(args) -> dict:
-    from meshlab_motion.codec import FrameSource, decode_file, encode_stream
+    from meshlab_motion.codec import EncodeOptions, FrameSource, decode_file, encode_stream
     from meshlab_motion.method import Params
 
     t0 = time.perf_counter()
@@ -82,14 +82,8 @@ def child(args) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "seq.mmc"
         t = time.perf_counter()
-        rep = encode_stream(
-            src,
-            params,
-            out,
-            fragment_frames=args.fragment_frames,
-            workers=args.workers,
-            **rate,
-        )
+        options = EncodeOptions(fragment_frames=args.fragment_frames, workers=args.workers, **rate)
+        rep = encode_stream(src, params, out, options)
         enc = time.perf_counter() - t
         rss_encode = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         mid = F // 2

@@ -203,9 +203,19 @@ def _params_class():
     return Params
 
 
+def encode(anim, params, kw: dict) -> bytes:
+    """``encode_animation`` with ``kw`` as the revision under test takes them (``EncodeOptions`` where it
+    has them, keywords before)."""
+    from meshlab_motion import codec
+
+    if hasattr(codec, "EncodeOptions"):
+        return codec.encode_animation(anim, params, codec.EncodeOptions(**kw))
+    return codec.encode_animation(anim, params, **kw)
+
+
 def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=None,
              repeats: int = 1) -> list[dict]:
-    from meshlab_motion.codec import decode_bytes, encode_animation, file_info
+    from meshlab_motion.codec import decode_bytes, file_info
     Params = _params_class()
     from meshlab_motion.sequence import restore_input_order
 
@@ -216,7 +226,7 @@ def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=No
         enc_t, dec_t = [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            data = encode_animation(anim, params, **kw)
+            data = encode(anim, params, kw)
             enc_t.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             dec = decode_bytes(data)
@@ -238,13 +248,13 @@ def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=No
 
 def speed_ours(anim, repeats: int, log) -> dict:
     """Median wall-clock encode / decode time of the codec at its default quality."""
-    from meshlab_motion.codec import DEFAULT_QUALITY, decode_bytes, encode_animation
+    from meshlab_motion.codec import DEFAULT_QUALITY, decode_bytes
     Params = _params_class()
 
     enc_t, dec_t = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        data = encode_animation(anim, Params(), quality=DEFAULT_QUALITY)
+        data = encode(anim, Params(), {"quality": DEFAULT_QUALITY})
         enc_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         decode_bytes(data)

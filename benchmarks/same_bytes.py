@@ -66,7 +66,7 @@ import numpy as np
 from meshlab_motion import codec, pipeline
 from meshlab_motion.exchange import load_sequence
 from meshlab_motion.method import Params
-from meshlab_motion.codec.encode import RECOMMENDED_PARAMS
+RECOMMENDED_PARAMS = codec.RECOMMENDED_PARAMS
 NEW = hasattr(codec, "EncodeOptions")
 spec, settings, pipe = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
 if spec.startswith("golden:"):

@@ -54,6 +54,14 @@ import baselines as bl  # noqa: E402
 DATA = ROOT / ".." / "shared" / "data"
 SEQUENCES = {"horse": DATA / "horse-gallop", "cow": DATA / "cow", "sample": ROOT / "samples" / "creature"}
 TARGET_KG = 0.2
+
+
+def kg_options():
+    """The codec's options of every run here: the KG target, everything else by default."""
+    from meshlab_motion.codec import EncodeOptions
+
+    return EncodeOptions(target_kg=TARGET_KG)
+
 #: The generated sequence benchmarked by default: not the one the kernels were profiled on
 #: (``make_sample.py --frames 200 --freq 32 --seed 1``).
 DEFAULT_GENERATED = "180x32"  # about the 175 x 10k sequence of issue 10
@@ -162,7 +170,7 @@ def ours_library(anim) -> dict:
     params = Params(**RECOMMENDED_PARAMS)
     forget_bases()
     with Timer() as te:
-        data, rep = encode.encode_animation(anim, params, target_kg=TARGET_KG, return_report=True)
+        data, rep = encode.encode_animation(anim, params, kg_options(), return_report=True)
     sec = rep["seconds"]
     fixed = sum(sec.get(k, 0.0) for k in ("analysis", "bases", "transform", "side_info"))
     enc = {
@@ -314,7 +322,7 @@ def proposal_estimates(anim) -> dict:
             if mode == "exact":
                 stack.enter_context(exact_klt_search())
             with Timer() as t:
-                data, rep = encode.encode_animation(anim, params, target_kg=TARGET_KG, return_report=True)
+                data, rep = encode.encode_animation(anim, params, kg_options(), return_report=True)
         rs = rep["rate_search"]
         out[mode] = {"cpu": t.cpu, "wall": t.wall, "bytes": len(data), "kg": rep["kg"],
                      "klt_columns": rs["klt_columns"]["chosen"], "klt_leakage": rs["klt_leakage"]["chosen"],

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from . import exchange, parallel
 from .errors import MeshlabMotionError, ParameterError
+from .validation import check_workers
 
 __all__ = ["batch", "compress_job", "find_sequences", "format_table"]
 
@@ -81,7 +82,7 @@ def compress_job(job: dict) -> dict:
             job["source"],
             job["output"],
             params=method.Params(**job["params"]),
-            encode_options=job["encode_options"],
+            options=job["options"],
             overwrite=job["overwrite"],
             load_options=job.get("load_options"),
         )
@@ -106,7 +107,7 @@ def batch(
     outdir,
     *,
     params=None,
-    encode_options: dict | None = None,
+    options=None,
     workers: int = 1,
     scheduler=None,
     overwrite: bool = False,
@@ -123,8 +124,9 @@ def batch(
         ``overwrite``.
     params : method.Params, optional
         Default ``codec.RECOMMENDED_PARAMS``.
-    encode_options : dict, optional
-        ``codec.encode_animation`` keywords (rate control).
+    options : codec.EncodeOptions, optional
+        How every file is coded (checked when built: a bad value fails before any sequence is read);
+        default ``codec.EncodeOptions()``.
     workers, scheduler
         See ``parallel.run_jobs``; the files do not depend on them.
     on_done : callable, optional
@@ -140,9 +142,12 @@ def batch(
     from . import codec, method
 
     t0 = time.perf_counter()
-    parallel.check_workers(workers)
+    check_workers(workers, scheduler)
     if params is None:
         params = method.Params(**codec.RECOMMENDED_PARAMS)
+    options = codec.EncodeOptions() if options is None else options
+    if not isinstance(options, codec.EncodeOptions):
+        raise ParameterError(f"options must be a codec.EncodeOptions, got {type(options).__name__}")
     seqs = find_sequences(inputs)
     out = Path(outdir).expanduser().resolve()
     if out.exists() and not out.is_dir():
@@ -163,7 +168,7 @@ def batch(
             "source": src,
             "output": str(target),
             "params": asdict(params),
-            "encode_options": dict(encode_options or {}),
+            "options": options,
             "overwrite": overwrite,
         }
         for (name, src), target in zip(seqs, targets, strict=True)
@@ -174,7 +179,7 @@ def batch(
         "ok": sum(r["status"] == "ok" for r in rows),
         "failed": sum(r["status"] != "ok" for r in rows),
         "params": asdict(params),
-        "encode_options": dict(encode_options or {}),
+        "options": options.as_dict(),
         "seconds": round(time.perf_counter() - t0, 3),
     }
     summary["summary"] = str(exchange.write_json(out / "summary.json", summary))

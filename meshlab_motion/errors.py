@@ -33,7 +33,23 @@ class UnsupportedVersionError(BitstreamError):
 
 
 class ParameterError(MeshlabMotionError):
-    """Parameters out of their valid range for the data they are applied to."""
+    """Parameters out of their valid range for the data they are applied to.
+
+    ``option``: the name of the one value at fault when there is one (the message then starts with
+    it, e.g. ``"target_kg must be a positive number, got -1"``); :meth:`renamed` gives the same error
+    under the name the user typed (``"--target-kg must be ..."`` on the command line).
+    """
+
+    def __init__(self, message: str = "", *, option: str | None = None):
+        super().__init__(message)
+        self.option = option
+
+    def renamed(self, name: str) -> ParameterError:
+        """This error with its option called ``name`` (itself when it names no option)."""
+        text = str(self)
+        if not self.option or not text.startswith(self.option):
+            return self
+        return ParameterError(name + text[len(self.option) :], option=name)
 
 
 class DroppedDataWarning(UserWarning):

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import exchange, method, metrics
+from . import codec, exchange, method, metrics
 from .errors import ParameterError
 from .sequence import Animation, restore_input_order
 
@@ -141,10 +141,11 @@ def load(source, *, frames=None, max_vertices=None, **options) -> Animation:
     return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices, **options)
 
 
-def _check_mode(encode_options, file: bool) -> None:
-    if encode_options and not file:
+def _check_mode(options, file: bool) -> None:
+    if options is not None and not file:
         raise ParameterError(
-            "rate control (--step/--quality/--target-kg/--target-bpvf) needs an output file (-o)"
+            "codec options (--step/--quality/--target-kg/--target-bpvf, fragments, ...) need an output "
+            "file (-o)"
         )
 
 
@@ -152,7 +153,7 @@ def run(
     anim: Animation,
     params: method.Params | None = None,
     *,
-    encode_options: dict | None = None,
+    options: codec.EncodeOptions | None = None,
     file: bool = False,
     progress: Callable[[str], None] | None = None,
     fragment_progress: Callable[[int, int], None] | None = None,
@@ -160,22 +161,20 @@ def run(
     """The job in memory: no file is read or written (what ``compress`` and the ``gui`` share).
 
     ``file=False``: the method at ``params.factor`` (``method.run``). ``file=True``: the ``.mmc`` bytes
-    (``codec.encode_animation`` with ``encode_options``), decoded again; the errors and ``frames`` are
-    those of the decoded file and ``data`` holds the bytes. Errors are measured over the input's
-    vertices (cleaning undone), as everything written is.
+    (``codec.encode_animation`` with ``options``, default ``codec.EncodeOptions()``), decoded again;
+    the errors and ``frames`` are those of the decoded file and ``data`` holds the bytes. Errors are
+    measured over the input's vertices (cleaning undone), as everything written is.
     """
-    from . import codec
-
     if params is None:
         params = method.Params(**codec.RECOMMENDED_PARAMS) if file else method.Params()
-    _check_mode(encode_options, file)
+    _check_mode(options, file)
     seconds: dict = {}
     data = None
     if file:
         analysis = method.analyse(anim, params, seconds=seconds, progress=progress)
         _stage(progress, "encode")
         file_report, frames_hat, data = _encode(
-            anim, params, analysis, encode_options or {}, seconds, fragment_progress
+            anim, params, analysis, options or codec.EncodeOptions(), seconds, fragment_progress
         )
         rep = _counts_report(anim, params, analysis)
         rep["file"] = file_report
@@ -207,7 +206,7 @@ def compress(
     output=None,
     *,
     params: method.Params | None = None,
-    encode_options: dict | None = None,
+    options: codec.EncodeOptions | None = None,
     reconstruct=None,
     report=None,
     frames=None,
@@ -227,9 +226,10 @@ def compress(
         The ``.mmc`` file to write (refused if it exists, unless ``overwrite``).
     params : method.Params, optional
         Default: ``codec.RECOMMENDED_PARAMS`` with ``output``, ``method.Params()`` without.
-    encode_options : dict, optional
-        Keywords of ``codec.encode_animation`` (``step``, ``quality``, ``target_kg``, ``target_bpvf``,
-        ``temporal``, ...); file mode only.
+    options : codec.EncodeOptions, optional
+        How the file is coded (rate target, time transform, fragments, workers, ...; checked when
+        built, so a bad value has failed before this call); file mode only, default
+        ``codec.EncodeOptions()``.
     reconstruct : path, optional
         Write the reconstruction here, in the input's layout (a folder: OBJ frames; or a one-file
         format by its suffix).
@@ -253,13 +253,13 @@ def compress(
         When streamed (see the module docstring) ``anim`` is the ``FrameSource`` read, and ``frames``
         and ``data`` are None (the file is on disk).
     """
-    from . import codec
-
     t0 = time.perf_counter()
     file_mode = output is not None
     if params is None:
         params = method.Params(**codec.RECOMMENDED_PARAMS) if file_mode else method.Params()
-    _check_mode(encode_options, file_mode)  # bad calls fail before any work
+    _check_mode(options, file_mode)  # bad calls fail before any work
+    if file_mode and options is None:
+        options = codec.EncodeOptions()
     inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite)
     seconds: dict = {}
     t = time.perf_counter()
@@ -278,13 +278,12 @@ def compress(
     if stream:
         anim = exchange.open_sequence(source, **opts)
         seconds["load"] = time.perf_counter() - t
-        rep, analysis = _encode_streamed(anim, params, output, encode_options or {}, seconds, progress,
-                                         fragment_progress)
+        rep, analysis = _encode_streamed(anim, params, output, options, seconds, progress, fragment_progress)
         frames_hat = data = None
     else:
         anim = load(source, **opts)
         seconds["load"] = time.perf_counter() - t
-        res = run(anim, params, encode_options=encode_options, file=file_mode, progress=progress,
+        res = run(anim, params, options=options, file=file_mode, progress=progress,
                   fragment_progress=fragment_progress)
         rep, frames_hat, analysis, data = dict(res.report), res.frames, res.analysis, res.data
         seconds.update(rep.pop("seconds"))
@@ -353,14 +352,12 @@ def _fragment_counter(fragment_progress):
     return status
 
 
-def _encode(anim, params, analysis, options: dict, seconds: dict, fragment_progress=None):
+def _encode(anim, params, analysis, options, seconds: dict, fragment_progress=None):
     """Encode, decode the bytes again: ``(file_report, decoded frames, data)``."""
-    from . import codec
-
     t = time.perf_counter()
+    status = _fragment_counter(fragment_progress)
     data, rep = codec.encode_animation(
-        anim, params, analysis=analysis, return_report=True, progress=_fragment_counter(fragment_progress),
-        **options,
+        anim, params, options, analysis=analysis, return_report=True, progress=status
     )
     seconds["encode"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -371,20 +368,14 @@ def _encode(anim, params, analysis, options: dict, seconds: dict, fragment_progr
     return _file_report(rep, options, kg), dec.animation.frames, data
 
 
-def _encode_streamed(source, params, output, options: dict, seconds: dict, progress, fragment_progress):
+def _encode_streamed(source, params, output, options, seconds: dict, progress, fragment_progress):
     """Encode a ``FrameSource`` straight to ``output``: ``(report, analysis)`` (see the module docstring,
     "Streaming"). The error figures are those of the decoded fragments, which the encoder decodes from
     the records it writes (or, when it did not, of the file decoded again fragment by fragment)."""
-    from . import codec
-
-    options = dict(options)
-    exact = options.pop("exact_attributes", False)
-    if "attributes" not in options:
-        options["attributes"] = codec.encode.attributes_section(source, exact=exact)
     _stage(progress, "encode")
     t = time.perf_counter()
     status = _fragment_counter(fragment_progress)
-    rep = codec.encode_stream(source, params, output, progress=status, **options)
+    rep = codec.encode_stream(source, params, output, options, progress=status)
     analysis = rep.pop("analysis")
     seconds["encode"] = time.perf_counter() - t
     _stage(progress, "metrics")
@@ -423,12 +414,7 @@ def _encode_streamed(source, params, output, options: dict, seconds: dict, progr
     return out, analysis
 
 
-def _file_report(rep: dict, options: dict, kg: float) -> dict:
-    from . import codec
-
-    rate = {
-        k: options[k] for k in ("target_kg", "target_bpvf", "step", "quality") if options.get(k) is not None
-    }
+def _file_report(rep: dict, options, kg: float) -> dict:
     file_report = {
         "path": None,
         "bytes": rep["bytes"],
@@ -437,8 +423,7 @@ def _file_report(rep: dict, options: dict, kg: float) -> dict:
         "step": rep["step"],
         "bit_planes": rep["planes"],
         "kg_error": kg,
-        "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
-        "time_transform": options.get("temporal", codec.encode.DEFAULT_TEMPORAL),
+        "options": options.as_dict(),
         "fragments": [
             {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
             for f in rep.get("fragments", ())
@@ -475,8 +460,6 @@ def prefix_bytes(source, *, max_bytes=None, bpvf=None, name: str = "file") -> in
     """The prefix length a ``max_bytes`` or ``bpvf`` request means (``source``: path or bytes); refuses
     one shorter than the header and side information (a prefix must hold everything before the
     coefficients)."""
-    from . import codec
-
     if max_bytes is not None and bpvf is not None:
         raise ParameterError("give max_bytes (--max-bytes) or bpvf (--bpvf), not both")
     if bpvf is not None and not bpvf > 0:
@@ -509,8 +492,6 @@ def decompress(
     one-file format by its suffix. ``fragment_progress(done, total)`` after each fragment decoded
     (from a file).
     """
-    from . import codec
-
     t0 = time.perf_counter()
     in_memory = isinstance(source, (bytes, bytearray, memoryview))
     src = bytes(source) if in_memory else mmc_path(source)

@@ -89,8 +89,8 @@ def _bytes(folder, name):
 @pytest.mark.slow
 def test_files_identical_for_1_and_2_workers_and_dask(library, tmp_path):
     good = [library / "wave", library / "fast"]
-    one = batch.batch(good, tmp_path / "w1", encode_options={"quality": 9})
-    two = batch.batch(good, tmp_path / "w2", encode_options={"quality": 9}, workers=2)
+    one = batch.batch(good, tmp_path / "w1", options=codec.EncodeOptions(quality=9))
+    two = batch.batch(good, tmp_path / "w2", options=codec.EncodeOptions(quality=9), workers=2)
     assert one["ok"] == two["ok"] == 2
     for name in ("wave", "fast"):
         assert _bytes(tmp_path / "w1", name) == _bytes(tmp_path / "w2", name)
@@ -98,7 +98,7 @@ def test_files_identical_for_1_and_2_workers_and_dask(library, tmp_path):
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
     ) as cluster, distributed.Client(cluster) as client:
-        dk = batch.batch(good, tmp_path / "dk", encode_options={"quality": 9}, scheduler=client)
+        dk = batch.batch(good, tmp_path / "dk", options=codec.EncodeOptions(quality=9), scheduler=client)
     assert dk["ok"] == 2
     for name in ("wave", "fast"):
         assert _bytes(tmp_path / "w1", name) == _bytes(tmp_path / "dk", name)

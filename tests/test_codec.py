@@ -15,7 +15,14 @@ from golden import make_golden
 from threadpoolctl import threadpool_limits
 
 from meshlab_motion import Animation, metrics
-from meshlab_motion.codec import bitstream, decode_bytes, decode_file, encode_animation, file_info
+from meshlab_motion.codec import (
+    EncodeOptions,
+    bitstream,
+    decode_bytes,
+    decode_file,
+    encode_animation,
+    file_info,
+)
 from meshlab_motion.codec.bitstream import ByteSource, read_container
 from meshlab_motion.codec.decode import V2File
 from meshlab_motion.errors import BitstreamError, ParameterError, UnsupportedVersionError
@@ -35,13 +42,15 @@ def params():
 
 @pytest.fixture(scope="module")
 def coded(wave, params):
-    data, rep = encode_animation(wave, params, step=2e-3, fragment_frames=4, return_report=True)
+    data, rep = encode_animation(
+        wave, params, EncodeOptions(step=2e-3, fragment_frames=4), return_report=True
+    )
     return data, rep
 
 
 def test_round_trip_fine_step_reaches_quantization_precision(wave, params):
     step = 1e-6
-    data = encode_animation(wave, params, step=step)
+    data = encode_animation(wave, params, EncodeOptions(step=step))
     dec = decode_bytes(data)
     err = np.abs(dec.animation.frames - wave.frames).max()
     # orthonormal transforms: the error per coordinate is bounded by the coefficients' errors
@@ -57,7 +66,7 @@ def test_round_trip_fine_step_reaches_quantization_precision(wave, params):
 
 @pytest.mark.parametrize("temporal", ["klt", "dct", "none"])
 def test_every_time_transform_round_trips(wave, params, temporal):
-    data = encode_animation(wave, params, step=1e-4, temporal=temporal)
+    data = encode_animation(wave, params, EncodeOptions(step=1e-4, temporal=temporal))
     dec = decode_bytes(data)
     assert {f["temporal"] for f in dec.fragments} == {{"klt": 2, "dct": 1, "none": 0}[temporal]}
     assert metrics.kg_error(wave.frames, dec.animation.frames) < 0.05
@@ -244,20 +253,20 @@ def test_frame_range_decodes_only_its_fragments(coded, wave, tmp_path):
 
 def test_target_kg_is_honoured(wave, params):
     for target in (1.0, 0.2):
-        data, rep = encode_animation(wave, params, target_kg=target, return_report=True)
+        data, rep = encode_animation(wave, params, EncodeOptions(target_kg=target), return_report=True)
         kg = metrics.kg_error(wave.frames, decode_bytes(data).animation.frames)
         assert kg <= target
         assert kg > 0.3 * target  # the step is not needlessly fine
         assert rep["kg"] == pytest.approx(kg)
     with pytest.raises(ParameterError, match="at most one"):
-        encode_animation(wave, params, target_kg=1.0, step=0.1)
+        encode_animation(wave, params, EncodeOptions(target_kg=1.0, step=0.1))
 
 
 def test_target_bpvf_is_honoured(wave, params):
-    data, rep = encode_animation(wave, params, target_bpvf=40.0, return_report=True)
+    data, rep = encode_animation(wave, params, EncodeOptions(target_bpvf=40.0), return_report=True)
     assert rep["bpvf"] <= 40.0 and len(data) * 8 / (wave.n_frames * wave.n_vertices) <= 40.0
     with pytest.raises(ParameterError, match="cannot be reached"):
-        encode_animation(wave, params, target_bpvf=0.5)
+        encode_animation(wave, params, EncodeOptions(target_bpvf=0.5))
 
 
 def test_cleaning_map_and_input_order_survive(params):
@@ -268,7 +277,7 @@ def test_cleaning_map_and_input_order_survive(params):
 
     Xc, fc, cl = clean_sequence(X0, faces0)
     anim = Animation(Xc, fc, names, cl)
-    dec = decode_bytes(encode_animation(anim, params, step=1e-6))
+    dec = decode_bytes(encode_animation(anim, params, EncodeOptions(step=1e-6)))
     a = dec.animation
     assert np.array_equal(a.faces, fc) and np.array_equal(a.cleaning.original_faces, faces0)
     assert np.array_equal(a.cleaning.to_clean, cl.to_clean)
@@ -402,9 +411,9 @@ def test_bad_calls():
         encode_animation(np.zeros((2, 3, 3)), Params())
     anim = make_golden.golden_animation()
     with pytest.raises(ParameterError, match="step"):
-        encode_animation(anim, make_golden.golden_params(), step=-1.0)
+        encode_animation(anim, make_golden.golden_params(), EncodeOptions(step=-1.0))
     with pytest.raises(ParameterError, match="temporal"):
-        encode_animation(anim, make_golden.golden_params(), temporal="wavelet")
+        encode_animation(anim, make_golden.golden_params(), EncodeOptions(temporal="wavelet"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -488,7 +497,9 @@ def test_cow_subset_round_trip_keeps_input_connectivity(cow_dir):
 
     anim = load_sequence(cow_dir, frames=16)
     assert not anim.cleaning.is_identity  # two vertices coincide
-    data, rep = encode_animation(anim, Params(clusters=1, segments=4), target_kg=0.5, return_report=True)
+    data, rep = encode_animation(
+        anim, Params(clusters=1, segments=4), EncodeOptions(target_kg=0.5), return_report=True
+    )
     dec = decode_bytes(data)
     a = dec.animation
     assert np.array_equal(a.cleaning.original_faces, anim.cleaning.original_faces)
@@ -503,9 +514,10 @@ def test_cow_subset_round_trip_keeps_input_connectivity(cow_dir):
 @pytest.mark.parametrize("k1", [0, 1, 3, 100])
 def test_decoder_matches_encoder_error_for_every_klt_column_count(wave, params, k1):
     from meshlab_motion.codec import encode as E
+    from meshlab_motion.codec import options as codec_options
     from meshlab_motion.codec.decode import decode_fragment
 
-    data = encode_animation(wave, params, step=1e-3, fragment_frames=12)
+    data = encode_animation(wave, params, EncodeOptions(step=1e-3, fragment_frames=12))
     f = V2File(ByteSource(data))
     ctx = E.FragmentContext(
         token=f"k1-test-{k1}",
@@ -515,8 +527,8 @@ def test_decoder_matches_encoder_error_for_every_klt_column_count(wave, params, 
         to_clean=wave.cleaning.to_clean,
         n_original=wave.n_vertices,
         temporal=bitstream.TEMPORAL_KLT,
-        rounding=E.DEFAULT_ROUNDING,
-        bias=E.DEFAULT_BIAS,
+        rounding=codec_options.DEFAULT_ROUNDING,
+        bias=codec_options.DEFAULT_BIAS,
         rate=E.Rate("step", 1e-3),
     )
     e = f.entries[0]

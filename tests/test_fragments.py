@@ -14,6 +14,7 @@ from conftest import assert_positions_close
 
 from meshlab_motion import Animation, metrics
 from meshlab_motion.codec import (
+    EncodeOptions,
     FrameSource,
     bitstream,
     decode_bytes,
@@ -48,7 +49,9 @@ def trot():
 
 @pytest.fixture(scope="module")
 def coded(trot):
-    return encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=16, return_report=True)
+    return encode_animation(
+        trot, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=16), return_report=True
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -106,7 +109,9 @@ def test_plan_splits_every_cluster_run():
 
 
 def test_fragment_frames_at_least_the_frame_count_gives_one_block(trot):
-    data, rep = encode_animation(trot, PARAMS, step=1e-3, fragment_frames=trot.n_frames, return_report=True)
+    data, rep = encode_animation(
+        trot, PARAMS, EncodeOptions(step=1e-3, fragment_frames=trot.n_frames), return_report=True
+    )
     assert rep["n_fragments"] == 1 and "shapes" not in rep["bytes_by_section"]
     assert len(file_info(data)["fragments"]) == 1
 
@@ -116,9 +121,9 @@ def test_fragments_respect_the_longest_length(coded, trot):
     lengths = [b - a for a, b in (f["frames"] for f in rep["fragments"])]
     assert max(lengths) <= 16 and sum(lengths) == trot.n_frames and len(lengths) == -(-trot.n_frames // 16)
     with pytest.raises(ParameterError, match="fragment_frames"):
-        encode_animation(trot, PARAMS, step=1e-3, fragment_frames=0)
+        encode_animation(trot, PARAMS, EncodeOptions(step=1e-3, fragment_frames=0))
     with pytest.raises(ParameterError, match="boundaries"):
-        encode_animation(trot, PARAMS, step=1e-3, boundaries="random")
+        encode_animation(trot, PARAMS, EncodeOptions(step=1e-3, boundaries="random"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -143,7 +148,7 @@ def test_stream_reads_frames_lazily_and_writes_the_same_file(trot, tmp_path, cod
     reader = CountingSource(trot.frames)
     src = FrameSource(reader, trot.n_frames, trot.faces, trot.names)
     out = tmp_path / "s.mmc"
-    rep = encode_stream(src, PARAMS, out, target_kg=0.5, fragment_frames=16)
+    rep = encode_stream(src, PARAMS, out, EncodeOptions(target_kg=0.5, fragment_frames=16))
     assert out.read_bytes() == data and rep["bytes"] == len(data)
     assert not list(tmp_path.glob(".*.tmp"))  # atomic: the temporary file was renamed
     # never more than a scan chunk or a fragment at a time; every frame read at most four times (shape
@@ -168,19 +173,19 @@ def test_stream_reads_frames_lazily_and_writes_the_same_file(trot, tmp_path, cod
             return len(b)
 
     sink = NoSeek()
-    encode_stream(src, PARAMS, sink, target_kg=0.5, fragment_frames=16)
+    encode_stream(src, PARAMS, sink, EncodeOptions(target_kg=0.5, fragment_frames=16))
     assert bytes(sink.buf) == data
 
 
 def test_frame_source_checks_what_it_reads(trot):
     src = FrameSource(lambda a, b: trot.frames[a:b, :-1], trot.n_frames, trot.faces, trot.names)
     with pytest.raises(Exception, match="shape"):
-        encode_stream(src, PARAMS, None, step=1e-3)
+        encode_stream(src, PARAMS, None, EncodeOptions(step=1e-3))
     bad = trot.frames.copy()
     bad[5, 3, 1] = np.nan
     src = FrameSource(lambda a, b: bad[a:b], trot.n_frames, trot.faces, trot.names)
     with pytest.raises(Exception, match="0006.obj"):
-        encode_stream(src, PARAMS, None, step=1e-3)
+        encode_stream(src, PARAMS, None, EncodeOptions(step=1e-3))
 
 
 def test_a_failed_stream_leaves_no_file(trot, tmp_path):
@@ -192,7 +197,9 @@ def test_a_failed_stream_leaves_no_file(trot, tmp_path):
     src = FrameSource(broken, trot.n_frames, trot.faces, trot.names)
     out = tmp_path / "x.mmc"
     with pytest.raises(OSError, match="disk gone"):
-        encode_stream(src, PARAMS, out, step=1e-3, fragment_frames=16, boundaries="fixed", shapes=0)
+        encode_stream(
+            src, PARAMS, out, EncodeOptions(step=1e-3, fragment_frames=16, boundaries="fixed", shapes=0)
+        )
     assert not out.exists() and not list(tmp_path.iterdir())
 
 
@@ -210,7 +217,9 @@ def test_target_kg_over_the_file_with_a_common_step(coded, trot):
         a, b = f["frames"]
         assert f["kg"] == pytest.approx(metrics.kg_error(trot.frames[a:b], dec[a:b]))
     # without shapes every fragment codes its residual: (nearly) one step for the whole file
-    _, rep = encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=16, shapes=0, return_report=True)
+    _, rep = encode_animation(
+        trot, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=16, shapes=0), return_report=True
+    )
     steps = [f["step"] for f in rep["fragments"]]
     assert max(steps) / min(steps) < 1.3 and rep["kg"] <= 0.5
     common = rep["choices"]["global_rate"]["common_step"]
@@ -219,7 +228,10 @@ def test_target_kg_over_the_file_with_a_common_step(coded, trot):
 
 def test_target_kg_per_fragment(trot):
     data, rep = encode_animation(
-        trot, PARAMS, target_kg=0.5, fragment_frames=16, rate_scope="fragment", return_report=True
+        trot,
+        PARAMS,
+        EncodeOptions(target_kg=0.5, fragment_frames=16, rate_scope="fragment"),
+        return_report=True,
     )
     dec = decode_bytes(data).animation.frames
     assert metrics.kg_error(trot.frames, dec) <= 0.5
@@ -228,7 +240,7 @@ def test_target_kg_per_fragment(trot):
         assert metrics.kg_error(trot.frames[a:b], dec[a:b]) <= 0.5 + 1e-9
     assert "global_rate" not in rep["choices"]
     with pytest.raises(ParameterError, match="rate_scope"):
-        encode_animation(trot, PARAMS, target_kg=0.5, rate_scope="frame")
+        encode_animation(trot, PARAMS, EncodeOptions(target_kg=0.5, rate_scope="frame"))
 
 
 def test_rate_control_reuses_the_transform(trot, monkeypatch):
@@ -240,27 +252,29 @@ def test_rate_control_reuses_the_transform(trot, monkeypatch):
     _, rep = encode_animation(
         trot,
         PARAMS,
-        target_kg=0.5,
-        fragment_frames=24,
-        boundaries="fixed",
-        shapes=0,
-        rate_scope="fragment",
+        EncodeOptions(target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0, rate_scope="fragment"),
         return_report=True,
     )
     evals = sum(len(r["kg_evaluations"]) for r in rep["rate_search"])
     assert evals > 3 * rep["n_fragments"]  # many steps tried ...
     assert calls == [24, 24, 24]  # ... one spatial transform per fragment
     calls.clear()  # global: the first pass (the error curves) keeps its coders for the second
-    encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0)
+    encode_animation(
+        trot, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0)
+    )
     assert calls == [24, 24, 24]
     calls.clear()  # ... only while they fit in the cache
     monkeypatch.setattr(E, "CODER_CACHE_BYTES", 0)
-    encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0)
+    encode_animation(
+        trot, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=24, boundaries="fixed", shapes=0)
+    )
     assert calls == [24, 24, 24] * 2
 
 
 def test_target_bpvf_with_fragments(trot):
-    data, rep = encode_animation(trot, PARAMS, target_bpvf=3.0, fragment_frames=16, return_report=True)
+    data, rep = encode_animation(
+        trot, PARAMS, EncodeOptions(target_bpvf=3.0, fragment_frames=16), return_report=True
+    )
     assert 8 * len(data) / (trot.n_frames * trot.n_vertices) <= 3.0
     assert rep["bpvf"] > 2.0  # the budget is used
 
@@ -304,7 +318,7 @@ def test_iter_decode_yields_fragment_by_fragment(coded, tmp_path):
 
 def test_progressive_budget_is_shared_by_every_fragment(trot):
     # without shapes every fragment codes bit-planes (with them, the shapes alone may meet the target)
-    data = encode_animation(trot, PARAMS, target_kg=0.5, fragment_frames=16, shapes=0)
+    data = encode_animation(trot, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=16, shapes=0))
     side = file_info(data)["side_info_bytes"]
     half = decode_bytes(data, max_bytes=side + (len(data) - side) // 2)
     planes = [p for p in half.planes_decoded if p is not None]
@@ -343,9 +357,11 @@ def test_a_corrupt_fragment_on_disk_fails_only_its_frames(coded, tmp_path):
 
 def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     slow = creature(96, 48.0)
-    with_shapes, r1 = encode_animation(slow, PARAMS, target_kg=0.3, fragment_frames=16, return_report=True)
+    with_shapes, r1 = encode_animation(
+        slow, PARAMS, EncodeOptions(target_kg=0.3, fragment_frames=16), return_report=True
+    )
     without, r0 = encode_animation(
-        slow, PARAMS, target_kg=0.3, fragment_frames=16, shapes=0, return_report=True
+        slow, PARAMS, EncodeOptions(target_kg=0.3, fragment_frames=16, shapes=0), return_report=True
     )
     assert r1["shapes"] > 0 and "shapes" in r1["bytes_by_section"]
     assert len(with_shapes) < 0.9 * len(without)
@@ -363,7 +379,7 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
 
 def test_shapes_section_corruption_is_a_bitstream_error():
     slow = creature(64, 48.0)
-    data = encode_animation(slow, PARAMS, target_kg=0.3, fragment_frames=16)
+    data = encode_animation(slow, PARAMS, EncodeOptions(target_kg=0.3, fragment_frames=16))
     s = bitstream.read_container(data)[bitstream.SECTION_SHAPES]
     d = bytearray(data)
     d[s.offset + s.length // 2] ^= 1
@@ -380,7 +396,7 @@ def test_shapes_section_corruption_is_a_bitstream_error():
 def test_output_is_byte_identical_for_any_worker_count_and_dask(trot, coded):
     data, _ = coded
     kw = dict(target_kg=0.5, fragment_frames=16)
-    assert encode_animation(trot, PARAMS, workers=2, **kw) == data
+    assert encode_animation(trot, PARAMS, EncodeOptions(workers=2, **kw)) == data
     distributed = pytest.importorskip("distributed")
     with (
         distributed.LocalCluster(
@@ -388,25 +404,25 @@ def test_output_is_byte_identical_for_any_worker_count_and_dask(trot, coded):
         ) as c,
         distributed.Client(c) as client,
     ):
-        assert encode_animation(trot, PARAMS, scheduler=client, **kw) == data
-        assert encode_animation(trot, PARAMS, scheduler=c.scheduler_address, **kw) == data
+        assert encode_animation(trot, PARAMS, EncodeOptions(scheduler=client, **kw)) == data
+        assert encode_animation(trot, PARAMS, EncodeOptions(scheduler=c.scheduler_address, **kw)) == data
 
 
 def test_workers_and_scheduler_are_validated(trot, monkeypatch):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ParameterError, match="workers"):
-            encode_animation(trot, PARAMS, step=1e-3, workers=bad)
+            encode_animation(trot, PARAMS, EncodeOptions(step=1e-3, workers=bad))
     with pytest.raises(ParameterError, match="not both"):
-        encode_animation(trot, PARAMS, step=1e-3, workers=2, scheduler="tcp://127.0.0.1:1")
+        encode_animation(trot, PARAMS, EncodeOptions(step=1e-3, workers=2, scheduler="tcp://127.0.0.1:1"))
     monkeypatch.setitem(sys.modules, "dask.distributed", None)  # as if the extra were not installed
     monkeypatch.setitem(sys.modules, "distributed", None)
     with pytest.raises(ParameterError, match=r'the "dask" extra .*pip install "meshlab-motion\[dask\]"'):
-        encode_animation(trot, PARAMS, step=1e-3, scheduler="tcp://127.0.0.1:1")
+        encode_animation(trot, PARAMS, EncodeOptions(step=1e-3, scheduler="tcp://127.0.0.1:1"))
 
 
 def test_decoding_time_grows_with_the_frames_asked_for(tmp_path):
     long = creature(192, 24.0, freq=6)
-    data = encode_animation(long, PARAMS, step=2e-3, fragment_frames=16, shapes=0)
+    data = encode_animation(long, PARAMS, EncodeOptions(step=2e-3, fragment_frames=16, shapes=0))
     path = tmp_path / "long.mmc"
     path.write_bytes(data)
 
@@ -427,17 +443,21 @@ def test_attributes_section_is_stored_once_and_returned():
     from meshlab_motion.exchange import load_sequence
 
     anim = load_sequence(Path(__file__).parent / "data" / "blender-quads")
-    section = attributes_section(anim)
-    data = encode_animation(anim, PARAMS, step=1e-3, fragment_frames=4, attributes=section)
+    section = attributes_section(anim)  # from the animation's surface: what every front end stores
+    data = encode_animation(anim, PARAMS, EncodeOptions(step=1e-3, fragment_frames=4))
     secs = bitstream.read_container(data)
     assert section and secs[bitstream.SECTION_ATTRIBUTES].data == section
     assert sum(section in data[i : i + len(section)] for i in range(len(data) - len(section) + 1)) == 1
     part = decode_bytes(data, frames="5:6")
     assert part.attributes == section and part.animation.surface is not None
     assert part.animation.surface.face_sizes.tolist() == anim.surface.face_sizes.tolist()
-    assert decode_bytes(encode_animation(creature(8, 4), PARAMS, step=1e-3)).attributes is None
-    with pytest.raises(ParameterError, match="attributes"):
-        encode_animation(anim, PARAMS, step=1e-3, attributes="text")
+    assert decode_bytes(encode_animation(creature(8, 4), PARAMS, EncodeOptions(step=1e-3))).attributes is None
+    exact = attributes_section(anim, exact=True)
+    assert exact != section  # UVs bit-exact: another section, and the one the option stores
+    options = EncodeOptions(step=1e-3, fragment_frames=4, exact_attributes=True)
+    rep = encode_stream(FrameSource.from_animation(anim), PARAMS, None, options)
+    secs = bitstream.read_container(rep["data"])
+    assert secs[bitstream.SECTION_ATTRIBUTES].data == exact  # a frame source keeps its surface too
 
 
 def test_iter_decode_of_a_version_1_file_is_one_item():

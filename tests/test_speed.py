@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from golden import make_golden
 
-from meshlab_motion.codec import bitplane, encode
+from meshlab_motion.codec import EncodeOptions, bitplane, encode
+from meshlab_motion.codec import options as codec_options
 from meshlab_motion.codec.entropy import LEVEL_P, LEVELS, StreamReader, StreamWriter, binary_levels
 from meshlab_motion.codec.quantize import dequantize, quantize
 from meshlab_motion.method import Params
@@ -176,10 +177,10 @@ def test_encoder_bytes_do_not_depend_on_thread_count(threads):
     params = Params(clusters=2, segments=3, max_segment_vertices=60)
     forget()
     with threadpool_limits(1):
-        one = encode.encode_animation(anim, params, target_kg=0.5)
+        one = encode.encode_animation(anim, params, EncodeOptions(target_kg=0.5))
     forget()
     with threadpool_limits(threads):
-        other = encode.encode_animation(anim, params, target_kg=0.5)
+        other = encode.encode_animation(anim, params, EncodeOptions(target_kg=0.5))
     assert one == other
 
 
@@ -278,8 +279,8 @@ def _big_wave_coder(shapes_like_zero=False):
         to_clean=np.asarray(src.cleaning.to_clean, dtype=np.int64),
         n_original=X.shape[1],
         temporal=bitstream.TEMPORAL_KLT,
-        rounding=encode.DEFAULT_ROUNDING,
-        bias=encode.DEFAULT_BIAS,
+        rounding=codec_options.DEFAULT_ROUNDING,
+        bias=codec_options.DEFAULT_BIAS,
         rate=encode.Rate("kg", 0.2),
     )
     return encode.FragmentCoder(ctx, 0, 0, X, np.zeros((10, 0, 3)), 0)
@@ -307,7 +308,9 @@ def test_kg_target_is_met_and_the_search_uses_few_exact_measures():
     X = X + 1e-3 * np.random.default_rng(4).normal(size=X.shape)
     anim = Animation(X, faces, names)
     params = Params(**encode.RECOMMENDED_PARAMS)
-    data, rep = encode.encode_animation(anim, params, target_kg=0.3, fragment_frames=20, return_report=True)
+    data, rep = encode.encode_animation(
+        anim, params, EncodeOptions(target_kg=0.3, fragment_frames=20), return_report=True
+    )
     assert rep["kg"] <= 0.3
     assert rep["kg"] > 0.29  # the budget is used
     for rs in rep["rate_search"]:
@@ -325,7 +328,7 @@ def test_bases_are_built_once_for_the_encoder_and_the_check_decode(monkeypatch):
     decode.clear_caches()
     gft.clear_recent_bases()
     anim = make_golden.golden_animation()
-    data = encode.encode_animation(anim, make_golden.golden_params(), target_kg=0.5)
+    data = encode.encode_animation(anim, make_golden.golden_params(), EncodeOptions(target_kg=0.5))
     n = len(calls)  # one per segmentation
     assert n >= 1
     decode._SHARED_CACHE.clear()  # the parsed side information forgotten, not the bases

@@ -14,6 +14,7 @@ import pytest
 from meshes import grid, write_wave
 
 from meshlab_motion import exchange, metrics, pipeline
+from meshlab_motion.codec import EncodeOptions
 from meshlab_motion.errors import SequenceError
 from meshlab_motion.exchange.store import COLUMN_CHUNK, FrameStore
 from meshlab_motion.sequence import FrameSource
@@ -87,16 +88,16 @@ def test_non_finite_frame_is_named_and_nothing_is_written(tmp_path):
     (src / "6.obj").write_text("\n".join(text) + "\n")
     out = tmp_path / "w.mmc"
     with pytest.raises(SequenceError, match=r"6\.obj \(frame 6\): non-finite coordinate at vertex 4"):
-        pipeline.compress(src, out, encode_options={"target_kg": 0.5})
+        pipeline.compress(src, out, options=EncodeOptions(target_kg=0.5))
     assert not out.exists() and list(tmp_path.iterdir()) == [src]
 
 
 def test_streamed_compress_writes_the_in_memory_file_and_figures(tmp_path):
     src = welded_sheet(tmp_path / "w", n_frames=30)
     opts = {"target_kg": 0.5, "fragment_frames": 8}
-    res = pipeline.compress(src, tmp_path / "a.mmc", encode_options=opts)
+    res = pipeline.compress(src, tmp_path / "a.mmc", options=EncodeOptions(**opts))
     assert res.report["streamed"] is True and res.frames is None
-    mem = pipeline.run(exchange.load_sequence(src), encode_options=opts, file=True)
+    mem = pipeline.run(exchange.load_sequence(src), options=EncodeOptions(**opts), file=True)
     assert (tmp_path / "a.mmc").read_bytes() == mem.data
     for key in ("kg_error", "rmse", "rmse_rel", "max_error", "bbox_diagonal"):
         assert res.report[key] == pytest.approx(mem.report[key], rel=1e-12), key
@@ -104,7 +105,9 @@ def test_streamed_compress_writes_the_in_memory_file_and_figures(tmp_path):
     assert res.report["file"]["bytes"] == len(mem.data)
     assert res.report["cleaning"] == mem.report["cleaning"]
     # --reconstruct needs the frames in memory: the same file again
-    res2 = pipeline.compress(src, tmp_path / "b.mmc", encode_options=opts, reconstruct=tmp_path / "r")
+    res2 = pipeline.compress(
+        src, tmp_path / "b.mmc", options=EncodeOptions(**opts), reconstruct=tmp_path / "r"
+    )
     assert "streamed" not in res2.report and (tmp_path / "b.mmc").read_bytes() == mem.data
 
 
@@ -118,7 +121,7 @@ def test_streaming_reads_at_most_a_fragment_at_a_time(tmp_path, monkeypatch):
         return real(self, start, stop)
 
     monkeypatch.setattr(FrameStore, "read", spy)
-    res = pipeline.compress(src, tmp_path / "w.mmc", encode_options={"target_kg": 0.5, "fragment_frames": 8})
+    res = pipeline.compress(src, tmp_path / "w.mmc", options=EncodeOptions(target_kg=0.5, fragment_frames=8))
     assert res.report["file"]["fragments"] and len(res.report["file"]["fragments"]) == 5
     # fragments of 8 frames; the cleaning gathers trajectories COLUMN_CHUNK frames at a time
     assert spans and max(spans) <= max(8, COLUMN_CHUNK)
@@ -154,7 +157,7 @@ def test_cli_fragment_bar_is_quiet_when_piped(tmp_path):
 
 def test_decompress_reports_every_fragment_it_decodes(tmp_path):
     src = write_wave(tmp_path / "wave", n_frames=20)
-    pipeline.compress(src, tmp_path / "w.mmc", encode_options={"target_kg": 0.5, "fragment_frames": 5})
+    pipeline.compress(src, tmp_path / "w.mmc", options=EncodeOptions(target_kg=0.5, fragment_frames=5))
     calls = []
 
     def note(done, total):
@@ -171,8 +174,11 @@ def test_compress_reports_fragments_measured_coded_and_checked(tmp_path):
     src = write_wave(tmp_path / "wave", n_frames=20)
     calls = []
     pipeline.compress(
-        src, tmp_path / "w.mmc", encode_options={"target_kg": 0.5, "fragment_frames": 5},
-        fragment_progress=lambda d, t: calls.append((d, t)),
+        src,
+        tmp_path / "w.mmc",
+        options=EncodeOptions(target_kg=0.5, fragment_frames=5),
+        fragment_progress=lambda d,
+        t: calls.append((d, t)),
     )
     passes = [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert calls == passes * 2  # the global rate pass, coding (each fragment decoded as it is coded)
@@ -206,6 +212,10 @@ def test_a_failure_while_streaming_leaves_the_old_file_and_no_temporary(tmp_path
     out.parent.mkdir()
     out.write_bytes(b"old")
     with pytest.raises(SequenceError, match="disk went away"):
-        encode_stream(broken, Params(clusters=1, segments=1), out, target_kg=0.5, fragment_frames=5,
-                      rate_scope="fragment")
+        encode_stream(
+            broken,
+            Params(clusters=1, segments=1),
+            out,
+            EncodeOptions(target_kg=0.5, fragment_frames=5, rate_scope="fragment"),
+        )
     assert out.read_bytes() == b"old" and [p.name for p in out.parent.iterdir()] == ["w.mmc"]

@@ -11,6 +11,7 @@ import pytest
 from meshes import grid
 
 from meshlab_motion import exchange
+from meshlab_motion.codec import EncodeOptions
 from meshlab_motion.errors import ParameterError, SequenceError
 from meshlab_motion.exchange.load import read_raw
 from meshlab_motion.exchange.write import write_sequence
@@ -241,7 +242,7 @@ def test_obj_usd_mmc_usd_obj_triangles(tmp_path):
     write_sequence(tmp_path / "a.usdc", anim)
     a2 = exchange.load_sequence(tmp_path / "a.usdc")
     assert a2.names == tuple(names)
-    data = codec.encode_animation(a2, method.Params(clusters=1, segments=1), quality=12)
+    data = codec.encode_animation(a2, method.Params(clusters=1, segments=1), EncodeOptions(quality=12))
     dec = codec.decode_bytes(data).animation
     assert dec.names == tuple(names)
     write_sequence(tmp_path / "b.usda", dec)

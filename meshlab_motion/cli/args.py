@@ -2,8 +2,8 @@
 
 One place defines INPUT / ``--frames`` / ``--max-vertices``, the method's parameters (everything in
 ``method.Params``) and the compressed file's rate control, and turns parsed arguments into the library's
-values (:func:`params_from_args`, :func:`encode_options`, :func:`load_options`), so the front ends cannot
-drift apart.
+values (:func:`params_from_args`, :func:`encode_options`, :func:`load_options`) once, so the front ends
+cannot drift apart.
 
 One-file inputs and outputs
     :func:`add_format_arguments` (part of :func:`add_input_arguments`) adds ``--prim PATH`` and
@@ -229,7 +229,14 @@ class FrameProgress:
 
 def add_rate_arguments(p) -> None:
     """Rate control of the compressed file (``-o``): at most one of the four."""
-    from ..codec.encode import DEFAULT_QUALITY, DEFAULT_TEMPORAL, TEMPORAL_IDS
+    from ..codec.options import (
+        BOUNDARIES,
+        DEFAULT_BOUNDARIES,
+        DEFAULT_FRAGMENT_FRAMES,
+        DEFAULT_QUALITY,
+        DEFAULT_TEMPORAL,
+        TEMPORAL_IDS,
+    )
 
     g = p.add_argument_group("compressed file (-o)")
     r = g.add_mutually_exclusive_group()
@@ -263,9 +270,6 @@ def add_rate_arguments(p) -> None:
         default=DEFAULT_TEMPORAL,
         help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
     )
-    from ..codec.encode import DEFAULT_BOUNDARIES, DEFAULT_FRAGMENT_FRAMES
-    from ..codec.fragments import BOUNDARIES
-
     g.add_argument(
         "--fragment-frames",
         type=int,
@@ -287,19 +291,20 @@ def add_rate_arguments(p) -> None:
     )
 
 
-def rate_options(args) -> dict:
-    """The rate-control keywords of ``codec.encode_animation`` given on the command line."""
-    out = {k: getattr(args, k, None) for k in ("step", "quality", "target_kg", "target_bpvf")}
-    out = {k: v for k, v in out.items() if v is not None}
-    if getattr(args, "time_transform", None) is not None:
-        out["temporal"] = args.time_transform
-    if getattr(args, "exact_attributes", False):
-        out["exact_attributes"] = True
-    if getattr(args, "fragment_frames", None) is not None:
-        out["fragment_frames"] = args.fragment_frames
-    if getattr(args, "fragment_boundaries", None) is not None:
-        out["boundaries"] = args.fragment_boundaries
-    return out
+def encode_options(args, *, parallel: bool = True):
+    """The ``codec.EncodeOptions`` of the command line's codec flags (rate target, ``--time-transform``,
+    ``--fragment-frames``, ``--fragment-boundaries``, ``--exact-attributes`` and, with ``parallel``,
+    ``--workers``/``--scheduler``), built and checked once; an error names the flag
+    (``--target-kg must be a positive number, got -1``)."""
+    from ..codec.options import RATE_KINDS, options_from_flags
+
+    names = {"time_transform": "temporal", "fragment_frames": "fragment_frames",
+             "fragment_boundaries": "boundaries", "exact_attributes": "exact_attributes"}
+    if parallel:
+        names.update(workers="workers", scheduler="scheduler")
+    values = {k: getattr(args, k, None) for k in RATE_KINDS}
+    values.update({option: getattr(args, arg, None) for arg, option in names.items()})
+    return options_from_flags(**{k: v for k, v in values.items() if v is not None})
 
 
 def add_parallel_arguments(p, what: str = "fragments") -> None:
@@ -312,16 +317,6 @@ def add_parallel_arguments(p, what: str = "fragments") -> None:
         metavar="ADDRESS",
         help=f"code {what} on a Dask cluster (tcp://host:8786); needs pip install 'meshlab-motion[dask]'",
     )
-
-
-def parallel_options(args) -> dict:
-    """``workers``/``scheduler`` given on the command line (for ``codec.encode_animation``)."""
-    out = {}
-    if getattr(args, "workers", None) is not None:
-        out["workers"] = args.workers
-    if getattr(args, "scheduler", None) is not None:
-        out["scheduler"] = args.scheduler
-    return out
 
 
 def load_options(args) -> dict:

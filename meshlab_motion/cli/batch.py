@@ -17,8 +17,8 @@ from .args import (
     add_method_arguments,
     add_parallel_arguments,
     add_rate_arguments,
+    encode_options,
     params_from_args,
-    rate_options,
 )
 
 
@@ -26,6 +26,7 @@ def run_batch(args) -> int:
     from .. import batch
 
     params = params_from_args(args, FILE_DEFAULTS)
+    options = encode_options(args, parallel=False)  # --workers/--scheduler run sequences, not fragments
     total = {"n": 0}
 
     def done(i, row):
@@ -38,7 +39,7 @@ def run_batch(args) -> int:
         args.inputs,
         args.output,
         params=params,
-        encode_options=rate_options(args),
+        options=options,
         workers=1 if args.workers is None else args.workers,
         scheduler=args.scheduler,
         overwrite=args.overwrite,

@@ -22,11 +22,10 @@ from .args import (
     add_method_arguments,
     add_parallel_arguments,
     add_rate_arguments,
+    encode_options,
     input_source,
     load_options,
-    parallel_options,
     params_from_args,
-    rate_options,
 )
 
 __all__ = [
@@ -88,7 +87,8 @@ def run_compress(args) -> int:
     from .. import pipeline
 
     file_mode = getattr(args, "output", None) is not None
-    params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad parameters fail first
+    params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad values fail first
+    options = encode_options(args) if file_mode else None
     frames_bar = FrameProgress(enabled=False if args.quiet else None, desc="loading")
     fragments_bar = FrameProgress(enabled=False if args.quiet else None, desc="fragments", unit="fragment")
     bar = StageProgress(
@@ -100,7 +100,7 @@ def run_compress(args) -> int:
             input_source(args),
             args.output,
             params=params,
-            encode_options={**rate_options(args), **parallel_options(args)} if file_mode else None,
+            options=options,
             reconstruct=args.reconstruct,
             report=args.report,
             overwrite=args.overwrite,

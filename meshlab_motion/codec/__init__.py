@@ -1,11 +1,12 @@
 """Real compressed files (``.mmc``): fragments, quantization, embedded bit-plane coding, container, decoder.
 
-``encode_animation(anim, params, ...) -> bytes`` writes a self-contained file (format version 2:
+``encode_animation(anim, params, options) -> bytes`` writes a self-contained file (format version 2:
 temporal fragments, each decodable on its own); ``encode_stream(source, params, output)`` does the same
-reading frames fragment by fragment and writing the file as it goes (``workers=`` local processes,
-``scheduler=`` a Dask cluster). ``decode_bytes(data)`` / ``decode_file(path, frames=...)`` rebuild the
-animation (only the fragments holding the frames asked for), ``iter_decode(path)`` fragment by
-fragment; ``file_info(data)`` lists the header, sections and fragments. Version-1 files are still
+reading frames fragment by fragment and writing the file as it goes; ``options`` is one
+:class:`EncodeOptions` (rate target, fragments, shapes, ``workers`` local processes or a Dask
+``scheduler``, ...), checked when built. ``decode_bytes(data)`` / ``decode_file(path, frames=...)``
+rebuild the animation (only the fragments holding the frames asked for), ``iter_decode(path)``
+fragment by fragment; ``file_info(data)`` lists the header, sections and fragments. Version-1 files are still
 read. The format is specified field by field in ``docs/bitstream.md``.
 """
 
@@ -15,17 +16,17 @@ from pathlib import Path
 
 from .bitstream import FORMAT_VERSION, MAGIC, READ_VERSIONS
 from .decode import CodedLabels, Decoded, decode_bytes, decode_file, file_info, iter_decode
-from .encode import (
+from .encode import bpvf, encode_animation, encode_stream
+from .fragments import FrameSource
+from .options import (
     DEFAULT_BOUNDARIES,
     DEFAULT_FRAGMENT_FRAMES,
     DEFAULT_QUALITY,
     DEFAULT_SHAPES,
     RECOMMENDED_PARAMS,
-    bpvf,
-    encode_animation,
-    encode_stream,
+    EncodeOptions,
+    RateTarget,
 )
-from .fragments import FrameSource
 
 
 def read_file(path) -> bytes:
@@ -49,7 +50,9 @@ __all__ = [
     "READ_VERSIONS",
     "CodedLabels",
     "Decoded",
+    "EncodeOptions",
     "FrameSource",
+    "RateTarget",
     "bpvf",
     "decode_bytes",
     "decode_file",

@@ -464,6 +464,12 @@ _FRAG_HEAD = struct.Struct("<4sIIIdHHBBBBHHIII")
 FRAGMENT_HEAD_SIZE = _FRAG_HEAD.size
 
 
+def header_fraction(x: float) -> float:
+    """``x`` as a fragment head (or the SHAPES section) stores it, a multiple of 2**-16 (the quantizer's
+    rounding and bias): the value encoder and decoder both use."""
+    return round(float(x) * 65536) / 65536
+
+
 def _head_fields(h: FragmentHead) -> tuple:
     return (
         FRAGMENT_MAGIC,

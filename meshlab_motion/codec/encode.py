@@ -63,7 +63,6 @@ from .bitstream import (
     TABLE_ENTRY_SIZE,
     TEMPORAL_DCT,
     TEMPORAL_KLT,
-    TEMPORAL_NONE,
     TRAILER_SIZE,
     ContainerWriter,
     FragmentHead,
@@ -74,6 +73,14 @@ from .bitstream import (
 )
 from .connectivity import encode_faces
 from .entropy import write_uvarints
+from .options import (  # noqa: F401 (the defaults, where they were)
+    DEFAULT_BOUNDARIES,
+    DEFAULT_FRAGMENT_FRAMES,
+    DEFAULT_QUALITY,
+    DEFAULT_SHAPES,
+    RECOMMENDED_PARAMS,
+    EncodeOptions,
+)
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .records import (
     encode_cleaning,
@@ -94,36 +101,6 @@ from .transform import (
     temporal_basis,
 )
 
-DEFAULT_QUALITY = 11.0
-
-#: Method parameters ``compress -o`` uses unless given: one temporal cluster (one temporal KLT per
-#: fragment compacts the motion better than three clusters), one k-means segment split into connected
-#: pieces of at most 1000 vertices. Measured with benchmarks/rd.py (version 1, one block): horse-gallop
-#: 1.485 bpvf at KG 0.2 %, cow 1.866 bpvf at KG 0.5 %, against 2.119 and 2.138 with the method's defaults.
-RECOMMENDED_PARAMS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
-
-#: Longest fragment (frames). Measured in benchmarks/fragments.py: see docs/codec.md.
-DEFAULT_FRAGMENT_FRAMES = 64
-#: Where fragment boundaries go: "motion" (curvature/torsion) or "fixed" (equal lengths). Equal lengths
-#: measured as small or smaller on the tuning sequences and need no pass over the frames before coding.
-DEFAULT_BOUNDARIES = "fixed"
-#: Most shared shapes (0: none); whether they are used and their precision is chosen by measured size
-#: on the first fragment. Measured in benchmarks/fragments.py: see docs/codec.md.
-DEFAULT_SHAPES = 32
-#: ``target_kg`` over the whole file with a common step ("global", two passes) or per fragment.
-RATE_SCOPES = ("global", "fragment")
-DEFAULT_RATE_SCOPE = "global"
-
-
-def header_fraction(x: float) -> float:
-    """``x`` as the header stores it (a multiple of 2**-16): encoder and decoder use this value."""
-    return round(float(x) * 65536) / 65536
-
-
-DEFAULT_ROUNDING = header_fraction(0.15)
-DEFAULT_BIAS = header_fraction(0.45)
-TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
-DEFAULT_TEMPORAL = "klt"
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
 KLT_LEAKAGE_CHOICES = (0.3, 0.6)
 #: Besides the shapes that alone rebuild the sampled frames at the target KG, finer ones (at this
@@ -937,26 +914,6 @@ def bpvf(n_bytes: int, n_frames: int, n_vertices: int) -> float:
     return 8.0 * n_bytes / (n_frames * n_vertices)
 
 
-def _check_rate_args(step, quality, target_kg, target_bpvf):
-    given = [
-        n
-        for n, v in (
-            ("step", step),
-            ("quality", quality),
-            ("target_kg", target_kg),
-            ("target_bpvf", target_bpvf),
-        )
-        if v is not None
-    ]
-    if len(given) > 1:
-        raise ParameterError(f"give at most one of step, quality, target_kg, target_bpvf (got {given})")
-    for name, v in (("step", step), ("target_kg", target_kg), ("target_bpvf", target_bpvf)):
-        if v is not None and not (np.isfinite(v) and v > 0):
-            raise ParameterError(f"{name} must be a positive number, got {v}")
-    if quality is not None and not (np.isfinite(quality) and 0 <= quality <= 40):
-        raise ParameterError(f"quality must be in [0, 40], got {quality}")
-
-
 def sample_shapes(samples: np.ndarray, bases: list, r: int) -> np.ndarray:
     """The top ``r`` principal shapes ``(r, N, 3)`` of sampled frames ``(m, N, 3)`` in the GFT domain,
     RMS-scaled (``sigma_j v_j / sqrt(m)``: a frame is about ``sum_j w_j Z_j`` with weights of order 1),
@@ -1014,33 +971,12 @@ class _Plan:
     log: dict = field(default_factory=dict)
 
 
-def _prepare(
-    source: fr.FrameSource,
-    params,
-    *,
-    step,
-    quality,
-    target_kg,
-    target_bpvf,
-    analysis,
-    temporal,
-    rounding,
-    bias,
-    fragment_frames,
-    boundaries,
-    shapes,
-    attributes,
-    klt_search,
-    progress,
-) -> _Plan:
-    if temporal not in TEMPORAL_IDS:
-        raise ParameterError(f"temporal transform must be one of {sorted(TEMPORAL_IDS)}, got {temporal!r}")
-    tid = TEMPORAL_IDS[temporal]
-    fr.check_plan_args(fragment_frames, boundaries)
-    if isinstance(shapes, bool) or not isinstance(shapes, (int, np.integer)) or not 0 <= shapes <= 256:
-        raise ParameterError(f"shapes must be an integer in [0, 256], got {shapes!r}")
-    if attributes is not None and not isinstance(attributes, (bytes, bytearray)):
-        raise ParameterError("attributes must be the bytes of an ATTRIBUTES section")
+def _prepare(source: fr.FrameSource, params, options: EncodeOptions, *, analysis, progress) -> _Plan:
+    tid = options.temporal_id
+    fragment_frames, boundaries, shapes = options.fragment_frames, options.boundaries, options.shapes
+    rounding, bias, rate_target = options.rounding, options.bias, options.rate
+    fr.check_fits(source, params, analysis)  # before any frame is read
+    attributes = attributes_section(source, exact=options.exact_attributes)
     sec: dict = {}
     log: dict = {}
     F, N = source.n_frames, source.n_vertices
@@ -1049,7 +985,7 @@ def _prepare(
         boundaries == "motion" and F > fragment_frames
     )
     need_samples = (shapes > 0 and F > fragment_frames) or (analysis is None and params.segments > 1)
-    need_box = step is None and target_kg is None and target_bpvf is None
+    need_box = rate_target.kind == "quality"
     scanned = None
     if need_motion or need_box:
         scanned = fr.scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
@@ -1086,15 +1022,15 @@ def _prepare(
     if attributes:
         sections.append((SECTION_ATTRIBUTES, bytes(attributes)))
     # rate control of the fragments
-    if target_kg is not None:
-        rate = Rate("kg", float(target_kg))
-    elif target_bpvf is not None:
+    target_bpvf = rate_target.value if rate_target.kind == "target_bpvf" else None
+    if rate_target.kind == "target_kg":
+        rate = Rate("kg", rate_target.value)
+    elif rate_target.kind == "target_bpvf":
         rate = Rate("bytes", 0.0)  # filled in below, once the side information is known
+    elif rate_target.kind == "quality":
+        rate = Rate("step", max(scanned.diagonal, 1e-300) * 2.0**-rate_target.value)
     else:
-        if step is None:
-            diag = max(scanned.diagonal, 1e-300)
-            step = diag * 2.0 ** -(DEFAULT_QUALITY if quality is None else quality)
-        rate = Rate("step", float(step))
+        rate = Rate("step", rate_target.value)
     frags = ca.fragments()
     header = SequenceHeader(
         n_frames=F,
@@ -1134,7 +1070,7 @@ def _prepare(
         rounding=rounding,
         bias=bias,
         rate=rate,
-        klt_search=klt_search,
+        klt_search=options.klt_search,
     )
     if shapes > 0 and len(seg) == 1 and len(frags) > 1:
         Z, Cs = sample_shapes(scanned.samples, shared_state(ctx).bases_of(0), shapes)
@@ -1271,27 +1207,7 @@ def _choose_shapes(ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, lo
 
 
 def encode_stream(
-    source,
-    params,
-    output=None,
-    *,
-    step: float | None = None,
-    quality: float | None = None,
-    target_kg: float | None = None,
-    target_bpvf: float | None = None,
-    analysis=None,
-    temporal: str = DEFAULT_TEMPORAL,
-    rounding: float = DEFAULT_ROUNDING,
-    bias: float = DEFAULT_BIAS,
-    fragment_frames: int = DEFAULT_FRAGMENT_FRAMES,
-    boundaries: str = DEFAULT_BOUNDARIES,
-    shapes: int = DEFAULT_SHAPES,
-    attributes: bytes | None = None,
-    workers: int | None = None,
-    scheduler=None,
-    klt_search: bool = True,
-    rate_scope: str = DEFAULT_RATE_SCOPE,
-    progress=None,
+    source, params, output=None, options: EncodeOptions | None = None, *, analysis=None, progress=None
 ) -> dict:
     """Compress a sequence read fragment by fragment, writing the file as the fragments are coded.
 
@@ -1306,33 +1222,11 @@ def encode_stream(
         Where the file goes: a path is written atomically (temporary file beside it, renamed when
         complete); a file object is written sequentially (a pipe works); None keeps the bytes in the
         report (``report["data"]``).
-    step, quality, target_kg, target_bpvf : float, optional
-        Rate control, at most one (see the module docstring); default ``quality=DEFAULT_QUALITY``.
+    options : EncodeOptions, optional
+        How to code (rate target, time transform, fragments, shapes, workers, ...; checked when built);
+        default ``EncodeOptions()``.
     analysis : method.Analysis, optional
         Use its temporal clusters and spatial segments (each cluster's runs are split into fragments).
-    temporal : {"klt", "dct", "none"}
-        Transform along time inside each fragment.
-    rounding, bias : float
-        Quantizer rounding offset and reconstruction point (see ``quantize``).
-    fragment_frames : int
-        Longest fragment; ``>= F`` gives one fragment (one temporal block, as version 1 coded).
-    boundaries : {"motion", "fixed"}
-        Fragment boundaries at the motion (curvature/torsion, ``fragments.motion_cuts``) or at equal
-        lengths.
-    shapes : int
-        Shared shapes (0: none).
-    attributes : bytes, optional
-        Payload of the ATTRIBUTES section (``codec/attributes.py``), stored once.
-    workers : int, optional
-        Local worker processes coding fragments (``None`` / 1: this process).
-    scheduler : str or dask.distributed.Client, optional
-        Run the fragment jobs on a Dask cluster (address, or a client); needs the ``dask`` extra.
-    klt_search : bool
-        Choose the KLT columns and their precision by coded size (True) or send them all.
-    rate_scope : {"global", "fragment"}
-        ``target_kg`` over the whole file with (nearly) one common step -- a first pass measures every
-        fragment's error curve, each fragment then gets its error at the common step as its budget, so
-        the frames are read twice -- or over every fragment on its own (one pass).
     progress : callable, optional
         Called with a short status string as work advances: "measured 3/8" (the global rate pass),
         "fragment 3/8" (coded and written).
@@ -1347,36 +1241,16 @@ def encode_stream(
     """
     from . import jobs as jobs_mod
 
+    options = EncodeOptions() if options is None else options
+    if not isinstance(options, EncodeOptions):
+        raise ParameterError(f"options must be an EncodeOptions, got {type(options).__name__}")
     if isinstance(source, Animation):
         source = fr.FrameSource.from_animation(source)
     if not isinstance(source, fr.FrameSource):
         raise ParameterError(f"source must be a FrameSource or an Animation, got {type(source).__name__}")
-    _check_rate_args(step, quality, target_kg, target_bpvf)
-    if not 0.0 <= rounding <= 0.5 or not 0.0 <= bias <= 1.0:
-        raise ParameterError(f"rounding must be in [0, 0.5] and bias in [0, 1], got {rounding}, {bias}")
-    rounding, bias = header_fraction(rounding), header_fraction(bias)
-    jobs_mod.check_workers(workers, scheduler)
-    if rate_scope not in RATE_SCOPES:
-        raise ParameterError(f"rate_scope must be one of {RATE_SCOPES}, got {rate_scope!r}")
+    workers, scheduler = options.workers, options.scheduler
     t0 = time.perf_counter()
-    plan = _prepare(
-        source,
-        params,
-        step=step,
-        quality=quality,
-        target_kg=target_kg,
-        target_bpvf=target_bpvf,
-        analysis=analysis,
-        temporal=temporal,
-        rounding=rounding,
-        bias=bias,
-        fragment_frames=fragment_frames,
-        boundaries=boundaries,
-        shapes=shapes,
-        attributes=attributes,
-        klt_search=klt_search,
-        progress=progress,
-    )
+    plan = _prepare(source, params, options, analysis=analysis, progress=progress)
     t_enc = time.perf_counter()
     cl = source.cleaning
 
@@ -1385,7 +1259,7 @@ def encode_stream(
             _, a, b, _, _ = job
             yield job, source.frames(a, b), np.ascontiguousarray(cl.removed_positions[a:b])
 
-    if rate_scope == "global" and plan.ctx.rate.kind == "kg" and len(plan.jobs) > 1:
+    if options.rate_scope == "global" and plan.ctx.rate.kind == "kg" and len(plan.jobs) > 1:
         # pass 1: every fragment's error curve; then one common step and each fragment's error there
         t = time.perf_counter()
         curves = []
@@ -1393,7 +1267,7 @@ def encode_stream(
             curves.append(curve)
             if progress is not None:
                 progress(f"measured {len(curves)}/{len(plan.jobs)}")
-        s_star, budgets = common_step_budgets(curves, target_kg)
+        s_star, budgets = common_step_budgets(curves, options.rate.value)
         plan.jobs = [(*job[:4], b) for job, b in zip(plan.jobs, budgets, strict=True)]
         plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
         plan.seconds["rate_pass"] = time.perf_counter() - t
@@ -1456,8 +1330,8 @@ def encode_stream(
         "planes": max(r["planes"] for r in reports),
         "kg": 100.0 * np.sqrt(err2 / den) if den > 0 else (0.0 if err2 == 0 else float("inf")),
         "n_fragments": len(reports),
-        "fragment_frames": int(fragment_frames),
-        "boundaries": boundaries,
+        "fragment_frames": options.fragment_frames,
+        "boundaries": options.boundaries,
         "shapes": plan.header.n_shapes,
         "fragments": reports,
         "errors": errors,
@@ -1467,8 +1341,9 @@ def encode_stream(
     }
     if output is None:
         report["data"] = data
-    if target_bpvf is not None and report["bpvf"] > target_bpvf:  # pragma: no cover - budgets guarantee
-        raise ParameterError(f"cannot reach {target_bpvf} bpvf")
+    rate = options.rate
+    if rate.kind == "target_bpvf" and report["bpvf"] > rate.value:  # pragma: no cover - budgets guarantee
+        raise ParameterError(f"cannot reach {rate.value} bpvf")
     return report
 
 
@@ -1488,40 +1363,27 @@ def attributes_section(anim: Animation, *, exact: bool = False) -> bytes | None:
 def encode_animation(
     anim: Animation,
     params,
+    options: EncodeOptions | None = None,
     *,
-    step: float | None = None,
-    quality: float | None = None,
-    target_kg: float | None = None,
-    target_bpvf: float | None = None,
     analysis=None,
-    temporal: str = DEFAULT_TEMPORAL,
-    rounding: float = DEFAULT_ROUNDING,
-    bias: float = DEFAULT_BIAS,
     return_report: bool = False,
     progress=None,
-    exact_attributes: bool = False,
-    **options,
 ):
     """Compress an in-memory animation to the bytes of an ``.mmc`` file (format version 2).
 
     Parameters
     ----------
     anim : Animation
-        ``frames (F, N, 3)``, ``faces (M, 3)``, names, cleaning record.
+        ``frames (F, N, 3)``, ``faces (M, 3)``, names, cleaning record, surface (its polygons, UVs,
+        normal layout, colours, statements and materials go to the ATTRIBUTES section, left out for a
+        plain triangle mesh).
     params : method.Params
-    step, quality, target_kg, target_bpvf, analysis, temporal, rounding, bias
+    options, analysis, progress
         As :func:`encode_stream`.
     return_report : bool
         Also return the JSON-ready report: ``bytes``, ``bpvf``, ``bytes_by_section``, ``step``,
         ``kg`` (of the decoded file vs ``anim.frames``, over the input's vertices), ``fragments``,
         seconds, ``rate_search`` (per fragment).
-    exact_attributes : bool
-        Store UVs bit-exact in the ATTRIBUTES section (default: within 1/8192 of their range); the
-        section holds ``anim.surface`` (polygons, UVs, normal layout, colours, statements, materials)
-        and is left out for a plain triangle mesh.
-    **options
-        ``fragment_frames``, ``boundaries``, ``shapes``, ``attributes``, ``workers``, ``scheduler``,
-        ``klt_search``, ``rate_scope`` of :func:`encode_stream`.
 
     Returns
     -------
@@ -1529,22 +1391,8 @@ def encode_animation(
     """
     if not isinstance(anim, Animation):
         raise ParameterError(f"anim must be an Animation, got {type(anim).__name__}")
-    if "attributes" not in options:
-        options["attributes"] = attributes_section(anim, exact=exact_attributes)
     rep = encode_stream(
-        fr.FrameSource.from_animation(anim),
-        params,
-        None,
-        step=step,
-        quality=quality,
-        target_kg=target_kg,
-        target_bpvf=target_bpvf,
-        analysis=analysis,
-        temporal=temporal,
-        rounding=rounding,
-        bias=bias,
-        progress=progress,
-        **options,
+        fr.FrameSource.from_animation(anim), params, None, options, analysis=analysis, progress=progress
     )
     data = rep.pop("data")
     if not return_report:

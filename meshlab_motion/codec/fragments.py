@@ -36,7 +36,6 @@ SUBSAMPLE_VERTICES = 1024
 SAMPLE_FRAMES = 64
 #: Frames read at a time by the scan.
 SCAN_CHUNK = 64
-BOUNDARIES = ("motion", "fixed")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -290,13 +289,16 @@ def plan(
     return np.asarray(cuts, dtype=np.int64)
 
 
-def check_plan_args(fragment_frames, boundaries) -> None:
-    if boundaries not in BOUNDARIES:
-        raise ParameterError(f"fragment boundaries must be one of {BOUNDARIES}, got {boundaries!r}")
-    if isinstance(fragment_frames, bool) or not isinstance(fragment_frames, (int, np.integer)):
-        raise ParameterError(f"fragment_frames must be an integer, got {fragment_frames!r}")
-    if fragment_frames < 1:
-        raise ParameterError(f"fragment_frames must be >= 1, got {fragment_frames}")
+def check_fits(source: FrameSource, params, analysis=None) -> None:
+    """Refuse, before any frame is read, method parameters (or an analysis) that do not fit the
+    sequence's frame and vertex counts."""
+    F, N = source.n_frames, source.n_vertices
+    if analysis is None:
+        params.check(F, N)
+        return
+    fl = np.asarray(analysis.frame_labels)
+    if fl.shape != (F,) or any(np.shape(s) != (N,) for s in analysis.segment_labels):
+        raise ParameterError("the analysis given does not match the sequence (frame or vertex count)")
 
 
 def analyse_source(
@@ -317,7 +319,7 @@ def analyse_source(
     params : method.Params
         ``clusters``, ``segments``, ``contiguous``, ``scaling``, seeds, segment sizes, ``motion_rel_tol``.
     fragment_frames : int
-        Longest fragment.
+        Longest fragment (>= 1, as ``EncodeOptions`` checked it).
     boundaries : {"motion", "fixed"}
     analysis : method.Analysis, optional
         Use its ``frame_labels`` and ``segment_labels`` (the method's analysis of the same frames)
@@ -340,16 +342,12 @@ def analyse_source(
     from .. import gft, temporal
     from ..method import segment_with
 
-    check_plan_args(fragment_frames, boundaries)
+    check_fits(source, params, analysis)
     F, N = source.n_frames, source.n_vertices
     sec: dict = {}
     if analysis is not None:
         fl = np.asarray(analysis.frame_labels, dtype=np.int64)
         seg = [np.asarray(s, dtype=np.int64) for s in analysis.segment_labels]
-        if fl.shape != (F,) or any(s.shape != (N,) for s in seg):
-            raise ParameterError("the analysis given does not match the sequence (frame or vertex count)")
-    else:
-        params.check(F, N)
     need_clusters = analysis is None and params.clusters > 1
     need_motion = need_clusters or (boundaries == "motion" and F > fragment_frames)
     need_samples = analysis is None and params.segments > 1

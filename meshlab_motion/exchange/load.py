@@ -53,6 +53,7 @@ import numpy as np
 from ..clean import clean_sequence, clean_store
 from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
 from ..sequence import Animation, FrameSource, Surface, fan_triangulate
+from ..validation import require_frames  # noqa: F401 (exchange.require_frames)
 from .frame import FrameMesh
 from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
@@ -753,17 +754,3 @@ def _check_finite(frames: np.ndarray, names, numbers) -> None:
         f = int(np.flatnonzero(~ok)[0])
         v = int(np.flatnonzero(~np.isfinite(frames[f]).all(axis=1))[0])
         raise SequenceError(f"{names[f]} (frame {numbers[f]}): non-finite coordinate at vertex {v + 1}")
-
-
-def require_frames(anim: Animation, n: int, why: str) -> None:
-    """Raise ``SequenceError`` unless ``anim`` has at least ``n`` frames.
-
-    ``why`` completes the message: ``require_frames(anim, 3, "for torsion")`` ->
-    ``"needs at least 3 frames for torsion, got 2"``.
-    """
-    got = anim.n_frames if isinstance(anim, Animation) else int(np.asarray(anim).shape[0])
-    if got < n:
-        first = f" ({anim.names[0]} ...)" if isinstance(anim, Animation) and anim.names else ""
-        raise SequenceError(
-            f"the sequence{first} needs at least {n} frames {why}, got {got}".replace("  ", " ")
-        )

@@ -8,9 +8,8 @@ import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import ParameterError, SequenceError
+from ..validation import frame_indices
 
 FRAME_SUFFIXES = (".obj", ".off", ".ply")
 _GLOB_CHARS = re.compile(r"[*?\[]")
@@ -101,43 +100,14 @@ def resolve_frame_paths(source, *, sort: bool = True) -> list[Path]:
 
 
 def select_frames(items: Sequence, frames=None) -> list:
-    """Apply a frame selection to the ordered frame list.
+    """Apply a frame selection to the ordered frame list (``validation.frame_indices``).
 
     ``frames`` is ``None`` (all), an int ``n`` (the first ``n``), a slice, or a string
     ``"start:stop:step"`` (Python slice syntax, 0-based, e.g. ``"0:48:2"``; a plain ``"10"`` means
     the first 10).
     """
     items = list(items)
-    if frames is None:
-        return items
-    if isinstance(frames, bool):
-        raise ParameterError(f"frames must be an int, a slice or 'start:stop:step', got {frames!r}")
-    if isinstance(frames, (int, np.integer)):
-        if frames < 1:
-            raise ParameterError(f"frames must be at least 1, got {int(frames)}")
-        sel = slice(0, int(frames))
-    elif isinstance(frames, slice):
-        sel = frames
-    elif isinstance(frames, str):
-        text = frames.strip()
-        try:
-            if ":" not in text:
-                return select_frames(items, int(text))
-            parts = text.split(":")
-            if len(parts) > 3:
-                raise ValueError
-            nums = [int(p) if p.strip() else None for p in parts]
-        except ValueError:
-            raise ParameterError(f"frame selection {frames!r} is not N or start:stop:step") from None
-        sel = slice(*nums)
-    else:
-        raise ParameterError(f"frames must be an int, a slice or 'start:stop:step', got {frames!r}")
-    if sel.step is not None and sel.step <= 0:
-        raise ParameterError(f"frame selection step must be positive, got {sel.step}")
-    chosen = items[sel]
-    if not chosen:
-        raise ParameterError(f"frame selection {frames!r} selects none of the {len(items)} frames")
-    return chosen
+    return [items[i] for i in frame_indices(frames, len(items))]
 
 
 

@@ -75,23 +75,28 @@ class Settings:
                       random_state=self.seed, contiguous=self.temporal == "contiguous",
                       max_segment_vertices=self.max_segment_vertices)
 
-    def rate(self) -> dict | None:
-        """Rate control of the file (``None`` when ``codec`` is off)."""
+    def options(self):
+        """The file's ``codec.EncodeOptions`` (built and checked here; ``None`` when ``codec`` is off)."""
+        from ..codec.options import EncodeOptions
+
         if self.codec not in CODECS:
             raise ParameterError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
         if self.codec == "off":
             return None
         key = self.codec.replace("-", "_")
-        value = float(getattr(self, key))
-        if key == "quality" and not (np.isfinite(value) and 0 <= value <= 40):
-            raise ParameterError(f"quality must be in [0, 40], got {value:g}")
-        if key != "quality" and not (np.isfinite(value) and value > 0):
-            raise ParameterError(f"{self.codec} must be a positive number, got {value:g}")
-        return {key: value}
+        try:
+            return EncodeOptions(**{key: float(getattr(self, key))})
+        except ParameterError as exc:  # named as the panel names it ("target-kg")
+            raise exc.renamed(self.codec) from None
+
+    def rate(self) -> dict | None:
+        """The file's rate target as ``{kind: value}`` (``None`` when ``codec`` is off)."""
+        options = self.options()
+        return None if options is None else options.rate.as_dict()
 
     def check(self) -> None:
         self.params()
-        self.rate()
+        self.options()
 
 
 #: ``set`` names (the panel's fields), with the short forms the CLI uses.
@@ -218,15 +223,15 @@ def compute(anim, settings: Settings, progress=None) -> Result:
     """
     from .. import pipeline
 
-    rate = settings.rate()
+    options = settings.options()
     t0 = time.perf_counter()
-    res = pipeline.run(anim, settings.params(), encode_options=rate, file=rate is not None, progress=progress)
+    res = pipeline.run(anim, settings.params(), options=options, file=options is not None, progress=progress)
     report = dict(res.report)
     report.pop("seconds", None)
-    if rate is not None:
+    if options is not None:
         report["file"] = {**report["file"], "path": "(not saved)"}
     frames_hat, analysis, data = res.frames, res.analysis, res.data
-    source = "method" if rate is None else "file"
+    source = "method" if options is None else "file"
     return Result(frames_hat=frames_hat, analysis=analysis, report=report, settings=settings,
                   seconds=time.perf_counter() - t0, source=source, data=data, anim=anim)
 

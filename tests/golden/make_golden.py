@@ -81,17 +81,17 @@ def golden_params():
 
 
 def encode_golden() -> bytes:
-    from meshlab_motion.codec import encode_animation
+    from meshlab_motion.codec import EncodeOptions, encode_animation
 
-    return encode_animation(
-        golden_animation(), golden_params(), step=STEP, fragment_frames=FRAGMENT_FRAMES, boundaries="motion"
-    )
+    options = EncodeOptions(step=STEP, fragment_frames=FRAGMENT_FRAMES, boundaries="motion")
+    return encode_animation(golden_animation(), golden_params(), options)
 
 
 def encode_golden_quads() -> bytes:
-    from meshlab_motion.codec import encode_animation
+    from meshlab_motion.codec import EncodeOptions, encode_animation
 
-    return encode_animation(quad_animation(), golden_params(), step=STEP, fragment_frames=FRAGMENT_FRAMES)
+    options = EncodeOptions(step=STEP, fragment_frames=FRAGMENT_FRAMES)
+    return encode_animation(quad_animation(), golden_params(), options)
 
 
 def main() -> None:

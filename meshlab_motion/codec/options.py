@@ -1,0 +1,260 @@
+"""How a file is coded: one :class:`EncodeOptions` value, checked when it is built.
+
+Every front end builds it once (the CLI's ``compress`` and ``batch`` from their flags, the gui window
+from its panel, Python callers directly) and the pipeline and the encoder pass it down untouched::
+
+    options = EncodeOptions(target_kg=0.2, fragment_frames=32, workers=2)
+    codec.encode_animation(anim, params, options)
+
+A bad value fails when the value is built, before any file is read, with a ``ParameterError`` naming
+the option as Python spells it (``target_kg must be a positive number, got -1``); the CLI builds it
+with :func:`options_from_flags`, which names the flag instead (``--target-kg must be ...``). Every
+field's flag is in its metadata (``FLAG``); the report echoes :meth:`EncodeOptions.as_dict`.
+
+The defaults live here, each with the measurement that chose it (``docs/codec.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from ..errors import ParameterError
+from ..validation import (
+    check_at_most_one,
+    check_bool,
+    check_choice,
+    check_fragment_plan,
+    check_in_range,
+    check_integer,
+    check_positive,
+    check_workers,
+)
+from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE, header_fraction
+
+#: Method parameters ``compress -o`` uses unless given: one temporal cluster (one temporal KLT per
+#: fragment compacts the motion better than three clusters), one k-means segment split into connected
+#: pieces of at most 1000 vertices. Measured with benchmarks/rd.py (version 1, one block): horse-gallop
+#: 1.485 bpvf at KG 0.2 %, cow 1.866 bpvf at KG 0.5 %, against 2.119 and 2.138 with the method's defaults.
+RECOMMENDED_PARAMS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
+
+#: ``step = bbox diagonal * 2**-quality`` when no rate target is given.
+DEFAULT_QUALITY = 11.0
+#: Longest fragment (frames). Measured in benchmarks/fragments.py: see docs/codec.md.
+DEFAULT_FRAGMENT_FRAMES = 64
+#: Where fragment boundaries go: "motion" (curvature/torsion) or "fixed" (equal lengths).
+BOUNDARIES = ("motion", "fixed")
+#: Equal lengths measured as small or smaller on the tuning sequences and need no pass over the frames
+#: before coding.
+DEFAULT_BOUNDARIES = "fixed"
+#: Most shared shapes (0: none); whether they are used and their precision is chosen by measured size
+#: on the first fragment. Measured in benchmarks/fragments.py: see docs/codec.md.
+DEFAULT_SHAPES = 32
+MAX_SHAPES = 256
+#: ``target_kg`` over the whole file with a common step ("global", two passes) or per fragment.
+RATE_SCOPES = ("global", "fragment")
+DEFAULT_RATE_SCOPE = "global"
+#: The quantizer's rounding offset and reconstruction point (``quantize``), as the header stores them.
+DEFAULT_ROUNDING = header_fraction(0.15)
+DEFAULT_BIAS = header_fraction(0.45)
+#: Transforms along time inside a fragment, by name, and their on-disk IDs.
+TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
+DEFAULT_TEMPORAL = "klt"
+
+#: The rate target's kinds, as the keywords and flags that give them.
+RATE_KINDS = ("step", "quality", "target_kg", "target_bpvf")
+#: ``quality`` range (``step = diag * 2**-quality``).
+QUALITY_RANGE = (0.0, 40.0)
+
+
+@dataclass(frozen=True)
+class RateTarget:
+    """What the rate control aims at: one value of one kind.
+
+    Attributes
+    ----------
+    kind : {"step", "quality", "target_kg", "target_bpvf"}
+        ``step``: the quantization step of every fragment (coordinate units of the orthonormal
+        transform domain); ``quality``: ``step = bbox diagonal * 2**-quality`` (the box of every
+        frame); ``target_kg``: the decoded file's KG error (percent, over the input's vertices) at most
+        this; ``target_bpvf``: the whole file at most this many bits per vertex per frame.
+    value : float
+    """
+
+    kind: str
+    value: float
+
+    def __post_init__(self):
+        check_choice(self.kind, "rate kind", RATE_KINDS)
+        if self.kind == "quality":
+            value = check_in_range(self.value, "quality", *QUALITY_RANGE)
+        else:
+            value = check_positive(self.value, self.kind)
+        object.__setattr__(self, "value", value)
+
+    def as_dict(self) -> dict:
+        """``{kind: value}``, e.g. ``{"target_kg": 0.2}``."""
+        return {self.kind: self.value}
+
+
+def _flag(name: str) -> dict:
+    return {"flag": name}
+
+
+@dataclass(frozen=True, init=False)
+class EncodeOptions:
+    """Everything that decides how a sequence is coded, checked when built.
+
+    Build it with keywords (all optional): at most one of ``step``, ``quality``, ``target_kg``,
+    ``target_bpvf`` (or ``rate=RateTarget(...)``), and the fields below.
+
+    Attributes
+    ----------
+    rate : RateTarget
+        Default ``quality=DEFAULT_QUALITY``.
+    temporal : {"klt", "dct", "none"}
+        Transform along time inside each fragment.
+    rounding, bias : float
+        Quantizer rounding offset in [0, 0.5] and reconstruction point in [0, 1] (``quantize``), kept as
+        the header stores them (multiples of 2**-16).
+    fragment_frames : int
+        Longest fragment (>= 1); ``>= F`` gives one fragment (one temporal block, as version 1 coded).
+    boundaries : {"motion", "fixed"}
+        Fragment boundaries where the motion changes (curvature/torsion, ``fragments.motion_cuts``) or
+        at equal lengths.
+    shapes : int
+        Most shared shapes, 0..256 (0: none).
+    exact_attributes : bool
+        Store UVs bit-exact in the ATTRIBUTES section (default: within 1/8192 of their range).
+    klt_search : bool
+        Choose the KLT columns and their precision by coded size (True) or send them all.
+    rate_scope : {"global", "fragment"}
+        ``target_kg`` over the whole file with (nearly) one common step -- a first pass measures every
+        fragment's error curve, so the frames are read twice -- or over every fragment on its own.
+    workers : int or None
+        Local processes coding fragments (None / 1: this process).
+    scheduler : str, distributed.Client or cluster, or None
+        Code the fragments on a Dask cluster (needs the ``dask`` extra). Files do not depend on
+        ``workers`` or ``scheduler``.
+    """
+
+    rate: RateTarget = field(metadata=_flag("--step/--quality/--target-kg/--target-bpvf"))
+    temporal: str = field(metadata=_flag("--time-transform"))
+    rounding: float = field(metadata=_flag(""))
+    bias: float = field(metadata=_flag(""))
+    fragment_frames: int = field(metadata=_flag("--fragment-frames"))
+    boundaries: str = field(metadata=_flag("--fragment-boundaries"))
+    shapes: int = field(metadata=_flag(""))
+    exact_attributes: bool = field(metadata=_flag("--exact-attributes"))
+    klt_search: bool = field(metadata=_flag(""))
+    rate_scope: str = field(metadata=_flag(""))
+    workers: int | None = field(metadata=_flag("--workers"))
+    scheduler: object = field(metadata=_flag("--scheduler"))
+
+    def __init__(
+        self,
+        *,
+        rate: RateTarget | None = None,
+        step: float | None = None,
+        quality: float | None = None,
+        target_kg: float | None = None,
+        target_bpvf: float | None = None,
+        temporal: str = DEFAULT_TEMPORAL,
+        rounding: float = DEFAULT_ROUNDING,
+        bias: float = DEFAULT_BIAS,
+        fragment_frames: int = DEFAULT_FRAGMENT_FRAMES,
+        boundaries: str = DEFAULT_BOUNDARIES,
+        shapes: int = DEFAULT_SHAPES,
+        exact_attributes: bool = False,
+        klt_search: bool = True,
+        rate_scope: str = DEFAULT_RATE_SCOPE,
+        workers: int | None = None,
+        scheduler=None,
+    ):
+        kinds = {"step": step, "quality": quality, "target_kg": target_kg, "target_bpvf": target_bpvf}
+        given = check_at_most_one({"rate": rate, **kinds})
+        if given is None:
+            rate = RateTarget("quality", DEFAULT_QUALITY)
+        elif given[0] != "rate":
+            rate = RateTarget(*given)
+        elif not isinstance(rate, RateTarget):
+            raise ParameterError(f"rate must be a RateTarget, got {type(rate).__name__}", option="rate")
+        values = {
+            "rate": rate,
+            "temporal": check_choice(temporal, "temporal", tuple(TEMPORAL_IDS)),
+            "rounding": header_fraction(check_in_range(rounding, "rounding", 0.0, 0.5)),
+            "bias": header_fraction(check_in_range(bias, "bias", 0.0, 1.0)),
+            "fragment_frames": check_fragment_plan(fragment_frames, boundaries, BOUNDARIES),
+            "boundaries": boundaries,
+            "shapes": check_integer(shapes, "shapes", min_val=0, max_val=MAX_SHAPES),
+            "exact_attributes": check_bool(exact_attributes, "exact_attributes"),
+            "klt_search": check_bool(klt_search, "klt_search"),
+            "rate_scope": check_choice(rate_scope, "rate_scope", RATE_SCOPES),
+            "workers": check_workers(workers, scheduler),
+            "scheduler": scheduler,
+        }
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+    @property
+    def temporal_id(self) -> int:
+        """The on-disk ID of :attr:`temporal`."""
+        return TEMPORAL_IDS[self.temporal]
+
+    def replace(self, **changes) -> EncodeOptions:
+        """A copy with ``changes`` (checked); a rate keyword replaces the rate target."""
+        if any(k in changes for k in RATE_KINDS) and "rate" not in changes:
+            changes["rate"] = None
+        current = {f.name: getattr(self, f.name) for f in fields(self)}
+        return EncodeOptions(**{**current, **changes})
+
+    def as_dict(self) -> dict:
+        """JSON-ready: the rate target as ``{kind: value}`` beside every other field (a scheduler
+        object as its text); ``EncodeOptions(**d)`` builds the same options back."""
+        out = self.rate.as_dict()
+        for f in fields(self):
+            if f.name != "rate":
+                value = getattr(self, f.name)
+                out[f.name] = value if value is None or isinstance(value, (str, int, float)) else str(value)
+        return out
+
+    @classmethod
+    def flag(cls, option: str) -> str | None:
+        """The command-line flag of an option (``target_kg`` -> ``--target-kg``), None when it has none."""
+        if option in RATE_KINDS:
+            return "--" + option.replace("_", "-")
+        for f in fields(cls):
+            if f.name == option:
+                return f.metadata["flag"] or None
+        return None
+
+
+def options_from_flags(**values) -> EncodeOptions:
+    """:class:`EncodeOptions` from values given on the command line: an error names the flag the user
+    typed (``--target-kg must be a positive number, got -1``)."""
+    try:
+        return EncodeOptions(**values)
+    except ParameterError as exc:
+        flag = EncodeOptions.flag(exc.option) if exc.option else None
+        if flag:
+            raise exc.renamed(flag) from None
+        raise
+
+
+__all__ = [
+    "BOUNDARIES",
+    "DEFAULT_BIAS",
+    "DEFAULT_BOUNDARIES",
+    "DEFAULT_FRAGMENT_FRAMES",
+    "DEFAULT_QUALITY",
+    "DEFAULT_RATE_SCOPE",
+    "DEFAULT_ROUNDING",
+    "DEFAULT_SHAPES",
+    "DEFAULT_TEMPORAL",
+    "RATE_KINDS",
+    "RATE_SCOPES",
+    "RECOMMENDED_PARAMS",
+    "TEMPORAL_IDS",
+    "EncodeOptions",
+    "RateTarget",
+    "options_from_flags",
+]
