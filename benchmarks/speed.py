@@ -163,13 +163,11 @@ def draco_bits_for(original: np.ndarray, faces: np.ndarray, kg_max: float) -> tu
 
 def ours_library(anim) -> dict:
     """One in-library encode and decode of ours, with stages."""
-    from meshlab_motion.codec import bitplane, decode, encode, transform
-    from meshlab_motion.codec.encode import RECOMMENDED_PARAMS
+    from meshlab_motion.codec import RECOMMENDED_PARAMS, CodecCache, bitplane, decode, encode, shared
     from meshlab_motion.method import Params
 
     params = Params(**RECOMMENDED_PARAMS)
-    forget_bases()
-    with Timer() as te:
+    with Timer() as te:  # every call builds its bases unless given a cache: this one is cold
         data, rep = encode.encode_animation(anim, params, kg_options(), return_report=True)
     sec = rep["seconds"]
     fixed = sum(sec.get(k, 0.0) for k in ("analysis", "bases", "transform", "side_info"))
@@ -188,16 +186,16 @@ def ours_library(anim) -> dict:
         "bpvf": rep["bpvf"],
         "kg": rep["kg"],
     }
-    forget_bases()
-    stages = {"bases": (decode, "build_bases"), "bit_planes": (bitplane, "decode_planes"),
-              "inverse_transform": (decode, "inverse_cluster")}
+    stages = {"bases": (shared, "segmentation_bases"), "bit_planes": (bitplane, "decode_planes"),
+              "inverse_transform": (decode, "inverse_spatial")}
+    cache = CodecCache()  # what a player keeps between calls
     with StageTimes(stages) as st, Timer() as tc:
-        decode.decode_bytes(data)
+        decode.decode_bytes(data, cache=cache)
     with StageTimes(stages) as sw, Timer() as tw:
-        dec = decode.decode_bytes(data)
-    forget_bases()
+        dec = decode.decode_bytes(data, cache=cache)
     with Timer() as tb:
-        transform.build_bases(dec.animation.faces, dec.analysis.segment_labels)
+        for labels in dec.analysis.segment_labels:
+            shared.segmentation_bases(dec.animation.faces, labels)
     return {
         "encode": enc,
         "decode_cold": {"wall": tc.wall, "cpu": tc.cpu, "stages": st.seconds},
@@ -286,39 +284,25 @@ def exact_klt_search():
     entropy-coded), as the codec chose them before it compared estimated sizes
     (``FragmentCoder.estimated_size``, ``bitplane.estimate_planes``). Files may differ when two
     candidates are within the estimate's error (~0.02 %) of each other."""
-    from meshlab_motion.codec import encode
+    from meshlab_motion.codec.fragment_coder import FragmentCoder
 
-    real = encode.FragmentCoder.estimated_size
-    encode.FragmentCoder.estimated_size = encode.FragmentCoder.size
+    real = FragmentCoder.estimated_size
+    FragmentCoder.estimated_size = FragmentCoder.size
     try:
         yield
     finally:
-        encode.FragmentCoder.estimated_size = real
-
-
-def forget_bases() -> None:
-    """Every cache of bases and shared state in this process emptied (a cold encode or decode)."""
-    from meshlab_motion import gft
-    from meshlab_motion.codec import decode, encode
-
-    gft.clear_recent_bases()
-    decode.clear_caches()
-    encode._BASES.clear()
-    encode._STATES.clear()
-    encode._CODERS.clear()
-    encode._SPATIAL.clear()
+        FragmentCoder.estimated_size = real
 
 
 def proposal_estimates(anim) -> dict:
     """The codec's KLT column search (estimated sizes) against the exactly coded one (CPU seconds)."""
-    from meshlab_motion.codec import encode
+    from meshlab_motion.codec import RECOMMENDED_PARAMS, encode
     from meshlab_motion.method import Params
 
-    params = Params(**encode.RECOMMENDED_PARAMS)
+    params = Params(**RECOMMENDED_PARAMS)
     out = {}
     for mode in ("exact", "estimated"):
-        forget_bases()
-        with contextlib.ExitStack() as stack:
+        with contextlib.ExitStack() as stack:  # cold: nothing is kept between calls
             if mode == "exact":
                 stack.enter_context(exact_klt_search())
             with Timer() as t:

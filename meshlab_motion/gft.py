@@ -261,10 +261,54 @@ def segment_graphs(
     ]
 
 
+class BasisCache:
+    """Segment bases by content (a digest of the segment's vertices and edges), up to ``max_bytes``.
+
+    Create one and pass it (``cache=``) to the calls that may share bases: the encoder and the decode
+    that checks the file it wrote, a player decoding several frame ranges of one file, the gui's
+    reconstructions of one mesh. Nothing else keeps bases between calls, so a result never depends on
+    what the process did before; an entry is a deterministic function of its key, so reusing it changes
+    no bit. When the bases held pass ``max_bytes`` (their ``U`` matrices), the oldest go first.
+
+    Parameters
+    ----------
+    max_bytes : int
+        Bytes of basis matrices kept (default ``DEFAULT_CACHE_BYTES``).
+    """
+
+    def __init__(self, max_bytes: int = 0):
+        self.max_bytes = int(max_bytes) if max_bytes else DEFAULT_CACHE_BYTES
+        self._bases: dict[bytes, SegmentBasis] = {}
+        self.nbytes = 0
+
+    def __len__(self) -> int:
+        return len(self._bases)
+
+    def __contains__(self, key: bytes) -> bool:
+        return key in self._bases
+
+    def __getitem__(self, key: bytes) -> SegmentBasis:
+        return self._bases[key]
+
+    def __setitem__(self, key: bytes, basis: SegmentBasis) -> None:
+        if key in self._bases:
+            return
+        self._bases[key] = basis
+        self.nbytes += basis.U.nbytes
+        while self.nbytes > self.max_bytes and len(self._bases) > 1:
+            old = self._bases.pop(next(iter(self._bases)))
+            self.nbytes -= old.U.nbytes
+
+
+#: Bytes of basis matrices a :class:`BasisCache` keeps by default (a 50,000-vertex mesh in segments of
+#: 1000 vertices: about 400 MB).
+DEFAULT_CACHE_BYTES = 512 * 2**20
+
+
 def build_bases(
     graphs: list[tuple[np.ndarray, np.ndarray]],
     *,
-    cache: dict | None = None,
+    cache: BasisCache | dict | None = None,
     workers: int | None = None,
 ) -> list[SegmentBasis]:
     """Bases of many segment graphs; identical graphs are decomposed once.
@@ -273,8 +317,8 @@ def build_bases(
     ----------
     graphs : list of (vertices (n,) int64, local edges (e, 2) int64)
         As returned by :func:`segment_graphs` (possibly concatenated over several labellings).
-    cache : dict, optional
-        Kept across calls; keys are digests of vertices and edges.
+    cache : BasisCache or dict, optional
+        Bases already built (and where the new ones go), by digest of vertices and edges.
     workers : int, optional
         Threads decomposing segments in parallel (default :func:`default_workers`). Every ``eigh``
         runs with single-threaded BLAS, so the result is bit-identical for any ``workers``.
@@ -283,14 +327,11 @@ def build_bases(
     -------
     list of SegmentBasis, one per graph, in order.
     """
-    cache = {} if cache is None else cache
     keys = [_segment_key(v, e) for v, e in graphs]
-    recent = _RECENT
+    have = {k: cache[k] for k in set(keys) if cache is not None and k in cache}
     todo: dict[bytes, int] = {}
     for i, key in enumerate(keys):
-        if key not in cache and key in recent:
-            cache[key] = recent[key]
-        elif key not in cache and key not in todo:
+        if key not in have and key not in todo:
             todo[key] = i
 
     def one(i: int) -> SegmentBasis:
@@ -312,36 +353,45 @@ def build_bases(
         else:
             built = {i: one(i) for i in idx}
     for key, i in todo.items():
-        cache[key] = built[i]
-    out = [cache[k] for k in keys]
-    _remember(dict(zip(keys, out, strict=True)))
+        have[key] = built[i]
+        if cache is not None:
+            cache[key] = built[i]
+    return [have[k] for k in keys]
+
+
+def labelling_bases(
+    faces: np.ndarray, labellings: list, *, cache: BasisCache | dict | None = None, workers: int | None = None
+) -> list[list[SegmentBasis]]:
+    """The bases of every segment of several labellings of one mesh (the one basis builder of the method,
+    the encoder and the decoder); a segment found in several labellings is decomposed once.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+    labellings : list of (N,) int arrays
+        One segment label per vertex, per labelling (e.g. per temporal cluster).
+    cache, workers
+        As :func:`build_bases`.
+
+    Returns
+    -------
+    list (per labelling) of list (per segment, by label) of SegmentBasis
+    """
+    edges = mesh_edges(faces)
+    graphs = [segment_graphs(faces, lab, edges=edges) for lab in labellings]
+    flat = build_bases([g for gs in graphs for g in gs], cache=cache, workers=workers)
+    out, pos = [], 0
+    for gs in graphs:
+        out.append(flat[pos : pos + len(gs)])
+        pos += len(gs)
     return out
-
-
-#: The bases of the last :func:`build_bases` call, by digest: a decoder of the file just encoded (the
-#: CLI checks every file it writes) or of the next fragment of the same mesh finds them here instead of
-#: decomposing again. One call's worth of memory, and only when its matrices take at most
-#: ``RECENT_BASES_MAX_BYTES``; bases are read-only, keys digest the graph.
-_RECENT: dict[bytes, SegmentBasis] = {}
-RECENT_BASES_MAX_BYTES = 512 * 2**20
-
-
-def _remember(bases: dict[bytes, SegmentBasis]) -> None:
-    global _RECENT
-    size = sum(b.U.nbytes for b in bases.values())
-    _RECENT = bases if size <= RECENT_BASES_MAX_BYTES else {}
-
-
-def clear_recent_bases() -> None:
-    """Forget the bases kept from the last :func:`build_bases` call (to time a cold rebuild)."""
-    _remember({})
 
 
 def segment_bases(
     faces: np.ndarray,
     labels: np.ndarray,
     *,
-    cache: dict | None = None,
+    cache: BasisCache | dict | None = None,
     max_vertices: int = MAX_DENSE_VERTICES,
     edges: np.ndarray | None = None,
     workers: int | None = None,
@@ -355,7 +405,7 @@ def segment_bases(
     labels : (N,) int array
         Segment label of every vertex, ``0..K-1`` (every label used). Vertices that are in no face are
         isolated nodes of their segment's graph and still get basis vectors.
-    cache : dict, optional
+    cache : BasisCache or dict, optional
         Shared between calls (e.g. across temporal clusters) so a segment with the same vertex set and
         edges is decomposed once. Keys are digests of the vertex set and its edges.
     max_vertices : int

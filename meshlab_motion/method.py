@@ -313,8 +313,9 @@ def bases_for(
     faces : (M, 3) int array
     analysis_or_labels : Analysis or list of (N,) int arrays
         The analysis, or just its ``segment_labels``.
-    cache : dict, optional
-        Kept across calls; within a call identical segments (in any clusters) are decomposed once.
+    cache : gft.BasisCache or dict, optional
+        Bases already built, kept for the next call; within a call identical segments (in any clusters)
+        are decomposed once.
     workers : int, optional
         Threads building bases (default ``gft.default_workers()``); the bases do not depend on it.
 
@@ -325,14 +326,7 @@ def bases_for(
     labels = (
         analysis_or_labels.segment_labels if isinstance(analysis_or_labels, Analysis) else analysis_or_labels
     )
-    edges = gft.mesh_edges(faces)
-    graphs = [gft.segment_graphs(faces, lab, edges=edges) for lab in labels]
-    flat = gft.build_bases([g for gs in graphs for g in gs], cache=cache, workers=workers)
-    out, pos = [], 0
-    for gs in graphs:
-        out.append(flat[pos : pos + len(gs)])
-        pos += len(gs)
-    return out
+    return gft.labelling_bases(faces, list(labels), cache=cache, workers=workers)
 
 
 def transform(frames: np.ndarray, analysis: Analysis, bases: list) -> list[list[np.ndarray]]:

@@ -356,12 +356,13 @@ def _encode(anim, params, analysis, options, seconds: dict, fragment_progress=No
     """Encode, decode the bytes again: ``(file_report, decoded frames, data)``."""
     t = time.perf_counter()
     status = _fragment_counter(fragment_progress)
+    cache = codec.CodecCache()  # the check decode reuses the encoder's bases
     data, rep = codec.encode_animation(
-        anim, params, options, analysis=analysis, return_report=True, progress=status
+        anim, params, options, analysis=analysis, return_report=True, progress=status, cache=cache
     )
     seconds["encode"] = time.perf_counter() - t
     t = time.perf_counter()
-    dec = codec.decode_bytes(data)
+    dec = codec.decode_bytes(data, cache=cache)
     seconds["decode"] = time.perf_counter() - t
     cl = anim.cleaning
     kg = metrics.kg_error(restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl))
@@ -375,7 +376,8 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     _stage(progress, "encode")
     t = time.perf_counter()
     status = _fragment_counter(fragment_progress)
-    rep = codec.encode_stream(source, params, output, options, progress=status)
+    cache = codec.CodecCache()  # the check decode (when needed) reuses the encoder's bases
+    rep = codec.encode_stream(source, params, output, options, progress=status, cache=cache)
     analysis = rep.pop("analysis")
     seconds["encode"] = time.perf_counter() - t
     _stage(progress, "metrics")
@@ -385,7 +387,7 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     if errors is None:
         acc = metrics.ErrorAccumulator()
         n = rep["n_fragments"]
-        for k, (idx, Xhat) in enumerate(codec.iter_decode(output)):
+        for k, (idx, Xhat) in enumerate(codec.iter_decode(output, cache=cache)):
             a, b = int(idx[0]), int(idx[-1]) + 1
             X = source.frames(a, b)
             removed = cl.removed_positions[a:b]

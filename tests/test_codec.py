@@ -513,26 +513,18 @@ def test_cow_subset_round_trip_keeps_input_connectivity(cow_dir):
 
 @pytest.mark.parametrize("k1", [0, 1, 3, 100])
 def test_decoder_matches_encoder_error_for_every_klt_column_count(wave, params, k1):
-    from meshlab_motion.codec import encode as E
-    from meshlab_motion.codec import options as codec_options
+    from meshlab_motion.codec import fragment_coder, plan
     from meshlab_motion.codec.decode import decode_fragment
+    from meshlab_motion.codec.rate import FixedStep
+    from meshlab_motion.sequence import FrameSource
 
     data = encode_animation(wave, params, EncodeOptions(step=1e-3, fragment_frames=12))
     f = V2File(ByteSource(data))
-    ctx = E.FragmentContext(
-        token=f"k1-test-{k1}",
-        n_vertices=wave.n_vertices,
-        faces=wave.faces,
-        segment_labels=tuple(f.segment_labels),
-        to_clean=wave.cleaning.to_clean,
-        n_original=wave.n_vertices,
-        temporal=bitstream.TEMPORAL_KLT,
-        rounding=codec_options.DEFAULT_ROUNDING,
-        bias=codec_options.DEFAULT_BIAS,
-        rate=E.Rate("step", 1e-3),
-    )
+    src = FrameSource.from_animation(wave)
+    ctx = plan.fragment_context(src, f.segment_labels, EncodeOptions(step=1e-3), FixedStep(1e-3))
     e = f.entries[0]
-    fc = E.FragmentCoder(ctx, 0, 0, wave.frames[: e.stop], wave.cleaning.removed_positions[: e.stop], 0)
+    removed = wave.cleaning.removed_positions[: e.stop]
+    fc = fragment_coder.FragmentCoder(ctx, 0, 0, wave.frames[: e.stop], removed, 0)
     step = 1e-3
     qz = fc.quantize(step, k1)
     rec, _ = fc.record(qz, step)

@@ -244,7 +244,7 @@ def test_target_kg_per_fragment(trot):
 
 
 def test_rate_control_reuses_the_transform(trot, monkeypatch):
-    from meshlab_motion.codec import encode as E
+    from meshlab_motion.codec import fragment_coder as E
 
     calls = []
     real = E.forward_spatial
@@ -439,7 +439,7 @@ def test_decoding_time_grows_with_the_frames_asked_for(tmp_path):
 
 
 def test_attributes_section_is_stored_once_and_returned():
-    from meshlab_motion.codec.encode import attributes_section
+    from meshlab_motion.codec.plan import attributes_section
     from meshlab_motion.exchange import load_sequence
 
     anim = load_sequence(Path(__file__).parent / "data" / "blender-quads")

@@ -55,8 +55,7 @@ def test_rebuild_is_bitwise_identical_and_cache_reuses():
     V, faces = grid(15, 15)
     labels = (np.hypot(V[:, 0] - 7, V[:, 1] - 7) > 4).astype(np.int64)  # symmetric segments
     b1 = gft.segment_bases(faces, labels)
-    gft.clear_recent_bases()  # rebuild for real, not from the last call's bases
-    cache: dict = {}
+    cache = gft.BasisCache()
     b2 = gft.segment_bases(faces, labels, cache=cache)
     b3 = gft.segment_bases(faces, labels, cache=cache)
     for x, y, z in zip(b1, b2, b3, strict=True):
@@ -67,17 +66,18 @@ def test_rebuild_is_bitwise_identical_and_cache_reuses():
     assert len(cache) == 2
 
 
-def test_last_build_is_reused_and_can_be_forgotten():
+def test_no_call_reuses_bases_unless_given_the_same_cache():
     V, faces = grid(12, 12)
     labels = (V[:, 0] > 5).astype(np.int64)
     b1 = gft.segment_bases(faces, labels)
-    b2 = gft.segment_bases(faces, labels)  # e.g. the CLI decoding the file it just wrote
-    assert all(x is y for x, y in zip(b1, b2, strict=True))
-    other = gft.segment_bases(faces, (V[:, 1] > 5).astype(np.int64))  # replaces the kept bases
-    assert not any(x is y for x, y in zip(b1, other, strict=True))
-    gft.clear_recent_bases()
-    b3 = gft.segment_bases(faces, labels)
-    assert all(x is not y and np.array_equal(x.U, y.U) for x, y in zip(b1, b3, strict=True))
+    b2 = gft.segment_bases(faces, labels)  # nothing kept between calls: built again, the same bits
+    assert all(x is not y and np.array_equal(x.U, y.U) for x, y in zip(b1, b2, strict=True))
+    cache = gft.BasisCache()
+    b3 = gft.segment_bases(faces, labels, cache=cache)  # e.g. the CLI decoding the file it just wrote
+    b4 = gft.segment_bases(faces, labels, cache=cache)
+    assert all(x is y for x, y in zip(b3, b4, strict=True))
+    other = gft.segment_bases(faces, (V[:, 1] > 5).astype(np.int64), cache=cache)
+    assert not any(x is y for x, y in zip(b3, other, strict=True)) and len(cache) == 4
 
 
 def test_symmetric_graph_has_canonical_eigenspaces():
@@ -158,7 +158,6 @@ def test_parallel_build_is_bitwise_identical_to_serial():
     V, faces = grid(30, 20)
     labels = (V[:, 0] // 5).astype(np.int64) + 6 * (V[:, 1] // 10).astype(np.int64)
     serial = gft.segment_bases(faces, labels, workers=1)
-    gft.clear_recent_bases()
     parallel = gft.segment_bases(faces, labels, workers=3)
     assert parallel[0] is not serial[0]
     assert len(serial) == 12
@@ -168,10 +167,13 @@ def test_parallel_build_is_bitwise_identical_to_serial():
         np.testing.assert_array_equal(a.vertices, b.vertices)
 
 
-def test_last_build_is_not_kept_beyond_the_memory_cap(monkeypatch):
+def test_cache_keeps_at_most_its_bytes_newest_first():
     V, faces = grid(10, 10)
     labels = (V[:, 0] > 4).astype(np.int64)
-    monkeypatch.setattr(gft, "RECENT_BASES_MAX_BYTES", 100)  # smaller than these bases
     b1 = gft.segment_bases(faces, labels)
-    b2 = gft.segment_bases(faces, labels)
-    assert all(x is not y and np.array_equal(x.U, y.U) for x, y in zip(b1, b2, strict=True))
+    cache = gft.BasisCache(max_bytes=b1[1].U.nbytes + 1)  # room for one of the two
+    b2 = gft.segment_bases(faces, labels, cache=cache)
+    assert len(cache) == 1 and cache.nbytes <= cache.max_bytes
+    b3 = gft.segment_bases(faces, labels, cache=cache)
+    assert b3[1] is b2[1] and b3[0] is not b2[0]  # the newest kept, the oldest built again
+    assert all(np.array_equal(x.U, y.U) for x, y in zip(b1, b3, strict=True))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from golden import make_golden
 
-from meshlab_motion.codec import EncodeOptions, bitplane, encode
+from meshlab_motion.codec import EncodeOptions, bitplane, encode, fragment_coder, plan, rate
 from meshlab_motion.codec import options as codec_options
 from meshlab_motion.codec.entropy import LEVEL_P, LEVELS, StreamReader, StreamWriter, binary_levels
 from meshlab_motion.codec.quantize import dequantize, quantize
@@ -164,21 +164,10 @@ def test_quantize_and_dequantize_match_reference_bit_for_bit():
 def test_encoder_bytes_do_not_depend_on_thread_count(threads):
     from threadpoolctl import threadpool_limits
 
-    from meshlab_motion import gft
-    from meshlab_motion.codec import decode
-
-    def forget():  # every basis rebuilt under the thread count given
-        gft.clear_recent_bases()
-        decode.clear_caches()
-        encode._BASES.clear()
-        encode._STATES.clear()
-
     anim = make_golden.golden_animation()
     params = Params(clusters=2, segments=3, max_segment_vertices=60)
-    forget()
-    with threadpool_limits(1):
+    with threadpool_limits(1):  # nothing is kept between calls: every basis rebuilt under the count given
         one = encode.encode_animation(anim, params, EncodeOptions(target_kg=0.5))
-    forget()
     with threadpool_limits(threads):
         other = encode.encode_animation(anim, params, EncodeOptions(target_kg=0.5))
     assert one == other
@@ -224,16 +213,15 @@ def test_least_squares_weights_match_lstsq_with_zero_and_dependent_shapes():
     Z = rng.normal(size=(6, 500))
     C = rng.normal(size=(9, 6)) @ Z + 0.01 * rng.normal(size=(9, 500))
     want = np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
-    np.testing.assert_allclose(encode.least_squares_weights(Z, C), want, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fragment_coder.least_squares_weights(Z, C), want, rtol=1e-9, atol=1e-12)
     Z[2] = 0.0  # a shape quantized to nothing: weight 0, as the minimum-norm solution
     want = np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
-    got = encode.least_squares_weights(Z, C)
+    got = fragment_coder.least_squares_weights(Z, C)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
     assert np.all(got[:, 2] == 0)
     Z[4] = Z[3]  # dependent shapes: the factorization is refused, lstsq answers
-    np.testing.assert_allclose(
-        encode.least_squares_weights(Z, C), np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T, rtol=1e-9, atol=1e-9
-    )
+    want = np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
+    np.testing.assert_allclose(fragment_coder.least_squares_weights(Z, C), want, rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -248,21 +236,20 @@ def test_search_finds_the_quality_boundary_to_its_tolerance(e2):
     for goal in (e2(7.77), e2(2.2)):
         for q0 in (0.0, 11.0, 30.0):
             log = []
-            q = encode._search(lambda x, goal=goal: np.log(e2(x) / goal), q0, 1 / 512, log)
+            q = rate.lowest_quality(lambda x, goal=goal: np.log(e2(x) / goal), q0, 1 / 512, log)
             assert q is not None and e2(q) <= goal
             if q > 0:  # (0: ok at the coarsest step already)
                 assert any(not ok and q - 1 / 512 <= x < q for x, ok in log)  # failing within tol below
             assert len(log) <= 32
     smooth = []
-    encode._search(lambda x: np.log(3.0 * 2.0 ** (-2 * x) / (3.0 * 2.0**-15.4)), 7.5, 1 / 512, smooth)
+    rate.lowest_quality(lambda x: np.log(3.0 * 2.0 ** (-2 * x) / (3.0 * 2.0**-15.4)), 7.5, 1 / 512, smooth)
     assert len(smooth) <= 5  # the secant lands beside the root at once
-    assert encode._search(lambda x: 1.0, 11.0, 1 / 8, []) is None  # never ok in [0, 40]
-    assert encode._search(lambda x: -1.0, 11.0, 1 / 8, []) == 0.0  # ok everywhere: the coarsest
+    assert rate.lowest_quality(lambda x: 1.0, 11.0, 1 / 8, []) is None  # never ok in [0, 40]
+    assert rate.lowest_quality(lambda x: -1.0, 11.0, 1 / 8, []) == 0.0  # ok everywhere: the coarsest
 
 
 def _big_wave_coder(shapes_like_zero=False):
     from meshlab_motion import Animation
-    from meshlab_motion.codec import bitstream
     from meshlab_motion.codec.fragments import FrameSource
 
     X, faces, names = make_golden.wave_grid(n=64, frames=10)
@@ -271,19 +258,8 @@ def _big_wave_coder(shapes_like_zero=False):
     src = FrameSource.from_animation(anim)
     labels = np.zeros(X.shape[1], dtype=np.int64)
     labels[X.shape[1] // 2 :] = 1
-    ctx = encode.FragmentContext(
-        token="speed-test-coder",
-        n_vertices=X.shape[1],
-        faces=faces,
-        segment_labels=(labels,),
-        to_clean=np.asarray(src.cleaning.to_clean, dtype=np.int64),
-        n_original=X.shape[1],
-        temporal=bitstream.TEMPORAL_KLT,
-        rounding=codec_options.DEFAULT_ROUNDING,
-        bias=codec_options.DEFAULT_BIAS,
-        rate=encode.Rate("kg", 0.2),
-    )
-    return encode.FragmentCoder(ctx, 0, 0, X, np.zeros((10, 0, 3)), 0)
+    ctx = plan.fragment_context(src, [labels], EncodeOptions(), rate.KGTarget(0.2))
+    return fragment_coder.FragmentCoder(ctx, 0, 0, X, np.zeros((10, 0, 3)), 0)
 
 
 def test_estimated_error_is_close_and_exact_when_everything_is_in_the_zero_bin():
@@ -307,7 +283,7 @@ def test_kg_target_is_met_and_the_search_uses_few_exact_measures():
     X, faces, names = make_golden.wave_grid(n=64, frames=40)
     X = X + 1e-3 * np.random.default_rng(4).normal(size=X.shape)
     anim = Animation(X, faces, names)
-    params = Params(**encode.RECOMMENDED_PARAMS)
+    params = Params(**codec_options.RECOMMENDED_PARAMS)
     data, rep = encode.encode_animation(
         anim, params, EncodeOptions(target_kg=0.3, fragment_frames=20), return_report=True
     )
@@ -318,25 +294,25 @@ def test_kg_target_is_met_and_the_search_uses_few_exact_measures():
         assert 1 <= len(exact) <= 10
 
 
-def test_bases_are_built_once_for_the_encoder_and_the_check_decode(monkeypatch):
+def test_bases_are_built_once_for_the_encoder_and_the_check_decode_given_one_cache(monkeypatch):
     from meshlab_motion import gft
-    from meshlab_motion.codec import decode
+    from meshlab_motion.codec import CodecCache, decode
 
     calls = []
-    real = decode.build_bases
-    monkeypatch.setattr(decode, "build_bases", lambda f, s: calls.append(1) or real(f, s))
-    decode.clear_caches()
-    gft.clear_recent_bases()
+    real = gft._eigenbasis
+    monkeypatch.setattr(gft, "_eigenbasis", lambda L: calls.append(1) or real(L))
     anim = make_golden.golden_animation()
-    data = encode.encode_animation(anim, make_golden.golden_params(), EncodeOptions(target_kg=0.5))
-    n = len(calls)  # one per segmentation
+    cache = CodecCache()
+    params, options = make_golden.golden_params(), EncodeOptions(target_kg=0.5)
+    data = encode.encode_animation(anim, params, options, cache=cache)
+    n = len(calls)  # one per distinct segment
     assert n >= 1
-    decode._SHARED_CACHE.clear()  # the parsed side information forgotten, not the bases
-    out = decode.decode_bytes(data).animation.frames
-    assert len(calls) == n
-    decode.clear_caches()
-    np.testing.assert_array_equal(decode.decode_bytes(data).animation.frames, out)  # rebuilt: same
+    out = decode.decode_bytes(data, cache=cache).animation.frames
+    assert len(calls) == n  # the encoder's bases
+    again = decode.decode_bytes(data).animation.frames  # no cache given: nothing kept from before
     assert len(calls) == 2 * n
+    np.testing.assert_array_equal(again, out)  # rebuilt: the same bits
+    assert encode.encode_animation(anim, params, options) == data
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from .options import (
     EncodeOptions,
     RateTarget,
 )
+from .shared import CodecCache
 
 
 def read_file(path) -> bytes:
@@ -48,6 +49,7 @@ __all__ = [
     "FORMAT_VERSION",
     "MAGIC",
     "READ_VERSIONS",
+    "CodecCache",
     "CodedLabels",
     "Decoded",
     "EncodeOptions",

@@ -23,13 +23,15 @@ from __future__ import annotations
 
 import struct
 import zlib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import scipy.fft
 
 from ..errors import BitstreamError, ParameterError
 from ..sequence import Animation, Cleaning
+from ..validation import frame_indices
 from . import attributes, bitplane
 from .bitstream import (
     FRAGMENT_HEAD_SIZE,
@@ -54,6 +56,7 @@ from .bitstream import (
     Header,
     check_fragment_side,
     read_container,
+    read_prefix,
     unpack_fragment_head,
     unpack_header,
     unpack_sequence_header,
@@ -73,9 +76,9 @@ from .records import (
     read_weights,
     split_chunks,
 )
+from .shared import CodecCache, SharedState, dequantized_shapes, segmentation_bases
 from .transform import (
     KLT_MAX_BITS,
-    build_bases,
     check_segments,
     derive_clean_faces,
     inverse_cluster,
@@ -216,17 +219,7 @@ def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], lis
     return rows, bases
 
 
-def _frame_selection(frames, F: int) -> np.ndarray:
-    if frames is None:
-        return np.arange(F)
-    from ..exchange import select_frames
-
-    if isinstance(frames, tuple) and len(frames) == 2:
-        frames = slice(*frames)
-    return np.asarray(select_frames(list(range(F)), frames), dtype=np.int64)
-
-
-def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
+def _decode_v1(data: bytes, cache: CodecCache, *, max_bytes: int | None = None, frames=None) -> Decoded:
     """Decode a version-1 file (one temporal block; see ``docs/bitstream.md`` section 11)."""
     if max_bytes is not None:
         data = data[: int(max_bytes)]
@@ -238,9 +231,9 @@ def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases
     )
     check_segments(seg_labels)
     levels, lengths, crcs = _read_index(sections[SECTION_INDEX].data, h)
-    sel = _frame_selection(frames, h.n_frames)
+    sel = frame_indices(frames, h.n_frames)
     clusters = sorted({int(c) for c in frame_labels[sel]})
-    bases = _bases if _bases is not None else build_bases(faces, seg_labels)
+    bases = [segmentation_bases(faces, lab, cache.bases) for lab in seg_labels]
     T = np.bincount(frame_labels, minlength=h.n_clusters)
     rows, tbases = _read_temporal(sections[SECTION_TEMPORAL].data, h, T)
     layouts = [layout_of(bases[c], rows[c]) for c in range(h.n_clusters)]
@@ -334,57 +327,6 @@ def _what(k: int, first: int, n: int) -> str:
     return f"fragment {k} (frames {first}..{first + n - 1})"
 
 
-@dataclass
-class SharedState:
-    """What every fragment of a file needs: faces, segmentations and (built on first use) their bases,
-    and the shared shapes. The encoder builds the same object, so both sides rebuild identically."""
-
-    n_vertices: int
-    faces: np.ndarray
-    segment_labels: list
-    shapes: np.ndarray | None = None  # (r, N, 3) dequantized shapes, GFT domain of segmentation 0
-    bases: dict = field(default_factory=dict)
-    multiplicity: np.ndarray | None = None  # encoder: input vertices per cleaned vertex
-    dup_rows: dict = field(default_factory=dict)  # encoder: see encode._dup_rows
-
-    def bases_of(self, g: int) -> list:
-        if g not in self.bases:
-            self.bases[g] = segmentation_bases(self.faces, self.segment_labels[g])
-        return self.bases[g]
-
-
-#: The bases of the last few (faces, segment labels) built in this process, by content: the encoder's
-#: fragments and the check decode of the file it wrote (or a player reopening it) build them once.
-_BASES_CACHE: dict = {}
-_BASES_CACHE_SIZE = 2
-
-
-def clear_caches() -> None:
-    """Forget the bases and parsed side information kept in this process (tests, benchmarks)."""
-    _BASES_CACHE.clear()
-    _SHARED_CACHE.clear()
-
-
-def segmentation_bases(faces: np.ndarray, labels: np.ndarray) -> list:
-    """The SegmentBasis list of one segmentation (``transform.build_bases``), cached per process by
-    the content of ``faces`` and ``labels`` (at most ``_BASES_CACHE_SIZE`` kept)."""
-    import hashlib
-
-    h = hashlib.blake2b(digest_size=20)
-    for a in (faces, labels):
-        a = np.ascontiguousarray(a, dtype=np.int64)
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    key = h.digest()
-    bases = _BASES_CACHE.get(key)
-    if bases is None:
-        bases = build_bases(faces, [labels])[0]
-        while len(_BASES_CACHE) >= _BASES_CACHE_SIZE:
-            _BASES_CACHE.pop(next(iter(_BASES_CACHE)))
-        _BASES_CACHE[key] = bases
-    return bases
-
-
 def decode_fragment(
     state: SharedState, record: bytes, what: str, head: FragmentHead | None = None, frames=None
 ):
@@ -418,7 +360,7 @@ def decode_fragment(
     rows = T
     if h.temporal == TEMPORAL_KLT:
         rows, q, bits, pos = read_temporal_block(side, pos, T, KLT_MAX_BITS, what)
-        tbasis = temporal_basis(q, bits, T, rows)
+        tbasis = state.cache.temporal_basis(q, bits, T, rows)
     levels, lengths, crcs, pos = read_planes_index(side, pos, h.n_planes, what)
     if pos != len(side):
         raise BitstreamError(f"{what}: {len(side) - pos} trailing bytes of side information")
@@ -434,8 +376,6 @@ def decode_fragment(
     if h.temporal == TEMPORAL_KLT:
         C = (tbasis @ C.reshape(rows, -1)).reshape(T, N, 3)
     elif h.temporal == TEMPORAL_DCT:
-        import scipy.fft
-
         C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
     if A is not None:
         C = C + (A @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(T, N, 3)
@@ -462,10 +402,7 @@ def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes sect
         )
     chunks, _ = split_chunks(buf[pos:], lengths, crcs, what)
     Qs, low = bitplane.decode_planes([layout_of(bases, int(r))], P, levels, [[c] for c in chunks])
-    return dequantize(Qs[0], step, rnd / 65536.0, bias / 65536.0, 0)
-
-
-_SHARED_CACHE: dict = {}
+    return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0)
 
 
 def _shared_key(sections: dict) -> tuple:
@@ -485,7 +422,7 @@ def _names_faces_cleaning(sections: dict, h) -> tuple:
     return names, original_faces, to_clean, removed, faces
 
 
-def _parse_shared(sections: dict) -> tuple:
+def _parse_shared(sections: dict, cache: CodecCache) -> tuple:
     """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
     the (lazily filled) SharedState of a version-2 file's shared sections."""
     h = unpack_sequence_header(sections[SECTION_HEADER].data)
@@ -496,30 +433,24 @@ def _parse_shared(sections: dict) -> tuple:
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
-    state = SharedState(h.n_vertices, faces, segment_labels)
+    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache)
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
 
 class V2File:
     """An open version-2 file: shared sections parsed, fragment table loaded (or the records walked
-    when the file is cut short). Fragments are read from the source only when decoded; the bases and
-    shapes (the fixed cost of decoding) are kept for the next file with the same side information."""
+    when the file is cut short). Fragments are read from the source only when decoded; the parsed side
+    information, bases and shapes (the fixed cost of decoding) are kept in ``cache`` for the next call
+    given it with a file of the same shared sections (a player seeking in a long file pays them once)."""
 
-    def __init__(self, src: ByteSource):
+    def __init__(self, src: ByteSource, cache: CodecCache | None = None):
         self.src = src
         sections = read_container(src)
         self.sections = sections
         last = list(sections.values())[-1]
         self.shared_end = last.offset + last.length
-        # the parsed side information, bases and shapes of the same shared sections (same CRCs) are
-        # reused across calls in this process: a player seeking in a long file pays them once
-        key = _shared_key(sections)
-        cached = _SHARED_CACHE.get(key)
-        if cached is None:
-            cached = _parse_shared(sections)
-            if len(_SHARED_CACHE) >= 2:
-                _SHARED_CACHE.pop(next(iter(_SHARED_CACHE)))
-            _SHARED_CACHE[key] = cached
+        cache = CodecCache() if cache is None else cache
+        cached = cache.shared_part(_shared_key(sections), lambda: _parse_shared(sections, cache))
         (
             self.header,
             self.names,
@@ -682,10 +613,10 @@ def _open(source) -> tuple[ByteSource, object]:
     return ByteSource(source), None
 
 
-def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -> Decoded:
-    f = V2File(src)
+def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=None, progress=None) -> Decoded:
+    f = V2File(src, cache)
     h = f.header
-    sel = _frame_selection(frames, h.n_frames)
+    sel = frame_indices(frames, h.n_frames)
     phi = f.keep_fraction(max_bytes)
     todo = f.fragments_for(sel)
     out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64)
@@ -730,21 +661,20 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -
     )
 
 
-def _decode_source(src: ByteSource, *, max_bytes=None, frames=None, _bases=None, progress=None) -> Decoded:
-    from .bitstream import read_prefix
-
+def _decode_source(src: ByteSource, cache, *, max_bytes=None, frames=None, progress=None) -> Decoded:
     if max_bytes is not None and int(max_bytes) < 0:
         raise ParameterError(f"max_bytes must be >= 0, got {max_bytes}")
+    cache = CodecCache() if cache is None else cache
     version, _ = read_prefix(src)
     if version == VERSION_1:
-        data = src.read(0, src.size)
-        return _decode_v1(data, max_bytes=max_bytes, frames=frames, _bases=_bases)
-    return _decode_v2(
-        src, max_bytes=None if max_bytes is None else int(max_bytes), frames=frames, progress=progress
-    )
+        return _decode_v1(src.read(0, src.size), cache, max_bytes=max_bytes, frames=frames)
+    max_bytes = None if max_bytes is None else int(max_bytes)
+    return _decode_v2(src, cache, max_bytes=max_bytes, frames=frames, progress=progress)
 
 
-def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
+def decode_bytes(
+    data: bytes, *, max_bytes: int | None = None, frames=None, cache: CodecCache | None = None
+) -> Decoded:
     """Decode an ``.mmc`` file held in memory (or a prefix of it).
 
     Parameters
@@ -756,8 +686,10 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
         ``data[:max_bytes]``; version 2 cuts every fragment to the same fraction of its record (see
         the module docstring).
     frames : None, int, slice, (start, stop) or "start:stop[:step]"
-        Frames to decode (0-based, Python slice semantics as in ``exchange.select_frames``); only the
+        Frames to decode (0-based, Python slice semantics: ``validation.frame_indices``); only the
         fragments (version 1: temporal clusters) holding them are decoded.
+    cache : CodecCache, optional
+        Bases and parsed side information to reuse (and keep) across calls; default: this call's own.
 
     Returns
     -------
@@ -770,45 +702,47 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
     ParameterError
         A frame selection outside the file, a budget smaller than the side information.
     """
-    return _decode_source(ByteSource(data), max_bytes=max_bytes, frames=frames, _bases=_bases)
+    return _decode_source(ByteSource(data), cache, max_bytes=max_bytes, frames=frames)
 
 
-def decode_file(path, *, max_bytes: int | None = None, frames=None, progress=None) -> Decoded:
+def decode_file(
+    path, *, max_bytes: int | None = None, frames=None, progress=None, cache: CodecCache | None = None
+) -> Decoded:
     """Decode an ``.mmc`` file on disk, reading only what the frames asked for need.
 
     Version 2: the shared sections, the trailer and table, and the fragments overlapping ``frames``
     are read (``Decoded.bytes_read`` says how much); version 1 files are read whole. Parameters as
-    :func:`decode_bytes`; ``progress(done, total)`` after each fragment decoded (version 2).
+    :func:`decode_bytes`; ``progress(done, total)`` after each fragment decoded (version 2). A player
+    seeking in one file passes one ``cache`` to every call: the bases are built once.
     """
     src, fh = _open(path)
     try:
-        return _decode_source(src, max_bytes=max_bytes, frames=frames, progress=progress)
+        return _decode_source(src, cache, max_bytes=max_bytes, frames=frames, progress=progress)
     finally:
         if fh is not None:
             fh.close()
 
 
-def iter_decode(source, *, frames=None, max_bytes: int | None = None):
+def iter_decode(source, *, frames=None, max_bytes: int | None = None, cache: CodecCache | None = None):
     """Decode fragment by fragment: yields ``(frame_indices (f,) int64, frames (f, N, 3))``.
 
     Parameters
     ----------
     source : bytes, path, or binary file object
-    frames, max_bytes
+    frames, max_bytes, cache
         As :func:`decode_bytes`; only the fragments holding the selected frames are read and decoded,
         one at a time, so memory holds one fragment. A version-1 file is decoded at once (one item).
     """
     src, fh = _open(source)
+    cache = CodecCache() if cache is None else cache
     try:
-        from .bitstream import read_prefix
-
         version, _ = read_prefix(src)
         if version == VERSION_1:
-            dec = _decode_v1(src.read(0, src.size), max_bytes=max_bytes, frames=frames)
+            dec = _decode_v1(src.read(0, src.size), cache, max_bytes=max_bytes, frames=frames)
             yield dec.frames, dec.animation.frames
             return
-        f = V2File(src)
-        sel = _frame_selection(frames, f.header.n_frames)
+        f = V2File(src, cache)
+        sel = frame_indices(frames, f.header.n_frames)
         phi = f.keep_fraction(max_bytes)
         for k in f.fragments_for(sel):
             e = f.entries[k]
@@ -833,8 +767,6 @@ def file_info(data) -> dict:
 
 
 def _file_info(src: ByteSource) -> dict:
-    from .bitstream import read_prefix
-
     version, _ = read_prefix(src)
     if version == VERSION_1:
         return _file_info_v1(src.read(0, src.size))

@@ -1,4 +1,4 @@
-"""What encoder and decoder must compute identically: bases, coefficient layout, the time transform.
+"""The transforms encoder and decoder share: coefficient layout, the GFT products, the time transform.
 
 Coefficients of cluster ``c`` are one array ``(T_c, N, 3)``: the segments' GFT coefficients one after
 the other (segment 0 first, each by ascending eigenvalue), then (optionally) an orthonormal DCT-II
@@ -52,14 +52,6 @@ def check_segments(segment_labels: list[np.ndarray]) -> None:
                 f"labels section: cluster {c} has a segment of {big} vertices "
                 f"(more than {gft.MAX_DENSE_VERTICES}, corrupt or forged file)"
             )
-
-
-def build_bases(faces: np.ndarray, segment_labels: list[np.ndarray], cache: dict | None = None) -> list:
-    """Per cluster, the list of SegmentBasis (``method.bases_for``: the one shared builder)."""
-    from ..method import bases_for
-
-    with gft.single_thread():
-        return bases_for(faces, list(segment_labels), cache=cache)
 
 
 def layout_of(bases: list, n_times: int) -> Layout:
@@ -222,27 +214,20 @@ def complement_basis(Qk: np.ndarray, T: int) -> np.ndarray:
     return B[:, order]
 
 
-#: The last few full temporal bases, by their quantized columns: the encoder asks for the same basis
-#: twice in a row (all ``T`` rows to quantize, then the rows it codes).
-_TEMPORAL_MEMO: dict = {}
-_TEMPORAL_MEMO_SIZE = 4
+def full_temporal_basis(q: np.ndarray, bits: np.ndarray, T: int) -> np.ndarray:
+    """The full ``(T, T)`` temporal basis of a KLT cluster: the ``k1`` sent columns ``q (T, k1)``
+    orthonormalized, then the DCT complement -- a deterministic function of ``q``, ``bits`` and ``T``."""
+    q = np.ascontiguousarray(q, dtype=np.int64)
+    bits = np.ascontiguousarray(bits, dtype=np.int64)
+    Qk = klt_from_quantized(q, bits) if q.shape[1] else np.zeros((T, 0))
+    return np.concatenate([Qk, complement_basis(Qk, T)], axis=1)
 
 
 def temporal_basis(q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.ndarray:
-    """The ``(T, rows)`` temporal basis of a KLT cluster: ``k1`` sent columns, then the complement."""
+    """The ``(T, rows)`` temporal basis of a KLT cluster: ``k1`` sent columns, then the complement
+    (``shared.CodecCache.temporal_basis`` keeps the full basis for the next call)."""
     k1 = q.shape[1]
     if rows <= k1:
         Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
         return Qk[:, :rows]
-    q = np.ascontiguousarray(q, dtype=np.int64)
-    bits = np.ascontiguousarray(bits, dtype=np.int64)
-    key = (int(T), q.shape, q.tobytes(), bits.tobytes())
-    full = _TEMPORAL_MEMO.get(key)
-    if full is None:  # the complement of the k1 columns: a deterministic function of q, bits, T
-        Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
-        full = np.concatenate([Qk, complement_basis(Qk, T)], axis=1)
-        full.setflags(write=False)
-        if len(_TEMPORAL_MEMO) >= _TEMPORAL_MEMO_SIZE:
-            del _TEMPORAL_MEMO[next(iter(_TEMPORAL_MEMO))]
-        _TEMPORAL_MEMO[key] = full
-    return np.ascontiguousarray(full[:, :rows])
+    return np.ascontiguousarray(full_temporal_basis(q, bits, T)[:, :rows])

@@ -1,0 +1,659 @@
+"""One fragment coded on its own: its transforms once, the rate control's evaluations, its record.
+
+A fragment job receives a :class:`FragmentContext` (what every fragment of the file shares, picklable,
+sent once per worker) and its frames. :class:`FragmentCoder` does the step-independent work once --
+the GFT of the frames, the least-squares weights on the shared shapes, the temporal KLT, the KG
+denominator, a column sample for error estimates -- and then answers the rate control
+(``rate.py``): the error of a step (estimated or exact, in the transform domain), the size of a
+record, the KLT columns to send. :func:`encode_fragment` picks the step (``ctx.rate.fragment_step``),
+writes the record, decodes it as a reader will (``decode.decode_fragment``) to check it and report
+its error.
+
+What one encode call keeps between evaluations lives in the context's :class:`EncodeMemo` (never at
+module level): the shared state per context, the duplicate rows, the last fragment's GFT
+coefficients (the shapes' pilot is coded three or four times) and the first pass's coders for the
+second (global rate control), within ``CODER_CACHE_BYTES``. A worker process gets the context without
+it and builds its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import scipy.fft
+import scipy.linalg
+from threadpoolctl import threadpool_limits
+
+from .. import gft
+from ..metrics import ErrorAccumulator
+from ..sequence import restore_input_order
+from . import bitplane
+from .bitstream import FRAGMENT_HEAD_SIZE, TEMPORAL_DCT, TEMPORAL_KLT, FragmentHead, pack_fragment
+from .decode import decode_fragment
+from .entropy import write_uvarints
+from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
+from .rate import FragmentRate
+from .records import encode_planes_block, encode_temporal_block, encode_weights, weights_value
+from .shared import CodecCache, SharedState, dequantized_shapes, input_multiplicity
+from .transform import forward_spatial, klt_basis, klt_bits, klt_quantize, layout_of
+
+#: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
+KLT_LEAKAGE_CHOICES = (0.3, 0.6)
+#: Rate searches estimate the error on about this many columns of a fragment's ``(T, 3N)`` coefficients
+#: (every ``3N // SUBSAMPLE_COLUMNS``-th, all rows) before measuring it exactly at the end.
+SUBSAMPLE_COLUMNS = 4096
+#: Shape weights are quantized so that their error moves at most this fraction of the shapes'
+#: quantization noise into a frame.
+WEIGHT_LEAKAGE = 0.2
+#: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
+#: while they hold at most this many bytes in all (the first fragments of a long sequence).
+CODER_CACHE_BYTES = 256 << 20
+#: Shared states (one per context: contexts differ by their shapes) an :class:`EncodeMemo` keeps.
+STATES_KEPT = 2
+
+
+class Job(NamedTuple):
+    """One fragment to code: its number, frames ``[start, stop)``, segmentation, and (global rate
+    control) its budget of squared error over the input's vertices."""
+
+    index: int
+    start: int
+    stop: int
+    segmentation: int
+    budget2: float | None = None
+
+
+class EncodeMemo:
+    """What one encode call keeps in one process between its fragments' evaluations.
+
+    Parameters
+    ----------
+    cache : CodecCache
+        The call's bases (shared with the decode that checks the file when the caller passes one).
+    """
+
+    def __init__(self, cache: CodecCache):
+        self.cache = cache
+        self.bases: dict = {}  # segmentation -> bases: one per call (every context has the same faces)
+        self.states: dict = {}  # context token -> SharedState (at most STATES_KEPT)
+        self.dup_rows: dict = {}  # segmentation -> duplicate_rows
+        self.coders: dict = {}  # (token, index, first, segmentation, frames digest) -> FragmentCoder
+        self.coefficients: tuple | None = None  # ((segmentation, frames digest), GFT coefficients)
+
+    def state(self, ctx: FragmentContext) -> SharedState:
+        """The :class:`~meshlab_motion.codec.shared.SharedState` of ``ctx`` (built once per context)."""
+        st = self.states.get(ctx.token)
+        if st is None:
+            shapes = None
+            if ctx.shapes_q is not None:
+                shapes = dequantized_shapes(ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias)
+            labels = list(ctx.segment_labels)
+            st = SharedState(ctx.n_vertices, ctx.faces, labels, shapes, self.cache, self.bases)
+            if len(self.states) >= STATES_KEPT:
+                self.states.clear()
+            self.states[ctx.token] = st
+        return st
+
+
+@dataclass(frozen=True, eq=False)
+class FragmentContext:
+    """Everything a fragment job needs besides its frames (picklable, sent once per worker).
+
+    ``token`` identifies the context's content (contexts of one call differ by their shapes, rate or
+    KLT search). ``memo`` is this process's :class:`EncodeMemo` of the call: shared by the contexts
+    derived from one another (``dataclasses.replace``), left out when the context is pickled (a
+    worker makes its own on first use).
+    """
+
+    token: str
+    n_vertices: int
+    faces: np.ndarray
+    segment_labels: tuple
+    to_clean: np.ndarray
+    n_original: int
+    temporal: int
+    rounding: float
+    bias: float
+    rate: FragmentRate
+    shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
+    shapes_step: float = 0.0
+    klt_search: bool = True
+    memo: EncodeMemo | None = field(default=None, repr=False)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "memo": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+
+    def memory(self) -> EncodeMemo:
+        """This process's memo of the call (made on first use in a worker)."""
+        if self.memo is None:
+            object.__setattr__(self, "memo", EncodeMemo(CodecCache()))
+        return self.memo
+
+
+def context_token(*parts) -> str:
+    """A digest of a context's content (arrays by shape and bytes, other values by ``repr``)."""
+    h = hashlib.sha1()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            h.update(str(p.shape).encode())
+            h.update(np.ascontiguousarray(p).tobytes())
+        else:
+            h.update(repr(p).encode())
+    return h.hexdigest()
+
+
+def derived_context(ctx: FragmentContext, **changes) -> FragmentContext:
+    """A context differing from ``ctx`` in ``changes`` (shapes, rate, KLT search): its own token, the
+    same memo (bases, coefficients)."""
+    new = dataclasses.replace(ctx, **changes)
+    token = context_token(ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search)
+    return dataclasses.replace(new, token=token)
+
+
+def duplicate_rows(ctx: FragmentContext, g: int) -> list:
+    """Vertices counted more than once in the input (merged duplicates) and, per vertex, the GFT row
+    mapping its segment's coefficients to its position: ``[(vertex, weight m-1, start, U row (n,))]``."""
+    memo = ctx.memory()
+    if g not in memo.dup_rows:
+        multiplicity = input_multiplicity(ctx.to_clean, ctx.n_vertices)
+        dup = np.flatnonzero(multiplicity > 1)
+        rows = []
+        if dup.size:
+            start = 0
+            for b in memo.state(ctx).bases_of(g):
+                for li in np.flatnonzero(np.isin(b.vertices, dup)):
+                    v = int(b.vertices[li])
+                    rows.append((v, float(multiplicity[v] - 1), start, b.U[li].copy()))
+                start += b.size
+        memo.dup_rows[g] = rows
+    return memo.dup_rows[g]
+
+
+def frames_digest(frames: np.ndarray, removed: np.ndarray) -> bytes:
+    """A digest of a fragment's frames and removed vertices (what its coder and coefficients are kept by)."""
+    h = hashlib.blake2b(digest_size=20)
+    for a in (frames, np.ascontiguousarray(removed, dtype=np.float64)):
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.digest()
+
+
+def coder_for(ctx: FragmentContext, job: Job, frames, removed, keep: bool) -> FragmentCoder:
+    """A FragmentCoder for these frames: the one the first pass kept (taken out of the memo) or a new
+    one; ``keep``: keep it for the next pass if the memo has room (``CODER_CACHE_BYTES``)."""
+    X = np.ascontiguousarray(frames, dtype=np.float64)
+    digest = frames_digest(X, removed)
+    key = (ctx.token, int(job.index), int(job.start), int(job.segmentation), digest)
+    coders = ctx.memory().coders
+    fc = coders.pop(key, None)
+    if fc is None:
+        fc = FragmentCoder(ctx, job.index, job.start, X, removed, job.segmentation, digest)
+    if keep:
+        fc._yb = None
+        if fc.nbytes() + sum(c.nbytes() for c in coders.values()) <= CODER_CACHE_BYTES:
+            coders[key] = fc
+    return fc
+
+
+# ---------------------------------------------------------------------------------------------------
+# shape weights
+# ---------------------------------------------------------------------------------------------------
+
+
+def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Least-squares weights ``A (m, r)`` of rows ``C (m, D)`` on shapes ``Z (r, D)`` (``C ~ A Z``).
+
+    Normal equations with a Cholesky factor of the Gram matrix of the non-zero shapes (the weights are
+    quantized and sent, so the encoder may solve them any way; a zero shape -- coarsely quantized --
+    gets weight 0, as the minimum-norm solution gives it); ``lstsq`` when that matrix is ill-conditioned.
+    """
+    G = Z @ Z.T
+    d = np.diag(G)
+    live = np.flatnonzero(d > 0)
+    A = np.zeros((C.shape[0], Z.shape[0]))
+    if live.size == 0:
+        return A
+    Gl = G[np.ix_(live, live)]
+    try:
+        cf = scipy.linalg.cho_factor(Gl, lower=False, check_finite=False)
+        L = np.abs(np.diag(cf[0]))
+        if L.min() > 1e-6 * L.max():  # condition number below about 1e12
+            A[:, live] = scipy.linalg.cho_solve(cf, Z[live] @ C.T, check_finite=False).T
+            return A
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
+
+
+def quantize_weights(A: np.ndarray, Z: np.ndarray, step_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer shape weights ``(T, r)`` and column exponents ``(r,)`` of weights ``A (T, r)`` on shapes
+    ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(WEIGHT_LEAKAGE * D)
+    * step_z / |Z_j|``."""
+    norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
+    delta = np.sqrt(WEIGHT_LEAKAGE * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
+    e = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
+    return np.round(A / np.exp2(e)[None, :]).astype(np.int64), e
+
+
+# ---------------------------------------------------------------------------------------------------
+# the coder
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class QuantizedFragment:
+    """A fragment's coefficients at one step: ``Q (T, N, 3) int64`` (zero rows after ``rows``), the KLT
+    columns sent ``tq (T, k1)`` and their bits, the encoder's orthonormal temporal basis ``B (T, T)``
+    and the coefficients it quantized ``Yb (T, N, 3)`` (KLT only)."""
+
+    Q: np.ndarray
+    rows: int
+    tq: np.ndarray | None
+    tbits: np.ndarray | None
+    B: np.ndarray | None
+    Yb: np.ndarray | None = None
+
+
+class FragmentCoder:
+    """The step-independent work of one fragment, reused by every rate-control evaluation.
+
+    Parameters
+    ----------
+    ctx : FragmentContext
+    index, first : int
+        Fragment number and first frame.
+    frames : (T, N, 3) float array
+    removed : (T, U, 3) float array
+        Positions of the input vertices the cleaning removed (for the KG over the input's vertices).
+    segmentation : int
+    digest : bytes, optional
+        :func:`frames_digest` of the frames: the GFT coefficients of the same frames are reused.
+    """
+
+    def __init__(self, ctx: FragmentContext, index: int, first: int, frames, removed, segmentation: int,
+                 digest=None):
+        t0 = time.perf_counter()
+        self.ctx, self.index, self.first, self.g = ctx, int(index), int(first), int(segmentation)
+        self.state = ctx.memory().state(ctx)
+        self.X = X = np.asarray(frames, dtype=np.float64)
+        self.T = X.shape[0]
+        self.bases = self.state.bases_of(self.g)
+        self.R = self._residual(self._coefficients(digest))
+        self.tid = ctx.temporal
+        self.V = self.energies = None
+        self.Y = None
+        if self.tid == TEMPORAL_KLT:
+            self.V, self.energies = klt_basis(self.R)
+        elif self.tid == TEMPORAL_DCT:
+            self.Y = scipy.fft.dct(self.R, type=2, norm="ortho", axis=0, workers=1)
+        else:
+            self.Y = self.R
+        # KG denominator over the input's vertices (removed ones included)
+        Xin = restore_input_order(X, ctx, removed)
+        self.den = float(((Xin - Xin.mean(axis=1, keepdims=True)) ** 2).sum())
+        lo, hi = X.reshape(-1, 3).min(axis=0), X.reshape(-1, 3).max(axis=0)
+        self.diag = max(float(np.linalg.norm(hi - lo)), 1e-300)
+        self.k1 = self.T
+        self.leakage = None
+        self._bases_cache: dict = {}
+        self._yb = None  # (basis key, Yb): the last full product B.T @ R
+        self._weights_bytes = None
+        self.stride, self._sub = self._column_sample()
+        self.seconds = {"prepare": time.perf_counter() - t0}
+
+    def _coefficients(self, digest) -> np.ndarray:
+        """The GFT coefficients ``(T, N, 3)`` of the frames (those of the last frames seen if the same)."""
+        memo = self.ctx.memory()
+        key = (self.g, digest) if digest is not None else None
+        if key is not None and memo.coefficients is not None and memo.coefficients[0] == key:
+            return memo.coefficients[1]
+        C = forward_spatial(self.X, self.bases)
+        if key is not None:
+            C.setflags(write=False)
+            memo.coefficients = (key, C)
+        return C
+
+    def _residual(self, C: np.ndarray) -> np.ndarray:
+        """``C`` less its quantized least-squares weights on the shared shapes (segmentation 0 only);
+        sets ``r`` (shapes used), ``wq``/``we`` (the weights sent)."""
+        st = self.state
+        D = 3 * self.X.shape[1]
+        self.r = 0
+        self.wq = self.we = None
+        if st.shapes is not None and self.g == 0:
+            Z = st.shapes.reshape(st.shapes.shape[0], D)
+            norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
+            use = norms > 0
+            self.r = int(np.flatnonzero(use)[-1]) + 1 if use.any() else 0
+        if not self.r:
+            return C
+        Z = st.shapes[: self.r].reshape(self.r, D)
+        with threadpool_limits(1):
+            A = least_squares_weights(Z, C.reshape(self.T, D))  # (T, r)
+        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step)
+        Ahat = weights_value(self.wq, self.we)
+        with threadpool_limits(1):
+            return C - (Ahat @ Z).reshape(C.shape)
+
+    def _column_sample(self) -> tuple[int, tuple | None]:
+        """What the searches estimate the error on: the columns of the ``(T, 3N)`` coefficients of most
+        energy (the temporal basis is orthonormal: a column keeps its energy), measured, and a
+        deterministic strided sample of the others (see :meth:`estimate_error2`)."""
+        Dc = 3 * self.X.shape[1]
+        n_top = SUBSAMPLE_COLUMNS // 4
+        stride = max(1, (Dc - n_top) // (SUBSAMPLE_COLUMNS - n_top))
+        if stride > 1 and stride % 3 == 0:  # every coordinate sampled
+            stride += 1
+        if stride == 1:
+            return stride, None
+        src = (self.R if self.tid == TEMPORAL_KLT else self.Y).reshape(self.T, Dc)
+        energy = np.einsum("tj,tj->j", src, src)
+        top = np.sort(np.argpartition(-energy, n_top)[:n_top])
+        rest = np.ones(Dc, dtype=bool)
+        rest[top] = False
+        rest = np.flatnonzero(rest)
+        cols = rest[stride // 2 :: stride]
+        return stride, (
+            np.ascontiguousarray(src[:, top]),
+            np.ascontiguousarray(src[:, cols]),
+            rest.size / cols.size,
+            float(energy[rest].sum()),
+            float(energy[cols].sum()),
+        )
+
+    # -- quantization and error -------------------------------------------------------------------
+
+    def quantize(self, step: float, k1: int | None = None, leakage=None) -> QuantizedFragment:
+        rnd = self.ctx.rounding
+        T = self.T
+        if self.tid != TEMPORAL_KLT:
+            return QuantizedFragment(quantize(self.Y, step, rnd), T, None, None, None)
+        key, bits, q, B = self._basis(step, k1, leakage)
+        k1 = q.shape[1]
+        Yb = self._product(key, B)
+        Q = quantize(Yb, step, rnd)
+        nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
+        rows = int(nz[-1]) + 1 if nz.size else 1
+        k = min(k1, rows)
+        return QuantizedFragment(Q, rows, q[:, :k], bits[:k], B, Yb)
+
+    def nbytes(self) -> int:
+        """Bytes of the arrays held."""
+        arrays = [self.X, self.R, self.Y, self.V, *(self._sub[:2] if self._sub else ())]
+        if self._yb is not None:
+            arrays.append(self._yb[1])
+        return sum(a.nbytes for a in arrays if a is not None)
+
+    def _basis(self, step: float, k1=None, leakage=None):
+        """The KLT basis at ``step``: ``(key, bits, quantized columns (T, k1), B (T, T))``, kept."""
+        T = self.T
+        k1 = min(self.k1 if k1 is None else int(k1), T)
+        bits = klt_bits(self.energies[:k1], step, self.R.shape[1] * 3, leakage)
+        key = (k1, bits.tobytes())
+        if key not in self._bases_cache:
+            q = klt_quantize(self.V[:, :k1], bits)
+            self._bases_cache[key] = (q, self.state.cache.temporal_basis(q, bits, T, T))
+        q, B = self._bases_cache[key]
+        return key, bits, q, B
+
+    def _product(self, key, B) -> np.ndarray:
+        """``B.T @ R`` as ``(T, N, 3)``; the last one is kept (the search ends where it quantizes)."""
+        if self._yb is not None and self._yb[0] == key:
+            return self._yb[1]
+        T = self.T
+        Yb = (B.T @ self.R.reshape(T, -1)).reshape(self.R.shape)
+        self._yb = (key, Yb)
+        return Yb
+
+    def estimate_error2(self, step: float, k1=None, leakage=None) -> float:
+        """Squared error of the fragment at ``step`` estimated on the column sample (scaled to every
+        column; the merged duplicates' extra weight left out): what the searches use before the exact
+        measure."""
+        if self._sub is None:
+            return self.exact_error2(step, k1, leakage)
+        top, sample, scale, e_rest, e_sample = self._sub
+        if self.tid == TEMPORAL_KLT:
+            _, _, _, B = self._basis(step, k1, leakage)
+            top, sample = B.T @ top, B.T @ sample
+        rnd, bias = self.ctx.rounding, self.ctx.bias
+        # the sample's error scaled by the column count, corrected by the share of the sample's energy
+        # left in the zero bin times the sample's miss of the other columns' energy: exact when every
+        # value is in the zero bin (a fragment the shapes rebuild), the plain estimate when none is
+        e_s, zero_s = quantization_error2_parts(sample, step, rnd, bias)
+        z = zero_s / e_sample if e_sample > 0 else 1.0
+        rest = scale * e_s + z * (e_rest - scale * e_sample)
+        return quantization_error2(top, step, rnd, bias) + max(rest, 0.0)
+
+    def exact_error2(self, step: float, k1=None, leakage=None) -> float:
+        """``error2(quantize(step, k1, leakage), step)`` without the quantized arrays when no merged
+        duplicates need the vertex-domain term (same per-element operations; the sum's order differs)."""
+        if duplicate_rows(self.ctx, self.g):
+            return self.error2(self.quantize(step, k1, leakage), step)
+        if self.tid == TEMPORAL_KLT:
+            key, _, _, B = self._basis(step, k1, leakage)
+            Y = self._product(key, B)
+        else:
+            Y = self.Y
+        return quantization_error2(Y, step, self.ctx.rounding, self.ctx.bias)
+
+    def error2(self, qz: QuantizedFragment, step: float) -> float:
+        """Squared error over the input's vertices of the decoded fragment (transform domain)."""
+        Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
+        E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        err = float(np.einsum("ijk,ijk->", E, E))
+        T = self.T
+        for _v, w, start, u in duplicate_rows(self.ctx, self.g):
+            Es = E[:, start : start + u.size, :]  # (T, n, 3) coefficient errors of the segment
+            if self.tid == TEMPORAL_KLT:
+                Es = (qz.B @ Es.reshape(T, -1)).reshape(Es.shape)
+            elif self.tid == TEMPORAL_DCT:
+                Es = scipy.fft.idct(Es, type=2, norm="ortho", axis=0, workers=1)
+            ev = np.einsum("n,tnk->tk", u, Es)
+            err += w * float(np.einsum("tk,tk->", ev, ev))
+        return err
+
+    # -- records and sizes --------------------------------------------------------------------------
+
+    def record(self, qz: QuantizedFragment, step: float) -> tuple[bytes, dict]:
+        """The fragment record and its sizes."""
+        t = time.perf_counter()
+        Qr = qz.Q[: qz.rows]
+        P, index, chunks = encode_planes_block(Qr, layout_of(self.bases, qz.rows))
+        weights = encode_weights(self.wq, self.we) if self.r else b""
+        temporal = encode_temporal_block(qz.tq, qz.tbits, qz.rows) if self.tid == TEMPORAL_KLT else b""
+        side = weights + temporal + index
+        head = FragmentHead(
+            index=self.index,
+            first_frame=self.first,
+            n_frames=self.T,
+            step=float(step),
+            rounding=self.ctx.rounding,
+            bias=self.ctx.bias,
+            n_planes=P,
+            temporal=self.tid,
+            segmentation=self.g,
+            n_shapes=self.r,
+            side_length=len(side),
+            coeff_length=len(chunks),
+        )
+        rec = pack_fragment(head, side, chunks)
+        self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
+        sizes = {
+            "fragment heads": FRAGMENT_HEAD_SIZE,
+            "weights": len(weights),
+            "temporal": len(temporal),
+            "index": len(index),
+            "coefficients": len(chunks),
+        }
+        return rec, {"planes": P, "rows": qz.rows, "sizes": sizes}
+
+    def size(self, step: float, k1=None, leakage=None) -> int:
+        return len(self.record(self.quantize(step, k1, leakage), step)[0])
+
+    def estimated_size(self, step: float, k1=None, leakage=None) -> int:
+        """:meth:`size` with the chunks' sizes estimated (``bitplane.estimate_planes``: the same plane
+        levels, each chunk its information content; an ANS stream comes within a few words of it) and
+        the side information exact: what the KLT choices compare (about 4 times faster than coding)."""
+        qz = self.quantize(step, k1, leakage)
+        _, levels, sizes = bitplane.estimate_planes([qz.Q[: qz.rows]], [layout_of(self.bases, qz.rows)])
+        chunks = sizes[:, 0]
+        lev = bitplane.pack_levels(levels)
+        index = (
+            len(write_uvarints([bitplane.N_CONTEXTS, len(lev)]))
+            + len(lev)
+            + len(write_uvarints(chunks.tolist()))
+            + 4 * int(np.count_nonzero(chunks))
+        )
+        if self._weights_bytes is None:
+            self._weights_bytes = len(encode_weights(self.wq, self.we)) if self.r else 0
+        temporal = len(encode_temporal_block(qz.tq, qz.tbits, qz.rows)) if self.tid == TEMPORAL_KLT else 0
+        return FRAGMENT_HEAD_SIZE + self._weights_bytes + temporal + index + int(chunks.sum())
+
+    # -- choices by coded size ----------------------------------------------------------------------
+
+    def choose_klt(self, step: float, log: dict) -> None:
+        """KLT columns to send (the candidate of smallest record: all, then halving ..., 2, 1, 0; the
+        search stops once two candidates in a row are larger than the best), then the column
+        precision (leakage budget) of smallest record."""
+        if self.tid != TEMPORAL_KLT or not self.ctx.klt_search:
+            return
+        T = self.T
+        cands = sorted({0, T} | {1 << i for i in range(T.bit_length()) if 1 << i < T}, reverse=True)
+        sizes, tried = [], []
+        worse = 0
+        for k in cands:
+            n = self.estimated_size(step, k)
+            worse = worse + 1 if sizes and n > min(sizes) else 0
+            sizes.append(n)
+            tried.append(k)
+            if worse >= 2:
+                break
+        best = tried[int(np.argmin(sizes))]
+        for k in sorted({best + best // 2, (best * 3) // 4} - set(tried)):  # between the powers of two
+            if 0 < k < T:
+                sizes.append(self.estimated_size(step, k))
+                tried.append(k)
+        best = tried[int(np.argmin(sizes))]
+        log["klt_columns"] = {"candidates": tried, "bytes": sizes, "chosen": best}
+        self.k1 = best
+        leaks = {None: min(sizes)}
+        for leak in KLT_LEAKAGE_CHOICES:
+            leaks[leak] = self.estimated_size(step, best, leak)
+        self.leakage = min(leaks, key=lambda x: leaks[x])
+        log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
+
+
+# ---------------------------------------------------------------------------------------------------
+# coding a fragment
+# ---------------------------------------------------------------------------------------------------
+
+
+def input_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> float:
+    """Squared error over the input's vertices (merged duplicates counted as often as listed,
+    removed vertices exact) of cleaned frames ``Xhat`` against ``X``, both ``(T, N, 3)``."""
+    D = X - Xhat
+    e = np.einsum("tnk,tnk->n", D, D)
+    return float((e * input_multiplicity(ctx.to_clean, X.shape[1])).sum())
+
+
+def encode_fragment(ctx: FragmentContext, job: Job, frames, removed, verify: bool = True):
+    """Code one fragment: returns ``(record bytes, report dict)``.
+
+    The report holds the fragment's ``frames`` [first, stop), ``bytes``, ``step``, ``planes``, KLT
+    choices, ``err2`` / ``den`` (squared error and KG denominator of the decoded record over the
+    input's vertices), ``kg``, ``rate_search`` and seconds. ``verify=False`` skips the decoding check
+    (the errors are then the transform-domain ones). ``job.budget2`` (KG target only): the fragment's
+    budget of squared error over the input's vertices from the global rate control.
+    """
+    with gft.single_thread():  # the products are small: threads only cost (and workers share cores)
+        t0 = time.perf_counter()
+        fc = coder_for(ctx, job, frames, removed, keep=False)
+        log: dict = {}
+        step = ctx.rate.fragment_step(fc, log, job.budget2)
+        qz = fc.quantize(step, fc.k1, fc.leakage)
+        rec, info = fc.record(qz, step)
+        err2 = fc.error2(qz, step)  # without verify: the transform-domain measure
+        errors = None
+        if verify:
+            rec, info, qz, step, err2, errors = _checked(fc, job, removed, rec, info, qz, step)
+        fc.seconds["total"] = time.perf_counter() - t0
+        return rec, _fragment_report(fc, job, rec, info, qz, step, err2, log, errors)
+
+
+def _checked(fc: FragmentCoder, job: Job, removed, rec, info, qz, step):
+    """Decode the record exactly as a reader will, for the report (and the KG target's guarantee):
+    the step made finer until the decoded error is within the budget (only float rounding between the
+    transform-domain measure and the decoder lands here). Returns the record, its info and
+    quantization, the step, the decoded squared error and the ErrorAccumulator state."""
+    ctx = fc.ctx
+    tries = 0
+    while True:
+        Xhat = decode_fragment(fc.state, rec, f"fragment {job.index}")[0]
+        err2 = input_error2(ctx, fc.X, Xhat)
+        if ctx.rate.within(err2, fc.den, job.budget2):
+            break
+        tries += 1
+        step *= 0.9 if tries > 2 else 0.99
+        qz = fc.quantize(step, fc.k1, fc.leakage)
+        rec, info = fc.record(qz, step)
+    acc = ErrorAccumulator()  # the report's figures of the decoded fragment over the input's vertices
+    acc.add(restore_input_order(fc.X, ctx, removed), restore_input_order(Xhat, ctx, removed))
+    return rec, info, qz, step, err2, acc.state()
+
+
+def _fragment_report(fc: FragmentCoder, job: Job, rec, info, qz, step, err2, log, errors) -> dict:
+    return {
+        "index": int(job.index),
+        "frames": [int(job.start), int(job.start) + fc.T],
+        "bytes": len(rec),
+        "step": float(step),
+        "planes": info["planes"],
+        "rows": info["rows"],
+        "klt_columns": int(qz.tq.shape[1]) if qz.tq is not None else None,
+        "shapes": fc.r,
+        "sizes": info["sizes"],
+        "err2": err2,
+        "den": fc.den,
+        "kg": 100.0 * np.sqrt(err2 / fc.den) if fc.den > 0 else (0.0 if err2 == 0 else float("inf")),
+        "rate_search": log,
+        "seconds": fc.seconds,
+        "errors": errors,
+    }
+
+
+def encode_job(ctx: FragmentContext, job: Job, frames, removed):
+    """A fragment coded and checked: the unit of work of the second pass (``parallel.run_ordered``;
+    importable by worker processes)."""
+    return encode_fragment(ctx, job, frames, removed)
+
+
+def curve_job(ctx: FragmentContext, job: Job, frames, removed) -> dict:
+    """A fragment's error curve (``rate.KGTarget.error_curve``): the unit of work of the global rate
+    control's first pass; its coder is kept for the second."""
+    with gft.single_thread():
+        return ctx.rate.error_curve(coder_for(ctx, job, frames, removed, keep=True))
+
+
+__all__ = [
+    "CODER_CACHE_BYTES",
+    "EncodeMemo",
+    "FragmentCoder",
+    "FragmentContext",
+    "Job",
+    "QuantizedFragment",
+    "context_token",
+    "curve_job",
+    "derived_context",
+    "encode_fragment",
+    "encode_job",
+    "least_squares_weights",
+    "quantize_weights",
+]

@@ -1,0 +1,254 @@
+"""What the encoder decides before any fragment is coded: :func:`plan_file` -> :class:`Plan`.
+
+1. **What to read first** (:func:`scan_for`): one pass over the frames when the bounding box
+   (``quality``), the motion (motion boundaries, ``clusters > 1``) or frame samples (shapes,
+   ``segments > 1``) are needed; only the samples when that is all; nothing otherwise.
+2. **The analysis** (``fragments.analyse_source``): temporal clusters, spatial segmentations and the
+   fragments cut from them.
+3. **The shared sections** (:func:`shared_sections`, :func:`sequence_header`): names, connectivity,
+   cleaning map, labels, attributes (:func:`attributes_section`), the header.
+4. **The rate context** (:func:`fragment_context`): the file's rate target as a fragment rate
+   (``rate.fragment_rate``, fitted to the bytes the side information leaves) and everything a fragment
+   job needs besides its frames.
+5. **Shapes** (:func:`add_shapes`, ``shapes.choose_shapes``) when worth it, and the **jobs** (one per
+   fragment; the global rate control fills their budgets in a first pass, ``encode.py``).
+
+Method parameters that do not fit the sequence are refused before any frame is read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import attributes
+from . import fragments as fr
+from .bitstream import (
+    BASIS_GFT_COMBINATORIAL,
+    CODER_BITPLANE_CONTEXT,
+    SECTION_ATTRIBUTES,
+    SECTION_CLEANING,
+    SECTION_CONNECTIVITY,
+    SECTION_HEADER,
+    SECTION_LABELS,
+    SECTION_NAMES,
+    SECTION_SHAPES,
+    TABLE_ENTRY_SIZE,
+    TRAILER_SIZE,
+    SequenceHeader,
+    pack_sequence_header,
+    write_container,
+)
+from .connectivity import encode_faces
+from .entropy import write_uvarints
+from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token
+from .options import EncodeOptions
+from .rate import FragmentRate, fragment_rate
+from .records import encode_cleaning, encode_names, encode_segmentations
+from .shapes import choose_shapes, sample_shapes
+from .shared import CodecCache
+from .transform import derive_clean_faces
+
+
+@dataclass
+class Plan:
+    """What the encoder decided before coding a fragment.
+
+    Attributes
+    ----------
+    analysis : fragments.CodecAnalysis
+        Frame and segment labels, the fragments' boundaries.
+    sections : list of (section ID, bytes)
+        The shared sections, header first.
+    header : bitstream.SequenceHeader
+    context : fragment_coder.FragmentContext
+        What every fragment job receives (its rate, the shapes).
+    jobs : list of fragment_coder.Job
+        One per fragment, in order.
+    seconds, log : dict
+        Time per stage; the choices made (shapes trials, the global rate pass).
+    """
+
+    analysis: fr.CodecAnalysis
+    sections: list
+    header: SequenceHeader
+    context: FragmentContext
+    jobs: list
+    seconds: dict = field(default_factory=dict)
+    log: dict = field(default_factory=dict)
+
+
+def plan_file(
+    source: fr.FrameSource,
+    params,
+    options: EncodeOptions,
+    *,
+    analysis=None,
+    progress=None,
+    cache: CodecCache | None = None,
+) -> Plan:
+    """The plan of a file: analysis, shared sections, rate context, shapes, jobs (module docstring).
+
+    Parameters
+    ----------
+    source : FrameSource
+    params : method.Params
+    options : EncodeOptions
+    analysis : Labels, optional
+        Frame and segment labels to use (each cluster's runs are split into fragments).
+    progress : callable, optional
+        ``progress("scan k/F")`` as the frames are scanned.
+    cache : CodecCache, optional
+        Where the bases come from (and stay, for the caller's next call).
+    """
+    fr.check_fits(source, params, analysis)  # before any frame is read
+    t = time.perf_counter()
+    scanned = scan_for(source, params, options, analysis, progress)
+    ca = fr.analyse_source(
+        source,
+        params,
+        fragment_frames=options.fragment_frames,
+        boundaries=options.boundaries,
+        analysis=analysis,
+        scanned=scanned,
+        progress=progress,
+    )
+    seconds = {**ca.seconds, "analysis": time.perf_counter() - t}
+    t = time.perf_counter()
+    frags = ca.fragments()
+    header = sequence_header(source, ca)
+    surface = attributes_section(source, exact=options.exact_attributes)
+    sections = [(SECTION_HEADER, pack_sequence_header(header)), *shared_sections(source, ca, surface)]
+    rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal)
+    rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
+    ctx = fragment_context(source, ca.segment_labels, options, rate, EncodeMemo(cache or CodecCache()))
+    log: dict = {}
+    if options.shapes > 0 and len(ca.segment_labels) == 1 and len(frags) > 1:
+        sections, header, ctx = add_shapes(source, scanned, options.shapes, sections, header, ctx, frags, log)
+    seconds["side_info"] = time.perf_counter() - t
+    jobs = [Job(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
+    return Plan(ca, sections, header, ctx, jobs, seconds, log)
+
+
+def scan_for(source: fr.FrameSource, params, options: EncodeOptions, analysis, progress) -> fr.Scan | None:
+    """The one pass over the frames the plan needs (see the module docstring), or None."""
+    F, L = source.n_frames, options.fragment_frames
+    need_motion = (analysis is None and params.clusters > 1) or (options.boundaries == "motion" and F > L)
+    need_samples = (options.shapes > 0 and F > L) or (analysis is None and params.segments > 1)
+    if need_motion or options.rate.kind == "quality":  # the motion, or the box of every frame
+        return fr.scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
+    if need_samples:  # equal-length fragments: the samples alone, no pass over the frames
+        return fr.sample(source)
+    return None
+
+
+def attributes_section(source, *, exact: bool = False) -> bytes | None:
+    """The ATTRIBUTES section of ``source.surface`` (an Animation or a FrameSource; None for a plain
+    triangle mesh): polygons, UVs (bit-exact with ``exact``, else within 1/8192 of their range),
+    normal layout, colours, statements, materials."""
+    surface = source.surface
+    if surface is None or surface.is_plain:
+        return None
+    cl = source.cleaning
+    return attributes.encode_surface(
+        surface, cl.n_original, exact=exact, original_faces=cl.original_faces, n_frames=source.n_frames
+    )
+
+
+def sequence_header(source: fr.FrameSource, ca: fr.CodecAnalysis, n_shapes: int = 0) -> SequenceHeader:
+    """The HEADER section's counts."""
+    cl, frags = source.cleaning, ca.fragments()
+    return SequenceHeader(
+        n_frames=source.n_frames,
+        n_vertices=source.n_vertices,
+        n_original=cl.n_original,
+        n_faces=int(source.faces.shape[0]),
+        n_original_faces=int(cl.original_faces.shape[0]),
+        n_fragments=len(frags),
+        n_segmentations=len(ca.segment_labels),
+        basis=BASIS_GFT_COMBINATORIAL,
+        coder=CODER_BITPLANE_CONTEXT,
+        max_segment=max(int(np.bincount(s).max()) for s in ca.segment_labels),
+        max_fragment=max(b - a for a, b, _ in frags),
+        n_shapes=int(n_shapes),
+    )
+
+
+def shared_sections(source: fr.FrameSource, ca: fr.CodecAnalysis, attributes: bytes | None) -> list:
+    """``[(section ID, bytes)]`` of names, connectivity, cleaning map (+ the cleaned faces when the
+    decoder cannot derive them), labels and attributes (when given)."""
+    cl = source.cleaning
+    sections = [
+        (SECTION_NAMES, encode_names(source.names)),
+        (SECTION_CONNECTIVITY, encode_faces(cl.original_faces)),
+    ]
+    record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
+    cleaning = write_uvarints([len(record)]) + record
+    if np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), source.faces):
+        cleaning += b"\x00"
+    else:  # cleaned faces not derivable from the input faces: store them too
+        cleaning += b"\x01" + encode_faces(source.faces)
+    sections.append((SECTION_CLEANING, cleaning))
+    sections.append((SECTION_LABELS, encode_segmentations(ca.segment_labels, source.faces)))
+    if attributes:
+        sections.append((SECTION_ATTRIBUTES, bytes(attributes)))
+    return sections
+
+
+def outside_bytes(sections: list, n_fragments: int) -> int:
+    """Bytes of a file outside its fragment records: prefix, directory and sections, table, trailer."""
+    return len(write_container(sections)) + 4 + TABLE_ENTRY_SIZE * n_fragments + TRAILER_SIZE
+
+
+def fragment_context(
+    source: fr.FrameSource,
+    segment_labels: list,
+    options: EncodeOptions,
+    rate: FragmentRate,
+    memo: EncodeMemo | None = None,
+) -> FragmentContext:
+    """What every fragment job receives besides its frames (no shapes yet); ``memo``: the call's
+    (default: a new one, with its own cache)."""
+    cl = source.cleaning
+    to_clean = np.asarray(cl.to_clean, dtype=np.int64)
+    return FragmentContext(
+        token=context_token(source.faces, *segment_labels, to_clean, options.temporal_id, options.rounding,
+                            options.bias, rate),
+        n_vertices=source.n_vertices,
+        faces=source.faces,
+        segment_labels=tuple(segment_labels),
+        to_clean=to_clean,
+        n_original=cl.n_original,
+        temporal=options.temporal_id,
+        rounding=options.rounding,
+        bias=options.bias,
+        rate=rate,
+        klt_search=options.klt_search,
+        memo=EncodeMemo(CodecCache()) if memo is None else memo,
+    )
+
+
+def add_shapes(source, scanned: fr.Scan, r: int, sections: list, header, ctx: FragmentContext, frags, log):
+    """``(sections, header, context)`` with at most ``r`` shared shapes, if the measured choice keeps
+    them (``shapes.choose_shapes``, the first fragment as the pilot); unchanged otherwise."""
+    Z, Cs = sample_shapes(scanned.samples, ctx.memory().state(ctx).bases_of(0), r)
+    Xs = scanned.samples
+    den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
+    a, b, g = frags[0]
+    removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
+    pilot = (Job(0, a, b, g), source.frames(a, b), removed)
+    F = source.n_frames
+    chosen = choose_shapes(ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
+    if chosen is None:
+        return sections, header, ctx
+    header = dataclasses.replace(header, n_shapes=int(chosen.Q.shape[0]))
+    sections = [(SECTION_HEADER, pack_sequence_header(header)), *sections[1:]]
+    sections.append((SECTION_SHAPES, chosen.section))
+    # the shapes take their share of a byte budget
+    rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
+    ctx = dataclasses.replace(ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate)
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate)
+    return sections, header, dataclasses.replace(ctx, token=token)

@@ -1,0 +1,395 @@
+"""Rate control: which quantization step every fragment takes (see ``docs/codec.md``).
+
+The file's :class:`~meshlab_motion.codec.options.RateTarget` becomes one *fragment rate* of one kind
+(:func:`fragment_rate`), and every decision that depends on the kind is a method of it -- one dispatch,
+not a test of the kind wherever it matters:
+
+* :class:`FixedStep` (``step``, ``quality``): the same step for every fragment (``quality``: the bbox
+  diagonal of every frame times ``2**-quality``);
+* :class:`KGTarget` (``target_kg``): the decoded file has KG error <= the target over the input's
+  vertices. With ``rate_scope="global"`` a first pass measures every fragment's error curve
+  (:meth:`KGTarget.error_curve`), one common step makes the errors add up to the target
+  (:func:`common_step_budgets`), and each fragment's error at that step is its budget (equal slope:
+  the cheapest way to a total error); ``"fragment"``: every fragment meets the target on its own
+  frames. Per fragment a secant search in quality (:func:`lowest_quality`) measures the error in the
+  orthonormal transform domain: estimated on a column sample first, then exactly, to the resolutions
+  of ``KG_TOLERANCES``;
+* :class:`ByteBudget` (``target_bpvf``): every fragment gets the bytes of its frames' share of what the
+  side information leaves, and takes the finest step that fits (bisection, :func:`boundary_quality`).
+
+Steps are searched in *quality* ``q`` (``step = diag * 2**-q``, ``diag`` the fragment's bbox diagonal).
+The functions here take a fragment coder (``fragment_coder.FragmentCoder``: ``diag``, ``den``, ``T``,
+``stride``, ``k1``, ``leakage``, ``estimate_error2``, ``exact_error2``, ``size``, ``choose_klt``) and
+return numbers; they code nothing themselves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ParameterError
+from .options import DEFAULT_QUALITY, RateTarget
+
+#: Quality (``log2(diag / step)``) resolution of the KG step searches: the step of the first search
+#: (all KLT columns, where the columns are chosen), of the estimate, and of the exact boundary.
+KG_TOLERANCES = (1 / 8, 1 / 128, 1 / 512)
+#: Error budgets are this much below the KG target, and a decoded fragment may exceed its budget by
+#: ``ROUNDING_TOLERANCE`` (float rounding between the transform-domain measure and the decoder), so the
+#: file stays within the target.
+BUDGET_MARGIN = 1e-7
+ROUNDING_TOLERANCE = 1e-9
+#: Global rate control: each fragment's squared error is measured at steps ``2**d`` times the step of
+#: its own KG target, ``d`` in this grid (a common step of the file lies within their range).
+CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.5))
+#: Quality range the searches stay in.
+QUALITY_LIMITS = (0.0, 40.0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the searches
+# ---------------------------------------------------------------------------------------------------
+
+
+def boundary_quality(ok, q0: float, ok_above: bool, log: list, *, lo=0.0, hi=40.0, iters=8, d0=2.0):
+    """The quality ``q`` on the ok side of a monotone predicate's boundary closest to it (bisection).
+
+    ``ok_above``: ``ok(q)`` holds for every q above the boundary (KG target) -- else below it (rate
+    target). Walks from ``q0`` in steps of ``d0`` until both sides are known, then ``iters``
+    bisections; every evaluation is appended to ``log`` as ``[q, ok]``. Returns None if never ok.
+    """
+    d = d0 if ok_above else -d0  # direction towards "ok"
+    q = q0
+    first = ok(q)
+    log.append([q, first])
+    good_q, bad_q = (q, None) if first else (None, q)
+    walk = -d if first else d
+    while (bad_q if first else good_q) is None:
+        q += walk
+        if not lo <= q <= hi:
+            return good_q
+        g = ok(q)
+        log.append([q, g])
+        if g:
+            good_q = q
+        else:
+            bad_q = q
+    for _ in range(iters):
+        mid = 0.5 * (good_q + bad_q)
+        g = ok(mid)
+        log.append([mid, g])
+        if g:
+            good_q = mid
+        else:
+            bad_q = mid
+    return good_q
+
+
+def _next_quality(pts: list, good, bad, bracketed: int, tol: float, lo: float, hi: float) -> float | None:
+    """The next quality :func:`lowest_quality` evaluates (None: at the end of the range)."""
+    slope0 = -2.0 * np.log(2.0)
+    if good is not None and bad is not None:
+        w = good[0] - bad[0]
+        if w <= 2 * tol or bracketed > 3:
+            return 0.5 * (good[0] + bad[0])
+        r = bad[0] + w * bad[1] / (bad[1] - good[1]) if np.isfinite(good[1]) else good[0] - tol
+        q = r + 0.5 * tol if good[0] - r > r - bad[0] else r - 0.5 * tol
+        return min(max(q, bad[0] + 0.25 * tol), good[0] - 0.25 * tol)
+    p = good if good is not None else bad
+    s = slope0
+    if len(pts) >= 2 and pts[-1][0] != pts[-2][0] and all(np.isfinite(v) for _, v in pts[-2:]):
+        est = (pts[-1][1] - pts[-2][1]) / (pts[-1][0] - pts[-2][0])
+        if est < 0:
+            s = min(max(est, 4 * slope0), slope0 / 64)  # flat: nearly everything in the zero bin
+    r = p[0] - p[1] / s if np.isfinite(p[1]) else p[0] - 4.0
+    same = 0
+    while same < len(pts) and (pts[-1 - same][1] <= 0) == (bad is None):
+        same += 1
+    move = min(tol * 4.0 ** (same - 1), 4.0)
+    if bad is None:  # only ok points: look for a non-ok one below
+        q = max(min(r - 0.5 * tol, p[0] - move), p[0] - 4.0, lo)
+    else:
+        q = min(max(r + 0.5 * tol, p[0] + move), p[0] + 4.0, hi)
+    return None if q == p[0] else q
+
+
+def lowest_quality(g, q0: float, tol: float, log: list, *, lo=0.0, hi=40.0, max_evals=32) -> float | None:
+    """The smallest quality ``q`` (to ``tol``) with ``g(q) <= 0``, for ``g`` decreasing in ``q``.
+
+    ``g`` is the log of error over its budget (about ``-2 ln 2`` per unit of ``q`` at fine steps): a
+    secant (regula falsi) search in ``q`` that aims just beside the estimated root, so it usually ends
+    in two or three evaluations once near it. Until both sides are known, every further evaluation on
+    the same side moves at least 4 times farther (a flat error -- everything in the zero bin -- still
+    brackets quickly); once bracketed, bisection after 3 secant steps. Every evaluation is appended to
+    ``log`` as ``[q, ok]``. Returns the ok ``q`` closest to a non-ok one within ``tol`` (or the best ok
+    one after ``max_evals``), None if no ok ``q`` was found in ``[lo, hi]``.
+    """
+    good = bad = None  # (q, g) closest to the boundary on each side
+    pts: list = []
+
+    def ev(q):
+        nonlocal good, bad
+        v = float(g(q))
+        log.append([float(q), v <= 0])
+        pts.append((q, v))
+        if v <= 0:
+            if good is None or q < good[0]:
+                good = (q, v)
+            if bad is not None and bad[0] >= q:  # not monotone: forget the contradicted side
+                bad = None
+        else:
+            if bad is None or q > bad[0]:
+                bad = (q, v)
+            if good is not None and good[0] <= q:
+                good = None
+
+    ev(float(q0))
+    bracketed = 0
+    while True:
+        if good is not None and bad is not None and good[0] - bad[0] <= tol:
+            return good[0]
+        if len(pts) >= max_evals:
+            return None if good is None else good[0]
+        if good is not None and bad is not None:
+            bracketed += 1
+        q = _next_quality(pts, good, bad, bracketed, tol, lo, hi)
+        if q is None:
+            return None if good is None else good[0]
+        ev(q)
+
+
+def kg_ratio(e2: float, goal2: float) -> float:
+    """``log(e2 / goal2)`` (-inf for no error): the function the KG searches find the root of."""
+    return float(np.log(e2 / goal2)) if e2 > 0 else -np.inf
+
+
+def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[float | None]]:
+    """The common step ``s*`` at which the fragments' squared errors add up to the KG target over the
+    whole file, and each fragment's error at ``s*`` (its budget; None for degenerate fragments).
+
+    ``curves``: :meth:`KGTarget.error_curve` of every fragment, each interpolated linearly in
+    (log2 step, log error) and extended by its end slopes.
+    """
+    den = sum(c["den"] for c in curves)
+    goal = (target / 100.0) ** 2 * den * (1.0 - BUDGET_MARGIN)
+    live = [c for c in curves if c["den"] > 0]
+
+    def at(c, x):
+        xs, ys = np.asarray(c["log_steps"]), np.asarray(c["log_err2"])
+        if x <= xs[0]:
+            y = ys[0] + (x - xs[0]) * (ys[1] - ys[0]) / (xs[1] - xs[0])
+        elif x >= xs[-1]:
+            y = ys[-1] + (x - xs[-1]) * (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
+        else:
+            y = np.interp(x, xs, ys)
+        return float(np.exp(y))
+
+    lo = min(c["log_steps"][0] for c in live)
+    hi = max(c["log_steps"][-1] for c in live)
+    for _ in range(60):  # total error grows with the step: bisection in log2(step)
+        mid = 0.5 * (lo + hi)
+        if sum(at(c, mid) for c in live) <= goal:
+            lo = mid
+        else:
+            hi = mid
+    return 2.0**lo, [at(c, lo) if c["den"] > 0 else None for c in curves]
+
+
+# ---------------------------------------------------------------------------------------------------
+# the fragment rates: what each kind decides
+# ---------------------------------------------------------------------------------------------------
+
+
+class FragmentRate:
+    """What the rate control of every fragment aims at; each kind overrides what it decides differently.
+
+    The defaults are those of a fixed quality constraint: the check decode always accepts, the shapes
+    choice scores a pilot by bytes, no first pass.
+    """
+
+    def fragment_step(self, fc, log: dict, budget2: float | None = None) -> float:
+        """The step fragment coder ``fc`` takes (its KLT columns chosen), the search logged in ``log``."""
+        raise NotImplementedError
+
+    def within(self, err2: float, den: float, budget2: float | None) -> bool:
+        """Whether a decoded fragment with squared error ``err2`` (KG denominator ``den``) is accepted."""
+        return True
+
+    def fitted(self, outside_bytes: int, n_frames: int, n_original: int) -> FragmentRate:
+        """This rate once the bytes outside the fragments (sections, table, trailer) are known."""
+        return self
+
+    def with_shapes(self, shapes_bytes: int, n_frames: int) -> FragmentRate | None:
+        """The rate a fragment is coded with beside a SHAPES section of ``shapes_bytes`` (None: no room)."""
+        return self
+
+    def pilot_score(self, rep: dict, shapes_bytes: int, n_fragments: int) -> float:
+        """How good the shapes choice's pilot fragment (report ``rep``) came out, smaller is better:
+        with a quality constraint, its bytes plus its share of the shapes'."""
+        return shapes_bytes / n_fragments + rep["bytes"]
+
+    def leaves_room(self, side_bytes: int, n_frames: int) -> bool:
+        """Whether a pilot of ``n_frames`` whose side information takes ``side_bytes`` leaves the other
+        fragments enough."""
+        return True
+
+    def shapes_goal_kg(self, pilot_kg: float) -> float:
+        """The KG the shapes alone should rebuild the sampled frames at."""
+        return pilot_kg
+
+    def measures_first(self, scope: str) -> bool:
+        """Whether a first pass over the fragments (error curves) sets their budgets."""
+        return False
+
+
+@dataclass(frozen=True)
+class FixedStep(FragmentRate):
+    """Every fragment at quantization step ``step`` (coordinate units of the transform domain)."""
+
+    step: float
+
+    def fragment_step(self, fc, log: dict, budget2: float | None = None) -> float:
+        fc.choose_klt(self.step, log)
+        return float(self.step)
+
+
+@dataclass(frozen=True)
+class KGTarget(FragmentRate):
+    """The decoded file (or every fragment) at KG error <= ``percent`` over the input's vertices."""
+
+    percent: float
+
+    def budget2(self, den: float) -> float:
+        """A fragment's own budget of squared error (``rate_scope="fragment"``, no global pass)."""
+        return (self.percent / 100.0) ** 2 * den * (1.0 - BUDGET_MARGIN)
+
+    def fragment_step(self, fc, log: dict, budget2: float | None = None) -> float:
+        """The largest step within the budget (the global pass's, else the fragment's own): the step
+        with every KLT column (estimated), the columns chosen there, then the boundary with them:
+        estimated, then measured exactly from there."""
+        budget2 = self.budget2(fc.den) if budget2 is None else budget2
+        evals = log.setdefault("kg_evaluations", [])
+        if fc.den <= 0:  # every frame a single point: code finely
+            step = fc.diag * 2.0**-30
+            fc.choose_klt(step, log)
+            return step
+        # a budget from the global pass may equal an error measured otherwise to the last bits (a
+        # fragment the shapes rebuild: every value in the zero bin): within the check's tolerance is ok
+        goal2 = budget2 * (1.0 + ROUNDING_TOLERANCE)
+
+        def ratio(measure, k1=None, leak=None):
+            def g(q):
+                e2 = measure(fc.diag * 2.0**-q, k1, leak)
+                evals.append([q, 100.0 * np.sqrt(e2 / fc.den), measure == fc.exact_error2])
+                return kg_ratio(e2, goal2)
+
+            return g
+
+        tol_cols, tol_est, tol_exact = KG_TOLERANCES
+        steps = log.setdefault("kg_steps", [])
+        q = lowest_quality(ratio(fc.estimate_error2), DEFAULT_QUALITY, tol_cols, steps)
+        if q is not None:
+            fc.choose_klt(fc.diag * 2.0**-q, log)
+            if fc.stride > 1:
+                q = lowest_quality(ratio(fc.estimate_error2, fc.k1, fc.leakage), q, tol_est, steps) or q
+            q = lowest_quality(ratio(fc.exact_error2, fc.k1, fc.leakage), q, tol_exact, steps)
+        if q is None:
+            raise ParameterError(
+                f"fragment {fc.index}: target KG {self.percent} cannot be reached even at the finest step"
+            )
+        return fc.diag * 2.0**-q
+
+    def within(self, err2: float, den: float, budget2: float | None) -> bool:
+        budget2 = self.budget2(den) if budget2 is None else budget2
+        return den <= 0 or err2 <= budget2 * (1.0 + ROUNDING_TOLERANCE)
+
+    def shapes_goal_kg(self, pilot_kg: float) -> float:
+        return self.percent
+
+    def measures_first(self, scope: str) -> bool:
+        return scope == "global"
+
+    def error_curve(self, fc) -> dict:
+        """Pass 1 of the global rate control: the fragment's squared error (transform domain, all KLT
+        columns, estimated) at ``CURVE_GRID`` around the step of its own KG target, and its KG
+        denominator: ``{"den", "log_steps", "log_err2"}``."""
+        if fc.den <= 0:
+            return {"den": 0.0, "log_steps": [], "log_err2": []}
+        target2 = (self.percent / 100.0) ** 2 * fc.den
+
+        def g(x):
+            return kg_ratio(fc.estimate_error2(fc.diag * 2.0**-x), target2)
+
+        q = lowest_quality(g, DEFAULT_QUALITY, KG_TOLERANCES[0], [])
+        if q is None:
+            raise ParameterError(
+                f"fragment {fc.index}: target KG {self.percent} cannot be reached even at the finest step"
+            )
+        ls = np.log2(fc.diag) - q + np.asarray(CURVE_GRID)
+        e2 = [fc.estimate_error2(2.0**x) for x in ls]
+        return {"den": fc.den, "log_steps": ls.tolist(), "log_err2": np.log(np.maximum(e2, 1e-300)).tolist()}
+
+
+@dataclass(frozen=True)
+class ByteBudget(FragmentRate):
+    """The whole file at most ``bpvf`` bits per vertex per frame: every fragment ``per_frame`` bytes per
+    frame of its record (known once the side information is, :meth:`fitted`)."""
+
+    bpvf: float
+    per_frame: float = 0.0
+
+    def fragment_step(self, fc, log: dict, budget2: float | None = None) -> float:
+        """The finest step whose record fits ``floor(per_frame * T)`` bytes (the KLT columns chosen at
+        the default quality)."""
+        budget = int(np.floor(self.per_frame * fc.T))
+        fc.choose_klt(fc.diag * 2.0**-DEFAULT_QUALITY, log)
+        evals = log.setdefault("size_evaluations", [])
+
+        def fits(q):
+            n = fc.size(fc.diag * 2.0**-q, fc.k1, fc.leakage)
+            evals.append([q, n])
+            return n <= budget
+
+        q = boundary_quality(fits, DEFAULT_QUALITY, False, log.setdefault("size_steps", []), iters=6)
+        if q is None:
+            raise ParameterError(
+                f"fragment {fc.index} (frames {fc.first}..{fc.first + fc.T - 1}): {budget} bytes cannot hold "
+                "it even at the coarsest step"
+            )
+        return fc.diag * 2.0**-q
+
+    def fitted(self, outside_bytes: int, n_frames: int, n_original: int) -> ByteBudget:
+        per_frame = (self.bpvf * n_frames * n_original / 8.0 - outside_bytes) / n_frames
+        if per_frame <= 0:
+            raise ParameterError(
+                f"target {self.bpvf} bpvf cannot be reached: the side information alone (connectivity, "
+                f"labels, names, cleaning map, fragment table: {outside_bytes} bytes) is "
+                f"{8.0 * outside_bytes / (n_frames * n_original):.3f} bpvf"
+            )
+        return ByteBudget(self.bpvf, per_frame)
+
+    def with_shapes(self, shapes_bytes: int, n_frames: int) -> ByteBudget | None:
+        # the directory grows by one entry (12 bytes), the section varint-free: exact
+        per_frame = self.per_frame - (shapes_bytes + 12) / n_frames
+        return ByteBudget(self.bpvf, per_frame) if per_frame > 0 else None
+
+    def pilot_score(self, rep: dict, shapes_bytes: int, n_fragments: int) -> float:
+        """The pilot's squared error at its budget."""
+        return rep["err2"]
+
+    def leaves_room(self, side_bytes: int, n_frames: int) -> bool:
+        """Not when the side information takes more than half the budget."""
+        return side_bytes <= 0.5 * self.per_frame * n_frames
+
+
+def fragment_rate(target: RateTarget, diagonal: float | None = None) -> FragmentRate:
+    """The fragment rate of a file's rate target (``diagonal``: the bbox diagonal of every frame, for
+    ``quality``); a :class:`ByteBudget` still has to be :meth:`~FragmentRate.fitted`."""
+    if target.kind == "quality":
+        return FixedStep(max(float(diagonal), 1e-300) * 2.0**-target.value)
+    if target.kind == "step":
+        return FixedStep(target.value)
+    if target.kind == "target_kg":
+        return KGTarget(target.value)
+    return ByteBudget(target.value)

@@ -1,0 +1,187 @@
+"""Shared shapes: a few principal shapes of sampled frames, stored once, that every fragment builds on.
+
+Independent fragments lose what one block shares across time: each would code the mesh's mean shape
+and main modes again. The top ``r`` principal shapes of ``SAMPLE_FRAMES`` frames spread over the
+sequence (GFT domain, :func:`sample_shapes`) are quantized and bit-plane coded once in the SHAPES
+section (:func:`shapes_section`); every fragment then codes its weights on them and the residual.
+Whether they pay off, and their precision, is measured (:func:`choose_shapes`, see ``docs/codec.md``):
+the coarsest shapes that alone rebuild the samples at the target KG (and a finer one), kept if the
+first fragment (the pilot) then scores better than without.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from ..errors import ParameterError
+from .entropy import write_uvarints
+from .fragment_coder import (
+    FragmentContext,
+    derived_context,
+    encode_fragment,
+    least_squares_weights,
+    quantize_weights,
+)
+from .quantize import dequantize, quantize
+from .records import encode_planes_block, weights_value
+from .transform import forward_spatial, layout_of
+
+#: Besides the shapes that alone rebuild the sampled frames at the target KG, finer ones (at this
+#: fraction of it) are tried: when the target is met only just, many fragments code a plane of residual,
+#: which costs more than finer shapes (measured on the tuning sequences).
+SHAPES_KG_MARGIN = 0.95
+#: Shapes steps tried are ``pilot step * 2**-k``, ``k`` in this range, found to 8 / 2**10.
+SHAPES_K_RANGE = (0.0, 8.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Shapes:
+    """The shapes chosen: the SHAPES ``section``, their integers ``Q (r, N, 3)`` and their ``step``."""
+
+    section: bytes
+    Q: np.ndarray
+    step: float
+
+
+def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """The top ``r`` principal shapes ``(r, N, 3)`` of sampled frames ``(m, N, 3)`` in the GFT domain,
+    RMS-scaled (``sigma_j v_j / sqrt(m)``: a frame is about ``sum_j w_j Z_j`` with weights of order 1),
+    the largest entry of every shape positive; and the samples' GFT coefficients ``(m, N, 3)``."""
+    C = forward_spatial(samples, bases)
+    m = C.shape[0]
+    with threadpool_limits(1):
+        _, s, Wt = np.linalg.svd(C.reshape(m, -1), full_matrices=False)
+    r = min(int(r), s.size)
+    j = np.argmax(np.abs(Wt[:r]), axis=1)
+    sign = np.where(Wt[np.arange(r), j] < 0, -1.0, 1.0)
+    return ((sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]).reshape(r, *C.shape[1:]), C
+
+
+def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
+    """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
+    step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
+
+    Returns ``(section bytes, Q (r, N, 3) int64)``.
+    """
+    r = Z.shape[0]
+    Q = quantize(Z, step_z, rounding)
+    P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
+    head = write_uvarints([r]) + struct.pack(
+        "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
+    )
+    return head + index + chunks, Q
+
+
+def samples_kg(Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias) -> float:
+    """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
+    ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
+    least-squares weights, no residual): what the shapes leave to the fragments."""
+    m, r = Cs.shape[0], Z.shape[0]
+    Zq = dequantize(quantize(Z, step_z, rounding), step_z, rounding, bias, 0).reshape(r, -1)
+    C = Cs.reshape(m, -1)
+    with threadpool_limits(1):
+        A = least_squares_weights(Zq, C)
+        w, e = quantize_weights(A, Zq, step_z)
+        E = C - weights_value(w, e) @ Zq
+    return 100.0 * float(np.sqrt(np.einsum("ij,ij->", E, E) / den)) if den > 0 else 0.0
+
+
+def coarsest_shapes(samples_kg_at, goal: float) -> float:
+    """The smallest ``k`` (to ``8 / 2**10``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <= goal``
+    (KG falls as ``k`` grows): bisection."""
+    lo, hi = SHAPES_K_RANGE
+    for _ in range(10):
+        mid = 0.5 * (lo + hi)
+        if samples_kg_at(mid) <= goal:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def choose_shapes(
+    ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, n_frames: int, log: dict
+) -> Shapes | None:
+    """Shapes worth sharing and their quantization step (None: none is).
+
+    Without shapes the first fragment (the pilot) takes step ``s0`` and KG ``e0`` (the target, for
+    ``target_kg``). The shapes are quantized with ``s0 * 2**-k_s``, ``k_s`` the coarsest (to 1/128)
+    whose shapes alone rebuild the *sampled frames* (spread over the whole sequence) with KG ``e0``:
+    coarser shapes make every fragment code a residual, finer ones leave the fragments below the target
+    (both measured on the tuning sequences); and at ``SHAPES_KG_MARGIN * e0``. They are kept if the
+    pilot (coded without the KLT search, not decoded to check) then scores better than without
+    (``ctx.rate.pilot_score``: bytes with the shapes' share for a step or KG target; its error with its
+    budget reduced by the shapes' share for a byte budget).
+
+    Parameters
+    ----------
+    ctx : FragmentContext
+        The file's context, without shapes.
+    Z : (r, N, 3) float array
+        :func:`sample_shapes`.
+    sampled : ((m, N, 3) float array, float)
+        The samples' GFT coefficients and KG denominator.
+    pilot : (Job, (T, N, 3) frames, (T, U, 3) removed positions)
+    n_fragments, n_frames : int
+        Of the file.
+    log : dict
+        Gets ``"shapes"``: the pilot's step, ``k_s`` and every trial.
+    """
+    job, frames, removed = pilot
+    bases0 = ctx.memory().state(ctx).bases_of(0)
+    rec, rep = encode_fragment(derived_context(ctx, klt_search=False), job, frames, removed, verify=False)
+    score0 = ctx.rate.pilot_score(rep, 0, n_fragments)
+    tried = [{"k": None, "shapes_bytes": 0, "pilot_bytes": len(rec), "pilot_kg": rep["kg"], "score": score0}]
+    best: list = [score0, None]
+    scores: dict = {}
+
+    def trial(k: float) -> None:
+        if k in scores or not SHAPES_K_RANGE[0] <= k <= SHAPES_K_RANGE[1]:
+            return
+        step_z = rep["step"] * 2.0**-k
+        section, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
+        counts = (n_fragments, n_frames)
+        scores[k] = score = _pilot_with(ctx, pilot, Q, step_z, len(section), counts, tried, k)
+        if score < best[0]:
+            best[:] = [score, Shapes(section, Q, step_z)]
+
+    Cs, den_s = sampled
+    e0 = ctx.rate.shapes_goal_kg(rep["kg"])
+
+    def kg_at(k: float) -> float:
+        return samples_kg(Cs, den_s, Z, bases0, rep["step"] * 2.0**-k, ctx.rounding, ctx.bias)
+
+    k_s = coarsest_shapes(kg_at, e0)
+    trial(k_s)
+    trial(coarsest_shapes(kg_at, SHAPES_KG_MARGIN * e0))
+    log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
+    return best[1]
+
+
+def _pilot_with(ctx, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried: list, k) -> float:
+    """The pilot's score coded with the shapes ``Q`` (step ``step_z``, a section of ``shapes_bytes``;
+    ``counts``: the file's fragments and frames); inf when the rate leaves it no room. The trial is
+    appended to ``tried``."""
+    job, frames, removed = pilot
+    n_fragments, n_frames = counts
+    rate = ctx.rate.with_shapes(shapes_bytes, n_frames)
+    if rate is None:
+        return np.inf
+    c = derived_context(ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
+    try:
+        rec, rep = encode_fragment(c, job, frames, removed, verify=False)
+    except ParameterError:  # the budget left cannot hold the pilot
+        return np.inf
+    if not rate.leaves_room(len(rec) - rep["sizes"]["coefficients"], frames.shape[0]):
+        return np.inf  # side information would leave too little for the other fragments
+    score = rate.pilot_score(rep, shapes_bytes, n_fragments)
+    tried.append({"k": k, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec), "pilot_kg": rep["kg"],
+                  "score": score})
+    return score
+
+
+__all__ = ["SHAPES_KG_MARGIN", "Shapes", "choose_shapes", "sample_shapes", "samples_kg", "shapes_section"]

@@ -1,0 +1,134 @@
+"""What encoder and decoder must compute identically (Draco's ``*_shared.h``), and the cache of a call.
+
+Every fragment of a version-2 file is decoded with the same side information: the faces, the spatial
+segmentations, the GFT basis of every segment (rebuilt from faces + labels, never sent) and the shared
+shapes (dequantized from the SHAPES section). The encoder builds that state with the functions here
+and so does the decoder, so both hold the same bits: :class:`SharedState` (bases built on first use),
+:func:`segmentation_bases`, :func:`dequantized_shapes`, and :func:`input_multiplicity` (how many input
+vertices each cleaned vertex stands for: the KG over the input's vertices counts merged duplicates
+that often). What only the encoder keeps (its coders, their transforms) is in ``fragment_coder.py``.
+
+:class:`CodecCache` is the one cache a call carries: GFT bases by content (``gft.BasisCache``), the
+parsed shared part of the last files decoded, the last full temporal bases. Every encode and decode
+call makes its own unless given one; pass the same object to several calls to share their work (a
+player decoding several frame ranges of one file, an encode and the decode that checks its file).
+Nothing in it changes a result -- every entry is a deterministic function of its key -- and no cache
+lives at module level, so a result never depends on what the process did before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import gft
+from .quantize import dequantize
+from .transform import full_temporal_basis, temporal_basis
+
+#: Parsed shared parts of files a :class:`CodecCache` keeps (a player alternating between two files).
+FILES_KEPT = 2
+#: Full temporal bases a :class:`CodecCache` keeps: the encoder asks for the same basis twice in a row
+#: (all ``T`` rows to quantize, then the rows its check decode needs).
+TEMPORAL_KEPT = 4
+
+
+class CodecCache:
+    """What codec calls may reuse: bases by content, parsed shared sections, temporal bases.
+
+    Parameters
+    ----------
+    max_bytes : int, optional
+        Bytes of GFT basis matrices kept (``gft.DEFAULT_CACHE_BYTES`` by default); the oldest go first.
+
+    Examples
+    --------
+    >>> cache = CodecCache()                                    # doctest: +SKIP
+    >>> for a in range(0, 200, 10):                             # doctest: +SKIP
+    ...     decode_file("cow.mmc", frames=f"{a}:{a + 10}", cache=cache)   # bases built once
+    """
+
+    def __init__(self, max_bytes: int | None = None):
+        self.bases = gft.BasisCache(max_bytes or gft.DEFAULT_CACHE_BYTES)
+        self._files: dict = {}
+        self._temporal: dict = {}
+
+    def shared_part(self, key: tuple, parse):
+        """``parse()`` of a file's shared sections, kept by ``key`` (their IDs, lengths and CRCs)."""
+        part = self._files.get(key)
+        if part is None:
+            part = parse()
+            while len(self._files) >= FILES_KEPT:
+                self._files.pop(next(iter(self._files)))
+            self._files[key] = part
+        return part
+
+    def temporal_basis(self, q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.ndarray:
+        """``transform.temporal_basis(q, bits, T, rows)``, its full basis kept by ``(T, q, bits)``."""
+        if rows <= q.shape[1]:
+            return temporal_basis(q, bits, T, rows)
+        q = np.ascontiguousarray(q, dtype=np.int64)
+        bits = np.ascontiguousarray(bits, dtype=np.int64)
+        key = (int(T), q.shape, q.tobytes(), bits.tobytes())  # the full basis depends only on these
+        full = self._temporal.get(key)
+        if full is None:
+            full = full_temporal_basis(q, bits, T)
+            full.setflags(write=False)
+            while len(self._temporal) >= TEMPORAL_KEPT:
+                del self._temporal[next(iter(self._temporal))]
+            self._temporal[key] = full
+        return np.ascontiguousarray(full[:, :rows])
+
+
+def segmentation_bases(faces: np.ndarray, labels: np.ndarray, cache: gft.BasisCache | None = None) -> list:
+    """The GFT basis of every segment of one segmentation: ``(N,)`` labels -> list of SegmentBasis
+    (``gft.labelling_bases``, single-threaded BLAS: the same bits on every machine)."""
+    with gft.single_thread():
+        return gft.labelling_bases(faces, [labels], cache=cache)[0]
+
+
+def dequantized_shapes(Q: np.ndarray, step: float, rounding: float, bias: float) -> np.ndarray:
+    """The shared shapes ``(r, N, 3)`` (GFT domain of segmentation 0) from their integers ``Q (r, N, 3)``,
+    as both sides use them (``rounding``/``bias`` as the SHAPES section stores them)."""
+    return dequantize(Q, step, rounding, bias, 0)
+
+
+def input_multiplicity(to_clean: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Input vertices per cleaned vertex, ``(N,) int64`` (merged duplicates count more than once, removed
+    input vertices not at all), from the cleaning map ``to_clean (n_original,)``."""
+    to_clean = np.asarray(to_clean, dtype=np.int64)
+    return np.bincount(to_clean[to_clean >= 0], minlength=int(n_vertices))
+
+
+@dataclass(eq=False)
+class SharedState:
+    """What every fragment of a file needs: faces, segmentations, their bases, the shared shapes.
+
+    Attributes
+    ----------
+    n_vertices : int
+    faces : (M, 3) int64 array
+        Cleaned faces.
+    segment_labels : list of (N,) int64 arrays
+        One spatial segmentation per temporal cluster.
+    shapes : (r, N, 3) float64 array or None
+        Dequantized shapes (:func:`dequantized_shapes`), GFT domain of segmentation 0.
+    cache : CodecCache
+        Where the bases come from (and the temporal bases of the fragments decoded).
+    bases : dict
+        Segmentation -> its bases (:func:`segmentation_bases`), filled on first use; states of one
+        call may share one dict.
+    """
+
+    n_vertices: int
+    faces: np.ndarray
+    segment_labels: list
+    shapes: np.ndarray | None = None
+    cache: CodecCache = field(default_factory=CodecCache)
+    bases: dict = field(default_factory=dict)
+
+    def bases_of(self, g: int) -> list:
+        """The bases of segmentation ``g``, built once."""
+        if g not in self.bases:
+            self.bases[g] = segmentation_bases(self.faces, self.segment_labels[g], self.cache.bases)
+        return self.bases[g]
