@@ -6,6 +6,7 @@ speed-ups must not change the files; issue 16: the codec's house rebuilt without
 .venv/bin/python benchmarks/same_bytes.py --rev main                    # every sequence below
 .venv/bin/python benchmarks/same_bytes.py --rev main --sequences horse wave
 .venv/bin/python benchmarks/same_bytes.py --rev main --quick            # the small sequences only
+.venv/bin/python benchmarks/same_bytes.py --rev main --data /work/shared/data   # real data elsewhere
 ```
 
 Sequences: ``horse`` and ``cow`` (``../shared/data``), the bundled sample ``creature``, a generated
@@ -117,9 +118,10 @@ def encode_all(pkg_root: Path, spec: str) -> dict:
     return json.loads(res.stdout)
 
 
-def sequences(tmp: Path) -> dict[str, str]:
-    """Every sequence by name: a path, or ``golden:NAME`` for the golden-file animations."""
-    seqs = {"horse": DATA / "horse-gallop", "cow": DATA / "cow", "creature": ROOT / "samples" / "creature"}
+def sequences(tmp: Path, data: Path = DATA) -> dict[str, str]:
+    """Every sequence by name: a path, or ``golden:NAME`` for the golden-file animations (``data``:
+    the folder holding ``horse-gallop`` and ``cow``)."""
+    seqs = {"horse": data / "horse-gallop", "cow": data / "cow", "creature": ROOT / "samples" / "creature"}
     gen = tmp / "generated-60x12-seed3"
     seqs["generated"] = gen
     for name in ("quads", "tris", "vcolor"):
@@ -140,12 +142,14 @@ def main(argv=None) -> int:
     ap.add_argument("--rev", required=True, help="git revision to compare with (e.g. the merge base)")
     ap.add_argument("--sequences", nargs="+", default=None, help="names (default: all)")
     ap.add_argument("--quick", action="store_true", help="the small sequences only (no horse, cow)")
+    ap.add_argument("--data", type=Path, default=DATA,
+                    help="folder holding horse-gallop and cow (default: ../shared/data beside the repo)")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="mm-same-"))
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.rev, "meshlab_motion"],
                              capture_output=True, check=True).stdout
     subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive, check=True)
-    seqs = sequences(tmp)
+    seqs = sequences(tmp, args.data)
     names = args.sequences or (QUICK if args.quick else list(seqs))
     if "generated" in names:
         subprocess.run([sys.executable, str(ROOT / "samples" / "make_sample.py"), "--out", seqs["generated"],
