@@ -269,7 +269,7 @@ def analyse(
     n_clusters = int(frame_labels.max()) + 1
 
     def segment(J: np.ndarray) -> np.ndarray:
-        return segment_with(params, anim.frames[J], kappa[J], tau[J], anim.faces, edges=edges)
+        return spatial.segment_with(params, anim.frames[J], kappa[J], tau[J], anim.faces, edges=edges)
 
     if params.shared_segments:
         one = segment(np.arange(anim.n_frames))
@@ -278,25 +278,6 @@ def analyse(
         seg = [segment(np.flatnonzero(frame_labels == c)) for c in range(n_clusters)]
     sec["spatial"] = time.perf_counter() - t
     return Analysis(frame_labels=frame_labels, segment_labels=seg, kappa=kappa, tau=tau)
-
-
-def segment_with(params: Params, frames, kappa, tau, faces, *, edges=None) -> np.ndarray:
-    """``spatial.segment_vertices`` of ``frames (Fc, N, 3)`` with the segmentation knobs of ``params``
-    (the encoder's fragments segment with this too): ``(N,) int64`` connected segment labels."""
-    return spatial.segment_vertices(
-        frames,
-        kappa,
-        tau,
-        faces,
-        params.segments,
-        alpha=params.alpha,
-        scaling=params.scaling,
-        random_state=params.random_state,
-        n_init=params.spatial_n_init,
-        min_fraction=params.min_segment_fraction,
-        max_vertices=params.max_segment_vertices,
-        edges=edges,
-    )
 
 
 def bases_for(

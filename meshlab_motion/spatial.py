@@ -278,3 +278,24 @@ def segment_vertices(
         raw = km.labels_.astype(np.int64)
     min_v = max(1, int(np.floor(min_fraction * N / K)))
     return connected_segments(raw, faces, min_vertices=min_v, max_vertices=max_vertices, edges=edges)
+
+
+def segment_with(params, frames, kappa, tau, faces, *, edges=None) -> np.ndarray:
+    """:func:`segment_vertices` of ``frames (Fc, N, 3)`` with the segmentation knobs of ``params`` (a
+    ``method.Params``: ``segments``, ``alpha``, ``scaling``, ``random_state``, ``spatial_n_init``,
+    ``min_segment_fraction``, ``max_segment_vertices``), as the method and the encoder's fragments
+    segment: ``(N,) int64`` connected segment labels."""
+    return segment_vertices(
+        frames,
+        kappa,
+        tau,
+        faces,
+        params.segments,
+        alpha=params.alpha,
+        scaling=params.scaling,
+        random_state=params.random_state,
+        n_init=params.spatial_n_init,
+        min_fraction=params.min_segment_fraction,
+        max_vertices=params.max_segment_vertices,
+        edges=edges,
+    )

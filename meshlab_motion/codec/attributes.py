@@ -37,6 +37,8 @@ import lzma
 import zlib
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from ..errors import BitstreamError, ParameterError, SequenceError
 from ..sequence import Surface, fan_triangulate, polygons_from_fan
@@ -51,6 +53,7 @@ from .entropy import (
     write_uvarints,
     zigzag,
 )
+from .records import decode_names, encode_names, spanning_parents
 
 # ---------------------------------------------------------------------------------------------------
 # Frozen on-disk constants of the section. DO NOT CHANGE: add new IDs, never reuse.
@@ -581,52 +584,19 @@ def uv_schedule(face_sizes, uv_index, n_uv: int) -> dict:
     T = int(n_uv)
     sizes = np.asarray(face_sizes, dtype=np.int64)
     uvi = np.asarray(uv_index, dtype=np.int64)
-    tri, _ = fan_triangulate(sizes, uvi)
-    ok = (
-        (tri >= 0).all(axis=1)
-        & (tri[:, 0] != tri[:, 1])
-        & (tri[:, 1] != tri[:, 2])
-        & (tri[:, 0] != tri[:, 2])
-    )
-    tri = tri[ok]
-    K = tri.shape[0]
+    tri = _uv_triangles(sizes, uvi)
     in_tri = np.zeros(T, dtype=bool)
     in_tri[tri.ravel()] = True
     seedv = np.zeros(0, dtype=np.int64)
     layers = []
-    if K:
-        import scipy.sparse as sp
-        from scipy.sparse.csgraph import connected_components
-
+    if tri.shape[0]:
         # half-edge h = 3t + j is the edge of triangle t opposite its corner j
         ea = tri[:, [1, 2, 0]].ravel()
         eb = tri[:, [2, 0, 1]].ravel()
         h1, h2 = _group_pairs(np.minimum(ea, eb) * T + np.maximum(ea, eb))
-        A = sp.csr_matrix((np.ones(h1.size), (h1 // 3, h2 // 3)), shape=(K, K))
-        _, comp = connected_components(A, directed=False)
-        _, seeds = np.unique(comp, return_index=True)
-        sv = tri[np.sort(seeds)].ravel()
-        _, fi = np.unique(sv, return_index=True)
-        seedv = sv[np.sort(fi)]
-        # every parallelogram that can predict a UV: (c, a, b, o), sorted by c (CSR)
+        seedv = _uv_seeds(tri, h1, h2)
         corner = tri.ravel()
-        pc, pa, pb, po = corner[h1], ea[h1], eb[h1], corner[h2]
-        start = np.cumsum(sizes) - sizes
-        quads = start[sizes == 4][:, None] + np.arange(4)
-        qv = uvi[quads] if quads.size else np.zeros((0, 4), dtype=np.int64)
-        qv = qv[
-            (qv >= 0).all(axis=1) & (np.sort(qv, axis=1)[:, 1:] != np.sort(qv, axis=1)[:, :-1]).all(axis=1)
-        ]
-        for k in range(4):
-            pc, pa, pb, po = (
-                np.r_[pc, qv[:, k]],
-                np.r_[pa, qv[:, (k + 1) % 4]],
-                np.r_[pb, qv[:, (k + 3) % 4]],
-                np.r_[po, qv[:, (k + 2) % 4]],
-            )
-        srt = np.argsort(pc, kind="stable")
-        pc, pa, pb, po = pc[srt], pa[srt], pb[srt], po[srt]
-        pptr = np.concatenate([[0], np.cumsum(np.bincount(pc, minlength=T))])
+        grams = _uv_parallelograms(sizes, uvi, T, (corner[h1], ea[h1], eb[h1], corner[h2]))
         # triangles of every UV (CSR)
         vt = np.argsort(corner, kind="stable") // 3
         vptr = np.concatenate([[0], np.cumsum(np.bincount(corner, minlength=T))])
@@ -636,39 +606,92 @@ def uv_schedule(face_sizes, uv_index, n_uv: int) -> dict:
     frontier = seedv
     while frontier.size:
         cand = np.unique(vt[_ranges(vptr[frontier], vptr[frontier + 1])])
-        kn = known[tri[cand]]
-        sel = kn.sum(axis=1) == 2
-        if not sel.any():
+        layer = _uv_layer(tri, cand, known, grams)
+        if layer is None:
             break
-        t = cand[sel]
-        j = np.argmin(kn[sel], axis=1)
-        c = tri[t, j]
-        pick = np.lexsort((t, c))  # per UV its lowest triangle (for the midpoint)
-        cs = c[pick]
-        pick = pick[np.concatenate([[True], cs[1:] != cs[:-1]])]
-        c, t, j = c[pick], t[pick], j[pick]
-        rows = _ranges(pptr[c], pptr[c + 1])
-        owner = np.repeat(np.arange(c.size), pptr[c + 1] - pptr[c])
-        good = known[pa[rows]] & known[pb[rows]] & known[po[rows]]
-        rows, owner = rows[good], owner[good]
-        mid = np.bincount(owner, minlength=c.size) == 0
-        layers.append(
-            {
-                "c": c,
-                "owner": owner,
-                "a": pa[rows],
-                "b": pb[rows],
-                "o": po[rows],
-                "mid": mid,
-                "ma": tri[t, (j + 1) % 3],
-                "mb": tri[t, (j + 2) % 3],
-            }
-        )
-        known[c] = True
-        frontier = c
+        layers.append(layer)
+        known[layer["c"]] = True
+        frontier = layer["c"]
     if not known.all():  # pragma: no cover - every triangle is edge-connected to its seed
         raise RuntimeError("UV schedule does not reach every UV")
     return {"chain": chain, "layers": layers}
+
+
+def _uv_triangles(sizes: np.ndarray, uvi: np.ndarray) -> np.ndarray:
+    """The UV mesh's triangles ``(K, 3)``: the polygons' fan triangulation in UV indices, less those
+    with a corner without UV or a repeated UV."""
+    tri, _ = fan_triangulate(sizes, uvi)
+    ok = (
+        (tri >= 0).all(axis=1)
+        & (tri[:, 0] != tri[:, 1])
+        & (tri[:, 1] != tri[:, 2])
+        & (tri[:, 0] != tri[:, 2])
+    )
+    return tri[ok]
+
+
+def _uv_seeds(tri: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    """The UVs of every edge-connected component's lowest triangle (first occurrence, seed after seed);
+    ``h1, h2``: the pairs of half-edges on one edge."""
+    K = tri.shape[0]
+    A = sp.csr_matrix((np.ones(h1.size), (h1 // 3, h2 // 3)), shape=(K, K))
+    _, comp = connected_components(A, directed=False)
+    _, seeds = np.unique(comp, return_index=True)
+    sv = tri[np.sort(seeds)].ravel()
+    _, fi = np.unique(sv, return_index=True)
+    return sv[np.sort(fi)]
+
+
+def _uv_parallelograms(sizes: np.ndarray, uvi: np.ndarray, T: int, across: tuple) -> tuple:
+    """Every parallelogram that can predict a UV, ``(pc, pa, pb, po, pptr)`` sorted by the predicted
+    UV ``pc`` (``pptr (T + 1,)``: CSR rows): those ``across`` triangle edges, then one per quad corner."""
+    pc, pa, pb, po = across
+    start = np.cumsum(sizes) - sizes
+    quads = start[sizes == 4][:, None] + np.arange(4)
+    qv = uvi[quads] if quads.size else np.zeros((0, 4), dtype=np.int64)
+    qv = qv[(qv >= 0).all(axis=1) & (np.sort(qv, axis=1)[:, 1:] != np.sort(qv, axis=1)[:, :-1]).all(axis=1)]
+    for k in range(4):
+        pc, pa, pb, po = (
+            np.r_[pc, qv[:, k]],
+            np.r_[pa, qv[:, (k + 1) % 4]],
+            np.r_[pb, qv[:, (k + 3) % 4]],
+            np.r_[po, qv[:, (k + 2) % 4]],
+        )
+    srt = np.argsort(pc, kind="stable")
+    pc, pa, pb, po = pc[srt], pa[srt], pb[srt], po[srt]
+    pptr = np.concatenate([[0], np.cumsum(np.bincount(pc, minlength=T))])
+    return pc, pa, pb, po, pptr
+
+
+def _uv_layer(tri: np.ndarray, cand: np.ndarray, known: np.ndarray, grams: tuple) -> dict | None:
+    """The next layer of :func:`uv_schedule` from the candidate triangles ``cand`` (None: none has two
+    known corners): every UV that is the third corner of one, its known parallelograms, its midpoint."""
+    _, pa, pb, po, pptr = grams
+    kn = known[tri[cand]]
+    sel = kn.sum(axis=1) == 2
+    if not sel.any():
+        return None
+    t = cand[sel]
+    j = np.argmin(kn[sel], axis=1)
+    c = tri[t, j]
+    pick = np.lexsort((t, c))  # per UV its lowest triangle (for the midpoint)
+    cs = c[pick]
+    pick = pick[np.concatenate([[True], cs[1:] != cs[:-1]])]
+    c, t, j = c[pick], t[pick], j[pick]
+    rows = _ranges(pptr[c], pptr[c + 1])
+    owner = np.repeat(np.arange(c.size), pptr[c + 1] - pptr[c])
+    good = known[pa[rows]] & known[pb[rows]] & known[po[rows]]
+    rows, owner = rows[good], owner[good]
+    return {
+        "c": c,
+        "owner": owner,
+        "a": pa[rows],
+        "b": pb[rows],
+        "o": po[rows],
+        "mid": np.bincount(owner, minlength=c.size) == 0,
+        "ma": tri[t, (j + 1) % 3],
+        "mb": tri[t, (j + 2) % 3],
+    }
 
 
 def _ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -820,8 +843,6 @@ def _encode_colors(colors: np.ndarray, original_faces, exact: bool) -> bytes:
     cands = []
     cands.append((PRED_DELTA, np.diff(q, axis=0, prepend=np.zeros((1, k), dtype=np.int64))))
     if original_faces is not None and N > 1:
-        from .records import spanning_parents
-
         parent = spanning_parents(original_faces, N)
         base = np.where((parent >= 0)[:, None], q[np.maximum(parent, 0)], 0)
         cands.append((PRED_TREE, q - base))
@@ -846,8 +867,6 @@ def _decode_colors(r: _Reader, original_faces, n_original: int) -> np.ndarray:
     if pred == PRED_DELTA:
         q = np.cumsum(res, axis=0)
     elif pred == PRED_TREE and original_faces is not None:
-        from .records import spanning_parents
-
         q = _tree_decode(spanning_parents(original_faces, N), res)
     else:
         raise BitstreamError(f"{r.what}: unknown colour predictor {pred}")
@@ -961,8 +980,6 @@ def _decode_text(r: _Reader, P: int) -> tuple[tuple, dict, dict]:
 
 
 def _encode_mtllib(mtllib: tuple) -> bytes:
-    from .records import encode_names
-
     head = _varint(len(mtllib))
     if all(m == mtllib[0] for m in mtllib):
         return (
@@ -977,8 +994,6 @@ def _encode_mtllib(mtllib: tuple) -> bytes:
 
 
 def _decode_mtllib(r: _Reader, n_frames: int) -> tuple:
-    from .records import decode_names
-
     n = r.varint()
     if n != n_frames:
         raise BitstreamError(f"{r.what}: mtllib names for {n} frames, the file has {n_frames}")
@@ -1081,15 +1096,7 @@ def encode_surface(
     if _is_empty(surface):
         return b""
     _check_surface(surface, n_original)
-    if original_faces is not None:
-        fan = surface.triangles()[0]
-        if not np.array_equal(fan, np.asarray(original_faces, dtype=np.int64).reshape(-1, 3)):
-            raise ParameterError(
-                "surface polygons do not fan-triangulate to the connectivity's faces "
-                f"({fan.shape[0]} fan triangles, {len(original_faces)} faces)"
-            )
-    if n_frames is not None and surface.mtllib and len(surface.mtllib) != int(n_frames):
-        raise ParameterError(f"surface mtllib has {len(surface.mtllib)} entries for {int(n_frames)} frames")
+    _check_fits_sequence(surface, original_faces, n_frames)
     levels = (int(uv_precision) + 1) // 2
     sizes, corners = surface.face_sizes, surface.face_corners
     contexts = (
@@ -1119,6 +1126,20 @@ def encode_surface(
         parts.append((PART_MTLLIB, _encode_mtllib(surface.mtllib)))
     head = bytes([LAYOUT_1]) + _varint(surface.n_polygons, corners.size, len(parts))
     return head + b"".join(bytes([pid]) + _blob(p) for pid, p in parts)
+
+
+def _check_fits_sequence(surface: Surface, original_faces, n_frames) -> None:
+    """Refuse a surface whose fan triangles are not ``original_faces`` (when given) or whose ``mtllib``
+    is not one entry per frame (``n_frames``, when given)."""
+    if original_faces is not None:
+        fan = surface.triangles()[0]
+        if not np.array_equal(fan, np.asarray(original_faces, dtype=np.int64).reshape(-1, 3)):
+            raise ParameterError(
+                "surface polygons do not fan-triangulate to the connectivity's faces "
+                f"({fan.shape[0]} fan triangles, {len(original_faces)} faces)"
+            )
+    if n_frames is not None and surface.mtllib and len(surface.mtllib) != int(n_frames):
+        raise ParameterError(f"surface mtllib has {len(surface.mtllib)} entries for {int(n_frames)} frames")
 
 
 def _parts(buf: bytes) -> tuple[int, int, dict[int, bytes]]:
@@ -1178,18 +1199,7 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
     def reader(pid):
         return _Reader(parts[pid], f"{WHAT} ({PART_NAMES[pid]})")
 
-    if P > M0 or C != M0 + 2 * P:
-        raise BitstreamError(f"{WHAT}: {P} polygons with {C} corners do not make {M0} fan triangles")
-    if PART_SIZES in parts:
-        sizes = _decode_sizes(reader(PART_SIZES), P, C)
-    else:
-        if P != M0:
-            raise BitstreamError(f"{WHAT}: no polygon sizes but {P} polygons for {M0} triangles")
-        sizes = np.full(P, 3, dtype=np.int64)
-    try:
-        corners = polygons_from_fan(tri, sizes) if P else np.zeros(0, dtype=np.int64)
-    except SequenceError as exc:
-        raise BitstreamError(f"{WHAT}: {exc}") from None
+    sizes, corners = _decode_polygons(reader, parts, tri, P, C)
     uv = uv_index = normals = normal_index = colors = None
     contexts = _corner_contexts(sizes, corners) if PART_UV in parts or PART_NORMAL_INDEX in parts else None
     if PART_UV in parts:
@@ -1229,6 +1239,25 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
         )
     except SequenceError as exc:
         raise BitstreamError(f"{WHAT}: {exc}") from None
+
+
+def _decode_polygons(reader, parts: dict, tri: np.ndarray, P: int, C: int) -> tuple[np.ndarray, np.ndarray]:
+    """Polygon sizes ``(P,)`` and corners ``(C,)`` from the sizes part (all triangles without it) and the
+    fan triangles ``tri (M0, 3)``."""
+    M0 = tri.shape[0]
+    if P > M0 or C != M0 + 2 * P:
+        raise BitstreamError(f"{WHAT}: {P} polygons with {C} corners do not make {M0} fan triangles")
+    if PART_SIZES in parts:
+        sizes = _decode_sizes(reader(PART_SIZES), P, C)
+    else:
+        if P != M0:
+            raise BitstreamError(f"{WHAT}: no polygon sizes but {P} polygons for {M0} triangles")
+        sizes = np.full(P, 3, dtype=np.int64)
+    try:
+        corners = polygons_from_fan(tri, sizes) if P else np.zeros(0, dtype=np.int64)
+    except SequenceError as exc:
+        raise BitstreamError(f"{WHAT}: {exc}") from None
+    return sizes, corners
 
 
 def surface_info(buf: bytes) -> dict:

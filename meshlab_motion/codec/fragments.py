@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import gft, motion, spatial, temporal
 from ..errors import ParameterError, SequenceError
 from ..sequence import Animation, Cleaning, FrameSource, identity_cleaning  # noqa: F401 (FrameSource re-exported)
 
@@ -261,8 +262,6 @@ class CodecAnalysis:
 
 def motion_rows(trajectories: np.ndarray, params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Curvature, torsion ``(F, M)`` of subsampled trajectories and their feature rows ``(F, 2M)``."""
-    from .. import motion, temporal
-
     kappa, tau = motion.motion_strength(trajectories, rel_tol=params.motion_rel_tol)
     return kappa, tau, temporal.frame_features(kappa, tau, params.scaling)
 
@@ -339,20 +338,12 @@ def analyse_source(
     ``segments = 1`` it depends on the faces only, so no frame is needed). So memory does not grow
     with ``F x N``; with ``clusters = 1, segments = 1`` the result equals ``method.analyse``'s.
     """
-    from .. import gft, temporal
-    from ..method import segment_with
-
     check_fits(source, params, analysis)
-    F, N = source.n_frames, source.n_vertices
+    F = source.n_frames
     sec: dict = {}
-    if analysis is not None:
-        fl = np.asarray(analysis.frame_labels, dtype=np.int64)
-        seg = [np.asarray(s, dtype=np.int64) for s in analysis.segment_labels]
     need_clusters = analysis is None and params.clusters > 1
     need_motion = need_clusters or (boundaries == "motion" and F > fragment_frames)
     need_samples = analysis is None and params.segments > 1
-    rows = None
-    kappa = tau = None
     if need_motion or need_samples:
         if (
             scanned is None
@@ -362,54 +353,67 @@ def analyse_source(
             scanned = scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
         sec["scan"] = scanned.seconds
     t = time.perf_counter()
+    kappa = tau = rows = None
     if need_motion:
         if F < 2:
             raise SequenceError("motion boundaries need at least 2 frames")
         kappa, tau, rows = motion_rows(scanned.trajectories, params)
     sec["motion"] = time.perf_counter() - t
     if analysis is None:
-        t = time.perf_counter()
-        if need_clusters:
-            fl = temporal.cluster_frames(
-                kappa,
-                tau,
-                params.clusters,
-                contiguous=params.contiguous,
-                scaling=params.scaling,
-                random_state=params.random_state,
-                n_init=params.temporal_n_init,
-            )
-        else:
-            fl = np.zeros(F, dtype=np.int64)
-        sec["temporal"] = time.perf_counter() - t
-        t = time.perf_counter()
-        edges = gft.mesh_edges(source.faces)
-        seg = []
-        for c in range(int(fl.max()) + 1):
-            if params.segments > 1:
-                si = scanned.sample_index
-                J = np.flatnonzero(fl[si] == c)
-                if J.size < 2:  # a short cluster: its own frames
-                    fr = np.flatnonzero(fl == c)
-                    Xc = source.frames(int(fr[0]), int(fr[0]) + min(fr.size, SAMPLE_FRAMES))
-                else:
-                    Xc = scanned.samples[J]
-                from .. import motion
-
-                kc, tc = (
-                    motion.motion_strength(Xc, rel_tol=params.motion_rel_tol)
-                    if Xc.shape[0] >= 2
-                    else (
-                        np.zeros(Xc.shape[:2]),
-                        np.zeros(Xc.shape[:2]),
-                    )
-                )
-            else:
-                Xc = np.zeros((1, N, 3))
-                kc = tc = np.zeros((1, N))
-            seg.append(segment_with(params, Xc, kc, tc, source.faces, edges=edges))
-        sec["spatial"] = time.perf_counter() - t
+        fl, seg = source_labels(source, params, scanned, (kappa, tau), sec)
+    else:
+        fl = np.asarray(analysis.frame_labels, dtype=np.int64)
+        seg = [np.asarray(s, dtype=np.int64) for s in analysis.segment_labels]
     t = time.perf_counter()
     cuts = plan(fl, fragment_frames, boundaries, rows)
     sec["plan"] = time.perf_counter() - t
     return CodecAnalysis(fl, seg, cuts, boundaries, rows, sec)
+
+
+def source_labels(source: FrameSource, params, scanned: Scan | None, motion_fm, sec: dict):
+    """The codec's own analysis: frame labels ``(F,) int64`` (``temporal.cluster_frames`` on the
+    subsample's curvature/torsion ``motion_fm = (kappa, tau)``, when ``params.clusters > 1``) and one
+    segmentation ``(N,) int64`` per cluster (:func:`cluster_segmentation`). ``sec`` gets the seconds
+    of ``"temporal"`` and ``"spatial"``."""
+    t = time.perf_counter()
+    if params.clusters > 1:
+        kappa, tau = motion_fm
+        fl = temporal.cluster_frames(
+            kappa,
+            tau,
+            params.clusters,
+            contiguous=params.contiguous,
+            scaling=params.scaling,
+            random_state=params.random_state,
+            n_init=params.temporal_n_init,
+        )
+    else:
+        fl = np.zeros(source.n_frames, dtype=np.int64)
+    sec["temporal"] = time.perf_counter() - t
+    t = time.perf_counter()
+    edges = gft.mesh_edges(source.faces)
+    seg = [cluster_segmentation(source, params, scanned, fl, c, edges) for c in range(int(fl.max()) + 1)]
+    sec["spatial"] = time.perf_counter() - t
+    return fl, seg
+
+
+def cluster_segmentation(source: FrameSource, params, scanned, frame_labels, c: int, edges) -> np.ndarray:
+    """Spatial segment labels ``(N,) int64`` of cluster ``c`` (``spatial.segment_with``) on the sampled
+    frames of it (a short cluster: up to ``SAMPLE_FRAMES`` of its own frames, read); with
+    ``segments = 1`` on no frame (the labels depend on the faces only)."""
+    N = source.n_vertices
+    if params.segments <= 1:
+        Xc = np.zeros((1, N, 3))
+        kc = tc = np.zeros((1, N))
+        return spatial.segment_with(params, Xc, kc, tc, source.faces, edges=edges)
+    J = np.flatnonzero(frame_labels[scanned.sample_index] == c)
+    if J.size < 2:  # a short cluster: its own frames
+        fr = np.flatnonzero(frame_labels == c)
+        Xc = source.frames(int(fr[0]), int(fr[0]) + min(fr.size, SAMPLE_FRAMES))
+    else:
+        Xc = scanned.samples[J]
+    if Xc.shape[0] >= 2:
+        kc, tc = motion.motion_strength(Xc, rel_tol=params.motion_rel_tol)
+    else:
+        kc, tc = np.zeros(Xc.shape[:2]), np.zeros(Xc.shape[:2])
+    return spatial.segment_with(params, Xc, kc, tc, source.faces, edges=edges)
