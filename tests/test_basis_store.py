@@ -146,7 +146,6 @@ def test_bases_read_from_the_store_are_the_bases_a_rebuild_gives(tmp_path, monke
         raise AssertionError("decomposed although the store holds the basis")
 
     monkeypatch.setattr(gft, "_eigenbasis", no_eigh)
-    gft.clear_recent_bases()
     again = gft.segment_bases(F, labels, store=BasisStore(tmp_path))
     for a, b in zip(built, again, strict=True):
         assert a.U.tobytes() == b.U.tobytes() and a.eigenvalues.tobytes() == b.eigenvalues.tobytes()
