@@ -17,12 +17,13 @@ from .errors import (  # noqa: E402
     UnsupportedVersionError,
 )
 from .exchange import load_sequence, require_frames, write_obj_sequence, write_ply  # noqa: E402
-from .sequence import Animation, Cleaning, restore_input_field, restore_input_order  # noqa: E402
+from .sequence import Animation, Cleaning, Labels, restore_input_field, restore_input_order  # noqa: E402
 
 __all__ = [
     "Animation",
     "BitstreamError",
     "Cleaning",
+    "Labels",
     "MeshlabMotionError",
     "ParameterError",
     "SequenceError",

@@ -17,7 +17,6 @@ cluster    temporal cluster of the frame, the same for every vertex    categoric
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -239,7 +238,7 @@ def load_reconstruction(anim, reconstruction, *, params=None, frames=None):
     -------
     recon : (F, N, 3) float64
         On ``anim``'s cleaned vertices.
-    analysis : method.Analysis or a namespace with ``frame_labels``, ``segment_labels``, ``kappa``, ``tau``
+    analysis : method.Analysis (the file's labels with the input's curvature and torsion for a ``.mmc``)
     where : str
         The reconstruction's path.
     """
@@ -262,8 +261,7 @@ def load_reconstruction(anim, reconstruction, *, params=None, frames=None):
             recon, labels = recon[keep], labels[keep]
         # The file carries the labels; curvature and torsion are features of the original motion.
         kappa, tau = motion.motion_strength(anim.frames, rel_tol=params.motion_rel_tol)
-        analysis = SimpleNamespace(frame_labels=labels, kappa=kappa, tau=tau,
-                                   segment_labels=list(decoded.analysis.segment_labels))
+        analysis = method.Analysis(labels, decoded.analysis.segment_labels, kappa, tau)
     else:
         rec = exchange.load_sequence(path, frames=frames, clean=False)
         if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import gft, metrics, motion, spatial, temporal
 from .errors import ParameterError
-from .sequence import Animation
+from .sequence import Animation, Labels
 
 TRUNCATION_SCOPES = ("cluster", "global")
 TRUNCATION_MODES = ("scalar", "vector")
@@ -163,39 +163,19 @@ class Params:
 
 
 @dataclass(frozen=True, eq=False)
-class Analysis:
-    """What the analysis stages decided.
+class Analysis(Labels):
+    """What the analysis stages decided: the :class:`~meshlab_motion.sequence.Labels` (``frame_labels
+    (F,)``, cluster ``0..S'-1`` numbered by first frame; ``segment_labels``, per cluster the connected
+    segment of every vertex) and the motion they came from.
 
     Attributes
     ----------
-    frame_labels : (F,) int64 array
-        Temporal cluster of every frame, ``0..S'-1`` numbered by first frame.
-    segment_labels : list of (N,) int64 arrays
-        For every temporal cluster, the segment of every vertex (``0..K_c-1``, connected segments).
     kappa, tau : (F, N) float64 arrays
         Curvature and torsion of every vertex trajectory.
     """
 
-    frame_labels: np.ndarray
-    segment_labels: list
     kappa: np.ndarray
     tau: np.ndarray
-
-    @property
-    def n_clusters(self) -> int:
-        return len(self.segment_labels)
-
-    def cluster_frames(self, c: int) -> np.ndarray:
-        """Frame indices ``(Fc,) int64`` of temporal cluster ``c``."""
-        return np.flatnonzero(self.frame_labels == c)
-
-    def clusters(self) -> list[list[int]]:
-        """Frame indices of every cluster (JSON-ready)."""
-        return [self.cluster_frames(c).tolist() for c in range(self.n_clusters)]
-
-    def segment_sizes(self) -> list[list[int]]:
-        """Vertex count of every segment of every cluster (JSON-ready)."""
-        return [np.bincount(lab).tolist() for lab in self.segment_labels]
 
 
 @dataclass(frozen=True, eq=False)
@@ -305,7 +285,7 @@ def bases_for(
     list (per cluster) of list (per segment, by label) of SegmentBasis
     """
     labels = (
-        analysis_or_labels.segment_labels if isinstance(analysis_or_labels, Analysis) else analysis_or_labels
+        analysis_or_labels.segment_labels if isinstance(analysis_or_labels, Labels) else analysis_or_labels
     )
     return gft.labelling_bases(faces, list(labels), cache=cache, workers=workers)
 

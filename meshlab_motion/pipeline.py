@@ -35,7 +35,7 @@ import numpy as np
 
 from . import codec, exchange, method, metrics
 from .errors import ParameterError
-from .sequence import Animation, restore_input_order
+from .sequence import Animation, Labels, restore_input_order
 
 #: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
 STAGES_METHOD = ("load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write")
@@ -53,8 +53,9 @@ class CompressResult:
     frames : (F, N, 3) float64 array
         The reconstruction on ``anim``'s cleaned vertices: the decoded file with ``output``, the
         in-memory method's result without.
-    analysis : method.Analysis
-        Frame labels, segment labels, curvature and torsion.
+    analysis : sequence.Labels
+        Frame and segment labels: a ``method.Analysis`` (with curvature and torsion) in memory, the
+        codec's ``CodecAnalysis`` (with the fragments) when streamed.
     report : dict
         JSON-ready: input, names, counts, clusters, segment sizes, KG error, RMSE, max error,
         per-frame KG (over the input's vertices), the file's bytes/bpvf/sections, seconds per stage.
@@ -66,7 +67,7 @@ class CompressResult:
 
     anim: Animation
     frames: np.ndarray
-    analysis: object
+    analysis: Labels
     report: dict
     data: bytes | None = None
     written: dict = field(default_factory=dict)

@@ -1,4 +1,5 @@
-"""The Animation value: F frames of N vertices sharing one triangle list, and what the input carried.
+"""The values everything passes: the Animation (F frames of N vertices sharing one triangle list, and
+what the input carried), the Labels of an analysis, the FrameSource an encoder reads.
 
 Everything downstream works on plain arrays: ``frames`` is ``(F, N, 3) float64`` with the time axis
 first, ``faces`` is ``(M, 3) int64`` (0-based, into the cleaned vertices). ``cleaning`` records how the
@@ -301,6 +302,46 @@ def recompute_normals(positions, surface: Surface) -> np.ndarray | None:
     out[good] /= length[good, None]
     out[~good] = surface.normals[~good]
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class Labels:
+    """The labels of an analysis: the temporal cluster of every frame and the spatial segments of
+    every cluster -- what the method decides, the codec codes, the decoder returns, the fields colour
+    and the window shows (``method.Analysis`` adds the motion they came from, the codec's analysis
+    the fragments cut from them).
+
+    Attributes
+    ----------
+    frame_labels : (F,) int64 array
+        Temporal cluster of every frame, ``0..S-1`` (in a file: the segmentation its fragment uses).
+    segment_labels : list of (N,) int64 arrays
+        For every cluster, the segment of every vertex (``0..K_c-1``).
+    """
+
+    frame_labels: np.ndarray
+    segment_labels: list
+
+    def __post_init__(self):
+        object.__setattr__(self, "frame_labels", np.asarray(self.frame_labels, dtype=np.int64))
+        segments = [np.asarray(s, dtype=np.int64) for s in self.segment_labels]
+        object.__setattr__(self, "segment_labels", segments)
+
+    @property
+    def n_clusters(self) -> int:
+        return len(self.segment_labels)
+
+    def cluster_frames(self, c: int) -> np.ndarray:
+        """Frame indices ``(Fc,) int64`` of cluster ``c``."""
+        return np.flatnonzero(self.frame_labels == c)
+
+    def clusters(self) -> list[list[int]]:
+        """Frame indices of every cluster (JSON-ready)."""
+        return [self.cluster_frames(c).tolist() for c in range(self.n_clusters)]
+
+    def segment_sizes(self) -> list[list[int]]:
+        """Vertex count of every segment of every cluster (JSON-ready)."""
+        return [np.bincount(lab).tolist() for lab in self.segment_labels]
 
 
 @dataclass(frozen=True)

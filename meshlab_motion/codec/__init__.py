@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .bitstream import FORMAT_VERSION, MAGIC, READ_VERSIONS
-from .decode import CodedLabels, Decoded, decode_bytes, decode_file, file_info, iter_decode
+from .decode import Decoded, decode_bytes, decode_file, file_info, iter_decode
 from .encode import bpvf, encode_animation, encode_stream
 from .fragments import FrameSource
 from .options import (
@@ -50,7 +50,6 @@ __all__ = [
     "MAGIC",
     "READ_VERSIONS",
     "CodecCache",
-    "CodedLabels",
     "Decoded",
     "EncodeOptions",
     "FrameSource",

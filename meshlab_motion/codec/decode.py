@@ -30,7 +30,7 @@ import numpy as np
 import scipy.fft
 
 from ..errors import BitstreamError, ParameterError
-from ..sequence import Animation, Cleaning
+from ..sequence import Animation, Cleaning, Labels
 from ..validation import frame_indices
 from . import attributes, bitplane
 from .bitstream import (
@@ -89,25 +89,6 @@ from .transform import (
 
 
 @dataclass(frozen=True)
-class CodedLabels:
-    """The labels a file carries (duck-compatible with ``method.Analysis`` for labels).
-
-    ``frame_labels (F,)``: the temporal cluster of every frame (version 2: the segmentation its
-    fragment uses), indexing ``segment_labels``.
-    """
-
-    frame_labels: np.ndarray
-    segment_labels: list
-
-    @property
-    def n_clusters(self) -> int:
-        return len(self.segment_labels)
-
-    def cluster_frames(self, c: int) -> np.ndarray:
-        return np.flatnonzero(self.frame_labels == c)
-
-
-@dataclass(frozen=True)
 class Decoded:
     """What :func:`decode_bytes` / :func:`decode_file` return.
 
@@ -117,7 +98,7 @@ class Decoded:
         Decoded cleaned frames ``(F', N, 3)`` (the selected frames only), faces, names, cleaning
         record (``removed_positions`` of the selected frames): write it back in input order with
         ``sequence.restore_input_order``.
-    analysis : CodedLabels
+    analysis : Labels
         ``frame_labels (F,)`` and ``segment_labels`` (per cluster / segmentation) of the whole file.
     header : Header (version 1) or SequenceHeader (version 2)
     frames : (F',) int64 array
@@ -142,7 +123,7 @@ class Decoded:
     """
 
     animation: Animation
-    analysis: CodedLabels
+    analysis: Labels
     header: object
     frames: np.ndarray
     planes_decoded: list
@@ -284,7 +265,7 @@ def _decode_v1(data: bytes, cache: CodecCache, *, max_bytes: int | None = None, 
     anim = Animation(out, faces, tuple(names[i] for i in sel), cleaning)
     return Decoded(
         animation=anim,
-        analysis=CodedLabels(frame_labels, seg_labels),
+        analysis=Labels(frame_labels, seg_labels),
         header=h,
         frames=sel,
         planes_decoded=planes,
@@ -648,7 +629,7 @@ def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=Non
     anim = Animation(out, f.faces, tuple(f.names[i] for i in sel), cleaning, surface=f.surface(sel))
     return Decoded(
         animation=anim,
-        analysis=CodedLabels(f.frame_labels, f.segment_labels),
+        analysis=Labels(f.frame_labels, f.segment_labels),
         header=h,
         frames=sel,
         planes_decoded=planes,

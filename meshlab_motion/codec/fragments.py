@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import gft, motion, spatial, temporal
 from ..errors import ParameterError, SequenceError
-from ..sequence import Animation, Cleaning, FrameSource, identity_cleaning  # noqa: F401 (FrameSource re-exported)
+from ..sequence import Animation, Cleaning, FrameSource, Labels, identity_cleaning  # noqa: F401 (FrameSource re-exported)
 
 #: Vertices whose trajectories feed the motion features of the fragment boundaries.
 SUBSAMPLE_VERTICES = 1024
@@ -207,16 +207,13 @@ def sample(source: FrameSource) -> Scan:
 
 
 @dataclass(frozen=True, eq=False)
-class CodecAnalysis:
-    """Temporal clusters and spatial segments the codec uses (duck-compatible with ``method.Analysis``
-    for ``frame_labels`` / ``segment_labels``), with the fragments cut from them.
+class CodecAnalysis(Labels):
+    """The :class:`~meshlab_motion.sequence.Labels` the codec uses (``frame_labels (F,)``: the
+    segmentation of every frame's fragment; ``segment_labels``: one spatial segmentation per cluster),
+    with the fragments cut from them.
 
     Attributes
     ----------
-    frame_labels : (F,) int64 array
-        Temporal cluster of every frame (the segmentation its fragment uses).
-    segment_labels : list of (N,) int64 arrays
-        One spatial segmentation per cluster.
     cuts : (n + 1,) int64 array
         Fragment boundaries: fragment k holds frames ``cuts[k]..cuts[k+1]-1``.
     boundaries : str
@@ -226,31 +223,14 @@ class CodecAnalysis:
     seconds : dict
     """
 
-    frame_labels: np.ndarray
-    segment_labels: list
     cuts: np.ndarray
     boundaries: str
     features: np.ndarray | None = None
     seconds: dict = field(default_factory=dict)
 
     @property
-    def n_clusters(self) -> int:
-        return len(self.segment_labels)
-
-    @property
     def n_fragments(self) -> int:
         return int(self.cuts.size - 1)
-
-    def cluster_frames(self, c: int) -> np.ndarray:
-        return np.flatnonzero(self.frame_labels == c)
-
-    def clusters(self) -> list[list[int]]:
-        """Frame indices of every cluster (JSON-ready, as ``method.Analysis.clusters``)."""
-        return [self.cluster_frames(c).tolist() for c in range(self.n_clusters)]
-
-    def segment_sizes(self) -> list[list[int]]:
-        """Vertex count of every segment of every cluster (JSON-ready)."""
-        return [np.bincount(lab).tolist() for lab in self.segment_labels]
 
     def fragments(self) -> list[tuple[int, int, int]]:
         """``(start, stop, segmentation)`` of every fragment."""

@@ -243,9 +243,7 @@ def reconstruction_from_path(anim, path, settings: Settings, frames=None) -> Res
     t0 = time.perf_counter()
     recon, analysis, where = load_reconstruction(anim, path, params=settings.params(), frames=frames)
     report = {"frames": anim.n_frames, "vertices": anim.n_vertices, "faces": anim.n_faces,
-              "clusters": [np.flatnonzero(np.asarray(analysis.frame_labels) == c).tolist()
-                           for c in range(len(analysis.segment_labels))],
-              "segments": [np.bincount(np.asarray(s)).tolist() for s in analysis.segment_labels],
+              "clusters": analysis.clusters(), "segments": analysis.segment_sizes(),
               "params": settings.params().to_dict(), **_errors_over_input(anim, recon)}
     p = Path(path)
     if p.suffix.lower() == ".mmc" and p.is_file():
