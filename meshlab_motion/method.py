@@ -17,6 +17,7 @@ import numpy as np
 from . import gft, metrics, motion, spatial, temporal
 from .errors import ParameterError
 from .sequence import Animation, Labels
+from .validation import require_frames  # a 1-frame sequence is a bad input (SequenceError naming it)
 
 TRUNCATION_SCOPES = ("cluster", "global")
 TRUNCATION_MODES = ("scalar", "vector")
@@ -220,8 +221,6 @@ def analyse(
     -------
     Analysis
     """
-    from .exchange import require_frames  # a 1-frame sequence is a bad input (SequenceError naming it)
-
     require_frames(anim, 2, "(the method follows every vertex over time)")
     params.check(anim.n_frames, anim.n_vertices)
     sec = seconds if seconds is not None else {}
