@@ -35,6 +35,7 @@ from threadpoolctl import ThreadpoolController
 
 from .basis_store import BasisStore
 from .errors import ParameterError
+from .validation import check_integer
 
 #: Default largest segment :func:`segment_bases` will decompose densely (eigh costs ~n^3).
 MAX_DENSE_VERTICES = 4000
@@ -280,12 +281,14 @@ class BasisCache:
 
     Parameters
     ----------
-    max_bytes : int
-        Bytes of basis matrices kept (default ``DEFAULT_CACHE_BYTES``).
+    max_bytes : int, optional
+        Bytes of basis matrices kept (default ``DEFAULT_CACHE_BYTES``; 0 keeps only the newest basis).
     """
 
-    def __init__(self, max_bytes: int = 0):
-        self.max_bytes = int(max_bytes) if max_bytes else DEFAULT_CACHE_BYTES
+    def __init__(self, max_bytes: int | None = None):
+        if max_bytes is not None:
+            max_bytes = check_integer(max_bytes, "max_bytes", min_val=0)
+        self.max_bytes = DEFAULT_CACHE_BYTES if max_bytes is None else max_bytes
         self._bases: dict[bytes, SegmentBasis] = {}
         self.nbytes = 0
 

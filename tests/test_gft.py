@@ -177,3 +177,5 @@ def test_cache_keeps_at_most_its_bytes_newest_first():
     b3 = gft.segment_bases(faces, labels, cache=cache)
     assert b3[1] is b2[1] and b3[0] is not b2[0]  # the newest kept, the oldest built again
     assert all(np.array_equal(x.U, y.U) for x, y in zip(b1, b3, strict=True))
+    with pytest.raises(ParameterError, match="max_bytes must be >= 0"):
+        gft.BasisCache(max_bytes=-1)

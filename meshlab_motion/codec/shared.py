@@ -49,7 +49,7 @@ class CodecCache:
     """
 
     def __init__(self, max_bytes: int | None = None):
-        self.bases = gft.BasisCache(max_bytes or gft.DEFAULT_CACHE_BYTES)
+        self.bases = gft.BasisCache(max_bytes)
         self._files: dict = {}
         self._temporal: dict = {}
 
