@@ -273,8 +273,8 @@ class BasisCache:
     """Segment bases by content (a digest of the segment's vertices and edges), up to ``max_bytes``.
 
     Create one and pass it (``cache=``) to the calls that may share bases: the encoder and the decode
-    that checks the file it wrote, a player decoding several frame ranges of one file, the gui's
-    reconstructions of one mesh. Nothing else in the process keeps bases between calls (the disk store,
+    that checks the file it wrote (``pipeline`` does, through a ``codec.CodecCache``), a player decoding
+    several frame ranges of one file. Nothing else in the process keeps bases between calls (the disk store,
     :mod:`~meshlab_motion.basis_store`, holds bit-identical copies), so a result never depends on what
     the process did before; an entry is a deterministic function of its key, so reusing it changes no
     bit. When the bases held pass ``max_bytes`` (their ``U`` matrices), the oldest go first.
