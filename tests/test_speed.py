@@ -315,6 +315,21 @@ def test_bases_are_built_once_for_the_encoder_and_the_check_decode_given_one_cac
     assert encode.encode_animation(anim, params, options) == data
 
 
+def test_the_pipeline_checks_its_file_with_the_encoders_bases(monkeypatch):
+    from meshlab_motion import gft, pipeline
+
+    calls = []
+    real = gft._eigenbasis
+    monkeypatch.setattr(gft, "_eigenbasis", lambda L: calls.append(1) or real(L))
+    anim = make_golden.golden_animation()
+    params, options = make_golden.golden_params(), EncodeOptions(target_kg=0.5)
+    encode.encode_animation(anim, params, options)
+    n = len(calls)  # the encoder alone: one per distinct segment
+    res = pipeline.run(anim, params, options=options, file=True)  # encode, then decode the file
+    assert len(calls) == 2 * n  # the check decode built none
+    assert res.data == encode.encode_animation(anim, params, options)
+
+
 # ---------------------------------------------------------------------------------------------------
 # OBJ frames that differ from the first only in their v lines
 # ---------------------------------------------------------------------------------------------------
