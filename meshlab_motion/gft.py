@@ -35,6 +35,7 @@ from threadpoolctl import ThreadpoolController
 
 from .basis_store import BasisStore
 from .errors import ParameterError
+from .validation import check_integer
 
 #: Default largest segment :func:`segment_bases` will decompose densely (eigh costs ~n^3).
 MAX_DENSE_VERTICES = 4000
@@ -272,19 +273,22 @@ class BasisCache:
     """Segment bases by content (a digest of the segment's vertices and edges), up to ``max_bytes``.
 
     Create one and pass it (``cache=``) to the calls that may share bases: the encoder and the decode
-    that checks the file it wrote, a player decoding several frame ranges of one file, the gui's
-    reconstructions of one mesh. Nothing else keeps bases between calls, so a result never depends on
-    what the process did before; an entry is a deterministic function of its key, so reusing it changes
-    no bit. When the bases held pass ``max_bytes`` (their ``U`` matrices), the oldest go first.
+    that checks the file it wrote (``pipeline`` does, through a ``codec.CodecCache``), a player decoding
+    several frame ranges of one file. Nothing else in the process keeps bases between calls (the disk store,
+    :mod:`~meshlab_motion.basis_store`, holds bit-identical copies), so a result never depends on what
+    the process did before; an entry is a deterministic function of its key, so reusing it changes no
+    bit. When the bases held pass ``max_bytes`` (their ``U`` matrices), the oldest go first.
 
     Parameters
     ----------
-    max_bytes : int
-        Bytes of basis matrices kept (default ``DEFAULT_CACHE_BYTES``).
+    max_bytes : int, optional
+        Bytes of basis matrices kept (default ``DEFAULT_CACHE_BYTES``; 0 keeps only the newest basis).
     """
 
-    def __init__(self, max_bytes: int = 0):
-        self.max_bytes = int(max_bytes) if max_bytes else DEFAULT_CACHE_BYTES
+    def __init__(self, max_bytes: int | None = None):
+        if max_bytes is not None:
+            max_bytes = check_integer(max_bytes, "max_bytes", min_val=0)
+        self.max_bytes = DEFAULT_CACHE_BYTES if max_bytes is None else max_bytes
         self._bases: dict[bytes, SegmentBasis] = {}
         self.nbytes = 0
 
