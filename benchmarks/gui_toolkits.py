@@ -250,7 +250,7 @@ def blank(path: Path) -> bool:
 
 def run_one(candidate: str, source: str, shot: Path, timeout: float) -> dict:
     sys.path.insert(0, str(ROOT))
-    from meshlab_motion.render import _Xvfb
+    from meshlab_motion.vis.render import _Xvfb
 
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")

@@ -227,7 +227,7 @@ def study_shared(args) -> dict:
 def study_figure(args) -> dict:
     import imageio.v2 as imageio
 
-    from meshlab_motion import colormap, render
+    from meshlab_motion.vis import colormap, render
 
     anim = load("cow")
     f = 100

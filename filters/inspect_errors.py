@@ -68,8 +68,8 @@ def run(args) -> int:
     from meshlab_motion.errors import ParameterError
     from meshlab_motion.exchange import check_output_dir, write_json
     from meshlab_motion.fields import inspect_sequence
-    from meshlab_motion.plots import per_frame_kg_plot
-    from meshlab_motion.render import RenderStats, render_field, write_images
+    from meshlab_motion.vis.plots import per_frame_kg_plot
+    from meshlab_motion.vis.render import RenderStats, render_field, write_images
 
     try:
         width, height = (int(v) for v in args.size.lower().split("x"))

@@ -26,10 +26,10 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from . import colormap
 from .errors import DroppedDataWarning, ParameterError
 from .fields import FIELD_NAMES, FieldScale, field_scales
 from .sequence import restore_input_field, restore_input_order
+from .vis import colormap
 
 # MeshLab's "Colorize by vertex Quality" colour-map enum (MeshLab 2023.12 .. 2025.07).
 MESHLAB_COLORMAPS = ("RGB", "Viridis", "Plasma", "Cividis", "Turbo", "RdPu")

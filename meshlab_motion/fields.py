@@ -21,8 +21,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import colormap
 from .errors import ParameterError
+from .vis import colormap
 
 FIELD_NAMES = ("error", "curvature", "torsion", "segment", "cluster")
 

@@ -449,7 +449,7 @@ def _file_report(rep: dict, options: dict, kg: float) -> dict:
 
 def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:
     """The JSON report and, beside it, the per-frame KG plot (``<report>.per_frame_kg.png``)."""
-    from .plots import per_frame_kg_plot
+    from .vis.plots import per_frame_kg_plot
 
     path = Path(path)
     written = [exchange.write_json(path, report)]

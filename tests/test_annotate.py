@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshlab_motion import Animation, ParameterError, colormap
+from meshlab_motion import Animation, ParameterError
 from meshlab_motion.annotate import annotate_sequence, mlp_text, mlx_text
 from meshlab_motion.fields import field_scales
 from meshlab_motion.sequence import restore_input_field, restore_input_order
+from meshlab_motion.vis import colormap
 
 pymeshlab = pytest.importorskip("pymeshlab")
 

@@ -8,8 +8,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from meshlab_motion import Animation, ParameterError, colormap
+from meshlab_motion import Animation, ParameterError
 from meshlab_motion.fields import FIELD_NAMES, field_scale, vertex_fields
+from meshlab_motion.vis import colormap
 
 
 @pytest.fixture

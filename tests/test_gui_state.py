@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from meshlab_motion import ParameterError
-from meshlab_motion.gui.script import parse
-from meshlab_motion.gui.state import GuiState, Settings
+from meshlab_motion.vis.gui.script import parse
+from meshlab_motion.vis.gui.state import GuiState, Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "samples" / "creature"

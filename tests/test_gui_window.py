@@ -41,7 +41,7 @@ def run(args, *, display: str | None, cwd, timeout=300) -> subprocess.CompletedP
 
 @pytest.fixture
 def xvfb():
-    from meshlab_motion.render import _Xvfb
+    from meshlab_motion.vis.render import _Xvfb
 
     x = _Xvfb(1440, 900, terminate=False)
     try:
@@ -161,8 +161,8 @@ def test_the_window_survives_bad_inputs_and_shows_the_error(tmp_path):
 
 BACKGROUND = r"""
 import json, sys, time
-from meshlab_motion.gui.state import GuiState
-from meshlab_motion.gui.window import Window
+from meshlab_motion.vis.gui.state import GuiState
+from meshlab_motion.vis.gui.window import Window
 st = GuiState()
 st.load(sys.argv[1])
 win = Window(st, size=(1000, 640), backend="egl")
@@ -209,7 +209,7 @@ def test_reconstruct_in_the_background_keeps_drawing_and_cancel_keeps_the_previo
 
 
 def test_without_polyscope_the_error_names_the_extra(monkeypatch):
-    from meshlab_motion.gui import window
+    from meshlab_motion.vis.gui import window
 
     for name in ("polyscope", "polyscope.imgui", "polyscope.implot"):
         monkeypatch.setitem(sys.modules, name, None)  # import fails as if not installed

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from meshlab_motion import ParameterError
-from meshlab_motion.plots import cluster_spans, per_frame_kg_plot, rd_curve_plot
+from meshlab_motion.vis.plots import cluster_spans, per_frame_kg_plot, rd_curve_plot
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,7 +66,7 @@ def test_compress_report_writes_the_per_frame_plot(tmp_path):
 
 
 def test_pareto_front_and_curves_from_points(tmp_path):
-    from meshlab_motion.plots import curves_from_points, pareto_front
+    from meshlab_motion.vis.plots import curves_from_points, pareto_front
 
     r, d = pareto_front(np.array([3.0, 1.0, 2.0, 2.5, 4.0]), np.array([0.5, 2.0, 1.0, 1.5, 0.5]))
     assert r.tolist() == [1.0, 2.0, 3.0] and d.tolist() == [2.0, 1.0, 0.5]

@@ -11,9 +11,10 @@ import shutil
 import numpy as np
 import pytest
 
-from meshlab_motion import ParameterError, colormap
+from meshlab_motion import ParameterError
 from meshlab_motion.fields import FieldScale, field_scale
-from meshlab_motion.render import (
+from meshlab_motion.vis import colormap
+from meshlab_motion.vis.render import (
     FAULT_ENV,
     FAULT_ONCE_ENV,
     RenderError,
@@ -269,7 +270,7 @@ def walking_creature(frames: int = 120, travel: float = 8.0):
 
 
 def test_views_and_their_axes():
-    from meshlab_motion.render import parse_view
+    from meshlab_motion.vis.render import parse_view
 
     lo, hi = np.array([-0.2, 0.0, -1.3]), np.array([0.2, 1.4, 0.8])  # a horse: thin in x, long in z
     for view, front, up in (("side", [1, 0, 0], [0, 1, 0]), ("front", [0, 0, 1], [0, 1, 0]),
@@ -289,7 +290,7 @@ def test_views_and_their_axes():
 
 
 def test_auto_follows_a_travelling_model_and_not_one_in_place():
-    from meshlab_motion.render import choose_camera, travel_ratio
+    from meshlab_motion.vis.render import choose_camera, travel_ratio
 
     walk, _ = walking_creature(60, travel=6.0)
     still, _ = walking_creature(60, travel=0.0)
@@ -301,7 +302,7 @@ def test_auto_follows_a_travelling_model_and_not_one_in_place():
 
 
 def test_follow_shifts_track_the_model_without_jitter():
-    from meshlab_motion.render import follow_shifts, frame_boxes
+    from meshlab_motion.vis.render import follow_shifts, frame_boxes
 
     walk, faces = walking_creature(120, travel=8.0)
     lo, hi = frame_boxes(walk)

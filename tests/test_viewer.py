@@ -13,7 +13,7 @@ import pytest
 
 from meshlab_motion import ParameterError
 from meshlab_motion.fields import FIELD_NAMES
-from meshlab_motion.viewer import KEYS, Player, keys_help
+from meshlab_motion.vis.viewer import KEYS, Player, keys_help
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "samples" / "creature"
@@ -98,13 +98,13 @@ def test_view_with_an_unreachable_display_fails_instead_of_playing_invisibly():
 
 
 def test_x_display_reachable():
-    from meshlab_motion.viewer import x_display_reachable
+    from meshlab_motion.vis.viewer import x_display_reachable
 
     assert not x_display_reachable(":987")
     assert not x_display_reachable("unix:987.0")
     assert not x_display_reachable("garbage")
     if shutil.which("Xvfb"):
-        from meshlab_motion.render import _Xvfb
+        from meshlab_motion.vis.render import _Xvfb
 
         x = _Xvfb(64, 64, terminate=False)
         try:
@@ -114,7 +114,7 @@ def test_x_display_reachable():
 
 
 def test_view_function_without_display_raises(monkeypatch):
-    from meshlab_motion.viewer import NoDisplayError, view
+    from meshlab_motion.vis.viewer import NoDisplayError, view
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -127,7 +127,7 @@ def test_view_function_without_display_raises(monkeypatch):
 def test_view_plays_under_xvfb_and_saves_a_screenshot(tmp_path):
     if not SAMPLE.is_dir():
         pytest.skip("bundled sample not present")
-    from meshlab_motion.render import _Xvfb
+    from meshlab_motion.vis.render import _Xvfb
 
     x = _Xvfb(640, 360, terminate=False)  # the display check connects before open3d does
     try:

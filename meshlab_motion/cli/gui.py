@@ -1,7 +1,7 @@
 """``meshlab-motion gui [INPUT [RECONSTRUCTION]]``: the interactive window (control panel + 3-D view).
 
-Argument parsing and printing only: the panel's actions are :class:`meshlab_motion.gui.state.GuiState`
-methods, the window is :mod:`meshlab_motion.gui.window` (polyscope, the ``gui`` extra).
+Argument parsing and printing only: the panel's actions are :class:`meshlab_motion.vis.gui.state.GuiState`
+methods, the window is :mod:`meshlab_motion.vis.gui.window` (polyscope, the ``gui`` extra).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ def _size(text: str) -> tuple[int, int]:
 
 def run_gui(args) -> int:
     from ..fields import FIELD_NAMES  # noqa: F401 - choices checked by argparse
-    from ..gui.script import parse
-    from ..gui.state import GuiState
-    from ..gui.window import run_gui as open_window
+    from ..vis.gui.script import parse
+    from ..vis.gui.state import GuiState
+    from ..vis.gui.window import run_gui as open_window
     from .args import format_options
 
     steps = parse(args.do) if args.do is not None else None  # a bad script fails before the window
@@ -68,9 +68,9 @@ def run_gui(args) -> int:
 
 def register(subparsers) -> None:
     from ..fields import FIELD_NAMES
-    from ..gui.script import help_text
-    from ..gui.window import keys_help
-    from ..render import CAMERAS
+    from ..vis.gui.script import help_text
+    from ..vis.gui.window import keys_help
+    from ..vis.render import CAMERAS
     from .args import add_format_arguments
 
     g = subparsers.add_parser(

@@ -30,7 +30,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _camera_arguments(p: argparse.ArgumentParser) -> None:
-    from ..render import CAMERAS
+    from ..vis.render import CAMERAS
 
     p.add_argument("--camera", choices=CAMERAS, default="auto",
                    help="fixed: frame the whole trajectory; follow: move with the model (smoothed, constant "
@@ -41,7 +41,7 @@ def _camera_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _view_arg(text: str):
-    from ..render import parse_view
+    from ..vis.render import parse_view
 
     return parse_view(text)
 
@@ -74,8 +74,8 @@ def plot_path(out: Path) -> Path:
 
 
 def run_render(args) -> int:
-    from ..plots import per_frame_kg_plot
-    from ..render import RenderStats, render_field, write_images
+    from ..vis.plots import per_frame_kg_plot
+    from ..vis.render import RenderStats, render_field, write_images
 
     out = Path(args.output)
     if out.suffix.lower() not in ("", ".gif", ".mp4", ".png"):
@@ -119,7 +119,7 @@ def run_annotate(args) -> int:
 
     from ..annotate import annotate_sequence
     from ..exchange import check_output_dir
-    from ..plots import per_frame_kg_plot
+    from ..vis.plots import per_frame_kg_plot
 
     names = args.fields.split(",") if args.fields else list(FIELD_NAMES)
     bad = [n for n in names if n not in FIELD_NAMES]
@@ -145,7 +145,7 @@ def run_annotate(args) -> int:
 
 
 def run_view(args) -> int:
-    from ..viewer import NoDisplayError, has_display, no_display_message, view
+    from ..vis.viewer import NoDisplayError, has_display, no_display_message, view
 
     if not has_display():  # before any loading: fail in a second, not after the analysis
         raise NoDisplayError(no_display_message())
@@ -158,7 +158,7 @@ def run_view(args) -> int:
 
 
 def register(subparsers) -> None:
-    from ..viewer import keys_help
+    from ..vis.viewer import keys_help
 
     fmt = argparse.RawDescriptionHelpFormatter
     v = subparsers.add_parser(

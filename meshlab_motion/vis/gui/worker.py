@@ -2,7 +2,7 @@
 
 The window must stay responsive while the method runs for seconds (horse-gallop: about 4 s in memory,
 about 20 s for a coded file here), and Cancel must stop it now rather than at the next stage: so the
-job runs :func:`meshlab_motion.gui.state.compute` in a child process (``forkserver``: a clean process
+job runs :func:`meshlab_motion.vis.gui.state.compute` in a child process (``forkserver``: a clean process
 that never saw the window's OpenGL context, forked fast from a server that has the package imported),
 which sends its stage names and then its result through a pipe. Cancel terminates that child (by its
 own handle; nothing else is touched). The previous result stays shown until the new one arrives.
@@ -45,7 +45,7 @@ class Job:
             methods = mp.get_all_start_methods()
             cls._ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
             if cls._ctx.get_start_method() == "forkserver":
-                cls._ctx.set_forkserver_preload(["meshlab_motion.gui.state", "meshlab_motion.method",
+                cls._ctx.set_forkserver_preload(["meshlab_motion.vis.gui.state", "meshlab_motion.method",
                                                  "meshlab_motion.codec"])
         return cls._ctx
 

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ParameterError
 from . import colormap
-from .errors import ParameterError
 
 
 def _pyplot():

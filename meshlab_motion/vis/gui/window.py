@@ -1,6 +1,6 @@
 """The ``gui`` window: polyscope (OpenGL 3, imgui panel), the control panel beside the 3-D view.
 
-Everything the panel does is a method of :class:`~meshlab_motion.gui.state.GuiState`; this module
+Everything the panel does is a method of :class:`~meshlab_motion.vis.gui.state.GuiState`; this module
 draws the state (mesh, colours, marker, legend, plot, lists) and queues the panel's button presses,
 which the main loop runs between frames (so a screenshot or a save never happens inside a draw).
 Reconstructions run in a child process (:mod:`.worker`) while the loop keeps drawing.
@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshlabMotionError, ParameterError
-from ..fields import FIELD_NAMES
+from ...errors import MeshlabMotionError, ParameterError
+from ...fields import FIELD_NAMES
 from .state import CODECS, SHOWS, TEMPORAL, GuiState, ranges
 
 PANEL_WIDTH = 430

@@ -1,8 +1,8 @@
 """Child process of the headless renderer: draws prepared frames with open3d's legacy Visualizer.
 
-Run by :func:`meshlab_motion.render.render_meshes`, never imported by the package::
+Run by :func:`meshlab_motion.vis.render.render_meshes`, never imported by the package::
 
-    python -m meshlab_motion.render_worker JOB.npz OUT.npy [--start K] [--depth DEPTH.npy]
+    python -m meshlab_motion.vis.render_worker JOB.npz OUT.npy [--start K] [--depth DEPTH.npy]
 
 ``JOB.npz`` holds ``vertices (F, V, 3) float32``, ``faces (M, 3) int32``, ``colors (F, V, 3) float32``
 in ``[0, 1]``, ``extrinsic (4, 4)``, ``intrinsic (3, 3)``, ``size (2,) int`` (width, height),
@@ -35,7 +35,7 @@ FAULT_ENV = "MESHLAB_MOTION_RENDER_FAULT"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m meshlab_motion.render_worker")
+    parser = argparse.ArgumentParser(prog="python -m meshlab_motion.vis.render_worker")
     parser.add_argument("job")
     parser.add_argument("out")
     parser.add_argument("--start", type=int, default=0)

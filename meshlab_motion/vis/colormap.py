@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
 # Turbo (Google, 2019; as in matplotlib's ``turbo``) at 33 equally spaced points, interpolated linearly
 # (within 0.025 of matplotlib's 256-entry table everywhere).

@@ -8,7 +8,7 @@ the model travels more than its own size; the view direction is ``side``, ``fron
 ``x,y,z`` (:func:`view_axes`). Text (frame, field, scale, KG error) and a colour legend are drawn
 onto the captured images with PIL.
 
-Drawing happens in a child process (:mod:`meshlab_motion.render_worker`, open3d's legacy Visualizer)
+Drawing happens in a child process (:mod:`meshlab_motion.vis.render_worker`, open3d's legacy Visualizer)
 under an Xvfb server this module starts when ``DISPLAY`` is unset. A progress-based watchdog kills a
 worker that produces no frame for ``frame_timeout`` seconds, retries once from the first missing
 frame, and then raises :class:`RenderError`: rendering never hangs. This module itself imports neither
@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshlabMotionError, ParameterError
-from .fields import FieldScale
+from ..errors import MeshlabMotionError, ParameterError
+from ..fields import FieldScale
 
 # Fault injection (tests of the watchdog): the worker reads FAULT_ENV ("stall:K" or "crash:K"); a value
 # in FAULT_ONCE_ENV is passed to the first attempt only.
@@ -519,7 +519,7 @@ def _run_worker(job, out_path, depth_path, start, n_frames, use_xvfb, camera, st
         if once and first_attempt:  # fault injection for tests: only the first attempt misbehaves
             env[FAULT_ENV] = once
         proc = subprocess.Popen(
-            [sys.executable, "-m", "meshlab_motion.render_worker", str(job), str(out_path),
+            [sys.executable, "-m", "meshlab_motion.vis.render_worker", str(job), str(out_path),
              "--start", str(start)] + (["--depth", str(depth_path)] if depth_path is not None else []),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
         )

@@ -1,6 +1,6 @@
 """Interactive playback with open3d: original and reconstruction with a per-vertex field as a heatmap.
 
-The window shows the layout of :func:`meshlab_motion.render.layout` (original | reconstruction, or one
+The window shows the layout of :func:`meshlab_motion.vis.render.layout` (original | reconstruction, or one
 of them; fixed or follow camera, view direction) coloured by one field on its fixed scale, with a colour
 bar under the models. Frame, field, scale and KG error are printed on one status line of the terminal
 (the legacy open3d window cannot draw text); screenshots carry them as overlays, with the overlay's
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshlabMotionError, ParameterError
-from .fields import FIELD_NAMES
+from ..errors import MeshlabMotionError, ParameterError
+from ..fields import FIELD_NAMES
 
 # (key label, GLFW key codes, action, help text), in the order printed.
 KEYS = (

@@ -5,7 +5,7 @@
 
 Statements are separated by ``;`` (or new lines); each is an action name and its arguments, split like
 a shell line (quote paths with spaces). Every action is a method of
-:class:`~meshlab_motion.gui.state.GuiState`, run by the window in order (so ``screenshot`` captures the
+:class:`~meshlab_motion.vis.gui.state.GuiState`, run by the window in order (so ``screenshot`` captures the
 real window). An action that fails ends the script with its one-line error (exit 2), unless it is
 written ``try ACTION``: then its error line is printed and the script goes on (the window survives a
 bad input; tests use this). :func:`parse` checks the whole script before anything runs.
@@ -16,7 +16,7 @@ from __future__ import annotations
 import shlex
 from dataclasses import dataclass
 
-from ..errors import ParameterError
+from ...errors import ParameterError
 
 #: action -> (GuiState method, positional argument names, help). ``k=v`` words are keyword arguments.
 ACTIONS = {

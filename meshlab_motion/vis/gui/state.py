@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import metrics
-from ..errors import MeshlabMotionError, ParameterError
-from ..fields import FIELD_NAMES
+from ... import metrics
+from ...errors import MeshlabMotionError, ParameterError
+from ...fields import FIELD_NAMES
 
 CODECS = ("off", "quality", "target-kg", "target-bpvf")
 TEMPORAL = ("contiguous", "kmeans")
@@ -67,7 +67,7 @@ class Settings:
 
     def params(self):
         """``method.Params`` of these settings (raises ``ParameterError``)."""
-        from ..method import Params
+        from ...method import Params
 
         if self.temporal not in TEMPORAL:
             raise ParameterError(f"temporal must be one of {', '.join(TEMPORAL)}, got {self.temporal!r}")
@@ -108,7 +108,7 @@ VIEW_NAMES = ("field", "show", "fps", "camera", "view")
 
 def ranges(n_frames: int | None, n_vertices: int | None) -> dict:
     """Valid range of every numeric setting for a sequence of this size (the panel's sliders)."""
-    from ..gft import MAX_DENSE_VERTICES
+    from ...gft import MAX_DENSE_VERTICES
 
     return {
         "clusters": (1, max(1, n_frames or 1)), "segments": (1, max(1, min(n_vertices or 1, 256))),
@@ -160,19 +160,19 @@ class Result:
 
     @cached_property
     def fields(self) -> dict:
-        from ..fields import vertex_fields
+        from ...fields import vertex_fields
 
         return vertex_fields(self.anim, self.analysis, self.frames_hat)
 
     @cached_property
     def scales(self) -> dict:
-        from ..fields import field_scales
+        from ...fields import field_scales
 
         return field_scales(self.fields)
 
     def line(self, source: str) -> str:
         """The error lines as ``compress`` prints them (``format_summary``'s last lines), one line."""
-        from ..cli.compress import format_summary
+        from ...cli.compress import format_summary
 
         lines = format_summary(self.report, source).splitlines()[3:]
         if self.settings is None and self.report.get("file") is None:  # a folder read back: no factor
@@ -196,13 +196,13 @@ class Result:
 # --------------------------------------------------------------------------------- the library calls
 def load(source, *, frames=None, max_vertices=None, **options):
     """The loaded ``Animation`` (``exchange.load_sequence``; ``options``: ``prim``, ``topology``)."""
-    from .. import exchange
+    from ... import exchange
 
     return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices, **options)
 
 
 def _errors_over_input(anim, frames_hat) -> dict:
-    from ..sequence import restore_input_order
+    from ...sequence import restore_input_order
 
     cl = anim.cleaning
     return metrics.error_report(restore_input_order(anim.frames, cl), restore_input_order(frames_hat, cl))
@@ -216,7 +216,7 @@ def compute(anim, settings: Settings, progress=None) -> Result:
     "save .mmc". Errors are those ``compress`` reports (over the input's vertices).
     ``progress(stage)`` is called at each stage.
     """
-    from .. import pipeline
+    from ... import pipeline
 
     rate = settings.rate()
     t0 = time.perf_counter()
@@ -233,7 +233,7 @@ def compute(anim, settings: Settings, progress=None) -> Result:
 
 def reconstruction_from_path(anim, path, settings: Settings, frames=None) -> Result:
     """A reconstruction read from a folder of frames or an ``.mmc`` file (``gui INPUT RECONSTRUCTION``)."""
-    from ..fields import load_reconstruction
+    from ...fields import load_reconstruction
 
     t0 = time.perf_counter()
     recon, analysis, where = load_reconstruction(anim, path, params=settings.params(), frames=frames)
@@ -245,7 +245,7 @@ def reconstruction_from_path(anim, path, settings: Settings, frames=None) -> Res
     p = Path(path)
     if p.suffix.lower() == ".mmc" and p.is_file():
         data = p.read_bytes()
-        from ..codec.encode import bpvf
+        from ...codec.encode import bpvf
 
         report["file"] = {"path": str(p), "bytes": len(data), "bpvf": bpvf(len(data), anim.n_frames,
                                                                            anim.n_vertices)}
@@ -563,8 +563,8 @@ class GuiState:
     # ------------------------------------------------------------------------------------ saving
     def save_frames(self, out, overwrite: bool = False) -> str:
         """Write the shown reconstruction as frames (the input's names, order and faces)."""
-        from ..exchange.write import write_sequence
-        from ..pipeline import source_paths
+        from ...exchange.write import write_sequence
+        from ...pipeline import source_paths
 
         res = self._need_result()
         paths = source_paths(self.source)  # frame files, or the one animation file (USD, glTF, ...)
@@ -574,7 +574,7 @@ class GuiState:
     def save_mmc(self, path, overwrite: bool = False) -> str:
         """Write the ``.mmc`` file: the shown result's bytes, or, for an in-memory (factor) result, the
         file coded now with the result's method settings and the panel's codec (default quality)."""
-        from .. import exchange
+        from ... import exchange
 
         res = self._need_result()
         p = Path(path)
@@ -594,16 +594,16 @@ class GuiState:
                     if res.settings else "")
         p.parent.mkdir(parents=True, exist_ok=True)
         exchange.atomic_write_bytes(p, data)
-        from ..codec.encode import bpvf
+        from ...codec.encode import bpvf
 
         rate = bpvf(len(data), self.anim.n_frames, self.anim.n_vertices)
         return f"wrote {path}: {len(data)} bytes, {rate:.4g} bpvf{note}"
 
     def save_annotated(self, out, overwrite: bool = False) -> str:
         """The MeshLab export of ``annotate``: per-field PLY files, .mlp projects, .mlx scripts."""
-        from .. import exchange
-        from ..annotate import annotate_sequence
-        from ..pipeline import source_paths
+        from ... import exchange
+        from ...annotate import annotate_sequence
+        from ...pipeline import source_paths
         from ..plots import per_frame_kg_plot
 
         res = self._need_result()
