@@ -38,8 +38,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     from meshlab_motion import exchange, method
+    from meshlab_motion.errors import RenderError
     from meshlab_motion.fields import inspect_sequence
-    from meshlab_motion.vis.render import RenderError, RenderStats, render_field
+    from meshlab_motion.vis.render import RenderStats, render_field
 
     w, h = (int(x) for x in args.size.split("x"))
     use_xvfb = {"auto": None, "xvfb": True, "egl": False}[args.backend]

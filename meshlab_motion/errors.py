@@ -5,11 +5,18 @@
 ``BitstreamError``  a compressed file that is truncated, corrupt or forged.
 ``UnsupportedVersionError`` a compressed file of a format version this build does not read.
 ``ParameterError``  a call with parameters out of range (S > frames, alpha outside [0, 1], ...).
-``DroppedDataWarning`` (a warning, not an error) something the input carries that a reader or writer
+``RenderError``     headless rendering failed (no X server, the worker crashed or stalled twice).
+``NoDisplayError``  no display to open a window on (``view``, ``gui`` without ``--do``).
+``GuiError``        the interactive window could not be opened (no OpenGL context, polyscope failed).
+
+Warnings (not errors):
+
+``DroppedDataWarning`` something the input carries that a reader or writer
                     cannot keep (an attribute a format cannot hold, an OBJ statement that is not a polygon):
                     one line naming what is dropped, never a silent loss.
+``LoadNotice``      a remark of the loader about something it accepted and repaired.
 
-All derive from ``MeshlabMotionError`` and from ``ValueError``, so library users can catch
+The errors derive from ``MeshlabMotionError`` and from ``ValueError``, so library users can catch
 either; the CLI turns any of them into one line on stderr and exit status 2.
 """
 
@@ -44,3 +51,15 @@ class LoadNotice(UserWarning):
     """A one-line remark of the loader about something it accepted and repaired (flipped quad diagonals
     made consistent, renumbered frames, missing material libraries); also kept in ``Animation.notices``.
     Front ends print it as a note, not as a problem."""
+
+
+class RenderError(MeshlabMotionError):
+    """Headless rendering failed (no X server, worker crashed or stalled twice)."""
+
+
+class NoDisplayError(MeshlabMotionError):
+    """No display to open a window on."""
+
+
+class GuiError(MeshlabMotionError):
+    """The window could not be opened (no display, no OpenGL)."""

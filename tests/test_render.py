@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from meshlab_motion import ParameterError
+from meshlab_motion.errors import RenderError
 from meshlab_motion.fields import FieldScale, field_scale
 from meshlab_motion.vis import colormap
 from meshlab_motion.vis.render import (
     FAULT_ENV,
     FAULT_ONCE_ENV,
-    RenderError,
     RenderStats,
     annotate_image,
     frame_camera,

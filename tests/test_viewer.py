@@ -114,7 +114,8 @@ def test_x_display_reachable():
 
 
 def test_view_function_without_display_raises(monkeypatch):
-    from meshlab_motion.vis.viewer import NoDisplayError, view
+    from meshlab_motion.errors import NoDisplayError
+    from meshlab_motion.vis.viewer import view
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)

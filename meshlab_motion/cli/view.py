@@ -145,7 +145,8 @@ def run_annotate(args) -> int:
 
 
 def run_view(args) -> int:
-    from ..vis.viewer import NoDisplayError, has_display, no_display_message, view
+    from ..errors import NoDisplayError
+    from ..vis.viewer import has_display, no_display_message, view
 
     if not has_display():  # before any loading: fail in a second, not after the analysis
         raise NoDisplayError(no_display_message())

@@ -32,17 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshlabMotionError, ParameterError
+from ..errors import ParameterError, RenderError
 from ..fields import FieldScale
 
 # Fault injection (tests of the watchdog): the worker reads FAULT_ENV ("stall:K" or "crash:K"); a value
 # in FAULT_ONCE_ENV is passed to the first attempt only.
 FAULT_ENV = "MESHLAB_MOTION_RENDER_FAULT"
 FAULT_ONCE_ENV = "MESHLAB_MOTION_RENDER_FAULT_ONCE"
-
-
-class RenderError(MeshlabMotionError):
-    """Headless rendering failed (no X server, worker crashed or stalled twice)."""
 
 
 # ----------------------------------------------------------------------------------------------- camera

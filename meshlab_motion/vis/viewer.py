@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshlabMotionError, ParameterError
+from ..errors import NoDisplayError, ParameterError
 from ..fields import FIELD_NAMES
 
 # (key label, GLFW key codes, action, help text), in the order printed.
@@ -43,10 +43,6 @@ KEYS = (
 def keys_help() -> str:
     """The key bindings, one per line."""
     return "\n".join(f"  {label:<8} {text}" for label, _, _, text in KEYS)
-
-
-class NoDisplayError(MeshlabMotionError):
-    """No display to open a window on."""
 
 
 def x_display_reachable(display: str, timeout: float = 2.0) -> bool:

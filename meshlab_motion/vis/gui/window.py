@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...errors import MeshlabMotionError, ParameterError
+from ...errors import GuiError, MeshlabMotionError, ParameterError
 from ...fields import FIELD_NAMES
 from .state import CODECS, SHOWS, TEMPORAL, GuiState, ranges
 
@@ -46,10 +46,6 @@ KEYS = (
 def keys_help() -> str:
     """The key bindings, one per line."""
     return "\n".join(f"  {label:<13} {text}" for label, _, _, text in KEYS)
-
-
-class GuiError(MeshlabMotionError):
-    """The window could not be opened (no display, no polyscope, no OpenGL)."""
 
 
 def _import_polyscope():
