@@ -55,7 +55,7 @@ def run(args) -> int:
     from meshlab_motion.annotate import mlx_text
     from meshlab_motion.cli.args import format_options, input_paths, input_source, params_from_args
     from meshlab_motion.errors import ParameterError
-    from meshlab_motion.exchange import AtomicFiles, check_output_dir, write_ply
+    from meshlab_motion.exchange import AtomicFiles, check_outputs, input_files, write_ply
     from meshlab_motion.fields import FIELD_NAMES, inspect_sequence
     from meshlab_motion.sequence import restore_input_field, restore_input_order
 
@@ -63,8 +63,8 @@ def run(args) -> int:
     if not names or any(n not in FIELD_NAMES for n in names):
         raise ParameterError(f"fields must be among {', '.join(FIELD_NAMES)}, got {args.fields!r}")
     source = input_source(args)
-    inputs = input_paths(source, format_options(args))
-    out = check_output_dir(args.output, inputs=inputs, overwrite=args.overwrite)
+    inputs = input_paths(source, format_options(args)) + input_files(args.reconstruction)
+    (out,) = check_outputs(folders=[args.output], inputs=inputs, overwrite=args.overwrite)
     ins = inspect_sequence(
         source, args.reconstruction, params=params_from_args(args), frames=args.frames, **format_options(args)
     )

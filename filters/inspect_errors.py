@@ -66,7 +66,7 @@ def run(args) -> int:
 
     from meshlab_motion.cli.args import format_options, input_paths, input_source, params_from_args
     from meshlab_motion.errors import ParameterError
-    from meshlab_motion.exchange import check_output_dir, write_json
+    from meshlab_motion.exchange import check_outputs, input_files, write_json
     from meshlab_motion.fields import inspect_sequence
     from meshlab_motion.vis.plots import per_frame_kg_plot
     from meshlab_motion.vis.render import RenderStats, render_field, write_images
@@ -76,8 +76,8 @@ def run(args) -> int:
     except ValueError:
         raise ParameterError(f"--size must look like 800x400, got {args.size!r}") from None
     source = input_source(args)
-    inputs = input_paths(source, format_options(args))
-    out = check_output_dir(args.output, inputs=inputs, overwrite=args.overwrite)  # never an input's folder
+    inputs = input_paths(source, format_options(args)) + input_files(args.reconstruction)
+    (out,) = check_outputs(folders=[args.output], inputs=inputs, overwrite=args.overwrite)  # before any work
     params = params_from_args(args)
     ins = inspect_sequence(
         source, args.reconstruction, params=params, frames=args.frames, **format_options(args)

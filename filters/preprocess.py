@@ -12,8 +12,8 @@ unreferenced vertices removed); the frames also go to a pymeshlab MeshSet
 (meshlab_motion.meshset) where MeshLab's "Remove Duplicate Vertices", "Remove Duplicate Faces",
 "Remove Zero Area Faces" and "Remove Unreferenced Vertices" run on frame 1: their counts are an upper
 bound of ours (MeshLab merges vertices that touch in frame 1 even if they separate later) and are
-reported beside them. summary.json goes into the OUTPUT folder (or beside an OUTPUT file, as
-<OUTPUT stem>.summary.json). A sequence that cannot be used (missing frame, connectivity not shared,
+reported beside them. summary.json goes into the OUTPUT folder (or beside an OUTPUT file, named after
+it: clean.usdc.summary.json). A sequence that cannot be used (missing frame, connectivity not shared,
 NaN) is reported in one line, exit status 2.
 """
 
@@ -57,22 +57,18 @@ def meshlab_cleaning_counts(anim) -> dict:
 
 def run(args) -> int:
     from meshlab_motion import exchange, summary
-    from meshlab_motion.cli.args import (
-        check_sequence_output,
-        format_options,
-        input_paths,
-        input_source,
-        load_options,
-    )
-    from meshlab_motion.exchange import write_json
-    from meshlab_motion.exchange.write import output_format, write_sequence
+    from meshlab_motion.cli.args import format_options, input_paths, input_source, load_options
+    from meshlab_motion.exchange import check_outputs, sequence_outputs, write_json
+    from meshlab_motion.exchange.outputs import side_path
+    from meshlab_motion.exchange.write import write_sequence
 
     source = input_source(args)
     paths = input_paths(source, format_options(args))
-    out = check_sequence_output(args.output, inputs=paths, overwrite=args.overwrite)
-    report_path = (
-        out / "summary.json" if output_format(out) == "obj" else out.with_name(out.stem + ".summary.json")
-    )
+    files, folders = sequence_outputs(args.output)
+    report_path = side_path(args.output, "summary.json", folder=bool(folders))  # or out.usdc.summary.json
+    out = check_outputs(files + [None if folders else report_path], folders, inputs=paths,
+                        overwrite=args.overwrite)[0]
+    report_path = side_path(out, "summary.json", folder=bool(folders))
     anim = exchange.load_sequence(source, **load_options(args))  # read and cleaned identically in every frame
     meshlab = meshlab_cleaning_counts(anim)
     written = write_sequence(

@@ -118,7 +118,7 @@ def annotate_sequence(
         Positions to write (e.g. the reconstruction); default ``anim.frames``.
     overwrite : bool
     inputs : list of paths, optional
-        Input files or folders, which ``outdir`` must not be.
+        Input files or folders, which ``outdir`` must not be nor hold (``exchange.check_outputs``).
     progress : bool
         A tqdm bar on stderr.
 
@@ -128,7 +128,7 @@ def annotate_sequence(
         ``{"fields": {name: {"folder", "project", "script", "lo", "hi"}}, "all_fields": folder,
         "recolor": script, "frames": F}`` with paths relative to ``outdir``.
     """
-    from .exchange import atomic_write_text, check_output_dir, write_ply
+    from .exchange import atomic_write_text, check_outputs, write_ply
 
     if not fields:
         raise ParameterError("no fields to annotate")
@@ -137,7 +137,7 @@ def annotate_sequence(
         if np.shape(values) != (F, N):
             raise ParameterError(f"field {name!r} has shape {np.shape(values)}, expected {(F, N)}")
     scales = field_scales(fields) if scales is None else scales
-    out = check_output_dir(outdir, inputs=inputs, overwrite=overwrite)
+    (out,) = check_outputs(folders=[outdir], inputs=inputs or (), overwrite=overwrite)
     cleaning = anim.cleaning
     positions = restore_input_order(anim.frames if geometry is None else geometry, cleaning)
     faces = anim.polygons

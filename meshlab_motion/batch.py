@@ -145,17 +145,11 @@ def batch(
         params = method.Params(**codec.RECOMMENDED_PARAMS)
     seqs = find_sequences(inputs)
     out = Path(outdir).expanduser().resolve()
-    if out.exists() and not out.is_dir():
-        raise ParameterError(f"{outdir}: output exists and is not a folder")
-    for _, src in seqs:
-        s = Path(src).resolve()
-        if out == s:
-            raise ParameterError(f"{outdir}: output folder is an input; choose another one")
     targets = [out / f"{name}.mmc" for name, _ in seqs]
-    if not overwrite:
-        clash = [t for t in targets + [out / "summary.json"] if t.exists()]
-        if clash:
-            raise ParameterError(f"{clash[0]}: exists; pass --overwrite to replace it")
+    # every file written (the .mmc files, the summary) against every file read, before any work
+    read = [p for _, src in seqs for p in exchange.input_files(src)]
+    exchange.check_outputs(folders=[outdir], inputs=read, overwrite=True)  # may hold earlier results
+    exchange.check_outputs([*targets, out / "summary.json"], inputs=read, overwrite=overwrite)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [
         {

@@ -314,15 +314,12 @@ def save_project(
     that holds any of ``inputs``. Returns the files written, the project last.
     """
     from .exchange.atomic import AtomicFiles
-    from .exchange.paths import check_output_dir
+    from .exchange.outputs import check_outputs
 
     path = Path(path)
     if path.suffix.lower() != ".mlp":
         raise ParameterError(f"{path}: a MeshLab project name ends in .mlp")
-    if path.exists() and not overwrite:
-        raise ParameterError(f"{path}: file exists; pass --overwrite to replace it")
     folder = path.parent if str(path.parent) else Path(".")
-    check_output_dir(folder, inputs=inputs, overwrite=True)
     ids = _layer_ids(ms)
     labels = [ms.mesh(i).label() or f"layer_{k + 1:04d}" for k, i in enumerate(ids)]
     if len(set(labels)) != len(labels):
@@ -331,6 +328,9 @@ def save_project(
     sub = "" if not layer_folder else str(layer_folder).strip("/") + "/"
     if sub and (os.path.isabs(str(layer_folder)) or ".." in Path(sub).parts):
         raise ParameterError(f"layer_folder must be a relative sub-folder name, got {layer_folder!r}")
+    check_outputs([path], inputs=inputs or (), overwrite=overwrite)
+    # the layers (beside it or in layer_folder) are replaced, but never an input
+    check_outputs([folder / f"{sub}{label}.ply" for label in labels], inputs=inputs or (), overwrite=True)
     with tempfile.TemporaryDirectory(prefix=".mlp-") as tmp, _keep_cwd():
         if sub:
             os.makedirs(os.path.join(tmp, sub))

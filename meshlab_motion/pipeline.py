@@ -35,6 +35,7 @@ import numpy as np
 
 from . import exchange, method, metrics
 from .errors import ParameterError
+from .exchange.outputs import side_path
 from .sequence import Animation, restore_input_order
 
 #: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
@@ -91,45 +92,29 @@ def _stage(progress, name: str) -> None:
         progress(name)
 
 
-def source_paths(source) -> list[Path]:
-    """The input files a source names (to refuse writing over them); empty for in-memory input."""
+def source_paths(source, topology=None) -> list[Path]:
+    """The files a source names (``exchange.input_files``: frames, their ``.mtl`` files, one animation
+    file, the ``topology`` mesh), never to be written over; empty for in-memory input."""
     if isinstance(source, Animation):
         return []
-    if exchange.load.sequence_format(source) is not None:
-        return [Path(source).resolve()]
-    return exchange.resolve_frame_paths(source)
+    return exchange.input_files(source, topology=topology)
+
+
+def report_plot(report) -> Path:
+    """The per-frame KG plot written beside a report: ``r.json`` -> ``r.json.per_frame_kg.png``."""
+    return side_path(report, "per_frame_kg.png")
 
 
 def check_outputs(
-    source, *, output=None, reconstruct=None, report=None, overwrite: bool = False
+    source, *, output=None, reconstruct=None, report=None, overwrite: bool = False, topology=None
 ) -> list[Path]:
-    """Refuse bad outputs before any work: returns the input paths.
-
-    An output may not be an input (or an input's folder), an existing file is only replaced with
-    ``overwrite``, a report path may not be a folder, a reconstruction folder must be empty unless
-    ``overwrite``.
-    """
-    inputs = source_paths(source)
-    if reconstruct is not None:
-        if exchange.output_format(reconstruct) == "obj":
-            exchange.check_output_dir(reconstruct, inputs=inputs, overwrite=overwrite)
-        else:
-            _check_output_file(reconstruct, inputs, overwrite)
-    if report is not None and Path(report).is_dir():
-        raise ParameterError(f"{report}: report path is a folder")
-    if output is not None:
-        _check_output_file(output, inputs, overwrite)
+    """``compress``'s outputs (the file, the reconstruction, the report and its plot) checked against its
+    inputs and each other before any work (``exchange.check_outputs``); returns the input paths."""
+    inputs = source_paths(source, topology)
+    files, folders = exchange.sequence_outputs(reconstruct)
+    files = [output, *files, report, None if report is None else report_plot(report)]
+    exchange.check_outputs(files, folders, inputs=inputs, overwrite=overwrite)
     return inputs
-
-
-def _check_output_file(path, inputs, overwrite: bool) -> None:
-    out = Path(path).resolve()
-    if out.is_dir():
-        raise ParameterError(f"{path}: is a folder, expected a file name")
-    if any(out == Path(q).resolve() for q in inputs):
-        raise ParameterError(f"{path}: is one of the inputs; choose another file name")
-    if out.exists() and not overwrite:
-        raise ParameterError(f"{path}: file exists; pass --overwrite to replace it")
 
 
 def load(source, *, frames=None, max_vertices=None, **options) -> Animation:
@@ -234,7 +219,7 @@ def compress(
         Write the reconstruction here, in the input's layout (a folder: OBJ frames; or a one-file
         format by its suffix).
     report : path, optional
-        Write the JSON report here, and the per-frame KG plot beside it (``.per_frame_kg.png``).
+        Write the JSON report here, and the per-frame KG plot beside it (``<report>.per_frame_kg.png``).
     frames, max_vertices, load_options
         Passed to ``exchange.load_sequence``.
     overwrite : bool
@@ -260,7 +245,10 @@ def compress(
     if params is None:
         params = method.Params(**codec.RECOMMENDED_PARAMS) if file_mode else method.Params()
     _check_mode(encode_options, file_mode)  # bad calls fail before any work
-    inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite)
+    inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite,
+                           topology=(load_options or {}).get("topology"))
+    sides = (output, report, None if report is None else report_plot(report))
+    fresh = [Path(p) for p in sides if p is not None and not Path(p).exists()]
     seconds: dict = {}
     t = time.perf_counter()
     _stage(progress, "load")
@@ -297,24 +285,29 @@ def compress(
     written: dict = {}
     if file_mode:
         written["output"] = Path(output)
-    if reconstruct is not None:
-        _stage(progress, "write")
-        t = time.perf_counter()
-        written["reconstruct"] = exchange.write_sequence(
-            reconstruct, anim, frames_hat, overwrite=overwrite, inputs=inputs
-        )
-        seconds["write"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - t0
-    rep = {
-        "input": _describe(source),
-        "names": list(anim.names),
-        **rep,
-        "seconds": {k: round(v, 4) for k, v in seconds.items()},
-    }
-    if report is not None:
-        written["report"] = write_report(
-            report, rep, analysis.frame_labels, title=Path(_describe(source)).name
-        )
+    try:
+        if reconstruct is not None:
+            _stage(progress, "write")
+            t = time.perf_counter()
+            written["reconstruct"] = exchange.write_sequence(
+                reconstruct, anim, frames_hat, overwrite=overwrite, inputs=inputs
+            )
+            seconds["write"] = time.perf_counter() - t
+        seconds["total"] = time.perf_counter() - t0
+        rep = {
+            "input": _describe(source),
+            "names": list(anim.names),
+            **rep,
+            "seconds": {k: round(v, 4) for k, v in seconds.items()},
+        }
+        if report is not None:
+            written["report"] = write_report(
+                report, rep, analysis.frame_labels, title=Path(_describe(source)).name
+            )
+    except BaseException:  # a job that fails leaves no file it created (the outputs were checked first)
+        for p in fresh:
+            p.unlink(missing_ok=True)
+        raise
     return CompressResult(
         anim=anim, frames=frames_hat, analysis=analysis, report=rep, data=data, written=written
     )
@@ -448,12 +441,12 @@ def _file_report(rep: dict, options: dict, kg: float) -> dict:
 
 
 def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:
-    """The JSON report and, beside it, the per-frame KG plot (``<report>.per_frame_kg.png``)."""
+    """The JSON report and, beside it, the per-frame KG plot (:func:`report_plot`)."""
     from .vis.plots import per_frame_kg_plot
 
     path = Path(path)
     written = [exchange.write_json(path, report)]
-    plot = path.with_suffix(".per_frame_kg.png")
+    plot = report_plot(path)
     per_frame_kg_plot(
         report["per_frame_kg"], frame_labels, plot, title=f"{title}: KG error {report['kg_error']:.3f} %"
     )
@@ -514,12 +507,8 @@ def decompress(
     t0 = time.perf_counter()
     in_memory = isinstance(source, (bytes, bytearray, memoryview))
     src = bytes(source) if in_memory else mmc_path(source)
-    inputs = [] if in_memory else [src]
-    if output is not None:
-        if exchange.output_format(output) == "obj":
-            exchange.check_output_dir(output, inputs=inputs, overwrite=overwrite)
-        else:
-            _check_output_file(output, inputs, overwrite)
+    inputs = [] if in_memory else [src.resolve()]
+    exchange.check_outputs(*exchange.sequence_outputs(output), inputs=inputs, overwrite=overwrite)
     name = "<bytes>" if in_memory else str(source)
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
     # from a file, only the fragments holding the frames asked for are read

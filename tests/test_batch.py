@@ -53,7 +53,7 @@ def test_batch_all_good_exits_0_and_refuses_to_overwrite(library, tmp_path, caps
     assert sorted(p.name for p in out.iterdir()) == ["fast.mmc", "summary.json", "wave.mmc"]
     capsys.readouterr()
     assert main(["batch", str(library / "wave"), "-o", str(out)]) == 2
-    assert "wave.mmc: exists; pass --overwrite" in capsys.readouterr().err
+    assert "wave.mmc: file exists; pass --overwrite" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

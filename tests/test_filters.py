@@ -149,7 +149,7 @@ def test_preprocess_one_file_input_to_one_file_output(tmp_path):
         pytest.skip("Blender USD fixture not present")
     r = run("preprocess", src, "-o", tmp_path / "clean.usda", "--frames", "0:10:2")
     assert r.returncode == 0, r.stderr
-    summary = json.loads((tmp_path / "clean.summary.json").read_text())
+    summary = json.loads((tmp_path / "clean.usda.summary.json").read_text())
     assert summary["frames"] == 5
     from meshlab_motion import exchange
 

@@ -62,7 +62,7 @@ def test_compress_report_writes_the_per_frame_plot(tmp_path):
                         "--report", str(report)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert report.exists()
-    assert png_size(tmp_path / "r.per_frame_kg.png") == (800, 320)
+    assert png_size(tmp_path / "r.json.per_frame_kg.png") == (800, 320)
 
 
 def test_pareto_front_and_curves_from_points(tmp_path):

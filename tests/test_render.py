@@ -144,7 +144,7 @@ def test_render_field_with_lighting_side_by_side(tmp_path):
     import imageio.v2 as imageio
 
     np.testing.assert_array_equal(imageio.imread(tmp_path / "pngs" / "b.png"), imgs[1])
-    with pytest.raises(ParameterError, match="gif or .mp4"):
+    with pytest.raises(ParameterError, match=r"\.gif, \.mp4 or \.png"):
         write_images(imgs, tmp_path / "x.avi")
 
 

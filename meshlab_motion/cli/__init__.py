@@ -18,7 +18,9 @@ COMMAND_MODULES = ["validate", "compress", "codec", "view", "gui", "batch"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from .args import OneLineParser
+
+    parser = OneLineParser(
         prog="meshlab-motion",
         description="Motion-aware compression of mesh animation sequences (folders of OBJ frames).",
     )

@@ -17,6 +17,7 @@ One-file inputs and outputs
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import sys
 from pathlib import Path
@@ -27,13 +28,20 @@ from ..errors import ParameterError
 FILE_DEFAULTS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, like every other error of the command
+    (``compress: error: argument --target-kg: invalid float value: 'abc' (see ... --help)``), not the
+    usage block; its sub-command parsers are of the same class."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def filter_parser(script: str, doc: str, *, output_metavar: str = "OUTDIR", output_help: str | None = None):
     """The parser of a ``filters/`` script: ``prog`` ``python filters/<script>``, the module docstring's
     first paragraph as description and the rest as epilog, the input arguments of the CLI, and
     ``-o OUTPUT``."""
-    import argparse
-
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog=f"python filters/{script}",
         description=doc.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -333,17 +341,6 @@ def load_options(args) -> dict:
     return out
 
 
-def refuse_inputs_as_output(output, inputs) -> None:
-    """``ParameterError`` when ``output`` is one of the ``inputs`` or an input's folder."""
-    from pathlib import Path
-
-    out = Path(output).expanduser().resolve()
-    for item in inputs or ():
-        p = Path(item).resolve()
-        if out == p or out == (p if p.is_dir() else p.parent):
-            raise ParameterError(f"{output}: is an input (or an input's folder); choose another output")
-
-
 def require_positive(name: str, value) -> None:
     if value is not None and not value > 0:
         raise ParameterError(f"{name} must be positive, got {value}")
@@ -371,47 +368,20 @@ def format_options(args) -> dict:
 
 
 def input_paths(source, options: dict | None = None) -> list[Path]:
-    """The files named by an input (resolved): frame files, or the animation file (+ its topology)."""
-    from ..exchange.load import sequence_format
-    from ..exchange.paths import resolve_frame_paths
+    """The files an input names (``exchange.input_files``: frame files and their ``.mtl`` files, or the
+    animation file, and the ``--topology`` mesh), which no output may replace."""
+    from ..exchange.outputs import input_files
 
-    if sequence_format(source) is not None:
-        from ..errors import SequenceError
-
-        p = Path(source).expanduser()
-        if not p.is_file():
-            raise SequenceError(f"{source}: no such file")
-        out = [p.resolve()]
-    else:
-        out = resolve_frame_paths(source)
-    topo = (options or {}).get("topology")
-    if topo is not None:
-        out.append(Path(topo).expanduser().resolve())
-    return out
+    return input_files(source, topology=(options or {}).get("topology"))
 
 
 def check_sequence_output(output, *, inputs=(), overwrite: bool = False) -> Path:
-    """Refuse a bad sequence output early (see the module docstring); returns the absolute path."""
-    from ..exchange.onefile import check_output_file
-    from ..exchange.paths import check_output_dir
-    from ..exchange.write import output_format
+    """Refuse a bad sequence output early (``exchange.check_outputs``, a folder for OBJ frames, a file for
+    ``.usdc``, ``.pc2``, ``.glb``, ...); returns the absolute path."""
+    from ..exchange.outputs import check_outputs
+    from ..exchange.write import sequence_outputs
 
-    if output_format(output) == "obj":
-        return check_output_dir(output, inputs=inputs, overwrite=overwrite)
-    return check_output_file(output, inputs=inputs, overwrite=overwrite)
-
-
-def check_file_output(output, *, inputs=(), overwrite: bool = False, what: str = "file") -> Path:
-    """Refuse a single output file that is a folder, an input, or exists (unless ``overwrite``)."""
-    out = Path(output).expanduser().resolve()
-    if out.is_dir():
-        raise ParameterError(f"{output}: is a folder, expected a {what} name")
-    for item in inputs or ():
-        if Path(item).resolve() == out:
-            raise ParameterError(f"{output}: is one of the inputs; choose another file name")
-    if out.exists() and not overwrite:
-        raise ParameterError(f"{output}: file exists; pass --overwrite to replace it")
-    return out
+    return check_outputs(*sequence_outputs(output), inputs=inputs, overwrite=overwrite)[0]
 
 
 def run_script(prog: str, parser, run, argv=None) -> int:

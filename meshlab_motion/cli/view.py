@@ -68,22 +68,33 @@ def _inspect(args):
 
 
 def plot_path(out: Path) -> Path:
-    """Where ``render`` writes the per-frame KG plot: next to a file output, inside a folder output."""
-    out = Path(out)
-    return out.with_suffix(".per_frame_kg.png") if out.suffix else out / "per_frame_kg.png"
+    """Where ``render`` writes the per-frame KG plot, named after its output: ``horse.gif`` ->
+    ``horse.gif.per_frame_kg.png`` beside it, a folder output -> ``per_frame_kg.png`` inside it."""
+    from ..exchange.outputs import side_path
+
+    return side_path(out, "per_frame_kg.png")
+
+
+def _inputs(args) -> list[Path]:
+    """Every file ``view``/``render``/``annotate`` read: the frames (and their ``.mtl`` files or the
+    animation file), the ``--topology`` mesh and the reconstruction (``.mmc`` or frames)."""
+    from ..exchange.outputs import input_files
+
+    return input_files(args.input, args.reconstruction, topology=getattr(args, "topology", None))
 
 
 def run_render(args) -> int:
+    from ..exchange.outputs import check_outputs
     from ..vis.plots import per_frame_kg_plot
     from ..vis.render import RenderStats, render_field, write_images
 
     out = Path(args.output)
     if out.suffix.lower() not in ("", ".gif", ".mp4", ".png"):
         raise ParameterError(f"{out}: output must end in .gif, .mp4 or .png (one still), or be a folder")
-    if not out.suffix:  # a folder of PNGs: never the input folder
-        from ..exchange import check_output_dir
-
-        check_output_dir(out, inputs=[args.input], overwrite=True)
+    plot = None if args.no_plot else plot_path(out)
+    folder = not out.suffix  # a folder of PNGs
+    check_outputs([None if folder else out, plot], [out] if folder else [], inputs=_inputs(args),
+                  overwrite=args.overwrite)  # before the analysis
     view_dir = _view_arg(args.view)  # a bad --view fails before the analysis
     ins = _inspect(args)
     if out.suffix.lower() == ".png":
@@ -98,17 +109,12 @@ def run_render(args) -> int:
         width=width, height=height, show=args.show, light=not args.flat, progress=True, stats=stats,
         frame_timeout=args.timeout, camera=args.camera, view=view_dir,
     )
-    if out.suffix.lower() == ".png":
-        import imageio.v2 as imageio
-
-        out.parent.mkdir(parents=True, exist_ok=True)
-        imageio.imwrite(out, images[still - 1])
-    else:
-        write_images(images, out, fps=args.fps, names=ins.anim.names)
+    write_images(images[still - 1 : still] if out.suffix.lower() == ".png" else images, out, fps=args.fps,
+                 names=ins.anim.names)
     print(f"meshlab-motion: rendered {stats.frames} frames in {stats.seconds:.2f} s ({stats.fps:.1f} fps, "
           f"{stats.attempts} attempt{'s' if stats.attempts > 1 else ''}) -> {out}", file=sys.stderr)
     if not args.no_plot:
-        p = per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, plot_path(out),
+        p = per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, plot,
                               title=f"{Path(args.input).name}: KG error {ins.kg_error:.3f} %")
         print(f"meshlab-motion: per-frame KG error plot -> {p}", file=sys.stderr)
     return 0
@@ -118,27 +124,28 @@ def run_annotate(args) -> int:
     import json
 
     from ..annotate import annotate_sequence
-    from ..exchange import check_output_dir
+    from ..exchange import atomic_write_text, check_outputs
     from ..vis.plots import per_frame_kg_plot
 
     names = args.fields.split(",") if args.fields else list(FIELD_NAMES)
     bad = [n for n in names if n not in FIELD_NAMES]
     if bad:
         raise ParameterError(f"unknown field(s) {', '.join(bad)}; choose from {', '.join(FIELD_NAMES)}")
-    check_output_dir(args.output, inputs=[args.input], overwrite=args.overwrite)  # fail before the analysis
+    inputs = _inputs(args)
+    check_outputs(folders=[args.output], inputs=inputs, overwrite=args.overwrite)  # before the analysis
     ins = _inspect(args)
     t = time.perf_counter()
     summary = annotate_sequence(
         ins.anim, {n: ins.fields[n] for n in names}, args.output, scales=ins.scales,
         geometry=ins.reconstructed if args.geometry == "reconstructed" else None,
-        overwrite=args.overwrite, inputs=[args.input], progress=True,
+        overwrite=args.overwrite, inputs=inputs, progress=True,
     )
     out = Path(args.output)
     per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, out / "per_frame_kg.png",
                       title=f"{Path(args.input).name}: KG error {ins.kg_error:.3f} %")
     summary.update(kg_error=ins.kg_error, reconstruction=ins.source, geometry=args.geometry,
                    plot="per_frame_kg.png")
-    (out / "annotate.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out / "annotate.json", json.dumps(summary, indent=2) + "\n")
     print(f"meshlab-motion: wrote {len(names)} fields x {ins.anim.n_frames} frames to {out} in "
           f"{time.perf_counter() - t:.1f} s (open {out / names[0]}.mlp in MeshLab)", file=sys.stderr)
     return 0
@@ -186,7 +193,8 @@ def register(subparsers) -> None:
                     "framing the whole sequence or following a travelling model (--camera), a colour "
                     "legend and text overlays, with no display "
                     "(a private Xvfb is started when DISPLAY is unset). Also writes the per-frame KG "
-                    "error plot next to the output.", formatter_class=fmt,
+                    "error plot named after the output (horse.gif.per_frame_kg.png; inside a folder "
+                    "output).", formatter_class=fmt,
     )
     _common(r)
     r.add_argument("-o", "--output", required=True,
@@ -202,6 +210,8 @@ def register(subparsers) -> None:
     r.add_argument("--timeout", type=float, default=15.0,
                    help="watchdog: seconds without a new frame before the renderer is restarted (default 15)")
     r.add_argument("--no-plot", action="store_true", help="do not write the per-frame KG error plot")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace an existing output (and its plot) / write into a non-empty folder")
     r.set_defaults(func=run_render)
 
     a = subparsers.add_parser(

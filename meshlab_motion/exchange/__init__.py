@@ -1,6 +1,7 @@
 """Reading and writing mesh animations: one module per format, reader beside writer.
 
-``paths``    which frame files a source names, natural order, frame selection, output folders
+``paths``    which frame files a source names, natural order, frame selection
+``outputs``  ``check_outputs``: every output checked against every input and the others, before any work
 ``obj``      Wavefront OBJ frames: numpy reader (polygons, vt/vn, colours, groups, materials), writer
 ``ply``      PLY frames: reader (plyfile: polygons, colours, texture coordinates, normals), writer
 ``off``      OFF frames: numpy reader (polygons)
@@ -18,16 +19,16 @@ from __future__ import annotations
 from .atomic import AtomicFiles, atomic_write_bytes, atomic_write_text, write_json
 from .load import cap_vertices, load_sequence, open_sequence, read_frame, read_frame_mesh, require_frames
 from .obj import write_obj, write_obj_sequence
+from .outputs import check_outputs, input_files
 from .paths import (
     FRAME_SUFFIXES,
-    check_output_dir,
     natural_key,
     natural_sorted,
     resolve_frame_paths,
     select_frames,
 )
 from .ply import write_ply
-from .write import output_format, write_sequence
+from .write import output_format, sequence_outputs, write_sequence
 
 __all__ = [
     "FRAME_SUFFIXES",
@@ -35,7 +36,8 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "cap_vertices",
-    "check_output_dir",
+    "check_outputs",
+    "input_files",
     "load_sequence",
     "open_sequence",
     "natural_key",
@@ -46,6 +48,7 @@ __all__ = [
     "require_frames",
     "resolve_frame_paths",
     "select_frames",
+    "sequence_outputs",
     "write_json",
     "write_obj",
     "write_obj_sequence",

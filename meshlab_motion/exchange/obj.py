@@ -35,7 +35,7 @@ from ..errors import DroppedDataWarning, ParameterError, SequenceError
 from ..sequence import Surface, recompute_normals, triangle_surface, validate_arrays
 from .atomic import AtomicFiles, atomic_write_bytes
 from .frame import FrameMesh
-from .paths import check_output_dir
+from .outputs import check_outputs
 from .paths import where as _where
 
 __all__ = ["obj_file_names", "read_obj_frame", "write_obj", "write_obj_sequence", "write_sequence"]
@@ -860,7 +860,7 @@ def write_sequence(
     if surface.colors is not None and surface.colors.shape[0] != n:
         raise ParameterError(f"{surface.colors.shape[0]} vertex colours for {n} vertices")
     finals = obj_file_names(names)
-    out = check_output_dir(output, inputs=inputs, overwrite=overwrite)
+    (out,) = check_outputs(folders=[output], inputs=inputs or (), overwrite=overwrite)
     recompute = surface.normals is not None and (moved or bool(surface.extras.get("normals_vary")))
     layout = _ObjLayout(surface, n, precision=precision, static_normals=not recompute)
     if precision is None and not moved:

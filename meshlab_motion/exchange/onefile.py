@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import errors
-from ..errors import ParameterError, SequenceError
+from ..errors import SequenceError
+from .outputs import check_outputs
 from .paths import select_frames
 
 #: fps written when the input carried none (USD's and Blender's default).
@@ -32,19 +33,9 @@ DEFAULT_FPS = 24.0
 
 
 def check_output_file(output, *, inputs=None, overwrite: bool = False) -> Path:
-    """Refuse an output file that is a folder, one of ``inputs``, or exists (unless ``overwrite``).
-
-    Returns the absolute path. Raises ``ParameterError``.
-    """
-    out = Path(output).expanduser().resolve()
-    if out.is_dir():
-        raise ParameterError(f"{output}: is a folder, expected a file name")
-    for item in inputs or ():
-        if Path(item).expanduser().resolve() == out:
-            raise ParameterError(f"{output}: output is an input file; choose another file name")
-    if out.exists() and not overwrite:
-        raise ParameterError(f"{output}: file exists; pass --overwrite to replace it")
-    return out
+    """The one-file writers' form of ``outputs.check_outputs``: ``output`` as one file; returns its
+    absolute path. Raises ``ParameterError``."""
+    return check_outputs(files=[output], inputs=inputs or (), overwrite=overwrite)[0]
 
 
 def chosen_samples(path: Path, n_total: int, frames) -> list[int]:

@@ -1,4 +1,4 @@
-"""Frame files: which files a source names, their natural order, frame selection, output folders."""
+"""Frame files: which files a source names, their natural order, frame selection (outputs: ``outputs.py``)."""
 
 from __future__ import annotations
 
@@ -138,27 +138,6 @@ def select_frames(items: Sequence, frames=None) -> list:
     if not chosen:
         raise ParameterError(f"frame selection {frames!r} selects none of the {len(items)} frames")
     return chosen
-
-
-
-def check_output_dir(outdir, *, inputs=None, overwrite: bool = False) -> Path:
-    """Refuse an output folder that is an input folder, or that is not empty (unless ``overwrite``).
-
-    ``inputs`` are the input frame files (or folders); the folder of any of them is refused.
-    Returns the absolute output path. Raises ``ParameterError``.
-    """
-    out = Path(outdir).expanduser().resolve()
-    if out.exists() and not out.is_dir():
-        raise ParameterError(f"{outdir}: output exists and is not a folder")
-    for item in inputs or ():
-        p = Path(item).resolve()
-        folder = p if p.is_dir() else p.parent
-        if folder == out:
-            raise ParameterError(f"{outdir}: output folder is the input folder; choose another one")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise ParameterError(f"{outdir}: output folder is not empty (use --overwrite to replace files)")
-    return out
-
 
 
 

@@ -17,7 +17,7 @@ from ..errors import ParameterError
 from ..sequence import Animation, restore_input_order
 from .load import SEQUENCE_FORMATS
 
-__all__ = ["output_format", "write_sequence"]
+__all__ = ["output_format", "sequence_outputs", "write_sequence"]
 
 
 def output_format(output) -> str:
@@ -35,6 +35,16 @@ def output_format(output) -> str:
             f"{', '.join(sorted(SEQUENCE_FORMATS))}, not to a single {suffix} file"
         )
     return "obj"
+
+
+def sequence_outputs(*outputs) -> tuple[list, list]:
+    """``(files, folders)``: each sequence output as ``outputs.check_outputs`` takes it (a folder of OBJ
+    frames, or one file of a one-file format, by :func:`output_format`); ``None`` entries left out."""
+    files, folders = [], []
+    for out in outputs:
+        if out is not None:
+            (folders if output_format(out) == "obj" else files).append(out)
+    return files, folders
 
 
 def write_sequence(

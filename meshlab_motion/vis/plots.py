@@ -11,7 +11,20 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError
+from ..exchange.atomic import atomic_write_bytes
 from . import colormap
+
+
+def _save(fig, path) -> Path:
+    """``fig`` as a PNG at ``path``, written atomically (``exchange.atomic``); the figure is closed."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def _pyplot():
@@ -74,11 +87,7 @@ def per_frame_kg_plot(per_frame_kg, frame_labels, path, *, title: str | None = N
         ax.set_title(title)
     ax.legend(loc="lower right", fontsize=8, ncol=min(len(seen), 6), framealpha=0.8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def curves_from_points(points, *, rate: str = "bpvf", distortion: str = "kg", by: str = "codec") -> dict:
@@ -149,8 +158,4 @@ def rd_curve_plot(curves: dict, path, *, title: str | None = None, rate_label: s
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

@@ -781,34 +781,40 @@ def render_field(
 def write_images(images: np.ndarray, out, *, fps: float = 12.0, names=None) -> Path:
     """Write rendered frames ``(F, H, W, 3) uint8`` as a GIF, an MP4, or PNGs in a folder.
 
-    ``out`` ending in ``.gif`` or ``.mp4`` gives one file; anything else is a folder (created) with one
-    ``<frame stem>.png`` per frame (``names`` give the stems; default ``0001.png`` ...).
+    ``out`` ending in ``.gif`` or ``.mp4`` gives one file, ``.png`` the first image; anything else is a
+    folder (created) with one ``<frame stem>.png`` per frame (``names`` give the stems; default
+    ``0001.png`` ...). Written atomically (``exchange.atomic``): a failure leaves no part of a file.
     """
     import imageio.v2 as imageio
+
+    from ..exchange.atomic import AtomicFiles, atomic_path, atomic_write_bytes
 
     out = Path(out)
     if fps <= 0:
         raise ParameterError(f"fps must be positive, got {fps}")
     suffix = out.suffix.lower()
     if suffix == ".gif":
-        out.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimsave(out, list(images), duration=1000.0 / fps, loop=0)
+        atomic_write_bytes(out, imageio.mimwrite("<bytes>", list(images), format="GIF",
+                                                 duration=1000.0 / fps, loop=0))
+    elif suffix == ".png":
+        atomic_write_bytes(out, imageio.imwrite("<bytes>", images[0], format="png"))
     elif suffix == ".mp4":
-        out.parent.mkdir(parents=True, exist_ok=True)
         F, H, W, _ = images.shape
         pad = np.full((F, -(-H // 16) * 16, -(-W // 16) * 16, 3), 255, dtype=np.uint8)
         pad[:, :H, :W] = images
-        with imageio.get_writer(out, fps=fps, codec="libx264", quality=8, macro_block_size=16,
-                                ffmpeg_log_level="error") as w:
+        with atomic_path(out) as tmp, imageio.get_writer(
+            tmp, format="FFMPEG", fps=fps, codec="libx264", quality=8, macro_block_size=16,
+            ffmpeg_log_level="error",
+        ) as w:
             for frame in pad:
                 w.append_data(frame)
     elif suffix:
-        raise ParameterError(f"output {out} must end in .gif or .mp4, or be a folder (no suffix)")
+        raise ParameterError(f"output {out} must end in .gif, .mp4 or .png, or be a folder (no suffix)")
     else:
-        out.mkdir(parents=True, exist_ok=True)
         if names is None:
             names = [f"{i + 1:04d}" for i in range(len(images))]
         stems = [Path(n).stem for n in names]
-        for stem, frame in zip(stems, images, strict=True):
-            imageio.imwrite(out / f"{stem}.png", frame)
+        with AtomicFiles(out) as files:
+            for stem, frame in zip(stems, images, strict=True):
+                files.write(f"{stem}.png", imageio.imwrite("<bytes>", frame, format="png"))
     return out

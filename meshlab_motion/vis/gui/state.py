@@ -561,13 +561,18 @@ class GuiState:
                 f"{self.field} {values[v]:.4g} at ({where[0]:.4g}, {where[1]:.4g}, {where[2]:.4g})")
 
     # ------------------------------------------------------------------------------------ saving
+    def _input_paths(self) -> list[Path]:
+        """What the window read, which no save may replace (``pipeline.source_paths``)."""
+        from ...pipeline import source_paths
+
+        return source_paths(self.source, self.load_options.get("topology"))
+
     def save_frames(self, out, overwrite: bool = False) -> str:
         """Write the shown reconstruction as frames (the input's names, order and faces)."""
         from ...exchange.write import write_sequence
-        from ...pipeline import source_paths
 
         res = self._need_result()
-        paths = source_paths(self.source)  # frame files, or the one animation file (USD, glTF, ...)
+        paths = self._input_paths()  # frame files (and .mtl), or the one animation file (and topology)
         written = write_sequence(out, self.anim, res.frames_hat, overwrite=overwrite, inputs=paths)
         return f"wrote {len(written)} files to {out} (KG error {res.kg_error:.4g}% against the input)"
 
@@ -578,10 +583,7 @@ class GuiState:
 
         res = self._need_result()
         p = Path(path)
-        if p.is_dir():
-            raise ParameterError(f"{path}: is a folder, expected a file name")
-        if p.exists() and not overwrite:
-            raise ParameterError(f"{path}: file exists; pass overwrite to replace it")
+        exchange.check_outputs([p], inputs=self._input_paths(), overwrite=overwrite)
         data, note = res.data, ""
         if data is None:
             s = res.settings or self.settings
@@ -592,7 +594,6 @@ class GuiState:
             note = (f"; coded now with {s.codec} {s.rate()[s.codec.replace('-', '_')]:g}: decoded KG error "
                     f"{coded.kg_error:.4g}% (the shown result is factor {res.settings.factor:g}% in memory)"
                     if res.settings else "")
-        p.parent.mkdir(parents=True, exist_ok=True)
         exchange.atomic_write_bytes(p, data)
         from ...codec.encode import bpvf
 
@@ -603,12 +604,11 @@ class GuiState:
         """The MeshLab export of ``annotate``: per-field PLY files, .mlp projects, .mlx scripts."""
         from ... import exchange
         from ...annotate import annotate_sequence
-        from ...pipeline import source_paths
         from ..plots import per_frame_kg_plot
 
         res = self._need_result()
-        paths = source_paths(self.source)
-        exchange.check_output_dir(out, inputs=paths, overwrite=overwrite)
+        paths = self._input_paths()
+        exchange.check_outputs(folders=[out], inputs=paths, overwrite=overwrite)
         annotate_sequence(self.anim, res.fields, out, scales=res.scales, overwrite=overwrite, inputs=paths)
         per_frame_kg_plot(res.per_frame_kg, res.analysis.frame_labels, Path(out) / "per_frame_kg.png",
                           title=f"{Path(self.source).name}: KG error {res.kg_error:.3f} %")
