@@ -15,6 +15,8 @@ Warnings (not errors):
                     cannot keep (an attribute a format cannot hold, an OBJ statement that is not a polygon):
                     one line naming what is dropped, never a silent loss.
 ``LoadNotice``      a remark of the loader about something it accepted and repaired.
+``RateWarning``     a rate target that cannot be met as asked (a KG target above what the coarsest step
+                    gives): one line saying what was reached.
 
 The errors derive from ``MeshlabMotionError`` and from ``ValueError``, so library users can catch
 either; the CLI turns any of them into one line on stderr and exit status 2.
@@ -63,3 +65,8 @@ class NoDisplayError(MeshlabMotionError):
 
 class GuiError(MeshlabMotionError):
     """The window could not be opened (no display, no OpenGL)."""
+
+
+class RateWarning(UserWarning):
+    """A rate target out of reach: the file is written at the nearest setting, the line says what it
+    reached (``--target-kg 1000``: the coarsest step, KG 11.4 %)."""

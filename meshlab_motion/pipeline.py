@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import re
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from . import exchange, method, metrics
-from .errors import ParameterError
+from .errors import ParameterError, RateWarning
 from .exchange.outputs import side_path
 from .sequence import Animation, restore_input_order
 
@@ -282,6 +283,13 @@ def compress(
             exchange.atomic_write_bytes(output, data)
             seconds["write_file"] = time.perf_counter() - t
         rep["file"]["path"] = str(output)
+        if rep["file"]["target_out_of_reach"]:
+            f = rep["file"]
+            warnings.warn(
+                f"{output}: the KG target is out of reach: even the coarsest step gives KG "
+                f"{f['kg_error']:.4g} % ({f['bpvf']:.4g} bpvf), the file written",
+                RateWarning, stacklevel=2,
+            )
     written: dict = {}
     if file_mode:
         written["output"] = Path(output)
@@ -436,6 +444,9 @@ def _file_report(rep: dict, options: dict, kg: float) -> dict:
             {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
             for f in rep.get("fragments", ())
         ],
+        # a KG target above what the coarsest step gives: every fragment coded at the coarsest step
+        "target_out_of_reach": bool(rep.get("fragments"))
+        and all(f.get("at_coarsest") for f in rep["fragments"]),
     }
     return file_report
 

@@ -58,10 +58,24 @@ setup_debian() {
     fi
 }
 
-# pip's own notes (index locations, setuptools' build warnings) go to a log; shown only when pip fails
+# pip's own notes (index locations, setuptools' build warnings) go to a log, shown only when pip fails;
+# while it runs, a line every PROGRESS_SECONDS (default 15) says how long and what pip is doing
 quiet_pip() {
-    local log="$VENV/pip.log"
-    if ! "$VENV/bin/python" -m pip "$@" >"$log" 2>&1; then
+    local log="$VENV/pip.log" pid rc=0 t=0 every="${PROGRESS_SECONDS:-15}" last n
+    "$VENV/bin/python" -m pip "$@" >"$log" 2>&1 &
+    pid=$!
+    while kill -0 "$pid" 2>/dev/null; do
+        sleep 1
+        t=$((t + 1))
+        if [ $((t % every)) -eq 0 ] && kill -0 "$pid" 2>/dev/null; then
+            n="$(grep -c '^Collecting' "$log" || true)"
+            last="$(grep -E '^ *(Collecting|Downloading|Using cached|Building|Installing|Successfully)' "$log" \
+                    | tail -n 1 | sed 's/^ *//' | cut -c1-90 || true)"
+            say "pip ${1:-}: ${t}s, ${n:-0} packages collected${last:+; now: $last}"
+        fi
+    done
+    wait "$pid" || rc=$?
+    if [ "$rc" -ne 0 ]; then
         tail -n 30 "$log" >&2
         die "pip $* failed (full log: $log)"
     fi
@@ -87,7 +101,8 @@ setup_venv() {
     [ -f "$STAMP" ] && have="$(cat "$STAMP")"
     if [ "$want" != "$have" ] || ! "$VENV/bin/python" -c 'import meshlab_motion' >/dev/null 2>&1 \
         || [ ! -x "$VENV/bin/meshlab-motion" ]; then
-        say "pip install -e .[dev] (pyproject.toml changed or package missing)"
+        say "pip install -e .[dev] (pyproject.toml changed or package missing; a first set-up downloads" \
+            "about 1 GB and takes a few minutes: a line every ${PROGRESS_SECONDS:-15} s)"
         quiet_pip install -e ".[dev]"
         printf '%s\n' "$want" > "$STAMP"
     fi

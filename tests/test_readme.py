@@ -47,3 +47,47 @@ def test_python_example_runs(monkeypatch, capsys):
     m = re.search(r"(\d+) bytes, ([\d.]+) bpvf, KG ([\d.]+) %", out)
     assert m, out
     assert float(m.group(3)) <= 0.5 and 0.1 < float(m.group(2)) < 8
+
+
+def using_it_commands() -> list[str]:
+    """The commands of the README's "Using it" block, continuation lines joined, comments dropped."""
+    (block,) = re.findall(r"## Using it.*?```bash\n(.*?)```", README, re.S)
+    text = block.replace("\\\n", " ")
+    lines = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
+    return [line.split(" #")[0].strip() for line in lines]
+
+
+def test_using_it_commands_use_inputs_that_exist():
+    for cmd in using_it_commands():
+        words = cmd.split()
+        for w in words:
+            if w.startswith(("samples/", "tests/data/")):
+                assert (ROOT / w).exists(), f"README runs {cmd!r} on missing {w}"
+            assert not w.startswith("../shared"), f"README's Using it needs data outside the repo: {cmd!r}"
+
+
+@pytest.mark.render
+def test_using_it_commands_run_as_written_after_the_demo(tmp_path):
+    """Every "Using it" command from a checkout's root after the two commands (the demo has filled
+    out/demo/), in order; the window's two (gui, view) need a display and are left out."""
+    import os
+    import subprocess
+    import sys
+
+    if not (ROOT / "samples" / "creature").is_dir():
+        pytest.skip("bundled sample samples/creature is missing")
+    for name in ("samples", "tests"):
+        (tmp_path / name).symlink_to(ROOT / name)
+    (tmp_path / "out" / "demo").mkdir(parents=True)
+    (tmp_path / "out" / "demo" / "creature.mmc").write_bytes(b"the demo's")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PY": sys.executable}
+    shim = 'meshlab-motion() { "$PY" -m meshlab_motion "$@"; }; '
+    ran = 0
+    for cmd in using_it_commands():
+        if cmd.split()[1] in ("gui", "view"):
+            continue
+        r = subprocess.run(["bash", "-c", shim + cmd], cwd=tmp_path, env=env, capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 0 and "error:" not in r.stderr, f"{cmd}\n{r.stderr[-2000:]}"
+        ran += 1
+    assert ran >= 14

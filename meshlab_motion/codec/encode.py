@@ -779,6 +779,11 @@ def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, t
                     f"fragment {index}: target KG {rate.value} cannot be reached even at the finest step"
                 )
             step = fc.diag * 2.0**-q
+            # the search's coarse end with an error well under the goal (< 90 % of it): the target is out
+            # of reach -- no step makes the file smaller, and the report says what was reached
+            at_end = [kg for qq, kg, exact in evals if qq <= 0.0 and exact]
+            goal_kg = 100.0 * np.sqrt(goal2 / fc.den)
+            log["coarsest"] = bool(q <= 0.0 and at_end and at_end[-1] < 0.9 * goal_kg)
     elif rate.kind == "bytes":
         budget = int(np.floor(rate.value * fc.T))
         fc.choose_klt(fc.diag * 2.0**-DEFAULT_QUALITY, log)
@@ -835,6 +840,7 @@ def _encode_fragment(ctx, index, first, frames, removed, segmentation, verify, t
         "err2": err2,
         "den": fc.den,
         "kg": 100.0 * np.sqrt(err2 / fc.den) if fc.den > 0 else (0.0 if err2 == 0 else float("inf")),
+        "at_coarsest": bool(log.get("coarsest", False)),
         "rate_search": log,
         "seconds": fc.seconds,
         "errors": errors,

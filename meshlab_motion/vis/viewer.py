@@ -16,6 +16,7 @@ import os
 import re
 import socket
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -43,6 +44,26 @@ KEYS = (
 def keys_help() -> str:
     """The key bindings, one per line."""
     return "\n".join(f"  {label:<8} {text}" for label, _, _, text in KEYS)
+
+
+def ensure_runtime_dir() -> str:
+    """Set ``XDG_RUNTIME_DIR`` when it is unset or not a folder (a login without a session, ``sudo``,
+    a container), so the window libraries do not print ``error: XDG_RUNTIME_DIR is invalid or not set``
+    on a run that works: a private 0700 folder ``<tmp>/meshlab-motion-runtime-<uid>``, as the
+    specification asks. Returns the folder in use."""
+    current = os.environ.get("XDG_RUNTIME_DIR")
+    if current and os.path.isdir(current):
+        return current
+    folder = os.path.join(tempfile.gettempdir(), f"meshlab-motion-runtime-{os.getuid()}")
+    try:
+        os.makedirs(folder, mode=0o700, exist_ok=True)
+        st = os.stat(folder)
+        if st.st_uid != os.getuid() or st.st_mode & 0o077:
+            raise PermissionError(folder)
+    except OSError:  # someone else's: a private one for this process
+        folder = tempfile.mkdtemp(prefix="meshlab-motion-runtime-")
+    os.environ["XDG_RUNTIME_DIR"] = folder
+    return folder
 
 
 def x_display_reachable(display: str, timeout: float = 2.0) -> bool:
@@ -225,6 +246,7 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
 
     if not has_display():
         raise NoDisplayError(no_display_message())
+    ensure_runtime_dir()
     import open3d as o3d
 
     ins = inspection
