@@ -70,3 +70,8 @@ class GuiError(MeshlabMotionError):
 class RateWarning(UserWarning):
     """A rate target out of reach: the file is written at the nearest setting, the line says what it
     reached (``--target-kg 1000``: the coarsest step, KG 11.4 %)."""
+
+
+class CacheWarning(UserWarning):
+    """The on-disk basis cache cannot be used (a folder that cannot be written, a bad setting); the
+    process goes on without it. One line naming the folder and the reason."""
