@@ -17,6 +17,7 @@ Warnings (not errors):
 ``LoadNotice``      a remark of the loader about something it accepted and repaired.
 ``RateWarning``     a rate target that cannot be met as asked (a KG target above what the coarsest step
                     gives): one line saying what was reached.
+``CacheWarning``    the on-disk basis cache cannot be used; the process goes on without it.
 
 The errors derive from ``MeshlabMotionError`` and from ``ValueError``, so library users can catch
 either; the CLI turns any of them into one line on stderr and exit status 2.

@@ -236,6 +236,29 @@ def test_compress_after_a_killed_compress_leaves_no_temporary(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["c.mmc"]
 
 
+def test_kill_9_during_a_real_compress_then_the_next_run_leaves_no_temporary(tmp_path):
+    sample = ROOT / "samples" / "creature"
+    if not sample.is_dir():
+        pytest.skip("bundled sample not present")
+    out = tmp_path / "c.mmc"
+    cmd = [sys.executable, "-m", "meshlab_motion", "compress", str(sample), "-o", str(out),
+           "--fragment-frames", "5", "--target-kg", "0.1", "-q"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t = time.monotonic()
+        while not _temps(out) and p.poll() is None and time.monotonic() - t < 240:
+            time.sleep(0.02)
+        assert p.poll() is None, "compress ended before its temporary file was seen"
+    finally:
+        p.kill()  # SIGKILL: mid-write
+        p.wait()
+    (tmp,) = _temps(out)
+    assert atomic.temp_name_info(tmp.name)[1] == p.pid and not out.exists()
+    r = subprocess.run(cmd[:-5] + ["-q"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert [q.name for q in tmp_path.iterdir()] == ["c.mmc"]
+
+
 def test_an_error_creating_the_temporary_names_the_users_path(tmp_path, monkeypatch):
     def refuse(*args, dir=None, **kw):
         raise PermissionError(13, "Permission denied", os.path.join(dir, ".x.mmc~meshlab-motion-1@h-abc.tmp"))
