@@ -145,7 +145,8 @@ def check_outputs(files=(), folders=(), *, inputs=(), overwrite: bool = False) -
 
     def common(given, out: Path) -> None:
         if out in named:
-            raise ParameterError(f"{given}: named twice as an output (also {named[out]}); give another name")
+            also = "" if named[out] == str(given) else f" (also as {named[out]})"
+            raise ParameterError(f"{given}: named twice as an output{also}; give each output its own name")
         named[out] = str(given)
         ro = _writable_folder(out.parent if not out.is_dir() else out)
         if ro is not None:

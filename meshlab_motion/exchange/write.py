@@ -74,7 +74,7 @@ def write_sequence(
         (``clean``).
     overwrite, inputs
         Refuse an output that is an input, or that exists, unless ``overwrite`` (see
-        ``paths.check_output_dir``).
+        ``outputs.check_outputs``).
     precision : int, optional
         Significant digits of coordinates in text formats (``None``: exact).
 
