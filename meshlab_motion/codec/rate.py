@@ -298,6 +298,11 @@ class KGTarget(FragmentRate):
             raise ParameterError(
                 f"fragment {fc.index}: target KG {self.percent} cannot be reached even at the finest step"
             )
+        # the search's coarse end with an error well under the goal (< 90 % of it): the target is out
+        # of reach -- no step makes the file smaller, and the report says what was reached
+        at_end = [kg for qq, kg, exact in evals if qq <= 0.0 and exact]
+        goal_kg = 100.0 * np.sqrt(goal2 / fc.den)
+        log["coarsest"] = bool(q <= 0.0 and at_end and at_end[-1] < 0.9 * goal_kg)
         return fc.diag * 2.0**-q
 
     def within(self, err2: float, den: float, budget2: float | None) -> bool:

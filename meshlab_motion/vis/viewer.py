@@ -1,6 +1,6 @@
 """Interactive playback with open3d: original and reconstruction with a per-vertex field as a heatmap.
 
-The window shows the layout of :func:`meshlab_motion.render.layout` (original | reconstruction, or one
+The window shows the layout of :func:`meshlab_motion.vis.render.layout` (original | reconstruction, or one
 of them; fixed or follow camera, view direction) coloured by one field on its fixed scale, with a colour
 bar under the models. Frame, field, scale and KG error are printed on one status line of the terminal
 (the legacy open3d window cannot draw text); screenshots carry them as overlays, with the overlay's
@@ -16,13 +16,14 @@ import os
 import re
 import socket
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshlabMotionError, ParameterError
-from .fields import FIELD_NAMES
+from ..errors import NoDisplayError, ParameterError
+from ..fields import FIELD_NAMES
 
 # (key label, GLFW key codes, action, help text), in the order printed.
 KEYS = (
@@ -45,8 +46,24 @@ def keys_help() -> str:
     return "\n".join(f"  {label:<8} {text}" for label, _, _, text in KEYS)
 
 
-class NoDisplayError(MeshlabMotionError):
-    """No display to open a window on."""
+def ensure_runtime_dir() -> str:
+    """Set ``XDG_RUNTIME_DIR`` when it is unset or not a folder (a login without a session, ``sudo``,
+    a container), so the window libraries do not print ``error: XDG_RUNTIME_DIR is invalid or not set``
+    on a run that works: a private 0700 folder ``<tmp>/meshlab-motion-runtime-<uid>``, as the
+    specification asks. Returns the folder in use."""
+    current = os.environ.get("XDG_RUNTIME_DIR")
+    if current and os.path.isdir(current):
+        return current
+    folder = os.path.join(tempfile.gettempdir(), f"meshlab-motion-runtime-{os.getuid()}")
+    try:
+        os.makedirs(folder, mode=0o700, exist_ok=True)
+        st = os.stat(folder)
+        if st.st_uid != os.getuid() or st.st_mode & 0o077:
+            raise PermissionError(folder)
+    except OSError:  # someone else's: a private one for this process
+        folder = tempfile.mkdtemp(prefix="meshlab-motion-runtime-")
+    os.environ["XDG_RUNTIME_DIR"] = folder
+    return folder
 
 
 def x_display_reachable(display: str, timeout: float = 2.0) -> bool:
@@ -229,6 +246,7 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
 
     if not has_display():
         raise NoDisplayError(no_display_message())
+    ensure_runtime_dir()
     import open3d as o3d
 
     ins = inspection
