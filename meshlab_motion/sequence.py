@@ -169,6 +169,20 @@ class Surface:
     extras : dict
         Format-specific data a writer of the same format can put back (e.g. USD prim path and frame rate,
         point-cache header fields); JSON-ready values.
+    normal_rule : (Q,) int64 array or None
+        How each normal is rebuilt from moved positions (:func:`recompute_normals`): ``0`` the
+        corner-angle-weighted mean of its polygons' normals (Blender's own rule), ``1`` the
+        area-weighted mean (Blender's Weighted Normal modifier at its defaults), ``2`` weighted by
+        area times corner angle, ``3`` a custom normal kept in the local frame of its reference corner
+        (``normal_local``), so that it moves with the mesh. ``None``: every normal follows rule 0.
+    normal_local : (Q, 3) float64 array or None
+        For rule-3 normals, their coefficients in their reference corner's frame
+        (:func:`normal_reference_corners`, :func:`local_normals`); NaN rows for the others.
+    normal_frames : (F, Q, 3) float64 array or None
+        The input's own normal values in every frame when it stores them per frame (time-sampled USD
+        normals, Alembic normal samples, every OBJ frame's ``vn``) and some follow no rule 0, kept so
+        that a writer of unchanged positions (``clean``) writes them exactly (:func:`frame_normals`).
+        Not stored in compressed files (they keep ``normal_rule`` and ``normal_local``).
     """
 
     face_sizes: np.ndarray
@@ -182,13 +196,16 @@ class Surface:
     mtllib: tuple = ()
     materials: dict = field(default_factory=dict)
     extras: dict = field(default_factory=dict)
+    normal_rule: np.ndarray | None = None
+    normal_local: np.ndarray | None = None
+    normal_frames: np.ndarray | None = None
 
     def __post_init__(self):
-        for name in ("face_sizes", "face_corners", "uv_index", "normal_index"):
+        for name in ("face_sizes", "face_corners", "uv_index", "normal_index", "normal_rule"):
             v = getattr(self, name)
             if v is not None:
                 object.__setattr__(self, name, np.asarray(v, dtype=np.int64))
-        for name in ("uv", "normals", "colors"):
+        for name in ("uv", "normals", "colors", "normal_local", "normal_frames"):
             v = getattr(self, name)
             if v is not None:
                 object.__setattr__(self, name, np.asarray(v, dtype=np.float64))
@@ -203,6 +220,23 @@ class Surface:
                     raise SequenceError(f"{what} indices: one per corner ({c}) expected, got {idx.shape}")
                 if idx.size and (idx.min() < -1 or idx.max() >= vals.shape[0]):
                     raise SequenceError(f"{what} index out of range 0..{vals.shape[0] - 1}")
+        q = None if self.normals is None else self.normals.shape[0]
+        for name, want, ndim in (("normal_rule", "(Q,)", 1), ("normal_local", "(Q, 3)", 2),
+                                 ("normal_frames", "(F, Q, 3)", 3)):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            tail = (q,) if ndim == 1 else (q, 3)
+            if q is None or v.ndim != ndim or v.shape[ndim - len(tail):] != tail:
+                raise SequenceError(f"{name} must have shape {want} for the {q} normals, got {v.shape}")
+        if self.normal_rule is not None:
+            r = self.normal_rule
+            if r.size and (r.min() < 0 or r.max() > RULE_LOCAL):
+                raise SequenceError(f"normal_rule values must lie in 0..{RULE_LOCAL}")
+            if (r == RULE_LOCAL).any() and (
+                self.normal_local is None or not np.isfinite(self.normal_local[r == RULE_LOCAL]).all()
+            ):
+                raise SequenceError("normals of rule 3 (local frame) need finite normal_local rows")
         object.__setattr__(self, "statements", tuple(tuple(s) for s in self.statements))
         object.__setattr__(self, "mtllib", tuple(tuple(m) for m in self.mtllib))
 
@@ -256,28 +290,23 @@ def triangle_surface(faces) -> Surface:
     return Surface(face_sizes=np.full(f.shape[0], 3, dtype=np.int64), face_corners=f.reshape(-1))
 
 
-def recompute_normals(positions, surface: Surface) -> np.ndarray | None:
-    """Normals ``(Q, 3)`` in ``surface``'s layout for moved input-vertex ``positions (N0, 3)``.
+#: ``Surface.normal_rule`` values. DO NOT CHANGE: they are stored in compressed files.
+RULE_ANGLE = 0  # corner-angle-weighted mean of the polygons' normals (Blender)
+RULE_AREA = 1  # area-weighted mean (Blender's Weighted Normal modifier, default settings)
+RULE_AREA_ANGLE = 2  # weighted by area x corner angle
+RULE_LOCAL = 3  # a custom normal in its reference corner's local frame
+RULE_NAMES = {RULE_ANGLE: "corner angle", RULE_AREA: "face area", RULE_AREA_ANGLE: "face area x angle",
+              RULE_LOCAL: "local frame"}
 
-    The rule: every stored normal becomes the normalized sum, over the polygon corners that use it, of the
-    corner's polygon normal weighted by the corner's angle (the rule Blender uses for its vertex and
-    corner normals; on Blender-exported sequences it reproduces the exported ``vn`` to their 4 printed
-    decimals, where area weights are off by up to 0.06). A face exported flat has its own normal used by
-    all its corners, so it gets its face normal; a smooth one shares a normal with its neighbours, so it
-    gets their average. Polygon normals are the normalized sums of their fan triangles' (Newell's method
-    for planar polygons). Normals no corner uses keep their input value. ``None`` when the surface has no
-    normals.
-    """
-    if surface.normals is None:
-        return None
-    p = np.asarray(positions, dtype=np.float64)
+
+def _polygon_geometry(p: np.ndarray, surface: Surface):
+    """Unit polygon normals ``(P, 3)``, polygon areas ``(P,)`` and corner angles ``(C,)`` at ``p``."""
     tri, poly = surface.triangles()
     tn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
     pn = np.zeros((surface.n_polygons, 3))
     np.add.at(pn, poly, tn)
-    plen = np.linalg.norm(pn, axis=1, keepdims=True)
-    pn = np.divide(pn, plen, out=np.zeros_like(pn), where=plen > 0)
-    # the angle of every corner between its two polygon edges
+    plen = np.linalg.norm(pn, axis=1)
+    unit = np.divide(pn, plen[:, None], out=np.zeros_like(pn), where=plen[:, None] > 0)
     sizes, c = surface.face_sizes, surface.face_corners
     start = np.cumsum(sizes) - sizes
     nxt = np.arange(c.size) + 1
@@ -289,11 +318,23 @@ def recompute_normals(positions, surface: Surface) -> np.ndarray | None:
     ok_len = (l1 > 0) & (l2 > 0)
     cos = np.einsum("ij,ij->i", e1, e2) / np.where(ok_len, l1 * l2, 1.0)
     angle = np.where(ok_len, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)
-    corner_poly = np.repeat(np.arange(surface.n_polygons), sizes)
+    return unit, 0.5 * plen, angle
+
+
+def _rule_normals(p: np.ndarray, surface: Surface, rule: int) -> np.ndarray:
+    """Every normal of the layout by one weighting rule (``RULE_ANGLE``, ``RULE_AREA``,
+    ``RULE_AREA_ANGLE``); unused or degenerate normals keep ``surface.normals``' value."""
+    unit, area, angle = _polygon_geometry(p, surface)
+    corner_poly = np.repeat(np.arange(surface.n_polygons), surface.face_sizes)
+    w = {RULE_ANGLE: angle, RULE_AREA: area[corner_poly], RULE_AREA_ANGLE: area[corner_poly] * angle}[rule]
     idx = surface.normal_index
     ok = idx >= 0
     out = np.zeros_like(surface.normals)
-    np.add.at(out, idx[ok], pn[corner_poly[ok]] * angle[ok, None])
+    if rule == RULE_AREA:  # each polygon once per normal, whatever its corners using it
+        key = np.unique(np.stack([idx[ok], corner_poly[ok]], axis=1), axis=0)
+        np.add.at(out, key[:, 0], unit[key[:, 1]] * area[key[:, 1], None])
+    else:
+        np.add.at(out, idx[ok], unit[corner_poly[ok]] * w[ok, None])
     length = np.linalg.norm(out, axis=1)
     used = np.zeros(out.shape[0], dtype=bool)
     used[idx[ok]] = True
@@ -301,6 +342,181 @@ def recompute_normals(positions, surface: Surface) -> np.ndarray | None:
     out[good] /= length[good, None]
     out[~good] = surface.normals[~good]
     return out
+
+
+def recompute_normals(positions, surface: Surface) -> np.ndarray | None:
+    """Normals ``(Q, 3)`` in ``surface``'s layout for moved input-vertex ``positions (N0, 3)``.
+
+    The rule (``Surface.normal_rule``, 0 when it is ``None``): a normal becomes the normalized sum,
+    over the polygon corners that use it, of the corner's polygon normal weighted by the corner's
+    angle (rule 0, the rule Blender uses for its vertex and corner normals; on Blender-exported
+    sequences it reproduces the exported ``vn`` to their 4 printed decimals, where area weights are
+    off by up to 0.06), by its polygon's area (rule 1: Blender's Weighted Normal modifier at its
+    defaults, within 0.015 degrees on our fixture) or by both (rule 2); a custom normal (rule 3) is
+    rebuilt from its coefficients in its reference corner's frame (``normal_local``), so it turns
+    with the surface there. A face exported flat has its own normal used by all its corners, so it
+    gets its face normal; a smooth one shares a normal with its neighbours, so it gets their average.
+    Polygon normals are the normalized sums of their fan triangles' (Newell's method for planar
+    polygons). Normals no corner uses keep their input value. ``None`` when the surface has no
+    normals.
+    """
+    if surface.normals is None:
+        return None
+    p = np.asarray(positions, dtype=np.float64)
+    rules = surface.normal_rule
+    out = _rule_normals(p, surface, RULE_ANGLE)
+    if rules is None:
+        return out
+    for rule in (RULE_AREA, RULE_AREA_ANGLE):
+        rows = rules == rule
+        if rows.any():
+            out[rows] = _rule_normals(p, surface, rule)[rows]
+    rows = np.flatnonzero(rules == RULE_LOCAL)
+    if rows.size:
+        rebuilt = _from_local(p, surface, rows)
+        ok = np.isfinite(rebuilt).all(axis=1)  # a degenerate reference corner: rule 0's value
+        out[rows[ok]] = rebuilt[ok]
+    return out
+
+
+def normal_reference_corners(surface: Surface) -> np.ndarray:
+    """The reference corner of every normal ``(Q,) int64``: the first corner (corner order) using it,
+    ``-1`` for a normal no corner uses. It depends on the layout alone, so a decoder rebuilds it."""
+    q = surface.normals.shape[0]
+    idx = surface.normal_index
+    ref = np.full(q, -1, dtype=np.int64)
+    ok = np.flatnonzero(idx >= 0)
+    ref[idx[ok[::-1]]] = ok[::-1]
+    return ref
+
+
+def _corner_frames(positions, surface: Surface, corners) -> np.ndarray:
+    """Orthonormal frames ``(n, 3, 3)`` (rows: tangent, bitangent, normal) at ``corners``: the normal is
+    the corner's polygon normal, the tangent its edge to the next corner, projected; NaN where either
+    is degenerate."""
+    p = np.asarray(positions, dtype=np.float64)
+    sizes, c = surface.face_sizes, surface.face_corners
+    start = np.cumsum(sizes) - sizes
+    poly = np.searchsorted(start, corners, side="right") - 1
+    tri, tpoly = surface.triangles()
+    tn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    pn = np.zeros((surface.n_polygons, 3))
+    np.add.at(pn, tpoly, tn)
+    n = pn[poly]
+    nxt = np.where(corners + 1 < start[poly] + sizes[poly], corners + 1, start[poly])
+    e = p[c[nxt]] - p[c[corners]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        t = e - np.einsum("ij,ij->i", e, n)[:, None] * n
+        t = t / np.linalg.norm(t, axis=1, keepdims=True)
+    b = np.cross(n, t)
+    return np.stack([t, b, n], axis=1)
+
+
+def local_normals(positions, surface: Surface, normals=None) -> np.ndarray:
+    """Normals ``(Q, 3)`` (default: ``surface.normals``) in the local frames of their reference corners
+    at ``positions (N0, 3)``: the coefficients rule 3 rebuilds them from. NaN rows: normals no corner
+    uses, or whose reference corner is degenerate."""
+    values = surface.normals if normals is None else np.asarray(normals, dtype=np.float64)
+    ref = normal_reference_corners(surface)
+    out = np.full(values.shape, np.nan)
+    used = np.flatnonzero(ref >= 0)
+    if used.size:
+        frames = _corner_frames(positions, surface, ref[used])
+        out[used] = np.einsum("nij,nj->ni", frames, values[used])
+    return out
+
+
+def _from_local(positions, surface: Surface, rows) -> np.ndarray:
+    """Normals ``rows`` rebuilt from ``surface.normal_local`` at ``positions`` (NaN where degenerate)."""
+    ref = normal_reference_corners(surface)[rows]
+    out = np.full((rows.size, 3), np.nan)
+    ok = ref >= 0
+    if ok.any():
+        frames = _corner_frames(positions, surface, ref[ok])
+        v = np.einsum("nji,nj->ni", frames, surface.normal_local[rows[ok]])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[ok] = v / np.linalg.norm(v, axis=1, keepdims=True)
+    return out
+
+
+#: a normal a rule does not reproduce within this angle follows another rule or is custom
+CUSTOM_NORMAL_DEGREES = 0.5
+
+
+def normal_angles(a, b) -> np.ndarray:
+    """Angles in degrees between rows of ``a`` and ``b`` (``(..., 3)``; NaN where either is zero)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.einsum("...i,...i->...", a, b) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def with_custom_normals(frames, surface: Surface) -> Surface:
+    """``surface`` with the rule of every normal found (``normal_rule``, ``normal_local``).
+
+    Each normal gets the first of rules 0, 1, 2 (see :func:`recompute_normals`) that reproduces the
+    input's values within :data:`CUSTOM_NORMAL_DEGREES` in every frame that has values -- the frames
+    of ``surface.normal_frames`` when the input stores its normals per frame, else frame 1 alone
+    (``surface.normals``: a file's static normals are one pose's, and a rule, not those, follows the
+    mesh in the other frames) -- else rule 3: a custom normal, whose local coefficients are the mean
+    over those frames, normalized. When every normal follows rule 0 the result has no
+    ``normal_rule``, ``normal_local`` or ``normal_frames``.
+    """
+    import dataclasses
+
+    empty = dataclasses.replace(surface, normal_rule=None, normal_local=None, normal_frames=None)
+    if surface.normals is None or surface.normal_index is None:
+        return empty
+    f = np.asarray(frames, dtype=np.float64)
+    given = surface.normal_frames
+    if given is not None and given.shape[0] != f.shape[0]:
+        given = None
+    ks = list(range(f.shape[0])) if given is not None else [0]
+    values = [given[k] for k in ks] if given is not None else [surface.normals]
+    used = normal_reference_corners(surface) >= 0
+    rule = np.full(surface.normals.shape[0], -1, dtype=np.int64)
+    rule[~used] = RULE_ANGLE
+    for r in (RULE_ANGLE, RULE_AREA, RULE_AREA_ANGLE):
+        todo = rule < 0
+        if not todo.any():
+            break
+        fits = todo.copy()
+        for k, v in zip(ks, values, strict=True):  # frames, not vertices
+            ang = np.nan_to_num(normal_angles(v, _rule_normals(f[k], empty, r)), nan=0.0)
+            fits &= ang <= CUSTOM_NORMAL_DEGREES
+        rule[fits] = r
+    if (rule == RULE_ANGLE).all():
+        return empty
+    local = np.full(surface.normals.shape, np.nan)
+    custom = rule < 0
+    if custom.any():
+        acc = sum(np.nan_to_num(local_normals(f[k], surface, v)) for k, v in zip(ks, values, strict=True))
+        norm = np.linalg.norm(acc, axis=1)
+        good = custom & (norm > 0)
+        local[good] = acc[good] / norm[good, None]
+        rule[custom & ~good] = RULE_ANGLE
+        rule[good] = RULE_LOCAL
+    return dataclasses.replace(surface, normal_rule=rule, normal_local=local if (rule == RULE_LOCAL).any()
+                               else None, normal_frames=given)
+
+
+def frame_normals(surface: Surface, positions, k: int, moved: bool, vary: bool = False) -> np.ndarray | None:
+    """The normals a writer writes for frame ``k`` at ``positions (N0, 3)``.
+
+    Unchanged positions (``moved`` false) with the input's per-frame values (``normal_frames``): those,
+    exactly. Otherwise, when the positions moved, the normals move with the mesh (``vary``) or follow
+    a rule of their own (``normal_rule``), they are recomputed (:func:`recompute_normals`); else the
+    input's values as read. ``None`` without normals.
+    """
+    if surface.normals is None:
+        return None
+    nf = surface.normal_frames
+    if not moved and nf is not None and 0 <= k < nf.shape[0]:
+        return nf[k]
+    if moved or vary or surface.normal_rule is not None:
+        return recompute_normals(positions, surface)
+    return surface.normals
 
 
 @dataclass(frozen=True)

@@ -155,7 +155,7 @@ def test_plain_triangle_mesh_is_an_empty_section():
     assert encode_surface(None, 4) == b""
     assert encode_surface(triangle_surface(faces), 4) == b""
     assert decode_surface(b"", faces, 4, 3) is None
-    parts = ("sizes", "uv", "uv_index", "normal_index", "colors", "text")
+    parts = ("sizes", "uv", "uv_index", "normal_index", "normal_rules", "colors", "text")
     assert surface_info(b"") == {"total": 0, "empty": True, "bytes": dict.fromkeys(parts, 0)}
 
 

@@ -184,10 +184,12 @@ def test_normals_as_read_unless_moved(tmp_path):
     exchange.write_sequence(tmp_path / "out", anim)
     out = (tmp_path / "out" / "1.obj").read_text()
     assert "vn 0 0 1\nvn 0.6 0 0.8\nf 1//1 2//2 3//1 4//2\n" in out
-    # moved: a flat square -> every used normal is its face normal
-    exchange.write_sequence(tmp_path / "moved", anim, anim.frames + [0, 0, 1])
+    # moved (turned a quarter about z, lifted): normal 1 follows its face; normal 2, which no rule
+    # reproduces (a custom normal, 36.9 degrees off the face), turns with the surface around it
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    exchange.write_sequence(tmp_path / "moved", anim, anim.frames @ turn.T + [0, 0, 1])
     m = read_obj_frame(tmp_path / "moved" / "1.obj")
-    np.testing.assert_allclose(m.normals, [[0, 0, 1], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(m.normals, [[0, 0, 1], [0, 0.6, 0.8]], atol=1e-7)
 
 
 def test_normal_layout_is_split_where_a_later_frame_splits_it(tmp_path):

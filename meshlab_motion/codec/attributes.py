@@ -18,6 +18,9 @@ What is stored (field by field: ``docs/bitstream-attributes.md``):
 * normal *values* are not stored: they move with the mesh, so the decoder returns zeros of the right
   count ``(Q, 3)`` and writers recompute them from decoded positions
   (:func:`~meshlab_motion.sequence.recompute_normals`);
+* how each normal is rebuilt (``Surface.normal_rule``: corner-angle, face-area or area x angle
+  weighting, or a custom normal) and the custom normals' coefficients in their reference corner's
+  local frame, in octahedral coordinates of 16 bits (part 8, format version 3);
 * vertex colours, always exact: 8 bits per channel when every value is ``k / 255``, else as the exact
   values below; delta-coded along the vertex order or the mesh's spanning forest;
 * OBJ statements, material libraries (identical contents once), ``extras`` (JSON): compressed text;
@@ -39,7 +42,7 @@ import zlib
 import numpy as np
 
 from ..errors import BitstreamError, ParameterError, SequenceError
-from ..sequence import Surface, fan_triangulate, polygons_from_fan
+from ..sequence import RULE_LOCAL, RULE_NAMES, Surface, fan_triangulate, polygons_from_fan
 from .entropy import (
     StreamReader,
     StreamWriter,
@@ -64,6 +67,7 @@ PART_NORMAL_INDEX = 4
 PART_COLORS = 5
 PART_TEXT = 6
 PART_MTLLIB = 7
+PART_NORMAL_RULES = 8  # format version 3: how each normal is rebuilt; custom normals in local frames
 PART_NAMES = {
     PART_SIZES: "sizes",
     PART_UV_INDEX: "uv_index",
@@ -72,6 +76,7 @@ PART_NAMES = {
     PART_COLORS: "colors",
     PART_TEXT: "text",
     PART_MTLLIB: "mtllib",
+    PART_NORMAL_RULES: "normal_rules",
 }
 
 SIZES_CLASSES = 0  # entropy.encode_uints of (size - 3), polygon order
@@ -89,6 +94,9 @@ PRED_TREE = 2  # colours: parent in the breadth-first spanning forest of the inp
 TEXT_STORED = 0
 TEXT_DEFLATE = 1  # raw deflate (zlib wbits -15, level 9)
 TEXT_LZMA = 2  # raw LZMA2, preset 9 | extreme, 4 MiB dictionary
+
+NORMAL_RULE_COUNT = RULE_LOCAL + 1  # sequence.RULE_ANGLE .. sequence.RULE_LOCAL (0..3), frozen there
+OCT_BITS = 16  # custom normals: octahedral coordinates, 16 bits each (at most 0.004 degrees off)
 
 MTLLIB_NAMES = 0  # one name per frame, records.encode_names (pattern or list)
 MTLLIB_SAME = 1  # every frame names the same libraries
@@ -1006,6 +1014,59 @@ def _decode_mtllib(r: _Reader, n_frames: int) -> tuple:
 
 
 # ----------------------------------------------------------------------------------------------------
+# normal rules and custom normals (part 8)
+# ----------------------------------------------------------------------------------------------------
+
+
+def octahedral_encode(n: np.ndarray, bits: int = OCT_BITS) -> np.ndarray:
+    """Unit vectors ``(K, 3)`` as octahedral integer coordinates ``(K, 2)`` in ``0 .. 2**bits - 1``."""
+    n = np.asarray(n, dtype=np.float64)
+    p = n[:, :2] / np.abs(n).sum(axis=1, keepdims=True)
+    neg = n[:, 2] < 0
+    sign = np.where(p >= 0, 1.0, -1.0)
+    p = np.where(neg[:, None], (1.0 - np.abs(p[:, ::-1])) * sign, p)
+    top = (1 << bits) - 1
+    return np.clip(np.rint((p * 0.5 + 0.5) * top), 0, top).astype(np.int64)
+
+
+def octahedral_decode(q: np.ndarray, bits: int = OCT_BITS) -> np.ndarray:
+    """Inverse of :func:`octahedral_encode`: unit vectors ``(K, 3)``."""
+    p = np.asarray(q, dtype=np.float64) / ((1 << bits) - 1) * 2.0 - 1.0
+    z = 1.0 - np.abs(p).sum(axis=1)
+    t = np.maximum(-z, 0.0)
+    xy = p - np.where(p >= 0, t[:, None], -t[:, None])
+    v = np.concatenate([xy, z[:, None]], axis=1)
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _encode_normal_rules(surface: Surface) -> bytes:
+    rules = surface.normal_rule
+    local = rules == NORMAL_RULE_COUNT - 1
+    q = octahedral_encode(surface.normal_local[local]) if local.any() else np.zeros((0, 2), np.int64)
+    return _varint(rules.size) + _blob(encode_uints(rules)) + _blob(encode_uints(q.ravel()))
+
+
+def _decode_normal_rules(r: _Reader, Q: int) -> tuple[np.ndarray, np.ndarray | None]:
+    n = r.varint(MAX_VALUES, "normal count")
+    if n != Q:
+        raise BitstreamError(f"{r.what}: rules for {n} normals, the normal index part has {Q}")
+    rules = _uints(r, n)
+    if rules.size and rules.max() >= NORMAL_RULE_COUNT:
+        raise BitstreamError(f"{r.what}: unknown normal rule {int(rules.max())}")
+    local = rules == NORMAL_RULE_COUNT - 1
+    k = int(local.sum())
+    q = _uints(r, 2 * k).reshape(k, 2)
+    r.end()
+    if q.size and q.max() >= 1 << OCT_BITS:
+        raise BitstreamError(f"{r.what}: octahedral coordinate out of range")
+    out = None
+    if k:
+        out = np.full((n, 3), np.nan)
+        out[local] = octahedral_decode(q)
+    return rules, out
+
+
+# ----------------------------------------------------------------------------------------------------
 # the section
 # ----------------------------------------------------------------------------------------------------
 
@@ -1117,6 +1178,8 @@ def encode_surface(
         parts.append((PART_TEXT, _encode_text(surface)))
     if surface.mtllib:
         parts.append((PART_MTLLIB, _encode_mtllib(surface.mtllib)))
+    if surface.normals is not None and surface.normal_rule is not None and surface.normal_rule.any():
+        parts.append((PART_NORMAL_RULES, _encode_normal_rules(surface)))
     head = bytes([LAYOUT_1]) + _varint(surface.n_polygons, corners.size, len(parts))
     return head + b"".join(bytes([pid]) + _blob(p) for pid, p in parts)
 
@@ -1140,6 +1203,8 @@ def _parts(buf: bytes) -> tuple[int, int, dict[int, bytes]]:
     r.end()
     if (PART_UV_INDEX in parts) != (PART_UV in parts):
         raise BitstreamError(f"{WHAT}: UV indices and UV values must come together")
+    if PART_NORMAL_RULES in parts and PART_NORMAL_INDEX not in parts:
+        raise BitstreamError(f"{WHAT}: normal rules without normal indices")
     return P, C, parts
 
 
@@ -1205,6 +1270,9 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
         Q = r.varint(MAX_VALUES, "normal count")
         normal_index = _decode_index(r, corners, contexts, Q)
         normals = np.zeros((Q, 3))
+    normal_rule = normal_local = None
+    if PART_NORMAL_RULES in parts:
+        normal_rule, normal_local = _decode_normal_rules(reader(PART_NORMAL_RULES), Q)
     if PART_COLORS in parts:
         colors = _decode_colors(reader(PART_COLORS), tri if M0 else None, int(n_original))
     statements, materials, extras = (), {}, {}
@@ -1226,6 +1294,8 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
             mtllib=mtllib,
             materials=materials,
             extras=extras,
+            normal_rule=normal_rule,
+            normal_local=normal_local,
         )
     except SequenceError as exc:
         raise BitstreamError(f"{WHAT}: {exc}") from None
@@ -1234,12 +1304,13 @@ def decode_surface(buf: bytes, original_faces, n_original: int, n_frames: int) -
 def surface_info(buf: bytes) -> dict:
     """Counts and bytes per part of an ATTRIBUTES section (what ``info`` prints), JSON-ready.
 
-    ``bytes`` holds ``sizes``, ``uv``, ``uv_index``, ``normal_index``, ``colors``, ``text`` (statements,
+    ``bytes`` holds ``sizes``, ``uv``, ``uv_index``, ``normal_index``, ``normal_rules``, ``colors``,
+    ``text`` (statements,
     materials, extras and mtllib names); the section's own framing is the rest of ``total``.
     """
     buf = bytes(buf)
     info = {"total": len(buf), "empty": not buf}
-    keys = ("sizes", "uv", "uv_index", "normal_index", "colors", "text")
+    keys = ("sizes", "uv", "uv_index", "normal_index", "normal_rules", "colors", "text")
     info["bytes"] = dict.fromkeys(keys, 0)
     if not buf:
         return info
@@ -1269,6 +1340,11 @@ def surface_info(buf: bytes) -> dict:
             info["uv_levels"] = r.varint()
     if PART_NORMAL_INDEX in parts:
         info["normal_count"] = int(_Reader(parts[PART_NORMAL_INDEX], WHAT).varint())
+    if PART_NORMAL_RULES in parts:
+        rules, _ = _decode_normal_rules(_Reader(parts[PART_NORMAL_RULES], f"{WHAT} (normal_rules)"),
+                                        info["normal_count"])
+        counts = np.bincount(rules, minlength=NORMAL_RULE_COUNT)
+        info["normal_rules"] = {RULE_NAMES[k]: int(c) for k, c in enumerate(counts) if c}
     if PART_COLORS in parts:
         r = _Reader(parts[PART_COLORS], f"{WHAT} (colors)")
         info["color_channels"] = int(r.varints(2)[1])

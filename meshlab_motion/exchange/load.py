@@ -52,7 +52,7 @@ import numpy as np
 
 from ..clean import clean_sequence, clean_store
 from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
-from ..sequence import Animation, FrameSource, Surface, fan_triangulate
+from ..sequence import Animation, FrameSource, Surface, fan_triangulate, with_custom_normals
 from .frame import FrameMesh
 from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
@@ -60,17 +60,20 @@ from .paths import where as _where
 from .store import FrameStore
 
 
-def read_frame_mesh(path, frame: int | None = None, ref: FrameMesh | None = None) -> FrameMesh:
+def read_frame_mesh(
+    path, frame: int | None = None, ref: FrameMesh | None = None, *, normals: bool = False
+) -> FrameMesh:
     """Read one frame file (OBJ, PLY or OFF) with its polygons and attributes (see ``frame.FrameMesh``).
 
-    ``ref``, an earlier frame of the same format, lets the reader skip parts identical to it.
+    ``ref``, an earlier frame of the same format, lets the reader skip parts identical to it;
+    ``normals``: parse an OBJ's ``vn`` values even when they differ from ``ref``'s.
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".obj":
         from .obj import read_obj_frame
 
-        return read_obj_frame(path, frame, ref)
+        return read_obj_frame(path, frame, ref, all_normals=normals)
     if suffix == ".ply":
         from .ply import read_ply_frame
 
@@ -365,10 +368,13 @@ def _read_frames(
     notes = {x: w0 for x in first.notes}
     lost = {x: w0 for x in first.lost}
     same_format = [p.suffix.lower() == paths[0].suffix.lower() for p in paths]
+    # custom normals (frame 1's follow no rule 0): every frame's values are kept, for clean
+    corner_normals = _custom_corner_normals(first, len(paths))
     for k in range(1, len(paths)):
         p = paths[k]
         where = _where(p, numbers[k])
-        m = read_frame_mesh(p, numbers[k], first if same_format[k] else None)
+        m = read_frame_mesh(p, numbers[k], first if same_format[k] else None,
+                            normals=corner_normals is not None)
         if m.n_vertices != n:
             raise SequenceError(f"{where}: connectivity differs from {w0}: {m.n_vertices} vertices vs {n}")
         positions, colors = m.vertices, m.colors
@@ -403,6 +409,13 @@ def _read_frames(
                 colors = None if colors is None else colors[perm]
                 diff.add("renumbered", where)
         put(k, positions)
+        if corner_normals is not None:
+            if split is None and m.normals is not None and m.normal_index is not None and (
+                same_faces or np.array_equal(m.face_corners, corners0)
+            ):
+                corner_normals.append(_per_corner(m.normals, m.normal_index))
+            else:  # renumbered or re-split frames: their corners are not frame 1's
+                corner_normals = None
         if progress is not None:
             progress(k + 1, len(paths))
         # attributes: frame 1's are kept; say where later frames differ
@@ -441,6 +454,12 @@ def _read_frames(
     normals, normal_index = first.normals, first.normal_index
     if label is not None and normals is not None and not np.array_equal(label, first.normal_index):
         normals, normal_index = _normal_layout(first.normals, first.normal_index, label)
+    normal_frames = None
+    if corner_normals is not None and normals is not None and len(corner_normals) == len(paths):
+        ok = np.flatnonzero(normal_index >= 0)
+        rep = np.zeros(normals.shape[0], dtype=np.int64)
+        rep[normal_index[ok[::-1]]] = ok[::-1]  # the first corner of every normal
+        normal_frames = np.stack([c[rep] for c in corner_normals]).astype(np.float64)
     extras = dict(first.extras)
     facts: dict = {}
     if vary:
@@ -498,8 +517,36 @@ def _read_frames(
         face_sizes=sizes0, face_corners=corners0, uv=first.uv, uv_index=first.uv_index,
         normals=normals, normal_index=normal_index, colors=first.colors, statements=first.statements,
         mtllib=tuple(mtllib) if any(mtllib) else (), materials=materials, extras=extras,
+        normal_frames=normal_frames,
     )
     return out, surface, tuple(notices)
+
+
+#: per-frame custom normals are kept up to this many bytes (float64 per corner and frame: as read)
+CUSTOM_NORMALS_BUDGET = 256 * 2**20
+
+
+def _per_corner(normals: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``(C, 3) float64``: every corner's normal (NaN for corners without one)."""
+    out = np.full((index.size, 3), np.nan)
+    ok = index >= 0
+    out[ok] = normals[index[ok]]
+    return out
+
+
+def _custom_corner_normals(first: FrameMesh, n_frames: int) -> list | None:
+    """``[frame 1's per-corner normals]`` when frame 1's normals follow no rule 0 (custom normals,
+    ``sequence.with_custom_normals``) and every frame's fit in :data:`CUSTOM_NORMALS_BUDGET`; else
+    ``None`` (later frames' ``vn`` are then not parsed: they move with the mesh)."""
+    if first.normals is None or first.normal_index is None or not (first.normal_index >= 0).any():
+        return None
+    if n_frames * first.normal_index.size * 24 > CUSTOM_NORMALS_BUDGET:
+        return None
+    s = Surface(face_sizes=first.face_sizes, face_corners=first.face_corners, normals=first.normals,
+                normal_index=first.normal_index)
+    if with_custom_normals(first.vertices[None], s).normal_rule is None:
+        return None
+    return [_per_corner(first.normals, first.normal_index)]
 
 
 def _same_array(a, b) -> bool:
@@ -711,6 +758,7 @@ def finish_sequence(raw: RawSequence, *, max_vertices: int | None = None, clean:
     if max_vertices is not None:
         data, surface = cap_vertices(data, surface, max_vertices)
     _check_finite(data, raw.names, raw.numbers)
+    surface = with_custom_normals(data, surface)
     triangles, _ = surface.triangles()
     if not clean:
         return Animation(data, triangles, raw.names, surface=surface, notices=raw.notices)

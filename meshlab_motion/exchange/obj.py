@@ -23,6 +23,7 @@ Writing (:func:`write_sequence`)
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import warnings
@@ -32,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DroppedDataWarning, ParameterError, SequenceError
-from ..sequence import Surface, recompute_normals, triangle_surface, validate_arrays
+from ..sequence import Surface, frame_normals, triangle_surface, validate_arrays
 from .atomic import AtomicFiles, atomic_write_bytes
 from .frame import FrameMesh
+from .onefile import srgb_colors
 from .paths import check_output_dir
 from .paths import where as _where
 
@@ -413,7 +415,9 @@ def _same_but_vertices(data: bytes, ref: FrameMesh, key: _ObjKey):
     )
 
 
-def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None) -> FrameMesh:
+def read_obj_frame(
+    path, frame: int | None = None, ref: FrameMesh | None = None, *, all_normals: bool = False
+) -> FrameMesh:
     """Read one OBJ frame file.
 
     Parameters
@@ -424,7 +428,8 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
     ref : FrameMesh, optional
         An earlier frame of the same sequence read by this function: parts byte-identical to its parts
         are taken from it instead of being parsed again (and listed in the result's ``same``). Normals
-        that differ from ``ref``'s are then not parsed (``normals`` is ``None``; they move with the mesh).
+        that differ from ``ref``'s are then not parsed (``normals`` is ``None``; they move with the mesh)
+        unless ``all_normals`` asks for them (custom normals: the loader keeps every frame's values).
 
     Returns
     -------
@@ -532,7 +537,7 @@ def read_obj_frame(path, frame: int | None = None, ref: FrameMesh | None = None)
     if key is not None and vn_text == key.vn_text:
         normals = ref.normals
         same.add("normals")
-    elif key is None and vn_lines:
+    elif (key is None or all_normals) and vn_lines:
         normals = _rows(vn_lines, 3, (3, 3), "normal", where, lambda i: info.line_of(4, i))
     # (a later frame whose normals differ: not parsed, they move with the mesh; frame 1's are kept)
 
@@ -861,7 +866,14 @@ def write_sequence(
         raise ParameterError(f"{surface.colors.shape[0]} vertex colours for {n} vertices")
     finals = obj_file_names(names)
     out = check_output_dir(output, inputs=inputs, overwrite=overwrite)
-    recompute = surface.normals is not None and (moved or bool(surface.extras.get("normals_vary")))
+    vary = bool(surface.extras.get("normals_vary"))
+    recompute = surface.normals is not None and (
+        moved or vary or surface.normal_rule is not None or surface.normal_frames is not None
+    )
+    if surface.colors is not None and surface.extras.get("color_space") == "linear":
+        # USD's and glTF's colours are linear; OBJ's are sRGB-encoded (Blender writes and reads them so)
+        surface = dataclasses.replace(surface, colors=srgb_colors(surface),
+                                      extras={k: v for k, v in surface.extras.items() if k != "color_space"})
     layout = _ObjLayout(surface, n, precision=precision, static_normals=not recompute)
     if precision is None and not moved:
         # the input's own values: as few digits as read back exactly (frame 1 decides, every block checks)
@@ -873,7 +885,7 @@ def write_sequence(
         raise ParameterError(f"a material library is named like a frame file: {taken[0]}")
     with AtomicFiles(out) as files:
         for k, name in enumerate(finals):
-            normals = recompute_normals(frames[k], surface) if recompute else None
+            normals = frame_normals(surface, frames[k], k, moved, vary) if recompute else None
             files.write(name, _frame_bytes(layout, frames[k], normals, mtl_per_frame[k]))
         for name, payload in mtl_files.items():
             files.write(name, payload)

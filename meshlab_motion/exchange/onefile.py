@@ -104,6 +104,38 @@ def frame_times(extras: dict, key: str, n: int):
     return None
 
 
+def _to_linear(c: np.ndarray) -> np.ndarray:
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _to_srgb(c: np.ndarray) -> np.ndarray:
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1.0 / 2.4) - 0.055)
+
+
+def linear_colors(surface) -> np.ndarray | None:
+    """The surface's vertex colours as linear values (alpha unchanged), whatever space they were read
+    in (``extras["color_space"]``: ``"linear"`` from USD and glTF, whose colours are linear; OBJ and PLY
+    colours are sRGB-encoded, as Blender writes and reads them)."""
+    if surface.colors is None:
+        return None
+    c = surface.colors.copy()
+    if (surface.extras or {}).get("color_space") != "linear":
+        c[:, :3] = _to_linear(c[:, :3])
+    return c
+
+
+def srgb_colors(surface) -> np.ndarray | None:
+    """The surface's vertex colours sRGB-encoded (OBJ's ``v x y z r g b``), alpha unchanged."""
+    if surface.colors is None:
+        return None
+    if (surface.extras or {}).get("color_space") != "linear":
+        return surface.colors
+    c = surface.colors.copy()
+    c[:, :3] = _to_srgb(c[:, :3])
+    return c
+
+
 def describe_dropped(surface, *, polygons: bool = True) -> list[str]:
     """What of ``surface`` a positions-only (or triangles-only) format loses, as short phrases."""
     lost = []
@@ -222,3 +254,208 @@ def split_pose_normals(surface):
         return surface
     normals, normal_index = _normal_layout(surface.normals, idx, label)
     return dataclasses.replace(surface, normals=normals, normal_index=normal_index)
+
+
+# --------------------------------------------------------------------------------------------------
+# Several objects in one file: one sequence (as an OBJ frame with several ``o`` groups holds them)
+# --------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(eq=False)
+class ObjectPart:
+    """One object of a one-file scene as its reader found it.
+
+    Attributes
+    ----------
+    name : str
+        The object's name (Blender's object name: USD ``userProperties:blender:object_name`` or the
+        parent ``Xform``, glTF node, Alembic ``Xform``).
+    frames : (F, n, 3) float64 array
+        World-space positions of its vertices in every frame.
+    surface : Surface
+        Its polygons and attributes on its own vertices (0..n-1); ``statements`` hold its ``usemtl``
+        runs (no ``o``); ``extras`` are ignored.
+    info : dict
+        What the object's writer can put back (JSON-ready): ``mesh`` (the mesh data's name), ``prim``
+        (its path in the file), ...
+    """
+
+    name: str
+    frames: np.ndarray
+    surface: object
+    info: dict = dataclasses.field(default_factory=dict)
+
+
+def combine_parts(parts, extras: dict, *, materials=(), mtl_name: str | None = None, n_frames: int):
+    """One sequence of several objects: ``(frames (F, N0, 3), Surface)``.
+
+    Vertices, polygons, UVs and normals are concatenated in the order of ``parts``; every object's
+    polygons start with an ``o <name>`` statement (then its ``usemtl`` runs), as in an OBJ file with
+    several objects; vertex colours of objects without any are white (glTF's and USD's meaning of
+    no colour). ``materials`` (dicts of ``materials.material``) become one ``.mtl`` library
+    ``mtl_name`` named by every frame. ``extras["objects"]`` lists each object's ``name`` and ``info``.
+    """
+    from ..sequence import Surface
+    from .materials import mtl_text
+
+    F = int(n_frames)
+    frames = np.concatenate([p.frames for p in parts], axis=1) if parts else np.zeros((F, 0, 3))
+    sizes, corners, statements = [], [], []
+    uv, uv_idx, nrm, nrm_idx, nloc, nfr, nrule, cols = [], [], [], [], [], [], [], []
+    have_uv = any(p.surface.uv is not None for p in parts)
+    have_n = any(p.surface.normals is not None for p in parts)
+    have_c = any(p.surface.colors is not None for p in parts)
+    have_loc = any(p.surface.normal_local is not None for p in parts)
+    have_rule = any(p.surface.normal_rule is not None for p in parts)
+    have_nf = any(p.surface.normal_frames is not None for p in parts)
+    width = max((p.surface.colors.shape[1] for p in parts if p.surface.colors is not None), default=3)
+    v0 = p0 = t0 = q0 = 0
+    for p in parts:
+        s = p.surface
+        n = p.frames.shape[1]
+        sizes.append(s.face_sizes)
+        corners.append(s.face_corners + v0)
+        statements.append((p0, "o", p.name))
+        statements.extend((p0 + int(k), kw, v) for k, kw, v in s.statements if kw != "o")
+        c = s.face_corners.size
+        if have_uv:
+            if s.uv is None:
+                uv_idx.append(np.full(c, -1, dtype=np.int64))
+            else:
+                uv.append(s.uv)
+                uv_idx.append(np.where(s.uv_index >= 0, s.uv_index + t0, -1))
+                t0 += s.uv.shape[0]
+        if have_n:
+            if s.normals is None:
+                nrm_idx.append(np.full(c, -1, dtype=np.int64))
+            else:
+                q = s.normals.shape[0]
+                nrm.append(s.normals)
+                nrm_idx.append(np.where(s.normal_index >= 0, s.normal_index + q0, -1))
+                nloc.append(s.normal_local if s.normal_local is not None else np.full((q, 3), np.nan))
+                nrule.append(s.normal_rule if s.normal_rule is not None else np.zeros(q, dtype=np.int64))
+                nfr.append(s.normal_frames if s.normal_frames is not None
+                           else np.broadcast_to(s.normals, (F, q, 3)))
+                q0 += q
+        if have_c:
+            cc = np.ones((n, width)) if s.colors is None else s.colors
+            if cc.shape[1] < width:
+                cc = np.concatenate([cc, np.ones((n, width - cc.shape[1]))], axis=1)
+            cols.append(cc)
+        v0 += n
+        p0 += s.n_polygons
+    ex = dict(extras)
+    ex["objects"] = [{"name": p.name, **p.info} for p in parts]
+    mats = {}
+    mtllib = ()
+    if materials:
+        name = mtl_name or "materials.mtl"
+        mats = {name: mtl_text(materials, source=str(extras.get("source", "")))}
+        mtllib = ((name,),) * F
+    cat = np.concatenate
+    surface = Surface(
+        face_sizes=cat(sizes) if sizes else np.zeros(0, np.int64),
+        face_corners=cat(corners) if corners else np.zeros(0, np.int64),
+        uv=cat(uv) if have_uv and uv else (np.zeros((0, 2)) if have_uv else None),
+        uv_index=cat(uv_idx) if have_uv else None,
+        normals=cat(nrm) if have_n and nrm else (np.zeros((0, 3)) if have_n else None),
+        normal_index=cat(nrm_idx) if have_n else None,
+        colors=cat(cols) if have_c else None,
+        statements=tuple(statements),
+        mtllib=mtllib,
+        materials=mats,
+        extras=ex,
+        normal_rule=cat(nrule) if have_n and have_rule and nrule else None,
+        normal_local=cat(nloc) if have_n and have_loc and nloc else None,
+        normal_frames=cat(nfr, axis=1) if have_n and have_nf and nfr else None,
+    )
+    return np.ascontiguousarray(frames), surface
+
+
+@dataclasses.dataclass(eq=False)
+class SplitObject:
+    """One object of a sequence, for writers that keep objects apart (USD prims, glTF nodes, Alembic
+    ``Xform``\\ s): ``vertices`` (input vertex ids, ascending), its polygons ``polygons`` (a range of the
+    sequence's), ``surface`` on its own vertices, and the ``info`` its reader recorded."""
+
+    name: str
+    vertices: np.ndarray
+    polygons: range
+    surface: object
+    info: dict
+
+
+def object_runs(surface) -> list[tuple[str, int, int]]:
+    """``[(name, first polygon, end polygon)]``: the objects of a sequence, from its ``o`` statements
+    (polygons before the first one, or a sequence without any, form one object named after
+    ``extras["objects"][0]`` or ``"mesh"``). Objects without polygons are left out."""
+    P = surface.n_polygons
+    marks = [(int(n), v) for n, kw, v in surface.statements if kw == "o"]
+    known = [o.get("name") for o in (surface.extras or {}).get("objects") or [] if isinstance(o, dict)]
+    first = known[0] if known and known[0] else "mesh"
+    if not marks:
+        marks = [(0, first)]
+    elif marks[0][0] > 0:
+        marks = [(0, "mesh")] + marks
+    runs = []
+    for i, (n, name) in enumerate(marks):
+        end = marks[i + 1][0] if i + 1 < len(marks) else P
+        if end > n:
+            runs.append((name or "mesh", n, end))
+    return runs
+
+
+def split_objects(surface, n_vertices: int) -> list[SplitObject]:
+    """The objects of a sequence (:func:`object_runs`) on their own vertices.
+
+    Every vertex goes with the first object whose polygons use it (a vertex used by several objects,
+    possible in OBJ, is written in each); a vertex no polygon uses goes with the object of the
+    nearest lower used vertex. Statements other than ``o`` are kept, shifted; UVs, normals (with
+    ``normal_rule``/``normal_local``/``normal_frames``) and colours are restricted to the object.
+    """
+    from ..sequence import Surface
+
+    runs = object_runs(surface)
+    sizes, corners = surface.face_sizes, surface.face_corners
+    start = np.concatenate([[0], np.cumsum(sizes)])
+    N = int(n_vertices)
+    owner = np.full(N, -1, dtype=np.int64)
+    for j, (_, a, b) in reversed(list(enumerate(runs))):
+        owner[corners[start[a]:start[b]]] = j
+    used = np.flatnonzero(owner >= 0)
+    if used.size and (owner < 0).any():  # unused vertices: the object of the nearest lower used one
+        pos = np.searchsorted(used, np.flatnonzero(owner < 0), side="right") - 1
+        owner[owner < 0] = owner[used[np.maximum(pos, 0)]]
+    owner[owner < 0] = 0
+    info = [o for o in (surface.extras or {}).get("objects") or [] if isinstance(o, dict)]
+    out = []
+    for j, (name, a, b) in enumerate(runs):
+        c = corners[start[a]:start[b]]
+        verts = np.union1d(np.flatnonzero(owner == j), c)
+        local = np.searchsorted(verts, c)
+
+        def sub(values, index, lo=int(start[a]), hi=int(start[b])):
+            if values is None:
+                return None, None, None
+            idx = index[lo:hi]
+            keep = np.unique(idx[idx >= 0])
+            if keep.size == 0:  # this object has none (another one has)
+                return None, None, None
+            return values[keep], np.where(idx >= 0, np.searchsorted(keep, idx), -1), keep
+
+        uv, uv_index, _ = sub(surface.uv, surface.uv_index)
+        normals, normal_index, qk = sub(surface.normals, surface.normal_index)
+        st = tuple((n - a, kw, v) for n, kw, v in surface.statements if a <= n < b and kw != "o")
+        st += tuple((b - a, kw, v) for n, kw, v in surface.statements if n == b == surface.n_polygons
+                    and kw != "o" and j == len(runs) - 1)
+        meta = next((o for o in info if o.get("name") == name), {})
+        part = Surface(
+            face_sizes=sizes[a:b], face_corners=local, uv=uv, uv_index=uv_index, normals=normals,
+            normal_index=normal_index, colors=None if surface.colors is None else surface.colors[verts],
+            statements=st, extras=surface.extras,
+            normal_rule=None if surface.normal_rule is None or qk is None else surface.normal_rule[qk],
+            normal_local=None if surface.normal_local is None or qk is None else surface.normal_local[qk],
+            normal_frames=None if surface.normal_frames is None or qk is None
+            else surface.normal_frames[:, qk],
+        )
+        info_j = {k: v for k, v in meta.items() if k != "name"}
+        out.append(SplitObject(name, verts, range(a, b), part, info_j))
+    return out
