@@ -14,7 +14,7 @@ import pytest
 from meshes import grid
 
 from meshlab_motion import exchange
-from meshlab_motion.errors import DroppedDataWarning, ParameterError, SequenceError
+from meshlab_motion.errors import ParameterError, SequenceError
 from meshlab_motion.exchange.load import read_raw
 from meshlab_motion.exchange.write import write_sequence
 from meshlab_motion.sequence import Surface, recompute_normals
@@ -72,9 +72,7 @@ def test_glb_layout_and_playback_by_hand(tmp_path):
     from meshlab_motion.exchange import gltf
 
     names = [f"f{k}.obj" for k in range(5)]
-    with pytest.warns(
-        UserWarning, match=r"3 polygons are stored as fan triangles.*materials skin, cloth mapped"
-    ):
+    with pytest.warns(UserWarning, match=r"3 polygons are stored as fan triangles"):
         (out,) = gltf.write_sequence(tmp_path / "a.glb", frames, surface, names, moved=False)
     doc, blob = parse_glb(out.read_bytes())
     assert doc["asset"]["version"] == "2.0"
@@ -83,6 +81,9 @@ def test_glb_layout_and_playback_by_hand(tmp_path):
     assert [p["material"] for p in mesh["primitives"]] == [0, 1]
     assert [m["name"] for m in doc["materials"]] == ["skin", "cloth"]
     assert doc["materials"][1]["pbrMetallicRoughness"]["baseColorFactor"] == [0.0, 0.0, 1.0, 1.0]
+    pbr = doc["materials"][0]["pbrMetallicRoughness"]
+    np.testing.assert_allclose(pbr["baseColorFactor"], [0.8, 0.6, 0.5, 1])
+    assert [n["name"] for n in doc["nodes"]] == ["mesh"]  # no o statement: one object, named by default
     prim = mesh["primitives"][0]
     pos = accessor(doc, blob, prim["attributes"]["POSITION"])
     acc = doc["accessors"][prim["attributes"]["POSITION"]]
@@ -152,9 +153,9 @@ def test_pygltflib_reads_the_gltf_text_file(tmp_path):
     )
 
 
-def foreign_glb(path, *, with_animation=True, cubic=False, two_meshes=False, skinned=False):
+def foreign_glb(path, *, with_animation=True, cubic=False, two_meshes=False, second_node=False):
     """A glTF as another tool would write it: a triangle, two morph targets, a weights animation
-    (``skinned``: also a skin of one joint, and a rotation animation of that joint)."""
+    (``two_meshes``: a second mesh, shown by a second node ``Other`` at x = 5 with ``second_node``)."""
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
     T = np.array([[[0, 0, 1], [0, 0, 0], [0, 0, 0]], [[0, 0, 0], [0, 0, 2], [0, 0, 0]]], np.float32)
     idx = np.array([0, 1, 2], np.uint16)
@@ -204,24 +205,13 @@ def foreign_glb(path, *, with_animation=True, cubic=False, two_meshes=False, ski
                 ],
             )
         ]
-    nodes, skins = [g.Node(mesh=0)], []
-    if skinned:  # a joint node, its skin, and an animation turning it (times reused as keys)
-        nodes = [g.Node(mesh=0, skin=0), g.Node(name="joint")]
-        skins = [g.Skin(joints=[1])]
-        anims = anims + [
-            g.Animation(
-                name="Wag",
-                samplers=[g.AnimationSampler(input=4, output=5)],
-                channels=[
-                    g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=1, path="rotation"))
-                ],
-            )
-        ]
+    nodes = [g.Node(mesh=0)]
+    if second_node:
+        nodes.append(g.Node(name="Other", mesh=1, translation=[5, 0, 0]))
     doc = g.GLTF2(
         scene=0,
-        scenes=[g.Scene(nodes=[0])],
+        scenes=[g.Scene(nodes=list(range(len(nodes))))],
         nodes=nodes,
-        skins=skins,
         meshes=meshes,
         accessors=acc,
         bufferViews=views,
@@ -249,27 +239,134 @@ def test_foreign_without_animation_and_several_meshes(tmp_path):
     raw = read_raw(tmp_path / "s.glb")
     np.testing.assert_allclose(raw.frames, np.stack([V, V + T[0], V + T[1]]), atol=1e-7)
     assert any("no weights animation" in n for n in raw.notices)
-    foreign_glb(tmp_path / "two.glb", two_meshes=True)
-    with pytest.raises(SequenceError, match=r"2 meshes \(Tri, Other\); pick one with --prim NAME"):
-        read_raw(tmp_path / "two.glb")
+    # a second mesh no node shows is not read; a second node makes it a second object
+    foreign_glb(tmp_path / "lib.glb", two_meshes=True)
+    assert read_raw(tmp_path / "lib.glb").frames.shape == (3, 3, 3)
+    foreign_glb(tmp_path / "two.glb", two_meshes=True, second_node=True)
+    raw = read_raw(tmp_path / "two.glb")
+    assert raw.frames.shape == (3, 6, 3)
+    assert [st for st in raw.surface.statements if st[1] == "o"] == [(0, "o", "Tri"), (1, "o", "Other")]
+    np.testing.assert_allclose(raw.frames[:, 3:], np.repeat(V[None] + [5, 0, 0], 3, axis=0), atol=1e-6)
     assert read_raw(tmp_path / "two.glb", prim="Tri").frames.shape == (3, 3, 3)
-    with pytest.raises(SequenceError, match="no mesh named Nope"):
+    assert read_raw(tmp_path / "two.glb", prim="Other").frames.shape == (1, 3, 3)  # by node name: static
+    with pytest.raises(SequenceError, match=r"no node or mesh named Nope \(objects: Tri, Other\)"):
         read_raw(tmp_path / "two.glb", prim="Nope")
 
 
-def test_skinned_mesh_is_read_in_bind_pose_with_one_warning(tmp_path):
-    """A skinned, node-animated glTF (what Blender exports for an armature) is not silently static."""
-    V, T = foreign_glb(tmp_path / "k.glb", skinned=True)
-    with pytest.warns(DroppedDataWarning) as got:
-        raw = read_raw(tmp_path / "k.glb")
-    msgs = [str(w.message) for w in got if issubclass(w.category, DroppedDataWarning)]
-    assert len(msgs) == 1
-    assert msgs[0].startswith("k.glb: skinning (1 joints) and node animation ('Wag') not applied")
-    assert raw.frames.shape == (3, 3, 3)  # the morph targets still play
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", DroppedDataWarning)
-        foreign_glb(tmp_path / "plain.glb")
-        read_raw(tmp_path / "plain.glb")
+def rotation_z(deg):
+    a = np.radians(deg) / 2
+    return np.stack([np.zeros_like(a), np.zeros_like(a), np.sin(a), np.cos(a)], axis=-1)
+
+
+def rig_glb(path, interpolation="LINEAR"):
+    """A skinned bar (two joints: the second a child of the first, 1 unit along x, turning about z)
+    under a translated root node, its root also moved by a translation channel; keys at 0, 0.5, 1 s.
+
+    Returns ``(rest (4, 3), weight of each joint per vertex (4, 2), key times, joint-2 angles at the
+    keys (deg), root translations at the keys)``.
+    """
+    g = pygltflib
+    rest = np.array([[0, 0, 0], [0.5, 0, 0], [1.5, 0, 0], [2, 0, 0]], np.float32)
+    joints = np.array([[0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]], np.uint8)
+    weights = np.array([[1, 0, 0, 0], [0.5, 0.5, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]], np.float32)
+    ibm = np.stack([np.eye(4), np.eye(4)]).astype(np.float32)
+    ibm[1, 3, 0] = -1.0  # column-major: the inverse of "translate by x = 1" (joint 2's bind pose)
+    idx = np.array([0, 1, 1, 0, 1, 2, 2, 1, 3], np.uint16)  # degenerate on purpose: 3 "triangles"
+    times = np.array([0.0, 0.5, 1.0], np.float32)
+    angles = np.array([0.0, 90.0, 45.0])
+    q = rotation_z(angles).astype(np.float32)
+    tr = np.array([[0, 0, 0], [0, 1, 0], [0, 1, 2]], np.float32)
+    if interpolation == "CUBICSPLINE":  # zero tangents: in-tangent, value, out-tangent per key
+        q = np.stack([np.zeros_like(q), q, np.zeros_like(q)], axis=1).reshape(-1, 4)
+        tr = np.stack([np.zeros_like(tr), tr, np.zeros_like(tr)], axis=1).reshape(-1, 3)
+    parts = [rest.tobytes(), joints.tobytes(), weights.tobytes(), ibm.tobytes(), idx.tobytes() + b"\0\0",
+             times.tobytes(), q.tobytes(), tr.tobytes()]
+    offs = np.concatenate([[0], np.cumsum([len(x) for x in parts])]).tolist()
+    views = [g.BufferView(buffer=0, byteOffset=offs[i], byteLength=len(parts[i])) for i in range(len(parts))]
+    acc = [
+        g.Accessor(bufferView=0, componentType=5126, count=4, type="VEC3", min=[0, 0, 0], max=[2, 0, 0]),
+        g.Accessor(bufferView=1, componentType=5121, count=4, type="VEC4"),
+        g.Accessor(bufferView=2, componentType=5126, count=4, type="VEC4"),
+        g.Accessor(bufferView=3, componentType=5126, count=2, type="MAT4"),
+        g.Accessor(bufferView=4, componentType=5123, count=9, type="SCALAR"),
+        g.Accessor(bufferView=5, componentType=5126, count=3, type="SCALAR", min=[0], max=[1]),
+        g.Accessor(bufferView=6, componentType=5126, count=len(q), type="VEC4"),
+        g.Accessor(bufferView=7, componentType=5126, count=len(tr), type="VEC3"),
+    ]
+    prim = g.Primitive(attributes=g.Attributes(POSITION=0, JOINTS_0=1, WEIGHTS_0=2), indices=4)
+    nodes = [g.Node(name="Top", children=[1], translation=[10, 0, 0]),
+             g.Node(name="Root", children=[2, 4], translation=[7, 7, 7]),  # replaced by its channel
+             g.Node(name="J1", children=[3]), g.Node(name="J2", translation=[1, 0, 0]),
+             g.Node(name="Bar", mesh=0, skin=0, translation=[100, 0, 0])]  # ignored: skinned
+    anim = g.Animation(name="Bend", samplers=[
+        g.AnimationSampler(input=5, output=6, interpolation=interpolation),
+        g.AnimationSampler(input=5, output=7, interpolation=interpolation)], channels=[
+        g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=3, path="rotation")),
+        g.AnimationChannel(sampler=1, target=g.AnimationChannelTarget(node=1, path="translation"))])
+    doc = g.GLTF2(scene=0, scenes=[g.Scene(nodes=[0])], nodes=nodes,
+                  skins=[g.Skin(joints=[2, 3], inverseBindMatrices=3, name="Arm")],
+                  meshes=[g.Mesh(name="BarMesh", primitives=[prim])], accessors=acc, bufferViews=views,
+                  buffers=[g.Buffer(byteLength=offs[-1])], animations=[anim])
+    doc.set_binary_blob(b"".join(parts))
+    doc.save(str(path))
+    per_joint = np.zeros((4, 2))
+    np.add.at(per_joint, (np.repeat(np.arange(4), 4), joints.ravel()), weights.ravel())
+    return rest.astype(float), per_joint, times.astype(float), angles, tr.astype(float)
+
+
+def skinned_by_hand(rest, weights, angle, root):
+    """The bar at one time: vertex = sum_j w_j world_j inv(bind_j) rest, by plain trigonometry."""
+    a = np.radians(angle)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    j1 = rest  # joint 1 at the origin, never turned
+    j2 = (rest - [1, 0, 0]) @ rot.T + [1, 0, 0]
+    return weights[:, :1] * j1 + weights[:, 1:2] * j2 + [10, 0, 0] + root
+
+
+@pytest.mark.parametrize("interpolation", ["LINEAR", "STEP", "CUBICSPLINE"])
+def test_skinned_and_node_animated_glb(tmp_path, interpolation):
+    """Skins, node animation over the hierarchy, world space, each interpolation; the skinned node's
+    own transform is not applied (the specification's rule)."""
+    rest, w, times, angles, tr = rig_glb(tmp_path / "rig.glb", interpolation)
+    raw = read_raw(tmp_path / "rig.glb")
+    assert raw.frames.shape == (3, 4, 3)  # keys every 0.5 s: sparse, so the frames are the keys
+    roots = tr[1::3] if interpolation == "CUBICSPLINE" else tr
+    for k in range(3):
+        np.testing.assert_allclose(raw.frames[k], skinned_by_hand(rest, w, angles[k], roots[k]), atol=1e-6)
+    assert raw.surface.extras["fps"] == 2.0
+    (notice,) = raw.notices
+    assert notice == ("rig.glb: evaluated 1 object (Bar); skin Arm (2 joints); node rotation/translation "
+                      "animation (Bend) in world space: 3 frames at 2 fps")
+
+
+def test_samplers_between_keys():
+    """What a player shows between keys: slerp for rotations (not a normalized lerp), STEP holds,
+    CUBICSPLINE is the Hermite spline with tangents scaled by the key interval, ends are held."""
+    from meshlab_motion.exchange import gltf_scene
+
+    q = rotation_z(np.array([0.0, 90.0]))
+    mid = gltf_scene.sample([0, 1], q, "LINEAR", [0.25], rotation=True)
+    np.testing.assert_allclose(mid, rotation_z(np.array([22.5])), atol=1e-12)
+    np.testing.assert_allclose(gltf_scene.sample([0, 1], q, "STEP", [0.99, 1.0]), q, atol=1e-12)
+    cubic = np.array([[0.0], [0.0], [2.0], [2.0], [1.0], [0.0]])  # in, value, out per key
+    # p(1/2) = h00 * 0 + h10 * dt * 2 + h01 * 1 + h11 * dt * 2, dt = 2: 0.125*4 + 0.5 - 0.125*4
+    np.testing.assert_allclose(gltf_scene.sample([0, 2], cubic, "CUBICSPLINE", [1.0]), [[0.5]])
+    np.testing.assert_allclose(gltf_scene.sample([0, 1], q, "LINEAR", [-1.0, 2.0], rotation=True), q)
+    with pytest.raises(SequenceError, match="4 values"):
+        gltf_scene.sample([0, 1], cubic[:4], "CUBICSPLINE", [0.5])
+
+
+def test_dense_keys_are_frames_on_their_grid():
+    from meshlab_motion.exchange.gltf_scene import frame_times
+
+    t, fps = frame_times([np.arange(1, 13) / 24, np.array([1, 12]) / 24])  # LINEAR 12 keys, STEP 2
+    np.testing.assert_allclose(t, np.arange(1, 13) / 24)
+    assert fps == 24.0
+    t, fps = frame_times([np.array([1, 2, 12], np.float32) / np.float32(24)])  # a gap: filled
+    assert t.size == 12 and fps == 24.0
+    t, fps = frame_times([np.array([0.0, 0.3, 1.0])])  # irregular: the keys
+    np.testing.assert_allclose(t, [0.0, 0.3, 1.0])
+    assert fps is None
 
 
 def seam_glb(path):

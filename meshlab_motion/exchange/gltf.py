@@ -33,21 +33,28 @@ Reading
 from __future__ import annotations
 
 import base64
+import dataclasses
 import re
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
-from ..sequence import Surface, fan_triangulate, polygons_from_fan, recompute_normals
+from ..sequence import Surface, fan_triangulate, frame_normals, polygons_from_fan
 from .atomic import atomic_write_bytes
+from .gltf_scene import frame_times, sample, skin_points, transform_normals, trs_matrices, world_matrices
+from .materials import material
 from .onefile import (
+    ObjectPart,
     check_output_file,
     chosen_samples,
+    combine_parts,
     fps_and_start,
+    linear_colors,
     names_from_file,
     normals_move,
     require,
+    split_objects,
     warn_dropped,
 )
 
@@ -95,6 +102,8 @@ def _accessor(gltf, bufs: _Buffers, index: int) -> np.ndarray:
     """Accessor ``index`` as a ``(count, ncomp)`` array (floats for normalized integers), sparse applied."""
     where = f"{bufs.path.name}: accessor {index}"
     try:
+        if index < 0:
+            raise IndexError
         acc = gltf.accessors[index]
         dtype = np.dtype(_DTYPES[acc.componentType]).newbyteorder("<")
         ncomp = _NCOMP[acc.type]
@@ -142,45 +151,6 @@ def _accessor(gltf, bufs: _Buffers, index: int) -> np.ndarray:
     return out.astype(np.float64) if out.dtype.kind == "f" else out.astype(np.int64)
 
 
-def _pick_mesh(gltf, path: Path, prim) -> int:
-    meshes = gltf.meshes or []
-    if not meshes:
-        raise SequenceError(f"{path.name}: no mesh in the file")
-    names = [m.name or f"#{i}" for i, m in enumerate(meshes)]
-    if prim is not None:
-        key = str(prim).lstrip("/")
-        if key in names:
-            return names.index(key)
-        if key.lstrip("#").isdigit() and int(key.lstrip("#")) < len(meshes):
-            return int(key.lstrip("#"))
-        raise SequenceError(f"{path.name}: no mesh named {prim} (meshes: {', '.join(names)})")
-    if len(meshes) > 1:
-        raise SequenceError(
-            f"{path.name}: {len(meshes)} meshes ({', '.join(names[:8])}); pick one with --prim NAME (prim=)"
-        )
-    return 0
-
-
-def _weights_track(gltf, bufs, mesh_index: int, n_targets: int, path: Path):
-    """``(times (K,), weights (K, T))`` of the animation driving the mesh's node weights, or ``None``."""
-    nodes = [i for i, n in enumerate(gltf.nodes or []) if n.mesh == mesh_index]
-    for anim in gltf.animations or []:
-        for ch in anim.channels:
-            if ch.target.path == "weights" and ch.target.node in nodes:
-                s = anim.samplers[ch.sampler]
-                times = _accessor(gltf, bufs, s.input).ravel().astype(np.float64)
-                w = _accessor(gltf, bufs, s.output).ravel().astype(np.float64)
-                per = 3 if s.interpolation == "CUBICSPLINE" else 1
-                if w.size != times.size * n_targets * per:
-                    raise SequenceError(
-                        f"{path.name}: weights animation has {w.size} values for {times.size} keys and "
-                        f"{n_targets} morph targets"
-                    )
-                w = w.reshape(times.size, per, n_targets)[:, per // 2]
-                return times, w, anim.name
-    return None
-
-
 def _shared_across_copies(frames: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(values (V', D), index (N,))``: one entry for glTF vertices that coincide in every frame and
     carry equal values.
@@ -199,26 +169,301 @@ def _shared_across_copies(frames: np.ndarray, values: np.ndarray) -> tuple[np.nd
     return values[first[order]], rank[inverse.ravel()]
 
 
-def _unapplied_motion(gltf, mesh_index: int) -> list[str]:
-    """What moves the mesh that this reader does not apply: its skin, node (TRS) animations."""
-    nodes = [n for n in gltf.nodes or [] if n.mesh == mesh_index]
-    out = []
-    skins = {n.skin for n in nodes if n.skin is not None}
-    if skins:
-        joints = sum(len(gltf.skins[s].joints or []) for s in skins if s < len(gltf.skins or []))
-        out.append(f"skinning ({joints} joints)")
-    moving = [
-        a for a in gltf.animations or []
-        if any(ch.target.path in ("translation", "rotation", "scale") for ch in a.channels)
-    ]
-    if moving:
-        names = ", ".join(repr(a.name or f"#{i}") for i, a in enumerate(moving[:3]))
-        out.append(f"node animation ({names})")
+def _node_name(gltf, i: int) -> str:
+    n = gltf.nodes[i]
+    if n.name:
+        return str(n.name)
+    m = gltf.meshes[n.mesh] if n.mesh is not None and n.mesh < len(gltf.meshes or []) else None
+    return str(m.name) if m is not None and m.name else f"node{i}"
+
+
+def _scene_nodes(gltf, path: Path) -> tuple[np.ndarray, list[int]]:
+    """``(parents (n_nodes,), nodes of the displayed scene in depth-first order)``."""
+    nodes = gltf.nodes or []
+    parents = np.full(len(nodes), -1, dtype=np.int64)
+    for i, n in enumerate(nodes):
+        for c in n.children or []:
+            if not isinstance(c, int) or not 0 <= c < len(nodes):
+                raise SequenceError(f"{path.name}: node {i} has a child {c} that is not a node")
+            if parents[c] >= 0 or c == i:
+                raise SequenceError(f"{path.name}: node {c} has two parents (the node tree is not a tree)")
+            parents[c] = i
+    scenes = gltf.scenes or []
+    if scenes:
+        s = gltf.scene if isinstance(gltf.scene, int) and 0 <= gltf.scene < len(scenes) else 0
+        roots = list(scenes[s].nodes or [])
+    else:
+        roots = [i for i in range(len(nodes)) if parents[i] < 0]
+    order, seen, stack = [], set(), list(reversed(roots))
+    while stack:  # nodes, not vertices
+        i = stack.pop()
+        if not isinstance(i, int) or not 0 <= i < len(nodes):
+            raise SequenceError(f"{path.name}: scene node {i} is not a node")
+        if i in seen:
+            raise SequenceError(f"{path.name}: node {i} appears twice in the scene (a cycle)")
+        seen.add(i)
+        order.append(i)
+        stack.extend(reversed(nodes[i].children or []))
+    return parents, order
+
+
+def _instances(gltf, order, path: Path, prim) -> list[int]:
+    """The nodes with a mesh that are read (``prim``: a node name, a mesh name or ``#mesh index``)."""
+    nodes = gltf.nodes or []
+    inst = [i for i in order if nodes[i].mesh is not None]
+    for i in inst:
+        if not 0 <= nodes[i].mesh < len(gltf.meshes or []):
+            raise SequenceError(f"{path.name}: node {i} refers to mesh {nodes[i].mesh}, which does not exist")
+    if not inst:
+        if gltf.meshes:  # meshes no node shows (a library file): read them as they are
+            return [-1 - m for m in range(len(gltf.meshes))][: 1 if prim is None else None]
+        raise SequenceError(f"{path.name}: no mesh in the file")
+    if prim is None:
+        return inst
+    key = str(prim).lstrip("/")
+    picked = [i for i in inst if _node_name(gltf, i) == key]
+    if not picked:
+        picked = [i for i in inst if (gltf.meshes[nodes[i].mesh].name or "") == key]
+    if not picked and key.lstrip("#").isdigit():
+        m = int(key.lstrip("#"))
+        picked = [i for i in inst if nodes[i].mesh == m]
+    if not picked:
+        shown = ", ".join(dict.fromkeys(_node_name(gltf, i) for i in inst))
+        raise SequenceError(f"{path.name}: no node or mesh named {prim} (objects: {shown})")
+    return picked
+
+
+_TRS = {"translation": 3, "rotation": 4, "scale": 3}
+
+
+def _tracks(gltf, bufs, path: Path):
+    """``({(node, path): (times, values, interpolation)}, animation names, notes)`` of every channel."""
+    tracks, names, notes = {}, [], []
+    for ai, anim in enumerate(gltf.animations or []):
+        aname = anim.name or f"animation{ai}"
+        for ch in anim.channels or []:
+            tgt = ch.target
+            if tgt is None or tgt.node is None or tgt.path not in (*_TRS, "weights"):
+                notes.append(f"channel of {aname!r} targeting {getattr(tgt, 'path', None)!r}")
+                continue
+            key = (int(tgt.node), tgt.path)
+            if key in tracks:
+                notes.append(f"{aname!r} animates {tgt.path} of node {tgt.node} again (the first is used)")
+                continue
+            try:
+                s = anim.samplers[ch.sampler]
+            except (IndexError, TypeError):
+                raise SequenceError(f"{path.name}: animation {aname!r} names sampler {ch.sampler}") from None
+            times = _accessor(gltf, bufs, s.input).ravel().astype(np.float64)
+            values = _accessor(gltf, bufs, s.output).astype(np.float64)
+            tracks[key] = (times, values, s.interpolation or "LINEAR", aname)
+            if aname not in names:
+                names.append(aname)
+    return tracks, names, notes
+
+
+def _local_matrices(gltf, tracks, t: np.ndarray, path: Path) -> np.ndarray:
+    """Every node's local matrix at times ``t``: ``(n_nodes, K, 4, 4)``."""
+    nodes = gltf.nodes or []
+    K = t.size
+    out = np.empty((len(nodes), K, 4, 4))
+    for i, n in enumerate(nodes):  # nodes, not vertices
+        if n.matrix is not None and not any((i, p) in tracks for p in _TRS):
+            m = np.asarray(n.matrix, dtype=np.float64)
+            if m.size != 16:
+                raise SequenceError(f"{path.name}: node {i} has a matrix of {m.size} values")
+            out[i] = m.reshape(4, 4).T  # column-major
+            continue
+        trs = {
+            "translation": np.asarray(n.translation if n.translation is not None else [0, 0, 0], float),
+            "rotation": np.asarray(n.rotation if n.rotation is not None else [0, 0, 0, 1], float),
+            "scale": np.asarray(n.scale if n.scale is not None else [1, 1, 1], float),
+        }
+        vals = {}
+        for p, width in _TRS.items():
+            if (i, p) in tracks:
+                times, values, interp, aname = tracks[(i, p)]
+                try:
+                    vals[p] = sample(times, values.reshape(-1, width), interp, t, rotation=p == "rotation")
+                except (SequenceError, ValueError) as exc:
+                    raise SequenceError(f"{path.name}: animation {aname!r}, node {i} {p}: {exc}") from None
+            else:
+                vals[p] = np.broadcast_to(trs[p], (K, width))
+        out[i] = trs_matrices(vals["translation"], vals["rotation"], vals["scale"])
     return out
 
 
+def _mesh_data(gltf, bufs, mi: int, path: Path) -> dict:
+    """One mesh's triangle primitives on one vertex set: positions, morph targets, triangles,
+    attributes, skin influences, and what is not kept (``lost``)."""
+    mesh = gltf.meshes[mi]
+    label = mesh.name or f"#{mi}"
+    lost = []
+    prims = []
+    for p in mesh.primitives or []:
+        mode = p.mode if p.mode is not None else 4
+        if mode in (4, 5, 6):
+            prims.append(p)
+        else:
+            lost.append(f"{'points' if mode == 0 else 'lines'} of mesh {label}")
+    if not prims:
+        raise SequenceError(f"{path.name}: mesh {label} has no triangle primitive")
+    n_targets = len(prims[0].targets or [])
+    if any(len(p.targets or []) != n_targets for p in prims):
+        raise SequenceError(f"{path.name}: primitives of mesh {label} have different morph target counts")
+    pos_ids = list(dict.fromkeys(p.attributes.POSITION for p in prims))
+    if None in pos_ids:
+        raise SequenceError(f"{path.name}: a primitive of mesh {label} has no POSITION")
+    base_parts, offsets, off = [], {}, 0
+    for a in pos_ids:
+        v = _accessor(gltf, bufs, a)
+        offsets[a] = off
+        off += v.shape[0]
+        base_parts.append(v)
+    base = np.concatenate(base_parts)
+    first_prim = {p.attributes.POSITION: p for p in reversed(prims)}
+
+    def target(name: str):
+        out = None
+        for a, p in first_prim.items():
+            for j, t in enumerate(p.targets or []):
+                tp = t.get(name) if isinstance(t, dict) else getattr(t, name, None)
+                if tp is not None:
+                    if out is None:
+                        out = np.zeros((n_targets, base.shape[0], 3))
+                    d = _accessor(gltf, bufs, tp)
+                    out[j, offsets[a] : offsets[a] + d.shape[0]] = d[:, :3]
+        return out
+
+    targets = target("POSITION")
+    if targets is None:
+        targets = np.zeros((n_targets, base.shape[0], 3))
+    tri_parts, tri_prim = [], []
+    for k, p in enumerate(prims):
+        n = _accessor(gltf, bufs, p.attributes.POSITION).shape[0]
+        idx = np.arange(n) if p.indices is None else _accessor(gltf, bufs, p.indices).ravel().astype(np.int64)
+        mode = p.mode if p.mode is not None else 4
+        if mode == 5 and idx.size >= 3:  # strip: (i, i+1, i+2), every other one turned round
+            i = np.arange(idx.size - 2)
+            t = np.stack([idx[i], idx[i + 1 + (i % 2)], idx[i + 2 - (i % 2)]], axis=1)
+        elif mode == 6 and idx.size >= 3:  # fan
+            i = np.arange(1, idx.size - 1)
+            t = np.stack([np.full(i.size, idx[0]), idx[i], idx[i + 1]], axis=1)
+        elif mode == 4:
+            if idx.size % 3:
+                raise SequenceError(f"{path.name}: primitive {k} of mesh {label} has {idx.size} indices, "
+                                    "not a multiple of 3")
+            t = idx.reshape(-1, 3)
+        else:
+            t = np.zeros((0, 3), dtype=np.int64)
+        t = t + offsets[p.attributes.POSITION]
+        if t.size and (t.min() < 0 or t.max() >= base.shape[0]):
+            raise SequenceError(
+                f"{path.name}: primitive {k} of mesh {label} indexes vertex {int(t.max()) + 1} "
+                f"of {base.shape[0]}"
+            )
+        tri_parts.append(t)
+        tri_prim.append(np.full(t.shape[0], k))
+
+    def vertex_attribute(name: str, width: int | None = None):
+        parts = []
+        for a in pos_ids:
+            ids = {getattr(p.attributes, name, None) for p in prims if p.attributes.POSITION == a}
+            if len(ids) != 1 or None in ids:
+                return None
+            v = _accessor(gltf, bufs, ids.pop())
+            if v.shape[0] != base_parts[pos_ids.index(a)].shape[0]:
+                return None
+            parts.append(v if width is None else v[:, :width])
+        return np.concatenate(parts)
+
+    data = {"label": label, "base": base, "targets": targets, "normal_targets": target("NORMAL"),
+            "tris": np.concatenate(tri_parts), "tri_prim": np.concatenate(tri_prim), "prims": prims,
+            "lost": lost, "n_targets": n_targets}
+    uv = vertex_attribute("TEXCOORD_0", 2)
+    data["uv"] = None if uv is None else uv * [1.0, -1.0] + [0.0, 1.0]
+    if uv is None and any(p.attributes.TEXCOORD_0 is not None for p in prims):
+        lost.append(f"TEXCOORD_0 of mesh {label} (not on every vertex set)")
+    data["normal"] = vertex_attribute("NORMAL", 3)
+    colors, kept = [], None
+    for name in ("COLOR_0", "COLOR_1", "COLOR_2", "COLOR_3"):
+        c = vertex_attribute(name)
+        if c is None:
+            continue
+        c = c if c.shape[1] == 4 else np.concatenate([c[:, :3], np.ones((c.shape[0], 1))], axis=1)
+        if np.all(c == 1.0):  # constant white: what a missing colour means anyway
+            continue
+        if kept is None:
+            kept = c
+        else:
+            colors.append(name)
+    data["color"] = kept
+    if colors:
+        lost.append(f"{', '.join(colors)} of mesh {label} (one colour set is kept)")
+    j, w = [], []
+    for k in range(8):
+        jk, wk = vertex_attribute(f"JOINTS_{k}"), vertex_attribute(f"WEIGHTS_{k}")
+        if jk is None or wk is None:
+            break
+        j.append(jk.astype(np.int64))
+        w.append(wk.astype(np.float64))
+    data["joints"] = np.concatenate(j, axis=1) if j else None
+    data["weights"] = np.concatenate(w, axis=1) if w else None
+    extra = sorted({a for p in prims for a, v in vars(p.attributes).items() if v is not None and (
+        a.startswith("_") or a.startswith("TEXCOORD_") and a != "TEXCOORD_0" or a == "TANGENT")})
+    if extra:
+        lost.append(f"{', '.join(extra)} of mesh {label}")
+    return data
+
+
+def _materials_of(gltf, lost: list) -> list[dict | None]:
+    """Per glTF material, its description (``materials.material``); texture references kept by URI, or
+    by image name for images embedded in the file (whose pixels are named in ``lost``)."""
+    out, embedded, other_tex = [], [], set()
+    for i, m in enumerate(gltf.materials or []):
+        pbr = m.pbrMetallicRoughness
+        bc = (pbr.baseColorFactor if pbr is not None and pbr.baseColorFactor is not None else [1, 1, 1, 1])
+        tex = None
+        if pbr is not None and pbr.baseColorTexture is not None:
+            tex = _texture_ref(gltf, pbr.baseColorTexture.index, embedded)
+        for what, info in (("normal", m.normalTexture), ("occlusion", m.occlusionTexture),
+                           ("emissive", m.emissiveTexture),
+                           ("metallic-roughness", pbr.metallicRoughnessTexture if pbr is not None else None)):
+            if info is not None:
+                other_tex.add(what)
+        out.append(material(
+            m.name or f"material{i}", bc,
+            metallic=pbr.metallicFactor if pbr is not None and pbr.metallicFactor is not None else 1.0,
+            roughness=pbr.roughnessFactor if pbr is not None and pbr.roughnessFactor is not None else 1.0,
+            emissive=m.emissiveFactor or [0, 0, 0], base_color_texture=tex,
+        ))
+    if embedded:
+        lost.append(f"the pixels of embedded texture images ({', '.join(dict.fromkeys(embedded))}: "
+                    "referenced by name)")
+    if other_tex:
+        lost.append(f"{', '.join(sorted(other_tex))} textures")
+    return out
+
+
+def _texture_ref(gltf, index, embedded: list) -> str | None:
+    try:
+        src = gltf.textures[index].source
+        img = gltf.images[src]
+    except (IndexError, TypeError, AttributeError):
+        return None
+    uri = img.uri
+    if uri and not uri.startswith("data:"):
+        from urllib.parse import unquote
+
+        return unquote(uri)
+    ext = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp"}.get(img.mimeType or "", "")
+    name = (img.name or f"image{src}") + ext
+    embedded.append(name)
+    return name
+
+
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read a glTF morph-target animation into a ``load.RawSequence`` (see the module docstring)."""
+    """Read a glTF scene into a ``load.RawSequence`` (see the module docstring)."""
     from .load import RawSequence
 
     if options:
@@ -231,191 +476,227 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     if gltf is None:
         raise SequenceError(f"{path.name}: cannot read as glTF")
     bufs = _Buffers(gltf, path)
-    mi = _pick_mesh(gltf, path, prim)
-    mesh = gltf.meshes[mi]
-    prims = [p for p in mesh.primitives if (p.mode if p.mode is not None else 4) == 4]
-    if not prims:
-        raise SequenceError(f"{path.name}: mesh {mesh.name or mi} has no triangle primitive")
-    if len(prims) < len(mesh.primitives):
-        raise SequenceError(
-            f"{path.name}: mesh {mesh.name or mi} has points/lines primitives (not triangles)"
-        )
-    n_targets = len(prims[0].targets or [])
-    if any(len(p.targets or []) != n_targets for p in prims):
-        raise SequenceError(
-            f"{path.name}: primitives of mesh {mesh.name or mi} have different morph target counts"
-        )
-    # one vertex set per distinct POSITION accessor, concatenated
-    pos_ids = list(dict.fromkeys(p.attributes.POSITION for p in prims))
-    if None in pos_ids:
-        raise SequenceError(f"{path.name}: a primitive has no POSITION")
-    base_parts, offsets, off = [], {}, 0
-    for a in pos_ids:
-        v = _accessor(gltf, bufs, a)
-        offsets[a] = off
-        off += v.shape[0]
-        base_parts.append(v)
-    base = np.concatenate(base_parts)
-    targets = np.zeros((n_targets, base.shape[0], 3))
-    first_prim = {p.attributes.POSITION: p for p in reversed(prims)}
-    for a, p in first_prim.items():
-        for j, t in enumerate(p.targets or []):
-            tp = t.POSITION if not isinstance(t, dict) else t.get("POSITION")
-            if tp is not None:
-                d = _accessor(gltf, bufs, tp)
-                targets[j, offsets[a] : offsets[a] + d.shape[0]] = d
-    tri_parts, tri_prim = [], []
-    for k, p in enumerate(prims):
-        n = _accessor(gltf, bufs, p.attributes.POSITION).shape[0] if p.indices is None else None
-        idx = np.arange(n) if p.indices is None else _accessor(gltf, bufs, p.indices).ravel()
-        if idx.size % 3:
-            raise SequenceError(f"{path.name}: primitive {k} has {idx.size} indices, not a multiple of 3")
-        idx = idx.astype(np.int64) + offsets[p.attributes.POSITION]
-        if idx.size and idx.max() >= base.shape[0]:
-            raise SequenceError(
-                f"{path.name}: primitive {k} indexes vertex {int(idx.max()) + 1} of {base.shape[0]}"
-            )
-        tri_parts.append(idx.reshape(-1, 3))
-        tri_prim.append(np.full(idx.size // 3, k))
-    tris = np.concatenate(tri_parts)
-    tri_prim = np.concatenate(tri_prim)
-    track = _weights_track(gltf, bufs, mi, n_targets, path)
-    notices = []
-    unapplied = _unapplied_motion(gltf, mi)
-    if unapplied:
-        warn_dropped(
-            f"{path.name}: {' and '.join(unapplied)} not applied: mesh {mesh.name or mi} is read in its "
-            "own space and bind pose, morph targets only; export the deformation as shape keys / morph "
-            "targets, USD, Alembic or a point cache to read it"
-        )
-    if track is not None:
-        times, weights, anim_name = track
-        order = np.argsort(times, kind="stable")
-        times, weights = times[order], weights[order]
-    else:
-        weights = np.vstack([np.zeros((1, n_targets)), np.eye(n_targets)])
-        times, anim_name = None, None
-        if n_targets:
-            notices.append(f"{path.name}: no weights animation; frames are the base and each morph target")
-    chosen = chosen_samples(path, weights.shape[0], frames)
-    out = base[None] + np.einsum("kt,tnd->knd", weights[chosen], targets)
+    parents, order = _scene_nodes(gltf, path)
+    inst = _instances(gltf, order, path, prim)
+    nodes = gltf.nodes or []
+    tracks, anim_names, notes = _tracks(gltf, bufs, path)
+    mesh_of = {i: (nodes[i].mesh if i >= 0 else -1 - i) for i in inst}
+    cache = {m: _mesh_data(gltf, bufs, m, path) for m in dict.fromkeys(mesh_of.values())}
+    # the nodes whose motion reaches the meshes read: their ancestors, and their skins' joints' ones
+    relevant = set()
 
-    ours = (mesh.extras or {}).get(EXTRAS_KEY) if isinstance(mesh.extras, dict) else None
+    def up(i):
+        while i >= 0 and i not in relevant:
+            relevant.add(i)
+            i = int(parents[i])
 
-    def vertex_attribute(name: str, width: int):
-        """Attribute ``name`` over the concatenated vertex sets (``None`` unless every set has it)."""
-        parts = []
-        for a in pos_ids:
-            ids = {getattr(p.attributes, name) for p in prims if p.attributes.POSITION == a}
-            if len(ids) != 1 or None in ids:
-                return None
-            v = _accessor(gltf, bufs, ids.pop())
-            if v.shape[0] != base_parts[pos_ids.index(a)].shape[0]:
-                return None
-            parts.append(v[:, :width])
-        return np.concatenate(parts)
-
-    uv = vertex_attribute("TEXCOORD_0", 2)
-    if uv is not None:
-        uv = uv * [1.0, -1.0] + [0.0, 1.0]
-    nrm = vertex_attribute("NORMAL", 3)
-    col = vertex_attribute("COLOR_0", 4)
-    if uv is None and any(p.attributes.TEXCOORD_0 is not None for p in prims):
-        notices.append(f"{path.name}: TEXCOORD_0 not on every vertex set: UVs not carried")
-    mat_names = [
-        (gltf.materials[p.material].name or f"material_{p.material}") if p.material is not None else None
-        for p in prims
-    ]
+    skins = {}
+    for i in inst:
+        if i < 0:
+            continue
+        up(i)
+        s = nodes[i].skin
+        if s is not None:
+            if not 0 <= s < len(gltf.skins or []):
+                raise SequenceError(f"{path.name}: node {i} refers to skin {s}, which does not exist")
+            for j in gltf.skins[s].joints or []:
+                if not 0 <= j < len(nodes):
+                    raise SequenceError(f"{path.name}: skin {s} names joint {j}, which is not a node")
+                up(j)
+            skins[i] = s
+    used = {k: v for k, v in tracks.items() if (k[1] != "weights" and k[0] in relevant) or
+            (k[1] == "weights" and k[0] in inst)}
+    times, fps = frame_times([v[0] for v in used.values()])
+    morph_frames = False
+    if times.size == 0:
+        n_t = sum(cache[mesh_of[i]]["n_targets"] for i in inst)
+        morph_frames = len(inst) == 1 and n_t > 0 and not tracks  # a morph library: base and targets
+        times = np.arange(1 + n_t, dtype=np.float64) if morph_frames else np.zeros(1)
+    elif fps is None and times.size > 1:
+        fps = float(np.round(1.0 / np.median(np.diff(times)), 3))
+    chosen = chosen_samples(path, times.size, frames)
+    t = times[chosen]
+    world = world_matrices(parents, _local_matrices(gltf, used, t, path)) if nodes else None
+    lost = [x for m in cache.values() for x in m["lost"]]
+    mats = _materials_of(gltf, lost)
+    evaluated, skin_notes, n_morph = [], [], 0
+    for i in inst:
+        d = cache[mesh_of[i]]
+        nt = d["n_targets"]
+        if morph_frames:
+            W = np.vstack([np.zeros((1, nt)), np.eye(nt)])[chosen]
+        elif i >= 0 and (i, "weights") in used:
+            tm, vals, interp, aname = used[(i, "weights")]
+            try:
+                W = sample(tm, vals.reshape(-1, max(nt, 1)), interp, t)[:, :nt]
+            except (SequenceError, ValueError) as exc:
+                raise SequenceError(f"{path.name}: weights animation {aname!r}: {exc}") from None
+        else:
+            static = ((getattr(nodes[i], "weights", None) if i >= 0 else None)
+                      or gltf.meshes[mesh_of[i]].weights or [0.0] * nt)
+            W = np.broadcast_to(np.asarray(static, dtype=np.float64)[:nt], (t.size, nt))
+        n_morph += nt
+        P = d["base"][None] + np.einsum("kt,tnd->knd", W, d["targets"])
+        N = None
+        if d["normal"] is not None:
+            N = d["normal"][None] + (0.0 if d["normal_targets"] is None
+                                     else np.einsum("kt,tnd->knd", W, d["normal_targets"]))
+        if i in skins:
+            sk = gltf.skins[skins[i]]
+            joints = list(sk.joints or [])
+            if d["joints"] is None:
+                raise SequenceError(f"{path.name}: node {_node_name(gltf, i)} has a skin but its mesh has no "
+                                    "JOINTS_0/WEIGHTS_0")
+            if sk.inverseBindMatrices is not None:
+                ibm = _accessor(gltf, bufs, sk.inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)
+                if ibm.shape[0] != len(joints):
+                    raise SequenceError(f"{path.name}: skin {skins[i]} has {ibm.shape[0]} inverse bind "
+                                        f"matrices for {len(joints)} joints")
+            else:
+                ibm = np.broadcast_to(np.eye(4), (len(joints), 4, 4))
+            jm = np.einsum("jkab,jbc->kjac", world[joints], ibm)
+            try:
+                P, N = skin_points(P, d["joints"], d["weights"], jm, N)
+            except SequenceError as exc:
+                raise SequenceError(f"{path.name}: node {_node_name(gltf, i)}: {exc}") from None
+            skin_notes.append(f"{sk.name or 'skin'} ({len(joints)} joints)")
+        elif i >= 0:
+            M = world[i]
+            P = np.einsum("kij,knj->kni", M[:, :3, :3], P) + M[:, None, :3, 3]
+            if N is not None:
+                N = transform_normals(M[:, None, :3, :3], np.broadcast_to(N, P.shape))
+        evaluated.append((i, d, P, None if N is None else np.broadcast_to(N, P.shape)))
+    ours = [(d["label"], gltf.meshes[mesh_of[i]].extras) for i, d, _, _ in evaluated]
+    ours = [x.get(EXTRAS_KEY) if isinstance(x, dict) else None for _, x in ours]
     extras = {}
-    if times is not None and times.size > 1 and (np.diff(times) > 0).all():
-        extras["fps"] = float(np.round(1.0 / np.median(np.diff(times)), 3))  # float32 times
-    gx = {
-        "mesh": mesh.name or str(mi),
-        "animation": anim_name,
-        "times": None if times is None else times[chosen].tolist(),
-    }
-    stored_names = None
-    if isinstance(ours, dict):
-        surface, stored_names, extras = _our_surface(gltf, bufs, ours, tris, uv, nrm, col, path, extras)
-        out = _to_input(out, ours, gltf, bufs)
+    if fps is not None:
+        extras["fps"] = float(fps)
+        if not morph_frames:
+            extras["start_frame"] = float(np.round(t[0] * fps, 6))
+    gx = {"mesh": ", ".join(dict.fromkeys(d["label"] for _, d, _, _ in evaluated)),
+          "animation": ", ".join(anim_names) or None, "times": None if morph_frames else t.tolist()}
+    notices = []
+    if all(o is not None for o in ours) and any("n_vertices" in o for o in ours):
+        out, surface, stored_names = _our_sequence(gltf, bufs, evaluated, ours, path, extras)
     else:
+        out, surface = _foreign_sequence(gltf, evaluated, mats, path, extras)
+        stored_names = None
+        if morph_frames:
+            notices.append(f"{path.name}: no weights animation; frames are the base and each morph target")
+        what = [f"{len(evaluated)} object{'s' if len(evaluated) != 1 else ''} "
+                f"({', '.join(_node_name(gltf, i) if i >= 0 else d['label'] for i, d, _, _ in evaluated[:6])}"
+                f"{', ...' if len(evaluated) > 6 else ''})"]
+        if skin_notes:
+            what.append("skin " + ", ".join(dict.fromkeys(skin_notes)))
+        if n_morph:
+            what.append(f"{n_morph} morph target{'s' if n_morph != 1 else ''}")
+        moving = sorted({k[1] for k in used if k[1] != "weights"})
+        if moving:
+            what.append(f"node {'/'.join(moving)} animation ({', '.join(anim_names)})")
+        rate = f" at {fps:g} fps" if fps else ""
+        if tracks or skin_notes:
+            notices.append(f"{path.name}: evaluated {'; '.join(what)} in world space: {t.size} frames{rate}")
+    if notes:
+        lost.append("; ".join(dict.fromkeys(notes)))
+    if lost:
+        warn_dropped(f"{path.name}: not kept: {'; '.join(dict.fromkeys(lost))}")
+    ex = dict(surface.extras)
+    ex["gltf"] = gx
+    surface = dataclasses.replace(surface, extras=ex)
+    names = names_from_file(stored_names, path, chosen, times.size)
+    numbers = tuple(k + 1 for k in chosen)
+    return RawSequence(np.ascontiguousarray(out), surface, names, numbers, tuple(notices))
+
+
+def _foreign_sequence(gltf, evaluated, mats, path: Path, extras: dict):
+    """Frames and surface of another tool's glTF: one object per mesh node, its triangles on its own
+    vertices (seam copies share their UV and normal where equal, so the loader's cleaning welds them),
+    each primitive's material as a ``usemtl`` run."""
+    parts, used_mats = [], {}
+    for i, d, P, N in evaluated:
+        tris = d["tris"]
+        stmts, prev = [], object()
+        for k, p in enumerate(d["prims"]):
+            rows = np.flatnonzero(d["tri_prim"] == k)
+            name = None
+            if p.material is not None and 0 <= p.material < len(mats):
+                name = mats[p.material]["name"]
+                used_mats.setdefault(name, mats[p.material])
+            if rows.size and name is not None and name != prev:
+                stmts.append((int(rows[0]), "usemtl", name))
+            if rows.size:
+                prev = name
         corners = tris.ravel()
-        sizes = np.full(tris.shape[0], 3)
-        stmts = []
-        prev = object()
-        for k in range(len(prims)):  # primitives are contiguous triangle runs: one usemtl each
-            first = int(np.flatnonzero(tri_prim == k)[0]) if (tri_prim == k).any() else None
-            if first is not None and mat_names[k] is not None and mat_names[k] != prev:
-                stmts.append((first, "usemtl", mat_names[k]))
-            prev = mat_names[k]
-        uv_index = nrm_index = None
-        if uv is not None:
-            uv, per_vertex = _shared_across_copies(out, uv)
+        uv = uv_index = nrm = nrm_index = nf = None
+        if d["uv"] is not None:
+            uv, per_vertex = _shared_across_copies(P, d["uv"])
             uv_index = per_vertex[corners]
-        if nrm is not None:
-            nrm, per_vertex = _shared_across_copies(out, nrm)
+        if N is not None:
+            K = N.shape[0]
+            key = np.ascontiguousarray(N.transpose(1, 0, 2)).reshape(N.shape[1], -1)
+            vals, per_vertex = _shared_across_copies(P, key)
+            nrm = vals[:, :3]
+            if d["normal_targets"] is not None and d["joints"] is None:  # morph normals: per frame
+                nf = vals.reshape(-1, K, 3).transpose(1, 0, 2)
             nrm_index = per_vertex[corners]
         surface = Surface(
-            face_sizes=sizes,
-            face_corners=corners,
-            uv=uv,
-            uv_index=uv_index,
-            normals=nrm,
-            normal_index=nrm_index,
-            colors=None if col is None else np.clip(col[:, :4], 0, 1),
-            statements=tuple(stmts),
-            extras=extras,
+            face_sizes=np.full(tris.shape[0], 3), face_corners=corners, uv=uv, uv_index=uv_index,
+            normals=nrm, normal_index=nrm_index,
+            colors=None if d["color"] is None else np.clip(d["color"], 0.0, 1.0),
+            statements=tuple(stmts), normal_frames=nf,
         )
-    extras = dict(surface.extras)
-    extras["gltf"] = gx
-    if times is not None and "start_frame" not in extras and "fps" in extras:
-        extras["start_frame"] = float(np.round(times[chosen[0]] * extras["fps"], 6))
-    surface = _with_extras(surface, extras)
-    names = names_from_file(stored_names, path, chosen, weights.shape[0])
-    return RawSequence(
-        np.ascontiguousarray(out), surface, names, tuple(k + 1 for k in chosen), tuple(notices)
-    )
+        name = _node_name(gltf, i) if i >= 0 else d["label"]
+        parts.append(ObjectPart(name, P, surface, {"mesh": d["label"]}))
+    ex = {**extras, "color_space": "linear", "source": path.name}
+    mtl = f"{path.stem}.mtl" if used_mats else None
+    return combine_parts(parts, ex, materials=list(used_mats.values()), mtl_name=mtl,
+                         n_frames=evaluated[0][2].shape[0])
 
 
-def _with_extras(surface: Surface, extras: dict) -> Surface:
-    import dataclasses
-
-    return dataclasses.replace(surface, extras=extras)
-
-
-def _to_input(out: np.ndarray, ours: dict, gltf, bufs) -> np.ndarray:
-    """Frames on glTF vertices ``(F, G, 3)`` -> on the input's vertices ``(F, N0, 3)``."""
-    vertex_of = _accessor(gltf, bufs, int(ours["vertex_of"])).ravel()
-    n0 = int(ours["n_vertices"])
-    res = np.zeros((out.shape[0], n0, 3))
-    res[:, vertex_of] = out
-    return res
-
-
-def _our_surface(gltf, bufs, ours: dict, tris, uv, nrm, col, path: Path, extras: dict):
-    """The input's surface from a file this module wrote (vertex map, polygon sizes, statements)."""
+def _our_sequence(gltf, bufs, evaluated, ours, path: Path, extras: dict):
+    """A file this module wrote: the input's vertices, polygons, UVs and names back (see the writer)."""
+    glob = next(o for o in ours if "n_vertices" in o)
     try:
-        vertex_of = _accessor(gltf, bufs, int(ours["vertex_of"])).ravel().astype(np.int64)
-        n0 = int(ours["n_vertices"])
-        sizes = np.repeat(
-            np.array([s for s, _ in ours["face_sizes"]], dtype=np.int64),
-            np.array([c for _, c in ours["face_sizes"]], dtype=np.int64),
-        )
-        if ours.get("triangle_order") is not None:
-            order = _accessor(gltf, bufs, int(ours["triangle_order"])).ravel().astype(np.int64)
-            restored = np.empty_like(tris)
-            restored[order] = tris
-            tris = restored
-        corner_g = polygons_from_fan(tris, sizes)
+        n0 = int(glob["n_vertices"])
+        g0, sizes_all, corner_all, vof_all = 0, [], [], []
+        for (_, d, _, _), o in zip(evaluated, ours, strict=True):
+            vertex_of = _accessor(gltf, bufs, int(o["vertex_of"])).ravel().astype(np.int64)
+            sizes = np.repeat(np.array([s for s, _ in o["face_sizes"]], dtype=np.int64),
+                              np.array([c for _, c in o["face_sizes"]], dtype=np.int64))
+            tris = d["tris"]
+            if o.get("triangle_order") is not None:
+                order = _accessor(gltf, bufs, int(o["triangle_order"])).ravel().astype(np.int64)
+                restored = np.empty_like(tris)
+                restored[order] = tris
+                tris = restored
+            corner_all.append(polygons_from_fan(tris, sizes) + g0)
+            sizes_all.append(sizes)
+            vof_all.append(vertex_of)
+            g0 += d["base"].shape[0]
+        corner_g = np.concatenate(corner_all)
+        vertex_of = np.concatenate(vof_all)
+        sizes = np.concatenate(sizes_all)
     except (KeyError, TypeError, ValueError, SequenceError) as exc:
         raise SequenceError(f"{path.name}: broken meshlab_motion extras: {exc}") from None
+    if vertex_of.size and (vertex_of.min() < 0 or vertex_of.max() >= n0):
+        raise SequenceError(f"{path.name}: broken meshlab_motion extras: vertex map out of range")
+    P = np.concatenate([e[2] for e in evaluated], axis=1)
+    out = np.zeros((P.shape[0], n0, 3))
+    out[:, vertex_of] = P
+
+    def cat(key):
+        vals = [e[1][key] for e in evaluated]
+        return None if any(v is None for v in vals) else np.concatenate(vals)
+
+    uv, nrm, col = cat("uv"), cat("normal"), cat("color")
     colors = None
     if col is not None:
         colors = np.zeros((n0, col.shape[1]))
         colors[vertex_of] = np.clip(col, 0, 1)
-    ex = dict(ours.get("extras") or {})
+        width = int(glob.get("color_channels") or colors.shape[1])
+        colors = colors[:, :width]
+    ex = dict(glob.get("extras") or {})
     ex.update({k: v for k, v in extras.items() if k not in ex})
-    mtllib = tuple(tuple(m) for m in ours.get("mtllib") or ())
     surface = Surface(
         face_sizes=sizes,
         face_corners=vertex_of[corner_g],
@@ -424,12 +705,12 @@ def _our_surface(gltf, bufs, ours: dict, tris, uv, nrm, col, path: Path, extras:
         normals=nrm,
         normal_index=None if nrm is None else corner_g,
         colors=colors,
-        statements=tuple((int(n), str(k), str(v)) for n, k, v in ours.get("statements") or ()),
-        mtllib=mtllib,
-        materials={k: v.encode("utf-8") for k, v in (ours.get("materials") or {}).items()},
+        statements=tuple((int(n), str(k), str(v)) for n, k, v in glob.get("statements") or ()),
+        mtllib=tuple(tuple(m) for m in glob.get("mtllib") or ()),
+        materials={k: v.encode("utf-8") for k, v in (glob.get("materials") or {}).items()},
         extras=ex,
     )
-    return surface, ours.get("frame_names"), ex
+    return out, surface, glob.get("frame_names")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -495,8 +776,44 @@ class _Blob:
         return b"".join(self.parts)
 
 
+def _gltf_materials(lib, surface: Surface, names):
+    """glTF materials (and their textures and images) for the ``usemtl`` names, from the ``.mtl``
+    texts: base colour and alpha (``Kd``, ``d``), metallic and roughness (``Pm``, ``Pr``/``Ns``),
+    emission (``Ke``), the base colour texture (``map_Kd``) referred to by its URI."""
+    from urllib.parse import quote
+
+    from .materials import parse_mtl
+
+    known = parse_mtl(surface.materials.values())
+    materials, textures, images = [], [], []
+    for name in names:
+        m = known.get(name)
+        if m is None:
+            materials.append(lib.Material(name=name, doubleSided=True))
+            continue
+        tex = None
+        if m["base_color_texture"]:
+            images.append(lib.Image(uri=quote(m["base_color_texture"].replace("\\", "/"))))
+            textures.append(lib.Texture(source=len(images) - 1))
+            tex = lib.TextureInfo(index=len(textures) - 1)
+        pbr = lib.PbrMetallicRoughness(
+            baseColorFactor=[float(x) for x in m["base_color"]], metallicFactor=float(m["metallic"]),
+            roughnessFactor=float(m["roughness"]), baseColorTexture=tex,
+        )
+        materials.append(lib.Material(
+            name=name, pbrMetallicRoughness=pbr, doubleSided=True,
+            emissiveFactor=[float(x) for x in m["emissive"]] if any(m["emissive"]) else None,
+            alphaMode="BLEND" if m["base_color"][3] < 1 else None,
+        ))
+    return materials, textures, images
+
+
 def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     """The ``pygltflib.GLTF2`` document of an animation (what :func:`write_sequence` saves).
+
+    One node and one mesh per object (``o`` statements, ``onefile.split_objects``): the node is named
+    after the object, the mesh after its mesh data when the input named one; every mesh's morph
+    targets are its frames and one ``weights`` animation plays them all.
 
     Parameters
     ----------
@@ -515,96 +832,104 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     lib = _lib("writing glTF")
     f = np.asarray(frames, dtype=np.float64)
     n_frames, n0 = f.shape[:2]
-    C = surface.face_corners.size
-    cols = [surface.face_corners]
-    if surface.uv is not None:
-        cols.append(surface.uv_index)
-    if surface.normals is not None:
-        cols.append(surface.normal_index)
-    key = np.stack(cols, axis=1)
-    uniq, corner_g = np.unique(key, axis=0, return_inverse=True)
-    corner_g = corner_g.reshape(C)
-    unused = np.setdiff1d(np.arange(n0), uniq[:, 0])  # vertices no face uses: kept, referenced by none
-    if unused.size:
-        pad = np.full((unused.size, uniq.shape[1]), -1, dtype=np.int64)
-        pad[:, 0] = unused
-        uniq = np.concatenate([uniq, pad])
-    vertex_of = uniq[:, 0]
-    tri, poly = fan_triangulate(surface.face_sizes, corner_g)
-    values, per_poly = surface.face_runs("usemtl")
-    tri_mat = per_poly[poly]
-    groups = list(dict.fromkeys(tri_mat.tolist()))
-    order = np.concatenate([np.flatnonzero(tri_mat == g) for g in groups])
-    blob = _Blob(lib)
-    P = f[:, vertex_of].astype(np.float32)
-    attrs = {"POSITION": blob.add(P[0], "VEC3", _FLOAT, target=34962, minmax=True)}
-    if surface.uv is not None:
-        uv = surface.uv[np.maximum(uniq[:, 1], 0)]
-        uv = np.where(uniq[:, 1:2] >= 0, uv, 0.0) * [1.0, -1.0] + [0.0, 1.0]
-        attrs["TEXCOORD_0"] = blob.add(uv.astype(np.float32), "VEC2", _FLOAT, target=34962)
-    normals = None
-    if surface.normals is not None:
-        ncol = 2 if surface.uv is not None else 1
-        nidx = uniq[:, ncol]
-        recompute = normals_move(surface, moved)
-        per_frame = [
-            recompute_normals(f[k], surface) if recompute else surface.normals for k in range(n_frames)
-        ]
-        normals = np.stack(
-            [np.where(nidx[:, None] >= 0, nk[np.maximum(nidx, 0)], [0.0, 0.0, 1.0]) for nk in per_frame]
-        )
-        normals = normals.astype(np.float32)
-        attrs["NORMAL"] = blob.add(normals[0], "VEC3", _FLOAT, target=34962)
-    if surface.colors is not None:
-        c = surface.colors[vertex_of].astype(np.float32)
-        attrs["COLOR_0"] = blob.add(c, "VEC3" if c.shape[1] == 3 else "VEC4", _FLOAT, target=34962)
-    targets = []
-    for k in range(1, n_frames):
-        t = {"POSITION": blob.add(P[k] - P[0], "VEC3", _FLOAT, target=34962, minmax=True)}
-        if normals is not None:
-            t["NORMAL"] = blob.add(normals[k] - normals[0], "VEC3", _FLOAT, target=34962)
-        targets.append(lib.Attributes(**t))
-    materials, primitives = [], []
-    for g in groups:
-        idx = tri[tri_mat == g].ravel().astype(np.uint32)
-        ia = blob.add(idx, "SCALAR", _UINT, target=34963)
-        mat = None
-        if g >= 0:
-            kd = _kd(surface.materials, values[g])
-            pbr = lib.PbrMetallicRoughness(baseColorFactor=[*kd, 1.0], metallicFactor=0.0) if kd else None
-            materials.append(lib.Material(name=values[g], pbrMetallicRoughness=pbr, doubleSided=True))
-            mat = len(materials) - 1
-        primitives.append(
-            lib.Primitive(
-                attributes=lib.Attributes(**attrs), indices=ia, material=mat, targets=list(targets), mode=4
-            )
-        )
     extras = surface.extras or {}
+    values, _ = surface.face_runs("usemtl")
+    materials, textures, images = _gltf_materials(lib, surface, values)
+    recompute = normals_move(surface, moved)
+    per_frame = None
+    if surface.normals is not None:
+        per_frame = [frame_normals(surface, f[k], k, moved, recompute) for k in range(n_frames)]
+    colors = linear_colors(surface)
+    blob = _Blob(lib)
+    meshes, nodes, notes = [], [], []
     fps, start = fps_and_start(extras, 1.0)
-    ours = {
-        "n_vertices": int(n0),
-        "vertex_of": blob.add(vertex_of.astype(np.uint32), "SCALAR", _UINT),
-        "face_sizes": _rle(surface.face_sizes),
-        "triangle_order": None
-        if np.array_equal(order, np.arange(order.size))
-        else blob.add(order.astype(np.uint32), "SCALAR", _UINT),
-        "frame_names": [str(n) for n in names],
-        "statements": [[int(n), k, v] for n, k, v in surface.statements],
-        "mtllib": [list(m) for m in surface.mtllib] if len(surface.mtllib) == n_frames else [],
-        "materials": {k: v.decode("utf-8", "replace") for k, v in surface.materials.items()},
-        "extras": {k: v for k, v in extras.items() if k != "gltf"},
-    }
-    mesh_extras = {"targetNames": [str(n) for n in names[1:]], EXTRAS_KEY: ours}
-    mesh_name = (extras.get("gltf") or {}).get("mesh") or "animation"
-    mesh = lib.Mesh(
-        name=str(mesh_name), primitives=primitives, weights=[0.0] * len(targets), extras=mesh_extras
-    )
-    node = lib.Node(name=str(mesh_name), mesh=0)
+    times = ((start + np.arange(n_frames)) / fps).astype(np.float32)  # Blender: frame = t * fps
+    for obj in split_objects(surface, n0):
+        s = obj.surface
+        C = s.face_corners.size
+        cols = [obj.vertices[s.face_corners]]
+        if s.uv is not None:
+            cols.append(surface.uv_index[_corner_range(surface, obj.polygons)])
+        if s.normals is not None:
+            cols.append(surface.normal_index[_corner_range(surface, obj.polygons)])
+        key = np.stack(cols, axis=1)
+        uniq, corner_g = np.unique(key, axis=0, return_inverse=True)
+        corner_g = corner_g.reshape(C)
+        unused = np.setdiff1d(obj.vertices, uniq[:, 0])  # vertices no face uses: kept, referenced by none
+        if unused.size:
+            pad = np.full((unused.size, uniq.shape[1]), -1, dtype=np.int64)
+            pad[:, 0] = unused
+            uniq = np.concatenate([uniq, pad])
+        vertex_of = uniq[:, 0]
+        tri, poly = fan_triangulate(s.face_sizes, corner_g)
+        vals_o, per_poly = s.face_runs("usemtl")
+        tri_mat = per_poly[poly]
+        groups = list(dict.fromkeys(tri_mat.tolist()))
+        order = np.concatenate([np.flatnonzero(tri_mat == g) for g in groups])
+        P = f[:, vertex_of].astype(np.float32)
+        attrs = {"POSITION": blob.add(P[0], "VEC3", _FLOAT, target=34962, minmax=True)}
+        col = 1
+        if s.uv is not None:
+            uvi = uniq[:, col]
+            col += 1
+            uv = surface.uv[np.maximum(uvi, 0)]
+            uv = np.where(uvi[:, None] >= 0, uv, 0.0) * [1.0, -1.0] + [0.0, 1.0]
+            attrs["TEXCOORD_0"] = blob.add(uv.astype(np.float32), "VEC2", _FLOAT, target=34962)
+        normals = None
+        if s.normals is not None:
+            nidx = uniq[:, col]
+            normals = np.stack(
+                [np.where(nidx[:, None] >= 0, nk[np.maximum(nidx, 0)], [0.0, 0.0, 1.0]) for nk in per_frame]
+            ).astype(np.float32)
+            attrs["NORMAL"] = blob.add(normals[0], "VEC3", _FLOAT, target=34962)
+        if colors is not None:
+            c = colors[vertex_of].astype(np.float32)
+            attrs["COLOR_0"] = blob.add(c, "VEC3" if c.shape[1] == 3 else "VEC4", _FLOAT, target=34962)
+        targets = []
+        for k in range(1, n_frames):
+            t = {"POSITION": blob.add(P[k] - P[0], "VEC3", _FLOAT, target=34962, minmax=True)}
+            if normals is not None:
+                t["NORMAL"] = blob.add(normals[k] - normals[0], "VEC3", _FLOAT, target=34962)
+            targets.append(lib.Attributes(**t))
+        primitives = []
+        for g in groups:
+            idx = tri[tri_mat == g].ravel().astype(np.uint32)
+            ia = blob.add(idx, "SCALAR", _UINT, target=34963)
+            mat = values.index(vals_o[g]) if g >= 0 else None
+            primitives.append(
+                lib.Primitive(attributes=lib.Attributes(**attrs), indices=ia, material=mat,
+                              targets=list(targets), mode=4)
+            )
+        ours = {
+            "object": obj.name,
+            "vertex_of": blob.add(vertex_of.astype(np.uint32), "SCALAR", _UINT),
+            "face_sizes": _rle(s.face_sizes),
+            "triangle_order": None
+            if np.array_equal(order, np.arange(order.size))
+            else blob.add(order.astype(np.uint32), "SCALAR", _UINT),
+        }
+        if not meshes:  # what the whole sequence shares: with the first mesh
+            ours.update({
+                "n_vertices": int(n0),
+                "frame_names": [str(n) for n in names],
+                "statements": [[int(n), k, v] for n, k, v in surface.statements],
+                "mtllib": [list(m) for m in surface.mtllib] if len(surface.mtllib) == n_frames else [],
+                "materials": {k: v.decode("utf-8", "replace") for k, v in surface.materials.items()},
+                "extras": {k: v for k, v in extras.items() if k != "gltf"},
+                "color_channels": None if colors is None else int(colors.shape[1]),
+            })
+        mesh_name = obj.info.get("mesh") or (extras.get("gltf") or {}).get("mesh") or obj.name
+        if len(meshes) and mesh_name == meshes[0].name:
+            mesh_name = obj.name
+        meshes.append(lib.Mesh(
+            name=str(mesh_name), primitives=primitives, weights=[0.0] * len(targets),
+            extras={"targetNames": [str(n) for n in names[1:]], EXTRAS_KEY: ours},
+        ))
+        nodes.append(lib.Node(name=str(obj.name), mesh=len(meshes) - 1))
     animations = []
-    if targets:
-        times = ((start + np.arange(n_frames)) / fps).astype(np.float32)  # Blender: frame = t * fps
-        w = np.zeros((n_frames, len(targets)), dtype=np.float32)
-        w[np.arange(1, n_frames), np.arange(len(targets))] = 1.0
+    if n_frames > 1:
+        w = np.zeros((n_frames, n_frames - 1), dtype=np.float32)
+        w[np.arange(1, n_frames), np.arange(n_frames - 1)] = 1.0
         ti = blob.add(times.reshape(-1, 1), "SCALAR", _FLOAT, minmax=True)
         wi = blob.add(w.reshape(-1, 1), "SCALAR", _FLOAT)
         animations.append(
@@ -612,7 +937,8 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
                 name=(extras.get("gltf") or {}).get("animation") or "frames",
                 samplers=[lib.AnimationSampler(input=ti, output=wi, interpolation="LINEAR")],
                 channels=[
-                    lib.AnimationChannel(sampler=0, target=lib.AnimationChannelTarget(node=0, path="weights"))
+                    lib.AnimationChannel(sampler=0, target=lib.AnimationChannelTarget(node=k, path="weights"))
+                    for k in range(len(nodes))
                 ],
             )
         )
@@ -620,27 +946,29 @@ def gltf_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     doc = lib.GLTF2(
         asset=lib.Asset(version="2.0", generator="meshlab-motion"),
         scene=0,
-        scenes=[lib.Scene(nodes=[0])],
-        nodes=[node],
-        meshes=[mesh],
+        scenes=[lib.Scene(nodes=list(range(len(nodes))))],
+        nodes=nodes,
+        meshes=meshes,
         materials=materials,
+        textures=textures,
+        images=images,
+        samplers=[],
         animations=animations,
         accessors=blob.accessors,
         bufferViews=blob.views,
         buffers=[lib.Buffer(byteLength=len(data))],
     )
-    notes = []
     if not surface.is_triangles:
         notes.append(
             f"{surface.n_polygons} polygons are stored as fan triangles (glTF has triangles only; "
             "this reader restores the polygons)"
         )
-    if len(values) > 0:
-        notes.append(
-            f"materials {', '.join(values)} mapped to one primitive each (glTF materials carry "
-            "the name and the .mtl's Kd only)"
-        )
     return doc, data, notes
+
+
+def _corner_range(surface: Surface, polygons: range) -> slice:
+    start = np.concatenate([[0], np.cumsum(surface.face_sizes)])
+    return slice(int(start[polygons.start]), int(start[polygons.stop]))
 
 
 def write_sequence(
