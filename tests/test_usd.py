@@ -88,7 +88,12 @@ def test_read_authored_stage(tmp_path):
     np.testing.assert_array_equal(s.face_corners, corners)
     np.testing.assert_allclose(s.uv[s.uv_index], np.arange(22).reshape(11, 2) / 22, atol=1e-7)
     np.testing.assert_allclose(s.colors, np.linspace(0, 1, 21).reshape(7, 3), atol=1e-7)
-    assert s.statements == ((0, "usemtl", "wood"), (1, "usemtl", "steel"), (2, "usemtl", "wood"))
+    assert s.statements == ((0, "o", "Obj"), (0, "usemtl", "wood"), (1, "usemtl", "steel"),
+                            (2, "usemtl", "wood"))
+    assert s.mtllib == (("anim.mtl",),) * 4 and b"newmtl wood" in s.materials["anim.mtl"]  # written for OBJ
+    assert s.extras["objects"] == [{"name": "Obj", "mesh": "Shape", "prim": "/World/Obj/Shape",
+                                    "orientation": "rightHanded", "subdivisionScheme": "catmullClark",
+                                    "color_primvar": "displayColor"}]
     assert s.extras["fps"] == 30.0 and s.extras["start_frame"] == 101.0
     assert s.extras["usd"]["prim"] == "/World/Obj/Shape" and s.extras["usd"]["upAxis"] == "Z"
     assert s.extras["usd"]["materials"] == {"wood": "/World/Looks/wood", "steel": "/World/Looks/steel"}
@@ -107,14 +112,18 @@ def test_vertex_uvs_world_transform_and_frame_selection(tmp_path):
     np.testing.assert_allclose(raw.surface.uv, frames[0, :, :2] / 3, atol=1e-7)
 
 
-def test_several_meshes_need_prim(tmp_path):
+def test_several_meshes_are_one_sequence(tmp_path):
     frames, sizes, corners = quad_strip()
     path = author_stage(tmp_path / "two.usda", frames, sizes, corners, extra_mesh=True)
-    with pytest.raises(SequenceError, match=r"2 Mesh prims \(/World/Obj/Shape, /World/Other\).*--prim PATH"):
-        read_raw(path)
+    raw = read_raw(path)
+    assert raw.frames.shape == (4, 10, 3)  # the static mesh repeats in every frame
+    np.testing.assert_allclose(raw.frames[:, 7:], np.repeat(np.eye(3)[None], 4, axis=0), atol=1e-7)
+    assert [st for st in raw.surface.statements if st[1] == "o"] == [(0, "o", "Obj"), (3, "o", "Other")]
     assert read_raw(path, prim="/World/Obj/Shape").frames.shape == (4, 7, 3)
+    assert read_raw(path, prim="Obj").frames.shape == (4, 7, 3)  # the object's name
     assert read_raw(path, prim="/World/Other").frames.shape == (1, 3, 3)  # static: one frame
-    with pytest.raises(SequenceError, match="no prim at /World/Nope"):
+    nope = r"no prim at /World/Nope \(meshes: /World/Obj/Shape, /World/Other\)"
+    with pytest.raises(SequenceError, match=nope):
         read_raw(path, prim="/World/Nope")
     with pytest.raises(SequenceError, match="is a Xform, not a Mesh"):
         read_raw(path, prim="/World/Obj")
@@ -173,7 +182,7 @@ def test_writer_output_read_by_usd_core(tmp_path):
     stage = Usd.Stage.Open(str(out))
     assert stage.GetTimeCodesPerSecond() == 25.0 and stage.GetFramesPerSecond() == 25.0
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (10.0, 13.0)
-    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/mesh"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/root/mesh/mesh"))  # one object, named by default
     assert mesh.GetPointsAttr().GetTimeSamples() == [10.0, 11.0, 12.0, 13.0]
     for k in range(4):
         np.testing.assert_allclose(np.asarray(mesh.GetPointsAttr().Get(10.0 + k)), frames[k], atol=1e-6)
@@ -191,7 +200,7 @@ def test_writer_output_read_by_usd_core(tmp_path):
     bound = UsdShade.MaterialBindingAPI(sub.GetPrim()).ComputeBoundMaterial(
         materialPurpose=UsdShade.Tokens.allPurpose
     )[0]
-    assert str(bound.GetPath()) == "/Root/Looks/metal"
+    assert str(bound.GetPath()) == "/root/_materials/metal"
     # and the reader gives back what USD cannot hold natively (names, groups)
     raw = read_raw(out)
     assert raw.names == tuple(names) and raw.surface.statements == surface.statements
@@ -284,17 +293,27 @@ def test_obj_usd_mmc_usd_obj_polygons_and_uvs(tmp_path):
     assert [s for s in back.surface.statements] == [s for s in anim.surface.statements]
 
 
-def test_warning_about_many_material_libraries_stays_short(tmp_path):
-    """Blender writes one .mtl per frame: the warning names a few of 80, not all of them."""
+def test_mtl_materials_become_preview_surfaces(tmp_path):
+    """.mtl definitions become UsdPreviewSurface shaders (base colour, roughness, metallic, texture);
+    one material on a whole object is bound to the mesh, as Blender binds it."""
     from meshlab_motion.exchange import usd
 
     frames, sizes, corners = quad_strip(4)
-    surface = Surface(sizes, corners, materials={f"a{k:04d}.mtl": b"newmtl m\n" for k in range(1, 81)})
-    with pytest.warns(UserWarning) as got:
+    mtl = b"newmtl m\nKd 0.9 0.7 0.6\nPr 0.25\nPm 1\nmap_Kd tex/a b.png\nd 0.5\n"
+    surface = Surface(sizes, corners, statements=((0, "usemtl", "m"),), materials={"x.mtl": mtl},
+                      mtllib=(("x.mtl",),) * 4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing is dropped
         usd.write_sequence(tmp_path / "m.usda", frames, surface, [f"{k}.obj" for k in range(4)])
-    msg = next(str(w.message) for w in got if ".mtl definitions" in str(w.message))
-    assert ".mtl definitions (80 files: a0001.mtl, a0002.mtl, ..., a0080.mtl) as USD shading" in msg
-    assert len(msg) < 300
-    with pytest.warns(UserWarning, match=r"\.mtl definitions \(x\.mtl\) as USD shading"):
-        usd.write_sequence(tmp_path / "one.usda", frames, Surface(sizes, corners, materials={
-            "x.mtl": b"newmtl m\n"}), [f"{k}.obj" for k in range(4)])
+    stage = Usd.Stage.Open(str(tmp_path / "m.usda"))
+    mesh = stage.GetPrimAtPath("/root/mesh/mesh")
+    mat = UsdShade.MaterialBindingAPI(mesh).ComputeBoundMaterial()[0]
+    assert str(mat.GetPath()) == "/root/_materials/m"
+    shader = mat.ComputeSurfaceSource()[0]
+    assert shader.GetIdAttr().Get() == "UsdPreviewSurface"
+    assert shader.GetInput("roughness").Get() == 0.25 and shader.GetInput("metallic").Get() == 1.0
+    assert shader.GetInput("opacity").Get() == 0.5
+    tex = shader.GetInput("diffuseColor").GetConnectedSources()[0][0].source
+    assert tex.GetPrim().GetAttribute("inputs:file").Get().path == "tex/a b.png"
+    back = read_raw(tmp_path / "m.usda")
+    assert back.surface.materials == {"x.mtl": mtl} and back.surface.mtllib == surface.mtllib

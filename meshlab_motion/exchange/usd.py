@@ -26,6 +26,7 @@ Writing
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -34,16 +35,21 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
-from ..sequence import Surface, recompute_normals
+from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
+from .materials import material
 from .onefile import (
+    ObjectPart,
     check_output_file,
     chosen_samples,
+    combine_parts,
     fps_and_start,
     frame_times,
+    linear_colors,
     names_from_file,
     normals_move,
     require,
+    split_objects,
     warn_dropped,
     weld_corner_values,
 )
@@ -78,41 +84,113 @@ def _open(path: Path):
     return stage
 
 
-def _find_mesh(stage, path: Path, prim):
+def _bake_skinning(stage, path: Path) -> str | None:
+    """Evaluate UsdSkel skinning and blend shapes into the stage's session layer (the file is not
+    touched) with usd-core's own ``UsdSkel.BakeSkinning``; returns what was evaluated, or ``None``
+    when the stage binds no skeleton."""
+    from pxr import Usd, UsdSkel
+
+    roots = [UsdSkel.Root(p) for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdSkel.Root)]
+    if not roots:
+        return None
+    cache = UsdSkel.Cache()
+    skels, shapes, anims, targets = [], set(), [], 0
+    for root in roots:
+        cache.Populate(root, Usd.PrimDefaultPredicate)
+        for b in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
+            sq = cache.GetSkelQuery(b.GetSkeleton())
+            joints = [j for j in sq.GetJointOrder() if j]
+            real = len(joints) > 1 or any(q.HasJointInfluences() and q.GetNumInfluencesPerComponent() > 1
+                                          for q in b.GetSkinningTargets())
+            aq = sq.GetAnimQuery()
+            if aq:
+                anims.append(aq.GetPrim().GetName())
+                if aq.GetJointTransformTimeSamples():
+                    real = True
+            if real:
+                skels.append(f"{b.GetSkeleton().GetPrim().GetName()} ({len(joints)} joints)")
+            for q in b.GetSkinningTargets():
+                targets += 1
+                if q.HasBlendShapes():
+                    shapes.update(q.GetBlendShapeOrder())
+    stage.SetEditTarget(stage.GetSessionLayer())
+    try:
+        ok = UsdSkel.BakeSkinning(stage.Traverse(Usd.TraverseInstanceProxies()))
+    except Exception as exc:  # pxr.Tf.ErrorException
+        raise SequenceError(
+            f"{path.name}: UsdSkel could not evaluate the skinning: {_one_line(exc)}"
+        ) from None
+    if not ok:
+        raise SequenceError(f"{path.name}: UsdSkel could not evaluate the skinning (BakeSkinning failed)")
+    what = []
+    if skels:
+        what.append("skeleton " + ", ".join(skels))
+    if shapes:
+        plural = "s" if len(shapes) != 1 else ""
+        what.append(f"{len(shapes)} blend shape{plural} ({', '.join(sorted(shapes))})")
+    if anims:
+        what.append(f"animation {', '.join(dict.fromkeys(anims))}")
+    return "; ".join(what) if what else f"{targets} skinned mesh{'es' if targets != 1 else ''}"
+
+
+def _mesh_prims(stage, path: Path, prim) -> list:
+    """The ``Mesh`` prims read: every one in the stage, or the one ``prim`` names (its path, or the
+    object name of :func:`_object_name`)."""
+    from pxr import Usd
+
     _, UsdGeom, *_ = _pxr("reading USD")
+    meshes = [p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Mesh)]
     if prim is not None:
-        p = stage.GetPrimAtPath(str(prim))
-        if not p or not p.IsValid():
-            raise SequenceError(f"{path.name}: no prim at {prim}")
-        if not p.IsA(UsdGeom.Mesh):
-            raise SequenceError(
-                f"{path.name}: prim {prim} is a {p.GetTypeName() or 'typeless prim'}, not a Mesh"
-            )
-        return UsdGeom.Mesh(p)
-    meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+        p = stage.GetPrimAtPath(str(prim)) if str(prim).startswith("/") else None
+        if p and p.IsValid():
+            if not p.IsA(UsdGeom.Mesh):
+                raise SequenceError(
+                    f"{path.name}: prim {prim} is a {p.GetTypeName() or 'typeless prim'}, not a Mesh"
+                )
+            return [p]
+        named = [m for m in meshes if _object_name(m) == str(prim)]
+        if named:
+            return named
+        shown = ", ".join(str(m.GetPath()) for m in meshes[:8]) + (", ..." if len(meshes) > 8 else "")
+        raise SequenceError(f"{path.name}: no prim at {prim} (meshes: {shown or 'none'})")
     if not meshes:
         raise SequenceError(f"{path.name}: no Mesh prim in the stage")
-    if len(meshes) > 1:
-        shown = ", ".join(str(p.GetPath()) for p in meshes[:8]) + (", ..." if len(meshes) > 8 else "")
-        raise SequenceError(
-            f"{path.name}: {len(meshes)} Mesh prims ({shown}); pick one with --prim PATH (prim=)"
-        )
-    return UsdGeom.Mesh(meshes[0])
+    return meshes
 
 
-def _time_codes(mesh) -> list:
-    """The frames' time codes: the samples of ``points`` (else of the transforms above), else default."""
+def _object_name(mesh_prim) -> str:
+    """The name of the object a ``Mesh`` prim belongs to: Blender's ``userProperties:blender:
+    object_name`` on it or its parent, else its parent ``Xform`` when that holds this mesh alone
+    (Blender's ``/root/Object/ObjectMesh``, Maya's ``/Object/ObjectShape``), else the prim's name."""
+    from pxr import UsdGeom
+
+    for p in (mesh_prim.GetParent(), mesh_prim):
+        a = p.GetAttribute("userProperties:blender:object_name") if p and p.IsValid() else None
+        if a and a.HasValue():
+            return str(a.Get())
+    parent = mesh_prim.GetParent()
+    if parent and not parent.IsPseudoRoot() and parent.IsA(UsdGeom.Xformable) and parent.GetParent() \
+            and not parent.GetParent().IsPseudoRoot():
+        kids = [c for c in parent.GetChildren() if c.IsA(UsdGeom.Imageable)]
+        if len(kids) == 1:
+            return parent.GetName()
+    return mesh_prim.GetName()
+
+
+def _time_codes(meshes) -> list:
+    """The frames' time codes: every time sample of the meshes' points (and normals) and of the
+    transforms above them; the default time for a static stage."""
     Usd, UsdGeom, *_ = _pxr("reading USD")
-    times = list(mesh.GetPointsAttr().GetTimeSamples())
-    if not times:
-        p = mesh.GetPrim()
-        found = set()
+    found = set()
+    for m in meshes:
+        mesh = UsdGeom.Mesh(m)
+        found.update(mesh.GetPointsAttr().GetTimeSamples())
+        p = m
         while p and not p.IsPseudoRoot():
             if p.IsA(UsdGeom.Xformable):
                 found.update(UsdGeom.Xformable(p).GetTimeSamples())
             p = p.GetParent()
-        times = sorted(found)
-    return times or [Usd.TimeCode.Default()]
+    return sorted(found) or [Usd.TimeCode.Default()]
 
 
 def _array(value, where: str, what: str, shape_tail=()) -> np.ndarray:
@@ -135,6 +213,20 @@ def _uv_primvar(mesh):
         if pv.HasValue() and (tn.role == "TextureCoordinate" or tn in (Sdf.ValueTypeNames.Float2Array,)):
             return pv
     return None
+
+
+def _color_primvar(mesh):
+    """The colour primvar kept: the first colour-role one that is not ``displayColor`` (Blender's
+    ``Col``), else ``displayColor``; and the names of the other colour primvars."""
+    _, UsdGeom, *_ = _pxr("reading USD")
+    api = UsdGeom.PrimvarsAPI(mesh)
+    colors = [pv for pv in api.GetPrimvars() if pv.HasValue() and pv.GetTypeName().role == "Color"
+              and pv.GetTypeName().isArray]
+    named = [pv for pv in colors if pv.GetPrimvarName() != "displayColor"]
+    pick = named[0] if named else next(iter(colors), None)
+    others = [pv.GetPrimvarName() for pv in colors if pick is not None and pv.GetPrimvarName() !=
+              pick.GetPrimvarName() and pv.GetPrimvarName() != "displayColor"]
+    return pick, others
 
 
 def _corner_values(pv, values, sizes, corners, where: str, time):
@@ -169,56 +261,110 @@ def _corner_values(pv, values, sizes, corners, where: str, time):
     return values, out
 
 
+def _material_of(prim):
+    """The material bound to a prim (directly or inherited), as ``(name, path)`` or ``None``."""
+    _, _, UsdShade, *_ = _pxr("reading USD")
+    mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    if not mat:
+        return None
+    return mat.GetPrim().GetName(), str(mat.GetPath())
+
+
 def _material_runs(mesh, n_faces: int, where: str):
-    """``(statements, materials {name: path})`` from the ``materialBind`` face subsets."""
+    """``(statements, materials {name: path})`` from the ``materialBind`` face subsets and the mesh's
+    own binding (for the faces no subset covers)."""
     _, UsdGeom, UsdShade, *_ = _pxr("reading USD")
     subsets = UsdGeom.Subset.GetGeomSubsets(mesh, "face", MATERIAL_FAMILY)
-    if not subsets:
-        return (), {}
     label = np.full(n_faces, -1, dtype=np.int64)
     names: list[str] = []
     paths: dict[str, str] = {}
     for sub in subsets:
-        rel = UsdShade.MaterialBindingAPI(sub.GetPrim()).GetDirectBinding()
-        mpath = rel.GetMaterialPath()
-        name = mpath.name if mpath and not mpath.isEmpty else sub.GetPrim().GetName()
+        bound = _material_of(sub.GetPrim())
+        name, mpath = bound if bound else (sub.GetPrim().GetName(), "")
         if name not in names:
             names.append(name)
-            paths[name] = str(mpath) if mpath and not mpath.isEmpty else ""
+            paths[name] = mpath
         idx = np.asarray(sub.GetIndicesAttr().Get() or [], dtype=np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= n_faces):
             raise SequenceError(
                 f"{where}: GeomSubset {sub.GetPath()} indexes face {int(idx.max()) + 1} of {n_faces}"
             )
         label[idx] = names.index(name)
+    whole = _material_of(mesh.GetPrim())
+    if whole is not None and (label < 0).any():
+        if whole[0] not in names:
+            names.append(whole[0])
+            paths[whole[0]] = whole[1]
+        label[label < 0] = names.index(whole[0])
+    if not names:
+        return (), {}
     starts = np.flatnonzero(np.diff(np.concatenate([[-2], label])) != 0)
     statements = tuple((int(s), "usemtl", names[label[s]]) for s in starts if label[s] >= 0)
     return statements, paths
 
 
-def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read one ``Mesh`` prim of a USD stage into a ``load.RawSequence`` (see the module docstring).
+def _material_description(stage, name: str, mpath: str) -> dict:
+    """The ``materials.material`` of a USD material: its UsdPreviewSurface's diffuseColor (or the
+    file of the UsdUVTexture feeding it), metallic, roughness, opacity, emissiveColor."""
+    _, _, UsdShade, *_ = _pxr("reading USD")
+    desc = {"base_color": [0.18, 0.18, 0.18, 1.0], "metallic": 0.0, "roughness": 0.5,
+            "emissive": [0.0, 0.0, 0.0], "base_color_texture": None}
+    prim = stage.GetPrimAtPath(mpath) if mpath else None
+    mat = UsdShade.Material(prim) if prim else None
+    shader = None
+    if mat:
+        src = mat.ComputeSurfaceSource()
+        shader = src[0] if src and src[0] else None
+    if shader and shader.GetIdAttr().Get() == "UsdPreviewSurface":
+        def value(input_name):
+            inp = shader.GetInput(input_name)
+            if not inp:
+                return None, None
+            if inp.HasConnectedSource():
+                src = inp.GetConnectedSources()[0]
+                up = UsdShade.Shader(src[0].source.GetPrim()) if src else None
+                return None, up
+            return inp.Get(), None
 
-    Parameters
-    ----------
-    path : Path
-    frames : None, int, slice or "start:stop:step"
-        Time samples to keep (``paths.select_frames`` over the sorted time codes).
-    prim : str, optional
-        Path of the Mesh prim (required when the stage holds several).
-    """
-    from .load import RawSequence
+        dc, tex = value("diffuseColor")
+        if dc is not None:
+            desc["base_color"][:3] = [float(x) for x in dc]
+        if tex is not None:
+            f = tex.GetInput("file")
+            asset = f.Get() if f else None
+            if asset is not None:
+                desc["base_color_texture"] = asset.path
+                desc["base_color"][:3] = [1.0, 1.0, 1.0]
+        for key, inp in (("metallic", "metallic"), ("roughness", "roughness")):
+            v, _ = value(inp)
+            if v is not None:
+                desc[key] = float(v)
+        op, _ = value("opacity")
+        if op is not None:
+            desc["base_color"][3] = float(op)
+        em, _ = value("emissiveColor")
+        if em is not None:
+            desc["emissive"] = [float(x) for x in em]
+    return material(name, desc["base_color"], metallic=desc["metallic"], roughness=desc["roughness"],
+                    emissive=desc["emissive"], base_color_texture=desc["base_color_texture"])
 
-    if options:
-        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to USD")
-    _, UsdGeom, *_ = _pxr(f"reading {path.suffix}")
-    stage = _open(path)
-    mesh = _find_mesh(stage, path, prim)
-    mprim = mesh.GetPrim()
+
+def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Normals ``(n, 3)`` under the row-vector transform ``m (4, 4)`` (USD's convention): the inverse
+    transpose of its linear part, then unit length."""
+    lin = m[:3, :3]
+    n = normals @ np.linalg.inv(lin).T
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
+    """One ``Mesh`` prim at the chosen time codes: an ``onefile.ObjectPart`` in world space, and its
+    material paths."""
+    _, UsdGeom, *_ = _pxr("reading USD")
+    mesh = UsdGeom.Mesh(mprim)
     ppath = str(mprim.GetPath())
     base = f"{path.name} {ppath}"
-    times = _time_codes(mesh)
-    chosen = chosen_samples(path, len(times), frames)
     t0 = times[chosen[0]]
 
     def tc(t):
@@ -245,11 +391,9 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         raise SequenceError(
             f"{base}: faceVertexCounts sum to {int(sizes.sum())}, faceVertexIndices has {corners.size}"
         )
-
     points_attr = mesh.GetPointsAttr()
-    cache = UsdGeom.XformCache()
     out = None
-    moved_by_xform = False
+    mats = []
     for j, k in enumerate(chosen):
         t = times[k]
         pts = _array(points_attr.Get(t), f"{base} ({tc(t)}, frame {k + 1})", "points", (3,)).astype(
@@ -269,15 +413,12 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
             )
         cache.SetTime(t)
         m = np.asarray(cache.GetLocalToWorldTransform(mprim), dtype=np.float64)
+        mats.append(m)
         if not np.array_equal(m, np.eye(4)):
-            moved_by_xform = True
             pts = pts @ m[:3, :3] + m[3, :3]
         out[j] = pts
-
-    notices = []
-    if moved_by_xform:
-        notices.append(f"{base}: points taken to world space (the prim's transform applied)")
-    uv = uv_index = normals = normal_index = colors = None
+    moved_by_xform = any(not np.array_equal(m, np.eye(4)) for m in mats)
+    uv = uv_index = normals = normal_index = colors = nframes = None
     st = _uv_primvar(mesh)
     if st is not None:
         vals = np.asarray(st.Get(t0), dtype=np.float64)
@@ -305,78 +446,206 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     else:
         got = None
     if got is not None:
-        later = []  # time-sampled normals: corners are welded only where they agree at every time
+        per_time = [got[0]]
         if nattr.GetNumTimeSamples() > 1:
-            later = [np.asarray(nattr.Get(times[k]), dtype=np.float64).reshape(-1, 3) for k in chosen[1:]]
-        normals, normal_index = weld_corner_values(corners, *got, more=later)
-    dc = mesh.GetDisplayColorPrimvar()
-    extras_usd = {}
-    if dc and dc.HasValue():
-        vals = np.asarray(dc.Get(t0), dtype=np.float64).reshape(-1, 3)
-        if (
-            dc.GetInterpolation() in ("vertex", "varying")
-            and not dc.IsIndexed()
-            and vals.shape[0] == out.shape[1]
-        ):
-            colors = np.clip(vals, 0.0, 1.0)
-        elif dc.GetInterpolation() == "constant" and vals.shape[0] >= 1:
-            extras_usd["displayColor"] = vals[0].tolist()
+            for k in chosen[1:]:
+                v = np.asarray(nattr.Get(times[k]), dtype=np.float64).reshape(-1, 3)
+                per_time.append(v if v.shape == got[0].shape else got[0])
         else:
-            notices.append(f"{base}: displayColor with {dc.GetInterpolation()} interpolation not carried")
+            per_time *= len(chosen)
+        world = [_world_normals(v, m) if moved_by_xform else v for v, m in zip(per_time, mats, strict=True)]
+        # time-sampled normals: corners are welded only where they agree at every time
+        normals, normal_index = weld_corner_values(corners, world[0], got[1], more=world[1:])
+        skinned = bool(mprim.GetRelationship("skel:skeleton"))
+        if nattr.GetNumTimeSamples() > 1 and not skinned:  # the file's own normals of every frame
+            ok = normal_index >= 0
+            rep = np.zeros(normals.shape[0], dtype=np.int64)
+            rep[normal_index[ok][::-1]] = np.flatnonzero(ok)[::-1]  # the first corner of every entry
+            nframes = np.stack([w[got[1][rep]] for w in world])
+    pv, others = _color_primvar(mesh)
+    if pv is not None:
+        vals = np.asarray(pv.Get(t0), dtype=np.float64)
+        vals = vals.reshape(vals.shape[0], -1)
+        if pv.GetPrimvarName() == "displayColor":
+            op = mesh.GetDisplayOpacityPrimvar()
+            if op and op.HasValue() and op.GetInterpolation() == pv.GetInterpolation():
+                ov = np.asarray(op.Get(t0), dtype=np.float64).reshape(-1, 1)
+                if ov.shape[0] == vals.shape[0]:
+                    vals = np.concatenate([vals, ov], axis=1)
+        interp = pv.GetInterpolation()
+        if interp == "constant" and pv.GetPrimvarName() == "displayColor":
+            lost.append(f"the constant displayColor of {ppath} (kept for USD output)")
+        else:
+            got = _corner_values(pv, vals, sizes, corners, base, t0)
+            if got is None:
+                lost.append(f"primvars:{pv.GetPrimvarName()} of {ppath} ({interp} interpolation)")
+            else:
+                per_corner = got[0][got[1]]
+                colors = np.ones((out.shape[1], vals.shape[1]))
+                np.add.at(colors, corners, 0.0)
+                acc = np.zeros((out.shape[1], vals.shape[1]))
+                cnt = np.zeros(out.shape[1])
+                np.add.at(acc, corners, per_corner)
+                np.add.at(cnt, corners, 1.0)
+                has = cnt > 0
+                colors[has] = acc[has] / cnt[has, None]
+                if np.abs(per_corner - colors[corners]).max(initial=0.0) > 1e-6:
+                    lost.append(f"primvars:{pv.GetPrimvarName()} of {ppath} differs between the corners of "
+                                "a vertex (averaged per vertex)")
+                colors = np.clip(colors, 0.0, 1.0)
+    if others:
+        lost.append(f"colour primvars {', '.join(others)} of {ppath}")
     statements, mat_paths = _material_runs(mesh, sizes.size, base)
-    custom = {}
-    raw_custom = mprim.GetCustomDataByKey(CUSTOM_KEY)
-    if isinstance(raw_custom, str):
-        try:
-            custom = json.loads(raw_custom)
-        except ValueError:
-            custom = {}
-    mtllib, materials = (), {}
-    stored = custom.get("statements")
-    if isinstance(stored, list):  # written by this module: the input's own statements (groups, order)
-        ok = all(isinstance(s, list) and len(s) == 3 for s in stored)
-        if ok:
-            statements = tuple((int(n), str(kw), str(v)) for n, kw, v in stored)
-    if isinstance(custom.get("mtllib"), list) and len(custom["mtllib"]) == len(times):
-        mtllib = tuple(tuple(custom["mtllib"][k]) for k in chosen)
-    if isinstance(custom.get("materials"), dict):
-        materials = {str(k): str(v).encode("utf-8") for k, v in custom["materials"].items()}
+    skip = {"st", "normals", "displayColor", "displayOpacity"}
+    extra = [p.GetPrimvarName() for p in UsdGeom.PrimvarsAPI(mesh).GetPrimvars()
+             if p.HasValue() and p.GetPrimvarName() not in skip and not p.GetPrimvarName().startswith("skel:")
+             and (pv is None or p.GetPrimvarName() != pv.GetPrimvarName())
+             and (st is None or p.GetPrimvarName() != st.GetPrimvarName())]
+    if extra:
+        lost.append(f"primvars {', '.join(extra)} of {ppath}")
+    surface = Surface(
+        face_sizes=sizes, face_corners=corners, uv=uv, uv_index=uv_index, normals=normals,
+        normal_index=normal_index, colors=colors, statements=statements, normal_frames=nframes,
+    )
+    info = {"mesh": mprim.GetName(), "prim": ppath,
+            "orientation": str(mesh.GetOrientationAttr().Get()),
+            "subdivisionScheme": str(mesh.GetSubdivisionSchemeAttr().Get())}
+    if pv is not None:
+        info["color_primvar"] = pv.GetPrimvarName()
+        if pv.GetPrimvarName() == "displayColor" and pv.GetInterpolation() == "constant":
+            info["displayColor"] = np.asarray(pv.Get(t0), dtype=float).reshape(-1)[:3].tolist()
+    return ObjectPart(_object_name(mprim), out, surface, info), mat_paths, moved_by_xform
+
+
+def read_sequence(path: Path, *, frames=None, prim=None, **options):
+    """Read the ``Mesh`` prims of a USD stage into a ``load.RawSequence`` (see the module docstring).
+
+    Parameters
+    ----------
+    path : Path
+    frames : None, int, slice or "start:stop:step"
+        Time samples to keep (``paths.select_frames`` over the sorted time codes).
+    prim : str, optional
+        Path of one Mesh prim (or its object's name) to read alone.
+    """
+    from .load import RawSequence
+
+    if options:
+        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to USD")
+    _, UsdGeom, *_ = _pxr(f"reading {path.suffix}")
+    stage = _open(path)
+    skinned = _bake_skinning(stage, path)
+    meshes = _mesh_prims(stage, path, prim)
+    times = _time_codes(meshes)
+    chosen = chosen_samples(path, len(times), frames)
+    cache = UsdGeom.XformCache()
+    parts, mat_paths, lost, moved = [], {}, [], False
+    for m in meshes:
+        part, paths, by_xform = _read_mesh(m, times, chosen, path, cache, lost)
+        parts.append(part)
+        moved |= by_xform
+        for k, v in paths.items():
+            mat_paths.setdefault(k, v)
     tcps = float(stage.GetTimeCodesPerSecond())
     fps = float(stage.GetFramesPerSecond())
     sel_times = [float(times[k]) if isinstance(times[k], float) else 0.0 for k in chosen]
-    extras_usd.update(
-        {
-            "prim": ppath,
-            "timeCodesPerSecond": tcps,
-            "framesPerSecond": fps,
-            "time_codes": sel_times,
-            "upAxis": str(UsdGeom.GetStageUpAxis(stage)),
-            "orientation": str(mesh.GetOrientationAttr().Get()),
-            "subdivisionScheme": str(mesh.GetSubdivisionSchemeAttr().Get()),
-        }
-    )
+    extras_usd = {
+        "timeCodesPerSecond": tcps,
+        "framesPerSecond": fps,
+        "time_codes": sel_times,
+        "upAxis": str(UsdGeom.GetStageUpAxis(stage)),
+    }
+    if len(parts) == 1:
+        extras_usd.update({k: parts[0].info[k] for k in ("prim", "orientation", "subdivisionScheme")})
+        if "displayColor" in parts[0].info:
+            extras_usd["displayColor"] = parts[0].info["displayColor"]
     if stage.HasAuthoredMetadata("metersPerUnit"):
         extras_usd["metersPerUnit"] = float(UsdGeom.GetStageMetersPerUnit(stage))
     if mat_paths:
         extras_usd["materials"] = mat_paths
-    extras = {"fps": tcps, "start_frame": sel_times[0], "usd": extras_usd}
-    for k, v in (custom.get("extras") or {}).items():  # other formats' headers carried through USD
-        extras.setdefault(k, v)
-    surface = Surface(
-        face_sizes=sizes,
-        face_corners=corners,
-        uv=uv,
-        uv_index=uv_index,
-        normals=normals,
-        normal_index=normal_index,
-        colors=colors,
-        statements=statements,
-        mtllib=mtllib,
-        materials=materials,
-        extras=extras,
-    )
-    names = names_from_file(custom.get("frame_names"), path, chosen, len(times))
-    return RawSequence(out, surface, names, tuple(k + 1 for k in chosen), tuple(notices))
+    extras = {"fps": tcps, "start_frame": sel_times[0], "usd": extras_usd, "color_space": "linear",
+              "source": path.name}
+    descs = [_material_description(stage, name, p) for name, p in mat_paths.items()]
+    frames_out, surface = combine_parts(parts, extras, materials=descs, mtl_name=f"{path.stem}.mtl",
+                                        n_frames=len(chosen))
+    custom = _custom_data(meshes)
+    frames_out, surface = _our_layout(frames_out, surface, parts, custom, path, len(times), chosen)
+    notices = []
+    if skinned:
+        rate = f" at {tcps:g} fps" if tcps > 0 else ""
+        notices.append(f"{path.name}: UsdSkel evaluated by usd-core (BakeSkinning): {skinned}; "
+                       f"{len(chosen)} frames{rate}")
+    if moved:
+        notices.append(f"{path.name}: points taken to world space (the prims' transforms applied)")
+    if lost:
+        warn_dropped(f"{path.name}: not kept: {'; '.join(dict.fromkeys(lost))}")
+    names = names_from_file(custom[0].get("frame_names") if custom else None, path, chosen, len(times))
+    return RawSequence(frames_out, surface, names, tuple(k + 1 for k in chosen), tuple(notices))
+
+
+def _custom_data(meshes) -> list[dict]:
+    """The ``customData["meshlab_motion"]`` of every mesh prim written by this module (``[]`` unless
+    every prim read has one)."""
+    out = []
+    for m in meshes:
+        raw = m.GetCustomDataByKey(CUSTOM_KEY)
+        try:
+            custom = json.loads(raw) if isinstance(raw, str) else None
+        except ValueError:
+            custom = None
+        if not isinstance(custom, dict):
+            return []
+        out.append(custom)
+    return out
+
+
+def _our_layout(frames, surface: Surface, parts, custom: list, path: Path, n_times: int, chosen):
+    """A stage this module wrote: the input's vertex order, statements, ``.mtl`` texts and extras,
+    from the prims' ``customData`` (the first prim holds what the sequence shares)."""
+    if not custom:
+        return frames, surface
+    glob = custom[0]
+    n0 = glob.get("n_vertices")
+    if isinstance(n0, int) and all("vertex_of" in c for c in custom):
+        try:
+            vertex_of = np.concatenate([_vertex_ids(c["vertex_of"]) for c in custom])
+        except (TypeError, ValueError):
+            raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)") from None
+        bad = vertex_of.size and (vertex_of.min() < 0 or vertex_of.max() >= n0)
+        if vertex_of.size != frames.shape[1] or bad:
+            raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)")
+        out = np.zeros((frames.shape[0], n0, 3))
+        out[:, vertex_of] = frames
+        colors = None
+        if surface.colors is not None:
+            colors = np.zeros((n0, surface.colors.shape[1]))
+            colors[vertex_of] = surface.colors
+        surface = dataclasses.replace(surface, face_corners=vertex_of[surface.face_corners], colors=colors)
+        frames = out
+    changes = {}
+    stored = glob.get("statements")
+    if isinstance(stored, list) and all(isinstance(s, list) and len(s) == 3 for s in stored):
+        changes["statements"] = tuple((int(n), str(kw), str(v)) for n, kw, v in stored)
+    if isinstance(glob.get("mtllib"), list) and len(glob["mtllib"]) == n_times:
+        changes["mtllib"] = tuple(tuple(glob["mtllib"][k]) for k in chosen)
+    elif "materials" in glob:
+        changes["mtllib"] = ()
+    if isinstance(glob.get("materials"), dict):
+        changes["materials"] = {str(k): str(v).encode("utf-8") for k, v in glob["materials"].items()}
+    ex = dict(surface.extras)
+    for k, v in (glob.get("extras") or {}).items():  # other formats' headers carried through USD
+        ex.setdefault(k, v)
+    if "color_space" in glob:
+        ex["color_space"] = glob["color_space"]
+    changes["extras"] = ex
+    return frames, dataclasses.replace(surface, **changes)
+
+
+def _vertex_ids(stored) -> np.ndarray:
+    """``[start, stop]`` (a range) or an explicit list of input vertex ids."""
+    if isinstance(stored, dict):
+        return np.arange(int(stored["start"]), int(stored["stop"]), dtype=np.int64)
+    return np.asarray(stored, dtype=np.int64).reshape(-1)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -394,18 +663,66 @@ def _safe_name(name: str, used: set) -> str:
     return out
 
 
-def _mesh_path(extras: dict) -> str:
-    p = (extras.get("usd") or {}).get("prim")
-    if isinstance(p, str) and p.startswith("/") and p.count("/") >= 2:
-        from pxr import Sdf
+def _mesh_paths(objects, extras: dict) -> list[str]:
+    """The prim path of every object's mesh: the path read (when the input was USD and the paths are
+    valid and distinct), else ``/root/<object>/<object>`` (Blender's layout: an ``Xform`` named after
+    the object holding its mesh; Blender's importer names the object after the mesh prim)."""
+    from pxr import Sdf
 
-        if Sdf.Path.IsValidPathString(p):
-            return p
-    return "/Root/mesh"
+    single = (extras.get("usd") or {}).get("prim")
+    out, used = [], set()
+    for k, obj in enumerate(objects):
+        p = obj.info.get("prim") or (single if len(objects) == 1 else None)
+        if not (isinstance(p, str) and p.startswith("/") and p.count("/") >= 2
+                and Sdf.Path.IsValidPathString(p) and p not in used):
+            name = _safe_name(obj.name, set())
+            p = f"/root/{name}/{name}"
+            while p in used:
+                name = _safe_name(f"{obj.name}_{k}", set())
+                p = f"/root/{name}/{name}"
+        used.add(p)
+        out.append(p)
+    return out
+
+
+def _define_material(stage, path: str, desc: dict | None):
+    """A ``Material`` at ``path`` with a UsdPreviewSurface made from a ``materials.material`` description
+    (its diffuseColor fed by a UsdUVTexture reading ``st`` when the material has a base colour texture)."""
+    _, _, UsdShade, Sdf, _, Gf = _pxr("writing USD")
+    mat = UsdShade.Material.Define(stage, path)
+    if desc is None:
+        return mat
+    sh = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    r, g, b, a = desc["base_color"]
+    diffuse = sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    diffuse.Set(Gf.Vec3f(r, g, b))
+    sh.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(float(desc["metallic"]))
+    sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(desc["roughness"]))
+    sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(a))
+    if any(desc["emissive"]):
+        sh.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*desc["emissive"]))
+    if desc.get("base_color_texture"):
+        reader = UsdShade.Shader.Define(stage, f"{path}/uvmap")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+        reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+        tex = UsdShade.Shader.Define(stage, f"{path}/Image_Texture")
+        tex.CreateIdAttr("UsdUVTexture")
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(desc["base_color_texture"]))
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        diffuse.ConnectToSource(tex.ConnectableAPI(), "rgb")
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    return mat
 
 
 def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     """An in-memory ``Usd.Stage`` holding the animation (what :func:`write_sequence` exports).
+
+    One ``Mesh`` prim per object (``o`` statements, ``onefile.split_objects``) under an ``Xform``
+    carrying Blender's ``userProperties:blender:object_name``.
 
     Parameters
     ----------
@@ -415,11 +732,14 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     names : sequence of F str
     moved : bool
         Recompute the normals from ``frames`` (the positions differ from the input's); so are they
-        when the input's normals moved with the mesh (``extras["normals_vary"]``).
+        when the input's normals moved with the mesh (``extras["normals_vary"]``) or follow a rule
+        of their own.
     """
     Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
+    from .materials import parse_mtl
+
     f = np.asarray(frames, dtype=np.float64)
-    n_frames = f.shape[0]
+    n_frames, n0 = f.shape[:2]
     extras = surface.extras or {}
     usd_x = extras.get("usd") or {}
     fps, start = fps_and_start(extras, 1.0)
@@ -436,96 +756,151 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
     mpu = usd_x.get("metersPerUnit")
     # authored always: USD's fallback is centimetres, which Blender's importer scales by 0.01
     UsdGeom.SetStageMetersPerUnit(stage, float(mpu) if isinstance(mpu, (int, float)) and mpu > 0 else 1.0)
-    mpath = Sdf.Path(_mesh_path(extras))
-    for anc in reversed(mpath.GetParentPath().GetPrefixes()):
-        UsdGeom.Xform.Define(stage, anc)
-    root = stage.GetPrimAtPath(mpath.GetPrefixes()[0])
-    stage.SetDefaultPrim(root)
-    mesh = UsdGeom.Mesh.Define(stage, mpath)
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(surface.face_sizes.astype(np.int32)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(surface.face_corners.astype(np.int32)))
-    mesh.CreateSubdivisionSchemeAttr(str(usd_x.get("subdivisionScheme", "none")))
-    if usd_x.get("orientation") == "leftHanded":
-        mesh.CreateOrientationAttr("leftHanded")
-    pts = mesh.CreatePointsAttr()
-    ext = mesh.CreateExtentAttr()
-    f32 = f.astype(np.float32)
-    for k, t in enumerate(codes):
-        pts.Set(Vt.Vec3fArray.FromNumpy(f32[k]), t)
-        ext.Set(Vt.Vec3fArray.FromNumpy(np.stack([f32[k].min(axis=0), f32[k].max(axis=0)])), t)
-    pv_api = UsdGeom.PrimvarsAPI(mesh)
-    dropped = []
-    if surface.uv is not None:
-        st = pv_api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
-        uv, idx = surface.uv, surface.uv_index
-        if (idx < 0).any():  # corners without a UV: USD has no "none", give them an extra (0, 0)
-            uv = np.concatenate([uv, [[0.0, 0.0]]])
-            idx = np.where(idx < 0, uv.shape[0] - 1, idx)
-            dropped.append("'no UV' on some corners (written as (0, 0))")
-        st.Set(Vt.Vec2fArray.FromNumpy(uv.astype(np.float32)))
-        st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+    objects = split_objects(surface, n0)
+    paths = _mesh_paths(objects, extras)
+    root = Sdf.Path(paths[0]).GetPrefixes()[0]
+    vary = bool(extras.get("normals_vary"))
+    recompute = normals_move(surface, moved) or surface.normal_rule is not None
+    per_frame = None
     if surface.normals is not None:
-        nv = pv_api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
-        idx = surface.normal_index
-        if (idx < 0).any():
-            idx = np.where(idx < 0, 0, idx)
-            dropped.append("'no normal' on some corners")
-        nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
-        if normals_move(surface, moved):
-            for k, t in enumerate(codes):
-                nv.Set(Vt.Vec3fArray.FromNumpy(recompute_normals(f[k], surface).astype(np.float32)), t)
+        per_frame = [frame_normals(surface, f[k], k, moved, vary) if recompute or surface.normal_frames
+                     is not None else surface.normals for k in range(n_frames)]
+    colors = linear_colors(surface)
+    descs = parse_mtl(surface.materials.values())
+    material_prims: dict = {}
+    known = usd_x.get("materials") or {}
+    dropped = []
+    f32 = f.astype(np.float32)
+    for obj, p in zip(objects, paths, strict=True):
+        mpath = Sdf.Path(p)
+        for anc in reversed(mpath.GetParentPath().GetPrefixes()):
+            UsdGeom.Xform.Define(stage, anc)
+        parent = stage.GetPrimAtPath(mpath.GetParentPath())
+        if parent and parent.GetPath() != root:
+            parent.CreateAttribute("userProperties:blender:object_name", Sdf.ValueTypeNames.String,
+                                   custom=True).Set(str(obj.name))
+        s = obj.surface
+        verts = obj.vertices
+        mesh = UsdGeom.Mesh.Define(stage, mpath)
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(s.face_sizes.astype(np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(s.face_corners.astype(np.int32)))
+        mesh.CreateSubdivisionSchemeAttr(str(obj.info.get("subdivisionScheme")
+                                             or usd_x.get("subdivisionScheme", "none")))
+        if (obj.info.get("orientation") or usd_x.get("orientation")) == "leftHanded":
+            mesh.CreateOrientationAttr("leftHanded")
+        pts = mesh.CreatePointsAttr()
+        ext = mesh.CreateExtentAttr()
+        for k, t in enumerate(codes):
+            fk = f32[k][verts]
+            pts.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(fk)), t)
+            ext.Set(Vt.Vec3fArray.FromNumpy(np.stack([fk.min(axis=0), fk.max(axis=0)])), t)
+        pv_api = UsdGeom.PrimvarsAPI(mesh)
+        if s.uv is not None:
+            st = pv_api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+            uv, idx = s.uv, s.uv_index
+            if (idx < 0).any():  # corners without a UV: USD has no "none", give them an extra (0, 0)
+                uv = np.concatenate([uv, [[0.0, 0.0]]])
+                idx = np.where(idx < 0, uv.shape[0] - 1, idx)
+                dropped.append("'no UV' on some corners (written as (0, 0))")
+            st.Set(Vt.Vec2fArray.FromNumpy(uv.astype(np.float32)))
+            st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+        if s.normals is not None:
+            nv = pv_api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
+            gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
+            keep = np.unique(gidx[gidx >= 0])
+            idx = s.normal_index
+            if (idx < 0).any():
+                idx = np.where(idx < 0, 0, idx)
+                dropped.append("'no normal' on some corners")
+            nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+            if recompute or surface.normal_frames is not None:
+                for k, t in enumerate(codes):
+                    nv.Set(Vt.Vec3fArray.FromNumpy(per_frame[k][keep].astype(np.float32)), t)
+            else:
+                nv.Set(Vt.Vec3fArray.FromNumpy(surface.normals[keep].astype(np.float32)))
+        pvname = obj.info.get("color_primvar") or "displayColor"
+        if colors is not None:
+            c = colors[verts].astype(np.float32)
+            if pvname == "displayColor":
+                dc = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
+                dc.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(c[:, :3])))
+                if c.shape[1] == 4:
+                    op = mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex)
+                    op.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(c[:, 3])))
+            else:
+                four = c.shape[1] == 4
+                pv = pv_api.CreatePrimvar(pvname, Sdf.ValueTypeNames.Color4fArray if four
+                                          else Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
+                pv.Set((Vt.Vec4fArray if four else Vt.Vec3fArray).FromNumpy(np.ascontiguousarray(c)))
         else:
-            nv.Set(Vt.Vec3fArray.FromNumpy(surface.normals.astype(np.float32)))
-    if surface.colors is not None:
-        dc = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
-        dc.Set(Vt.Vec3fArray.FromNumpy(surface.colors[:, :3].astype(np.float32)))
-        if surface.colors.shape[1] == 4:
-            op = mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex)
-            op.Set(Vt.FloatArray.FromNumpy(surface.colors[:, 3].astype(np.float32)))
-    elif isinstance(usd_x.get("displayColor"), list) and len(usd_x["displayColor"]) == 3:
-        mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(
-            Vt.Vec3fArray([Gf.Vec3f(*usd_x["displayColor"])])
-        )
-    values, per_face = surface.face_runs("usemtl")
-    if values:
-        looks = mpath.GetPrefixes()[0].AppendChild("Looks")
-        UsdGeom.Scope.Define(stage, looks)
-        used: set = set()
-        known = usd_x.get("materials") or {}
-        for j, name in enumerate(values):
-            faces_j = np.flatnonzero(per_face == j).astype(np.int32)
-            mat_path = known.get(name)
-            if not (
-                isinstance(mat_path, str)
-                and Sdf.Path.IsValidPathString(mat_path)
-                and mat_path.startswith("/")
-            ):
-                mat_path = looks.AppendChild(_safe_name(name, used))
-            mat = UsdShade.Material.Define(stage, Sdf.Path(str(mat_path)))
-            sub = UsdGeom.Subset.CreateUniqueGeomSubset(
-                mesh, _safe_name(f"{name}", set()), "face", Vt.IntArray.FromNumpy(faces_j), MATERIAL_FAMILY
-            )
-            UsdShade.MaterialBindingAPI.Apply(sub.GetPrim()).Bind(mat)
-        UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
-    if surface.materials:
-        libs = sorted(surface.materials)  # Blender writes one per frame: name a few, not hundreds
-        shown = ", ".join(libs)
-        if len(libs) > 3:
-            shown = f"{len(libs)} files: {libs[0]}, {libs[1]}, ..., {libs[-1]}"
-        dropped.append(f".mtl definitions ({shown}) as USD shading (kept as text in customData)")
-    custom = {"frame_names": [str(n) for n in names]}
+            const = obj.info.get("displayColor") or usd_x.get("displayColor")
+            if isinstance(const, list) and len(const) == 3:
+                mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*const)]))
+        values, per_face = s.face_runs("usemtl")
+        if values:
+            used: set = set()
+            mats = []
+            for name in values:
+                if name not in material_prims:
+                    mat_path = known.get(name)
+                    if not (isinstance(mat_path, str) and Sdf.Path.IsValidPathString(mat_path)
+                            and mat_path.startswith("/")):
+                        mat_path = str(root.AppendChild("_materials").AppendChild(
+                            _safe_name(name, set(p.rsplit("/", 1)[-1] for p in material_prims.values()))))
+                    if not stage.GetPrimAtPath(str(Sdf.Path(mat_path).GetParentPath())):
+                        UsdGeom.Scope.Define(stage, Sdf.Path(mat_path).GetParentPath())
+                    _define_material(stage, mat_path, descs.get(name))
+                    material_prims[name] = mat_path
+                mats.append(UsdShade.Material(stage.GetPrimAtPath(material_prims[name])))
+            if len(values) == 1 and (per_face == 0).all():  # one material on the whole mesh (Blender's way)
+                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mats[0])
+            else:
+                for j, name in enumerate(values):
+                    faces_j = np.flatnonzero(per_face == j).astype(np.int32)
+                    sub = UsdGeom.Subset.CreateUniqueGeomSubset(
+                        mesh, _safe_name(name, used), "face", Vt.IntArray.FromNumpy(faces_j), MATERIAL_FAMILY
+                    )
+                    UsdShade.MaterialBindingAPI.Apply(sub.GetPrim()).Bind(mats[j])
+                UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
+                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
+        custom = {"vertex_of": _vertex_record(verts)}
+        if obj is objects[0]:
+            custom.update(_sequence_record(surface, names, n_frames, n0, extras))
+        mesh.GetPrim().SetCustomDataByKey(CUSTOM_KEY, json.dumps(custom, separators=(",", ":")))
+    stage.SetDefaultPrim(stage.GetPrimAtPath(root))
+    unknown = sorted(set(surface.face_runs("usemtl")[0]) - set(descs))
+    if surface.materials and unknown:
+        dropped.append(f"materials {', '.join(unknown)} have no definition in the .mtl texts (bound by name)")
+    return stage, list(dict.fromkeys(dropped))
+
+
+def _corner_slice(surface: Surface, polygons: range) -> slice:
+    start = np.concatenate([[0], np.cumsum(surface.face_sizes)])
+    return slice(int(start[polygons.start]), int(start[polygons.stop]))
+
+
+def _vertex_record(verts: np.ndarray):
+    """An object's input vertices for ``customData``: a range when they are one, else the list."""
+    if verts.size and np.array_equal(verts, np.arange(verts[0], verts[0] + verts.size)):
+        return {"start": int(verts[0]), "stop": int(verts[0] + verts.size)}
+    return [int(v) for v in verts]
+
+
+def _sequence_record(surface: Surface, names, n_frames: int, n0: int, extras: dict) -> dict:
+    """What USD has no place for, kept in the first mesh prim's ``customData`` for this reader."""
+    custom = {"n_vertices": int(n0), "frame_names": [str(n) for n in names]}
     if surface.statements:
         custom["statements"] = [[int(n), kw, v] for n, kw, v in surface.statements]
     if surface.mtllib:
         custom["mtllib"] = [list(m) for m in surface.mtllib] if len(surface.mtllib) == n_frames else []
     if surface.materials:
         custom["materials"] = {k: v.decode("utf-8", "replace") for k, v in surface.materials.items()}
-    others = {k: v for k, v in extras.items() if k not in ("usd", "fps", "start_frame")}
+    if extras.get("color_space"):
+        custom["color_space"] = "linear"
+    others = {k: v for k, v in extras.items() if k not in ("usd", "fps", "start_frame", "color_space")}
     if others:
         custom["extras"] = others
-    mesh.GetPrim().SetCustomDataByKey(CUSTOM_KEY, json.dumps(custom, separators=(",", ":")))
-    return stage, dropped
+    return custom
 
 
 def write_sequence(
