@@ -84,7 +84,7 @@ def test_read_archive_written_with_pyalembic(tmp_path):
     raw = read_raw(path)
     np.testing.assert_allclose(raw.frames, frames, atol=1e-7)
     np.testing.assert_array_equal(raw.surface.face_corners, ccw)
-    assert raw.surface.statements == ((1, "usemtl", "metal"),)
+    assert raw.surface.statements == ((0, "o", "A"), (1, "usemtl", "metal"))  # the Xform names the object
     assert raw.surface.extras["fps"] == 25.0 and raw.surface.extras["start_frame"] == 1.0
     assert raw.names == ("a.0001.obj", "a.0002.obj", "a.0003.obj", "a.0004.obj")
     sel = read_raw(path, frames="1:4:2")
@@ -92,14 +92,15 @@ def test_read_archive_written_with_pyalembic(tmp_path):
     assert sel.numbers == (2, 4) and sel.surface.extras["start_frame"] == 2.0
 
 
-def test_several_polymeshes_need_prim_and_bad_files(tmp_path):
+def test_several_polymeshes_are_one_sequence_and_bad_files(tmp_path):
     frames, sizes, ccw = strip()
     path = author_archive(tmp_path / "two.abc", frames, sizes, alembic.reverse_winding(sizes, ccw), two=True)
-    with pytest.raises(
-        SequenceError, match=r"2 PolyMeshes \(/A/AShape, /B/BShape\); pick one with --prim PATH"
-    ):
-        read_raw(path)
+    raw = read_raw(path)
+    assert raw.frames.shape == (4, 12, 3)
+    assert [st for st in raw.surface.statements if st[1] == "o"] == [(0, "o", "A"), (2, "o", "B")]
+    assert [o["prim"] for o in raw.surface.extras["objects"]] == ["/A/AShape", "/B/BShape"]
     assert read_raw(path, prim="/B/BShape").frames.shape == (4, 6, 3)
+    assert read_raw(path, prim="B").frames.shape == (4, 6, 3)  # by object name
     with pytest.raises(SequenceError, match="no PolyMesh at /C"):
         read_raw(path, prim="/C")
     (tmp_path / "junk.abc").write_bytes(b"not an archive" * 10)
@@ -140,7 +141,7 @@ def test_writer_round_trip_checked_with_pyalembic(tmp_path):
     np.testing.assert_allclose(back.frames, frames, atol=1e-7)
     np.testing.assert_array_equal(back.surface.face_corners, ccw)
     np.testing.assert_allclose(back.surface.uv[back.surface.uv_index], uv, atol=1e-7)
-    assert back.surface.statements == surface.statements
+    assert back.surface.statements == ((0, "o", "mesh"),) + surface.statements  # the object, named
     with pytest.raises(ParameterError, match="file exists"):
         alembic.write_sequence(out, frames, surface, names)
 

@@ -35,14 +35,17 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
-from ..sequence import Surface, recompute_normals
+from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
 from .onefile import (
+    ObjectPart,
     check_output_file,
     chosen_samples,
+    combine_parts,
     fps_and_start,
     normals_move,
     sample_names,
+    split_objects,
     warn_dropped,
     weld_corner_values,
 )
@@ -130,42 +133,33 @@ def _param(param, sel, sizes, corners, n_points, width: int, Abc, AbcGeom):
     return vals, per_corner
 
 
-def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read one PolyMesh of an Alembic archive into a ``load.RawSequence`` (see the module docstring)."""
-    from .load import RawSequence
+def _xform_times(obj, Abc, AbcGeom) -> list[float]:
+    """Sample times of the ``Xform``\\ s above ``obj`` (they move it too)."""
+    out = []
+    p = obj.getParent()
+    while p is not None and p.valid() and p.getFullName() != "/":
+        if AbcGeom.IXform.matches(p.getMetaData()):
+            xs = AbcGeom.IXform(p, Abc.WrapExistingFlag.kWrapExisting).getSchema()
+            ts = xs.getTimeSampling()
+            out += [float(ts.getSampleTime(i)) for i in range(int(xs.getNumSamples()))]
+        p = p.getParent()
+    return out
 
-    if options:
-        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
-    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
-    try:
-        archive = Abc.IArchive(str(path))
-    except Exception as exc:  # RuntimeError from the C++ reader
-        raise SequenceError(
-            f"{path.name}: cannot open as Alembic: {' '.join(str(exc).split())[:160]}"
-        ) from None
-    meshes = _meshes(archive.getTop(), AbcGeom, [])
-    if prim is not None:
-        picked = [m for m in meshes if m.getFullName() == str(prim)]
-        if not picked:
-            shown = ", ".join(m.getFullName() for m in meshes[:8])
-            raise SequenceError(f"{path.name}: no PolyMesh at {prim} (PolyMeshes: {shown or 'none'})")
-        obj = picked[0]
-    elif not meshes:
-        raise SequenceError(f"{path.name}: no PolyMesh in the archive")
-    elif len(meshes) > 1:
-        shown = ", ".join(m.getFullName() for m in meshes[:8]) + (", ..." if len(meshes) > 8 else "")
-        raise SequenceError(
-            f"{path.name}: {len(meshes)} PolyMeshes ({shown}); pick one with --prim PATH (prim=)"
-        )
-    else:
-        obj = meshes[0]
+
+def _object_name(obj, AbcGeom) -> str:
+    """The object a PolyMesh belongs to: its parent ``Xform`` (Blender's ``/Object/ObjectMesh``), else
+    the PolyMesh's own name."""
+    p = obj.getParent()
+    if p is not None and p.valid() and p.getFullName() != "/" and AbcGeom.IXform.matches(p.getMetaData()):
+        return p.getName()
+    return obj.getName()
+
+
+def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
+    """One PolyMesh at the chosen times: an ``onefile.ObjectPart`` in world space."""
     name = obj.getFullName()
     base = f"{path.name} {name}"
     schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
-    n_samples = int(schema.getNumSamples())
-    ts = schema.getTimeSampling()
-    times = [float(ts.getSampleTime(i)) for i in range(n_samples)]
-    chosen = chosen_samples(path, n_samples, frames)
 
     def at(k):  # a selector by time: ISampleSelector(int) is taken as a time, not an index
         return Abc.ISampleSelector(times[k], Abc.ISampleSelector.TimeIndexType.kNearIndex)
@@ -178,6 +172,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     corners = reverse_winding(sizes, raw_corners)
     heterogeneous = schema.getTopologyVariance() == AbcGeom.MeshTopologyVariance.kHeterogenousTopology
     out = None
+    mats = []
     for j, k in enumerate(chosen):
         s = first if j == 0 else schema.getValue(at(k))
         where = f"{base} (time {times[k]:.6g} s, frame {k + 1})"
@@ -200,16 +195,27 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         ):
             raise SequenceError(f"{where}: connectivity differs from frame {chosen[0] + 1}")
         m = _world(obj, times[k], Abc, AbcGeom)
+        mats.append(m)
         out[j] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
+    moved = any(not np.array_equal(m, np.eye(4)) for m in mats)
     sel0 = at(chosen[0])
     uv = _param(schema.getUVsParam(), sel0, sizes, corners, out.shape[1], 2, Abc, AbcGeom)
     nrm = _param(schema.getNormalsParam(), sel0, sizes, corners, out.shape[1], 3, Abc, AbcGeom)
     uv = None if uv is None else weld_corner_values(corners, *uv)
+    normals = normal_index = nframes = None
     if nrm is not None:  # welded where the corners' normals agree in every sample
-        later = [_param(schema.getNormalsParam(), at(k), sizes, corners, out.shape[1], 3, Abc, AbcGeom)
-                 for k in chosen[1:]]
-        nrm = weld_corner_values(corners, *nrm, more=[g[0] for g in later if g is not None])
-    notices = []
+        vals = [nrm[0]]
+        for k in chosen[1:]:
+            g = _param(schema.getNormalsParam(), at(k), sizes, corners, out.shape[1], 3, Abc, AbcGeom)
+            vals.append(g[0] if g is not None and g[0].shape == nrm[0].shape else nrm[0])
+        if moved:
+            vals = [_world_normals(v, m) for v, m in zip(vals, mats, strict=True)]
+        normals, normal_index = weld_corner_values(corners, vals[0], nrm[1], more=vals[1:])
+        if schema.getNormalsParam().getNumSamples() > 1:  # the file's own normals of every frame
+            ok = normal_index >= 0
+            rep = np.zeros(normals.shape[0], dtype=np.int64)
+            rep[normal_index[ok][::-1]] = np.flatnonzero(ok)[::-1]
+            nframes = np.stack([v[nrm[1][rep]] for v in vals])
     statements = []
     names_fs = schema.getFaceSetNames()
     if len(names_fs):
@@ -221,41 +227,109 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
             label[faces] = i
         starts = np.flatnonzero(np.diff(np.concatenate([[-2], label])) != 0)
         statements = [(int(s), "usemtl", fs_names[label[s]]) for s in starts if label[s] >= 0]
-    extras = {"abc": {"prim": name, "times": [times[k] for k in chosen]}}
-    tst = ts.getTimeSamplingType()
-    if tst.isUniform() and tst.getTimePerCycle() > 0:
-        fps = float(np.round(1.0 / tst.getTimePerCycle(), 6))
-        extras["fps"] = fps
-        extras["start_frame"] = float(np.round(times[chosen[0]] * fps, 6))
+    arb = schema.getArbGeomParams()
+    if arb.valid() and arb.getNumProperties():
+        shown = ", ".join(arb.getPropertyHeader(i).getName() for i in range(arb.getNumProperties()))
+        lost.append(f"arbGeomParams {shown} of {name}")
     surface = Surface(
         face_sizes=sizes,
         face_corners=corners,
         uv=None if uv is None else uv[0],
         uv_index=None if uv is None else uv[1],
-        normals=None if nrm is None else nrm[0],
-        normal_index=None if nrm is None else nrm[1],
+        normals=normals,
+        normal_index=normal_index,
         statements=tuple(statements),
-        extras=extras,
+        normal_frames=nframes,
     )
-    return RawSequence(out, surface, sample_names(path, chosen), tuple(k + 1 for k in chosen), tuple(notices))
+    return ObjectPart(_object_name(obj, AbcGeom), out, surface, {"mesh": obj.getName(), "prim": name}), schema
+
+
+def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
+    n = normals @ np.linalg.inv(m[:3, :3]).T
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def read_sequence(path: Path, *, frames=None, prim=None, **options):
+    """Read the PolyMeshes of an Alembic archive into a ``load.RawSequence`` (see the module docstring)."""
+    from .load import RawSequence
+
+    if options:
+        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
+    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
+    try:
+        archive = Abc.IArchive(str(path))
+    except Exception as exc:  # RuntimeError from the C++ reader
+        raise SequenceError(
+            f"{path.name}: cannot open as Alembic: {' '.join(str(exc).split())[:160]}"
+        ) from None
+    meshes = _meshes(archive.getTop(), AbcGeom, [])
+    if prim is not None:
+        picked = [m for m in meshes if m.getFullName() == str(prim)] or [
+            m for m in meshes if _object_name(m, AbcGeom) == str(prim)]
+        if not picked:
+            shown = ", ".join(m.getFullName() for m in meshes[:8])
+            raise SequenceError(f"{path.name}: no PolyMesh at {prim} (PolyMeshes: {shown or 'none'})")
+        meshes = picked[:1]
+    elif not meshes:
+        raise SequenceError(f"{path.name}: no PolyMesh in the archive")
+    found = set()
+    for obj in meshes:
+        schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
+        ts = schema.getTimeSampling()
+        found.update(float(ts.getSampleTime(i)) for i in range(int(schema.getNumSamples())))
+        found.update(_xform_times(obj, Abc, AbcGeom))
+    times = sorted(found) or [0.0]
+    chosen = chosen_samples(path, len(times), frames)
+    parts, lost, first_schema = [], [], None
+    for obj in meshes:
+        part, schema = _read_polymesh(obj, times, chosen, path, lost, Abc, AbcGeom)
+        parts.append(part)
+        first_schema = first_schema or schema
+    extras = {"abc": {"times": [times[k] for k in chosen]}}
+    if len(parts) == 1:
+        extras["abc"]["prim"] = parts[0].info["prim"]
+    if len(times) > 1:
+        step = float(np.median(np.diff(times)))
+        regular = np.allclose(np.diff(times), step, rtol=1e-6, atol=1e-9)
+        tst = first_schema.getTimeSampling().getTimeSamplingType()
+        if regular and step > 0:
+            fps = float(np.round(1.0 / step, 6))
+        elif tst.isUniform() and tst.getTimePerCycle() > 0:
+            fps = float(np.round(1.0 / tst.getTimePerCycle(), 6))
+        else:
+            fps = None
+        if fps:
+            extras["fps"] = fps
+            extras["start_frame"] = float(np.round(times[chosen[0]] * fps, 6))
+    else:
+        tst = first_schema.getTimeSampling().getTimeSamplingType()
+        if tst.isUniform() and tst.getTimePerCycle() > 0:
+            fps = float(np.round(1.0 / tst.getTimePerCycle(), 6))
+            extras["fps"] = fps
+            extras["start_frame"] = float(np.round(times[chosen[0]] * fps, 6))
+    frames_out, surface = combine_parts(parts, extras, n_frames=len(chosen))
+    if lost:
+        warn_dropped(f"{path.name}: not kept: {'; '.join(dict.fromkeys(lost))}")
+    return RawSequence(frames_out, surface, sample_names(path, chosen), tuple(k + 1 for k in chosen), ())
 
 
 # --------------------------------------------------------------------------------------------------
 # Writing
 # --------------------------------------------------------------------------------------------------
-def _write_archive(filename: str, frames, surface: Surface, name: str, shape: str, moved: bool) -> None:
-    """Write the archive (all Alembic objects are released when this returns, which closes the file)."""
+def _write_archive(filename: str, frames, surface: Surface, moved: bool) -> None:
+    """Write the archive: one ``Xform`` + ``PolyMesh`` per object (all Alembic objects are released when
+    this returns, which closes the file)."""
     Abc, AbcGeom, AbcCoreAbstract, imath = _abc("writing .abc")
     extras = surface.extras or {}
     fps, start = fps_and_start(extras, 1.0)
-    sizes = surface.face_sizes
     archive = Abc.OArchive(filename)
     ti = archive.addTimeSampling(AbcCoreAbstract.TimeSampling(1.0 / fps, start / fps))
-    xform = AbcGeom.OXform(archive.getTop(), name)
-    mesh = AbcGeom.OPolyMesh(xform, shape, ti)
-    schema = mesh.getSchema()
-    counts = imath.IntArrayFromBuffer(sizes.astype(np.int32))
-    indices = imath.IntArrayFromBuffer(reverse_winding(sizes, surface.face_corners).astype(np.int32))
+    vary = bool(extras.get("normals_vary"))
+    per_frame = None
+    if surface.normals is not None:
+        per_frame = [frame_normals(surface, frames[k], k, moved, vary or normals_move(surface, moved))
+                     for k in range(frames.shape[0])]
 
     def uint_array(values):
         arr = imath.UnsignedIntArray(int(values.size))
@@ -263,42 +337,63 @@ def _write_archive(filename: str, frames, surface: Surface, name: str, shape: st
             arr[i] = v
         return arr
 
-    uv_sample = None
-    if surface.uv is not None:
-        idx = np.where(surface.uv_index < 0, 0, surface.uv_index)
-        uv_sample = AbcGeom.OV2fGeomParamSample(
-            imath.V2fArrayFromBuffer(np.ascontiguousarray(surface.uv, dtype=np.float32)),
-            uint_array(reverse_winding(sizes, idx)),
-            AbcGeom.GeometryScope.kFacevaryingScope,
-        )
-    n_idx = None
-    recompute = normals_move(surface, moved)
-    if surface.normals is not None:
-        n_idx = uint_array(
-            reverse_winding(sizes, np.where(surface.normal_index < 0, 0, surface.normal_index))
-        )
-    for k in range(frames.shape[0]):
-        pts = imath.V3fArrayFromBuffer(np.ascontiguousarray(frames[k], dtype=np.float32))
-        args = [pts, indices, counts]
-        if k == 0:
-            args.append(uv_sample if uv_sample is not None else AbcGeom.OV2fGeomParamSample())
-        if n_idx is not None:
-            if len(args) == 3:
-                args.append(AbcGeom.OV2fGeomParamSample())
-            normals = recompute_normals(frames[k], surface) if recompute else surface.normals
-            args.append(
-                AbcGeom.ON3fGeomParamSample(
-                    imath.V3fArrayFromBuffer(np.ascontiguousarray(normals, dtype=np.float32)),
-                    n_idx,
-                    AbcGeom.GeometryScope.kFacevaryingScope,
-                )
+    single = (extras.get("abc") or {}).get("prim")
+    objects = split_objects(surface, frames.shape[1])
+    used = set()
+    for obj in objects:
+        prim = obj.info.get("prim") or (single if len(objects) == 1 else None)
+        parts = [p for p in str(prim).split("/") if p] if prim else []
+        name = obj.name if obj.name and "/" not in obj.name else (parts[0] if parts else "mesh")
+        while name in used:
+            name = f"{name}_"
+        used.add(name)
+        shape = obj.info.get("mesh") or (parts[-1] if len(parts) > 1 else f"{name}Shape")
+        s = obj.surface
+        sizes = s.face_sizes
+        xform = AbcGeom.OXform(archive.getTop(), name)
+        mesh = AbcGeom.OPolyMesh(xform, str(shape).replace("/", "_"), ti)
+        schema = mesh.getSchema()
+        counts = imath.IntArrayFromBuffer(sizes.astype(np.int32))
+        indices = imath.IntArrayFromBuffer(reverse_winding(sizes, s.face_corners).astype(np.int32))
+        uv_sample = None
+        if s.uv is not None:
+            idx = np.where(s.uv_index < 0, 0, s.uv_index)
+            uv_sample = AbcGeom.OV2fGeomParamSample(
+                imath.V2fArrayFromBuffer(np.ascontiguousarray(s.uv, dtype=np.float32)),
+                uint_array(reverse_winding(sizes, idx)),
+                AbcGeom.GeometryScope.kFacevaryingScope,
             )
-        schema.set(AbcGeom.OPolyMeshSchemaSample(*args))
-    values, per_poly = surface.face_runs("usemtl")
-    for j, mat in enumerate(values):
-        fs = schema.createFaceSet(mat)
-        faces = np.flatnonzero(per_poly == j).astype(np.int32)
-        fs.getSchema().set(AbcGeom.OFaceSetSchemaSample(imath.IntArrayFromBuffer(faces)))
+        n_idx = keep = None
+        if s.normals is not None:
+            n_idx = uint_array(reverse_winding(sizes, np.where(s.normal_index < 0, 0, s.normal_index)))
+            gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
+            keep = np.unique(gidx[gidx >= 0])
+        for k in range(frames.shape[0]):
+            pts = imath.V3fArrayFromBuffer(np.ascontiguousarray(frames[k][obj.vertices], dtype=np.float32))
+            args = [pts, indices, counts]
+            if k == 0:
+                args.append(uv_sample if uv_sample is not None else AbcGeom.OV2fGeomParamSample())
+            if n_idx is not None:
+                if len(args) == 3:
+                    args.append(AbcGeom.OV2fGeomParamSample())
+                args.append(
+                    AbcGeom.ON3fGeomParamSample(
+                        imath.V3fArrayFromBuffer(np.ascontiguousarray(per_frame[k][keep], dtype=np.float32)),
+                        n_idx,
+                        AbcGeom.GeometryScope.kFacevaryingScope,
+                    )
+                )
+            schema.set(AbcGeom.OPolyMeshSchemaSample(*args))
+        values, per_poly = s.face_runs("usemtl")
+        for j, mat in enumerate(values):
+            fs = schema.createFaceSet(mat)
+            faces = np.flatnonzero(per_poly == j).astype(np.int32)
+            fs.getSchema().set(AbcGeom.OFaceSetSchemaSample(imath.IntArrayFromBuffer(faces)))
+
+
+def _corner_slice(surface: Surface, polygons: range) -> slice:
+    start = np.concatenate([[0], np.cumsum(surface.face_sizes)])
+    return slice(int(start[polygons.start]), int(start[polygons.stop]))
 
 
 def write_sequence(
@@ -310,15 +405,13 @@ def write_sequence(
     f = np.asarray(frames, dtype=np.float64)
     if f.ndim != 3 or f.shape[2] != 3 or f.shape[0] != len(names):
         raise ParameterError(f"frames must have shape (F, N, 3) with one name per frame, got {f.shape}")
-    prim = (surface.extras.get("abc") or {}).get("prim") if surface.extras else None
-    parts = [p for p in str(prim).split("/") if p] if prim else []
-    name = parts[0] if parts else "mesh"
-    shape = parts[-1] if len(parts) > 1 else f"{name}Shape"
     lost = []
     if tuple(names) != sample_names(out, range(f.shape[0])):
         lost.append("frame names")
-    if any(k in ("g", "o", "s") for _, k, _ in surface.statements):
+    if any(k == "g" for _, k, _ in surface.statements):
         lost.append("groups")
+    if any(k == "s" for _, k, _ in surface.statements):
+        lost.append("smoothing groups")
     if surface.materials:
         lost.append(".mtl definitions (materials are face sets by name)")
     if surface.colors is not None:
@@ -327,7 +420,7 @@ def write_sequence(
         warn_dropped(f"{out.name}: not stored in Alembic: {', '.join(lost)}")
     with tempfile.TemporaryDirectory(prefix=".abc-") as tmp:
         tmp_file = os.path.join(tmp, "archive.abc")
-        _write_archive(tmp_file, f, surface, name, shape, moved)
+        _write_archive(tmp_file, f, surface, moved)
         gc.collect()  # the archive is finished when its last Python reference is gone
         payload = Path(tmp_file).read_bytes()
     return [atomic_write_bytes(out, payload)]
