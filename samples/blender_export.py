@@ -891,6 +891,326 @@ def check_exports(folders, frame_files, P_obj, P_blender, rest_blender, tri, arr
     return checks
 
 
+# ----------------------------------------------------------------------------------------------------
+# issue 18: scenes as technical artists make them (rigs, shape keys, several objects, node transforms,
+# custom normals, vertex colours), exported with every exporter at its defaults
+
+SCENE_FRAMES = {"rig": 12, "face": 10, "panel": 8, "mover": 20}
+TEXTURE_PNG = "metal.png"  # a 4 x 4 image texture on the prop, written beside the exports
+
+
+def scene_material(name, rgba, metallic=0.0, roughness=0.5, image=None):
+    """A Principled BSDF material; ``image``: an image file whose colour feeds the base colour."""
+    m = bpy.data.materials.new(name)
+    m.use_nodes = True
+    b = m.node_tree.nodes.get("Principled BSDF")
+    b.inputs["Base Color"].default_value = rgba
+    b.inputs["Metallic"].default_value = metallic
+    b.inputs["Roughness"].default_value = roughness
+    m.diffuse_color = rgba
+    if image is not None:
+        node = m.node_tree.nodes.new("ShaderNodeTexImage")
+        node.image = image
+        m.node_tree.links.new(node.outputs["Color"], b.inputs["Base Color"])
+    return m
+
+
+def new_object(name, mesh_name, V, F, smooth=True):
+    me = bpy.data.meshes.new(mesh_name)
+    me.from_pydata([tuple(map(float, v)) for v in V], [], F)
+    me.validate(verbose=False)
+    me.update()
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    me.polygons.foreach_set("use_smooth", np.full(len(me.polygons), bool(smooth)))
+    return ob
+
+
+def smart_unwrap(ob):
+    """Blender's Smart UV Project on every face (UV map ``UVMap``)."""
+    if not ob.data.uv_layers:
+        ob.data.uv_layers.new(name="UVMap")
+    bpy.ops.object.select_all(action="DESELECT")
+    bpy.context.view_layer.objects.active = ob
+    ob.select_set(True)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.uv.smart_project(angle_limit=math.radians(66.0), island_margin=0.02)
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def tube(segments, rings, length, radius):
+    """A tube along +x: ``rings`` rings of ``segments`` vertices, side quads, an n-gon at each end."""
+    x = np.repeat(np.linspace(0.0, length, rings), segments)
+    a = np.tile(2.0 * math.pi * np.arange(segments) / segments, rings)
+    V = np.stack([x, radius * np.cos(a), radius * np.sin(a)], axis=1)
+    F = []
+    for j in range(rings - 1):
+        for i in range(segments):
+            p, q = j * segments + i, j * segments + (i + 1) % segments
+            F.append((p, q, q + segments, p + segments))
+    F.append(tuple(range(segments))[::-1])
+    F.append(tuple((rings - 1) * segments + i for i in range(segments)))
+    return V, F
+
+
+def key_transform(ob, keys):
+    """Keyframe ``location``, ``rotation_euler``, ``scale`` at ``{frame: (loc, rot, scale)}``."""
+    for f, (loc, rot, scale) in keys.items():
+        ob.location, ob.rotation_euler, ob.scale = loc, rot, scale
+        for path in ("location", "rotation_euler", "scale"):
+            ob.keyframe_insert(path, frame=f)
+
+
+def build_rig_scene(folder: Path, n_frames: int):
+    """An arm deformed by a two-bone armature (whose object also moves) beside a cube prop moved by its
+    own transform; materials ``ArmSkin`` and ``PropMetal`` (with an image texture), UVs on both."""
+    arm = bpy.data.armatures.new("RigData")
+    rig = bpy.data.objects.new("Rig", arm)
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    upper = arm.edit_bones.new("Upper")
+    upper.head, upper.tail = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)
+    lower = arm.edit_bones.new("Lower")
+    lower.head, lower.tail = (1.0, 0.0, 0.0), (2.0, 0.0, 0.0)
+    lower.parent, lower.use_connect = upper, True
+    bpy.ops.object.mode_set(mode="OBJECT")
+    V, F = tube(8, 9, 2.0, 0.2)
+    ob = new_object("Arm", "ArmMesh", V, F)
+    ob.data.materials.append(scene_material("ArmSkin", (0.9, 0.7, 0.6, 1.0)))
+    smart_unwrap(ob)
+    t = np.clip((V[:, 0] - 0.75) / 0.5, 0.0, 1.0)  # the elbow blends over x in 0.75..1.25
+    g_up, g_lo = ob.vertex_groups.new(name="Upper"), ob.vertex_groups.new(name="Lower")
+    for k in range(len(V)):
+        if t[k] < 1:
+            g_up.add([k], float(1.0 - t[k]), "REPLACE")
+        if t[k] > 0:
+            g_lo.add([k], float(t[k]), "REPLACE")
+    ob.modifiers.new("Armature", "ARMATURE").object = rig
+    ob.parent = rig
+    pose = rig.pose.bones
+    for name in ("Upper", "Lower"):
+        pose[name].rotation_mode = "XYZ"
+    mid = (n_frames + 1) // 2
+    for f, (a, b) in {1: (0.0, 0.0), mid: (35.0, 75.0), n_frames: (-15.0, 25.0)}.items():
+        pose["Upper"].rotation_euler = (0.0, 0.0, math.radians(a))
+        pose["Lower"].rotation_euler = (math.radians(b), 0.0, 0.0)
+        pose["Upper"].keyframe_insert("rotation_euler", frame=f)
+        pose["Lower"].keyframe_insert("rotation_euler", frame=f)
+    rig.location = (0.0, 0.0, 0.5)
+    rig.keyframe_insert("location", frame=1)
+    rig.location = (0.0, 0.5, 0.8)
+    rig.keyframe_insert("location", frame=n_frames)
+    # the prop: Blender's cube (its own UVs), a 4 x 4 texture feeding the base colour
+    img = bpy.data.images.new("metal", 4, 4)
+    px = np.linspace(0.3, 0.9, 64).reshape(16, 4).astype(np.float32)
+    px[:, 3] = 1.0
+    img.pixels.foreach_set(px.ravel())
+    (folder / "textures").mkdir(parents=True, exist_ok=True)
+    img.filepath_raw = str(folder / "textures" / TEXTURE_PNG)
+    img.file_format = "PNG"
+    img.save()
+    img.filepath = "//textures/" + TEXTURE_PNG
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.0, -1.5, 0.3))
+    prop = bpy.context.active_object
+    prop.name, prop.data.name = "Prop", "PropMesh"
+    prop.data.materials.append(scene_material("PropMetal", (0.5, 0.55, 0.6, 1.0), 1.0, 0.3, image=img))
+    key_transform(prop, {1: ((0.0, -1.5, 0.3), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)),
+                         mid: ((1.0, -1.2, 0.8), (0.3, 0.5, 1.2), (1.3, 1.3, 1.3)),
+                         n_frames: ((2.0, -1.5, 0.3), (0.0, 0.2, 2.5), (0.8, 0.8, 0.8))})
+
+
+def build_face_scene(folder: Path, n_frames: int):
+    """A smooth head (Blender's UV sphere) with two shape keys, ``Smile`` and ``Blink``, keyed on every
+    frame; material ``FaceSkin`` (base colour 0.9, 0.7, 0.6)."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8, radius=1.0)
+    ob = bpy.context.active_object
+    ob.name, ob.data.name = "Face", "FaceMesh"
+    ob.data.materials.append(scene_material("FaceSkin", (0.9, 0.7, 0.6, 1.0)))
+    ob.data.polygons.foreach_set("use_smooth", np.ones(len(ob.data.polygons), dtype=bool))
+    V = np.array([v.co for v in ob.data.vertices], dtype=np.float64)
+    ob.shape_key_add(name="Basis", from_mix=False)
+    smile = ob.shape_key_add(name="Smile", from_mix=False)
+    blink = ob.shape_key_add(name="Blink", from_mix=False)
+    P = V.copy()
+    m = (V[:, 1] < -0.5) & (V[:, 2] < 0.0)
+    P[m, 2] += 0.3 * np.abs(V[m, 0])
+    smile.data.foreach_set("co", P.astype(np.float32).ravel())
+    Q = V.copy()
+    m = (V[:, 1] < -0.3) & (V[:, 2] > 0.2)
+    Q[m, 2] -= 0.25 * V[m, 2]
+    blink.data.foreach_set("co", Q.astype(np.float32).ravel())
+    for f in range(1, n_frames + 1):
+        s = (f - 1) / (n_frames - 1)
+        smile.value = math.sin(math.pi * s)
+        blink.value = max(0.0, math.sin(3.0 * math.pi * s))
+        smile.keyframe_insert("value", frame=f)
+        blink.keyframe_insert("value", frame=f)
+
+
+def build_panel_scene(folder: Path, n_frames: int):
+    """A thin octagonal panel (two 8-gons and 8 side quads) with a point colour attribute ``Col``,
+    tapered by an animated Simple Deform modifier (its 8-gons stay planar, its sides tilt) and given
+    custom normals by a Weighted Normal modifier after it, while the object turns; material
+    ``PanelPaint``."""
+    n = 8
+    a = 2.0 * math.pi * np.arange(n) / n
+    ring = np.stack([np.cos(a), 0.6 * np.sin(a), np.zeros(n)], axis=1)
+    V = np.vstack([ring, ring + [0.0, 0.0, 0.1]])
+    F = [tuple(range(n))[::-1], tuple(range(n, 2 * n))]
+    F += [(i, (i + 1) % n, (i + 1) % n + n, i + n) for i in range(n)]
+    ob = new_object("Panel", "PanelMesh", V, F)
+    ob.data.materials.append(scene_material("PanelPaint", (0.2, 0.6, 0.3, 1.0)))
+    smart_unwrap(ob)
+    col = ob.data.color_attributes.new("Col", "FLOAT_COLOR", "POINT")
+    k = np.arange(2 * n)
+    rgba = np.stack([0.5 + 0.5 * np.cos(k), 0.5 + 0.5 * np.sin(k), k / (2.0 * n), np.ones(2 * n)], axis=1)
+    col.data.foreach_set("color", rgba.astype(np.float32).ravel())
+    ob.data.color_attributes.active_color = col
+    taper = ob.modifiers.new("Taper", "SIMPLE_DEFORM")
+    taper.deform_method, taper.deform_axis = "TAPER", "Z"
+    ob.modifiers.new("WeightedNormal", "WEIGHTED_NORMAL")
+    for f, factor, r in ((1, 0.0, 0.0), (n_frames, -4.0, 1.2)):
+        taper.factor = factor
+        taper.keyframe_insert("factor", frame=f)
+        ob.rotation_euler = (0.3 * r, 0.0, r)
+        ob.keyframe_insert("rotation_euler", frame=f)
+
+
+def build_mover_scene(folder: Path, n_frames: int):
+    """A torus moved only by its node transform (location, rotation, non-uniform scale keys) under an
+    empty ``Pivot`` that turns; material ``MoverRed``."""
+    piv = bpy.data.objects.new("Pivot", None)
+    bpy.context.scene.collection.objects.link(piv)
+    bpy.ops.mesh.primitive_torus_add(major_segments=12, minor_segments=4, major_radius=0.5, minor_radius=0.15)
+    ob = bpy.context.active_object
+    ob.name, ob.data.name = "Mover", "MoverMesh"
+    ob.data.materials.append(scene_material("MoverRed", (0.8, 0.1, 0.1, 1.0)))
+    ob.parent = piv
+    mid = n_frames // 2
+    key_transform(ob, {1: ((1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)),
+                       mid: ((2.0, 0.0, 0.5), (1.0, 0.5, 0.0), (1.5, 1.0, 1.5)),
+                       n_frames: ((1.5, 0.0, 1.0), (2.0, 0.0, 1.0), (0.7, 1.0, 0.7))})
+    piv.location = (0.2, 0.1, 0.0)
+    for f, r in ((1, 0.0), (n_frames, 3.0)):
+        piv.rotation_euler = (0.0, 0.0, r)
+        piv.keyframe_insert("rotation_euler", frame=f)
+
+
+SCENES = {"rig": build_rig_scene, "face": build_face_scene, "panel": build_panel_scene,
+          "mover": build_mover_scene}
+
+
+def scene_truth(n_frames):
+    """Blender's evaluated world-space meshes, per mesh object (sorted by name), per frame.
+
+    Returns ``(arrays, objects)``: npz-ready arrays named ``<object>.<what>`` -- ``positions (F, N, 3)``,
+    ``corner_normals (F, L, 3)`` (world space), ``loop_total (P,)``, ``corner_verts (L,)``,
+    ``uv (L, 2)``, ``material_index (P,)``, ``colors (N, 4)`` (linear, when the mesh has a point
+    colour attribute) -- and per object its names, materials and counts for the manifest.
+    """
+    sc = bpy.context.scene
+    obs = sorted((o for o in sc.objects if o.type == "MESH"), key=lambda o: o.name)
+    arrays, objects = {}, []
+    for ob in obs:
+        pos, nrm = [], []
+        for k in range(n_frames):
+            sc.frame_set(FRAME_START + k)
+            dg = bpy.context.evaluated_depsgraph_get()
+            ob_eval = ob.evaluated_get(dg)
+            me = ob_eval.to_mesh()
+            co = np.empty(3 * len(me.vertices), np.float32)
+            me.vertices.foreach_get("co", co)
+            cn = np.empty(3 * len(me.loops), np.float32)
+            me.corner_normals.foreach_get("vector", cn)
+            mw = np.array(ob_eval.matrix_world, dtype=np.float64)
+            if k == 0:
+                arr = mesh_arrays(me)
+            ob_eval.to_mesh_clear()
+            pos.append(co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3])
+            n = cn.reshape(-1, 3) @ np.linalg.inv(mw[:3, :3])  # normals: the inverse transpose
+            nrm.append(n / np.linalg.norm(n, axis=1, keepdims=True))
+        sc.frame_set(FRAME_START)
+        key = ob.name
+        arrays[f"{key}.positions"] = np.stack(pos).astype(np.float32)
+        arrays[f"{key}.corner_normals"] = np.stack(nrm).astype(np.float32)
+        for name in ("loop_total", "corner_verts", "material_index"):
+            arrays[f"{key}.{name}"] = arr[name]
+        if arr["uv"] is not None:
+            arrays[f"{key}.uv"] = arr["uv"]
+        info = {"name": ob.name, "mesh": ob.data.name, "vertices": int(len(arr["co"])),
+                "polygons": int(len(arr["loop_total"])),
+                "polygons_by_corners": corner_histogram(arr["loop_total"]),
+                "materials": [], "uv_layers": [u.name for u in ob.data.uv_layers],
+                "shape_keys": [b.name for b in ob.data.shape_keys.key_blocks] if ob.data.shape_keys else [],
+                "modifiers": [m.type for m in ob.modifiers],
+                "parent": ob.parent.name if ob.parent else None}
+        for m in ob.data.materials:
+            bsdf = m.node_tree.nodes.get("Principled BSDF")
+            images = [nd.image.filepath for nd in m.node_tree.nodes if nd.type == "TEX_IMAGE" and nd.image]
+            info["materials"].append({
+                "name": m.name,
+                "base_color": [round(float(x), 6) for x in bsdf.inputs["Base Color"].default_value],
+                "metallic": round(float(bsdf.inputs["Metallic"].default_value), 6),
+                "roughness": round(float(bsdf.inputs["Roughness"].default_value), 6), "images": images})
+        if ob.data.color_attributes:
+            ca = ob.data.color_attributes.active_color
+            c = np.empty(4 * len(ca.data), np.float32)
+            ca.data.foreach_get("color", c)
+            arrays[f"{key}.colors"] = c.reshape(-1, 4)
+            info["color_attribute"] = {"name": ca.name, "domain": ca.domain, "data_type": ca.data_type}
+        if ob.find_armature() is not None:
+            info["armature"] = {"object": ob.find_armature().name,
+                                "bones": [b.name for b in ob.find_armature().data.bones]}
+        objects.append(info)
+    return arrays, objects
+
+
+def export_scene(name: str, folder: Path, n_frames: int) -> dict:
+    """Build scene ``name``, export it with every exporter at its defaults (animation ticked), and
+    write its ground truth (``truth.npz``); returns its manifest entry."""
+    reset_scene()
+    sc = bpy.context.scene
+    sc.frame_start, sc.frame_end = FRAME_START, FRAME_START + n_frames - 1
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    SCENES[name](folder, n_frames)
+    sc.frame_set(FRAME_START)
+    exports = {
+        f"{name}.usdc": ("bpy.ops.wm.usd_export", {"export_animation": True}),
+        f"{name}.glb": ("bpy.ops.export_scene.gltf", {}),
+        f"{name}.abc": ("bpy.ops.wm.alembic_export", {}),
+        f"obj/{name}.obj": ("bpy.ops.wm.obj_export", {"export_animation": True, "start_frame": sc.frame_start,
+                                                      "end_frame": sc.frame_end}),
+    }
+    (folder / "obj").mkdir()
+    for file, (op, opts) in exports.items():
+        mod, fn = op.split(".")[2:]
+        getattr(getattr(bpy.ops, mod), fn)(filepath=str(folder / file), **opts)
+    if (folder / "obj" / "textures").exists():
+        shutil.rmtree(folder / "obj" / "textures")
+    arrays, objects = scene_truth(n_frames)
+    np.savez_compressed(folder / "truth.npz", **arrays)
+    files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
+    return {
+        "frames": n_frames, "frame_start": FRAME_START, "fps": FPS, "objects": objects, "files": files,
+        "exports": {f: {"operator": op, **opts} for f, (op, opts) in exports.items()},
+        "coordinates": "truth.npz: Blender world space (Z up); USD keeps it; glTF, Alembic and OBJ are Y up "
+                       "(Blender (x, y, z) -> (x, z, -y))",
+    }
+
+
+def export_scenes(out: Path, names=None) -> dict:
+    manifest = {"generator": "samples/blender_export.py scenes", "blender_version": bpy.app.version_string,
+                "scenes": {}}
+    for name in names or SCENES:
+        manifest["scenes"][name] = export_scene(name, out / name, SCENE_FRAMES[name])
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    return manifest
+
+
 def main(argv=None):
     here = Path(__file__).resolve().parent
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -898,6 +1218,10 @@ def main(argv=None):
     ex = sub.add_parser("export", help="build the creature and write the fixtures and the manifest")
     ex.add_argument("--out", type=Path, default=here.parent / "tests" / "data", help="fixture root folder")
     ex.add_argument("--frames", type=int, default=10, help="frames (default 10; an even count)")
+    sc = sub.add_parser("scenes", help="build the issue-18 scenes, export them and write their ground truth")
+    sc.add_argument("--out", type=Path, default=here.parent / "tests" / "data" / "blender-scenes",
+                    help="output folder (one subfolder per scene)")
+    sc.add_argument("names", nargs="*", choices=[[], *SCENES], help="scenes to make (default: all)")
     pr = sub.add_parser("probe", help="import files with Blender and write what it sees as JSON")
     pr.add_argument("kind", choices=["obj", "usd", "abc", "gltf", "cache"])
     pr.add_argument("files", nargs="+", type=Path, help="obj: frame files; cache: REST.obj CACHE; else FILE")
@@ -905,6 +1229,10 @@ def main(argv=None):
     pr.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), help="scene frames to evaluate")
     args = ap.parse_args(argv)
 
+    if args.command == "scenes":
+        m = export_scenes(args.out, args.names or None)
+        print(json.dumps({k: v["files"] for k, v in m["scenes"].items()}, indent=1))
+        return 0
     if args.command == "export":
         if args.frames < 4 or args.frames % 2:
             ap.error("--frames must be an even number >= 4 (the twist must never pass through zero)")

@@ -689,6 +689,10 @@ def _our_sequence(gltf, bufs, evaluated, ours, path: Path, extras: dict):
         return None if any(v is None for v in vals) else np.concatenate(vals)
 
     uv, nrm, col = cat("uv"), cat("normal"), cat("color")
+    nrm_index = None
+    if nrm is not None:  # copies of one input vertex with one normal share it (the input's layout)
+        nrm, per_vertex = _shared_across_copies(P, nrm)
+        nrm_index = per_vertex[corner_g]
     colors = None
     if col is not None:
         colors = np.zeros((n0, col.shape[1]))
@@ -703,7 +707,7 @@ def _our_sequence(gltf, bufs, evaluated, ours, path: Path, extras: dict):
         uv=uv,
         uv_index=None if uv is None else corner_g,
         normals=nrm,
-        normal_index=None if nrm is None else corner_g,
+        normal_index=nrm_index,
         colors=colors,
         statements=tuple((int(n), str(k), str(v)) for n, k, v in glob.get("statements") or ()),
         mtllib=tuple(tuple(m) for m in glob.get("mtllib") or ()),
