@@ -44,7 +44,8 @@ def bent_grid():
     for k in range(F):
         frames[k, :, 2] = (0.4 + 0.3 * k) * V[:, 0] ** 2 * (1.0 + 0.5 * V[:, 1])
     corners = quads.ravel()
-    s = Surface(face_sizes=np.full(quads.shape[0], 4), face_corners=corners, normals=np.zeros((V.shape[0], 3)),
+    s = Surface(face_sizes=np.full(quads.shape[0], 4), face_corners=corners,
+                normals=np.zeros((V.shape[0], 3)),
                 normal_index=corners)
     return frames, s
 
@@ -98,7 +99,8 @@ def test_codec_stores_rules_and_custom_normals():
     assert normal_angles(back.normal_local[local], found.normal_local[local]).max() < 0.004
     assert np.isnan(back.normal_local[~local]).all()
     assert normal_angles(recompute_normals(frames[2], back), recompute_normals(frames[2], found)).max() < 0.01
-    assert surface_info(buf)["normal_rules"] == {"corner angle": int((~local).sum()), "local frame": int(local.sum())}
+    counts = {"corner angle": int((~local).sum()), "local frame": int(local.sum())}
+    assert surface_info(buf)["normal_rules"] == counts
     # without custom normals the part is not written
     plain = encode_surface(dataclasses.replace(s, normals=base), frames.shape[1])
     assert "normal_rules" not in surface_info(plain)
@@ -133,5 +135,6 @@ def test_written_back_exactly_when_positions_do_not_move(tmp_path):
     exchange.write_sequence(tmp_path / "out", anim, layout="cleaned")
     for k in range(F):
         text = (tmp_path / "out" / f"{k + 1}.obj").read_text()
-        vn = np.array([[float(x) for x in ln.split()[1:]] for ln in text.splitlines() if ln.startswith("vn ")])
+        lines = [ln for ln in text.splitlines() if ln.startswith("vn ")]
+        vn = np.array([[float(x) for x in ln.split()[1:]] for ln in lines])
         np.testing.assert_array_equal(vn, given[k])
