@@ -593,6 +593,63 @@ def describe_animation(kind, path, rest=None, frames=None):
     return info
 
 
+def material_view(m) -> dict:
+    """A material's name, base colour (the Principled BSDF's, else the viewport colour) and images."""
+    nodes = m.node_tree.nodes if m.node_tree else []
+    bsdf = next((n for n in nodes if n.type == "BSDF_PRINCIPLED"), None)
+    return {"name": m.name,
+            "base_color": list(bsdf.inputs["Base Color"].default_value) if bsdf else list(m.diffuse_color),
+            "images": sorted(Path(n.image.filepath).name for n in nodes if n.type == "TEX_IMAGE" and n.image)}
+
+
+def describe_scene(kind, files, frames=None):
+    """Every mesh object a file (usd, gltf, abc) or an OBJ frame sequence (one file per frame) gives in
+    Blender: ``{"objects": {name: {"positions" (F, N, 3) world, "materials", "colors"}}, "frames"}``.
+
+    OBJ frames are imported one by one (each import a new scene) and their objects' positions stacked.
+    """
+    def objects_now(P_of):
+        out = {}
+        for ob in sorted((o for o in bpy.context.scene.objects if o.type == "MESH"), key=lambda o: o.name):
+            info = {"mesh": ob.data.name, "materials": [material_view(sl.material) if sl.material else None
+                                                        for sl in ob.material_slots],
+                    "polygons": len(ob.data.polygons), "colors": None}
+            if len(ob.data.color_attributes):
+                ca = ob.data.color_attributes.active_color or ob.data.color_attributes[0]
+                c = np.empty(4 * len(ca.data), np.float32)
+                ca.data.foreach_get("color", c)
+                info["colors"] = {"name": ca.name, "domain": ca.domain, "linear": c.reshape(-1, 4).tolist()}
+            info["positions"] = P_of(ob)
+            out[ob.name] = info
+        return out
+
+    if kind == "obj":
+        per_file = []
+        for f in files:
+            reset_scene()
+            bpy.ops.wm.obj_import(filepath=str(f))
+            per_file.append(objects_now(lambda ob: animated_frames(ob, 1, 1)[0].tolist()))
+        objs = per_file[0]
+        for name, info in objs.items():
+            info["positions"] = [pf[name]["positions"] if name in pf else None for pf in per_file]
+        return {"kind": kind, "files": [str(f) for f in files], "frames": len(files), "objects": objs}
+    reset_scene()
+    path = str(files[0])
+    if kind == "usd":
+        bpy.ops.wm.usd_import(filepath=path)
+    elif kind == "abc":
+        bpy.ops.wm.alembic_import(filepath=path)
+    elif kind == "gltf":
+        bpy.ops.import_scene.gltf(filepath=path)
+    else:
+        raise ValueError(kind)
+    sc = bpy.context.scene
+    first, last = frames if frames is not None else (sc.frame_start, sc.frame_end)
+    objs = objects_now(lambda ob: animated_frames(ob, first, last).tolist())
+    return {"kind": kind, "files": [path], "frame_range": [int(first), int(last)],
+            "frames": int(last - first + 1), "fps": sc.render.fps / sc.render.fps_base, "objects": objs}
+
+
 def read_cache_header(path):
     data = Path(path).read_bytes()
     if data[:12] == b"POINTCACHE2\0":
@@ -1223,7 +1280,9 @@ def main(argv=None):
                     help="output folder (one subfolder per scene)")
     sc.add_argument("names", nargs="*", choices=[[], *SCENES], help="scenes to make (default: all)")
     pr = sub.add_parser("probe", help="import files with Blender and write what it sees as JSON")
-    pr.add_argument("kind", choices=["obj", "usd", "abc", "gltf", "cache"])
+    pr.add_argument("kind", choices=["obj", "usd", "abc", "gltf", "cache", "scene"])
+    pr.add_argument("--scene-kind", choices=["obj", "usd", "abc", "gltf"],
+                    help="scene: the files' kind (every mesh object, per frame; OBJ: one file per frame)")
     pr.add_argument("files", nargs="+", type=Path, help="obj: frame files; cache: REST.obj CACHE; else FILE")
     pr.add_argument("--json", type=Path, required=True, help="where to write the result")
     pr.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), help="scene frames to evaluate")
@@ -1239,7 +1298,11 @@ def main(argv=None):
         m = export_all(args.out, args.frames)
         print(json.dumps(m["checks"], indent=1))
         return 0
-    if args.kind == "obj":
+    if args.kind == "scene":
+        if args.scene_kind is None:
+            ap.error("probe scene needs --scene-kind")
+        result = describe_scene(args.scene_kind, args.files, frames=args.frames)
+    elif args.kind == "obj":
         result = {"blender_version": bpy.app.version_string, "files": [describe_obj(p) for p in args.files]}
     elif args.kind == "cache":
         if len(args.files) != 2:

@@ -28,12 +28,13 @@ from meshlab_motion import exchange
 from meshlab_motion.errors import DroppedDataWarning, LoadNotice
 from meshlab_motion.exchange.materials import parse_mtl
 from meshlab_motion.exchange.onefile import object_runs, split_objects
+from meshlab_motion.exchange.write import Z_TO_Y_UP
 from meshlab_motion.sequence import normal_angles, recompute_normals
 
 DATA = Path(__file__).resolve().parent / "data" / "blender-scenes"
 MANIFEST = json.loads((DATA / "manifest.json").read_text())
 TOL = 1e-5  # positions: within 1e-5 of the scene's bounding-box diagonal, every frame
-YUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # Blender (x, y, z) -> (x, z, -y)
+YUP = Z_TO_Y_UP  # Blender (x, y, z) -> (x, z, -y): the glTF, Alembic and OBJ exporters' coordinates
 FORMATS = ("usdc", "glb", "abc", "obj")
 CASES = [(s, f) for s in MANIFEST["scenes"] for f in FORMATS if (s, f) != ("panel", "glb")]
 
@@ -163,7 +164,8 @@ def test_two_objects_written_back_per_object(tmp_path):
         back, _ = load(tmp_path / out)
         assert [r[0] for r in object_runs(back.surface)] == ["Prop", "Arm"]
         assert [v for _, kw, v in back.surface.statements if kw == "usemtl"] == ["PropMetal", "ArmSkin"]
-        np.testing.assert_allclose(back.frames, anim.frames, atol=1e-6)
+        want = anim.frames if out.endswith(".usdc") else anim.frames @ Z_TO_Y_UP.T  # Y up as Blender's
+        np.testing.assert_allclose(back.frames, want, atol=1e-6)
     text = sorted((tmp_path / "obj").glob("*.obj"))[0].read_text()
     assert "o Prop\n" in text and "o Arm\n" in text and "mtllib " in text
     mtl = next((tmp_path / "obj").glob("*.mtl")).read_text()

@@ -13,6 +13,7 @@ import pytest
 from meshlab_motion import exchange
 from meshlab_motion.cli import main
 from meshlab_motion.exchange.load import read_raw
+from meshlab_motion.exchange.write import Z_TO_Y_UP
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -57,7 +58,9 @@ def test_compress_usd_and_decompress_to_every_format(tmp_path, capsys, usd_anim)
         opts = {"topology": usd_anim} if name.endswith((".pc2", ".mdd")) else {}
         back = exchange.load_sequence(tmp_path / name, clean=False, **opts)
         assert back.n_frames == 10 and back.frames.shape[1] == 209, name
-        np.testing.assert_allclose(back.frames, rec.frames, atol=1e-5, err_msg=name)
+        # Y-up formats get the Z-up stage's coordinates turned, as Blender's exporters do
+        want = rec.frames if name.endswith(".usdc") else rec.frames @ Z_TO_Y_UP.T
+        np.testing.assert_allclose(back.frames, want, atol=1e-5, err_msg=name)
     rc, _, err = run(capsys, "decompress", tmp_path / "a.mmc", "-o", tmp_path / "o.usdc")
     assert rc == 2 and err.strip().endswith("file exists; pass --overwrite to replace it")
     rc, _, err = run(capsys, "decompress", tmp_path / "a.mmc", "-o", tmp_path / "a.mmc", "--overwrite")

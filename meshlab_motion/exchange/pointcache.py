@@ -203,6 +203,8 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
     surface = split_pose_normals(_rest_surface(path, topology, data.shape[1]))
     chosen = chosen_samples(path, data.shape[0], frames)
     extras = dict(surface.extras)
+    if "upAxis" in (extras.get("usd") or {}):  # the positions are the cache's, not the stage's
+        extras["usd"] = {k: v for k, v in extras["usd"].items() if k != "upAxis"}
     notices = []
     if suffix == ".pc2":
         rate = head["sample_rate"] if head["sample_rate"] > 0 else 1.0

@@ -8,16 +8,24 @@ positions back in the input's vertex order and hands them, with the input's poly
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
-from ..sequence import Animation, restore_input_order
+from ..errors import LoadNotice, ParameterError
+from ..sequence import Animation, Surface, restore_input_order
 from .load import SEQUENCE_FORMATS
 
 __all__ = ["output_format", "write_sequence"]
+
+#: formats whose coordinates are Y up by convention (glTF by its specification; OBJ, Alembic and point
+#: caches as Blender, Maya and Houdini read them), unlike a Z-up USD stage
+Y_UP_FORMATS = ("obj", "gltf", "alembic", "pointcache")
+#: Z up -> Y up: (x, y, z) -> (x, z, -y), the turn Blender's exporters apply
+Z_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 def output_format(output) -> str:
@@ -86,6 +94,10 @@ def write_sequence(
 
         surface = cleaned_surface(anim)
     fmt = output_format(output)
+    if fmt in Y_UP_FORMATS and (surface.extras.get("usd") or {}).get("upAxis") == "Z":
+        frames, surface = y_up(frames, surface)
+        warnings.warn(f"{Path(output).name}: the Z-up USD coordinates are turned to Y up for {fmt} "
+                      "((x, y, z) -> (x, z, -y), as Blender's exporters do)", LoadNotice, stacklevel=2)
     module = importlib.import_module(f"{__package__}.{fmt}")
     return module.write_sequence(
         output,
@@ -97,3 +109,18 @@ def write_sequence(
         inputs=inputs,
         precision=precision,
     )
+
+
+def y_up(frames: np.ndarray, surface: Surface) -> tuple[np.ndarray, Surface]:
+    """``frames (F, N, 3)`` and ``surface`` of a Z-up USD stage turned to Y up (:data:`Z_TO_Y_UP`): the
+    positions, the normals' values (custom normals in local frames turn with the mesh by themselves),
+    and ``extras["usd"]["upAxis"]`` set to ``"Y"`` so that a USD written from the result says so."""
+    rot = Z_TO_Y_UP.T
+    extras = {**surface.extras, "usd": {**surface.extras["usd"], "upAxis": "Y"}}
+    turned = dataclasses.replace(
+        surface,
+        normals=None if surface.normals is None else surface.normals @ rot,
+        normal_frames=None if surface.normal_frames is None else surface.normal_frames @ rot,
+        extras=extras,
+    )
+    return frames @ rot, turned
