@@ -44,3 +44,8 @@ class LoadNotice(UserWarning):
     """A one-line remark of the loader about something it accepted and repaired (flipped quad diagonals
     made consistent, renumbered frames, missing material libraries); also kept in ``Animation.notices``.
     Front ends print it as a note, not as a problem."""
+
+
+class WriteNotice(UserWarning):
+    """A one-line remark of a writer about a conversion the output format asks for (a Z-up stage turned
+    to Y up for OBJ or glTF). Front ends print it as a note, not as a problem."""

@@ -597,8 +597,14 @@ def material_view(m) -> dict:
     """A material's name, base colour (the Principled BSDF's, else the viewport colour) and images."""
     nodes = m.node_tree.nodes if m.node_tree else []
     bsdf = next((n for n in nodes if n.type == "BSDF_PRINCIPLED"), None)
-    return {"name": m.name,
-            "base_color": list(bsdf.inputs["Base Color"].default_value) if bsdf else list(m.diffuse_color),
+    base = list(bsdf.inputs["Base Color"].default_value) if bsdf else list(m.diffuse_color)
+    if bsdf and bsdf.inputs["Base Color"].is_linked:
+        src = bsdf.inputs["Base Color"].links[0].from_node
+        if src.type == "MIX":  # glTF's importer: vertex colour x factor, the factor in the free colour input
+            free = [i for i in src.inputs if i.type == "RGBA" and not i.is_linked]
+            if free:
+                base = list(free[0].default_value)
+    return {"name": m.name, "base_color": base,
             "images": sorted(Path(n.image.filepath).name for n in nodes if n.type == "TEX_IMAGE" and n.image)}
 
 
@@ -618,7 +624,12 @@ def describe_scene(kind, files, frames=None):
                 ca = ob.data.color_attributes.active_color or ob.data.color_attributes[0]
                 c = np.empty(4 * len(ca.data), np.float32)
                 ca.data.foreach_get("color", c)
-                info["colors"] = {"name": ca.name, "domain": ca.domain, "linear": c.reshape(-1, 4).tolist()}
+                info["colors"] = {"name": ca.name, "domain": ca.domain, "data_type": ca.data_type,
+                                  "linear": c.reshape(-1, 4).tolist()}
+                if ca.domain == "CORNER":  # the vertex of every corner, to compare with point colours
+                    cv = np.empty(len(ob.data.loops), np.int32)
+                    ob.data.loops.foreach_get("vertex_index", cv)
+                    info["colors"]["corner_verts"] = cv.tolist()
             info["positions"] = P_of(ob)
             out[ob.name] = info
         return out

@@ -547,3 +547,109 @@ def test_animation_checks_accept_blenders_own_files(bpy_python, module_tmp, tmp_
     one_short = {"frames": pc2["frames"] - 1, "positions": pc2["positions"][:-1]}
     with pytest.raises(AssertionError, match="frames"):
         animation_error(one_short, obj_ref, LOSSY * diag, "one frame short")
+
+
+# ----------------------------------------------------------------------------------------------------
+# issue 18: Blender's scenes (rigs, shape keys, several objects, custom normals, colours) through our
+# commands and back into Blender, compared with Blender's own evaluated meshes (tests/data/blender-scenes)
+
+SCENES = DATA / "blender-scenes"
+SCENE_MANIFEST = json.loads((SCENES / "manifest.json").read_text())
+SCENE_TOL = 1e-5  # lossless outputs: every frame within 1e-5 of the scene's bounding-box diagonal
+PROBE_KIND = {".usdc": "usd", ".glb": "gltf", "": "obj"}
+
+
+def scene_probe(exe: str, out: Path, n_frames: int, json_path: Path) -> dict:
+    kind = PROBE_KIND[out.suffix]
+    files = obj_files(out) if kind == "obj" else [out]
+    cmd = [exe, str(PROBE), "probe", "scene", *map(str, files), "--scene-kind", kind,
+           "--json", str(json_path)]
+    if kind != "obj":  # glTF's importer leaves the scene's range alone: the frames written, from 1
+        cmd += ["--frames", "1", str(n_frames)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    if res.returncode != 0:
+        raise AssertionError(f"Blender probe failed ({' '.join(cmd)}):\n{res.stderr[-3000:]}")
+    return json.loads(json_path.read_text())
+
+
+def scene_truth(scene: str) -> tuple[dict, float]:
+    """Blender's evaluated world-space positions ``{object: (F, N, 3)}`` and the scene's diagonal."""
+    t = np.load(SCENES / scene / "truth.npz")
+    pos = {o["name"]: t[f"{o['name']}.positions"].astype(np.float64)
+           for o in SCENE_MANIFEST["scenes"][scene]["objects"]}
+    allp = np.concatenate([p.reshape(-1, 3) for p in pos.values()])
+    return pos, float(np.linalg.norm(allp.max(0) - allp.min(0)))
+
+
+def nearest_trajectories(P: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Blender's vertex of ``T (F, N, 3)`` nearest to each of ``P (F, n, 3)`` over all frames; every
+    one of ``T``'s must be hit (importers split vertices at seams, so counts differ)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(T.transpose(1, 0, 2).reshape(T.shape[1], -1))
+    _, idx = tree.query(P.transpose(1, 0, 2).reshape(P.shape[1], -1))
+    assert np.unique(idx).size == T.shape[1], "vertices of Blender's mesh with no counterpart"
+    return idx
+
+
+def check_scene(got: dict, scene: str, tol_rel: float, where: str) -> dict:
+    """Objects (by name: Blender's USD importer names them after their Mesh prims, as for its own files),
+    frames, positions, material names and base colours, vertex colours. Returns per object its
+    positions in Blender and the matched truth, ``{name: (P, T)}``, both ``(F, n, 3)``."""
+    want = SCENE_MANIFEST["scenes"][scene]
+    pos, diag = scene_truth(scene)
+    by_mesh = {o["mesh"]: o for o in want["objects"]}
+    by_name = {o["name"]: o for o in want["objects"]}
+    assert got["frames"] == want["frames"], f"{where}: {got['frames']} frames"
+    assert len(got["objects"]) == len(want["objects"]), f"{where}: objects {list(got['objects'])}"
+    out = {}
+    t = np.load(SCENES / scene / "truth.npz")
+    for name, o in got["objects"].items():
+        ref = by_name.get(name) or by_mesh.get(name)
+        assert ref is not None, f"{where}: object {name} is none of {list(by_name)}"
+        P, T = np.asarray(o["positions"], dtype=np.float64), pos[ref["name"]]
+        idx = nearest_trajectories(P, T)
+        err = float(np.linalg.norm(P - T[:, idx], axis=2).max())
+        assert err <= tol_rel * diag, f"{where}: {name} off by {err / diag:.3g} of the diagonal"
+        out[ref["name"]] = (P, T[:, idx])
+        assert [m["name"] for m in o["materials"]] == [m["name"] for m in ref["materials"]], where
+        for m, r in zip(o["materials"], ref["materials"], strict=True):
+            if not r["images"]:  # a textured base colour is the texture's business
+                np.testing.assert_allclose(m["base_color"][:3], r["base_color"][:3], atol=1e-5, err_msg=where)
+        if "color_attribute" in ref:
+            assert o["colors"] is not None, f"{where}: {name} lost its colours"
+            c = np.asarray(o["colors"]["linear"])[:, :3]
+            verts = np.asarray(o["colors"].get("corner_verts", np.arange(c.shape[0])))
+            truth_c = t[f"{ref['name']}.colors"][idx[verts], :3]
+            # Blender keeps imported glTF colours as bytes (sRGB): half a step there is 0.0045 in linear
+            tol = 0.0045 if o["colors"]["data_type"] == "BYTE_COLOR" else 1e-5
+            np.testing.assert_allclose(c, truth_c, atol=tol, err_msg=where)
+    return out
+
+
+@pytest.mark.parametrize("out", ["x.usdc", "x.glb", "obj"])
+@pytest.mark.parametrize("scene", sorted(SCENE_MANIFEST["scenes"]))
+def test_scene_cleaned_by_us_into_blender(bpy_python, tmp_path, scene, out):
+    """Blender's USD (UsdSkel rig, blend shapes, transforms, colours) -> ``clean`` -> USD, glTF, OBJ:
+    Blender imports every object with its name, material and colours, every frame where Blender
+    evaluated it (the glTF and OBJ outputs are Y up, which Blender's importers turn back)."""
+    want = SCENE_MANIFEST["scenes"][scene]
+    cli("clean", SCENES / scene / f"{scene}.usdc", "-o", tmp_path / out)
+    got = scene_probe(bpy_python, tmp_path / out, want["frames"], tmp_path / "got.json")
+    check_scene(got, scene, SCENE_TOL, f"{scene}.usdc -> clean -> {out}")
+
+
+@pytest.mark.parametrize("scene", sorted(SCENE_MANIFEST["scenes"]))
+def test_scene_compressed_into_blender(bpy_python, tmp_path, scene):
+    """Blender's USD -> ``compress --target-kg 0.5`` -> ``decompress`` -> USD: objects, materials and
+    colours as Blender made them; positions within 1 % of the diagonal, sequence KG <= 0.6 % against
+    Blender's evaluated meshes."""
+    want = SCENE_MANIFEST["scenes"][scene]
+    out = compress_decompress(SCENES / scene / f"{scene}.usdc", tmp_path / "x.usdc", tmp_path,
+                              "--target-kg", "0.5")
+    got = scene_probe(bpy_python, out, want["frames"], tmp_path / "got.json")
+    pairs = check_scene(got, scene, LOSSY, f"{scene}.usdc -> mmc -> x.usdc").values()
+    P = np.concatenate([p for p, _ in pairs], axis=1)
+    T = np.concatenate([t for _, t in pairs], axis=1)
+    kg = 100 * np.linalg.norm(P - T) / np.linalg.norm(T - T.mean(axis=1, keepdims=True))
+    assert kg <= 0.6, f"{scene}: KG {kg:.3f} %"

@@ -425,10 +425,10 @@ def run_script(prog: str, parser, run, argv=None) -> int:
 
     args = parser.parse_args(argv)
 
-    from ..errors import LoadNotice
+    from ..errors import LoadNotice, WriteNotice
 
     def show(message, category, filename, lineno, file=None, line=None):
-        kind = "note" if issubclass(category, LoadNotice) else "warning"
+        kind = "note" if issubclass(category, (LoadNotice, WriteNotice)) else "warning"
         print(f"{prog}: {kind}: {message}", file=sys.stderr)
 
     with warnings.catch_warnings():

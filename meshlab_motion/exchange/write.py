@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import LoadNotice, ParameterError
+from ..errors import ParameterError, WriteNotice
 from ..sequence import Animation, Surface, restore_input_order
 from .load import SEQUENCE_FORMATS
 
@@ -97,7 +97,7 @@ def write_sequence(
     if fmt in Y_UP_FORMATS and (surface.extras.get("usd") or {}).get("upAxis") == "Z":
         frames, surface = y_up(frames, surface)
         warnings.warn(f"{Path(output).name}: the Z-up USD coordinates are turned to Y up for {fmt} "
-                      "((x, y, z) -> (x, z, -y), as Blender's exporters do)", LoadNotice, stacklevel=2)
+                      "((x, y, z) -> (x, z, -y), as Blender's exporters do)", WriteNotice, stacklevel=2)
     module = importlib.import_module(f"{__package__}.{fmt}")
     return module.write_sequence(
         output,
