@@ -182,6 +182,9 @@ def surface_summary(surface: Surface) -> dict:
             "values": int(surface.normals.shape[0]),
             "corners_with": int((surface.normal_index >= 0).sum()),
             "vary_between_frames": bool(surface.extras.get("normals_vary", False)),
+            # how they are rebuilt from moved positions (sequence.recompute_normals): count per rule
+            "rules": _normal_rules(surface),
+            "kept_per_frame": surface.normal_frames is not None,
         }
     return {
         "by_size": {str(k): v for k, v in surface.size_counts().items()},
@@ -208,3 +211,14 @@ def read_sequence_summary(source, *, frames=None, max_vertices=None, sort: bool 
     return sequence_summary(anim, source)
 
 
+
+
+def _normal_rules(surface) -> dict[str, int]:
+    """``{rule name: count}`` of ``surface.normal_rule`` (all ``"corner angle"`` when it is ``None``)."""
+    from .sequence import RULE_ANGLE, RULE_NAMES
+
+    rules = surface.normal_rule
+    if rules is None:
+        return {RULE_NAMES[RULE_ANGLE]: int(surface.normals.shape[0])}
+    counts = np.bincount(rules, minlength=len(RULE_NAMES))
+    return {RULE_NAMES[k]: int(c) for k, c in enumerate(counts) if c}

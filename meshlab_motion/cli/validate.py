@@ -69,6 +69,11 @@ def _attribute_lines(p: dict) -> list[str]:
     if p["normals"]:
         nrm = p["normals"]
         vary = ", moving with the mesh (recomputed when written)" if nrm["vary_between_frames"] else ""
+        rules = nrm.get("rules") or {}
+        if set(rules) - {"corner angle"}:  # custom ones: say how they are rebuilt, and that clean keeps them
+            how = ", ".join(f"{c} by {name}" for name, c in rules.items())
+            kept = "; every frame's values kept for unmoved output" if nrm.get("kept_per_frame") else ""
+            vary = f", rebuilt from moved positions: {how}{kept}"
         out.append(f"{nrm['values']} normals on {nrm['corners_with']} corners{vary}")
     if p["colors"]:
         out.append("vertex colours (" + ("RGBA" if p["colors"] == 4 else "RGB") + ")")
