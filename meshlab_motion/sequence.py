@@ -459,8 +459,10 @@ def with_custom_normals(frames, surface: Surface) -> Surface:
     input's values within :data:`CUSTOM_NORMAL_DEGREES` in every frame that has values -- the frames
     of ``surface.normal_frames`` when the input stores its normals per frame, else frame 1 alone
     (``surface.normals``: a file's static normals are one pose's, and a rule, not those, follows the
-    mesh in the other frames) -- else rule 3: a custom normal, whose local coefficients are the mean
-    over those frames, normalized. When every normal follows rule 0 the result has no
+    mesh in the other frames). A normal no rule reproduces so becomes a custom one (rule 3, its local
+    coefficients the mean over those frames, normalized) unless one of rules 0, 1, 2 misses its
+    values by less in the worst frame (a normal that turns against its reference corner: glTF
+    triangles of non-planar quads). When every normal follows rule 0 the result has no
     ``normal_rule``, ``normal_local`` or ``normal_frames``.
     """
     import dataclasses
@@ -475,28 +477,38 @@ def with_custom_normals(frames, surface: Surface) -> Surface:
     ks = list(range(f.shape[0])) if given is not None else [0]
     values = [given[k] for k in ks] if given is not None else [surface.normals]
     used = normal_reference_corners(surface) >= 0
+
+    def worst(rebuild) -> np.ndarray:
+        """The largest angle over the frames between the values and ``rebuild(k)`` (NaN: 0)."""
+        out = np.zeros(surface.normals.shape[0])
+        for k, v in zip(ks, values, strict=True):  # frames, not vertices
+            out = np.maximum(out, np.nan_to_num(normal_angles(v, rebuild(k)), nan=0.0))
+        return out
+
+    rules = (RULE_ANGLE, RULE_AREA, RULE_AREA_ANGLE)
+    errors = [worst(lambda k, r=r: _rule_normals(f[k], empty, r)) for r in rules]
     rule = np.full(surface.normals.shape[0], -1, dtype=np.int64)
     rule[~used] = RULE_ANGLE
-    for r in (RULE_ANGLE, RULE_AREA, RULE_AREA_ANGLE):
-        todo = rule < 0
-        if not todo.any():
-            break
-        fits = todo.copy()
-        for k, v in zip(ks, values, strict=True):  # frames, not vertices
-            ang = np.nan_to_num(normal_angles(v, _rule_normals(f[k], empty, r)), nan=0.0)
-            fits &= ang <= CUSTOM_NORMAL_DEGREES
-        rule[fits] = r
-    if (rule == RULE_ANGLE).all():
-        return empty
-    local = np.full(surface.normals.shape, np.nan)
+    for r, err in zip(rules, errors, strict=True):
+        rule[(rule < 0) & (err <= CUSTOM_NORMAL_DEGREES)] = r
     custom = rule < 0
+    local = np.full(surface.normals.shape, np.nan)
     if custom.any():
         acc = sum(np.nan_to_num(local_normals(f[k], surface, v)) for k, v in zip(ks, values, strict=True))
         norm = np.linalg.norm(acc, axis=1)
         good = custom & (norm > 0)
         local[good] = acc[good] / norm[good, None]
-        rule[custom & ~good] = RULE_ANGLE
-        rule[good] = RULE_LOCAL
+        rows = np.flatnonzero(good)
+        trial = dataclasses.replace(empty, normal_local=np.where(good[:, None], local, 0.0))
+        err3 = np.zeros(surface.normals.shape[0])
+        for k, v in zip(ks, values, strict=True):
+            ang = np.nan_to_num(normal_angles(v[rows], _from_local(f[k], trial, rows)), nan=180.0)
+            err3[rows] = np.maximum(err3[rows], ang)
+        best = np.argmin(np.stack([*errors, np.where(good, err3, np.inf)]), axis=0)
+        rule[custom] = np.array([RULE_ANGLE, RULE_AREA, RULE_AREA_ANGLE, RULE_LOCAL])[best[custom]]
+        local[rule != RULE_LOCAL] = np.nan
+    if (rule == RULE_ANGLE).all():
+        return empty
     return dataclasses.replace(surface, normal_rule=rule, normal_local=local if (rule == RULE_LOCAL).any()
                                else None, normal_frames=given)
 

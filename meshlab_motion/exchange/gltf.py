@@ -151,9 +151,15 @@ def _accessor(gltf, bufs: _Buffers, index: int) -> np.ndarray:
     return out.astype(np.float64) if out.dtype.kind == "f" else out.astype(np.int64)
 
 
-def _shared_across_copies(frames: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+#: unit normals of a vertex's glTF copies are one normal when equal to this many decimals (0.0006 deg)
+NORMAL_DECIMALS = 5
+
+
+def _shared_across_copies(frames: np.ndarray, values: np.ndarray, decimals: int | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
     """``(values (V', D), index (N,))``: one entry for glTF vertices that coincide in every frame and
-    carry equal values.
+    carry equal values (equal once rounded to ``decimals``, if given: Blender's morph-target normals of
+    one vertex's copies differ by float noise, 1.5e-6 degrees; the first copy's values are kept).
 
     glTF splits a vertex wherever its UV, normal or material differs (Blender's glb: 353 vertices for
     209), and the loader's cleaning merges the copies again; their attributes must then be shared too,
@@ -161,7 +167,8 @@ def _shared_across_copies(frames: np.ndarray, values: np.ndarray) -> tuple[np.nd
     shading crease along every seam once the mesh moves).
     """
     n = frames.shape[1]
-    key = np.concatenate([frames.transpose(1, 0, 2).reshape(n, -1), values], axis=1)
+    compared = values if decimals is None else np.round(values, decimals)
+    key = np.concatenate([frames.transpose(1, 0, 2).reshape(n, -1), compared], axis=1)
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")
     rank = np.empty(order.size, dtype=np.int64)
@@ -634,7 +641,7 @@ def _foreign_sequence(gltf, evaluated, mats, path: Path, extras: dict):
         if N is not None:
             K = N.shape[0]
             key = np.ascontiguousarray(N.transpose(1, 0, 2)).reshape(N.shape[1], -1)
-            vals, per_vertex = _shared_across_copies(P, key)
+            vals, per_vertex = _shared_across_copies(P, key, NORMAL_DECIMALS)
             nrm = vals[:, :3]
             if d["normal_targets"] is not None and d["joints"] is None:  # morph normals: per frame
                 nf = vals.reshape(-1, K, 3).transpose(1, 0, 2)
