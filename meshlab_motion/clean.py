@@ -10,7 +10,16 @@ import warnings
 import numpy as np
 
 from .errors import DroppedDataWarning, SequenceError
-from .sequence import Cleaning, Surface, fan_triangulate, triangle_surface, validate_arrays
+from .sequence import (
+    RULE_LOCAL,
+    Cleaning,
+    Surface,
+    fan_triangulate,
+    local_normals,
+    recompute_normals,
+    triangle_surface,
+    validate_arrays,
+)
 
 
 def _coincident_groups(first: np.ndarray, trajectories) -> np.ndarray:
@@ -231,7 +240,7 @@ def cleaned_surface(anim) -> Surface:
     if counts is not None and len(counts) == len(s.statements):
         new = [[int(np.searchsorted(first, v)), vt, vn] for v, vt, vn in counts]
         extras["obj"] = {**extras["obj"], "statement_counts": new}
-    return dataclasses.replace(
+    out = dataclasses.replace(
         s,
         face_sizes=o_size[order],
         face_corners=mapped[pos],
@@ -241,3 +250,16 @@ def cleaned_surface(anim) -> Surface:
         statements=statements,
         extras=extras,
     )
+    if s.normal_local is not None:
+        # custom normals live in their reference corners' frames, which dropped or split polygons may
+        # have moved: the same normals (frame 1's), expressed in the cleaned layout's frames
+        input0 = np.zeros((to_clean.size, 3))
+        input0[kept_v] = anim.frames[0][to_clean[kept_v]]
+        local = local_normals(anim.frames[0], out, recompute_normals(input0, s))
+        rows = s.normal_rule == RULE_LOCAL
+        lost = rows & ~np.isfinite(local).all(axis=1)  # no corner left, or a degenerate one
+        local[~rows] = np.nan
+        rule = np.where(lost, 0, s.normal_rule)
+        out = dataclasses.replace(out, normal_rule=rule,
+                                  normal_local=local if (rule == RULE_LOCAL).any() else None)
+    return out

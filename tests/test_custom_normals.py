@@ -138,3 +138,27 @@ def test_written_back_exactly_when_positions_do_not_move(tmp_path):
         lines = [ln for ln in text.splitlines() if ln.startswith("vn ")]
         vn = np.array([[float(x) for x in ln.split()[1:]] for ln in lines])
         np.testing.assert_array_equal(vn, given[k])
+
+
+def test_clean_keeps_custom_normals_when_a_polygon_is_split(tmp_path):
+    """A non-planar pentagon whose middle fan triangle repeats an earlier triangle: the cleaning keeps
+    the pentagon's other two triangles, so vertex b's reference corner moves from the pentagon to a
+    triangle with another plane. Its custom normal, re-expressed in the cleaned layout, still turns
+    with the surface (it came back 29 degrees off before)."""
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.3], [1.5, 1.0, 0.0], [0.5, 1.8, 0.4], [-0.5, 1.0, 0.0]])
+    polys = [[0, 2, 3], [0, 1, 2, 3, 4]]
+    rng = np.random.default_rng(11)
+    n = np.array([0.0, 0.0, 1.0]) + rng.normal(scale=0.4, size=(5, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    path = tmp_path / "1.obj"
+    path.write_text(obj_text(V, polys, normals=n, normal_index=polys))
+    anim = exchange.load_sequence(path)
+    assert anim.cleaning.counts["duplicate_faces"] == 1
+    assert anim.polygons.normal_rule[1] == RULE_LOCAL
+    a = 0.9
+    rot = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    exchange.write_sequence(tmp_path / "out", anim, anim.frames @ rot.T, layout="cleaned")
+    text = (tmp_path / "out" / "1.obj").read_text()
+    assert text.count("\nf ") == 3  # the triangle and the pentagon's two kept triangles
+    vn = np.array([[float(x) for x in ln.split()[1:]] for ln in text.splitlines() if ln.startswith("vn ")])
+    assert normal_angles(vn, n @ rot.T).max() < 1e-4
