@@ -173,3 +173,14 @@ def test_two_objects_written_back_per_object(tmp_path):
     # --prim still picks one object
     one, _ = load(source("rig", "usdc"), prim="/root/Rig/Arm/ArmMesh")
     assert [r[0] for r in object_runs(one.surface)] == ["Arm"] and one.frames.shape[1] == 72
+
+
+def test_frames_on_disk_find_the_same_normal_rules():
+    """``open_sequence`` (what ``compress`` reads OBJ folders with) finds the rules ``load_sequence``
+    finds: without them the panel's decoded normals were 52 to 89 degrees off Blender's."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LoadNotice)
+        src = exchange.open_sequence(source("panel", "obj"))
+    anim, _ = load(source("panel", "obj"))
+    np.testing.assert_array_equal(src.surface.normal_rule, anim.surface.normal_rule)
+    np.testing.assert_array_equal(src.surface.normal_frames, anim.surface.normal_frames)

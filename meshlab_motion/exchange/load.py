@@ -549,6 +549,20 @@ def _custom_corner_normals(first: FrameMesh, n_frames: int) -> list | None:
     return [_per_corner(first.normals, first.normal_index)]
 
 
+def _custom_normals_of_store(store: FrameStore, surface: Surface) -> Surface:
+    """``sequence.with_custom_normals`` for frames on disk: with every frame when the input keeps
+    its normals per frame and the positions fit in :data:`CUSTOM_NORMALS_BUDGET`, else with frame 1
+    (its normals then follow their rules in every frame; no per-frame values are kept)."""
+    if surface.normals is None:
+        return surface
+    F, N = store.shape[0], store.shape[1]
+    if surface.normal_frames is not None and F * N * 24 <= CUSTOM_NORMALS_BUDGET:
+        return with_custom_normals(store.read(0, F), surface)
+    import dataclasses
+
+    return with_custom_normals(store.read(0, 1), dataclasses.replace(surface, normal_frames=None))
+
+
 def _same_array(a, b) -> bool:
     if a is b:
         return True
@@ -679,6 +693,7 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     store, surface, notices = _read_frames(paths, numbers, progress, lazy=True)
     for notice in notices:
         warnings.warn(notice, LoadNotice, stacklevel=2)
+    surface = _custom_normals_of_store(store, surface)
     triangles, _ = surface.triangles()
     kept, faces, cleaning = clean_store(store, triangles)
     every = kept.size == store.n_vertices
