@@ -89,6 +89,11 @@ class RateWarning(UserWarning):
     reached (``--target-kg 1000``: the coarsest step, KG 11.4 %)."""
 
 
+class WriteNotice(UserWarning):
+    """A one-line remark of a writer about a conversion the output format asks for (a Z-up stage turned
+    to Y up for OBJ or glTF). Front ends print it as a note, not as a problem."""
+
+
 class CacheWarning(UserWarning):
     """The on-disk basis cache cannot be used (a folder that cannot be written, a bad setting); the
     process goes on without it. One line naming the folder and the reason."""
