@@ -45,23 +45,34 @@ SEQUENCES = {
     "cow": ROOT / ".." / "shared" / "data" / "cow",
 }
 KG_LEVELS = (0.1, 0.2, 0.5, 1.0)
-RATIO_TARGETS = {"draco": 1 / 6, "pca": 1 / 2}
-ABSOLUTE_TARGETS = {"horse": (0.2, 1.5), "cow": (0.5, 2.0)}  # KG % at most, at bpvf at most
-CODEC_LABELS = {"ours": "meshlab-motion Params()", "ours_rec": "meshlab-motion recommended (compress -o)",
+#: issue 17's goals: at most 1/8 of Draco's bpvf and 1/2 of the PCA baseline's, at every KG level
+RATIO_TARGETS = {"draco": 1 / 8, "pca": 1 / 2}
+#: issue 17's absolute goals, KG % at most at bpvf at most: horse-gallop keeping the face order (1.0
+#: with --face-order any, see ABSOLUTE_TARGETS_ANY), cow with the defaults
+ABSOLUTE_TARGETS = {"horse": (0.2, 1.25), "cow": (0.5, 1.5)}
+ABSOLUTE_TARGETS_ANY = {"horse": (0.2, 1.0)}
+CODEC_LABELS = {"ours": "meshlab-motion (compress -o defaults)",
+                "ours_block": "meshlab-motion, one block (--fragment-frames 1000000)",
+                "ours_any": "meshlab-motion, --face-order any",
                 "draco": "Draco per frame", "pca": "PCA + Draco mesh"}
-#: Params of our codec that are benchmarked, the same on every sequence: the library defaults
-#: (``Params()``), and ``codec.RECOMMENDED_PARAMS``, the codec engineer's measured settings that
-#: ``meshlab-motion compress -o`` uses by default (one temporal cluster, one k-means segment, pieces of
-#: at most 1000 vertices; the literal below is used when the codec does not export them).
-OURS_VARIANTS = {"ours": {}, "ours_rec": {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}}
+#: What is benchmarked of our codec, the same on every sequence: ``(Params keywords, EncodeOptions
+#: keywords)``. ``ours`` is what ``meshlab-motion compress -o`` does by default (the codec's
+#: ``RECOMMENDED_PARAMS``, default options: fragments of ``DEFAULT_FRAGMENT_FRAMES``, the face order
+#: kept); ``ours_block`` codes the sequence as one fragment (what fragments cost); ``ours_any`` lets
+#: the connectivity coder reorder faces (what keeping the order costs). A variant the revision under test
+#: cannot run (no ``face_order`` before format version 3) is left out with a message.
+REC_FALLBACK = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
+OURS_OPTIONS = {"ours": {}, "ours_block": {"fragment_frames": 1_000_000}, "ours_any": {"face_order": "any"}}
+OURS_VARIANTS = tuple(OURS_OPTIONS)
 
 
 def ours_variants() -> dict:
-    """``OURS_VARIANTS`` with the codec's own ``RECOMMENDED_PARAMS`` when it exports them."""
+    """``{variant: (params keywords, options keywords)}`` with the codec's own ``RECOMMENDED_PARAMS``."""
     import meshlab_motion.codec as codec
 
-    rec = getattr(codec, "RECOMMENDED_PARAMS", None)
-    return OURS_VARIANTS | ({"ours_rec": dict(rec)} if rec else {})
+    rec = dict(getattr(codec, "RECOMMENDED_PARAMS", None) or REC_FALLBACK)
+    return {name: (rec, opts) for name, opts in OURS_OPTIONS.items()}
+
 
 FULL = {
     "draco_bits": list(range(6, 15)),  # 6 and 7 below the issue's 8..14, so KG 1 % is covered
@@ -181,16 +192,16 @@ def run_pca(original, faces, grid, log) -> list[dict]:
 
 
 def ours_settings(name: str, quick: bool) -> list[dict]:
-    """The codec settings swept (keyword arguments of ``encode_animation`` besides ``params``).
+    """The codec settings swept (``EncodeOptions`` keywords besides the variant's).
 
-    ``quality`` sets the quantization step to ``bbox_diagonal * 2**-quality``; on a sequence with an
-    absolute target the codec's own rate control is also run at the target's KG and at its bpvf.
+    The codec's own rate control at the issue's KG levels (``--target-kg 0.1/0.2/0.5``: what a user
+    runs), and ``quality`` (step ``bbox_diagonal * 2**-quality``) points that draw the front between and
+    beyond them. On a sequence with an absolute target, also its bpvf as ``target_bpvf``.
     """
-    qualities = [7, 9, 11] if quick else [5.5, 7, 8, 9, 10, 11, 12, 13]
-    settings = [{"quality": float(q)} for q in qualities]
+    qualities = [7, 11] if quick else [6, 8, 10, 12]
+    settings = [{"target_kg": kg} for kg in (0.1, 0.2, 0.5)] + [{"quality": float(q)} for q in qualities]
     if name in ABSOLUTE_TARGETS:
-        kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
-        settings += [{"target_kg": kg_max}, {"target_bpvf": bpvf_max}]
+        settings.append({"target_bpvf": ABSOLUTE_TARGETS[name][1]})
     return settings
 
 
@@ -235,7 +246,7 @@ def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=No
         if frames.shape != original.shape:
             frames = restore_input_order(frames, dec.animation.cleaning)
         kg, kg2 = kg_checked(original, frames)
-        setting = " ".join(f"{k}={v:g}" for k, v in kw.items())
+        setting = " ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in kw.items())
         sections = {s["name"]: s["length"] for s in file_info(data)["sections"]}
         sections["container"] = len(data) - sum(sections.values())
         points.append(_point(codec, setting, len(data), original.shape, kg, kg2,
@@ -254,7 +265,7 @@ def speed_ours(anim, repeats: int, log) -> dict:
     enc_t, dec_t = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        data = encode(anim, Params(), {"quality": DEFAULT_QUALITY})
+        data = encode(anim, Params(**ours_variants()["ours"][0]), {"quality": DEFAULT_QUALITY})
         enc_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         decode_bytes(data)
@@ -315,9 +326,10 @@ def compare(points: list[dict]) -> list[dict]:
 
 
 def absolute_target(name: str, points: list[dict], codec: str = "ours") -> dict | None:
-    if name not in ABSOLUTE_TARGETS:
+    table = ABSOLUTE_TARGETS_ANY if codec == "ours_any" else ABSOLUTE_TARGETS
+    if name not in table:
         return None
-    kg_max, bpvf_max = ABSOLUTE_TARGETS[name]
+    kg_max, bpvf_max = table[name]
     ours = [p for p in points if p["codec"] == codec]
     if not ours:
         return {"kg_max": kg_max, "bpvf_max": bpvf_max, "pass": None, "note": "codec not run"}
@@ -372,21 +384,20 @@ def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict
 
 
 def comparison_table(rows: list[dict]) -> str:
-    lines = [
-        "| KG % | ours bpvf | ours rec. bpvf | Draco bpvf | PCA bpvf | ours/Draco (≤ 0.167) | "
-        "ours/PCA (≤ 0.5) | rec./Draco | rec./PCA |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
+    """bpvf of every codec at each KG level and the ratios of our variants to Draco and PCA."""
+    short = {"ours": "ours", "ours_block": "one block", "ours_any": "any order"}
+    heads = [f"{short[v]} bpvf" for v in OURS_VARIANTS] + ["Draco bpvf", "PCA bpvf"]
+    heads += [f"{short[v]}/{o} (≤ {RATIO_TARGETS[o]:.3g})" for v in OURS_VARIANTS for o in ("draco", "pca")]
+    lines = ["| KG % | " + " | ".join(heads) + " |", "|---:|" + "---:|" * len(heads)]
 
     def ratio(row, mine, other):
         v, ok = row.get(f"{mine}/{other}"), row.get(f"{mine}/{other} pass")
         return "—" if v is None else f"{v:.3f} {'pass' if ok else 'FAIL'}"
 
     for row in rows:
-        lines.append(
-            f"| {row['kg']:g} | {_fmt(row['ours'])} | {_fmt(row.get('ours_rec'))} | {_fmt(row['draco'])} | "
-            f"{_fmt(row['pca'])} | {ratio(row, 'ours', 'draco')} | {ratio(row, 'ours', 'pca')} | "
-            f"{ratio(row, 'ours_rec', 'draco')} | {ratio(row, 'ours_rec', 'pca')} |")
+        cells = [_fmt(row.get(v)) for v in OURS_VARIANTS] + [_fmt(row["draco"]), _fmt(row["pca"])]
+        cells += [ratio(row, v, o) for v in OURS_VARIANTS for o in ("draco", "pca")]
+        lines.append(f"| {row['kg']:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -446,8 +457,8 @@ def plot(results: dict, path: Path) -> None:
 
     names = list(results)
     fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4.4), squeeze=False)
-    style = {"ours": ("tab:red", "o"), "ours_rec": ("tab:orange", "D"), "draco": ("tab:blue", "s"),
-             "pca": ("tab:green", "^")}
+    style = {"ours": ("tab:red", "o"), "ours_block": ("tab:orange", "D"), "ours_any": ("tab:purple", "v"),
+             "draco": ("tab:blue", "s"), "pca": ("tab:green", "^")}
     for ax, name in zip(axes[0], names, strict=True):
         pts = results[name]["points"]
         for codec, (color, marker) in style.items():
@@ -503,13 +514,16 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
             ours_status = f"not run: {exc}"
             log(f"  ours {ours_status}")
         else:
-            for variant, kw in ours_variants().items():
-                points += run_ours(anim, original, ours_settings(name, quick), log, codec=variant,
-                                   params_kw=kw)
+            for variant, (params_kw, options_kw) in ours_variants().items():
+                settings = [options_kw | kw for kw in ours_settings(name, quick)]
+                try:
+                    points += run_ours(anim, original, settings, log, codec=variant, params_kw=params_kw)
+                except (TypeError, ValueError) as exc:  # an option this revision does not have
+                    log(f"  {variant} not run: {exc}")
             ours_status = "run"
             speed = speed_ours(anim, 1 if quick else 3, log)
     rows = compare(points)
-    target = [absolute_target(name, points, c) for c in OURS_VARIANTS] if name in ABSOLUTE_TARGETS else None
+    target = [t for c in OURS_VARIANTS if (t := absolute_target(name, points, c)) is not None] or None
     return {"info": info, "points": points, "comparison": rows, "target": target,
             "draco_order_check": checks, "ours": ours_status, "speed": speed}
 
