@@ -220,8 +220,8 @@ def encode(anim, params, kw: dict) -> bytes:
     from meshlab_motion import codec
 
     if hasattr(codec, "EncodeOptions"):
-        return codec.encode_animation(anim, params, codec.EncodeOptions(**kw))
-    return codec.encode_animation(anim, params, **kw)
+        return codec.encode_animation(anim, params, codec.EncodeOptions(**kw), return_report=True)
+    return codec.encode_animation(anim, params, return_report=True, **kw)
 
 
 def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=None,
@@ -237,7 +237,7 @@ def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=No
         enc_t, dec_t = [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            data = encode(anim, params, kw)
+            data, rep = encode(anim, params, kw)
             enc_t.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             dec = decode_bytes(data)
@@ -247,7 +247,10 @@ def run_ours(anim, original, settings, log, *, codec: str = "ours", params_kw=No
             frames = restore_input_order(frames, dec.animation.cleaning)
         kg, kg2 = kg_checked(original, frames)
         setting = " ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in kw.items())
-        sections = {s["name"]: s["length"] for s in file_info(data)["sections"]}
+        # bytes by what they code (connectivity, temporal bases, coefficients, ... summed over the
+        # fragments), the container's own bytes as the rest
+        container = {s["name"]: s["length"] for s in file_info(data)["sections"]}
+        sections = dict(rep.get("bytes_by_section") or container)
         sections["container"] = len(data) - sum(sections.values())
         points.append(_point(codec, setting, len(data), original.shape, kg, kg2,
                              statistics.median(enc_t), statistics.median(dec_t), sections=sections,
@@ -265,7 +268,7 @@ def speed_ours(anim, repeats: int, log) -> dict:
     enc_t, dec_t = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        data = encode(anim, Params(**ours_variants()["ours"][0]), {"quality": DEFAULT_QUALITY})
+        data, _ = encode(anim, Params(**ours_variants()["ours"][0]), {"quality": DEFAULT_QUALITY})
         enc_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         decode_bytes(data)
@@ -419,7 +422,7 @@ def breakdown_table(res: dict) -> str | None:
         chosen += [p for p in ours if "target_kg" in p or "target_bpvf" in p] or ours[len(ours) // 2:][:1]
     if not chosen:
         return None
-    names = ["connectivity", "labels", "temporal", "coefficients"]
+    names = ["connectivity", "labels", "shapes", "temporal", "index", "coefficients"]
     lines = ["| codec | setting | KG % | bpvf | " + " | ".join(names) + " | other |",
              "|---|---|---:|---:|" + "---:|" * (len(names) + 1)]
     for p in chosen:
