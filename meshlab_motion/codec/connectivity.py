@@ -30,10 +30,11 @@ corners' deltas go to LZMA2 (1.65 bytes/face on the cow, 1.59 on the horse). The
 from __future__ import annotations
 
 import lzma
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import BitstreamError
+from ..errors import BitstreamError, ParameterError
 from .entropy import (
     StreamReader,
     StreamWriter,
@@ -85,15 +86,57 @@ LITERAL = NEW  # in MODE_COPY_LZMA: every corner that is not a copy
 N_COPY_SYMBOLS = LITERAL + 1
 
 
-def encode_faces(faces: np.ndarray) -> bytes:
-    """Code a triangle list ``(M, 3) int`` (indices >= 0) exactly, order included (mode byte first)."""
+def encode_faces(faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep") -> bytes:
+    """Code a triangle list ``(M, 3) int`` (indices ``0 .. n_vertices - 1``) exactly -- its order and
+    corner order too with ``face_order="keep"`` -- in the smallest mode (mode byte first).
+
+    ``face_order="any"``: the decoder may return the faces in its own order and corner rotation
+    (the same oriented triangles); :func:`encode_connectivity` says which.
+    """
+    return encode_connectivity(faces, n_vertices, face_order=face_order).data
+
+
+def encode_connectivity(
+    faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep"
+) -> ConnectivityCode:
+    """:func:`encode_faces` with the order the decoder will return.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+        Any triangle list: boundaries, several components, non-manifold edges and vertices,
+        degenerate or repeated triangles.
+    n_vertices : int, optional
+        Vertex count (the vertex order is always kept; vertices no face uses are allowed). Default:
+        ``faces.max() + 1``.
+    face_order : {"keep", "any"}
+
+    Returns
+    -------
+    ConnectivityCode
+    """
+    if face_order not in FACE_ORDERS:
+        raise ParameterError(f"face_order must be one of {FACE_ORDERS}, got {face_order!r}")
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    M = faces.shape[0]
+    if M and faces.min() < 0:
+        raise ParameterError("face indices must be >= 0")
+    N = int(faces.max()) + 1 if M else 0
+    if n_vertices is not None:
+        if int(n_vertices) < N:
+            raise ParameterError(f"faces index vertex {N - 1} but n_vertices is {n_vertices}")
+        N = int(n_vertices)
+    ident, zero = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
     cands = [
-        bytes([MODE_SYMBOLS]) + _encode_symbols(faces),
-        bytes([MODE_LZMA]) + _encode_lzma(faces),
-        bytes([MODE_COPY_LZMA]) + _encode_copy_lzma(faces),
+        ConnectivityCode(bytes([MODE_SYMBOLS]) + _encode_symbols(faces), ident, zero),
+        ConnectivityCode(bytes([MODE_LZMA]) + _encode_lzma(faces), ident, zero),
+        ConnectivityCode(bytes([MODE_COPY_LZMA]) + _encode_copy_lzma(faces), ident, zero),
     ]
-    return min(cands, key=len)
+    if M:
+        tr = _encode_traversal(faces, N, keep=face_order == "keep")
+        if tr is not None:
+            cands.append(ConnectivityCode(*tr))
+    return min(cands, key=lambda c: len(c.data))
 
 
 def _corner_contexts(sym: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -258,6 +301,8 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
         return _decode_lzma(buf[1:], M, n_vertices)
     if buf[0] == MODE_COPY_LZMA:
         return _decode_copy_lzma(buf[1:], M, n_vertices)
+    if buf[0] == MODE_TRAVERSAL:
+        return _decode_traversal(buf[1:], M, int(n_vertices))
     if buf[0] != MODE_SYMBOLS:
         raise BitstreamError(f"{what}: unknown coding mode {buf[0]}")
     buf = buf[1:]
@@ -314,3 +359,284 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
     if faces.min() < 0 or faces.max() >= n_vertices:
         raise BitstreamError(f"{what}: face index out of range 0..{n_vertices - 1}")
     return faces
+
+
+# ---------------------------------------------------------------------------------------------------
+# MODE_TRAVERSAL: Edgebreaker structure, vertex labels and face order relative to the traversal
+# ---------------------------------------------------------------------------------------------------
+
+MODE_TRAVERSAL = 3  # frozen on-disk ID
+FLAG_ORDER_KEPT = 1  # the face order block is present: faces come back in the input's order
+FACE_ORDERS = ("keep", "any")
+#: Candidates per vertex for the label chains (its neighbours, latest class first).
+LABEL_CANDIDATES = 12
+#: Face-order chain candidates: the faces across the edges opposite corners 0, 1, 2, the previous face.
+FACE_CANDIDATES = 16
+
+
+@dataclass(frozen=True, eq=False)
+class ConnectivityCode:
+    """A coded face list and the order its decoder returns.
+
+    Attributes
+    ----------
+    data : bytes
+        The connectivity block (mode byte first).
+    order : (M,) int64 array
+        Decoded face ``k`` is input face ``order[k]`` ...
+    shift : (M,) int64 array
+        ... with its corners rotated: ``decoded[k] = np.roll(faces[order[k]], -shift[k])`` (the same
+        oriented triangle). Identity and zeros when the order is kept.
+    """
+
+    data: bytes
+    order: np.ndarray
+    shift: np.ndarray
+
+    @property
+    def kept(self) -> bool:
+        return bool(np.array_equal(self.order, np.arange(self.order.size)) and not self.shift.any())
+
+
+def _blob(b: bytes) -> bytes:
+    return write_uvarints([len(b)]) + b
+
+
+def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
+    (n,), pos = read_uvarints(buf, 1, pos, what=what)
+    if pos + n > len(buf):
+        raise BitstreamError(f"{what}: truncated block ({n} bytes announced, {len(buf) - pos} left)")
+    return buf[pos : pos + n], pos + n
+
+
+def _sorted_set(values: np.ndarray) -> bytes:
+    """A sorted set of non-negative integers: varint count, §11 integers of the gaps."""
+    v = np.asarray(values, dtype=np.int64)
+    return write_uvarints([v.size]) + (encode_uints(np.diff(v, prepend=0)) if v.size else b"")
+
+
+def _read_sorted_set(buf: bytes, limit: int, what: str) -> np.ndarray:
+    (k,), pos = read_uvarints(buf, 1, 0, what=what)
+    if k > limit:
+        raise BitstreamError(f"{what}: {k} entries, at most {limit} possible")
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    v = np.cumsum(decode_uints(buf[pos:], int(k), what=what))
+    if v[-1] >= limit or (np.diff(v) <= 0).any():
+        raise BitstreamError(f"{what}: entries out of order or out of range")
+    return v
+
+
+def _class_items(n_classes: int, classes: np.ndarray, apex: np.ndarray, dup_of: np.ndarray):
+    """Per class its label item (``-1`` for an apex): primaries numbered in class order, a duplicate
+    class takes its primary's item."""
+    primary = ~apex & (dup_of < 0)
+    item = np.full(n_classes, -1, dtype=np.int64)
+    item[primary] = np.arange(int(primary.sum()))
+    d = dup_of >= 0
+    item[d] = item[dup_of[d]]
+    return item, int(primary.sum())
+
+
+def _label_candidates(tri_items: np.ndarray, n_items: int) -> np.ndarray:
+    """``(n, LABEL_CANDIDATES)`` neighbour items of every item through the real triangles' edges,
+    latest item first (``-1`` padding)."""
+    t = tri_items
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])
+    e = e[e[:, 0] != e[:, 1]]
+    e = np.unique(e, axis=0)
+    e = e[np.lexsort((-e[:, 1], e[:, 0]))]
+    deg = np.bincount(e[:, 0], minlength=n_items)
+    rank = np.arange(e.shape[0]) - (np.cumsum(deg) - deg)[e[:, 0]]
+    keep = rank < LABEL_CANDIDATES
+    cand = np.full((n_items, LABEL_CANDIDATES), -1, dtype=np.int64)
+    cand[e[keep, 0], rank[keep]] = e[keep, 1]
+    return cand
+
+
+def _face_candidates(opposite: np.ndarray, real_pos: np.ndarray, n_triangles: int, n_rest: int) -> np.ndarray:
+    """``(n_real + n_rest, FACE_CANDIDATES)`` candidate predecessors of every face item: the faces
+    across the edges opposite its corners 0, 1, 2; around each corner ``j``, the faces 2 and 3 steps
+    away (both ways); the previous item. Cone triangles, repeats and the face itself are ``-1``."""
+    from .edgebreaker import next_corner, prev_corner
+
+    item_of_pos = np.full(n_triangles + 1, -1, dtype=np.int64)
+    item_of_pos[real_pos] = np.arange(real_pos.size)
+    n = real_pos.size + n_rest
+    cand = np.full((n, FACE_CANDIDATES), -1, dtype=np.int64)
+    if real_pos.size:
+        c = 3 * real_pos[:, None] + np.arange(3)[None, :]  # (R, 3) corners
+        cols = [opposite[c] // 3]
+        ccw, cw = c.copy(), c.copy()
+        for k in range(1, 4):
+            ccw = next_corner(opposite[next_corner(ccw)])
+            cw = prev_corner(opposite[prev_corner(cw)])
+            if k >= 2:
+                cols += [ccw // 3, cw // 3]
+        pos_cand = np.stack(
+            [cols[0][:, 0], cols[0][:, 1], cols[0][:, 2]]
+            + [cols[1 + 2 * (k - 2) + w][:, j] for j in range(3) for k in (2, 3) for w in (0, 1)],
+            axis=1,
+        )
+        it = item_of_pos[pos_cand]
+        it[it == np.arange(real_pos.size)[:, None]] = -1
+        # a face reached twice keeps its first column
+        srt = np.sort(np.where(it < 0, -1 - np.arange(it.shape[1])[None, :], it), axis=1)
+        del srt
+        for j in range(1, it.shape[1]):
+            rep = (it[:, j : j + 1] == it[:, :j]).any(axis=1) & (it[:, j] >= 0)
+            it[rep, j] = -1
+        cand[: real_pos.size, : it.shape[1]] = it
+    cand[1:, FACE_CANDIDATES - 1] = np.arange(n - 1)
+    return cand
+
+
+def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
+    """``(bytes, order, shift)`` of MODE_TRAVERSAL, or None when the traversal cannot code ``faces``."""
+    from . import edgebreaker as eb
+    from .permutation import encode_chains
+
+    M = faces.shape[0]
+    degenerate = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    tri_idx = np.flatnonzero(~degenerate)
+    rest_idx = np.flatnonzero(degenerate)
+    st = eb.encode_structure(faces[tri_idx])
+    if st is None:  # pragma: no cover - the explicit pairs make every structure decodable
+        return None
+    T = st.classes.size // 3
+    cls = st.classes.reshape(T, 3)
+    apex = st.class_vertex < 0
+    real_pos = np.flatnonzero(~apex[cls].any(axis=1))
+    tip = st.surface_corner[3 * real_pos]
+    order = np.concatenate([tri_idx[tip // 3], rest_idx])
+    shift = np.concatenate([tip % 3, np.zeros(rest_idx.size, dtype=np.int64)])
+    # labels: every class's input vertex; a vertex split into several classes is one primary + duplicates
+    lab = st.class_vertex
+    real = np.flatnonzero(~apex)
+    first = np.full(N, -1, dtype=np.int64)
+    first[lab[real[::-1]]] = real[::-1]  # lowest class of every label
+    dup_of = np.full(st.n_classes, -1, dtype=np.int64)
+    dups = real[first[lab[real]] != real]
+    dup_of[dups] = first[lab[dups]]
+    item, n_items = _class_items(st.n_classes, st.classes, apex, dup_of)
+    prim = np.flatnonzero(~apex & (dup_of < 0))
+    used = np.zeros(N, dtype=bool)
+    used[lab[prim]] = True
+    rank_of_label = np.cumsum(used) - 1
+    target = rank_of_label[lab[prim]]
+    cand = _label_candidates(item[cls[real_pos]], n_items)
+    parts = [
+        bytes([MODE_TRAVERSAL, FLAG_ORDER_KEPT if keep else 0]),
+        write_uvarints([T, st.n_components, rest_idx.size, st.explicit.shape[0]]),
+        _blob(eb.encode_symbols(st.symbols)),
+        _blob(encode_uints(st.explicit.ravel()) if st.explicit.size else b""),
+        _blob(_sorted_set(np.flatnonzero(apex))),
+        _blob(_sorted_set(dups)),
+        _blob(encode_uints(dups - dup_of[dups]) if dups.size else b""),
+        _blob(_sorted_set(np.flatnonzero(~used))),
+        _blob(encode_chains(target, cand)),
+        _blob(encode_uints(faces[rest_idx].ravel()) if rest_idx.size else b""),
+    ]
+    if keep:
+        fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
+        parts.append(_blob(_encode_face_order(order, shift, fcand)))
+        order, shift = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
+    return b"".join(parts), order, shift
+
+
+def _encode_face_order(order: np.ndarray, shift: np.ndarray, cand: np.ndarray) -> bytes:
+    """The input position of every decoded face (chains over ``cand``) and its corner shift
+    (3 symbols, context: the face's chain symbol; faces past the traversal's have none)."""
+    from .permutation import chain_symbols, encode_chains
+
+    target = np.empty(order.size, dtype=np.int64)
+    target[:] = order
+    sym = chain_symbols(target, cand)
+    ctx = sym
+    counts = np.zeros((FACE_CANDIDATES + 1, 3), dtype=np.int64)
+    np.add.at(counts, (ctx, shift), 1)
+    w = StreamWriter()
+    w.categorical(shift, probabilities_from_counts(counts)[ctx])
+    return _blob(encode_chains(target, cand)) + _blob(encode_uints(counts.ravel())) + w.finish()
+
+
+def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
+    from . import edgebreaker as eb
+    from .permutation import chain_symbols, decode_chains
+
+    what = "connectivity section"
+    if len(buf) < 1:
+        raise BitstreamError(f"{what}: missing flags")
+    flags = buf[0]
+    if flags & ~FLAG_ORDER_KEPT:
+        raise BitstreamError(f"{what}: unknown flags {flags}")
+    (T, K, n_rest, n_explicit), pos = read_uvarints(buf, 4, 1, what=what)
+    # a traversal triangle is an input face or a cone over one of its (at most 3) boundary edges
+    if n_rest > M or T > 4 * (M - n_rest) or K > T or n_explicit > 3 * T:
+        raise BitstreamError(f"{what}: counts ({T} triangles, {K} components, {n_rest} others) "
+                             f"do not fit {M} faces")
+    blocks = []
+    for _ in range(9 if flags & FLAG_ORDER_KEPT else 8):
+        b, pos = _read_blob(buf, pos, what)
+        blocks.append(b)
+    if pos != len(buf):
+        raise BitstreamError(f"{what}: trailing bytes")
+    symbols = eb.decode_symbols(blocks[0], T - K, what=what)
+    explicit = (
+        decode_uints(blocks[1], 2 * n_explicit, what=what).reshape(-1, 2)
+        if n_explicit
+        else np.zeros((0, 2), dtype=np.int64)
+    )
+    w, partner, n_cls, classes = eb.decode_structure(symbols, K, explicit, what=what)
+    cls = classes.reshape(T, 3)
+    apex = np.zeros(n_cls, dtype=bool)
+    apex[_read_sorted_set(blocks[2], n_cls, what)] = True
+    real_pos = np.flatnonzero(~apex[cls].any(axis=1))
+    if real_pos.size + n_rest != M:
+        raise BitstreamError(f"{what}: {real_pos.size + n_rest} faces decoded, expected {M}")
+    dups = _read_sorted_set(blocks[3], n_cls, what)
+    dup_of = np.full(n_cls, -1, dtype=np.int64)
+    if dups.size:
+        src = dups - decode_uints(blocks[4], dups.size, what=what)
+        if (src < 0).any() or (src >= dups).any() or apex[dups].any() or apex[src].any():
+            raise BitstreamError(f"{what}: bad duplicate vertex reference")
+        dup_of[dups] = src
+        if (dup_of[src] >= 0).any():
+            raise BitstreamError(f"{what}: a duplicate refers to a duplicate")
+    item, n_items = _class_items(n_cls, classes, apex, dup_of)
+    unused = _read_sorted_set(blocks[5], N, what)
+    if N - unused.size != n_items:
+        raise BitstreamError(f"{what}: {n_items} vertices in the traversal, {N - unused.size} labels")
+    used = np.ones(N, dtype=bool)
+    used[unused] = False
+    labels_of_rank = np.flatnonzero(used)
+    cand = _label_candidates(item[cls[real_pos]], n_items)
+    target = decode_chains(blocks[6], cand, what=what)
+    item_label = labels_of_rank[target]
+    class_label = np.where(item >= 0, item_label[np.maximum(item, 0)], -1)
+    rest = (
+        decode_uints(blocks[7], 3 * n_rest, what=what).reshape(-1, 3)
+        if n_rest
+        else np.zeros((0, 3), dtype=np.int64)
+    )
+    if rest.size and rest.max() >= N:
+        raise BitstreamError(f"{what}: face index out of range 0..{N - 1}")
+    decoded = np.concatenate([class_label[cls[real_pos]], rest])
+    if not flags & FLAG_ORDER_KEPT:
+        return decoded
+    obuf = blocks[8]
+    opp = eb.glued_opposite(w, partner)
+    fcand = _face_candidates(opp, real_pos, T, n_rest)
+    cb, p = _read_blob(obuf, 0, what)
+    target = decode_chains(cb, fcand, what=what)
+    tb, p = _read_blob(obuf, p, what)
+    counts = decode_uints(tb, (FACE_CANDIDATES + 1) * 3, what=what).reshape(FACE_CANDIDATES + 1, 3)
+    ctx = chain_symbols(target, fcand)
+    if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=FACE_CANDIDATES + 1)):
+        raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
+    shift = StreamReader(obuf[p:], what=what).categorical(M, probabilities_from_counts(counts)[ctx])
+    rolled = decoded[np.arange(M)[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
+    out = np.empty_like(rolled)
+    out[target] = rolled
+    return out

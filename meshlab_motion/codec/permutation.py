@@ -1,0 +1,291 @@
+"""Lossless coding of permutations: an order relative to another, at about its entropy.
+
+:func:`encode_permutation` codes ``p``, a permutation of ``0..n-1`` (``p[i]`` = the rank of item
+``i``), in the smallest of three modes (first byte):
+
+* ``PERM_IDENTITY``: ``p[i] = i``, nothing else;
+* ``PERM_DELTA``: ``zigzag(p[i] - p[i-1] - 1)`` (``p[-1] = -1``) as integers (``entropy.encode_uints``):
+  an order made of long increasing runs costs little;
+* ``PERM_MERGE``: the bits of a bottom-up merge sort of ``p`` (blocks of ``2^l`` items merged in pairs;
+  a bit per element of a merged block: it came from the right block), coded with the exact counts of
+  the block being merged for blocks of at most ``EXACT_BLOCK`` elements (the uniform distribution over
+  interleavings: ``log2 C(a + b, a)`` bits per merge) and with ``p(1) = b / (a + b)`` above. A random
+  permutation costs ``log2(n!)`` plus about 0.05 bit per item (measured: see ``benchmarks/connectivity.py``).
+
+:func:`encode_chains` codes a permutation of items that carry *candidates* -- items that are likely to
+come just before them (mesh neighbours of a vertex, of a face): per item, which candidate precedes it in
+the target order (``ESC`` when none does: the item starts a *chain*), then the order of the chains as a
+permutation (above). An order that walks from neighbour to neighbour costs a few bits per item; a random
+one ``log2(n!)`` plus the ``ESC`` symbols (near 0 bits each when almost every item escapes).
+
+Both decoders are vectorized: merges are undone level by level (a Python loop over levels, and inside
+the exactly-coded levels over the positions of a block: at most ``2 * EXACT_BLOCK`` steps per level,
+each a vectorized call over all blocks), chains are resolved by pointer jumping. Every decoded count
+is checked against what the caller gave (``n``), never allocated from the stream alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import BitstreamError
+from .entropy import (
+    StreamReader,
+    StreamWriter,
+    decode_uints,
+    encode_uints,
+    probabilities_from_counts,
+    read_uvarints,
+    unzigzag,
+    write_uvarints,
+    zigzag,
+)
+
+# Frozen on-disk IDs. DO NOT CHANGE: add new ones, never reuse.
+PERM_IDENTITY = 0
+PERM_DELTA = 1
+PERM_MERGE = 2
+#: Merges of blocks of at most this many elements are coded with exact counts (larger: static p).
+EXACT_BLOCK = 256
+
+CHAINS_FLAT = 0  # chain symbols: one probability row
+CHAINS_BY_CANDIDATES = 1  # one row per number of candidates of the item
+
+
+def _blob(b: bytes) -> bytes:
+    return write_uvarints([len(b)]) + b
+
+
+def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
+    (n,), pos = read_uvarints(buf, 1, pos, what=what)
+    if pos + n > len(buf):
+        raise BitstreamError(f"{what}: truncated ({n} bytes announced, {len(buf) - pos} left)")
+    return buf[pos : pos + n], pos + n
+
+
+# ---------------------------------------------------------------------------------------------------
+# permutations
+# ---------------------------------------------------------------------------------------------------
+
+
+def encode_permutation(p: np.ndarray) -> bytes:
+    """Code a permutation ``p (n,)`` of ``0..n-1`` (``n`` is the caller's to store): mode byte first,
+    the smallest of the modes of the module docstring."""
+    p = np.asarray(p, dtype=np.int64).ravel()
+    n = p.size
+    if n == 0 or np.array_equal(p, np.arange(n)):
+        return bytes([PERM_IDENTITY])
+    delta = bytes([PERM_DELTA]) + encode_uints(zigzag(np.diff(p, prepend=-1) - 1))
+    merge = bytes([PERM_MERGE]) + _encode_merge(p)
+    return min(delta, merge, key=len)
+
+
+def decode_permutation(buf: bytes, n: int, *, what: str = "permutation") -> np.ndarray:
+    """Inverse of :func:`encode_permutation`: ``(n,) int64``, checked to be a permutation."""
+    if not buf:
+        raise BitstreamError(f"{what}: empty")
+    mode = buf[0]
+    if mode == PERM_IDENTITY:
+        if len(buf) != 1:
+            raise BitstreamError(f"{what}: trailing bytes")
+        return np.arange(n, dtype=np.int64)
+    if mode == PERM_DELTA:
+        p = np.cumsum(unzigzag(decode_uints(buf[1:], n, what=what)) + 1) - 1
+    elif mode == PERM_MERGE:
+        p = _decode_merge(buf[1:], n, what)
+    else:
+        raise BitstreamError(f"{what}: unknown permutation mode {mode}")
+    if n and (p.min() < 0 or p.max() >= n or np.bincount(p, minlength=n).max() != 1):
+        raise BitstreamError(f"{what}: not a permutation of {n} items")
+    return p
+
+
+def _levels(n: int) -> int:
+    return int(n - 1).bit_length() if n > 1 else 0
+
+
+def _block_sizes(n: int, level: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sizes ``(a, b)`` of the left and right blocks of every merge of ``level`` (blocks of ``2^level``
+    items merged into ``2^(level+1)``), nodes in item order."""
+    half = 1 << level
+    starts = np.arange(0, n, 2 * half, dtype=np.int64)
+    a = np.minimum(half, n - starts)
+    b = np.clip(n - starts - half, 0, half)
+    return a, b
+
+
+def _encode_merge(p: np.ndarray) -> bytes:
+    n = p.size
+    w = StreamWriter()
+    raw = []  # bits of the levels above EXACT_BLOCK, top level first
+    arr = np.argsort(p, kind="stable")  # items by value: one node holding everything
+    for level in range(_levels(n) - 1, -1, -1):
+        a, b = _block_sizes(n, level)
+        bits = (arr >> level) & 1  # the item came from the right block
+        if 2 << level > EXACT_BLOCK:  # full nodes: p(1) = 1/2, raw bits; the last one with its counts
+            full = np.repeat(a == b, a + b)
+            raw.append(bits[full])
+            part = np.repeat((a != b) & (b > 0), a + b)
+            w.bits(bits[part], (b / (a + b))[np.repeat(np.arange(a.size), a + b)][part])
+        else:
+            _exact_level(w, None, bits, a, b)
+        arr = _split(arr, bits, a, level)
+    packed = np.packbits(np.concatenate(raw).astype(np.uint8)).tobytes() if raw else b""
+    return _blob(packed) + w.finish()
+
+
+def _decode_merge(buf: bytes, n: int, what: str) -> np.ndarray:
+    packed, pos = _read_blob(buf, 0, what)
+    raw = np.unpackbits(np.frombuffer(packed, dtype=np.uint8)).astype(np.int64)
+    r = StreamReader(buf[pos:], what=what)
+    used = 0
+    arr = np.arange(n, dtype=np.int64)  # values, node-major, sorted inside each node
+    for level in range(_levels(n) - 1, -1, -1):
+        a, b = _block_sizes(n, level)
+        bits = np.zeros(n, dtype=np.int64)
+        if 2 << level > EXACT_BLOCK:
+            full = np.repeat(a == b, a + b)
+            k = int(full.sum())
+            if used + k > raw.size:
+                raise BitstreamError(f"{what}: truncated merge bits")
+            bits[full] = raw[used : used + k]
+            used += k
+            part = np.repeat((a != b) & (b > 0), a + b)
+            if part.any():
+                p1 = (b / (a + b))[np.repeat(np.arange(a.size), a + b)][part]
+                bits[part] = r.bits(int(part.sum()), p1)
+            node = np.arange(n) >> (level + 1)
+            if not np.array_equal(np.bincount(node, weights=bits, minlength=a.size).astype(np.int64), b):
+                raise BitstreamError(f"{what}: corrupt merge bits")
+        else:
+            _exact_level(None, r, bits, a, b)
+        arr = _split(arr, bits, a, level)
+    if raw.size - used >= 8:
+        raise BitstreamError(f"{what}: trailing merge bits")
+    return arr
+
+
+def _split(arr: np.ndarray, bits: np.ndarray, a: np.ndarray, level: int) -> np.ndarray:
+    """Every node of ``level`` (``2^(level+1)`` contiguous elements, the last one shorter) split stably
+    into its left (bit 0) then its right (bit 1) block."""
+    pos = np.arange(arr.size)
+    node = pos >> (level + 1)
+    first = node << (level + 1)
+    ones_before = np.cumsum(bits) - bits
+    ones_in_node = ones_before - ones_before[first]
+    dest = np.where(bits == 0, pos - ones_in_node, first + a[node] + ones_in_node)
+    new = np.empty_like(arr)
+    new[dest] = arr
+    return new
+
+
+def _exact_level(w, r, bits, a, b):
+    """Code (``w``) or decode (``r``; ``bits`` is filled in) the bits of a merge level with exact
+    counts: position after position, vectorized over the nodes, ``p(1) = ones left / bits left``."""
+    size = a + b
+    ones_left = b.astype(np.int64).copy()
+    starts = np.cumsum(size) - size
+    for k in range(int(size.max(initial=0))):
+        live = np.flatnonzero(size > k)
+        p1 = ones_left[live] / (size[live] - k)
+        coded = (p1 > 0) & (p1 < 1)
+        idx = starts[live] + k
+        if r is None:
+            bk = bits[idx]
+            if coded.any():
+                w.bits(bk[coded], p1[coded])
+        else:
+            bk = (p1 >= 1).astype(np.int64)
+            if coded.any():
+                bk[coded] = r.bits(int(coded.sum()), p1[coded])
+            bits[idx] = bk
+        ones_left[live] -= bk
+
+
+# ---------------------------------------------------------------------------------------------------
+# chains: an order walking from candidate to candidate
+# ---------------------------------------------------------------------------------------------------
+
+
+def chain_symbols(target: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """Per item, the column of ``cand (n, D)`` holding the item that precedes it in ``target`` (a
+    permutation), or ``D`` (ESC). ``cand`` entries ``-1`` are no candidate."""
+    n, D = cand.shape
+    inv = np.empty(n, dtype=np.int64)
+    inv[target] = np.arange(n)
+    pred = np.where(target > 0, inv[np.maximum(target - 1, 0)], -1)
+    hit = (cand == pred[:, None]) & (pred[:, None] >= 0)
+    return np.where(hit.any(axis=1), np.argmax(hit, axis=1), D)
+
+
+def encode_chains(target: np.ndarray, cand: np.ndarray) -> bytes:
+    """Code the permutation ``target (n,)`` of items with candidate predecessors ``cand (n, D) int``
+    (item indices, ``-1``: none; the decoder must build the same array)."""
+    target = np.asarray(target, dtype=np.int64)
+    cand = np.asarray(cand, dtype=np.int64)
+    n, D = cand.shape
+    sym = chain_symbols(target, cand)
+    roots = np.flatnonzero(sym == D)
+    rank = np.empty(roots.size, dtype=np.int64)
+    rank[np.argsort(target[roots], kind="stable")] = np.arange(roots.size)
+    best = None
+    for kind in (CHAINS_FLAT, CHAINS_BY_CANDIDATES):
+        ctx = (cand >= 0).sum(axis=1) if kind == CHAINS_BY_CANDIDATES else np.zeros(n, dtype=np.int64)
+        rows = D + 1 if kind == CHAINS_BY_CANDIDATES else 1
+        counts = np.zeros((rows, D + 1), dtype=np.int64)
+        np.add.at(counts, (ctx, sym), 1)
+        w = StreamWriter()
+        w.categorical(sym, probabilities_from_counts(counts)[ctx])
+        out = bytes([kind]) + _blob(encode_uints(counts.ravel())) + _blob(w.finish())
+        if best is None or len(out) < len(best):
+            best = out
+    return write_uvarints([roots.size]) + best + encode_permutation(rank)
+
+
+def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains") -> np.ndarray:
+    """Inverse of :func:`encode_chains` given the same candidates: ``target (n,) int64``."""
+    cand = np.asarray(cand, dtype=np.int64)
+    n, D = cand.shape
+    (K,), pos = read_uvarints(buf, 1, 0, what=what)
+    if n and not 1 <= K <= n or (n == 0 and K != 0):
+        raise BitstreamError(f"{what}: {K} chains for {n} items")
+    if pos >= len(buf):
+        raise BitstreamError(f"{what}: truncated")
+    kind = buf[pos]
+    pos += 1
+    if kind not in (CHAINS_FLAT, CHAINS_BY_CANDIDATES):
+        raise BitstreamError(f"{what}: unknown chain model {kind}")
+    rows = D + 1 if kind == CHAINS_BY_CANDIDATES else 1
+    tab, pos = _read_blob(buf, pos, what)
+    counts = decode_uints(tab, rows * (D + 1), what=what).reshape(rows, D + 1)
+    ctx = (cand >= 0).sum(axis=1) if kind == CHAINS_BY_CANDIDATES else np.zeros(n, dtype=np.int64)
+    if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
+        raise BitstreamError(f"{what}: symbol counts do not match {n} items")
+    stream, pos = _read_blob(buf, pos, what)
+    sym = StreamReader(stream, what=what).categorical(n, probabilities_from_counts(counts)[ctx])
+    is_root = sym == D
+    if int(is_root.sum()) != K:
+        raise BitstreamError(f"{what}: {int(is_root.sum())} chain starts, {K} announced")
+    rank = decode_permutation(buf[pos:], K, what=what)
+    idx = np.arange(n)
+    ptr = np.where(is_root, idx, cand[idx, np.minimum(sym, D - 1)] if D else idx)
+    if (ptr < 0).any():
+        raise BitstreamError(f"{what}: an item follows a candidate it does not have")
+    succ = np.bincount(ptr[~is_root], minlength=n)
+    if n and succ.max(initial=0) > 1:
+        raise BitstreamError(f"{what}: an item has two successors")
+    depth = (~is_root).astype(np.int64)
+    for _ in range(max(n, 1).bit_length() + 1):  # pointer jumping: chains of length L in log2(L) steps
+        if is_root[ptr].all():
+            break
+        depth = depth + depth[ptr]
+        ptr = ptr[ptr]
+    if not is_root[ptr].all():
+        raise BitstreamError(f"{what}: a chain has no start (cycle)")
+    root_id = np.cumsum(is_root) - 1
+    length = np.bincount(root_id[ptr], minlength=K)
+    by_rank = np.empty(K, dtype=np.int64)
+    by_rank[rank] = np.arange(K)
+    start = np.empty(K, dtype=np.int64)
+    start[by_rank] = np.cumsum(length[by_rank]) - length[by_rank]
+    return start[root_id[ptr]] + depth
