@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BitstreamError, ParameterError
+from . import edgebreaker as eb
 from .entropy import (
     StreamReader,
     StreamWriter,
@@ -46,6 +47,7 @@ from .entropy import (
     write_uvarints,
     zigzag,
 )
+from .permutation import chain_symbols, decode_chains, encode_chains
 
 WINDOW = 2
 NEW = 3 * WINDOW
@@ -86,18 +88,20 @@ LITERAL = NEW  # in MODE_COPY_LZMA: every corner that is not a copy
 N_COPY_SYMBOLS = LITERAL + 1
 
 
-def encode_faces(faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep") -> bytes:
+def encode_faces(
+    faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep", modes=None
+) -> bytes:
     """Code a triangle list ``(M, 3) int`` (indices ``0 .. n_vertices - 1``) exactly -- its order and
     corner order too with ``face_order="keep"`` -- in the smallest mode (mode byte first).
 
     ``face_order="any"``: the decoder may return the faces in its own order and corner rotation
     (the same oriented triangles); :func:`encode_connectivity` says which.
     """
-    return encode_connectivity(faces, n_vertices, face_order=face_order).data
+    return encode_connectivity(faces, n_vertices, face_order=face_order, modes=modes).data
 
 
 def encode_connectivity(
-    faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep"
+    faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep", modes=None
 ) -> ConnectivityCode:
     """:func:`encode_faces` with the order the decoder will return.
 
@@ -110,6 +114,10 @@ def encode_connectivity(
         Vertex count (the vertex order is always kept; vertices no face uses are allowed). Default:
         ``faces.max() + 1``.
     face_order : {"keep", "any"}
+        ``"any"`` lets the traversal mode return the faces in its own order (the other modes always
+        keep the input's).
+    modes : sequence of int, optional
+        The modes tried (default ``MODES``: all; ``MODES_V2`` for what a version-2 reader knows).
 
     Returns
     -------
@@ -117,6 +125,9 @@ def encode_connectivity(
     """
     if face_order not in FACE_ORDERS:
         raise ParameterError(f"face_order must be one of {FACE_ORDERS}, got {face_order!r}")
+    modes = MODES if modes is None else tuple(int(m) for m in modes)
+    if not modes or not set(modes) <= set(MODES):
+        raise ParameterError(f"connectivity modes must be a non-empty subset of {MODES}, got {modes}")
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     M = faces.shape[0]
     if M and faces.min() < 0:
@@ -127,15 +138,21 @@ def encode_connectivity(
             raise ParameterError(f"faces index vertex {N - 1} but n_vertices is {n_vertices}")
         N = int(n_vertices)
     ident, zero = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
-    cands = [
-        ConnectivityCode(bytes([MODE_SYMBOLS]) + _encode_symbols(faces), ident, zero),
-        ConnectivityCode(bytes([MODE_LZMA]) + _encode_lzma(faces), ident, zero),
-        ConnectivityCode(bytes([MODE_COPY_LZMA]) + _encode_copy_lzma(faces), ident, zero),
-    ]
-    if M:
+    cands = []
+    coders = ((MODE_SYMBOLS, _encode_symbols), (MODE_LZMA, _encode_lzma), (MODE_COPY_LZMA, _encode_copy_lzma))
+    for mode, coder in coders:
+        if mode not in modes:
+            continue
+        try:
+            cands.append(ConnectivityCode(bytes([mode]) + coder(faces), ident, zero))
+        except ValueError:  # indices the mode cannot hold (32 bits for LZMA, 47 for the symbols)
+            pass
+    if M and MODE_TRAVERSAL in modes:
         tr = _encode_traversal(faces, N, keep=face_order == "keep")
         if tr is not None:
             cands.append(ConnectivityCode(*tr))
+    if not cands:
+        raise ParameterError(f"no connectivity mode of {modes} can code these faces (indices up to {N - 1})")
     return min(cands, key=lambda c: len(c.data))
 
 
@@ -284,8 +301,9 @@ def _encode_symbols(faces: np.ndarray) -> bytes:
     )
 
 
-def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
-    """Inverse of :func:`encode_faces`; every index is checked against ``n_vertices``.
+def decode_faces(buf: bytes, n_faces: int, n_vertices: int, *, modes=None) -> np.ndarray:
+    """Inverse of :func:`encode_faces`; every index is checked against ``n_vertices``. ``modes``: the
+    modes the file may use (default ``MODES``; ``MODES_V2`` for a version-1 or -2 file).
 
     Returns
     -------
@@ -297,6 +315,8 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
         return np.zeros((0, 3), dtype=np.int64)
     if len(buf) < 1:
         raise BitstreamError(f"{what}: empty")
+    if buf[0] not in (MODES if modes is None else modes):
+        raise BitstreamError(f"{what}: unknown coding mode {buf[0]}")
     if buf[0] == MODE_LZMA:
         return _decode_lzma(buf[1:], M, n_vertices)
     if buf[0] == MODE_COPY_LZMA:
@@ -365,13 +385,15 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
 # MODE_TRAVERSAL: Edgebreaker structure, vertex labels and face order relative to the traversal
 # ---------------------------------------------------------------------------------------------------
 
-MODE_TRAVERSAL = 3  # frozen on-disk ID
+MODE_TRAVERSAL = 3  # frozen on-disk ID (format version 3 and later)
+MODES_V2 = (MODE_SYMBOLS, MODE_LZMA, MODE_COPY_LZMA)  # what a version-1 or -2 file may hold
+MODES = (*MODES_V2, MODE_TRAVERSAL)
 FLAG_ORDER_KEPT = 1  # the face order block is present: faces come back in the input's order
 FACE_ORDERS = ("keep", "any")
 #: Candidates per vertex for the label chains (its neighbours, latest class first).
 LABEL_CANDIDATES = 12
-#: Face-order chain candidates: the faces across the edges opposite corners 0, 1, 2, the previous face.
-FACE_CANDIDATES = 16
+#: Face-order chain candidates (see ``_face_candidates``).
+FACE_CANDIDATES = 15
 
 
 @dataclass(frozen=True, eq=False)
@@ -427,6 +449,35 @@ def _read_sorted_set(buf: bytes, limit: int, what: str) -> np.ndarray:
     return v
 
 
+LABELS_UNUSED = 0  # the label set block lists the vertices no class carries
+LABELS_USED = 1  # it lists the vertices the classes carry
+
+
+def _label_set(used: np.ndarray, N: int) -> bytes:
+    """The sorted labels ``used`` of ``0 .. N - 1``: mode byte, then the smaller of the set and its
+    complement."""
+    if N - used.size <= used.size:
+        unused = np.ones(N, dtype=bool)
+        unused[used] = False
+        return bytes([LABELS_UNUSED]) + _sorted_set(np.flatnonzero(unused))
+    return bytes([LABELS_USED]) + _sorted_set(used)
+
+
+def _read_label_set(buf: bytes, N: int, n_items: int, what: str) -> np.ndarray:
+    if not buf or buf[0] not in (LABELS_UNUSED, LABELS_USED):
+        raise BitstreamError(f"{what}: bad vertex label set")
+    if buf[0] == LABELS_USED:
+        used = _read_sorted_set(buf[1:], N, what)
+    else:
+        unused = _read_sorted_set(buf[1:], N, what)
+        keep = np.ones(N, dtype=bool)
+        keep[unused] = False
+        used = np.flatnonzero(keep)
+    if used.size != n_items:
+        raise BitstreamError(f"{what}: {n_items} vertices in the traversal, {used.size} labels")
+    return used
+
+
 def _class_items(n_classes: int, classes: np.ndarray, apex: np.ndarray, dup_of: np.ndarray):
     """Per class its label item (``-1`` for an apex): primaries numbered in class order, a duplicate
     class takes its primary's item."""
@@ -445,8 +496,8 @@ def _label_candidates(tri_items: np.ndarray, n_items: int) -> np.ndarray:
     e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
     e = np.concatenate([e, e[:, ::-1]])
     e = e[e[:, 0] != e[:, 1]]
-    e = np.unique(e, axis=0)
-    e = e[np.lexsort((-e[:, 1], e[:, 0]))]
+    key = eb.sorted_unique(e[:, 0] * n_items + (n_items - 1 - e[:, 1]))  # by item, latest neighbour first
+    e = np.stack([key // n_items, n_items - 1 - key % n_items], axis=1)
     deg = np.bincount(e[:, 0], minlength=n_items)
     rank = np.arange(e.shape[0]) - (np.cumsum(deg) - deg)[e[:, 0]]
     keep = rank < LABEL_CANDIDATES
@@ -457,45 +508,41 @@ def _label_candidates(tri_items: np.ndarray, n_items: int) -> np.ndarray:
 
 def _face_candidates(opposite: np.ndarray, real_pos: np.ndarray, n_triangles: int, n_rest: int) -> np.ndarray:
     """``(n_real + n_rest, FACE_CANDIDATES)`` candidate predecessors of every face item: the faces
-    across the edges opposite its corners 0, 1, 2; around each corner ``j``, the faces 2 and 3 steps
-    away (both ways); the previous item. Cone triangles, repeats and the face itself are ``-1``."""
-    from .edgebreaker import next_corner, prev_corner
-
-    item_of_pos = np.full(n_triangles + 1, -1, dtype=np.int64)
-    item_of_pos[real_pos] = np.arange(real_pos.size)
-    n = real_pos.size + n_rest
-    cand = np.full((n, FACE_CANDIDATES), -1, dtype=np.int64)
-    if real_pos.size:
-        c = 3 * real_pos[:, None] + np.arange(3)[None, :]  # (R, 3) corners
-        cols = [opposite[c] // 3]
-        ccw, cw = c.copy(), c.copy()
-        for k in range(1, 4):
-            ccw = next_corner(opposite[next_corner(ccw)])
-            cw = prev_corner(opposite[prev_corner(cw)])
-            if k >= 2:
-                cols += [ccw // 3, cw // 3]
-        pos_cand = np.stack(
-            [cols[0][:, 0], cols[0][:, 1], cols[0][:, 2]]
-            + [cols[1 + 2 * (k - 2) + w][:, j] for j in range(3) for k in (2, 3) for w in (0, 1)],
-            axis=1,
-        )
-        it = item_of_pos[pos_cand]
-        it[it == np.arange(real_pos.size)[:, None]] = -1
-        # a face reached twice keeps its first column
-        srt = np.sort(np.where(it < 0, -1 - np.arange(it.shape[1])[None, :], it), axis=1)
-        del srt
-        for j in range(1, it.shape[1]):
-            rep = (it[:, j : j + 1] == it[:, :j]).any(axis=1) & (it[:, j] >= 0)
-            it[rep, j] = -1
-        cand[: real_pos.size, : it.shape[1]] = it
-    cand[1:, FACE_CANDIDATES - 1] = np.arange(n - 1)
+    across the edges opposite its decoded corners 0, 1, 2, then per corner the faces 2 and 3 steps away
+    around it (both ways). Cone triangles, repeats and the face itself are ``-1``; the faces past the
+    traversal's (degenerate ones) have none."""
+    n_real = real_pos.size
+    item_of_pos = np.full(n_triangles, -1, dtype=np.int64)
+    item_of_pos[real_pos] = np.arange(n_real)
+    cand = np.full((n_real + n_rest, FACE_CANDIDATES), -1, dtype=np.int64)
+    if n_real == 0:
+        return cand
+    corners = np.arange(opposite.size, dtype=np.int64)
+    nxt, prv = eb.next_corner(corners), eb.prev_corner(corners)
+    ccw1 = nxt[opposite[nxt]]  # the same vertex's corner in the next triangle around it
+    cw1 = prv[opposite[prv]]
+    ccw2, cw2 = ccw1[ccw1], cw1[cw1]
+    ccw3, cw3 = ccw1[ccw2], cw1[cw2]
+    c = 3 * real_pos[:, None] + np.arange(3)[None, :]
+    cols = [opposite[c[:, j]] for j in range(3)]
+    for j in range(3):
+        cols += [ccw2[c[:, j]], cw2[c[:, j]], ccw3[c[:, j]], cw3[c[:, j]]]
+    it = item_of_pos[np.stack(cols, axis=1) // 3]
+    it[it == np.arange(n_real)[:, None]] = -1
+    # a face reached twice keeps its first column
+    o = np.argsort(it, axis=1, kind="stable")
+    srt = np.take_along_axis(it, o, axis=1)
+    rep = np.zeros_like(it, dtype=bool)
+    rep_sorted = np.zeros_like(rep)
+    rep_sorted[:, 1:] = (srt[:, 1:] == srt[:, :-1]) & (srt[:, 1:] >= 0)
+    np.put_along_axis(rep, o, rep_sorted, axis=1)
+    it[rep] = -1
+    cand[:n_real] = it
     return cand
 
 
 def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
     """``(bytes, order, shift)`` of MODE_TRAVERSAL, or None when the traversal cannot code ``faces``."""
-    from . import edgebreaker as eb
-    from .permutation import encode_chains
 
     M = faces.shape[0]
     degenerate = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
@@ -514,18 +561,19 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
     # labels: every class's input vertex; a vertex split into several classes is one primary + duplicates
     lab = st.class_vertex
     real = np.flatnonzero(~apex)
-    first = np.full(N, -1, dtype=np.int64)
-    first[lab[real[::-1]]] = real[::-1]  # lowest class of every label
+    by_label = real[np.lexsort((real, lab[real]))]  # real classes by (label, class)
+    lead = np.r_[True, lab[by_label[1:]] != lab[by_label[:-1]]][: by_label.size]  # lowest class of a label
+    primary_of = by_label[np.maximum.accumulate(np.where(lead, np.arange(by_label.size), 0))]
     dup_of = np.full(st.n_classes, -1, dtype=np.int64)
-    dups = real[first[lab[real]] != real]
-    dup_of[dups] = first[lab[dups]]
+    dup_of[by_label[~lead]] = primary_of[~lead]
+    dups = np.sort(by_label[~lead])
     item, n_items = _class_items(st.n_classes, st.classes, apex, dup_of)
     prim = np.flatnonzero(~apex & (dup_of < 0))
-    used = np.zeros(N, dtype=bool)
-    used[lab[prim]] = True
-    rank_of_label = np.cumsum(used) - 1
-    target = rank_of_label[lab[prim]]
+    used = np.sort(lab[prim])  # the vertex labels the traversal's classes carry
+    target = np.searchsorted(used, lab[prim])
     cand = _label_candidates(item[cls[real_pos]], n_items)
+    if keep and np.array_equal(order, np.arange(M)) and not shift.any():
+        keep = False  # the input is in the traversal's own order: no order block needed
     parts = [
         bytes([MODE_TRAVERSAL, FLAG_ORDER_KEPT if keep else 0]),
         write_uvarints([T, st.n_components, rest_idx.size, st.explicit.shape[0]]),
@@ -534,36 +582,47 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
         _blob(_sorted_set(np.flatnonzero(apex))),
         _blob(_sorted_set(dups)),
         _blob(encode_uints(dups - dup_of[dups]) if dups.size else b""),
-        _blob(_sorted_set(np.flatnonzero(~used))),
+        _blob(_label_set(used, N)),
         _blob(encode_chains(target, cand)),
         _blob(encode_uints(faces[rest_idx].ravel()) if rest_idx.size else b""),
     ]
     if keep:
+        labels = np.concatenate([lab[cls[real_pos]], faces[rest_idx]])
         fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
-        parts.append(_blob(_encode_face_order(order, shift, fcand)))
+        parts.append(_blob(_encode_face_order(order, shift, labels, fcand)))
         order, shift = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
     return b"".join(parts), order, shift
 
 
-def _encode_face_order(order: np.ndarray, shift: np.ndarray, cand: np.ndarray) -> bytes:
-    """The input position of every decoded face (chains over ``cand``) and its corner shift
-    (3 symbols, context: the face's chain symbol; faces past the traversal's have none)."""
-    from .permutation import chain_symbols, encode_chains
+SHIFT_DECODED = 0  # corner shift coded as is
+SHIFT_BY_LABEL = 1  # coded as the input corner that holds the face's least vertex label
 
-    target = np.empty(order.size, dtype=np.int64)
-    target[:] = order
-    sym = chain_symbols(target, cand)
-    ctx = sym
-    counts = np.zeros((FACE_CANDIDATES + 1, 3), dtype=np.int64)
-    np.add.at(counts, (ctx, shift), 1)
-    w = StreamWriter()
-    w.categorical(shift, probabilities_from_counts(counts)[ctx])
-    return _blob(encode_chains(target, cand)) + _blob(encode_uints(counts.ravel())) + w.finish()
+
+def _shift_symbols(shift: np.ndarray, labels: np.ndarray, model: int) -> np.ndarray:
+    """The coded symbol of every face's corner shift (``labels``: the decoded faces' vertex labels)."""
+    return shift if model == SHIFT_DECODED else (shift + np.argmin(labels, axis=1)) % 3
+
+
+def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray) -> bytes:
+    """The input position of every decoded face (chains over ``cand``), then its corner shift: model
+    byte, §11 integers of the counts per chain symbol (rows) and shift symbol, the ANS stream (the
+    smaller model)."""
+    chains = encode_chains(order, cand)
+    ctx = chain_symbols(order, cand)
+    best = None
+    for model in (SHIFT_DECODED, SHIFT_BY_LABEL):
+        sym = _shift_symbols(shift, labels, model)
+        counts = np.zeros((FACE_CANDIDATES + 1, 3), dtype=np.int64)
+        np.add.at(counts, (ctx, sym), 1)
+        w = StreamWriter()
+        w.categorical(sym, probabilities_from_counts(counts)[ctx])
+        out = bytes([model]) + _blob(encode_uints(counts.ravel())) + w.finish()
+        if best is None or len(out) < len(best):
+            best = out
+    return _blob(chains) + best
 
 
 def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
-    from . import edgebreaker as eb
-    from .permutation import chain_symbols, decode_chains
 
     what = "connectivity section"
     if len(buf) < 1:
@@ -605,12 +664,7 @@ def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
         if (dup_of[src] >= 0).any():
             raise BitstreamError(f"{what}: a duplicate refers to a duplicate")
     item, n_items = _class_items(n_cls, classes, apex, dup_of)
-    unused = _read_sorted_set(blocks[5], N, what)
-    if N - unused.size != n_items:
-        raise BitstreamError(f"{what}: {n_items} vertices in the traversal, {N - unused.size} labels")
-    used = np.ones(N, dtype=bool)
-    used[unused] = False
-    labels_of_rank = np.flatnonzero(used)
+    labels_of_rank = _read_label_set(blocks[5], N, n_items, what)
     cand = _label_candidates(item[cls[real_pos]], n_items)
     target = decode_chains(blocks[6], cand, what=what)
     item_label = labels_of_rank[target]
@@ -630,12 +684,17 @@ def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
     fcand = _face_candidates(opp, real_pos, T, n_rest)
     cb, p = _read_blob(obuf, 0, what)
     target = decode_chains(cb, fcand, what=what)
-    tb, p = _read_blob(obuf, p, what)
-    counts = decode_uints(tb, (FACE_CANDIDATES + 1) * 3, what=what).reshape(FACE_CANDIDATES + 1, 3)
+    if p >= len(obuf) or obuf[p] not in (SHIFT_DECODED, SHIFT_BY_LABEL):
+        raise BitstreamError(f"{what}: bad corner shift model")
+    model = obuf[p]
+    tb, p = _read_blob(obuf, p + 1, what)
+    rows = FACE_CANDIDATES + 1
+    counts = decode_uints(tb, rows * 3, what=what).reshape(rows, 3)
     ctx = chain_symbols(target, fcand)
-    if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=FACE_CANDIDATES + 1)):
+    if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
         raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
-    shift = StreamReader(obuf[p:], what=what).categorical(M, probabilities_from_counts(counts)[ctx])
+    sym = StreamReader(obuf[p:], what=what).categorical(M, probabilities_from_counts(counts)[ctx])
+    shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
     rolled = decoded[np.arange(M)[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
     out = np.empty_like(rolled)
     out[target] = rolled

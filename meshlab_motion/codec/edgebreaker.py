@@ -55,6 +55,7 @@ from .entropy import (
     encode_uints,
     probabilities_from_counts,
     read_uvarints,
+    static_bits,
     write_uvarints,
 )
 
@@ -81,14 +82,25 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> tuple[int, np.ndarray]:
     return connected_components(g, directed=False)
 
 
+def sorted_unique(x: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D integer array by sorting (numpy's hashing path is slow on large arrays)."""
+    x = np.sort(np.asarray(x).ravel())
+    return x[np.r_[True, x[1:] != x[:-1]]] if x.size else x
+
+
 def _first_appearance(labels: np.ndarray) -> tuple[int, np.ndarray]:
-    """Relabel ``labels`` so that classes are numbered in order of their first element."""
+    """Relabel non-negative ``labels`` so that classes are numbered in order of their first element."""
+    labels = np.asarray(labels, dtype=np.int64)
     if labels.size == 0:
-        return 0, labels.astype(np.int64)
-    _, first, inv = np.unique(labels, return_index=True, return_inverse=True)
-    rank = np.empty(first.size, dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(first.size)
-    return int(first.size), rank[inv.ravel()]
+        return 0, labels
+    n = int(labels.max()) + 1
+    first = np.full(n, labels.size, dtype=np.int64)
+    first[labels[::-1]] = np.arange(labels.size - 1, -1, -1)
+    present = first < labels.size
+    order = np.argsort(first, kind="stable")[: int(present.sum())]
+    rank = np.full(n, -1, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    return int(order.size), rank[labels]
 
 
 def _glue_classes(n_corners: int, x: np.ndarray, y: np.ndarray) -> tuple[int, np.ndarray]:
@@ -135,9 +147,11 @@ def closed_surface(triangles: np.ndarray) -> ClosedSurface:
     T = tri.shape[0]
     c = np.arange(3 * T, dtype=np.int64)
     f = tri.ravel()
-    a, b = f[next_corner(c)], f[prev_corner(c)]  # the half-edge a -> b opposite corner c
+    # edge keys lo * n + hi: vertex ids made dense first when that product could overflow
+    g = f if int(f.max(initial=0)) < 1 << 31 else np.unique(f, return_inverse=True)[1].ravel()
+    a, b = g[next_corner(c)], g[prev_corner(c)]  # the half-edge a -> b opposite corner c
     lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = lo * (int(f.max(initial=0)) + 1) + hi
+    key = lo * (int(g.max(initial=0)) + 1) + hi
     order = np.argsort(key, kind="stable")
     ks = key[order]
     start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if T else np.zeros(0, dtype=np.int64)
@@ -211,7 +225,11 @@ def edgebreaker(surface: ClosedSurface, roots) -> Traversal:
 
     Sequential: one Python step per triangle over lists (the vectorized parts are outside).
     """
-    O = surface.opposite.tolist()
+    opp = surface.opposite
+    corners = np.arange(opp.size, dtype=np.int64)
+    O = opp.tolist()
+    RT = opp[next_corner(corners)].tolist()  # tip of the right triangle of every corner
+    LT = opp[prev_corner(corners)].tolist()  # tip of the left triangle
     V = surface.vertex.tolist()
     T = len(O) // 3
     tvis = bytearray(T)
@@ -219,6 +237,7 @@ def edgebreaker(surface: ClosedSurface, roots) -> Traversal:
     tips: list = []
     sym: list = []
     handles: list = []
+    tip_add, sym_add = tips.append, sym.append
     K = 0
     pending = [int(r) for r in roots]
     while True:
@@ -229,46 +248,43 @@ def edgebreaker(surface: ClosedSurface, roots) -> Traversal:
             tvis[r // 3] = 1
             b = r - r % 3
             vvis[V[b]] = vvis[V[b + 1]] = vvis[V[b + 2]] = 1
-            tips.append(r)
+            tip_add(r)
             c = O[r]  # enter the triangle across the root's edge opposite its corner r
             stack = []
             while True:
                 tvis[c // 3] = 1
-                tips.append(c)
-                b = c - c % 3
-                m = c - b
-                cr = O[b + (m + 1) % 3]  # tip of the right triangle (across the edge opposite next(c))
-                cl = O[b + (m + 2) % 3]  # tip of the left triangle
+                tip_add(c)
                 v = V[c]
                 if not vvis[v]:
                     vvis[v] = 1
-                    sym.append(SYM_C)
-                    c = cr
+                    sym_add(SYM_C)
+                    c = RT[c]
                     continue
+                cr = RT[c]
+                cl = LT[c]
                 if tvis[cr // 3]:
                     if not tvis[cl // 3]:
-                        sym.append(SYM_R)
+                        sym_add(SYM_R)
                         c = cl
                         continue
-                    sym.append(SYM_E)
+                    sym_add(SYM_E)
                     c = -1
                     while stack:  # back to the last S whose left branch is still unvisited
                         j, cj = stack.pop()
-                        bj = cj - cj % 3
-                        cl2 = O[bj + (cj - bj + 2) % 3]
-                        if not tvis[cl2 // 3]:
-                            c = cl2
+                        cl = LT[cj]
+                        if not tvis[cl // 3]:
+                            c = cl
                             break
                         sym[j] = SYM_L  # its left branch came through a handle
                         handles.append(j)
                     if c < 0:
                         break
                 elif tvis[cl // 3]:
-                    sym.append(SYM_L)
+                    sym_add(SYM_L)
                     c = cr
                 else:
                     stack.append((len(sym), c))
-                    sym.append(SYM_S)
+                    sym_add(SYM_S)
                     c = cr
         left = [3 * t for t in range(T) if not tvis[t]] if len(tips) < T else []
         if not left:
@@ -404,9 +420,9 @@ def zip_tokens(w: Wrapped, explicit: np.ndarray, *, what: str = "connectivity se
             if np.array_equal(g2, g):
                 break
             g = g2
-        if not keep[g].all():
-            raise BitstreamError(f"{what}: explicit edge pairs close a loop")
-        nxt = g[nxt]
+        nxt = g[nxt]  # explicit tokens glued to each other in a row close up on their own
+        if not keep[nxt[keep]].all():
+            raise BitstreamError(f"{what}: explicit edge pairs leave a loop without an edge")
     ki = idx[keep]
     if ki.size == 0:
         return partner
@@ -522,7 +538,8 @@ def encode_structure(triangles: np.ndarray) -> Structure | None:
     # a root is its input order)
     tri_of = np.arange(3 * T, dtype=np.int64) // 3
     _, comp = _components(T, tri_of, surface.opposite // 3)
-    _, first = np.unique(comp, return_index=True)
+    first = np.full(int(comp.max()) + 1, T, dtype=np.int64)
+    np.minimum.at(first, comp, np.arange(T))
     trav = edgebreaker(surface, 3 * np.sort(first))
     tips = trav.tips
     w = wrap(trav.symbols, trav.n_components)
@@ -558,12 +575,10 @@ def encode_structure(triangles: np.ndarray) -> Structure | None:
     half = np.flatnonzero(np.arange(true.size) < true)
     x = np.concatenate([w.tree[0], w.corner[half]])
     y = np.concatenate([w.tree[1], w.corner[true[half]]])
-    n_cls, cls = _glue_classes(3 * w.n_triangles, x, y)
-    # the decoder's classes must be the surface's, one for one
+    # the decoder glues the tree and the tokens exactly as the surface: its classes are the surface's
+    # (decode_structure's components), numbered by first appearance
     sv = surface.vertex[surface_corner]
-    pair = np.unique(np.stack([cls, sv], axis=1), axis=0)
-    if pair.shape[0] != n_cls or np.unique(pair[:, 1]).size != n_cls:  # pragma: no cover
-        return None
+    n_cls, cls = _first_appearance(sv)
     class_vertex = np.empty(n_cls, dtype=np.int64)
     class_vertex[cls] = surface.class_vertex[sv]
     opp = np.full(3 * w.n_triangles, -1, dtype=np.int64)
@@ -606,20 +621,22 @@ def encode_symbols(symbols: np.ndarray) -> bytes:
     n = s.size
     best = None
     for levels in range(0, min(MAX_SYMBOL_LEVELS, max(n - 1, 0).bit_length()) + 1):
-        w = StreamWriter()
-        tables = []
+        batches = []
         for at, gap in _symbol_batches(n, levels):
             rows = 1 if gap == 0 else N_SYMBOLS * (N_SYMBOLS + 1)
             ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _symbol_context(s, at, gap)
             counts = np.zeros((rows, N_SYMBOLS), dtype=np.int64)
             np.add.at(counts, (ctx, s[at]), 1)
-            tables.append(counts.ravel())
-            w.categorical(s[at], probabilities_from_counts(counts)[ctx])
-        tab = encode_uints(np.concatenate(tables))
-        out = bytes([levels]) + write_uvarints([len(tab)]) + tab + w.finish()
-        if best is None or len(out) < len(best):
-            best = out
-    return best
+            batches.append((at, ctx, counts))
+        tab = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
+        size = len(tab) + sum(static_bits(c) for _, _, c in batches) / 8
+        if best is None or size < best[0]:
+            best = (size, levels, tab, batches)
+    _, levels, tab, batches = best
+    w = StreamWriter()
+    for at, ctx, counts in batches:
+        w.categorical(s[at], probabilities_from_counts(counts)[ctx])
+    return bytes([levels]) + write_uvarints([len(tab)]) + tab + w.finish()
 
 
 def decode_symbols(buf: bytes, n: int, *, what: str = "connectivity section") -> np.ndarray:

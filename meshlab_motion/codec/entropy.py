@@ -211,6 +211,16 @@ def probabilities_from_counts(counts: np.ndarray) -> np.ndarray:
     return np.where(tot > 0, counts / np.where(tot > 0, tot, 1.0), 1.0 / counts.shape[-1])
 
 
+def static_bits(counts: np.ndarray) -> float:
+    """Bits that coding the symbols counted in ``counts (C, n)`` with the rows' own probabilities takes
+    (the entropy; the ANS stream is within a word or so of it): lets an encoder compare models
+    without coding each."""
+    c = np.asarray(counts, dtype=np.float64).reshape(-1, np.shape(counts)[-1])
+    tot = c.sum(axis=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.where(c > 0, c * np.log2(np.where(c > 0, tot / c, 1.0)), 0.0).sum())
+
+
 def write_count_table(counts: np.ndarray) -> bytes:
     """A non-negative integer table as varints (count of entries implied by the caller)."""
     return write_uvarints(np.asarray(counts, dtype=np.int64).ravel())

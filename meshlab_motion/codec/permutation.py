@@ -10,7 +10,8 @@
   a bit per element of a merged block: it came from the right block), coded with the exact counts of
   the block being merged for blocks of at most ``EXACT_BLOCK`` elements (the uniform distribution over
   interleavings: ``log2 C(a + b, a)`` bits per merge) and with ``p(1) = b / (a + b)`` above. A random
-  permutation costs ``log2(n!)`` plus about 0.05 bit per item (measured: see ``benchmarks/connectivity.py``).
+  permutation costs ``log2(n!)`` plus 0.02 (``n`` = 20,000) to 0.06 (``n`` = 1,000) bit per item
+  (measured: see ``benchmarks/connectivity.py``).
 
 :func:`encode_chains` codes a permutation of items that carry *candidates* -- items that are likely to
 come just before them (mesh neighbours of a vertex, of a face): per item, which candidate precedes it in
@@ -36,6 +37,7 @@ from .entropy import (
     encode_uints,
     probabilities_from_counts,
     read_uvarints,
+    static_bits,
     unzigzag,
     write_uvarints,
     zigzag,
@@ -76,6 +78,9 @@ def encode_permutation(p: np.ndarray) -> bytes:
     if n == 0 or np.array_equal(p, np.arange(n)):
         return bytes([PERM_IDENTITY])
     delta = bytes([PERM_DELTA]) + encode_uints(zigzag(np.diff(p, prepend=-1) - 1))
+    # the merge mode costs log2(n!) and 0.02 to 0.06 bit per item more: not tried when delta is smaller
+    if len(delta) * 8 < float(np.sum(np.log2(np.arange(2, n + 1)))):
+        return delta
     merge = bytes([PERM_MERGE]) + _encode_merge(p)
     return min(delta, merge, key=len)
 
@@ -234,11 +239,14 @@ def encode_chains(target: np.ndarray, cand: np.ndarray) -> bytes:
         rows = D + 1 if kind == CHAINS_BY_CANDIDATES else 1
         counts = np.zeros((rows, D + 1), dtype=np.int64)
         np.add.at(counts, (ctx, sym), 1)
-        w = StreamWriter()
-        w.categorical(sym, probabilities_from_counts(counts)[ctx])
-        out = bytes([kind]) + _blob(encode_uints(counts.ravel())) + _blob(w.finish())
-        if best is None or len(out) < len(best):
-            best = out
+        tab = encode_uints(counts.ravel())
+        size = len(tab) + static_bits(counts) / 8
+        if best is None or size < best[0]:
+            best = (size, kind, tab, ctx, counts)
+    _, kind, tab, ctx, counts = best
+    w = StreamWriter()
+    w.categorical(sym, probabilities_from_counts(counts)[ctx])
+    best = bytes([kind]) + _blob(tab) + _blob(w.finish())
     return write_uvarints([roots.size]) + best + encode_permutation(rank)
 
 

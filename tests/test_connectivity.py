@@ -1,0 +1,245 @@
+"""The traversal connectivity coder (MODE_TRAVERSAL): Edgebreaker structure, vertex labels and face order
+relative to the traversal, permutations; round trips on awkward meshes, costs, corruption."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from meshlab_motion.codec import connectivity as cn
+from meshlab_motion.codec import edgebreaker as eb
+from meshlab_motion.codec import permutation as pm
+from meshlab_motion.errors import BitstreamError, ParameterError
+from meshlab_motion.sequence import fan_triangulate
+
+
+def torus(n: int, m: int) -> np.ndarray:
+    """Triangles of an ``n x m`` torus (genus 1: the traversal meets a handle)."""
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+
+    def v(a, b):
+        return (a % n) * m + (b % m)
+
+    a, b, c, d = v(i, j), v(i + 1, j), v(i + 1, j + 1), v(i, j + 1)
+    return np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+
+
+def sheet(n: int, m: int) -> np.ndarray:
+    """Triangles of an ``n x m`` vertex grid (one boundary loop)."""
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(m - 1), indexing="ij")
+    a = i * m + j
+    b, c, d = a + m, a + m + 1, a + 1
+    return np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+
+
+def mobius(n: int) -> np.ndarray:
+    """A Moebius strip: non-orientable, its last edge joins faces of opposite orientation."""
+    f = []
+    for k in range(n):
+        a, b = 2 * k, 2 * k + 1
+        c, d = (2 * k + 2, 2 * k + 3) if k < n - 1 else (1, 0)
+        f += [[a, b, d], [a, d, c]]
+    return np.array(f)
+
+
+def lfact(n: int) -> float:
+    return sum(math.log2(k) for k in range(2, n + 1))
+
+
+def rolled(faces: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    return faces[np.arange(len(faces))[:, None], (np.arange(3)[None, :] + shift[:, None]) % 3]
+
+
+CASES = {
+    "triangle": (np.array([[0, 1, 2]]), None),
+    "tetrahedron": (np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]]), None),
+    "torus": (torus(7, 5), None),
+    "sheet": (sheet(6, 7), None),
+    "moebius": (mobius(9), None),
+    "two components": (np.concatenate([torus(4, 5), sheet(4, 4) + 20]), None),
+    "repeated": (np.array([[0, 1, 2], [0, 1, 2], [2, 1, 0], [0, 1, 2]]), None),
+    "degenerate": (np.array([[0, 0, 1], [0, 1, 2], [2, 2, 2], [1, 3, 2], [3, 1, 1]]), None),
+    "unused vertices": (np.array([[0, 1, 5], [5, 1, 7]]), 12),
+    "non-manifold vertex": (np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [0, 4, 5], [0, 5, 6]]), None),
+    "non-manifold edge": (np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 0, 5]]), None),
+    "quads and an n-gon": (
+        fan_triangulate(
+            np.array([4, 4, 4, 6]), np.array([0, 1, 5, 4, 1, 2, 6, 5, 2, 3, 7, 6, 4, 5, 6, 7, 9, 8])
+        )[0],
+        None,
+    ),
+}
+
+
+def _check_round_trip(faces, n_vertices, face_order):
+    M = faces.shape[0]
+    N = n_vertices if n_vertices is not None else int(faces.max()) + 1
+    code = cn.encode_connectivity(faces, N, face_order=face_order, modes=[cn.MODE_TRAVERSAL])
+    assert code.data[0] == cn.MODE_TRAVERSAL
+    out = cn.decode_faces(code.data, M, N)
+    np.testing.assert_array_equal(out, rolled(faces[code.order], code.shift))
+    if face_order == "keep":
+        assert code.kept
+        np.testing.assert_array_equal(out, faces)
+    else:  # the same oriented triangles, each once
+        assert np.array_equal(np.sort(code.order), np.arange(M))
+    return code
+
+
+@pytest.mark.parametrize("face_order", cn.FACE_ORDERS)
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_traversal_round_trip(name, face_order):
+    faces, n = CASES[name]
+    _check_round_trip(faces, n, face_order)
+    rng = np.random.default_rng(7)  # shuffled, corners rotated
+    g = rolled(faces[rng.permutation(len(faces))], rng.integers(0, 3, len(faces)))
+    _check_round_trip(g, n, face_order)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_traversal_round_trip_random_meshes(seed):
+    rng = np.random.default_rng(seed)
+    kind = seed % 4
+    if kind == 0:  # a triangle soup: every kind of non-manifold edge and vertex
+        faces = rng.integers(0, rng.integers(3, 25), size=(rng.integers(1, 60), 3))
+    elif kind == 1:  # a torus with holes
+        faces = torus(rng.integers(3, 8), rng.integers(3, 8))
+        faces = faces[rng.random(len(faces)) > 0.25]
+    elif kind == 2:  # some faces flipped
+        faces = torus(rng.integers(3, 8), rng.integers(3, 8))
+        flip = rng.random(len(faces)) < 0.15
+        faces[flip] = faces[flip][:, ::-1]
+    else:  # vertices pinched together
+        faces = sheet(rng.integers(3, 8), rng.integers(3, 8))
+        n = int(faces.max()) + 1
+        to = np.where(rng.random(n) < 0.8, np.arange(n), rng.integers(0, n, n))
+        faces = to[faces]
+    if len(faces) == 0:
+        faces = np.array([[0, 1, 2]])
+    faces = faces[rng.permutation(len(faces))]
+    for face_order in cn.FACE_ORDERS:
+        _check_round_trip(faces, None, face_order)
+
+
+def test_traversal_on_real_meshes(horse_dir, cow_dir):
+    from meshlab_motion import exchange
+
+    for folder in (horse_dir, cow_dir):
+        cl = exchange.load_sequence(folder, frames="0:1").cleaning
+        keep = _check_round_trip(cl.original_faces, cl.n_original, "keep")
+        anyo = _check_round_trip(cl.original_faces, cl.n_original, "any")
+        assert len(anyo.data) < len(keep.data) < 8 * lfact(len(cl.original_faces)) / 8
+        assert len(cn.encode_faces(cl.original_faces, cl.n_original)) <= len(keep.data)
+
+
+def test_shuffled_faces_cost_their_log2_factorial_and_ordered_ones_little():
+    faces = torus(60, 40)
+    M, N = len(faces), int(faces.max()) + 1
+    tr = [cn.MODE_TRAVERSAL]
+    any_ = cn.encode_connectivity(faces, N, face_order="any", modes=tr)
+    # an input in the traversal's own order (what an ordered export looks like to the coder)
+    ordered = cn.decode_faces(any_.data, M, N)
+    kept = cn.encode_connectivity(ordered, N, face_order="keep", modes=tr)
+    assert (len(kept.data) - len(any_.data)) * 8 < 0.15 * M
+    rng = np.random.default_rng(3)
+    shuffled = faces[rng.permutation(M)]
+
+    def order_bits(g):
+        keep = cn.encode_faces(g, N, modes=tr)
+        return 8 * (len(keep) - len(cn.encode_faces(g, N, face_order="any", modes=tr)))
+
+    extra = order_bits(shuffled)
+    assert 0.95 * lfact(M) < extra < lfact(M) + 0.6 * M  # the order, and the corner shifts relative to it
+    extra = order_bits(rolled(shuffled, rng.integers(0, 3, M)))  # random rotations: log2(3) bits a face
+    assert lfact(M) + 1.5 * M < extra < lfact(M) + 1.85 * M
+
+
+def test_any_order_keeps_vertex_labels_and_is_smaller():
+    faces = np.concatenate([torus(30, 20), sheet(10, 10) + 600])
+    rng = np.random.default_rng(0)
+    faces = faces[rng.permutation(len(faces))]
+    N = int(faces.max()) + 5
+    code = cn.encode_connectivity(faces, N, face_order="any")
+    assert not code.kept and code.data[0] == cn.MODE_TRAVERSAL
+    assert len(code.data) < len(cn.encode_faces(faces, N)) / 4
+    out = cn.decode_faces(code.data, len(faces), N)
+    key = np.sort(faces, axis=1)
+    assert {tuple(r) for r in np.sort(out, axis=1)} == {tuple(r) for r in key}
+
+
+def test_modes_restrict_encoder_and_decoder():
+    faces = torus(10, 8)
+    data = cn.encode_faces(faces, face_order="any", modes=[cn.MODE_TRAVERSAL])
+    with pytest.raises(BitstreamError, match="connectivity section: unknown coding mode 3"):
+        cn.decode_faces(data, len(faces), 80, modes=cn.MODES_V2)
+    v2 = cn.encode_connectivity(faces, face_order="any", modes=cn.MODES_V2)
+    assert v2.kept and v2.data[0] in cn.MODES_V2
+    with pytest.raises(ParameterError, match="face_order"):
+        cn.encode_faces(faces, face_order="random")
+    with pytest.raises(ParameterError, match="modes"):
+        cn.encode_faces(faces, modes=[9])
+
+
+@pytest.mark.parametrize("face_order", cn.FACE_ORDERS)
+def test_corrupt_traversal_streams_raise_bitstream_error(face_order):
+    rng = np.random.default_rng(11)
+    faces = np.concatenate([torus(8, 7), sheet(5, 5) + 60, [[0, 0, 1]]])
+    faces = faces[rng.permutation(len(faces))]
+    M, N = len(faces), int(faces.max()) + 1
+    data = cn.encode_faces(faces, N, face_order=face_order, modes=[cn.MODE_TRAVERSAL])
+    for cut in (1, 2, len(data) // 3, len(data) - 1):
+        with pytest.raises(BitstreamError, match="connectivity section"):
+            cn.decode_faces(data[:cut], M, N)
+    with pytest.raises(BitstreamError, match="connectivity section"):
+        cn.decode_faces(data + b"\x00", M, N)
+    with pytest.raises(BitstreamError, match="connectivity section"):
+        cn.decode_faces(data, M + 1, N)
+    flips = 0
+    for _ in range(300):  # a flipped bit either raises or gives faces in range
+        b = bytearray(data)
+        i = int(rng.integers(1, len(b)))
+        b[i] ^= 1 << int(rng.integers(0, 8))
+        try:
+            out = cn.decode_faces(bytes(b), M, N)
+        except BitstreamError:
+            flips += 1
+            continue
+        assert out.shape == (M, 3) and out.min() >= 0 and out.max() < N
+    assert flips > 150
+
+
+def test_edgebreaker_structure_of_a_torus_glues_its_handles_explicitly():
+    faces = torus(9, 6)
+    st = eb.encode_structure(faces)
+    assert st.n_components == 1 and st.symbols.size == len(faces) - 1
+    assert st.explicit.shape[0] >= 2  # genus 1: two handle edges
+    w, partner, n_cls, classes = eb.decode_structure(st.symbols, 1, st.explicit)
+    assert n_cls == st.n_classes and np.array_equal(classes, st.classes)
+    with pytest.raises(BitstreamError, match="components"):
+        eb.wrap(st.symbols[:-1], 1)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 7, 64, 65, 300, 5000])
+def test_permutation_round_trip_and_cost(n):
+    rng = np.random.default_rng(n)
+    p = rng.permutation(n)
+    buf = pm.encode_permutation(p)
+    np.testing.assert_array_equal(pm.decode_permutation(buf, n), p)
+    if n >= 300:
+        assert 8 * len(buf) < lfact(n) + 0.1 * n + 64  # + mode byte, block length, ANS flush
+    assert pm.encode_permutation(np.arange(n)) == bytes([pm.PERM_IDENTITY])
+    runs = np.concatenate([np.arange(n // 2, n), np.arange(n // 2)])  # two increasing runs
+    assert len(pm.encode_permutation(runs)) <= 8 + n // 4
+    np.testing.assert_array_equal(pm.decode_permutation(pm.encode_permutation(runs), n), runs)
+
+
+def test_permutation_decoder_rejects_what_is_not_a_permutation():
+    buf = pm.encode_permutation(np.array([3, 0, 2, 1, 4]))
+    with pytest.raises(BitstreamError, match="permutation"):
+        pm.decode_permutation(bytes([pm.PERM_DELTA]) + b"\x00" * 8, 5)
+    with pytest.raises(BitstreamError, match="permutation"):
+        pm.decode_permutation(bytes([9]) + buf[1:], 5)
+    with pytest.raises(BitstreamError, match="permutation"):
+        pm.decode_permutation(b"", 5)
