@@ -30,10 +30,12 @@ def test_container_round_trip():
     assert struct.unpack_from("<H", data, 4)[0] == 1
     with pytest.raises(BitstreamError, match="missing section"):
         bitstream.read_container(data)  # not all version-1 sections
-    v2 = _container(bitstream.FORMAT_VERSION)
-    assert struct.unpack_from("<H", v2, 4)[0] == bitstream.FORMAT_VERSION == 2
-    with pytest.raises(BitstreamError, match="unknown section coefficients in a version-2 file"):
-        bitstream.read_container(v2)
+    for version in (bitstream.VERSION_2, bitstream.FORMAT_VERSION):
+        v = _container(version)
+        assert struct.unpack_from("<H", v, 4)[0] == version
+        with pytest.raises(BitstreamError, match=f"unknown section coefficients in a version-{version} file"):
+            bitstream.read_container(v)
+    assert bitstream.FORMAT_VERSION == bitstream.VERSION_3 == 3
 
 
 def _full(payloads=None):
@@ -62,7 +64,7 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(b"MM")
     v3 = bytearray(data)
     v3[4:6] = struct.pack("<H", bitstream.FORMAT_VERSION + 1)
-    with pytest.raises(UnsupportedVersionError, match="format version 3 is not supported"):
+    with pytest.raises(UnsupportedVersionError, match="format version 4 is not supported"):
         bitstream.read_container(bytes(v3))
     d = bytearray(data)
     d[10] ^= 0x40  # inside the directory
@@ -95,7 +97,10 @@ def test_frozen_section_ids():
     }
     assert {v: k for k, v in bitstream.SECTION_NAMES_BY_ID.items()} == ids
     assert bitstream.SECTION_ATTRIBUTES == 9 and bitstream.SECTION_FRAGMENTS == 10
-    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2)
+    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3)
+    # connectivity modes: 0-2 in every version, the traversal (3) from version 3 on
+    assert connectivity.MODES_V2 == (0, 1, 2) and connectivity.MODE_TRAVERSAL == 3
+    assert connectivity.MODES == (0, 1, 2, 3)
 
 
 # --------------------------------------------------------------------------------------------------

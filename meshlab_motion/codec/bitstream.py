@@ -3,12 +3,12 @@
 Layout (all integers little-endian; see ``docs/bitstream.md``)::
 
     magic        4 bytes  b"MMC\\x1a"
-    version      u16      1 or 2 (FORMAT_VERSION = 2 is written)
+    version      u16      1, 2 or 3 (FORMAT_VERSION = 3 is written)
     n_sections   u16
     directory    n_sections x (id u16, flags u16, length u32, crc32 u32)
     dir_crc      u32      CRC32 of the 8 bytes before the directory and of the directory
     sections     their bytes, in directory order, back to back
-    -- version 2 only --
+    -- versions 2 and 3 --
     fragments    one self-delimiting record per temporal fragment (FragmentHead + side + chunks)
     table        the fragment table (frame range, offset, length, CRC32 of every fragment)
     trailer      20 bytes: table offset u64, table length u32, table CRC32 u32, b"\\x1aCMM"
@@ -18,8 +18,10 @@ Version 1 (one temporal block, frozen): the last section (COEFFICIENTS) may be c
 complete chunks it holds (progressive decoding). Version 2 puts the shared side information in the
 sections and every fragment after them; a writer can stream fragments out as they are coded and write
 the table last (:class:`ContainerWriter`); a reader seeks (:class:`ByteSource`) to the trailer, the
-table, and the fragments it needs. A bad CRC, an unknown version or a forged count raises
-``BitstreamError``.
+table, and the fragments it needs. Version 3 is version 2's layout; its connectivity section (and the
+cleaning section's explicit faces) may use the traversal mode (``connectivity.MODE_TRAVERSAL``), which
+can return the faces in the decoder's order (``face_order="any"``). A bad CRC, an unknown version or a
+forged count raises ``BitstreamError``.
 """
 
 from __future__ import annotations
@@ -34,9 +36,11 @@ from ..errors import BitstreamError, UnsupportedVersionError
 # Frozen on-disk constants. DO NOT CHANGE: files in the wild depend on them. Add new IDs, never reuse.
 # ---------------------------------------------------------------------------------------------------
 MAGIC = b"MMC\x1a"
-FORMAT_VERSION = 2  # the version written
+FORMAT_VERSION = 3  # the version written
 VERSION_1 = 1  # one temporal block (still read)
-READ_VERSIONS = (1, 2)
+VERSION_2 = 2  # fragments (still read)
+VERSION_3 = 3  # version 2 + the traversal connectivity mode (connectivity.MODE_TRAVERSAL)
+READ_VERSIONS = (1, 2, 3)
 FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
 TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
 

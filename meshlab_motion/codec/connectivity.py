@@ -153,7 +153,11 @@ def encode_connectivity(
             cands.append(ConnectivityCode(*tr))
     if not cands:
         raise ParameterError(f"no connectivity mode of {modes} can code these faces (indices up to {N - 1})")
-    return min(cands, key=lambda c: len(c.data))
+    best = min(cands, key=lambda c: len(c.data))
+    check = best.data[0] == MODE_TRAVERSAL  # the decoder's output, checked once here
+    if check and not np.array_equal(decode_faces(best.data, M, N), best.apply(faces)):
+        raise RuntimeError("connectivity: the traversal code does not decode to its faces (a bug)")
+    return best
 
 
 def _corner_contexts(sym: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -418,6 +422,11 @@ class ConnectivityCode:
     @property
     def kept(self) -> bool:
         return bool(np.array_equal(self.order, np.arange(self.order.size)) and not self.shift.any())
+
+    def apply(self, faces: np.ndarray) -> np.ndarray:
+        """``faces (M, 3)`` (the input's, or any array in its face order) as the decoder returns them."""
+        f = np.asarray(faces)[self.order]
+        return f[np.arange(f.shape[0])[:, None], (np.arange(3)[None, :] + self.shift[:, None]) % 3]
 
 
 def _blob(b: bytes) -> bytes:

@@ -48,6 +48,7 @@ from .bitstream import (
     TEMPORAL_KLT,
     TRAILER_SIZE,
     VERSION_1,
+    VERSION_3,
     ByteSource,
     FragmentEntry,
     FragmentHead,
@@ -60,7 +61,7 @@ from .bitstream import (
     unpack_table,
     unpack_trailer,
 )
-from .connectivity import decode_faces
+from .connectivity import MODES, MODES_V2, decode_faces
 from .entropy import decode_uints, read_uvarints, unzigzag
 from .quantize import dequantize
 from .records import (
@@ -301,7 +302,7 @@ def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases
     )
 
 
-def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray):
+def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray, modes=MODES_V2):
     # varint length + cleaning record, then a flag byte (1: explicit cleaned faces follow)
     (n,), pos = read_uvarints(cbuf, 1, 0, what="cleaning section")
     if pos + n > len(cbuf):
@@ -315,7 +316,7 @@ def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray)
             raise BitstreamError("cleaning section: trailing bytes")
         faces = derive_clean_faces(original_faces, to_clean)
     elif rest[0] == 1:
-        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices)
+        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices, modes=modes)
     else:
         raise BitstreamError(f"cleaning section: unknown faces flag {rest[0]}")
     if faces.shape[0] != h.n_faces:
@@ -473,23 +474,27 @@ def _shared_key(sections: dict) -> tuple:
     return tuple((s.id, s.length, s.crc) for s in sections.values())
 
 
-def _names_faces_cleaning(sections: dict, h) -> tuple:
-    """The sections both versions share: names, input faces, cleaning map, removed positions, cleaned
-    faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set)."""
+def _names_faces_cleaning(sections: dict, h, modes=MODES_V2) -> tuple:
+    """The sections every version shares: names, input faces, cleaning map, removed positions, cleaned
+    faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set).
+    ``modes``: the connectivity modes the file's version may use."""
     names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
-    original_faces = decode_faces(sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original)
+    original_faces = decode_faces(
+        sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original, modes=modes
+    )
     cbuf = sections[SECTION_CLEANING].data
     if not cbuf:
         raise BitstreamError("cleaning section: empty")
-    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces)
+    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces, modes)
     return names, original_faces, to_clean, removed, faces
 
 
-def _parse_shared(sections: dict) -> tuple:
+def _parse_shared(sections: dict, version: int) -> tuple:
     """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
-    the (lazily filled) SharedState of a version-2 file's shared sections."""
+    the (lazily filled) SharedState of a version-2 or -3 file's shared sections."""
     h = unpack_sequence_header(sections[SECTION_HEADER].data)
-    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h)
+    modes = MODES if version >= VERSION_3 else MODES_V2
+    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h, modes)
     segment_labels = decode_segmentations(
         sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, faces
     )
@@ -506,17 +511,20 @@ class V2File:
     shapes (the fixed cost of decoding) are kept for the next file with the same side information."""
 
     def __init__(self, src: ByteSource):
+        from .bitstream import read_prefix
+
         self.src = src
+        self.version = read_prefix(src)[0]
         sections = read_container(src)
         self.sections = sections
         last = list(sections.values())[-1]
         self.shared_end = last.offset + last.length
         # the parsed side information, bases and shapes of the same shared sections (same CRCs) are
         # reused across calls in this process: a player seeking in a long file pays them once
-        key = _shared_key(sections)
+        key = (self.version, *_shared_key(sections))  # the version says which modes are allowed
         cached = _SHARED_CACHE.get(key)
         if cached is None:
-            cached = _parse_shared(sections)
+            cached = _parse_shared(sections, self.version)
             if len(_SHARED_CACHE) >= 2:
                 _SHARED_CACHE.pop(next(iter(_SHARED_CACHE)))
             _SHARED_CACHE[key] = cached
@@ -723,7 +731,7 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -
         planes_decoded=planes,
         bytes_used=used,
         complete=complete,
-        version=2,
+        version=f.version,
         fragments=tuple(frag_info),
         attributes=f.attributes,
         bytes_read=src.bytes_read,

@@ -72,7 +72,7 @@ from .bitstream import (
     pack_sequence_header,
     write_container,
 )
-from .connectivity import encode_faces
+from .connectivity import FACE_ORDERS, encode_connectivity, encode_faces
 from .entropy import write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .records import (
@@ -124,6 +124,9 @@ DEFAULT_ROUNDING = header_fraction(0.15)
 DEFAULT_BIAS = header_fraction(0.45)
 TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
+#: Faces come back in the input's order and corner order (``"any"``: the decoder's traversal order,
+#: smaller; docs/codec.md, "Face order", says why keep is the default).
+DEFAULT_FACE_ORDER = "keep"
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
 KLT_LEAKAGE_CHOICES = (0.3, 0.6)
 #: Besides the shapes that alone rebuild the sampled frames at the target KG, finer ones (at this
@@ -1032,6 +1035,7 @@ def _prepare(
     attributes,
     klt_search,
     progress,
+    face_order=DEFAULT_FACE_ORDER,
 ) -> _Plan:
     if temporal not in TEMPORAL_IDS:
         raise ParameterError(f"temporal transform must be one of {sorted(TEMPORAL_IDS)}, got {temporal!r}")
@@ -1070,19 +1074,30 @@ def _prepare(
     seg = ca.segment_labels
     t = time.perf_counter()
     cl = source.cleaning
+    # face order "any" reorders the triangles; polygons and per-corner attributes are tied to the
+    # input's order, so a file with an ATTRIBUTES section keeps it (said in the report)
+    used = "keep" if attributes and face_order == "any" else face_order
+    log["face_order"] = {"asked": face_order, "used": used}
+    if used != face_order:
+        log["face_order"]["why"] = "the faces carry polygons or attributes tied to the input's face order"
+    code = encode_connectivity(cl.original_faces, cl.n_original, face_order=used)
     sections = [
         (SECTION_NAMES, encode_names(source.names)),
-        (SECTION_CONNECTIVITY, encode_faces(cl.original_faces)),
+        (SECTION_CONNECTIVITY, code.data),
     ]
-    derived = derive_clean_faces(cl.original_faces, cl.to_clean)
+    derivable = np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), source.faces)
+    # the cleaned faces in the order the decoder derives them (the input's unless face_order="any")
+    faces = source.faces
+    if derivable and not code.kept:
+        faces = derive_clean_faces(code.apply(cl.original_faces), cl.to_clean)
     record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
     cleaning = write_uvarints([len(record)]) + record
-    if np.array_equal(derived, source.faces):
+    if derivable:
         cleaning += b"\x00"
     else:  # cleaned faces not derivable from the input faces: store them too
-        cleaning += b"\x01" + encode_faces(source.faces)
+        cleaning += b"\x01" + encode_faces(source.faces, N)
     sections.append((SECTION_CLEANING, cleaning))
-    sections.append((SECTION_LABELS, encode_segmentations(seg, source.faces)))
+    sections.append((SECTION_LABELS, encode_segmentations(seg, faces)))
     if attributes:
         sections.append((SECTION_ATTRIBUTES, bytes(attributes)))
     # rate control of the fragments
@@ -1100,7 +1115,7 @@ def _prepare(
         n_frames=F,
         n_vertices=N,
         n_original=cl.n_original,
-        n_faces=int(source.faces.shape[0]),
+        n_faces=int(faces.shape[0]),
         n_original_faces=int(cl.original_faces.shape[0]),
         n_fragments=len(frags),
         n_segmentations=len(seg),
@@ -1123,10 +1138,10 @@ def _prepare(
             )
         rate = Rate("bytes", per_frame)
     ctx = FragmentContext(
-        token=_token(source.faces, *seg, cl.to_clean, tid, rounding, bias, rate),
-        bases_token=_token(source.faces, *seg),
+        token=_token(faces, *seg, cl.to_clean, tid, rounding, bias, rate),
+        bases_token=_token(faces, *seg),
         n_vertices=N,
-        faces=source.faces,
+        faces=faces,
         segment_labels=tuple(seg),
         to_clean=np.asarray(cl.to_clean, dtype=np.int64),
         n_original=cl.n_original,
@@ -1291,6 +1306,7 @@ def encode_stream(
     scheduler=None,
     klt_search: bool = True,
     rate_scope: str = DEFAULT_RATE_SCOPE,
+    face_order: str = DEFAULT_FACE_ORDER,
     progress=None,
 ) -> dict:
     """Compress a sequence read fragment by fragment, writing the file as the fragments are coded.
@@ -1333,6 +1349,11 @@ def encode_stream(
         ``target_kg`` over the whole file with (nearly) one common step -- a first pass measures every
         fragment's error curve, each fragment then gets its error at the common step as its budget, so
         the frames are read twice -- or over every fragment on its own (one pass).
+    face_order : {"keep", "any"}
+        ``"keep"``: the decoder returns the input's faces in their order and corner order; ``"any"``:
+        the same oriented triangles in the order of its traversal (smaller; the vertex order is kept
+        either way). A file with an ATTRIBUTES section (polygons, UVs, materials ...) keeps the order
+        whatever is asked (``report["choices"]["face_order"]`` says so).
     progress : callable, optional
         Called with a short status string as work advances: "measured 3/8" (the global rate pass),
         "fragment 3/8" (coded and written).
@@ -1358,6 +1379,8 @@ def encode_stream(
     jobs_mod.check_workers(workers, scheduler)
     if rate_scope not in RATE_SCOPES:
         raise ParameterError(f"rate_scope must be one of {RATE_SCOPES}, got {rate_scope!r}")
+    if face_order not in FACE_ORDERS:
+        raise ParameterError(f"face_order must be one of {FACE_ORDERS}, got {face_order!r}")
     t0 = time.perf_counter()
     plan = _prepare(
         source,
@@ -1376,6 +1399,7 @@ def encode_stream(
         attributes=attributes,
         klt_search=klt_search,
         progress=progress,
+        face_order=face_order,
     )
     t_enc = time.perf_counter()
     cl = source.cleaning
@@ -1502,7 +1526,7 @@ def encode_animation(
     exact_attributes: bool = False,
     **options,
 ):
-    """Compress an in-memory animation to the bytes of an ``.mmc`` file (format version 2).
+    """Compress an in-memory animation to the bytes of an ``.mmc`` file (format version 3).
 
     Parameters
     ----------
@@ -1521,7 +1545,7 @@ def encode_animation(
         and is left out for a plain triangle mesh.
     **options
         ``fragment_frames``, ``boundaries``, ``shapes``, ``attributes``, ``workers``, ``scheduler``,
-        ``klt_search``, ``rate_scope`` of :func:`encode_stream`.
+        ``klt_search``, ``rate_scope``, ``face_order`` of :func:`encode_stream`.
 
     Returns
     -------
