@@ -373,6 +373,55 @@ def test_quad_golden_file_keeps_polygons_uvs_and_materials():
     assert part.surface is not None and part.n_frames == 2
 
 
+def test_version_2_golden_files_still_decode():
+    old = make_golden.GOLDEN_V2.read_bytes()
+    assert old[4] == bitstream.VERSION_2
+    dec = decode_bytes(old)
+    assert dec.version == 2 and dec.complete and file_info(old)["format_version"] == 2
+    assert_positions_close(dec.animation.frames, np.load(make_golden.EXPECTED_V2))
+    np.testing.assert_array_equal(dec.animation.cleaning.original_faces, make_golden.grid_faces(9))
+    quads = decode_bytes(make_golden.GOLDEN_QUADS_V2.read_bytes()).animation.surface
+    want = make_golden.quad_animation().surface
+    np.testing.assert_array_equal(quads.face_corners, want.face_corners)
+    assert quads.statements == want.statements
+
+
+def test_version_2_file_may_not_use_the_traversal_connectivity_mode():
+    from meshlab_motion.codec.bitstream import write_container
+
+    v3 = make_golden.GOLDEN_SHUFFLED["any"].read_bytes()
+    sections = [(sid, sec.data) for sid, sec in read_container(v3).items()]
+    head = write_container(sections, bitstream.VERSION_3)
+    assert v3.startswith(head)
+    as_v2 = write_container(sections, bitstream.VERSION_2) + v3[len(head) :]  # same offsets
+    with pytest.raises(BitstreamError, match="connectivity section: unknown coding mode 3"):
+        decode_bytes(as_v2)
+
+
+@pytest.mark.parametrize("face_order", ["keep", "any"])
+def test_shuffled_golden_files_code_the_face_order_they_were_asked_for(face_order):
+    golden = make_golden.GOLDEN_SHUFFLED[face_order].read_bytes()
+    assert golden[4] == bitstream.FORMAT_VERSION
+    conn = read_container(golden)[bitstream.SECTION_CONNECTIVITY].data
+    assert conn[:2] == bytes([3, 1 if face_order == "keep" else 0])  # MODE_TRAVERSAL, order block or not
+    _assert_reencodes_like(make_golden.encode_golden_shuffled(face_order), golden)
+    anim = make_golden.shuffled_animation()
+    dec = decode_bytes(golden).animation
+    got = dec.cleaning.original_faces
+    if face_order == "keep":
+        np.testing.assert_array_equal(got, anim.cleaning.original_faces)
+    else:  # the same oriented triangles, in the decoder's order
+        def canon(f):
+            r = np.argmin(f, axis=1)[:, None]
+            return {tuple(t) for t in f[np.arange(len(f))[:, None], (np.arange(3)[None, :] + r) % 3]}
+
+        assert not np.array_equal(got, anim.cleaning.original_faces)
+        assert canon(got) == canon(anim.cleaning.original_faces) and len(got) == len(anim.faces)
+    # the face order is not geometry: both files code the same fragments
+    keep = decode_bytes(make_golden.GOLDEN_SHUFFLED["keep"].read_bytes()).animation.frames
+    np.testing.assert_array_equal(dec.frames, keep)
+
+
 def test_version_1_golden_file_still_decodes_bit_identically():
     old = make_golden.GOLDEN_V1.read_bytes()
     assert old[4] == 1

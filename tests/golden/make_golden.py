@@ -1,13 +1,18 @@
-"""Regenerate the golden .mmc file of this folder: ``python tests/golden/make_golden.py``.
+"""Regenerate the golden .mmc files of this folder: ``python tests/golden/make_golden.py``.
 
 The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed, so re-encoding it
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
 deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
 
-``wave-grid-v2.mmc`` (format version 2: two temporal clusters, four fragments) is what this script
-writes. ``wave-grid-v1.mmc`` is frozen: written by the version-1 encoder (one temporal block, commit
-416b61c) and never regenerated; the test suite checks that it still decodes to
-``wave-grid-v1.decoded.npy`` bit for bit.
+What this script writes (format version 3): ``wave-grid-v3.mmc`` (two temporal clusters, four
+fragments), ``quad-grid-v3.mmc`` (the grid as quads with UVs and materials), and the grid with its
+triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal connectivity mode:
+``shuffled-grid-keep-v3.mmc`` (the face order kept) and ``shuffled-grid-any-v3.mmc``
+(``face_order="any"``: the faces come back in the decoder's traversal order).
+
+Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
+temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
+``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``).
 """
 
 from __future__ import annotations
@@ -17,11 +22,15 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN = HERE / "wave-grid-v2.mmc"
-EXPECTED = HERE / "wave-grid-v2.decoded.npy"
+GOLDEN = HERE / "wave-grid-v3.mmc"
+EXPECTED = HERE / "wave-grid-v3.decoded.npy"
+GOLDEN_QUADS = HERE / "quad-grid-v3.mmc"  # the grid as quads with UVs, materials, an object name
+GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
-GOLDEN_QUADS = HERE / "quad-grid-v2.mmc"  # the grid as quads with UVs, materials, an object name
+GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
+EXPECTED_V2 = HERE / "wave-grid-v2.decoded.npy"
+GOLDEN_QUADS_V2 = HERE / "quad-grid-v2.mmc"  # frozen
 STEP = 1e-3
 FRAGMENT_FRAMES = 4
 
@@ -50,6 +59,18 @@ def golden_animation():
 
     X, faces, names = wave_grid()
     return Animation(X, faces, names)
+
+
+def shuffled_animation():
+    """The wave grid (17 x 17: big enough for the traversal mode to win) with its triangles in a seeded
+    random order, corners rotated at random."""
+    from meshlab_motion import Animation
+
+    X, faces, names = wave_grid(17)
+    rng = np.random.default_rng(17)
+    f = faces[rng.permutation(len(faces))]
+    f = f[np.arange(len(f))[:, None], (np.arange(3)[None, :] + rng.integers(0, 3, len(f))[:, None]) % 3]
+    return Animation(X, f, names)
 
 
 def quad_animation():
@@ -94,12 +115,21 @@ def encode_golden_quads() -> bytes:
     return encode_animation(quad_animation(), golden_params(), step=STEP, fragment_frames=FRAGMENT_FRAMES)
 
 
+def encode_golden_shuffled(face_order: str) -> bytes:
+    from meshlab_motion.codec import encode_animation
+
+    anim, params = shuffled_animation(), golden_params()
+    return encode_animation(anim, params, step=STEP, fragment_frames=FRAGMENT_FRAMES, face_order=face_order)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
     data = encode_golden()
     GOLDEN.write_bytes(data)
     GOLDEN_QUADS.write_bytes(encode_golden_quads())
+    for order, path in GOLDEN_SHUFFLED.items():
+        path.write_bytes(encode_golden_shuffled(order))
     np.save(EXPECTED, decode_bytes(data).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
