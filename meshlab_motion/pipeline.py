@@ -439,6 +439,7 @@ def _file_report(rep: dict, options: dict, kg: float) -> dict:
         "kg_error": kg,
         "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
         "time_transform": options.get("temporal", codec.encode.DEFAULT_TEMPORAL),
+        "face_order": rep.get("choices", {}).get("face_order", {}),
         "fragments": [
             {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
             for f in rep.get("fragments", ())

@@ -263,7 +263,8 @@ def add_rate_arguments(p) -> None:
         default=DEFAULT_TEMPORAL,
         help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
     )
-    from ..codec.encode import DEFAULT_BOUNDARIES, DEFAULT_FRAGMENT_FRAMES
+    from ..codec.connectivity import FACE_ORDERS
+    from ..codec.encode import DEFAULT_BOUNDARIES, DEFAULT_FACE_ORDER, DEFAULT_FRAGMENT_FRAMES
     from ..codec.fragments import BOUNDARIES
 
     g.add_argument(
@@ -279,6 +280,14 @@ def add_rate_arguments(p) -> None:
         choices=BOUNDARIES,
         default=None,
         help=f"cut fragments where the motion changes or at equal lengths (default {DEFAULT_BOUNDARIES})",
+    )
+    g.add_argument(
+        "--face-order",
+        choices=FACE_ORDERS,
+        default=None,
+        help=f"keep: faces come back in the input's order and corner order; any: the same triangles in "
+        f"the decoder's traversal order, smaller (the vertex order is kept either way; polygons, UVs and "
+        f"materials keep the order) (default {DEFAULT_FACE_ORDER})",
     )
     g.add_argument(
         "--exact-attributes",
@@ -299,6 +308,8 @@ def rate_options(args) -> dict:
         out["fragment_frames"] = args.fragment_frames
     if getattr(args, "fragment_boundaries", None) is not None:
         out["boundaries"] = args.fragment_boundaries
+    if getattr(args, "face_order", None) is not None:
+        out["face_order"] = args.face_order
     return out
 
 

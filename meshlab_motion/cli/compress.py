@@ -79,6 +79,11 @@ def format_summary(report: dict, source: str) -> str:
         lines.append(
             f"file {f['path']}: {f['bytes']} bytes, {f['bpvf']:.4g} bpvf (bits per vertex per frame)"
         )
+        fo = f.get("face_order") or {}
+        if fo.get("used") == "any":
+            lines.append("face order: the decoder's traversal order (--face-order keep keeps the input's)")
+        elif fo.get("asked") == "any":
+            lines.append(f"face order: kept, --face-order any not applied ({fo.get('why')})")
         lines.append(f"decoded file: {errors}")
     return "\n".join(lines)
 
