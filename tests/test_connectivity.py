@@ -243,3 +243,15 @@ def test_permutation_decoder_rejects_what_is_not_a_permutation():
         pm.decode_permutation(bytes([9]) + buf[1:], 5)
     with pytest.raises(BitstreamError, match="permutation"):
         pm.decode_permutation(b"", 5)
+
+
+def test_connectivity_parts_add_up():
+    faces = torus(12, 9)[np.random.default_rng(2).permutation(216)]
+    for face_order in cn.FACE_ORDERS:
+        data = cn.encode_faces(faces, face_order=face_order, modes=[cn.MODE_TRAVERSAL])
+        parts = cn.connectivity_parts(data)
+        assert parts["mode"] == cn.MODE_TRAVERSAL and parts["bytes"] == len(data)
+        assert ("face order" in parts) == (face_order == "keep")
+        assert sum(v for k, v in parts.items() if k not in ("mode", "bytes")) == len(data)
+    lz = cn.encode_faces(faces, modes=[cn.MODE_LZMA])
+    assert cn.connectivity_parts(lz) == {"mode": cn.MODE_LZMA, "bytes": len(lz)}

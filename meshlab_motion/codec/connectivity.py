@@ -603,6 +603,41 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
     return b"".join(parts), order, shift
 
 
+TRAVERSAL_BLOCKS = (
+    "symbols",
+    "explicit",
+    "apexes",
+    "duplicates",
+    "duplicate offsets",
+    "label set",
+    "labels",
+    "degenerate",
+    "face order",
+)
+
+
+def connectivity_parts(buf: bytes) -> dict:
+    """Bytes of every part of a connectivity block: ``{"mode": m, "bytes": n}``, and for the traversal
+    mode the bytes of its head and of every block of ``TRAVERSAL_BLOCKS`` present (docs/bitstream.md,
+    section 4.1) -- what ``benchmarks/connectivity.py`` reports."""
+    what = "connectivity section"
+    if not buf:
+        raise BitstreamError(f"{what}: empty")
+    out = {"mode": int(buf[0]), "bytes": len(buf)}
+    if buf[0] != MODE_TRAVERSAL:
+        return out
+    if len(buf) < 2:
+        raise BitstreamError(f"{what}: missing flags")
+    _, pos = read_uvarints(buf, 4, 2, what=what)
+    out["head"] = pos
+    n_blocks = len(TRAVERSAL_BLOCKS) if buf[1] & FLAG_ORDER_KEPT else len(TRAVERSAL_BLOCKS) - 1
+    for name in TRAVERSAL_BLOCKS[:n_blocks]:
+        start = pos
+        _, pos = _read_blob(buf, pos, what)
+        out[name] = pos - start
+    return out
+
+
 SHIFT_DECODED = 0  # corner shift coded as is
 SHIFT_BY_LABEL = 1  # coded as the input corner that holds the face's least vertex label
 
