@@ -9,6 +9,7 @@ For every fixture (the first frame's faces; the input's triangles, fan triangles
   traversal order), split into the *structure* (Edgebreaker symbols, handle pairs, boundary cones,
   non-manifold splits, degenerate faces) and the *vertex labels* (which input vertex every traversal
   vertex is: ours always keeps the vertex order; Draco does not);
+* **version 2 coders**: the smallest of the modes 0-2 (what a version-2 file holds);
 * **keep, shuffled**: ours keeping the order of the same faces shuffled (seed 0): the order then costs
   about ``log2(F!)``, which the table lists beside it;
 * **Draco**: DracoPy (Google Draco's mesh encoder, Edgebreaker) of the same vertices and triangles. Its
@@ -94,7 +95,8 @@ def draco_sizes(faces: np.ndarray, vertices: np.ndarray) -> dict:
     s1, level = best
     s2 = len(DracoPy.encode(V, F, quantization_bits=2, compression_level=level))
     kept = len(DracoPy.encode(V, F, quantization_bits=1, compression_level=10, preserve_order=True))
-    return {"q1": s1, "q2": s2, "level": level, "estimate": 2 * s1 - s2, "orders_kept": kept}
+    est = 2 * s1 - s2  # None when the extrapolation fails (positions nearly free at 1 and 2 bits)
+    return {"q1": s1, "q2": s2, "level": level, "estimate": est if est > 0 else None, "orders_kept": kept}
 
 
 def measure(name: str, faces: np.ndarray, n_vertices: int, vertices: np.ndarray) -> dict:
@@ -112,6 +114,7 @@ def measure(name: str, faces: np.ndarray, n_vertices: int, vertices: np.ndarray)
     traversal = parts["mode"] == cn.MODE_TRAVERSAL
     shuffled = faces[np.random.default_rng(0).permutation(M)]
     keep_shuffled = len(cn.encode_faces(shuffled, n_vertices))
+    v2 = len(cn.encode_faces(faces, n_vertices, modes=cn.MODES_V2))
     row = {
         "fixture": name,
         "triangles": M,
@@ -125,6 +128,7 @@ def measure(name: str, faces: np.ndarray, n_vertices: int, vertices: np.ndarray)
             "labels": sum(parts.get(k, 0) for k in LABELS) if traversal else None,
         },
         "keep_shuffled": keep_shuffled,
+        "version2_coders": v2,
         "log2_factorial_bytes": log2_factorial(M) / 8,
     }
     try:
@@ -140,9 +144,9 @@ def bpt(n_bytes, M) -> str:
 
 def table(rows: list[dict]) -> str:
     head = (
-        "| fixture | triangles | ours keep: bytes (mode) | bits/tri | ours any: bytes | bits/tri | structure "
-        "| labels | keep, shuffled | log2(F!) bytes | Draco q1 | Draco est. | bits/tri (est.) "
-        "| Draco, orders kept |\n|" + "---|" * 14
+        "| fixture | triangles | version 2 coders | ours keep: bytes (mode) | bits/tri | ours any: bytes "
+        "| bits/tri | structure | labels | keep, shuffled | log2(F!) bytes | Draco q1 | Draco est. "
+        "| bits/tri (est.) | Draco, orders kept |\n|" + "---|" * 15
     )
     lines = [head]
     for r in rows:
@@ -151,9 +155,10 @@ def table(rows: list[dict]) -> str:
         st = "–" if a["structure"] is None else a["structure"]
         lab = "–" if a["labels"] is None else a["labels"]
         lines.append(
-            f"| {r['fixture']} | {M} | {k['bytes']} ({k['mode']}) | {bpt(k['bytes'], M)} "
+            f"| {r['fixture']} | {M} | {r['version2_coders']} | {k['bytes']} ({k['mode']}) "
+            f"| {bpt(k['bytes'], M)} "
             f"| {a['bytes']} ({a['mode']}) | {bpt(a['bytes'], M)} | {st} | {lab} | {r['keep_shuffled']} "
-            f"| {r['log2_factorial_bytes']:.0f} | {d.get('q1', '–')} | {d.get('estimate', '–')} "
+            f"| {r['log2_factorial_bytes']:.0f} | {d.get('q1', '–')} | {d.get('estimate') or '–'} "
             f"| {bpt(d.get('estimate'), M)} | {d.get('orders_kept', '–')} |"
         )
     return "\n".join(lines) + "\n"

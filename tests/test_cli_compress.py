@@ -186,3 +186,51 @@ def test_frames_read_are_reported_for_the_progress_bar(sheet):
     calls = []
     res = pipeline.compress(sheet, load_progress=lambda done, total: calls.append((done, total)))
     assert calls == [(k + 1, 20) for k in range(20)] and res.anim.n_frames == 20
+
+
+def _oriented(faces) -> set:
+    """The oriented triangles of ``faces``, each rotated to start at its least index."""
+    f = np.asarray(faces)
+    r = np.argmin(f, axis=1)[:, None]
+    return {tuple(t) for t in f[np.arange(len(f))[:, None], (np.arange(3)[None, :] + r) % 3]}
+
+
+def test_face_order_any_writes_the_same_triangles_in_the_decoders_order(sheet, tmp_path, capsys):
+    rng = np.random.default_rng(4)  # a shuffled face order: what "any" saves
+    V, faces = grid(16, 12, unit=True)
+    names, X, _ = read_objs(sheet)
+    faces = faces[rng.permutation(len(faces))]
+    shuffled = tmp_path / "shuffled"
+    exchange.write_obj_sequence(shuffled, X, faces, names)
+    sizes = {}
+    for order in ("keep", "any"):
+        mmc, dec, rep = tmp_path / f"{order}.mmc", tmp_path / f"dec-{order}", tmp_path / f"{order}.json"
+        argv = ["compress", str(shuffled), "-o", str(mmc), "--quality", "8", "--face-order", order]
+        assert main([*argv, "--report", str(rep)]) == 0
+        out = capsys.readouterr().out
+        f = json.loads(rep.read_text())["file"]
+        assert f["face_order"]["used"] == order
+        sizes[order] = f["bytes_by_section"]["connectivity"]
+        if order == "keep":
+            assert f"--face-order any: {f['face_order']['any_would_be']}" in out
+        else:
+            assert "face order: the decoder's traversal order" in out
+        assert main(["decompress", str(mmc), "-o", str(dec)]) == 0
+        _, Y, g = read_objs(dec)
+        assert len(g) == len(faces) and _oriented(g) == _oriented(faces)
+        assert np.array_equal(g, faces) == (order == "keep")
+        assert kg(X, Y) < 1.0 and Y.shape == X.shape  # the vertex order is kept (the unused vertex too)
+    assert sizes["any"] < sizes["keep"] / 2
+
+
+def test_face_order_any_is_not_applied_to_polygons(tmp_path, capsys):
+    src = Path(__file__).parent / "data" / "blender-quads"
+    mmc, rep = tmp_path / "q.mmc", tmp_path / "q.json"
+    argv = ["compress", str(src), "-o", str(mmc), "--quality", "6", "--face-order", "any"]
+    assert main([*argv, "--report", str(rep)]) == 0
+    out = capsys.readouterr().out
+    assert "face order: kept, --face-order any not applied (the faces carry polygons" in out
+    assert json.loads(rep.read_text())["file"]["face_order"]["used"] == "keep"
+    with pytest.raises(SystemExit) as exc:  # argparse: one line, status 2
+        main(["compress", str(src), "-o", str(mmc), "--face-order", "random", "--overwrite"])
+    assert exc.value.code == 2 and "invalid choice: 'random'" in capsys.readouterr().err

@@ -84,6 +84,11 @@ def format_summary(report: dict, source: str) -> str:
             lines.append("face order: the decoder's traversal order (--face-order keep keeps the input's)")
         elif fo.get("asked") == "any":
             lines.append(f"face order: kept, --face-order any not applied ({fo.get('why')})")
+        elif fo.get("any_would_be") is not None and fo["any_would_be"] < fo["connectivity_bytes"]:
+            lines.append(
+                f"face order: kept ({fo['connectivity_bytes']} bytes of connectivity; --face-order any: "
+                f"{fo['any_would_be']}, faces in the decoder's order)"
+            )
         lines.append(f"decoded file: {errors}")
     return "\n".join(lines)
 

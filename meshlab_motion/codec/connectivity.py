@@ -147,13 +147,17 @@ def encode_connectivity(
             cands.append(ConnectivityCode(bytes([mode]) + coder(faces), ident, zero))
         except ValueError:  # indices the mode cannot hold (32 bits for LZMA, 47 for the symbols)
             pass
+    unordered = min((len(c.data) for c in cands), default=None)
     if M and MODE_TRAVERSAL in modes:
         tr = _encode_traversal(faces, N, keep=face_order == "keep")
         if tr is not None:
-            cands.append(ConnectivityCode(*tr))
+            data, order, shift, n_unordered = tr
+            cands.append(ConnectivityCode(data, order, shift))
+            unordered = n_unordered if unordered is None else min(unordered, n_unordered)
     if not cands:
         raise ParameterError(f"no connectivity mode of {modes} can code these faces (indices up to {N - 1})")
     best = min(cands, key=lambda c: len(c.data))
+    best = ConnectivityCode(best.data, best.order, best.shift, unordered)
     check = best.data[0] == MODE_TRAVERSAL  # the decoder's output, checked once here
     if check and not np.array_equal(decode_faces(best.data, M, N), best.apply(faces)):
         raise RuntimeError("connectivity: the traversal code does not decode to its faces (a bug)")
@@ -413,11 +417,15 @@ class ConnectivityCode:
     shift : (M,) int64 array
         ... with its corners rotated: ``decoded[k] = np.roll(faces[order[k]], -shift[k])`` (the same
         oriented triangle). Identity and zeros when the order is kept.
+    unordered_bytes : int or None
+        Bytes of the smallest code of the same faces with ``face_order="any"`` (what not keeping the
+        order would give; measured on the way, ``None`` when not).
     """
 
     data: bytes
     order: np.ndarray
     shift: np.ndarray
+    unordered_bytes: int | None = None
 
     @property
     def kept(self) -> bool:
@@ -551,7 +559,8 @@ def _face_candidates(opposite: np.ndarray, real_pos: np.ndarray, n_triangles: in
 
 
 def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
-    """``(bytes, order, shift)`` of MODE_TRAVERSAL, or None when the traversal cannot code ``faces``."""
+    """``(bytes, order, shift, bytes without an order block)`` of MODE_TRAVERSAL, or None when the
+    traversal cannot code ``faces``."""
 
     M = faces.shape[0]
     degenerate = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
@@ -595,12 +604,13 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
         _blob(encode_chains(target, cand)),
         _blob(encode_uints(faces[rest_idx].ravel()) if rest_idx.size else b""),
     ]
+    n_unordered = sum(len(b) for b in parts)  # the code without an order block (flags 0)
     if keep:
         labels = np.concatenate([lab[cls[real_pos]], faces[rest_idx]])
         fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
         parts.append(_blob(_encode_face_order(order, shift, labels, fcand)))
         order, shift = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
-    return b"".join(parts), order, shift
+    return b"".join(parts), order, shift, n_unordered
 
 
 TRAVERSAL_BLOCKS = (

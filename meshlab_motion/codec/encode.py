@@ -1081,6 +1081,9 @@ def _prepare(
     if used != face_order:
         log["face_order"]["why"] = "the faces carry polygons or attributes tied to the input's face order"
     code = encode_connectivity(cl.original_faces, cl.n_original, face_order=used)
+    log["face_order"]["connectivity_bytes"] = len(code.data)
+    if used == "keep" and code.unordered_bytes is not None:
+        log["face_order"]["any_would_be"] = int(code.unordered_bytes)
     sections = [
         (SECTION_NAMES, encode_names(source.names)),
         (SECTION_CONNECTIVITY, code.data),
