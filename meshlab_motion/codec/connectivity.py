@@ -24,7 +24,15 @@ Mode ``MODE_COPY_LZMA`` combines both: corners that copy a corner of the two pre
 context-coded symbols (as above, with one ``LITERAL`` symbol for all others), and only the literal
 corners' deltas go to LZMA2 (1.65 bytes/face on the cow, 1.59 on the horse). The decoder resolves
 ``value = offset + value[pointer]`` chains by pointer jumping.
-:func:`encode_faces` writes whichever of the three is smallest; the first byte names the mode.
+Mode ``MODE_TRAVERSAL`` (format version 3) codes the structure as Edgebreaker symbols
+(:mod:`.edgebreaker`: any triangle list, boundaries, components, non-manifold and degenerate faces
+included), then which input vertex every traversal vertex is (chains over mesh neighbours and a
+permutation, :mod:`.permutation`: the vertex order is always kept), then -- unless
+``face_order="any"`` -- every face's corner rotation and input position relative to the traversal
+(chains over neighbouring faces, in the input's corner order): an input in the traversal's order pays
+nothing for it, a shuffled one about ``log2(F!)`` and its rotations. Field by field:
+``docs/bitstream.md`` section 4.1; measured: ``benchmarks/connectivity.py``.
+:func:`encode_faces` writes whichever mode is smallest; the first byte names the mode.
 """
 
 from __future__ import annotations
@@ -47,7 +55,7 @@ from .entropy import (
     write_uvarints,
     zigzag,
 )
-from .permutation import chain_symbols, decode_chains, encode_chains
+from .permutation import decode_chains, encode_chains
 
 WINDOW = 2
 NEW = 3 * WINDOW
@@ -657,23 +665,55 @@ def _shift_symbols(shift: np.ndarray, labels: np.ndarray, model: int) -> np.ndar
     return shift if model == SHIFT_DECODED else (shift + np.argmin(labels, axis=1)) % 3
 
 
+def _by_input_corner(cand: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """``cand`` of :func:`_face_candidates` with its columns in the *input's* corner order: column
+    ``j`` (and the fan group ``j``) of a face is that of its decoded corner ``(j - shift) % 3``, the
+    input's corner ``j`` -- so an input order that steps across the same edge of every face (strips,
+    rows) gives the same chain symbol again and again."""
+    n = cand.shape[0]
+    src = (np.arange(3)[None, :] - shift[:, None]) % 3
+    out = np.empty_like(cand)
+    out[:, :3] = np.take_along_axis(cand[:, :3], src, axis=1)
+    fans = cand[:, 3:].reshape(n, 3, 4)
+    out[:, 3:] = np.take_along_axis(fans, np.repeat(src[:, :, None], 4, axis=2), axis=1).reshape(n, 12)
+    return out
+
+
 def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray) -> bytes:
-    """The input position of every decoded face (chains over ``cand``), then its corner shift: model
-    byte, §11 integers of the counts per chain symbol (rows) and shift symbol, the ANS stream (the
-    smaller model)."""
-    chains = encode_chains(order, cand)
-    ctx = chain_symbols(order, cand)
+    """The corner shift of every decoded face, then its input position: shift model byte (the smaller
+    of the two), ``blob`` section 11 integers of the 3 shift counts, ``blob`` their ANS stream, then the
+    chains of ``order`` over the candidates in the input's corner order (:func:`_by_input_corner`)."""
     best = None
     for model in (SHIFT_DECODED, SHIFT_BY_LABEL):
         sym = _shift_symbols(shift, labels, model)
-        counts = np.zeros((FACE_CANDIDATES + 1, 3), dtype=np.int64)
-        np.add.at(counts, (ctx, sym), 1)
+        counts = np.bincount(sym, minlength=3).reshape(1, 3)
         w = StreamWriter()
-        w.categorical(sym, probabilities_from_counts(counts)[ctx])
-        out = bytes([model]) + _blob(encode_uints(counts.ravel())) + w.finish()
+        w.categorical(sym, probabilities_from_counts(counts)[np.zeros(sym.size, dtype=np.int64)])
+        out = bytes([model]) + _blob(encode_uints(counts.ravel())) + _blob(w.finish())
         if best is None or len(out) < len(best):
             best = out
-    return _blob(chains) + best
+    return best + encode_chains(order, _by_input_corner(cand, shift))
+
+
+def _decode_face_order(obuf: bytes, decoded: np.ndarray, cand: np.ndarray, what: str) -> np.ndarray:
+    """Inverse of :func:`_encode_face_order`: the faces in the input's order and corner order."""
+    M = decoded.shape[0]
+    if not obuf or obuf[0] not in (SHIFT_DECODED, SHIFT_BY_LABEL):
+        raise BitstreamError(f"{what}: bad corner shift model")
+    model = obuf[0]
+    tb, p = _read_blob(obuf, 1, what)
+    counts = decode_uints(tb, 3, what=what).reshape(1, 3)
+    if counts.sum() != M:
+        raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
+    sb, p = _read_blob(obuf, p, what)
+    probs = probabilities_from_counts(counts)[np.zeros(M, dtype=np.int64)]
+    sym = StreamReader(sb, what=what).categorical(M, probs)
+    shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
+    target = decode_chains(obuf[p:], _by_input_corner(cand, shift), what=what)
+    rolled = decoded[np.arange(M)[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
+    out = np.empty_like(rolled)
+    out[target] = rolled
+    return out
 
 
 def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
@@ -733,23 +773,5 @@ def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
     decoded = np.concatenate([class_label[cls[real_pos]], rest])
     if not flags & FLAG_ORDER_KEPT:
         return decoded
-    obuf = blocks[8]
     opp = eb.glued_opposite(w, partner)
-    fcand = _face_candidates(opp, real_pos, T, n_rest)
-    cb, p = _read_blob(obuf, 0, what)
-    target = decode_chains(cb, fcand, what=what)
-    if p >= len(obuf) or obuf[p] not in (SHIFT_DECODED, SHIFT_BY_LABEL):
-        raise BitstreamError(f"{what}: bad corner shift model")
-    model = obuf[p]
-    tb, p = _read_blob(obuf, p + 1, what)
-    rows = FACE_CANDIDATES + 1
-    counts = decode_uints(tb, rows * 3, what=what).reshape(rows, 3)
-    ctx = chain_symbols(target, fcand)
-    if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
-        raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
-    sym = StreamReader(obuf[p:], what=what).categorical(M, probabilities_from_counts(counts)[ctx])
-    shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
-    rolled = decoded[np.arange(M)[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
-    out = np.empty_like(rolled)
-    out[target] = rolled
-    return out
+    return _decode_face_order(blocks[8], decoded, _face_candidates(opp, real_pos, T, n_rest), what)
