@@ -554,14 +554,11 @@ def _face_candidates(opposite: np.ndarray, real_pos: np.ndarray, n_triangles: in
         cols += [ccw2[c[:, j]], cw2[c[:, j]], ccw3[c[:, j]], cw3[c[:, j]]]
     it = item_of_pos[np.stack(cols, axis=1) // 3]
     it[it == np.arange(n_real)[:, None]] = -1
-    # a face reached twice keeps its first column
-    o = np.argsort(it, axis=1, kind="stable")
-    srt = np.take_along_axis(it, o, axis=1)
-    rep = np.zeros_like(it, dtype=bool)
-    rep_sorted = np.zeros_like(rep)
-    rep_sorted[:, 1:] = (srt[:, 1:] == srt[:, :-1]) & (srt[:, 1:] >= 0)
-    np.put_along_axis(rep, o, rep_sorted, axis=1)
-    it[rep] = -1
+    # a face reached twice keeps its first column: rows sorted by (item, column), repeats dropped
+    key = np.sort((it + 1) * 16 + np.arange(FACE_CANDIDATES)[None, :], axis=1)
+    item = key >> 4
+    r, c = np.nonzero((item[:, 1:] == item[:, :-1]) & (item[:, 1:] > 0))
+    it[r, key[r, c + 1] & 15] = -1
     cand[:n_real] = it
     return cand
 
@@ -670,13 +667,9 @@ def _by_input_corner(cand: np.ndarray, shift: np.ndarray) -> np.ndarray:
     ``j`` (and the fan group ``j``) of a face is that of its decoded corner ``(j - shift) % 3``, the
     input's corner ``j`` -- so an input order that steps across the same edge of every face (strips,
     rows) gives the same chain symbol again and again."""
-    n = cand.shape[0]
-    src = (np.arange(3)[None, :] - shift[:, None]) % 3
-    out = np.empty_like(cand)
-    out[:, :3] = np.take_along_axis(cand[:, :3], src, axis=1)
-    fans = cand[:, 3:].reshape(n, 3, 4)
-    out[:, 3:] = np.take_along_axis(fans, np.repeat(src[:, :, None], 4, axis=2), axis=1).reshape(n, 12)
-    return out
+    src = (np.arange(3)[None, :] - np.arange(3)[:, None]) % 3  # per shift: the decoded corner of j
+    cols = np.concatenate([src, (3 + 4 * src[:, :, None] + np.arange(4)).reshape(3, 12)], axis=1)
+    return cand[np.arange(cand.shape[0])[:, None], cols[shift]]
 
 
 def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray) -> bytes:
