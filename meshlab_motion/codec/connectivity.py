@@ -681,7 +681,7 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
         sym = _shift_symbols(shift, labels, model)
         counts = np.bincount(sym, minlength=3).reshape(1, 3)
         w = StreamWriter()
-        w.categorical(sym, probabilities_from_counts(counts)[np.zeros(sym.size, dtype=np.int64)])
+        w.categorical_by_context(sym, np.zeros(sym.size, dtype=np.int64), probabilities_from_counts(counts))
         out = bytes([model]) + _blob(encode_uints(counts.ravel())) + _blob(w.finish())
         if best is None or len(out) < len(best):
             best = out
@@ -699,8 +699,8 @@ def _decode_face_order(obuf: bytes, decoded: np.ndarray, cand: np.ndarray, what:
     if counts.sum() != M:
         raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
     sb, p = _read_blob(obuf, p, what)
-    probs = probabilities_from_counts(counts)[np.zeros(M, dtype=np.int64)]
-    sym = StreamReader(sb, what=what).categorical(M, probs)
+    one = np.zeros(M, dtype=np.int64)  # one context
+    sym = StreamReader(sb, what=what).categorical_by_context(one, probabilities_from_counts(counts))
     shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
     target = decode_chains(obuf[p:], _by_input_corner(cand, shift), what=what)
     rolled = decoded[np.arange(M)[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]

@@ -635,7 +635,7 @@ def encode_symbols(symbols: np.ndarray) -> bytes:
     _, levels, tab, batches = best
     w = StreamWriter()
     for at, ctx, counts in batches:
-        w.categorical(s[at], probabilities_from_counts(counts)[ctx])
+        w.categorical_by_context(s[at], ctx, probabilities_from_counts(counts))
     return bytes([levels]) + write_uvarints([len(tab)]) + tab + w.finish()
 
 
@@ -661,5 +661,5 @@ def decode_symbols(buf: bytes, n: int, *, what: str = "connectivity section") ->
         ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _symbol_context(s, at, gap)
         if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=nr)):
             raise BitstreamError(f"{what}: symbol counts do not match {n} symbols")
-        s[at] = r.categorical(at.size, probabilities_from_counts(counts)[ctx])
+        s[at] = r.categorical_by_context(ctx, probabilities_from_counts(counts))
     return s

@@ -245,7 +245,7 @@ def encode_chains(target: np.ndarray, cand: np.ndarray) -> bytes:
             best = (size, kind, tab, ctx, counts)
     _, kind, tab, ctx, counts = best
     w = StreamWriter()
-    w.categorical(sym, probabilities_from_counts(counts)[ctx])
+    w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
     best = bytes([kind]) + _blob(tab) + _blob(w.finish())
     return write_uvarints([roots.size]) + best + encode_permutation(rank)
 
@@ -270,7 +270,7 @@ def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains") -> np.n
     if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
         raise BitstreamError(f"{what}: symbol counts do not match {n} items")
     stream, pos = _read_blob(buf, pos, what)
-    sym = StreamReader(stream, what=what).categorical(n, probabilities_from_counts(counts)[ctx])
+    sym = StreamReader(stream, what=what).categorical_by_context(ctx, probabilities_from_counts(counts))
     is_root = sym == D
     if int(is_root.sum()) != K:
         raise BitstreamError(f"{what}: {int(is_root.sum())} chain starts, {K} announced")
