@@ -404,6 +404,9 @@ def test_shuffled_golden_files_code_the_face_order_they_were_asked_for(face_orde
     assert golden[4] == bitstream.FORMAT_VERSION
     conn = read_container(golden)[bitstream.SECTION_CONNECTIVITY].data
     assert conn[:2] == bytes([3, 1 if face_order == "keep" else 0])  # MODE_TRAVERSAL, order block or not
+    info = file_info(golden)["connectivity"]
+    assert info["mode"] == 3 and info["bytes"] == len(conn)
+    assert info["face_order"] == ("input" if face_order == "keep" else "traversal")
     _assert_reencodes_like(make_golden.encode_golden_shuffled(face_order), golden)
     anim = make_golden.shuffled_animation()
     dec = decode_bytes(golden).animation

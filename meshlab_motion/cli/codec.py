@@ -73,6 +73,10 @@ def format_info(info: dict) -> str:
         lines.append(
             "  coefficient bytes per bit-plane (top first): " + " ".join(map(str, info["plane_bytes"]))
         )
+    c = info.get("connectivity")
+    if c:
+        order = "the input's order" if c["face_order"] == "input" else "the decoder's traversal order"
+        lines.append(f"  connectivity: mode {c['mode']}, {c['bytes']} bytes, faces in {order}")
     a = info.get("attributes")
     if a and not a["empty"]:
         parts = ", ".join(f"{k} {v}" for k, v in a["bytes"].items() if v)

@@ -474,6 +474,16 @@ def _shared_key(sections: dict) -> tuple:
     return tuple((s.id, s.length, s.crc) for s in sections.values())
 
 
+def _connectivity_info(buf: bytes) -> dict:
+    """``file_info``'s connectivity entry: the mode, the face order, bytes per block (traversal mode)."""
+    from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, connectivity_parts
+
+    info = connectivity_parts(buf)
+    traversal = info["mode"] == MODE_TRAVERSAL and not buf[1] & FLAG_ORDER_KEPT
+    info["face_order"] = "traversal" if traversal else "input"
+    return info
+
+
 def _names_faces_cleaning(sections: dict, h, modes=MODES_V2) -> tuple:
     """The sections every version shares: names, input faces, cleaning map, removed positions, cleaned
     faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set).
@@ -911,6 +921,7 @@ def _file_info(src: ByteSource) -> dict:
         "fragments": frags,
         "truncated": f.truncated,
         **({"attributes": attributes.surface_info(f.attributes)} if f.attributes else {}),
+        "connectivity": _connectivity_info(f.sections[SECTION_CONNECTIVITY].data),
     }
 
 
