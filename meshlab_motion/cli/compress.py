@@ -79,18 +79,23 @@ def format_summary(report: dict, source: str) -> str:
         lines.append(
             f"file {f['path']}: {f['bytes']} bytes, {f['bpvf']:.4g} bpvf (bits per vertex per frame)"
         )
-        fo = f.get("face_order") or {}
-        if fo.get("used") == "any":
-            lines.append("face order: the decoder's traversal order (--face-order keep keeps the input's)")
-        elif fo.get("asked") == "any":
-            lines.append(f"face order: kept, --face-order any not applied ({fo.get('why')})")
-        elif fo.get("any_would_be") is not None and fo["any_would_be"] < fo["connectivity_bytes"]:
-            lines.append(
-                f"face order: kept ({fo['connectivity_bytes']} bytes of connectivity; --face-order any: "
-                f"{fo['any_would_be']}, faces in the decoder's order)"
-            )
         lines.append(f"decoded file: {errors}")
     return "\n".join(lines)
+
+
+def face_order_line(report: dict) -> str | None:
+    """What the file did with the face order, one line (None when there is nothing to say)."""
+    fo = (report.get("file") or {}).get("face_order") or {}
+    if fo.get("used") == "any":
+        return "face order: the decoder's traversal order (--face-order keep keeps the input's)"
+    if fo.get("asked") == "any":
+        return f"face order: kept, --face-order any not applied ({fo.get('why')})"
+    if fo.get("any_would_be") is not None and fo["any_would_be"] < fo["connectivity_bytes"]:
+        return (
+            f"face order: kept ({fo['connectivity_bytes']} bytes of connectivity; --face-order any: "
+            f"{fo['any_would_be']}, faces in the decoder's order)"
+        )
+    return None
 
 
 def run_compress(args) -> int:
@@ -126,6 +131,8 @@ def run_compress(args) -> int:
     if not args.quiet:
         report = res.report
         print(format_summary(report, str(input_source(args))))
+        if face_order_line(report):
+            print(face_order_line(report))
         outs = []
         if args.reconstruct is not None:
             outs.append(f"wrote {res.anim.n_frames} frames to {args.reconstruct}")
