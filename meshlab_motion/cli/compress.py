@@ -82,6 +82,21 @@ def format_summary(report: dict, source: str) -> str:
     return "\n".join(lines)
 
 
+def face_order_line(report: dict) -> str | None:
+    """What the file did with the face order, one line (None when there is nothing to say)."""
+    fo = (report.get("file") or {}).get("face_order") or {}
+    if fo.get("used") == "any":
+        return "face order: the decoder's traversal order (--face-order keep keeps the input's)"
+    if fo.get("asked") == "any":
+        return f"face order: kept, --face-order any not applied ({fo.get('why')})"
+    if fo.get("any_would_be") is not None and fo["any_would_be"] < fo["connectivity_bytes"]:
+        return (
+            f"face order: kept ({fo['connectivity_bytes']} bytes of connectivity; --face-order any: "
+            f"{fo['any_would_be']}, faces in the decoder's order)"
+        )
+    return None
+
+
 def run_compress(args) -> int:
     """``compress``: ``pipeline.compress`` with the command line's settings; prints the summary."""
     from .. import pipeline
@@ -116,6 +131,8 @@ def run_compress(args) -> int:
     if not args.quiet:
         report = res.report
         print(format_summary(report, str(input_source(args))))
+        if face_order_line(report):
+            print(face_order_line(report))
         outs = []
         if args.reconstruct is not None:
             outs.append(f"wrote {res.anim.n_frames} frames to {args.reconstruct}")

@@ -24,16 +24,26 @@ Mode ``MODE_COPY_LZMA`` combines both: corners that copy a corner of the two pre
 context-coded symbols (as above, with one ``LITERAL`` symbol for all others), and only the literal
 corners' deltas go to LZMA2 (1.65 bytes/face on the cow, 1.59 on the horse). The decoder resolves
 ``value = offset + value[pointer]`` chains by pointer jumping.
-:func:`encode_faces` writes whichever of the three is smallest; the first byte names the mode.
+Mode ``MODE_TRAVERSAL`` (format version 3) codes the structure as Edgebreaker symbols
+(:mod:`.edgebreaker`: any triangle list, boundaries, components, non-manifold and degenerate faces
+included), then which input vertex every traversal vertex is (chains over mesh neighbours and a
+permutation, :mod:`.permutation`: the vertex order is always kept), then -- unless
+``face_order="any"`` -- every face's corner rotation and input position relative to the traversal
+(chains over neighbouring faces, in the input's corner order): an input in the traversal's order pays
+nothing for it, a shuffled one about ``log2(F!)`` and its rotations. Field by field:
+``docs/bitstream.md`` section 4.1; measured: ``benchmarks/connectivity.py``.
+:func:`encode_faces` writes whichever mode is smallest; the first byte names the mode.
 """
 
 from __future__ import annotations
 
 import lzma
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import BitstreamError
+from ..errors import BitstreamError, ParameterError
+from . import edgebreaker as eb
 from .entropy import (
     StreamReader,
     StreamWriter,
@@ -45,6 +55,7 @@ from .entropy import (
     write_uvarints,
     zigzag,
 )
+from .permutation import decode_chains, encode_chains
 
 WINDOW = 2
 NEW = 3 * WINDOW
@@ -85,15 +96,80 @@ LITERAL = NEW  # in MODE_COPY_LZMA: every corner that is not a copy
 N_COPY_SYMBOLS = LITERAL + 1
 
 
-def encode_faces(faces: np.ndarray) -> bytes:
-    """Code a triangle list ``(M, 3) int`` (indices >= 0) exactly, order included (mode byte first)."""
+def encode_faces(
+    faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep", modes=None
+) -> bytes:
+    """Code a triangle list ``(M, 3) int`` (indices ``0 .. n_vertices - 1``) exactly -- its order and
+    corner order too with ``face_order="keep"`` -- in the smallest mode (mode byte first).
+
+    ``face_order="any"``: the decoder may return the faces in its own order and corner rotation
+    (the same oriented triangles); :func:`encode_connectivity` says which.
+    """
+    return encode_connectivity(faces, n_vertices, face_order=face_order, modes=modes).data
+
+
+def encode_connectivity(
+    faces: np.ndarray, n_vertices: int | None = None, *, face_order: str = "keep", modes=None
+) -> ConnectivityCode:
+    """:func:`encode_faces` with the order the decoder will return.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+        Any triangle list: boundaries, several components, non-manifold edges and vertices,
+        degenerate or repeated triangles.
+    n_vertices : int, optional
+        Vertex count (the vertex order is always kept; vertices no face uses are allowed). Default:
+        ``faces.max() + 1``.
+    face_order : {"keep", "any"}
+        ``"any"`` lets the traversal mode return the faces in its own order (the other modes always
+        keep the input's).
+    modes : sequence of int, optional
+        The modes tried (default ``MODES``: all; ``MODES_V2`` for what a version-2 reader knows).
+
+    Returns
+    -------
+    ConnectivityCode
+    """
+    if face_order not in FACE_ORDERS:
+        raise ParameterError(f"face_order must be one of {FACE_ORDERS}, got {face_order!r}")
+    modes = MODES if modes is None else tuple(int(m) for m in modes)
+    if not modes or not set(modes) <= set(MODES):
+        raise ParameterError(f"connectivity modes must be a non-empty subset of {MODES}, got {modes}")
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    cands = [
-        bytes([MODE_SYMBOLS]) + _encode_symbols(faces),
-        bytes([MODE_LZMA]) + _encode_lzma(faces),
-        bytes([MODE_COPY_LZMA]) + _encode_copy_lzma(faces),
-    ]
-    return min(cands, key=len)
+    M = faces.shape[0]
+    if M and faces.min() < 0:
+        raise ParameterError("face indices must be >= 0")
+    N = int(faces.max()) + 1 if M else 0
+    if n_vertices is not None:
+        if int(n_vertices) < N:
+            raise ParameterError(f"faces index vertex {N - 1} but n_vertices is {n_vertices}")
+        N = int(n_vertices)
+    ident, zero = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
+    cands = []
+    coders = ((MODE_SYMBOLS, _encode_symbols), (MODE_LZMA, _encode_lzma), (MODE_COPY_LZMA, _encode_copy_lzma))
+    for mode, coder in coders:
+        if mode not in modes:
+            continue
+        try:
+            cands.append(ConnectivityCode(bytes([mode]) + coder(faces), ident, zero))
+        except ValueError:  # indices the mode cannot hold (32 bits for LZMA, 47 for the symbols)
+            pass
+    unordered = min((len(c.data) for c in cands), default=None)
+    if M and MODE_TRAVERSAL in modes:
+        tr = _encode_traversal(faces, N, keep=face_order == "keep")
+        if tr is not None:
+            data, order, shift, n_unordered = tr
+            cands.append(ConnectivityCode(data, order, shift))
+            unordered = n_unordered if unordered is None else min(unordered, n_unordered)
+    if not cands:
+        raise ParameterError(f"no connectivity mode of {modes} can code these faces (indices up to {N - 1})")
+    best = min(cands, key=lambda c: len(c.data))
+    best = ConnectivityCode(best.data, best.order, best.shift, unordered)
+    check = best.data[0] == MODE_TRAVERSAL  # the decoder's output, checked once here
+    if check and not np.array_equal(decode_faces(best.data, M, N), best.apply(faces)):
+        raise RuntimeError("connectivity: the traversal code does not decode to its faces (a bug)")
+    return best
 
 
 def _corner_contexts(sym: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -241,8 +317,9 @@ def _encode_symbols(faces: np.ndarray) -> bytes:
     )
 
 
-def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
-    """Inverse of :func:`encode_faces`; every index is checked against ``n_vertices``.
+def decode_faces(buf: bytes, n_faces: int, n_vertices: int, *, modes=None) -> np.ndarray:
+    """Inverse of :func:`encode_faces`; every index is checked against ``n_vertices``. ``modes``: the
+    modes the file may use (default ``MODES``; ``MODES_V2`` for a version-1 or -2 file).
 
     Returns
     -------
@@ -254,10 +331,14 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
         return np.zeros((0, 3), dtype=np.int64)
     if len(buf) < 1:
         raise BitstreamError(f"{what}: empty")
+    if buf[0] not in (MODES if modes is None else modes):
+        raise BitstreamError(f"{what}: unknown coding mode {buf[0]}")
     if buf[0] == MODE_LZMA:
         return _decode_lzma(buf[1:], M, n_vertices)
     if buf[0] == MODE_COPY_LZMA:
         return _decode_copy_lzma(buf[1:], M, n_vertices)
+    if buf[0] == MODE_TRAVERSAL:
+        return _decode_traversal(buf[1:], M, int(n_vertices))
     if buf[0] != MODE_SYMBOLS:
         raise BitstreamError(f"{what}: unknown coding mode {buf[0]}")
     buf = buf[1:]
@@ -314,3 +395,376 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
     if faces.min() < 0 or faces.max() >= n_vertices:
         raise BitstreamError(f"{what}: face index out of range 0..{n_vertices - 1}")
     return faces
+
+
+# ---------------------------------------------------------------------------------------------------
+# MODE_TRAVERSAL: Edgebreaker structure, vertex labels and face order relative to the traversal
+# ---------------------------------------------------------------------------------------------------
+
+MODE_TRAVERSAL = 3  # frozen on-disk ID (format version 3 and later)
+MODES_V2 = (MODE_SYMBOLS, MODE_LZMA, MODE_COPY_LZMA)  # what a version-1 or -2 file may hold
+MODES = (*MODES_V2, MODE_TRAVERSAL)
+FLAG_ORDER_KEPT = 1  # the face order block is present: faces come back in the input's order
+FACE_ORDERS = ("keep", "any")
+#: Candidates per vertex for the label chains (its neighbours, latest class first).
+LABEL_CANDIDATES = 12
+#: Face-order chain candidates (see ``_face_candidates``).
+FACE_CANDIDATES = 15
+
+
+@dataclass(frozen=True, eq=False)
+class ConnectivityCode:
+    """A coded face list and the order its decoder returns.
+
+    Attributes
+    ----------
+    data : bytes
+        The connectivity block (mode byte first).
+    order : (M,) int64 array
+        Decoded face ``k`` is input face ``order[k]`` ...
+    shift : (M,) int64 array
+        ... with its corners rotated: ``decoded[k] = np.roll(faces[order[k]], -shift[k])`` (the same
+        oriented triangle). Identity and zeros when the order is kept.
+    unordered_bytes : int or None
+        Bytes of the smallest code of the same faces with ``face_order="any"`` (what not keeping the
+        order would give; measured on the way, ``None`` when not).
+    """
+
+    data: bytes
+    order: np.ndarray
+    shift: np.ndarray
+    unordered_bytes: int | None = None
+
+    @property
+    def kept(self) -> bool:
+        return bool(np.array_equal(self.order, np.arange(self.order.size)) and not self.shift.any())
+
+    def apply(self, faces: np.ndarray) -> np.ndarray:
+        """``faces (M, 3)`` (the input's, or any array in its face order) as the decoder returns them."""
+        f = np.asarray(faces)[self.order]
+        return f[np.arange(f.shape[0])[:, None], (np.arange(3)[None, :] + self.shift[:, None]) % 3]
+
+
+def _blob(b: bytes) -> bytes:
+    return write_uvarints([len(b)]) + b
+
+
+def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
+    (n,), pos = read_uvarints(buf, 1, pos, what=what)
+    if pos + n > len(buf):
+        raise BitstreamError(f"{what}: truncated block ({n} bytes announced, {len(buf) - pos} left)")
+    return buf[pos : pos + n], pos + n
+
+
+def _sorted_set(values: np.ndarray) -> bytes:
+    """A sorted set of non-negative integers: varint count, §11 integers of the gaps."""
+    v = np.asarray(values, dtype=np.int64)
+    return write_uvarints([v.size]) + (encode_uints(np.diff(v, prepend=0)) if v.size else b"")
+
+
+def _read_sorted_set(buf: bytes, limit: int, what: str) -> np.ndarray:
+    (k,), pos = read_uvarints(buf, 1, 0, what=what)
+    if k > limit:
+        raise BitstreamError(f"{what}: {k} entries, at most {limit} possible")
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    v = np.cumsum(decode_uints(buf[pos:], int(k), what=what))
+    if v[-1] >= limit or (np.diff(v) <= 0).any():
+        raise BitstreamError(f"{what}: entries out of order or out of range")
+    return v
+
+
+LABELS_UNUSED = 0  # the label set block lists the vertices no class carries
+LABELS_USED = 1  # it lists the vertices the classes carry
+
+
+def _label_set(used: np.ndarray, N: int) -> bytes:
+    """The sorted labels ``used`` of ``0 .. N - 1``: mode byte, then the smaller of the set and its
+    complement."""
+    if N - used.size <= used.size:
+        unused = np.ones(N, dtype=bool)
+        unused[used] = False
+        return bytes([LABELS_UNUSED]) + _sorted_set(np.flatnonzero(unused))
+    return bytes([LABELS_USED]) + _sorted_set(used)
+
+
+def _read_label_set(buf: bytes, N: int, n_items: int, what: str) -> np.ndarray:
+    if not buf or buf[0] not in (LABELS_UNUSED, LABELS_USED):
+        raise BitstreamError(f"{what}: bad vertex label set")
+    if buf[0] == LABELS_USED:
+        used = _read_sorted_set(buf[1:], N, what)
+    else:
+        unused = _read_sorted_set(buf[1:], N, what)
+        keep = np.ones(N, dtype=bool)
+        keep[unused] = False
+        used = np.flatnonzero(keep)
+    if used.size != n_items:
+        raise BitstreamError(f"{what}: {n_items} vertices in the traversal, {used.size} labels")
+    return used
+
+
+def _class_items(n_classes: int, classes: np.ndarray, apex: np.ndarray, dup_of: np.ndarray):
+    """Per class its label item (``-1`` for an apex): primaries numbered in class order, a duplicate
+    class takes its primary's item."""
+    primary = ~apex & (dup_of < 0)
+    item = np.full(n_classes, -1, dtype=np.int64)
+    item[primary] = np.arange(int(primary.sum()))
+    d = dup_of >= 0
+    item[d] = item[dup_of[d]]
+    return item, int(primary.sum())
+
+
+def _label_candidates(tri_items: np.ndarray, n_items: int) -> np.ndarray:
+    """``(n, LABEL_CANDIDATES)`` neighbour items of every item through the real triangles' edges,
+    latest item first (``-1`` padding)."""
+    t = tri_items
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])
+    e = e[e[:, 0] != e[:, 1]]
+    key = eb.sorted_unique(e[:, 0] * n_items + (n_items - 1 - e[:, 1]))  # by item, latest neighbour first
+    e = np.stack([key // n_items, n_items - 1 - key % n_items], axis=1)
+    deg = np.bincount(e[:, 0], minlength=n_items)
+    rank = np.arange(e.shape[0]) - (np.cumsum(deg) - deg)[e[:, 0]]
+    keep = rank < LABEL_CANDIDATES
+    cand = np.full((n_items, LABEL_CANDIDATES), -1, dtype=np.int64)
+    cand[e[keep, 0], rank[keep]] = e[keep, 1]
+    return cand
+
+
+def _face_candidates(opposite: np.ndarray, real_pos: np.ndarray, n_triangles: int, n_rest: int) -> np.ndarray:
+    """``(n_real + n_rest, FACE_CANDIDATES)`` candidate predecessors of every face item: the faces
+    across the edges opposite its decoded corners 0, 1, 2, then per corner the faces 2 and 3 steps away
+    around it (both ways). Cone triangles, repeats and the face itself are ``-1``; the faces past the
+    traversal's (degenerate ones) have none."""
+    n_real = real_pos.size
+    item_of_pos = np.full(n_triangles, -1, dtype=np.int64)
+    item_of_pos[real_pos] = np.arange(n_real)
+    cand = np.full((n_real + n_rest, FACE_CANDIDATES), -1, dtype=np.int64)
+    if n_real == 0:
+        return cand
+    corners = np.arange(opposite.size, dtype=np.int64)
+    nxt, prv = eb.next_corner(corners), eb.prev_corner(corners)
+    ccw1 = nxt[opposite[nxt]]  # the same vertex's corner in the next triangle around it
+    cw1 = prv[opposite[prv]]
+    ccw2, cw2 = ccw1[ccw1], cw1[cw1]
+    ccw3, cw3 = ccw1[ccw2], cw1[cw2]
+    c = 3 * real_pos[:, None] + np.arange(3)[None, :]
+    cols = [opposite[c[:, j]] for j in range(3)]
+    for j in range(3):
+        cols += [ccw2[c[:, j]], cw2[c[:, j]], ccw3[c[:, j]], cw3[c[:, j]]]
+    it = item_of_pos[np.stack(cols, axis=1) // 3]
+    it[it == np.arange(n_real)[:, None]] = -1
+    # a face reached twice keeps its first column: rows sorted by (item, column), repeats dropped
+    key = np.sort((it + 1) * 16 + np.arange(FACE_CANDIDATES)[None, :], axis=1)
+    item = key >> 4
+    r, c = np.nonzero((item[:, 1:] == item[:, :-1]) & (item[:, 1:] > 0))
+    it[r, key[r, c + 1] & 15] = -1
+    cand[:n_real] = it
+    return cand
+
+
+def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
+    """``(bytes, order, shift, bytes without an order block)`` of MODE_TRAVERSAL, or None when the
+    traversal cannot code ``faces``."""
+
+    M = faces.shape[0]
+    degenerate = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    tri_idx = np.flatnonzero(~degenerate)
+    rest_idx = np.flatnonzero(degenerate)
+    st = eb.encode_structure(faces[tri_idx])
+    if st is None:  # pragma: no cover - the explicit pairs make every structure decodable
+        return None
+    T = st.classes.size // 3
+    cls = st.classes.reshape(T, 3)
+    apex = st.class_vertex < 0
+    real_pos = np.flatnonzero(~apex[cls].any(axis=1))
+    tip = st.surface_corner[3 * real_pos]
+    order = np.concatenate([tri_idx[tip // 3], rest_idx])
+    shift = np.concatenate([tip % 3, np.zeros(rest_idx.size, dtype=np.int64)])
+    # labels: every class's input vertex; a vertex split into several classes is one primary + duplicates
+    lab = st.class_vertex
+    real = np.flatnonzero(~apex)
+    by_label = real[np.lexsort((real, lab[real]))]  # real classes by (label, class)
+    lead = np.r_[True, lab[by_label[1:]] != lab[by_label[:-1]]][: by_label.size]  # lowest class of a label
+    primary_of = by_label[np.maximum.accumulate(np.where(lead, np.arange(by_label.size), 0))]
+    dup_of = np.full(st.n_classes, -1, dtype=np.int64)
+    dup_of[by_label[~lead]] = primary_of[~lead]
+    dups = np.sort(by_label[~lead])
+    item, n_items = _class_items(st.n_classes, st.classes, apex, dup_of)
+    prim = np.flatnonzero(~apex & (dup_of < 0))
+    used = np.sort(lab[prim])  # the vertex labels the traversal's classes carry
+    target = np.searchsorted(used, lab[prim])
+    cand = _label_candidates(item[cls[real_pos]], n_items)
+    if keep and np.array_equal(order, np.arange(M)) and not shift.any():
+        keep = False  # the input is in the traversal's own order: no order block needed
+    parts = [
+        bytes([MODE_TRAVERSAL, FLAG_ORDER_KEPT if keep else 0]),
+        write_uvarints([T, st.n_components, rest_idx.size, st.explicit.shape[0]]),
+        _blob(eb.encode_symbols(st.symbols)),
+        _blob(encode_uints(st.explicit.ravel()) if st.explicit.size else b""),
+        _blob(_sorted_set(np.flatnonzero(apex))),
+        _blob(_sorted_set(dups)),
+        _blob(encode_uints(dups - dup_of[dups]) if dups.size else b""),
+        _blob(_label_set(used, N)),
+        _blob(encode_chains(target, cand)),
+        _blob(encode_uints(faces[rest_idx].ravel()) if rest_idx.size else b""),
+    ]
+    n_unordered = sum(len(b) for b in parts)  # the code without an order block (flags 0)
+    if keep:
+        labels = np.concatenate([lab[cls[real_pos]], faces[rest_idx]])
+        fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
+        parts.append(_blob(_encode_face_order(order, shift, labels, fcand)))
+        order, shift = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
+    return b"".join(parts), order, shift, n_unordered
+
+
+TRAVERSAL_BLOCKS = (
+    "symbols",
+    "explicit",
+    "apexes",
+    "duplicates",
+    "duplicate offsets",
+    "label set",
+    "labels",
+    "degenerate",
+    "face order",
+)
+
+
+def connectivity_parts(buf: bytes) -> dict:
+    """Bytes of every part of a connectivity block: ``{"mode": m, "bytes": n}``, and for the traversal
+    mode the bytes of its head and of every block of ``TRAVERSAL_BLOCKS`` present (docs/bitstream.md,
+    section 4.1) -- what ``benchmarks/connectivity.py`` reports."""
+    what = "connectivity section"
+    if not buf:
+        raise BitstreamError(f"{what}: empty")
+    out = {"mode": int(buf[0]), "bytes": len(buf)}
+    if buf[0] != MODE_TRAVERSAL:
+        return out
+    if len(buf) < 2:
+        raise BitstreamError(f"{what}: missing flags")
+    _, pos = read_uvarints(buf, 4, 2, what=what)
+    out["head"] = pos
+    n_blocks = len(TRAVERSAL_BLOCKS) if buf[1] & FLAG_ORDER_KEPT else len(TRAVERSAL_BLOCKS) - 1
+    for name in TRAVERSAL_BLOCKS[:n_blocks]:
+        start = pos
+        _, pos = _read_blob(buf, pos, what)
+        out[name] = pos - start
+    return out
+
+
+SHIFT_DECODED = 0  # corner shift coded as is
+SHIFT_BY_LABEL = 1  # coded as the input corner that holds the face's least vertex label
+
+
+def _shift_symbols(shift: np.ndarray, labels: np.ndarray, model: int) -> np.ndarray:
+    """The coded symbol of every face's corner shift (``labels``: the decoded faces' vertex labels)."""
+    return shift if model == SHIFT_DECODED else (shift + np.argmin(labels, axis=1)) % 3
+
+
+def _by_input_corner(cand: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """``cand`` of :func:`_face_candidates` with its columns in the *input's* corner order: column
+    ``j`` (and the fan group ``j``) of a face is that of its decoded corner ``(j - shift) % 3``, the
+    input's corner ``j`` -- so an input order that steps across the same edge of every face (strips,
+    rows) gives the same chain symbol again and again."""
+    src = (np.arange(3)[None, :] - np.arange(3)[:, None]) % 3  # per shift: the decoded corner of j
+    cols = np.concatenate([src, (3 + 4 * src[:, :, None] + np.arange(4)).reshape(3, 12)], axis=1)
+    return cand[np.arange(cand.shape[0])[:, None], cols[shift]]
+
+
+def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray) -> bytes:
+    """The corner shift of every decoded face, then its input position: shift model byte (the smaller
+    of the two), ``blob`` section 11 integers of the 3 shift counts, ``blob`` their ANS stream, then the
+    chains of ``order`` over the candidates in the input's corner order (:func:`_by_input_corner`)."""
+    best = None
+    for model in (SHIFT_DECODED, SHIFT_BY_LABEL):
+        sym = _shift_symbols(shift, labels, model)
+        counts = np.bincount(sym, minlength=3).reshape(1, 3)
+        w = StreamWriter()
+        w.categorical_by_context(sym, np.zeros(sym.size, dtype=np.int64), probabilities_from_counts(counts))
+        out = bytes([model]) + _blob(encode_uints(counts.ravel())) + _blob(w.finish())
+        if best is None or len(out) < len(best):
+            best = out
+    return best + encode_chains(order, _by_input_corner(cand, shift))
+
+
+def _decode_face_order(obuf: bytes, decoded: np.ndarray, cand: np.ndarray, what: str) -> np.ndarray:
+    """Inverse of :func:`_encode_face_order`: the faces in the input's order and corner order."""
+    M = decoded.shape[0]
+    if not obuf or obuf[0] not in (SHIFT_DECODED, SHIFT_BY_LABEL):
+        raise BitstreamError(f"{what}: bad corner shift model")
+    model = obuf[0]
+    tb, p = _read_blob(obuf, 1, what)
+    counts = decode_uints(tb, 3, what=what).reshape(1, 3)
+    if counts.sum() != M:
+        raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
+    sb, p = _read_blob(obuf, p, what)
+    one = np.zeros(M, dtype=np.int64)  # one context
+    sym = StreamReader(sb, what=what).categorical_by_context(one, probabilities_from_counts(counts))
+    shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
+    target = decode_chains(obuf[p:], _by_input_corner(cand, shift), what=what)
+    rolled = decoded[np.arange(M)[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
+    out = np.empty_like(rolled)
+    out[target] = rolled
+    return out
+
+
+def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
+
+    what = "connectivity section"
+    if len(buf) < 1:
+        raise BitstreamError(f"{what}: missing flags")
+    flags = buf[0]
+    if flags & ~FLAG_ORDER_KEPT:
+        raise BitstreamError(f"{what}: unknown flags {flags}")
+    (T, K, n_rest, n_explicit), pos = read_uvarints(buf, 4, 1, what=what)
+    # a traversal triangle is an input face or a cone over one of its (at most 3) boundary edges
+    if n_rest > M or T > 4 * (M - n_rest) or K > T or n_explicit > 3 * T:
+        raise BitstreamError(f"{what}: counts ({T} triangles, {K} components, {n_rest} others) "
+                             f"do not fit {M} faces")
+    blocks = []
+    for _ in range(9 if flags & FLAG_ORDER_KEPT else 8):
+        b, pos = _read_blob(buf, pos, what)
+        blocks.append(b)
+    if pos != len(buf):
+        raise BitstreamError(f"{what}: trailing bytes")
+    symbols = eb.decode_symbols(blocks[0], T - K, what=what)
+    explicit = (
+        decode_uints(blocks[1], 2 * n_explicit, what=what).reshape(-1, 2)
+        if n_explicit
+        else np.zeros((0, 2), dtype=np.int64)
+    )
+    w, partner, n_cls, classes = eb.decode_structure(symbols, K, explicit, what=what)
+    cls = classes.reshape(T, 3)
+    apex = np.zeros(n_cls, dtype=bool)
+    apex[_read_sorted_set(blocks[2], n_cls, what)] = True
+    real_pos = np.flatnonzero(~apex[cls].any(axis=1))
+    if real_pos.size + n_rest != M:
+        raise BitstreamError(f"{what}: {real_pos.size + n_rest} faces decoded, expected {M}")
+    dups = _read_sorted_set(blocks[3], n_cls, what)
+    dup_of = np.full(n_cls, -1, dtype=np.int64)
+    if dups.size:
+        src = dups - decode_uints(blocks[4], dups.size, what=what)
+        if (src < 0).any() or (src >= dups).any() or apex[dups].any() or apex[src].any():
+            raise BitstreamError(f"{what}: bad duplicate vertex reference")
+        dup_of[dups] = src
+        if (dup_of[src] >= 0).any():
+            raise BitstreamError(f"{what}: a duplicate refers to a duplicate")
+    item, n_items = _class_items(n_cls, classes, apex, dup_of)
+    labels_of_rank = _read_label_set(blocks[5], N, n_items, what)
+    cand = _label_candidates(item[cls[real_pos]], n_items)
+    target = decode_chains(blocks[6], cand, what=what)
+    item_label = labels_of_rank[target]
+    class_label = np.where(item >= 0, item_label[np.maximum(item, 0)], -1)
+    rest = (
+        decode_uints(blocks[7], 3 * n_rest, what=what).reshape(-1, 3)
+        if n_rest
+        else np.zeros((0, 3), dtype=np.int64)
+    )
+    if rest.size and rest.max() >= N:
+        raise BitstreamError(f"{what}: face index out of range 0..{N - 1}")
+    decoded = np.concatenate([class_label[cls[real_pos]], rest])
+    if not flags & FLAG_ORDER_KEPT:
+        return decoded
+    opp = eb.glued_opposite(w, partner)
+    return _decode_face_order(blocks[8], decoded, _face_candidates(opp, real_pos, T, n_rest), what)

@@ -50,6 +50,7 @@ from .bitstream import (
     TEMPORAL_KLT,
     TRAILER_SIZE,
     VERSION_1,
+    VERSION_3,
     ByteSource,
     FragmentEntry,
     FragmentHead,
@@ -63,7 +64,7 @@ from .bitstream import (
     unpack_table,
     unpack_trailer,
 )
-from .connectivity import decode_faces
+from .connectivity import MODES, MODES_V2, decode_faces
 from .entropy import decode_uints, read_uvarints, unzigzag
 from .quantize import dequantize
 from .records import (
@@ -275,7 +276,7 @@ def _decode_v1(data: bytes, cache: CodecCache, *, max_bytes: int | None = None, 
     )
 
 
-def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray):
+def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray, modes=MODES_V2):
     # varint length + cleaning record, then a flag byte (1: explicit cleaned faces follow)
     (n,), pos = read_uvarints(cbuf, 1, 0, what="cleaning section")
     if pos + n > len(cbuf):
@@ -289,7 +290,7 @@ def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray)
             raise BitstreamError("cleaning section: trailing bytes")
         faces = derive_clean_faces(original_faces, to_clean)
     elif rest[0] == 1:
-        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices)
+        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices, modes=modes)
     else:
         raise BitstreamError(f"cleaning section: unknown faces flag {rest[0]}")
     if faces.shape[0] != h.n_faces:
@@ -391,23 +392,37 @@ def _shared_key(sections: dict) -> tuple:
     return tuple((s.id, s.length, s.crc) for s in sections.values())
 
 
-def _names_faces_cleaning(sections: dict, h) -> tuple:
-    """The sections both versions share: names, input faces, cleaning map, removed positions, cleaned
-    faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set)."""
+def _connectivity_info(buf: bytes) -> dict:
+    """``file_info``'s connectivity entry: the mode, the face order, bytes per block (traversal mode)."""
+    from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, connectivity_parts
+
+    info = connectivity_parts(buf)
+    traversal = info["mode"] == MODE_TRAVERSAL and not buf[1] & FLAG_ORDER_KEPT
+    info["face_order"] = "traversal" if traversal else "input"
+    return info
+
+
+def _names_faces_cleaning(sections: dict, h, modes=MODES_V2) -> tuple:
+    """The sections every version shares: names, input faces, cleaning map, removed positions, cleaned
+    faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set).
+    ``modes``: the connectivity modes the file's version may use."""
     names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
-    original_faces = decode_faces(sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original)
+    original_faces = decode_faces(
+        sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original, modes=modes
+    )
     cbuf = sections[SECTION_CLEANING].data
     if not cbuf:
         raise BitstreamError("cleaning section: empty")
-    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces)
+    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces, modes)
     return names, original_faces, to_clean, removed, faces
 
 
-def _parse_shared(sections: dict, cache: CodecCache) -> tuple:
+def _parse_shared(sections: dict, version: int, cache: CodecCache) -> tuple:
     """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
-    the (lazily filled) SharedState of a version-2 file's shared sections."""
+    the (lazily filled) SharedState of a version-2 or -3 file's shared sections."""
     h = unpack_sequence_header(sections[SECTION_HEADER].data)
-    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h)
+    modes = MODES if version >= VERSION_3 else MODES_V2
+    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h, modes)
     segment_labels = decode_segmentations(
         sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, faces
     )
@@ -426,12 +441,14 @@ class V2File:
 
     def __init__(self, src: ByteSource, cache: CodecCache | None = None):
         self.src = src
+        self.version = read_prefix(src)[0]
         sections = read_container(src)
         self.sections = sections
         last = list(sections.values())[-1]
         self.shared_end = last.offset + last.length
         cache = CodecCache() if cache is None else cache
-        cached = cache.shared_part(_shared_key(sections), lambda: _parse_shared(sections, cache))
+        key = (self.version, *_shared_key(sections))  # the version says which modes are allowed
+        cached = cache.shared_part(key, lambda: _parse_shared(sections, self.version, cache))
         (
             self.header,
             self.names,
@@ -635,7 +652,7 @@ def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=Non
         planes_decoded=planes,
         bytes_used=used,
         complete=complete,
-        version=2,
+        version=f.version,
         fragments=tuple(frag_info),
         attributes=f.attributes,
         bytes_read=src.bytes_read,
@@ -816,6 +833,7 @@ def _file_info(src: ByteSource) -> dict:
         "fragments": frags,
         "truncated": f.truncated,
         **({"attributes": attributes.surface_info(f.attributes)} if f.attributes else {}),
+        "connectivity": _connectivity_info(f.sections[SECTION_CONNECTIVITY].data),
     }
 
 

@@ -42,7 +42,7 @@ from .bitstream import (
     pack_sequence_header,
     write_container,
 )
-from .connectivity import encode_faces
+from .connectivity import encode_connectivity, encode_faces
 from .entropy import write_uvarints
 from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token
 from .options import EncodeOptions
@@ -121,11 +121,13 @@ def plan_file(
     frags = ca.fragments()
     header = sequence_header(source, ca)
     surface = attributes_section(source, exact=options.exact_attributes)
-    sections = [(SECTION_HEADER, pack_sequence_header(header)), *shared_sections(source, ca, surface)]
+    log: dict = {}
+    shared, faces = shared_sections(source, ca, surface, options.face_order, log)
+    sections = [(SECTION_HEADER, pack_sequence_header(header)), *shared]
     rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
-    ctx = fragment_context(source, ca.segment_labels, options, rate, EncodeMemo(cache or CodecCache()))
-    log: dict = {}
+    memo = EncodeMemo(cache or CodecCache())
+    ctx = fragment_context(source, ca.segment_labels, options, rate, memo, faces=faces)
     if options.shapes > 0 and len(ca.segment_labels) == 1 and len(frags) > 1:
         sections, header, ctx = add_shapes(source, scanned, options.shapes, sections, header, ctx, frags, log)
     seconds["side_info"] = time.perf_counter() - t
@@ -177,25 +179,43 @@ def sequence_header(source: fr.FrameSource, ca: fr.CodecAnalysis, n_shapes: int 
     )
 
 
-def shared_sections(source: fr.FrameSource, ca: fr.CodecAnalysis, attributes: bytes | None) -> list:
-    """``[(section ID, bytes)]`` of names, connectivity, cleaning map (+ the cleaned faces when the
-    decoder cannot derive them), labels and attributes (when given)."""
+def shared_sections(
+    source: fr.FrameSource, ca: fr.CodecAnalysis, attributes: bytes | None, face_order: str = "keep",
+    log: dict | None = None,
+) -> tuple[list, np.ndarray]:
+    """``([(section ID, bytes)], faces)``: names, connectivity, cleaning map (+ the cleaned faces when
+    the decoder cannot derive them), labels and attributes (when given); ``faces`` are the cleaned
+    faces in the order the decoder derives them -- the input's, unless ``face_order="any"`` let the
+    connectivity coder put them in its traversal's order (a file with attributes keeps the order:
+    polygons and per-corner attributes are tied to it). ``log["face_order"]`` says what was asked,
+    used and why, and what the other choice would have cost."""
     cl = source.cleaning
-    sections = [
-        (SECTION_NAMES, encode_names(source.names)),
-        (SECTION_CONNECTIVITY, encode_faces(cl.original_faces)),
-    ]
+    used = "keep" if attributes and face_order == "any" else face_order
+    said = {"asked": face_order, "used": used}
+    if used != face_order:
+        said["why"] = "the faces carry polygons or attributes tied to the input's face order"
+    code = encode_connectivity(cl.original_faces, cl.n_original, face_order=used)
+    said["connectivity_bytes"] = len(code.data)
+    if used == "keep" and code.unordered_bytes is not None:
+        said["any_would_be"] = int(code.unordered_bytes)
+    if log is not None:
+        log["face_order"] = said
+    sections = [(SECTION_NAMES, encode_names(source.names)), (SECTION_CONNECTIVITY, code.data)]
+    derivable = np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), source.faces)
+    faces = source.faces
+    if derivable and not code.kept:
+        faces = derive_clean_faces(code.apply(cl.original_faces), cl.to_clean)
     record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
     cleaning = write_uvarints([len(record)]) + record
-    if np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), source.faces):
+    if derivable:
         cleaning += b"\x00"
     else:  # cleaned faces not derivable from the input faces: store them too
-        cleaning += b"\x01" + encode_faces(source.faces)
+        cleaning += b"\x01" + encode_faces(source.faces, source.n_vertices)
     sections.append((SECTION_CLEANING, cleaning))
-    sections.append((SECTION_LABELS, encode_segmentations(ca.segment_labels, source.faces)))
+    sections.append((SECTION_LABELS, encode_segmentations(ca.segment_labels, faces)))
     if attributes:
         sections.append((SECTION_ATTRIBUTES, bytes(attributes)))
-    return sections
+    return sections, faces
 
 
 def outside_bytes(sections: list, n_fragments: int) -> int:
@@ -209,16 +229,20 @@ def fragment_context(
     options: EncodeOptions,
     rate: FragmentRate,
     memo: EncodeMemo | None = None,
+    *,
+    faces: np.ndarray | None = None,
 ) -> FragmentContext:
     """What every fragment job receives besides its frames (no shapes yet); ``memo``: the call's
-    (default: a new one, with its own cache)."""
+    (default: a new one, with its own cache); ``faces``: the cleaned faces in the decoder's order
+    (default ``source.faces``)."""
     cl = source.cleaning
+    faces = source.faces if faces is None else faces
     to_clean = np.asarray(cl.to_clean, dtype=np.int64)
     return FragmentContext(
-        token=context_token(source.faces, *segment_labels, to_clean, options.temporal_id, options.rounding,
+        token=context_token(faces, *segment_labels, to_clean, options.temporal_id, options.rounding,
                             options.bias, rate),
         n_vertices=source.n_vertices,
-        faces=source.faces,
+        faces=faces,
         segment_labels=tuple(segment_labels),
         to_clean=to_clean,
         n_original=cl.n_original,
