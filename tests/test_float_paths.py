@@ -133,8 +133,9 @@ def test_inputs_perturbed_by_1e_12_decode_to_the_same_positions(wave):
     step = 1e-3
     noise = np.random.default_rng(3).standard_normal(wave.frames.shape)
     moved = Animation(wave.frames + PERTURBATION * noise, wave.faces, wave.names)
-    a = decode_bytes(encode_animation(wave, PARAMS, EncodeOptions(step=step, fragment_frames=4))).animation.frames
-    b = decode_bytes(encode_animation(moved, PARAMS, EncodeOptions(step=step, fragment_frames=4))).animation.frames
+    options = EncodeOptions(step=step, fragment_frames=4)
+    a = decode_bytes(encode_animation(wave, PARAMS, options)).animation.frames
+    b = decode_bytes(encode_animation(moved, PARAMS, options)).animation.frames
     diff = np.abs(a - b)
     assert diff.max() <= step
     close = diff <= FLOAT_PATH_RTOL * 10 + PERTURBATION * 10

@@ -16,9 +16,9 @@ from meshlab_motion.cli import main
 from meshlab_motion.codec import EncodeOptions, RateTarget
 from meshlab_motion.codec.options import options_from_flags
 from meshlab_motion.errors import ParameterError
-from meshlab_motion.gui.state import Settings
 from meshlab_motion.method import Params
 from meshlab_motion.sequence import FrameSource
+from meshlab_motion.vis.gui.state import Settings
 
 BAD = [  # (keywords, the Python message, the flag it has on the command line or None)
     ({"target_kg": -1}, "target_kg must be a positive number, got -1", "--target-kg"),

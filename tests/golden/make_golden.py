@@ -6,7 +6,8 @@ deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/
 
 What this script writes (format version 3): ``wave-grid-v3.mmc`` (two temporal clusters, four
 fragments), ``quad-grid-v3.mmc`` (the grid as quads with UVs and materials), and the grid with its
-triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal connectivity mode:
+triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal
+connectivity mode:
 ``shuffled-grid-keep-v3.mmc`` (the face order kept) and ``shuffled-grid-any-v3.mmc``
 (``face_order="any"``: the faces come back in the decoder's traversal order).
 
@@ -116,10 +117,10 @@ def encode_golden_quads() -> bytes:
 
 
 def encode_golden_shuffled(face_order: str) -> bytes:
-    from meshlab_motion.codec import encode_animation
+    from meshlab_motion.codec import EncodeOptions, encode_animation
 
-    anim, params = shuffled_animation(), golden_params()
-    return encode_animation(anim, params, step=STEP, fragment_frames=FRAGMENT_FRAMES, face_order=face_order)
+    options = EncodeOptions(step=STEP, fragment_frames=FRAGMENT_FRAMES, face_order=face_order)
+    return encode_animation(shuffled_animation(), golden_params(), options)
 
 
 def main() -> None:
