@@ -16,7 +16,8 @@ import numpy as np
 
 from . import gft, metrics, motion, spatial, temporal
 from .errors import ParameterError
-from .sequence import Animation
+from .sequence import Animation, Labels
+from .validation import require_frames  # a 1-frame sequence is a bad input (SequenceError naming it)
 
 TRUNCATION_SCOPES = ("cluster", "global")
 TRUNCATION_MODES = ("scalar", "vector")
@@ -163,39 +164,19 @@ class Params:
 
 
 @dataclass(frozen=True, eq=False)
-class Analysis:
-    """What the analysis stages decided.
+class Analysis(Labels):
+    """What the analysis stages decided: the :class:`~meshlab_motion.sequence.Labels` (``frame_labels
+    (F,)``, cluster ``0..S'-1`` numbered by first frame; ``segment_labels``, per cluster the connected
+    segment of every vertex) and the motion they came from.
 
     Attributes
     ----------
-    frame_labels : (F,) int64 array
-        Temporal cluster of every frame, ``0..S'-1`` numbered by first frame.
-    segment_labels : list of (N,) int64 arrays
-        For every temporal cluster, the segment of every vertex (``0..K_c-1``, connected segments).
     kappa, tau : (F, N) float64 arrays
         Curvature and torsion of every vertex trajectory.
     """
 
-    frame_labels: np.ndarray
-    segment_labels: list
     kappa: np.ndarray
     tau: np.ndarray
-
-    @property
-    def n_clusters(self) -> int:
-        return len(self.segment_labels)
-
-    def cluster_frames(self, c: int) -> np.ndarray:
-        """Frame indices ``(Fc,) int64`` of temporal cluster ``c``."""
-        return np.flatnonzero(self.frame_labels == c)
-
-    def clusters(self) -> list[list[int]]:
-        """Frame indices of every cluster (JSON-ready)."""
-        return [self.cluster_frames(c).tolist() for c in range(self.n_clusters)]
-
-    def segment_sizes(self) -> list[list[int]]:
-        """Vertex count of every segment of every cluster (JSON-ready)."""
-        return [np.bincount(lab).tolist() for lab in self.segment_labels]
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,8 +221,6 @@ def analyse(
     -------
     Analysis
     """
-    from .exchange import require_frames  # a 1-frame sequence is a bad input (SequenceError naming it)
-
     require_frames(anim, 2, "(the method follows every vertex over time)")
     params.check(anim.n_frames, anim.n_vertices)
     sec = seconds if seconds is not None else {}
@@ -269,7 +248,7 @@ def analyse(
     n_clusters = int(frame_labels.max()) + 1
 
     def segment(J: np.ndarray) -> np.ndarray:
-        return segment_with(params, anim.frames[J], kappa[J], tau[J], anim.faces, edges=edges)
+        return spatial.segment_with(params, anim.frames[J], kappa[J], tau[J], anim.faces, edges=edges)
 
     if params.shared_segments:
         one = segment(np.arange(anim.n_frames))
@@ -278,25 +257,6 @@ def analyse(
         seg = [segment(np.flatnonzero(frame_labels == c)) for c in range(n_clusters)]
     sec["spatial"] = time.perf_counter() - t
     return Analysis(frame_labels=frame_labels, segment_labels=seg, kappa=kappa, tau=tau)
-
-
-def segment_with(params: Params, frames, kappa, tau, faces, *, edges=None) -> np.ndarray:
-    """``spatial.segment_vertices`` of ``frames (Fc, N, 3)`` with the segmentation knobs of ``params``
-    (the encoder's fragments segment with this too): ``(N,) int64`` connected segment labels."""
-    return spatial.segment_vertices(
-        frames,
-        kappa,
-        tau,
-        faces,
-        params.segments,
-        alpha=params.alpha,
-        scaling=params.scaling,
-        random_state=params.random_state,
-        n_init=params.spatial_n_init,
-        min_fraction=params.min_segment_fraction,
-        max_vertices=params.max_segment_vertices,
-        edges=edges,
-    )
 
 
 def bases_for(
@@ -313,8 +273,9 @@ def bases_for(
     faces : (M, 3) int array
     analysis_or_labels : Analysis or list of (N,) int arrays
         The analysis, or just its ``segment_labels``.
-    cache : dict, optional
-        Kept across calls; within a call identical segments (in any clusters) are decomposed once.
+    cache : gft.BasisCache or dict, optional
+        Bases already built, kept for the next call; within a call identical segments (in any clusters)
+        are decomposed once.
     workers : int, optional
         Threads building bases (default ``gft.default_workers()``); the bases do not depend on it.
 
@@ -323,16 +284,9 @@ def bases_for(
     list (per cluster) of list (per segment, by label) of SegmentBasis
     """
     labels = (
-        analysis_or_labels.segment_labels if isinstance(analysis_or_labels, Analysis) else analysis_or_labels
+        analysis_or_labels.segment_labels if isinstance(analysis_or_labels, Labels) else analysis_or_labels
     )
-    edges = gft.mesh_edges(faces)
-    graphs = [gft.segment_graphs(faces, lab, edges=edges) for lab in labels]
-    flat = gft.build_bases([g for gs in graphs for g in gs], cache=cache, workers=workers)
-    out, pos = [], 0
-    for gs in graphs:
-        out.append(flat[pos : pos + len(gs)])
-        pos += len(gs)
-    return out
+    return gft.labelling_bases(faces, list(labels), cache=cache, workers=workers)
 
 
 def transform(frames: np.ndarray, analysis: Analysis, bases: list) -> list[list[np.ndarray]]:

@@ -27,15 +27,17 @@ from __future__ import annotations
 
 import re
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from . import exchange, method, metrics
-from .errors import ParameterError
-from .sequence import Animation, restore_input_order
+from . import codec, exchange, method, metrics
+from .errors import ParameterError, RateWarning
+from .exchange.outputs import side_path
+from .sequence import Animation, Labels, restore_input_order
 
 #: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
 STAGES_METHOD = ("load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write")
@@ -53,8 +55,9 @@ class CompressResult:
     frames : (F, N, 3) float64 array
         The reconstruction on ``anim``'s cleaned vertices: the decoded file with ``output``, the
         in-memory method's result without.
-    analysis : method.Analysis
-        Frame labels, segment labels, curvature and torsion.
+    analysis : sequence.Labels
+        Frame and segment labels: a ``method.Analysis`` (with curvature and torsion) in memory, the
+        codec's ``CodecAnalysis`` (with the fragments) when streamed.
     report : dict
         JSON-ready: input, names, counts, clusters, segment sizes, KG error, RMSE, max error,
         per-frame KG (over the input's vertices), the file's bytes/bpvf/sections, seconds per stage.
@@ -66,7 +69,7 @@ class CompressResult:
 
     anim: Animation
     frames: np.ndarray
-    analysis: object
+    analysis: Labels
     report: dict
     data: bytes | None = None
     written: dict = field(default_factory=dict)
@@ -91,45 +94,29 @@ def _stage(progress, name: str) -> None:
         progress(name)
 
 
-def source_paths(source) -> list[Path]:
-    """The input files a source names (to refuse writing over them); empty for in-memory input."""
+def source_paths(source, topology=None) -> list[Path]:
+    """The files a source names (``exchange.input_files``: frames, their ``.mtl`` files, one animation
+    file, the ``topology`` mesh), never to be written over; empty for in-memory input."""
     if isinstance(source, Animation):
         return []
-    if exchange.load.sequence_format(source) is not None:
-        return [Path(source).resolve()]
-    return exchange.resolve_frame_paths(source)
+    return exchange.input_files(source, topology=topology)
+
+
+def report_plot(report) -> Path:
+    """The per-frame KG plot written beside a report: ``r.json`` -> ``r.json.per_frame_kg.png``."""
+    return side_path(report, "per_frame_kg.png")
 
 
 def check_outputs(
-    source, *, output=None, reconstruct=None, report=None, overwrite: bool = False
+    source, *, output=None, reconstruct=None, report=None, overwrite: bool = False, topology=None
 ) -> list[Path]:
-    """Refuse bad outputs before any work: returns the input paths.
-
-    An output may not be an input (or an input's folder), an existing file is only replaced with
-    ``overwrite``, a report path may not be a folder, a reconstruction folder must be empty unless
-    ``overwrite``.
-    """
-    inputs = source_paths(source)
-    if reconstruct is not None:
-        if exchange.output_format(reconstruct) == "obj":
-            exchange.check_output_dir(reconstruct, inputs=inputs, overwrite=overwrite)
-        else:
-            _check_output_file(reconstruct, inputs, overwrite)
-    if report is not None and Path(report).is_dir():
-        raise ParameterError(f"{report}: report path is a folder")
-    if output is not None:
-        _check_output_file(output, inputs, overwrite)
+    """``compress``'s outputs (the file, the reconstruction, the report and its plot) checked against its
+    inputs and each other before any work (``exchange.check_outputs``); returns the input paths."""
+    inputs = source_paths(source, topology)
+    files, folders = exchange.sequence_outputs(reconstruct)
+    files = [output, *files, report, None if report is None else report_plot(report)]
+    exchange.check_outputs(files, folders, inputs=inputs, overwrite=overwrite)
     return inputs
-
-
-def _check_output_file(path, inputs, overwrite: bool) -> None:
-    out = Path(path).resolve()
-    if out.is_dir():
-        raise ParameterError(f"{path}: is a folder, expected a file name")
-    if any(out == Path(q).resolve() for q in inputs):
-        raise ParameterError(f"{path}: is one of the inputs; choose another file name")
-    if out.exists() and not overwrite:
-        raise ParameterError(f"{path}: file exists; pass --overwrite to replace it")
 
 
 def load(source, *, frames=None, max_vertices=None, **options) -> Animation:
@@ -141,10 +128,11 @@ def load(source, *, frames=None, max_vertices=None, **options) -> Animation:
     return exchange.load_sequence(source, frames=frames, max_vertices=max_vertices, **options)
 
 
-def _check_mode(encode_options, file: bool) -> None:
-    if encode_options and not file:
+def _check_mode(options, file: bool) -> None:
+    if options is not None and not file:
         raise ParameterError(
-            "rate control (--step/--quality/--target-kg/--target-bpvf) needs an output file (-o)"
+            "codec options (--step/--quality/--target-kg/--target-bpvf, fragments, ...) need an output "
+            "file (-o)"
         )
 
 
@@ -152,7 +140,7 @@ def run(
     anim: Animation,
     params: method.Params | None = None,
     *,
-    encode_options: dict | None = None,
+    options: codec.EncodeOptions | None = None,
     file: bool = False,
     progress: Callable[[str], None] | None = None,
     fragment_progress: Callable[[int, int], None] | None = None,
@@ -160,22 +148,20 @@ def run(
     """The job in memory: no file is read or written (what ``compress`` and the ``gui`` share).
 
     ``file=False``: the method at ``params.factor`` (``method.run``). ``file=True``: the ``.mmc`` bytes
-    (``codec.encode_animation`` with ``encode_options``), decoded again; the errors and ``frames`` are
-    those of the decoded file and ``data`` holds the bytes. Errors are measured over the input's
-    vertices (cleaning undone), as everything written is.
+    (``codec.encode_animation`` with ``options``, default ``codec.EncodeOptions()``), decoded again;
+    the errors and ``frames`` are those of the decoded file and ``data`` holds the bytes. Errors are
+    measured over the input's vertices (cleaning undone), as everything written is.
     """
-    from . import codec
-
     if params is None:
         params = method.Params(**codec.RECOMMENDED_PARAMS) if file else method.Params()
-    _check_mode(encode_options, file)
+    _check_mode(options, file)
     seconds: dict = {}
     data = None
     if file:
         analysis = method.analyse(anim, params, seconds=seconds, progress=progress)
         _stage(progress, "encode")
         file_report, frames_hat, data = _encode(
-            anim, params, analysis, encode_options or {}, seconds, fragment_progress
+            anim, params, analysis, options or codec.EncodeOptions(), seconds, fragment_progress
         )
         rep = _counts_report(anim, params, analysis)
         rep["file"] = file_report
@@ -207,7 +193,7 @@ def compress(
     output=None,
     *,
     params: method.Params | None = None,
-    encode_options: dict | None = None,
+    options: codec.EncodeOptions | None = None,
     reconstruct=None,
     report=None,
     frames=None,
@@ -227,14 +213,15 @@ def compress(
         The ``.mmc`` file to write (refused if it exists, unless ``overwrite``).
     params : method.Params, optional
         Default: ``codec.RECOMMENDED_PARAMS`` with ``output``, ``method.Params()`` without.
-    encode_options : dict, optional
-        Keywords of ``codec.encode_animation`` (``step``, ``quality``, ``target_kg``, ``target_bpvf``,
-        ``temporal``, ...); file mode only.
+    options : codec.EncodeOptions, optional
+        How the file is coded (rate target, time transform, fragments, workers, ...; checked when
+        built, so a bad value has failed before this call); file mode only, default
+        ``codec.EncodeOptions()``.
     reconstruct : path, optional
         Write the reconstruction here, in the input's layout (a folder: OBJ frames; or a one-file
         format by its suffix).
     report : path, optional
-        Write the JSON report here, and the per-frame KG plot beside it (``.per_frame_kg.png``).
+        Write the JSON report here, and the per-frame KG plot beside it (``<report>.per_frame_kg.png``).
     frames, max_vertices, load_options
         Passed to ``exchange.load_sequence``.
     overwrite : bool
@@ -253,14 +240,17 @@ def compress(
         When streamed (see the module docstring) ``anim`` is the ``FrameSource`` read, and ``frames``
         and ``data`` are None (the file is on disk).
     """
-    from . import codec
-
     t0 = time.perf_counter()
     file_mode = output is not None
     if params is None:
         params = method.Params(**codec.RECOMMENDED_PARAMS) if file_mode else method.Params()
-    _check_mode(encode_options, file_mode)  # bad calls fail before any work
-    inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite)
+    _check_mode(options, file_mode)  # bad calls fail before any work
+    if file_mode and options is None:
+        options = codec.EncodeOptions()
+    inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite,
+                           topology=(load_options or {}).get("topology"))
+    sides = (output, report, None if report is None else report_plot(report))
+    fresh = [Path(p) for p in sides if p is not None and not Path(p).exists()]
     seconds: dict = {}
     t = time.perf_counter()
     _stage(progress, "load")
@@ -278,13 +268,12 @@ def compress(
     if stream:
         anim = exchange.open_sequence(source, **opts)
         seconds["load"] = time.perf_counter() - t
-        rep, analysis = _encode_streamed(anim, params, output, encode_options or {}, seconds, progress,
-                                         fragment_progress)
+        rep, analysis = _encode_streamed(anim, params, output, options, seconds, progress, fragment_progress)
         frames_hat = data = None
     else:
         anim = load(source, **opts)
         seconds["load"] = time.perf_counter() - t
-        res = run(anim, params, encode_options=encode_options, file=file_mode, progress=progress,
+        res = run(anim, params, options=options, file=file_mode, progress=progress,
                   fragment_progress=fragment_progress)
         rep, frames_hat, analysis, data = dict(res.report), res.frames, res.analysis, res.data
         seconds.update(rep.pop("seconds"))
@@ -294,27 +283,39 @@ def compress(
             exchange.atomic_write_bytes(output, data)
             seconds["write_file"] = time.perf_counter() - t
         rep["file"]["path"] = str(output)
+        if rep["file"]["target_out_of_reach"]:
+            f = rep["file"]
+            warnings.warn(
+                f"{output}: the KG target is out of reach: even the coarsest step gives KG "
+                f"{f['kg_error']:.4g} % ({f['bpvf']:.4g} bpvf), the file written",
+                RateWarning, stacklevel=2,
+            )
     written: dict = {}
     if file_mode:
         written["output"] = Path(output)
-    if reconstruct is not None:
-        _stage(progress, "write")
-        t = time.perf_counter()
-        written["reconstruct"] = exchange.write_sequence(
-            reconstruct, anim, frames_hat, overwrite=overwrite, inputs=inputs
-        )
-        seconds["write"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - t0
-    rep = {
-        "input": _describe(source),
-        "names": list(anim.names),
-        **rep,
-        "seconds": {k: round(v, 4) for k, v in seconds.items()},
-    }
-    if report is not None:
-        written["report"] = write_report(
-            report, rep, analysis.frame_labels, title=Path(_describe(source)).name
-        )
+    try:
+        if reconstruct is not None:
+            _stage(progress, "write")
+            t = time.perf_counter()
+            written["reconstruct"] = exchange.write_sequence(
+                reconstruct, anim, frames_hat, overwrite=overwrite, inputs=inputs
+            )
+            seconds["write"] = time.perf_counter() - t
+        seconds["total"] = time.perf_counter() - t0
+        rep = {
+            "input": _describe(source),
+            "names": list(anim.names),
+            **rep,
+            "seconds": {k: round(v, 4) for k, v in seconds.items()},
+        }
+        if report is not None:
+            written["report"] = write_report(
+                report, rep, analysis.frame_labels, title=Path(_describe(source)).name
+            )
+    except BaseException:  # a job that fails leaves no file it created (the outputs were checked first)
+        for p in fresh:
+            p.unlink(missing_ok=True)
+        raise
     return CompressResult(
         anim=anim, frames=frames_hat, analysis=analysis, report=rep, data=data, written=written
     )
@@ -353,38 +354,32 @@ def _fragment_counter(fragment_progress):
     return status
 
 
-def _encode(anim, params, analysis, options: dict, seconds: dict, fragment_progress=None):
+def _encode(anim, params, analysis, options, seconds: dict, fragment_progress=None):
     """Encode, decode the bytes again: ``(file_report, decoded frames, data)``."""
-    from . import codec
-
     t = time.perf_counter()
+    status = _fragment_counter(fragment_progress)
+    cache = codec.CodecCache()  # the check decode reuses the encoder's bases
     data, rep = codec.encode_animation(
-        anim, params, analysis=analysis, return_report=True, progress=_fragment_counter(fragment_progress),
-        **options,
+        anim, params, options, analysis=analysis, return_report=True, progress=status, cache=cache
     )
     seconds["encode"] = time.perf_counter() - t
     t = time.perf_counter()
-    dec = codec.decode_bytes(data)
+    dec = codec.decode_bytes(data, cache=cache)
     seconds["decode"] = time.perf_counter() - t
     cl = anim.cleaning
     kg = metrics.kg_error(restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl))
     return _file_report(rep, options, kg), dec.animation.frames, data
 
 
-def _encode_streamed(source, params, output, options: dict, seconds: dict, progress, fragment_progress):
+def _encode_streamed(source, params, output, options, seconds: dict, progress, fragment_progress):
     """Encode a ``FrameSource`` straight to ``output``: ``(report, analysis)`` (see the module docstring,
     "Streaming"). The error figures are those of the decoded fragments, which the encoder decodes from
     the records it writes (or, when it did not, of the file decoded again fragment by fragment)."""
-    from . import codec
-
-    options = dict(options)
-    exact = options.pop("exact_attributes", False)
-    if "attributes" not in options:
-        options["attributes"] = codec.encode.attributes_section(source, exact=exact)
     _stage(progress, "encode")
     t = time.perf_counter()
     status = _fragment_counter(fragment_progress)
-    rep = codec.encode_stream(source, params, output, progress=status, **options)
+    cache = codec.CodecCache()  # the check decode (when needed) reuses the encoder's bases
+    rep = codec.encode_stream(source, params, output, options, progress=status, cache=cache)
     analysis = rep.pop("analysis")
     seconds["encode"] = time.perf_counter() - t
     _stage(progress, "metrics")
@@ -394,7 +389,7 @@ def _encode_streamed(source, params, output, options: dict, seconds: dict, progr
     if errors is None:
         acc = metrics.ErrorAccumulator()
         n = rep["n_fragments"]
-        for k, (idx, Xhat) in enumerate(codec.iter_decode(output)):
+        for k, (idx, Xhat) in enumerate(codec.iter_decode(output, cache=cache)):
             a, b = int(idx[0]), int(idx[-1]) + 1
             X = source.frames(a, b)
             removed = cl.removed_positions[a:b]
@@ -423,12 +418,7 @@ def _encode_streamed(source, params, output, options: dict, seconds: dict, progr
     return out, analysis
 
 
-def _file_report(rep: dict, options: dict, kg: float) -> dict:
-    from . import codec
-
-    rate = {
-        k: options[k] for k in ("target_kg", "target_bpvf", "step", "quality") if options.get(k) is not None
-    }
+def _file_report(rep: dict, options, kg: float) -> dict:
     file_report = {
         "path": None,
         "bytes": rep["bytes"],
@@ -437,24 +427,26 @@ def _file_report(rep: dict, options: dict, kg: float) -> dict:
         "step": rep["step"],
         "bit_planes": rep["planes"],
         "kg_error": kg,
-        "rate_control": rate or {"quality": codec.DEFAULT_QUALITY},
-        "time_transform": options.get("temporal", codec.encode.DEFAULT_TEMPORAL),
+        "options": options.as_dict(),
         "face_order": rep.get("choices", {}).get("face_order", {}),
         "fragments": [
             {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
             for f in rep.get("fragments", ())
         ],
+        # a KG target above what the coarsest step gives: every fragment coded at the coarsest step
+        "target_out_of_reach": bool(rep.get("fragments"))
+        and all(f.get("at_coarsest") for f in rep["fragments"]),
     }
     return file_report
 
 
 def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:
-    """The JSON report and, beside it, the per-frame KG plot (``<report>.per_frame_kg.png``)."""
-    from .plots import per_frame_kg_plot
+    """The JSON report and, beside it, the per-frame KG plot (:func:`report_plot`)."""
+    from .vis.plots import per_frame_kg_plot
 
     path = Path(path)
     written = [exchange.write_json(path, report)]
-    plot = path.with_suffix(".per_frame_kg.png")
+    plot = report_plot(path)
     per_frame_kg_plot(
         report["per_frame_kg"], frame_labels, plot, title=f"{title}: KG error {report['kg_error']:.3f} %"
     )
@@ -476,8 +468,6 @@ def prefix_bytes(source, *, max_bytes=None, bpvf=None, name: str = "file") -> in
     """The prefix length a ``max_bytes`` or ``bpvf`` request means (``source``: path or bytes); refuses
     one shorter than the header and side information (a prefix must hold everything before the
     coefficients)."""
-    from . import codec
-
     if max_bytes is not None and bpvf is not None:
         raise ParameterError("give max_bytes (--max-bytes) or bpvf (--bpvf), not both")
     if bpvf is not None and not bpvf > 0:
@@ -510,17 +500,11 @@ def decompress(
     one-file format by its suffix. ``fragment_progress(done, total)`` after each fragment decoded
     (from a file).
     """
-    from . import codec
-
     t0 = time.perf_counter()
     in_memory = isinstance(source, (bytes, bytearray, memoryview))
     src = bytes(source) if in_memory else mmc_path(source)
-    inputs = [] if in_memory else [src]
-    if output is not None:
-        if exchange.output_format(output) == "obj":
-            exchange.check_output_dir(output, inputs=inputs, overwrite=overwrite)
-        else:
-            _check_output_file(output, inputs, overwrite)
+    inputs = [] if in_memory else [src.resolve()]
+    exchange.check_outputs(*exchange.sequence_outputs(output), inputs=inputs, overwrite=overwrite)
     name = "<bytes>" if in_memory else str(source)
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
     # from a file, only the fragments holding the frames asked for are read

@@ -2,8 +2,8 @@
 
 One place defines INPUT / ``--frames`` / ``--max-vertices``, the method's parameters (everything in
 ``method.Params``) and the compressed file's rate control, and turns parsed arguments into the library's
-values (:func:`params_from_args`, :func:`encode_options`, :func:`load_options`), so the front ends cannot
-drift apart.
+values (:func:`params_from_args`, :func:`encode_options`, :func:`load_options`) once, so the front ends
+cannot drift apart.
 
 One-file inputs and outputs
     :func:`add_format_arguments` (part of :func:`add_input_arguments`) adds ``--prim PATH`` and
@@ -17,6 +17,7 @@ One-file inputs and outputs
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import sys
 from pathlib import Path
@@ -27,13 +28,20 @@ from ..errors import ParameterError
 FILE_DEFAULTS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, like every other error of the command
+    (``compress: error: argument --target-kg: invalid float value: 'abc' (see ... --help)``), not the
+    usage block; its sub-command parsers are of the same class."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def filter_parser(script: str, doc: str, *, output_metavar: str = "OUTDIR", output_help: str | None = None):
     """The parser of a ``filters/`` script: ``prog`` ``python filters/<script>``, the module docstring's
     first paragraph as description and the rest as epilog, the input arguments of the CLI, and
     ``-o OUTPUT``."""
-    import argparse
-
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog=f"python filters/{script}",
         description=doc.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -229,7 +237,16 @@ class FrameProgress:
 
 def add_rate_arguments(p) -> None:
     """Rate control of the compressed file (``-o``): at most one of the four."""
-    from ..codec.encode import DEFAULT_QUALITY, DEFAULT_TEMPORAL, TEMPORAL_IDS
+    from ..codec.options import (
+        BOUNDARIES,
+        DEFAULT_BOUNDARIES,
+        DEFAULT_FACE_ORDER,
+        DEFAULT_FRAGMENT_FRAMES,
+        DEFAULT_QUALITY,
+        DEFAULT_TEMPORAL,
+        FACE_ORDERS,
+        TEMPORAL_IDS,
+    )
 
     g = p.add_argument_group("compressed file (-o)")
     r = g.add_mutually_exclusive_group()
@@ -263,10 +280,6 @@ def add_rate_arguments(p) -> None:
         default=DEFAULT_TEMPORAL,
         help=f"transform along time inside a temporal cluster (default {DEFAULT_TEMPORAL})",
     )
-    from ..codec.connectivity import FACE_ORDERS
-    from ..codec.encode import DEFAULT_BOUNDARIES, DEFAULT_FACE_ORDER, DEFAULT_FRAGMENT_FRAMES
-    from ..codec.fragments import BOUNDARIES
-
     g.add_argument(
         "--fragment-frames",
         type=int,
@@ -285,8 +298,8 @@ def add_rate_arguments(p) -> None:
         "--face-order",
         choices=FACE_ORDERS,
         default=None,
-        help=f"keep: faces come back in the input's order and corner order; any: the same triangles in "
-        f"the decoder's traversal order, smaller (the vertex order is kept either way; polygons, UVs and "
+        help="keep: faces come back in the input's order and corner order; any: the same triangles in "
+        "the decoder's traversal order, smaller (the vertex order is kept either way; polygons, UVs and "
         f"materials keep the order) (default {DEFAULT_FACE_ORDER})",
     )
     g.add_argument(
@@ -296,21 +309,21 @@ def add_rate_arguments(p) -> None:
     )
 
 
-def rate_options(args) -> dict:
-    """The rate-control keywords of ``codec.encode_animation`` given on the command line."""
-    out = {k: getattr(args, k, None) for k in ("step", "quality", "target_kg", "target_bpvf")}
-    out = {k: v for k, v in out.items() if v is not None}
-    if getattr(args, "time_transform", None) is not None:
-        out["temporal"] = args.time_transform
-    if getattr(args, "exact_attributes", False):
-        out["exact_attributes"] = True
-    if getattr(args, "fragment_frames", None) is not None:
-        out["fragment_frames"] = args.fragment_frames
-    if getattr(args, "fragment_boundaries", None) is not None:
-        out["boundaries"] = args.fragment_boundaries
-    if getattr(args, "face_order", None) is not None:
-        out["face_order"] = args.face_order
-    return out
+def encode_options(args, *, parallel: bool = True):
+    """The ``codec.EncodeOptions`` of the command line's codec flags (rate target, ``--time-transform``,
+    ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--exact-attributes`` and, with
+    ``parallel``, ``--workers``/``--scheduler``), built and checked once; an error names the flag
+    (``--target-kg must be a positive number, got -1``)."""
+    from ..codec.options import RATE_KINDS, options_from_flags
+
+    names = {"time_transform": "temporal", "fragment_frames": "fragment_frames",
+             "fragment_boundaries": "boundaries", "exact_attributes": "exact_attributes",
+             "face_order": "face_order"}
+    if parallel:
+        names.update(workers="workers", scheduler="scheduler")
+    values = {k: getattr(args, k, None) for k in RATE_KINDS}
+    values.update({option: getattr(args, arg, None) for arg, option in names.items()})
+    return options_from_flags(**{k: v for k, v in values.items() if v is not None})
 
 
 def add_parallel_arguments(p, what: str = "fragments") -> None:
@@ -325,16 +338,6 @@ def add_parallel_arguments(p, what: str = "fragments") -> None:
     )
 
 
-def parallel_options(args) -> dict:
-    """``workers``/``scheduler`` given on the command line (for ``codec.encode_animation``)."""
-    out = {}
-    if getattr(args, "workers", None) is not None:
-        out["workers"] = args.workers
-    if getattr(args, "scheduler", None) is not None:
-        out["scheduler"] = args.scheduler
-    return out
-
-
 def load_options(args) -> dict:
     """``frames``/``max_vertices`` (and one-file format options) for ``exchange.load_sequence``."""
     out = {"frames": getattr(args, "frames", None), "max_vertices": getattr(args, "max_vertices", None)}
@@ -342,17 +345,6 @@ def load_options(args) -> dict:
         if getattr(args, name, None) is not None:
             out[name] = getattr(args, name)
     return out
-
-
-def refuse_inputs_as_output(output, inputs) -> None:
-    """``ParameterError`` when ``output`` is one of the ``inputs`` or an input's folder."""
-    from pathlib import Path
-
-    out = Path(output).expanduser().resolve()
-    for item in inputs or ():
-        p = Path(item).resolve()
-        if out == p or out == (p if p.is_dir() else p.parent):
-            raise ParameterError(f"{output}: is an input (or an input's folder); choose another output")
 
 
 def require_positive(name: str, value) -> None:
@@ -382,47 +374,20 @@ def format_options(args) -> dict:
 
 
 def input_paths(source, options: dict | None = None) -> list[Path]:
-    """The files named by an input (resolved): frame files, or the animation file (+ its topology)."""
-    from ..exchange.load import sequence_format
-    from ..exchange.paths import resolve_frame_paths
+    """The files an input names (``exchange.input_files``: frame files and their ``.mtl`` files, or the
+    animation file, and the ``--topology`` mesh), which no output may replace."""
+    from ..exchange.outputs import input_files
 
-    if sequence_format(source) is not None:
-        from ..errors import SequenceError
-
-        p = Path(source).expanduser()
-        if not p.is_file():
-            raise SequenceError(f"{source}: no such file")
-        out = [p.resolve()]
-    else:
-        out = resolve_frame_paths(source)
-    topo = (options or {}).get("topology")
-    if topo is not None:
-        out.append(Path(topo).expanduser().resolve())
-    return out
+    return input_files(source, topology=(options or {}).get("topology"))
 
 
 def check_sequence_output(output, *, inputs=(), overwrite: bool = False) -> Path:
-    """Refuse a bad sequence output early (see the module docstring); returns the absolute path."""
-    from ..exchange.onefile import check_output_file
-    from ..exchange.paths import check_output_dir
-    from ..exchange.write import output_format
+    """Refuse a bad sequence output early (``exchange.check_outputs``, a folder for OBJ frames, a file for
+    ``.usdc``, ``.pc2``, ``.glb``, ...); returns the absolute path."""
+    from ..exchange.outputs import check_outputs
+    from ..exchange.write import sequence_outputs
 
-    if output_format(output) == "obj":
-        return check_output_dir(output, inputs=inputs, overwrite=overwrite)
-    return check_output_file(output, inputs=inputs, overwrite=overwrite)
-
-
-def check_file_output(output, *, inputs=(), overwrite: bool = False, what: str = "file") -> Path:
-    """Refuse a single output file that is a folder, an input, or exists (unless ``overwrite``)."""
-    out = Path(output).expanduser().resolve()
-    if out.is_dir():
-        raise ParameterError(f"{output}: is a folder, expected a {what} name")
-    for item in inputs or ():
-        if Path(item).resolve() == out:
-            raise ParameterError(f"{output}: is one of the inputs; choose another file name")
-    if out.exists() and not overwrite:
-        raise ParameterError(f"{output}: file exists; pass --overwrite to replace it")
-    return out
+    return check_outputs(*sequence_outputs(output), inputs=inputs, overwrite=overwrite)[0]
 
 
 def run_script(prog: str, parser, run, argv=None) -> int:
@@ -436,10 +401,10 @@ def run_script(prog: str, parser, run, argv=None) -> int:
 
     args = parser.parse_args(argv)
 
-    from ..errors import LoadNotice
+    from ..errors import LoadNotice, WriteNotice
 
     def show(message, category, filename, lineno, file=None, line=None):
-        kind = "note" if issubclass(category, LoadNotice) else "warning"
+        kind = "note" if issubclass(category, (LoadNotice, WriteNotice)) else "warning"
         print(f"{prog}: {kind}: {message}", file=sys.stderr)
 
     with warnings.catch_warnings():

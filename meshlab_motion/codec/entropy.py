@@ -268,11 +268,6 @@ def static_bits(counts: np.ndarray) -> float:
         return float(np.where(c > 0, c * np.log2(np.where(c > 0, tot / c, 1.0)), 0.0).sum())
 
 
-def write_count_table(counts: np.ndarray) -> bytes:
-    """A non-negative integer table as varints (count of entries implied by the caller)."""
-    return write_uvarints(np.asarray(counts, dtype=np.int64).ravel())
-
-
 # ----------------------------------------------------------------------------------------------------
 # unsigned integers: Elias-gamma-like classes, class coded with counts, mantissa raw
 # ----------------------------------------------------------------------------------------------------

@@ -8,16 +8,24 @@ positions back in the input's vertex order and hands them, with the input's poly
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
-from ..sequence import Animation, restore_input_order
+from ..errors import ParameterError, WriteNotice
+from ..sequence import Animation, Surface, restore_input_order
 from .load import SEQUENCE_FORMATS
 
-__all__ = ["output_format", "write_sequence"]
+__all__ = ["output_format", "sequence_outputs", "write_sequence"]
+
+#: formats whose coordinates are Y up by convention (glTF by its specification; OBJ, Alembic and point
+#: caches as Blender, Maya and Houdini read them), unlike a Z-up USD stage
+Y_UP_FORMATS = ("obj", "gltf", "alembic", "pointcache")
+#: Z up -> Y up: (x, y, z) -> (x, z, -y), the turn Blender's exporters apply
+Z_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 def output_format(output) -> str:
@@ -35,6 +43,16 @@ def output_format(output) -> str:
             f"{', '.join(sorted(SEQUENCE_FORMATS))}, not to a single {suffix} file"
         )
     return "obj"
+
+
+def sequence_outputs(*outputs) -> tuple[list, list]:
+    """``(files, folders)``: each sequence output as ``outputs.check_outputs`` takes it (a folder of OBJ
+    frames, or one file of a one-file format, by :func:`output_format`); ``None`` entries left out."""
+    files, folders = [], []
+    for out in outputs:
+        if out is not None:
+            (folders if output_format(out) == "obj" else files).append(out)
+    return files, folders
 
 
 def write_sequence(
@@ -64,7 +82,7 @@ def write_sequence(
         (``clean``).
     overwrite, inputs
         Refuse an output that is an input, or that exists, unless ``overwrite`` (see
-        ``paths.check_output_dir``).
+        ``outputs.check_outputs``).
     precision : int, optional
         Significant digits of coordinates in text formats (``None``: exact).
 
@@ -86,6 +104,10 @@ def write_sequence(
 
         surface = cleaned_surface(anim)
     fmt = output_format(output)
+    if fmt in Y_UP_FORMATS and (surface.extras.get("usd") or {}).get("upAxis") == "Z":
+        frames, surface = y_up(frames, surface)
+        warnings.warn(f"{Path(output).name}: the Z-up USD coordinates are turned to Y up for {fmt} "
+                      "((x, y, z) -> (x, z, -y), as Blender's exporters do)", WriteNotice, stacklevel=2)
     module = importlib.import_module(f"{__package__}.{fmt}")
     return module.write_sequence(
         output,
@@ -97,3 +119,18 @@ def write_sequence(
         inputs=inputs,
         precision=precision,
     )
+
+
+def y_up(frames: np.ndarray, surface: Surface) -> tuple[np.ndarray, Surface]:
+    """``frames (F, N, 3)`` and ``surface`` of a Z-up USD stage turned to Y up (:data:`Z_TO_Y_UP`): the
+    positions, the normals' values (custom normals in local frames turn with the mesh by themselves),
+    and ``extras["usd"]["upAxis"]`` set to ``"Y"`` so that a USD written from the result says so."""
+    rot = Z_TO_Y_UP.T
+    extras = {**surface.extras, "usd": {**surface.extras["usd"], "upAxis": "Y"}}
+    turned = dataclasses.replace(
+        surface,
+        normals=None if surface.normals is None else surface.normals @ rot,
+        normal_frames=None if surface.normal_frames is None else surface.normal_frames @ rot,
+        extras=extras,
+    )
+    return frames @ rot, turned
