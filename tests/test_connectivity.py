@@ -255,3 +255,13 @@ def test_connectivity_parts_add_up():
         assert sum(v for k, v in parts.items() if k not in ("mode", "bytes")) == len(data)
     lz = cn.encode_faces(faces, modes=[cn.MODE_LZMA])
     assert cn.connectivity_parts(lz) == {"mode": cn.MODE_LZMA, "bytes": len(lz)}
+
+
+def test_face_order_is_an_encode_option_checked_when_built():
+    from meshlab_motion.codec import EncodeOptions
+
+    assert EncodeOptions().face_order == "keep" and EncodeOptions(face_order="any").face_order == "any"
+    assert EncodeOptions(face_order="any").as_dict()["face_order"] == "any"
+    with pytest.raises(ParameterError, match="face_order"):
+        EncodeOptions(face_order="random")
+    assert EncodeOptions.flag("face_order") == "--face-order"
