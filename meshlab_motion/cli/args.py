@@ -298,8 +298,8 @@ def add_rate_arguments(p) -> None:
         "--face-order",
         choices=FACE_ORDERS,
         default=None,
-        help=f"keep: faces come back in the input's order and corner order; any: the same triangles in "
-        f"the decoder's traversal order, smaller (the vertex order is kept either way; polygons, UVs and "
+        help="keep: faces come back in the input's order and corner order; any: the same triangles in "
+        "the decoder's traversal order, smaller (the vertex order is kept either way; polygons, UVs and "
         f"materials keep the order) (default {DEFAULT_FACE_ORDER})",
     )
     g.add_argument(
@@ -311,8 +311,8 @@ def add_rate_arguments(p) -> None:
 
 def encode_options(args, *, parallel: bool = True):
     """The ``codec.EncodeOptions`` of the command line's codec flags (rate target, ``--time-transform``,
-    ``--fragment-frames``, ``--fragment-boundaries``, ``--exact-attributes`` and, with ``parallel``,
-    ``--workers``/``--scheduler``), built and checked once; an error names the flag
+    ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--exact-attributes`` and, with
+    ``parallel``, ``--workers``/``--scheduler``), built and checked once; an error names the flag
     (``--target-kg must be a positive number, got -1``)."""
     from ..codec.options import RATE_KINDS, options_from_flags
 

@@ -417,7 +417,7 @@ def _names_faces_cleaning(sections: dict, h, modes=MODES_V2) -> tuple:
     return names, original_faces, to_clean, removed, faces
 
 
-def _parse_shared(sections: dict, version: int, cache: CodecCache) -> tuple:
+def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
     the (lazily filled) SharedState of a version-2 or -3 file's shared sections."""
     h = unpack_sequence_header(sections[SECTION_HEADER].data)
@@ -448,7 +448,7 @@ class V2File:
         self.shared_end = last.offset + last.length
         cache = CodecCache() if cache is None else cache
         key = (self.version, *_shared_key(sections))  # the version says which modes are allowed
-        cached = cache.shared_part(key, lambda: _parse_shared(sections, self.version, cache))
+        cached = cache.shared_part(key, lambda: _parse_shared(sections, cache, self.version))
         (
             self.header,
             self.names,

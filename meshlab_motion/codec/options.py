@@ -65,6 +65,14 @@ DEFAULT_TEMPORAL = "klt"
 #: "Face order", says why keep is the default). A file with an ATTRIBUTES section keeps the order.
 DEFAULT_FACE_ORDER = "keep"
 
+#: What the decoder returns of the face order (``FACE_ORDERS``): "keep" the input's faces in their
+#: order and corner order; "any" the same oriented triangles in its traversal order (smaller; the
+#: vertex order is kept either way; a file with polygons or attributes keeps the order). Measured
+#: (docs/codec.md, "Face order"): any saves 3-18 % of horse, cow and the sample's files, but whether a
+#: face order matters (per-face data kept beside the mesh) cannot be read from the mesh, so the order
+#: is dropped only when asked.
+DEFAULT_FACE_ORDER = "keep"
+
 #: The rate target's kinds, as the keywords and flags that give them.
 RATE_KINDS = ("step", "quality", "target_kg", "target_bpvf")
 #: ``quality`` range (``step = diag * 2**-quality``).
@@ -145,6 +153,8 @@ class EncodeOptions:
     scheduler : str, distributed.Client or cluster, or None
         Code the fragments on a Dask cluster (needs the ``dask`` extra). Files do not depend on
         ``workers`` or ``scheduler``.
+    face_order : {"keep", "any"}
+        See ``FACE_ORDERS`` (format version 3).
     """
 
     rate: RateTarget = field(metadata=_flag("--step/--quality/--target-kg/--target-bpvf"))
@@ -160,6 +170,7 @@ class EncodeOptions:
     rate_scope: str = field(metadata=_flag(""))
     workers: int | None = field(metadata=_flag("--workers"))
     scheduler: object = field(metadata=_flag("--scheduler"))
+    face_order: str = field(metadata=_flag("--face-order"))
 
     def __init__(
         self,
@@ -181,6 +192,7 @@ class EncodeOptions:
         rate_scope: str = DEFAULT_RATE_SCOPE,
         workers: int | None = None,
         scheduler=None,
+        face_order: str = DEFAULT_FACE_ORDER,
     ):
         kinds = {"step": step, "quality": quality, "target_kg": target_kg, "target_bpvf": target_bpvf}
         given = check_at_most_one({"rate": rate, **kinds})
@@ -204,6 +216,7 @@ class EncodeOptions:
             "rate_scope": check_choice(rate_scope, "rate_scope", RATE_SCOPES),
             "workers": check_workers(workers, scheduler),
             "scheduler": scheduler,
+            "face_order": check_choice(face_order, "face_order", FACE_ORDERS),
         }
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -270,6 +283,7 @@ __all__ = [
     "RECOMMENDED_PARAMS",
     "TEMPORAL_IDS",
     "EncodeOptions",
+    "FACE_ORDERS",
     "RateTarget",
     "options_from_flags",
 ]

@@ -122,8 +122,11 @@ def plan_file(
     header = sequence_header(source, ca)
     surface = attributes_section(source, exact=options.exact_attributes)
     log: dict = {}
-    shared, faces = shared_sections(source, ca, surface, options.face_order, log)
-    sections = [(SECTION_HEADER, pack_sequence_header(header)), *shared]
+    code, faces = file_faces(source, options.face_order, surface, log)
+    sections = [
+        (SECTION_HEADER, pack_sequence_header(header)),
+        *shared_sections(source, ca, surface, code=code, faces=faces),
+    ]
     rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
     memo = EncodeMemo(cache or CodecCache())
@@ -179,37 +182,46 @@ def sequence_header(source: fr.FrameSource, ca: fr.CodecAnalysis, n_shapes: int 
     )
 
 
-def shared_sections(
-    source: fr.FrameSource, ca: fr.CodecAnalysis, attributes: bytes | None, face_order: str = "keep",
-    log: dict | None = None,
-) -> tuple[list, np.ndarray]:
-    """``([(section ID, bytes)], faces)``: names, connectivity, cleaning map (+ the cleaned faces when
-    the decoder cannot derive them), labels and attributes (when given); ``faces`` are the cleaned
-    faces in the order the decoder derives them -- the input's, unless ``face_order="any"`` let the
-    connectivity coder put them in its traversal's order (a file with attributes keeps the order:
-    polygons and per-corner attributes are tied to it). ``log["face_order"]`` says what was asked,
-    used and why, and what the other choice would have cost."""
+def file_faces(source: fr.FrameSource, face_order: str, attributes: bytes | None, log: dict):
+    """``(code, faces)``: the connectivity code of the input's faces (``connectivity.ConnectivityCode``)
+    and the cleaned faces in the order the decoder derives them (``source.faces`` unless the faces come
+    back in the traversal's order). ``face_order="any"`` is not applied to a file with an ATTRIBUTES
+    section (polygons, UVs, materials ... are tied to the input's face order); ``log["face_order"]``
+    records what was asked and used, the connectivity bytes, and what ``"any"`` would give."""
     cl = source.cleaning
     used = "keep" if attributes and face_order == "any" else face_order
-    said = {"asked": face_order, "used": used}
-    if used != face_order:
-        said["why"] = "the faces carry polygons or attributes tied to the input's face order"
     code = encode_connectivity(cl.original_faces, cl.n_original, face_order=used)
-    said["connectivity_bytes"] = len(code.data)
+    rec = {"asked": face_order, "used": used, "connectivity_bytes": len(code.data)}
+    if used != face_order:
+        rec["why"] = "the faces carry polygons or attributes tied to the input's face order"
     if used == "keep" and code.unordered_bytes is not None:
-        said["any_would_be"] = int(code.unordered_bytes)
-    if log is not None:
-        log["face_order"] = said
-    sections = [(SECTION_NAMES, encode_names(source.names)), (SECTION_CONNECTIVITY, code.data)]
-    derivable = np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), source.faces)
+        rec["any_would_be"] = int(code.unordered_bytes)
+    log["face_order"] = rec
     faces = source.faces
-    if derivable and not code.kept:
+    if not code.kept and np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), source.faces):
         faces = derive_clean_faces(code.apply(cl.original_faces), cl.to_clean)
+    return code, faces
+
+
+def shared_sections(
+    source: fr.FrameSource, ca: fr.CodecAnalysis, attributes: bytes | None, *, code=None, faces=None
+) -> list:
+    """``[(section ID, bytes)]`` of names, connectivity, cleaning map (+ the cleaned faces when the
+    decoder cannot derive them), labels and attributes (when given). ``code``, ``faces``: of
+    :func:`file_faces` (default: the input's faces in their order)."""
+    cl = source.cleaning
+    if code is None:
+        code = encode_connectivity(cl.original_faces, cl.n_original)
+        faces = source.faces
+    sections = [
+        (SECTION_NAMES, encode_names(source.names)),
+        (SECTION_CONNECTIVITY, code.data),
+    ]
     record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
     cleaning = write_uvarints([len(record)]) + record
     if derivable:
         cleaning += b"\x00"
-    else:  # cleaned faces not derivable from the input faces: store them too
+    else:  # cleaned faces not derivable from the input faces: store them too (in their order)
         cleaning += b"\x01" + encode_faces(source.faces, source.n_vertices)
     sections.append((SECTION_CLEANING, cleaning))
     sections.append((SECTION_LABELS, encode_segmentations(ca.segment_labels, faces)))
@@ -229,15 +241,14 @@ def fragment_context(
     options: EncodeOptions,
     rate: FragmentRate,
     memo: EncodeMemo | None = None,
-    *,
-    faces: np.ndarray | None = None,
+    faces=None,
 ) -> FragmentContext:
     """What every fragment job receives besides its frames (no shapes yet); ``memo``: the call's
     (default: a new one, with its own cache); ``faces``: the cleaned faces in the decoder's order
     (default ``source.faces``)."""
     cl = source.cleaning
-    faces = source.faces if faces is None else faces
     to_clean = np.asarray(cl.to_clean, dtype=np.int64)
+    faces = source.faces if faces is None else faces
     return FragmentContext(
         token=context_token(faces, *segment_labels, to_clean, options.temporal_id, options.rounding,
                             options.bias, rate),

@@ -7,8 +7,7 @@ deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/
 What this script writes (format version 3): ``wave-grid-v3.mmc`` (two temporal clusters, four
 fragments), ``quad-grid-v3.mmc`` (the grid as quads with UVs and materials), and the grid with its
 triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal
-connectivity mode:
-``shuffled-grid-keep-v3.mmc`` (the face order kept) and ``shuffled-grid-any-v3.mmc``
+connectivity mode: ``shuffled-grid-keep-v3.mmc`` (the face order kept) and ``shuffled-grid-any-v3.mmc``
 (``face_order="any"``: the faces come back in the decoder's traversal order).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
