@@ -60,10 +60,6 @@ DEFAULT_BIAS = header_fraction(0.45)
 #: Transforms along time inside a fragment, by name, and their on-disk IDs.
 TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
-#: What the decoder returns of the faces' order: ``"keep"`` the input's faces in their order and corner
-#: order; ``"any"`` the same oriented triangles in the order of its traversal (smaller: docs/codec.md,
-#: "Face order", says why keep is the default). A file with an ATTRIBUTES section keeps the order.
-DEFAULT_FACE_ORDER = "keep"
 
 #: What the decoder returns of the face order (``FACE_ORDERS``): "keep" the input's faces in their
 #: order and corner order; "any" the same oriented triangles in its traversal order (smaller; the
@@ -140,11 +136,6 @@ class EncodeOptions:
         Store UVs bit-exact in the ATTRIBUTES section (default: within 1/8192 of their range).
     klt_search : bool
         Choose the KLT columns and their precision by coded size (True) or send them all.
-    face_order : {"keep", "any"}
-        The faces come back in the input's order and corner order (``"keep"``), or the same oriented
-        triangles in the decoder's traversal order (``"any"``: smaller; the vertex order is kept either
-        way). A file with an ATTRIBUTES section (polygons, UVs, materials ...) keeps the order whatever
-        is asked (the report's ``choices["face_order"]`` says so).
     rate_scope : {"global", "fragment"}
         ``target_kg`` over the whole file with (nearly) one common step -- a first pass measures every
         fragment's error curve, so the frames are read twice -- or over every fragment on its own.
@@ -166,7 +157,6 @@ class EncodeOptions:
     shapes: int = field(metadata=_flag(""))
     exact_attributes: bool = field(metadata=_flag("--exact-attributes"))
     klt_search: bool = field(metadata=_flag(""))
-    face_order: str = field(metadata=_flag("--face-order"))
     rate_scope: str = field(metadata=_flag(""))
     workers: int | None = field(metadata=_flag("--workers"))
     scheduler: object = field(metadata=_flag("--scheduler"))
@@ -188,7 +178,6 @@ class EncodeOptions:
         shapes: int = DEFAULT_SHAPES,
         exact_attributes: bool = False,
         klt_search: bool = True,
-        face_order: str = DEFAULT_FACE_ORDER,
         rate_scope: str = DEFAULT_RATE_SCOPE,
         workers: int | None = None,
         scheduler=None,
@@ -212,7 +201,6 @@ class EncodeOptions:
             "shapes": check_integer(shapes, "shapes", min_val=0, max_val=MAX_SHAPES),
             "exact_attributes": check_bool(exact_attributes, "exact_attributes"),
             "klt_search": check_bool(klt_search, "klt_search"),
-            "face_order": check_choice(face_order, "face_order", FACE_ORDERS),
             "rate_scope": check_choice(rate_scope, "rate_scope", RATE_SCOPES),
             "workers": check_workers(workers, scheduler),
             "scheduler": scheduler,
@@ -268,7 +256,6 @@ def options_from_flags(**values) -> EncodeOptions:
 
 __all__ = [
     "BOUNDARIES",
-    "FACE_ORDERS",
     "DEFAULT_BIAS",
     "DEFAULT_BOUNDARIES",
     "DEFAULT_FACE_ORDER",

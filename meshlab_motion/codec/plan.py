@@ -219,7 +219,7 @@ def shared_sections(
     ]
     record = encode_cleaning(cl.to_clean, cl.removed_positions, cl.is_identity)
     cleaning = write_uvarints([len(record)]) + record
-    if derivable:
+    if np.array_equal(derive_clean_faces(cl.original_faces, cl.to_clean), source.faces):
         cleaning += b"\x00"
     else:  # cleaned faces not derivable from the input faces: store them too (in their order)
         cleaning += b"\x01" + encode_faces(source.faces, source.n_vertices)
@@ -227,7 +227,7 @@ def shared_sections(
     sections.append((SECTION_LABELS, encode_segmentations(ca.segment_labels, faces)))
     if attributes:
         sections.append((SECTION_ATTRIBUTES, bytes(attributes)))
-    return sections, faces
+    return sections
 
 
 def outside_bytes(sections: list, n_fragments: int) -> int:
