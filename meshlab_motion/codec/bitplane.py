@@ -548,3 +548,74 @@ def estimate_planes(Qs: list[np.ndarray], layouts: list[Layout]) -> tuple[int, n
             bits = float(k_c @ lp1[lev] + (n_c - k_c) @ lp0[lev]) + n_new
             sizes[row, c] = 4 * (int(np.ceil(bits / 32.0)) + 1) if bits > 0 else 0
     return P, levels, sizes
+
+
+def plane0_contexts(mag: np.ndarray, layout: Layout) -> np.ndarray:
+    """Significance context ``(T, N)`` of every position in plane 0, from magnitudes ``(T, N, 3)``.
+
+    Plane 0's contexts depend only on which magnitudes are ``>= 2`` (significant before plane 0), so
+    they do not change when magnitudes of 1 are set to 0: exactly :meth:`Layout.significance_contexts`
+    of the state the coder reaches before plane 0.
+    """
+    big = np.asarray(mag) >= 2
+    ax = big.sum(axis=2)
+    g = ax > 0
+    nb_s = np.zeros(g.shape, dtype=bool)
+    hp = layout.has_prev[1:]
+    nb_s[:, 1:] |= g[:, :-1] & hp
+    nb_s[:, :-1] |= g[:, 1:] & hp
+    nb_t = np.zeros(g.shape, dtype=bool)
+    nb_t[1:] |= g[:-1]
+    nb_t[:-1] |= g[1:]
+    return layout.base + np.minimum(ax, 2) + nb_s + nb_t
+
+
+def rdo_drop_ones(
+    Y: np.ndarray, Q: np.ndarray, step: float, layout: Layout, rounding: float, bias: float, kappa: float
+) -> tuple[np.ndarray, float]:
+    """Rate-distortion optimised quantization of the last plane (encoder only; the decoder is unchanged).
+
+    A coefficient quantized to magnitude 1 costs its plane-0 significance bit ``-log2 p`` and a sign,
+    where leaving it at 0 costs ``-log2 (1 - p)`` (``p``: the share of ones among the plane-0
+    candidates of its context); it is set to 0 when the squared error that saves,
+    ``y**2 - (|y| - (1 - r + bias) step)**2``, is below ``kappa * step**2`` per bit saved. Plane-0
+    contexts do not depend on these decisions (:func:`plane0_contexts`), so they are exact; ``p`` is
+    re-estimated after each round of decisions (three rounds; a coefficient once dropped stays 0).
+
+    Parameters
+    ----------
+    Y : (T, N, 3) float array, the coefficients ``Q`` quantizes
+    Q : (T, N, 3) int64 array, ``quantize(Y, step, rounding)``
+    step, rounding, bias : float
+    layout : Layout of ``T`` rows
+    kappa : float >= 0, the rate-distortion slope in units of ``step**2`` per bit (0: nothing dropped)
+
+    Returns
+    -------
+    Q : (T, N, 3) int64 array, a copy with some magnitudes 1 set to 0 (``Q`` itself when none is)
+    extra_error2 : float, the squared error added
+    """
+    mag = np.abs(Q)
+    ones = mag == 1
+    if kappa <= 0 or not ones.any():
+        return Q, 0.0
+    ctx = np.broadcast_to(plane0_contexts(mag, layout)[:, :, None], Q.shape)
+    n_cand = np.bincount(ctx[mag <= 1], minlength=N_CONTEXTS).astype(np.float64)
+    c_one = ctx[ones]
+    y = np.abs(np.asarray(Y, dtype=np.float64)[ones])
+    gain = y * y - (y - (1.0 - rounding + bias) * step) ** 2  # error saved by keeping the 1
+    keep = np.ones(y.size, dtype=bool)
+    for _ in range(3):
+        k = np.bincount(c_one[keep], minlength=N_CONTEXTS).astype(np.float64)
+        p = (k + 0.5) / (n_cand + 1.0)
+        bits = np.log2((1.0 - p) / p) + 1.0  # the 1's significance and sign against a 0
+        new = keep & (gain >= kappa * step * step * bits[c_one])
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    if keep.all():
+        return Q, 0.0
+    out = Q.copy()
+    drop = np.flatnonzero(ones.reshape(-1))[~keep]
+    out.reshape(-1)[drop] = 0
+    return out, float(gain[~keep].sum())

@@ -48,6 +48,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..sequence import Animation, restore_input_order
 from . import fragments as fr
+from .bitplane import rdo_drop_ones
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
@@ -122,6 +123,10 @@ def header_fraction(x: float) -> float:
 
 DEFAULT_ROUNDING = header_fraction(0.15)
 DEFAULT_BIAS = header_fraction(0.45)
+#: Rate-distortion slope (squared error per bit, in units of step**2) of the encoder's choice to code
+#: a magnitude 1 as 0 where its significance costs more than it saves (``bitplane.rdo_drop_ones``;
+#: encoder only, every decoder reads the result). 0 turns it off.
+RDO_KAPPA = 0.2
 TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
@@ -373,6 +378,7 @@ class FragmentCoder:
         self.diag = max(float(np.linalg.norm(hi - lo)), 1e-300)
         self.k1 = self.T
         self.leakage = None
+        self.rows_cap = None  # rows past it are coded as 0 (the KLT truncated, as a PCA codec does)
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
         self._weights_bytes = None
@@ -409,11 +415,14 @@ class FragmentCoder:
         rnd = self.ctx.rounding
         T = self.T
         if self.tid != TEMPORAL_KLT:
-            return _Quantized(quantize(self.Y, step, rnd), T, None, None, None)
+            Q = quantize_block(self.Y, step, rnd, self.ctx.bias, self.bases)
+            return _Quantized(Q, T, None, None, None)
         key, bits, q, B = self._basis(step, k1, leakage)
         k1 = q.shape[1]
         Yb = self._product(key, B)
-        Q = quantize(Yb, step, rnd)
+        Q = quantize_block(Yb, step, rnd, self.ctx.bias, self.bases)
+        if self.rows_cap is not None:
+            Q[self.rows_cap :] = 0
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
         k = min(k1, rows)
@@ -471,7 +480,7 @@ class FragmentCoder:
     def exact_error2(self, step: float, k1=None, leakage=None) -> float:
         """``error2(quantize(step, k1, leakage), step)`` without the quantized arrays when no merged
         duplicates need the vertex-domain term (same per-element operations; the sum's order differs)."""
-        if _dup_rows(self.state, self.g):
+        if _dup_rows(self.state, self.g) or RDO_KAPPA > 0 or self.rows_cap is not None:
             return self.error2(self.quantize(step, k1, leakage), step)
         if self.tid == TEMPORAL_KLT:
             key, _, _, B = self._basis(step, k1, leakage)
@@ -540,9 +549,13 @@ class FragmentCoder:
         """:meth:`size` with the chunks' sizes estimated (``bitplane.estimate_planes``: the same plane
         levels, each chunk its information content; an ANS stream comes within a few words of it) and
         the side information exact: what the KLT choices compare (about 4 times faster than coding)."""
+
+        return self._estimated_size_of(self.quantize(step, k1, leakage))
+
+    def _estimated_size_of(self, qz: _Quantized) -> int:
+        """:meth:`estimated_size` of a quantization."""
         from . import bitplane
 
-        qz = self.quantize(step, k1, leakage)
         _, levels, sizes = bitplane.estimate_planes([qz.Q[: qz.rows]], [layout_of(self.bases, qz.rows)])
         chunks = sizes[:, 0]
         lev = bitplane.pack_levels(levels)
@@ -589,6 +602,45 @@ class FragmentCoder:
             leaks[leak] = self.estimated_size(step, best, leak)
         self.leakage = min(leaks, key=lambda x: leaks[x])
         log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
+        if RDO_KAPPA > 0:
+            self.choose_rows(step, log)
+
+    def _cost(self, step: float, rows_cap) -> float:
+        """``estimated bytes + squared error / (8 RDO_KAPPA step**2)`` with the rows past ``rows_cap``
+        coded as 0: the rate-distortion cost the row choice minimises."""
+        self.rows_cap = rows_cap
+        try:
+            qz = self.quantize(step, self.k1, self.leakage)
+            n = self._estimated_size_of(qz)
+            return n + self.error2(qz, step) / (8.0 * RDO_KAPPA * step * step)
+        finally:
+            self.rows_cap = None
+
+    def choose_rows(self, step: float, log: dict) -> None:
+        """Rows to code (encoder only): every row whose coefficients are not all 0, or the KLT truncated
+        after ``r`` rows (``r`` halving from the rows coded, then between the best two), whichever has
+        the smallest rate-distortion cost at ``step`` (``RDO_KAPPA``): a row of few coefficients and
+        its basis column can cost more bits than the error they remove is worth. The rows past the
+        choice are coded as 0 at every step the rate control then tries."""
+        qz = self.quantize(step, self.k1, self.leakage)
+        top = qz.rows
+        costs = {None: self._cost(step, None)}
+        r = top // 2
+        while r >= 1:
+            costs[r] = self._cost(step, r)
+            if costs[r] > min(costs.values()) * (1 + 1e-9) and r < top // 4:
+                break
+            r //= 2
+        best = min(costs, key=lambda k: costs[k])
+        if best is not None:
+            for r in sorted({best + best // 2, (best * 3) // 4, best + best // 4} - set(costs)):
+                if 1 <= r < top:
+                    costs[r] = self._cost(step, r)
+            best = min(costs, key=lambda k: costs[k])
+        # the rows coded at this step at most: at the final step (a little finer or coarser) the last
+        # plane's choices may keep a lone coefficient in a far row, and its basis column with it
+        self.rows_cap = top if best is None else best
+        log["rows"] = {"coded": top, "costs": {str(k): round(v, 1) for k, v in costs.items()}, "chosen": best}
 
 
 def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo=0.0, hi=40.0, iters=8, d0=2.0):
@@ -971,6 +1023,16 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> np.ndarray:
     j = np.argmax(np.abs(Wt[:r]), axis=1)
     sign = np.where(Wt[np.arange(r), j] < 0, -1.0, 1.0)
     return ((sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]).reshape(r, *C.shape[1:]), C
+
+
+def quantize_block(Y: np.ndarray, step: float, rounding: float, bias: float, bases: list) -> np.ndarray:
+    """``quantize(Y, step, rounding)`` of a bit-plane block ``(rows, N, 3)`` (coefficients of the GFT
+    of ``bases``), then the last plane's rate-distortion choices (``bitplane.rdo_drop_ones`` at
+    ``RDO_KAPPA``): what the encoder codes."""
+    Q = quantize(Y, step, rounding)
+    if RDO_KAPPA > 0:
+        Q = rdo_drop_ones(Y, Q, step, layout_of(bases, Y.shape[0]), rounding, bias, RDO_KAPPA)[0]
+    return Q
 
 
 def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
