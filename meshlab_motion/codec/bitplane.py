@@ -557,8 +557,12 @@ def plane0_contexts(mag: np.ndarray, layout: Layout) -> np.ndarray:
     they do not change when magnitudes of 1 are set to 0: exactly :meth:`Layout.significance_contexts`
     of the state the coder reaches before plane 0.
     """
-    big = np.asarray(mag) >= 2
-    ax = big.sum(axis=2)
+    return _plane0(np.asarray(mag) >= 2, layout)[0]
+
+
+def _plane0(big: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """Plane-0 contexts ``(T, N)`` and significant axes per position ``(T, N)`` from ``big (T, N, 3)``."""
+    ax = big.sum(axis=2, dtype=np.int8)
     g = ax > 0
     nb_s = np.zeros(g.shape, dtype=bool)
     hp = layout.has_prev[1:]
@@ -567,7 +571,7 @@ def plane0_contexts(mag: np.ndarray, layout: Layout) -> np.ndarray:
     nb_t = np.zeros(g.shape, dtype=bool)
     nb_t[1:] |= g[:-1]
     nb_t[:-1] |= g[1:]
-    return layout.base + np.minimum(ax, 2) + nb_s + nb_t
+    return layout.base + np.minimum(ax, 2) + nb_s + nb_t, ax
 
 
 def rdo_drop_ones(
@@ -595,14 +599,17 @@ def rdo_drop_ones(
     Q : (T, N, 3) int64 array, a copy with some magnitudes 1 set to 0 (``Q`` itself when none is)
     extra_error2 : float, the squared error added
     """
-    mag = np.abs(Q)
-    ones = mag == 1
-    if kappa <= 0 or not ones.any():
+    if kappa <= 0:
         return Q, 0.0
-    ctx = np.broadcast_to(plane0_contexts(mag, layout)[:, :, None], Q.shape)
-    n_cand = np.bincount(ctx[mag <= 1], minlength=N_CONTEXTS).astype(np.float64)
-    c_one = ctx[ones]
-    y = np.abs(np.asarray(Y, dtype=np.float64)[ones])
+    one_idx = np.flatnonzero((Q == 1) | (Q == -1))
+    if one_idx.size == 0:
+        return Q, 0.0
+    ctx, ax = _plane0((Q >= 2) | (Q <= -2), layout)
+    ctx = ctx.reshape(-1)
+    # plane-0 candidates: the axes of a position not significant before plane 0
+    n_cand = np.bincount(ctx, weights=(3 - ax).reshape(-1), minlength=N_CONTEXTS)
+    c_one = ctx[one_idx // 3]
+    y = np.abs(np.asarray(Y, dtype=np.float64).reshape(-1)[one_idx])
     gain = y * y - (y - (1.0 - rounding + bias) * step) ** 2  # error saved by keeping the 1
     keep = np.ones(y.size, dtype=bool)
     for _ in range(3):
@@ -616,6 +623,5 @@ def rdo_drop_ones(
     if keep.all():
         return Q, 0.0
     out = Q.copy()
-    drop = np.flatnonzero(ones.reshape(-1))[~keep]
-    out.reshape(-1)[drop] = 0
+    out.reshape(-1)[one_idx[~keep]] = 0
     return out, float(gain[~keep].sum())

@@ -550,12 +550,9 @@ class FragmentCoder:
         levels, each chunk its information content; an ANS stream comes within a few words of it) and
         the side information exact: what the KLT choices compare (about 4 times faster than coding)."""
 
-        return self._estimated_size_of(self.quantize(step, k1, leakage))
-
-    def _estimated_size_of(self, qz: _Quantized) -> int:
-        """:meth:`estimated_size` of a quantization."""
         from . import bitplane
 
+        qz = self.quantize(step, k1, leakage)
         _, levels, sizes = bitplane.estimate_planes([qz.Q[: qz.rows]], [layout_of(self.bases, qz.rows)])
         chunks = sizes[:, 0]
         lev = bitplane.pack_levels(levels)
@@ -603,44 +600,15 @@ class FragmentCoder:
         self.leakage = min(leaks, key=lambda x: leaks[x])
         log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
         if RDO_KAPPA > 0:
-            self.choose_rows(step, log)
+            self.cap_rows(step, log)
 
-    def _cost(self, step: float, rows_cap) -> float:
-        """``estimated bytes + squared error / (8 RDO_KAPPA step**2)`` with the rows past ``rows_cap``
-        coded as 0: the rate-distortion cost the row choice minimises."""
-        self.rows_cap = rows_cap
-        try:
-            qz = self.quantize(step, self.k1, self.leakage)
-            n = self._estimated_size_of(qz)
-            return n + self.error2(qz, step) / (8.0 * RDO_KAPPA * step * step)
-        finally:
-            self.rows_cap = None
-
-    def choose_rows(self, step: float, log: dict) -> None:
-        """Rows to code (encoder only): every row whose coefficients are not all 0, or the KLT truncated
-        after ``r`` rows (``r`` halving from the rows coded, then between the best two), whichever has
-        the smallest rate-distortion cost at ``step`` (``RDO_KAPPA``): a row of few coefficients and
-        its basis column can cost more bits than the error they remove is worth. The rows past the
-        choice are coded as 0 at every step the rate control then tries."""
-        qz = self.quantize(step, self.k1, self.leakage)
-        top = qz.rows
-        costs = {None: self._cost(step, None)}
-        r = top // 2
-        while r >= 1:
-            costs[r] = self._cost(step, r)
-            if costs[r] > min(costs.values()) * (1 + 1e-9) and r < top // 4:
-                break
-            r //= 2
-        best = min(costs, key=lambda k: costs[k])
-        if best is not None:
-            for r in sorted({best + best // 2, (best * 3) // 4, best + best // 4} - set(costs)):
-                if 1 <= r < top:
-                    costs[r] = self._cost(step, r)
-            best = min(costs, key=lambda k: costs[k])
-        # the rows coded at this step at most: at the final step (a little finer or coarser) the last
-        # plane's choices may keep a lone coefficient in a far row, and its basis column with it
-        self.rows_cap = top if best is None else best
-        log["rows"] = {"coded": top, "costs": {str(k): round(v, 1) for k, v in costs.items()}, "chosen": best}
+    def cap_rows(self, step: float, log: dict) -> None:
+        """Code at most the rows coded at ``step`` (the step the KLT columns were chosen at) at every
+        step the rate control then tries: a little finer or coarser, the last plane's choices
+        (``RDO_KAPPA``) may keep a lone coefficient in a far row, and its basis column with it (the
+        sample creature at KG 0.5 %: 48 rows and columns instead of 11, 10 % more bytes)."""
+        self.rows_cap = self.quantize(step, self.k1, self.leakage).rows
+        log["rows_cap"] = self.rows_cap
 
 
 def _boundary(ok, q0: float, ok_above: bool, log: list, *, lo=0.0, hi=40.0, iters=8, d0=2.0):
