@@ -33,6 +33,7 @@ import scipy.linalg
 import scipy.sparse as sp
 from threadpoolctl import ThreadpoolController
 
+from .basis_store import BasisStore
 from .errors import ParameterError
 
 #: Default largest segment :func:`segment_bases` will decompose densely (eigh costs ~n^3).
@@ -94,12 +95,18 @@ def mesh_edges(faces: np.ndarray) -> np.ndarray:
         Edges ``(a, b)`` with ``a < b``, sorted lexicographically; degenerate edges dropped.
     """
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
-    e.sort(axis=1)
-    e = e[e[:, 0] != e[:, 1]]
-    if e.shape[0] == 0:
+    u = faces.ravel()
+    v = faces[:, [1, 2, 0]].ravel()
+    a, b = np.minimum(u, v), np.maximum(u, v)
+    keep = a != b
+    a, b = a[keep], b[keep]
+    if a.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return np.unique(e, axis=0)
+    # unique rows through one int64 key per edge (a * n + b keeps the lexicographic order): several
+    # times faster than sorting the pairs and np.unique(axis=0), and the same array
+    n = int(b.max()) + 1
+    key = np.unique(a * n + b)
+    return np.stack([key // n, key % n], axis=1)
 
 
 def laplacian(n: int, edges: np.ndarray) -> sp.csr_matrix:
@@ -261,11 +268,56 @@ def segment_graphs(
     ]
 
 
+class BasisCache:
+    """Segment bases by content (a digest of the segment's vertices and edges), up to ``max_bytes``.
+
+    Create one and pass it (``cache=``) to the calls that may share bases: the encoder and the decode
+    that checks the file it wrote, a player decoding several frame ranges of one file, the gui's
+    reconstructions of one mesh. Nothing else keeps bases between calls, so a result never depends on
+    what the process did before; an entry is a deterministic function of its key, so reusing it changes
+    no bit. When the bases held pass ``max_bytes`` (their ``U`` matrices), the oldest go first.
+
+    Parameters
+    ----------
+    max_bytes : int
+        Bytes of basis matrices kept (default ``DEFAULT_CACHE_BYTES``).
+    """
+
+    def __init__(self, max_bytes: int = 0):
+        self.max_bytes = int(max_bytes) if max_bytes else DEFAULT_CACHE_BYTES
+        self._bases: dict[bytes, SegmentBasis] = {}
+        self.nbytes = 0
+
+    def __len__(self) -> int:
+        return len(self._bases)
+
+    def __contains__(self, key: bytes) -> bool:
+        return key in self._bases
+
+    def __getitem__(self, key: bytes) -> SegmentBasis:
+        return self._bases[key]
+
+    def __setitem__(self, key: bytes, basis: SegmentBasis) -> None:
+        if key in self._bases:
+            return
+        self._bases[key] = basis
+        self.nbytes += basis.U.nbytes
+        while self.nbytes > self.max_bytes and len(self._bases) > 1:
+            old = self._bases.pop(next(iter(self._bases)))
+            self.nbytes -= old.U.nbytes
+
+
+#: Bytes of basis matrices a :class:`BasisCache` keeps by default (a 50,000-vertex mesh in segments of
+#: 1000 vertices: about 400 MB).
+DEFAULT_CACHE_BYTES = 512 * 2**20
+
+
 def build_bases(
     graphs: list[tuple[np.ndarray, np.ndarray]],
     *,
-    cache: dict | None = None,
+    cache: BasisCache | dict | None = None,
     workers: int | None = None,
+    store: BasisStore | str | None = "environment",
 ) -> list[SegmentBasis]:
     """Bases of many segment graphs; identical graphs are decomposed once.
 
@@ -273,29 +325,41 @@ def build_bases(
     ----------
     graphs : list of (vertices (n,) int64, local edges (e, 2) int64)
         As returned by :func:`segment_graphs` (possibly concatenated over several labellings).
-    cache : dict, optional
-        Kept across calls; keys are digests of vertices and edges.
+    cache : BasisCache or dict, optional
+        Bases already built (and where the new ones go), by digest of vertices and edges.
     workers : int, optional
         Threads decomposing segments in parallel (default :func:`default_workers`). Every ``eigh``
         runs with single-threaded BLAS, so the result is bit-identical for any ``workers``.
+    store : BasisStore, "environment" or None
+        Bases kept on disk between processes (:mod:`~meshlab_motion.basis_store`): read instead of
+        decomposed when present, written when built (segments of at least ``STORE_MIN_VERTICES``).
+        ``"environment"`` (default): the store ``MESHLAB_MOTION_CACHE`` names, the user's cache
+        folder unless it says ``off``. A stored basis is bit-identical to a rebuilt one on the same
+        machine, so the result does not depend on it.
 
     Returns
     -------
     list of SegmentBasis, one per graph, in order.
     """
-    cache = {} if cache is None else cache
     keys = [_segment_key(v, e) for v, e in graphs]
-    recent = _RECENT
+    have = {k: cache[k] for k in set(keys) if cache is not None and k in cache}
     todo: dict[bytes, int] = {}
     for i, key in enumerate(keys):
-        if key not in cache and key in recent:
-            cache[key] = recent[key]
-        elif key not in cache and key not in todo:
+        if key not in have and key not in todo:
             todo[key] = i
+
+    disk = BasisStore.from_environment() if store == "environment" else store
 
     def one(i: int) -> SegmentBasis:
         verts, e_loc = graphs[i]
-        w, U = _eigenbasis(laplacian(verts.shape[0], e_loc).toarray())
+        n = verts.shape[0]
+        found = disk.get(keys[i], n) if disk is not None and n > 1 else None
+        if found is None:
+            w, U = _eigenbasis(laplacian(n, e_loc).toarray())
+            if disk is not None and n >= STORE_MIN_VERTICES:
+                disk.put(keys[i], w, U)
+        else:
+            w, U = found
         verts = np.array(verts, dtype=np.int64)
         for arr in (verts, U, w):
             arr.setflags(write=False)
@@ -312,39 +376,54 @@ def build_bases(
         else:
             built = {i: one(i) for i in idx}
     for key, i in todo.items():
-        cache[key] = built[i]
-    out = [cache[k] for k in keys]
-    _remember(dict(zip(keys, out, strict=True)))
+        have[key] = built[i]
+        if cache is not None:
+            cache[key] = built[i]
+    return [have[k] for k in keys]
+
+
+def labelling_bases(
+    faces: np.ndarray, labellings: list, *, cache: BasisCache | dict | None = None, workers: int | None = None
+) -> list[list[SegmentBasis]]:
+    """The bases of every segment of several labellings of one mesh (the one basis builder of the method,
+    the encoder and the decoder); a segment found in several labellings is decomposed once.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+    labellings : list of (N,) int arrays
+        One segment label per vertex, per labelling (e.g. per temporal cluster).
+    cache, workers
+        As :func:`build_bases`.
+
+    Returns
+    -------
+    list (per labelling) of list (per segment, by label) of SegmentBasis
+    """
+    edges = mesh_edges(faces)
+    graphs = [segment_graphs(faces, lab, edges=edges) for lab in labellings]
+    flat = build_bases([g for gs in graphs for g in gs], cache=cache, workers=workers)
+    out, pos = [], 0
+    for gs in graphs:
+        out.append(flat[pos : pos + len(gs)])
+        pos += len(gs)
     return out
 
 
-#: The bases of the last :func:`build_bases` call, by digest: a decoder of the file just encoded (the
-#: CLI checks every file it writes) or of the next fragment of the same mesh finds them here instead of
-#: decomposing again. One call's worth of memory, and only when its matrices take at most
-#: ``RECENT_BASES_MAX_BYTES``; bases are read-only, keys digest the graph.
-_RECENT: dict[bytes, SegmentBasis] = {}
-RECENT_BASES_MAX_BYTES = 512 * 2**20
-
-
-def _remember(bases: dict[bytes, SegmentBasis]) -> None:
-    global _RECENT
-    size = sum(b.U.nbytes for b in bases.values())
-    _RECENT = bases if size <= RECENT_BASES_MAX_BYTES else {}
-
-
-def clear_recent_bases() -> None:
-    """Forget the bases kept from the last :func:`build_bases` call (to time a cold rebuild)."""
-    _remember({})
+#: Smallest segment whose basis goes to the disk store: below it a decomposition costs less than
+#: reading the file (a 100-vertex ``eigh`` takes ~1 ms).
+STORE_MIN_VERTICES = 128
 
 
 def segment_bases(
     faces: np.ndarray,
     labels: np.ndarray,
     *,
-    cache: dict | None = None,
+    cache: BasisCache | dict | None = None,
     max_vertices: int = MAX_DENSE_VERTICES,
     edges: np.ndarray | None = None,
     workers: int | None = None,
+    store: BasisStore | str | None = "environment",
 ) -> list[SegmentBasis]:
     """The GFT basis of every segment of a labelling.
 
@@ -355,7 +434,7 @@ def segment_bases(
     labels : (N,) int array
         Segment label of every vertex, ``0..K-1`` (every label used). Vertices that are in no face are
         isolated nodes of their segment's graph and still get basis vectors.
-    cache : dict, optional
+    cache : BasisCache or dict, optional
         Shared between calls (e.g. across temporal clusters) so a segment with the same vertex set and
         edges is decomposed once. Keys are digests of the vertex set and its edges.
     max_vertices : int
@@ -364,6 +443,8 @@ def segment_bases(
         ``mesh_edges(faces)`` if already computed.
     workers : int, optional
         Threads (see :func:`build_bases`); the result does not depend on it.
+    store : BasisStore, "environment" or None
+        Bases on disk (see :func:`build_bases`).
 
     Returns
     -------
@@ -371,7 +452,7 @@ def segment_bases(
         One per label, ordered by label.
     """
     graphs = segment_graphs(faces, labels, max_vertices=max_vertices, edges=edges)
-    return build_bases(graphs, cache=cache, workers=workers)
+    return build_bases(graphs, cache=cache, workers=workers, store=store)
 
 
 def forward(X: np.ndarray, bases: list[SegmentBasis]) -> list[np.ndarray]:

@@ -9,15 +9,16 @@ import numpy as np
 import pytest
 
 from meshlab_motion import Animation, metrics
-from meshlab_motion.codec import bitplane, decode_bytes, encode_animation
-from meshlab_motion.codec import encode as enc
+from meshlab_motion.codec import EncodeOptions, bitplane, decode_bytes, encode_animation
+from meshlab_motion.codec import fragment_coder as fc
+from meshlab_motion.codec.options import DEFAULT_BIAS, DEFAULT_ROUNDING
 from meshlab_motion.codec.quantize import dequantize, quantize
 from meshlab_motion.method import Params
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
 import make_sample  # noqa: E402
 
-R, B = enc.DEFAULT_ROUNDING, enc.DEFAULT_BIAS
+R, B = DEFAULT_ROUNDING, DEFAULT_BIAS
 
 
 def _block(seed: int = 4, T: int = 12, N: int = 150):
@@ -82,18 +83,18 @@ TROT_BYTES = 7865
 def test_round_trip_meets_the_target_with_fewer_bytes(monkeypatch):
     anim = _trot()
     params = Params(clusters=1, segments=1, max_segment_vertices=200)
-    data, rep = encode_animation(anim, params, target_kg=0.3, return_report=True)
+    data, rep = encode_animation(anim, params, EncodeOptions(target_kg=0.3), return_report=True)
     kg = metrics.kg_error(anim.frames, decode_bytes(data).animation.frames)
     assert kg <= 0.3
     assert kg == pytest.approx(rep["kg"], rel=1e-6)  # the encoder decoded what it wrote
     assert len(data) <= 1.01 * TROT_BYTES
-    monkeypatch.setattr(enc, "RDO_KAPPA", 0.0)
-    plain = encode_animation(anim, params, target_kg=0.3)
+    monkeypatch.setattr(fc, "RDO_KAPPA", 0.0)
+    plain = encode_animation(anim, params, EncodeOptions(target_kg=0.3))
     assert len(data) < len(plain)
     # a fixed step: the same decoder reads it, with fewer bytes and a little more error
-    monkeypatch.setattr(enc, "RDO_KAPPA", 0.2)
-    fine = encode_animation(anim, params, step=2e-3)
-    monkeypatch.setattr(enc, "RDO_KAPPA", 0.0)
-    fine0 = encode_animation(anim, params, step=2e-3)
+    monkeypatch.setattr(fc, "RDO_KAPPA", 0.2)
+    fine = encode_animation(anim, params, EncodeOptions(step=2e-3))
+    monkeypatch.setattr(fc, "RDO_KAPPA", 0.0)
+    fine0 = encode_animation(anim, params, EncodeOptions(step=2e-3))
     e, e0 = (metrics.kg_error(anim.frames, decode_bytes(d).animation.frames) for d in (fine, fine0))
     assert len(fine) < len(fine0) and e0 <= e <= 1.2 * e0
