@@ -562,7 +562,9 @@ def plane0_contexts(mag: np.ndarray, layout: Layout) -> np.ndarray:
 
 def _plane0(big: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
     """Plane-0 contexts ``(T, N)`` and significant axes per position ``(T, N)`` from ``big (T, N, 3)``."""
-    ax = big.sum(axis=2, dtype=np.int8)
+    b8 = big.view(np.int8)
+    ax = b8[:, :, 0] + b8[:, :, 1]
+    ax += b8[:, :, 2]
     g = ax > 0
     nb_s = np.zeros(g.shape, dtype=bool)
     hp = layout.has_prev[1:]
@@ -571,7 +573,10 @@ def _plane0(big: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
     nb_t = np.zeros(g.shape, dtype=bool)
     nb_t[1:] |= g[:-1]
     nb_t[:-1] |= g[1:]
-    return layout.base + np.minimum(ax, 2) + nb_s + nb_t, ax
+    h = np.minimum(ax, 2)
+    h += nb_s.view(np.int8)
+    h += nb_t.view(np.int8)
+    return layout.base + h, ax
 
 
 def rdo_drop_ones(
@@ -601,10 +606,11 @@ def rdo_drop_ones(
     """
     if kappa <= 0:
         return Q, 0.0
-    one_idx = np.flatnonzero((Q == 1) | (Q == -1))
+    mag = np.abs(Q)
+    one_idx = np.flatnonzero(mag == 1)
     if one_idx.size == 0:
         return Q, 0.0
-    ctx, ax = _plane0((Q >= 2) | (Q <= -2), layout)
+    ctx, ax = _plane0(mag >= 2, layout)
     ctx = ctx.reshape(-1)
     # plane-0 candidates: the axes of a position not significant before plane 0
     n_cand = np.bincount(ctx, weights=(3 - ax).reshape(-1), minlength=N_CONTEXTS)

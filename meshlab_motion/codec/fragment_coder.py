@@ -309,6 +309,7 @@ class FragmentCoder:
         self.k1 = self.T
         self.leakage = None
         self.rows_cap = None  # rows past it are coded as 0 (``cap_rows``)
+        self._layout = None  # the bit-plane layout of the last quantized block
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
         self._weights_bytes = None
@@ -378,21 +379,28 @@ class FragmentCoder:
     # -- quantization and error -------------------------------------------------------------------
 
     def quantize(self, step: float, k1: int | None = None, leakage=None) -> QuantizedFragment:
-        rnd = self.ctx.rounding
         T = self.T
         if self.tid != TEMPORAL_KLT:
-            Q = quantize_block(self.Y, step, rnd, self.ctx.bias, self.bases)
+            Q, _ = self._quantize_block(self.Y, step)
             return QuantizedFragment(Q, T, None, None, None)
         key, bits, q, B = self._basis(step, k1, leakage)
         k1 = q.shape[1]
         Yb = self._product(key, B)
-        Q = quantize_block(Yb, step, rnd, self.ctx.bias, self.bases)
-        if self.rows_cap is not None:
-            Q[self.rows_cap :] = 0
+        cap = T if self.rows_cap is None else min(self.rows_cap, T)
+        Q, _ = self._quantize_block(Yb[:cap], step)
+        if cap < T:  # the rows past the cap are coded as 0
+            Q = np.concatenate([Q, np.zeros((T - cap, *Q.shape[1:]), dtype=Q.dtype)])
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
         k = min(k1, rows)
         return QuantizedFragment(Q, rows, q[:, :k], bits[:k], B, Yb)
+
+    def _quantize_block(self, Y: np.ndarray, step: float) -> tuple[np.ndarray, float]:
+        """:func:`quantize_block` of ``Y (rows, N, 3)`` with this fragment's layout of that many rows
+        (kept), and the squared error its rate-distortion choices add."""
+        if self._layout is None or self._layout.shape[0] != Y.shape[0]:
+            self._layout = layout_of(self.bases, Y.shape[0])
+        return quantize_block(Y, step, self.ctx.rounding, self.ctx.bias, self._layout)
 
     def nbytes(self) -> int:
         """Bytes of the arrays held."""
@@ -444,14 +452,19 @@ class FragmentCoder:
     def exact_error2(self, step: float, k1=None, leakage=None) -> float:
         """``error2(quantize(step, k1, leakage), step)`` without the quantized arrays when no merged
         duplicates need the vertex-domain term (same per-element operations; the sum's order differs)."""
-        if duplicate_rows(self.ctx, self.g) or RDO_KAPPA > 0 or self.rows_cap is not None:
+        if duplicate_rows(self.ctx, self.g):
             return self.error2(self.quantize(step, k1, leakage), step)
         if self.tid == TEMPORAL_KLT:
             key, _, _, B = self._basis(step, k1, leakage)
             Y = self._product(key, B)
         else:
             Y = self.Y
-        return quantization_error2(Y, step, self.ctx.rounding, self.ctx.bias)
+        rnd, bias = self.ctx.rounding, self.ctx.bias
+        cap = Y.shape[0] if self.rows_cap is None else min(self.rows_cap, Y.shape[0])
+        extra = float(np.einsum("ijk,ijk->", Y[cap:], Y[cap:])) if cap < Y.shape[0] else 0.0
+        if RDO_KAPPA > 0:  # the plain quantizer's error plus what the last plane's choices add
+            extra += self._quantize_block(Y[:cap], step)[1]
+        return quantization_error2(Y[:cap], step, rnd, bias) + extra
 
     def error2(self, qz: QuantizedFragment, step: float) -> float:
         """Squared error over the input's vertices of the decoded fragment (transform domain)."""
@@ -570,14 +583,17 @@ class FragmentCoder:
         log["rows_cap"] = self.rows_cap
 
 
-def quantize_block(Y: np.ndarray, step: float, rounding: float, bias: float, bases: list) -> np.ndarray:
-    """``quantize(Y, step, rounding)`` of a fragment's coefficients ``(rows, N, 3)`` (the GFT of
-    ``bases``), then the last plane's rate-distortion choices (``bitplane.rdo_drop_ones`` at
-    ``RDO_KAPPA``): what the encoder codes."""
+def quantize_block(
+    Y: np.ndarray, step: float, rounding: float, bias: float, layout: bitplane.Layout
+) -> tuple[np.ndarray, float]:
+    """``quantize(Y, step, rounding)`` of a fragment's coefficients ``(rows, N, 3)`` (bit-plane
+    ``layout`` of that many rows), then the last plane's rate-distortion choices
+    (``bitplane.rdo_drop_ones`` at ``RDO_KAPPA``): what the encoder codes, and the squared error the
+    choices add to the plain quantizer's."""
     Q = quantize(Y, step, rounding)
     if RDO_KAPPA > 0:
-        Q = bitplane.rdo_drop_ones(Y, Q, step, layout_of(bases, Y.shape[0]), rounding, bias, RDO_KAPPA)[0]
-    return Q
+        return bitplane.rdo_drop_ones(Y, Q, step, layout, rounding, bias, RDO_KAPPA)
+    return Q, 0.0
 
 
 # ---------------------------------------------------------------------------------------------------
