@@ -44,6 +44,11 @@ from .transform import forward_spatial, klt_basis, klt_bits, klt_quantize, layou
 
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
 KLT_LEAKAGE_CHOICES = (0.3, 0.6)
+#: Rate-distortion slope (squared error per bit, in units of step**2) of the encoder's choice to code
+#: a magnitude 1 as 0 where its significance and sign cost more than the error it removes is worth
+#: (``bitplane.rdo_drop_ones``; encoder only, every decoder reads the result); 0 turns it off. 0.2
+#: measured best of 0.1 / 0.15 / 0.2 / 0.3 / 0.4 on the sample creature at KG 0.5 / 0.2 / 0.1 %.
+RDO_KAPPA = 0.2
 #: Rate searches estimate the error on about this many columns of a fragment's ``(T, 3N)`` coefficients
 #: (every ``3N // SUBSAMPLE_COLUMNS``-th, all rows) before measuring it exactly at the end.
 SUBSAMPLE_COLUMNS = 4096
@@ -303,6 +308,8 @@ class FragmentCoder:
         self.diag = max(float(np.linalg.norm(hi - lo)), 1e-300)
         self.k1 = self.T
         self.leakage = None
+        self.rows_cap = None  # rows past it are coded as 0 (``cap_rows``)
+        self._layout = None  # the bit-plane layout of the last quantized block
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
         self._weights_bytes = None
@@ -372,18 +379,28 @@ class FragmentCoder:
     # -- quantization and error -------------------------------------------------------------------
 
     def quantize(self, step: float, k1: int | None = None, leakage=None) -> QuantizedFragment:
-        rnd = self.ctx.rounding
         T = self.T
         if self.tid != TEMPORAL_KLT:
-            return QuantizedFragment(quantize(self.Y, step, rnd), T, None, None, None)
+            Q, _ = self._quantize_block(self.Y, step)
+            return QuantizedFragment(Q, T, None, None, None)
         key, bits, q, B = self._basis(step, k1, leakage)
         k1 = q.shape[1]
         Yb = self._product(key, B)
-        Q = quantize(Yb, step, rnd)
+        cap = T if self.rows_cap is None else min(self.rows_cap, T)
+        Q, _ = self._quantize_block(Yb[:cap], step)
+        if cap < T:  # the rows past the cap are coded as 0
+            Q = np.concatenate([Q, np.zeros((T - cap, *Q.shape[1:]), dtype=Q.dtype)])
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
         k = min(k1, rows)
         return QuantizedFragment(Q, rows, q[:, :k], bits[:k], B, Yb)
+
+    def _quantize_block(self, Y: np.ndarray, step: float) -> tuple[np.ndarray, float]:
+        """:func:`quantize_block` of ``Y (rows, N, 3)`` with this fragment's layout of that many rows
+        (kept), and the squared error its rate-distortion choices add."""
+        if self._layout is None or self._layout.shape[0] != Y.shape[0]:
+            self._layout = layout_of(self.bases, Y.shape[0])
+        return quantize_block(Y, step, self.ctx.rounding, self.ctx.bias, self._layout)
 
     def nbytes(self) -> int:
         """Bytes of the arrays held."""
@@ -442,7 +459,12 @@ class FragmentCoder:
             Y = self._product(key, B)
         else:
             Y = self.Y
-        return quantization_error2(Y, step, self.ctx.rounding, self.ctx.bias)
+        rnd, bias = self.ctx.rounding, self.ctx.bias
+        cap = Y.shape[0] if self.rows_cap is None else min(self.rows_cap, Y.shape[0])
+        extra = float(np.einsum("ijk,ijk->", Y[cap:], Y[cap:])) if cap < Y.shape[0] else 0.0
+        if RDO_KAPPA > 0:  # the plain quantizer's error plus what the last plane's choices add
+            extra += self._quantize_block(Y[:cap], step)[1]
+        return quantization_error2(Y[:cap], step, rnd, bias) + extra
 
     def error2(self, qz: QuantizedFragment, step: float) -> float:
         """Squared error over the input's vertices of the decoded fragment (transform domain)."""
@@ -549,6 +571,29 @@ class FragmentCoder:
             leaks[leak] = self.estimated_size(step, best, leak)
         self.leakage = min(leaks, key=lambda x: leaks[x])
         log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
+        if RDO_KAPPA > 0:
+            self.cap_rows(step, log)
+
+    def cap_rows(self, step: float, log: dict) -> None:
+        """Code at most the rows coded at ``step`` (the step the KLT columns were chosen at) at every
+        step the rate control then tries: a little finer or coarser, the last plane's choices
+        (``RDO_KAPPA``) may keep a lone coefficient in a far row, and its basis column with it (the
+        sample creature at KG 0.5 %: 48 rows and columns instead of 11, 10 % more bytes)."""
+        self.rows_cap = self.quantize(step, self.k1, self.leakage).rows
+        log["rows_cap"] = self.rows_cap
+
+
+def quantize_block(
+    Y: np.ndarray, step: float, rounding: float, bias: float, layout: bitplane.Layout
+) -> tuple[np.ndarray, float]:
+    """``quantize(Y, step, rounding)`` of a fragment's coefficients ``(rows, N, 3)`` (bit-plane
+    ``layout`` of that many rows), then the last plane's rate-distortion choices
+    (``bitplane.rdo_drop_ones`` at ``RDO_KAPPA``): what the encoder codes, and the squared error the
+    choices add to the plain quantizer's."""
+    Q = quantize(Y, step, rounding)
+    if RDO_KAPPA > 0:
+        return bitplane.rdo_drop_ones(Y, Q, step, layout, rounding, bias, RDO_KAPPA)
+    return Q, 0.0
 
 
 # ---------------------------------------------------------------------------------------------------
