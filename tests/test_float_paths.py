@@ -13,7 +13,7 @@ from golden import make_golden
 from threadpoolctl import threadpool_limits
 
 from meshlab_motion import gft
-from meshlab_motion.codec import decode_bytes, encode_animation, file_info, iter_decode
+from meshlab_motion.codec import EncodeOptions, decode_bytes, encode_animation, file_info, iter_decode
 from meshlab_motion.method import Params
 
 PARAMS = Params(clusters=1, segments=1, max_segment_vertices=60)
@@ -96,7 +96,7 @@ def wave():
 
 @pytest.fixture(scope="module")
 def coded(wave):
-    return encode_animation(wave, PARAMS, step=1e-3, fragment_frames=4)
+    return encode_animation(wave, PARAMS, EncodeOptions(step=1e-3, fragment_frames=4))
 
 
 @pytest.mark.parametrize("threads", [1, 2, 4])
@@ -133,8 +133,9 @@ def test_inputs_perturbed_by_1e_12_decode_to_the_same_positions(wave):
     step = 1e-3
     noise = np.random.default_rng(3).standard_normal(wave.frames.shape)
     moved = Animation(wave.frames + PERTURBATION * noise, wave.faces, wave.names)
-    a = decode_bytes(encode_animation(wave, PARAMS, step=step, fragment_frames=4)).animation.frames
-    b = decode_bytes(encode_animation(moved, PARAMS, step=step, fragment_frames=4)).animation.frames
+    options = EncodeOptions(step=step, fragment_frames=4)
+    a = decode_bytes(encode_animation(wave, PARAMS, options)).animation.frames
+    b = decode_bytes(encode_animation(moved, PARAMS, options)).animation.frames
     diff = np.abs(a - b)
     assert diff.max() <= step
     close = diff <= FLOAT_PATH_RTOL * 10 + PERTURBATION * 10
