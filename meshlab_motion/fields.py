@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import colormap
 from .errors import ParameterError
+from .vis import colormap
 
 FIELD_NAMES = ("error", "curvature", "torsion", "segment", "cluster")
 
