@@ -43,16 +43,19 @@ import numpy as np
 
 from .errors import CacheWarning
 
-#: Version of the basis computation (``gft._eigenbasis`` and its canonical-eigenspace/sign rules).
-#: Change it whenever the bases a build computes change, so old entries are not used.
-ALGORITHM = 1
+#: Version of the basis computation (``gft._eigenbasis`` and its canonical-eigenspace/sign rules) and
+#: of the entries' layout. Change it whenever the bases a build computes change, so old entries are not
+#: used. 2: ``U`` stored column by column (Fortran order, as ``eigh`` gives it) and read back so -- the
+#: same values in another memory layout take another BLAS path in the products with ``U`` and change
+#: their last bits (version 1 entries, row by row, changed files).
+ALGORITHM = 2
 #: Bytes the entries may take in all unless ``MESHLAB_MOTION_CACHE_BYTES`` says otherwise.
 DEFAULT_MAX_BYTES = 2 * 2**30
 #: Temporary files older than this (seconds) are a killed writer's and are removed.
 STALE_TEMP_SECONDS = 3600
 
 _MAGIC = b"MMBS"
-_HEAD = struct.Struct("<4sIII")  # magic, ALGORITHM, n, crc32 of the payload (w then U, float64 LE)
+_HEAD = struct.Struct("<4sIII")  # magic, ALGORITHM, n, crc32 of the payload (w then U by columns, f64 LE)
 
 
 def default_folder() -> Path | None:
@@ -150,7 +153,7 @@ class BasisStore:
             self.misses += 1
             self._remove(path)
             return None
-        w, U = data[:n], data[n:].reshape(n, n)
+        w, U = data[:n], data[n:].reshape(n, n, order="F")  # the layout a rebuild gives
         try:
             os.utime(path)
         except OSError:
@@ -165,7 +168,7 @@ class BasisStore:
         n = int(eigenvalues.shape[0])
         payload = (
             np.ascontiguousarray(eigenvalues, dtype="<f8").tobytes()
-            + np.ascontiguousarray(U, dtype="<f8").tobytes()
+            + np.asfortranarray(U, dtype="<f8").tobytes(order="F")
         )
         if len(payload) + _HEAD.size > self.max_bytes:
             return

@@ -150,3 +150,27 @@ def test_bases_read_from_the_store_are_the_bases_a_rebuild_gives(tmp_path, monke
     for a, b in zip(built, again, strict=True):
         assert a.U.tobytes() == b.U.tobytes() and a.eigenvalues.tobytes() == b.eigenvalues.tobytes()
         assert np.array_equal(a.vertices, b.vertices) and not b.U.flags.writeable
+        # the same memory layout too: the products with U take the same BLAS path (same last bits)
+        assert a.U.strides == b.U.strides and a.U.flags.f_contiguous
+
+
+def test_files_and_decodes_do_not_depend_on_the_store(tmp_path, monkeypatch):
+    from golden import make_golden
+
+    from meshlab_motion.codec import EncodeOptions, decode_bytes, encode_animation
+    from meshlab_motion.method import Params
+    from meshlab_motion.sequence import Animation
+
+    X, faces, names = make_golden.wave_grid(n=12, frames=12)  # one segment of 144 vertices: stored
+    anim = Animation(X + 1e-3 * np.random.default_rng(4).normal(size=X.shape), faces, names)
+    # (with OpenBLAS's SkylakeX kernel a basis read back row by row changed this file's bytes)
+    params, options = Params(clusters=1, segments=1), EncodeOptions(target_kg=0.5, fragment_frames=6)
+    monkeypatch.setenv("MESHLAB_MOTION_CACHE", "off")
+    data = encode_animation(anim, params, options)
+    frames = decode_bytes(data).animation.frames
+    monkeypatch.setenv("MESHLAB_MOTION_CACHE", str(tmp_path))
+    cold = encode_animation(anim, params, options)  # writes the basis
+    assert len(list(tmp_path.rglob("*.basis"))) == 1
+    warm_frames = decode_bytes(data).animation.frames  # reads it
+    assert cold == data and encode_animation(anim, params, options) == data
+    assert warm_frames.tobytes() == frames.tobytes()
