@@ -7,6 +7,7 @@ speed-ups must not change the files; issue 16: the codec's house rebuilt without
 .venv/bin/python benchmarks/same_bytes.py --rev main --sequences horse wave
 .venv/bin/python benchmarks/same_bytes.py --rev main --quick            # the small sequences only
 .venv/bin/python benchmarks/same_bytes.py --rev main --data /work/shared/data   # real data elsewhere
+.venv/bin/python benchmarks/same_bytes.py --rev main --store off        # no disk basis store
 ```
 
 Sequences: ``horse`` and ``cow`` (``../shared/data``), the bundled sample ``creature``, a generated
@@ -20,7 +21,9 @@ no shapes, 2 worker processes, exact attributes); folders are also compressed by
 exceeds) must be refused with the same message on both sides.
 
 The revision's package is taken from a clean ``git archive`` into a temporary folder; each side
-encodes in its own subprocess and builds the options with its own API (``codec.EncodeOptions`` where
+encodes in its own subprocess (with a disk basis store of its own, empty at the start: the user's cache
+folder is shared with other trees and processes, and a basis another tree stored there must not decide
+the bytes) and builds the options with its own API (``codec.EncodeOptions`` where
 it exists, keywords before). Exit status 0 when every file and every decoded array is identical.
 """
 
@@ -105,14 +108,20 @@ print(json.dumps(out))
 """
 
 
-def encode_all(pkg_root: Path, spec: str) -> dict:
-    res = subprocess.run(
-        [sys.executable, "-c", WORKER, spec, json.dumps(SETTINGS), json.dumps(PIPELINE_SETTINGS),
-         str(ROOT / "tests" / "golden")],
-        env={"PYTHONPATH": str(pkg_root), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"},
-        cwd=str(pkg_root),  # `python -c` puts the current folder first on sys.path
-        capture_output=True, text=True,
-    )
+def encode_all(pkg_root: Path, spec: str, store: str = "fresh") -> dict:
+    """Every setting's digests for ``spec`` coded by the package at ``pkg_root``; ``store``: the disk
+    basis store the side uses (``basis_store``, where the tree has one): "fresh" -- an empty folder of
+    its own (its encoders write bases, its decoders read them back), "off" -- none."""
+    with tempfile.TemporaryDirectory(prefix="mm-same-store-") as folder:
+        env = {"PYTHONPATH": str(pkg_root), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1",
+               "MESHLAB_MOTION_CACHE": folder if store == "fresh" else "off"}
+        res = subprocess.run(
+            [sys.executable, "-c", WORKER, spec, json.dumps(SETTINGS), json.dumps(PIPELINE_SETTINGS),
+             str(ROOT / "tests" / "golden")],
+            env=env,
+            cwd=str(pkg_root),  # `python -c` puts the current folder first on sys.path
+            capture_output=True, text=True,
+        )
     if res.returncode:
         raise SystemExit(f"{spec} ({pkg_root}):\n{res.stderr}")
     return json.loads(res.stdout)
@@ -142,6 +151,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rev", required=True, help="git revision to compare with (e.g. the merge base)")
     ap.add_argument("--sequences", nargs="+", default=None, help="names (default: all)")
     ap.add_argument("--quick", action="store_true", help="the small sequences only (no horse, cow)")
+    ap.add_argument("--store", choices=("fresh", "off"), default="fresh",
+                    help="the disk basis store of each side: an empty folder of its own (default; never "
+                         "the user's cache, which other trees fill) or off")
     ap.add_argument("--data", type=Path, default=DATA,
                     help="folder holding horse-gallop and cow (default: ../shared/data beside the repo)")
     args = ap.parse_args(argv)
@@ -160,7 +172,7 @@ def main(argv=None) -> int:
         if not spec.startswith("golden:") and not Path(spec).exists():
             print(f"{name}: {spec} not present, skipped")
             continue
-        old, new = encode_all(tmp, spec), encode_all(ROOT, spec)
+        old, new = encode_all(tmp, spec, args.store), encode_all(ROOT, spec, args.store)
         for tag in old:
             same_file, same_frames = old[tag][1] == new[tag][1], old[tag][2] == new[tag][2]
             bad += not (same_file and same_frames)
