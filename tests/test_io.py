@@ -443,7 +443,7 @@ def test_write_leaves_nothing_on_error(tmp_path, monkeypatch):
     monkeypatch.setattr(obj_module, "_frame_bytes", failing)
     with pytest.raises(OSError, match="disk full"):
         exchange.write_obj_sequence(tmp_path / "w", frames, f, ["1.obj", "2.obj", "3.obj", "4.obj"])
-    assert list((tmp_path / "w").iterdir()) == []
+    assert not (tmp_path / "w").exists()  # not a file, not even the folder it created
 
 
 def test_write_rejects_bad_arrays(tmp_path):

@@ -326,3 +326,47 @@ def test_writing_into_a_read_only_folder_names_the_users_file(shared_dir):
                        text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert r.stdout.strip() == str(ro / "x.mmc"), r.stderr
     assert list(ro.iterdir()) == []
+
+
+def test_a_failed_write_leaves_no_folder_it_created(tmp_path):
+    out = tmp_path / "new" / "deeper"
+    with pytest.raises(RuntimeError, match="half way"), atomic.AtomicFiles(out) as files:
+        files.write("0001.obj", "v 0 0 0\n")
+        files.write("sub/0002.obj", "v 0 0 0\n")
+        raise RuntimeError("half way")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(RuntimeError, match="cut"), atomic.atomic_open(tmp_path / "a" / "b.mmc") as fh:
+        fh.write(b"x")
+        raise RuntimeError("cut")
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "kept").mkdir()  # a folder that was there before stays
+    with pytest.raises(RuntimeError), atomic.AtomicFiles(tmp_path / "kept") as files:
+        files.write("x.obj", "v\n")
+        raise RuntimeError
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"]
+
+
+def test_names_of_ours_never_replace_a_file(tmp_path):
+    from meshlab_motion.exchange import outputs
+
+    shot = tmp_path / "meshlab-motion-0003-error.png"
+    assert outputs.free_name(shot) == shot
+    shot.write_bytes(b"earlier")
+    (tmp_path / "meshlab-motion-0003-error-2.png").write_bytes(b"earlier")
+    assert outputs.free_name(shot) == tmp_path / "meshlab-motion-0003-error-3.png"
+
+
+def test_the_windows_screenshot_refuses_an_existing_file(tmp_path):
+    from meshlab_motion.vis.gui.script import parse
+    from meshlab_motion.vis.gui.state import GuiState
+
+    st = GuiState()
+    shots = []
+    st.screenshot_hook = shots.append
+    old = tmp_path / "shot.png"
+    old.write_bytes(b"old")
+    with pytest.raises(ParameterError, match="shot.png: file exists; pass --overwrite"):
+        st.screenshot(old)
+    assert st.screenshot(old, overwrite=True) == f"saved screenshot {old}" and shots == [old]
+    (step,) = parse(f"screenshot {old} overwrite")
+    assert step.kwargs == {"overwrite": True}

@@ -123,8 +123,12 @@ def atomic_open(path):
     path = Path(path)
     if path.is_dir():
         raise ParameterError(f"{path}: is a folder, expected a file name")
-    _make_folder(path.parent)
-    fh, tmp = _temp_beside(path)
+    created = _make_folder(path.parent)
+    try:
+        fh, tmp = _temp_beside(path)
+    except BaseException:
+        _remove_folders(created)
+        raise
     try:
         with fh:
             try:
@@ -136,6 +140,7 @@ def atomic_open(path):
         _commit(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
+        _remove_folders(created)
         raise
 
 
@@ -147,22 +152,42 @@ def atomic_path(path):
     path = Path(path)
     if path.is_dir():
         raise ParameterError(f"{path}: is a folder, expected a file name")
-    _make_folder(path.parent)
-    fh, tmp = _temp_beside(path, path.suffix)
+    created = _make_folder(path.parent)
+    try:
+        fh, tmp = _temp_beside(path, path.suffix)
+    except BaseException:
+        _remove_folders(created)
+        raise
     fh.close()
     try:
         yield tmp
         _commit(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
+        _remove_folders(created)
         raise
 
 
-def _make_folder(folder: Path) -> None:
+def _make_folder(folder: Path) -> list[Path]:
+    """Create ``folder`` (and its parents); returns the folders created, deepest last (see
+    :func:`_remove_folders`)."""
+    created = []
+    q = folder
+    while not q.exists() and q.parent != q:
+        created.append(q)
+        q = q.parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise type(exc)(exc.errno, exc.strerror, str(folder)) from None
+    return created[::-1]
+
+
+def _remove_folders(created: list[Path]) -> None:
+    """A write that failed leaves no folder it created (those still empty, deepest first)."""
+    for q in reversed(created):
+        with contextlib.suppress(OSError):
+            q.rmdir()
 
 
 def atomic_write_bytes(path, payload: bytes) -> Path:
@@ -204,23 +229,25 @@ class AtomicFiles:
     ...     files.write("0001.mtl", other)
 
     Each ``write`` goes to a temporary file beside its final name; when the block ends without an
-    error, all are renamed to their final names; on an error, all temporary files are removed and no
-    final file is touched. ``written`` lists the final paths once committed.
+    error, all are renamed to their final names; on an error, all temporary files (and the folders the
+    set created) are removed and no final file is touched. ``written`` lists the final paths once
+    committed.
     """
 
     def __init__(self, folder):
         self.folder = Path(folder)
         self._pending: list[tuple[Path, Path]] = []
+        self._created: list[Path] = []  # folders this set made: removed again when it fails
         self.written: list[Path] = []
 
     def __enter__(self) -> AtomicFiles:
-        _make_folder(self.folder)
+        self._created += _make_folder(self.folder)
         return self
 
     def write(self, name, payload: bytes | str) -> Path:
         """Stage ``payload`` (bytes, or str written as UTF-8) for ``folder / name``."""
         final = self.folder / name
-        _make_folder(final.parent)
+        self._created += _make_folder(final.parent)
         fh, tmp = _temp_beside(final)
         self._pending.append((tmp, final))
         with fh:
@@ -242,4 +269,5 @@ class AtomicFiles:
         else:
             for tmp, _ in self._pending:
                 tmp.unlink(missing_ok=True)
+            _remove_folders(self._created)
         return False

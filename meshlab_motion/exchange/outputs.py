@@ -28,7 +28,7 @@ from pathlib import Path
 from ..errors import ParameterError
 from .paths import FRAME_SUFFIXES, resolve_frame_paths
 
-__all__ = ["check_outputs", "input_files", "side_path"]
+__all__ = ["check_outputs", "free_name", "input_files", "side_path"]
 
 _PATH = (str, os.PathLike)
 _MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+([^\r\n]+?)[ \t]*\r?$", re.MULTILINE)
@@ -43,6 +43,19 @@ def side_path(output, what: str, *, folder: bool | None = None) -> Path:
     if folder or (folder is None and (not out.suffix or out.is_dir())):
         return out / what
     return out.with_name(f"{out.name}.{what}")
+
+
+def free_name(path) -> Path:
+    """``path``, or the first of ``<stem>-2<suffix>``, ``<stem>-3<suffix>``, ... that does not exist: for
+    outputs named by the program, not the user (a screenshot key pressed twice), which never replace a
+    file."""
+    path = Path(path)
+    k = 2
+    out = path
+    while out.exists() or out.is_symlink():
+        out = path.with_name(f"{path.stem}-{k}{path.suffix}")
+        k += 1
+    return out
 
 
 def _mtl_libraries(obj: Path) -> list[Path]:

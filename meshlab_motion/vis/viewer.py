@@ -323,9 +323,12 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
                               label_x=lay.label_x[:len(labels)])
         import imageio.v2 as imageio
 
-        path = Path(screenshot_dir) / f"meshlab-motion-{player.frame + 1:04d}-{player.field}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        imageio.imwrite(path, shot)
+        from ..exchange.atomic import atomic_write_bytes
+        from ..exchange.outputs import free_name
+
+        # a name of ours: never an existing file (S pressed twice, an earlier session's)
+        path = free_name(Path(screenshot_dir) / f"meshlab-motion-{player.frame + 1:04d}-{player.field}.png")
+        atomic_write_bytes(path, imageio.imwrite("<bytes>", shot, format="png"))
         print(f"\nsaved {path}", file=out, flush=True)
         state["status"] = ""
 

@@ -39,7 +39,7 @@ ACTIONS = {
     "hottest": ("hottest", (), "hottest: locate the hottest vertex of the frame (marker)"),
     "choose": ("choose", ("number",), "choose N: show result #N of the list again"),
     "results": ("results_text", (), "results: print the list of results"),
-    "screenshot": ("screenshot", ("path",), "screenshot PATH: save the window (panel and 3-D view) as PNG"),
+    "screenshot": ("screenshot", ("path",), "screenshot PATH [overwrite]: the window as PNG"),
     "save-frames": ("save_frames", ("out",), "save-frames OUT [overwrite]: reconstructed frames"),
     "save-mmc": ("save_mmc", ("path",), "save-mmc PATH [overwrite]: the .mmc file"),
     "save-annotated": ("save_annotated", ("out",), "save-annotated OUT [overwrite]: the MeshLab export"),
@@ -51,6 +51,7 @@ TRY_HELP = "try ACTION ...: run ACTION; on an error print its line and go on (in
 
 #: ``NAME=VALUE`` options of the actions that take them.
 OPTIONS = {"load": ("frames", "max-vertices", "prim", "topology"), "save-frames": ("overwrite",),
+           "screenshot": ("overwrite",),
            "save-mmc": ("overwrite",), "save-annotated": ("overwrite",)}
 
 

@@ -615,9 +615,13 @@ class GuiState:
         return (f"wrote {len(res.fields)} fields x {self.anim.n_frames} frames to {out} "
                 f"(open {Path(out) / 'error.mlp'} in MeshLab)")
 
-    def screenshot(self, path) -> str:
+    def screenshot(self, path, overwrite: bool = False) -> str:
+        """Save the window as the PNG ``path`` (an existing file only with ``overwrite``, never an input)."""
+        from ... import exchange
+
         if self.screenshot_hook is None:
             raise ParameterError("screenshot needs the window (gui), not just its state")
+        exchange.check_outputs([path], inputs=self._input_paths() if self.source else (), overwrite=overwrite)
         self.screenshot_hook(Path(path))
         return f"saved screenshot {path}"
 

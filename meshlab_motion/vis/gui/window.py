@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import GuiError, MeshlabMotionError, ParameterError
+from ...exchange.atomic import atomic_write_bytes
+from ...exchange.outputs import free_name
 from ...fields import FIELD_NAMES
 from .state import CODECS, SHOWS, TEMPORAL, GuiState, ranges
 
@@ -391,8 +393,7 @@ class Window:
         path = Path(path)
         if path.suffix.lower() != ".png":
             raise ParameterError(f"{path}: screenshots are PNG files (name ending in .png)")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        imageio.imwrite(path, np.ascontiguousarray(img[..., :3]))
+        atomic_write_bytes(path, imageio.imwrite("<bytes>", np.ascontiguousarray(img[..., :3]), format="png"))
         self._shots += 1
 
     # ----------------------------------------------------------------------------------- the panel
@@ -712,7 +713,7 @@ class Window:
         _, self.f_shot = psim.InputText("##shot", self.f_shot)
         psim.SameLine()
         if psim.Button("Screenshot (S)"):
-            self._queue("screenshot", self.f_shot)
+            self._queue("screenshot", self.f_shot, overwrite=self.overwrite)
         _, self.overwrite = psim.Checkbox("overwrite", self.overwrite)
         cmd = st.command_line()
         psim.PushTextWrapPos(PANEL_WIDTH - 10)
@@ -761,7 +762,7 @@ class Window:
 
     def _next_shot_name(self) -> str:
         st = self.state
-        return f"meshlab-motion-gui-{st.frame + 1:04d}-{st.field}.png"
+        return str(free_name(f"meshlab-motion-gui-{st.frame + 1:04d}-{st.field}.png"))  # never replaces one
 
     # ------------------------------------------------------------------------------- file dialog
     @staticmethod
