@@ -168,25 +168,6 @@ class Header:
 _HEADER = struct.Struct("<IIIIIHBBBBdHHI")
 
 
-def pack_header(h: Header) -> bytes:
-    return _HEADER.pack(
-        h.n_frames,
-        h.n_vertices,
-        h.n_original,
-        h.n_faces,
-        h.n_original_faces,
-        h.n_clusters,
-        h.n_planes,
-        h.temporal,
-        h.basis,
-        h.coder,
-        h.step,
-        int(round(h.rounding * 65536)) & 0xFFFF,
-        int(round(h.bias * 65536)) & 0xFFFF,
-        h.max_segment,
-    )
-
-
 def unpack_header(buf: bytes) -> Header:
     """Parse and sanity-check the HEADER section (before anything is allocated from it)."""
     if len(buf) != _HEADER.size:
@@ -364,11 +345,6 @@ def read_container(data, *, allow_truncated_last: bool = True) -> dict[int, Sect
     return out
 
 
-def file_version(data) -> int:
-    """Format version of a file (magic and version checked)."""
-    return read_prefix(data if isinstance(data, ByteSource) else ByteSource(data))[0]
-
-
 # ---------------------------------------------------------------------------------------------------
 # version 2: sequence header, fragment records, fragment table, trailer
 # ---------------------------------------------------------------------------------------------------
@@ -486,6 +462,12 @@ class FragmentHead:
 
 _FRAG_HEAD = struct.Struct("<4sIIIdHHBBBBHHIII")
 FRAGMENT_HEAD_SIZE = _FRAG_HEAD.size
+
+
+def header_fraction(x: float) -> float:
+    """``x`` as a fragment head (or the SHAPES section) stores it, a multiple of 2**-16 (the quantizer's
+    rounding and bias): the value encoder and decoder both use."""
+    return round(float(x) * 65536) / 65536
 
 
 def _head_fields(h: FragmentHead) -> tuple:
