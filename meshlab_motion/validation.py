@@ -9,16 +9,18 @@ text starts with that name and says what was expected and what arrived::
 The error's ``option`` is that name, so a front end can say it the way its user typed it
 (``err.renamed("--target-kg")``). Values checked here: numbers (positive, in a range, integers),
 flags, choices, at most one of several, worker counts and schedulers, fragment plans, frame
-selections and frame counts. A value is refused, never clipped or dropped: a check that cannot parse
-its value fails.
+selections and frame counts; and a command's output paths against its inputs (:func:`check_outputs`).
+A value is refused, never clipped or dropped: a check that cannot parse its value fails.
 
-This module imports only the errors and numpy, so every layer may use it.
+This module imports only the errors, numpy and the standard library, so every layer may use it.
 """
 
 from __future__ import annotations
 
 import numbers
+import os
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -173,3 +175,106 @@ def require_frames(anim, n: int, why: str) -> None:
         raise SequenceError(
             f"the sequence{first} needs at least {n} frames {why}, got {got}".replace("  ", " ")
         )
+
+
+# ------------------------------------------------------------------------------------------ outputs
+def _inode(p: Path):
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def _writable_folder(p: Path) -> Path | None:
+    """The nearest existing folder at or above ``p`` when it cannot be written, else None."""
+    q = p
+    while not q.exists():
+        if q.parent == q:
+            return None
+        q = q.parent
+    if q.is_dir() and not os.access(q, os.W_OK | os.X_OK):
+        return q
+    return None
+
+
+def check_outputs(files=(), folders=(), *, inputs=(), overwrite: bool = False) -> list[Path]:
+    """Refuse, before any work, outputs that would replace an input or an existing file.
+
+    An output that is an input, an input's folder or a folder holding an input is refused **even with
+    ``overwrite``**; so is an output named twice (``--report`` equal to ``-o``), a file output that is
+    a folder (a folder output that is a file), an existing file or non-empty folder without
+    ``overwrite``, and an output whose folder cannot be written (read-only, not ours) -- so a command
+    that would fail on its last file fails before writing its first. Paths are compared resolved
+    (symlinks followed, ``..`` removed) and, for files that exist, by device and inode (hard links).
+
+    Parameters
+    ----------
+    files : sequence of path or None
+        Files the command writes (``None`` entries are skipped: an option not given).
+    folders : sequence of path or None
+        Folders the command writes files into (created if missing); refused when not empty unless
+        ``overwrite``.
+    inputs : sequence of path
+        What the command reads, as ``exchange.input_files`` lists it (a folder given here protects itself
+        and every file in it).
+    overwrite : bool
+        Replace existing outputs (never an input).
+
+    Returns
+    -------
+    list of Path, the resolved outputs: ``files`` then ``folders`` (``None`` entries left out).
+
+    Raises
+    ------
+    ParameterError
+        One line naming the output as given (and the input it would replace).
+    """
+    folders_in = [Path(q).expanduser().resolve() for q in inputs if Path(q).is_dir()]
+    protected = [c.resolve() for d in folders_in for c in d.iterdir() if c.is_file()]  # a folder: all in it
+    protected += [Path(q).expanduser().resolve() for q in inputs if not Path(q).is_dir()]
+    by_path = {p: p for p in protected}
+    by_inode = {k: p for p in protected if (k := _inode(p)) is not None}
+    input_folders = {p.parent for p in protected} | set(folders_in)
+    named: dict[Path, str] = {}
+    done: list[Path] = []
+
+    def common(given, out: Path) -> None:
+        if out in named:
+            also = "" if named[out] == str(given) else f" (also as {named[out]})"
+            raise ParameterError(f"{given}: named twice as an output{also}; give each output its own name")
+        named[out] = str(given)
+        ro = _writable_folder(out.parent if not out.is_dir() else out)
+        if ro is not None:
+            raise ParameterError(f"{given}: cannot write into {ro} (permission denied or read-only)")
+
+    for given in files:
+        if given is None:
+            continue
+        out = Path(given).expanduser().resolve()
+        hit = by_path.get(out) or by_inode.get(_inode(out))
+        if hit is not None:
+            also = "" if hit == out and Path(given).expanduser().absolute() == out else f" ({hit})"
+            raise ParameterError(f"{given}: output is an input file{also}; choose another file name")
+        if out.is_dir():
+            raise ParameterError(f"{given}: is a folder, expected a file name")
+        common(given, out)
+        if out.exists() and not overwrite:
+            raise ParameterError(f"{given}: file exists; pass --overwrite to replace it")
+        done.append(out)
+    for given in folders:
+        if given is None:
+            continue
+        out = Path(given).expanduser().resolve()
+        if out.exists() and not out.is_dir():
+            raise ParameterError(f"{given}: output exists and is not a folder")
+        if out in input_folders or out in by_path:
+            raise ParameterError(f"{given}: output folder is the input folder; choose another one")
+        inside = next((p for p in protected if out in p.parents), None)
+        if inside is not None:
+            raise ParameterError(f"{given}: output folder holds the input {inside}; choose another one")
+        common(given, out)
+        if out.is_dir() and any(out.iterdir()) and not overwrite:
+            raise ParameterError(f"{given}: output folder is not empty (use --overwrite to replace files)")
+        done.append(out)
+    return done

@@ -1,22 +1,15 @@
 """What a command may write: every output checked against every input, and against the others.
 
-:func:`check_outputs` is the one check every command, ``filters/`` script, the window and every writer
-calls, with *all* the paths it is going to write (the main output, ``--report``, side plots, a folder of
-frames) and *all* the files it reads (:func:`input_files`: frames, their ``.mtl`` libraries, the
-``--topology`` mesh, a reconstruction, an ``.mmc``). It runs before any work, compares resolved paths
-(symlinks followed, ``..`` removed) and, for files that exist, device and inode (hard links), and refuses
-with one line naming the user's path:
-
-* an output that is an input, an input's folder, or a folder holding an input -- **even with
-  ``overwrite``**: no flag lets a command replace what it reads;
-* an output named twice (``--report`` equal to ``-o``, a plot equal to the report);
-* an existing file, or a non-empty output folder, without ``overwrite``;
-* a file output that is a folder, a folder output that is a file;
-* an output whose folder cannot be written (read-only, or not ours), so that a command that would fail
-  on its last file fails before writing its first.
+:func:`check_outputs` (``validation.check_outputs``, re-exported here) is the one check every command,
+``filters/`` script, the window and every writer calls, with *all* the paths it is going to write (the
+main output, ``--report``, side plots, a folder of frames) against *all* the files it reads, as
+:func:`input_files` lists them: frames, their ``.mtl`` libraries, the ``--topology`` mesh, a
+reconstruction, an ``.mmc``. It runs before any work, and refuses an output that is an input even with
+``overwrite`` (see its docstring).
 
 Side outputs are named after their own main output (:func:`side_path`), so two commands writing beside
-the same name never write the same side file.
+the same name never write the same side file; names the program chooses itself (a screenshot key) never
+replace a file (:func:`free_name`).
 """
 
 from __future__ import annotations
@@ -25,7 +18,7 @@ import os
 import re
 from pathlib import Path
 
-from ..errors import ParameterError
+from ..validation import check_outputs
 from .paths import FRAME_SUFFIXES, resolve_frame_paths
 
 __all__ = ["check_outputs", "free_name", "input_files", "side_path"]
@@ -101,97 +94,3 @@ def input_files(*sources, topology=None) -> list[Path]:
             out += _mtl_libraries(obj)
     seen: set[Path] = set()
     return [p for p in out if not (p in seen or seen.add(p))]
-
-
-def _inode(p: Path):
-    try:
-        st = p.stat()
-    except OSError:
-        return None
-    return st.st_dev, st.st_ino
-
-
-def _writable_folder(p: Path) -> Path | None:
-    """The nearest existing folder at or above ``p`` when it cannot be written, else None."""
-    q = p
-    while not q.exists():
-        if q.parent == q:
-            return None
-        q = q.parent
-    if q.is_dir() and not os.access(q, os.W_OK | os.X_OK):
-        return q
-    return None
-
-
-def check_outputs(files=(), folders=(), *, inputs=(), overwrite: bool = False) -> list[Path]:
-    """Refuse, before any work, outputs that would replace an input or an existing file (module docstring).
-
-    Parameters
-    ----------
-    files : sequence of path or None
-        Files the command writes (``None`` entries are skipped: an option not given).
-    folders : sequence of path or None
-        Folders the command writes files into (created if missing); refused when not empty unless
-        ``overwrite``.
-    inputs : sequence of path
-        What the command reads, as :func:`input_files` lists it (folders are expanded the same way).
-    overwrite : bool
-        Replace existing outputs (never an input).
-
-    Returns
-    -------
-    list of Path, the resolved outputs: ``files`` then ``folders`` (``None`` entries left out).
-
-    Raises
-    ------
-    ParameterError
-        One line naming the output as given (and the input it would replace).
-    """
-    protected = input_files(*[q for q in inputs if Path(q).is_dir()])
-    protected += [Path(q).expanduser().resolve() for q in inputs if not Path(q).is_dir()]
-    by_path = {p: p for p in protected}
-    by_inode = {k: p for p in protected if (k := _inode(p)) is not None}
-    input_folders = {p.parent for p in protected} | {Path(q).expanduser().resolve() for q in inputs
-                                                    if Path(q).is_dir()}
-    named: dict[Path, str] = {}
-    done: list[Path] = []
-
-    def common(given, out: Path) -> None:
-        if out in named:
-            also = "" if named[out] == str(given) else f" (also as {named[out]})"
-            raise ParameterError(f"{given}: named twice as an output{also}; give each output its own name")
-        named[out] = str(given)
-        ro = _writable_folder(out.parent if not out.is_dir() else out)
-        if ro is not None:
-            raise ParameterError(f"{given}: cannot write into {ro} (permission denied or read-only)")
-
-    for given in files:
-        if given is None:
-            continue
-        out = Path(given).expanduser().resolve()
-        hit = by_path.get(out) or by_inode.get(_inode(out))
-        if hit is not None:
-            also = "" if hit == out and Path(given).expanduser().absolute() == out else f" ({hit})"
-            raise ParameterError(f"{given}: output is an input file{also}; choose another file name")
-        if out.is_dir():
-            raise ParameterError(f"{given}: is a folder, expected a file name")
-        common(given, out)
-        if out.exists() and not overwrite:
-            raise ParameterError(f"{given}: file exists; pass --overwrite to replace it")
-        done.append(out)
-    for given in folders:
-        if given is None:
-            continue
-        out = Path(given).expanduser().resolve()
-        if out.exists() and not out.is_dir():
-            raise ParameterError(f"{given}: output exists and is not a folder")
-        if out in input_folders or out in by_path:
-            raise ParameterError(f"{given}: output folder is the input folder; choose another one")
-        inside = next((p for p in protected if out in p.parents), None)
-        if inside is not None:
-            raise ParameterError(f"{given}: output folder holds the input {inside}; choose another one")
-        common(given, out)
-        if out.is_dir() and any(out.iterdir()) and not overwrite:
-            raise ParameterError(f"{given}: output folder is not empty (use --overwrite to replace files)")
-        done.append(out)
-    return done
