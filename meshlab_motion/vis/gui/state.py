@@ -77,7 +77,7 @@ class Settings:
 
     def options(self):
         """The file's ``codec.EncodeOptions`` (built and checked here; ``None`` when ``codec`` is off)."""
-        from ..codec.options import EncodeOptions
+        from ...codec.options import EncodeOptions
 
         if self.codec not in CODECS:
             raise ParameterError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
