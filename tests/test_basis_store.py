@@ -146,7 +146,7 @@ def test_bases_read_from_the_store_are_the_bases_a_rebuild_gives(tmp_path, monke
         raise AssertionError("decomposed although the store holds the basis")
 
     monkeypatch.setattr(gft, "_eigenbasis", no_eigh)
-    again = gft.segment_bases(F, labels, store=BasisStore(tmp_path))
+    again = gft.segment_bases(F, labels, store=BasisStore(tmp_path))  # no cache: nothing kept in memory
     for a, b in zip(built, again, strict=True):
         assert a.U.tobytes() == b.U.tobytes() and a.eigenvalues.tobytes() == b.eigenvalues.tobytes()
         assert np.array_equal(a.vertices, b.vertices) and not b.U.flags.writeable
