@@ -31,6 +31,15 @@ def _is_animation_file(p: Path) -> bool:
     return p.is_file() and exchange.load.sequence_format(p) is not None
 
 
+def _read_by(source) -> list:
+    """What compressing ``source`` reads (``exchange.input_files``); a sequence that cannot be listed
+    (a folder of no frames) is protected whole -- its own job reports it as a failed row."""
+    try:
+        return exchange.input_files(source)
+    except MeshlabMotionError:
+        return [Path(source)]
+
+
 def find_sequences(inputs) -> list[tuple[str, str]]:
     """``[(name, source), ...]`` for the INPUTs (sequence folders, animation files, libraries).
 
@@ -152,7 +161,7 @@ def batch(
     out = Path(outdir).expanduser().resolve()
     targets = [out / f"{name}.mmc" for name, _ in seqs]
     # every file written (the .mmc files, the summary) against every file read, before any work
-    read = [p for _, src in seqs for p in exchange.input_files(src)]
+    read = [p for _, src in seqs for p in _read_by(src)]
     exchange.check_outputs(folders=[outdir], inputs=read, overwrite=True)  # may hold earlier results
     exchange.check_outputs([*targets, out / "summary.json"], inputs=read, overwrite=overwrite)
     out.mkdir(parents=True, exist_ok=True)

@@ -370,3 +370,16 @@ def test_the_windows_screenshot_refuses_an_existing_file(tmp_path):
     assert st.screenshot(old, overwrite=True) == f"saved screenshot {old}" and shots == [old]
     (step,) = parse(f"screenshot {old} overwrite")
     assert step.kwargs == {"overwrite": True}
+
+
+def test_batch_still_reports_a_bad_sequence_of_a_library_as_a_row(tmp_path, frames, capsys):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    shutil.copytree(frames, lib / "good")
+    (lib / "empty").mkdir()  # no frames: its row fails, the others are compressed
+    (lib / "empty" / "notes.txt").write_text("x")
+    assert main(["batch", str(lib), "-o", str(tmp_path / "out")]) in (0, 1)
+    err = capsys.readouterr()
+    assert (tmp_path / "out" / "good.mmc").is_file() and "FAILED" in err.out
+    code = main(["batch", str(lib), "-o", str(lib / "empty")])  # still never into a sequence's folder
+    assert "output folder is the input folder" in error_line(capsys, code)
