@@ -16,7 +16,7 @@ from meshlab_motion.cli import main
 from meshlab_motion.codec import EncodeOptions, RateTarget
 from meshlab_motion.codec.options import options_from_flags
 from meshlab_motion.errors import ParameterError
-from meshlab_motion.gui.state import Settings
+from meshlab_motion.vis.gui.state import Settings
 from meshlab_motion.method import Params
 from meshlab_motion.sequence import FrameSource
 
