@@ -184,3 +184,17 @@ def test_frames_on_disk_find_the_same_normal_rules():
     anim, _ = load(source("panel", "obj"))
     np.testing.assert_array_equal(src.surface.normal_rule, anim.surface.normal_rule)
     np.testing.assert_array_equal(src.surface.normal_frames, anim.surface.normal_frames)
+
+
+def test_texture_files_not_beside_the_output_are_named(tmp_path):
+    anim, _ = load(source("rig", "usdc"))
+    named = r"x\.usdc: texture files .* not copied\): \./textures/metal\.png"
+    with pytest.warns(DroppedDataWarning, match=named):
+        exchange.write_sequence(tmp_path / "x.usdc", anim)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "textures").mkdir()
+    png = (DATA / "rig" / "textures" / "metal.png").read_bytes()
+    (tmp_path / "b" / "textures" / "metal.png").write_bytes(png)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DroppedDataWarning)
+        exchange.write_sequence(tmp_path / "b" / "x.usdc", anim)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError, WriteNotice
+from ..errors import DroppedDataWarning, ParameterError, WriteNotice
 from ..sequence import Animation, Surface, restore_input_order
 from .load import SEQUENCE_FORMATS
 
@@ -99,7 +99,7 @@ def write_sequence(
         warnings.warn(f"{Path(output).name}: the Z-up USD coordinates are turned to Y up for {fmt} "
                       "((x, y, z) -> (x, z, -y), as Blender's exporters do)", WriteNotice, stacklevel=2)
     module = importlib.import_module(f"{__package__}.{fmt}")
-    return module.write_sequence(
+    written = module.write_sequence(
         output,
         frames,
         surface,
@@ -109,6 +109,24 @@ def write_sequence(
         inputs=inputs,
         precision=precision,
     )
+    _warn_missing_textures(surface, Path(output) if fmt == "obj" else Path(output).parent, Path(output).name)
+    return written
+
+
+def _warn_missing_textures(surface: Surface, folder: Path, what: str) -> None:
+    """One warning naming the texture files the written materials reference (relative to ``folder``,
+    where the output's readers look) that are not there: images are referenced, never copied."""
+    if not surface.materials:
+        return
+    from .materials import parse_mtl
+
+    refs = [m["base_color_texture"] for m in parse_mtl(surface.materials.values()).values()
+            if m.get("base_color_texture")]
+    missing = [r for r in dict.fromkeys(refs)
+               if "://" not in r and not (Path(r) if Path(r).is_absolute() else folder / r).exists()]
+    if missing:
+        warnings.warn(f"{what}: texture files referenced but not beside the output (images are not "
+                      f"copied): {', '.join(missing)}", DroppedDataWarning, stacklevel=3)
 
 
 def y_up(frames: np.ndarray, surface: Surface) -> tuple[np.ndarray, Surface]:
