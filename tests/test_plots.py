@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from meshlab_motion import ParameterError
-from meshlab_motion.plots import cluster_spans, per_frame_kg_plot, rd_curve_plot
+from meshlab_motion.vis.plots import cluster_spans, per_frame_kg_plot, rd_curve_plot
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,11 +62,11 @@ def test_compress_report_writes_the_per_frame_plot(tmp_path):
                         "--report", str(report)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert report.exists()
-    assert png_size(tmp_path / "r.per_frame_kg.png") == (800, 320)
+    assert png_size(tmp_path / "r.json.per_frame_kg.png") == (800, 320)
 
 
 def test_pareto_front_and_curves_from_points(tmp_path):
-    from meshlab_motion.plots import curves_from_points, pareto_front
+    from meshlab_motion.vis.plots import curves_from_points, pareto_front
 
     r, d = pareto_front(np.array([3.0, 1.0, 2.0, 2.5, 4.0]), np.array([0.5, 2.0, 1.0, 1.5, 0.5]))
     assert r.tolist() == [1.0, 2.0, 3.0] and d.tolist() == [2.0, 1.0, 0.5]

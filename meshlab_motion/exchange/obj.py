@@ -37,7 +37,7 @@ from ..sequence import Surface, frame_normals, triangle_surface, validate_arrays
 from .atomic import AtomicFiles, atomic_write_bytes
 from .frame import FrameMesh
 from .onefile import srgb_colors
-from .paths import check_output_dir
+from .outputs import check_outputs
 from .paths import where as _where
 
 __all__ = ["obj_file_names", "read_obj_frame", "write_obj", "write_obj_sequence", "write_sequence"]
@@ -865,7 +865,7 @@ def write_sequence(
     if surface.colors is not None and surface.colors.shape[0] != n:
         raise ParameterError(f"{surface.colors.shape[0]} vertex colours for {n} vertices")
     finals = obj_file_names(names)
-    out = check_output_dir(output, inputs=inputs, overwrite=overwrite)
+    (out,) = check_outputs(folders=[output], inputs=inputs or (), overwrite=overwrite)
     vary = bool(surface.extras.get("normals_vary"))
     recompute = surface.normals is not None and (
         moved or vary or surface.normal_rule is not None or surface.normal_frames is not None

@@ -19,7 +19,7 @@ from ..errors import DroppedDataWarning, ParameterError, WriteNotice
 from ..sequence import Animation, Surface, restore_input_order
 from .load import SEQUENCE_FORMATS
 
-__all__ = ["output_format", "write_sequence"]
+__all__ = ["output_format", "sequence_outputs", "write_sequence"]
 
 #: formats whose coordinates are Y up by convention (glTF by its specification; OBJ, Alembic and point
 #: caches as Blender, Maya and Houdini read them), unlike a Z-up USD stage
@@ -43,6 +43,16 @@ def output_format(output) -> str:
             f"{', '.join(sorted(SEQUENCE_FORMATS))}, not to a single {suffix} file"
         )
     return "obj"
+
+
+def sequence_outputs(*outputs) -> tuple[list, list]:
+    """``(files, folders)``: each sequence output as ``outputs.check_outputs`` takes it (a folder of OBJ
+    frames, or one file of a one-file format, by :func:`output_format`); ``None`` entries left out."""
+    files, folders = [], []
+    for out in outputs:
+        if out is not None:
+            (folders if output_format(out) == "obj" else files).append(out)
+    return files, folders
 
 
 def write_sequence(
@@ -72,7 +82,7 @@ def write_sequence(
         (``clean``).
     overwrite, inputs
         Refuse an output that is an input, or that exists, unless ``overwrite`` (see
-        ``paths.check_output_dir``).
+        ``outputs.check_outputs``).
     precision : int, optional
         Significant digits of coordinates in text formats (``None``: exact).
 

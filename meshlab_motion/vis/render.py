@@ -8,7 +8,7 @@ the model travels more than its own size; the view direction is ``side``, ``fron
 ``x,y,z`` (:func:`view_axes`). Text (frame, field, scale, KG error) and a colour legend are drawn
 onto the captured images with PIL.
 
-Drawing happens in a child process (:mod:`meshlab_motion.render_worker`, open3d's legacy Visualizer)
+Drawing happens in a child process (:mod:`meshlab_motion.vis.render_worker`, open3d's legacy Visualizer)
 under an Xvfb server this module starts when ``DISPLAY`` is unset. A progress-based watchdog kills a
 worker that produces no frame for ``frame_timeout`` seconds, retries once from the first missing
 frame, and then raises :class:`RenderError`: rendering never hangs. This module itself imports neither
@@ -32,17 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshlabMotionError, ParameterError
-from .fields import FieldScale
+from ..errors import ParameterError, RenderError
+from ..fields import FieldScale
 
 # Fault injection (tests of the watchdog): the worker reads FAULT_ENV ("stall:K" or "crash:K"); a value
 # in FAULT_ONCE_ENV is passed to the first attempt only.
 FAULT_ENV = "MESHLAB_MOTION_RENDER_FAULT"
 FAULT_ONCE_ENV = "MESHLAB_MOTION_RENDER_FAULT_ONCE"
-
-
-class RenderError(MeshlabMotionError):
-    """Headless rendering failed (no X server, worker crashed or stalled twice)."""
 
 
 # ----------------------------------------------------------------------------------------------- camera
@@ -519,7 +515,7 @@ def _run_worker(job, out_path, depth_path, start, n_frames, use_xvfb, camera, st
         if once and first_attempt:  # fault injection for tests: only the first attempt misbehaves
             env[FAULT_ENV] = once
         proc = subprocess.Popen(
-            [sys.executable, "-m", "meshlab_motion.render_worker", str(job), str(out_path),
+            [sys.executable, "-m", "meshlab_motion.vis.render_worker", str(job), str(out_path),
              "--start", str(start)] + (["--depth", str(depth_path)] if depth_path is not None else []),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
         )
@@ -785,34 +781,40 @@ def render_field(
 def write_images(images: np.ndarray, out, *, fps: float = 12.0, names=None) -> Path:
     """Write rendered frames ``(F, H, W, 3) uint8`` as a GIF, an MP4, or PNGs in a folder.
 
-    ``out`` ending in ``.gif`` or ``.mp4`` gives one file; anything else is a folder (created) with one
-    ``<frame stem>.png`` per frame (``names`` give the stems; default ``0001.png`` ...).
+    ``out`` ending in ``.gif`` or ``.mp4`` gives one file, ``.png`` the first image; anything else is a
+    folder (created) with one ``<frame stem>.png`` per frame (``names`` give the stems; default
+    ``0001.png`` ...). Written atomically (``exchange.atomic``): a failure leaves no part of a file.
     """
     import imageio.v2 as imageio
+
+    from ..exchange.atomic import AtomicFiles, atomic_path, atomic_write_bytes
 
     out = Path(out)
     if fps <= 0:
         raise ParameterError(f"fps must be positive, got {fps}")
     suffix = out.suffix.lower()
     if suffix == ".gif":
-        out.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimsave(out, list(images), duration=1000.0 / fps, loop=0)
+        atomic_write_bytes(out, imageio.mimwrite("<bytes>", list(images), format="GIF",
+                                                 duration=1000.0 / fps, loop=0))
+    elif suffix == ".png":
+        atomic_write_bytes(out, imageio.imwrite("<bytes>", images[0], format="png"))
     elif suffix == ".mp4":
-        out.parent.mkdir(parents=True, exist_ok=True)
         F, H, W, _ = images.shape
         pad = np.full((F, -(-H // 16) * 16, -(-W // 16) * 16, 3), 255, dtype=np.uint8)
         pad[:, :H, :W] = images
-        with imageio.get_writer(out, fps=fps, codec="libx264", quality=8, macro_block_size=16,
-                                ffmpeg_log_level="error") as w:
+        with atomic_path(out) as tmp, imageio.get_writer(
+            tmp, format="FFMPEG", fps=fps, codec="libx264", quality=8, macro_block_size=16,
+            ffmpeg_log_level="error",
+        ) as w:
             for frame in pad:
                 w.append_data(frame)
     elif suffix:
-        raise ParameterError(f"output {out} must end in .gif or .mp4, or be a folder (no suffix)")
+        raise ParameterError(f"output {out} must end in .gif, .mp4 or .png, or be a folder (no suffix)")
     else:
-        out.mkdir(parents=True, exist_ok=True)
         if names is None:
             names = [f"{i + 1:04d}" for i in range(len(images))]
         stems = [Path(n).stem for n in names]
-        for stem, frame in zip(stems, images, strict=True):
-            imageio.imwrite(out / f"{stem}.png", frame)
+        with AtomicFiles(out) as files:
+            for stem, frame in zip(stems, images, strict=True):
+                files.write(f"{stem}.png", imageio.imwrite("<bytes>", frame, format="png"))
     return out
