@@ -37,6 +37,12 @@ SUBSAMPLE_VERTICES = 1024
 SAMPLE_FRAMES = 64
 #: Frames read at a time by the scan.
 SCAN_CHUNK = 64
+#: Frames sampled for the shared shapes: every frame up to this many (evenly spaced beyond), and at most
+#: ``SHAPES_SAMPLE_BYTES`` of float64 positions (at least ``SAMPLE_FRAMES`` frames). 64 samples found
+#: the principal shapes of periodic motion only: on the tuning sequences whose motion changes (generated
+#: "mixed" clips, cow) the shapes of 64 samples left so much to every fragment that they did not pay.
+SHAPES_SAMPLE_FRAMES = 512
+SHAPES_SAMPLE_BYTES = 256 << 20
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -196,11 +202,34 @@ def scan(source: FrameSource, *, trajectories: bool = True, samples: bool = Fals
     return Scan(lo, hi, sub, traj, si, smp, time.perf_counter() - t)
 
 
+def shape_sample_count(n_frames: int, n_vertices: int) -> int:
+    """Frames sampled for the shared shapes: ``min(F, SHAPES_SAMPLE_FRAMES)``, fewer when their
+    positions would take more than ``SHAPES_SAMPLE_BYTES`` (never fewer than ``SAMPLE_FRAMES``)."""
+    cap = SHAPES_SAMPLE_BYTES // max(24 * int(n_vertices), 1)
+    return int(min(n_frames, max(SAMPLE_FRAMES, min(SHAPES_SAMPLE_FRAMES, cap))))
+
+
+def read_frames_at(source: FrameSource, index: np.ndarray) -> np.ndarray:
+    """Frames ``index`` (sorted, unique) as ``(m, N, 3)``: read one by one when they are sparse (at
+    most a quarter of the frames), else ``SCAN_CHUNK`` frames at a time."""
+    index = np.asarray(index, dtype=np.int64)
+    F = source.n_frames
+    if index.size * 4 <= F:
+        return np.stack([source.frames(int(i), int(i) + 1)[0] for i in index])
+    out = np.empty((index.size, source.n_vertices, 3))
+    for a in range(0, F, SCAN_CHUNK):
+        b = min(F, a + SCAN_CHUNK)
+        k = np.flatnonzero((index >= a) & (index < b))
+        if k.size:
+            out[k] = source.frames(a, b)[index[k] - a]
+    return out
+
+
 def sample(source: FrameSource) -> Scan:
     """Only the sampled frames, read one by one (no pass over the sequence); the box is theirs."""
     t = time.perf_counter()
     si = sample_frames(source.n_frames)
-    smp = np.stack([source.frames(int(i), int(i) + 1)[0] for i in si])
+    smp = read_frames_at(source, si)
     flat = smp.reshape(-1, 3)
     sub = vertex_subsample(source.n_vertices)
     return Scan(flat.min(axis=0), flat.max(axis=0), sub, None, si, smp, time.perf_counter() - t)

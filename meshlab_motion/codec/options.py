@@ -47,8 +47,8 @@ BOUNDARIES = ("motion", "fixed")
 #: before coding.
 DEFAULT_BOUNDARIES = "fixed"
 #: Most shared shapes (0: none); whether they are used and their precision is chosen by measured size
-#: on the first fragment. Measured in benchmarks/fragments.py: see docs/codec.md.
-DEFAULT_SHAPES = 32
+#: on a pilot fragment (shapes.choose_shapes). 128 (was 32) measured on the tuning sequences: docs/codec.md.
+DEFAULT_SHAPES = 128
 MAX_SHAPES = 256
 #: ``target_kg`` over the whole file with a common step ("global", two passes) or per fragment.
 RATE_SCOPES = ("global", "fragment")

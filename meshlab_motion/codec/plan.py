@@ -127,7 +127,7 @@ def plan_file(
     ctx = fragment_context(source, ca.segment_labels, options, rate, EncodeMemo(cache or CodecCache()))
     log: dict = {}
     if options.shapes > 0 and len(ca.segment_labels) == 1 and len(frags) > 1:
-        sections, header, ctx = add_shapes(source, scanned, options.shapes, sections, header, ctx, frags, log)
+        sections, header, ctx = add_shapes(source, options.shapes, sections, header, ctx, frags, log)
     seconds["side_info"] = time.perf_counter() - t
     jobs = [Job(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
     return Plan(ca, sections, header, ctx, jobs, seconds, log)
@@ -137,7 +137,7 @@ def scan_for(source: fr.FrameSource, params, options: EncodeOptions, analysis, p
     """The one pass over the frames the plan needs (see the module docstring), or None."""
     F, L = source.n_frames, options.fragment_frames
     need_motion = (analysis is None and params.clusters > 1) or (options.boundaries == "motion" and F > L)
-    need_samples = (options.shapes > 0 and F > L) or (analysis is None and params.segments > 1)
+    need_samples = analysis is None and params.segments > 1  # the shapes read their own (add_shapes)
     if need_motion or options.rate.kind == "quality":  # the motion, or the box of every frame
         return fr.scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
     if need_samples:  # equal-length fragments: the samples alone, no pass over the frames
@@ -231,16 +231,20 @@ def fragment_context(
     )
 
 
-def add_shapes(source, scanned: fr.Scan, r: int, sections: list, header, ctx: FragmentContext, frags, log):
+def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, frags, log):
     """``(sections, header, context)`` with at most ``r`` shared shapes, if the measured choice keeps
-    them (``shapes.choose_shapes``, the first fragment as the pilot); unchanged otherwise."""
-    Z, Cs = sample_shapes(scanned.samples, ctx.memory().state(ctx).bases_of(0), r)
-    Xs = scanned.samples
-    den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
-    a, b, g = frags[0]
-    removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
-    pilot = (Job(0, a, b, g), source.frames(a, b), removed)
+    them (``shapes.choose_shapes``, the middle fragment as the pilot: the first is often a rest pose,
+    cheaper than the others); unchanged otherwise. The shapes are those of
+    ``fragments.shape_sample_count`` evenly spaced frames."""
     F = source.n_frames
+    Xs = fr.read_frames_at(source, fr.sample_frames(F, fr.shape_sample_count(F, source.n_vertices)))
+    Z, Cs = sample_shapes(Xs, ctx.memory().state(ctx).bases_of(0), r)
+    den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
+    del Xs
+    k = len(frags) // 2
+    a, b, g = frags[k]
+    removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
+    pilot = (Job(k, a, b, g), source.frames(a, b), removed)
     chosen = choose_shapes(ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
     if chosen is None:
         return sections, header, ctx

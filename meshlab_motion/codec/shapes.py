@@ -34,8 +34,11 @@ from .transform import forward_spatial, layout_of
 #: fraction of it) are tried: when the target is met only just, many fragments code a plane of residual,
 #: which costs more than finer shapes (measured on the tuning sequences).
 SHAPES_KG_MARGIN = 0.95
-#: Shapes steps tried are ``pilot step * 2**-k``, ``k`` in this range, found to 8 / 2**10.
+#: Shapes steps tried are ``pilot step * 2**-k``, ``k`` in this range; the coarsest found to 8 / 2**10.
 SHAPES_K_RANGE = (0.0, 8.0)
+#: Besides, the steps of equal slope: ``pilot step * 2**-(log2(F) / 2 + d)``, ``d`` in these offsets
+#: (see :func:`choose_shapes`), where the shapes alone cannot reach the target (high-rank motion).
+SHAPES_SLOPE_OFFSETS = (0.0, 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,12 +56,16 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     the largest entry of every shape positive; and the samples' GFT coefficients ``(m, N, 3)``."""
     C = forward_spatial(samples, bases)
     m = C.shape[0]
+    M = C.reshape(m, -1)
+    # sigma_j v_j = u_j^T M with u_j the eigenvectors of the (m, m) Gram matrix: m^2 D work, not an
+    # SVD's (the shapes are quantized and sent: the encoder may compute them any deterministic way)
     with threadpool_limits(1):
-        _, s, Wt = np.linalg.svd(C.reshape(m, -1), full_matrices=False)
-    r = min(int(r), s.size)
-    j = np.argmax(np.abs(Wt[:r]), axis=1)
-    sign = np.where(Wt[np.arange(r), j] < 0, -1.0, 1.0)
-    return ((sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]).reshape(r, *C.shape[1:]), C
+        w, U = np.linalg.eigh(M @ M.T)
+        r = min(int(r), m)
+        S = (U[:, np.argsort(-w, kind="stable")[:r]].T @ M) / np.sqrt(m)  # (r, D)
+    j = np.argmax(np.abs(S), axis=1)
+    sign = np.where(S[np.arange(r), j] < 0, -1.0, 1.0)
+    return (sign[:, None] * S).reshape(r, *C.shape[1:]), C
 
 
 def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
@@ -140,7 +147,7 @@ def choose_shapes(
     scores: dict = {}
 
     def trial(k: float) -> None:
-        if k in scores or not SHAPES_K_RANGE[0] <= k <= SHAPES_K_RANGE[1]:
+        if k in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
         section, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
@@ -158,6 +165,16 @@ def choose_shapes(
     k_s = coarsest_shapes(kg_at, e0)
     trial(k_s)
     trial(coarsest_shapes(kg_at, SHAPES_KG_MARGIN * e0))
+    # equal slope: a shape's weights have an RMS of about 1 over the samples, so its quantization error
+    # counts about F times in the file, and step_z = step / sqrt(F) gives its coefficients the slope of
+    # the fragments' (the shapes then hold what one block's first temporal rows would). Only below k_s:
+    # finer shapes than those that alone meet the target over the samples leave every fragment below it
+    # (residuals all zero) -- bytes the rate control cannot take back.
+    k0 = 0.5 * np.log2(max(n_frames, 1))
+    for d in SHAPES_SLOPE_OFFSETS:
+        k = round(8 * (k0 + d)) / 8
+        if k < k_s:
+            trial(k)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
 
@@ -180,7 +197,7 @@ def _pilot_with(ctx, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, 
         return np.inf  # side information would leave too little for the other fragments
     score = rate.pilot_score(rep, shapes_bytes, n_fragments)
     tried.append({"k": k, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec), "pilot_kg": rep["kg"],
-                  "score": score})
+                  "pilot_step": rep["step"], "score": score})
     return score
 
 
