@@ -377,6 +377,53 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
 
 
+def changing_creature(n_frames: int = 192, freq: int = 5, seed: int = 3) -> Animation:
+    """The sample creature whose motion changes along the clip, as captures do: its gait period jumps
+    every 48 frames (20..60 frames a cycle) and six Gaussian bumps of the surface move with their own
+    periods, each switched on or off every 32 frames (seeded)."""
+    rng = np.random.default_rng(seed)
+    sphere, faces = make_sample.geodesic_sphere(freq)
+    rest, limbs = make_sample.rest_shape(sphere, seed)
+    period = np.repeat(rng.uniform(20, 60, -(-n_frames // 48)), 48)[:n_frames]
+    X = make_sample.animate(rest, limbs, 1, 1.0, frames=np.cumsum(1.0 / period))
+    size = float(np.ptp(rest, axis=0).max())
+    t = np.arange(n_frames)
+    for c in rest[rng.integers(0, rest.shape[0], 6)]:
+        w = np.exp(-np.sum((rest - c) ** 2, axis=1) / (0.2 * size) ** 2)
+        on = (rng.random(n_frames // 32 + 1) < 0.6).repeat(32)[:n_frames]
+        a = 0.05 * size * np.sin(2 * np.pi * t / rng.uniform(15, 90) + rng.uniform(0, 6)) * on
+        X += a[:, None, None] * w[None, :, None] * rng.standard_normal(3)[None, None, :]
+    return Animation(X, faces, tuple(f"{i + 1:04d}.obj" for i in range(n_frames)))
+
+
+#: The default fragments' file against one block's at the same KG on ``changing_creature`` (measured
+#: +2.2 % at KG 0.5 and +2.1 % at KG 0.2 with 252 vertices, where the per-fragment heads and indexes
+#: weigh more than on real meshes; +88 % and +95 % without shared shapes).
+FRAGMENT_COST_MARGIN = 1.04
+
+
+@pytest.mark.parametrize("kg", [0.5, 0.2])
+def test_default_fragments_cost_about_one_block(kg, tmp_path):
+    anim = changing_creature()
+    one = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg, fragment_frames=anim.n_frames))
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg), return_report=True)
+    assert rep["n_fragments"] == 3 and rep["shapes"] > 0
+    assert len(data) <= FRAGMENT_COST_MARGIN * len(one)
+    full = decode_bytes(data)
+    assert metrics.kg_error(anim.frames, full.animation.frames) <= kg
+    # every fragment decodes from the shared sections and its own bytes, and only those are read
+    path = tmp_path / "a.mmc"
+    path.write_bytes(data)
+    frags = file_info(data)["fragments"]
+    shared = len(data) - sum(f["bytes"] for f in frags)  # sections, table, trailer
+    for f in frags:
+        a, b = f["frames"]
+        part = decode_file(path, frames=f"{a}:{b}")
+        assert_positions_close(part.animation.frames, full.animation.frames[a:b])
+        # no other fragment read (the reader may read a few bytes of the container twice)
+        assert part.bytes_read < shared + f["bytes"] + min(g["bytes"] for g in frags if g is not f)
+
+
 def test_shapes_section_corruption_is_a_bitstream_error():
     slow = creature(64, 48.0)
     data = encode_animation(slow, PARAMS, EncodeOptions(target_kg=0.3, fragment_frames=16))
