@@ -14,7 +14,9 @@ Generated sequences are the sample creature of ``samples/make_sample.py`` (a geo
 ``10 freq^2 + 2`` vertices): ``slow`` is ``make_sample.py --frames F --cycles 2`` (two gait cycles over
 the clip, whatever its length), ``trot`` has one gait cycle every 40 frames, ``varying`` changes gait speed
 five times (runs of whole cycles with periods 30, 80, 45, 120 and 25 frames), so its motion has places
-where it changes -- where motion-chosen boundaries could help.
+where it changes -- where motion-chosen boundaries could help; ``mixed`` changes character as captures
+do (:func:`mixed_motion`: drifting gait, surface bumps switched on and off, turning and travelling) --
+the periodic ones are low-rank and hide what fragments cost on real motion.
 
     .venv/bin/python benchmarks/fragments.py                 # report set -> results/fragments.{json,md}
     .venv/bin/python benchmarks/fragments.py --set tuning    # -> results/fragments_tuning.{json,md}
@@ -67,14 +69,65 @@ def creature(kind: str, n_frames: int, seed: int, freq: int = 17) -> Animation:
             total += n
             i += 1
         X = np.concatenate(runs)[:n_frames]
+    elif kind == "mixed":
+        X = mixed_motion(rest, limbs, n_frames, np.random.default_rng(seed))
     else:
         raise ValueError(kind)
     return Animation(X, faces, tuple(f"{k + 1:04d}.obj" for k in range(n_frames)))
 
 
+def _smooth_noise(rng, n: int, width: int) -> np.ndarray:
+    """``(n,)`` Gaussian-filtered white noise (filter sd ``width`` frames), unit standard deviation."""
+    x = rng.standard_normal(n + 4 * width)
+    k = np.exp(-0.5 * (np.arange(-2 * width, 2 * width + 1) / width) ** 2)
+    y = np.convolve(x, k / k.sum(), mode="same")[2 * width : 2 * width + n]
+    return y / (np.std(y) + 1e-12)
+
+
+def mixed_motion(rest: np.ndarray, limbs: dict, n_frames: int, rng) -> np.ndarray:
+    """Frames ``(F, N, 3)`` whose motion changes character along the clip, as captures do: a gait whose
+    period drifts (runs of 40..140 frames at 25..90 frames a cycle, smoothed), 16 Gaussian bumps of the
+    surface moved by smooth random signals, each switched on and off in runs of 30..160 frames, and a
+    yaw and a travel along x at varying speed."""
+    F = n_frames
+    per = np.empty(F)
+    i = 0
+    while i < F:
+        n = int(rng.integers(40, 140))
+        per[i : i + n] = rng.uniform(25, 90)
+        i += n
+    per = np.convolve(per, np.ones(15) / 15, mode="same")
+    X = make_sample.animate(rest, limbs, 1, 1.0, frames=np.cumsum(1.0 / per))
+    env = np.zeros((16, F))
+    for j in range(16):
+        i = 0
+        while i < F:
+            n = int(rng.integers(30, 160))
+            env[j, i : i + n] = float(rng.random() < 0.5)
+            i += n
+        env[j] = np.convolve(env[j], np.ones(9) / 9, mode="same")
+    centers = rest[rng.integers(0, rest.shape[0], 16)]
+    size = float(np.ptp(rest, axis=0).max())
+    for j in range(16):
+        w = np.exp(-np.sum((rest - centers[j]) ** 2, axis=1) / (0.15 * size) ** 2)
+        d = rng.standard_normal(3)
+        d /= np.linalg.norm(d)
+        a = 0.05 * size * _smooth_noise(rng, F, int(rng.integers(3, 12))) * env[j]
+        X += a[:, None, None] * w[None, :, None] * d[None, None, :]
+    yaw = np.cumsum(0.03 * _smooth_noise(rng, F, 20))
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    x, z = X[:, :, 0].copy(), X[:, :, 2].copy()
+    X[:, :, 0] = c * x + s * z
+    X[:, :, 2] = -s * x + c * z
+    X[:, :, 0] += np.cumsum(np.maximum(0.0, _smooth_noise(rng, F, 30)) * 0.02 * size)[:, None]
+    return X
+
+
 SETS = {
-    "tuning": [("slow", 400, 11), ("trot", 512, 11), ("varying", 600, 11)],
-    "report": [("cow", 204, 0), ("slow", 600, 7), ("trot", 400, 7), ("varying", 800, 7)],
+    "tuning": [
+        ("slow", 400, 11), ("trot", 512, 11), ("varying", 600, 11), ("mixed", 300, 11), ("mixed", 600, 3)
+    ],
+    "report": [("cow", 204, 0), ("slow", 600, 7), ("trot", 400, 7), ("varying", 800, 7), ("mixed", 400, 7)],
 }
 CONFIGS = {
     "tuning": [
@@ -204,7 +257,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--set", choices=sorted(SETS), default="report")
     ap.add_argument("--kg", type=float, default=0.2)
-    ap.add_argument("--sequences", nargs="*", default=None, help="cow slow trot varying")
+    ap.add_argument("--sequences", nargs="*", default=None, help="cow slow trot varying mixed")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
 

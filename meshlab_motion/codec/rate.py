@@ -25,6 +25,7 @@ return numbers; they code nothing themselves.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,8 @@ ROUNDING_TOLERANCE = 1e-9
 CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.5))
 #: Quality range the searches stay in.
 QUALITY_LIMITS = (0.0, 40.0)
+#: Range of the KG-target scale of a shapes trial's pilot (``KGTarget.for_pilot``).
+PILOT_DIFFICULTY = (0.5, 2.0)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -234,6 +237,11 @@ class FragmentRate:
         fragments enough."""
         return True
 
+    def for_pilot(self, difficulty: float) -> FragmentRate:
+        """The rate a shapes trial codes its pilot with, the pilot's KG with the shapes alone being
+        ``difficulty`` times the samples' (a KG target scales by it; the others are unchanged)."""
+        return self
+
     def shapes_goal_kg(self, pilot_kg: float) -> float:
         """The KG the shapes alone should rebuild the sampled frames at."""
         return pilot_kg
@@ -306,6 +314,14 @@ class KGTarget(FragmentRate):
 
     def shapes_goal_kg(self, pilot_kg: float) -> float:
         return self.percent
+
+    def for_pilot(self, difficulty: float) -> KGTarget:
+        """The global rate control leaves a fragment the error it has at the common step, not the
+        target: the pilot of a shapes trial gets the target times its ``difficulty`` (clipped to
+        ``PILOT_DIFFICULTY``), so shapes that alone meet the target over the samples leave it no
+        residual to code, as they leave none to the file."""
+        lo, hi = PILOT_DIFFICULTY
+        return dataclasses.replace(self, percent=self.percent * float(np.clip(difficulty, lo, hi)))
 
     def measures_first(self, scope: str) -> bool:
         return scope == "global"

@@ -146,21 +146,25 @@ def choose_shapes(
     best: list = [score0, None]
     scores: dict = {}
 
+    Cs, den_s = sampled
+    e0 = ctx.rate.shapes_goal_kg(rep["kg"])
+    Cp = forward_spatial(frames, bases0)
+    den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
+
+    def kg_at(k: float, C=Cs, den=den_s) -> float:
+        return samples_kg(C, den, Z, bases0, rep["step"] * 2.0**-k, ctx.rounding, ctx.bias)
+
     def trial(k: float) -> None:
         if k in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
         section, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
         counts = (n_fragments, n_frames)
-        scores[k] = score = _pilot_with(ctx, pilot, Q, step_z, len(section), counts, tried, k)
+        kg_s, kg_p = kg_at(k), kg_at(k, Cp, den_p)  # the shapes alone: samples, pilot
+        rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
+        scores[k] = score = _pilot_with(ctx, rate, pilot, Q, step_z, len(section), counts, tried, k)
         if score < best[0]:
             best[:] = [score, Shapes(section, Q, step_z)]
-
-    Cs, den_s = sampled
-    e0 = ctx.rate.shapes_goal_kg(rep["kg"])
-
-    def kg_at(k: float) -> float:
-        return samples_kg(Cs, den_s, Z, bases0, rep["step"] * 2.0**-k, ctx.rounding, ctx.bias)
 
     k_s = coarsest_shapes(kg_at, e0)
     trial(k_s)
@@ -179,13 +183,13 @@ def choose_shapes(
     return best[1]
 
 
-def _pilot_with(ctx, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried: list, k) -> float:
-    """The pilot's score coded with the shapes ``Q`` (step ``step_z``, a section of ``shapes_bytes``;
-    ``counts``: the file's fragments and frames); inf when the rate leaves it no room. The trial is
-    appended to ``tried``."""
+def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried, k) -> float:
+    """The pilot's score coded at ``rate`` (``FragmentRate.for_pilot``) with the shapes ``Q`` (step
+    ``step_z``, a section of ``shapes_bytes``; ``counts``: the file's fragments and frames); inf when
+    the rate leaves it no room. The trial is appended to ``tried``."""
     job, frames, removed = pilot
     n_fragments, n_frames = counts
-    rate = ctx.rate.with_shapes(shapes_bytes, n_frames)
+    rate = rate.with_shapes(shapes_bytes, n_frames)
     if rate is None:
         return np.inf
     c = derived_context(ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
