@@ -60,10 +60,10 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(b"PK\x03\x04" + bytes(data[4:]))
     with pytest.raises(BitstreamError, match="too short"):
         bitstream.read_container(b"MM")
-    v3 = bytearray(data)
-    v3[4:6] = struct.pack("<H", bitstream.FORMAT_VERSION + 1)
-    with pytest.raises(UnsupportedVersionError, match="format version 3 is not supported"):
-        bitstream.read_container(bytes(v3))
+    v4 = bytearray(data)
+    v4[4:6] = struct.pack("<H", max(bitstream.READ_VERSIONS) + 1)
+    with pytest.raises(UnsupportedVersionError, match="format version 4 is not supported"):
+        bitstream.read_container(bytes(v4))
     d = bytearray(data)
     d[10] ^= 0x40  # inside the directory
     with pytest.raises(BitstreamError, match="section directory"):
@@ -95,7 +95,9 @@ def test_frozen_section_ids():
     }
     assert {v: k for k, v in bitstream.SECTION_NAMES_BY_ID.items()} == ids
     assert bitstream.SECTION_ATTRIBUTES == 9 and bitstream.SECTION_FRAGMENTS == 10
-    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2)
+    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3)
+    # shape weights codings (byte 0 of a fragment head's reserved pair): 1 is version 3's
+    assert (bitstream.WEIGHTS_SECOND_DIFFERENCES, bitstream.WEIGHTS_BANDED, bitstream.VERSION_3) == (0, 1, 3)
 
 
 # --------------------------------------------------------------------------------------------------

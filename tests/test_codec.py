@@ -224,7 +224,7 @@ def test_forged_header_counts_fail_before_allocation(coded):
 def test_unknown_version_is_rejected(coded):
     data, _ = coded
     d = bytearray(data)
-    d[4] = bitstream.FORMAT_VERSION + 1
+    d[4] = max(bitstream.READ_VERSIONS) + 1
     with pytest.raises(UnsupportedVersionError, match="not supported"):
         decode_bytes(bytes(d))
 

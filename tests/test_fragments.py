@@ -424,6 +424,40 @@ def test_default_fragments_cost_about_one_block(kg, tmp_path):
         assert part.bytes_read < shared + f["bytes"] + min(g["bytes"] for g in frags if g is not f)
 
 
+@pytest.mark.parametrize("coding", [bitstream.WEIGHTS_SECOND_DIFFERENCES, bitstream.WEIGHTS_BANDED])
+def test_shape_weights_round_trip(coding):
+    from meshlab_motion.codec.records import encode_weights, read_weights
+
+    rng = np.random.default_rng(5)
+    for r in (1, 2, 3, 5, 17, 40):
+        T = 23
+        smooth = np.cumsum(np.cumsum(rng.integers(-3, 4, (T, r)), axis=0), axis=0)
+        w = np.where(np.arange(r) % 3 == 0, smooth, rng.integers(-40, 41, (T, r)))  # smooth and noisy
+        e = rng.integers(-8, 8, r)
+        data = encode_weights(w, e, coding)
+        A, pos = read_weights(data + b"tail", 0, T, r, "fragment 0", coding)
+        assert pos == len(data)
+        np.testing.assert_array_equal(A, w * np.exp2(e)[None, :])
+    if coding == bitstream.WEIGHTS_BANDED:  # noisy columns coded without differences: fewer bytes
+        assert len(data) < len(encode_weights(w, e, bitstream.WEIGHTS_SECOND_DIFFERENCES))
+        bad = bytearray(data)
+        bad[r] |= 3  # byte of columns 0..3's orders: order 3 for column 0
+        with pytest.raises(BitstreamError, match="predictor order 3"):
+            read_weights(bytes(bad), 0, T, r, "fragment 0", coding)
+
+
+def test_files_with_shapes_are_version_3_and_the_others_version_2():
+    anim = changing_creature(96)
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32),
+                                 return_report=True)
+    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_3, 0])
+    heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
+    assert all(h.weights == bitstream.WEIGHTS_BANDED for h in heads if h.n_shapes)
+    assert metrics.kg_error(anim.frames, decode_bytes(data).animation.frames) <= 0.5
+    plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
+    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([2, 0])
+
+
 def test_shapes_section_corruption_is_a_bitstream_error():
     slow = creature(64, 48.0)
     data = encode_animation(slow, PARAMS, EncodeOptions(target_kg=0.3, fragment_frames=16))

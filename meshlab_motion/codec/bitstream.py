@@ -36,7 +36,8 @@ from ..errors import BitstreamError, UnsupportedVersionError
 MAGIC = b"MMC\x1a"
 FORMAT_VERSION = 2  # the version written
 VERSION_1 = 1  # one temporal block (still read)
-READ_VERSIONS = (1, 2)
+VERSION_3 = 3  # version 2 plus the banded shape weights (WEIGHTS_BANDED); written when a file uses them
+READ_VERSIONS = (1, 2, 3)
 FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
 TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
 
@@ -51,6 +52,10 @@ SECTION_TEMPORAL = 8
 SECTION_ATTRIBUTES = 9  # version 2: the input's polygons/attributes (codec/attributes.py); optional
 SECTION_FRAGMENTS = 10  # version 2: the fragment table (after the fragments, located by the trailer)
 SECTION_SHAPES = 11  # version 2: shapes shared by every fragment (optional)
+# shape weights coding of a fragment (byte 0 of the head's reserved pair; 0 in every version-2 file)
+WEIGHTS_SECOND_DIFFERENCES = 0  # version 2: one integer block of every column's second differences
+WEIGHTS_BANDED = 1  # version 3: a predictor order per column, one integer block per band of columns
+WEIGHTS_CODINGS = (WEIGHTS_SECOND_DIFFERENCES, WEIGHTS_BANDED)
 
 SECTION_NAMES_BY_ID = {
     SECTION_HEADER: "header",
@@ -449,6 +454,7 @@ class FragmentHead:
     side_length: int
     coeff_length: int
     side_crc: int = 0
+    weights: int = WEIGHTS_SECOND_DIFFERENCES  # shape weights coding (WEIGHTS_*; version 3)
 
     @property
     def length(self) -> int:
@@ -481,7 +487,7 @@ def _head_fields(h: FragmentHead) -> tuple:
         int(round(h.bias * 65536)) & 0xFFFF,
         h.n_planes,
         h.temporal,
-        0,
+        h.weights,
         0,
         h.segmentation,
         h.n_shapes,
@@ -504,8 +510,10 @@ def unpack_fragment_head(buf: bytes, what: str) -> FragmentHead:
     v = _FRAG_HEAD.unpack_from(buf, 0)
     if v[0] != FRAGMENT_MAGIC:
         raise BitstreamError(f"{what}: not a fragment record (magic {v[0]!r})")
-    if v[9] or v[10]:
+    if v[10]:
         raise BitstreamError(f"{what}: reserved bytes are not zero")
+    if v[9] not in WEIGHTS_CODINGS:
+        raise BitstreamError(f"{what}: unknown shape weights coding {v[9]}")
     h = FragmentHead(
         index=v[1],
         first_frame=v[2],
@@ -520,6 +528,7 @@ def unpack_fragment_head(buf: bytes, what: str) -> FragmentHead:
         side_length=v[13],
         coeff_length=v[14],
         side_crc=v[15],
+        weights=v[9],
     )
     check = [
         (h.n_frames >= 1, f"frame count {h.n_frames}"),
@@ -626,12 +635,14 @@ class ContainerWriter:
         Written sequentially (no seek needed: a pipe works).
     sections : list of (section id, bytes)
         The shared sections, HEADER first.
+    version : int
+        ``FORMAT_VERSION``, or ``VERSION_3`` when a fragment codes its shape weights banded.
     """
 
-    def __init__(self, out, sections: list[tuple[int, bytes]]):
+    def __init__(self, out, sections: list[tuple[int, bytes]], version: int = FORMAT_VERSION):
         self.out = out
         self.entries: list[FragmentEntry] = []
-        head = write_container(sections, FORMAT_VERSION)
+        head = write_container(sections, version)
         out.write(head)
         self.pos = len(head)
         self.shared_bytes = len(head)

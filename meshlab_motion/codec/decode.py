@@ -355,7 +355,7 @@ def decode_fragment(
     pos = 0
     A = None
     if h.n_shapes:
-        A, pos = read_weights(side, pos, T, h.n_shapes, what)
+        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights)
     tbasis = None
     rows = T
     if h.temporal == TEMPORAL_KLT:

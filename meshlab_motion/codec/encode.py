@@ -30,7 +30,15 @@ from ..exchange.atomic import atomic_open
 from ..metrics import ErrorAccumulator, kg_error
 from ..parallel import run_ordered
 from ..sequence import Animation, FrameSource, restore_input_order
-from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
+from .bitstream import (
+    FORMAT_VERSION,
+    SECTION_NAMES_BY_ID,
+    TABLE_ENTRY_SIZE,
+    TRAILER_SIZE,
+    VERSION_3,
+    WEIGHTS_SECOND_DIFFERENCES,
+    ContainerWriter,
+)
 from .fragment_coder import curve_job, encode_job
 from .options import EncodeOptions
 from .plan import Plan, plan_file
@@ -142,7 +150,9 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         sink = contextlib.nullcontext(output)
     reports = []
     with sink as out:
-        writer = ContainerWriter(out, plan.sections)
+        # version 3 only for what needs it (banded shape weights): other files stay version 2
+        banded = plan.context.weights_coding != WEIGHTS_SECOND_DIFFERENCES
+        writer = ContainerWriter(out, plan.sections, VERSION_3 if banded else FORMAT_VERSION)
         runs = run_ordered(
             encode_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
             scheduler=options.scheduler,

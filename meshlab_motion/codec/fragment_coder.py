@@ -33,7 +33,14 @@ from .. import gft
 from ..metrics import ErrorAccumulator
 from ..sequence import restore_input_order
 from . import bitplane
-from .bitstream import FRAGMENT_HEAD_SIZE, TEMPORAL_DCT, TEMPORAL_KLT, FragmentHead, pack_fragment
+from .bitstream import (
+    FRAGMENT_HEAD_SIZE,
+    TEMPORAL_DCT,
+    TEMPORAL_KLT,
+    WEIGHTS_SECOND_DIFFERENCES,
+    FragmentHead,
+    pack_fragment,
+)
 from .decode import decode_fragment
 from .entropy import write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
@@ -123,6 +130,7 @@ class FragmentContext:
     shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
     shapes_step: float = 0.0
     klt_search: bool = True
+    weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -154,7 +162,9 @@ def derived_context(ctx: FragmentContext, **changes) -> FragmentContext:
     """A context differing from ``ctx`` in ``changes`` (shapes, rate, KLT search): its own token, the
     same memo (bases, coefficients)."""
     new = dataclasses.replace(ctx, **changes)
-    token = context_token(ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search)
+    token = context_token(
+        ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search, new.weights_coding
+    )
     return dataclasses.replace(new, token=token)
 
 
@@ -467,7 +477,7 @@ class FragmentCoder:
         t = time.perf_counter()
         Qr = qz.Q[: qz.rows]
         P, index, chunks = encode_planes_block(Qr, layout_of(self.bases, qz.rows))
-        weights = encode_weights(self.wq, self.we) if self.r else b""
+        weights = encode_weights(self.wq, self.we, self.ctx.weights_coding) if self.r else b""
         temporal = encode_temporal_block(qz.tq, qz.tbits, qz.rows) if self.tid == TEMPORAL_KLT else b""
         side = weights + temporal + index
         head = FragmentHead(
@@ -483,6 +493,7 @@ class FragmentCoder:
             n_shapes=self.r,
             side_length=len(side),
             coeff_length=len(chunks),
+            weights=self.ctx.weights_coding if self.r else WEIGHTS_SECOND_DIFFERENCES,
         )
         rec = pack_fragment(head, side, chunks)
         self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
@@ -513,7 +524,8 @@ class FragmentCoder:
             + 4 * int(np.count_nonzero(chunks))
         )
         if self._weights_bytes is None:
-            self._weights_bytes = len(encode_weights(self.wq, self.we)) if self.r else 0
+            coding = self.ctx.weights_coding
+            self._weights_bytes = len(encode_weights(self.wq, self.we, coding)) if self.r else 0
         temporal = len(encode_temporal_block(qz.tq, qz.tbits, qz.rows)) if self.tid == TEMPORAL_KLT else 0
         return FRAGMENT_HEAD_SIZE + self._weights_bytes + temporal + index + int(chunks.sum())
 

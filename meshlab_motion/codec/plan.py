@@ -38,6 +38,7 @@ from .bitstream import (
     SECTION_SHAPES,
     TABLE_ENTRY_SIZE,
     TRAILER_SIZE,
+    WEIGHTS_BANDED,
     SequenceHeader,
     pack_sequence_header,
     write_container,
@@ -253,6 +254,8 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     sections.append((SECTION_SHAPES, chosen.section))
     # the shapes take their share of a byte budget
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
-    ctx = dataclasses.replace(ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate)
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate)
+    ctx = dataclasses.replace(
+        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED
+    )
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED)
     return sections, header, dataclasses.replace(ctx, token=token)

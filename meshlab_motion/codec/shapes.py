@@ -18,6 +18,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import ParameterError
+from .bitstream import WEIGHTS_BANDED
 from .entropy import write_uvarints
 from .fragment_coder import (
     FragmentContext,
@@ -192,7 +193,9 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
     rate = rate.with_shapes(shapes_bytes, n_frames)
     if rate is None:
         return np.inf
-    c = derived_context(ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
+    c = derived_context(
+        ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate, weights_coding=WEIGHTS_BANDED
+    )
     try:
         rec, rep = encode_fragment(c, job, frames, removed, verify=False)
     except ParameterError:  # the budget left cannot hold the pilot
