@@ -397,9 +397,9 @@ def changing_creature(n_frames: int = 192, freq: int = 5, seed: int = 3) -> Anim
 
 
 #: The default fragments' file against one block's at the same KG on ``changing_creature`` (measured
-#: +2.2 % at KG 0.5 and +2.1 % at KG 0.2 with 252 vertices, where the per-fragment heads and indexes
-#: weigh more than on real meshes; +88 % and +95 % without shared shapes).
-FRAGMENT_COST_MARGIN = 1.04
+#: +3.6 % at KG 0.5 and +3.1 % at KG 0.2 with 252 vertices, where the per-fragment heads, tables and
+#: weights weigh more than on real meshes; +88 % and +95 % without shared shapes).
+FRAGMENT_COST_MARGIN = 1.05
 
 
 @pytest.mark.parametrize("kg", [0.5, 0.2])

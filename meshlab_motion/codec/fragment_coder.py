@@ -54,9 +54,23 @@ KLT_LEAKAGE_CHOICES = (0.3, 0.6)
 #: Rate searches estimate the error on about this many columns of a fragment's ``(T, 3N)`` coefficients
 #: (every ``3N // SUBSAMPLE_COLUMNS``-th, all rows) before measuring it exactly at the end.
 SUBSAMPLE_COLUMNS = 4096
-#: Shape weights are quantized so that their error moves at most this fraction of the shapes'
-#: quantization noise into a frame.
+#: Shape weights are quantized so that their error moves at most a fraction (the *leakage*) of the
+#: shapes' quantization noise into a frame: this one by default (version 2's encoder), and
+#: ``weight_leakage(F, N)`` where the shapes are chosen.
 WEIGHT_LEAKAGE = 0.2
+#: ``weight_leakage``: ``clip(2 F / (3 N), *WEIGHT_LEAKAGE_RANGE)``.
+WEIGHT_LEAKAGE_RANGE = (0.02, 0.25)
+
+
+def weight_leakage(n_frames: int, n_vertices: int) -> float:
+    """The weights' leakage for a file of ``n_frames`` frames of ``n_vertices`` vertices.
+
+    A finer weight costs about a bit per frame and shape; the shapes it spares a finer step cost about
+    a bit per significant coefficient, up to ``3 N`` per shape: the balance is near ``F / (3 N)``. Measured
+    (cow, F / 3N = 0.023: leakage 0.6 -> 309,462 B at KG 0.2, 0.2 -> 306,118, 0.05 -> 304,000, 0.0125 ->
+    305,516; a 252-vertex test creature, F / 3N = 0.25: 0.2 within 2.2 % of one block, 0.05 7 %)."""
+    lo, hi = WEIGHT_LEAKAGE_RANGE
+    return float(np.clip(2.0 * n_frames / (3.0 * max(int(n_vertices), 1)), lo, hi))
 #: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
 CODER_CACHE_BYTES = 256 << 20
@@ -131,6 +145,7 @@ class FragmentContext:
     shapes_step: float = 0.0
     klt_search: bool = True
     weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
+    weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -163,7 +178,8 @@ def derived_context(ctx: FragmentContext, **changes) -> FragmentContext:
     same memo (bases, coefficients)."""
     new = dataclasses.replace(ctx, **changes)
     token = context_token(
-        ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search, new.weights_coding
+        ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search, new.weights_coding,
+        new.weight_leakage,
     )
     return dataclasses.replace(new, token=token)
 
@@ -243,12 +259,14 @@ def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
 
 
-def quantize_weights(A: np.ndarray, Z: np.ndarray, step_z: float) -> tuple[np.ndarray, np.ndarray]:
+def quantize_weights(
+    A: np.ndarray, Z: np.ndarray, step_z: float, leakage: float = WEIGHT_LEAKAGE
+) -> tuple[np.ndarray, np.ndarray]:
     """Integer shape weights ``(T, r)`` and column exponents ``(r,)`` of weights ``A (T, r)`` on shapes
-    ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(WEIGHT_LEAKAGE * D)
+    ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(leakage * D)
     * step_z / |Z_j|``."""
     norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
-    delta = np.sqrt(WEIGHT_LEAKAGE * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
+    delta = np.sqrt(leakage * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
     e = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
     return np.round(A / np.exp2(e)[None, :]).astype(np.int64), e
 
@@ -348,7 +366,7 @@ class FragmentCoder:
         Z = st.shapes[: self.r].reshape(self.r, D)
         with threadpool_limits(1):
             A = least_squares_weights(Z, C.reshape(self.T, D))  # (T, r)
-        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step)
+        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step, self.ctx.weight_leakage)
         Ahat = weights_value(self.wq, self.we)
         with threadpool_limits(1):
             return C - (Ahat @ Z).reshape(C.shape)
@@ -668,4 +686,5 @@ __all__ = [
     "encode_job",
     "least_squares_weights",
     "quantize_weights",
+    "weight_leakage",
 ]

@@ -47,8 +47,10 @@ BOUNDARIES = ("motion", "fixed")
 #: before coding.
 DEFAULT_BOUNDARIES = "fixed"
 #: Most shared shapes (0: none); whether they are used and their precision is chosen by measured size
-#: on a pilot fragment (shapes.choose_shapes). 128 (was 32) measured on the tuning sequences: docs/codec.md.
-DEFAULT_SHAPES = 128
+#: on a pilot fragment (shapes.choose_shapes); at most as many as frames sampled (a shape per frame of
+#: a short clip, which is what one block's temporal KLT rows hold). 256 (was 32): cow at KG 0.1 needs
+#: about every mode (128 shapes: +4.3 % over one block, 200: +1.2 %); see docs/codec.md.
+DEFAULT_SHAPES = 256
 MAX_SHAPES = 256
 #: ``target_kg`` over the whole file with a common step ("global", two passes) or per fragment.
 RATE_SCOPES = ("global", "fragment")

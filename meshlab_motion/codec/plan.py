@@ -45,7 +45,7 @@ from .bitstream import (
 )
 from .connectivity import encode_faces
 from .entropy import write_uvarints
-from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token
+from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token, derived_context, weight_leakage
 from .options import EncodeOptions
 from .rate import FragmentRate, fragment_rate
 from .records import encode_cleaning, encode_names, encode_segmentations
@@ -246,7 +246,9 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     a, b, g = frags[k]
     removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
     pilot = (Job(k, a, b, g), source.frames(a, b), removed)
-    chosen = choose_shapes(ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
+    leak = weight_leakage(F, source.n_vertices)
+    trial_ctx = derived_context(ctx, weight_leakage=leak)
+    chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
     if chosen is None:
         return sections, header, ctx
     header = dataclasses.replace(header, n_shapes=int(chosen.Q.shape[0]))
@@ -255,7 +257,8 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     # the shapes take their share of a byte budget
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
     ctx = dataclasses.replace(
-        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED
+        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED,
+        weight_leakage=leak,
     )
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED)
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak)
     return sections, header, dataclasses.replace(ctx, token=token)

@@ -21,6 +21,7 @@ from ..errors import ParameterError
 from .bitstream import WEIGHTS_BANDED
 from .entropy import write_uvarints
 from .fragment_coder import (
+    WEIGHT_LEAKAGE,
     FragmentContext,
     derived_context,
     encode_fragment,
@@ -84,16 +85,18 @@ def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, b
     return head + index + chunks, Q
 
 
-def samples_kg(Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias) -> float:
+def samples_kg(
+    Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE
+) -> float:
     """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
     ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
-    least-squares weights, no residual): what the shapes leave to the fragments."""
+    least-squares weights at ``leakage``, no residual): what the shapes leave to the fragments."""
     m, r = Cs.shape[0], Z.shape[0]
     Zq = dequantize(quantize(Z, step_z, rounding), step_z, rounding, bias, 0).reshape(r, -1)
     C = Cs.reshape(m, -1)
     with threadpool_limits(1):
         A = least_squares_weights(Zq, C)
-        w, e = quantize_weights(A, Zq, step_z)
+        w, e = quantize_weights(A, Zq, step_z, leakage)
         E = C - weights_value(w, e) @ Zq
     return 100.0 * float(np.sqrt(np.einsum("ij,ij->", E, E) / den)) if den > 0 else 0.0
 
@@ -153,7 +156,8 @@ def choose_shapes(
     den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
 
     def kg_at(k: float, C=Cs, den=den_s) -> float:
-        return samples_kg(C, den, Z, bases0, rep["step"] * 2.0**-k, ctx.rounding, ctx.bias)
+        step_z = rep["step"] * 2.0**-k
+        return samples_kg(C, den, Z, bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage)
 
     def trial(k: float) -> None:
         if k in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
