@@ -5,11 +5,21 @@
 ``BitstreamError``  a compressed file that is truncated, corrupt or forged.
 ``UnsupportedVersionError`` a compressed file of a format version this build does not read.
 ``ParameterError``  a call with parameters out of range (S > frames, alpha outside [0, 1], ...).
-``DroppedDataWarning`` (a warning, not an error) something the input carries that a reader or writer
+``RenderError``     headless rendering failed (no X server, the worker crashed or stalled twice).
+``NoDisplayError``  no display to open a window on (``view``, ``gui`` without ``--do``).
+``GuiError``        the interactive window could not be opened (no OpenGL context, polyscope failed).
+
+Warnings (not errors):
+
+``DroppedDataWarning`` something the input carries that a reader or writer
                     cannot keep (an attribute a format cannot hold, an OBJ statement that is not a polygon):
                     one line naming what is dropped, never a silent loss.
+``LoadNotice``      a remark of the loader about something it accepted and repaired.
+``RateWarning``     a rate target that cannot be met as asked (a KG target above what the coarsest step
+                    gives): one line saying what was reached.
+``CacheWarning``    the on-disk basis cache cannot be used; the process goes on without it.
 
-All derive from ``MeshlabMotionError`` and from ``ValueError``, so library users can catch
+The errors derive from ``MeshlabMotionError`` and from ``ValueError``, so library users can catch
 either; the CLI turns any of them into one line on stderr and exit status 2.
 """
 
@@ -60,3 +70,30 @@ class LoadNotice(UserWarning):
     """A one-line remark of the loader about something it accepted and repaired (flipped quad diagonals
     made consistent, renumbered frames, missing material libraries); also kept in ``Animation.notices``.
     Front ends print it as a note, not as a problem."""
+
+
+class RenderError(MeshlabMotionError):
+    """Headless rendering failed (no X server, worker crashed or stalled twice)."""
+
+
+class NoDisplayError(MeshlabMotionError):
+    """No display to open a window on."""
+
+
+class GuiError(MeshlabMotionError):
+    """The window could not be opened (no display, no OpenGL)."""
+
+
+class RateWarning(UserWarning):
+    """A rate target out of reach: the file is written at the nearest setting, the line says what it
+    reached (``--target-kg 1000``: the coarsest step, KG 11.4 %)."""
+
+
+class WriteNotice(UserWarning):
+    """A one-line remark of a writer about a conversion the output format asks for (a Z-up stage turned
+    to Y up for OBJ or glTF). Front ends print it as a note, not as a problem."""
+
+
+class CacheWarning(UserWarning):
+    """The on-disk basis cache cannot be used (a folder that cannot be written, a bad setting); the
+    process goes on without it. One line naming the folder and the reason."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import re
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,8 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from . import codec, exchange, method, metrics
-from .errors import ParameterError
-from .sequence import Animation, restore_input_order
+from .errors import ParameterError, RateWarning
+from .exchange.outputs import side_path
+from .sequence import Animation, Labels, restore_input_order
 
 #: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
 STAGES_METHOD = ("load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write")
@@ -53,8 +55,9 @@ class CompressResult:
     frames : (F, N, 3) float64 array
         The reconstruction on ``anim``'s cleaned vertices: the decoded file with ``output``, the
         in-memory method's result without.
-    analysis : method.Analysis
-        Frame labels, segment labels, curvature and torsion.
+    analysis : sequence.Labels
+        Frame and segment labels: a ``method.Analysis`` (with curvature and torsion) in memory, the
+        codec's ``CodecAnalysis`` (with the fragments) when streamed.
     report : dict
         JSON-ready: input, names, counts, clusters, segment sizes, KG error, RMSE, max error,
         per-frame KG (over the input's vertices), the file's bytes/bpvf/sections, seconds per stage.
@@ -66,7 +69,7 @@ class CompressResult:
 
     anim: Animation
     frames: np.ndarray
-    analysis: object
+    analysis: Labels
     report: dict
     data: bytes | None = None
     written: dict = field(default_factory=dict)
@@ -91,45 +94,29 @@ def _stage(progress, name: str) -> None:
         progress(name)
 
 
-def source_paths(source) -> list[Path]:
-    """The input files a source names (to refuse writing over them); empty for in-memory input."""
+def source_paths(source, topology=None) -> list[Path]:
+    """The files a source names (``exchange.input_files``: frames, their ``.mtl`` files, one animation
+    file, the ``topology`` mesh), never to be written over; empty for in-memory input."""
     if isinstance(source, Animation):
         return []
-    if exchange.load.sequence_format(source) is not None:
-        return [Path(source).resolve()]
-    return exchange.resolve_frame_paths(source)
+    return exchange.input_files(source, topology=topology)
+
+
+def report_plot(report) -> Path:
+    """The per-frame KG plot written beside a report: ``r.json`` -> ``r.json.per_frame_kg.png``."""
+    return side_path(report, "per_frame_kg.png")
 
 
 def check_outputs(
-    source, *, output=None, reconstruct=None, report=None, overwrite: bool = False
+    source, *, output=None, reconstruct=None, report=None, overwrite: bool = False, topology=None
 ) -> list[Path]:
-    """Refuse bad outputs before any work: returns the input paths.
-
-    An output may not be an input (or an input's folder), an existing file is only replaced with
-    ``overwrite``, a report path may not be a folder, a reconstruction folder must be empty unless
-    ``overwrite``.
-    """
-    inputs = source_paths(source)
-    if reconstruct is not None:
-        if exchange.output_format(reconstruct) == "obj":
-            exchange.check_output_dir(reconstruct, inputs=inputs, overwrite=overwrite)
-        else:
-            _check_output_file(reconstruct, inputs, overwrite)
-    if report is not None and Path(report).is_dir():
-        raise ParameterError(f"{report}: report path is a folder")
-    if output is not None:
-        _check_output_file(output, inputs, overwrite)
+    """``compress``'s outputs (the file, the reconstruction, the report and its plot) checked against its
+    inputs and each other before any work (``exchange.check_outputs``); returns the input paths."""
+    inputs = source_paths(source, topology)
+    files, folders = exchange.sequence_outputs(reconstruct)
+    files = [output, *files, report, None if report is None else report_plot(report)]
+    exchange.check_outputs(files, folders, inputs=inputs, overwrite=overwrite)
     return inputs
-
-
-def _check_output_file(path, inputs, overwrite: bool) -> None:
-    out = Path(path).resolve()
-    if out.is_dir():
-        raise ParameterError(f"{path}: is a folder, expected a file name")
-    if any(out == Path(q).resolve() for q in inputs):
-        raise ParameterError(f"{path}: is one of the inputs; choose another file name")
-    if out.exists() and not overwrite:
-        raise ParameterError(f"{path}: file exists; pass --overwrite to replace it")
 
 
 def load(source, *, frames=None, max_vertices=None, **options) -> Animation:
@@ -234,7 +221,7 @@ def compress(
         Write the reconstruction here, in the input's layout (a folder: OBJ frames; or a one-file
         format by its suffix).
     report : path, optional
-        Write the JSON report here, and the per-frame KG plot beside it (``.per_frame_kg.png``).
+        Write the JSON report here, and the per-frame KG plot beside it (``<report>.per_frame_kg.png``).
     frames, max_vertices, load_options
         Passed to ``exchange.load_sequence``.
     overwrite : bool
@@ -260,7 +247,10 @@ def compress(
     _check_mode(options, file_mode)  # bad calls fail before any work
     if file_mode and options is None:
         options = codec.EncodeOptions()
-    inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite)
+    inputs = check_outputs(source, output=output, reconstruct=reconstruct, report=report, overwrite=overwrite,
+                           topology=(load_options or {}).get("topology"))
+    sides = (output, report, None if report is None else report_plot(report))
+    fresh = [Path(p) for p in sides if p is not None and not Path(p).exists()]
     seconds: dict = {}
     t = time.perf_counter()
     _stage(progress, "load")
@@ -293,27 +283,39 @@ def compress(
             exchange.atomic_write_bytes(output, data)
             seconds["write_file"] = time.perf_counter() - t
         rep["file"]["path"] = str(output)
+        if rep["file"]["target_out_of_reach"]:
+            f = rep["file"]
+            warnings.warn(
+                f"{output}: the KG target is out of reach: even the coarsest step gives KG "
+                f"{f['kg_error']:.4g} % ({f['bpvf']:.4g} bpvf), the file written",
+                RateWarning, stacklevel=2,
+            )
     written: dict = {}
     if file_mode:
         written["output"] = Path(output)
-    if reconstruct is not None:
-        _stage(progress, "write")
-        t = time.perf_counter()
-        written["reconstruct"] = exchange.write_sequence(
-            reconstruct, anim, frames_hat, overwrite=overwrite, inputs=inputs
-        )
-        seconds["write"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - t0
-    rep = {
-        "input": _describe(source),
-        "names": list(anim.names),
-        **rep,
-        "seconds": {k: round(v, 4) for k, v in seconds.items()},
-    }
-    if report is not None:
-        written["report"] = write_report(
-            report, rep, analysis.frame_labels, title=Path(_describe(source)).name
-        )
+    try:
+        if reconstruct is not None:
+            _stage(progress, "write")
+            t = time.perf_counter()
+            written["reconstruct"] = exchange.write_sequence(
+                reconstruct, anim, frames_hat, overwrite=overwrite, inputs=inputs
+            )
+            seconds["write"] = time.perf_counter() - t
+        seconds["total"] = time.perf_counter() - t0
+        rep = {
+            "input": _describe(source),
+            "names": list(anim.names),
+            **rep,
+            "seconds": {k: round(v, 4) for k, v in seconds.items()},
+        }
+        if report is not None:
+            written["report"] = write_report(
+                report, rep, analysis.frame_labels, title=Path(_describe(source)).name
+            )
+    except BaseException:  # a job that fails leaves no file it created (the outputs were checked first)
+        for p in fresh:
+            p.unlink(missing_ok=True)
+        raise
     return CompressResult(
         anim=anim, frames=frames_hat, analysis=analysis, report=rep, data=data, written=written
     )
@@ -430,17 +432,20 @@ def _file_report(rep: dict, options, kg: float) -> dict:
             {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
             for f in rep.get("fragments", ())
         ],
+        # a KG target above what the coarsest step gives: every fragment coded at the coarsest step
+        "target_out_of_reach": bool(rep.get("fragments"))
+        and all(f.get("at_coarsest") for f in rep["fragments"]),
     }
     return file_report
 
 
 def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:
-    """The JSON report and, beside it, the per-frame KG plot (``<report>.per_frame_kg.png``)."""
-    from .plots import per_frame_kg_plot
+    """The JSON report and, beside it, the per-frame KG plot (:func:`report_plot`)."""
+    from .vis.plots import per_frame_kg_plot
 
     path = Path(path)
     written = [exchange.write_json(path, report)]
-    plot = path.with_suffix(".per_frame_kg.png")
+    plot = report_plot(path)
     per_frame_kg_plot(
         report["per_frame_kg"], frame_labels, plot, title=f"{title}: KG error {report['kg_error']:.3f} %"
     )
@@ -497,12 +502,8 @@ def decompress(
     t0 = time.perf_counter()
     in_memory = isinstance(source, (bytes, bytearray, memoryview))
     src = bytes(source) if in_memory else mmc_path(source)
-    inputs = [] if in_memory else [src]
-    if output is not None:
-        if exchange.output_format(output) == "obj":
-            exchange.check_output_dir(output, inputs=inputs, overwrite=overwrite)
-        else:
-            _check_output_file(output, inputs, overwrite)
+    inputs = [] if in_memory else [src.resolve()]
+    exchange.check_outputs(*exchange.sequence_outputs(output), inputs=inputs, overwrite=overwrite)
     name = "<bytes>" if in_memory else str(source)
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
     # from a file, only the fragments holding the frames asked for are read
