@@ -209,16 +209,16 @@ def shape_sample_count(n_frames: int, n_vertices: int) -> int:
     return int(min(n_frames, max(SAMPLE_FRAMES, min(SHAPES_SAMPLE_FRAMES, cap))))
 
 
-def read_frames_at(source: FrameSource, index: np.ndarray) -> np.ndarray:
+def read_frames_at(source: FrameSource, index: np.ndarray, chunk: int = SCAN_CHUNK) -> np.ndarray:
     """Frames ``index`` (sorted, unique) as ``(m, N, 3)``: read one by one when they are sparse (at
-    most a quarter of the frames), else ``SCAN_CHUNK`` frames at a time."""
+    most a quarter of the frames), else ``chunk`` frames at a time."""
     index = np.asarray(index, dtype=np.int64)
     F = source.n_frames
     if index.size * 4 <= F:
         return np.stack([source.frames(int(i), int(i) + 1)[0] for i in index])
     out = np.empty((index.size, source.n_vertices, 3))
-    for a in range(0, F, SCAN_CHUNK):
-        b = min(F, a + SCAN_CHUNK)
+    for a in range(0, F, chunk):
+        b = min(F, a + chunk)
         k = np.flatnonzero((index >= a) & (index < b))
         if k.size:
             out[k] = source.frames(a, b)[index[k] - a]

@@ -238,7 +238,10 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     cheaper than the others); unchanged otherwise. The shapes are those of
     ``fragments.shape_sample_count`` evenly spaced frames."""
     F = source.n_frames
-    Xs = fr.read_frames_at(source, fr.sample_frames(F, fr.shape_sample_count(F, source.n_vertices)))
+    longest = max(b - a for a, b, _ in frags)  # read no more frames at a time than a fragment
+    Xs = fr.read_frames_at(
+        source, fr.sample_frames(F, fr.shape_sample_count(F, source.n_vertices)), min(fr.SCAN_CHUNK, longest)
+    )
     Z, Cs = sample_shapes(Xs, ctx.memory().state(ctx).bases_of(0), r)
     den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
     del Xs

@@ -155,9 +155,16 @@ def choose_shapes(
     Cp = forward_spatial(frames, bases0)
     den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
 
-    def kg_at(k: float, C=Cs, den=den_s) -> float:
-        step_z = rep["step"] * 2.0**-k
-        return samples_kg(C, den, Z, bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage)
+    memo: dict = {}  # (k, samples or pilot) -> KG: the two bisections and the trials share points
+
+    def kg_at(k: float, pilot_frames: bool = False) -> float:
+        if (k, pilot_frames) not in memo:
+            C, den = (Cp, den_p) if pilot_frames else (Cs, den_s)
+            step_z = rep["step"] * 2.0**-k
+            memo[k, pilot_frames] = samples_kg(
+                C, den, Z, bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage
+            )
+        return memo[k, pilot_frames]
 
     def trial(k: float) -> None:
         if k in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
@@ -165,7 +172,7 @@ def choose_shapes(
         step_z = rep["step"] * 2.0**-k
         section, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
         counts = (n_fragments, n_frames)
-        kg_s, kg_p = kg_at(k), kg_at(k, Cp, den_p)  # the shapes alone: samples, pilot
+        kg_s, kg_p = kg_at(k), kg_at(k, True)  # the shapes alone: samples, pilot
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
         scores[k] = score = _pilot_with(ctx, rate, pilot, Q, step_z, len(section), counts, tried, k)
         if score < best[0]:
