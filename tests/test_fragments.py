@@ -453,7 +453,9 @@ def test_files_with_shapes_are_version_3_and_the_others_version_2():
     assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_3, 0])
     heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
     assert all(h.weights == bitstream.WEIGHTS_BANDED for h in heads if h.n_shapes)
-    assert metrics.kg_error(anim.frames, decode_bytes(data).animation.frames) <= 0.5
+    dec = decode_bytes(data)
+    assert dec.version == 3 and file_info(data)["format_version"] == 3
+    assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.5
     plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
     assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([2, 0])
 

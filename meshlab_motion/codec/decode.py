@@ -594,7 +594,9 @@ def _open(source) -> tuple[ByteSource, object]:
     return ByteSource(source), None
 
 
-def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=None, progress=None) -> Decoded:
+def _decode_v2(
+    src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=None, progress=None, version: int = 2
+) -> Decoded:
     f = V2File(src, cache)
     h = f.header
     sel = frame_indices(frames, h.n_frames)
@@ -635,7 +637,7 @@ def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=Non
         planes_decoded=planes,
         bytes_used=used,
         complete=complete,
-        version=2,
+        version=version,
         fragments=tuple(frag_info),
         attributes=f.attributes,
         bytes_read=src.bytes_read,
@@ -650,7 +652,7 @@ def _decode_source(src: ByteSource, cache, *, max_bytes=None, frames=None, progr
     if version == VERSION_1:
         return _decode_v1(src.read(0, src.size), cache, max_bytes=max_bytes, frames=frames)
     max_bytes = None if max_bytes is None else int(max_bytes)
-    return _decode_v2(src, cache, max_bytes=max_bytes, frames=frames, progress=progress)
+    return _decode_v2(src, cache, max_bytes=max_bytes, frames=frames, progress=progress, version=version)
 
 
 def decode_bytes(
