@@ -377,6 +377,89 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
 
 
+def changing_creature(n_frames: int = 192, freq: int = 5, seed: int = 3) -> Animation:
+    """The sample creature whose motion changes along the clip, as captures do: its gait period jumps
+    every 48 frames (20..60 frames a cycle) and six Gaussian bumps of the surface move with their own
+    periods, each switched on or off every 32 frames (seeded)."""
+    rng = np.random.default_rng(seed)
+    sphere, faces = make_sample.geodesic_sphere(freq)
+    rest, limbs = make_sample.rest_shape(sphere, seed)
+    period = np.repeat(rng.uniform(20, 60, -(-n_frames // 48)), 48)[:n_frames]
+    X = make_sample.animate(rest, limbs, 1, 1.0, frames=np.cumsum(1.0 / period))
+    size = float(np.ptp(rest, axis=0).max())
+    t = np.arange(n_frames)
+    for c in rest[rng.integers(0, rest.shape[0], 6)]:
+        w = np.exp(-np.sum((rest - c) ** 2, axis=1) / (0.2 * size) ** 2)
+        on = (rng.random(n_frames // 32 + 1) < 0.6).repeat(32)[:n_frames]
+        a = 0.05 * size * np.sin(2 * np.pi * t / rng.uniform(15, 90) + rng.uniform(0, 6)) * on
+        X += a[:, None, None] * w[None, :, None] * rng.standard_normal(3)[None, None, :]
+    return Animation(X, faces, tuple(f"{i + 1:04d}.obj" for i in range(n_frames)))
+
+
+#: The default fragments' file against one block's at the same KG on ``changing_creature`` (measured
+#: +3.6 % at KG 0.5 and +3.1 % at KG 0.2 with 252 vertices, where the per-fragment heads, tables and
+#: weights weigh more than on real meshes; +88 % and +95 % without shared shapes).
+FRAGMENT_COST_MARGIN = 1.05
+
+
+@pytest.mark.parametrize("kg", [0.5, 0.2])
+def test_default_fragments_cost_about_one_block(kg, tmp_path):
+    anim = changing_creature()
+    one = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg, fragment_frames=anim.n_frames))
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg), return_report=True)
+    assert rep["n_fragments"] == 3 and rep["shapes"] > 0
+    assert len(data) <= FRAGMENT_COST_MARGIN * len(one)
+    full = decode_bytes(data)
+    assert metrics.kg_error(anim.frames, full.animation.frames) <= kg
+    # every fragment decodes from the shared sections and its own bytes, and only those are read
+    path = tmp_path / "a.mmc"
+    path.write_bytes(data)
+    frags = file_info(data)["fragments"]
+    shared = len(data) - sum(f["bytes"] for f in frags)  # sections, table, trailer
+    for f in frags:
+        a, b = f["frames"]
+        part = decode_file(path, frames=f"{a}:{b}")
+        assert_positions_close(part.animation.frames, full.animation.frames[a:b])
+        # no other fragment read (the reader may read a few bytes of the container twice)
+        assert part.bytes_read < shared + f["bytes"] + min(g["bytes"] for g in frags if g is not f)
+
+
+@pytest.mark.parametrize("coding", [bitstream.WEIGHTS_SECOND_DIFFERENCES, bitstream.WEIGHTS_BANDED])
+def test_shape_weights_round_trip(coding):
+    from meshlab_motion.codec.records import encode_weights, read_weights
+
+    rng = np.random.default_rng(5)
+    for r in (1, 2, 3, 5, 17, 40):
+        T = 23
+        smooth = np.cumsum(np.cumsum(rng.integers(-3, 4, (T, r)), axis=0), axis=0)
+        w = np.where(np.arange(r) % 3 == 0, smooth, rng.integers(-40, 41, (T, r)))  # smooth and noisy
+        e = rng.integers(-8, 8, r)
+        data = encode_weights(w, e, coding)
+        A, pos = read_weights(data + b"tail", 0, T, r, "fragment 0", coding)
+        assert pos == len(data)
+        np.testing.assert_array_equal(A, w * np.exp2(e)[None, :])
+    if coding == bitstream.WEIGHTS_BANDED:  # noisy columns coded without differences: fewer bytes
+        assert len(data) < len(encode_weights(w, e, bitstream.WEIGHTS_SECOND_DIFFERENCES))
+        bad = bytearray(data)
+        bad[r] |= 3  # byte of columns 0..3's orders: order 3 for column 0
+        with pytest.raises(BitstreamError, match="predictor order 3"):
+            read_weights(bytes(bad), 0, T, r, "fragment 0", coding)
+
+
+def test_files_with_shapes_code_their_weights_banded_and_every_file_is_version_3():
+    anim = changing_creature(96)
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32),
+                                 return_report=True)
+    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_3, 0])
+    heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
+    assert all(h.weights == bitstream.WEIGHTS_BANDED for h in heads if h.n_shapes)
+    dec = decode_bytes(data)
+    assert dec.version == 3 and file_info(data)["format_version"] == 3
+    assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.5
+    plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
+    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([3, 0])
+
+
 def test_shapes_section_corruption_is_a_bitstream_error():
     slow = creature(64, 48.0)
     data = encode_animation(slow, PARAMS, EncodeOptions(target_kg=0.3, fragment_frames=16))

@@ -337,7 +337,7 @@ def decode_fragment(
     pos = 0
     A = None
     if h.n_shapes:
-        A, pos = read_weights(side, pos, T, h.n_shapes, what)
+        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights)
     tbasis = None
     rows = T
     if h.temporal == TEMPORAL_KLT:
@@ -611,7 +611,9 @@ def _open(source) -> tuple[ByteSource, object]:
     return ByteSource(source), None
 
 
-def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=None, progress=None) -> Decoded:
+def _decode_v2(
+    src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=None, progress=None
+) -> Decoded:
     f = V2File(src, cache)
     h = f.header
     sel = frame_indices(frames, h.n_frames)

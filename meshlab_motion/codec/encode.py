@@ -30,7 +30,12 @@ from ..exchange.atomic import atomic_open
 from ..metrics import ErrorAccumulator, kg_error
 from ..parallel import run_ordered
 from ..sequence import Animation, FrameSource, restore_input_order
-from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
+from .bitstream import (
+    SECTION_NAMES_BY_ID,
+    TABLE_ENTRY_SIZE,
+    TRAILER_SIZE,
+    ContainerWriter,
+)
 from .fragment_coder import curve_job, encode_job
 from .options import EncodeOptions
 from .plan import Plan, plan_file
@@ -142,7 +147,7 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         sink = contextlib.nullcontext(output)
     reports = []
     with sink as out:
-        writer = ContainerWriter(out, plan.sections)
+        writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (3)
         runs = run_ordered(
             encode_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
             scheduler=options.scheduler,

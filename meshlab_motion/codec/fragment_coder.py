@@ -33,7 +33,14 @@ from .. import gft
 from ..metrics import ErrorAccumulator
 from ..sequence import restore_input_order
 from . import bitplane
-from .bitstream import FRAGMENT_HEAD_SIZE, TEMPORAL_DCT, TEMPORAL_KLT, FragmentHead, pack_fragment
+from .bitstream import (
+    FRAGMENT_HEAD_SIZE,
+    TEMPORAL_DCT,
+    TEMPORAL_KLT,
+    WEIGHTS_SECOND_DIFFERENCES,
+    FragmentHead,
+    pack_fragment,
+)
 from .decode import decode_fragment
 from .entropy import write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
@@ -52,9 +59,23 @@ RDO_KAPPA = 0.2
 #: Rate searches estimate the error on about this many columns of a fragment's ``(T, 3N)`` coefficients
 #: (every ``3N // SUBSAMPLE_COLUMNS``-th, all rows) before measuring it exactly at the end.
 SUBSAMPLE_COLUMNS = 4096
-#: Shape weights are quantized so that their error moves at most this fraction of the shapes'
-#: quantization noise into a frame.
+#: Shape weights are quantized so that their error moves at most a fraction (the *leakage*) of the
+#: shapes' quantization noise into a frame: this one by default (version 2's encoder), and
+#: ``weight_leakage(F, N)`` where the shapes are chosen.
 WEIGHT_LEAKAGE = 0.2
+#: ``weight_leakage``: ``clip(2 F / (3 N), *WEIGHT_LEAKAGE_RANGE)``.
+WEIGHT_LEAKAGE_RANGE = (0.02, 0.25)
+
+
+def weight_leakage(n_frames: int, n_vertices: int) -> float:
+    """The weights' leakage for a file of ``n_frames`` frames of ``n_vertices`` vertices.
+
+    A finer weight costs about a bit per frame and shape; the shapes it spares a finer step cost about
+    a bit per significant coefficient, up to ``3 N`` per shape: the balance is near ``F / (3 N)``. Measured
+    (cow, F / 3N = 0.023: leakage 0.6 -> 309,462 B at KG 0.2, 0.2 -> 306,118, 0.05 -> 304,000, 0.0125 ->
+    305,516; a 252-vertex test creature, F / 3N = 0.25: 0.2 within 2.2 % of one block, 0.05 7 %)."""
+    lo, hi = WEIGHT_LEAKAGE_RANGE
+    return float(np.clip(2.0 * n_frames / (3.0 * max(int(n_vertices), 1)), lo, hi))
 #: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
 CODER_CACHE_BYTES = 256 << 20
@@ -128,6 +149,8 @@ class FragmentContext:
     shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
     shapes_step: float = 0.0
     klt_search: bool = True
+    weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
+    weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -159,7 +182,10 @@ def derived_context(ctx: FragmentContext, **changes) -> FragmentContext:
     """A context differing from ``ctx`` in ``changes`` (shapes, rate, KLT search): its own token, the
     same memo (bases, coefficients)."""
     new = dataclasses.replace(ctx, **changes)
-    token = context_token(ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search)
+    token = context_token(
+        ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search, new.weights_coding,
+        new.weight_leakage,
+    )
     return dataclasses.replace(new, token=token)
 
 
@@ -238,12 +264,14 @@ def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
 
 
-def quantize_weights(A: np.ndarray, Z: np.ndarray, step_z: float) -> tuple[np.ndarray, np.ndarray]:
+def quantize_weights(
+    A: np.ndarray, Z: np.ndarray, step_z: float, leakage: float = WEIGHT_LEAKAGE
+) -> tuple[np.ndarray, np.ndarray]:
     """Integer shape weights ``(T, r)`` and column exponents ``(r,)`` of weights ``A (T, r)`` on shapes
-    ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(WEIGHT_LEAKAGE * D)
+    ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(leakage * D)
     * step_z / |Z_j|``."""
     norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
-    delta = np.sqrt(WEIGHT_LEAKAGE * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
+    delta = np.sqrt(leakage * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
     e = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
     return np.round(A / np.exp2(e)[None, :]).astype(np.int64), e
 
@@ -345,7 +373,7 @@ class FragmentCoder:
         Z = st.shapes[: self.r].reshape(self.r, D)
         with threadpool_limits(1):
             A = least_squares_weights(Z, C.reshape(self.T, D))  # (T, r)
-        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step)
+        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step, self.ctx.weight_leakage)
         Ahat = weights_value(self.wq, self.we)
         with threadpool_limits(1):
             return C - (Ahat @ Z).reshape(C.shape)
@@ -489,7 +517,7 @@ class FragmentCoder:
         t = time.perf_counter()
         Qr = qz.Q[: qz.rows]
         P, index, chunks = encode_planes_block(Qr, layout_of(self.bases, qz.rows))
-        weights = encode_weights(self.wq, self.we) if self.r else b""
+        weights = encode_weights(self.wq, self.we, self.ctx.weights_coding) if self.r else b""
         temporal = encode_temporal_block(qz.tq, qz.tbits, qz.rows) if self.tid == TEMPORAL_KLT else b""
         side = weights + temporal + index
         head = FragmentHead(
@@ -505,6 +533,7 @@ class FragmentCoder:
             n_shapes=self.r,
             side_length=len(side),
             coeff_length=len(chunks),
+            weights=self.ctx.weights_coding if self.r else WEIGHTS_SECOND_DIFFERENCES,
         )
         rec = pack_fragment(head, side, chunks)
         self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
@@ -535,7 +564,8 @@ class FragmentCoder:
             + 4 * int(np.count_nonzero(chunks))
         )
         if self._weights_bytes is None:
-            self._weights_bytes = len(encode_weights(self.wq, self.we)) if self.r else 0
+            coding = self.ctx.weights_coding
+            self._weights_bytes = len(encode_weights(self.wq, self.we, coding)) if self.r else 0
         temporal = len(encode_temporal_block(qz.tq, qz.tbits, qz.rows)) if self.tid == TEMPORAL_KLT else 0
         return FRAGMENT_HEAD_SIZE + self._weights_bytes + temporal + index + int(chunks.sum())
 
@@ -702,4 +732,5 @@ __all__ = [
     "encode_job",
     "least_squares_weights",
     "quantize_weights",
+    "weight_leakage",
 ]

@@ -38,13 +38,14 @@ from .bitstream import (
     SECTION_SHAPES,
     TABLE_ENTRY_SIZE,
     TRAILER_SIZE,
+    WEIGHTS_BANDED,
     SequenceHeader,
     pack_sequence_header,
     write_container,
 )
 from .connectivity import encode_connectivity, encode_faces
 from .entropy import write_uvarints
-from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token
+from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token, derived_context, weight_leakage
 from .options import EncodeOptions
 from .rate import FragmentRate, fragment_rate
 from .records import encode_cleaning, encode_names, encode_segmentations
@@ -132,7 +133,7 @@ def plan_file(
     memo = EncodeMemo(cache or CodecCache())
     ctx = fragment_context(source, ca.segment_labels, options, rate, memo, faces=faces)
     if options.shapes > 0 and len(ca.segment_labels) == 1 and len(frags) > 1:
-        sections, header, ctx = add_shapes(source, scanned, options.shapes, sections, header, ctx, frags, log)
+        sections, header, ctx = add_shapes(source, options.shapes, sections, header, ctx, frags, log)
     seconds["side_info"] = time.perf_counter() - t
     jobs = [Job(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
     return Plan(ca, sections, header, ctx, jobs, seconds, log)
@@ -142,7 +143,7 @@ def scan_for(source: fr.FrameSource, params, options: EncodeOptions, analysis, p
     """The one pass over the frames the plan needs (see the module docstring), or None."""
     F, L = source.n_frames, options.fragment_frames
     need_motion = (analysis is None and params.clusters > 1) or (options.boundaries == "motion" and F > L)
-    need_samples = (options.shapes > 0 and F > L) or (analysis is None and params.segments > 1)
+    need_samples = analysis is None and params.segments > 1  # the shapes read their own (add_shapes)
     if need_motion or options.rate.kind == "quality":  # the motion, or the box of every frame
         return fr.scan(source, trajectories=need_motion, samples=need_samples, progress=progress)
     if need_samples:  # equal-length fragments: the samples alone, no pass over the frames
@@ -266,17 +267,26 @@ def fragment_context(
     )
 
 
-def add_shapes(source, scanned: fr.Scan, r: int, sections: list, header, ctx: FragmentContext, frags, log):
+def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, frags, log):
     """``(sections, header, context)`` with at most ``r`` shared shapes, if the measured choice keeps
-    them (``shapes.choose_shapes``, the first fragment as the pilot); unchanged otherwise."""
-    Z, Cs = sample_shapes(scanned.samples, ctx.memory().state(ctx).bases_of(0), r)
-    Xs = scanned.samples
-    den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
-    a, b, g = frags[0]
-    removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
-    pilot = (Job(0, a, b, g), source.frames(a, b), removed)
+    them (``shapes.choose_shapes``, the middle fragment as the pilot: the first is often a rest pose,
+    cheaper than the others); unchanged otherwise. The shapes are those of
+    ``fragments.shape_sample_count`` evenly spaced frames."""
     F = source.n_frames
-    chosen = choose_shapes(ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
+    longest = max(b - a for a, b, _ in frags)  # read no more frames at a time than a fragment
+    Xs = fr.read_frames_at(
+        source, fr.sample_frames(F, fr.shape_sample_count(F, source.n_vertices)), min(fr.SCAN_CHUNK, longest)
+    )
+    Z, Cs = sample_shapes(Xs, ctx.memory().state(ctx).bases_of(0), r)
+    den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
+    del Xs
+    k = len(frags) // 2
+    a, b, g = frags[k]
+    removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
+    pilot = (Job(k, a, b, g), source.frames(a, b), removed)
+    leak = weight_leakage(F, source.n_vertices)
+    trial_ctx = derived_context(ctx, weight_leakage=leak)
+    chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
     if chosen is None:
         return sections, header, ctx
     header = dataclasses.replace(header, n_shapes=int(chosen.Q.shape[0]))
@@ -284,6 +294,9 @@ def add_shapes(source, scanned: fr.Scan, r: int, sections: list, header, ctx: Fr
     sections.append((SECTION_SHAPES, chosen.section))
     # the shapes take their share of a byte budget
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
-    ctx = dataclasses.replace(ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate)
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate)
+    ctx = dataclasses.replace(
+        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED,
+        weight_leakage=leak,
+    )
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak)
     return sections, header, dataclasses.replace(ctx, token=token)

@@ -18,8 +18,10 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import ParameterError
+from .bitstream import WEIGHTS_BANDED
 from .entropy import write_uvarints
 from .fragment_coder import (
+    WEIGHT_LEAKAGE,
     FragmentContext,
     derived_context,
     encode_fragment,
@@ -34,8 +36,11 @@ from .transform import forward_spatial, layout_of
 #: fraction of it) are tried: when the target is met only just, many fragments code a plane of residual,
 #: which costs more than finer shapes (measured on the tuning sequences).
 SHAPES_KG_MARGIN = 0.95
-#: Shapes steps tried are ``pilot step * 2**-k``, ``k`` in this range, found to 8 / 2**10.
+#: Shapes steps tried are ``pilot step * 2**-k``, ``k`` in this range; the coarsest found to 8 / 2**10.
 SHAPES_K_RANGE = (0.0, 8.0)
+#: Besides, the steps of equal slope: ``pilot step * 2**-(log2(F) / 2 + d)``, ``d`` in these offsets
+#: (see :func:`choose_shapes`), where the shapes alone cannot reach the target (high-rank motion).
+SHAPES_SLOPE_OFFSETS = (0.0, 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,12 +58,16 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     the largest entry of every shape positive; and the samples' GFT coefficients ``(m, N, 3)``."""
     C = forward_spatial(samples, bases)
     m = C.shape[0]
+    M = C.reshape(m, -1)
+    # sigma_j v_j = u_j^T M with u_j the eigenvectors of the (m, m) Gram matrix: m^2 D work, not an
+    # SVD's (the shapes are quantized and sent: the encoder may compute them any deterministic way)
     with threadpool_limits(1):
-        _, s, Wt = np.linalg.svd(C.reshape(m, -1), full_matrices=False)
-    r = min(int(r), s.size)
-    j = np.argmax(np.abs(Wt[:r]), axis=1)
-    sign = np.where(Wt[np.arange(r), j] < 0, -1.0, 1.0)
-    return ((sign * s[:r] / np.sqrt(m))[:, None] * Wt[:r]).reshape(r, *C.shape[1:]), C
+        w, U = np.linalg.eigh(M @ M.T)
+        r = min(int(r), m)
+        S = (U[:, np.argsort(-w, kind="stable")[:r]].T @ M) / np.sqrt(m)  # (r, D)
+    j = np.argmax(np.abs(S), axis=1)
+    sign = np.where(S[np.arange(r), j] < 0, -1.0, 1.0)
+    return (sign[:, None] * S).reshape(r, *C.shape[1:]), C
 
 
 def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
@@ -76,16 +85,18 @@ def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, b
     return head + index + chunks, Q
 
 
-def samples_kg(Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias) -> float:
+def samples_kg(
+    Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE
+) -> float:
     """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
     ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
-    least-squares weights, no residual): what the shapes leave to the fragments."""
+    least-squares weights at ``leakage``, no residual): what the shapes leave to the fragments."""
     m, r = Cs.shape[0], Z.shape[0]
     Zq = dequantize(quantize(Z, step_z, rounding), step_z, rounding, bias, 0).reshape(r, -1)
     C = Cs.reshape(m, -1)
     with threadpool_limits(1):
         A = least_squares_weights(Zq, C)
-        w, e = quantize_weights(A, Zq, step_z)
+        w, e = quantize_weights(A, Zq, step_z, leakage)
         E = C - weights_value(w, e) @ Zq
     return 100.0 * float(np.sqrt(np.einsum("ij,ij->", E, E) / den)) if den > 0 else 0.0
 
@@ -139,39 +150,63 @@ def choose_shapes(
     best: list = [score0, None]
     scores: dict = {}
 
+    Cs, den_s = sampled
+    e0 = ctx.rate.shapes_goal_kg(rep["kg"])
+    Cp = forward_spatial(frames, bases0)
+    den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
+
+    memo: dict = {}  # (k, samples or pilot) -> KG: the two bisections and the trials share points
+
+    def kg_at(k: float, pilot_frames: bool = False) -> float:
+        if (k, pilot_frames) not in memo:
+            C, den = (Cp, den_p) if pilot_frames else (Cs, den_s)
+            step_z = rep["step"] * 2.0**-k
+            memo[k, pilot_frames] = samples_kg(
+                C, den, Z, bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage
+            )
+        return memo[k, pilot_frames]
+
     def trial(k: float) -> None:
-        if k in scores or not SHAPES_K_RANGE[0] <= k <= SHAPES_K_RANGE[1]:
+        if k in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
         section, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
         counts = (n_fragments, n_frames)
-        scores[k] = score = _pilot_with(ctx, pilot, Q, step_z, len(section), counts, tried, k)
+        kg_s, kg_p = kg_at(k), kg_at(k, True)  # the shapes alone: samples, pilot
+        rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
+        scores[k] = score = _pilot_with(ctx, rate, pilot, Q, step_z, len(section), counts, tried, k)
         if score < best[0]:
             best[:] = [score, Shapes(section, Q, step_z)]
-
-    Cs, den_s = sampled
-    e0 = ctx.rate.shapes_goal_kg(rep["kg"])
-
-    def kg_at(k: float) -> float:
-        return samples_kg(Cs, den_s, Z, bases0, rep["step"] * 2.0**-k, ctx.rounding, ctx.bias)
 
     k_s = coarsest_shapes(kg_at, e0)
     trial(k_s)
     trial(coarsest_shapes(kg_at, SHAPES_KG_MARGIN * e0))
+    # equal slope: a shape's weights have an RMS of about 1 over the samples, so its quantization error
+    # counts about F times in the file, and step_z = step / sqrt(F) gives its coefficients the slope of
+    # the fragments' (the shapes then hold what one block's first temporal rows would). Only below k_s:
+    # finer shapes than those that alone meet the target over the samples leave every fragment below it
+    # (residuals all zero) -- bytes the rate control cannot take back.
+    k0 = 0.5 * np.log2(max(n_frames, 1))
+    for d in SHAPES_SLOPE_OFFSETS:
+        k = round(8 * (k0 + d)) / 8
+        if k < k_s:
+            trial(k)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
 
 
-def _pilot_with(ctx, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried: list, k) -> float:
-    """The pilot's score coded with the shapes ``Q`` (step ``step_z``, a section of ``shapes_bytes``;
-    ``counts``: the file's fragments and frames); inf when the rate leaves it no room. The trial is
-    appended to ``tried``."""
+def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried, k) -> float:
+    """The pilot's score coded at ``rate`` (``FragmentRate.for_pilot``) with the shapes ``Q`` (step
+    ``step_z``, a section of ``shapes_bytes``; ``counts``: the file's fragments and frames); inf when
+    the rate leaves it no room. The trial is appended to ``tried``."""
     job, frames, removed = pilot
     n_fragments, n_frames = counts
-    rate = ctx.rate.with_shapes(shapes_bytes, n_frames)
+    rate = rate.with_shapes(shapes_bytes, n_frames)
     if rate is None:
         return np.inf
-    c = derived_context(ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate)
+    c = derived_context(
+        ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate, weights_coding=WEIGHTS_BANDED
+    )
     try:
         rec, rep = encode_fragment(c, job, frames, removed, verify=False)
     except ParameterError:  # the budget left cannot hold the pilot
@@ -180,7 +215,7 @@ def _pilot_with(ctx, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, 
         return np.inf  # side information would leave too little for the other fragments
     score = rate.pilot_score(rep, shapes_bytes, n_fragments)
     tried.append({"k": k, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec), "pilot_kg": rep["kg"],
-                  "score": score})
+                  "pilot_step": rep["step"], "score": score})
     return score
 
 
