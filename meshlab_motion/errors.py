@@ -5,6 +5,9 @@
 ``BitstreamError``  a compressed file that is truncated, corrupt or forged.
 ``UnsupportedVersionError`` a compressed file of a format version this build does not read.
 ``ParameterError``  a call with parameters out of range (S > frames, alpha outside [0, 1], ...).
+``DamagedFileWarning`` (a warning) a compressed file that is cut short, has bytes after its end or a
+                    damaged fragment table, decoded from what its complete, CRC-checked bytes allow:
+                    one line naming the file, the bytes present and what was decoded.
 ``DroppedDataWarning`` (a warning, not an error) something the input carries that a reader or writer
                     cannot keep (an attribute a format cannot hold, an OBJ statement that is not a polygon):
                     one line naming what is dropped, never a silent loss.
@@ -34,6 +37,12 @@ class UnsupportedVersionError(BitstreamError):
 
 class ParameterError(MeshlabMotionError):
     """Parameters out of their valid range for the data they are applied to."""
+
+
+class DamagedFileWarning(UserWarning):
+    """A compressed file cut short, with bytes after its end or a damaged fragment table: decoded from
+    its complete, CRC-checked bytes; the message (one line) starts with the file's name and says the bytes
+    present and what was decoded."""
 
 
 class DroppedDataWarning(UserWarning):

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import re
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from . import exchange, method, metrics
-from .errors import ParameterError
+from .errors import BitstreamError, DamagedFileWarning, ParameterError
 from .sequence import Animation, restore_input_order
 
 #: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
@@ -489,18 +490,19 @@ def prefix_bytes(source, *, max_bytes=None, bpvf=None, name: str = "file") -> in
     h = info["header"]
     if bpvf is not None:
         max_bytes = int(bpvf * h["n_frames"] * h["n_original"] / 8)
-    first = info["side_info_bytes"]
+    first = info["min_budget_bytes"] or info["side_info_bytes"]
     if max_bytes < first:
         raise ParameterError(
-            f"{name}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header and "
-            f"side information ({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); ask for more"
+            f"{name}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header, side "
+            "information and every fragment's top bit-plane "
+            f"({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); ask for more"
         )
     return int(max_bytes)
 
 
 def decompress(
     source, output=None, *, frames=None, max_bytes=None, bpvf=None, overwrite: bool = False,
-    fragment_progress: Callable[[int, int], None] | None = None,
+    partial: bool = False, fragment_progress: Callable[[int, int], None] | None = None,
 ) -> DecompressResult:
     """Decode an ``.mmc`` file (path or bytes); write it to ``output`` in the input's layout.
 
@@ -508,6 +510,13 @@ def decompress(
     ``frames`` (``"a:b"``, 0-based) only those frames. ``output`` is a folder (OBJ frames) or a
     one-file format by its suffix. ``fragment_progress(done, total)`` after each fragment decoded
     (from a file).
+
+    A file cut short (a broken download) whose complete bytes give less than the frames asked for
+    (frames missing, or a fragment without its lower bit-planes) is refused with ``BitstreamError``
+    (one line: the bytes present and expected, what they give) and nothing is written, unless
+    ``partial``: then what they give is written and said in one ``DamagedFileWarning``. Damage that
+    loses nothing (bytes after the end, a damaged fragment table or trailer, a table cut off after
+    the last fragment) is a warning only.
     """
     from . import codec
 
@@ -523,9 +532,15 @@ def decompress(
     name = "<bytes>" if in_memory else str(source)
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
     # from a file, only the fragments holding the frames asked for are read
-    dec = codec.decode_bytes(src, max_bytes=cut, frames=frames) if in_memory else codec.decode_file(
-        src, max_bytes=cut, frames=frames, progress=fragment_progress
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DamagedFileWarning)
+        dec = codec.decode_bytes(src, max_bytes=cut, frames=frames, name=name) if in_memory else (
+            codec.decode_file(src, max_bytes=cut, frames=frames, progress=fragment_progress)
+        )
+    if cut is None and not dec.complete and dec.damage and not partial:
+        raise BitstreamError(f"{dec.damage[0]}; nothing written (--partial writes what they give)")
+    for w in caught:
+        warnings.warn(w.message, w.category, stacklevel=2)
     written = []
     if output is not None:
         written = exchange.write_sequence(

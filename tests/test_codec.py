@@ -17,7 +17,7 @@ from meshlab_motion import Animation, metrics
 from meshlab_motion.codec import bitstream, decode_bytes, decode_file, encode_animation, file_info
 from meshlab_motion.codec.bitstream import ByteSource, read_container
 from meshlab_motion.codec.decode import V2File
-from meshlab_motion.errors import BitstreamError, ParameterError, UnsupportedVersionError
+from meshlab_motion.errors import BitstreamError, DamagedFileWarning, ParameterError, UnsupportedVersionError
 from meshlab_motion.method import Params
 from meshlab_motion.sequence import restore_input_order
 
@@ -86,8 +86,10 @@ def test_coded_fixture_has_several_fragments(coded):
 
 def test_progressive_prefixes_error_falls(coded, wave):
     data, _ = coded
-    side = file_info(data)["side_info_bytes"]
-    cuts = np.linspace(side, len(data), 7).astype(int)
+    info = file_info(data)
+    side, least = info["side_info_bytes"], info["min_budget_bytes"]
+    assert side < least < len(data)
+    cuts = np.linspace(least, len(data), 7).astype(int)
     errs = []
     for n in cuts:
         dec = decode_bytes(data, max_bytes=int(n))
@@ -99,6 +101,9 @@ def test_progressive_prefixes_error_falls(coded, wave):
     assert errs[-1] == pytest.approx(metrics.kg_error(wave.frames, decode_bytes(data).animation.frames))
     with pytest.raises(ParameterError, match="side information"):
         decode_bytes(data, max_bytes=side - 1)
+    # a budget that leaves a fragment no whole bit-plane would decode it to nothing: refused, not zeros
+    with pytest.raises(ParameterError, match=f"not one whole bit-plane; ask for at least {least} bytes"):
+        decode_bytes(data, max_bytes=least - 1)
     # the same budget gives the same frames whichever frames are asked for
     n = int(cuts[3])
     np.testing.assert_array_equal(
@@ -111,24 +116,65 @@ def test_truncated_files(coded):
     data, _ = coded
     secs, entries, shared_end = _layout(data)
     for s in secs.values():  # cut inside the shared sections: nothing decodes
-        with pytest.raises(BitstreamError, match=f"truncated in section {s.name}|truncated inside"):
-            decode_bytes(data[: s.offset + max(s.length - 1, 0)] if s.length else data[: s.offset - 1])
+        short = data[: s.offset + max(s.length - 1, 0)] if s.length else data[: s.offset - 1]
+        with pytest.raises(BitstreamError, match=f"^cut.mmc: file truncated in section {s.name}|inside"):
+            decode_bytes(short, name="cut.mmc")
     with pytest.raises(BitstreamError, match="too short|truncated"):
         decode_bytes(data[:10])
     full = decode_bytes(data).animation.frames
     # cut inside fragment 1's chunks: fragment 0 decodes exactly, fragment 1 from its complete chunks,
-    # later frames are missing
+    # later frames are missing; each decode says so in one warning naming the file
     e0, e1 = entries[0], entries[1]
     cut = data[: e1.offset + e1.length - 3]
-    d0 = decode_bytes(cut, frames=f"0:{e0.stop}")
+    with pytest.warns(DamagedFileWarning, match=f"^cut.mmc: file truncated: {len(cut)} of at least "):
+        d0 = decode_bytes(cut, frames=f"0:{e0.stop}", name="cut.mmc")
     np.testing.assert_array_equal(d0.animation.frames, full[: e0.stop])
-    d1 = decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
+    with pytest.warns(DamagedFileWarning):
+        d1 = decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
     assert not d1.complete and d1.animation.frames.shape == full[e1.first_frame : e1.stop].shape
-    with pytest.raises(BitstreamError, match=f"file truncated: frame {e1.stop}"):
-        decode_bytes(cut)
-    # the table and trailer cut off: the records are walked, every frame decodes
+    with pytest.warns(DamagedFileWarning), pytest.raises(BitstreamError, match=f"frame {e1.stop} .* missing"):
+        decode_bytes(cut, frames=f"0:{e1.stop + 1}")
+    # all frames asked for: those the complete bytes give, and what is missing said once
+    with pytest.warns(DamagedFileWarning) as got:
+        d = decode_bytes(cut, name="cut.mmc")
+    assert len(got) == 1 and str(got[0].message) == d.damage[0]
+    assert d.damage[0].startswith(f"cut.mmc: file truncated: {len(cut)} of at least ")
+    assert f"complete bytes give frames 0..{e1.stop - 1} of {len(full)} (fragment 1 from " in d.damage[0]
+    assert f"frames {e1.stop}..{len(full) - 1} are missing" in d.damage[0]
+    assert d.frames.tolist() == list(range(e1.stop)) and not d.complete
+    np.testing.assert_array_equal(d.animation.frames[: e0.stop], full[: e0.stop])
+    # cut before fragment 1's top bit-plane is whole: its frames are missing, never zeros
+    h1 = bitstream.unpack_fragment_head(data[e1.offset :], "f")
+    cut = data[: e1.offset + bitstream.FRAGMENT_HEAD_SIZE + h1.side_length + 1]
+    with pytest.warns(DamagedFileWarning, match=f"give frames 0..{e0.stop - 1} of [0-9]+; frames {e0.stop}"):
+        d = decode_bytes(cut)
+    assert d.frames.tolist() == list(range(e0.stop))
+    with pytest.warns(DamagedFileWarning), pytest.raises(BitstreamError, match="is missing"):
+        decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
+    cut = data[: e0.offset + 60]  # inside fragment 0's side information: nothing to decode
+    with pytest.raises(BitstreamError, match="^cut.mmc: file truncated: .* no frame can be decoded"):
+        decode_bytes(cut, name="cut.mmc")
+    # the table and trailer cut off: the records are walked, every frame decodes exactly, said once
     last = entries[-1]
-    np.testing.assert_array_equal(decode_bytes(data[: last.offset + last.length]).animation.frames, full)
+    with pytest.warns(DamagedFileWarning, match="give every frame exactly"):
+        d = decode_bytes(data[: last.offset + last.length])
+    np.testing.assert_array_equal(d.animation.frames, full)
+    assert d.complete
+
+
+def test_appended_bytes_and_a_damaged_table_or_trailer_are_reported(coded):
+    data, _ = coded
+    full = decode_bytes(data).animation.frames
+    with pytest.warns(DamagedFileWarning, match="^x.mmc: 7 bytes after its end .* are not part of it$"):
+        d = decode_bytes(data + b"garbage", name="x.mmc")
+    np.testing.assert_array_equal(d.animation.frames, full)
+    for where, what in ((-2, "its trailer is damaged"), (-30, "its fragment table is damaged")):
+        bad = bytearray(data)
+        bad[len(data) + where] ^= 0x40
+        with pytest.warns(DamagedFileWarning, match=f"^x.mmc: {what}.*read from its own record"):
+            d = decode_bytes(bytes(bad), name="x.mmc")
+        np.testing.assert_array_equal(d.animation.frames, full)
+        assert d.complete and d.damage
 
 
 def test_bit_flips_are_detected_in_every_section_and_fragment(coded):
@@ -159,11 +205,6 @@ def test_bit_flips_are_detected_in_every_section_and_fragment(coded):
             other = entries[(k + 1) % len(entries)]
             part = decode_bytes(bytes(d), frames=f"{other.first_frame}:{other.stop}")
             np.testing.assert_array_equal(part.animation.frames, full[other.first_frame : other.stop])
-    tab = len(data) - bitstream.TRAILER_SIZE - 2
-    d = bytearray(data)
-    d[tab] ^= 1
-    with pytest.raises(BitstreamError, match="CRC mismatch in the fragment table"):
-        decode_bytes(bytes(d))
 
 
 def test_truncated_fragment_with_flip_in_a_complete_chunk_names_it(coded):

@@ -3,7 +3,9 @@
 ``decompress`` rebuilds the OBJ frames from the file alone, with the input's names, vertex order and
 connectivity; ``--max-bytes N`` / ``--bpvf B`` decode only a prefix of the progressive stream (a
 coarser animation), ``--frames a:b`` only the frames a..b-1 (0-based, like Python) and the temporal
-clusters that hold them. ``info`` prints the header, the sections with their sizes and CRCs, and the
+clusters that hold them. A file cut short (a broken download) is refused with one line saying the bytes
+present and expected and what its complete bytes give; ``--partial`` writes that, with a warning.
+``info`` prints the header, the sections with their sizes and CRCs, and the
 bytes per bit-plane; ``--json`` prints the same as JSON.
 """
 
@@ -22,7 +24,7 @@ def run_decompress(args) -> int:
     try:
         res = pipeline.decompress(
             args.file, args.output, frames=args.frames, max_bytes=args.max_bytes, bpvf=args.bpvf,
-            overwrite=args.overwrite, fragment_progress=bar,
+            overwrite=args.overwrite, partial=args.partial, fragment_progress=bar,
         )
     finally:
         bar.close()
@@ -36,7 +38,7 @@ def run_decompress(args) -> int:
             f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf"
             f"{read_note}), bit-planes {min(planes)}-{max(planes)} "
             f"of {dec.n_planes}"
-            f"{'' if dec.complete else ' (progressive prefix)'}; "
+            f"{'' if dec.complete else ' (file cut short)' if dec.damage else ' (progressive prefix)'}; "
             f"wrote {args.output} in {res.seconds:.2f} s"
         )
     return 0
@@ -121,6 +123,12 @@ def register(subparsers) -> None:
         "--bpvf", type=float, default=None, metavar="B", help="decode only B bits per vertex per frame"
     )
     p.add_argument("--frames", default=None, metavar="a:b", help="decode frames a..b-1 only (0-based)")
+    p.add_argument(
+        "--partial",
+        action="store_true",
+        help="a file cut short (a broken download): write what its complete bytes give (the frames "
+        "before the cut, the cut fragment from its whole bit-planes) with a warning, instead of refusing it",
+    )
     p.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=run_decompress)

@@ -249,10 +249,12 @@ class ByteSource:
 
     ``read(offset, n)`` returns at most ``n`` bytes (fewer at the end of the file); ``size`` is the
     length of what is available. Files are read with ``seek`` + ``read``, so only the ranges asked
-    for are read from disk; ``bytes_read`` counts them.
+    for are read from disk; ``bytes_read`` counts them. ``name`` (the file's path, or None for bytes
+    in memory) starts the decoder's error and warning messages.
     """
 
-    def __init__(self, data_or_file):
+    def __init__(self, data_or_file, name: str | None = None):
+        self.name = name
         self.bytes_read = 0
         if isinstance(data_or_file, (bytes, bytearray, memoryview)):
             self._buf = memoryview(bytes(data_or_file))

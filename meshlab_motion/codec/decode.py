@@ -21,14 +21,16 @@ progressively; a cut anywhere before it raises ``BitstreamError``.
 
 from __future__ import annotations
 
+import contextlib
 import struct
+import warnings
 import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import BitstreamError, ParameterError
+from ..errors import BitstreamError, DamagedFileWarning, ParameterError
 from ..sequence import Animation, Cleaning
 from . import attributes, bitplane
 from .bitstream import (
@@ -44,6 +46,7 @@ from .bitstream import (
     SECTION_NAMES,
     SECTION_SHAPES,
     SECTION_TEMPORAL,
+    TABLE_ENTRY_SIZE,
     TEMPORAL_DCT,
     TEMPORAL_KLT,
     TRAILER_SIZE,
@@ -136,6 +139,10 @@ class Decoded:
         Version 2: the ATTRIBUTES section's payload (``codec/attributes.py`` decodes it), if any.
     bytes_read : int
         Bytes read from the file or buffer to decode (the shared part and the fragments needed).
+    damage : tuple of str
+        What was wrong with the file and what was decoded instead, one line each (the
+        ``DamagedFileWarning`` messages: cut short, bytes after its end, a damaged fragment table);
+        empty for an intact file.
     """
 
     animation: Animation
@@ -149,6 +156,7 @@ class Decoded:
     fragments: tuple = ()
     attributes: bytes | None = None
     bytes_read: int = 0
+    damage: tuple = ()
 
     @property
     def n_planes(self) -> int:
@@ -226,8 +234,13 @@ def _frame_selection(frames, F: int) -> np.ndarray:
     return np.asarray(select_frames(list(range(F)), frames), dtype=np.int64)
 
 
-def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
-    """Decode a version-1 file (one temporal block; see ``docs/bitstream.md`` section 11)."""
+def _decode_v1(
+    data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None, name: str | None = None
+) -> Decoded:
+    """Decode a version-1 file (one temporal block; see ``docs/bitstream.md`` section 14). A file cut
+    inside its coefficients decodes the clusters that hold a whole top bit-plane (all frames asked
+    for: their frames; a frame of another cluster asked for: ``BitstreamError``) and says so in one
+    ``DamagedFileWarning``; a budget (``max_bytes``) stays quiet."""
     if max_bytes is not None:
         data = data[: int(max_bytes)]
     sections = read_container(data)
@@ -238,7 +251,33 @@ def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases
     )
     check_segments(seg_labels)
     levels, lengths, crcs = _read_index(sections[SECTION_INDEX].data, h)
-    sel = _frame_selection(frames, h.n_frames)
+    prefix = f"{name}: " if name else ""
+    cut = sections[SECTION_COEFFICIENTS].truncated
+    # clusters without a whole top bit-plane: their frames are unknown (never zeros)
+    top = np.cumsum(lengths.ravel())[: h.n_clusters] if h.n_planes else np.zeros(h.n_clusters, np.int64)
+    empty = np.flatnonzero(top > len(sections[SECTION_COEFFICIENTS].data))
+    present = np.flatnonzero(~np.isin(frame_labels, empty))
+    if frames is None and cut and max_bytes is None:
+        if present.size == 0:
+            raise BitstreamError(
+                f"file truncated in section coefficients ({len(data)} bytes present): no cluster holds a "
+                "whole bit-plane, no frame can be decoded"
+            )
+        sel = present
+    else:
+        sel = _frame_selection(frames, h.n_frames)
+    lost = np.flatnonzero(np.isin(frame_labels[sel], empty))
+    if lost.size:
+        c, f = int(frame_labels[sel[lost[0]]]), int(sel[lost[0]])
+        if max_bytes is not None:
+            raise ParameterError(
+                f"{prefix}a prefix of {len(data)} bytes holds no whole bit-plane of temporal cluster {c} "
+                f"(frame {f}); ask for at least {int(top[c])} bytes more than the side information"
+            )
+        raise BitstreamError(
+            f"file truncated in section coefficients ({len(data)} bytes present): frame {f} "
+            f"(temporal cluster {c}) is missing; frames {_ranges(present)} can be decoded"
+        )
     clusters = sorted({int(c) for c in frame_labels[sel]})
     bases = _bases if _bases is not None else build_bases(faces, seg_labels)
     T = np.bincount(frame_labels, minlength=h.n_clusters)
@@ -268,7 +307,7 @@ def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases
                 k += 1
             pos += n
         chunks.append(rowc)
-    if not sections[SECTION_COEFFICIENTS].truncated and pos != len(coeff):
+    if not cut and pos != len(coeff):
         raise BitstreamError(f"coefficients section: {len(coeff)} bytes, the index describes {pos}")
     Qs, low = bitplane.decode_planes(layouts, h.n_planes, levels, chunks, clusters)
     out = np.zeros((sel.size, h.n_vertices, 3), dtype=np.float64)
@@ -281,6 +320,22 @@ def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases
         take = [i for i, f in enumerate(J) if int(f) in where]
         out[[where[int(J[i])] for i in take]] = X[take]
         planes[c] = h.n_planes - low[c]
+    if not np.isfinite(out).all():
+        raise BitstreamError(
+            f"decoded coordinates are not finite (quantization step {h.step:g}; corrupt or forged file)"
+        )
+    damage = ()
+    if cut and max_bytes is None:
+        expected = sections[SECTION_COEFFICIENTS].offset + sections[SECTION_COEFFICIENTS].length
+        done = ", ".join(f"cluster {c} from {planes[c]}" for c in clusters)
+        damage = (
+            f"{prefix}file truncated: {len(data)} of {expected} bytes present; its complete bytes give "
+            f"frames {_ranges(sel)} of {h.n_frames} ({done} of {h.n_planes} bit-planes)"
+            + (f"; frames {_ranges(np.setdiff1d(np.arange(h.n_frames), sel))} are missing"
+               if sel.size < h.n_frames else ""),
+        )
+        complete = False
+        warnings.warn(damage[0], DamagedFileWarning, stacklevel=5)
     cleaning = Cleaning(
         n_original=h.n_original,
         to_clean=to_clean,
@@ -298,7 +353,18 @@ def _decode_v1(data: bytes, *, max_bytes: int | None = None, frames=None, _bases
         bytes_used=len(data),
         complete=complete,
         version=VERSION_1,
+        damage=damage,
     )
+
+
+def _ranges(frames: np.ndarray) -> str:
+    """``"0..3, 8..11"``: sorted frame indices as runs."""
+    f = np.asarray(frames, dtype=np.int64)
+    if f.size == 0:
+        return "none"
+    breaks = np.flatnonzero(np.diff(f) != 1)
+    starts, stops = np.r_[f[0], f[breaks + 1]], np.r_[f[breaks], f[-1]]
+    return ", ".join(f"{a}..{b}" if a != b else f"{a}" for a, b in zip(starts, stops, strict=True))
 
 
 def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray):
@@ -511,6 +577,12 @@ class V2File:
         self.sections = sections
         last = list(sections.values())[-1]
         self.shared_end = last.offset + last.length
+        # the fragment table (or the records) first: the header's frame and fragment counts are checked
+        # against it before the shared sections allocate anything per frame or vertex
+        self.header = unpack_sequence_header(sections[SECTION_HEADER].data)
+        self.notes: list[str] = []
+        self._partial = None
+        self.entries, self.truncated = self._fragment_table()
         # the parsed side information, bases and shapes of the same shared sections (same CRCs) are
         # reused across calls in this process: a player seeking in a long file pays them once
         key = _shared_key(sections)
@@ -538,19 +610,22 @@ class V2File:
             if self.attributes
             else None
         )
-        self.entries, self.truncated = self._fragment_table()
 
     def _fragment_table(self) -> tuple[list[FragmentEntry], bool]:
-        """The table (complete file) or the records found by walking the file (cut short)."""
+        """``(entries, truncated)``: the table of a complete file, else the records found by walking the
+        file (each head says how long its record is; every byte of a record is covered by its side CRC
+        or a chunk CRC). ``truncated``: the file ends before its trailer should (``expected`` bytes,
+        a lower bound unless ``expected_exact``). A damaged table or trailer, or bytes after the end,
+        add a sentence to ``notes``."""
         src, h = self.src, self.header
         tr = unpack_trailer(src.read(src.size - TRAILER_SIZE, TRAILER_SIZE), src.size)
+        self.expected, self.expected_exact = src.size, True
         if tr is not None:
             off, length, crc = tr
             buf = src.read(off, length)
-            if zlib.crc32(buf) != crc:
-                raise BitstreamError("CRC mismatch in the fragment table (corrupt file)")
-            return unpack_table(buf, h, self.shared_end, off), False
-        # no trailer: walk the records (each head says how long its record is)
+            if zlib.crc32(buf) == crc:
+                return unpack_table(buf, h, self.shared_end, off), False
+            self.notes.append("its fragment table is damaged (CRC mismatch)")
         entries, pos, frame = [], self.shared_end, 0
         while frame < h.n_frames and pos + FRAGMENT_HEAD_SIZE <= src.size:
             k = len(entries)
@@ -561,7 +636,49 @@ class V2File:
             entries.append(FragmentEntry(frame, fh.n_frames, pos, fh.length, -1, fh.segmentation))
             pos += fh.length
             frame += fh.n_frames
-        return entries, True
+        if frame > h.n_frames or len(entries) > h.n_fragments:
+            raise BitstreamError(
+                f"fragment records: {len(entries)} fragments of {frame} frames, header says "
+                f"{h.n_fragments} fragments of {h.n_frames} frames"
+            )
+        table = 4 + TABLE_ENTRY_SIZE * h.n_fragments
+        missing = (h.n_fragments - len(entries)) * FRAGMENT_HEAD_SIZE  # at least their heads
+        self.expected = pos + missing + table + TRAILER_SIZE
+        self.expected_exact = frame == h.n_frames
+        if frame < h.n_frames or self.expected > src.size:
+            return entries, True
+        if src.size > self.expected:  # a table and a trailer where they belong, then bytes appended?
+            end = self.expected
+            tr = unpack_trailer(src.read(end - TRAILER_SIZE, TRAILER_SIZE), end)
+            buf = src.read(pos, table) if tr is not None and tr[:2] == (pos, table) else None
+            if buf is not None and zlib.crc32(buf) == tr[2]:
+                self.notes.append(f"{src.size - end} bytes after its end (offset {end}) are not part of it")
+                return unpack_table(buf, h, self.shared_end, pos), False
+            self.notes.append(
+                f"its {src.size - pos} bytes after the fragment records are not a fragment table and a "
+                f"trailer ({table + TRAILER_SIZE} bytes)"
+            )
+        elif not self.notes:
+            self.notes.append("its trailer is damaged")
+        self.notes[-1] += "; every fragment was read from its own record (each CRC-checked)"
+        return entries, False
+
+    @property
+    def partial(self) -> bool:
+        """The last record found is cut short (the file ends inside it)."""
+        return bool(self.entries) and self.entries[-1].offset + self.entries[-1].length > self.src.size
+
+    def usable_stop(self) -> int:
+        """First frame the file's complete bytes do not give: ``n_frames`` for a complete file; the
+        first frame of a last record cut before its side information or its top bit-plane."""
+        if not self.entries:
+            return 0
+        if self.partial and self._partial is None:
+            try:
+                self._partial = self.decode_fragment(len(self.entries) - 1)
+            except _Missing:
+                self._partial = False
+        return self.entries[-1].first_frame if self._partial is False else self.entries[-1].stop
 
     @property
     def frame_labels(self) -> np.ndarray:
@@ -601,7 +718,11 @@ class V2File:
         if max_bytes is None:
             return None
         if self.truncated:
-            raise ParameterError("max_bytes needs a complete file (with its fragment table)")
+            raise ParameterError(
+                f"{_prefix(self.src)}max_bytes needs a complete file (with its fragment table); this one "
+                f"is cut short ({self.src.size} of {'' if self.expected_exact else 'at least '}"
+                f"{self.expected} bytes)"
+            )
         total = sum(self.coefficient_bytes())
         outside = self.side_bytes()
         if max_bytes < outside:
@@ -610,6 +731,33 @@ class V2File:
                 "(shared sections, fragment heads, bases and indexes, fragment table); ask for more"
             )
         return 1.0 if total == 0 else min(1.0, (max_bytes - outside) / total)
+
+    def min_budget(self) -> int:
+        """The smallest ``max_bytes`` that gives every fragment its top bit-plane (below it a fragment
+        would decode to nothing: refused)."""
+        c = np.array(self.coefficient_bytes(), dtype=np.int64)
+        top = np.array([self._top_chunk(k) for k in range(len(self.entries))], dtype=np.int64)
+        total, outside = int(c.sum()), self.side_bytes()
+        if total == 0:
+            return outside
+        need = outside + int(np.ceil(float(np.max(np.where(c > 0, top / np.maximum(c, 1), 0))) * total))
+        while need < outside + total and (np.floor((need - outside) / total * c) < top).any():
+            need += 1
+        return need
+
+    def _top_chunk(self, k: int) -> int:
+        """Bytes of fragment ``k``'s top bit-plane chunk (from its side information)."""
+        e = self.entries[k]
+        what = _what(k, e.first_frame, e.n_frames)
+        head = self._head(k)
+        side = self.src.read(e.offset + FRAGMENT_HEAD_SIZE, head.side_length)
+        pos = 0
+        if head.n_shapes:
+            _, pos = read_weights(side, pos, head.n_frames, head.n_shapes, what)
+        if head.temporal == TEMPORAL_KLT:
+            *_, pos = read_temporal_block(side, pos, head.n_frames, KLT_MAX_BITS, what)
+        lengths = read_planes_index(side, pos, head.n_planes, what)[1]
+        return int(lengths[0]) if lengths.size else 0
 
     def kept_bytes(self, k: int, phi: float | None) -> int:
         """Bytes of fragment ``k``'s record decoded under ``phi``."""
@@ -622,12 +770,13 @@ class V2File:
     def fragments_for(self, sel: np.ndarray) -> list[int]:
         """Fragments holding any of the frames ``sel``; BitstreamError when some are missing."""
         starts = np.array([e.first_frame for e in self.entries], dtype=np.int64)
-        have = self.entries[-1].stop if self.entries else 0
+        have = self.usable_stop()
         if sel.size and int(sel.max()) >= have:
             first_missing = int(sel[sel >= have].min())
             raise BitstreamError(
-                f"file truncated: frame {first_missing} (and every frame from {have} on) is missing; "
-                f"frames 0..{have - 1} can be decoded"
+                f"file truncated ({self.src.size} of {'' if self.expected_exact else 'at least '}"
+                f"{self.expected} bytes): frame {first_missing} (and every frame from {have} on) is "
+                "missing; " + (f"frames 0..{have - 1} can be decoded" if have else "no frame can be decoded")
             )
         return sorted({int(k) for k in np.searchsorted(starts, sel, side="right") - 1})
 
@@ -635,6 +784,9 @@ class V2File:
         """``(X (T, N, 3), head, planes, complete)`` of fragment ``k`` (``frames``: local indices)."""
         e = self.entries[k]
         what = _what(k, e.first_frame, e.n_frames)
+        if self._partial and k == len(self.entries) - 1:  # decoded already by usable_stop
+            X, head, pl, ok = self._partial
+            return (X if frames is None else X[np.asarray(frames, dtype=np.int64)]), head, pl, ok
         n = self.kept_bytes(k, phi)
         record = self.src.read(e.offset, n)
         head = unpack_fragment_head(record, what)
@@ -646,12 +798,27 @@ class V2File:
         ):
             raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
         if len(record) < FRAGMENT_HEAD_SIZE + head.side_length:
-            raise BitstreamError(f"{what}: truncated side information")
+            raise _Missing(f"file truncated: {what}: its side information is cut")
         if phi is None and e.crc >= 0 and zlib.crc32(record) != e.crc:
             raise BitstreamError(f"CRC mismatch in {what} (corrupt file)")
         if head.n_shapes:
             self.shapes()
-        return decode_fragment(self.state, record, what, head, frames)
+        X, head, planes, complete = decode_fragment(self.state, record, what, head, frames)
+        if planes == 0 and head.n_planes > 0:  # no bit-plane: the frames are unknown, not zeros
+            if phi is not None:
+                c = self.coefficient_bytes()[k]
+                raise ParameterError(
+                    f"{_prefix(self.src)}the byte budget keeps {int(np.floor(phi * c))} of the {c} "
+                    f"coefficient bytes of {what}, not one whole bit-plane; ask for at least "
+                    f"{self.min_budget()} bytes"
+                )
+            raise _Missing(f"file truncated: {what} holds none of its {head.n_planes} bit-planes")
+        if not np.isfinite(X).all():
+            raise BitstreamError(
+                f"{what}: decoded coordinates are not finite (quantization step {head.step:g}; "
+                "corrupt or forged file)"
+            )
+        return X, head, planes, complete
 
     def surface(self, sel: np.ndarray):
         """The file's ``Surface`` (None when it carries no attributes), with the selected frames' mtllib."""
@@ -667,10 +834,31 @@ class V2File:
         )
 
 
-def _open(source) -> tuple[ByteSource, object]:
-    """A ByteSource over bytes, a path or an open binary file (and the file to close, if opened)."""
+class _Missing(BitstreamError):
+    """A fragment whose bytes end before its side information or its top bit-plane (a file cut short):
+    its frames are missing, not zeros."""
+
+
+def _prefix(src: ByteSource) -> str:
+    return f"{src.name}: " if src.name else ""
+
+
+@contextlib.contextmanager
+def _named(name: str | None):
+    """Start the message of every ``BitstreamError`` raised inside with ``"<name>: "``."""
+    try:
+        yield
+    except BitstreamError as exc:
+        if name and not str(exc).startswith(f"{name}: "):
+            raise type(exc)(f"{name}: {exc}") from None
+        raise
+
+
+def _open(source, name: str | None = None) -> tuple[ByteSource, object]:
+    """A ByteSource over bytes, a path or an open binary file (and the file to close, if opened); a
+    path names the source (``name`` for bytes or a file object)."""
     if isinstance(source, (bytes, bytearray, memoryview)):
-        return ByteSource(source), None
+        return ByteSource(source, name), None
     if isinstance(source, (str, Path)):
         p = Path(source)
         if p.is_dir():
@@ -678,15 +866,54 @@ def _open(source) -> tuple[ByteSource, object]:
         if not p.exists():
             raise ParameterError(f"{source}: no such file")
         fh = open(p, "rb")  # noqa: SIM115 - closed by the caller
-        return ByteSource(fh), fh
-    return ByteSource(source), None
+        return ByteSource(fh, str(source)), fh
+    return ByteSource(source, name or getattr(source, "name", None)), None
+
+
+def _selection(f: V2File, frames) -> tuple[np.ndarray, int, list[str]]:
+    """``(sel, stop, damage)`` of a version-2 decode: the frames to decode (all frames asked for: those
+    the complete bytes give), the first frame they do not give, and the sentences of ``Decoded.damage``
+    (also warned, each starting with the file's name, by the caller)."""
+    h = f.header
+    stop = f.usable_stop()
+    damage = []
+    if f.truncated:
+        present = f"{f.src.size} of {'' if f.expected_exact else 'at least '}{f.expected} bytes present"
+        if frames is None and stop == 0:
+            raise BitstreamError(
+                f"file truncated: {present}, which hold no whole bit-plane of fragment 0: no frame can "
+                "be decoded"
+            )
+        text = f"file truncated: {present}; "
+        cut = len(f.entries) - 1 if f.partial and f._partial else None
+        if stop == h.n_frames and cut is None:
+            text += "its complete bytes give every frame exactly (its fragment table is missing)"
+        else:
+            text += f"its complete bytes give frames 0..{stop - 1} of {h.n_frames}"
+            if cut is not None:
+                _, head, planes, _ = f._partial
+                text += f" (fragment {cut} from {planes} of its {head.n_planes} bit-planes)"
+            if stop < h.n_frames:
+                text += f"; frames {stop}..{h.n_frames - 1} are missing"
+        damage.append(text)
+    if frames is None and f.truncated:
+        sel = np.arange(stop, dtype=np.int64)
+    else:
+        sel = _frame_selection(frames, h.n_frames)
+    return sel, stop, damage + list(f.notes)
 
 
 def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -> Decoded:
+    """Version 2. A file cut short decodes what its complete bytes give (all frames asked for: the
+    frames up to the last record holding its top bit-plane) and says so in one
+    ``DamagedFileWarning`` (also in ``Decoded.damage``), as do bytes after its end and a damaged table
+    or trailer (then the records are read one after the other); a budget (``max_bytes``) stays quiet."""
     f = V2File(src)
     h = f.header
-    sel = _frame_selection(frames, h.n_frames)
     phi = f.keep_fraction(max_bytes)
+    sel, stop, damage = _selection(f, frames)
+    for text in damage:
+        warnings.warn(_prefix(src) + text, DamagedFileWarning, stacklevel=4)
     todo = f.fragments_for(sel)
     out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64)
     planes: list = [None] * len(f.entries)
@@ -707,6 +934,7 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -
         used = src.size - sum(e.length for e in f.entries)
         used += sum(f.kept_bytes(k, phi) for k in range(len(f.entries)))
         complete = complete and phi >= 1.0
+    complete = complete and (frames is not None or stop == h.n_frames)
     cleaning = Cleaning(
         n_original=h.n_original,
         to_clean=f.to_clean,
@@ -727,6 +955,7 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -
         fragments=tuple(frag_info),
         attributes=f.attributes,
         bytes_read=src.bytes_read,
+        damage=tuple(_prefix(src) + t for t in damage),
     )
 
 
@@ -735,16 +964,19 @@ def _decode_source(src: ByteSource, *, max_bytes=None, frames=None, _bases=None,
 
     if max_bytes is not None and int(max_bytes) < 0:
         raise ParameterError(f"max_bytes must be >= 0, got {max_bytes}")
-    version, _ = read_prefix(src)
-    if version == VERSION_1:
-        data = src.read(0, src.size)
-        return _decode_v1(data, max_bytes=max_bytes, frames=frames, _bases=_bases)
-    return _decode_v2(
-        src, max_bytes=None if max_bytes is None else int(max_bytes), frames=frames, progress=progress
-    )
+    with _named(src.name):
+        version, _ = read_prefix(src)
+        if version == VERSION_1:
+            data = src.read(0, src.size)
+            return _decode_v1(data, max_bytes=max_bytes, frames=frames, _bases=_bases, name=src.name)
+        return _decode_v2(
+            src, max_bytes=None if max_bytes is None else int(max_bytes), frames=frames, progress=progress
+        )
 
 
-def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bases=None) -> Decoded:
+def decode_bytes(
+    data: bytes, *, max_bytes: int | None = None, frames=None, name: str | None = None, _bases=None
+) -> Decoded:
     """Decode an ``.mmc`` file held in memory (or a prefix of it).
 
     Parameters
@@ -757,7 +989,10 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
         the module docstring).
     frames : None, int, slice, (start, stop) or "start:stop[:step]"
         Frames to decode (0-based, Python slice semantics as in ``exchange.select_frames``); only the
-        fragments (version 1: temporal clusters) holding them are decoded.
+        fragments (version 1: temporal clusters) holding them are decoded. All frames of a file cut
+        short: those its complete bytes give.
+    name : str, optional
+        Where the bytes came from: starts every error and warning message.
 
     Returns
     -------
@@ -769,8 +1004,14 @@ def decode_bytes(data: bytes, *, max_bytes: int | None = None, frames=None, _bas
         Corrupt, forged or truncated; a corrupt fragment fails only when its frames are asked for.
     ParameterError
         A frame selection outside the file, a budget smaller than the side information.
+
+    Warns
+    -----
+    DamagedFileWarning
+        A file cut short (what was decoded, what is missing), bytes after its end, a damaged fragment
+        table or trailer; the same lines are in ``Decoded.damage``.
     """
-    return _decode_source(ByteSource(data), max_bytes=max_bytes, frames=frames, _bases=_bases)
+    return _decode_source(ByteSource(data, name), max_bytes=max_bytes, frames=frames, _bases=_bases)
 
 
 def decode_file(path, *, max_bytes: int | None = None, frames=None, progress=None) -> Decoded:
@@ -802,18 +1043,21 @@ def iter_decode(source, *, frames=None, max_bytes: int | None = None):
     try:
         from .bitstream import read_prefix
 
-        version, _ = read_prefix(src)
-        if version == VERSION_1:
-            dec = _decode_v1(src.read(0, src.size), max_bytes=max_bytes, frames=frames)
-            yield dec.frames, dec.animation.frames
-            return
-        f = V2File(src)
-        sel = _frame_selection(frames, f.header.n_frames)
-        phi = f.keep_fraction(max_bytes)
-        for k in f.fragments_for(sel):
-            e = f.entries[k]
-            m = sel[(sel >= e.first_frame) & (sel < e.stop)]
-            yield m, f.decode_fragment(k, phi, m - e.first_frame)[0]
+        with _named(src.name):
+            version, _ = read_prefix(src)
+            if version == VERSION_1:
+                dec = _decode_v1(src.read(0, src.size), max_bytes=max_bytes, frames=frames, name=src.name)
+                yield dec.frames, dec.animation.frames
+                return
+            f = V2File(src)
+            phi = f.keep_fraction(max_bytes)
+            sel, _, damage = _selection(f, frames)
+            for text in damage:
+                warnings.warn(_prefix(src) + text, DamagedFileWarning, stacklevel=3)
+            for k in f.fragments_for(sel):
+                e = f.entries[k]
+                m = sel[(sel >= e.first_frame) & (sel < e.stop)]
+                yield m, f.decode_fragment(k, phi, m - e.first_frame)[0]
     finally:
         if fh is not None:
             fh.close()
@@ -826,7 +1070,8 @@ def file_info(data) -> dict:
     """
     src, fh = _open(data)
     try:
-        return _file_info(src)
+        with _named(src.name):
+            return _file_info(src)
     finally:
         if fh is not None:
             fh.close()
@@ -900,10 +1145,23 @@ def _file_info(src: ByteSource) -> dict:
         "header": {k: getattr(h, k) for k in h.__dataclass_fields__},
         "sections": secs,
         "side_info_bytes": f.side_bytes(),
+        "min_budget_bytes": _min_budget(f),
         "fragments": frags,
         "truncated": f.truncated,
+        "damage": list(f.notes),
         **({"attributes": attributes.surface_info(f.attributes)} if f.attributes else {}),
     }
+
+
+def _min_budget(f: V2File) -> int | None:
+    """``V2File.min_budget`` of a complete file whose fragments' side information parses (else None:
+    ``info`` still prints the rest; decoding reports the error)."""
+    if f.truncated:
+        return None
+    try:
+        return f.min_budget()
+    except BitstreamError:
+        return None
 
 
 def _file_info_v1(data: bytes) -> dict:
@@ -927,12 +1185,14 @@ def _file_info_v1(data: bytes) -> dict:
             for s in sections.values()
         ],
         "side_info_bytes": sections[SECTION_COEFFICIENTS].offset,
+        "min_budget_bytes": None,
         "fragments": [],
     }
     try:
         levels, lengths, _ = _read_index(sections[SECTION_INDEX].data, h)
         info["plane_bytes"] = lengths.sum(axis=1).tolist()
         info["cluster_bytes"] = lengths.sum(axis=0).tolist()
+        info["min_budget_bytes"] = info["side_info_bytes"] + (int(lengths[0].sum()) if h.n_planes else 0)
     except BitstreamError:  # pragma: no cover - reported by decode_bytes
         pass
     return info
