@@ -252,9 +252,9 @@ def load_reconstruction(anim, reconstruction, *, params=None, frames=None):
     where = str(reconstruction)
     if path.suffix.lower() == ".mmc" and not path.is_dir():
         from . import motion
-        from .codec import decode_bytes
+        from .codec import decode_file
 
-        decoded = decode_bytes(path.read_bytes())
+        decoded = decode_file(path)
         recon = np.asarray(decoded.animation.frames, dtype=np.float64)
         labels = np.asarray(decoded.analysis.frame_labels, dtype=np.int64)
         if frames is not None:  # the same selection on the decoded frames and the file's labels

@@ -6,6 +6,7 @@ import json
 import struct
 import subprocess
 import sys
+import warnings
 import zlib
 
 import numpy as np
@@ -367,6 +368,30 @@ def test_version_1_golden_file_still_decodes_bit_identically():
     assert decode_bytes(old, max_bytes=info["side_info_bytes"] + 100).complete is False
 
 
+def test_a_version_1_file_cut_short_decodes_its_whole_planes_and_says_so():
+    old = make_golden.GOLDEN_V1.read_bytes()
+    info = file_info(old)
+    side, least = info["side_info_bytes"], info["min_budget_bytes"]
+    full = decode_bytes(old)
+    # cut after cluster 0's top chunk, before cluster 1's: cluster 1's frames are missing, not zeros
+    cut = old[: side + 6]
+    with pytest.warns(DamagedFileWarning, match=f"^v1.mmc: file truncated: {side + 6} of {len(old)} bytes "):
+        d = decode_bytes(cut, name="v1.mmc")
+    c0 = np.flatnonzero(full.analysis.frame_labels == 0)
+    assert d.frames.tolist() == c0.tolist() and not d.complete
+    assert "cluster 0 from 1 of 14 bit-planes" in d.damage[0] and "are missing" in d.damage[0]
+    with pytest.raises(BitstreamError, match="^v1.mmc: file truncated in section coefficients .* is missing"):
+        decode_bytes(cut, name="v1.mmc", frames=f"{int(np.flatnonzero(full.analysis.frame_labels == 1)[0])}:")
+    with pytest.raises(BitstreamError, match="no cluster holds a whole bit-plane"):
+        decode_bytes(old[: side + 3])
+    # a deliberate prefix stays quiet, and one without every cluster's top plane is refused
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert decode_bytes(old, max_bytes=least).complete is False
+    with pytest.raises(ParameterError, match="no whole bit-plane of temporal cluster 1"):
+        decode_bytes(old, max_bytes=least - 1)
+
+
 def test_file_info(coded, wave):
     data, _ = coded
     info = file_info(data)
@@ -398,6 +423,39 @@ def _cli(*args):
     return subprocess.run(
         [sys.executable, "-m", "meshlab_motion", *map(str, args)], capture_output=True, text=True, timeout=300
     )
+
+
+def test_cli_decompress_refuses_a_cut_file_unless_partial(tmp_path, coded, capsys):
+    from meshlab_motion.cli import main
+    from meshlab_motion.exchange import load_sequence
+
+    data, _ = coded
+    _, entries, _ = _layout(data)
+    e1 = entries[1]
+    cut = tmp_path / "cut.mmc"
+    cut.write_bytes(data[: e1.offset + e1.length - 3])  # a broken download: fragment 1 cut in its chunks
+    assert main(["decompress", str(cut), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"meshlab-motion: error: {cut}: file truncated: ")
+    assert "nothing written (--partial" in err and not (tmp_path / "out").exists()
+    assert main(["decompress", str(cut), "-o", str(tmp_path / "out"), "--partial"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"meshlab-motion: warning: {cut}: file truncated: ")
+    back = load_sequence(tmp_path / "out")
+    assert back.n_frames == e1.stop and np.abs(back.frames).max(axis=(1, 2)).min() > 0.1  # never zeros
+    # appended bytes lose nothing: a warning, exit 0
+    extra = tmp_path / "extra.mmc"
+    extra.write_bytes(data + b"\0" * 5)
+    assert main(["decompress", str(extra), "-o", str(tmp_path / "o2"), "-q"]) == 0
+    assert capsys.readouterr().err == (
+        f"meshlab-motion: warning: {extra}: 5 bytes after its end (offset {len(data)}) are not part of it\n"
+    )
+    # a corrupt file: one line naming it
+    bad = tmp_path / "bad.mmc"
+    bad.write_bytes(data[:40] + bytes([data[40] ^ 1]) + data[41:])
+    assert main(["decompress", str(bad), "-o", str(tmp_path / "o3")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"meshlab-motion: error: {bad}: CRC mismatch")
 
 
 def test_cli_compress_decompress_info(tmp_path, wave):
