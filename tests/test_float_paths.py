@@ -116,13 +116,16 @@ def test_partial_and_full_decode_paths_agree(coded, wave):
         assert_positions_close(decode_bytes(coded, frames=sel).animation.frames, full[idx])
     items = list(iter_decode(coded, frames="2:11"))
     assert_positions_close(np.concatenate([x for _, x in items]), full[2:11])
-    # a prefix budget decodes the same frames whichever are asked for
-    info = file_info(coded)
+    # a prefix budget decodes the same frames whichever are asked for (a file of several bit-planes per
+    # fragment: ``coded`` has one, and a budget must leave every fragment a whole bit-plane)
+    planes = encode_animation(wave, make_golden.golden_params(), step=2e-3, fragment_frames=4)
+    info = file_info(planes)
     side = info["side_info_bytes"]
-    n = max(side + (len(coded) - side) // 2, info["min_budget_bytes"])  # every fragment keeps a bit-plane
+    n = side + (len(planes) - side) // 2
+    assert info["min_budget_bytes"] <= n < len(planes)
     assert_positions_close(
-        decode_bytes(coded, max_bytes=n, frames="4:8").animation.frames,
-        decode_bytes(coded, max_bytes=n).animation.frames[4:8],
+        decode_bytes(planes, max_bytes=n, frames="4:8").animation.frames,
+        decode_bytes(planes, max_bytes=n).animation.frames[4:8],
     )
 
 
