@@ -233,6 +233,7 @@ def _uints(r: _Reader, count: int) -> np.ndarray:
         rep = np.repeat(np.arange(count), nb)
         shift = nb[rep] - 1 - (np.arange(total) - np.repeat(np.cumsum(nb) - nb, nb))
         np.add.at(v, rep, bits << shift)
+    sr.end()
     return v
 
 
@@ -374,6 +375,7 @@ def _decode_index(r: _Reader, corners: np.ndarray, contexts, n_values: int) -> n
     for c in range(N_CTX):
         sel = ctx == c
         sym[sel] = stream.categorical(int(sel.sum()), probs[c])
+    stream.end()
     got = np.zeros((N_CTX, N_SYM), dtype=np.int64)
     np.add.at(got, (ctx, sym), 1)
     if not np.array_equal(got, counts):

@@ -473,6 +473,7 @@ def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[b
             b_r = lr == LEVELS - 1
             b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
             mag[old[b_r]] |= bit
+        r.end()
         if new_idx.size:
             mag[new_idx] |= bit
             sig[new_idx] = True

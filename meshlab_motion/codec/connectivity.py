@@ -133,12 +133,7 @@ def _decode_copy_lzma(buf: bytes, M: int, n_vertices: int) -> np.ndarray:
     (slen,), pos = read_uvarints(buf, 1, pos, what=what)
     if pos + slen > len(buf):
         raise BitstreamError(f"{what}: truncated symbol stream")
-    probs = probabilities_from_counts(counts)
-    r = StreamReader(buf[pos : pos + slen], what=what)
-    sym = np.empty((M, 3), dtype=np.int64)
-    sym[:, 0] = r.categorical(M, probs[0])
-    sym[:, 1] = r.categorical(M, probs[1 + sym[:, 0]])
-    sym[:, 2] = r.categorical(M, probs[1 + n + sym[:, 1]])
+    sym = _read_corner_symbols(StreamReader(buf[pos : pos + slen], what=what), counts, M, what)
     flat = sym.ravel()
     is_lit = flat == LITERAL
     d = _unlzma_values(buf[pos + slen :], int(is_lit.sum()))
@@ -194,8 +189,13 @@ def _unlzma_values(buf: bytes, count: int) -> np.ndarray:
     if not buf or buf[0] not in (2, 4):
         raise BitstreamError(f"{what}: bad LZMA value width")
     width = buf[0]
+    # the dictionary need not be larger than the output (LZMA matches reach back inside it): preset 9
+    # would make the decoder allocate 64 MiB for any mesh
+    dict_size = max(4096, min(_LZMA_FILTERS[0].get("dict_size", 1 << 26), width * count))
     try:
-        dec = lzma.LZMADecompressor(format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)
+        dec = lzma.LZMADecompressor(
+            format=lzma.FORMAT_RAW, filters=[dict(_LZMA_FILTERS[0], dict_size=dict_size)]
+        )
         raw = dec.decompress(buf[1:], max_length=width * count + 1)
     except lzma.LZMAError as exc:
         raise BitstreamError(f"{what}: corrupt LZMA block ({exc})") from None
@@ -241,6 +241,27 @@ def _encode_symbols(faces: np.ndarray) -> bytes:
     )
 
 
+def _read_corner_symbols(r, counts: np.ndarray, M: int, what: str) -> np.ndarray:
+    """The ``(M, 3)`` corner symbols of an ANS stream coded with the count table ``counts (1 + 2n, n)``
+    (row 0: corner 0; rows 1..n: corner 1 given corner 0's symbol; rows n+1..2n: corner 2 given corner
+    1's), read to the stream's end and checked against the table."""
+    n = counts.shape[1]
+    probs = probabilities_from_counts(counts)
+    sym = np.empty((M, 3), dtype=np.int64)
+    sym[:, 0] = r.categorical(M, probs[0])
+    sym[:, 1] = r.categorical_rows(probs, 1 + sym[:, 0])
+    sym[:, 2] = r.categorical_rows(probs, 1 + n + sym[:, 1])
+    r.end()
+    got = np.concatenate([
+        np.bincount(sym[:, 0], minlength=n),
+        np.bincount(sym[:, 0] * n + sym[:, 1], minlength=n * n),
+        np.bincount(sym[:, 1] * n + sym[:, 2], minlength=n * n),
+    ])
+    if not np.array_equal(got, counts.ravel()):
+        raise BitstreamError(f"{what}: the decoded corner symbols do not match their counts")
+    return sym
+
+
 def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
     """Inverse of :func:`encode_faces`; every index is checked against ``n_vertices``.
 
@@ -273,12 +294,7 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int) -> np.ndarray:
         raise BitstreamError(f"{what}: truncated escape block")
     esc = unzigzag(decode_uints(buf[pos : pos + elen], int(n_esc), what=what))
     pos += elen
-    probs = probabilities_from_counts(counts)
-    r = StreamReader(buf[pos:], what=what)
-    sym = np.empty((M, 3), dtype=np.int64)
-    sym[:, 0] = r.categorical(M, probs[0])
-    sym[:, 1] = r.categorical(M, probs[1 + sym[:, 0]])
-    sym[:, 2] = r.categorical(M, probs[1 + N_SYMBOLS + sym[:, 1]])
+    sym = _read_corner_symbols(StreamReader(buf[pos:], what=what), counts, M, what)
     flat_sym = sym.ravel()
     is_esc = flat_sym == ESCAPE
     if int(is_esc.sum()) != n_esc:

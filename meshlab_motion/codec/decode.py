@@ -74,6 +74,7 @@ from .records import (
     read_planes_index,
     read_temporal_block,
     read_weights,
+    segment_counts,
     split_chunks,
 )
 from .transform import (
@@ -555,6 +556,7 @@ def _parse_shared(sections: dict) -> tuple:
     """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
     the (lazily filled) SharedState of a version-2 file's shared sections."""
     h = unpack_sequence_header(sections[SECTION_HEADER].data)
+    segment_counts(sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices)  # N vs the labels first
     names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h)
     segment_labels = decode_segmentations(
         sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, faces

@@ -131,6 +131,11 @@ class StreamWriter:
         return coder.get_compressed().astype("<u4").tobytes()
 
 
+#: Probability entries a categorical decode with one model for every symbol holds at once (the
+#: symbols are decoded in pieces): a large alphabet and a large count cannot ask for gigabytes.
+_PROBABILITY_ENTRIES = 1 << 20
+
+
 class StreamReader:
     """Reads back, in order, what a :class:`StreamWriter` coded."""
 
@@ -160,11 +165,39 @@ class StreamReader:
         if probs.shape[-1] == 1:
             return np.zeros(n, dtype=np.int64)
         if probs.ndim == 1:
+            rows = max(1, _PROBABILITY_ENTRIES // probs.size)
+            if n > rows:  # one model for all: decoded in pieces, the same symbols (a stack pops in order)
+                return np.concatenate([self.categorical(min(rows, n - a), probs) for a in range(0, n, rows)])
             probs = np.broadcast_to(probs, (n, probs.size))
         try:
             return self._coder.decode(_CATEGORICAL, np.ascontiguousarray(probs)).astype(np.int64)
         except Exception as exc:
             raise BitstreamError(f"{self.what}: corrupt entropy-coded stream ({exc})") from None
+
+    def categorical_rows(self, table: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Symbol ``i`` with the probabilities ``table[rows[i]]`` (``table (R, n)``), decoded in pieces
+        so that at most ``_PROBABILITY_ENTRIES`` probabilities are held at once."""
+        rows = np.asarray(rows, dtype=np.int64)
+        table = np.asarray(table, dtype=np.float64)
+        step = max(1, _PROBABILITY_ENTRIES // table.shape[1])
+        if rows.size <= step:
+            return self.categorical(rows.size, table[rows])
+        return np.concatenate([self.categorical(rows[a : a + step].size, table[rows[a : a + step]])
+                               for a in range(0, rows.size, step)])
+
+    def end(self) -> None:
+        """Check that the stream was read to its end: words left over mean a forged count or length.
+
+        (The other way round cannot be checked in the stream itself: constriction's decoder, once its
+        words are used up, returns symbol 0 at no cost, exactly as the encoder stores a stream's
+        trailing zero symbols, so a read past the end gives zeros; the decoders check what they
+        read against the counts the file sends.)
+        """
+        if not self._coder.is_empty():
+            raise BitstreamError(
+                f"{self.what}: {self._coder.num_valid_bits()} bits of the entropy-coded stream are "
+                "left unread (corrupt or forged counts)"
+            )
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -267,6 +300,8 @@ def decode_uints(buf: bytes, count: int, *, what: str = "integers") -> np.ndarra
         raise BitstreamError(f"{what}: class counts sum to {int(counts.sum())}, expected {count}")
     r = StreamReader(buf[pos:], what=what)
     cls = r.categorical(count, probabilities_from_counts(counts[None, :])[0])
+    if not np.array_equal(np.bincount(cls, minlength=int(C)), counts):
+        raise BitstreamError(f"{what}: the decoded classes do not match their counts (corrupt or forged)")
     nb = np.maximum(cls - 1, 0)
     v = np.where(cls > 0, np.int64(1) << np.maximum(cls - 1, 0), 0).astype(np.int64)
     total = int(nb.sum())
@@ -276,4 +311,5 @@ def decode_uints(buf: bytes, count: int, *, what: str = "integers") -> np.ndarra
         offs = np.arange(total) - np.repeat(np.cumsum(nb) - nb, nb)
         shift = nb[rep] - 1 - offs
         np.add.at(v, rep, bits << shift)
+    r.end()
     return v

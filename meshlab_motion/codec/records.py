@@ -125,6 +125,9 @@ def _decode_label_array(buf: bytes, pos: int, n: int, n_labels: int, what: str) 
         vals = r.categorical(n_change, probabilities_from_counts(counts[None, :])[0])
     else:
         vals = np.zeros(n_change, dtype=np.int64)
+    r.end()
+    if not np.array_equal(np.bincount(vals, minlength=n_labels), counts):
+        raise BitstreamError(f"{what}: the decoded labels do not match their counts")
     return vals[np.cumsum(change) - 1], pos
 
 
@@ -205,6 +208,9 @@ def _decode_tree_labels(
         if n_labels > 1
         else np.zeros(n_change, dtype=np.int64)
     )
+    r.end()
+    if not np.array_equal(np.bincount(vals, minlength=n_labels), counts):
+        raise BitstreamError(f"{what}: the decoded labels do not match their counts")
     lab = np.full(N, -1, dtype=np.int64)
     lab[change] = vals
     ptr = np.where(change, np.arange(N), parent)
@@ -303,9 +309,9 @@ def decode_cleaning(
     if counts.sum() != n_original or counts[0] != n_vertices:
         raise BitstreamError(f"{what}: map counts do not match the header")
     stream, pos = _read_blob(buf, pos, what)
-    sym = StreamReader(stream, what=what).categorical(
-        n_original, probabilities_from_counts(counts[None, :])[0]
-    )
+    sr = StreamReader(stream, what=what)
+    sym = sr.categorical(n_original, probabilities_from_counts(counts[None, :])[0])
+    sr.end()
     if np.bincount(sym, minlength=3).tolist() != counts.tolist():
         raise BitstreamError(f"{what}: corrupt map")
     back_blob, pos = _read_blob(buf, pos, what)
@@ -346,7 +352,13 @@ def encode_segmentations(segment_labels: list[np.ndarray], faces: np.ndarray) ->
     return b"".join(out)
 
 
-def decode_segmentations(buf: bytes, n_segmentations: int, n_vertices: int, faces: np.ndarray) -> list:
+def segment_counts(buf: bytes, n_segmentations: int, n_vertices: int) -> tuple[np.ndarray, int]:
+    """``(K (G,) int64, pos)``: the segment counts at the start of a version-2 LABELS section, checked
+    against the header: every segmentation covers the N vertices with segments of at most
+    ``gft.MAX_DENSE_VERTICES``, so ``N <= MAX_DENSE_VERTICES * K_g`` (each ``K_g`` is a varint of the
+    section: the vertex count is bounded by the section's bytes before anything of size N is made)."""
+    from ..gft import MAX_DENSE_VERTICES
+
     what = "labels section"
     (G,), pos = read_uvarints(buf, 1, 0, what=what)
     if G != n_segmentations:
@@ -354,6 +366,17 @@ def decode_segmentations(buf: bytes, n_segmentations: int, n_vertices: int, face
     ks, pos = read_uvarints(buf, int(G), pos, what=what)
     if (ks < 1).any() or (ks > n_vertices).any():
         raise BitstreamError(f"{what}: implausible segment count")
+    if n_vertices > MAX_DENSE_VERTICES * int(ks.min()):
+        raise BitstreamError(
+            f"{what}: {int(ks.min())} segments cannot hold {n_vertices} vertices (at most "
+            f"{MAX_DENSE_VERTICES} each)"
+        )
+    return ks, pos
+
+
+def decode_segmentations(buf: bytes, n_segmentations: int, n_vertices: int, faces: np.ndarray) -> list:
+    what = "labels section"
+    ks, pos = segment_counts(buf, n_segmentations, n_vertices)
     parent = spanning_parents(faces, n_vertices)
     segs = []
     for g, k in enumerate(ks):

@@ -1,0 +1,100 @@
+"""Forged and corrupt ``.mmc`` files: counts checked before anything is allocated, entropy-coded
+streams read exactly to their end, one error naming the file (``tests/forge.py`` recomputes the CRCs,
+so every forgery reaches the checks behind them)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import forge
+import numpy as np
+import pytest
+from golden import make_golden
+
+from meshlab_motion.codec import decode_bytes
+from meshlab_motion.codec.entropy import (
+    StreamReader,
+    StreamWriter,
+    decode_uints,
+    encode_uints,
+    read_uvarints,
+    write_uvarints,
+)
+from meshlab_motion.errors import BitstreamError
+
+GOLDEN = make_golden.GOLDEN.read_bytes()
+
+
+def test_forge_rebuilds_the_golden_file_byte_for_byte():
+    assert forge.build(forge.parse(GOLDEN)) == GOLDEN
+
+
+def test_a_stream_read_short_of_its_end_raises():
+    w = StreamWriter()
+    w.categorical(np.arange(40) % 5, np.full(5, 0.2))
+    r = StreamReader(w.finish(), what="s")
+    r.categorical(20, np.full(5, 0.2))
+    with pytest.raises(BitstreamError, match="^s: [0-9]+ bits of the entropy-coded stream are left unread"):
+        r.end()
+    r.categorical(20, np.full(5, 0.2))
+    r.end()
+
+
+def test_integers_whose_classes_contradict_their_counts_raise():
+    buf = encode_uints(np.array([0, 1, 2, 3, 7, 100, 5, 0]))
+    (C,), pos = read_uvarints(buf, 1)
+    counts, pos = read_uvarints(buf, int(C), pos)
+    np.testing.assert_array_equal(decode_uints(buf, 8), [0, 1, 2, 3, 7, 100, 5, 0])
+    moved = counts.copy()
+    moved[0], moved[1] = counts[0] + 1, counts[1] - 1  # the same total, another distribution
+    forged = write_uvarints([C]) + write_uvarints(moved) + buf[pos:]
+    with pytest.raises(BitstreamError, match="^x: the decoded classes do not match their counts"):
+        decode_uints(forged, 8, what="x")
+
+
+def _forged(**header) -> bytes:
+    f = forge.parse(GOLDEN)
+    f.set_header(**header)
+    return forge.build(f)
+
+
+@pytest.mark.parametrize(
+    ("header", "match"),
+    [
+        ({"n_frames": 2**24, "n_vertices": 2**24, "n_original": 2**24}, "fragments cover 12 of 16777216"),
+        ({"n_vertices": 10**6, "n_original": 10**6}, "2 segments cannot hold 1000000 vertices"),
+        ({"n_vertices": 2**25, "n_original": 2**25}, "implausible vertex count"),
+        ({"n_faces": 2**26 - 1, "n_original_faces": 2**26 - 1}, "connectivity section"),
+        ({"n_segmentations": 4096}, "2 segmentations, header says 4096"),
+    ],
+)
+def test_forged_header_counts_fail_before_allocating(header, match):
+    with pytest.raises(BitstreamError, match=f"^g.mmc: .*{match}"):
+        decode_bytes(_forged(**header), name="g.mmc")
+
+
+def test_a_header_claiming_2_24_frames_and_vertices_fails_fast_in_bounded_memory(tmp_path):
+    """The issue's case: a small file whose header says 2^24 frames and vertices (it peaked at 3.4 GB
+    for 31 s): one line naming the file, exit 2, well under a second, < 100 MB above the baseline."""
+    bad = tmp_path / "big.mmc"
+    bad.write_bytes(_forged(n_frames=2**24, n_vertices=2**24, n_original=2**24, max_fragment=2**24 // 8))
+    code = (
+        "import resource, sys, time\n"
+        "from meshlab_motion.cli import main\n"
+        "main(['info', sys.argv[2]])  # imports done: what is timed is the file's\n"
+        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "t = time.perf_counter()\n"
+        "try:\n"
+        "    rc = main(['info', sys.argv[1]])\n"
+        "except SystemExit as e:\n"
+        "    rc = e.code\n"
+        "dt = time.perf_counter() - t\n"
+        "extra = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024\n"
+        "print(rc, dt, extra)\n"
+    )
+    argv = [sys.executable, "-c", code, str(bad), str(make_golden.GOLDEN)]
+    r = subprocess.run(argv, capture_output=True, text=True, check=True)
+    rc, dt, extra = r.stdout.splitlines()[-1].split()
+    assert rc == "2" and float(dt) < 0.5 and float(extra) < 100
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"meshlab-motion: error: {bad}: header section")
