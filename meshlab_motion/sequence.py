@@ -360,6 +360,37 @@ class Animation:
         return float(np.linalg.norm(hi - lo))
 
 
+#: Largest coordinate magnitude accepted: the analysis takes squares, cross products and cubed norms
+#: of positions and of their differences (curvature, torsion, KG error, Laplacian energies), which
+#: overflow float64 (and print numpy warnings) for coordinates beyond about 1e75; 1e30 leaves room for
+#: sums over billions of vertices and frames and is larger than any mesh's unit asks for.
+MAX_COORDINATE = 1e30
+
+
+def coordinate_problem(frames: np.ndarray) -> tuple[int, int, str] | None:
+    """``(frame, vertex, what)`` (0-based) of the first non-finite coordinate, or of one beyond
+    ``MAX_COORDINATE`` in magnitude, of ``frames (F, N, 3)``; ``None`` when every coordinate is usable.
+    Reductions per frame only (no array of the frames' size is made)."""
+    frames = np.asarray(frames)
+    if frames.size == 0:
+        return None
+    hi, lo = frames.max(axis=(1, 2)), frames.min(axis=(1, 2))  # NaN propagates: compares False
+    ok = (hi <= MAX_COORDINATE) & (lo >= -MAX_COORDINATE)
+    if ok.all():
+        return None
+    f = int(np.flatnonzero(~ok)[0])
+    row = frames[f]
+    bad_v = ~((row <= MAX_COORDINATE) & (row >= -MAX_COORDINATE)).all(axis=1)
+    v = int(np.flatnonzero(bad_v)[0])
+    x = row[v][~((row[v] <= MAX_COORDINATE) & (row[v] >= -MAX_COORDINATE))][0]
+    if not np.isfinite(x):
+        return f, v, f"non-finite coordinate at vertex {v + 1}"
+    return f, v, (
+        f"coordinate {x:g} at vertex {v + 1} is beyond {MAX_COORDINATE:g} in magnitude (the analysis "
+        "squares and cubes positions); rescale the mesh"
+    )
+
+
 def validate_arrays(frames: np.ndarray, faces: np.ndarray, names=None) -> None:
     """Check shapes, finiteness and face indices of in-memory arrays; raise ``SequenceError``."""
     if frames.ndim != 3 or frames.shape[2] != 3:
@@ -370,12 +401,11 @@ def validate_arrays(frames: np.ndarray, faces: np.ndarray, names=None) -> None:
         raise SequenceError(f"faces must have shape (M, 3), got {faces.shape}")
     if names is not None and len(names) != frames.shape[0]:
         raise SequenceError(f"{len(names)} frame names for {frames.shape[0]} frames")
-    bad = ~np.isfinite(frames).all(axis=(1, 2))
-    if bad.any():
-        f = int(np.flatnonzero(bad)[0])
-        v = int(np.flatnonzero(~np.isfinite(frames[f]).all(axis=1))[0])
+    bad = coordinate_problem(frames)
+    if bad is not None:
+        f, _, what = bad
         where = f"{names[f]} (frame {f + 1})" if names is not None else f"frame {f + 1}"
-        raise SequenceError(f"{where}: non-finite coordinate at vertex {v + 1}")
+        raise SequenceError(f"{where}: {what}")
     if faces.size and (faces.min() < 0 or faces.max() >= frames.shape[1]):
         raise SequenceError(
             f"faces index vertices 0..{int(faces.max())} but there are only {frames.shape[1]} vertices"
@@ -484,8 +514,8 @@ class FrameSource:
                 f"frame source returned shape {X.shape} for frames {start}..{stop - 1}, "
                 f"expected {(stop - start, self.n_vertices, 3)}"
             )
-        bad = ~np.isfinite(X).all(axis=(1, 2))
-        if bad.any():
-            f = start + int(np.flatnonzero(bad)[0])
-            raise SequenceError(f"{self.names[f]} (frame {f + 1}): non-finite coordinate")
+        bad = coordinate_problem(X)
+        if bad is not None:
+            f = start + bad[0]
+            raise SequenceError(f"{self.names[f]} (frame {f + 1}): {bad[2]}")
         return X

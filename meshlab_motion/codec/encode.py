@@ -1041,6 +1041,7 @@ def _prepare(
         raise ParameterError(f"shapes must be an integer in [0, 256], got {shapes!r}")
     if attributes is not None and not isinstance(attributes, (bytes, bytearray)):
         raise ParameterError("attributes must be the bytes of an ATTRIBUTES section")
+    names = encode_names(source.names)  # first: a name the file cannot store fails before any work
     sec: dict = {}
     log: dict = {}
     F, N = source.n_frames, source.n_vertices
@@ -1071,7 +1072,7 @@ def _prepare(
     t = time.perf_counter()
     cl = source.cleaning
     sections = [
-        (SECTION_NAMES, encode_names(source.names)),
+        (SECTION_NAMES, names),
         (SECTION_CONNECTIVITY, encode_faces(cl.original_faces)),
     ]
     derived = derive_clean_faces(cl.original_faces, cl.to_clean)

@@ -12,7 +12,7 @@ import zlib
 
 import numpy as np
 
-from ..errors import BitstreamError
+from ..errors import BitstreamError, SequenceError
 from .bitstream import NAMES_LIST, NAMES_PATTERN
 from .entropy import (
     StreamReader,
@@ -45,8 +45,20 @@ def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
 
 
 def encode_names(names) -> bytes:
-    """Frame names: a ``prefix + counter + suffix`` pattern when they follow one, else a zlib list."""
+    """Frame names: a ``prefix + counter + suffix`` pattern when they follow one, else a zlib list.
+
+    Names are stored as UTF-8: a file name that is not (bytes Python decoded with surrogate escapes)
+    raises ``SequenceError`` naming the frame."""
     names = list(names)
+    for k, n in enumerate(names):
+        try:
+            n.encode("utf-8")
+        except UnicodeEncodeError:
+            shown = n.encode("utf-8", "surrogateescape").decode("ascii", "backslashreplace")
+            raise SequenceError(
+                f"{shown} (frame {k + 1}): the file name is not UTF-8, as an .mmc file stores names; "
+                "rename the file"
+            ) from None
     m = _PAT.match(names[0]) if names else None
     if m:
         prefix, digits, suffix = m.groups()
@@ -60,6 +72,9 @@ def encode_names(names) -> bytes:
 
 
 def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
+    """The ``n_frames`` frame names of a NAMES section, each checked to be a plain file name (they name
+    the files ``decompress`` writes: no NUL, no ``/``, not empty, ``.`` or ``..``; a writer on a system
+    with other separators checks its own, see ``exchange.obj.obj_file_names``)."""
     what = "names section"
     if not buf:
         raise BitstreamError(f"{what}: empty")
@@ -71,6 +86,7 @@ def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
             if width > 32:
                 raise BitstreamError(f"{what}: implausible counter width {width}")
             p, s = prefix.decode("utf-8"), suffix.decode("utf-8")
+            _check_names((f"{p}{int(start)}{s}",), what)  # the counter is digits: prefix and suffix decide
             return tuple(f"{p}{int(start) + i:0{int(width)}d}{s}" for i in range(n_frames))
         if buf[0] == NAMES_LIST:
             d = zlib.decompressobj()
@@ -78,10 +94,17 @@ def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
             names = tuple(text.split("\n"))
             if len(names) != n_frames:
                 raise BitstreamError(f"{what}: {len(names)} names for {n_frames} frames")
+            _check_names(names, what)
             return names
     except (UnicodeDecodeError, zlib.error) as exc:
         raise BitstreamError(f"{what}: corrupt ({exc})") from None
     raise BitstreamError(f"{what}: unknown names mode {buf[0]}")
+
+
+def _check_names(names, what: str) -> None:
+    for k, n in enumerate(names):
+        if not n or n in (".", "..") or "\0" in n or "/" in n:
+            raise BitstreamError(f"{what}: frame {k}'s name {n!r} is not a plain file name (corrupt, forged)")
 
 
 # ----------------------------------------------------------------------------------------------------

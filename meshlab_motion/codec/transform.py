@@ -163,7 +163,8 @@ def klt_bits(energies: np.ndarray, step: float, n_spatial: int, leakage: float |
     """Bits per basis column (sign included) so that quantizing it leaks little energy."""
     T = energies.shape[0]
     e = np.maximum(energies, 1e-300)
-    dv2 = (KLT_LEAKAGE if leakage is None else leakage) * n_spatial * step**2 / (e * T)
+    with np.errstate(over="ignore"):  # a column of (almost) no energy: dv2 = inf, the fewest bits
+        dv2 = (KLT_LEAKAGE if leakage is None else leakage) * n_spatial * step**2 / (e * T)
     b = 1 + np.ceil(-0.5 * np.log2(dv2))
     return np.clip(b, 6, KLT_MAX_BITS).astype(np.int64)
 

@@ -27,6 +27,7 @@ Writing
 
 from __future__ import annotations
 
+import functools
 import gc
 import os
 import tempfile
@@ -130,6 +131,22 @@ def _param(param, sel, sizes, corners, n_points, width: int, Abc, AbcGeom):
     return vals, per_corner
 
 
+def _archive_errors(read):
+    """``read(path, ...)`` with the C++ reader's ``RuntimeError`` (a damaged archive: its message holds
+    Alembic's own "ERROR: EXCEPTION:" lines) as one ``SequenceError`` line naming the file."""
+
+    @functools.wraps(read)
+    def wrapped(path, *args, **kwargs):
+        try:
+            return read(path, *args, **kwargs)
+        except RuntimeError as exc:
+            text = " ".join(str(exc).replace("ERROR: EXCEPTION:", " ").split())
+            raise SequenceError(f"{Path(path).name}: damaged Alembic archive: {text[:160]}") from None
+
+    return wrapped
+
+
+@_archive_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read one PolyMesh of an Alembic archive into a ``load.RawSequence`` (see the module docstring)."""
     from .load import RawSequence

@@ -91,26 +91,57 @@ class _Buffers:
         return self.cache[i]
 
 
-def _accessor(gltf, bufs: _Buffers, index: int) -> np.ndarray:
-    """Accessor ``index`` as a ``(count, ncomp)`` array (floats for normalized integers), sparse applied."""
+def _index(i) -> int:
+    """A glTF index: a non-negative integer (a negative one would count from the end of a list)."""
+    if isinstance(i, bool) or not isinstance(i, int) or i < 0:
+        raise IndexError(i)
+    return i
+
+
+def _view(gltf, bufs: _Buffers, index, where: str) -> tuple[bytes, int, int]:
+    """``(buffer bytes, start, length)`` of buffer view ``index``, checked to lie inside its buffer."""
+    try:
+        view = gltf.bufferViews[_index(index)]
+        data = bufs[_index(view.buffer)]
+        start, length = int(view.byteOffset or 0), int(view.byteLength)
+    except (IndexError, TypeError, ValueError):
+        raise SequenceError(f"{where}: buffer view {index} is missing or malformed") from None
+    if start < 0 or length < 0 or start + length > len(data):
+        raise SequenceError(
+            f"{where}: buffer view {index} (bytes {start}..{start + length}) runs past the end of its "
+            f"buffer ({len(data)} bytes)"
+        )
+    return data, start, length
+
+
+def _accessor(gltf, bufs: _Buffers, index: int, expect: str | None = None) -> np.ndarray:
+    """Accessor ``index`` as a ``(count, ncomp)`` array (floats for normalized integers), sparse applied;
+    checked inside its buffer view (and that inside its buffer), ``count >= 1`` as glTF requires, and of
+    type ``expect`` (``"VEC3"``, ``"SCALAR"``) when given."""
     where = f"{bufs.path.name}: accessor {index}"
     try:
-        acc = gltf.accessors[index]
+        acc = gltf.accessors[_index(index)]
         dtype = np.dtype(_DTYPES[acc.componentType]).newbyteorder("<")
         ncomp = _NCOMP[acc.type]
-    except (IndexError, KeyError, TypeError):
+        count = int(acc.count)
+        offset = int(acc.byteOffset or 0)
+    except (IndexError, KeyError, TypeError, ValueError):
         raise SequenceError(f"{where}: missing or of an unknown type") from None
-    count = int(acc.count)
+    if expect is not None and acc.type != expect:
+        raise SequenceError(f"{where}: of type {acc.type}, expected {expect}")
+    if count < 1:
+        raise SequenceError(f"{where}: count {count} (glTF requires at least 1)")
+    if offset < 0:
+        raise SequenceError(f"{where}: negative byte offset {offset}")
     if acc.bufferView is None:
         out = np.zeros((count, ncomp), dtype=dtype)
     else:
-        view = gltf.bufferViews[acc.bufferView]
-        data = bufs[view.buffer]
-        start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+        data, vstart, vlength = _view(gltf, bufs, acc.bufferView, where)
+        start = vstart + offset
         item = dtype.itemsize * ncomp
-        stride = view.byteStride or item
-        end = start + stride * (count - 1) + item if count else start
-        if end > (view.byteOffset or 0) + view.byteLength or end > len(data):
+        stride = int(gltf.bufferViews[acc.bufferView].byteStride or item)
+        end = start + stride * (count - 1) + item
+        if stride < item or end > vstart + vlength:
             raise SequenceError(f"{where}: runs past the end of its buffer view")
         raw = np.frombuffer(data, dtype=np.uint8, count=end - start, offset=start)
         if stride == item:
@@ -120,22 +151,23 @@ def _accessor(gltf, bufs: _Buffers, index: int) -> np.ndarray:
             out = np.ascontiguousarray(rows).view(dtype).reshape(count, ncomp)
     if acc.sparse is not None and acc.sparse.count:
         sp = acc.sparse
-        iv = gltf.bufferViews[sp.indices.bufferView]
-        idx = np.frombuffer(
-            bufs[iv.buffer],
-            dtype=np.dtype(_DTYPES[sp.indices.componentType]).newbyteorder("<"),
-            count=sp.count,
-            offset=(iv.byteOffset or 0) + (sp.indices.byteOffset or 0),
-        ).astype(np.int64)
-        vv = gltf.bufferViews[sp.values.bufferView]
-        vals = np.frombuffer(
-            bufs[vv.buffer],
-            dtype=dtype,
-            count=sp.count * ncomp,
-            offset=(vv.byteOffset or 0) + (sp.values.byteOffset or 0),
-        ).reshape(sp.count, ncomp)
+        n = int(sp.count)
+        try:
+            idt = np.dtype(_DTYPES[sp.indices.componentType]).newbyteorder("<")
+        except (KeyError, TypeError):
+            raise SequenceError(f"{where}: sparse indices of an unknown type") from None
+        parts = []
+        for part, dt, size in ((sp.indices, idt, n), (sp.values, dtype, n * ncomp)):
+            data, vstart, vlength = _view(gltf, bufs, part.bufferView, where)
+            start = vstart + int(part.byteOffset or 0)
+            if n < 0 or start < vstart or start + dt.itemsize * size > vstart + vlength:
+                raise SequenceError(f"{where}: sparse part runs past the end of its buffer view")
+            parts.append(np.frombuffer(data, dtype=dt, count=size, offset=start))
+        idx = parts[0].astype(np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= count):
+            raise SequenceError(f"{where}: sparse index {int(idx.max())} outside its {count} elements")
         out = out.copy()
-        out[idx] = vals
+        out[idx] = parts[1].reshape(n, ncomp)
     if np.issubdtype(out.dtype, np.integer) and acc.normalized:
         info = np.iinfo(out.dtype)
         return np.maximum(out.astype(np.float64) / info.max, -1.0)
@@ -251,7 +283,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         raise SequenceError(f"{path.name}: a primitive has no POSITION")
     base_parts, offsets, off = [], {}, 0
     for a in pos_ids:
-        v = _accessor(gltf, bufs, a)
+        v = _accessor(gltf, bufs, a, "VEC3")
         offsets[a] = off
         off += v.shape[0]
         base_parts.append(v)
@@ -262,12 +294,18 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         for j, t in enumerate(p.targets or []):
             tp = t.POSITION if not isinstance(t, dict) else t.get("POSITION")
             if tp is not None:
-                d = _accessor(gltf, bufs, tp)
-                targets[j, offsets[a] : offsets[a] + d.shape[0]] = d
+                d = _accessor(gltf, bufs, tp, "VEC3")
+                n_base = base_parts[pos_ids.index(a)].shape[0]
+                if d.shape[0] != n_base:
+                    raise SequenceError(
+                        f"{path.name}: morph target {j} (accessor {tp}) has {d.shape[0]} positions for "
+                        f"{n_base} vertices"
+                    )
+                targets[j, offsets[a] : offsets[a] + n_base] = d
     tri_parts, tri_prim = [], []
     for k, p in enumerate(prims):
         n = _accessor(gltf, bufs, p.attributes.POSITION).shape[0] if p.indices is None else None
-        idx = np.arange(n) if p.indices is None else _accessor(gltf, bufs, p.indices).ravel()
+        idx = np.arange(n) if p.indices is None else _accessor(gltf, bufs, p.indices, "SCALAR").ravel()
         if idx.size % 3:
             raise SequenceError(f"{path.name}: primitive {k} has {idx.size} indices, not a multiple of 3")
         idx = idx.astype(np.int64) + offsets[p.attributes.POSITION]

@@ -52,7 +52,7 @@ import numpy as np
 
 from ..clean import clean_sequence, clean_store
 from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
-from ..sequence import Animation, FrameSource, Surface, fan_triangulate
+from ..sequence import Animation, FrameSource, Surface, coordinate_problem, fan_triangulate
 from .frame import FrameMesh
 from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
@@ -748,11 +748,10 @@ def cap_vertices(frames: np.ndarray, surface: Surface, max_vertices: int) -> tup
 
 
 def _check_finite(frames: np.ndarray, names, numbers) -> None:
-    ok = np.isfinite(frames).all(axis=(1, 2))
-    if not ok.all():
-        f = int(np.flatnonzero(~ok)[0])
-        v = int(np.flatnonzero(~np.isfinite(frames[f]).all(axis=1))[0])
-        raise SequenceError(f"{names[f]} (frame {numbers[f]}): non-finite coordinate at vertex {v + 1}")
+    """Every coordinate finite and within ``sequence.MAX_COORDINATE``, else one line naming the frame."""
+    bad = coordinate_problem(frames)
+    if bad is not None:
+        raise SequenceError(f"{names[bad[0]]} (frame {numbers[bad[0]]}): {bad[2]}")
 
 
 def require_frames(anim: Animation, n: int, why: str) -> None:

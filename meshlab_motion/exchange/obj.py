@@ -235,7 +235,7 @@ def _slow_faces(lines: list[bytes], where: str, face_no, line_of) -> np.ndarray:
             forms.add(tuple(bool(p) for p in parts[1:]) + (False,) * (3 - len(parts)))
             try:
                 out[i, j, : len(parts)] = [int(p) if p else _ABSENT for p in parts]
-            except ValueError:
+            except (ValueError, OverflowError):  # OverflowError: an index of more than 63 bits
                 raise SequenceError(
                     f"{where}: cannot parse face {face_no(i)} (line {line_of(i)}): {_shown(line)}"
                 ) from None
@@ -631,7 +631,7 @@ def obj_file_names(names) -> list[str]:
     """The OBJ file name of every frame name (``.off``/``.ply`` become ``.obj``); checked plain and unique."""
     finals = []
     for n in (str(n) for n in names):
-        if not n or os.path.basename(n) != n or n in (".", ".."):
+        if not n or os.path.basename(n) != n or n in (".", "..") or "\0" in n:
             raise ParameterError(f"frame name {n!r} must be a plain file name")
         p = Path(n)
         finals.append(p.name if p.suffix.lower() == ".obj" else p.stem + ".obj")
