@@ -98,3 +98,40 @@ def test_a_header_claiming_2_24_frames_and_vertices_fails_fast_in_bounded_memory
     rc, dt, extra = r.stdout.splitlines()[-1].split()
     assert rc == "2" and float(dt) < 0.5 and float(extra) < 100
     assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"meshlab-motion: error: {bad}: header section")
+
+
+def _with_segment_counts(data: bytes, k: int, **header) -> bytes:
+    """``data`` with every segmentation's segment count set to ``k`` in the labels section."""
+    from meshlab_motion.codec import bitstream as B
+
+    f = forge.parse(data)
+    f.set_header(**header)
+    lab = f.section(B.SECTION_LABELS)
+    (G,), pos = read_uvarints(bytes(lab), 1)
+    _, rest = read_uvarints(bytes(lab), int(G), pos)
+    lab[:] = write_uvarints([G]) + write_uvarints([k] * int(G)) + bytes(lab[rest:])
+    return forge.build(f)
+
+
+def test_the_vertex_count_is_bounded_by_the_labels_bytes():
+    """A header saying 16M vertices with segment counts to match (4000 each) took 2.1 GB and 8 s in the
+    spanning forest before the labels failed: the segment counts are bounded by the bytes that follow,
+    N by the largest segment times the counts."""
+    bad = _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000)
+    with pytest.raises(BitstreamError, match="^g.mmc: labels section: 8000 segments need more than the"):
+        decode_bytes(bad, name="g.mmc")
+    h = forge.parse(GOLDEN).header
+    bad = _forged(n_vertices=h["n_vertices"] * 2, n_original=h["n_vertices"] * 2)  # 41 per segment at most
+    n = 2 * h["n_vertices"]
+    with pytest.raises(BitstreamError, match=f"segments cannot hold {n} vertices .at most 41 each"):
+        decode_bytes(bad)
+    with pytest.raises(BitstreamError, match="2 segments cannot hold 81 vertices .at most 40 each"):
+        decode_bytes(_forged(max_segment=40))
+    from meshlab_motion.codec.records import decode_segmentations, encode_segmentations
+
+    faces = make_golden.grid_faces(9)
+    labels = np.repeat([0, 1, 2], [50, 10, 21])
+    buf = encode_segmentations([labels], faces)
+    np.testing.assert_array_equal(decode_segmentations(buf, 1, 81, faces, max_segment=50)[0], labels)
+    with pytest.raises(BitstreamError, match=r"\(segmentation 0\): a segment of 50 vertices, .* at most 40"):
+        decode_segmentations(buf, 1, 81, faces, max_segment=40)

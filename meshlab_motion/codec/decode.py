@@ -556,11 +556,10 @@ def _parse_shared(sections: dict) -> tuple:
     """Header, names, input faces, cleaning map, removed positions, cleaned faces, segmentations and
     the (lazily filled) SharedState of a version-2 file's shared sections."""
     h = unpack_sequence_header(sections[SECTION_HEADER].data)
-    segment_counts(sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices)  # N vs the labels first
+    labels = sections[SECTION_LABELS].data
+    segment_counts(labels, h.n_segmentations, h.n_vertices, h.max_segment)  # N vs the labels' bytes first
     names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h)
-    segment_labels = decode_segmentations(
-        sections[SECTION_LABELS].data, h.n_segmentations, h.n_vertices, faces
-    )
+    segment_labels = decode_segmentations(labels, h.n_segmentations, h.n_vertices, faces, h.max_segment)
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")

@@ -375,11 +375,18 @@ def encode_segmentations(segment_labels: list[np.ndarray], faces: np.ndarray) ->
     return b"".join(out)
 
 
-def segment_counts(buf: bytes, n_segmentations: int, n_vertices: int) -> tuple[np.ndarray, int]:
+def segment_counts(
+    buf: bytes, n_segmentations: int, n_vertices: int, max_segment: int | None = None
+) -> tuple[np.ndarray, int]:
     """``(K (G,) int64, pos)``: the segment counts at the start of a version-2 LABELS section, checked
-    against the header: every segmentation covers the N vertices with segments of at most
-    ``gft.MAX_DENSE_VERTICES``, so ``N <= MAX_DENSE_VERTICES * K_g`` (each ``K_g`` is a varint of the
-    section: the vertex count is bounded by the section's bytes before anything of size N is made)."""
+    against its bytes and the header before anything of size N is made.
+
+    Each segmentation ``g`` then takes at least ``K_g + 2`` bytes (its change count, ``K_g`` label
+    counts and its stream's length, varints of one byte or more), so the ``K_g`` are bounded by the
+    section's bytes; every segmentation covers the N vertices with segments of at most ``max_segment``
+    (the header's, which the encoder writes as the largest segment) and ``gft.MAX_DENSE_VERTICES``
+    vertices, so ``N <= max_segment * min(K)``: N is bounded by the section's bytes too.
+    """
     from ..gft import MAX_DENSE_VERTICES
 
     what = "labels section"
@@ -389,23 +396,37 @@ def segment_counts(buf: bytes, n_segmentations: int, n_vertices: int) -> tuple[n
     ks, pos = read_uvarints(buf, int(G), pos, what=what)
     if (ks < 1).any() or (ks > n_vertices).any():
         raise BitstreamError(f"{what}: implausible segment count")
-    if n_vertices > MAX_DENSE_VERTICES * int(ks.min()):
+    if int(ks.sum()) + 2 * int(G) > len(buf) - pos:
         raise BitstreamError(
-            f"{what}: {int(ks.min())} segments cannot hold {n_vertices} vertices (at most "
-            f"{MAX_DENSE_VERTICES} each)"
+            f"{what}: {int(ks.sum())} segments need more than the {len(buf) - pos} bytes that follow"
+        )
+    most = MAX_DENSE_VERTICES if max_segment is None else min(int(max_segment), MAX_DENSE_VERTICES)
+    if n_vertices > most * int(ks.min()):
+        raise BitstreamError(
+            f"{what}: {int(ks.min())} segments cannot hold {n_vertices} vertices (at most {most} each)"
         )
     return ks, pos
 
 
-def decode_segmentations(buf: bytes, n_segmentations: int, n_vertices: int, faces: np.ndarray) -> list:
+def decode_segmentations(
+    buf: bytes, n_segmentations: int, n_vertices: int, faces: np.ndarray, max_segment: int | None = None
+) -> list:
+    """The ``G`` segment labellings ``(N,) int64`` of a version-2 LABELS section (see
+    :func:`segment_counts`); no segment is empty or (given ``max_segment``) larger than it."""
     what = "labels section"
-    ks, pos = segment_counts(buf, n_segmentations, n_vertices)
+    ks, pos = segment_counts(buf, n_segmentations, n_vertices, max_segment)
     parent = spanning_parents(faces, n_vertices)
     segs = []
     for g, k in enumerate(ks):
         s, pos = _decode_tree_labels(buf, pos, parent, int(k), f"{what} (segmentation {g})")
-        if np.bincount(s, minlength=int(k)).min() == 0:
+        sizes = np.bincount(s, minlength=int(k))
+        if sizes.min() == 0:
             raise BitstreamError(f"{what} (segmentation {g}): a segment has no vertex")
+        if max_segment is not None and sizes.max() > max_segment:
+            raise BitstreamError(
+                f"{what} (segmentation {g}): a segment of {int(sizes.max())} vertices, header says at "
+                f"most {max_segment}"
+            )
         segs.append(s)
     if pos != len(buf):
         raise BitstreamError(f"{what}: {len(buf) - pos} trailing bytes")
