@@ -135,3 +135,52 @@ def test_the_vertex_count_is_bounded_by_the_labels_bytes():
     np.testing.assert_array_equal(decode_segmentations(buf, 1, 81, faces, max_segment=50)[0], labels)
     with pytest.raises(BitstreamError, match=r"\(segmentation 0\): a segment of 50 vertices, .* at most 40"):
         decode_segmentations(buf, 1, 81, faces, max_segment=40)
+
+
+def test_a_klt_fragment_longer_than_its_limit_is_refused_before_its_t_by_t_basis(tmp_path):
+    """A forged fragment of 1.1M frames (T x N x 3 within the per-fragment limit for 81 vertices) asked
+    numpy for an 8.9 TiB T x T basis (MemoryError); the encoder refuses such fragments too."""
+    from meshlab_motion import Animation
+    from meshlab_motion.codec import bitstream as B
+    from meshlab_motion.codec import encode_animation
+    from meshlab_motion.errors import ParameterError
+
+    f = forge.parse(GOLDEN)
+    assert f.records[0].head["temporal"] == B.TEMPORAL_KLT
+    T = B.MAX_KLT_FRAMES + 1
+    shift = T - f.records[0].head["n_frames"]
+    f.set_head(0, n_frames=T)
+    f.set_entry(0, n_frames=T)
+    for k, r in enumerate(f.records[1:], 1):
+        f.set_head(k, first_frame=r.head["first_frame"] + shift)
+        f.set_entry(k, first_frame=r.head["first_frame"])
+    f.set_header(n_frames=f.header["n_frames"] + shift, max_fragment=T)
+    with pytest.raises(BitstreamError, match=f"implausible KLT fragment of {T} frames .at most 1024"):
+        decode_bytes(forge.build(f))
+    wave = make_golden.golden_animation()
+    long = Animation(np.repeat(wave.frames[:1], T, axis=0), wave.faces, [f"{k}.obj" for k in range(T)])
+    with pytest.raises(ParameterError, match="temporal='klt' codes fragments of at most 1024 frames"):
+        encode_animation(long, make_golden.golden_params(), fragment_frames=T)
+
+
+def test_decoded_positions_larger_than_the_machine_are_refused_before_allocating(monkeypatch):
+    from meshlab_motion.codec import decode
+
+    monkeypatch.setattr(decode, "_physical_memory", lambda: 20_000)  # the golden's 12 x 81 x 3 doubles: 23 kB
+    with pytest.raises(BitstreamError, match=r"^g.mmc: decoding 12 frames of 81 vertices needs 0.02333 MB"):
+        decode_bytes(GOLDEN, name="g.mmc")
+    assert decode_bytes(GOLDEN, frames="0:9").animation.frames.shape == (9, 81, 3)  # 17.5 kB
+
+
+def test_pattern_names_are_made_when_asked_for():
+    from meshlab_motion.codec.records import decode_names, encode_names
+
+    names = decode_names(encode_names([f"f{k:03d}.obj" for k in range(7)]), 2**24)
+    assert len(names) == 2**24 and names[5] == "f005.obj" and names[-1] == "f16777215.obj"
+    assert names[2:4] == ("f002.obj", "f003.obj") and list(names[:2]) == ["f000.obj", "f001.obj"]
+    with pytest.raises(IndexError):
+        names[2**24]
+    libs = ["lib/a1.mtl", "lib/a2.mtl"]  # mtllib names may hold folders, frame file names may not
+    assert list(decode_names(encode_names(libs), 2, files=False)) == libs
+    with pytest.raises(BitstreamError, match="not a plain file name"):
+        decode_names(encode_names(libs), 2)

@@ -992,7 +992,7 @@ def _decode_mtllib(r: _Reader, n_frames: int) -> tuple:
         return (one,) * n
     if mode == MTLLIB_NAMES:
         try:
-            names = decode_names(r.rest(), n)
+            names = decode_names(r.rest(), n, files=False)  # library paths may hold folders
         except BitstreamError as exc:
             raise BitstreamError(f"{r.what}: {exc}") from None
         return tuple((s,) for s in names)

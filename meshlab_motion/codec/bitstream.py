@@ -109,6 +109,9 @@ MAX_PLANES = 60
 MAX_FRAMES_V2 = 1 << 24  # version 2: frames of a file (each fragment: MAX_VALUES)
 MAX_SEGMENTATIONS = 4096
 MAX_SHAPES = 1024
+#: Frames of a KLT fragment (version 1: cluster): its temporal basis and complement are (T, T), built in
+#: O(T^3); the encoder refuses longer KLT fragments, the decoder longer ones before building anything.
+MAX_KLT_FRAMES = 1024
 # ---------------------------------------------------------------------------------------------------
 
 _PREFIX = struct.Struct("<4sHH")
@@ -547,6 +550,10 @@ def unpack_fragment_head(buf: bytes, what: str) -> FragmentHead:
         (h.temporal in (TEMPORAL_NONE, TEMPORAL_DCT, TEMPORAL_KLT), f"temporal transform id {h.temporal}"),
         (h.step > 0 and h.step < float("inf"), f"quantization step {h.step}"),
         (h.n_shapes <= MAX_SHAPES, f"shape count {h.n_shapes}"),
+        (
+            h.temporal != TEMPORAL_KLT or h.n_frames <= MAX_KLT_FRAMES,
+            f"KLT fragment of {h.n_frames} frames (at most {MAX_KLT_FRAMES})",
+        ),
     ]
     for ok, name in check:
         if not ok:

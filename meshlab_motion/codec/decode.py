@@ -22,6 +22,7 @@ progressively; a cut anywhere before it raises ``BitstreamError``.
 from __future__ import annotations
 
 import contextlib
+import os
 import struct
 import warnings
 import zlib
@@ -35,6 +36,7 @@ from ..sequence import Animation, Cleaning
 from . import attributes, bitplane
 from .bitstream import (
     FRAGMENT_HEAD_SIZE,
+    MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
     SECTION_CLEANING,
     SECTION_COEFFICIENTS,
@@ -203,6 +205,8 @@ def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], lis
         return [int(t) for t in T], [None] * len(T)
     rows, bases = [], []
     pos = 0
+    if T.size and int(T.max()) > MAX_KLT_FRAMES:
+        raise BitstreamError(f"{what}: a KLT cluster of {int(T.max())} frames (at most {MAX_KLT_FRAMES})")
     for c, Tc in enumerate(T):
         (k1, nrows), pos = read_uvarints(buf, 2, pos, what=what)
         if not (1 <= nrows <= Tc and k1 <= nrows):
@@ -904,6 +908,26 @@ def _selection(f: V2File, frames) -> tuple[np.ndarray, int, list[str]]:
     return sel, stop, damage + list(f.notes)
 
 
+def _physical_memory() -> int | None:
+    """Bytes of this machine's memory (None where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _check_memory(n_frames: int, n_vertices: int) -> None:
+    """Refuse, before allocating, decoded positions ``(n_frames, n_vertices, 3)`` larger than this
+    machine's memory (a header whose counts no machine could hold is forged or corrupt; a real file
+    that large is decoded a few frames at a time: ``frames=`` / ``--frames``, ``iter_decode``)."""
+    need, have = 24 * int(n_frames) * int(n_vertices), _physical_memory()
+    if have is not None and need > have:
+        raise BitstreamError(
+            f"decoding {n_frames} frames of {n_vertices} vertices needs {need / 1e6:.4g} MB, more than this "
+            f"machine's {have / 1e6:.4g} MB: ask for fewer frames (--frames), or the file is forged"
+        )
+
+
 def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -> Decoded:
     """Version 2. A file cut short decodes what its complete bytes give (all frames asked for: the
     frames up to the last record holding its top bit-plane) and says so in one
@@ -916,6 +940,7 @@ def _decode_v2(src: ByteSource, *, max_bytes=None, frames=None, progress=None) -
     for text in damage:
         warnings.warn(_prefix(src) + text, DamagedFileWarning, stacklevel=4)
     todo = f.fragments_for(sel)
+    _check_memory(sel.size, h.n_vertices)
     out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64)
     planes: list = [None] * len(f.entries)
     complete = True

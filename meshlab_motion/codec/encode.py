@@ -52,6 +52,7 @@ from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
     FRAGMENT_HEAD_SIZE,
+    MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
     SECTION_CLEANING,
     SECTION_CONNECTIVITY,
@@ -1037,6 +1038,11 @@ def _prepare(
         raise ParameterError(f"temporal transform must be one of {sorted(TEMPORAL_IDS)}, got {temporal!r}")
     tid = TEMPORAL_IDS[temporal]
     fr.check_plan_args(fragment_frames, boundaries)
+    if tid == TEMPORAL_KLT and min(int(fragment_frames), source.n_frames) > MAX_KLT_FRAMES:
+        raise ParameterError(
+            f"temporal='klt' codes fragments of at most {MAX_KLT_FRAMES} frames (its basis is T x T), got "
+            f"fragment_frames={fragment_frames}: use fewer, or temporal='dct'"
+        )
     if isinstance(shapes, bool) or not isinstance(shapes, (int, np.integer)) or not 0 <= shapes <= 256:
         raise ParameterError(f"shapes must be an integer in [0, 256], got {shapes!r}")
     if attributes is not None and not isinstance(attributes, (bytes, bytearray)):

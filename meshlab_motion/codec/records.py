@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 import zlib
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -71,10 +72,31 @@ def encode_names(names) -> bytes:
     return bytes([NAMES_LIST]) + zlib.compress("\n".join(names).encode("utf-8"), 9)
 
 
-def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
-    """The ``n_frames`` frame names of a NAMES section, each checked to be a plain file name (they name
-    the files ``decompress`` writes: no NUL, no ``/``, not empty, ``.`` or ``..``; a writer on a system
-    with other separators checks its own, see ``exchange.obj.obj_file_names``)."""
+class PatternNames(Sequence):
+    """The names ``prefix + counter + suffix`` of ``n`` frames, made when asked for (a header may say
+    16 million frames: the names a decode selects are built, not all of them)."""
+
+    def __init__(self, prefix: str, suffix: str, start: int, width: int, n: int):
+        self.prefix, self.suffix, self.start, self.width, self.n = prefix, suffix, start, width, n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return tuple(self[k] for k in range(*i.indices(self.n)))
+        k = int(i) + self.n if int(i) < 0 else int(i)
+        if not 0 <= k < self.n:
+            raise IndexError(i)
+        return f"{self.prefix}{self.start + k:0{self.width}d}{self.suffix}"
+
+
+def decode_names(buf: bytes, n_frames: int, *, files: bool = True) -> Sequence:
+    """The ``n_frames`` names of a NAMES record (a tuple, or a :class:`PatternNames`).
+
+    ``files``: they are frame file names (what ``decompress`` writes), each checked to be a plain file
+    name: no NUL, no ``/``, not empty, ``.`` or ``..`` (a writer on a system with other separators
+    checks its own, see ``exchange.obj.obj_file_names``); mtllib names may hold folders."""
     what = "names section"
     if not buf:
         raise BitstreamError(f"{what}: empty")
@@ -86,15 +108,17 @@ def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
             if width > 32:
                 raise BitstreamError(f"{what}: implausible counter width {width}")
             p, s = prefix.decode("utf-8"), suffix.decode("utf-8")
-            _check_names((f"{p}{int(start)}{s}",), what)  # the counter is digits: prefix and suffix decide
-            return tuple(f"{p}{int(start) + i:0{int(width)}d}{s}" for i in range(n_frames))
+            if files:  # the counter is digits: prefix and suffix decide
+                _check_names((f"{p}{int(start)}{s}",), what)
+            return PatternNames(p, s, int(start), int(width), int(n_frames))
         if buf[0] == NAMES_LIST:
             d = zlib.decompressobj()
             text = d.decompress(buf[1:], 1 << 24).decode("utf-8")
             names = tuple(text.split("\n"))
             if len(names) != n_frames:
                 raise BitstreamError(f"{what}: {len(names)} names for {n_frames} frames")
-            _check_names(names, what)
+            if files:
+                _check_names(names, what)
             return names
     except (UnicodeDecodeError, zlib.error) as exc:
         raise BitstreamError(f"{what}: corrupt ({exc})") from None
