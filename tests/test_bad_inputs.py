@@ -42,7 +42,7 @@ def test_a_stored_frame_name_that_is_no_plain_file_name_is_refused(tmp_path, cap
     f = forge.parse(make_golden.GOLDEN.read_bytes())
     names = [f"{k:04d}.obj" for k in range(1, 13)]
     names[3] = bad
-    f.section(bitstream.SECTION_NAMES)[:] = encode_names(names)
+    f.section(bitstream.SECTION_NAMES)[:] = encode_names(names, files=False)  # forged
     data = forge.build(f)
     with pytest.raises(BitstreamError, match=r"^x\.mmc: names section: frame 3's name .* not a plain file"):
         decode_bytes(data, name="x.mmc")
@@ -163,3 +163,13 @@ def test_coordinate_problem_finds_the_first_bad_value():
     assert coordinate_problem(X) == (3, 0, "non-finite coordinate at vertex 1")
     X[3, 0, 0] = np.inf
     assert coordinate_problem(X)[:2] == (3, 0)
+
+
+def test_stored_frame_names_that_are_no_file_names_fall_back_to_sample_names():
+    """A glTF/USD file's stored frame names are kept only if ``decompress`` can write them as files
+    (what the encoder and decoder require of names)."""
+    from meshlab_motion.exchange.onefile import names_from_file
+
+    assert names_from_file(["a.obj", "b.obj"], Path("w.glb"), [1], 2) == ("b.obj",)
+    for bad in (["a/b.obj", "c.obj"], ["a.obj", "..",], ["a\0.obj", "c.obj"]):
+        assert names_from_file(bad, Path("w.glb"), [0, 1], 2) == ("w.0001.obj", "w.0002.obj")

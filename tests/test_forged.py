@@ -21,7 +21,7 @@ from meshlab_motion.codec.entropy import (
     read_uvarints,
     write_uvarints,
 )
-from meshlab_motion.errors import BitstreamError
+from meshlab_motion.errors import BitstreamError, SequenceError
 
 GOLDEN = make_golden.GOLDEN.read_bytes()
 
@@ -181,6 +181,8 @@ def test_pattern_names_are_made_when_asked_for():
     with pytest.raises(IndexError):
         names[2**24]
     libs = ["lib/a1.mtl", "lib/a2.mtl"]  # mtllib names may hold folders, frame file names may not
-    assert list(decode_names(encode_names(libs), 2, files=False)) == libs
+    assert list(decode_names(encode_names(libs, files=False), 2, files=False)) == libs
     with pytest.raises(BitstreamError, match="not a plain file name"):
-        decode_names(encode_names(libs), 2)
+        decode_names(encode_names(libs, files=False), 2)
+    with pytest.raises(SequenceError, match="frame 1's name 'lib/a1.mtl' is not a plain file name"):
+        encode_names(libs)

@@ -971,7 +971,7 @@ def _encode_mtllib(mtllib: tuple) -> bytes:
             head + bytes([MTLLIB_SAME]) + _varint(len(mtllib[0])) + b"".join(_text_blob(s) for s in mtllib[0])
         )
     if all(len(m) == 1 for m in mtllib):
-        return head + bytes([MTLLIB_NAMES]) + encode_names([m[0] for m in mtllib])
+        return head + bytes([MTLLIB_NAMES]) + encode_names([m[0] for m in mtllib], files=False)
     counts = write_uvarints([len(m) for m in mtllib])
     return (
         head + bytes([MTLLIB_LISTS]) + counts + _pack_text(b"".join(_text_blob(s) for m in mtllib for s in m))

@@ -45,13 +45,16 @@ def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
     return buf[pos : pos + n], pos + n
 
 
-def encode_names(names) -> bytes:
+def encode_names(names, *, files: bool = True) -> bytes:
     """Frame names: a ``prefix + counter + suffix`` pattern when they follow one, else a zlib list.
 
     Names are stored as UTF-8: a file name that is not (bytes Python decoded with surrogate escapes)
-    raises ``SequenceError`` naming the frame."""
+    raises ``SequenceError`` naming the frame; so does, with ``files``, a name that is not a plain file
+    name (what :func:`decode_names` refuses)."""
     names = list(names)
     for k, n in enumerate(names):
+        if files and (not n or n in (".", "..") or "\0" in n or "/" in n):
+            raise SequenceError(f"frame {k + 1}'s name {n!r} is not a plain file name (as .mmc files store)")
         try:
             n.encode("utf-8")
         except UnicodeEncodeError:

@@ -61,7 +61,10 @@ def sample_names(path: Path, chosen) -> tuple[str, ...]:
 
 def names_from_file(stored, path: Path, chosen, n_total: int) -> tuple[str, ...]:
     """The stored names of the ``chosen`` samples if there is one per sample, else :func:`sample_names`."""
-    if stored is not None and len(stored) == n_total and len(set(stored)) == n_total:
+    plain = stored is not None and all(
+        isinstance(n, str) and n not in ("", ".", "..") and "/" not in n and "\0" not in n for n in stored
+    )  # names decompress can write as files (``codec.records.decode_names`` checks them too)
+    if plain and len(stored) == n_total and len(set(stored)) == n_total:
         return tuple(str(stored[k]) for k in chosen)
     return sample_names(path, chosen)
 
