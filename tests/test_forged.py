@@ -142,7 +142,7 @@ def test_a_klt_fragment_longer_than_its_limit_is_refused_before_its_t_by_t_basis
     numpy for an 8.9 TiB T x T basis (MemoryError); the encoder refuses such fragments too."""
     from meshlab_motion import Animation
     from meshlab_motion.codec import bitstream as B
-    from meshlab_motion.codec import encode_animation
+    from meshlab_motion.codec import EncodeOptions, encode_animation
     from meshlab_motion.errors import ParameterError
 
     f = forge.parse(GOLDEN)
@@ -160,7 +160,7 @@ def test_a_klt_fragment_longer_than_its_limit_is_refused_before_its_t_by_t_basis
     wave = make_golden.golden_animation()
     long = Animation(np.repeat(wave.frames[:1], T, axis=0), wave.faces, [f"{k}.obj" for k in range(T)])
     with pytest.raises(ParameterError, match="temporal='klt' codes fragments of at most 1024 frames"):
-        encode_animation(long, make_golden.golden_params(), fragment_frames=T)
+        encode_animation(long, make_golden.golden_params(), EncodeOptions(fragment_frames=T))
 
 
 def test_decoded_positions_larger_than_the_machine_are_refused_before_allocating(monkeypatch):
