@@ -123,6 +123,16 @@ def test_a_damaged_alembic_archive_is_one_line(tmp_path, capsys):
     assert msg.startswith("damaged.abc: damaged Alembic archive") and "ERROR" not in msg
 
 
+def test_non_finite_normals_of_a_damaged_alembic_archive_are_one_line(tmp_path, capsys):
+    pytest.importorskip("alembic3d")
+    data = bytearray((DATA / "blender-abc" / "anim.abc").read_bytes())
+    data[112504 : 112504 + 32] = b"\xff" * 32  # NaN floats inside frame 8's normals
+    path = tmp_path / "nan.abc"
+    path.write_bytes(bytes(data))
+    msg = one_error_line(capsys, ["validate", str(path)])  # and no numpy warning about the cast
+    assert msg == "nan.abc /Creature/CreatureMesh (frame 8): non-finite normal values (a damaged archive?)"
+
+
 # ------------------------------------------------------------------ OBJ and coordinates
 
 

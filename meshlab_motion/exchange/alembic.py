@@ -69,7 +69,8 @@ def _np(arr, dtype=None) -> np.ndarray:
         out = np.array(memoryview(arr))
     except TypeError:
         out = np.array(list(arr))
-    return out if dtype is None else out.astype(dtype)
+    with np.errstate(invalid="ignore"):  # NaN of a damaged archive: the reader says where, in one line
+        return out if dtype is None else out.astype(dtype)
 
 
 def reverse_winding(sizes: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -221,10 +222,17 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     sel0 = at(chosen[0])
     uv = _param(schema.getUVsParam(), sel0, sizes, corners, out.shape[1], 2, Abc, AbcGeom)
     nrm = _param(schema.getNormalsParam(), sel0, sizes, corners, out.shape[1], 3, Abc, AbcGeom)
+    for what, got in (("UV", uv), ("normal", nrm)):
+        if got is not None and not np.isfinite(got[0]).all():
+            raise SequenceError(f"{base}: non-finite {what} values (a damaged archive?)")
     uv = None if uv is None else weld_corner_values(corners, *uv)
     if nrm is not None:  # welded where the corners' normals agree in every sample
         later = [_param(schema.getNormalsParam(), at(k), sizes, corners, out.shape[1], 3, Abc, AbcGeom)
                  for k in chosen[1:]]
+        bad = [k for k, g in zip(chosen[1:], later, strict=True)
+               if g is not None and not np.isfinite(g[0]).all()]
+        if bad:
+            raise SequenceError(f"{base} (frame {bad[0] + 1}): non-finite normal values (a damaged archive?)")
         nrm = weld_corner_values(corners, *nrm, more=[g[0] for g in later if g is not None])
     notices = []
     statements = []
