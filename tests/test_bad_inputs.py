@@ -133,6 +133,28 @@ def test_non_finite_normals_of_a_damaged_alembic_archive_are_one_line(tmp_path, 
     assert msg == "nan.abc /Creature/CreatureMesh (frame 8): non-finite normal values (a damaged archive?)"
 
 
+def test_a_damaged_usd_file_is_one_line(tmp_path):
+    pytest.importorskip("pxr")
+    data = bytearray((DATA / "blender-usd" / "anim.usdc").read_bytes())
+    data[136589] = 0o147  # one byte of a crate value: pxr raises Tf.ErrorException
+    path = tmp_path / "damaged.usdc"
+    path.write_bytes(bytes(data))
+    with pytest.raises(SequenceError, match=r"^damaged\.usdc: damaged USD file: .*Corrupt asset"):
+        read_raw(path)
+
+
+def test_nan_positions_of_a_point_cache_are_one_line_without_numpy_warnings(tmp_path, capsys):
+    data = bytearray((DATA / "blender-cache" / "anim.pc2").read_bytes())
+    header, n = 32, 209  # pc2: 32-byte header, then float32 xyz per point per frame
+    at = header + 12 * (2 * n + 5)  # frame 3, vertex 6
+    data[at : at + 4] = b"\xff\xff\xff\xff"  # NaN
+    path = tmp_path / "nan.pc2"
+    path.write_bytes(bytes(data))
+    rest = DATA / "blender-cache" / "rest.obj"
+    msg = one_error_line(capsys, ["validate", str(path), "--topology", str(rest)])
+    assert msg == "nan.0003.obj (frame 3): non-finite coordinate at vertex 6"
+
+
 # ------------------------------------------------------------------ OBJ and coordinates
 
 

@@ -80,7 +80,8 @@ def _blocks(path: Path, data: bytes, offset: int, n_blocks: int, n_points: int, 
             f"the file holds {len(data)} bytes"
         )
     arr = np.frombuffer(data, dtype=dtype, count=n_blocks * n_points * 3, offset=offset)
-    return arr.reshape(n_blocks, n_points, 3).astype(np.float64)
+    with np.errstate(invalid="ignore"):  # NaN of a damaged file: the loader names its frame and vertex
+        return arr.reshape(n_blocks, n_points, 3).astype(np.float64)
 
 
 def read_pc2(path) -> tuple[np.ndarray, dict]:

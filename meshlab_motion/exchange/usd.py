@@ -26,6 +26,7 @@ Writing
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -196,6 +197,29 @@ def _material_runs(mesh, n_faces: int, where: str):
     return statements, paths
 
 
+def _stage_errors(read):
+    """``read(path, ...)`` with the USD library's errors of a damaged file (``pxr.Tf.ErrorException``)
+    as one ``SequenceError`` line naming the file, and its NaN values read without numpy's cast
+    warnings (positions are checked by the loader; UVs and normals here)."""
+
+    @functools.wraps(read)
+    def wrapped(path, *args, **kwargs):
+        try:
+            with np.errstate(invalid="ignore"):
+                raw = read(path, *args, **kwargs)
+        except Exception as exc:
+            if type(exc).__name__ != "ErrorException":
+                raise
+            raise SequenceError(f"{Path(path).name}: damaged USD file: {_one_line(exc)}") from None
+        for what, values in (("UV", raw.surface.uv), ("normal", raw.surface.normals)):
+            if values is not None and not np.isfinite(values).all():
+                raise SequenceError(f"{Path(path).name}: non-finite {what} values (a damaged file?)")
+        return raw
+
+    return wrapped
+
+
+@_stage_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read one ``Mesh`` prim of a USD stage into a ``load.RawSequence`` (see the module docstring).
 
