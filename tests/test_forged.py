@@ -141,8 +141,8 @@ def test_a_klt_fragment_longer_than_its_limit_is_refused_before_its_t_by_t_basis
     """A forged fragment of 1.1M frames (T x N x 3 within the per-fragment limit for 81 vertices) asked
     numpy for an 8.9 TiB T x T basis (MemoryError); the encoder refuses such fragments too."""
     from meshlab_motion import Animation
-    from meshlab_motion.codec import bitstream as B
     from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.codec import bitstream as B
     from meshlab_motion.errors import ParameterError
 
     f = forge.parse(GOLDEN)

@@ -623,6 +623,7 @@ def _fragment_report(fc: FragmentCoder, job: Job, rec, info, qz, step, err2, log
         "err2": err2,
         "den": fc.den,
         "kg": 100.0 * np.sqrt(err2 / fc.den) if fc.den > 0 else (0.0 if err2 == 0 else float("inf")),
+        "at_coarsest": bool(log.get("coarsest", False)),
         "rate_search": log,
         "seconds": fc.seconds,
         "errors": errors,
