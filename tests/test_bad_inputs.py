@@ -108,6 +108,22 @@ def test_bad_gltf_accessors_are_one_line(tmp_path, capsys, change, match):
     assert one_error_line(capsys, ["validate", str(path)]).startswith("bad.glb: accessor 0: ")
 
 
+def test_non_finite_gltf_values_are_one_line_without_numpy_warnings(tmp_path, capsys):
+    pytest.importorskip("pygltflib")
+    data = bytearray((DATA / "blender-gltf" / "anim.glb").read_bytes())
+    (jlen,) = struct.unpack_from("<I", data, 12)
+    doc = json.loads(data[20 : 20 + jlen])
+    index = doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    at = 20 + jlen + 8 + view.get("byteOffset", 0) + acc.get("byteOffset", 0) + 12 * 5  # vertex 6's x
+    data[at : at + 4] = b"\xff\xff\xff\xff"  # a float32 NaN
+    path = tmp_path / "nan.glb"
+    path.write_bytes(bytes(data))
+    msg = one_error_line(capsys, ["validate", str(path)])
+    assert msg == f"nan.glb: accessor {index}: non-finite values (a damaged file?)"
+
+
 # ------------------------------------------------------------------ Alembic
 
 

@@ -178,7 +178,13 @@ def _accessor(gltf, bufs: _Buffers, index: int, expect: str | None = None) -> np
     if np.issubdtype(out.dtype, np.integer) and acc.normalized:
         info = np.iinfo(out.dtype)
         return np.maximum(out.astype(np.float64) / info.max, -1.0)
-    return out.astype(np.float64) if out.dtype.kind == "f" else out.astype(np.int64)
+    if out.dtype.kind != "f":
+        return out.astype(np.int64)
+    with np.errstate(invalid="ignore"):  # NaN of a damaged file: refused below, without numpy's warning
+        out = out.astype(np.float64)
+    if not np.isfinite(out).all():
+        raise SequenceError(f"{where}: non-finite values (a damaged file?)")
+    return out
 
 
 #: unit normals of a vertex's glTF copies are one normal when equal to this many decimals (0.0006 deg)
