@@ -171,6 +171,18 @@ def test_nan_positions_of_a_point_cache_are_one_line_without_numpy_warnings(tmp_
     assert msg == "nan.0003.obj (frame 3): non-finite coordinate at vertex 6"
 
 
+def test_an_alembic_transform_scaled_to_zero_reads(tmp_path):
+    """A parent Xform whose matrix is singular (zeroed here; a scale of 0 hides an object) gave
+    LinAlgError from the normals' inverse transpose; its normals have no direction (pinv)."""
+    pytest.importorskip("alembic3d")
+    data = bytearray((DATA / "blender-scenes" / "mover" / "mover.abc").read_bytes())
+    data[10717 : 10717 + 43] = bytes(43)  # one sample of the parent Xform's matrix
+    path = tmp_path / "zero.abc"
+    path.write_bytes(bytes(data))
+    anim = load_sequence(path)
+    assert anim.n_frames == 20 and np.isfinite(anim.frames).all()
+
+
 # ------------------------------------------------------------------ OBJ and coordinates
 
 

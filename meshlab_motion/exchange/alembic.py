@@ -252,7 +252,11 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
 
 
 def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
-    n = normals @ np.linalg.inv(m[:3, :3]).T
+    try:
+        inv = np.linalg.inv(m[:3, :3])
+    except np.linalg.LinAlgError:  # a transform scaled to zero (an object hidden so): no normal direction
+        inv = np.linalg.pinv(m[:3, :3])
+    n = normals @ inv.T
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
