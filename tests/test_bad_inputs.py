@@ -233,3 +233,12 @@ def test_stored_frame_names_that_are_no_file_names_fall_back_to_sample_names():
     assert names_from_file(["a.obj", "b.obj"], Path("w.glb"), [1], 2) == ("b.obj",)
     for bad in (["a/b.obj", "c.obj"], ["a.obj", "..",], ["a\0.obj", "c.obj"]):
         assert names_from_file(bad, Path("w.glb"), [0, 1], 2) == ("w.0001.obj", "w.0002.obj")
+
+
+def test_normals_under_a_transform_scaled_to_zero_have_no_direction_there():
+    from meshlab_motion.exchange import alembic, usd
+
+    m = np.diag([0.0, 2.0, 1.0, 1.0])  # x scaled to zero
+    n = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    for world_normals in (usd._world_normals, alembic._world_normals):
+        np.testing.assert_allclose(world_normals(n, m), [[0, 0, 0], [0, 1, 0]])

@@ -354,7 +354,11 @@ def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
     """Normals ``(n, 3)`` under the row-vector transform ``m (4, 4)`` (USD's convention): the inverse
     transpose of its linear part, then unit length."""
     lin = m[:3, :3]
-    n = normals @ np.linalg.inv(lin).T
+    try:
+        inv = np.linalg.inv(lin)
+    except np.linalg.LinAlgError:  # a transform scaled to zero (an object hidden so): no normal direction
+        inv = np.linalg.pinv(lin)
+    n = normals @ inv.T
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
