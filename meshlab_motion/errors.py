@@ -11,6 +11,9 @@
 
 Warnings (not errors):
 
+``DamagedFileWarning`` a compressed file that is cut short, has bytes after its end or a damaged
+                    fragment table, decoded from what its complete, CRC-checked bytes allow: one line
+                    naming the file, the bytes present and what was decoded.
 ``DroppedDataWarning`` something the input carries that a reader or writer
                     cannot keep (an attribute a format cannot hold, an OBJ statement that is not a polygon):
                     one line naming what is dropped, never a silent loss.
@@ -60,6 +63,12 @@ class ParameterError(MeshlabMotionError):
         if not self.option or not text.startswith(self.option):
             return self
         return ParameterError(name + text[len(self.option) :], option=name)
+
+
+class DamagedFileWarning(UserWarning):
+    """A compressed file cut short, with bytes after its end or a damaged fragment table: decoded from
+    its complete, CRC-checked bytes; the message (one line) starts with the file's name and says the bytes
+    present and what was decoded."""
 
 
 class DroppedDataWarning(UserWarning):

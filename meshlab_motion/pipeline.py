@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from . import codec, exchange, method, metrics
-from .errors import ParameterError, RateWarning
+from .errors import BitstreamError, DamagedFileWarning, ParameterError, RateWarning
 from .exchange.outputs import side_path
 from .sequence import Animation, Labels, restore_input_order
 
@@ -480,18 +480,19 @@ def prefix_bytes(source, *, max_bytes=None, bpvf=None, name: str = "file") -> in
     h = info["header"]
     if bpvf is not None:
         max_bytes = int(bpvf * h["n_frames"] * h["n_original"] / 8)
-    first = info["side_info_bytes"]
+    first = info["min_budget_bytes"] or info["side_info_bytes"]
     if max_bytes < first:
         raise ParameterError(
-            f"{name}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header and "
-            f"side information ({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); ask for more"
+            f"{name}: a prefix of {max_bytes} bytes does not hold the {first} bytes of header, side "
+            "information and every fragment's top bit-plane "
+            f"({codec.bpvf(first, h['n_frames'], h['n_original']):.3f} bpvf); ask for more"
         )
     return int(max_bytes)
 
 
 def decompress(
     source, output=None, *, frames=None, max_bytes=None, bpvf=None, overwrite: bool = False,
-    fragment_progress: Callable[[int, int], None] | None = None,
+    partial: bool = False, fragment_progress: Callable[[int, int], None] | None = None,
 ) -> DecompressResult:
     """Decode an ``.mmc`` file (path or bytes); write it to ``output`` in the input's layout.
 
@@ -499,6 +500,13 @@ def decompress(
     ``frames`` (``"a:b"``, 0-based) only those frames. ``output`` is a folder (OBJ frames) or a
     one-file format by its suffix. ``fragment_progress(done, total)`` after each fragment decoded
     (from a file).
+
+    A file cut short (a broken download) whose complete bytes give less than the frames asked for
+    (frames missing, or a fragment without its lower bit-planes) is refused with ``BitstreamError``
+    (one line: the bytes present and expected, what they give) and nothing is written, unless
+    ``partial``: then what they give is written and said in one ``DamagedFileWarning``. Damage that
+    loses nothing (bytes after the end, a damaged fragment table or trailer, a table cut off after
+    the last fragment) is a warning only.
     """
     t0 = time.perf_counter()
     in_memory = isinstance(source, (bytes, bytearray, memoryview))
@@ -508,9 +516,15 @@ def decompress(
     name = "<bytes>" if in_memory else str(source)
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
     # from a file, only the fragments holding the frames asked for are read
-    dec = codec.decode_bytes(src, max_bytes=cut, frames=frames) if in_memory else codec.decode_file(
-        src, max_bytes=cut, frames=frames, progress=fragment_progress
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DamagedFileWarning)
+        dec = codec.decode_bytes(src, max_bytes=cut, frames=frames, name=name) if in_memory else (
+            codec.decode_file(src, max_bytes=cut, frames=frames, progress=fragment_progress)
+        )
+    if cut is None and not dec.complete and dec.damage and not partial:
+        raise BitstreamError(f"{dec.damage[0]}; nothing written (--partial writes what they give)")
+    for w in caught:
+        warnings.warn(w.message, w.category, stacklevel=2)
     written = []
     if output is not None:
         written = exchange.write_sequence(

@@ -6,6 +6,7 @@ import json
 import struct
 import subprocess
 import sys
+import warnings
 import zlib
 
 import numpy as np
@@ -25,7 +26,7 @@ from meshlab_motion.codec import (
 )
 from meshlab_motion.codec.bitstream import ByteSource, read_container
 from meshlab_motion.codec.decode import V2File
-from meshlab_motion.errors import BitstreamError, ParameterError, UnsupportedVersionError
+from meshlab_motion.errors import BitstreamError, DamagedFileWarning, ParameterError, UnsupportedVersionError
 from meshlab_motion.method import Params
 from meshlab_motion.sequence import restore_input_order
 
@@ -96,8 +97,10 @@ def test_coded_fixture_has_several_fragments(coded):
 
 def test_progressive_prefixes_error_falls(coded, wave):
     data, _ = coded
-    side = file_info(data)["side_info_bytes"]
-    cuts = np.linspace(side, len(data), 7).astype(int)
+    info = file_info(data)
+    side, least = info["side_info_bytes"], info["min_budget_bytes"]
+    assert side < least < len(data)
+    cuts = np.linspace(least, len(data), 7).astype(int)
     errs = []
     for n in cuts:
         dec = decode_bytes(data, max_bytes=int(n))
@@ -109,6 +112,9 @@ def test_progressive_prefixes_error_falls(coded, wave):
     assert errs[-1] == pytest.approx(metrics.kg_error(wave.frames, decode_bytes(data).animation.frames))
     with pytest.raises(ParameterError, match="side information"):
         decode_bytes(data, max_bytes=side - 1)
+    # a budget that leaves a fragment no whole bit-plane would decode it to nothing: refused, not zeros
+    with pytest.raises(ParameterError, match=f"not one whole bit-plane; ask for at least {least} bytes"):
+        decode_bytes(data, max_bytes=least - 1)
     # the same budget gives the same frames whichever frames are asked for
     n = int(cuts[3])
     assert_positions_close(
@@ -121,24 +127,65 @@ def test_truncated_files(coded):
     data, _ = coded
     secs, entries, shared_end = _layout(data)
     for s in secs.values():  # cut inside the shared sections: nothing decodes
-        with pytest.raises(BitstreamError, match=f"truncated in section {s.name}|truncated inside"):
-            decode_bytes(data[: s.offset + max(s.length - 1, 0)] if s.length else data[: s.offset - 1])
+        short = data[: s.offset + max(s.length - 1, 0)] if s.length else data[: s.offset - 1]
+        with pytest.raises(BitstreamError, match=f"^cut.mmc: file truncated in section {s.name}|inside"):
+            decode_bytes(short, name="cut.mmc")
     with pytest.raises(BitstreamError, match="too short|truncated"):
         decode_bytes(data[:10])
     full = decode_bytes(data).animation.frames
     # cut inside fragment 1's chunks: fragment 0 decodes exactly, fragment 1 from its complete chunks,
-    # later frames are missing
+    # later frames are missing; each decode says so in one warning naming the file
     e0, e1 = entries[0], entries[1]
     cut = data[: e1.offset + e1.length - 3]
-    d0 = decode_bytes(cut, frames=f"0:{e0.stop}")
+    with pytest.warns(DamagedFileWarning, match=f"^cut.mmc: file truncated: {len(cut)} of at least "):
+        d0 = decode_bytes(cut, frames=f"0:{e0.stop}", name="cut.mmc")
     assert_positions_close(d0.animation.frames, full[: e0.stop])
-    d1 = decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
+    with pytest.warns(DamagedFileWarning):
+        d1 = decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
     assert not d1.complete and d1.animation.frames.shape == full[e1.first_frame : e1.stop].shape
-    with pytest.raises(BitstreamError, match=f"file truncated: frame {e1.stop}"):
-        decode_bytes(cut)
-    # the table and trailer cut off: the records are walked, every frame decodes
+    with pytest.warns(DamagedFileWarning), pytest.raises(BitstreamError, match=f"frame {e1.stop} .* missing"):
+        decode_bytes(cut, frames=f"0:{e1.stop + 1}")
+    # all frames asked for: those the complete bytes give, and what is missing said once
+    with pytest.warns(DamagedFileWarning) as got:
+        d = decode_bytes(cut, name="cut.mmc")
+    assert len(got) == 1 and str(got[0].message) == d.damage[0]
+    assert d.damage[0].startswith(f"cut.mmc: file truncated: {len(cut)} of at least ")
+    assert f"complete bytes give frames 0..{e1.stop - 1} of {len(full)} (fragment 1 from " in d.damage[0]
+    assert f"frames {e1.stop}..{len(full) - 1} are missing" in d.damage[0]
+    assert d.frames.tolist() == list(range(e1.stop)) and not d.complete
+    assert_positions_close(d.animation.frames[: e0.stop], full[: e0.stop])
+    # cut before fragment 1's top bit-plane is whole: its frames are missing, never zeros
+    h1 = bitstream.unpack_fragment_head(data[e1.offset :], "f")
+    cut = data[: e1.offset + bitstream.FRAGMENT_HEAD_SIZE + h1.side_length + 1]
+    with pytest.warns(DamagedFileWarning, match=f"give frames 0..{e0.stop - 1} of [0-9]+; frames {e0.stop}"):
+        d = decode_bytes(cut)
+    assert d.frames.tolist() == list(range(e0.stop))
+    with pytest.warns(DamagedFileWarning), pytest.raises(BitstreamError, match="is missing"):
+        decode_bytes(cut, frames=f"{e1.first_frame}:{e1.stop}")
+    cut = data[: e0.offset + 60]  # inside fragment 0's side information: nothing to decode
+    with pytest.raises(BitstreamError, match="^cut.mmc: file truncated: .* no frame can be decoded"):
+        decode_bytes(cut, name="cut.mmc")
+    # the table and trailer cut off: the records are walked, every frame decodes exactly, said once
     last = entries[-1]
-    assert_positions_close(decode_bytes(data[: last.offset + last.length]).animation.frames, full)
+    with pytest.warns(DamagedFileWarning, match="give every frame exactly"):
+        d = decode_bytes(data[: last.offset + last.length])
+    assert_positions_close(d.animation.frames, full)
+    assert d.complete
+
+
+def test_appended_bytes_and_a_damaged_table_or_trailer_are_reported(coded):
+    data, _ = coded
+    full = decode_bytes(data).animation.frames
+    with pytest.warns(DamagedFileWarning, match="^x.mmc: 7 bytes after its end .* are not part of it$"):
+        d = decode_bytes(data + b"garbage", name="x.mmc")
+    assert_positions_close(d.animation.frames, full)
+    for where, what in ((-2, "its trailer is damaged"), (-30, "its fragment table is damaged")):
+        bad = bytearray(data)
+        bad[len(data) + where] ^= 0x40
+        with pytest.warns(DamagedFileWarning, match=f"^x.mmc: {what}.*read from its own record"):
+            d = decode_bytes(bytes(bad), name="x.mmc")
+        assert_positions_close(d.animation.frames, full)
+        assert d.complete and d.damage
 
 
 def test_bit_flips_are_detected_in_every_section_and_fragment(coded):
@@ -169,11 +216,6 @@ def test_bit_flips_are_detected_in_every_section_and_fragment(coded):
             other = entries[(k + 1) % len(entries)]
             part = decode_bytes(bytes(d), frames=f"{other.first_frame}:{other.stop}")
             assert_positions_close(part.animation.frames, full[other.first_frame : other.stop])
-    tab = len(data) - bitstream.TRAILER_SIZE - 2
-    d = bytearray(data)
-    d[tab] ^= 1
-    with pytest.raises(BitstreamError, match="CRC mismatch in the fragment table"):
-        decode_bytes(bytes(d))
 
 
 def test_truncated_fragment_with_flip_in_a_complete_chunk_names_it(coded):
@@ -446,6 +488,30 @@ def test_version_1_golden_file_still_decodes_bit_identically():
     assert decode_bytes(old, max_bytes=info["side_info_bytes"] + 100).complete is False
 
 
+def test_a_version_1_file_cut_short_decodes_its_whole_planes_and_says_so():
+    old = make_golden.GOLDEN_V1.read_bytes()
+    info = file_info(old)
+    side, least = info["side_info_bytes"], info["min_budget_bytes"]
+    full = decode_bytes(old)
+    # cut after cluster 0's top chunk, before cluster 1's: cluster 1's frames are missing, not zeros
+    cut = old[: side + 6]
+    with pytest.warns(DamagedFileWarning, match=f"^v1.mmc: file truncated: {side + 6} of {len(old)} bytes "):
+        d = decode_bytes(cut, name="v1.mmc")
+    c0 = np.flatnonzero(full.analysis.frame_labels == 0)
+    assert d.frames.tolist() == c0.tolist() and not d.complete
+    assert "cluster 0 from 1 of 14 bit-planes" in d.damage[0] and "are missing" in d.damage[0]
+    with pytest.raises(BitstreamError, match="^v1.mmc: file truncated in section coefficients .* is missing"):
+        decode_bytes(cut, name="v1.mmc", frames=f"{int(np.flatnonzero(full.analysis.frame_labels == 1)[0])}:")
+    with pytest.raises(BitstreamError, match="no cluster holds a whole bit-plane"):
+        decode_bytes(old[: side + 3])
+    # a deliberate prefix stays quiet, and one without every cluster's top plane is refused
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert decode_bytes(old, max_bytes=least).complete is False
+    with pytest.raises(ParameterError, match="no whole bit-plane of temporal cluster 1"):
+        decode_bytes(old, max_bytes=least - 1)
+
+
 def test_file_info(coded, wave):
     data, _ = coded
     info = file_info(data)
@@ -477,6 +543,39 @@ def _cli(*args):
     return subprocess.run(
         [sys.executable, "-m", "meshlab_motion", *map(str, args)], capture_output=True, text=True, timeout=300
     )
+
+
+def test_cli_decompress_refuses_a_cut_file_unless_partial(tmp_path, coded, capsys):
+    from meshlab_motion.cli import main
+    from meshlab_motion.exchange import load_sequence
+
+    data, _ = coded
+    _, entries, _ = _layout(data)
+    e1 = entries[1]
+    cut = tmp_path / "cut.mmc"
+    cut.write_bytes(data[: e1.offset + e1.length - 3])  # a broken download: fragment 1 cut in its chunks
+    assert main(["decompress", str(cut), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"meshlab-motion: error: {cut}: file truncated: ")
+    assert "nothing written (--partial" in err and not (tmp_path / "out").exists()
+    assert main(["decompress", str(cut), "-o", str(tmp_path / "out"), "--partial"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"meshlab-motion: warning: {cut}: file truncated: ")
+    back = load_sequence(tmp_path / "out")
+    assert back.n_frames == e1.stop and np.abs(back.frames).max(axis=(1, 2)).min() > 0.1  # never zeros
+    # appended bytes lose nothing: a warning, exit 0
+    extra = tmp_path / "extra.mmc"
+    extra.write_bytes(data + b"\0" * 5)
+    assert main(["decompress", str(extra), "-o", str(tmp_path / "o2"), "-q"]) == 0
+    assert capsys.readouterr().err == (
+        f"meshlab-motion: warning: {extra}: 5 bytes after its end (offset {len(data)}) are not part of it\n"
+    )
+    # a corrupt file: one line naming it
+    bad = tmp_path / "bad.mmc"
+    bad.write_bytes(data[:40] + bytes([data[40] ^ 1]) + data[41:])
+    assert main(["decompress", str(bad), "-o", str(tmp_path / "o3")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"meshlab-motion: error: {bad}: CRC mismatch")
 
 
 def test_cli_compress_decompress_info(tmp_path, wave):

@@ -244,6 +244,7 @@ def _uints(r: _Reader, count: int) -> np.ndarray:
         rep = np.repeat(np.arange(count), nb)
         shift = nb[rep] - 1 - (np.arange(total) - np.repeat(np.cumsum(nb) - nb, nb))
         np.add.at(v, rep, bits << shift)
+    sr.end()
     return v
 
 
@@ -385,6 +386,7 @@ def _decode_index(r: _Reader, corners: np.ndarray, contexts, n_values: int) -> n
     for c in range(N_CTX):
         sel = ctx == c
         sym[sel] = stream.categorical(int(sel.sum()), probs[c])
+    stream.end()
     got = np.zeros((N_CTX, N_SYM), dtype=np.int64)
     np.add.at(got, (ctx, sym), 1)
     if not np.array_equal(got, counts):
@@ -994,7 +996,7 @@ def _encode_mtllib(mtllib: tuple) -> bytes:
             head + bytes([MTLLIB_SAME]) + _varint(len(mtllib[0])) + b"".join(_text_blob(s) for s in mtllib[0])
         )
     if all(len(m) == 1 for m in mtllib):
-        return head + bytes([MTLLIB_NAMES]) + encode_names([m[0] for m in mtllib])
+        return head + bytes([MTLLIB_NAMES]) + encode_names([m[0] for m in mtllib], files=False)
     counts = write_uvarints([len(m) for m in mtllib])
     return (
         head + bytes([MTLLIB_LISTS]) + counts + _pack_text(b"".join(_text_blob(s) for m in mtllib for s in m))
@@ -1013,7 +1015,7 @@ def _decode_mtllib(r: _Reader, n_frames: int) -> tuple:
         return (one,) * n
     if mode == MTLLIB_NAMES:
         try:
-            names = decode_names(r.rest(), n)
+            names = decode_names(r.rest(), n, files=False)  # library paths may hold folders
         except BitstreamError as exc:
             raise BitstreamError(f"{r.what}: {exc}") from None
         return tuple((s,) for s in names)

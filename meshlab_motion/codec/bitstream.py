@@ -118,6 +118,9 @@ MAX_PLANES = 60
 MAX_FRAMES_V2 = 1 << 24  # version 2: frames of a file (each fragment: MAX_VALUES)
 MAX_SEGMENTATIONS = 4096
 MAX_SHAPES = 1024
+#: Frames of a KLT fragment (version 1: cluster): its temporal basis and complement are (T, T), built in
+#: O(T^3); the encoder refuses longer KLT fragments, the decoder longer ones before building anything.
+MAX_KLT_FRAMES = 1024
 # ---------------------------------------------------------------------------------------------------
 
 _PREFIX = struct.Struct("<4sHH")
@@ -239,10 +242,12 @@ class ByteSource:
 
     ``read(offset, n)`` returns at most ``n`` bytes (fewer at the end of the file); ``size`` is the
     length of what is available. Files are read with ``seek`` + ``read``, so only the ranges asked
-    for are read from disk; ``bytes_read`` counts them.
+    for are read from disk; ``bytes_read`` counts them. ``name`` (the file's path, or None for bytes
+    in memory) starts the decoder's error and warning messages.
     """
 
-    def __init__(self, data_or_file):
+    def __init__(self, data_or_file, name: str | None = None):
+        self.name = name
         self.bytes_read = 0
         if isinstance(data_or_file, (bytes, bytearray, memoryview)):
             self._buf = memoryview(bytes(data_or_file))
@@ -540,6 +545,10 @@ def unpack_fragment_head(buf: bytes, what: str) -> FragmentHead:
         (h.temporal in (TEMPORAL_NONE, TEMPORAL_DCT, TEMPORAL_KLT), f"temporal transform id {h.temporal}"),
         (h.step > 0 and h.step < float("inf"), f"quantization step {h.step}"),
         (h.n_shapes <= MAX_SHAPES, f"shape count {h.n_shapes}"),
+        (
+            h.temporal != TEMPORAL_KLT or h.n_frames <= MAX_KLT_FRAMES,
+            f"KLT fragment of {h.n_frames} frames (at most {MAX_KLT_FRAMES})",
+        ),
     ]
     for ok, name in check:
         if not ok:

@@ -24,11 +24,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import ParameterError
 from . import attributes
 from . import fragments as fr
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
+    MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
     SECTION_CLEANING,
     SECTION_CONNECTIVITY,
@@ -37,6 +39,7 @@ from .bitstream import (
     SECTION_NAMES,
     SECTION_SHAPES,
     TABLE_ENTRY_SIZE,
+    TEMPORAL_KLT,
     TRAILER_SIZE,
     WEIGHTS_BANDED,
     SequenceHeader,
@@ -106,6 +109,12 @@ def plan_file(
         Where the bases come from (and stay, for the caller's next call).
     """
     fr.check_fits(source, params, analysis)  # before any frame is read
+    encode_names(source.names)  # a name the file cannot store fails now too
+    if options.temporal_id == TEMPORAL_KLT and min(options.fragment_frames, source.n_frames) > MAX_KLT_FRAMES:
+        raise ParameterError(
+            f"temporal='klt' codes fragments of at most {MAX_KLT_FRAMES} frames (its basis is T x T), got "
+            f"fragment_frames={options.fragment_frames}: use fewer, or temporal='dct'"
+        )
     t = time.perf_counter()
     scanned = scan_for(source, params, options, analysis, progress)
     ca = fr.analyse_source(

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import re
 import zlib
+from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import BitstreamError
+from ..errors import BitstreamError, SequenceError
 from .bitstream import NAMES_LIST, NAMES_PATTERN, WEIGHTS_SECOND_DIFFERENCES
 from .entropy import (
     StreamReader,
@@ -44,9 +45,24 @@ def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
     return buf[pos : pos + n], pos + n
 
 
-def encode_names(names) -> bytes:
-    """Frame names: a ``prefix + counter + suffix`` pattern when they follow one, else a zlib list."""
+def encode_names(names, *, files: bool = True) -> bytes:
+    """Frame names: a ``prefix + counter + suffix`` pattern when they follow one, else a zlib list.
+
+    Names are stored as UTF-8: a file name that is not (bytes Python decoded with surrogate escapes)
+    raises ``SequenceError`` naming the frame; so does, with ``files``, a name that is not a plain file
+    name (what :func:`decode_names` refuses)."""
     names = list(names)
+    for k, n in enumerate(names):
+        if files and (not n or n in (".", "..") or "\0" in n or "/" in n):
+            raise SequenceError(f"frame {k + 1}'s name {n!r} is not a plain file name (as .mmc files store)")
+        try:
+            n.encode("utf-8")
+        except UnicodeEncodeError:
+            shown = n.encode("utf-8", "surrogateescape").decode("ascii", "backslashreplace")
+            raise SequenceError(
+                f"{shown} (frame {k + 1}): the file name is not UTF-8, as an .mmc file stores names; "
+                "rename the file"
+            ) from None
     m = _PAT.match(names[0]) if names else None
     if m:
         prefix, digits, suffix = m.groups()
@@ -59,7 +75,31 @@ def encode_names(names) -> bytes:
     return bytes([NAMES_LIST]) + zlib.compress("\n".join(names).encode("utf-8"), 9)
 
 
-def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
+class PatternNames(Sequence):
+    """The names ``prefix + counter + suffix`` of ``n`` frames, made when asked for (a header may say
+    16 million frames: the names a decode selects are built, not all of them)."""
+
+    def __init__(self, prefix: str, suffix: str, start: int, width: int, n: int):
+        self.prefix, self.suffix, self.start, self.width, self.n = prefix, suffix, start, width, n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return tuple(self[k] for k in range(*i.indices(self.n)))
+        k = int(i) + self.n if int(i) < 0 else int(i)
+        if not 0 <= k < self.n:
+            raise IndexError(i)
+        return f"{self.prefix}{self.start + k:0{self.width}d}{self.suffix}"
+
+
+def decode_names(buf: bytes, n_frames: int, *, files: bool = True) -> Sequence:
+    """The ``n_frames`` names of a NAMES record (a tuple, or a :class:`PatternNames`).
+
+    ``files``: they are frame file names (what ``decompress`` writes), each checked to be a plain file
+    name: no NUL, no ``/``, not empty, ``.`` or ``..`` (a writer on a system with other separators
+    checks its own, see ``exchange.obj.obj_file_names``); mtllib names may hold folders."""
     what = "names section"
     if not buf:
         raise BitstreamError(f"{what}: empty")
@@ -71,17 +111,27 @@ def decode_names(buf: bytes, n_frames: int) -> tuple[str, ...]:
             if width > 32:
                 raise BitstreamError(f"{what}: implausible counter width {width}")
             p, s = prefix.decode("utf-8"), suffix.decode("utf-8")
-            return tuple(f"{p}{int(start) + i:0{int(width)}d}{s}" for i in range(n_frames))
+            if files:  # the counter is digits: prefix and suffix decide
+                _check_names((f"{p}{int(start)}{s}",), what)
+            return PatternNames(p, s, int(start), int(width), int(n_frames))
         if buf[0] == NAMES_LIST:
             d = zlib.decompressobj()
             text = d.decompress(buf[1:], 1 << 24).decode("utf-8")
             names = tuple(text.split("\n"))
             if len(names) != n_frames:
                 raise BitstreamError(f"{what}: {len(names)} names for {n_frames} frames")
+            if files:
+                _check_names(names, what)
             return names
     except (UnicodeDecodeError, zlib.error) as exc:
         raise BitstreamError(f"{what}: corrupt ({exc})") from None
     raise BitstreamError(f"{what}: unknown names mode {buf[0]}")
+
+
+def _check_names(names, what: str) -> None:
+    for k, n in enumerate(names):
+        if not n or n in (".", "..") or "\0" in n or "/" in n:
+            raise BitstreamError(f"{what}: frame {k}'s name {n!r} is not a plain file name (corrupt, forged)")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -125,6 +175,9 @@ def _decode_label_array(buf: bytes, pos: int, n: int, n_labels: int, what: str) 
         vals = r.categorical(n_change, probabilities_from_counts(counts[None, :])[0])
     else:
         vals = np.zeros(n_change, dtype=np.int64)
+    r.end()
+    if not np.array_equal(np.bincount(vals, minlength=n_labels), counts):
+        raise BitstreamError(f"{what}: the decoded labels do not match their counts")
     return vals[np.cumsum(change) - 1], pos
 
 
@@ -205,6 +258,9 @@ def _decode_tree_labels(
         if n_labels > 1
         else np.zeros(n_change, dtype=np.int64)
     )
+    r.end()
+    if not np.array_equal(np.bincount(vals, minlength=n_labels), counts):
+        raise BitstreamError(f"{what}: the decoded labels do not match their counts")
     lab = np.full(N, -1, dtype=np.int64)
     lab[change] = vals
     ptr = np.where(change, np.arange(N), parent)
@@ -303,9 +359,9 @@ def decode_cleaning(
     if counts.sum() != n_original or counts[0] != n_vertices:
         raise BitstreamError(f"{what}: map counts do not match the header")
     stream, pos = _read_blob(buf, pos, what)
-    sym = StreamReader(stream, what=what).categorical(
-        n_original, probabilities_from_counts(counts[None, :])[0]
-    )
+    sr = StreamReader(stream, what=what)
+    sym = sr.categorical(n_original, probabilities_from_counts(counts[None, :])[0])
+    sr.end()
     if np.bincount(sym, minlength=3).tolist() != counts.tolist():
         raise BitstreamError(f"{what}: corrupt map")
     back_blob, pos = _read_blob(buf, pos, what)
@@ -346,7 +402,20 @@ def encode_segmentations(segment_labels: list[np.ndarray], faces: np.ndarray) ->
     return b"".join(out)
 
 
-def decode_segmentations(buf: bytes, n_segmentations: int, n_vertices: int, faces: np.ndarray) -> list:
+def segment_counts(
+    buf: bytes, n_segmentations: int, n_vertices: int, max_segment: int | None = None
+) -> tuple[np.ndarray, int]:
+    """``(K (G,) int64, pos)``: the segment counts at the start of a version-2 LABELS section, checked
+    against its bytes and the header before anything of size N is made.
+
+    Each segmentation ``g`` then takes at least ``K_g + 2`` bytes (its change count, ``K_g`` label
+    counts and its stream's length, varints of one byte or more), so the ``K_g`` are bounded by the
+    section's bytes; every segmentation covers the N vertices with segments of at most ``max_segment``
+    (the header's, which the encoder writes as the largest segment) and ``gft.MAX_DENSE_VERTICES``
+    vertices, so ``N <= max_segment * min(K)``: N is bounded by the section's bytes too.
+    """
+    from ..gft import MAX_DENSE_VERTICES
+
     what = "labels section"
     (G,), pos = read_uvarints(buf, 1, 0, what=what)
     if G != n_segmentations:
@@ -354,12 +423,37 @@ def decode_segmentations(buf: bytes, n_segmentations: int, n_vertices: int, face
     ks, pos = read_uvarints(buf, int(G), pos, what=what)
     if (ks < 1).any() or (ks > n_vertices).any():
         raise BitstreamError(f"{what}: implausible segment count")
+    if int(ks.sum()) + 2 * int(G) > len(buf) - pos:
+        raise BitstreamError(
+            f"{what}: {int(ks.sum())} segments need more than the {len(buf) - pos} bytes that follow"
+        )
+    most = MAX_DENSE_VERTICES if max_segment is None else min(int(max_segment), MAX_DENSE_VERTICES)
+    if n_vertices > most * int(ks.min()):
+        raise BitstreamError(
+            f"{what}: {int(ks.min())} segments cannot hold {n_vertices} vertices (at most {most} each)"
+        )
+    return ks, pos
+
+
+def decode_segmentations(
+    buf: bytes, n_segmentations: int, n_vertices: int, faces: np.ndarray, max_segment: int | None = None
+) -> list:
+    """The ``G`` segment labellings ``(N,) int64`` of a version-2 LABELS section (see
+    :func:`segment_counts`); no segment is empty or (given ``max_segment``) larger than it."""
+    what = "labels section"
+    ks, pos = segment_counts(buf, n_segmentations, n_vertices, max_segment)
     parent = spanning_parents(faces, n_vertices)
     segs = []
     for g, k in enumerate(ks):
         s, pos = _decode_tree_labels(buf, pos, parent, int(k), f"{what} (segmentation {g})")
-        if np.bincount(s, minlength=int(k)).min() == 0:
+        sizes = np.bincount(s, minlength=int(k))
+        if sizes.min() == 0:
             raise BitstreamError(f"{what} (segmentation {g}): a segment has no vertex")
+        if max_segment is not None and sizes.max() > max_segment:
+            raise BitstreamError(
+                f"{what} (segmentation {g}): a segment of {int(sizes.max())} vertices, header says at "
+                f"most {max_segment}"
+            )
         segs.append(s)
     if pos != len(buf):
         raise BitstreamError(f"{what}: {len(buf) - pos} trailing bytes")

@@ -27,6 +27,7 @@ Writing
 
 from __future__ import annotations
 
+import functools
 import gc
 import os
 import tempfile
@@ -71,7 +72,8 @@ def _np(arr, dtype=None) -> np.ndarray:
         out = np.array(memoryview(arr))
     except TypeError:
         out = np.array(list(arr))
-    return out if dtype is None else out.astype(dtype)
+    with np.errstate(invalid="ignore"):  # NaN of a damaged archive: the reader says where, in one line
+        return out if dtype is None else out.astype(dtype)
 
 
 def reverse_winding(sizes: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -201,12 +203,17 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
     sel0 = at(chosen[0])
     uv = _param(schema.getUVsParam(), sel0, sizes, corners, out.shape[1], 2, Abc, AbcGeom)
     nrm = _param(schema.getNormalsParam(), sel0, sizes, corners, out.shape[1], 3, Abc, AbcGeom)
+    for what, got in (("UV", uv), ("normal", nrm)):
+        if got is not None and not np.isfinite(got[0]).all():
+            raise SequenceError(f"{base}: non-finite {what} values (a damaged archive?)")
     uv = None if uv is None else weld_corner_values(corners, *uv)
     normals = normal_index = nframes = None
     if nrm is not None:  # welded where the corners' normals agree in every sample
         vals = [nrm[0]]
         for k in chosen[1:]:
             g = _param(schema.getNormalsParam(), at(k), sizes, corners, out.shape[1], 3, Abc, AbcGeom)
+            if g is not None and not np.isfinite(g[0]).all():
+                raise SequenceError(f"{base} (frame {k + 1}): non-finite normal values (a damaged archive?)")
             vals.append(g[0] if g is not None and g[0].shape == nrm[0].shape else nrm[0])
         if moved:
             vals = [_world_normals(v, m) for v, m in zip(vals, mats, strict=True)]
@@ -245,11 +252,31 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
 
 
 def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
-    n = normals @ np.linalg.inv(m[:3, :3]).T
+    try:
+        inv = np.linalg.inv(m[:3, :3])
+    except np.linalg.LinAlgError:  # a transform scaled to zero (an object hidden so): no normal direction
+        inv = np.linalg.pinv(m[:3, :3])
+    n = normals @ inv.T
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def _archive_errors(read):
+    """``read(path, ...)`` with the C++ reader's ``RuntimeError`` (a damaged archive: its message holds
+    Alembic's own "ERROR: EXCEPTION:" lines) as one ``SequenceError`` line naming the file."""
+
+    @functools.wraps(read)
+    def wrapped(path, *args, **kwargs):
+        try:
+            return read(path, *args, **kwargs)
+        except RuntimeError as exc:
+            text = " ".join(str(exc).replace("ERROR: EXCEPTION:", " ").split())
+            raise SequenceError(f"{Path(path).name}: damaged Alembic archive: {text[:160]}") from None
+
+    return wrapped
+
+
+@_archive_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read the PolyMeshes of an Alembic archive into a ``load.RawSequence`` (see the module docstring)."""
     from .load import RawSequence

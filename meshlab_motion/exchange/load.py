@@ -52,7 +52,14 @@ import numpy as np
 
 from ..clean import clean_sequence, clean_store
 from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
-from ..sequence import Animation, FrameSource, Surface, fan_triangulate, with_custom_normals
+from ..sequence import (
+    Animation,
+    FrameSource,
+    Surface,
+    coordinate_problem,
+    fan_triangulate,
+    with_custom_normals,
+)
 from ..validation import require_frames  # noqa: F401 (exchange.require_frames)
 from .frame import FrameMesh
 from .onefile import mark_moving_normals
@@ -812,8 +819,7 @@ def cap_vertices(frames: np.ndarray, surface: Surface, max_vertices: int) -> tup
 
 
 def _check_finite(frames: np.ndarray, names, numbers) -> None:
-    ok = np.isfinite(frames).all(axis=(1, 2))
-    if not ok.all():
-        f = int(np.flatnonzero(~ok)[0])
-        v = int(np.flatnonzero(~np.isfinite(frames[f]).all(axis=1))[0])
-        raise SequenceError(f"{names[f]} (frame {numbers[f]}): non-finite coordinate at vertex {v + 1}")
+    """Every coordinate finite and within ``sequence.MAX_COORDINATE``, else one line naming the frame."""
+    bad = coordinate_problem(frames)
+    if bad is not None:
+        raise SequenceError(f"{names[bad[0]]} (frame {numbers[bad[0]]}): {bad[2]}")

@@ -27,6 +27,7 @@ Writing
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import tempfile
@@ -353,7 +354,11 @@ def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
     """Normals ``(n, 3)`` under the row-vector transform ``m (4, 4)`` (USD's convention): the inverse
     transpose of its linear part, then unit length."""
     lin = m[:3, :3]
-    n = normals @ np.linalg.inv(lin).T
+    try:
+        inv = np.linalg.inv(lin)
+    except np.linalg.LinAlgError:  # a transform scaled to zero (an object hidden so): no normal direction
+        inv = np.linalg.pinv(lin)
+    n = normals @ inv.T
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
@@ -517,6 +522,29 @@ def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
     return ObjectPart(_object_name(mprim), out, surface, info), mat_paths, moved_by_xform
 
 
+def _stage_errors(read):
+    """``read(path, ...)`` with the USD library's errors of a damaged file (``pxr.Tf.ErrorException``)
+    as one ``SequenceError`` line naming the file, and its NaN values read without numpy's cast
+    warnings (positions are checked by the loader; UVs and normals here)."""
+
+    @functools.wraps(read)
+    def wrapped(path, *args, **kwargs):
+        try:
+            with np.errstate(invalid="ignore"):
+                raw = read(path, *args, **kwargs)
+        except Exception as exc:
+            if type(exc).__name__ != "ErrorException":
+                raise
+            raise SequenceError(f"{Path(path).name}: damaged USD file: {_one_line(exc)}") from None
+        for what, values in (("UV", raw.surface.uv), ("normal", raw.surface.normals)):
+            if values is not None and not np.isfinite(values).all():
+                raise SequenceError(f"{Path(path).name}: non-finite {what} values (a damaged file?)")
+        return raw
+
+    return wrapped
+
+
+@_stage_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read the ``Mesh`` prims of a USD stage into a ``load.RawSequence`` (see the module docstring).
 

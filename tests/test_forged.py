@@ -1,0 +1,188 @@
+"""Forged and corrupt ``.mmc`` files: counts checked before anything is allocated, entropy-coded
+streams read exactly to their end, one error naming the file (``tests/forge.py`` recomputes the CRCs,
+so every forgery reaches the checks behind them)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import forge
+import numpy as np
+import pytest
+from golden import make_golden
+
+from meshlab_motion.codec import decode_bytes
+from meshlab_motion.codec.entropy import (
+    StreamReader,
+    StreamWriter,
+    decode_uints,
+    encode_uints,
+    read_uvarints,
+    write_uvarints,
+)
+from meshlab_motion.errors import BitstreamError, SequenceError
+
+GOLDEN = make_golden.GOLDEN.read_bytes()
+
+
+def test_forge_rebuilds_the_golden_file_byte_for_byte():
+    assert forge.build(forge.parse(GOLDEN)) == GOLDEN
+
+
+def test_a_stream_read_short_of_its_end_raises():
+    w = StreamWriter()
+    w.categorical(np.arange(40) % 5, np.full(5, 0.2))
+    r = StreamReader(w.finish(), what="s")
+    r.categorical(20, np.full(5, 0.2))
+    with pytest.raises(BitstreamError, match="^s: [0-9]+ bits of the entropy-coded stream are left unread"):
+        r.end()
+    r.categorical(20, np.full(5, 0.2))
+    r.end()
+
+
+def test_integers_whose_classes_contradict_their_counts_raise():
+    buf = encode_uints(np.array([0, 1, 2, 3, 7, 100, 5, 0]))
+    (C,), pos = read_uvarints(buf, 1)
+    counts, pos = read_uvarints(buf, int(C), pos)
+    np.testing.assert_array_equal(decode_uints(buf, 8), [0, 1, 2, 3, 7, 100, 5, 0])
+    moved = counts.copy()
+    moved[0], moved[1] = counts[0] + 1, counts[1] - 1  # the same total, another distribution
+    forged = write_uvarints([C]) + write_uvarints(moved) + buf[pos:]
+    with pytest.raises(BitstreamError, match="^x: the decoded classes do not match their counts"):
+        decode_uints(forged, 8, what="x")
+
+
+def _forged(**header) -> bytes:
+    f = forge.parse(GOLDEN)
+    f.set_header(**header)
+    return forge.build(f)
+
+
+@pytest.mark.parametrize(
+    ("header", "match"),
+    [
+        ({"n_frames": 2**24, "n_vertices": 2**24, "n_original": 2**24}, "fragments cover 12 of 16777216"),
+        ({"n_vertices": 10**6, "n_original": 10**6}, "2 segments cannot hold 1000000 vertices"),
+        ({"n_vertices": 2**25, "n_original": 2**25}, "implausible vertex count"),
+        ({"n_faces": 2**26 - 1, "n_original_faces": 2**26 - 1}, "connectivity section"),
+        ({"n_segmentations": 4096}, "2 segmentations, header says 4096"),
+    ],
+)
+def test_forged_header_counts_fail_before_allocating(header, match):
+    with pytest.raises(BitstreamError, match=f"^g.mmc: .*{match}"):
+        decode_bytes(_forged(**header), name="g.mmc")
+
+
+def test_a_header_claiming_2_24_frames_and_vertices_fails_fast_in_bounded_memory(tmp_path):
+    """The issue's case: a small file whose header says 2^24 frames and vertices (it peaked at 3.4 GB
+    for 31 s): one line naming the file, exit 2, well under a second, < 100 MB above the baseline."""
+    bad = tmp_path / "big.mmc"
+    bad.write_bytes(_forged(n_frames=2**24, n_vertices=2**24, n_original=2**24, max_fragment=2**24 // 8))
+    code = (
+        "import resource, sys, time\n"
+        "from meshlab_motion.cli import main\n"
+        "main(['info', sys.argv[2]])  # imports done: what is timed is the file's\n"
+        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "t = time.perf_counter()\n"
+        "try:\n"
+        "    rc = main(['info', sys.argv[1]])\n"
+        "except SystemExit as e:\n"
+        "    rc = e.code\n"
+        "dt = time.perf_counter() - t\n"
+        "extra = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024\n"
+        "print(rc, dt, extra)\n"
+    )
+    argv = [sys.executable, "-c", code, str(bad), str(make_golden.GOLDEN)]
+    r = subprocess.run(argv, capture_output=True, text=True, check=True)
+    rc, dt, extra = r.stdout.splitlines()[-1].split()
+    assert rc == "2" and float(dt) < 0.5 and float(extra) < 100
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"meshlab-motion: error: {bad}: header section")
+
+
+def _with_segment_counts(data: bytes, k: int, **header) -> bytes:
+    """``data`` with every segmentation's segment count set to ``k`` in the labels section."""
+    from meshlab_motion.codec import bitstream as B
+
+    f = forge.parse(data)
+    f.set_header(**header)
+    lab = f.section(B.SECTION_LABELS)
+    (G,), pos = read_uvarints(bytes(lab), 1)
+    _, rest = read_uvarints(bytes(lab), int(G), pos)
+    lab[:] = write_uvarints([G]) + write_uvarints([k] * int(G)) + bytes(lab[rest:])
+    return forge.build(f)
+
+
+def test_the_vertex_count_is_bounded_by_the_labels_bytes():
+    """A header saying 16M vertices with segment counts to match (4000 each) took 2.1 GB and 8 s in the
+    spanning forest before the labels failed: the segment counts are bounded by the bytes that follow,
+    N by the largest segment times the counts."""
+    bad = _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000)
+    with pytest.raises(BitstreamError, match="^g.mmc: labels section: 8000 segments need more than the"):
+        decode_bytes(bad, name="g.mmc")
+    h = forge.parse(GOLDEN).header
+    bad = _forged(n_vertices=h["n_vertices"] * 2, n_original=h["n_vertices"] * 2)  # 41 per segment at most
+    n = 2 * h["n_vertices"]
+    with pytest.raises(BitstreamError, match=f"segments cannot hold {n} vertices .at most 41 each"):
+        decode_bytes(bad)
+    with pytest.raises(BitstreamError, match="2 segments cannot hold 81 vertices .at most 40 each"):
+        decode_bytes(_forged(max_segment=40))
+    from meshlab_motion.codec.records import decode_segmentations, encode_segmentations
+
+    faces = make_golden.grid_faces(9)
+    labels = np.repeat([0, 1, 2], [50, 10, 21])
+    buf = encode_segmentations([labels], faces)
+    np.testing.assert_array_equal(decode_segmentations(buf, 1, 81, faces, max_segment=50)[0], labels)
+    with pytest.raises(BitstreamError, match=r"\(segmentation 0\): a segment of 50 vertices, .* at most 40"):
+        decode_segmentations(buf, 1, 81, faces, max_segment=40)
+
+
+def test_a_klt_fragment_longer_than_its_limit_is_refused_before_its_t_by_t_basis(tmp_path):
+    """A forged fragment of 1.1M frames (T x N x 3 within the per-fragment limit for 81 vertices) asked
+    numpy for an 8.9 TiB T x T basis (MemoryError); the encoder refuses such fragments too."""
+    from meshlab_motion import Animation
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.codec import bitstream as B
+    from meshlab_motion.errors import ParameterError
+
+    f = forge.parse(GOLDEN)
+    assert f.records[0].head["temporal"] == B.TEMPORAL_KLT
+    T = B.MAX_KLT_FRAMES + 1
+    shift = T - f.records[0].head["n_frames"]
+    f.set_head(0, n_frames=T)
+    f.set_entry(0, n_frames=T)
+    for k, r in enumerate(f.records[1:], 1):
+        f.set_head(k, first_frame=r.head["first_frame"] + shift)
+        f.set_entry(k, first_frame=r.head["first_frame"])
+    f.set_header(n_frames=f.header["n_frames"] + shift, max_fragment=T)
+    with pytest.raises(BitstreamError, match=f"implausible KLT fragment of {T} frames .at most 1024"):
+        decode_bytes(forge.build(f))
+    wave = make_golden.golden_animation()
+    long = Animation(np.repeat(wave.frames[:1], T, axis=0), wave.faces, [f"{k}.obj" for k in range(T)])
+    with pytest.raises(ParameterError, match="temporal='klt' codes fragments of at most 1024 frames"):
+        encode_animation(long, make_golden.golden_params(), EncodeOptions(fragment_frames=T))
+
+
+def test_decoded_positions_larger_than_the_machine_are_refused_before_allocating(monkeypatch):
+    from meshlab_motion.codec import decode
+
+    monkeypatch.setattr(decode, "_physical_memory", lambda: 20_000)  # the golden's 12 x 81 x 3 doubles: 23 kB
+    with pytest.raises(BitstreamError, match=r"^g.mmc: decoding 12 frames of 81 vertices needs 0.02333 MB"):
+        decode_bytes(GOLDEN, name="g.mmc")
+    assert decode_bytes(GOLDEN, frames="0:9").animation.frames.shape == (9, 81, 3)  # 17.5 kB
+
+
+def test_pattern_names_are_made_when_asked_for():
+    from meshlab_motion.codec.records import decode_names, encode_names
+
+    names = decode_names(encode_names([f"f{k:03d}.obj" for k in range(7)]), 2**24)
+    assert len(names) == 2**24 and names[5] == "f005.obj" and names[-1] == "f16777215.obj"
+    assert names[2:4] == ("f002.obj", "f003.obj") and list(names[:2]) == ["f000.obj", "f001.obj"]
+    with pytest.raises(IndexError):
+        names[2**24]
+    libs = ["lib/a1.mtl", "lib/a2.mtl"]  # mtllib names may hold folders, frame file names may not
+    assert list(decode_names(encode_names(libs, files=False), 2, files=False)) == libs
+    with pytest.raises(BitstreamError, match="not a plain file name"):
+        decode_names(encode_names(libs, files=False), 2)
+    with pytest.raises(SequenceError, match="frame 1's name 'lib/a1.mtl' is not a plain file name"):
+        encode_names(libs)
