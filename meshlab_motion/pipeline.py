@@ -428,6 +428,7 @@ def _file_report(rep: dict, options, kg: float) -> dict:
         "bit_planes": rep["planes"],
         "kg_error": kg,
         "options": options.as_dict(),
+        "face_order": rep.get("choices", {}).get("face_order", {}),
         "fragments": [
             {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
             for f in rep.get("fragments", ())
