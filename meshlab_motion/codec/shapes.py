@@ -97,8 +97,13 @@ def samples_kg(
     with threadpool_limits(1):
         A = least_squares_weights(Zq, C)
         w, e = quantize_weights(A, Zq, step_z, leakage)
-        E = C - weights_value(w, e) @ Zq
-    return 100.0 * float(np.sqrt(np.einsum("ij,ij->", E, E) / den)) if den > 0 else 0.0
+        W = weights_value(w, e)
+        # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
+        live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
+        Zl, Wl = Zq[live], W[:, live]
+        e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
+        e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
+    return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
 
 
 def coarsest_shapes(samples_kg_at, goal: float) -> float:
