@@ -19,6 +19,7 @@ processes or on a Dask cluster (``scheduler``) with byte-identical output, resul
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import time
 from pathlib import Path
@@ -30,10 +31,11 @@ from ..exchange.atomic import atomic_open
 from ..metrics import ErrorAccumulator, kg_error
 from ..parallel import run_ordered
 from ..sequence import Animation, FrameSource, restore_input_order
+from . import fragments as fr
 from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
-from .fragment_coder import curve_job, encode_job
-from .options import EncodeOptions
-from .plan import Plan, plan_file
+from .fragment_coder import EncodeMemo, curve_job, encode_job
+from .options import KNOB_CLUSTERS, KNOB_MARGIN, KNOB_PIECES, PILOT_FRAMES, EncodeOptions
+from .plan import Plan, estimated_bytes, labels_bytes, pilot_cost, pilot_window, plan_file
 from .rate import common_step_budgets
 from .shared import CodecCache
 
@@ -91,6 +93,10 @@ def encode_stream(
     if not isinstance(source, FrameSource):
         raise ParameterError(f"source must be a FrameSource or an Animation, got {type(source).__name__}")
     t0 = time.perf_counter()
+    choice = None
+    if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
+        cache = CodecCache() if cache is None else cache
+        params, choice = choose_params(source, params, options, cache=cache)
     plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache)
     t_enc = time.perf_counter()
     if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
@@ -99,12 +105,123 @@ def encode_stream(
     seconds = {**plan.seconds, "fragments": time.perf_counter() - t_enc, "encode": time.perf_counter() - t0}
     report = file_report(plan, reports, size, source, options)
     report["seconds"] = seconds
+    if choice is not None:
+        report["choice"] = choice
+        seconds["choice"] = choice["seconds"]
+    report["params"] = params.to_dict()
     if output is None:
         report["data"] = data
     rate = options.rate
     if rate.kind == "target_bpvf" and report["bpvf"] > rate.value:  # pragma: no cover - budgets guarantee
         raise ParameterError(f"cannot reach {rate.value} bpvf")
     return report
+
+
+def choose_params(
+    source: FrameSource,
+    params,
+    options: EncodeOptions,
+    *,
+    cache: CodecCache | None = None,
+    pieces=KNOB_PIECES,
+    clusters=KNOB_CLUSTERS,
+    pilot_frames: int | None = None,
+):
+    """The method parameters to code ``source`` with, chosen by measured size at ``options``' rate target.
+
+    The pilot is the middle ``pilot_frames`` frames (default ``PILOT_FRAMES``, ``plan.pilot_window``),
+    coded as one fragment at each piece size of ``pieces`` (``max_segment_vertices``) in turn: the
+    first is the fixed default, and the sizes after one that beat it are not tried
+    (``plan.pilot_cost``: records only, no check decode). Every candidate ``(clusters, piece size)``
+    is priced over the whole sequence (``plan.estimated_bytes``) by what differs between candidates:
+    the LABELS section and table entries of its own analysis (``fragments.analyse_source``; one motion
+    scan when ``clusters`` holds more than one value), its piece size's record bytes per frame, and,
+    when the candidates' fragment counts differ, the cost of a cut per fragment beyond the first (the
+    default's window coded in two halves, less in one). Temporal clusters are priced with the best
+    piece size. The smallest wins -- the fixed default unless another is smaller by more than
+    ``KNOB_MARGIN``.
+
+    Returns
+    -------
+    params : method.Params
+        ``params`` with the winner's ``clusters`` and ``max_segment_vertices``.
+    choice : dict
+        ``chosen``, ``reason`` (one line), ``window`` ``[a, b)``, ``cut_bytes``, ``candidates`` (per
+        candidate: ``name``, ``clusters``, ``segments``, ``max_segment_vertices``, ``n_fragments``,
+        ``labels_bytes``, ``estimated_bytes`` and ``estimated_bpvf`` (records, labels and table:
+        the sections every candidate shares are left out), the pilot's ``kg`` and ``step``
+        at the target and its record ``pilot_bytes``), ``gain_percent`` (over the fixed default),
+        ``seconds``.
+    """
+    t = time.perf_counter()
+    F, N = source.n_frames, source.n_vertices
+    for s in clusters:
+        dataclasses.replace(params, clusters=s).check(F, N)  # before any frame is read
+    a, b = pilot_window(F, PILOT_FRAMES if pilot_frames is None else pilot_frames)
+    P = b - a
+    cache = CodecCache() if cache is None else cache
+    X = source.frames(a, b)
+
+    def pilot(m, parts=1):
+        p = dataclasses.replace(params, max_segment_vertices=m)
+        return pilot_cost(source, p, options, EncodeMemo(cache), X, a, parts)  # a memo per segmentation
+
+    coded: dict = {}
+    for m in dict.fromkeys(min(m, N) for m in pieces):  # pieces >= N: one piece
+        coded[m] = pilot(m)
+        if min(coded, key=lambda k: coded[k]["bytes"]) != next(iter(coded)):
+            break  # a size beat the default: the sizes beyond are not tried
+    base_m = next(iter(coded))
+    scanned = fr.scan(source, trajectories=True) if max(clusters) > 1 else None
+    analyses = {}
+
+    def analysis_of(s, m):
+        p = dataclasses.replace(params, clusters=s, max_segment_vertices=m)
+        if (s, m) not in analyses:
+            analyses[s, m] = p, fr.analyse_source(source, p, fragment_frames=options.fragment_frames,
+                                                   boundaries=options.boundaries, scanned=scanned)
+        return analyses[s, m]
+
+    m_best = min(coded, key=lambda k: coded[k]["bytes"] + labels_bytes(analysis_of(1, k)[1], source.faces))
+    counts = {analysis_of(1, m)[1].n_fragments for m in coded}
+    counts |= {analysis_of(s, m_best)[1].n_fragments for s in clusters}
+    # a cut is priced only when the candidates' fragment counts differ
+    cut = float(pilot(base_m, 2)["bytes"] - coded[base_m]["bytes"]) if P >= 2 and len(counts) > 1 else 0.0
+
+    def candidate(s, m):
+        p, ca = analysis_of(s, m)
+        labels = labels_bytes(ca, source.faces)
+        side = labels + TABLE_ENTRY_SIZE * ca.n_fragments
+        est = estimated_bytes(side, coded[m]["bytes"] / P, cut, F, ca.n_fragments)
+        return {
+            "name": f"S={s} pieces<={m}", "clusters": s, "segments": p.segments, "max_segment_vertices": m,
+            "n_fragments": ca.n_fragments, "labels_bytes": labels, "estimated_bytes": int(round(est)),
+            "estimated_bpvf": bpvf(est, F, source.cleaning.n_original), "kg": coded[m]["kg"],
+            "step": coded[m]["step"], "pilot_bytes": coded[m]["bytes"], "params": p,
+        }
+
+    rows = [candidate(1, m) for m in coded]
+    rows += [candidate(s, m_best) for s in dict.fromkeys(clusters) if s > 1]
+    base = rows[0]
+    best = min(rows, key=lambda r: r["estimated_bytes"])
+    if best is not base and best["estimated_bytes"] >= (1.0 - KNOB_MARGIN) * base["estimated_bytes"]:
+        best = base
+    chosen = best["params"]
+    for r in rows:
+        r.pop("params")
+    gain = 100.0 * (1.0 - best["estimated_bytes"] / base["estimated_bytes"])
+    target = ", ".join(f"{k} {v:g}" for k, v in options.rate.as_dict().items())
+    listed = "; ".join(f"{r['name']} {r['estimated_bytes']}" for r in rows)
+    why = f"pilot frames {a + 1}-{b} at {target}, a cut {cut:.0f} B; whole file estimated: {listed}"
+    if best is base:
+        reason = (f"kept the fixed default {base['name']}: no candidate smaller by more than "
+                  f"{100 * KNOB_MARGIN:g} % ({why})")
+    else:
+        reason = f"chose {best['name']}: {gain:.1f} % smaller than the fixed default {base['name']} ({why})"
+    return chosen, {
+        "chosen": best["name"], "reason": reason, "window": [a, b], "cut_bytes": cut, "gain_percent": gain,
+        "candidates": rows, "seconds": time.perf_counter() - t,
+    }
 
 
 def job_inputs(plan: Plan, source: FrameSource):

@@ -37,6 +37,23 @@ from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE, header_fractio
 #: 1.485 bpvf at KG 0.2 %, cow 1.866 bpvf at KG 0.5 %, against 2.119 and 2.138 with the method's defaults.
 RECOMMENDED_PARAMS = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
 
+#: How the method parameters of a file are chosen: "fixed" (the caller's, ``RECOMMENDED_PARAMS`` by
+#: default) or "auto" (the candidates ``KNOB_PIECES`` x ``KNOB_CLUSTERS`` measured on a pilot window at
+#: the file's rate target, the smallest kept: ``encode.choose_params``).
+CHOOSE = ("fixed", "auto")
+DEFAULT_CHOOSE = "fixed"
+#: The automatic choice's candidates: spatial pieces of at most this many vertices, coded on the pilot
+#: window in this order (the fixed default first: it wins ties; the sizes after one that beats it are
+#: not tried), and temporal clusters (with ``segments = 1``: fragment cuts where the motion changes),
+#: priced from their analysis with the pilot's cost of a cut.
+KNOB_PIECES = (1000, 2000, 500)
+KNOB_CLUSTERS = (1, 2, 3)
+#: A candidate replaces the fixed default only when its pilot is smaller by more than this fraction
+#: (the pilot's estimate of the whole file is not exact).
+KNOB_MARGIN = 0.01
+#: Frames of the pilot window (the middle of the sequence), coded once per candidate.
+PILOT_FRAMES = 24
+
 #: ``step = bbox diagonal * 2**-quality`` when no rate target is given.
 DEFAULT_QUALITY = 11.0
 #: Longest fragment (frames). Measured in benchmarks/fragments.py: see docs/codec.md.
@@ -130,6 +147,10 @@ class EncodeOptions:
     rate_scope : {"global", "fragment"}
         ``target_kg`` over the whole file with (nearly) one common step -- a first pass measures every
         fragment's error curve, so the frames are read twice -- or over every fragment on its own.
+    choose : {"fixed", "auto"}
+        Method parameters as given ("fixed") or chosen among ``KNOB_PIECES`` x ``KNOB_CLUSTERS`` by
+        the coded size of a pilot window at the rate target ("auto", ``encode.choose_params``; not
+        with ``target_bpvf``).
     workers : int or None
         Local processes coding fragments (None / 1: this process).
     scheduler : str, distributed.Client or cluster, or None
@@ -147,6 +168,7 @@ class EncodeOptions:
     exact_attributes: bool = field(metadata=_flag("--exact-attributes"))
     klt_search: bool = field(metadata=_flag(""))
     rate_scope: str = field(metadata=_flag(""))
+    choose: str = field(metadata=_flag("--choose"))
     workers: int | None = field(metadata=_flag("--workers"))
     scheduler: object = field(metadata=_flag("--scheduler"))
 
@@ -167,6 +189,7 @@ class EncodeOptions:
         exact_attributes: bool = False,
         klt_search: bool = True,
         rate_scope: str = DEFAULT_RATE_SCOPE,
+        choose: str = DEFAULT_CHOOSE,
         workers: int | None = None,
         scheduler=None,
     ):
@@ -189,9 +212,15 @@ class EncodeOptions:
             "exact_attributes": check_bool(exact_attributes, "exact_attributes"),
             "klt_search": check_bool(klt_search, "klt_search"),
             "rate_scope": check_choice(rate_scope, "rate_scope", RATE_SCOPES),
+            "choose": check_choice(choose, "choose", CHOOSE),
             "workers": check_workers(workers, scheduler),
             "scheduler": scheduler,
         }
+        if values["choose"] == "auto" and rate.kind == "target_bpvf":
+            raise ParameterError(
+                "choose='auto' measures the candidates at a KG or step target, not at target_bpvf",
+                option="choose",
+            )
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
@@ -242,6 +271,12 @@ def options_from_flags(**values) -> EncodeOptions:
 
 __all__ = [
     "BOUNDARIES",
+    "CHOOSE",
+    "DEFAULT_CHOOSE",
+    "KNOB_CLUSTERS",
+    "KNOB_MARGIN",
+    "KNOB_PIECES",
+    "PILOT_FRAMES",
     "DEFAULT_BIAS",
     "DEFAULT_BOUNDARIES",
     "DEFAULT_FRAGMENT_FRAMES",

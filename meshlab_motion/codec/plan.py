@@ -44,7 +44,7 @@ from .bitstream import (
 )
 from .connectivity import encode_faces
 from .entropy import write_uvarints
-from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token
+from .fragment_coder import EncodeMemo, FragmentContext, Job, context_token, encode_fragment
 from .options import EncodeOptions
 from .rate import FragmentRate, fragment_rate
 from .records import encode_cleaning, encode_names, encode_segmentations
@@ -252,3 +252,61 @@ def add_shapes(source, scanned: fr.Scan, r: int, sections: list, header, ctx: Fr
     ctx = dataclasses.replace(ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate)
     token = context_token(ctx.token, chosen.Q, chosen.step, rate)
     return sections, header, dataclasses.replace(ctx, token=token)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the automatic choice of the method parameters (``EncodeOptions(choose="auto")``, ``encode.choose_params``)
+# ---------------------------------------------------------------------------------------------------
+
+
+def pilot_window(n_frames: int, pilot_frames: int) -> tuple[int, int]:
+    """Frames ``[a, b)`` of the pilot: the middle ``min(n_frames, pilot_frames)`` frames."""
+    n = min(n_frames, pilot_frames)
+    a = (n_frames - n) // 2
+    return a, a + n
+
+
+def pilot_cost(
+    source: fr.FrameSource,
+    params,
+    options: EncodeOptions,
+    memo: EncodeMemo,
+    window: np.ndarray,
+    first: int,
+    parts: int = 1,
+) -> dict:
+    """Frames ``first .. first + len(window) - 1`` (``window``, as read) coded as ``parts`` equal
+    fragments with the segmentation of ``params`` (one temporal cluster) at ``options``' rate target,
+    each fragment on its own target (quality: the window's own box), without the decoding check, and
+    no shared section coded: ``{"bytes", "kg", "step"}`` of the records.
+
+    ``memo``: this pilot's own (a memo keeps one segmentation's bases); its cache carries the bases
+    by content, so the file coded next reuses those of the winner."""
+    p = dataclasses.replace(params, clusters=1)
+    ca = fr.analyse_source(source, p, fragment_frames=source.n_frames, boundaries="fixed")
+    flat = window.reshape(-1, 3)
+    rate = fragment_rate(options.rate, float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))))
+    ctx = fragment_context(source, ca.segment_labels, options, rate, memo)
+    cuts = np.linspace(0, window.shape[0], parts + 1).round().astype(int)
+    removed = source.cleaning.removed_positions
+    n = err2 = den = 0.0
+    steps = []
+    for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
+        job = Job(k, first + int(a), first + int(b), 0)
+        rem = np.ascontiguousarray(removed[job.start : job.stop])
+        rec, rep = encode_fragment(ctx, job, window[a:b], rem, verify=False)
+        n, err2, den = n + len(rec), err2 + rep["err2"], den + rep["den"]
+        steps.append(rep["step"])
+    kg = 100.0 * np.sqrt(err2 / den) if den > 0 else 0.0
+    return {"bytes": int(n), "kg": float(kg), "step": float(np.median(steps))}
+
+
+def estimated_bytes(side: int, per_frame: float, cut: float, n_frames: int, n_fragments: int) -> float:
+    """A file's bytes from a pilot's: ``side`` (sections, table) once, ``per_frame`` record
+    bytes for each of ``n_frames`` frames and ``cut`` bytes for each fragment beyond the first."""
+    return side + per_frame * n_frames + cut * (n_fragments - 1)
+
+
+def labels_bytes(ca: fr.CodecAnalysis, faces: np.ndarray) -> int:
+    """Bytes of the LABELS section of analysis ``ca``."""
+    return len(encode_segmentations(ca.segment_labels, faces))
