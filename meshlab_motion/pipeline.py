@@ -37,7 +37,7 @@ import numpy as np
 from . import codec, exchange, method, metrics
 from .errors import ParameterError, RateWarning
 from .exchange.outputs import side_path
-from .sequence import Animation, Labels, restore_input_order
+from .sequence import Animation, FrameSource, Labels, restore_input_order
 
 #: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
 STAGES_METHOD = ("load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write")
@@ -158,12 +158,22 @@ def run(
     seconds: dict = {}
     data = None
     if file:
+        options = options or codec.EncodeOptions()
+        cache = codec.CodecCache()  # the pilot's, encoder's and check decode's bases
+        choice = None
+        if options.choose == "auto":  # before the analysis: it is the winner's
+            t = time.perf_counter()
+            source = FrameSource.from_animation(anim)
+            params, choice = codec.choose_params(source, params, options, cache=cache)
+            seconds["choice"] = time.perf_counter() - t
         analysis = method.analyse(anim, params, seconds=seconds, progress=progress)
         _stage(progress, "encode")
         file_report, frames_hat, data = _encode(
-            anim, params, analysis, options or codec.EncodeOptions(), seconds, fragment_progress
+            anim, params, analysis, options, seconds, fragment_progress, cache
         )
         rep = _counts_report(anim, params, analysis)
+        if choice is not None:
+            file_report["choice"] = choice
         rep["file"] = file_report
     else:
         result = method.run(anim, params, progress=progress)
@@ -354,11 +364,11 @@ def _fragment_counter(fragment_progress):
     return status
 
 
-def _encode(anim, params, analysis, options, seconds: dict, fragment_progress=None):
+def _encode(anim, params, analysis, options, seconds: dict, fragment_progress=None, cache=None):
     """Encode, decode the bytes again: ``(file_report, decoded frames, data)``."""
     t = time.perf_counter()
     status = _fragment_counter(fragment_progress)
-    cache = codec.CodecCache()  # the check decode reuses the encoder's bases
+    cache = codec.CodecCache() if cache is None else cache  # the check decode reuses the encoder's bases
     data, rep = codec.encode_animation(
         anim, params, options, analysis=analysis, return_report=True, progress=status, cache=cache
     )
@@ -381,6 +391,7 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     cache = codec.CodecCache()  # the check decode (when needed) reuses the encoder's bases
     rep = codec.encode_stream(source, params, output, options, progress=status, cache=cache)
     analysis = rep.pop("analysis")
+    params = method.Params(**rep["params"])  # the automatic choice's winner (options.choose == "auto")
     seconds["encode"] = time.perf_counter() - t
     _stage(progress, "metrics")
     t = time.perf_counter()
@@ -399,6 +410,8 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
         errors = acc.report()
     seconds["decode"] = time.perf_counter() - t
     file_report = _file_report(rep, options, errors["kg_error"])
+    if "choice" in rep:
+        file_report["choice"] = rep["choice"]
     out = {
         "frames": source.n_frames,
         "vertices": source.n_vertices,

@@ -239,6 +239,7 @@ def add_rate_arguments(p) -> None:
     """Rate control of the compressed file (``-o``): at most one of the four."""
     from ..codec.options import (
         BOUNDARIES,
+        CHOOSE,
         DEFAULT_BOUNDARIES,
         DEFAULT_FRAGMENT_FRAMES,
         DEFAULT_QUALITY,
@@ -293,17 +294,43 @@ def add_rate_arguments(p) -> None:
         help=f"cut fragments where the motion changes or at equal lengths (default {DEFAULT_BOUNDARIES})",
     )
     g.add_argument(
+        "--choose",
+        choices=CHOOSE,
+        default=None,
+        help="method parameters (-S, --max-segment-vertices) chosen by the coded size of a pilot window "
+        "at the rate target (auto; compress -o's default unless -S/-K/--max-segment-vertices or "
+        "--target-bpvf is given) or fixed",
+    )
+    g.add_argument(
         "--exact-attributes",
         action="store_true",
         help="store UVs bit-exact (default: quantized to 1/8192 of their range, half a texel at 4K)",
     )
 
 
-def encode_options(args, *, parallel: bool = True):
+#: The flags that fix the method parameters the automatic choice (``--choose auto``) would pick.
+KNOB_FLAGS = {"clusters": "-S", "segments": "-K", "max_segment_vertices": "--max-segment-vertices"}
+
+
+def choose_from_args(args, auto_default: bool) -> str | None:
+    """``--choose`` as given, else ``"auto"`` with ``auto_default`` unless a flag of ``KNOB_FLAGS`` or
+    ``--target-bpvf`` was given (then None: the options' default, fixed). ``--choose auto`` beside such a
+    flag is refused (``ParameterError``)."""
+    given = [flag for name, flag in KNOB_FLAGS.items() if getattr(args, name, None) is not None]
+    choose = getattr(args, "choose", None)
+    if choose == "auto" and given:
+        raise ParameterError(f"--choose auto picks -S and --max-segment-vertices itself: drop {given[0]} "
+                             "or give --choose fixed")
+    if choose is None and auto_default and not given and getattr(args, "target_bpvf", None) is None:
+        return "auto"
+    return choose
+
+
+def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     """The ``codec.EncodeOptions`` of the command line's codec flags (rate target, ``--time-transform``,
-    ``--fragment-frames``, ``--fragment-boundaries``, ``--exact-attributes`` and, with ``parallel``,
-    ``--workers``/``--scheduler``), built and checked once; an error names the flag
-    (``--target-kg must be a positive number, got -1``)."""
+    ``--fragment-frames``, ``--fragment-boundaries``, ``--choose`` (:func:`choose_from_args`),
+    ``--exact-attributes`` and, with ``parallel``, ``--workers``/``--scheduler``), built and checked
+    once; an error names the flag (``--target-kg must be a positive number, got -1``)."""
     from ..codec.options import RATE_KINDS, options_from_flags
 
     names = {"time_transform": "temporal", "fragment_frames": "fragment_frames",
@@ -312,6 +339,7 @@ def encode_options(args, *, parallel: bool = True):
         names.update(workers="workers", scheduler="scheduler")
     values = {k: getattr(args, k, None) for k in RATE_KINDS}
     values.update({option: getattr(args, arg, None) for arg, option in names.items()})
+    values["choose"] = choose_from_args(args, auto_default)
     return options_from_flags(**{k: v for k, v in values.items() if v is not None})
 
 

@@ -88,7 +88,7 @@ def run_compress(args) -> int:
 
     file_mode = getattr(args, "output", None) is not None
     params = params_from_args(args, FILE_DEFAULTS if file_mode else None)  # bad values fail first
-    options = encode_options(args) if file_mode else None
+    options = encode_options(args, auto_default=True) if file_mode else None
     frames_bar = FrameProgress(enabled=False if args.quiet else None, desc="loading")
     fragments_bar = FrameProgress(enabled=False if args.quiet else None, desc="fragments", unit="fragment")
     bar = StageProgress(
@@ -116,6 +116,9 @@ def run_compress(args) -> int:
     if not args.quiet:
         report = res.report
         print(format_summary(report, str(input_source(args))))
+        choice = (report.get("file") or {}).get("choice")
+        if choice is not None:
+            print(f"method parameters: {choice['reason']}")
         outs = []
         if args.reconstruct is not None:
             outs.append(f"wrote {res.anim.n_frames} frames to {args.reconstruct}")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .bitstream import FORMAT_VERSION, MAGIC, READ_VERSIONS
 from .decode import Decoded, decode_bytes, decode_file, file_info, iter_decode
-from .encode import bpvf, encode_animation, encode_stream
+from .encode import bpvf, choose_params, encode_animation, encode_stream
 from .fragments import FrameSource
 from .options import (
     DEFAULT_BOUNDARIES,
@@ -46,6 +46,7 @@ __all__ = [
     "DEFAULT_QUALITY",
     "DEFAULT_SHAPES",
     "RECOMMENDED_PARAMS",
+    "choose_params",
     "FORMAT_VERSION",
     "MAGIC",
     "READ_VERSIONS",

@@ -212,7 +212,8 @@ def choose_params(
     gain = 100.0 * (1.0 - best["estimated_bytes"] / base["estimated_bytes"])
     target = ", ".join(f"{k} {v:g}" for k, v in options.rate.as_dict().items())
     listed = "; ".join(f"{r['name']} {r['estimated_bytes']}" for r in rows)
-    why = f"pilot frames {a + 1}-{b} at {target}, a cut {cut:.0f} B; whole file estimated: {listed}"
+    priced = f"a cut {cut:.0f} B" if len(counts) > 1 else "no cut priced (same fragment counts)"
+    why = f"pilot frames {a + 1}-{b} at {target}, {priced}; whole file estimated: {listed}"
     if best is base:
         reason = (f"kept the fixed default {base['name']}: no candidate smaller by more than "
                   f"{100 * KNOB_MARGIN:g} % ({why})")

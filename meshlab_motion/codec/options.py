@@ -47,12 +47,12 @@ DEFAULT_CHOOSE = "fixed"
 #: not tried), and temporal clusters (with ``segments = 1``: fragment cuts where the motion changes),
 #: priced from their analysis with the pilot's cost of a cut.
 KNOB_PIECES = (1000, 2000, 500)
-KNOB_CLUSTERS = (1, 2, 3)
+KNOB_CLUSTERS = (1, 2)
 #: A candidate replaces the fixed default only when its pilot is smaller by more than this fraction
 #: (the pilot's estimate of the whole file is not exact).
 KNOB_MARGIN = 0.01
 #: Frames of the pilot window (the middle of the sequence), coded once per candidate.
-PILOT_FRAMES = 24
+PILOT_FRAMES = 16
 
 #: ``step = bbox diagonal * 2**-quality`` when no rate target is given.
 DEFAULT_QUALITY = 11.0
