@@ -412,6 +412,7 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     file_report = _file_report(rep, options, errors["kg_error"])
     if "choice" in rep:
         file_report["choice"] = rep["choice"]
+        seconds["choice"] = rep["choice"]["seconds"]
     out = {
         "frames": source.n_frames,
         "vertices": source.n_vertices,

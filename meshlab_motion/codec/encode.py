@@ -167,24 +167,31 @@ def choose_params(
         return pilot_cost(source, p, options, EncodeMemo(cache), X, a, parts)  # a memo per segmentation
 
     coded: dict = {}
-    for m in dict.fromkeys(min(m, N) for m in pieces):  # pieces >= N: one piece
+    for m in pieces:
+        if any(min(m, N) == min(k, N) for k in coded):  # pieces >= N: one piece, as a size before
+            continue
         coded[m] = pilot(m)
         if min(coded, key=lambda k: coded[k]["bytes"]) != next(iter(coded)):
             break  # a size beat the default: the sizes beyond are not tried
-    base_m = next(iter(coded))
-    scanned = fr.scan(source, trajectories=True) if max(clusters) > 1 else None
-    analyses = {}
+    base_m = pieces[0]
+    analyses: dict = {}
 
-    def analysis_of(s, m):
+    def analysis_of(s, m, scanned=None):
         p = dataclasses.replace(params, clusters=s, max_segment_vertices=m)
         if (s, m) not in analyses:
             analyses[s, m] = p, fr.analyse_source(source, p, fragment_frames=options.fragment_frames,
                                                    boundaries=options.boundaries, scanned=scanned)
         return analyses[s, m]
 
+    # shared shapes need one segmentation (plan.add_shapes): S > 1 codes without them, which a pilot
+    # of one fragment does not measure -- then S > 1 is listed, not priced
+    temporal = [s for s in dict.fromkeys(clusters) if s > 1]
+    shapes_apply = options.shapes > 0 and analysis_of(1, base_m)[1].n_fragments > 1
+    scanned = fr.scan(source, trajectories=True) if temporal and not shapes_apply else None
     m_best = min(coded, key=lambda k: coded[k]["bytes"] + labels_bytes(analysis_of(1, k)[1], source.faces))
     counts = {analysis_of(1, m)[1].n_fragments for m in coded}
-    counts |= {analysis_of(s, m_best)[1].n_fragments for s in clusters}
+    if scanned is not None:
+        counts |= {analysis_of(s, m_best, scanned)[1].n_fragments for s in temporal}
     # a cut is priced only when the candidates' fragment counts differ
     cut = float(pilot(base_m, 2)["bytes"] - coded[base_m]["bytes"]) if P >= 2 and len(counts) > 1 else 0.0
 
@@ -201,7 +208,14 @@ def choose_params(
         }
 
     rows = [candidate(1, m) for m in coded]
-    rows += [candidate(s, m_best) for s in dict.fromkeys(clusters) if s > 1]
+    if scanned is not None:
+        rows += [candidate(s, m_best) for s in temporal]
+    unpriced = [] if scanned is not None else [
+        {"name": f"S={s} pieces<={m_best}", "clusters": s, "segments": params.segments,
+         "max_segment_vertices": m_best, "estimated_bytes": None,
+         "note": "not priced: S > 1 codes without the shared shapes, which the pilot does not measure"}
+        for s in temporal
+    ]
     base = rows[0]
     best = min(rows, key=lambda r: r["estimated_bytes"])
     if best is not base and best["estimated_bytes"] >= (1.0 - KNOB_MARGIN) * base["estimated_bytes"]:
@@ -213,7 +227,9 @@ def choose_params(
     target = ", ".join(f"{k} {v:g}" for k, v in options.rate.as_dict().items())
     listed = "; ".join(f"{r['name']} {r['estimated_bytes']}" for r in rows)
     priced = f"a cut {cut:.0f} B" if len(counts) > 1 else "no cut priced (same fragment counts)"
-    why = f"pilot frames {a + 1}-{b} at {target}, {priced}; whole file estimated: {listed}"
+    why = f"pilot frames {a + 1}-{b} at {target}, {priced}; pilot bytes scaled to the sequence: {listed}"
+    if unpriced:
+        why += f"; {', '.join(r['name'] for r in unpriced)} not priced (no shared shapes with S > 1)"
     if best is base:
         reason = (f"kept the fixed default {base['name']}: no candidate smaller by more than "
                   f"{100 * KNOB_MARGIN:g} % ({why})")
@@ -221,7 +237,7 @@ def choose_params(
         reason = f"chose {best['name']}: {gain:.1f} % smaller than the fixed default {base['name']} ({why})"
     return chosen, {
         "chosen": best["name"], "reason": reason, "window": [a, b], "cut_bytes": cut, "gain_percent": gain,
-        "candidates": rows, "seconds": time.perf_counter() - t,
+        "candidates": rows + unpriced, "seconds": time.perf_counter() - t,
     }
 
 
