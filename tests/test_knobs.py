@@ -44,7 +44,7 @@ class Untouchable:
 def test_a_bad_choice_is_refused_when_built():
     with pytest.raises(ParameterError, match=r"^choose must be one of \('fixed', 'auto'\), got 'best'$"):
         EncodeOptions(choose="best")
-    with pytest.raises(ParameterError, match="not at target_bpvf"):
+    with pytest.raises(ParameterError, match="^choose auto measures the candidates at a KG, step or quality"):
         EncodeOptions(choose="auto", target_bpvf=2.0)
     assert EncodeOptions().choose == "fixed"  # library callers keep their parameters
 

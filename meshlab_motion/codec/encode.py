@@ -132,7 +132,7 @@ def choose_params(
     The pilot is the middle ``pilot_frames`` frames (default ``PILOT_FRAMES``, ``plan.pilot_window``),
     coded as one fragment at each piece size of ``pieces`` (``max_segment_vertices``) in turn: the
     first is the fixed default, and the sizes after one that beat it are not tried
-    (``plan.pilot_cost``: records only, no check decode). Every candidate ``(clusters, piece size)``
+    (``plan.pilot_cost``: records only, no check decode, every KLT column sent). Every candidate ``(clusters, piece size)``
     is priced over the whole sequence (``plan.estimated_bytes``) by what differs between candidates:
     the LABELS section and table entries of its own analysis (``fragments.analyse_source``; one motion
     scan when ``clusters`` holds more than one value), its piece size's record bytes per frame, and,
@@ -162,9 +162,12 @@ def choose_params(
     cache = CodecCache() if cache is None else cache
     X = source.frames(a, b)
 
+    # every KLT column sent: a third of the time, the same order on cow and generated sequences
+    quick = options.replace(klt_search=False)
+
     def pilot(m, parts=1):
         p = dataclasses.replace(params, max_segment_vertices=m)
-        return pilot_cost(source, p, options, EncodeMemo(cache), X, a, parts)  # a memo per segmentation
+        return pilot_cost(source, p, quick, EncodeMemo(cache), X, a, parts)  # a memo per segmentation
 
     coded: dict = {}
     for m in pieces:

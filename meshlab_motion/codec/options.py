@@ -218,7 +218,7 @@ class EncodeOptions:
         }
         if values["choose"] == "auto" and rate.kind == "target_bpvf":
             raise ParameterError(
-                "choose='auto' measures the candidates at a KG or step target, not at target_bpvf",
+                "choose auto measures the candidates at a KG, step or quality target, not at a bpvf target",
                 option="choose",
             )
         for name, value in values.items():
