@@ -132,13 +132,15 @@ def choose_params(
     The pilot is the middle ``pilot_frames`` frames (default ``PILOT_FRAMES``, ``plan.pilot_window``),
     coded as one fragment at each piece size of ``pieces`` (``max_segment_vertices``) in turn: the
     first is the fixed default, and the sizes after one that beat it are not tried
-    (``plan.pilot_cost``: records only, no check decode, every KLT column sent). Every candidate ``(clusters, piece size)``
-    is priced over the whole sequence (``plan.estimated_bytes``) by what differs between candidates:
-    the LABELS section and table entries of its own analysis (``fragments.analyse_source``; one motion
-    scan when ``clusters`` holds more than one value), its piece size's record bytes per frame, and,
-    when the candidates' fragment counts differ, the cost of a cut per fragment beyond the first (the
-    default's window coded in two halves, less in one). Temporal clusters are priced with the best
-    piece size. The smallest wins -- the fixed default unless another is smaller by more than
+    (``plan.pilot_cost``: records only, no check decode, every KLT column sent). Every candidate
+    ``(clusters, piece size)`` is priced over the whole sequence (``plan.estimated_bytes``) by what
+    differs between candidates: the LABELS section and table entries of its own analysis
+    (``fragments.analyse_source``), its piece size's record bytes per frame, and, when the
+    candidates' fragment counts differ, the cost of a cut per fragment beyond the first (the default's
+    window coded in two halves, less in one). Temporal clusters (one motion scan) are priced with the
+    best piece size, and only where shared shapes do not apply (``options.shapes == 0`` or a single
+    fragment): S > 1 codes without them, which the pilot does not measure -- elsewhere they are listed
+    unpriced. The smallest wins -- the fixed default unless another is smaller by more than
     ``KNOB_MARGIN``.
 
     Returns
