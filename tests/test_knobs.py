@@ -138,3 +138,22 @@ def test_compress_prints_the_choice_and_reports_it(creature, tmp_path, capsys):
     assert main(["compress", str(seq), "-o", str(tmp_path / "e.mmc"), "--target-kg", "0.5"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("method parameters: ")]
     assert len(lines) == 1 and choice["reason"] in lines[0]
+
+
+def test_no_pilot_where_it_would_cost_more_than_the_budget(creature, monkeypatch):
+    X, faces, names = make_golden.wave_grid(frames=12)
+    short = FrameSource.from_animation(Animation(X, faces, names))
+    p, choice = codec.choose_params(short, FIXED, EncodeOptions(target_kg=0.5))
+    assert p == FIXED and choice["candidates"] == []
+    assert choice["reason"] == ("kept the fixed default S=1 pieces<=1000: 12 frames are too few for a pilot "
+                                "within the time budget (it needs 64)")
+    # pieces of 2000 on 1442 vertices (one piece) against pieces of 150: 88x the bases' work, yet
+    # under FREE_BASIS_WORK, so tried; with no free work, not tried and listed with the ratio
+    src = FrameSource.from_animation(creature)
+    _, c = codec.choose_params(src, FIXED, EncodeOptions(target_kg=0.5), pieces=(150, 2000))
+    assert [r["max_segment_vertices"] for r in c["candidates"] if r["estimated_bytes"]][:2] == [150, 2000]
+    monkeypatch.setattr(codec.encode, "FREE_BASIS_WORK", 0.0)
+    _, c = codec.choose_params(src, FIXED, EncodeOptions(target_kg=0.5), pieces=(150, 2000))
+    (skip,) = [r for r in c["candidates"] if r["max_segment_vertices"] == 2000]
+    assert skip["estimated_bytes"] is None and skip["note"].startswith("not tried: its bases take ")
+    assert skip["note"] in c["reason"]

@@ -34,7 +34,16 @@ from ..sequence import Animation, FrameSource, restore_input_order
 from . import fragments as fr
 from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
 from .fragment_coder import EncodeMemo, curve_job, encode_job
-from .options import KNOB_CLUSTERS, KNOB_MARGIN, KNOB_PIECES, PILOT_FRAMES, EncodeOptions
+from .options import (
+    FREE_BASIS_WORK,
+    KNOB_CLUSTERS,
+    KNOB_MARGIN,
+    KNOB_PIECES,
+    MAX_BASIS_RATIO,
+    PILOT_FRAMES,
+    PILOT_MIN_FRAMES,
+    EncodeOptions,
+)
 from .plan import Plan, estimated_bytes, labels_bytes, pilot_cost, pilot_window, plan_file
 from .rate import common_step_budgets
 from .shared import CodecCache
@@ -141,7 +150,10 @@ def choose_params(
     best piece size, and only where shared shapes do not apply (``options.shapes == 0`` or a single
     fragment): S > 1 codes without them, which the pilot does not measure -- elsewhere they are listed
     unpriced. The smallest wins -- the fixed default unless another is smaller by more than
-    ``KNOB_MARGIN``.
+    ``KNOB_MARGIN``. Within the time budget: no pilot on fewer than ``PILOT_MIN_FRAMES x pilot_frames``
+    frames (the default kept), and a piece size whose bases take more than ``MAX_BASIS_RATIO`` times
+    the default's work (sum of cubed piece sizes) and more than ``FREE_BASIS_WORK`` is not tried
+    (listed with the ratio): the decoder rebuilds those bases too.
 
     Returns
     -------
@@ -159,7 +171,28 @@ def choose_params(
     F, N = source.n_frames, source.n_vertices
     for s in clusters:
         dataclasses.replace(params, clusters=s).check(F, N)  # before any frame is read
-    a, b = pilot_window(F, PILOT_FRAMES if pilot_frames is None else pilot_frames)
+    P_max = PILOT_FRAMES if pilot_frames is None else pilot_frames
+    base_m = pieces[0]
+    analyses: dict = {}
+
+    def analysis_of(s, m, scanned=None):
+        p = dataclasses.replace(params, clusters=s, max_segment_vertices=m)
+        if (s, m) not in analyses:
+            analyses[s, m] = p, fr.analyse_source(source, p, fragment_frames=options.fragment_frames,
+                                                   boundaries=options.boundaries, scanned=scanned)
+        return analyses[s, m]
+
+    def basis_work(m):  # sum of cubed piece sizes: the eigenbases' work, encoder's and decoder's
+        labels = analysis_of(1, m)[1].segment_labels
+        return float(sum((np.bincount(g).astype(float) ** 3).sum() for g in labels))
+
+    if F < PILOT_MIN_FRAMES * P_max:  # a pilot would cost more than the time budget allows
+        name = f"S={params.clusters} pieces<={params.max_segment_vertices}"
+        reason = (f"kept the fixed default {name}: {F} frames are too few for a pilot within the time budget "
+                  f"(it needs {PILOT_MIN_FRAMES * P_max})")
+        return params, {"chosen": name, "reason": reason, "window": None, "cut_bytes": None,
+                        "gain_percent": 0.0, "candidates": [], "seconds": time.perf_counter() - t}
+    a, b = pilot_window(F, P_max)
     P = b - a
     cache = CodecCache() if cache is None else cache
     X = source.frames(a, b)
@@ -172,21 +205,21 @@ def choose_params(
         return pilot_cost(source, p, quick, EncodeMemo(cache), X, a, parts)  # a memo per segmentation
 
     coded: dict = {}
+    skipped = []
+    w0 = basis_work(base_m)
     for m in pieces:
         if any(min(m, N) == min(k, N) for k in coded):  # pieces >= N: one piece, as a size before
+            continue
+        w = basis_work(m)
+        if m != base_m and w > max(MAX_BASIS_RATIO * w0, FREE_BASIS_WORK):
+            skipped.append({"name": f"S=1 pieces<={m}", "clusters": 1, "segments": params.segments,
+                            "max_segment_vertices": m, "estimated_bytes": None,
+                            "note": f"not tried: its bases take {w / w0:.1f}x the default's work (encode "
+                                    "and decode time)"})
             continue
         coded[m] = pilot(m)
         if min(coded, key=lambda k: coded[k]["bytes"]) != next(iter(coded)):
             break  # a size beat the default: the sizes beyond are not tried
-    base_m = pieces[0]
-    analyses: dict = {}
-
-    def analysis_of(s, m, scanned=None):
-        p = dataclasses.replace(params, clusters=s, max_segment_vertices=m)
-        if (s, m) not in analyses:
-            analyses[s, m] = p, fr.analyse_source(source, p, fragment_frames=options.fragment_frames,
-                                                   boundaries=options.boundaries, scanned=scanned)
-        return analyses[s, m]
 
     # shared shapes need one segmentation (plan.add_shapes): S > 1 codes without them, which a pilot
     # of one fragment does not measure -- then S > 1 is listed, not priced
@@ -235,6 +268,8 @@ def choose_params(
     why = f"pilot frames {a + 1}-{b} at {target}, {priced}; pilot bytes scaled to the sequence: {listed}"
     if unpriced:
         why += f"; {', '.join(r['name'] for r in unpriced)} not priced (no shared shapes with S > 1)"
+    for r in skipped:
+        why += f"; {r['name']} {r['note']}"
     if best is base:
         reason = (f"kept the fixed default {base['name']}: no candidate smaller by more than "
                   f"{100 * KNOB_MARGIN:g} % ({why})")
@@ -242,7 +277,7 @@ def choose_params(
         reason = f"chose {best['name']}: {gain:.1f} % smaller than the fixed default {base['name']} ({why})"
     return chosen, {
         "chosen": best["name"], "reason": reason, "window": [a, b], "cut_bytes": cut, "gain_percent": gain,
-        "candidates": rows + unpriced, "seconds": time.perf_counter() - t,
+        "candidates": rows + skipped + unpriced, "seconds": time.perf_counter() - t,
     }
 
 

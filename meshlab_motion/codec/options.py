@@ -53,6 +53,13 @@ KNOB_CLUSTERS = (1, 2)
 KNOB_MARGIN = 0.01
 #: Frames of the pilot window (the middle of the sequence), coded once per candidate.
 PILOT_FRAMES = 16
+#: No pilot on fewer than this many windows of frames (horse-gallop, 48 frames: the pilot took 5x the
+#: encode); the fixed default is kept and the report says why.
+PILOT_MIN_FRAMES = 4
+#: A piece size is not tried when its bases (sum of cubed piece sizes) take more than this many times
+#: the default's work and more than ``FREE_BASIS_WORK`` (about 0.3 s): encode and decode would slow.
+MAX_BASIS_RATIO = 2.5
+FREE_BASIS_WORK = 4e9
 
 #: ``step = bbox diagonal * 2**-quality`` when no rate target is given.
 DEFAULT_QUALITY = 11.0
@@ -273,10 +280,13 @@ __all__ = [
     "BOUNDARIES",
     "CHOOSE",
     "DEFAULT_CHOOSE",
+    "FREE_BASIS_WORK",
     "KNOB_CLUSTERS",
     "KNOB_MARGIN",
     "KNOB_PIECES",
+    "MAX_BASIS_RATIO",
     "PILOT_FRAMES",
+    "PILOT_MIN_FRAMES",
     "DEFAULT_BIAS",
     "DEFAULT_BOUNDARIES",
     "DEFAULT_FRAGMENT_FRAMES",
