@@ -30,6 +30,7 @@ from ..validation import (
     check_workers,
 )
 from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE, header_fraction
+from .connectivity import FACE_ORDERS
 
 #: Method parameters ``compress -o`` uses unless given: one temporal cluster (one temporal KLT per
 #: fragment compacts the motion better than three clusters), one k-means segment split into connected
@@ -83,6 +84,10 @@ DEFAULT_BIAS = header_fraction(0.45)
 #: Transforms along time inside a fragment, by name, and their on-disk IDs.
 TEMPORAL_IDS = {"klt": TEMPORAL_KLT, "dct": TEMPORAL_DCT, "none": TEMPORAL_NONE}
 DEFAULT_TEMPORAL = "klt"
+#: What the decoder returns of the faces' order: ``"keep"`` the input's faces in their order and corner
+#: order; ``"any"`` the same oriented triangles in the order of its traversal (smaller: docs/codec.md,
+#: "Face order", says why keep is the default). A file with an ATTRIBUTES section keeps the order.
+DEFAULT_FACE_ORDER = "keep"
 
 #: The rate target's kinds, as the keywords and flags that give them.
 RATE_KINDS = ("step", "quality", "target_kg", "target_bpvf")
@@ -151,6 +156,11 @@ class EncodeOptions:
         Store UVs bit-exact in the ATTRIBUTES section (default: within 1/8192 of their range).
     klt_search : bool
         Choose the KLT columns and their precision by coded size (True) or send them all.
+    face_order : {"keep", "any"}
+        The faces come back in the input's order and corner order (``"keep"``), or the same oriented
+        triangles in the decoder's traversal order (``"any"``: smaller; the vertex order is kept either
+        way). A file with an ATTRIBUTES section (polygons, UVs, materials ...) keeps the order whatever
+        is asked (the report's ``choices["face_order"]`` says so).
     rate_scope : {"global", "fragment"}
         ``target_kg`` over the whole file with (nearly) one common step -- a first pass measures every
         fragment's error curve, so the frames are read twice -- or over every fragment on its own.
@@ -174,6 +184,7 @@ class EncodeOptions:
     shapes: int = field(metadata=_flag(""))
     exact_attributes: bool = field(metadata=_flag("--exact-attributes"))
     klt_search: bool = field(metadata=_flag(""))
+    face_order: str = field(metadata=_flag("--face-order"))
     rate_scope: str = field(metadata=_flag(""))
     choose: str = field(metadata=_flag("--choose"))
     workers: int | None = field(metadata=_flag("--workers"))
@@ -195,6 +206,7 @@ class EncodeOptions:
         shapes: int = DEFAULT_SHAPES,
         exact_attributes: bool = False,
         klt_search: bool = True,
+        face_order: str = DEFAULT_FACE_ORDER,
         rate_scope: str = DEFAULT_RATE_SCOPE,
         choose: str = DEFAULT_CHOOSE,
         workers: int | None = None,
@@ -218,6 +230,7 @@ class EncodeOptions:
             "shapes": check_integer(shapes, "shapes", min_val=0, max_val=MAX_SHAPES),
             "exact_attributes": check_bool(exact_attributes, "exact_attributes"),
             "klt_search": check_bool(klt_search, "klt_search"),
+            "face_order": check_choice(face_order, "face_order", FACE_ORDERS),
             "rate_scope": check_choice(rate_scope, "rate_scope", RATE_SCOPES),
             "choose": check_choice(choose, "choose", CHOOSE),
             "workers": check_workers(workers, scheduler),
@@ -278,6 +291,7 @@ def options_from_flags(**values) -> EncodeOptions:
 
 __all__ = [
     "BOUNDARIES",
+    "FACE_ORDERS",
     "CHOOSE",
     "DEFAULT_CHOOSE",
     "FREE_BASIS_WORK",
@@ -289,6 +303,7 @@ __all__ = [
     "PILOT_MIN_FRAMES",
     "DEFAULT_BIAS",
     "DEFAULT_BOUNDARIES",
+    "DEFAULT_FACE_ORDER",
     "DEFAULT_FRAGMENT_FRAMES",
     "DEFAULT_QUALITY",
     "DEFAULT_RATE_SCOPE",
