@@ -262,14 +262,21 @@ def _big_wave_coder(shapes_like_zero=False):
     return fragment_coder.FragmentCoder(ctx, 0, 0, X, np.zeros((10, 0, 3)), 0)
 
 
-def test_estimated_error_is_close_and_exact_when_everything_is_in_the_zero_bin():
+@pytest.mark.parametrize("kappa", [0.0, fragment_coder.RDO_KAPPA])
+def test_estimated_error_is_close_and_exact_when_everything_is_in_the_zero_bin(kappa, monkeypatch):
+    # the estimate models the plain quantizer; the last plane's rate-distortion choices (RDO_KAPPA > 0)
+    # only add error (ones coded as zeros), which the exact measure that ends every search counts
+    monkeypatch.setattr(fragment_coder, "RDO_KAPPA", kappa)
     fc = _big_wave_coder()
     assert fc.stride > 1  # 3N = 12288 columns: a sample of them
     for q in (4.0, 8.0, 11.0, 14.0):
         step = fc.diag * 2.0**-q
         exact = fc.error2(fc.quantize(step), step)
         assert fc.exact_error2(step) == pytest.approx(exact, rel=1e-11)
-        assert fc.estimate_error2(step) == pytest.approx(exact, rel=0.1)
+        if kappa == 0:
+            assert fc.estimate_error2(step) == pytest.approx(exact, rel=0.1)
+        else:  # below the exact error by at most what the choices add (measured: up to 16 %)
+            assert 0.75 * exact <= fc.estimate_error2(step) <= 1.1 * exact
         assert fc.exact_error2(step, 3, 0.6) == pytest.approx(
             fc.error2(fc.quantize(step, 3, 0.6), step), rel=1e-11
         )
