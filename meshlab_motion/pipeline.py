@@ -77,7 +77,11 @@ class CompressResult:
 
 @dataclass(frozen=True, eq=False)
 class DecompressResult:
-    """What :func:`decompress` returns: the ``codec.Decoded`` value, what was written, seconds."""
+    """What :func:`decompress` returns: the ``codec.Decoded`` value, what was written, seconds.
+
+    ``animation`` is ``None`` when the frames were written as they decoded (an OBJ folder or a point
+    cache from a file: ``decompress``'s docstring); ``n_frames`` counts the frames decoded either way.
+    """
 
     decoded: object
     written: list
@@ -85,8 +89,12 @@ class DecompressResult:
     file_bytes: int
 
     @property
-    def animation(self) -> Animation:
+    def animation(self) -> Animation | None:
         return self.decoded.animation
+
+    @property
+    def n_frames(self) -> int:
+        return int(len(self.decoded.frames))
 
 
 def _stage(progress, name: str) -> None:
@@ -498,6 +506,13 @@ def decompress(
     ``frames`` (``"a:b"``, 0-based) only those frames. ``output`` is a folder (OBJ frames) or a
     one-file format by its suffix. ``fragment_progress(done, total)`` after each fragment decoded
     (from a file).
+
+    From a file to an OBJ folder or a point cache (``exchange.STREAMED_FORMATS``), every fragment's
+    frames are written as they decode (``codec.decode_file(sink=...)``, ``exchange.SequenceStream``),
+    so memory holds one fragment whatever the number of frames; the files appear only when all are
+    written (an error leaves none, and no temporary). The result's ``animation`` is then ``None``.
+    USD, Alembic and glTF outputs (one file written from every frame) and bytes in memory are decoded
+    whole first.
     """
     t0 = time.perf_counter()
     in_memory = isinstance(source, (bytes, bytearray, memoryview))
@@ -506,11 +521,19 @@ def decompress(
     exchange.check_outputs(*exchange.sequence_outputs(output), inputs=inputs, overwrite=overwrite)
     name = "<bytes>" if in_memory else str(source)
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
+    written = []
+    if output is not None and not in_memory and exchange.output_format(output) in exchange.STREAMED_FORMATS:
+        # frames written as their fragments decode (memory holds one), committed when all are
+        with exchange.SequenceStream(output, overwrite=overwrite, inputs=inputs) as out:
+            dec = codec.decode_file(src, max_bytes=cut, frames=frames, progress=fragment_progress,
+                                    sink=out.write)
+        written = out.written
+        return DecompressResult(decoded=dec, written=written, seconds=time.perf_counter() - t0,
+                                file_bytes=src.stat().st_size)
     # from a file, only the fragments holding the frames asked for are read
     dec = codec.decode_bytes(src, max_bytes=cut, frames=frames) if in_memory else codec.decode_file(
         src, max_bytes=cut, frames=frames, progress=fragment_progress
     )
-    written = []
     if output is not None:
         written = exchange.write_sequence(
             output, dec.animation, dec.animation.frames, overwrite=overwrite, inputs=inputs

@@ -27,12 +27,12 @@ def run_decompress(args) -> int:
     finally:
         bar.close()
     if not args.quiet:
-        dec, anim, h = res.decoded, res.animation, res.decoded.header
+        dec, h = res.decoded, res.decoded.header
         planes = [p for p in dec.planes_decoded if p is not None]
         read = getattr(dec, "bytes_read", res.file_bytes)
         read_note = f"; read {read} bytes" if read < res.file_bytes else ""
         print(
-            f"{args.file}: decoded {anim.n_frames} of {h.n_frames} frames from {dec.bytes_used} of "
+            f"{args.file}: decoded {res.n_frames} of {h.n_frames} frames from {dec.bytes_used} of "
             f"{res.file_bytes} bytes ({codec.bpvf(dec.bytes_used, h.n_frames, h.n_original):.3f} bpvf"
             f"{read_note}), bit-planes {min(planes)}-{max(planes)} "
             f"of {dec.n_planes}"

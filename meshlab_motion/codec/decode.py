@@ -97,7 +97,7 @@ class Decoded:
     animation : Animation
         Decoded cleaned frames ``(F', N, 3)`` (the selected frames only), faces, names, cleaning
         record (``removed_positions`` of the selected frames): write it back in input order with
-        ``sequence.restore_input_order``.
+        ``sequence.restore_input_order`` ``None`` when a ``sink`` took the frames (:func:`decode_file`).
     analysis : Labels
         ``frame_labels (F,)`` and ``segment_labels`` (per cluster / segmentation) of the whole file.
     header : Header (version 1) or SequenceHeader (version 2)
@@ -594,13 +594,15 @@ def _open(source) -> tuple[ByteSource, object]:
     return ByteSource(source), None
 
 
-def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=None, progress=None) -> Decoded:
+def _decode_v2(
+    src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=None, progress=None, sink=None
+) -> Decoded:
     f = V2File(src, cache)
     h = f.header
     sel = frame_indices(frames, h.n_frames)
     phi = f.keep_fraction(max_bytes)
     todo = f.fragments_for(sel)
-    out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64)
+    out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64) if sink is None else None
     planes: list = [None] * len(f.entries)
     complete = True
     frag_info = list(f.fragment_list())
@@ -608,7 +610,10 @@ def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=Non
         e = f.entries[k]
         m = (sel >= e.first_frame) & (sel < e.stop)
         X, head, pl, ok = f.decode_fragment(k, phi, sel[m] - e.first_frame)
-        out[m] = X
+        if sink is None:
+            out[m] = X
+        else:
+            sink(_block(f, sel[m], X), sel.size)
         planes[k] = pl
         frag_info[k] = dict(frag_info[k], planes=head.n_planes, step=head.step, temporal=head.temporal)
         complete &= ok
@@ -626,7 +631,9 @@ def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=Non
         removed_positions=np.ascontiguousarray(f.removed[sel]),
         counts={},
     )
-    anim = Animation(out, f.faces, tuple(f.names[i] for i in sel), cleaning, surface=f.surface(sel))
+    anim = None if sink is not None else Animation(
+        out, f.faces, tuple(f.names[i] for i in sel), cleaning, surface=f.surface(sel)
+    )
     return Decoded(
         animation=anim,
         analysis=Labels(f.frame_labels, f.segment_labels),
@@ -642,15 +649,34 @@ def _decode_v2(src: ByteSource, cache: CodecCache, *, max_bytes=None, frames=Non
     )
 
 
-def _decode_source(src: ByteSource, cache, *, max_bytes=None, frames=None, progress=None) -> Decoded:
+def _block(f: V2File, idx: np.ndarray, X: np.ndarray) -> Animation:
+    """The decoded frames ``idx`` of ``f`` as an animation of their own (names, removed positions and
+    ``mtllib`` of those frames): what a ``sink`` is handed."""
+    cleaning = Cleaning(
+        n_original=f.header.n_original,
+        to_clean=f.to_clean,
+        original_faces=f.original_faces,
+        removed_positions=np.ascontiguousarray(f.removed[idx]),
+        counts={},
+    )
+    return Animation(X, f.faces, tuple(f.names[i] for i in idx), cleaning, surface=f.surface(idx))
+
+
+def _decode_source(
+    src: ByteSource, cache, *, max_bytes=None, frames=None, progress=None, sink=None
+) -> Decoded:
     if max_bytes is not None and int(max_bytes) < 0:
         raise ParameterError(f"max_bytes must be >= 0, got {max_bytes}")
     cache = CodecCache() if cache is None else cache
     version, _ = read_prefix(src)
     if version == VERSION_1:
-        return _decode_v1(src.read(0, src.size), cache, max_bytes=max_bytes, frames=frames)
+        dec = _decode_v1(src.read(0, src.size), cache, max_bytes=max_bytes, frames=frames)
+        if sink is None:
+            return dec
+        sink(dec.animation, dec.animation.n_frames)
+        return replace(dec, animation=None)
     max_bytes = None if max_bytes is None else int(max_bytes)
-    return _decode_v2(src, cache, max_bytes=max_bytes, frames=frames, progress=progress)
+    return _decode_v2(src, cache, max_bytes=max_bytes, frames=frames, progress=progress, sink=sink)
 
 
 def decode_bytes(
@@ -687,7 +713,8 @@ def decode_bytes(
 
 
 def decode_file(
-    path, *, max_bytes: int | None = None, frames=None, progress=None, cache: CodecCache | None = None
+    path, *, max_bytes: int | None = None, frames=None, progress=None, cache: CodecCache | None = None,
+    sink=None,
 ) -> Decoded:
     """Decode an ``.mmc`` file on disk, reading only what the frames asked for need.
 
@@ -695,10 +722,14 @@ def decode_file(
     are read (``Decoded.bytes_read`` says how much); version 1 files are read whole. Parameters as
     :func:`decode_bytes`; ``progress(done, total)`` after each fragment decoded (version 2). A player
     seeking in one file passes one ``cache`` to every call: the bases are built once.
+
+    ``sink(block, total)``: each fragment's decoded frames, as they decode, as an ``Animation`` of
+    those frames (their names, removed positions and ``mtllib``; ``total`` frames in all), and not
+    kept: memory then holds one fragment, and ``Decoded.animation`` is ``None`` (version 1: one block).
     """
     src, fh = _open(path)
     try:
-        return _decode_source(src, cache, max_bytes=max_bytes, frames=frames, progress=progress)
+        return _decode_source(src, cache, max_bytes=max_bytes, frames=frames, progress=progress, sink=sink)
     finally:
         if fh is not None:
             fh.close()

@@ -10,7 +10,8 @@
 ``load``     ``load_sequence``: frames -> checked, cleaned ``Animation`` (flipped diagonals, renumbering);
            ``open_sequence``: the same checks, frames kept on disk (``FrameSource``, long sequences)
 ``store``    ``FrameStore``: frames in a temporary file, read back fragment by fragment
-``write``    ``write_sequence``: an ``Animation`` -> the format its output path names
+``write``    ``write_sequence``: an ``Animation`` -> the format its output path names; ``SequenceStream``:
+           the same for frames that come block by block (OBJ frames, point caches)
 ``atomic``   the one atomic-write helper every writer uses
 """
 
@@ -28,10 +29,12 @@ from .paths import (
     select_frames,
 )
 from .ply import write_ply
-from .write import output_format, sequence_outputs, write_sequence
+from .write import STREAMED_FORMATS, SequenceStream, output_format, sequence_outputs, write_sequence
 
 __all__ = [
     "FRAME_SUFFIXES",
+    "STREAMED_FORMATS",
+    "SequenceStream",
     "AtomicFiles",
     "atomic_write_bytes",
     "atomic_write_text",

@@ -866,15 +866,7 @@ def write_sequence(
         raise ParameterError(f"{surface.colors.shape[0]} vertex colours for {n} vertices")
     finals = obj_file_names(names)
     (out,) = check_outputs(folders=[output], inputs=inputs or (), overwrite=overwrite)
-    vary = bool(surface.extras.get("normals_vary"))
-    recompute = surface.normals is not None and (
-        moved or vary or surface.normal_rule is not None or surface.normal_frames is not None
-    )
-    if surface.colors is not None and surface.extras.get("color_space") == "linear":
-        # USD's and glTF's colours are linear; OBJ's are sRGB-encoded (Blender writes and reads them so)
-        surface = dataclasses.replace(surface, colors=srgb_colors(surface),
-                                      extras={k: v for k, v in surface.extras.items() if k != "color_space"})
-    layout = _ObjLayout(surface, n, precision=precision, static_normals=not recompute)
+    surface, layout, recompute, vary = _prepared(surface, n, moved=moved, precision=precision)
     if precision is None and not moved:
         # the input's own values: as few digits as read back exactly (frame 1 decides, every block checks)
         digits = _digits_exact(frames[0])
@@ -890,6 +882,98 @@ def write_sequence(
         for name, payload in mtl_files.items():
             files.write(name, payload)
     return files.written
+
+
+def _prepared(surface: Surface, n: int, *, moved: bool, precision: int | None):
+    """``(surface, layout, recompute, vary)``: what :func:`write_sequence` and :class:`FrameStream` set up
+    once for every frame (the colours sRGB-encoded, the lines that do not change formatted)."""
+    vary = bool(surface.extras.get("normals_vary"))
+    recompute = surface.normals is not None and (
+        moved or vary or surface.normal_rule is not None or surface.normal_frames is not None
+    )
+    if surface.colors is not None and surface.extras.get("color_space") == "linear":
+        # USD's and glTF's colours are linear; OBJ's are sRGB-encoded (Blender writes and reads them so)
+        surface = dataclasses.replace(surface, colors=srgb_colors(surface),
+                                      extras={k: v for k, v in surface.extras.items() if k != "color_space"})
+    layout = _ObjLayout(surface, n, precision=precision, static_normals=not recompute)
+    return surface, layout, recompute, vary
+
+
+class FrameStream:
+    """OBJ frames written into the folder ``output`` as they come, all-or-nothing: the streaming form of
+    :func:`write_sequence` for moved (decoded) positions, byte for byte the same files.
+
+    >>> with FrameStream(folder, surface, n, inputs=[mmc]) as out:    # doctest: +SKIP
+    ...     for frames, names, mtllib in chunks:
+    ...         out.write(frames, names, mtllib)
+
+    ``write(frames (f, N0, 3), names (f,), mtllib (f,) tuples)`` formats each frame of a block (input
+    vertex order; normals recomputed per frame) into a temporary file beside its final name; the
+    ``.mtl`` files are written when the block ends, and every file is renamed to its final name only
+    then (``atomic.AtomicFiles``): an error leaves no file and no temporary, and memory holds one block.
+    ``written`` lists the frame files and then the ``.mtl`` files once committed.
+    """
+
+    def __init__(self, output, surface: Surface, n_vertices: int, *, overwrite: bool = False, inputs=None,
+                 precision: int | None = None):
+        if surface.colors is not None and surface.colors.shape[0] != n_vertices:
+            raise ParameterError(f"{surface.colors.shape[0]} vertex colours for {n_vertices} vertices")
+        (self.folder,) = check_outputs(folders=[output], inputs=inputs or (), overwrite=overwrite)
+        self.n = int(n_vertices)
+        self.surface, self.layout, self.recompute, self.vary = _prepared(
+            surface, self.n, moved=True, precision=precision
+        )
+        self._files = AtomicFiles(self.folder)
+        self._frames: set[str] = set()
+        self._mtl: dict[str, bytes] = {}
+        self._clash: list[str] = []
+        self.written: list[Path] = []
+
+    def __enter__(self) -> FrameStream:
+        self._files.__enter__()
+        return self
+
+    def write(self, frames, names, mtllib=()) -> None:
+        """Write a block of frames (see the class docstring); ``mtllib``: per frame, or empty."""
+        frames = np.asarray(frames, dtype=np.float64)
+        if frames.ndim != 3 or frames.shape[1:] != (self.n, 3):
+            raise ParameterError(f"frames must have shape (f, {self.n}, 3), got {frames.shape}")
+        tri, _ = self.surface.triangles()
+        validate_arrays(frames, tri, list(names))
+        finals = obj_file_names(names)
+        twice = sorted(self._frames.intersection(finals))
+        if twice or len(set(finals)) < len(finals):
+            raise ParameterError(f"frame name {(twice or finals)[0]} is written twice")
+        self._frames.update(finals)
+        block = dataclasses.replace(self.surface, mtllib=tuple(mtllib))
+        mtl_per_frame, mtl_files = _mtl_outputs(block, len(finals))
+        for name, payload in mtl_files.items():
+            if self._mtl.setdefault(name, payload) != payload:
+                self._clash.append(name)
+        for k, name in enumerate(finals):
+            normals = frame_normals(self.surface, frames[k], k, True, self.vary) if self.recompute else None
+            self._files.write(name, _frame_bytes(self.layout, frames[k], normals, mtl_per_frame[k]))
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        try:
+            if exc_type is None:
+                taken = sorted(set(self._mtl) & self._frames)
+                if taken:
+                    raise ParameterError(f"a material library is named like a frame file: {taken[0]}")
+                if self._clash:
+                    warnings.warn(
+                        f"material libraries {', '.join(sorted(set(self._clash)))} have the same file name "
+                        "as others with other contents; only the first is written", DroppedDataWarning,
+                        stacklevel=2,
+                    )
+                for name, payload in self._mtl.items():
+                    self._files.write(name, payload)
+        except BaseException as err:
+            self._files.__exit__(type(err), err, err.__traceback__)
+            raise
+        self._files.__exit__(exc_type, exc, tb)
+        self.written = list(self._files.written)
+        return False
 
 
 def _frame_bytes(layout: _ObjLayout, positions, normals, mtllib) -> bytes:

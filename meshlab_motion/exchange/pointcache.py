@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
-from .atomic import atomic_write_bytes
+from .atomic import atomic_open, atomic_write_bytes
 from .onefile import (
     DEFAULT_FPS,
     check_output_file,
@@ -292,30 +292,95 @@ def write_sequence(
     """
     out = check_output_file(output, inputs=inputs, overwrite=overwrite)
     f = _as_frames(frames)
+    head, dtype, rest = _cache_layout(output, out, surface.extras or {}, f.shape[0], f.shape[1])
+    blocks = np.concatenate([f[:1], f]) if rest else f
+    _warn_positions_only(out, surface, names, f.shape[0], f.shape[1])
+    return [atomic_write_bytes(out, head + blocks.astype(dtype).tobytes())]
+
+
+def _cache_layout(output, out: Path, extras: dict, n_frames: int, n_points: int) -> tuple[bytes, str, bool]:
+    """``(header bytes, block dtype, rest block)`` of the point cache ``out`` holding ``n_frames`` frames
+    of ``n_points`` points, with the header ``extras`` keep (module docstring; MDD: the times too)."""
     suffix = out.suffix.lower()
-    extras = surface.extras or {}
     if suffix == ".pc2":
         pc2 = extras.get("pc2") or {}
         _, start = fps_and_start(extras, 1.0)
         rate = float(pc2.get("sample_rate", 1.0)) if isinstance(pc2.get("sample_rate"), (int, float)) else 1.0
-        payload = pc2_bytes(f, start_frame=start, sample_rate=rate)
-    elif suffix == ".mdd":
-        times = frame_times(extras, "mdd.times", f.shape[0])
+        return PC2_HEADER.pack(PC2_SIGNATURE, 1, n_points, start, rate, n_frames), "<f4", False
+    if suffix == ".mdd":
+        times = frame_times(extras, "mdd.times", n_frames)
         if times is None:
             fps, start = fps_and_start(extras, 0.0)
-            times = (start + np.arange(f.shape[0])) / (fps or DEFAULT_FPS)
+            times = (start + np.arange(n_frames)) / (fps or DEFAULT_FPS)
+        t = np.asarray(times, dtype=np.float64)
+        if not np.isfinite(t).all():
+            raise ParameterError(f"MDD needs one finite time per frame ({n_frames})")
         rest = bool((extras.get("mdd") or {}).get("rest_frame", False))
-        payload = mdd_bytes(f, times, rest_frame=rest)
-    else:
-        raise ParameterError(f"{output}: not a point cache name (.pc2 or .mdd)")
+        return MDD_HEADER.pack(n_frames, n_points) + t.astype(">f4").tobytes(), ">f4", rest
+    raise ParameterError(f"{output}: not a point cache name (.pc2 or .mdd)")
+
+
+def _warn_positions_only(out: Path, surface, names, n_frames: int, n_points: int) -> None:
     lost = ["polygons"]
     for name, label in (("uv", "UVs"), ("normals", "normals"), ("colors", "vertex colours")):
         if getattr(surface, name) is not None:
             lost.append(label)
-    if tuple(names) != sample_names(out, range(f.shape[0])):
+    if tuple(names) != sample_names(out, range(n_frames)):
         lost.append("frame names")
     warn_dropped(
-        f"{out.name} stores positions only ({f.shape[0]} frames x {f.shape[1]} points, float32); "
+        f"{out.name} stores positions only ({n_frames} frames x {n_points} points, float32); "
         f"{', '.join(lost)} stay with the rest mesh: read it back with --topology MESH"
     )
-    return [atomic_write_bytes(out, payload)]
+
+
+class FrameStream:
+    """A point cache written as its frames come, all-or-nothing: the streaming form of
+    :func:`write_sequence`, byte for byte the same file.
+
+    The header (``n_frames`` frames of ``n_points`` points; MDD: every frame's time) is written first,
+    then each ``write(frames (f, N, 3), names)`` appends its blocks to a temporary file beside
+    ``output`` (``atomic.atomic_open``), renamed to ``output`` when the ``with`` block ends without an
+    error after exactly ``n_frames`` frames; otherwise the temporary is removed and an existing
+    ``output`` is left as it was. ``written`` lists the file once committed.
+    """
+
+    def __init__(self, output, surface, n_points: int, n_frames: int, *, overwrite: bool = False,
+                 inputs=None, precision: int | None = None):
+        self.out = check_output_file(output, inputs=inputs, overwrite=overwrite)
+        self.surface, self.n, self.n_frames = surface, int(n_points), int(n_frames)
+        self.head, self.dtype, self.rest = _cache_layout(output, self.out, surface.extras or {},
+                                                         self.n_frames, self.n)
+        self.names: list[str] = []
+        self.written: list[Path] = []
+        self._ctx = atomic_open(self.out)
+        self._fh = None
+
+    def __enter__(self) -> FrameStream:
+        self._fh = self._ctx.__enter__()
+        self._fh.write(self.head)
+        return self
+
+    def write(self, frames, names, mtllib=()) -> None:
+        """Append a block of frames (``mtllib`` is not kept: positions only)."""
+        f = _as_frames(frames)
+        if f.shape[1] != self.n or len(self.names) + f.shape[0] > self.n_frames or len(names) != f.shape[0]:
+            raise ParameterError(
+                f"{self.out.name}: a block of {f.shape[0]} frames x {f.shape[1]} points ({len(names)} names) "
+                f"after {len(self.names)} of {self.n_frames} frames x {self.n} points"
+            )
+        if self.rest and not self.names:
+            self._fh.write(f[:1].astype(self.dtype).tobytes())
+        self._fh.write(f.astype(self.dtype).tobytes())
+        self.names += list(names)
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None and len(self.names) != self.n_frames:
+            exc = ParameterError(f"{self.out.name}: {len(self.names)} of {self.n_frames} frames written")
+            self._ctx.__exit__(type(exc), exc, None)
+            raise exc
+        if self._ctx.__exit__(exc_type, exc, tb):
+            return True
+        if exc_type is None:
+            _warn_positions_only(self.out, self.surface, self.names, self.n_frames, self.n)
+            self.written = [self.out]
+        return False

@@ -19,13 +19,16 @@ from ..errors import ParameterError, WriteNotice
 from ..sequence import Animation, Surface, restore_input_order
 from .load import SEQUENCE_FORMATS
 
-__all__ = ["output_format", "sequence_outputs", "write_sequence"]
+__all__ = ["STREAMED_FORMATS", "SequenceStream", "output_format", "sequence_outputs", "write_sequence"]
 
 #: formats whose coordinates are Y up by convention (glTF by its specification; OBJ, Alembic and point
 #: caches as Blender, Maya and Houdini read them), unlike a Z-up USD stage
 Y_UP_FORMATS = ("obj", "gltf", "alembic", "pointcache")
 #: Z up -> Y up: (x, y, z) -> (x, z, -y), the turn Blender's exporters apply
 Z_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+#: formats written block by block as the frames come (:class:`SequenceStream`): OBJ frames and point
+#: caches; USD, Alembic and glTF are written from all the frames at once (``write_sequence``)
+STREAMED_FORMATS = ("obj", "pointcache")
 
 
 def output_format(output) -> str:
@@ -134,3 +137,60 @@ def y_up(frames: np.ndarray, surface: Surface) -> tuple[np.ndarray, Surface]:
         extras=extras,
     )
     return frames @ rot, turned
+
+
+class SequenceStream:
+    """:func:`write_sequence` (``layout="input"``, moved positions) for frames that come block by block,
+    as a decoder's fragments do: memory holds one block, and the output stays all-or-nothing.
+
+    >>> with SequenceStream(output, inputs=[mmc]) as out:           # doctest: +SKIP
+    ...     codec.decode_file(mmc, sink=out.write)
+
+    ``write(block, total)`` takes an ``Animation`` of the next frames (their names, cleaning record with
+    their removed positions, surface with their ``mtllib``) out of ``total`` frames in all: the first
+    block opens the format's ``FrameStream`` (outputs checked, header written), every block is put back
+    in the input's vertex order (``sequence.restore_input_order``), turned Y up like ``write_sequence``
+    does for a Z-up USD source, and handed on (normals recomputed per frame). The files appear when the
+    ``with`` block ends without an error; on an error no output file and no temporary is left, and an
+    existing output is untouched. Only :data:`STREAMED_FORMATS`; ``written`` as ``write_sequence``.
+    """
+
+    def __init__(self, output, *, overwrite: bool = False, inputs=None, precision: int | None = None):
+        self.output, self.overwrite, self.inputs, self.precision = output, overwrite, inputs, precision
+        self.fmt = output_format(output)
+        if self.fmt not in STREAMED_FORMATS:
+            raise ParameterError(f"{output}: a {self.fmt} file is written from all its frames at once, "
+                                 "not as they come (see write_sequence)")
+        self.written: list[Path] = []
+        self._writer = None
+        self._turn = False
+
+    def __enter__(self) -> SequenceStream:
+        return self
+
+    def write(self, block: Animation, total: int) -> None:
+        """Write the frames of ``block`` (see the class docstring)."""
+        frames = restore_input_order(block.frames, block.cleaning)
+        surface = block.polygons
+        if self._writer is None:
+            self._turn = self.fmt in Y_UP_FORMATS and (surface.extras.get("usd") or {}).get("upAxis") == "Z"
+            if self._turn:
+                warnings.warn(f"{Path(self.output).name}: the Z-up USD coordinates are turned to Y up for "
+                              f"{self.fmt} ((x, y, z) -> (x, z, -y), as Blender's exporters do)", WriteNotice,
+                              stacklevel=2)
+        if self._turn:
+            frames, surface = y_up(frames, surface)
+        if self._writer is None:
+            module = importlib.import_module(f"{__package__}.{self.fmt}")
+            args = (surface, frames.shape[1]) if self.fmt == "obj" else (surface, frames.shape[1], int(total))
+            writer = module.FrameStream(self.output, *args, overwrite=self.overwrite, inputs=self.inputs,
+                                        precision=self.precision)
+            self._writer = writer.__enter__()
+        self._writer.write(frames, block.names, surface.mtllib)
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self._writer is None:
+            return False
+        self._writer.__exit__(exc_type, exc, tb)
+        self.written = list(self._writer.written)
+        return False
