@@ -139,3 +139,30 @@ def test_frames_still_read_only_their_fragments(fragmented, tmp_path):
     assert res.decoded.bytes_read < res.file_bytes - 2 * one
     _whole(fragmented, tmp_path / "whole", frames="6:9")
     assert _files(tmp_path / "part") == _files(tmp_path / "whole")
+
+
+def test_removed_vertices_come_back_per_fragment(tmp_path):
+    # an unreferenced vertex moving on its own: cleaning removes it, the file keeps its positions per
+    # frame, and each streamed fragment puts back its own rows of them
+    from meshes import grid
+
+    V, faces = grid(8, 6, unit=True)
+    n_frames = 15
+    t = np.linspace(0, 2 * np.pi, n_frames)[:, None]
+    X = np.repeat(np.vstack([V, [[0.5, 0.5, 0.0]]])[None], n_frames, axis=0)
+    X[:, :-1, 2] = 0.2 * np.sin(3 * V[None, :, 0] + t) * V[None, :, 1]
+    X[:, -1, 2] = np.linspace(0.0, 1.0, n_frames)
+    exchange.write_obj_sequence(tmp_path / "in", X, faces, [f"{k + 1}.obj" for k in range(n_frames)])
+    mmc = tmp_path / "a.mmc"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pipeline.compress(tmp_path / "in", mmc, options=EncodeOptions(target_kg=0.5, fragment_frames=4))
+    whole = codec.decode_file(mmc)
+    assert whole.animation.cleaning.removed_positions.shape == (n_frames, 1, 3)
+    _whole(mmc, tmp_path / "whole", frames="2:13")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pipeline.decompress(mmc, tmp_path / "streamed", frames="2:13")
+    assert _files(tmp_path / "streamed") == _files(tmp_path / "whole")
+    vertices, _ = exchange.read_frame(tmp_path / "streamed" / "13.obj")
+    np.testing.assert_allclose(vertices[-1], X[12, -1])  # the removed vertex, frame 13's own position
