@@ -21,6 +21,9 @@ file -> ``exchange`` writers.
     held in memory; the file is the same either way.
 ``decompress(source, output=None, ...)``
     An ``.mmc`` file (or its bytes) back to frames, optionally written in the format ``output`` names.
+    From a file to OBJ frames or a point cache, every fragment is written as it decodes (memory holds
+    one fragment, whatever the number of frames); USD, Alembic and glTF outputs are written from the
+    whole decoded animation.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from meshes import write_wave
 
 from meshlab_motion import codec, exchange, pipeline
 from meshlab_motion.codec import EncodeOptions
+from meshlab_motion.errors import ParameterError
 from meshlab_motion.exchange import obj, pointcache
 
 GOLDEN = Path(make_golden.__file__).parent
@@ -124,7 +125,7 @@ def test_a_point_cache_error_mid_stream_leaves_no_file(fragmented, tmp_path, mon
 
 def test_an_existing_output_is_not_replaced_without_overwrite(fragmented, tmp_path):
     (tmp_path / "o.pc2").write_bytes(b"old")
-    with pytest.raises(exchange.check_outputs.__globals__["ParameterError"], match="file exists"):
+    with pytest.raises(ParameterError, match="file exists"):
         pipeline.decompress(fragmented, tmp_path / "o.pc2")
     assert (tmp_path / "o.pc2").read_bytes() == b"old"
 
