@@ -240,9 +240,11 @@ def add_rate_arguments(p) -> None:
     from ..codec.options import (
         BOUNDARIES,
         DEFAULT_BOUNDARIES,
+        DEFAULT_FACE_ORDER,
         DEFAULT_FRAGMENT_FRAMES,
         DEFAULT_QUALITY,
         DEFAULT_TEMPORAL,
+        FACE_ORDERS,
         TEMPORAL_IDS,
     )
 
@@ -293,6 +295,14 @@ def add_rate_arguments(p) -> None:
         help=f"cut fragments where the motion changes or at equal lengths (default {DEFAULT_BOUNDARIES})",
     )
     g.add_argument(
+        "--face-order",
+        choices=FACE_ORDERS,
+        default=None,
+        help=f"keep: faces come back in the input's order and corner order; any: the same triangles in "
+        f"the decoder's traversal order, smaller (the vertex order is kept either way; polygons, UVs and "
+        f"materials keep the order) (default {DEFAULT_FACE_ORDER})",
+    )
+    g.add_argument(
         "--exact-attributes",
         action="store_true",
         help="store UVs bit-exact (default: quantized to 1/8192 of their range, half a texel at 4K)",
@@ -307,7 +317,8 @@ def encode_options(args, *, parallel: bool = True):
     from ..codec.options import RATE_KINDS, options_from_flags
 
     names = {"time_transform": "temporal", "fragment_frames": "fragment_frames",
-             "fragment_boundaries": "boundaries", "exact_attributes": "exact_attributes"}
+             "fragment_boundaries": "boundaries", "exact_attributes": "exact_attributes",
+             "face_order": "face_order"}
     if parallel:
         names.update(workers="workers", scheduler="scheduler")
     values = {k: getattr(args, k, None) for k in RATE_KINDS}
