@@ -46,7 +46,7 @@ def _whole(mmc: Path, out: Path, frames=None) -> list[str]:
         return [p.name for p in exchange.write_sequence(out, dec.animation, dec.animation.frames)]
 
 
-@pytest.mark.parametrize("name", ["wave-grid-v1.mmc", "wave-grid-v2.mmc", "quad-grid-v2.mmc", "fragmented"])
+@pytest.mark.parametrize("name", [*sorted(p.name for p in GOLDEN.glob("*.mmc")), "fragmented"])
 def test_streamed_obj_frames_are_the_bytes_of_the_whole_path(name, fragmented, tmp_path):
     mmc = fragmented if name == "fragmented" else GOLDEN / name
     names = _whole(mmc, tmp_path / "whole")

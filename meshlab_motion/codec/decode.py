@@ -98,7 +98,7 @@ class Decoded:
     animation : Animation
         Decoded cleaned frames ``(F', N, 3)`` (the selected frames only), faces, names, cleaning
         record (``removed_positions`` of the selected frames): write it back in input order with
-        ``sequence.restore_input_order`` ``None`` when a ``sink`` took the frames (:func:`decode_file`).
+        ``sequence.restore_input_order``. ``None`` when a ``sink`` took the frames (:func:`decode_file`).
     analysis : Labels
         ``frame_labels (F,)`` and ``segment_labels`` (per cluster / segmentation) of the whole file.
     header : Header (version 1) or SequenceHeader (version 2)
