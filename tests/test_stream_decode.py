@@ -167,3 +167,15 @@ def test_removed_vertices_come_back_per_fragment(tmp_path):
     assert _files(tmp_path / "streamed") == _files(tmp_path / "whole")
     vertices, _ = exchange.read_frame(tmp_path / "streamed" / "13.obj")
     np.testing.assert_allclose(vertices[-1], X[12, -1])  # the removed vertex, frame 13's own position
+
+
+def test_the_input_is_never_an_output_of_a_streamed_decode(fragmented, tmp_path):
+    mmc = tmp_path / "w.mmc"
+    mmc.write_bytes(fragmented.read_bytes())
+    with pytest.raises(ParameterError, match="output folder is the input folder"):
+        pipeline.decompress(mmc, tmp_path, overwrite=True)
+    (tmp_path / "w.pc2").symlink_to(mmc)
+    with pytest.raises(ParameterError, match="output is an input file"):
+        pipeline.decompress(mmc, tmp_path / "w.pc2", overwrite=True)
+    assert mmc.read_bytes() == fragmented.read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.mmc", "w.pc2"]
