@@ -21,10 +21,14 @@ file -> ``exchange`` writers.
     held in memory; the file is the same either way.
 ``decompress(source, output=None, ...)``
     An ``.mmc`` file (or its bytes) back to frames, optionally written in the format ``output`` names.
+    From a file to OBJ frames or a point cache, every fragment is written as it decodes (memory holds
+    one fragment, whatever the number of frames); USD, Alembic and glTF outputs are written from the
+    whole decoded animation.
 """
 
 from __future__ import annotations
 
+import contextlib
 import re
 import time
 import warnings
@@ -77,7 +81,11 @@ class CompressResult:
 
 @dataclass(frozen=True, eq=False)
 class DecompressResult:
-    """What :func:`decompress` returns: the ``codec.Decoded`` value, what was written, seconds."""
+    """What :func:`decompress` returns: the ``codec.Decoded`` value, what was written, seconds.
+
+    ``animation`` is ``None`` when the frames were written as they decoded (an OBJ folder or a point
+    cache from a file: ``decompress``'s docstring); ``n_frames`` counts the frames decoded either way.
+    """
 
     decoded: object
     written: list
@@ -85,8 +93,12 @@ class DecompressResult:
     file_bytes: int
 
     @property
-    def animation(self) -> Animation:
+    def animation(self) -> Animation | None:
         return self.decoded.animation
+
+    @property
+    def n_frames(self) -> int:
+        return int(len(self.decoded.frames))
 
 
 def _stage(progress, name: str) -> None:
@@ -521,6 +533,13 @@ def decompress(
     ``partial``: then what they give is written and said in one ``DamagedFileWarning``. Damage that
     loses nothing (bytes after the end, a damaged fragment table or trailer, a table cut off after
     the last fragment) is a warning only.
+
+    From a file to an OBJ folder or a point cache (``exchange.STREAMED_FORMATS``), every fragment's
+    frames are written as they decode (``codec.decode_file(sink=...)``, ``exchange.SequenceStream``),
+    so memory holds one fragment whatever the number of frames; the files appear only when all are
+    written (an error, or the refusal above, leaves none, and no temporary). The result's
+    ``animation`` is then ``None``. USD, Alembic and glTF outputs (one file written from every frame)
+    and bytes in memory are decoded whole first.
     """
     t0 = time.perf_counter()
     in_memory = isinstance(source, (bytes, bytearray, memoryview))
@@ -529,18 +548,26 @@ def decompress(
     exchange.check_outputs(*exchange.sequence_outputs(output), inputs=inputs, overwrite=overwrite)
     name = "<bytes>" if in_memory else str(source)
     cut = prefix_bytes(src, max_bytes=max_bytes, bpvf=bpvf, name=name)
-    # from a file, only the fragments holding the frames asked for are read
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DamagedFileWarning)
-        dec = codec.decode_bytes(src, max_bytes=cut, frames=frames, name=name) if in_memory else (
-            codec.decode_file(src, max_bytes=cut, frames=frames, progress=fragment_progress)
-        )
-    if cut is None and not dec.complete and dec.damage and not partial:
-        raise BitstreamError(f"{dec.damage[0]}; nothing written (--partial writes what they give)")
+    streamed = (output is not None and not in_memory
+                and exchange.output_format(output) in exchange.STREAMED_FORMATS)
+    with contextlib.ExitStack() as stack:
+        # to OBJ frames or a point cache, frames are written as their fragments decode (memory holds
+        # one) and committed when the stack closes without an error: a refused file writes nothing
+        out = (stack.enter_context(exchange.SequenceStream(output, overwrite=overwrite, inputs=inputs))
+               if streamed else None)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DamagedFileWarning)
+            # from a file, only the fragments holding the frames asked for are read
+            dec = codec.decode_bytes(src, max_bytes=cut, frames=frames, name=name) if in_memory else (
+                codec.decode_file(src, max_bytes=cut, frames=frames, progress=fragment_progress,
+                                  sink=None if out is None else out.write)
+            )
+        if cut is None and not dec.complete and dec.damage and not partial:
+            raise BitstreamError(f"{dec.damage[0]}; nothing written (--partial writes what they give)")
     for w in caught:
         warnings.warn(w.message, w.category, stacklevel=2)
-    written = []
-    if output is not None:
+    written = [] if out is None else out.written
+    if output is not None and not streamed:
         written = exchange.write_sequence(
             output, dec.animation, dec.animation.frames, overwrite=overwrite, inputs=inputs
         )
@@ -548,3 +575,5 @@ def decompress(
     return DecompressResult(
         decoded=dec, written=written, seconds=time.perf_counter() - t0, file_bytes=size
     )
+
+
