@@ -57,9 +57,10 @@ CODEC_LABELS = {"ours": "meshlab-motion (compress -o defaults)",
                 "draco": "Draco per frame", "pca": "PCA + Draco mesh"}
 #: What is benchmarked of our codec, the same on every sequence: ``(Params keywords, EncodeOptions
 #: keywords)``. ``ours`` is what ``meshlab-motion compress -o`` does by default (the codec's
-#: ``RECOMMENDED_PARAMS``, default options: fragments of ``DEFAULT_FRAGMENT_FRAMES``, the face order
-#: kept); ``ours_block`` codes the sequence as one fragment (what fragments cost); ``ours_any`` lets
-#: the connectivity coder reorder faces (what keeping the order costs). A variant the revision under test
+#: ``RECOMMENDED_PARAMS`` with ``choose="auto"``, default options: fragments of
+#: ``DEFAULT_FRAGMENT_FRAMES``, the face order kept); ``ours_block`` codes the sequence as one fragment
+#: (what fragments cost); ``ours_any`` lets the connectivity coder reorder faces (what keeping the order
+#: costs). A variant the revision under test
 #: cannot run (no ``face_order`` before format version 3) is left out with a message.
 REC_FALLBACK = {"clusters": 1, "segments": 1, "max_segment_vertices": 1000}
 OURS_OPTIONS = {"ours": {}, "ours_block": {"fragment_frames": 1_000_000}, "ours_any": {"face_order": "any"}}
@@ -71,7 +72,9 @@ def ours_variants() -> dict:
     import meshlab_motion.codec as codec
 
     rec = dict(getattr(codec, "RECOMMENDED_PARAMS", None) or REC_FALLBACK)
-    return {name: (rec, opts) for name, opts in OURS_OPTIONS.items()}
+    # compress -o chooses the piece size by a pilot's measured bytes (--choose auto) where the codec can
+    auto = {"choose": "auto"} if "choose" in getattr(codec.EncodeOptions, "__dataclass_fields__", {}) else {}
+    return {name: (rec, auto | opts) for name, opts in OURS_OPTIONS.items()}
 
 
 FULL = {
