@@ -521,7 +521,11 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
             log(f"  ours {ours_status}")
         else:
             for variant, (params_kw, options_kw) in ours_variants().items():
-                settings = [options_kw | kw for kw in ours_settings(name, quick)]
+                # compress -o keeps the fixed parameters under a bpvf target (no pilot prices a size)
+                settings = [
+                    {k: v for k, v in (options_kw | kw).items() if k != "choose" or "target_bpvf" not in kw}
+                    for kw in ours_settings(name, quick)
+                ]
                 try:
                     points += run_ours(anim, original, settings, log, codec=variant, params_kw=params_kw)
                 except (TypeError, ValueError) as exc:  # an option this revision does not have
