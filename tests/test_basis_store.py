@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import assert_positions_close
 from meshes import grid
 
 from meshlab_motion import basis_store, gft
@@ -173,4 +174,6 @@ def test_files_and_decodes_do_not_depend_on_the_store(tmp_path, monkeypatch):
     assert len(list(tmp_path.rglob("*.basis"))) == 1
     warm_frames = decode_bytes(data).animation.frames  # reads it
     assert cold == data and encode_animation(anim, params, options) == data
-    assert warm_frames.tobytes() == frames.tobytes()
+    # the file's bytes are exact (above); its decoded floats go through BLAS products: within the
+    # float-path tolerance (conftest.FLOAT_PATH_RTOL)
+    assert_positions_close(warm_frames, frames)

@@ -473,7 +473,7 @@ def test_shuffled_golden_files_code_the_face_order_they_were_asked_for(face_orde
         assert canon(got) == canon(anim.cleaning.original_faces) and len(got) == len(anim.faces)
     # the face order is not geometry: both files code the same fragments
     keep = decode_bytes(make_golden.GOLDEN_SHUFFLED["keep"].read_bytes()).animation.frames
-    np.testing.assert_array_equal(dec.frames, keep)
+    assert_positions_close(dec.frames, keep)
 
 
 def test_version_1_golden_file_still_decodes_bit_identically():

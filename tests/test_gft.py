@@ -71,7 +71,9 @@ def test_no_call_reuses_bases_unless_given_the_same_cache():
     labels = (V[:, 0] > 5).astype(np.int64)
     b1 = gft.segment_bases(faces, labels)
     b2 = gft.segment_bases(faces, labels)  # nothing kept between calls: built again, the same bits
-    assert all(x is not y and np.array_equal(x.U, y.U) for x, y in zip(b1, b2, strict=True))
+    # eigenvectors (entries <= 1) from LAPACK: within 1e-12, far above rounding (~1e-15), far below a
+    # wrong basis
+    assert all(x is not y and np.allclose(x.U, y.U, rtol=0, atol=1e-12) for x, y in zip(b1, b2, strict=True))
     cache = gft.BasisCache()
     b3 = gft.segment_bases(faces, labels, cache=cache)  # e.g. the CLI decoding the file it just wrote
     b4 = gft.segment_bases(faces, labels, cache=cache)
@@ -176,6 +178,6 @@ def test_cache_keeps_at_most_its_bytes_newest_first():
     assert len(cache) == 1 and cache.nbytes <= cache.max_bytes
     b3 = gft.segment_bases(faces, labels, cache=cache)
     assert b3[1] is b2[1] and b3[0] is not b2[0]  # the newest kept, the oldest built again
-    assert all(np.array_equal(x.U, y.U) for x, y in zip(b1, b3, strict=True))
+    assert all(np.allclose(x.U, y.U, rtol=0, atol=1e-12) for x, y in zip(b1, b3, strict=True))
     with pytest.raises(ParameterError, match="max_bytes must be >= 0"):
         gft.BasisCache(max_bytes=-1)

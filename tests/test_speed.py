@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import assert_positions_close
 from golden import make_golden
 
 from meshlab_motion.codec import EncodeOptions, bitplane, encode, fragment_coder, plan, rate
@@ -318,7 +319,7 @@ def test_bases_are_built_once_for_the_encoder_and_the_check_decode_given_one_cac
     assert len(calls) == n  # the encoder's bases
     again = decode.decode_bytes(data).animation.frames  # no cache given: nothing kept from before
     assert len(calls) == 2 * n
-    np.testing.assert_array_equal(again, out)  # rebuilt: the same bits
+    assert_positions_close(again, out)  # rebuilt bases: the same decode within the float-path tolerance
     assert encode.encode_animation(anim, params, options) == data
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_positions_close
 from golden import make_golden
 from meshes import write_wave
 
@@ -71,7 +72,7 @@ def test_decode_file_hands_a_sink_one_fragment_at_a_time(fragmented):
     whole = codec.decode_file(fragmented, frames="3:17").animation
     assert dec.animation is None and [b.n_frames for b, _ in blocks] == [2, 5, 5, 2]
     assert {t for _, t in blocks} == {14}
-    np.testing.assert_array_equal(np.concatenate([b.frames for b, _ in blocks]), whole.frames)
+    assert_positions_close(np.concatenate([b.frames for b, _ in blocks]), whole.frames)
     assert sum((b.names for b, _ in blocks), ()) == whole.names
     np.testing.assert_array_equal(np.concatenate([b.cleaning.removed_positions for b, _ in blocks]),
                                   whole.cleaning.removed_positions)
