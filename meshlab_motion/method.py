@@ -231,15 +231,7 @@ def analyse(
 
     t = time.perf_counter()
     _stage(progress, "temporal")
-    frame_labels = temporal.cluster_frames(
-        kappa,
-        tau,
-        params.clusters,
-        contiguous=params.contiguous,
-        scaling=params.scaling,
-        random_state=params.random_state,
-        n_init=params.temporal_n_init,
-    )
+    frame_labels = temporal.cluster_with(params, kappa, tau)
     sec["temporal"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -203,3 +203,18 @@ def cluster_frames(
         warnings.simplefilter("ignore", ConvergenceWarning)
         km = KMeans(n_clusters=S, n_init=int(n_init), random_state=int(random_state)).fit(rows)
     return relabel_by_first_occurrence(km.labels_)
+
+
+def cluster_with(params, kappa: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """:func:`cluster_frames` of the motion strength ``kappa, tau (F, N)`` with the temporal knobs of
+    ``params`` (a ``method.Params``: ``clusters``, ``contiguous``, ``scaling``, ``random_state``,
+    ``temporal_n_init``), as the method and the encoder's own analysis cluster: ``(F,) int64``."""
+    return cluster_frames(
+        kappa,
+        tau,
+        params.clusters,
+        contiguous=params.contiguous,
+        scaling=params.scaling,
+        random_state=params.random_state,
+        n_init=params.temporal_n_init,
+    )

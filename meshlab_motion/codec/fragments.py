@@ -387,15 +387,7 @@ def source_labels(source: FrameSource, params, scanned: Scan | None, motion_fm, 
     t = time.perf_counter()
     if params.clusters > 1:
         kappa, tau = motion_fm
-        fl = temporal.cluster_frames(
-            kappa,
-            tau,
-            params.clusters,
-            contiguous=params.contiguous,
-            scaling=params.scaling,
-            random_state=params.random_state,
-            n_init=params.temporal_n_init,
-        )
+        fl = temporal.cluster_with(params, kappa, tau)
     else:
         fl = np.zeros(source.n_frames, dtype=np.int64)
     sec["temporal"] = time.perf_counter() - t
