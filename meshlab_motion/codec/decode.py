@@ -232,63 +232,16 @@ def _decode_v1(
     check_segments(seg_labels)
     levels, lengths, crcs = _read_index(sections[SECTION_INDEX].data, h)
     prefix = f"{name}: " if name else ""
-    cut = sections[SECTION_COEFFICIENTS].truncated
-    # clusters without a whole top bit-plane: their frames are unknown (never zeros)
-    top = np.cumsum(lengths.ravel())[: h.n_clusters] if h.n_planes else np.zeros(h.n_clusters, np.int64)
-    empty = np.flatnonzero(top > len(sections[SECTION_COEFFICIENTS].data))
-    present = np.flatnonzero(~np.isin(frame_labels, empty))
-    if frames is None and cut and max_bytes is None:
-        if present.size == 0:
-            raise BitstreamError(
-                f"file truncated in section coefficients ({len(data)} bytes present): no cluster holds a "
-                "whole bit-plane, no frame can be decoded"
-            )
-        sel = present
-    else:
-        sel = frame_indices(frames, h.n_frames)
-    lost = np.flatnonzero(np.isin(frame_labels[sel], empty))
-    if lost.size:
-        c, f = int(frame_labels[sel[lost[0]]]), int(sel[lost[0]])
-        if max_bytes is not None:
-            raise ParameterError(
-                f"{prefix}a prefix of {len(data)} bytes holds no whole bit-plane of temporal cluster {c} "
-                f"(frame {f}); ask for at least {int(top[c])} bytes more than the side information"
-            )
-        raise BitstreamError(
-            f"file truncated in section coefficients ({len(data)} bytes present): frame {f} "
-            f"(temporal cluster {c}) is missing; frames {_ranges(present)} can be decoded"
-        )
+    coefficients = sections[SECTION_COEFFICIENTS]
+    cut = coefficients.truncated
+    sel = _v1_selection(h, frame_labels, lengths, len(coefficients.data), len(data), frames=frames,
+                        cut=cut, budget=max_bytes is not None, prefix=prefix)
     clusters = sorted({int(c) for c in frame_labels[sel]})
     bases = [segmentation_bases(faces, lab, cache.bases) for lab in seg_labels]
     T = np.bincount(frame_labels, minlength=h.n_clusters)
     rows, tbases = _read_temporal(sections[SECTION_TEMPORAL].data, h, T)
     layouts = [layout_of(bases[c], rows[c]) for c in range(h.n_clusters)]
-    # chunks present
-    coeff = sections[SECTION_COEFFICIENTS].data
-    chunks: list[list[bytes | None]] = []
-    pos, k = 0, 0
-    complete = True
-    for row in range(h.n_planes):
-        rowc = []
-        for c in range(h.n_clusters):
-            n = int(lengths[row, c])
-            piece = coeff[pos : pos + n]
-            if len(piece) < n:
-                rowc.append(None)
-                if c in clusters:
-                    complete = False
-            else:
-                if n and zlib.crc32(piece) != crcs[k]:
-                    raise BitstreamError(
-                        f"CRC mismatch in coefficient chunk (plane {h.n_planes - 1 - row}, cluster {c})"
-                    )
-                rowc.append(piece)
-            if n:
-                k += 1
-            pos += n
-        chunks.append(rowc)
-    if not cut and pos != len(coeff):
-        raise BitstreamError(f"coefficients section: {len(coeff)} bytes, the index describes {pos}")
+    chunks, complete = _v1_chunks(h, coefficients.data, lengths, crcs, clusters, cut=cut)
     Qs, low = bitplane.decode_planes(layouts, h.n_planes, levels, chunks, clusters)
     out = np.zeros((sel.size, h.n_vertices, 3), dtype=np.float64)
     where = {int(f): i for i, f in enumerate(sel)}
@@ -306,7 +259,7 @@ def _decode_v1(
         )
     damage = ()
     if cut and max_bytes is None:
-        expected = sections[SECTION_COEFFICIENTS].offset + sections[SECTION_COEFFICIENTS].length
+        expected = coefficients.offset + coefficients.length
         done = ", ".join(f"cluster {c} from {planes[c]}" for c in clusters)
         damage = (
             f"{prefix}file truncated: {len(data)} of {expected} bytes present; its complete bytes give "
@@ -335,6 +288,74 @@ def _decode_v1(
         version=VERSION_1,
         damage=damage,
     )
+
+
+def _v1_selection(
+    h, frame_labels: np.ndarray, lengths: np.ndarray, n_coefficients: int, n_data: int, *, frames, cut: bool,
+    budget: bool, prefix: str,
+) -> np.ndarray:
+    """The frames ``(k,) int64`` a version-1 file decodes: those asked for (default all; a cut file
+    without a budget: every frame of a cluster holding a whole top bit-plane). A frame asked for whose
+    cluster has no whole top bit-plane in the ``n_coefficients`` bytes present raises
+    ``ParameterError`` under a budget (``max_bytes``), ``BitstreamError`` in a cut file."""
+    # clusters without a whole top bit-plane: their frames are unknown (never zeros)
+    top = np.cumsum(lengths.ravel())[: h.n_clusters] if h.n_planes else np.zeros(h.n_clusters, np.int64)
+    empty = np.flatnonzero(top > n_coefficients)
+    present = np.flatnonzero(~np.isin(frame_labels, empty))
+    if frames is None and cut and not budget:
+        if present.size == 0:
+            raise BitstreamError(
+                f"file truncated in section coefficients ({n_data} bytes present): no cluster holds a "
+                "whole bit-plane, no frame can be decoded"
+            )
+        sel = present
+    else:
+        sel = frame_indices(frames, h.n_frames)
+    lost = np.flatnonzero(np.isin(frame_labels[sel], empty))
+    if lost.size:
+        c, f = int(frame_labels[sel[lost[0]]]), int(sel[lost[0]])
+        if budget:
+            raise ParameterError(
+                f"{prefix}a prefix of {n_data} bytes holds no whole bit-plane of temporal cluster {c} "
+                f"(frame {f}); ask for at least {int(top[c])} bytes more than the side information"
+            )
+        raise BitstreamError(
+            f"file truncated in section coefficients ({n_data} bytes present): frame {f} "
+            f"(temporal cluster {c}) is missing; frames {_ranges(present)} can be decoded"
+        )
+    return sel
+
+
+def _v1_chunks(
+    h, coeff: bytes, lengths: np.ndarray, crcs: np.ndarray, clusters: list[int], *, cut: bool
+) -> tuple[list[list[bytes | None]], bool]:
+    """A version-1 file's coefficient chunks (per plane, top first, per cluster; ``None``: cut off),
+    each checked against its CRC, and whether every chunk of ``clusters`` is present."""
+    chunks: list[list[bytes | None]] = []
+    pos, k = 0, 0
+    complete = True
+    for row in range(h.n_planes):
+        rowc = []
+        for c in range(h.n_clusters):
+            n = int(lengths[row, c])
+            piece = coeff[pos : pos + n]
+            if len(piece) < n:
+                rowc.append(None)
+                if c in clusters:
+                    complete = False
+            else:
+                if n and zlib.crc32(piece) != crcs[k]:
+                    raise BitstreamError(
+                        f"CRC mismatch in coefficient chunk (plane {h.n_planes - 1 - row}, cluster {c})"
+                    )
+                rowc.append(piece)
+            if n:
+                k += 1
+            pos += n
+        chunks.append(rowc)
+    if not cut and pos != len(coeff):
+        raise BitstreamError(f"coefficients section: {len(coeff)} bytes, the index describes {pos}")
+    return chunks, complete
 
 
 def _ranges(frames: np.ndarray) -> str:

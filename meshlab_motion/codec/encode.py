@@ -173,19 +173,6 @@ def choose_params(
         dataclasses.replace(params, clusters=s).check(F, N)  # before any frame is read
     P_max = PILOT_FRAMES if pilot_frames is None else pilot_frames
     base_m = pieces[0]
-    analyses: dict = {}
-
-    def analysis_of(s, m, scanned=None):
-        p = dataclasses.replace(params, clusters=s, max_segment_vertices=m)
-        if (s, m) not in analyses:
-            analyses[s, m] = p, fr.analyse_source(source, p, fragment_frames=options.fragment_frames,
-                                                   boundaries=options.boundaries, scanned=scanned)
-        return analyses[s, m]
-
-    def basis_work(m):  # sum of cubed piece sizes: the eigenbases' work, encoder's and decoder's
-        labels = analysis_of(1, m)[1].segment_labels
-        return float(sum((np.bincount(g).astype(float) ** 3).sum() for g in labels))
-
     if F < PILOT_MIN_FRAMES * P_max:  # a pilot would cost more than the time budget allows
         name = f"S={params.clusters} pieces<={params.max_segment_vertices}"
         reason = (f"kept the fixed default {name}: {F} frames are too few for a pilot within the time budget "
@@ -193,92 +180,138 @@ def choose_params(
         return params, {"chosen": name, "reason": reason, "window": None, "cut_bytes": None,
                         "gain_percent": 0.0, "candidates": [], "seconds": time.perf_counter() - t}
     a, b = pilot_window(F, P_max)
-    P = b - a
-    cache = CodecCache() if cache is None else cache
-    X = source.frames(a, b)
-
-    # every KLT column sent: a third of the time, the same order on cow and generated sequences
-    quick = options.replace(klt_search=False)
-
-    def pilot(m, parts=1):
-        p = dataclasses.replace(params, max_segment_vertices=m)
-        return pilot_cost(source, p, quick, EncodeMemo(cache), X, a, parts)  # a memo per segmentation
-
-    coded: dict = {}
-    skipped = []
-    w0 = basis_work(base_m)
-    for m in pieces:
-        if any(min(m, N) == min(k, N) for k in coded):  # pieces >= N: one piece, as a size before
-            continue
-        w = basis_work(m)
-        if m != base_m and w > max(MAX_BASIS_RATIO * w0, FREE_BASIS_WORK):
-            skipped.append({"name": f"S=1 pieces<={m}", "clusters": 1, "segments": params.segments,
-                            "max_segment_vertices": m, "estimated_bytes": None,
-                            "note": f"not tried: its bases take {w / w0:.1f}x the default's work (encode "
-                                    "and decode time)"})
-            continue
-        coded[m] = pilot(m)
-        if min(coded, key=lambda k: coded[k]["bytes"]) != next(iter(coded)):
-            break  # a size beat the default: the sizes beyond are not tried
+    pilot = _Pilot(source, params, options, CodecCache() if cache is None else cache, (a, b))
+    coded, skipped = pilot.code_piece_sizes(pieces)
 
     # shared shapes need one segmentation (plan.add_shapes): S > 1 codes without them, which a pilot
     # of one fragment does not measure -- then S > 1 is listed, not priced
     temporal = [s for s in dict.fromkeys(clusters) if s > 1]
-    shapes_apply = options.shapes > 0 and analysis_of(1, base_m)[1].n_fragments > 1
+    shapes_apply = options.shapes > 0 and pilot.analysis(1, base_m)[1].n_fragments > 1
     scanned = fr.scan(source, trajectories=True) if temporal and not shapes_apply else None
-    m_best = min(coded, key=lambda k: coded[k]["bytes"] + labels_bytes(analysis_of(1, k)[1], source.faces))
-    counts = {analysis_of(1, m)[1].n_fragments for m in coded}
+    m_best = min(coded, key=lambda k: coded[k]["bytes"] + labels_bytes(pilot.analysis(1, k)[1], source.faces))
+    counts = {pilot.analysis(1, m)[1].n_fragments for m in coded}
     if scanned is not None:
-        counts |= {analysis_of(s, m_best, scanned)[1].n_fragments for s in temporal}
+        counts |= {pilot.analysis(s, m_best, scanned)[1].n_fragments for s in temporal}
     # a cut is priced only when the candidates' fragment counts differ
-    cut = float(pilot(base_m, 2)["bytes"] - coded[base_m]["bytes"]) if P >= 2 and len(counts) > 1 else 0.0
-
-    def candidate(s, m):
-        p, ca = analysis_of(s, m)
-        labels = labels_bytes(ca, source.faces)
-        side = labels + TABLE_ENTRY_SIZE * ca.n_fragments
-        est = estimated_bytes(side, coded[m]["bytes"] / P, cut, F, ca.n_fragments)
-        return {
-            "name": f"S={s} pieces<={m}", "clusters": s, "segments": p.segments, "max_segment_vertices": m,
-            "n_fragments": ca.n_fragments, "labels_bytes": labels, "estimated_bytes": int(round(est)),
-            "estimated_bpvf": bpvf(est, F, source.cleaning.n_original), "kg": coded[m]["kg"],
-            "step": coded[m]["step"], "pilot_bytes": coded[m]["bytes"], "params": p,
-        }
-
-    rows = [candidate(1, m) for m in coded]
+    cut = 0.0
+    if b - a >= 2 and len(counts) > 1:
+        cut = float(pilot.cost(base_m, 2)["bytes"] - coded[base_m]["bytes"])
+    rows = [pilot.candidate(1, m, coded[m], cut) for m in coded]
     if scanned is not None:
-        rows += [candidate(s, m_best) for s in temporal]
+        rows += [pilot.candidate(s, m_best, coded[m_best], cut) for s in temporal]
     unpriced = [] if scanned is not None else [
         {"name": f"S={s} pieces<={m_best}", "clusters": s, "segments": params.segments,
          "max_segment_vertices": m_best, "estimated_bytes": None,
          "note": "not priced: S > 1 codes without the shared shapes, which the pilot does not measure"}
         for s in temporal
     ]
+    base, best, gain = _pick(rows)
+    chosen = best["params"]
+    for r in rows:
+        r.pop("params")
+    priced = f"a cut {cut:.0f} B" if len(counts) > 1 else "no cut priced (same fragment counts)"
+    reason = _choice_reason(options, (a, b), priced, rows, unpriced, skipped, best, base, gain)
+    return chosen, {
+        "chosen": best["name"], "reason": reason, "window": [a, b], "cut_bytes": cut, "gain_percent": gain,
+        "candidates": rows + skipped + unpriced, "seconds": time.perf_counter() - t,
+    }
+
+
+class _Pilot:
+    """The pilot of :func:`choose_params`: frames ``window = [a, b)`` of ``source``, the analysis of
+    every candidate ``(clusters, piece size)`` (made once), and the pilot coded at a piece size."""
+
+    def __init__(self, source: FrameSource, params, options: EncodeOptions, cache: CodecCache, window):
+        self.source, self.params, self.options, self.cache = source, params, options, cache
+        self.a, self.b = window
+        self.X = source.frames(self.a, self.b)
+        # every KLT column sent: a third of the time, the same order on cow and generated sequences
+        self.quick = options.replace(klt_search=False)
+        self.analyses: dict = {}
+
+    def analysis(self, s: int, m: int, scanned=None):
+        """``(params, CodecAnalysis)`` of ``clusters = s``, ``max_segment_vertices = m``."""
+        if (s, m) not in self.analyses:
+            p = dataclasses.replace(self.params, clusters=s, max_segment_vertices=m)
+            self.analyses[s, m] = p, fr.analyse_source(
+                self.source, p, fragment_frames=self.options.fragment_frames,
+                boundaries=self.options.boundaries, scanned=scanned,
+            )
+        return self.analyses[s, m]
+
+    def basis_work(self, m: int) -> float:
+        """Sum of cubed piece sizes: the eigenbases' work, encoder's and decoder's."""
+        labels = self.analysis(1, m)[1].segment_labels
+        return float(sum((np.bincount(g).astype(float) ** 3).sum() for g in labels))
+
+    def cost(self, m: int, parts: int = 1) -> dict:
+        """The pilot coded at piece size ``m`` in ``parts`` fragments (``plan.pilot_cost``)."""
+        p = dataclasses.replace(self.params, max_segment_vertices=m)
+        return pilot_cost(self.source, p, self.quick, EncodeMemo(self.cache), self.X, self.a, parts)
+
+    def code_piece_sizes(self, pieces) -> tuple[dict, list]:
+        """The pilot at each piece size in turn, the first the default, until one beats it:
+        ``({m: pilot cost}, [rows of the sizes not tried])``."""
+        N = self.source.n_vertices
+        base_m = pieces[0]
+        coded: dict = {}
+        skipped = []
+        w0 = self.basis_work(base_m)
+        for m in pieces:
+            if any(min(m, N) == min(k, N) for k in coded):  # pieces >= N: one piece, as a size before
+                continue
+            w = self.basis_work(m)
+            if m != base_m and w > max(MAX_BASIS_RATIO * w0, FREE_BASIS_WORK):
+                skipped.append({"name": f"S=1 pieces<={m}", "clusters": 1, "segments": self.params.segments,
+                                "max_segment_vertices": m, "estimated_bytes": None,
+                                "note": f"not tried: its bases take {w / w0:.1f}x the default's work (encode "
+                                        "and decode time)"})
+                continue
+            coded[m] = self.cost(m)
+            if min(coded, key=lambda k: coded[k]["bytes"]) != next(iter(coded)):
+                break  # a size beat the default: the sizes beyond are not tried
+        return coded, skipped
+
+    def candidate(self, s: int, m: int, coded: dict, cut: float) -> dict:
+        """The row of candidate ``(s, m)``: its side information and its pilot scaled to the sequence."""
+        source = self.source
+        F, P = source.n_frames, self.b - self.a
+        p, ca = self.analysis(s, m)
+        labels = labels_bytes(ca, source.faces)
+        side = labels + TABLE_ENTRY_SIZE * ca.n_fragments
+        est = estimated_bytes(side, coded["bytes"] / P, cut, F, ca.n_fragments)
+        return {
+            "name": f"S={s} pieces<={m}", "clusters": s, "segments": p.segments, "max_segment_vertices": m,
+            "n_fragments": ca.n_fragments, "labels_bytes": labels, "estimated_bytes": int(round(est)),
+            "estimated_bpvf": bpvf(est, F, source.cleaning.n_original), "kg": coded["kg"],
+            "step": coded["step"], "pilot_bytes": coded["bytes"], "params": p,
+        }
+
+
+def _pick(rows: list[dict]) -> tuple[dict, dict, float]:
+    """``(base, best, gain percent)``: the smallest estimate wins unless it is within ``KNOB_MARGIN`` of
+    the fixed default's (``rows[0]``)."""
     base = rows[0]
     best = min(rows, key=lambda r: r["estimated_bytes"])
     if best is not base and best["estimated_bytes"] >= (1.0 - KNOB_MARGIN) * base["estimated_bytes"]:
         best = base
-    chosen = best["params"]
-    for r in rows:
-        r.pop("params")
-    gain = 100.0 * (1.0 - best["estimated_bytes"] / base["estimated_bytes"])
+    return base, best, 100.0 * (1.0 - best["estimated_bytes"] / base["estimated_bytes"])
+
+
+def _choice_reason(options, window, priced: str, rows, unpriced, skipped, best, base, gain: float) -> str:
+    """:func:`choose_params`' one line: what was kept or chosen, and why."""
+    a, b = window
     target = ", ".join(f"{k} {v:g}" for k, v in options.rate.as_dict().items())
     listed = "; ".join(f"{r['name']} {r['estimated_bytes']}" for r in rows)
-    priced = f"a cut {cut:.0f} B" if len(counts) > 1 else "no cut priced (same fragment counts)"
     why = f"pilot frames {a + 1}-{b} at {target}, {priced}; pilot bytes scaled to the sequence: {listed}"
     if unpriced:
         why += f"; {', '.join(r['name'] for r in unpriced)} not priced (no shared shapes with S > 1)"
     for r in skipped:
         why += f"; {r['name']} {r['note']}"
     if best is base:
-        reason = (f"kept the fixed default {base['name']}: no candidate smaller by more than "
-                  f"{100 * KNOB_MARGIN:g} % ({why})")
-    else:
-        reason = f"chose {best['name']}: {gain:.1f} % smaller than the fixed default {base['name']} ({why})"
-    return chosen, {
-        "chosen": best["name"], "reason": reason, "window": [a, b], "cut_bytes": cut, "gain_percent": gain,
-        "candidates": rows + skipped + unpriced, "seconds": time.perf_counter() - t,
-    }
+        return (f"kept the fixed default {base['name']}: no candidate smaller by more than "
+                f"{100 * KNOB_MARGIN:g} % ({why})")
+    return f"chose {best['name']}: {gain:.1f} % smaller than the fixed default {base['name']} ({why})"
 
 
 def job_inputs(plan: Plan, source: FrameSource):
