@@ -8,6 +8,8 @@
 ``RenderError``     headless rendering failed (no X server, the worker crashed or stalled twice).
 ``NoDisplayError``  no display to open a window on (``view``, ``gui`` without ``--do``).
 ``GuiError``        the interactive window could not be opened (no OpenGL context, polyscope failed).
+``MissingDependencyError`` an optional package a job needs is not installed: one line naming the
+                    package and the extra that installs it (``pip install 'meshlab-motion[usd]'``).
 
 Warnings (not errors):
 
@@ -91,6 +93,23 @@ class NoDisplayError(MeshlabMotionError):
 
 class GuiError(MeshlabMotionError):
     """The window could not be opened (no display, no OpenGL)."""
+
+
+class MissingDependencyError(MeshlabMotionError, ImportError):
+    """An optional package is not installed: ``"reading .usdc needs the optional package usd-core: pip
+    install 'meshlab-motion[usd]'"``. Raised by ``extras.require`` only, before the job's work.
+
+    Also an ``ImportError``, so ``except ImportError`` around an optional feature still catches it.
+    ``package`` (the distribution to install), ``extra`` (the extra that installs it) and ``what``
+    (the job that needs it) are kept as attributes.
+    """
+
+    def __init__(self, what: str, package: str, extra: str, hint: str | None = None):
+        super().__init__(
+            f"{what} needs the optional package {package}: pip install 'meshlab-motion[{extra}]'"
+            + (f", {hint}" if hint else "")
+        )
+        self.what, self.package, self.extra = what, package, extra
 
 
 class RateWarning(UserWarning):

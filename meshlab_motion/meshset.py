@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError, SequenceError
+from .extras import require
 from .sequence import Animation, Surface, restore_input_field, restore_input_order
 
 __all__ = ["animation_from_meshset", "meshset_from_animation", "save_project"]
@@ -218,7 +219,7 @@ def meshset_from_animation(
     pymeshlab.MeshSet
         Layers in frame order, the last one current. Save it with :func:`save_project`.
     """
-    import pymeshlab
+    pymeshlab = require("pymeshlab", "a MeshLab MeshSet")
 
     from .fields import FieldScale, field_scale
 

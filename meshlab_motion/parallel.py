@@ -22,7 +22,8 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 
 from .errors import ParameterError
-from .validation import DASK_EXTRA, check_workers
+from .extras import require
+from .validation import check_workers
 
 __all__ = ["check_workers", "dask_client", "run_jobs", "run_ordered"]
 
@@ -31,11 +32,8 @@ _NO_CONTEXT = object()
 
 def dask_client(scheduler):
     """``(client, owned)`` for ``scheduler`` (an address, a cluster, or a client): a clear
-    ``ParameterError`` when Dask is missing or the scheduler cannot be reached."""
-    try:
-        from distributed import Client
-    except ImportError:
-        raise ParameterError(DASK_EXTRA) from None
+    ``MissingDependencyError`` without Dask, ``ParameterError`` when the scheduler cannot be reached."""
+    Client = require("distributed", "a Dask scheduler (--scheduler)").Client
     if isinstance(scheduler, Client):
         return scheduler, False
     try:

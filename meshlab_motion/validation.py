@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError, SequenceError
-
-DASK_EXTRA = 'the "dask" extra is needed for --scheduler: pip install "meshlab-motion[dask]"'
+from .extras import require
 
 
 def _fail(name: str, what: str, value) -> ParameterError:
@@ -106,11 +105,8 @@ def check_workers(workers, scheduler=None) -> int | None:
     if scheduler is not None and workers not in (None, 1):
         raise ParameterError("give workers (local processes) or scheduler (a Dask cluster), not both")
     if scheduler is not None and not isinstance(scheduler, str):
-        try:
-            from distributed import Client, SpecCluster
-        except ImportError:
-            raise ParameterError(DASK_EXTRA) from None
-        if not isinstance(scheduler, (Client, SpecCluster)):
+        distributed = require("distributed", "a Dask scheduler (--scheduler)")
+        if not isinstance(scheduler, (distributed.Client, distributed.SpecCluster)):
             got = type(scheduler).__name__
             what = f"scheduler must be an address, a distributed.Client or a cluster, got {got}"
             raise ParameterError(what, option="scheduler")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from meshlab_motion import exchange
-from meshlab_motion.errors import ParameterError, SequenceError
+from meshlab_motion.errors import MissingDependencyError, ParameterError, SequenceError
 from meshlab_motion.exchange import alembic
 from meshlab_motion.exchange.load import read_raw
 from meshlab_motion.exchange.write import write_sequence
@@ -27,7 +27,7 @@ def test_missing_library_names_the_extra_and_the_alternative(tmp_path, monkeypat
     (tmp_path / "a.abc").write_bytes(b"\0" * 64)
     monkeypatch.setitem(sys.modules, "alembic3d", None)
     with pytest.raises(
-        SequenceError,
+        MissingDependencyError,
         match=r"needs the optional package alembic3d: pip install "
         r"'meshlab-motion\[alembic\]'.*convert the file with Blender",
     ):

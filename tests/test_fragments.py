@@ -25,7 +25,7 @@ from meshlab_motion.codec import (
     iter_decode,
 )
 from meshlab_motion.codec import fragments as fr
-from meshlab_motion.errors import BitstreamError, ParameterError
+from meshlab_motion.errors import BitstreamError, MissingDependencyError, ParameterError
 from meshlab_motion.method import Params
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
@@ -502,7 +502,8 @@ def test_workers_and_scheduler_are_validated(trot, monkeypatch):
         encode_animation(trot, PARAMS, EncodeOptions(step=1e-3, workers=2, scheduler="tcp://127.0.0.1:1"))
     monkeypatch.setitem(sys.modules, "dask.distributed", None)  # as if the extra were not installed
     monkeypatch.setitem(sys.modules, "distributed", None)
-    with pytest.raises(ParameterError, match=r'the "dask" extra .*pip install "meshlab-motion\[dask\]"'):
+    missing = r"needs the optional package dask: pip install 'meshlab-motion\[dask\]'"
+    with pytest.raises(MissingDependencyError, match=missing):
         encode_animation(trot, PARAMS, EncodeOptions(step=1e-3, scheduler="tcp://127.0.0.1:1"))
 
 

@@ -14,7 +14,7 @@ import pytest
 from meshes import grid
 
 from meshlab_motion import exchange
-from meshlab_motion.errors import ParameterError, SequenceError
+from meshlab_motion.errors import MissingDependencyError, ParameterError, SequenceError
 from meshlab_motion.exchange.load import read_raw
 from meshlab_motion.exchange.write import write_sequence
 from meshlab_motion.sequence import Surface, recompute_normals
@@ -447,7 +447,7 @@ def test_bad_files_and_missing_library(tmp_path, monkeypatch):
         read_raw(tmp_path / "junk.glb")
     foreign_glb(tmp_path / "ok.glb")
     monkeypatch.setitem(sys.modules, "pygltflib", None)
-    with pytest.raises(SequenceError, match=r"needs the optional package pygltflib.*meshlab-motion\[gltf\]"):
+    with pytest.raises(MissingDependencyError, match=r"optional package pygltflib.*meshlab-motion\[gltf\]"):
         read_raw(tmp_path / "ok.glb")
 
 

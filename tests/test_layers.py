@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "meshlab_motion"
 #: names a module's layer (``exchange.atomic`` is a value helper, the rest of ``exchange`` a sibling).
 LAYERS = [
     ("base", ["errors"]),
-    ("values", ["sequence", "validation", "exchange.atomic"]),
+    ("values", ["sequence", "validation", "extras", "exchange.atomic"]),
     ("stages", ["clean", "motion", "temporal", "spatial", "gft", "basis_store", "metrics", "parallel",
                 "vis.colormap"]),
     ("the three", ["exchange", "method", "codec"]),

@@ -12,7 +12,7 @@ from meshes import grid
 
 from meshlab_motion import exchange
 from meshlab_motion.codec import EncodeOptions
-from meshlab_motion.errors import ParameterError, SequenceError
+from meshlab_motion.errors import MissingDependencyError, ParameterError, SequenceError
 from meshlab_motion.exchange.load import read_raw
 from meshlab_motion.exchange.write import write_sequence
 from meshlab_motion.sequence import Surface
@@ -159,7 +159,8 @@ def test_missing_usd_core_names_the_extra(tmp_path, monkeypatch):
     path = author_stage(tmp_path / "a.usda", frames, sizes, corners)
     monkeypatch.setitem(sys.modules, "pxr", None)  # import pxr -> ImportError
     with pytest.raises(
-        SequenceError, match=r"reading \.usda needs the optional package pxr.*meshlab-motion\[usd\]"
+        MissingDependencyError,
+        match=r"reading \.usda needs the optional package usd-core: pip install 'meshlab-motion\[usd\]'$",
     ):
         read_raw(path)
 

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
+from ..extras import require
 from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
 from .onefile import (
@@ -51,18 +52,13 @@ from .onefile import (
     weld_corner_values,
 )
 
-EXTRA_HINT = (
-    "pip install 'meshlab-motion[alembic]' (PyAlembic wheels, 'alembic3d'), or convert the file "
-    "with Blender (File > Import > Alembic, then File > Export > USD) and read the .usd"
-)
-
 
 def _abc(what: str):
-    try:
-        import imath
-        from alembic3d import Abc, AbcCoreAbstract, AbcGeom
-    except ImportError:
-        raise SequenceError(f"{what} needs the optional package alembic3d: {EXTRA_HINT}") from None
+    require("alembic3d", what, hint="or convert the file with Blender (File > Import > Alembic, then "
+            "File > Export > USD) and read the .usd")
+    import imath  # installed with alembic3d
+    from alembic3d import Abc, AbcCoreAbstract, AbcGeom
+
     return Abc, AbcGeom, AbcCoreAbstract, imath
 
 

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
+from ..extras import require
 from ..sequence import Surface, fan_triangulate, frame_normals, polygons_from_fan
 from .atomic import atomic_write_bytes
 from .gltf_scene import frame_times, sample, skin_points, transform_normals, trs_matrices, world_matrices
@@ -53,7 +54,6 @@ from .onefile import (
     linear_colors,
     names_from_file,
     normals_move,
-    require,
     split_objects,
     warn_dropped,
 )
@@ -65,7 +65,7 @@ _FLOAT, _UINT = 5126, 5125
 
 
 def _lib(what: str):
-    return require("pygltflib", "gltf", what)
+    return require("pygltflib", what)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SequenceError
+from ..extras import require
 from .paths import where as _where
 
 
@@ -19,9 +20,8 @@ def _read_with_pymeshlab(path: Path, frame: int | None, ms=None):
 
     ``split`` is True when the header declares fewer faces than pymeshlab made triangles (it split
     polygons)."""
-    import pymeshlab
-
     where = _where(path, frame)
+    pymeshlab = require("pymeshlab", f"{where}: reading this {path.suffix.lstrip('.').upper()} variant")
     try:
         size = path.stat().st_size
     except OSError as exc:

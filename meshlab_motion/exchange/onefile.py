@@ -17,7 +17,6 @@ Timing (``Surface.extras``)
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import warnings
 from pathlib import Path
 
@@ -58,17 +57,6 @@ def names_from_file(stored, path: Path, chosen, n_total: int) -> tuple[str, ...]
     if plain and len(stored) == n_total and len(set(stored)) == n_total:
         return tuple(str(stored[k]) for k in chosen)
     return sample_names(path, chosen)
-
-
-def require(module: str, extra: str, what: str):
-    """Import an optional dependency or raise one line naming the extra that installs it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        pip = module.split(".")[0].replace("_", "-")
-        raise SequenceError(
-            f"{what} needs the optional package {pip}: pip install 'meshlab-motion[{extra}]'"
-        ) from None
 
 
 def warn_dropped(message: str) -> None:

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
+from ..extras import require
 from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
 from .materials import material
@@ -49,7 +50,6 @@ from .onefile import (
     linear_colors,
     names_from_file,
     normals_move,
-    require,
     split_objects,
     warn_dropped,
     weld_corner_values,
@@ -60,7 +60,7 @@ MATERIAL_FAMILY = "materialBind"
 
 
 def _pxr(what: str):
-    require("pxr", "usd", what)
+    require("pxr", what)
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     return Usd, UsdGeom, UsdShade, Sdf, Vt, Gf

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, RenderError
+from ..extras import require
 from ..fields import FieldScale
 
 # Fault injection (tests of the watchdog): the worker reads FAULT_ENV ("stall:K" or "crash:K"); a value
@@ -799,6 +800,7 @@ def write_images(images: np.ndarray, out, *, fps: float = 12.0, names=None) -> P
     elif suffix == ".png":
         atomic_write_bytes(out, imageio.imwrite("<bytes>", images[0], format="png"))
     elif suffix == ".mp4":
+        require("imageio_ffmpeg", f"{out.name}: MP4 output")
         F, H, W, _ = images.shape
         pad = np.full((F, -(-H // 16) * 16, -(-W // 16) * 16, 3), 255, dtype=np.uint8)
         pad[:, :H, :W] = images

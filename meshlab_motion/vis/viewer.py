@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import NoDisplayError, ParameterError
+from ..extras import require
 from ..fields import FIELD_NAMES
 
 # (key label, GLFW key codes, action, help text), in the order printed.
@@ -187,7 +188,7 @@ class Player:
 
 def _legend_mesh(scale, lo: np.ndarray, hi: np.ndarray, right: np.ndarray, up: np.ndarray, n: int = 64):
     """A colour-bar strip (open3d TriangleMesh) centred under the box ``lo..hi``."""
-    import open3d as o3d
+    o3d = require("open3d", "view")
 
     center = 0.5 * (lo + hi)
     width = float(np.abs((hi - lo) @ right)) * 0.6
@@ -247,7 +248,7 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
     if not has_display():
         raise NoDisplayError(no_display_message())
     ensure_runtime_dir()
-    import open3d as o3d
+    o3d = require("open3d", "view")
 
     ins = inspection
     player = Player(ins.anim.n_frames, list(ins.fields), field=field, show=show, fps=fps)
