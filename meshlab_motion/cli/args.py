@@ -404,7 +404,7 @@ def format_options(args) -> dict:
 def input_paths(source, options: dict | None = None) -> list[Path]:
     """The files an input names (``exchange.input_files``: frame files and their ``.mtl`` files, or the
     animation file, and the ``--topology`` mesh), which no output may replace."""
-    from ..exchange.outputs import input_files
+    from ..exchange import input_files
 
     return input_files(source, topology=(options or {}).get("topology"))
 

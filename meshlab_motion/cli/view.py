@@ -78,7 +78,7 @@ def plot_path(out: Path) -> Path:
 def _inputs(args) -> list[Path]:
     """Every file ``view``/``render``/``annotate`` read: the frames (and their ``.mtl`` files or the
     animation file), the ``--topology`` mesh and the reconstruction (``.mmc`` or frames)."""
-    from ..exchange.outputs import input_files
+    from ..exchange import input_files
 
     return input_files(args.input, args.reconstruction, topology=getattr(args, "topology", None))
 

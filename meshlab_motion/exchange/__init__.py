@@ -1,6 +1,7 @@
 """Reading and writing mesh animations: one module per format, reader beside writer.
 
-``paths``    which frame files a source names, natural order, frame selection
+``formats``  the registry: every format module's ``FORMAT`` (suffixes, reader, writer, extra)
+``paths``    which frame files a source names, every input file, natural order, frame selection
 ``outputs``  ``check_outputs``: every output checked against every input and the others, before any work
 ``obj``      Wavefront OBJ frames: numpy reader (polygons, vt/vn, colours, groups, materials), writer
 ``ply``      PLY frames: reader (plyfile: polygons, colours, texture coordinates, normals), writer
@@ -18,11 +19,12 @@
 from __future__ import annotations
 
 from .atomic import AtomicFiles, atomic_write_bytes, atomic_write_text, write_json
+from .formats import FORMATS, FRAME_SUFFIXES, ONE_FILE_SUFFIXES, format_rows
 from .load import cap_vertices, load_sequence, open_sequence, read_frame, read_frame_mesh, require_frames
 from .obj import write_obj, write_obj_sequence
-from .outputs import check_outputs, input_files
+from .outputs import check_outputs
 from .paths import (
-    FRAME_SUFFIXES,
+    input_files,
     natural_key,
     natural_sorted,
     resolve_frame_paths,
@@ -32,7 +34,10 @@ from .ply import write_ply
 from .write import STREAMED_FORMATS, SequenceStream, output_format, sequence_outputs, write_sequence
 
 __all__ = [
+    "FORMATS",
     "FRAME_SUFFIXES",
+    "ONE_FILE_SUFFIXES",
+    "format_rows",
     "STREAMED_FORMATS",
     "SequenceStream",
     "AtomicFiles",

@@ -39,6 +39,7 @@ from ..errors import ParameterError, SequenceError
 from ..extras import require
 from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
+from .frame import Format, RawSequence
 from .onefile import (
     ObjectPart,
     check_output_file,
@@ -274,8 +275,7 @@ def _archive_errors(read):
 
 @_archive_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read the PolyMeshes of an Alembic archive into a ``load.RawSequence`` (see the module docstring)."""
-    from .load import RawSequence
+    """Read the PolyMeshes of an Alembic archive into a ``frame.RawSequence`` (see the module docstring)."""
 
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
@@ -447,3 +447,7 @@ def write_sequence(
         gc.collect()  # the archive is finished when its last Python reference is gone
         payload = Path(tmp_file).read_bytes()
     return [atomic_write_bytes(out, payload)]
+
+
+FORMAT = Format("alembic", "Alembic archive", (".abc",), frames=False, read=read_sequence,
+                write=write_sequence, needs="alembic3d")

@@ -1,10 +1,96 @@
-"""One frame file as a reader returns it, before the loader checks it against frame 1."""
+"""What a reader returns, and what a format module declares.
+
+``FrameMesh``    one frame file as a frame reader returns it, before the loader checks it against frame 1
+``RawSequence``  a sequence as read, before capping and cleaning (what ``load.read_raw`` and every
+                 one-file reader return)
+``Format``       a format module's declaration (its ``FORMAT``): suffixes, reader, writer, the extra
+                 that enables it; ``formats.py`` collects them
+``where``        how messages name a frame file
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from ..sequence import Surface
+
+
+def where(path, frame: int | None) -> str:
+    """``"0007.obj (frame 7)"``: how error messages name a frame file."""
+    return f"{Path(path).name} (frame {frame})" if frame is not None else Path(path).name
+
+
+@dataclass(frozen=True)
+class Format:
+    """What a format module declares as its ``FORMAT`` (``formats.FORMATS`` lists them).
+
+    Attributes
+    ----------
+    name : str
+        The module's name (``"obj"``, ``"usd"``, ...), as ``write.output_format`` returns it.
+    title : str
+        For people (``meshlab-motion formats``).
+    suffixes : tuple of str
+        Lower-case, with the dot.
+    frames : bool
+        True: one file per frame, in a folder (``read`` is a frame reader); False: one file holds the
+        animation (``read`` is a sequence reader).
+    read : callable or None
+        A frame reader ``read(path, frame, ref, normals) -> FrameMesh`` (``frame``: 1-based number for
+        messages; ``ref``: an earlier frame of the same format whose identical parts may be skipped;
+        ``normals``: parse an OBJ's ``vn`` values even when they differ from ``ref``'s), or a sequence
+        reader ``read(path, *, frames, **options) -> RawSequence``.
+    write : callable or None
+        ``write(output, frames, surface, names, *, moved, overwrite, inputs, precision) -> [Path]``
+        (a folder of frames when ``frames``, else one file); None: not written.
+    stream : class or None
+        ``FrameStream(output, surface, n_vertices[, n_frames], *, overwrite, inputs, precision)``,
+        written block by block as the frames come (``write.SequenceStream``); None: written whole.
+    needs : str or None
+        The optional module it needs (``"pxr"``); ``extras.extra_of`` names the extra. None: the core.
+    note : str
+        What else to know, in a few words (``"binary variants: [meshlab]"``).
+    """
+
+    name: str
+    title: str
+    suffixes: tuple
+    frames: bool
+    read: Callable | None
+    write: Callable | None = None
+    stream: type | None = None
+    needs: str | None = None
+    note: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class RawSequence:
+    """A sequence as read, before capping and cleaning: what every reader returns.
+
+    Attributes
+    ----------
+    frames : (F, N0, 3) float64 array
+        Positions of the input vertices in every frame.
+    surface : Surface
+        The input's polygons and static attributes (input vertex indices).
+    names : tuple of F str
+        Frame names (file basenames for frame folders; ``"<stem>.<frame>"``-style names for one-file
+        formats, as their reader documents).
+    numbers : tuple of F int
+        1-based frame numbers used in messages (position in the ordered listing / time samples).
+    notices : tuple of str
+        One-line remarks the reader made (what it repaired or ignored).
+    """
+
+    frames: np.ndarray
+    surface: Surface
+    names: tuple
+    numbers: tuple
+    notices: tuple = ()
 
 
 @dataclass(eq=False)

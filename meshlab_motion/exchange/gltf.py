@@ -43,6 +43,7 @@ from ..errors import ParameterError, SequenceError
 from ..extras import require
 from ..sequence import Surface, fan_triangulate, frame_normals, polygons_from_fan
 from .atomic import atomic_write_bytes
+from .frame import Format, RawSequence
 from .gltf_scene import frame_times, sample, skin_points, transform_normals, trs_matrices, world_matrices
 from .materials import material
 from .onefile import (
@@ -515,8 +516,7 @@ def _texture_ref(gltf, index, embedded: list) -> str | None:
 
 
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read a glTF scene into a ``load.RawSequence`` (see the module docstring)."""
-    from .load import RawSequence
+    """Read a glTF scene into a ``frame.RawSequence`` (see the module docstring)."""
 
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to glTF")
@@ -1046,3 +1046,7 @@ def write_sequence(
         doc.buffers[0].uri = "data:application/octet-stream;base64," + base64.b64encode(data).decode("ascii")
         payload = (doc.to_json(separators=(",", ":")) + "\n").encode("utf-8")
     return [atomic_write_bytes(out, payload)]
+
+
+FORMAT = Format("gltf", "glTF morph targets", (".glb", ".gltf"), frames=False, read=read_sequence,
+                write=write_sequence, needs="pygltflib")

@@ -42,10 +42,8 @@ Vertex cap (``max_vertices=K``)
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import os
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -61,10 +59,11 @@ from ..sequence import (
     with_custom_normals,
 )
 from ..validation import require_frames  # noqa: F401 (exchange.require_frames)
-from .frame import FrameMesh
+from . import formats
+from .frame import Format, FrameMesh, RawSequence
+from .frame import where as _where
 from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
-from .paths import where as _where
 from .store import FrameStore
 
 
@@ -77,20 +76,10 @@ def read_frame_mesh(
     ``normals``: parse an OBJ's ``vn`` values even when they differ from ``ref``'s.
     """
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".obj":
-        from .obj import read_obj_frame
-
-        return read_obj_frame(path, frame, ref, all_normals=normals)
-    if suffix == ".ply":
-        from .ply import read_ply_frame
-
-        return read_ply_frame(path, frame)
-    if suffix == ".off":
-        from .off import read_off_frame
-
-        return read_off_frame(path, frame)
-    raise SequenceError(f"{_where(path, frame)}: unsupported frame file type {suffix!r}")
+    fmt = formats.frame_format(path.suffix)
+    if fmt is None:
+        raise SequenceError(f"{_where(path, frame)}: unsupported frame file type {path.suffix.lower()!r}")
+    return fmt.read(path, frame, ref, normals)
 
 
 def read_frame(path, frame: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -566,8 +555,6 @@ def _custom_normals_of_store(store: FrameStore, surface: Surface) -> Surface:
     F, N = store.shape[0], store.shape[1]
     if surface.normal_frames is not None and F * N * 24 <= CUSTOM_NORMALS_BUDGET:
         return with_custom_normals(store.read(0, F), surface)
-    import dataclasses
-
     return with_custom_normals(store.read(0, 1), dataclasses.replace(surface, normal_frames=None))
 
 
@@ -604,52 +591,10 @@ def _same_corner_values(m: FrameMesh, first: FrameMesh, split) -> bool:
     return pa.shape == pb.shape and bool(np.array_equal(pa, pb))
 
 
-@dataclass(frozen=True, eq=False)
-class RawSequence:
-    """A sequence as read, before capping and cleaning: what every reader returns.
-
-    Attributes
-    ----------
-    frames : (F, N0, 3) float64 array
-        Positions of the input vertices in every frame.
-    surface : Surface
-        The input's polygons and static attributes (input vertex indices).
-    names : tuple of F str
-        Frame names (file basenames for frame folders; ``"<stem>.<frame>"``-style names for one-file
-        formats, as their reader documents).
-    numbers : tuple of F int
-        1-based frame numbers used in messages (position in the ordered listing / time samples).
-    notices : tuple of str
-        One-line remarks the reader made (what it repaired or ignored).
-    """
-
-    frames: np.ndarray
-    surface: Surface
-    names: tuple
-    numbers: tuple
-    notices: tuple = ()
-
-
-#: One-file animation formats: suffix -> module of this package with ``read_sequence(path, *, frames,
-#: **options) -> RawSequence`` (and ``write_sequence``). Imported only when such a file is read.
-SEQUENCE_FORMATS = {
-    ".usd": "usd",
-    ".usda": "usd",
-    ".usdc": "usd",
-    ".pc2": "pointcache",
-    ".mdd": "pointcache",
-    ".abc": "alembic",
-    ".glb": "gltf",
-    ".gltf": "gltf",
-}
-
-
-def sequence_format(source) -> str | None:
-    """The one-file format module that reads ``source`` (``None``: a frame folder, glob or list)."""
+def sequence_format(source) -> Format | None:
+    """The one-file format that reads ``source`` (``None``: a frame folder, glob or list)."""
     if isinstance(source, (str, os.PathLike)):
-        suffix = Path(source).suffix.lower()
-        if suffix in SEQUENCE_FORMATS:
-            return SEQUENCE_FORMATS[suffix]
+        return formats.one_file_format(Path(source).suffix)
     return None
 
 
@@ -659,14 +604,13 @@ def read_raw(source, *, frames=None, sort: bool = True, progress=None, **options
     if fmt is not None:
         if not Path(source).is_file():
             raise SequenceError(f"{source}: no such file")
-        module = importlib.import_module(f"{__package__}.{fmt}")
-        raw = module.read_sequence(Path(source), frames=frames, **options)
+        raw = fmt.read(Path(source), frames=frames, **options)
         # the file's normals are those of one time: they move with the mesh (writers recompute them)
         return dataclasses.replace(raw, surface=mark_moving_normals(raw.frames, raw.surface))
     if options:
         raise ParameterError(
             f"option(s) {', '.join('--' + k.replace('_', '-') for k in options)} apply to one-file formats "
-            f"({', '.join(sorted(SEQUENCE_FORMATS))}), not to frame files"
+            f"({', '.join(formats.ONE_FILE_SUFFIXES)}), not to frame files"
         )
     paths, numbers = _frame_files(source, frames, sort)
     data, surface, notices = _read_frames(paths, numbers, progress)
@@ -733,7 +677,8 @@ def load_sequence(
     ----------
     source : folder, glob pattern, file, or list of files
         See ``resolve_frame_paths``. Frames are ordered by natural sort of their file names. One file
-        of a format in ``SEQUENCE_FORMATS`` (USD, point caches, ...) holds the whole animation.
+        of a one-file format (``formats.ONE_FILE_SUFFIXES``: USD, point caches, ...) holds the whole
+        animation.
     frames : None, int, slice or "start:stop:step"
         Which frames to read (see ``select_frames``); only the selected files are opened.
     max_vertices : int, optional

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import SequenceError
 from ..extras import require
-from .paths import where as _where
+from .frame import where as _where
 
 
 def _read_with_pymeshlab(path: Path, frame: int | None, ms=None):

@@ -35,10 +35,10 @@ import numpy as np
 from ..errors import DroppedDataWarning, ParameterError, SequenceError
 from ..sequence import Surface, frame_normals, triangle_surface, validate_arrays
 from .atomic import AtomicFiles, atomic_write_bytes
-from .frame import FrameMesh
+from .frame import Format, FrameMesh
+from .frame import where as _where
 from .onefile import srgb_colors
 from .outputs import check_outputs
-from .paths import where as _where
 
 __all__ = ["obj_file_names", "read_obj_frame", "write_obj", "write_obj_sequence", "write_sequence"]
 
@@ -1039,3 +1039,14 @@ def write_obj_sequence(
         outdir, frames, triangle_surface(faces), names, moved=False, overwrite=overwrite, inputs=inputs,
         precision=precision,
     )
+
+
+def _read_frame(path, frame, ref, normals) -> FrameMesh:
+    """The registry's frame reader (``frame.Format.read``): :func:`read_obj_frame`."""
+    return read_obj_frame(path, frame, ref, all_normals=normals)
+
+
+FORMAT = Format(
+    "obj", "Wavefront OBJ frames", (".obj",), frames=True, read=_read_frame, write=write_sequence,
+    stream=FrameStream, note="polygons, UVs, normals, colours, groups, materials kept; the output of folders",
+)

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SequenceError
-from .frame import FrameMesh
-from .paths import where as _where
+from .frame import Format, FrameMesh
+from .frame import where as _where
 
 __all__ = ["read_off_frame"]
 
@@ -155,3 +155,13 @@ def _with_pymeshlab(path: Path, frame: int | None) -> FrameMesh:
         vertices=verts, face_sizes=np.full(faces.shape[0], 3, dtype=np.int64), face_corners=faces.reshape(-1),
         lost=lost,
     )
+
+
+def _read_frame(path, frame, ref, normals) -> FrameMesh:
+    """The registry's frame reader (``frame.Format.read``): :func:`read_off_frame` (OFF has no
+    normals or parts a reference frame could spare)."""
+    return read_off_frame(path, frame)
+
+
+FORMAT = Format("off", "OFF frames", (".off",), frames=True, read=_read_frame,
+                note="read only; binary / 4OFF / nOFF variants through pymeshlab: [meshlab]")

@@ -24,8 +24,8 @@ import numpy as np
 
 from .. import errors
 from ..errors import SequenceError
+from ..validation import frame_indices
 from .outputs import check_outputs
-from .paths import select_frames
 
 #: fps written when the input carried none (USD's and Blender's default).
 DEFAULT_FPS = 24.0
@@ -38,10 +38,11 @@ def check_output_file(output, *, inputs=None, overwrite: bool = False) -> Path:
 
 
 def chosen_samples(path: Path, n_total: int, frames) -> list[int]:
-    """0-based indices of the samples ``frames`` selects (``paths.select_frames`` semantics)."""
+    """0-based indices of the samples ``frames`` selects (``validation.frame_indices``, as
+    ``paths.select_frames`` selects frame files)."""
     if n_total < 1:
         raise SequenceError(f"{path.name}: the file holds no frames")
-    return select_frames(range(n_total), frames)
+    return [int(i) for i in frame_indices(frames, n_total)]
 
 
 def sample_names(path: Path, chosen) -> tuple[str, ...]:

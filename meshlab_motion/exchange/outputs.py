@@ -3,7 +3,7 @@
 :func:`check_outputs` (``validation.check_outputs``, re-exported here) is the one check every command,
 ``filters/`` script, the window and every writer calls, with *all* the paths it is going to write (the
 main output, ``--report``, side plots, a folder of frames) against *all* the files it reads, as
-:func:`input_files` lists them: frames, their ``.mtl`` libraries, the ``--topology`` mesh, a
+``paths.input_files`` lists them: frames, their ``.mtl`` libraries, the ``--topology`` mesh, a
 reconstruction, an ``.mmc``. It runs before any work, and refuses an output that is an input even with
 ``overwrite`` (see its docstring).
 
@@ -14,17 +14,11 @@ replace a file (:func:`free_name`).
 
 from __future__ import annotations
 
-import os
-import re
 from pathlib import Path
 
 from ..validation import check_outputs
-from .paths import FRAME_SUFFIXES, resolve_frame_paths
 
-__all__ = ["check_outputs", "free_name", "input_files", "side_path"]
-
-_PATH = (str, os.PathLike)
-_MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+([^\r\n]+?)[ \t]*\r?$", re.MULTILINE)
+__all__ = ["check_outputs", "free_name", "side_path"]
 
 
 def side_path(output, what: str, *, folder: bool | None = None) -> Path:
@@ -49,48 +43,3 @@ def free_name(path) -> Path:
         out = path.with_name(f"{path.stem}-{k}{path.suffix}")
         k += 1
     return out
-
-
-def _mtl_libraries(obj: Path) -> list[Path]:
-    """The ``.mtl`` files an OBJ frame's ``mtllib`` lines name (resolved beside it; the whole rest of the
-    line when that is a file, else each word)."""
-    try:
-        data = obj.read_bytes()
-    except OSError:
-        return []
-    out = []
-    for m in _MTLLIB.finditer(data):
-        rest = m.group(1).decode("utf-8", "replace")
-        names = [rest] if (obj.parent / rest).is_file() else rest.split()
-        out += [(obj.parent / n).resolve() for n in names]
-    return out
-
-
-def input_files(*sources, topology=None) -> list[Path]:
-    """Every file the inputs name, resolved: the frame files of a folder, glob or list (and the ``.mtl``
-    files beside them and those the first OBJ frame of each folder names), one animation file, a
-    ``--topology`` mesh, an ``.mmc`` file. ``None`` sources are skipped; so are in-memory ones (not a path
-    or a list of paths)."""
-    out: list[Path] = []
-    for source in (*sources, topology):
-        if source is None:
-            continue
-        if isinstance(source, _PATH):
-            p = Path(source).expanduser()
-            if p.is_file() and p.suffix.lower() not in FRAME_SUFFIXES:  # an animation, .mmc or rest mesh
-                out.append(p.resolve())
-                continue
-        elif not isinstance(source, (list, tuple)) or not all(isinstance(s, _PATH) for s in source):
-            continue  # in memory
-        frames = resolve_frame_paths(source)
-        out += frames
-        first_obj: dict[Path, Path] = {}
-        for f in frames:
-            if f.suffix.lower() == ".obj":
-                first_obj.setdefault(f.parent, f)
-        for folder in {f.parent for f in frames}:
-            out += sorted(c.resolve() for c in folder.iterdir() if c.suffix.lower() == ".mtl" and c.is_file())
-        for obj in first_obj.values():
-            out += _mtl_libraries(obj)
-    seen: set[Path] = set()
-    return [p for p in out if not (p in seen or seen.add(p))]

@@ -1,4 +1,5 @@
-"""Frame files: which files a source names, their natural order, frame selection (outputs: ``outputs.py``)."""
+"""Frame files: which files a source names (frames, and every input file: :func:`input_files`), their
+natural order, frame selection (outputs: ``outputs.py``). Which suffixes are frames: ``formats.py``."""
 
 from __future__ import annotations
 
@@ -10,10 +11,13 @@ from pathlib import Path
 
 from ..errors import ParameterError, SequenceError
 from ..validation import frame_indices
+from .formats import FRAME_SUFFIXES
+from .frame import where  # noqa: F401 (paths.where, as before)
 
-FRAME_SUFFIXES = (".obj", ".off", ".ply")
 _GLOB_CHARS = re.compile(r"[*?\[]")
 _DIGITS = re.compile(r"(\d+)")
+_PATH = (str, os.PathLike)
+_MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+([^\r\n]+?)[ \t]*\r?$", re.MULTILINE)
 
 
 def natural_key(name: str) -> tuple:
@@ -110,7 +114,46 @@ def select_frames(items: Sequence, frames=None) -> list:
     return [items[i] for i in frame_indices(frames, len(items))]
 
 
+def _mtl_libraries(obj: Path) -> list[Path]:
+    """The ``.mtl`` files an OBJ frame's ``mtllib`` lines name (resolved beside it; the whole rest of the
+    line when that is a file, else each word)."""
+    try:
+        data = obj.read_bytes()
+    except OSError:
+        return []
+    out = []
+    for m in _MTLLIB.finditer(data):
+        rest = m.group(1).decode("utf-8", "replace")
+        names = [rest] if (obj.parent / rest).is_file() else rest.split()
+        out += [(obj.parent / n).resolve() for n in names]
+    return out
 
-def where(path: Path, frame: int | None) -> str:
-    """``"0007.obj (frame 7)"``: how error messages name a frame file."""
-    return f"{Path(path).name} (frame {frame})" if frame is not None else Path(path).name
+
+def input_files(*sources, topology=None) -> list[Path]:
+    """Every file the inputs name, resolved: the frame files of a folder, glob or list (and the ``.mtl``
+    files beside them and those the first OBJ frame of each folder names), one animation file, a
+    ``--topology`` mesh, an ``.mmc`` file. ``None`` sources are skipped; so are in-memory ones (not a path
+    or a list of paths)."""
+    out: list[Path] = []
+    for source in (*sources, topology):
+        if source is None:
+            continue
+        if isinstance(source, _PATH):
+            p = Path(source).expanduser()
+            if p.is_file() and p.suffix.lower() not in FRAME_SUFFIXES:  # an animation, .mmc or rest mesh
+                out.append(p.resolve())
+                continue
+        elif not isinstance(source, (list, tuple)) or not all(isinstance(s, _PATH) for s in source):
+            continue  # in memory
+        frames = resolve_frame_paths(source)
+        out += frames
+        first_obj: dict[Path, Path] = {}
+        for f in frames:
+            if f.suffix.lower() == ".obj":
+                first_obj.setdefault(f.parent, f)
+        for folder in {f.parent for f in frames}:
+            out += sorted(c.resolve() for c in folder.iterdir() if c.suffix.lower() == ".mtl" and c.is_file())
+        for obj in first_obj.values():
+            out += _mtl_libraries(obj)
+    seen: set[Path] = set()
+    return [p for p in out if not (p in seen or seen.add(p))]

@@ -25,8 +25,8 @@ import numpy as np
 from ..errors import DroppedDataWarning, ParameterError, SequenceError
 from ..sequence import Surface, validate_arrays
 from .atomic import atomic_write_bytes
-from .frame import FrameMesh
-from .paths import where as _where
+from .frame import Format, FrameMesh
+from .frame import where as _where
 
 __all__ = ["read_ply_frame", "write_ply"]
 
@@ -309,3 +309,13 @@ def write_ply(path, vertices, faces, *, quality=None, colors=None, extra=None) -
         ("\n".join(header) + "\n").encode("ascii") + vert.tobytes() + _face_block(sizes, corners, texcoords)
     )
     atomic_write_bytes(Path(path), payload)
+
+
+def _read_frame(path, frame, ref, normals) -> FrameMesh:
+    """The registry's frame reader (``frame.Format.read``): :func:`read_ply_frame` (a PLY is parsed
+    whole with plyfile: nothing of ``ref`` is reused, and its normals are always read)."""
+    return read_ply_frame(path, frame)
+
+
+FORMAT = Format("ply", "PLY frames", (".ply",), frames=True, read=_read_frame,
+                note="read only (frame folders are written as OBJ; `annotate` writes PLY)")

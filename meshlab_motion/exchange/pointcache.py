@@ -40,6 +40,7 @@ import numpy as np
 
 from ..errors import ParameterError, SequenceError
 from .atomic import atomic_open, atomic_write_bytes
+from .frame import Format, RawSequence
 from .onefile import (
     DEFAULT_FPS,
     check_output_file,
@@ -146,7 +147,7 @@ def read_mdd(path) -> tuple[np.ndarray, dict]:
 # The sequence reader (load.read_raw dispatches here)
 # --------------------------------------------------------------------------------------------------
 def _rest_surface(path: Path, topology, n_points: int):
-    from .load import SEQUENCE_FORMATS, read_raw
+    from .load import read_raw, sequence_format  # the loader reads the rest mesh (it imports this module)
 
     kind = path.suffix.lower().lstrip(".").upper()
     if topology is None:
@@ -157,7 +158,7 @@ def _rest_surface(path: Path, topology, n_points: int):
     topo = Path(topology)
     if topo.suffix.lower() in (".pc2", ".mdd"):
         raise ParameterError(f"--topology {topology}: a point cache has no polygons; give a mesh file")
-    if topo.suffix.lower() in SEQUENCE_FORMATS:
+    if sequence_format(topo) is not None:
         rest = read_raw(topo, frames=1)
     else:
         rest = read_raw(topo)
@@ -172,7 +173,7 @@ def _rest_surface(path: Path, topology, n_points: int):
 
 
 def read_sequence(path: Path, *, frames=None, topology=None, **options):
-    """Read a ``.pc2`` or ``.mdd`` cache with the polygons of ``topology`` into a ``load.RawSequence``.
+    """Read a ``.pc2`` or ``.mdd`` cache with the polygons of ``topology`` into a ``frame.RawSequence``.
 
     Parameters
     ----------
@@ -184,10 +185,9 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
 
     Returns
     -------
-    load.RawSequence
+    frame.RawSequence
         ``frames (F, N, 3)``, names ``"<stem>.<k>.obj"``, numbers ``k`` (1-based sample).
     """
-    from .load import RawSequence
 
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to point caches")
@@ -385,3 +385,8 @@ class FrameStream:
             _warn_positions_only(self.out, self.surface, self.names, self.n_frames, self.n)
             self.written = [self.out]
         return False
+
+
+FORMAT = Format("pointcache", "point cache (PC2, MDD)", (".pc2", ".mdd"), frames=False,
+                read=read_sequence, write=write_sequence, stream=FrameStream,
+                note="positions only: the polygons come from --topology MESH")

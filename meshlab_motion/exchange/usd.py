@@ -39,6 +39,7 @@ from ..errors import ParameterError, SequenceError
 from ..extras import require
 from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
+from .frame import Format, RawSequence
 from .materials import material
 from .onefile import (
     ObjectPart,
@@ -546,7 +547,7 @@ def _stage_errors(read):
 
 @_stage_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read the ``Mesh`` prims of a USD stage into a ``load.RawSequence`` (see the module docstring).
+    """Read the ``Mesh`` prims of a USD stage into a ``frame.RawSequence`` (see the module docstring).
 
     Parameters
     ----------
@@ -556,7 +557,6 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     prim : str, optional
         Path of one Mesh prim (or its object's name) to read alone.
     """
-    from .load import RawSequence
 
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to USD")
@@ -948,3 +948,7 @@ def write_sequence(
             raise SequenceError(f"{out.name}: usd-core could not export the stage")
         payload = Path(tmp_file).read_bytes()
     return [atomic_write_bytes(out, payload)]
+
+
+FORMAT = Format("usd", "USD stage", (".usd", ".usda", ".usdc"), frames=False, read=read_sequence,
+                write=write_sequence, needs="pxr")

@@ -9,7 +9,6 @@ positions back in the input's vertex order and hands them, with the input's poly
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import warnings
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import numpy as np
 
 from ..errors import DroppedDataWarning, ParameterError, WriteNotice
 from ..sequence import Animation, Surface, restore_input_order
-from .load import SEQUENCE_FORMATS
+from . import formats
 
 __all__ = ["STREAMED_FORMATS", "SequenceStream", "output_format", "sequence_outputs", "write_sequence"]
 
@@ -28,22 +27,26 @@ Y_UP_FORMATS = ("obj", "gltf", "alembic", "pointcache")
 Z_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 #: formats written block by block as the frames come (:class:`SequenceStream`): OBJ frames and point
 #: caches; USD, Alembic and glTF are written from all the frames at once (``write_sequence``)
-STREAMED_FORMATS = ("obj", "pointcache")
+STREAMED_FORMATS = tuple(f.name for f in formats.FORMATS if f.stream is not None)
 
 
 def output_format(output) -> str:
-    """``"obj"`` for a folder (existing, or a path without a known animation suffix), else the module
-    name in ``load.SEQUENCE_FORMATS`` (``"usd"``, ``"pointcache"``, ``"gltf"``, ...)."""
+    """``"obj"`` for a folder (existing, or a path without a known animation suffix), else the name of
+    the one-file format its suffix names (``"usd"``, ``"pointcache"``, ``"gltf"``, ...;
+    ``formats.one_file_format``)."""
     p = Path(output)
     suffix = p.suffix.lower()
-    if suffix in SEQUENCE_FORMATS:
+    fmt = formats.one_file_format(suffix)
+    if fmt is not None:
         if p.is_dir():
             raise ParameterError(f"{output}: is a folder; a {suffix} output is one file")
-        return SEQUENCE_FORMATS[suffix]
-    if suffix in (".obj", ".ply", ".off", ".mmc") and not p.is_dir():
+        if fmt.write is None:  # pragma: no cover - every one-file format is written today
+            raise ParameterError(f"{output}: {fmt.title} is read, not written")
+        return fmt.name
+    if suffix in (*formats.FRAME_SUFFIXES, ".mmc") and not p.is_dir():
         raise ParameterError(
             f"{output}: a sequence is written to a folder (OBJ frames) or to one of "
-            f"{', '.join(sorted(SEQUENCE_FORMATS))}, not to a single {suffix} file"
+            f"{', '.join(sorted(formats.ONE_FILE_SUFFIXES))}, not to a single {suffix} file"
         )
     return "obj"
 
@@ -111,8 +114,7 @@ def write_sequence(
         frames, surface = y_up(frames, surface)
         warnings.warn(f"{Path(output).name}: the Z-up USD coordinates are turned to Y up for {fmt} "
                       "((x, y, z) -> (x, z, -y), as Blender's exporters do)", WriteNotice, stacklevel=2)
-    module = importlib.import_module(f"{__package__}.{fmt}")
-    written = module.write_sequence(
+    written = formats.by_name(fmt).write(
         output,
         frames,
         surface,
@@ -199,10 +201,10 @@ class SequenceStream:
         if self._turn:
             frames, surface = y_up(frames, surface)
         if self._writer is None:
-            module = importlib.import_module(f"{__package__}.{self.fmt}")
-            args = (surface, frames.shape[1]) if self.fmt == "obj" else (surface, frames.shape[1], int(total))
-            writer = module.FrameStream(self.output, *args, overwrite=self.overwrite, inputs=self.inputs,
-                                        precision=self.precision)
+            fmt = formats.by_name(self.fmt)
+            args = (surface, frames.shape[1]) if fmt.frames else (surface, frames.shape[1], int(total))
+            writer = fmt.stream(self.output, *args, overwrite=self.overwrite, inputs=self.inputs,
+                                precision=self.precision)
             self._writer = writer.__enter__()
         self._writer.write(frames, block.names, surface.mtllib)
 
