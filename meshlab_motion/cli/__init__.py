@@ -14,7 +14,7 @@ import sys
 from .. import __version__
 
 # Sub-command modules, in the order ``--help`` lists them.
-COMMAND_MODULES = ["validate", "compress", "codec", "view", "gui", "batch"]
+COMMAND_MODULES = ["validate", "compress", "codec", "view", "gui", "batch", "formats"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from ..errors import ParameterError
+from ..extras import check
 from ..fields import FIELD_NAMES
 from .args import add_format_arguments, format_options
 from .compress import add_method_arguments, params_from_args
@@ -96,6 +97,9 @@ def run_render(args) -> int:
     check_outputs([None if folder else out, plot], [out] if folder else [], inputs=_inputs(args),
                   overwrite=args.overwrite)  # before the analysis
     view_dir = _view_arg(args.view)  # a bad --view fails before the analysis
+    check("open3d", "render")  # and a missing renderer
+    if out.suffix.lower() == ".mp4":
+        check("imageio_ffmpeg", f"{out.name}: MP4 output")
     ins = _inspect(args)
     if out.suffix.lower() == ".png":
         still = ins.anim.n_frames // 2 + 1 if args.still is None else args.still

@@ -1048,5 +1048,5 @@ def _read_frame(path, frame, ref, normals) -> FrameMesh:
 
 FORMAT = Format(
     "obj", "Wavefront OBJ frames", (".obj",), frames=True, read=_read_frame, write=write_sequence,
-    stream=FrameStream, note="polygons, UVs, normals, colours, groups, materials kept; the output of folders",
+    stream=FrameStream, note="polygons, UVs, normals, colours, groups, materials; folder outputs are OBJ",
 )
