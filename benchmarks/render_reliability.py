@@ -39,7 +39,7 @@ def main(argv=None) -> int:
 
     from meshlab_motion import exchange, method
     from meshlab_motion.errors import RenderError
-    from meshlab_motion.fields import inspect_sequence
+    from meshlab_motion.pipeline import inspect as inspect_sequence
     from meshlab_motion.vis.render import RenderStats, render_field
 
     w, h = (int(x) for x in args.size.split("x"))

@@ -10,7 +10,7 @@ folder; empty unless --overwrite) receives <field>/<frame>.png (one heatmap per 
 scale), per_frame_kg.png, <field>.gif with --gif, and errors.json: overall and per-frame KG error, the
 scale, and per frame MeshLab's "Hausdorff Distance" from the reconstruction's vertices to the original
 surface (a pymeshlab MeshSet of both, meshlab_motion.meshset), whose maximum never exceeds our
-largest vertex error.
+largest vertex error. The job is meshlab_motion.pipeline.inspect_errors; this script parses and prints.
 """
 
 from __future__ import annotations
@@ -41,96 +41,28 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def meshlab_hausdorff(ins) -> list[dict]:
-    """Per frame, MeshLab's Hausdorff distance from the reconstruction's vertices to the original."""
-    from meshlab_motion import meshset
-
-    out = []
-    for k in range(ins.anim.n_frames):
-        ms = meshset.meshset_from_animation(ins.anim, polygons=False, layers=[k])
-        rec = meshset.meshset_from_animation(ins.anim, ins.reconstructed, polygons=False, layers=[k])
-        ms.add_mesh(rec.current_mesh(), "reconstruction")
-        d = ms.get_hausdorff_distance(
-            sampledmesh=1,
-            targetmesh=0,
-            samplevert=True,
-            sampleface=False,
-            samplenum=rec.current_mesh().vertex_number(),
-        )
-        out.append({"max": float(d["max"]), "mean": float(d["mean"]), "rms": float(d["RMS"])})
-    return out
-
-
 def run(args) -> int:
-    import numpy as np
-
-    from meshlab_motion.cli.args import format_options, input_paths, input_source, params_from_args
+    from meshlab_motion import pipeline
+    from meshlab_motion.cli.args import format_options, input_source, params_from_args
     from meshlab_motion.errors import ParameterError
-    from meshlab_motion.exchange import check_outputs, input_files, write_json
-    from meshlab_motion.fields import inspect_sequence
-    from meshlab_motion.vis.plots import per_frame_kg_plot
-    from meshlab_motion.vis.render import RenderStats, render_field, write_images
 
     try:
-        width, height = (int(v) for v in args.size.lower().split("x"))
+        size = tuple(int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise ParameterError(f"--size must look like 800x400, got {args.size!r}") from None
-    source = input_source(args)
-    inputs = input_paths(source, format_options(args)) + input_files(args.reconstruction)
-    (out,) = check_outputs(folders=[args.output], inputs=inputs, overwrite=args.overwrite)  # before any work
-    params = params_from_args(args)
-    ins = inspect_sequence(
-        source, args.reconstruction, params=params, frames=args.frames, **format_options(args)
+    res = pipeline.inspect_errors(
+        input_source(args), args.output, args.reconstruction, params=params_from_args(args),
+        frames=args.frames,
+        load_options=format_options(args), field=args.field, size=size, gif=args.gif, fps=args.fps,
+        overwrite=args.overwrite,
     )
-    scale = ins.scales[args.field]
-    stats = RenderStats()
-    images = render_field(
-        ins.anim.frames,
-        ins.reconstructed,
-        ins.anim.faces,
-        ins.fields[args.field],
-        scale,
-        names=ins.anim.names,
-        per_frame_kg=ins.per_frame_kg,
-        width=width,
-        height=height,
-        progress=True,
-        stats=stats,
-    )
-    hausdorff = meshlab_hausdorff(ins)
-    write_images(images, out / args.field, names=ins.anim.names)
-    if args.gif:
-        write_images(images, out / f"{args.field}.gif", fps=args.fps)
-    title = (
-        f"{Path(str(source if isinstance(source, str) else source[0])).name}: KG error {ins.kg_error:.3f} %"
-    )
-    per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, out / "per_frame_kg.png", title=title)
-    ours = np.linalg.norm(ins.anim.frames - ins.reconstructed, axis=-1).max(axis=1)
-    write_json(
-        out / "errors.json",
-        {
-            "input": str(source),
-            "reconstruction": ins.source,
-            "kg_error": ins.kg_error,
-            "per_frame_kg": ins.per_frame_kg.tolist(),
-            "field": args.field,
-            "scale": {"lo": scale.lo, "hi": scale.hi, "kind": scale.kind},
-            "frame_labels": [int(x) for x in ins.analysis.frame_labels],
-            "max_vertex_error": ours.tolist(),
-            "meshlab_hausdorff": hausdorff,
-            "render": {
-                "frames": stats.frames,
-                "seconds": round(stats.seconds, 3),
-                "attempts": stats.attempts,
-            },
-        },
-    )
-    worst = int(ins.per_frame_kg.argmax())
+    rep, stats, out = res.report, res.stats, res.written["images"]
+    worst = int(res.inspection.per_frame_kg.argmax())
     print(
-        f"KG error {ins.kg_error:.4f} % (worst frame {worst + 1}: {ins.per_frame_kg[worst]:.4f} %); MeshLab "
-        f"Hausdorff max {max(h['max'] for h in hausdorff):.4g} (largest vertex error {ours.max():.4g}); "
-        f"{stats.frames} heatmaps in {out / args.field} ({stats.fps:.1f} fps), "
-        f"plot {out / 'per_frame_kg.png'}"
+        f"KG error {rep['kg_error']:.4f} % (worst frame {worst + 1}: {rep['per_frame_kg'][worst]:.4f} %); "
+        f"MeshLab Hausdorff max {max(h['max'] for h in rep['meshlab_hausdorff']):.4g} (largest vertex error "
+        f"{max(rep['max_vertex_error']):.4g}); {stats.frames} heatmaps in {out} ({stats.fps:.1f} fps), "
+        f"plot {res.written['plot']}"
     )
     return 0
 

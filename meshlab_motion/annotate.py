@@ -25,8 +25,11 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+from tqdm import tqdm
 
 from .errors import DroppedDataWarning, ParameterError
+from .exchange import AtomicFiles, atomic_write_text, check_outputs, write_ply
+from .exchange.ply import ply_uvs
 from .fields import FIELD_NAMES, FieldScale, field_scales
 from .sequence import restore_input_field, restore_input_order
 from .vis import colormap
@@ -128,8 +131,6 @@ def annotate_sequence(
         ``{"fields": {name: {"folder", "project", "script", "lo", "hi"}}, "all_fields": folder,
         "recolor": script, "frames": F}`` with paths relative to ``outdir``.
     """
-    from .exchange import atomic_write_text, check_outputs, write_ply
-
     if not fields:
         raise ParameterError("no fields to annotate")
     F, N = anim.n_frames, anim.n_vertices
@@ -141,8 +142,6 @@ def annotate_sequence(
     cleaning = anim.cleaning
     positions = restore_input_order(anim.frames if geometry is None else geometry, cleaning)
     faces = anim.polygons
-    from .exchange.ply import ply_uvs
-
     has_statement = {k for _, k, _ in faces.statements}
     uv_ok = faces.uv is None or any(x is not None for x in ply_uvs(faces, cleaning.n_original))
     if not uv_ok:
@@ -176,8 +175,6 @@ def annotate_sequence(
     names = list(fields)
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=F * (len(names) + 1), desc="annotate", unit="file", file=sys.stderr,
                    leave=False, disable=not sys.stderr.isatty())  # quiet when piped
     summary: dict = {"fields": {}, "frames": F}
@@ -191,23 +188,48 @@ def annotate_sequence(
         files = [f"{name}/{stem}.ply" for stem in stems]
         atomic_write_text(out / f"{name}.mlp", mlp_text(files, stems))
         sc = scales[name]
-        atomic_write_text(out / f"recolor_{name}.mlx",
-                    mlx_text(lo=sc.lo, hi=sc.hi, zero_symmetric=sc.kind == "diverging"))
         summary["fields"][name] = {"folder": name, "project": f"{name}.mlp", "script": f"recolor_{name}.mlx",
                                    "lo": sc.lo, "hi": sc.hi}
-    (out / "all_fields").mkdir(exist_ok=True)
-    main = "error" if "error" in restored else names[0]
-    for i, stem in enumerate(stems):
-        write_ply(out / "all_fields" / f"{stem}.ply", positions[i], faces, quality=restored[main][i],
-                  colors=colors[main][i], extra={name: restored[name][i] for name in names})
-        if bar is not None:
-            bar.update(1)
+    write_recolor_scripts(out, {name: scales[name] for name in names})
+    write_all_fields(out / "all_fields", anim, faces, restored, scales, positions,
+                     progress=None if bar is None else lambda: bar.update(1))
     if bar is not None:
         bar.close()
-    atomic_write_text(out / "recolor_by_quality.mlx", mlx_text())
     summary["all_fields"] = "all_fields"
     summary["recolor"] = "recolor_by_quality.mlx"
     return summary
 
 
-__all__ = ["FIELD_NAMES", "MESHLAB_COLORMAPS", "annotate_sequence", "mlp_text", "mlx_text"]
+def write_recolor_scripts(outdir, scales: dict[str, FieldScale]) -> list[Path]:
+    """``outdir/recolor_<field>.mlx`` ("Colorize by vertex Quality" on each field's fixed scale) and
+    ``outdir/recolor_by_quality.mlx`` (MeshLab's own range), all-or-nothing."""
+    with AtomicFiles(outdir) as files:
+        for name, sc in scales.items():
+            script = mlx_text(lo=sc.lo, hi=sc.hi, zero_symmetric=sc.kind == "diverging")
+            files.write(f"recolor_{name}.mlx", script)
+        files.write("recolor_by_quality.mlx", mlx_text())
+    return files.written
+
+
+def write_all_fields(folder, anim, faces, restored: dict[str, np.ndarray], scales: dict[str, FieldScale],
+                     positions: np.ndarray, *, progress=None) -> Path:
+    """``folder/<frame stem>.ply`` per frame: ``positions (F, N0, 3)`` (the input's vertices) on
+    ``faces`` (a ``Surface`` or ``(M, 3)`` triangles), every field of ``restored`` (``(F, N0)`` each, on
+    the input's vertices) as a float vertex property, quality and colours those of ``error`` (or of the
+    first field). ``progress()`` after each file."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    main = "error" if "error" in restored else next(iter(restored))
+    colors = colormap.to_uint8(scales[main].colors(restored[main]))
+    for i, name in enumerate(anim.names):
+        write_ply(folder / f"{Path(name).stem}.ply", positions[i], faces, quality=restored[main][i],
+                  colors=colors[i], extra={n: v[i] for n, v in restored.items()})
+        if progress is not None:
+            progress()
+    return folder
+
+
+__all__ = [
+    "FIELD_NAMES", "MESHLAB_COLORMAPS", "annotate_sequence", "mlp_text", "mlx_text", "write_all_fields",
+    "write_recolor_scripts",
+]

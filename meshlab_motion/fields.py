@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import metrics
 from .errors import ParameterError
 from .vis import colormap
 
@@ -198,113 +199,12 @@ class Inspection:
     source: str
 
 
-def _on_clean_vertices(frames: np.ndarray, anim, where: str) -> np.ndarray:
-    """Reconstructed frames on the input's vertices or on the cleaned ones, as ``(F, N, 3)`` cleaned."""
-    F, N = anim.n_frames, anim.n_vertices
-    if frames.shape[0] != F:
-        raise ParameterError(f"{where}: {frames.shape[0]} frames, the input has {F}")
-    if frames.shape[1] == N:
-        return frames
-    cleaning = anim.cleaning
-    if frames.shape[1] == cleaning.n_original:
-        keep = np.flatnonzero(cleaning.to_clean >= 0)
-        first = np.full(N, -1, dtype=np.int64)
-        first[cleaning.to_clean[keep[::-1]]] = keep[::-1]  # lowest input index of each cleaned vertex
-        return frames[:, first]
-    raise ParameterError(
-        f"{where}: {frames.shape[1]} vertices per frame, the input has {cleaning.n_original} "
-        f"({N} after cleaning)"
-    )
-
-
-def load_reconstruction(anim, reconstruction, *, params=None, frames=None):
-    """A reconstruction of a loaded sequence, read from a folder of frames or an ``.mmc`` file.
-
-    Parameters
-    ----------
-    anim : Animation
-        The original, as loaded with the same ``frames`` selection.
-    reconstruction : folder of frames, or ``.mmc`` file
-        A folder is read as frames with the same connectivity (in the input's vertex order or the
-        cleaned one) and analysed with ``params``; an ``.mmc`` file is decoded with
-        ``codec.decode_bytes``; its frame and segment labels are used, with curvature and torsion
-        computed from the original.
-    params : method.Params, optional
-        Default ``method.Params()``.
-    frames : None, int, slice or "start:stop:step"
-        The selection ``anim`` was loaded with (applied to the reconstruction too).
-
-    Returns
-    -------
-    recon : (F, N, 3) float64
-        On ``anim``'s cleaned vertices.
-    analysis : method.Analysis (the file's labels with the input's curvature and torsion for a ``.mmc``)
-    where : str
-        The reconstruction's path.
-    """
-    from pathlib import Path
-
-    from . import exchange, method
-
-    params = method.Params() if params is None else params
-    path = Path(reconstruction)
-    where = str(reconstruction)
-    if path.suffix.lower() == ".mmc" and not path.is_dir():
-        from . import motion
-        from .codec import decode_file
-
-        decoded = decode_file(path)
-        recon = np.asarray(decoded.animation.frames, dtype=np.float64)
-        labels = np.asarray(decoded.analysis.frame_labels, dtype=np.int64)
-        if frames is not None:  # the same selection on the decoded frames and the file's labels
-            keep = np.asarray(exchange.select_frames(list(range(recon.shape[0])), frames), dtype=np.int64)
-            recon, labels = recon[keep], labels[keep]
-        # The file carries the labels; curvature and torsion are features of the original motion.
-        kappa, tau = motion.motion_strength(anim.frames, rel_tol=params.motion_rel_tol)
-        analysis = method.Analysis(labels, decoded.analysis.segment_labels, kappa, tau)
-    else:
-        rec = exchange.load_sequence(path, frames=frames, clean=False)
-        if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(
-                rec.faces, anim.faces):
-            raise ParameterError(f"{where}: faces differ from the input's; not a reconstruction of it")
-        recon = rec.frames
-        analysis = method.analyse(anim, params)
-    recon = _on_clean_vertices(np.asarray(recon, dtype=np.float64), anim, where)
-    return recon, analysis, where
-
-
-def inspect_sequence(source, reconstruction=None, *, params=None, frames=None, **load_options) -> Inspection:
-    """Load a sequence and its reconstruction and compute every field.
-
-    Parameters
-    ----------
-    source : folder, glob or list of OBJ frames
-        The original sequence (see ``exchange.load_sequence``).
-    reconstruction : None, folder of frames, or ``.mmc`` file
-        None runs ``method.run`` with ``params``; otherwise see :func:`load_reconstruction`.
-    params : method.Params, optional
-        Default ``method.Params()``.
-    frames : None, int, slice or "start:stop:step"
-        Frame selection (applied to the input and to a reconstruction folder).
-    **load_options
-        Options of one-file inputs (``prim=``, ``topology=``; see ``exchange.load_sequence``).
-
-    Returns
-    -------
-    Inspection
-    """
-    from . import exchange, method, metrics
-
-    params = method.Params() if params is None else params
-    anim = exchange.load_sequence(source, frames=frames, **load_options)
-    if reconstruction is None:
-        result = method.run(anim, params)
-        recon, analysis, where = result.frames, result.analysis, "pipeline"
-    else:
-        recon, analysis, where = load_reconstruction(anim, reconstruction, params=params, frames=frames)
-    flds = vertex_fields(anim, analysis, recon)
+def inspection(anim, reconstructed: np.ndarray, analysis, source: str) -> Inspection:
+    """The :class:`Inspection` of ``anim`` against ``reconstructed (F, N, 3)`` (on its cleaned vertices)
+    with ``analysis``: every field, its scale and the KG errors (``pipeline.inspect`` loads them)."""
+    flds = vertex_fields(anim, analysis, reconstructed)
     return Inspection(
-        anim=anim, reconstructed=recon, analysis=analysis, fields=flds, scales=field_scales(flds),
-        per_frame_kg=np.asarray(metrics.per_frame_kg(anim.frames, recon), dtype=np.float64),
-        kg_error=float(metrics.kg_error(anim.frames, recon)), source=where,
+        anim=anim, reconstructed=reconstructed, analysis=analysis, fields=flds, scales=field_scales(flds),
+        per_frame_kg=np.asarray(metrics.per_frame_kg(anim.frames, reconstructed), dtype=np.float64),
+        kg_error=float(metrics.kg_error(anim.frames, reconstructed)), source=source,
     )

@@ -38,7 +38,7 @@ from .errors import ParameterError, SequenceError
 from .extras import require
 from .sequence import Animation, Surface, restore_input_field, restore_input_order
 
-__all__ = ["animation_from_meshset", "meshset_from_animation", "save_project"]
+__all__ = ["animation_from_meshset", "hausdorff_per_frame", "meshset_from_animation", "save_project"]
 
 #: MeshLab colour map used by :func:`meshset_from_animation` for each kind of field scale.
 MESHLAB_COLORMAP = {"sequential": "Turbo", "diverging": "Turbo", "categorical": "RGB"}
@@ -350,3 +350,24 @@ def save_project(
                 files.write(f"{sub}{label}.ply", Path(tmp, f"{sub}{label}.ply").read_bytes())
             files.write(path.name, Path(tmp, path.name).read_bytes())
     return files.written
+
+
+def hausdorff_per_frame(anim: Animation, positions: np.ndarray) -> list[dict]:
+    """Per frame, MeshLab's Hausdorff distance (``get_hausdorff_distance``) from the vertices of
+    ``positions (F, N, 3)`` (``anim``'s cleaned vertices, e.g. a reconstruction) to ``anim``'s surface:
+    ``[{"max", "mean", "rms"}, ...]``. Vertex to surface, so it never exceeds the largest vertex
+    distance."""
+    out = []
+    for k in range(anim.n_frames):
+        ms = meshset_from_animation(anim, polygons=False, layers=[k])
+        rec = meshset_from_animation(anim, positions, polygons=False, layers=[k])
+        ms.add_mesh(rec.current_mesh(), "reconstruction")
+        d = ms.get_hausdorff_distance(
+            sampledmesh=1,
+            targetmesh=0,
+            samplevert=True,
+            sampleface=False,
+            samplenum=rec.current_mesh().vertex_number(),
+        )
+        out.append({"max": float(d["max"]), "mean": float(d["mean"]), "rms": float(d["RMS"])})
+    return out

@@ -19,6 +19,11 @@ file -> ``exchange`` writers.
     Peak memory is set by the fragment length and the mesh, not by the number of frames. Otherwise
     (``reconstruct``, clusters or segments > 1, one-file formats, an ``Animation``) the sequence is
     held in memory; the file is the same either way.
+``inspect`` / ``render`` / ``annotate`` / ``export_meshlab`` / ``inspect_errors``
+    Where a compression hurts: the sequence, its reconstruction (computed, a folder of frames or an
+    ``.mmc`` file) and every per-vertex field (``fields.inspection``); then heatmap images and the
+    per-frame KG plot, quality-annotated PLY and MeshLab projects, MeshLab's Hausdorff distance. Each
+    checks every output (and the optional package it needs) before anything is loaded.
 ``decompress(source, output=None, ...)``
     An ``.mmc`` file (or its bytes) back to frames, optionally written in the format ``output`` names.
     From a file to OBJ frames or a point cache, every fragment is written as it decodes (memory holds
@@ -29,6 +34,8 @@ file -> ``exchange`` writers.
 from __future__ import annotations
 
 import contextlib
+import json
+import os
 import re
 import time
 import warnings
@@ -38,10 +45,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import codec, exchange, method, metrics
+from . import codec, exchange, extras, meshset, method, metrics, motion
+from .annotate import annotate_sequence, write_all_fields, write_recolor_scripts
 from .errors import BitstreamError, DamagedFileWarning, ParameterError, RateWarning
 from .exchange.outputs import side_path
-from .sequence import Animation, FrameSource, Labels, restore_input_order
+from .fields import FIELD_NAMES, Inspection, inspection
+from .sequence import Animation, FrameSource, Labels, restore_input_field, restore_input_order
+from .validation import check_choice
+from .vis.plots import per_frame_kg_plot
+from .vis.render import RenderStats, parse_view, render_field, write_images
 
 #: Stages ``compress`` reports to ``progress`` (in-memory method / file mode).
 STAGES_METHOD = ("load", "motion", "temporal", "spatial", "bases", "transform", "metrics", "write")
@@ -468,8 +480,6 @@ def _file_report(rep: dict, options, kg: float) -> dict:
 
 def write_report(path, report: dict, frame_labels, *, title: str) -> list[Path]:
     """The JSON report and, beside it, the per-frame KG plot (:func:`report_plot`)."""
-    from .vis.plots import per_frame_kg_plot
-
     path = Path(path)
     written = [exchange.write_json(path, report)]
     plot = report_plot(path)
@@ -577,3 +587,314 @@ def decompress(
     )
 
 
+
+
+# --------------------------------------------------------------------------------------------------
+# Seeing where a compression hurts: inspect, render, annotate, export for MeshLab, inspect_errors
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ShownResult:
+    """What :func:`render`, :func:`annotate`, :func:`export_meshlab` and :func:`inspect_errors` return.
+
+    Attributes
+    ----------
+    inspection : fields.Inspection
+        The sequence, its reconstruction, the fields and their scales, the KG errors.
+    written : dict
+        What was written, by kind (``"images"``, ``"plot"``, ``"report"``, ``"projects"``, ...): paths.
+    report : dict
+        JSON-ready: what the job wrote into its own report (``annotate.json``, ``errors.json``) or
+        would print.
+    stats : vis.render.RenderStats or None
+        Frames, seconds and attempts of the renderer, when the job rendered.
+    """
+
+    inspection: Inspection
+    written: dict
+    report: dict
+    stats: RenderStats | None = None
+
+
+def _on_clean_vertices(frames: np.ndarray, anim, where: str) -> np.ndarray:
+    """Reconstructed frames on the input's vertices or on the cleaned ones, as ``(F, N, 3)`` cleaned."""
+    F, N = anim.n_frames, anim.n_vertices
+    if frames.shape[0] != F:
+        raise ParameterError(f"{where}: {frames.shape[0]} frames, the input has {F}")
+    if frames.shape[1] == N:
+        return frames
+    cleaning = anim.cleaning
+    if frames.shape[1] == cleaning.n_original:
+        keep = np.flatnonzero(cleaning.to_clean >= 0)
+        first = np.full(N, -1, dtype=np.int64)
+        first[cleaning.to_clean[keep[::-1]]] = keep[::-1]  # lowest input index of each cleaned vertex
+        return frames[:, first]
+    raise ParameterError(
+        f"{where}: {frames.shape[1]} vertices per frame, the input has {cleaning.n_original} "
+        f"({N} after cleaning)"
+    )
+
+
+def load_reconstruction(anim: Animation, reconstruction, *, params=None, frames=None):
+    """A reconstruction of a loaded sequence, read from a folder of frames or an ``.mmc`` file.
+
+    Parameters
+    ----------
+    anim : Animation
+        The original, as loaded with the same ``frames`` selection.
+    reconstruction : folder of frames, or ``.mmc`` file
+        A folder is read as frames with the same connectivity (in the input's vertex order or the
+        cleaned one) and analysed with ``params``; an ``.mmc`` file is decoded with
+        ``codec.decode_file``; its frame and segment labels are used, with curvature and torsion
+        computed from the original.
+    params : method.Params, optional
+        Default ``method.Params()``.
+    frames : None, int, slice or "start:stop:step"
+        The selection ``anim`` was loaded with (applied to the reconstruction too).
+
+    Returns
+    -------
+    recon : (F, N, 3) float64
+        On ``anim``'s cleaned vertices.
+    analysis : method.Analysis (the file's labels with the input's curvature and torsion for a ``.mmc``)
+    where : str
+        The reconstruction's path.
+    """
+    params = method.Params() if params is None else params
+    path = Path(reconstruction)
+    where = str(reconstruction)
+    if path.suffix.lower() == ".mmc" and not path.is_dir():
+        decoded = codec.decode_file(path)
+        recon = np.asarray(decoded.animation.frames, dtype=np.float64)
+        labels = np.asarray(decoded.analysis.frame_labels, dtype=np.int64)
+        if frames is not None:  # the same selection on the decoded frames and the file's labels
+            keep = np.asarray(exchange.select_frames(list(range(recon.shape[0])), frames), dtype=np.int64)
+            recon, labels = recon[keep], labels[keep]
+        # The file carries the labels; curvature and torsion are features of the original motion.
+        kappa, tau = motion.motion_strength(anim.frames, rel_tol=params.motion_rel_tol)
+        analysis = method.Analysis(labels, decoded.analysis.segment_labels, kappa, tau)
+    else:
+        rec = exchange.load_sequence(path, frames=frames, clean=False)
+        if not np.array_equal(rec.faces, anim.cleaning.original_faces) and not np.array_equal(
+                rec.faces, anim.faces):
+            raise ParameterError(f"{where}: faces differ from the input's; not a reconstruction of it")
+        recon = rec.frames
+        analysis = method.analyse(anim, params)
+    recon = _on_clean_vertices(np.asarray(recon, dtype=np.float64), anim, where)
+    return recon, analysis, where
+
+
+def inspect(source, reconstruction=None, *, params=None, frames=None, load_options=None) -> Inspection:
+    """Load a sequence and its reconstruction and compute every field (``fields.inspection``).
+
+    Parameters
+    ----------
+    source : folder, glob, list of frame files, or one animation file
+        The original sequence (``exchange.load_sequence``).
+    reconstruction : None, folder of frames, or ``.mmc`` file
+        None runs ``method.run`` with ``params``; otherwise :func:`load_reconstruction`.
+    params : method.Params, optional
+        Default ``method.Params()``.
+    frames : None, int, slice or "start:stop:step"
+        Frame selection (applied to the input and to a reconstruction).
+    load_options : dict, optional
+        Options of one-file inputs (``prim``, ``topology``).
+    """
+    params = method.Params() if params is None else params
+    anim = exchange.load_sequence(source, frames=frames, **(load_options or {}))
+    if reconstruction is None:
+        result = method.run(anim, params)
+        recon, analysis, where = result.frames, result.analysis, "pipeline"
+    else:
+        recon, analysis, where = load_reconstruction(anim, reconstruction, params=params, frames=frames)
+    return inspection(anim, recon, analysis, where)
+
+
+def _shown_inputs(source, reconstruction, load_options) -> list[Path]:
+    """Every file the job reads: the frames (their ``.mtl`` files) or the animation file, the
+    ``--topology`` mesh and the reconstruction; no output may be one of them."""
+    return exchange.input_files(source, reconstruction, topology=(load_options or {}).get("topology"))
+
+
+def _title(source, ins: Inspection) -> str:
+    first = source if isinstance(source, (str, os.PathLike)) else source[0]
+    return f"{Path(str(first)).name}: KG error {ins.kg_error:.3f} %"
+
+
+def render_plot_path(output) -> Path:
+    """Where :func:`render` writes the per-frame KG plot, named after its output: ``horse.gif`` ->
+    ``horse.gif.per_frame_kg.png`` beside it, a folder output -> ``per_frame_kg.png`` inside it."""
+    return side_path(output, "per_frame_kg.png")
+
+
+#: what :func:`render` writes: a GIF, an MP4, one still PNG, or a folder of PNGs (no suffix)
+RENDER_SUFFIXES = ("", ".gif", ".mp4", ".png")
+
+
+def render(
+    source, output, reconstruction=None, *, params=None, frames=None, load_options=None,
+    field: str = "error", show: str = "both", size=(800, 400), fps: float = 12.0, light: bool = True,
+    camera: str = "auto", view="side", still: int | None = None, timeout: float = 15.0, plot: bool = True,
+    overwrite: bool = False, announce: Callable[[str], None] | None = None,
+) -> ShownResult:
+    """Render original | reconstruction coloured by ``field`` to ``output``, and the per-frame KG plot.
+
+    ``output`` ends in ``.gif``, ``.mp4`` (the ``mp4`` extra) or ``.png`` (frame ``still``, 1-based;
+    default the middle one), or is a folder (one PNG per frame); the plot goes to
+    :func:`render_plot_path` unless ``plot`` is False. Every output, the view direction and the
+    renderer (the ``render`` extra) are checked before anything is loaded; ``announce`` is called with
+    one line when the analysis starts. The images come from ``vis.render.render_field`` (``size`` of
+    the 3-D view, ``show``, ``light``, ``camera``, ``view``, a watchdog of ``timeout`` seconds).
+    """
+    out = Path(output)
+    suffix = out.suffix.lower()
+    if suffix not in RENDER_SUFFIXES:
+        raise ParameterError(f"{out}: output must end in .gif, .mp4 or .png (one still), or be a folder")
+    plot_file = render_plot_path(out) if plot else None
+    folder = not suffix  # a folder of PNGs
+    exchange.check_outputs([None if folder else out, plot_file], [out] if folder else [],
+                           inputs=_shown_inputs(source, reconstruction, load_options), overwrite=overwrite)
+    view_dir = parse_view(view)  # a bad view fails before the analysis
+    extras.check("open3d", "render")  # and a missing renderer
+    if suffix == ".mp4":
+        extras.check("imageio_ffmpeg", f"{out.name}: MP4 output")
+    if announce is not None:
+        announce(f"analysing {source}" + (f" against {reconstruction}" if reconstruction is not None
+                                          else " (computing the reconstruction)"))
+    ins = inspect(source, reconstruction, params=params, frames=frames, load_options=load_options)
+    if suffix == ".png":
+        still = ins.anim.n_frames // 2 + 1 if still is None else still
+        if not 1 <= still <= ins.anim.n_frames:
+            raise ParameterError(f"--still must be in 1..{ins.anim.n_frames}, got {still}")
+    width, height = size
+    stats = RenderStats()
+    images = render_field(
+        ins.anim.frames, None if show == "original" else ins.reconstructed, ins.anim.faces,
+        ins.fields[field], ins.scales[field], names=ins.anim.names, per_frame_kg=ins.per_frame_kg,
+        width=width, height=height, show=show, light=light, progress=True, stats=stats,
+        frame_timeout=timeout, camera=camera, view=view_dir,
+    )
+    write_images(images[still - 1 : still] if suffix == ".png" else images, out, fps=fps,
+                 names=ins.anim.names)
+    written = {"images": out}
+    if plot_file is not None:
+        written["plot"] = per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, plot_file,
+                                            title=_title(source, ins))
+    report = {"frames": stats.frames, "seconds": stats.seconds, "attempts": stats.attempts}
+    return ShownResult(inspection=ins, written=written, report=report, stats=stats)
+
+
+def annotate(
+    source, output, reconstruction=None, *, params=None, frames=None, load_options=None,
+    fields=FIELD_NAMES, geometry: str = "original", overwrite: bool = False,
+    announce: Callable[[str], None] | None = None,
+) -> ShownResult:
+    """Quality-annotated PLY files, MeshLab projects and filter scripts of every field in ``fields``
+    (``annotate.annotate_sequence``), the per-frame KG plot and ``annotate.json``, in the folder
+    ``output`` (empty unless ``overwrite``; checked before anything is loaded). ``geometry``:
+    ``"original"`` or ``"reconstructed"`` positions. ``report`` is ``annotate.json``'s content."""
+    names = list(fields)
+    bad = [n for n in names if n not in FIELD_NAMES]
+    if bad or not names:
+        raise ParameterError(
+            f"unknown field(s) {', '.join(bad) or '(none)'}; choose from {', '.join(FIELD_NAMES)}"
+        )
+    check_choice(geometry, "geometry", ("original", "reconstructed"))
+    inputs = _shown_inputs(source, reconstruction, load_options)
+    (out,) = exchange.check_outputs(folders=[output], inputs=inputs, overwrite=overwrite)
+    if announce is not None:
+        announce(f"analysing {source}" + (f" against {reconstruction}" if reconstruction is not None
+                                          else " (computing the reconstruction)"))
+    ins = inspect(source, reconstruction, params=params, frames=frames, load_options=load_options)
+    summary = annotate_sequence(
+        ins.anim, {n: ins.fields[n] for n in names}, output, scales=ins.scales,
+        geometry=ins.reconstructed if geometry == "reconstructed" else None,
+        overwrite=overwrite, inputs=inputs, progress=True,
+    )
+    plot = per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, out / "per_frame_kg.png",
+                             title=_title(source, ins))
+    summary.update(kg_error=ins.kg_error, reconstruction=ins.source, geometry=geometry,
+                   plot="per_frame_kg.png")
+    report = exchange.atomic_write_text(out / "annotate.json", json.dumps(summary, indent=2) + "\n")
+    written = {"folder": out, "plot": plot, "report": report}
+    return ShownResult(inspection=ins, written=written, report=summary)
+
+
+def export_meshlab(
+    source, output, reconstruction=None, *, params=None, frames=None, load_options=None,
+    fields=FIELD_NAMES, geometry: str = "original", overwrite: bool = False,
+) -> ShownResult:
+    """Per field, a MeshLab project whose layers are the frames, coloured by MeshLab's own "Colorize by
+    vertex Quality" on the field's fixed scale (``meshset.meshset_from_animation``, ``save_project``:
+    ``output/<field>.mlp`` and ``output/<field>/<frame>.ply``); ``recolor_<field>.mlx``,
+    ``recolor_by_quality.mlx`` and ``all_fields/<frame>.ply`` (every field a vertex property, quality
+    = error) beside them. Needs the ``meshlab`` extra. ``report["fields"][name]``: ``project``,
+    ``lo``, ``hi``."""
+    names = list(fields)
+    if not names or any(n not in FIELD_NAMES for n in names):
+        raise ParameterError(f"fields must be among {', '.join(FIELD_NAMES)}, got {','.join(names)!r}")
+    check_choice(geometry, "geometry", ("original", "reconstructed"))
+    inputs = _shown_inputs(source, reconstruction, load_options)
+    (out,) = exchange.check_outputs(folders=[output], inputs=inputs, overwrite=overwrite)
+    extras.check("pymeshlab", "export for MeshLab")
+    ins = inspect(source, reconstruction, params=params, frames=frames, load_options=load_options)
+    anim = ins.anim
+    positions = ins.reconstructed if geometry == "reconstructed" else None
+    report: dict = {"fields": {}, "frames": anim.n_frames, "kg_error": ins.kg_error}
+    for name in names:  # one MeshSet per field: MeshLab colours it, then it is saved as a project
+        sc = ins.scales[name]
+        ms = meshset.meshset_from_animation(anim, positions, field=ins.fields[name], scale=sc)
+        meshset.save_project(ms, out / f"{name}.mlp", layer_folder=name, overwrite=True, inputs=inputs)
+        report["fields"][name] = {"project": out / f"{name}.mlp", "lo": sc.lo, "hi": sc.hi}
+    restored = {n: restore_input_field(ins.fields[n], anim.cleaning) for n in names}
+    write_recolor_scripts(out, {n: ins.scales[n] for n in names})
+    triangles, _ = anim.polygons.triangles()
+    report["all_fields"] = write_all_fields(
+        out / "all_fields", anim, triangles, restored, ins.scales,
+        restore_input_order(anim.frames if positions is None else positions, anim.cleaning),
+    )
+    return ShownResult(inspection=ins, written={"folder": out}, report=report)
+
+
+def inspect_errors(
+    source, output, reconstruction=None, *, params=None, frames=None, load_options=None,
+    field: str = "error", size=(800, 400), gif: bool = False, fps: float = 12.0, overwrite: bool = False,
+) -> ShownResult:
+    """Heatmaps of ``field`` (``output/<field>/<frame>.png``, and ``output/<field>.gif`` with ``gif``),
+    the per-frame KG plot and ``output/errors.json``: the KG errors, the scale, and per frame MeshLab's
+    Hausdorff distance from the reconstruction's vertices to the original surface
+    (``meshset.hausdorff_per_frame``) beside our largest vertex error. Needs the ``render`` and
+    ``meshlab`` extras. ``report`` is ``errors.json``'s content."""
+    inputs = _shown_inputs(source, reconstruction, load_options)
+    (out,) = exchange.check_outputs(folders=[output], inputs=inputs, overwrite=overwrite)  # before any work
+    extras.check("open3d", "rendering the heatmaps")
+    extras.check("pymeshlab", "MeshLab's Hausdorff distance")
+    ins = inspect(source, reconstruction, params=params, frames=frames, load_options=load_options)
+    scale = ins.scales[field]
+    stats = RenderStats()
+    width, height = size
+    images = render_field(
+        ins.anim.frames, ins.reconstructed, ins.anim.faces, ins.fields[field], scale,
+        names=ins.anim.names, per_frame_kg=ins.per_frame_kg, width=width, height=height,
+        progress=True, stats=stats,
+    )
+    hausdorff = meshset.hausdorff_per_frame(ins.anim, ins.reconstructed)
+    written = {"images": write_images(images, out / field, names=ins.anim.names)}
+    if gif:
+        written["gif"] = write_images(images, out / f"{field}.gif", fps=fps)
+    written["plot"] = per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, out / "per_frame_kg.png",
+                                        title=_title(source, ins))
+    ours = np.linalg.norm(ins.anim.frames - ins.reconstructed, axis=-1).max(axis=1)
+    report = {
+        "input": str(source),
+        "reconstruction": ins.source,
+        "kg_error": ins.kg_error,
+        "per_frame_kg": ins.per_frame_kg.tolist(),
+        "field": field,
+        "scale": {"lo": scale.lo, "hi": scale.hi, "kind": scale.kind},
+        "frame_labels": [int(x) for x in ins.analysis.frame_labels],
+        "max_vertex_error": ours.tolist(),
+        "meshlab_hausdorff": hausdorff,
+        "render": {"frames": stats.frames, "seconds": round(stats.seconds, 3), "attempts": stats.attempts},
+    }
+    written["report"] = exchange.write_json(out / "errors.json", report)
+    return ShownResult(inspection=ins, written=written, report=report, stats=stats)

@@ -128,7 +128,7 @@ def test_vertex_fields_rejects_mismatches():
 def test_inspect_sequence_pipeline_and_folder_agree(tmp_path, sample_dir):
     """A reconstruction written as OBJ frames (input order) gives the same fields as the pipeline's."""
     from meshlab_motion import exchange, metrics
-    from meshlab_motion.fields import inspect_sequence
+    from meshlab_motion.pipeline import inspect as inspect_sequence
     from meshlab_motion.sequence import restore_input_order
 
     ins = inspect_sequence(sample_dir, frames=8)
@@ -175,7 +175,7 @@ def test_inspect_sequence_reads_an_mmc_file(tmp_path, sample_dir):
     )
     assert r.returncode == 0, r.stderr
     from meshlab_motion.codec import decode_bytes
-    from meshlab_motion.fields import inspect_sequence
+    from meshlab_motion.pipeline import inspect as inspect_sequence
 
     dec = decode_bytes(mmc.read_bytes())
     ins = inspect_sequence(sample_dir, mmc, frames=8)

@@ -111,7 +111,7 @@ def test_export_meshlab_quality_is_the_error_field(tmp_path, sample_dir):
     pymeshlab = pytest.importorskip("pymeshlab")
     r = run("export_meshlab", sample_dir, "-o", tmp_path / "exp", "--frames", 4, "--fields", "error,cluster")
     assert r.returncode == 0, r.stderr
-    from meshlab_motion.fields import inspect_sequence
+    from meshlab_motion.pipeline import inspect as inspect_sequence
     from meshlab_motion.sequence import restore_input_field
 
     ins = inspect_sequence(sample_dir, frames=4)
@@ -165,7 +165,7 @@ def test_export_meshlab_colours_are_meshlabs_on_the_fixed_scale(tmp_path, sample
     pymeshlab = pytest.importorskip("pymeshlab")
     r = run("export_meshlab", sample_dir, "-o", tmp_path / "exp", "--frames", 3, "--fields", "error")
     assert r.returncode == 0, r.stderr
-    from meshlab_motion.fields import inspect_sequence
+    from meshlab_motion.pipeline import inspect as inspect_sequence
 
     ins = inspect_sequence(sample_dir, frames=3)
     sc = ins.scales["error"]

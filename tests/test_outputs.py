@@ -156,7 +156,7 @@ def test_render_and_report_refuse_an_existing_file_before_any_work(frames, tmp_p
 
 
 def test_side_outputs_are_named_after_their_own_output(tmp_path):
-    from meshlab_motion.cli.view import plot_path
+    from meshlab_motion.pipeline import render_plot_path as plot_path
     from meshlab_motion.pipeline import report_plot
 
     assert plot_path(tmp_path / "horse.gif") == tmp_path / "horse.gif.per_frame_kg.png"

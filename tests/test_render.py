@@ -227,7 +227,7 @@ def test_real_error_field_the_worst_visible_vertex_is_drawn_hot():
     sample = Path(__file__).resolve().parents[1] / "samples" / "creature"
     if not sample.is_dir():
         pytest.skip("bundled sample not present")
-    from meshlab_motion.fields import inspect_sequence
+    from meshlab_motion.pipeline import inspect as inspect_sequence
 
     ins = inspect_sequence(sample, frames=6)
     err, scale = ins.fields["error"], ins.scales["error"]

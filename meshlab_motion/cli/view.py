@@ -12,9 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import ParameterError
-from ..extras import check
 from ..fields import FIELD_NAMES
+from ..vis.render import CAMERAS
 from .args import add_format_arguments, format_options
 from .compress import add_method_arguments, params_from_args
 
@@ -31,20 +30,12 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _camera_arguments(p: argparse.ArgumentParser) -> None:
-    from ..vis.render import CAMERAS
-
     p.add_argument("--camera", choices=CAMERAS, default="auto",
                    help="fixed: frame the whole trajectory; follow: move with the model (smoothed, constant "
                         "zoom); auto (default): follow when the model travels more than its own size")
     p.add_argument("--view", default="side", metavar="DIR",
                    help="view direction: side (default, the largest face of the model's box), front, top, "
                         "or x,y,z (the camera sits on that side)")
-
-
-def _view_arg(text: str):
-    from ..vis.render import parse_view
-
-    return parse_view(text)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -57,112 +48,63 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _inspect(args):
-    from ..fields import inspect_sequence
-
-    params = params_from_args(args)
-    frames = args.frames
-    print(f"meshlab-motion: analysing {args.input}" + (f" against {args.reconstruction}"
-          if args.reconstruction else " (computing the reconstruction)"), file=sys.stderr)
-    return inspect_sequence(args.input, args.reconstruction, params=params, frames=frames,
-                            **format_options(args))
+def _job(args) -> dict:
+    """What every job of ``view`` / ``render`` / ``annotate`` takes from the command line."""
+    return {"reconstruction": args.reconstruction, "params": params_from_args(args), "frames": args.frames,
+            "load_options": format_options(args)}
 
 
-def plot_path(out: Path) -> Path:
-    """Where ``render`` writes the per-frame KG plot, named after its output: ``horse.gif`` ->
-    ``horse.gif.per_frame_kg.png`` beside it, a folder output -> ``per_frame_kg.png`` inside it."""
-    from ..exchange.outputs import side_path
-
-    return side_path(out, "per_frame_kg.png")
+def _announce(line: str) -> None:
+    print(f"meshlab-motion: {line}", file=sys.stderr)
 
 
-def _inputs(args) -> list[Path]:
-    """Every file ``view``/``render``/``annotate`` read: the frames (and their ``.mtl`` files or the
-    animation file), the ``--topology`` mesh and the reconstruction (``.mmc`` or frames)."""
-    from ..exchange import input_files
-
-    return input_files(args.input, args.reconstruction, topology=getattr(args, "topology", None))
-
-
+# The library is imported when a command runs, not when the parser is built (as in every command module):
+# ``meshlab-motion --help`` and the other commands do not pay for the pipeline, the renderer, the viewer.
 def run_render(args) -> int:
-    from ..exchange.outputs import check_outputs
-    from ..vis.plots import per_frame_kg_plot
-    from ..vis.render import RenderStats, render_field, write_images
+    from .. import pipeline
 
-    out = Path(args.output)
-    if out.suffix.lower() not in ("", ".gif", ".mp4", ".png"):
-        raise ParameterError(f"{out}: output must end in .gif, .mp4 or .png (one still), or be a folder")
-    plot = None if args.no_plot else plot_path(out)
-    folder = not out.suffix  # a folder of PNGs
-    check_outputs([None if folder else out, plot], [out] if folder else [], inputs=_inputs(args),
-                  overwrite=args.overwrite)  # before the analysis
-    view_dir = _view_arg(args.view)  # a bad --view fails before the analysis
-    check("open3d", "render")  # and a missing renderer
-    if out.suffix.lower() == ".mp4":
-        check("imageio_ffmpeg", f"{out.name}: MP4 output")
-    ins = _inspect(args)
-    if out.suffix.lower() == ".png":
-        still = ins.anim.n_frames // 2 + 1 if args.still is None else args.still
-        if not 1 <= still <= ins.anim.n_frames:
-            raise ParameterError(f"--still must be in 1..{ins.anim.n_frames}, got {still}")
-    width, height = args.size
-    stats = RenderStats()
-    images = render_field(
-        ins.anim.frames, None if args.show == "original" else ins.reconstructed, ins.anim.faces,
-        ins.fields[args.field], ins.scales[args.field], names=ins.anim.names, per_frame_kg=ins.per_frame_kg,
-        width=width, height=height, show=args.show, light=not args.flat, progress=True, stats=stats,
-        frame_timeout=args.timeout, camera=args.camera, view=view_dir,
+    res = pipeline.render(
+        args.input, args.output, **_job(args), field=args.field, show=args.show, size=args.size, fps=args.fps,
+        light=not args.flat, camera=args.camera, view=args.view, still=args.still, timeout=args.timeout,
+        plot=not args.no_plot, overwrite=args.overwrite, announce=_announce,
     )
-    write_images(images[still - 1 : still] if out.suffix.lower() == ".png" else images, out, fps=args.fps,
-                 names=ins.anim.names)
+    stats = res.stats
     print(f"meshlab-motion: rendered {stats.frames} frames in {stats.seconds:.2f} s ({stats.fps:.1f} fps, "
-          f"{stats.attempts} attempt{'s' if stats.attempts > 1 else ''}) -> {out}", file=sys.stderr)
-    if not args.no_plot:
-        p = per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, plot,
-                              title=f"{Path(args.input).name}: KG error {ins.kg_error:.3f} %")
-        print(f"meshlab-motion: per-frame KG error plot -> {p}", file=sys.stderr)
+          f"{stats.attempts} attempt{'s' if stats.attempts > 1 else ''}) -> {args.output}", file=sys.stderr)
+    if "plot" in res.written:
+        print(f"meshlab-motion: per-frame KG error plot -> {res.written['plot']}", file=sys.stderr)
     return 0
 
 
 def run_annotate(args) -> int:
-    import json
+    from .. import pipeline
 
-    from ..annotate import annotate_sequence
-    from ..exchange import atomic_write_text, check_outputs
-    from ..vis.plots import per_frame_kg_plot
-
-    names = args.fields.split(",") if args.fields else list(FIELD_NAMES)
-    bad = [n for n in names if n not in FIELD_NAMES]
-    if bad:
-        raise ParameterError(f"unknown field(s) {', '.join(bad)}; choose from {', '.join(FIELD_NAMES)}")
-    inputs = _inputs(args)
-    check_outputs(folders=[args.output], inputs=inputs, overwrite=args.overwrite)  # before the analysis
-    ins = _inspect(args)
     t = time.perf_counter()
-    summary = annotate_sequence(
-        ins.anim, {n: ins.fields[n] for n in names}, args.output, scales=ins.scales,
-        geometry=ins.reconstructed if args.geometry == "reconstructed" else None,
-        overwrite=args.overwrite, inputs=inputs, progress=True,
-    )
+    names = args.fields.split(",") if args.fields else list(FIELD_NAMES)
+    res = pipeline.annotate(args.input, args.output, **_job(args), fields=names, geometry=args.geometry,
+                            overwrite=args.overwrite, announce=_announce)
     out = Path(args.output)
-    per_frame_kg_plot(ins.per_frame_kg, ins.analysis.frame_labels, out / "per_frame_kg.png",
-                      title=f"{Path(args.input).name}: KG error {ins.kg_error:.3f} %")
-    summary.update(kg_error=ins.kg_error, reconstruction=ins.source, geometry=args.geometry,
-                   plot="per_frame_kg.png")
-    atomic_write_text(out / "annotate.json", json.dumps(summary, indent=2) + "\n")
-    print(f"meshlab-motion: wrote {len(names)} fields x {ins.anim.n_frames} frames to {out} in "
+    print(f"meshlab-motion: wrote {len(names)} fields x {res.inspection.anim.n_frames} frames to {out} in "
           f"{time.perf_counter() - t:.1f} s (open {out / names[0]}.mlp in MeshLab)", file=sys.stderr)
     return 0
 
 
 def run_view(args) -> int:
+    from .. import pipeline
     from ..errors import NoDisplayError
+    from ..extras import check
+    from ..vis.render import parse_view
     from ..vis.viewer import has_display, no_display_message, view
 
     if not has_display():  # before any loading: fail in a second, not after the analysis
         raise NoDisplayError(no_display_message())
-    view_dir = _view_arg(args.view)  # a bad --view fails before the analysis too
-    ins = _inspect(args)
+    view_dir = parse_view(args.view)  # a bad --view fails before the analysis too
+    check("open3d", "view")
+    job = _job(args)
+    _announce(f"analysing {args.input}" + (f" against {args.reconstruction}" if args.reconstruction
+                                           else " (computing the reconstruction)"))
+    ins = pipeline.inspect(args.input, job["reconstruction"], params=job["params"], frames=job["frames"],
+                           load_options=job["load_options"])
     width, height = args.size
     view(ins, field=args.field, show=args.show, fps=args.fps, width=width, height=height,
          exit_after=args.exit_after, screenshot_dir=args.screenshot_dir, camera=args.camera, view=view_dir)

@@ -238,7 +238,7 @@ def compute(anim, settings: Settings, progress=None) -> Result:
 
 def reconstruction_from_path(anim, path, settings: Settings, frames=None) -> Result:
     """A reconstruction read from a folder of frames or an ``.mmc`` file (``gui INPUT RECONSTRUCTION``)."""
-    from ...fields import load_reconstruction
+    from ...pipeline import load_reconstruction
 
     t0 = time.perf_counter()
     recon, analysis, where = load_reconstruction(anim, path, params=settings.params(), frames=frames)
