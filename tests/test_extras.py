@@ -142,3 +142,22 @@ def test_the_registry_knows_each_suffix_once_and_drives_the_readers_and_writers(
         opts = {"topology": DATA / "blender-quads" / "creature0001.obj"} if f.name == "pointcache" else {}
         back = load_sequence(out, **opts)
         np.testing.assert_allclose(back.frames, anim.frames, atol=1e-5 * np.ptp(anim.frames))
+
+
+def test_the_meshlab_jobs_refuse_a_missing_extra_before_reading_a_frame(monkeypatch, tmp_path):
+    from meshlab_motion import exchange, pipeline
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("a frame was read before the missing extra was named")
+
+    monkeypatch.setattr(exchange, "load_sequence", no_reading)
+    monkeypatch.setitem(sys.modules, "pymeshlab", None)
+    source = DATA / "blender-quads"
+    with pytest.raises(MissingDependencyError, match=r"pip install 'meshlab-motion\[meshlab\]'$"):
+        pipeline.export_meshlab(source, tmp_path / "exp")
+    with pytest.raises(MissingDependencyError, match=r"pip install 'meshlab-motion\[meshlab\]'$"):
+        pipeline.inspect_errors(source, tmp_path / "ins")
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    with pytest.raises(MissingDependencyError, match=r"a\.mp4: MP4 output needs .*meshlab-motion\[mp4\]'$"):
+        pipeline.render(source, tmp_path / "a.mp4")
+    assert not any(tmp_path.iterdir())  # nothing written either
