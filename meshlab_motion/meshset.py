@@ -35,7 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError, SequenceError
+from .exchange.atomic import AtomicFiles
+from .exchange.load import RawSequence, finish_sequence
+from .exchange.outputs import check_outputs
 from .extras import require
+from .fields import FieldScale, field_scale
 from .sequence import Animation, Surface, restore_input_field, restore_input_order
 
 __all__ = ["animation_from_meshset", "hausdorff_per_frame", "meshset_from_animation", "save_project"]
@@ -91,8 +95,6 @@ def animation_from_meshset(
     SequenceError
         One line naming the layer (1-based, and its label) that differs from layer 1.
     """
-    from .exchange.load import RawSequence, finish_sequence
-
     n_layers = int(ms.mesh_number())
     if n_layers < 1:
         raise SequenceError("the MeshSet has no layer")
@@ -221,8 +223,6 @@ def meshset_from_animation(
     """
     pymeshlab = require("pymeshlab", "a MeshLab MeshSet")
 
-    from .fields import FieldScale, field_scale
-
     frames = np.asarray(anim.frames if positions is None else positions, dtype=np.float64)
     if frames.shape != anim.frames.shape:
         raise ParameterError(f"positions have shape {frames.shape}, the animation {anim.frames.shape}")
@@ -314,9 +314,6 @@ def save_project(
     (``exchange.AtomicFiles``): refuses a project file that exists (unless ``overwrite``) or a folder
     that holds any of ``inputs``. Returns the files written, the project last.
     """
-    from .exchange.atomic import AtomicFiles
-    from .exchange.outputs import check_outputs
-
     path = Path(path)
     if path.suffix.lower() != ".mlp":
         raise ParameterError(f"{path}: a MeshLab project name ends in .mlp")

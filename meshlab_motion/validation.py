@@ -96,7 +96,7 @@ def check_workers(workers, scheduler=None) -> int | None:
     """``workers`` (local processes, None or an int >= 1) and ``scheduler`` (a Dask scheduler's address
     or a ``distributed`` client/cluster): not both; returns ``workers``.
 
-    A scheduler object other than an address needs Dask (``ParameterError`` naming the extra).
+    A scheduler object other than an address needs Dask (``MissingDependencyError`` naming the extra).
     """
     if workers is not None:
         if not is_integer(workers) or workers < 1:

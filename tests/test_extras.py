@@ -161,3 +161,14 @@ def test_the_meshlab_jobs_refuse_a_missing_extra_before_reading_a_frame(monkeypa
     with pytest.raises(MissingDependencyError, match=r"a\.mp4: MP4 output needs .*meshlab-motion\[mp4\]'$"):
         pipeline.render(source, tmp_path / "a.mp4")
     assert not any(tmp_path.iterdir())  # nothing written either
+
+
+def test_importing_the_jobs_and_the_registry_imports_no_optional_package():
+    import subprocess
+
+    optional = sorted({m for e in extras.EXTRAS.values() for m in e.modules})
+    code = ("import sys, meshlab_motion.pipeline, meshlab_motion.meshset, meshlab_motion.vis.viewer, "
+            "meshlab_motion.cli, meshlab_motion.exchange.formats; "
+            f"print([m for m in {optional!r} if m in sys.modules])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert r.stdout.strip() == "[]"

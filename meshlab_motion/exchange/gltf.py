@@ -45,7 +45,7 @@ from ..sequence import Surface, fan_triangulate, frame_normals, polygons_from_fa
 from .atomic import atomic_write_bytes
 from .frame import Format, RawSequence
 from .gltf_scene import frame_times, sample, skin_points, transform_normals, trs_matrices, world_matrices
-from .materials import material
+from .materials import material, parse_mtl
 from .onefile import (
     ObjectPart,
     check_output_file,
@@ -837,8 +837,6 @@ def _gltf_materials(lib, surface: Surface, names):
     texts: base colour and alpha (``Kd``, ``d``), metallic and roughness (``Pm``, ``Pr``/``Ns``),
     emission (``Ke``), the base colour texture (``map_Kd``) referred to by its URI."""
     from urllib.parse import quote
-
-    from .materials import parse_mtl
 
     known = parse_mtl(surface.materials.values())
     materials, textures, images = [], [], []

@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import SequenceError
 from .frame import Format, FrameMesh
 from .frame import where as _where
+from .meshlab import _read_with_pymeshlab
 
 __all__ = ["read_off_frame"]
 
@@ -147,8 +148,6 @@ def read_off_frame(path, frame: int | None = None) -> FrameMesh:
 
 
 def _with_pymeshlab(path: Path, frame: int | None) -> FrameMesh:
-    from .meshlab import _read_with_pymeshlab
-
     verts, faces, split = _read_with_pymeshlab(path, frame)
     lost = ["polygons of OFF files read through pymeshlab (it splits them into triangles)"] if split else []
     return FrameMesh(

@@ -40,7 +40,7 @@ from ..extras import require
 from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
 from .frame import Format, RawSequence
-from .materials import material
+from .materials import material, parse_mtl
 from .onefile import (
     ObjectPart,
     check_output_file,
@@ -764,8 +764,6 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
         of their own.
     """
     Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
-    from .materials import parse_mtl
-
     f = np.asarray(frames, dtype=np.float64)
     n_frames, n0 = f.shape[:2]
     extras = surface.extras or {}

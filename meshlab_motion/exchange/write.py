@@ -14,9 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..clean import cleaned_surface
 from ..errors import DroppedDataWarning, ParameterError, WriteNotice
 from ..sequence import Animation, Surface, restore_input_order
 from . import formats
+from .materials import parse_mtl
 
 __all__ = ["STREAMED_FORMATS", "SequenceStream", "output_format", "sequence_outputs", "write_sequence"]
 
@@ -106,8 +108,6 @@ def write_sequence(
         frames = restore_input_order(frames, anim.cleaning)
         surface = anim.polygons
     else:
-        from ..clean import cleaned_surface
-
         surface = cleaned_surface(anim)
     fmt = output_format(output)
     if fmt in Y_UP_FORMATS and (surface.extras.get("usd") or {}).get("upAxis") == "Z":
@@ -133,8 +133,6 @@ def _warn_missing_textures(surface: Surface, folder: Path, what: str) -> None:
     where the output's readers look) that are not there: images are referenced, never copied."""
     if not surface.materials:
         return
-    from .materials import parse_mtl
-
     refs = [m["base_color_texture"] for m in parse_mtl(surface.materials.values()).values()
             if m.get("base_color_texture")]
     missing = [r for r in dict.fromkeys(refs)

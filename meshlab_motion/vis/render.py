@@ -33,8 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, RenderError
+from ..exchange.atomic import AtomicFiles, atomic_path, atomic_write_bytes
 from ..extras import require
 from ..fields import FieldScale
+from . import colormap
 
 # Fault injection (tests of the watchdog): the worker reads FAULT_ENV ("stall:K" or "crash:K"); a value
 # in FAULT_ONCE_ENV is passed to the first attempt only.
@@ -600,8 +602,6 @@ def annotate_image(
     """
     from PIL import Image, ImageDraw
 
-    from . import colormap
-
     H, W = image.shape[:2]
     canvas = np.full((H + TOP_BAR + BOTTOM_BAR, W, 3), 255, dtype=np.uint8)
     canvas[TOP_BAR:TOP_BAR + H] = image
@@ -787,8 +787,6 @@ def write_images(images: np.ndarray, out, *, fps: float = 12.0, names=None) -> P
     ``0001.png`` ...). Written atomically (``exchange.atomic``): a failure leaves no part of a file.
     """
     import imageio.v2 as imageio
-
-    from ..exchange.atomic import AtomicFiles, atomic_path, atomic_write_bytes
 
     out = Path(out)
     if fps <= 0:
