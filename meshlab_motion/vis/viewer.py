@@ -23,8 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import NoDisplayError, ParameterError
+from ..exchange.atomic import atomic_write_bytes
+from ..exchange.outputs import free_name
 from ..extras import require
 from ..fields import FIELD_NAMES
+from .render import annotate_image, layout
 
 # (key label, GLFW key codes, action, help text), in the order printed.
 KEYS = (
@@ -243,8 +246,6 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
     NoDisplayError
         No display, or open3d could not create a window.
     """
-    from .render import annotate_image, layout
-
     if not has_display():
         raise NoDisplayError(no_display_message())
     ensure_runtime_dir()
@@ -323,9 +324,6 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
         shot = annotate_image(img, ins.scales[player.field], title=title, labels=labels,
                               label_x=lay.label_x[:len(labels)])
         import imageio.v2 as imageio
-
-        from ..exchange.atomic import atomic_write_bytes
-        from ..exchange.outputs import free_name
 
         # a name of ours: never an existing file (S pressed twice, an earlier session's)
         path = free_name(Path(screenshot_dir) / f"meshlab-motion-{player.frame + 1:04d}-{player.field}.png")
