@@ -106,6 +106,10 @@ def test_commands_without_an_extra_fail_in_one_line_before_any_work(monkeypatch,
                        "pip install 'meshlab-motion[render]'")
     assert not any(line.startswith("meshlab-motion: analysing") for line in err)  # refused before the work
     assert not gif.exists()
+    monkeypatch.setitem(sys.modules, "polyscope", None)
+    assert main(["gui", str(DATA / "blender-quads")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "meshlab-motion: error: gui needs the optional package polyscope: pip install 'meshlab-motion[gui]'"]
 
 
 def test_formats_lists_every_format_and_what_enables_the_missing(monkeypatch, capsys):

@@ -21,6 +21,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def run_gui(args) -> int:
+    from ..extras import check
     from ..fields import FIELD_NAMES  # noqa: F401 - choices checked by argparse
     from ..vis.gui.script import parse
     from ..vis.gui.state import GuiState
@@ -28,6 +29,7 @@ def run_gui(args) -> int:
     from .args import format_options
 
     steps = parse(args.do) if args.do is not None else None  # a bad script fails before the window
+    check("polyscope", "gui")  # and a missing window toolkit, before anything is loaded
     state = GuiState(fps=args.fps, camera=args.camera, view=args.view)
     settings = {k: v for k, v in (("clusters", args.clusters), ("segments", args.segments),
                                   ("alpha", args.alpha), ("factor", args.factor), ("seed", args.seed),
