@@ -35,9 +35,14 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError, SequenceError
+from .exchange.atomic import AtomicFiles
+from .exchange.load import RawSequence, finish_sequence
+from .exchange.outputs import check_outputs
+from .extras import require
+from .fields import FieldScale, field_scale
 from .sequence import Animation, Surface, restore_input_field, restore_input_order
 
-__all__ = ["animation_from_meshset", "meshset_from_animation", "save_project"]
+__all__ = ["animation_from_meshset", "hausdorff_per_frame", "meshset_from_animation", "save_project"]
 
 #: MeshLab colour map used by :func:`meshset_from_animation` for each kind of field scale.
 MESHLAB_COLORMAP = {"sequential": "Turbo", "diverging": "Turbo", "categorical": "RGB"}
@@ -90,8 +95,6 @@ def animation_from_meshset(
     SequenceError
         One line naming the layer (1-based, and its label) that differs from layer 1.
     """
-    from .exchange.load import RawSequence, finish_sequence
-
     n_layers = int(ms.mesh_number())
     if n_layers < 1:
         raise SequenceError("the MeshSet has no layer")
@@ -218,9 +221,7 @@ def meshset_from_animation(
     pymeshlab.MeshSet
         Layers in frame order, the last one current. Save it with :func:`save_project`.
     """
-    import pymeshlab
-
-    from .fields import FieldScale, field_scale
+    pymeshlab = require("pymeshlab", "a MeshLab MeshSet")
 
     frames = np.asarray(anim.frames if positions is None else positions, dtype=np.float64)
     if frames.shape != anim.frames.shape:
@@ -313,9 +314,6 @@ def save_project(
     (``exchange.AtomicFiles``): refuses a project file that exists (unless ``overwrite``) or a folder
     that holds any of ``inputs``. Returns the files written, the project last.
     """
-    from .exchange.atomic import AtomicFiles
-    from .exchange.outputs import check_outputs
-
     path = Path(path)
     if path.suffix.lower() != ".mlp":
         raise ParameterError(f"{path}: a MeshLab project name ends in .mlp")
@@ -349,3 +347,24 @@ def save_project(
                 files.write(f"{sub}{label}.ply", Path(tmp, f"{sub}{label}.ply").read_bytes())
             files.write(path.name, Path(tmp, path.name).read_bytes())
     return files.written
+
+
+def hausdorff_per_frame(anim: Animation, positions: np.ndarray) -> list[dict]:
+    """Per frame, MeshLab's Hausdorff distance (``get_hausdorff_distance``) from the vertices of
+    ``positions (F, N, 3)`` (``anim``'s cleaned vertices, e.g. a reconstruction) to ``anim``'s surface:
+    ``[{"max", "mean", "rms"}, ...]``. Vertex to surface, so it never exceeds the largest vertex
+    distance."""
+    out = []
+    for k in range(anim.n_frames):
+        ms = meshset_from_animation(anim, polygons=False, layers=[k])
+        rec = meshset_from_animation(anim, positions, polygons=False, layers=[k])
+        ms.add_mesh(rec.current_mesh(), "reconstruction")
+        d = ms.get_hausdorff_distance(
+            sampledmesh=1,
+            targetmesh=0,
+            samplevert=True,
+            sampleface=False,
+            samplenum=rec.current_mesh().vertex_number(),
+        )
+        out.append({"max": float(d["max"]), "mean": float(d["mean"]), "rms": float(d["RMS"])})
+    return out

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SequenceError
-from .paths import where as _where
+from ..extras import require
+from .frame import where as _where
 
 
 def _read_with_pymeshlab(path: Path, frame: int | None, ms=None):
@@ -19,9 +20,8 @@ def _read_with_pymeshlab(path: Path, frame: int | None, ms=None):
 
     ``split`` is True when the header declares fewer faces than pymeshlab made triangles (it split
     polygons)."""
-    import pymeshlab
-
     where = _where(path, frame)
+    pymeshlab = require("pymeshlab", f"{where}: reading this {path.suffix.lstrip('.').upper()} variant")
     try:
         size = path.stat().st_size
     except OSError as exc:

@@ -17,7 +17,6 @@ Timing (``Surface.extras``)
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import warnings
 from pathlib import Path
 
@@ -25,8 +24,8 @@ import numpy as np
 
 from .. import errors
 from ..errors import SequenceError
+from ..validation import frame_indices
 from .outputs import check_outputs
-from .paths import select_frames
 
 #: fps written when the input carried none (USD's and Blender's default).
 DEFAULT_FPS = 24.0
@@ -39,10 +38,11 @@ def check_output_file(output, *, inputs=None, overwrite: bool = False) -> Path:
 
 
 def chosen_samples(path: Path, n_total: int, frames) -> list[int]:
-    """0-based indices of the samples ``frames`` selects (``paths.select_frames`` semantics)."""
+    """0-based indices of the samples ``frames`` selects (``validation.frame_indices``, as
+    ``paths.select_frames`` selects frame files)."""
     if n_total < 1:
         raise SequenceError(f"{path.name}: the file holds no frames")
-    return select_frames(range(n_total), frames)
+    return [int(i) for i in frame_indices(frames, n_total)]
 
 
 def sample_names(path: Path, chosen) -> tuple[str, ...]:
@@ -58,17 +58,6 @@ def names_from_file(stored, path: Path, chosen, n_total: int) -> tuple[str, ...]
     if plain and len(stored) == n_total and len(set(stored)) == n_total:
         return tuple(str(stored[k]) for k in chosen)
     return sample_names(path, chosen)
-
-
-def require(module: str, extra: str, what: str):
-    """Import an optional dependency or raise one line naming the extra that installs it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        pip = module.split(".")[0].replace("_", "-")
-        raise SequenceError(
-            f"{what} needs the optional package {pip}: pip install 'meshlab-motion[{extra}]'"
-        ) from None
 
 
 def warn_dropped(message: str) -> None:

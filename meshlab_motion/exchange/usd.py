@@ -36,9 +36,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
+from ..extras import require
 from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
-from .materials import material
+from .frame import Format, RawSequence
+from .materials import material, parse_mtl
 from .onefile import (
     ObjectPart,
     check_output_file,
@@ -49,7 +51,6 @@ from .onefile import (
     linear_colors,
     names_from_file,
     normals_move,
-    require,
     split_objects,
     warn_dropped,
     weld_corner_values,
@@ -60,7 +61,7 @@ MATERIAL_FAMILY = "materialBind"
 
 
 def _pxr(what: str):
-    require("pxr", "usd", what)
+    require("pxr", what)
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     return Usd, UsdGeom, UsdShade, Sdf, Vt, Gf
@@ -546,7 +547,7 @@ def _stage_errors(read):
 
 @_stage_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read the ``Mesh`` prims of a USD stage into a ``load.RawSequence`` (see the module docstring).
+    """Read the ``Mesh`` prims of a USD stage into a ``frame.RawSequence`` (see the module docstring).
 
     Parameters
     ----------
@@ -556,7 +557,6 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     prim : str, optional
         Path of one Mesh prim (or its object's name) to read alone.
     """
-    from .load import RawSequence
 
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to USD")
@@ -764,8 +764,6 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
         of their own.
     """
     Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
-    from .materials import parse_mtl
-
     f = np.asarray(frames, dtype=np.float64)
     n_frames, n0 = f.shape[:2]
     extras = surface.extras or {}
@@ -948,3 +946,7 @@ def write_sequence(
             raise SequenceError(f"{out.name}: usd-core could not export the stage")
         payload = Path(tmp_file).read_bytes()
     return [atomic_write_bytes(out, payload)]
+
+
+FORMAT = Format("usd", "USD stage", (".usd", ".usda", ".usdc"), frames=False, read=read_sequence,
+                write=write_sequence, needs="pxr")

@@ -33,7 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, RenderError
+from ..exchange.atomic import AtomicFiles, atomic_path, atomic_write_bytes
+from ..extras import require
 from ..fields import FieldScale
+from . import colormap
 
 # Fault injection (tests of the watchdog): the worker reads FAULT_ENV ("stall:K" or "crash:K"); a value
 # in FAULT_ONCE_ENV is passed to the first attempt only.
@@ -599,8 +602,6 @@ def annotate_image(
     """
     from PIL import Image, ImageDraw
 
-    from . import colormap
-
     H, W = image.shape[:2]
     canvas = np.full((H + TOP_BAR + BOTTOM_BAR, W, 3), 255, dtype=np.uint8)
     canvas[TOP_BAR:TOP_BAR + H] = image
@@ -787,8 +788,6 @@ def write_images(images: np.ndarray, out, *, fps: float = 12.0, names=None) -> P
     """
     import imageio.v2 as imageio
 
-    from ..exchange.atomic import AtomicFiles, atomic_path, atomic_write_bytes
-
     out = Path(out)
     if fps <= 0:
         raise ParameterError(f"fps must be positive, got {fps}")
@@ -799,6 +798,7 @@ def write_images(images: np.ndarray, out, *, fps: float = 12.0, names=None) -> P
     elif suffix == ".png":
         atomic_write_bytes(out, imageio.imwrite("<bytes>", images[0], format="png"))
     elif suffix == ".mp4":
+        require("imageio_ffmpeg", f"{out.name}: MP4 output")
         F, H, W, _ = images.shape
         pad = np.full((F, -(-H // 16) * 16, -(-W // 16) * 16, 3), 255, dtype=np.uint8)
         pad[:, :H, :W] = images

@@ -23,7 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import NoDisplayError, ParameterError
+from ..exchange.atomic import atomic_write_bytes
+from ..exchange.outputs import free_name
+from ..extras import require
 from ..fields import FIELD_NAMES
+from .render import annotate_image, layout
 
 # (key label, GLFW key codes, action, help text), in the order printed.
 KEYS = (
@@ -187,7 +191,7 @@ class Player:
 
 def _legend_mesh(scale, lo: np.ndarray, hi: np.ndarray, right: np.ndarray, up: np.ndarray, n: int = 64):
     """A colour-bar strip (open3d TriangleMesh) centred under the box ``lo..hi``."""
-    import open3d as o3d
+    o3d = require("open3d", "view")
 
     center = 0.5 * (lo + hi)
     width = float(np.abs((hi - lo) @ right)) * 0.6
@@ -242,12 +246,10 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
     NoDisplayError
         No display, or open3d could not create a window.
     """
-    from .render import annotate_image, layout
-
     if not has_display():
         raise NoDisplayError(no_display_message())
     ensure_runtime_dir()
-    import open3d as o3d
+    o3d = require("open3d", "view")
 
     ins = inspection
     player = Player(ins.anim.n_frames, list(ins.fields), field=field, show=show, fps=fps)
@@ -322,9 +324,6 @@ def view(inspection, *, field: str = "error", show: str = "both", fps: float = 1
         shot = annotate_image(img, ins.scales[player.field], title=title, labels=labels,
                               label_x=lay.label_x[:len(labels)])
         import imageio.v2 as imageio
-
-        from ..exchange.atomic import atomic_write_bytes
-        from ..exchange.outputs import free_name
 
         # a name of ours: never an existing file (S pressed twice, an earlier session's)
         path = free_name(Path(screenshot_dir) / f"meshlab-motion-{player.frame + 1:04d}-{player.field}.png")
