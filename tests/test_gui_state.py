@@ -43,7 +43,7 @@ def loaded():
 @pytest.fixture(scope="module")
 def reconstructed(loaded):
     st = loaded
-    assert st.do("set", clusters=3, segments=8, factor=90) == "set clusters=3 segments=8 factor=90"
+    assert st.do("set", clusters=3, segments=8, factor=90) == "set clusters=3 segments=8 factor=90 codec=off"
     line = st.do("reconstruct")
     assert line is not None, st.error
     return st, line
@@ -194,7 +194,7 @@ def test_actions_need_a_sequence_and_a_result():
 
 
 def test_settings_check_and_rate():
-    assert Settings().rate() is None
+    assert Settings(codec="off").rate() is None
     assert Settings(codec="target-kg", target_kg=0.3).rate() == {"target_kg": 0.3}
     with pytest.raises(ParameterError, match="quality must be in"):
         Settings(codec="quality", quality=50).check()
@@ -203,6 +203,103 @@ def test_settings_check_and_rate():
     st = GuiState()
     st.set(codec="target-bpvf", target_bpvf=3)
     assert "-o out.mmc --target-bpvf 3" in st.command_line() and "--factor" not in st.command_line()
+
+
+def cli_values(*argv):
+    """``method.Params`` and ``EncodeOptions`` (None without -o) the real CLI builds for ``compress argv``."""
+    from meshlab_motion.cli import build_parser
+    from meshlab_motion.cli.args import FILE_DEFAULTS, encode_options, params_from_args
+
+    args = build_parser().parse_args(["compress", "IN", *map(str, argv)])
+    file_mode = args.output is not None
+    params = params_from_args(args, FILE_DEFAULTS if file_mode else None)
+    return params, encode_options(args, auto_default=True) if file_mode else None
+
+
+@pytest.mark.parametrize("panel, argv", [
+    ({}, ["-o", "x.mmc"]),                                     # the window's defaults are compress -o's
+    ({"target-kg": "0.2"}, ["-o", "x.mmc", "--target-kg", "0.2"]),
+    ({"target-bpvf": "1.5"}, ["-o", "x.mmc", "--target-bpvf", "1.5"]),
+    ({"quality": "9", "S": "2"}, ["-o", "x.mmc", "--quality", "9", "-S", "2"]),
+    ({"target-kg": "0.3", "max-segment-vertices": "500"},
+     ["-o", "x.mmc", "--target-kg", "0.3", "--max-segment-vertices", "500"]),
+    ({"target-kg": "0.3", "choose": "fixed"}, ["-o", "x.mmc", "--target-kg", "0.3", "--choose", "fixed"]),
+    ({"factor": "95"}, ["--factor", "95"]),                     # compress without -o
+    ({"factor": "80", "K": "4"}, ["--factor", "80", "-K", "4"]),
+])
+def test_the_panel_builds_the_clis_params_and_options(panel, argv):
+    """The same settings give the same method.Params and EncodeOptions as the command line (no copy of
+    its defaults: both read them from method.Params, codec.RECOMMENDED_PARAMS and EncodeOptions)."""
+    st = GuiState()
+    if panel:
+        assert st.do("set", **panel) is not None, st.error
+    params, options = cli_values(*argv)
+    assert st.settings.params().to_dict() == params.to_dict()
+    got = st.settings.options()
+    assert (got is None) == (options is None)
+    if options is not None:
+        assert got.as_dict() == options.as_dict()
+    # and the command the panel prints builds them again
+    cmd = shlex.split(st.command_line(output="x.mmc"))[3:]
+    again_params, again_options = cli_values(*cmd)
+    assert again_params.to_dict() == params.to_dict()
+    assert (again_options is None) == (options is None)
+    if options is not None:
+        assert again_options.as_dict() == options.as_dict()
+
+
+def test_a_rate_selects_its_mode_and_two_are_refused():
+    st = GuiState()
+    assert st.settings.codec == "quality" and st.settings.auto  # compress -o's default
+    assert st.do("set", **{"target-kg": "0.2"}) == "set target-kg=0.2 codec=target-kg"
+    assert st.settings.options().rate.as_dict() == {"target_kg": 0.2} and st.settings.auto
+    assert st.do("set", **{"target-bpvf": "2"}) == "set target-bpvf=2 codec=target-bpvf"
+    assert not st.settings.auto  # as compress -o --target-bpvf: fixed parameters
+    assert st.do("set", factor="90") == "set factor=90 codec=off"
+    assert st.settings.options() is None and st.settings.params().clusters == 3  # compress's defaults
+    before = st.settings
+    two_rates = {"target-kg": "0.2", "target-bpvf": "2"}
+    for values, match in ((two_rates, "target-bpvf: not allowed with target-kg"),
+                          ({"quality": "9", "factor": "50"}, "factor .* not allowed with quality"),
+                          ({"codec": "off", "target-kg": "0.2"}, "codec=off not allowed with target-kg=0.2"),
+                          ({"choose": "auto", "S": "2", "quality": "9"}, "choose auto picks clusters"),
+                          ({"choose": "auto", "target-bpvf": "2"}, "choose auto .* not at a bpvf target")):
+        assert st.do("set", **values) is None
+        assert "\n" not in st.error
+        assert __import__("re").search(match, st.error), st.error
+        assert st.settings == before  # all or nothing
+    assert st.do("set", codec="target-kg", **{"target-kg": "0.1"}) == "set codec=target-kg target-kg=0.1"
+    assert st.do("set", S="2") is not None and not st.settings.auto
+    assert st.do("set", S="default") == "set clusters=default" and st.settings.auto
+
+
+def test_save_mmc_equals_compress_o_byte_for_byte_and_reports_the_files_kg(tmp_path):
+    """`set target-kg=0.2; reconstruct; save-mmc` writes the file `compress -o --target-kg 0.2` writes,
+    and the KG the window reports is the decoded file's."""
+    from meshlab_motion import codec, metrics
+
+    if not SAMPLE.is_dir():
+        pytest.skip("bundled sample not present")
+    st = GuiState()
+    st.load(str(SAMPLE))
+    assert st.do("set", **{"target-kg": "0.2"}) is not None, st.error
+    line = st.do("reconstruct")
+    assert line is not None, st.error
+    saved = st.do("save_mmc", str(tmp_path / "gui.mmc"))
+    assert saved is not None, st.error
+    r = cli("compress", SAMPLE, "-o", tmp_path / "cli.mmc", "--target-kg", "0.2")
+    assert r.returncode == 0, r.stderr
+    gui, ref = (tmp_path / "gui.mmc").read_bytes(), (tmp_path / "cli.mmc").read_bytes()
+    assert gui == ref, f"{len(gui)} bytes from the window, {len(ref)} from compress -o"
+    assert line == kg_line(r.stdout).replace(f"file {tmp_path / 'cli.mmc'}:", "file (not saved):")
+    dec = codec.decode_file(tmp_path / "gui.mmc")
+    kg = metrics.kg_error(st.anim.frames, dec.animation.frames)
+    assert st.current.kg_error == pytest.approx(kg, rel=1e-9)
+    assert saved.endswith(f"decoded KG error {st.current.kg_error:.4g}%")
+    # the printed command writes the same file again
+    cmd = shlex.split(st.command_line(output=tmp_path / "cmd.mmc"))
+    assert cli(*cmd[1:]).returncode == 0
+    assert (tmp_path / "cmd.mmc").read_bytes() == ref
 
 
 @pytest.mark.slow
@@ -214,7 +311,6 @@ def test_file_mode_matches_compress_o(tmp_path):
     st.set(clusters=2, segments=4, codec="quality", quality=9)
     line = st.do("reconstruct")
     assert line is not None, st.error
-    import shlex
 
     cmd = shlex.split(st.command_line(output=tmp_path / "cli.mmc"))
     r = cli(*cmd[1:])

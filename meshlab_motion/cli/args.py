@@ -322,18 +322,26 @@ def add_rate_arguments(p) -> None:
 KNOB_FLAGS = {"clusters": "-S", "segments": "-K", "max_segment_vertices": "--max-segment-vertices"}
 
 
-def choose_from_args(args, auto_default: bool) -> str | None:
-    """``--choose`` as given, else ``"auto"`` with ``auto_default`` unless a flag of ``KNOB_FLAGS`` or
-    ``--target-bpvf`` was given (then None: the options' default, fixed). ``--choose auto`` beside such a
-    flag is refused (``ParameterError``)."""
-    given = [flag for name, flag in KNOB_FLAGS.items() if getattr(args, name, None) is not None]
-    choose = getattr(args, "choose", None)
+def file_choose(choose, given: list[str], rate_kind: str | None, *, auto_default: bool = True,
+                option: str = "--choose", knobs: str = "-S and --max-segment-vertices",
+                fixed: str = "--choose fixed") -> str | None:
+    """The ``compress -o`` rule for the method parameters, once for every front end: ``choose`` as
+    given, else ``"auto"`` with ``auto_default`` unless a knob was given (``given``: the names of the
+    knobs given, as the front end spells them) or the rate is ``target_bpvf`` (then None: the options'
+    default, fixed). ``auto`` beside a given knob is refused (``ParameterError``; ``option``, ``knobs``
+    and ``fixed`` are how the front end spells the option, the knobs it picks and its fixed value)."""
     if choose == "auto" and given:
-        raise ParameterError(f"--choose auto picks -S and --max-segment-vertices itself: drop {given[0]} "
-                             "or give --choose fixed")
-    if choose is None and auto_default and not given and getattr(args, "target_bpvf", None) is None:
+        raise ParameterError(f"{option} auto picks {knobs} itself: drop {given[0]} or give {fixed}")
+    if choose is None and auto_default and not given and rate_kind != "target_bpvf":
         return "auto"
     return choose
+
+
+def choose_from_args(args, auto_default: bool) -> str | None:
+    """``--choose`` of the command line (:func:`file_choose` over the flags of ``KNOB_FLAGS`` given)."""
+    given = [flag for name, flag in KNOB_FLAGS.items() if getattr(args, name, None) is not None]
+    kind = "target_bpvf" if getattr(args, "target_bpvf", None) is not None else None
+    return file_choose(getattr(args, "choose", None), given, kind, auto_default=auto_default)
 
 
 def encode_options(args, *, parallel: bool = True, auto_default: bool = False):

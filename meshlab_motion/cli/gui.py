@@ -33,10 +33,9 @@ def run_gui(args) -> int:
                                   ("alpha", args.alpha), ("factor", args.factor), ("seed", args.seed),
                                   ("temporal", args.temporal),
                                   ("max_segment_vertices", args.max_segment_vertices)) if v is not None}
-    for codec, value in (("quality", args.quality), ("target-kg", args.target_kg),
-                         ("target-bpvf", args.target_bpvf)):
-        if value is not None:
-            settings.update({"codec": codec, codec: value})
+    for name in ("quality", "target_kg", "target_bpvf", "choose"):  # a rate selects its mode, as in set
+        if getattr(args, name) is not None:
+            settings[name] = getattr(args, name)
     if settings:
         state.set(**settings)  # bad values: one line, exit 2 (before the window)
     scripted = steps is not None
@@ -97,19 +96,24 @@ def register(subparsers) -> None:
     g.add_argument("--max-vertices", type=int, default=None, metavar="K", help="vertex cap for quick trials")
     add_format_arguments(g)
     m = g.add_argument_group("method (the panel's initial values)")
-    m.add_argument("-S", "--clusters", type=int, default=None, help="temporal clusters (default 3)")
+    m.add_argument("-S", "--clusters", type=int, default=None,
+                   help="temporal clusters (default: as compress, or compress -o with a file's rate)")
     m.add_argument("-K", "--segments", type=int, default=None,
-                   help="spatial segments per cluster (default 8)")
+                   help="spatial segments per cluster (default: as compress / compress -o)")
     m.add_argument("--alpha", type=float, default=None,
                    help="position weight in [0, 1] (default 0.5)")
     m.add_argument("--factor", type=float, default=None,
-                   help="percent of GFT coefficients zeroed (default 90)")
+                   help="the in-memory experiment (compress without -o): percent of GFT coefficients zeroed")
     m.add_argument("--seed", type=int, default=None, help="k-means seed (default 0)")
     m.add_argument("--temporal", choices=("contiguous", "kmeans"), default=None)
     m.add_argument("--max-segment-vertices", type=int, default=None, metavar="N",
-                   help="split segments larger than N vertices (default 500)")
+                   help="split segments larger than N vertices (default: as compress / compress -o)")
+    m.add_argument("--choose", choices=("auto", "fixed"), default=None,
+                   help="a file's method parameters chosen by a pilot (auto: compress -o's default "
+                        "unless -S/-K/--max-segment-vertices or --target-bpvf is given) or fixed")
     r = m.add_mutually_exclusive_group()
-    r.add_argument("--quality", type=float, default=None, help="code a real .mmc file at this quality")
+    r.add_argument("--quality", type=float, default=None,
+                   help="code a real .mmc file at this quality (the window's default: compress -o's)")
     r.add_argument("--target-kg", type=float, default=None, metavar="E", help="code a file with KG <= E %%")
     r.add_argument("--target-bpvf", type=float, default=None, metavar="B", help="code a file of <= B bpvf")
     v = g.add_argument_group("view")

@@ -24,8 +24,9 @@ ACTIONS = {
                                 "sequence"),
     "read": ("load_reconstruction", ("path",), "read PATH: show a reconstruction (.mmc or folder)"),
     "set": ("set", (), "set NAME=VALUE ...: clusters (S), segments (K), alpha, factor, seed, temporal, "
-                       "max-segment-vertices, codec, quality, target-kg, target-bpvf, field, show, fps, "
-                       "camera, view"),
+                       "max-segment-vertices, codec, quality, target-kg, target-bpvf, choose, field, show, "
+                       "fps, camera, view (a rate selects its mode: target-kg=0.2 codes a file as "
+                       "compress -o --target-kg 0.2, factor=90 the in-memory experiment)"),
     "reconstruct": ("reconstruct", (), "reconstruct: run the method with the settings (waits for it)"),
     "frame": ("goto", ("n",), "frame N: go to frame N (1-based)"),
     "next": ("step", (), "next: next frame"),
@@ -39,6 +40,8 @@ ACTIONS = {
     "hottest": ("hottest", (), "hottest: locate the hottest vertex of the frame (marker)"),
     "choose": ("choose", ("number",), "choose N: show result #N of the list again"),
     "results": ("results_text", (), "results: print the list of results"),
+    "candidates": ("candidates_text", (), "candidates: the automatic choice's candidates of the shown file "
+                                          "(pilot bytes, estimated bpvf, KG, step; * the chosen)"),
     "screenshot": ("screenshot", ("path",), "screenshot PATH [overwrite]: the window as PNG"),
     "save-frames": ("save_frames", ("out",), "save-frames OUT [overwrite]: reconstructed frames"),
     "save-mmc": ("save_mmc", ("path",), "save-mmc PATH [overwrite]: the .mmc file"),

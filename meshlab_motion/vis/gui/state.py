@@ -22,8 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from ... import metrics
+from ...codec.options import DEFAULT_QUALITY, RECOMMENDED_PARAMS, EncodeOptions
 from ...errors import MeshlabMotionError, ParameterError
 from ...fields import FIELD_NAMES
+from ...method import Params
 
 CODECS = ("off", "quality", "target-kg", "target-bpvf")
 TEMPORAL = ("contiguous", "kmeans")
@@ -43,6 +45,21 @@ def error_line(exc: BaseException) -> str:
 
 
 # ------------------------------------------------------------------------------------------ settings
+#: The method's defaults (``compress`` without ``-o``, the paper's experiment) and the knobs whose
+#: default depends on the mode: ``None`` in :class:`Settings` means "as the CLI would" --
+#: ``method.Params()``'s value in memory, ``codec.RECOMMENDED_PARAMS``' for a file, where the
+#: automatic choice (``EncodeOptions(choose="auto")``) picks them unless one is given, as ``compress -o``.
+_METHOD = Params()
+KNOBS = ("clusters", "segments", "max_segment_vertices")
+#: Rate targets of a file, by codec name (the panel's and ``set``'s spelling) -> field.
+RATES = {"quality": "quality", "target-kg": "target_kg", "target-bpvf": "target_bpvf"}
+CHOOSES = ("auto", "fixed")
+
+
+def _panel_name(name: str) -> str:
+    return name.replace("_", "-")
+
+
 @dataclass(frozen=True)
 class Settings:
     """The panel's method and codec fields (what ``set`` changes).
@@ -50,44 +67,82 @@ class Settings:
     ``codec`` is ``"off"`` (the paper's experiment: zero ``factor`` percent of the GFT coefficients in
     memory, as ``compress`` without ``-o``) or the rate control of a real ``.mmc`` file (as
     ``compress -o``): ``quality`` (step = bbox diagonal * 2^-quality), ``target-kg`` or ``target-bpvf``;
-    the reconstruction is then the decoded file, and ``factor`` plays no part.
+    the reconstruction is then the decoded file, and ``factor`` plays no part. The default is
+    ``compress -o``'s: a file at ``EncodeOptions()``' rate (``DEFAULT_QUALITY``).
+
+    ``clusters``, ``segments``, ``max_segment_vertices`` left ``None`` take the mode's default, as the
+    CLI does (:meth:`knob`); ``choose`` ``None`` is ``compress -o``'s rule (``cli.args.file_choose``:
+    ``auto`` unless a knob is given or the rate is a bpvf target).
     """
 
-    clusters: int = 3
-    segments: int = 8
-    alpha: float = 0.5
-    factor: float = 90.0
-    seed: int = 0
-    temporal: str = "contiguous"
-    max_segment_vertices: int = 500
-    codec: str = "off"
-    quality: float = 11.0
+    clusters: int | None = None
+    segments: int | None = None
+    alpha: float = _METHOD.alpha
+    factor: float = _METHOD.factor
+    seed: int = _METHOD.random_state
+    temporal: str = "contiguous" if _METHOD.contiguous else "kmeans"
+    max_segment_vertices: int | None = None
+    codec: str = "quality"
+    quality: float = DEFAULT_QUALITY
     target_kg: float = 0.5
     target_bpvf: float = 4.0
+    choose: str | None = None
+
+    @property
+    def file(self) -> bool:
+        """A real ``.mmc`` file (``compress -o``) rather than the in-memory experiment."""
+        return self.codec != "off"
+
+    def knob(self, name: str) -> int:
+        """The value ``clusters`` / ``segments`` / ``max_segment_vertices`` takes in this mode."""
+        value = getattr(self, name)
+        if value is not None:
+            return value
+        return RECOMMENDED_PARAMS[name] if self.file else getattr(_METHOD, name)
+
+    def given(self) -> list[str]:
+        """The knobs given (not left to the mode's default), as ``set`` spells them."""
+        return [_panel_name(k) for k in KNOBS if getattr(self, k) is not None]
+
+    def chosen(self) -> str | None:
+        """How a file's method parameters are chosen: ``"auto"``, ``"fixed"`` or None (the options'
+        default, fixed): ``compress -o``'s rule (raises ``ParameterError`` for auto beside a knob)."""
+        from ...cli.args import file_choose
+
+        if self.choose is not None and self.choose not in CHOOSES:
+            raise ParameterError(f"choose must be one of {', '.join(CHOOSES)}, got {self.choose!r}")
+        if not self.file:
+            return None
+        return file_choose(self.choose, self.given(), RATES[self.codec], option="choose",
+                           knobs="clusters and max-segment-vertices", fixed="choose=fixed")
+
+    @property
+    def auto(self) -> bool:
+        """The automatic choice picks the method parameters of the file."""
+        return self.chosen() == "auto"
 
     def params(self):
         """``method.Params`` of these settings (raises ``ParameterError``)."""
-        from ...method import Params
-
         if self.temporal not in TEMPORAL:
             raise ParameterError(f"temporal must be one of {', '.join(TEMPORAL)}, got {self.temporal!r}")
-        return Params(clusters=self.clusters, segments=self.segments, alpha=self.alpha, factor=self.factor,
-                      random_state=self.seed, contiguous=self.temporal == "contiguous",
-                      max_segment_vertices=self.max_segment_vertices)
+        return Params(clusters=self.knob("clusters"), segments=self.knob("segments"), alpha=self.alpha,
+                      factor=self.factor, random_state=self.seed, contiguous=self.temporal == "contiguous",
+                      max_segment_vertices=self.knob("max_segment_vertices"))
 
     def options(self):
-        """The file's ``codec.EncodeOptions`` (built and checked here; ``None`` when ``codec`` is off)."""
-        from ...codec.options import EncodeOptions
-
+        """The file's ``codec.EncodeOptions`` (built and checked here; ``None`` when ``codec`` is off):
+        ``EncodeOptions()``' defaults with the rate target and ``choose`` of :meth:`chosen`."""
         if self.codec not in CODECS:
             raise ParameterError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
         if self.codec == "off":
             return None
-        key = self.codec.replace("-", "_")
+        key = RATES[self.codec]
+        choose = self.chosen()
         try:
-            return EncodeOptions(**{key: float(getattr(self, key))})
+            return EncodeOptions(**{key: float(getattr(self, key))},
+                                 **({} if choose is None else {"choose": choose}))
         except ParameterError as exc:  # named as the panel names it ("target-kg")
-            raise exc.renamed(self.codec) from None
+            raise exc.renamed(self.codec if exc.option == key else _panel_name(exc.option or "")) from None
 
     def rate(self) -> dict | None:
         """The file's rate target as ``{kind: value}`` (``None`` when ``codec`` is off)."""
@@ -106,8 +161,34 @@ SET_NAMES = {
     "max-segment-vertices": "max_segment_vertices",
     "max_segment_vertices": "max_segment_vertices", "codec": "codec", "quality": "quality",
     "target-kg": "target_kg", "target_kg": "target_kg", "target-bpvf": "target_bpvf",
-    "target_bpvf": "target_bpvf",
+    "target_bpvf": "target_bpvf", "choose": "choose",
 }
+#: The type of every setting (``None`` for a knob: ``set S=default`` gives it back to the mode).
+SET_TYPES = {"clusters": int, "segments": int, "alpha": float, "factor": float, "seed": int, "temporal": str,
+             "max_segment_vertices": int, "codec": str, "quality": float, "target_kg": float,
+             "target_bpvf": float, "choose": str}
+
+
+def rate_mode(changes: dict) -> str | None:
+    """The codec a ``set`` selects with its rate values (``quality``, ``target_kg``, ``target_bpvf``: that
+    file mode; ``factor``: the in-memory experiment), None when it gives none; two are refused in one
+    line, as the command line refuses ``--target-kg`` with ``--target-bpvf``."""
+    given = [codec for codec, key in RATES.items() if key in changes]
+    if len(given) > 1:
+        raise ParameterError(f"{given[1]}: not allowed with {given[0]} (one rate target: "
+                             f"{', '.join(RATES)})")
+    if given and "factor" in changes:
+        raise ParameterError(f"factor (the in-memory experiment) not allowed with {given[0]} (a file's "
+                             "rate target): give one")
+    mode = given[0] if given else ("off" if "factor" in changes else None)
+    codec = changes.get("codec")
+    if codec is not None and mode is not None and codec != mode:
+        what = "factor" if mode == "off" else mode
+        raise ParameterError(f"codec={codec} not allowed with {what}={changes[RATES.get(mode, 'factor')]:g}"
+                             f" (which selects codec={mode}): give one")
+    return mode
+
+
 VIEW_NAMES = ("field", "show", "fps", "camera", "view")
 
 
@@ -121,6 +202,18 @@ def ranges(n_frames: int | None, n_vertices: int | None) -> dict:
         "max_segment_vertices": (1, MAX_DENSE_VERTICES), "quality": (0.0, 40.0),
         "target_kg": (1e-4, 100.0), "target_bpvf": (0.01, 200.0),
     }
+
+
+def _exact(value: float) -> str:
+    """A number as the command line must get it to rebuild the same value (``0.2``, ``11``)."""
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
+
+
+def _shown(value) -> str:
+    if value is None:
+        return "default"
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 # ------------------------------------------------------------------------------------------- results
@@ -185,14 +278,18 @@ class Result:
         return "; ".join(lines)
 
     def describe(self) -> str:
-        """One row of the comparison list."""
+        """One row of the comparison list (the method parameters the file used: the automatic
+        choice's when it chose them)."""
         s = self.settings
         if s is None:
             what = "read " + Path(self.source).name
         else:
+            p = self.report.get("params") or s.params().to_dict()
             value = None if s.codec == "off" else next(iter(s.rate().values()))
             rate = f"factor {s.factor:g}%" if value is None else f"{s.codec} {value:g}"
-            what = f"S={s.clusters} K={s.segments} a={s.alpha:g} {rate}"
+            auto = " (auto)" if s.file and s.auto else ""
+            what = (f"S={p['clusters']} K={p['segments']} pieces<={p['max_segment_vertices']}{auto} "
+                    f"a={s.alpha:g} {rate}")
         rate = "" if self.bpvf is None else f"  {self.bpvf:.3g} bpvf ({self.n_bytes} B)"
         return (f"#{self.number} {what}: KG {self.kg_error:.4g}%  RMSE {self.report['rmse']:.3g}  "
                 f"max {100 * self.report['max_error']:.3g}%{rate}  {self.seconds:.1f} s")
@@ -384,8 +481,14 @@ class GuiState:
     # ------------------------------------------------------------------------------------ settings
     def set(self, **values) -> str:
         """Change panel fields: ``clusters, segments, alpha, factor, seed, temporal,
-        max_segment_vertices, codec, quality, target_kg, target_bpvf`` (short: ``S``, ``K``) and the
-        view's ``field, show, fps, camera, view``. All or nothing: a bad value changes none."""
+        max_segment_vertices, codec, quality, target_kg, target_bpvf, choose`` (short: ``S``, ``K``)
+        and the view's ``field, show, fps, camera, view``. All or nothing: a bad value changes none.
+
+        A rate selects its mode as the command line does: ``quality``, ``target-kg`` or ``target-bpvf``
+        codes a file at that target (``compress -o --target-kg``), ``factor`` the in-memory experiment
+        (``compress --factor``); two rate targets at once are refused. ``S=default`` (``K``,
+        ``max-segment-vertices`` too) gives a knob back to the mode's default (``compress -o``: the
+        automatic choice)."""
         changes, view_changes = {}, {}
         for key, value in values.items():
             k = key.lower()
@@ -396,12 +499,20 @@ class GuiState:
             if name is None:
                 known = ", ".join(sorted({*SET_NAMES.values(), *VIEW_NAMES}))
                 raise ParameterError(f"unknown setting {key!r}; settings are {known}")
-            kind = type(getattr(Settings(), name))
+            kind = SET_TYPES[name]
+            if value is None or (name in (*KNOBS, "choose") and str(value).lower() == "default"):
+                if name not in (*KNOBS, "choose"):
+                    raise ParameterError(f"{_panel_name(name)} has no default to go back to")
+                changes[name] = None
+                continue
             try:
                 changes[name] = kind(value) if kind is not int else int(str(value))
             except (TypeError, ValueError):
                 want = {int: "an integer", float: "a number"}.get(kind, "text")
                 raise ParameterError(f"{name} must be {want}, got {value!r}") from None
+        mode = rate_mode(changes)
+        if mode is not None and "codec" not in changes and mode != self.settings.codec:
+            changes["codec"] = mode  # said in the line: the rate chose the mode
         new = replace(self.settings, **changes)
         new.check()
         if self.anim is not None:
@@ -411,8 +522,7 @@ class GuiState:
              "view": self.set_view}[k](v)
         self.settings = new
         shown = {**{k: getattr(new, k) for k in changes}, **view_changes}
-        return "set " + " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                                 for k, v in shown.items())
+        return "set " + " ".join(f"{_panel_name(k)}={_shown(v)}" for k, v in shown.items())
 
     def set_field(self, name) -> str:
         if name not in FIELD_NAMES:
@@ -597,6 +707,8 @@ class GuiState:
             note = (f"; coded now with {s.codec} {s.rate()[s.codec.replace('-', '_')]:g}: decoded KG error "
                     f"{coded.kg_error:.4g}% (the shown result is factor {res.settings.factor:g}% in memory)"
                     if res.settings else "")
+        else:
+            note = f"; decoded KG error {res.kg_error:.4g}%"
         exchange.atomic_write_bytes(p, data)
         from ...codec.encode import bpvf
 
@@ -629,7 +741,9 @@ class GuiState:
         return f"saved screenshot {path}"
 
     def command_line(self, output=None) -> str:
-        """The ``meshlab-motion compress`` command that reproduces the shown result (or the panel)."""
+        """The ``meshlab-motion compress`` command that reproduces the shown result (or the panel):
+        only the knobs the panel gave (the others are the CLI's defaults too, so the automatic choice
+        runs in both or in neither)."""
         s = self.current.settings if self.current is not None and self.current.settings else self.settings
         src = self.source if self.source is not None else "INPUT"
         cmd = ["meshlab-motion", "compress", src]
@@ -639,18 +753,76 @@ class GuiState:
             cmd += ["--max-vertices", str(self.max_vertices)]
         for key, value in self.load_options.items():
             cmd += [f"--{key}", str(value)]
-        cmd += ["--clusters", str(s.clusters), "--segments", str(s.segments), "--alpha", f"{s.alpha:g}"]
+        for name in KNOBS:
+            if getattr(s, name) is not None:
+                cmd += [f"--{_panel_name(name)}", str(getattr(s, name))]
+        cmd += ["--alpha", _exact(s.alpha)]
         if s.codec == "off":
-            cmd += ["--factor", f"{s.factor:g}"]
-        cmd += ["--seed", str(s.seed), "--temporal", s.temporal,
-                "--max-segment-vertices", str(s.max_segment_vertices)]
+            cmd += ["--factor", _exact(s.factor)]
+        cmd += ["--seed", str(s.seed), "--temporal", s.temporal]
         if s.codec != "off":
             (key, value), = s.rate().items()
-            cmd += ["-o", str(output or "out.mmc"), f"--{key.replace('_', '-')}", f"{value:g}"]
+            cmd += ["-o", str(output or "out.mmc"), f"--{key.replace('_', '-')}", _exact(value)]
+            if s.choose is not None:
+                cmd += ["--choose", s.choose]
         return shlex.join(cmd)
 
     def command(self) -> str:
         return self.command_line()
+
+    # ------------------------------------------------------------------- the automatic choice
+    def candidates(self, result: Result | None = None) -> dict | None:
+        """The rate-error points of the automatic choice behind a file (the shown result by default):
+        None when its method parameters were not chosen (in memory, ``choose`` fixed, read from disk).
+
+        Returns ``{"reason": the choice's line, "window": [a, b) pilot frames or None, "file": (bpvf,
+        KG %) of the file written, "points": [...]}``, a point per candidate of ``file.choice``
+        (``codec.choose_params``) in its order: ``name``, ``clusters``, ``max_segment_vertices``,
+        ``bpvf`` (the pilot's estimate over the whole sequence: records, labels and table, the
+        sections every candidate shares left out; None when not priced), ``kg`` and ``step`` of its
+        pilot at the target, ``pilot_bytes``, ``chosen`` (the one the file used), ``note`` (why it was
+        not tried or priced).
+        """
+        res = self._need_result() if result is None else result
+        choice = (res.report.get("file") or {}).get("choice")
+        if choice is None:
+            return None
+        points = []
+        for c in choice["candidates"]:
+            est = c.get("estimated_bpvf")
+            points.append({
+                "name": c["name"], "clusters": c["clusters"],
+                "max_segment_vertices": c["max_segment_vertices"],
+                "bpvf": None if est is None or c.get("estimated_bytes") is None else float(est),
+                "kg": None if c.get("kg") is None else float(c["kg"]),
+                "step": None if c.get("step") is None else float(c["step"]),
+                "pilot_bytes": c.get("pilot_bytes"), "chosen": c["name"] == choice["chosen"],
+                "note": c.get("note", ""),
+            })
+        return {"reason": choice["reason"], "window": choice.get("window"), "chosen": choice["chosen"],
+                "file": (res.bpvf, res.kg_error), "points": points}
+
+    def candidates_text(self) -> str:
+        """The automatic choice's candidates of the shown file, one per line (``candidates`` in ``--do``)."""
+        res = self._need_result()
+        got = self.candidates(res)
+        if got is None:
+            why = ("an in-memory result (no file)" if res.settings is not None and not res.settings.file
+                   else "its method parameters were fixed" if res.settings is not None
+                   else "a reconstruction read from disk")
+            return f"#{res.number}: no automatic choice ({why})"
+        lines = [f"#{res.number} file: {got['file'][0]:.4g} bpvf, KG {got['file'][1]:.4g}%; method "
+                 f"parameters: {got['reason']}"]
+        if not got["points"]:
+            lines.append("  no candidates measured")
+        for pt in got["points"]:
+            mark = "*" if pt["chosen"] else " "
+            if pt["bpvf"] is None:
+                lines.append(f"{mark} {pt['name']}: {pt['note']}")
+            else:
+                lines.append(f"{mark} {pt['name']}: pilot {pt['pilot_bytes']} B, estimated "
+                             f"{pt['bpvf']:.4g} bpvf, KG {pt['kg']:.4g}%, step {pt['step']:.4g}")
+        return "\n".join(lines)
 
     def results_text(self) -> str:
         """The comparison list, one result per line (newest last; ``*`` marks the shown one)."""
