@@ -389,3 +389,71 @@ def test_one_file_inputs_load_save_and_reproduce(tmp_path):
 def test_script_load_takes_format_options():
     step = parse("load x.pc2 topology=rest.obj frames=5")[0]
     assert step.kwargs == {"topology": "rest.obj", "frames": "5"}
+
+
+@pytest.fixture(scope="module")
+def walker(tmp_path_factory):
+    """80 OBJ frames of a 1442-vertex creature walking: enough frames for the automatic choice's pilot
+    (64), and pieces of 1000 and 2000 differ (the mesh is larger than 1000 vertices)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_sample", ROOT / "samples" / "make_sample.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    frames, faces = gen.make_creature(n_frames=80, freq=12, travel=3.0)
+    out = tmp_path_factory.mktemp("walker") / "frames"
+    gen.write_frames(out, frames, faces)
+    return out
+
+
+def test_the_automatic_choices_candidates_are_the_files_and_listed(walker, tmp_path):
+    """After a reconstruct at a KG target the window has every candidate of ``file.choice`` as a
+    rate-error point (the pilot's estimated bpvf, its KG and step), the chosen one marked, the same as
+    the report of `compress -o` with the same target; `candidates` lists them; the file is the CLI's."""
+    import json
+
+    st = GuiState()
+    st.load(str(walker))
+    assert st.do("candidates") is None and "no reconstruction yet" in st.error
+    assert st.do("set", **{"target-kg": "0.5"}) is not None, st.error
+    assert st.do("reconstruct") is not None, st.error
+    got = st.candidates()
+    r = cli("compress", walker, "-o", tmp_path / "cli.mmc", "--target-kg", "0.5",
+            "--report", tmp_path / "r.json")
+    assert r.returncode == 0, r.stderr
+    choice = json.loads((tmp_path / "r.json").read_text())["file"]["choice"]
+    assert got["reason"] == choice["reason"] and got["chosen"] == choice["chosen"]
+    priced = [c for c in choice["candidates"] if c.get("estimated_bytes") is not None]
+    assert len(priced) >= 2  # the pilot ran: at least the fixed default and one other piece size
+    assert [p["name"] for p in got["points"]] == [c["name"] for c in choice["candidates"]]
+    for p, c in zip(got["points"], choice["candidates"], strict=True):
+        if c.get("estimated_bytes") is None:
+            assert p["bpvf"] is None and p["note"] == c["note"]
+            continue
+        assert p["bpvf"] == pytest.approx(c["estimated_bpvf"]) and p["kg"] == pytest.approx(c["kg"])
+        assert p["step"] == pytest.approx(c["step"]) and p["pilot_bytes"] == c["pilot_bytes"]
+        assert p["kg"] <= 0.5 * 1.001  # every pilot at the target
+    assert sum(p["chosen"] for p in got["points"]) == 1
+    chosen = next(p for p in got["points"] if p["chosen"])
+    params = st.current.report["params"]
+    assert (chosen["clusters"], chosen["max_segment_vertices"]) == (params["clusters"],
+                                                                    params["max_segment_vertices"])
+    assert got["file"] == (st.current.bpvf, st.current.kg_error)
+    assert chosen["file_bpvf"] == pytest.approx(st.current.bpvf)  # the chosen one sits on the file
+    for p in got["points"]:
+        if p["bpvf"] is not None:
+            assert p["file_bpvf"] / chosen["file_bpvf"] == pytest.approx(p["bpvf"] / chosen["bpvf"])
+    text = st.do("candidates_text")  # the --do action `candidates`
+    assert parse("candidates")[0].method == "candidates_text"
+    assert text is not None, st.error
+    lines = text.splitlines()
+    assert lines[0].startswith(f"#{st.current.number} file: {st.current.bpvf:.4g} bpvf")
+    assert len(lines) == 1 + len(got["points"])
+    assert sum(ln.startswith("* ") for ln in lines[1:]) == 1 and f"* {got['chosen']}: pilot " in text
+    st.do("save_mmc", str(tmp_path / "gui.mmc"))
+    assert (tmp_path / "gui.mmc").read_bytes() == (tmp_path / "cli.mmc").read_bytes()
+    # in memory, or with the parameters fixed, there is no choice to show
+    assert st.do("set", S="1") is not None and st.do("reconstruct") is not None
+    assert st.candidates() is None and "its method parameters were fixed" in st.do("candidates_text")
+    assert st.do("set", factor="90") is not None and st.do("reconstruct") is not None
+    assert "an in-memory result" in st.do("candidates_text")

@@ -781,7 +781,8 @@ class GuiState:
         ``bpvf`` (the pilot's estimate over the whole sequence: records, labels and table, the
         sections every candidate shares left out; None when not priced), ``kg`` and ``step`` of its
         pilot at the target, ``pilot_bytes``, ``chosen`` (the one the file used), ``note`` (why it was
-        not tried or priced).
+        not tried or priced), ``file_bpvf`` (``bpvf`` scaled by the file's bpvf over the chosen one's
+        estimate: where the file would have been with this candidate, if the pilot's ratios hold).
         """
         res = self._need_result() if result is None else result
         choice = (res.report.get("file") or {}).get("choice")
@@ -799,6 +800,13 @@ class GuiState:
                 "pilot_bytes": c.get("pilot_bytes"), "chosen": c["name"] == choice["chosen"],
                 "note": c.get("note", ""),
             })
+        # the pilot prices one fragment without what the file shares (shapes, sections): its estimates
+        # rank the candidates but sit above the file's rate; scaled by the chosen one's ratio they
+        # are put where the file would have been with each candidate (the plot's x)
+        chosen = next((pt for pt in points if pt["chosen"] and pt["bpvf"]), None)
+        for pt in points:
+            pt["file_bpvf"] = (None if chosen is None or pt["bpvf"] is None or res.bpvf is None
+                               else res.bpvf * pt["bpvf"] / chosen["bpvf"])
         return {"reason": choice["reason"], "window": choice.get("window"), "chosen": choice["chosen"],
                 "file": (res.bpvf, res.kg_error), "points": points}
 
@@ -820,8 +828,9 @@ class GuiState:
             if pt["bpvf"] is None:
                 lines.append(f"{mark} {pt['name']}: {pt['note']}")
             else:
+                scaled = "" if pt["file_bpvf"] is None else f" (as a file: {pt['file_bpvf']:.4g})"
                 lines.append(f"{mark} {pt['name']}: pilot {pt['pilot_bytes']} B, estimated "
-                             f"{pt['bpvf']:.4g} bpvf, KG {pt['kg']:.4g}%, step {pt['step']:.4g}")
+                             f"{pt['bpvf']:.4g} bpvf{scaled}, KG {pt['kg']:.4g}%, step {pt['step']:.4g}")
         return "\n".join(lines)
 
     def results_text(self) -> str:
