@@ -11,12 +11,15 @@ import sys
 
 
 def _size(text: str) -> tuple[int, int]:
+    from ..vis.gui.window import MIN_SIZE  # the smallest window the panel's layout fits (measured)
+
     try:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"size must look like 1440x820, got {text!r}") from None
-    if w < 640 or h < 400 or w > 8192 or h > 8192:
-        raise argparse.ArgumentTypeError(f"size must be between 640x400 and 8192x8192, got {text!r}")
+    if w < MIN_SIZE[0] or h < MIN_SIZE[1] or w > 8192 or h > 8192:
+        raise argparse.ArgumentTypeError(f"size must be between {MIN_SIZE[0]}x{MIN_SIZE[1]} and 8192x8192, "
+                                         f"got {text!r}")
     return w, h
 
 

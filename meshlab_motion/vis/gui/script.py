@@ -47,6 +47,10 @@ ACTIONS = {
     "save-mmc": ("save_mmc", ("path",), "save-mmc PATH [overwrite]: the .mmc file"),
     "save-annotated": ("save_annotated", ("out",), "save-annotated OUT [overwrite]: the MeshLab export"),
     "command": ("command", (), "command: print the equivalent `meshlab-motion compress` command"),
+    "defaults": ("defaults", (), "defaults: every method and codec field back to compress -o's defaults"),
+    "tab": ("show_tab", ("name",), "tab NAME: show the panel's tab (Load, Method, Results, Rate, Save or "
+                                   "Keys)"),
+    "layout": ("layout", (), "layout: measure the panel and the view's text (what fits, what is clipped)"),
     "quit": ("quit", (), "quit: close the window (exit 0)"),
 }
 TRY_HELP = "try ACTION ...: run ACTION; on an error print its line and go on (instead of exit 2)"

@@ -30,6 +30,8 @@ from ...method import Params
 CODECS = ("off", "quality", "target-kg", "target-bpvf")
 TEMPORAL = ("contiguous", "kmeans")
 SHOWS = ("both", "original", "reconstructed")
+#: The panel's tabs (playback, field and view are below them, always shown).
+TABS = ("Load", "Method", "Results", "Rate", "Save", "Keys")
 HISTORY = 8  # results kept for comparison
 
 #: Stages reported by a reconstruction, in order (``progress`` fractions are positions in this list).
@@ -277,6 +279,19 @@ class Result:
             lines = [lines[0].split(": ", 1)[1]]
         return "; ".join(lines)
 
+    def short(self) -> str:
+        """The comparison list's row as the panel shows it (about 45 characters; :meth:`describe` is
+        its tooltip)."""
+        s = self.settings
+        if s is None:
+            what = "read " + Path(self.source).name[:18]
+        elif s.codec == "off":
+            what = f"factor {s.factor:g}%"
+        else:
+            what = f"{s.codec} {next(iter(s.rate().values())):g}"
+        rate = "" if self.bpvf is None else f", {self.bpvf:.3g} bpvf"
+        return f"#{self.number} {what}: KG {self.kg_error:.3g}%{rate}"
+
     def describe(self) -> str:
         """One row of the comparison list (the method parameters the file used: the automatic
         choice's when it chose them)."""
@@ -396,6 +411,9 @@ class GuiState:
         self.load_error = ""          # the last load's error line (shown in the Load section)
         self.log: list[str] = []      # every result line, in order
         self.screenshot_hook = None   # set by the window: path -> None
+        self.layout_hook = None       # set by the window: () -> the measured layout line
+        self.tab = TABS[0]            # the panel's tab to show (the window selects it once)
+        self.tab_version = 0          # bumped by show_tab
         self.version = 0              # bumped when what the 3-D view shows changes (geometry/colours)
         self._elapsed = 0.0
 
@@ -739,6 +757,29 @@ class GuiState:
         exchange.check_outputs([path], inputs=self._input_paths() if self.source else (), overwrite=overwrite)
         self.screenshot_hook(Path(path))
         return f"saved screenshot {path}"
+
+    def show_tab(self, name) -> str:
+        """Show a tab of the panel: Load, Method, Results, Rate (the rate-error plot), Save, Keys."""
+        match = [t for t in TABS if t.lower() == str(name).lower()]
+        if not match:
+            raise ParameterError(f"tab must be one of {', '.join(TABS)}, got {name!r}")
+        self.tab = match[0]
+        self.tab_version += 1
+        return f"tab {self.tab}"
+
+    def layout(self) -> str:
+        """Measure the window's layout (every tab, the playback rows, the text over the view): one line
+        saying what fits and what is clipped or needs scrolling, with the pixels."""
+        if self.layout_hook is None:
+            raise ParameterError("layout needs the window (gui), not just its state")
+        return self.layout_hook()
+
+    def defaults(self) -> str:
+        """Every method and codec field back to its default: ``compress -o``'s (the codec's options,
+        the automatic choice, the method's parameters)."""
+        self.settings = Settings()
+        return f"settings: compress -o's defaults ({self.settings.codec} {self.settings.quality:g}, " \
+               "method parameters chosen by the pilot)"
 
     def command_line(self, output=None) -> str:
         """The ``meshlab-motion compress`` command that reproduces the shown result (or the panel):

@@ -24,9 +24,18 @@ from ...errors import GuiError, MeshlabMotionError, ParameterError
 from ...exchange.atomic import atomic_write_bytes
 from ...exchange.outputs import free_name
 from ...fields import FIELD_NAMES
-from .state import CODECS, SHOWS, TEMPORAL, GuiState, ranges
+from .state import SHOWS, TABS, TEMPORAL, GuiState, ranges
 
 PANEL_WIDTH = 430
+#: Room kept right of every field of the panel for its label (imgui's negative item width).
+LABEL_WIDTH = 150
+#: polyscope's frame limit in the loop: a tick that comes too early is skipped (the loop polls the job)
+FPS_MODE = "skip_frames_to_hit_target"
+#: The smallest window the layout is made (and tested) for; ``gui --size`` refuses smaller.
+MIN_SIZE = (1024, 640)
+#: The codec combo's entries: a file's rate targets first (``compress -o``), then the in-memory experiment.
+CODEC_ORDER = ("quality", "target-kg", "target-bpvf", "off")
+CODEC_LABELS = ("file: quality", "file: target KG %", "file: target bpvf", "in memory: factor %")
 MISSING = "the gui needs polyscope: pip install 'meshlab-motion[gui]' (or: pip install polyscope)"
 
 # (label, imgui key names, action, help), in the order listed by --help and in the window.
@@ -72,6 +81,73 @@ def choose_backend(script: bool) -> str:
                                                 "`meshlab-motion gui INPUT --do ...` (EGL) or `render`"))
 
 
+def drawn_polygons(anim, copies: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The polygons the window draws: the input's (``clean.cleaned_surface``, whose fan is
+    ``anim.faces``) on the cleaned vertices, once per copy (copy ``k`` on vertices ``k N ..``).
+
+    Drawn as polygons, not as their fan triangles, so that polyscope lights each with the polygon's own
+    normal (the sum of its fan's cross products, Newell's vector): a fan triangle with collinear corners
+    (a corner left in the middle of an edge, as Blender's Dissolve Edges leaves them) has no normal of its
+    own and drew its polygon, and every face around its corners, black.
+
+    Returns ``sizes (P * copies,) int64`` and ``corners (C * copies,) int64``.
+    """
+    from ...clean import cleaned_surface
+
+    surf = cleaned_surface(anim)
+    n = anim.n_vertices
+    sizes = np.tile(np.asarray(surf.face_sizes, dtype=np.int64), copies)
+    corners = np.concatenate([np.asarray(surf.face_corners, dtype=np.int64) + k * n for k in range(copies)])
+    return sizes, corners
+
+
+def polygon_areas(V: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Area of every polygon ``(P,) float64`` at positions ``V (n, 3)``: half the norm of its Newell
+    vector (the sum of ``(v_i - v_0) x (v_{i+1} - v_0)`` over its corners; exact for planar polygons)."""
+    start = np.cumsum(sizes) - sizes
+    poly = np.repeat(np.arange(sizes.size), sizes)
+    first = V[corners[start]][poly]
+    nxt = np.arange(corners.size) + 1
+    last = start + sizes - 1
+    nxt[last] = start
+    cross = np.cross(V[corners] - first, V[corners[nxt]] - first)
+    return 0.5 * np.linalg.norm(np.add.reduceat(cross, start, axis=0), axis=1)
+
+
+def flat_polygons(V: np.ndarray, sizes: np.ndarray, corners: np.ndarray, rel: float = 1e-10) -> np.ndarray:
+    """Indices of the polygons with no area at positions ``V`` (below ``rel`` x the squared bounding-box
+    diagonal): they cover no pixel, and a polygon without a normal would turn the smooth normals of
+    its corners -- and every face around them -- black, so the window leaves them out of that frame."""
+    diag2 = float(np.sum((V.max(axis=0) - V.min(axis=0)) ** 2)) if V.size else 0.0
+    return np.flatnonzero(polygon_areas(V, sizes, corners) <= rel * max(diag2, 1e-300))
+
+
+def polyscope_faces(sizes: np.ndarray, corners: np.ndarray, leave_out=()):
+    """``register_surface_mesh`` faces: an ``(P, k)`` array when every polygon has ``k`` corners, else a
+    list of corner lists; the polygons ``leave_out`` are not drawn."""
+    keep = np.ones(sizes.size, dtype=bool)
+    keep[np.asarray(leave_out, dtype=np.int64)] = False
+    if sizes.size and (sizes == sizes[0]).all():
+        return corners.reshape(-1, int(sizes[0]))[keep]
+    start = np.cumsum(sizes) - sizes
+    return [corners[a:a + k].tolist() for a, k, ok in zip(start, sizes, keep, strict=True) if ok]
+
+
+def layout_summary(size, measured: dict) -> str:
+    """The ``layout`` line of the measured regions (``Window.measured``): ``fits`` or what is clipped
+    (too wide: text or fields cut at the edge) or needs scrolling (too tall), with the pixels."""
+    bad, parts = [], []
+    for name, m in measured.items():
+        w, h = m["size"]
+        parts.append(f"{name} {w:.0f}x{h:.0f}")
+        if m["over_x"] > 0.5:
+            bad.append(f"{name} {m['over_x']:.0f} px too wide")
+        if m["over_y"] > 0.5:
+            bad.append(f"{name} {m['over_y']:.0f} px too tall")
+    head = f"layout {size[0]}x{size[1]}: "
+    return head + ("fits: " + ", ".join(parts) if not bad else "clipped: " + "; ".join(bad))
+
+
 def _rgba(c, a=1.0):
     return (float(c[0]), float(c[1]), float(c[2]), a)
 
@@ -108,6 +184,10 @@ class Window:
         self._layout_key = None
         self._lay = None
         self._mesh = None
+        self._polys, self._polys_key, self._flat = None, None, None
+        self.flat_left_out = 0           # polygons without area left out of the frame drawn
+        self.measured: dict = {}         # name -> {"size": (w, h), "over_x": px, "over_y": px}
+        self._footer_h = 6 * 27.0        # the playback rows' height, measured each frame
         self._shots = 0
         self.frames_drawn = 0
         # text fields of the panel
@@ -133,6 +213,7 @@ class Window:
         ps.set_allow_headless_backends(True)
         ps.set_window_size(*self.size)
         ps.set_errors_throw_exceptions(True)
+        ps.set_frame_tick_limit_fps_mode(FPS_MODE)
         try:
             ps.init("openGL3_egl" if self.backend == "egl" else "openGL3_glfw")
         except Exception as exc:  # noqa: BLE001 - any failure to get a GL context is one line
@@ -146,6 +227,7 @@ class Window:
         ps.set_open_imgui_window_for_user_callback(False)
         ps.set_user_callback(self._panel)
         self.state.screenshot_hook = self._screenshot
+        self.state.layout_hook = self.layout_line
         from .worker import Job
 
         if Job.context().get_start_method() == "forkserver":  # start it now, not at the first Reconstruct
@@ -340,8 +422,11 @@ class Window:
             self._lay = layout(st.anim.frames, recon, st.anim.faces, width=w, height=h, show=show,
                                camera=st.camera, view=st.view)
             ps.remove_all_structures()
-            self._mesh = ps.register_surface_mesh("mesh", self._lay.vertices[st.frame], self._lay.faces,
-                                                  smooth_shade=True, back_face_policy="identical")
+            if self._polys_key != (id(st.anim), self._lay.copies):
+                self._polys = drawn_polygons(st.anim, self._lay.copies)
+                self._polys_key = (id(st.anim), self._lay.copies)
+            self._mesh, self._flat = None, None
+            self._register_mesh(st.frame)
             lo, hi = self._lay.vertices.reshape(-1, 3).min(0), self._lay.vertices.reshape(-1, 3).max(0)
             ps.set_bounding_box(lo, hi)
             ps.set_length_scale(float(np.linalg.norm(hi - lo)))
@@ -351,7 +436,7 @@ class Window:
             self._apply_camera(self._lay)
             self._layout_key = key
         else:
-            self._mesh.update_vertex_positions(self._lay.vertices[st.frame])
+            self._register_mesh(st.frame)
         lay = self._lay
         if res is not None:
             scale = res.scales[st.field]
@@ -369,6 +454,19 @@ class Window:
             ps.register_point_cloud("hottest", np.array(pts), radius=0.012, color=(1.0, 0.0, 1.0))
         elif ps.has_point_cloud("hottest"):
             ps.remove_point_cloud("hottest")
+
+    def _register_mesh(self, frame: int):
+        """The mesh at ``frame``: its positions updated, or registered again when the polygons without
+        area in this frame (:func:`flat_polygons`) are not those of the mesh drawn."""
+        V = self._lay.vertices[frame]
+        flat = flat_polygons(V, *self._polys)
+        if self._mesh is not None and self._flat is not None and np.array_equal(flat, self._flat):
+            self._mesh.update_vertex_positions(V)
+            return
+        self._flat = flat
+        self._mesh = self.ps.register_surface_mesh("mesh", V, polyscope_faces(*self._polys, flat),
+                                                   smooth_shade=True, back_face_policy="identical")
+        self.flat_left_out = int(flat.size)
 
     def _apply_camera(self, lay):
         """The layout's camera, moved so the model is centred in the area right of the panel."""
@@ -407,11 +505,11 @@ class Window:
         psim.SetNextWindowPos((0.0, 0.0))
         psim.SetNextWindowSize((float(PANEL_WIDTH), float(self.size[1])))
         flags = (psim.ImGuiWindowFlags_NoMove | psim.ImGuiWindowFlags_NoResize
-                 | psim.ImGuiWindowFlags_NoCollapse)
+                 | psim.ImGuiWindowFlags_NoCollapse | psim.ImGuiWindowFlags_NoTitleBar)
         psim.Begin("meshlab-motion", True, flags)
-        psim.PushItemWidth(200)
+        psim.PushItemWidth(-LABEL_WIDTH)  # every field leaves room for its label
+        psim.PushTextWrapPos(0.0)          # every text wraps at the panel's edge
         # the last action's line (its error in red) first, where it is always seen
-        psim.PushTextWrapPos(PANEL_WIDTH - 10)
         if st.error:
             psim.TextColored((1.0, 0.25, 0.25, 1.0), st.error)
         elif self.job is not None:
@@ -419,80 +517,109 @@ class Window:
                                  "the previous result stays shown")
         elif st.log:
             psim.TextUnformatted(st.log[-1].splitlines()[-1])
-        psim.PopTextWrapPos()
+        else:
+            psim.TextUnformatted("meshlab-motion: load a sequence (Load), set the codec (Method), "
+                                 "Reconstruct")
+        # the tabs: one row of selectable names (imgui's tab bar puts a close button on them)
+        gap = psim.GetStyle().ItemSpacing[0]
+        width = (psim.GetContentRegionAvail()[0] - gap * (len(TABS) - 1)) / len(TABS)
+        for k, name in enumerate(TABS):
+            if k:
+                psim.SameLine()
+            if psim.Selectable(name, st.tab == name, 0, (width, 0.0)) and st.tab != name:
+                st.show_tab(name)
         psim.Separator()
-        self._panel_load(psim)
-        self._panel_method(psim)
-        self._panel_result(psim)
+        name = st.tab
+        height = psim.GetContentRegionAvail()[1] - self._footer_h
+        psim.BeginChild(f"tab {name}", (0.0, max(40.0, height)))
+        psim.PushTextWrapPos(0.0)
+        getattr(self, f"_tab_{name.lower()}")(psim)
+        psim.PopTextWrapPos()
+        self._measure(f"tab {name}", psim)
+        psim.EndChild()
+        y0 = psim.GetCursorPosY()
+        psim.Separator()
         self._panel_playback(psim)
-        self._panel_save(psim)
-        if psim.CollapsingHeader("Keys"):
-            for label, _, _, text in KEYS:
-                psim.TextUnformatted(f"{label:<13} {text}")
+        self._footer_h = psim.GetCursorPosY() - y0 + psim.GetStyle().ItemSpacing[1]
+        psim.PopTextWrapPos()
         psim.PopItemWidth()
+        self._measure("panel", psim)
         psim.End()
         self._overlay(psim)
         self._keys(psim)
 
-    def _panel_load(self, psim):
+    def _measure(self, name, psim):
+        """What the current imgui window (the panel or a tab) holds beyond its size, in pixels
+        (imgui's scroll range: the content's size, as drawn last frame, past the visible size)."""
+        w, h = psim.GetWindowSize()
+        self.measured[name] = {"size": (float(w), float(h)), "over_x": float(psim.GetScrollMaxX()),
+                               "over_y": float(psim.GetScrollMaxY())}
+
+    def layout_line(self) -> str:
+        """Draw every tab in turn and report the measured layout (``layout`` in ``--do``)."""
         st = self.state
-        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
-        if not psim.CollapsingHeader("Load"):
-            return
-        _, self.f_path = psim.InputText("input", self.f_path)
+        shown = st.tab
+        self.measured.clear()
+        self.ps.set_frame_tick_limit_fps_mode("block_to_hit_target")  # every tick draws (none skipped)
+        for name in TABS:
+            st.tab, st.tab_version = name, st.tab_version + 1
+            for _ in range(3):  # imgui's content size is the last frame's: let it settle
+                self._update_scene()
+                self.ps.request_redraw()  # polyscope draws (and runs the panel) only when asked
+                self.ps.frame_tick()
+        st.tab, st.tab_version = shown, st.tab_version + 1
+        self._update_scene()
+        self.ps.request_redraw()
+        self.ps.frame_tick()
+        self.ps.set_frame_tick_limit_fps_mode(FPS_MODE)
+        missing = [f"tab {t}" for t in TABS if f"tab {t}" not in self.measured]
+        if missing:
+            raise GuiError(f"layout: {', '.join(missing)} not drawn (the window drew no frame)")
+        return layout_summary(self.size, self.measured)
+
+    def _field_button(self, psim, ident: str, value: str, label: str):
+        """A text field and a button on one line, the field as wide as the line leaves:
+        ``(text, pressed)``."""
+        style = psim.GetStyle()
+        button = psim.CalcTextSize(label)[0] + 2 * style.FramePadding[0]
+        psim.SetNextItemWidth(max(60.0, psim.GetContentRegionAvail()[0] - button - style.ItemSpacing[0]))
+        _, text = psim.InputText(f"##{ident}", value)
+        psim.SameLine()
+        return text, psim.Button(label)
+
+    def _tab_load(self, psim):
+        st = self.state
+        psim.TextUnformatted("input: a folder of frames, a glob or a one-file sequence")
         if self._browse_available():
-            psim.SameLine()
-            if psim.Button("Browse"):
+            self.f_path, pressed = self._field_button(psim, "input", self.f_path, "Browse")
+            if pressed:
                 self._start_browse()
+        else:
+            psim.SetNextItemWidth(-1.0)
+            _, self.f_path = psim.InputText("##input", self.f_path)
         _, self.f_frames = psim.InputText("frames (N or a:b:c)", self.f_frames)
         _, self.f_cap = psim.InputText("vertex cap", self.f_cap)
         if psim.Button("Load"):
             self._queue("load", self.f_path, frames=self.f_frames or None, max_vertices=self.f_cap or None)
-        psim.PushTextWrapPos(PANEL_WIDTH - 10)
         if st.load_error:
             psim.TextColored((1.0, 0.25, 0.25, 1.0), st.load_error)
         if st.loaded:
             psim.TextUnformatted(("still shown: " if st.load_error else "") + st.loaded)
-        psim.PopTextWrapPos()
-        _, self.f_recon = psim.InputText("reconstruction", self.f_recon)
-        psim.SameLine()
-        if psim.Button("Read"):
+        psim.Separator()
+        psim.TextUnformatted("a reconstruction made before (.mmc file or folder of frames)")
+        self.f_recon, pressed = self._field_button(psim, "recon", self.f_recon, "Read")
+        if pressed:
             self._queue("load_reconstruction", self.f_recon)
         self._poll_browse()
 
-    def _panel_method(self, psim):
+    def _tab_method(self, psim):
         st = self.state
         s = st.settings
-        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
-        if not psim.CollapsingHeader("Method and codec"):
-            return
         r = ranges(st.n_frames or None, None if st.anim is None else st.anim.n_vertices)
         changes = {}
-        ch, v = psim.SliderInt("S clusters", s.clusters, *r["clusters"])
+        ch, v = psim.Combo("codec", CODEC_ORDER.index(s.codec), list(CODEC_LABELS))
         if ch:
-            changes["clusters"] = v
-        ch, v = psim.SliderInt("K segments", s.segments, *r["segments"])
-        if ch:
-            changes["segments"] = v
-        ch, v = psim.SliderFloat("alpha", s.alpha, 0.0, 1.0, "%.2f")
-        if ch:
-            changes["alpha"] = round(v, 3)
-        ch, v = psim.SliderFloat("factor %", s.factor, 0.0, 99.0, "%.1f")
-        if ch:
-            changes["factor"] = round(v, 1)
-        ch, v = psim.InputInt("seed", s.seed)
-        if ch:
-            changes["seed"] = max(0, v)
-        ch, v = psim.Combo("temporal", TEMPORAL.index(s.temporal), list(TEMPORAL))
-        if ch:
-            changes["temporal"] = TEMPORAL[v]
-        ch, v = psim.InputInt("max segment size", s.max_segment_vertices, 50, 500)
-        if ch:
-            changes["max_segment_vertices"] = int(np.clip(v, *r["max_segment_vertices"]))
-        ch, v = psim.Combo("codec", CODECS.index(s.codec), ["off (factor, in memory)", "file: quality",
-                                                          "file: target KG %", "file: target bpvf"])
-        if ch:
-            changes["codec"] = CODECS[v]
+            changes["codec"] = CODEC_ORDER[v]
         if s.codec == "quality":
             ch, v = psim.SliderFloat("quality", s.quality, 0.0, 40.0, "%.1f")
             if ch:
@@ -505,6 +632,44 @@ class Window:
             ch, v = psim.InputFloat("target bpvf", s.target_bpvf, 0.5, 2.0, "%.2f")
             if ch:
                 changes["target_bpvf"] = max(0.01, v)
+        else:
+            ch, v = psim.SliderFloat("factor %", s.factor, 0.0, 99.0, "%.1f")
+            if ch:
+                changes["factor"] = round(v, 1)
+        auto = s.file and s.auto
+        if s.file:
+            psim.BeginDisabled(s.codec == "target-bpvf")
+            ch, v = psim.Checkbox("S and pieces chosen by a pilot", auto)
+            psim.EndDisabled()
+            if ch:
+                if v:
+                    changes.update(clusters=None, segments=None, max_segment_vertices=None, choose=None)
+                else:
+                    changes["choose"] = "fixed"
+            if auto:
+                psim.TextUnformatted("compress -o's automatic choice: measured at Reconstruct (Rate tab)")
+            elif s.codec == "target-bpvf":
+                psim.TextUnformatted("a bpvf target keeps S, K and pieces fixed (as compress -o)")
+        psim.BeginDisabled(auto)
+        ch, v = psim.SliderInt("S clusters", s.knob("clusters"), *r["clusters"])
+        if ch:
+            changes["clusters"] = v
+        ch, v = psim.SliderInt("K segments", s.knob("segments"), *r["segments"])
+        if ch:
+            changes["segments"] = v
+        ch, v = psim.InputInt("max piece size", s.knob("max_segment_vertices"), 50, 500)
+        if ch:
+            changes["max_segment_vertices"] = int(np.clip(v, *r["max_segment_vertices"]))
+        psim.EndDisabled()
+        ch, v = psim.SliderFloat("alpha", s.alpha, 0.0, 1.0, "%.2f")
+        if ch:
+            changes["alpha"] = round(v, 3)
+        ch, v = psim.InputInt("seed", s.seed)
+        if ch:
+            changes["seed"] = max(0, v)
+        ch, v = psim.Combo("temporal", TEMPORAL.index(s.temporal), list(TEMPORAL))
+        if ch:
+            changes["temporal"] = TEMPORAL[v]
         if changes:
             st.do("set", **changes)
         running = self.job is not None
@@ -512,30 +677,29 @@ class Window:
         if psim.Button("Reconstruct (Enter)"):
             self._queue("reconstruct")
         psim.EndDisabled()
+        psim.SameLine()
         if running:
-            psim.SameLine()
             if psim.Button("Cancel (Esc)"):
                 self._queue("cancel")
             psim.ProgressBar(self.job.fraction, (-1.0, 0.0), f"{self.job.stage}  {self.job.elapsed:.1f} s")
+        elif psim.Button("Defaults (compress -o)"):
+            st.do("defaults")
 
-    def _panel_result(self, psim):
+    def _tab_results(self, psim):
         st = self.state
-        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
-        if not psim.CollapsingHeader("Results"):
-            return
         res = st.current
         if res is None:
-            psim.TextUnformatted("no reconstruction yet")
+            psim.TextUnformatted("no reconstruction yet: set the codec (Method) and press Reconstruct")
             return
-        psim.PushTextWrapPos(PANEL_WIDTH - 10)
         psim.TextUnformatted(res.line(st.source))
-        psim.PopTextWrapPos()
         for r in st.results[::-1]:
-            if psim.Selectable(r.describe(), r is res):
+            if psim.Selectable(r.short(), r is res):
                 self._queue("choose", r.number)
-        self._kg_plot(res)
+            if psim.IsItemHovered():
+                psim.SetTooltip(r.describe())
+        self._kg_plot(psim, res)
 
-    def _kg_plot(self, res):
+    def _kg_plot(self, psim, res):
         from .. import colormap
         from ..plots import cluster_spans
 
@@ -545,7 +709,9 @@ class Window:
         x = np.arange(1, kg.size + 1, dtype=np.float64)
         top = float(max(kg.max(), 1e-9)) * 1.1
         spans = cluster_spans(res.analysis.frame_labels)
-        if psplot.BeginPlot("per-frame KG error, temporal clusters shaded", (PANEL_WIDTH - 20, 170),
+        line = psim.GetTextLineHeightWithSpacing()
+        height = max(110.0, psim.GetContentRegionAvail()[1] - 2 * line - 8)
+        if psplot.BeginPlot("per-frame KG error, temporal clusters shaded", (-1.0, height),
                             psplot.ImPlotFlags_NoLegend):
             psplot.SetupAxes("frame", "KG %")
             psplot.SetupAxesLimits(0.5, kg.size + 0.5, 0.0, top, psplot.ImPlotCond_Always)
@@ -557,27 +723,109 @@ class Window:
             psplot.PlotLine("KG", x, kg)
             psplot.SetNextLineStyle((0.85, 0.0, 0.0, 1.0), 1.0)
             psplot.PlotInfLines("frame", np.array([st.frame + 1.0]))
-            if psplot.IsPlotHovered() and self.ps.imgui.IsMouseClicked(0):
+            if psplot.IsPlotHovered() and psim.IsMouseClicked(0):
                 fx = psplot.GetPlotMousePos()[0]
                 self._queue("goto", int(np.clip(round(fx), 1, kg.size)))
             psplot.EndPlot()
-        import polyscope.imgui as psim
-
-        psim.TextUnformatted("clusters:")
-        for a, b, lab in spans[:12]:
-            psim.SameLine()
-            text = f"{lab}: {a + 1}-{b}" if b > a + 1 else f"{lab}: {a + 1}"
-            psim.TextColored(_rgba(colormap.categorical(lab)), text)
+        words = [(f"{lab}: {a + 1}-{b}" if b > a + 1 else f"{lab}: {a + 1}", lab) for a, b, lab in spans[:12]]
         if len(spans) > 12:
-            psim.SameLine()
-            psim.TextUnformatted(f"... ({len(spans)} runs)")
+            words.append((f"... ({len(spans)} runs)", None))
+        self._flow(psim, [("clusters:", None), *words])
+
+    def _flow(self, psim, words):
+        """Words on lines, wrapped at the panel's edge (each in its cluster's colour)."""
+        spacing = psim.GetStyle().ItemSpacing[0]
+        room = psim.GetContentRegionAvail()[0]
+        used = 0.0
+        for k, (text, lab) in enumerate(words):
+            w = psim.CalcTextSize(text)[0]
+            if k and used + spacing + w <= room:
+                psim.SameLine()
+                used += spacing + w
+            else:
+                used = w
+            if lab is None:
+                psim.TextUnformatted(text)
+            else:
+                from .. import colormap
+
+                psim.TextColored(_rgba(colormap.categorical(lab)), text)
+
+    def _tab_rate(self, psim):
+        """The rate-error plot: every file in the results list, and the automatic choice's candidates of
+        the shown one (``GuiState.candidates``) beside the chosen one."""
+        st = self.state
+        files = [r for r in st.results if r.bpvf is not None]
+        if not files:
+            psim.TextUnformatted("no file yet: Reconstruct with a file's rate (Method: codec) to see its "
+                                 "rate and error, and the candidates of the automatic choice")
+            return
+        res = st.current
+        got = st.candidates(res) if res is not None else None
+        pts = [p for p in (got or {}).get("points", []) if p["file_bpvf"] is not None]
+        xs = [r.bpvf for r in files] + [p["file_bpvf"] for p in pts]
+        ys = [r.kg_error for r in files] + [p["kg"] for p in pts]
+        x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
+        dx, dy = max(x1 - x0, 0.05 * x1, 1e-3), max(y1 - y0, 0.05 * y1, 1e-4)
+        texts = self._rate_texts(got, res)
+        wrap = psim.GetContentRegionAvail()[0]
+        below = sum(psim.CalcTextSize(t, False, wrap)[1] + psim.GetStyle().ItemSpacing[1] for t, _ in texts)
+        height = max(120.0, psim.GetContentRegionAvail()[1] - below - psim.GetStyle().ItemSpacing[1])
+        psplot = self.psplot
+        if psplot.BeginPlot("rate and error of the files; candidates", (-1.0, height)):
+            psplot.SetupAxes("bpvf", "KG %")
+            psplot.SetupAxesLimits(max(0.0, x0 - 0.25 * dx), x1 + 0.25 * dx, max(0.0, y0 - 0.3 * dy),
+                                   y1 + 0.3 * dy, psplot.ImPlotCond_Always)
+            others = [r for r in files if r is not res]
+            if others:
+                grey = (0.55, 0.55, 0.55, 1.0)
+                psplot.SetNextLineStyle(grey)
+                psplot.SetNextMarkerStyle(psplot.ImPlotMarker_Circle, 4.0, grey, 1.0, grey)
+                psplot.PlotScatter("other files", np.array([r.bpvf for r in others]),
+                                   np.array([r.kg_error for r in others]))
+            for k, p in enumerate(pts):
+                colour = (0.10, 0.45, 0.90, 1.0) if p["chosen"] else (0.95, 0.55, 0.10, 1.0)
+                label = "chosen candidate" if p["chosen"] else "other candidates"
+                psplot.SetNextLineStyle(colour)  # the legend's swatch
+                psplot.SetNextMarkerStyle(psplot.ImPlotMarker_Diamond, 6.0, colour, 1.0, colour)
+                psplot.PlotScatter(label, np.array([p["file_bpvf"]]), np.array([p["kg"]]))
+                short = f"S{p['clusters']} p{p['max_segment_vertices']}"
+                psplot.PlotText(short, p["file_bpvf"], p["kg"], (0.0, -14.0 if k % 2 == 0 else 14.0))
+            if res is not None and res.bpvf is not None:
+                psplot.SetNextLineStyle((0.0, 0.0, 0.0, 1.0))
+                psplot.SetNextMarkerStyle(psplot.ImPlotMarker_Square, 4.0, (0.0, 0.0, 0.0, 0.0), 1.5,
+                                          (0.0, 0.0, 0.0, 1.0))
+                psplot.PlotScatter("shown file", np.array([res.bpvf]), np.array([res.kg_error]))
+            psplot.EndPlot()
+        for text, tip in texts:
+            psim.TextUnformatted(text)
+            if tip and psim.IsItemHovered() and psim.BeginTooltip():
+                psim.PushTextWrapPos(PANEL_WIDTH)
+                psim.TextUnformatted(tip)
+                psim.PopTextWrapPos()
+                psim.EndTooltip()
+
+    def _rate_texts(self, got, res) -> list[tuple[str, str | None]]:
+        """The lines under the rate-error plot: ``(text, tooltip)``."""
+        st = self.state
+        if res is None:
+            return []
+        if got is None:
+            return [(st.candidates_text(), None)]
+        lines = st.candidates_text().splitlines()
+        out = [(f"method parameters: {got['chosen']} (hover: why)", got["reason"])]
+        if any(p["file_bpvf"] is not None for p in got["points"]):
+            out.append(("candidates at the pilot's estimate, scaled so the chosen one sits on the file:",
+                        None))
+        out += [(ln, None) for ln in lines[1:]]
+        return out
 
     def _panel_playback(self, psim):
         st = self.state
-        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
-        if not psim.CollapsingHeader("Playback and view") or st.anim is None:
+        if st.anim is None:
+            psim.TextUnformatted("playback, field and view: after Load")
             return
-        if psim.Button("Pause" if st.playing else "Play"):
+        if psim.Button("Pause" if st.playing else "Play "):
             st.do("play")
         psim.SameLine()
         if psim.Button("<"):
@@ -585,27 +833,34 @@ class Window:
         psim.SameLine()
         if psim.Button(">"):
             st.do("step", 1)
+        psim.SameLine()
+        psim.SetNextItemWidth(max(60.0, psim.GetContentRegionAvail()[0] - psim.CalcTextSize("frame")[0] - 8))
         ch, v = psim.SliderInt("frame", st.frame + 1, 1, st.n_frames)
         if ch:
             st.do("goto", v)
-        ch, v = psim.SliderFloat("speed fps", st.fps, 0.25, 60.0, "%.2f")
-        if ch:
-            st.do("set_fps", v)
         psim.TextUnformatted(st.frame_line())
         for which in SHOWS:
             if psim.RadioButton(which, st.show == which) and which != st.show:
                 st.do("set_show", which)
-            psim.SameLine()
-        psim.NewLine()
+            if which != SHOWS[-1]:
+                psim.SameLine()
+        psim.SetNextItemWidth(120.0)
         ch, v = psim.Combo("field", FIELD_NAMES.index(st.field), list(FIELD_NAMES))
         if ch:
             st.do("set_field", FIELD_NAMES[v])
+        psim.SameLine()
         cams = ("auto", "fixed", "follow")
+        psim.SetNextItemWidth(90.0)
         ch, v = psim.Combo("camera", cams.index(st.camera), list(cams))
         if ch:
             st.do("set_camera", cams[v])
-        ch, txt = psim.InputText("view (side/front/top/x,y,z)", self.f_view,
-                                 psim.ImGuiInputTextFlags_EnterReturnsTrue)
+        psim.SetNextItemWidth(120.0)
+        ch, v = psim.SliderFloat("fps", st.fps, 0.25, 60.0, "%.2f")
+        if ch:
+            st.do("set_fps", v)
+        psim.SameLine()
+        psim.SetNextItemWidth(90.0)
+        ch, txt = psim.InputText("view", self.f_view, psim.ImGuiInputTextFlags_EnterReturnsTrue)
         self.f_view = txt
         if ch:
             st.do("set_view", txt)
@@ -631,6 +886,8 @@ class Window:
         mode = self._lay.mode
         title = st.frame_line() + f"   field: {st.field}" * (res is not None) + f"   camera: {mode}"
         dl.AddText((x0 + 10, 8), black, title)
+        over = max(0.0, 10 + psim.CalcTextSize(title)[0] - width)
+        self.measured["view text"] = {"size": (float(width), float(height)), "over_x": over, "over_y": 0.0}
         # labels over the copies, projected with the current (orbited, zoomed) view
         lay = self._lay
         names = {"both": ("original", "reconstruction"), "original": ("original",),
@@ -690,38 +947,34 @@ class Window:
             label = f"{scale.name}{unit}: clipped to {scale.lo:.3g} .. {scale.hi:.3g}"
         tw = psim.CalcTextSize(label)[0]
         dl.AddText((float(x0 + width / 2 - tw / 2), by + bh + 22), black, label)
+        self.measured["view text"]["over_x"] = max(self.measured["view text"]["over_x"], tw - width)
 
-    def _panel_save(self, psim):
+    def _tab_save(self, psim):
         st = self.state
-        psim.SetNextItemOpen(True, psim.ImGuiCond_FirstUseEver)
-        if not psim.CollapsingHeader("Save"):
-            return
         psim.BeginDisabled(st.current is None)
-        _, self.f_frames_out = psim.InputText("##frames_out", self.f_frames_out)
-        psim.SameLine()
-        if psim.Button("Save frames"):
+        self.f_frames_out, pressed = self._field_button(psim, "frames_out", self.f_frames_out, "Save frames")
+        if pressed:
             self._queue("save_frames", self.f_frames_out, overwrite=self.overwrite)
-        _, self.f_mmc = psim.InputText("##mmc", self.f_mmc)
-        psim.SameLine()
-        if psim.Button("Save .mmc"):
+        self.f_mmc, pressed = self._field_button(psim, "mmc", self.f_mmc, "Save .mmc")
+        if pressed:
             self._queue("save_mmc", self.f_mmc, overwrite=self.overwrite)
-        _, self.f_annot = psim.InputText("##annot", self.f_annot)
-        psim.SameLine()
-        if psim.Button("Save MeshLab export"):
+        self.f_annot, pressed = self._field_button(psim, "annot", self.f_annot, "Save MeshLab export")
+        if pressed:
             self._queue("save_annotated", self.f_annot, overwrite=self.overwrite)
         psim.EndDisabled()
-        _, self.f_shot = psim.InputText("##shot", self.f_shot)
-        psim.SameLine()
-        if psim.Button("Screenshot (S)"):
+        self.f_shot, pressed = self._field_button(psim, "shot", self.f_shot, "Screenshot (S)")
+        if pressed:
             self._queue("screenshot", self.f_shot, overwrite=self.overwrite)
         _, self.overwrite = psim.Checkbox("overwrite", self.overwrite)
         cmd = st.command_line()
-        psim.PushTextWrapPos(PANEL_WIDTH - 10)
         psim.TextUnformatted(cmd)
-        psim.PopTextWrapPos()
         if psim.Button("Copy command (C)"):
             psim.SetClipboardText(cmd)
             self._queue("command_line")
+
+    def _tab_keys(self, psim):
+        for label, _, _, text in KEYS:
+            psim.TextUnformatted(f"{label:<13} {text}")
 
     def _keys(self, psim):
         io = psim.GetIO()
