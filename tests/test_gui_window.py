@@ -218,3 +218,120 @@ def test_without_polyscope_the_error_names_the_extra(monkeypatch):
     with pytest.raises(window.GuiError, match=r"pip install 'meshlab-motion\[gui\]'"):
         window._import_polyscope()
     import meshlab_motion.cli.gui  # noqa: F401 - the command itself loads without polyscope
+
+
+# ------------------------------------------------------------------------------- polygons and layout
+def ngon_sheet(out: Path, nx: int = 12, ny: int = 8, frames: int = 6) -> Path:
+    """OBJ frames of a waving sheet of hexagons whose first fan triangle is degenerate: a corner sits in
+    the middle of the polygon's first edge (printed to 6 decimals, as Blender's Dissolve Edges leaves
+    them), so that triangle's corners are collinear to rounding."""
+    out.mkdir(parents=True, exist_ok=True)
+    gx, gy = np.meshgrid(np.linspace(0, 3, nx + 1), np.linspace(0, 2, ny + 1), indexing="ij")
+    nv = (nx + 1) * (ny + 1)
+    polys = []
+    for i in range(nx):
+        for j in range(ny):
+            v = [i * (ny + 1) + j, (i + 1) * (ny + 1) + j, (i + 1) * (ny + 1) + j + 1, i * (ny + 1) + j + 1]
+            m0, m1 = nv + i * (ny + 1) + j, nv + i * (ny + 1) + j + 1  # middles of the edges along x
+            polys.append([v[0], m0, v[1], v[2], m1, v[3]])
+    for t in range(frames):
+        P = np.stack([gx, gy, 0.3 * np.sin(2.0 * gx - 0.6 * t) * np.cos(1.2 * gy)], -1)
+        V = np.concatenate([P.reshape(-1, 3), (0.5 * (P[:-1] + P[1:])).reshape(-1, 3)])
+        lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in V]
+        lines += ["f " + " ".join(str(k + 1) for k in p) for p in polys]
+        (out / f"{t + 1:04d}.obj").write_text("\n".join(lines) + "\n")
+    return out
+
+
+def test_the_window_draws_polygons_and_leaves_out_those_without_area(tmp_path):
+    """No display needed: the faces given to polyscope are the input's polygons (their fan is the
+    triangulation), and a polygon without area in a frame is left out of that frame."""
+    from meshlab_motion import exchange
+    from meshlab_motion.vis.gui.window import drawn_polygons, flat_polygons, polygon_areas, polyscope_faces
+
+    anim = exchange.load_sequence(ngon_sheet(tmp_path / "sheet"))
+    sizes, corners = drawn_polygons(anim, copies=2)
+    assert sizes.size == 2 * 96 and (sizes == 6).all() and corners.size == 2 * 96 * 6
+    n = anim.n_vertices
+    assert corners[:576].max() < n <= corners[576:].min()  # the second copy on the second vertices
+    V = np.concatenate([anim.frames[0], anim.frames[0] + [4.0, 0, 0]])
+    tri = anim.faces  # fan triangles: the first of every hexagon has collinear corners
+    t0 = np.cross(V[tri[0::4, 1]] - V[tri[0::4, 0]], V[tri[0::4, 2]] - V[tri[0::4, 0]])
+    assert np.linalg.norm(t0, axis=1).max() < 1e-5  # degenerate to the printed digits
+    areas = polygon_areas(V, sizes, corners)
+    fan = np.cross(V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]]).reshape(-1, 4, 3).sum(1)
+    assert np.allclose(areas[:96], 0.5 * np.linalg.norm(fan, axis=1))  # Newell's vector: the fan's sum
+    assert np.allclose(areas[96:], areas[:96])
+    assert flat_polygons(V, sizes, corners).size == 0
+    faces = polyscope_faces(sizes, corners)
+    assert isinstance(faces, np.ndarray) and faces.shape == (192, 6)
+    # a polygon squashed onto a line in one frame has no area (and no normal): left out of that frame
+    W = V.copy()
+    W[corners[6:12], 1] = W[corners[6], 1]  # polygon 1's corners all on one line y = const, z = const
+    W[corners[6:12], 2] = W[corners[6], 2]
+    assert flat_polygons(W, sizes, corners).tolist() == [1]
+    mixed = polyscope_faces(np.array([3, 4]), np.array([0, 1, 2, 0, 2, 3, 4]), leave_out=[0])
+    assert mixed == [[0, 2, 3, 4]]
+
+
+def _black_share(img, panel=PANEL):
+    view = img[40:-90, panel + 5:].astype(np.int32)
+    drawn = np.abs(view - 255).sum(-1) > 40
+    return drawn.mean(), ((view.max(-1) < 40) & drawn).sum() / max(int(drawn.sum()), 1)
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_a_polygon_with_a_degenerate_fan_triangle_is_not_drawn_black(tmp_path):
+    """Issue 15: a polygon whose first fan triangle has collinear corners was drawn solid black (68 % of
+    the sheet's pixels, measured before the fix); drawn as a polygon it is lit by its own normal."""
+    import imageio.v2 as imageio
+
+    sheet = ngon_sheet(tmp_path / "sheet")
+    script = ("screenshot grey.png; set factor=50 S=1 K=1; reconstruct; field cluster; show reconstructed; "
+              "frame 4; screenshot recon.png; quit")
+    r = run([sheet, "--size", "1100x700", "--do", script], display=None, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for name in ("grey.png", "recon.png"):
+        covered, black = _black_share(imageio.imread(tmp_path / name)[..., :3])
+        assert covered > 0.3, f"{name}: the sheet is not drawn ({covered:.2f} of the view)"
+        assert black < 0.005, f"{name}: {100 * black:.1f} % of the sheet's pixels are black"
+
+
+LAYOUT = ("set target-kg=0.5; reconstruct; set factor=90 S=3 K=8; reconstruct; set quality=9; reconstruct; "
+          "choose 1; frame 12; candidates; layout; tab Rate; screenshot rate.png; tab Results; "
+          "screenshot results.png; quit")
+
+
+@needs_polyscope
+@pytest.mark.render
+@pytest.mark.parametrize("size", ["1440x820", "1024x640"])
+def test_the_panel_fits_the_default_and_the_smallest_window(tmp_path, size):
+    """Issue 15: at 1440x820 text was cut at the panel's right edge, the KG plot's axis cut, and playback,
+    field and save reachable only by scrolling. `layout` draws every tab and measures from imgui what
+    each holds beyond its size (and the text over the view): nothing, with three results listed; the
+    playback, field and view rows are drawn under every tab."""
+    import imageio.v2 as imageio
+
+    r = run([SAMPLE, "--frames", "0:20", "--size", size, "--do", LAYOUT], display=None, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("layout "))
+    assert line.startswith(f"layout {size}: fits: "), line
+    for part in ("tab Load", "tab Method", "tab Results", "tab Rate", "tab Save", "tab Keys", "panel",
+                 "view text"):
+        assert part in line
+    assert any(ln.startswith("#1 file: ") for ln in r.stdout.splitlines())  # candidates: the file's line
+    w, h = (int(x) for x in size.split("x"))
+    for name in ("rate.png", "results.png"):
+        img = imageio.imread(tmp_path / name)[..., :3]
+        assert img.shape == (h, w, 3)
+        panel = img[:, :PANEL - 10].astype(np.int32)
+        assert (panel.max(-1) < 110).mean() > 0.4, f"{name}: panel not drawn"
+
+
+def test_a_window_smaller_than_the_layout_is_refused_in_one_line():
+    r = subprocess.run([sys.executable, "-m", "meshlab_motion", "gui", "--size", "800x500", "--do", "quit"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "size must be between 1024x640 and 8192x8192, got '800x500'" in lines[0]
