@@ -335,3 +335,40 @@ def test_a_window_smaller_than_the_layout_is_refused_in_one_line():
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "size must be between 1024x640 and 8192x8192, got '800x500'" in lines[0]
+
+
+MEASURE = r"""
+import sys
+from meshlab_motion.vis.gui.state import GuiState
+from meshlab_motion.vis.gui.window import Window
+
+def too_wide(self, psim):  # a line that does not wrap: wider than the panel
+    psim.PopTextWrapPos()
+    psim.TextUnformatted("an unwrapped line " * 12)
+    psim.PushTextWrapPos(0.0)
+
+st = GuiState()
+st.load(sys.argv[1], frames="0:12")
+win = Window(st, size=(1024, 420), backend="egl")  # below the smallest supported height
+win.open()
+print(win.layout_line())
+Window._tab_keys = too_wide
+print(win.layout_line())
+win.close()
+"""
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_the_layout_measure_sees_what_is_clipped(tmp_path):
+    """The measure behind `layout` is not blind: a window too low for the Method tab, and a line that does
+    not wrap, are reported with their pixels."""
+    env = no_display_env()
+    r = subprocess.run([sys.executable, "-c", MEASURE, str(SAMPLE)], capture_output=True, text=True,
+                       timeout=300, env=env, cwd=tmp_path)
+    if "could not open the window" in r.stderr:
+        pytest.skip("no OpenGL context on EGL here")
+    assert r.returncode == 0, r.stderr
+    low, wide = r.stdout.strip().splitlines()[-2:]
+    assert low.startswith("layout 1024x420: clipped: ") and "tab Method" in low and "px too tall" in low
+    assert "tab Keys" in wide and "px too wide" in wide, wide

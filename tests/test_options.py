@@ -144,9 +144,11 @@ def test_pipeline_takes_the_options_untouched(never_read, tmp_path):
 
 
 def test_the_window_builds_the_same_options():
-    s = Settings(codec="target-kg", target_kg=0.25)
-    assert s.options() == EncodeOptions(target_kg=0.25) and s.rate() == {"target_kg": 0.25}
-    assert Settings().options() is None  # codec off: the method in memory
+    s = Settings(codec="target-kg", target_kg=0.25)  # compress -o --target-kg 0.25: the automatic choice
+    assert s.options() == EncodeOptions(target_kg=0.25, choose="auto") and s.rate() == {"target_kg": 0.25}
+    assert Settings().options() == EncodeOptions(choose="auto")  # the window's default: compress -o's
+    assert Settings(codec="target-kg", clusters=2).options() == EncodeOptions(target_kg=0.5)  # -S: fixed
+    assert Settings(codec="off").options() is None  # the method in memory
     with pytest.raises(ParameterError, match=r"^target-kg must be a positive number, got -1$"):
         Settings(codec="target-kg", target_kg=-1.0).check()
 
