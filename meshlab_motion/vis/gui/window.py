@@ -31,6 +31,8 @@ PANEL_WIDTH = 430
 LABEL_WIDTH = 150
 #: polyscope's frame limit in the loop: a tick that comes too early is skipped (the loop polls the job)
 FPS_MODE = "skip_frames_to_hit_target"
+#: Lines of the last action's line at the top of the panel (a longer one is cut there, whole in a tooltip).
+STATUS_LINES = 3
 #: The smallest window the layout is made (and tested) for; ``gui --size`` refuses smaller.
 MIN_SIZE = (1024, 640)
 #: The codec combo's entries: a file's rate targets first (``compress -o``), then the in-memory experiment.
@@ -509,17 +511,31 @@ class Window:
         psim.Begin("meshlab-motion", True, flags)
         psim.PushItemWidth(-LABEL_WIDTH)  # every field leaves room for its label
         psim.PushTextWrapPos(0.0)          # every text wraps at the panel's edge
-        # the last action's line (its error in red) first, where it is always seen
+        # the last action's line (its error in red) first, where it is always seen: at most
+        # STATUS_LINES lines (the whole line in a tooltip and on stdout)
         if st.error:
-            psim.TextColored((1.0, 0.25, 0.25, 1.0), st.error)
+            text, colour = st.error, (1.0, 0.25, 0.25, 1.0)
         elif self.job is not None:
-            psim.TextUnformatted(f"reconstructing ({self.job.stage}, {self.job.elapsed:.0f} s); "
-                                 "the previous result stays shown")
+            text, colour = (f"reconstructing ({self.job.stage}, {self.job.elapsed:.0f} s); the previous "
+                            "result stays shown"), None
         elif st.log:
-            psim.TextUnformatted(st.log[-1].splitlines()[-1])
+            text, colour = st.log[-1].splitlines()[-1], None
         else:
-            psim.TextUnformatted("meshlab-motion: load a sequence (Load), set the codec (Method), "
-                                 "Reconstruct")
+            text, colour = "meshlab-motion: load a sequence (Load), set the codec (Method), Reconstruct", None
+        line = psim.GetTextLineHeight()
+        psim.BeginChild("status", (0.0, STATUS_LINES * line + 2), 0, psim.ImGuiWindowFlags_NoScrollbar)
+        psim.PushTextWrapPos(0.0)
+        if colour is None:
+            psim.TextUnformatted(text)
+        else:
+            psim.TextColored(colour, text)
+        psim.PopTextWrapPos()
+        psim.EndChild()
+        if psim.IsItemHovered() and psim.BeginTooltip():
+            psim.PushTextWrapPos(PANEL_WIDTH)
+            psim.TextUnformatted(text)
+            psim.PopTextWrapPos()
+            psim.EndTooltip()
         # the tabs: one row of selectable names (imgui's tab bar puts a close button on them)
         gap = psim.GetStyle().ItemSpacing[0]
         width = (psim.GetContentRegionAvail()[0] - gap * (len(TABS) - 1)) / len(TABS)
