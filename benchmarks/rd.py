@@ -46,7 +46,8 @@ SEQUENCES = {
 }
 KG_LEVELS = (0.1, 0.2, 0.5, 1.0)
 #: issue 17's goals: at most 1/8 of Draco's bpvf and 1/2 of the PCA baseline's, at every KG level
-RATIO_TARGETS = {"draco": 1 / 8, "pca": 1 / 2}
+RATIO_TARGETS = {"draco": 1 / 8, "pca": 1 / 2, "famc": 2 / 3}  # FAMC: at KG 0.5 and 0.2 % (issue 17)
+FAMC_GOAL_KG = (0.2, 0.5)
 #: issue 17's absolute goals, KG % at most at bpvf at most: horse-gallop keeping the face order (1.0
 #: with --face-order any, see ABSOLUTE_TARGETS_ANY), cow with the defaults
 ABSOLUTE_TARGETS = {"horse": (0.2, 1.25), "cow": (0.5, 1.5)}
@@ -54,7 +55,8 @@ ABSOLUTE_TARGETS_ANY = {"horse": (0.2, 1.0)}
 CODEC_LABELS = {"ours": "meshlab-motion (compress -o defaults)",
                 "ours_block": "meshlab-motion, one block (--fragment-frames 1000000)",
                 "ours_any": "meshlab-motion, --face-order any",
-                "draco": "Draco per frame", "pca": "PCA + Draco mesh"}
+                "draco": "Draco per frame", "pca": "PCA + Draco mesh",
+                "famc": "MPEG-4 FAMC (openFAMC) + SC3DMC first frame"}
 #: What is benchmarked of our codec, the same on every sequence: ``(Params keywords, EncodeOptions
 #: keywords)``. ``ours`` is what ``meshlab-motion compress -o`` does by default (the codec's
 #: ``RECOMMENDED_PARAMS`` with ``choose="auto"``, default options: fragments of
@@ -323,7 +325,9 @@ def compare(points: list[dict]) -> list[dict]:
                 if row[mine] is not None and row[other] is not None:
                     ratio = row[mine] / row[other]
                     row[f"{mine}/{other}"] = ratio
-                    row[f"{mine}/{other} pass"] = bool(ratio <= target)
+                    # FAMC's goal is at KG 0.5 and 0.2 % only: elsewhere the ratio is shown without a verdict
+                    judged = other != "famc" or kg in FAMC_GOAL_KG
+                    row[f"{mine}/{other} pass"] = bool(ratio <= target) if judged else None
                 else:
                     row[f"{mine}/{other}"] = None
                     row[f"{mine}/{other} pass"] = None
@@ -392,17 +396,20 @@ def markdown_sequence(name: str, info: dict, points: list[dict], rows: list[dict
 def comparison_table(rows: list[dict]) -> str:
     """bpvf of every codec at each KG level and the ratios of our variants to Draco and PCA."""
     short = {"ours": "ours", "ours_block": "one block", "ours_any": "any order"}
-    heads = [f"{short[v]} bpvf" for v in OURS_VARIANTS] + ["Draco bpvf", "PCA bpvf"]
-    heads += [f"{short[v]}/{o} (≤ {RATIO_TARGETS[o]:.3g})" for v in OURS_VARIANTS for o in ("draco", "pca")]
+    # FAMC's columns only where its binaries were run (benchmarks/famc.py, --famc)
+    others = ("draco", "pca") + (("famc",) if any(r.get("famc") is not None for r in rows) else ())
+    names = {"draco": "Draco", "pca": "PCA", "famc": "FAMC"}
+    heads = [f"{short[v]} bpvf" for v in OURS_VARIANTS] + [f"{names[o]} bpvf" for o in others]
+    heads += [f"{short[v]}/{o} (≤ {RATIO_TARGETS[o]:.3g})" for v in OURS_VARIANTS for o in others]
     lines = ["| KG % | " + " | ".join(heads) + " |", "|---:|" + "---:|" * len(heads)]
 
     def ratio(row, mine, other):
         v, ok = row.get(f"{mine}/{other}"), row.get(f"{mine}/{other} pass")
-        return "—" if v is None else f"{v:.3f} {'pass' if ok else 'FAIL'}"
+        return "—" if v is None else f"{v:.3f}" + ("" if ok is None else f" {'pass' if ok else 'FAIL'}")
 
     for row in rows:
-        cells = [_fmt(row.get(v)) for v in OURS_VARIANTS] + [_fmt(row["draco"]), _fmt(row["pca"])]
-        cells += [ratio(row, v, o) for v in OURS_VARIANTS for o in ("draco", "pca")]
+        cells = [_fmt(row.get(v)) for v in OURS_VARIANTS] + [_fmt(row.get(o)) for o in others]
+        cells += [ratio(row, v, o) for v in OURS_VARIANTS for o in others]
         lines.append(f"| {row['kg']:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -464,7 +471,7 @@ def plot(results: dict, path: Path) -> None:
     names = list(results)
     fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4.4), squeeze=False)
     style = {"ours": ("tab:red", "o"), "ours_block": ("tab:orange", "D"), "ours_any": ("tab:purple", "v"),
-             "draco": ("tab:blue", "s"), "pca": ("tab:green", "^")}
+             "draco": ("tab:blue", "s"), "pca": ("tab:green", "^"), "famc": ("tab:brown", "P")}
     for ax, name in zip(axes[0], names, strict=True):
         pts = results[name]["points"]
         for codec, (color, marker) in style.items():
@@ -497,7 +504,28 @@ def plot(results: dict, path: Path) -> None:
 # ------------------------------------------------------------------------------------------ main
 
 
-def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours: bool, log) -> dict:
+def run_famc_points(original, faces, famc_bins, quick: bool, log) -> tuple[list[dict], str]:
+    """FAMC's points (``benchmarks/famc.py``) when its binaries are built, else none and the reason."""
+    import famc
+
+    if isinstance(famc_bins, str):
+        log(f"  famc skipped: {famc_bins}")
+        return [], f"skipped: {famc_bins}"
+    return famc.run_famc(original, faces, famc.QUICK if quick else famc.FULL, log, bins=famc_bins), "run"
+
+
+def famc_binaries_or_reason(where):
+    """``famc.FamcBinaries`` for ``where`` (``--famc`` / ``$MESHLAB_MOTION_FAMC``), or why FAMC is skipped."""
+    import famc
+
+    try:
+        return famc.famc_binaries(where)
+    except famc.FamcUnavailable as exc:
+        return str(exc)
+
+
+def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours: bool, log,
+                       famc_bins="not requested") -> dict:
     t0 = time.perf_counter()
     anim, original, faces = load_reference(path)
     log(f"{name}: {original.shape[0]} frames × {original.shape[1]} vertices, loaded in "
@@ -508,6 +536,8 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
     checks = [bl.draco_order_check(original[0], faces, q) for q in (grid["draco_bits"][0], 11, 14)]
     points = run_draco(original, faces, grid, log)
     points += run_pca(original, faces, grid, log)
+    famc_points, famc_status = run_famc_points(original, faces, famc_bins, quick, log)
+    points += famc_points
     ours_status = "skipped (--skip-ours)"
     speed = None
     if not skip_ours:
@@ -535,7 +565,7 @@ def benchmark_sequence(name: str, path: Path, grid: dict, quick: bool, skip_ours
     rows = compare(points)
     target = [t for c in OURS_VARIANTS if (t := absolute_target(name, points, c)) is not None] or None
     return {"info": info, "points": points, "comparison": rows, "target": target,
-            "draco_order_check": checks, "ours": ours_status, "speed": speed}
+            "draco_order_check": checks, "ours": ours_status, "famc": famc_status, "speed": speed}
 
 
 def use_committed_package(rev: str) -> str:
@@ -615,7 +645,11 @@ def main(argv=None) -> int:
                     help="benchmark the package as committed at REV (e.g. HEAD), not the working tree")
     ap.add_argument("--speed-only", type=int, metavar="RUNS", default=0,
                     help="only time our codec (RUNS encodes/decodes at the default quality) -> rd_speed.md")
+    ap.add_argument("--famc", metavar="BUILD", default=os.environ.get("MESHLAB_MOTION_FAMC"),
+                    help="folder of the built FAMC binaries (benchmarks/famc/build.sh; default "
+                         "$MESHLAB_MOTION_FAMC): adds FAMC and ours/FAMC; skipped with a message without it")
     args = ap.parse_args(argv)
+    famc_bins = famc_binaries_or_reason(args.famc)
     revision = (use_committed_package(args.codec_rev) if args.codec_rev
                 else f"working tree; `meshlab_motion/codec` last committed at {codec_revision()}")
     grid = QUICK if args.quick else FULL
@@ -634,7 +668,7 @@ def main(argv=None) -> int:
             where = "samples/" if name == "sample" else SEQUENCES[name].resolve()
             log(f"{name}: skipped, no frames at {where}")
             continue
-        res = benchmark_sequence(name, path, grid, args.quick, args.skip_ours, log)
+        res = benchmark_sequence(name, path, grid, args.quick, args.skip_ours, log, famc_bins)
         res["package"] = revision
         results[name] = res
         (args.out / f"rd_{name}.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
@@ -662,6 +696,8 @@ def main(argv=None) -> int:
             summary += ["Where our bytes go (bpvf by section):", "", table, ""]
         if res["ours"] != "run":
             summary += [f"Our codec: {res['ours']}.", ""]
+        if res["famc"] != "run":
+            summary += [f"FAMC {res['famc']} (see benchmarks/README.md, \"FAMC\").", ""]
     (args.out / "rd_summary.md").write_text("\n".join(summary))
     log(f"wrote {args.out} in {time.perf_counter() - t_start:.0f} s")
     return 0
