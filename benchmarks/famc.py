@@ -5,8 +5,9 @@ Usage (from the project root, after ``benchmarks/famc/build.sh``)::
     MESHLAB_MOTION_FAMC=/path/to/build .venv/bin/python benchmarks/famc.py \
         [--sequences sample horse cow] [--quick] [--out benchmarks/results] [--keep DIR]
 
-For each sequence it sweeps FAMC's quantization (``qCoord`` residual bits, ``qAT`` affine-transform
-bits, lifting and DCT residual transforms, the first frame's SC3DMC bits), runs our codec as
+For each sequence it sweeps FAMC's settings (``FULL``: ``qCoord`` residual bits, ``qAT``
+affine-transform bits, skinning weights or none, lifting or DCT residuals, the first frame's SC3DMC
+bits), runs our codec as
 ``compress -o`` does at ``--target-kg 0.5/0.2/0.1``, and writes ``rd_famc.md`` / ``rd_famc.json``:
 every FAMC point, both Pareto fronts, and ours/FAMC bpvf at KG 0.5, 0.2 and 0.1 % (issue 17's goal:
 at most 2/3 at 0.5 and 0.2 %). ``benchmarks/rd.py`` imports :func:`run_famc` for its FAMC column.
@@ -58,15 +59,18 @@ ENV = "MESHLAB_MOTION_FAMC"
 N_CLUSTERS = 40
 #: FAMC's transformType as its encoder's code reads it (its usage text has 0 and 1 swapped)
 TRANSFORMS = {0: "lifting", 1: "DCT"}
-FULL = {
-    "transforms": [0, 1],
-    "q_coord": [3, 4, 5, 6, 7, 8, 9, 10, 11],
-    "q_at": [10, 13],
-    "ratio_weights": [0.05],
-}
-QUICK = {"transforms": [1], "q_coord": [4, 6, 8], "q_at": [12], "ratio_weights": [0.05]}
-#: first-frame SC3DMC bits tried with each qCoord (its error is one frame's in F; closed loop)
-FIRST_FRAME_BITS = (10, 12, 14)
+#: the settings swept: ``(transform, qCoord, qAT, ratioWeights, first-frame bits)``. Chosen on the
+#: sample (tuning data; see benchmarks/README.md, "FAMC"): DCT beats lifting (5.4 vs 3.0 bpvf at KG
+#: 0.06 %), qAT 12 beats 10, 11 and 14, and ratioWeights 1 (no skinning weights: at 40 clusters they
+#: cost 10–17 KB of the sample's 30) beats 0.3 and 0.05 from KG 0.1 % up; the first frame at 10 bits
+#: adds 0.008–0.027 % KG (frame 0 only: encoder and decoder predict from the decoded mesh), 12 bits at
+#: the finest settings. The others stay in the sweep as witnesses.
+FULL = ([(1, q, 12, 1.0, 10) for q in (1, 2, 3, 4, 5)] + [(1, 6, 12, 1.0, 12)]
+        + [(1, 1, 10, 1.0, 9), (1, 1, 8, 1.0, 9)])  # coarser motion and first frame: towards KG 0.5 %
+#: the settings that lost on the sample, run there with ``--witnesses``
+WITNESSES = [(1, 4, 12, 0.3, 10), (1, 3, 12, 0.05, 12), (0, 3, 12, 1.0, 10), (1, 3, 11, 1.0, 10),
+             (1, 3, 14, 1.0, 10)]
+QUICK = [(1, q, 12, 1.0, 10) for q in (2, 4)]
 RATIO_GOAL = 2 / 3
 KG_LEVELS = (0.5, 0.2, 0.1)
 
@@ -326,51 +330,41 @@ def famc_run(bins: FamcBinaries, original: np.ndarray, faces: np.ndarray, partit
                    dec_s + ff_dec, sections)
 
 
-def run_famc(original: np.ndarray, faces: np.ndarray, grid: dict, log, *, bins: FamcBinaries,
+def run_famc(original: np.ndarray, faces: np.ndarray, grid: list, log, *, bins: FamcBinaries,
              keep: Path | None = None, partition: np.ndarray | None = None) -> list[dict]:
-    """FAMC's rate–KG points in ``rd.py``'s format (codec ``"famc"``), over ``grid``.
-
-    For each transform, qAT and qCoord, the first frame is tried at each of ``FIRST_FRAME_BITS`` that
-    can matter (a coarser first frame is kept only while it lowers the total bytes more than it raises
-    KG: all are returned, the Pareto front picks).
-    """
+    """FAMC's rate–KG points in ``rd.py``'s format (codec ``"famc"``), one per setting of ``grid``
+    (``(transform, qCoord, qAT, ratioWeights, first-frame bits)`` tuples, as ``FULL``)."""
     from rd import _point
 
     t0 = time.perf_counter()
     if partition is None:
         partition = motion_partition(original)
     part_s = time.perf_counter() - t0
-    log(f"  famc: {len(np.unique(partition))}-cluster motion partition in {part_s:.1f} s")
+    clusters = int(len(np.unique(partition)))
+    log(f"  famc: {clusters}-cluster motion partition in {part_s:.1f} s")
     root = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="famc-"))
     firsts = {}
     points = []
     try:
-        for bits in FIRST_FRAME_BITS:
-            d = root / f"ff{bits}"
-            d.mkdir(parents=True, exist_ok=True)
-            firsts[bits] = code_first_frame(bins, original[0], faces, bits, d)
-        for transform in grid["transforms"]:
-            for q_at in grid["q_at"]:
-                for rw in grid["ratio_weights"]:
-                    for q in grid["q_coord"]:
-                        for bits in FIRST_FRAME_BITS:
-                            work = root / f"t{transform}_at{q_at}_rw{rw:g}_q{q}_ff{bits}"
-                            r = famc_run(bins, original, faces, partition, transform=transform, q_coord=q,
-                                         q_at=q_at, first_bits=bits, ratio_weights=rw, work=work,
-                                         first=firsts[bits])
-                            kg = bl.kg_independent(original, r.decoded)
-                            setting = (f"{TRANSFORMS[transform]} qCoord={q} qAT={q_at} ratioWeights={rw:g} "
-                                       f"first={bits}b")
-                            points.append(_point(
-                                "famc", setting, r.n_bytes, original.shape, kg, kg, r.encode_s + part_s,
-                                r.decode_s, transform=TRANSFORMS[transform], q_coord=q, q_at=q_at,
-                                ratio_weights=rw, first_frame_bits=bits, stream_bytes=r.stream_bytes,
-                                first_frame_bytes=r.first_frame_bytes, sections=r.sections,
-                                clusters=int(len(np.unique(partition)))))
-                            log(f"  famc {setting}: {points[-1]['bpvf']:7.3f} bpvf  KG {kg:.4f} %  "
-                                f"(first frame {r.first_frame_bytes} B, enc {r.encode_s:.1f} s)")
-                            if not keep:
-                                shutil.rmtree(work, ignore_errors=True)
+        for transform, q, q_at, rw, bits in grid:
+            if bits not in firsts:
+                d = root / f"ff{bits}"
+                d.mkdir(parents=True, exist_ok=True)
+                firsts[bits] = code_first_frame(bins, original[0], faces, bits, d)
+            work = root / f"t{transform}_q{q}_at{q_at}_rw{rw:g}_ff{bits}"
+            r = famc_run(bins, original, faces, partition, transform=transform, q_coord=q, q_at=q_at,
+                         first_bits=bits, ratio_weights=rw, work=work, first=firsts[bits])
+            kg = bl.kg_independent(original, r.decoded)
+            setting = f"{TRANSFORMS[transform]} qCoord={q} qAT={q_at} ratioWeights={rw:g} first={bits}b"
+            points.append(_point(
+                "famc", setting, r.n_bytes, original.shape, kg, kg, r.encode_s + part_s, r.decode_s,
+                transform=TRANSFORMS[transform], q_coord=q, q_at=q_at, ratio_weights=rw,
+                first_frame_bits=bits, stream_bytes=r.stream_bytes, first_frame_bytes=r.first_frame_bytes,
+                sections=r.sections, clusters=clusters))
+            log(f"  famc {setting}: {points[-1]['bpvf']:7.3f} bpvf  KG {kg:.4f} %  "
+                f"(first frame {r.first_frame_bytes} B, enc {r.encode_s:.1f} s)")
+            if not keep:
+                shutil.rmtree(work, ignore_errors=True)
     finally:
         if not keep:
             shutil.rmtree(root, ignore_errors=True)
@@ -394,20 +388,22 @@ def ratio_rows(points: list[dict], levels=KG_LEVELS) -> list[dict]:
     return rows
 
 
-def markdown(results: dict, command: str, revision: str, build: Path) -> str:
+def markdown(results: dict) -> str:
     from rd import _fmt, pareto_front
 
     lines = ["# FAMC (MPEG-4 AFX reference software) against our default", "",
-             f"Command: `{command}`. Our package: {revision}. FAMC: openFAMC e5fac9d built with "
-             f"`benchmarks/famc/build.sh` (`{build}`).", "",
+             "FAMC: openFAMC e5fac9d built with `benchmarks/famc/build.sh`, run by `benchmarks/famc.py`. "
              "FAMC's bytes are its `.mp4` stream plus the first frame's SC3DMC `.s3d` stream (same "
              "sources); ours are the whole `.mmc` file as `compress -o` writes it (the defaults: "
              "`--choose auto`, fragments, the face order kept). bpvf = 8·bytes / (frames × vertices); KG "
-             "in percent by `baselines.kg_independent` in the input's vertex order. Goal (issue 17): "
-             f"ours/FAMC ≤ {RATIO_GOAL:.3g} at KG 0.5 and 0.2 %.", ""]
+             "in percent by `baselines.kg_independent` in the input's vertex order; bpvf at a KG level "
+             "interpolated in log-log on each codec's Pareto front (— where its sweep does not reach it). "
+             f"Goal (issue 17): ours/FAMC ≤ {RATIO_GOAL:.3g} at KG 0.5 and 0.2 %.", ""]
     for name, res in results.items():
         info = res["info"]
-        lines += [f"## {name}", "", f"`{info['path']}`: {info['frames']} frames × {info['vertices']} "
+        lines += [f"## {name}", "", f"Command: `{res['command']}`; our package: {res['package']}; "
+                  f"1-min load average at the end {res['load_average_1min']:.1f} on 2 cores.", "",
+                  f"`{info['path']}`: {info['frames']} frames × {info['vertices']} "
                   f"vertices × {info['faces']} triangles; FAMC motion partition: {res['clusters']} "
                   "clusters.", "",
                   "| KG % | ours bpvf | FAMC bpvf | ours/FAMC (≤ 0.667) |", "|---:|---:|---:|---:|"]
@@ -445,22 +441,23 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sequences", nargs="+", default=["sample", "horse", "cow"], choices=list(rd.SEQUENCES))
     ap.add_argument("--famc", help=f"folder of the built binaries (default ${ENV})")
-    ap.add_argument("--quick", action="store_true", help="three FAMC settings, ours at the KG targets only")
+    ap.add_argument("--quick", action="store_true", help="two FAMC settings, ours at the KG targets only")
+    ap.add_argument("--witnesses", action="store_true", help="also the settings that lost on the sample")
     ap.add_argument("--skip-ours", action="store_true", help="FAMC only")
+    ap.add_argument("--report", action="store_true", help="only rebuild rd_famc.md from rd_famc_<seq>.json")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--keep", type=Path, help="keep FAMC's files (VRML in and out, streams, logs) here")
     args = ap.parse_args(argv)
+    cmd = "benchmarks/famc.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    if args.report:
+        return write_report(args.out, cmd)
     try:
         bins = famc_binaries(args.famc)
     except FamcUnavailable as exc:
         print(f"famc: skipped: {exc}")
         return 1
     revision = f"working tree; `meshlab_motion/codec` last committed at {rd.codec_revision()}"
-    grid = QUICK if args.quick else FULL
-    results = {}
-    previous = args.out / "rd_famc.json"
-    if previous.is_file():  # sequences measured by an earlier run stay in the report
-        results = {k: v for k, v in json.loads(previous.read_text()).items() if k != "package"}
+    grid = QUICK if args.quick else FULL + (WITNESSES if args.witnesses else [])
     t_start = time.perf_counter()
     ran = 0
     for name in args.sequences:
@@ -481,18 +478,33 @@ def main(argv=None) -> int:
                                   params_kw=params_kw)
         info = {"path": os.path.relpath(path, ROOT), "frames": int(original.shape[0]),
                 "vertices": int(original.shape[1]), "faces": int(faces.shape[0])}
-        ran += 1
-        results[name] = {"info": info, "points": points, "rows": ratio_rows(points),
-                         "clusters": int(len(np.unique(partition)))}
+        res = {"info": info, "points": points, "rows": ratio_rows(points),
+               "clusters": int(len(np.unique(partition))), "package": revision, "command": cmd,
+               "famc_build": str(bins.where), "load_average_1min": os.getloadavg()[0],
+               "seconds": time.perf_counter() - t_start}
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "rd_famc.json").write_text(json.dumps({"package": revision} | results, indent=1,
-                                                          default=float) + "\n")
-        cmd = "benchmarks/famc.py " + " ".join(sys.argv[1:] if argv is None else argv)
-        (args.out / "rd_famc.md").write_text(markdown(results, cmd, revision, bins.where))
+        (args.out / f"rd_famc_{name}.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
+        write_report(args.out, cmd)
+        ran += 1
     if not ran:
         print("no sequence found: nothing written")
         return 1
     print(f"wrote {args.out / 'rd_famc.md'} in {time.perf_counter() - t_start:.0f} s")
+    return 0
+
+
+def write_report(out: Path, cmd: str) -> int:
+    """``rd_famc.md`` from every ``rd_famc_<seq>.json`` in ``out`` (runs of one sequence each may be
+    made separately, in parallel)."""
+    results = {}
+    for name in ("sample", "horse", "cow"):
+        f = out / f"rd_famc_{name}.json"
+        if f.is_file():
+            results[name] = json.loads(f.read_text())
+    if not results:
+        print(f"no rd_famc_<seq>.json in {out}")
+        return 1
+    (out / "rd_famc.md").write_text(markdown(results))
     return 0
 
 
