@@ -331,15 +331,18 @@ def famc_run(bins: FamcBinaries, original: np.ndarray, faces: np.ndarray, partit
 
 
 def run_famc(original: np.ndarray, faces: np.ndarray, grid: list, log, *, bins: FamcBinaries,
-             keep: Path | None = None, partition: np.ndarray | None = None) -> list[dict]:
+             keep: Path | None = None, partition: np.ndarray | None = None,
+             partition_s: float = 0.0) -> list[dict]:
     """FAMC's rate–KG points in ``rd.py``'s format (codec ``"famc"``), one per setting of ``grid``
-    (``(transform, qCoord, qAT, ratioWeights, first-frame bits)`` tuples, as ``FULL``)."""
+    (``(transform, qCoord, qAT, ratioWeights, first-frame bits)`` tuples, as ``FULL``).
+
+    Every point's encode time includes the partition's (``partition_s`` when it is passed in)."""
     from rd import _point
 
     t0 = time.perf_counter()
     if partition is None:
         partition = motion_partition(original)
-    part_s = time.perf_counter() - t0
+    part_s = time.perf_counter() - t0 + partition_s
     clusters = int(len(np.unique(partition)))
     log(f"  famc: {clusters}-cluster motion partition in {part_s:.1f} s")
     root = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="famc-"))
@@ -467,9 +470,11 @@ def main(argv=None) -> int:
             continue
         anim, original, faces = rd.load_reference(path)
         print(f"{name}: {original.shape[0]} frames × {original.shape[1]} vertices", flush=True)
+        t0 = time.perf_counter()
         partition = motion_partition(original)
         points = run_famc(original, faces, grid, lambda m: print(m, flush=True), bins=bins,
-                          keep=args.keep / name if args.keep else None, partition=partition)
+                          keep=args.keep / name if args.keep else None, partition=partition,
+                          partition_s=time.perf_counter() - t0)
         if not args.skip_ours:
             params_kw, options_kw = rd.ours_variants()["ours"]
             settings = [options_kw | {"target_kg": kg} for kg in KG_LEVELS]
