@@ -447,6 +447,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="two FAMC settings, ours at the KG targets only")
     ap.add_argument("--witnesses", action="store_true", help="also the settings that lost on the sample")
     ap.add_argument("--skip-ours", action="store_true", help="FAMC only")
+    ap.add_argument("--settings", nargs="+", metavar="T,Q,AT,RW,FF",
+                    help="run these FAMC settings (transform,qCoord,qAT,ratioWeights,first-frame bits) "
+                         "instead of the sweep")
+    ap.add_argument("--append", action="store_true",
+                    help="add the points to the sequence's existing rd_famc_<seq>.json (with --skip-ours "
+                         "its earlier points of ours are kept)")
     ap.add_argument("--report", action="store_true", help="only rebuild rd_famc.md from rd_famc_<seq>.json")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--keep", type=Path, help="keep FAMC's files (VRML in and out, streams, logs) here")
@@ -461,6 +467,9 @@ def main(argv=None) -> int:
         return 1
     revision = f"working tree; `meshlab_motion/codec` last committed at {rd.codec_revision()}"
     grid = QUICK if args.quick else FULL + (WITNESSES if args.witnesses else [])
+    if args.settings:
+        grid = [(int(t), int(q), int(at), float(rw), int(ff))
+                for t, q, at, rw, ff in (x.split(",") for x in args.settings)]
     t_start = time.perf_counter()
     ran = 0
     for name in args.sequences:
@@ -481,6 +490,11 @@ def main(argv=None) -> int:
             settings += [options_kw | {"quality": q} for q in ((7.0,) if args.quick else (7.0, 12.0))]
             points += rd.run_ours(anim, original, settings, lambda m: print(m, flush=True), codec="ours",
                                   params_kw=params_kw)
+        earlier = args.out / f"rd_famc_{name}.json"
+        if args.append and earlier.is_file():
+            old = json.loads(earlier.read_text())
+            points = old["points"] + points
+            cmd = f"{old['command']}; {cmd}"
         info = {"path": os.path.relpath(path, ROOT), "frames": int(original.shape[0]),
                 "vertices": int(original.shape[1]), "faces": int(faces.shape[0])}
         res = {"info": info, "points": points, "rows": ratio_rows(points),
