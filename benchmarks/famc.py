@@ -73,6 +73,7 @@ WITNESSES = [(1, 4, 12, 0.3, 10), (1, 3, 12, 0.05, 12), (0, 3, 12, 1.0, 10), (1,
 QUICK = [(1, q, 12, 1.0, 10) for q in (2, 4)]
 RATIO_GOAL = 2 / 3
 KG_LEVELS = (0.5, 0.2, 0.1)
+GOAL_KG = (0.5, 0.2)
 
 
 class FamcUnavailable(RuntimeError):
@@ -386,8 +387,9 @@ def ratio_rows(points: list[dict], levels=KG_LEVELS) -> list[dict]:
     for kg in levels:
         ours, fam = bpvf_at_kg(fronts["ours"], kg), bpvf_at_kg(fronts["famc"], kg)
         ratio = ours / fam if ours is not None and fam is not None else None
+        judged = ratio is not None and kg in GOAL_KG  # the goal is at KG 0.5 and 0.2 % only
         rows.append({"kg": kg, "ours": ours, "famc": fam, "ours/famc": ratio,
-                     "pass": None if ratio is None else bool(ratio <= RATIO_GOAL)})
+                     "pass": bool(ratio <= RATIO_GOAL) if judged else None})
     return rows
 
 
@@ -410,7 +412,7 @@ def markdown(results: dict) -> str:
                   f"vertices × {info['faces']} triangles; FAMC motion partition: {res['clusters']} "
                   "clusters.", "",
                   "| KG % | ours bpvf | FAMC bpvf | ours/FAMC (≤ 0.667) |", "|---:|---:|---:|---:|"]
-        for r in res["rows"]:
+        for r in ratio_rows(res["points"]):  # from the points: merged runs are judged together
             verdict = "" if r["pass"] is None else (" pass" if r["pass"] else " FAIL")
             lines.append(f"| {r['kg']:g} | {_fmt(r['ours'])} | {_fmt(r['famc'])} | "
                          f"{_fmt(r['ours/famc'])}{verdict} |")

@@ -115,6 +115,7 @@ def test_ratio_rows_of_famc_report():
     pts = [_pt("ours", b, 0.4 / b) for b in (0.2, 8.0)] + [_pt("famc", b, 0.9 / b) for b in (0.5, 20.0)]
     rows = {r["kg"]: r for r in famc.ratio_rows(pts)}
     assert rows[0.2]["ours/famc"] == pytest.approx(0.4 / 0.9) and rows[0.2]["pass"] is True
+    assert rows[0.1]["ours/famc"] == pytest.approx(0.4 / 0.9) and rows[0.1]["pass"] is None  # no goal
 
 
 @pytest.mark.skipif(not os.environ.get(famc.ENV), reason=f"{famc.ENV} not set (FAMC not built)")
