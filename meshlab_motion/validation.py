@@ -51,6 +51,22 @@ def check_positive(value, name: str) -> float:
     return float(value)
 
 
+def check_max_frame_kg(value, rate_kind: str):
+    """``max_frame_kg``: ``"auto"``, None, or a positive number, the last only with a KG target
+    (``rate_kind == "target_kg"``: the per-frame bound is a KG target's)."""
+    if value is None or (isinstance(value, str) and value == "auto"):
+        return value
+    if isinstance(value, str):
+        raise _fail("max_frame_kg", "must be a positive number, 'auto' or None", value)
+    value = check_positive(value, "max_frame_kg")
+    if rate_kind != "target_kg":
+        raise ParameterError(
+            f"max_frame_kg bounds each frame's KG under a KG target: give it with target_kg, not {rate_kind}",
+            option="max_frame_kg",
+        )
+    return value
+
+
 def check_in_range(value, name: str, lo: float, hi: float) -> float:
     """``value`` as a float, refused unless it is a finite number in ``[lo, hi]``."""
     if not (is_number(value) and np.isfinite(value) and lo <= value <= hi):

@@ -331,7 +331,9 @@ class FragmentCoder:
             self.Y = self.R
         # KG denominator over the input's vertices (removed ones included)
         Xin = restore_input_order(X, ctx, removed)
-        self.den = float(((Xin - Xin.mean(axis=1, keepdims=True)) ** 2).sum())
+        Cin = Xin - Xin.mean(axis=1, keepdims=True)
+        self.den = float((Cin**2).sum())
+        self.den_frames = np.einsum("tnk,tnk->t", Cin, Cin)  # (T,) each frame's own (per-frame KG)
         lo, hi = X.reshape(-1, 3).min(axis=0), X.reshape(-1, 3).max(axis=0)
         self.diag = max(float(np.linalg.norm(hi - lo)), 1e-300)
         self.k1 = self.T
@@ -510,6 +512,49 @@ class FragmentCoder:
             err += w * float(np.einsum("tk,tk->", ev, ev))
         return err
 
+    def frame_error2(self, qz: QuantizedFragment, step: float) -> np.ndarray:
+        """``(T,)`` squared error of every decoded frame over the input's vertices (the per-frame
+        terms of :meth:`error2`: the coefficient errors taken back along time)."""
+        Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
+        E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        return self._frames_of(E, qz.B)
+
+    def _frames_of(self, E: np.ndarray, B) -> np.ndarray:
+        """Per-frame squared error ``(T,)`` of coefficient errors ``E (T, N, 3)`` (time-transform domain)."""
+        T = self.T
+        if self.tid == TEMPORAL_KLT:
+            E = (B @ E.reshape(T, -1)).reshape(E.shape)
+        elif self.tid == TEMPORAL_DCT:
+            E = scipy.fft.idct(E, type=2, norm="ortho", axis=0, workers=1)
+        err = np.einsum("tnk,tnk->t", E, E)
+        for _v, w, start, u in duplicate_rows(self.ctx, self.g):
+            ev = np.einsum("n,tnk->tk", u, E[:, start : start + u.size, :])
+            err += w * np.einsum("tk,tk->t", ev, ev)
+        return err
+
+    def estimate_frame_error2(self, step: float) -> np.ndarray:
+        """``(T,)`` :meth:`frame_error2` estimated on the column sample with the current KLT columns
+        (every one in the global rate control's first pass), scaled to :meth:`estimate_error2`'s total."""
+        if self._sub is None:
+            return self.frame_error2(self.quantize(step), step)
+        top, sample, scale, _, _ = self._sub
+        B = None
+        if self.tid == TEMPORAL_KLT:
+            _, _, _, B = self._basis(step)
+            top, sample = B.T @ top, B.T @ sample
+        rnd, bias = self.ctx.rounding, self.ctx.bias
+        per = []
+        for cols in (top, sample):
+            E = cols - dequantize(quantize(cols, step, rnd), step, rnd, bias, 0)
+            if self.tid == TEMPORAL_KLT:
+                E = B @ E
+            elif self.tid == TEMPORAL_DCT:
+                E = scipy.fft.idct(E, type=2, norm="ortho", axis=0, workers=1)
+            per.append(np.einsum("tj,tj->t", E, E))
+        f = per[0] + scale * per[1]
+        total = float(f.sum())
+        return f * (self.estimate_error2(step) / total) if total > 0 else f
+
     # -- records and sizes --------------------------------------------------------------------------
 
     def record(self, qz: QuantizedFragment, step: float) -> tuple[bytes, dict]:
@@ -639,6 +684,12 @@ def input_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> float
     return float((e * input_multiplicity(ctx.to_clean, X.shape[1])).sum())
 
 
+def input_frame_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> np.ndarray:
+    """:func:`input_error2` of every frame, ``(T,)``."""
+    D = X - Xhat
+    return np.einsum("tnk,tnk->tn", D, D) @ input_multiplicity(ctx.to_clean, X.shape[1]).astype(np.float64)
+
+
 def encode_fragment(ctx: FragmentContext, job: Job, frames, removed, verify: bool = True):
     """Code one fragment: returns ``(record bytes, report dict)``.
 
@@ -673,7 +724,9 @@ def _checked(fc: FragmentCoder, job: Job, removed, rec, info, qz, step):
     while True:
         Xhat = decode_fragment(fc.state, rec, f"fragment {job.index}")[0]
         err2 = input_error2(ctx, fc.X, Xhat)
-        if ctx.rate.within(err2, fc.den, job.budget2):
+        if ctx.rate.within(err2, fc.den, job.budget2) and ctx.rate.frames_within(
+            input_frame_error2(ctx, fc.X, Xhat), fc.den_frames
+        ):
             break
         tries += 1
         step *= 0.9 if tries > 2 else 0.99

@@ -26,6 +26,7 @@ from ..validation import (
     check_fragment_plan,
     check_in_range,
     check_integer,
+    check_max_frame_kg,
     check_positive,
     check_workers,
 )
@@ -80,6 +81,12 @@ MAX_SHAPES = 256
 #: ``target_kg`` over the whole file with a common step ("global", two passes) or per fragment.
 RATE_SCOPES = ("global", "fragment")
 DEFAULT_RATE_SCOPE = "global"
+#: ``target_kg`` bounds every frame too: each frame's own KG (``metrics.per_frame_kg``: the frame
+#: against its own spread) at most ``max_frame_kg`` percent; "auto" is ``FRAME_KG_FACTOR`` times the
+#: target, None no bound (the sequence's KG only). Measured on the tuning corpus and the Blender
+#: fixtures: see docs/codec.md, "Per-frame bound".
+FRAME_KG_FACTOR = 1.2
+DEFAULT_MAX_FRAME_KG = "auto"
 #: The quantizer's rounding offset and reconstruction point (``quantize``), as the header stores them.
 DEFAULT_ROUNDING = header_fraction(0.15)
 DEFAULT_BIAS = header_fraction(0.45)
@@ -176,6 +183,10 @@ class EncodeOptions:
         ``workers`` or ``scheduler``.
     face_order : {"keep", "any"}
         See ``FACE_ORDERS`` (format version 3).
+    max_frame_kg : float, "auto" or None
+        With ``target_kg``: every decoded frame's own KG (percent) at most this too ("auto":
+        ``FRAME_KG_FACTOR`` x the target; None: only the sequence's KG is bounded). The bound in force
+        is :attr:`frame_bound`.
     """
 
     rate: RateTarget = field(metadata=_flag("--step/--quality/--target-kg/--target-bpvf"))
@@ -192,6 +203,7 @@ class EncodeOptions:
     workers: int | None = field(metadata=_flag("--workers"))
     scheduler: object = field(metadata=_flag("--scheduler"))
     face_order: str = field(metadata=_flag("--face-order"))
+    max_frame_kg: float | str | None = field(metadata=_flag("--max-frame-kg"))
 
     def __init__(
         self,
@@ -214,6 +226,7 @@ class EncodeOptions:
         workers: int | None = None,
         scheduler=None,
         face_order: str = DEFAULT_FACE_ORDER,
+        max_frame_kg: float | str | None = DEFAULT_MAX_FRAME_KG,
     ):
         kinds = {"step": step, "quality": quality, "target_kg": target_kg, "target_bpvf": target_bpvf}
         given = check_at_most_one({"rate": rate, **kinds})
@@ -238,6 +251,7 @@ class EncodeOptions:
             "workers": check_workers(workers, scheduler),
             "scheduler": scheduler,
             "face_order": check_choice(face_order, "face_order", FACE_ORDERS),
+            "max_frame_kg": check_max_frame_kg(max_frame_kg, rate.kind),
         }
         if values["choose"] == "auto" and rate.kind == "target_bpvf":
             raise ParameterError(
@@ -246,6 +260,15 @@ class EncodeOptions:
             )
         for name, value in values.items():
             object.__setattr__(self, name, value)
+
+    @property
+    def frame_bound(self) -> float | None:
+        """The per-frame KG bound in force (percent; None: none): ``max_frame_kg`` resolved."""
+        if self.rate.kind != "target_kg" or self.max_frame_kg is None:
+            return None
+        if self.max_frame_kg == "auto":
+            return FRAME_KG_FACTOR * self.rate.value
+        return float(self.max_frame_kg)
 
     @property
     def temporal_id(self) -> int:
@@ -307,6 +330,7 @@ __all__ = [
     "DEFAULT_BOUNDARIES",
     "DEFAULT_FACE_ORDER",
     "DEFAULT_FRAGMENT_FRAMES",
+    "DEFAULT_MAX_FRAME_KG",
     "DEFAULT_QUALITY",
     "DEFAULT_RATE_SCOPE",
     "DEFAULT_ROUNDING",
@@ -318,6 +342,7 @@ __all__ = [
     "TEMPORAL_IDS",
     "EncodeOptions",
     "FACE_ORDERS",
+    "FRAME_KG_FACTOR",
     "RateTarget",
     "options_from_flags",
 ]

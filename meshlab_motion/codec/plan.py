@@ -145,7 +145,7 @@ def plan_file(
         (SECTION_HEADER, pack_sequence_header(header)),
         *shared_sections(source, ca, surface, code=code, faces=faces),
     ]
-    rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal)
+    rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal, options.frame_bound)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
     memo = EncodeMemo(cache or CodecCache())
     ctx = fragment_context(source, ca.segment_labels, options, rate, memo, faces=faces)
@@ -350,7 +350,8 @@ def pilot_cost(
     p = dataclasses.replace(params, clusters=1)
     ca = fr.analyse_source(source, p, fragment_frames=source.n_frames, boundaries="fixed")
     flat = window.reshape(-1, 3)
-    rate = fragment_rate(options.rate, float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))))
+    diagonal = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
+    rate = fragment_rate(options.rate, diagonal, options.frame_bound)
     ctx = fragment_context(source, ca.segment_labels, options, rate, memo)
     cuts = np.linspace(0, window.shape[0], parts + 1).round().astype(int)
     removed = source.cleaning.removed_positions

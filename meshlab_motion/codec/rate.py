@@ -167,26 +167,51 @@ def kg_ratio(e2: float, goal2: float) -> float:
     return float(np.log(e2 / goal2)) if e2 > 0 else -np.inf
 
 
+def _extended(xs, ys, x: float) -> float:
+    """A curve sampled at ``xs`` (increasing) interpolated linearly at ``x``, extended by its end slopes."""
+    xs, ys = np.asarray(xs), np.asarray(ys)
+    if x <= xs[0]:
+        return float(ys[0] + (x - xs[0]) * (ys[1] - ys[0]) / (xs[1] - xs[0]))
+    if x >= xs[-1]:
+        return float(ys[-1] + (x - xs[-1]) * (ys[-1] - ys[-2]) / (xs[-1] - xs[-2]))
+    return float(np.interp(x, xs, ys))
+
+
+def frame_limit(c: dict) -> float:
+    """The largest log2 step at which a fragment's worst frame is within the per-frame bound, from its
+    curve's ``log_frame`` (log of the worst frame's error over its budget at ``log_steps``; +inf: the
+    bound never binds, no curve or none within the grid and flat beyond it)."""
+    ys = c.get("log_frame")
+    if not ys:
+        return np.inf
+    xs = c["log_steps"]
+    if ys[0] > 0:  # finer than the grid
+        slope = (ys[1] - ys[0]) / (xs[1] - xs[0])
+        return xs[0] - ys[0] / slope if slope > 0 else xs[0] - 4.0
+    k = next((i for i, y in enumerate(ys) if y > 0), None)
+    if k is None:  # within the bound over the whole grid: beyond it by the end slope
+        slope = (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
+        return xs[-1] - ys[-1] / slope if slope > 0 else np.inf
+    return xs[k - 1] + (xs[k] - xs[k - 1]) * (0.0 - ys[k - 1]) / (ys[k] - ys[k - 1])
+
+
 def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[float | None]]:
     """The common step ``s*`` at which the fragments' squared errors add up to the KG target over the
     whole file, and each fragment's error at ``s*`` (its budget; None for degenerate fragments).
 
     ``curves``: :meth:`KGTarget.error_curve` of every fragment, each interpolated linearly in
-    (log2 step, log error) and extended by its end slopes.
+    (log2 step, log error) and extended by its end slopes. A fragment whose curve holds ``log_frame``
+    (a per-frame bound) and whose worst frame is over the bound at ``s*`` takes its own finer step,
+    the largest within the bound (:func:`frame_limit`), and the common step of the others grows until
+    the errors add up to the target again: the bound is met where it binds and the file stays at the
+    target. Without such a fragment the result is the plain common step's, bit for bit.
     """
     den = sum(c["den"] for c in curves)
     goal = (target / 100.0) ** 2 * den * (1.0 - BUDGET_MARGIN)
     live = [c for c in curves if c["den"] > 0]
 
     def at(c, x):
-        xs, ys = np.asarray(c["log_steps"]), np.asarray(c["log_err2"])
-        if x <= xs[0]:
-            y = ys[0] + (x - xs[0]) * (ys[1] - ys[0]) / (xs[1] - xs[0])
-        elif x >= xs[-1]:
-            y = ys[-1] + (x - xs[-1]) * (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
-        else:
-            y = np.interp(x, xs, ys)
-        return float(np.exp(y))
+        return float(np.exp(_extended(c["log_steps"], c["log_err2"], x)))
 
     lo = min(c["log_steps"][0] for c in live)
     hi = max(c["log_steps"][-1] for c in live)
@@ -196,7 +221,22 @@ def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[
             lo = mid
         else:
             hi = mid
-    return 2.0**lo, [at(c, lo) if c["den"] > 0 else None for c in curves]
+    limits = {id(c): frame_limit(c) for c in live}
+    if all(limit >= lo for limit in limits.values()):
+        return 2.0**lo, [at(c, lo) if c["den"] > 0 else None for c in curves]
+
+    def own(c, x):  # a fragment's log2 step at common step x
+        return min(x, limits[id(c)])
+
+    lo = min(min(c["log_steps"][0] for c in live), min(limits.values()))
+    hi = max(max(c["log_steps"][-1] for c in live), max(v for v in limits.values() if np.isfinite(v)) + 4.0)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if sum(at(c, own(c, mid)) for c in live) <= goal:
+            lo = mid
+        else:
+            hi = mid
+    return 2.0**lo, [at(c, own(c, lo)) if c["den"] > 0 else None for c in curves]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -217,6 +257,11 @@ class FragmentRate:
 
     def within(self, err2: float, den: float, budget2: float | None) -> bool:
         """Whether a decoded fragment with squared error ``err2`` (KG denominator ``den``) is accepted."""
+        return True
+
+    def frames_within(self, err2_frames: np.ndarray, den_frames: np.ndarray) -> bool:
+        """Whether a decoded fragment's frames (squared errors and KG denominators, ``(T,)`` each)
+        are accepted: a per-frame bound's check."""
         return True
 
     def fitted(self, outside_bytes: int, n_frames: int, n_original: int) -> FragmentRate:
@@ -264,9 +309,11 @@ class FixedStep(FragmentRate):
 
 @dataclass(frozen=True)
 class KGTarget(FragmentRate):
-    """The decoded file (or every fragment) at KG error <= ``percent`` over the input's vertices."""
+    """The decoded file (or every fragment) at KG error <= ``percent`` over the input's vertices, and
+    (``frame_percent`` not None) every decoded frame at its own KG <= ``frame_percent``."""
 
     percent: float
+    frame_percent: float | None = None
 
     def budget2(self, den: float) -> float:
         """A fragment's own budget of squared error (``rate_scope="fragment"``, no global pass)."""
@@ -306,6 +353,8 @@ class KGTarget(FragmentRate):
             raise ParameterError(
                 f"fragment {fc.index}: target KG {self.percent} cannot be reached even at the finest step"
             )
+        if self.frame_percent is not None:
+            q = self.frame_quality(fc, q, log)
         # the search's coarse end with an error well under the goal (< 90 % of it): the target is out
         # of reach -- no step makes the file smaller, and the report says what was reached
         at_end = [kg for qq, kg, exact in evals if qq <= 0.0 and exact]
@@ -313,9 +362,48 @@ class KGTarget(FragmentRate):
         log["coarsest"] = bool(q <= 0.0 and at_end and at_end[-1] < 0.9 * goal_kg)
         return fc.diag * 2.0**-q
 
+    def frame_budgets2(self, den_frames: np.ndarray) -> np.ndarray:
+        """Every frame's budget of squared error ``(T,)`` under the per-frame bound (frames that are
+        a single point, ``den_frames == 0``, have none: their KG is 0 or infinite)."""
+        return (self.frame_percent / 100.0) ** 2 * np.asarray(den_frames) * (1.0 - BUDGET_MARGIN)
+
+    def frame_quality(self, fc, q: float, log: dict) -> float:
+        """``q`` if every decoded frame of ``fc`` at quality ``q`` is within the per-frame bound, else
+        the smallest finer quality where they are (exact measure, :meth:`FragmentCoder.frame_error2`,
+        to the last of ``KG_TOLERANCES``); logged as ``log["frame_bound"]``."""
+        bound2 = self.frame_budgets2(fc.den_frames)
+        live = bound2 > 0
+        evals = log.setdefault("frame_evaluations", [])
+
+        def g(qq):
+            step = fc.diag * 2.0**-qq
+            e2 = fc.frame_error2(fc.quantize(step, fc.k1, fc.leakage), step)[live]
+            worst = int(np.argmax(e2 / bound2[live]))
+            ratio = kg_ratio(float(e2[worst]), float(bound2[live][worst]) * (1.0 + ROUNDING_TOLERANCE))
+            evals.append([qq, int(np.flatnonzero(live)[worst]), ratio])
+            return ratio
+
+        if not live.any() or g(q) <= 0:
+            return q
+        q_frames = lowest_quality(g, q, KG_TOLERANCES[2], log.setdefault("frame_steps", []), lo=q)
+        if q_frames is None:
+            raise ParameterError(
+                f"fragment {fc.index}: per-frame KG {self.frame_percent} cannot be reached even at the "
+                "finest step"
+            )
+        log["frame_bound"] = {"quality": q, "refined": q_frames}
+        return q_frames
+
     def within(self, err2: float, den: float, budget2: float | None) -> bool:
         budget2 = self.budget2(den) if budget2 is None else budget2
         return den <= 0 or err2 <= budget2 * (1.0 + ROUNDING_TOLERANCE)
+
+    def frames_within(self, err2_frames: np.ndarray, den_frames: np.ndarray) -> bool:
+        if self.frame_percent is None:
+            return True
+        bound2 = self.frame_budgets2(den_frames)
+        live = bound2 > 0
+        return bool(np.all(err2_frames[live] <= bound2[live] * (1.0 + ROUNDING_TOLERANCE)))
 
     def shapes_goal_kg(self, pilot_kg: float) -> float:
         return self.percent
@@ -326,7 +414,9 @@ class KGTarget(FragmentRate):
         ``PILOT_DIFFICULTY``), so shapes that alone meet the target over the samples leave it no
         residual to code, as they leave none to the file."""
         lo, hi = PILOT_DIFFICULTY
-        return dataclasses.replace(self, percent=self.percent * float(np.clip(difficulty, lo, hi)))
+        scale = float(np.clip(difficulty, lo, hi))
+        frame = None if self.frame_percent is None else self.frame_percent * scale
+        return dataclasses.replace(self, percent=self.percent * scale, frame_percent=frame)
 
     def measures_first(self, scope: str) -> bool:
         return scope == "global"
@@ -349,7 +439,14 @@ class KGTarget(FragmentRate):
             )
         ls = np.log2(fc.diag) - q + np.asarray(CURVE_GRID)
         e2 = [fc.estimate_error2(2.0**x) for x in ls]
-        return {"den": fc.den, "log_steps": ls.tolist(), "log_err2": np.log(np.maximum(e2, 1e-300)).tolist()}
+        curve = {"den": fc.den, "log_steps": ls.tolist(), "log_err2": np.log(np.maximum(e2, 1e-300)).tolist()}
+        if self.frame_percent is not None:  # and the worst frame's error over its bound at each step
+            bound2 = self.frame_budgets2(fc.den_frames)
+            live = bound2 > 0
+            if live.any():
+                worst = [float((fc.estimate_frame_error2(2.0**x)[live] / bound2[live]).max()) for x in ls]
+                curve["log_frame"] = np.log(np.maximum(worst, 1e-300)).tolist()
+        return curve
 
 
 @dataclass(frozen=True)
@@ -404,13 +501,16 @@ class ByteBudget(FragmentRate):
         return side_bytes <= 0.5 * self.per_frame * n_frames
 
 
-def fragment_rate(target: RateTarget, diagonal: float | None = None) -> FragmentRate:
+def fragment_rate(
+    target: RateTarget, diagonal: float | None = None, frame_bound: float | None = None
+) -> FragmentRate:
     """The fragment rate of a file's rate target (``diagonal``: the bbox diagonal of every frame, for
-    ``quality``); a :class:`ByteBudget` still has to be :meth:`~FragmentRate.fitted`."""
+    ``quality``; ``frame_bound``: a KG target's per-frame bound, ``EncodeOptions.frame_bound``); a
+    :class:`ByteBudget` still has to be :meth:`~FragmentRate.fitted`."""
     if target.kind == "quality":
         return FixedStep(max(float(diagonal), 1e-300) * 2.0**-target.value)
     if target.kind == "step":
         return FixedStep(target.value)
     if target.kind == "target_kg":
-        return KGTarget(target.value)
+        return KGTarget(target.value, frame_bound)
     return ByteBudget(target.value)
