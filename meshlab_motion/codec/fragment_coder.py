@@ -657,6 +657,20 @@ class FragmentCoder:
         self.rows_cap = self.quantize(step, self.k1, self.leakage).rows
         log["rows_cap"] = self.rows_cap
 
+    def klt_state(self) -> tuple:
+        """The KLT choices in force (columns, leakage, rows cap), for :meth:`set_klt_state`."""
+        return self.k1, self.leakage, self.rows_cap
+
+    def set_klt_state(self, state: tuple) -> None:
+        self.k1, self.leakage, self.rows_cap = state
+
+    def all_klt_columns(self, step: float, log: dict) -> None:
+        """Send every KLT column at the default precision (the rows capped at ``step``): the per-frame
+        bound's alternative to the columns chosen by size (:meth:`choose_klt`)."""
+        self.k1, self.leakage, self.rows_cap = self.T, None, None
+        if RDO_KAPPA > 0:
+            self.cap_rows(step, log)
+
 
 def quantize_block(
     Y: np.ndarray, step: float, rounding: float, bias: float, layout: bitplane.Layout

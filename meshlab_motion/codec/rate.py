@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ParameterError
+from .bitstream import TEMPORAL_KLT
 from .options import DEFAULT_QUALITY, RateTarget
 
 #: Quality (``log2(diag / step)``) resolution of the KG step searches: the step of the first search
@@ -354,7 +355,8 @@ class KGTarget(FragmentRate):
                 f"fragment {fc.index}: target KG {self.percent} cannot be reached even at the finest step"
             )
         if self.frame_percent is not None:
-            q = self.frame_quality(fc, q, log)
+            q = self.frame_bounded(fc, q, log, lambda q0: lowest_quality(
+                ratio(fc.exact_error2, fc.k1, fc.leakage), q0, tol_exact, steps))
         # the search's coarse end with an error well under the goal (< 90 % of it): the target is out
         # of reach -- no step makes the file smaller, and the report says what was reached
         at_end = [kg for qq, kg, exact in evals if qq <= 0.0 and exact]
@@ -366,6 +368,30 @@ class KGTarget(FragmentRate):
         """Every frame's budget of squared error ``(T,)`` under the per-frame bound (frames that are
         a single point, ``den_frames == 0``, have none: their KG is 0 or infinite)."""
         return (self.frame_percent / 100.0) ** 2 * np.asarray(den_frames) * (1.0 - BUDGET_MARGIN)
+
+    def frame_bounded(self, fc, q: float, log: dict, search) -> float:
+        """The quality of ``fc`` within the budget (``q``, found by ``search(q0)``, the exact budget
+        search with the KLT columns in force) and the per-frame bound: :meth:`frame_quality` with the
+        columns chosen by size and, when the bound makes that finer, with every column (the columns
+        left out move the error to a few frames, often a fragment's first and last: the DCT
+        complement) -- the smaller record wins."""
+        q_a = self.frame_quality(fc, q, log)
+        if q_a == q or fc.tid != TEMPORAL_KLT or not fc.ctx.klt_search or fc.k1 >= fc.T:
+            return q_a
+        step_a = fc.diag * 2.0**-q_a
+        size_a = fc.size(step_a, fc.k1, fc.leakage)
+        chosen = fc.klt_state()
+        sub: dict = {}
+        fc.all_klt_columns(fc.diag * 2.0**-q, sub)
+        q_b = search(q)
+        if q_b is not None:
+            q_b = self.frame_quality(fc, q_b, sub)
+            size_b = fc.size(fc.diag * 2.0**-q_b, fc.k1, fc.leakage)
+            log["frame_bound_columns"] = {"chosen": [chosen[0], size_a], "all": [fc.T, size_b]}
+            if size_b < size_a:
+                return q_b
+        fc.set_klt_state(chosen)
+        return q_a
 
     def frame_quality(self, fc, q: float, log: dict) -> float:
         """``q`` if every decoded frame of ``fc`` at quality ``q`` is within the per-frame bound, else
