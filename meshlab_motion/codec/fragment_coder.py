@@ -657,6 +657,14 @@ class FragmentCoder:
         self.rows_cap = self.quantize(step, self.k1, self.leakage).rows
         log["rows_cap"] = self.rows_cap
 
+    def recap_rows(self, step: float, log: dict) -> None:
+        """:meth:`cap_rows` again at ``step``, where a cap is in force: the per-frame bound's search
+        goes finer than the step the cap was set at, and the rows past the cap, coded as 0, would
+        put a floor under the error of the frames they hold."""
+        if self.rows_cap is not None:
+            self.rows_cap = None
+            self.cap_rows(step, log)
+
     def klt_state(self) -> tuple:
         """The KLT choices in force (columns, leakage, rows cap), for :meth:`set_klt_state`."""
         return self.k1, self.leakage, self.rows_cap

@@ -401,18 +401,22 @@ class KGTarget(FragmentRate):
         live = bound2 > 0
         evals = log.setdefault("frame_evaluations", [])
 
-        def g(qq):
+        def g(qq, recap=True):
             step = fc.diag * 2.0**-qq
+            if recap:  # the rows cap of the finer step (else it floors the error of some frames)
+                fc.recap_rows(step, {})
             e2 = fc.frame_error2(fc.quantize(step, fc.k1, fc.leakage), step)[live]
             worst = int(np.argmax(e2 / bound2[live]))
             ratio = kg_ratio(float(e2[worst]), float(bound2[live][worst]) * (1.0 + ROUNDING_TOLERANCE))
             evals.append([qq, int(np.flatnonzero(live)[worst]), ratio])
             return ratio
 
-        if not live.any() or g(q) <= 0:
+        if not live.any() or g(q, recap=False) <= 0:  # the budget's step as it is: the same record
             return q
         q_frames = lowest_quality(g, q, KG_TOLERANCES[2], log.setdefault("frame_steps", []), lo=q)
-        if q_frames is None:
+        if q_frames is not None:
+            fc.recap_rows(fc.diag * 2.0**-q_frames, log)
+        else:
             raise ParameterError(
                 f"fragment {fc.index}: per-frame KG {self.frame_percent} cannot be reached even at the "
                 "finest step"
