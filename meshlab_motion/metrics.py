@@ -148,6 +148,8 @@ class ErrorAccumulator:
             raise ParameterError("no frames were compared")
         diag = float(np.linalg.norm(self.hi - self.lo))
         r = float(np.sqrt(self.sum_e2 / self.count))
+        per_frame = np.asarray(self.per_frame, dtype=np.float64)
+        worst = int(np.argmax(per_frame))
         return {
             "kg_error": float(_ratio(np.sqrt(self.num2), np.sqrt(self.den2))),
             "rmse": r,
@@ -155,6 +157,7 @@ class ErrorAccumulator:
             "max_error": float(_ratio(float(np.sqrt(self.max_e2)), diag) / 100.0),
             "bbox_diagonal": diag,
             "per_frame_kg": list(self.per_frame),
+            "worst_frame": {"frame": worst, "kg": float(per_frame[worst])},
         }
 
 
@@ -173,7 +176,8 @@ def error_report(A: np.ndarray, B: np.ndarray, *, with_vertex_error: bool = Fals
     dict
         ``kg_error`` (percent), ``rmse`` (model units), ``rmse_rel`` (fraction of the bbox diagonal),
         ``max_error`` (fraction of the bbox diagonal), ``bbox_diagonal``, ``per_frame_kg`` (list of
-        percent), and ``vertex_error`` when asked.
+        percent), ``worst_frame`` (``{"frame": 0-based index, "kg": its per-frame KG}``: the largest
+        per-frame KG), and ``vertex_error`` when asked.
     """
     A, B = _pair(A, B)
     acc = ErrorAccumulator()

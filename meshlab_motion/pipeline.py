@@ -330,6 +330,9 @@ def compress(
             **rep,
             "seconds": {k: round(v, 4) for k, v in seconds.items()},
         }
+        worst = rep.get("worst_frame")
+        if worst is not None and worst["frame"] < len(anim.names):  # the frame's input file, by name
+            worst["name"] = anim.names[worst["frame"]]
         if report is not None:
             written["report"] = write_report(
                 report, rep, analysis.frame_labels, title=Path(_describe(source)).name
@@ -453,6 +456,7 @@ def _file_report(rep: dict, options, kg: float) -> dict:
         "step": rep["step"],
         "bit_planes": rep["planes"],
         "kg_error": kg,
+        "max_frame_kg": options.frame_bound,  # the per-frame bound in force (percent), None: none
         "options": options.as_dict(),
         "face_order": rep.get("choices", {}).get("face_order", {}),
         "fragments": [

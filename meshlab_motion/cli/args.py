@@ -235,6 +235,17 @@ class FrameProgress:
             self.bar.close()
 
 
+def frame_bound_arg(text: str):
+    """``--max-frame-kg``: a number, ``auto`` or ``none`` (``"none"`` kept as text: the options' None)."""
+    word = text.strip().lower()
+    if word in ("auto", "none"):
+        return word
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, 'auto' or 'none', got {text!r}") from None
+
+
 def add_rate_arguments(p) -> None:
     """Rate control of the compressed file (``-o``): at most one of the four."""
     from ..codec.options import (
@@ -246,6 +257,7 @@ def add_rate_arguments(p) -> None:
         DEFAULT_QUALITY,
         DEFAULT_TEMPORAL,
         FACE_ORDERS,
+        FRAME_KG_FACTOR,
         TEMPORAL_IDS,
     )
 
@@ -257,6 +269,15 @@ def add_rate_arguments(p) -> None:
         default=None,
         metavar="E",
         help="largest step whose decoded file has KG error <= E percent (closed loop)",
+    )
+    g.add_argument(
+        "--max-frame-kg",
+        type=frame_bound_arg,
+        default=None,
+        metavar="E",
+        help=f"with --target-kg: every decoded frame's own KG (the frame against its own spread) <= E "
+        f"percent too; 'auto' (the default) is {FRAME_KG_FACTOR:g} x the target, 'none' bounds only "
+        "the sequence's KG (smaller files where some frames are harder, see docs/codec.md)",
     )
     r.add_argument(
         "--target-bpvf",
@@ -338,7 +359,7 @@ def choose_from_args(args, auto_default: bool) -> str | None:
 
 def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     """The ``codec.EncodeOptions`` of the command line's codec flags (rate target, ``--time-transform``,
-    ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--choose``
+    ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--max-frame-kg``, ``--choose``
     (:func:`choose_from_args`), ``--exact-attributes`` and, with ``parallel``, ``--workers``/``--scheduler``),
     built and checked once; an error names the flag (``--target-kg must be a positive number, got -1``)."""
     from ..codec.options import RATE_KINDS, options_from_flags
@@ -351,7 +372,11 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     values = {k: getattr(args, k, None) for k in RATE_KINDS}
     values.update({option: getattr(args, arg, None) for arg, option in names.items()})
     values["choose"] = choose_from_args(args, auto_default)
-    return options_from_flags(**{k: v for k, v in values.items() if v is not None})
+    values = {k: v for k, v in values.items() if v is not None}
+    bound = getattr(args, "max_frame_kg", None)
+    if bound is not None:
+        values["max_frame_kg"] = None if bound == "none" else bound
+    return options_from_flags(**values)
 
 
 def add_parallel_arguments(p, what: str = "fragments") -> None:

@@ -55,6 +55,19 @@ def _ranges(frames: list[int]) -> str:
     return ", ".join(out)
 
 
+def worst_frame_text(report: dict) -> str:
+    """``"worst frame 0.591% (frame 3, 0003.obj; bound 0.6%), "``: the largest per-frame KG, which frame
+    (1-based, and its input file), and the per-frame bound in force; empty without per-frame figures."""
+    w = report.get("worst_frame")
+    if w is None:
+        return ""
+    where = f"frame {w['frame'] + 1}" + (f", {w['name']}" if w.get("name") else "")
+    bound = (report.get("file") or {}).get("max_frame_kg")
+    if bound is not None:
+        where += f"; bound {bound:.4g}%"
+    return f"worst frame {w['kg']:.4g}% ({where}), "
+
+
 def format_summary(report: dict, source: str) -> str:
     segs = report["segments"]
     sizes = [s for c in segs for s in c]
@@ -66,8 +79,8 @@ def format_summary(report: dict, source: str) -> str:
         f"spatial segments:  {', '.join(str(len(c)) for c in segs)} per cluster "
         f"(sizes {min(sizes)}-{max(sizes)} vertices)",
     ]
-    errors = (
-        f"KG error {report['kg_error']:.4g}%, "
+    errors = f"KG error {report['kg_error']:.4g}%, " + worst_frame_text(report)
+    errors += (
         f"RMSE {report['rmse']:.4g} ({100 * report['rmse_rel']:.3g}% of bbox diagonal), "
         f"max error {100 * report['max_error']:.3g}% of bbox diagonal"
     )
