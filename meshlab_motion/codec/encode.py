@@ -33,7 +33,7 @@ from ..parallel import run_ordered
 from ..sequence import Animation, FrameSource, restore_input_order
 from . import fragments as fr
 from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
-from .fragment_coder import EncodeMemo, curve_job, encode_job
+from .fragment_coder import EncodeMemo, curve_job, encode_job, limit_job
 from .options import (
     FREE_BASIS_WORK,
     KNOB_CLUSTERS,
@@ -45,7 +45,7 @@ from .options import (
     EncodeOptions,
 )
 from .plan import Plan, estimated_bytes, labels_bytes, pilot_cost, pilot_window, plan_file
-from .rate import common_step_budgets
+from .rate import FRAME_LIMIT_ROUNDS, common_step_budgets, frame_limited
 from .shared import CodecCache
 
 
@@ -281,10 +281,10 @@ def choose_params(
     }
 
 
-def job_inputs(plan: Plan, source: FrameSource):
-    """``(job, frames, removed positions)`` of every fragment, read as they are asked for."""
+def job_inputs(plan: Plan, source: FrameSource, jobs=None):
+    """``(job, frames, removed positions)`` of every fragment (or of ``jobs``), read as they are asked for."""
     removed = source.cleaning.removed_positions
-    for job in plan.jobs:
+    for job in plan.jobs if jobs is None else jobs:
         yield job, source.frames(job.start, job.stop), np.ascontiguousarray(removed[job.start : job.stop])
 
 
@@ -300,8 +300,22 @@ def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, pro
         if progress is not None:
             progress(f"measured {len(curves)}/{len(plan.jobs)}")
     s_star, budgets = common_step_budgets(curves, options.rate.value)
+    limited: list = []
+    for _ in range(FRAME_LIMIT_ROUNDS):  # the per-frame bound: its limited fragments measured exactly
+        todo = frame_limited(curves, s_star)
+        if not todo:
+            break
+        jobs = [plan.jobs[i]._replace(budget2=budgets[i]) for i in todo]
+        points = run_ordered(limit_job, job_inputs(plan, source, jobs), context=plan.context,
+                             workers=options.workers, scheduler=options.scheduler)
+        for i, point in zip(todo, points, strict=True):
+            curves[i]["limit_exact"] = point
+        limited += todo
+        s_star, budgets = common_step_budgets(curves, options.rate.value)
     plan.jobs = [job._replace(budget2=b) for job, b in zip(plan.jobs, budgets, strict=True)]
     plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
+    if limited:
+        plan.log["global_rate"]["frame_limited"] = sorted(limited)
     plan.seconds["rate_pass"] = time.perf_counter() - t
 
 

@@ -793,6 +793,13 @@ def curve_job(ctx: FragmentContext, job: Job, frames, removed) -> dict:
         return ctx.rate.error_curve(coder_for(ctx, job, frames, removed, keep=True))
 
 
+def limit_job(ctx: FragmentContext, job: Job, frames, removed) -> dict:
+    """A fragment the per-frame bound limits, measured exactly in the first pass
+    (``rate.KGTarget.limit_point`` from ``job.budget2``); its coder is kept for the second."""
+    with gft.single_thread():
+        return ctx.rate.limit_point(coder_for(ctx, job, frames, removed, keep=True), job.budget2)
+
+
 __all__ = [
     "CODER_CACHE_BYTES",
     "EncodeMemo",
@@ -806,6 +813,7 @@ __all__ = [
     "encode_fragment",
     "encode_job",
     "least_squares_weights",
+    "limit_job",
     "quantize_weights",
     "weight_leakage",
 ]

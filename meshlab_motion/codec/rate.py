@@ -45,6 +45,9 @@ ROUNDING_TOLERANCE = 1e-9
 #: Global rate control: each fragment's squared error is measured at steps ``2**d`` times the step of
 #: its own KG target, ``d`` in this grid (a common step of the file lies within their range).
 CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.5))
+#: Global rate control under a per-frame bound: rounds of exact measures of the fragments the bound
+#: limits (each round: those the common step of the last one makes limited).
+FRAME_LIMIT_ROUNDS = 2
 #: Quality range the searches stay in.
 QUALITY_LIMITS = (0.0, 40.0)
 #: Range of the KG-target scale of a shapes trial's pilot (``KGTarget.for_pilot``).
@@ -179,6 +182,32 @@ def _extended(xs, ys, x: float) -> float:
 
 
 def frame_limit(c: dict) -> float:
+    """:func:`estimated_frame_limit`, or the exact one where the first pass measured it
+    (``c["limit_exact"]``, :meth:`KGTarget.limit_point`)."""
+    exact = c.get("limit_exact")
+    return estimated_frame_limit(c) if exact is None else exact["log_step"]
+
+
+def _curve_error2(c: dict, x: float) -> float:
+    """A fragment's squared error at log2 step ``x`` from its curve; scaled to the exact error at its
+    exact frame limit where the first pass measured it."""
+    e2 = float(np.exp(_extended(c["log_steps"], c["log_err2"], x)))
+    exact = c.get("limit_exact")
+    if exact is not None:
+        at_limit = float(np.exp(_extended(c["log_steps"], c["log_err2"], exact["log_step"])))
+        e2 *= exact["err2"] / at_limit if at_limit > 0 else 1.0
+    return e2
+
+
+def frame_limited(curves: list[dict], s_star: float) -> list[int]:
+    """The fragments whose per-frame bound makes them finer than the common step ``s_star`` and whose
+    limit is still an estimate: those the first pass measures exactly (:meth:`KGTarget.limit_point`)."""
+    x = np.log2(s_star)
+    return [i for i, c in enumerate(curves)
+            if c["den"] > 0 and c.get("limit_exact") is None and estimated_frame_limit(c) < x]
+
+
+def estimated_frame_limit(c: dict) -> float:
     """The largest log2 step at which a fragment's worst frame is within the per-frame bound, from its
     curve's ``log_frame`` (log of the worst frame's error over its budget at ``log_steps``; +inf: the
     bound never binds, no curve or none within the grid and flat beyond it)."""
@@ -211,9 +240,7 @@ def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[
     goal = (target / 100.0) ** 2 * den * (1.0 - BUDGET_MARGIN)
     live = [c for c in curves if c["den"] > 0]
 
-    def at(c, x):
-        return float(np.exp(_extended(c["log_steps"], c["log_err2"], x)))
-
+    at = _curve_error2
     lo = min(c["log_steps"][0] for c in live)
     hi = max(c["log_steps"][-1] for c in live)
     for _ in range(60):  # total error grows with the step: bisection in log2(step)
@@ -450,6 +477,16 @@ class KGTarget(FragmentRate):
 
     def measures_first(self, scope: str) -> bool:
         return scope == "global"
+
+    def limit_point(self, fc, budget2: float) -> dict:
+        """The first pass's exact measure of a fragment the per-frame bound limits: its step as the
+        second pass will search it from ``budget2`` (the error at its estimated limit) and its exact
+        squared error there, ``{"log_step", "err2"}``; the coder's KLT choices are reset after."""
+        state = fc.klt_state()
+        step = self.fragment_step(fc, {}, budget2)
+        err2 = fc.exact_error2(step, fc.k1, fc.leakage)
+        fc.set_klt_state(state)
+        return {"log_step": float(np.log2(step)), "err2": float(err2)}
 
     def error_curve(self, fc) -> dict:
         """Pass 1 of the global rate control: the fragment's squared error (transform domain, all KLT
