@@ -152,12 +152,17 @@ def test_stream_reads_frames_lazily_and_writes_the_same_file(trot, tmp_path, cod
     assert out.read_bytes() == data and rep["bytes"] == len(data)
     assert not list(tmp_path.glob(".*.tmp"))  # atomic: the temporary file was renamed
     # never more than a scan chunk or a fragment at a time; every frame read at most four times (shape
-    # sample, shapes pilot (the first fragment), the error curves of the global rate control, its fragment)
+    # sample, shapes pilot (the first fragment), the error curves of the global rate control, its
+    # fragment), and once more where the per-frame bound limits its fragment (its exact measure)
     assert max(b - a for a, b in reader.calls) <= max(fr.SCAN_CHUNK, 16)
     reads = np.zeros(trot.n_frames, int)
     for a, b in reader.calls:
         reads[a:b] += 1
-    assert reads.min() >= 2 and reads.max() <= 4
+    limited = np.zeros(trot.n_frames, int)
+    for k in rep["choices"]["global_rate"].get("frame_limited", []):
+        a, b = rep["fragments"][k]["frames"]
+        limited[a:b] = 1
+    assert reads.min() >= 2 and (reads <= 4 + limited).all()
     # a file object works too (sequential writes only)
     import io
 

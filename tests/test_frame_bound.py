@@ -23,7 +23,7 @@ from meshlab_motion.sequence import restore_input_order
 
 SCENES = Path(__file__).resolve().parent / "data" / "blender-scenes"
 TARGET = 0.5
-BOUND = 1.2 * TARGET  # what --target-kg 0.5 bounds every frame at by default
+BOUND = 1.2 * TARGET  # what --target-kg 0.5 --max-frame-kg auto bounds every frame at
 ROUNDING = 1e-6  # float rounding between the encoder's measure and a decode (relative)
 
 
@@ -53,7 +53,7 @@ def hard():
 
 
 def coded(anim, **options):
-    options = EncodeOptions(target_kg=TARGET, **options)
+    options = EncodeOptions(target_kg=TARGET, **{"max_frame_kg": "auto", **options})
     data, rep = encode_animation(anim, Params(**RECOMMENDED_PARAMS), options, return_report=True)
     frames = decode_bytes(data).animation.frames
     return data, rep, metrics.per_frame_kg(anim.frames, frames), metrics.kg_error(anim.frames, frames)
@@ -93,8 +93,8 @@ def test_an_explicit_bound_and_none(hard):
         EncodeOptions(target_kg=0.5, max_frame_kg="tight")
     with pytest.raises(ParameterError, match="give it with target_kg, not quality"):
         EncodeOptions(quality=10, max_frame_kg=0.6)
-    assert EncodeOptions(target_kg=0.5).frame_bound == pytest.approx(BOUND)
-    assert EncodeOptions(target_kg=0.5, max_frame_kg=None).frame_bound is None
+    assert EncodeOptions(target_kg=0.5, max_frame_kg="auto").frame_bound == pytest.approx(BOUND)
+    assert EncodeOptions(target_kg=0.5).frame_bound is None  # not the default: docs/codec.md
     assert EncodeOptions(quality=10).frame_bound is None  # "auto" bounds a KG target only
     assert EncodeOptions(**EncodeOptions(target_kg=0.5, max_frame_kg=0.7).as_dict()).frame_bound == 0.7
     assert [frame_bound_arg(s) for s in ("0.7", "auto", "None")] == [0.7, "auto", "none"]
@@ -105,15 +105,18 @@ def test_compress_prints_the_worst_frame(tmp_path, hard, capsys):
 
     folder = tmp_path / "seq"
     exchange.write_obj_sequence(folder, hard.frames[:40], hard.faces, list(hard.names[:40]))
-    assert main(["compress", str(folder), "-o", str(tmp_path / "x.mmc"), "--target-kg", "0.5", "-q"]) == 0
-    assert main(["compress", str(folder), "-o", str(tmp_path / "y.mmc"), "--target-kg", "0.5",
-                 "--max-frame-kg", "none", "--report", str(tmp_path / "y.json")]) == 0
+    for name, bound in (("x", "auto"), ("y", "none")):
+        assert main(["compress", str(folder), "-o", str(tmp_path / f"{name}.mmc"), "--target-kg", "0.5",
+                     "--max-frame-kg", bound, "--report", str(tmp_path / f"{name}.json")]) == 0
     out = capsys.readouterr().out
-    rep = json.loads((tmp_path / "y.json").read_text())
-    w = rep["worst_frame"]
-    assert w["name"] == hard.names[w["frame"]] and w["kg"] == max(rep["per_frame_kg"])
-    assert f"worst frame {w['kg']:.4g}% (frame {w['frame'] + 1}, {w['name']})" in out
-    assert rep["file"]["max_frame_kg"] is None
+    for name, bound in (("x", BOUND), ("y", None)):
+        rep = json.loads((tmp_path / f"{name}.json").read_text())
+        w = rep["worst_frame"]
+        assert w["name"] == hard.names[w["frame"]] and w["kg"] == max(rep["per_frame_kg"])
+        assert f"worst frame {w['kg']:.4g}% (frame {w['frame'] + 1}, {w['name']}" in out
+        assert rep["file"]["max_frame_kg"] == bound
+    assert f"; bound {BOUND:.4g}%)" in out
+    assert f"; --max-frame-kg auto bounds every frame at {BOUND:.4g}%)" in out  # y's worst is over it
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -136,7 +139,8 @@ def test_blender_scene_every_frame_within_the_bound_of_blenders_mesh(tmp_path, s
     out = tmp_path / "x.mmc"
     with warnings.catch_warnings():  # the readers' notes (world space, Z up)
         warnings.simplefilter("ignore")
-        pipeline.compress(src, out, options=EncodeOptions(target_kg=TARGET, choose="auto"))
+        options = EncodeOptions(target_kg=TARGET, choose="auto", max_frame_kg="auto")  # as issue 18 asks
+        pipeline.compress(src, out, options=options)
         anim = exchange.load_sequence(src)
     decoded = restore_input_order(codec.decode_file(out).animation.frames, anim.cleaning)
     read = restore_input_order(anim.frames, anim.cleaning)

@@ -276,8 +276,9 @@ def add_rate_arguments(p) -> None:
         default=None,
         metavar="E",
         help=f"with --target-kg: every decoded frame's own KG (the frame against its own spread) <= E "
-        f"percent too; 'auto' (the default) is {FRAME_KG_FACTOR:g} x the target, 'none' bounds only "
-        "the sequence's KG (smaller files where some frames are harder, see docs/codec.md)",
+        f"percent too; 'auto' is {FRAME_KG_FACTOR:g} x the target; default none: only the sequence's KG "
+        "is bounded (the bound costs bytes where some frames are harder, 0-90 %% on the tuning corpus: "
+        "docs/codec.md)",
     )
     r.add_argument(
         "--target-bpvf",

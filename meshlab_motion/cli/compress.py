@@ -58,13 +58,19 @@ def _ranges(frames: list[int]) -> str:
 def worst_frame_text(report: dict) -> str:
     """``"worst frame 0.591% (frame 3, 0003.obj; bound 0.6%), "``: the largest per-frame KG, which frame
     (1-based, and its input file), and the per-frame bound in force; empty without per-frame figures."""
+    from ..codec.options import FRAME_KG_FACTOR  # as add_rate_arguments: --help imports no codec
+
     w = report.get("worst_frame")
     if w is None:
         return ""
     where = f"frame {w['frame'] + 1}" + (f", {w['name']}" if w.get("name") else "")
-    bound = (report.get("file") or {}).get("max_frame_kg")
+    f = report.get("file") or {}
+    bound = f.get("max_frame_kg")
+    target = (f.get("options") or {}).get("target_kg")
     if bound is not None:
         where += f"; bound {bound:.4g}%"
+    elif target is not None and w["kg"] > FRAME_KG_FACTOR * target:  # say how to bound it
+        where += f"; --max-frame-kg auto bounds every frame at {FRAME_KG_FACTOR * target:.4g}%"
     return f"worst frame {w['kg']:.4g}% ({where}), "
 
 

@@ -81,12 +81,13 @@ MAX_SHAPES = 256
 #: ``target_kg`` over the whole file with a common step ("global", two passes) or per fragment.
 RATE_SCOPES = ("global", "fragment")
 DEFAULT_RATE_SCOPE = "global"
-#: ``target_kg`` bounds every frame too: each frame's own KG (``metrics.per_frame_kg``: the frame
+#: ``target_kg`` may bound every frame too: each frame's own KG (``metrics.per_frame_kg``: the frame
 #: against its own spread) at most ``max_frame_kg`` percent; "auto" is ``FRAME_KG_FACTOR`` times the
-#: target, None no bound (the sequence's KG only). Measured on the tuning corpus and the Blender
-#: fixtures: see docs/codec.md, "Per-frame bound".
+#: target, None no bound (the sequence's KG only). Not the default: measured at KG 0.5 % (docs/codec.md,
+#: "Per-frame bound"), "auto" costs 0-2 % on the Blender scenes but +21 % on the tuning corpus (up to
+#: +90 %) and +41 % on cow, where the sequence's target leaves hard fragments' frames at 0.65-1.4 %.
 FRAME_KG_FACTOR = 1.2
-DEFAULT_MAX_FRAME_KG = "auto"
+DEFAULT_MAX_FRAME_KG = None
 #: The quantizer's rounding offset and reconstruction point (``quantize``), as the header stores them.
 DEFAULT_ROUNDING = header_fraction(0.15)
 DEFAULT_BIAS = header_fraction(0.45)
@@ -185,8 +186,8 @@ class EncodeOptions:
         See ``FACE_ORDERS`` (format version 3).
     max_frame_kg : float, "auto" or None
         With ``target_kg``: every decoded frame's own KG (percent) at most this too ("auto":
-        ``FRAME_KG_FACTOR`` x the target; None: only the sequence's KG is bounded). The bound in force
-        is :attr:`frame_bound`.
+        ``FRAME_KG_FACTOR`` x the target; None, the default: only the sequence's KG is bounded). The
+        bound in force is :attr:`frame_bound`.
     """
 
     rate: RateTarget = field(metadata=_flag("--step/--quality/--target-kg/--target-bpvf"))
