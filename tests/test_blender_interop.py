@@ -641,15 +641,18 @@ def test_scene_cleaned_by_us_into_blender(bpy_python, tmp_path, scene, out):
 
 @pytest.mark.parametrize("scene", sorted(SCENE_MANIFEST["scenes"]))
 def test_scene_compressed_into_blender(bpy_python, tmp_path, scene):
-    """Blender's USD -> ``compress --target-kg 0.5`` -> ``decompress`` -> USD: objects, materials and
-    colours as Blender made them; positions within 1 % of the diagonal, sequence KG <= 0.6 % against
-    Blender's evaluated meshes."""
+    """Blender's USD -> ``compress --target-kg 0.5 --max-frame-kg auto`` -> ``decompress`` -> USD:
+    objects, materials and colours as Blender made them; positions within 1 % of the diagonal, sequence
+    KG <= 0.5 % and every frame's KG <= 0.6 % against Blender's evaluated meshes (issue 18)."""
     want = SCENE_MANIFEST["scenes"][scene]
     out = compress_decompress(SCENES / scene / f"{scene}.usdc", tmp_path / "x.usdc", tmp_path,
-                              "--target-kg", "0.5")
+                              "--target-kg", "0.5", "--max-frame-kg", "auto")
     got = scene_probe(bpy_python, out, want["frames"], tmp_path / "got.json")
     pairs = check_scene(got, scene, LOSSY, f"{scene}.usdc -> mmc -> x.usdc").values()
     P = np.concatenate([p for p, _ in pairs], axis=1)
     T = np.concatenate([t for _, t in pairs], axis=1)
     kg = 100 * np.linalg.norm(P - T) / np.linalg.norm(T - T.mean(axis=1, keepdims=True))
-    assert kg <= 0.6, f"{scene}: KG {kg:.3f} %"
+    assert kg <= 0.5 * (1 + 1e-4), f"{scene}: KG {kg:.3f} %"
+    C = T - T.mean(axis=1, keepdims=True)
+    per_frame = 100 * np.linalg.norm(P - T, axis=(1, 2)) / np.linalg.norm(C, axis=(1, 2))
+    assert per_frame.max() <= 0.6, f"{scene}: frame {per_frame.argmax() + 1} at KG {per_frame.max():.3f} %"
