@@ -30,6 +30,8 @@ Levels 0 and ``LEVELS-1`` mean "all 0" / "all 1": those bits are not coded at al
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 
 from ..errors import BitstreamError
@@ -378,84 +380,107 @@ def decode_planes(
 
 
 def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[bytes], c: int) -> np.ndarray:
-    """Signed magnitudes ``(T, N, 3)`` of one cluster from its first ``len(rows)`` plane chunks.
+    """Signed magnitudes ``(T, N, 3)`` of one cluster from its first ``len(rows)`` plane chunks."""
+    dec = _ClusterDecoder(lay)
+    for row, data in enumerate(rows):
+        p = n_planes - 1 - row
+        r = StreamReader(data, what=f"coefficient chunk (plane {p}, cluster {c})")
+        dec.read_plane(p, np.asarray(levels[row], dtype=np.int64), r)
+    return dec.signed()
+
+
+class _ClusterDecoder:
+    """The decoder's state of one cluster between planes (the mirror of :class:`_ClusterPlanes`).
 
     The state before each plane gives every position's context (:meth:`Layout.significance_contexts`);
     positions with no significant axis and no significant neighbour (*quiet*) have their base context,
     so while few positions are not quiet a plane is decoded from those and from the quiet positions of
     the base contexts that carry symbols (``SPARSE_FRACTION``), else from a scan of all positions.
     """
-    T, N, _ = lay.shape
-    n_pos = T * N
-    n = 3 * n_pos
-    mag = np.zeros(n, dtype=np.int64)
-    neg = np.zeros(n, dtype=bool)
-    sig = np.zeros(n, dtype=bool)
-    sig3 = sig.reshape(n_pos, 3)
-    fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
-    ax = np.zeros(n_pos, dtype=np.int8)  # significant axes of each position
-    act = np.zeros(n_pos, dtype=bool)  # a significant axis or neighbour: not quiet
-    base = lay.base.reshape(-1).astype(np.intp)
-    hp = lay.has_prev
-    i_of = np.tile(np.arange(N), T)
-    hp_prev = hp[i_of]  # (t, i - 1) is a spectral neighbour
-    hp_next = np.zeros(n_pos, dtype=bool)  # (t, i + 1) is one
-    hp_next[:-1] = hp[(i_of[:-1] + 1) % N] & (i_of[:-1] < N - 1)
-    groups = None
 
-    def contexts(q: np.ndarray) -> np.ndarray:
+    def __init__(self, lay: Layout):
+        T, N, _ = lay.shape
+        self.N = N
+        self.n_pos = n_pos = T * N
+        n = 3 * n_pos
+        self.shape = lay.shape
+        self.layout = lay
+        self.mag = np.zeros(n, dtype=np.int64)
+        self.neg = np.zeros(n, dtype=bool)
+        self.sig = np.zeros(n, dtype=bool)
+        self.sig3 = self.sig.reshape(n_pos, 3)
+        self.fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
+        self.ax = np.zeros(n_pos, dtype=np.int8)  # significant axes of each position
+        self.act = np.zeros(n_pos, dtype=bool)  # a significant axis or neighbour: not quiet
+        self.base = lay.base.reshape(-1).astype(np.intp)
+        hp = lay.has_prev
+        i_of = np.tile(np.arange(N), T)
+        self.hp_prev = hp[i_of]  # (t, i - 1) is a spectral neighbour
+        self.hp_next = np.zeros(n_pos, dtype=bool)  # (t, i + 1) is one
+        self.hp_next[:-1] = hp[(i_of[:-1] + 1) % N] & (i_of[:-1] < N - 1)
+        self.groups: _BaseGroups | None = None  # built the first time a plane may be sparse
+
+    def contexts(self, q: np.ndarray) -> np.ndarray:
         """Context of positions ``q`` in the current state."""
+        N, ax = self.N, self.ax
         anys = ax > 0
         h = ax[q].copy()
         nb = np.zeros(q.size, dtype=bool)
-        m = hp_prev[q]
+        m = self.hp_prev[q]
         nb[m] = anys[q[m] - 1]
-        m = hp_next[q]
+        m = self.hp_next[q]
         nb[m] |= anys[q[m] + 1]
         h += nb.view(np.int8)
         nb[:] = False
         m = q >= N
         nb[m] = anys[q[m] - N]
-        m = q < n_pos - N
+        m = q < self.n_pos - N
         nb[m] |= anys[q[m] + N]
         h += nb.view(np.int8)
-        return base[q] + h
+        return self.base[q] + h
 
-    for row, data in enumerate(rows):
-        p = n_planes - 1 - row
-        lev = np.asarray(levels[row], dtype=np.int64)
+    def all_contexts(self) -> np.ndarray:
+        """Context of every position: the neighbours by shifted slices of the flat ``(T*N,)`` arrays."""
+        N, ax = self.N, self.ax
+        anys = ax > 0
+        h = ax.copy()
+        nb = np.zeros(self.n_pos, dtype=bool)
+        nb[1:] = anys[:-1] & self.hp_prev[1:]
+        nb[:-1] |= anys[1:] & self.hp_next[:-1]
+        h += nb.view(np.int8)
+        nb[:] = False
+        nb[N:] = anys[:-N]
+        nb[:-N] |= anys[N:]
+        h += nb.view(np.int8)
+        return self.base + h
+
+    def candidate_positions(self, some_tab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (ascending) with candidates in contexts ``some_tab`` marks, and their contexts."""
+        act, ax = self.act, self.ax
+        sparse = int(np.count_nonzero(act)) <= SPARSE_FRACTION * self.n_pos
+        if sparse:
+            self.groups = self.groups or _BaseGroups(self.layout.base)
+            sparse = self.groups.size(some_tab) <= SPARSE_FRACTION * self.n_pos
+        if sparse:
+            A = np.flatnonzero(act)
+            ctx_a = self.contexts(A)
+            q = self.groups.positions(some_tab)
+            pos = np.sort(np.concatenate([q[~act[q]], A[some_tab[ctx_a] & (ax[A] < 3)]]))
+            return pos, self.contexts(pos)
+        ctx = self.all_contexts()
+        pos = np.flatnonzero(some_tab[ctx] & (ax < 3))
+        return pos, ctx[pos]
+
+    def read_plane(self, p: int, lev: np.ndarray, r: StreamReader) -> None:
+        """Read plane ``p``'s chunk from ``r`` under levels ``lev (N_CONTEXTS,) int64``: significance
+        bits, signs of the newly significant, refinement bits; then update the state."""
         coded_tab = (lev > 0) & (lev < LEVELS - 1)
         ones_tab = lev == LEVELS - 1
         some_tab = lev > 0  # contexts whose candidates are coded or all ones
         p_tab = LEVEL_P[lev]
-        r = StreamReader(data, what=f"coefficient chunk (plane {p}, cluster {c})")
-        n_act = int(np.count_nonzero(act))
-        sparse = n_act <= SPARSE_FRACTION * n_pos
-        if sparse:
-            groups = groups or _BaseGroups(lay.base)
-            sparse = groups.size(some_tab) <= SPARSE_FRACTION * n_pos
-        if sparse:
-            A = np.flatnonzero(act)
-            ctx_a = contexts(A)
-            q = groups.positions(some_tab)
-            pos = np.sort(np.concatenate([q[~act[q]], A[some_tab[ctx_a] & (ax[A] < 3)]]))
-            ctx = contexts(pos)
-        else:  # every position: the neighbours by shifted slices of the flat (T*N,) arrays
-            anys = ax > 0
-            h = ax.copy()
-            nb = np.zeros(n_pos, dtype=bool)
-            nb[1:] = anys[:-1] & hp_prev[1:]
-            nb[:-1] |= anys[1:] & hp_next[:-1]
-            h += nb.view(np.int8)
-            nb[:] = False
-            nb[N:] = anys[:-N]
-            nb[:-N] |= anys[N:]
-            h += nb.view(np.int8)
-            ctx = base + h
-            pos = np.flatnonzero(some_tab[ctx] & (ax < 3))
-            ctx = ctx[pos]
-        cand = ~sig3[pos]  # (m, 3): candidates in C order are the row-major True entries
-        cctx = np.repeat(ctx, 3 - ax[pos])
+        pos, ctx = self.candidate_positions(some_tab)
+        cand = ~self.sig3[pos]  # (m, 3): candidates in C order are the row-major True entries
+        cctx = np.repeat(ctx, 3 - self.ax[pos])
         coded = coded_tab[cctx]
         bits = ones_tab[cctx]
         bits[coded] = r.bits(int(np.count_nonzero(coded)), p_tab[cctx[coded]]).astype(bool)
@@ -463,38 +488,44 @@ def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[b
         hit[cand] = bits
         f = np.flatnonzero(hit)  # (position slot, axis) of the newly significant, ascending
         new_idx = 3 * pos[f // 3] + f % 3
-        neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
+        self.neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
         bit = np.int64(1) << p
-        old = np.flatnonzero(sig)  # refined: significant before this plane
+        old = np.flatnonzero(self.sig)  # refined: significant before this plane
         if old.size:
-            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(fp[old] - p, N_REF_CONTEXTS).astype(np.intp)
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.fp[old] - p, N_REF_CONTEXTS).astype(np.intp)
             lr = lev[ctx_r]
             coded = (lr > 0) & (lr < LEVELS - 1)
             b_r = lr == LEVELS - 1
             b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
-            mag[old[b_r]] |= bit
+            self.mag[old[b_r]] |= bit
         r.end()
         if new_idx.size:
-            mag[new_idx] |= bit
-            sig[new_idx] = True
-            fp[new_idx] = p
-            q = new_idx // 3  # ascending: runs of one position
-            first = np.flatnonzero(np.concatenate([[True], q[1:] != q[:-1]]))
-            u = q[first]
-            ax[u] += np.diff(np.append(first, q.size)).astype(np.int8)
-            act[u] = True
-            act[u[hp_prev[u]] - 1] = True
-            act[u[hp_next[u]] + 1] = True
-            act[u[u >= N] - N] = True
-            act[u[u < n_pos - N] + N] = True
-    mag = mag.reshape(lay.shape)
-    return np.where(neg.reshape(lay.shape), -mag, mag)
+            self.mark_significant(new_idx, p)
+
+    def mark_significant(self, new_idx: np.ndarray, p: int) -> None:
+        """Coefficients ``new_idx`` (ascending flat indices) became significant in plane ``p``."""
+        N, n_pos, act = self.N, self.n_pos, self.act
+        self.mag[new_idx] |= np.int64(1) << p
+        self.sig[new_idx] = True
+        self.fp[new_idx] = p
+        q = new_idx // 3  # ascending: runs of one position
+        first = np.flatnonzero(np.concatenate([[True], q[1:] != q[:-1]]))
+        u = q[first]
+        self.ax[u] += np.diff(np.append(first, q.size)).astype(np.int8)
+        act[u] = True
+        act[u[self.hp_prev[u]] - 1] = True
+        act[u[self.hp_next[u]] + 1] = True
+        act[u[u >= N] - N] = True
+        act[u[u < n_pos - N] + N] = True
+
+    def signed(self) -> np.ndarray:
+        """The signed magnitudes ``(T, N, 3)`` int64 decoded so far (unknown low bits zero)."""
+        mag = self.mag.reshape(self.shape)
+        return np.where(self.neg.reshape(self.shape), -mag, mag)
 
 
 def pack_levels(levels: np.ndarray) -> bytes:
     """The level table as row-to-row differences modulo LEVELS (row -1 = zeros), zlib."""
-    import zlib
-
     L = np.asarray(levels, dtype=np.int64)
     prev = np.vstack([np.zeros((1, L.shape[1]), np.int64), L[:-1]]) if L.size else L
     return zlib.compress(((L - prev) % LEVELS).astype(np.uint8).tobytes(), 9)

@@ -69,7 +69,7 @@ from .bitstream import (
     unpack_table,
     unpack_trailer,
 )
-from .connectivity import MODES, MODES_V2, decode_faces
+from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, MODES, MODES_V2, connectivity_parts, decode_faces
 from .entropy import decode_uints, read_uvarints, unzigzag
 from .quantize import dequantize
 from .records import (
@@ -465,8 +465,6 @@ def _shared_key(sections: dict) -> tuple:
 
 def _connectivity_info(buf: bytes) -> dict:
     """``file_info``'s connectivity entry: the mode, the face order, bytes per block (traversal mode)."""
-    from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, connectivity_parts
-
     info = connectivity_parts(buf)
     traversal = info["mode"] == MODE_TRAVERSAL and not buf[1] & FLAG_ORDER_KEPT
     info["face_order"] = "traversal" if traversal else "input"

@@ -8,12 +8,17 @@ the counts of the header, raising ``BitstreamError`` with the section's name.
 from __future__ import annotations
 
 import re
+import struct
 import zlib
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from ..errors import BitstreamError, SequenceError
+from ..gft import MAX_DENSE_VERTICES, mesh_edges
+from . import bitplane
 from .bitstream import NAMES_LIST, NAMES_PATTERN, WEIGHTS_SECOND_DIFFERENCES
 from .entropy import (
     StreamReader,
@@ -188,11 +193,6 @@ def spanning_parents(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     root's parent is ``-1``. Built from ``gft.mesh_edges`` (sorted) with scipy's breadth-first search
     from a virtual node joined to every root, so encoder and decoder get the same forest.
     """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import breadth_first_order, connected_components
-
-    from ..gft import mesh_edges
-
     N = int(n_vertices)
     E = mesh_edges(faces)
     A = sp.csr_matrix((np.ones(2 * len(E)), (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(N, N))
@@ -414,8 +414,6 @@ def segment_counts(
     (the header's, which the encoder writes as the largest segment) and ``gft.MAX_DENSE_VERTICES``
     vertices, so ``N <= max_segment * min(K)``: N is bounded by the section's bytes too.
     """
-    from ..gft import MAX_DENSE_VERTICES
-
     what = "labels section"
     (G,), pos = read_uvarints(buf, 1, 0, what=what)
     if G != n_segmentations:
@@ -467,10 +465,6 @@ def encode_planes_block(Q: np.ndarray, layout) -> tuple[int, bytes, bytes]:
     level table (``bitplane.pack_levels``), ``P`` varint chunk lengths (top plane first), one ``u32``
     CRC32 per non-empty chunk; ``chunks`` = the chunks back to back.
     """
-    import struct
-
-    from . import bitplane
-
     P, levels, chunks = bitplane.encode_planes([Q], [layout])
     flat = [row[0] for row in chunks]
     lev = bitplane.pack_levels(levels)
@@ -486,10 +480,6 @@ def encode_planes_block(Q: np.ndarray, layout) -> tuple[int, bytes, bytes]:
 
 def read_planes_index(buf: bytes, pos: int, n_planes: int, what: str):
     """Inverse of the index of :func:`encode_planes_block`: ``(levels, lengths, crcs, pos)``."""
-    import struct
-
-    from . import bitplane
-
     (C, nlev), pos = read_uvarints(buf, 2, pos, what=what)
     if C != bitplane.N_CONTEXTS:
         raise BitstreamError(f"{what}: {C} contexts, this coder has {bitplane.N_CONTEXTS}")
