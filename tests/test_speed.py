@@ -390,3 +390,28 @@ def test_obj_frames_read_from_their_vertex_block_equal_a_full_parse(tmp_path, mo
     bad_path = tmp_path / "bad.obj"
     bad_path.write_bytes(bad)
     assert obj._same_but_vertices(bad, ref, ref.key) is None
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_shapes_only_fragment_equals_the_general_path_bit_for_bit(seed):
+    """A fragment without coefficient planes skips the products of zeros (``decode._shapes_only``): the
+    same floats, signed zeros included, as dequantizing zeros, the KLT product and adding the shapes."""
+    from types import SimpleNamespace
+
+    from meshlab_motion.codec import decode
+
+    rng = np.random.default_rng(seed)
+    T, N, r, rows = 12, 40, 5, 7
+    shapes = rng.normal(size=(r, N, 3))
+    shapes[:, :3] = 0.0  # columns of zeros: A @ S gives signed zeros there
+    A = rng.normal(size=(T, r))
+    A[:, 0] = -np.abs(A[:, 0])
+    state = SimpleNamespace(shapes=shapes)
+    h = SimpleNamespace(n_shapes=r)
+    tbasis = np.linalg.qr(rng.normal(size=(T, T)))[0][:, :rows]
+    C = dequantize(np.zeros((rows, N, 3), dtype=np.int64), 0.01, 0.4, 0.3)
+    C = (tbasis @ C.reshape(rows, -1)).reshape(T, N, 3)
+    general = C + (A @ shapes.reshape(r, -1)).reshape(T, N, 3)
+    fast = decode._shapes_only(state, A, h, T, N)
+    assert fast.tobytes() == general.tobytes()
+    assert decode._shapes_only(state, None, h, T, N).tobytes() == np.zeros((T, N, 3)).tobytes()

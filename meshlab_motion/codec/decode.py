@@ -421,20 +421,34 @@ def decode_fragment(
         raise BitstreamError(f"{what}: chunks of {int(lengths.sum())} bytes, head says {h.coeff_length}")
     chunks, complete = split_chunks(record[FRAGMENT_HEAD_SIZE + h.side_length :], lengths, crcs, what)
     bases = state.bases_of(h.segmentation)
-    layout = layout_of(bases, rows)
-    Qs, low = bitplane.decode_planes([layout], h.n_planes, levels, [[c] for c in chunks])
-    C = dequantize(Qs[0], h.step, h.rounding, h.bias, low[0])
-    # the products along time run on every frame (a one-row product would take another BLAS path and
-    # round differently); only the selected frames go through the inverse GFT (exact per column)
-    if h.temporal == TEMPORAL_KLT:
-        C = (tbasis @ C.reshape(rows, -1)).reshape(T, N, 3)
-    elif h.temporal == TEMPORAL_DCT:
-        C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
-    if A is not None:
-        C = C + (A @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(T, N, 3)
+    if h.n_planes == 0 and h.temporal != TEMPORAL_DCT:
+        C, low = _shapes_only(state, A, h, T, N), [h.n_planes]
+    else:
+        layout = layout_of(bases, rows)
+        Qs, low = bitplane.decode_planes([layout], h.n_planes, levels, [[c] for c in chunks])
+        C = dequantize(Qs[0], h.step, h.rounding, h.bias, low[0])
+        # the products along time run on every frame (a one-row product would take another BLAS path
+        # and round differently); only the selected frames go through the inverse GFT (exact per column)
+        if h.temporal == TEMPORAL_KLT:
+            C = (tbasis @ C.reshape(rows, -1)).reshape(T, N, 3)
+        elif h.temporal == TEMPORAL_DCT:
+            C = scipy.fft.idct(C, type=2, norm="ortho", axis=0, workers=1)
+        if A is not None:
+            C = C + (A @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(T, N, 3)
     if frames is not None:
         C = C[np.asarray(frames, dtype=np.int64)]
     return inverse_spatial(C, bases, N), h, h.n_planes - low[0], complete
+
+
+def _shapes_only(state: SharedState, A: np.ndarray | None, h: FragmentHead, T: int, N: int) -> np.ndarray:
+    """The GFT coefficients ``(T, N, 3)`` of a fragment with no coefficient planes, without the products
+    of zeros: every quantized value is 0, ``dequantize`` gives +0.0 and the KLT's product of +0.0 is +0.0,
+    so the general path's ``C + A @ S`` is ``A @ S + 0.0`` bit for bit (-0.0 becomes +0.0 there too)."""
+    if A is None:
+        return np.zeros((T, N, 3))
+    C = (A @ state.shapes[: h.n_shapes].reshape(h.n_shapes, -1)).reshape(T, N, 3)
+    C += 0.0
+    return C
 
 
 def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes section") -> np.ndarray:
