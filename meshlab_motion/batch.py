@@ -121,6 +121,7 @@ def batch(
     scheduler=None,
     overwrite: bool = False,
     on_done=None,
+    progress=None,
 ) -> dict:
     """Compress every sequence of ``inputs`` into ``outdir/<name>.mmc``; write ``outdir/summary.json``.
 
@@ -140,6 +141,8 @@ def batch(
         See ``parallel.run_jobs``; the files do not depend on them.
     on_done : callable, optional
         ``on_done(index, row)`` as each sequence finishes.
+    progress : callable, optional
+        ``progress(done, total)`` as each sequence finishes (``done`` of ``total`` sequences).
 
     Returns
     -------
@@ -176,7 +179,16 @@ def batch(
         }
         for (name, src), target in zip(seqs, targets, strict=True)
     ]
-    rows = parallel.run_jobs(compress_job, jobs, workers=workers, scheduler=scheduler, on_done=on_done)
+    n_done = [0]
+
+    def finished(i, row):
+        n_done[0] += 1
+        if progress is not None:
+            progress(n_done[0], len(jobs))
+        if on_done is not None:
+            on_done(i, row)
+
+    rows = parallel.run_jobs(compress_job, jobs, workers=workers, scheduler=scheduler, on_done=finished)
     summary = {
         "sequences": rows,
         "ok": sum(r["status"] == "ok" for r in rows),

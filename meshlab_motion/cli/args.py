@@ -206,8 +206,9 @@ class StageProgress:
 
 
 class FrameProgress:
-    """A tqdm bar of frames read (or fragments coded: ``unit="fragment"``), on stderr, shown only on a
-    terminal (a ``progress(done, total)`` callback)."""
+    """A tqdm bar of frames read (or fragments coded and decoded: ``unit="fragment"``, sequences of a
+    ``batch``: ``unit="sequence"``), on stderr, shown only on a terminal unless ``enabled`` says (a
+    ``progress(done, total)`` callback; ``--quiet`` passes ``enabled=False``)."""
 
     def __init__(self, *, enabled: bool | None = None, desc: str = "frames", unit: str = "frame"):
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
@@ -229,6 +230,11 @@ class FrameProgress:
         if total != self.bar.total or done < self.bar.n:  # a new pass (measuring, then coding)
             self.bar.reset(total=total)
         self.bar.update(done - self.bar.n)
+
+    def note(self, text: str) -> None:
+        """Show ``text`` after the bar (e.g. the sequence that just finished)."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(text, refresh=True)
 
     def close(self) -> None:
         if self.bar is not None:

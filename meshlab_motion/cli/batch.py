@@ -14,6 +14,7 @@ import sys
 
 from .args import (
     FILE_DEFAULTS,
+    FrameProgress,
     add_method_arguments,
     add_parallel_arguments,
     add_rate_arguments,
@@ -27,24 +28,25 @@ def run_batch(args) -> int:
 
     params = params_from_args(args, FILE_DEFAULTS)
     options = encode_options(args, parallel=False)  # --workers/--scheduler run sequences, not fragments
-    total = {"n": 0}
+    bar = FrameProgress(enabled=False if args.quiet else None, desc="sequences", unit="sequence")
 
     def done(i, row):
-        total["n"] += 1
-        if not args.quiet and sys.stderr.isatty():
-            state = "ok" if row["status"] == "ok" else "FAILED"
-            print(f"  [{total['n']}] {row['name']}: {state}", file=sys.stderr)
+        bar.note(f"{row['name']}: {'ok' if row['status'] == 'ok' else 'FAILED'}")
 
-    summary = batch.batch(
-        args.inputs,
-        args.output,
-        params=params,
-        options=options,
-        workers=1 if args.workers is None else args.workers,
-        scheduler=args.scheduler,
-        overwrite=args.overwrite,
-        on_done=done,
-    )
+    try:
+        summary = batch.batch(
+            args.inputs,
+            args.output,
+            params=params,
+            options=options,
+            workers=1 if args.workers is None else args.workers,
+            scheduler=args.scheduler,
+            overwrite=args.overwrite,
+            on_done=done,
+            progress=bar,
+        )
+    finally:
+        bar.close()
     if not args.quiet:
         print(batch.format_table(summary))
     else:
