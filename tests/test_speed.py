@@ -415,3 +415,21 @@ def test_shapes_only_fragment_equals_the_general_path_bit_for_bit(seed):
     fast = decode._shapes_only(state, A, h, T, N)
     assert fast.tobytes() == general.tobytes()
     assert decode._shapes_only(state, None, h, T, N).tobytes() == np.zeros((T, N, 3)).tobytes()
+
+
+def test_sparse_dequantize_equals_the_dense_loop_bit_for_bit(monkeypatch):
+    """``dequantize`` of mostly-zero integers computes only the non-zero ones: the same floats (+0.0 for
+    the zeros, signs and values of the others) as the block loop."""
+    from meshlab_motion.codec import quantize as qz
+
+    rng = np.random.default_rng(3)
+    q = np.zeros((40, 900, 3), dtype=np.int64)
+    idx = rng.choice(q.size, q.size // 10, replace=False)
+    q.reshape(-1)[idx] = rng.integers(-3000, 3000, idx.size)
+    for step, rnd, bias, low in ((0.01, 0.4, 0.3, 0), (1e-3, 0.5, 0.5, 2), (0.37, 0.2, 0.6, 5)):
+        fast = qz.dequantize(q, step, rnd, bias, low)
+        monkeypatch.setattr(qz, "SPARSE_MIN", q.size + 1)
+        dense = qz.dequantize(q, step, rnd, bias, low)
+        monkeypatch.undo()
+        assert fast.tobytes() == dense.tobytes()
+        assert not np.signbit(fast[q == 0]).any()

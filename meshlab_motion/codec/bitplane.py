@@ -85,7 +85,9 @@ class Layout:
         self.has_prev = s > 0  # position i-1 is in the same segment
         sb = _band(s, N_SPECTRAL_BANDS)
         tb = _half_band(np.arange(n_times), N_TEMPORAL_BANDS)
-        self.base = (sb[None, :] * N_TEMPORAL_BANDS + tb[:, None]) * N_NEIGHBOUR  # (T, N)
+        # (sb * 17 + tb) * 5, (T, N), in one pass over the output
+        self.base = np.empty((self.shape[0], self.shape[1]), dtype=np.int64)
+        np.add((sb * (N_TEMPORAL_BANDS * N_NEIGHBOUR))[None, :], (tb * N_NEIGHBOUR)[:, None], out=self.base)
 
     def significance_contexts(self, sig: np.ndarray) -> np.ndarray:
         """Context ``(T, N)`` of the not-yet-significant coefficients at every position."""
@@ -169,17 +171,13 @@ class _BaseGroups:
         T, N = base.shape
         tband = (base[:, 0] // N_NEIGHBOUR) % N_TEMPORAL_BANDS
         sband = (base[0, :] // N_NEIGHBOUR) // N_TEMPORAL_BANDS
-        times = [np.flatnonzero(tband == b) for b in range(N_TEMPORAL_BANDS)]
-        index = [np.flatnonzero(sband == a) for a in range(N_SPECTRAL_BANDS)]
+        self.n = N
+        self.times = [np.flatnonzero(tband == b) for b in range(N_TEMPORAL_BANDS)]
+        self.index = [np.flatnonzero(sband == a) for a in range(N_SPECTRAL_BANDS)]
         sizes = np.zeros(N_CONTEXTS, dtype=np.int64)
-        blocks = []
         for a in range(N_SPECTRAL_BANDS):
             for b in range(N_TEMPORAL_BANDS):
-                if times[b].size and index[a].size:
-                    blocks.append((times[b][:, None] * N + index[a][None, :]).ravel())
-                    sizes[(a * N_TEMPORAL_BANDS + b) * N_NEIGHBOUR] = blocks[-1].size
-        self.order = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.intp)
-        self.start = np.concatenate([[0], np.cumsum(sizes)])
+                sizes[(a * N_TEMPORAL_BANDS + b) * N_NEIGHBOUR] = self.times[b].size * self.index[a].size
         self.sizes = sizes
 
     def size(self, ctx_mask: np.ndarray) -> int:
@@ -187,11 +185,16 @@ class _BaseGroups:
         return int(self.sizes[ctx_mask].sum())
 
     def positions(self, ctx_mask: np.ndarray) -> np.ndarray:
-        """Positions whose base context is set in ``ctx_mask`` (grouped by context, not sorted)."""
+        """Positions whose base context is set in ``ctx_mask`` (grouped by context in ascending context
+        order, each group in ascending order; not sorted). Built for the contexts asked only."""
         b = np.flatnonzero(ctx_mask & (self.sizes > 0))
         if b.size == 0:
             return np.zeros(0, dtype=np.intp)
-        return np.concatenate([self.order[self.start[x] : self.start[x + 1]] for x in b])
+        blocks = []
+        for x in b.tolist():
+            a, t = divmod(x // N_NEIGHBOUR, N_TEMPORAL_BANDS)
+            blocks.append((self.times[t][:, None] * self.n + self.index[a][None, :]).ravel())
+        return np.concatenate(blocks)
 
 
 class _ClusterPlanes:
@@ -409,16 +412,17 @@ class _ClusterDecoder:
         self.neg = np.zeros(n, dtype=bool)
         self.sig = np.zeros(n, dtype=bool)
         self.sig3 = self.sig.reshape(n_pos, 3)
-        self.fp = np.full(n, -1, dtype=np.int8)  # plane in which a coefficient became significant
+        self.fp1 = np.zeros(n, dtype=np.int8)  # 1 + the plane in which a coefficient became significant
         self.ax = np.zeros(n_pos, dtype=np.int8)  # significant axes of each position
         self.act = np.zeros(n_pos, dtype=bool)  # a significant axis or neighbour: not quiet
-        self.base = lay.base.reshape(-1).astype(np.intp)
-        hp = lay.has_prev
-        i_of = np.tile(np.arange(N), T)
-        self.hp_prev = hp[i_of]  # (t, i - 1) is a spectral neighbour
-        self.hp_next = np.zeros(n_pos, dtype=bool)  # (t, i + 1) is one
-        self.hp_next[:-1] = hp[(i_of[:-1] + 1) % N] & (i_of[:-1] < N - 1)
+        self.base = lay.base.reshape(-1).astype(np.intp, copy=False)
+        hp = np.asarray(lay.has_prev, dtype=bool)
+        self.hp_prev = np.tile(hp, T)  # (t, i - 1) is a spectral neighbour
+        nxt = np.zeros(N, dtype=bool)
+        nxt[:-1] = hp[1:]
+        self.hp_next = np.tile(nxt, T)  # (t, i + 1) is one
         self.groups: _BaseGroups | None = None  # built the first time a plane may be sparse
+        self.old = np.zeros(0, dtype=np.intp)  # the significant coefficients, ascending (refined next)
 
     def contexts(self, q: np.ndarray) -> np.ndarray:
         """Context of positions ``q`` in the current state."""
@@ -490,9 +494,9 @@ class _ClusterDecoder:
         new_idx = 3 * pos[f // 3] + f % 3
         self.neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
         bit = np.int64(1) << p
-        old = np.flatnonzero(self.sig)  # refined: significant before this plane
+        old = self.old  # refined: significant before this plane
         if old.size:
-            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.fp[old] - p, N_REF_CONTEXTS).astype(np.intp)
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.fp1[old] - (p + 1), N_REF_CONTEXTS).astype(np.intp)
             lr = lev[ctx_r]
             coded = (lr > 0) & (lr < LEVELS - 1)
             b_r = lr == LEVELS - 1
@@ -507,7 +511,10 @@ class _ClusterDecoder:
         N, n_pos, act = self.N, self.n_pos, self.act
         self.mag[new_idx] |= np.int64(1) << p
         self.sig[new_idx] = True
-        self.fp[new_idx] = p
+        self.fp1[new_idx] = p + 1
+        # merge into the ascending list of significant coefficients (as np.flatnonzero(self.sig) would
+        # give it, without a scan of every coefficient per plane)
+        self.old = np.insert(self.old, np.searchsorted(self.old, new_idx), new_idx)
         q = new_idx // 3  # ascending: runs of one position
         first = np.flatnonzero(np.concatenate([[True], q[1:] != q[:-1]]))
         u = q[first]
@@ -519,9 +526,11 @@ class _ClusterDecoder:
         act[u[u < n_pos - N] + N] = True
 
     def signed(self) -> np.ndarray:
-        """The signed magnitudes ``(T, N, 3)`` int64 decoded so far (unknown low bits zero)."""
-        mag = self.mag.reshape(self.shape)
-        return np.where(self.neg.reshape(self.shape), -mag, mag)
+        """The signed magnitudes ``(T, N, 3)`` int64 decoded so far (unknown low bits zero): the decoder's
+        last step, negating its magnitudes in place (no other copy of a cluster's size)."""
+        np.negative(self.mag, out=self.mag, where=self.neg)
+        self.neg[:] = False
+        return self.mag.reshape(self.shape)
 
 
 def pack_levels(levels: np.ndarray) -> bytes:

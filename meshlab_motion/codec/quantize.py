@@ -14,6 +14,10 @@ from ..errors import ParameterError
 
 #: Elements per block of the element-wise loops (their temporaries stay in cache).
 BLOCK = 1 << 14
+#: ``dequantize`` of more than ``SPARSE_MIN`` values computes only the non-zero ones when they are at
+#: most this share (the same element-wise operations: the same floats).
+SPARSE_MIN = 1 << 16
+SPARSE_SHARE = 0.25
 
 
 def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
@@ -86,6 +90,20 @@ def dequantize(
         return m
     half = bias * float(np.exp2(np.float64(low_plane)))
     flat = q.reshape(-1)
+    nz = np.flatnonzero(flat) if flat.size > SPARSE_MIN else None
+    if nz is not None and nz.size <= SPARSE_SHARE * flat.size:
+        # mostly zeros (high planes cut, shapes, bits-starved fragments): zeros are +0.0 (as m[zero] = 0
+        # then copysign with +0 gives), the others go through the same element-wise operations
+        out = np.zeros(flat.shape, dtype=np.float64)
+        x = flat[nz]
+        m = np.abs(x).astype(np.float64)
+        m -= rounding
+        m += half
+        np.maximum(m, 0.0, out=m)
+        m *= step
+        np.copysign(m, x, out=m)
+        out[nz] = m
+        return out.reshape(q.shape)
     out = np.empty(flat.shape, dtype=np.float64)
     for a in range(0, flat.size, BLOCK):  # the same operations, block by block (cache)
         x = flat[a : a + BLOCK]
