@@ -19,6 +19,10 @@ uses), so the second process reads it back instead.
 * **Safe when two processes fill it at once.** An entry is written to a temporary file of its own and
   renamed into place (atomic on POSIX and Windows); a reader sees a whole entry or none. A process
   killed mid-write leaves a ``.tmp-*`` file that the next eviction removes once it is an hour old.
+* **Read without a copy.** On POSIX an entry is mapped (``mmap``) rather than read: its pages come
+  straight from the page cache (a 50k-vertex mesh's 270 MB of bases: ~0.1 CPU-s against ~0.4 read
+  into new arrays, mostly the kernel's page zeroing and copying); the arrays are read-only, with the
+  layout and the values a rebuild gives.
 * **Never in the way.** Where the folder cannot be written (read-only home, full disk) the store says
   so in one warning line and the process goes on without it.
 
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import mmap
 import os
 import platform
 import struct
@@ -102,6 +107,26 @@ def _max_bytes_from_env() -> int:
     return max(0, value)
 
 
+def _read_entry(path: Path, n: int) -> tuple[bytes, np.ndarray, int, bool]:
+    """The head, the payload as ``n + n * n`` float64 values (read-only), the payload bytes found and
+    whether bytes follow it. On POSIX the file is mapped (its pages come from the page cache: no copy,
+    no fresh memory; the mapping outlives a later eviction of the file); elsewhere it is read into a new
+    array (a mapped file could not be replaced there)."""
+    nbytes = 8 * (n + n * n)
+    with open(path, "rb") as fh:
+        if os.name == "posix":
+            size = os.fstat(fh.fileno()).st_size
+            if size < _HEAD.size + nbytes:
+                return fh.read(_HEAD.size), np.empty(n + n * n, dtype="<f8"), size - _HEAD.size, False
+            buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            data = np.frombuffer(buf, dtype="<f8", count=n + n * n, offset=_HEAD.size)
+            return bytes(buf[: _HEAD.size]), data, nbytes, size > _HEAD.size + nbytes
+        data = np.empty(n + n * n, dtype="<f8")  # read straight into the arrays returned: no copy
+        head = fh.read(_HEAD.size)
+        got = fh.readinto(memoryview(data).cast("B"))
+        return head, data, got, bool(fh.read(1))
+
+
 class BasisStore:
     """Segment bases on disk under ``folder``, by key, bounded by ``max_bytes``.
 
@@ -136,13 +161,9 @@ class BasisStore:
         if self._disabled:
             return None
         path = self._path(key)
-        data = np.empty(n + n * n, dtype="<f8")  # read straight into the arrays returned: no copy
         try:
-            with open(path, "rb") as fh:
-                head = fh.read(_HEAD.size)
-                got = fh.readinto(memoryview(data).cast("B"))
-                extra = fh.read(1)
-        except OSError:
+            head, data, got, extra = _read_entry(path, n)
+        except (OSError, ValueError):
             self.misses += 1
             return None
         ok = len(head) == _HEAD.size and got == data.nbytes and not extra

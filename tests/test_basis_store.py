@@ -31,7 +31,9 @@ def test_an_entry_comes_back_bit_identical(tmp_path):
     got = store.get(b"k" * 20, 40)
     assert got is not None
     assert got[0].tobytes() == w.tobytes() and got[1].tobytes() == U.tobytes()
-    assert got[1].flags.writeable and got[1].dtype == np.float64
+    assert got[1].dtype == np.float64 and got[1].flags.f_contiguous  # the layout eigh gives
+    # mapped from the page cache on POSIX (read-only), read into a new array elsewhere
+    assert got[1].flags.writeable == (os.name != "posix")
     assert store.get(b"x" * 20, 40) is None  # absent
     assert store.get(b"k" * 20, 41) is None  # another size under the same key: not used
     assert (store.hits, store.misses) == (1, 2)
@@ -177,3 +179,20 @@ def test_files_and_decodes_do_not_depend_on_the_store(tmp_path, monkeypatch):
     # the file's bytes are exact (above); its decoded floats go through BLAS products: within the
     # float-path tolerance (conftest.FLOAT_PATH_RTOL)
     assert_positions_close(warm_frames, frames)
+
+
+def test_a_mapped_entry_survives_its_file_being_evicted_or_truncated(tmp_path):
+    """A basis read from the store stays valid when the file goes (eviction by another process), and a
+    file cut short is a miss, removed, not a crash."""
+    store = BasisStore(tmp_path)
+    w, U = _basis(30)
+    store.put(b"m" * 20, w, U)
+    got = store.get(b"m" * 20, 30)
+    path = store._path(b"m" * 20)
+    path.unlink()
+    assert got[1].tobytes() == U.tobytes() and got[0].tobytes() == w.tobytes()
+    store.put(b"m" * 20, w, U)
+    path.write_bytes(path.read_bytes()[:100])
+    assert store.get(b"m" * 20, 30) is None and not path.exists()
+    path.write_bytes(b"")
+    assert store.get(b"m" * 20, 30) is None and not path.exists()
