@@ -22,6 +22,11 @@ decoding, writing 10 OBJ files of 50k vertices), alternating between the two mea
 * ``store empty``: a fresh process with an empty basis store (a new folder each run): every basis of
   the mesh is rebuilt (and stored).
 
+The package's modules are byte-compiled once into ``<work>/pycache`` (``PYTHONPYCACHEPREFIX``), as an
+installed package has them (``pip`` compiles on install); this environment sets
+``PYTHONDONTWRITEBYTECODE=1``, so without it every process would compile the package's ~25,000 lines
+again (about 0.13 CPU-s more per process, measured): ``--no-bytecode`` measures that.
+
 Neither drops the operating system's page cache (the file and the store's entries were read recently;
 a first read from a cold disk adds the store's ~270 MB at the disk's speed). Reported per run: wall
 seconds, CPU seconds (user + system of the process, all threads) and peak RSS (``wait4``); the load
@@ -101,7 +106,8 @@ def markdown(res: dict) -> str:
         "# Cold random access: `decompress --frames a:a+10`, each run a fresh process (issue 19 #2)",
         "",
         f"`{m['command']}` — {m['when']}, {m['machine']}, revision {m['revision']}; load average at "
-        f"start {m['load_start']}, at end {m['load_end']}.",
+        f"start {m['load_start']}, at end {m['load_end']}; package modules "
+        f"{'byte-compiled once (as installed)' if m.get('bytecode') else 'compiled in every process'}.",
         "",
         f"File: {m['file']} ({f['bytes']:,} bytes, {m['frames']} frames x {f.get('vertices', '?')} "
         f"vertices, {f.get('fragments', '?')} fragments, {f.get('bpvf', float('nan')):.4f} bpvf, "
@@ -132,6 +138,8 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=None, help="first frame decoded (default: the middle)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-empty", action="store_true", help="skip the runs with an empty basis store")
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="keep PYTHONDONTWRITEBYTECODE: the modules compiled in every run")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--make-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -144,6 +152,11 @@ def main(argv=None) -> int:
         info_path.write_text(json.dumps(make_file(path, args.frames, FREQ, store)))
         return 0
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    if not args.no_bytecode:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
+        subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "meshlab_motion")], env=env,
+                       check=True, capture_output=True)
     if not path.exists():
         print(f"making {path} ({args.frames} x 50,412; once) ...", flush=True)
         subprocess.run([sys.executable, __file__, "--make-only", "--work", str(work), "--frames",
@@ -155,7 +168,7 @@ def main(argv=None) -> int:
                          text=True).stdout.strip()
     meta = {"command": "benchmarks/cold_start.py " + " ".join(argv if argv is not None else sys.argv[1:]),
             "when": time.strftime("%Y-%m-%d %H:%M"), "revision": rev, "file": str(path),
-            "frames": args.frames, "frames_asked": frames,
+            "frames": args.frames, "frames_asked": frames, "bytecode": not args.no_bytecode,
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
             "load_start": " ".join(f"{x:.2f}" for x in os.getloadavg())}
     cases = ["store filled"] + ([] if args.no_empty else ["store empty"])
