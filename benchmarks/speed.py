@@ -66,7 +66,9 @@ def kg_options():
 #: (``make_sample.py --frames 200 --freq 32 --seed 1``).
 DEFAULT_GENERATED = "180x32"  # about the 175 x 10k sequence of issue 10
 GENERATED_SEED = 11
-GOALS = {"encode_vfps": 300_000, "decode_vfps": 1_000_000}
+#: Issue 19 #4: whole-process ``compress -o --target-kg 0.2`` at least 400,000 vf/s and at most twice
+#: Draco's time; decoding at least 1.5 M vf/s with the bases built and at most twice Draco's time.
+GOALS = {"encode_vfps": 400_000, "decode_vfps": 1_500_000, "ratio": 2.0}
 
 
 class Timer:
@@ -328,7 +330,7 @@ def load_reference(path: Path):
 
 def markdown(results: dict, meta: dict) -> str:
     lines = [
-        "# Speed: meshlab-motion against Draco (issue 10 #4)",
+        "# Speed: meshlab-motion against Draco (issues 10 #4, 19 #4)",
         "",
         f"`{meta['command']}` — {meta['when']}, {meta['machine']}; load average at start "
         f"{meta['load_start']}, at end {meta['load_end']}. Other jobs share the 2 cores: wall-clock "
@@ -382,17 +384,25 @@ def markdown(results: dict, meta: dict) -> str:
         e, d = r["ours_encode_stages_wall_s"], r["ours_decode_warm_stages_cpu_s"]
         lines.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in e.values()) + " | " +
                      " | ".join(f"{x:.3f}" for x in d.values()) + " |")
-    lines += ["", f"Goals (issue 10 #4): encoding >= {GOALS['encode_vfps']:,} vf/s whole process, decoding "
-              f">= {GOALS['decode_vfps']:,} vf/s once the bases are built.", ""]
+    lines += ["", f"Goals (issue 19 #4): encoding >= {GOALS['encode_vfps']:,} vf/s whole process and <= "
+              f"{GOALS['ratio']:g}x Draco's time, decoding >= {GOALS['decode_vfps']:,} vf/s once the bases "
+              f"are built and <= {GOALS['ratio']:g}x Draco's time (CPU seconds; the decompress process "
+              "writes OBJ files, Draco's decode does not).", ""]
+
+    def met(ok):
+        return "met" if ok else "NOT met"
+
     for name, r in results.items():
-        ec, dc = r["cpu"]["vfps"], r["wall"]["vfps"]
+        ec, dc, q = r["cpu"]["vfps"], r["wall"]["vfps"], r["cpu"]["ratios_ours_over_draco"]
         lines.append(
             f"* {name}: encode {ec['ours_compress_process']:,.0f} vf/s per CPU second whole process "
             f"({dc['ours_compress_process']:,.0f} wall), {ec['ours_encode_library']:,.0f} in the library "
-            f"-> goal {'met' if ec['ours_compress_process'] >= GOALS['encode_vfps'] else 'NOT met'}; decode "
-            f"warm {ec['ours_decode_warm']:,.0f} vf/s per CPU second ({dc['ours_decode_warm']:,.0f} wall) -> "
-            f"goal {'met' if ec['ours_decode_warm'] >= GOALS['decode_vfps'] else 'NOT met'}; same file from "
-            f"the process and the library: {r['ours_file']['same_file_process_and_library']}"
+            f"-> {met(ec['ours_compress_process'] >= GOALS['encode_vfps'])}; {q['encode_process']:.1f}x "
+            f"Draco's time -> {met(q['encode_process'] <= GOALS['ratio'])}; decode warm "
+            f"{ec['ours_decode_warm']:,.0f} vf/s per CPU second ({dc['ours_decode_warm']:,.0f} wall) -> "
+            f"{met(ec['ours_decode_warm'] >= GOALS['decode_vfps'])}; {q['decode_warm']:.2f}x Draco's time "
+            f"-> {met(q['decode_warm'] <= GOALS['ratio'])}; same file from the process and the library: "
+            f"{r['ours_file']['same_file_process_and_library']}"
         )
     if any("proposal_estimated_klt_search" in r for r in results.values()):
         lines += ["", "The KLT column search on exactly coded sizes (`exact_klt_search`, what the codec did "
