@@ -43,10 +43,16 @@ STAGES = [
     ("  bit-plane coding, all calls (encode_planes)", "codec/bitplane.py", "encode_planes"),
     ("  fragment decodes: the encoder's checks (decode_fragment)", "codec/decode.py", "decode_fragment"),
     ("decode_bytes, all calls", "codec/decode.py", "decode_bytes"),
+    ("decode_file, all calls", "codec/decode.py", "decode_file"),
+    ("  shared shapes section (read_shapes)", "codec/decode.py", "read_shapes"),
+    ("  the mesh's bases (labelling_bases)", "meshlab_motion/gft.py", "labelling_bases"),
+    ("    read from the disk store (BasisStore.get)", "meshlab_motion/basis_store.py", "get"),
+    ("  fragments (decode_fragment)", "codec/decode.py", "decode_fragment"),
     ("  bit-plane decoding (decode_planes)", "codec/bitplane.py", "decode_planes"),
     ("  inverse GFT (inverse_spatial)", "codec/transform.py", "inverse_spatial"),
     ("input-order copies (restore_input_order)", "meshlab_motion/sequence.py", "restore_input_order"),
     ("error report (metrics.error_report)", "meshlab_motion/metrics.py", "error_report"),
+    ("OBJ frames written (frame_text)", "exchange/obj.py", "frame_text"),
 ]
 
 

@@ -105,8 +105,13 @@ def mesh_edges(faces: np.ndarray) -> np.ndarray:
         return np.zeros((0, 2), dtype=np.int64)
     # unique rows through one int64 key per edge (a * n + b keeps the lexicographic order): several
     # times faster than sorting the pairs and np.unique(axis=0), and the same array
+    # (np.sort and a mask of changes: the same sorted keys as np.unique, whose hash-based path in
+    # numpy 2.3+ took ten times longer on a 100k-face mesh)
     n = int(b.max()) + 1
-    key = np.unique(a * n + b)
+    key = np.sort(a * n + b)
+    first = np.ones(key.size, dtype=bool)
+    np.not_equal(key[1:], key[:-1], out=first[1:])
+    key = key[first]
     return np.stack([key // n, key % n], axis=1)
 
 
