@@ -91,3 +91,44 @@ def test_using_it_commands_run_as_written_after_the_demo(tmp_path):
         assert r.returncode == 0 and "error:" not in r.stderr, f"{cmd}\n{r.stderr[-2000:]}"
         ran += 1
     assert ran >= 14
+
+
+def _table_rows(text: str) -> list[list[str]]:
+    """The cells of a Markdown table's rows (header first, the ---|--- line dropped)."""
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in text.splitlines()
+            if line.startswith("|")]
+    return [r for r in rows if not all(set(c) <= set("-: ") for c in r)]
+
+
+def _column_key(header: str) -> str:
+    h = re.sub(r"\(.*?\)", "", header.replace("*", "")).lower().replace("bpvf", "")
+    return h.replace("any order", "any").replace(" ", "")
+
+
+def test_readme_rate_table_is_the_committed_benchmark_result():
+    """Every figure of the README's rate table equals benchmarks/results/rd_summary.md's (issue 15 item 7:
+    a README figure that its committed benchmark result does not back fails here)."""
+    summary = (ROOT / "benchmarks" / "results" / "rd_summary.md").read_text()
+    measured = {}  # (sequence, KG, column) -> cell
+    for name, body in re.findall(r"^## (\S+)\n(.*?)(?=^## |\Z)", summary, re.S | re.M):
+        table = next((t for t in re.findall(r"(^\| KG %.*?)(?:\n\n|\Z)", body, re.S | re.M)), None)
+        if table is None:
+            continue
+        head, *rows = _table_rows(table)
+        for r in rows:
+            for h, cell in zip(head[1:], r[1:], strict=True):
+                measured[name, r[0], _column_key(h)] = cell.split()[0]
+    (table,) = re.findall(r"^(\| sequence \| KG % \|.*?)\n\n", README, re.S | re.M)
+    head, *rows = _table_rows(table)
+    seen, sequence = 0, None
+    for r in rows:
+        sequence = r[0].split()[0].split("-")[0] if r[0] else sequence
+        for h, cell in zip(head[2:], r[2:], strict=True):
+            if cell in ("—", "–", ""):
+                continue
+            key = (sequence, r[1], _column_key(h))
+            assert key in measured, f"README rate table: {key} is not in rd_summary.md"
+            assert cell.replace("*", "") == measured[key], (
+                f"README rate table {key}: {cell} but benchmarks/results/rd_summary.md says {measured[key]}")
+            seen += 1
+    assert seen >= 30
