@@ -21,12 +21,19 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 
-from .errors import ParameterError
+from .errors import MeshlabMotionError, ParameterError
 from .validation import DASK_EXTRA, check_workers
 
-__all__ = ["check_workers", "dask_client", "run_jobs", "run_ordered"]
+__all__ = ["DASK_RETRIES", "Runner", "check_workers", "dask_client", "run_jobs", "run_ordered"]
 
 _NO_CONTEXT = object()
+#: A Dask job that raises (a transient failure: storage, memory) runs again up to this many times
+#: (``Client.submit(retries=)``); a job whose worker is lost is rescheduled by Dask itself (up to
+#: ``distributed.scheduler.allowed-failures``). Bad input (``errors.MeshlabMotionError``) is not retried:
+#: it is returned as a value and raised here.
+DASK_RETRIES = 2
+#: A job's context kept per worker process (the newest; a call's contexts are few).
+CONTEXTS_KEPT = 4
 
 
 def dask_client(scheduler):
@@ -53,7 +60,7 @@ def run_ordered(
     scheduler=None,
 ) -> Iterator:
     """Yield ``fn(context, *item)`` (``fn(*item)`` without a context) for every ``item`` of ``inputs``,
-    in order.
+    in order (one :class:`Runner` for this call).
 
     Parameters
     ----------
@@ -68,14 +75,186 @@ def run_ordered(
     scheduler : str, distributed.Client or cluster, optional
         A Dask scheduler to run the jobs on (not with ``workers`` > 1).
     """
-    workers = check_workers(workers, scheduler)
-    if scheduler is not None:
-        yield from _run_dask(fn, context, inputs, scheduler)
-    elif workers is None or workers == 1:
-        for item in inputs:
-            yield fn(*item) if context is _NO_CONTEXT else fn(context, *item)
-    else:
-        yield from _run_processes(fn, context, inputs, workers)
+    with Runner(workers, scheduler) as runner:
+        yield from runner.run_ordered(fn, inputs, context=context)
+
+
+class Runner:
+    """Workers kept for several calls (the passes of one encode): local processes or a Dask client.
+
+    ``run_ordered(fn, inputs, context=, affinity=)`` is :func:`run_ordered` on these workers. A
+    context is sent once per worker and kept there for the runner's life, so what a job leaves in it
+    (the codec's per-worker memo: bases, the first pass's coders) serves the next call's jobs;
+    ``affinity(item) -> key`` sends an item to the worker that last ran an item of the same key (the
+    second pass of a fragment where its first pass ran: Dask's ``workers=`` hint with
+    ``allow_other_workers``, or the same local process when it is not busy). Local workers are
+    ``workers`` single-process pools (spawned: a clean interpreter), started on first use and stopped
+    by :meth:`close` (``with Runner(...)``). Results never depend on where a job ran.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local processes (None or 1: every job runs in this process).
+    scheduler : str, distributed.Client or cluster, optional
+        A Dask scheduler (not with ``workers`` > 1).
+    """
+
+    def __init__(self, workers: int | None = None, scheduler=None):
+        self.workers = check_workers(workers, scheduler)
+        self.scheduler = scheduler
+        self._pools: list = []
+        self._client = None
+        self._own_client = False
+        self._contexts: dict = {}  # id(context) -> (key, context, workers that have it / Dask future)
+        self._placed: dict = {}  # affinity key -> worker (index or Dask address)
+        self.placements: list = []  # (affinity key, worker) of every job run, in order (for tests)
+
+    @property
+    def local(self) -> bool:
+        """Jobs run in this process."""
+        return self.scheduler is None and (self.workers is None or self.workers == 1)
+
+    def __enter__(self) -> Runner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close(cancel=exc[0] is not None)
+
+    def close(self, cancel: bool = False) -> None:
+        for pool in self._pools:
+            pool.shutdown(wait=not cancel, cancel_futures=cancel)
+        self._pools = []
+        if self._client is not None and self._own_client:
+            self._client.close()
+        self._client = None
+        self._contexts.clear()
+
+    def run_ordered(self, fn: Callable, inputs: Iterable[tuple], *, context=_NO_CONTEXT,
+                    affinity: Callable | None = None) -> Iterator:
+        """Yield ``fn(context, *item)`` (``fn(*item)`` without a context) for every item, in order."""
+        if self.scheduler is not None:
+            yield from self._run_dask(fn, context, inputs, affinity)
+        elif self.local:
+            for item in inputs:
+                yield fn(*item) if context is _NO_CONTEXT else fn(context, *item)
+        else:
+            yield from self._run_processes(fn, context, inputs, affinity)
+
+    # -- local processes --------------------------------------------------------------------------
+    def _context_key(self, context) -> int | None:
+        if context is _NO_CONTEXT:
+            return None
+        entry = self._contexts.get(id(context))
+        if entry is None:
+            entry = (len(self._contexts) + 1, context, set())  # the context is kept: its id stays unique
+            self._contexts[id(context)] = entry
+        return entry[0]
+
+    def _pick(self, key, load: list[int]) -> int:
+        w = self._placed.get(key) if key is not None else None
+        if w is not None and load[w] < 2:
+            return w
+        return min(range(len(load)), key=lambda i: (load[i], i))
+
+    def _run_processes(self, fn, context, inputs, affinity) -> Iterator:
+        if not self._pools:
+            ctx = multiprocessing.get_context("spawn")
+            self._pools = [ProcessPoolExecutor(max_workers=1, mp_context=ctx) for _ in range(self.workers)]
+        key = self._context_key(context)
+        have = self._contexts[id(context)][2] if key is not None else set()
+        load = [0] * len(self._pools)
+        pending: deque = deque()
+        it = iter(inputs)
+        done = False
+        try:
+            while True:
+                while not done and len(pending) < 2 * len(self._pools):
+                    try:
+                        item = next(it)
+                    except StopIteration:
+                        done = True
+                        break
+                    a = None if affinity is None else affinity(item)
+                    w = self._pick(a, load)
+                    if key is not None and w not in have:  # the context once per worker (pools are FIFO)
+                        self._pools[w].submit(_set_context, key, context)
+                        have.add(w)
+                    pending.append((self._pools[w].submit(_call, key, fn, *item), w, a))
+                    load[w] += 1
+                if not pending:
+                    return
+                future, w, a = pending.popleft()
+                result = future.result()
+                load[w] -= 1
+                if a is not None:
+                    self._placed[a] = w
+                self.placements.append((a, w))
+                yield result
+        except BaseException:
+            for f, _, _ in pending:
+                f.cancel()
+            raise
+
+    # -- Dask ---------------------------------------------------------------------------------------
+    def _run_dask(self, fn, context, inputs, affinity) -> Iterator:
+        if self._client is None:
+            self._client, self._own_client = dask_client(self.scheduler)
+        client = self._client
+        n = max(1, len(client.scheduler_info().get("workers", {})))
+        ctx_future = None
+        if context is not _NO_CONTEXT:
+            entry = self._contexts.get(id(context))
+            if entry is None:
+                # unique keys (hash=False): a later run scattering the same context must not share its key
+                entry = (0, context, client.scatter(context, broadcast=True, hash=False))
+                self._contexts[id(context)] = entry
+            ctx_future = entry[2]
+
+        def submit(item):
+            data = [
+                client.scatter(x, hash=False) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x
+                for x in item
+            ]
+            args = data if ctx_future is None else [ctx_future, *data]
+            a = None if affinity is None else affinity(item)
+            hint = self._placed.get(a) if a is not None else None
+            future = client.submit(
+                _dask_call, fn, *args, pure=False, retries=DASK_RETRIES,
+                workers=None if hint is None else [hint], allow_other_workers=True,
+            )
+            # keep the scattered inputs referenced until the result is back (else Dask may drop them)
+            return future, data, a
+
+        def result(entry):
+            future, _, a = entry
+            value, where = future.result()
+            if isinstance(value, _Failed):
+                raise value.error
+            if a is not None:
+                self._placed[a] = where
+            self.placements.append((a, where))
+            return value
+
+        yield from _bounded(submit, inputs, 2 * n, result)
+
+
+class _Failed:
+    """A job's bad-input error, carried back as a value (so Dask does not retry it)."""
+
+    def __init__(self, error: BaseException):
+        self.error = error
+
+
+def _dask_call(fn, *args):
+    """``(fn(*args), this worker's address)``; a ``MeshlabMotionError`` (bad input) comes back as a
+    :class:`_Failed` value rather than raised: a retry would fail the same way."""
+    from distributed import get_worker
+
+    try:
+        value = fn(*args)
+    except MeshlabMotionError as e:
+        value = _Failed(e)
+    return value, get_worker().address
 
 
 def run_jobs(
@@ -118,51 +297,17 @@ def _bounded(submit, inputs: Iterable[tuple], depth: int, result) -> Iterator:
         yield result(pending.popleft())
 
 
-#: A worker process's copy of the context of the call running it, as ``(context,)`` (``()``: none), set
-#: by the pool's initializer: the pool, and so this value, lives for one call.
-_WORKER_CONTEXT: tuple = ()
+#: A worker process's copies of the contexts of the runner using it, by key (set by ``_set_context``,
+#: submitted to the process before the first job that needs it): the process, and so this value,
+#: lives for one :class:`Runner`.
+_WORKER_CONTEXTS: dict = {}
 
 
-def _init_worker(context: tuple) -> None:
-    global _WORKER_CONTEXT
-    _WORKER_CONTEXT = context
+def _set_context(key: int, context) -> None:
+    while len(_WORKER_CONTEXTS) >= CONTEXTS_KEPT:
+        _WORKER_CONTEXTS.pop(next(iter(_WORKER_CONTEXTS)))
+    _WORKER_CONTEXTS[key] = context
 
 
-def _call(fn, *item):
-    return fn(*_WORKER_CONTEXT, *item)
-
-
-def _run_processes(fn, context, inputs, workers: int) -> Iterator:
-    shared = () if context is _NO_CONTEXT else (context,)
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(shared,)
-    ) as pool:
-        try:
-            submit = lambda item: pool.submit(_call, fn, *item)  # noqa: E731
-            yield from _bounded(submit, inputs, 2 * workers, lambda f: f.result())
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-
-
-def _run_dask(fn, context, inputs, scheduler) -> Iterator:
-    client, own = dask_client(scheduler)
-    try:
-        n = max(1, len(client.scheduler_info().get("workers", {})))
-        # unique keys (hash=False): a later run scattering the same context must not share its key
-        ctx_future = None if context is _NO_CONTEXT else client.scatter(context, broadcast=True, hash=False)
-
-        def submit(item):
-            data = [
-                client.scatter(x, hash=False) if hasattr(x, "nbytes") and x.nbytes > 1 << 20 else x
-                for x in item
-            ]
-            args = data if ctx_future is None else [ctx_future, *data]
-            # keep the scattered inputs referenced until the result is back (else Dask may drop them)
-            return client.submit(fn, *args, pure=False), data
-
-        yield from _bounded(submit, inputs, 2 * n, lambda pair: pair[0].result())
-    finally:
-        if own:
-            client.close()
+def _call(key, fn, *item):
+    return fn(*item) if key is None else fn(_WORKER_CONTEXTS[key], *item)

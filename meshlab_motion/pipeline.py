@@ -287,8 +287,8 @@ def compress(
         and not isinstance(source, Animation)
         and exchange.load.sequence_format(source) is None
     )
-    if stream:
-        anim = exchange.open_sequence(source, **opts)
+    if stream:  # with workers, they parse and check the frame files (this process: frame 1)
+        anim = exchange.open_sequence(source, workers=options.workers, scheduler=options.scheduler, **opts)
         seconds["load"] = time.perf_counter() - t
         rep, analysis = _encode_streamed(anim, params, output, options, seconds, progress, fragment_progress)
         frames_hat = data = None

@@ -727,6 +727,10 @@ class FrameSource:
         Cleaned vertices (default: from the cleaning map or the faces).
     notices : tuple of str
         The loader's one-line remarks (as ``Animation.notices``).
+    reader : picklable callable ``(start, stop) -> frames``, or None
+        The same frames as ``read``, readable by another process that sees the input's storage (a
+        worker job reads its own frames through it, ``exchange.load.StoredFrames``); None: only this
+        process can read them (the frames are shipped to the jobs).
     """
 
     read: object
@@ -737,6 +741,7 @@ class FrameSource:
     surface: object = None
     n_vertices: int = field(default=0)
     notices: tuple = ()
+    reader: object = None
 
     def __post_init__(self):
         faces = np.asarray(self.faces, dtype=np.int64)
@@ -777,14 +782,21 @@ class FrameSource:
 
     def frames(self, start: int, stop: int) -> np.ndarray:
         """``read(start, stop)`` checked: shape ``(stop - start, N, 3)``, finite, float64."""
-        X = np.asarray(self.read(int(start), int(stop)), dtype=np.float64)
-        if X.shape != (stop - start, self.n_vertices, 3):
-            raise SequenceError(
-                f"frame source returned shape {X.shape} for frames {start}..{stop - 1}, "
-                f"expected {(stop - start, self.n_vertices, 3)}"
-            )
-        bad = coordinate_problem(X)
-        if bad is not None:
-            f = start + bad[0]
-            raise SequenceError(f"{self.names[f]} (frame {f + 1}): {bad[2]}")
-        return X
+        return checked_frames(self.read(int(start), int(stop)), start, stop, self.n_vertices, self.names)
+
+
+def checked_frames(X, start: int, stop: int, n_vertices: int, names) -> np.ndarray:
+    """``X`` (frames ``start .. stop-1`` as read) as float64, checked: shape ``(stop - start, N, 3)``,
+    finite (a ``SequenceError`` naming the frame otherwise); what ``FrameSource.frames`` and a worker
+    reading its own frames (``FrameSource.reader``) check."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.shape != (stop - start, n_vertices, 3):
+        raise SequenceError(
+            f"frame source returned shape {X.shape} for frames {start}..{stop - 1}, "
+            f"expected {(stop - start, n_vertices, 3)}"
+        )
+    bad = coordinate_problem(X)
+    if bad is not None:
+        f = start + bad[0]
+        raise SequenceError(f"{names[f]} (frame {f + 1}): {bad[2]}")
+    return X

@@ -12,8 +12,13 @@ modules named for it:
 * ``shapes.py`` -- the shared shapes and whether they pay off;
 * ``shared.py`` -- what encoder and decoder compute identically (bases, shapes), and the call's cache.
 
-Fragments are independent jobs: ``parallel.run_ordered`` runs them here, in ``workers`` local
-processes or on a Dask cluster (``scheduler``) with byte-identical output, results in order.
+Fragments are independent jobs: a ``parallel.Runner`` (one per call: its workers and what they keep
+serve both passes) runs them here, in ``workers`` local processes or on a Dask cluster
+(``scheduler``) with byte-identical output, results in order. When the source has a ``reader``
+(frames in storage every worker sees, ``exchange.open_sequence`` with workers), a job carries only
+its fragment's frame range: the worker reads its own frames (:func:`read_job_frames`) and returns its
+record; this process ships no positions, and a fragment's second pass goes to the worker that ran
+its first (``affinity``: the coder it kept is reused).
 """
 
 from __future__ import annotations
@@ -22,18 +27,19 @@ import contextlib
 import dataclasses
 import io
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import MeshlabMotionError, ParameterError
 from ..exchange.atomic import atomic_open
 from ..metrics import ErrorAccumulator, kg_error
-from ..parallel import run_ordered
-from ..sequence import Animation, FrameSource, restore_input_order
+from ..parallel import Runner
+from ..sequence import Animation, FrameSource, checked_frames, restore_input_order
 from . import fragments as fr
 from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
-from .fragment_coder import EncodeMemo, curve_job, encode_job
+from .fragment_coder import EncodeMemo, FragmentContext, Job, curve_job, encode_job
 from .options import (
     FREE_BASIS_WORK,
     KNOB_CLUSTERS,
@@ -108,9 +114,10 @@ def encode_stream(
         params, choice = choose_params(source, params, options, cache=cache)
     plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache)
     t_enc = time.perf_counter()
-    if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
-        measure_budgets(plan, source, options, progress)
-    reports, size, data = write_fragments(plan, source, output, options, progress)
+    with Runner(options.workers, options.scheduler) as runner:
+        if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
+            measure_budgets(plan, source, options, progress, runner=runner)
+        reports, size, data = write_fragments(plan, source, output, options, progress, runner=runner)
     seconds = {**plan.seconds, "fragments": time.perf_counter() - t_enc, "encode": time.perf_counter() - t0}
     report = file_report(plan, reports, size, source, options)
     report["seconds"] = seconds
@@ -281,31 +288,83 @@ def choose_params(
     }
 
 
-def job_inputs(plan: Plan, source: FrameSource):
-    """``(job, frames, removed positions)`` of every fragment, read as they are asked for."""
+@dataclass(frozen=True, eq=False)
+class ReadingContext:
+    """What a job that reads its own frames receives (picklable, sent once per worker): the fragment
+    context, the source's ``reader`` and what checking its frames needs (``sequence.checked_frames``)."""
+
+    context: FragmentContext
+    reader: object
+    n_vertices: int
+    names: tuple
+
+
+def read_job_frames(rc: ReadingContext, job: Job) -> np.ndarray:
+    """Frames ``[job.start, job.stop)`` read by the job itself, checked; bad input is one line naming
+    the fragment, the file and the frame."""
+    try:
+        X = rc.reader(job.start, job.stop)
+        return checked_frames(X, job.start, job.stop, rc.n_vertices, rc.names)
+    except MeshlabMotionError as e:
+        raise type(e)(f"fragment {job.index + 1} (frames {job.start + 1}-{job.stop}): {e}") from None
+
+
+def encode_reading_job(rc: ReadingContext, job: Job, removed):
+    """:func:`~meshlab_motion.codec.fragment_coder.encode_job` on the frames the job reads itself."""
+    return encode_job(rc.context, job, read_job_frames(rc, job), removed)
+
+
+def curve_reading_job(rc: ReadingContext, job: Job, removed):
+    """:func:`~meshlab_motion.codec.fragment_coder.curve_job` on the frames the job reads itself."""
+    return curve_job(rc.context, job, read_job_frames(rc, job), removed)
+
+
+def job_inputs(plan: Plan, source: FrameSource, *, positions: bool = True):
+    """``(job, frames, removed positions)`` of every fragment, read as they are asked for;
+    ``(job, removed positions)`` without ``positions`` (the jobs read their own frames)."""
     removed = source.cleaning.removed_positions
     for job in plan.jobs:
-        yield job, source.frames(job.start, job.stop), np.ascontiguousarray(removed[job.start : job.stop])
+        rem = np.ascontiguousarray(removed[job.start : job.stop])
+        yield (job, source.frames(job.start, job.stop), rem) if positions else (job, rem)
 
 
-def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, progress=None) -> None:
+def run_fragments(plan: Plan, source: FrameSource, runner: Runner, which: str):
+    """Every fragment's ``which`` pass (``"curve"``: the rate pass, ``"encode"``: the records), in order:
+    jobs carrying their frames, or their frame range only when the source has a ``reader``."""
+    if source.reader is None:
+        fn = curve_job if which == "curve" else encode_job
+        return runner.run_ordered(fn, job_inputs(plan, source), context=plan.context,
+                                  affinity=lambda item: item[0].index)
+    rc = plan.reading
+    if rc is None or rc.context is not plan.context:  # one object for both passes: sent once per worker
+        rc = plan.reading = ReadingContext(plan.context, source.reader, source.n_vertices, source.names)
+    fn = curve_reading_job if which == "curve" else encode_reading_job
+    return runner.run_ordered(fn, job_inputs(plan, source, positions=False), context=rc,
+                              affinity=lambda item: item[0].index)
+
+
+def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, progress=None, *,
+                    runner: Runner | None = None) -> None:
     """The global rate control's first pass: every fragment's error curve, then one common step and
-    each fragment's error there as its budget (``plan.jobs`` updated, ``plan.log["global_rate"]``)."""
+    each fragment's error there as its budget (``plan.jobs`` updated, ``plan.log["global_rate"]``).
+    ``runner``: the call's (default: one for this pass, from ``options``)."""
     t = time.perf_counter()
     curves = []
-    runs = run_ordered(curve_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
-                       scheduler=options.scheduler)
-    for curve in runs:
-        curves.append(curve)
-        if progress is not None:
-            progress(f"measured {len(curves)}/{len(plan.jobs)}")
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(options.workers, options.scheduler))
+        for curve in run_fragments(plan, source, runner, "curve"):
+            curves.append(curve)
+            if progress is not None:
+                progress(f"measured {len(curves)}/{len(plan.jobs)}")
     s_star, budgets = common_step_budgets(curves, options.rate.value)
     plan.jobs = [job._replace(budget2=b) for job, b in zip(plan.jobs, budgets, strict=True)]
     plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
     plan.seconds["rate_pass"] = time.perf_counter() - t
 
 
-def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOptions, progress=None):
+def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOptions, progress=None, *,
+                    runner: Runner | None = None):
     """Code every fragment (in order, possibly in parallel) and write the file as they come back:
     ``(fragment reports, file size, the bytes when output is None)``."""
     if output is None:
@@ -315,19 +374,19 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
     else:
         sink = contextlib.nullcontext(output)
     reports = []
-    with sink as out:
-        writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (3)
-        runs = run_ordered(
-            encode_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
-            scheduler=options.scheduler,
-        )
-        for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
-            writer.add(job.start, job.stop - job.start, rec, job.segmentation)
-            reports.append(rep)
-            if progress is not None:
-                progress(f"fragment {len(reports)}/{len(plan.jobs)}")
-        size = writer.finish()
-        data = out.getvalue() if output is None else None
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(options.workers, options.scheduler))
+        with sink as out:
+            writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (3)
+            runs = run_fragments(plan, source, runner, "encode")
+            for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
+                writer.add(job.start, job.stop - job.start, rec, job.segmentation)
+                reports.append(rep)
+                if progress is not None:
+                    progress(f"fragment {len(reports)}/{len(plan.jobs)}")
+            size = writer.finish()
+            data = out.getvalue() if output is None else None
     plan.context.memory().coders.clear()  # the first pass's coders are of no use any more
     return reports, size, data
 

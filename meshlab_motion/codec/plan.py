@@ -82,6 +82,8 @@ class Plan:
         One per fragment, in order.
     seconds, log : dict
         Time per stage; the choices made (shapes trials, the global rate pass).
+    reading : encode.ReadingContext or None
+        What the jobs receive when they read their own frames (made once, for both passes).
     """
 
     analysis: fr.CodecAnalysis
@@ -91,6 +93,7 @@ class Plan:
     jobs: list
     seconds: dict = field(default_factory=dict)
     log: dict = field(default_factory=dict)
+    reading: object = field(default=None, repr=False)
 
 
 def plan_file(

@@ -51,7 +51,8 @@ from pathlib import Path
 import numpy as np
 
 from ..clean import clean_sequence, clean_store
-from ..errors import DroppedDataWarning, LoadNotice, ParameterError, SequenceError
+from ..errors import DroppedDataWarning, LoadNotice, MeshlabMotionError, ParameterError, SequenceError
+from ..parallel import run_ordered
 from ..sequence import (
     Animation,
     FrameSource,
@@ -65,7 +66,7 @@ from .frame import FrameMesh
 from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
 from .paths import where as _where
-from .store import FrameStore
+from .store import FrameStore, StoreFile
 
 
 def read_frame_mesh(
@@ -335,58 +336,34 @@ def _normal_layout(normals, normal_index, label) -> tuple[np.ndarray, np.ndarray
     return values, out
 
 
-def _read_frames(
-    paths: list[Path], numbers: list[int], progress=None, lazy: bool = False
-) -> tuple[np.ndarray, Surface, tuple[str, ...]]:
-    """Read every frame; check shared connectivity; return ``(frames (F, N, 3), surface, notices)``.
+class _FrameCheck:
+    """How a later frame is read and checked against frame 1 (picklable: a worker reads its own frames).
 
-    ``progress(done, total)`` is called after each frame (for a progress bar). ``lazy``: the frames
-    go to a ``store.FrameStore`` on disk as they are read (returned instead of the array), each
-    checked to be finite."""
-    first = read_frame_mesh(paths[0], numbers[0])
-    if progress is not None:
-        progress(1, len(paths))
-    w0 = _where(paths[0], numbers[0])
-    n = first.n_vertices
-    sizes0, corners0 = first.face_sizes, first.face_corners
-    all_tri = bool((sizes0 == 3).all())
-    tri0 = corners0.reshape(-1, 3) if all_tri else None
-    if lazy:
-        out = FrameStore(len(paths), n)
+    ``frame(k)`` parses frame file ``k`` (0-based, ``k >= 1``), checks its connectivity against frame 1
+    (repairing flipped diagonals and renumbered vertices, one-line ``SequenceError`` otherwise) and
+    returns ``(positions (N, 3) in frame 1's numbering, record)``: the record is what
+    :class:`_FrameFacts` needs to say what the frame does differently (no positions in it)."""
 
-        def put(k, x):
-            _check_finite(x[None], [paths[k].name], [numbers[k]])
-            out.append(x)
-    else:
-        out = np.empty((len(paths), n, 3), dtype=np.float64)
+    def __init__(self, paths: list, numbers: list, first: FrameMesh, custom_normals: bool):
+        self.paths, self.numbers, self.first = list(paths), list(numbers), first
+        self.custom_normals = custom_normals
+        self.all_tri = bool((first.face_sizes == 3).all())
 
-        def put(k, x):
-            out[k] = x
+    def where(self, k: int) -> str:
+        return _where(self.paths[k], self.numbers[k])
 
-    put(0, first.vertices)
-    diff = _Differences()
-    split_rows: list[np.ndarray] = []
-    label = first.normal_index.copy() if first.normal_index is not None else None
-    vary = False
-    mtllib = [first.mtllib]
-    materials = dict(first.materials)
-    missing = [(paths[0].name, first.missing_mtl)] if first.missing_mtl else []
-    unknown, dropped = dict(first.unknown), dict(first.dropped)
-    dropped_in = [w0] if first.dropped else []
-    notes = {x: w0 for x in first.notes}
-    lost = {x: w0 for x in first.lost}
-    same_format = [p.suffix.lower() == paths[0].suffix.lower() for p in paths]
-    # custom normals (frame 1's follow no rule 0): every frame's values are kept, for clean
-    corner_normals = _custom_corner_normals(first, len(paths))
-    for k in range(1, len(paths)):
-        p = paths[k]
-        where = _where(p, numbers[k])
-        m = read_frame_mesh(p, numbers[k], first if same_format[k] else None,
-                            normals=corner_normals is not None)
+    def frame(self, k: int, custom_normals: bool | None = None):
+        first, p = self.first, self.paths[k]
+        n, sizes0, corners0 = first.n_vertices, first.face_sizes, first.face_corners
+        cn = self.custom_normals if custom_normals is None else custom_normals
+        where, w0 = self.where(k), self.where(0)
+        same_format = p.suffix.lower() == self.paths[0].suffix.lower()
+        m = read_frame_mesh(p, self.numbers[k], first if same_format else None, normals=cn)
         if m.n_vertices != n:
             raise SequenceError(f"{where}: connectivity differs from {w0}: {m.n_vertices} vertices vs {n}")
         positions, colors = m.vertices, m.colors
         split = None  # differing rows when only the split differs
+        renumbered = False
         same_faces = "faces" in m.same or m.face_corners is corners0
         if not same_faces and not np.array_equal(m.face_corners, corners0):
             if m.face_sizes.size != sizes0.size:
@@ -400,12 +377,10 @@ def _read_frames(
                     f"corners, expected {int(sizes0[row])}"
                 )
             bad = None
-            if all_tri:
-                rows, bad = split_difference(m.face_corners.reshape(-1, 3), tri0, n)
+            if self.all_tri:
+                rows, bad = split_difference(m.face_corners.reshape(-1, 3), corners0.reshape(-1, 3), n)
                 if bad is None:
                     split = rows
-                    split_rows.append(rows)
-                    diff.add("split", where)
             if split is None:
                 perm = renumbering(m.face_corners, corners0, n)
                 if perm is None:
@@ -415,119 +390,214 @@ def _read_frames(
                     )
                 positions = positions[perm]
                 colors = None if colors is None else colors[perm]
-                diff.add("renumbered", where)
-        put(k, positions)
-        if corner_normals is not None:
-            if split is None and m.normals is not None and m.normal_index is not None and (
-                same_faces or np.array_equal(m.face_corners, corners0)
-            ):
-                corner_normals.append(_per_corner(m.normals, m.normal_index))
-            else:  # renumbered or re-split frames: their corners are not frame 1's
-                corner_normals = None
-        if progress is not None:
-            progress(k + 1, len(paths))
-        # attributes: frame 1's are kept; say where later frames differ
-        if not ("uv" in m.same and same_faces) and not _same_corner_values(m, first, split):
-            diff.add("uv", where)
-        if "statements" not in m.same and m.statements != first.statements:
-            diff.add("statements", where)
-        if not _same_array(colors, first.colors):
-            diff.add("colors", where)
+                renumbered = True
+        corner = None
+        if cn and split is None and not renumbered and m.normals is not None and m.normal_index is not None:
+            corner = _per_corner(m.normals, m.normal_index)
+        nk = vary = None
         if first.normals is not None:
-            if "normals" not in m.same and (m.normals is None or not _same_array(m.normals, first.normals)):
-                vary = True
-            if label is not None and not same_faces and m.normal_index is not None:
+            vary = "normals" not in m.same and (
+                m.normals is None or not _same_array(m.normals, first.normals)
+            )
+            if first.normal_index is not None and not same_faces and m.normal_index is not None:
                 nk = m.normal_index
+                if split is None and np.array_equal(nk, first.normal_index):
+                    nk = None  # refines nothing
+        rec = {
+            "where": where, "split": split, "renumbered": renumbered, "corner_normals": corner,
+            "uv": not ("uv" in m.same and same_faces) and not _same_corner_values(m, first, split),
+            "statements": "statements" not in m.same and m.statements != first.statements,
+            "colors": not _same_array(colors, first.colors), "vary": vary, "nk": nk,
+            "normals_added": first.normals is None and m.normal_index is not None and bool(m.n_normals),
+            "mtllib": m.mtllib, "materials": m.materials, "missing_mtl": m.missing_mtl,
+            "dropped": m.dropped, "unknown": m.unknown, "notes": m.notes, "lost": m.lost,
+        }
+        return positions, rec
+
+    def positions(self, k: int) -> np.ndarray:
+        """Frame ``k``'s positions (checked as :meth:`frame` checks them, finite included)."""
+        x = self.first.vertices if k == 0 else self.frame(k)[0]
+        _check_finite(x[None], [self.paths[k].name], [self.numbers[k]])
+        return x
+
+
+class _FrameFacts:
+    """What later frames do differently from frame 1, gathered from :meth:`_FrameCheck.frame`'s records
+    in frame order (one process, or the records the workers return): the sequence's ``Surface`` and
+    notices (:meth:`finish`)."""
+
+    def __init__(self, first: FrameMesh, paths: list, numbers: list, custom: list | None):
+        self.first, self.paths = first, paths
+        w0 = _where(paths[0], numbers[0])
+        self.diff = _Differences()
+        self.split_rows: list = []
+        self.label = first.normal_index.copy() if first.normal_index is not None else None
+        self.vary = False
+        self.mtllib = [first.mtllib]
+        self.materials = dict(first.materials)
+        self.missing = [(paths[0].name, first.missing_mtl)] if first.missing_mtl else []
+        self.unknown, self.dropped = dict(first.unknown), dict(first.dropped)
+        self.dropped_in = [w0] if first.dropped else []
+        self.notes = {x: w0 for x in first.notes}
+        self.lost = {x: w0 for x in first.lost}
+        self.corner_normals = custom  # custom normals: every frame's values, for clean
+        self.count = 1
+
+    def add(self, k: int, rec: dict) -> None:
+        first, where, split = self.first, rec["where"], rec["split"]
+        self.count += 1
+        if split is not None:
+            self.split_rows.append(split)
+            self.diff.add("split", where)
+        if rec["renumbered"]:
+            self.diff.add("renumbered", where)
+        if self.corner_normals is not None:
+            if rec["corner_normals"] is not None:
+                self.corner_normals.append(rec["corner_normals"])
+            else:  # renumbered or re-split frames: their corners are not frame 1's
+                self.corner_normals = None
+        for kind in ("uv", "statements", "colors"):
+            if rec[kind]:
+                self.diff.add(kind, where)
+        if first.normals is not None:
+            self.vary = self.vary or bool(rec["vary"])
+            nk = rec["nk"]
+            if nk is not None and self.label is not None:
                 if split is not None:  # rows split differently say nothing about frame 1's corners
-                    nk = _ignore_corners(label, nk, (split[:, None] * 3 + np.arange(3)).ravel())
+                    nk = _ignore_corners(self.label, nk, (split[:, None] * 3 + np.arange(3)).ravel())
                 if not np.array_equal(nk, first.normal_index):
-                    label = _refine(label, nk)
-        elif m.normal_index is not None and m.n_normals:
-            diff.add("normals added", where)
-        mtllib.append(m.mtllib)
-        for name, payload in m.materials.items():
-            materials.setdefault(name, payload)
-        if m.missing_mtl:
-            missing.append((p.name, m.missing_mtl))
-        if m.dropped:
-            dropped_in.append(where)
-        for total, part in ((unknown, m.unknown), (dropped, m.dropped)):
+                    self.label = _refine(self.label, nk)
+        elif rec["normals_added"]:
+            self.diff.add("normals added", where)
+        self.mtllib.append(rec["mtllib"])
+        for name, payload in rec["materials"].items():
+            self.materials.setdefault(name, payload)
+        if rec["missing_mtl"]:
+            self.missing.append((self.paths[k].name, rec["missing_mtl"]))
+        if rec["dropped"]:
+            self.dropped_in.append(where)
+        for total, part in ((self.unknown, rec["unknown"]), (self.dropped, rec["dropped"])):
             for kw, c in part.items():
                 total[kw] = total.get(kw, 0) + c
-        for x in m.notes:
-            notes.setdefault(x, where)
-        for x in m.lost:
-            lost.setdefault(x, where)
+        for x in rec["notes"]:
+            self.notes.setdefault(x, where)
+        for x in rec["lost"]:
+            self.lost.setdefault(x, where)
 
-    normals, normal_index = first.normals, first.normal_index
-    if label is not None and normals is not None and not np.array_equal(label, first.normal_index):
-        normals, normal_index = _normal_layout(first.normals, first.normal_index, label)
-    normal_frames = None
-    if corner_normals is not None and normals is not None and len(corner_normals) == len(paths):
-        ok = np.flatnonzero(normal_index >= 0)
-        rep = np.zeros(normals.shape[0], dtype=np.int64)
-        rep[normal_index[ok[::-1]]] = ok[::-1]  # the first corner of every normal
-        normal_frames = np.stack([c[rep] for c in corner_normals]).astype(np.float64)
-    extras = dict(first.extras)
-    facts: dict = {}
-    if vary:
-        extras["normals_vary"] = True
-    notices = []
-    if split_rows:
-        n_faces = int(np.unique(np.concatenate(split_rows)).size)
-        notices.append(
-            f"{n_faces} faces in {diff.count('split')} frames (first: {diff.first('split')}) differ from "
-            "frame 1 only in how quads/polygons are split into triangles; frame 1's split is used for "
-            "every frame"
-        )
-        facts["split_differs"] = {"faces": n_faces, **diff.fact("split")}
-    if diff.count("renumbered"):
-        notices.append(
-            f"{diff.count('renumbered')} frames (first: {diff.first('renumbered')}) number their vertices "
-            "differently from frame 1 but their faces correspond one to one; their positions were re-indexed "
-            "to frame 1's numbering"
-        )
-        facts["renumbered"] = diff.fact("renumbered")
-    for kind, what in (("uv", "texture coordinates"), ("statements", "o/g/s/usemtl statements"),
-                       ("colors", "vertex colours"), ("normals added", "normals")):
-        if diff.count(kind):
+    def finish(self) -> tuple[Surface, tuple[str, ...]]:
+        first, paths, diff = self.first, self.paths, self.diff
+        label, missing, dropped, lost = self.label, self.missing, self.dropped, self.lost
+        normals, normal_index = first.normals, first.normal_index
+        if label is not None and normals is not None and not np.array_equal(label, first.normal_index):
+            normals, normal_index = _normal_layout(first.normals, first.normal_index, label)
+        normal_frames = None
+        corner_normals = self.corner_normals
+        if corner_normals is not None and normals is not None and len(corner_normals) == len(paths):
+            ok = np.flatnonzero(normal_index >= 0)
+            rep = np.zeros(normals.shape[0], dtype=np.int64)
+            rep[normal_index[ok[::-1]]] = ok[::-1]  # the first corner of every normal
+            normal_frames = np.stack([c[rep] for c in corner_normals]).astype(np.float64)
+        extras = dict(first.extras)
+        facts: dict = {}
+        if self.vary:
+            extras["normals_vary"] = True
+        notices = []
+        if self.split_rows:
+            n_faces = int(np.unique(np.concatenate(self.split_rows)).size)
             notices.append(
-                f"{what} differ from frame 1 in {diff.count(kind)} frames (first: {diff.first(kind)}); "
-                "frame 1's are used for every frame"
+                f"{n_faces} faces in {diff.count('split')} frames (first: {diff.first('split')}) differ from "
+                "frame 1 only in how quads/polygons are split into triangles; frame 1's split is used for "
+                "every frame"
             )
-            facts.setdefault("attributes_differ", {})[kind] = diff.fact(kind)
-    if missing:
-        shown = ", ".join(f"{name} ({', '.join(libs)})" for name, libs in missing[:3])
-        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
-        notices.append(
-            f"material libraries missing for {len(missing)} of {len(paths)} frames: {shown}{more}; "
-            "their mtllib lines are kept, the files cannot be written back"
+            facts["split_differs"] = {"faces": n_faces, **diff.fact("split")}
+        if diff.count("renumbered"):
+            notices.append(
+                f"{diff.count('renumbered')} frames (first: {diff.first('renumbered')}) number their "
+                "vertices differently from frame 1 but their faces correspond one to one; their positions "
+                "were re-indexed to frame 1's numbering"
+            )
+            facts["renumbered"] = diff.fact("renumbered")
+        for kind, what in (("uv", "texture coordinates"), ("statements", "o/g/s/usemtl statements"),
+                           ("colors", "vertex colours"), ("normals added", "normals")):
+            if diff.count(kind):
+                notices.append(
+                    f"{what} differ from frame 1 in {diff.count(kind)} frames (first: {diff.first(kind)}); "
+                    "frame 1's are used for every frame"
+                )
+                facts.setdefault("attributes_differ", {})[kind] = diff.fact(kind)
+        if missing:
+            shown = ", ".join(f"{name} ({', '.join(libs)})" for name, libs in missing[:3])
+            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+            notices.append(
+                f"material libraries missing for {len(missing)} of {len(paths)} frames: {shown}{more}; "
+                "their mtllib lines are kept, the files cannot be written back"
+            )
+            facts["missing_mtl"] = [[name, list(libs)] for name, libs in missing]
+        for x, where in self.notes.items():
+            notices.append(f"{x} (first: {where})")
+        if self.unknown:
+            facts["unknown_statements"] = dict(sorted(self.unknown.items()))
+        if dropped:
+            facts["dropped_statements"] = dict(sorted(dropped.items()))
+            listed = ", ".join(f"'{kw}' ({c})" for kw, c in sorted(dropped.items()))
+            warnings.warn(
+                f"dropped: {listed} statements in {len(self.dropped_in)} frames "
+                f"(first: {self.dropped_in[0]}): points, lines, curves and surfaces are not polygons",
+                DroppedDataWarning, stacklevel=4,
+            )
+        if lost:
+            listed = "; ".join(f"{x} (first: {where})" for x, where in lost.items())
+            warnings.warn(f"not kept: {listed}", DroppedDataWarning, stacklevel=4)
+            facts["not_kept"] = list(lost)
+        if facts:
+            extras["load"] = facts
+        mtllib = self.mtllib
+        surface = Surface(
+            face_sizes=first.face_sizes, face_corners=first.face_corners, uv=first.uv,
+            uv_index=first.uv_index,
+            normals=normals, normal_index=normal_index, colors=first.colors, statements=first.statements,
+            mtllib=tuple(mtllib) if any(mtllib) else (), materials=self.materials, extras=extras,
+            normal_frames=normal_frames,
         )
-        facts["missing_mtl"] = [[name, list(libs)] for name, libs in missing]
-    for x, where in notes.items():
-        notices.append(f"{x} (first: {where})")
-    if unknown:
-        facts["unknown_statements"] = dict(sorted(unknown.items()))
-    if dropped:
-        facts["dropped_statements"] = dict(sorted(dropped.items()))
-        listed = ", ".join(f"'{kw}' ({c})" for kw, c in sorted(dropped.items()))
-        warnings.warn(
-            f"dropped: {listed} statements in {len(dropped_in)} frames (first: {dropped_in[0]}): points, "
-            "lines, curves and surfaces are not polygons", DroppedDataWarning, stacklevel=3,
-        )
-    if lost:
-        listed = "; ".join(f"{x} (first: {where})" for x, where in lost.items())
-        warnings.warn(f"not kept: {listed}", DroppedDataWarning, stacklevel=3)
-        facts["not_kept"] = list(lost)
-    if facts:
-        extras["load"] = facts
-    surface = Surface(
-        face_sizes=sizes0, face_corners=corners0, uv=first.uv, uv_index=first.uv_index,
-        normals=normals, normal_index=normal_index, colors=first.colors, statements=first.statements,
-        mtllib=tuple(mtllib) if any(mtllib) else (), materials=materials, extras=extras,
-        normal_frames=normal_frames,
-    )
-    return out, surface, tuple(notices)
+        return surface, tuple(notices)
+
+
+def _read_frames(
+    paths: list[Path], numbers: list[int], progress=None, lazy: bool = False
+) -> tuple[np.ndarray, Surface, tuple[str, ...]]:
+    """Read every frame; check shared connectivity; return ``(frames (F, N, 3), surface, notices)``.
+
+    ``progress(done, total)`` is called after each frame (for a progress bar). ``lazy``: the frames
+    go to a ``store.FrameStore`` on disk as they are read (returned instead of the array), each
+    checked to be finite."""
+    first = read_frame_mesh(paths[0], numbers[0])
+    if progress is not None:
+        progress(1, len(paths))
+    n = first.n_vertices
+    if lazy:
+        out = FrameStore(len(paths), n)
+
+        def put(k, x):
+            _check_finite(x[None], [paths[k].name], [numbers[k]])
+            out.append(x)
+    else:
+        out = np.empty((len(paths), n, 3), dtype=np.float64)
+
+        def put(k, x):
+            out[k] = x
+
+    put(0, first.vertices)
+    custom = _custom_corner_normals(first, len(paths))
+    check = _FrameCheck(paths, numbers, first, custom is not None)
+    facts = _FrameFacts(first, paths, numbers, custom)
+    for k in range(1, len(paths)):
+        positions, rec = check.frame(k, custom_normals=facts.corner_normals is not None)
+        put(k, positions)
+        facts.add(k, rec)
+        if progress is not None:
+            progress(k + 1, len(paths))
+    surface, notices = facts.finish()
+    return out, surface, notices
 
 
 #: per-frame custom normals are kept up to this many bytes (float64 per corner and frame: as read)
@@ -680,7 +750,7 @@ def _frame_files(source, frames, sort: bool) -> tuple[list[Path], list[int]]:
 
 
 def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort: bool = True,
-                  progress=None, **options) -> FrameSource:
+                  progress=None, workers: int | None = None, scheduler=None, **options) -> FrameSource:
     """:func:`load_sequence` for sequences too long to hold: a ``FrameSource`` whose frames stay on disk.
 
     Frame files are parsed once and checked exactly as ``load_sequence`` checks them (connectivity,
@@ -690,6 +760,14 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     reads cleaned frames back, so memory holds what the caller asks for at a time. The store is
     deleted with the returned object. One-file formats and ``max_vertices`` load the sequence in
     memory (``FrameSource.from_animation``). Same parameters and errors as :func:`load_sequence`.
+
+    With ``workers`` > 1 or a Dask ``scheduler`` (``parallel.run_ordered``), this process parses
+    frame 1 only: jobs of :data:`CHECK_FRAMES` frames each parse and check their own frame files and
+    write the positions into a shared store (a named file in ``$MESHLAB_MOTION_TMPDIR``, which every
+    worker must see), returning what their frames do differently from frame 1 (no positions); this
+    process gathers those facts in frame order, so the sequence (surface, notices, cleaning) is the
+    one a single process reads. The source's ``reader`` (a ``store.StoreFile`` view with the cleaning's
+    kept vertices) lets the codec's jobs read their own frames from the store.
     """
     if sequence_format(source) is not None or max_vertices is not None:
         anim = load_sequence(source, frames=frames, max_vertices=max_vertices, sort=sort, progress=progress,
@@ -698,20 +776,92 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     if options:
         read_raw(source, frames=frames, sort=sort, **options)  # the same refusal as load_sequence
     paths, numbers = _frame_files(source, frames, sort)
-    store, surface, notices = _read_frames(paths, numbers, progress, lazy=True)
+    if (workers is not None and workers > 1) or scheduler is not None:
+        store, surface, notices = _check_frames_in_workers(paths, numbers, progress, workers, scheduler)
+    else:
+        store, surface, notices = _read_frames(paths, numbers, progress, lazy=True)
     for notice in notices:
         warnings.warn(notice, LoadNotice, stacklevel=2)
     surface = _custom_normals_of_store(store, surface)
     triangles, _ = surface.triangles()
     kept, faces, cleaning = clean_store(store, triangles)
     every = kept.size == store.n_vertices
+    reader = None if store.path is None else StoredFrames(store.handle(), None if every else kept)
 
     def read(start: int, stop: int) -> np.ndarray:
         X = store.read(start, stop)
         return X if every else np.ascontiguousarray(X[:, kept])
 
     return FrameSource(read, len(paths), faces, tuple(p.name for p in paths), cleaning, surface,
-                       int(kept.size), notices)
+                       int(kept.size), notices, reader=reader)
+
+
+#: Frames each worker job of :func:`open_sequence` parses and checks at a time (at most).
+CHECK_FRAMES = 64
+
+
+@dataclass(frozen=True)
+class StoredFrames:
+    """Cleaned frames from a shared frame store, as any process reads them (picklable): ``reader(a, b)``
+    -> ``(b - a, N, 3)`` float64, the kept vertices (``kept``; None: every vertex) of frames a..b-1."""
+
+    store: StoreFile
+    kept: np.ndarray | None
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        X = self.store.read(start, stop)
+        return X if self.kept is None else np.ascontiguousarray(X[:, self.kept])
+
+
+def _check_job(ctx, k: int, a: int, b: int, n_jobs: int):
+    """Worker job of :func:`_check_frames_in_workers`: frames ``a .. b-1`` parsed, checked, written to
+    the shared store; their records (what they do differently from frame 1), or the bad input's
+    error with the job and frames named."""
+    check, handle = ctx
+    cn = check.custom_normals
+    X = np.empty((b - a, check.first.n_vertices, 3))
+    records = []
+    try:
+        for i in range(a, b):
+            if i == 0:
+                X[0] = check.positions(0)
+                records.append(None)
+                continue
+            x, rec = check.frame(i, custom_normals=cn)
+            _check_finite(x[None], [check.paths[i].name], [check.numbers[i]])
+            cn = cn and rec["corner_normals"] is not None
+            X[i - a] = x
+            records.append(rec)
+    except MeshlabMotionError as e:
+        raise type(e)(f"{e} (worker job {k + 1} of {n_jobs}: frames {a + 1}-{b})") from None
+    handle.write(a, X)
+    return records
+
+
+def _check_frames_in_workers(paths, numbers, progress, workers, scheduler):
+    """``(store, surface, notices)`` as ``_read_frames(..., lazy=True)`` returns them, the frames parsed by
+    worker jobs into a shared store (:func:`open_sequence`)."""
+    first = read_frame_mesh(paths[0], numbers[0])
+    F = len(paths)
+    store = FrameStore(F, first.n_vertices, shared=True)
+    custom = _custom_corner_normals(first, F)
+    check = _FrameCheck(paths, numbers, first, custom is not None)
+    facts = _FrameFacts(first, paths, numbers, custom)
+    n_workers = 2 if scheduler is not None else int(workers)
+    step = int(max(1, min(CHECK_FRAMES, -(-F // (4 * n_workers)))))
+    cuts = list(range(0, F, step)) + [F]
+    jobs = [(k, a, b, len(cuts) - 1) for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True))]
+    runs = run_ordered(_check_job, jobs, context=(check, store.handle()), workers=workers,
+                       scheduler=scheduler)
+    for (_, a, b, _), records in zip(jobs, runs, strict=True):
+        for i, rec in zip(range(a, b), records, strict=True):
+            if rec is not None:
+                facts.add(i, rec)
+        if progress is not None:
+            progress(b, F)
+    store.filled()
+    surface, notices = facts.finish()
+    return store, surface, notices
 
 
 # --------------------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,13 +38,30 @@ class FrameStore:
         The shape; frames are appended one at a time (``append``) until ``n_frames`` are in.
     """
 
-    def __init__(self, n_frames: int, n_vertices: int):
+    def __init__(self, n_frames: int, n_vertices: int, *, shared: bool = False):
         self.n_frames, self.n_vertices = int(n_frames), int(n_vertices)
         self.shape = (self.n_frames, self.n_vertices, 3)
         self.count = 0
-        self._file = tempfile.TemporaryFile(dir=_tmpdir(), prefix="meshlab-motion-frames-")
+        self.path = None
+        if shared:  # a named file other processes open (workers write their frames into it)
+            self._file = tempfile.NamedTemporaryFile(dir=_tmpdir(), prefix="meshlab-motion-frames-",
+                                                     suffix=".f64")
+            self.path = self._file.name
+            self._file.truncate(self.n_frames * self.n_vertices * ROW)
+        else:
+            self._file = tempfile.TemporaryFile(dir=_tmpdir(), prefix="meshlab-motion-frames-")
         self._fd = self._file.fileno()
         self._frame_bytes = self.n_vertices * ROW
+
+    def handle(self) -> StoreFile:
+        """The store's file as a picklable :class:`StoreFile` (a shared store only)."""
+        if self.path is None:
+            raise ValueError("only a shared FrameStore has a file other processes can open")
+        return StoreFile(self.path, self.n_frames, self.n_vertices)
+
+    def filled(self) -> None:
+        """Every frame was written through :meth:`handle` (by other processes): readable now."""
+        self.count = self.n_frames
 
     # -- writing ----------------------------------------------------------------------------------
     def append(self, positions: np.ndarray) -> None:
@@ -69,16 +87,7 @@ class FrameStore:
         start, stop = int(start), int(stop)
         if not 0 <= start <= stop <= self.count:
             raise IndexError(f"frames {start}..{stop - 1} outside the {self.count} stored")
-        n = (stop - start) * self._frame_bytes
-        buf = bytearray(n)
-        view = memoryview(buf)
-        got = 0
-        while got < n:  # pread may return less than asked
-            k = os.preadv(self._fd, [view[got:]], start * self._frame_bytes + got)
-            if k <= 0:
-                raise SequenceError("the temporary frame store was truncated")
-            got += k
-        return np.frombuffer(buf, dtype="<f8").reshape(stop - start, self.n_vertices, 3)
+        return _pread_frames(self._fd, start, stop, self.n_vertices)
 
     def columns(self, index: np.ndarray, chunk: int = COLUMN_CHUNK) -> np.ndarray:
         """``frames[:, index]`` for every stored frame, ``(F, len(index), 3)``, read ``chunk`` at a time."""
@@ -110,3 +119,68 @@ class FrameStore:
             self.close()
         except Exception:
             pass
+
+
+def _pread_frames(fd: int, start: int, stop: int, n_vertices: int) -> np.ndarray:
+    frame_bytes = n_vertices * ROW
+    n = (stop - start) * frame_bytes
+    buf = bytearray(n)
+    view = memoryview(buf)
+    got = 0
+    while got < n:  # pread may return less than asked
+        k = os.preadv(fd, [view[got:]], start * frame_bytes + got)
+        if k <= 0:
+            raise SequenceError("the temporary frame store was truncated")
+        got += k
+    return np.frombuffer(buf, dtype="<f8").reshape(stop - start, n_vertices, 3)
+
+
+@dataclass(frozen=True)
+class StoreFile:
+    """A shared :class:`FrameStore`'s file, as another process (a worker) opens it: ``write(k, X)``
+    puts frames ``k .. k + len(X) - 1``, ``read(a, b)`` returns frames ``a .. b-1`` (``(b - a, N, 3)``
+    float64). Picklable (a path and a shape); the file must be on storage every worker sees
+    (``$MESHLAB_MOTION_TMPDIR``)."""
+
+    path: str
+    n_frames: int
+    n_vertices: int
+
+    def _open(self, flags: int) -> int:
+        try:
+            return os.open(self.path, flags)
+        except OSError as e:
+            raise SequenceError(
+                f"cannot open the shared frame store {self.path} ({e.strerror}): workers must see the "
+                "parent's MESHLAB_MOTION_TMPDIR"
+            ) from None
+
+    def write(self, k: int, X: np.ndarray) -> None:
+        x = np.ascontiguousarray(X, dtype="<f8")
+        if x.ndim != 3 or x.shape[1:] != (self.n_vertices, 3) or not 0 <= k <= k + len(x) <= self.n_frames:
+            raise SequenceError(f"frames {k}..{k + len(x) - 1}: shape {x.shape} does not fit the frame store")
+        fd = self._open(os.O_WRONLY)
+        try:
+            data = memoryview(x.reshape(-1).view(np.uint8))
+            offset, done = k * self.n_vertices * ROW, 0
+            while done < len(data):
+                try:
+                    done += os.pwrite(fd, data[done:], offset + done)
+                except OSError as e:  # disk full: say where and how much
+                    raise SequenceError(
+                        f"cannot keep the frames on disk ({e.strerror}); the sequence needs "
+                        f"{self.n_frames * self.n_vertices * ROW / 1e9:.2f} GB in "
+                        f"{os.path.dirname(self.path)} "
+                        "(set MESHLAB_MOTION_TMPDIR to a larger disk)"
+                    ) from None
+        finally:
+            os.close(fd)
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        if not 0 <= start <= stop <= self.n_frames:
+            raise IndexError(f"frames {start}..{stop - 1} outside the {self.n_frames} stored")
+        fd = self._open(os.O_RDONLY)
+        try:
+            return _pread_frames(fd, int(start), int(stop), self.n_vertices)
+        finally:
+            os.close(fd)
