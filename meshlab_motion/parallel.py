@@ -218,10 +218,8 @@ class Runner:
             args = data if ctx_future is None else [ctx_future, *data]
             a = None if affinity is None else affinity(item)
             hint = self._placed.get(a) if a is not None else None
-            future = client.submit(
-                _dask_call, fn, *args, pure=False, retries=DASK_RETRIES,
-                workers=None if hint is None else [hint], allow_other_workers=True,
-            )
+            where = {} if hint is None else {"workers": [hint], "allow_other_workers": True}
+            future = client.submit(_dask_call, fn, *args, pure=False, retries=DASK_RETRIES, **where)
             # keep the scattered inputs referenced until the result is back (else Dask may drop them)
             return future, data, a
 

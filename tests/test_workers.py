@@ -1,0 +1,201 @@
+"""Workers that read their own frames (issue 19 item 1): the parent parses frame 1 and plans; worker jobs
+(local processes or Dask) parse, check and code their own frames; the file does not depend on where
+they ran. Also ``parallel.Runner``: contexts sent once per worker and kept between calls, affinity,
+Dask retries (a transient failure and a lost worker are retried, bad input is not)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from meshes import write_wave
+from test_streaming import welded_sheet
+
+from meshlab_motion import exchange, pipeline
+from meshlab_motion.codec import EncodeOptions, encode_stream
+from meshlab_motion.errors import SequenceError
+from meshlab_motion.method import Params
+from meshlab_motion.parallel import Runner
+from meshlab_motion.sequence import FrameSource
+
+ROOT = Path(__file__).resolve().parents[1]
+OPTS = {"target_kg": 0.5, "fragment_frames": 8}
+
+
+@pytest.fixture(scope="module")
+def sheet(tmp_path_factory):
+    """40 frames (5 fragments of 8) with a welded duplicate, a loose vertex and a degenerate face."""
+    return welded_sheet(tmp_path_factory.mktemp("sheet") / "w", n_frames=40)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    distributed = pytest.importorskip("distributed", reason="Dask distributed not installed (extra [dask])")
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as c,
+        distributed.Client(c) as client,
+    ):
+        yield client
+
+
+def count_parses(monkeypatch) -> list:
+    """Frame files parsed in this process (the parent): ``exchange.load.read_frame_mesh`` counted."""
+    seen: list = []
+    real = exchange.load.read_frame_mesh
+
+    def counted(path, *args, **kwargs):
+        seen.append(Path(path).name)
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(exchange.load, "read_frame_mesh", counted)
+    return seen
+
+
+@pytest.mark.slow
+def test_file_is_the_same_for_1_and_2_workers_and_dask_and_the_parent_parses_frame_1(
+    sheet, tmp_path, monkeypatch, cluster
+):
+    one = pipeline.compress(sheet, tmp_path / "1.mmc", options=EncodeOptions(**OPTS))
+    data = (tmp_path / "1.mmc").read_bytes()
+    assert len(one.report["file"]["fragments"]) == 5
+    parsed = count_parses(monkeypatch)
+    two = pipeline.compress(sheet, tmp_path / "2.mmc", options=EncodeOptions(workers=2, **OPTS))
+    assert parsed == ["s001.obj"]  # frames 2..40 were parsed by the workers
+    assert (tmp_path / "2.mmc").read_bytes() == data
+    parsed.clear()
+    dask = pipeline.compress(sheet, tmp_path / "d.mmc", options=EncodeOptions(scheduler=cluster, **OPTS))
+    assert parsed == ["s001.obj"]
+    assert (tmp_path / "d.mmc").read_bytes() == data
+    for rep in (two.report, dask.report):
+        assert rep["kg_error"] == pytest.approx(one.report["kg_error"], rel=1e-12)
+        assert rep["cleaning"] == one.report["cleaning"]
+
+
+def test_workers_check_frames_as_one_process_does(tmp_path):
+    """Surface, notices, warnings and cleaning gathered from the workers' records are the one process's
+    (flipped diagonals: a notice; the welded sheet: a merged and a removed vertex)."""
+    for src in (ROOT / "tests" / "data" / "blender-tris", welded_sheet(tmp_path / "w", n_frames=12)):
+        with warnings.catch_warnings(record=True) as w1:
+            warnings.simplefilter("always")
+            a = exchange.open_sequence(src)
+        with warnings.catch_warnings(record=True) as w2:
+            warnings.simplefilter("always")
+            b = exchange.open_sequence(src, workers=2)
+        assert [str(x.message) for x in w1] == [str(x.message) for x in w2]
+        assert a.reader is None and b.reader is not None
+        np.testing.assert_array_equal(b.reader(0, b.n_frames), a.frames(0, a.n_frames))
+        np.testing.assert_array_equal(b.faces, a.faces)
+        np.testing.assert_array_equal(b.cleaning.to_clean, a.cleaning.to_clean)
+        np.testing.assert_array_equal(b.cleaning.removed_positions, a.cleaning.removed_positions)
+        assert b.notices == a.notices and b.names == a.names
+        for name in a.surface.__dataclass_fields__:
+            x, y = getattr(a.surface, name), getattr(b.surface, name)
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+            else:
+                assert x == y, name
+
+
+def bad_wave(folder: Path) -> Path:
+    src = write_wave(folder, n_frames=20)
+    text = (src / "16.obj").read_text().splitlines()
+    i = next(k for k, line in enumerate(text) if line.startswith("v "))
+    text[i + 3] = "v nan 0 0"
+    (src / "16.obj").write_text("\n".join(text) + "\n")
+    return src
+
+
+def test_bad_frame_found_by_a_worker_is_one_line_naming_file_frame_and_job(tmp_path):
+    src = bad_wave(tmp_path / "wave")
+    out = tmp_path / "w.mmc"
+    with pytest.raises(SequenceError) as err:
+        pipeline.compress(src, out, options=EncodeOptions(workers=2, **OPTS))
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert re.fullmatch(r"16\.obj \(frame 16\): non-finite coordinate at vertex 4 \(worker job \d+ of \d+: "
+                        r"frames 1\d-\d+\)", msg), msg
+    assert not out.exists()
+    # the command: that line, exit status 2
+    cmd = [sys.executable, "-m", "meshlab_motion", "compress", str(src), "-o", str(out), "--target-kg", "0.5",
+           "--workers", "2", "-q"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+    assert proc.returncode == 2
+    assert "16.obj (frame 16): non-finite coordinate at vertex 4 (worker job" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+class _BadAfter:
+    """A reader (picklable) whose frame ``bad`` has a non-finite coordinate."""
+
+    def __init__(self, X, bad):
+        self.X, self.bad = X, bad
+
+    def __call__(self, a, b):
+        Y = self.X[a:b].copy()
+        if a <= self.bad < b:
+            Y[self.bad - a, 2, 1] = np.inf
+        return Y
+
+
+def test_a_coding_job_reading_bad_frames_names_the_fragment_file_and_frame(tmp_path):
+    anim = exchange.load_sequence(write_wave(tmp_path / "wave", n_frames=20))
+    src = FrameSource.from_animation(anim)
+    src = FrameSource(src.read, src.n_frames, src.faces, src.names, src.cleaning, src.surface, src.n_vertices,
+                      reader=_BadAfter(anim.frames, 10))
+    opts = EncodeOptions(target_kg=0.5, fragment_frames=8, shapes=0)
+    with pytest.raises(SequenceError, match=r"^fragment 2 \(frames 7-13\): 11\.obj \(frame 11\): non-finite"):
+        encode_stream(src, Params(), None, opts)
+
+
+# --------------------------------------------------------------------------------------------------
+# the runner
+# --------------------------------------------------------------------------------------------------
+
+
+def _whoami(ctx, i):
+    return os.getpid(), id(ctx), ctx["n"] + i
+
+
+def test_runner_sends_the_context_once_per_worker_keeps_it_and_follows_affinity():
+    ctx = {"n": 100, "payload": np.zeros(1000)}
+    items = [(i,) for i in range(6)]
+    with Runner(workers=2) as runner:
+        first = list(runner.run_ordered(_whoami, items, context=ctx, affinity=lambda it: it[0]))
+        second = list(runner.run_ordered(_whoami, items, context=ctx, affinity=lambda it: it[0]))
+    assert [r[2] for r in first] == [r[2] for r in second] == [100 + i for i in range(6)]
+    assert len({r[0] for r in first}) == 2  # both workers ran jobs
+    assert [r[0] for r in second] == [r[0] for r in first]  # each item where its key ran before
+    # one copy of the context per worker, the same object in both calls
+    assert len({(r[0], r[1]) for r in first + second}) == 2
+
+
+def _attempt(log: str, mode: str):
+    with open(log, "a") as f:
+        f.write("x")
+    n = len(Path(log).read_text())
+    if mode == "bad":
+        raise SequenceError("f7.obj (frame 7): bad vertex line")
+    if n == 1 and mode == "flaky":
+        raise OSError("shared storage hiccup")
+    if n == 1 and mode == "die":
+        os._exit(1)  # the worker process is lost
+    return n
+
+
+@pytest.mark.slow
+def test_dask_retries_transient_failures_and_lost_workers_but_not_bad_input(cluster, tmp_path):
+    with Runner(scheduler=cluster) as runner:
+        assert list(runner.run_ordered(_attempt, [(str(tmp_path / "flaky"), "flaky")])) == [2]
+        assert list(runner.run_ordered(_attempt, [(str(tmp_path / "die"), "die")])) == [2]
+        with pytest.raises(SequenceError, match=r"^f7\.obj \(frame 7\): bad vertex line$"):
+            list(runner.run_ordered(_attempt, [(str(tmp_path / "bad"), "bad")]))
+    assert (tmp_path / "bad").read_text() == "x"  # tried once
