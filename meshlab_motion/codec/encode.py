@@ -109,12 +109,18 @@ def encode_stream(
         raise ParameterError(f"source must be a FrameSource or an Animation, got {type(source).__name__}")
     t0 = time.perf_counter()
     choice = None
-    if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
-        cache = CodecCache() if cache is None else cache
-        params, choice = choose_params(source, params, options, cache=cache)
-    plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache)
-    t_enc = time.perf_counter()
     with Runner(options.workers, options.scheduler) as runner:
+        remote = source.reader is not None and not runner.local  # the pilots run on a worker too
+        if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
+            cache = CodecCache() if cache is None else cache
+            if remote:
+                job = (shipped_source(source), params, options)
+                params, choice = next(runner.run_ordered(choose_params, [job]))
+            else:
+                params, choice = choose_params(source, params, options, cache=cache)
+        plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache,
+                         runner=runner if remote else None)
+        t_enc = time.perf_counter()
         if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
             measure_budgets(plan, source, options, progress, runner=runner)
         reports, size, data = write_fragments(plan, source, output, options, progress, runner=runner)
@@ -297,6 +303,11 @@ class ReadingContext:
     reader: object
     n_vertices: int
     names: tuple
+
+
+def shipped_source(source: FrameSource) -> FrameSource:
+    """``source`` as a job on another process reads it: its frames through its ``reader``."""
+    return dataclasses.replace(source, read=source.reader)
 
 
 def read_job_frames(rc: ReadingContext, job: Job) -> np.ndarray:

@@ -104,6 +104,7 @@ def plan_file(
     analysis=None,
     progress=None,
     cache: CodecCache | None = None,
+    runner=None,
 ) -> Plan:
     """The plan of a file: analysis, shared sections, rate context, shapes, jobs (module docstring).
 
@@ -118,6 +119,9 @@ def plan_file(
         ``progress("scan k/F")`` as the frames are scanned.
     cache : CodecCache, optional
         Where the bases come from (and stay, for the caller's next call).
+    runner : parallel.Runner, optional
+        Where the shapes' choice runs (:func:`add_shapes` as one job, ``shapes_job``: the source then
+        needs a ``reader``); default: here.
     """
     fr.check_fits(source, params, analysis)  # before any frame is read
     encode_names(source.names)  # a name the file cannot store fails now too
@@ -153,7 +157,13 @@ def plan_file(
     memo = EncodeMemo(cache or CodecCache())
     ctx = fragment_context(source, ca.segment_labels, options, rate, memo, faces=faces)
     if options.shapes > 0 and len(ca.segment_labels) == 1 and len(frags) > 1:
-        sections, header, ctx = add_shapes(source, options.shapes, sections, header, ctx, frags, log)
+        if runner is None:
+            sections, header, ctx = add_shapes(source, options.shapes, sections, header, ctx, frags, log)
+        else:  # on a worker, which reads the samples and the pilot itself
+            shipped = dataclasses.replace(source, read=source.reader)
+            job = (shipped, options.shapes, sections, header, ctx, frags)
+            sections, header, ctx, shapes_log = next(runner.run_ordered(shapes_job, [job]))
+            log.update(shapes_log)
     seconds["side_info"] = time.perf_counter() - t
     jobs = [Job(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
     return Plan(ca, sections, header, ctx, jobs, seconds, log)
@@ -320,6 +330,13 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     )
     token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak)
     return sections, header, dataclasses.replace(ctx, token=token)
+
+
+def shapes_job(source, r: int, sections: list, header, ctx: FragmentContext, frags):
+    """:func:`add_shapes` as a job (``parallel.Runner``): ``(sections, header, context, log)``."""
+    log: dict = {}
+    sections, header, ctx = add_shapes(source, r, sections, header, ctx, frags, log)
+    return sections, header, ctx, log
 
 
 # ---------------------------------------------------------------------------------------------------
