@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import codec, exchange, method, metrics
+from . import codec, exchange, method, metrics, parallel
 from .errors import BitstreamError, DamagedFileWarning, ParameterError, RateWarning
 from .exchange.outputs import side_path
 from .sequence import Animation, FrameSource, Labels, restore_input_order
@@ -287,10 +287,12 @@ def compress(
         and not isinstance(source, Animation)
         and exchange.load.sequence_format(source) is None
     )
-    if stream:  # with workers, they parse and check the frame files (this process: frame 1)
-        anim = exchange.open_sequence(source, workers=options.workers, scheduler=options.scheduler, **opts)
-        seconds["load"] = time.perf_counter() - t
-        rep, analysis = _encode_streamed(anim, params, output, options, seconds, progress, fragment_progress)
+    if stream:  # with workers, they parse and check the frame files (this process: frame 1), then code
+        with parallel.Runner(options.workers, options.scheduler) as runner:
+            anim = exchange.open_sequence(source, runner=runner, **opts)
+            seconds["load"] = time.perf_counter() - t
+            rep, analysis = _encode_streamed(anim, params, output, options, seconds, progress,
+                                             fragment_progress, runner)
         frames_hat = data = None
     else:
         anim = load(source, **opts)
@@ -393,7 +395,8 @@ def _encode(anim, params, analysis, options, seconds: dict, fragment_progress=No
     return _file_report(rep, options, kg), dec.animation.frames, data
 
 
-def _encode_streamed(source, params, output, options, seconds: dict, progress, fragment_progress):
+def _encode_streamed(source, params, output, options, seconds: dict, progress, fragment_progress,
+                     runner=None):
     """Encode a ``FrameSource`` straight to ``output``: ``(report, analysis)`` (see the module docstring,
     "Streaming"). The error figures are those of the decoded fragments, which the encoder decodes from
     the records it writes (or, when it did not, of the file decoded again fragment by fragment)."""
@@ -401,7 +404,7 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     t = time.perf_counter()
     status = _fragment_counter(fragment_progress)
     cache = codec.CodecCache()  # the check decode (when needed) reuses the encoder's bases
-    rep = codec.encode_stream(source, params, output, options, progress=status, cache=cache)
+    rep = codec.encode_stream(source, params, output, options, progress=status, cache=cache, runner=runner)
     analysis = rep.pop("analysis")
     params = method.Params(**rep["params"])  # the automatic choice's winner (options.choose == "auto")
     seconds["encode"] = time.perf_counter() - t

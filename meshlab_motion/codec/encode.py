@@ -64,6 +64,7 @@ def encode_stream(
     analysis=None,
     progress=None,
     cache: CodecCache | None = None,
+    runner: Runner | None = None,
 ) -> dict:
     """Compress a sequence read fragment by fragment, writing the file as the fragments are coded.
 
@@ -90,6 +91,9 @@ def encode_stream(
         "measured 3/8" (the global rate pass), "fragment 3/8" (coded and written).
     cache : CodecCache, optional
         Bases to reuse and keep (e.g. for the decode that checks the file); default: this call's own.
+    runner : parallel.Runner, optional
+        Where the jobs run (workers the caller keeps, e.g. those that read the frames); default: one
+        for this call from ``options.workers`` / ``options.scheduler``.
 
     Returns
     -------
@@ -109,7 +113,9 @@ def encode_stream(
         raise ParameterError(f"source must be a FrameSource or an Animation, got {type(source).__name__}")
     t0 = time.perf_counter()
     choice = None
-    with Runner(options.workers, options.scheduler) as runner:
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(options.workers, options.scheduler))
         remote = source.reader is not None and not runner.local  # the pilots run on a worker too
         if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
             cache = CodecCache() if cache is None else cache

@@ -52,7 +52,7 @@ import numpy as np
 
 from ..clean import clean_sequence, clean_store
 from ..errors import DroppedDataWarning, LoadNotice, MeshlabMotionError, ParameterError, SequenceError
-from ..parallel import run_ordered
+from ..parallel import Runner
 from ..sequence import (
     Animation,
     FrameSource,
@@ -750,7 +750,8 @@ def _frame_files(source, frames, sort: bool) -> tuple[list[Path], list[int]]:
 
 
 def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort: bool = True,
-                  progress=None, workers: int | None = None, scheduler=None, **options) -> FrameSource:
+                  progress=None, workers: int | None = None, scheduler=None, runner=None,
+                  **options) -> FrameSource:
     """:func:`load_sequence` for sequences too long to hold: a ``FrameSource`` whose frames stay on disk.
 
     Frame files are parsed once and checked exactly as ``load_sequence`` checks them (connectivity,
@@ -767,7 +768,8 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     worker must see), returning what their frames do differently from frame 1 (no positions); this
     process gathers those facts in frame order, so the sequence (surface, notices, cleaning) is the
     one a single process reads. The source's ``reader`` (a ``store.StoreFile`` view with the cleaning's
-    kept vertices) lets the codec's jobs read their own frames from the store.
+    kept vertices) lets the codec's jobs read their own frames from the store. ``runner``: a
+    ``parallel.Runner`` to run the jobs on instead (the caller keeps its workers for the encode).
     """
     if sequence_format(source) is not None or max_vertices is not None:
         anim = load_sequence(source, frames=frames, max_vertices=max_vertices, sort=sort, progress=progress,
@@ -776,8 +778,12 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     if options:
         read_raw(source, frames=frames, sort=sort, **options)  # the same refusal as load_sequence
     paths, numbers = _frame_files(source, frames, sort)
-    if (workers is not None and workers > 1) or scheduler is not None:
-        store, surface, notices = _check_frames_in_workers(paths, numbers, progress, workers, scheduler)
+    if runner is None and ((workers is not None and workers > 1) or scheduler is not None):
+        runner = Runner(workers, scheduler)
+        with runner:
+            store, surface, notices = _check_frames_in_workers(paths, numbers, progress, runner)
+    elif runner is not None and not runner.local:
+        store, surface, notices = _check_frames_in_workers(paths, numbers, progress, runner)
     else:
         store, surface, notices = _read_frames(paths, numbers, progress, lazy=True)
     for notice in notices:
@@ -838,7 +844,7 @@ def _check_job(ctx, k: int, a: int, b: int, n_jobs: int):
     return records
 
 
-def _check_frames_in_workers(paths, numbers, progress, workers, scheduler):
+def _check_frames_in_workers(paths, numbers, progress, runner: Runner):
     """``(store, surface, notices)`` as ``_read_frames(..., lazy=True)`` returns them, the frames parsed by
     worker jobs into a shared store (:func:`open_sequence`)."""
     first = read_frame_mesh(paths[0], numbers[0])
@@ -847,12 +853,11 @@ def _check_frames_in_workers(paths, numbers, progress, workers, scheduler):
     custom = _custom_corner_normals(first, F)
     check = _FrameCheck(paths, numbers, first, custom is not None)
     facts = _FrameFacts(first, paths, numbers, custom)
-    n_workers = 2 if scheduler is not None else int(workers)
+    n_workers = 2 if runner.scheduler is not None else int(runner.workers)
     step = int(max(1, min(CHECK_FRAMES, -(-F // (4 * n_workers)))))
     cuts = list(range(0, F, step)) + [F]
     jobs = [(k, a, b, len(cuts) - 1) for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True))]
-    runs = run_ordered(_check_job, jobs, context=(check, store.handle()), workers=workers,
-                       scheduler=scheduler)
+    runs = runner.run_ordered(_check_job, jobs, context=(check, store.handle()))
     for (_, a, b, _), records in zip(jobs, runs, strict=True):
         for i, rec in zip(range(a, b), records, strict=True):
             if rec is not None:
