@@ -199,3 +199,66 @@ def test_dask_retries_transient_failures_and_lost_workers_but_not_bad_input(clus
         with pytest.raises(SequenceError, match=r"^f7\.obj \(frame 7\): bad vertex line$"):
             list(runner.run_ordered(_attempt, [(str(tmp_path / "bad"), "bad")]))
     assert (tmp_path / "bad").read_text() == "x"  # tried once
+
+
+# --------------------------------------------------------------------------------------------------
+# point caches: frame ranges read by offset
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def caches(sheet, tmp_path_factory):
+    """The sheet as a PC2 and an MDD (with a rest block) over its first frame as topology."""
+    d = tmp_path_factory.mktemp("caches")
+    anim = exchange.load_sequence(sheet, clean=False)
+    X = anim.frames.astype(np.float32).astype(np.float64)
+    exchange.write_obj_sequence(d / "rest", X[:1], anim.faces, ["rest.obj"])
+    from meshlab_motion.exchange import pointcache
+
+    (d / "a.pc2").write_bytes(pointcache.pc2_bytes(X, start_frame=3.0, sample_rate=1.0))
+    (d / "a.mdd").write_bytes(pointcache.mdd_bytes(X, np.arange(X.shape[0]) / 24.0, rest_frame=True))
+    return d
+
+
+@pytest.mark.parametrize("name, frames", [("a.pc2", None), ("a.pc2", "2:37:3"), ("a.mdd", "5:30")])
+def test_a_point_cache_opened_by_offset_is_the_loaded_sequence(caches, name, frames):
+    kw = {"topology": caches / "rest" / "rest.obj", "frames": frames}
+    with warnings.catch_warnings(record=True) as w1:
+        warnings.simplefilter("always")
+        anim = exchange.load_sequence(caches / name, **kw)
+    with warnings.catch_warnings(record=True) as w2:
+        warnings.simplefilter("always")
+        src = exchange.open_sequence(caches / name, **kw)
+    assert [str(x.message) for x in w1] == [str(x.message) for x in w2]
+    assert src.reader is not None and src.n_frames == anim.n_frames
+    np.testing.assert_array_equal(src.frames(0, src.n_frames), anim.frames)
+    np.testing.assert_array_equal(src.reader(3, 7), anim.frames[3:7])
+    np.testing.assert_array_equal(src.faces, anim.faces)
+    np.testing.assert_array_equal(src.cleaning.to_clean, anim.cleaning.to_clean)
+    np.testing.assert_array_equal(src.cleaning.removed_positions, anim.cleaning.removed_positions)
+    assert src.names == anim.names and src.notices == anim.notices
+    assert src.surface.extras == anim.surface.extras and src.surface.mtllib == anim.surface.mtllib
+
+
+@pytest.mark.slow
+def test_a_point_cache_codes_to_the_same_file_with_workers_reading_their_ranges(caches, tmp_path):
+    kw = {"topology": str(caches / "rest" / "rest.obj")}
+    mem = pipeline.run(exchange.load_sequence(caches / "a.pc2", **kw), options=EncodeOptions(**OPTS),
+                       file=True)
+    one = pipeline.compress(caches / "a.pc2", tmp_path / "1.mmc", options=EncodeOptions(**OPTS),
+                            load_options=kw)
+    assert one.report["streamed"] is True
+    assert (tmp_path / "1.mmc").read_bytes() == mem.data
+    pipeline.compress(caches / "a.pc2", tmp_path / "2.mmc", options=EncodeOptions(workers=2, **OPTS),
+                      load_options=kw)
+    assert (tmp_path / "2.mmc").read_bytes() == mem.data
+
+
+def test_a_non_finite_point_in_a_cache_is_named(caches, tmp_path):
+    data = bytearray((caches / "a.pc2").read_bytes())
+    n = exchange.load_sequence(caches / "a.pc2", topology=caches / "rest" / "rest.obj").cleaning.n_original
+    off = 32 + 12 * n  # the header, then frame 1: frame 2's vertex 1, x
+    data[off : off + 4] = np.float32(np.nan).tobytes()
+    (tmp_path / "b.pc2").write_bytes(bytes(data))
+    with pytest.raises(SequenceError, match=r"^b\.0002\.obj \(frame 2\): non-finite coordinate at vertex 1$"):
+        exchange.open_sequence(tmp_path / "b.pc2", topology=caches / "rest" / "rest.obj")

@@ -41,6 +41,7 @@ Vertex cap (``max_vertices=K``)
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import os
@@ -66,7 +67,7 @@ from .frame import FrameMesh
 from .onefile import mark_moving_normals
 from .paths import resolve_frame_paths, select_frames
 from .paths import where as _where
-from .store import FrameStore, StoreFile
+from .store import FrameStore
 
 
 def read_frame_mesh(
@@ -760,7 +761,10 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     computed from it (frame 1 and the weld candidates' trajectories). ``source.frames(a, b)`` then
     reads cleaned frames back, so memory holds what the caller asks for at a time. The store is
     deleted with the returned object. One-file formats and ``max_vertices`` load the sequence in
-    memory (``FrameSource.from_animation``). Same parameters and errors as :func:`load_sequence`.
+    memory (``FrameSource.from_animation``), except point caches (PC2, MDD): their frames are read by
+    offset from the file itself (``pointcache.CacheFrames``, the source's ``reader``), checked once
+    (finite coordinates) and cleaned as frame folders are. Same parameters and errors as
+    :func:`load_sequence`.
 
     With ``workers`` > 1 or a Dask ``scheduler`` (``parallel.run_ordered``), this process parses
     frame 1 only: jobs of :data:`CHECK_FRAMES` frames each parse and check their own frame files and
@@ -771,6 +775,8 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     kept vertices) lets the codec's jobs read their own frames from the store. ``runner``: a
     ``parallel.Runner`` to run the jobs on instead (the caller keeps its workers for the encode).
     """
+    if sequence_format(source) == "pointcache" and max_vertices is None:
+        return _open_point_cache(Path(source), frames, progress, workers, scheduler, runner, options)
     if sequence_format(source) is not None or max_vertices is not None:
         anim = load_sequence(source, frames=frames, max_vertices=max_vertices, sort=sort, progress=progress,
                              **options)
@@ -802,6 +808,64 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
                        int(kept.size), notices, reader=reader)
 
 
+class _ReaderStore:
+    """A ``FrameStore``'s reading side over a frame reader (``reader(a, b)`` -> raw frames), for
+    ``clean.clean_store`` and ``_custom_normals_of_store``."""
+
+    path = None
+
+    def __init__(self, reader, n_frames: int, n_vertices: int):
+        self.reader, self.n_vertices = reader, int(n_vertices)
+        self.shape = (int(n_frames), self.n_vertices, 3)
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        return self.reader(start, stop)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.reader(i, i + 1)[0]
+
+    def columns(self, index, chunk: int = 16) -> np.ndarray:
+        index = np.asarray(index, dtype=np.int64)
+        out = np.empty((self.shape[0], index.size, 3))
+        if index.size:
+            for a in range(0, self.shape[0], chunk):
+                b = min(a + chunk, self.shape[0])
+                out[a:b] = self.reader(a, b)[:, index]
+        return out
+
+
+def _finite_job(ctx, a: int, b: int) -> None:
+    """Frames ``a .. b-1`` of a cache checked finite, read by the job (one line naming the frame)."""
+    cache, names, numbers = ctx
+    _check_finite(cache(a, b), names[a:b], numbers[a:b])
+
+
+def _open_point_cache(path: Path, frames, progress, workers, scheduler, runner, options) -> FrameSource:
+    """:func:`open_sequence` of a PC2/MDD cache: its frames read by offset (``pointcache.CacheFrames``)."""
+    from .pointcache import open_cache
+
+    cache, surface, names, numbers, notices = open_cache(path, frames=frames, **options)
+    for notice in notices:
+        warnings.warn(notice, LoadNotice, stacklevel=3)
+    F, N = cache.n_frames, cache.n_points
+    step = CHECK_FRAMES
+    jobs = [(a, min(F, a + step)) for a in range(0, F, step)]
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(workers, scheduler))
+        checks = runner.run_ordered(_finite_job, jobs, context=(cache, names, numbers))
+        for (_, b), _ in zip(jobs, checks, strict=True):
+            if progress is not None:
+                progress(b, F)
+    store = _ReaderStore(cache, F, N)
+    surface = _custom_normals_of_store(store, surface)
+    triangles, _ = surface.triangles()
+    kept, faces, cleaning = clean_store(store, triangles)
+    every = kept.size == N
+    reader = StoredFrames(cache, None if every else kept)
+    return FrameSource(reader, F, faces, names, cleaning, surface, int(kept.size), notices, reader=reader)
+
+
 #: Frames each worker job of :func:`open_sequence` parses and checks at a time (at most).
 CHECK_FRAMES = 64
 
@@ -811,11 +875,12 @@ class StoredFrames:
     """Cleaned frames from a shared frame store, as any process reads them (picklable): ``reader(a, b)``
     -> ``(b - a, N, 3)`` float64, the kept vertices (``kept``; None: every vertex) of frames a..b-1."""
 
-    store: StoreFile
+    store: object  # store.StoreFile or pointcache.CacheFrames: ``read(a, b)`` or ``(a, b)``
     kept: np.ndarray | None
 
     def __call__(self, start: int, stop: int) -> np.ndarray:
-        X = self.store.read(start, stop)
+        read = getattr(self.store, "read", self.store)
+        X = read(start, stop)
         return X if self.kept is None else np.ascontiguousarray(X[:, self.kept])
 
 

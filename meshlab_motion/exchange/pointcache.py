@@ -33,7 +33,9 @@ Headers are kept in ``Surface.extras``: ``extras["pc2"] = {"start_frame", "sampl
 from __future__ import annotations
 
 import dataclasses
+import os
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +57,10 @@ PC2_SIGNATURE = b"POINTCACHE2\0"
 PC2_HEADER = struct.Struct("<12siiffi")  # 32 bytes
 MDD_HEADER = struct.Struct(">ii")  # 8 bytes
 
-__all__ = ["read_mdd", "read_pc2", "read_sequence", "write_mdd", "write_pc2", "write_sequence"]
+__all__ = [
+    "CacheFrames", "open_cache", "read_mdd", "read_pc2", "read_sequence", "write_mdd", "write_pc2",
+    "write_sequence",
+]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -203,11 +208,136 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
     # the rest mesh is one pose: normals it shares between vertices by coincidence must come apart
     surface = split_pose_normals(_rest_surface(path, topology, data.shape[1]))
     chosen = chosen_samples(path, data.shape[0], frames)
+    head = {**head, **ext}
+    surface, notices = _cache_surface(path, suffix, head, surface, chosen)
+    return RawSequence(
+        np.ascontiguousarray(data[chosen]),
+        surface,
+        sample_names(path, chosen),
+        tuple(k + 1 for k in chosen),
+        notices,
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# Frame ranges by offset (workers read their own frames)
+# --------------------------------------------------------------------------------------------------
+def _read_head(path: Path, n: int) -> tuple[bytes, int]:
+    """The first ``n`` bytes of ``path`` (fewer if shorter) and its size."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(n), os.fstat(f.fileno()).st_size
+    except OSError as exc:
+        raise SequenceError(f"{path.name}: cannot read file: {exc.strerror or exc}") from None
+
+
+@dataclass(frozen=True)
+class CacheFrames:
+    """Frames of a PC2/MDD cache read by offset (picklable: any process that sees the file reads a
+    range itself): ``cache(a, b)`` -> ``(b - a, N, 3)`` float64, the ``a``-th to ``b-1``-th of the
+    chosen samples.
+
+    ``offset``: byte of the first block; ``blocks``: the file's block of every chosen sample (the rest
+    block of an MDD is not one); ``dtype``: ``"<f4"`` (PC2) or ``">f4"`` (MDD)."""
+
+    path: str
+    offset: int
+    n_points: int
+    dtype: str
+    blocks: tuple
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.blocks)
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        out = np.empty((stop - start, self.n_points, 3), dtype=np.float64)
+        frame = 12 * self.n_points
+        with open(self.path, "rb") as f:
+            i = start
+            while i < stop:  # runs of consecutive blocks in one read
+                j = i + 1
+                while j < stop and self.blocks[j] == self.blocks[j - 1] + 1:
+                    j += 1
+                f.seek(self.offset + frame * self.blocks[i])
+                data = f.read(frame * (j - i))
+                if len(data) < frame * (j - i):
+                    raise SequenceError(f"{Path(self.path).name}: truncated at frame {i + 1}")
+                arr = np.frombuffer(data, dtype=self.dtype).reshape(j - i, self.n_points, 3)
+                with np.errstate(invalid="ignore"):
+                    out[i - start : j - start] = arr
+                i = j
+        return out
+
+
+def open_cache(path: Path, *, frames=None, topology=None, **options):
+    """:func:`read_sequence` without reading the positions: ``(CacheFrames, surface, names, numbers,
+    notices)`` with the same checks of the header and the file's size, and the same surface, names and
+    notices (the positions are then read by frame range, ``CacheFrames``)."""
+    if options:
+        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to point caches")
+    suffix = path.suffix.lower()
+    if suffix == ".pc2":
+        data, size = _read_head(path, PC2_HEADER.size)
+        if len(data) < PC2_HEADER.size:
+            raise SequenceError(f"{path.name}: not a PC2 file ({len(data)} bytes, shorter than its header)")
+        sig, _version, n_points, start, rate, n_samples = PC2_HEADER.unpack_from(data)
+        if sig != PC2_SIGNATURE:
+            raise SequenceError(
+                f"{path.name}: not a PC2 file (signature {sig[:11]!r}, expected 'POINTCACHE2')"
+            )
+        if n_points < 1 or n_samples < 1:
+            raise SequenceError(f"{path.name}: PC2 header declares {n_samples} samples of {n_points} points")
+        offset, n_blocks, first, dtype = PC2_HEADER.size, n_samples, 0, "<f4"
+        head = {"start_frame": float(start), "sample_rate": float(rate),
+                "trailing_bytes": size - PC2_HEADER.size - 12 * n_points * n_samples}
+    elif suffix == ".mdd":
+        data, size = _read_head(path, MDD_HEADER.size)
+        if len(data) < MDD_HEADER.size:
+            raise SequenceError(f"{path.name}: not an MDD file ({len(data)} bytes, shorter than its header)")
+        n_frames, n_points = MDD_HEADER.unpack_from(data)
+        if n_frames < 1 or n_points < 1 or n_frames > size or n_points > size:
+            raise SequenceError(
+                f"{path.name}: not an MDD file (header declares {n_frames} frames of {n_points} points)"
+            )
+        offset = MDD_HEADER.size + 4 * n_frames
+        if size < offset:
+            raise SequenceError(f"{path.name}: truncated in the frame times ({size} bytes)")
+        data, _ = _read_head(path, offset)
+        times = np.frombuffer(data, dtype=">f4", count=n_frames, offset=MDD_HEADER.size).astype(np.float64)
+        rest = size == offset + (n_frames + 1) * 12 * n_points
+        if not rest and size > offset + n_frames * 12 * n_points:
+            raise SequenceError(
+                f"{path.name}: {size - offset - n_frames * 12 * n_points} bytes after the {n_frames} "
+                f"frames the header declares: not an MDD file of {n_points} points"
+            )
+        n_blocks, first, dtype = n_frames + int(rest), int(rest), ">f4"
+        head = {"times": times.tolist(), "rest_frame": rest}
+    else:
+        raise ParameterError(f"{path.name}: not a point cache (.pc2 or .mdd)")
+    frame_bytes = 12 * n_points
+    if size - offset < n_blocks * frame_bytes:
+        complete = max(size - offset, 0) // frame_bytes
+        raise SequenceError(
+            f"{path.name}: truncated at frame {complete + 1} of {n_blocks}: the header declares "
+            f"{n_blocks} frames of {n_points} points ({offset + n_blocks * frame_bytes} bytes), "
+            f"the file holds {size} bytes"
+        )
+    surface = split_pose_normals(_rest_surface(path, topology, n_points))
+    chosen = chosen_samples(path, n_blocks - first, frames)
+    surface, notices = _cache_surface(path, suffix, head, surface, chosen)
+    cache = CacheFrames(str(path), offset, n_points, dtype, tuple(first + k for k in chosen))
+    return cache, surface, sample_names(path, chosen), tuple(k + 1 for k in chosen), notices
+
+
+def _cache_surface(path: Path, suffix: str, head: dict, surface, chosen) -> tuple:
+    """The sequence's surface (the rest mesh's, with the cache's header in its extras) and notices."""
     extras = dict(surface.extras)
     if "upAxis" in (extras.get("usd") or {}):  # the positions are the cache's, not the stage's
         extras["usd"] = {k: v for k, v in extras["usd"].items() if k != "upAxis"}
     notices = []
     if suffix == ".pc2":
+        ext = {"start_frame": head["start_frame"], "sample_rate": head["sample_rate"]}
         rate = head["sample_rate"] if head["sample_rate"] > 0 else 1.0
         extras["start_frame"] = head["start_frame"] + rate * chosen[0]
         ext["start_frame"] = extras["start_frame"]
@@ -215,6 +345,7 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
         if head["trailing_bytes"]:
             notices.append(f"{path.name}: ignored {head['trailing_bytes']} bytes after the last sample")
     else:
+        ext = {"times": head["times"], "rest_frame": head["rest_frame"]}
         times = np.asarray(head["times"])
         sel = times[chosen]
         dt = np.diff(times)
@@ -228,14 +359,7 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
             notices.append(f"{path.name}: skipped the rest-pose block stored before the {len(times)} frames")
     # the rest mesh's material library serves every frame of the cache
     mtllib = tuple(surface.mtllib[0] for _ in chosen) if surface.mtllib else ()
-    surface = dataclasses.replace(surface, extras=extras, mtllib=mtllib)
-    return RawSequence(
-        np.ascontiguousarray(data[chosen]),
-        surface,
-        sample_names(path, chosen),
-        tuple(k + 1 for k in chosen),
-        tuple(notices),
-    )
+    return dataclasses.replace(surface, extras=extras, mtllib=mtllib), tuple(notices)
 
 
 # --------------------------------------------------------------------------------------------------
