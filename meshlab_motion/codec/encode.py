@@ -12,8 +12,13 @@ modules named for it:
 * ``shapes.py`` -- the shared shapes and whether they pay off;
 * ``shared.py`` -- what encoder and decoder compute identically (bases, shapes), and the call's cache.
 
-Fragments are independent jobs: ``parallel.run_ordered`` runs them here, in ``workers`` local
-processes or on a Dask cluster (``scheduler``) with byte-identical output, results in order.
+Fragments are independent jobs: a ``parallel.Runner`` (one per call: its workers and what they keep
+serve both passes) runs them here, in ``workers`` local processes or on a Dask cluster
+(``scheduler``) with byte-identical output, results in order. When the source has a ``reader``
+(frames in storage every worker sees, ``exchange.open_sequence`` with workers), a job carries only
+its fragment's frame range: the worker reads its own frames (:func:`read_job_frames`) and returns its
+record; this process ships no positions, and a fragment's second pass goes to the worker that ran
+its first (``affinity``: the coder it kept is reused).
 """
 
 from __future__ import annotations
@@ -22,18 +27,19 @@ import contextlib
 import dataclasses
 import io
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import MeshlabMotionError, ParameterError
 from ..exchange.atomic import atomic_open
 from ..metrics import ErrorAccumulator, kg_error
-from ..parallel import run_ordered
-from ..sequence import Animation, FrameSource, restore_input_order
+from ..parallel import Runner
+from ..sequence import Animation, FrameSource, checked_frames, restore_input_order
 from . import fragments as fr
 from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
-from .fragment_coder import EncodeMemo, curve_job, encode_job, limit_job
+from .fragment_coder import EncodeMemo, FragmentContext, Job, curve_job, encode_job, limit_job
 from .options import (
     FREE_BASIS_WORK,
     KNOB_CLUSTERS,
@@ -58,6 +64,7 @@ def encode_stream(
     analysis=None,
     progress=None,
     cache: CodecCache | None = None,
+    runner: Runner | None = None,
 ) -> dict:
     """Compress a sequence read fragment by fragment, writing the file as the fragments are coded.
 
@@ -84,6 +91,9 @@ def encode_stream(
         "measured 3/8" (the global rate pass), "fragment 3/8" (coded and written).
     cache : CodecCache, optional
         Bases to reuse and keep (e.g. for the decode that checks the file); default: this call's own.
+    runner : parallel.Runner, optional
+        Where the jobs run (workers the caller keeps, e.g. those that read the frames); default: one
+        for this call from ``options.workers`` / ``options.scheduler``.
 
     Returns
     -------
@@ -103,14 +113,23 @@ def encode_stream(
         raise ParameterError(f"source must be a FrameSource or an Animation, got {type(source).__name__}")
     t0 = time.perf_counter()
     choice = None
-    if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
-        cache = CodecCache() if cache is None else cache
-        params, choice = choose_params(source, params, options, cache=cache)
-    plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache)
-    t_enc = time.perf_counter()
-    if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
-        measure_budgets(plan, source, options, progress)
-    reports, size, data = write_fragments(plan, source, output, options, progress)
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(options.workers, options.scheduler))
+        remote = source.reader is not None and not runner.local  # the pilots run on a worker too
+        if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
+            cache = CodecCache() if cache is None else cache
+            if remote:
+                job = (shipped_source(source), params, options)
+                params, choice = next(runner.run_ordered(choose_params, [job]))
+            else:
+                params, choice = choose_params(source, params, options, cache=cache)
+        plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache,
+                         runner=runner if remote else None)
+        t_enc = time.perf_counter()
+        if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
+            measure_budgets(plan, source, options, progress, runner=runner)
+        reports, size, data = write_fragments(plan, source, output, options, progress, runner=runner)
     seconds = {**plan.seconds, "fragments": time.perf_counter() - t_enc, "encode": time.perf_counter() - t0}
     report = file_report(plan, reports, size, source, options)
     report["seconds"] = seconds
@@ -314,37 +333,101 @@ def _choice_reason(options, window, priced: str, rows, unpriced, skipped, best, 
     return f"chose {best['name']}: {gain:.1f} % smaller than the fixed default {base['name']} ({why})"
 
 
-def job_inputs(plan: Plan, source: FrameSource, jobs=None):
-    """``(job, frames, removed positions)`` of every fragment (or of ``jobs``), read as they are asked for."""
+@dataclass(frozen=True, eq=False)
+class ReadingContext:
+    """What a job that reads its own frames receives (picklable, sent once per worker): the fragment
+    context, the source's ``reader`` and what checking its frames needs (``sequence.checked_frames``)."""
+
+    context: FragmentContext
+    reader: object
+    n_vertices: int
+    names: tuple
+
+
+def shipped_source(source: FrameSource) -> FrameSource:
+    """``source`` as a job on another process reads it: its frames through its ``reader``."""
+    return dataclasses.replace(source, read=source.reader)
+
+
+def read_job_frames(rc: ReadingContext, job: Job) -> np.ndarray:
+    """Frames ``[job.start, job.stop)`` read by the job itself, checked; bad input is one line naming
+    the fragment, the file and the frame."""
+    try:
+        X = rc.reader(job.start, job.stop)
+        return checked_frames(X, job.start, job.stop, rc.n_vertices, rc.names)
+    except MeshlabMotionError as e:
+        raise type(e)(f"fragment {job.index + 1} (frames {job.start + 1}-{job.stop}): {e}") from None
+
+
+def encode_reading_job(rc: ReadingContext, job: Job, removed):
+    """:func:`~meshlab_motion.codec.fragment_coder.encode_job` on the frames the job reads itself."""
+    return encode_job(rc.context, job, read_job_frames(rc, job), removed)
+
+
+def curve_reading_job(rc: ReadingContext, job: Job, removed):
+    """:func:`~meshlab_motion.codec.fragment_coder.curve_job` on the frames the job reads itself."""
+    return curve_job(rc.context, job, read_job_frames(rc, job), removed)
+
+
+def limit_reading_job(rc: ReadingContext, job: Job, removed):
+    """:func:`~meshlab_motion.codec.fragment_coder.limit_job` on the frames the job reads itself."""
+    return limit_job(rc.context, job, read_job_frames(rc, job), removed)
+
+
+def job_inputs(plan: Plan, source: FrameSource, *, positions: bool = True, jobs=None):
+    """``(job, frames, removed positions)`` of every fragment (or of ``jobs``), read as they are asked
+    for; ``(job, removed positions)`` without ``positions`` (the jobs read their own frames)."""
     removed = source.cleaning.removed_positions
     for job in plan.jobs if jobs is None else jobs:
-        yield job, source.frames(job.start, job.stop), np.ascontiguousarray(removed[job.start : job.stop])
+        rem = np.ascontiguousarray(removed[job.start : job.stop])
+        yield (job, source.frames(job.start, job.stop), rem) if positions else (job, rem)
 
 
-def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, progress=None) -> None:
+_JOBS = {"curve": (curve_job, curve_reading_job), "encode": (encode_job, encode_reading_job),
+         "limit": (limit_job, limit_reading_job)}
+
+
+def run_fragments(plan: Plan, source: FrameSource, runner: Runner, which: str, jobs=None):
+    """Every fragment's (or ``jobs``') ``which`` pass (``"curve"``: the rate pass, ``"limit"``: the
+    per-frame bound's exact points, ``"encode"``: the records), in order: jobs carrying their frames,
+    or their frame range only when the source has a ``reader``."""
+    carrying, reading = _JOBS[which]
+    if source.reader is None:
+        return runner.run_ordered(carrying, job_inputs(plan, source, jobs=jobs), context=plan.context,
+                                  affinity=lambda item: item[0].index)
+    rc = plan.reading
+    if rc is None or rc.context is not plan.context:  # one object for both passes: sent once per worker
+        rc = plan.reading = ReadingContext(plan.context, source.reader, source.n_vertices, source.names)
+    return runner.run_ordered(reading, job_inputs(plan, source, positions=False, jobs=jobs),
+                              context=rc, affinity=lambda item: item[0].index)
+
+
+def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, progress=None, *,
+                    runner: Runner | None = None) -> None:
     """The global rate control's first pass: every fragment's error curve, then one common step and
-    each fragment's error there as its budget (``plan.jobs`` updated, ``plan.log["global_rate"]``)."""
+    each fragment's error there as its budget (``plan.jobs`` updated, ``plan.log["global_rate"]``);
+    under a per-frame bound, the fragments it limits measured exactly (up to ``FRAME_LIMIT_ROUNDS``).
+    ``runner``: the call's (default: one for this pass, from ``options``)."""
     t = time.perf_counter()
     curves = []
-    runs = run_ordered(curve_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
-                       scheduler=options.scheduler)
-    for curve in runs:
-        curves.append(curve)
-        if progress is not None:
-            progress(f"measured {len(curves)}/{len(plan.jobs)}")
-    s_star, budgets = common_step_budgets(curves, options.rate.value)
     limited: list = []
-    for _ in range(FRAME_LIMIT_ROUNDS):  # the per-frame bound: its limited fragments measured exactly
-        todo = frame_limited(curves, s_star)
-        if not todo:
-            break
-        jobs = [plan.jobs[i]._replace(budget2=budgets[i]) for i in todo]
-        points = run_ordered(limit_job, job_inputs(plan, source, jobs), context=plan.context,
-                             workers=options.workers, scheduler=options.scheduler)
-        for i, point in zip(todo, points, strict=True):
-            curves[i]["limit_exact"] = point
-        limited += todo
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(options.workers, options.scheduler))
+        for curve in run_fragments(plan, source, runner, "curve"):
+            curves.append(curve)
+            if progress is not None:
+                progress(f"measured {len(curves)}/{len(plan.jobs)}")
         s_star, budgets = common_step_budgets(curves, options.rate.value)
+        for _ in range(FRAME_LIMIT_ROUNDS):
+            todo = frame_limited(curves, s_star)
+            if not todo:
+                break
+            jobs = [plan.jobs[i]._replace(budget2=budgets[i]) for i in todo]
+            for i, point in zip(todo, run_fragments(plan, source, runner, "limit", jobs), strict=True):
+                curves[i]["limit_exact"] = point
+            limited += todo
+            s_star, budgets = common_step_budgets(curves, options.rate.value)
     plan.jobs = [job._replace(budget2=b) for job, b in zip(plan.jobs, budgets, strict=True)]
     plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
     if limited:
@@ -352,7 +435,8 @@ def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, pro
     plan.seconds["rate_pass"] = time.perf_counter() - t
 
 
-def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOptions, progress=None):
+def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOptions, progress=None, *,
+                    runner: Runner | None = None):
     """Code every fragment (in order, possibly in parallel) and write the file as they come back:
     ``(fragment reports, file size, the bytes when output is None)``."""
     if output is None:
@@ -362,19 +446,19 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
     else:
         sink = contextlib.nullcontext(output)
     reports = []
-    with sink as out:
-        writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (3)
-        runs = run_ordered(
-            encode_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
-            scheduler=options.scheduler,
-        )
-        for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
-            writer.add(job.start, job.stop - job.start, rec, job.segmentation)
-            reports.append(rep)
-            if progress is not None:
-                progress(f"fragment {len(reports)}/{len(plan.jobs)}")
-        size = writer.finish()
-        data = out.getvalue() if output is None else None
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(options.workers, options.scheduler))
+        with sink as out:
+            writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (3)
+            runs = run_fragments(plan, source, runner, "encode")
+            for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
+                writer.add(job.start, job.stop - job.start, rec, job.segmentation)
+                reports.append(rep)
+                if progress is not None:
+                    progress(f"fragment {len(reports)}/{len(plan.jobs)}")
+            size = writer.finish()
+            data = out.getvalue() if output is None else None
     plan.context.memory().coders.clear()  # the first pass's coders are of no use any more
     return reports, size, data
 
