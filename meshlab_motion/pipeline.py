@@ -305,7 +305,8 @@ def compress(
         and params.clusters == 1
         and params.segments == 1
         and not isinstance(source, Animation)
-        and exchange.load.sequence_format(source) in (None, "pointcache")  # frame folders, PC2/MDD by offset
+        and getattr(exchange.load.sequence_format(source), "name", None) in (None, "pointcache")  # frame
+        # folders, PC2/MDD read by offset
     )
     if stream:  # with workers, they parse and check the frame files (this process: frame 1), then code
         with parallel.Runner(options.workers, options.scheduler) as runner:

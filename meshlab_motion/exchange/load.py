@@ -45,6 +45,7 @@ import contextlib
 import dataclasses
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -719,7 +720,8 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     kept vertices) lets the codec's jobs read their own frames from the store. ``runner``: a
     ``parallel.Runner`` to run the jobs on instead (the caller keeps its workers for the encode).
     """
-    if sequence_format(source) == "pointcache" and max_vertices is None:
+    fmt = sequence_format(source)
+    if fmt is not None and fmt.name == "pointcache" and max_vertices is None:
         return _open_point_cache(Path(source), frames, progress, workers, scheduler, runner, options)
     if sequence_format(source) is not None or max_vertices is not None:
         anim = load_sequence(source, frames=frames, max_vertices=max_vertices, sort=sort, progress=progress,
