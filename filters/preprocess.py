@@ -35,57 +35,21 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def meshlab_cleaning_counts(anim) -> dict:
-    """What MeshLab's cleaning filters remove from frame 1 of ``anim`` (input vertices, fan triangles)."""
-    from meshlab_motion import meshset
-
-    ms = meshset.meshset_from_animation(anim, polygons=False, layers=[0])
-    m = ms.current_mesh()
-    counts = {}
-    for key, step in (
-        ("duplicate_vertices", ms.meshing_remove_duplicate_vertices),
-        ("duplicate_faces", ms.meshing_remove_duplicate_faces),
-        ("zero_area_faces", ms.meshing_remove_null_faces),
-        ("unreferenced_vertices", ms.meshing_remove_unreferenced_vertices),
-    ):
-        v, f = m.vertex_number(), m.face_number()
-        step()
-        m = ms.current_mesh()
-        counts[key] = (v - m.vertex_number()) if key.endswith("vertices") else (f - m.face_number())
-    return counts
-
-
 def run(args) -> int:
-    from meshlab_motion import exchange, summary
-    from meshlab_motion.cli.args import format_options, input_paths, input_source, load_options
-    from meshlab_motion.exchange import check_outputs, sequence_outputs, write_json
-    from meshlab_motion.exchange.outputs import side_path
-    from meshlab_motion.exchange.write import write_sequence
+    from meshlab_motion import pipeline
+    from meshlab_motion.cli.args import input_source, load_options
 
-    source = input_source(args)
-    paths = input_paths(source, format_options(args))
-    files, folders = sequence_outputs(args.output)
-    report_path = side_path(args.output, "summary.json", folder=bool(folders))  # or out.usdc.summary.json
-    out = check_outputs(files + [None if folders else report_path], folders, inputs=paths,
-                        overwrite=args.overwrite)[0]
-    report_path = side_path(out, "summary.json", folder=bool(folders))
-    anim = exchange.load_sequence(source, **load_options(args))  # read and cleaned identically in every frame
-    meshlab = meshlab_cleaning_counts(anim)
-    written = write_sequence(
-        out, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision
-    )
-    report = summary.sequence_summary(anim, source)
-    report["meshlab_frame1"] = meshlab
-    report["written"] = [str(p) for p in written]
-    write_json(report_path, report)
+    res = pipeline.clean(input_source(args), args.output, load_options=load_options(args),
+                         precision=args.precision, overwrite=args.overwrite, report=True, meshlab=True)
+    report, meshlab = res.report, res.report["meshlab_frame1"]
     c = report["cleaning"]
     print(
-        f"{anim.n_frames} frames, {report['vertices']} -> {c['vertices_after']} vertices, "
+        f"{res.anim.n_frames} frames, {report['vertices']} -> {c['vertices_after']} vertices, "
         f"{report['faces']} -> {c['faces_after']} faces (merged {c.get('merged_vertices', 0)}, unreferenced "
         f"{c.get('unreferenced_vertices', 0)}, degenerate {c.get('degenerate_faces', 0)}, duplicate faces "
         f"{c.get('duplicate_faces', 0)}; MeshLab on frame 1: {meshlab['duplicate_vertices']} duplicate "
         f"vertices, {meshlab['duplicate_faces'] + meshlab['zero_area_faces']} faces); "
-        f"wrote {out}, {report_path.name}"
+        f"wrote {res.output}, {res.report_path.name}"
     )
     return 0
 

@@ -42,7 +42,10 @@ from .extras import require
 from .fields import FieldScale, field_scale
 from .sequence import Animation, Surface, restore_input_field, restore_input_order
 
-__all__ = ["animation_from_meshset", "hausdorff_per_frame", "meshset_from_animation", "save_project"]
+__all__ = [
+    "animation_from_meshset", "cleaning_counts", "hausdorff_per_frame", "meshset_from_animation",
+    "save_project",
+]
 
 #: MeshLab colour map used by :func:`meshset_from_animation` for each kind of field scale.
 MESHLAB_COLORMAP = {"sequential": "Turbo", "diverging": "Turbo", "categorical": "RGB"}
@@ -368,3 +371,23 @@ def hausdorff_per_frame(anim: Animation, positions: np.ndarray) -> list[dict]:
         )
         out.append({"max": float(d["max"]), "mean": float(d["mean"]), "rms": float(d["RMS"])})
     return out
+
+
+def cleaning_counts(anim: Animation) -> dict:
+    """What MeshLab's cleaning filters remove from frame 1 of ``anim`` (input vertices, fan triangles):
+    ``duplicate_vertices``, ``duplicate_faces``, ``zero_area_faces``, ``unreferenced_vertices``, in
+    that order (each filter runs on what the one before left)."""
+    ms = meshset_from_animation(anim, polygons=False, layers=[0])
+    m = ms.current_mesh()
+    counts = {}
+    for key, step in (
+        ("duplicate_vertices", ms.meshing_remove_duplicate_vertices),
+        ("duplicate_faces", ms.meshing_remove_duplicate_faces),
+        ("zero_area_faces", ms.meshing_remove_null_faces),
+        ("unreferenced_vertices", ms.meshing_remove_unreferenced_vertices),
+    ):
+        v, f = m.vertex_number(), m.face_number()
+        step()
+        m = ms.current_mesh()
+        counts[key] = (v - m.vertex_number()) if key.endswith("vertices") else (f - m.face_number())
+    return counts

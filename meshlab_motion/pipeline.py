@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import codec, exchange, extras, meshset, method, metrics, motion
+from . import codec, exchange, extras, meshset, method, metrics, motion, summary
 from .annotate import annotate_sequence, write_all_fields, write_recolor_scripts
 from .errors import BitstreamError, DamagedFileWarning, ParameterError, RateWarning
 from .exchange.outputs import side_path
@@ -898,3 +898,54 @@ def inspect_errors(
     }
     written["report"] = exchange.write_json(out / "errors.json", report)
     return ShownResult(inspection=ins, written=written, report=report, stats=stats)
+
+
+# --------------------------------------------------------------------------------------------------
+# Cleaning: the sequence written back cleaned (``validate --clean``-style ``clean``, filters/preprocess.py)
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class CleanResult:
+    """What :func:`clean` returns: the loaded (cleaned) ``anim``, the ``output`` (resolved), the files
+    ``written``, the ``report`` written beside them (or None) and its ``report_path``."""
+
+    anim: Animation
+    output: Path
+    written: list
+    report: dict | None = None
+    report_path: Path | None = None
+
+
+def clean(
+    source, output, *, load_options=None, precision: int | None = None, overwrite: bool = False,
+    report: bool = False, meshlab: bool = False,
+) -> CleanResult:
+    """Load ``source``, clean it identically in every frame (``exchange.load_sequence``) and write the
+    cleaned vertices with the input's polygons to ``output`` (a folder: OBJ frames; or a one-file format
+    by its suffix; ``exchange.write_sequence(layout="cleaned")``, ``precision`` significant digits).
+
+    ``report``: also ``summary.json`` inside a folder output (``<output>.summary.json`` beside a file),
+    ``summary.sequence_summary`` with the files written and, with ``meshlab`` (the ``meshlab`` extra),
+    what MeshLab's own cleaning filters remove from frame 1 (``meshset.cleaning_counts``). Every output
+    is checked before anything is read.
+    """
+    options = dict(load_options or {})
+    inputs = source_paths(source, options.get("topology"))
+    files, folders = exchange.sequence_outputs(output)
+    side = side_path(output, "summary.json", folder=bool(folders)) if report else None
+    out = exchange.check_outputs(files + [None if folders else side], folders, inputs=inputs,
+                                 overwrite=overwrite)[0]
+    if meshlab:
+        extras.check("pymeshlab", "MeshLab's cleaning counts")
+    anim = exchange.load_sequence(source, **options)  # read and cleaned identically in every frame
+    counts = meshset.cleaning_counts(anim) if meshlab else None
+    written = exchange.write_sequence(out, anim, layout="cleaned", overwrite=overwrite, inputs=inputs,
+                                      precision=precision)
+    if not report:
+        return CleanResult(anim=anim, output=out, written=written)
+    rep = summary.sequence_summary(anim, source)
+    if counts is not None:
+        rep["meshlab_frame1"] = counts
+    rep["written"] = [str(p) for p in written]
+    path = side_path(out, "summary.json", folder=bool(folders))
+    exchange.write_json(path, rep)
+    return CleanResult(anim=anim, output=out, written=written, report=rep, report_path=path)

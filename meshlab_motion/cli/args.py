@@ -7,12 +7,9 @@ cannot drift apart.
 
 One-file inputs and outputs
     :func:`add_format_arguments` (part of :func:`add_input_arguments`) adds ``--prim PATH`` and
-    ``--topology MESH``; :func:`format_options` gives just those; :func:`input_paths` lists the files an
-    input names (frame files, or the animation file and its rest mesh), which an output must never
-    overwrite. :func:`check_sequence_output` refuses early a sequence output that is an input (or an
-    input's folder) or exists without ``--overwrite`` (a folder for OBJ frames, a file for ``.usdc``,
-    ``.pc2``, ``.glb``, ...); :func:`run_script` gives ``filters/`` scripts the command line's one-line
-    errors and warnings.
+    ``--topology MESH``; :func:`format_options` gives just those (the pipeline's jobs list the files an
+    input names, ``exchange.input_files``, and check their outputs against them before any work);
+    :func:`run_script` gives ``filters/`` scripts the command line's one-line errors and warnings.
 """
 
 from __future__ import annotations
@@ -20,7 +17,6 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
-from pathlib import Path
 
 from ..errors import ParameterError
 
@@ -399,23 +395,6 @@ def add_format_arguments(p) -> None:
 def format_options(args) -> dict:
     """Only the one-file format options (``prim``, ``topology``) given on the command line."""
     return {k: getattr(args, k) for k in ("prim", "topology") if getattr(args, k, None) is not None}
-
-
-def input_paths(source, options: dict | None = None) -> list[Path]:
-    """The files an input names (``exchange.input_files``: frame files and their ``.mtl`` files, or the
-    animation file, and the ``--topology`` mesh), which no output may replace."""
-    from ..exchange import input_files
-
-    return input_files(source, topology=(options or {}).get("topology"))
-
-
-def check_sequence_output(output, *, inputs=(), overwrite: bool = False) -> Path:
-    """Refuse a bad sequence output early (``exchange.check_outputs``, a folder for OBJ frames, a file for
-    ``.usdc``, ``.pc2``, ``.glb``, ...); returns the absolute path."""
-    from ..exchange.outputs import check_outputs
-    from ..exchange.write import sequence_outputs
-
-    return check_outputs(*sequence_outputs(output), inputs=inputs, overwrite=overwrite)[0]
 
 
 def run_script(prog: str, parser, run, argv=None) -> int:

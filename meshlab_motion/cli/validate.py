@@ -187,21 +187,15 @@ def run_validate(args) -> int:
 
 
 def run_clean(args) -> int:
-    from .. import clean, exchange
-    from ..exchange.write import write_sequence
-    from .args import check_sequence_output, format_options, input_paths, load_options
+    from .. import clean, pipeline
+    from .args import load_options
 
     _notices_in_report()
-    source = _source(args)
-    paths = input_paths(source, format_options(args))
-    # refuse a bad output before the (possibly long) load
-    check_sequence_output(args.output, inputs=paths, overwrite=args.overwrite)
-    anim = exchange.load_sequence(source, **load_options(args))
+    res = pipeline.clean(_source(args), args.output, load_options=load_options(args),
+                         precision=args.precision, overwrite=args.overwrite)
+    anim, written = res.anim, res.written
     for notice in anim.notices:
         print(f"notice: {notice}")
-    written = write_sequence(
-        args.output, anim, layout="cleaned", overwrite=args.overwrite, inputs=paths, precision=args.precision
-    )
     c = anim.cleaning.counts
     n_frames = sum(1 for p in written if p.suffix.lower() == ".obj")
     extra = len(written) - n_frames
