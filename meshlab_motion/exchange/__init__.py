@@ -7,7 +7,7 @@
 ``ply``      PLY frames: reader (plyfile: polygons, colours, texture coordinates, normals), writer
 ``off``      OFF frames: numpy reader (polygons)
 ``meshlab``  frames read through pymeshlab (OFF variants the numpy reader does not handle)
-``frame``    ``FrameMesh``: one frame file as a reader returns it
+``frame``    ``FrameMesh`` (a frame file as read), ``RawSequence``, ``Format`` (a format module's declaration)
 ``load``     ``load_sequence``: frames -> checked, cleaned ``Animation`` (flipped diagonals, renumbering);
            ``open_sequence``: the same checks, frames kept on disk (``FrameSource``, long sequences)
 ``store``    ``FrameStore``: frames in a temporary file, read back fragment by fragment
