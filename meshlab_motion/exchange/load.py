@@ -610,7 +610,7 @@ def read_raw(source, *, frames=None, sort: bool = True, progress=None, **options
     if options:
         raise ParameterError(
             f"option(s) {', '.join('--' + k.replace('_', '-') for k in options)} apply to one-file formats "
-            f"({', '.join(formats.ONE_FILE_SUFFIXES)}), not to frame files"
+            f"({', '.join(sorted(formats.ONE_FILE_SUFFIXES))}), not to frame files"
         )
     paths, numbers = _frame_files(source, frames, sort)
     data, surface, notices = _read_frames(paths, numbers, progress)
