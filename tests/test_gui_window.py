@@ -262,6 +262,9 @@ def test_the_window_draws_polygons_and_leaves_out_those_without_area(tmp_path):
     fan = np.cross(V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]]).reshape(-1, 4, 3).sum(1)
     assert np.allclose(areas[:96], 0.5 * np.linalg.norm(fan, axis=1))  # Newell's vector: the fan's sum
     assert np.allclose(areas[96:], areas[:96])
+    tri_cross = np.cross(V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]])
+    tri_areas = polygon_areas(V, np.full(tri.shape[0], 3), tri.ravel())  # the triangles' own path
+    assert np.allclose(tri_areas, 0.5 * np.linalg.norm(tri_cross, axis=1))
     assert flat_polygons(V, sizes, corners).size == 0
     faces = polyscope_faces(sizes, corners)
     assert isinstance(faces, np.ndarray) and faces.shape == (192, 6)

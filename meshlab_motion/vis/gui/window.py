@@ -103,17 +103,29 @@ def drawn_polygons(anim, copies: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return sizes, corners
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of ``(n, 3)`` arrays (``np.cross`` without its overhead)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
 def polygon_areas(V: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -> np.ndarray:
     """Area of every polygon ``(P,) float64`` at positions ``V (n, 3)``: half the norm of its Newell
     vector (the sum of ``(v_i - v_0) x (v_{i+1} - v_0)`` over its corners; exact for planar polygons)."""
-    start = np.cumsum(sizes) - sizes
-    poly = np.repeat(np.arange(sizes.size), sizes)
-    first = V[corners[start]][poly]
-    nxt = np.arange(corners.size) + 1
-    last = start + sizes - 1
-    nxt[last] = start
-    cross = np.cross(V[corners] - first, V[corners[nxt]] - first)
-    return 0.5 * np.linalg.norm(np.add.reduceat(cross, start, axis=0), axis=1)
+    if sizes.size and (sizes == 3).all():  # triangles: one cross product each
+        t = corners.reshape(-1, 3)
+        a = V[t[:, 0]]
+        n = _cross(V[t[:, 1]] - a, V[t[:, 2]] - a)
+    else:
+        start = np.cumsum(sizes) - sizes
+        first = np.repeat(V[corners[start]], sizes, axis=0)
+        nxt = np.arange(1, corners.size + 1)
+        nxt[start + sizes - 1] = start
+        n = np.add.reduceat(_cross(V[corners] - first, V[corners[nxt]] - first), start, axis=0)
+    return 0.5 * np.sqrt(np.einsum("ij,ij->i", n, n))
 
 
 def flat_polygons(V: np.ndarray, sizes: np.ndarray, corners: np.ndarray, rel: float = 1e-10) -> np.ndarray:
@@ -187,6 +199,7 @@ class Window:
         self._lay = None
         self._mesh = None
         self._polys, self._polys_key, self._flat = None, None, None
+        self._flat_frames: dict = {}     # frame -> its polygons without area (this layout)
         self.flat_left_out = 0           # polygons without area left out of the frame drawn
         self.measured: dict = {}         # name -> {"size": (w, h), "over_x": px, "over_y": px}
         self._footer_h = 6 * 27.0        # the playback rows' height, measured each frame
@@ -427,7 +440,7 @@ class Window:
             if self._polys_key != (id(st.anim), self._lay.copies):
                 self._polys = drawn_polygons(st.anim, self._lay.copies)
                 self._polys_key = (id(st.anim), self._lay.copies)
-            self._mesh, self._flat = None, None
+            self._mesh, self._flat, self._flat_frames = None, None, {}
             self._register_mesh(st.frame)
             lo, hi = self._lay.vertices.reshape(-1, 3).min(0), self._lay.vertices.reshape(-1, 3).max(0)
             ps.set_bounding_box(lo, hi)
@@ -461,7 +474,9 @@ class Window:
         """The mesh at ``frame``: its positions updated, or registered again when the polygons without
         area in this frame (:func:`flat_polygons`) are not those of the mesh drawn."""
         V = self._lay.vertices[frame]
-        flat = flat_polygons(V, *self._polys)
+        flat = self._flat_frames.get(frame)
+        if flat is None:  # once per frame of this layout (playback loops over the same frames)
+            flat = self._flat_frames[frame] = flat_polygons(V, *self._polys)
         if self._mesh is not None and self._flat is not None and np.array_equal(flat, self._flat):
             self._mesh.update_vertex_positions(V)
             return
