@@ -375,3 +375,28 @@ def test_the_layout_measure_sees_what_is_clipped(tmp_path):
     low, wide = r.stdout.strip().splitlines()[-2:]
     assert low.startswith("layout 1024x420: clipped: ") and "tab Method" in low and "px too tall" in low
     assert "tab Keys" in wide and "px too wide" in wide, wide
+
+
+def test_the_gui_flags_are_compress_os_and_refused_as_compress_refuses_them(tmp_path):
+    """Before any window: a factor with a rate, and --choose auto beside -S, are one line and exit 2."""
+    err = "meshlab-motion: error: "
+    for args, want in ((["--target-kg", "0.2", "--factor", "90"],
+                        err + "factor (the in-memory experiment) not allowed with target-kg"),
+                       (["--choose", "auto", "-S", "2"],
+                        err + "--choose auto picks -S and --max-segment-vertices itself")):
+        r = subprocess.run([sys.executable, "-m", "meshlab_motion", "gui", str(SAMPLE), *args, "--do",
+                            "quit"], capture_output=True, text=True, timeout=120, env=no_display_env(),
+                           cwd=tmp_path)
+        assert r.returncode == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(want), lines
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_a_rate_flag_opens_the_window_in_that_file_mode(tmp_path):
+    r = run([SAMPLE, "--frames", "0:12", "--target-kg", "0.3", "--do", "command; quit"], display=None,
+            cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    cmd = r.stdout.strip().splitlines()[-1]
+    assert cmd.endswith("-o out.mmc --target-kg 0.3") and "--clusters" not in cmd and "--factor" not in cmd

@@ -28,7 +28,7 @@ def run_gui(args) -> int:
     from ..vis.gui.script import parse
     from ..vis.gui.state import GuiState
     from ..vis.gui.window import run_gui as open_window
-    from .args import format_options
+    from .args import choose_from_args, format_options
 
     steps = parse(args.do) if args.do is not None else None  # a bad script fails before the window
     state = GuiState(fps=args.fps, camera=args.camera, view=args.view)
@@ -36,6 +36,7 @@ def run_gui(args) -> int:
                                   ("alpha", args.alpha), ("factor", args.factor), ("seed", args.seed),
                                   ("temporal", args.temporal),
                                   ("max_segment_vertices", args.max_segment_vertices)) if v is not None}
+    choose_from_args(args, auto_default=False)  # --choose auto beside -S: refused as compress refuses it
     for name in ("quality", "target_kg", "target_bpvf", "choose"):  # a rate selects its mode, as in set
         if getattr(args, name) is not None:
             settings[name] = getattr(args, name)
