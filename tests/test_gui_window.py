@@ -400,3 +400,35 @@ def test_a_rate_flag_opens_the_window_in_that_file_mode(tmp_path):
     assert r.returncode == 0, r.stderr
     cmd = r.stdout.strip().splitlines()[-1]
     assert cmd.endswith("-o out.mmc --target-kg 0.3") and "--clusters" not in cmd and "--factor" not in cmd
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_the_rate_tab_shows_the_candidates_beside_the_chosen_one(tmp_path):
+    """Issue 17 item 3: the automatic choice's candidates as rate-error points in the window (64 frames:
+    the pilot runs), listed by `candidates`."""
+    import importlib.util
+
+    import imageio.v2 as imageio
+
+    spec = importlib.util.spec_from_file_location("make_sample", ROOT / "samples" / "make_sample.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    frames, faces = gen.make_creature(n_frames=64, freq=8, travel=2.0)
+    gen.write_frames(tmp_path / "walk", frames, faces)
+    r = run([tmp_path / "walk", "--do", "set target-kg=0.5; reconstruct; candidates; tab Rate; "
+             "screenshot rate.png; quit"], display=None, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout.splitlines()
+    head = next(i for i, ln in enumerate(out) if ln.startswith("#1 file: "))
+    rows = [ln for ln in out[head + 1:] if ln.startswith(("* ", "  "))]
+    priced = [ln for ln in rows if ": pilot " in ln]
+    assert len(priced) >= 2 and sum(ln.startswith("* ") for ln in rows) == 1, out
+    img = imageio.imread(tmp_path / "rate.png")[..., :3].astype(np.int32)
+    panel = img[:, :PANEL - 10]
+
+    def pixels(rgb):
+        return int((np.abs(panel - np.array(rgb)).max(-1) < 25).sum())
+
+    assert pixels((26, 115, 230)) > 20, "no chosen candidate (blue) in the rate-error plot"
+    assert pixels((242, 140, 26)) > 20, "no other candidate (orange) in the rate-error plot"
