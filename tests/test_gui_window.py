@@ -262,6 +262,9 @@ def test_the_window_draws_polygons_and_leaves_out_those_without_area(tmp_path):
     fan = np.cross(V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]]).reshape(-1, 4, 3).sum(1)
     assert np.allclose(areas[:96], 0.5 * np.linalg.norm(fan, axis=1))  # Newell's vector: the fan's sum
     assert np.allclose(areas[96:], areas[:96])
+    tri_cross = np.cross(V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]])
+    tri_areas = polygon_areas(V, np.full(tri.shape[0], 3), tri.ravel())  # the triangles' own path
+    assert np.allclose(tri_areas, 0.5 * np.linalg.norm(tri_cross, axis=1))
     assert flat_polygons(V, sizes, corners).size == 0
     faces = polyscope_faces(sizes, corners)
     assert isinstance(faces, np.ndarray) and faces.shape == (192, 6)
@@ -372,3 +375,60 @@ def test_the_layout_measure_sees_what_is_clipped(tmp_path):
     low, wide = r.stdout.strip().splitlines()[-2:]
     assert low.startswith("layout 1024x420: clipped: ") and "tab Method" in low and "px too tall" in low
     assert "tab Keys" in wide and "px too wide" in wide, wide
+
+
+def test_the_gui_flags_are_compress_os_and_refused_as_compress_refuses_them(tmp_path):
+    """Before any window: a factor with a rate, and --choose auto beside -S, are one line and exit 2."""
+    err = "meshlab-motion: error: "
+    for args, want in ((["--target-kg", "0.2", "--factor", "90"],
+                        err + "factor (the in-memory experiment) not allowed with target-kg"),
+                       (["--choose", "auto", "-S", "2"],
+                        err + "--choose auto picks -S and --max-segment-vertices itself")):
+        r = subprocess.run([sys.executable, "-m", "meshlab_motion", "gui", str(SAMPLE), *args, "--do",
+                            "quit"], capture_output=True, text=True, timeout=120, env=no_display_env(),
+                           cwd=tmp_path)
+        assert r.returncode == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(want), lines
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_a_rate_flag_opens_the_window_in_that_file_mode(tmp_path):
+    r = run([SAMPLE, "--frames", "0:12", "--target-kg", "0.3", "--do", "command; quit"], display=None,
+            cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    cmd = r.stdout.strip().splitlines()[-1]
+    assert cmd.endswith("-o out.mmc --target-kg 0.3") and "--clusters" not in cmd and "--factor" not in cmd
+
+
+@needs_polyscope
+@pytest.mark.render
+def test_the_rate_tab_shows_the_candidates_beside_the_chosen_one(tmp_path):
+    """Issue 17 item 3: the automatic choice's candidates as rate-error points in the window (64 frames:
+    the pilot runs), listed by `candidates`."""
+    import importlib.util
+
+    import imageio.v2 as imageio
+
+    spec = importlib.util.spec_from_file_location("make_sample", ROOT / "samples" / "make_sample.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    frames, faces = gen.make_creature(n_frames=64, freq=8, travel=2.0)
+    gen.write_frames(tmp_path / "walk", frames, faces)
+    r = run([tmp_path / "walk", "--do", "set target-kg=0.5; reconstruct; candidates; tab Rate; "
+             "screenshot rate.png; quit"], display=None, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout.splitlines()
+    head = next(i for i, ln in enumerate(out) if ln.startswith("#1 file: "))
+    rows = [ln for ln in out[head + 1:] if ln.startswith(("* ", "  "))]
+    priced = [ln for ln in rows if ": pilot " in ln]
+    assert len(priced) >= 2 and sum(ln.startswith("* ") for ln in rows) == 1, out
+    img = imageio.imread(tmp_path / "rate.png")[..., :3].astype(np.int32)
+    panel = img[:, :PANEL - 10]
+
+    def pixels(rgb):
+        return int((np.abs(panel - np.array(rgb)).max(-1) < 25).sum())
+
+    assert pixels((26, 115, 230)) > 20, "no chosen candidate (blue) in the rate-error plot"
+    assert pixels((242, 140, 26)) > 20, "no other candidate (orange) in the rate-error plot"
