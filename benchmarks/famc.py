@@ -73,6 +73,12 @@ WITNESSES = [(1, 4, 12, 0.3, 10), (1, 3, 12, 0.05, 12), (0, 3, 12, 1.0, 10), (1,
 QUICK = [(1, q, 12, 1.0, 10) for q in (2, 4)]
 RATIO_GOAL = 2 / 3
 KG_LEVELS = (0.5, 0.2, 0.1)
+VARIANT_LABELS = {
+    "ours": "Ours as `compress -o` runs by default (the face order kept):",
+    "ours_any": "Ours with `--face-order any` (like FAMC's first-frame coder, the file does not keep the "
+                "face order):",
+    "ours_block": "Ours as one block (`--fragment-frames 1000000`):",
+}
 GOAL_KG = (0.5, 0.2)
 
 
@@ -378,11 +384,13 @@ def run_famc(original: np.ndarray, faces: np.ndarray, grid: list, log, *, bins: 
 # ------------------------------------------------------------------------------------------ main
 
 
-def ratio_rows(points: list[dict], levels=KG_LEVELS) -> list[dict]:
-    """bpvf of ours (default) and FAMC at each KG level (log-log on each Pareto front) and the ratio."""
+def ratio_rows(points: list[dict], levels=KG_LEVELS, codec: str = "ours") -> list[dict]:
+    """bpvf of our ``codec`` variant (the default: ``"ours"``; its value under the key ``"ours"``) and of
+    FAMC at each KG level (log-log on each Pareto front) and the ratio."""
     from rd import bpvf_at_kg, pareto_front
 
-    fronts = {c: pareto_front([p for p in points if p["codec"] == c]) for c in ("ours", "famc")}
+    fronts = {c: pareto_front([p for p in points if p["codec"] == k])
+              for c, k in (("ours", codec), ("famc", "famc"))}
     rows = []
     for kg in levels:
         ours, fam = bpvf_at_kg(fronts["ours"], kg), bpvf_at_kg(fronts["famc"], kg)
@@ -410,15 +418,20 @@ def markdown(results: dict) -> str:
                   f"1-min load average at the end {res['load_average_1min']:.1f} on 2 cores.", "",
                   f"`{info['path']}`: {info['frames']} frames × {info['vertices']} "
                   f"vertices × {info['faces']} triangles; FAMC motion partition: {res['clusters']} "
-                  "clusters.", "",
-                  "| KG % | ours bpvf | FAMC bpvf | ours/FAMC (≤ 0.667) |", "|---:|---:|---:|---:|"]
-        for r in ratio_rows(res["points"]):  # from the points: merged runs are judged together
-            verdict = "" if r["pass"] is None else (" pass" if r["pass"] else " FAIL")
-            lines.append(f"| {r['kg']:g} | {_fmt(r['ours'])} | {_fmt(r['famc'])} | "
-                         f"{_fmt(r['ours/famc'])}{verdict} |")
+                  "clusters.", ""]
+        for variant, label in VARIANT_LABELS.items():
+            if not any(p["codec"] == variant for p in res["points"]):
+                continue
+            lines += [label, "", "| KG % | ours bpvf | FAMC bpvf | ours/FAMC (≤ 0.667) |",
+                      "|---:|---:|---:|---:|"]
+            for r in ratio_rows(res["points"], codec=variant):  # from the points: merged runs together
+                verdict = "" if r["pass"] is None else (" pass" if r["pass"] else " FAIL")
+                lines.append(f"| {r['kg']:g} | {_fmt(r['ours'])} | {_fmt(r['famc'])} | "
+                             f"{_fmt(r['ours/famc'])}{verdict} |")
+            lines.append("")
         lines += ["", "| codec | setting | bytes | of which first frame | bpvf | KG % | encode s | "
                   "decode s | on front |", "|---|---|---:|---:|---:|---:|---:|---:|:---:|"]
-        for codec in ("famc", "ours"):
+        for codec in ("famc", *VARIANT_LABELS):
             mine = [p for p in res["points"] if p["codec"] == codec]
             front = {id(p) for p in pareto_front(mine)}
             for p in sorted(mine, key=lambda p: p["bpvf"]):
@@ -449,9 +462,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="two FAMC settings, ours at the KG targets only")
     ap.add_argument("--witnesses", action="store_true", help="also the settings that lost on the sample")
     ap.add_argument("--skip-ours", action="store_true", help="FAMC only")
-    ap.add_argument("--settings", nargs="+", metavar="T,Q,AT,RW,FF",
+    ap.add_argument("--variants", nargs="+", default=["ours"], choices=list(VARIANT_LABELS),
+                    help="our variants run beside FAMC (rd.py's: ours = compress -o defaults)")
+    ap.add_argument("--settings", nargs="*", metavar="T,Q,AT,RW,FF",
                     help="run these FAMC settings (transform,qCoord,qAT,ratioWeights,first-frame bits) "
-                         "instead of the sweep")
+                         "instead of the sweep (none: only our variants, with --append)")
     ap.add_argument("--append", action="store_true",
                     help="add the points to the sequence's existing rd_famc_<seq>.json (with --skip-ours "
                          "its earlier points of ours are kept)")
@@ -469,7 +484,7 @@ def main(argv=None) -> int:
         return 1
     revision = f"working tree; `meshlab_motion/codec` last committed at {rd.codec_revision()}"
     grid = QUICK if args.quick else FULL + (WITNESSES if args.witnesses else [])
-    if args.settings:
+    if args.settings is not None:
         grid = [(int(t), int(q), int(at), float(rw), int(ff))
                 for t, q, at, rw, ff in (x.split(",") for x in args.settings)]
     t_start = time.perf_counter()
@@ -482,25 +497,27 @@ def main(argv=None) -> int:
         anim, original, faces = rd.load_reference(path)
         print(f"{name}: {original.shape[0]} frames × {original.shape[1]} vertices", flush=True)
         t0 = time.perf_counter()
-        partition = motion_partition(original)
+        partition = motion_partition(original) if grid else None
         points = run_famc(original, faces, grid, lambda m: print(m, flush=True), bins=bins,
                           keep=args.keep / name if args.keep else None, partition=partition,
-                          partition_s=time.perf_counter() - t0)
-        if not args.skip_ours:
-            params_kw, options_kw = rd.ours_variants()["ours"]
+                          partition_s=time.perf_counter() - t0) if grid else []
+        clusters = int(len(np.unique(partition))) if grid else None
+        for variant in [] if args.skip_ours else args.variants:
+            params_kw, options_kw = rd.ours_variants()[variant]
             settings = [options_kw | {"target_kg": kg} for kg in KG_LEVELS]
             settings += [options_kw | {"quality": q} for q in ((7.0,) if args.quick else (7.0, 12.0))]
-            points += rd.run_ours(anim, original, settings, lambda m: print(m, flush=True), codec="ours",
+            points += rd.run_ours(anim, original, settings, lambda m: print(m, flush=True), codec=variant,
                                   params_kw=params_kw)
         earlier = args.out / f"rd_famc_{name}.json"
         if args.append and earlier.is_file():
             old = json.loads(earlier.read_text())
             points = old["points"] + points
             cmd = f"{old['command']}; {cmd}"
+            clusters = old["clusters"] if clusters is None else clusters
         info = {"path": os.path.relpath(path, ROOT), "frames": int(original.shape[0]),
                 "vertices": int(original.shape[1]), "faces": int(faces.shape[0])}
         res = {"info": info, "points": points, "rows": ratio_rows(points),
-               "clusters": int(len(np.unique(partition))), "package": revision, "command": cmd,
+               "clusters": clusters, "package": revision, "command": cmd,
                "famc_build": str(bins.where), "load_average_1min": os.getloadavg()[0],
                "seconds": time.perf_counter() - t_start}
         args.out.mkdir(parents=True, exist_ok=True)
