@@ -51,6 +51,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# this checkout's package, not whichever one the environment installed (a worktree's benchmark measures
+# the worktree)
+sys.path.insert(1, str(ROOT))
 
 import baselines as bl  # noqa: E402
 
