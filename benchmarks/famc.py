@@ -260,6 +260,7 @@ def code_first_frame(bins: FamcBinaries, first: np.ndarray, faces: np.ndarray, b
     decoded : (N, 3) float array, in the input's vertex order
     n_bytes : int, the ``.s3d`` stream
     encode_s, decode_s : float, wall-clock seconds
+    order : (N,) int array, the decoded (SC3DMC) index of each input vertex
     """
     from scipy.spatial import cKDTree
 
@@ -282,7 +283,7 @@ def code_first_frame(bins: FamcBinaries, first: np.ndarray, faces: np.ndarray, b
         same = len(np.unique(np.round(decoded / step).astype(np.int64), axis=0))
         if same != len(np.unique(nearest)):
             raise RuntimeError("SC3DMC first frame: decoded vertices could not be matched to the input")
-    return decoded, (work / "ff.s3d").stat().st_size, enc_s, dec_s
+    return decoded, (work / "ff.s3d").stat().st_size, enc_s, dec_s, nearest
 
 
 _SECTION = re.compile(r"^(Head\.|G\.M\.|Keys|Part\.|A\.T\.|Weights|Coord\.|Normal|Color|Total)\s+([\d.]+)",
@@ -307,16 +308,32 @@ class FamcRun:
 
 def famc_run(bins: FamcBinaries, original: np.ndarray, faces: np.ndarray, partition: np.ndarray, *,
              transform: int, q_coord: int, q_at: int, first_bits: int, ratio_weights: float,
-             work: Path, first=None) -> FamcRun:
+             work: Path, first=None, vertex_order: str = "input") -> FamcRun:
     """Encode ``original`` (F, N, 3) with FAMC and decode it (one segment, ``partition`` as its clusters).
 
     ``first`` is frame 0 as the static coder decoded it with its byte count and times (computed here
-    when None).
+    when None). ``vertex_order``: ``"input"`` gives FAMC the frames in the input's vertex order (the
+    first frame's SC3DMC stream is in its own order, so a decoder would also need the permutation
+    between them, not counted); ``"static"`` gives them in the order SC3DMC decodes the first frame, as
+    a deployed FAMC file would be (decodable from the two streams alone; its output is in SC3DMC's
+    order and is mapped back to the input's for measuring, uncounted, as Draco's in rd.py).
     """
     work.mkdir(parents=True, exist_ok=True)
     if first is None:
         first = code_first_frame(bins, original[0], faces, first_bits, work)
-    ff, ff_bytes, ff_enc, ff_dec = first
+    if vertex_order == "static":
+        order = first[4]
+        if len(np.unique(order)) != len(order):
+            raise RuntimeError("SC3DMC decoded coincident vertices: its vertex order cannot be recovered")
+        perm = np.argsort(order)  # the input vertex at each SC3DMC position
+        run = famc_run(bins, original[:, perm], order[faces], partition[perm], transform=transform,
+                       q_coord=q_coord, q_at=q_at, first_bits=first_bits, ratio_weights=ratio_weights,
+                       work=work, first=(first[0][perm], *first[1:4], np.arange(len(order))))
+        run.decoded = run.decoded[:, order]
+        return run
+    if vertex_order != "input":
+        raise ValueError(f"vertex_order must be 'input' or 'static', not {vertex_order!r}")
+    ff, ff_bytes, ff_enc, ff_dec, _ = first
     name = "seq"
     for stale in work.glob(f"{name}*"):
         stale.unlink()
@@ -342,7 +359,7 @@ def famc_run(bins: FamcBinaries, original: np.ndarray, faces: np.ndarray, partit
 
 def run_famc(original: np.ndarray, faces: np.ndarray, grid: list, log, *, bins: FamcBinaries,
              keep: Path | None = None, partition: np.ndarray | None = None,
-             partition_s: float = 0.0) -> list[dict]:
+             partition_s: float = 0.0, vertex_order: str = "input") -> list[dict]:
     """FAMC's rate–KG points in ``rd.py``'s format (codec ``"famc"``), one per setting of ``grid``
     (``(transform, qCoord, qAT, ratioWeights, first-frame bits)`` tuples, as ``FULL``).
 
@@ -366,9 +383,11 @@ def run_famc(original: np.ndarray, faces: np.ndarray, grid: list, log, *, bins: 
                 firsts[bits] = code_first_frame(bins, original[0], faces, bits, d)
             work = root / f"t{transform}_q{q}_at{q_at}_rw{rw:g}_ff{bits}"
             r = famc_run(bins, original, faces, partition, transform=transform, q_coord=q, q_at=q_at,
-                         first_bits=bits, ratio_weights=rw, work=work, first=firsts[bits])
+                         first_bits=bits, ratio_weights=rw, work=work, first=firsts[bits],
+                         vertex_order=vertex_order)
             kg = bl.kg_independent(original, r.decoded)
             setting = f"{TRANSFORMS[transform]} qCoord={q} qAT={q_at} ratioWeights={rw:g} first={bits}b"
+            setting += "" if vertex_order == "input" else f" order={vertex_order}"
             points.append(_point(
                 "famc", setting, r.n_bytes, original.shape, kg, kg, r.encode_s + part_s, r.decode_s,
                 transform=TRANSFORMS[transform], q_coord=q, q_at=q_at, ratio_weights=rw,
@@ -465,6 +484,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="two FAMC settings, ours at the KG targets only")
     ap.add_argument("--witnesses", action="store_true", help="also the settings that lost on the sample")
     ap.add_argument("--skip-ours", action="store_true", help="FAMC only")
+    ap.add_argument("--vertex-order", choices=["input", "static"], default="input",
+                    help="FAMC's frames in the input's vertex order or in SC3DMC's (famc_run)")
     ap.add_argument("--variants", nargs="+", default=["ours"], choices=list(VARIANT_LABELS),
                     help="our variants run beside FAMC (rd.py's: ours = compress -o defaults)")
     ap.add_argument("--settings", nargs="*", metavar="T,Q,AT,RW,FF",
@@ -503,7 +524,8 @@ def main(argv=None) -> int:
         partition = motion_partition(original) if grid else None
         points = run_famc(original, faces, grid, lambda m: print(m, flush=True), bins=bins,
                           keep=args.keep / name if args.keep else None, partition=partition,
-                          partition_s=time.perf_counter() - t0) if grid else []
+                          partition_s=time.perf_counter() - t0,
+                          vertex_order=args.vertex_order) if grid else []
         clusters = int(len(np.unique(partition))) if grid else None
         for variant in [] if args.skip_ours else args.variants:
             params_kw, options_kw = rd.ours_variants()[variant]

@@ -139,3 +139,9 @@ def test_famc_round_trip_on_a_small_grid(tmp_path):
     assert coarse.decoded.shape == fine.decoded.shape == frames.shape
     assert coarse.n_bytes < fine.n_bytes
     assert bl.kg_independent(frames, fine.decoded) < bl.kg_independent(frames, coarse.decoded) < 5.0
+    # in SC3DMC's vertex order (a decodable file), mapped back to the input's for measuring
+    static = famc.famc_run(bins, frames, faces, part, transform=1, q_coord=8, q_at=12, first_bits=14,
+                           ratio_weights=1.0, work=tmp_path / "static", vertex_order="static")
+    assert static.first_frame_bytes == fine.first_frame_bytes
+    assert bl.kg_independent(frames, static.decoded) == pytest.approx(bl.kg_independent(frames, fine.decoded),
+                                                                      rel=0.2)
