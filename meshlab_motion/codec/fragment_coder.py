@@ -777,7 +777,16 @@ def _fragment_report(fc: FragmentCoder, job: Job, rec, info, qz, step, err2, log
         "rate_search": log,
         "seconds": fc.seconds,
         "errors": errors,
+        **_worst_frame(job, errors),
     }
+
+
+def _worst_frame(job: Job, errors: dict | None) -> dict:
+    """``{"worst_frame": [frame, its KG]}`` of a decoded fragment (the file's frame number), or nothing."""
+    if not errors or not errors["per_frame"]:
+        return {}
+    k = int(np.argmax(errors["per_frame"]))
+    return {"worst_frame": [int(job.start) + k, float(errors["per_frame"][k])]}
 
 
 def encode_job(ctx: FragmentContext, job: Job, frames, removed):
