@@ -201,6 +201,7 @@ def run(
             metrics.error_report(restore_input_order(anim.frames, cl), restore_input_order(frames_hat, cl))
         )
     seconds["metrics"] = seconds.get("metrics", 0.0) + time.perf_counter() - t
+    _name_worst_frame(rep, anim.names)
     rep["errors_over"] = "input vertices" if not cl.is_identity else "input vertices (no cleaning)"
     rep["errors_of"] = "decoded file" if file else f"factor {params.factor:g}% in memory"
     rep["cleaning"] = dict(cl.counts)
@@ -330,9 +331,7 @@ def compress(
             **rep,
             "seconds": {k: round(v, 4) for k, v in seconds.items()},
         }
-        worst = rep.get("worst_frame")
-        if worst is not None and worst["frame"] < len(anim.names):  # the frame's input file, by name
-            worst["name"] = anim.names[worst["frame"]]
+        _name_worst_frame(rep, anim.names)
         if report is not None:
             written["report"] = write_report(
                 report, rep, analysis.frame_labels, title=Path(_describe(source)).name
@@ -344,6 +343,13 @@ def compress(
     return CompressResult(
         anim=anim, frames=frames_hat, analysis=analysis, report=rep, data=data, written=written
     )
+
+
+def _name_worst_frame(rep: dict, names) -> None:
+    """The report's ``worst_frame`` (when it has one) gains its input file's ``name``."""
+    worst = rep.get("worst_frame")
+    if worst is not None and worst["frame"] < len(names):
+        worst["name"] = names[worst["frame"]]
 
 
 def _describe(source) -> str:
