@@ -376,7 +376,14 @@ class KGTarget(FragmentRate):
             fc.choose_klt(fc.diag * 2.0**-q, log)
             if fc.stride > 1:
                 q = lowest_quality(ratio(fc.estimate_error2, fc.k1, fc.leakage), q, tol_est, steps) or q
+            q_est = q
             q = lowest_quality(ratio(fc.exact_error2, fc.k1, fc.leakage), q, tol_exact, steps)
+            if q is None and self.frame_percent is not None and fc.klt_state()[2] is not None:
+                # a budget the first pass measured under the per-frame bound (its rows capped at a finer
+                # step, limit_point) may lie below what this step's rows cap leaves: no cap, then
+                k1, leak, _ = fc.klt_state()
+                fc.set_klt_state((k1, leak, None))
+                q = lowest_quality(ratio(fc.exact_error2, fc.k1, fc.leakage), q_est, tol_exact, steps)
         if q is None:
             raise ParameterError(
                 f"fragment {fc.index}: target KG {self.percent} cannot be reached even at the finest step"
