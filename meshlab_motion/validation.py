@@ -61,7 +61,8 @@ def check_max_frame_kg(value, rate_kind: str):
     value = check_positive(value, "max_frame_kg")
     if rate_kind != "target_kg":
         raise ParameterError(
-            f"max_frame_kg bounds each frame's KG under a KG target: give it with target_kg, not {rate_kind}",
+            f"max_frame_kg bounds each frame's KG under a KG target only (target_kg, --target-kg), "
+            f"not {rate_kind}",
             option="max_frame_kg",
         )
     return value

@@ -91,7 +91,7 @@ def test_an_explicit_bound_and_none(hard):
         EncodeOptions(target_kg=0.5, max_frame_kg=-1)
     with pytest.raises(ParameterError, match="max_frame_kg must be a positive number, 'auto' or None"):
         EncodeOptions(target_kg=0.5, max_frame_kg="tight")
-    with pytest.raises(ParameterError, match="give it with target_kg, not quality"):
+    with pytest.raises(ParameterError, match="under a KG target only .target_kg, --target-kg., not quality"):
         EncodeOptions(quality=10, max_frame_kg=0.6)
     assert EncodeOptions(target_kg=0.5, max_frame_kg="auto").frame_bound == pytest.approx(BOUND)
     assert EncodeOptions(target_kg=0.5).frame_bound is None  # not the default: docs/codec.md
