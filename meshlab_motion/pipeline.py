@@ -367,6 +367,13 @@ def compress(
     )
 
 
+def _name_worst_frame(rep: dict, names) -> None:
+    """The report's ``worst_frame`` (when it has one) gains its input file's ``name``."""
+    worst = rep.get("worst_frame")
+    if worst is not None and worst["frame"] < len(names):
+        worst["name"] = names[worst["frame"]]
+
+
 def _describe(source) -> str:
     if isinstance(source, Animation):
         return source.names[0] if source.names else "<animation>"
@@ -482,7 +489,7 @@ def _file_report(rep: dict, options, kg: float) -> dict:
         "options": options.as_dict(),
         "face_order": rep.get("choices", {}).get("face_order", {}),
         "fragments": [
-            {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg") if k in f}
+            {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg", "worst_frame") if k in f}
             for f in rep.get("fragments", ())
         ],
         # a KG target above what the coarsest step gives: every fragment coded at the coarsest step
