@@ -70,3 +70,20 @@ def test_batch_bar_of_sequences(tmp_path, monkeypatch, terminal, quiet, shown):
     assert ("sequences:" in err and "/2 " in err and "sequence" in err) is shown, err
     if not shown:
         assert err == ""
+
+
+def test_quiet_commands_do_not_import_tqdm(seq, tmp_path):
+    """Without a bar nothing of it is imported (``compress -q`` on a pipe, ``decompress -q``)."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "w.mmc"
+    code = (
+        "import sys; from meshlab_motion.cli import main; "
+        f"rc = main(['compress', {str(seq)!r}, '-o', {str(out)!r}, '--quality', '9', '-q']); "
+        f"rc += main(['decompress', {str(out)!r}, '-o', {str(tmp_path / 'dec')!r}, '-q']); "
+        "print(rc, 'tqdm' in sys.modules)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
+    assert r.stdout.split() == ["0", "False"], r.stdout + r.stderr

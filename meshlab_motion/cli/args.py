@@ -176,23 +176,26 @@ class StageProgress:
     """A tqdm bar over named stages on stderr (hidden when stderr is not a terminal)."""
 
     def __init__(self, stages: list[str], *, enabled: bool | None = None):
+        self.stages = list(stages)
+        self.done = 0
+        self.bar = None
+        if not (sys.stderr.isatty() if enabled is None else enabled):
+            return  # no bar: tqdm is not even imported
         from tqdm import tqdm
 
-        self.stages = list(stages)
-        disable = (not sys.stderr.isatty()) if enabled is None else not enabled
         cols = shutil.get_terminal_size((80, 24)).columns  # falls back when the tty reports 0 columns
         self.bar = tqdm(
             total=len(self.stages),
             file=sys.stderr,
-            disable=disable,
             leave=False,
             unit="stage",
             ncols=min(cols, 100),
             bar_format="{desc:<10} {bar} {n_fmt}/{total_fmt} stages [{elapsed}]",
         )
-        self.done = 0
 
     def __call__(self, name: str) -> None:
+        if self.bar is None:
+            return
         if name in self.stages:
             k = self.stages.index(name)
             if k > self.done:
@@ -201,6 +204,8 @@ class StageProgress:
         self.bar.set_description(name)
 
     def close(self) -> None:
+        if self.bar is None:
+            return
         self.bar.update(len(self.stages) - self.done)
         self.bar.close()
 
