@@ -688,9 +688,14 @@ def restore_input_order(frames: np.ndarray, cleaning: Cleaning, removed=None) ->
     for every frame; give the rows of a block of frames). ``cleaning`` needs only ``to_clean`` and
     ``n_original`` when ``removed`` is given (the encoder's fragment context has them)."""
     frames = np.asarray(frames, dtype=np.float64)
-    keep = cleaning.to_clean >= 0
+    to_clean = np.asarray(cleaning.to_clean)
+    if frames.shape[1] == cleaning.n_original == to_clean.size and np.array_equal(
+        to_clean, np.arange(to_clean.size)
+    ):  # nothing welded, removed or renumbered: a copy (not a gather)
+        return np.array(frames, dtype=np.float64, order="C", copy=True)
+    keep = to_clean >= 0
     out = np.empty((frames.shape[0], cleaning.n_original, 3), dtype=np.float64)
-    out[:, keep] = frames[:, cleaning.to_clean[keep]]
+    out[:, keep] = frames[:, to_clean[keep]]
     if (~keep).any():
         out[:, ~keep] = cleaning.removed_positions if removed is None else removed
     return out
