@@ -41,7 +41,6 @@ def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
     flat = c.reshape(-1)
     out = np.empty(flat.shape, dtype=np.int64)
     buf = np.empty(min(BLOCK, flat.size))
-    top = 0.0
     for a in range(0, flat.size, BLOCK):  # floor(|c| / step + r) with its sign, block by block (cache)
         x = flat[a : a + BLOCK]
         mag = buf[: x.size]
@@ -49,9 +48,12 @@ def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
         mag /= step
         mag += rounding
         np.floor(mag, out=mag)
-        top = max(top, float(mag.max()))
         np.copysign(mag, x, out=mag)  # -0.0 for c = -0.0 converts to 0
         out[a : a + BLOCK] = mag
+    # the largest magnitude: floor(x / step + r) does not decrease with x, so it is that of max |c|
+    # (two reductions of the input instead of one per block)
+    biggest = max(float(flat.max()), -float(flat.min())) if flat.size else 0.0
+    top = float(np.floor(biggest / step + rounding))
     if top >= 2.0**52:
         raise ParameterError(
             f"quantization step {step} is too small for coefficients up to {np.abs(c).max()}"
