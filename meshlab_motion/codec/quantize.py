@@ -92,10 +92,10 @@ def dequantize(
         return m
     half = bias * float(np.exp2(np.float64(low_plane)))
     flat = q.reshape(-1)
-    nz = np.flatnonzero(flat) if flat.size > SPARSE_MIN else None
-    if nz is not None and nz.size <= SPARSE_SHARE * flat.size:
+    if flat.size > SPARSE_MIN and np.count_nonzero(flat) <= SPARSE_SHARE * flat.size:
         # mostly zeros (high planes cut, shapes, bits-starved fragments): zeros are +0.0 (as m[zero] = 0
         # then copysign with +0 gives), the others go through the same element-wise operations
+        nz = np.flatnonzero(flat)
         out = np.zeros(flat.shape, dtype=np.float64)
         x = flat[nz]
         m = np.abs(x).astype(np.float64)
