@@ -19,10 +19,11 @@ uses), so the second process reads it back instead.
 * **Safe when two processes fill it at once.** An entry is written to a temporary file of its own and
   renamed into place (atomic on POSIX and Windows); a reader sees a whole entry or none. A process
   killed mid-write leaves a ``.tmp-*`` file that the next eviction removes once it is an hour old.
-* **Read without a copy.** On POSIX an entry is mapped (``mmap``) rather than read: its pages come
+* **Read without a copy.** On Linux an entry is mapped (``mmap``) rather than read: its pages come
   straight from the page cache (a 50k-vertex mesh's 270 MB of bases: ~0.1 CPU-s against ~0.4 read
   into new arrays, mostly the kernel's page zeroing and copying); the arrays are read-only, with the
-  layout and the values a rebuild gives.
+  layout and the values a rebuild gives. Each mapping holds a file descriptor, so past half the
+  process's open-file limit entries are read instead (:data:`MAP_FD_SHARE`).
 * **Never in the way.** Where the folder cannot be written (read-only home, full disk) the store says
   so in one warning line and the process goes on without it.
 
@@ -107,14 +108,33 @@ def _max_bytes_from_env() -> int:
     return max(0, value)
 
 
+#: Entries are mapped only while the process has fewer open file descriptors than this share of its
+#: limit: Python's ``mmap`` keeps a descriptor per mapping (a million-vertex mesh has ~1,100 segments,
+#: a common soft limit is 1,024), beyond it they are read into new arrays.
+MAP_FD_SHARE = 0.5
+
+
+def _may_map() -> bool:
+    """Whether one more mapping leaves the process well inside its open-file limit (Linux's
+    ``/proc/self/fd`` counts them; elsewhere, no mapping)."""
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+        n_open = len(os.listdir("/proc/self/fd"))
+    except (ImportError, OSError, ValueError):
+        return False
+    return soft == resource.RLIM_INFINITY or n_open < MAP_FD_SHARE * soft
+
+
 def _read_entry(path: Path, n: int) -> tuple[bytes, np.ndarray, int, bool]:
-    """The head, the payload as ``n + n * n`` float64 values (read-only), the payload bytes found and
-    whether bytes follow it. On POSIX the file is mapped (its pages come from the page cache: no copy,
-    no fresh memory; the mapping outlives a later eviction of the file); elsewhere it is read into a new
-    array (a mapped file could not be replaced there)."""
+    """The head, the payload as ``n + n * n`` float64 values (read-only when mapped), the payload bytes
+    found and whether bytes follow it. On Linux, while open descriptors allow (:data:`MAP_FD_SHARE`), the
+    file is mapped: its pages come from the page cache (no copy, no fresh memory; the mapping outlives a
+    later eviction of the file); otherwise it is read into a new array."""
     nbytes = 8 * (n + n * n)
     with open(path, "rb") as fh:
-        if os.name == "posix":
+        if os.name == "posix" and _may_map():
             size = os.fstat(fh.fileno()).st_size
             if size < _HEAD.size + nbytes:
                 return fh.read(_HEAD.size), np.empty(n + n * n, dtype="<f8"), size - _HEAD.size, False

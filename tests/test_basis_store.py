@@ -32,8 +32,8 @@ def test_an_entry_comes_back_bit_identical(tmp_path):
     assert got is not None
     assert got[0].tobytes() == w.tobytes() and got[1].tobytes() == U.tobytes()
     assert got[1].dtype == np.float64 and got[1].flags.f_contiguous  # the layout eigh gives
-    # mapped from the page cache on POSIX (read-only), read into a new array elsewhere
-    assert got[1].flags.writeable == (os.name != "posix")
+    # mapped from the page cache on Linux (read-only), read into a new array elsewhere
+    assert got[1].flags.writeable == (not basis_store._may_map())
     assert store.get(b"x" * 20, 40) is None  # absent
     assert store.get(b"k" * 20, 41) is None  # another size under the same key: not used
     assert (store.hits, store.misses) == (1, 2)
@@ -196,3 +196,17 @@ def test_a_mapped_entry_survives_its_file_being_evicted_or_truncated(tmp_path):
     assert store.get(b"m" * 20, 30) is None and not path.exists()
     path.write_bytes(b"")
     assert store.get(b"m" * 20, 30) is None and not path.exists()
+
+
+def test_entries_are_read_instead_of_mapped_past_the_descriptor_budget(tmp_path, monkeypatch):
+    """Every mapping holds a file descriptor: past ``MAP_FD_SHARE`` of the limit the entry is read into
+    a new (writeable) array, with the same values."""
+    store = BasisStore(tmp_path)
+    w, U = _basis(25)
+    store.put(b"f" * 20, w, U)
+    if os.path.isdir("/proc/self/fd"):
+        assert basis_store._may_map()
+    monkeypatch.setattr(basis_store, "MAP_FD_SHARE", 0.0)
+    assert not basis_store._may_map()
+    got = store.get(b"f" * 20, 25)
+    assert got[1].flags.writeable and got[1].tobytes() == U.tobytes() and got[0].tobytes() == w.tobytes()
