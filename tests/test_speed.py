@@ -433,3 +433,25 @@ def test_sparse_dequantize_equals_the_dense_loop_bit_for_bit(monkeypatch):
         monkeypatch.undo()
         assert fast.tobytes() == dense.tobytes()
         assert not np.signbit(fast[q == 0]).any()
+
+
+def test_restore_input_order_identity_is_a_copy_and_others_a_gather():
+    """The identity cleaning (nothing welded or removed) copies instead of gathering: the same array, not
+    the caller's; a renumbering with removed vertices still gathers and fills."""
+    from types import SimpleNamespace
+
+    from meshlab_motion.sequence import restore_input_order
+
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(4, 7, 3))
+    ident = SimpleNamespace(to_clean=np.arange(7), n_original=7, removed_positions=np.zeros((4, 0, 3)))
+    out = restore_input_order(X, ident)
+    assert out is not X and out.tobytes() == X.tobytes()
+    out[0, 0, 0] = 99.0
+    assert X[0, 0, 0] != 99.0
+    removed = rng.normal(size=(4, 2, 3))
+    other = SimpleNamespace(to_clean=np.array([6, 5, -1, 4, 3, 2, -1, 1, 0]), n_original=9,
+                            removed_positions=removed)
+    got = restore_input_order(X, other)
+    assert got[:, 0].tobytes() == X[:, 6].tobytes() and got[:, 2].tobytes() == removed[:, 0].tobytes()
+    assert got[:, 8].tobytes() == X[:, 0].tobytes() and got[:, 6].tobytes() == removed[:, 1].tobytes()
