@@ -455,3 +455,24 @@ def test_restore_input_order_identity_is_a_copy_and_others_a_gather():
     got = restore_input_order(X, other)
     assert got[:, 0].tobytes() == X[:, 6].tobytes() and got[:, 2].tobytes() == removed[:, 0].tobytes()
     assert got[:, 8].tobytes() == X[:, 0].tobytes() and got[:, 6].tobytes() == removed[:, 1].tobytes()
+
+
+def test_derive_clean_faces_keys_equal_the_row_unique():
+    """``derive_clean_faces`` finds repeated vertex sets by one int64 key per face: the same faces, in the
+    same order, as ``np.unique(axis=0)`` of the sorted rows (degenerate and removed ones dropped)."""
+    from meshlab_motion.codec.transform import derive_clean_faces
+
+    rng = np.random.default_rng(8)
+    for t in range(60):
+        n0, m = int(rng.integers(5, 40)), int(rng.integers(1, 120))
+        F = rng.integers(0, n0, size=(m, 3))
+        F = np.concatenate([F, F[rng.permutation(m)[: m // 3]][:, ::-1]])  # repeats in another order
+        to_clean = rng.integers(-1, n0, size=n0) if t % 2 else np.arange(n0)
+        f = to_clean[F]
+        keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2]) & (f >= 0).all(axis=1)
+        idx = np.flatnonzero(keep)
+        want = np.zeros((0, 3), dtype=np.int64)
+        if idx.size:
+            _, first = np.unique(np.sort(f[idx], axis=1), axis=0, return_index=True)
+            want = f[idx[np.sort(first)]]
+        assert np.array_equal(derive_clean_faces(F, to_clean), want)

@@ -39,7 +39,17 @@ def derive_clean_faces(original_faces: np.ndarray, to_clean: np.ndarray) -> np.n
     idx = np.flatnonzero(keep)
     if idx.size == 0:
         return np.zeros((0, 3), dtype=np.int64)
-    _, first = np.unique(np.sort(f[idx], axis=1), axis=0, return_index=True)
+    rows = np.sort(f[idx], axis=1)
+    n = int(rows[:, 2].max()) + 1
+    if n < 2**21:  # one int64 key per vertex set (n**3 < 2**63): a stable argsort, not np.unique(axis=0)
+        key = (rows[:, 0] * n + rows[:, 1]) * n + rows[:, 2]
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        new = np.ones(ks.size, dtype=bool)
+        np.not_equal(ks[1:], ks[:-1], out=new[1:])
+        first = order[new]  # the first occurrence of every vertex set
+    else:
+        _, first = np.unique(rows, axis=0, return_index=True)
     return f[idx[np.sort(first)]]
 
 
