@@ -41,7 +41,6 @@ def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
     flat = c.reshape(-1)
     out = np.empty(flat.shape, dtype=np.int64)
     buf = np.empty(min(BLOCK, flat.size))
-    top = 0.0
     for a in range(0, flat.size, BLOCK):  # floor(|c| / step + r) with its sign, block by block (cache)
         x = flat[a : a + BLOCK]
         mag = buf[: x.size]
@@ -49,9 +48,12 @@ def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
         mag /= step
         mag += rounding
         np.floor(mag, out=mag)
-        top = max(top, float(mag.max()))
         np.copysign(mag, x, out=mag)  # -0.0 for c = -0.0 converts to 0
         out[a : a + BLOCK] = mag
+    # the largest magnitude: floor(x / step + r) does not decrease with x, so it is that of max |c|
+    # (two reductions of the input instead of one per block)
+    biggest = max(float(flat.max()), -float(flat.min())) if flat.size else 0.0
+    top = float(np.floor(biggest / step + rounding))
     if top >= 2.0**52:
         raise ParameterError(
             f"quantization step {step} is too small for coefficients up to {np.abs(c).max()}"
@@ -90,10 +92,10 @@ def dequantize(
         return m
     half = bias * float(np.exp2(np.float64(low_plane)))
     flat = q.reshape(-1)
-    nz = np.flatnonzero(flat) if flat.size > SPARSE_MIN else None
-    if nz is not None and nz.size <= SPARSE_SHARE * flat.size:
+    if flat.size > SPARSE_MIN and np.count_nonzero(flat) <= SPARSE_SHARE * flat.size:
         # mostly zeros (high planes cut, shapes, bits-starved fragments): zeros are +0.0 (as m[zero] = 0
         # then copysign with +0 gives), the others go through the same element-wise operations
+        nz = np.flatnonzero(flat)
         out = np.zeros(flat.shape, dtype=np.float64)
         x = flat[nz]
         m = np.abs(x).astype(np.float64)
