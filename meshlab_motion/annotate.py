@@ -25,7 +25,6 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
-from tqdm import tqdm
 
 from .errors import DroppedDataWarning, ParameterError
 from .exchange import AtomicFiles, atomic_write_text, check_outputs, write_ply
@@ -175,6 +174,8 @@ def annotate_sequence(
     names = list(fields)
     bar = None
     if progress:
+        from tqdm import tqdm  # only with a bar: quiet commands import none of it
+
         bar = tqdm(total=F * (len(names) + 1), desc="annotate", unit="file", file=sys.stderr,
                    leave=False, disable=not sys.stderr.isatty())  # quiet when piped
     summary: dict = {"fields": {}, "frames": F}
