@@ -279,10 +279,26 @@ def code_first_frame(bins: FamcBinaries, first: np.ndarray, faces: np.ndarray, b
         raise RuntimeError(f"SC3DMC first frame: a vertex is {dist:.3g} from its input, more than a "
                            f"quantization step {step:.3g} (the vertex matching failed)")
     if len(np.unique(nearest)) != len(first):
-        # coincident vertices may share a decoded point; their positions are then identical anyway
-        same = len(np.unique(np.round(decoded / step).astype(np.int64), axis=0))
-        if same != len(np.unique(nearest)):
-            raise RuntimeError("SC3DMC first frame: decoded vertices could not be matched to the input")
+        # close or coincident vertices: a one-to-one pairing of least total distance among each input
+        # vertex's 8 nearest decoded ones (the decoded frame 0 differs from the nearest-point one by
+        # less than a quantization step, where it differs)
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+        k = min(8, len(v))
+        dist_k, idx_k = cKDTree(v).query(first, k=k)
+        rows = np.repeat(np.arange(len(first)), k)
+        graph = csr_matrix((dist_k.ravel() + 1e-12, (rows, idx_k.ravel())), shape=(len(first), len(v)))
+        try:
+            _, nearest = min_weight_full_bipartite_matching(graph)
+        except ValueError as exc:
+            raise RuntimeError(f"SC3DMC first frame: decoded vertices could not be matched to the input "
+                               f"({exc})") from None
+        decoded = v[nearest]
+        dist = np.abs(decoded - first).max()
+        if dist > 2 * step:
+            raise RuntimeError(f"SC3DMC first frame: the one-to-one pairing moves a vertex {dist:.3g}, "
+                               f"more than two quantization steps {step:.3g}")
     return decoded, (work / "ff.s3d").stat().st_size, enc_s, dec_s, nearest
 
 
