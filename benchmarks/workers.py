@@ -62,7 +62,8 @@ def child(argv: list[str]) -> None:
     watcher = threading.Thread(target=watch_children, args=(peaks, stop), daemon=True)
     watcher.start()
 
-    cmd = ["compress", seq, "-o", out, "--target-kg", "0.2", "-q", "--overwrite", *rest]
+    report = out + ".json"
+    cmd = ["compress", seq, "-o", out, "--target-kg", "0.2", "-q", "--overwrite", "--report", report, *rest]
     t = time.perf_counter()
     if mode.startswith("dask"):
         from distributed import LocalCluster
@@ -78,8 +79,9 @@ def child(argv: list[str]) -> None:
     stop.set()
     watcher.join()
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    seconds = json.loads(Path(report).read_text()).get("seconds", {}) if rc == 0 else {}
     print(json.dumps({
-        "rc": rc, "wall": wall, "cluster_start": t_up,
+        "rc": rc, "seconds": seconds, "wall": wall, "cluster_start": t_up,
         "parent_cpu": me.ru_utime + me.ru_stime, "parent_rss_mb": me.ru_maxrss / 1024,
         "children_cpu": kids.ru_utime + kids.ru_stime,
         "children_rss_mb": max(peaks.values(), default=0) / 1024, "children": len(peaks),
