@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError, SequenceError
-
-DASK_EXTRA = 'the "dask" extra is needed for --scheduler: pip install "meshlab-motion[dask]"'
+from .extras import require
 
 
 def _fail(name: str, what: str, value) -> ParameterError:
@@ -49,6 +48,22 @@ def check_positive(value, name: str) -> float:
     if not (is_number(value) and np.isfinite(value) and value > 0):
         raise _fail(name, "must be a positive number", value)
     return float(value)
+
+
+def check_max_frame_kg(value, rate_kind: str):
+    """``max_frame_kg``: ``"auto"``, None, or a positive number, the last only with a KG target
+    (``rate_kind == "target_kg"``: the per-frame bound is a KG target's)."""
+    if value is None or (isinstance(value, str) and value == "auto"):
+        return value
+    if isinstance(value, str):
+        raise _fail("max_frame_kg", "must be a positive number, 'auto' or None", value)
+    value = check_positive(value, "max_frame_kg")
+    if rate_kind != "target_kg":
+        raise ParameterError(
+            f"max_frame_kg bounds each frame's KG under a KG target: give it with target_kg, not {rate_kind}",
+            option="max_frame_kg",
+        )
+    return value
 
 
 def check_in_range(value, name: str, lo: float, hi: float) -> float:
@@ -97,7 +112,7 @@ def check_workers(workers, scheduler=None) -> int | None:
     """``workers`` (local processes, None or an int >= 1) and ``scheduler`` (a Dask scheduler's address
     or a ``distributed`` client/cluster): not both; returns ``workers``.
 
-    A scheduler object other than an address needs Dask (``ParameterError`` naming the extra).
+    A scheduler object other than an address needs Dask (``MissingDependencyError`` naming the extra).
     """
     if workers is not None:
         if not is_integer(workers) or workers < 1:
@@ -106,11 +121,8 @@ def check_workers(workers, scheduler=None) -> int | None:
     if scheduler is not None and workers not in (None, 1):
         raise ParameterError("give workers (local processes) or scheduler (a Dask cluster), not both")
     if scheduler is not None and not isinstance(scheduler, str):
-        try:
-            from distributed import Client, SpecCluster
-        except ImportError:
-            raise ParameterError(DASK_EXTRA) from None
-        if not isinstance(scheduler, (Client, SpecCluster)):
+        distributed = require("distributed", "a Dask scheduler (--scheduler)")
+        if not isinstance(scheduler, (distributed.Client, distributed.SpecCluster)):
             got = type(scheduler).__name__
             what = f"scheduler must be an address, a distributed.Client or a cluster, got {got}"
             raise ParameterError(what, option="scheduler")

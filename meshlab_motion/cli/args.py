@@ -206,8 +206,9 @@ class StageProgress:
 
 
 class FrameProgress:
-    """A tqdm bar of frames read (or fragments coded: ``unit="fragment"``), on stderr, shown only on a
-    terminal (a ``progress(done, total)`` callback)."""
+    """A tqdm bar of frames read (or fragments coded and decoded: ``unit="fragment"``, sequences of a
+    ``batch``: ``unit="sequence"``), on stderr, shown only on a terminal unless ``enabled`` says (a
+    ``progress(done, total)`` callback; ``--quiet`` passes ``enabled=False``)."""
 
     def __init__(self, *, enabled: bool | None = None, desc: str = "frames", unit: str = "frame"):
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
@@ -230,9 +231,25 @@ class FrameProgress:
             self.bar.reset(total=total)
         self.bar.update(done - self.bar.n)
 
+    def note(self, text: str) -> None:
+        """Show ``text`` after the bar (e.g. the sequence that just finished)."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(text, refresh=True)
+
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+def frame_bound_arg(text: str):
+    """``--max-frame-kg``: a number, ``auto`` or ``none`` (``"none"`` kept as text: the options' None)."""
+    word = text.strip().lower()
+    if word in ("auto", "none"):
+        return word
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, 'auto' or 'none', got {text!r}") from None
 
 
 def add_rate_arguments(p) -> None:
@@ -246,6 +263,7 @@ def add_rate_arguments(p) -> None:
         DEFAULT_QUALITY,
         DEFAULT_TEMPORAL,
         FACE_ORDERS,
+        FRAME_KG_FACTOR,
         TEMPORAL_IDS,
     )
 
@@ -257,6 +275,16 @@ def add_rate_arguments(p) -> None:
         default=None,
         metavar="E",
         help="largest step whose decoded file has KG error <= E percent (closed loop)",
+    )
+    g.add_argument(
+        "--max-frame-kg",
+        type=frame_bound_arg,
+        default=None,
+        metavar="E",
+        help=f"with --target-kg: every decoded frame's own KG (the frame against its own spread) <= E "
+        f"percent too; 'auto' is {FRAME_KG_FACTOR:g} x the target; default none: only the sequence's KG "
+        "is bounded (the bound costs bytes where some frames are harder, 0-90 %% on the tuning corpus: "
+        "docs/codec.md)",
     )
     r.add_argument(
         "--target-bpvf",
@@ -322,23 +350,31 @@ def add_rate_arguments(p) -> None:
 KNOB_FLAGS = {"clusters": "-S", "segments": "-K", "max_segment_vertices": "--max-segment-vertices"}
 
 
-def choose_from_args(args, auto_default: bool) -> str | None:
-    """``--choose`` as given, else ``"auto"`` with ``auto_default`` unless a flag of ``KNOB_FLAGS`` or
-    ``--target-bpvf`` was given (then None: the options' default, fixed). ``--choose auto`` beside such a
-    flag is refused (``ParameterError``)."""
-    given = [flag for name, flag in KNOB_FLAGS.items() if getattr(args, name, None) is not None]
-    choose = getattr(args, "choose", None)
+def file_choose(choose, given: list[str], rate_kind: str | None, *, auto_default: bool = True,
+                option: str = "--choose", knobs: str = "-S and --max-segment-vertices",
+                fixed: str = "--choose fixed") -> str | None:
+    """The ``compress -o`` rule for the method parameters, once for every front end: ``choose`` as
+    given, else ``"auto"`` with ``auto_default`` unless a knob was given (``given``: the names of the
+    knobs given, as the front end spells them) or the rate is ``target_bpvf`` (then None: the options'
+    default, fixed). ``auto`` beside a given knob is refused (``ParameterError``; ``option``, ``knobs``
+    and ``fixed`` are how the front end spells the option, the knobs it picks and its fixed value)."""
     if choose == "auto" and given:
-        raise ParameterError(f"--choose auto picks -S and --max-segment-vertices itself: drop {given[0]} "
-                             "or give --choose fixed")
-    if choose is None and auto_default and not given and getattr(args, "target_bpvf", None) is None:
+        raise ParameterError(f"{option} auto picks {knobs} itself: drop {given[0]} or give {fixed}")
+    if choose is None and auto_default and not given and rate_kind != "target_bpvf":
         return "auto"
     return choose
 
 
+def choose_from_args(args, auto_default: bool) -> str | None:
+    """``--choose`` of the command line (:func:`file_choose` over the flags of ``KNOB_FLAGS`` given)."""
+    given = [flag for name, flag in KNOB_FLAGS.items() if getattr(args, name, None) is not None]
+    kind = "target_bpvf" if getattr(args, "target_bpvf", None) is not None else None
+    return file_choose(getattr(args, "choose", None), given, kind, auto_default=auto_default)
+
+
 def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     """The ``codec.EncodeOptions`` of the command line's codec flags (rate target, ``--time-transform``,
-    ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--choose``
+    ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--max-frame-kg``, ``--choose``
     (:func:`choose_from_args`), ``--exact-attributes`` and, with ``parallel``, ``--workers``/``--scheduler``),
     built and checked once; an error names the flag (``--target-kg must be a positive number, got -1``)."""
     from ..codec.options import RATE_KINDS, options_from_flags
@@ -351,7 +387,11 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     values = {k: getattr(args, k, None) for k in RATE_KINDS}
     values.update({option: getattr(args, arg, None) for arg, option in names.items()})
     values["choose"] = choose_from_args(args, auto_default)
-    return options_from_flags(**{k: v for k, v in values.items() if v is not None})
+    values = {k: v for k, v in values.items() if v is not None}
+    bound = getattr(args, "max_frame_kg", None)
+    if bound is not None:
+        values["max_frame_kg"] = None if bound == "none" else bound
+    return options_from_flags(**values)
 
 
 def add_parallel_arguments(p, what: str = "fragments") -> None:
@@ -404,7 +444,7 @@ def format_options(args) -> dict:
 def input_paths(source, options: dict | None = None) -> list[Path]:
     """The files an input names (``exchange.input_files``: frame files and their ``.mtl`` files, or the
     animation file, and the ``--topology`` mesh), which no output may replace."""
-    from ..exchange.outputs import input_files
+    from ..exchange import input_files
 
     return input_files(source, topology=(options or {}).get("topology"))
 

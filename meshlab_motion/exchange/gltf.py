@@ -40,10 +40,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, SequenceError
+from ..extras import require
 from ..sequence import Surface, fan_triangulate, frame_normals, polygons_from_fan
 from .atomic import atomic_write_bytes
+from .frame import Format, RawSequence
 from .gltf_scene import frame_times, sample, skin_points, transform_normals, trs_matrices, world_matrices
-from .materials import material
+from .materials import material, parse_mtl
 from .onefile import (
     ObjectPart,
     check_output_file,
@@ -53,7 +55,6 @@ from .onefile import (
     linear_colors,
     names_from_file,
     normals_move,
-    require,
     split_objects,
     warn_dropped,
 )
@@ -65,7 +66,7 @@ _FLOAT, _UINT = 5126, 5125
 
 
 def _lib(what: str):
-    return require("pygltflib", "gltf", what)
+    return require("pygltflib", what)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -515,8 +516,7 @@ def _texture_ref(gltf, index, embedded: list) -> str | None:
 
 
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read a glTF scene into a ``load.RawSequence`` (see the module docstring)."""
-    from .load import RawSequence
+    """Read a glTF scene into a ``frame.RawSequence`` (see the module docstring)."""
 
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to glTF")
@@ -838,8 +838,6 @@ def _gltf_materials(lib, surface: Surface, names):
     emission (``Ke``), the base colour texture (``map_Kd``) referred to by its URI."""
     from urllib.parse import quote
 
-    from .materials import parse_mtl
-
     known = parse_mtl(surface.materials.values())
     materials, textures, images = [], [], []
     for name in names:
@@ -1046,3 +1044,7 @@ def write_sequence(
         doc.buffers[0].uri = "data:application/octet-stream;base64," + base64.b64encode(data).decode("ascii")
         payload = (doc.to_json(separators=(",", ":")) + "\n").encode("utf-8")
     return [atomic_write_bytes(out, payload)]
+
+
+FORMAT = Format("gltf", "glTF morph targets", (".glb", ".gltf"), frames=False, read=read_sequence,
+                write=write_sequence, needs="pygltflib")

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SequenceError
-from .frame import FrameMesh
-from .paths import where as _where
+from .frame import Format, FrameMesh
+from .frame import where as _where
+from .meshlab import _read_with_pymeshlab
 
 __all__ = ["read_off_frame"]
 
@@ -147,11 +148,19 @@ def read_off_frame(path, frame: int | None = None) -> FrameMesh:
 
 
 def _with_pymeshlab(path: Path, frame: int | None) -> FrameMesh:
-    from .meshlab import _read_with_pymeshlab
-
     verts, faces, split = _read_with_pymeshlab(path, frame)
     lost = ["polygons of OFF files read through pymeshlab (it splits them into triangles)"] if split else []
     return FrameMesh(
         vertices=verts, face_sizes=np.full(faces.shape[0], 3, dtype=np.int64), face_corners=faces.reshape(-1),
         lost=lost,
     )
+
+
+def _read_frame(path, frame, ref, normals) -> FrameMesh:
+    """The registry's frame reader (``frame.Format.read``): :func:`read_off_frame` (OFF has no
+    normals or parts a reference frame could spare)."""
+    return read_off_frame(path, frame)
+
+
+FORMAT = Format("off", "OFF frames", (".off",), frames=True, read=_read_frame,
+                note="read only; binary / 4OFF / nOFF variants through pymeshlab: [meshlab]")
