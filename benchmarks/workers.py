@@ -7,8 +7,9 @@ One command (makes the sequence when the folder does not exist, then one ``compr
 
 Each mode is one fresh process running ``meshlab-motion compress SEQ -o F.mmc --target-kg 0.2 -q``
 (the CLI's ``main`` in that process: it is the parent) that reports its own rusage (the parent: CPU
-seconds, peak RSS) and its reaped children's (the local worker processes, or the Dask nannies and
-workers it started: CPU summed, the largest peak RSS). The files of every mode must be byte-identical
+seconds less the RSS watcher thread's own, peak RSS) and its reaped children's (the local worker
+processes, or the Dask nannies and workers it started: CPU summed, the largest peak RSS from
+``VmHWM``). The files of every mode must be byte-identical
 (checked). The load average (1 min) is recorded before and after every run: the machine is shared, so
 CPU seconds are the figures to compare; wall seconds are upper bounds.
 
@@ -37,11 +38,12 @@ MODES = ("workers=1", "workers=2", "dask=2")
 
 def watch_children(peaks: dict, stop: threading.Event) -> None:
     """Every descendant's peak RSS (``VmHWM``, which starts afresh at ``exec``; ``ru_maxrss`` of a
-    spawned child includes the parent's pages it was forked with), polled every 0.25 s."""
+    spawned child includes the parent's pages it was forked with), polled every 0.5 s; the thread's own
+    CPU time goes to ``peaks["watcher_cpu"]`` (taken off the parent's figure)."""
     import psutil
 
     me = psutil.Process()
-    while not stop.wait(0.25):
+    while not stop.wait(0.5):
         for p in me.children(recursive=True):
             try:
                 with open(f"/proc/{p.pid}/status") as f:
@@ -49,6 +51,7 @@ def watch_children(peaks: dict, stop: threading.Event) -> None:
             except (OSError, StopIteration):
                 continue
             peaks[p.pid] = max(peaks.get(p.pid, 0), hwm)
+    peaks["watcher_cpu"] = time.thread_time()  # this thread's CPU: not the parent's work
 
 
 def child(argv: list[str]) -> None:
@@ -79,10 +82,12 @@ def child(argv: list[str]) -> None:
     stop.set()
     watcher.join()
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    watcher_cpu = peaks.pop("watcher_cpu", 0.0)
     seconds = json.loads(Path(report).read_text()).get("seconds", {}) if rc == 0 else {}
     print(json.dumps({
         "rc": rc, "seconds": seconds, "wall": wall, "cluster_start": t_up,
-        "parent_cpu": me.ru_utime + me.ru_stime, "parent_rss_mb": me.ru_maxrss / 1024,
+        "parent_cpu": me.ru_utime + me.ru_stime - watcher_cpu, "watcher_cpu": watcher_cpu,
+        "parent_rss_mb": me.ru_maxrss / 1024,
         "children_cpu": kids.ru_utime + kids.ru_stime,
         "children_rss_mb": max(peaks.values(), default=0) / 1024, "children": len(peaks),
     }))
