@@ -305,8 +305,7 @@ def compress(
         and params.clusters == 1
         and params.segments == 1
         and not isinstance(source, Animation)
-        and getattr(exchange.load.sequence_format(source), "name", None) in (None, "pointcache")  # frame
-        # folders, PC2/MDD read by offset
+        and exchange.load.streams_by_range(source)  # frame folders, PC2/MDD by offset
     )
     if stream:  # with workers, they parse and check the frame files (this process: frame 1), then code
         with parallel.Runner(options.workers, options.scheduler) as runner:

@@ -374,7 +374,15 @@ def limit_reading_job(rc: ReadingContext, job: Job, removed):
     return limit_job(rc.context, job, read_job_frames(rc, job), removed)
 
 
-def job_inputs(plan: Plan, source: FrameSource, *, positions: bool = True, jobs=None):
+#: The job of every pass: (frames shipped, frames read by the job).
+PASS_JOBS = {
+    "curve": (curve_job, curve_reading_job),
+    "limit": (limit_job, limit_reading_job),
+    "encode": (encode_job, encode_reading_job),
+}
+
+
+def job_inputs(plan: Plan, source: FrameSource, jobs=None, *, positions: bool = True):
     """``(job, frames, removed positions)`` of every fragment (or of ``jobs``), read as they are asked
     for; ``(job, removed positions)`` without ``positions`` (the jobs read their own frames)."""
     removed = source.cleaning.removed_positions
@@ -383,30 +391,26 @@ def job_inputs(plan: Plan, source: FrameSource, *, positions: bool = True, jobs=
         yield (job, source.frames(job.start, job.stop), rem) if positions else (job, rem)
 
 
-_JOBS = {"curve": (curve_job, curve_reading_job), "encode": (encode_job, encode_reading_job),
-         "limit": (limit_job, limit_reading_job)}
-
-
 def run_fragments(plan: Plan, source: FrameSource, runner: Runner, which: str, jobs=None):
-    """Every fragment's (or ``jobs``') ``which`` pass (``"curve"``: the rate pass, ``"limit"``: the
-    per-frame bound's exact points, ``"encode"``: the records), in order: jobs carrying their frames,
-    or their frame range only when the source has a ``reader``."""
-    carrying, reading = _JOBS[which]
+    """Every fragment's (or ``jobs``') ``which`` pass (``PASS_JOBS``: ``"curve"`` the rate pass,
+    ``"limit"`` the per-frame bound's exact points, ``"encode"`` the records), in order: jobs carrying
+    their frames, or their frame range only when the source has a ``reader``; a fragment goes where
+    its previous pass ran (``affinity``)."""
+    shipped, reading = PASS_JOBS[which]
     if source.reader is None:
-        return runner.run_ordered(carrying, job_inputs(plan, source, jobs=jobs), context=plan.context,
+        return runner.run_ordered(shipped, job_inputs(plan, source, jobs), context=plan.context,
                                   affinity=lambda item: item[0].index)
     rc = plan.reading
-    if rc is None or rc.context is not plan.context:  # one object for both passes: sent once per worker
+    if rc is None or rc.context is not plan.context:  # one object for every pass: sent once per worker
         rc = plan.reading = ReadingContext(plan.context, source.reader, source.n_vertices, source.names)
-    return runner.run_ordered(reading, job_inputs(plan, source, positions=False, jobs=jobs),
-                              context=rc, affinity=lambda item: item[0].index)
+    return runner.run_ordered(reading, job_inputs(plan, source, jobs, positions=False), context=rc,
+                              affinity=lambda item: item[0].index)
 
 
 def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, progress=None, *,
                     runner: Runner | None = None) -> None:
     """The global rate control's first pass: every fragment's error curve, then one common step and
-    each fragment's error there as its budget (``plan.jobs`` updated, ``plan.log["global_rate"]``);
-    under a per-frame bound, the fragments it limits measured exactly (up to ``FRAME_LIMIT_ROUNDS``).
+    each fragment's error there as its budget (``plan.jobs`` updated, ``plan.log["global_rate"]``).
     ``runner``: the call's (default: one for this pass, from ``options``)."""
     t = time.perf_counter()
     curves = []
@@ -419,12 +423,13 @@ def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, pro
             if progress is not None:
                 progress(f"measured {len(curves)}/{len(plan.jobs)}")
         s_star, budgets = common_step_budgets(curves, options.rate.value)
-        for _ in range(FRAME_LIMIT_ROUNDS):
+        for _ in range(FRAME_LIMIT_ROUNDS):  # the per-frame bound: its limited fragments measured exactly
             todo = frame_limited(curves, s_star)
             if not todo:
                 break
             jobs = [plan.jobs[i]._replace(budget2=budgets[i]) for i in todo]
-            for i, point in zip(todo, run_fragments(plan, source, runner, "limit", jobs), strict=True):
+            points = run_fragments(plan, source, runner, "limit", jobs)
+            for i, point in zip(todo, points, strict=True):
                 curves[i]["limit_exact"] = point
             limited += todo
             s_star, budgets = common_step_budgets(curves, options.rate.value)

@@ -670,6 +670,13 @@ def sequence_format(source) -> Format | None:
     return None
 
 
+def streams_by_range(source) -> bool:
+    """Whether :func:`open_sequence` keeps ``source``'s frames out of memory, read by frame range: frame
+    files (folder, glob, list) and point caches (PC2, MDD: by offset); other one-file formats load."""
+    fmt = sequence_format(source)
+    return fmt is None or fmt.name == "pointcache"
+
+
 def read_raw(source, *, frames=None, sort: bool = True, progress=None, **options) -> RawSequence:
     """Read ``source`` (frame files, or one animation file) without capping or cleaning."""
     fmt = sequence_format(source)
@@ -720,8 +727,7 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     kept vertices) lets the codec's jobs read their own frames from the store. ``runner``: a
     ``parallel.Runner`` to run the jobs on instead (the caller keeps its workers for the encode).
     """
-    fmt = sequence_format(source)
-    if fmt is not None and fmt.name == "pointcache" and max_vertices is None:
+    if streams_by_range(source) and sequence_format(source) is not None and max_vertices is None:
         return _open_point_cache(Path(source), frames, progress, workers, scheduler, runner, options)
     if sequence_format(source) is not None or max_vertices is not None:
         anim = load_sequence(source, frames=frames, max_vertices=max_vertices, sort=sort, progress=progress,
