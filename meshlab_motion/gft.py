@@ -459,6 +459,87 @@ def segment_bases(
     return build_bases(graphs, cache=cache, workers=workers, store=store)
 
 
+#: Edge lengths below this fraction of the median edge length count as this fraction in
+#: :func:`geometric_bases` (coincident vertices would otherwise give unbounded weights).
+MIN_EDGE_FRACTION = 1e-3
+
+
+def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Dense Laplacian ``L = D - W`` of a graph with weights ``w_ij = 1 / |p_i - p_j|``.
+
+    Parameters
+    ----------
+    n : int
+    edges : (E, 2) int array
+        Unique undirected edges, 0-based local indices.
+    positions : (n, 3) float array
+        Node positions; lengths below ``MIN_EDGE_FRACTION`` of the median count as that fraction.
+
+    Returns
+    -------
+    (n, n) float64 array, symmetric, rows summing to 0
+    """
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    L = np.zeros((n, n))
+    if edges.shape[0] == 0:
+        return L
+    d = positions[edges[:, 0]] - positions[edges[:, 1]]
+    length = np.sqrt(np.einsum("ij,ij->i", d, d))
+    floor = MIN_EDGE_FRACTION * float(np.median(length))
+    w = 1.0 / np.maximum(length, floor if floor > 0 else 1.0)
+    L[edges[:, 0], edges[:, 1]] = -w
+    L[edges[:, 1], edges[:, 0]] = -w
+    L[np.arange(n), np.arange(n)] = -L.sum(axis=1)
+    return L
+
+
+def geometric_bases(
+    faces: np.ndarray, bases: list[SegmentBasis], positions: np.ndarray
+) -> list[SegmentBasis]:
+    """The bases of the same segments for the Laplacian weighted by inverse edge lengths of ``positions``.
+
+    On an irregular mesh the combinatorial Laplacian's low frequencies are not smooth in space; the
+    weights ``1 / |p_i - p_j|`` of a shape close to the coded one make them so (format version 4's
+    ``codec.bitstream.GEOMETRY_EDGE_LENGTH``: the basis of a fragment's KLT rows after the first, built
+    from the decoded first row). Deterministic as :func:`laplacian_basis` (single-threaded BLAS,
+    canonical repeated eigenspaces, fixed signs): the decoder rebuilds it from the same positions.
+
+    Parameters
+    ----------
+    faces : (M, 3) int array
+    bases : list of SegmentBasis
+        The segments (their ``vertices``), e.g. :func:`segment_bases`' result.
+    positions : (N, 3) float array
+
+    Returns
+    -------
+    list of SegmentBasis, one per segment of ``bases``, same vertices
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    N = positions.shape[0]
+    E = mesh_edges(faces)
+    seg = np.full(N, -1, dtype=np.int64)
+    local = np.zeros(N, dtype=np.int64)
+    for k, b in enumerate(bases):
+        seg[b.vertices] = k
+        local[b.vertices] = np.arange(b.size)
+    inside = (seg[E[:, 0]] == seg[E[:, 1]]) & (seg[E[:, 0]] >= 0) if E.size else np.zeros(0, dtype=bool)
+    Ei = E[inside]
+    elab = seg[Ei[:, 0]]
+    order = np.argsort(elab, kind="stable")
+    Ei, elab = Ei[order], elab[order]
+    starts = np.searchsorted(elab, np.arange(len(bases) + 1))
+    out = []
+    with single_thread():
+        for k, b in enumerate(bases):
+            e = local[Ei[starts[k] : starts[k + 1]]]
+            w, U = _eigenbasis(edge_length_laplacian(b.size, e, positions[b.vertices]))
+            for arr in (U, w):
+                arr.setflags(write=False)
+            out.append(SegmentBasis(vertices=b.vertices, U=U, eigenvalues=w))
+    return out
+
+
 def forward(X: np.ndarray, bases: list[SegmentBasis]) -> list[np.ndarray]:
     """GFT coefficients of every segment.
 

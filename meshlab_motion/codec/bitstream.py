@@ -3,7 +3,7 @@
 Layout (all integers little-endian; see ``docs/bitstream.md``)::
 
     magic        4 bytes  b"MMC\\x1a"
-    version      u16      1, 2 or 3 (FORMAT_VERSION = 3 is written)
+    version      u16      1, 2, 3 or 4 (FORMAT_VERSION = 4 is written)
     n_sections   u16
     directory    n_sections x (id u16, flags u16, length u32, crc32 u32)
     dir_crc      u32      CRC32 of the 8 bytes before the directory and of the directory
@@ -36,12 +36,14 @@ from ..errors import BitstreamError, UnsupportedVersionError
 # Frozen on-disk constants. DO NOT CHANGE: files in the wild depend on them. Add new IDs, never reuse.
 # ---------------------------------------------------------------------------------------------------
 MAGIC = b"MMC\x1a"
-FORMAT_VERSION = 3  # the version written
+FORMAT_VERSION = 4  # the version written
 VERSION_1 = 1  # one temporal block (still read)
 VERSION_2 = 2  # fragments (still read)
 VERSION_3 = 3  # version 2 + the traversal connectivity mode (connectivity.MODE_TRAVERSAL) and the banded
 #              shape weights (WEIGHTS_BANDED)
-READ_VERSIONS = (1, 2, 3)
+VERSION_4 = 4  # version 3 + a fragment's KLT rows after the first in the edge-length Laplacian's basis
+#              (the head's geometry byte, GEOMETRY_EDGE_LENGTH)
+READ_VERSIONS = (1, 2, 3, 4)
 FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
 TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
 
@@ -60,6 +62,11 @@ SECTION_SHAPES = 11  # version 2: shapes shared by every fragment (optional)
 WEIGHTS_SECOND_DIFFERENCES = 0  # version 2: one integer block of every column's second differences
 WEIGHTS_BANDED = 1  # version 3: a predictor order per column, one integer block per band of columns
 WEIGHTS_CODINGS = (WEIGHTS_SECOND_DIFFERENCES, WEIGHTS_BANDED)
+# spatial basis of a fragment's coefficient rows (byte 1 of the head's reserved pair; 0 before version 4)
+GEOMETRY_COMBINATORIAL = 0  # every row in the segments' combinatorial GFT (gft.segment_bases)
+GEOMETRY_EDGE_LENGTH = 1  # version 4: row 0 as before, at its own step; rows 1.. in the bases of the
+#                           Laplacian weighted by 1 / edge length of row 0 decoded (gft.geometric_bases)
+GEOMETRIES = (GEOMETRY_COMBINATORIAL, GEOMETRY_EDGE_LENGTH)
 
 SECTION_NAMES_BY_ID = {
     SECTION_HEADER: "header",
@@ -464,6 +471,7 @@ class FragmentHead:
     coeff_length: int
     side_crc: int = 0
     weights: int = WEIGHTS_SECOND_DIFFERENCES  # shape weights coding (WEIGHTS_*; version 3)
+    geometry: int = GEOMETRY_COMBINATORIAL  # spatial basis of rows 1.. (GEOMETRY_*; version 4)
 
     @property
     def length(self) -> int:
@@ -497,7 +505,7 @@ def _head_fields(h: FragmentHead) -> tuple:
         h.n_planes,
         h.temporal,
         h.weights,
-        0,
+        h.geometry,
         h.segmentation,
         h.n_shapes,
         h.side_length,
@@ -519,8 +527,8 @@ def unpack_fragment_head(buf: bytes, what: str) -> FragmentHead:
     v = _FRAG_HEAD.unpack_from(buf, 0)
     if v[0] != FRAGMENT_MAGIC:
         raise BitstreamError(f"{what}: not a fragment record (magic {v[0]!r})")
-    if v[10]:
-        raise BitstreamError(f"{what}: reserved bytes are not zero")
+    if v[10] not in GEOMETRIES:
+        raise BitstreamError(f"{what}: unknown geometry mode {v[10]}")
     if v[9] not in WEIGHTS_CODINGS:
         raise BitstreamError(f"{what}: unknown shape weights coding {v[9]}")
     h = FragmentHead(
@@ -538,6 +546,7 @@ def unpack_fragment_head(buf: bytes, what: str) -> FragmentHead:
         coeff_length=v[14],
         side_crc=v[15],
         weights=v[9],
+        geometry=v[10],
     )
     check = [
         (h.n_frames >= 1, f"frame count {h.n_frames}"),

@@ -32,12 +32,14 @@ from pathlib import Path
 import numpy as np
 import scipy.fft
 
+from .. import gft
 from ..errors import BitstreamError, DamagedFileWarning, ParameterError
 from ..sequence import Animation, Cleaning, Labels
 from ..validation import frame_indices
 from . import attributes, bitplane
 from .bitstream import (
     FRAGMENT_HEAD_SIZE,
+    GEOMETRY_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
     SECTION_CLEANING,
@@ -85,9 +87,11 @@ from .records import (
 )
 from .shared import CodecCache, SharedState, dequantized_shapes, segmentation_bases
 from .transform import (
+    GEOMETRY_BLOCK,
     KLT_MAX_BITS,
     check_segments,
     derive_clean_faces,
+    geometry_positions,
     inverse_cluster,
     inverse_spatial,
     layout_of,
@@ -414,6 +418,14 @@ def decode_fragment(
     if h.temporal == TEMPORAL_KLT:
         rows, q, bits, pos = read_temporal_block(side, pos, T, KLT_MAX_BITS, what)
         tbasis = state.cache.temporal_basis(q, bits, T, rows)
+    geometry = None
+    if h.geometry == GEOMETRY_EDGE_LENGTH:
+        if h.n_shapes or pos + GEOMETRY_BLOCK.size > len(side):
+            raise BitstreamError(f"{what}: edge-length bases with shapes, or a truncated geometry block")
+        geometry = GEOMETRY_BLOCK.unpack_from(side, pos)
+        pos += GEOMETRY_BLOCK.size
+        if not (0 < geometry[0] < float("inf")) or geometry[1] >= max(h.n_planes, 1):
+            raise BitstreamError(f"{what}: implausible geometry block {geometry}")
     levels, lengths, crcs, pos = read_planes_index(side, pos, h.n_planes, what)
     if pos != len(side):
         raise BitstreamError(f"{what}: {len(side) - pos} trailing bytes of side information")
@@ -423,6 +435,11 @@ def decode_fragment(
     bases = state.bases_of(h.segmentation)
     layout = layout_of(bases, rows)
     Qs, low = bitplane.decode_planes([layout], h.n_planes, levels, [[c] for c in chunks])
+    if geometry is not None:
+        X = _geometric_rows(state, Qs[0], low[0], h, geometry, bases, tbasis)
+        if frames is not None:
+            X = X[np.asarray(frames, dtype=np.int64)]
+        return X, h, h.n_planes - low[0], complete
     C = dequantize(Qs[0], h.step, h.rounding, h.bias, low[0])
     # the products along time run on every frame (a one-row product would take another BLAS path and
     # round differently); only the selected frames go through the inverse GFT (exact per column)
@@ -435,6 +452,28 @@ def decode_fragment(
     if frames is not None:
         C = C[np.asarray(frames, dtype=np.int64)]
     return inverse_spatial(C, bases, N), h, h.n_planes - low[0], complete
+
+
+def _geometric_rows(state: SharedState, Q: np.ndarray, low: int, h: FragmentHead, geometry, bases, tbasis):
+    """Frames ``(T, N, 3)`` of a ``GEOMETRY_EDGE_LENGTH`` fragment from its decoded integers ``Q (rows,
+    N, 3)`` (known down to plane ``low``): row 0 at its own step through the combinatorial bases, rows
+    1.. through the edge-length bases of row 0 known down to ``geometry[1]`` -- when fewer planes were
+    decoded those bases cannot be built and the rows after the first are left out -- then along time."""
+    step0, low_plane = geometry
+    N = state.n_vertices
+    V = np.zeros(Q.shape)
+    V[:1] = inverse_spatial(dequantize(Q[:1], step0, h.rounding, h.bias, low), bases, N)
+    if Q.shape[0] > 1 and low <= low_plane:
+        positions = geometry_positions(Q[0], step0, h.rounding, h.bias, low_plane, bases, N)
+        gbases = state.cache.geometric_bases(state.faces, bases, positions)
+        V[1:] = inverse_spatial(dequantize(Q[1:], h.step, h.rounding, h.bias, low), gbases, N)
+    rows = Q.shape[0]
+    if h.temporal == TEMPORAL_KLT:
+        with gft.single_thread():
+            return (tbasis @ V.reshape(rows, -1)).reshape(h.n_frames, N, 3)
+    if h.temporal == TEMPORAL_DCT:
+        return scipy.fft.idct(V, type=2, norm="ortho", axis=0, workers=1)
+    return V
 
 
 def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes section") -> np.ndarray:

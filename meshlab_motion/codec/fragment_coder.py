@@ -35,6 +35,8 @@ from ..sequence import restore_input_order
 from . import bitplane
 from .bitstream import (
     FRAGMENT_HEAD_SIZE,
+    GEOMETRY_COMBINATORIAL,
+    GEOMETRY_EDGE_LENGTH,
     TEMPORAL_DCT,
     TEMPORAL_KLT,
     WEIGHTS_SECOND_DIFFERENCES,
@@ -47,7 +49,19 @@ from .quantize import dequantize, quantization_error2, quantization_error2_parts
 from .rate import FragmentRate
 from .records import encode_planes_block, encode_temporal_block, encode_weights, weights_value
 from .shared import CodecCache, SharedState, dequantized_shapes, input_multiplicity
-from .transform import forward_spatial, klt_basis, klt_bits, klt_quantize, layout_of
+from .transform import (
+    GEOMETRY_BLOCK,
+    forward_spatial,
+    from_geometric,
+    geometry_plane,
+    geometry_positions,
+    inverse_spatial,
+    klt_basis,
+    klt_bits,
+    klt_quantize,
+    layout_of,
+    to_geometric,
+)
 
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
 KLT_LEAKAGE_CHOICES = (0.3, 0.6)
@@ -76,6 +90,14 @@ def weight_leakage(n_frames: int, n_vertices: int) -> float:
     305,516; a 252-vertex test creature, F / 3N = 0.25: 0.2 within 2.2 % of one block, 0.05 7 %)."""
     lo, hi = WEIGHT_LEAKAGE_RANGE
     return float(np.clip(2.0 * n_frames / (3.0 * max(int(n_vertices), 1)), lo, hi))
+#: Edge-length bases for a fragment's KLT rows after the first (format version 4,
+#: ``GEOMETRY_EDGE_LENGTH``; ``gft.geometric_bases``): tried where the KLT columns are chosen, kept when
+#: the record is smaller. They are built from row 0 known to the plane whose resolution is at most
+#: ``GEOMETRY_PRECISION`` times its median edge length (``transform.geometry_plane``), and not tried when
+#: their eigendecompositions (sum of cubed segment sizes) exceed ``GEOMETRY_MAX_WORK``: encoder and
+#: decoder build them for every such fragment (no store on disk: they depend on the coded shape).
+GEOMETRY_PRECISION = 1.0 / 16.0
+GEOMETRY_MAX_WORK = 4e9
 #: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
 CODER_CACHE_BYTES = 256 << 20
@@ -292,7 +314,18 @@ class QuantizedFragment:
     tq: np.ndarray | None
     tbits: np.ndarray | None
     B: np.ndarray | None
-    Yb: np.ndarray | None = None
+    Yb: np.ndarray | None = None  # GEOMETRY_EDGE_LENGTH: rows 1.. in the edge-length bases
+
+
+@dataclass
+class Geometry:
+    """A fragment's edge-length bases (``GEOMETRY_EDGE_LENGTH``): row 0's integers ``Q0 (N, 3)``, fixed
+    at ``step0`` once chosen, the plane ``low_plane`` they are built from, the bases ``gbases``."""
+
+    step0: float
+    low_plane: int
+    Q0: np.ndarray
+    gbases: list
 
 
 class FragmentCoder:
@@ -340,6 +373,8 @@ class FragmentCoder:
         self._layout = None  # the bit-plane layout of the last quantized block
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
+        self.geo: Geometry | None = None  # edge-length bases of rows 1.. (choose_geometry)
+        self._yg = None  # (basis key, Yb with rows 1.. in the edge-length bases)
         self._weights_bytes = None
         self.stride, self._sub = self._column_sample()
         self.seconds = {"prepare": time.perf_counter() - t0}
@@ -414,14 +449,33 @@ class FragmentCoder:
         key, bits, q, B = self._basis(step, k1, leakage)
         k1 = q.shape[1]
         Yb = self._product(key, B)
+        if self.geo is not None:
+            Yb = self._geometric(key, Yb)
         cap = T if self.rows_cap is None else min(self.rows_cap, T)
         Q, _ = self._quantize_block(Yb[:cap], step)
+        if self.geo is not None:  # row 0 as chosen (the bases of rows 1.. are built from it)
+            Q[0] = self.geo.Q0
         if cap < T:  # the rows past the cap are coded as 0
             Q = np.concatenate([Q, np.zeros((T - cap, *Q.shape[1:]), dtype=Q.dtype)])
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
         k = min(k1, rows)
         return QuantizedFragment(Q, rows, q[:, :k], bits[:k], B, Yb)
+
+    def _geometric(self, key, Yb: np.ndarray) -> np.ndarray:
+        """``Yb`` with rows 1.. in the edge-length bases (the last one kept)."""
+        if self._yg is None or self._yg[0] != key:
+            Yg = Yb.copy()
+            Yg[1:] = to_geometric(Yb[1:], self.bases, self.geo.gbases)
+            self._yg = (key, Yg)
+        return self._yg[1]
+
+    def _dequantized(self, qz: QuantizedFragment, step: float) -> np.ndarray:
+        """What the decoder dequantizes (row 0 at its own step with edge-length bases)."""
+        D = dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        if self.geo is not None:
+            D[0] = dequantize(qz.Q[:1], self.geo.step0, self.ctx.rounding, self.ctx.bias, 0)[0]
+        return D
 
     def _quantize_block(self, Y: np.ndarray, step: float) -> tuple[np.ndarray, float]:
         """:func:`quantize_block` of ``Y (rows, N, 3)`` with this fragment's layout of that many rows
@@ -462,7 +516,7 @@ class FragmentCoder:
         """Squared error of the fragment at ``step`` estimated on the column sample (scaled to every
         column; the merged duplicates' extra weight left out): what the searches use before the exact
         measure."""
-        if self._sub is None:
+        if self._sub is None or self.geo is not None:
             return self.exact_error2(step, k1, leakage)
         top, sample, scale, e_rest, e_sample = self._sub
         if self.tid == TEMPORAL_KLT:
@@ -480,7 +534,7 @@ class FragmentCoder:
     def exact_error2(self, step: float, k1=None, leakage=None) -> float:
         """``error2(quantize(step, k1, leakage), step)`` without the quantized arrays when no merged
         duplicates need the vertex-domain term (same per-element operations; the sum's order differs)."""
-        if duplicate_rows(self.ctx, self.g):
+        if duplicate_rows(self.ctx, self.g) or self.geo is not None:
             return self.error2(self.quantize(step, k1, leakage), step)
         if self.tid == TEMPORAL_KLT:
             key, _, _, B = self._basis(step, k1, leakage)
@@ -497,9 +551,11 @@ class FragmentCoder:
     def error2(self, qz: QuantizedFragment, step: float) -> float:
         """Squared error over the input's vertices of the decoded fragment (transform domain)."""
         Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
-        E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        E = Y - self._dequantized(qz, step)
         err = float(np.einsum("ijk,ijk->", E, E))
         T = self.T
+        if self.geo is not None and duplicate_rows(self.ctx, self.g):  # the rows' errors in the GFT's terms
+            E[1:] = from_geometric(E[1:], self.bases, self.geo.gbases)
         for _v, w, start, u in duplicate_rows(self.ctx, self.g):
             Es = E[:, start : start + u.size, :]  # (T, n, 3) coefficient errors of the segment
             if self.tid == TEMPORAL_KLT:
@@ -519,6 +575,8 @@ class FragmentCoder:
         P, index, chunks = encode_planes_block(Qr, layout_of(self.bases, qz.rows))
         weights = encode_weights(self.wq, self.we, self.ctx.weights_coding) if self.r else b""
         temporal = encode_temporal_block(qz.tq, qz.tbits, qz.rows) if self.tid == TEMPORAL_KLT else b""
+        if self.geo is not None:
+            temporal += GEOMETRY_BLOCK.pack(self.geo.step0, self.geo.low_plane)
         side = weights + temporal + index
         head = FragmentHead(
             index=self.index,
@@ -534,6 +592,7 @@ class FragmentCoder:
             side_length=len(side),
             coeff_length=len(chunks),
             weights=self.ctx.weights_coding if self.r else WEIGHTS_SECOND_DIFFERENCES,
+            geometry=GEOMETRY_COMBINATORIAL if self.geo is None else GEOMETRY_EDGE_LENGTH,
         )
         rec = pack_fragment(head, side, chunks)
         self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
@@ -567,6 +626,7 @@ class FragmentCoder:
             coding = self.ctx.weights_coding
             self._weights_bytes = len(encode_weights(self.wq, self.we, coding)) if self.r else 0
         temporal = len(encode_temporal_block(qz.tq, qz.tbits, qz.rows)) if self.tid == TEMPORAL_KLT else 0
+        temporal += GEOMETRY_BLOCK.size if self.geo is not None else 0
         return FRAGMENT_HEAD_SIZE + self._weights_bytes + temporal + index + int(chunks.sum())
 
     # -- choices by coded size ----------------------------------------------------------------------
@@ -601,8 +661,42 @@ class FragmentCoder:
             leaks[leak] = self.estimated_size(step, best, leak)
         self.leakage = min(leaks, key=lambda x: leaks[x])
         log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
+        self.choose_geometry(step, log)
         if RDO_KAPPA > 0:
             self.cap_rows(step, log)
+
+    def basis_work(self) -> float:
+        """Sum of cubed segment sizes: the work of this fragment's eigendecompositions."""
+        return float(sum(float(b.size) ** 3 for b in self.bases))
+
+    def choose_geometry(self, step: float, log: dict) -> None:
+        """Rows 1.. in the edge-length bases of row 0 at ``step`` (``GEOMETRY_EDGE_LENGTH``) when that
+        record is smaller (estimated) than the combinatorial one; row 0 then stays as quantized here.
+        Not tried with shared shapes (row 0 is then a residual, not the shape) nor above
+        ``GEOMETRY_MAX_WORK``."""
+        self.geo = None
+        self._yg = None
+        if self.tid != TEMPORAL_KLT or self.r or self.T < 2 or self.basis_work() > GEOMETRY_MAX_WORK:
+            return
+        t = time.perf_counter()
+        plain = self.estimated_size(step, self.k1, self.leakage)
+        qz = self.quantize(step, self.k1, self.leakage)
+        Q0 = qz.Q[0].copy()
+        N = self.X.shape[1]
+        V0 = inverse_spatial(qz.Yb[:1], self.bases, N)[0]
+        top = int(np.abs(Q0).max()).bit_length() - 1
+        low = geometry_plane(V0, self.ctx.faces, step, GEOMETRY_PRECISION, top)
+        rnd, bias = self.ctx.rounding, self.ctx.bias
+        positions = geometry_positions(Q0, step, rnd, bias, low, self.bases, N)
+        gbases = self.state.cache.geometric_bases(self.ctx.faces, self.bases, positions)
+        self.geo = Geometry(float(step), int(low), Q0, gbases)
+        edge = self.estimated_size(step, self.k1, self.leakage)
+        if edge >= plain:
+            self.geo = None
+            self._yg = None
+        log["geometry"] = {"bytes": {"combinatorial": plain, "edge_length": edge}, "low_plane": low,
+                           "chosen": "combinatorial" if self.geo is None else "edge_length",
+                           "seconds": time.perf_counter() - t}
 
     def cap_rows(self, step: float, log: dict) -> None:
         """Code at most the rows coded at ``step`` (the step the KLT columns were chosen at) at every

@@ -18,6 +18,7 @@ lives at module level, so a result never depends on what the process did before.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,6 +32,9 @@ FILES_KEPT = 2
 #: Full temporal bases a :class:`CodecCache` keeps: the encoder asks for the same basis twice in a row
 #: (all ``T`` rows to quantize, then the rows its check decode needs).
 TEMPORAL_KEPT = 4
+#: Edge-length bases (format version 4) a :class:`CodecCache` keeps: the encoder's, for the decode that
+#: checks the fragment.
+GEOMETRIC_KEPT = 2
 
 
 class CodecCache:
@@ -52,6 +56,23 @@ class CodecCache:
         self.bases = gft.BasisCache(max_bytes)
         self._files: dict = {}
         self._temporal: dict = {}
+        self._geometric: dict = {}
+
+    def geometric_bases(self, faces: np.ndarray, bases: list, positions: np.ndarray) -> list:
+        """``gft.geometric_bases(faces, bases, positions)``, kept by the digest of its arguments."""
+        h = hashlib.blake2b(digest_size=20)
+        for a in (faces, positions, *(b.vertices for b in bases)):
+            a = np.ascontiguousarray(a)
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        key = h.digest()
+        got = self._geometric.get(key)
+        if got is None:
+            got = gft.geometric_bases(faces, bases, positions)
+            while len(self._geometric) >= GEOMETRIC_KEPT:
+                del self._geometric[next(iter(self._geometric))]
+            self._geometric[key] = got
+        return got
 
     def shared_part(self, key: tuple, parse):
         """``parse()`` of a file's shared sections, kept by ``key`` (their IDs, lengths and CRCs)."""

@@ -8,6 +8,7 @@ cannot change a bit of the result.
 
 from __future__ import annotations
 
+import struct
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -17,6 +18,7 @@ from .. import gft
 from ..errors import BitstreamError
 from .bitplane import Layout
 from .bitstream import TEMPORAL_DCT, TEMPORAL_KLT, TEMPORAL_NONE
+from .quantize import dequantize
 
 
 def derive_clean_faces(original_faces: np.ndarray, to_clean: np.ndarray) -> np.ndarray:
@@ -232,3 +234,62 @@ def temporal_basis(q: np.ndarray, bits: np.ndarray, T: int, rows: int) -> np.nda
         Qk = klt_from_quantized(q, bits) if k1 else np.zeros((T, 0))
         return Qk[:, :rows]
     return np.ascontiguousarray(full_temporal_basis(q, bits, T)[:, :rows])
+
+
+# ---------------------------------------------------------------------------------------------------
+# format version 4: rows 1.. of a fragment in the edge-length Laplacian's bases (GEOMETRY_EDGE_LENGTH)
+# ---------------------------------------------------------------------------------------------------
+
+#: ``struct`` layout of the geometry block of a GEOMETRY_EDGE_LENGTH fragment's side information (after
+#: its temporal block): row 0's step (f64) and the lowest of row 0's bit-planes the bases are built from.
+GEOMETRY_BLOCK = struct.Struct("<dB")
+
+
+def truncated_magnitudes(Q: np.ndarray, low_plane: int) -> np.ndarray:
+    """``Q`` with the bits of its magnitudes below ``low_plane`` cleared (what the planes above hold)."""
+    m = (np.abs(Q) >> int(low_plane)) << int(low_plane)
+    return np.where(Q < 0, -m, m)
+
+
+def geometry_positions(Q0: np.ndarray, step0: float, rounding: float, bias: float, low_plane: int,
+                       bases: list, n_vertices: int) -> np.ndarray:
+    """The shape ``(N, 3)`` the edge-length bases are built from: row 0's integers ``Q0 (N, 3)`` known
+    down to ``low_plane``, dequantized at ``step0`` and through the combinatorial GFT (both sides run
+    exactly this)."""
+    C0 = dequantize(truncated_magnitudes(Q0, low_plane)[None], step0, rounding, bias, int(low_plane))
+    return inverse_spatial(C0, bases, n_vertices)[0]
+
+
+def geometry_plane(V0: np.ndarray, faces: np.ndarray, step0: float, precision: float, top: int) -> int:
+    """The lowest plane of row 0 the edge-length bases are built from: the highest whose resolution
+    ``2**p * step0`` is at most ``precision`` times the median edge length of row 0's shape ``V0 (N, 3)``
+    (cut planes above it still leave the bases buildable), at most ``top``."""
+    e = gft.mesh_edges(faces)
+    if e.size == 0:
+        return 0
+    d = V0[e[:, 0]] - V0[e[:, 1]]
+    med = float(np.median(np.sqrt(np.einsum("ij,ij->i", d, d))))
+    if not med > 0:
+        return 0
+    p = int(np.floor(np.log2(max(precision * med / step0, 1.0))))
+    return int(min(max(p, 0), max(int(top), 0)))
+
+
+def to_geometric(Y: np.ndarray, bases: list, gbases: list) -> np.ndarray:
+    """Coefficients ``(R, N, 3)`` in the combinatorial bases -> the same signals in ``gbases``
+    (``G_k^T U_k`` per segment; both orthonormal, so errors are the same in both domains)."""
+    out = np.empty_like(Y)
+    starts = np.concatenate([[0], np.cumsum([b.size for b in bases])]).astype(int)
+    with gft.single_thread():
+        for k, (b, g) in enumerate(zip(bases, gbases, strict=True)):
+            a, z = starts[k], starts[k + 1]
+            M = g.U.T @ b.U
+            R = Y.shape[0]
+            out[:, a:z] = (M @ Y[:, a:z].transpose(1, 0, 2).reshape(b.size, R * 3)).reshape(
+                b.size, R, 3).transpose(1, 0, 2)
+    return out
+
+
+def from_geometric(Y: np.ndarray, bases: list, gbases: list) -> np.ndarray:
+    """Inverse of :func:`to_geometric`."""
+    return to_geometric(Y, gbases, bases)
