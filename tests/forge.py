@@ -86,6 +86,8 @@ def _side_layout(side: bytes, head: dict) -> tuple[list, int]:
         _, pos = read_weights(side, pos, T, head["n_shapes"], "side")
     if head["temporal"] == B.TEMPORAL_KLT:
         *_, pos = read_temporal_block(side, pos, T, 24, "side")
+    if head["reserved1"] == B.GEOMETRY_EDGE_LENGTH:  # version 4: row 0's step and plane
+        pos += 9
     (_, nlev), pos = read_uvarints(side, 2, pos)
     pos += int(nlev)
     lengths, pos = read_uvarints(side, head["n_planes"], pos)

@@ -437,10 +437,37 @@ def test_version_2_golden_files_still_decode():
     assert quads.statements == want.statements
 
 
+def test_version_3_golden_files_still_decode():
+    old = make_golden.GOLDEN_V3.read_bytes()
+    assert old[4] == bitstream.VERSION_3
+    dec = decode_bytes(old)
+    assert dec.version == 3 and dec.complete and file_info(old)["format_version"] == 3
+    assert_positions_close(dec.animation.frames, np.load(make_golden.EXPECTED_V3))
+    quads = decode_bytes(make_golden.GOLDEN_QUADS_V3.read_bytes()).animation.surface
+    np.testing.assert_array_equal(quads.face_corners, make_golden.quad_animation().surface.face_corners)
+    shuffled = make_golden.GOLDEN_SHUFFLED_V3
+    keep, anyo = (decode_bytes(shuffled[o].read_bytes()).animation for o in ("keep", "any"))
+    assert_positions_close(keep.frames, anyo.frames)
+    want = make_golden.shuffled_animation().cleaning.original_faces
+    np.testing.assert_array_equal(keep.cleaning.original_faces, want)
+
+
+def test_version_3_file_may_not_use_the_edge_length_bases():
+    from meshlab_motion.codec.bitstream import write_container
+
+    v4 = make_golden.GOLDEN_WARPED.read_bytes()
+    sections = [(sid, sec.data) for sid, sec in read_container(v4).items()]
+    head = write_container(sections, bitstream.VERSION_4)
+    assert v4.startswith(head)
+    as_v3 = write_container(sections, bitstream.VERSION_3) + v4[len(head) :]
+    with pytest.raises(BitstreamError, match="geometry mode 1 in a version-3 file"):
+        decode_bytes(as_v3)
+
+
 def test_version_2_file_may_not_use_the_traversal_connectivity_mode():
     from meshlab_motion.codec.bitstream import write_container
 
-    v3 = make_golden.GOLDEN_SHUFFLED["any"].read_bytes()
+    v3 = make_golden.GOLDEN_SHUFFLED_V3["any"].read_bytes()
     sections = [(sid, sec.data) for sid, sec in read_container(v3).items()]
     head = write_container(sections, bitstream.VERSION_3)
     assert v3.startswith(head)

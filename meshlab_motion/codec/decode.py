@@ -58,6 +58,7 @@ from .bitstream import (
     TRAILER_SIZE,
     VERSION_1,
     VERSION_3,
+    VERSION_4,
     ByteSource,
     FragmentEntry,
     FragmentHead,
@@ -770,6 +771,8 @@ class V2File:
             or head.segmentation != e.segmentation
         ):
             raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
+        if head.geometry and self.version < VERSION_4:
+            raise BitstreamError(f"{what}: geometry mode {head.geometry} in a version-{self.version} file")
         if len(record) < FRAGMENT_HEAD_SIZE + head.side_length:
             raise _Missing(f"file truncated: {what}: its side information is cut")
         if phi is None and e.crc >= 0 and zlib.crc32(record) != e.crc:

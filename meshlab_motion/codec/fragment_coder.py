@@ -51,8 +51,8 @@ from .records import encode_planes_block, encode_temporal_block, encode_weights,
 from .shared import CodecCache, SharedState, dequantized_shapes, input_multiplicity
 from .transform import (
     GEOMETRY_BLOCK,
+    change_of_basis,
     forward_spatial,
-    from_geometric,
     geometry_plane,
     geometry_positions,
     inverse_spatial,
@@ -97,6 +97,13 @@ def weight_leakage(n_frames: int, n_vertices: int) -> float:
 #: their eigendecompositions (sum of cubed segment sizes) exceed ``GEOMETRY_MAX_WORK``: encoder and
 #: decoder build them for every such fragment (no store on disk: they depend on the coded shape).
 GEOMETRY_PRECISION = 1.0 / 16.0
+#: The two records are compared by bits plus squared error at this many ``step**2`` per bit (the two
+#: bases quantize to different errors at one step); the ones' choice's slope (``RDO_KAPPA``).
+GEOMETRY_SLOPE = 0.2
+#: ... and the edge-length bases kept only when that cost is smaller by more than this fraction (their
+#: row 0 stays at the step of the choice while the rate control moves on: quadruped-actions' first 64
+#: frames (tuning set), 2 % smaller by the estimate, came out 0.7 % larger).
+GEOMETRY_MARGIN = 0.03
 GEOMETRY_MAX_WORK = 4e9
 #: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
@@ -326,6 +333,7 @@ class Geometry:
     low_plane: int
     Q0: np.ndarray
     gbases: list
+    M: list  # transform.change_of_basis(the combinatorial bases, gbases)
 
 
 class FragmentCoder:
@@ -466,7 +474,7 @@ class FragmentCoder:
         """``Yb`` with rows 1.. in the edge-length bases (the last one kept)."""
         if self._yg is None or self._yg[0] != key:
             Yg = Yb.copy()
-            Yg[1:] = to_geometric(Yb[1:], self.bases, self.geo.gbases)
+            Yg[1:] = to_geometric(Yb[1:], self.bases, self.geo.M)
             self._yg = (key, Yg)
         return self._yg[1]
 
@@ -555,7 +563,7 @@ class FragmentCoder:
         err = float(np.einsum("ijk,ijk->", E, E))
         T = self.T
         if self.geo is not None and duplicate_rows(self.ctx, self.g):  # the rows' errors in the GFT's terms
-            E[1:] = from_geometric(E[1:], self.bases, self.geo.gbases)
+            E[1:] = to_geometric(E[1:], self.bases, self.geo.M, transpose=True)
         for _v, w, start, u in duplicate_rows(self.ctx, self.g):
             Es = E[:, start : start + u.size, :]  # (T, n, 3) coefficient errors of the segment
             if self.tid == TEMPORAL_KLT:
@@ -681,6 +689,7 @@ class FragmentCoder:
         t = time.perf_counter()
         plain = self.estimated_size(step, self.k1, self.leakage)
         qz = self.quantize(step, self.k1, self.leakage)
+        plain_err2 = self.error2(qz, step)
         Q0 = qz.Q[0].copy()
         N = self.X.shape[1]
         V0 = inverse_spatial(qz.Yb[:1], self.bases, N)[0]
@@ -689,12 +698,17 @@ class FragmentCoder:
         rnd, bias = self.ctx.rounding, self.ctx.bias
         positions = geometry_positions(Q0, step, rnd, bias, low, self.bases, N)
         gbases = self.state.cache.geometric_bases(self.ctx.faces, self.bases, positions)
-        self.geo = Geometry(float(step), int(low), Q0, gbases)
+        self.geo = Geometry(float(step), int(low), Q0, gbases, change_of_basis(self.bases, gbases))
         edge = self.estimated_size(step, self.k1, self.leakage)
-        if edge >= plain:
+        edge_err2 = self.error2(self.quantize(step, self.k1, self.leakage), step)
+        # bits and squared error on one scale: a bit is worth GEOMETRY_SLOPE step**2 of squared error
+        lam = 1.0 / (GEOMETRY_SLOPE * step * step)
+        costs = (8.0 * plain + lam * plain_err2, 8.0 * edge + lam * edge_err2)
+        if costs[1] >= (1.0 - GEOMETRY_MARGIN) * costs[0]:
             self.geo = None
             self._yg = None
-        log["geometry"] = {"bytes": {"combinatorial": plain, "edge_length": edge}, "low_plane": low,
+        log["geometry"] = {"bytes": {"combinatorial": plain, "edge_length": edge},
+                           "err2": {"combinatorial": plain_err2, "edge_length": edge_err2}, "low_plane": low,
                            "chosen": "combinatorial" if self.geo is None else "edge_length",
                            "seconds": time.perf_counter() - t}
 

@@ -275,21 +275,22 @@ def geometry_plane(V0: np.ndarray, faces: np.ndarray, step0: float, precision: f
     return int(min(max(p, 0), max(int(top), 0)))
 
 
-def to_geometric(Y: np.ndarray, bases: list, gbases: list) -> np.ndarray:
-    """Coefficients ``(R, N, 3)`` in the combinatorial bases -> the same signals in ``gbases``
-    (``G_k^T U_k`` per segment; both orthonormal, so errors are the same in both domains)."""
+def change_of_basis(bases: list, gbases: list) -> list:
+    """``G_k^T U_k`` per segment ``(n_k, n_k)``: combinatorial coefficients -> edge-length ones."""
+    with gft.single_thread():
+        return [g.U.T @ b.U for b, g in zip(bases, gbases, strict=True)]
+
+
+def to_geometric(Y: np.ndarray, bases: list, M: list, transpose: bool = False) -> np.ndarray:
+    """Coefficients ``(R, N, 3)`` in the combinatorial bases -> the same signals in the edge-length
+    bases, ``M`` their :func:`change_of_basis` (``transpose``: the other way). Both bases are
+    orthonormal, so a squared error is the same in both."""
     out = np.empty_like(Y)
     starts = np.concatenate([[0], np.cumsum([b.size for b in bases])]).astype(int)
+    R = Y.shape[0]
     with gft.single_thread():
-        for k, (b, g) in enumerate(zip(bases, gbases, strict=True)):
+        for k, (b, m) in enumerate(zip(bases, M, strict=True)):
             a, z = starts[k], starts[k + 1]
-            M = g.U.T @ b.U
-            R = Y.shape[0]
-            out[:, a:z] = (M @ Y[:, a:z].transpose(1, 0, 2).reshape(b.size, R * 3)).reshape(
-                b.size, R, 3).transpose(1, 0, 2)
+            Yk = Y[:, a:z].transpose(1, 0, 2).reshape(b.size, R * 3)
+            out[:, a:z] = ((m.T if transpose else m) @ Yk).reshape(b.size, R, 3).transpose(1, 0, 2)
     return out
-
-
-def from_geometric(Y: np.ndarray, bases: list, gbases: list) -> np.ndarray:
-    """Inverse of :func:`to_geometric`."""
-    return to_geometric(Y, gbases, bases)

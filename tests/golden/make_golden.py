@@ -4,15 +4,19 @@ The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
 deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
 
-What this script writes (format version 3): ``wave-grid-v3.mmc`` (two temporal clusters, four
-fragments), ``quad-grid-v3.mmc`` (the grid as quads with UVs and materials), and the grid with its
+What this script writes (format version 4): ``wave-grid-v4.mmc`` (two temporal clusters, four
+fragments), ``quad-grid-v4.mmc`` (the grid as quads with UVs and materials), the grid with its
 triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal
-connectivity mode: ``shuffled-grid-keep-v3.mmc`` (the face order kept) and ``shuffled-grid-any-v3.mmc``
-(``face_order="any"``: the faces come back in the decoder's traversal order).
+connectivity mode: ``shuffled-grid-keep-v4.mmc`` (the face order kept) and ``shuffled-grid-any-v4.mmc``
+(``face_order="any"``: the faces come back in the decoder's traversal order), and ``warped-grid-v4.mmc``
+(an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
+bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v4.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
-``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``).
+``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``), and the
+version-3 files ``wave-grid-v3.mmc``, ``quad-grid-v3.mmc``, ``shuffled-grid-{keep,any}-v3.mmc`` (the
+version-3 encoder, commit 6e2d9ab; ``wave-grid-v3.decoded.npy``).
 """
 
 from __future__ import annotations
@@ -22,10 +26,16 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN = HERE / "wave-grid-v3.mmc"
-EXPECTED = HERE / "wave-grid-v3.decoded.npy"
-GOLDEN_QUADS = HERE / "quad-grid-v3.mmc"  # the grid as quads with UVs, materials, an object name
-GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}
+GOLDEN = HERE / "wave-grid-v4.mmc"
+EXPECTED = HERE / "wave-grid-v4.decoded.npy"
+GOLDEN_QUADS = HERE / "quad-grid-v4.mmc"  # the grid as quads with UVs, materials, an object name
+GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v4.mmc" for order in ("keep", "any")}
+GOLDEN_WARPED = HERE / "warped-grid-v4.mmc"  # an irregular grid: rows in the edge-length bases
+EXPECTED_WARPED = HERE / "warped-grid-v4.decoded.npy"
+GOLDEN_V3 = HERE / "wave-grid-v3.mmc"  # frozen (the version-3 encoder, commit 6e2d9ab)
+EXPECTED_V3 = HERE / "wave-grid-v3.decoded.npy"
+GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
+GOLDEN_SHUFFLED_V3 = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}  # frozen
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
@@ -95,6 +105,26 @@ def quad_animation():
     return Animation(X, triangles, names, surface=surface)
 
 
+def warped_animation():
+    """A 17 x 17 grid spaced as ``u**2, v**3`` (irregular edge lengths), waving for 12 frames."""
+    from meshlab_motion import Animation
+
+    n, frames = 17, 12
+    u, v = np.meshgrid(np.linspace(0, 1, n) ** 2, np.linspace(0, 1, n) ** 3, indexing="ij")
+    t = np.linspace(0, 1, frames)[:, None, None]
+    z = 0.2 * np.sin(2 * np.pi * (u + t)) + 0.1 * np.cos(3 * np.pi * v) * t
+    X = np.stack([np.broadcast_to(u, z.shape), np.broadcast_to(v, z.shape), z], -1).reshape(frames, n * n, 3)
+    return Animation(X, grid_faces(n), tuple(f"{k + 1:04d}.obj" for k in range(frames)))
+
+
+def encode_golden_warped() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    params = Params(clusters=1, segments=1, max_segment_vertices=150)
+    return encode_animation(warped_animation(), params, EncodeOptions(target_kg=0.2))
+
+
 def golden_params():
     from meshlab_motion.method import Params
 
@@ -131,6 +161,9 @@ def main() -> None:
     for order, path in GOLDEN_SHUFFLED.items():
         path.write_bytes(encode_golden_shuffled(order))
     np.save(EXPECTED, decode_bytes(data).animation.frames)
+    warped = encode_golden_warped()
+    GOLDEN_WARPED.write_bytes(warped)
+    np.save(EXPECTED_WARPED, decode_bytes(warped).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 

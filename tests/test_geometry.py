@@ -1,0 +1,113 @@
+"""Format version 4's edge-length bases: a fragment's KLT rows after the first coded in the bases of the
+Laplacian weighted by 1 / edge length of its decoded row 0 (``bitstream.GEOMETRY_EDGE_LENGTH``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import assert_positions_close
+from forge import build, parse
+from golden import make_golden
+
+from meshlab_motion import gft
+from meshlab_motion.codec import EncodeOptions, bitstream, decode_bytes, encode_animation, file_info
+from meshlab_motion.codec.transform import change_of_basis, to_geometric, truncated_magnitudes
+from meshlab_motion.errors import BitstreamError
+from meshlab_motion.method import Params
+from meshlab_motion.metrics import kg_error
+
+PARAMS = Params(clusters=1, segments=1, max_segment_vertices=150)
+
+
+@pytest.fixture(scope="module")
+def warped():
+    return make_golden.warped_animation()
+
+
+@pytest.fixture(scope="module")
+def coded(warped):
+    return encode_animation(warped, PARAMS, EncodeOptions(target_kg=0.2), return_report=True)
+
+
+def test_edge_length_laplacian_of_a_triangle():
+    p = np.array([[0.0, 0, 0], [2.0, 0, 0], [0, 1.0, 0]])
+    L = gft.edge_length_laplacian(3, np.array([[0, 1], [0, 2], [1, 2]]), p)
+    assert L[0, 1] == -0.5 and L[0, 2] == -1.0 and L[1, 2] == pytest.approx(-1 / np.sqrt(5))
+    np.testing.assert_allclose(L, L.T)
+    np.testing.assert_allclose(L.sum(axis=1), 0.0, atol=1e-15)
+
+
+def test_geometric_bases_are_orthonormal_and_rebuilt_identically(warped):
+    faces = warped.faces
+    labels = np.arange(warped.n_vertices) * 3 // warped.n_vertices  # three strips
+    bases = gft.segment_bases(faces, labels, store=None)
+    G = gft.geometric_bases(faces, bases, warped.frames[0])
+    G2 = gft.geometric_bases(faces, bases, warped.frames[0].copy())
+    for b, g, g2 in zip(bases, G, G2, strict=True):
+        np.testing.assert_array_equal(g.vertices, b.vertices)
+        np.testing.assert_allclose(g.U.T @ g.U, np.eye(b.size), atol=1e-12)
+        np.testing.assert_array_equal(g.U, g2.U)
+        assert not np.allclose(np.abs(g.U), np.abs(b.U))  # an irregular grid: other bases
+    Y = np.random.default_rng(0).standard_normal((4, warped.n_vertices, 3))
+    M = change_of_basis(bases, G)
+    Z = to_geometric(Y, bases, M)
+    assert np.einsum("ijk,ijk->", Z, Z) == pytest.approx(np.einsum("ijk,ijk->", Y, Y))
+    np.testing.assert_allclose(to_geometric(Z, bases, M, transpose=True), Y, atol=1e-12)
+
+
+def test_truncated_magnitudes_keep_the_planes_above():
+    Q = np.array([-13, -1, 0, 5, 8, 15])
+    np.testing.assert_array_equal(truncated_magnitudes(Q, 2), [-12, 0, 0, 4, 8, 12])
+
+
+def test_an_irregular_grid_codes_its_rows_in_edge_length_bases(warped, coded):
+    data, rep = coded
+    assert data[4] == bitstream.VERSION_4 == bitstream.FORMAT_VERSION
+    geo = rep["rate_search"][0]["geometry"]
+    assert geo["chosen"] == "edge_length" and geo["bytes"]["edge_length"] < geo["bytes"]["combinatorial"]
+    assert parse(data).records[0].head["reserved1"] == bitstream.GEOMETRY_EDGE_LENGTH
+    dec = decode_bytes(data)
+    assert dec.complete and kg_error(warped.frames, dec.animation.frames) <= 0.2 * (1 + 1e-6)
+    # smaller than the same file with the combinatorial bases only (the choice turned off)
+    from meshlab_motion.codec import fragment_coder
+
+    old = fragment_coder.GEOMETRY_MAX_WORK
+    fragment_coder.GEOMETRY_MAX_WORK = 0.0
+    try:
+        plain = encode_animation(warped, PARAMS, EncodeOptions(target_kg=0.2))
+    finally:
+        fragment_coder.GEOMETRY_MAX_WORK = old
+    assert parse(plain).records[0].head["reserved1"] == bitstream.GEOMETRY_COMBINATORIAL
+    assert len(data) < len(plain)
+
+
+def test_edge_length_fragments_decode_frames_and_prefixes(warped, coded):
+    data, _ = coded
+    full = decode_bytes(data).animation.frames
+    assert_positions_close(decode_bytes(data, frames="3:7").animation.frames, full[3:7])
+    errors = []
+    for frac in (0.5, 0.7, 0.85, 0.95):  # cut inside the chunks: fewer planes, every frame still there
+        part = decode_bytes(data, max_bytes=int(frac * len(data)))
+        assert not part.complete and part.animation.frames.shape == full.shape
+        assert np.isfinite(part.animation.frames).all()
+        errors.append(kg_error(warped.frames, part.animation.frames))
+    assert errors == sorted(errors, reverse=True) and errors[-1] < 10.0
+
+
+def test_an_unknown_geometry_mode_is_refused(coded):
+    f = parse(coded[0])
+    f.records[0].head["reserved1"] = 2
+    with pytest.raises(BitstreamError, match="unknown geometry mode 2"):
+        decode_bytes(build(f))
+
+
+def test_version_4_golden_file_decodes_and_reencodes():
+    golden = make_golden.GOLDEN_WARPED.read_bytes()
+    assert golden[4] == bitstream.VERSION_4
+    assert parse(golden).records[0].head["reserved1"] == bitstream.GEOMETRY_EDGE_LENGTH
+    assert_positions_close(decode_bytes(golden).animation.frames, np.load(make_golden.EXPECTED_WARPED))
+    new = make_golden.encode_golden_warped()
+    modes = [[r.head["reserved1"] for r in parse(d).records] for d in (new, golden)]
+    assert modes[0] == modes[1]
+    assert abs(len(new) - len(golden)) <= 0.01 * len(golden)
+    assert len(file_info(golden)["fragments"]) == 1
