@@ -494,7 +494,7 @@ def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> n
 
 
 def geometric_bases(
-    faces: np.ndarray, bases: list[SegmentBasis], positions: np.ndarray
+    faces: np.ndarray, bases: list[SegmentBasis], positions: np.ndarray, *, workers: int | None = None
 ) -> list[SegmentBasis]:
     """The bases of the same segments for the Laplacian weighted by inverse edge lengths of ``positions``.
 
@@ -510,6 +510,8 @@ def geometric_bases(
     bases : list of SegmentBasis
         The segments (their ``vertices``), e.g. :func:`segment_bases`' result.
     positions : (N, 3) float array
+    workers : int, optional
+        Threads (default :func:`default_workers`); the result does not depend on it.
 
     Returns
     -------
@@ -529,15 +531,23 @@ def geometric_bases(
     order = np.argsort(elab, kind="stable")
     Ei, elab = Ei[order], elab[order]
     starts = np.searchsorted(elab, np.arange(len(bases) + 1))
-    out = []
-    with single_thread():
-        for k, b in enumerate(bases):
-            e = local[Ei[starts[k] : starts[k + 1]]]
-            w, U = _eigenbasis(edge_length_laplacian(b.size, e, positions[b.vertices]))
-            for arr in (U, w):
-                arr.setflags(write=False)
-            out.append(SegmentBasis(vertices=b.vertices, U=U, eigenvalues=w))
-    return out
+
+    def one(k: int) -> SegmentBasis:
+        b = bases[k]
+        e = local[Ei[starts[k] : starts[k + 1]]]
+        w, U = _eigenbasis(edge_length_laplacian(b.size, e, positions[b.vertices]))
+        for arr in (U, w):
+            arr.setflags(write=False)
+        return SegmentBasis(vertices=b.vertices, U=U, eigenvalues=w)
+
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    with single_thread():  # every eigh on one BLAS thread: the same bits for any number of workers
+        if n_workers > 1 and len(bases) >= 2:
+            order = sorted(range(len(bases)), key=lambda k: -bases[k].size)  # biggest first
+            with ThreadPoolExecutor(max_workers=n_workers) as ex:
+                built = dict(zip(order, ex.map(one, order), strict=True))
+            return [built[k] for k in range(len(bases))]
+        return [one(k) for k in range(len(bases))]
 
 
 def forward(X: np.ndarray, bases: list[SegmentBasis]) -> list[np.ndarray]:

@@ -449,18 +449,18 @@ def test_shape_weights_round_trip(coding):
             read_weights(bytes(bad), 0, T, r, "fragment 0", coding)
 
 
-def test_files_with_shapes_code_their_weights_banded_and_every_file_is_version_3():
+def test_files_with_shapes_code_their_weights_banded_and_every_file_is_version_4():
     anim = changing_creature(96)
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32),
                                  return_report=True)
-    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_3, 0])
+    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_4, 0])
     heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
     assert all(h.weights == bitstream.WEIGHTS_BANDED for h in heads if h.n_shapes)
     dec = decode_bytes(data)
-    assert dec.version == 3 and file_info(data)["format_version"] == 3
+    assert dec.version == 4 and file_info(data)["format_version"] == 4
     assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.5
     plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
-    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([3, 0])
+    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([4, 0])
 
 
 def test_shapes_section_corruption_is_a_bitstream_error():

@@ -42,7 +42,7 @@ def test_geometric_bases_are_orthonormal_and_rebuilt_identically(warped):
     labels = np.arange(warped.n_vertices) * 3 // warped.n_vertices  # three strips
     bases = gft.segment_bases(faces, labels, store=None)
     G = gft.geometric_bases(faces, bases, warped.frames[0])
-    G2 = gft.geometric_bases(faces, bases, warped.frames[0].copy())
+    G2 = gft.geometric_bases(faces, bases, warped.frames[0].copy(), workers=1)
     for b, g, g2 in zip(bases, G, G2, strict=True):
         np.testing.assert_array_equal(g.vertices, b.vertices)
         np.testing.assert_allclose(g.U.T @ g.U, np.eye(b.size), atol=1e-12)

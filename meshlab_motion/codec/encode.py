@@ -316,7 +316,7 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         sink = contextlib.nullcontext(output)
     reports = []
     with sink as out:
-        writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (3)
+        writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (4)
         runs = run_ordered(
             encode_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
             scheduler=options.scheduler,
