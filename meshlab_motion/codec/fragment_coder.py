@@ -104,7 +104,7 @@ GEOMETRY_SLOPE = 0.2
 #: row 0 stays at the step of the choice while the rate control moves on: quadruped-actions' first 64
 #: frames (tuning set), 2 % smaller by the estimate, came out 0.7 % larger).
 GEOMETRY_MARGIN = 0.03
-GEOMETRY_MAX_WORK = 4e9
+GEOMETRY_MAX_WORK = 8e9
 #: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
 CODER_CACHE_BYTES = 256 << 20
@@ -669,7 +669,7 @@ class FragmentCoder:
             leaks[leak] = self.estimated_size(step, best, leak)
         self.leakage = min(leaks, key=lambda x: leaks[x])
         log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
-        self.choose_geometry(step, log)
+        self.choose_geometry(step, log, leaks[self.leakage])
         if RDO_KAPPA > 0:
             self.cap_rows(step, log)
 
@@ -677,17 +677,18 @@ class FragmentCoder:
         """Sum of cubed segment sizes: the work of this fragment's eigendecompositions."""
         return float(sum(float(b.size) ** 3 for b in self.bases))
 
-    def choose_geometry(self, step: float, log: dict) -> None:
+    def choose_geometry(self, step: float, log: dict, plain: int | None = None) -> None:
         """Rows 1.. in the edge-length bases of row 0 at ``step`` (``GEOMETRY_EDGE_LENGTH``) when that
         record is smaller (estimated) than the combinatorial one; row 0 then stays as quantized here.
         Not tried with shared shapes (row 0 is then a residual, not the shape) nor above
-        ``GEOMETRY_MAX_WORK``."""
+        ``GEOMETRY_MAX_WORK``. ``plain``: the combinatorial record's estimated size, if known."""
         self.geo = None
         self._yg = None
         if self.tid != TEMPORAL_KLT or self.r or self.T < 2 or self.basis_work() > GEOMETRY_MAX_WORK:
             return
         t = time.perf_counter()
-        plain = self.estimated_size(step, self.k1, self.leakage)
+        if plain is None:
+            plain = self.estimated_size(step, self.k1, self.leakage)
         qz = self.quantize(step, self.k1, self.leakage)
         plain_err2 = self.error2(qz, step)
         Q0 = qz.Q[0].copy()
