@@ -462,6 +462,10 @@ def segment_bases(
 #: Edge lengths below this fraction of the median edge length count as this fraction in
 #: :func:`geometric_bases` (coincident vertices would otherwise give unbounded weights).
 MIN_EDGE_FRACTION = 1e-3
+#: Significant bits the weights of :func:`edge_length_laplacian` are rounded to (a weight within
+#: float noise of a rounding boundary is the only way two machines can build different matrices: about
+#: 1e-8 per edge for positions 1e-14 apart).
+WEIGHT_BITS = 8
 
 
 def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -473,7 +477,8 @@ def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> n
     edges : (E, 2) int array
         Unique undirected edges, 0-based local indices.
     positions : (n, 3) float array
-        Node positions; lengths below ``MIN_EDGE_FRACTION`` of the median count as that fraction.
+        Node positions; lengths below ``MIN_EDGE_FRACTION`` of the median count as that fraction, and
+        the weights are rounded to ``WEIGHT_BITS`` significant bits.
 
     Returns
     -------
@@ -487,6 +492,10 @@ def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> n
     length = np.sqrt(np.einsum("ij,ij->i", d, d))
     floor = MIN_EDGE_FRACTION * float(np.median(length))
     w = 1.0 / np.maximum(length, floor if floor > 0 else 1.0)
+    # weights rounded to WEIGHT_BITS significant bits: positions that went through another machine's
+    # float path (~1e-14 apart) give the same matrix, so the eigenvectors differ only as LAPACK's do
+    m, e = np.frexp(w)
+    w = np.ldexp(np.round(m * 2.0**WEIGHT_BITS) / 2.0**WEIGHT_BITS, e)
     L[edges[:, 0], edges[:, 1]] = -w
     L[edges[:, 1], edges[:, 0]] = -w
     L[np.arange(n), np.arange(n)] = -L.sum(axis=1)

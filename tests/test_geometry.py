@@ -32,7 +32,7 @@ def coded(warped):
 def test_edge_length_laplacian_of_a_triangle():
     p = np.array([[0.0, 0, 0], [2.0, 0, 0], [0, 1.0, 0]])
     L = gft.edge_length_laplacian(3, np.array([[0, 1], [0, 2], [1, 2]]), p)
-    assert L[0, 1] == -0.5 and L[0, 2] == -1.0 and L[1, 2] == pytest.approx(-1 / np.sqrt(5))
+    assert L[0, 1] == -0.5 and L[0, 2] == -1.0 and L[1, 2] == pytest.approx(-1 / np.sqrt(5), rel=2**-8)
     np.testing.assert_allclose(L, L.T)
     np.testing.assert_allclose(L.sum(axis=1), 0.0, atol=1e-15)
 
@@ -111,3 +111,19 @@ def test_version_4_golden_file_decodes_and_reencodes():
     assert modes[0] == modes[1]
     assert abs(len(new) - len(golden)) <= 0.01 * len(golden)
     assert len(file_info(golden)["fragments"]) == 1
+
+
+def test_edge_length_bases_of_positions_perturbed_by_float_noise_agree(warped):
+    # the decoder's positions come through the float path (another BLAS: ~1e-14 of the diagonal): the
+    # bases' product with any coefficients moves by about that much over the smallest eigenvalue gap
+    faces = warped.faces
+    labels = np.arange(warped.n_vertices) * 2 // warped.n_vertices
+    bases = gft.segment_bases(faces, labels, store=None)
+    p = warped.frames[5]
+    noise = np.random.default_rng(1).standard_normal(p.shape) * 1e-14 * np.ptp(p)
+    G, Gp = gft.geometric_bases(faces, bases, p), gft.geometric_bases(faces, bases, p + noise)
+    Y = np.random.default_rng(2).standard_normal((3, warped.n_vertices, 3))
+    from meshlab_motion.codec.transform import inverse_spatial
+
+    a, b = inverse_spatial(Y, G, warped.n_vertices), inverse_spatial(Y, Gp, warped.n_vertices)
+    assert_positions_close(b, a, scale=float(np.abs(Y).max()))
