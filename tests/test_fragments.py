@@ -401,8 +401,11 @@ def changing_creature(n_frames: int = 192, freq: int = 5, seed: int = 3) -> Anim
 #: +6.7 % at KG 0.5 and +4.4 % at KG 0.2 since the last plane's rate-distortion choices
 #: (``fragment_coder.RDO_KAPPA``) made the one-block file 19 % smaller while this file is coded by its
 #: shared shapes alone, which keep the plain quantizer (without the choices: -14 % and +2.7 %); +88 % and
-#: +95 % without shared shapes. Issue 17's goal is 2 %: not met here.
-FRAGMENT_COST_MARGIN = 1.08
+#: +95 % without shared shapes. Issue 17's goal is 2 %: not met here. Format version 4's edge-length
+#: bases made both files about a quarter smaller (one block 6,637 -> 4,924 bytes at KG 0.5, 8,963 ->
+#: 6,836 at 0.2; fragments 7,079 -> 5,360 and 9,360 -> 7,204): the gap in bytes is the same (the
+#: fragments' weights and heads), as a fraction +8.9 % and +5.4 %.
+FRAGMENT_COST_MARGIN = 1.10
 
 
 @pytest.mark.parametrize("kg", [0.5, 0.2])

@@ -127,3 +127,32 @@ def test_edge_length_bases_of_positions_perturbed_by_float_noise_agree(warped):
 
     a, b = inverse_spatial(Y, G, warped.n_vertices), inverse_spatial(Y, Gp, warped.n_vertices)
     assert_positions_close(b, a, scale=float(np.abs(Y).max()))
+
+
+def test_shared_shapes_code_shapes_after_the_first_in_edge_length_bases():
+    anim = make_golden.warped_animation(frames=96)
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.2, fragment_frames=32),
+                                 return_report=True)
+    h = bitstream.unpack_sequence_header(bitstream.read_container(data)[bitstream.SECTION_HEADER].data)
+    assert h.n_shapes > 1 and h.flags == bitstream.FLAG_SHAPES_EDGE_LENGTH
+    dec = decode_bytes(data)
+    assert dec.complete and kg_error(anim.frames, dec.animation.frames) <= 0.2 * (1 + 1e-6)
+    assert_positions_close(decode_bytes(data, frames="40:50").animation.frames, dec.animation.frames[40:50])
+    # an unknown flag, or the flag in a version-3 file, is refused (the header keeps its length)
+    import dataclasses
+
+    from meshlab_motion.codec.bitstream import pack_sequence_header, read_container, write_container
+
+    sections = [(sid, sec.data) for sid, sec in read_container(data).items()]
+    head = write_container(sections, bitstream.VERSION_4)
+    assert data.startswith(head)
+
+    def forged(version, flags):
+        hs = [(sid, pack_sequence_header(dataclasses.replace(h, flags=flags)) if sid == 1 else d)
+              for sid, d in sections]
+        return write_container(hs, version) + data[len(head):]
+
+    with pytest.raises(BitstreamError, match="flags 2"):
+        decode_bytes(forged(bitstream.VERSION_4, 2))
+    with pytest.raises(BitstreamError, match="flags 1 in a version-3 file"):
+        decode_bytes(forged(bitstream.VERSION_3, 1))

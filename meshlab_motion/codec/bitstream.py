@@ -109,6 +109,9 @@ TEMPORAL_DCT = 1  # orthonormal DCT-II along time inside each temporal cluster
 TEMPORAL_KLT = 2  # per-cluster temporal PCA basis, sent quantized in the TEMPORAL section
 
 BASIS_GFT_COMBINATORIAL = 1  # gft.segment_bases: eigenvectors of L = D - A per segment
+# HEADER flags (version 4; 0 before)
+FLAG_SHAPES_EDGE_LENGTH = 1  # the SHAPES section codes shapes 1.. in the edge-length bases of shape 0
+HEADER_FLAGS = FLAG_SHAPES_EDGE_LENGTH
 
 CODER_BITPLANE_CONTEXT = 1  # bitplane.py context model, version 1
 
@@ -392,7 +395,7 @@ class SequenceHeader:
     n_shapes : int
         Rows of the SHAPES section (0 when absent).
     flags : int
-        Reserved, 0.
+        ``FLAG_*`` bits (version 4; 0 before).
     """
 
     n_frames: int
@@ -439,7 +442,7 @@ def unpack_sequence_header(buf: bytes) -> SequenceHeader:
             f"fragment of {h.max_fragment} frames x {h.n_original} vertices",
         ),
         (h.n_shapes <= MAX_SHAPES, f"shape count {h.n_shapes}"),
-        (h.flags == 0, f"flags {h.flags}"),
+        (h.flags & ~HEADER_FLAGS == 0, f"flags {h.flags}"),
     ]
     for ok, what in check:
         if not ok:

@@ -38,6 +38,7 @@ from ..sequence import Animation, Cleaning, Labels
 from ..validation import frame_indices
 from . import attributes, bitplane
 from .bitstream import (
+    FLAG_SHAPES_EDGE_LENGTH,
     FRAGMENT_HEAD_SIZE,
     GEOMETRY_EDGE_LENGTH,
     MAX_KLT_FRAMES,
@@ -477,17 +478,27 @@ def _geometric_rows(state: SharedState, Q: np.ndarray, low: int, h: FragmentHead
     return V
 
 
-def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes section") -> np.ndarray:
-    """The SHAPES section: ``(r, N, 3)`` dequantized shapes (GFT domain of segmentation 0)."""
+def read_shapes(
+    buf: bytes, n_shapes: int, bases: list, what: str = "shapes section", *, edge_length=None
+) -> np.ndarray:
+    """The SHAPES section: ``(r, N, 3)`` dequantized shapes (GFT domain of segmentation 0).
+
+    ``edge_length`` (format version 4, ``FLAG_SHAPES_EDGE_LENGTH``): ``(faces, cache)``; the section then
+    holds ``u8 low_plane`` after the plane count and codes shapes 1.. in the edge-length bases of
+    shape 0 (``shared.dequantized_shapes``)."""
     (r,), pos = read_uvarints(buf, 1, 0, what=what)
     if r != n_shapes or r < 1:
         raise BitstreamError(f"{what}: {r} shapes, header says {n_shapes}")
-    if pos + 13 > len(buf):
+    extra = 9 if edge_length is not None else 0
+    if pos + 13 + extra > len(buf):
         raise BitstreamError(f"{what}: truncated")
     step, rnd, bias, P = struct.unpack_from("<dHHB", buf, pos)
-    pos += 13
-    if not (0 < step < float("inf")) or P > 60:
-        raise BitstreamError(f"{what}: implausible step {step} or {P} planes")
+    low_plane, step1 = struct.unpack_from("<Bd", buf, pos + 13) if extra else (None, step)
+    pos += 13 + extra
+    if not (0 < step < float("inf")) or not (0 < step1 < float("inf")) or P > 60 or (
+        extra and low_plane >= max(P, 1)
+    ):
+        raise BitstreamError(f"{what}: implausible steps {step}, {step1}, {P} planes, low plane {low_plane}")
     levels, lengths, crcs, pos = read_planes_index(buf, pos, P, what)
     if pos + int(lengths.sum()) != len(buf):
         raise BitstreamError(
@@ -495,7 +506,11 @@ def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes sect
         )
     chunks, _ = split_chunks(buf[pos:], lengths, crcs, what)
     Qs, low = bitplane.decode_planes([layout_of(bases, int(r))], P, levels, [[c] for c in chunks])
-    return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0)
+    if edge_length is None:
+        return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0)
+    faces, cache = edge_length
+    return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0, low_plane, step1=step1,
+                              faces=faces, bases=bases, cache=cache)
 
 
 def _shared_key(sections: dict) -> tuple:
@@ -540,6 +555,9 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
+    if h.flags and (version < VERSION_4 or not h.n_shapes):
+        raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file"
+                             f"{'' if h.n_shapes else ' without shapes'}")
     state = SharedState(h.n_vertices, faces, segment_labels, cache=cache)
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
@@ -672,8 +690,12 @@ class V2File:
 
     def shapes(self) -> np.ndarray | None:
         if self.header.n_shapes and self.state.shapes is None:
+            edge = None
+            if self.header.flags & FLAG_SHAPES_EDGE_LENGTH:
+                edge = (self.state.faces, self.state.cache)
             self.state.shapes = read_shapes(
-                self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0)
+                self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0),
+                edge_length=edge,
             )
         return self.state.shapes
 

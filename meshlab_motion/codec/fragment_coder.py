@@ -144,11 +144,13 @@ class EncodeMemo:
         """The :class:`~meshlab_motion.codec.shared.SharedState` of ``ctx`` (built once per context)."""
         st = self.states.get(ctx.token)
         if st is None:
-            shapes = None
-            if ctx.shapes_q is not None:
-                shapes = dequantized_shapes(ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias)
             labels = list(ctx.segment_labels)
-            st = SharedState(ctx.n_vertices, ctx.faces, labels, shapes, self.cache, self.bases)
+            st = SharedState(ctx.n_vertices, ctx.faces, labels, None, self.cache, self.bases)
+            if ctx.shapes_q is not None:
+                st.shapes = dequantized_shapes(
+                    ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, ctx.shapes_low_plane,
+                    step1=ctx.shapes_step1, faces=ctx.faces, bases=st.bases_of(0), cache=self.cache,
+                )
             if len(self.states) >= STATES_KEPT:
                 self.states.clear()
             self.states[ctx.token] = st
@@ -177,6 +179,8 @@ class FragmentContext:
     rate: FragmentRate
     shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
     shapes_step: float = 0.0
+    shapes_low_plane: int | None = None  # FLAG_SHAPES_EDGE_LENGTH: shapes 1.. in shape 0's edge-length bases
+    shapes_step1: float | None = None  # ... at this step
     klt_search: bool = True
     weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
     weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
@@ -213,7 +217,7 @@ def derived_context(ctx: FragmentContext, **changes) -> FragmentContext:
     new = dataclasses.replace(ctx, **changes)
     token = context_token(
         ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search, new.weights_coding,
-        new.weight_leakage,
+        new.weight_leakage, new.shapes_low_plane, new.shapes_step1,
     )
     return dataclasses.replace(new, token=token)
 

@@ -30,6 +30,7 @@ from . import fragments as fr
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
+    FLAG_SHAPES_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
     SECTION_CLEANING,
@@ -60,7 +61,7 @@ from .fragment_coder import (
 from .options import EncodeOptions
 from .rate import FragmentRate, fragment_rate
 from .records import encode_cleaning, encode_names, encode_segmentations
-from .shapes import choose_shapes, sample_shapes
+from .shapes import choose_shapes, edge_length_shapes, sample_shapes
 from .shared import CodecCache
 from .transform import derive_clean_faces
 
@@ -306,6 +307,11 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
     if chosen is None:
         return sections, header, ctx
+    low = step1 = None
+    edge = edge_length_shapes(ctx, Z, ctx.memory().state(ctx).bases_of(0), chosen, log)
+    if edge is not None:  # format version 4: shapes 1.. in the edge-length bases of shape 0
+        chosen, low, step1 = edge
+        header = dataclasses.replace(header, flags=header.flags | FLAG_SHAPES_EDGE_LENGTH)
     header = dataclasses.replace(header, n_shapes=int(chosen.Q.shape[0]))
     sections = [(SECTION_HEADER, pack_sequence_header(header)), *sections[1:]]
     sections.append((SECTION_SHAPES, chosen.section))
@@ -313,9 +319,9 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
     ctx = dataclasses.replace(
         ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED,
-        weight_leakage=leak,
+        weight_leakage=leak, shapes_low_plane=low, shapes_step1=step1,
     )
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak)
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak, low, step1)
     return sections, header, dataclasses.replace(ctx, token=token)
 
 

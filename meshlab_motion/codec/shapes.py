@@ -18,6 +18,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import ParameterError
+from . import fragment_coder as fcm
 from .bitstream import WEIGHTS_BANDED
 from .entropy import write_uvarints
 from .fragment_coder import (
@@ -30,7 +31,15 @@ from .fragment_coder import (
 )
 from .quantize import dequantize, quantize
 from .records import encode_planes_block, weights_value
-from .transform import forward_spatial, layout_of
+from .transform import (
+    change_of_basis,
+    forward_spatial,
+    geometry_plane,
+    geometry_positions,
+    inverse_spatial,
+    layout_of,
+    to_geometric,
+)
 
 #: Besides the shapes that alone rebuild the sampled frames at the target KG, finer ones (at this
 #: fraction of it) are tried: when the target is met only just, many fragments code a plane of residual,
@@ -224,4 +233,54 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
     return score
 
 
-__all__ = ["SHAPES_KG_MARGIN", "Shapes", "choose_shapes", "sample_shapes", "samples_kg", "shapes_section"]
+def edge_length_shapes(ctx: FragmentContext, Z: np.ndarray, bases: list, chosen: Shapes, log: dict):
+    """The chosen shapes with shapes 1.. in the edge-length bases of shape 0 (format version 4,
+    ``FLAG_SHAPES_EDGE_LENGTH``; ``gft.geometric_bases`` of shape 0 known down to the plane
+    ``transform.geometry_plane`` picks): shape 0 as chosen, shapes 1.. at the coarsest step ``step1``
+    (to 1/64 octave, 1/4 to 4 x the step) whose squared error is at most the combinatorial shapes 1..'s
+    -- the shapes' error the pilot trials measured: ``(Shapes, low_plane, step1)`` when the section is
+    smaller by more than ``GEOMETRY_MARGIN``, else None. The section: as :func:`shapes_section`'s with
+    ``u8 low_plane`` and ``f64 step1`` after the plane count. Not tried above ``GEOMETRY_MAX_WORK`` (the
+    decoder builds the bases once per file)."""
+    r, N = Z.shape[0], Z.shape[1]
+    if r < 2 or float(sum(float(b.size) ** 3 for b in bases)) > fcm.GEOMETRY_MAX_WORK:
+        return None
+    step, rnd, bias = chosen.step, ctx.rounding, ctx.bias
+    Q0 = chosen.Q[0]
+    top = int(np.abs(Q0).max()).bit_length() - 1
+    if top < 0:
+        return None
+    low = geometry_plane(inverse_spatial(Z[:1], bases, N)[0], ctx.faces, step, fcm.GEOMETRY_PRECISION, top)
+    positions = geometry_positions(Q0, step, rnd, bias, low, bases, N)
+    G = ctx.memory().cache.geometric_bases(ctx.faces, bases, positions)
+    Zg = Z[1:].copy()
+    Zg = to_geometric(Zg, bases, change_of_basis(bases, G))
+
+    def err2(Y, s):
+        E = Y - dequantize(quantize(Y, s, rnd), s, rnd, bias, 0)
+        return float(np.einsum("ijk,ijk->", E, E))
+
+    goal = err2(Z[1:], step)
+    lo, hi = -2.0, 2.0  # log2(step1 / step): the coarsest within the goal
+    if err2(Zg, step * 2.0**lo) > goal:
+        return None
+    for _ in range(8):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if err2(Zg, step * 2.0**mid) <= goal else (lo, mid)
+    step1 = step * 2.0**lo
+    Q = np.concatenate([Q0[None], quantize(Zg, step1, rnd)])
+    P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
+    fields = (step, int(round(rnd * 65536)), int(round(bias * 65536)), P, low, step1)
+    head = write_uvarints([r]) + struct.pack("<dHHBBd", *fields)
+    section = head + index + chunks
+    log["shapes_geometry"] = {"bytes": {"combinatorial": len(chosen.section), "edge_length": len(section)},
+                              "low_plane": low, "step1_octaves": lo}
+    if len(section) >= (1.0 - fcm.GEOMETRY_MARGIN) * len(chosen.section):
+        return None
+    return Shapes(section, Q, step), low, step1
+
+
+__all__ = [
+    "SHAPES_KG_MARGIN", "Shapes", "choose_shapes", "edge_length_shapes", "sample_shapes", "samples_kg",
+    "shapes_section",
+]

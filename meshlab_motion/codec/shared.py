@@ -25,7 +25,13 @@ import numpy as np
 
 from .. import gft
 from .quantize import dequantize
-from .transform import full_temporal_basis, temporal_basis
+from .transform import (
+    change_of_basis,
+    full_temporal_basis,
+    geometry_positions,
+    temporal_basis,
+    to_geometric,
+)
 
 #: Parsed shared parts of files a :class:`CodecCache` keeps (a player alternating between two files).
 FILES_KEPT = 2
@@ -108,10 +114,25 @@ def segmentation_bases(faces: np.ndarray, labels: np.ndarray, cache: gft.BasisCa
         return gft.labelling_bases(faces, [labels], cache=cache)[0]
 
 
-def dequantized_shapes(Q: np.ndarray, step: float, rounding: float, bias: float) -> np.ndarray:
+def dequantized_shapes(
+    Q: np.ndarray, step: float, rounding: float, bias: float, low_plane: int | None = None, *,
+    step1: float | None = None, faces=None, bases=None, cache: CodecCache | None = None,
+) -> np.ndarray:
     """The shared shapes ``(r, N, 3)`` (GFT domain of segmentation 0) from their integers ``Q (r, N, 3)``,
-    as both sides use them (``rounding``/``bias`` as the SHAPES section stores them)."""
-    return dequantize(Q, step, rounding, bias, 0)
+    as both sides use them (``rounding``/``bias`` as the SHAPES section stores them).
+
+    ``low_plane`` (format version 4, ``FLAG_SHAPES_EDGE_LENGTH``): shapes 1.. are coded at ``step1`` in
+    the edge-length bases (``gft.geometric_bases``) of shape 0 known down to that plane, and come back
+    in the combinatorial ones (``faces``, ``bases`` of segmentation 0, ``cache`` for the bases)."""
+    Z = dequantize(Q, step, rounding, bias, 0)
+    if low_plane is None or Q.shape[0] < 2:
+        return Z
+    Z[1:] = dequantize(Q[1:], step if step1 is None else step1, rounding, bias, 0)
+    positions = geometry_positions(Q[0], step, rounding, bias, low_plane, bases, Q.shape[1])
+    cache = CodecCache() if cache is None else cache
+    G = cache.geometric_bases(faces, bases, positions)
+    Z[1:] = to_geometric(Z[1:], bases, change_of_basis(bases, G), transpose=True)
+    return Z
 
 
 def input_multiplicity(to_clean: np.ndarray, n_vertices: int) -> np.ndarray:

@@ -105,11 +105,11 @@ def quad_animation():
     return Animation(X, triangles, names, surface=surface)
 
 
-def warped_animation():
-    """A 17 x 17 grid spaced as ``u**2, v**3`` (irregular edge lengths), waving for 12 frames."""
+def warped_animation(frames: int = 12):
+    """A 17 x 17 grid spaced as ``u**2, v**3`` (irregular edge lengths), waving for ``frames`` frames."""
     from meshlab_motion import Animation
 
-    n, frames = 17, 12
+    n = 17
     u, v = np.meshgrid(np.linspace(0, 1, n) ** 2, np.linspace(0, 1, n) ** 3, indexing="ij")
     t = np.linspace(0, 1, frames)[:, None, None]
     z = 0.2 * np.sin(2 * np.pi * (u + t)) + 0.1 * np.cos(3 * np.pi * v) * t
