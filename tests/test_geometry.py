@@ -111,6 +111,12 @@ def test_version_4_golden_file_decodes_and_reencodes():
     assert modes[0] == modes[1]
     assert abs(len(new) - len(golden)) <= 0.01 * len(golden)
     assert len(file_info(golden)["fragments"]) == 1
+    shaped = make_golden.GOLDEN_WARPED_SHAPES.read_bytes()
+    h = bitstream.unpack_sequence_header(bitstream.read_container(shaped)[bitstream.SECTION_HEADER].data)
+    assert h.flags == bitstream.FLAG_SHAPES_EDGE_LENGTH and h.n_fragments == 3
+    assert_positions_close(decode_bytes(shaped).animation.frames, np.load(make_golden.EXPECTED_WARPED_SHAPES))
+    new = make_golden.encode_golden_warped_shapes()
+    assert abs(len(new) - len(shaped)) <= 0.01 * len(shaped)
 
 
 def test_edge_length_bases_of_positions_perturbed_by_float_noise_agree(warped):

@@ -10,7 +10,9 @@ triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded w
 connectivity mode: ``shuffled-grid-keep-v4.mmc`` (the face order kept) and ``shuffled-grid-any-v4.mmc``
 (``face_order="any"``: the faces come back in the decoder's traversal order), and ``warped-grid-v4.mmc``
 (an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
-bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v4.decoded.npy``).
+bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v4.decoded.npy``) and
+``warped-grid-shapes-v4.mmc`` (96 frames of it in three fragments on shared shapes coded in the
+edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
@@ -32,6 +34,8 @@ GOLDEN_QUADS = HERE / "quad-grid-v4.mmc"  # the grid as quads with UVs, material
 GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v4.mmc" for order in ("keep", "any")}
 GOLDEN_WARPED = HERE / "warped-grid-v4.mmc"  # an irregular grid: rows in the edge-length bases
 EXPECTED_WARPED = HERE / "warped-grid-v4.decoded.npy"
+GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v4.mmc"  # 96 frames, 3 fragments, edge-length shapes
+EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v4.decoded.npy"
 GOLDEN_V3 = HERE / "wave-grid-v3.mmc"  # frozen (the version-3 encoder, commit 6e2d9ab)
 EXPECTED_V3 = HERE / "wave-grid-v3.decoded.npy"
 GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
@@ -125,6 +129,14 @@ def encode_golden_warped() -> bytes:
     return encode_animation(warped_animation(), params, EncodeOptions(target_kg=0.2))
 
 
+def encode_golden_warped_shapes() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    params = Params(clusters=1, segments=1, max_segment_vertices=150)
+    return encode_animation(warped_animation(96), params, EncodeOptions(target_kg=0.2, fragment_frames=32))
+
+
 def golden_params():
     from meshlab_motion.method import Params
 
@@ -164,6 +176,9 @@ def main() -> None:
     warped = encode_golden_warped()
     GOLDEN_WARPED.write_bytes(warped)
     np.save(EXPECTED_WARPED, decode_bytes(warped).animation.frames)
+    shaped = encode_golden_warped_shapes()
+    GOLDEN_WARPED_SHAPES.write_bytes(shaped)
+    np.save(EXPECTED_WARPED_SHAPES, decode_bytes(shaped).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
