@@ -459,14 +459,16 @@ def decode_fragment(
 def _geometric_rows(state: SharedState, Q: np.ndarray, low: int, h: FragmentHead, geometry, bases, tbasis):
     """Frames ``(T, N, 3)`` of a ``GEOMETRY_EDGE_LENGTH`` fragment from its decoded integers ``Q (rows,
     N, 3)`` (known down to plane ``low``): row 0 at its own step through the combinatorial bases, rows
-    1.. through the edge-length bases of row 0 known down to ``geometry[1]`` -- when fewer planes were
-    decoded those bases cannot be built and the rows after the first are left out -- then along time."""
+    1.. through the edge-length bases of row 0 known down to ``geometry[1]``, then along time. A prefix
+    cut above that plane (progressive decoding) cannot rebuild the encoder's bases: it uses those of row
+    0 as far as decoded, an approximation (the sample creature, 16,457 bytes cut to 50 %: KG 5.0 %
+    against 9.2 % with row 0 alone)."""
     step0, low_plane = geometry
     N = state.n_vertices
     V = np.zeros(Q.shape)
     V[:1] = inverse_spatial(dequantize(Q[:1], step0, h.rounding, h.bias, low), bases, N)
-    if Q.shape[0] > 1 and low <= low_plane:
-        positions = geometry_positions(Q[0], step0, h.rounding, h.bias, low_plane, bases, N)
+    if Q.shape[0] > 1:  # cut above the plane: the bases of row 0 as decoded (close to the encoder's)
+        positions = geometry_positions(Q[0], step0, h.rounding, h.bias, max(low_plane, low), bases, N)
         gbases = state.cache.geometric_bases(state.faces, bases, positions)
         V[1:] = inverse_spatial(dequantize(Q[1:], h.step, h.rounding, h.bias, low), gbases, N)
     rows = Q.shape[0]

@@ -93,10 +93,13 @@ def weight_leakage(n_frames: int, n_vertices: int) -> float:
 #: Edge-length bases for a fragment's KLT rows after the first (format version 4,
 #: ``GEOMETRY_EDGE_LENGTH``; ``gft.geometric_bases``): tried where the KLT columns are chosen, kept when
 #: the record is smaller. They are built from row 0 known to the plane whose resolution is at most
-#: ``GEOMETRY_PRECISION`` times its median edge length (``transform.geometry_plane``), and not tried when
+#: ``GEOMETRY_PRECISION`` times its median edge length (``transform.geometry_plane``; progressive decoding
+#: needs the planes down to it for the encoder's bases: 1/16 left the sample creature at KG 9 % for any
+#: cut below 90 % of its bytes, 1/4 costs 0.4 % more bytes and keeps KG 1.0 % at 70 %, 1 costs 3.6 %
+#: and keeps 2.9 % at 50 %), and not tried when
 #: their eigendecompositions (sum of cubed segment sizes) exceed ``GEOMETRY_MAX_WORK``: encoder and
 #: decoder build them for every such fragment (no store on disk: they depend on the coded shape).
-GEOMETRY_PRECISION = 1.0 / 16.0
+GEOMETRY_PRECISION = 0.25
 #: The two records are compared by bits plus squared error at this many ``step**2`` per bit (the two
 #: bases quantize to different errors at one step); the ones' choice's slope (``RDO_KAPPA``).
 GEOMETRY_SLOPE = 0.2

@@ -34,9 +34,7 @@ from .records import encode_planes_block, weights_value
 from .transform import (
     change_of_basis,
     forward_spatial,
-    geometry_plane,
     geometry_positions,
-    inverse_spatial,
     layout_of,
     to_geometric,
 )
@@ -235,8 +233,8 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
 
 def edge_length_shapes(ctx: FragmentContext, Z: np.ndarray, bases: list, chosen: Shapes, log: dict):
     """The chosen shapes with shapes 1.. in the edge-length bases of shape 0 (format version 4,
-    ``FLAG_SHAPES_EDGE_LENGTH``; ``gft.geometric_bases`` of shape 0 known down to the plane
-    ``transform.geometry_plane`` picks): shape 0 as chosen, shapes 1.. at the coarsest step ``step1``
+    ``FLAG_SHAPES_EDGE_LENGTH``; ``gft.geometric_bases`` of shape 0, every plane: the section is always
+    decoded whole): shape 0 as chosen, shapes 1.. at the coarsest step ``step1``
     (to 1/64 octave, 1/4 to 4 x the step) whose squared error is at most the combinatorial shapes 1..'s
     -- the shapes' error the pilot trials measured: ``(Shapes, low_plane, step1)`` when the section is
     smaller by more than ``GEOMETRY_MARGIN``, else None. The section: as :func:`shapes_section`'s with
@@ -250,7 +248,7 @@ def edge_length_shapes(ctx: FragmentContext, Z: np.ndarray, bases: list, chosen:
     top = int(np.abs(Q0).max()).bit_length() - 1
     if top < 0:
         return None
-    low = geometry_plane(inverse_spatial(Z[:1], bases, N)[0], ctx.faces, step, fcm.GEOMETRY_PRECISION, top)
+    low = 0  # the section is always decoded whole: the bases of shape 0 at full precision
     positions = geometry_positions(Q0, step, rnd, bias, low, bases, N)
     G = ctx.memory().cache.geometric_bases(ctx.faces, bases, positions)
     Zg = Z[1:].copy()
