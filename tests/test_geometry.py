@@ -162,3 +162,19 @@ def test_shared_shapes_code_shapes_after_the_first_in_edge_length_bases():
         decode_bytes(forged(bitstream.VERSION_4, 2))
     with pytest.raises(BitstreamError, match="flags 1 in a version-3 file"):
         decode_bytes(forged(bitstream.VERSION_3, 1))
+
+
+def test_the_check_decode_reuses_the_encoders_edge_length_bases(warped, monkeypatch):
+    from meshlab_motion.codec import CodecCache
+
+    calls = []
+    real = gft.geometric_bases
+    monkeypatch.setattr(gft, "geometric_bases", lambda *a, **k: calls.append(1) or real(*a, **k))
+    cache = CodecCache()
+    data = encode_animation(warped, PARAMS, EncodeOptions(target_kg=0.2), cache=cache)
+    n = len(calls)
+    assert n >= 1 and parse(data).records[0].head["reserved1"] == bitstream.GEOMETRY_EDGE_LENGTH
+    decode_bytes(data, cache=cache)
+    assert len(calls) == n  # the encoder's, by content
+    decode_bytes(data)
+    assert len(calls) == n + 1  # a fresh cache builds them once

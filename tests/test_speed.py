@@ -309,6 +309,9 @@ def test_bases_are_built_once_for_the_encoder_and_the_check_decode_given_one_cac
     calls = []
     real = gft._eigenbasis
     monkeypatch.setattr(gft, "_eigenbasis", lambda L: calls.append(1) or real(L))
+    # the segments' combinatorial bases (the edge-length ones the encoder tries and drops are not the
+    # decoder's: tests/test_geometry.py checks those are shared too)
+    monkeypatch.setattr("meshlab_motion.codec.fragment_coder.GEOMETRY_MAX_WORK", 0.0)
     anim = make_golden.golden_animation()
     cache = CodecCache()
     params, options = make_golden.golden_params(), EncodeOptions(target_kg=0.5)
@@ -329,6 +332,7 @@ def test_the_pipeline_checks_its_file_with_the_encoders_bases(monkeypatch):
     calls = []
     real = gft._eigenbasis
     monkeypatch.setattr(gft, "_eigenbasis", lambda L: calls.append(1) or real(L))
+    monkeypatch.setattr("meshlab_motion.codec.fragment_coder.GEOMETRY_MAX_WORK", 0.0)  # as above
     anim = make_golden.golden_animation()
     params, options = make_golden.golden_params(), EncodeOptions(target_kg=0.5)
     encode.encode_animation(anim, params, options)
