@@ -63,6 +63,7 @@ def format_info(info: dict) -> str:
             f"temporal transform {h['temporal']}, basis {h['basis']}, coder {h['coder']}"
             if "step" in h
             else f"  basis {h['basis']}, coder {h['coder']}, longest fragment {h['max_fragment']} frames"
+            + (", shapes 1.. in the edge-length bases of shape 0" if h.get("flags", 0) & 1 else "")
         ),
         "  sections:",
     ]
@@ -93,6 +94,7 @@ def format_info(info: dict) -> str:
             lines.append(
                 f"    {f['index']:>4}  frames {a:>6}..{b - 1:<6} {f['bytes']:>9} bytes  "
                 f"{f['bpvf']:8.4f} bpvf  step {f['step']:.4g}  planes {f['planes']}"
+                + ("  rows 1.. in edge-length bases" if f.get("geometry") == "edge_length" else "")
             )
     return "\n".join(lines)
 

@@ -1194,6 +1194,7 @@ def _file_info(src: ByteSource) -> dict:
                 "temporal": head.temporal,
                 "segmentation": head.segmentation,
                 "shapes": head.n_shapes,
+                "geometry": "edge_length" if head.geometry == GEOMETRY_EDGE_LENGTH else "combinatorial",
                 "crc32": f"{e.crc:08x}" if e.crc >= 0 else None,
             }
         )
