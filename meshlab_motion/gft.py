@@ -503,7 +503,12 @@ def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> n
 
 
 def geometric_bases(
-    faces: np.ndarray, bases: list[SegmentBasis], positions: np.ndarray, *, workers: int | None = None
+    faces: np.ndarray,
+    bases: list[SegmentBasis],
+    positions: np.ndarray,
+    *,
+    workers: int | None = None,
+    store: BasisStore | str | None = "environment",
 ) -> list[SegmentBasis]:
     """The bases of the same segments for the Laplacian weighted by inverse edge lengths of ``positions``.
 
@@ -521,6 +526,9 @@ def geometric_bases(
     positions : (N, 3) float array
     workers : int, optional
         Threads (default :func:`default_workers`); the result does not depend on it.
+    store : BasisStore, "environment" or None
+        As :func:`build_bases`, keyed by the segment's vertices, edges and (rounded) weights: the
+        decode of a file this machine coded or decoded before reads its bases instead of decomposing.
 
     Returns
     -------
@@ -541,10 +549,23 @@ def geometric_bases(
     Ei, elab = Ei[order], elab[order]
     starts = np.searchsorted(elab, np.arange(len(bases) + 1))
 
+    disk = BasisStore.from_environment() if store == "environment" else store
+
     def one(k: int) -> SegmentBasis:
         b = bases[k]
         e = local[Ei[starts[k] : starts[k + 1]]]
-        w, U = _eigenbasis(edge_length_laplacian(b.size, e, positions[b.vertices]))
+        L = edge_length_laplacian(b.size, e, positions[b.vertices])
+        h = hashlib.blake2b(b"edge-length", digest_size=20)
+        for a in (b.vertices, e, L[e[:, 0], e[:, 1]] if e.size else np.zeros(0)):
+            h.update(np.ascontiguousarray(a).tobytes())
+        key = h.digest()
+        found = disk.get(key, b.size) if disk is not None and b.size >= STORE_MIN_VERTICES else None
+        if found is None:
+            w, U = _eigenbasis(L)
+            if disk is not None and b.size >= STORE_MIN_VERTICES:
+                disk.put(key, w, U)
+        else:
+            w, U = found
         for arr in (U, w):
             arr.setflags(write=False)
         return SegmentBasis(vertices=b.vertices, U=U, eigenvalues=w)
