@@ -166,6 +166,8 @@ def test_files_and_decodes_do_not_depend_on_the_store(tmp_path, monkeypatch):
     anim = Animation(X + 1e-3 * np.random.default_rng(4).normal(size=X.shape), faces, names)
     # (with OpenBLAS's SkylakeX kernel a basis read back row by row changed this file's bytes)
     params, options = Params(clusters=1, segments=1), EncodeOptions(target_kg=0.5, fragment_frames=6)
+    # the combinatorial basis alone (the edge-length ones go to the store too: tests/test_geometry.py)
+    monkeypatch.setattr("meshlab_motion.codec.fragment_coder.GEOMETRY_MAX_WORK", 0.0)
     monkeypatch.setenv("MESHLAB_MOTION_CACHE", "off")
     data = encode_animation(anim, params, options)
     frames = decode_bytes(data).animation.frames

@@ -178,3 +178,17 @@ def test_the_check_decode_reuses_the_encoders_edge_length_bases(warped, monkeypa
     assert len(calls) == n  # the encoder's, by content
     decode_bytes(data)
     assert len(calls) == n + 1  # a fresh cache builds them once
+
+
+def test_edge_length_bases_go_to_the_disk_store_and_decode_the_same(warped, coded, tmp_path, monkeypatch):
+    data, _ = coded
+    monkeypatch.setenv("MESHLAB_MOTION_CACHE", "off")
+    ref = decode_bytes(data).animation.frames
+    monkeypatch.setenv("MESHLAB_MOTION_CACHE", str(tmp_path))
+    cold = decode_bytes(data).animation.frames  # builds and stores every basis (segments >= 128)
+    stored = len(list(tmp_path.rglob("*.basis")))
+    assert stored >= 2 and stored % 2 == 0  # every piece >= 128 vertices: its two bases
+    warm = decode_bytes(data).animation.frames  # reads them
+    assert len(list(tmp_path.rglob("*.basis"))) == stored
+    np.testing.assert_array_equal(cold, ref)
+    assert_positions_close(warm, ref)
