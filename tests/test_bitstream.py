@@ -30,7 +30,7 @@ def test_container_round_trip():
     assert struct.unpack_from("<H", data, 4)[0] == 1
     with pytest.raises(BitstreamError, match="missing section"):
         bitstream.read_container(data)  # not all version-1 sections
-    for version in (bitstream.VERSION_2, bitstream.FORMAT_VERSION):
+    for version in (bitstream.VERSION_2, bitstream.FORMAT_VERSION, bitstream.VERSION_4):
         v = _container(version)
         assert struct.unpack_from("<H", v, 4)[0] == version
         with pytest.raises(BitstreamError, match=f"unknown section coefficients in a version-{version} file"):
@@ -64,7 +64,7 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(b"MM")
     v4 = bytearray(data)
     v4[4:6] = struct.pack("<H", max(bitstream.READ_VERSIONS) + 1)
-    with pytest.raises(UnsupportedVersionError, match="format version 4 is not supported"):
+    with pytest.raises(UnsupportedVersionError, match="format version 5 is not supported"):
         bitstream.read_container(bytes(v4))
     d = bytearray(data)
     d[10] ^= 0x40  # inside the directory
@@ -97,12 +97,15 @@ def test_frozen_section_ids():
     }
     assert {v: k for k, v in bitstream.SECTION_NAMES_BY_ID.items()} == ids
     assert bitstream.SECTION_ATTRIBUTES == 9 and bitstream.SECTION_FRAGMENTS == 10
-    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3)
+    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3, 4)
     # connectivity modes: 0-2 in every version, the traversal (3) from version 3 on
     assert connectivity.MODES_V2 == (0, 1, 2) and connectivity.MODE_TRAVERSAL == 3
     assert connectivity.MODES == (0, 1, 2, 3)
     # shape weights codings (byte 0 of a fragment head's reserved pair): 1 is version 3's
     assert (bitstream.WEIGHTS_SECOND_DIFFERENCES, bitstream.WEIGHTS_BANDED, bitstream.VERSION_3) == (0, 1, 3)
+    # 2 (the DCT along time) and 3 (the DCT atoms: no weights sent) are version 4's
+    assert (bitstream.WEIGHTS_DCT, bitstream.WEIGHTS_ATOMS, bitstream.VERSION_4) == (2, 3, 4)
+    assert bitstream.WEIGHTS_MIN_VERSION == {0: 2, 1: 3, 2: 4, 3: 4}
 
 
 # --------------------------------------------------------------------------------------------------

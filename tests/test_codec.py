@@ -378,6 +378,16 @@ def test_golden_file_reencodes_to_the_same_container():
     _assert_reencodes_like(make_golden.encode_golden(), make_golden.GOLDEN.read_bytes())
 
 
+def test_shapes_golden_file_is_version_4_and_decodes_to_expected_frames():
+    golden = make_golden.GOLDEN_SHAPES.read_bytes()
+    assert golden[4:6] == bytes([bitstream.VERSION_4, 0])
+    info = file_info(golden)
+    heads = [bitstream.unpack_fragment_head(golden[f["offset"]:], "f") for f in info["fragments"]]
+    assert len(heads) == 3 and all(h.n_shapes and h.weights == bitstream.WEIGHTS_DCT for h in heads)
+    assert_positions_close(decode_bytes(golden).animation.frames, np.load(make_golden.EXPECTED_SHAPES))
+    _assert_reencodes_like(make_golden.encode_golden_shapes(), golden)
+
+
 def test_integer_streams_are_coded_exactly_as_the_golden_file_does():
     # what the format fixes bit for bit: the decoder's integers from a given stream, and the stream the
     # encoder writes for given integers (connectivity, bit-planes of the golden file's first fragment)

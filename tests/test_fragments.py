@@ -373,7 +373,9 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     info = file_info(with_shapes)
     assert info["header"]["n_shapes"] == r1["shapes"] and any(f["shapes"] for f in info["fragments"])
     tried = r1["choices"]["shapes"]["tried"]
-    assert tried[0]["k"] is None and len(tried) == 3  # kept by measured size against no shapes
+    assert tried[0]["k"] is None and len(tried) == 4  # kept by measured size against no shapes
+    # the principal shapes twice, then the DCT rows of every frame (every frame sampled)
+    assert [t.get("coding") for t in tried[1:]] == [bitstream.WEIGHTS_DCT] * 2 + [bitstream.WEIGHTS_ATOMS]
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
 
 
@@ -449,18 +451,94 @@ def test_shape_weights_round_trip(coding):
             read_weights(bytes(bad), 0, T, r, "fragment 0", coding)
 
 
-def test_files_with_shapes_code_their_weights_banded_and_every_file_is_version_3():
+def test_dct_shape_weights_round_trip_within_their_step():
+    from meshlab_motion.codec.fragment_coder import quantize_weights, weights_of
+    from meshlab_motion.codec.records import encode_weights, read_weights
+
+    rng = np.random.default_rng(5)
+    for r, T in ((1, 1), (2, 7), (5, 23), (17, 64), (40, 33)):
+        t = np.linspace(0, 1, T)[:, None]
+        A = np.where(np.arange(r) % 2 == 0, 30 * np.sin(3 * t + np.arange(r)), rng.normal(0, 4, (T, r)))
+        Z = rng.normal(0, 1, (r, 60)) * np.linspace(2, 0.1, r)[:, None]
+        w, e = quantize_weights(A, Z, 0.05, 0.2, bitstream.WEIGHTS_DCT)
+        data = encode_weights(w, e, bitstream.WEIGHTS_DCT)
+        Ahat, pos = read_weights(data + b"tail", 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
+        assert pos == len(data)
+        np.testing.assert_array_equal(Ahat, weights_of(w, e, bitstream.WEIGHTS_DCT))  # what the encoder used
+        step = np.exp2(e / 4.0)
+        # orthonormal DCT: a column's error is its coefficients' error, at most a step each
+        err = np.sqrt(((Ahat - A) ** 2).sum(axis=0))
+        assert (err <= step * np.sqrt(T)).all()
+    dct = encode_weights(w, e, bitstream.WEIGHTS_DCT)
+    with pytest.raises(BitstreamError, match="truncated|out of range|fragment 0"):
+        read_weights(dct[: len(dct) // 2], 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
+    bad = encode_weights(w, np.full(r, 241), bitstream.WEIGHTS_DCT)  # beyond 2**60
+    with pytest.raises(BitstreamError, match="exponent out of range"):
+        read_weights(bad, 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
+
+
+def test_files_with_shapes_code_their_weights_in_the_dct_domain_as_version_4():
     anim = changing_creature(96)
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32),
                                  return_report=True)
-    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_3, 0])
+    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_4, 0])
     heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
-    assert all(h.weights == bitstream.WEIGHTS_BANDED for h in heads if h.n_shapes)
+    assert all(h.weights == bitstream.WEIGHTS_DCT for h in heads if h.n_shapes)
     dec = decode_bytes(data)
-    assert dec.version == 3 and file_info(data)["format_version"] == 3
+    assert dec.version == 4 and file_info(data)["format_version"] == 4
     assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.5
+    # the same file declared version 3 is refused where a fragment's weights need version 4
+    sections = list(_sections(data))
+    head = bitstream.write_container(sections, 3)
+    assert data.startswith(bitstream.write_container(sections, 4)[6:], 6)
+    v3 = head + data[len(head):]
+    with pytest.raises(BitstreamError, match="shape weights coding 2 in a version-3 file"):
+        decode_bytes(v3)
     plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
     assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([3, 0])
+
+
+def jitter_grid(n: int = 12, frames: int = 48, seed: int = 3) -> Animation:
+    """A grid whose every vertex moves on its own smooth random path in z (a motion of full rank: no
+    few principal shapes hold it, the low temporal frequencies do)."""
+    from golden.make_golden import wave_grid
+    from scipy.ndimage import gaussian_filter1d
+
+    X, faces, names = wave_grid(n=n, frames=frames)
+    z = gaussian_filter1d(np.random.default_rng(seed).normal(0, 1, (frames, n * n)), 4.0, axis=0)
+    X = X.copy()
+    X[:, :, 2] += 0.1 * z / z.std()
+    return Animation(X, faces, names)
+
+
+def test_full_rank_motion_shares_its_dct_rows_and_sends_no_weights(tmp_path):
+    anim = jitter_grid()
+    params = Params(clusters=1, segments=1, max_segment_vertices=200)
+    data, rep = encode_animation(anim, params, EncodeOptions(target_kg=0.2, fragment_frames=16),
+                                 return_report=True)
+    frags = file_info(data)["fragments"]
+    heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in frags]
+    assert data[4] == bitstream.VERSION_4 and len(heads) == 3
+    assert all(h.n_shapes and h.weights == bitstream.WEIGHTS_ATOMS for h in heads)
+    assert rep["bytes_by_section"]["weights"] == 0
+    full = decode_bytes(data)
+    assert metrics.kg_error(anim.frames, full.animation.frames) <= 0.2
+    path = tmp_path / "a.mmc"
+    path.write_bytes(data)
+    a, b = frags[1]["frames"]  # a middle fragment alone: its atoms are those of its own frames
+    assert_positions_close(decode_file(path, frames=f"{a}:{b}").animation.frames, full.animation.frames[a:b])
+    # the weights are the DCT atoms of the file's frames: 1 for row 0, RMS 1 over the file
+    from meshlab_motion.codec.records import atom_weights
+
+    W = atom_weights(0, 48, 48, 48)
+    np.testing.assert_allclose(W.T @ W / 48, np.eye(48), atol=1e-12)
+    np.testing.assert_array_equal(atom_weights(16, 16, 48, 5), W[16:32, :5])
+
+
+def _sections(data: bytes):
+    """``(id, bytes)`` of a file's shared sections, in directory order."""
+    for sid, s in bitstream.read_container(data).items():
+        yield sid, data[s.offset : s.offset + s.length]
 
 
 def test_shapes_section_corruption_is_a_bitstream_error():

@@ -3,7 +3,7 @@
 Layout (all integers little-endian; see ``docs/bitstream.md``)::
 
     magic        4 bytes  b"MMC\\x1a"
-    version      u16      1, 2 or 3 (FORMAT_VERSION = 3 is written)
+    version      u16      1, 2, 3 or 4 (3 is written, 4 when a fragment codes its weights WEIGHTS_DCT)
     n_sections   u16
     directory    n_sections x (id u16, flags u16, length u32, crc32 u32)
     dir_crc      u32      CRC32 of the 8 bytes before the directory and of the directory
@@ -41,7 +41,8 @@ VERSION_1 = 1  # one temporal block (still read)
 VERSION_2 = 2  # fragments (still read)
 VERSION_3 = 3  # version 2 + the traversal connectivity mode (connectivity.MODE_TRAVERSAL) and the banded
 #              shape weights (WEIGHTS_BANDED)
-READ_VERSIONS = (1, 2, 3)
+VERSION_4 = 4  # version 3 + the shape weights coded along time in the DCT domain (WEIGHTS_DCT)
+READ_VERSIONS = (1, 2, 3, 4)
 FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
 TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
 
@@ -59,7 +60,13 @@ SECTION_SHAPES = 11  # version 2: shapes shared by every fragment (optional)
 # shape weights coding of a fragment (byte 0 of the head's reserved pair; 0 in every version-2 file)
 WEIGHTS_SECOND_DIFFERENCES = 0  # version 2: one integer block of every column's second differences
 WEIGHTS_BANDED = 1  # version 3: a predictor order per column, one integer block per band of columns
-WEIGHTS_CODINGS = (WEIGHTS_SECOND_DIFFERENCES, WEIGHTS_BANDED)
+WEIGHTS_DCT = 2  # version 4: every column's orthonormal DCT-II along time, quantized (deadzone), in
+#                 integer blocks by rank band + frequency band
+WEIGHTS_ATOMS = 3  # version 4: no weights sent: the shapes are the DCT-II rows of the file's frames,
+#                   a fragment's weights the atoms' values at its frames (records.atom_weights)
+WEIGHTS_CODINGS = (WEIGHTS_SECOND_DIFFERENCES, WEIGHTS_BANDED, WEIGHTS_DCT, WEIGHTS_ATOMS)
+#: The version a file must declare to hold a fragment whose weights use a coding.
+WEIGHTS_MIN_VERSION = {WEIGHTS_SECOND_DIFFERENCES: 2, WEIGHTS_BANDED: 3, WEIGHTS_DCT: 4, WEIGHTS_ATOMS: 4}
 
 SECTION_NAMES_BY_ID = {
     SECTION_HEADER: "header",
@@ -649,7 +656,8 @@ class ContainerWriter:
     sections : list of (section id, bytes)
         The shared sections, HEADER first.
     version : int
-        ``FORMAT_VERSION``, or ``VERSION_3`` when a fragment codes its shape weights banded.
+        ``FORMAT_VERSION`` (3), or ``VERSION_4`` when its fragments code their shape weights with a
+        version-4 coding (``encode.file_version``).
     """
 
     def __init__(self, out, sections: list[tuple[int, bytes]], version: int = FORMAT_VERSION):

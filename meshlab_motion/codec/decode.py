@@ -56,6 +56,7 @@ from .bitstream import (
     TRAILER_SIZE,
     VERSION_1,
     VERSION_3,
+    WEIGHTS_MIN_VERSION,
     ByteSource,
     FragmentEntry,
     FragmentHead,
@@ -408,7 +409,7 @@ def decode_fragment(
     pos = 0
     A = None
     if h.n_shapes:
-        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights)
+        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights, h.first_frame, state.n_frames)
     tbasis = None
     rows = T
     if h.temporal == TEMPORAL_KLT:
@@ -500,7 +501,7 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
-    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache)
+    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache, n_frames=h.n_frames)
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
 
@@ -687,7 +688,10 @@ class V2File:
         side = self.src.read(e.offset + FRAGMENT_HEAD_SIZE, head.side_length)
         pos = 0
         if head.n_shapes:
-            _, pos = read_weights(side, pos, head.n_frames, head.n_shapes, what)
+            _, pos = read_weights(
+                side, pos, head.n_frames, head.n_shapes, what, head.weights, head.first_frame,
+                self.state.n_frames,
+            )
         if head.temporal == TEMPORAL_KLT:
             *_, pos = read_temporal_block(side, pos, head.n_frames, KLT_MAX_BITS, what)
         lengths = read_planes_index(side, pos, head.n_planes, what)[1]
@@ -737,6 +741,10 @@ class V2File:
             raise BitstreamError(f"CRC mismatch in {what} (corrupt file)")
         if head.n_shapes:
             self.shapes()
+            if WEIGHTS_MIN_VERSION[head.weights] > self.version:
+                raise BitstreamError(
+                    f"{what}: shape weights coding {head.weights} in a version-{self.version} file"
+                )
         X, head, planes, complete = decode_fragment(self.state, record, what, head, frames)
         if planes == 0 and head.n_planes > 0:  # no bit-plane: the frames are unknown, not zeros
             if phi is not None:

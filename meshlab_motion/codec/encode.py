@@ -32,7 +32,14 @@ from ..metrics import ErrorAccumulator, kg_error
 from ..parallel import run_ordered
 from ..sequence import Animation, FrameSource, restore_input_order
 from . import fragments as fr
-from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
+from .bitstream import (
+    FORMAT_VERSION,
+    SECTION_NAMES_BY_ID,
+    TABLE_ENTRY_SIZE,
+    TRAILER_SIZE,
+    WEIGHTS_MIN_VERSION,
+    ContainerWriter,
+)
 from .fragment_coder import EncodeMemo, curve_job, encode_job
 from .options import (
     FREE_BASIS_WORK,
@@ -305,6 +312,14 @@ def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, pro
     plan.seconds["rate_pass"] = time.perf_counter() - t
 
 
+def file_version(ctx) -> int:
+    """The format version a file coded with context ``ctx`` declares: ``FORMAT_VERSION`` (3), or the
+    version its fragments' shape weights coding needs when that is newer (``WEIGHTS_DCT``: 4)."""
+    if ctx.shapes_q is None:
+        return FORMAT_VERSION
+    return max(FORMAT_VERSION, WEIGHTS_MIN_VERSION[ctx.weights_coding])
+
+
 def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOptions, progress=None):
     """Code every fragment (in order, possibly in parallel) and write the file as they come back:
     ``(fragment reports, file size, the bytes when output is None)``."""
@@ -316,7 +331,7 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         sink = contextlib.nullcontext(output)
     reports = []
     with sink as out:
-        writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (3)
+        writer = ContainerWriter(out, plan.sections, file_version(plan.context))
         runs = run_ordered(
             encode_job, job_inputs(plan, source), context=plan.context, workers=options.workers,
             scheduler=options.scheduler,

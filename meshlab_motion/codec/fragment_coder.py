@@ -37,6 +37,8 @@ from .bitstream import (
     FRAGMENT_HEAD_SIZE,
     TEMPORAL_DCT,
     TEMPORAL_KLT,
+    WEIGHTS_ATOMS,
+    WEIGHTS_DCT,
     WEIGHTS_SECOND_DIFFERENCES,
     FragmentHead,
     pack_fragment,
@@ -45,7 +47,15 @@ from .decode import decode_fragment
 from .entropy import write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .rate import FragmentRate
-from .records import encode_planes_block, encode_temporal_block, encode_weights, weights_value
+from .records import (
+    WEIGHTS_DCT_EXPONENT_STEPS,
+    atom_weights,
+    dct_weights_value,
+    encode_planes_block,
+    encode_temporal_block,
+    encode_weights,
+    weights_value,
+)
 from .shared import CodecCache, SharedState, dequantized_shapes, input_multiplicity
 from .transform import forward_spatial, klt_basis, klt_bits, klt_quantize, layout_of
 
@@ -63,6 +73,9 @@ SUBSAMPLE_COLUMNS = 4096
 #: shapes' quantization noise into a frame: this one by default (version 2's encoder), and
 #: ``weight_leakage(F, N)`` where the shapes are chosen.
 WEIGHT_LEAKAGE = 0.2
+#: ``WEIGHTS_DCT``: the quantizer's rounding offset of the weights' DCT coefficients (``floor(|y| / step
+#: + r)``: a deadzone; the decoder's reconstruction point is ``records.WEIGHTS_DCT_OFFSET``).
+WEIGHTS_DCT_ROUNDING = 0.25
 #: ``weight_leakage``: ``clip(2 F / (3 N), *WEIGHT_LEAKAGE_RANGE)``.
 WEIGHT_LEAKAGE_RANGE = (0.02, 0.25)
 
@@ -119,7 +132,7 @@ class EncodeMemo:
             if ctx.shapes_q is not None:
                 shapes = dequantized_shapes(ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias)
             labels = list(ctx.segment_labels)
-            st = SharedState(ctx.n_vertices, ctx.faces, labels, shapes, self.cache, self.bases)
+            st = SharedState(ctx.n_vertices, ctx.faces, labels, shapes, self.cache, self.bases, ctx.n_frames)
             if len(self.states) >= STATES_KEPT:
                 self.states.clear()
             self.states[ctx.token] = st
@@ -151,6 +164,7 @@ class FragmentContext:
     klt_search: bool = True
     weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
     weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
+    n_frames: int = 0  # of the file (WEIGHTS_ATOMS)
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -265,15 +279,32 @@ def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
 
 
 def quantize_weights(
-    A: np.ndarray, Z: np.ndarray, step_z: float, leakage: float = WEIGHT_LEAKAGE
+    A: np.ndarray, Z: np.ndarray, step_z: float, leakage: float = WEIGHT_LEAKAGE,
+    coding: int = WEIGHTS_SECOND_DIFFERENCES,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Integer shape weights ``(T, r)`` and column exponents ``(r,)`` of weights ``A (T, r)`` on shapes
     ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(leakage * D)
-    * step_z / |Z_j|``."""
+    * step_z / |Z_j|`` (a weight's error costs its shape's norm squared: every column's error moves
+    the same energy into a frame). ``WEIGHTS_DCT``: the integers are the columns' orthonormal DCT-II
+    along time quantized with a deadzone (``WEIGHTS_DCT_ROUNDING``), the precision in quarter octaves
+    (``records.WEIGHTS_DCT_EXPONENT_STEPS``); rebuild with :func:`weights_of`."""
     norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
     delta = np.sqrt(leakage * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
+    if coding == WEIGHTS_DCT:
+        n = WEIGHTS_DCT_EXPONENT_STEPS
+        e = np.clip(np.floor(n * np.log2(delta)), -60 * n, 60 * n).astype(np.int64)
+        Y = scipy.fft.dct(A, type=2, norm="ortho", axis=0, workers=1) if A.size else np.zeros(A.shape)
+        Y /= np.exp2(e / n)[None, :]
+        return (np.sign(Y) * np.floor(np.abs(Y) + WEIGHTS_DCT_ROUNDING)).astype(np.int64), e
     e = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
     return np.round(A / np.exp2(e)[None, :]).astype(np.int64), e
+
+
+def weights_of(w: np.ndarray, e: np.ndarray, coding: int = WEIGHTS_SECOND_DIFFERENCES) -> np.ndarray:
+    """The weights ``(T, r)`` float64 a decoder rebuilds from :func:`quantize_weights`' integers."""
+    if coding == WEIGHTS_DCT:
+        return dct_weights_value(w, e)
+    return weights_value(w, e)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -371,10 +402,15 @@ class FragmentCoder:
         if not self.r:
             return C
         Z = st.shapes[: self.r].reshape(self.r, D)
+        coding = self.ctx.weights_coding
+        if coding == WEIGHTS_ATOMS:  # the weights are known to the decoder: nothing to fit or send
+            Ahat = atom_weights(self.first, self.T, self.ctx.n_frames, self.r)
+            with threadpool_limits(1):
+                return C - (Ahat @ Z).reshape(C.shape)
         with threadpool_limits(1):
             A = least_squares_weights(Z, C.reshape(self.T, D))  # (T, r)
-        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step, self.ctx.weight_leakage)
-        Ahat = weights_value(self.wq, self.we)
+        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step, self.ctx.weight_leakage, coding)
+        Ahat = weights_of(self.wq, self.we, coding)
         with threadpool_limits(1):
             return C - (Ahat @ Z).reshape(C.shape)
 
@@ -733,4 +769,5 @@ __all__ = [
     "least_squares_weights",
     "quantize_weights",
     "weight_leakage",
+    "weights_of",
 ]

@@ -41,7 +41,6 @@ from .bitstream import (
     TABLE_ENTRY_SIZE,
     TEMPORAL_KLT,
     TRAILER_SIZE,
-    WEIGHTS_BANDED,
     SequenceHeader,
     pack_sequence_header,
     write_container,
@@ -280,6 +279,7 @@ def fragment_context(
         bias=options.bias,
         rate=rate,
         klt_search=options.klt_search,
+        n_frames=source.n_frames,
         memo=EncodeMemo(CodecCache()) if memo is None else memo,
     )
 
@@ -312,10 +312,10 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     # the shapes take their share of a byte budget
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
     ctx = dataclasses.replace(
-        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED,
+        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=chosen.coding,
         weight_leakage=leak,
     )
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak)
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, chosen.coding, leak)
     return sections, header, dataclasses.replace(ctx, token=token)
 
 

@@ -12,9 +12,10 @@ import zlib
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.fft
 
 from ..errors import BitstreamError, SequenceError
-from .bitstream import NAMES_LIST, NAMES_PATTERN, WEIGHTS_SECOND_DIFFERENCES
+from .bitstream import NAMES_LIST, NAMES_PATTERN, WEIGHTS_ATOMS, WEIGHTS_DCT, WEIGHTS_SECOND_DIFFERENCES
 from .entropy import (
     StreamReader,
     StreamWriter,
@@ -587,8 +588,14 @@ def encode_weights(w: np.ndarray, e: np.ndarray, coding: int = WEIGHTS_SECOND_DI
     ``varint`` length + those differences of its columns, column after column (zigzag, ``encode_uints``).
     The banded coding gives columns of different magnitudes their own statistics and noisy columns no
     second differences (cow, 128 shapes: 14 % fewer weight bytes)."""
+    if coding == WEIGHTS_ATOMS:
+        return b""
     W = np.asarray(w, dtype=np.int64).T
     head = write_uvarints(zigzag(np.asarray(e, dtype=np.int64)))
+    if coding == WEIGHTS_DCT:
+        return head + bytes([WEIGHTS_DCT_OFFSET]) + b"".join(
+            _blob(encode_uints(zigzag(g))) for g in _dct_groups(W.T)
+        )
     if coding == WEIGHTS_SECOND_DIFFERENCES:
         return head + _blob(encode_uints(zigzag(_differences(W, np.full(W.shape[0], 2)).ravel())))
     r = W.shape[0]
@@ -607,13 +614,36 @@ def encode_weights(w: np.ndarray, e: np.ndarray, coding: int = WEIGHTS_SECOND_DI
 
 
 def read_weights(
-    buf: bytes, pos: int, T: int, r: int, what: str, coding: int = WEIGHTS_SECOND_DIFFERENCES
+    buf: bytes, pos: int, T: int, r: int, what: str, coding: int = WEIGHTS_SECOND_DIFFERENCES,
+    first: int = 0, n_frames: int = 0,
 ) -> tuple[np.ndarray, int]:
-    """Inverse of :func:`encode_weights`: the dequantized weights ``(T, r)`` float64 and ``pos``."""
+    """Inverse of :func:`encode_weights`: the dequantized weights ``(T, r)`` float64 and ``pos``.
+    ``WEIGHTS_DCT`` (version 4): ``r`` zigzag varints ``e`` (quarter octaves), the reconstruction
+    offset byte, then one ``blob`` of integers per block of :func:`_dct_group_of`. ``WEIGHTS_ATOMS``
+    (version 4): nothing is read; the weights are :func:`atom_weights` of frames ``first ..
+    first + T - 1`` of the file's ``n_frames``."""
+    if coding == WEIGHTS_ATOMS:
+        if not 0 <= first <= first + T <= n_frames or r > n_frames:
+            raise BitstreamError(f"{what}: {r} DCT shapes for frames {first}..{first + T - 1} of {n_frames}")
+        return atom_weights(first, T, n_frames, r), pos
     e, pos = read_uvarints(buf, r, pos, what=what)
     e = unzigzag(e)
-    if (np.abs(e) > WEIGHT_MAX_EXPONENT).any():
+    if (np.abs(e) > WEIGHT_MAX_EXPONENT * (WEIGHTS_DCT_EXPONENT_STEPS if coding == WEIGHTS_DCT else 1)).any():
         raise BitstreamError(f"{what}: shape weight exponent out of range")
+    if coding == WEIGHTS_DCT:
+        if pos >= len(buf):
+            raise BitstreamError(f"{what}: truncated shape weights")
+        offset = buf[pos]
+        pos += 1
+        q = np.zeros((T, r), dtype=np.int64)
+        groups = _dct_group_of(T, r)
+        for g in range(int(groups.max()) + 1 if q.size else 0):
+            blob, pos = _read_blob(buf, pos, what)
+            sel = groups == g
+            q[sel] = unzigzag(decode_uints(blob, int(sel.sum()), what=what))
+        if (np.abs(q) > (1 << 52)).any():
+            raise BitstreamError(f"{what}: shape weight out of range")
+        return dct_weights_value(q, e, offset), pos
     if coding == WEIGHTS_SECOND_DIFFERENCES:
         blob, pos = _read_blob(buf, pos, what)
         d = unzigzag(decode_uints(blob, int(r * T), what=what)).reshape(r, T)
@@ -645,3 +675,50 @@ def read_weights(
 def weights_value(w: np.ndarray, e: np.ndarray) -> np.ndarray:
     """``w * 2**e`` per column, float64 (shared by both sides)."""
     return np.asarray(w, dtype=np.float64) * np.exp2(np.asarray(e, dtype=np.float64))[None, :]
+
+
+#: WEIGHTS_DCT: a column's step is ``2**(e / WEIGHTS_DCT_EXPONENT_STEPS)`` (quarter octaves).
+WEIGHTS_DCT_EXPONENT_STEPS = 4
+#: WEIGHTS_DCT: the reconstruction point the encoder writes (the byte after the exponents, ``o``): a
+#: magnitude ``m >= 1`` is rebuilt as ``(m + o / 256 - 1/2) * step``; 179 puts it 0.2 step above ``m``,
+#: near the centroid of the quantizer's interval ``[m - r, m + 1 - r)`` (``r`` the encoder's
+#: ``fragment_coder.WEIGHTS_DCT_ROUNDING``, 0.25) for the Laplacian-like coefficients.
+WEIGHTS_DCT_OFFSET = 179
+
+
+def atom_weights(first: int, T: int, n_frames: int, r: int) -> np.ndarray:
+    """The weights ``(T, r)`` of ``WEIGHTS_ATOMS`` (shared by both sides): ``sqrt(F)`` times the
+    orthonormal DCT-II atoms of length ``F = n_frames`` at frames ``first .. first + T - 1``:
+    ``w[t, 0] = 1``, ``w[t, k] = sqrt(2) cos(pi (2 (first + t) + 1) k / (2 F))`` (RMS 1 over the file,
+    as the principal shapes' weights)."""
+    t = np.arange(first, first + T, dtype=np.float64)[:, None]
+    k = np.arange(r, dtype=np.float64)[None, :]
+    w = np.sqrt(2.0) * np.cos(np.pi * (2.0 * t + 1.0) * k / (2.0 * n_frames))
+    w[:, :1] = 1.0
+    return w
+
+
+def _dct_group_of(T: int, r: int) -> np.ndarray:
+    """Integer block of every DCT weight ``(T, r)``: rank band of the column (``_weight_bands``: 0, 1,
+    2-3, 4-7, ...) plus frequency band of the row (the same bands of the frequency index)."""
+    return _weight_bands(T)[:, None] + _weight_bands(r)[None, :]
+
+
+def _dct_groups(q: np.ndarray) -> list:
+    """The DCT weight integers ``q (T, r)`` split into their blocks (:func:`_dct_group_of`), each in
+    C order of (frequency, column)."""
+    groups = _dct_group_of(*q.shape)
+    return [q[groups == g] for g in range(int(groups.max()) + 1 if q.size else 0)]
+
+
+def dct_weights_value(q: np.ndarray, e: np.ndarray, offset: int = WEIGHTS_DCT_OFFSET) -> np.ndarray:
+    """Weights ``(T, r)`` float64 of WEIGHTS_DCT integers ``q (T, r)`` (DCT-II coefficients along time)
+    with column exponents ``e (r,)`` and reconstruction ``offset`` (shared by both sides: the inverse
+    orthonormal DCT, one thread)."""
+    q = np.asarray(q, dtype=np.int64)
+    step = np.exp2(np.asarray(e, dtype=np.float64) / WEIGHTS_DCT_EXPONENT_STEPS)[None, :]
+    mag = np.abs(q).astype(np.float64)
+    Y = np.where(q != 0, np.sign(q) * (mag + (offset / 256.0 - 0.5)), 0.0) * step
+    if Y.shape[0] == 0 or Y.shape[1] == 0:
+        return Y
+    return scipy.fft.idct(Y, type=2, norm="ortho", axis=0, workers=1)

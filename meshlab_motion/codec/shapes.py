@@ -15,21 +15,25 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 from threadpoolctl import threadpool_limits
 
 from ..errors import ParameterError
-from .bitstream import WEIGHTS_BANDED
+from .bitplane import rdo_drop_ones
+from .bitstream import WEIGHTS_ATOMS, WEIGHTS_DCT, WEIGHTS_SECOND_DIFFERENCES
 from .entropy import write_uvarints
 from .fragment_coder import (
+    RDO_KAPPA,
     WEIGHT_LEAKAGE,
     FragmentContext,
     derived_context,
     encode_fragment,
     least_squares_weights,
     quantize_weights,
+    weights_of,
 )
 from .quantize import dequantize, quantize
-from .records import encode_planes_block, weights_value
+from .records import atom_weights, encode_planes_block
 from .transform import forward_spatial, layout_of
 
 #: Besides the shapes that alone rebuild the sampled frames at the target KG, finer ones (at this
@@ -41,15 +45,27 @@ SHAPES_K_RANGE = (0.0, 8.0)
 #: Besides, the steps of equal slope: ``pilot step * 2**-(log2(F) / 2 + d)``, ``d`` in these offsets
 #: (see :func:`choose_shapes`), where the shapes alone cannot reach the target (high-rank motion).
 SHAPES_SLOPE_OFFSETS = (0.0, 1.0)
+#: How the fragments of a file with shapes code their weights (``bitstream.WEIGHTS_*``).
+SHAPES_WEIGHTS = WEIGHTS_DCT
+#: Also try the DCT rows of every frame as the shapes (``WEIGHTS_ATOMS``: no weights sent) where every
+#: frame is sampled.
+SHAPES_ATOMS = True
+#: The shapes' last-plane choices (``bitplane.rdo_drop_ones``), slope in units of ``step_z**2`` per bit:
+#: the fragments' ``RDO_KAPPA`` (a shape's error counts about ``F`` times, its step is about the
+#: fragments' over ``sqrt(F)``: the same slope). Measured on cloth-flag (tuning set) at KG 0.5 / 0.2 %:
+#: 0.1 -> 100,480 / 220,879 B, 0.2 -> 99,576 / 220,260, 0 -> 100,851 / 221,461.
+SHAPES_RDO_KAPPA = RDO_KAPPA
 
 
 @dataclass(frozen=True, eq=False)
 class Shapes:
-    """The shapes chosen: the SHAPES ``section``, their integers ``Q (r, N, 3)`` and their ``step``."""
+    """The shapes chosen: the SHAPES ``section``, their integers ``Q (r, N, 3)``, their ``step`` and
+    how the fragments' weights on them are coded (``bitstream.WEIGHTS_*``)."""
 
     section: bytes
     Q: np.ndarray
     step: float
+    coding: int = SHAPES_WEIGHTS
 
 
 def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +86,17 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     return (sign[:, None] * S).reshape(r, *C.shape[1:]), C
 
 
+def quantize_shapes(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float) -> np.ndarray:
+    """The integers ``Q (r, N, 3)`` the SHAPES section codes for shapes ``Z (r, N, 3)`` at ``step_z``:
+    the plain quantizer, then the last plane's rate-distortion choices (``bitplane.rdo_drop_ones`` at
+    ``SHAPES_RDO_KAPPA``, the bit-plane layout of ``r`` rows)."""
+    Q = quantize(Z, step_z, rounding)
+    kappa = SHAPES_RDO_KAPPA
+    if kappa > 0:
+        Q = rdo_drop_ones(Z, Q, step_z, layout_of(bases, Z.shape[0]), rounding, bias, kappa)[0]
+    return Q
+
+
 def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
     """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
     step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
@@ -77,7 +104,7 @@ def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, b
     Returns ``(section bytes, Q (r, N, 3) int64)``.
     """
     r = Z.shape[0]
-    Q = quantize(Z, step_z, rounding)
+    Q = quantize_shapes(Z, bases, step_z, rounding, bias)
     P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
     head = write_uvarints([r]) + struct.pack(
         "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
@@ -85,24 +112,48 @@ def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, b
     return head + index + chunks, Q
 
 
+def atom_shapes(Cs: np.ndarray, r: int) -> np.ndarray:
+    """The first ``r`` rows ``(r, N, 3)`` of the orthonormal DCT-II along time of every frame's GFT
+    coefficients ``Cs (F, N, 3)``, over ``sqrt(F)``: the shapes whose weights are the DCT atoms
+    (``records.atom_weights``, RMS 1 as the principal shapes' weights; ``WEIGHTS_ATOMS``)."""
+    F = Cs.shape[0]
+    r = min(int(r), F)
+    return scipy.fft.dct(Cs, type=2, norm="ortho", axis=0, workers=1)[:r] / np.sqrt(F)
+
+
 def samples_kg(
-    Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE
+    Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE,
+    coding: int = WEIGHTS_SECOND_DIFFERENCES, run: int = 64, first: int = 0, n_frames: int = 0,
 ) -> float:
     """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
     ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
-    least-squares weights at ``leakage``, no residual): what the shapes leave to the fragments."""
+    least-squares weights at ``leakage`` in the weights ``coding``, runs of ``run`` samples taken as a
+    fragment's frames; no residual): what the shapes leave to the fragments. ``WEIGHTS_ATOMS``: the
+    weights are the atoms at frames ``first .. first + m - 1`` of ``n_frames``, not fitted."""
     m, r = Cs.shape[0], Z.shape[0]
-    Zq = dequantize(quantize(Z, step_z, rounding), step_z, rounding, bias, 0).reshape(r, -1)
+    Qz = quantize_shapes(Z, bases, step_z, rounding, bias)
+    Zq = dequantize(Qz, step_z, rounding, bias, 0).reshape(r, -1)
     C = Cs.reshape(m, -1)
     with threadpool_limits(1):
+        if coding == WEIGHTS_ATOMS:
+            W = atom_weights(first, m, n_frames, r)
+            return _kg_of(C, W, Zq, den)
         A = least_squares_weights(Zq, C)
-        w, e = quantize_weights(A, Zq, step_z, leakage)
-        W = weights_value(w, e)
-        # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
-        live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
-        Zl, Wl = Zq[live], W[:, live]
-        e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
-        e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
+        W = np.empty_like(A)
+        step = m if coding != WEIGHTS_DCT else max(int(run), 1)
+        for a in range(0, m, step):
+            w, e = quantize_weights(A[a : a + step], Zq, step_z, leakage, coding)
+            W[a : a + step] = weights_of(w, e, coding)
+        return _kg_of(C, W, Zq, den)
+
+
+def _kg_of(C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float) -> float:
+    """KG (percent) of rows ``C (m, D)`` rebuilt as ``W (m, r) @ Zq (r, D)``, KG denominator ``den``."""
+    # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
+    live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
+    Zl, Wl = Zq[live], W[:, live]
+    e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
+    e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
     return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
 
 
@@ -160,28 +211,35 @@ def choose_shapes(
     Cp = forward_spatial(frames, bases0)
     den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
 
-    memo: dict = {}  # (k, samples or pilot) -> KG: the two bisections and the trials share points
+    memo: dict = {}  # (k, samples or pilot, coding) -> KG: the bisections and the trials share points
+    # the DCT rows of every frame (WEIGHTS_ATOMS) when every frame is sampled
+    shapes_of = {SHAPES_WEIGHTS: Z}
+    if SHAPES_ATOMS and Cs.shape[0] == n_frames and n_frames > frames.shape[0]:
+        shapes_of[WEIGHTS_ATOMS] = atom_shapes(Cs, Z.shape[0])
 
-    def kg_at(k: float, pilot_frames: bool = False) -> float:
-        if (k, pilot_frames) not in memo:
+    def kg_at(k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS) -> float:
+        if (k, pilot_frames, coding) not in memo:
             C, den = (Cp, den_p) if pilot_frames else (Cs, den_s)
             step_z = rep["step"] * 2.0**-k
-            memo[k, pilot_frames] = samples_kg(
-                C, den, Z, bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage
+            memo[k, pilot_frames, coding] = samples_kg(
+                C, den, shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage, coding,
+                frames.shape[0], job.start if pilot_frames else 0, n_frames,
             )
-        return memo[k, pilot_frames]
+        return memo[k, pilot_frames, coding]
 
-    def trial(k: float) -> None:
-        if k in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
+    def trial(k: float, coding: int = SHAPES_WEIGHTS) -> None:
+        if (k, coding) in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
-        section, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
+        section, Q = shapes_section(shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias)
         counts = (n_fragments, n_frames)
-        kg_s, kg_p = kg_at(k), kg_at(k, True)  # the shapes alone: samples, pilot
+        kg_s, kg_p = kg_at(k, False, coding), kg_at(k, True, coding)  # the shapes alone: samples, pilot
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
-        scores[k] = score = _pilot_with(ctx, rate, pilot, Q, step_z, len(section), counts, tried, k)
+        scores[k, coding] = score = _pilot_with(
+            ctx, rate, pilot, Q, step_z, len(section), counts, tried, k, coding
+        )
         if score < best[0]:
-            best[:] = [score, Shapes(section, Q, step_z)]
+            best[:] = [score, Shapes(section, Q, step_z, coding)]
 
     k_s = coarsest_shapes(kg_at, e0)
     trial(k_s)
@@ -196,11 +254,17 @@ def choose_shapes(
         k = round(8 * (k0 + d)) / 8
         if k < k_s:
             trial(k)
+    if WEIGHTS_ATOMS in shapes_of:
+        # the DCT rows: what one block codes, at the slope of the fragments' step (k0) and the coarsest
+        # that alone meet the target when that is coarser
+        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0)
+        trial(min(round(8 * k0) / 8, k_a), WEIGHTS_ATOMS)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
 
 
-def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried, k) -> float:
+def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried, k,
+                coding: int = SHAPES_WEIGHTS) -> float:
     """The pilot's score coded at ``rate`` (``FragmentRate.for_pilot``) with the shapes ``Q`` (step
     ``step_z``, a section of ``shapes_bytes``; ``counts``: the file's fragments and frames); inf when
     the rate leaves it no room. The trial is appended to ``tried``."""
@@ -210,7 +274,7 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
     if rate is None:
         return np.inf
     c = derived_context(
-        ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate, weights_coding=WEIGHTS_BANDED
+        ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate, weights_coding=coding
     )
     try:
         rec, rep = encode_fragment(c, job, frames, removed, verify=False)
@@ -219,8 +283,8 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
     if not rate.leaves_room(len(rec) - rep["sizes"]["coefficients"], frames.shape[0]):
         return np.inf  # side information would leave too little for the other fragments
     score = rate.pilot_score(rep, shapes_bytes, n_fragments)
-    tried.append({"k": k, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec), "pilot_kg": rep["kg"],
-                  "pilot_step": rep["step"], "score": score})
+    tried.append({"k": k, "coding": coding, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec),
+                  "pilot_kg": rep["kg"], "pilot_step": rep["step"], "score": score})
     return score
 
 

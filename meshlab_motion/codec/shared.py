@@ -118,6 +118,8 @@ class SharedState:
     bases : dict
         Segmentation -> its bases (:func:`segmentation_bases`), filled on first use; states of one
         call may share one dict.
+    n_frames : int
+        Frames of the file (what ``WEIGHTS_ATOMS`` weights are built over).
     """
 
     n_vertices: int
@@ -126,6 +128,7 @@ class SharedState:
     shapes: np.ndarray | None = None
     cache: CodecCache = field(default_factory=CodecCache)
     bases: dict = field(default_factory=dict)
+    n_frames: int = 0
 
     def bases_of(self, g: int) -> list:
         """The bases of segmentation ``g``, built once."""

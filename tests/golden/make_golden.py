@@ -10,6 +10,10 @@ triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded w
 connectivity mode: ``shuffled-grid-keep-v3.mmc`` (the face order kept) and ``shuffled-grid-any-v3.mmc``
 (``face_order="any"``: the faces come back in the decoder's traversal order).
 
+Format version 4: ``wave-grid-shapes-v4.mmc`` (the grid over 24 frames, one temporal cluster, three
+fragments of 8 frames on shared shapes: their weights coded in the DCT domain, ``WEIGHTS_DCT``;
+decodes to ``wave-grid-shapes-v4.decoded.npy``).
+
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
 ``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``).
@@ -26,6 +30,8 @@ GOLDEN = HERE / "wave-grid-v3.mmc"
 EXPECTED = HERE / "wave-grid-v3.decoded.npy"
 GOLDEN_QUADS = HERE / "quad-grid-v3.mmc"  # the grid as quads with UVs, materials, an object name
 GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}
+GOLDEN_SHAPES = HERE / "wave-grid-shapes-v4.mmc"  # shared shapes, weights WEIGHTS_DCT (version 4)
+EXPECTED_SHAPES = HERE / "wave-grid-shapes-v4.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
@@ -122,6 +128,23 @@ def encode_golden_shuffled(face_order: str) -> bytes:
     return encode_animation(shuffled_animation(), golden_params(), options)
 
 
+def shapes_animation():
+    """The wave grid over 24 frames (coded as three fragments on shared shapes)."""
+    from meshlab_motion import Animation
+
+    X, faces, names = wave_grid(frames=24)
+    return Animation(X, faces, names)
+
+
+def encode_golden_shapes() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    options = EncodeOptions(step=STEP, fragment_frames=8)
+    params = Params(clusters=1, segments=1, max_segment_vertices=60)
+    return encode_animation(shapes_animation(), params, options)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
@@ -131,6 +154,9 @@ def main() -> None:
     for order, path in GOLDEN_SHUFFLED.items():
         path.write_bytes(encode_golden_shuffled(order))
     np.save(EXPECTED, decode_bytes(data).animation.frames)
+    shapes = encode_golden_shapes()
+    GOLDEN_SHAPES.write_bytes(shapes)
+    np.save(EXPECTED_SHAPES, decode_bytes(shapes).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
