@@ -593,9 +593,16 @@ def encode_weights(w: np.ndarray, e: np.ndarray, coding: int = WEIGHTS_SECOND_DI
     W = np.asarray(w, dtype=np.int64).T
     head = write_uvarints(zigzag(np.asarray(e, dtype=np.int64)))
     if coding == WEIGHTS_DCT:
-        return head + bytes([WEIGHTS_DCT_OFFSET]) + b"".join(
-            _blob(encode_uints(zigzag(g))) for g in _dct_groups(W.T)
-        )
+        # the merge of the blocks of smallest size: each block's class table costs bytes, so small
+        # fragments do better with fewer blocks (robot-arm, tuning set: 18 % fewer weight bytes)
+        best = None
+        for merge in WEIGHTS_DCT_MERGES:
+            body = bytes([WEIGHTS_DCT_OFFSET, merge]) + b"".join(
+                _blob(encode_uints(zigzag(g))) for g in _dct_groups(W.T, merge)
+            )
+            if best is None or len(body) < len(best):
+                best = body
+        return head + best
     if coding == WEIGHTS_SECOND_DIFFERENCES:
         return head + _blob(encode_uints(zigzag(_differences(W, np.full(W.shape[0], 2)).ravel())))
     r = W.shape[0]
@@ -619,7 +626,8 @@ def read_weights(
 ) -> tuple[np.ndarray, int]:
     """Inverse of :func:`encode_weights`: the dequantized weights ``(T, r)`` float64 and ``pos``.
     ``WEIGHTS_DCT`` (version 4): ``r`` zigzag varints ``e`` (quarter octaves), the reconstruction
-    offset byte, then one ``blob`` of integers per block of :func:`_dct_group_of`. ``WEIGHTS_ATOMS``
+    offset byte, the merge byte ``m >= 1``, then one ``blob`` of integers per block of
+    :func:`_dct_group_of` ``// m``. ``WEIGHTS_ATOMS``
     (version 4): nothing is read; the weights are :func:`atom_weights` of frames ``first ..
     first + T - 1`` of the file's ``n_frames``."""
     if coding == WEIGHTS_ATOMS:
@@ -633,10 +641,14 @@ def read_weights(
     if coding == WEIGHTS_DCT:
         if pos >= len(buf):
             raise BitstreamError(f"{what}: truncated shape weights")
-        offset = buf[pos]
-        pos += 1
+        if pos + 2 > len(buf):
+            raise BitstreamError(f"{what}: truncated shape weights")
+        offset, merge = buf[pos], buf[pos + 1]
+        pos += 2
+        if merge == 0:
+            raise BitstreamError(f"{what}: shape weight blocks merged by 0")
         q = np.zeros((T, r), dtype=np.int64)
-        groups = _dct_group_of(T, r)
+        groups = _dct_group_of(T, r) // merge
         for g in range(int(groups.max()) + 1 if q.size else 0):
             blob, pos = _read_blob(buf, pos, what)
             sel = groups == g
@@ -698,16 +710,20 @@ def atom_weights(first: int, T: int, n_frames: int, r: int) -> np.ndarray:
     return w
 
 
+#: WEIGHTS_DCT: the block merges the encoder tries (the byte after the offset: block ``g // merge``).
+WEIGHTS_DCT_MERGES = (1, 2, 3, 255)
+
+
 def _dct_group_of(T: int, r: int) -> np.ndarray:
     """Integer block of every DCT weight ``(T, r)``: rank band of the column (``_weight_bands``: 0, 1,
     2-3, 4-7, ...) plus frequency band of the row (the same bands of the frequency index)."""
     return _weight_bands(T)[:, None] + _weight_bands(r)[None, :]
 
 
-def _dct_groups(q: np.ndarray) -> list:
-    """The DCT weight integers ``q (T, r)`` split into their blocks (:func:`_dct_group_of`), each in
-    C order of (frequency, column)."""
-    groups = _dct_group_of(*q.shape)
+def _dct_groups(q: np.ndarray, merge: int = 1) -> list:
+    """The DCT weight integers ``q (T, r)`` split into their blocks (:func:`_dct_group_of` ``// merge``),
+    each in C order of (frequency, column)."""
+    groups = _dct_group_of(*q.shape) // merge
     return [q[groups == g] for g in range(int(groups.max()) + 1 if q.size else 0)]
 
 
