@@ -30,7 +30,7 @@ def test_container_round_trip():
     assert struct.unpack_from("<H", data, 4)[0] == 1
     with pytest.raises(BitstreamError, match="missing section"):
         bitstream.read_container(data)  # not all version-1 sections
-    for version in (bitstream.VERSION_2, bitstream.FORMAT_VERSION):
+    for version in (bitstream.VERSION_2, bitstream.FORMAT_VERSION, bitstream.VERSION_4):
         v = _container(version)
         assert struct.unpack_from("<H", v, 4)[0] == version
         with pytest.raises(BitstreamError, match=f"unknown section coefficients in a version-{version} file"):
@@ -105,7 +105,9 @@ def test_frozen_section_ids():
     assert (bitstream.WEIGHTS_SECOND_DIFFERENCES, bitstream.WEIGHTS_BANDED, bitstream.VERSION_3) == (0, 1, 3)
     # spatial bases of a fragment's rows (byte 1 of the pair): the edge-length bases are version 4's
     assert (bitstream.GEOMETRY_COMBINATORIAL, bitstream.GEOMETRY_EDGE_LENGTH) == (0, 1)
-    assert bitstream.VERSION_4 == 4
+    # 2 (the DCT along time) and 3 (the DCT atoms: no weights sent) are version 4's
+    assert (bitstream.WEIGHTS_DCT, bitstream.WEIGHTS_ATOMS, bitstream.VERSION_4) == (2, 3, 4)
+    assert bitstream.WEIGHTS_MIN_VERSION == {0: 2, 1: 3, 2: 4, 3: 4}
 
 
 # --------------------------------------------------------------------------------------------------

@@ -42,7 +42,9 @@ VERSION_2 = 2  # fragments (still read)
 VERSION_3 = 3  # version 2 + the traversal connectivity mode (connectivity.MODE_TRAVERSAL) and the banded
 #              shape weights (WEIGHTS_BANDED)
 VERSION_4 = 4  # version 3 + a fragment's KLT rows after the first in the edge-length Laplacian's basis
-#              (the head's geometry byte, GEOMETRY_EDGE_LENGTH)
+#              (the head's geometry byte, GEOMETRY_EDGE_LENGTH), the shared shapes in it (header flag
+#              FLAG_SHAPES_EDGE_LENGTH) and the shape weights along time in the DCT domain (WEIGHTS_DCT)
+#              or not sent (WEIGHTS_ATOMS); each read from its own byte, any combination
 READ_VERSIONS = (1, 2, 3, 4)
 FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
 TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
@@ -61,7 +63,13 @@ SECTION_SHAPES = 11  # version 2: shapes shared by every fragment (optional)
 # shape weights coding of a fragment (byte 0 of the head's reserved pair; 0 in every version-2 file)
 WEIGHTS_SECOND_DIFFERENCES = 0  # version 2: one integer block of every column's second differences
 WEIGHTS_BANDED = 1  # version 3: a predictor order per column, one integer block per band of columns
-WEIGHTS_CODINGS = (WEIGHTS_SECOND_DIFFERENCES, WEIGHTS_BANDED)
+WEIGHTS_DCT = 2  # version 4: every column's orthonormal DCT-II along time, quantized (deadzone), in
+#                 integer blocks by rank band + frequency band
+WEIGHTS_ATOMS = 3  # version 4: no weights sent: the shapes are the DCT-II rows of the file's frames,
+#                   a fragment's weights the atoms' values at its frames (records.atom_weights)
+WEIGHTS_CODINGS = (WEIGHTS_SECOND_DIFFERENCES, WEIGHTS_BANDED, WEIGHTS_DCT, WEIGHTS_ATOMS)
+#: The version a file must declare to hold a fragment whose weights use a coding.
+WEIGHTS_MIN_VERSION = {WEIGHTS_SECOND_DIFFERENCES: 2, WEIGHTS_BANDED: 3, WEIGHTS_DCT: 4, WEIGHTS_ATOMS: 4}
 # spatial basis of a fragment's coefficient rows (byte 1 of the head's reserved pair; 0 before version 4)
 GEOMETRY_COMBINATORIAL = 0  # every row in the segments' combinatorial GFT (gft.segment_bases)
 GEOMETRY_EDGE_LENGTH = 1  # version 4: row 0 as before, at its own step; rows 1.. in the bases of the
@@ -661,7 +669,7 @@ class ContainerWriter:
     sections : list of (section id, bytes)
         The shared sections, HEADER first.
     version : int
-        ``FORMAT_VERSION``, or ``VERSION_3`` when a fragment codes its shape weights banded.
+        ``FORMAT_VERSION`` (4; older versions are only read).
     """
 
     def __init__(self, out, sections: list[tuple[int, bytes]], version: int = FORMAT_VERSION):

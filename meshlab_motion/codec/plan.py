@@ -42,7 +42,6 @@ from .bitstream import (
     TABLE_ENTRY_SIZE,
     TEMPORAL_KLT,
     TRAILER_SIZE,
-    WEIGHTS_BANDED,
     SequenceHeader,
     pack_sequence_header,
     write_container,
@@ -281,6 +280,7 @@ def fragment_context(
         bias=options.bias,
         rate=rate,
         klt_search=options.klt_search,
+        n_frames=source.n_frames,
         memo=EncodeMemo(CodecCache()) if memo is None else memo,
     )
 
@@ -308,7 +308,7 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     if chosen is None:
         return sections, header, ctx
     low = step1 = None
-    edge = edge_length_shapes(ctx, Z, ctx.memory().state(ctx).bases_of(0), chosen, log)
+    edge = edge_length_shapes(ctx, ctx.memory().state(ctx).bases_of(0), chosen, log)
     if edge is not None:  # format version 4: shapes 1.. in the edge-length bases of shape 0
         chosen, low, step1 = edge
         header = dataclasses.replace(header, flags=header.flags | FLAG_SHAPES_EDGE_LENGTH)
@@ -318,10 +318,10 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     # the shapes take their share of a byte budget
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
     ctx = dataclasses.replace(
-        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED,
+        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=chosen.coding,
         weight_leakage=leak, shapes_low_plane=low, shapes_step1=step1,
     )
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak, low, step1)
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, chosen.coding, leak, low, step1)
     return sections, header, dataclasses.replace(ctx, token=token)
 
 

@@ -12,7 +12,9 @@ connectivity mode: ``shuffled-grid-keep-v4.mmc`` (the face order kept) and ``shu
 (an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
 bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v4.decoded.npy``) and
 ``warped-grid-shapes-v4.mmc`` (96 frames of it in three fragments on shared shapes coded in the
-edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``).
+edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v4.mmc`` (the grid
+over 24 frames, one temporal cluster, three fragments of 8 frames on shared shapes: their weights coded
+in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v4.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
@@ -40,6 +42,8 @@ GOLDEN_V3 = HERE / "wave-grid-v3.mmc"  # frozen (the version-3 encoder, commit 6
 EXPECTED_V3 = HERE / "wave-grid-v3.decoded.npy"
 GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
 GOLDEN_SHUFFLED_V3 = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}  # frozen
+GOLDEN_SHAPES = HERE / "wave-grid-shapes-v4.mmc"  # shared shapes, weights WEIGHTS_DCT (version 4)
+EXPECTED_SHAPES = HERE / "wave-grid-shapes-v4.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
@@ -164,6 +168,23 @@ def encode_golden_shuffled(face_order: str) -> bytes:
     return encode_animation(shuffled_animation(), golden_params(), options)
 
 
+def shapes_animation():
+    """The wave grid over 24 frames (coded as three fragments on shared shapes)."""
+    from meshlab_motion import Animation
+
+    X, faces, names = wave_grid(frames=24)
+    return Animation(X, faces, names)
+
+
+def encode_golden_shapes() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    options = EncodeOptions(step=STEP, fragment_frames=8)
+    params = Params(clusters=1, segments=1, max_segment_vertices=60)
+    return encode_animation(shapes_animation(), params, options)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
@@ -179,6 +200,9 @@ def main() -> None:
     shaped = encode_golden_warped_shapes()
     GOLDEN_WARPED_SHAPES.write_bytes(shaped)
     np.save(EXPECTED_WARPED_SHAPES, decode_bytes(shaped).animation.frames)
+    shapes = encode_golden_shapes()
+    GOLDEN_SHAPES.write_bytes(shapes)
+    np.save(EXPECTED_SHAPES, decode_bytes(shapes).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
