@@ -373,9 +373,9 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     info = file_info(with_shapes)
     assert info["header"]["n_shapes"] == r1["shapes"] and any(f["shapes"] for f in info["fragments"])
     tried = r1["choices"]["shapes"]["tried"]
-    assert tried[0]["k"] is None and len(tried) == 4  # kept by measured size against no shapes
-    # the principal shapes twice, then the DCT rows of every frame (every frame sampled)
-    assert [t.get("coding") for t in tried[1:]] == [bitstream.WEIGHTS_DCT] * 2 + [bitstream.WEIGHTS_ATOMS]
+    assert tried[0]["k"] is None and len(tried) == 3  # kept by measured size against no shapes
+    # the principal shapes twice; not the DCT rows (low-rank motion: their estimated bits are too many)
+    assert [t.get("coding") for t in tried[1:]] == [bitstream.WEIGHTS_DCT] * 2
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
 
 
@@ -533,6 +533,24 @@ def test_full_rank_motion_shares_its_dct_rows_and_sends_no_weights(tmp_path):
     W = atom_weights(0, 48, 48, 48)
     np.testing.assert_allclose(W.T @ W / 48, np.eye(48), atol=1e-12)
     np.testing.assert_array_equal(atom_weights(16, 16, 48, 5), W[16:32, :5])
+
+
+def test_atom_shapes_error_over_every_frame_is_the_general_one():
+    # samples_kg's shortcut for the DCT rows of every frame (orthogonal atoms) against the Gram form
+    from types import SimpleNamespace
+
+    from meshlab_motion.codec import shapes
+    from meshlab_motion.codec.records import atom_weights
+
+    rng = np.random.default_rng(1)
+    F, N, r, step = 40, 30, 25, 0.3
+    Cs = np.cumsum(rng.normal(size=(F, N, 3)), axis=0)
+    Z = shapes.atom_shapes(Cs, r)
+    bases = [SimpleNamespace(size=N)]
+    fast = shapes.samples_kg(Cs, 100.0, Z, bases, step, 0.15, 0.45, 0.2, bitstream.WEIGHTS_ATOMS, 64, 0, F)
+    Zq = shapes.dequantize(shapes.quantize_shapes(Z, bases, step, 0.15, 0.45), step, 0.15, 0.45, 0)
+    general = shapes._kg_of(Cs.reshape(F, -1), atom_weights(0, F, F, r), Zq.reshape(r, -1), 100.0)
+    np.testing.assert_allclose(fast, general, rtol=1e-9)
 
 
 def _sections(data: bytes):

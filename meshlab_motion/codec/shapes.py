@@ -50,6 +50,8 @@ SHAPES_WEIGHTS = WEIGHTS_DCT
 #: Also try the DCT rows of every frame as the shapes (``WEIGHTS_ATOMS``: no weights sent) where every
 #: frame is sampled.
 SHAPES_ATOMS = True
+#: ... when their estimated bits are at most this many times the principal shapes' (``_atoms_may_pay``).
+SHAPES_ATOMS_RATIO = 1.5
 #: The shapes' last-plane choices (``bitplane.rdo_drop_ones``), slope in units of ``step_z**2`` per bit:
 #: the fragments' ``RDO_KAPPA`` (a shape's error counts about ``F`` times, its step is about the
 #: fragments' over ``sqrt(F)``: the same slope). Measured on cloth-flag (tuning set) at KG 0.5 / 0.2 %:
@@ -124,17 +126,27 @@ def atom_shapes(Cs: np.ndarray, r: int) -> np.ndarray:
 def samples_kg(
     Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE,
     coding: int = WEIGHTS_SECOND_DIFFERENCES, run: int = 64, first: int = 0, n_frames: int = 0,
+    rdo: bool = True,
 ) -> float:
     """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
     ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
     least-squares weights at ``leakage`` in the weights ``coding``, runs of ``run`` samples taken as a
     fragment's frames; no residual): what the shapes leave to the fragments. ``WEIGHTS_ATOMS``: the
-    weights are the atoms at frames ``first .. first + m - 1`` of ``n_frames``, not fitted."""
+    weights are the atoms at frames ``first .. first + m - 1`` of ``n_frames``, not fitted (for every
+    frame, ``Z`` must be ``atom_shapes(Cs, r)``). ``rdo=False``: the plain quantizer (not the SHAPES
+    section's last-plane choices: a little less error, a quarter of the time)."""
     m, r = Cs.shape[0], Z.shape[0]
-    Qz = quantize_shapes(Z, bases, step_z, rounding, bias)
+    Qz = quantize_shapes(Z, bases, step_z, rounding, bias) if rdo else quantize(Z, step_z, rounding)
     Zq = dequantize(Qz, step_z, rounding, bias, 0).reshape(r, -1)
     C = Cs.reshape(m, -1)
     with threadpool_limits(1):
+        if coding == WEIGHTS_ATOMS and first == 0 and m == n_frames:
+            # every frame, Z = atom_shapes(Cs): the atoms are orthogonal (W^T W = F I, W^T C = F Z), so
+            # |C - W Zq|^2 = |C|^2 - F |Z|^2 + F |Z - Zq|^2 -- r D work, not r m D
+            Zf = Z.reshape(r, -1)
+            e2 = float(np.einsum("ij,ij->", C, C)) - m * float(np.einsum("ij,ij->", Zf, Zf))
+            e2 += m * float(np.einsum("ij,ij->", Zf - Zq, Zf - Zq))
+            return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
         if coding == WEIGHTS_ATOMS:
             W = atom_weights(first, m, n_frames, r)
             return _kg_of(C, W, Zq, den)
@@ -157,11 +169,11 @@ def _kg_of(C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float) -> float:
     return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
 
 
-def coarsest_shapes(samples_kg_at, goal: float) -> float:
-    """The smallest ``k`` (to ``8 / 2**10``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <= goal``
-    (KG falls as ``k`` grows): bisection."""
+def coarsest_shapes(samples_kg_at, goal: float, iterations: int = 10) -> float:
+    """The smallest ``k`` (to ``8 / 2**iterations``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <=
+    goal`` (KG falls as ``k`` grows): bisection."""
     lo, hi = SHAPES_K_RANGE
-    for _ in range(10):
+    for _ in range(iterations):
         mid = 0.5 * (lo + hi)
         if samples_kg_at(mid) <= goal:
             hi = mid
@@ -217,15 +229,15 @@ def choose_shapes(
     if SHAPES_ATOMS and Cs.shape[0] == n_frames and n_frames > frames.shape[0]:
         shapes_of[WEIGHTS_ATOMS] = atom_shapes(Cs, Z.shape[0])
 
-    def kg_at(k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS) -> float:
-        if (k, pilot_frames, coding) not in memo:
+    def kg_at(k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS, rdo: bool = True) -> float:
+        if (k, pilot_frames, coding, rdo) not in memo:
             C, den = (Cp, den_p) if pilot_frames else (Cs, den_s)
             step_z = rep["step"] * 2.0**-k
-            memo[k, pilot_frames, coding] = samples_kg(
+            memo[k, pilot_frames, coding, rdo] = samples_kg(
                 C, den, shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage, coding,
-                frames.shape[0], job.start if pilot_frames else 0, n_frames,
+                frames.shape[0], job.start if pilot_frames else 0, n_frames, rdo,
             )
-        return memo[k, pilot_frames, coding]
+        return memo[k, pilot_frames, coding, rdo]
 
     def trial(k: float, coding: int = SHAPES_WEIGHTS) -> None:
         if (k, coding) in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
@@ -254,13 +266,32 @@ def choose_shapes(
         k = round(8 * (k0 + d)) / 8
         if k < k_s:
             trial(k)
-    if WEIGHTS_ATOMS in shapes_of:
+    if WEIGHTS_ATOMS in shapes_of and _atoms_may_pay(shapes_of, rep["step"], k_s, k0, ctx.rounding):
         # the DCT rows: what one block codes, at the slope of the fragments' step (k0) and the coarsest
-        # that alone meet the target when that is coarser
-        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0)
+        # that alone meet the target when that is coarser (cloth-flag, tuning set, KG 0.2: k0 alone
+        # left the file at KG 0.193, 2.8 % larger)
+        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, iterations=7)
         trial(min(round(8 * k0) / 8, k_a), WEIGHTS_ATOMS)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
+
+
+def _bits_estimate(Z: np.ndarray, step_z: float, rounding: float) -> float:
+    """About the bits of shapes ``Z`` quantized with ``step_z``: ``log2 |q| + 2`` per significant
+    integer (its planes, significance and sign), what :func:`_atoms_may_pay` compares."""
+    q = np.abs(quantize(Z, step_z, rounding))
+    q = q[q > 0]
+    return float(np.log2(q).sum() + 2.0 * q.size)
+
+
+def _atoms_may_pay(shapes_of: dict, step: float, k_s: float, k0: float, rounding: float) -> bool:
+    """Whether the DCT rows (quantized at the equal-slope ``k0``) may cost less than the principal
+    shapes (at ``k_s``, the coarsest that alone rebuild the samples): their estimated bits at most
+    ``SHAPES_ATOMS_RATIO`` times the principal shapes' (which also send weights). Low-rank motion
+    (robot-arm, tuning set: 3.2 times the bytes) skips the trial and its time."""
+    pca = _bits_estimate(shapes_of[SHAPES_WEIGHTS], step * 2.0**-k_s, rounding)
+    atoms = _bits_estimate(shapes_of[WEIGHTS_ATOMS], step * 2.0**-k0, rounding)
+    return atoms <= SHAPES_ATOMS_RATIO * pca
 
 
 def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried, k,
