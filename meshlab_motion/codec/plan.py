@@ -284,6 +284,18 @@ def fragment_context(
     )
 
 
+def hardest_fragment(Xs: np.ndarray, index: np.ndarray, frags) -> int:
+    """The fragment whose sampled frames ``Xs (m, N, 3)`` (frame numbers ``index``) vary most about
+    their mean: what a file without shapes pays most for."""
+    spread = np.zeros(len(frags))
+    for k, (a, b, _g) in enumerate(frags):
+        sel = (index >= a) & (index < b)
+        if sel.sum() > 1:
+            X = Xs[sel]
+            spread[k] = float(((X - X.mean(axis=0)) ** 2).sum()) * (b - a) / sel.sum()
+    return int(np.argmax(spread))
+
+
 def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, frags, log):
     """``(sections, header, context)`` with at most ``r`` shared shapes, if the measured choice keeps
     them (``shapes.choose_shapes``, the middle fragment as the pilot: the first is often a rest pose,
@@ -296,14 +308,20 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     )
     Z, Cs = sample_shapes(Xs, ctx.memory().state(ctx).bases_of(0), r)
     den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
+    hardest = hardest_fragment(Xs, fr.sample_frames(F, Xs.shape[0]), frags)
     del Xs
+
+    def pilot_of(k: int):
+        a, b, g = frags[k]
+        removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
+        return (Job(k, a, b, g), source.frames(a, b), removed)
+
     k = len(frags) // 2
-    a, b, g = frags[k]
-    removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
-    pilot = (Job(k, a, b, g), source.frames(a, b), removed)
+    pilot = pilot_of(k)
+    extra = [pilot_of(hardest)] if hardest != k else []
     leak = weight_leakage(F, source.n_vertices)
     trial_ctx = derived_context(ctx, weight_leakage=leak)
-    chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
+    chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log, extra)
     if chosen is None:
         return sections, header, ctx
     header = dataclasses.replace(header, n_shapes=int(chosen.Q.shape[0]))

@@ -183,7 +183,7 @@ def coarsest_shapes(samples_kg_at, goal: float, iterations: int = 10) -> float:
 
 
 def choose_shapes(
-    ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, n_frames: int, log: dict
+    ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, n_frames: int, log: dict, extra=()
 ) -> Shapes | None:
     """Shapes worth sharing and their quantization step (None: none is).
 
@@ -205,6 +205,10 @@ def choose_shapes(
     sampled : ((m, N, 3) float array, float)
         The samples' GFT coefficients and KG denominator.
     pilot : (Job, (T, N, 3) frames, (T, U, 3) removed positions)
+    extra : list of pilots
+        Also coded without shapes, the score without shapes their mean with the pilot's: the middle
+        fragment alone may be much cheaper than the file's average (humanoid-actions, tuning set, KG
+        0.1 %: shapes refused on it, the file 62 % larger than one block).
     n_fragments, n_frames : int
         Of the file.
     log : dict
@@ -215,6 +219,16 @@ def choose_shapes(
     rec, rep = encode_fragment(derived_context(ctx, klt_search=False), job, frames, removed, verify=False)
     score0 = ctx.rate.pilot_score(rep, 0, n_fragments)
     tried = [{"k": None, "shapes_bytes": 0, "pilot_bytes": len(rec), "pilot_kg": rep["kg"], "score": score0}]
+    for job_x, frames_x, removed_x in extra:
+        rec_x, rep_x = encode_fragment(
+            derived_context(ctx, klt_search=False), job_x, frames_x, removed_x, verify=False
+        )
+        score_x = ctx.rate.pilot_score(rep_x, 0, n_fragments)
+        tried[0].setdefault("also", []).append(
+            {"fragment": int(job_x.index), "pilot_bytes": len(rec_x), "score": score_x}
+        )
+        score0 = (score0 + score_x) / 2.0
+    tried[0]["score"] = score0
     best: list = [score0, None]
     scores: dict = {}
 
