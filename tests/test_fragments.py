@@ -553,6 +553,18 @@ def test_atom_shapes_error_over_every_frame_is_the_general_one():
     np.testing.assert_allclose(fast, general, rtol=1e-9)
 
 
+def test_hardest_fragment_is_the_one_whose_frames_vary_most():
+    from meshlab_motion.codec.plan import hardest_fragment
+
+    rng = np.random.default_rng(2)
+    Xs = np.zeros((30, 5, 3))
+    Xs[10:20] += rng.normal(0, 1.0, (10, 5, 3))  # fragment 1 moves, the others hold still
+    Xs[20:] += 0.1 * rng.normal(0, 1.0, (10, 5, 3))
+    frags = [(0, 10, 0), (10, 20, 0), (20, 30, 0)]
+    assert hardest_fragment(Xs, np.arange(30), frags) == 1
+    assert hardest_fragment(Xs[::2], np.arange(0, 30, 2), frags) == 1  # from samples of the frames
+
+
 def _sections(data: bytes):
     """``(id, bytes)`` of a file's shared sections, in directory order."""
     for sid, s in bitstream.read_container(data).items():
