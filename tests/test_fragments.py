@@ -553,16 +553,18 @@ def test_atom_shapes_error_over_every_frame_is_the_general_one():
     np.testing.assert_allclose(fast, general, rtol=1e-9)
 
 
-def test_hardest_fragment_is_the_one_whose_frames_vary_most():
-    from meshlab_motion.codec.plan import hardest_fragment
+def test_the_typical_fragment_is_the_one_whose_frames_vary_as_the_mean():
+    from meshlab_motion.codec.plan import fragment_spreads, typical_fragment
 
     rng = np.random.default_rng(2)
-    Xs = np.zeros((30, 5, 3))
-    Xs[10:20] += rng.normal(0, 1.0, (10, 5, 3))  # fragment 1 moves, the others hold still
-    Xs[20:] += 0.1 * rng.normal(0, 1.0, (10, 5, 3))
-    frags = [(0, 10, 0), (10, 20, 0), (20, 30, 0)]
-    assert hardest_fragment(Xs, np.arange(30), frags) == 1
-    assert hardest_fragment(Xs[::2], np.arange(0, 30, 2), frags) == 1  # from samples of the frames
+    Xs = np.zeros((40, 5, 3))
+    for k, scale in enumerate((0.1, 1.0, 3.0, 1.9)):  # spreads ~ 1, 100, 900, 361: mean ~ 340
+        Xs[10 * k : 10 * k + 10] += scale * rng.normal(0, 1.0, (10, 5, 3))
+    frags = [(0, 10, 0), (10, 20, 0), (20, 30, 0), (30, 40, 0)]
+    spread = fragment_spreads(Xs, np.arange(40), frags)
+    assert np.argmax(spread) == 2 and typical_fragment(spread, 2) == 3
+    assert typical_fragment(spread, 3) != 3
+    np.testing.assert_allclose(fragment_spreads(Xs[::2], np.arange(0, 40, 2), frags), spread, rtol=0.5)
 
 
 def _sections(data: bytes):

@@ -284,16 +284,23 @@ def fragment_context(
     )
 
 
-def hardest_fragment(Xs: np.ndarray, index: np.ndarray, frags) -> int:
-    """The fragment whose sampled frames ``Xs (m, N, 3)`` (frame numbers ``index``) vary most about
-    their mean: what a file without shapes pays most for."""
+def fragment_spreads(Xs: np.ndarray, index: np.ndarray, frags) -> np.ndarray:
+    """How much every fragment's sampled frames ``Xs (m, N, 3)`` (frame numbers ``index``) vary about
+    their mean, ``(n_fragments,)``: about what a file without shapes pays for it."""
     spread = np.zeros(len(frags))
     for k, (a, b, _g) in enumerate(frags):
         sel = (index >= a) & (index < b)
         if sel.sum() > 1:
             X = Xs[sel]
             spread[k] = float(((X - X.mean(axis=0)) ** 2).sum()) * (b - a) / sel.sum()
-    return int(np.argmax(spread))
+    return spread
+
+
+def typical_fragment(spread: np.ndarray, other: int) -> int:
+    """The fragment but ``other`` whose spread (:func:`fragment_spreads`) is nearest the mean."""
+    d = np.abs(spread - spread.mean())
+    d[other] = np.inf
+    return int(np.argmin(d))
 
 
 def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, frags, log):
@@ -308,7 +315,7 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     )
     Z, Cs = sample_shapes(Xs, ctx.memory().state(ctx).bases_of(0), r)
     den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
-    hardest = hardest_fragment(Xs, fr.sample_frames(F, Xs.shape[0]), frags)
+    spread = fragment_spreads(Xs, fr.sample_frames(F, Xs.shape[0]), frags)
     del Xs
 
     def pilot_of(k: int):
@@ -318,7 +325,7 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
 
     k = len(frags) // 2
     pilot = pilot_of(k)
-    extra = [pilot_of(hardest)] if hardest != k else []
+    extra = [pilot_of(typical_fragment(spread, k))] if len(frags) > 1 else []
     leak = weight_leakage(F, source.n_vertices)
     trial_ctx = derived_context(ctx, weight_leakage=leak)
     chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log, extra)

@@ -206,9 +206,10 @@ def choose_shapes(
         The samples' GFT coefficients and KG denominator.
     pilot : (Job, (T, N, 3) frames, (T, U, 3) removed positions)
     extra : list of pilots
-        Also coded without shapes, the score without shapes their mean with the pilot's: the middle
-        fragment alone may be much cheaper than the file's average (humanoid-actions, tuning set, KG
-        0.1 %: shapes refused on it, the file 62 % larger than one block).
+        Also coded without shapes (``plan.typical_fragment``), the score without shapes their mean with
+        the pilot's: the middle fragment alone may be much cheaper than the file's average
+        (humanoid-actions, tuning set, KG 0.1 %: shapes refused on it, the file 62 % larger than one
+        block).
     n_fragments, n_frames : int
         Of the file.
     log : dict
