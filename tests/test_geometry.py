@@ -115,7 +115,8 @@ def test_version_4_golden_file_decodes_and_reencodes():
     h = bitstream.unpack_sequence_header(bitstream.read_container(shaped)[bitstream.SECTION_HEADER].data)
     assert h.flags == bitstream.FLAG_SHAPES_EDGE_LENGTH and h.n_fragments == 3
     # both version-4 shape features in one file: edge-length shapes, weights along time in the DCT
-    heads = [bitstream.unpack_fragment_head(shaped[f["offset"]:], "f") for f in file_info(shaped)["fragments"]]
+    frags = file_info(shaped)["fragments"]
+    heads = [bitstream.unpack_fragment_head(shaped[f["offset"]:], "f") for f in frags]
     assert all(x.n_shapes and x.weights == bitstream.WEIGHTS_DCT for x in heads)
     assert_positions_close(decode_bytes(shaped).animation.frames, np.load(make_golden.EXPECTED_WARPED_SHAPES))
     new = make_golden.encode_golden_warped_shapes()
