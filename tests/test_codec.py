@@ -378,6 +378,16 @@ def test_golden_file_reencodes_to_the_same_container():
     _assert_reencodes_like(make_golden.encode_golden(), make_golden.GOLDEN.read_bytes())
 
 
+def test_shapes_golden_file_is_version_4_and_decodes_to_expected_frames():
+    golden = make_golden.GOLDEN_SHAPES.read_bytes()
+    assert golden[4:6] == bytes([bitstream.VERSION_4, 0])
+    info = file_info(golden)
+    heads = [bitstream.unpack_fragment_head(golden[f["offset"]:], "f") for f in info["fragments"]]
+    assert len(heads) == 3 and all(h.n_shapes and h.weights == bitstream.WEIGHTS_DCT for h in heads)
+    assert_positions_close(decode_bytes(golden).animation.frames, np.load(make_golden.EXPECTED_SHAPES))
+    _assert_reencodes_like(make_golden.encode_golden_shapes(), golden)
+
+
 def test_integer_streams_are_coded_exactly_as_the_golden_file_does():
     # what the format fixes bit for bit: the decoder's integers from a given stream, and the stream the
     # encoder writes for given integers (connectivity, bit-planes of the golden file's first fragment)
@@ -437,10 +447,37 @@ def test_version_2_golden_files_still_decode():
     assert quads.statements == want.statements
 
 
+def test_version_3_golden_files_still_decode():
+    old = make_golden.GOLDEN_V3.read_bytes()
+    assert old[4] == bitstream.VERSION_3
+    dec = decode_bytes(old)
+    assert dec.version == 3 and dec.complete and file_info(old)["format_version"] == 3
+    assert_positions_close(dec.animation.frames, np.load(make_golden.EXPECTED_V3))
+    quads = decode_bytes(make_golden.GOLDEN_QUADS_V3.read_bytes()).animation.surface
+    np.testing.assert_array_equal(quads.face_corners, make_golden.quad_animation().surface.face_corners)
+    shuffled = make_golden.GOLDEN_SHUFFLED_V3
+    keep, anyo = (decode_bytes(shuffled[o].read_bytes()).animation for o in ("keep", "any"))
+    assert_positions_close(keep.frames, anyo.frames)
+    want = make_golden.shuffled_animation().cleaning.original_faces
+    np.testing.assert_array_equal(keep.cleaning.original_faces, want)
+
+
+def test_version_3_file_may_not_use_the_edge_length_bases():
+    from meshlab_motion.codec.bitstream import write_container
+
+    v4 = make_golden.GOLDEN_WARPED.read_bytes()
+    sections = [(sid, sec.data) for sid, sec in read_container(v4).items()]
+    head = write_container(sections, bitstream.VERSION_4)
+    assert v4.startswith(head)
+    as_v3 = write_container(sections, bitstream.VERSION_3) + v4[len(head) :]
+    with pytest.raises(BitstreamError, match="geometry mode 1 in a version-3 file"):
+        decode_bytes(as_v3)
+
+
 def test_version_2_file_may_not_use_the_traversal_connectivity_mode():
     from meshlab_motion.codec.bitstream import write_container
 
-    v3 = make_golden.GOLDEN_SHUFFLED["any"].read_bytes()
+    v3 = make_golden.GOLDEN_SHUFFLED_V3["any"].read_bytes()
     sections = [(sid, sec.data) for sid, sec in read_container(v3).items()]
     head = write_container(sections, bitstream.VERSION_3)
     assert v3.startswith(head)

@@ -379,6 +379,8 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     assert info["header"]["n_shapes"] == r1["shapes"] and any(f["shapes"] for f in info["fragments"])
     tried = r1["choices"]["shapes"]["tried"]
     assert tried[0]["k"] is None and len(tried) == 3  # kept by measured size against no shapes
+    # the principal shapes twice; not the DCT rows (low-rank motion: their estimated bits are too many)
+    assert [t.get("coding") for t in tried[1:]] == [bitstream.WEIGHTS_DCT] * 2
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
 
 
@@ -406,8 +408,11 @@ def changing_creature(n_frames: int = 192, freq: int = 5, seed: int = 3) -> Anim
 #: +6.7 % at KG 0.5 and +4.4 % at KG 0.2 since the last plane's rate-distortion choices
 #: (``fragment_coder.RDO_KAPPA``) made the one-block file 19 % smaller while this file is coded by its
 #: shared shapes alone, which keep the plain quantizer (without the choices: -14 % and +2.7 %); +88 % and
-#: +95 % without shared shapes. Issue 17's goal is 2 %: not met here.
-FRAGMENT_COST_MARGIN = 1.08
+#: +95 % without shared shapes. Issue 17's goal is 2 %: not met here. Format version 4's edge-length
+#: bases made both files about a quarter smaller (one block 6,637 -> 4,924 bytes at KG 0.5, 8,963 ->
+#: 6,836 at 0.2; fragments 7,079 -> 5,360 and 9,360 -> 7,204): the gap in bytes is the same (the
+#: fragments' weights and heads), as a fraction +8.9 % and +5.4 %.
+FRAGMENT_COST_MARGIN = 1.10
 
 
 @pytest.mark.parametrize("kg", [0.5, 0.2])
@@ -454,18 +459,143 @@ def test_shape_weights_round_trip(coding):
             read_weights(bytes(bad), 0, T, r, "fragment 0", coding)
 
 
-def test_files_with_shapes_code_their_weights_banded_and_every_file_is_version_3():
+def test_dct_shape_weights_round_trip_within_their_step():
+    from meshlab_motion.codec.fragment_coder import quantize_weights, weights_of
+    from meshlab_motion.codec.records import encode_weights, read_weights
+
+    rng = np.random.default_rng(5)
+    for r, T in ((1, 1), (2, 7), (5, 23), (17, 64), (40, 33)):
+        t = np.linspace(0, 1, T)[:, None]
+        A = np.where(np.arange(r) % 2 == 0, 30 * np.sin(3 * t + np.arange(r)), rng.normal(0, 4, (T, r)))
+        Z = rng.normal(0, 1, (r, 60)) * np.linspace(2, 0.1, r)[:, None]
+        w, e = quantize_weights(A, Z, 0.05, 0.2, bitstream.WEIGHTS_DCT)
+        data = encode_weights(w, e, bitstream.WEIGHTS_DCT)
+        Ahat, pos = read_weights(data + b"tail", 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
+        assert pos == len(data)
+        np.testing.assert_array_equal(Ahat, weights_of(w, e, bitstream.WEIGHTS_DCT))  # what the encoder used
+        step = np.exp2(e / 4.0)
+        # orthonormal DCT: a column's error is its coefficients' error, at most a step each
+        err = np.sqrt(((Ahat - A) ** 2).sum(axis=0))
+        assert (err <= step * np.sqrt(T)).all()
+    dct = encode_weights(w, e, bitstream.WEIGHTS_DCT)
+    with pytest.raises(BitstreamError, match="truncated|out of range|fragment 0"):
+        read_weights(dct[: len(dct) // 2], 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
+    bad = encode_weights(w, np.full(r, 241), bitstream.WEIGHTS_DCT)  # beyond 2**60
+    with pytest.raises(BitstreamError, match="exponent out of range"):
+        read_weights(bad, 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
+
+
+def test_files_with_shapes_code_their_weights_in_the_dct_domain_as_version_4():
     anim = changing_creature(96)
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32),
                                  return_report=True)
-    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_3, 0])
+    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_4, 0])
     heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
-    assert all(h.weights == bitstream.WEIGHTS_BANDED for h in heads if h.n_shapes)
+    assert all(h.weights == bitstream.WEIGHTS_DCT for h in heads if h.n_shapes)
     dec = decode_bytes(data)
-    assert dec.version == 3 and file_info(data)["format_version"] == 3
+    assert dec.version == 4 and file_info(data)["format_version"] == 4
     assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.5
+    # the same file declared version 3 is refused: by its header flag where its shapes are in the
+    # edge-length bases (FLAG_SHAPES_EDGE_LENGTH), else where a fragment's weights need version 4
+    flagged = bitstream.unpack_sequence_header(_section(data, bitstream.SECTION_HEADER)).flags
+    with pytest.raises(BitstreamError, match="flags 1 in a version-3 file" if flagged else
+                       "shape weights coding 2 in a version-3 file"):
+        decode_bytes(_as_version(data, 3))
+    from golden import make_golden
+
+    golden = make_golden.GOLDEN_SHAPES.read_bytes()  # DCT weights on combinatorial shapes: no flag
+    assert bitstream.unpack_sequence_header(_section(golden, bitstream.SECTION_HEADER)).flags == 0
+    with pytest.raises(BitstreamError, match="shape weights coding 2 in a version-3 file"):
+        decode_bytes(_as_version(golden, 3))
     plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
-    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([3, 0])
+    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([4, 0])
+
+
+def jitter_grid(n: int = 12, frames: int = 48, seed: int = 3) -> Animation:
+    """A grid whose every vertex moves on its own smooth random path in z (a motion of full rank: no
+    few principal shapes hold it, the low temporal frequencies do)."""
+    from golden.make_golden import wave_grid
+    from scipy.ndimage import gaussian_filter1d
+
+    X, faces, names = wave_grid(n=n, frames=frames)
+    z = gaussian_filter1d(np.random.default_rng(seed).normal(0, 1, (frames, n * n)), 4.0, axis=0)
+    X = X.copy()
+    X[:, :, 2] += 0.1 * z / z.std()
+    return Animation(X, faces, names)
+
+
+def test_full_rank_motion_shares_its_dct_rows_and_sends_no_weights(tmp_path):
+    anim = jitter_grid()
+    params = Params(clusters=1, segments=1, max_segment_vertices=200)
+    data, rep = encode_animation(anim, params, EncodeOptions(target_kg=0.2, fragment_frames=16),
+                                 return_report=True)
+    frags = file_info(data)["fragments"]
+    heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in frags]
+    assert data[4] == bitstream.VERSION_4 and len(heads) == 3
+    assert all(h.n_shapes and h.weights == bitstream.WEIGHTS_ATOMS for h in heads)
+    assert rep["bytes_by_section"]["weights"] == 0
+    full = decode_bytes(data)
+    assert metrics.kg_error(anim.frames, full.animation.frames) <= 0.2
+    path = tmp_path / "a.mmc"
+    path.write_bytes(data)
+    a, b = frags[1]["frames"]  # a middle fragment alone: its atoms are those of its own frames
+    assert_positions_close(decode_file(path, frames=f"{a}:{b}").animation.frames, full.animation.frames[a:b])
+    # the weights are the DCT atoms of the file's frames: 1 for row 0, RMS 1 over the file
+    from meshlab_motion.codec.records import atom_weights
+
+    W = atom_weights(0, 48, 48, 48)
+    np.testing.assert_allclose(W.T @ W / 48, np.eye(48), atol=1e-12)
+    np.testing.assert_array_equal(atom_weights(16, 16, 48, 5), W[16:32, :5])
+
+
+def test_atom_shapes_error_over_every_frame_is_the_general_one():
+    # samples_kg's shortcut for the DCT rows of every frame (orthogonal atoms) against the Gram form
+    from types import SimpleNamespace
+
+    from meshlab_motion.codec import shapes
+    from meshlab_motion.codec.records import atom_weights
+
+    rng = np.random.default_rng(1)
+    F, N, r, step = 40, 30, 25, 0.3
+    Cs = np.cumsum(rng.normal(size=(F, N, 3)), axis=0)
+    Z = shapes.atom_shapes(Cs, r)
+    bases = [SimpleNamespace(size=N)]
+    fast = shapes.samples_kg(Cs, 100.0, Z, bases, step, 0.15, 0.45, 0.2, bitstream.WEIGHTS_ATOMS, 64, 0, F)
+    Zq = shapes.dequantize(shapes.quantize_shapes(Z, bases, step, 0.15, 0.45), step, 0.15, 0.45, 0)
+    general = shapes._kg_of(Cs.reshape(F, -1), atom_weights(0, F, F, r), Zq.reshape(r, -1), 100.0)
+    np.testing.assert_allclose(fast, general, rtol=1e-9)
+
+
+def test_the_typical_fragment_is_the_one_whose_frames_vary_as_the_mean():
+    from meshlab_motion.codec.plan import fragment_spreads, typical_fragment
+
+    rng = np.random.default_rng(2)
+    Xs = np.zeros((40, 5, 3))
+    for k, scale in enumerate((0.1, 1.0, 3.0, 1.9)):  # spreads ~ 1, 100, 900, 361: mean ~ 340
+        Xs[10 * k : 10 * k + 10] += scale * rng.normal(0, 1.0, (10, 5, 3))
+    frags = [(0, 10, 0), (10, 20, 0), (20, 30, 0), (30, 40, 0)]
+    spread = fragment_spreads(Xs, np.arange(40), frags)
+    assert np.argmax(spread) == 2 and typical_fragment(spread, 2) == 3
+    assert typical_fragment(spread, 3) != 3
+    np.testing.assert_allclose(fragment_spreads(Xs[::2], np.arange(0, 40, 2), frags), spread, rtol=0.5)
+
+
+def _sections(data: bytes):
+    """``(id, bytes)`` of a file's shared sections, in directory order."""
+    for sid, s in bitstream.read_container(data).items():
+        yield sid, data[s.offset : s.offset + s.length]
+
+
+def _section(data: bytes, sid: int) -> bytes:
+    return dict(_sections(data))[sid]
+
+
+def _as_version(data: bytes, version: int) -> bytes:
+    """``data`` with its container head rewritten to declare ``version`` (directory CRC recomputed)."""
+    sections = list(_sections(data))
+    head = bitstream.write_container(sections, version)
+    assert data.startswith(bitstream.write_container(sections, bitstream.VERSION_4)[6:], 6)
+    return head + data[len(head):]
 
 
 def test_shapes_section_corruption_is_a_bitstream_error():

@@ -32,12 +32,15 @@ from pathlib import Path
 import numpy as np
 import scipy.fft
 
+from .. import gft
 from ..errors import BitstreamError, DamagedFileWarning, ParameterError
 from ..sequence import Animation, Cleaning, Labels
 from ..validation import frame_indices
 from . import attributes, bitplane
 from .bitstream import (
+    FLAG_SHAPES_EDGE_LENGTH,
     FRAGMENT_HEAD_SIZE,
+    GEOMETRY_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
     SECTION_CLEANING,
@@ -56,6 +59,8 @@ from .bitstream import (
     TRAILER_SIZE,
     VERSION_1,
     VERSION_3,
+    VERSION_4,
+    WEIGHTS_MIN_VERSION,
     ByteSource,
     FragmentEntry,
     FragmentHead,
@@ -85,9 +90,11 @@ from .records import (
 )
 from .shared import CodecCache, SharedState, dequantized_shapes, segmentation_bases
 from .transform import (
+    GEOMETRY_BLOCK,
     KLT_MAX_BITS,
     check_segments,
     derive_clean_faces,
+    geometry_positions,
     inverse_cluster,
     inverse_spatial,
     layout_of,
@@ -429,12 +436,20 @@ def decode_fragment(
     pos = 0
     A = None
     if h.n_shapes:
-        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights)
+        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights, h.first_frame, state.n_frames)
     tbasis = None
     rows = T
     if h.temporal == TEMPORAL_KLT:
         rows, q, bits, pos = read_temporal_block(side, pos, T, KLT_MAX_BITS, what)
         tbasis = state.cache.temporal_basis(q, bits, T, rows)
+    geometry = None
+    if h.geometry == GEOMETRY_EDGE_LENGTH:
+        if h.n_shapes or pos + GEOMETRY_BLOCK.size > len(side):
+            raise BitstreamError(f"{what}: edge-length bases with shapes, or a truncated geometry block")
+        geometry = GEOMETRY_BLOCK.unpack_from(side, pos)
+        pos += GEOMETRY_BLOCK.size
+        if not (0 < geometry[0] < float("inf")) or geometry[1] >= max(h.n_planes, 1):
+            raise BitstreamError(f"{what}: implausible geometry block {geometry}")
     levels, lengths, crcs, pos = read_planes_index(side, pos, h.n_planes, what)
     if pos != len(side):
         raise BitstreamError(f"{what}: {len(side) - pos} trailing bytes of side information")
@@ -442,11 +457,16 @@ def decode_fragment(
         raise BitstreamError(f"{what}: chunks of {int(lengths.sum())} bytes, head says {h.coeff_length}")
     chunks, complete = split_chunks(record[FRAGMENT_HEAD_SIZE + h.side_length :], lengths, crcs, what)
     bases = state.bases_of(h.segmentation)
-    if h.n_planes == 0 and h.temporal != TEMPORAL_DCT:
+    if h.n_planes == 0 and h.temporal != TEMPORAL_DCT and geometry is None:
         C, low = _shapes_only(state, A, h, T, N), [h.n_planes]
     else:
         layout = layout_of(bases, rows)
         Qs, low = bitplane.decode_planes([layout], h.n_planes, levels, [[c] for c in chunks])
+        if geometry is not None:
+            X = _geometric_rows(state, Qs[0], low[0], h, geometry, bases, tbasis)
+            if frames is not None:
+                X = X[np.asarray(frames, dtype=np.int64)]
+            return X, h, h.n_planes - low[0], complete
         C = dequantize(Qs[0], h.step, h.rounding, h.bias, low[0])
         # the products along time run on every frame (a one-row product would take another BLAS path
         # and round differently); only the selected frames go through the inverse GFT (exact per column)
@@ -472,17 +492,51 @@ def _shapes_only(state: SharedState, A: np.ndarray | None, h: FragmentHead, T: i
     return C
 
 
-def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes section") -> np.ndarray:
-    """The SHAPES section: ``(r, N, 3)`` dequantized shapes (GFT domain of segmentation 0)."""
+def _geometric_rows(state: SharedState, Q: np.ndarray, low: int, h: FragmentHead, geometry, bases, tbasis):
+    """Frames ``(T, N, 3)`` of a ``GEOMETRY_EDGE_LENGTH`` fragment from its decoded integers ``Q (rows,
+    N, 3)`` (known down to plane ``low``): row 0 at its own step through the combinatorial bases, rows
+    1.. through the edge-length bases of row 0 known down to ``geometry[1]``, then along time. A prefix
+    cut above that plane (progressive decoding) cannot rebuild the encoder's bases: it uses those of row
+    0 as far as decoded, an approximation (the sample creature, 16,457 bytes cut to 50 %: KG 5.0 %
+    against 9.2 % with row 0 alone)."""
+    step0, low_plane = geometry
+    N = state.n_vertices
+    V = np.zeros(Q.shape)
+    V[:1] = inverse_spatial(dequantize(Q[:1], step0, h.rounding, h.bias, low), bases, N)
+    if Q.shape[0] > 1:  # cut above the plane: the bases of row 0 as decoded (close to the encoder's)
+        positions = geometry_positions(Q[0], step0, h.rounding, h.bias, max(low_plane, low), bases, N)
+        gbases = state.cache.geometric_bases(state.faces, bases, positions)
+        V[1:] = inverse_spatial(dequantize(Q[1:], h.step, h.rounding, h.bias, low), gbases, N)
+    rows = Q.shape[0]
+    if h.temporal == TEMPORAL_KLT:
+        with gft.single_thread():
+            return (tbasis @ V.reshape(rows, -1)).reshape(h.n_frames, N, 3)
+    if h.temporal == TEMPORAL_DCT:
+        return scipy.fft.idct(V, type=2, norm="ortho", axis=0, workers=1)
+    return V
+
+
+def read_shapes(
+    buf: bytes, n_shapes: int, bases: list, what: str = "shapes section", *, edge_length=None
+) -> np.ndarray:
+    """The SHAPES section: ``(r, N, 3)`` dequantized shapes (GFT domain of segmentation 0).
+
+    ``edge_length`` (format version 4, ``FLAG_SHAPES_EDGE_LENGTH``): ``(faces, cache)``; the section then
+    holds ``u8 low_plane`` after the plane count and codes shapes 1.. in the edge-length bases of
+    shape 0 (``shared.dequantized_shapes``)."""
     (r,), pos = read_uvarints(buf, 1, 0, what=what)
     if r != n_shapes or r < 1:
         raise BitstreamError(f"{what}: {r} shapes, header says {n_shapes}")
-    if pos + 13 > len(buf):
+    extra = 9 if edge_length is not None else 0
+    if pos + 13 + extra > len(buf):
         raise BitstreamError(f"{what}: truncated")
     step, rnd, bias, P = struct.unpack_from("<dHHB", buf, pos)
-    pos += 13
-    if not (0 < step < float("inf")) or P > 60:
-        raise BitstreamError(f"{what}: implausible step {step} or {P} planes")
+    low_plane, step1 = struct.unpack_from("<Bd", buf, pos + 13) if extra else (None, step)
+    pos += 13 + extra
+    if not (0 < step < float("inf")) or not (0 < step1 < float("inf")) or P > 60 or (
+        extra and low_plane >= max(P, 1)
+    ):
+        raise BitstreamError(f"{what}: implausible steps {step}, {step1}, {P} planes, low plane {low_plane}")
     levels, lengths, crcs, pos = read_planes_index(buf, pos, P, what)
     if pos + int(lengths.sum()) != len(buf):
         raise BitstreamError(
@@ -490,7 +544,11 @@ def read_shapes(buf: bytes, n_shapes: int, bases: list, what: str = "shapes sect
         )
     chunks, _ = split_chunks(buf[pos:], lengths, crcs, what)
     Qs, low = bitplane.decode_planes([layout_of(bases, int(r))], P, levels, [[c] for c in chunks])
-    return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0)
+    if edge_length is None:
+        return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0)
+    faces, cache = edge_length
+    return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0, low_plane, step1=step1,
+                              faces=faces, bases=bases, cache=cache)
 
 
 def _shared_key(sections: dict) -> tuple:
@@ -533,7 +591,10 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
-    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache)
+    if h.flags and (version < VERSION_4 or not h.n_shapes):
+        raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file"
+                             f"{'' if h.n_shapes else ' without shapes'}")
+    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache, n_frames=h.n_frames)
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
 
@@ -665,8 +726,12 @@ class V2File:
 
     def shapes(self) -> np.ndarray | None:
         if self.header.n_shapes and self.state.shapes is None:
+            edge = None
+            if self.header.flags & FLAG_SHAPES_EDGE_LENGTH:
+                edge = (self.state.faces, self.state.cache)
             self.state.shapes = read_shapes(
-                self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0)
+                self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0),
+                edge_length=edge,
             )
         return self.state.shapes
 
@@ -720,7 +785,10 @@ class V2File:
         side = self.src.read(e.offset + FRAGMENT_HEAD_SIZE, head.side_length)
         pos = 0
         if head.n_shapes:
-            _, pos = read_weights(side, pos, head.n_frames, head.n_shapes, what)
+            _, pos = read_weights(
+                side, pos, head.n_frames, head.n_shapes, what, head.weights, head.first_frame,
+                self.state.n_frames,
+            )
         if head.temporal == TEMPORAL_KLT:
             *_, pos = read_temporal_block(side, pos, head.n_frames, KLT_MAX_BITS, what)
         lengths = read_planes_index(side, pos, head.n_planes, what)[1]
@@ -764,12 +832,18 @@ class V2File:
             or head.segmentation != e.segmentation
         ):
             raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
+        if head.geometry and self.version < VERSION_4:
+            raise BitstreamError(f"{what}: geometry mode {head.geometry} in a version-{self.version} file")
         if len(record) < FRAGMENT_HEAD_SIZE + head.side_length:
             raise _Missing(f"file truncated: {what}: its side information is cut")
         if phi is None and e.crc >= 0 and zlib.crc32(record) != e.crc:
             raise BitstreamError(f"CRC mismatch in {what} (corrupt file)")
         if head.n_shapes:
             self.shapes()
+            if WEIGHTS_MIN_VERSION[head.weights] > self.version:
+                raise BitstreamError(
+                    f"{what}: shape weights coding {head.weights} in a version-{self.version} file"
+                )
         X, head, planes, complete = decode_fragment(self.state, record, what, head, frames)
         if planes == 0 and head.n_planes > 0:  # no bit-plane: the frames are unknown, not zeros
             if phi is not None:
@@ -1161,6 +1235,7 @@ def _file_info(src: ByteSource) -> dict:
                 "temporal": head.temporal,
                 "segmentation": head.segmentation,
                 "shapes": head.n_shapes,
+                "geometry": "edge_length" if head.geometry == GEOMETRY_EDGE_LENGTH else "combinatorial",
                 "crc32": f"{e.crc:08x}" if e.crc >= 0 else None,
             }
         )

@@ -35,8 +35,12 @@ from ..sequence import restore_input_order
 from . import bitplane
 from .bitstream import (
     FRAGMENT_HEAD_SIZE,
+    GEOMETRY_COMBINATORIAL,
+    GEOMETRY_EDGE_LENGTH,
     TEMPORAL_DCT,
     TEMPORAL_KLT,
+    WEIGHTS_ATOMS,
+    WEIGHTS_DCT,
     WEIGHTS_SECOND_DIFFERENCES,
     FragmentHead,
     pack_fragment,
@@ -45,9 +49,29 @@ from .decode import decode_fragment
 from .entropy import write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .rate import FragmentRate
-from .records import encode_planes_block, encode_temporal_block, encode_weights, weights_value
+from .records import (
+    WEIGHTS_DCT_EXPONENT_STEPS,
+    atom_weights,
+    dct_weights_value,
+    encode_planes_block,
+    encode_temporal_block,
+    encode_weights,
+    weights_value,
+)
 from .shared import CodecCache, SharedState, dequantized_shapes, input_multiplicity
-from .transform import forward_spatial, klt_basis, klt_bits, klt_quantize, layout_of
+from .transform import (
+    GEOMETRY_BLOCK,
+    change_of_basis,
+    forward_spatial,
+    geometry_plane,
+    geometry_positions,
+    inverse_spatial,
+    klt_basis,
+    klt_bits,
+    klt_quantize,
+    layout_of,
+    to_geometric,
+)
 
 #: Leakage budgets tried besides ``transform.KLT_LEAKAGE`` once the KLT columns are chosen.
 KLT_LEAKAGE_CHOICES = (0.3, 0.6)
@@ -63,6 +87,9 @@ SUBSAMPLE_COLUMNS = 4096
 #: shapes' quantization noise into a frame: this one by default (version 2's encoder), and
 #: ``weight_leakage(F, N)`` where the shapes are chosen.
 WEIGHT_LEAKAGE = 0.2
+#: ``WEIGHTS_DCT``: the quantizer's rounding offset of the weights' DCT coefficients (``floor(|y| / step
+#: + r)``: a deadzone; the decoder's reconstruction point is ``records.WEIGHTS_DCT_OFFSET``).
+WEIGHTS_DCT_ROUNDING = 0.25
 #: ``weight_leakage``: ``clip(2 F / (3 N), *WEIGHT_LEAKAGE_RANGE)``.
 WEIGHT_LEAKAGE_RANGE = (0.02, 0.25)
 
@@ -76,6 +103,24 @@ def weight_leakage(n_frames: int, n_vertices: int) -> float:
     305,516; a 252-vertex test creature, F / 3N = 0.25: 0.2 within 2.2 % of one block, 0.05 7 %)."""
     lo, hi = WEIGHT_LEAKAGE_RANGE
     return float(np.clip(2.0 * n_frames / (3.0 * max(int(n_vertices), 1)), lo, hi))
+#: Edge-length bases for a fragment's KLT rows after the first (format version 4,
+#: ``GEOMETRY_EDGE_LENGTH``; ``gft.geometric_bases``): tried where the KLT columns are chosen, kept when
+#: the record is smaller. They are built from row 0 known to the plane whose resolution is at most
+#: ``GEOMETRY_PRECISION`` times its median edge length (``transform.geometry_plane``; progressive decoding
+#: needs the planes down to it for the encoder's bases: 1/16 left the sample creature at KG 9 % for any
+#: cut below 90 % of its bytes, 1/4 costs 0.4 % more bytes and keeps KG 1.0 % at 70 %, 1 costs 3.6 %
+#: and keeps 2.9 % at 50 %), and not tried when
+#: their eigendecompositions (sum of cubed segment sizes) exceed ``GEOMETRY_MAX_WORK``: encoder and
+#: decoder build them for every such fragment (no store on disk: they depend on the coded shape).
+GEOMETRY_PRECISION = 0.25
+#: The two records are compared by bits plus squared error at this many ``step**2`` per bit (the two
+#: bases quantize to different errors at one step); the ones' choice's slope (``RDO_KAPPA``).
+GEOMETRY_SLOPE = 0.2
+#: ... and the edge-length bases kept only when that cost is smaller by more than this fraction (their
+#: row 0 stays at the step of the choice while the rate control moves on: quadruped-actions' first 64
+#: frames (tuning set), 2 % smaller by the estimate, came out 0.7 % larger).
+GEOMETRY_MARGIN = 0.03
+GEOMETRY_MAX_WORK = 8e9
 #: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
 CODER_CACHE_BYTES = 256 << 20
@@ -115,11 +160,13 @@ class EncodeMemo:
         """The :class:`~meshlab_motion.codec.shared.SharedState` of ``ctx`` (built once per context)."""
         st = self.states.get(ctx.token)
         if st is None:
-            shapes = None
-            if ctx.shapes_q is not None:
-                shapes = dequantized_shapes(ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias)
             labels = list(ctx.segment_labels)
-            st = SharedState(ctx.n_vertices, ctx.faces, labels, shapes, self.cache, self.bases)
+            st = SharedState(ctx.n_vertices, ctx.faces, labels, None, self.cache, self.bases, ctx.n_frames)
+            if ctx.shapes_q is not None:
+                st.shapes = dequantized_shapes(
+                    ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, ctx.shapes_low_plane,
+                    step1=ctx.shapes_step1, faces=ctx.faces, bases=st.bases_of(0), cache=self.cache,
+                )
             if len(self.states) >= STATES_KEPT:
                 self.states.clear()
             self.states[ctx.token] = st
@@ -148,9 +195,12 @@ class FragmentContext:
     rate: FragmentRate
     shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
     shapes_step: float = 0.0
+    shapes_low_plane: int | None = None  # FLAG_SHAPES_EDGE_LENGTH: shapes 1.. in shape 0's edge-length bases
+    shapes_step1: float | None = None  # ... at this step
     klt_search: bool = True
     weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
     weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
+    n_frames: int = 0  # of the file (WEIGHTS_ATOMS)
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -184,7 +234,7 @@ def derived_context(ctx: FragmentContext, **changes) -> FragmentContext:
     new = dataclasses.replace(ctx, **changes)
     token = context_token(
         ctx.token, new.shapes_q, new.shapes_step, new.rate, new.klt_search, new.weights_coding,
-        new.weight_leakage,
+        new.weight_leakage, new.shapes_low_plane, new.shapes_step1,
     )
     return dataclasses.replace(new, token=token)
 
@@ -265,15 +315,32 @@ def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
 
 
 def quantize_weights(
-    A: np.ndarray, Z: np.ndarray, step_z: float, leakage: float = WEIGHT_LEAKAGE
+    A: np.ndarray, Z: np.ndarray, step_z: float, leakage: float = WEIGHT_LEAKAGE,
+    coding: int = WEIGHTS_SECOND_DIFFERENCES,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Integer shape weights ``(T, r)`` and column exponents ``(r,)`` of weights ``A (T, r)`` on shapes
     ``Z (r, D)`` quantized with ``step_z``: column j has precision ``2**e_j <= sqrt(leakage * D)
-    * step_z / |Z_j|``."""
+    * step_z / |Z_j|`` (a weight's error costs its shape's norm squared: every column's error moves
+    the same energy into a frame). ``WEIGHTS_DCT``: the integers are the columns' orthonormal DCT-II
+    along time quantized with a deadzone (``WEIGHTS_DCT_ROUNDING``), the precision in quarter octaves
+    (``records.WEIGHTS_DCT_EXPONENT_STEPS``); rebuild with :func:`weights_of`."""
     norms = np.sqrt(np.einsum("ij,ij->i", Z, Z))
     delta = np.sqrt(leakage * Z.shape[1]) * step_z / np.maximum(norms, 1e-300)
+    if coding == WEIGHTS_DCT:
+        n = WEIGHTS_DCT_EXPONENT_STEPS
+        e = np.clip(np.floor(n * np.log2(delta)), -60 * n, 60 * n).astype(np.int64)
+        Y = scipy.fft.dct(A, type=2, norm="ortho", axis=0, workers=1) if A.size else np.zeros(A.shape)
+        Y /= np.exp2(e / n)[None, :]
+        return (np.sign(Y) * np.floor(np.abs(Y) + WEIGHTS_DCT_ROUNDING)).astype(np.int64), e
     e = np.clip(np.floor(np.log2(delta)), -60, 60).astype(np.int64)
     return np.round(A / np.exp2(e)[None, :]).astype(np.int64), e
+
+
+def weights_of(w: np.ndarray, e: np.ndarray, coding: int = WEIGHTS_SECOND_DIFFERENCES) -> np.ndarray:
+    """The weights ``(T, r)`` float64 a decoder rebuilds from :func:`quantize_weights`' integers."""
+    if coding == WEIGHTS_DCT:
+        return dct_weights_value(w, e)
+    return weights_value(w, e)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -292,7 +359,19 @@ class QuantizedFragment:
     tq: np.ndarray | None
     tbits: np.ndarray | None
     B: np.ndarray | None
-    Yb: np.ndarray | None = None
+    Yb: np.ndarray | None = None  # GEOMETRY_EDGE_LENGTH: rows 1.. in the edge-length bases
+
+
+@dataclass
+class Geometry:
+    """A fragment's edge-length bases (``GEOMETRY_EDGE_LENGTH``): row 0's integers ``Q0 (N, 3)``, fixed
+    at ``step0`` once chosen, the plane ``low_plane`` they are built from, the bases ``gbases``."""
+
+    step0: float
+    low_plane: int
+    Q0: np.ndarray
+    gbases: list
+    M: list  # transform.change_of_basis(the combinatorial bases, gbases)
 
 
 class FragmentCoder:
@@ -342,6 +421,8 @@ class FragmentCoder:
         self._layout = None  # the bit-plane layout of the last quantized block
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
+        self.geo: Geometry | None = None  # edge-length bases of rows 1.. (choose_geometry)
+        self._yg = None  # (basis key, Yb with rows 1.. in the edge-length bases)
         self._weights_bytes = None
         self.stride, self._sub = self._column_sample()
         self.seconds = {"prepare": time.perf_counter() - t0}
@@ -373,10 +454,15 @@ class FragmentCoder:
         if not self.r:
             return C
         Z = st.shapes[: self.r].reshape(self.r, D)
+        coding = self.ctx.weights_coding
+        if coding == WEIGHTS_ATOMS:  # the weights are known to the decoder: nothing to fit or send
+            Ahat = atom_weights(self.first, self.T, self.ctx.n_frames, self.r)
+            with threadpool_limits(1):
+                return C - (Ahat @ Z).reshape(C.shape)
         with threadpool_limits(1):
             A = least_squares_weights(Z, C.reshape(self.T, D))  # (T, r)
-        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step, self.ctx.weight_leakage)
-        Ahat = weights_value(self.wq, self.we)
+        self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step, self.ctx.weight_leakage, coding)
+        Ahat = weights_of(self.wq, self.we, coding)
         with threadpool_limits(1):
             return C - (Ahat @ Z).reshape(C.shape)
 
@@ -416,14 +502,33 @@ class FragmentCoder:
         key, bits, q, B = self._basis(step, k1, leakage)
         k1 = q.shape[1]
         Yb = self._product(key, B)
+        if self.geo is not None:
+            Yb = self._geometric(key, Yb)
         cap = T if self.rows_cap is None else min(self.rows_cap, T)
         Q, _ = self._quantize_block(Yb[:cap], step)
+        if self.geo is not None:  # row 0 as chosen (the bases of rows 1.. are built from it)
+            Q[0] = self.geo.Q0
         if cap < T:  # the rows past the cap are coded as 0
             Q = np.concatenate([Q, np.zeros((T - cap, *Q.shape[1:]), dtype=Q.dtype)])
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
         k = min(k1, rows)
         return QuantizedFragment(Q, rows, q[:, :k], bits[:k], B, Yb)
+
+    def _geometric(self, key, Yb: np.ndarray) -> np.ndarray:
+        """``Yb`` with rows 1.. in the edge-length bases (the last one kept)."""
+        if self._yg is None or self._yg[0] != key:
+            Yg = Yb.copy()
+            Yg[1:] = to_geometric(Yb[1:], self.bases, self.geo.M)
+            self._yg = (key, Yg)
+        return self._yg[1]
+
+    def _dequantized(self, qz: QuantizedFragment, step: float) -> np.ndarray:
+        """What the decoder dequantizes (row 0 at its own step with edge-length bases)."""
+        D = dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        if self.geo is not None:
+            D[0] = dequantize(qz.Q[:1], self.geo.step0, self.ctx.rounding, self.ctx.bias, 0)[0]
+        return D
 
     def _quantize_block(self, Y: np.ndarray, step: float) -> tuple[np.ndarray, float]:
         """:func:`quantize_block` of ``Y (rows, N, 3)`` with this fragment's layout of that many rows
@@ -464,7 +569,7 @@ class FragmentCoder:
         """Squared error of the fragment at ``step`` estimated on the column sample (scaled to every
         column; the merged duplicates' extra weight left out): what the searches use before the exact
         measure."""
-        if self._sub is None:
+        if self._sub is None or self.geo is not None:
             return self.exact_error2(step, k1, leakage)
         top, sample, scale, e_rest, e_sample = self._sub
         if self.tid == TEMPORAL_KLT:
@@ -482,7 +587,7 @@ class FragmentCoder:
     def exact_error2(self, step: float, k1=None, leakage=None) -> float:
         """``error2(quantize(step, k1, leakage), step)`` without the quantized arrays when no merged
         duplicates need the vertex-domain term (same per-element operations; the sum's order differs)."""
-        if duplicate_rows(self.ctx, self.g):
+        if duplicate_rows(self.ctx, self.g) or self.geo is not None:
             return self.error2(self.quantize(step, k1, leakage), step)
         if self.tid == TEMPORAL_KLT:
             key, _, _, B = self._basis(step, k1, leakage)
@@ -499,9 +604,11 @@ class FragmentCoder:
     def error2(self, qz: QuantizedFragment, step: float) -> float:
         """Squared error over the input's vertices of the decoded fragment (transform domain)."""
         Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
-        E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        E = Y - self._dequantized(qz, step)
         err = float(np.einsum("ijk,ijk->", E, E))
         T = self.T
+        if self.geo is not None and duplicate_rows(self.ctx, self.g):  # the rows' errors in the GFT's terms
+            E[1:] = to_geometric(E[1:], self.bases, self.geo.M, transpose=True)
         for _v, w, start, u in duplicate_rows(self.ctx, self.g):
             Es = E[:, start : start + u.size, :]  # (T, n, 3) coefficient errors of the segment
             if self.tid == TEMPORAL_KLT:
@@ -564,6 +671,8 @@ class FragmentCoder:
         P, index, chunks = encode_planes_block(Qr, layout_of(self.bases, qz.rows))
         weights = encode_weights(self.wq, self.we, self.ctx.weights_coding) if self.r else b""
         temporal = encode_temporal_block(qz.tq, qz.tbits, qz.rows) if self.tid == TEMPORAL_KLT else b""
+        if self.geo is not None:
+            temporal += GEOMETRY_BLOCK.pack(self.geo.step0, self.geo.low_plane)
         side = weights + temporal + index
         head = FragmentHead(
             index=self.index,
@@ -579,6 +688,7 @@ class FragmentCoder:
             side_length=len(side),
             coeff_length=len(chunks),
             weights=self.ctx.weights_coding if self.r else WEIGHTS_SECOND_DIFFERENCES,
+            geometry=GEOMETRY_COMBINATORIAL if self.geo is None else GEOMETRY_EDGE_LENGTH,
         )
         rec = pack_fragment(head, side, chunks)
         self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
@@ -612,6 +722,7 @@ class FragmentCoder:
             coding = self.ctx.weights_coding
             self._weights_bytes = len(encode_weights(self.wq, self.we, coding)) if self.r else 0
         temporal = len(encode_temporal_block(qz.tq, qz.tbits, qz.rows)) if self.tid == TEMPORAL_KLT else 0
+        temporal += GEOMETRY_BLOCK.size if self.geo is not None else 0
         return FRAGMENT_HEAD_SIZE + self._weights_bytes + temporal + index + int(chunks.sum())
 
     # -- choices by coded size ----------------------------------------------------------------------
@@ -646,8 +757,49 @@ class FragmentCoder:
             leaks[leak] = self.estimated_size(step, best, leak)
         self.leakage = min(leaks, key=lambda x: leaks[x])
         log["klt_leakage"] = {"bytes": {str(k): v for k, v in leaks.items()}, "chosen": self.leakage}
+        self.choose_geometry(step, log, leaks[self.leakage])
         if RDO_KAPPA > 0:
             self.cap_rows(step, log)
+
+    def basis_work(self) -> float:
+        """Sum of cubed segment sizes: the work of this fragment's eigendecompositions."""
+        return float(sum(float(b.size) ** 3 for b in self.bases))
+
+    def choose_geometry(self, step: float, log: dict, plain: int | None = None) -> None:
+        """Rows 1.. in the edge-length bases of row 0 at ``step`` (``GEOMETRY_EDGE_LENGTH``) when that
+        record is smaller (estimated) than the combinatorial one; row 0 then stays as quantized here.
+        Not tried with shared shapes (row 0 is then a residual, not the shape) nor above
+        ``GEOMETRY_MAX_WORK``. ``plain``: the combinatorial record's estimated size, if known."""
+        self.geo = None
+        self._yg = None
+        if self.tid != TEMPORAL_KLT or self.r or self.T < 2 or self.basis_work() > GEOMETRY_MAX_WORK:
+            return
+        t = time.perf_counter()
+        if plain is None:
+            plain = self.estimated_size(step, self.k1, self.leakage)
+        qz = self.quantize(step, self.k1, self.leakage)
+        plain_err2 = self.error2(qz, step)
+        Q0 = qz.Q[0].copy()
+        N = self.X.shape[1]
+        V0 = inverse_spatial(qz.Yb[:1], self.bases, N)[0]
+        top = int(np.abs(Q0).max()).bit_length() - 1
+        low = geometry_plane(V0, self.ctx.faces, step, GEOMETRY_PRECISION, top)
+        rnd, bias = self.ctx.rounding, self.ctx.bias
+        positions = geometry_positions(Q0, step, rnd, bias, low, self.bases, N)
+        gbases = self.state.cache.geometric_bases(self.ctx.faces, self.bases, positions)
+        self.geo = Geometry(float(step), int(low), Q0, gbases, change_of_basis(self.bases, gbases))
+        edge = self.estimated_size(step, self.k1, self.leakage)
+        edge_err2 = self.error2(self.quantize(step, self.k1, self.leakage), step)
+        # bits and squared error on one scale: a bit is worth GEOMETRY_SLOPE step**2 of squared error
+        lam = 1.0 / (GEOMETRY_SLOPE * step * step)
+        costs = (8.0 * plain + lam * plain_err2, 8.0 * edge + lam * edge_err2)
+        if costs[1] >= (1.0 - GEOMETRY_MARGIN) * costs[0]:
+            self.geo = None
+            self._yg = None
+        log["geometry"] = {"bytes": {"combinatorial": plain, "edge_length": edge},
+                           "err2": {"combinatorial": plain_err2, "edge_length": edge_err2}, "low_plane": low,
+                           "chosen": "combinatorial" if self.geo is None else "edge_length",
+                           "seconds": time.perf_counter() - t}
 
     def cap_rows(self, step: float, log: dict) -> None:
         """Code at most the rows coded at ``step`` (the step the KLT columns were chosen at) at every
@@ -825,4 +977,5 @@ __all__ = [
     "limit_job",
     "quantize_weights",
     "weight_leakage",
+    "weights_of",
 ]

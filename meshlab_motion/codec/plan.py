@@ -30,6 +30,7 @@ from . import fragments as fr
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
+    FLAG_SHAPES_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
     SECTION_CLEANING,
@@ -41,7 +42,6 @@ from .bitstream import (
     TABLE_ENTRY_SIZE,
     TEMPORAL_KLT,
     TRAILER_SIZE,
-    WEIGHTS_BANDED,
     SequenceHeader,
     pack_sequence_header,
     write_container,
@@ -60,7 +60,7 @@ from .fragment_coder import (
 from .options import EncodeOptions
 from .rate import FragmentRate, fragment_rate
 from .records import encode_cleaning, encode_names, encode_segmentations
-from .shapes import choose_shapes, sample_shapes
+from .shapes import choose_shapes, edge_length_shapes, sample_shapes
 from .shared import CodecCache
 from .transform import derive_clean_faces
 
@@ -293,8 +293,28 @@ def fragment_context(
         bias=options.bias,
         rate=rate,
         klt_search=options.klt_search,
+        n_frames=source.n_frames,
         memo=EncodeMemo(CodecCache()) if memo is None else memo,
     )
+
+
+def fragment_spreads(Xs: np.ndarray, index: np.ndarray, frags) -> np.ndarray:
+    """How much every fragment's sampled frames ``Xs (m, N, 3)`` (frame numbers ``index``) vary about
+    their mean, ``(n_fragments,)``: about what a file without shapes pays for it."""
+    spread = np.zeros(len(frags))
+    for k, (a, b, _g) in enumerate(frags):
+        sel = (index >= a) & (index < b)
+        if sel.sum() > 1:
+            X = Xs[sel]
+            spread[k] = float(((X - X.mean(axis=0)) ** 2).sum()) * (b - a) / sel.sum()
+    return spread
+
+
+def typical_fragment(spread: np.ndarray, other: int) -> int:
+    """The fragment but ``other`` whose spread (:func:`fragment_spreads`) is nearest the mean."""
+    d = np.abs(spread - spread.mean())
+    d[other] = np.inf
+    return int(np.argmin(d))
 
 
 def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, frags, log):
@@ -309,26 +329,37 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     )
     Z, Cs = sample_shapes(Xs, ctx.memory().state(ctx).bases_of(0), r)
     den_s = float(((Xs - Xs.mean(axis=1, keepdims=True)) ** 2).sum())
+    spread = fragment_spreads(Xs, fr.sample_frames(F, Xs.shape[0]), frags)
     del Xs
+
+    def pilot_of(k: int):
+        a, b, g = frags[k]
+        removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
+        return (Job(k, a, b, g), source.frames(a, b), removed)
+
     k = len(frags) // 2
-    a, b, g = frags[k]
-    removed = np.ascontiguousarray(source.cleaning.removed_positions[a:b])
-    pilot = (Job(k, a, b, g), source.frames(a, b), removed)
+    pilot = pilot_of(k)
+    extra = [pilot_of(typical_fragment(spread, k))] if len(frags) > 1 else []
     leak = weight_leakage(F, source.n_vertices)
     trial_ctx = derived_context(ctx, weight_leakage=leak)
-    chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log)
+    chosen = choose_shapes(trial_ctx, Z, (Cs, den_s), pilot, len(frags), F, log, extra)
     if chosen is None:
         return sections, header, ctx
+    low = step1 = None
+    edge = edge_length_shapes(ctx, ctx.memory().state(ctx).bases_of(0), chosen, log)
+    if edge is not None:  # format version 4: shapes 1.. in the edge-length bases of shape 0
+        chosen, low, step1 = edge
+        header = dataclasses.replace(header, flags=header.flags | FLAG_SHAPES_EDGE_LENGTH)
     header = dataclasses.replace(header, n_shapes=int(chosen.Q.shape[0]))
     sections = [(SECTION_HEADER, pack_sequence_header(header)), *sections[1:]]
     sections.append((SECTION_SHAPES, chosen.section))
     # the shapes take their share of a byte budget
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
     ctx = dataclasses.replace(
-        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=WEIGHTS_BANDED,
-        weight_leakage=leak,
+        ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=chosen.coding,
+        weight_leakage=leak, shapes_low_plane=low, shapes_step1=step1,
     )
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate, WEIGHTS_BANDED, leak)
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, chosen.coding, leak, low, step1)
     return sections, header, dataclasses.replace(ctx, token=token)
 
 

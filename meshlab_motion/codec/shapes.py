@@ -15,22 +15,33 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 from threadpoolctl import threadpool_limits
 
 from ..errors import ParameterError
-from .bitstream import WEIGHTS_BANDED
+from . import fragment_coder as fcm
+from .bitplane import rdo_drop_ones
+from .bitstream import WEIGHTS_ATOMS, WEIGHTS_DCT, WEIGHTS_SECOND_DIFFERENCES
 from .entropy import write_uvarints
 from .fragment_coder import (
+    RDO_KAPPA,
     WEIGHT_LEAKAGE,
     FragmentContext,
     derived_context,
     encode_fragment,
     least_squares_weights,
     quantize_weights,
+    weights_of,
 )
 from .quantize import dequantize, quantize
-from .records import encode_planes_block, weights_value
-from .transform import forward_spatial, layout_of
+from .records import atom_weights, encode_planes_block
+from .transform import (
+    change_of_basis,
+    forward_spatial,
+    geometry_positions,
+    layout_of,
+    to_geometric,
+)
 
 #: Besides the shapes that alone rebuild the sampled frames at the target KG, finer ones (at this
 #: fraction of it) are tried: when the target is met only just, many fragments code a plane of residual,
@@ -41,15 +52,32 @@ SHAPES_K_RANGE = (0.0, 8.0)
 #: Besides, the steps of equal slope: ``pilot step * 2**-(log2(F) / 2 + d)``, ``d`` in these offsets
 #: (see :func:`choose_shapes`), where the shapes alone cannot reach the target (high-rank motion).
 SHAPES_SLOPE_OFFSETS = (0.0, 1.0)
+#: How the fragments of a file with shapes code their weights (``bitstream.WEIGHTS_*``).
+SHAPES_WEIGHTS = WEIGHTS_DCT
+#: Also try the DCT rows of every frame as the shapes (``WEIGHTS_ATOMS``: no weights sent) where every
+#: frame is sampled.
+SHAPES_ATOMS = True
+#: ... when their estimated bits are at most this many times the principal shapes' (``_atoms_may_pay``).
+SHAPES_ATOMS_RATIO = 1.5
+#: The shapes' last-plane choices (``bitplane.rdo_drop_ones``), slope in units of ``step_z**2`` per bit:
+#: the fragments' ``RDO_KAPPA`` (a shape's error counts about ``F`` times, its step is about the
+#: fragments' over ``sqrt(F)``: the same slope). Measured on cloth-flag (tuning set) at KG 0.5 / 0.2 %:
+#: 0.1 -> 100,480 / 220,879 B, 0.2 -> 99,576 / 220,260, 0 -> 100,851 / 221,461.
+SHAPES_RDO_KAPPA = RDO_KAPPA
 
 
 @dataclass(frozen=True, eq=False)
 class Shapes:
-    """The shapes chosen: the SHAPES ``section``, their integers ``Q (r, N, 3)`` and their ``step``."""
+    """The shapes chosen: the SHAPES ``section``, their integers ``Q (r, N, 3)``, their ``step``, how
+    the fragments' weights on them are coded (``bitstream.WEIGHTS_*``) and the shapes ``Z (r, N, 3)``
+    the integers quantize (the principal shapes, or the DCT rows for ``WEIGHTS_ATOMS``; what
+    :func:`edge_length_shapes` codes again)."""
 
     section: bytes
     Q: np.ndarray
     step: float
+    coding: int = SHAPES_WEIGHTS
+    Z: np.ndarray | None = None
 
 
 def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +98,17 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     return (sign[:, None] * S).reshape(r, *C.shape[1:]), C
 
 
+def quantize_shapes(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float) -> np.ndarray:
+    """The integers ``Q (r, N, 3)`` the SHAPES section codes for shapes ``Z (r, N, 3)`` at ``step_z``:
+    the plain quantizer, then the last plane's rate-distortion choices (``bitplane.rdo_drop_ones`` at
+    ``SHAPES_RDO_KAPPA``, the bit-plane layout of ``r`` rows)."""
+    Q = quantize(Z, step_z, rounding)
+    kappa = SHAPES_RDO_KAPPA
+    if kappa > 0:
+        Q = rdo_drop_ones(Z, Q, step_z, layout_of(bases, Z.shape[0]), rounding, bias, kappa)[0]
+    return Q
+
+
 def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
     """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
     step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
@@ -77,7 +116,7 @@ def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, b
     Returns ``(section bytes, Q (r, N, 3) int64)``.
     """
     r = Z.shape[0]
-    Q = quantize(Z, step_z, rounding)
+    Q = quantize_shapes(Z, bases, step_z, rounding, bias)
     P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
     head = write_uvarints([r]) + struct.pack(
         "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
@@ -85,32 +124,66 @@ def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, b
     return head + index + chunks, Q
 
 
+def atom_shapes(Cs: np.ndarray, r: int) -> np.ndarray:
+    """The first ``r`` rows ``(r, N, 3)`` of the orthonormal DCT-II along time of every frame's GFT
+    coefficients ``Cs (F, N, 3)``, over ``sqrt(F)``: the shapes whose weights are the DCT atoms
+    (``records.atom_weights``, RMS 1 as the principal shapes' weights; ``WEIGHTS_ATOMS``)."""
+    F = Cs.shape[0]
+    r = min(int(r), F)
+    return scipy.fft.dct(Cs, type=2, norm="ortho", axis=0, workers=1)[:r] / np.sqrt(F)
+
+
 def samples_kg(
-    Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE
+    Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE,
+    coding: int = WEIGHTS_SECOND_DIFFERENCES, run: int = 64, first: int = 0, n_frames: int = 0,
+    rdo: bool = True,
 ) -> float:
     """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
     ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
-    least-squares weights at ``leakage``, no residual): what the shapes leave to the fragments."""
+    least-squares weights at ``leakage`` in the weights ``coding``, runs of ``run`` samples taken as a
+    fragment's frames; no residual): what the shapes leave to the fragments. ``WEIGHTS_ATOMS``: the
+    weights are the atoms at frames ``first .. first + m - 1`` of ``n_frames``, not fitted (for every
+    frame, ``Z`` must be ``atom_shapes(Cs, r)``). ``rdo=False``: the plain quantizer (not the SHAPES
+    section's last-plane choices: a little less error, a quarter of the time)."""
     m, r = Cs.shape[0], Z.shape[0]
-    Zq = dequantize(quantize(Z, step_z, rounding), step_z, rounding, bias, 0).reshape(r, -1)
+    Qz = quantize_shapes(Z, bases, step_z, rounding, bias) if rdo else quantize(Z, step_z, rounding)
+    Zq = dequantize(Qz, step_z, rounding, bias, 0).reshape(r, -1)
     C = Cs.reshape(m, -1)
     with threadpool_limits(1):
+        if coding == WEIGHTS_ATOMS and first == 0 and m == n_frames:
+            # every frame, Z = atom_shapes(Cs): the atoms are orthogonal (W^T W = F I, W^T C = F Z), so
+            # |C - W Zq|^2 = |C|^2 - F |Z|^2 + F |Z - Zq|^2 -- r D work, not r m D
+            Zf = Z.reshape(r, -1)
+            e2 = float(np.einsum("ij,ij->", C, C)) - m * float(np.einsum("ij,ij->", Zf, Zf))
+            e2 += m * float(np.einsum("ij,ij->", Zf - Zq, Zf - Zq))
+            return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
+        if coding == WEIGHTS_ATOMS:
+            W = atom_weights(first, m, n_frames, r)
+            return _kg_of(C, W, Zq, den)
         A = least_squares_weights(Zq, C)
-        w, e = quantize_weights(A, Zq, step_z, leakage)
-        W = weights_value(w, e)
-        # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
-        live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
-        Zl, Wl = Zq[live], W[:, live]
-        e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
-        e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
+        W = np.empty_like(A)
+        step = m if coding != WEIGHTS_DCT else max(int(run), 1)
+        for a in range(0, m, step):
+            w, e = quantize_weights(A[a : a + step], Zq, step_z, leakage, coding)
+            W[a : a + step] = weights_of(w, e, coding)
+        return _kg_of(C, W, Zq, den)
+
+
+def _kg_of(C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float) -> float:
+    """KG (percent) of rows ``C (m, D)`` rebuilt as ``W (m, r) @ Zq (r, D)``, KG denominator ``den``."""
+    # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
+    live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
+    Zl, Wl = Zq[live], W[:, live]
+    e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
+    e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
     return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
 
 
-def coarsest_shapes(samples_kg_at, goal: float) -> float:
-    """The smallest ``k`` (to ``8 / 2**10``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <= goal``
-    (KG falls as ``k`` grows): bisection."""
+def coarsest_shapes(samples_kg_at, goal: float, iterations: int = 10) -> float:
+    """The smallest ``k`` (to ``8 / 2**iterations``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <=
+    goal`` (KG falls as ``k`` grows): bisection."""
     lo, hi = SHAPES_K_RANGE
-    for _ in range(10):
+    for _ in range(iterations):
         mid = 0.5 * (lo + hi)
         if samples_kg_at(mid) <= goal:
             hi = mid
@@ -120,7 +193,7 @@ def coarsest_shapes(samples_kg_at, goal: float) -> float:
 
 
 def choose_shapes(
-    ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, n_frames: int, log: dict
+    ctx: FragmentContext, Z, sampled, pilot, n_fragments: int, n_frames: int, log: dict, extra=()
 ) -> Shapes | None:
     """Shapes worth sharing and their quantization step (None: none is).
 
@@ -142,6 +215,11 @@ def choose_shapes(
     sampled : ((m, N, 3) float array, float)
         The samples' GFT coefficients and KG denominator.
     pilot : (Job, (T, N, 3) frames, (T, U, 3) removed positions)
+    extra : list of pilots
+        Also coded without shapes (``plan.typical_fragment``), the score without shapes their mean with
+        the pilot's: the middle fragment alone may be much cheaper than the file's average
+        (humanoid-actions, tuning set, KG 0.1 %: shapes refused on it, the file 62 % larger than one
+        block).
     n_fragments, n_frames : int
         Of the file.
     log : dict
@@ -152,6 +230,16 @@ def choose_shapes(
     rec, rep = encode_fragment(derived_context(ctx, klt_search=False), job, frames, removed, verify=False)
     score0 = ctx.rate.pilot_score(rep, 0, n_fragments)
     tried = [{"k": None, "shapes_bytes": 0, "pilot_bytes": len(rec), "pilot_kg": rep["kg"], "score": score0}]
+    for job_x, frames_x, removed_x in extra:
+        rec_x, rep_x = encode_fragment(
+            derived_context(ctx, klt_search=False), job_x, frames_x, removed_x, verify=False
+        )
+        score_x = ctx.rate.pilot_score(rep_x, 0, n_fragments)
+        tried[0].setdefault("also", []).append(
+            {"fragment": int(job_x.index), "pilot_bytes": len(rec_x), "score": score_x}
+        )
+        score0 = (score0 + score_x) / 2.0
+    tried[0]["score"] = score0
     best: list = [score0, None]
     scores: dict = {}
 
@@ -160,28 +248,35 @@ def choose_shapes(
     Cp = forward_spatial(frames, bases0)
     den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
 
-    memo: dict = {}  # (k, samples or pilot) -> KG: the two bisections and the trials share points
+    memo: dict = {}  # (k, samples or pilot, coding) -> KG: the bisections and the trials share points
+    # the DCT rows of every frame (WEIGHTS_ATOMS) when every frame is sampled
+    shapes_of = {SHAPES_WEIGHTS: Z}
+    if SHAPES_ATOMS and Cs.shape[0] == n_frames and n_frames > frames.shape[0]:
+        shapes_of[WEIGHTS_ATOMS] = atom_shapes(Cs, Z.shape[0])
 
-    def kg_at(k: float, pilot_frames: bool = False) -> float:
-        if (k, pilot_frames) not in memo:
+    def kg_at(k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS, rdo: bool = True) -> float:
+        if (k, pilot_frames, coding, rdo) not in memo:
             C, den = (Cp, den_p) if pilot_frames else (Cs, den_s)
             step_z = rep["step"] * 2.0**-k
-            memo[k, pilot_frames] = samples_kg(
-                C, den, Z, bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage
+            memo[k, pilot_frames, coding, rdo] = samples_kg(
+                C, den, shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage, coding,
+                frames.shape[0], job.start if pilot_frames else 0, n_frames, rdo,
             )
-        return memo[k, pilot_frames]
+        return memo[k, pilot_frames, coding, rdo]
 
-    def trial(k: float) -> None:
-        if k in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
+    def trial(k: float, coding: int = SHAPES_WEIGHTS) -> None:
+        if (k, coding) in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
-        section, Q = shapes_section(Z, bases0, step_z, ctx.rounding, ctx.bias)
+        section, Q = shapes_section(shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias)
         counts = (n_fragments, n_frames)
-        kg_s, kg_p = kg_at(k), kg_at(k, True)  # the shapes alone: samples, pilot
+        kg_s, kg_p = kg_at(k, False, coding), kg_at(k, True, coding)  # the shapes alone: samples, pilot
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
-        scores[k] = score = _pilot_with(ctx, rate, pilot, Q, step_z, len(section), counts, tried, k)
+        scores[k, coding] = score = _pilot_with(
+            ctx, rate, pilot, Q, step_z, len(section), counts, tried, k, coding
+        )
         if score < best[0]:
-            best[:] = [score, Shapes(section, Q, step_z)]
+            best[:] = [score, Shapes(section, Q, step_z, coding, shapes_of[coding])]
 
     k_s = coarsest_shapes(kg_at, e0)
     trial(k_s)
@@ -196,11 +291,36 @@ def choose_shapes(
         k = round(8 * (k0 + d)) / 8
         if k < k_s:
             trial(k)
+    if WEIGHTS_ATOMS in shapes_of and _atoms_may_pay(shapes_of, rep["step"], k_s, k0, ctx.rounding):
+        # the DCT rows: what one block codes, at the slope of the fragments' step (k0) and the coarsest
+        # that alone meet the target when that is coarser (cloth-flag, tuning set, KG 0.2: k0 alone
+        # left the file at KG 0.193, 2.8 % larger)
+        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, iterations=7)
+        trial(min(round(8 * k0) / 8, k_a), WEIGHTS_ATOMS)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
 
 
-def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried, k) -> float:
+def _bits_estimate(Z: np.ndarray, step_z: float, rounding: float) -> float:
+    """About the bits of shapes ``Z`` quantized with ``step_z``: ``log2 |q| + 2`` per significant
+    integer (its planes, significance and sign), what :func:`_atoms_may_pay` compares."""
+    q = np.abs(quantize(Z, step_z, rounding))
+    q = q[q > 0]
+    return float(np.log2(q).sum() + 2.0 * q.size)
+
+
+def _atoms_may_pay(shapes_of: dict, step: float, k_s: float, k0: float, rounding: float) -> bool:
+    """Whether the DCT rows (quantized at the equal-slope ``k0``) may cost less than the principal
+    shapes (at ``k_s``, the coarsest that alone rebuild the samples): their estimated bits at most
+    ``SHAPES_ATOMS_RATIO`` times the principal shapes' (which also send weights). Low-rank motion
+    (robot-arm, tuning set: 3.2 times the bytes) skips the trial and its time."""
+    pca = _bits_estimate(shapes_of[SHAPES_WEIGHTS], step * 2.0**-k_s, rounding)
+    atoms = _bits_estimate(shapes_of[WEIGHTS_ATOMS], step * 2.0**-k0, rounding)
+    return atoms <= SHAPES_ATOMS_RATIO * pca
+
+
+def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: tuple, tried, k,
+                coding: int = SHAPES_WEIGHTS) -> float:
     """The pilot's score coded at ``rate`` (``FragmentRate.for_pilot``) with the shapes ``Q`` (step
     ``step_z``, a section of ``shapes_bytes``; ``counts``: the file's fragments and frames); inf when
     the rate leaves it no room. The trial is appended to ``tried``."""
@@ -210,7 +330,7 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
     if rate is None:
         return np.inf
     c = derived_context(
-        ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate, weights_coding=WEIGHTS_BANDED
+        ctx, klt_search=False, shapes_q=Q, shapes_step=step_z, rate=rate, weights_coding=coding
     )
     try:
         rec, rep = encode_fragment(c, job, frames, removed, verify=False)
@@ -219,9 +339,66 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
     if not rate.leaves_room(len(rec) - rep["sizes"]["coefficients"], frames.shape[0]):
         return np.inf  # side information would leave too little for the other fragments
     score = rate.pilot_score(rep, shapes_bytes, n_fragments)
-    tried.append({"k": k, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec), "pilot_kg": rep["kg"],
-                  "pilot_step": rep["step"], "score": score})
+    tried.append({"k": k, "coding": coding, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec),
+                  "pilot_kg": rep["kg"], "pilot_step": rep["step"], "score": score})
     return score
 
 
-__all__ = ["SHAPES_KG_MARGIN", "Shapes", "choose_shapes", "sample_shapes", "samples_kg", "shapes_section"]
+def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: dict):
+    """The chosen shapes with shapes 1.. in the edge-length bases of shape 0 (format version 4,
+    ``FLAG_SHAPES_EDGE_LENGTH``; ``gft.geometric_bases`` of shape 0, every plane: the section is always
+    decoded whole): shape 0 as chosen, shapes 1.. (``chosen.Z``: the principal shapes or, for
+    ``WEIGHTS_ATOMS``, the DCT rows) at the coarsest step ``step1`` (to 1/256 octave, 1/4 to 4 x the
+    step) whose squared error, with the last plane's rate-distortion choices (:func:`quantize_shapes`),
+    is at most that of the combinatorial shapes 1.. chosen -- the shapes' error the pilot trials
+    measured: ``(Shapes, low_plane, step1)`` when the section is smaller by more than
+    ``GEOMETRY_MARGIN``, else None. The section: as :func:`shapes_section`'s with ``u8 low_plane`` and
+    ``f64 step1`` after the plane count. Not tried above ``GEOMETRY_MAX_WORK`` (the decoder builds the
+    bases once per file)."""
+    Z = chosen.Z
+    r, N = Z.shape[0], Z.shape[1]
+    if r < 2 or float(sum(float(b.size) ** 3 for b in bases)) > fcm.GEOMETRY_MAX_WORK:
+        return None
+    step, rnd, bias = chosen.step, ctx.rounding, ctx.bias
+    Q0 = chosen.Q[0]
+    top = int(np.abs(Q0).max()).bit_length() - 1
+    if top < 0:
+        return None
+    low = 0  # the section is always decoded whole: the bases of shape 0 at full precision
+    positions = geometry_positions(Q0, step, rnd, bias, low, bases, N)
+    G = ctx.memory().cache.geometric_bases(ctx.faces, bases, positions)
+    Zg = Z[1:].copy()
+    Zg = to_geometric(Zg, bases, change_of_basis(bases, G))
+
+    def err2(Y, Q, s):
+        E = Y - dequantize(Q, s, rnd, bias, 0)
+        return float(np.einsum("ijk,ijk->", E, E))
+
+    def coded(s):
+        return quantize_shapes(Zg, bases, s, rnd, bias)
+
+    goal = err2(Z[1:], chosen.Q[1:], step)  # the combinatorial shapes 1.. as the section codes them
+    lo, hi = -2.0, 2.0  # log2(step1 / step): the coarsest within the goal
+    if err2(Zg, coded(step * 2.0**lo), step * 2.0**lo) > goal:
+        return None
+    for _ in range(8):
+        mid = 0.5 * (lo + hi)
+        s1 = step * 2.0**mid
+        lo, hi = (mid, hi) if err2(Zg, coded(s1), s1) <= goal else (lo, mid)
+    step1 = step * 2.0**lo
+    Q = np.concatenate([Q0[None], coded(step1)])
+    P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
+    fields = (step, int(round(rnd * 65536)), int(round(bias * 65536)), P, low, step1)
+    head = write_uvarints([r]) + struct.pack("<dHHBBd", *fields)
+    section = head + index + chunks
+    log["shapes_geometry"] = {"bytes": {"combinatorial": len(chosen.section), "edge_length": len(section)},
+                              "low_plane": low, "step1_octaves": lo}
+    if len(section) >= (1.0 - fcm.GEOMETRY_MARGIN) * len(chosen.section):
+        return None
+    return Shapes(section, Q, step, chosen.coding, Z), low, step1
+
+
+__all__ = [
+    "SHAPES_KG_MARGIN", "Shapes", "choose_shapes", "edge_length_shapes", "sample_shapes", "samples_kg",
+    "shapes_section",
+]

@@ -18,19 +18,29 @@ lives at module level, so a result never depends on what the process did before.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import gft
 from .quantize import dequantize
-from .transform import full_temporal_basis, temporal_basis
+from .transform import (
+    change_of_basis,
+    full_temporal_basis,
+    geometry_positions,
+    temporal_basis,
+    to_geometric,
+)
 
 #: Parsed shared parts of files a :class:`CodecCache` keeps (a player alternating between two files).
 FILES_KEPT = 2
 #: Full temporal bases a :class:`CodecCache` keeps: the encoder asks for the same basis twice in a row
 #: (all ``T`` rows to quantize, then the rows its check decode needs).
 TEMPORAL_KEPT = 4
+#: Edge-length bases (format version 4) a :class:`CodecCache` keeps: the encoder's, for the decode that
+#: checks the fragment.
+GEOMETRIC_KEPT = 2
 
 
 class CodecCache:
@@ -52,6 +62,23 @@ class CodecCache:
         self.bases = gft.BasisCache(max_bytes)
         self._files: dict = {}
         self._temporal: dict = {}
+        self._geometric: dict = {}
+
+    def geometric_bases(self, faces: np.ndarray, bases: list, positions: np.ndarray) -> list:
+        """``gft.geometric_bases(faces, bases, positions)``, kept by the digest of its arguments."""
+        h = hashlib.blake2b(digest_size=20)
+        for a in (faces, positions, *(b.vertices for b in bases)):
+            a = np.ascontiguousarray(a)
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        key = h.digest()
+        got = self._geometric.get(key)
+        if got is None:
+            got = gft.geometric_bases(faces, bases, positions)
+            while len(self._geometric) >= GEOMETRIC_KEPT:
+                del self._geometric[next(iter(self._geometric))]
+            self._geometric[key] = got
+        return got
 
     def shared_part(self, key: tuple, parse):
         """``parse()`` of a file's shared sections, kept by ``key`` (their IDs, lengths and CRCs)."""
@@ -87,10 +114,25 @@ def segmentation_bases(faces: np.ndarray, labels: np.ndarray, cache: gft.BasisCa
         return gft.labelling_bases(faces, [labels], cache=cache)[0]
 
 
-def dequantized_shapes(Q: np.ndarray, step: float, rounding: float, bias: float) -> np.ndarray:
+def dequantized_shapes(
+    Q: np.ndarray, step: float, rounding: float, bias: float, low_plane: int | None = None, *,
+    step1: float | None = None, faces=None, bases=None, cache: CodecCache | None = None,
+) -> np.ndarray:
     """The shared shapes ``(r, N, 3)`` (GFT domain of segmentation 0) from their integers ``Q (r, N, 3)``,
-    as both sides use them (``rounding``/``bias`` as the SHAPES section stores them)."""
-    return dequantize(Q, step, rounding, bias, 0)
+    as both sides use them (``rounding``/``bias`` as the SHAPES section stores them).
+
+    ``low_plane`` (format version 4, ``FLAG_SHAPES_EDGE_LENGTH``): shapes 1.. are coded at ``step1`` in
+    the edge-length bases (``gft.geometric_bases``) of shape 0 known down to that plane, and come back
+    in the combinatorial ones (``faces``, ``bases`` of segmentation 0, ``cache`` for the bases)."""
+    Z = dequantize(Q, step, rounding, bias, 0)
+    if low_plane is None or Q.shape[0] < 2:
+        return Z
+    Z[1:] = dequantize(Q[1:], step if step1 is None else step1, rounding, bias, 0)
+    positions = geometry_positions(Q[0], step, rounding, bias, low_plane, bases, Q.shape[1])
+    cache = CodecCache() if cache is None else cache
+    G = cache.geometric_bases(faces, bases, positions)
+    Z[1:] = to_geometric(Z[1:], bases, change_of_basis(bases, G), transpose=True)
+    return Z
 
 
 def input_multiplicity(to_clean: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -118,6 +160,8 @@ class SharedState:
     bases : dict
         Segmentation -> its bases (:func:`segmentation_bases`), filled on first use; states of one
         call may share one dict.
+    n_frames : int
+        Frames of the file (what ``WEIGHTS_ATOMS`` weights are built over).
     """
 
     n_vertices: int
@@ -126,6 +170,7 @@ class SharedState:
     shapes: np.ndarray | None = None
     cache: CodecCache = field(default_factory=CodecCache)
     bases: dict = field(default_factory=dict)
+    n_frames: int = 0
 
     def bases_of(self, g: int) -> list:
         """The bases of segmentation ``g``, built once."""

@@ -4,15 +4,23 @@ The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
 deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
 
-What this script writes (format version 3): ``wave-grid-v3.mmc`` (two temporal clusters, four
-fragments), ``quad-grid-v3.mmc`` (the grid as quads with UVs and materials), and the grid with its
+What this script writes (format version 4): ``wave-grid-v4.mmc`` (two temporal clusters, four
+fragments), ``quad-grid-v4.mmc`` (the grid as quads with UVs and materials), the grid with its
 triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal
-connectivity mode: ``shuffled-grid-keep-v3.mmc`` (the face order kept) and ``shuffled-grid-any-v3.mmc``
-(``face_order="any"``: the faces come back in the decoder's traversal order).
+connectivity mode: ``shuffled-grid-keep-v4.mmc`` (the face order kept) and ``shuffled-grid-any-v4.mmc``
+(``face_order="any"``: the faces come back in the decoder's traversal order), and ``warped-grid-v4.mmc``
+(an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
+bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v4.decoded.npy``) and
+``warped-grid-shapes-v4.mmc`` (96 frames of it in three fragments on shared shapes coded in the
+edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v4.mmc`` (the grid
+over 24 frames, one temporal cluster, three fragments of 8 frames on shared shapes: their weights coded
+in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v4.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
-``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``).
+``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``), and the
+version-3 files ``wave-grid-v3.mmc``, ``quad-grid-v3.mmc``, ``shuffled-grid-{keep,any}-v3.mmc`` (the
+version-3 encoder, commit 6e2d9ab; ``wave-grid-v3.decoded.npy``).
 """
 
 from __future__ import annotations
@@ -22,10 +30,20 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN = HERE / "wave-grid-v3.mmc"
-EXPECTED = HERE / "wave-grid-v3.decoded.npy"
-GOLDEN_QUADS = HERE / "quad-grid-v3.mmc"  # the grid as quads with UVs, materials, an object name
-GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}
+GOLDEN = HERE / "wave-grid-v4.mmc"
+EXPECTED = HERE / "wave-grid-v4.decoded.npy"
+GOLDEN_QUADS = HERE / "quad-grid-v4.mmc"  # the grid as quads with UVs, materials, an object name
+GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v4.mmc" for order in ("keep", "any")}
+GOLDEN_WARPED = HERE / "warped-grid-v4.mmc"  # an irregular grid: rows in the edge-length bases
+EXPECTED_WARPED = HERE / "warped-grid-v4.decoded.npy"
+GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v4.mmc"  # 96 frames, 3 fragments, edge-length shapes
+EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v4.decoded.npy"
+GOLDEN_V3 = HERE / "wave-grid-v3.mmc"  # frozen (the version-3 encoder, commit 6e2d9ab)
+EXPECTED_V3 = HERE / "wave-grid-v3.decoded.npy"
+GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
+GOLDEN_SHUFFLED_V3 = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}  # frozen
+GOLDEN_SHAPES = HERE / "wave-grid-shapes-v4.mmc"  # shared shapes, weights WEIGHTS_DCT (version 4)
+EXPECTED_SHAPES = HERE / "wave-grid-shapes-v4.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
@@ -95,6 +113,34 @@ def quad_animation():
     return Animation(X, triangles, names, surface=surface)
 
 
+def warped_animation(frames: int = 12):
+    """A 17 x 17 grid spaced as ``u**2, v**3`` (irregular edge lengths), waving for ``frames`` frames."""
+    from meshlab_motion import Animation
+
+    n = 17
+    u, v = np.meshgrid(np.linspace(0, 1, n) ** 2, np.linspace(0, 1, n) ** 3, indexing="ij")
+    t = np.linspace(0, 1, frames)[:, None, None]
+    z = 0.2 * np.sin(2 * np.pi * (u + t)) + 0.1 * np.cos(3 * np.pi * v) * t
+    X = np.stack([np.broadcast_to(u, z.shape), np.broadcast_to(v, z.shape), z], -1).reshape(frames, n * n, 3)
+    return Animation(X, grid_faces(n), tuple(f"{k + 1:04d}.obj" for k in range(frames)))
+
+
+def encode_golden_warped() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    params = Params(clusters=1, segments=1, max_segment_vertices=150)
+    return encode_animation(warped_animation(), params, EncodeOptions(target_kg=0.2))
+
+
+def encode_golden_warped_shapes() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    params = Params(clusters=1, segments=1, max_segment_vertices=150)
+    return encode_animation(warped_animation(96), params, EncodeOptions(target_kg=0.2, fragment_frames=32))
+
+
 def golden_params():
     from meshlab_motion.method import Params
 
@@ -122,6 +168,23 @@ def encode_golden_shuffled(face_order: str) -> bytes:
     return encode_animation(shuffled_animation(), golden_params(), options)
 
 
+def shapes_animation():
+    """The wave grid over 24 frames (coded as three fragments on shared shapes)."""
+    from meshlab_motion import Animation
+
+    X, faces, names = wave_grid(frames=24)
+    return Animation(X, faces, names)
+
+
+def encode_golden_shapes() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    options = EncodeOptions(step=STEP, fragment_frames=8)
+    params = Params(clusters=1, segments=1, max_segment_vertices=60)
+    return encode_animation(shapes_animation(), params, options)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
@@ -131,6 +194,15 @@ def main() -> None:
     for order, path in GOLDEN_SHUFFLED.items():
         path.write_bytes(encode_golden_shuffled(order))
     np.save(EXPECTED, decode_bytes(data).animation.frames)
+    warped = encode_golden_warped()
+    GOLDEN_WARPED.write_bytes(warped)
+    np.save(EXPECTED_WARPED, decode_bytes(warped).animation.frames)
+    shaped = encode_golden_warped_shapes()
+    GOLDEN_WARPED_SHAPES.write_bytes(shaped)
+    np.save(EXPECTED_WARPED_SHAPES, decode_bytes(shaped).animation.frames)
+    shapes = encode_golden_shapes()
+    GOLDEN_SHAPES.write_bytes(shapes)
+    np.save(EXPECTED_SHAPES, decode_bytes(shapes).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
