@@ -768,11 +768,15 @@ class FragmentCoder:
     def choose_geometry(self, step: float, log: dict, plain: int | None = None) -> None:
         """Rows 1.. in the edge-length bases of row 0 at ``step`` (``GEOMETRY_EDGE_LENGTH``) when that
         record is smaller (estimated) than the combinatorial one; row 0 then stays as quantized here.
-        Not tried with shared shapes (row 0 is then a residual, not the shape) nor above
-        ``GEOMETRY_MAX_WORK``. ``plain``: the combinatorial record's estimated size, if known."""
+        Not tried with shared shapes (row 0 is then a residual, not the shape), above
+        ``GEOMETRY_MAX_WORK``, nor under a per-frame bound (row 0 keeps the step it was chosen at, so a
+        finer step the bound asks for could not lower its error). ``plain``: the combinatorial record's
+        estimated size, if known."""
         self.geo = None
         self._yg = None
-        if self.tid != TEMPORAL_KLT or self.r or self.T < 2 or self.basis_work() > GEOMETRY_MAX_WORK:
+        bounded = getattr(self.ctx.rate, "frame_percent", None) is not None
+        if (self.tid != TEMPORAL_KLT or self.r or self.T < 2 or bounded
+                or self.basis_work() > GEOMETRY_MAX_WORK):
             return
         t = time.perf_counter()
         if plain is None:
