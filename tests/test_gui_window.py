@@ -215,7 +215,9 @@ def test_without_polyscope_the_error_names_the_extra(monkeypatch):
 
     for name in ("polyscope", "polyscope.imgui", "polyscope.implot"):
         monkeypatch.setitem(sys.modules, name, None)  # import fails as if not installed
-    with pytest.raises(window.GuiError, match=r"pip install 'meshlab-motion\[gui\]'"):
+    from meshlab_motion.errors import MissingDependencyError
+
+    with pytest.raises(MissingDependencyError, match=r"pip install 'meshlab-motion\[gui\]'"):
         window._import_polyscope()
     import meshlab_motion.cli.gui  # noqa: F401 - the command itself loads without polyscope
 

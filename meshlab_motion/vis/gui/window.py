@@ -23,6 +23,7 @@ import numpy as np
 from ...errors import GuiError, MeshlabMotionError, ParameterError
 from ...exchange.atomic import atomic_write_bytes
 from ...exchange.outputs import free_name
+from ...extras import require
 from ...fields import FIELD_NAMES
 from .state import SHOWS, TABS, TEMPORAL, GuiState, ranges
 
@@ -38,7 +39,6 @@ MIN_SIZE = (1024, 640)
 #: The codec combo's entries: a file's rate targets first (``compress -o``), then the in-memory experiment.
 CODEC_ORDER = ("quality", "target-kg", "target-bpvf", "off")
 CODEC_LABELS = ("file: quality", "file: target KG %", "file: target bpvf", "in memory: factor %")
-MISSING = "the gui needs polyscope: pip install 'meshlab-motion[gui]' (or: pip install polyscope)"
 
 # (label, imgui key names, action, help), in the order listed by --help and in the window.
 KEYS = (
@@ -62,13 +62,9 @@ def keys_help() -> str:
 
 
 def _import_polyscope():
-    try:
-        import polyscope as ps
-        import polyscope.imgui as psim
-        import polyscope.implot as psplot
-    except ImportError:
-        raise GuiError(MISSING) from None
-    return ps, psim, psplot
+    """polyscope and its imgui/implot modules, or the one ``MissingDependencyError`` naming ``[gui]``."""
+    ps = require("polyscope", "the gui window")
+    return ps, require("polyscope.imgui", "the gui window"), require("polyscope.implot", "the gui window")
 
 
 def choose_backend(script: bool) -> str:
