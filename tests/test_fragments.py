@@ -472,7 +472,8 @@ def test_dct_shape_weights_round_trip_within_their_step():
         data = encode_weights(w, e, bitstream.WEIGHTS_DCT)
         Ahat, pos = read_weights(data + b"tail", 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
         assert pos == len(data)
-        np.testing.assert_array_equal(Ahat, weights_of(w, e, bitstream.WEIGHTS_DCT))  # what the encoder used
+        # what the encoder used: the same integers through the same inverse DCT (FFT floats: 1e-12)
+        np.testing.assert_allclose(Ahat, weights_of(w, e, bitstream.WEIGHTS_DCT), rtol=0, atol=1e-12)
         step = np.exp2(e / 4.0)
         # orthonormal DCT: a column's error is its coefficients' error, at most a step each
         err = np.sqrt(((Ahat - A) ** 2).sum(axis=0))
@@ -545,7 +546,7 @@ def test_full_rank_motion_shares_its_dct_rows_and_sends_no_weights(tmp_path):
 
     W = atom_weights(0, 48, 48, 48)
     np.testing.assert_allclose(W.T @ W / 48, np.eye(48), atol=1e-12)
-    np.testing.assert_array_equal(atom_weights(16, 16, 48, 5), W[16:32, :5])
+    np.testing.assert_allclose(atom_weights(16, 16, 48, 5), W[16:32, :5], rtol=0, atol=1e-12)  # cosines
 
 
 def test_atom_shapes_error_over_every_frame_is_the_general_one():

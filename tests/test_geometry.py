@@ -46,7 +46,9 @@ def test_geometric_bases_are_orthonormal_and_rebuilt_identically(warped):
     for b, g, g2 in zip(bases, G, G2, strict=True):
         np.testing.assert_array_equal(g.vertices, b.vertices)
         np.testing.assert_allclose(g.U.T @ g.U, np.eye(b.size), atol=1e-12)
-        np.testing.assert_array_equal(g.U, g2.U)
+        # threads against one thread: the eigensolver's floats within 1e-12 per basis entry (the
+        # bases are orthonormal, entries <= 1; test_float_paths.py measures such paths below 1e-13)
+        np.testing.assert_allclose(g2.U, g.U, rtol=0, atol=1e-12)
         assert not np.allclose(np.abs(g.U), np.abs(b.U))  # an irregular grid: other bases
     Y = np.random.default_rng(0).standard_normal((4, warped.n_vertices, 3))
     M = change_of_basis(bases, G)
@@ -194,5 +196,5 @@ def test_edge_length_bases_go_to_the_disk_store_and_decode_the_same(warped, code
     assert stored >= 2 and stored % 2 == 0  # every piece >= 128 vertices: its two bases
     warm = decode_bytes(data).animation.frames  # reads them
     assert len(list(tmp_path.rglob("*.basis"))) == stored
-    np.testing.assert_array_equal(cold, ref)
+    assert_positions_close(cold, ref)
     assert_positions_close(warm, ref)
