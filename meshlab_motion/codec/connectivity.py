@@ -50,8 +50,10 @@ from .entropy import (
     decode_uints,
     encode_uints,
     probabilities_from_counts,
+    read_blob,
     read_uvarints,
     unzigzag,
+    write_blob,
     write_uvarints,
     zigzag,
 )
@@ -461,15 +463,7 @@ class ConnectivityCode:
         return f[np.arange(f.shape[0])[:, None], (np.arange(3)[None, :] + self.shift[:, None]) % 3]
 
 
-def _blob(b: bytes) -> bytes:
-    return write_uvarints([len(b)]) + b
 
-
-def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
-    (n,), pos = read_uvarints(buf, 1, pos, what=what)
-    if pos + n > len(buf):
-        raise BitstreamError(f"{what}: truncated block ({n} bytes announced, {len(buf) - pos} left)")
-    return buf[pos : pos + n], pos + n
 
 
 def _sorted_set(values: np.ndarray) -> bytes:
@@ -616,20 +610,20 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
     parts = [
         bytes([MODE_TRAVERSAL, FLAG_ORDER_KEPT if keep else 0]),
         write_uvarints([T, st.n_components, rest_idx.size, st.explicit.shape[0]]),
-        _blob(eb.encode_symbols(st.symbols)),
-        _blob(encode_uints(st.explicit.ravel()) if st.explicit.size else b""),
-        _blob(_sorted_set(np.flatnonzero(apex))),
-        _blob(_sorted_set(dups)),
-        _blob(encode_uints(dups - dup_of[dups]) if dups.size else b""),
-        _blob(_label_set(used, N)),
-        _blob(encode_chains(target, cand)),
-        _blob(encode_uints(faces[rest_idx].ravel()) if rest_idx.size else b""),
+        write_blob(eb.encode_symbols(st.symbols)),
+        write_blob(encode_uints(st.explicit.ravel()) if st.explicit.size else b""),
+        write_blob(_sorted_set(np.flatnonzero(apex))),
+        write_blob(_sorted_set(dups)),
+        write_blob(encode_uints(dups - dup_of[dups]) if dups.size else b""),
+        write_blob(_label_set(used, N)),
+        write_blob(encode_chains(target, cand)),
+        write_blob(encode_uints(faces[rest_idx].ravel()) if rest_idx.size else b""),
     ]
     n_unordered = sum(len(b) for b in parts)  # the code without an order block (flags 0)
     if keep:
         labels = np.concatenate([lab[cls[real_pos]], faces[rest_idx]])
         fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
-        parts.append(_blob(_encode_face_order(order, shift, labels, fcand)))
+        parts.append(write_blob(_encode_face_order(order, shift, labels, fcand)))
         order, shift = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
     return b"".join(parts), order, shift, n_unordered
 
@@ -664,7 +658,7 @@ def connectivity_parts(buf: bytes) -> dict:
     n_blocks = len(TRAVERSAL_BLOCKS) if buf[1] & FLAG_ORDER_KEPT else len(TRAVERSAL_BLOCKS) - 1
     for name in TRAVERSAL_BLOCKS[:n_blocks]:
         start = pos
-        _, pos = _read_blob(buf, pos, what)
+        _, pos = read_blob(buf, pos, what)
         out[name] = pos - start
     return out
 
@@ -698,7 +692,7 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
         counts = np.bincount(sym, minlength=3).reshape(1, 3)
         w = StreamWriter()
         w.categorical_by_context(sym, np.zeros(sym.size, dtype=np.int64), probabilities_from_counts(counts))
-        out = bytes([model]) + _blob(encode_uints(counts.ravel())) + _blob(w.finish())
+        out = bytes([model]) + write_blob(encode_uints(counts.ravel())) + write_blob(w.finish())
         if best is None or len(out) < len(best):
             best = out
     return best + encode_chains(order, _by_input_corner(cand, shift))
@@ -710,11 +704,11 @@ def _decode_face_order(obuf: bytes, decoded: np.ndarray, cand: np.ndarray, what:
     if not obuf or obuf[0] not in (SHIFT_DECODED, SHIFT_BY_LABEL):
         raise BitstreamError(f"{what}: bad corner shift model")
     model = obuf[0]
-    tb, p = _read_blob(obuf, 1, what)
+    tb, p = read_blob(obuf, 1, what)
     counts = decode_uints(tb, 3, what=what).reshape(1, 3)
     if counts.sum() != M:
         raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
-    sb, p = _read_blob(obuf, p, what)
+    sb, p = read_blob(obuf, p, what)
     one = np.zeros(M, dtype=np.int64)  # one context
     sym = StreamReader(sb, what=what).categorical_by_context(one, probabilities_from_counts(counts))
     shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
@@ -740,7 +734,7 @@ def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
                              f"do not fit {M} faces")
     blocks = []
     for _ in range(9 if flags & FLAG_ORDER_KEPT else 8):
-        b, pos = _read_blob(buf, pos, what)
+        b, pos = read_blob(buf, pos, what)
         blocks.append(b)
     if pos != len(buf):
         raise BitstreamError(f"{what}: trailing bytes")

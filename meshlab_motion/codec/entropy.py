@@ -77,6 +77,20 @@ def read_uvarints(buf: bytes, count: int, pos: int = 0, *, what: str = "varints"
     return vals, pos + int(ends[-1]) + 1
 
 
+def write_blob(b: bytes) -> bytes:
+    """``b`` behind its length (a varint): a block the reader can skip or take whole."""
+    return write_uvarints([len(b)]) + b
+
+
+def read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
+    """The block :func:`write_blob` wrote at ``buf[pos:]``: ``(bytes, new_pos)``; one line naming ``what``
+    when the buffer holds less than the block announces."""
+    (n,), pos = read_uvarints(buf, 1, pos, what=what)
+    if pos + n > len(buf):
+        raise BitstreamError(f"{what}: truncated block ({n} bytes announced, {len(buf) - pos} left)")
+    return buf[pos : pos + n], pos + n
+
+
 def zigzag(v: np.ndarray) -> np.ndarray:
     """Signed -> unsigned: 0, -1, 1, -2, ... -> 0, 1, 2, 3, ..."""
     v = np.asarray(v, dtype=np.int64)

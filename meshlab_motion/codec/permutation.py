@@ -36,9 +36,11 @@ from .entropy import (
     decode_uints,
     encode_uints,
     probabilities_from_counts,
+    read_blob,
     read_uvarints,
     static_bits,
     unzigzag,
+    write_blob,
     write_uvarints,
     zigzag,
 )
@@ -54,15 +56,7 @@ CHAINS_FLAT = 0  # chain symbols: one probability row
 CHAINS_BY_CANDIDATES = 1  # one row per number of candidates of the item
 
 
-def _blob(b: bytes) -> bytes:
-    return write_uvarints([len(b)]) + b
 
-
-def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
-    (n,), pos = read_uvarints(buf, 1, pos, what=what)
-    if pos + n > len(buf):
-        raise BitstreamError(f"{what}: truncated ({n} bytes announced, {len(buf) - pos} left)")
-    return buf[pos : pos + n], pos + n
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -136,11 +130,11 @@ def _encode_merge(p: np.ndarray) -> bytes:
             _exact_level(w, None, bits, a, b)
         arr = _split(arr, bits, a, level)
     packed = np.packbits(np.concatenate(raw).astype(np.uint8)).tobytes() if raw else b""
-    return _blob(packed) + w.finish()
+    return write_blob(packed) + w.finish()
 
 
 def _decode_merge(buf: bytes, n: int, what: str) -> np.ndarray:
-    packed, pos = _read_blob(buf, 0, what)
+    packed, pos = read_blob(buf, 0, what)
     raw = np.unpackbits(np.frombuffer(packed, dtype=np.uint8)).astype(np.int64)
     r = StreamReader(buf[pos:], what=what)
     used = 0
@@ -246,7 +240,7 @@ def encode_chains(target: np.ndarray, cand: np.ndarray) -> bytes:
     _, kind, tab, ctx, counts = best
     w = StreamWriter()
     w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
-    best = bytes([kind]) + _blob(tab) + _blob(w.finish())
+    best = bytes([kind]) + write_blob(tab) + write_blob(w.finish())
     return write_uvarints([roots.size]) + best + encode_permutation(rank)
 
 
@@ -264,12 +258,12 @@ def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains") -> np.n
     if kind not in (CHAINS_FLAT, CHAINS_BY_CANDIDATES):
         raise BitstreamError(f"{what}: unknown chain model {kind}")
     rows = D + 1 if kind == CHAINS_BY_CANDIDATES else 1
-    tab, pos = _read_blob(buf, pos, what)
+    tab, pos = read_blob(buf, pos, what)
     counts = decode_uints(tab, rows * (D + 1), what=what).reshape(rows, D + 1)
     ctx = (cand >= 0).sum(axis=1) if kind == CHAINS_BY_CANDIDATES else np.zeros(n, dtype=np.int64)
     if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
         raise BitstreamError(f"{what}: symbol counts do not match {n} items")
-    stream, pos = _read_blob(buf, pos, what)
+    stream, pos = read_blob(buf, pos, what)
     sym = StreamReader(stream, what=what).categorical_by_context(ctx, probabilities_from_counts(counts))
     is_root = sym == D
     if int(is_root.sum()) != K:

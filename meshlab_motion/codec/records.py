@@ -27,8 +27,10 @@ from .entropy import (
     decode_uints,
     encode_uints,
     probabilities_from_counts,
+    read_blob,
     read_uvarints,
     unzigzag,
+    write_blob,
     write_uvarints,
     zigzag,
 )
@@ -40,15 +42,7 @@ from .entropy import (
 _PAT = re.compile(r"^(.*?)(\d+)(\D*)$", re.S)
 
 
-def _blob(b: bytes) -> bytes:
-    return write_uvarints([len(b)]) + b
 
-
-def _read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
-    (n,), pos = read_uvarints(buf, 1, pos, what=what)
-    if pos + n > len(buf):
-        raise BitstreamError(f"{what}: truncated")
-    return buf[pos : pos + n], pos + n
 
 
 def encode_names(names, *, files: bool = True) -> bytes:
@@ -77,7 +71,8 @@ def encode_names(names, *, files: bool = True) -> bytes:
         fmt = [f"{prefix}{start + i:0{width}d}{suffix}" for i in range(len(names))]
         if fmt == names:
             enc = [s.encode("utf-8") for s in (prefix, suffix)]
-            return bytes([NAMES_PATTERN]) + _blob(enc[0]) + _blob(enc[1]) + write_uvarints([start, width])
+            head = bytes([NAMES_PATTERN]) + write_blob(enc[0]) + write_blob(enc[1])
+            return head + write_uvarints([start, width])
     return bytes([NAMES_LIST]) + zlib.compress("\n".join(names).encode("utf-8"), 9)
 
 
@@ -111,8 +106,8 @@ def decode_names(buf: bytes, n_frames: int, *, files: bool = True) -> Sequence:
         raise BitstreamError(f"{what}: empty")
     try:
         if buf[0] == NAMES_PATTERN:
-            prefix, pos = _read_blob(buf, 1, what)
-            suffix, pos = _read_blob(buf, pos, what)
+            prefix, pos = read_blob(buf, 1, what)
+            suffix, pos = read_blob(buf, pos, what)
             (start, width), pos = read_uvarints(buf, 2, pos, what=what)
             if width > 32:
                 raise BitstreamError(f"{what}: implausible counter width {width}")
@@ -159,7 +154,7 @@ def _encode_label_array(labels: np.ndarray, n_labels: int) -> bytes:
         w.bits(change[1:], min(max(p, 1e-6), 1 - 1e-6))
     if n_labels > 1:
         w.categorical(vals, probabilities_from_counts(counts[None, :])[0])
-    return write_uvarints([n_change]) + write_uvarints(counts) + _blob(w.finish())
+    return write_uvarints([n_change]) + write_uvarints(counts) + write_blob(w.finish())
 
 
 def _decode_label_array(buf: bytes, pos: int, n: int, n_labels: int, what: str) -> tuple[np.ndarray, int]:
@@ -169,7 +164,7 @@ def _decode_label_array(buf: bytes, pos: int, n: int, n_labels: int, what: str) 
     counts, pos = read_uvarints(buf, n_labels, pos, what=what)
     if counts.sum() != n_change:
         raise BitstreamError(f"{what}: label counts do not add up")
-    stream, pos = _read_blob(buf, pos, what)
+    stream, pos = read_blob(buf, pos, what)
     r = StreamReader(stream, what=what)
     change = np.ones(n, dtype=bool)
     if n_change < n:
@@ -229,7 +224,7 @@ def _encode_tree_labels(labels: np.ndarray, n_labels: int, parent: np.ndarray) -
         w.bits(change[~root], k / n_flag)
     if n_labels > 1:
         w.categorical(vals, probabilities_from_counts(counts[None, :])[0])
-    return write_uvarints([k]) + write_uvarints(counts) + _blob(w.finish())
+    return write_uvarints([k]) + write_uvarints(counts) + write_blob(w.finish())
 
 
 def _decode_tree_labels(
@@ -245,7 +240,7 @@ def _decode_tree_labels(
     n_change = int(k) + int(root.sum())
     if counts.sum() != n_change:
         raise BitstreamError(f"{what}: label counts do not add up")
-    stream, pos = _read_blob(buf, pos, what)
+    stream, pos = read_blob(buf, pos, what)
     r = StreamReader(stream, what=what)
     change = root.copy()
     if 0 < k < n_flag:
@@ -336,10 +331,10 @@ def encode_cleaning(to_clean: np.ndarray, removed_positions: np.ndarray, identit
     return (
         bytes([CLEAN_MAP])
         + write_uvarints(counts)
-        + _blob(w.finish())
-        + _blob(back)
+        + write_blob(w.finish())
+        + write_blob(back)
         + write_uvarints([rp.shape[1]])
-        + _blob(pos_blob)
+        + write_blob(pos_blob)
     )
 
 
@@ -359,13 +354,13 @@ def decode_cleaning(
     counts, pos = read_uvarints(buf, 3, 1, what=what)
     if counts.sum() != n_original or counts[0] != n_vertices:
         raise BitstreamError(f"{what}: map counts do not match the header")
-    stream, pos = _read_blob(buf, pos, what)
+    stream, pos = read_blob(buf, pos, what)
     sr = StreamReader(stream, what=what)
     sym = sr.categorical(n_original, probabilities_from_counts(counts[None, :])[0])
     sr.end()
     if np.bincount(sym, minlength=3).tolist() != counts.tolist():
         raise BitstreamError(f"{what}: corrupt map")
-    back_blob, pos = _read_blob(buf, pos, what)
+    back_blob, pos = read_blob(buf, pos, what)
     back = decode_uints(back_blob, int(counts[2]), what=what)
     after = np.cumsum(sym == 0) - 1
     before = np.concatenate([[-1], after[:-1]])
@@ -376,7 +371,7 @@ def decode_cleaning(
     (U,), pos = read_uvarints(buf, 1, pos, what=what)
     if U != counts[1]:
         raise BitstreamError(f"{what}: {U} removed positions for {int(counts[1])} removed vertices")
-    pos_blob, pos = _read_blob(buf, pos, what)
+    pos_blob, pos = read_blob(buf, pos, what)
     try:
         raw = zlib.decompressobj().decompress(pos_blob, n_frames * int(U) * 24 + 1)
     except zlib.error as exc:
@@ -530,7 +525,7 @@ def encode_temporal_block(q: np.ndarray, bits: np.ndarray, rows: int) -> bytes:
     ``varint`` length + the columns' second differences along time (zigzag, ``encode_uints``)."""
     d2 = np.diff(np.diff(q.T, axis=1, prepend=0), axis=1, prepend=0)
     blob = encode_uints(zigzag(d2.ravel()))
-    return write_uvarints([q.shape[1], rows]) + write_uvarints(bits) + _blob(blob)
+    return write_uvarints([q.shape[1], rows]) + write_uvarints(bits) + write_blob(blob)
 
 
 def read_temporal_block(buf: bytes, pos: int, T: int, max_bits: int, what: str):
@@ -541,7 +536,7 @@ def read_temporal_block(buf: bytes, pos: int, T: int, max_bits: int, what: str):
     bits, pos = read_uvarints(buf, int(k1), pos, what=what)
     if (bits < 1).any() or (bits > max_bits).any():
         raise BitstreamError(f"{what}: bad basis precision")
-    blob, pos = _read_blob(buf, pos, what)
+    blob, pos = read_blob(buf, pos, what)
     d = unzigzag(decode_uints(blob, int(k1 * T), what=what)).reshape(int(k1), T)
     q = np.cumsum(np.cumsum(d, axis=1), axis=1).T
     if k1 and (np.abs(q) > (1 << int(bits.max()))).any():
@@ -588,13 +583,13 @@ def encode_weights(w: np.ndarray, e: np.ndarray, coding: int = WEIGHTS_SECOND_DI
         best = None
         for merge in WEIGHTS_DCT_MERGES:
             body = bytes([WEIGHTS_DCT_OFFSET, merge]) + b"".join(
-                _blob(encode_uints(zigzag(g))) for g in _dct_groups(W.T, merge)
+                write_blob(encode_uints(zigzag(g))) for g in _dct_groups(W.T, merge)
             )
             if best is None or len(body) < len(best):
                 best = body
         return head + best
     if coding == WEIGHTS_SECOND_DIFFERENCES:
-        return head + _blob(encode_uints(zigzag(_differences(W, np.full(W.shape[0], 2)).ravel())))
+        return head + write_blob(encode_uints(zigzag(_differences(W, np.full(W.shape[0], 2)).ravel())))
     r = W.shape[0]
     # the order of smallest estimated cost (about log2 of the zigzag value per entry)
     cost = np.stack([np.log2(1.0 + zigzag(_differences(W, np.full(r, o))).astype(np.float64)).sum(axis=1)
@@ -606,7 +601,7 @@ def encode_weights(w: np.ndarray, e: np.ndarray, coding: int = WEIGHTS_SECOND_DI
     bands = _weight_bands(r)
     out = head + packed.astype(np.uint8).tobytes()
     for b in range(int(bands.max()) + 1 if r else 0):
-        out += _blob(encode_uints(zigzag(D[bands == b].ravel())))
+        out += write_blob(encode_uints(zigzag(D[bands == b].ravel())))
     return out
 
 
@@ -640,14 +635,14 @@ def read_weights(
         q = np.zeros((T, r), dtype=np.int64)
         groups = _dct_group_of(T, r) // merge
         for g in range(int(groups.max()) + 1 if q.size else 0):
-            blob, pos = _read_blob(buf, pos, what)
+            blob, pos = read_blob(buf, pos, what)
             sel = groups == g
             q[sel] = unzigzag(decode_uints(blob, int(sel.sum()), what=what))
         if (np.abs(q) > (1 << 52)).any():
             raise BitstreamError(f"{what}: shape weight out of range")
         return dct_weights_value(q, e, offset), pos
     if coding == WEIGHTS_SECOND_DIFFERENCES:
-        blob, pos = _read_blob(buf, pos, what)
+        blob, pos = read_blob(buf, pos, what)
         d = unzigzag(decode_uints(blob, int(r * T), what=what)).reshape(r, T)
         orders = np.full(r, 2)
     else:
@@ -662,7 +657,7 @@ def read_weights(
         bands = _weight_bands(r)
         d = np.zeros((r, T), dtype=np.int64)
         for b in range(int(bands.max()) + 1 if r else 0):
-            blob, pos = _read_blob(buf, pos, what)
+            blob, pos = read_blob(buf, pos, what)
             sel = bands == b
             d[sel] = unzigzag(decode_uints(blob, int(sel.sum()) * T, what=what)).reshape(-1, T)
     for k in (2, 1):  # undo the differences, highest order first
