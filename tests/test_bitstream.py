@@ -30,12 +30,12 @@ def test_container_round_trip():
     assert struct.unpack_from("<H", data, 4)[0] == 1
     with pytest.raises(BitstreamError, match="missing section"):
         bitstream.read_container(data)  # not all version-1 sections
-    for version in (bitstream.VERSION_2, bitstream.FORMAT_VERSION, bitstream.VERSION_4):
+    for version in (bitstream.VERSION_2, bitstream.VERSION_4, bitstream.FORMAT_VERSION):
         v = _container(version)
         assert struct.unpack_from("<H", v, 4)[0] == version
         with pytest.raises(BitstreamError, match=f"unknown section coefficients in a version-{version} file"):
             bitstream.read_container(v)
-    assert bitstream.FORMAT_VERSION == bitstream.VERSION_4 == 4
+    assert bitstream.FORMAT_VERSION == bitstream.VERSION_5 == 5 and bitstream.READ_VERSIONS == (1, 2, 3, 4, 5)
 
 
 def _full(payloads=None):
@@ -62,10 +62,10 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(b"PK\x03\x04" + bytes(data[4:]))
     with pytest.raises(BitstreamError, match="too short"):
         bitstream.read_container(b"MM")
-    v5 = bytearray(data)
-    v5[4:6] = struct.pack("<H", max(bitstream.READ_VERSIONS) + 1)
-    with pytest.raises(UnsupportedVersionError, match="format version 5 is not supported"):
-        bitstream.read_container(bytes(v5))
+    newer = bytearray(data)
+    newer[4:6] = struct.pack("<H", max(bitstream.READ_VERSIONS) + 1)
+    with pytest.raises(UnsupportedVersionError, match="format version 6 is not supported"):
+        bitstream.read_container(bytes(newer))
     d = bytearray(data)
     d[10] ^= 0x40  # inside the directory
     with pytest.raises(BitstreamError, match="section directory"):
@@ -97,7 +97,7 @@ def test_frozen_section_ids():
     }
     assert {v: k for k, v in bitstream.SECTION_NAMES_BY_ID.items()} == ids
     assert bitstream.SECTION_ATTRIBUTES == 9 and bitstream.SECTION_FRAGMENTS == 10
-    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3, 4)
+    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3, 4, 5)
     # connectivity modes: 0-2 in every version, the traversal (3) from version 3 on
     assert connectivity.MODES_V2 == (0, 1, 2) and connectivity.MODE_TRAVERSAL == 3
     assert connectivity.MODES == (0, 1, 2, 3)

@@ -378,9 +378,9 @@ def test_golden_file_reencodes_to_the_same_container():
     _assert_reencodes_like(make_golden.encode_golden(), make_golden.GOLDEN.read_bytes())
 
 
-def test_shapes_golden_file_is_version_4_and_decodes_to_expected_frames():
+def test_shapes_golden_file_decodes_to_expected_frames():
     golden = make_golden.GOLDEN_SHAPES.read_bytes()
-    assert golden[4:6] == bytes([bitstream.VERSION_4, 0])
+    assert golden[4:6] == bytes([bitstream.FORMAT_VERSION, 0])
     info = file_info(golden)
     heads = [bitstream.unpack_fragment_head(golden[f["offset"]:], "f") for f in info["fragments"]]
     assert len(heads) == 3 and all(h.n_shapes and h.weights == bitstream.WEIGHTS_DCT for h in heads)
@@ -447,6 +447,25 @@ def test_version_2_golden_files_still_decode():
     assert quads.statements == want.statements
 
 
+@pytest.mark.parametrize("name", sorted(make_golden.GOLDEN_V4))
+def test_version_4_golden_files_still_decode(name):
+    path, expected = make_golden.GOLDEN_V4[name]
+    old = path.read_bytes()
+    assert old[4] == bitstream.VERSION_4
+    dec = decode_bytes(old)
+    assert dec.version == 4 and dec.complete and file_info(old)["format_version"] == 4
+    current = {"wave-grid": make_golden.GOLDEN, "quad-grid": make_golden.GOLDEN_QUADS,
+               "warped-grid": make_golden.GOLDEN_WARPED,
+               "warped-grid-shapes": make_golden.GOLDEN_WARPED_SHAPES,
+               "wave-grid-shapes": make_golden.GOLDEN_SHAPES,
+               **{f"shuffled-grid-{o}": p for o, p in make_golden.GOLDEN_SHUFFLED.items()}}[name]
+    now = decode_bytes(current.read_bytes()).animation
+    if expected is not None:
+        assert_positions_close(dec.animation.frames, np.load(expected))
+    assert_positions_close(dec.animation.frames, now.frames)  # the same coding modes in version 5
+    np.testing.assert_array_equal(dec.animation.cleaning.original_faces, now.cleaning.original_faces)
+
+
 def test_version_3_golden_files_still_decode():
     old = make_golden.GOLDEN_V3.read_bytes()
     assert old[4] == bitstream.VERSION_3
@@ -467,7 +486,7 @@ def test_version_3_file_may_not_use_the_edge_length_bases():
 
     v4 = make_golden.GOLDEN_WARPED.read_bytes()
     sections = [(sid, sec.data) for sid, sec in read_container(v4).items()]
-    head = write_container(sections, bitstream.VERSION_4)
+    head = write_container(sections, bitstream.FORMAT_VERSION)
     assert v4.startswith(head)
     as_v3 = write_container(sections, bitstream.VERSION_3) + v4[len(head) :]
     with pytest.raises(BitstreamError, match="geometry mode 1 in a version-3 file"):

@@ -486,15 +486,15 @@ def test_dct_shape_weights_round_trip_within_their_step():
         read_weights(bad, 0, T, r, "fragment 0", bitstream.WEIGHTS_DCT)
 
 
-def test_files_with_shapes_code_their_weights_in_the_dct_domain_as_version_4():
+def test_files_with_shapes_code_their_weights_in_the_dct_domain():
     anim = changing_creature(96)
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32),
                                  return_report=True)
-    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.VERSION_4, 0])
+    assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.FORMAT_VERSION, 0])
     heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
     assert all(h.weights == bitstream.WEIGHTS_DCT for h in heads if h.n_shapes)
     dec = decode_bytes(data)
-    assert dec.version == 4 and file_info(data)["format_version"] == 4
+    assert dec.version == 5 and file_info(data)["format_version"] == 5
     assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.5
     # the same file declared version 3 is refused: by its header flag where its shapes are in the
     # edge-length bases (FLAG_SHAPES_EDGE_LENGTH), else where a fragment's weights need version 4
@@ -509,7 +509,7 @@ def test_files_with_shapes_code_their_weights_in_the_dct_domain_as_version_4():
     with pytest.raises(BitstreamError, match="shape weights coding 2 in a version-3 file"):
         decode_bytes(_as_version(golden, 3))
     plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
-    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([4, 0])
+    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([5, 0])
 
 
 def jitter_grid(n: int = 12, frames: int = 48, seed: int = 3) -> Animation:
@@ -532,7 +532,7 @@ def test_full_rank_motion_shares_its_dct_rows_and_sends_no_weights(tmp_path):
                                  return_report=True)
     frags = file_info(data)["fragments"]
     heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in frags]
-    assert data[4] == bitstream.VERSION_4 and len(heads) == 3
+    assert data[4] == bitstream.FORMAT_VERSION and len(heads) == 3
     assert all(h.n_shapes and h.weights == bitstream.WEIGHTS_ATOMS for h in heads)
     assert rep["bytes_by_section"]["weights"] == 0
     full = decode_bytes(data)
@@ -595,7 +595,7 @@ def _as_version(data: bytes, version: int) -> bytes:
     """``data`` with its container head rewritten to declare ``version`` (directory CRC recomputed)."""
     sections = list(_sections(data))
     head = bitstream.write_container(sections, version)
-    assert data.startswith(bitstream.write_container(sections, bitstream.VERSION_4)[6:], 6)
+    assert data.startswith(bitstream.write_container(sections, bitstream.FORMAT_VERSION)[6:], 6)
     return head + data[len(head):]
 
 

@@ -64,7 +64,7 @@ def test_truncated_magnitudes_keep_the_planes_above():
 
 def test_an_irregular_grid_codes_its_rows_in_edge_length_bases(warped, coded):
     data, rep = coded
-    assert data[4] == bitstream.VERSION_4 == bitstream.FORMAT_VERSION
+    assert data[4] == bitstream.FORMAT_VERSION
     geo = rep["rate_search"][0]["geometry"]
     assert geo["chosen"] == "edge_length" and geo["bytes"]["edge_length"] < geo["bytes"]["combinatorial"]
     assert parse(data).records[0].head["reserved1"] == bitstream.GEOMETRY_EDGE_LENGTH
@@ -103,9 +103,9 @@ def test_an_unknown_geometry_mode_is_refused(coded):
         decode_bytes(build(f))
 
 
-def test_version_4_golden_file_decodes_and_reencodes():
+def test_warped_golden_file_decodes_and_reencodes():
     golden = make_golden.GOLDEN_WARPED.read_bytes()
-    assert golden[4] == bitstream.VERSION_4
+    assert golden[4] == bitstream.FORMAT_VERSION
     assert parse(golden).records[0].head["reserved1"] == bitstream.GEOMETRY_EDGE_LENGTH
     assert_positions_close(decode_bytes(golden).animation.frames, np.load(make_golden.EXPECTED_WARPED))
     new = make_golden.encode_golden_warped()
@@ -156,7 +156,7 @@ def test_shared_shapes_code_shapes_after_the_first_in_edge_length_bases():
     from meshlab_motion.codec.bitstream import pack_sequence_header, read_container, write_container
 
     sections = [(sid, sec.data) for sid, sec in read_container(data).items()]
-    head = write_container(sections, bitstream.VERSION_4)
+    head = write_container(sections, bitstream.FORMAT_VERSION)
     assert data.startswith(head)
 
     def forged(version, flags):
@@ -165,7 +165,7 @@ def test_shared_shapes_code_shapes_after_the_first_in_edge_length_bases():
         return write_container(hs, version) + data[len(head):]
 
     with pytest.raises(BitstreamError, match="flags 2"):
-        decode_bytes(forged(bitstream.VERSION_4, 2))
+        decode_bytes(forged(bitstream.FORMAT_VERSION, 2))
     with pytest.raises(BitstreamError, match="flags 1 in a version-3 file"):
         decode_bytes(forged(bitstream.VERSION_3, 1))
 

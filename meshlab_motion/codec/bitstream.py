@@ -3,7 +3,7 @@
 Layout (all integers little-endian; see ``docs/bitstream.md``)::
 
     magic        4 bytes  b"MMC\\x1a"
-    version      u16      1, 2, 3 or 4 (FORMAT_VERSION = 4 is written)
+    version      u16      1 to 5 (FORMAT_VERSION = 5 is written)
     n_sections   u16
     directory    n_sections x (id u16, flags u16, length u32, crc32 u32)
     dir_crc      u32      CRC32 of the 8 bytes before the directory and of the directory
@@ -36,7 +36,7 @@ from ..errors import BitstreamError, UnsupportedVersionError
 # Frozen on-disk constants. DO NOT CHANGE: files in the wild depend on them. Add new IDs, never reuse.
 # ---------------------------------------------------------------------------------------------------
 MAGIC = b"MMC\x1a"
-FORMAT_VERSION = 4  # the version written
+FORMAT_VERSION = 5  # the version written
 VERSION_1 = 1  # one temporal block (still read)
 VERSION_2 = 2  # fragments (still read)
 VERSION_3 = 3  # version 2 + the traversal connectivity mode (connectivity.MODE_TRAVERSAL) and the banded
@@ -45,7 +45,9 @@ VERSION_4 = 4  # version 3 + a fragment's KLT rows after the first in the edge-l
 #              (the head's geometry byte, GEOMETRY_EDGE_LENGTH), the shared shapes in it (header flag
 #              FLAG_SHAPES_EDGE_LENGTH) and the shape weights along time in the DCT domain (WEIGHTS_DCT)
 #              or not sent (WEIGHTS_ATOMS); each read from its own byte, any combination
-READ_VERSIONS = (1, 2, 3, 4)
+VERSION_5 = 5  # version 4 + this round's coding modes (docs/bitstream.md "Version 5"); a version-5 file that
+#              uses none of them holds exactly what a version-4 file would, but for this field
+READ_VERSIONS = (1, 2, 3, 4, 5)
 FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
 TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
 
@@ -669,7 +671,7 @@ class ContainerWriter:
     sections : list of (section id, bytes)
         The shared sections, HEADER first.
     version : int
-        ``FORMAT_VERSION`` (4; older versions are only read).
+        ``FORMAT_VERSION`` (5; older versions are only read).
     """
 
     def __init__(self, out, sections: list[tuple[int, bytes]], version: int = FORMAT_VERSION):

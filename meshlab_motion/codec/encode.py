@@ -455,7 +455,7 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         if runner is None:
             runner = stack.enter_context(Runner(options.workers, options.scheduler))
         with sink as out:
-            writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (4)
+            writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (5)
             runs = run_fragments(plan, source, runner, "encode")
             for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
                 writer.add(job.start, job.stop - job.start, rec, job.segmentation)

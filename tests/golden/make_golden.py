@@ -4,23 +4,24 @@ The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
 deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
 
-What this script writes (format version 4): ``wave-grid-v4.mmc`` (two temporal clusters, four
-fragments), ``quad-grid-v4.mmc`` (the grid as quads with UVs and materials), the grid with its
+What this script writes (format version 5): ``wave-grid-v5.mmc`` (two temporal clusters, four
+fragments), ``quad-grid-v5.mmc`` (the grid as quads with UVs and materials), the grid with its
 triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal
-connectivity mode: ``shuffled-grid-keep-v4.mmc`` (the face order kept) and ``shuffled-grid-any-v4.mmc``
-(``face_order="any"``: the faces come back in the decoder's traversal order), and ``warped-grid-v4.mmc``
+connectivity mode: ``shuffled-grid-keep-v5.mmc`` (the face order kept) and ``shuffled-grid-any-v5.mmc``
+(``face_order="any"``: the faces come back in the decoder's traversal order), and ``warped-grid-v5.mmc``
 (an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
-bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v4.decoded.npy``) and
-``warped-grid-shapes-v4.mmc`` (96 frames of it in three fragments on shared shapes coded in the
-edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v4.mmc`` (the grid
+bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
+``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
+edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v5.mmc`` (the grid
 over 24 frames, one temporal cluster, three fragments of 8 frames on shared shapes: their weights coded
-in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v4.decoded.npy``).
+in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
 ``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``), and the
 version-3 files ``wave-grid-v3.mmc``, ``quad-grid-v3.mmc``, ``shuffled-grid-{keep,any}-v3.mmc`` (the
-version-3 encoder, commit 6e2d9ab; ``wave-grid-v3.decoded.npy``).
+version-3 encoder, commit 6e2d9ab; ``wave-grid-v3.decoded.npy``), and the version-4 files ``*-v4.mmc``
+(the version-4 encoder, commit 13a3482; their ``*-v4.decoded.npy``).
 """
 
 from __future__ import annotations
@@ -30,20 +31,32 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN = HERE / "wave-grid-v4.mmc"
-EXPECTED = HERE / "wave-grid-v4.decoded.npy"
-GOLDEN_QUADS = HERE / "quad-grid-v4.mmc"  # the grid as quads with UVs, materials, an object name
-GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v4.mmc" for order in ("keep", "any")}
-GOLDEN_WARPED = HERE / "warped-grid-v4.mmc"  # an irregular grid: rows in the edge-length bases
-EXPECTED_WARPED = HERE / "warped-grid-v4.decoded.npy"
-GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v4.mmc"  # 96 frames, 3 fragments, edge-length shapes
-EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v4.decoded.npy"
+GOLDEN = HERE / "wave-grid-v5.mmc"
+EXPECTED = HERE / "wave-grid-v5.decoded.npy"
+GOLDEN_QUADS = HERE / "quad-grid-v5.mmc"  # the grid as quads with UVs, materials, an object name
+GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v5.mmc" for order in ("keep", "any")}
+GOLDEN_WARPED = HERE / "warped-grid-v5.mmc"  # an irregular grid: rows in the edge-length bases
+EXPECTED_WARPED = HERE / "warped-grid-v5.decoded.npy"
+GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.mmc"  # 96 frames, 3 fragments, edge-length shapes
+EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.decoded.npy"
+GOLDEN_V4 = {  # frozen (the version-4 encoder, commit 13a3482): name -> (file, decoded frames or None)
+    name: (HERE / f"{name}-v4.mmc", HERE / f"{name}-v4.decoded.npy" if decoded else None)
+    for name, decoded in (
+        ("wave-grid", True),
+        ("quad-grid", False),
+        ("shuffled-grid-keep", False),
+        ("shuffled-grid-any", False),
+        ("warped-grid", True),
+        ("warped-grid-shapes", True),
+        ("wave-grid-shapes", True),
+    )
+}
 GOLDEN_V3 = HERE / "wave-grid-v3.mmc"  # frozen (the version-3 encoder, commit 6e2d9ab)
 EXPECTED_V3 = HERE / "wave-grid-v3.decoded.npy"
 GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
 GOLDEN_SHUFFLED_V3 = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}  # frozen
-GOLDEN_SHAPES = HERE / "wave-grid-shapes-v4.mmc"  # shared shapes, weights WEIGHTS_DCT (version 4)
-EXPECTED_SHAPES = HERE / "wave-grid-shapes-v4.decoded.npy"
+GOLDEN_SHAPES = HERE / "wave-grid-shapes-v5.mmc"  # shared shapes, weights WEIGHTS_DCT (version 5)
+EXPECTED_SHAPES = HERE / "wave-grid-shapes-v5.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
