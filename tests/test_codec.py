@@ -388,6 +388,18 @@ def test_shapes_golden_file_decodes_to_expected_frames():
     _assert_reencodes_like(make_golden.encode_golden_shapes(), golden)
 
 
+def test_atoms_golden_file_sends_no_weights_and_decodes_to_expected_frames():
+    golden = make_golden.GOLDEN_ATOMS.read_bytes()
+    assert golden[4:6] == bytes([bitstream.FORMAT_VERSION, 0])
+    info = file_info(golden)
+    heads = [bitstream.unpack_fragment_head(golden[f["offset"]:], "f") for f in info["fragments"]]
+    assert len(heads) == 3 and all(h.n_shapes and h.weights == bitstream.WEIGHTS_ATOMS for h in heads)
+    frames = np.load(make_golden.EXPECTED_ATOMS)
+    assert_positions_close(decode_bytes(golden).animation.frames, frames)
+    assert_positions_close(decode_bytes(golden, frames="9:14").animation.frames, frames[9:14])
+    _assert_reencodes_like(make_golden.encode_golden_atoms(), golden)
+
+
 def test_integer_streams_are_coded_exactly_as_the_golden_file_does():
     # what the format fixes bit for bit: the decoder's integers from a given stream, and the stream the
     # encoder writes for given integers (connectivity, bit-planes of the golden file's first fragment)

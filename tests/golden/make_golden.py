@@ -14,7 +14,9 @@ bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
 ``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
 edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v5.mmc`` (the grid
 over 24 frames, one temporal cluster, three fragments of 8 frames on shared shapes: their weights coded
-in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``).
+in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``), and
+``jitter-grid-atoms-v5.mmc`` (every vertex of the grid on its own smooth path: three fragments on the
+shared DCT atoms, no weights sent, ``WEIGHTS_ATOMS``; decodes to ``jitter-grid-atoms-v5.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
@@ -57,6 +59,8 @@ GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
 GOLDEN_SHUFFLED_V3 = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}  # frozen
 GOLDEN_SHAPES = HERE / "wave-grid-shapes-v5.mmc"  # shared shapes, weights WEIGHTS_DCT (version 5)
 EXPECTED_SHAPES = HERE / "wave-grid-shapes-v5.decoded.npy"
+GOLDEN_ATOMS = HERE / "jitter-grid-atoms-v5.mmc"  # full-rank motion: DCT atoms as shapes, WEIGHTS_ATOMS
+EXPECTED_ATOMS = HERE / "jitter-grid-atoms-v5.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
@@ -198,6 +202,30 @@ def encode_golden_shapes() -> bytes:
     return encode_animation(shapes_animation(), params, options)
 
 
+def atoms_animation(n: int = 9, frames: int = 24):
+    """The wave grid with every vertex on its own smooth seeded path in z (a 7-frame moving average of
+    normal noise): a motion of full rank, which the low DCT rows along time hold and no few principal
+    shapes do, so its three fragments share the DCT atoms and send no weights."""
+    from meshlab_motion import Animation
+
+    X, faces, names = wave_grid(n=n, frames=frames)
+    z = np.random.default_rng(3).normal(0, 1, (frames, n * n))
+    kernel = np.ones(7) / 7
+    z = np.stack([np.convolve(z[:, i], kernel, mode="same") for i in range(n * n)], 1)
+    X = X.copy()
+    X[:, :, 2] += 0.1 * z / z.std()
+    return Animation(X, faces, names)
+
+
+def encode_golden_atoms() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    options = EncodeOptions(step=STEP, fragment_frames=8)
+    params = Params(clusters=1, segments=1, max_segment_vertices=60)
+    return encode_animation(atoms_animation(), params, options)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
@@ -216,6 +244,9 @@ def main() -> None:
     shapes = encode_golden_shapes()
     GOLDEN_SHAPES.write_bytes(shapes)
     np.save(EXPECTED_SHAPES, decode_bytes(shapes).animation.frames)
+    atoms = encode_golden_atoms()
+    GOLDEN_ATOMS.write_bytes(atoms)
+    np.save(EXPECTED_ATOMS, decode_bytes(atoms).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
