@@ -378,10 +378,42 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     info = file_info(with_shapes)
     assert info["header"]["n_shapes"] == r1["shapes"] and any(f["shapes"] for f in info["fragments"])
     tried = r1["choices"]["shapes"]["tried"]
-    assert tried[0]["k"] is None and len(tried) == 3  # kept by measured size against no shapes
+    steps = [t for t in tried if "rank" not in t]
+    assert tried[0]["k"] is None and len(steps) == 3  # kept by measured size against no shapes
     # the principal shapes twice; not the DCT rows (low-rank motion: their estimated bits are too many)
-    assert [t.get("coding") for t in tried[1:]] == [bitstream.WEIGHTS_DCT] * 2
+    assert [t.get("coding") for t in steps[1:]] == [bitstream.WEIGHTS_DCT] * 2
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
+    # then the number of shapes, halved at the best step (shapes.SHAPES_RANK_TRIALS)
+    ranks = [t["rank"] for t in tried if "rank" in t]
+    assert ranks and all(2 * b == a or 2 * b + 1 == a for a, b in zip(ranks[:-1], ranks[1:], strict=True))
+    assert max(ranks) < r1["shapes"]  # the halvings start below the shapes with a non-zero row
+
+
+def test_fewer_shared_shapes_when_the_pilot_prices_them_better(monkeypatch):
+    """The number of shapes is a priced choice (``shapes.SHAPES_RANK_TRIALS``): with the margin made
+    negative every halving wins, so the file keeps the first ``SHAPES_MIN_RANK``.. shapes of the
+    halvings, and decodes (whole and by frames) at the target with the fragments coding the rest."""
+    from meshlab_motion.codec import shapes
+
+    slow = creature(96, 48.0)
+    options = EncodeOptions(target_kg=0.3, fragment_frames=16)
+    full, r_full = encode_animation(slow, PARAMS, options, return_report=True)
+    monkeypatch.setattr(shapes, "SHAPES_RANK_MARGIN", -1.0)
+    monkeypatch.setattr(shapes, "SHAPES_MIN_RANK", 3)
+    data, rep = encode_animation(slow, PARAMS, options, return_report=True)
+    ranks = [t["rank"] for t in rep["choices"]["shapes"]["tried"] if "rank" in t]
+    assert ranks and min(ranks) >= 3 and min(ranks) < 6
+    assert rep["shapes"] == min(ranks) < r_full["shapes"]
+    info = file_info(data)
+    assert info["header"]["n_shapes"] == rep["shapes"]
+    assert all(f["shapes"] <= rep["shapes"] for f in info["fragments"])
+    dec = decode_bytes(data)
+    assert metrics.kg_error(slow.frames, dec.animation.frames) <= 0.3
+    assert_positions_close(decode_bytes(data, frames="40:50").animation.frames, dec.animation.frames[40:50])
+    # without the trials (SHAPES_RANK_TRIALS = 0) the same shapes as before them: every shape kept
+    monkeypatch.setattr(shapes, "SHAPES_RANK_TRIALS", 0)
+    _, r0 = encode_animation(slow, PARAMS, options, return_report=True)
+    assert not any("rank" in t for t in r0["choices"]["shapes"]["tried"])
 
 
 def changing_creature(n_frames: int = 192, freq: int = 5, seed: int = 3) -> Animation:

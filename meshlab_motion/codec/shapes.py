@@ -64,6 +64,15 @@ SHAPES_ATOMS_RATIO = 1.5
 #: fragments' over ``sqrt(F)``: the same slope). Measured on cloth-flag (tuning set) at KG 0.5 / 0.2 %:
 #: 0.1 -> 100,480 / 220,879 B, 0.2 -> 99,576 / 220,260, 0 -> 100,851 / 221,461.
 SHAPES_RDO_KAPPA = RDO_KAPPA
+#: After the steps, the number of shapes is priced: the first ``r / 2``, ``r / 4``, ... of the best
+#: shapes (``r``: their last non-zero row) at the best step, at most this many halvings with ``r >=
+#: SHAPES_MIN_RANK`` (0: every shape kept, as before); fewer shapes are kept when the pilot scores
+#: better than the best so far by more than ``SHAPES_RANK_MARGIN`` (one fragment's score is a noisy
+#: estimate of the file's: humanoid-actions:200, tuning set, KG 0.5 %: 10 shapes of 20 scored 0.6 %
+#: better on the pilot and made the file 6 % larger).
+SHAPES_RANK_TRIALS = 6
+SHAPES_MIN_RANK = 1
+SHAPES_RANK_MARGIN = 0.03
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,7 +249,7 @@ def choose_shapes(
         )
         score0 = (score0 + score_x) / 2.0
     tried[0]["score"] = score0
-    best: list = [score0, None]
+    best: list = [score0, None, None]  # score, Shapes, their k
     scores: dict = {}
 
     Cs, den_s = sampled
@@ -254,29 +263,36 @@ def choose_shapes(
     if SHAPES_ATOMS and Cs.shape[0] == n_frames and n_frames > frames.shape[0]:
         shapes_of[WEIGHTS_ATOMS] = atom_shapes(Cs, Z.shape[0])
 
-    def kg_at(k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS, rdo: bool = True) -> float:
-        if (k, pilot_frames, coding, rdo) not in memo:
+    def kg_at(
+        k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS, rdo: bool = True, r: int = 0
+    ) -> float:
+        if (k, pilot_frames, coding, rdo, r) not in memo:
             C, den = (Cp, den_p) if pilot_frames else (Cs, den_s)
             step_z = rep["step"] * 2.0**-k
-            memo[k, pilot_frames, coding, rdo] = samples_kg(
-                C, den, shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage, coding,
-                frames.shape[0], job.start if pilot_frames else 0, n_frames, rdo,
+            memo[k, pilot_frames, coding, rdo, r] = samples_kg(
+                C, den, shapes_of[coding][: r or None], bases0, step_z, ctx.rounding, ctx.bias,
+                ctx.weight_leakage, coding, frames.shape[0], job.start if pilot_frames else 0, n_frames, rdo,
             )
-        return memo[k, pilot_frames, coding, rdo]
+        return memo[k, pilot_frames, coding, rdo, r]
 
-    def trial(k: float, coding: int = SHAPES_WEIGHTS) -> None:
-        if (k, coding) in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
+    def trial(k: float, coding: int = SHAPES_WEIGHTS, r: int = 0) -> None:
+        """The pilot with shapes ``shapes_of[coding]`` (their first ``r``; 0: all) at ``k``."""
+        if (k, coding, r) in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
-        section, Q = shapes_section(shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias)
+        Zc = shapes_of[coding][: r or None]
+        section, Q = shapes_section(Zc, bases0, step_z, ctx.rounding, ctx.bias)
         counts = (n_fragments, n_frames)
-        kg_s, kg_p = kg_at(k, False, coding), kg_at(k, True, coding)  # the shapes alone: samples, pilot
+        # the shapes alone: samples, pilot
+        kg_s, kg_p = kg_at(k, False, coding, r=r), kg_at(k, True, coding, r=r)
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
-        scores[k, coding] = score = _pilot_with(
+        scores[k, coding, r] = score = _pilot_with(
             ctx, rate, pilot, Q, step_z, len(section), counts, tried, k, coding
         )
-        if score < best[0]:
-            best[:] = [score, Shapes(section, Q, step_z, coding, shapes_of[coding])]
+        if r:
+            tried[-1]["rank"] = r
+        if score < (1.0 - (SHAPES_RANK_MARGIN if r else 0.0)) * best[0]:
+            best[:] = [score, Shapes(section, Q, step_z, coding, Zc), k]
 
     k_s = coarsest_shapes(kg_at, e0)
     trial(k_s)
@@ -297,6 +313,18 @@ def choose_shapes(
         # left the file at KG 0.193, 2.8 % larger)
         k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, iterations=7)
         trial(min(round(8 * k0) / 8, k_a), WEIGHTS_ATOMS)
+    if SHAPES_RANK_TRIALS and best[1] is not None:
+        # the number of shapes priced too: the first r / 2, r / 4, ... of the best shapes at their
+        # step (the shapes' weights and the rows the fragments' residual no longer needs may cost
+        # more than the error they remove, where the fragments code a residual)
+        chosen, k_best = best[1], best[2]
+        rows = np.flatnonzero(np.abs(chosen.Q).reshape(chosen.Q.shape[0], -1).max(axis=1) > 0)
+        r = int(rows[-1]) + 1 if rows.size else 0
+        for _ in range(SHAPES_RANK_TRIALS):
+            r //= 2
+            if r < SHAPES_MIN_RANK:
+                break
+            trial(k_best, chosen.coding, r)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
 
