@@ -383,37 +383,37 @@ def test_shared_shapes_pay_on_a_smooth_periodic_sequence():
     # the principal shapes twice; not the DCT rows (low-rank motion: their estimated bits are too many)
     assert [t.get("coding") for t in steps[1:]] == [bitstream.WEIGHTS_DCT] * 2
     assert tried[1]["k"] == r1["choices"]["shapes"]["k_samples"]
-    # then the number of shapes, halved at the best step (shapes.SHAPES_RANK_TRIALS)
-    ranks = [t["rank"] for t in tried if "rank" in t]
-    assert ranks and all(2 * b == a or 2 * b + 1 == a for a, b in zip(ranks[:-1], ranks[1:], strict=True))
-    assert max(ranks) < r1["shapes"]  # the halvings start below the shapes with a non-zero row
+    # the pilots code no residual: the number of shapes is not priced (fewer would only add one)
+    assert all(t["pilot_coefficients"] == 0 for t in steps[1:]) and len(steps) == len(tried)
 
 
 def test_fewer_shared_shapes_when_the_pilot_prices_them_better(monkeypatch):
-    """The number of shapes is a priced choice (``shapes.SHAPES_RANK_TRIALS``): with the margin made
-    negative every halving wins, so the file keeps the first ``SHAPES_MIN_RANK``.. shapes of the
-    halvings, and decodes (whole and by frames) at the target with the fragments coding the rest."""
+    """The number of shapes is a priced choice (``shapes.SHAPES_RANK_TRIALS``) where the pilot codes a
+    residual (here: shapes from 8 sampled frames only): the first r / 2, r / 4, ... shapes are tried;
+    with the margin made negative every halving wins, so the file keeps one shape, and decodes (whole
+    and by frames) at the target with the fragments coding the rest."""
     from meshlab_motion.codec import shapes
 
-    slow = creature(96, 48.0)
+    monkeypatch.setattr(fr, "SHAPES_SAMPLE_FRAMES", 8)
+    monkeypatch.setattr(fr, "SAMPLE_FRAMES", 8)
+    anim = changing_creature(96)
     options = EncodeOptions(target_kg=0.3, fragment_frames=16)
-    full, r_full = encode_animation(slow, PARAMS, options, return_report=True)
+    _, r_full = encode_animation(anim, PARAMS, options, return_report=True)
+    tried = r_full["choices"]["shapes"]["tried"]
+    ranks = [t["rank"] for t in tried if "rank" in t]
+    assert ranks == [4, 2, 1] and r_full["shapes"] == 8  # tried, none 3 % better: the 8 kept
+    assert all(t["pilot_coefficients"] > 0 for t in tried[1:])
     monkeypatch.setattr(shapes, "SHAPES_RANK_MARGIN", -1.0)
-    monkeypatch.setattr(shapes, "SHAPES_MIN_RANK", 3)
-    data, rep = encode_animation(slow, PARAMS, options, return_report=True)
-    ranks = [t["rank"] for t in rep["choices"]["shapes"]["tried"] if "rank" in t]
-    assert ranks and min(ranks) >= 3 and min(ranks) < 6
-    assert rep["shapes"] == min(ranks) < r_full["shapes"]
+    data, rep = encode_animation(anim, PARAMS, options, return_report=True)
+    assert rep["shapes"] == 1
     info = file_info(data)
-    assert info["header"]["n_shapes"] == rep["shapes"]
-    assert all(f["shapes"] <= rep["shapes"] for f in info["fragments"])
+    assert info["header"]["n_shapes"] == 1 and all(f["shapes"] <= 1 for f in info["fragments"])
     dec = decode_bytes(data)
-    assert metrics.kg_error(slow.frames, dec.animation.frames) <= 0.3
+    assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.3
     assert_positions_close(decode_bytes(data, frames="40:50").animation.frames, dec.animation.frames[40:50])
-    # without the trials (SHAPES_RANK_TRIALS = 0) the same shapes as before them: every shape kept
-    monkeypatch.setattr(shapes, "SHAPES_RANK_TRIALS", 0)
-    _, r0 = encode_animation(slow, PARAMS, options, return_report=True)
-    assert not any("rank" in t for t in r0["choices"]["shapes"]["tried"])
+    monkeypatch.setattr(shapes, "SHAPES_RANK_TRIALS", 0)  # as before the trials: every shape kept
+    _, r0 = encode_animation(anim, PARAMS, options, return_report=True)
+    assert r0["shapes"] == 8 and not any("rank" in t for t in r0["choices"]["shapes"]["tried"])
 
 
 def changing_creature(n_frames: int = 192, freq: int = 5, seed: int = 3) -> Animation:

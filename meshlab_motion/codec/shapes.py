@@ -313,10 +313,14 @@ def choose_shapes(
         # left the file at KG 0.193, 2.8 % larger)
         k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, iterations=7)
         trial(min(round(8 * k0) / 8, k_a), WEIGHTS_ATOMS)
-    if SHAPES_RANK_TRIALS and best[1] is not None:
+    residual = best[1] is not None and any(
+        t.get("pilot_coefficients") for t in tried if t["score"] == best[0] and t["k"] == best[2]
+    )
+    if SHAPES_RANK_TRIALS and residual:
         # the number of shapes priced too: the first r / 2, r / 4, ... of the best shapes at their
         # step (the shapes' weights and the rows the fragments' residual no longer needs may cost
-        # more than the error they remove, where the fragments code a residual)
+        # more than the error they remove, where the fragments code a residual; where the pilot codes
+        # none, the shapes and weights hold the whole file and fewer would only add one: not tried)
         chosen, k_best = best[1], best[2]
         rows = np.flatnonzero(np.abs(chosen.Q).reshape(chosen.Q.shape[0], -1).max(axis=1) > 0)
         r = int(rows[-1]) + 1 if rows.size else 0
@@ -368,7 +372,8 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
         return np.inf  # side information would leave too little for the other fragments
     score = rate.pilot_score(rep, shapes_bytes, n_fragments)
     tried.append({"k": k, "coding": coding, "shapes_bytes": shapes_bytes, "pilot_bytes": len(rec),
-                  "pilot_kg": rep["kg"], "pilot_step": rep["step"], "score": score})
+                  "pilot_coefficients": rep["sizes"]["coefficients"], "pilot_kg": rep["kg"],
+                  "pilot_step": rep["step"], "score": score})
     return score
 
 
