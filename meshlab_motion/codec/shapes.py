@@ -66,10 +66,11 @@ SHAPES_ATOMS_RATIO = 1.5
 SHAPES_RDO_KAPPA = RDO_KAPPA
 #: After the steps, the number of shapes is priced: the first ``r / 2``, ``r / 4``, ... of the best
 #: shapes (``r``: their last non-zero row) at the best step, at most this many halvings with ``r >=
-#: SHAPES_MIN_RANK`` (0: every shape kept, as before); fewer shapes are kept when the pilot scores
-#: better than the best so far by more than ``SHAPES_RANK_MARGIN`` (one fragment's score is a noisy
-#: estimate of the file's: humanoid-actions:200, tuning set, KG 0.5 %: 10 shapes of 20 scored 0.6 %
-#: better on the pilot and made the file 6 % larger).
+#: SHAPES_MIN_RANK`` (0: every shape kept, as before), where that pilot codes a residual; fewer shapes
+#: are kept when the pilot scores better than the best so far by more than ``SHAPES_RANK_MARGIN``
+#: (softbody-cube, tuning set: -8.1 / -16.3 / -6.2 % at KG 0.5 / 0.2 / 0.1 %; the margin because one
+#: fragment's score is a noisy estimate of the file's: humanoid-actions:200, KG 0.5 %, 10 shapes of 20
+#: scored 0.6 % better on the pilot and made the file 6 % larger).
 SHAPES_RANK_TRIALS = 6
 SHAPES_MIN_RANK = 1
 SHAPES_RANK_MARGIN = 0.03
@@ -286,10 +287,11 @@ def choose_shapes(
         # the shapes alone: samples, pilot
         kg_s, kg_p = kg_at(k, False, coding, r=r), kg_at(k, True, coding, r=r)
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
+        n_tried = len(tried)
         scores[k, coding, r] = score = _pilot_with(
             ctx, rate, pilot, Q, step_z, len(section), counts, tried, k, coding
         )
-        if r:
+        if r and len(tried) > n_tried:  # (a pilot the rate leaves no room for is not listed)
             tried[-1]["rank"] = r
         if score < (1.0 - (SHAPES_RANK_MARGIN if r else 0.0)) * best[0]:
             best[:] = [score, Shapes(section, Q, step_z, coding, Zc), k]
