@@ -64,11 +64,19 @@ def test_the_runtime_dir_is_set_to_a_private_folder_only_when_missing(monkeypatc
     assert st.st_uid == os.getuid() and stat.S_IMODE(st.st_mode) == 0o700
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "gone"))
     assert ensure_runtime_dir() == folder
+    # libwayland-client prints "XDG_RUNTIME_DIR is invalid" for any value not starting with "/": a
+    # relative folder that exists (from this cwd) or an empty value is replaced too
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "run").mkdir()
+    for value in ("run", "", "./run"):
+        monkeypatch.setenv("XDG_RUNTIME_DIR", value)
+        assert ensure_runtime_dir() == folder and os.environ["XDG_RUNTIME_DIR"] == folder
 
 
 @pytest.mark.render
 @pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb not installed")
-def test_view_without_xdg_runtime_dir_prints_no_error(tmp_path):
+@pytest.mark.parametrize("runtime_dir", [None, "shots"])
+def test_view_without_xdg_runtime_dir_prints_no_error(tmp_path, runtime_dir):
     if not SAMPLE.is_dir():
         pytest.skip("bundled sample not present")
     from meshlab_motion.vis.render import _Xvfb
@@ -77,6 +85,9 @@ def test_view_without_xdg_runtime_dir_prints_no_error(tmp_path):
     try:
         env = {k: v for k, v in os.environ.items() if k not in ("WAYLAND_DISPLAY", "XDG_RUNTIME_DIR")}
         env.update(DISPLAY=x.display, PYTHONPATH=str(ROOT))
+        if runtime_dir is not None:  # set, but relative: libwayland-client calls it invalid
+            (tmp_path / runtime_dir).mkdir()
+            env["XDG_RUNTIME_DIR"] = runtime_dir
         r = subprocess.run([sys.executable, "-m", "meshlab_motion", "view", str(SAMPLE), "--frames", "4",
                             "--exit-after", "2", "--size", "320x160", "--screenshot-dir", str(tmp_path)],
                            capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
@@ -84,6 +95,7 @@ def test_view_without_xdg_runtime_dir_prints_no_error(tmp_path):
         x.stop()
     assert r.returncode == 0, r.stderr
     assert "XDG_RUNTIME_DIR" not in r.stderr and "error:" not in r.stderr, r.stderr
+    assert "saved " in r.stderr  # it did run: a screenshot at exit
 
 
 FAKE_PIP = """#!/usr/bin/env bash

@@ -503,6 +503,23 @@ def render_meshes(
     return result
 
 
+def runtime_dir(current: str | None) -> str:
+    """``current`` when it is an absolute folder (what libwayland-client accepts without printing
+    ``error: XDG_RUNTIME_DIR is invalid or not set``), else a private 0700 folder
+    ``<tmp>/meshlab-motion-runtime-<uid>`` (a fresh ``mkdtemp`` one when that name is someone else's)."""
+    if current and os.path.isabs(current) and os.path.isdir(current):
+        return current
+    folder = os.path.join(tempfile.gettempdir(), f"meshlab-motion-runtime-{os.getuid()}")
+    try:
+        os.makedirs(folder, mode=0o700, exist_ok=True)
+        st = os.stat(folder)
+        if st.st_uid != os.getuid() or st.st_mode & 0o077:
+            raise PermissionError(folder)
+    except OSError:  # someone else's: a private one for this process
+        folder = tempfile.mkdtemp(prefix="meshlab-motion-runtime-")
+    return folder
+
+
 def _run_worker(job, out_path, depth_path, start, n_frames, use_xvfb, camera, startup_timeout,
                 frame_timeout, bar, first: list, first_attempt: bool, stats):
     """One worker attempt. Returns the frame count reached, or ``(count, reason)`` after a failure."""
@@ -512,7 +529,7 @@ def _run_worker(job, out_path, depth_path, start, n_frames, use_xvfb, camera, st
         if use_xvfb:
             xvfb = _Xvfb(camera.width, camera.height)
             env["DISPLAY"] = xvfb.display
-        env.setdefault("XDG_RUNTIME_DIR", tempfile.gettempdir())
+        env["XDG_RUNTIME_DIR"] = runtime_dir(env.get("XDG_RUNTIME_DIR"))
         stats.displays.append(env.get("DISPLAY") or "egl")
         once = env.pop(FAULT_ONCE_ENV, None)
         if once and first_attempt:  # fault injection for tests: only the first attempt misbehaves

@@ -16,7 +16,6 @@ import os
 import re
 import socket
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from ..exchange.atomic import atomic_write_bytes
 from ..exchange.outputs import free_name
 from ..extras import require
 from ..fields import FIELD_NAMES
-from .render import annotate_image, layout
+from .render import annotate_image, layout, runtime_dir
 
 # (key label, GLFW key codes, action, help text), in the order printed.
 KEYS = (
@@ -51,22 +50,14 @@ def keys_help() -> str:
 
 
 def ensure_runtime_dir() -> str:
-    """Set ``XDG_RUNTIME_DIR`` when it is unset or not a folder (a login without a session, ``sudo``,
-    a container), so the window libraries do not print ``error: XDG_RUNTIME_DIR is invalid or not set``
-    on a run that works: a private 0700 folder ``<tmp>/meshlab-motion-runtime-<uid>``, as the
-    specification asks. Returns the folder in use."""
-    current = os.environ.get("XDG_RUNTIME_DIR")
-    if current and os.path.isdir(current):
-        return current
-    folder = os.path.join(tempfile.gettempdir(), f"meshlab-motion-runtime-{os.getuid()}")
-    try:
-        os.makedirs(folder, mode=0o700, exist_ok=True)
-        st = os.stat(folder)
-        if st.st_uid != os.getuid() or st.st_mode & 0o077:
-            raise PermissionError(folder)
-    except OSError:  # someone else's: a private one for this process
-        folder = tempfile.mkdtemp(prefix="meshlab-motion-runtime-")
-    os.environ["XDG_RUNTIME_DIR"] = folder
+    """Set ``XDG_RUNTIME_DIR`` when it is unset, empty, relative or not a folder (a login without a
+    session, ``sudo``, a container, ``XDG_RUNTIME_DIR=run`` typed in a shell), so the window libraries do
+    not print ``error: XDG_RUNTIME_DIR is invalid or not set in the environment.`` on a run that works
+    (libwayland-client, which GLFW tries before X11, prints it for any value that does not start with
+    ``/``): a private 0700 folder ``<tmp>/meshlab-motion-runtime-<uid>``, as the specification asks.
+    An absolute folder the user set is kept (a Wayland session's sockets live there). Returns the
+    folder in use."""
+    os.environ["XDG_RUNTIME_DIR"] = folder = runtime_dir(os.environ.get("XDG_RUNTIME_DIR"))
     return folder
 
 
