@@ -105,7 +105,7 @@ class Layout:
 
 def n_planes_of(Qs: list[np.ndarray]) -> int:
     """Bit-planes needed for the largest magnitude (0 when everything is zero)."""
-    top = max((int(np.abs(q).max()) if q.size else 0) for q in Qs)
+    top = max((max(int(q.max()), -int(q.min())) if q.size else 0) for q in Qs)  # no |q| array
     return int(top).bit_length()
 
 
@@ -621,7 +621,8 @@ def _plane0(big: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rdo_drop_ones(
-    Y: np.ndarray, Q: np.ndarray, step: float, layout: Layout, rounding: float, bias: float, kappa: float
+    Y: np.ndarray, Q: np.ndarray, step: float, layout: Layout, rounding: float, bias: float, kappa: float,
+    *, copy: bool = True,
 ) -> tuple[np.ndarray, float]:
     """Rate-distortion optimised quantization of the last plane (encoder only; the decoder is unchanged).
 
@@ -639,19 +640,28 @@ def rdo_drop_ones(
     step, rounding, bias : float
     layout : Layout of ``T`` rows
     kappa : float >= 0, the rate-distortion slope in units of ``step**2`` per bit (0: nothing dropped)
+    copy : bool
+        False: the magnitudes are set to 0 in ``Q`` itself (a caller that made ``Q`` for this and keeps
+        no other use of it: no second ``(T, N, 3)`` array).
 
     Returns
     -------
-    Q : (T, N, 3) int64 array, a copy with some magnitudes 1 set to 0 (``Q`` itself when none is)
+    Q : (T, N, 3) int64 array, a copy with some magnitudes 1 set to 0 (``Q`` itself when none is, or
+        with ``copy=False``)
     extra_error2 : float, the squared error added
     """
     if kappa <= 0:
         return Q, 0.0
-    mag = np.abs(Q)
-    one_idx = np.flatnonzero(mag == 1)
+    # |Q| == 1 and |Q| >= 2 as masks: no (T, N, 3) int64 array of magnitudes (quantize keeps |Q| < 2**52)
+    mask = Q == 1
+    mask |= Q == -1
+    one_idx = np.flatnonzero(mask)
     if one_idx.size == 0:
         return Q, 0.0
-    ctx, ax = _plane0(mag >= 2, layout)
+    np.greater_equal(Q, 2, out=mask)
+    mask |= Q <= -2
+    ctx, ax = _plane0(mask, layout)
+    del mask
     ctx = ctx.reshape(-1)
     # plane-0 candidates: the axes of a position not significant before plane 0
     n_cand = np.bincount(ctx, weights=(3 - ax).reshape(-1), minlength=N_CONTEXTS)
@@ -669,6 +679,6 @@ def rdo_drop_ones(
         keep = new
     if keep.all():
         return Q, 0.0
-    out = Q.copy()
+    out = Q.copy() if copy else Q
     out.reshape(-1)[one_idx[~keep]] = 0
     return out, float(gain[~keep].sum())

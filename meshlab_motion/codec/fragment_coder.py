@@ -160,6 +160,8 @@ class EncodeMemo:
         """The :class:`~meshlab_motion.codec.shared.SharedState` of ``ctx`` (built once per context)."""
         st = self.states.get(ctx.token)
         if st is None:
+            if len(self.states) >= STATES_KEPT:  # before the new one's shapes exist: one set at a time
+                self.states.clear()
             labels = list(ctx.segment_labels)
             st = SharedState(ctx.n_vertices, ctx.faces, labels, None, self.cache, self.bases, ctx.n_frames)
             if ctx.shapes_q is not None:
@@ -167,8 +169,6 @@ class EncodeMemo:
                     ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, ctx.shapes_low_plane,
                     step1=ctx.shapes_step1, faces=ctx.faces, bases=st.bases_of(0), cache=self.cache,
                 )
-            if len(self.states) >= STATES_KEPT:
-                self.states.clear()
             self.states[ctx.token] = st
         return st
 
@@ -193,7 +193,7 @@ class FragmentContext:
     rounding: float
     bias: float
     rate: FragmentRate
-    shapes_q: np.ndarray | None = None  # (r, N, 3) int64 quantized shapes
+    shapes_q: np.ndarray | None = None  # (r, N, 3) quantized shapes, int16/int32 (compact_integers)
     shapes_step: float = 0.0
     shapes_low_plane: int | None = None  # FLAG_SHAPES_EDGE_LENGTH: shapes 1.. in shape 0's edge-length bases
     shapes_step1: float | None = None  # ... at this step
@@ -307,7 +307,8 @@ def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
         cf = scipy.linalg.cho_factor(Gl, lower=False, check_finite=False)
         L = np.abs(np.diag(cf[0]))
         if L.min() > 1e-6 * L.max():  # condition number below about 1e12
-            A[:, live] = scipy.linalg.cho_solve(cf, Z[live] @ C.T, check_finite=False).T
+            Zl = Z if live.size == Z.shape[0] else Z[live]  # no copy of (r, D) when every shape is live
+            A[:, live] = scipy.linalg.cho_solve(cf, Zl @ C.T, check_finite=False).T
             return A
     except np.linalg.LinAlgError:
         pass
@@ -845,7 +846,7 @@ def quantize_block(
     choices add to the plain quantizer's."""
     Q = quantize(Y, step, rounding)
     if RDO_KAPPA > 0:
-        return bitplane.rdo_drop_ones(Y, Q, step, layout, rounding, bias, RDO_KAPPA)
+        return bitplane.rdo_drop_ones(Y, Q, step, layout, rounding, bias, RDO_KAPPA, copy=False)
     return Q, 0.0
 
 

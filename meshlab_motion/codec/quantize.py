@@ -61,6 +61,21 @@ def quantize(c: np.ndarray, step: float, rounding: float = 0.5) -> np.ndarray:
     return out.reshape(c.shape)
 
 
+def compact_integers(q: np.ndarray) -> np.ndarray:
+    """The same integers ``q`` in the narrowest of int16 / int32 / int64 that holds them with their
+    magnitudes (the type's lowest value excluded, so ``abs`` cannot overflow): what is kept for long
+    (the shared shapes' integers: ``(r, N, 3)``, 268 MB as int64 at 221 shapes x 50k vertices)."""
+    q = np.asarray(q)
+    if q.size == 0 or q.dtype.kind != "i":
+        return q
+    lo, hi = int(q.min()), int(q.max())
+    for dt in (np.int16, np.int32):
+        info = np.iinfo(dt)
+        if info.min < lo and hi <= info.max:
+            return q.astype(dt) if q.dtype.itemsize > info.bits // 8 else q
+    return q
+
+
 def dequantize(
     q: np.ndarray, step: float, rounding: float = 0.5, bias: float = 0.5, low_plane: np.ndarray | int = 0
 ) -> np.ndarray:
@@ -68,8 +83,9 @@ def dequantize(
 
     Parameters
     ----------
-    q : (...) int64 array
-        Signed known magnitudes (the bits below ``low_plane`` are zero; 0 = not significant).
+    q : (...) signed integer array
+        Signed known magnitudes (the bits below ``low_plane`` are zero; 0 = not significant): int64,
+        or narrower as :func:`compact_integers` keeps them (used as they are: the same floats).
     step, rounding, bias : float
         As in the header.
     low_plane : int or (...) int array
@@ -79,7 +95,9 @@ def dequantize(
     -------
     (...) float64 array
     """
-    q = np.asarray(q, dtype=np.int64)
+    q = np.asarray(q)
+    if q.dtype.kind != "i":
+        q = q.astype(np.int64)
     if np.ndim(low_plane) != 0:
         m = np.abs(q).astype(np.float64)
         zero = m == 0

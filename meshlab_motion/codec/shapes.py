@@ -33,7 +33,7 @@ from .fragment_coder import (
     quantize_weights,
     weights_of,
 )
-from .quantize import dequantize, quantize
+from .quantize import compact_integers, dequantize, quantize
 from .records import atom_weights, encode_planes_block
 from .transform import (
     change_of_basis,
@@ -69,7 +69,8 @@ SHAPES_RDO_KAPPA = RDO_KAPPA
 @dataclass(frozen=True, eq=False)
 class Shapes:
     """The shapes chosen: the SHAPES ``section``, their integers ``Q (r, N, 3)``, their ``step``, how
-    the fragments' weights on them are coded (``bitstream.WEIGHTS_*``) and the shapes ``Z (r, N, 3)``
+    the fragments' weights on them are coded (``bitstream.WEIGHTS_*``; ``Q`` as compact as its values
+    allow, ``quantize.compact_integers``) and the shapes ``Z (r, N, 3)``
     the integers quantize (the principal shapes, or the DCT rows for ``WEIGHTS_ATOMS``; what
     :func:`edge_length_shapes` codes again)."""
 
@@ -105,7 +106,7 @@ def quantize_shapes(Z: np.ndarray, bases: list, step_z: float, rounding: float, 
     Q = quantize(Z, step_z, rounding)
     kappa = SHAPES_RDO_KAPPA
     if kappa > 0:
-        Q = rdo_drop_ones(Z, Q, step_z, layout_of(bases, Z.shape[0]), rounding, bias, kappa)[0]
+        Q = rdo_drop_ones(Z, Q, step_z, layout_of(bases, Z.shape[0]), rounding, bias, kappa, copy=False)[0]
     return Q
 
 
@@ -113,10 +114,12 @@ def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, b
     """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
     step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
 
-    Returns ``(section bytes, Q (r, N, 3) int64)``.
+    Returns ``(section bytes, Q (r, N, 3))``, ``Q`` as :func:`quantize.compact_integers` keeps it
+    (int16 or int32 as the values allow: the shapes' integers are held through the pilot trials, in
+    the file's context and by every worker).
     """
     r = Z.shape[0]
-    Q = quantize_shapes(Z, bases, step_z, rounding, bias)
+    Q = compact_integers(quantize_shapes(Z, bases, step_z, rounding, bias))  # the coder's |Q| as compact
     P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
     head = write_uvarints([r]) + struct.pack(
         "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
@@ -146,8 +149,11 @@ def samples_kg(
     frame, ``Z`` must be ``atom_shapes(Cs, r)``). ``rdo=False``: the plain quantizer (not the SHAPES
     section's last-plane choices: a little less error, a quarter of the time)."""
     m, r = Cs.shape[0], Z.shape[0]
+    # the int64 integers only until they are compact: not beside the dequantized shapes (r, N, 3)
     Qz = quantize_shapes(Z, bases, step_z, rounding, bias) if rdo else quantize(Z, step_z, rounding)
+    Qz = compact_integers(Qz)
     Zq = dequantize(Qz, step_z, rounding, bias, 0).reshape(r, -1)
+    del Qz
     C = Cs.reshape(m, -1)
     with threadpool_limits(1):
         if coding == WEIGHTS_ATOMS and first == 0 and m == n_frames:
@@ -173,7 +179,8 @@ def _kg_of(C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float) -> float:
     """KG (percent) of rows ``C (m, D)`` rebuilt as ``W (m, r) @ Zq (r, D)``, KG denominator ``den``."""
     # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
     live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
-    Zl, Wl = Zq[live], W[:, live]
+    Zl = Zq if live.size == Zq.shape[0] else Zq[live]  # no copy of (r, D) when every shape is used
+    Wl = W[:, live]
     e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
     e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
     return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
@@ -268,9 +275,10 @@ def choose_shapes(
         if (k, coding) in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
+        kg_s, kg_p = kg_at(k, False, coding), kg_at(k, True, coding)  # the shapes alone: samples, pilot
+        # the section after: its integers are not held while kg_at quantizes the shapes again
         section, Q = shapes_section(shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias)
         counts = (n_fragments, n_frames)
-        kg_s, kg_p = kg_at(k, False, coding), kg_at(k, True, coding)  # the shapes alone: samples, pilot
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
         scores[k, coding] = score = _pilot_with(
             ctx, rate, pilot, Q, step_z, len(section), counts, tried, k, coding
@@ -386,7 +394,7 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
         s1 = step * 2.0**mid
         lo, hi = (mid, hi) if err2(Zg, coded(s1), s1) <= goal else (lo, mid)
     step1 = step * 2.0**lo
-    Q = np.concatenate([Q0[None], coded(step1)])
+    Q = compact_integers(np.concatenate([Q0[None], coded(step1)]))
     P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
     fields = (step, int(round(rnd * 65536)), int(round(bias * 65536)), P, low, step1)
     head = write_uvarints([r]) + struct.pack("<dHHBBd", *fields)
