@@ -220,7 +220,7 @@ class _ClusterPlanes:
         gs, gt = _position_thresholds(f, layout.has_prev)
         self.gs = gs.reshape(-1)
         self.gt = gt.reshape(-1)
-        self.base = layout.base.reshape(-1).astype(np.intp)
+        self.base = layout.base.reshape(-1).astype(np.intp, copy=False)  # no copy of the int64 contexts
         self.base4 = 4 * self.base
         self.n_pos = self.base.size
         self.top = int(f.max()) if f.size else -1

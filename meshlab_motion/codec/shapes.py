@@ -344,6 +344,8 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
         rec, rep = encode_fragment(c, job, frames, removed, verify=False)
     except ParameterError:  # the budget left cannot hold the pilot
         return np.inf
+    finally:  # the trial's dequantized shapes ((r, N, 3) float64) are of no use to the next trial
+        c.memory().states.pop(c.token, None)
     if not rate.leaves_room(len(rec) - rep["sizes"]["coefficients"], frames.shape[0]):
         return np.inf  # side information would leave too little for the other fragments
     score = rate.pilot_score(rep, shapes_bytes, n_fragments)
