@@ -6,6 +6,8 @@
 ``UnsupportedVersionError`` a compressed file of a format version this build does not read.
 ``ParameterError``  a call with parameters out of range (S > frames, alpha outside [0, 1], ...).
 ``RenderError``     headless rendering failed (no X server, the worker crashed or stalled twice).
+``WorkerError``     a job's local worker process died (killed, out of memory) twice: once, and on its
+                    retry in a new process (``parallel.Runner``); the message names the fragment.
 ``NoDisplayError``  no display to open a window on (``view``, ``gui`` without ``--do``).
 ``GuiError``        the interactive window could not be opened (no OpenGL context, polyscope failed).
 ``MissingDependencyError`` an optional package a job needs is not installed: one line naming the
@@ -45,6 +47,11 @@ class BitstreamError(MeshlabMotionError):
 
 class UnsupportedVersionError(BitstreamError):
     """A compressed file written in a format version this build cannot read."""
+
+
+class WorkerError(MeshlabMotionError):
+    """A job whose local worker process died (killed, out of memory) on its first run and on its retry
+    in a new process; the message names the job (the fragment and its frames)."""
 
 
 class ParameterError(MeshlabMotionError):

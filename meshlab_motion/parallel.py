@@ -12,20 +12,40 @@ at most ``2 x workers`` jobs are in flight, so the inputs (a fragment's frames) 
 memory stays bounded. ``fn`` must be a module-level function and the items picklable. The results
 depend only on the inputs, so what is built from them is byte-identical for any worker count or
 scheduler.
+
+Failures are handled alike on both engines. Bad input (``errors.MeshlabMotionError``, e.g. a garbled
+frame) fails the run at once with the error the job raised (it names the fragment and the frame); it
+is not retried, a retry would fail the same way. Anything else is retried: on Dask up to
+``DASK_RETRIES`` times (a lost worker is rescheduled by Dask itself); a local job whose worker process
+dies (killed, out of memory: ``BrokenProcessPool``) runs again once in a new process
+(``LOCAL_RETRIES``), as does one that raises another exception, and the results are the same bytes. A
+local job lost twice raises ``errors.WorkerError`` naming the job (``describe``: the fragment and its
+frames).
+
+Test hook (tests only; nothing else sets it): ``MESHLAB_MOTION_TEST_KILL_WORKER="NAME:K[:N]"`` makes a
+local worker process kill itself (``SIGKILL``, as the out-of-memory killer does) when it starts the
+``K``-th item (0-based) of a ``run_ordered`` call of the function named ``NAME``, on that item's first
+``N`` attempts (default 1: the retry succeeds). It is read only by :func:`_test_kill_hook`, in the
+worker processes of :meth:`Runner.run_ordered`.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
-from .errors import MeshlabMotionError, ParameterError
+from .errors import MeshlabMotionError, ParameterError, WorkerError
 from .extras import require
 from .validation import check_workers
 
-__all__ = ["DASK_RETRIES", "Runner", "check_workers", "dask_client", "run_jobs", "run_ordered"]
+__all__ = [
+    "DASK_RETRIES", "LOCAL_RETRIES", "Runner", "check_workers", "dask_client", "run_jobs", "run_ordered",
+]
 
 _NO_CONTEXT = object()
 #: A Dask job that raises (a transient failure: storage, memory) runs again up to this many times
@@ -33,6 +53,11 @@ _NO_CONTEXT = object()
 #: ``distributed.scheduler.allowed-failures``). Bad input (``errors.MeshlabMotionError``) is not retried:
 #: it is returned as a value and raised here.
 DASK_RETRIES = 2
+#: A local job whose worker process dies (``BrokenProcessPool``: killed, out of memory) or that raises
+#: something other than bad input runs again this many times, in a new process when its own died.
+LOCAL_RETRIES = 1
+#: The test hook's environment variable (module docstring).
+KILL_WORKER_ENV = "MESHLAB_MOTION_TEST_KILL_WORKER"
 #: A job's context kept per worker process (the newest; a call's contexts are few).
 CONTEXTS_KEPT = 4
 
@@ -106,6 +131,7 @@ class Runner:
         self._contexts: dict = {}  # id(context) -> (key, context, workers that have it / Dask future)
         self._placed: dict = {}  # affinity key -> worker (index or Dask address)
         self.placements: list = []  # (affinity key, worker) of every job run, in order (for tests)
+        self._submitted = 0  # local jobs submitted (their order on each worker)
 
     @property
     def local(self) -> bool:
@@ -128,15 +154,17 @@ class Runner:
         self._contexts.clear()
 
     def run_ordered(self, fn: Callable, inputs: Iterable[tuple], *, context=_NO_CONTEXT,
-                    affinity: Callable | None = None) -> Iterator:
-        """Yield ``fn(context, *item)`` (``fn(*item)`` without a context) for every item, in order."""
+                    affinity: Callable | None = None, describe: Callable | None = None) -> Iterator:
+        """Yield ``fn(context, *item)`` (``fn(*item)`` without a context) for every item, in order.
+        ``describe(item) -> str`` names an item in the error of a local job lost twice (default
+        ``"job K"``)."""
         if self.scheduler is not None:
             yield from self._run_dask(fn, context, inputs, affinity)
         elif self.local:
             for item in inputs:
                 yield fn(*item) if context is _NO_CONTEXT else fn(context, *item)
         else:
-            yield from self._run_processes(fn, context, inputs, affinity)
+            yield from self._run_processes(fn, context, inputs, affinity, describe)
 
     # -- local processes --------------------------------------------------------------------------
     def _context_key(self, context) -> int | None:
@@ -154,16 +182,15 @@ class Runner:
             return w
         return min(range(len(load)), key=lambda i: (load[i], i))
 
-    def _run_processes(self, fn, context, inputs, affinity) -> Iterator:
+    def _run_processes(self, fn, context, inputs, affinity, describe) -> Iterator:
         if not self._pools:
-            ctx = multiprocessing.get_context("spawn")
-            self._pools = [ProcessPoolExecutor(max_workers=1, mp_context=ctx) for _ in range(self.workers)]
+            self._pools = [_new_pool() for _ in range(self.workers)]
         key = self._context_key(context)
-        have = self._contexts[id(context)][2] if key is not None else set()
         load = [0] * len(self._pools)
-        pending: deque = deque()
+        pending: deque = deque()  # [future, worker, affinity key, item, ordinal, attempts, submitted]
         it = iter(inputs)
         done = False
+        count = 0
         try:
             while True:
                 while not done and len(pending) < 2 * len(self._pools):
@@ -174,24 +201,70 @@ class Runner:
                         break
                     a = None if affinity is None else affinity(item)
                     w = self._pick(a, load)
-                    if key is not None and w not in have:  # the context once per worker (pools are FIFO)
-                        self._pools[w].submit(_set_context, key, context)
-                        have.add(w)
-                    pending.append((self._pools[w].submit(_call, key, fn, *item), w, a))
+                    entry = [None, w, a, item, count, 0, 0]
+                    self._submit(entry, fn, key, context)
+                    pending.append(entry)
                     load[w] += 1
+                    count += 1
                 if not pending:
                     return
-                future, w, a = pending.popleft()
-                result = future.result()
+                entry = pending[0]
+                try:
+                    result = entry[0].result()
+                except MeshlabMotionError:  # bad input: a retry would fail the same way
+                    raise
+                except BrokenProcessPool:  # the process died: its jobs go to a new one
+                    self._replace_pool(entry[1], pending, fn, key, context, describe)
+                    continue
+                except Exception:  # noqa: BLE001 - anything else runs again once (Dask: retries)
+                    if entry[5] >= LOCAL_RETRIES:
+                        raise
+                    entry[5] += 1
+                    self._submit(entry, fn, key, context)
+                    continue
+                pending.popleft()
+                _, w, a = entry[:3]
                 load[w] -= 1
                 if a is not None:
                     self._placed[a] = w
                 self.placements.append((a, w))
                 yield result
         except BaseException:
-            for f, _, _ in pending:
-                f.cancel()
+            for entry in pending:
+                entry[0].cancel()
             raise
+
+    def _submit(self, entry: list, fn, key, context) -> None:
+        """Submit ``entry``'s item to its worker (the context first when that worker lacks it)."""
+        w = entry[1]
+        if key is not None:
+            have = self._contexts[id(context)][2]
+            if w not in have:  # the context once per worker (pools are FIFO)
+                self._pools[w].submit(_set_context, key, context)
+                have.add(w)
+        entry[0] = self._pools[w].submit(_call, key, fn, entry[4], entry[5], *entry[3])
+        self._submitted += 1
+        entry[6] = self._submitted  # a pool of one process runs its jobs in this order
+
+    def _replace_pool(self, w: int, pending: deque, fn, key, context, describe) -> None:
+        """Worker ``w``'s process died: a new process in its place, and its unfinished jobs submitted to
+        it in order -- the first (the one that was running: a pool of one process runs its jobs in
+        order) counted as an attempt; ``WorkerError`` naming it after ``LOCAL_RETRIES`` attempts."""
+        lost = sorted((e for e in pending if e[1] == w and _unfinished(e[0])), key=lambda e: e[6])
+        self._pools[w].shutdown(wait=False, cancel_futures=True)
+        self._pools[w] = _new_pool()
+        for _, _, have in self._contexts.values():  # the new process holds no context yet
+            have.discard(w)
+        culprit = lost[0]
+        if culprit[5] >= LOCAL_RETRIES:
+            what = describe(culprit[3]) if describe is not None else f"job {culprit[4] + 1}"
+            raise WorkerError(
+                f"{what}: its worker process died on {culprit[5] + 1} attempts (killed, or out of memory); "
+                f"try fewer --workers"
+            )
+        culprit[5] += 1
+        for entry in lost:
+            self._submit(entry, fn, key, context)
 
     # -- Dask ---------------------------------------------------------------------------------------
     def _run_dask(self, fn, context, inputs, affinity) -> Iterator:
@@ -305,5 +378,28 @@ def _set_context(key: int, context) -> None:
     _WORKER_CONTEXTS[key] = context
 
 
-def _call(key, fn, *item):
+def _unfinished(future) -> bool:
+    """A future that has not delivered a result (running, queued, cancelled or failed)."""
+    return not future.done() or future.cancelled() or future.exception() is not None
+
+
+def _new_pool() -> ProcessPoolExecutor:
+    """One local worker: a pool of one spawned process (a clean interpreter)."""
+    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _call(key, fn, ordinal: int, attempt: int, *item):
+    _test_kill_hook(fn, ordinal, attempt)
     return fn(*item) if key is None else fn(_WORKER_CONTEXTS[key], *item)
+
+
+def _test_kill_hook(fn, ordinal: int, attempt: int) -> None:
+    """The tests' lost worker (``KILL_WORKER_ENV``, module docstring): this process kills itself with
+    ``SIGKILL`` when it starts item ``ordinal`` of ``fn`` on one of the attempts asked. Unset: nothing."""
+    spec = os.environ.get(KILL_WORKER_ENV)
+    if not spec:
+        return
+    name, _, rest = spec.partition(":")
+    k, _, n = rest.partition(":")
+    if name == getattr(fn, "__name__", None) and k.isdigit() and int(k) == ordinal and attempt < int(n or 1):
+        os.kill(os.getpid(), signal.SIGKILL)

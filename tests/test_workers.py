@@ -201,6 +201,88 @@ def test_dask_retries_transient_failures_and_lost_workers_but_not_bad_input(clus
     assert (tmp_path / "bad").read_text() == "x"  # tried once
 
 
+def _killed_once(log: str, i: int):
+    """Item ``i``; the first time item 1 runs, its worker process is killed (as the OOM killer does)."""
+    if i == 1 and not os.path.exists(log):
+        Path(log).write_text("x")
+        os.kill(os.getpid(), 9)
+    return os.getpid(), i
+
+
+def test_a_local_worker_killed_during_a_job_is_replaced_and_the_job_runs_again(tmp_path):
+    log = str(tmp_path / "killed")
+    with Runner(workers=2) as runner:
+        got = list(runner.run_ordered(_killed_once, [(log, i) for i in range(5)]))
+        assert [i for _, i in got] == list(range(5)) and os.path.exists(log)
+        assert len({pid for pid, _ in got}) >= 2
+        again = list(runner.run_ordered(_killed_once, [(log, i) for i in range(3)]))  # the new process serves
+    assert [i for _, i in again] == [0, 1, 2]
+
+
+def _raise_once(log: str):
+    with open(log, "a") as f:
+        f.write("x")
+    if len(Path(log).read_text()) == 1:
+        raise OSError("shared storage hiccup")
+    return len(Path(log).read_text())
+
+
+def test_a_local_job_that_raises_is_retried_once_but_bad_input_is_not(tmp_path):
+    with Runner(workers=2) as runner:
+        assert list(runner.run_ordered(_raise_once, [(str(tmp_path / "flaky"),)])) == [2]
+        with pytest.raises(SequenceError, match=r"^f7\.obj \(frame 7\): bad vertex line$"):
+            list(runner.run_ordered(_attempt, [(str(tmp_path / "bad"), "bad")]))
+    assert (tmp_path / "bad").read_text() == "x"  # tried once, as on Dask
+
+
+@pytest.mark.slow
+def test_a_worker_killed_while_coding_a_fragment_leaves_the_file_byte_identical(sheet, tmp_path, monkeypatch):
+    from meshlab_motion.parallel import KILL_WORKER_ENV
+
+    pipeline.compress(sheet, tmp_path / "1.mmc", options=EncodeOptions(**OPTS))
+    # the test hook: the worker coding fragment 3 (item 2 of the records' pass) is killed on its first try
+    monkeypatch.setenv(KILL_WORKER_ENV, "encode_reading_job:2")
+    pipeline.compress(sheet, tmp_path / "2.mmc", options=EncodeOptions(workers=2, **OPTS))
+    assert (tmp_path / "2.mmc").read_bytes() == (tmp_path / "1.mmc").read_bytes()
+    # killed on its retry too: one line naming the fragment and its frames, nothing written, exit 2
+    monkeypatch.setenv(KILL_WORKER_ENV, "encode_reading_job:2:2")
+    out = tmp_path / "3.mmc"
+    cmd = [sys.executable, "-m", "meshlab_motion", "compress", str(sheet), "-o", str(out), "--target-kg",
+           "0.5", "--fragment-frames", "8", "--workers", "2", "-q"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+    assert proc.returncode == 2, proc.stderr
+    want = (r"meshlab-motion: error: fragment 3 \(frames 17-24\): its worker process died on 2 attempts "
+            r"\(killed, or out of memory\); try fewer --workers\n")
+    assert re.fullmatch(want, proc.stderr), proc.stderr
+    assert not out.exists()
+
+
+class _LoggedBad(_BadAfter):
+    """:class:`_BadAfter` that appends every range it reads to ``log``."""
+
+    def __init__(self, X, bad, log):
+        super().__init__(X, bad)
+        self.log = log
+
+    def __call__(self, a, b):
+        with open(self.log, "a") as f:
+            f.write(f"{a}-{b}\n")
+        return super().__call__(a, b)
+
+
+def test_bad_frames_read_by_a_local_worker_fail_the_run_naming_fragment_and_frame_without_retry(tmp_path):
+    anim = exchange.load_sequence(write_wave(tmp_path / "wave", n_frames=20))
+    src = FrameSource.from_animation(anim)
+    log = tmp_path / "reads"
+    src = FrameSource(src.read, src.n_frames, src.faces, src.names, src.cleaning, src.surface, src.n_vertices,
+                      reader=_LoggedBad(anim.frames, 10, str(log)))
+    opts = EncodeOptions(target_kg=0.5, fragment_frames=8, shapes=0, workers=2)
+    with pytest.raises(SequenceError, match=r"^fragment 2 \(frames 7-13\): 11\.obj \(frame 11\): non-finite"):
+        encode_stream(src, Params(), None, opts)
+    assert log.read_text().splitlines().count("6-13") == 1  # read once: not retried
+
+
 # --------------------------------------------------------------------------------------------------
 # point caches: frame ranges read by offset
 # --------------------------------------------------------------------------------------------------

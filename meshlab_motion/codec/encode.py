@@ -399,12 +399,19 @@ def run_fragments(plan: Plan, source: FrameSource, runner: Runner, which: str, j
     shipped, reading = PASS_JOBS[which]
     if source.reader is None:
         return runner.run_ordered(shipped, job_inputs(plan, source, jobs), context=plan.context,
-                                  affinity=lambda item: item[0].index)
+                                  affinity=lambda item: item[0].index, describe=describe_job)
     rc = plan.reading
     if rc is None or rc.context is not plan.context:  # one object for every pass: sent once per worker
         rc = plan.reading = ReadingContext(plan.context, source.reader, source.n_vertices, source.names)
     return runner.run_ordered(reading, job_inputs(plan, source, jobs, positions=False), context=rc,
-                              affinity=lambda item: item[0].index)
+                              affinity=lambda item: item[0].index, describe=describe_job)
+
+
+def describe_job(item) -> str:
+    """A fragment job's item as errors name it: ``fragment 3 (frames 129-192)`` (1-based, as the
+    bad-input errors of :func:`read_job_frames`)."""
+    job = item[0]
+    return f"fragment {job.index + 1} (frames {job.start + 1}-{job.stop})"
 
 
 def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, progress=None, *,

@@ -805,7 +805,8 @@ def _open_point_cache(path: Path, frames, progress, workers, scheduler, runner, 
     with contextlib.ExitStack() as stack:
         if runner is None:
             runner = stack.enter_context(Runner(workers, scheduler))
-        checks = runner.run_ordered(_finite_job, jobs, context=(cache, names, numbers))
+        checks = runner.run_ordered(_finite_job, jobs, context=(cache, names, numbers),
+                                    describe=lambda job: f"{path}: frames {job[0] + 1}-{job[1]}")
         for (_, b), _ in zip(jobs, checks, strict=True):
             if progress is not None:
                 progress(b, F)
@@ -861,6 +862,12 @@ def _check_job(ctx, k: int, a: int, b: int, n_jobs: int):
     return records
 
 
+def _check_job_name(job) -> str:
+    """A :func:`_check_job` item as its errors name it."""
+    k, a, b, n_jobs = job
+    return f"worker job {k + 1} of {n_jobs}: frames {a + 1}-{b}"
+
+
 def _check_frames_in_workers(paths, numbers, progress, runner: Runner):
     """``(store, surface, notices)`` as ``_read_frames(..., lazy=True)`` returns them, the frames parsed by
     worker jobs into a shared store (:func:`open_sequence`)."""
@@ -874,7 +881,7 @@ def _check_frames_in_workers(paths, numbers, progress, runner: Runner):
     step = int(max(1, min(CHECK_FRAMES, -(-F // (4 * n_workers)))))
     cuts = list(range(0, F, step)) + [F]
     jobs = [(k, a, b, len(cuts) - 1) for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True))]
-    runs = runner.run_ordered(_check_job, jobs, context=(check, store.handle()))
+    runs = runner.run_ordered(_check_job, jobs, context=(check, store.handle()), describe=_check_job_name)
     for (_, a, b, _), records in zip(jobs, runs, strict=True):
         for i, rec in zip(range(a, b), records, strict=True):
             if rec is not None:
