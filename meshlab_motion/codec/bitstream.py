@@ -121,7 +121,12 @@ TEMPORAL_KLT = 2  # per-cluster temporal PCA basis, sent quantized in the TEMPOR
 BASIS_GFT_COMBINATORIAL = 1  # gft.segment_bases: eigenvectors of L = D - A per segment
 # HEADER flags (version 4; 0 before)
 FLAG_SHAPES_EDGE_LENGTH = 1  # the SHAPES section codes shapes 1.. in the edge-length bases of shape 0
-HEADER_FLAGS = FLAG_SHAPES_EDGE_LENGTH
+# (version 5) every fragment record ends with its per-frame corrections block (codec/correction.py;
+# docs/bitstream.md "Version 5: per-frame corrections"); 2 and 8 are reserved for other version-5 modes
+FLAG_FRAME_CORRECTIONS = 4
+HEADER_FLAGS = FLAG_SHAPES_EDGE_LENGTH | FLAG_FRAME_CORRECTIONS
+#: The version each header flag needs.
+FLAG_MIN_VERSION = {FLAG_SHAPES_EDGE_LENGTH: 4, FLAG_FRAME_CORRECTIONS: 5}
 
 CODER_BITPLANE_CONTEXT = 1  # bitplane.py context model, version 1
 

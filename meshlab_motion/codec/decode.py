@@ -38,6 +38,8 @@ from ..sequence import Animation, Cleaning, Labels
 from ..validation import frame_indices
 from . import attributes, bitplane
 from .bitstream import (
+    FLAG_FRAME_CORRECTIONS,
+    FLAG_MIN_VERSION,
     FLAG_SHAPES_EDGE_LENGTH,
     FRAGMENT_HEAD_SIZE,
     GEOMETRY_EDGE_LENGTH,
@@ -75,7 +77,8 @@ from .bitstream import (
     unpack_trailer,
 )
 from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, MODES, MODES_V2, connectivity_parts, decode_faces
-from .entropy import decode_uints, read_uvarints, unzigzag
+from .correction import apply_corrections, read_corrections
+from .entropy import decode_uints, read_blob, read_uvarints, unzigzag
 from .quantize import dequantize
 from .records import (
     decode_cleaning,
@@ -409,12 +412,16 @@ def _what(k: int, first: int, n: int) -> str:
 
 
 def decode_fragment(
-    state: SharedState, record: bytes, what: str, head: FragmentHead | None = None, frames=None
+    state: SharedState, record: bytes, what: str, head: FragmentHead | None = None, frames=None,
+    corrections: bytes | None = None,
 ):
     """Frames of one fragment record (possibly cut short inside its chunks).
 
     ``frames``: indices inside the fragment to rebuild (default all): every chunk is still decoded,
-    but only those frames go through the inverse transforms.
+    but only those frames go through the inverse transforms. In a file with per-frame corrections
+    (``state.corrections``, format version 5) the record ends with their block, applied to the frames
+    when the record holds it whole; a record cut short before its end decodes without them (``complete``
+    is then False); ``corrections``: the block read apart (a byte budget cutting the chunks keeps it).
 
     Returns
     -------
@@ -425,6 +432,35 @@ def decode_fragment(
     complete : bool
     """
     h = head if head is not None else unpack_fragment_head(record, what)
+    X, h, planes, complete = _decode_base(state, record, what, h, frames)
+    if not state.corrections:
+        return X, h, planes, complete
+    if corrections is None:
+        tail = record[FRAGMENT_HEAD_SIZE + h.side_length + h.coeff_length :]
+        if not complete or not tail:
+            return X, h, planes, False
+        try:
+            corrections, end = read_blob(tail, 0, f"{what}: frame corrections")
+        except BitstreamError:
+            return X, h, planes, False  # cut inside the block: the frames without their corrections
+        if end != len(tail):
+            raise BitstreamError(f"{what}: {len(tail) - end} trailing bytes after the frame corrections")
+    found = read_corrections(corrections, h.n_frames, state.bases_of(h.segmentation), what)
+    X = apply_corrections(X, found, state.bases_of(h.segmentation), h.rounding, h.bias, frames)
+    return X, h, planes, complete
+
+
+def correction_block(record: bytes, h: FragmentHead, what: str) -> bytes:
+    """The per-frame corrections block of a whole record (format version 5, ``FLAG_FRAME_CORRECTIONS``)."""
+    tail = record[FRAGMENT_HEAD_SIZE + h.side_length + h.coeff_length :]
+    block, end = read_blob(tail, 0, f"{what}: frame corrections")
+    if end != len(tail):
+        raise BitstreamError(f"{what}: {len(tail) - end} trailing bytes after the frame corrections")
+    return block
+
+
+def _decode_base(state: SharedState, record: bytes, what: str, h: FragmentHead, frames):
+    """:func:`decode_fragment` without the per-frame corrections."""
     check_fragment_side(record, h, what)
     if h.segmentation >= len(state.segment_labels):
         raise BitstreamError(f"{what}: segmentation {h.segmentation} of {len(state.segment_labels)}")
@@ -591,10 +627,13 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
-    if h.flags and (version < VERSION_4 or not h.n_shapes):
-        raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file"
-                             f"{'' if h.n_shapes else ' without shapes'}")
-    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache, n_frames=h.n_frames)
+    for flag, need in FLAG_MIN_VERSION.items():
+        if h.flags & flag and version < need:
+            raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file")
+    if h.flags & FLAG_SHAPES_EDGE_LENGTH and not h.n_shapes:
+        raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file without shapes")
+    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache, n_frames=h.n_frames,
+                        corrections=bool(h.flags & FLAG_FRAME_CORRECTIONS))
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
 
@@ -825,6 +864,12 @@ class V2File:
         n = self.kept_bytes(k, phi)
         record = self.src.read(e.offset, n)
         head = unpack_fragment_head(record, what)
+        block = None  # the per-frame corrections, read apart when a byte budget cuts the chunks
+        has_side = len(record) >= FRAGMENT_HEAD_SIZE + head.side_length
+        if self.state.corrections and phi is not None and has_side:
+            whole = self.src.read(e.offset, e.length)
+            block = correction_block(whole, head, what)
+            record = record[: n - (e.length - FRAGMENT_HEAD_SIZE - head.side_length - head.coeff_length)]
         if (
             head.index != k
             or head.first_frame != e.first_frame
@@ -844,7 +889,9 @@ class V2File:
                 raise BitstreamError(
                     f"{what}: shape weights coding {head.weights} in a version-{self.version} file"
                 )
-        X, head, planes, complete = decode_fragment(self.state, record, what, head, frames)
+        if self.state.corrections and block is None and len(record) == e.length:
+            block = correction_block(record, head, what)  # a whole record: its block must be whole
+        X, head, planes, complete = decode_fragment(self.state, record, what, head, frames, block)
         if planes == 0 and head.n_planes > 0:  # no bit-plane: the frames are unknown, not zeros
             if phi is not None:
                 c = self.coefficient_bytes()[k]

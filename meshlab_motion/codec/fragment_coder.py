@@ -45,8 +45,9 @@ from .bitstream import (
     FragmentHead,
     pack_fragment,
 )
+from .correction import frame_corrections
 from .decode import decode_fragment
-from .entropy import write_uvarints
+from .entropy import write_blob, write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .rate import FragmentRate
 from .records import (
@@ -161,7 +162,8 @@ class EncodeMemo:
         st = self.states.get(ctx.token)
         if st is None:
             labels = list(ctx.segment_labels)
-            st = SharedState(ctx.n_vertices, ctx.faces, labels, None, self.cache, self.bases, ctx.n_frames)
+            st = SharedState(ctx.n_vertices, ctx.faces, labels, None, self.cache, self.bases, ctx.n_frames,
+                             ctx.corrections)
             if ctx.shapes_q is not None:
                 st.shapes = dequantized_shapes(
                     ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, ctx.shapes_low_plane,
@@ -201,6 +203,7 @@ class FragmentContext:
     weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
     weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
     n_frames: int = 0  # of the file (WEIGHTS_ATOMS)
+    corrections: bool = False  # records end with per-frame corrections (FLAG_FRAME_CORRECTIONS, version 5)
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -626,6 +629,14 @@ class FragmentCoder:
         E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
         return self._frames_of(E, qz.B)
 
+    def corrected_error2(self, step: float, k1=None, leakage=None) -> float:
+        """Squared error of the fragment at ``step`` once the frames over the per-frame bound are
+        corrected (format version 5): every frame's exact error (:meth:`frame_error2`) capped at its
+        budget (a correction brings its frame within it; ``correction.CORRECTION_GOAL``)."""
+        e2 = self.frame_error2(self.quantize(step, k1, leakage), step)
+        b2 = self.ctx.rate.frame_budgets2(self.den_frames)
+        return float(np.where(b2 > 0, np.minimum(e2, b2), e2).sum())
+
     def _frames_of(self, E: np.ndarray, B) -> np.ndarray:
         """Per-frame squared error ``(T,)`` of coefficient errors ``E (T, N, 3)`` (time-transform domain)."""
         T = self.T
@@ -691,7 +702,6 @@ class FragmentCoder:
             geometry=GEOMETRY_COMBINATORIAL if self.geo is None else GEOMETRY_EDGE_LENGTH,
         )
         rec = pack_fragment(head, side, chunks)
-        self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
         sizes = {
             "fragment heads": FRAGMENT_HEAD_SIZE,
             "weights": len(weights),
@@ -699,7 +709,31 @@ class FragmentCoder:
             "index": len(index),
             "coefficients": len(chunks),
         }
-        return rec, {"planes": P, "rows": qz.rows, "sizes": sizes}
+        info = {"planes": P, "rows": qz.rows, "sizes": sizes}
+        if self.ctx.corrections:  # format version 5: the frames still over the bound corrected
+            block, info["corrected"] = self.corrections(rec)
+            rec += write_blob(block)
+            sizes["frame corrections"] = len(write_blob(block))
+        self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
+        return rec, info
+
+    def corrections(self, rec: bytes) -> tuple[bytes, dict]:
+        """The per-frame corrections block of record ``rec`` (without its block): the frames the record
+        decodes over the per-frame bound (``ctx.rate.frame_budgets2``), each corrected at the coarsest step
+        that brings it within (``correction.frame_corrections``); and ``{local frame: step}``."""
+        rate = self.ctx.rate
+        if getattr(rate, "frame_percent", None) is None:
+            return b"", {}
+        Xhat = decode_fragment(self.state, rec + write_blob(b""), f"fragment {self.index}")[0]
+        e2 = input_frame_error2(self.ctx, self.X, Xhat)
+        b2 = rate.frame_budgets2(self.den_frames)
+        over = np.flatnonzero((b2 > 0) & (e2 > b2))
+        if not over.size:
+            return b"", {}
+        w = input_multiplicity(self.ctx.to_clean, self.X.shape[1]).astype(np.float64)
+        block, _, steps = frame_corrections(self.X, Xhat, over, b2, self.bases, self.ctx.rounding,
+                                            self.ctx.bias, w)
+        return block, steps
 
     def size(self, step: float, k1=None, leakage=None) -> int:
         return len(self.record(self.quantize(step, k1, leakage), step)[0])
@@ -933,6 +967,7 @@ def _fragment_report(fc: FragmentCoder, job: Job, rec, info, qz, step, err2, log
         "rate_search": log,
         "seconds": fc.seconds,
         "errors": errors,
+        "corrected_frames": [int(job.start) + int(f) for f in sorted(info.get("corrected", {}))],
         **_worst_frame(job, errors),
     }
 

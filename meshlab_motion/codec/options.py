@@ -88,6 +88,8 @@ DEFAULT_RATE_SCOPE = "global"
 #: +90 %) and +41 % on cow, where the sequence's target leaves hard fragments' frames at 0.65-1.4 %.
 FRAME_KG_FACTOR = 1.2
 DEFAULT_MAX_FRAME_KG = None
+#: Under a per-frame bound, frames still over it get their own correction (``codec/correction.py``).
+DEFAULT_FRAME_CORRECTIONS = True
 #: The quantizer's rounding offset and reconstruction point (``quantize``), as the header stores them.
 DEFAULT_ROUNDING = header_fraction(0.15)
 DEFAULT_BIAS = header_fraction(0.45)
@@ -188,6 +190,10 @@ class EncodeOptions:
         With ``target_kg``: every decoded frame's own KG (percent) at most this too ("auto":
         ``FRAME_KG_FACTOR`` x the target; None, the default: only the sequence's KG is bounded). The
         bound in force is :attr:`frame_bound`.
+    frame_corrections : bool
+        Under a per-frame bound, a frame still over it once its fragment is coded may get its own
+        correction (format version 5; the smaller of that and a finer fragment is kept); False: the
+        bound refines the fragments' steps only (as before version 5).
     """
 
     rate: RateTarget = field(metadata=_flag("--step/--quality/--target-kg/--target-bpvf"))
@@ -205,6 +211,7 @@ class EncodeOptions:
     scheduler: object = field(metadata=_flag("--scheduler"))
     face_order: str = field(metadata=_flag("--face-order"))
     max_frame_kg: float | str | None = field(metadata=_flag("--max-frame-kg"))
+    frame_corrections: bool = field(metadata=_flag("--frame-corrections"))
 
     def __init__(
         self,
@@ -228,6 +235,7 @@ class EncodeOptions:
         scheduler=None,
         face_order: str = DEFAULT_FACE_ORDER,
         max_frame_kg: float | str | None = DEFAULT_MAX_FRAME_KG,
+        frame_corrections: bool = DEFAULT_FRAME_CORRECTIONS,
     ):
         kinds = {"step": step, "quality": quality, "target_kg": target_kg, "target_bpvf": target_bpvf}
         given = check_at_most_one({"rate": rate, **kinds})
@@ -253,6 +261,7 @@ class EncodeOptions:
             "scheduler": scheduler,
             "face_order": check_choice(face_order, "face_order", FACE_ORDERS),
             "max_frame_kg": check_max_frame_kg(max_frame_kg, rate.kind),
+            "frame_corrections": check_bool(frame_corrections, "frame_corrections"),
         }
         if values["choose"] == "auto" and rate.kind == "target_bpvf":
             raise ParameterError(
@@ -331,6 +340,7 @@ __all__ = [
     "DEFAULT_BOUNDARIES",
     "DEFAULT_FACE_ORDER",
     "DEFAULT_FRAGMENT_FRAMES",
+    "DEFAULT_FRAME_CORRECTIONS",
     "DEFAULT_MAX_FRAME_KG",
     "DEFAULT_QUALITY",
     "DEFAULT_RATE_SCOPE",

@@ -30,6 +30,7 @@ from . import fragments as fr
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
+    FLAG_FRAME_CORRECTIONS,
     FLAG_SHAPES_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
@@ -145,6 +146,8 @@ def plan_file(
     t = time.perf_counter()
     frags = ca.fragments()
     header = sequence_header(source, ca)
+    if options.frame_bound is not None and options.frame_corrections:  # format version 5
+        header = dataclasses.replace(header, flags=header.flags | FLAG_FRAME_CORRECTIONS)
     surface = attributes_section(source, exact=options.exact_attributes)
     log: dict = {}
     code, faces = file_faces(source, options.face_order, surface, log)
@@ -152,7 +155,8 @@ def plan_file(
         (SECTION_HEADER, pack_sequence_header(header)),
         *shared_sections(source, ca, surface, code=code, faces=faces),
     ]
-    rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal, options.frame_bound)
+    rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal, options.frame_bound,
+                         options.frame_corrections)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
     memo = EncodeMemo(cache or CodecCache())
     ctx = fragment_context(source, ca.segment_labels, options, rate, memo, faces=faces)
@@ -294,6 +298,7 @@ def fragment_context(
         rate=rate,
         klt_search=options.klt_search,
         n_frames=source.n_frames,
+        corrections=rate.corrects(),
         memo=EncodeMemo(CodecCache()) if memo is None else memo,
     )
 
@@ -402,7 +407,7 @@ def pilot_cost(
     ca = fr.analyse_source(source, p, fragment_frames=source.n_frames, boundaries="fixed")
     flat = window.reshape(-1, 3)
     diagonal = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
-    rate = fragment_rate(options.rate, diagonal, options.frame_bound)
+    rate = fragment_rate(options.rate, diagonal, options.frame_bound, options.frame_corrections)
     ctx = fragment_context(source, ca.segment_labels, options, rate, memo)
     cuts = np.linspace(0, window.shape[0], parts + 1).round().astype(int)
     removed = source.cleaning.removed_positions

@@ -48,6 +48,13 @@ CURVE_GRID = tuple(np.arange(-1.5, 1.51, 0.5))
 #: Global rate control under a per-frame bound: rounds of exact measures of the fragments the bound
 #: limits (each round: those the common step of the last one makes limited).
 FRAME_LIMIT_ROUNDS = 2
+#: Per-frame corrections (format version 5): a fragment with frames over the bound is tried coarser by up
+#: to this many octaves of step (the error its corrections remove given back), at this many qualities.
+CORRECTION_COARSER = 2.0
+CORRECTION_TRIALS = 3
+#: ... and the global pass limits a fragment's step for the bound only when more than this share of its
+#: frames would be over it at the common step (the others are left to corrections).
+CORRECTED_SHARE = 0.1
 #: Quality range the searches stay in.
 QUALITY_LIMITS = (0.0, 40.0)
 #: Range of the KG-target scale of a shapes trial's pilot (``KGTarget.for_pilot``).
@@ -323,6 +330,10 @@ class FragmentRate:
         """Whether a first pass over the fragments (error curves) sets their budgets."""
         return False
 
+    def corrects(self) -> bool:
+        """Whether frames over a per-frame bound get their own correction (format version 5)."""
+        return False
+
 
 @dataclass(frozen=True)
 class FixedStep(FragmentRate):
@@ -342,6 +353,10 @@ class KGTarget(FragmentRate):
 
     percent: float
     frame_percent: float | None = None
+    corrections: bool = False  # frames over the bound may get their own correction (format version 5)
+
+    def corrects(self) -> bool:
+        return self.corrections and self.frame_percent is not None
 
     def budget2(self, den: float) -> float:
         """A fragment's own budget of squared error (``rate_scope="fragment"``, no global pass)."""
@@ -364,7 +379,8 @@ class KGTarget(FragmentRate):
         def ratio(measure, k1=None, leak=None):
             def g(q):
                 e2 = measure(fc.diag * 2.0**-q, k1, leak)
-                evals.append([q, 100.0 * np.sqrt(e2 / fc.den), measure == fc.exact_error2])
+                exact = measure in (fc.exact_error2, fc.corrected_error2)
+                evals.append([q, 100.0 * np.sqrt(e2 / fc.den), exact])
                 return kg_ratio(e2, goal2)
 
             return g
@@ -377,18 +393,23 @@ class KGTarget(FragmentRate):
             if fc.stride > 1:
                 q = lowest_quality(ratio(fc.estimate_error2, fc.k1, fc.leakage), q, tol_est, steps) or q
             q_est = q
-            q = lowest_quality(ratio(fc.exact_error2, fc.k1, fc.leakage), q, tol_exact, steps)
+            exact = fc.exact_error2
+            q = lowest_quality(ratio(exact, fc.k1, fc.leakage), q, tol_exact, steps)
             if q is None and self.frame_percent is not None and fc.klt_state()[2] is not None:
                 # a budget the first pass measured under the per-frame bound (its rows capped at a finer
                 # step, limit_point) may lie below what this step's rows cap leaves: no cap, then
                 k1, leak, _ = fc.klt_state()
                 fc.set_klt_state((k1, leak, None))
-                q = lowest_quality(ratio(fc.exact_error2, fc.k1, fc.leakage), q_est, tol_exact, steps)
+                q = lowest_quality(ratio(exact, fc.k1, fc.leakage), q_est, tol_exact, steps)
         if q is None:
             raise ParameterError(
                 f"fragment {fc.index}: target KG {self.percent} cannot be reached even at the finest step"
             )
-        if self.frame_percent is not None:
+        if self.corrects():
+            q = self.refined_or_corrected(fc, q, log, lambda q0: lowest_quality(
+                ratio(fc.corrected_error2, fc.k1, fc.leakage), q0, KG_TOLERANCES[1], steps,
+                lo=max(q0 - CORRECTION_COARSER, QUALITY_LIMITS[0]), hi=q0))
+        elif self.frame_percent is not None:
             q = self.frame_bounded(fc, q, log, lambda q0: lowest_quality(
                 ratio(fc.exact_error2, fc.k1, fc.leakage), q0, tol_exact, steps))
         # the search's coarse end with an error well under the goal (< 90 % of it): the target is out
@@ -426,6 +447,46 @@ class KGTarget(FragmentRate):
                 return q_b
         fc.set_klt_state(chosen)
         return q_a
+
+    def refined_or_corrected(self, fc, q: float, log: dict, coarsest) -> float:
+        """The per-frame bound with corrections (format version 5), a choice by bytes between: the
+        record at quality ``q`` (the budget met) with its frames over the bound corrected; the same
+        record coarser, down to where the error with those corrections fills the budget again
+        (``coarsest(q)``: the error the corrections remove given back), at ``CORRECTION_TRIALS``
+        qualities in between; and the fragment refined until no frame needs a correction
+        (:meth:`frame_quality`). Logged as ``log["frame_fix"]``: ``[quality, bytes, corrected frames]``
+        of every candidate tried."""
+        state = fc.klt_state()
+
+        def corrected(qq):
+            step = fc.diag * 2.0**-qq
+            rec, info = fc.record(fc.quantize(step, fc.k1, fc.leakage), step)
+            return [float(qq), len(rec), len(info.get("corrected", {}))]
+
+        first = corrected(q)
+        if not first[2]:
+            return q
+        tried = [first]
+        q_c = coarsest(q)
+        if q_c is not None and q_c < q:
+            tried += [corrected(qq) for qq in np.linspace(q_c, q, CORRECTION_TRIALS + 1)[:-1]]
+        best = min(tried, key=lambda c: c[1])
+        sub: dict = {}
+        try:
+            q_r = self.frame_quality(fc, q, sub)
+        except ParameterError:
+            q_r = None
+        choice = {"corrected": tried}
+        if q_r is not None:
+            size_r = fc.size(fc.diag * 2.0**-q_r, fc.k1, fc.leakage)
+            choice["refined"] = [float(q_r), size_r, 0]
+            if size_r < best[1]:
+                log["frame_fix"] = {**choice, "chosen": "refined"}
+                log["frame_bound"] = sub.get("frame_bound")
+                return q_r
+        fc.set_klt_state(state)
+        log["frame_fix"] = {**choice, "chosen": best[0]}
+        return best[0]
 
     def frame_quality(self, fc, q: float, log: dict) -> float:
         """``q`` if every decoded frame of ``fc`` at quality ``q`` is within the per-frame bound, else
@@ -518,7 +579,11 @@ class KGTarget(FragmentRate):
             bound2 = self.frame_budgets2(fc.den_frames)
             live = bound2 > 0
             if live.any():
-                worst = [float((fc.estimate_frame_error2(2.0**x)[live] / bound2[live]).max()) for x in ls]
+                # with corrections, the frame at the CORRECTED_SHARE quantile: a few frames over the bound
+                # are corrected, a fragment most of whose frames are over is refined (its own step)
+                share = 1.0 - CORRECTED_SHARE if self.corrects() else 1.0
+                worst = [float(np.quantile(fc.estimate_frame_error2(2.0**x)[live] / bound2[live], share))
+                         for x in ls]
                 curve["log_frame"] = np.log(np.maximum(worst, 1e-300)).tolist()
         return curve
 
@@ -576,7 +641,8 @@ class ByteBudget(FragmentRate):
 
 
 def fragment_rate(
-    target: RateTarget, diagonal: float | None = None, frame_bound: float | None = None
+    target: RateTarget, diagonal: float | None = None, frame_bound: float | None = None,
+    corrections: bool = False,
 ) -> FragmentRate:
     """The fragment rate of a file's rate target (``diagonal``: the bbox diagonal of every frame, for
     ``quality``; ``frame_bound``: a KG target's per-frame bound, ``EncodeOptions.frame_bound``); a
@@ -586,5 +652,5 @@ def fragment_rate(
     if target.kind == "step":
         return FixedStep(target.value)
     if target.kind == "target_kg":
-        return KGTarget(target.value, frame_bound)
+        return KGTarget(target.value, frame_bound, bool(corrections and frame_bound is not None))
     return ByteBudget(target.value)

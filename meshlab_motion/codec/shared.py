@@ -162,6 +162,8 @@ class SharedState:
         call may share one dict.
     n_frames : int
         Frames of the file (what ``WEIGHTS_ATOMS`` weights are built over).
+    corrections : bool
+        The file's fragment records end with per-frame corrections (format version 5).
     """
 
     n_vertices: int
@@ -171,6 +173,7 @@ class SharedState:
     cache: CodecCache = field(default_factory=CodecCache)
     bases: dict = field(default_factory=dict)
     n_frames: int = 0
+    corrections: bool = False  # fragment records end with per-frame corrections (FLAG_FRAME_CORRECTIONS)
 
     def bases_of(self, g: int) -> list:
         """The bases of segmentation ``g``, built once."""
