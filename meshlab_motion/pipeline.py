@@ -488,7 +488,8 @@ def _file_report(rep: dict, options, kg: float) -> dict:
         "options": options.as_dict(),
         "face_order": rep.get("choices", {}).get("face_order", {}),
         "fragments": [
-            {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg", "worst_frame") if k in f}
+            {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg", "worst_frame", "corrected_frames")
+             if k in f}
             for f in rep.get("fragments", ())
         ],
         # a KG target above what the coarsest step gives: every fragment coded at the coarsest step

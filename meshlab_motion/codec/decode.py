@@ -700,8 +700,16 @@ class V2File:
             fh = unpack_fragment_head(src.read(pos, FRAGMENT_HEAD_SIZE), what)
             if fh.index != k or fh.first_frame != frame or fh.n_frames > h.max_fragment:
                 raise BitstreamError(f"{what}: head says fragment {fh.index} at frame {fh.first_frame}")
-            entries.append(FragmentEntry(frame, fh.n_frames, pos, fh.length, -1, fh.segmentation))
-            pos += fh.length
+            length = fh.length
+            if h.flags & FLAG_FRAME_CORRECTIONS:  # version 5: the record ends with its corrections block
+                tail = src.read(pos + length, max(0, min(10, src.size - pos - length)))
+                try:
+                    (n,), end = read_uvarints(tail, 1, 0, what=what)
+                    length += end + int(n)
+                except BitstreamError:  # cut inside the block's length: the record runs to the end
+                    length = src.size - pos
+            entries.append(FragmentEntry(frame, fh.n_frames, pos, length, -1, fh.segmentation))
+            pos += length
             frame += fh.n_frames
         if frame > h.n_frames or len(entries) > h.n_fragments:
             raise BitstreamError(

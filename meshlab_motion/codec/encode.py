@@ -475,6 +475,8 @@ def file_report(plan: Plan, reports: list, size: int, source: FrameSource, optio
     by_section = {SECTION_NAMES_BY_ID[sid]: len(p) for sid, p in plan.sections}
     for key in ("fragment heads", "weights", "temporal", "index", "coefficients"):
         by_section[key] = sum(r["sizes"][key] for r in reports)
+    if plan.context.corrections:  # format version 5: every record's per-frame corrections block
+        by_section["frame corrections"] = sum(r["sizes"].get("frame corrections", 0) for r in reports)
     by_section["fragment table"] = 4 + TABLE_ENTRY_SIZE * len(reports) + TRAILER_SIZE
     by_section["container"] = size - sum(by_section.values())
     err2 = sum(r["err2"] for r in reports)

@@ -967,7 +967,8 @@ def _fragment_report(fc: FragmentCoder, job: Job, rec, info, qz, step, err2, log
         "rate_search": log,
         "seconds": fc.seconds,
         "errors": errors,
-        "corrected_frames": [int(job.start) + int(f) for f in sorted(info.get("corrected", {}))],
+        **({"corrected_frames": [int(job.start) + int(f) for f in sorted(info.get("corrected", {}))]}
+           if fc.ctx.corrections else {}),
         **_worst_frame(job, errors),
     }
 

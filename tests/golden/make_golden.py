@@ -14,7 +14,10 @@ bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
 ``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
 edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v5.mmc`` (the grid
 over 24 frames, one temporal cluster, three fragments of 8 frames on shared shapes: their weights coded
-in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``).
+in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``), and
+``hard-frame-corrected-v5.mmc`` (a 16 x 16 sheet over 32 frames, one fragment, whose frame 12 is
+shrunk about its centre: coded at ``target_kg=0.5, max_frame_kg="auto"``, that frame carries a
+per-frame correction, ``FLAG_FRAME_CORRECTIONS``; decodes to ``hard-frame-corrected-v5.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
@@ -51,6 +54,9 @@ GOLDEN_V4 = {  # frozen (the version-4 encoder, commit 13a3482): name -> (file, 
         ("wave-grid-shapes", True),
     )
 }
+GOLDEN_CORRECTED = HERE / "hard-frame-corrected-v5.mmc"  # one fragment, frame 12 corrected (version 5)
+EXPECTED_CORRECTED = HERE / "hard-frame-corrected-v5.decoded.npy"
+HARD_FRAME = 12
 GOLDEN_V3 = HERE / "wave-grid-v3.mmc"  # frozen (the version-3 encoder, commit 6e2d9ab)
 EXPECTED_V3 = HERE / "wave-grid-v3.decoded.npy"
 GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
@@ -198,6 +204,33 @@ def encode_golden_shapes() -> bytes:
     return encode_animation(shapes_animation(), params, options)
 
 
+def hard_frame_animation(n_frames: int = 32, hard: int = HARD_FRAME, scale: float = 0.5):
+    """A 16 x 16 unit sheet bulging over ``n_frames`` frames with a faint travelling ripple, frame ``hard``
+    shrunk by ``scale`` about its centre: a frame of small spread (its own KG about 4 x the others' at
+    one step), the only one over a per-frame bound of 1.2 x the sequence's KG target."""
+    from meshlab_motion import Animation
+
+    n = 16
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    x, y = u.ravel()[None], v.ravel()[None]
+    t = np.arange(n_frames)[:, None]
+    z = 0.3 * np.sin(2 * np.pi * t / 32) * np.sin(np.pi * x) * np.sin(np.pi * y)
+    z = z + 0.005 * np.sin(3 * np.pi * x + t / 5) * np.cos(2 * np.pi * y - t / 7)
+    X = np.stack([np.broadcast_to(x, z.shape), np.broadcast_to(y, z.shape), z], -1)
+    c = X[hard].mean(axis=0)
+    X[hard] = c + scale * (X[hard] - c)
+    return Animation(X, grid_faces(n), tuple(f"{k + 1:04d}.obj" for k in range(n_frames)))
+
+
+def encode_golden_corrected(**options) -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    params = Params(clusters=1, segments=1, max_segment_vertices=1000)
+    options = EncodeOptions(**{"target_kg": 0.5, "max_frame_kg": "auto", **options})
+    return encode_animation(hard_frame_animation(), params, options)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
@@ -216,6 +249,9 @@ def main() -> None:
     shapes = encode_golden_shapes()
     GOLDEN_SHAPES.write_bytes(shapes)
     np.save(EXPECTED_SHAPES, decode_bytes(shapes).animation.frames)
+    corrected = encode_golden_corrected()
+    GOLDEN_CORRECTED.write_bytes(corrected)
+    np.save(EXPECTED_CORRECTED, decode_bytes(corrected).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
