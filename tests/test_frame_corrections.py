@@ -5,6 +5,7 @@ corrected, the record decodes alone, by frame, under a byte budget, and a damage
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -137,3 +138,22 @@ def test_a_corrupted_block_is_refused(coded):
         correction.read_corrections(block + b"\x00", head.n_frames, bases, "f")
     with pytest.raises(BitstreamError, match="CRC mismatch"):
         correction.read_corrections(block[:-1] + bytes([block[-1] ^ 1]), head.n_frames, bases, "f")
+
+
+def test_compress_frame_corrections_flag(tmp_path, sheet):
+    from meshlab_motion import exchange
+    from meshlab_motion.cli import main
+
+    folder = tmp_path / "seq"
+    exchange.write_obj_sequence(folder, sheet.frames, sheet.faces, list(sheet.names))
+    flags = {}
+    for fix in ("on", "off"):
+        out = tmp_path / f"{fix}.mmc"
+        assert main(["compress", str(folder), "-o", str(out), "--target-kg", "0.5", "--max-frame-kg", "auto",
+                     "--frame-corrections", fix, "-S", "1", "--report", str(tmp_path / f"{fix}.json")]) == 0
+        flags[fix] = header_flags(out.read_bytes())
+        kg = json.loads((tmp_path / f"{fix}.json").read_text())["per_frame_kg"]
+        assert max(kg) <= BOUND * (1 + 1e-6)
+    assert flags == {"on": bitstream.FLAG_FRAME_CORRECTIONS, "off": 0}
+    rep = json.loads((tmp_path / "on.json").read_text())
+    assert [f.get("corrected_frames") for f in rep["file"]["fragments"]] == [[HARD]]

@@ -287,6 +287,13 @@ def add_rate_arguments(p) -> None:
         "is bounded (the bound costs bytes where some frames are harder, 0-90 %% on the tuning corpus: "
         "docs/codec.md)",
     )
+    g.add_argument(
+        "--frame-corrections",
+        choices=("on", "off"),
+        default=None,
+        help="under --max-frame-kg: a frame still over the bound may get its own correction in its fragment "
+        "(format version 5; kept where smaller than a finer fragment), default on; off: finer fragments only",
+    )
     r.add_argument(
         "--target-bpvf",
         type=float,
@@ -392,6 +399,9 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     bound = getattr(args, "max_frame_kg", None)
     if bound is not None:
         values["max_frame_kg"] = None if bound == "none" else bound
+    fix = getattr(args, "frame_corrections", None)
+    if fix is not None:
+        values["frame_corrections"] = fix == "on"
     return options_from_flags(**values)
 
 
