@@ -626,7 +626,9 @@ class FragmentCoder:
         """``(T,)`` squared error of every decoded frame over the input's vertices (the per-frame
         terms of :meth:`error2`: the coefficient errors taken back along time)."""
         Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
-        E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        E = Y - self._dequantized(qz, step)
+        if self.geo is not None:  # rows 1.. back in the combinatorial bases (every row in one basis)
+            E[1:] = to_geometric(E[1:], self.bases, self.geo.M, transpose=True)
         return self._frames_of(E, qz.B)
 
     def corrected_error2(self, step: float, k1=None, leakage=None) -> float:
@@ -803,12 +805,13 @@ class FragmentCoder:
         """Rows 1.. in the edge-length bases of row 0 at ``step`` (``GEOMETRY_EDGE_LENGTH``) when that
         record is smaller (estimated) than the combinatorial one; row 0 then stays as quantized here.
         Not tried with shared shapes (row 0 is then a residual, not the shape), above
-        ``GEOMETRY_MAX_WORK``, nor under a per-frame bound (row 0 keeps the step it was chosen at, so a
-        finer step the bound asks for could not lower its error). ``plain``: the combinatorial record's
+        ``GEOMETRY_MAX_WORK``, nor under a per-frame bound without corrections (row 0 keeps the step it
+        was chosen at, so a finer step the bound asks for could not lower its error; with corrections
+        the frames over the bound are corrected instead). ``plain``: the combinatorial record's
         estimated size, if known."""
         self.geo = None
         self._yg = None
-        bounded = getattr(self.ctx.rate, "frame_percent", None) is not None
+        bounded = getattr(self.ctx.rate, "frame_percent", None) is not None and not self.ctx.corrections
         if (self.tid != TEMPORAL_KLT or self.r or self.T < 2 or bounded
                 or self.basis_work() > GEOMETRY_MAX_WORK):
             return
