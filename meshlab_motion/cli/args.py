@@ -284,8 +284,8 @@ def add_rate_arguments(p) -> None:
         metavar="E",
         help=f"with --target-kg: every decoded frame's own KG (the frame against its own spread) <= E "
         f"percent too; 'auto' is {FRAME_KG_FACTOR:g} x the target; default none: only the sequence's KG "
-        "is bounded (the bound costs bytes where some frames are harder, 0-90 %% on the tuning corpus: "
-        "docs/codec.md)",
+        "is bounded (the bound costs bytes where some frames are harder, 0-52 %% on the tuning corpus, "
+        "+23 %% on cow: docs/codec.md)",
     )
     g.add_argument(
         "--frame-corrections",

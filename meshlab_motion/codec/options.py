@@ -84,8 +84,10 @@ DEFAULT_RATE_SCOPE = "global"
 #: ``target_kg`` may bound every frame too: each frame's own KG (``metrics.per_frame_kg``: the frame
 #: against its own spread) at most ``max_frame_kg`` percent; "auto" is ``FRAME_KG_FACTOR`` times the
 #: target, None no bound (the sequence's KG only). Not the default: measured at KG 0.5 % (docs/codec.md,
-#: "Per-frame bound"), "auto" costs 0-2 % on the Blender scenes but +21 % on the tuning corpus (up to
-#: +90 %) and +41 % on cow, where the sequence's target leaves hard fragments' frames at 0.65-1.4 %.
+#: "Per-frame bound", "Per-frame corrections"), "auto" with the version-5 corrections costs 0 % on the
+#: Blender scenes and horse-gallop but +18 % on the tuning corpus (up to +52 %) and +23 % on cow (the
+#: version-4 bound, refining fragments only: +23 % and +41 %), where the sequence's target leaves whole
+#: hard fragments at 1.1-1.5 x the target.
 FRAME_KG_FACTOR = 1.2
 DEFAULT_MAX_FRAME_KG = None
 #: Under a per-frame bound, frames still over it get their own correction (``codec/correction.py``).
