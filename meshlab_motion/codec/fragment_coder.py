@@ -45,8 +45,9 @@ from .bitstream import (
     FragmentHead,
     pack_fragment,
 )
+from .correction import frame_corrections
 from .decode import decode_fragment
-from .entropy import write_uvarints
+from .entropy import write_blob, write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .rate import FragmentRate
 from .records import (
@@ -163,7 +164,8 @@ class EncodeMemo:
             if len(self.states) >= STATES_KEPT:  # before the new one's shapes exist: one set at a time
                 self.states.clear()
             labels = list(ctx.segment_labels)
-            st = SharedState(ctx.n_vertices, ctx.faces, labels, None, self.cache, self.bases, ctx.n_frames)
+            st = SharedState(ctx.n_vertices, ctx.faces, labels, None, self.cache, self.bases, ctx.n_frames,
+                             ctx.corrections)
             if ctx.shapes_q is not None:
                 st.shapes = dequantized_shapes(
                     ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, ctx.shapes_low_plane,
@@ -201,6 +203,7 @@ class FragmentContext:
     weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
     weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
     n_frames: int = 0  # of the file (WEIGHTS_ATOMS)
+    corrections: bool = False  # records end with per-frame corrections (FLAG_FRAME_CORRECTIONS, version 5)
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -624,8 +627,18 @@ class FragmentCoder:
         """``(T,)`` squared error of every decoded frame over the input's vertices (the per-frame
         terms of :meth:`error2`: the coefficient errors taken back along time)."""
         Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
-        E = Y - dequantize(qz.Q, step, self.ctx.rounding, self.ctx.bias, 0)
+        E = Y - self._dequantized(qz, step)
+        if self.geo is not None:  # rows 1.. back in the combinatorial bases (every row in one basis)
+            E[1:] = to_geometric(E[1:], self.bases, self.geo.M, transpose=True)
         return self._frames_of(E, qz.B)
+
+    def corrected_error2(self, step: float, k1=None, leakage=None) -> float:
+        """Squared error of the fragment at ``step`` once the frames over the per-frame bound are
+        corrected (format version 5): every frame's exact error (:meth:`frame_error2`) capped at its
+        budget (a correction brings its frame within it; ``correction.CORRECTION_GOAL``)."""
+        e2 = self.frame_error2(self.quantize(step, k1, leakage), step)
+        b2 = self.ctx.rate.frame_budgets2(self.den_frames)
+        return float(np.where(b2 > 0, np.minimum(e2, b2), e2).sum())
 
     def _frames_of(self, E: np.ndarray, B) -> np.ndarray:
         """Per-frame squared error ``(T,)`` of coefficient errors ``E (T, N, 3)`` (time-transform domain)."""
@@ -692,7 +705,6 @@ class FragmentCoder:
             geometry=GEOMETRY_COMBINATORIAL if self.geo is None else GEOMETRY_EDGE_LENGTH,
         )
         rec = pack_fragment(head, side, chunks)
-        self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
         sizes = {
             "fragment heads": FRAGMENT_HEAD_SIZE,
             "weights": len(weights),
@@ -700,7 +712,31 @@ class FragmentCoder:
             "index": len(index),
             "coefficients": len(chunks),
         }
-        return rec, {"planes": P, "rows": qz.rows, "sizes": sizes}
+        info = {"planes": P, "rows": qz.rows, "sizes": sizes}
+        if self.ctx.corrections:  # format version 5: the frames still over the bound corrected
+            block, info["corrected"] = self.corrections(rec)
+            rec += write_blob(block)
+            sizes["frame corrections"] = len(write_blob(block))
+        self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
+        return rec, info
+
+    def corrections(self, rec: bytes) -> tuple[bytes, dict]:
+        """The per-frame corrections block of record ``rec`` (without its block): the frames the record
+        decodes over the per-frame bound (``ctx.rate.frame_budgets2``), each corrected at the coarsest step
+        that brings it within (``correction.frame_corrections``); and ``{local frame: step}``."""
+        rate = self.ctx.rate
+        if getattr(rate, "frame_percent", None) is None:
+            return b"", {}
+        Xhat = decode_fragment(self.state, rec + write_blob(b""), f"fragment {self.index}")[0]
+        e2 = input_frame_error2(self.ctx, self.X, Xhat)
+        b2 = rate.frame_budgets2(self.den_frames)
+        over = np.flatnonzero((b2 > 0) & (e2 > b2))
+        if not over.size:
+            return b"", {}
+        w = input_multiplicity(self.ctx.to_clean, self.X.shape[1]).astype(np.float64)
+        block, _, steps = frame_corrections(self.X, Xhat, over, b2, self.bases, self.ctx.rounding,
+                                            self.ctx.bias, w)
+        return block, steps
 
     def size(self, step: float, k1=None, leakage=None) -> int:
         return len(self.record(self.quantize(step, k1, leakage), step)[0])
@@ -770,12 +806,13 @@ class FragmentCoder:
         """Rows 1.. in the edge-length bases of row 0 at ``step`` (``GEOMETRY_EDGE_LENGTH``) when that
         record is smaller (estimated) than the combinatorial one; row 0 then stays as quantized here.
         Not tried with shared shapes (row 0 is then a residual, not the shape), above
-        ``GEOMETRY_MAX_WORK``, nor under a per-frame bound (row 0 keeps the step it was chosen at, so a
-        finer step the bound asks for could not lower its error). ``plain``: the combinatorial record's
+        ``GEOMETRY_MAX_WORK``, nor under a per-frame bound without corrections (row 0 keeps the step it
+        was chosen at, so a finer step the bound asks for could not lower its error; with corrections
+        the frames over the bound are corrected instead). ``plain``: the combinatorial record's
         estimated size, if known."""
         self.geo = None
         self._yg = None
-        bounded = getattr(self.ctx.rate, "frame_percent", None) is not None
+        bounded = getattr(self.ctx.rate, "frame_percent", None) is not None and not self.ctx.corrections
         if (self.tid != TEMPORAL_KLT or self.r or self.T < 2 or bounded
                 or self.basis_work() > GEOMETRY_MAX_WORK):
             return
@@ -934,6 +971,8 @@ def _fragment_report(fc: FragmentCoder, job: Job, rec, info, qz, step, err2, log
         "rate_search": log,
         "seconds": fc.seconds,
         "errors": errors,
+        **({"corrected_frames": [int(job.start) + int(f) for f in sorted(info.get("corrected", {}))]}
+           if fc.ctx.corrections else {}),
         **_worst_frame(job, errors),
     }
 
