@@ -62,6 +62,7 @@ SECTION_TEMPORAL = 8
 SECTION_ATTRIBUTES = 9  # version 2: the input's polygons/attributes (codec/attributes.py); optional
 SECTION_FRAGMENTS = 10  # version 2: the fragment table (after the fragments, located by the trailer)
 SECTION_SHAPES = 11  # version 2: shapes shared by every fragment (optional)
+SECTION_MOTION = 12  # version 5: the motion model (codec/motion.py; with the header flag FLAG_MOTION)
 # shape weights coding of a fragment (byte 0 of the head's reserved pair; 0 in every version-2 file)
 WEIGHTS_SECOND_DIFFERENCES = 0  # version 2: one integer block of every column's second differences
 WEIGHTS_BANDED = 1  # version 3: a predictor order per column, one integer block per band of columns
@@ -90,6 +91,7 @@ SECTION_NAMES_BY_ID = {
     SECTION_ATTRIBUTES: "attributes",
     SECTION_FRAGMENTS: "fragment table",
     SECTION_SHAPES: "shapes",
+    SECTION_MOTION: "motion",
 }
 #: Sections every version-1 file holds, in this order.
 SECTION_ORDER = (
@@ -111,6 +113,7 @@ SECTION_ORDER_V2 = (
     SECTION_LABELS,
     SECTION_ATTRIBUTES,
     SECTION_SHAPES,
+    SECTION_MOTION,
 )
 REQUIRED_V2 = SECTION_ORDER_V2[:5]
 
@@ -121,7 +124,9 @@ TEMPORAL_KLT = 2  # per-cluster temporal PCA basis, sent quantized in the TEMPOR
 BASIS_GFT_COMBINATORIAL = 1  # gft.segment_bases: eigenvectors of L = D - A per segment
 # HEADER flags (version 4; 0 before)
 FLAG_SHAPES_EDGE_LENGTH = 1  # the SHAPES section codes shapes 1.. in the edge-length bases of shape 0
-HEADER_FLAGS = FLAG_SHAPES_EDGE_LENGTH
+FLAG_MOTION = 2  # version 5: the MOTION section is present, every fragment codes its frames with the
+#                  motion removed, and every fragment record ends with a motion block (a blob, empty)
+HEADER_FLAGS = FLAG_SHAPES_EDGE_LENGTH | FLAG_MOTION
 
 CODER_BITPLANE_CONTEXT = 1  # bitplane.py context model, version 1
 

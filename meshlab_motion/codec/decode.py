@@ -38,6 +38,7 @@ from ..sequence import Animation, Cleaning, Labels
 from ..validation import frame_indices
 from . import attributes, bitplane
 from .bitstream import (
+    FLAG_MOTION,
     FLAG_SHAPES_EDGE_LENGTH,
     FRAGMENT_HEAD_SIZE,
     GEOMETRY_EDGE_LENGTH,
@@ -50,6 +51,7 @@ from .bitstream import (
     SECTION_HEADER,
     SECTION_INDEX,
     SECTION_LABELS,
+    SECTION_MOTION,
     SECTION_NAMES,
     SECTION_SHAPES,
     SECTION_TEMPORAL,
@@ -60,6 +62,7 @@ from .bitstream import (
     VERSION_1,
     VERSION_3,
     VERSION_4,
+    VERSION_5,
     WEIGHTS_MIN_VERSION,
     ByteSource,
     FragmentEntry,
@@ -76,6 +79,7 @@ from .bitstream import (
 )
 from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, MODES, MODES_V2, connectivity_parts, decode_faces
 from .entropy import decode_uints, read_uvarints, unzigzag
+from .motion import apply_motion, decode_motion_section, read_tail
 from .quantize import dequantize
 from .records import (
     decode_cleaning,
@@ -414,7 +418,9 @@ def decode_fragment(
     """Frames of one fragment record (possibly cut short inside its chunks).
 
     ``frames``: indices inside the fragment to rebuild (default all): every chunk is still decoded,
-    but only those frames go through the inverse transforms.
+    but only those frames go through the inverse transforms. With the file's motion model
+    (``state.motion``, version 5) the record's motion block is checked where the record holds it
+    and the decoded frames go through ``motion.apply_motion``.
 
     Returns
     -------
@@ -425,6 +431,17 @@ def decode_fragment(
     complete : bool
     """
     h = head if head is not None else unpack_fragment_head(record, what)
+    X, h, planes, complete = _decode_fragment_frames(state, record, what, h, frames)
+    if state.motion is not None:
+        if len(record) > h.length:  # a record cut inside its chunks has no motion block
+            read_tail(record, h.length, what)
+        local = np.arange(h.n_frames) if frames is None else np.asarray(frames, dtype=np.int64)
+        X = apply_motion(X, state.motion, h.first_frame + local)
+    return X, h, planes, complete
+
+
+def _decode_fragment_frames(state: SharedState, record: bytes, what: str, h: FragmentHead, frames):
+    """:func:`decode_fragment` before the motion model."""
     check_fragment_side(record, h, what)
     if h.segmentation >= len(state.segment_labels):
         raise BitstreamError(f"{what}: segmentation {h.segmentation} of {len(state.segment_labels)}")
@@ -591,10 +608,20 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
-    if h.flags and (version < VERSION_4 or not h.n_shapes):
+    edge = h.flags & FLAG_SHAPES_EDGE_LENGTH
+    if edge and (version < VERSION_4 or not h.n_shapes):
         raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file"
                              f"{'' if h.n_shapes else ' without shapes'}")
-    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache, n_frames=h.n_frames)
+    motion = None
+    if h.flags & FLAG_MOTION:
+        if version < VERSION_5:
+            raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file")
+        if SECTION_MOTION not in sections:
+            raise BitstreamError("motion section missing (the header's flag FLAG_MOTION is set)")
+        motion = decode_motion_section(sections[SECTION_MOTION].data, h.n_vertices, h.n_frames, faces)
+    elif SECTION_MOTION in sections:
+        raise BitstreamError("motion section unexpected (the header's flag FLAG_MOTION is not set)")
+    state = SharedState(h.n_vertices, faces, segment_labels, cache=cache, n_frames=h.n_frames, motion=motion)
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
 
@@ -661,8 +688,9 @@ class V2File:
             fh = unpack_fragment_head(src.read(pos, FRAGMENT_HEAD_SIZE), what)
             if fh.index != k or fh.first_frame != frame or fh.n_frames > h.max_fragment:
                 raise BitstreamError(f"{what}: head says fragment {fh.index} at frame {fh.first_frame}")
-            entries.append(FragmentEntry(frame, fh.n_frames, pos, fh.length, -1, fh.segmentation))
-            pos += fh.length
+            length = fh.length + self._walked_tail(pos + fh.length)
+            entries.append(FragmentEntry(frame, fh.n_frames, pos, length, -1, fh.segmentation))
+            pos += length
             frame += fh.n_frames
         if frame > h.n_frames or len(entries) > h.n_fragments:
             raise BitstreamError(
@@ -690,6 +718,26 @@ class V2File:
             self.notes.append("its trailer is damaged")
         self.notes[-1] += "; every fragment was read from its own record (each CRC-checked)"
         return entries, False
+
+    def _walked_tail(self, pos: int) -> int:
+        """Bytes of the blocks after a record's chunks ending at ``pos`` (version 5: the motion block
+        with ``FLAG_MOTION``), read from the file when walking its records; 0 where the file ends."""
+        if not self.header.flags & FLAG_MOTION:
+            return 0
+        buf = self.src.read(pos, min(10, max(self.src.size - pos, 0)))
+        if not buf:
+            return 0
+        try:
+            (n,), end = read_uvarints(buf, 1, 0, what="motion block")
+        except BitstreamError:
+            return len(buf)
+        return end + int(n)
+
+    def tail_bytes(self, k: int) -> int:
+        """Bytes of fragment ``k``'s record after its chunks (version 5: the motion block)."""
+        if not self.header.flags & FLAG_MOTION:
+            return 0
+        return self.entries[k].length - self._head(k).length
 
     @property
     def partial(self) -> bool:
@@ -800,7 +848,7 @@ class V2File:
         if phi is None:
             return e.length
         c = self.coefficient_bytes()[k]
-        return e.length - c + int(np.floor(phi * c))
+        return e.length - self.tail_bytes(k) - c + int(np.floor(phi * c))
 
     def fragments_for(self, sel: np.ndarray) -> list[int]:
         """Fragments holding any of the frames ``sel``; BitstreamError when some are missing."""

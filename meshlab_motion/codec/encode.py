@@ -38,8 +38,11 @@ from ..metrics import ErrorAccumulator, kg_error
 from ..parallel import Runner
 from ..sequence import Animation, FrameSource, checked_frames, restore_input_order
 from . import fragments as fr
-from .bitstream import SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
+from .bitstream import FLAG_MOTION, SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
+from .decode import decode_bytes, decode_file
+from .entropy import write_blob
 from .fragment_coder import EncodeMemo, FragmentContext, Job, curve_job, encode_job, limit_job
+from .motion import MotionModel, encode_motion_section, fit_motion, remove_motion
 from .options import (
     FREE_BASIS_WORK,
     KNOB_CLUSTERS,
@@ -117,6 +120,12 @@ def encode_stream(
         if runner is None:
             runner = stack.enter_context(Runner(options.workers, options.scheduler))
         remote = source.reader is not None and not runner.local  # the pilots run on a worker too
+        motion, motion_log, source_x = None, None, source
+        if options.motion != "off":
+            cache = CodecCache() if cache is None else cache
+            motion, motion_log = choose_motion(source, params, options, cache)
+            if motion is not None:
+                source, options = motion_source(source, motion), motion_options(options, motion_log)
         if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
             cache = CodecCache() if cache is None else cache
             if remote:
@@ -125,7 +134,7 @@ def encode_stream(
             else:
                 params, choice = choose_params(source, params, options, cache=cache)
         plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache,
-                         runner=runner if remote else None)
+                         runner=runner if remote else None, motion=motion)
         t_enc = time.perf_counter()
         if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
             measure_budgets(plan, source, options, progress, runner=runner)
@@ -137,12 +146,144 @@ def encode_stream(
         report["choice"] = choice
         seconds["choice"] = choice["seconds"]
     report["params"] = params.to_dict()
+    if motion_log is not None:
+        report["motion"] = motion_log
+    if motion is not None:  # the fragments' figures are of the frames with the motion removed
+        measured = _measured_errors(data if output is None else output, source_x, cache)
+        if measured is not None:
+            report["kg"], report["errors"] = measured["kg_error"], measured
+        else:
+            report["kg"] = None
+            motion_log["kg"] = "not measured: the file went to a stream"
     if output is None:
         report["data"] = data
     rate = options.rate
     if rate.kind == "target_bpvf" and report["bpvf"] > rate.value:  # pragma: no cover - budgets guarantee
         raise ParameterError(f"cannot reach {rate.value} bpvf")
     return report
+
+
+#: Frames of the motion model's pilot window (one default fragment: the model is about time).
+MOTION_PILOT_FRAMES = 64
+
+
+class MotionRead:
+    """``read(start, stop)`` of a source with the motion removed (``motion.remove_motion``; picklable)."""
+
+    def __init__(self, read, model: MotionModel):
+        self.read, self.model = read, model
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        X = np.asarray(self.read(start, stop), dtype=np.float64)
+        return remove_motion(X, self.model, np.arange(start, stop))
+
+
+def motion_source(source: FrameSource, model: MotionModel) -> FrameSource:
+    """``source`` with the motion of ``model`` removed from every frame read (what the fragments
+    code); its jobs get their frames from this process (no ``reader``)."""
+    return dataclasses.replace(source, read=MotionRead(source.read, model), reader=None)
+
+
+def _input_den(source: FrameSource, X: np.ndarray, a: int) -> float:
+    """KG denominator of frames ``X`` (from ``a``) over the input's vertices, as a fragment's coder
+    computes it (``FragmentCoder.den``)."""
+    removed = np.ascontiguousarray(source.cleaning.removed_positions[a : a + X.shape[0]])
+    Xin = restore_input_order(X, source.cleaning, removed)
+    C = Xin - Xin.mean(axis=1, keepdims=True)
+    return float((C**2).sum())
+
+
+def motion_dens(source: FrameSource, model: MotionModel, a: int = 0, b: int | None = None,
+                block: int = 64) -> tuple[float, float]:
+    """KG denominators ``(of the frames, of the frames with the motion removed)`` over ``[a, b)``."""
+    b = source.n_frames if b is None else b
+    dx = dy = 0.0
+    for s in range(a, b, block):
+        X = source.frames(s, min(s + block, b))
+        dx += _input_den(source, X, s)
+        dy += _input_den(source, remove_motion(X, model, np.arange(s, s + X.shape[0])), s)
+    return dx, dy
+
+
+def motion_options(options: EncodeOptions, log: dict) -> EncodeOptions:
+    """``options`` for the frames with the motion removed: a KG target scaled by the denominators'
+    ratio, so that the coded squared error is the one the target allows for the input (the model's
+    linear parts are blends of rotations: an error is at most as large once the motion is put back),
+    without motion compensation (the frames have it removed already)."""
+    changes = {"motion": "off"}
+    if options.rate.kind == "target_kg":
+        ratio = log["den"] / max(log["den_removed"], 1e-300)
+        changes["target_kg"] = options.rate.value * float(np.sqrt(ratio))
+    return options.replace(**changes)
+
+
+def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
+    """``(model or None, log)``: the motion model (``motion.fit_motion``, ``options.motion_parts``)
+    and, with ``options.motion == "auto"``, whether it is kept: the middle ``MOTION_PILOT_FRAMES``
+    frames coded as one fragment with and without it (``plan.pilot_cost``), each
+    priced over the sequence with the MOTION section added to the one with it; kept when smaller by
+    more than ``KNOB_MARGIN``. ``log``: ``chosen``, ``parts``, ``section_bytes``, the pilot's
+    estimates, ``den`` / ``den_removed`` (the KG denominators with and without the motion),
+    ``seconds``."""
+    t = time.perf_counter()
+    model = fit_motion(source, options.motion_parts)
+    section = len(encode_motion_section(model))
+    F = source.n_frames
+    den, den_removed = motion_dens(source, model)
+    log = {"mode": options.motion, "parts": model.n_parts, "section_bytes": section, "den": den,
+           "den_removed": den_removed}
+    if options.motion == "on":
+        log.update(chosen="on", reason="asked for (motion on)", seconds=time.perf_counter() - t)
+        return model, log
+    a, b = pilot_window(F, MOTION_PILOT_FRAMES)
+    X = source.frames(a, b)
+    Y = remove_motion(X, model, np.arange(a, b))
+    # the KLT columns chosen by size as the file will: with every column sent (the knobs' quick pilot)
+    # the frames with the motion removed measured 15 % smaller than without on the sample creature,
+    # whose file is 8 % larger with it
+    quick = options.replace(motion="off")
+    off = pilot_cost(source, params, quick, EncodeMemo(cache), X, a)
+    dx, dy = _input_den(source, X, a), _input_den(source, Y, a)
+    on_opts = motion_options(quick, {"den": dx, "den_removed": dy})
+    on = pilot_cost(motion_source(source, model), params, on_opts, EncodeMemo(cache), Y, a)
+    est_off = off["bytes"] * F / (b - a)
+    est_on = on["bytes"] * F / (b - a) + section
+    keep = est_on < (1.0 - KNOB_MARGIN) * est_off
+    log.update(
+        chosen="on" if keep else "off", window=[a, b],
+        estimated_bytes={"off": int(est_off), "on": int(est_on)},
+        pilot_bytes={"off": off["bytes"], "on": on["bytes"]},
+        reason=(f"motion {'on' if keep else 'off'}: frames {a}..{b - 1} coded {off['bytes']} B without, "
+                f"{on['bytes']} B with {model.n_parts} parts (+ {section} B of model): estimated "
+                f"{int(est_off)} B against {int(est_on)} B"),
+        seconds=time.perf_counter() - t,
+    )
+    return (model if keep else None), log
+
+
+def _measured_errors(file, source: FrameSource, cache: CodecCache | None) -> dict | None:
+    """The error figures (``ErrorAccumulator.report``) of a written file (bytes or a path; None for a
+    stream) against ``source``, over the input's vertices, fragment by fragment as decoded."""
+    if not isinstance(file, (bytes, bytearray, str, Path)):
+        return None
+    acc = ErrorAccumulator()
+    done = [0]
+
+    def sink(block, total):
+        a = done[0]
+        X = source.frames(a, a + block.frames.shape[0])
+        removed = np.ascontiguousarray(source.cleaning.removed_positions[a : a + X.shape[0]])
+        acc.add(restore_input_order(X, source.cleaning, removed),
+                restore_input_order(block.frames, source.cleaning, removed))
+        done[0] = a + X.shape[0]
+
+    if isinstance(file, (bytes, bytearray)):
+        anim = decode_bytes(bytes(file), cache=cache).animation
+        for a in range(0, anim.n_frames, 64):
+            sink(Animation(anim.frames[a : a + 64], anim.faces, anim.names[a : a + 64]), anim.n_frames)
+    else:
+        decode_file(file, cache=cache, sink=sink)
+    return acc.report()
 
 
 def choose_params(
@@ -457,8 +598,9 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         with sink as out:
             writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (5)
             runs = run_fragments(plan, source, runner, "encode")
+            tail = write_blob(b"") if plan.header.flags & FLAG_MOTION else b""  # version 5's motion block
             for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
-                writer.add(job.start, job.stop - job.start, rec, job.segmentation)
+                writer.add(job.start, job.stop - job.start, rec + tail, job.segmentation)
                 reports.append(rep)
                 if progress is not None:
                     progress(f"fragment {len(reports)}/{len(plan.jobs)}")

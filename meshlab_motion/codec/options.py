@@ -102,6 +102,13 @@ DEFAULT_TEMPORAL = "klt"
 #: face order matters (per-face data kept beside the mesh) cannot be read from the mesh, so the order
 #: is dropped only when asked.
 DEFAULT_FACE_ORDER = "keep"
+#: Per-part motion compensation (format version 5, ``codec/motion.py``): "off", "on", or "auto" (on
+#: where a pilot window codes smaller with it, ``encode.choose_motion``). Off by default: measured
+#: (docs/codec.md, "Motion compensation") it pays on rigid parts (robot-arm 0.49-0.83 x) and costs
+#: 6-40 % on skinned characters (the sample creature).
+MOTION_MODES = ("off", "on", "auto")
+DEFAULT_MOTION = "off"
+DEFAULT_MOTION_PARTS = 8  # motion.MOTION_PARTS
 
 #: The rate target's kinds, as the keywords and flags that give them.
 RATE_KINDS = ("step", "quality", "target_kg", "target_bpvf")
@@ -188,6 +195,11 @@ class EncodeOptions:
         With ``target_kg``: every decoded frame's own KG (percent) at most this too ("auto":
         ``FRAME_KG_FACTOR`` x the target; None, the default: only the sequence's KG is bounded). The
         bound in force is :attr:`frame_bound`.
+    motion : {"off", "on", "auto"}
+        Per-part motion compensation (``MOTION_MODES``; not with ``max_frame_kg``).
+    motion_parts : int
+        k-means parts of the motion model before the split into connected pieces and the merge
+        (1..255, ``motion.MOTION_PARTS`` by default).
     """
 
     rate: RateTarget = field(metadata=_flag("--step/--quality/--target-kg/--target-bpvf"))
@@ -205,6 +217,8 @@ class EncodeOptions:
     scheduler: object = field(metadata=_flag("--scheduler"))
     face_order: str = field(metadata=_flag("--face-order"))
     max_frame_kg: float | str | None = field(metadata=_flag("--max-frame-kg"))
+    motion: str = field(metadata=_flag("--motion"))
+    motion_parts: int = field(metadata=_flag("--motion-parts"))
 
     def __init__(
         self,
@@ -228,6 +242,8 @@ class EncodeOptions:
         scheduler=None,
         face_order: str = DEFAULT_FACE_ORDER,
         max_frame_kg: float | str | None = DEFAULT_MAX_FRAME_KG,
+        motion: str = DEFAULT_MOTION,
+        motion_parts: int = DEFAULT_MOTION_PARTS,
     ):
         kinds = {"step": step, "quality": quality, "target_kg": target_kg, "target_bpvf": target_bpvf}
         given = check_at_most_one({"rate": rate, **kinds})
@@ -253,7 +269,14 @@ class EncodeOptions:
             "scheduler": scheduler,
             "face_order": check_choice(face_order, "face_order", FACE_ORDERS),
             "max_frame_kg": check_max_frame_kg(max_frame_kg, rate.kind),
+            "motion": check_choice(motion, "motion", MOTION_MODES),
+            "motion_parts": check_integer(motion_parts, "motion_parts", min_val=1, max_val=255),
         }
+        if values["motion"] != "off" and values["max_frame_kg"] is not None:
+            raise ParameterError(
+                "motion compensation bounds the sequence's KG, not every frame's: leave max_frame_kg unset",
+                option="motion",
+            )
         if values["choose"] == "auto" and rate.kind == "target_bpvf":
             raise ParameterError(
                 "choose auto measures the candidates at a KG, step or quality target, not at a bpvf target",
@@ -332,6 +355,9 @@ __all__ = [
     "DEFAULT_FACE_ORDER",
     "DEFAULT_FRAGMENT_FRAMES",
     "DEFAULT_MAX_FRAME_KG",
+    "DEFAULT_MOTION",
+    "DEFAULT_MOTION_PARTS",
+    "MOTION_MODES",
     "DEFAULT_QUALITY",
     "DEFAULT_RATE_SCOPE",
     "DEFAULT_ROUNDING",

@@ -30,6 +30,7 @@ from . import fragments as fr
 from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
+    FLAG_MOTION,
     FLAG_SHAPES_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
@@ -37,6 +38,7 @@ from .bitstream import (
     SECTION_CONNECTIVITY,
     SECTION_HEADER,
     SECTION_LABELS,
+    SECTION_MOTION,
     SECTION_NAMES,
     SECTION_SHAPES,
     TABLE_ENTRY_SIZE,
@@ -57,6 +59,7 @@ from .fragment_coder import (
     encode_fragment,
     weight_leakage,
 )
+from .motion import encode_motion_section
 from .options import EncodeOptions
 from .rate import FragmentRate, fragment_rate
 from .records import encode_cleaning, encode_names, encode_segmentations
@@ -105,6 +108,7 @@ def plan_file(
     progress=None,
     cache: CodecCache | None = None,
     runner=None,
+    motion=None,
 ) -> Plan:
     """The plan of a file: analysis, shared sections, rate context, shapes, jobs (module docstring).
 
@@ -119,6 +123,9 @@ def plan_file(
         ``progress("scan k/F")`` as the frames are scanned.
     cache : CodecCache, optional
         Where the bases come from (and stay, for the caller's next call).
+    motion : motion.MotionModel, optional
+        The file's motion model (``source`` then gives the frames with the motion removed,
+        ``encode.motion_source``): the MOTION section and the header's ``FLAG_MOTION``.
     runner : parallel.Runner, optional
         Where the shapes' choice runs (:func:`add_shapes` as one job, ``shapes_job``: the source then
         needs a ``reader``); default: here.
@@ -145,6 +152,8 @@ def plan_file(
     t = time.perf_counter()
     frags = ca.fragments()
     header = sequence_header(source, ca)
+    if motion is not None:
+        header = dataclasses.replace(header, flags=header.flags | FLAG_MOTION)
     surface = attributes_section(source, exact=options.exact_attributes)
     log: dict = {}
     code, faces = file_faces(source, options.face_order, surface, log)
@@ -152,6 +161,8 @@ def plan_file(
         (SECTION_HEADER, pack_sequence_header(header)),
         *shared_sections(source, ca, surface, code=code, faces=faces),
     ]
+    if motion is not None:
+        sections.append((SECTION_MOTION, encode_motion_section(dataclasses.replace(motion, faces=faces))))
     rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal, options.frame_bound)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
     memo = EncodeMemo(cache or CodecCache())

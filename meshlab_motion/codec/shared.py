@@ -162,6 +162,10 @@ class SharedState:
         call may share one dict.
     n_frames : int
         Frames of the file (what ``WEIGHTS_ATOMS`` weights are built over).
+    motion : motion.MotionModel or None
+        The MOTION section's model (version 5, ``FLAG_MOTION``): every fragment's decoded frames go
+        through ``motion.apply_motion``. None in the encoder's own state (its fragments code and check
+        the frames with the motion removed).
     """
 
     n_vertices: int
@@ -171,6 +175,7 @@ class SharedState:
     cache: CodecCache = field(default_factory=CodecCache)
     bases: dict = field(default_factory=dict)
     n_frames: int = 0
+    motion: object = None
 
     def bases_of(self, g: int) -> list:
         """The bases of segmentation ``g``, built once."""

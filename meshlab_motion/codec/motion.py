@@ -1,0 +1,385 @@
+"""Per-part rigid motion compensation (format version 5: ``SECTION_MOTION`` = 12, header flag
+``FLAG_MOTION`` = 2; docs/bitstream.md "Version 5: motion compensation", docs/codec.md).
+
+The vertices are split into ``P`` *parts* that move nearly rigidly (k-means on their trajectories,
+seeded). Every part has, per frame, a rotation and a translation (fitted by Kabsch from the first
+frame, quantized); a vertex's transform is the blend of its parts' transforms with *weights* the
+decoder derives from the part labels and the connectivity (the one-hot labels smoothed ``smoothing``
+times over the mesh: a seam costs no high frequency). The encoder codes, instead of the frames ``X``,
+``Y = L^-1 (X - b)`` (``L``, ``b``: each vertex's blended linear part and shift), which is nearly
+static where the model fits; the decoder rebuilds ``X = L Y + b`` from the decoded ``Y``. The
+quantized parameters are what both sides use, so their precision moves no error into the file: only
+how static ``Y`` is. ``L`` is a blend of rotations (a contraction), so an error of ``Y`` is at most
+as large in ``X``.
+
+Everything of the model is in the MOTION section (shared, before the fragments): labels, smoothing,
+steps, every frame's integers. A fragment is decoded from the shared sections and its own bytes.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from ..errors import BitstreamError
+from .entropy import (
+    decode_uints,
+    encode_uints,
+    read_blob,
+    read_uvarints,
+    unzigzag,
+    write_blob,
+    write_uvarints,
+    zigzag,
+)
+from .records import decode_segmentations, encode_segmentations
+
+#: Coding of the MOTION section's model (its first byte).
+MOTION_RIGID_BLEND = 0
+#: k-means parts before the split into connected pieces and the merge (robot-arm, tuning set, first 128
+#: frames: 8 -> 7 parts, 0.60 of the file without motion at KG 0.2 %; 16 -> 8 parts, 0.68); the
+#: smoothing passes of the weights (the sample creature: none 1.39 x the file without, 16 1.07 x).
+MOTION_PARTS = 8
+MOTION_SMOOTHING = 16
+#: Quantization of the parameters: translations in units of ``MOTION_SHIFT_PRECISION`` x the first
+#: frame's bounding-box diagonal, rotation vectors (radians) in twice that.
+MOTION_SHIFT_PRECISION = 2.0**-10
+MOTION_MAX_PARTS = 255
+#: Parts whose union moves rigidly within this fraction of the diagonal (RMS) are merged.
+MOTION_MERGE_TOLERANCE = 1e-4
+_STEPS = struct.Struct("<dd")
+
+
+@dataclass(frozen=True, eq=False)
+class MotionModel:
+    """A file's motion model: ``labels (N,) int64`` (part of every vertex), ``q (F, P, 6) int64`` (per
+    frame and part: rotation vector then translation, in units of ``rot_step`` / ``shift_step``),
+    ``smoothing`` (passes of the weights). ``weights (N, P)`` and the transforms are derived."""
+
+    labels: np.ndarray
+    q: np.ndarray
+    rot_step: float
+    shift_step: float
+    smoothing: int
+    faces: np.ndarray = field(repr=False)
+
+    @property
+    def n_parts(self) -> int:
+        return int(self.q.shape[1])
+
+    def weights(self) -> np.ndarray:
+        w = self.__dict__.get("_weights")
+        if w is None:
+            w = part_weights(self.labels, self.faces, self.n_parts, self.smoothing)
+            object.__setattr__(self, "_weights", w)
+        return w
+
+    def transforms(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``R (T, P, 3, 3)``, ``t (T, P, 3)`` of the file's frames ``frames``."""
+        q = self.q[np.asarray(frames, dtype=np.int64)]
+        return rotation_matrices(q[..., :3] * self.rot_step), q[..., 3:] * self.shift_step
+
+
+def part_weights(labels: np.ndarray, faces: np.ndarray, n_parts: int, smoothing: int) -> np.ndarray:
+    """Blend weights ``(N, P)`` float64 of part ``labels (N,)``: the one-hot labels averaged
+    ``smoothing`` times with the mean of their mesh neighbours (``w <- (w + A w / deg) / 2``), rows
+    summing to 1. Encoder and decoder compute them identically from the labels and the faces."""
+    N = labels.shape[0]
+    W = np.zeros((N, n_parts))
+    W[np.arange(N), labels] = 1.0
+    if smoothing <= 0:
+        return W
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])
+    A = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(N, N))
+    A.sum_duplicates()
+    A.data[:] = 1.0
+    A.sort_indices()
+    deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
+    for _ in range(int(smoothing)):
+        W = 0.5 * W + 0.5 * (A @ W) / deg[:, None]
+    return W / W.sum(axis=1, keepdims=True)
+
+
+def rotation_matrices(rv: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation matrices ``(..., 3, 3)`` of rotation vectors ``rv (..., 3)`` (radians)."""
+    th = np.sqrt(np.einsum("...i,...i->...", rv, rv))
+    small = th < 1e-12
+    k = rv / np.where(small, 1.0, th)[..., None]
+    K = np.zeros((*rv.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
+    s, c = np.sin(th)[..., None, None], (1.0 - np.cos(th))[..., None, None]
+    return np.eye(3) + s * K + c * (K @ K)
+
+
+def rotation_vectors(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``(..., 3)`` of rotation matrices ``R (..., 3, 3)`` (angles in [0, pi])."""
+    tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    th = np.arccos(tr)
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = np.sin(th)
+    scale = np.where(s > 1e-9, th / (2.0 * np.where(s > 1e-9, s, 1.0)), 0.5)
+    out = v * scale[..., None]
+    near_pi = th > np.pi - 1e-6  # axis from the symmetric part
+    if near_pi.any():
+        B = (R[near_pi] + np.swapaxes(R[near_pi], -1, -2)) / 2.0 - np.eye(3) * tr[near_pi][:, None, None]
+        ax = B[np.arange(B.shape[0]), np.argmax(np.abs(np.diagonal(B, axis1=1, axis2=2)), axis=1)]
+        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        out[near_pi] = ax * th[near_pi][:, None]
+    return out
+
+
+def motion_parts(sample: np.ndarray, n_parts: int, random_state: int = 0) -> np.ndarray:
+    """Part labels ``(N,) int64`` of the vertices from frames ``sample (S, N, 3)`` (first frame first):
+    k-means (seeded) on each vertex's displacement from the first frame plus half its position, the
+    labels renumbered by first vertex (no empty part)."""
+    from sklearn.cluster import KMeans
+
+    S, N, _ = sample.shape
+    feat = np.concatenate([(sample - sample[:1]).transpose(1, 0, 2).reshape(N, -1), 0.5 * sample[0]], 1)
+    k = int(min(n_parts, N, MOTION_MAX_PARTS))
+    lab = KMeans(k, n_init=2, random_state=random_state).fit_predict(feat).astype(np.int64)
+    return first_vertex_order(lab)
+
+
+def fit_parts(reference: np.ndarray, frames: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Float parameters ``(T, P, 6)`` (rotation vector, translation) of every part's rigid motion
+    from ``reference (N, 3)`` to ``frames (T, N, 3)`` (Kabsch, least squares over the part)."""
+    T = frames.shape[0]
+    P = int(labels.max()) + 1
+    out = np.zeros((T, P, 6))
+    for p in range(P):
+        v = np.flatnonzero(labels == p)
+        A, B = reference[v], frames[:, v]
+        ca, cb = A.mean(0), B.mean(1)
+        H = np.einsum("ni,fnj->fij", A - ca, B - cb[:, None])
+        U, _, Vt = np.linalg.svd(H)
+        d = np.sign(np.linalg.det(U @ Vt))
+        D = np.ones((T, 3))
+        D[:, 2] = np.where(d == 0, 1.0, d)
+        R = np.einsum("fji,fj,fkj->fik", Vt, D, U)
+        out[:, p, :3] = rotation_vectors(R)
+        out[:, p, 3:] = cb - np.einsum("fij,j->fi", R, ca)
+    return out
+
+
+def quantize_parts(params: np.ndarray, rot_step: float, shift_step: float) -> np.ndarray:
+    """Integers ``(T, P, 6)`` of float parameters ``(T, P, 6)``."""
+    steps = np.array([rot_step] * 3 + [shift_step] * 3)
+    return np.round(params / steps).astype(np.int64)
+
+
+def _vertex_transforms(model: MotionModel, frames: np.ndarray):
+    R, t = model.transforms(frames)
+    W = model.weights()
+    return np.einsum("np,tpij->tnij", W, R), np.einsum("np,tpi->tni", W, t)
+
+
+#: Frames whose per-vertex transforms are built at once (memory: 96 bytes x vertices per frame).
+_CHUNK = 8
+
+
+def apply_motion(Y: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:
+    """``X = L Y + b`` of coded frames ``Y (T, N, 3)`` at the file's frames ``frames (T,)``."""
+    frames = np.asarray(frames, dtype=np.int64)
+    X = np.empty_like(Y)
+    for a in range(0, frames.size, _CHUNK):
+        L, b = _vertex_transforms(model, frames[a : a + _CHUNK])
+        X[a : a + _CHUNK] = np.einsum("tnij,tnj->tni", L, Y[a : a + _CHUNK]) + b
+    return X
+
+
+def remove_motion(X: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:
+    """``Y = L^-1 (X - b)`` (what the encoder codes) of frames ``X (T, N, 3)`` at ``frames (T,)``."""
+    frames = np.asarray(frames, dtype=np.int64)
+    Y = np.empty_like(X)
+    for a in range(0, frames.size, _CHUNK):
+        L, b = _vertex_transforms(model, frames[a : a + _CHUNK])
+        Y[a : a + _CHUNK] = np.linalg.solve(L, (X[a : a + _CHUNK] - b)[..., None])[..., 0]
+    return Y
+
+
+def first_vertex_order(labels: np.ndarray) -> np.ndarray:
+    """``labels`` renumbered 0.. in the order of their first vertex (no gap)."""
+    uniq, first, inv = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(uniq.size, dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(uniq.size)
+    return rank[inv.ravel()]
+
+
+def connected_parts(labels: np.ndarray, faces: np.ndarray, min_size: int) -> np.ndarray:
+    """Every label split into its connected pieces on the mesh (a label's pieces may move apart: a
+    robot's links); pieces under ``min_size`` vertices go back to their label's largest piece."""
+    N = labels.shape[0]
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = e[labels[e[:, 0]] == labels[e[:, 1]]]
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(N, N))
+    _, comp = csgraph.connected_components(A, directed=False)
+    sizes = np.bincount(comp)
+    C = sizes.size
+    comp_label = np.zeros(C, dtype=np.int64)
+    comp_label[comp] = labels
+    order = np.lexsort((-sizes, comp_label))  # by label, largest piece first
+    biggest = np.zeros(int(labels.max()) + 1, dtype=np.int64)
+    biggest[comp_label[order[::-1]]] = order[::-1]  # the last write per label is its largest piece
+    target = np.where(sizes >= min_size, np.arange(C), biggest[comp_label])
+    return first_vertex_order(target[comp])
+
+
+def fit_motion(source, n_parts: int, smoothing: int = MOTION_SMOOTHING, faces=None, random_state: int = 0,
+               precision: float = MOTION_SHIFT_PRECISION, block: int = 64) -> MotionModel:
+    """The motion model of ``source`` (a ``FrameSource``: frames read ``block`` at a time): ``n_parts``
+    k-means parts from up to 40 frames spread over the sequence (:func:`motion_parts`), split into
+    connected pieces (:func:`connected_parts`, pieces of at least 1 % of the vertices) and the pieces
+    that move as one merged again (:func:`merge_parts`, within 1e-4 of the diagonal); every frame's
+    part motion from frame 0, translations quantized at ``precision`` x the first frame's diagonal,
+    rotations at ``2 precision`` radians."""
+    F, N = source.n_frames, source.n_vertices
+    faces = source.faces if faces is None else np.asarray(faces, dtype=np.int64)
+    idx = np.unique(np.linspace(0, F - 1, min(F, 40)).astype(np.int64))
+    sample = np.stack([source.frames(int(i), int(i) + 1)[0] for i in idx])
+    ref = sample[0]
+    diag = float(np.linalg.norm(ref.max(0) - ref.min(0))) or 1.0
+    labels = motion_parts(sample, n_parts, random_state)
+    labels = connected_parts(labels, faces, max(16, N // 100))
+    labels = merge_parts(sample, labels, MOTION_MERGE_TOLERANCE * diag)
+    shift_step = precision * diag
+    rot_step = 2.0 * precision
+    q = np.concatenate([
+        quantize_parts(fit_parts(ref, source.frames(a, min(a + block, F)), labels), rot_step, shift_step)
+        for a in range(0, F, block)
+    ])
+    return MotionModel(labels, q, rot_step, shift_step, int(smoothing), faces)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the MOTION section
+# ---------------------------------------------------------------------------------------------------
+
+
+def _second_differences(q: np.ndarray) -> np.ndarray:
+    d = q.copy()
+    d[1:] -= q[:-1]
+    d[2:] -= q[1:-1] - q[:-2]
+    return d
+
+
+def _undo_second_differences(d: np.ndarray) -> np.ndarray:
+    return np.cumsum(np.cumsum(d, axis=0), axis=0)
+
+
+def encode_motion_section(model: MotionModel) -> bytes:
+    """The MOTION section: ``u8 coding`` (``MOTION_RIGID_BLEND``), ``u8 smoothing``, ``varint P``,
+    ``f64 rot_step``, ``f64 shift_step``, ``blob`` part labels (as the LABELS section codes one
+    labelling), ``blob`` the ``F x P x 6`` integers (second differences along time, zigzag, one
+    ``encode_uints`` stream per component: 3 rotation, 3 translation)."""
+    F, P, _ = model.q.shape
+    d = _second_differences(model.q)
+    streams = b"".join(write_blob(encode_uints(zigzag(d[:, :, c].T.ravel()))) for c in range(6))
+    return (
+        bytes([MOTION_RIGID_BLEND, int(model.smoothing)])
+        + write_uvarints([P])
+        + _STEPS.pack(model.rot_step, model.shift_step)
+        + write_blob(encode_segmentations([model.labels], model.faces))
+        + write_blob(streams)
+    )
+
+
+def decode_motion_section(buf: bytes, n_vertices: int, n_frames: int, faces: np.ndarray) -> MotionModel:
+    """Inverse of :func:`encode_motion_section` (BitstreamError on anything implausible)."""
+    what = "motion section"
+    if len(buf) < 2:
+        raise BitstreamError(f"{what}: truncated ({len(buf)} bytes)")
+    if buf[0] != MOTION_RIGID_BLEND:
+        raise BitstreamError(f"{what}: unknown model coding {buf[0]}")
+    smoothing = int(buf[1])
+    (P,), pos = read_uvarints(buf, 1, 2, what=what)
+    P = int(P)
+    if not 1 <= P <= min(MOTION_MAX_PARTS, n_vertices):
+        raise BitstreamError(f"{what}: {P} parts for {n_vertices} vertices")
+    if pos + _STEPS.size > len(buf):
+        raise BitstreamError(f"{what}: truncated steps")
+    rot_step, shift_step = _STEPS.unpack_from(buf, pos)
+    pos += _STEPS.size
+    if not (0 < rot_step < 1 and 0 < shift_step < float("inf")):
+        raise BitstreamError(f"{what}: implausible steps {rot_step:g}, {shift_step:g}")
+    lab_buf, pos = read_blob(buf, pos, what)
+    labels = decode_segmentations(lab_buf, 1, n_vertices, faces)[0]
+    if int(labels.max()) + 1 != P:
+        raise BitstreamError(f"{what}: labels of {int(labels.max()) + 1} parts, section says {P}")
+    streams, pos = read_blob(buf, pos, what)
+    if pos != len(buf):
+        raise BitstreamError(f"{what}: {len(buf) - pos} trailing bytes")
+    d = np.empty((n_frames, P, 6), dtype=np.int64)
+    sp_ = 0
+    for c in range(6):
+        s, sp_ = read_blob(streams, sp_, what)
+        d[:, :, c] = unzigzag(decode_uints(s, n_frames * P, what=what)).reshape(P, n_frames).T
+    if sp_ != len(streams):
+        raise BitstreamError(f"{what}: {len(streams) - sp_} trailing bytes of parameters")
+    q = _undo_second_differences(d)
+    if np.abs(q[..., :3]).max(initial=0) * rot_step > 4 * np.pi:
+        raise BitstreamError(f"{what}: implausible rotation")
+    faces = np.asarray(faces, dtype=np.int64)
+    return MotionModel(labels, q, float(rot_step), float(shift_step), smoothing, faces)
+
+
+def read_tail(record: bytes, pos: int, what: str) -> int:
+    """Position after the motion block (an empty blob in version 5) of a record whose chunks end at
+    ``pos``; BitstreamError when it holds anything."""
+    block, end = read_blob(record, pos, f"{what} motion block")
+    if block:
+        raise BitstreamError(f"{what}: motion block of {len(block)} bytes (version 5 defines it empty)")
+    return end
+
+
+def merge_parts(sample: np.ndarray, labels: np.ndarray, tolerance: float) -> np.ndarray:
+    """Parts that move as one (``sample (S, N, 3)``, first frame first): part by part (largest first),
+    merged into the first group whose rigid fit over the union leaves an RMS residual at most
+    ``tolerance``; labels renumbered by first vertex."""
+    P = int(labels.max()) + 1
+    sizes = np.bincount(labels, minlength=P)
+    groups: list[list[int]] = []
+    for p in np.argsort(-sizes, kind="stable"):
+        for g in groups:
+            v = np.flatnonzero(np.isin(labels, g + [int(p)]))
+            prm = fit_parts(sample[0, v], sample[:, v], np.zeros(v.size, dtype=np.int64))
+            R = rotation_matrices(prm[:, 0, :3])
+            fit = np.einsum("fij,nj->fni", R, sample[0, v]) + prm[:, 0, None, 3:]
+            if np.sqrt(((fit - sample[:, v]) ** 2).mean()) <= tolerance:
+                g.append(int(p))
+                break
+        else:
+            groups.append([int(p)])
+    out = np.empty_like(labels)
+    for k, g in enumerate(groups):
+        out[np.isin(labels, g)] = k
+    return first_vertex_order(out)
+
+
+__all__ = [
+    "MOTION_PARTS",
+    "MOTION_RIGID_BLEND",
+    "MOTION_SMOOTHING",
+    "MotionModel",
+    "apply_motion",
+    "decode_motion_section",
+    "encode_motion_section",
+    "fit_motion",
+    "connected_parts",
+    "first_vertex_order",
+    "fit_parts",
+    "merge_parts",
+    "motion_parts",
+    "part_weights",
+    "read_tail",
+    "remove_motion",
+    "rotation_matrices",
+    "rotation_vectors",
+]
+
