@@ -45,6 +45,7 @@ class Record:
     lengths: list
     crc_at: int
     forced: set = field(default_factory=set)  # head fields set by hand (not recomputed)
+    tail: bytearray = field(default_factory=bytearray)  # version 5: the blocks after the chunks (motion)
 
 
 @dataclass
@@ -56,6 +57,7 @@ class File:
     table_count: int | None = None  # the table's n, when forged
     trailer: dict = field(default_factory=dict)  # offset / length / crc / magic set by hand
     appended: bytes = b""
+    version: int = B.FORMAT_VERSION  # the prefix's (the directory CRC covers it)
 
     def section(self, sid: int) -> bytearray:
         return next(p for i, p in self.sections if i == sid)
@@ -102,20 +104,28 @@ def parse(data: bytes) -> File:
     pos = last.offset + last.length
     off, length, _ = B.unpack_trailer(data[-B.TRAILER_SIZE :], len(data))
     records = []
+    flags = SEQ.unpack(sections[B.SECTION_HEADER].data)[SEQ_FIELDS.index("flags")]
     while pos < off:
         head = dict(zip(HEAD_FIELDS, HEAD.unpack_from(data, pos), strict=True))
         H = B.FRAGMENT_HEAD_SIZE
         side = data[pos + H : pos + H + head["side_length"]]
         chunks = data[pos + H + head["side_length"] : pos + H + head["side_length"] + head["coeff_length"]]
         lengths, crc_at = _side_layout(side, head)
-        records.append(Record(head, bytearray(side), bytearray(chunks), lengths, crc_at))
         pos += H + head["side_length"] + head["coeff_length"]
+        tail = b""
+        if flags & B.FLAG_MOTION:  # the motion block: a blob
+            (n,), end = read_uvarints(data, 1, pos)
+            tail = data[pos : end + int(n)]
+            pos = end + int(n)
+        rec = Record(head, bytearray(side), bytearray(chunks), lengths, crc_at, tail=bytearray(tail))
+        records.append(rec)
     (n,) = struct.unpack_from("<I", data, off)
     table = [
         dict(zip(TABLE_FIELDS, struct.unpack_from("<IIQIIHH", data, off + 4 + 28 * k), strict=True))
         for k in range(n)
     ]
-    return File([[s.id, bytearray(s.data)] for s in sections.values()], records, table)
+    version = B.read_prefix(src)[0]
+    return File([[s.id, bytearray(s.data)] for s in sections.values()], records, table, version=version)
 
 
 def _record_bytes(r: Record) -> bytes:
@@ -135,12 +145,12 @@ def _record_bytes(r: Record) -> bytes:
     if "side_crc" not in r.forced:
         crc = zlib.crc32(bytes(side), zlib.crc32(head[: B.FRAGMENT_HEAD_SIZE - 4]))
         head = head[:-4] + struct.pack("<I", crc)
-    return head + bytes(side) + bytes(r.chunks)
+    return head + bytes(side) + bytes(r.chunks) + bytes(r.tail)
 
 
 def build(f: File) -> bytes:
     """The file of ``f``'s parts, every CRC, length and offset recomputed unless set by hand."""
-    out = bytearray(B.write_container([(i, bytes(p)) for i, p in f.sections]))
+    out = bytearray(B.write_container([(i, bytes(p)) for i, p in f.sections], f.version))
     entries = []
     for k, r in enumerate(f.records):
         rec = _record_bytes(r)

@@ -94,8 +94,10 @@ def test_frozen_section_ids():
         "attributes": 9,
         "fragment table": 10,
         "shapes": 11,
+        "motion": 12,  # version 5 (the mocomp branch's reservation)
     }
     assert {v: k for k, v in bitstream.SECTION_NAMES_BY_ID.items()} == ids
+    assert (bitstream.FLAG_SHAPES_EDGE_LENGTH, bitstream.FLAG_MOTION) == (1, 2)
     assert bitstream.SECTION_ATTRIBUTES == 9 and bitstream.SECTION_FRAGMENTS == 10
     assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3, 4, 5)
     # connectivity modes: 0-2 in every version, the traversal (3) from version 3 on

@@ -62,7 +62,7 @@ SECTION_TEMPORAL = 8
 SECTION_ATTRIBUTES = 9  # version 2: the input's polygons/attributes (codec/attributes.py); optional
 SECTION_FRAGMENTS = 10  # version 2: the fragment table (after the fragments, located by the trailer)
 SECTION_SHAPES = 11  # version 2: shapes shared by every fragment (optional)
-SECTION_MOTION = 12  # version 5: the motion model (codec/motion.py; with the header flag FLAG_MOTION)
+SECTION_MOTION = 12  # version 5: the motion model (codec/compensation.py; with the header flag FLAG_MOTION)
 # shape weights coding of a fragment (byte 0 of the head's reserved pair; 0 in every version-2 file)
 WEIGHTS_SECOND_DIFFERENCES = 0  # version 2: one integer block of every column's second differences
 WEIGHTS_BANDED = 1  # version 3: a predictor order per column, one integer block per band of columns

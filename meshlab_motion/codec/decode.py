@@ -77,9 +77,9 @@ from .bitstream import (
     unpack_table,
     unpack_trailer,
 )
+from .compensation import apply_motion, decode_motion_section, read_tail
 from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, MODES, MODES_V2, connectivity_parts, decode_faces
 from .entropy import decode_uints, read_uvarints, unzigzag
-from .motion import apply_motion, decode_motion_section, read_tail
 from .quantize import dequantize
 from .records import (
     decode_cleaning,
@@ -420,7 +420,7 @@ def decode_fragment(
     ``frames``: indices inside the fragment to rebuild (default all): every chunk is still decoded,
     but only those frames go through the inverse transforms. With the file's motion model
     (``state.motion``, version 5) the record's motion block is checked where the record holds it
-    and the decoded frames go through ``motion.apply_motion``.
+    and the decoded frames go through ``compensation.apply_motion``.
 
     Returns
     -------

@@ -39,10 +39,10 @@ from ..parallel import Runner
 from ..sequence import Animation, FrameSource, checked_frames, restore_input_order
 from . import fragments as fr
 from .bitstream import FLAG_MOTION, SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
+from .compensation import MotionModel, encode_motion_section, fit_motion, remove_motion
 from .decode import decode_bytes, decode_file
 from .entropy import write_blob
 from .fragment_coder import EncodeMemo, FragmentContext, Job, curve_job, encode_job, limit_job
-from .motion import MotionModel, encode_motion_section, fit_motion, remove_motion
 from .options import (
     FREE_BASIS_WORK,
     KNOB_CLUSTERS,
@@ -168,7 +168,8 @@ MOTION_PILOT_FRAMES = 64
 
 
 class MotionRead:
-    """``read(start, stop)`` of a source with the motion removed (``motion.remove_motion``; picklable)."""
+    """``read(start, stop)`` of a source with the motion removed (``compensation.remove_motion``);
+    picklable."""
 
     def __init__(self, read, model: MotionModel):
         self.read, self.model = read, model
@@ -217,8 +218,37 @@ def motion_options(options: EncodeOptions, log: dict) -> EncodeOptions:
     return options.replace(**changes)
 
 
+#: The motion model's translation step in units of the error the rate target allows per coordinate
+#: (RMS, ``motion_shift_step``): the fragments code its rounding, a finer step costs the MOTION
+#: section more. Measured on robot-arm's first 128 frames (tuning set) at KG 0.5 / 0.2 / 0.1 %:
+#: 0.5 -> 7692 / 8744 / 9557 B, 1 -> 7298 / 8361 / 9164, 2 -> 7049 / 8103 / 8923, 4 -> 7114 / 8213 /
+#: 9015 (a fixed 2**-10 of the diagonal: 8157 B at 0.2 %).
+MOTION_STEP_FACTOR = 2.0
+
+
+def motion_shift_step(source: FrameSource, options: EncodeOptions) -> float | None:
+    """The translation step of the motion model for ``options``' rate target: ``MOTION_STEP_FACTOR`` x
+    the RMS error per coordinate it allows -- ``target_kg``: the KG times the RMS spread of the frames
+    about their centroids (frames sampled over the sequence); ``step`` / ``quality``: the step over
+    sqrt(12) (a uniform quantizer's error); None for ``target_bpvf`` (``MOTION_SHIFT_PRECISION``)."""
+    rate = options.rate
+    F = source.n_frames
+    idx = np.unique(np.linspace(0, F - 1, min(F, 16)).astype(np.int64))
+    X = np.stack([source.frames(int(i), int(i) + 1)[0] for i in idx])
+    if rate.kind == "target_kg":
+        spread = float(np.sqrt(((X - X.mean(axis=1, keepdims=True)) ** 2).mean()))
+        return MOTION_STEP_FACTOR * rate.value / 100.0 * spread
+    if rate.kind in ("step", "quality"):
+        step = rate.value
+        if rate.kind == "quality":
+            flat = X.reshape(-1, 3)
+            step = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))) * 2.0 ** -rate.value
+        return MOTION_STEP_FACTOR * step / np.sqrt(12.0)
+    return None
+
+
 def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
-    """``(model or None, log)``: the motion model (``motion.fit_motion``, ``options.motion_parts``)
+    """``(model or None, log)``: the motion model (``compensation.fit_motion``, ``options.motion_parts``)
     and, with ``options.motion == "auto"``, whether it is kept: the middle ``MOTION_PILOT_FRAMES``
     frames coded as one fragment with and without it (``plan.pilot_cost``), each
     priced over the sequence with the MOTION section added to the one with it; kept when smaller by
@@ -226,7 +256,7 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     estimates, ``den`` / ``den_removed`` (the KG denominators with and without the motion),
     ``seconds``."""
     t = time.perf_counter()
-    model = fit_motion(source, options.motion_parts)
+    model = fit_motion(source, options.motion_parts, shift_step=motion_shift_step(source, options))
     section = len(encode_motion_section(model))
     F = source.n_frames
     den, den_removed = motion_dens(source, model)

@@ -102,13 +102,13 @@ DEFAULT_TEMPORAL = "klt"
 #: face order matters (per-face data kept beside the mesh) cannot be read from the mesh, so the order
 #: is dropped only when asked.
 DEFAULT_FACE_ORDER = "keep"
-#: Per-part motion compensation (format version 5, ``codec/motion.py``): "off", "on", or "auto" (on
+#: Per-part motion compensation (format version 5, ``codec/compensation.py``): "off", "on", or "auto" (on
 #: where a pilot window codes smaller with it, ``encode.choose_motion``). Off by default: measured
 #: (docs/codec.md, "Motion compensation") it pays on rigid parts (robot-arm 0.49-0.83 x) and costs
 #: 6-40 % on skinned characters (the sample creature).
 MOTION_MODES = ("off", "on", "auto")
 DEFAULT_MOTION = "off"
-DEFAULT_MOTION_PARTS = 8  # motion.MOTION_PARTS
+DEFAULT_MOTION_PARTS = 8  # compensation.MOTION_PARTS
 
 #: The rate target's kinds, as the keywords and flags that give them.
 RATE_KINDS = ("step", "quality", "target_kg", "target_bpvf")
@@ -199,7 +199,7 @@ class EncodeOptions:
         Per-part motion compensation (``MOTION_MODES``; not with ``max_frame_kg``).
     motion_parts : int
         k-means parts of the motion model before the split into connected pieces and the merge
-        (1..255, ``motion.MOTION_PARTS`` by default).
+        (1..255, ``compensation.MOTION_PARTS`` by default).
     """
 
     rate: RateTarget = field(metadata=_flag("--step/--quality/--target-kg/--target-bpvf"))

@@ -48,6 +48,7 @@ from .bitstream import (
     pack_sequence_header,
     write_container,
 )
+from .compensation import encode_motion_section
 from .connectivity import encode_connectivity, encode_faces
 from .entropy import write_uvarints
 from .fragment_coder import (
@@ -59,7 +60,6 @@ from .fragment_coder import (
     encode_fragment,
     weight_leakage,
 )
-from .motion import encode_motion_section
 from .options import EncodeOptions
 from .rate import FragmentRate, fragment_rate
 from .records import encode_cleaning, encode_names, encode_segmentations
@@ -123,7 +123,7 @@ def plan_file(
         ``progress("scan k/F")`` as the frames are scanned.
     cache : CodecCache, optional
         Where the bases come from (and stay, for the caller's next call).
-    motion : motion.MotionModel, optional
+    motion : compensation.MotionModel, optional
         The file's motion model (``source`` then gives the frames with the motion removed,
         ``encode.motion_source``): the MOTION section and the header's ``FLAG_MOTION``.
     runner : parallel.Runner, optional

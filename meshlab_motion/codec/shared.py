@@ -162,9 +162,9 @@ class SharedState:
         call may share one dict.
     n_frames : int
         Frames of the file (what ``WEIGHTS_ATOMS`` weights are built over).
-    motion : motion.MotionModel or None
+    motion : compensation.MotionModel or None
         The MOTION section's model (version 5, ``FLAG_MOTION``): every fragment's decoded frames go
-        through ``motion.apply_motion``. None in the encoder's own state (its fragments code and check
+        through ``compensation.apply_motion``. None in the encoder's own state (its fragments code and check
         the frames with the motion removed).
     """
 

@@ -45,8 +45,9 @@ MOTION_RIGID_BLEND = 0
 #: smoothing passes of the weights (the sample creature: none 1.39 x the file without, 16 1.07 x).
 MOTION_PARTS = 8
 MOTION_SMOOTHING = 16
-#: Quantization of the parameters: translations in units of ``MOTION_SHIFT_PRECISION`` x the first
-#: frame's bounding-box diagonal, rotation vectors (radians) in twice that.
+#: Quantization of the parameters where the rate target gives no error scale (``target_bpvf``):
+#: translations in units of ``MOTION_SHIFT_PRECISION`` x the first frame's bounding-box diagonal
+#: (``encode.motion_shift_step`` otherwise).
 MOTION_SHIFT_PRECISION = 2.0**-10
 MOTION_MAX_PARTS = 255
 #: Parts whose union moves rigidly within this fraction of the diagonal (RMS) are merged.
@@ -232,13 +233,15 @@ def connected_parts(labels: np.ndarray, faces: np.ndarray, min_size: int) -> np.
 
 
 def fit_motion(source, n_parts: int, smoothing: int = MOTION_SMOOTHING, faces=None, random_state: int = 0,
-               precision: float = MOTION_SHIFT_PRECISION, block: int = 64) -> MotionModel:
+               shift_step: float | None = None, block: int = 64) -> MotionModel:
     """The motion model of ``source`` (a ``FrameSource``: frames read ``block`` at a time): ``n_parts``
     k-means parts from up to 40 frames spread over the sequence (:func:`motion_parts`), split into
     connected pieces (:func:`connected_parts`, pieces of at least 1 % of the vertices) and the pieces
     that move as one merged again (:func:`merge_parts`, within 1e-4 of the diagonal); every frame's
-    part motion from frame 0, translations quantized at ``precision`` x the first frame's diagonal,
-    rotations at ``2 precision`` radians."""
+    part motion from frame 0, translations quantized at ``shift_step`` (default
+    ``MOTION_SHIFT_PRECISION`` x the first frame's diagonal), rotations at ``2 shift_step / diagonal``
+    radians (a rotation's rounding moves a vertex half a diagonal from the axis as far as a
+    translation's)."""
     F, N = source.n_frames, source.n_vertices
     faces = source.faces if faces is None else np.asarray(faces, dtype=np.int64)
     idx = np.unique(np.linspace(0, F - 1, min(F, 40)).astype(np.int64))
@@ -248,8 +251,8 @@ def fit_motion(source, n_parts: int, smoothing: int = MOTION_SMOOTHING, faces=No
     labels = motion_parts(sample, n_parts, random_state)
     labels = connected_parts(labels, faces, max(16, N // 100))
     labels = merge_parts(sample, labels, MOTION_MERGE_TOLERANCE * diag)
-    shift_step = precision * diag
-    rot_step = 2.0 * precision
+    shift_step = MOTION_SHIFT_PRECISION * diag if shift_step is None else float(shift_step)
+    rot_step = 2.0 * shift_step / diag
     q = np.concatenate([
         quantize_parts(fit_parts(ref, source.frames(a, min(a + block, F)), labels), rot_step, shift_step)
         for a in range(0, F, block)
