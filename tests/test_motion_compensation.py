@@ -8,6 +8,8 @@ from __future__ import annotations
 import forge
 import numpy as np
 import pytest
+from conftest import assert_positions_close
+from golden import make_golden
 
 from meshlab_motion.codec import EncodeOptions, decode_bytes, encode_animation
 from meshlab_motion.codec import bitstream as B
@@ -15,50 +17,13 @@ from meshlab_motion.codec import compensation as mc
 from meshlab_motion.codec.encode import input_kg
 from meshlab_motion.errors import BitstreamError, DamagedFileWarning, ParameterError
 from meshlab_motion.method import Params
-from meshlab_motion.sequence import Animation, FrameSource
+from meshlab_motion.sequence import FrameSource
 
 PARAMS = Params(clusters=1, segments=1)
 
 
-def slab(n: int, offset: float) -> tuple[np.ndarray, np.ndarray]:
-    """A ``n x n`` grid of two layers (a closed-ish slab), vertices ``(2 n^2, 3)`` and faces."""
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 0.5, n), indexing="ij")
-    top = np.stack([u.ravel() + offset, v.ravel(), np.full(n * n, 0.1)], 1)
-    bottom = top - [0, 0, 0.1]
-    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
-    a = (i * n + j).ravel()
-    b, c, d = a + 1, a + n, a + n + 1
-    f = np.stack([np.stack([a, b, d], 1), np.stack([a, d, c], 1)], 1).reshape(-1, 3)
-    return np.concatenate([top, bottom]), np.concatenate([f, f[:, ::-1] + n * n]).astype(np.int64)
-
-
-def rigid_parts(frames: int = 40, n: int = 8) -> tuple[Animation, np.ndarray, np.ndarray]:
-    """Three separate slabs, slab ``p`` turning about its own centre by ``w_p t`` about axis ``a_p``
-    and sliding by ``s_p t``: ``(animation, part of every vertex (N,), the analytic rotation vectors
-    and translations (F, 3, 6))`` -- every frame an exact rigid motion of the first per part."""
-    verts, faces, labels = [], [], []
-    for p in range(3):
-        v, f = slab(n, 1.5 * p)
-        faces.append(f + sum(len(x) for x in verts))
-        verts.append(v)
-        labels.append(np.full(len(v), p))
-    V0, faces, labels = np.concatenate(verts), np.concatenate(faces), np.concatenate(labels)
-    t = np.linspace(0.0, 1.0, frames)
-    axes = np.array([[0, 0, 1.0], [1.0, 0, 0], [0.6, 0.8, 0]])
-    speed = np.array([1.2, -0.8, 0.5])
-    slide = np.array([[0.0, 0.3, 0], [0.2, 0, 0.1], [0, -0.2, 0.3]])
-    X = np.empty((frames, len(V0), 3))
-    truth = np.zeros((frames, 3, 6))
-    for p in range(3):
-        m = labels == p
-        c = V0[m].mean(0)
-        rv = (speed[p] * t)[:, None] * axes[p]
-        R = mc.rotation_matrices(rv)
-        X[:, m] = np.einsum("fij,nj->fni", R, V0[m] - c) + c + (t[:, None] * slide[p])[:, None]
-        truth[:, p, :3] = rv
-        truth[:, p, 3:] = c + t[:, None] * slide[p] - np.einsum("fij,j->fi", R, c)
-    names = tuple(f"{i + 1:04d}.obj" for i in range(frames))
-    return Animation(X, faces, names), labels, truth
+def rigid_parts(frames: int = 40, n: int = 8):
+    return make_golden.rigid_parts(frames, n)
 
 
 @pytest.fixture(scope="module")
@@ -223,3 +188,18 @@ def test_options():
     with pytest.raises(ParameterError, match="motion_parts"):
         EncodeOptions(motion="on", motion_parts=0)
     assert EncodeOptions().motion == "off"
+
+
+def test_motion_golden_file():
+    """The version-5 golden file of the mode decodes to its frames, whole and by frame range, and the
+    encoder writes the same container again."""
+    golden = make_golden.GOLDEN_MOTION.read_bytes()
+    assert golden[4:6] == bytes([B.FORMAT_VERSION, 0])
+    f = forge.parse(golden)
+    assert f.header["flags"] == B.FLAG_MOTION and len(f.records) == 3
+    expected = np.load(make_golden.EXPECTED_MOTION)
+    assert_positions_close(decode_bytes(golden).animation.frames, expected)
+    assert_positions_close(decode_bytes(golden, frames="9:15").animation.frames, expected[9:15])
+    new = make_golden.encode_golden_motion()
+    assert forge.parse(new).sections[-1][0] == f.sections[-1][0] == B.SECTION_MOTION
+    assert abs(len(new) - len(golden)) <= 0.01 * len(golden)

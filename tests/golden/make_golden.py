@@ -14,7 +14,10 @@ bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
 ``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
 edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v5.mmc`` (the grid
 over 24 frames, one temporal cluster, three fragments of 8 frames on shared shapes: their weights coded
-in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``).
+in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``), and
+``rigid-parts-motion-v5.mmc`` (three separate slabs moving rigidly, 24 frames in three fragments, coded
+with motion compensation: the MOTION section and ``FLAG_MOTION``; decodes to
+``rigid-parts-motion-v5.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
@@ -57,6 +60,8 @@ GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
 GOLDEN_SHUFFLED_V3 = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}  # frozen
 GOLDEN_SHAPES = HERE / "wave-grid-shapes-v5.mmc"  # shared shapes, weights WEIGHTS_DCT (version 5)
 EXPECTED_SHAPES = HERE / "wave-grid-shapes-v5.decoded.npy"
+GOLDEN_MOTION = HERE / "rigid-parts-motion-v5.mmc"  # three rigid slabs, motion compensation (version 5)
+EXPECTED_MOTION = HERE / "rigid-parts-motion-v5.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
@@ -198,6 +203,56 @@ def encode_golden_shapes() -> bytes:
     return encode_animation(shapes_animation(), params, options)
 
 
+def slab(n: int, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """A ``n x n`` grid of two layers 0.1 apart (a slab), vertices ``(2 n^2, 3)`` and faces."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 0.5, n), indexing="ij")
+    top = np.stack([u.ravel() + offset, v.ravel(), np.full(n * n, 0.1)], 1)
+    bottom = top - [0, 0, 0.1]
+    f = grid_faces(n)
+    return np.concatenate([top, bottom]), np.concatenate([f, f[:, ::-1] + n * n]).astype(np.int64)
+
+
+def rigid_parts(frames: int = 40, n: int = 8):
+    """Three separate slabs, slab ``p`` turning about its own centre by ``w_p t`` about axis ``a_p``
+    and sliding by ``s_p t``: ``(Animation, part of every vertex (N,), the analytic rotation vectors
+    and translations (F, 3, 6))`` -- every frame an exact rigid motion of the first per part."""
+    from meshlab_motion import Animation
+    from meshlab_motion.codec.compensation import rotation_matrices
+
+    verts, faces, labels = [], [], []
+    for p in range(3):
+        v, f = slab(n, 1.5 * p)
+        faces.append(f + sum(len(x) for x in verts))
+        verts.append(v)
+        labels.append(np.full(len(v), p))
+    V0, faces, labels = np.concatenate(verts), np.concatenate(faces), np.concatenate(labels)
+    t = np.linspace(0.0, 1.0, frames)
+    axes = np.array([[0, 0, 1.0], [1.0, 0, 0], [0.6, 0.8, 0]])
+    speed = np.array([1.2, -0.8, 0.5])
+    slide = np.array([[0.0, 0.3, 0], [0.2, 0, 0.1], [0, -0.2, 0.3]])
+    X = np.empty((frames, len(V0), 3))
+    truth = np.zeros((frames, 3, 6))
+    for p in range(3):
+        m = labels == p
+        c = V0[m].mean(0)
+        rv = (speed[p] * t)[:, None] * axes[p]
+        R = rotation_matrices(rv)
+        X[:, m] = np.einsum("fij,nj->fni", R, V0[m] - c) + c + (t[:, None] * slide[p])[:, None]
+        truth[:, p, :3] = rv
+        truth[:, p, 3:] = c + t[:, None] * slide[p] - np.einsum("fij,j->fi", R, c)
+    names = tuple(f"{i + 1:04d}.obj" for i in range(frames))
+    return Animation(X, faces, names), labels, truth
+
+
+def encode_golden_motion() -> bytes:
+    """The three slabs (24 frames, 6 x 6 grids) with motion compensation, three fragments."""
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    options = EncodeOptions(step=STEP, fragment_frames=8, shapes=0, motion="on")
+    return encode_animation(rigid_parts(24, 6)[0], Params(clusters=1, segments=1), options)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
@@ -216,6 +271,9 @@ def main() -> None:
     shapes = encode_golden_shapes()
     GOLDEN_SHAPES.write_bytes(shapes)
     np.save(EXPECTED_SHAPES, decode_bytes(shapes).animation.frames)
+    motion = encode_golden_motion()
+    GOLDEN_MOTION.write_bytes(motion)
+    np.save(EXPECTED_MOTION, decode_bytes(motion).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
