@@ -456,6 +456,9 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     if "choice" in rep:
         file_report["choice"] = rep["choice"]
         seconds["choice"] = rep["choice"]["seconds"]
+    if "motion" in rep:
+        file_report["motion"] = rep["motion"]
+        seconds["motion"] = rep["motion"]["seconds"]
     out = {
         "frames": source.n_frames,
         "vertices": source.n_vertices,

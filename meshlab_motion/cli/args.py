@@ -261,10 +261,13 @@ def add_rate_arguments(p) -> None:
         DEFAULT_BOUNDARIES,
         DEFAULT_FACE_ORDER,
         DEFAULT_FRAGMENT_FRAMES,
+        DEFAULT_MOTION,
+        DEFAULT_MOTION_PARTS,
         DEFAULT_QUALITY,
         DEFAULT_TEMPORAL,
         FACE_ORDERS,
         FRAME_KG_FACTOR,
+        MOTION_MODES,
         TEMPORAL_IDS,
     )
 
@@ -341,6 +344,22 @@ def add_rate_arguments(p) -> None:
         f"materials keep the order) (default {DEFAULT_FACE_ORDER})",
     )
     g.add_argument(
+        "--motion",
+        choices=MOTION_MODES,
+        default=None,
+        help="per-part rigid motion compensation (format version 5): on, off, or auto (kept where a "
+        "64-frame pilot codes smaller with it; pays on rigid parts, e.g. a robot) "
+        f"(default {DEFAULT_MOTION})",
+    )
+    g.add_argument(
+        "--motion-parts",
+        type=int,
+        default=None,
+        metavar="P",
+        help="k-means parts of the motion model before the split into connected pieces and the merge "
+        f"of pieces that move as one (default {DEFAULT_MOTION_PARTS})",
+    )
+    g.add_argument(
         "--exact-attributes",
         action="store_true",
         help="store UVs bit-exact (default: quantized to 1/8192 of their range, half a texel at 4K)",
@@ -382,7 +401,7 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
 
     names = {"time_transform": "temporal", "fragment_frames": "fragment_frames",
              "fragment_boundaries": "boundaries", "exact_attributes": "exact_attributes",
-             "face_order": "face_order"}
+             "face_order": "face_order", "motion": "motion", "motion_parts": "motion_parts"}
     if parallel:
         names.update(workers="workers", scheduler="scheduler")
     values = {k: getattr(args, k, None) for k in RATE_KINDS}

@@ -155,6 +155,9 @@ def run_compress(args) -> int:
         choice = (report.get("file") or {}).get("choice")
         if choice is not None:
             print(f"method parameters: {choice['reason']}")
+        motion = (report.get("file") or {}).get("motion")
+        if motion is not None:
+            print(f"motion compensation: {motion['reason']}")
         outs = []
         if args.reconstruct is not None:
             outs.append(f"wrote {res.anim.n_frames} frames to {args.reconstruct}")

@@ -105,7 +105,10 @@ def encode_stream(
         ``kg`` (of the decoded file over the input's vertices), ``fragments`` (per fragment: frames,
         bytes, bpvf, step, kg, KLT columns), ``errors`` (every fragment's figures, merged),
         ``analysis`` (the CodecAnalysis), ``options`` (``options.as_dict()``), ``seconds``; and
-        ``data`` when ``output`` is None.
+        ``data`` when ``output`` is None. With ``options.motion`` other than "off": ``motion``
+        (:func:`choose_motion`'s log); when the model is used, ``kg`` and ``errors`` are measured by
+        decoding the file (None when it went to a stream), while ``fragments`` keep the figures of the
+        frames with the motion removed.
     """
     options = EncodeOptions() if options is None else options
     if not isinstance(options, EncodeOptions):
@@ -152,8 +155,8 @@ def encode_stream(
         measured = _measured_errors(data if output is None else output, source_x, cache)
         if measured is not None:
             report["kg"], report["errors"] = measured["kg_error"], measured
-        else:
-            report["kg"] = None
+        else:  # the fragments' figures are not the file's: none (pipeline.compress decodes the file)
+            report["kg"], report["errors"] = None, None
             motion_log["kg"] = "not measured: the file went to a stream"
     if output is None:
         report["data"] = data
