@@ -135,17 +135,44 @@ def rotation_vectors(R: np.ndarray) -> np.ndarray:
     return out
 
 
+def kmeans_labels(feat: np.ndarray, k: int, random_state: int = 0, iterations: int = 30) -> np.ndarray:
+    """Labels ``(n,) int64`` of Lloyd's k-means on rows ``feat (n, d)`` from a seeded k-means++ start
+    (numpy only: importing scikit-learn costs the codec seconds; the encoder alone runs it, the labels
+    are sent)."""
+    rng = np.random.default_rng(random_state)
+    n = feat.shape[0]
+    k = int(min(k, n))
+    sq = np.einsum("ij,ij->i", feat, feat)
+    centres = [feat[int(rng.integers(n))]]
+    d2 = np.maximum(sq - 2 * feat @ centres[0] + centres[0] @ centres[0], 0.0)
+    for _ in range(1, k):
+        total = d2.sum()
+        i = int(rng.choice(n, p=d2 / total)) if total > 0 else int(rng.integers(n))
+        centres.append(feat[i])
+        d2 = np.minimum(d2, np.maximum(sq - 2 * feat @ feat[i] + feat[i] @ feat[i], 0.0))
+    C = np.array(centres)
+    lab = np.zeros(n, dtype=np.int64)
+    for it in range(iterations):
+        dist = sq[:, None] - 2 * feat @ C.T + np.einsum("ij,ij->i", C, C)[None, :]
+        new = np.argmin(dist, axis=1)
+        if it and np.array_equal(new, lab):
+            break
+        lab = new
+        counts = np.bincount(lab, minlength=k)
+        sums = sp.csr_matrix((np.ones(n), (lab, np.arange(n))), shape=(k, n)) @ feat
+        live = counts > 0
+        C[live] = sums[live] / counts[live, None]
+    return lab
+
+
 def motion_parts(sample: np.ndarray, n_parts: int, random_state: int = 0) -> np.ndarray:
     """Part labels ``(N,) int64`` of the vertices from frames ``sample (S, N, 3)`` (first frame first):
-    k-means (seeded) on each vertex's displacement from the first frame plus half its position, the
-    labels renumbered by first vertex (no empty part)."""
-    from sklearn.cluster import KMeans
-
+    k-means (:func:`kmeans_labels`, seeded) on each vertex's displacement from the first frame plus
+    half its position, the labels renumbered by first vertex (no empty part)."""
     S, N, _ = sample.shape
     feat = np.concatenate([(sample - sample[:1]).transpose(1, 0, 2).reshape(N, -1), 0.5 * sample[0]], 1)
     k = int(min(n_parts, N, MOTION_MAX_PARTS))
-    lab = KMeans(k, n_init=2, random_state=random_state).fit_predict(feat).astype(np.int64)
-    return first_vertex_order(lab)
+    return first_vertex_order(kmeans_labels(feat, k, random_state))
 
 
 def fit_parts(reference: np.ndarray, frames: np.ndarray, labels: np.ndarray) -> np.ndarray:
@@ -377,6 +404,7 @@ __all__ = [
     "connected_parts",
     "first_vertex_order",
     "fit_parts",
+    "kmeans_labels",
     "merge_parts",
     "motion_parts",
     "part_weights",

@@ -168,6 +168,10 @@ def encode_stream(
 
 #: Frames of the motion model's pilot window (one default fragment: the model is about time).
 MOTION_PILOT_FRAMES = 64
+#: The model is kept when the pilot's estimate with it is smaller by more than this fraction: the
+#: estimate leaves the shared shapes out (measured, tuning set: quadruped-actions at KG 0.5 %
+#: estimated 2.5 % smaller came out 5.9 % larger; at 0.2 % 11.2 % smaller came out 9.9 % smaller).
+MOTION_MARGIN = 0.05
 
 
 class MotionRead:
@@ -255,7 +259,7 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     and, with ``options.motion == "auto"``, whether it is kept: the middle ``MOTION_PILOT_FRAMES``
     frames coded as one fragment with and without it (``plan.pilot_cost``), each
     priced over the sequence with the MOTION section added to the one with it; kept when smaller by
-    more than ``KNOB_MARGIN``. ``log``: ``chosen``, ``parts``, ``section_bytes``, the pilot's
+    more than ``MOTION_MARGIN``. ``log``: ``chosen``, ``parts``, ``section_bytes``, the pilot's
     estimates, ``den`` / ``den_removed`` (the KG denominators with and without the motion),
     ``seconds``."""
     t = time.perf_counter()
@@ -281,7 +285,7 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     on = pilot_cost(motion_source(source, model), params, on_opts, EncodeMemo(cache), Y, a)
     est_off = off["bytes"] * F / (b - a)
     est_on = on["bytes"] * F / (b - a) + section
-    keep = est_on < (1.0 - KNOB_MARGIN) * est_off
+    keep = est_on < (1.0 - MOTION_MARGIN) * est_off
     log.update(
         chosen="on" if keep else "off", window=[a, b],
         estimated_bytes={"off": int(est_off), "on": int(est_on)},
