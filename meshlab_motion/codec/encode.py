@@ -123,12 +123,13 @@ def encode_stream(
         if runner is None:
             runner = stack.enter_context(Runner(options.workers, options.scheduler))
         remote = source.reader is not None and not runner.local  # the pilots run on a worker too
-        motion, motion_log, source_x = None, None, source
+        motion, motion_log, source_x, asked = None, None, source, options
         if options.motion != "off":
             cache = CodecCache() if cache is None else cache
             motion, motion_log = choose_motion(source, params, options, cache)
-            if motion is not None:
+            if motion is not None:  # the frames with the motion removed are read here (no reader)
                 source, options = motion_source(source, motion), motion_options(options, motion_log)
+                remote = False
         if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
             cache = CodecCache() if cache is None else cache
             if remote:
@@ -143,7 +144,7 @@ def encode_stream(
             measure_budgets(plan, source, options, progress, runner=runner)
         reports, size, data = write_fragments(plan, source, output, options, progress, runner=runner)
     seconds = {**plan.seconds, "fragments": time.perf_counter() - t_enc, "encode": time.perf_counter() - t0}
-    report = file_report(plan, reports, size, source, options)
+    report = file_report(plan, reports, size, source, asked)  # the options asked for (not Y's target)
     report["seconds"] = seconds
     if choice is not None:
         report["choice"] = choice
