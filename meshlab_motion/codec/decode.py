@@ -40,6 +40,7 @@ from . import attributes, bitplane
 from .bitstream import (
     FLAG_FRAME_CORRECTIONS,
     FLAG_MIN_VERSION,
+    FLAG_MOTION,
     FLAG_SHAPES_EDGE_LENGTH,
     FRAGMENT_HEAD_SIZE,
     GEOMETRY_EDGE_LENGTH,
@@ -52,6 +53,7 @@ from .bitstream import (
     SECTION_HEADER,
     SECTION_INDEX,
     SECTION_LABELS,
+    SECTION_MOTION,
     SECTION_NAMES,
     SECTION_SHAPES,
     SECTION_TEMPORAL,
@@ -76,6 +78,7 @@ from .bitstream import (
     unpack_table,
     unpack_trailer,
 )
+from .compensation import apply_motion, decode_motion_section, read_tail
 from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, MODES, MODES_V2, connectivity_parts, decode_faces
 from .correction import apply_corrections, read_corrections
 from .entropy import decode_uints, read_blob, read_uvarints, unzigzag
@@ -418,10 +421,13 @@ def decode_fragment(
     """Frames of one fragment record (possibly cut short inside its chunks).
 
     ``frames``: indices inside the fragment to rebuild (default all): every chunk is still decoded,
-    but only those frames go through the inverse transforms. In a file with per-frame corrections
-    (``state.corrections``, format version 5) the record ends with their block, applied to the frames
-    when the record holds it whole; a record cut short before its end decodes without them (``complete``
-    is then False); ``corrections``: the block read apart (a byte budget cutting the chunks keeps it).
+    but only those frames go through the inverse transforms. After the chunks a version-5 record ends
+    with the blocks its file's header flags announce, in this order: the motion block (``state.motion``,
+    ``FLAG_MOTION``: checked where the record holds it; the decoded frames then go through
+    ``compensation.apply_motion``) and the per-frame corrections (``state.corrections``,
+    ``FLAG_FRAME_CORRECTIONS``), applied to the frames when the record holds the block whole; a record
+    cut short before its end decodes without them (``complete`` is then False); ``corrections``: that
+    block read apart (a byte budget cutting the chunks keeps it).
 
     Returns
     -------
@@ -433,26 +439,40 @@ def decode_fragment(
     """
     h = head if head is not None else unpack_fragment_head(record, what)
     X, h, planes, complete = _decode_base(state, record, what, h, frames)
-    if not state.corrections:
-        return X, h, planes, complete
-    if corrections is None:
-        tail = record[FRAGMENT_HEAD_SIZE + h.side_length + h.coeff_length :]
-        if not complete or not tail:
-            return X, h, planes, False
-        try:
-            corrections, end = read_blob(tail, 0, f"{what}: frame corrections")
-        except BitstreamError:
-            return X, h, planes, False  # cut inside the block: the frames without their corrections
-        if end != len(tail):
-            raise BitstreamError(f"{what}: {len(tail) - end} trailing bytes after the frame corrections")
-    found = read_corrections(corrections, h.n_frames, state.bases_of(h.segmentation), what)
-    X = apply_corrections(X, found, state.bases_of(h.segmentation), h.rounding, h.bias, frames)
+    pos = h.length  # the record's chunks end here; its version-5 blocks follow
+    if state.motion is not None and len(record) > pos:  # a record cut inside its chunks has no motion block
+        pos = read_tail(record, pos, what)
+    if state.corrections:
+        X, complete = _corrected(state, record, what, h, frames, X, complete, corrections, pos)
+    if state.motion is not None:
+        local = np.arange(h.n_frames) if frames is None else np.asarray(frames, dtype=np.int64)
+        X = apply_motion(X, state.motion, h.first_frame + local)
     return X, h, planes, complete
 
 
-def correction_block(record: bytes, h: FragmentHead, what: str) -> bytes:
-    """The per-frame corrections block of a whole record (format version 5, ``FLAG_FRAME_CORRECTIONS``)."""
-    tail = record[FRAGMENT_HEAD_SIZE + h.side_length + h.coeff_length :]
+def _corrected(state: SharedState, record: bytes, what: str, h: FragmentHead, frames, X, complete: bool,
+               corrections: bytes | None, pos: int):
+    """``(X, complete)`` with the record's per-frame corrections (its block at ``pos``, or
+    ``corrections`` read apart) applied; without them where the record is cut before or inside it."""
+    if corrections is None:
+        tail = record[pos:]
+        if not complete or not tail:
+            return X, False
+        try:
+            corrections, end = read_blob(tail, 0, f"{what}: frame corrections")
+        except BitstreamError:
+            return X, False  # cut inside the block: the frames without their corrections
+        if end != len(tail):
+            raise BitstreamError(f"{what}: {len(tail) - end} trailing bytes after the frame corrections")
+    found = read_corrections(corrections, h.n_frames, state.bases_of(h.segmentation), what)
+    return apply_corrections(X, found, state.bases_of(h.segmentation), h.rounding, h.bias, frames), complete
+
+
+def correction_block(record: bytes, h: FragmentHead, what: str, motion: bool = False) -> bytes:
+    """The per-frame corrections block of a whole record (format version 5, ``FLAG_FRAME_CORRECTIONS``;
+    ``motion``: the file's records hold a motion block before it, ``FLAG_MOTION``)."""
+    pos = read_tail(record, h.length, what) if motion else h.length
+    tail = record[pos:]
     block, end = read_blob(tail, 0, f"{what}: frame corrections")
     if end != len(tail):
         raise BitstreamError(f"{what}: {len(tail) - end} trailing bytes after the frame corrections")
@@ -460,7 +480,7 @@ def correction_block(record: bytes, h: FragmentHead, what: str) -> bytes:
 
 
 def _decode_base(state: SharedState, record: bytes, what: str, h: FragmentHead, frames):
-    """:func:`decode_fragment` without the per-frame corrections."""
+    """:func:`decode_fragment` without the version-5 blocks (the motion model, the corrections)."""
     check_fragment_side(record, h, what)
     if h.segmentation >= len(state.segment_labels):
         raise BitstreamError(f"{what}: segmentation {h.segmentation} of {len(state.segment_labels)}")
@@ -632,8 +652,15 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
             raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file")
     if h.flags & FLAG_SHAPES_EDGE_LENGTH and not h.n_shapes:
         raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file without shapes")
+    motion = None
+    if h.flags & FLAG_MOTION:
+        if SECTION_MOTION not in sections:
+            raise BitstreamError("motion section missing (the header's flag FLAG_MOTION is set)")
+        motion = decode_motion_section(sections[SECTION_MOTION].data, h.n_vertices, h.n_frames, faces)
+    elif SECTION_MOTION in sections:
+        raise BitstreamError("motion section unexpected (the header's flag FLAG_MOTION is not set)")
     state = SharedState(h.n_vertices, faces, segment_labels, cache=cache, n_frames=h.n_frames,
-                        corrections=bool(h.flags & FLAG_FRAME_CORRECTIONS))
+                        corrections=bool(h.flags & FLAG_FRAME_CORRECTIONS), motion=motion)
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
 
@@ -700,14 +727,7 @@ class V2File:
             fh = unpack_fragment_head(src.read(pos, FRAGMENT_HEAD_SIZE), what)
             if fh.index != k or fh.first_frame != frame or fh.n_frames > h.max_fragment:
                 raise BitstreamError(f"{what}: head says fragment {fh.index} at frame {fh.first_frame}")
-            length = fh.length
-            if h.flags & FLAG_FRAME_CORRECTIONS:  # version 5: the record ends with its corrections block
-                tail = src.read(pos + length, max(0, min(10, src.size - pos - length)))
-                try:
-                    (n,), end = read_uvarints(tail, 1, 0, what=what)
-                    length += end + int(n)
-                except BitstreamError:  # cut inside the block's length: the record runs to the end
-                    length = src.size - pos
+            length = fh.length + self._walked_tail(pos + fh.length)
             entries.append(FragmentEntry(frame, fh.n_frames, pos, length, -1, fh.segmentation))
             pos += length
             frame += fh.n_frames
@@ -737,6 +757,31 @@ class V2File:
             self.notes.append("its trailer is damaged")
         self.notes[-1] += "; every fragment was read from its own record (each CRC-checked)"
         return entries, False
+
+    def _walked_tail(self, pos: int) -> int:
+        """Bytes of the blocks after a record's chunks ending at ``pos`` (version 5: the motion block
+        with ``FLAG_MOTION``, then the corrections with ``FLAG_FRAME_CORRECTIONS``), read from the file
+        when walking its records; what is there where the file ends."""
+        total = 0
+        for flag, name in ((FLAG_MOTION, "motion block"), (FLAG_FRAME_CORRECTIONS, "frame corrections")):
+            if not self.header.flags & flag:
+                continue
+            buf = self.src.read(pos + total, min(10, max(self.src.size - pos - total, 0)))
+            if not buf:
+                return total
+            try:
+                (n,), end = read_uvarints(buf, 1, 0, what=name)
+            except BitstreamError:  # cut inside the block's length: the record runs to the end
+                return total + len(buf)
+            total += end + int(n)
+        return total
+
+    def tail_bytes(self, k: int) -> int:
+        """Bytes of fragment ``k``'s record after its chunks (version 5: the motion block, the
+        corrections)."""
+        if not self.header.flags & (FLAG_MOTION | FLAG_FRAME_CORRECTIONS):
+            return 0
+        return self.entries[k].length - self._head(k).length
 
     @property
     def partial(self) -> bool:
@@ -847,7 +892,7 @@ class V2File:
         if phi is None:
             return e.length
         c = self.coefficient_bytes()[k]
-        return e.length - c + int(np.floor(phi * c))
+        return e.length - self.tail_bytes(k) - c + int(np.floor(phi * c))
 
     def fragments_for(self, sel: np.ndarray) -> list[int]:
         """Fragments holding any of the frames ``sel``; BitstreamError when some are missing."""
@@ -874,10 +919,9 @@ class V2File:
         head = unpack_fragment_head(record, what)
         block = None  # the per-frame corrections, read apart when a byte budget cuts the chunks
         has_side = len(record) >= FRAGMENT_HEAD_SIZE + head.side_length
-        if self.state.corrections and phi is not None and has_side:
+        if self.state.corrections and phi is not None and has_side:  # (n: the chunks kept, no tail)
             whole = self.src.read(e.offset, e.length)
-            block = correction_block(whole, head, what)
-            record = record[: n - (e.length - FRAGMENT_HEAD_SIZE - head.side_length - head.coeff_length)]
+            block = correction_block(whole, head, what, self.state.motion is not None)
         if (
             head.index != k
             or head.first_frame != e.first_frame
@@ -898,7 +942,7 @@ class V2File:
                     f"{what}: shape weights coding {head.weights} in a version-{self.version} file"
                 )
         if self.state.corrections and block is None and len(record) == e.length:
-            block = correction_block(record, head, what)  # a whole record: its block must be whole
+            block = correction_block(record, head, what, self.state.motion is not None)  # must be whole
         X, head, planes, complete = decode_fragment(self.state, record, what, head, frames, block)
         if planes == 0 and head.n_planes > 0:  # no bit-plane: the frames are unknown, not zeros
             if phi is not None:

@@ -31,6 +31,7 @@ from .bitstream import (
     BASIS_GFT_COMBINATORIAL,
     CODER_BITPLANE_CONTEXT,
     FLAG_FRAME_CORRECTIONS,
+    FLAG_MOTION,
     FLAG_SHAPES_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
@@ -38,6 +39,7 @@ from .bitstream import (
     SECTION_CONNECTIVITY,
     SECTION_HEADER,
     SECTION_LABELS,
+    SECTION_MOTION,
     SECTION_NAMES,
     SECTION_SHAPES,
     TABLE_ENTRY_SIZE,
@@ -47,6 +49,7 @@ from .bitstream import (
     pack_sequence_header,
     write_container,
 )
+from .compensation import encode_motion_section
 from .connectivity import encode_connectivity, encode_faces
 from .entropy import write_uvarints
 from .fragment_coder import (
@@ -106,6 +109,7 @@ def plan_file(
     progress=None,
     cache: CodecCache | None = None,
     runner=None,
+    motion=None,
 ) -> Plan:
     """The plan of a file: analysis, shared sections, rate context, shapes, jobs (module docstring).
 
@@ -120,6 +124,9 @@ def plan_file(
         ``progress("scan k/F")`` as the frames are scanned.
     cache : CodecCache, optional
         Where the bases come from (and stay, for the caller's next call).
+    motion : compensation.MotionModel, optional
+        The file's motion model (``source`` then gives the frames with the motion removed,
+        ``encode.motion_source``): the MOTION section and the header's ``FLAG_MOTION``.
     runner : parallel.Runner, optional
         Where the shapes' choice runs (:func:`add_shapes` as one job, ``shapes_job``: the source then
         needs a ``reader``); default: here.
@@ -148,6 +155,8 @@ def plan_file(
     header = sequence_header(source, ca)
     if options.frame_bound is not None and options.frame_corrections:  # format version 5
         header = dataclasses.replace(header, flags=header.flags | FLAG_FRAME_CORRECTIONS)
+    if motion is not None:
+        header = dataclasses.replace(header, flags=header.flags | FLAG_MOTION)
     surface = attributes_section(source, exact=options.exact_attributes)
     log: dict = {}
     code, faces = file_faces(source, options.face_order, surface, log)
@@ -155,6 +164,8 @@ def plan_file(
         (SECTION_HEADER, pack_sequence_header(header)),
         *shared_sections(source, ca, surface, code=code, faces=faces),
     ]
+    if motion is not None:
+        sections.append((SECTION_MOTION, encode_motion_section(dataclasses.replace(motion, faces=faces))))
     rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal, options.frame_bound,
                          options.frame_corrections)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)

@@ -164,6 +164,10 @@ class SharedState:
         Frames of the file (what ``WEIGHTS_ATOMS`` weights are built over).
     corrections : bool
         The file's fragment records end with per-frame corrections (format version 5).
+    motion : compensation.MotionModel or None
+        The MOTION section's model (version 5, ``FLAG_MOTION``): every fragment's decoded frames go
+        through ``compensation.apply_motion``. None in the encoder's own state (its fragments code and check
+        the frames with the motion removed).
     """
 
     n_vertices: int
@@ -174,6 +178,7 @@ class SharedState:
     bases: dict = field(default_factory=dict)
     n_frames: int = 0
     corrections: bool = False  # fragment records end with per-frame corrections (FLAG_FRAME_CORRECTIONS)
+    motion: object = None
 
     def bases_of(self, g: int) -> list:
         """The bases of segmentation ``g``, built once."""

@@ -19,7 +19,10 @@ in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy
 shared DCT atoms, no weights sent, ``WEIGHTS_ATOMS``; decodes to ``jitter-grid-atoms-v5.decoded.npy``), and
 ``hard-frame-corrected-v5.mmc`` (a 16 x 16 sheet over 32 frames, one fragment, whose frame 12 is
 shrunk about its centre: coded at ``target_kg=0.5, max_frame_kg="auto"``, that frame carries a
-per-frame correction, ``FLAG_FRAME_CORRECTIONS``; decodes to ``hard-frame-corrected-v5.decoded.npy``).
+per-frame correction, ``FLAG_FRAME_CORRECTIONS``; decodes to ``hard-frame-corrected-v5.decoded.npy``), and
+``rigid-parts-motion-v5.mmc`` (three separate slabs moving rigidly, 24 frames in three fragments, coded
+with motion compensation: the MOTION section and ``FLAG_MOTION``; decodes to
+``rigid-parts-motion-v5.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
@@ -67,6 +70,8 @@ GOLDEN_SHAPES = HERE / "wave-grid-shapes-v5.mmc"  # shared shapes, weights WEIGH
 EXPECTED_SHAPES = HERE / "wave-grid-shapes-v5.decoded.npy"
 GOLDEN_ATOMS = HERE / "jitter-grid-atoms-v5.mmc"  # full-rank motion: DCT atoms as shapes, WEIGHTS_ATOMS
 EXPECTED_ATOMS = HERE / "jitter-grid-atoms-v5.decoded.npy"
+GOLDEN_MOTION = HERE / "rigid-parts-motion-v5.mmc"  # three rigid slabs, motion compensation (version 5)
+EXPECTED_MOTION = HERE / "rigid-parts-motion-v5.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
@@ -230,6 +235,8 @@ def encode_golden_atoms() -> bytes:
     options = EncodeOptions(step=STEP, fragment_frames=8)
     params = Params(clusters=1, segments=1, max_segment_vertices=60)
     return encode_animation(atoms_animation(), params, options)
+
+
 def hard_frame_animation(n_frames: int = 32, hard: int = HARD_FRAME, scale: float = 0.5):
     """A 16 x 16 unit sheet bulging over ``n_frames`` frames with a faint travelling ripple, frame ``hard``
     shrunk by ``scale`` about its centre: a frame of small spread (its own KG about 4 x the others' at
@@ -257,6 +264,56 @@ def encode_golden_corrected(**options) -> bytes:
     return encode_animation(hard_frame_animation(), params, options)
 
 
+def slab(n: int, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """A ``n x n`` grid of two layers 0.1 apart (a slab), vertices ``(2 n^2, 3)`` and faces."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 0.5, n), indexing="ij")
+    top = np.stack([u.ravel() + offset, v.ravel(), np.full(n * n, 0.1)], 1)
+    bottom = top - [0, 0, 0.1]
+    f = grid_faces(n)
+    return np.concatenate([top, bottom]), np.concatenate([f, f[:, ::-1] + n * n]).astype(np.int64)
+
+
+def rigid_parts(frames: int = 40, n: int = 8):
+    """Three separate slabs, slab ``p`` turning about its own centre by ``w_p t`` about axis ``a_p``
+    and sliding by ``s_p t``: ``(Animation, part of every vertex (N,), the analytic rotation vectors
+    and translations (F, 3, 6))`` -- every frame an exact rigid motion of the first per part."""
+    from meshlab_motion import Animation
+    from meshlab_motion.codec.compensation import rotation_matrices
+
+    verts, faces, labels = [], [], []
+    for p in range(3):
+        v, f = slab(n, 1.5 * p)
+        faces.append(f + sum(len(x) for x in verts))
+        verts.append(v)
+        labels.append(np.full(len(v), p))
+    V0, faces, labels = np.concatenate(verts), np.concatenate(faces), np.concatenate(labels)
+    t = np.linspace(0.0, 1.0, frames)
+    axes = np.array([[0, 0, 1.0], [1.0, 0, 0], [0.6, 0.8, 0]])
+    speed = np.array([1.2, -0.8, 0.5])
+    slide = np.array([[0.0, 0.3, 0], [0.2, 0, 0.1], [0, -0.2, 0.3]])
+    X = np.empty((frames, len(V0), 3))
+    truth = np.zeros((frames, 3, 6))
+    for p in range(3):
+        m = labels == p
+        c = V0[m].mean(0)
+        rv = (speed[p] * t)[:, None] * axes[p]
+        R = rotation_matrices(rv)
+        X[:, m] = np.einsum("fij,nj->fni", R, V0[m] - c) + c + (t[:, None] * slide[p])[:, None]
+        truth[:, p, :3] = rv
+        truth[:, p, 3:] = c + t[:, None] * slide[p] - np.einsum("fij,j->fi", R, c)
+    names = tuple(f"{i + 1:04d}.obj" for i in range(frames))
+    return Animation(X, faces, names), labels, truth
+
+
+def encode_golden_motion() -> bytes:
+    """The three slabs (24 frames, 6 x 6 grids) with motion compensation, three fragments."""
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+    from meshlab_motion.method import Params
+
+    options = EncodeOptions(step=STEP, fragment_frames=8, shapes=0, motion="on")
+    return encode_animation(rigid_parts(24, 6)[0], Params(clusters=1, segments=1), options)
+
+
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
@@ -281,6 +338,9 @@ def main() -> None:
     corrected = encode_golden_corrected()
     GOLDEN_CORRECTED.write_bytes(corrected)
     np.save(EXPECTED_CORRECTED, decode_bytes(corrected).animation.frames)
+    motion = encode_golden_motion()
+    GOLDEN_MOTION.write_bytes(motion)
+    np.save(EXPECTED_MOTION, decode_bytes(motion).animation.frames)
     print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
 
 
