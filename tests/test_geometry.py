@@ -164,8 +164,10 @@ def test_shared_shapes_code_shapes_after_the_first_in_edge_length_bases():
               for sid, d in sections]
         return write_container(hs, version) + data[len(head):]
 
-    with pytest.raises(BitstreamError, match="flags 2"):
-        decode_bytes(forged(bitstream.FORMAT_VERSION, 2))
+    with pytest.raises(BitstreamError, match="flags 16"):  # no such flag
+        decode_bytes(forged(bitstream.FORMAT_VERSION, 16))
+    with pytest.raises(BitstreamError, match="motion section missing"):  # FLAG_MOTION without its section
+        decode_bytes(forged(bitstream.FORMAT_VERSION, bitstream.FLAG_MOTION))
     with pytest.raises(BitstreamError, match="flags 1 in a version-3 file"):
         decode_bytes(forged(bitstream.VERSION_3, 1))
 
