@@ -50,6 +50,9 @@ MOTION_SMOOTHING = 16
 #: (``encode.motion_shift_step`` otherwise).
 MOTION_SHIFT_PRECISION = 2.0**-10
 MOTION_MAX_PARTS = 255
+#: Blend weights below this are 0 (a vertex then blends about 2.4 parts instead of 5.5 on cow with 9
+#: parts: the decoder's blend costs in proportion).
+MOTION_WEIGHT_FLOOR = 1e-3
 #: Parts whose union moves rigidly within this fraction of the diagonal (RMS) are merged.
 MOTION_MERGE_TOLERANCE = 1e-4
 _STEPS = struct.Struct("<dd")
@@ -79,6 +82,16 @@ class MotionModel:
             object.__setattr__(self, "_weights", w)
         return w
 
+    def part_vertices(self) -> list:
+        """``[(part, vertices (n,) int64, their weights (n,))]`` of every part: the vertices it weighs
+        (``weights() > 0``; a vertex far from a part's seam has one part)."""
+        pv = self.__dict__.get("_part_vertices")
+        if pv is None:
+            W = self.weights()
+            pv = [(p, v, W[v, p]) for p in range(self.n_parts) for v in [np.flatnonzero(W[:, p] > 0)]]
+            object.__setattr__(self, "_part_vertices", pv)
+        return pv
+
     def transforms(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``R (T, P, 3, 3)``, ``t (T, P, 3)`` of the file's frames ``frames``."""
         q = self.q[np.asarray(frames, dtype=np.int64)]
@@ -88,7 +101,8 @@ class MotionModel:
 def part_weights(labels: np.ndarray, faces: np.ndarray, n_parts: int, smoothing: int) -> np.ndarray:
     """Blend weights ``(N, P)`` float64 of part ``labels (N,)``: the one-hot labels averaged
     ``smoothing`` times with the mean of their mesh neighbours (``w <- (w + A w / deg) / 2``), rows
-    summing to 1. Encoder and decoder compute them identically from the labels and the faces."""
+    divided by their sums, weights under ``MOTION_WEIGHT_FLOOR`` set to 0 and the rows divided by their
+    sums again. Encoder and decoder compute them identically from the labels and the faces."""
     N = labels.shape[0]
     W = np.zeros((N, n_parts))
     W[np.arange(N), labels] = 1.0
@@ -103,6 +117,8 @@ def part_weights(labels: np.ndarray, faces: np.ndarray, n_parts: int, smoothing:
     deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
     for _ in range(int(smoothing)):
         W = 0.5 * W + 0.5 * (A @ W) / deg[:, None]
+    W = W / W.sum(axis=1, keepdims=True)
+    W[W < MOTION_WEIGHT_FLOOR] = 0.0  # a row keeps its largest weight (>= 1 / P)
     return W / W.sum(axis=1, keepdims=True)
 
 
@@ -203,22 +219,28 @@ def quantize_parts(params: np.ndarray, rot_step: float, shift_step: float) -> np
 
 
 def _vertex_transforms(model: MotionModel, frames: np.ndarray):
+    """Every vertex's blended linear part ``L (T, N, 3, 3)`` and shift ``b (T, N, 3)`` at ``frames``."""
     R, t = model.transforms(frames)
-    W = model.weights()
-    return np.einsum("np,tpij->tnij", W, R), np.einsum("np,tpi->tni", W, t)
+    T, N = R.shape[0], model.labels.shape[0]
+    L = np.zeros((T, N, 3, 3))
+    b = np.zeros((T, N, 3))
+    for p, v, w in model.part_vertices():
+        L[:, v] += w[None, :, None, None] * R[:, p, None]
+        b[:, v] += w[None, :, None] * t[:, p, None]
+    return L, b
 
 
-#: Frames whose per-vertex transforms are built at once (memory: 96 bytes x vertices per frame).
+#: Frames whose per-vertex transforms the encoder builds at once (memory: 96 bytes x vertices per frame).
 _CHUNK = 8
 
 
 def apply_motion(Y: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:
-    """``X = L Y + b`` of coded frames ``Y (T, N, 3)`` at the file's frames ``frames (T,)``."""
-    frames = np.asarray(frames, dtype=np.int64)
-    X = np.empty_like(Y)
-    for a in range(0, frames.size, _CHUNK):
-        L, b = _vertex_transforms(model, frames[a : a + _CHUNK])
-        X[a : a + _CHUNK] = np.einsum("tnij,tnj->tni", L, Y[a : a + _CHUNK]) + b
+    """``X_f(v) = sum_p W[v, p] (R_pf Y_f(v) + t_pf)`` of coded frames ``Y (T, N, 3)`` at the file's
+    frames ``frames (T,)``: part by part (in order) over the vertices it weighs (``part_vertices``)."""
+    R, t = model.transforms(np.asarray(frames, dtype=np.int64))
+    X = np.zeros_like(Y)
+    for p, v, w in model.part_vertices():
+        X[:, v] += w[None, :, None] * (Y[:, v] @ np.swapaxes(R[:, p], 1, 2) + t[:, p, None])
     return X
 
 
