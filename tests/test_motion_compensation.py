@@ -203,3 +203,21 @@ def test_motion_golden_file():
     new = make_golden.encode_golden_motion()
     assert forge.parse(new).sections[-1][0] == f.sections[-1][0] == B.SECTION_MOTION
     assert abs(len(new) - len(golden)) <= 0.01 * len(golden)
+
+
+def test_compress_motion_flag(parts, tmp_path, capsys):
+    """``compress -o --motion on`` writes the mode's file and says so; ``--motion-parts 0`` is one
+    line naming the flag."""
+    from meshlab_motion.cli import main
+    from meshlab_motion.exchange.write import write_sequence
+
+    src = tmp_path / "slabs"
+    write_sequence(src, parts[0])
+    out = tmp_path / "slabs.mmc"
+    assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--motion", "on"]) == 0
+    text = capsys.readouterr().out
+    assert "motion compensation: asked for (motion on)" in text
+    assert forge.parse(out.read_bytes()).header["flags"] & B.FLAG_MOTION
+    assert main(["compress", str(src), "-o", str(out), "--motion", "on", "--motion-parts", "0",
+                 "--overwrite", "-q"]) == 2
+    assert "--motion-parts" in capsys.readouterr().err
