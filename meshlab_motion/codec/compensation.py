@@ -82,15 +82,13 @@ class MotionModel:
             object.__setattr__(self, "_weights", w)
         return w
 
-    def part_vertices(self) -> list:
-        """``[(part, vertices (n,) int64, their weights (n,))]`` of every part: the vertices it weighs
-        (``weights() > 0``; a vertex far from a part's seam has one part)."""
-        pv = self.__dict__.get("_part_vertices")
-        if pv is None:
-            W = self.weights()
-            pv = [(p, v, W[v, p]) for p in range(self.n_parts) for v in [np.flatnonzero(W[:, p] > 0)]]
-            object.__setattr__(self, "_part_vertices", pv)
-        return pv
+    def sparse_weights(self):
+        """:meth:`weights` as a CSR matrix (most vertices weigh one part or two)."""
+        ws = self.__dict__.get("_sparse_weights")
+        if ws is None:
+            ws = sp.csr_matrix(self.weights())
+            object.__setattr__(self, "_sparse_weights", ws)
+        return ws
 
     def transforms(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``R (T, P, 3, 3)``, ``t (T, P, 3)`` of the file's frames ``frames``."""
@@ -219,28 +217,28 @@ def quantize_parts(params: np.ndarray, rot_step: float, shift_step: float) -> np
 
 
 def _vertex_transforms(model: MotionModel, frames: np.ndarray):
-    """Every vertex's blended linear part ``L (T, N, 3, 3)`` and shift ``b (T, N, 3)`` at ``frames``."""
+    """Every vertex's blended linear part ``L (T, N, 3, 3)`` and shift ``b (T, N, 3)`` at ``frames``:
+    one sparse product of the weights with the parts' ``(R, t)``."""
     R, t = model.transforms(frames)
-    T, N = R.shape[0], model.labels.shape[0]
-    L = np.zeros((T, N, 3, 3))
-    b = np.zeros((T, N, 3))
-    for p, v, w in model.part_vertices():
-        L[:, v] += w[None, :, None, None] * R[:, p, None]
-        b[:, v] += w[None, :, None] * t[:, p, None]
-    return L, b
+    T, P = R.shape[:2]
+    N = model.labels.shape[0]
+    Rt = np.concatenate([R.reshape(T, P, 9), t], axis=2).transpose(1, 0, 2).reshape(P, T * 12)
+    Lb = (model.sparse_weights() @ Rt).reshape(N, T, 12).transpose(1, 0, 2)
+    return Lb[..., :9].reshape(T, N, 3, 3), Lb[..., 9:]
 
 
-#: Frames whose per-vertex transforms the encoder builds at once (memory: 96 bytes x vertices per frame).
-_CHUNK = 8
+#: Frames whose per-vertex transforms are built at once (memory: 96 bytes x vertices per frame).
+_CHUNK = 16
 
 
 def apply_motion(Y: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:
     """``X_f(v) = sum_p W[v, p] (R_pf Y_f(v) + t_pf)`` of coded frames ``Y (T, N, 3)`` at the file's
-    frames ``frames (T,)``: part by part (in order) over the vertices it weighs (``part_vertices``)."""
-    R, t = model.transforms(np.asarray(frames, dtype=np.int64))
-    X = np.zeros_like(Y)
-    for p, v, w in model.part_vertices():
-        X[:, v] += w[None, :, None] * (Y[:, v] @ np.swapaxes(R[:, p], 1, 2) + t[:, p, None])
+    frames ``frames (T,)`` (as ``L Y + b``, :func:`_vertex_transforms`, ``_CHUNK`` frames at a time)."""
+    frames = np.asarray(frames, dtype=np.int64)
+    X = np.empty_like(Y)
+    for a in range(0, frames.size, _CHUNK):
+        L, b = _vertex_transforms(model, frames[a : a + _CHUNK])
+        X[a : a + _CHUNK] = np.einsum("tnij,tnj->tni", L, Y[a : a + _CHUNK]) + b
     return X
 
 
