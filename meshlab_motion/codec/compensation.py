@@ -50,6 +50,9 @@ MOTION_SMOOTHING = 16
 #: (``encode.motion_shift_step`` otherwise).
 MOTION_SHIFT_PRECISION = 2.0**-10
 MOTION_MAX_PARTS = 255
+#: Blend weights below this are 0 (a vertex then blends about 2.4 parts instead of 5.5 on cow with 9
+#: parts: the decoder's blend costs in proportion).
+MOTION_WEIGHT_FLOOR = 1e-3
 #: Parts whose union moves rigidly within this fraction of the diagonal (RMS) are merged.
 MOTION_MERGE_TOLERANCE = 1e-4
 _STEPS = struct.Struct("<dd")
@@ -79,6 +82,14 @@ class MotionModel:
             object.__setattr__(self, "_weights", w)
         return w
 
+    def sparse_weights(self):
+        """:meth:`weights` as a CSR matrix (most vertices weigh one part or two)."""
+        ws = self.__dict__.get("_sparse_weights")
+        if ws is None:
+            ws = sp.csr_matrix(self.weights())
+            object.__setattr__(self, "_sparse_weights", ws)
+        return ws
+
     def transforms(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``R (T, P, 3, 3)``, ``t (T, P, 3)`` of the file's frames ``frames``."""
         q = self.q[np.asarray(frames, dtype=np.int64)]
@@ -88,7 +99,8 @@ class MotionModel:
 def part_weights(labels: np.ndarray, faces: np.ndarray, n_parts: int, smoothing: int) -> np.ndarray:
     """Blend weights ``(N, P)`` float64 of part ``labels (N,)``: the one-hot labels averaged
     ``smoothing`` times with the mean of their mesh neighbours (``w <- (w + A w / deg) / 2``), rows
-    summing to 1. Encoder and decoder compute them identically from the labels and the faces."""
+    divided by their sums, weights under ``MOTION_WEIGHT_FLOOR`` set to 0 and the rows divided by their
+    sums again. Encoder and decoder compute them identically from the labels and the faces."""
     N = labels.shape[0]
     W = np.zeros((N, n_parts))
     W[np.arange(N), labels] = 1.0
@@ -103,6 +115,8 @@ def part_weights(labels: np.ndarray, faces: np.ndarray, n_parts: int, smoothing:
     deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
     for _ in range(int(smoothing)):
         W = 0.5 * W + 0.5 * (A @ W) / deg[:, None]
+    W = W / W.sum(axis=1, keepdims=True)
+    W[W < MOTION_WEIGHT_FLOOR] = 0.0  # a row keeps its largest weight (>= 1 / P)
     return W / W.sum(axis=1, keepdims=True)
 
 
@@ -203,17 +217,23 @@ def quantize_parts(params: np.ndarray, rot_step: float, shift_step: float) -> np
 
 
 def _vertex_transforms(model: MotionModel, frames: np.ndarray):
+    """Every vertex's blended linear part ``L (T, N, 3, 3)`` and shift ``b (T, N, 3)`` at ``frames``:
+    one sparse product of the weights with the parts' ``(R, t)``."""
     R, t = model.transforms(frames)
-    W = model.weights()
-    return np.einsum("np,tpij->tnij", W, R), np.einsum("np,tpi->tni", W, t)
+    T, P = R.shape[:2]
+    N = model.labels.shape[0]
+    Rt = np.concatenate([R.reshape(T, P, 9), t], axis=2).transpose(1, 0, 2).reshape(P, T * 12)
+    Lb = (model.sparse_weights() @ Rt).reshape(N, T, 12).transpose(1, 0, 2)
+    return Lb[..., :9].reshape(T, N, 3, 3), Lb[..., 9:]
 
 
 #: Frames whose per-vertex transforms are built at once (memory: 96 bytes x vertices per frame).
-_CHUNK = 8
+_CHUNK = 16
 
 
 def apply_motion(Y: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:
-    """``X = L Y + b`` of coded frames ``Y (T, N, 3)`` at the file's frames ``frames (T,)``."""
+    """``X_f(v) = sum_p W[v, p] (R_pf Y_f(v) + t_pf)`` of coded frames ``Y (T, N, 3)`` at the file's
+    frames ``frames (T,)`` (as ``L Y + b``, :func:`_vertex_transforms`, ``_CHUNK`` frames at a time)."""
     frames = np.asarray(frames, dtype=np.int64)
     X = np.empty_like(Y)
     for a in range(0, frames.size, _CHUNK):
