@@ -690,3 +690,29 @@ def test_iter_decode_of_a_version_1_file_is_one_item():
     items = list(iter_decode(old, frames="2:5"))
     assert len(items) == 1 and items[0][0].tolist() == [2, 3, 4]
     assert_positions_close(items[0][1], np.load(make_golden.EXPECTED_V1)[2:5])
+
+
+def test_common_step_budgets_stop_at_a_fragments_coarsest_step():
+    """A fragment whose error levels off past its curve's grid (the shapes rebuild it: every value in
+    the zero bin) cannot use a budget above what its coarsest step reaches; the common step of the
+    others grows so the budgets still add up to the target (main extrapolated the grid's end slope:
+    the fragment got a budget it could not use, the file landed under the target)."""
+    from meshlab_motion.codec.rate import BUDGET_MARGIN, common_step_budgets
+
+    grid = np.arange(-1.5, 1.51, 0.5)
+    fine = {"den": 1.0, "log_steps": (grid - 6.0).tolist(),
+            "log_err2": (2 * np.log(2) * (grid - 6.0)).tolist(), "log_max": 2.0, "log_err2_max": 0.0}
+    # the second fragment's error grows at the fine end slope up to its grid's end (0.9e-4), then levels
+    # off: 1.0e-4 at its coarsest step
+    flat = {"den": 1.0, "log_steps": (grid - 9.0).tolist(),
+            "log_err2": np.log(0.9e-4 * 4.0 ** (grid - 1.5)).tolist(),
+            "log_max": -5.5, "log_err2_max": float(np.log(1.0e-4))}
+    target = 1.0  # percent: a squared error of 2e-4 over the two fragments
+    s, budgets = common_step_budgets([fine, flat], target)
+    goal = (target / 100.0) ** 2 * 2.0 * (1.0 - BUDGET_MARGIN)
+    assert 0.9e-4 <= budgets[1] <= 1.0e-4  # no more than its coarsest step reaches
+    assert sum(budgets) == pytest.approx(goal, rel=1e-9)  # and the rest to the other fragment
+    # without the coarsest point: the grid's end slope, a budget the fragment cannot use
+    plain = [{k: v for k, v in c.items() if k not in ("log_max", "log_err2_max")} for c in (fine, flat)]
+    s0, b0 = common_step_budgets(plain, target)
+    assert b0[1] > 1.1e-4 and sum(b0) == pytest.approx(goal, rel=1e-9)

@@ -188,13 +188,28 @@ def frame_limit(c: dict) -> float:
     return estimated_frame_limit(c) if exact is None else exact["log_step"]
 
 
+def _curve_log_err2(c: dict, x: float) -> float:
+    """A fragment's log squared error at log2 step ``x`` from its curve: :func:`_extended` within the
+    grid and, where the curve holds its coarsest step (``log_max``, quality ``QUALITY_LIMITS[0]``, and
+    ``log_err2_max`` there), interpolated between the grid's end and it beyond the grid and constant
+    past it -- no step of the search is coarser, and an error that levels off (everything in the zero
+    bin: a fragment the shapes rebuild) is not extended by the grid's end slope above what it reaches."""
+    xs, ys = c["log_steps"], c["log_err2"]
+    x_max = c.get("log_max")
+    if x_max is not None:
+        x = min(x, x_max)
+        if x > xs[-1]:
+            return float(np.interp(x, [xs[-1], x_max], [ys[-1], c["log_err2_max"]]))
+    return _extended(xs, ys, x)
+
+
 def _curve_error2(c: dict, x: float) -> float:
-    """A fragment's squared error at log2 step ``x`` from its curve; scaled to the exact error at its
-    exact frame limit where the first pass measured it."""
-    e2 = float(np.exp(_extended(c["log_steps"], c["log_err2"], x)))
+    """A fragment's squared error at log2 step ``x`` from its curve (:func:`_curve_log_err2`); scaled
+    to the exact error at its exact frame limit where the first pass measured it."""
+    e2 = float(np.exp(_curve_log_err2(c, x)))
     exact = c.get("limit_exact")
     if exact is not None:
-        at_limit = float(np.exp(_extended(c["log_steps"], c["log_err2"], exact["log_step"])))
+        at_limit = float(np.exp(_curve_log_err2(c, exact["log_step"])))
         e2 *= exact["err2"] / at_limit if at_limit > 0 else 1.0
     return e2
 
@@ -243,6 +258,11 @@ def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[
     at = _curve_error2
     lo = min(c["log_steps"][0] for c in live)
     hi = max(c["log_steps"][-1] for c in live)
+    top = max(c.get("log_max", -np.inf) for c in live)
+    if top > hi and sum(at(c, hi) for c in live) <= goal:  # the errors level off past the grids
+        lo, hi = hi, top
+        if sum(at(c, hi) for c in live) <= goal:  # every fragment at its coarsest step within the target
+            lo = hi
     for _ in range(60):  # total error grows with the step: bisection in log2(step)
         mid = 0.5 * (lo + hi)
         if sum(at(c, mid) for c in live) <= goal:
@@ -497,8 +517,9 @@ class KGTarget(FragmentRate):
 
     def error_curve(self, fc) -> dict:
         """Pass 1 of the global rate control: the fragment's squared error (transform domain, all KLT
-        columns, estimated) at ``CURVE_GRID`` around the step of its own KG target, and its KG
-        denominator: ``{"den", "log_steps", "log_err2"}``."""
+        columns, estimated) at ``CURVE_GRID`` around the step of its own KG target, exactly at the
+        coarsest step of the searches (``QUALITY_LIMITS[0]``), and its KG denominator: ``{"den",
+        "log_steps", "log_err2", "log_max", "log_err2_max"}``."""
         if fc.den <= 0:
             return {"den": 0.0, "log_steps": [], "log_err2": []}
         target2 = (self.percent / 100.0) ** 2 * fc.den
@@ -514,6 +535,11 @@ class KGTarget(FragmentRate):
         ls = np.log2(fc.diag) - q + np.asarray(CURVE_GRID)
         e2 = [fc.estimate_error2(2.0**x) for x in ls]
         curve = {"den": fc.den, "log_steps": ls.tolist(), "log_err2": np.log(np.maximum(e2, 1e-300)).tolist()}
+        # and, measured exactly, at the coarsest step the searches take: where the error levels off
+        # beyond the grid (a fragment the shapes rebuild), what the second pass reaches there
+        x_max = float(np.log2(fc.diag) - QUALITY_LIMITS[0])
+        curve["log_max"] = x_max
+        curve["log_err2_max"] = float(np.log(max(fc.exact_error2(2.0**x_max), 1e-300)))
         if self.frame_percent is not None:  # and the worst frame's error over its bound at each step
             bound2 = self.frame_budgets2(fc.den_frames)
             live = bound2 > 0
