@@ -59,6 +59,14 @@ SHAPES_WEIGHTS = WEIGHTS_DCT
 SHAPES_ATOMS = True
 #: ... when their estimated bits are at most this many times the principal shapes' (``_atoms_may_pay``).
 SHAPES_ATOMS_RATIO = 1.5
+#: Bisections of the coarsest DCT-row shapes that alone meet the target (``8 / 2**13`` in ``k``): the
+#: fragments of a file with them usually code no residual, so the file's KG is theirs -- at ``8 / 2**7``
+#: it landed up to 1.6 % under the target (cloth-flag, tuning set, KG 0.1 %: 0.0984).
+ATOMS_ITERATIONS = 13
+#: Bisections of the edge-length shapes' step (:func:`edge_length_shapes`, ``4 / 2**12`` octave): their
+#: error is what the file's is when the fragments code no residual; at ``4 / 2**8`` the file landed up
+#: to 1 % under the target (the trotting creature of the tests at KG 0.5 %: 0.4950).
+GEOMETRY_ITERATIONS = 12
 #: The shapes' last-plane choices (``bitplane.rdo_drop_ones``), slope in units of ``step_z**2`` per bit:
 #: the fragments' ``RDO_KAPPA`` (a shape's error counts about ``F`` times, its step is about the
 #: fragments' over ``sqrt(F)``: the same slope). Measured on cloth-flag (tuning set) at KG 0.5 / 0.2 %:
@@ -295,7 +303,7 @@ def choose_shapes(
         # the DCT rows: what one block codes, at the slope of the fragments' step (k0) and the coarsest
         # that alone meet the target when that is coarser (cloth-flag, tuning set, KG 0.2: k0 alone
         # left the file at KG 0.193, 2.8 % larger)
-        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, iterations=7)
+        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, iterations=ATOMS_ITERATIONS)
         trial(min(round(8 * k0) / 8, k_a), WEIGHTS_ATOMS)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
@@ -348,10 +356,10 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
     """The chosen shapes with shapes 1.. in the edge-length bases of shape 0 (format version 4,
     ``FLAG_SHAPES_EDGE_LENGTH``; ``gft.geometric_bases`` of shape 0, every plane: the section is always
     decoded whole): shape 0 as chosen, shapes 1.. (``chosen.Z``: the principal shapes or, for
-    ``WEIGHTS_ATOMS``, the DCT rows) at the coarsest step ``step1`` (to 1/256 octave, 1/4 to 4 x the
-    step) whose squared error, with the last plane's rate-distortion choices (:func:`quantize_shapes`),
-    is at most that of the combinatorial shapes 1.. chosen -- the shapes' error the pilot trials
-    measured: ``(Shapes, low_plane, step1)`` when the section is smaller by more than
+    ``WEIGHTS_ATOMS``, the DCT rows) at the coarsest step ``step1`` (to ``4 / 2**GEOMETRY_ITERATIONS``
+    octave, 1/4 to 4 x the step) whose squared error, with the last plane's rate-distortion choices
+    (:func:`quantize_shapes`), is at most that of the combinatorial shapes 1.. chosen -- the shapes'
+    error the pilot trials measured: ``(Shapes, low_plane, step1)`` when the section is smaller by more than
     ``GEOMETRY_MARGIN``, else None. The section: as :func:`shapes_section`'s with ``u8 low_plane`` and
     ``f64 step1`` after the plane count. Not tried above ``GEOMETRY_MAX_WORK`` (the decoder builds the
     bases once per file)."""
@@ -381,7 +389,7 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
     lo, hi = -2.0, 2.0  # log2(step1 / step): the coarsest within the goal
     if err2(Zg, coded(step * 2.0**lo), step * 2.0**lo) > goal:
         return None
-    for _ in range(8):
+    for _ in range(GEOMETRY_ITERATIONS):
         mid = 0.5 * (lo + hi)
         s1 = step * 2.0**mid
         lo, hi = (mid, hi) if err2(Zg, coded(s1), s1) <= goal else (lo, mid)
