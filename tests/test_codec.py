@@ -471,10 +471,17 @@ def test_version_4_golden_files_still_decode(name):
                "warped-grid-shapes": make_golden.GOLDEN_WARPED_SHAPES,
                "wave-grid-shapes": make_golden.GOLDEN_SHAPES,
                **{f"shuffled-grid-{o}": p for o, p in make_golden.GOLDEN_SHUFFLED.items()}}[name]
-    now = decode_bytes(current.read_bytes()).animation
+    new = current.read_bytes()
+    now = decode_bytes(new).animation
     if expected is not None:
         assert_positions_close(dec.animation.frames, np.load(expected))
-    assert_positions_close(dec.animation.frames, now.frames)  # the same coding modes in version 5
+    # the same coding modes in version 5: the same sections; the same positions while the sections but
+    # the header hold the same bytes -- an encoder change since (issue 17: the shapes' steps searched
+    # finer) re-encodes a version-5 twin differently, decoded against its own expected positions
+    a, b = read_container(old), read_container(new)
+    assert list(a) == list(b)
+    if all(a[sid].data == b[sid].data for sid in a if sid != bitstream.SECTION_HEADER):
+        assert_positions_close(dec.animation.frames, now.frames)
     np.testing.assert_array_equal(dec.animation.cleaning.original_faces, now.cleaning.original_faces)
 
 
