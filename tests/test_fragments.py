@@ -716,3 +716,12 @@ def test_common_step_budgets_stop_at_a_fragments_coarsest_step():
     plain = [{k: v for k, v in c.items() if k not in ("log_max", "log_err2_max")} for c in (fine, flat)]
     s0, b0 = common_step_budgets(plain, target)
     assert b0[1] > 1.1e-4 and sum(b0) == pytest.approx(goal, rel=1e-9)
+
+
+def test_target_kg_reached_from_below_within_a_fraction(coded, trot):
+    """The file's KG lands at the target from below, within 0.3 % of it (issue 17: bytes left on the
+    table otherwise). On main this file stopped at KG 0.4950 for 0.5: the shapes' step was searched
+    to 1/128 octave, and the samples' KG moves by 1 % for that."""
+    data, rep = coded
+    kg = metrics.kg_error(trot.frames, decode_bytes(data).animation.frames)
+    assert 0.5 * (1.0 - 0.003) <= kg <= 0.5

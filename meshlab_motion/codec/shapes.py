@@ -59,6 +59,11 @@ SHAPES_WEIGHTS = WEIGHTS_DCT
 SHAPES_ATOMS = True
 #: ... when their estimated bits are at most this many times the principal shapes' (``_atoms_may_pay``).
 SHAPES_ATOMS_RATIO = 1.5
+#: Bisections of the coarsest principal shapes that alone meet the target (``8 / 2**13`` in ``k``; the
+#: finer trials' to ``8 / 2**10``): where the fragments then code no residual the file's KG is theirs,
+#: and the samples' KG moves by 1 % for 1/128 in ``k`` (the trotting creature of the tests at KG 0.5 %:
+#: the file at 0.4952 with ``8 / 2**10``).
+SHAPES_ITERATIONS = 13
 #: Bisections of the coarsest DCT-row shapes that alone meet the target (``8 / 2**13`` in ``k``): the
 #: fragments of a file with them usually code no residual, so the file's KG is theirs -- at ``8 / 2**7``
 #: it landed up to 1.6 % under the target (cloth-flag, tuning set, KG 0.1 %: 0.0984).
@@ -286,7 +291,7 @@ def choose_shapes(
         if score < best[0]:
             best[:] = [score, Shapes(section, Q, step_z, coding, shapes_of[coding])]
 
-    k_s = coarsest_shapes(kg_at, e0)
+    k_s = coarsest_shapes(kg_at, e0, iterations=SHAPES_ITERATIONS)
     trial(k_s)
     trial(coarsest_shapes(kg_at, SHAPES_KG_MARGIN * e0))
     # equal slope: a shape's weights have an RMS of about 1 over the samples, so its quantization error
