@@ -34,6 +34,7 @@ from .fragment_coder import (
     weights_of,
 )
 from .quantize import dequantize, quantize
+from .rate import kg_ratio, lowest_quality
 from .records import atom_weights, encode_planes_block
 from .transform import (
     change_of_basis,
@@ -59,19 +60,13 @@ SHAPES_WEIGHTS = WEIGHTS_DCT
 SHAPES_ATOMS = True
 #: ... when their estimated bits are at most this many times the principal shapes' (``_atoms_may_pay``).
 SHAPES_ATOMS_RATIO = 1.5
-#: Bisections of the coarsest principal shapes that alone meet the target (``8 / 2**13`` in ``k``; the
-#: finer trials' to ``8 / 2**10``): where the fragments then code no residual the file's KG is theirs,
-#: and the samples' KG moves by 1 % for 1/128 in ``k`` (the trotting creature of the tests at KG 0.5 %:
-#: the file at 0.4952 with ``8 / 2**10``).
-SHAPES_ITERATIONS = 13
-#: Bisections of the coarsest DCT-row shapes that alone meet the target (``8 / 2**13`` in ``k``): the
-#: fragments of a file with them usually code no residual, so the file's KG is theirs -- at ``8 / 2**7``
-#: it landed up to 1.6 % under the target (cloth-flag, tuning set, KG 0.1 %: 0.0984).
-ATOMS_ITERATIONS = 13
-#: Bisections of the edge-length shapes' step (:func:`edge_length_shapes`, ``4 / 2**12`` octave): their
-#: error is what the file's is when the fragments code no residual; at ``4 / 2**8`` the file landed up
-#: to 1 % under the target (the trotting creature of the tests at KG 0.5 %: 0.4950).
-GEOMETRY_ITERATIONS = 12
+#: Resolution (in ``k``, octaves of the shapes' step) of the searches for the coarsest shapes that alone
+#: meet a KG (:func:`coarsest_shapes`) and of the edge-length shapes' step (:func:`edge_length_shapes`):
+#: where the fragments then code no residual the file's KG is the shapes', and the samples' KG moves by
+#: 1 % for 1/128 in ``k``. With bisections to 8 / 2**10 (principal shapes), 8 / 2**7 (DCT rows) and
+#: 4 / 2**8 (edge-length step) files landed up to 1.6 % under the target (cloth-flag, tuning set, KG
+#: 0.1 %: 0.0984; the trotting creature of the tests at KG 0.5 %: 0.4950).
+SHAPES_K_TOLERANCE = 1 / 1024
 #: The shapes' last-plane choices (``bitplane.rdo_drop_ones``), slope in units of ``step_z**2`` per bit:
 #: the fragments' ``RDO_KAPPA`` (a shape's error counts about ``F`` times, its step is about the
 #: fragments' over ``sqrt(F)``: the same slope). Measured on cloth-flag (tuning set) at KG 0.5 / 0.2 %:
@@ -192,17 +187,18 @@ def _kg_of(C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float) -> float:
     return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
 
 
-def coarsest_shapes(samples_kg_at, goal: float, iterations: int = 10) -> float:
-    """The smallest ``k`` (to ``8 / 2**iterations``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <=
-    goal`` (KG falls as ``k`` grows): bisection."""
+def coarsest_shapes(samples_kg_at, goal: float, start: float = 4.0, tol: float = SHAPES_K_TOLERANCE) -> float:
+    """The smallest ``k`` (to ``tol``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <= goal`` (KG falls
+    as ``k`` grows; the end of the range if none): ``rate.lowest_quality``'s secant search from
+    ``start`` on the log of the squared KG over the goal's (about ``-2 ln 2`` per unit of ``k``, as the
+    fragments' error per unit of quality)."""
     lo, hi = SHAPES_K_RANGE
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        if samples_kg_at(mid) <= goal:
-            hi = mid
-        else:
-            lo = mid
-    return hi
+
+    def g(k):
+        return 2.0 * kg_ratio(samples_kg_at(k), goal) if goal > 0 else np.inf
+
+    k = lowest_quality(g, float(np.clip(start, lo, hi)), tol, [], lo=lo, hi=hi)
+    return hi if k is None else float(k)
 
 
 def choose_shapes(
@@ -291,9 +287,9 @@ def choose_shapes(
         if score < best[0]:
             best[:] = [score, Shapes(section, Q, step_z, coding, shapes_of[coding])]
 
-    k_s = coarsest_shapes(kg_at, e0, iterations=SHAPES_ITERATIONS)
+    k_s = coarsest_shapes(kg_at, e0)
     trial(k_s)
-    trial(coarsest_shapes(kg_at, SHAPES_KG_MARGIN * e0))
+    trial(coarsest_shapes(kg_at, SHAPES_KG_MARGIN * e0, start=k_s))
     # equal slope: a shape's weights have an RMS of about 1 over the samples, so its quantization error
     # counts about F times in the file, and step_z = step / sqrt(F) gives its coefficients the slope of
     # the fragments' (the shapes then hold what one block's first temporal rows would). Only below k_s:
@@ -308,7 +304,7 @@ def choose_shapes(
         # the DCT rows: what one block codes, at the slope of the fragments' step (k0) and the coarsest
         # that alone meet the target when that is coarser (cloth-flag, tuning set, KG 0.2: k0 alone
         # left the file at KG 0.193, 2.8 % larger)
-        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, iterations=ATOMS_ITERATIONS)
+        k_a = coarsest_shapes(lambda k: kg_at(k, False, WEIGHTS_ATOMS), e0, start=k0)
         trial(min(round(8 * k0) / 8, k_a), WEIGHTS_ATOMS)
     log["shapes"] = {"pilot_step": rep["step"], "k_samples": k_s, "tried": tried}
     return best[1]
@@ -361,8 +357,8 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
     """The chosen shapes with shapes 1.. in the edge-length bases of shape 0 (format version 4,
     ``FLAG_SHAPES_EDGE_LENGTH``; ``gft.geometric_bases`` of shape 0, every plane: the section is always
     decoded whole): shape 0 as chosen, shapes 1.. (``chosen.Z``: the principal shapes or, for
-    ``WEIGHTS_ATOMS``, the DCT rows) at the coarsest step ``step1`` (to ``4 / 2**GEOMETRY_ITERATIONS``
-    octave, 1/4 to 4 x the step) whose squared error, with the last plane's rate-distortion choices
+    ``WEIGHTS_ATOMS``, the DCT rows) at the coarsest step ``step1`` (to ``SHAPES_K_TOLERANCE`` octave,
+    1/4 to 4 x the step) whose squared error, with the last plane's rate-distortion choices
     (:func:`quantize_shapes`), is at most that of the combinatorial shapes 1.. chosen -- the shapes'
     error the pilot trials measured: ``(Shapes, low_plane, step1)`` when the section is smaller by more than
     ``GEOMETRY_MARGIN``, else None. The section: as :func:`shapes_section`'s with ``u8 low_plane`` and
@@ -391,13 +387,14 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
         return quantize_shapes(Zg, bases, s, rnd, bias)
 
     goal = err2(Z[1:], chosen.Q[1:], step)  # the combinatorial shapes 1.. as the section codes them
-    lo, hi = -2.0, 2.0  # log2(step1 / step): the coarsest within the goal
-    if err2(Zg, coded(step * 2.0**lo), step * 2.0**lo) > goal:
+    def g(q):  # q = -log2(step1 / step), in [-2, 2]: the coarsest within the goal, secant search
+        s1 = step * 2.0**-q
+        return kg_ratio(err2(Zg, coded(s1), s1), goal) if goal > 0 else np.inf
+
+    q = lowest_quality(g, 0.0, SHAPES_K_TOLERANCE, [], lo=-2.0, hi=2.0)
+    if q is None:
         return None
-    for _ in range(GEOMETRY_ITERATIONS):
-        mid = 0.5 * (lo + hi)
-        s1 = step * 2.0**mid
-        lo, hi = (mid, hi) if err2(Zg, coded(s1), s1) <= goal else (lo, mid)
+    lo = -q
     step1 = step * 2.0**lo
     Q = np.concatenate([Q0[None], coded(step1)])
     P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
