@@ -225,6 +225,64 @@ def test_least_squares_weights_match_lstsq_with_zero_and_dependent_shapes():
     np.testing.assert_allclose(fragment_coder.least_squares_weights(Z, C), want, rtol=1e-9, atol=1e-9)
 
 
+def test_samples_kg_reuses_the_products_of_its_weights_bit_for_bit():
+    # shapes._kg_of takes the Gram matrix and Z C^T the weights were solved with (when they are the
+    # products it would form): the same KG to the last bit as forming them again, with every shape
+    # live and with one quantized to nothing (then only what still matches is reused)
+    from types import SimpleNamespace
+
+    from meshlab_motion.codec import bitstream, shapes
+
+    rng = np.random.default_rng(7)
+    m, N, r = 30, 40, 12
+    Cs = rng.normal(size=(m, N, 3))
+    Z = rng.normal(size=(r, N, 3)) * np.exp(-np.arange(r))[:, None, None]
+    bases = [SimpleNamespace(size=N)]
+    for step in (0.05, 2.0):  # every shape live; the last shapes quantized to nothing
+        for coding in (bitstream.WEIGHTS_SECOND_DIFFERENCES, bitstream.WEIGHTS_DCT):
+            q = shapes.quantized_shapes(Z, bases, step, 0.15, 0.45)
+            got = [shapes.samples_kg(Cs, 100.0, Z, bases, step, 0.15, 0.45, 0.2, coding, 8, quantized=q)
+                   for _ in range(2)]  # the second call with the Gram matrix kept in q
+            A = fragment_coder.least_squares_weights(q.Zq, Cs.reshape(m, -1))
+            W = np.empty_like(A)
+            run = m if coding != bitstream.WEIGHTS_DCT else 8
+            for a in range(0, m, run):
+                w, e = fragment_coder.quantize_weights(A[a : a + run], q.Zq, step, 0.2, coding)
+                W[a : a + run] = fragment_coder.weights_of(w, e, coding)
+            want = shapes._kg_of(Cs.reshape(m, -1), W, q.Zq, 100.0)  # the products formed again
+            assert got == [want, want]
+
+
+def test_quantize_keeps_its_last_results_and_they_are_what_it_computes():
+    # FragmentCoder.quantize answers a repeated point from its last results (read-only), and a
+    # result is the one a fresh coder computes, under the edge-length bases and a rows cap too
+    from pathlib import Path
+
+    from meshlab_motion.exchange import load_sequence
+    from meshlab_motion.sequence import FrameSource
+
+    anim = load_sequence(Path(__file__).parent.parent / "samples" / "creature")
+    F = anim.frames.shape[0]  # one fragment (no shared shapes): the edge-length bases are tried
+    params, options = Params(clusters=1, segments=1), EncodeOptions(quality=10.0, fragment_frames=F)
+    source = FrameSource.from_animation(anim)
+    ctx = plan.plan_file(source, params, options).context
+    job = fragment_coder.Job(0, 0, F, 0)
+    frames = anim.frames[:F]
+    removed = np.ascontiguousarray(anim.cleaning.removed_positions[:F])
+    fc = fragment_coder.coder_for(ctx, job, frames, removed, keep=False)
+    step = 2.0**-10 * fc.diag
+    log: dict = {}
+    fc.choose_klt(step, log)
+    assert log["geometry"]["chosen"] == "edge_length" and fc.rows_cap is not None
+    qz = fc.quantize(step, fc.k1, fc.leakage)
+    assert fc.quantize(step, fc.k1, fc.leakage) is qz and not qz.Q.flags.writeable
+    fresh = fragment_coder.FragmentCoder(ctx, 0, 0, frames, removed, 0)
+    fresh.k1, fresh.leakage, fresh.rows_cap, fresh.geo = fc.k1, fc.leakage, fc.rows_cap, fc.geo
+    np.testing.assert_array_equal(fresh.quantize(step, fc.k1, fc.leakage).Q, qz.Q)
+    fc.rows_cap = max(1, qz.rows // 2)  # another cap: another result
+    assert fc.quantize(step, fc.k1, fc.leakage) is not qz
+
+
 @pytest.mark.parametrize(
     "e2",
     [

@@ -27,7 +27,6 @@ from typing import NamedTuple
 import numpy as np
 import scipy.fft
 import scipy.linalg
-from threadpoolctl import threadpool_limits
 
 from .. import gft
 from ..metrics import ErrorAccumulator
@@ -124,6 +123,10 @@ GEOMETRY_MAX_WORK = 8e9
 #: The global rate control's first pass keeps the fragments' coders (their transforms) for the second
 #: while they hold at most this many bytes in all (the first fragments of a long sequence).
 CODER_CACHE_BYTES = 256 << 20
+#: ``FragmentCoder.quantize`` keeps its last results (the KLT and geometry choices, the rate searches
+#: and the record ask for the same step again) while two of them hold at most ``QUANTIZED_BYTES``.
+QUANTIZED_KEPT = 3
+QUANTIZED_BYTES = 96 << 20
 #: Shared states (one per context: contexts differ by their shapes) an :class:`EncodeMemo` keeps.
 STATES_KEPT = 2
 
@@ -279,6 +282,7 @@ def coder_for(ctx: FragmentContext, job: Job, frames, removed, keep: bool) -> Fr
         fc = FragmentCoder(ctx, job.index, job.start, X, removed, job.segmentation, digest)
     if keep:
         fc._yb = None
+        fc._quantized = []
         if fc.nbytes() + sum(c.nbytes() for c in coders.values()) <= CODER_CACHE_BYTES:
             coders[key] = fc
     return fc
@@ -296,22 +300,43 @@ def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
     quantized and sent, so the encoder may solve them any way; a zero shape -- coarsely quantized --
     gets weight 0, as the minimum-norm solution gives it); ``lstsq`` when that matrix is ill-conditioned.
     """
-    G = Z @ Z.T
+    return weights_and_products(Z, C)[0]
+
+
+class ShapeProducts(NamedTuple):
+    """The products :func:`weights_and_products` formed: the Gram matrix ``G = Z Z^T (r, r)`` of all
+    the shapes, the non-zero shapes ``live`` and ``ZC = Z[live] C^T (len(live), m)`` (None where the
+    solve went through ``lstsq``)."""
+
+    G: np.ndarray
+    live: np.ndarray
+    ZC: np.ndarray | None
+
+
+def weights_and_products(
+    Z: np.ndarray, C: np.ndarray, G: np.ndarray | None = None
+) -> tuple[np.ndarray, ShapeProducts]:
+    """:func:`least_squares_weights` and the products it formed (:class:`ShapeProducts`), so that a
+    caller measuring the fit (``shapes._kg_of``) does not form them again; ``G``: ``Z @ Z.T`` if
+    already formed (the same product: the same bits)."""
+    if G is None:
+        G = Z @ Z.T
     d = np.diag(G)
     live = np.flatnonzero(d > 0)
     A = np.zeros((C.shape[0], Z.shape[0]))
     if live.size == 0:
-        return A
+        return A, ShapeProducts(G, live, None)
     Gl = G[np.ix_(live, live)]
     try:
         cf = scipy.linalg.cho_factor(Gl, lower=False, check_finite=False)
         L = np.abs(np.diag(cf[0]))
         if L.min() > 1e-6 * L.max():  # condition number below about 1e12
-            A[:, live] = scipy.linalg.cho_solve(cf, Z[live] @ C.T, check_finite=False).T
-            return A
+            ZC = Z[live] @ C.T
+            A[:, live] = scipy.linalg.cho_solve(cf, ZC, check_finite=False).T
+            return A, ShapeProducts(G, live, ZC)
     except np.linalg.LinAlgError:
         pass
-    return np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
+    return np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T, ShapeProducts(G, live, None)
 
 
 def quantize_weights(
@@ -421,6 +446,7 @@ class FragmentCoder:
         self._layout = None  # the bit-plane layout of the last quantized block
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
+        self._quantized: list = []  # the last quantize() results: (key, geometry, QuantizedFragment)
         self.geo: Geometry | None = None  # edge-length bases of rows 1.. (choose_geometry)
         self._yg = None  # (basis key, Yb with rows 1.. in the edge-length bases)
         self._weights_bytes = None
@@ -457,13 +483,13 @@ class FragmentCoder:
         coding = self.ctx.weights_coding
         if coding == WEIGHTS_ATOMS:  # the weights are known to the decoder: nothing to fit or send
             Ahat = atom_weights(self.first, self.T, self.ctx.n_frames, self.r)
-            with threadpool_limits(1):
+            with gft.single_thread():
                 return C - (Ahat @ Z).reshape(C.shape)
-        with threadpool_limits(1):
+        with gft.single_thread():
             A = least_squares_weights(Z, C.reshape(self.T, D))  # (T, r)
         self.wq, self.we = quantize_weights(A, Z, self.ctx.shapes_step, self.ctx.weight_leakage, coding)
         Ahat = weights_of(self.wq, self.we, coding)
-        with threadpool_limits(1):
+        with gft.single_thread():
             return C - (Ahat @ Z).reshape(C.shape)
 
     def _column_sample(self) -> tuple[int, tuple | None]:
@@ -495,11 +521,22 @@ class FragmentCoder:
     # -- quantization and error -------------------------------------------------------------------
 
     def quantize(self, step: float, k1: int | None = None, leakage=None) -> QuantizedFragment:
+        """The fragment's integers at ``step`` with ``k1`` KLT columns at ``leakage`` (the KLT choices,
+        the edge-length bases and the rows cap in force). The last ``QUANTIZED_KEPT`` results are kept:
+        the choices and the rate searches ask for the same point again (read-only arrays)."""
         T = self.T
         if self.tid != TEMPORAL_KLT:
-            Q, _ = self._quantize_block(self.Y, step)
-            return QuantizedFragment(Q, T, None, None, None)
+            memo_key = (float(step),)
+            qz = self._recall(memo_key)
+            if qz is None:
+                Q, _ = self._quantize_block(self.Y, step)
+                qz = self._remember(memo_key, QuantizedFragment(Q, T, None, None, None))
+            return qz
         key, bits, q, B = self._basis(step, k1, leakage)
+        memo_key = (float(step), key, self.rows_cap)
+        qz = self._recall(memo_key)
+        if qz is not None:
+            return qz
         k1 = q.shape[1]
         Yb = self._product(key, B)
         if self.geo is not None:
@@ -513,7 +550,20 @@ class FragmentCoder:
         nz = np.flatnonzero(np.abs(Q).reshape(T, -1).max(axis=1) > 0)
         rows = int(nz[-1]) + 1 if nz.size else 1
         k = min(k1, rows)
-        return QuantizedFragment(Q, rows, q[:, :k], bits[:k], B, Yb)
+        return self._remember(memo_key, QuantizedFragment(Q, rows, q[:, :k], bits[:k], B, Yb))
+
+    def _recall(self, memo_key) -> QuantizedFragment | None:
+        """A kept :meth:`quantize` result of ``memo_key`` under the edge-length bases in force."""
+        for k, geo, qz in self._quantized:
+            if k == memo_key and geo is self.geo:
+                return qz
+        return None
+
+    def _remember(self, memo_key, qz: QuantizedFragment) -> QuantizedFragment:
+        qz.Q.setflags(write=False)
+        kept = [e for e in self._quantized if e[2].Q.nbytes + qz.Q.nbytes <= QUANTIZED_BYTES]
+        self._quantized = [*kept[-(QUANTIZED_KEPT - 1) :], (memo_key, self.geo, qz)]
+        return qz
 
     def _geometric(self, key, Yb: np.ndarray) -> np.ndarray:
         """``Yb`` with rows 1.. in the edge-length bases (the last one kept)."""
@@ -978,6 +1028,7 @@ __all__ = [
     "encode_fragment",
     "encode_job",
     "least_squares_weights",
+    "weights_and_products",
     "limit_job",
     "quantize_weights",
     "weight_leakage",

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
-from threadpoolctl import threadpool_limits
 
+from .. import gft
 from ..errors import ParameterError
 from . import fragment_coder as fcm
 from .bitplane import rdo_drop_ones
@@ -27,10 +27,11 @@ from .fragment_coder import (
     RDO_KAPPA,
     WEIGHT_LEAKAGE,
     FragmentContext,
+    ShapeProducts,
     derived_context,
     encode_fragment,
-    least_squares_weights,
     quantize_weights,
+    weights_and_products,
     weights_of,
 )
 from .quantize import dequantize, quantize
@@ -89,7 +90,7 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     M = C.reshape(m, -1)
     # sigma_j v_j = u_j^T M with u_j the eigenvectors of the (m, m) Gram matrix: m^2 D work, not an
     # SVD's (the shapes are quantized and sent: the encoder may compute them any deterministic way)
-    with threadpool_limits(1):
+    with gft.single_thread():
         w, U = np.linalg.eigh(M @ M.T)
         r = min(int(r), m)
         S = (U[:, np.argsort(-w, kind="stable")[:r]].T @ M) / np.sqrt(m)  # (r, D)
@@ -109,14 +110,16 @@ def quantize_shapes(Z: np.ndarray, bases: list, step_z: float, rounding: float, 
     return Q
 
 
-def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
+def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float, Q=None):
     """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
     step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
+    ``Q``: :func:`quantize_shapes` of the same arguments, if already computed.
 
     Returns ``(section bytes, Q (r, N, 3) int64)``.
     """
     r = Z.shape[0]
-    Q = quantize_shapes(Z, bases, step_z, rounding, bias)
+    if Q is None:
+        Q = quantize_shapes(Z, bases, step_z, rounding, bias)
     P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
     head = write_uvarints([r]) + struct.pack(
         "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
@@ -133,10 +136,32 @@ def atom_shapes(Cs: np.ndarray, r: int) -> np.ndarray:
     return scipy.fft.dct(Cs, type=2, norm="ortho", axis=0, workers=1)[:r] / np.sqrt(F)
 
 
+@dataclass(eq=False)
+class QuantizedShapes:
+    """Shapes as a decoder rebuilds them at one step, with what :func:`samples_kg` derives from them
+    once: the integers ``Q (r, N, 3)`` (:func:`quantize_shapes`, or the plain quantizer), the
+    dequantized shapes ``Zq (r, D)`` and their Gram matrix ``G`` (``Zq @ Zq.T``, formed on first use).
+    One per step and shapes in a choice (:func:`choose_shapes`): the samples' and the pilot's KG and the
+    section share it."""
+
+    Q: np.ndarray
+    Zq: np.ndarray
+    G: np.ndarray | None = None
+
+
+def quantized_shapes(
+    Z: np.ndarray, bases, step_z: float, rounding: float, bias: float, rdo: bool = True
+) -> QuantizedShapes:
+    """:class:`QuantizedShapes` of shapes ``Z (r, N, 3)`` at ``step_z`` (``rdo``: the SHAPES section's
+    last-plane choices, :func:`quantize_shapes`; else the plain quantizer)."""
+    Qz = quantize_shapes(Z, bases, step_z, rounding, bias) if rdo else quantize(Z, step_z, rounding)
+    return QuantizedShapes(Qz, dequantize(Qz, step_z, rounding, bias, 0).reshape(Z.shape[0], -1))
+
+
 def samples_kg(
     Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE,
     coding: int = WEIGHTS_SECOND_DIFFERENCES, run: int = 64, first: int = 0, n_frames: int = 0,
-    rdo: bool = True,
+    rdo: bool = True, quantized: QuantizedShapes | None = None,
 ) -> float:
     """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
     ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
@@ -144,12 +169,15 @@ def samples_kg(
     fragment's frames; no residual): what the shapes leave to the fragments. ``WEIGHTS_ATOMS``: the
     weights are the atoms at frames ``first .. first + m - 1`` of ``n_frames``, not fitted (for every
     frame, ``Z`` must be ``atom_shapes(Cs, r)``). ``rdo=False``: the plain quantizer (not the SHAPES
-    section's last-plane choices: a little less error, a quarter of the time)."""
+    section's last-plane choices: a little less error, a quarter of the time). ``quantized``:
+    :func:`quantized_shapes` of the same shapes, step and ``rdo`` (computed here if not given; its Gram
+    matrix is kept in it)."""
     m, r = Cs.shape[0], Z.shape[0]
-    Qz = quantize_shapes(Z, bases, step_z, rounding, bias) if rdo else quantize(Z, step_z, rounding)
-    Zq = dequantize(Qz, step_z, rounding, bias, 0).reshape(r, -1)
+    if quantized is None:
+        quantized = quantized_shapes(Z, bases, step_z, rounding, bias, rdo)
+    Zq = quantized.Zq
     C = Cs.reshape(m, -1)
-    with threadpool_limits(1):
+    with gft.single_thread():
         if coding == WEIGHTS_ATOMS and first == 0 and m == n_frames:
             # every frame, Z = atom_shapes(Cs): the atoms are orthogonal (W^T W = F I, W^T C = F Z), so
             # |C - W Zq|^2 = |C|^2 - F |Z|^2 + F |Z - Zq|^2 -- r D work, not r m D
@@ -160,22 +188,35 @@ def samples_kg(
         if coding == WEIGHTS_ATOMS:
             W = atom_weights(first, m, n_frames, r)
             return _kg_of(C, W, Zq, den)
-        A = least_squares_weights(Zq, C)
+        A, products = weights_and_products(Zq, C, quantized.G)
+        quantized.G = products.G
         W = np.empty_like(A)
         step = m if coding != WEIGHTS_DCT else max(int(run), 1)
         for a in range(0, m, step):
             w, e = quantize_weights(A[a : a + step], Zq, step_z, leakage, coding)
             W[a : a + step] = weights_of(w, e, coding)
-        return _kg_of(C, W, Zq, den)
+        return _kg_of(C, W, Zq, den, products)
 
 
-def _kg_of(C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float) -> float:
-    """KG (percent) of rows ``C (m, D)`` rebuilt as ``W (m, r) @ Zq (r, D)``, KG denominator ``den``."""
+def _kg_of(
+    C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float, products: ShapeProducts | None = None
+) -> float:
+    """KG (percent) of rows ``C (m, D)`` rebuilt as ``W (m, r) @ Zq (r, D)``, KG denominator ``den``.
+    ``products``: those the weights were solved with (``fragment_coder.weights_and_products``): used
+    where they are exactly the products formed here (the same arrays, so the same bits)."""
     # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
     live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
     Zl, Wl = Zq[live], W[:, live]
-    e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
-    e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
+    if products is not None and products.ZC is not None and np.array_equal(live, products.live):
+        ZC = products.ZC  # Zq[live] @ C.T
+    else:
+        ZC = Zl @ C.T
+    if products is not None and live.size == Zq.shape[0]:
+        ZZ = products.G  # every shape live: Zq @ Zq.T
+    else:
+        ZZ = Zl @ Zl.T
+    e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, ZC))
+    e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, ZZ))
     return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
 
 
@@ -249,10 +290,19 @@ def choose_shapes(
     den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
 
     memo: dict = {}  # (k, samples or pilot, coding) -> KG: the bisections and the trials share points
+    quantized: dict = {}  # (k, coding, rdo) -> QuantizedShapes: the samples', the pilot's KG and the section
     # the DCT rows of every frame (WEIGHTS_ATOMS) when every frame is sampled
     shapes_of = {SHAPES_WEIGHTS: Z}
     if SHAPES_ATOMS and Cs.shape[0] == n_frames and n_frames > frames.shape[0]:
         shapes_of[WEIGHTS_ATOMS] = atom_shapes(Cs, Z.shape[0])
+
+    def shapes_at(k: float, coding: int, rdo: bool = True) -> QuantizedShapes:
+        if (k, coding, rdo) not in quantized:
+            step_z = rep["step"] * 2.0**-k
+            quantized[k, coding, rdo] = quantized_shapes(
+                shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, rdo
+            )
+        return quantized[k, coding, rdo]
 
     def kg_at(k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS, rdo: bool = True) -> float:
         if (k, pilot_frames, coding, rdo) not in memo:
@@ -260,7 +310,7 @@ def choose_shapes(
             step_z = rep["step"] * 2.0**-k
             memo[k, pilot_frames, coding, rdo] = samples_kg(
                 C, den, shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, ctx.weight_leakage, coding,
-                frames.shape[0], job.start if pilot_frames else 0, n_frames, rdo,
+                frames.shape[0], job.start if pilot_frames else 0, n_frames, rdo, shapes_at(k, coding, rdo),
             )
         return memo[k, pilot_frames, coding, rdo]
 
@@ -268,7 +318,9 @@ def choose_shapes(
         if (k, coding) in scores or not 0.0 <= k <= 2 * SHAPES_K_RANGE[1]:
             return
         step_z = rep["step"] * 2.0**-k
-        section, Q = shapes_section(shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias)
+        section, Q = shapes_section(
+            shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, shapes_at(k, coding).Q
+        )
         counts = (n_fragments, n_frames)
         kg_s, kg_p = kg_at(k, False, coding), kg_at(k, True, coding)  # the shapes alone: samples, pilot
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
