@@ -126,6 +126,8 @@ CODER_CACHE_BYTES = 256 << 20
 #: ``FragmentCoder.quantize`` keeps its last results (the KLT and geometry choices, the rate searches
 #: and the record ask for the same step again) while two of them hold at most ``QUANTIZED_BYTES``.
 QUANTIZED_KEPT = 3
+#: ... and its bit-plane layouts of the last row counts (the quantizer's, the record's, the estimates').
+LAYOUTS_KEPT = 4
 QUANTIZED_BYTES = 96 << 20
 #: Shared states (one per context: contexts differ by their shapes) an :class:`EncodeMemo` keeps.
 STATES_KEPT = 2
@@ -283,6 +285,7 @@ def coder_for(ctx: FragmentContext, job: Job, frames, removed, keep: bool) -> Fr
     if keep:
         fc._yb = None
         fc._quantized = []
+        fc._layouts = {}
         if fc.nbytes() + sum(c.nbytes() for c in coders.values()) <= CODER_CACHE_BYTES:
             coders[key] = fc
     return fc
@@ -443,7 +446,7 @@ class FragmentCoder:
         self.k1 = self.T
         self.leakage = None
         self.rows_cap = None  # rows past it are coded as 0 (``cap_rows``)
-        self._layout = None  # the bit-plane layout of the last quantized block
+        self._layouts: dict = {}  # bit-plane layouts by row count (_layout_of)
         self._bases_cache: dict = {}
         self._yb = None  # (basis key, Yb): the last full product B.T @ R
         self._quantized: list = []  # the last quantize() results: (key, geometry, QuantizedFragment)
@@ -583,9 +586,15 @@ class FragmentCoder:
     def _quantize_block(self, Y: np.ndarray, step: float) -> tuple[np.ndarray, float]:
         """:func:`quantize_block` of ``Y (rows, N, 3)`` with this fragment's layout of that many rows
         (kept), and the squared error its rate-distortion choices add."""
-        if self._layout is None or self._layout.shape[0] != Y.shape[0]:
-            self._layout = layout_of(self.bases, Y.shape[0])
-        return quantize_block(Y, step, self.ctx.rounding, self.ctx.bias, self._layout)
+        return quantize_block(Y, step, self.ctx.rounding, self.ctx.bias, self._layout_of(Y.shape[0]))
+
+    def _layout_of(self, rows: int):
+        """The bit-plane layout of ``rows`` rows of this fragment's bases (made once per row count)."""
+        if rows not in self._layouts:
+            if len(self._layouts) >= LAYOUTS_KEPT:
+                self._layouts.pop(next(iter(self._layouts)))
+            self._layouts[rows] = layout_of(self.bases, rows)
+        return self._layouts[rows]
 
     def nbytes(self) -> int:
         """Bytes of the arrays held."""
@@ -718,7 +727,7 @@ class FragmentCoder:
         """The fragment record and its sizes."""
         t = time.perf_counter()
         Qr = qz.Q[: qz.rows]
-        P, index, chunks = encode_planes_block(Qr, layout_of(self.bases, qz.rows))
+        P, index, chunks = encode_planes_block(Qr, self._layout_of(qz.rows))
         weights = encode_weights(self.wq, self.we, self.ctx.weights_coding) if self.r else b""
         temporal = encode_temporal_block(qz.tq, qz.tbits, qz.rows) if self.tid == TEMPORAL_KLT else b""
         if self.geo is not None:
@@ -759,7 +768,7 @@ class FragmentCoder:
         levels, each chunk its information content; an ANS stream comes within a few words of it) and
         the side information exact: what the KLT choices compare (about 4 times faster than coding)."""
         qz = self.quantize(step, k1, leakage)
-        _, levels, sizes = bitplane.estimate_planes([qz.Q[: qz.rows]], [layout_of(self.bases, qz.rows)])
+        _, levels, sizes = bitplane.estimate_planes([qz.Q[: qz.rows]], [self._layout_of(qz.rows)])
         chunks = sizes[:, 0]
         lev = bitplane.pack_levels(levels)
         index = (

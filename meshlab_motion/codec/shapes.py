@@ -99,28 +99,35 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     return (sign[:, None] * S).reshape(r, *C.shape[1:]), C
 
 
-def quantize_shapes(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float) -> np.ndarray:
+def quantize_shapes(
+    Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float, layout=None
+) -> np.ndarray:
     """The integers ``Q (r, N, 3)`` the SHAPES section codes for shapes ``Z (r, N, 3)`` at ``step_z``:
     the plain quantizer, then the last plane's rate-distortion choices (``bitplane.rdo_drop_ones`` at
     ``SHAPES_RDO_KAPPA``, the bit-plane layout of ``r`` rows)."""
     Q = quantize(Z, step_z, rounding)
     kappa = SHAPES_RDO_KAPPA
     if kappa > 0:
-        Q = rdo_drop_ones(Z, Q, step_z, layout_of(bases, Z.shape[0]), rounding, bias, kappa)[0]
+        layout = layout_of(bases, Z.shape[0]) if layout is None else layout
+        Q = rdo_drop_ones(Z, Q, step_z, layout, rounding, bias, kappa)[0]
     return Q
 
 
-def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float, Q=None):
+def shapes_section(
+    Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float, Q=None, layout=None
+):
     """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
     step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
-    ``Q``: :func:`quantize_shapes` of the same arguments, if already computed.
+    ``Q``: :func:`quantize_shapes` of the same arguments, if already computed; ``layout``:
+    ``transform.layout_of(bases, r)``, if already made (the same for every step).
 
     Returns ``(section bytes, Q (r, N, 3) int64)``.
     """
     r = Z.shape[0]
+    layout = layout_of(bases, r) if layout is None else layout
     if Q is None:
-        Q = quantize_shapes(Z, bases, step_z, rounding, bias)
-    P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
+        Q = quantize_shapes(Z, bases, step_z, rounding, bias, layout)
+    P, index, chunks = encode_planes_block(Q, layout)
     head = write_uvarints([r]) + struct.pack(
         "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
     )
@@ -150,11 +157,11 @@ class QuantizedShapes:
 
 
 def quantized_shapes(
-    Z: np.ndarray, bases, step_z: float, rounding: float, bias: float, rdo: bool = True
+    Z: np.ndarray, bases, step_z: float, rounding: float, bias: float, rdo: bool = True, layout=None
 ) -> QuantizedShapes:
     """:class:`QuantizedShapes` of shapes ``Z (r, N, 3)`` at ``step_z`` (``rdo``: the SHAPES section's
-    last-plane choices, :func:`quantize_shapes`; else the plain quantizer)."""
-    Qz = quantize_shapes(Z, bases, step_z, rounding, bias) if rdo else quantize(Z, step_z, rounding)
+    last-plane choices, :func:`quantize_shapes` with ``layout``; else the plain quantizer)."""
+    Qz = quantize_shapes(Z, bases, step_z, rounding, bias, layout) if rdo else quantize(Z, step_z, rounding)
     return QuantizedShapes(Qz, dequantize(Qz, step_z, rounding, bias, 0).reshape(Z.shape[0], -1))
 
 
@@ -295,12 +302,13 @@ def choose_shapes(
     shapes_of = {SHAPES_WEIGHTS: Z}
     if SHAPES_ATOMS and Cs.shape[0] == n_frames and n_frames > frames.shape[0]:
         shapes_of[WEIGHTS_ATOMS] = atom_shapes(Cs, Z.shape[0])
+    layouts = {c: layout_of(bases0, z.shape[0]) for c, z in shapes_of.items()}  # one per shapes, every step
 
     def shapes_at(k: float, coding: int, rdo: bool = True) -> QuantizedShapes:
         if (k, coding, rdo) not in quantized:
             step_z = rep["step"] * 2.0**-k
             quantized[k, coding, rdo] = quantized_shapes(
-                shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, rdo
+                shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, rdo, layouts[coding]
             )
         return quantized[k, coding, rdo]
 
@@ -319,7 +327,7 @@ def choose_shapes(
             return
         step_z = rep["step"] * 2.0**-k
         section, Q = shapes_section(
-            shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, shapes_at(k, coding).Q
+            shapes_of[coding], bases0, step_z, ctx.rounding, ctx.bias, shapes_at(k, coding).Q, layouts[coding]
         )
         counts = (n_fragments, n_frames)
         kg_s, kg_p = kg_at(k, False, coding), kg_at(k, True, coding)  # the shapes alone: samples, pilot
@@ -426,8 +434,10 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
         E = Y - dequantize(Q, s, rnd, bias, 0)
         return float(np.einsum("ijk,ijk->", E, E))
 
+    layout1 = layout_of(bases, r - 1)  # shapes 1.., every step of the search
+
     def coded(s):
-        return quantize_shapes(Zg, bases, s, rnd, bias)
+        return quantize_shapes(Zg, bases, s, rnd, bias, layout1)
 
     goal = err2(Z[1:], chosen.Q[1:], step)  # the combinatorial shapes 1.. as the section codes them
     lo, hi = -2.0, 2.0  # log2(step1 / step): the coarsest within the goal
