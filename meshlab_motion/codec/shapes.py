@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
-from threadpoolctl import threadpool_limits
 
+from .. import gft
 from ..errors import ParameterError
 from . import fragment_coder as fcm
 from .bitplane import rdo_drop_ones
@@ -27,10 +27,11 @@ from .fragment_coder import (
     RDO_KAPPA,
     WEIGHT_LEAKAGE,
     FragmentContext,
+    ShapeProducts,
     derived_context,
     encode_fragment,
-    least_squares_weights,
     quantize_weights,
+    weights_and_products,
     weights_of,
 )
 from .quantize import compact_integers, dequantize, quantize
@@ -82,6 +83,9 @@ SHAPES_RDO_KAPPA = RDO_KAPPA
 SHAPES_RANK_TRIALS = 6
 SHAPES_MIN_RANK = 1
 SHAPES_RANK_MARGIN = 0.03
+#: Quantized shapes a choice keeps at once (the samples' KG, the pilot's and the section ask for one in turn;
+#: each holds (r, N, 3) integers and (r, D) floats: 268 MB + 536 MB at 221 shapes of 50k vertices).
+QUANTIZED_KEPT = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,7 +112,7 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     M = C.reshape(m, -1)
     # sigma_j v_j = u_j^T M with u_j the eigenvectors of the (m, m) Gram matrix: m^2 D work, not an
     # SVD's (the shapes are quantized and sent: the encoder may compute them any deterministic way)
-    with threadpool_limits(1):
+    with gft.single_thread():
         w, U = np.linalg.eigh(M @ M.T)
         r = min(int(r), m)
         S = (U[:, np.argsort(-w, kind="stable")[:r]].T @ M) / np.sqrt(m)  # (r, D)
@@ -117,28 +121,38 @@ def sample_shapes(samples: np.ndarray, bases: list, r: int) -> tuple[np.ndarray,
     return (sign[:, None] * S).reshape(r, *C.shape[1:]), C
 
 
-def quantize_shapes(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float) -> np.ndarray:
+def quantize_shapes(
+    Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float, layout=None
+) -> np.ndarray:
     """The integers ``Q (r, N, 3)`` the SHAPES section codes for shapes ``Z (r, N, 3)`` at ``step_z``:
     the plain quantizer, then the last plane's rate-distortion choices (``bitplane.rdo_drop_ones`` at
     ``SHAPES_RDO_KAPPA``, the bit-plane layout of ``r`` rows)."""
     Q = quantize(Z, step_z, rounding)
     kappa = SHAPES_RDO_KAPPA
     if kappa > 0:
-        Q = rdo_drop_ones(Z, Q, step_z, layout_of(bases, Z.shape[0]), rounding, bias, kappa, copy=False)[0]
+        layout = layout_of(bases, Z.shape[0]) if layout is None else layout
+        Q = rdo_drop_ones(Z, Q, step_z, layout, rounding, bias, kappa, copy=False)[0]
     return Q
 
 
-def shapes_section(Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float):
+def shapes_section(
+    Z: np.ndarray, bases: list, step_z: float, rounding: float, bias: float, Q=None, layout=None
+):
     """The SHAPES section of shapes ``Z (r, N, 3)`` quantized with ``step_z``: ``varint r``, ``f64``
     step, ``u16`` rounding and bias (x 2^16), ``u8`` planes, then a bit-plane block (as a fragment's).
+    ``Q``: :func:`quantize_shapes` of the same arguments, if already computed; ``layout``:
+    ``transform.layout_of(bases, r)``, if already made (the same for every step).
 
     Returns ``(section bytes, Q (r, N, 3))``, ``Q`` as :func:`quantize.compact_integers` keeps it
     (int16 or int32 as the values allow: the shapes' integers are held through the pilot trials, in
     the file's context and by every worker).
     """
     r = Z.shape[0]
-    Q = compact_integers(quantize_shapes(Z, bases, step_z, rounding, bias))  # the coder's |Q| as compact
-    P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
+    layout = layout_of(bases, r) if layout is None else layout
+    if Q is None:
+        Q = quantize_shapes(Z, bases, step_z, rounding, bias, layout)
+    Q = compact_integers(Q)  # the coder's |Q| as compact (no copy when it is already)
+    P, index, chunks = encode_planes_block(Q, layout)
     head = write_uvarints([r]) + struct.pack(
         "<dHHB", step_z, int(round(rounding * 65536)), int(round(bias * 65536)), P
     )
@@ -154,10 +168,33 @@ def atom_shapes(Cs: np.ndarray, r: int) -> np.ndarray:
     return scipy.fft.dct(Cs, type=2, norm="ortho", axis=0, workers=1)[:r] / np.sqrt(F)
 
 
+@dataclass(eq=False)
+class QuantizedShapes:
+    """Shapes as a decoder rebuilds them at one step, with what :func:`samples_kg` derives from them
+    once: the integers ``Q (r, N, 3)`` (:func:`quantize_shapes`, or the plain quantizer), the
+    dequantized shapes ``Zq (r, D)`` and their Gram matrix ``G`` (``Zq @ Zq.T``, formed on first use).
+    One per step and shapes in a choice (:func:`choose_shapes`): the samples' and the pilot's KG and the
+    section share it."""
+
+    Q: np.ndarray
+    Zq: np.ndarray
+    G: np.ndarray | None = None
+
+
+def quantized_shapes(
+    Z: np.ndarray, bases, step_z: float, rounding: float, bias: float, rdo: bool = True, layout=None
+) -> QuantizedShapes:
+    """:class:`QuantizedShapes` of shapes ``Z (r, N, 3)`` at ``step_z`` (``rdo``: the SHAPES section's
+    last-plane choices, :func:`quantize_shapes` with ``layout``; else the plain quantizer)."""
+    Qz = quantize_shapes(Z, bases, step_z, rounding, bias, layout) if rdo else quantize(Z, step_z, rounding)
+    Qz = compact_integers(Qz)  # int16/int32: these are held through a choice's trials
+    return QuantizedShapes(Qz, dequantize(Qz, step_z, rounding, bias, 0).reshape(Z.shape[0], -1))
+
+
 def samples_kg(
     Cs: np.ndarray, den: float, Z: np.ndarray, bases, step_z: float, rounding, bias, leakage=WEIGHT_LEAKAGE,
     coding: int = WEIGHTS_SECOND_DIFFERENCES, run: int = 64, first: int = 0, n_frames: int = 0,
-    rdo: bool = True,
+    rdo: bool = True, quantized: QuantizedShapes | None = None,
 ) -> float:
     """KG (percent) of the sampled frames -- their GFT coefficients ``Cs (m, N, 3)``, KG denominator
     ``den`` -- rebuilt from the shapes ``Z (r, N, 3)`` quantized with ``step_z`` alone (their quantized
@@ -165,15 +202,15 @@ def samples_kg(
     fragment's frames; no residual): what the shapes leave to the fragments. ``WEIGHTS_ATOMS``: the
     weights are the atoms at frames ``first .. first + m - 1`` of ``n_frames``, not fitted (for every
     frame, ``Z`` must be ``atom_shapes(Cs, r)``). ``rdo=False``: the plain quantizer (not the SHAPES
-    section's last-plane choices: a little less error, a quarter of the time)."""
+    section's last-plane choices: a little less error, a quarter of the time). ``quantized``:
+    :func:`quantized_shapes` of the same shapes, step and ``rdo`` (computed here if not given; its Gram
+    matrix is kept in it)."""
     m, r = Cs.shape[0], Z.shape[0]
-    # the int64 integers only until they are compact: not beside the dequantized shapes (r, N, 3)
-    Qz = quantize_shapes(Z, bases, step_z, rounding, bias) if rdo else quantize(Z, step_z, rounding)
-    Qz = compact_integers(Qz)
-    Zq = dequantize(Qz, step_z, rounding, bias, 0).reshape(r, -1)
-    del Qz
+    if quantized is None:
+        quantized = quantized_shapes(Z, bases, step_z, rounding, bias, rdo)
+    Zq = quantized.Zq
     C = Cs.reshape(m, -1)
-    with threadpool_limits(1):
+    with gft.single_thread():
         if coding == WEIGHTS_ATOMS and first == 0 and m == n_frames:
             # every frame, Z = atom_shapes(Cs): the atoms are orthogonal (W^T W = F I, W^T C = F Z), so
             # |C - W Zq|^2 = |C|^2 - F |Z|^2 + F |Z - Zq|^2 -- r D work, not r m D
@@ -184,23 +221,36 @@ def samples_kg(
         if coding == WEIGHTS_ATOMS:
             W = atom_weights(first, m, n_frames, r)
             return _kg_of(C, W, Zq, den)
-        A = least_squares_weights(Zq, C)
+        A, products = weights_and_products(Zq, C, quantized.G)
+        quantized.G = products.G
         W = np.empty_like(A)
         step = m if coding != WEIGHTS_DCT else max(int(run), 1)
         for a in range(0, m, step):
             w, e = quantize_weights(A[a : a + step], Zq, step_z, leakage, coding)
             W[a : a + step] = weights_of(w, e, coding)
-        return _kg_of(C, W, Zq, den)
+        return _kg_of(C, W, Zq, den, products)
 
 
-def _kg_of(C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float) -> float:
-    """KG (percent) of rows ``C (m, D)`` rebuilt as ``W (m, r) @ Zq (r, D)``, KG denominator ``den``."""
+def _kg_of(
+    C: np.ndarray, W: np.ndarray, Zq: np.ndarray, den: float, products: ShapeProducts | None = None
+) -> float:
+    """KG (percent) of rows ``C (m, D)`` rebuilt as ``W (m, r) @ Zq (r, D)``, KG denominator ``den``.
+    ``products``: those the weights were solved with (``fragment_coder.weights_and_products``): used
+    where they are exactly the products formed here (the same arrays, so the same bits)."""
     # |C - W Zq|^2 from the Gram matrices (r^2 m work, not m r D): the residual is never formed
     live = np.flatnonzero(np.abs(W).max(axis=0) > 0)
     Zl = Zq if live.size == Zq.shape[0] else Zq[live]  # no copy of (r, D) when every shape is used
     Wl = W[:, live]
-    e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, Zl @ C.T))
-    e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, Zl @ Zl.T))
+    if products is not None and products.ZC is not None and np.array_equal(live, products.live):
+        ZC = products.ZC  # Zq[live] @ C.T
+    else:
+        ZC = Zl @ C.T
+    if products is not None and live.size == Zq.shape[0]:
+        ZZ = products.G  # every shape live: Zq @ Zq.T
+    else:
+        ZZ = Zl @ Zl.T
+    e2 = float(np.einsum("ij,ij->", C, C)) - 2.0 * float(np.einsum("ij,ji->", Wl, ZC))
+    e2 += float(np.einsum("ij,ij->", Wl.T @ Wl, ZZ))
     return 100.0 * float(np.sqrt(max(e2, 0.0) / den)) if den > 0 else 0.0
 
 
@@ -275,10 +325,29 @@ def choose_shapes(
     den_p = float(((frames - frames.mean(axis=1, keepdims=True)) ** 2).sum())
 
     memo: dict = {}  # (k, samples or pilot, coding) -> KG: the bisections and the trials share points
+    quantized: dict = {}  # (k, coding, rdo, r) -> QuantizedShapes: the samples', the pilot's KG, the section
     # the DCT rows of every frame (WEIGHTS_ATOMS) when every frame is sampled
     shapes_of = {SHAPES_WEIGHTS: Z}
     if SHAPES_ATOMS and Cs.shape[0] == n_frames and n_frames > frames.shape[0]:
         shapes_of[WEIGHTS_ATOMS] = atom_shapes(Cs, Z.shape[0])
+    layouts: dict = {}  # (coding, r) -> the bit-plane layout of those shapes, the same at every step
+
+    def layout_at(coding: int, r: int = 0):
+        if (coding, r) not in layouts:
+            layouts[coding, r] = layout_of(bases0, shapes_of[coding][: r or None].shape[0])
+        return layouts[coding, r]
+
+    def shapes_at(k: float, coding: int, rdo: bool = True, r: int = 0) -> QuantizedShapes:
+        key = (k, coding, rdo, r)
+        if key not in quantized:
+            step_z = rep["step"] * 2.0**-k
+            quantized[key] = quantized_shapes(
+                shapes_of[coding][: r or None], bases0, step_z, ctx.rounding, ctx.bias, rdo,
+                layout_at(coding, r),
+            )
+            while len(quantized) > QUANTIZED_KEPT:  # (r, N, 3) integers and (r, D) floats each: few kept
+                quantized.pop(next(iter(quantized)))
+        return quantized[key]
 
     def kg_at(
         k: float, pilot_frames: bool = False, coding: int = SHAPES_WEIGHTS, rdo: bool = True, r: int = 0
@@ -289,6 +358,7 @@ def choose_shapes(
             memo[k, pilot_frames, coding, rdo, r] = samples_kg(
                 C, den, shapes_of[coding][: r or None], bases0, step_z, ctx.rounding, ctx.bias,
                 ctx.weight_leakage, coding, frames.shape[0], job.start if pilot_frames else 0, n_frames, rdo,
+                shapes_at(k, coding, rdo, r),
             )
         return memo[k, pilot_frames, coding, rdo, r]
 
@@ -300,8 +370,9 @@ def choose_shapes(
         Zc = shapes_of[coding][: r or None]
         # the shapes alone: samples, pilot
         kg_s, kg_p = kg_at(k, False, coding, r=r), kg_at(k, True, coding, r=r)
-        # the section after: its integers are not held while kg_at quantizes the shapes again
-        section, Q = shapes_section(Zc, bases0, step_z, ctx.rounding, ctx.bias)
+        section, Q = shapes_section(
+            Zc, bases0, step_z, ctx.rounding, ctx.bias, shapes_at(k, coding, True, r).Q, layout_at(coding, r)
+        )
         counts = (n_fragments, n_frames)
         rate = ctx.rate.for_pilot(kg_p / kg_s if kg_s > 0 and kg_p > 0 else 1.0)
         n_tried = len(tried)
@@ -428,8 +499,10 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
         E = Y - dequantize(Q, s, rnd, bias, 0)
         return float(np.einsum("ijk,ijk->", E, E))
 
+    layout1 = layout_of(bases, r - 1)  # shapes 1.., every step of the search
+
     def coded(s):
-        return quantize_shapes(Zg, bases, s, rnd, bias)
+        return quantize_shapes(Zg, bases, s, rnd, bias, layout1)
 
     goal = err2(Z[1:], chosen.Q[1:], step)  # the combinatorial shapes 1.. as the section codes them
     def g(q):  # q = -log2(step1 / step), in [-2, 2]: the coarsest within the goal, secant search
