@@ -391,7 +391,10 @@ class KGTarget(FragmentRate):
 
         tol_cols, tol_est, tol_exact = KG_TOLERANCES
         steps = log.setdefault("kg_steps", [])
-        q = lowest_quality(ratio(fc.estimate_error2), DEFAULT_QUALITY, tol_cols, steps)
+        # within the budget at the coarsest step already (estimated: a fragment the shapes rebuild, its
+        # error levelled off): the searches start there, not a walk of a dozen evaluations up to it
+        q0 = QUALITY_LIMITS[0] if ratio(fc.estimate_error2)(QUALITY_LIMITS[0]) <= 0 else DEFAULT_QUALITY
+        q = lowest_quality(ratio(fc.estimate_error2), q0, tol_cols, steps)
         if q is not None:
             fc.choose_klt(fc.diag * 2.0**-q, log)
             if fc.stride > 1:
