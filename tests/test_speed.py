@@ -538,3 +538,21 @@ def test_derive_clean_faces_keys_equal_the_row_unique():
             _, first = np.unique(np.sort(f[idx], axis=1), axis=0, return_index=True)
             want = f[idx[np.sort(first)]]
         assert np.array_equal(derive_clean_faces(F, to_clean), want)
+
+
+def test_lowest_grid_quality_does_not_depend_on_the_search_path():
+    # a monotone error with steps (as quantized shapes give): the secant search ends anywhere within
+    # tol of the boundary, depending on where it started; the grid point above it is one value
+    from meshlab_motion.codec.rate import lowest_grid_quality, lowest_quality
+
+    tol = 1 / 1024
+    boundary = 1.1258
+
+    def g(q):
+        return -2.0 * (np.floor(q * 3000) / 3000 - boundary)  # a staircase, as quantized shapes give
+
+    ends = {lowest_quality(g, q0, tol, []) for q0 in (0.0, 0.5, 1.0, 3.0, 7.0)}
+    grid = {lowest_grid_quality(g, q0, tol, []) for q0 in (0.0, 0.5, 1.0, 3.0, 7.0)}
+    assert len(ends) > 1 and len(grid) == 1
+    (q,) = grid
+    assert g(q) <= 0 and g(q - tol) > 0 and abs(q * 1024 - round(q * 1024)) < 1e-9

@@ -173,6 +173,36 @@ def lowest_quality(g, q0: float, tol: float, log: list, *, lo=0.0, hi=40.0, max_
         ev(q)
 
 
+def lowest_grid_quality(
+    g, q0: float, tol: float, log: list, *, lo=0.0, hi=40.0, max_evals=32
+) -> float | None:
+    """:func:`lowest_quality` ended on the grid of multiples of ``tol``: the smallest grid ``q`` above
+    the highest failing point found with ``g(q) <= 0``. The secant search stops anywhere within ``tol``
+    of the boundary, where it stops depending on its path, so on every rounding of the inputs' floats
+    (a 1e-12 change of the input moved a shapes' step by 0.7/1024 octave); the grid point above the
+    boundary does not (1-2 more evaluations of ``g``). Same arguments and result as
+    :func:`lowest_quality`."""
+    q = lowest_quality(g, q0, tol, log, lo=lo, hi=hi, max_evals=max_evals)
+    if q is None:
+        return None
+    below = [p for p, ok in log if not ok and p < q]
+    floor = max(below) if below else lo
+    m = int(np.floor(floor / tol)) + 1
+    while m * tol < q:  # grid points between the failing and the passing point, ascending
+        t = m * tol
+        v = float(g(t))
+        log.append([t, v <= 0])
+        if v <= 0:
+            return t
+        m += 1
+    t = m * tol  # the grid point at or above q
+    if t > hi:
+        return q
+    v = float(g(t))
+    log.append([t, v <= 0])
+    return t if v <= 0 else q
+
+
 def kg_ratio(e2: float, goal2: float) -> float:
     """``log(e2 / goal2)`` (-inf for no error): the function the KG searches find the root of."""
     return float(np.log(e2 / goal2)) if e2 > 0 else -np.inf

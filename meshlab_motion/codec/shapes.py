@@ -35,7 +35,7 @@ from .fragment_coder import (
     weights_of,
 )
 from .quantize import compact_integers, dequantize, quantize
-from .rate import kg_ratio, lowest_quality
+from .rate import kg_ratio, lowest_grid_quality
 from .records import atom_weights, encode_planes_block
 from .transform import (
     change_of_basis,
@@ -256,15 +256,16 @@ def _kg_of(
 
 def coarsest_shapes(samples_kg_at, goal: float, start: float = 4.0, tol: float = SHAPES_K_TOLERANCE) -> float:
     """The smallest ``k`` (to ``tol``, in ``SHAPES_K_RANGE``) with ``samples_kg_at(k) <= goal`` (KG falls
-    as ``k`` grows; the end of the range if none): ``rate.lowest_quality``'s secant search from
-    ``start`` on the log of the squared KG over the goal's (about ``-2 ln 2`` per unit of ``k``, as the
+    as ``k`` grows; the end of the range if none): ``rate.lowest_quality``'s secant search, ended on
+    the grid of ``tol`` (:func:`rate.lowest_grid_quality`), from ``start`` on the log of the squared
+    KG over the goal's (about ``-2 ln 2`` per unit of ``k``, as the
     fragments' error per unit of quality)."""
     lo, hi = SHAPES_K_RANGE
 
     def g(k):
         return 2.0 * kg_ratio(samples_kg_at(k), goal) if goal > 0 else np.inf
 
-    k = lowest_quality(g, float(np.clip(start, lo, hi)), tol, [], lo=lo, hi=hi)
+    k = lowest_grid_quality(g, float(np.clip(start, lo, hi)), tol, [], lo=lo, hi=hi)
     return hi if k is None else float(k)
 
 
@@ -505,11 +506,12 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
         return quantize_shapes(Zg, bases, s, rnd, bias, layout1)
 
     goal = err2(Z[1:], chosen.Q[1:], step)  # the combinatorial shapes 1.. as the section codes them
+
     def g(q):  # q = -log2(step1 / step), in [-2, 2]: the coarsest within the goal, secant search
         s1 = step * 2.0**-q
         return kg_ratio(err2(Zg, coded(s1), s1), goal) if goal > 0 else np.inf
 
-    q = lowest_quality(g, 0.0, SHAPES_K_TOLERANCE, [], lo=-2.0, hi=2.0)
+    q = lowest_grid_quality(g, 0.0, SHAPES_K_TOLERANCE, [], lo=-2.0, hi=2.0)
     if q is None:
         return None
     lo = -q
