@@ -132,3 +132,14 @@ def test_bootstrap_says_what_pip_is_doing_while_it_runs(tmp_path, rc):
         assert r.returncode == 1 and "bootstrap: error: pip install -e .[dev] failed" in r.stderr
     else:
         assert r.returncode == 0
+
+
+def test_decompress_and_info_help_say_what_each_does(capsys):
+    # issue 15: `info --help` repeated decompress's description; decompress's -o said "OBJ frames" only
+    texts = {}
+    for cmd in ("decompress", "info"):
+        with pytest.raises(SystemExit):
+            main([cmd, "--help"])
+        texts[cmd] = " ".join(capsys.readouterr().out.split())
+    assert "rebuilds the frames" in texts["decompress"] and ".usdc" in texts["decompress"]
+    assert "rebuilds" not in texts["info"] and "prints the header" in texts["info"]

@@ -1,12 +1,14 @@
-"""``meshlab-motion decompress anim.mmc -o OUTDIR`` and ``meshlab-motion info anim.mmc``.
+"""``meshlab-motion decompress anim.mmc -o OUTPUT`` and ``meshlab-motion info anim.mmc``.
 
-``decompress`` rebuilds the OBJ frames from the file alone, with the input's names, vertex order and
-connectivity; ``--max-bytes N`` / ``--bpvf B`` decode only a prefix of the progressive stream (a
-coarser animation), ``--frames a:b`` only the frames a..b-1 (0-based, like Python) and the temporal
-clusters that hold them. A file cut short (a broken download) is refused with one line saying the bytes
-present and expected and what its complete bytes give; ``--partial`` writes that, with a warning.
-``info`` prints the header, the sections with their sizes and CRCs, and the
-bytes per bit-plane; ``--json`` prints the same as JSON.
+``decompress`` rebuilds the frames from the file alone -- an OBJ folder, or one USD, Alembic, glTF or
+PC2/MDD file -- with the input's names, vertex order and connectivity; ``--max-bytes N`` / ``--bpvf B``
+decode only a prefix of the progressive stream (a coarser animation), ``--frames a:b`` only the frames
+a..b-1 (0-based, like Python) and the temporal clusters that hold them. A file cut short (a broken
+download) is refused with one line saying the bytes present and expected and what its complete bytes
+give; ``--partial`` writes that, with a warning.
+
+``info`` prints the header, the sections with their sizes and CRCs, and the bytes per bit-plane;
+``--json`` prints the same as JSON.
 """
 
 from __future__ import annotations
@@ -119,10 +121,17 @@ def run_info(args) -> int:
 
 
 def register(subparsers) -> None:
-    doc = __doc__.split("\n\n")[1]
-    p = subparsers.add_parser("decompress", help="rebuild OBJ frames from an .mmc file", description=doc)
+    doc, info_doc = __doc__.split("\n\n")[1:3]
+    p = subparsers.add_parser(
+        "decompress", help="rebuild the frames of an .mmc file (OBJ folder or a one-file cache)",
+        description=doc,
+    )
     p.add_argument("file", metavar="FILE", help="an .mmc file written by compress -o")
-    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the OBJ frames")
+    p.add_argument(
+        "-o", "--output", required=True, metavar="OUTPUT",
+        help="a folder for OBJ frames, or one file: .usd/.usda/.usdc, .abc, .glb/.gltf, .pc2/.mdd "
+             "(`meshlab-motion formats`)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--max-bytes", type=int, default=None, metavar="N", help="decode only the first N bytes")
     g.add_argument(
@@ -139,7 +148,9 @@ def register(subparsers) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=run_decompress)
 
-    q = subparsers.add_parser("info", help="print the header and sections of an .mmc file", description=doc)
+    q = subparsers.add_parser(
+        "info", help="print the header and sections of an .mmc file", description=info_doc.strip()
+    )
     q.add_argument("file", metavar="FILE", help="an .mmc file")
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=run_info)

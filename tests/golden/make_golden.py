@@ -317,31 +317,23 @@ def encode_golden_motion() -> bytes:
 def main() -> None:
     from meshlab_motion.codec import decode_bytes
 
-    data = encode_golden()
-    GOLDEN.write_bytes(data)
-    GOLDEN_QUADS.write_bytes(encode_golden_quads())
-    for order, path in GOLDEN_SHUFFLED.items():
-        path.write_bytes(encode_golden_shuffled(order))
-    np.save(EXPECTED, decode_bytes(data).animation.frames)
-    warped = encode_golden_warped()
-    GOLDEN_WARPED.write_bytes(warped)
-    np.save(EXPECTED_WARPED, decode_bytes(warped).animation.frames)
-    shaped = encode_golden_warped_shapes()
-    GOLDEN_WARPED_SHAPES.write_bytes(shaped)
-    np.save(EXPECTED_WARPED_SHAPES, decode_bytes(shaped).animation.frames)
-    shapes = encode_golden_shapes()
-    GOLDEN_SHAPES.write_bytes(shapes)
-    np.save(EXPECTED_SHAPES, decode_bytes(shapes).animation.frames)
-    atoms = encode_golden_atoms()
-    GOLDEN_ATOMS.write_bytes(atoms)
-    np.save(EXPECTED_ATOMS, decode_bytes(atoms).animation.frames)
-    corrected = encode_golden_corrected()
-    GOLDEN_CORRECTED.write_bytes(corrected)
-    np.save(EXPECTED_CORRECTED, decode_bytes(corrected).animation.frames)
-    motion = encode_golden_motion()
-    GOLDEN_MOTION.write_bytes(motion)
-    np.save(EXPECTED_MOTION, decode_bytes(motion).animation.frames)
-    print(f"wrote {GOLDEN} ({len(data)} bytes) and {EXPECTED}")
+    written = [  # (encoder, golden file, its decoded frames or None)
+        (encode_golden, GOLDEN, EXPECTED),
+        (encode_golden_quads, GOLDEN_QUADS, None),
+        *((lambda o=order: encode_golden_shuffled(o), path, None) for order, path in GOLDEN_SHUFFLED.items()),
+        (encode_golden_warped, GOLDEN_WARPED, EXPECTED_WARPED),
+        (encode_golden_warped_shapes, GOLDEN_WARPED_SHAPES, EXPECTED_WARPED_SHAPES),
+        (encode_golden_shapes, GOLDEN_SHAPES, EXPECTED_SHAPES),
+        (encode_golden_atoms, GOLDEN_ATOMS, EXPECTED_ATOMS),
+        (encode_golden_corrected, GOLDEN_CORRECTED, EXPECTED_CORRECTED),
+        (encode_golden_motion, GOLDEN_MOTION, EXPECTED_MOTION),
+    ]
+    for encode, golden, expected in written:
+        data = encode()
+        golden.write_bytes(data)
+        if expected is not None:
+            np.save(expected, decode_bytes(data).animation.frames)
+        print(f"wrote {golden.name} ({len(data)} bytes){f' and {expected.name}' if expected else ''}")
 
 
 if __name__ == "__main__":
