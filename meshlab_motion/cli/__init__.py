@@ -22,7 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = OneLineParser(
         prog="meshlab-motion",
-        description="Motion-aware compression of mesh animation sequences (folders of OBJ frames).",
+        description="Motion-aware compression of mesh animation sequences: folders of OBJ, OFF or PLY "
+        "frames, USD, Alembic, glTF and PC2/MDD files (`meshlab-motion formats` lists them).",
     )
     parser.add_argument("--version", action="version", version=f"meshlab-motion {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
