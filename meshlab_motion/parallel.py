@@ -251,17 +251,20 @@ class Runner:
         it in order -- the first (the one that was running: a pool of one process runs its jobs in
         order) counted as an attempt; ``WorkerError`` naming it after ``LOCAL_RETRIES`` attempts."""
         lost = sorted((e for e in pending if e[1] == w and _unfinished(e[0])), key=lambda e: e[6])
-        self._pools[w].shutdown(wait=False, cancel_futures=True)
-        self._pools[w] = _new_pool()
-        for _, _, have in self._contexts.values():  # the new process holds no context yet
-            have.discard(w)
+        # joined, not left to the interpreter's exit: a broken pool's manager thread is gone quickly, and
+        # one left behind made concurrent.futures' exit hook print "OSError: Bad file descriptor" (its
+        # wake-up pipe closed) after the one-line error below
+        self._pools[w].shutdown(wait=True, cancel_futures=True)
         culprit = lost[0]
-        if culprit[5] >= LOCAL_RETRIES:
+        if culprit[5] >= LOCAL_RETRIES:  # (close() shuts the dead pool down again: a no-op)
             what = describe(culprit[3]) if describe is not None else f"job {culprit[4] + 1}"
             raise WorkerError(
                 f"{what}: its worker process died on {culprit[5] + 1} attempts (killed, or out of memory); "
                 f"try fewer --workers"
             )
+        self._pools[w] = _new_pool()
+        for _, _, have in self._contexts.values():  # the new process holds no context yet
+            have.discard(w)
         culprit[5] += 1
         for entry in lost:
             self._submit(entry, fn, key, context)
