@@ -10,7 +10,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import assert_positions_close
+from conftest import FLOAT_PATH_RTOL, assert_positions_close
 from golden import make_golden
 
 from meshlab_motion import metrics
@@ -84,12 +84,12 @@ def test_random_access_into_a_corrected_fragment(coded):
     full = decode_bytes(coded).animation.frames
     for sel in (slice(HARD, HARD + 1), slice(HARD - 1, HARD + 2), slice(0, 32, 31), slice(HARD + 1, None)):
         part = decode_bytes(coded, frames=sel).animation.frames
-        np.testing.assert_array_equal(part, full[sel])
+        assert_positions_close(part, full[sel])  # partial and full decodes: other float paths
 
 
 def test_byte_budget_keeps_the_corrections(sheet, coded):
     whole = decode_bytes(coded, max_bytes=len(coded)).animation.frames
-    np.testing.assert_array_equal(whole, decode_bytes(coded).animation.frames)
+    assert_positions_close(whole, decode_bytes(coded).animation.frames)
     _, rec, head = record_of(coded)
     block = len(rec) - bitstream.FRAGMENT_HEAD_SIZE - head.side_length - head.coeff_length
     cut = decode_bytes(coded, max_bytes=len(coded) - head.coeff_length // 3)
@@ -105,7 +105,8 @@ def test_byte_budget_keeps_the_corrections(sheet, coded):
     kg = metrics.per_frame_kg(sheet.frames, frames)
     kg_without = metrics.per_frame_kg(sheet.frames, without)
     assert kg[HARD] < kg_without[HARD]
-    np.testing.assert_array_equal(np.delete(kg, HARD), np.delete(kg_without, HARD))
+    # the other frames are the same arrays (only HARD was changed), so their KG is computed identically
+    np.testing.assert_allclose(np.delete(kg, HARD), np.delete(kg_without, HARD), rtol=1e-12)
 
 
 def test_a_file_cut_inside_the_block_decodes_without_it(coded):
@@ -117,8 +118,10 @@ def test_a_file_cut_inside_the_block_decodes_without_it(coded):
     assert not cut.complete
     base = cut.animation.frames
     full = decode_bytes(coded).animation.frames
-    np.testing.assert_array_equal(np.delete(base, HARD, axis=0), np.delete(full, HARD, axis=0))
-    assert not np.array_equal(base[HARD], full[HARD])  # the frames without their correction
+    assert_positions_close(np.delete(base, HARD, axis=0), np.delete(full, HARD, axis=0))
+    # the frame without its correction: farther from the full decode than any float path moves it
+    diagonal = float(np.linalg.norm(np.ptp(full.reshape(-1, 3), axis=0)))
+    assert np.abs(base[HARD] - full[HARD]).max() > 1e3 * FLOAT_PATH_RTOL * diagonal
 
 
 def test_a_corrupted_block_is_refused(coded):

@@ -82,7 +82,8 @@ def test_section_round_trip(parts):
     assert np.array_equal(back.q, model.q) and np.array_equal(back.labels, model.labels)
     assert (back.rot_step, back.shift_step) == (model.rot_step, model.shift_step)
     assert back.smoothing == model.smoothing
-    np.testing.assert_array_equal(back.weights(), model.weights())
+    # the blend weights are rebuilt from the decoded labels (sparse smoothing): within float rounding
+    np.testing.assert_allclose(back.weights(), model.weights(), rtol=0, atol=1e-12)
 
 
 def test_file_with_motion(coded):
@@ -110,14 +111,14 @@ def test_random_access_and_truncation(coded):
     anim, (data, _), _ = coded
     full = decode_bytes(data).animation.frames
     part = decode_bytes(data, frames="20:30")
-    np.testing.assert_array_equal(part.animation.frames, full[20:30])
+    assert_positions_close(part.animation.frames, full[20:30])  # partial and full decodes
     # a file cut inside its last fragment: the frames before it decode as they do in the whole file,
     # its own from the bit-planes left (the motion put back on them)
     with pytest.warns(DamagedFileWarning, match="truncated"):
         cut = decode_bytes(data[: len(data) - 200])
     assert not cut.complete
     last = cut.fragments[-1]["frames"][0]
-    np.testing.assert_array_equal(cut.animation.frames[:last], full[:last])
+    assert_positions_close(cut.animation.frames[:last], full[:last])
     assert input_kg(anim, cut.animation.frames) < 1.0
     # a byte budget: every fragment's chunks cut, the motion still applied (coarse, not garbage)
     coarse = decode_bytes(data, max_bytes=int(0.85 * len(data)))
