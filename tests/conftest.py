@@ -74,6 +74,13 @@ def bbox_diagonal(X) -> float:
     return d if d > 0 else 1.0
 
 
+def fragment_heads(data: bytes) -> list:
+    """The ``bitstream.FragmentHead`` of every fragment of an ``.mmc`` file's bytes, in order."""
+    from meshlab_motion.codec import bitstream, file_info
+
+    return [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
+
+
 def assert_positions_close(actual, expected, *, rtol: float = FLOAT_PATH_RTOL, scale: float | None = None):
     """Assert two position arrays ``(F, N, 3)`` agree within ``rtol`` x the bounding-box diagonal of
     ``expected`` (or ``scale``): the tolerance for decodes along different floating-point paths

@@ -11,7 +11,7 @@ import zlib
 
 import numpy as np
 import pytest
-from conftest import assert_positions_close
+from conftest import assert_positions_close, fragment_heads
 from golden import make_golden
 from threadpoolctl import threadpool_limits
 
@@ -381,8 +381,7 @@ def test_golden_file_reencodes_to_the_same_container():
 def test_shapes_golden_file_decodes_to_expected_frames():
     golden = make_golden.GOLDEN_SHAPES.read_bytes()
     assert golden[4:6] == bytes([bitstream.FORMAT_VERSION, 0])
-    info = file_info(golden)
-    heads = [bitstream.unpack_fragment_head(golden[f["offset"]:], "f") for f in info["fragments"]]
+    heads = fragment_heads(golden)
     assert len(heads) == 3 and all(h.n_shapes and h.weights == bitstream.WEIGHTS_DCT for h in heads)
     assert_positions_close(decode_bytes(golden).animation.frames, np.load(make_golden.EXPECTED_SHAPES))
     _assert_reencodes_like(make_golden.encode_golden_shapes(), golden)
@@ -391,8 +390,7 @@ def test_shapes_golden_file_decodes_to_expected_frames():
 def test_atoms_golden_file_sends_no_weights_and_decodes_to_expected_frames():
     golden = make_golden.GOLDEN_ATOMS.read_bytes()
     assert golden[4:6] == bytes([bitstream.FORMAT_VERSION, 0])
-    info = file_info(golden)
-    heads = [bitstream.unpack_fragment_head(golden[f["offset"]:], "f") for f in info["fragments"]]
+    heads = fragment_heads(golden)
     assert len(heads) == 3 and all(h.n_shapes and h.weights == bitstream.WEIGHTS_ATOMS for h in heads)
     frames = np.load(make_golden.EXPECTED_ATOMS)
     assert_positions_close(decode_bytes(golden).animation.frames, frames)

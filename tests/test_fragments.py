@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_positions_close
+from conftest import assert_positions_close, fragment_heads
 
 from meshlab_motion import Animation, metrics
 from meshlab_motion.codec import (
@@ -523,7 +523,7 @@ def test_files_with_shapes_code_their_weights_in_the_dct_domain():
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32),
                                  return_report=True)
     assert rep["shapes"] > 0 and data[4:6] == bytes([bitstream.FORMAT_VERSION, 0])
-    heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in file_info(data)["fragments"]]
+    heads = fragment_heads(data)
     assert all(h.weights == bitstream.WEIGHTS_DCT for h in heads if h.n_shapes)
     dec = decode_bytes(data)
     assert dec.version == 5 and file_info(data)["format_version"] == 5
@@ -563,7 +563,7 @@ def test_full_rank_motion_shares_its_dct_rows_and_sends_no_weights(tmp_path):
     data, rep = encode_animation(anim, params, EncodeOptions(target_kg=0.2, fragment_frames=16),
                                  return_report=True)
     frags = file_info(data)["fragments"]
-    heads = [bitstream.unpack_fragment_head(data[f["offset"]:], "f") for f in frags]
+    heads = fragment_heads(data)
     assert data[4] == bitstream.FORMAT_VERSION and len(heads) == 3
     assert all(h.n_shapes and h.weights == bitstream.WEIGHTS_ATOMS for h in heads)
     assert rep["bytes_by_section"]["weights"] == 0

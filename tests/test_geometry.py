@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import assert_positions_close
+from conftest import assert_positions_close, fragment_heads
 from forge import build, parse
 from golden import make_golden
 
@@ -117,8 +117,7 @@ def test_warped_golden_file_decodes_and_reencodes():
     h = bitstream.unpack_sequence_header(bitstream.read_container(shaped)[bitstream.SECTION_HEADER].data)
     assert h.flags == bitstream.FLAG_SHAPES_EDGE_LENGTH and h.n_fragments == 3
     # both version-4 shape features in one file: edge-length shapes, weights along time in the DCT
-    frags = file_info(shaped)["fragments"]
-    heads = [bitstream.unpack_fragment_head(shaped[f["offset"]:], "f") for f in frags]
+    heads = fragment_heads(shaped)
     assert all(x.n_shapes and x.weights == bitstream.WEIGHTS_DCT for x in heads)
     assert_positions_close(decode_bytes(shaped).animation.frames, np.load(make_golden.EXPECTED_WARPED_SHAPES))
     new = make_golden.encode_golden_warped_shapes()

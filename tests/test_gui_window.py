@@ -41,6 +41,15 @@ def run(args, *, display: str | None, cwd, timeout=300) -> subprocess.CompletedP
     return r
 
 
+def run_script(script: str, *, cwd, timeout=300) -> subprocess.CompletedProcess:
+    """``python -c script SAMPLE`` without a display (EGL); skipped where no OpenGL context opens."""
+    r = subprocess.run([sys.executable, "-c", script, str(SAMPLE)], capture_output=True, text=True,
+                       timeout=timeout, env=no_display_env(), cwd=cwd)
+    if "could not open the window" in r.stderr:
+        pytest.skip("no OpenGL context on EGL here")
+    return r
+
+
 @pytest.fixture
 def xvfb():
     from meshlab_motion.vis.render import _Xvfb
@@ -198,11 +207,7 @@ win.close()
 @needs_polyscope
 @pytest.mark.render
 def test_reconstruct_in_the_background_keeps_drawing_and_cancel_keeps_the_previous_result(tmp_path):
-    env = no_display_env()
-    r = subprocess.run([sys.executable, "-c", BACKGROUND, str(SAMPLE)], capture_output=True, text=True,
-                       timeout=300, env=env, cwd=tmp_path)
-    if "could not open the window" in r.stderr:
-        pytest.skip("no OpenGL context on EGL here")
+    r = run_script(BACKGROUND, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["drawn"] >= 3 * out["seconds"]  # the window kept playing (>= 3 new frames/s) meanwhile
@@ -368,11 +373,7 @@ win.close()
 def test_the_layout_measure_sees_what_is_clipped(tmp_path):
     """The measure behind `layout` is not blind: a window too low for the Method tab, and a line that does
     not wrap, are reported with their pixels."""
-    env = no_display_env()
-    r = subprocess.run([sys.executable, "-c", MEASURE, str(SAMPLE)], capture_output=True, text=True,
-                       timeout=300, env=env, cwd=tmp_path)
-    if "could not open the window" in r.stderr:
-        pytest.skip("no OpenGL context on EGL here")
+    r = run_script(MEASURE, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     low, wide = r.stdout.strip().splitlines()[-2:]
     assert low.startswith("layout 1024x420: clipped: ") and "tab Method" in low and "px too tall" in low
