@@ -444,11 +444,16 @@ def test_quad_golden_file_keeps_polygons_uvs_and_materials():
     assert part.surface is not None and part.n_frames == 2
 
 
-def test_version_2_golden_files_still_decode():
-    old = make_golden.GOLDEN_V2.read_bytes()
-    assert old[4] == bitstream.VERSION_2
+def _decoded_old_golden(old: bytes, version: int):
+    """``(old, its decode)`` of a frozen golden file of ``version``: it declares it and decodes whole."""
+    assert old[4] == version
     dec = decode_bytes(old)
-    assert dec.version == 2 and dec.complete and file_info(old)["format_version"] == 2
+    assert dec.version == version and dec.complete and file_info(old)["format_version"] == version
+    return old, dec
+
+
+def test_version_2_golden_files_still_decode():
+    old, dec = _decoded_old_golden(make_golden.GOLDEN_V2.read_bytes(), 2)
     assert_positions_close(dec.animation.frames, np.load(make_golden.EXPECTED_V2))
     np.testing.assert_array_equal(dec.animation.cleaning.original_faces, make_golden.grid_faces(9))
     quads = decode_bytes(make_golden.GOLDEN_QUADS_V2.read_bytes()).animation.surface
@@ -460,10 +465,7 @@ def test_version_2_golden_files_still_decode():
 @pytest.mark.parametrize("name", sorted(make_golden.GOLDEN_V4))
 def test_version_4_golden_files_still_decode(name):
     path, expected = make_golden.GOLDEN_V4[name]
-    old = path.read_bytes()
-    assert old[4] == bitstream.VERSION_4
-    dec = decode_bytes(old)
-    assert dec.version == 4 and dec.complete and file_info(old)["format_version"] == 4
+    old, dec = _decoded_old_golden(path.read_bytes(), 4)
     current = {"wave-grid": make_golden.GOLDEN, "quad-grid": make_golden.GOLDEN_QUADS,
                "warped-grid": make_golden.GOLDEN_WARPED,
                "warped-grid-shapes": make_golden.GOLDEN_WARPED_SHAPES,
@@ -484,10 +486,7 @@ def test_version_4_golden_files_still_decode(name):
 
 
 def test_version_3_golden_files_still_decode():
-    old = make_golden.GOLDEN_V3.read_bytes()
-    assert old[4] == bitstream.VERSION_3
-    dec = decode_bytes(old)
-    assert dec.version == 3 and dec.complete and file_info(old)["format_version"] == 3
+    old, dec = _decoded_old_golden(make_golden.GOLDEN_V3.read_bytes(), 3)
     assert_positions_close(dec.animation.frames, np.load(make_golden.EXPECTED_V3))
     quads = decode_bytes(make_golden.GOLDEN_QUADS_V3.read_bytes()).animation.surface
     np.testing.assert_array_equal(quads.face_corners, make_golden.quad_animation().surface.face_corners)
