@@ -146,7 +146,12 @@ class Runner:
 
     def close(self, cancel: bool = False) -> None:
         for pool in self._pools:
-            pool.shutdown(wait=not cancel, cancel_futures=cancel)
+            if cancel:  # a failed run: its workers stopped now, then joined -- a pool left to shut down on
+                # its own races the interpreter's exit (concurrent.futures' exit hook then prints
+                # "OSError: Bad file descriptor" after the run's one-line error)
+                for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                    proc.terminate()
+            pool.shutdown(wait=True, cancel_futures=cancel)
         self._pools = []
         if self._client is not None and self._own_client:
             self._client.close()
