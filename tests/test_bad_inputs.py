@@ -130,10 +130,11 @@ def test_non_finite_gltf_values_are_one_line_without_numpy_warnings(tmp_path, ca
 def test_a_damaged_alembic_archive_is_one_line(tmp_path, capsys):
     pytest.importorskip("alembic3d")
     data = bytearray((DATA / "blender-abc" / "anim.abc").read_bytes())
-    data[138922] ^= 0xFF  # inside the positions' array: the C++ reader raises RuntimeError
+    data[138922] ^= 0xFF  # a child offset of the positions' group: now found by ogawa.check_ogawa
     path = tmp_path / "damaged.abc"
     path.write_bytes(bytes(data))
-    with pytest.raises(SequenceError, match=r"^damaged\.abc: damaged Alembic archive: .*IArrayProperty"):
+    with pytest.raises(SequenceError, match=r"^damaged\.abc: damaged Alembic archive: group at byte 138768: "
+                       r"data offset 16706439 is outside the file \(140772 bytes\)"):
         read_raw(path)
     msg = one_error_line(capsys, ["validate", str(path)])
     assert msg.startswith("damaged.abc: damaged Alembic archive") and "ERROR" not in msg

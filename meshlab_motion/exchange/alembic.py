@@ -40,6 +40,8 @@ from ..extras import require
 from ..sequence import Surface, frame_normals
 from .atomic import atomic_write_bytes
 from .frame import Format, RawSequence
+from .isolated import run_isolated
+from .ogawa import check_ogawa
 from .onefile import (
     ObjectPart,
     check_output_file,
@@ -273,12 +275,32 @@ def _archive_errors(read):
     return wrapped
 
 
+def _check_container(path: Path) -> None:
+    """``ogawa.check_ogawa`` over the file, mapped read-only (not read into memory)."""
+    if path.stat().st_size == 0:
+        check_ogawa(b"", path.name)
+        return
+    check_ogawa(np.memmap(path, dtype=np.uint8, mode="r"), path.name)
+
+
 @_archive_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
-    """Read the PolyMeshes of an Alembic archive into a ``frame.RawSequence`` (see the module docstring)."""
+    """Read the PolyMeshes of an Alembic archive into a ``frame.RawSequence`` (see the module docstring).
 
+    The container is checked first (``ogawa.check_ogawa``), then the archive is read in a forked child
+    process (``isolated.run_isolated``): damage that the check cannot see and that crashes the C++
+    library is one error line, and Alembic's own stderr lines never reach the user."""
+    path = Path(path)
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
+    _abc(f"reading {path.suffix}")
+    _check_container(path)
+    return run_isolated(_read_archive, path, frames, prim, name=path.name, what="damaged Alembic archive",
+                        library="the Alembic library")
+
+
+def _read_archive(path: Path, frames, prim) -> RawSequence:
+    """What ``read_sequence`` runs in its child process."""
     Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
     try:
         archive = Abc.IArchive(str(path))
