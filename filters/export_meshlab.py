@@ -2,7 +2,7 @@
 each with the field as vertex quality and colours from MeshLab's own "Colorize by vertex Quality" on one
 fixed scale for the whole sequence, plus filter scripts that recolour from quality.
 
-    python filters/export_meshlab.py INPUT... -o OUTDIR [-r RECONSTRUCTION] [--fields error,torsion]
+    python filters/export_meshlab.py INPUT [RECONSTRUCTION] -o OUTDIR [--fields error,torsion]
         [--geometry original|reconstructed] [--frames SEL] [--prim PATH] [--topology MESH]
         [--overwrite] [method options]
 
@@ -29,14 +29,7 @@ def parser() -> argparse.ArgumentParser:
     from meshlab_motion.cli.args import add_method_arguments, filter_parser
     from meshlab_motion.fields import FIELD_NAMES
 
-    p = filter_parser("export_meshlab.py", __doc__)
-    p.add_argument(
-        "-r",
-        "--reconstruction",
-        default=None,
-        metavar="RECONSTRUCTION",
-        help="folder of reconstructed frames or .mmc file (default: run the method)",
-    )
+    p = filter_parser("export_meshlab.py", __doc__, reconstruction=True)  # INPUT [RECONSTRUCTION]
     p.add_argument("--fields", default=",".join(FIELD_NAMES), help="comma-separated fields (default all)")
     p.add_argument(
         "--geometry",

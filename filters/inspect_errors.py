@@ -1,7 +1,7 @@
 """Inspect where a compression hurts: error heatmap images (original | reconstruction), the per-frame KG
 error plot, and MeshLab's own Hausdorff distance between original and reconstruction as a cross-check.
 
-    python filters/inspect_errors.py INPUT... -o OUTDIR [-r RECONSTRUCTION] [--field error] [--gif]
+    python filters/inspect_errors.py INPUT [RECONSTRUCTION] -o OUTDIR [--field error] [--gif]
         [--frames SEL] [--size 800x400] [--prim PATH] [--topology MESH] [method options]
 
 RECONSTRUCTION is a folder of reconstructed frames or an .mmc file; without it the method runs with the
@@ -24,14 +24,7 @@ def parser() -> argparse.ArgumentParser:
     from meshlab_motion.cli.args import add_method_arguments, filter_parser
     from meshlab_motion.fields import FIELD_NAMES
 
-    p = filter_parser("inspect_errors.py", __doc__)
-    p.add_argument(
-        "-r",
-        "--reconstruction",
-        default=None,
-        metavar="RECONSTRUCTION",
-        help="folder of reconstructed frames or .mmc file (default: run the method)",
-    )
+    p = filter_parser("inspect_errors.py", __doc__, reconstruction=True)  # INPUT [RECONSTRUCTION]
     p.add_argument("--field", choices=FIELD_NAMES, default="error", help="field shown (default error)")
     p.add_argument("--size", default="800x400", help="3-D view size WxH (default 800x400)")
     p.add_argument("--gif", action="store_true", help="also write OUTDIR/<field>.gif")

@@ -219,3 +219,37 @@ def test_inspect_errors_on_real_data(tmp_path, horse_dir):
         h["max"] <= e * (1 + 1e-5)
         for h, e in zip(rep["meshlab_hausdorff"], rep["max_vertex_error"], strict=True)
     )
+
+
+def _load_filter(script: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"filters_{script}", FILTERS / f"{script}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("script", ["inspect_errors", "export_meshlab"])
+def test_the_reconstruction_is_the_second_positional_as_in_the_cli(script, monkeypatch, capsys):
+    """INPUT [RECONSTRUCTION] as ``view``/``render``/``annotate`` take them (one definition:
+    ``cli.args.add_shown_input_arguments``); the old ``-r`` is a hidden alias with one deprecation line;
+    both at once is a one-line usage error."""
+    module = _load_filter(script)
+    seen = []
+    monkeypatch.setattr(module, "run", lambda args: seen.append((args.input, args.reconstruction)) or 0)
+    assert module.main(["frames/", "anim.mmc", "-o", "out"]) == 0
+    assert module.main(["frames/", "-o", "out"]) == 0
+    assert capsys.readouterr().err == ""
+    assert module.main(["frames/", "-o", "out", "-r", "anim.mmc"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"{script}: warning: -r RECONSTRUCTION is deprecated: give it as the second argument "
+                   "(INPUT RECONSTRUCTION, as meshlab-motion view takes it)"]
+    assert seen == [("frames/", "anim.mmc"), ("frames/", None), ("frames/", "anim.mmc")]
+    with pytest.raises(SystemExit) as exc:
+        module.main(["frames/", "a.mmc", "-o", "out", "-r", "b.mmc"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "RECONSTRUCTION given twice ('a.mmc' and -r 'b.mmc')" in err[0]
+    out = _load_filter(script).parser().format_help()
+    assert "INPUT [RECONSTRUCTION]" in out and "--reconstruction" not in out  # the alias is hidden

@@ -33,19 +33,81 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def filter_parser(script: str, doc: str, *, output_metavar: str = "OUTDIR", output_help: str | None = None):
+def filter_parser(
+    script: str,
+    doc: str,
+    *,
+    output_metavar: str = "OUTDIR",
+    output_help: str | None = None,
+    reconstruction: bool = False,
+):
     """The parser of a ``filters/`` script: ``prog`` ``python filters/<script>``, the module docstring's
     first paragraph as description and the rest as epilog, the input arguments of the CLI, and
-    ``-o OUTPUT``."""
+    ``-o OUTPUT``.
+
+    ``reconstruction``: the script compares INPUT with a reconstruction, which it takes as
+    ``meshlab-motion view | render | annotate`` do (:func:`add_shown_input_arguments`: ``INPUT
+    [RECONSTRUCTION]``); the former ``-r RECONSTRUCTION`` is kept as a hidden alias that prints one
+    deprecation line (:func:`run_script`)."""
     p = OneLineParser(
         prog=f"python filters/{script}",
         description=doc.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=doc.split("\n\n", 1)[1],
     )
-    add_input_arguments(p)
+    if reconstruction:
+        add_shown_input_arguments(p)
+        add_max_vertices_argument(p)
+        add_format_arguments(p)
+        p.add_argument("-r", "--reconstruction", dest="deprecated_reconstruction", default=None,
+                       metavar="RECONSTRUCTION", help=argparse.SUPPRESS)
+    else:
+        add_input_arguments(p)
     p.add_argument("-o", "--output", required=True, metavar=output_metavar, help=output_help)
     return p
+
+
+def add_shown_input_arguments(p) -> None:
+    """``INPUT [RECONSTRUCTION]`` and ``--frames``: what the commands that show a compression's error take
+    (``view``, ``render``, ``annotate``, ``filters/inspect_errors.py``, ``filters/export_meshlab.py``)."""
+    p.add_argument("input", metavar="INPUT",
+                   help="folder (or glob) of the original frames, or one animation file (USD, glTF, ...)")
+    p.add_argument("reconstruction", metavar="RECONSTRUCTION", nargs="?", default=None,
+                   help="anim.mmc file or folder of reconstructed OBJ frames (default: run the method)")
+    add_frames_argument(p)
+
+
+def add_frames_argument(p) -> None:
+    p.add_argument(
+        "--frames",
+        default=None,
+        metavar="SEL",
+        help="frame selection: N (the first N) or start:stop:step (0-based, like Python)",
+    )
+
+
+def add_max_vertices_argument(p) -> None:
+    p.add_argument(
+        "--max-vertices",
+        type=int,
+        default=None,
+        metavar="K",
+        help="quick trials: keep the first K vertices and the faces entirely among them",
+    )
+
+
+def deprecated_reconstruction(args, prog: str, parser) -> None:
+    """Move a ``filters/`` script's deprecated ``-r RECONSTRUCTION`` to ``args.reconstruction`` with one
+    deprecation line on stderr; both forms at once is a one-line usage error."""
+    given = getattr(args, "deprecated_reconstruction", None)
+    if given is None:
+        return
+    if args.reconstruction is not None:
+        parser.error(f"RECONSTRUCTION given twice ({args.reconstruction!r} and -r {given!r}): give it once, "
+                     "as the second argument")
+    print(f"{prog}: warning: -r RECONSTRUCTION is deprecated: give it as the second argument "
+          f"(INPUT RECONSTRUCTION, as meshlab-motion view takes it)", file=sys.stderr)
+    args.reconstruction = given
 
 
 def add_input_arguments(p) -> None:
@@ -55,19 +117,8 @@ def add_input_arguments(p) -> None:
         metavar="INPUT",
         help="a folder of frames, a glob pattern (quoted), or frame files (natural-sorted)",
     )
-    p.add_argument(
-        "--frames",
-        default=None,
-        metavar="SEL",
-        help="frame selection: N (the first N) or start:stop:step (0-based, like Python)",
-    )
-    p.add_argument(
-        "--max-vertices",
-        type=int,
-        default=None,
-        metavar="K",
-        help="quick trials: keep the first K vertices and the faces entirely among them",
-    )
+    add_frames_argument(p)
+    add_max_vertices_argument(p)
     add_format_arguments(p)
 
 
@@ -165,7 +216,12 @@ def params_from_args(args, defaults: dict | None = None):
 
 
 def input_source(args):
-    return args.inputs[0] if len(args.inputs) == 1 else list(args.inputs)
+    """The input of a command: ``INPUT...`` (one path, or the list) or the single ``INPUT`` of
+    :func:`add_shown_input_arguments`."""
+    inputs = getattr(args, "inputs", None)
+    if inputs is None:
+        return args.input
+    return inputs[0] if len(inputs) == 1 else list(inputs)
 
 
 class StageProgress:
@@ -481,6 +537,7 @@ def run_script(prog: str, parser, run, argv=None) -> int:
     from ..errors import MeshlabMotionError
 
     args = parser.parse_args(argv)
+    deprecated_reconstruction(args, prog, parser)
 
     from ..errors import LoadNotice, WriteNotice
 

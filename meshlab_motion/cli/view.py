@@ -14,17 +14,12 @@ from pathlib import Path
 
 from ..fields import FIELD_NAMES
 from ..vis.render import CAMERAS
-from .args import add_format_arguments, format_options
+from .args import add_format_arguments, add_shown_input_arguments, format_options
 from .compress import add_method_arguments, params_from_args
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", metavar="INPUT",
-                   help="folder (or glob) of the original frames, or one animation file (USD, glTF, ...)")
-    p.add_argument("reconstruction", metavar="RECONSTRUCTION", nargs="?", default=None,
-                   help="anim.mmc file or folder of reconstructed OBJ frames (default: run the method)")
-    p.add_argument("--frames", default=None, metavar="SEL",
-                   help="frame selection: N (the first N) or start:stop:step (0-based, like Python)")
+    add_shown_input_arguments(p)  # INPUT [RECONSTRUCTION] --frames: as filters/ take them
     add_format_arguments(p)  # --prim, --topology: as for compress
     add_method_arguments(p)
 
