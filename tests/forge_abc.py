@@ -17,6 +17,7 @@ import signal
 import struct
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -120,7 +121,8 @@ def read_isolated(path: Path, *, timeout: float = 60.0) -> tuple[str, str, str]:
     ``outcome`` is ``"ok"`` (read; message: the frame and vertex counts), ``"error"`` (an error the
     package raises on purpose; message: its text), ``"exception"`` (any other exception, i.e. a
     traceback for the user; message: its type and text) or ``"crash"`` (the child died: signal or
-    status; also on ``timeout``). ``stderr`` is what the child printed there (Alembic's own lines).
+    status; also on ``timeout``). ``stderr`` is what the child printed there (Alembic's own lines; the
+    reader's Python warnings are not shown).
     """
     from meshlab_motion.errors import MeshlabMotionError
     from meshlab_motion.exchange.load import read_raw
@@ -134,7 +136,9 @@ def read_isolated(path: Path, *, timeout: float = 60.0) -> tuple[str, str, str]:
                 fd = os.open(err, os.O_WRONLY | os.O_CREAT)
                 os.dup2(fd, 2)
                 try:
-                    raw = read_raw(path)
+                    with warnings.catch_warnings():  # the reader's warnings are not the library's stderr
+                        warnings.simplefilter("ignore")
+                        raw = read_raw(path)
                     out = ("ok", f"{len(raw.frames)} frames of {np.asarray(raw.frames[0]).shape[0]} vertices")
                 except MeshlabMotionError as exc:
                     out = ("error", str(exc))
