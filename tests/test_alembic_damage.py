@@ -76,8 +76,9 @@ def test_a_crash_inside_alembic_is_exit_2_and_one_line_from_the_cli(tmp_path, ca
     path.write_bytes(_mover(CRASHED["a property group cut to one child"][0]))
     line = ("meshlab-motion: error: mover.abc: damaged Alembic archive: the Alembic library crashed reading "
             "it (SIGSEGV)")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
     r = subprocess.run([sys.executable, "-m", "meshlab_motion", "validate", str(path)], capture_output=True,
-                       text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+                       text=True, timeout=120, env=env)
     assert r.returncode == 2 and r.stderr.splitlines() == [line], r
     from meshlab_motion.cli import main
 
@@ -105,8 +106,8 @@ def test_a_crash_inside_alembic_is_exit_2_and_one_line_from_the_cli(tmp_path, ca
 def test_container_damage_is_named(tmp_path, change, match):
     path = tmp_path / "mover.abc"
     path.write_bytes(change(MOVER.read_bytes()))
-    with pytest.raises(SequenceError, match=rf"^mover\.abc: (damaged Alembic archive|cannot open as Alembic): "
-                       rf".*{match}"):
+    kinds = "(damaged Alembic archive|cannot open as Alembic)"
+    with pytest.raises(SequenceError, match=rf"^mover\.abc: {kinds}: .*{match}"):
         ogawa.check_ogawa(path.read_bytes(), "mover.abc")
     outcome, message, _ = forge_abc.read_isolated(path)
     assert outcome == "error" and message.startswith("mover.abc: "), message
