@@ -80,7 +80,8 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     faces = np.asarray(faces, dtype=np.int64)
     validate_arrays(frames, faces, names)
     rep = _coincident_groups(frames[0], lambda idx: frames[:, idx])
-    referenced, out_faces, to_clean, counts = _plan(rep, faces)
+    where = None if not names else names[0] if len(names) == 1 else f"frames {names[0]} .. {names[-1]}"
+    referenced, out_faces, to_clean, counts = _plan(rep, faces, where)
     removed = to_clean < 0
     cleaning = Cleaning(
         n_original=frames.shape[1],
@@ -92,9 +93,10 @@ def clean_sequence(frames, faces, names=None) -> tuple[np.ndarray, np.ndarray, C
     return np.ascontiguousarray(frames[:, referenced]), out_faces, cleaning
 
 
-def clean_store(store, faces) -> tuple[np.ndarray, np.ndarray, Cleaning]:
+def clean_store(store, faces, where: str | None = None) -> tuple[np.ndarray, np.ndarray, Cleaning]:
     """:func:`clean_sequence` of frames kept on disk (``exchange.store.FrameStore``), without
     reading them into memory: frame 1 and the trajectories of the weld candidates are read.
+    ``where`` (the input, for the error message) starts a refusal's line.
 
     Returns
     -------
@@ -106,7 +108,7 @@ def clean_store(store, faces) -> tuple[np.ndarray, np.ndarray, Cleaning]:
     faces = np.asarray(faces, dtype=np.int64)
     n0 = store.shape[1]
     rep = _coincident_groups(store[0], store.columns)
-    referenced, out_faces, to_clean, counts = _plan(rep, faces)
+    referenced, out_faces, to_clean, counts = _plan(rep, faces, where)
     removed = to_clean < 0
     cleaning = Cleaning(
         n_original=n0,
@@ -118,14 +120,16 @@ def clean_store(store, faces) -> tuple[np.ndarray, np.ndarray, Cleaning]:
     return np.flatnonzero(referenced), out_faces, cleaning
 
 
-def _plan(rep: np.ndarray, faces: np.ndarray):
-    """From the weld map ``rep``: ``(referenced (N0,) bool, cleaned faces, to_clean, counts)``."""
+def _plan(rep: np.ndarray, faces: np.ndarray, where: str | None = None):
+    """From the weld map ``rep``: ``(referenced (N0,) bool, cleaned faces, to_clean, counts)``;
+    ``where`` names the input in the refusal of a mesh with no face left."""
     n0 = rep.size
     f = rep[faces]
     keep, degenerate, n_duplicate = _kept_faces(f)
     f = f[keep]
     if f.shape[0] == 0:
-        raise SequenceError("no faces left after cleaning (every face is degenerate)")
+        lead = f"{where}: " if where else ""
+        raise SequenceError(f"{lead}no faces left after cleaning (every face is degenerate in every frame)")
     referenced = np.zeros(n0, dtype=bool)
     referenced[f.ravel()] = True
     new_index = np.cumsum(referenced) - 1

@@ -748,7 +748,8 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
         warnings.warn(notice, LoadNotice, stacklevel=2)
     surface = _custom_normals_of_store(store, surface)
     triangles, _ = surface.triangles()
-    kept, faces, cleaning = clean_store(store, triangles)
+    where = paths[0].name if len(paths) == 1 else f"frames {paths[0].name} .. {paths[-1].name}"
+    kept, faces, cleaning = clean_store(store, triangles, where)
     every = kept.size == store.n_vertices
     reader = None if store.path is None else StoredFrames(store.handle(), None if every else kept)
 
@@ -813,7 +814,7 @@ def _open_point_cache(path: Path, frames, progress, workers, scheduler, runner, 
     store = _ReaderStore(cache, F, N)
     surface = _custom_normals_of_store(store, surface)
     triangles, _ = surface.triangles()
-    kept, faces, cleaning = clean_store(store, triangles)
+    kept, faces, cleaning = clean_store(store, triangles, path.name)
     every = kept.size == N
     reader = StoredFrames(cache, None if every else kept)
     return FrameSource(reader, F, faces, names, cleaning, surface, int(kept.size), notices, reader=reader)

@@ -337,9 +337,16 @@ def _cache_surface(path: Path, suffix: str, head: dict, surface, chosen) -> tupl
         extras["usd"] = {k: v for k, v in extras["usd"].items() if k != "upAxis"}
     notices = []
     if suffix == ".pc2":
-        ext = {"start_frame": head["start_frame"], "sample_rate": head["sample_rate"]}
-        rate = head["sample_rate"] if head["sample_rate"] > 0 else 1.0
-        extras["start_frame"] = head["start_frame"] + rate * chosen[0]
+        rate, start = head["sample_rate"], head["start_frame"]
+        if not (np.isfinite(rate) and rate > 0):  # a damaged header: one notice, the defaults used
+            notices.append(f"{path.name}: the header's sample rate {rate:g} is not a positive number; "
+                           "1 (one frame between samples) is used")
+            rate = 1.0
+        if not np.isfinite(start):
+            notices.append(f"{path.name}: the header's start frame {start:g} is not a finite number; 1 is used")
+            start = 1.0
+        ext = {"start_frame": start, "sample_rate": rate}
+        extras["start_frame"] = start + rate * chosen[0]
         ext["start_frame"] = extras["start_frame"]
         extras["pc2"] = ext
         if head["trailing_bytes"]:
@@ -347,6 +354,11 @@ def _cache_surface(path: Path, suffix: str, head: dict, surface, chosen) -> tupl
     else:
         ext = {"times": head["times"], "rest_frame": head["rest_frame"]}
         times = np.asarray(head["times"])
+        if not np.isfinite(times).all():  # a damaged header: one notice, times from the frame numbers
+            bad = int(np.flatnonzero(~np.isfinite(times))[0])
+            notices.append(f"{path.name}: frame time {bad + 1} is {times[bad]:g}; the times are not kept "
+                           f"(frames taken 1/{DEFAULT_FPS:g} s apart)")
+            times = np.arange(times.size) / DEFAULT_FPS
         sel = times[chosen]
         dt = np.diff(times)
         if dt.size and (dt > 0).all():

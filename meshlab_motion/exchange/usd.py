@@ -68,7 +68,10 @@ def _pxr(what: str):
 
 
 def _one_line(exc: Exception) -> str:
-    text = " ".join(str(exc).split())
+    try:
+        text = " ".join(str(exc).split())
+    except UnicodeDecodeError:  # pxr's message quotes bytes of the file that are not UTF-8
+        return "the file holds bytes that are not UTF-8 (USD's own message cannot be shown)"
     return text.split("Error in ")[-1][:200] if text else type(exc).__name__
 
 
@@ -167,7 +170,8 @@ def _object_name(mesh_prim) -> str:
     from pxr import UsdGeom
 
     for p in (mesh_prim.GetParent(), mesh_prim):
-        a = p.GetAttribute("userProperties:blender:object_name") if p and p.IsValid() else None
+        usable = p and p.IsValid() and not p.IsPseudoRoot()  # "/" has no attributes (USD warns)
+        a = p.GetAttribute("userProperties:blender:object_name") if usable else None
         if a and a.HasValue():
             return str(a.Get())
     parent = mesh_prim.GetParent()
