@@ -8,6 +8,7 @@ non-UTF-8 bytes and names, truncated binary buffers; for OBJ/PLY/OFF frame folde
 the bad one), the ``.mtl`` reader, glTF (.gltf/.glb), USD (.usda/.usdc/.usdz) and PC2/MDD.
 """
 
+# ruff: noqa: E501  (a table of byte strings, one case a line)
 from __future__ import annotations
 
 import base64

@@ -35,7 +35,8 @@ def test_a_bad_input_is_one_line_or_reads(tmp_path, capsys, name):
         status, err = _run(capsys, argv)
         row = {"status": status, "stderr": err, "shown": shown}
         if status == 0:
-            assert all(ln.startswith(("meshlab-motion: note: ", "meshlab-motion: warning: ")) for ln in err), err
+            notes = ("meshlab-motion: note: ", "meshlab-motion: warning: ")
+            assert all(ln.startswith(notes) for ln in err), err
         else:
             assert bad_inputs.verdict(row) == "ok", (argv[0], status, err)
             assert argv[0] != "compress" or not out.exists()

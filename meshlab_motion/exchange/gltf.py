@@ -515,12 +515,33 @@ def _texture_ref(gltf, index, embedded: list) -> str | None:
     return name
 
 
+def _check_glb_header(path: Path) -> None:
+    """A binary glTF's 12-byte header: magic ``glTF`` and version 2 (pygltflib only warns about another
+    version, in a line that names no file, and reads on)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(12)
+    except OSError as exc:
+        raise SequenceError(f"{path.name}: cannot read file: {exc.strerror or exc}") from None
+    lead = f"{path.name}: cannot read as glTF"
+    if head[:4] != b"glTF":
+        if path.suffix.lower() == ".glb":
+            raise SequenceError(f"{lead}: not a binary glTF file (no 'glTF' magic)")
+        return  # a .gltf is JSON
+    if len(head) < 12:
+        raise SequenceError(f"{lead}: {len(head)} bytes, shorter than a GLB header")
+    version = int.from_bytes(head[4:8], "little")
+    if version != 2:
+        raise SequenceError(f"{lead}: binary glTF version {version}, only 2 is read")
+
+
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read a glTF scene into a ``frame.RawSequence`` (see the module docstring)."""
 
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to glTF")
     pygltflib = _lib(f"reading {path.suffix}")
+    _check_glb_header(path)
     try:
         gltf = pygltflib.GLTF2().load(str(path))
     except Exception as exc:  # pygltflib raises json/struct/key errors on broken files

@@ -343,7 +343,8 @@ def _cache_surface(path: Path, suffix: str, head: dict, surface, chosen) -> tupl
                            "1 (one frame between samples) is used")
             rate = 1.0
         if not np.isfinite(start):
-            notices.append(f"{path.name}: the header's start frame {start:g} is not a finite number; 1 is used")
+            notices.append(f"{path.name}: the header's start frame {start:g} is not a finite number; "
+                           "1 is used")
             start = 1.0
         ext = {"start_frame": start, "sample_rate": rate}
         extras["start_frame"] = start + rate * chosen[0]
