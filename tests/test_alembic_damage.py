@@ -76,7 +76,7 @@ def test_a_crash_inside_alembic_is_exit_2_and_one_line_from_the_cli(tmp_path, ca
     path.write_bytes(_mover(CRASHED["a property group cut to one child"][0]))
     line = ("meshlab-motion: error: mover.abc: damaged Alembic archive: the Alembic library crashed reading "
             "it (SIGSEGV)")
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1]), "PYTHONFAULTHANDLER": "1"}
     r = subprocess.run([sys.executable, "-m", "meshlab_motion", "validate", str(path)], capture_output=True,
                        text=True, timeout=120, env=env)
     assert r.returncode == 2 and r.stderr.splitlines() == [line], r
