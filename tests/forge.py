@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from meshlab_motion.codec import bitstream as B
-from meshlab_motion.codec.entropy import read_uvarints
+from meshlab_motion.codec.entropy import read_uvarints, write_uvarints
 from meshlab_motion.codec.records import read_temporal_block, read_weights
 
 HEAD = struct.Struct("<4sIIIdHHBBBBHHIII")
@@ -45,7 +45,8 @@ class Record:
     lengths: list
     crc_at: int
     forced: set = field(default_factory=set)  # head fields set by hand (not recomputed)
-    tail: bytearray = field(default_factory=bytearray)  # version 5: the blocks after the chunks (motion)
+    tail: bytearray = field(default_factory=bytearray)  # version 5: the blocks after the chunks (motion,
+    # frame corrections)
 
 
 @dataclass
@@ -80,12 +81,14 @@ class File:
         self.forced_table |= {(k, f) for f in values}
 
 
-def _side_layout(side: bytes, head: dict) -> tuple[list, int]:
-    """Chunk lengths and the offset of the chunk CRCs in a side block."""
+def _side_layout(side: bytes, head: dict, n_frames: int) -> tuple[list, int]:
+    """Chunk lengths and the offset of the chunk CRCs in a side block (``n_frames``: the file's)."""
     pos = 0
     T = head["n_frames"]
     if head["n_shapes"]:
-        _, pos = read_weights(side, pos, T, head["n_shapes"], "side")
+        _, pos = read_weights(
+            side, pos, T, head["n_shapes"], "side", head["reserved0"], head["first_frame"], n_frames
+        )
     if head["temporal"] == B.TEMPORAL_KLT:
         *_, pos = read_temporal_block(side, pos, T, 24, "side")
     if head["reserved1"] == B.GEOMETRY_EDGE_LENGTH:  # version 4: row 0's step and plane
@@ -104,19 +107,21 @@ def parse(data: bytes) -> File:
     pos = last.offset + last.length
     off, length, _ = B.unpack_trailer(data[-B.TRAILER_SIZE :], len(data))
     records = []
-    flags = SEQ.unpack(sections[B.SECTION_HEADER].data)[SEQ_FIELDS.index("flags")]
+    seq = SEQ.unpack(sections[B.SECTION_HEADER].data)
+    flags, n_frames = seq[SEQ_FIELDS.index("flags")], seq[SEQ_FIELDS.index("n_frames")]
     while pos < off:
         head = dict(zip(HEAD_FIELDS, HEAD.unpack_from(data, pos), strict=True))
         H = B.FRAGMENT_HEAD_SIZE
         side = data[pos + H : pos + H + head["side_length"]]
         chunks = data[pos + H + head["side_length"] : pos + H + head["side_length"] + head["coeff_length"]]
-        lengths, crc_at = _side_layout(side, head)
+        lengths, crc_at = _side_layout(side, head, n_frames)
         pos += H + head["side_length"] + head["coeff_length"]
-        tail = b""
-        if flags & B.FLAG_MOTION:  # the motion block: a blob
-            (n,), end = read_uvarints(data, 1, pos)
-            tail = data[pos : end + int(n)]
-            pos = end + int(n)
+        start = pos
+        for flag in (B.FLAG_MOTION, B.FLAG_FRAME_CORRECTIONS):  # version 5: the motion block, the corrections
+            if flags & flag:  # each a blob
+                (n,), end = read_uvarints(data, 1, pos)
+                pos = end + int(n)
+        tail = data[start:pos]
         rec = Record(head, bytearray(side), bytearray(chunks), lengths, crc_at, tail=bytearray(tail))
         records.append(rec)
     (n,) = struct.unpack_from("<I", data, off)
@@ -183,3 +188,37 @@ def flip(buf: bytearray, rng: np.random.Generator, n: int = 1) -> None:
     for _ in range(n):
         if buf:
             buf[int(rng.integers(len(buf)))] ^= 1 << int(rng.integers(8))
+
+
+#: Values a forged count is set to (each beyond what the small files carry).
+BIG = (2**16, 2**20, 2**24, 2**28, 2**31, 2**32 - 1, 2**40)
+
+
+def splice_varint(part: bytearray, rng: np.random.Generator) -> None:
+    """Replace one varint of ``part`` (one starting at a random varint boundary: offset 0 or after a
+    byte below 0x80) by a large value of :data:`BIG`: a forged count, length or size in a section,
+    side block or tail whose grammar the forger need not know."""
+    if not part:
+        return
+    arr = np.frombuffer(bytes(part), dtype=np.uint8)
+    starts = np.concatenate([[0], np.flatnonzero(arr < 0x80) + 1])
+    starts = starts[starts < len(part)]
+    at = int(starts[rng.integers(starts.size)])
+    ends = np.flatnonzero(arr[at:] < 0x80)
+    if not ends.size:
+        return
+    part[at : at + int(ends[0]) + 1] = write_uvarints([int(rng.choice(BIG))])
+
+
+def stretch_fragment(f: File, k: int, T: int) -> None:
+    """Fragment ``k`` says ``T`` frames, with the table, the later fragments' first frames and the
+    header's frame count and longest fragment to agree (a forgery consistent everywhere but in the
+    fragment's own coded bytes)."""
+    r = f.records[k]
+    shift = T - r.head["n_frames"]
+    f.set_head(k, n_frames=T)
+    f.set_entry(k, n_frames=T)
+    for j, later in enumerate(f.records[k + 1 :], k + 1):
+        f.set_head(j, first_frame=later.head["first_frame"] + shift)
+    h = f.header
+    f.set_header(n_frames=h["n_frames"] + shift, max_fragment=max(h["max_fragment"], T))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+import tracemalloc
 import warnings
 
 import forge
@@ -152,3 +153,83 @@ def test_structure_aware_forgeries_with_valid_crcs_give_only_bitstream_errors_or
 def test_more_structure_aware_forgeries():
     seen = run(forgeries(3000, seed=7), "forged (slow)")
     assert seen["refused"] > 1000, seen
+
+
+# ----------------------------------------------------------------------------------------------------
+# forged counts, in bounded memory
+
+#: Peak memory a forgery of a small file may take (tracemalloc, which numpy reports its arrays to): the
+#: decoder holds at most ``decode.VALUES_FLOOR`` values (64 MiB of float64) for a file this small
+#: (``check_values``), and its working arrays a few times that; every other count is checked against
+#: the bytes that carry it before anything is allocated from it. The issue's bound ("a file under 1 MB
+#: never takes more than ~256 MB") for files of a few kB.
+MEMORY_BOUND = 256 * 2**20
+GOLDEN_V5 = sorted(make_golden.HERE.glob("*-v5.mmc"))
+
+
+def _forge_varint(f: forge.File, rng) -> None:
+    parts = [p for _, p in f.sections if len(p)] + [r.side for r in f.records]
+    parts += [r.tail for r in f.records if len(r.tail)]
+    forge.splice_varint(parts[int(rng.integers(len(parts)))], rng)
+
+
+def _forge_counts(f: forge.File, rng) -> None:
+    """The header's counts set together (as a forger keeping them consistent would)."""
+    combo = [("n_vertices", "n_original"), ("n_faces", "n_original_faces"), ("n_original",),
+             ("n_frames", "max_fragment"), ("max_segment",), ("n_vertices", "n_original", "max_segment")]
+    fields = combo[int(rng.integers(len(combo)))]
+    f.set_header(**{name: 2 ** int(rng.integers(10, 27)) for name in fields})
+
+
+def _stretch(f: forge.File, rng) -> None:
+    forge.stretch_fragment(f, int(rng.integers(len(f.records))), 2 ** int(rng.integers(6, 23)))
+
+
+COUNT_FORGERIES = [_forge_varint, _forge_varint, _forge_counts, _stretch, *FORGERIES]
+
+
+def count_forgeries(n: int, seed: int):
+    """``(file name, bytes)`` of ``n`` forgeries of the version-5 golden files, CRCs recomputed."""
+    rng = np.random.default_rng(seed)
+    datas = [p.read_bytes() for p in GOLDEN_V5]
+    for _ in range(n):
+        j = int(rng.integers(len(datas)))
+        f = forge.parse(datas[j])
+        for _ in range(int(rng.integers(1, 3))):
+            COUNT_FORGERIES[int(rng.integers(len(COUNT_FORGERIES)))](f, rng)
+        try:
+            yield GOLDEN_V5[j].name, forge.build(f)
+        except struct.error:  # a forged value that does not fit its field: not a file
+            continue
+
+
+def run_bounded(cases, label) -> dict:
+    """:func:`run`, and each case's traced peak below :data:`MEMORY_BOUND`; returns the outcomes and
+    ``peak`` (the largest, bytes)."""
+    seen = {"decoded": 0, "damaged": 0, "refused": 0, "peak": 0}
+    for k, (name, data) in enumerate(cases):
+        tracemalloc.start()
+        try:
+            seen[outcome(data)] += 1
+        except Exception as exc:  # a traceback type: which case, and its bytes to reproduce it
+            raise AssertionError(f"{label} case {k} ({name}): {type(exc).__name__}: {exc}; bytes {data.hex()}") from exc
+        finally:
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+        assert peak < MEMORY_BOUND, f"{label} case {k} ({name}): peak {peak / 2**20:.0f} MiB; bytes {data.hex()}"
+        seen["peak"] = max(seen["peak"], peak)
+    return seen
+
+
+def test_forged_counts_are_refused_in_bounded_memory():
+    """Header counts, fragment lengths, table entries and any varint of a section, side block or tail
+    forged (CRCs recomputed) over every version-5 golden file: decoded or one BitstreamError naming
+    the file, and never more than MEMORY_BOUND (a few seconds; the slow test runs 1,500)."""
+    seen = run_bounded(count_forgeries(60, seed=15), "counts")
+    assert seen["refused"] > 30, seen
+
+
+@pytest.mark.slow
+def test_more_forged_counts_are_refused_in_bounded_memory():
+    seen = run_bounded(count_forgeries(1500, seed=1515), "counts (slow)")
+    assert seen["refused"] > 800, seen

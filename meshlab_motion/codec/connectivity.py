@@ -262,11 +262,23 @@ def _lzma_values(values: np.ndarray) -> bytes:
     return bytes([width]) + lzma.compress(raw, format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)
 
 
+#: Most output bytes an LZMA2 block gives per compressed byte, with margin: 1 GiB of zeros compresses
+#: to about 6,900 times fewer bytes with the encoder's filters (the asymptote of LZMA2's longest
+#: repeated match); a count asking for more than this is forged, refused before the decoder (and its
+#: dictionary) is set up.
+LZMA_MAX_RATIO = 8192
+
+
 def _unlzma_values(buf: bytes, count: int) -> np.ndarray:
     what = "connectivity section"
     if not buf or buf[0] not in (2, 4):
         raise BitstreamError(f"{what}: bad LZMA value width")
     width = buf[0]
+    if width * count > LZMA_MAX_RATIO * len(buf) + (1 << 16):
+        raise BitstreamError(
+            f"{what}: {count} values of {width} bytes, more than its {len(buf)}-byte LZMA block can carry "
+            f"(at most {LZMA_MAX_RATIO} bytes per byte)"
+        )
     # the dictionary need not be larger than the output (LZMA matches reach back inside it): preset 9
     # would make the decoder allocate 64 MiB for any mesh
     dict_size = max(4096, min(_LZMA_FILTERS[0].get("dict_size", 1 << 26), width * count))
@@ -501,6 +513,10 @@ def _label_set(used: np.ndarray, N: int) -> bytes:
 def _read_label_set(buf: bytes, N: int, n_items: int, what: str) -> np.ndarray:
     if not buf or buf[0] not in (LABELS_UNUSED, LABELS_USED):
         raise BitstreamError(f"{what}: bad vertex label set")
+    (k,), _ = read_uvarints(buf, 1, 1, what=what)  # the set's size: checked before N is allocated
+    n_used = int(k) if buf[0] == LABELS_USED else N - int(k)
+    if 0 <= k <= N and n_used != n_items:
+        raise BitstreamError(f"{what}: {n_items} vertices in the traversal, {n_used} labels")
     if buf[0] == LABELS_USED:
         used = _read_sorted_set(buf[1:], N, what)
     else:

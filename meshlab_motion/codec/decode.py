@@ -234,10 +234,12 @@ def _decode_v1(
     inside its coefficients decodes the clusters that hold a whole top bit-plane (all frames asked
     for: their frames; a frame of another cluster asked for: ``BitstreamError``) and says so in one
     ``DamagedFileWarning``; a budget (``max_bytes``) stays quiet."""
+    size = len(data)
     if max_bytes is not None:
         data = data[: int(max_bytes)]
     sections = read_container(data)
     h = unpack_header(sections[SECTION_HEADER].data)
+    check_values(h.n_frames, h.n_original, size, "header section")
     names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h)
     frame_labels, seg_labels = decode_labels(
         sections[SECTION_LABELS].data, h.n_frames, h.n_vertices, h.n_clusters, faces
@@ -816,6 +818,22 @@ class V2File:
             self.src.read(e.offset, FRAGMENT_HEAD_SIZE), _what(k, e.first_frame, e.n_frames)
         )
 
+    def checked_head(self, k: int, record: bytes) -> FragmentHead:
+        """Fragment ``k``'s head (``record``: its bytes), checked against its table entry, and its
+        ``T x N x 3`` values against the file's bytes (:func:`check_values`)."""
+        e = self.entries[k]
+        what = _what(k, e.first_frame, e.n_frames)
+        head = unpack_fragment_head(record, what)
+        if (
+            head.index != k
+            or head.first_frame != e.first_frame
+            or head.n_frames != e.n_frames
+            or head.segmentation != e.segmentation
+        ):
+            raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
+        check_values(head.n_frames, self.state.n_vertices, self.src.size, what)
+        return head
+
     def shapes(self) -> np.ndarray | None:
         if self.header.n_shapes and self.state.shapes is None:
             edge = None
@@ -916,19 +934,12 @@ class V2File:
             return (X if frames is None else X[np.asarray(frames, dtype=np.int64)]), head, pl, ok
         n = self.kept_bytes(k, phi)
         record = self.src.read(e.offset, n)
-        head = unpack_fragment_head(record, what)
+        head = self.checked_head(k, record)
         block = None  # the per-frame corrections, read apart when a byte budget cuts the chunks
         has_side = len(record) >= FRAGMENT_HEAD_SIZE + head.side_length
         if self.state.corrections and phi is not None and has_side:  # (n: the chunks kept, no tail)
             whole = self.src.read(e.offset, e.length)
             block = correction_block(whole, head, what, self.state.motion is not None)
-        if (
-            head.index != k
-            or head.first_frame != e.first_frame
-            or head.n_frames != e.n_frames
-            or head.segmentation != e.segmentation
-        ):
-            raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
         if head.geometry and self.version < VERSION_4:
             raise BitstreamError(f"{what}: geometry mode {head.geometry} in a version-{self.version} file")
         if len(record) < FRAGMENT_HEAD_SIZE + head.side_length:
@@ -1051,10 +1062,36 @@ def _physical_memory() -> int | None:
         return None
 
 
-def _check_memory(n_frames: int, n_vertices: int) -> None:
+#: Decoded values (coordinates) a file may ask to hold at once whatever its size: 2^23 float64, 64 MiB
+#: (with the decoder's working arrays about 256 MB at the most).
+VALUES_FLOOR = 1 << 23
+#: ... and per byte of the file beyond that: a real file carries at least 3 / VALUES_PER_BYTE bytes per
+#: vertex and frame (0.023 bits; the lowest rates coded are near 0.1 bits, i.e. 240 values per byte),
+#: so only a sequence that does not move at all could need more; a forged count asking for more
+#: is refused before anything is allocated from it.
+VALUES_PER_BYTE = 1024
+
+
+def check_values(n_frames: int, n_vertices: int, file_bytes: int, what: str) -> None:
+    """Refuse ``(n_frames, n_vertices, 3)`` decoded values (the positions of a decode, or one fragment's
+    coefficients) more than ``max(VALUES_FLOOR, VALUES_PER_BYTE * file_bytes)``: counts a file of
+    ``file_bytes`` bytes cannot carry."""
+    values = 3 * int(n_frames) * int(n_vertices)
+    allowed = max(VALUES_FLOOR, VALUES_PER_BYTE * int(file_bytes))
+    if values > allowed:
+        raise BitstreamError(
+            f"{what}: {n_frames} frames of {n_vertices} vertices are {values} values, more than a file of "
+            f"{file_bytes} bytes can carry (at most {allowed}: {VALUES_PER_BYTE} per byte): forged or corrupt"
+        )
+
+
+def _check_memory(n_frames: int, n_vertices: int, file_bytes: int | None = None) -> None:
     """Refuse, before allocating, decoded positions ``(n_frames, n_vertices, 3)`` larger than this
-    machine's memory (a header whose counts no machine could hold is forged or corrupt; a real file
-    that large is decoded a few frames at a time: ``frames=`` / ``--frames``, ``iter_decode``)."""
+    machine's memory or than the file's bytes can carry (:func:`check_values`; a header whose counts no
+    machine could hold is forged or corrupt; a real file that large is decoded a few frames at a time:
+    ``frames=`` / ``--frames``, ``iter_decode``)."""
+    if file_bytes is not None:
+        check_values(n_frames, n_vertices, file_bytes, "decoded positions")
     need, have = 24 * int(n_frames) * int(n_vertices), _physical_memory()
     if have is not None and need > have:
         raise BitstreamError(
@@ -1078,8 +1115,11 @@ def _decode_v2(
     for text in damage:
         warnings.warn(_prefix(src) + text, DamagedFileWarning, stacklevel=4)
     todo = f.fragments_for(sel)
+    for k in todo:  # every fragment's values bounded (its head is checked to agree) before allocating
+        check_values(f.entries[k].n_frames, h.n_vertices, src.size, _what(k, f.entries[k].first_frame,
+                                                                           f.entries[k].n_frames))
     if sink is None:
-        _check_memory(sel.size, h.n_vertices)
+        _check_memory(sel.size, h.n_vertices, src.size)
     out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64) if sink is None else None
     planes: list = [None] * len(f.entries)
     complete = True
