@@ -212,11 +212,12 @@ def run_bounded(cases, label) -> dict:
         try:
             seen[outcome(data)] += 1
         except Exception as exc:  # a traceback type: which case, and its bytes to reproduce it
-            raise AssertionError(f"{label} case {k} ({name}): {type(exc).__name__}: {exc}; bytes {data.hex()}") from exc
+            what = f"{label} case {k} ({name}): {type(exc).__name__}: {exc}"
+            raise AssertionError(f"{what}; bytes {data.hex()}") from exc
         finally:
             peak = tracemalloc.get_traced_memory()[1]
             tracemalloc.stop()
-        assert peak < MEMORY_BOUND, f"{label} case {k} ({name}): peak {peak / 2**20:.0f} MiB; bytes {data.hex()}"
+        assert peak < MEMORY_BOUND, f"{label} case {k} ({name}): peak {peak / 2**20:.0f} MiB; {data.hex()}"
         seen["peak"] = max(seen["peak"], peak)
     return seen
 
