@@ -186,3 +186,114 @@ def test_pattern_names_are_made_when_asked_for():
         decode_names(encode_names(libs, files=False), 2)
     with pytest.raises(SequenceError, match="frame 1's name 'lib/a1.mtl' is not a plain file name"):
         encode_names(libs)
+
+
+def _traced_peak(fn) -> int:
+    """Peak bytes tracemalloc (which numpy reports its arrays to) sees while ``fn()`` runs."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return peak
+
+
+def _refused(data: bytes, match: str):
+    def go():
+        with pytest.raises(BitstreamError, match=f"^g.mmc: {match}"):
+            decode_bytes(data, name="g.mmc")
+    return go
+
+
+def _stretched(T: int) -> bytes:
+    f = forge.parse(GOLDEN)
+    forge.stretch_fragment(f, 0, T)
+    return forge.build(f)
+
+
+def _label_set_forged() -> bytes:
+    f = forge.parse(make_golden.GOLDEN_SHUFFLED["keep"].read_bytes())
+    f.set_header(n_original=2**24)
+    return forge.build(f)
+
+
+@pytest.mark.parametrize(
+    ("make", "match", "before"),
+    [
+        # the issue's header (2^24 frames and vertices) and labels (16M vertices in 8000 segments: 8 GiB)
+        (lambda: _forged(n_frames=2**24, n_vertices=2**24, n_original=2**24, max_fragment=2**21),
+         "header section: implausible fragment", 0),
+        (lambda: _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000),
+         "labels section: 8000 segments need more", 0),
+        # found by the fuzz of forged counts: a fragment of 2^20 frames (1961 MiB for the output before
+        # its head was read), a label set of 2^24 vertices (144 MiB), 2^24 LZMA-coded faces (64 MiB)
+        (lambda: _stretched(2**20), r"fragment 0 \(frames 0..1048575\): 1048576 frames of 81 vertices are "
+         "254803968 values, more than a file of 3312 bytes can carry", 1961),
+        (_label_set_forged, "connectivity section: 289 vertices in the traversal, 16777216 labels", 144),
+        (lambda: _forged(n_faces=2**24, n_original_faces=2**24),
+         "connectivity section: 50331648 values of 2 bytes, more than its 33-byte LZMA block can carry", 64),
+    ],
+    ids=["header-2^24", "labels-16M", "fragment-2^20-frames", "label-set-2^24", "lzma-2^24-faces"],
+)
+def test_forged_counts_are_refused_within_32_mib(make, match, before):
+    """Each refused (one line naming the file) with a traced peak under 32 MiB (``before``: the MiB
+    the decoder took for it before its count was checked against the bytes that carry it)."""
+    data = make()
+    assert _traced_peak(_refused(data, match)) < 32 * 2**20
+
+
+def test_decoded_values_are_bounded_by_the_file_bytes(monkeypatch):
+    """``check_values``: ``max(VALUES_FLOOR, VALUES_PER_BYTE * bytes)`` values, the output of a whole
+    decode and each fragment's; every golden file is far inside it."""
+    from meshlab_motion.codec import decode
+
+    decode.check_values(2**20, 2, 3312, "x")  # 6.3M values: within the floor
+    with pytest.raises(BitstreamError, match="^x: 4 frames of 2796203 vertices are 33554436 values, more"):
+        decode.check_values(4, 2796203, 3312, "x")
+    decode.check_values(4, 2796203, 2**15 + 1, "x")  # 1024 per byte of a 32 kB file
+    monkeypatch.setattr(decode, "VALUES_FLOOR", 900)  # the golden's 12 x 81 x 3 = 2916 values ...
+    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 0)  # ... its fragments 729 each
+    with pytest.raises(BitstreamError, match="^g.mmc: decoded positions: 12 frames of 81 vertices"):
+        decode_bytes(GOLDEN, name="g.mmc")
+    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 1)  # 3312 bytes: 3312 values allowed
+    assert decode_bytes(GOLDEN).animation.frames.shape == (12, 81, 3)
+
+
+def test_an_entropy_stream_decoded_past_its_end_raises_where_its_count_is_checked():
+    """constriction's stack ANS decoder, once its state is back at 0 (all words read), returns symbol 0
+    at no cost, exactly as the encoder stores trailing zero symbols for free: a read past the end is a
+    valid stream of the same words with zeros after it, which no decoder of format 5 can tell apart
+    (a sentinel would: see docs/bitstream.md). What the decoders check is the count: the integers'
+    class counts (every integer stream), the stream read to its end (words left over) and a cut
+    stream."""
+    w = StreamWriter()
+    w.categorical(np.array([3, 1, 4, 1]), np.full(5, 0.2))
+    r = StreamReader(w.finish(), what="s")
+    np.testing.assert_array_equal(r.categorical(6, np.full(5, 0.2)), [3, 1, 4, 1, 0, 0])  # the v5 semantics
+    r.end()  # (cannot say the last two were past the end)
+    values = np.array([0, 1, 2, 3, 7, 100, 5, 9])
+    buf = encode_uints(values)
+    (C,), pos = read_uvarints(buf, 1)
+    counts, pos = read_uvarints(buf, int(C), pos)
+    more = counts.copy()
+    more[0] += 2  # two more values announced: read past the end of the stream
+    forged = write_uvarints([C]) + write_uvarints(more) + buf[pos:]
+    with pytest.raises(BitstreamError, match="^x: the decoded classes do not match their counts"):
+        decode_uints(forged, 10, what="x")
+    rng = np.random.default_rng(15)
+    raised = 0
+    for _ in range(100):  # streams cut by whole words, at the bottom (read last) or the top (read first)
+        v = rng.integers(0, 50, int(rng.integers(20, 200)))
+        buf = encode_uints(v)
+        (C,), pos = read_uvarints(buf, 1)
+        _, pos = read_uvarints(buf, int(C), pos)
+        cut = 4 * int(rng.integers(1, (len(buf) - pos) // 4))
+        for bad in (buf[:pos] + buf[pos + cut :], buf[: len(buf) - cut]):
+            try:
+                decode_uints(bad, v.size, what="x")
+            except BitstreamError:
+                raised += 1
+    assert raised >= 198, raised

@@ -168,8 +168,8 @@ GOLDEN_V5 = sorted(make_golden.HERE.glob("*-v5.mmc"))
 
 
 def _forge_varint(f: forge.File, rng) -> None:
-    parts = [p for _, p in f.sections if len(p)] + [r.side for r in f.records]
-    parts += [r.tail for r in f.records if len(r.tail)]
+    parts = [p for i, p in f.sections if len(p) and i != B.SECTION_HEADER]  # (fixed fields, no varints)
+    parts += [r.side for r in f.records] + [r.tail for r in f.records if len(r.tail)]
     forge.splice_varint(parts[int(rng.integers(len(parts)))], rng)
 
 
@@ -195,12 +195,13 @@ def count_forgeries(n: int, seed: int):
     for _ in range(n):
         j = int(rng.integers(len(datas)))
         f = forge.parse(datas[j])
-        for _ in range(int(rng.integers(1, 3))):
-            COUNT_FORGERIES[int(rng.integers(len(COUNT_FORGERIES)))](f, rng)
         try:
-            yield GOLDEN_V5[j].name, forge.build(f)
+            for _ in range(int(rng.integers(1, 3))):
+                COUNT_FORGERIES[int(rng.integers(len(COUNT_FORGERIES)))](f, rng)
+            data = forge.build(f)
         except struct.error:  # a forged value that does not fit its field: not a file
             continue
+        yield GOLDEN_V5[j].name, data
 
 
 def run_bounded(cases, label) -> dict:
