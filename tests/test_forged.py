@@ -26,6 +26,16 @@ from meshlab_motion.errors import BitstreamError, SequenceError
 GOLDEN = make_golden.GOLDEN.read_bytes()
 
 
+@pytest.fixture
+def inner_checks(monkeypatch):
+    """The bound of decoded values by the file's bytes (``decode.check_values``, which refuses most
+    forged counts of a small file first) lifted, so that the checks behind it are reached: each must
+    hold on its own (a large file leaves them to do the work)."""
+    from meshlab_motion.codec import decode
+
+    monkeypatch.setattr(decode, "VALUES_FLOOR", 1 << 40)
+
+
 def test_forge_rebuilds_the_golden_file_byte_for_byte():
     assert forge.build(forge.parse(GOLDEN)) == GOLDEN
 
@@ -69,7 +79,7 @@ def _forged(**header) -> bytes:
         ({"n_segmentations": 4096}, "2 segmentations, header says 4096"),
     ],
 )
-def test_forged_header_counts_fail_before_allocating(header, match):
+def test_forged_header_counts_fail_before_allocating(header, match, inner_checks):
     with pytest.raises(BitstreamError, match=f"^g.mmc: .*{match}"):
         decode_bytes(_forged(**header), name="g.mmc")
 
@@ -113,7 +123,7 @@ def _with_segment_counts(data: bytes, k: int, **header) -> bytes:
     return forge.build(f)
 
 
-def test_the_vertex_count_is_bounded_by_the_labels_bytes():
+def test_the_vertex_count_is_bounded_by_the_labels_bytes(inner_checks):
     """A header saying 16M vertices with segment counts to match (4000 each) took 2.1 GB and 8 s in the
     spanning forest before the labels failed: the segment counts are bounded by the bytes that follow,
     N by the largest segment times the counts."""
@@ -228,35 +238,51 @@ def _label_set_forged() -> bytes:
          "header section: implausible fragment", 0),
         (lambda: _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000),
          "labels section: 8000 segments need more", 0),
-        # found by the fuzz of forged counts: a fragment of 2^20 frames (1961 MiB for the output before
-        # its head was read), a label set of 2^24 vertices (144 MiB), 2^24 LZMA-coded faces (64 MiB)
-        (lambda: _stretched(2**20), r"fragment 0 \(frames 0..1048575\): 1048576 frames of 81 vertices are "
-         "254803968 values, more than a file of 3312 bytes can carry", 1961),
+        # found by the fuzz of forged counts: a label set of 2^24 vertices (144 MiB), 2^24 LZMA-coded
+        # faces (64 MiB); and a fragment of 2^20 frames (1961 MiB for the output before its head was
+        # read) is refused by the bound of the header's values alone (below)
         (_label_set_forged, "connectivity section: 289 vertices in the traversal, 16777216 labels", 144),
         (lambda: _forged(n_faces=2**24, n_original_faces=2**24),
          "connectivity section: 50331648 values of 2 bytes, more than its 33-byte LZMA block can carry", 64),
     ],
-    ids=["header-2^24", "labels-16M", "fragment-2^20-frames", "label-set-2^24", "lzma-2^24-faces"],
+    ids=["header-2^24", "labels-16M", "label-set-2^24", "lzma-2^24-faces"],
 )
-def test_forged_counts_are_refused_within_32_mib(make, match, before):
+def test_forged_counts_are_refused_within_32_mib(make, match, before, inner_checks):
     """Each refused (one line naming the file) with a traced peak under 32 MiB (``before``: the MiB
-    the decoder took for it before its count was checked against the bytes that carry it)."""
+    the decoder took for it before its count was checked against the bytes that carry it), by its
+    own check (``inner_checks``: the bound of the decoded values lifted)."""
     data = make()
     assert _traced_peak(_refused(data, match)) < 32 * 2**20
 
 
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000),
+         "12 frames of 16000000 vertices are 576000000 values"),
+        (lambda: _stretched(2**20), "1048585 frames of 81 vertices are 254806155 values"),
+        (_label_set_forged, "12 frames of 16777216 vertices are 603979776 values"),
+    ],
+    ids=["labels-16M", "fragment-2^20-frames", "label-set-2^24"],
+)
+def test_the_values_a_header_describes_are_bounded_by_the_file_bytes(make, match):
+    """F x N0 x 3 against the file's bytes, before the shared sections allocate anything per frame or
+    vertex: nothing is allocated (the traced peak stays under 1 MiB)."""
+    assert _traced_peak(_refused(make(), f"header section: {match}, more than a file of")) < 2**20
+
+
 def test_decoded_values_are_bounded_by_the_file_bytes(monkeypatch):
-    """``check_values``: ``max(VALUES_FLOOR, VALUES_PER_BYTE * bytes)`` values, the output of a whole
-    decode and each fragment's; every golden file is far inside it."""
+    """``check_values``: ``max(VALUES_FLOOR, VALUES_PER_BYTE * bytes)`` values, F x N0 x 3 of the
+    header; every golden file is far inside it."""
     from meshlab_motion.codec import decode
 
     decode.check_values(2**20, 2, 3312, "x")  # 6.3M values: within the floor
     with pytest.raises(BitstreamError, match="^x: 4 frames of 2796203 vertices are 33554436 values, more"):
         decode.check_values(4, 2796203, 3312, "x")
     decode.check_values(4, 2796203, 2**15 + 1, "x")  # 1024 per byte of a 32 kB file
-    monkeypatch.setattr(decode, "VALUES_FLOOR", 900)  # the golden's 12 x 81 x 3 = 2916 values ...
-    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 0)  # ... its fragments 729 each
-    with pytest.raises(BitstreamError, match="^g.mmc: decoded positions: 12 frames of 81 vertices"):
+    monkeypatch.setattr(decode, "VALUES_FLOOR", 900)  # the golden's 12 x 81 x 3 = 2916 values
+    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 0)
+    with pytest.raises(BitstreamError, match="^g.mmc: header section: 12 frames of 81 vertices"):
         decode_bytes(GOLDEN, name="g.mmc")
     monkeypatch.setattr(decode, "VALUES_PER_BYTE", 1)  # 3312 bytes: 3312 values allowed
     assert decode_bytes(GOLDEN).animation.frames.shape == (12, 81, 3)

@@ -685,6 +685,10 @@ class V2File:
         self.notes: list[str] = []
         self._partial = None
         self.entries, self.truncated = self._fragment_table()
+        # the values the header describes (F x N0 x 3: positions and removed vertices) against the bytes,
+        # before the shared sections allocate anything per frame (a cut file: the bytes it should have)
+        h = self.header
+        check_values(h.n_frames, h.n_original, max(src.size, self.expected), "header section")
         cache = CodecCache() if cache is None else cache
         key = (self.version, *_shared_key(sections))  # the version says which modes are allowed
         cached = cache.shared_part(key, lambda: _parse_shared(sections, cache, self.version))
@@ -819,8 +823,7 @@ class V2File:
         )
 
     def checked_head(self, k: int, record: bytes) -> FragmentHead:
-        """Fragment ``k``'s head (``record``: its bytes), checked against its table entry, and its
-        ``T x N x 3`` values against the file's bytes (:func:`check_values`)."""
+        """Fragment ``k``'s head (``record``: its bytes), checked against its table entry."""
         e = self.entries[k]
         what = _what(k, e.first_frame, e.n_frames)
         head = unpack_fragment_head(record, what)
@@ -831,7 +834,6 @@ class V2File:
             or head.segmentation != e.segmentation
         ):
             raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
-        check_values(head.n_frames, self.state.n_vertices, self.src.size, what)
         return head
 
     def shapes(self) -> np.ndarray | None:
@@ -1073,9 +1075,9 @@ VALUES_PER_BYTE = 1024
 
 
 def check_values(n_frames: int, n_vertices: int, file_bytes: int, what: str) -> None:
-    """Refuse ``(n_frames, n_vertices, 3)`` decoded values (the positions of a decode, or one fragment's
-    coefficients) more than ``max(VALUES_FLOOR, VALUES_PER_BYTE * file_bytes)``: counts a file of
-    ``file_bytes`` bytes cannot carry."""
+    """Refuse ``(n_frames, n_vertices, 3)`` values (what a header describes: every fragment's
+    coefficients and every decode's positions are within them) more than ``max(VALUES_FLOOR,
+    VALUES_PER_BYTE * file_bytes)``: counts a file of ``file_bytes`` bytes cannot carry."""
     values = 3 * int(n_frames) * int(n_vertices)
     allowed = max(VALUES_FLOOR, VALUES_PER_BYTE * int(file_bytes))
     if values > allowed:
@@ -1085,13 +1087,10 @@ def check_values(n_frames: int, n_vertices: int, file_bytes: int, what: str) -> 
         )
 
 
-def _check_memory(n_frames: int, n_vertices: int, file_bytes: int | None = None) -> None:
+def _check_memory(n_frames: int, n_vertices: int) -> None:
     """Refuse, before allocating, decoded positions ``(n_frames, n_vertices, 3)`` larger than this
-    machine's memory or than the file's bytes can carry (:func:`check_values`; a header whose counts no
-    machine could hold is forged or corrupt; a real file that large is decoded a few frames at a time:
-    ``frames=`` / ``--frames``, ``iter_decode``)."""
-    if file_bytes is not None:
-        check_values(n_frames, n_vertices, file_bytes, "decoded positions")
+    machine's memory (a header whose counts no machine could hold is forged or corrupt; a real file
+    that large is decoded a few frames at a time: ``frames=`` / ``--frames``, ``iter_decode``)."""
     need, have = 24 * int(n_frames) * int(n_vertices), _physical_memory()
     if have is not None and need > have:
         raise BitstreamError(
@@ -1115,11 +1114,8 @@ def _decode_v2(
     for text in damage:
         warnings.warn(_prefix(src) + text, DamagedFileWarning, stacklevel=4)
     todo = f.fragments_for(sel)
-    for k in todo:  # every fragment's values bounded (its head is checked to agree) before allocating
-        check_values(f.entries[k].n_frames, h.n_vertices, src.size, _what(k, f.entries[k].first_frame,
-                                                                           f.entries[k].n_frames))
-    if sink is None:
-        _check_memory(sel.size, h.n_vertices, src.size)
+    if sink is None:  # (the file's bytes bound F x N0 x 3 already: V2File)
+        _check_memory(sel.size, h.n_vertices)
     out = np.empty((sel.size, h.n_vertices, 3), dtype=np.float64) if sink is None else None
     planes: list = [None] * len(f.entries)
     complete = True
