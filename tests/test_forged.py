@@ -26,6 +26,16 @@ from meshlab_motion.errors import BitstreamError, SequenceError
 GOLDEN = make_golden.GOLDEN.read_bytes()
 
 
+@pytest.fixture
+def inner_checks(monkeypatch):
+    """The bound of decoded values by the file's bytes (``decode.check_values``, which refuses most
+    forged counts of a small file first) lifted, so that the checks behind it are reached: each must
+    hold on its own (a large file leaves them to do the work)."""
+    from meshlab_motion.codec import decode
+
+    monkeypatch.setattr(decode, "VALUES_FLOOR", 1 << 40)
+
+
 def test_forge_rebuilds_the_golden_file_byte_for_byte():
     assert forge.build(forge.parse(GOLDEN)) == GOLDEN
 
@@ -69,7 +79,7 @@ def _forged(**header) -> bytes:
         ({"n_segmentations": 4096}, "2 segmentations, header says 4096"),
     ],
 )
-def test_forged_header_counts_fail_before_allocating(header, match):
+def test_forged_header_counts_fail_before_allocating(header, match, inner_checks):
     with pytest.raises(BitstreamError, match=f"^g.mmc: .*{match}"):
         decode_bytes(_forged(**header), name="g.mmc")
 
@@ -113,7 +123,7 @@ def _with_segment_counts(data: bytes, k: int, **header) -> bytes:
     return forge.build(f)
 
 
-def test_the_vertex_count_is_bounded_by_the_labels_bytes():
+def test_the_vertex_count_is_bounded_by_the_labels_bytes(inner_checks):
     """A header saying 16M vertices with segment counts to match (4000 each) took 2.1 GB and 8 s in the
     spanning forest before the labels failed: the segment counts are bounded by the bytes that follow,
     N by the largest segment times the counts."""
@@ -186,3 +196,130 @@ def test_pattern_names_are_made_when_asked_for():
         decode_names(encode_names(libs, files=False), 2)
     with pytest.raises(SequenceError, match="frame 1's name 'lib/a1.mtl' is not a plain file name"):
         encode_names(libs)
+
+
+def _traced_peak(fn) -> int:
+    """Peak bytes tracemalloc (which numpy reports its arrays to) sees while ``fn()`` runs."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return peak
+
+
+def _refused(data: bytes, match: str):
+    def go():
+        with pytest.raises(BitstreamError, match=f"^g.mmc: {match}"):
+            decode_bytes(data, name="g.mmc")
+    return go
+
+
+def _stretched(T: int) -> bytes:
+    f = forge.parse(GOLDEN)
+    forge.stretch_fragment(f, 0, T)
+    return forge.build(f)
+
+
+def _label_set_forged() -> bytes:
+    f = forge.parse(make_golden.GOLDEN_SHUFFLED["keep"].read_bytes())
+    f.set_header(n_original=2**24)
+    return forge.build(f)
+
+
+@pytest.mark.parametrize(
+    ("make", "match", "before"),
+    [
+        # the issue's header (2^24 frames and vertices) and labels (16M vertices in 8000 segments: 8 GiB)
+        (lambda: _forged(n_frames=2**24, n_vertices=2**24, n_original=2**24, max_fragment=2**21),
+         "header section: implausible fragment", 0),
+        (lambda: _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000),
+         "labels section: 8000 segments need more", 0),
+        # found by the fuzz of forged counts: a label set of 2^24 vertices (144 MiB), 2^24 LZMA-coded
+        # faces (64 MiB); and a fragment of 2^20 frames (1961 MiB for the output before its head was
+        # read) is refused by the bound of the header's values alone (below)
+        (_label_set_forged, "connectivity section: 289 vertices in the traversal, 16777216 labels", 144),
+        (lambda: _forged(n_faces=2**24, n_original_faces=2**24),
+         "connectivity section: 50331648 values of 2 bytes, more than its 33-byte LZMA block can carry", 64),
+    ],
+    ids=["header-2^24", "labels-16M", "label-set-2^24", "lzma-2^24-faces"],
+)
+def test_forged_counts_are_refused_within_32_mib(make, match, before, inner_checks):
+    """Each refused (one line naming the file) with a traced peak under 32 MiB (``before``: the MiB
+    the decoder took for it before its count was checked against the bytes that carry it), by its
+    own check (``inner_checks``: the bound of the decoded values lifted)."""
+    data = make()
+    assert _traced_peak(_refused(data, match)) < 32 * 2**20
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000),
+         "12 frames of 16000000 vertices are 576000000 values"),
+        (lambda: _stretched(2**20), "1048585 frames of 81 vertices are 254806155 values"),
+        (_label_set_forged, "12 frames of 16777216 vertices are 603979776 values"),
+    ],
+    ids=["labels-16M", "fragment-2^20-frames", "label-set-2^24"],
+)
+def test_the_values_a_header_describes_are_bounded_by_the_file_bytes(make, match):
+    """F x N0 x 3 against the file's bytes, before the shared sections allocate anything per frame or
+    vertex: nothing is allocated (the traced peak stays under 1 MiB)."""
+    assert _traced_peak(_refused(make(), f"header section: {match}, more than a file of")) < 2**20
+
+
+def test_decoded_values_are_bounded_by_the_file_bytes(monkeypatch):
+    """``check_values``: ``max(VALUES_FLOOR, VALUES_PER_BYTE * bytes)`` values, F x N0 x 3 of the
+    header; every golden file is far inside it."""
+    from meshlab_motion.codec import decode
+
+    decode.check_values(2**20, 2, 3312, "x")  # 6.3M values: within the floor
+    with pytest.raises(BitstreamError, match="^x: 4 frames of 2796203 vertices are 33554436 values, more"):
+        decode.check_values(4, 2796203, 3312, "x")
+    decode.check_values(4, 2796203, 2**15 + 1, "x")  # 1024 per byte of a 32 kB file
+    monkeypatch.setattr(decode, "VALUES_FLOOR", 900)  # the golden's 12 x 81 x 3 = 2916 values
+    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 0)
+    with pytest.raises(BitstreamError, match="^g.mmc: header section: 12 frames of 81 vertices"):
+        decode_bytes(GOLDEN, name="g.mmc")
+    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 1)  # 3312 bytes: 3312 values allowed
+    assert decode_bytes(GOLDEN).animation.frames.shape == (12, 81, 3)
+
+
+def test_an_entropy_stream_decoded_past_its_end_raises_where_its_count_is_checked():
+    """constriction's stack ANS decoder, once its state is back at 0 (all words read), returns symbol 0
+    at no cost, exactly as the encoder stores trailing zero symbols for free: a read past the end is a
+    valid stream of the same words with zeros after it, which no decoder of format 5 can tell apart
+    (a sentinel would: see docs/bitstream.md). What the decoders check is the count: the integers'
+    class counts (every integer stream), the stream read to its end (words left over) and a cut
+    stream."""
+    w = StreamWriter()
+    w.categorical(np.array([3, 1, 4, 1]), np.full(5, 0.2))
+    r = StreamReader(w.finish(), what="s")
+    np.testing.assert_array_equal(r.categorical(6, np.full(5, 0.2)), [3, 1, 4, 1, 0, 0])  # the v5 semantics
+    r.end()  # (cannot say the last two were past the end)
+    values = np.array([0, 1, 2, 3, 7, 100, 5, 9])
+    buf = encode_uints(values)
+    (C,), pos = read_uvarints(buf, 1)
+    counts, pos = read_uvarints(buf, int(C), pos)
+    more = counts.copy()
+    more[0] += 2  # two more values announced: read past the end of the stream
+    forged = write_uvarints([C]) + write_uvarints(more) + buf[pos:]
+    with pytest.raises(BitstreamError, match="^x: the decoded classes do not match their counts"):
+        decode_uints(forged, 10, what="x")
+    rng = np.random.default_rng(15)
+    raised = 0
+    for _ in range(100):  # streams cut by whole words, at the bottom (read last) or the top (read first)
+        v = rng.integers(0, 50, int(rng.integers(20, 200)))
+        buf = encode_uints(v)
+        (C,), pos = read_uvarints(buf, 1)
+        _, pos = read_uvarints(buf, int(C), pos)
+        cut = 4 * int(rng.integers(1, (len(buf) - pos) // 4))
+        for bad in (buf[:pos] + buf[pos + cut :], buf[: len(buf) - cut]):
+            try:
+                decode_uints(bad, v.size, what="x")
+            except BitstreamError:
+                raised += 1
+    assert raised >= 198, raised
