@@ -31,6 +31,7 @@ import functools
 import gc
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -154,8 +155,9 @@ def _object_name(obj, AbcGeom) -> str:
     return obj.getName()
 
 
-def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
-    """One PolyMesh at the chosen times: an ``onefile.ObjectPart`` in world space."""
+def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom, positions: bool = True):
+    """One PolyMesh at the chosen times: an ``onefile.ObjectPart`` in world space (``positions`` false:
+    its ``frames`` are ``(0, n, 3)``, read later by frame range, :class:`AbcFrames`)."""
     name = obj.getFullName()
     base = f"{path.name} {name}"
     schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
@@ -169,33 +171,14 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
     if sizes.size == 0 or int(sizes.sum()) != raw_corners.size or sizes.min() < 3:
         raise SequenceError(f"{base}: face counts and indices do not describe polygons")
     corners = reverse_winding(sizes, raw_corners)
-    heterogeneous = schema.getTopologyVariance() == AbcGeom.MeshTopologyVariance.kHeterogenousTopology
-    out = None
-    mats = []
-    for j, k in enumerate(chosen):
-        s = first if j == 0 else schema.getValue(at(k))
-        where = f"{base} (time {times[k]:.6g} s, frame {k + 1})"
-        pts = _np(s.getPositions(), np.float64).reshape(-1, 3)
-        if out is None:
-            if raw_corners.max() >= pts.shape[0]:
-                raise SequenceError(
-                    f"{base}: face indices refer to point {int(raw_corners.max()) + 1} of {pts.shape[0]}"
-                )
-            out = np.empty((len(chosen), pts.shape[0], 3))
-        elif pts.shape[0] != out.shape[1]:
-            raise SequenceError(f"{where}: {pts.shape[0]} points, frame {chosen[0] + 1} has {out.shape[1]}")
-        if (
-            heterogeneous
-            and j
-            and not (
-                np.array_equal(_np(s.getFaceCounts()), sizes)
-                and np.array_equal(_np(s.getFaceIndices()), raw_corners)
-            )
-        ):
-            raise SequenceError(f"{where}: connectivity differs from frame {chosen[0] + 1}")
-        m = _world(obj, times[k], Abc, AbcGeom)
-        mats.append(m)
-        out[j] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
+    n_points = int(_np(first.getPositions()).size // 3)
+    if raw_corners.max() >= n_points:
+        raise SequenceError(f"{base}: face indices refer to point {int(raw_corners.max()) + 1} of {n_points}")
+    mats = [_world(obj, times[k], Abc, AbcGeom) for k in chosen]
+    if positions:
+        out = _positions(obj, schema, times, chosen, range(len(chosen)), base, Abc, AbcGeom)
+    else:  # read later by frame range (AbcFrames): the first sample's point count only
+        out = np.empty((0, n_points, 3))
     moved = any(not np.array_equal(m, np.eye(4)) for m in mats)
     sel0 = at(chosen[0])
     uv = _param(schema.getUVsParam(), sel0, sizes, corners, out.shape[1], 2, Abc, AbcGeom)
@@ -206,16 +189,19 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
     uv = None if uv is None else weld_corner_values(corners, *uv)
     normals = normal_index = nframes = None
     if nrm is not None:  # welded where the corners' normals agree in every sample
+        sampled = schema.getNormalsParam().getNumSamples() > 1
         vals = [nrm[0]]
-        for k in chosen[1:]:
+        for k in chosen[1:] if sampled else ():  # static normals: one sample, the same in every frame
             g = _param(schema.getNormalsParam(), at(k), sizes, corners, out.shape[1], 3, Abc, AbcGeom)
             if g is not None and not np.isfinite(g[0]).all():
                 raise SequenceError(f"{base} (frame {k + 1}): non-finite normal values (a damaged archive?)")
             vals.append(g[0] if g is not None and g[0].shape == nrm[0].shape else nrm[0])
+        if not sampled:
+            vals = vals * len(chosen)  # references, no copies
         if moved:
-            vals = [_world_normals(v, m) for v, m in zip(vals, mats, strict=True)]
-        normals, normal_index = weld_corner_values(corners, vals[0], nrm[1], more=vals[1:])
-        if schema.getNormalsParam().getNumSamples() > 1:  # the file's own normals of every frame
+            vals = _world_normal_frames(vals, mats)
+        normals, normal_index = weld_corner_values(corners, vals[0], nrm[1], more=_distinct(vals[1:]))
+        if sampled:  # the file's own normals of every frame
             ok = normal_index >= 0
             rep = np.zeros(normals.shape[0], dtype=np.int64)
             rep[normal_index[ok][::-1]] = np.flatnonzero(ok)[::-1]
@@ -248,6 +234,60 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
     return ObjectPart(_object_name(obj, AbcGeom), out, surface, {"mesh": obj.getName(), "prim": name}), schema
 
 
+def _positions(obj, schema, times, chosen, rows, base: str, Abc, AbcGeom) -> np.ndarray:
+    """World-space positions ``(len(rows), n, 3)`` float64 of the samples ``chosen[j]`` for ``j`` in
+    ``rows``, checked against the sample ``chosen[0]`` (point count; connectivity, when the mesh's
+    topology may change): what the whole reader and :class:`AbcFrames` share."""
+
+    def at(k):
+        return Abc.ISampleSelector(times[k], Abc.ISampleSelector.TimeIndexType.kNearIndex)
+
+    first = schema.getValue(at(chosen[0]))
+    n = int(_np(first.getPositions()).size // 3)
+    heterogeneous = schema.getTopologyVariance() == AbcGeom.MeshTopologyVariance.kHeterogenousTopology
+    counts = indices = None
+    out = np.empty((len(rows), n, 3))
+    for i, j in enumerate(rows):
+        k = chosen[j]
+        s = first if j == 0 else schema.getValue(at(k))
+        where = f"{base} (time {times[k]:.6g} s, frame {k + 1})"
+        pts = _np(s.getPositions(), np.float64).reshape(-1, 3)
+        if pts.shape[0] != n:
+            raise SequenceError(f"{where}: {pts.shape[0]} points, frame {chosen[0] + 1} has {n}")
+        if heterogeneous and j:
+            if counts is None:
+                counts, indices = _np(first.getFaceCounts()), _np(first.getFaceIndices())
+            if not (np.array_equal(_np(s.getFaceCounts()), counts)
+                    and np.array_equal(_np(s.getFaceIndices()), indices)):
+                raise SequenceError(f"{where}: connectivity differs from frame {chosen[0] + 1}")
+        m = _world(obj, times[k], Abc, AbcGeom)
+        out[i] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
+    return out
+
+
+def _world_normal_frames(vals: list, mats: list) -> list:
+    """``_world_normals`` of every frame's ``(normals, transform)``, computed once per distinct pair (the
+    same object for repeats, which :func:`_distinct` then drops)."""
+    done, out = {}, []
+    for v, m in zip(vals, mats, strict=True):
+        key = (id(v), m.tobytes())
+        if key not in done:
+            done[key] = _world_normals(v, m)
+        out.append(done[key])
+    return out
+
+
+def _distinct(arrays: list) -> list:
+    """``arrays`` without repeats of one object: the values ``weld_corner_values`` must agree on (a
+    repeated column of its key changes nothing, and costs a copy of the corners per frame)."""
+    seen, out = set(), []
+    for a in arrays:
+        if id(a) not in seen:
+            seen.add(id(a))
+            out.append(a)
+    return out
+
+
 def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
     try:
         inv = np.linalg.inv(m[:3, :3])
@@ -276,10 +316,26 @@ def _archive_errors(read):
 @_archive_errors
 def read_sequence(path: Path, *, frames=None, prim=None, **options):
     """Read the PolyMeshes of an Alembic archive into a ``frame.RawSequence`` (see the module docstring)."""
+    frames_out, surface, names, numbers, _ = _read(path, frames, prim, options, positions=True)
+    return RawSequence(frames_out, surface, names, numbers, ())
 
-    if options:
-        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
-    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
+
+@_archive_errors
+def open_range(path: Path, *, frames=None, prim=None, normal_frames_budget: int | None = None, **options):
+    """:func:`read_sequence` without the positions: ``(AbcFrames, surface, names, numbers, notices)``, the
+    same surface, names and checks of the archive's layout, the positions then read by frame range by
+    whichever process calls the :class:`AbcFrames` (``load.open_sequence``). ``None`` when a PolyMesh
+    stores its normals per sample and the frames' positions would take more than
+    ``normal_frames_budget`` bytes as float64 (the whole reader is used then: see ``docs/scale.md``)."""
+    got = _read(path, frames, prim, options, positions=False, budget=normal_frames_budget)
+    if got is None:
+        return None
+    _, surface, names, numbers, reader = got
+    return reader, surface, names, numbers, ()
+
+
+def _open_meshes(path: Path, prim, Abc, AbcGeom):
+    """``(archive, PolyMeshes read)`` of ``path`` (``prim``: the one to read alone)."""
     try:
         archive = Abc.IArchive(str(path))
     except Exception as exc:  # RuntimeError from the C++ reader
@@ -296,6 +352,16 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         meshes = picked[:1]
     elif not meshes:
         raise SequenceError(f"{path.name}: no PolyMesh in the archive")
+    return archive, meshes
+
+
+def _read(path: Path, frames, prim, options, *, positions: bool, budget: int | None = None):
+    """What :func:`read_sequence` and :func:`open_range` share: ``(frames or None, surface, names,
+    numbers, AbcFrames)``; ``None`` when ``budget`` refuses a reading by range (:func:`open_range`)."""
+    if options:
+        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
+    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
+    archive, meshes = _open_meshes(path, prim, Abc, AbcGeom)
     found = set()
     for obj in meshes:
         schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
@@ -304,9 +370,17 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         found.update(_xform_times(obj, Abc, AbcGeom))
     times = sorted(found) or [0.0]
     chosen = chosen_samples(path, len(times), frames)
+    if not positions and budget is not None:
+        schemas = [AbcGeom.IPolyMesh(o, Abc.WrapExistingFlag.kWrapExisting).getSchema() for o in meshes]
+        sampled = any(sc.getNormalsParam().valid() and sc.getNormalsParam().getNumSamples() > 1
+                      for sc in schemas)
+        sel = Abc.ISampleSelector(times[chosen[0]], Abc.ISampleSelector.TimeIndexType.kNearIndex)
+        n_all = sum(int(_np(sc.getValue(sel).getPositions()).size // 3) for sc in schemas)
+        if sampled and len(chosen) * n_all * 24 > budget:
+            return None
     parts, lost, first_schema = [], [], None
     for obj in meshes:
-        part, schema = _read_polymesh(obj, times, chosen, path, lost, Abc, AbcGeom)
+        part, schema = _read_polymesh(obj, times, chosen, path, lost, Abc, AbcGeom, positions=positions)
         parts.append(part)
         first_schema = first_schema or schema
     extras = {"abc": {"times": [times[k] for k in chosen]}}
@@ -334,7 +408,61 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     frames_out, surface = combine_parts(parts, extras, n_frames=len(chosen))
     if lost:
         warn_dropped(f"{path.name}: not kept: {'; '.join(dict.fromkeys(lost))}")
-    return RawSequence(frames_out, surface, sample_names(path, chosen), tuple(k + 1 for k in chosen), ())
+    reader = None
+    if not positions:
+        reader = AbcFrames(str(path), tuple(m.getFullName() for m in meshes), tuple(times), tuple(chosen),
+                           tuple(p.frames.shape[1] for p in parts))
+        frames_out = None
+    del archive
+    return frames_out, surface, sample_names(path, chosen), tuple(k + 1 for k in chosen), reader
+
+
+@dataclass(frozen=True)
+class AbcFrames:
+    """Frames of an Alembic archive read by sample (picklable: any process that sees the file reads a
+    range itself): ``reader(a, b)`` -> ``(b - a, N, 3)`` float64, the world-space positions of the
+    ``a``-th to ``b-1``-th chosen samples of every PolyMesh read, side by side, as
+    :func:`read_sequence` gives them (the same checks and messages per sample). Each call opens the
+    archive and reads those samples only (``ISampleSelector``)."""
+
+    path: str
+    meshes: tuple  # full names of the PolyMeshes read, in order
+    times: tuple  # every sample time of the archive's meshes and transforms (seconds), sorted
+    chosen: tuple  # index into ``times`` of every frame
+    points: tuple  # points of every PolyMesh
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.chosen)
+
+    @property
+    def n_points(self) -> int:
+        return int(sum(self.points))
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        return _read_range(Path(self.path), self, int(start), int(stop))
+
+
+@_archive_errors
+def _read_range(path: Path, frames: AbcFrames, start: int, stop: int) -> np.ndarray:
+    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
+    archive, meshes = _open_meshes(path, None, Abc, AbcGeom)
+    by_name = {m.getFullName(): m for m in meshes}
+    out = np.empty((stop - start, frames.n_points, 3))
+    v0 = 0
+    for name, n in zip(frames.meshes, frames.points, strict=True):
+        obj = by_name.get(name)
+        if obj is None:
+            raise SequenceError(f"{path.name}: no PolyMesh at {name} any more (the file changed while read)")
+        schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
+        X = _positions(obj, schema, frames.times, frames.chosen, range(start, stop), f"{path.name} {name}",
+                       Abc, AbcGeom)
+        if X.shape[1] != n:
+            raise SequenceError(f"{path.name} {name}: {X.shape[1]} points, {n} when the file was opened")
+        out[:, v0:v0 + n] = X
+        v0 += n
+    del archive
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -450,4 +578,4 @@ def write_sequence(
 
 
 FORMAT = Format("alembic", "Alembic archive", (".abc",), frames=False, read=read_sequence,
-                write=write_sequence, needs="alembic3d")
+                write=write_sequence, open=open_range, needs="alembic3d")

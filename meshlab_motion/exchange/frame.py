@@ -50,6 +50,12 @@ class Format:
     stream : class or None
         ``FrameStream(output, surface, n_vertices[, n_frames], *, overwrite, inputs, precision)``,
         written block by block as the frames come (``write.SequenceStream``); None: written whole.
+    open : callable or None
+        A one-file format read by frame range: ``open(path, *, frames, normal_frames_budget, **options)
+        -> (reader, surface, names, numbers, notices)``, what ``read`` gives but the positions, which
+        ``reader(a, b)`` (picklable, with ``n_frames`` and ``n_points``) reads for frames ``a..b-1``
+        in any process that sees the file; or ``None`` when this file must be read whole.
+        ``load.open_sequence`` uses it; None: the format is always read whole.
     needs : str or None
         The optional module it needs (``"pxr"``); ``extras.extra_of`` names the extra. None: the core.
     note : str
@@ -63,6 +69,7 @@ class Format:
     read: Callable | None
     write: Callable | None = None
     stream: type | None = None
+    open: Callable | None = None
     needs: str | None = None
     note: str = ""
 

@@ -671,10 +671,13 @@ def sequence_format(source) -> Format | None:
 
 
 def streams_by_range(source) -> bool:
-    """Whether :func:`open_sequence` keeps ``source``'s frames out of memory, read by frame range: frame
-    files (folder, glob, list) and point caches (PC2, MDD: by offset); other one-file formats load."""
+    """Whether :func:`open_sequence` may keep ``source``'s frames out of memory, read by frame range:
+    frame files (folder, glob, list), point caches (PC2, MDD: by offset), Alembic archives and USD
+    stages (by time sample: ``Format.open``); glTF loads. A USD stage that binds a skeleton, or a USD
+    or Alembic file with normals stored per frame beyond :data:`CUSTOM_NORMALS_BUDGET`, is still read
+    whole by :func:`open_sequence` (its format's ``open`` says so when it opens the file)."""
     fmt = sequence_format(source)
-    return fmt is None or fmt.name == "pointcache"
+    return fmt is None or fmt.open is not None
 
 
 def read_raw(source, *, frames=None, sort: bool = True, progress=None, **options) -> RawSequence:
@@ -713,10 +716,13 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     computed from it (frame 1 and the weld candidates' trajectories). ``source.frames(a, b)`` then
     reads cleaned frames back, so memory holds what the caller asks for at a time. The store is
     deleted with the returned object. One-file formats and ``max_vertices`` load the sequence in
-    memory (``FrameSource.from_animation``), except point caches (PC2, MDD): their frames are read by
-    offset from the file itself (``pointcache.CacheFrames``, the source's ``reader``), checked once
-    (finite coordinates) and cleaned as frame folders are. Same parameters and errors as
-    :func:`load_sequence`.
+    memory (``FrameSource.from_animation``), except the formats read by frame range (``Format.open``):
+    point caches (PC2, MDD) by offset (``pointcache.CacheFrames``), Alembic archives and USD stages
+    by time sample (``alembic.AbcFrames``, ``usd.UsdFrames``; not a skinned USD stage, nor normals
+    stored per frame beyond :data:`CUSTOM_NORMALS_BUDGET`: those load). Their frames are read from the
+    file itself (the source's ``reader``), checked once by jobs of :data:`CHECK_FRAMES` frames (finite
+    coordinates, and each format's own per-sample checks) and cleaned as frame folders are. Same
+    parameters and errors as :func:`load_sequence`.
 
     With ``workers`` > 1 or a Dask ``scheduler`` (``parallel.run_ordered``), this process parses
     frame 1 only: jobs of :data:`CHECK_FRAMES` frames each parse and check their own frame files and
@@ -727,9 +733,12 @@ def open_sequence(source, *, frames=None, max_vertices: int | None = None, sort:
     kept vertices) lets the codec's jobs read their own frames from the store. ``runner``: a
     ``parallel.Runner`` to run the jobs on instead (the caller keeps its workers for the encode).
     """
-    if streams_by_range(source) and sequence_format(source) is not None and max_vertices is None:
-        return _open_point_cache(Path(source), frames, progress, workers, scheduler, runner, options)
-    if sequence_format(source) is not None or max_vertices is not None:
+    fmt = sequence_format(source)
+    if fmt is not None and fmt.open is not None and max_vertices is None:
+        src = _open_by_range(Path(source), fmt, frames, progress, workers, scheduler, runner, options)
+        if src is not None:
+            return src
+    if fmt is not None or max_vertices is not None:
         anim = load_sequence(source, frames=frames, max_vertices=max_vertices, sort=sort, progress=progress,
                              **options)
         return FrameSource.from_animation(anim)
@@ -786,36 +795,52 @@ class _ReaderStore:
         return out
 
 
-def _finite_job(ctx, a: int, b: int) -> None:
-    """Frames ``a .. b-1`` of a cache checked finite, read by the job (one line naming the frame)."""
-    cache, names, numbers = ctx
-    _check_finite(cache(a, b), names[a:b], numbers[a:b])
+def _finite_job(ctx, a: int, b: int) -> bool:
+    """Frames ``a .. b-1`` of a file read by range checked finite, read by the job (one line naming the
+    frame); whether any of them differs from frame 1 (``onefile.mark_moving_normals``)."""
+    reader, names, numbers, first = ctx
+    X = reader(a, b)
+    _check_finite(X, names[a:b], numbers[a:b])
+    return first is not None and not bool((X == first).all())
 
 
-def _open_point_cache(path: Path, frames, progress, workers, scheduler, runner, options) -> FrameSource:
-    """:func:`open_sequence` of a PC2/MDD cache: its frames read by offset (``pointcache.CacheFrames``)."""
-    from .pointcache import open_cache
-
-    cache, surface, names, numbers, notices = open_cache(path, frames=frames, **options)
+def _open_by_range(path: Path, fmt, frames, progress, workers, scheduler, runner, options):
+    """:func:`open_sequence` of a one-file format read by frame range (``fmt.open``: PC2/MDD by offset,
+    Alembic and USD by time sample); ``None`` when the format reads this file whole."""
+    if not path.is_file():
+        raise SequenceError(f"{path}: no such file")
+    opened = fmt.open(path, frames=frames, normal_frames_budget=CUSTOM_NORMALS_BUDGET, **options)
+    if opened is None:
+        return None
+    reader, surface, names, numbers, notices = opened
     for notice in notices:
         warnings.warn(notice, LoadNotice, stacklevel=3)
-    F, N = cache.n_frames, cache.n_points
+    F, N = reader.n_frames, reader.n_points
     step = CHECK_FRAMES
     jobs = [(a, min(F, a + step)) for a in range(0, F, step)]
+    # the whole reader marks normals that move with the frames (``load.read_raw``); a point cache's
+    # rest mesh keeps its own (as before: its frames are not compared)
+    first = None
+    if fmt.name != "pointcache" and surface.normals is not None and not surface.extras.get("normals_vary"):
+        first = reader(0, 1)
+    moved = False
     with contextlib.ExitStack() as stack:
         if runner is None:
             runner = stack.enter_context(Runner(workers, scheduler))
-        checks = runner.run_ordered(_finite_job, jobs, context=(cache, names, numbers),
+        checks = runner.run_ordered(_finite_job, jobs, context=(reader, names, numbers, first),
                                     describe=lambda job: f"{path}: frames {job[0] + 1}-{job[1]}")
-        for (_, b), _ in zip(jobs, checks, strict=True):
+        for (_, b), differs in zip(jobs, checks, strict=True):
+            moved |= bool(differs)
             if progress is not None:
                 progress(b, F)
-    store = _ReaderStore(cache, F, N)
+    if moved and F >= 2:
+        surface = dataclasses.replace(surface, extras={**surface.extras, "normals_vary": True})
+    store = _ReaderStore(reader, F, N)
     surface = _custom_normals_of_store(store, surface)
     triangles, _ = surface.triangles()
     kept, faces, cleaning = clean_store(store, triangles)
     every = kept.size == N
-    reader = StoredFrames(cache, None if every else kept)
+    reader = StoredFrames(reader, None if every else kept)
     return FrameSource(reader, F, faces, names, cleaning, surface, int(kept.size), notices, reader=reader)
 
 
@@ -828,7 +853,7 @@ class StoredFrames:
     """Cleaned frames from a shared frame store, as any process reads them (picklable): ``reader(a, b)``
     -> ``(b - a, N, 3)`` float64, the kept vertices (``kept``; None: every vertex) of frames a..b-1."""
 
-    store: object  # store.StoreFile or pointcache.CacheFrames: ``read(a, b)`` or ``(a, b)``
+    store: object  # store.StoreFile, or a format's range reader (``Format.open``): ``read(a, b)``, ``(a, b)``
     kept: np.ndarray | None
 
     def __call__(self, start: int, stop: int) -> np.ndarray:

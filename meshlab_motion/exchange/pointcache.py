@@ -270,10 +270,11 @@ class CacheFrames:
         return out
 
 
-def open_cache(path: Path, *, frames=None, topology=None, **options):
+def open_cache(path: Path, *, frames=None, topology=None, normal_frames_budget=None, **options):
     """:func:`read_sequence` without reading the positions: ``(CacheFrames, surface, names, numbers,
     notices)`` with the same checks of the header and the file's size, and the same surface, names and
-    notices (the positions are then read by frame range, ``CacheFrames``)."""
+    notices (the positions are then read by frame range, ``CacheFrames``). ``normal_frames_budget``
+    does not apply (a cache has no normals of its own: the rest mesh's are static)."""
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to point caches")
     suffix = path.suffix.lower()
@@ -512,5 +513,5 @@ class FrameStream:
 
 
 FORMAT = Format("pointcache", "point cache (PC2, MDD)", (".pc2", ".mdd"), frames=False,
-                read=read_sequence, write=write_sequence, stream=FrameStream,
+                read=read_sequence, write=write_sequence, stream=FrameStream, open=open_cache,
                 note="positions only: the polygons come from --topology MESH")

@@ -31,6 +31,7 @@ import functools
 import json
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -364,31 +365,78 @@ def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
+def _world_normal_frames(vals: list, mats: list) -> list:
+    """``_world_normals`` of every frame's ``(normals, transform)``, computed once per distinct pair (the
+    same object for repeats, which :func:`_distinct` then drops)."""
+    done, out = {}, []
+    for v, m in zip(vals, mats, strict=True):
+        key = (id(v), m.tobytes())
+        if key not in done:
+            done[key] = _world_normals(v, m)
+        out.append(done[key])
+    return out
+
+
+def _distinct(arrays: list) -> list:
+    """``arrays`` without repeats of one object: the values ``weld_corner_values`` must agree on (a
+    repeated column of its key changes nothing, and costs a copy of the corners per frame)."""
+    seen, out = set(), []
+    for a in arrays:
+        if id(a) not in seen:
+            seen.add(id(a))
+            out.append(a)
+    return out
+
+
+def _tc(t) -> str:
+    return f"time code {t:g}" if isinstance(t, float) else "default time"
+
+
+def _positions(mprim, times, chosen, rows, base: str, cache) -> np.ndarray:
+    """World-space points ``(len(rows), n, 3)`` float64 of the time codes ``times[chosen[j]]`` for ``j``
+    in ``rows``, checked against the time ``chosen[0]`` (point count; connectivity, when it is
+    time-sampled): what the whole reader and :class:`UsdFrames` share."""
+    _, UsdGeom, *_ = _pxr("reading USD")
+    mesh = UsdGeom.Mesh(mprim)
+    t0 = times[chosen[0]]
+    counts_attr, index_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
+    if counts_attr.GetNumTimeSamples() > 1 or index_attr.GetNumTimeSamples() > 1:
+        sizes, corners = np.asarray(counts_attr.Get(t0)), np.asarray(index_attr.Get(t0))
+        for j in rows:
+            t = times[chosen[j]]
+            if j and not (np.array_equal(np.asarray(counts_attr.Get(t)), sizes)
+                          and np.array_equal(np.asarray(index_attr.Get(t)), corners)):
+                raise SequenceError(f"{base} ({_tc(t)}, frame {chosen[j] + 1}): connectivity differs "
+                                    f"from frame {chosen[0] + 1}")
+    points_attr = mesh.GetPointsAttr()
+    n = _array(points_attr.Get(t0), f"{base} ({_tc(t0)}, frame {chosen[0] + 1})", "points", (3,)).shape[0]
+    out = np.empty((len(rows), n, 3))
+    for i, j in enumerate(rows):
+        k = chosen[j]
+        t = times[k]
+        pts = _array(points_attr.Get(t), f"{base} ({_tc(t)}, frame {k + 1})", "points", (3,))
+        pts = pts.astype(np.float64)
+        if pts.shape[0] != n:
+            raise SequenceError(f"{base} ({_tc(t)}, frame {k + 1}): {pts.shape[0]} points, "
+                                f"frame {chosen[0] + 1} has {n}")
+        cache.SetTime(t)
+        m = np.asarray(cache.GetLocalToWorldTransform(mprim), dtype=np.float64)
+        out[i] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
+    return out
+
+
+def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list, positions: bool = True):
     """One ``Mesh`` prim at the chosen time codes: an ``onefile.ObjectPart`` in world space, and its
-    material paths."""
+    material paths (``positions`` false: its ``frames`` are ``(0, n, 3)``, read later by frame range,
+    :class:`UsdFrames`)."""
     _, UsdGeom, *_ = _pxr("reading USD")
     mesh = UsdGeom.Mesh(mprim)
     ppath = str(mprim.GetPath())
     base = f"{path.name} {ppath}"
     t0 = times[chosen[0]]
-
-    def tc(t):
-        return f"time code {t:g}" if isinstance(t, float) else "default time"
-
     counts_attr, index_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
     sizes = _array(counts_attr.Get(t0), base, "faceVertexCounts").astype(np.int64)
     corners = _array(index_attr.Get(t0), base, "faceVertexIndices").astype(np.int64)
-    if counts_attr.GetNumTimeSamples() > 1 or index_attr.GetNumTimeSamples() > 1:
-        for k in chosen[1:]:
-            t = times[k]
-            if not (
-                np.array_equal(np.asarray(counts_attr.Get(t)), sizes)
-                and np.array_equal(np.asarray(index_attr.Get(t)), corners)
-            ):
-                raise SequenceError(
-                    f"{base} ({tc(t)}, frame {k + 1}): connectivity differs from frame {chosen[0] + 1}"
-                )
     if sizes.size == 0:
         raise SequenceError(f"{base}: no faces")
     if sizes.min() < 3:
@@ -397,32 +445,18 @@ def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
         raise SequenceError(
             f"{base}: faceVertexCounts sum to {int(sizes.sum())}, faceVertexIndices has {corners.size}"
         )
-    points_attr = mesh.GetPointsAttr()
-    out = None
+    n = _array(mesh.GetPointsAttr().Get(t0), f"{base} ({_tc(t0)}, frame {chosen[0] + 1})", "points",
+               (3,)).shape[0]
+    if corners.size and (corners.min() < 0 or corners.max() >= n):
+        raise SequenceError(f"{base}: faceVertexIndices refer to point {int(corners.max()) + 1} of {n}")
+    if positions:
+        out = _positions(mprim, times, chosen, range(len(chosen)), base, cache)
+    else:
+        out = np.empty((0, n, 3))
     mats = []
-    for j, k in enumerate(chosen):
-        t = times[k]
-        pts = _array(points_attr.Get(t), f"{base} ({tc(t)}, frame {k + 1})", "points", (3,)).astype(
-            np.float64
-        )
-        if out is None:
-            n = pts.shape[0]
-            if corners.size and (corners.min() < 0 or corners.max() >= n):
-                raise SequenceError(
-                    f"{base}: faceVertexIndices refer to point {int(corners.max()) + 1} of {n}"
-                )
-            out = np.empty((len(chosen), n, 3))
-        elif pts.shape[0] != out.shape[1]:
-            raise SequenceError(
-                f"{base} ({tc(t)}, frame {k + 1}): {pts.shape[0]} points, "
-                f"frame {chosen[0] + 1} has {out.shape[1]}"
-            )
-        cache.SetTime(t)
-        m = np.asarray(cache.GetLocalToWorldTransform(mprim), dtype=np.float64)
-        mats.append(m)
-        if not np.array_equal(m, np.eye(4)):
-            pts = pts @ m[:3, :3] + m[3, :3]
-        out[j] = pts
+    for k in chosen:
+        cache.SetTime(times[k])
+        mats.append(np.asarray(cache.GetLocalToWorldTransform(mprim), dtype=np.float64))
     moved_by_xform = any(not np.array_equal(m, np.eye(4)) for m in mats)
     uv = uv_index = normals = normal_index = colors = nframes = None
     st = _uv_primvar(mesh)
@@ -459,9 +493,9 @@ def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
                 per_time.append(v if v.shape == got[0].shape else got[0])
         else:
             per_time *= len(chosen)
-        world = [_world_normals(v, m) if moved_by_xform else v for v, m in zip(per_time, mats, strict=True)]
+        world = _world_normal_frames(per_time, mats) if moved_by_xform else per_time
         # time-sampled normals: corners are welded only where they agree at every time
-        normals, normal_index = weld_corner_values(corners, world[0], got[1], more=world[1:])
+        normals, normal_index = weld_corner_values(corners, world[0], got[1], more=_distinct(world[1:]))
         skinned = bool(mprim.GetRelationship("skel:skeleton"))
         if nattr.GetNumTimeSamples() > 1 and not skinned:  # the file's own normals of every frame
             ok = normal_index >= 0
@@ -537,7 +571,8 @@ def _stage_errors(read):
             if type(exc).__name__ != "ErrorException":
                 raise
             raise SequenceError(f"{Path(path).name}: damaged USD file: {_one_line(exc)}") from None
-        for what, values in (("UV", raw.surface.uv), ("normal", raw.surface.normals)):
+        surface = raw.surface if isinstance(raw, RawSequence) else raw[1] if isinstance(raw, tuple) else None
+        for what, values in (() if surface is None else (("UV", surface.uv), ("normal", surface.normals))):
             if values is not None and not np.isfinite(values).all():
                 raise SequenceError(f"{Path(path).name}: non-finite {what} values (a damaged file?)")
         return raw
@@ -557,11 +592,41 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     prim : str, optional
         Path of one Mesh prim (or its object's name) to read alone.
     """
+    frames_out, surface, names, numbers, notices, _ = _read(path, frames, prim, options, positions=True)
+    return RawSequence(frames_out, surface, names, numbers, notices)
 
+
+@_stage_errors
+def open_range(path: Path, *, frames=None, prim=None, normal_frames_budget: int | None = None, **options):
+    """:func:`read_sequence` without the points: ``(UsdFrames, surface, names, numbers, notices)``, the
+    same surface, names, notices and checks of the stage's layout, the points then read by frame range
+    by whichever process calls the :class:`UsdFrames` (``load.open_sequence``). ``None`` (read whole)
+    when the stage binds a skeleton (``UsdSkel.BakeSkinning`` evaluates the whole stage), or when it
+    stores its normals per time and the frames' positions would take more than
+    ``normal_frames_budget`` bytes as float64 (see ``docs/scale.md``)."""
+    got = _read(path, frames, prim, options, positions=False, budget=normal_frames_budget)
+    if got is None:
+        return None
+    _, surface, names, numbers, notices, reader = got
+    return reader, surface, names, numbers, notices
+
+
+def _skinned(stage) -> bool:
+    """Whether the stage has a ``UsdSkel.Root`` (what :func:`_bake_skinning` evaluates)."""
+    from pxr import Usd, UsdSkel
+
+    return any(p.IsA(UsdSkel.Root) for p in stage.Traverse(Usd.TraverseInstanceProxies()))
+
+
+def _read(path: Path, frames, prim, options, *, positions: bool, budget: int | None = None):
+    """What :func:`read_sequence` and :func:`open_range` share: ``(frames or None, surface, names,
+    numbers, notices, UsdFrames or None)``; ``None`` when the stage cannot be read by range."""
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to USD")
     _, UsdGeom, *_ = _pxr(f"reading {path.suffix}")
     stage = _open(path)
+    if not positions and _skinned(stage):
+        return None  # UsdSkel's bake evaluates the whole stage: read whole
     skinned = _bake_skinning(stage, path)
     meshes = _mesh_prims(stage, path, prim)
     times = _time_codes(meshes)
@@ -569,7 +634,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     cache = UsdGeom.XformCache()
     parts, mat_paths, lost, moved = [], {}, [], False
     for m in meshes:
-        part, paths, by_xform = _read_mesh(m, times, chosen, path, cache, lost)
+        part, paths, by_xform = _read_mesh(m, times, chosen, path, cache, lost, positions)
         parts.append(part)
         moved |= by_xform
         for k, v in paths.items():
@@ -597,7 +662,12 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     frames_out, surface = combine_parts(parts, extras, materials=descs, mtl_name=f"{path.stem}.mtl",
                                         n_frames=len(chosen))
     custom = _custom_data(meshes)
+    vmap = _vertex_map(custom, frames_out.shape[1], path)
     frames_out, surface = _our_layout(frames_out, surface, parts, custom, path, len(times), chosen)
+    n_all = frames_out.shape[1]
+    if not positions and surface.normal_frames is not None and budget is not None \
+            and len(chosen) * n_all * 24 > budget:
+        return None  # the file's normals of every frame: read whole (see open_range)
     notices = []
     if skinned:
         rate = f" at {tcps:g} fps" if tcps > 0 else ""
@@ -608,7 +678,62 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     if lost:
         warn_dropped(f"{path.name}: not kept: {'; '.join(dict.fromkeys(lost))}")
     names = names_from_file(custom[0].get("frame_names") if custom else None, path, chosen, len(times))
-    return RawSequence(frames_out, surface, names, tuple(k + 1 for k in chosen), tuple(notices))
+    reader = None
+    if not positions:
+        codes = tuple(float(t) if isinstance(t, float) else None for t in times)
+        reader = UsdFrames(str(path), tuple(str(m.GetPath()) for m in meshes), codes, tuple(chosen),
+                           tuple(p.frames.shape[1] for p in parts), None if vmap is None else vmap[0], n_all)
+        frames_out = None
+    return frames_out, surface, names, tuple(k + 1 for k in chosen), tuple(notices), reader
+
+
+
+
+@dataclass(frozen=True)
+class UsdFrames:
+    """Frames of a USD stage read by time code (picklable: any process that sees the file reads a range
+    itself): ``reader(a, b)`` -> ``(b - a, N, 3)`` float64, the world-space points of the ``a``-th to
+    ``b-1``-th chosen time codes of every Mesh prim read, side by side (in the input's vertex order for a
+    stage this module wrote), as :func:`read_sequence` gives them, with the same checks and messages.
+    Each call opens the stage and reads those time samples only (``attr.Get(time)``)."""
+
+    path: str
+    prims: tuple  # paths of the Mesh prims read, in order
+    times: tuple  # every time code of the frames (None: the default time of a static stage)
+    chosen: tuple  # index into ``times`` of every frame
+    points: tuple  # points of every prim
+    vertex_of: np.ndarray | None  # input vertex of every point read (a stage this module wrote)
+    n_points: int  # vertices of a frame as returned
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.chosen)
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        return _read_range(Path(self.path), self, int(start), int(stop))
+
+
+@_stage_errors
+def _read_range(path: Path, frames: UsdFrames, start: int, stop: int) -> np.ndarray:
+    Usd, UsdGeom, *_ = _pxr(f"reading {path.suffix}")
+    stage = _open(path)
+    times = [Usd.TimeCode.Default() if t is None else t for t in frames.times]
+    cache = UsdGeom.XformCache()
+    parts = []
+    for ppath, n in zip(frames.prims, frames.points, strict=True):
+        mprim = stage.GetPrimAtPath(ppath)
+        if not mprim or not mprim.IsA(UsdGeom.Mesh):
+            raise SequenceError(f"{path.name}: no Mesh at {ppath} any more (the file changed while read)")
+        X = _positions(mprim, times, frames.chosen, range(start, stop), f"{path.name} {ppath}", cache)
+        if X.shape[1] != n:
+            raise SequenceError(f"{path.name} {ppath}: {X.shape[1]} points, {n} when the file was opened")
+        parts.append(X)
+    X = np.concatenate(parts, axis=1) if len(parts) > 1 else parts[0]
+    if frames.vertex_of is None:
+        return X
+    out = np.zeros((stop - start, frames.n_points, 3))
+    out[:, frames.vertex_of] = X
+    return out
 
 
 def _custom_data(meshes) -> list[dict]:
@@ -627,21 +752,33 @@ def _custom_data(meshes) -> list[dict]:
     return out
 
 
+def _vertex_map(custom: list, n_points: int, path: Path):
+    """``(vertex_of, n0)``: the input vertex of each of the ``n_points`` points read and the input's
+    vertex count, from the ``customData`` of a stage this module wrote; ``None`` without one."""
+    if not custom:
+        return None
+    n0 = custom[0].get("n_vertices")
+    if not (isinstance(n0, int) and all("vertex_of" in c for c in custom)):
+        return None
+    try:
+        vertex_of = np.concatenate([_vertex_ids(c["vertex_of"]) for c in custom])
+    except (TypeError, ValueError):
+        raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)") from None
+    bad = vertex_of.size and (vertex_of.min() < 0 or vertex_of.max() >= n0)
+    if vertex_of.size != n_points or bad:
+        raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)")
+    return vertex_of, n0
+
+
 def _our_layout(frames, surface: Surface, parts, custom: list, path: Path, n_times: int, chosen):
     """A stage this module wrote: the input's vertex order, statements, ``.mtl`` texts and extras,
     from the prims' ``customData`` (the first prim holds what the sequence shares)."""
     if not custom:
         return frames, surface
     glob = custom[0]
-    n0 = glob.get("n_vertices")
-    if isinstance(n0, int) and all("vertex_of" in c for c in custom):
-        try:
-            vertex_of = np.concatenate([_vertex_ids(c["vertex_of"]) for c in custom])
-        except (TypeError, ValueError):
-            raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)") from None
-        bad = vertex_of.size and (vertex_of.min() < 0 or vertex_of.max() >= n0)
-        if vertex_of.size != frames.shape[1] or bad:
-            raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)")
+    vmap = _vertex_map(custom, frames.shape[1], path)
+    if vmap is not None:
+        vertex_of, n0 = vmap
         out = np.zeros((frames.shape[0], n0, 3))
         out[:, vertex_of] = frames
         colors = None
@@ -949,4 +1086,4 @@ def write_sequence(
 
 
 FORMAT = Format("usd", "USD stage", (".usd", ".usda", ".usdc"), frames=False, read=read_sequence,
-                write=write_sequence, needs="pxr")
+                write=write_sequence, open=open_range, needs="pxr")
