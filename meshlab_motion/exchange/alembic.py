@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import functools
 import gc
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +37,7 @@ import numpy as np
 from ..errors import ParameterError, SequenceError
 from ..extras import require
 from ..sequence import Surface, frame_normals
-from .atomic import atomic_write_bytes
+from .atomic import atomic_path
 from .frame import Format, RawSequence
 from .onefile import (
     ObjectPart,
@@ -468,59 +466,64 @@ def _read_range(path: Path, frames: AbcFrames, start: int, stop: int) -> np.ndar
 # --------------------------------------------------------------------------------------------------
 # Writing
 # --------------------------------------------------------------------------------------------------
-def _write_archive(filename: str, frames, surface: Surface, moved: bool) -> None:
-    """Write the archive: one ``Xform`` + ``PolyMesh`` per object (all Alembic objects are released when
-    this returns, which closes the file)."""
-    Abc, AbcGeom, AbcCoreAbstract, imath = _abc("writing .abc")
-    extras = surface.extras or {}
-    fps, start = fps_and_start(extras, 1.0)
-    archive = Abc.OArchive(filename)
-    ti = archive.addTimeSampling(AbcCoreAbstract.TimeSampling(1.0 / fps, start / fps))
-    vary = bool(extras.get("normals_vary"))
-    per_frame = None
-    if surface.normals is not None:
-        per_frame = [frame_normals(surface, frames[k], k, moved, vary or normals_move(surface, moved))
-                     for k in range(frames.shape[0])]
+class _ArchiveWriter:
+    """An Ogawa archive written sample by sample: one ``Xform`` + ``PolyMesh`` per object, created when
+    the writer is; :meth:`frame` appends every object's sample of one frame (positions, normals); Alembic
+    writes each sample to the file as it is set, so memory holds one frame. :meth:`close` adds the face
+    sets and releases every Alembic object, which finishes the file."""
 
-    def uint_array(values):
-        arr = imath.UnsignedIntArray(int(values.size))
-        for i, v in enumerate(values.tolist()):  # imath has no buffer constructor for unsigned ints
-            arr[i] = v
-        return arr
+    def __init__(self, filename: str, surface: Surface, n_vertices: int, moved: bool):
+        Abc, AbcGeom, AbcCoreAbstract, imath = _abc("writing .abc")
+        self.AbcGeom, self.imath = AbcGeom, imath
+        extras = surface.extras or {}
+        fps, start = fps_and_start(extras, 1.0)
+        self.surface, self.moved = surface, moved
+        self.vary = bool(extras.get("normals_vary")) or normals_move(surface, moved)
+        self.archive = Abc.OArchive(filename)
+        ti = self.archive.addTimeSampling(AbcCoreAbstract.TimeSampling(1.0 / fps, start / fps))
+        single = (extras.get("abc") or {}).get("prim")
+        self.objects = split_objects(surface, n_vertices)
+        self.meshes = []  # (object, xform, schema, counts, indices, uv sample, normal index, normal rows)
+        used = set()
+        for obj in self.objects:
+            prim = obj.info.get("prim") or (single if len(self.objects) == 1 else None)
+            parts = [p for p in str(prim).split("/") if p] if prim else []
+            name = obj.name if obj.name and "/" not in obj.name else (parts[0] if parts else "mesh")
+            while name in used:
+                name = f"{name}_"
+            used.add(name)
+            shape = obj.info.get("mesh") or (parts[-1] if len(parts) > 1 else f"{name}Shape")
+            s = obj.surface
+            sizes = s.face_sizes
+            xform = AbcGeom.OXform(self.archive.getTop(), name)
+            mesh = AbcGeom.OPolyMesh(xform, str(shape).replace("/", "_"), ti)
+            counts = imath.IntArrayFromBuffer(sizes.astype(np.int32))
+            indices = imath.IntArrayFromBuffer(reverse_winding(sizes, s.face_corners).astype(np.int32))
+            uv_sample = None
+            if s.uv is not None:
+                idx = np.where(s.uv_index < 0, 0, s.uv_index)
+                uv_sample = AbcGeom.OV2fGeomParamSample(
+                    imath.V2fArrayFromBuffer(np.ascontiguousarray(s.uv, dtype=np.float32)),
+                    _uint_array(imath, reverse_winding(sizes, idx)),
+                    AbcGeom.GeometryScope.kFacevaryingScope,
+                )
+            n_idx = keep = None
+            if s.normals is not None:
+                idx = np.where(s.normal_index < 0, 0, s.normal_index)
+                n_idx = _uint_array(imath, reverse_winding(sizes, idx))
+                gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
+                keep = np.unique(gidx[gidx >= 0])
+            self.meshes.append((obj, xform, mesh, counts, indices, uv_sample, n_idx, keep))
+        self.k = 0
 
-    single = (extras.get("abc") or {}).get("prim")
-    objects = split_objects(surface, frames.shape[1])
-    used = set()
-    for obj in objects:
-        prim = obj.info.get("prim") or (single if len(objects) == 1 else None)
-        parts = [p for p in str(prim).split("/") if p] if prim else []
-        name = obj.name if obj.name and "/" not in obj.name else (parts[0] if parts else "mesh")
-        while name in used:
-            name = f"{name}_"
-        used.add(name)
-        shape = obj.info.get("mesh") or (parts[-1] if len(parts) > 1 else f"{name}Shape")
-        s = obj.surface
-        sizes = s.face_sizes
-        xform = AbcGeom.OXform(archive.getTop(), name)
-        mesh = AbcGeom.OPolyMesh(xform, str(shape).replace("/", "_"), ti)
-        schema = mesh.getSchema()
-        counts = imath.IntArrayFromBuffer(sizes.astype(np.int32))
-        indices = imath.IntArrayFromBuffer(reverse_winding(sizes, s.face_corners).astype(np.int32))
-        uv_sample = None
-        if s.uv is not None:
-            idx = np.where(s.uv_index < 0, 0, s.uv_index)
-            uv_sample = AbcGeom.OV2fGeomParamSample(
-                imath.V2fArrayFromBuffer(np.ascontiguousarray(s.uv, dtype=np.float32)),
-                uint_array(reverse_winding(sizes, idx)),
-                AbcGeom.GeometryScope.kFacevaryingScope,
-            )
-        n_idx = keep = None
-        if s.normals is not None:
-            n_idx = uint_array(reverse_winding(sizes, np.where(s.normal_index < 0, 0, s.normal_index)))
-            gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
-            keep = np.unique(gidx[gidx >= 0])
-        for k in range(frames.shape[0]):
-            pts = imath.V3fArrayFromBuffer(np.ascontiguousarray(frames[k][obj.vertices], dtype=np.float32))
+    def frame(self, positions: np.ndarray) -> None:
+        """Append frame ``self.k``: ``positions (N0, 3)`` of the input vertices."""
+        AbcGeom, imath, k = self.AbcGeom, self.imath, self.k
+        normals = None
+        if self.surface.normals is not None:
+            normals = frame_normals(self.surface, positions, k, self.moved, self.vary)
+        for obj, _, mesh, counts, indices, uv_sample, n_idx, keep in self.meshes:
+            pts = imath.V3fArrayFromBuffer(np.ascontiguousarray(positions[obj.vertices], dtype=np.float32))
             args = [pts, indices, counts]
             if k == 0:
                 args.append(uv_sample if uv_sample is not None else AbcGeom.OV2fGeomParamSample())
@@ -529,17 +532,37 @@ def _write_archive(filename: str, frames, surface: Surface, moved: bool) -> None
                     args.append(AbcGeom.OV2fGeomParamSample())
                 args.append(
                     AbcGeom.ON3fGeomParamSample(
-                        imath.V3fArrayFromBuffer(np.ascontiguousarray(per_frame[k][keep], dtype=np.float32)),
+                        imath.V3fArrayFromBuffer(np.ascontiguousarray(normals[keep], dtype=np.float32)),
                         n_idx,
                         AbcGeom.GeometryScope.kFacevaryingScope,
                     )
                 )
-            schema.set(AbcGeom.OPolyMeshSchemaSample(*args))
-        values, per_poly = s.face_runs("usemtl")
-        for j, mat in enumerate(values):
-            fs = schema.createFaceSet(mat)
-            faces = np.flatnonzero(per_poly == j).astype(np.int32)
-            fs.getSchema().set(AbcGeom.OFaceSetSchemaSample(imath.IntArrayFromBuffer(faces)))
+            mesh.getSchema().set(AbcGeom.OPolyMeshSchemaSample(*args))
+        self.k += 1
+
+    def close(self, finish: bool = True) -> None:
+        """Add the face sets (``finish``) and release the archive (the file is complete once gone)."""
+        AbcGeom, imath = self.AbcGeom, self.imath
+        try:
+            if finish:
+                for obj, _, mesh, *_ in self.meshes:
+                    schema = mesh.getSchema()
+                    values, per_poly = obj.surface.face_runs("usemtl")
+                    for j, mat in enumerate(values):
+                        fs = schema.createFaceSet(mat)
+                        faces = np.flatnonzero(per_poly == j).astype(np.int32)
+                        fs.getSchema().set(AbcGeom.OFaceSetSchemaSample(imath.IntArrayFromBuffer(faces)))
+        finally:
+            self.meshes = []
+            self.archive = None
+            gc.collect()  # the archive is finished when its last Python reference is gone
+
+
+def _uint_array(imath, values):
+    arr = imath.UnsignedIntArray(int(values.size))
+    for i, v in enumerate(values.tolist()):  # imath has no buffer constructor for unsigned ints
+        arr[i] = v
+    return arr
 
 
 def _corner_slice(surface: Surface, polygons: range) -> slice:
@@ -547,17 +570,10 @@ def _corner_slice(surface: Surface, polygons: range) -> slice:
     return slice(int(start[polygons.start]), int(start[polygons.stop]))
 
 
-def write_sequence(
-    output, frames, surface, names, *, moved=True, overwrite=False, inputs=None, precision=None
-) -> list[Path]:
-    """The Alembic writer ``write.write_sequence`` dispatches to (Ogawa archive; see the module docstring)."""
-    out = check_output_file(output, inputs=inputs, overwrite=overwrite)
-    _abc("writing .abc")
-    f = np.asarray(frames, dtype=np.float64)
-    if f.ndim != 3 or f.shape[2] != 3 or f.shape[0] != len(names):
-        raise ParameterError(f"frames must have shape (F, N, 3) with one name per frame, got {f.shape}")
+def _dropped(out: Path, surface: Surface, names, n_frames: int) -> None:
+    """The one warning line for what Alembic has no place for."""
     lost = []
-    if tuple(names) != sample_names(out, range(f.shape[0])):
+    if tuple(names) != sample_names(out, range(n_frames)):
         lost.append("frame names")
     if any(k == "g" for _, k, _ in surface.statements):
         lost.append("groups")
@@ -569,13 +585,90 @@ def write_sequence(
         lost.append("vertex colours")
     if lost:
         warn_dropped(f"{out.name}: not stored in Alembic: {', '.join(lost)}")
-    with tempfile.TemporaryDirectory(prefix=".abc-") as tmp:
-        tmp_file = os.path.join(tmp, "archive.abc")
-        _write_archive(tmp_file, f, surface, moved)
-        gc.collect()  # the archive is finished when its last Python reference is gone
-        payload = Path(tmp_file).read_bytes()
-    return [atomic_write_bytes(out, payload)]
+
+
+def write_sequence(
+    output, frames, surface, names, *, moved=True, overwrite=False, inputs=None, precision=None
+) -> list[Path]:
+    """The Alembic writer ``write.write_sequence`` dispatches to (Ogawa archive; see the module docstring)."""
+    out = check_output_file(output, inputs=inputs, overwrite=overwrite)
+    _abc("writing .abc")
+    f = np.asarray(frames, dtype=np.float64)
+    if f.ndim != 3 or f.shape[2] != 3 or f.shape[0] != len(names):
+        raise ParameterError(f"frames must have shape (F, N, 3) with one name per frame, got {f.shape}")
+    _dropped(out, surface, names, f.shape[0])
+    with atomic_path(out) as tmp:
+        writer = _ArchiveWriter(str(tmp), surface, f.shape[1], moved)
+        try:
+            for k in range(f.shape[0]):
+                writer.frame(f[k])
+        except BaseException:
+            writer.close(finish=False)
+            raise
+        writer.close()
+    return [out]
+
+
+class FrameStream:
+    """An Alembic archive written as its frames come, all-or-nothing: the streaming form of
+    :func:`write_sequence` (the same archive when read back; the bytes differ only by the archive's
+    date metadata). ``write(frames (f, N0, 3), names)`` appends every object's samples of those frames
+    to a temporary archive beside ``output`` (``atomic.atomic_path``), finished and renamed to
+    ``output`` when the ``with`` block ends without an error after exactly ``n_frames`` frames;
+    otherwise it is removed and an existing ``output`` is left as it was. Memory holds one block."""
+
+    def __init__(self, output, surface, n_points: int, n_frames: int, *, overwrite: bool = False,
+                 inputs=None, precision: int | None = None):
+        self.out = check_output_file(output, inputs=inputs, overwrite=overwrite)
+        _abc("writing .abc")
+        self.surface, self.n, self.n_frames = surface, int(n_points), int(n_frames)
+        self.names: list[str] = []
+        self.written: list[Path] = []
+        self._ctx = atomic_path(self.out)
+        self._writer = None
+
+    def __enter__(self) -> FrameStream:
+        tmp = self._ctx.__enter__()
+        try:
+            self._writer = _ArchiveWriter(str(tmp), self.surface, self.n, True)
+        except BaseException as exc:
+            self._ctx.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        return self
+
+    def write(self, frames, names, mtllib=()) -> None:
+        """Append a block of frames (``mtllib`` is not kept: Alembic has no material libraries)."""
+        f = np.asarray(frames, dtype=np.float64)
+        if f.ndim != 3 or f.shape[1:] != (self.n, 3) or len(self.names) + f.shape[0] > self.n_frames \
+                or len(names) != f.shape[0]:
+            raise ParameterError(
+                f"{self.out.name}: a block of shape {f.shape} ({len(names)} names) after "
+                f"{len(self.names)} of {self.n_frames} frames x {self.n} points"
+            )
+        for x in f:
+            self._writer.frame(x)
+        self.names += list(names)
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None and len(self.names) != self.n_frames:
+            exc = ParameterError(f"{self.out.name}: {len(self.names)} of {self.n_frames} frames written")
+            exc_type, tb = type(exc), None
+            self._writer.close(finish=False)
+            self._ctx.__exit__(exc_type, exc, tb)  # removes the temporary
+            raise exc
+        if exc_type is not None:
+            self._writer.close(finish=False)
+            return bool(self._ctx.__exit__(exc_type, exc, tb))
+        try:
+            self._writer.close()
+        except BaseException as e:  # the archive could not be finished: nothing is kept
+            self._ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        self._ctx.__exit__(None, None, None)
+        _dropped(self.out, self.surface, self.names, self.n_frames)
+        self.written = [self.out]
+        return False
 
 
 FORMAT = Format("alembic", "Alembic archive", (".abc",), frames=False, read=read_sequence,
-                write=write_sequence, open=open_range, needs="alembic3d")
+                write=write_sequence, stream=FrameStream, open=open_range, needs="alembic3d")

@@ -181,6 +181,7 @@ class SequenceStream:
                                  "not as they come (see write_sequence)")
         self.written: list[Path] = []
         self._writer = None
+        self._surface = None
         self._turn = False
 
     def __enter__(self) -> SequenceStream:
@@ -205,10 +206,14 @@ class SequenceStream:
                                 precision=self.precision)
             self._writer = writer.__enter__()
         self._writer.write(frames, block.names, surface.mtllib)
+        self._surface = surface
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         if self._writer is None:
             return False
         self._writer.__exit__(exc_type, exc, tb)
         self.written = list(self._writer.written)
+        if exc_type is None and self.written:  # as write_sequence does
+            out = Path(self.output)
+            _warn_missing_textures(self._surface, out if self.fmt == "obj" else out.parent, out.name)
         return False
