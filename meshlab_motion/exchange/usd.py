@@ -29,8 +29,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +37,7 @@ import numpy as np
 from ..errors import ParameterError, SequenceError
 from ..extras import require
 from ..sequence import Surface, frame_normals
-from .atomic import atomic_write_bytes
+from .atomic import atomic_path
 from .frame import Format, RawSequence
 from .materials import material, parse_mtl
 from .onefile import (
@@ -884,7 +882,8 @@ def _define_material(stage, path: str, desc: dict | None):
 
 
 def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
-    """An in-memory ``Usd.Stage`` holding the animation (what :func:`write_sequence` exports).
+    """An in-memory ``Usd.Stage`` holding the animation (what :func:`write_sequence` exports), and the
+    one-line list of what USD could not keep.
 
     One ``Mesh`` prim per object (``o`` statements, ``onefile.split_objects``) under an ``Xform``
     carrying Blender's ``userProperties:blender:object_name``.
@@ -900,141 +899,179 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
         when the input's normals moved with the mesh (``extras["normals_vary"]``) or follow a rule
         of their own.
     """
-    Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
+    Usd, *_ = _pxr("writing USD")
     f = np.asarray(frames, dtype=np.float64)
-    n_frames, n0 = f.shape[:2]
-    extras = surface.extras or {}
-    usd_x = extras.get("usd") or {}
-    fps, start = fps_and_start(extras, 1.0)
-    tcps = float(usd_x.get("timeCodesPerSecond", fps))
-    codes = frame_times(extras, "usd.time_codes", n_frames)
-    if codes is None or len(set(codes)) != n_frames:
-        codes = [start + k for k in range(n_frames)]
     stage = Usd.Stage.CreateInMemory()
-    stage.SetTimeCodesPerSecond(tcps)
-    stage.SetFramesPerSecond(float(usd_x.get("framesPerSecond", tcps)))
-    stage.SetStartTimeCode(codes[0])
-    stage.SetEndTimeCode(codes[-1])
-    UsdGeom.SetStageUpAxis(stage, "Z" if usd_x.get("upAxis") == "Z" else "Y")
-    mpu = usd_x.get("metersPerUnit")
-    # authored always: USD's fallback is centimetres, which Blender's importer scales by 0.01
-    UsdGeom.SetStageMetersPerUnit(stage, float(mpu) if isinstance(mpu, (int, float)) and mpu > 0 else 1.0)
-    objects = split_objects(surface, n0)
-    paths = _mesh_paths(objects, extras)
-    root = Sdf.Path(paths[0]).GetPrefixes()[0]
-    vary = bool(extras.get("normals_vary"))
-    recompute = normals_move(surface, moved) or surface.normal_rule is not None
-    per_frame = None
-    if surface.normals is not None:
-        per_frame = [frame_normals(surface, f[k], k, moved, vary) if recompute or surface.normal_frames
-                     is not None else surface.normals for k in range(n_frames)]
-    colors = linear_colors(surface)
-    descs = parse_mtl(surface.materials.values())
-    material_prims: dict = {}
-    known = usd_x.get("materials") or {}
-    dropped = []
-    f32 = f.astype(np.float32)
-    for obj, p in zip(objects, paths, strict=True):
-        mpath = Sdf.Path(p)
-        for anc in reversed(mpath.GetParentPath().GetPrefixes()):
-            UsdGeom.Xform.Define(stage, anc)
-        parent = stage.GetPrimAtPath(mpath.GetParentPath())
-        if parent and parent.GetPath() != root:
-            parent.CreateAttribute("userProperties:blender:object_name", Sdf.ValueTypeNames.String,
-                                   custom=True).Set(str(obj.name))
-        s = obj.surface
-        verts = obj.vertices
-        mesh = UsdGeom.Mesh.Define(stage, mpath)
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(s.face_sizes.astype(np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(s.face_corners.astype(np.int32)))
-        mesh.CreateSubdivisionSchemeAttr(str(obj.info.get("subdivisionScheme")
-                                             or usd_x.get("subdivisionScheme", "none")))
-        if (obj.info.get("orientation") or usd_x.get("orientation")) == "leftHanded":
-            mesh.CreateOrientationAttr("leftHanded")
-        pts = mesh.CreatePointsAttr()
-        ext = mesh.CreateExtentAttr()
-        for k, t in enumerate(codes):
-            fk = f32[k][verts]
-            pts.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(fk)), t)
-            ext.Set(Vt.Vec3fArray.FromNumpy(np.stack([fk.min(axis=0), fk.max(axis=0)])), t)
-        pv_api = UsdGeom.PrimvarsAPI(mesh)
-        if s.uv is not None:
-            st = pv_api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
-            uv, idx = s.uv, s.uv_index
-            if (idx < 0).any():  # corners without a UV: USD has no "none", give them an extra (0, 0)
-                uv = np.concatenate([uv, [[0.0, 0.0]]])
-                idx = np.where(idx < 0, uv.shape[0] - 1, idx)
-                dropped.append("'no UV' on some corners (written as (0, 0))")
-            st.Set(Vt.Vec2fArray.FromNumpy(uv.astype(np.float32)))
-            st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
-        if s.normals is not None:
-            nv = pv_api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
-            gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
-            keep = np.unique(gidx[gidx >= 0])
-            idx = s.normal_index
-            if (idx < 0).any():
-                idx = np.where(idx < 0, 0, idx)
-                dropped.append("'no normal' on some corners")
-            nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
-            if recompute or surface.normal_frames is not None:
-                for k, t in enumerate(codes):
-                    nv.Set(Vt.Vec3fArray.FromNumpy(per_frame[k][keep].astype(np.float32)), t)
+    writer = _StageWriter(stage, surface, f.shape[1], f.shape[0], moved)
+    writer.frames(f)
+    writer.finish(names)
+    return stage, writer.dropped
+
+
+class _StageWriter:
+    """A stage's animation authored frame block by frame block: the constructor defines every prim
+    and what does not change (polygons, UVs, colours, materials); :meth:`frames` sets the next frames'
+    time samples (points, extent, normals recomputed per frame); :meth:`finish` adds the
+    ``customData`` record (frame names). ``dropped``: what USD could not keep, short phrases."""
+
+    def __init__(self, stage, surface: Surface, n0: int, n_frames: int, moved: bool):
+        Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
+        self.Vt, self.surface, self.moved, self.n_frames, self.n0 = Vt, surface, moved, n_frames, n0
+        extras = surface.extras or {}
+        usd_x = extras.get("usd") or {}
+        fps, start = fps_and_start(extras, 1.0)
+        tcps = float(usd_x.get("timeCodesPerSecond", fps))
+        codes = frame_times(extras, "usd.time_codes", n_frames)
+        if codes is None or len(set(codes)) != n_frames:
+            codes = [start + k for k in range(n_frames)]
+        self.codes, self.extras, self.meshes, self.k = codes, extras, [], 0
+        stage.SetTimeCodesPerSecond(tcps)
+        stage.SetFramesPerSecond(float(usd_x.get("framesPerSecond", tcps)))
+        stage.SetStartTimeCode(codes[0])
+        stage.SetEndTimeCode(codes[-1])
+        UsdGeom.SetStageUpAxis(stage, "Z" if usd_x.get("upAxis") == "Z" else "Y")
+        mpu = usd_x.get("metersPerUnit")
+        # authored always: USD's fallback is centimetres, which Blender's importer scales by 0.01
+        UsdGeom.SetStageMetersPerUnit(stage, float(mpu) if isinstance(mpu, (int, float)) and mpu > 0 else 1.0)
+        objects = split_objects(surface, n0)
+        paths = _mesh_paths(objects, extras)
+        root = Sdf.Path(paths[0]).GetPrefixes()[0]
+        self.vary = bool(extras.get("normals_vary"))
+        recompute = normals_move(surface, moved) or surface.normal_rule is not None
+        colors = linear_colors(surface)
+        descs = parse_mtl(surface.materials.values())
+        material_prims: dict = {}
+        known = usd_x.get("materials") or {}
+        dropped = []
+        for obj, p in zip(objects, paths, strict=True):
+            mpath = Sdf.Path(p)
+            for anc in reversed(mpath.GetParentPath().GetPrefixes()):
+                UsdGeom.Xform.Define(stage, anc)
+            parent = stage.GetPrimAtPath(mpath.GetParentPath())
+            if parent and parent.GetPath() != root:
+                parent.CreateAttribute("userProperties:blender:object_name", Sdf.ValueTypeNames.String,
+                                       custom=True).Set(str(obj.name))
+            s = obj.surface
+            verts = obj.vertices
+            mesh = UsdGeom.Mesh.Define(stage, mpath)
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(s.face_sizes.astype(np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(s.face_corners.astype(np.int32)))
+            mesh.CreateSubdivisionSchemeAttr(str(obj.info.get("subdivisionScheme")
+                                                 or usd_x.get("subdivisionScheme", "none")))
+            if (obj.info.get("orientation") or usd_x.get("orientation")) == "leftHanded":
+                mesh.CreateOrientationAttr("leftHanded")
+            pts = mesh.CreatePointsAttr()
+            ext = mesh.CreateExtentAttr()
+            per_time = None  # (normals primvar, rows) written per frame
+            pv_api = UsdGeom.PrimvarsAPI(mesh)
+            if s.uv is not None:
+                st = pv_api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                          UsdGeom.Tokens.faceVarying)
+                uv, idx = s.uv, s.uv_index
+                if (idx < 0).any():  # corners without a UV: USD has no "none", give them an extra (0, 0)
+                    uv = np.concatenate([uv, [[0.0, 0.0]]])
+                    idx = np.where(idx < 0, uv.shape[0] - 1, idx)
+                    dropped.append("'no UV' on some corners (written as (0, 0))")
+                st.Set(Vt.Vec2fArray.FromNumpy(uv.astype(np.float32)))
+                st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+            if s.normals is not None:
+                nv = pv_api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
+                                          UsdGeom.Tokens.faceVarying)
+                gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
+                keep = np.unique(gidx[gidx >= 0])
+                idx = s.normal_index
+                if (idx < 0).any():
+                    idx = np.where(idx < 0, 0, idx)
+                    dropped.append("'no normal' on some corners")
+                nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+                if recompute or surface.normal_frames is not None:
+                    per_time = (nv, keep)
+                else:
+                    nv.Set(Vt.Vec3fArray.FromNumpy(surface.normals[keep].astype(np.float32)))
+            pvname = obj.info.get("color_primvar") or "displayColor"
+            if colors is not None:
+                c = colors[verts].astype(np.float32)
+                if pvname == "displayColor":
+                    dc = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
+                    dc.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(c[:, :3])))
+                    if c.shape[1] == 4:
+                        op = mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex)
+                        op.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(c[:, 3])))
+                else:
+                    four = c.shape[1] == 4
+                    pv = pv_api.CreatePrimvar(pvname, Sdf.ValueTypeNames.Color4fArray if four
+                                              else Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
+                    pv.Set((Vt.Vec4fArray if four else Vt.Vec3fArray).FromNumpy(np.ascontiguousarray(c)))
             else:
-                nv.Set(Vt.Vec3fArray.FromNumpy(surface.normals[keep].astype(np.float32)))
-        pvname = obj.info.get("color_primvar") or "displayColor"
-        if colors is not None:
-            c = colors[verts].astype(np.float32)
-            if pvname == "displayColor":
-                dc = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
-                dc.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(c[:, :3])))
-                if c.shape[1] == 4:
-                    op = mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex)
-                    op.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(c[:, 3])))
-            else:
-                four = c.shape[1] == 4
-                pv = pv_api.CreatePrimvar(pvname, Sdf.ValueTypeNames.Color4fArray if four
-                                          else Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
-                pv.Set((Vt.Vec4fArray if four else Vt.Vec3fArray).FromNumpy(np.ascontiguousarray(c)))
-        else:
-            const = obj.info.get("displayColor") or usd_x.get("displayColor")
-            if isinstance(const, list) and len(const) == 3:
-                mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*const)]))
-        values, per_face = s.face_runs("usemtl")
-        if values:
-            used: set = set()
-            mats = []
-            for name in values:
-                if name not in material_prims:
-                    mat_path = known.get(name)
-                    if not (isinstance(mat_path, str) and Sdf.Path.IsValidPathString(mat_path)
-                            and mat_path.startswith("/")):
-                        mat_path = str(root.AppendChild("_materials").AppendChild(
-                            _safe_name(name, set(p.rsplit("/", 1)[-1] for p in material_prims.values()))))
-                    if not stage.GetPrimAtPath(str(Sdf.Path(mat_path).GetParentPath())):
-                        UsdGeom.Scope.Define(stage, Sdf.Path(mat_path).GetParentPath())
-                    _define_material(stage, mat_path, descs.get(name))
-                    material_prims[name] = mat_path
-                mats.append(UsdShade.Material(stage.GetPrimAtPath(material_prims[name])))
-            if len(values) == 1 and (per_face == 0).all():  # one material on the whole mesh (Blender's way)
-                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mats[0])
-            else:
-                for j, name in enumerate(values):
-                    faces_j = np.flatnonzero(per_face == j).astype(np.int32)
-                    sub = UsdGeom.Subset.CreateUniqueGeomSubset(
-                        mesh, _safe_name(name, used), "face", Vt.IntArray.FromNumpy(faces_j), MATERIAL_FAMILY
-                    )
-                    UsdShade.MaterialBindingAPI.Apply(sub.GetPrim()).Bind(mats[j])
-                UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
-                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
-        custom = {"vertex_of": _vertex_record(verts)}
-        if obj is objects[0]:
-            custom.update(_sequence_record(surface, names, n_frames, n0, extras))
-        mesh.GetPrim().SetCustomDataByKey(CUSTOM_KEY, json.dumps(custom, separators=(",", ":")))
-    stage.SetDefaultPrim(stage.GetPrimAtPath(root))
-    unknown = sorted(set(surface.face_runs("usemtl")[0]) - set(descs))
-    if surface.materials and unknown:
-        dropped.append(f"materials {', '.join(unknown)} have no definition in the .mtl texts (bound by name)")
-    return stage, list(dict.fromkeys(dropped))
+                const = obj.info.get("displayColor") or usd_x.get("displayColor")
+                if isinstance(const, list) and len(const) == 3:
+                    mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*const)]))
+            values, per_face = s.face_runs("usemtl")
+            if values:
+                used: set = set()
+                mats = []
+                for name in values:
+                    if name not in material_prims:
+                        mat_path = known.get(name)
+                        if not (isinstance(mat_path, str) and Sdf.Path.IsValidPathString(mat_path)
+                                and mat_path.startswith("/")):
+                            mat_path = str(root.AppendChild("_materials").AppendChild(
+                                _safe_name(name, set(p.rsplit("/", 1)[-1] for p in material_prims.values()))))
+                        if not stage.GetPrimAtPath(str(Sdf.Path(mat_path).GetParentPath())):
+                            UsdGeom.Scope.Define(stage, Sdf.Path(mat_path).GetParentPath())
+                        _define_material(stage, mat_path, descs.get(name))
+                        material_prims[name] = mat_path
+                    mats.append(UsdShade.Material(stage.GetPrimAtPath(material_prims[name])))
+                if len(values) == 1 and (per_face == 0).all():  # one material on the whole mesh (Blender)
+                    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mats[0])
+                else:
+                    for j, name in enumerate(values):
+                        faces_j = np.flatnonzero(per_face == j).astype(np.int32)
+                        sub = UsdGeom.Subset.CreateUniqueGeomSubset(
+                            mesh, _safe_name(name, used), "face", Vt.IntArray.FromNumpy(faces_j),
+                            MATERIAL_FAMILY
+                        )
+                        UsdShade.MaterialBindingAPI.Apply(sub.GetPrim()).Bind(mats[j])
+                    UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
+                    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
+            self.meshes.append((obj, mesh, pts, ext, per_time))
+        stage.SetDefaultPrim(stage.GetPrimAtPath(root))
+        unknown = sorted(set(surface.face_runs("usemtl")[0]) - set(descs))
+        if surface.materials and unknown:
+            dropped.append(f"materials {', '.join(unknown)} have no definition in the .mtl texts "
+                           "(bound by name)")
+        self.dropped = list(dict.fromkeys(dropped))
+
+
+
+    def frames(self, f: np.ndarray) -> None:
+        """Time samples of the next ``f.shape[0]`` frames, ``f (n, N0, 3)`` float64, object by object."""
+        Vt, surface = self.Vt, self.surface
+        normals = None
+        if any(per_time is not None for *_, per_time in self.meshes):
+            normals = [frame_normals(surface, f[j], self.k + j, self.moved, self.vary)
+                       for j in range(f.shape[0])]
+        f32 = f.astype(np.float32)
+        for obj, _, pts, ext, per_time in self.meshes:
+            for j in range(f.shape[0]):
+                t = self.codes[self.k + j]
+                fk = f32[j][obj.vertices]
+                pts.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(fk)), t)
+                ext.Set(Vt.Vec3fArray.FromNumpy(np.stack([fk.min(axis=0), fk.max(axis=0)])), t)
+            if per_time is not None:
+                nv, keep = per_time
+                for j in range(f.shape[0]):
+                    values = Vt.Vec3fArray.FromNumpy(normals[j][keep].astype(np.float32))
+                    nv.Set(values, self.codes[self.k + j])
+        self.k += f.shape[0]
+
+    def finish(self, names) -> None:
+        """The ``customData`` record of every mesh prim (the first one's holds the frame names)."""
+        for obj, mesh, *_ in self.meshes:
+            custom = {"vertex_of": _vertex_record(obj.vertices)}
+            if obj is self.meshes[0][0]:
+                custom.update(_sequence_record(self.surface, names, self.n_frames, self.n0, self.extras))
+            mesh.GetPrim().SetCustomDataByKey(CUSTOM_KEY, json.dumps(custom, separators=(",", ":")))
 
 
 def _corner_slice(surface: Surface, polygons: range) -> slice:
@@ -1077,13 +1114,96 @@ def write_sequence(
     stage, dropped = stage_for_sequence(f, surface, names, moved=moved)
     if dropped:
         warn_dropped(f"{out.name}: not stored in USD: {'; '.join(dropped)}")
-    with tempfile.TemporaryDirectory(prefix=".usd-", dir=out.parent if out.parent.is_dir() else None) as tmp:
-        tmp_file = os.path.join(tmp, "stage" + out.suffix.lower())
-        if not stage.GetRootLayer().Export(tmp_file):
+    with atomic_path(out) as tmp:  # ends in out's suffix, which picks the crate or text format
+        if not stage.GetRootLayer().Export(str(tmp)):
             raise SequenceError(f"{out.name}: usd-core could not export the stage")
-        payload = Path(tmp_file).read_bytes()
-    return [atomic_write_bytes(out, payload)]
+    return [out]
+
+
+class FrameStream:
+    """A USD stage written as its frames come, all-or-nothing: the streaming form of
+    :func:`write_sequence` (the same stage when read back). The stage is created on a temporary file
+    beside ``output`` (``atomic.atomic_path``) with every prim and what does not change; each
+    ``write(frames (f, N0, 3), names)`` authors those frames' time samples and, for a crate file
+    (``.usdc``, ``.usd``), saves the layer: the crate appends the new samples to the file and keeps
+    them there rather than in memory, so memory holds one block (measured in ``docs/scale.md``). A
+    ``.usda`` text layer is written once, at the end (its samples stay in memory until then). The file
+    is renamed to ``output`` when the ``with`` block ends without an error after exactly ``n_frames``
+    frames (the ``customData`` record with the frame names added first); otherwise the temporary is
+    removed and an existing ``output`` is left as it was."""
+
+    def __init__(self, output, surface, n_points: int, n_frames: int, *, overwrite: bool = False,
+                 inputs=None, precision: int | None = None):
+        self.out = check_output_file(output, inputs=inputs, overwrite=overwrite)
+        _pxr("writing USD")
+        self.surface, self.n, self.n_frames = surface, int(n_points), int(n_frames)
+        self.names: list[str] = []
+        self.written: list[Path] = []
+        self._ctx = atomic_path(self.out)
+        self._stage = self._writer = None
+        self._incremental = self.out.suffix.lower() != ".usda"
+        self._mtllib: list = []
+
+    def __enter__(self) -> FrameStream:
+        Usd, *_ = _pxr("writing USD")
+        tmp = self._ctx.__enter__()
+        try:
+            self._stage = Usd.Stage.CreateNew(str(tmp))
+            if self._stage is None:
+                raise SequenceError(f"{self.out.name}: usd-core could not create the stage")
+            self._writer = _StageWriter(self._stage, self.surface, self.n, self.n_frames, True)
+        except BaseException as exc:
+            self._release()
+            self._ctx.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        return self
+
+    def write(self, frames, names, mtllib=()) -> None:
+        """Author a block of frames' time samples (``mtllib``: the block's material library names,
+        one tuple per frame, kept in the ``customData`` record as the whole writer keeps them)."""
+        f = np.asarray(frames, dtype=np.float64)
+        if f.ndim != 3 or f.shape[1:] != (self.n, 3) or len(self.names) + f.shape[0] > self.n_frames \
+                or len(names) != f.shape[0]:
+            raise ParameterError(
+                f"{self.out.name}: a block of shape {f.shape} ({len(names)} names) after "
+                f"{len(self.names)} of {self.n_frames} frames x {self.n} points"
+            )
+        self._writer.frames(f)
+        self.names += list(names)
+        self._mtllib += list(mtllib)
+        if self._incremental and not self._stage.GetRootLayer().Save():
+            raise SequenceError(f"{self.out.name}: usd-core could not save the stage")
+
+    def _release(self) -> None:
+        self._writer = self._stage = None
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None and len(self.names) != self.n_frames:
+            exc = ParameterError(f"{self.out.name}: {len(self.names)} of {self.n_frames} frames written")
+            self._release()
+            self._ctx.__exit__(type(exc), exc, None)  # removes the temporary
+            raise exc
+        if exc_type is not None:
+            self._release()
+            return bool(self._ctx.__exit__(exc_type, exc, tb))
+        try:
+            if len(self._mtllib) == self.n_frames:  # every frame's, as the whole writer has them
+                self._writer.surface = dataclasses.replace(self.surface, mtllib=tuple(self._mtllib))
+            self._writer.finish(self.names)
+            if not self._stage.GetRootLayer().Save():
+                raise SequenceError(f"{self.out.name}: usd-core could not save the stage")
+            dropped = self._writer.dropped
+        except BaseException as e:
+            self._release()
+            self._ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        self._release()
+        self._ctx.__exit__(None, None, None)
+        if dropped:
+            warn_dropped(f"{self.out.name}: not stored in USD: {'; '.join(dropped)}")
+        self.written = [self.out]
+        return False
 
 
 FORMAT = Format("usd", "USD stage", (".usd", ".usda", ".usdc"), frames=False, read=read_sequence,
-                write=write_sequence, open=open_range, needs="pxr")
+                write=write_sequence, stream=FrameStream, open=open_range, needs="pxr")
