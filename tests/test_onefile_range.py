@@ -175,7 +175,7 @@ def test_the_streamed_writer_gives_the_whole_writers_file_read_back(suffix, whic
         a = load.read_raw(tmp_path / f"whole{suffix}")
         b = load.read_raw(tmp_path / f"streamed{suffix}")
     np.testing.assert_array_equal(a.frames, b.frames)  # float32 in both files: exactly the same values
-    assert (a.names, a.numbers) == (b.names, b.numbers)
+    assert tuple(n.replace("whole", "streamed") for n in a.names) == b.names and a.numbers == b.numbers
     assert [n for n in _same_surface(a.surface, b.surface) if n != "extras"] == []
     ea, eb = dict(a.surface.extras), dict(b.surface.extras)
     assert ea.pop("source", None) in (None, f"whole{suffix}")
