@@ -125,9 +125,10 @@ def test_a_bad_sample_is_named_by_the_range_reader(tmp_path):
     pts[3, 1] = np.nan
     mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), t)
     stage.GetRootLayer().Save()
-    with pytest.raises(SequenceError, match=r"panel\.0006\.obj \(frame 6\): non-finite coordinate at vertex 4"):
+    message = r"panel\.0006\.obj \(frame 6\): non-finite coordinate at vertex 4"  # the names stored
+    with pytest.raises(SequenceError, match=message):
         exchange.open_sequence(bad)
-    with pytest.raises(SequenceError, match=r"panel\.0006\.obj \(frame 6\): non-finite coordinate at vertex 4"):
+    with pytest.raises(SequenceError, match=message):
         exchange.load_sequence(bad)
 
 
