@@ -1,6 +1,8 @@
 """Peak memory of `compress X.usdc/.abc -o F.mmc` and `decompress F.mmc -o X.usdc/.abc` as frames double
 (issue 19 items 1 and 3 for the one-file formats).
 
+Results of the runs in docs/scale.md: ``benchmarks/results/onefile_memory.jsonl`` (one JSON row per command).
+
 Make the inputs (the generated 50,412-vertex creature of ``benchmarks/memory.py``, ``Generated(71)``,
 written whole by ``exchange.write_sequence``), then time the commands, each one fresh process measured
 with ``os.wait4`` (its own peak RSS and CPU seconds):
