@@ -29,8 +29,7 @@ from __future__ import annotations
 
 import functools
 import gc
-import os
-import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +37,7 @@ import numpy as np
 from ..errors import ParameterError, SequenceError
 from ..extras import require
 from ..sequence import Surface, frame_normals
-from .atomic import atomic_write_bytes
+from .atomic import atomic_path
 from .frame import Format, RawSequence
 from .isolated import run_isolated
 from .ogawa import check_ogawa
@@ -156,8 +155,9 @@ def _object_name(obj, AbcGeom) -> str:
     return obj.getName()
 
 
-def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
-    """One PolyMesh at the chosen times: an ``onefile.ObjectPart`` in world space."""
+def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom, positions: bool = True):
+    """One PolyMesh at the chosen times: an ``onefile.ObjectPart`` in world space (``positions`` false:
+    its ``frames`` are ``(0, n, 3)``, read later by frame range, :class:`AbcFrames`)."""
     name = obj.getFullName()
     base = f"{path.name} {name}"
     schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
@@ -171,33 +171,14 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
     if sizes.size == 0 or int(sizes.sum()) != raw_corners.size or sizes.min() < 3:
         raise SequenceError(f"{base}: face counts and indices do not describe polygons")
     corners = reverse_winding(sizes, raw_corners)
-    heterogeneous = schema.getTopologyVariance() == AbcGeom.MeshTopologyVariance.kHeterogenousTopology
-    out = None
-    mats = []
-    for j, k in enumerate(chosen):
-        s = first if j == 0 else schema.getValue(at(k))
-        where = f"{base} (time {times[k]:.6g} s, frame {k + 1})"
-        pts = _np(s.getPositions(), np.float64).reshape(-1, 3)
-        if out is None:
-            if raw_corners.max() >= pts.shape[0]:
-                raise SequenceError(
-                    f"{base}: face indices refer to point {int(raw_corners.max()) + 1} of {pts.shape[0]}"
-                )
-            out = np.empty((len(chosen), pts.shape[0], 3))
-        elif pts.shape[0] != out.shape[1]:
-            raise SequenceError(f"{where}: {pts.shape[0]} points, frame {chosen[0] + 1} has {out.shape[1]}")
-        if (
-            heterogeneous
-            and j
-            and not (
-                np.array_equal(_np(s.getFaceCounts()), sizes)
-                and np.array_equal(_np(s.getFaceIndices()), raw_corners)
-            )
-        ):
-            raise SequenceError(f"{where}: connectivity differs from frame {chosen[0] + 1}")
-        m = _world(obj, times[k], Abc, AbcGeom)
-        mats.append(m)
-        out[j] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
+    n_points = int(_np(first.getPositions()).size // 3)
+    if raw_corners.max() >= n_points:
+        raise SequenceError(f"{base}: face indices refer to point {int(raw_corners.max()) + 1} of {n_points}")
+    mats = [_world(obj, times[k], Abc, AbcGeom) for k in chosen]
+    if positions:
+        out = _positions(obj, schema, times, chosen, range(len(chosen)), base, Abc, AbcGeom)
+    else:  # read later by frame range (AbcFrames): the first sample's point count only
+        out = np.empty((0, n_points, 3))
     moved = any(not np.array_equal(m, np.eye(4)) for m in mats)
     sel0 = at(chosen[0])
     uv = _param(schema.getUVsParam(), sel0, sizes, corners, out.shape[1], 2, Abc, AbcGeom)
@@ -208,16 +189,19 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
     uv = None if uv is None else weld_corner_values(corners, *uv)
     normals = normal_index = nframes = None
     if nrm is not None:  # welded where the corners' normals agree in every sample
+        sampled = schema.getNormalsParam().getNumSamples() > 1
         vals = [nrm[0]]
-        for k in chosen[1:]:
+        for k in chosen[1:] if sampled else ():  # static normals: one sample, the same in every frame
             g = _param(schema.getNormalsParam(), at(k), sizes, corners, out.shape[1], 3, Abc, AbcGeom)
             if g is not None and not np.isfinite(g[0]).all():
                 raise SequenceError(f"{base} (frame {k + 1}): non-finite normal values (a damaged archive?)")
             vals.append(g[0] if g is not None and g[0].shape == nrm[0].shape else nrm[0])
+        if not sampled:
+            vals = vals * len(chosen)  # references, no copies
         if moved:
-            vals = [_world_normals(v, m) for v, m in zip(vals, mats, strict=True)]
-        normals, normal_index = weld_corner_values(corners, vals[0], nrm[1], more=vals[1:])
-        if schema.getNormalsParam().getNumSamples() > 1:  # the file's own normals of every frame
+            vals = _world_normal_frames(vals, mats)
+        normals, normal_index = weld_corner_values(corners, vals[0], nrm[1], more=_distinct(vals[1:]))
+        if sampled:  # the file's own normals of every frame
             ok = normal_index >= 0
             rep = np.zeros(normals.shape[0], dtype=np.int64)
             rep[normal_index[ok][::-1]] = np.flatnonzero(ok)[::-1]
@@ -248,6 +232,60 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom):
         normal_frames=nframes,
     )
     return ObjectPart(_object_name(obj, AbcGeom), out, surface, {"mesh": obj.getName(), "prim": name}), schema
+
+
+def _positions(obj, schema, times, chosen, rows, base: str, Abc, AbcGeom) -> np.ndarray:
+    """World-space positions ``(len(rows), n, 3)`` float64 of the samples ``chosen[j]`` for ``j`` in
+    ``rows``, checked against the sample ``chosen[0]`` (point count; connectivity, when the mesh's
+    topology may change): what the whole reader and :class:`AbcFrames` share."""
+
+    def at(k):
+        return Abc.ISampleSelector(times[k], Abc.ISampleSelector.TimeIndexType.kNearIndex)
+
+    first = schema.getValue(at(chosen[0]))
+    n = int(_np(first.getPositions()).size // 3)
+    heterogeneous = schema.getTopologyVariance() == AbcGeom.MeshTopologyVariance.kHeterogenousTopology
+    counts = indices = None
+    out = np.empty((len(rows), n, 3))
+    for i, j in enumerate(rows):
+        k = chosen[j]
+        s = first if j == 0 else schema.getValue(at(k))
+        where = f"{base} (time {times[k]:.6g} s, frame {k + 1})"
+        pts = _np(s.getPositions(), np.float64).reshape(-1, 3)
+        if pts.shape[0] != n:
+            raise SequenceError(f"{where}: {pts.shape[0]} points, frame {chosen[0] + 1} has {n}")
+        if heterogeneous and j:
+            if counts is None:
+                counts, indices = _np(first.getFaceCounts()), _np(first.getFaceIndices())
+            if not (np.array_equal(_np(s.getFaceCounts()), counts)
+                    and np.array_equal(_np(s.getFaceIndices()), indices)):
+                raise SequenceError(f"{where}: connectivity differs from frame {chosen[0] + 1}")
+        m = _world(obj, times[k], Abc, AbcGeom)
+        out[i] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
+    return out
+
+
+def _world_normal_frames(vals: list, mats: list) -> list:
+    """``_world_normals`` of every frame's ``(normals, transform)``, computed once per distinct pair (the
+    same object for repeats, which :func:`_distinct` then drops)."""
+    done, out = {}, []
+    for v, m in zip(vals, mats, strict=True):
+        key = (id(v), m.tobytes())
+        if key not in done:
+            done[key] = _world_normals(v, m)
+        out.append(done[key])
+    return out
+
+
+def _distinct(arrays: list) -> list:
+    """``arrays`` without repeats of one object: the values ``weld_corner_values`` must agree on (a
+    repeated column of its key changes nothing, and costs a copy of the corners per frame)."""
+    seen, out = set(), []
+    for a in arrays:
+        if id(a) not in seen:
+            seen.add(id(a))
+            out.append(a)
+    return out
 
 
 def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -291,17 +329,38 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     process (``isolated.run_isolated``): damage that the check cannot see and that crashes the C++
     library is one error line, and Alembic's own stderr lines never reach the user."""
     path = Path(path)
+    frames_out, surface, names, numbers, _ = _isolated(path, frames, prim, options, positions=True)
+    return RawSequence(frames_out, surface, names, numbers, ())
+
+
+@_archive_errors
+def open_range(path: Path, *, frames=None, prim=None, normal_frames_budget: int | None = None, **options):
+    """:func:`read_sequence` without the positions: ``(AbcFrames, surface, names, numbers, notices)``, the
+    same surface, names and checks of the archive's layout, the positions then read by frame range by
+    whichever process calls the :class:`AbcFrames` (``load.open_sequence``). ``None`` when a PolyMesh
+    stores its normals per sample and the frames' positions would take more than
+    ``normal_frames_budget`` bytes as float64 (the whole reader is used then: see ``docs/scale.md``).
+    Checked and read in a child process as :func:`read_sequence` is."""
+    path = Path(path)
+    got = _isolated(path, frames, prim, options, positions=False, budget=normal_frames_budget)
+    if got is None:
+        return None
+    _, surface, names, numbers, reader = got
+    return reader, surface, names, numbers, ()
+
+
+def _isolated(path: Path, frames, prim, options: dict, **kwargs):
+    """:func:`_read` after the options' and the container's checks, in a forked child (``isolated``)."""
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
     _abc(f"reading {path.suffix}")
     _check_container(path)
-    return run_isolated(_read_archive, path, frames, prim, name=path.name, what="damaged Alembic archive",
-                        library="the Alembic library")
+    return run_isolated(_read, path, frames, prim, options, name=path.name, what="damaged Alembic archive",
+                        library="the Alembic library", **kwargs)
 
 
-def _read_archive(path: Path, frames, prim) -> RawSequence:
-    """What ``read_sequence`` runs in its child process."""
-    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
+def _open_meshes(path: Path, prim, Abc, AbcGeom):
+    """``(archive, PolyMeshes read)`` of ``path`` (``prim``: the one to read alone)."""
     try:
         archive = Abc.IArchive(str(path))
     except Exception as exc:  # RuntimeError from the C++ reader
@@ -318,6 +377,16 @@ def _read_archive(path: Path, frames, prim) -> RawSequence:
         meshes = picked[:1]
     elif not meshes:
         raise SequenceError(f"{path.name}: no PolyMesh in the archive")
+    return archive, meshes
+
+
+def _read(path: Path, frames, prim, options, *, positions: bool, budget: int | None = None):
+    """What :func:`read_sequence` and :func:`open_range` share: ``(frames or None, surface, names,
+    numbers, AbcFrames)``; ``None`` when ``budget`` refuses a reading by range (:func:`open_range`)."""
+    if options:
+        raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to Alembic")
+    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
+    archive, meshes = _open_meshes(path, prim, Abc, AbcGeom)
     found = set()
     for obj in meshes:
         schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
@@ -326,9 +395,17 @@ def _read_archive(path: Path, frames, prim) -> RawSequence:
         found.update(_xform_times(obj, Abc, AbcGeom))
     times = sorted(found) or [0.0]
     chosen = chosen_samples(path, len(times), frames)
+    if not positions and budget is not None:
+        schemas = [AbcGeom.IPolyMesh(o, Abc.WrapExistingFlag.kWrapExisting).getSchema() for o in meshes]
+        sampled = any(sc.getNormalsParam().valid() and sc.getNormalsParam().getNumSamples() > 1
+                      for sc in schemas)
+        sel = Abc.ISampleSelector(times[chosen[0]], Abc.ISampleSelector.TimeIndexType.kNearIndex)
+        n_all = sum(int(_np(sc.getValue(sel).getPositions()).size // 3) for sc in schemas)
+        if sampled and len(chosen) * n_all * 24 > budget:
+            return None
     parts, lost, first_schema = [], [], None
     for obj in meshes:
-        part, schema = _read_polymesh(obj, times, chosen, path, lost, Abc, AbcGeom)
+        part, schema = _read_polymesh(obj, times, chosen, path, lost, Abc, AbcGeom, positions=positions)
         parts.append(part)
         first_schema = first_schema or schema
     extras = {"abc": {"times": [times[k] for k in chosen]}}
@@ -356,65 +433,126 @@ def _read_archive(path: Path, frames, prim) -> RawSequence:
     frames_out, surface = combine_parts(parts, extras, n_frames=len(chosen))
     if lost:
         warn_dropped(f"{path.name}: not kept: {'; '.join(dict.fromkeys(lost))}")
-    return RawSequence(frames_out, surface, sample_names(path, chosen), tuple(k + 1 for k in chosen), ())
+    reader = None
+    if not positions:
+        reader = AbcFrames(str(path), tuple(m.getFullName() for m in meshes), tuple(times), tuple(chosen),
+                           tuple(p.frames.shape[1] for p in parts))
+        frames_out = None
+    del archive
+    return frames_out, surface, sample_names(path, chosen), tuple(k + 1 for k in chosen), reader
+
+
+@dataclass(frozen=True)
+class AbcFrames:
+    """Frames of an Alembic archive read by sample (picklable: any process that sees the file reads a
+    range itself): ``reader(a, b)`` -> ``(b - a, N, 3)`` float64, the world-space positions of the
+    ``a``-th to ``b-1``-th chosen samples of every PolyMesh read, side by side, as
+    :func:`read_sequence` gives them (the same checks and messages per sample). Each call opens the
+    archive and reads those samples only (``ISampleSelector``)."""
+
+    path: str
+    meshes: tuple  # full names of the PolyMeshes read, in order
+    times: tuple  # every sample time of the archive's meshes and transforms (seconds), sorted
+    chosen: tuple  # index into ``times`` of every frame
+    points: tuple  # points of every PolyMesh
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.chosen)
+
+    @property
+    def n_points(self) -> int:
+        return int(sum(self.points))
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        path = Path(self.path)
+        return run_isolated(_read_range, path, self, int(start), int(stop), name=path.name,
+                            what="damaged Alembic archive", library="the Alembic library")
+
+
+@_archive_errors
+def _read_range(path: Path, frames: AbcFrames, start: int, stop: int) -> np.ndarray:
+    Abc, AbcGeom, _, _ = _abc(f"reading {path.suffix}")
+    archive, meshes = _open_meshes(path, None, Abc, AbcGeom)
+    by_name = {m.getFullName(): m for m in meshes}
+    out = np.empty((stop - start, frames.n_points, 3))
+    v0 = 0
+    for name, n in zip(frames.meshes, frames.points, strict=True):
+        obj = by_name.get(name)
+        if obj is None:
+            raise SequenceError(f"{path.name}: no PolyMesh at {name} any more (the file changed while read)")
+        schema = AbcGeom.IPolyMesh(obj, Abc.WrapExistingFlag.kWrapExisting).getSchema()
+        X = _positions(obj, schema, frames.times, frames.chosen, range(start, stop), f"{path.name} {name}",
+                       Abc, AbcGeom)
+        if X.shape[1] != n:
+            raise SequenceError(f"{path.name} {name}: {X.shape[1]} points, {n} when the file was opened")
+        out[:, v0:v0 + n] = X
+        v0 += n
+    del archive
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
 # Writing
 # --------------------------------------------------------------------------------------------------
-def _write_archive(filename: str, frames, surface: Surface, moved: bool) -> None:
-    """Write the archive: one ``Xform`` + ``PolyMesh`` per object (all Alembic objects are released when
-    this returns, which closes the file)."""
-    Abc, AbcGeom, AbcCoreAbstract, imath = _abc("writing .abc")
-    extras = surface.extras or {}
-    fps, start = fps_and_start(extras, 1.0)
-    archive = Abc.OArchive(filename)
-    ti = archive.addTimeSampling(AbcCoreAbstract.TimeSampling(1.0 / fps, start / fps))
-    vary = bool(extras.get("normals_vary"))
-    per_frame = None
-    if surface.normals is not None:
-        per_frame = [frame_normals(surface, frames[k], k, moved, vary or normals_move(surface, moved))
-                     for k in range(frames.shape[0])]
+class _ArchiveWriter:
+    """An Ogawa archive written sample by sample: one ``Xform`` + ``PolyMesh`` per object, created when
+    the writer is; :meth:`frame` appends every object's sample of one frame (positions, normals); Alembic
+    writes each sample to the file as it is set, so memory holds one frame. :meth:`close` adds the face
+    sets and releases every Alembic object, which finishes the file."""
 
-    def uint_array(values):
-        arr = imath.UnsignedIntArray(int(values.size))
-        for i, v in enumerate(values.tolist()):  # imath has no buffer constructor for unsigned ints
-            arr[i] = v
-        return arr
+    def __init__(self, filename: str, surface: Surface, n_vertices: int, moved: bool):
+        Abc, AbcGeom, AbcCoreAbstract, imath = _abc("writing .abc")
+        self.AbcGeom, self.imath = AbcGeom, imath
+        extras = surface.extras or {}
+        fps, start = fps_and_start(extras, 1.0)
+        self.surface, self.moved = surface, moved
+        self.vary = bool(extras.get("normals_vary")) or normals_move(surface, moved)
+        self.archive = Abc.OArchive(filename)
+        ti = self.archive.addTimeSampling(AbcCoreAbstract.TimeSampling(1.0 / fps, start / fps))
+        single = (extras.get("abc") or {}).get("prim")
+        self.objects = split_objects(surface, n_vertices)
+        self.meshes = []  # (object, xform, schema, counts, indices, uv sample, normal index, normal rows)
+        used = set()
+        for obj in self.objects:
+            prim = obj.info.get("prim") or (single if len(self.objects) == 1 else None)
+            parts = [p for p in str(prim).split("/") if p] if prim else []
+            name = obj.name if obj.name and "/" not in obj.name else (parts[0] if parts else "mesh")
+            while name in used:
+                name = f"{name}_"
+            used.add(name)
+            shape = obj.info.get("mesh") or (parts[-1] if len(parts) > 1 else f"{name}Shape")
+            s = obj.surface
+            sizes = s.face_sizes
+            xform = AbcGeom.OXform(self.archive.getTop(), name)
+            mesh = AbcGeom.OPolyMesh(xform, str(shape).replace("/", "_"), ti)
+            counts = imath.IntArrayFromBuffer(sizes.astype(np.int32))
+            indices = imath.IntArrayFromBuffer(reverse_winding(sizes, s.face_corners).astype(np.int32))
+            uv_sample = None
+            if s.uv is not None:
+                idx = np.where(s.uv_index < 0, 0, s.uv_index)
+                uv_sample = AbcGeom.OV2fGeomParamSample(
+                    imath.V2fArrayFromBuffer(np.ascontiguousarray(s.uv, dtype=np.float32)),
+                    _uint_array(imath, reverse_winding(sizes, idx)),
+                    AbcGeom.GeometryScope.kFacevaryingScope,
+                )
+            n_idx = keep = None
+            if s.normals is not None:
+                idx = np.where(s.normal_index < 0, 0, s.normal_index)
+                n_idx = _uint_array(imath, reverse_winding(sizes, idx))
+                gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
+                keep = np.unique(gidx[gidx >= 0])
+            self.meshes.append((obj, xform, mesh, counts, indices, uv_sample, n_idx, keep))
+        self.k = 0
 
-    single = (extras.get("abc") or {}).get("prim")
-    objects = split_objects(surface, frames.shape[1])
-    used = set()
-    for obj in objects:
-        prim = obj.info.get("prim") or (single if len(objects) == 1 else None)
-        parts = [p for p in str(prim).split("/") if p] if prim else []
-        name = obj.name if obj.name and "/" not in obj.name else (parts[0] if parts else "mesh")
-        while name in used:
-            name = f"{name}_"
-        used.add(name)
-        shape = obj.info.get("mesh") or (parts[-1] if len(parts) > 1 else f"{name}Shape")
-        s = obj.surface
-        sizes = s.face_sizes
-        xform = AbcGeom.OXform(archive.getTop(), name)
-        mesh = AbcGeom.OPolyMesh(xform, str(shape).replace("/", "_"), ti)
-        schema = mesh.getSchema()
-        counts = imath.IntArrayFromBuffer(sizes.astype(np.int32))
-        indices = imath.IntArrayFromBuffer(reverse_winding(sizes, s.face_corners).astype(np.int32))
-        uv_sample = None
-        if s.uv is not None:
-            idx = np.where(s.uv_index < 0, 0, s.uv_index)
-            uv_sample = AbcGeom.OV2fGeomParamSample(
-                imath.V2fArrayFromBuffer(np.ascontiguousarray(s.uv, dtype=np.float32)),
-                uint_array(reverse_winding(sizes, idx)),
-                AbcGeom.GeometryScope.kFacevaryingScope,
-            )
-        n_idx = keep = None
-        if s.normals is not None:
-            n_idx = uint_array(reverse_winding(sizes, np.where(s.normal_index < 0, 0, s.normal_index)))
-            gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
-            keep = np.unique(gidx[gidx >= 0])
-        for k in range(frames.shape[0]):
-            pts = imath.V3fArrayFromBuffer(np.ascontiguousarray(frames[k][obj.vertices], dtype=np.float32))
+    def frame(self, positions: np.ndarray) -> None:
+        """Append frame ``self.k``: ``positions (N0, 3)`` of the input vertices."""
+        AbcGeom, imath, k = self.AbcGeom, self.imath, self.k
+        normals = None
+        if self.surface.normals is not None:
+            normals = frame_normals(self.surface, positions, k, self.moved, self.vary)
+        for obj, _, mesh, counts, indices, uv_sample, n_idx, keep in self.meshes:
+            pts = imath.V3fArrayFromBuffer(np.ascontiguousarray(positions[obj.vertices], dtype=np.float32))
             args = [pts, indices, counts]
             if k == 0:
                 args.append(uv_sample if uv_sample is not None else AbcGeom.OV2fGeomParamSample())
@@ -423,17 +561,37 @@ def _write_archive(filename: str, frames, surface: Surface, moved: bool) -> None
                     args.append(AbcGeom.OV2fGeomParamSample())
                 args.append(
                     AbcGeom.ON3fGeomParamSample(
-                        imath.V3fArrayFromBuffer(np.ascontiguousarray(per_frame[k][keep], dtype=np.float32)),
+                        imath.V3fArrayFromBuffer(np.ascontiguousarray(normals[keep], dtype=np.float32)),
                         n_idx,
                         AbcGeom.GeometryScope.kFacevaryingScope,
                     )
                 )
-            schema.set(AbcGeom.OPolyMeshSchemaSample(*args))
-        values, per_poly = s.face_runs("usemtl")
-        for j, mat in enumerate(values):
-            fs = schema.createFaceSet(mat)
-            faces = np.flatnonzero(per_poly == j).astype(np.int32)
-            fs.getSchema().set(AbcGeom.OFaceSetSchemaSample(imath.IntArrayFromBuffer(faces)))
+            mesh.getSchema().set(AbcGeom.OPolyMeshSchemaSample(*args))
+        self.k += 1
+
+    def close(self, finish: bool = True) -> None:
+        """Add the face sets (``finish``) and release the archive (the file is complete once gone)."""
+        AbcGeom, imath = self.AbcGeom, self.imath
+        try:
+            if finish:
+                for obj, _, mesh, *_ in self.meshes:
+                    schema = mesh.getSchema()
+                    values, per_poly = obj.surface.face_runs("usemtl")
+                    for j, mat in enumerate(values):
+                        fs = schema.createFaceSet(mat)
+                        faces = np.flatnonzero(per_poly == j).astype(np.int32)
+                        fs.getSchema().set(AbcGeom.OFaceSetSchemaSample(imath.IntArrayFromBuffer(faces)))
+        finally:
+            self.meshes = []
+            self.archive = None
+            gc.collect()  # the archive is finished when its last Python reference is gone
+
+
+def _uint_array(imath, values):
+    arr = imath.UnsignedIntArray(int(values.size))
+    for i, v in enumerate(values.tolist()):  # imath has no buffer constructor for unsigned ints
+        arr[i] = v
+    return arr
 
 
 def _corner_slice(surface: Surface, polygons: range) -> slice:
@@ -441,17 +599,10 @@ def _corner_slice(surface: Surface, polygons: range) -> slice:
     return slice(int(start[polygons.start]), int(start[polygons.stop]))
 
 
-def write_sequence(
-    output, frames, surface, names, *, moved=True, overwrite=False, inputs=None, precision=None
-) -> list[Path]:
-    """The Alembic writer ``write.write_sequence`` dispatches to (Ogawa archive; see the module docstring)."""
-    out = check_output_file(output, inputs=inputs, overwrite=overwrite)
-    _abc("writing .abc")
-    f = np.asarray(frames, dtype=np.float64)
-    if f.ndim != 3 or f.shape[2] != 3 or f.shape[0] != len(names):
-        raise ParameterError(f"frames must have shape (F, N, 3) with one name per frame, got {f.shape}")
+def _dropped(out: Path, surface: Surface, names, n_frames: int) -> None:
+    """The one warning line for what Alembic has no place for."""
     lost = []
-    if tuple(names) != sample_names(out, range(f.shape[0])):
+    if tuple(names) != sample_names(out, range(n_frames)):
         lost.append("frame names")
     if any(k == "g" for _, k, _ in surface.statements):
         lost.append("groups")
@@ -463,13 +614,90 @@ def write_sequence(
         lost.append("vertex colours")
     if lost:
         warn_dropped(f"{out.name}: not stored in Alembic: {', '.join(lost)}")
-    with tempfile.TemporaryDirectory(prefix=".abc-") as tmp:
-        tmp_file = os.path.join(tmp, "archive.abc")
-        _write_archive(tmp_file, f, surface, moved)
-        gc.collect()  # the archive is finished when its last Python reference is gone
-        payload = Path(tmp_file).read_bytes()
-    return [atomic_write_bytes(out, payload)]
+
+
+def write_sequence(
+    output, frames, surface, names, *, moved=True, overwrite=False, inputs=None, precision=None
+) -> list[Path]:
+    """The Alembic writer ``write.write_sequence`` dispatches to (Ogawa archive; see the module docstring)."""
+    out = check_output_file(output, inputs=inputs, overwrite=overwrite)
+    _abc("writing .abc")
+    f = np.asarray(frames, dtype=np.float64)
+    if f.ndim != 3 or f.shape[2] != 3 or f.shape[0] != len(names):
+        raise ParameterError(f"frames must have shape (F, N, 3) with one name per frame, got {f.shape}")
+    _dropped(out, surface, names, f.shape[0])
+    with atomic_path(out) as tmp:
+        writer = _ArchiveWriter(str(tmp), surface, f.shape[1], moved)
+        try:
+            for k in range(f.shape[0]):
+                writer.frame(f[k])
+        except BaseException:
+            writer.close(finish=False)
+            raise
+        writer.close()
+    return [out]
+
+
+class FrameStream:
+    """An Alembic archive written as its frames come, all-or-nothing: the streaming form of
+    :func:`write_sequence` (the same archive when read back; the bytes differ only by the archive's
+    date metadata). ``write(frames (f, N0, 3), names)`` appends every object's samples of those frames
+    to a temporary archive beside ``output`` (``atomic.atomic_path``), finished and renamed to
+    ``output`` when the ``with`` block ends without an error after exactly ``n_frames`` frames;
+    otherwise it is removed and an existing ``output`` is left as it was. Memory holds one block."""
+
+    def __init__(self, output, surface, n_points: int, n_frames: int, *, overwrite: bool = False,
+                 inputs=None, precision: int | None = None):
+        self.out = check_output_file(output, inputs=inputs, overwrite=overwrite)
+        _abc("writing .abc")
+        self.surface, self.n, self.n_frames = surface, int(n_points), int(n_frames)
+        self.names: list[str] = []
+        self.written: list[Path] = []
+        self._ctx = atomic_path(self.out)
+        self._writer = None
+
+    def __enter__(self) -> FrameStream:
+        tmp = self._ctx.__enter__()
+        try:
+            self._writer = _ArchiveWriter(str(tmp), self.surface, self.n, True)
+        except BaseException as exc:
+            self._ctx.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        return self
+
+    def write(self, frames, names, mtllib=()) -> None:
+        """Append a block of frames (``mtllib`` is not kept: Alembic has no material libraries)."""
+        f = np.asarray(frames, dtype=np.float64)
+        if f.ndim != 3 or f.shape[1:] != (self.n, 3) or len(self.names) + f.shape[0] > self.n_frames \
+                or len(names) != f.shape[0]:
+            raise ParameterError(
+                f"{self.out.name}: a block of shape {f.shape} ({len(names)} names) after "
+                f"{len(self.names)} of {self.n_frames} frames x {self.n} points"
+            )
+        for x in f:
+            self._writer.frame(x)
+        self.names += list(names)
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None and len(self.names) != self.n_frames:
+            exc = ParameterError(f"{self.out.name}: {len(self.names)} of {self.n_frames} frames written")
+            exc_type, tb = type(exc), None
+            self._writer.close(finish=False)
+            self._ctx.__exit__(exc_type, exc, tb)  # removes the temporary
+            raise exc
+        if exc_type is not None:
+            self._writer.close(finish=False)
+            return bool(self._ctx.__exit__(exc_type, exc, tb))
+        try:
+            self._writer.close()
+        except BaseException as e:  # the archive could not be finished: nothing is kept
+            self._ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        self._ctx.__exit__(None, None, None)
+        _dropped(self.out, self.surface, self.names, self.n_frames)
+        self.written = [self.out]
+        return False
 
 
 FORMAT = Format("alembic", "Alembic archive", (".abc",), frames=False, read=read_sequence,
-                write=write_sequence, needs="alembic3d")
+                write=write_sequence, stream=FrameStream, open=open_range, needs="alembic3d")

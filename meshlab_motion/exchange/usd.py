@@ -29,8 +29,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
-import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +37,7 @@ import numpy as np
 from ..errors import ParameterError, SequenceError
 from ..extras import require
 from ..sequence import Surface, frame_normals
-from .atomic import atomic_write_bytes
+from .atomic import atomic_path
 from .frame import Format, RawSequence
 from .materials import material, parse_mtl
 from .onefile import (
@@ -368,31 +367,78 @@ def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
+def _world_normal_frames(vals: list, mats: list) -> list:
+    """``_world_normals`` of every frame's ``(normals, transform)``, computed once per distinct pair (the
+    same object for repeats, which :func:`_distinct` then drops)."""
+    done, out = {}, []
+    for v, m in zip(vals, mats, strict=True):
+        key = (id(v), m.tobytes())
+        if key not in done:
+            done[key] = _world_normals(v, m)
+        out.append(done[key])
+    return out
+
+
+def _distinct(arrays: list) -> list:
+    """``arrays`` without repeats of one object: the values ``weld_corner_values`` must agree on (a
+    repeated column of its key changes nothing, and costs a copy of the corners per frame)."""
+    seen, out = set(), []
+    for a in arrays:
+        if id(a) not in seen:
+            seen.add(id(a))
+            out.append(a)
+    return out
+
+
+def _tc(t) -> str:
+    return f"time code {t:g}" if isinstance(t, float) else "default time"
+
+
+def _positions(mprim, times, chosen, rows, base: str, cache) -> np.ndarray:
+    """World-space points ``(len(rows), n, 3)`` float64 of the time codes ``times[chosen[j]]`` for ``j``
+    in ``rows``, checked against the time ``chosen[0]`` (point count; connectivity, when it is
+    time-sampled): what the whole reader and :class:`UsdFrames` share."""
+    _, UsdGeom, *_ = _pxr("reading USD")
+    mesh = UsdGeom.Mesh(mprim)
+    t0 = times[chosen[0]]
+    counts_attr, index_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
+    if counts_attr.GetNumTimeSamples() > 1 or index_attr.GetNumTimeSamples() > 1:
+        sizes, corners = np.asarray(counts_attr.Get(t0)), np.asarray(index_attr.Get(t0))
+        for j in rows:
+            t = times[chosen[j]]
+            if j and not (np.array_equal(np.asarray(counts_attr.Get(t)), sizes)
+                          and np.array_equal(np.asarray(index_attr.Get(t)), corners)):
+                raise SequenceError(f"{base} ({_tc(t)}, frame {chosen[j] + 1}): connectivity differs "
+                                    f"from frame {chosen[0] + 1}")
+    points_attr = mesh.GetPointsAttr()
+    n = _array(points_attr.Get(t0), f"{base} ({_tc(t0)}, frame {chosen[0] + 1})", "points", (3,)).shape[0]
+    out = np.empty((len(rows), n, 3))
+    for i, j in enumerate(rows):
+        k = chosen[j]
+        t = times[k]
+        pts = _array(points_attr.Get(t), f"{base} ({_tc(t)}, frame {k + 1})", "points", (3,))
+        pts = pts.astype(np.float64)
+        if pts.shape[0] != n:
+            raise SequenceError(f"{base} ({_tc(t)}, frame {k + 1}): {pts.shape[0]} points, "
+                                f"frame {chosen[0] + 1} has {n}")
+        cache.SetTime(t)
+        m = np.asarray(cache.GetLocalToWorldTransform(mprim), dtype=np.float64)
+        out[i] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
+    return out
+
+
+def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list, positions: bool = True):
     """One ``Mesh`` prim at the chosen time codes: an ``onefile.ObjectPart`` in world space, and its
-    material paths."""
+    material paths (``positions`` false: its ``frames`` are ``(0, n, 3)``, read later by frame range,
+    :class:`UsdFrames`)."""
     _, UsdGeom, *_ = _pxr("reading USD")
     mesh = UsdGeom.Mesh(mprim)
     ppath = str(mprim.GetPath())
     base = f"{path.name} {ppath}"
     t0 = times[chosen[0]]
-
-    def tc(t):
-        return f"time code {t:g}" if isinstance(t, float) else "default time"
-
     counts_attr, index_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
     sizes = _array(counts_attr.Get(t0), base, "faceVertexCounts").astype(np.int64)
     corners = _array(index_attr.Get(t0), base, "faceVertexIndices").astype(np.int64)
-    if counts_attr.GetNumTimeSamples() > 1 or index_attr.GetNumTimeSamples() > 1:
-        for k in chosen[1:]:
-            t = times[k]
-            if not (
-                np.array_equal(np.asarray(counts_attr.Get(t)), sizes)
-                and np.array_equal(np.asarray(index_attr.Get(t)), corners)
-            ):
-                raise SequenceError(
-                    f"{base} ({tc(t)}, frame {k + 1}): connectivity differs from frame {chosen[0] + 1}"
-                )
     if sizes.size == 0:
         raise SequenceError(f"{base}: no faces")
     if sizes.min() < 3:
@@ -401,32 +447,18 @@ def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
         raise SequenceError(
             f"{base}: faceVertexCounts sum to {int(sizes.sum())}, faceVertexIndices has {corners.size}"
         )
-    points_attr = mesh.GetPointsAttr()
-    out = None
+    n = _array(mesh.GetPointsAttr().Get(t0), f"{base} ({_tc(t0)}, frame {chosen[0] + 1})", "points",
+               (3,)).shape[0]
+    if corners.size and (corners.min() < 0 or corners.max() >= n):
+        raise SequenceError(f"{base}: faceVertexIndices refer to point {int(corners.max()) + 1} of {n}")
+    if positions:
+        out = _positions(mprim, times, chosen, range(len(chosen)), base, cache)
+    else:
+        out = np.empty((0, n, 3))
     mats = []
-    for j, k in enumerate(chosen):
-        t = times[k]
-        pts = _array(points_attr.Get(t), f"{base} ({tc(t)}, frame {k + 1})", "points", (3,)).astype(
-            np.float64
-        )
-        if out is None:
-            n = pts.shape[0]
-            if corners.size and (corners.min() < 0 or corners.max() >= n):
-                raise SequenceError(
-                    f"{base}: faceVertexIndices refer to point {int(corners.max()) + 1} of {n}"
-                )
-            out = np.empty((len(chosen), n, 3))
-        elif pts.shape[0] != out.shape[1]:
-            raise SequenceError(
-                f"{base} ({tc(t)}, frame {k + 1}): {pts.shape[0]} points, "
-                f"frame {chosen[0] + 1} has {out.shape[1]}"
-            )
-        cache.SetTime(t)
-        m = np.asarray(cache.GetLocalToWorldTransform(mprim), dtype=np.float64)
-        mats.append(m)
-        if not np.array_equal(m, np.eye(4)):
-            pts = pts @ m[:3, :3] + m[3, :3]
-        out[j] = pts
+    for k in chosen:
+        cache.SetTime(times[k])
+        mats.append(np.asarray(cache.GetLocalToWorldTransform(mprim), dtype=np.float64))
     moved_by_xform = any(not np.array_equal(m, np.eye(4)) for m in mats)
     uv = uv_index = normals = normal_index = colors = nframes = None
     st = _uv_primvar(mesh)
@@ -463,9 +495,9 @@ def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list):
                 per_time.append(v if v.shape == got[0].shape else got[0])
         else:
             per_time *= len(chosen)
-        world = [_world_normals(v, m) if moved_by_xform else v for v, m in zip(per_time, mats, strict=True)]
+        world = _world_normal_frames(per_time, mats) if moved_by_xform else per_time
         # time-sampled normals: corners are welded only where they agree at every time
-        normals, normal_index = weld_corner_values(corners, world[0], got[1], more=world[1:])
+        normals, normal_index = weld_corner_values(corners, world[0], got[1], more=_distinct(world[1:]))
         skinned = bool(mprim.GetRelationship("skel:skeleton"))
         if nattr.GetNumTimeSamples() > 1 and not skinned:  # the file's own normals of every frame
             ok = normal_index >= 0
@@ -541,7 +573,8 @@ def _stage_errors(read):
             if type(exc).__name__ != "ErrorException":
                 raise
             raise SequenceError(f"{Path(path).name}: damaged USD file: {_one_line(exc)}") from None
-        for what, values in (("UV", raw.surface.uv), ("normal", raw.surface.normals)):
+        surface = raw.surface if isinstance(raw, RawSequence) else raw[1] if isinstance(raw, tuple) else None
+        for what, values in (() if surface is None else (("UV", surface.uv), ("normal", surface.normals))):
             if values is not None and not np.isfinite(values).all():
                 raise SequenceError(f"{Path(path).name}: non-finite {what} values (a damaged file?)")
         return raw
@@ -561,11 +594,41 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     prim : str, optional
         Path of one Mesh prim (or its object's name) to read alone.
     """
+    frames_out, surface, names, numbers, notices, _ = _read(path, frames, prim, options, positions=True)
+    return RawSequence(frames_out, surface, names, numbers, notices)
 
+
+@_stage_errors
+def open_range(path: Path, *, frames=None, prim=None, normal_frames_budget: int | None = None, **options):
+    """:func:`read_sequence` without the points: ``(UsdFrames, surface, names, numbers, notices)``, the
+    same surface, names, notices and checks of the stage's layout, the points then read by frame range
+    by whichever process calls the :class:`UsdFrames` (``load.open_sequence``). ``None`` (read whole)
+    when the stage binds a skeleton (``UsdSkel.BakeSkinning`` evaluates the whole stage), or when it
+    stores its normals per time and the frames' positions would take more than
+    ``normal_frames_budget`` bytes as float64 (see ``docs/scale.md``)."""
+    got = _read(path, frames, prim, options, positions=False, budget=normal_frames_budget)
+    if got is None:
+        return None
+    _, surface, names, numbers, notices, reader = got
+    return reader, surface, names, numbers, notices
+
+
+def _skinned(stage) -> bool:
+    """Whether the stage has a ``UsdSkel.Root`` (what :func:`_bake_skinning` evaluates)."""
+    from pxr import Usd, UsdSkel
+
+    return any(p.IsA(UsdSkel.Root) for p in stage.Traverse(Usd.TraverseInstanceProxies()))
+
+
+def _read(path: Path, frames, prim, options, *, positions: bool, budget: int | None = None):
+    """What :func:`read_sequence` and :func:`open_range` share: ``(frames or None, surface, names,
+    numbers, notices, UsdFrames or None)``; ``None`` when the stage cannot be read by range."""
     if options:
         raise ParameterError(f"{path.name}: option(s) {', '.join(options)} do not apply to USD")
     _, UsdGeom, *_ = _pxr(f"reading {path.suffix}")
     stage = _open(path)
+    if not positions and _skinned(stage):
+        return None  # UsdSkel's bake evaluates the whole stage: read whole
     skinned = _bake_skinning(stage, path)
     meshes = _mesh_prims(stage, path, prim)
     times = _time_codes(meshes)
@@ -573,7 +636,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     cache = UsdGeom.XformCache()
     parts, mat_paths, lost, moved = [], {}, [], False
     for m in meshes:
-        part, paths, by_xform = _read_mesh(m, times, chosen, path, cache, lost)
+        part, paths, by_xform = _read_mesh(m, times, chosen, path, cache, lost, positions)
         parts.append(part)
         moved |= by_xform
         for k, v in paths.items():
@@ -601,7 +664,12 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     frames_out, surface = combine_parts(parts, extras, materials=descs, mtl_name=f"{path.stem}.mtl",
                                         n_frames=len(chosen))
     custom = _custom_data(meshes)
+    vmap = _vertex_map(custom, frames_out.shape[1], path)
     frames_out, surface = _our_layout(frames_out, surface, parts, custom, path, len(times), chosen)
+    n_all = frames_out.shape[1]
+    if not positions and surface.normal_frames is not None and budget is not None \
+            and len(chosen) * n_all * 24 > budget:
+        return None  # the file's normals of every frame: read whole (see open_range)
     notices = []
     if skinned:
         rate = f" at {tcps:g} fps" if tcps > 0 else ""
@@ -612,7 +680,62 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     if lost:
         warn_dropped(f"{path.name}: not kept: {'; '.join(dict.fromkeys(lost))}")
     names = names_from_file(custom[0].get("frame_names") if custom else None, path, chosen, len(times))
-    return RawSequence(frames_out, surface, names, tuple(k + 1 for k in chosen), tuple(notices))
+    reader = None
+    if not positions:
+        codes = tuple(float(t) if isinstance(t, float) else None for t in times)
+        reader = UsdFrames(str(path), tuple(str(m.GetPath()) for m in meshes), codes, tuple(chosen),
+                           tuple(p.frames.shape[1] for p in parts), None if vmap is None else vmap[0], n_all)
+        frames_out = None
+    return frames_out, surface, names, tuple(k + 1 for k in chosen), tuple(notices), reader
+
+
+
+
+@dataclass(frozen=True)
+class UsdFrames:
+    """Frames of a USD stage read by time code (picklable: any process that sees the file reads a range
+    itself): ``reader(a, b)`` -> ``(b - a, N, 3)`` float64, the world-space points of the ``a``-th to
+    ``b-1``-th chosen time codes of every Mesh prim read, side by side (in the input's vertex order for a
+    stage this module wrote), as :func:`read_sequence` gives them, with the same checks and messages.
+    Each call opens the stage and reads those time samples only (``attr.Get(time)``)."""
+
+    path: str
+    prims: tuple  # paths of the Mesh prims read, in order
+    times: tuple  # every time code of the frames (None: the default time of a static stage)
+    chosen: tuple  # index into ``times`` of every frame
+    points: tuple  # points of every prim
+    vertex_of: np.ndarray | None  # input vertex of every point read (a stage this module wrote)
+    n_points: int  # vertices of a frame as returned
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.chosen)
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        return _read_range(Path(self.path), self, int(start), int(stop))
+
+
+@_stage_errors
+def _read_range(path: Path, frames: UsdFrames, start: int, stop: int) -> np.ndarray:
+    Usd, UsdGeom, *_ = _pxr(f"reading {path.suffix}")
+    stage = _open(path)
+    times = [Usd.TimeCode.Default() if t is None else t for t in frames.times]
+    cache = UsdGeom.XformCache()
+    parts = []
+    for ppath, n in zip(frames.prims, frames.points, strict=True):
+        mprim = stage.GetPrimAtPath(ppath)
+        if not mprim or not mprim.IsA(UsdGeom.Mesh):
+            raise SequenceError(f"{path.name}: no Mesh at {ppath} any more (the file changed while read)")
+        X = _positions(mprim, times, frames.chosen, range(start, stop), f"{path.name} {ppath}", cache)
+        if X.shape[1] != n:
+            raise SequenceError(f"{path.name} {ppath}: {X.shape[1]} points, {n} when the file was opened")
+        parts.append(X)
+    X = np.concatenate(parts, axis=1) if len(parts) > 1 else parts[0]
+    if frames.vertex_of is None:
+        return X
+    out = np.zeros((stop - start, frames.n_points, 3))
+    out[:, frames.vertex_of] = X
+    return out
 
 
 def _custom_data(meshes) -> list[dict]:
@@ -631,21 +754,33 @@ def _custom_data(meshes) -> list[dict]:
     return out
 
 
+def _vertex_map(custom: list, n_points: int, path: Path):
+    """``(vertex_of, n0)``: the input vertex of each of the ``n_points`` points read and the input's
+    vertex count, from the ``customData`` of a stage this module wrote; ``None`` without one."""
+    if not custom:
+        return None
+    n0 = custom[0].get("n_vertices")
+    if not (isinstance(n0, int) and all("vertex_of" in c for c in custom)):
+        return None
+    try:
+        vertex_of = np.concatenate([_vertex_ids(c["vertex_of"]) for c in custom])
+    except (TypeError, ValueError):
+        raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)") from None
+    bad = vertex_of.size and (vertex_of.min() < 0 or vertex_of.max() >= n0)
+    if vertex_of.size != n_points or bad:
+        raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)")
+    return vertex_of, n0
+
+
 def _our_layout(frames, surface: Surface, parts, custom: list, path: Path, n_times: int, chosen):
     """A stage this module wrote: the input's vertex order, statements, ``.mtl`` texts and extras,
     from the prims' ``customData`` (the first prim holds what the sequence shares)."""
     if not custom:
         return frames, surface
     glob = custom[0]
-    n0 = glob.get("n_vertices")
-    if isinstance(n0, int) and all("vertex_of" in c for c in custom):
-        try:
-            vertex_of = np.concatenate([_vertex_ids(c["vertex_of"]) for c in custom])
-        except (TypeError, ValueError):
-            raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)") from None
-        bad = vertex_of.size and (vertex_of.min() < 0 or vertex_of.max() >= n0)
-        if vertex_of.size != frames.shape[1] or bad:
-            raise SequenceError(f"{path.name}: broken meshlab_motion customData (vertex map)")
+    vmap = _vertex_map(custom, frames.shape[1], path)
+    if vmap is not None:
+        vertex_of, n0 = vmap
         out = np.zeros((frames.shape[0], n0, 3))
         out[:, vertex_of] = frames
         colors = None
@@ -751,7 +886,8 @@ def _define_material(stage, path: str, desc: dict | None):
 
 
 def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
-    """An in-memory ``Usd.Stage`` holding the animation (what :func:`write_sequence` exports).
+    """An in-memory ``Usd.Stage`` holding the animation (what :func:`write_sequence` exports), and the
+    one-line list of what USD could not keep.
 
     One ``Mesh`` prim per object (``o`` statements, ``onefile.split_objects``) under an ``Xform``
     carrying Blender's ``userProperties:blender:object_name``.
@@ -767,141 +903,179 @@ def stage_for_sequence(frames, surface: Surface, names, *, moved: bool = True):
         when the input's normals moved with the mesh (``extras["normals_vary"]``) or follow a rule
         of their own.
     """
-    Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
+    Usd, *_ = _pxr("writing USD")
     f = np.asarray(frames, dtype=np.float64)
-    n_frames, n0 = f.shape[:2]
-    extras = surface.extras or {}
-    usd_x = extras.get("usd") or {}
-    fps, start = fps_and_start(extras, 1.0)
-    tcps = float(usd_x.get("timeCodesPerSecond", fps))
-    codes = frame_times(extras, "usd.time_codes", n_frames)
-    if codes is None or len(set(codes)) != n_frames:
-        codes = [start + k for k in range(n_frames)]
     stage = Usd.Stage.CreateInMemory()
-    stage.SetTimeCodesPerSecond(tcps)
-    stage.SetFramesPerSecond(float(usd_x.get("framesPerSecond", tcps)))
-    stage.SetStartTimeCode(codes[0])
-    stage.SetEndTimeCode(codes[-1])
-    UsdGeom.SetStageUpAxis(stage, "Z" if usd_x.get("upAxis") == "Z" else "Y")
-    mpu = usd_x.get("metersPerUnit")
-    # authored always: USD's fallback is centimetres, which Blender's importer scales by 0.01
-    UsdGeom.SetStageMetersPerUnit(stage, float(mpu) if isinstance(mpu, (int, float)) and mpu > 0 else 1.0)
-    objects = split_objects(surface, n0)
-    paths = _mesh_paths(objects, extras)
-    root = Sdf.Path(paths[0]).GetPrefixes()[0]
-    vary = bool(extras.get("normals_vary"))
-    recompute = normals_move(surface, moved) or surface.normal_rule is not None
-    per_frame = None
-    if surface.normals is not None:
-        per_frame = [frame_normals(surface, f[k], k, moved, vary) if recompute or surface.normal_frames
-                     is not None else surface.normals for k in range(n_frames)]
-    colors = linear_colors(surface)
-    descs = parse_mtl(surface.materials.values())
-    material_prims: dict = {}
-    known = usd_x.get("materials") or {}
-    dropped = []
-    f32 = f.astype(np.float32)
-    for obj, p in zip(objects, paths, strict=True):
-        mpath = Sdf.Path(p)
-        for anc in reversed(mpath.GetParentPath().GetPrefixes()):
-            UsdGeom.Xform.Define(stage, anc)
-        parent = stage.GetPrimAtPath(mpath.GetParentPath())
-        if parent and parent.GetPath() != root:
-            parent.CreateAttribute("userProperties:blender:object_name", Sdf.ValueTypeNames.String,
-                                   custom=True).Set(str(obj.name))
-        s = obj.surface
-        verts = obj.vertices
-        mesh = UsdGeom.Mesh.Define(stage, mpath)
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(s.face_sizes.astype(np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(s.face_corners.astype(np.int32)))
-        mesh.CreateSubdivisionSchemeAttr(str(obj.info.get("subdivisionScheme")
-                                             or usd_x.get("subdivisionScheme", "none")))
-        if (obj.info.get("orientation") or usd_x.get("orientation")) == "leftHanded":
-            mesh.CreateOrientationAttr("leftHanded")
-        pts = mesh.CreatePointsAttr()
-        ext = mesh.CreateExtentAttr()
-        for k, t in enumerate(codes):
-            fk = f32[k][verts]
-            pts.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(fk)), t)
-            ext.Set(Vt.Vec3fArray.FromNumpy(np.stack([fk.min(axis=0), fk.max(axis=0)])), t)
-        pv_api = UsdGeom.PrimvarsAPI(mesh)
-        if s.uv is not None:
-            st = pv_api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
-            uv, idx = s.uv, s.uv_index
-            if (idx < 0).any():  # corners without a UV: USD has no "none", give them an extra (0, 0)
-                uv = np.concatenate([uv, [[0.0, 0.0]]])
-                idx = np.where(idx < 0, uv.shape[0] - 1, idx)
-                dropped.append("'no UV' on some corners (written as (0, 0))")
-            st.Set(Vt.Vec2fArray.FromNumpy(uv.astype(np.float32)))
-            st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
-        if s.normals is not None:
-            nv = pv_api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
-            gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
-            keep = np.unique(gidx[gidx >= 0])
-            idx = s.normal_index
-            if (idx < 0).any():
-                idx = np.where(idx < 0, 0, idx)
-                dropped.append("'no normal' on some corners")
-            nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
-            if recompute or surface.normal_frames is not None:
-                for k, t in enumerate(codes):
-                    nv.Set(Vt.Vec3fArray.FromNumpy(per_frame[k][keep].astype(np.float32)), t)
+    writer = _StageWriter(stage, surface, f.shape[1], f.shape[0], moved)
+    writer.frames(f)
+    writer.finish(names)
+    return stage, writer.dropped
+
+
+class _StageWriter:
+    """A stage's animation authored frame block by frame block: the constructor defines every prim
+    and what does not change (polygons, UVs, colours, materials); :meth:`frames` sets the next frames'
+    time samples (points, extent, normals recomputed per frame); :meth:`finish` adds the
+    ``customData`` record (frame names). ``dropped``: what USD could not keep, short phrases."""
+
+    def __init__(self, stage, surface: Surface, n0: int, n_frames: int, moved: bool):
+        Usd, UsdGeom, UsdShade, Sdf, Vt, Gf = _pxr("writing USD")
+        self.Vt, self.surface, self.moved, self.n_frames, self.n0 = Vt, surface, moved, n_frames, n0
+        extras = surface.extras or {}
+        usd_x = extras.get("usd") or {}
+        fps, start = fps_and_start(extras, 1.0)
+        tcps = float(usd_x.get("timeCodesPerSecond", fps))
+        codes = frame_times(extras, "usd.time_codes", n_frames)
+        if codes is None or len(set(codes)) != n_frames:
+            codes = [start + k for k in range(n_frames)]
+        self.codes, self.extras, self.meshes, self.k = codes, extras, [], 0
+        stage.SetTimeCodesPerSecond(tcps)
+        stage.SetFramesPerSecond(float(usd_x.get("framesPerSecond", tcps)))
+        stage.SetStartTimeCode(codes[0])
+        stage.SetEndTimeCode(codes[-1])
+        UsdGeom.SetStageUpAxis(stage, "Z" if usd_x.get("upAxis") == "Z" else "Y")
+        mpu = usd_x.get("metersPerUnit")
+        # authored always: USD's fallback is centimetres, which Blender's importer scales by 0.01
+        UsdGeom.SetStageMetersPerUnit(stage, float(mpu) if isinstance(mpu, (int, float)) and mpu > 0 else 1.0)
+        objects = split_objects(surface, n0)
+        paths = _mesh_paths(objects, extras)
+        root = Sdf.Path(paths[0]).GetPrefixes()[0]
+        self.vary = bool(extras.get("normals_vary"))
+        recompute = normals_move(surface, moved) or surface.normal_rule is not None
+        colors = linear_colors(surface)
+        descs = parse_mtl(surface.materials.values())
+        material_prims: dict = {}
+        known = usd_x.get("materials") or {}
+        dropped = []
+        for obj, p in zip(objects, paths, strict=True):
+            mpath = Sdf.Path(p)
+            for anc in reversed(mpath.GetParentPath().GetPrefixes()):
+                UsdGeom.Xform.Define(stage, anc)
+            parent = stage.GetPrimAtPath(mpath.GetParentPath())
+            if parent and parent.GetPath() != root:
+                parent.CreateAttribute("userProperties:blender:object_name", Sdf.ValueTypeNames.String,
+                                       custom=True).Set(str(obj.name))
+            s = obj.surface
+            verts = obj.vertices
+            mesh = UsdGeom.Mesh.Define(stage, mpath)
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(s.face_sizes.astype(np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(s.face_corners.astype(np.int32)))
+            mesh.CreateSubdivisionSchemeAttr(str(obj.info.get("subdivisionScheme")
+                                                 or usd_x.get("subdivisionScheme", "none")))
+            if (obj.info.get("orientation") or usd_x.get("orientation")) == "leftHanded":
+                mesh.CreateOrientationAttr("leftHanded")
+            pts = mesh.CreatePointsAttr()
+            ext = mesh.CreateExtentAttr()
+            per_time = None  # (normals primvar, rows) written per frame
+            pv_api = UsdGeom.PrimvarsAPI(mesh)
+            if s.uv is not None:
+                st = pv_api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                          UsdGeom.Tokens.faceVarying)
+                uv, idx = s.uv, s.uv_index
+                if (idx < 0).any():  # corners without a UV: USD has no "none", give them an extra (0, 0)
+                    uv = np.concatenate([uv, [[0.0, 0.0]]])
+                    idx = np.where(idx < 0, uv.shape[0] - 1, idx)
+                    dropped.append("'no UV' on some corners (written as (0, 0))")
+                st.Set(Vt.Vec2fArray.FromNumpy(uv.astype(np.float32)))
+                st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+            if s.normals is not None:
+                nv = pv_api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
+                                          UsdGeom.Tokens.faceVarying)
+                gidx = surface.normal_index[_corner_slice(surface, obj.polygons)]
+                keep = np.unique(gidx[gidx >= 0])
+                idx = s.normal_index
+                if (idx < 0).any():
+                    idx = np.where(idx < 0, 0, idx)
+                    dropped.append("'no normal' on some corners")
+                nv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+                if recompute or surface.normal_frames is not None:
+                    per_time = (nv, keep)
+                else:
+                    nv.Set(Vt.Vec3fArray.FromNumpy(surface.normals[keep].astype(np.float32)))
+            pvname = obj.info.get("color_primvar") or "displayColor"
+            if colors is not None:
+                c = colors[verts].astype(np.float32)
+                if pvname == "displayColor":
+                    dc = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
+                    dc.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(c[:, :3])))
+                    if c.shape[1] == 4:
+                        op = mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex)
+                        op.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(c[:, 3])))
+                else:
+                    four = c.shape[1] == 4
+                    pv = pv_api.CreatePrimvar(pvname, Sdf.ValueTypeNames.Color4fArray if four
+                                              else Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
+                    pv.Set((Vt.Vec4fArray if four else Vt.Vec3fArray).FromNumpy(np.ascontiguousarray(c)))
             else:
-                nv.Set(Vt.Vec3fArray.FromNumpy(surface.normals[keep].astype(np.float32)))
-        pvname = obj.info.get("color_primvar") or "displayColor"
-        if colors is not None:
-            c = colors[verts].astype(np.float32)
-            if pvname == "displayColor":
-                dc = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
-                dc.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(c[:, :3])))
-                if c.shape[1] == 4:
-                    op = mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex)
-                    op.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(c[:, 3])))
-            else:
-                four = c.shape[1] == 4
-                pv = pv_api.CreatePrimvar(pvname, Sdf.ValueTypeNames.Color4fArray if four
-                                          else Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
-                pv.Set((Vt.Vec4fArray if four else Vt.Vec3fArray).FromNumpy(np.ascontiguousarray(c)))
-        else:
-            const = obj.info.get("displayColor") or usd_x.get("displayColor")
-            if isinstance(const, list) and len(const) == 3:
-                mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*const)]))
-        values, per_face = s.face_runs("usemtl")
-        if values:
-            used: set = set()
-            mats = []
-            for name in values:
-                if name not in material_prims:
-                    mat_path = known.get(name)
-                    if not (isinstance(mat_path, str) and Sdf.Path.IsValidPathString(mat_path)
-                            and mat_path.startswith("/")):
-                        mat_path = str(root.AppendChild("_materials").AppendChild(
-                            _safe_name(name, set(p.rsplit("/", 1)[-1] for p in material_prims.values()))))
-                    if not stage.GetPrimAtPath(str(Sdf.Path(mat_path).GetParentPath())):
-                        UsdGeom.Scope.Define(stage, Sdf.Path(mat_path).GetParentPath())
-                    _define_material(stage, mat_path, descs.get(name))
-                    material_prims[name] = mat_path
-                mats.append(UsdShade.Material(stage.GetPrimAtPath(material_prims[name])))
-            if len(values) == 1 and (per_face == 0).all():  # one material on the whole mesh (Blender's way)
-                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mats[0])
-            else:
-                for j, name in enumerate(values):
-                    faces_j = np.flatnonzero(per_face == j).astype(np.int32)
-                    sub = UsdGeom.Subset.CreateUniqueGeomSubset(
-                        mesh, _safe_name(name, used), "face", Vt.IntArray.FromNumpy(faces_j), MATERIAL_FAMILY
-                    )
-                    UsdShade.MaterialBindingAPI.Apply(sub.GetPrim()).Bind(mats[j])
-                UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
-                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
-        custom = {"vertex_of": _vertex_record(verts)}
-        if obj is objects[0]:
-            custom.update(_sequence_record(surface, names, n_frames, n0, extras))
-        mesh.GetPrim().SetCustomDataByKey(CUSTOM_KEY, json.dumps(custom, separators=(",", ":")))
-    stage.SetDefaultPrim(stage.GetPrimAtPath(root))
-    unknown = sorted(set(surface.face_runs("usemtl")[0]) - set(descs))
-    if surface.materials and unknown:
-        dropped.append(f"materials {', '.join(unknown)} have no definition in the .mtl texts (bound by name)")
-    return stage, list(dict.fromkeys(dropped))
+                const = obj.info.get("displayColor") or usd_x.get("displayColor")
+                if isinstance(const, list) and len(const) == 3:
+                    mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*const)]))
+            values, per_face = s.face_runs("usemtl")
+            if values:
+                used: set = set()
+                mats = []
+                for name in values:
+                    if name not in material_prims:
+                        mat_path = known.get(name)
+                        if not (isinstance(mat_path, str) and Sdf.Path.IsValidPathString(mat_path)
+                                and mat_path.startswith("/")):
+                            mat_path = str(root.AppendChild("_materials").AppendChild(
+                                _safe_name(name, set(p.rsplit("/", 1)[-1] for p in material_prims.values()))))
+                        if not stage.GetPrimAtPath(str(Sdf.Path(mat_path).GetParentPath())):
+                            UsdGeom.Scope.Define(stage, Sdf.Path(mat_path).GetParentPath())
+                        _define_material(stage, mat_path, descs.get(name))
+                        material_prims[name] = mat_path
+                    mats.append(UsdShade.Material(stage.GetPrimAtPath(material_prims[name])))
+                if len(values) == 1 and (per_face == 0).all():  # one material on the whole mesh (Blender)
+                    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mats[0])
+                else:
+                    for j, name in enumerate(values):
+                        faces_j = np.flatnonzero(per_face == j).astype(np.int32)
+                        sub = UsdGeom.Subset.CreateUniqueGeomSubset(
+                            mesh, _safe_name(name, used), "face", Vt.IntArray.FromNumpy(faces_j),
+                            MATERIAL_FAMILY
+                        )
+                        UsdShade.MaterialBindingAPI.Apply(sub.GetPrim()).Bind(mats[j])
+                    UsdGeom.Subset.SetFamilyType(mesh, MATERIAL_FAMILY, UsdGeom.Tokens.nonOverlapping)
+                    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
+            self.meshes.append((obj, mesh, pts, ext, per_time))
+        stage.SetDefaultPrim(stage.GetPrimAtPath(root))
+        unknown = sorted(set(surface.face_runs("usemtl")[0]) - set(descs))
+        if surface.materials and unknown:
+            dropped.append(f"materials {', '.join(unknown)} have no definition in the .mtl texts "
+                           "(bound by name)")
+        self.dropped = list(dict.fromkeys(dropped))
+
+
+
+    def frames(self, f: np.ndarray) -> None:
+        """Time samples of the next ``f.shape[0]`` frames, ``f (n, N0, 3)`` float64, object by object."""
+        Vt, surface = self.Vt, self.surface
+        normals = None
+        if any(per_time is not None for *_, per_time in self.meshes):
+            normals = [frame_normals(surface, f[j], self.k + j, self.moved, self.vary)
+                       for j in range(f.shape[0])]
+        f32 = f.astype(np.float32)
+        for obj, _, pts, ext, per_time in self.meshes:
+            for j in range(f.shape[0]):
+                t = self.codes[self.k + j]
+                fk = f32[j][obj.vertices]
+                pts.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(fk)), t)
+                ext.Set(Vt.Vec3fArray.FromNumpy(np.stack([fk.min(axis=0), fk.max(axis=0)])), t)
+            if per_time is not None:
+                nv, keep = per_time
+                for j in range(f.shape[0]):
+                    values = Vt.Vec3fArray.FromNumpy(normals[j][keep].astype(np.float32))
+                    nv.Set(values, self.codes[self.k + j])
+        self.k += f.shape[0]
+
+    def finish(self, names) -> None:
+        """The ``customData`` record of every mesh prim (the first one's holds the frame names)."""
+        for obj, mesh, *_ in self.meshes:
+            custom = {"vertex_of": _vertex_record(obj.vertices)}
+            if obj is self.meshes[0][0]:
+                custom.update(_sequence_record(self.surface, names, self.n_frames, self.n0, self.extras))
+            mesh.GetPrim().SetCustomDataByKey(CUSTOM_KEY, json.dumps(custom, separators=(",", ":")))
 
 
 def _corner_slice(surface: Surface, polygons: range) -> slice:
@@ -944,13 +1118,96 @@ def write_sequence(
     stage, dropped = stage_for_sequence(f, surface, names, moved=moved)
     if dropped:
         warn_dropped(f"{out.name}: not stored in USD: {'; '.join(dropped)}")
-    with tempfile.TemporaryDirectory(prefix=".usd-", dir=out.parent if out.parent.is_dir() else None) as tmp:
-        tmp_file = os.path.join(tmp, "stage" + out.suffix.lower())
-        if not stage.GetRootLayer().Export(tmp_file):
+    with atomic_path(out) as tmp:  # ends in out's suffix, which picks the crate or text format
+        if not stage.GetRootLayer().Export(str(tmp)):
             raise SequenceError(f"{out.name}: usd-core could not export the stage")
-        payload = Path(tmp_file).read_bytes()
-    return [atomic_write_bytes(out, payload)]
+    return [out]
+
+
+class FrameStream:
+    """A USD stage written as its frames come, all-or-nothing: the streaming form of
+    :func:`write_sequence` (the same stage when read back). The stage is created on a temporary file
+    beside ``output`` (``atomic.atomic_path``) with every prim and what does not change; each
+    ``write(frames (f, N0, 3), names)`` authors those frames' time samples and, for a crate file
+    (``.usdc``, ``.usd``), saves the layer: the crate appends the new samples to the file and keeps
+    them there rather than in memory, so memory holds one block (measured in ``docs/scale.md``). A
+    ``.usda`` text layer is written once, at the end (its samples stay in memory until then). The file
+    is renamed to ``output`` when the ``with`` block ends without an error after exactly ``n_frames``
+    frames (the ``customData`` record with the frame names added first); otherwise the temporary is
+    removed and an existing ``output`` is left as it was."""
+
+    def __init__(self, output, surface, n_points: int, n_frames: int, *, overwrite: bool = False,
+                 inputs=None, precision: int | None = None):
+        self.out = check_output_file(output, inputs=inputs, overwrite=overwrite)
+        _pxr("writing USD")
+        self.surface, self.n, self.n_frames = surface, int(n_points), int(n_frames)
+        self.names: list[str] = []
+        self.written: list[Path] = []
+        self._ctx = atomic_path(self.out)
+        self._stage = self._writer = None
+        self._incremental = self.out.suffix.lower() != ".usda"
+        self._mtllib: list = []
+
+    def __enter__(self) -> FrameStream:
+        Usd, *_ = _pxr("writing USD")
+        tmp = self._ctx.__enter__()
+        try:
+            self._stage = Usd.Stage.CreateNew(str(tmp))
+            if self._stage is None:
+                raise SequenceError(f"{self.out.name}: usd-core could not create the stage")
+            self._writer = _StageWriter(self._stage, self.surface, self.n, self.n_frames, True)
+        except BaseException as exc:
+            self._release()
+            self._ctx.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        return self
+
+    def write(self, frames, names, mtllib=()) -> None:
+        """Author a block of frames' time samples (``mtllib``: the block's material library names,
+        one tuple per frame, kept in the ``customData`` record as the whole writer keeps them)."""
+        f = np.asarray(frames, dtype=np.float64)
+        if f.ndim != 3 or f.shape[1:] != (self.n, 3) or len(self.names) + f.shape[0] > self.n_frames \
+                or len(names) != f.shape[0]:
+            raise ParameterError(
+                f"{self.out.name}: a block of shape {f.shape} ({len(names)} names) after "
+                f"{len(self.names)} of {self.n_frames} frames x {self.n} points"
+            )
+        self._writer.frames(f)
+        self.names += list(names)
+        self._mtllib += list(mtllib)
+        if self._incremental and not self._stage.GetRootLayer().Save():
+            raise SequenceError(f"{self.out.name}: usd-core could not save the stage")
+
+    def _release(self) -> None:
+        self._writer = self._stage = None
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None and len(self.names) != self.n_frames:
+            exc = ParameterError(f"{self.out.name}: {len(self.names)} of {self.n_frames} frames written")
+            self._release()
+            self._ctx.__exit__(type(exc), exc, None)  # removes the temporary
+            raise exc
+        if exc_type is not None:
+            self._release()
+            return bool(self._ctx.__exit__(exc_type, exc, tb))
+        try:
+            if len(self._mtllib) == self.n_frames:  # every frame's, as the whole writer has them
+                self._writer.surface = dataclasses.replace(self.surface, mtllib=tuple(self._mtllib))
+            self._writer.finish(self.names)
+            if not self._stage.GetRootLayer().Save():
+                raise SequenceError(f"{self.out.name}: usd-core could not save the stage")
+            dropped = self._writer.dropped
+        except BaseException as e:
+            self._release()
+            self._ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        self._release()
+        self._ctx.__exit__(None, None, None)
+        if dropped:
+            warn_dropped(f"{self.out.name}: not stored in USD: {'; '.join(dropped)}")
+        self.written = [self.out]
+        return False
 
 
 FORMAT = Format("usd", "USD stage", (".usd", ".usda", ".usdc"), frames=False, read=read_sequence,
-                write=write_sequence, needs="pxr")
+                write=write_sequence, stream=FrameStream, open=open_range, needs="pxr")
