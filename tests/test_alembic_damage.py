@@ -138,7 +138,7 @@ def test_the_check_passes_every_committed_archive_and_costs_little_beside_readin
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for _ in range(10):
-            alembic._read_archive(ANIM, None, None)
+            alembic._read(ANIM, None, None, {}, positions=True)
     read = time.process_time() - t
     assert check < 0.5 * read, (check, read)  # measured: about 1 ms against 7 ms (CPU seconds)
 
