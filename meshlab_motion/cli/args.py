@@ -260,6 +260,7 @@ def add_rate_arguments(p) -> None:
         CHOOSE,
         DEFAULT_BOUNDARIES,
         DEFAULT_FACE_ORDER,
+        DEFAULT_FILE_MOTION,
         DEFAULT_FRAGMENT_FRAMES,
         DEFAULT_MOTION,
         DEFAULT_MOTION_PARTS,
@@ -354,9 +355,10 @@ def add_rate_arguments(p) -> None:
         "--motion",
         choices=MOTION_MODES,
         default=None,
-        help="per-part rigid motion compensation (format version 5): on, off, or auto (kept where a "
-        "64-frame pilot codes smaller with it; pays on rigid parts, e.g. a robot) "
-        f"(default {DEFAULT_MOTION})",
+        help="per-part rigid motion compensation (format version 5): on, off, or auto (a cheap test of "
+        "16 frames first, then, where it may win, a 64-frame pilot coded with and without it; pays on "
+        f"rigid parts, e.g. a robot; off under --max-frame-kg) (default {DEFAULT_FILE_MOTION}; "
+        f"{DEFAULT_MOTION} through the Python API)",
     )
     g.add_argument(
         "--motion-parts",
@@ -404,7 +406,7 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--max-frame-kg``, ``--choose``
     (:func:`choose_from_args`), ``--exact-attributes`` and, with ``parallel``, ``--workers``/``--scheduler``),
     built and checked once; an error names the flag (``--target-kg must be a positive number, got -1``)."""
-    from ..codec.options import RATE_KINDS, options_from_flags
+    from ..codec.options import DEFAULT_FILE_MOTION, RATE_KINDS, options_from_flags
 
     names = {"time_transform": "temporal", "fragment_frames": "fragment_frames",
              "fragment_boundaries": "boundaries", "exact_attributes": "exact_attributes",
@@ -414,6 +416,8 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     values = {k: getattr(args, k, None) for k in RATE_KINDS}
     values.update({option: getattr(args, arg, None) for arg, option in names.items()})
     values["choose"] = choose_from_args(args, auto_default)
+    if values["motion"] is None and auto_default:  # compress -o: chosen (off under --max-frame-kg)
+        values["motion"] = DEFAULT_FILE_MOTION
     values = {k: v for k, v in values.items() if v is not None}
     bound = getattr(args, "max_frame_kg", None)
     if bound is not None:

@@ -70,7 +70,7 @@ def worst_frame_text(report: dict) -> str:
     if bound is not None:
         where += f"; bound {bound:.4g}%"
     elif (target is not None and w["kg"] > FRAME_KG_FACTOR * target
-          and (f.get("options") or {}).get("motion", "off") == "off"):  # how to bound it (not with motion)
+          and (f.get("options") or {}).get("motion", "off") != "on"):  # how to bound it (auto: then off)
         where += f"; --max-frame-kg auto bounds every frame at {FRAME_KG_FACTOR * target:.4g}%"
     return f"worst frame {w['kg']:.4g}% ({where}), "
 

@@ -26,6 +26,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from ..errors import BitstreamError
+from ..gft import single_thread
 from .entropy import (
     decode_uints,
     encode_uints,
@@ -412,6 +413,91 @@ def merge_parts(sample: np.ndarray, labels: np.ndarray, tolerance: float) -> np.
     return first_vertex_order(out)
 
 
+# ---------------------------------------------------------------------------------------------------
+# the cheap test before any pilot (``encode.choose_motion``)
+# ---------------------------------------------------------------------------------------------------
+
+#: Patches of the cheap test: ``MOTION_TEST_PATCHES`` breadth-first patches of ``MOTION_TEST_PATCH``
+#: vertices from seeded random vertices, each with its own GFT basis (the codec's pieces, smaller).
+MOTION_TEST_PATCHES = 4
+MOTION_TEST_PATCH = 256
+
+
+def probe_patches(faces: np.ndarray, n_vertices: int, n_patches: int = MOTION_TEST_PATCHES,
+                 size: int = MOTION_TEST_PATCH, random_state: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(vertices (n,) int64, basis (n, n) float64)]``: breadth-first patches of ``size`` vertices
+    grown from ``n_patches`` seeded random vertices, each with the eigenvectors of its combinatorial
+    Laplacian (a GFT basis as the codec's pieces have)."""
+    N = int(n_vertices)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    A = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(N, N))
+    A = ((A + A.T) > 0).astype(np.float64).tocsr()
+    rng = np.random.default_rng(random_state)
+    out = []
+    for s in rng.choice(N, min(n_patches, N), replace=False):
+        order = csgraph.breadth_first_order(A, int(s), directed=False, return_predecessors=False)[:size]
+        sub = A[order][:, order]
+        lap = (sp.diags(np.asarray(sub.sum(axis=1)).ravel()) - sub).toarray()
+        out.append((order, np.linalg.eigh(lap)[1]))
+    return out
+
+
+def coded_size_proxy(Z: np.ndarray, patches, step: float) -> float:
+    """A proxy of the bits that code frames ``Z (S, N, 3)`` on ``patches`` (:func:`probe_patches`):
+    per patch the GFT of every frame, a KLT over the frames (SVD), and ``sum log2(1 + |c| / step)``
+    over the coefficients (what a bit-plane coder spends grows with each coefficient's magnitude in
+    steps)."""
+    total = 0.0
+    S = Z.shape[0]
+    for order, U in patches:
+        G = (Z[:, order].transpose(0, 2, 1) @ U).reshape(S, -1)  # (S, 3 n): the GFT of every frame
+        _, s, vt = np.linalg.svd(G, full_matrices=False)
+        total += float(np.log2(1.0 + np.abs(s[:, None] * vt) / step).sum())
+    return total
+
+
+def rigid_residual_ratio(sample: np.ndarray, faces: np.ndarray, n_parts: int, step: float,
+                         random_state: int = 0) -> tuple[float, np.ndarray]:
+    """``(ratio, labels)``: how much smaller the frames ``sample (S, N, 3)`` (spread over the sequence,
+    first frame first) code with the rigid motion of their parts removed, by :func:`coded_size_proxy`
+    at ``step`` on :func:`probe_patches` (with / without: robot-arm 0.3, a cloth 1.5-2; a blend of
+    unquantized Kabsch fits, as :func:`fit_motion` labels the parts)."""
+    with single_thread():  # small products: BLAS threads would only spin (0.44 s against 0.01 s per eigh)
+        return _rigid_residual_ratio(sample, faces, n_parts, step, random_state)
+
+
+def _rigid_residual_ratio(sample, faces, n_parts, step, random_state):
+    S, N, _ = sample.shape
+    ref = sample[0]
+    diag = float(np.linalg.norm(ref.max(0) - ref.min(0))) or 1.0
+    labels = motion_parts(sample, n_parts, random_state)
+    labels = connected_parts(labels, faces, max(16, N // 100))
+    labels = merge_parts(sample, labels, MOTION_MERGE_TOLERANCE * diag)
+    P = int(labels.max()) + 1
+    prm = fit_parts(ref, sample, labels)
+    W = sp.csr_matrix(part_weights(labels, faces, P, MOTION_SMOOTHING))
+    Rt = np.concatenate([rotation_matrices(prm[..., :3]).reshape(S, P, 9), prm[..., 3:]], axis=2)
+    Lb = (W @ Rt.transpose(1, 0, 2).reshape(P, S * 12)).reshape(N, S, 12).transpose(1, 0, 2)
+    Y = np.linalg.solve(Lb[..., :9].reshape(S, N, 3, 3), (sample - Lb[..., 9:])[..., None])[..., 0]
+    patches = probe_patches(faces, N, random_state=random_state)
+    off = coded_size_proxy(sample, patches, step)
+    return (coded_size_proxy(Y, patches, step) / off if off > 0 else 1.0), labels
+
+
+def section_estimate(labels: np.ndarray, window: np.ndarray, faces: np.ndarray, shift_step: float,
+                     n_frames: int) -> int:
+    """Bytes of the MOTION section of ``n_frames`` frames estimated from consecutive frames ``window
+    (T, N, 3)`` (T >= 3): the parts ``labels`` fitted from the window's first frame, their quantized
+    parameters coded as :func:`encode_motion_section` codes them, scaled by ``n_frames / T``, plus the
+    labels."""
+    ref = window[0]
+    diag = float(np.linalg.norm(ref.max(0) - ref.min(0))) or 1.0
+    q = quantize_parts(fit_parts(ref, window, labels), 2.0 * shift_step / diag, shift_step)
+    d = _second_differences(q)[2:]  # the window's start is not the file's
+    body = sum(len(encode_uints(zigzag(d[:, :, c].T.ravel()))) for c in range(6))
+    return int(body * n_frames / max(d.shape[0], 1)) + len(encode_segmentations([labels], faces)) + 32
+
+
 __all__ = [
     "MOTION_PARTS",
     "MOTION_RIGID_BLEND",
@@ -422,6 +508,7 @@ __all__ = [
     "encode_motion_section",
     "fit_motion",
     "connected_parts",
+    "coded_size_proxy",
     "first_vertex_order",
     "fit_parts",
     "kmeans_labels",
@@ -430,7 +517,10 @@ __all__ = [
     "part_weights",
     "read_tail",
     "remove_motion",
+    "rigid_residual_ratio",
     "rotation_matrices",
     "rotation_vectors",
+    "section_estimate",
+    "probe_patches",
 ]
 

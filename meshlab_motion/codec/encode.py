@@ -39,7 +39,14 @@ from ..parallel import Runner
 from ..sequence import Animation, FrameSource, checked_frames, restore_input_order
 from . import fragments as fr
 from .bitstream import FLAG_MOTION, SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
-from .compensation import MotionModel, encode_motion_section, fit_motion, remove_motion
+from .compensation import (
+    MOTION_SHIFT_PRECISION,
+    MotionModel,
+    encode_motion_section,
+    fit_motion,
+    remove_motion,
+    rigid_residual_ratio,
+)
 from .decode import decode_bytes, decode_file
 from .entropy import write_blob
 from .fragment_coder import EncodeMemo, FragmentContext, Job, curve_job, encode_job, limit_job
@@ -255,21 +262,86 @@ def motion_shift_step(source: FrameSource, options: EncodeOptions) -> float | No
     return None
 
 
+#: The cheap test (:func:`motion_test`) leaves the mode off without a model or a pilot on fewer frames
+#: than this (one default fragment: the model's section is not carried; horse-gallop, 48 frames: 1.01-1.07
+#: x the file without at KG 0.5-0.1 %, the sample creature, 50 frames: 1.06-1.08 x) ...
+MOTION_MIN_FRAMES = 64
+#: ... or where the rigid parts leave more than this fraction of the proxy's bits
+#: (``compensation.rigid_residual_ratio``; tuning set, first 200 frames, at KG 0.5 / 0.2 / 0.1 %: the
+#: wins robot-arm 0.25-0.29, quadruped-actions 0.52, face-rig 0.68, softbody-cube 0.71-0.77, cow
+#: 0.81-0.84; the losses the sample creature 0.85, gait-trot 0.90, ocean and wave-pool 1.00,
+#: cloth-flag, cloth-drape and deform-stack 1.5-2.2).
+MOTION_TEST_RATIO = 0.87
+#: Frames of the cheap test, spread over the sequence (as ``motion_shift_step`` samples them).
+MOTION_TEST_FRAMES = 16
+
+
+def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
+    """The cheap test before any model or pilot of ``--motion auto``: ``{"chosen": "off" | "pilot",
+    "summary", "reason", ...}``. Off under ``options.max_frame_kg`` (the mode bounds the sequence's
+    KG only), on fewer than ``MOTION_MIN_FRAMES`` frames, or where the rigid parts of
+    ``MOTION_TEST_FRAMES`` frames spread over the sequence leave a ``rigid_ratio`` of the proxy's bits
+    (``compensation.rigid_residual_ratio`` at the rate target's step, on a few GFT patches) above
+    ``MOTION_TEST_RATIO``; otherwise the pilot decides."""
+    F = source.n_frames
+    if options.max_frame_kg is not None:
+        why = "the per-frame bound (--max-frame-kg) is not kept by the mode"
+        return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
+    if F < MOTION_MIN_FRAMES:
+        why = f"{F} frames are too few to carry a model (needs {MOTION_MIN_FRAMES})"
+        return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
+    idx = np.unique(np.linspace(0, F - 1, min(F, MOTION_TEST_FRAMES)).astype(np.int64))
+    sample = np.stack([source.frames(int(i), int(i) + 1)[0] for i in idx])
+    step = _test_step(sample, options)
+    ratio, labels = rigid_residual_ratio(sample, source.faces, options.motion_parts, step)
+    parts = int(labels.max()) + 1
+    go = ratio <= MOTION_TEST_RATIO
+    summary = (f"{parts} rigid parts leave {ratio:.2f} of the motion's coded size in {idx.size} frames "
+               f"(a pilot needs <= {MOTION_TEST_RATIO:g})")
+    return {"chosen": "pilot" if go else "off", "rigid_ratio": float(ratio), "test_parts": parts,
+            "summary": summary, "reason": f"motion {'tried' if go else 'off'}: {summary}"}
+
+
+def _test_step(sample: np.ndarray, options: EncodeOptions) -> float:
+    """The quantizer step of the cheap test at ``options``' rate target: a KG target's RMS error per
+    coordinate times sqrt(12); a step as given; a quality's step of the sample's box; ``target_bpvf``:
+    ``MOTION_SHIFT_PRECISION`` of the box's diagonal."""
+    rate = options.rate
+    flat = sample.reshape(-1, 3)
+    diag = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))) or 1.0
+    if rate.kind == "target_kg":
+        spread = float(np.sqrt(((sample - sample.mean(axis=1, keepdims=True)) ** 2).mean()))
+        return max(rate.value / 100.0 * spread * float(np.sqrt(12.0)), 1e-12 * diag)
+    if rate.kind == "step":
+        return float(rate.value)
+    if rate.kind == "quality":
+        return diag * 2.0 ** -rate.value
+    return MOTION_SHIFT_PRECISION * diag
+
+
 def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
     """``(model or None, log)``: the motion model (``compensation.fit_motion``, ``options.motion_parts``)
-    and, with ``options.motion == "auto"``, whether it is kept: the middle ``MOTION_PILOT_FRAMES``
+    and, with ``options.motion == "auto"``, whether it is kept: first :func:`motion_test` (off there
+    without a model: the per-frame bound, too few frames, or the rigid parts explain too little), then
+    the middle ``MOTION_PILOT_FRAMES``
     frames coded as one fragment with and without it (``plan.pilot_cost``), each
     priced over the sequence with the MOTION section added to the one with it; kept when smaller by
     more than ``MOTION_MARGIN``. ``log``: ``chosen``, ``parts``, ``section_bytes``, the pilot's
     estimates, ``den`` / ``den_removed`` (the KG denominators with and without the motion),
     ``seconds``."""
     t = time.perf_counter()
+    F = source.n_frames
+    if options.motion == "auto":
+        test = motion_test(source, options)
+        if test["chosen"] == "off":
+            return None, {"mode": "auto", **test, "seconds": time.perf_counter() - t}
     model = fit_motion(source, options.motion_parts, shift_step=motion_shift_step(source, options))
     section = len(encode_motion_section(model))
-    F = source.n_frames
     den, den_removed = motion_dens(source, model)
     log = {"mode": options.motion, "parts": model.n_parts, "section_bytes": section, "den": den,
            "den_removed": den_removed}
+    if options.motion == "auto":
+        log["test"] = test
     if options.motion == "on":
         log.update(chosen="on", reason="asked for (motion on)", seconds=time.perf_counter() - t)
         return model, log
@@ -291,7 +363,8 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
         chosen="on" if keep else "off", window=[a, b],
         estimated_bytes={"off": int(est_off), "on": int(est_on)},
         pilot_bytes={"off": off["bytes"], "on": on["bytes"]},
-        reason=(f"motion {'on' if keep else 'off'}: frames {a}..{b - 1} coded {off['bytes']} B without, "
+        reason=(f"motion {'on' if keep else 'off'}: {test['summary']}; frames {a}..{b - 1} coded "
+                f"{off['bytes']} B without, "
                 f"{on['bytes']} B with {model.n_parts} parts (+ {section} B of model): estimated "
                 f"{int(est_off)} B against {int(est_on)} B"),
         seconds=time.perf_counter() - t,

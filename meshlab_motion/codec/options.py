@@ -106,12 +106,15 @@ DEFAULT_TEMPORAL = "klt"
 #: face order matters (per-face data kept beside the mesh) cannot be read from the mesh, so the order
 #: is dropped only when asked.
 DEFAULT_FACE_ORDER = "keep"
-#: Per-part motion compensation (format version 5, ``codec/compensation.py``): "off", "on", or "auto" (on
-#: where a pilot window codes smaller with it, ``encode.choose_motion``). Off by default: measured
-#: (docs/codec.md, "Motion compensation") it pays on rigid parts (robot-arm 0.49-0.83 x) and costs
-#: 6-40 % on skinned characters (the sample creature).
+#: Per-part motion compensation (format version 5, ``codec/compensation.py``): "off", "on", or "auto" (a
+#: cheap test of a few frames, then where it may win a pilot window coded with and without it,
+#: ``encode.choose_motion``). ``EncodeOptions``' default is "off" (a call codes what it asks for);
+#: ``compress -o``'s is "auto" (``DEFAULT_FILE_MOTION``): measured (docs/codec.md, "Motion
+#: compensation") it pays on rigid parts (robot-arm 0.47-0.77 x) and costs 6-400 % on skinned or
+#: deforming bodies, which the test leaves off within a few per cent of the encode time.
 MOTION_MODES = ("off", "on", "auto")
 DEFAULT_MOTION = "off"
+DEFAULT_FILE_MOTION = "auto"
 DEFAULT_MOTION_PARTS = 8  # compensation.MOTION_PARTS
 
 #: The rate target's kinds, as the keywords and flags that give them.
@@ -204,7 +207,8 @@ class EncodeOptions:
         correction (format version 5; the smaller of that and a finer fragment is kept); False: the
         bound refines the fragments' steps only (as before version 5).
     motion : {"off", "on", "auto"}
-        Per-part motion compensation (``MOTION_MODES``; not with ``max_frame_kg``).
+        Per-part motion compensation (``MOTION_MODES``; "on" not with ``max_frame_kg``, "auto" then
+        leaves it off).
     motion_parts : int
         k-means parts of the motion model before the split into connected pieces and the merge
         (1..255, ``compensation.MOTION_PARTS`` by default).
@@ -283,7 +287,7 @@ class EncodeOptions:
             "motion": check_choice(motion, "motion", MOTION_MODES),
             "motion_parts": check_integer(motion_parts, "motion_parts", min_val=1, max_val=255),
         }
-        if values["motion"] != "off" and values["max_frame_kg"] is not None:
+        if values["motion"] == "on" and values["max_frame_kg"] is not None:  # auto: off (choose_motion)
             raise ParameterError(
                 "motion compensation bounds the sequence's KG, not every frame's: leave max_frame_kg unset",
                 option="motion",
@@ -367,6 +371,7 @@ __all__ = [
     "DEFAULT_FRAGMENT_FRAMES",
     "DEFAULT_FRAME_CORRECTIONS",
     "DEFAULT_MAX_FRAME_KG",
+    "DEFAULT_FILE_MOTION",
     "DEFAULT_MOTION",
     "DEFAULT_MOTION_PARTS",
     "MOTION_MODES",
