@@ -59,7 +59,8 @@ CODEC_LABELS = {"ours": "meshlab-motion (compress -o defaults)",
                 "famc": "MPEG-4 FAMC (openFAMC) + SC3DMC first frame"}
 #: What is benchmarked of our codec, the same on every sequence: ``(Params keywords, EncodeOptions
 #: keywords)``. ``ours`` is what ``meshlab-motion compress -o`` does by default (the codec's
-#: ``RECOMMENDED_PARAMS`` with ``choose="auto"``, default options: fragments of
+#: ``RECOMMENDED_PARAMS`` with ``choose="auto"`` and, where the revision has it, ``motion="auto"``,
+#: default options otherwise: fragments of
 #: ``DEFAULT_FRAGMENT_FRAMES``, the face order kept); ``ours_block`` codes the sequence as one fragment
 #: (what fragments cost); ``ours_any`` lets the connectivity coder reorder faces (what keeping the order
 #: costs). A variant the revision under test
@@ -75,7 +76,11 @@ def ours_variants() -> dict:
 
     rec = dict(getattr(codec, "RECOMMENDED_PARAMS", None) or REC_FALLBACK)
     # compress -o chooses the piece size by a pilot's measured bytes (--choose auto) where the codec can
-    auto = {"choose": "auto"} if "choose" in getattr(codec.EncodeOptions, "__dataclass_fields__", {}) else {}
+    fields = getattr(codec.EncodeOptions, "__dataclass_fields__", {})
+    auto = {"choose": "auto"} if "choose" in fields else {}
+    # and motion compensation where a cheap test and a pilot measure it smaller (--motion auto)
+    if "motion" in fields and getattr(codec.options, "DEFAULT_FILE_MOTION", "off") == "auto":
+        auto["motion"] = "auto"
     return {name: (rec, auto | opts) for name, opts in OURS_OPTIONS.items()}
 
 

@@ -171,14 +171,76 @@ def test_version_4_file_refuses_the_flag(coded):
         decode_bytes(_forged(coded[1][0], change))
 
 
-def test_auto_keeps_it_where_it_pays(parts):
-    anim = parts[0]
+def waving_sheet(frames: int = 72, n: int = 16):
+    """A square sheet of ``n x n`` vertices bent by a travelling wave (nothing rigid in it)."""
+    from meshlab_motion import Animation
+
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    V0 = np.stack([i.ravel() / (n - 1), j.ravel() / (n - 1), np.zeros(n * n)], axis=1)
+    k = (i[:-1, :-1] * n + j[:-1, :-1]).ravel()
+    faces = np.concatenate([np.stack([k, k + n, k + 1], 1), np.stack([k + 1, k + n, k + n + 1], 1)])
+    t = np.linspace(0.0, 1.0, frames)[:, None]
+    X = np.repeat(V0[None], frames, axis=0)
+    X[..., 2] = 0.15 * np.sin(2 * np.pi * (2 * V0[:, 0] + 1.5 * V0[:, 1] - 3 * t))
+    return Animation(X, faces, tuple(f"{f + 1:04d}.obj" for f in range(frames)))
+
+
+def test_auto_keeps_it_where_it_pays():
+    """72 frames of rigid slabs: the cheap test sends it to the pilot (the parts explain the motion)
+    and the pilot keeps it."""
+    anim = rigid_parts(72)[0]
     data, rep = encode_animation(
         anim, PARAMS, EncodeOptions(target_kg=0.2, fragment_frames=16, shapes=0, motion="auto"),
         return_report=True,
     )
-    assert rep["motion"]["chosen"] == "on", rep["motion"]["reason"]
-    assert rep["motion"]["estimated_bytes"]["on"] < rep["motion"]["estimated_bytes"]["off"]
+    m = rep["motion"]
+    assert m["chosen"] == "on", m["reason"]
+    assert m["test"]["chosen"] == "pilot" and m["test"]["rigid_ratio"] < 0.7, m["test"]
+    assert m["estimated_bytes"]["on"] < m["estimated_bytes"]["off"]
+    assert "rigid parts leave" in m["reason"] and "estimated" in m["reason"]
+
+
+def test_auto_left_off_by_the_cheap_test():
+    """A waving sheet: the rigid parts explain little (ratio above ``MOTION_TEST_RATIO``), so no model
+    is fitted and no pilot coded; the file is the one without the mode, byte for byte."""
+    from meshlab_motion.codec.encode import MOTION_TEST_RATIO
+
+    anim = waving_sheet()
+    opts = dict(target_kg=0.2, fragment_frames=16, shapes=0)
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(**opts, motion="auto"), return_report=True)
+    m = rep["motion"]
+    assert m["chosen"] == "off" and m["rigid_ratio"] > MOTION_TEST_RATIO, m
+    assert "pilot_bytes" not in m and "parts" not in m  # neither a pilot nor a model
+    assert f"{m['rigid_ratio']:.2f}" in m["reason"]
+    assert data == encode_animation(anim, PARAMS, EncodeOptions(**opts))
+
+
+def test_auto_off_on_few_frames_and_under_a_frame_bound(parts):
+    """``auto`` is off without a model on fewer than ``MOTION_MIN_FRAMES`` frames, and under
+    ``max_frame_kg`` (which ``on`` refuses): the file is the one without the mode."""
+    anim = parts[0]  # 40 frames
+    opts = dict(target_kg=0.2, fragment_frames=16, shapes=0)
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(**opts, motion="auto"), return_report=True)
+    assert rep["motion"]["chosen"] == "off" and "40 frames are too few" in rep["motion"]["reason"]
+    assert data == encode_animation(anim, PARAMS, EncodeOptions(**opts))
+    long = rigid_parts(72)[0]
+    bound = dict(opts, max_frame_kg="auto")
+    data, rep = encode_animation(long, PARAMS, EncodeOptions(**bound, motion="auto"), return_report=True)
+    assert rep["motion"]["chosen"] == "off" and "--max-frame-kg" in rep["motion"]["reason"]
+    assert not forge.parse(data).header["flags"] & B.FLAG_MOTION
+    assert data == encode_animation(long, PARAMS, EncodeOptions(**bound))
+
+
+def test_rigid_residual_ratio():
+    """The cheap test's ratio: rigid slabs leave almost nothing (their parts are found), a waving sheet
+    leaves more than it had; the ratio is the same on a second call (seeded)."""
+    anim = rigid_parts(72)[0]
+    sample = anim.frames[np.linspace(0, 71, 16).astype(int)]
+    r, labels = mc.rigid_residual_ratio(sample, anim.faces, 8, 1e-3)
+    assert r < 0.7 and int(labels.max()) + 1 == 3  # what is left: the static shape
+    assert mc.rigid_residual_ratio(sample, anim.faces, 8, 1e-3)[0] == pytest.approx(r, rel=1e-9)
+    sheet = waving_sheet()
+    assert mc.rigid_residual_ratio(sheet.frames[::5][:16], sheet.faces, 8, 1e-3)[0] > 0.9
 
 
 def test_options():
@@ -189,6 +251,7 @@ def test_options():
     with pytest.raises(ParameterError, match="motion_parts"):
         EncodeOptions(motion="on", motion_parts=0)
     assert EncodeOptions().motion == "off"
+    assert EncodeOptions(target_kg=0.2, motion="auto", max_frame_kg="auto").motion == "auto"  # then off
 
 
 def test_motion_golden_file():
@@ -222,3 +285,23 @@ def test_compress_motion_flag(parts, tmp_path, capsys):
     assert main(["compress", str(src), "-o", str(out), "--motion", "on", "--motion-parts", "0",
                  "--overwrite", "-q"]) == 2
     assert "--motion-parts" in capsys.readouterr().err
+
+
+def test_compress_chooses_motion_by_default(parts, tmp_path, capsys):
+    """``compress -o`` is ``--motion auto`` by default and prints what it chose; ``--max-frame-kg``
+    then simply means off, while ``--motion on`` beside it is still refused (one line, exit 2)."""
+    from meshlab_motion.cli import main
+    from meshlab_motion.exchange.write import write_sequence
+
+    src = tmp_path / "slabs"
+    write_sequence(src, parts[0])
+    out = tmp_path / "slabs.mmc"
+    assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2"]) == 0
+    assert "motion compensation: motion off: 40 frames are too few" in capsys.readouterr().out
+    assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--max-frame-kg", "auto",
+                 "--overwrite"]) == 0
+    assert "motion off: the per-frame bound" in capsys.readouterr().out
+    assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--max-frame-kg", "auto",
+                 "--motion", "on", "--overwrite", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "max_frame_kg" in err or "--max-frame-kg" in err, err

@@ -461,7 +461,8 @@ def rigid_residual_ratio(sample: np.ndarray, faces: np.ndarray, n_parts: int, st
     """``(ratio, labels)``: how much smaller the frames ``sample (S, N, 3)`` (spread over the sequence,
     first frame first) code with the rigid motion of their parts removed, by :func:`coded_size_proxy`
     at ``step`` on :func:`probe_patches` (with / without: robot-arm 0.3, a cloth 1.5-2; a blend of
-    unquantized Kabsch fits, as :func:`fit_motion` labels the parts)."""
+    unquantized Kabsch fits of the parts :func:`fit_motion` finds before its merge, which would cost
+    the test 0.4 s of its 0.55 on robot-arm)."""
     with single_thread():  # small products: BLAS threads would only spin (0.44 s against 0.01 s per eigh)
         return _rigid_residual_ratio(sample, faces, n_parts, step, random_state)
 
@@ -469,10 +470,8 @@ def rigid_residual_ratio(sample: np.ndarray, faces: np.ndarray, n_parts: int, st
 def _rigid_residual_ratio(sample, faces, n_parts, step, random_state):
     S, N, _ = sample.shape
     ref = sample[0]
-    diag = float(np.linalg.norm(ref.max(0) - ref.min(0))) or 1.0
     labels = motion_parts(sample, n_parts, random_state)
-    labels = connected_parts(labels, faces, max(16, N // 100))
-    labels = merge_parts(sample, labels, MOTION_MERGE_TOLERANCE * diag)
+    labels = connected_parts(labels, faces, max(16, N // 100))  # not merged: pieces of one body fit alike
     P = int(labels.max()) + 1
     prm = fit_parts(ref, sample, labels)
     W = sp.csr_matrix(part_weights(labels, faces, P, MOTION_SMOOTHING))

@@ -279,13 +279,17 @@ MOTION_TEST_FRAMES = 16
 def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
     """The cheap test before any model or pilot of ``--motion auto``: ``{"chosen": "off" | "pilot",
     "summary", "reason", ...}``. Off under ``options.max_frame_kg`` (the mode bounds the sequence's
-    KG only), on fewer than ``MOTION_MIN_FRAMES`` frames, or where the rigid parts of
-    ``MOTION_TEST_FRAMES`` frames spread over the sequence leave a ``rigid_ratio`` of the proxy's bits
-    (``compensation.rigid_residual_ratio`` at the rate target's step, on a few GFT patches) above
-    ``MOTION_TEST_RATIO``; otherwise the pilot decides."""
+    KG only), at a ``target_bpvf`` (the pilot compares sizes at one error), on fewer than
+    ``MOTION_MIN_FRAMES`` frames, or where the rigid parts of ``MOTION_TEST_FRAMES`` frames spread
+    over the sequence leave a ``rigid_ratio`` of the proxy's bits (``compensation.rigid_residual_ratio``
+    at the rate target's step, on a few GFT patches) above ``MOTION_TEST_RATIO``; otherwise the pilot
+    decides. Measured: 0.12-0.30 s CPU on the tuning set (2.5-10k vertices)."""
     F = source.n_frames
     if options.max_frame_kg is not None:
         why = "the per-frame bound (--max-frame-kg) is not kept by the mode"
+        return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
+    if options.rate.kind == "target_bpvf":
+        why = "the pilot compares sizes at an error, not at a bpvf target"
         return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     if F < MOTION_MIN_FRAMES:
         why = f"{F} frames are too few to carry a model (needs {MOTION_MIN_FRAMES})"
@@ -304,8 +308,8 @@ def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
 
 def _test_step(sample: np.ndarray, options: EncodeOptions) -> float:
     """The quantizer step of the cheap test at ``options``' rate target: a KG target's RMS error per
-    coordinate times sqrt(12); a step as given; a quality's step of the sample's box; ``target_bpvf``:
-    ``MOTION_SHIFT_PRECISION`` of the box's diagonal."""
+    coordinate times sqrt(12); a step as given; a quality's step of the sample's box (otherwise
+    ``MOTION_SHIFT_PRECISION`` of the box's diagonal)."""
     rate = options.rate
     flat = sample.reshape(-1, 3)
     diag = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))) or 1.0
