@@ -357,8 +357,8 @@ def add_rate_arguments(p) -> None:
         default=None,
         help="per-part rigid motion compensation (format version 5): on, off, or auto (a cheap test of "
         "16 frames first, then, where it may win, a 64-frame pilot coded with and without it; pays on "
-        f"rigid parts, e.g. a robot; off under --max-frame-kg) (default {DEFAULT_FILE_MOTION}; "
-        f"{DEFAULT_MOTION} through the Python API)",
+        f"rigid parts, e.g. a robot; off under --max-frame-kg) (default: {DEFAULT_FILE_MOTION} for "
+        f"compress -o, {DEFAULT_MOTION} for batch and the Python API)",
     )
     g.add_argument(
         "--motion-parts",
