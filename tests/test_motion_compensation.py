@@ -234,10 +234,12 @@ def test_auto_off_on_few_frames_and_under_a_frame_bound(parts):
 def test_rigid_residual_ratio():
     """The cheap test's ratio: rigid slabs leave almost nothing (their parts are found), a waving sheet
     leaves more than it had; the ratio is the same on a second call (seeded)."""
-    anim = rigid_parts(72)[0]
+    anim, truth, _ = rigid_parts(72)
     sample = anim.frames[np.linspace(0, 71, 16).astype(int)]
     r, labels = mc.rigid_residual_ratio(sample, anim.faces, 8, 1e-3)
-    assert r < 0.7 and int(labels.max()) + 1 == 3  # what is left: the static shape
+    assert r < 0.7  # what is left: the static shape
+    # the test's parts (not merged) are pieces of the slabs: each within one slab
+    assert all(np.unique(truth[labels == p]).size == 1 for p in range(int(labels.max()) + 1))
     assert mc.rigid_residual_ratio(sample, anim.faces, 8, 1e-3)[0] == pytest.approx(r, rel=1e-9)
     sheet = waving_sheet()
     assert mc.rigid_residual_ratio(sheet.frames[::5][:16], sheet.faces, 8, 1e-3)[0] > 0.9

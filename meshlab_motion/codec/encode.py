@@ -331,8 +331,8 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     frames coded as one fragment with and without it (``plan.pilot_cost``), each
     priced over the sequence with the MOTION section added to the one with it; kept when smaller by
     more than ``MOTION_MARGIN``. ``log``: ``chosen``, ``parts``, ``section_bytes``, the pilot's
-    estimates, ``den`` / ``den_removed`` (the KG denominators with and without the motion),
-    ``seconds``."""
+    estimates, ``den`` / ``den_removed`` (the KG denominators with and without the motion, where the
+    model is used), ``seconds``."""
     t = time.perf_counter()
     F = source.n_frames
     if options.motion == "auto":
@@ -341,14 +341,12 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
             return None, {"mode": "auto", **test, "seconds": time.perf_counter() - t}
     model = fit_motion(source, options.motion_parts, shift_step=motion_shift_step(source, options))
     section = len(encode_motion_section(model))
-    den, den_removed = motion_dens(source, model)
-    log = {"mode": options.motion, "parts": model.n_parts, "section_bytes": section, "den": den,
-           "den_removed": den_removed}
-    if options.motion == "auto":
-        log["test"] = test
+    log = {"mode": options.motion, "parts": model.n_parts, "section_bytes": section}
     if options.motion == "on":
+        log["den"], log["den_removed"] = motion_dens(source, model)
         log.update(chosen="on", reason="asked for (motion on)", seconds=time.perf_counter() - t)
         return model, log
+    log["test"] = test
     a, b = pilot_window(F, MOTION_PILOT_FRAMES)
     X = source.frames(a, b)
     Y = remove_motion(X, model, np.arange(a, b))
@@ -363,6 +361,8 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     est_off = off["bytes"] * F / (b - a)
     est_on = on["bytes"] * F / (b - a) + section
     keep = est_on < (1.0 - MOTION_MARGIN) * est_off
+    if keep:  # the KG denominators of the whole sequence (a pass over it) only for the model kept
+        log["den"], log["den_removed"] = motion_dens(source, model)
     log.update(
         chosen="on" if keep else "off", window=[a, b],
         estimated_bytes={"off": int(est_off), "on": int(est_on)},
