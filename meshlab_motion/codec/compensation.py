@@ -483,20 +483,6 @@ def _rigid_residual_ratio(sample, faces, n_parts, step, random_state):
     return (coded_size_proxy(Y, patches, step) / off if off > 0 else 1.0), labels
 
 
-def section_estimate(labels: np.ndarray, window: np.ndarray, faces: np.ndarray, shift_step: float,
-                     n_frames: int) -> int:
-    """Bytes of the MOTION section of ``n_frames`` frames estimated from consecutive frames ``window
-    (T, N, 3)`` (T >= 3): the parts ``labels`` fitted from the window's first frame, their quantized
-    parameters coded as :func:`encode_motion_section` codes them, scaled by ``n_frames / T``, plus the
-    labels."""
-    ref = window[0]
-    diag = float(np.linalg.norm(ref.max(0) - ref.min(0))) or 1.0
-    q = quantize_parts(fit_parts(ref, window, labels), 2.0 * shift_step / diag, shift_step)
-    d = _second_differences(q)[2:]  # the window's start is not the file's
-    body = sum(len(encode_uints(zigzag(d[:, :, c].T.ravel()))) for c in range(6))
-    return int(body * n_frames / max(d.shape[0], 1)) + len(encode_segmentations([labels], faces)) + 32
-
-
 __all__ = [
     "MOTION_PARTS",
     "MOTION_RIGID_BLEND",
@@ -519,7 +505,6 @@ __all__ = [
     "rigid_residual_ratio",
     "rotation_matrices",
     "rotation_vectors",
-    "section_estimate",
     "probe_patches",
 ]
 
