@@ -507,6 +507,70 @@ def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> n
     return L
 
 
+def _rounded_weights(w: np.ndarray) -> np.ndarray:
+    """``w`` rounded to ``WEIGHT_BITS`` significant bits (sign kept)."""
+    m, e = np.frexp(w)
+    return np.ldexp(np.round(m * 2.0**WEIGHT_BITS) / 2.0**WEIGHT_BITS, e)
+
+
+#: Triangles whose doubled area is below this fraction of the median count as this fraction in
+#: :func:`cotangent_laplacian` (a sliver's cotangents would otherwise be unbounded).
+MIN_AREA_FRACTION = 1e-3
+
+
+def cotangent_laplacian(n: int, triangles: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Dense cotangent Laplacian ``L = D - W`` of a triangle mesh, ``w_ij = (cot a_ij + cot b_ij) / 2``
+    over the angles opposite edge ``ij`` (the discrete Laplace-Beltrami operator without the mass
+    matrix; obtuse angles give negative weights, the matrix stays symmetric).
+
+    Parameters
+    ----------
+    n : int
+    triangles : (M, 3) int array
+        0-based local indices.
+    positions : (n, 3) float array
+        Node positions; doubled areas below ``MIN_AREA_FRACTION`` of the median count as that fraction,
+        and every triangle's half cotangents and every edge's weight are rounded to ``WEIGHT_BITS``
+        significant bits (as :func:`edge_length_laplacian`'s).
+
+    Returns
+    -------
+    (n, n) float64 array, symmetric, rows summing to 0
+    """
+    T = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    L = np.zeros((n, n))
+    if T.shape[0] == 0:
+        return L
+    P = np.asarray(positions, dtype=np.float64)
+    doubled = np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    floor = MIN_AREA_FRACTION * float(np.median(doubled))
+    doubled = np.maximum(doubled, floor if floor > 0 else 1.0)
+    rows, cols, vals = [], [], []
+    for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):  # edge (a, b), the angle at c
+        u, v = P[T[:, a]] - P[T[:, c]], P[T[:, b]] - P[T[:, c]]
+        rows.append(T[:, a])
+        cols.append(T[:, b])
+        vals.append(_rounded_weights(0.5 * np.einsum("ij,ij->i", u, v) / doubled))
+    i, j, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    keep = lo != hi
+    lo, hi, w = lo[keep], hi[keep], w[keep]
+    key = lo * n + hi
+    order = np.lexsort((w, key))  # a fixed summation order per edge
+    key, w = key[order], w[order]
+    edges, first = np.unique(key, return_index=True)
+    total = _rounded_weights(np.add.reduceat(w, first)) if w.size else w
+    ea, eb = edges // n, edges % n
+    L[ea, eb] = -total
+    L[eb, ea] = -total
+    L[np.arange(n), np.arange(n)] = -L.sum(axis=1)
+    return L
+
+
+#: The Laplacians :func:`geometric_bases` builds (the SHAPES section's, ``FLAG_SHAPES_COTANGENT``).
+LAPLACIANS = ("edge-length", "cotangent")
+
+
 def geometric_bases(
     faces: np.ndarray,
     bases: list[SegmentBasis],
@@ -514,6 +578,7 @@ def geometric_bases(
     *,
     workers: int | None = None,
     store: BasisStore | str | None = "environment",
+    laplacian: str = "edge-length",
 ) -> list[SegmentBasis]:
     """The bases of the same segments for the Laplacian weighted by inverse edge lengths of ``positions``.
 
@@ -531,6 +596,9 @@ def geometric_bases(
     positions : (N, 3) float array
     workers : int, optional
         Threads (default :func:`default_workers`); the result does not depend on it.
+    laplacian : {"edge-length", "cotangent"}
+        :func:`edge_length_laplacian` of the segment's edges, or :func:`cotangent_laplacian` of its
+        triangles (those with every corner in the segment).
     store : BasisStore, "environment" or None
         As :func:`build_bases`, keyed by the segment's vertices, edges and (rounded) weights: the
         decode of a file this machine coded or decoded before reads its bases instead of decomposing.
@@ -539,6 +607,8 @@ def geometric_bases(
     -------
     list of SegmentBasis, one per segment of ``bases``, same vertices
     """
+    if laplacian not in LAPLACIANS:
+        raise ParameterError(f"laplacian must be one of {LAPLACIANS}, got {laplacian!r}")
     positions = np.asarray(positions, dtype=np.float64)
     N = positions.shape[0]
     E = mesh_edges(faces)
@@ -553,14 +623,26 @@ def geometric_bases(
     order = np.argsort(elab, kind="stable")
     Ei, elab = Ei[order], elab[order]
     starts = np.searchsorted(elab, np.arange(len(bases) + 1))
+    if laplacian == "cotangent":
+        T = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        st = seg[T]
+        inside_t = (st[:, 0] >= 0) & (st[:, 0] == st[:, 1]) & (st[:, 0] == st[:, 2])
+        Ti = T[inside_t]
+        tlab = seg[Ti[:, 0]] if Ti.size else np.zeros(0, dtype=np.int64)
+        torder = np.argsort(tlab, kind="stable")
+        Ti, tlab = Ti[torder], tlab[torder]
+        tstarts = np.searchsorted(tlab, np.arange(len(bases) + 1))
 
     disk = BasisStore.from_environment() if store == "environment" else store
 
     def one(k: int) -> SegmentBasis:
         b = bases[k]
         e = local[Ei[starts[k] : starts[k + 1]]]
-        L = edge_length_laplacian(b.size, e, positions[b.vertices])
-        h = hashlib.blake2b(b"edge-length", digest_size=20)
+        if laplacian == "cotangent":
+            L = cotangent_laplacian(b.size, local[Ti[tstarts[k] : tstarts[k + 1]]], positions[b.vertices])
+        else:
+            L = edge_length_laplacian(b.size, e, positions[b.vertices])
+        h = hashlib.blake2b(laplacian.encode(), digest_size=20)
         for a in (b.vertices, e, L[e[:, 0], e[:, 1]] if e.size else np.zeros(0)):
             h.update(np.ascontiguousarray(a).tobytes())
         key = h.digest()

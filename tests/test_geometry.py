@@ -12,7 +12,7 @@ from golden import make_golden
 from meshlab_motion import gft
 from meshlab_motion.codec import EncodeOptions, bitstream, decode_bytes, encode_animation, file_info
 from meshlab_motion.codec.transform import change_of_basis, to_geometric, truncated_magnitudes
-from meshlab_motion.errors import BitstreamError
+from meshlab_motion.errors import BitstreamError, ParameterError
 from meshlab_motion.method import Params
 from meshlab_motion.metrics import kg_error
 
@@ -199,3 +199,58 @@ def test_edge_length_bases_go_to_the_disk_store_and_decode_the_same(warped, code
     assert len(list(tmp_path.rglob("*.basis"))) == stored
     assert_positions_close(cold, ref)
     assert_positions_close(warm, ref)
+
+
+def test_cotangent_laplacian_of_a_right_triangle_is_invariant_to_scale_and_rotation():
+    # a right isosceles triangle: the right angle at 0 (cot 0) is opposite edge (1, 2), the 45-degree
+    # angles (cot 1) opposite edges (0, 2) and (0, 1): w = cot / 2
+    p = np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+    T = np.array([[0, 1, 2]])
+    L = gft.cotangent_laplacian(3, T, p)
+    expected = np.array([[1.0, -0.5, -0.5], [-0.5, 0.5, 0.0], [-0.5, 0.0, 0.5]])
+    np.testing.assert_allclose(L, expected, rtol=0, atol=1e-12)
+    c, s = np.cos(0.7), np.sin(0.7)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    np.testing.assert_allclose(gft.cotangent_laplacian(3, T, 3.0 * p @ R.T + 1.0), L, rtol=0, atol=1e-12)
+    # an obtuse angle gives a negative weight; the matrix stays symmetric with rows summing to 0
+    q = np.array([[0.0, 0, 0], [2.0, 0, 0], [1.0, 0.2, 0], [1.0, -1.0, 0]])
+    L2 = gft.cotangent_laplacian(4, np.array([[0, 1, 2], [0, 3, 1]]), q)
+    assert L2[0, 1] > 0  # -w with w = (cot(obtuse at 2) + cot(90 degrees at 3)) / 2 < 0
+    np.testing.assert_allclose(L2, L2.T)
+    np.testing.assert_allclose(L2.sum(axis=1), 0.0, atol=1e-15)
+    with pytest.raises(ParameterError, match="laplacian must be one of"):
+        gft.geometric_bases(T, gft.segment_bases(T, np.zeros(3, dtype=int), store=None), p, laplacian="cot")
+
+
+def test_shapes_in_cotangent_bases_decode_and_the_flag_is_checked(monkeypatch):
+    import dataclasses
+
+    from meshlab_motion.codec import fragment_coder as fcm
+    from meshlab_motion.codec import shapes
+    from meshlab_motion.codec.bitstream import pack_sequence_header, read_container, write_container
+
+    # the warped grid keeps the edge-length bases by measurement: the cotangent ones forced here
+    monkeypatch.setattr(shapes, "SHAPES_LAPLACIANS", ("cotangent",))
+    monkeypatch.setattr(fcm, "GEOMETRY_MARGIN", -1.0)
+    anim = make_golden.warped_animation(frames=96)
+    data = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.2, fragment_frames=32))
+    h = bitstream.unpack_sequence_header(read_container(data)[bitstream.SECTION_HEADER].data)
+    assert h.flags == bitstream.FLAG_SHAPES_EDGE_LENGTH | bitstream.FLAG_SHAPES_COTANGENT and h.n_shapes > 1
+    dec = decode_bytes(data)
+    assert dec.complete and kg_error(anim.frames, dec.animation.frames) <= 0.2 * (1 + 1e-6)
+    assert_positions_close(decode_bytes(data, frames="40:50").animation.frames, dec.animation.frames[40:50])
+    # the same file read as edge-length shapes decodes to other positions: the flag is what is read
+    sections = [(sid, sec.data) for sid, sec in read_container(data).items()]
+    head = write_container(sections, bitstream.FORMAT_VERSION)
+
+    def forged(version, flags):
+        hs = [(sid, pack_sequence_header(dataclasses.replace(h, flags=flags)) if sid == 1 else d)
+              for sid, d in sections]
+        return write_container(hs, version) + data[len(head):]
+
+    other = decode_bytes(forged(bitstream.FORMAT_VERSION, bitstream.FLAG_SHAPES_EDGE_LENGTH))
+    assert np.abs(other.animation.frames - dec.animation.frames).max() > 1e-6
+    with pytest.raises(BitstreamError, match="cotangent shapes without geometric bases"):
+        decode_bytes(forged(bitstream.FORMAT_VERSION, bitstream.FLAG_SHAPES_COTANGENT))
+    with pytest.raises(BitstreamError, match="flags 9 in a version-4 file"):
+        decode_bytes(forged(bitstream.VERSION_4, 9))

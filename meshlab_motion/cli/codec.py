@@ -65,7 +65,12 @@ def format_info(info: dict) -> str:
             f"temporal transform {h['temporal']}, basis {h['basis']}, coder {h['coder']}"
             if "step" in h
             else f"  basis {h['basis']}, coder {h['coder']}, longest fragment {h['max_fragment']} frames"
-            + (", shapes 1.. in the edge-length bases of shape 0" if h.get("flags", 0) & 1 else "")
+            + (
+                f", shapes 1.. in the {'cotangent' if h.get('flags', 0) & 8 else 'edge-length'} bases"
+                " of shape 0"
+                if h.get("flags", 0) & 1
+                else ""
+            )
         ),
         "  sections:",
     ]

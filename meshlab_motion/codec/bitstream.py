@@ -128,11 +128,15 @@ FLAG_MOTION = 2  # version 5: the MOTION section is present, every fragment code
 #                  motion removed, and every fragment record ends with a motion block (a blob, empty)
 # (version 5) every fragment record ends with its per-frame corrections block (codec/correction.py;
 # docs/bitstream.md "Version 5: per-frame corrections"), after the motion block if both are present;
-# 8 is reserved for another version-5 mode
 FLAG_FRAME_CORRECTIONS = 4
-HEADER_FLAGS = FLAG_SHAPES_EDGE_LENGTH | FLAG_MOTION | FLAG_FRAME_CORRECTIONS
+# (version 5, with FLAG_SHAPES_EDGE_LENGTH) the geometric bases of shape 0 that code shapes 1.. are
+# those of its cotangent Laplacian (gft.cotangent_laplacian), not of its edge-length one
+FLAG_SHAPES_COTANGENT = 8
+HEADER_FLAGS = FLAG_SHAPES_EDGE_LENGTH | FLAG_MOTION | FLAG_FRAME_CORRECTIONS | FLAG_SHAPES_COTANGENT
 #: The version each header flag needs.
-FLAG_MIN_VERSION = {FLAG_SHAPES_EDGE_LENGTH: 4, FLAG_MOTION: 5, FLAG_FRAME_CORRECTIONS: 5}
+FLAG_MIN_VERSION = {
+    FLAG_SHAPES_EDGE_LENGTH: 4, FLAG_MOTION: 5, FLAG_FRAME_CORRECTIONS: 5, FLAG_SHAPES_COTANGENT: 5,
+}
 
 CODER_BITPLANE_CONTEXT = 1  # bitplane.py context model, version 1
 

@@ -41,6 +41,7 @@ from .bitstream import (
     FLAG_FRAME_CORRECTIONS,
     FLAG_MIN_VERSION,
     FLAG_MOTION,
+    FLAG_SHAPES_COTANGENT,
     FLAG_SHAPES_EDGE_LENGTH,
     FRAGMENT_HEAD_SIZE,
     GEOMETRY_EDGE_LENGTH,
@@ -577,9 +578,10 @@ def read_shapes(
 ) -> np.ndarray:
     """The SHAPES section: ``(r, N, 3)`` dequantized shapes (GFT domain of segmentation 0).
 
-    ``edge_length`` (format version 4, ``FLAG_SHAPES_EDGE_LENGTH``): ``(faces, cache)``; the section then
-    holds ``u8 low_plane`` after the plane count and codes shapes 1.. in the edge-length bases of
-    shape 0 (``shared.dequantized_shapes``)."""
+    ``edge_length`` (format version 4, ``FLAG_SHAPES_EDGE_LENGTH``): ``(faces, cache)``, or ``(faces,
+    cache, laplacian)`` (``"cotangent"``: version 5's ``FLAG_SHAPES_COTANGENT``); the section then
+    holds ``u8 low_plane`` after the plane count and codes shapes 1.. in the edge-length (or cotangent)
+    bases of shape 0 (``shared.dequantized_shapes``)."""
     (r,), pos = read_uvarints(buf, 1, 0, what=what)
     if r != n_shapes or r < 1:
         raise BitstreamError(f"{what}: {r} shapes, header says {n_shapes}")
@@ -602,9 +604,10 @@ def read_shapes(
     Qs, low = bitplane.decode_planes([layout_of(bases, int(r))], P, levels, [[c] for c in chunks])
     if edge_length is None:
         return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0)
-    faces, cache = edge_length
+    faces, cache, *kind = edge_length
     return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0, low_plane, step1=step1,
-                              faces=faces, bases=bases, cache=cache)
+                              faces=faces, bases=bases, cache=cache,
+                              laplacian=kind[0] if kind else "edge-length")
 
 
 def _shared_key(sections: dict) -> tuple:
@@ -652,6 +655,8 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
             raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file")
     if h.flags & FLAG_SHAPES_EDGE_LENGTH and not h.n_shapes:
         raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file without shapes")
+    if h.flags & FLAG_SHAPES_COTANGENT and not h.flags & FLAG_SHAPES_EDGE_LENGTH:
+        raise BitstreamError(f"header section: flags {h.flags}: cotangent shapes without geometric bases")
     motion = None
     if h.flags & FLAG_MOTION:
         if SECTION_MOTION not in sections:
@@ -820,7 +825,8 @@ class V2File:
         if self.header.n_shapes and self.state.shapes is None:
             edge = None
             if self.header.flags & FLAG_SHAPES_EDGE_LENGTH:
-                edge = (self.state.faces, self.state.cache)
+                kind = "cotangent" if self.header.flags & FLAG_SHAPES_COTANGENT else "edge-length"
+                edge = (self.state.faces, self.state.cache, kind)
             self.state.shapes = read_shapes(
                 self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0),
                 edge_length=edge,

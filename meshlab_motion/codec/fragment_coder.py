@@ -175,6 +175,7 @@ class EncodeMemo:
                 st.shapes = dequantized_shapes(
                     ctx.shapes_q, ctx.shapes_step, ctx.rounding, ctx.bias, ctx.shapes_low_plane,
                     step1=ctx.shapes_step1, faces=ctx.faces, bases=st.bases_of(0), cache=self.cache,
+                    laplacian=ctx.shapes_laplacian,
                 )
             self.states[ctx.token] = st
         return st
@@ -204,6 +205,7 @@ class FragmentContext:
     shapes_step: float = 0.0
     shapes_low_plane: int | None = None  # FLAG_SHAPES_EDGE_LENGTH: shapes 1.. in shape 0's edge-length bases
     shapes_step1: float | None = None  # ... at this step
+    shapes_laplacian: str = "edge-length"  # ... of this Laplacian ("cotangent": FLAG_SHAPES_COTANGENT)
     klt_search: bool = True
     weights_coding: int = WEIGHTS_SECOND_DIFFERENCES  # of the shape weights (bitstream.WEIGHTS_*)
     weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)

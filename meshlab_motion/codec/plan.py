@@ -32,6 +32,7 @@ from .bitstream import (
     CODER_BITPLANE_CONTEXT,
     FLAG_FRAME_CORRECTIONS,
     FLAG_MOTION,
+    FLAG_SHAPES_COTANGENT,
     FLAG_SHAPES_EDGE_LENGTH,
     MAX_KLT_FRAMES,
     SECTION_ATTRIBUTES,
@@ -362,10 +363,12 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     if chosen is None:
         return sections, header, ctx
     low = step1 = None
+    laplacian = "edge-length"
     edge = edge_length_shapes(ctx, ctx.memory().state(ctx).bases_of(0), chosen, log)
     if edge is not None:  # format version 4: shapes 1.. in the edge-length bases of shape 0
-        chosen, low, step1 = edge
-        header = dataclasses.replace(header, flags=header.flags | FLAG_SHAPES_EDGE_LENGTH)
+        chosen, low, step1, laplacian = edge
+        flags = FLAG_SHAPES_EDGE_LENGTH | (FLAG_SHAPES_COTANGENT if laplacian == "cotangent" else 0)
+        header = dataclasses.replace(header, flags=header.flags | flags)
     header = dataclasses.replace(header, n_shapes=int(chosen.Q.shape[0]))
     sections = [(SECTION_HEADER, pack_sequence_header(header)), *sections[1:]]
     sections.append((SECTION_SHAPES, chosen.section))
@@ -373,9 +376,9 @@ def add_shapes(source, r: int, sections: list, header, ctx: FragmentContext, fra
     rate = ctx.rate.fitted(outside_bytes(sections, len(frags)), F, source.cleaning.n_original)
     ctx = dataclasses.replace(
         ctx, shapes_q=chosen.Q, shapes_step=chosen.step, rate=rate, weights_coding=chosen.coding,
-        weight_leakage=leak, shapes_low_plane=low, shapes_step1=step1,
+        weight_leakage=leak, shapes_low_plane=low, shapes_step1=step1, shapes_laplacian=laplacian,
     )
-    token = context_token(ctx.token, chosen.Q, chosen.step, rate, chosen.coding, leak, low, step1)
+    token = context_token(ctx.token, chosen.Q, chosen.step, rate, chosen.coding, leak, low, step1, laplacian)
     return sections, header, dataclasses.replace(ctx, token=token)
 
 

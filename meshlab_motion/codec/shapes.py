@@ -470,17 +470,26 @@ def _pilot_with(ctx, rate, pilot, Q, step_z: float, shapes_bytes: int, counts: t
     return score
 
 
+#: The Laplacians of shape 0 whose bases :func:`edge_length_shapes` tries for shapes 1.. (the smaller
+#: section kept; ``"cotangent"``: format version 5's ``FLAG_SHAPES_COTANGENT``). Offline on the shapes
+#: of the tuning set's files (KG 0.5 %, shapes 1.. at equal squared error, against the combinatorial
+#: bases): humanoid-actions -44.5 % (edge length) / -55.0 % (cotangent), quadruped-actions -10.1 /
+#: -13.6 %, robot-arm +6.8 / -21.2 %, cloth-flag (a regular grid) +29 / +70 % (neither kept).
+SHAPES_LAPLACIANS = ("edge-length", "cotangent")
+
+
 def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: dict):
-    """The chosen shapes with shapes 1.. in the edge-length bases of shape 0 (format version 4,
+    """The chosen shapes with shapes 1.. in the geometric bases of shape 0 (format version 4,
     ``FLAG_SHAPES_EDGE_LENGTH``; ``gft.geometric_bases`` of shape 0, every plane: the section is always
-    decoded whole): shape 0 as chosen, shapes 1.. (``chosen.Z``: the principal shapes or, for
+    decoded whole) of each Laplacian of ``SHAPES_LAPLACIANS`` (version 5's ``FLAG_SHAPES_COTANGENT``
+    for the cotangent one): shape 0 as chosen, shapes 1.. (``chosen.Z``: the principal shapes or, for
     ``WEIGHTS_ATOMS``, the DCT rows) at the coarsest step ``step1`` (to ``SHAPES_K_TOLERANCE`` octave,
     1/4 to 4 x the step) whose squared error, with the last plane's rate-distortion choices
     (:func:`quantize_shapes`), is at most that of the combinatorial shapes 1.. chosen -- the shapes'
-    error the pilot trials measured: ``(Shapes, low_plane, step1)`` when the section is smaller by more than
-    ``GEOMETRY_MARGIN``, else None. The section: as :func:`shapes_section`'s with ``u8 low_plane`` and
-    ``f64 step1`` after the plane count. Not tried above ``GEOMETRY_MAX_WORK`` (the decoder builds the
-    bases once per file)."""
+    error the pilot trials measured: ``(Shapes, low_plane, step1, laplacian)`` of the smallest section
+    when it is smaller than the combinatorial one by more than ``GEOMETRY_MARGIN``, else None. The
+    section: as :func:`shapes_section`'s with ``u8 low_plane`` and ``f64 step1`` after the plane count.
+    Not tried above ``GEOMETRY_MAX_WORK`` (the decoder builds the bases once per file)."""
     Z = chosen.Z
     r, N = Z.shape[0], Z.shape[1]
     if r < 2 or float(sum(float(b.size) ** 3 for b in bases)) > fcm.GEOMETRY_MAX_WORK:
@@ -492,40 +501,47 @@ def edge_length_shapes(ctx: FragmentContext, bases: list, chosen: Shapes, log: d
         return None
     low = 0  # the section is always decoded whole: the bases of shape 0 at full precision
     positions = geometry_positions(Q0, step, rnd, bias, low, bases, N)
-    G = ctx.memory().cache.geometric_bases(ctx.faces, bases, positions)
-    Zg = Z[1:].copy()
-    Zg = to_geometric(Zg, bases, change_of_basis(bases, G))
 
     def err2(Y, Q, s):
         E = Y - dequantize(Q, s, rnd, bias, 0)
         return float(np.einsum("ijk,ijk->", E, E))
 
     layout1 = layout_of(bases, r - 1)  # shapes 1.., every step of the search
-
-    def coded(s):
-        return quantize_shapes(Zg, bases, s, rnd, bias, layout1)
-
     goal = err2(Z[1:], chosen.Q[1:], step)  # the combinatorial shapes 1.. as the section codes them
+    sizes = {"combinatorial": len(chosen.section)}
+    best = None
+    for laplacian in SHAPES_LAPLACIANS:
+        G = ctx.memory().cache.geometric_bases(ctx.faces, bases, positions, laplacian)
+        Zg = to_geometric(Z[1:].copy(), bases, change_of_basis(bases, G))
 
-    def g(q):  # q = -log2(step1 / step), in [-2, 2]: the coarsest within the goal, secant search
-        s1 = step * 2.0**-q
-        return kg_ratio(err2(Zg, coded(s1), s1), goal) if goal > 0 else np.inf
+        def coded(s, Zg=Zg):
+            return quantize_shapes(Zg, bases, s, rnd, bias, layout1)
 
-    q = lowest_grid_quality(g, 0.0, SHAPES_K_TOLERANCE, [], lo=-2.0, hi=2.0)
-    if q is None:
+        def g(q, Zg=Zg, coded=coded):  # q = -log2(step1 / step), in [-2, 2]: the coarsest within the goal
+            s1 = step * 2.0**-q
+            return kg_ratio(err2(Zg, coded(s1), s1), goal) if goal > 0 else np.inf
+
+        q = lowest_grid_quality(g, 0.0, SHAPES_K_TOLERANCE, [], lo=-2.0, hi=2.0)
+        if q is None:
+            continue
+        lo = -q
+        step1 = step * 2.0**lo
+        Q = compact_integers(np.concatenate([Q0[None], coded(step1)]))
+        P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
+        fields = (step, int(round(rnd * 65536)), int(round(bias * 65536)), P, low, step1)
+        head = write_uvarints([r]) + struct.pack("<dHHBBd", *fields)
+        section = head + index + chunks
+        sizes[laplacian] = len(section)
+        if best is None or len(section) < len(best[0].section):
+            best = (Shapes(section, Q, step, chosen.coding, Z), low, step1, laplacian, lo)
+    if best is None:
         return None
-    lo = -q
-    step1 = step * 2.0**lo
-    Q = compact_integers(np.concatenate([Q0[None], coded(step1)]))
-    P, index, chunks = encode_planes_block(Q, layout_of(bases, r))
-    fields = (step, int(round(rnd * 65536)), int(round(bias * 65536)), P, low, step1)
-    head = write_uvarints([r]) + struct.pack("<dHHBBd", *fields)
-    section = head + index + chunks
-    log["shapes_geometry"] = {"bytes": {"combinatorial": len(chosen.section), "edge_length": len(section)},
-                              "low_plane": low, "step1_octaves": lo}
-    if len(section) >= (1.0 - fcm.GEOMETRY_MARGIN) * len(chosen.section):
+    log["shapes_geometry"] = {
+        "bytes": sizes, "laplacian": best[3], "low_plane": low, "step1_octaves": best[4],
+    }
+    if len(best[0].section) >= (1.0 - fcm.GEOMETRY_MARGIN) * len(chosen.section):
         return None
-    return Shapes(section, Q, step, chosen.coding, Z), low, step1
+    return best[:4]
 
 
 __all__ = [

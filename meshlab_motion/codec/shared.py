@@ -64,9 +64,12 @@ class CodecCache:
         self._temporal: dict = {}
         self._geometric: dict = {}
 
-    def geometric_bases(self, faces: np.ndarray, bases: list, positions: np.ndarray) -> list:
-        """``gft.geometric_bases(faces, bases, positions)``, kept by the digest of its arguments."""
-        h = hashlib.blake2b(digest_size=20)
+    def geometric_bases(
+        self, faces: np.ndarray, bases: list, positions: np.ndarray, laplacian: str = "edge-length"
+    ) -> list:
+        """``gft.geometric_bases(faces, bases, positions, laplacian=...)``, kept by the digest of its
+        arguments."""
+        h = hashlib.blake2b(laplacian.encode(), digest_size=20)
         for a in (faces, positions, *(b.vertices for b in bases)):
             a = np.ascontiguousarray(a)
             h.update(str(a.shape).encode())
@@ -74,7 +77,7 @@ class CodecCache:
         key = h.digest()
         got = self._geometric.get(key)
         if got is None:
-            got = gft.geometric_bases(faces, bases, positions)
+            got = gft.geometric_bases(faces, bases, positions, laplacian=laplacian)
             while len(self._geometric) >= GEOMETRIC_KEPT:
                 del self._geometric[next(iter(self._geometric))]
             self._geometric[key] = got
@@ -117,20 +120,22 @@ def segmentation_bases(faces: np.ndarray, labels: np.ndarray, cache: gft.BasisCa
 def dequantized_shapes(
     Q: np.ndarray, step: float, rounding: float, bias: float, low_plane: int | None = None, *,
     step1: float | None = None, faces=None, bases=None, cache: CodecCache | None = None,
+    laplacian: str = "edge-length",
 ) -> np.ndarray:
     """The shared shapes ``(r, N, 3)`` (GFT domain of segmentation 0) from their integers ``Q (r, N, 3)``,
     as both sides use them (``rounding``/``bias`` as the SHAPES section stores them).
 
     ``low_plane`` (format version 4, ``FLAG_SHAPES_EDGE_LENGTH``): shapes 1.. are coded at ``step1`` in
     the edge-length bases (``gft.geometric_bases``) of shape 0 known down to that plane, and come back
-    in the combinatorial ones (``faces``, ``bases`` of segmentation 0, ``cache`` for the bases)."""
+    in the combinatorial ones (``faces``, ``bases`` of segmentation 0, ``cache`` for the bases);
+    ``laplacian="cotangent"`` (``FLAG_SHAPES_COTANGENT``): in the cotangent bases instead."""
     Z = dequantize(Q, step, rounding, bias, 0)
     if low_plane is None or Q.shape[0] < 2:
         return Z
     Z[1:] = dequantize(Q[1:], step if step1 is None else step1, rounding, bias, 0)
     positions = geometry_positions(Q[0], step, rounding, bias, low_plane, bases, Q.shape[1])
     cache = CodecCache() if cache is None else cache
-    G = cache.geometric_bases(faces, bases, positions)
+    G = cache.geometric_bases(faces, bases, positions, laplacian)
     Z[1:] = to_geometric(Z[1:], bases, change_of_basis(bases, G), transpose=True)
     return Z
 
