@@ -152,33 +152,3 @@ def test_blender_scene_every_frame_within_the_bound_of_blenders_mesh(tmp_path, s
     assert per_frame.max() <= BOUND, f"{scene}: frame {per_frame.argmax() + 1} at KG {per_frame.max():.4f} %"
     assert metrics.kg_error(truth[:, match], decoded) <= TARGET * (1 + 1e-4)
 
-
-
-def test_room_left_by_the_bound_goes_back_to_the_limited_fragments():
-    """The global pass under a per-frame bound: a fragment the bound limits takes its own finer step;
-    where the other fragment cannot take the error back (it levels off at its coarsest step: the shapes
-    rebuild it), the room left under the target goes back to the limited one (its step grows towards the
-    common step, its frames over the bound then corrected or refined by its second pass), so the budgets
-    add up to the target again; with nothing limited the budgets are returned unchanged."""
-    from meshlab_motion.codec.rate import BUDGET_MARGIN, common_step_budgets, slack_given_back
-
-    grid = np.arange(-1.5, 1.51, 0.5)
-    steps = grid - 6.0
-    # the hard fragment: error 4**x; its worst frame is over its bound past log2 step -6.5
-    hard = {"den": 1.0, "log_steps": steps.tolist(), "log_err2": (2 * np.log(2) * steps).tolist(),
-            "log_max": 2.0, "log_err2_max": 0.0, "log_frame": (2 * np.log(2) * (steps + 6.5)).tolist()}
-    # the easy one: levelled off at 0.2e-4 from the grid's start to its coarsest step
-    flat = {"den": 1.0, "log_steps": steps.tolist(), "log_err2": [float(np.log(0.2e-4))] * len(steps),
-            "log_max": -4.0, "log_err2_max": float(np.log(0.2e-4)), "log_frame": [-5.0] * len(steps)}
-    target = 1.0  # percent: a squared error of 2e-4 over the two fragments
-    goal = (target / 100.0) ** 2 * 2.0 * (1.0 - BUDGET_MARGIN)
-    s, budgets = common_step_budgets([hard, flat], target)
-    assert budgets[0] == pytest.approx(4.0**-6.5, rel=1e-6)  # the hard one at its limit
-    assert sum(budgets) < 0.75 * goal  # and the easy one cannot take the rest
-    given = slack_given_back([hard, flat], s, budgets, target)
-    assert given[1] == budgets[1]
-    assert given[0] > budgets[0] and sum(given) == pytest.approx(goal, rel=1e-9)
-    # no fragment limited (no bound in the curves): unchanged
-    plain = [{k: v for k, v in c.items() if k != "log_frame"} for c in (hard, flat)]
-    s0, b0 = common_step_budgets(plain, target)
-    assert slack_given_back(plain, s0, b0, target) == b0

@@ -54,7 +54,7 @@ from .options import (
     EncodeOptions,
 )
 from .plan import Plan, estimated_bytes, labels_bytes, pilot_cost, pilot_window, plan_file
-from .rate import FRAME_LIMIT_ROUNDS, common_step_budgets, frame_limited, slack_given_back
+from .rate import FRAME_LIMIT_ROUNDS, common_step_budgets, frame_limited
 from .shared import CodecCache
 
 
@@ -619,8 +619,6 @@ def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, pro
                 curves[i]["limit_exact"] = point
             limited += todo
             s_star, budgets = common_step_budgets(curves, options.rate.value)
-        if options.frame_bound is not None:  # the room the limited fragments leave, the others levelled off
-            budgets = slack_given_back(curves, s_star, budgets, options.rate.value)
     plan.jobs = [job._replace(budget2=b) for job, b in zip(plan.jobs, budgets, strict=True)]
     plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
     if limited:

@@ -52,16 +52,9 @@ FRAME_LIMIT_ROUNDS = 2
 #: to this many octaves of step (the error its corrections remove given back), at this many qualities.
 CORRECTION_COARSER = 2.0
 CORRECTION_TRIALS = 3
-#: ... and, when refining it until no frame needs a correction is finer, with its corrections at these
-#: octaves coarser than the refined step (fewer frames corrected; not coarser than the budget's step)
-BETWEEN_OCTAVES = (0.25, 0.5, 1.0)
 #: ... and the global pass limits a fragment's step for the bound only when more than this share of its
 #: frames would be over it at the common step (the others are left to corrections).
 CORRECTED_SHARE = 0.1
-#: ... and where the limited fragments leave the file's error below the target by more than this share of
-#: it (the others at their coarsest step), that room is given back to them (:func:`slack_given_back`).
-SLACK_SHARE = 1e-3
-GIVE_BACK = True
 #: Quality range the searches stay in.
 QUALITY_LIMITS = (0.0, 40.0)
 #: Range of the KG-target scale of a shapes trial's pilot (``KGTarget.for_pilot``).
@@ -331,45 +324,6 @@ def common_step_budgets(curves: list[dict], target: float) -> tuple[float, list[
     return 2.0**lo, [at(c, own(c, lo)) if c["den"] > 0 else None for c in curves]
 
 
-def slack_given_back(curves: list[dict], s_star: float, budgets: list, target: float) -> list:
-    """The budgets of :func:`common_step_budgets` with the error the file still has room for given to
-    the fragments the per-frame bound limits: where the others cannot take it (their error levels off
-    at the coarsest step: the shared shapes rebuild them), the limited fragments' steps grow together
-    (``limit + d``, at most the common step) until the errors add up to the target again. A limited
-    fragment then has frames over the bound, which its second pass corrects or refines, whichever is
-    smaller (:meth:`KGTarget.refined_or_corrected`); without corrections it is refined as before.
-    Without a limited fragment, or without room, the budgets are returned unchanged."""
-    live = [c for c in curves if c["den"] > 0]
-    if not live or not GIVE_BACK:
-        return budgets
-    x = float(np.log2(s_star))
-    limits = {id(c): frame_limit(c) for c in live}
-    limited = [c for c in live if limits[id(c)] < x]
-    den = sum(c["den"] for c in curves)
-    goal = (target / 100.0) ** 2 * den * (1.0 - BUDGET_MARGIN)
-    at = _curve_error2
-
-    def own(c, d):  # a fragment's log2 step: a limited one's grown by d
-        return min(x, limits[id(c)] + d) if limits[id(c)] < x else x
-
-    def total(d):
-        return sum(at(c, own(c, d)) for c in live)
-
-    if not limited or total(0.0) >= goal * (1.0 - SLACK_SHARE):
-        return budgets
-    lo, hi = 0.0, max(x - limits[id(c)] for c in limited)
-    if total(hi) <= goal:  # room for every limited fragment at the common step
-        lo = hi
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if total(mid) <= goal:
-            lo = mid
-        else:
-            hi = mid
-    by_id = {id(c): at(c, own(c, lo)) for c in limited}
-    return [by_id.get(id(c), b) for c, b in zip(curves, budgets, strict=True)]
-
-
 # ---------------------------------------------------------------------------------------------------
 # the fragment rates: what each kind decides
 # ---------------------------------------------------------------------------------------------------
@@ -569,8 +523,8 @@ class KGTarget(FragmentRate):
         q_c = coarsest(q)
         if q_c is not None and q_c < q:
             tried += [corrected(qq) for qq in np.linspace(q_c, q, CORRECTION_TRIALS + 1)[:-1]]
+        best = min(tried, key=lambda c: c[1])
         sub: dict = {}
-        states: dict = {}  # the KLT choices of the candidates between the budget's step and the refined
         try:
             q_r = self.frame_quality(fc, q, sub)
         except ParameterError:
@@ -579,20 +533,11 @@ class KGTarget(FragmentRate):
         if q_r is not None:
             size_r = fc.size(fc.diag * 2.0**-q_r, fc.k1, fc.leakage)
             choice["refined"] = [float(q_r), size_r, 0]
-            state_r = fc.klt_state()
-            for qq in (q_r - d for d in BETWEEN_OCTAVES if q_r - d > q):  # fewer frames corrected
-                fc.set_klt_state(state)
-                fc.recap_rows(fc.diag * 2.0**-qq, {})  # the rows cap of that step, as the refined one's
-                states[float(qq)] = fc.klt_state()
-                tried.append(corrected(qq))
-            best = min(tried, key=lambda c: c[1])
             if size_r < best[1]:
-                fc.set_klt_state(state_r)
                 log["frame_fix"] = {**choice, "chosen": "refined"}
                 log["frame_bound"] = sub.get("frame_bound")
                 return q_r
-        best = min(tried, key=lambda c: c[1])
-        fc.set_klt_state(states.get(best[0], state))
+        fc.set_klt_state(state)
         log["frame_fix"] = {**choice, "chosen": best[0]}
         return best[0]
 
