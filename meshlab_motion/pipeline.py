@@ -420,7 +420,7 @@ def _encode(anim, params, analysis, options, seconds: dict, fragment_progress=No
     seconds["decode"] = time.perf_counter() - t
     cl = anim.cleaning
     kg = metrics.kg_error(restore_input_order(anim.frames, cl), restore_input_order(dec.animation.frames, cl))
-    return _file_report(rep, options, kg), dec.animation.frames, data
+    return _file_report(rep, options, kg, anim.n_frames), dec.animation.frames, data
 
 
 def _encode_streamed(source, params, output, options, seconds: dict, progress, fragment_progress,
@@ -452,7 +452,7 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
                 status(f"checked {k + 1}/{n}")
         errors = acc.report()
     seconds["decode"] = time.perf_counter() - t
-    file_report = _file_report(rep, options, errors["kg_error"])
+    file_report = _file_report(rep, options, errors["kg_error"], source.n_frames)
     if "choice" in rep:
         file_report["choice"] = rep["choice"]
         seconds["choice"] = rep["choice"]["seconds"]
@@ -478,7 +478,7 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     return out, analysis
 
 
-def _file_report(rep: dict, options, kg: float) -> dict:
+def _file_report(rep: dict, options, kg: float, n_frames: int) -> dict:
     file_report = {
         "path": None,
         "bytes": rep["bytes"],
@@ -487,7 +487,7 @@ def _file_report(rep: dict, options, kg: float) -> dict:
         "step": rep["step"],
         "bit_planes": rep["planes"],
         "kg_error": kg,
-        "max_frame_kg": options.frame_bound,  # the per-frame bound in force (percent), None: none
+        "max_frame_kg": options.frame_bound_for(n_frames),  # the bound in force (percent), None: none
         "options": options.as_dict(),
         "face_order": rep.get("choices", {}).get("face_order", {}),
         "fragments": [

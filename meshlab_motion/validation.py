@@ -51,12 +51,12 @@ def check_positive(value, name: str) -> float:
 
 
 def check_max_frame_kg(value, rate_kind: str):
-    """``max_frame_kg``: ``"auto"``, None, or a positive number, the last only with a KG target
-    (``rate_kind == "target_kg"``: the per-frame bound is a KG target's)."""
-    if value is None or (isinstance(value, str) and value == "auto"):
+    """``max_frame_kg``: ``"auto"``, ``"short"``, None, or a positive number, the last only with a KG
+    target (``rate_kind == "target_kg"``: the per-frame bound is a KG target's)."""
+    if value is None or (isinstance(value, str) and value in ("auto", "short")):
         return value
     if isinstance(value, str):
-        raise _fail("max_frame_kg", "must be a positive number, 'auto' or None", value)
+        raise _fail("max_frame_kg", "must be a positive number, 'auto', 'short' or None", value)
     value = check_positive(value, "max_frame_kg")
     if rate_kind != "target_kg":
         raise ParameterError(

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from meshes import grid
 
-from meshlab_motion import Animation, codec, exchange, metrics, pipeline
+from meshlab_motion import Animation, codec, exchange, metrics
 from meshlab_motion.cli.args import frame_bound_arg
 from meshlab_motion.codec import RECOMMENDED_PARAMS, EncodeOptions, decode_bytes, encode_animation
 from meshlab_motion.errors import ParameterError
@@ -89,15 +89,22 @@ def test_an_explicit_bound_and_none(hard):
     assert 0.6 < per_frame.max() <= 0.8 * (1 + ROUNDING)
     with pytest.raises(ParameterError, match="max_frame_kg must be a positive number"):
         EncodeOptions(target_kg=0.5, max_frame_kg=-1)
-    with pytest.raises(ParameterError, match="max_frame_kg must be a positive number, 'auto' or None"):
+    with pytest.raises(ParameterError, match="must be a positive number, 'auto', 'short' or None"):
         EncodeOptions(target_kg=0.5, max_frame_kg="tight")
     with pytest.raises(ParameterError, match="under a KG target only .target_kg, --target-kg., not quality"):
         EncodeOptions(quality=10, max_frame_kg=0.6)
-    assert EncodeOptions(target_kg=0.5, max_frame_kg="auto").frame_bound == pytest.approx(BOUND)
-    assert EncodeOptions(target_kg=0.5).frame_bound is None  # not the default: docs/codec.md
-    assert EncodeOptions(quality=10).frame_bound is None  # "auto" bounds a KG target only
-    assert EncodeOptions(**EncodeOptions(target_kg=0.5, max_frame_kg=0.7).as_dict()).frame_bound == 0.7
-    assert [frame_bound_arg(s) for s in ("0.7", "auto", "None")] == [0.7, "auto", "none"]
+    assert EncodeOptions(target_kg=0.5, max_frame_kg="auto").frame_bound_for(1000) == pytest.approx(BOUND)
+    assert EncodeOptions(target_kg=0.5).frame_bound_for(10) is None  # not EncodeOptions' default
+    assert EncodeOptions(quality=10).frame_bound_for(10) is None  # "auto" bounds a KG target only
+    assert EncodeOptions(**EncodeOptions(target_kg=0.5, max_frame_kg=0.7).as_dict()).frame_bound_for(9) == 0.7
+    short = EncodeOptions(target_kg=0.5, max_frame_kg="short")  # compress -o's: one fragment only
+    assert short.frame_bound_for(64) == pytest.approx(BOUND) and short.frame_bound_for(65) is None
+    longer = EncodeOptions(target_kg=0.5, max_frame_kg="short", fragment_frames=100)
+    assert longer.frame_bound_for(100) == pytest.approx(BOUND)
+    assert EncodeOptions(target_kg=0.5, max_frame_kg="short", motion="on").frame_bound_for(10) is None
+    with pytest.raises(ParameterError, match="leave max_frame_kg unset"):
+        EncodeOptions(target_kg=0.5, max_frame_kg="auto", motion="on")
+    assert [frame_bound_arg(s) for s in ("0.7", "auto", "None", "short")] == [0.7, "auto", "none", "short"]
 
 
 def test_compress_prints_the_worst_frame(tmp_path, hard, capsys):
@@ -119,6 +126,25 @@ def test_compress_prints_the_worst_frame(tmp_path, hard, capsys):
     assert f"; --max-frame-kg auto bounds every frame at {BOUND:.4g}%)" in out  # y's worst is over it
 
 
+def test_compress_bounds_every_frame_of_a_short_sequence_by_default(tmp_path, hard):
+    """``compress -o --target-kg`` with no ``--max-frame-kg``: "short" (codec.options.FILE_DEFAULTS), the
+    bound on a sequence of one fragment (40 frames of the hard sheet, whose worst frame is over 1.2 x the
+    target without it: test_compress_prints_the_worst_frame), none on one of several (96 frames)."""
+    from meshlab_motion.cli import main
+
+    for n, bound in ((40, BOUND), (96, None)):
+        folder = tmp_path / f"seq{n}"
+        exchange.write_obj_sequence(folder, hard.frames[:n], hard.faces, list(hard.names[:n]))
+        report = tmp_path / f"r{n}.json"
+        assert main(["compress", str(folder), "-o", str(tmp_path / f"{n}.mmc"), "--target-kg", "0.5",
+                     "--report", str(report), "-q"]) == 0
+        rep = json.loads(report.read_text())
+        assert rep["file"]["options"]["max_frame_kg"] == "short"
+        assert rep["file"]["max_frame_kg"] == bound
+        if bound is not None:
+            assert max(rep["per_frame_kg"]) <= BOUND * (1 + ROUNDING)
+
+
 # ----------------------------------------------------------------------------------------------------
 # the Blender scenes: compress -o --target-kg 0.5, then every frame against Blender's evaluated mesh
 
@@ -137,10 +163,12 @@ def test_blender_scene_every_frame_within_the_bound_of_blenders_mesh(tmp_path, s
                             for o in MANIFEST["scenes"][scene]["objects"]], axis=1)
     src = SCENES / scene / f"{scene}.usdc"
     out = tmp_path / "x.mmc"
+    from meshlab_motion.cli import main
+
+    # the plain command issue 18 checks: compress -o's defaults bound every frame of these short scenes
+    assert main(["compress", str(src), "-o", str(out), "--target-kg", str(TARGET), "-q"]) == 0
     with warnings.catch_warnings():  # the readers' notes (world space, Z up)
         warnings.simplefilter("ignore")
-        options = EncodeOptions(target_kg=TARGET, choose="auto", max_frame_kg="auto")  # as issue 18 asks
-        pipeline.compress(src, out, options=options)
         anim = exchange.load_sequence(src)
     decoded = restore_input_order(codec.decode_file(out).animation.frames, anim.cleaning)
     read = restore_input_order(anim.frames, anim.cleaning)

@@ -301,12 +301,13 @@ class FrameProgress:
 def frame_bound_arg(text: str):
     """``--max-frame-kg``: a number, ``auto`` or ``none`` (``"none"`` kept as text: the options' None)."""
     word = text.strip().lower()
-    if word in ("auto", "none"):
+    if word in ("auto", "short", "none"):
         return word
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, 'auto' or 'none', got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected a number, 'auto', 'short' or 'none', got {text!r}") from None
 
 
 def add_rate_arguments(p) -> None:
@@ -343,9 +344,10 @@ def add_rate_arguments(p) -> None:
         default=None,
         metavar="E",
         help=f"with --target-kg: every decoded frame's own KG (the frame against its own spread) <= E "
-        f"percent too; 'auto' is {FRAME_KG_FACTOR:g} x the target; default none: only the sequence's KG "
-        "is bounded (the bound costs bytes where some frames are harder, 0-52 %% on the tuning corpus, "
-        "+23 %% on cow: docs/codec.md)",
+        f"percent too; 'auto' is {FRAME_KG_FACTOR:g} x the target; 'none': only the sequence's KG; default "
+        "for compress -o and the window: short ('auto' on sequences of at most --fragment-frames frames, "
+        "+0.1-1.6 %% bytes on the Blender scenes; none on longer ones, where the bound costs +20 %% on the "
+        "tuning corpus and +25 %% on cow: docs/codec.md)",
     )
     g.add_argument(
         "--frame-corrections",
@@ -462,7 +464,7 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     ``--fragment-frames``, ``--fragment-boundaries``, ``--face-order``, ``--max-frame-kg``, ``--choose``
     (:func:`choose_from_args`), ``--exact-attributes`` and, with ``parallel``, ``--workers``/``--scheduler``),
     built and checked once; an error names the flag (``--target-kg must be a positive number, got -1``)."""
-    from ..codec.options import DEFAULT_FILE_MOTION, RATE_KINDS, options_from_flags
+    from ..codec.options import FILE_DEFAULTS, RATE_KINDS, options_from_flags
 
     names = {"time_transform": "temporal", "fragment_frames": "fragment_frames",
              "fragment_boundaries": "boundaries", "exact_attributes": "exact_attributes",
@@ -472,12 +474,13 @@ def encode_options(args, *, parallel: bool = True, auto_default: bool = False):
     values = {k: getattr(args, k, None) for k in RATE_KINDS}
     values.update({option: getattr(args, arg, None) for arg, option in names.items()})
     values["choose"] = choose_from_args(args, auto_default)
-    if values["motion"] is None and auto_default:  # compress -o: chosen (off under --max-frame-kg)
-        values["motion"] = DEFAULT_FILE_MOTION
     values = {k: v for k, v in values.items() if v is not None}
     bound = getattr(args, "max_frame_kg", None)
     if bound is not None:
         values["max_frame_kg"] = None if bound == "none" else bound
+    if auto_default:  # compress -o: the file defaults (motion chosen, short sequences bounded per frame)
+        for key, value in FILE_DEFAULTS.items():
+            values.setdefault(key, value)
     fix = getattr(args, "frame_corrections", None)
     if fix is not None:
         values["frame_corrections"] = fix == "on"

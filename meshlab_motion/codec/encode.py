@@ -278,14 +278,14 @@ MOTION_TEST_FRAMES = 16
 
 def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
     """The cheap test before any model or pilot of ``--motion auto``: ``{"chosen": "off" | "pilot",
-    "summary", "reason", ...}``. Off under ``options.max_frame_kg`` (the mode bounds the sequence's
-    KG only), at a ``target_bpvf`` (the pilot compares sizes at one error), on fewer than
-    ``MOTION_MIN_FRAMES`` frames, or where the rigid parts of ``MOTION_TEST_FRAMES`` frames spread
+    "summary", "reason", ...}``. Off under a per-frame bound (``options.frame_bound_for``: the mode
+    bounds the sequence's KG only), at a ``target_bpvf`` (the pilot compares sizes at one error), on
+    fewer than ``MOTION_MIN_FRAMES`` frames, or where the rigid parts of ``MOTION_TEST_FRAMES`` frames spread
     over the sequence leave a ``rigid_ratio`` of the proxy's bits (``compensation.rigid_residual_ratio``
     at the rate target's step, on a few GFT patches) above ``MOTION_TEST_RATIO``; otherwise the pilot
     decides. Measured: 0.12-0.30 s CPU on the tuning set (2.5-10k vertices)."""
     F = source.n_frames
-    if options.max_frame_kg is not None:
+    if options.frame_bound_for(F) is not None:
         why = "the per-frame bound (--max-frame-kg) is not kept by the mode"
         return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     if options.rate.kind == "target_bpvf":

@@ -90,6 +90,13 @@ DEFAULT_RATE_SCOPE = "global"
 #: hard fragments at 1.1-1.5 x the target.
 FRAME_KG_FACTOR = 1.2
 DEFAULT_MAX_FRAME_KG = None
+#: "short": "auto" on a sequence of at most ``fragment_frames`` frames (one fragment: no allocation between
+#: fragments to lose), none on longer ones. ``compress -o``'s default (``DEFAULT_FILE_MAX_FRAME_KG``):
+#: measured at KG 0.5 % (docs/codec.md, "Per-frame bound") the bound costs +0.1 to +1.6 % on the Blender
+#: scenes (10-48 frames, every frame then within 1.2 x the target) against +20 % over the tuning corpus's
+#: sequences of 200-600 frames, which it leaves unchanged.
+FRAME_BOUND_SHORT = "short"
+DEFAULT_FILE_MAX_FRAME_KG = FRAME_BOUND_SHORT
 #: Under a per-frame bound, frames still over it get their own correction (``codec/correction.py``).
 DEFAULT_FRAME_CORRECTIONS = True
 #: The quantizer's rounding offset and reconstruction point (``quantize``), as the header stores them.
@@ -116,6 +123,9 @@ MOTION_MODES = ("off", "on", "auto")
 DEFAULT_MOTION = "off"
 DEFAULT_FILE_MOTION = "auto"
 DEFAULT_MOTION_PARTS = 8  # compensation.MOTION_PARTS
+#: What ``compress -o`` and the window's file use where the user gave nothing (``EncodeOptions()``
+#: itself codes what a call asks for): the measured file defaults above.
+FILE_DEFAULTS = {"motion": DEFAULT_FILE_MOTION, "max_frame_kg": DEFAULT_FILE_MAX_FRAME_KG}
 
 #: The rate target's kinds, as the keywords and flags that give them.
 RATE_KINDS = ("step", "quality", "target_kg", "target_bpvf")
@@ -198,10 +208,11 @@ class EncodeOptions:
         ``workers`` or ``scheduler``.
     face_order : {"keep", "any"}
         See ``FACE_ORDERS`` (format version 3).
-    max_frame_kg : float, "auto" or None
+    max_frame_kg : float, "auto", "short" or None
         With ``target_kg``: every decoded frame's own KG (percent) at most this too ("auto":
-        ``FRAME_KG_FACTOR`` x the target; None, the default: only the sequence's KG is bounded). The
-        bound in force is :attr:`frame_bound`.
+        ``FRAME_KG_FACTOR`` x the target; "short": "auto" on sequences of at most ``fragment_frames``
+        frames, none on longer ones; None, the default: only the sequence's KG is bounded). The bound in
+        force on ``n`` frames is :meth:`frame_bound_for`.
     frame_corrections : bool
         Under a per-frame bound, a frame still over it once its fragment is coded may get its own
         correction (format version 5; the smaller of that and a finer fragment is kept); False: the
@@ -287,7 +298,7 @@ class EncodeOptions:
             "motion": check_choice(motion, "motion", MOTION_MODES),
             "motion_parts": check_integer(motion_parts, "motion_parts", min_val=1, max_val=255),
         }
-        if values["motion"] == "on" and values["max_frame_kg"] is not None:  # auto: off (choose_motion)
+        if values["motion"] == "on" and values["max_frame_kg"] not in (None, FRAME_BOUND_SHORT):  # auto: off
             raise ParameterError(
                 "motion compensation bounds the sequence's KG, not every frame's: leave max_frame_kg unset",
                 option="motion",
@@ -300,14 +311,18 @@ class EncodeOptions:
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
-    @property
-    def frame_bound(self) -> float | None:
-        """The per-frame KG bound in force (percent; None: none): ``max_frame_kg`` resolved."""
-        if self.rate.kind != "target_kg" or self.max_frame_kg is None:
+    def frame_bound_for(self, n_frames: int) -> float | None:
+        """The per-frame KG bound in force on a sequence of ``n_frames`` frames (percent; None: none):
+        ``max_frame_kg`` resolved ("short" bounds only sequences of at most ``fragment_frames`` frames,
+        and never under ``motion="on"``, which bounds the sequence's KG only)."""
+        bound = self.max_frame_kg
+        if bound == FRAME_BOUND_SHORT:
+            bound = "auto" if n_frames <= self.fragment_frames and self.motion != "on" else None
+        if self.rate.kind != "target_kg" or bound is None:
             return None
-        if self.max_frame_kg == "auto":
+        if bound == "auto":
             return FRAME_KG_FACTOR * self.rate.value
-        return float(self.max_frame_kg)
+        return float(bound)
 
     @property
     def temporal_id(self) -> int:
@@ -372,6 +387,9 @@ __all__ = [
     "DEFAULT_FRAME_CORRECTIONS",
     "DEFAULT_MAX_FRAME_KG",
     "DEFAULT_FILE_MOTION",
+    "DEFAULT_FILE_MAX_FRAME_KG",
+    "FILE_DEFAULTS",
+    "FRAME_BOUND_SHORT",
     "DEFAULT_MOTION",
     "DEFAULT_MOTION_PARTS",
     "MOTION_MODES",

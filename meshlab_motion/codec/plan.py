@@ -154,7 +154,8 @@ def plan_file(
     t = time.perf_counter()
     frags = ca.fragments()
     header = sequence_header(source, ca)
-    if options.frame_bound is not None and options.frame_corrections:  # format version 5
+    frame_bound = options.frame_bound_for(source.n_frames)
+    if frame_bound is not None and options.frame_corrections:  # format version 5
         header = dataclasses.replace(header, flags=header.flags | FLAG_FRAME_CORRECTIONS)
     if motion is not None:
         header = dataclasses.replace(header, flags=header.flags | FLAG_MOTION)
@@ -167,7 +168,7 @@ def plan_file(
     ]
     if motion is not None:
         sections.append((SECTION_MOTION, encode_motion_section(dataclasses.replace(motion, faces=faces))))
-    rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal, options.frame_bound,
+    rate = fragment_rate(options.rate, None if scanned is None else scanned.diagonal, frame_bound,
                          options.frame_corrections)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
     memo = EncodeMemo(cache or CodecCache())
@@ -421,7 +422,8 @@ def pilot_cost(
     ca = fr.analyse_source(source, p, fragment_frames=source.n_frames, boundaries="fixed")
     flat = window.reshape(-1, 3)
     diagonal = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
-    rate = fragment_rate(options.rate, diagonal, options.frame_bound, options.frame_corrections)
+    rate = fragment_rate(options.rate, diagonal, options.frame_bound_for(source.n_frames),
+                         options.frame_corrections)
     ctx = fragment_context(source, ca.segment_labels, options, rate, memo)
     cuts = np.linspace(0, window.shape[0], parts + 1).round().astype(int)
     removed = source.cleaning.removed_positions

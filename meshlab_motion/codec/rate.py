@@ -704,7 +704,7 @@ def fragment_rate(
     corrections: bool = False,
 ) -> FragmentRate:
     """The fragment rate of a file's rate target (``diagonal``: the bbox diagonal of every frame, for
-    ``quality``; ``frame_bound``: a KG target's per-frame bound, ``EncodeOptions.frame_bound``); a
+    ``quality``; ``frame_bound``: a KG target's per-frame bound, ``EncodeOptions.frame_bound_for``); a
     :class:`ByteBudget` still has to be :meth:`~FragmentRate.fitted`."""
     if target.kind == "quality":
         return FixedStep(max(float(diagonal), 1e-300) * 2.0**-target.value)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ... import metrics
-from ...codec.options import DEFAULT_QUALITY, RECOMMENDED_PARAMS, EncodeOptions
+from ...codec.options import DEFAULT_QUALITY, FILE_DEFAULTS, RECOMMENDED_PARAMS, EncodeOptions
 from ...errors import MeshlabMotionError, ParameterError
 from ...fields import FIELD_NAMES
 from ...method import Params
@@ -133,7 +133,8 @@ class Settings:
 
     def options(self):
         """The file's ``codec.EncodeOptions`` (built and checked here; ``None`` when ``codec`` is off):
-        ``EncodeOptions()``' defaults with the rate target and ``choose`` of :meth:`chosen`."""
+        ``compress -o``'s: ``codec.options.FILE_DEFAULTS`` with the rate target and ``choose`` of
+        :meth:`chosen`."""
         if self.codec not in CODECS:
             raise ParameterError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
         if self.codec == "off":
@@ -141,7 +142,7 @@ class Settings:
         key = RATES[self.codec]
         choose = self.chosen()
         try:
-            return EncodeOptions(**{key: float(getattr(self, key))},
+            return EncodeOptions(**{key: float(getattr(self, key))}, **FILE_DEFAULTS,
                                  **({} if choose is None else {"choose": choose}))
         except ParameterError as exc:  # named as the panel names it ("target-kg")
             raise exc.renamed(self.codec if exc.option == key else _panel_name(exc.option or "")) from None
