@@ -1218,7 +1218,7 @@ def build_softbody(p):
         bmesh.ops.create_cube(bm, size=1.0)
         bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=p["cuts"], use_grid_fill=True)
         ob = object_from_bmesh("Soft", bm)
-        ob.location = (0.0, 0.0, 2.2)
+        ob.location = (0.0, 0.0, p.get("height", 2.2))
     else:
         a, b = p["segments"]  # torus: a around the ring, b around the tube
         u, v = np.meshgrid(np.arange(a) * 2 * math.pi / a, np.arange(b) * 2 * math.pi / b, indexing="ij")
@@ -1232,9 +1232,9 @@ def build_softbody(p):
     s = ob.soft_body
     s.use_goal = False
     s.use_edges = True
-    s.pull = s.push = 0.95
-    s.damping = 2.0
-    s.bend = 6.0
+    s.pull = s.push = p.get("stiffness", 0.95)
+    s.damping = p.get("damping", 2.0)
+    s.bend = p.get("bend", 6.0)
     s.mass = 1.0
     s.friction = 0.8
     s.use_stiff_quads = False  # stiff quads cost 7x the CPU time (measured on 728 vertices)
@@ -1778,7 +1778,7 @@ NOTE = {
 }
 
 
-def generate(names, set_name, out_root, frames=None, scale=1.0):
+def generate(names, set_name, out_root, frames=None, scale=1.0, vary=None):
     out_root.mkdir(parents=True, exist_ok=True)
     path = out_root / "manifest.json"
     manifest = read_manifest(path, set_name)
@@ -1795,6 +1795,10 @@ def generate(names, set_name, out_root, frames=None, scale=1.0):
         p = scaled(params, scale)
         if frames:
             p["frames"] = int(frames)
+        name = scene.name
+        if vary:
+            p.update(vary)
+            name += "".join(f"-{k}-{v}" for k, v in vary.items())
         out = out_root / name
         tmp = out_root / f"{name}.tmp"
         if tmp.exists():
@@ -1825,8 +1829,9 @@ def generate(names, set_name, out_root, frames=None, scale=1.0):
             "frames": p["frames"],
             **stats,
             "bytes": size,
-            "description": description_for(name, set_name),
-            "command": own_command(name, set_name, out_root, frames, scale),
+            "description": description_for(scene.name, set_name),
+            "command": own_command(scene.name, set_name, out_root, frames, scale)
+            + "".join(f" --vary {k}={v}" for k, v in (vary or {}).items()),
             "cpu_seconds": round(cpu, 1),
             "wall_seconds": round(wall, 1),
             "params": {k: v for k, v in p.items() if k != "frames"},
@@ -1864,6 +1869,11 @@ def main(argv=None):
         "--frames", type=int, default=None, help="frames for every selected scene (default: its own)"
     )
     ap.add_argument("--scale", type=float, default=1.0, help="vertex-count multiplier (default 1)")
+    ap.add_argument(
+        "--vary", action="append", default=[], metavar="KEY=VALUE",
+        help="tuning set only: a variant of the selected scenes with this parameter changed (e.g. seed=12, "
+        "height=3.5, damping=0.5, bend=2, stiffness=0.8 for softbody-cube); written as NAME-KEY-VALUE...",
+    )
     args = ap.parse_args(argv)
     if args.list:
         print(list_scenes(args.set))
@@ -1878,8 +1888,29 @@ def main(argv=None):
         ap.error("--frames must be at least 2")
     if not args.scale > 0:
         ap.error("--scale must be positive")
-    generate(names, args.set, args.out, args.frames, args.scale)
+    vary = parse_variant(args.vary, args.set, ap.error)
+    generate(names, args.set, args.out, args.frames, args.scale, vary)
     return 0
+
+
+def parse_variant(items, set_name, error):
+    """``{key: value}`` of ``--vary KEY=VALUE`` (numbers as numbers); tuning set only, so that no held-out
+    parameter is ever coded as tuning material."""
+    if items and set_name != "tuning":
+        error("--vary makes tuning variants only")
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            error(f"--vary takes KEY=VALUE, got {item!r}")
+        try:
+            out[key] = int(value)
+        except ValueError:
+            try:
+                out[key] = float(value)
+            except ValueError:
+                out[key] = value
+    return out
 
 
 if __name__ == "__main__":

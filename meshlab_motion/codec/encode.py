@@ -38,7 +38,14 @@ from ..metrics import ErrorAccumulator, kg_error
 from ..parallel import Runner
 from ..sequence import Animation, FrameSource, checked_frames, restore_input_order
 from . import fragments as fr
-from .bitstream import FLAG_MOTION, SECTION_NAMES_BY_ID, TABLE_ENTRY_SIZE, TRAILER_SIZE, ContainerWriter
+from .bitstream import (
+    FLAG_MOTION,
+    MAX_KLT_FRAMES,
+    SECTION_NAMES_BY_ID,
+    TABLE_ENTRY_SIZE,
+    TRAILER_SIZE,
+    ContainerWriter,
+)
 from .compensation import MotionModel, encode_motion_section, fit_motion, remove_motion
 from .decode import decode_bytes, decode_file
 from .entropy import write_blob
@@ -142,7 +149,11 @@ def encode_stream(
         t_enc = time.perf_counter()
         if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
             measure_budgets(plan, source, options, progress, runner=runner)
-        reports, size, data = write_fragments(plan, source, output, options, progress, runner=runner)
+        if block_worth_pricing(plan, source, options, analysis, motion):
+            plan, reports, size, data = priced_against_block(plan, source, params, output, options, progress,
+                                                             cache=cache, runner=runner)
+        else:
+            reports, size, data = write_fragments(plan, source, output, options, progress, runner=runner)
     seconds = {**plan.seconds, "fragments": time.perf_counter() - t_enc, "encode": time.perf_counter() - t0}
     report = file_report(plan, reports, size, source, asked)  # the options asked for (not Y's target)
     report["seconds"] = seconds
@@ -166,6 +177,12 @@ def encode_stream(
         raise ParameterError(f"cannot reach {rate.value} bpvf")
     return report
 
+
+#: The default fragments are priced against one block (:func:`block_worth_pricing`) when there are at
+#: most this many (the one block's KLT stays small, and both files are held in memory) ...
+BLOCK_PRICED_FRAGMENTS = 8
+#: ... and their KG at the global rate pass's common step differ by at least this ratio (max / min).
+BLOCK_PRICED_SPREAD = 2.0
 
 #: Frames of the motion model's pilot window (one default fragment: the model is about time).
 MOTION_PILOT_FRAMES = 64
@@ -620,10 +637,72 @@ def measure_budgets(plan: Plan, source: FrameSource, options: EncodeOptions, pro
             limited += todo
             s_star, budgets = common_step_budgets(curves, options.rate.value)
     plan.jobs = [job._replace(budget2=b) for job, b in zip(plan.jobs, budgets, strict=True)]
-    plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets}
+    plan.log["global_rate"] = {"common_step": s_star, "budgets": budgets, "dens": [c["den"] for c in curves]}
     if limited:
         plan.log["global_rate"]["frame_limited"] = sorted(limited)
     plan.seconds["rate_pass"] = time.perf_counter() - t
+
+
+def fragment_kg_spread(plan: Plan) -> float:
+    """max / min of the fragments' KG at the global rate pass's budgets (``plan.log["global_rate"]``):
+    1 when every fragment reaches the same error, large when some hold much more of the error than
+    others (an impact among near-still frames); 0 when there is no pass or a fragment has no budget."""
+    budgets = plan.log.get("global_rate", {}).get("budgets")
+    dens = plan.log.get("global_rate", {}).get("dens")
+    if not budgets or dens is None or any(b is None for b in budgets) or min(dens) <= 0:
+        return 0.0
+    kg = np.sqrt(np.asarray(budgets, dtype=float) / np.asarray(dens, dtype=float))
+    return float(kg.max() / kg.min()) if kg.min() > 0 else float("inf")
+
+
+def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions, analysis, motion) -> bool:
+    """Whether the default fragments are priced against one block (:func:`priced_against_block`): a KG
+    target with the global rate pass, equal-length fragments cut by ``fragment_frames`` alone (no
+    analysis or motion model given), at most ``BLOCK_PRICED_FRAGMENTS`` of them (one block of at most
+    ``MAX_KLT_FRAMES``), and fragments whose errors at the common step differ by at least
+    ``BLOCK_PRICED_SPREAD`` (:func:`fragment_kg_spread`) -- where the tuning set's fragments cost up to
+    19 % more than one block; elsewhere nothing changes (the same bytes as before)."""
+    n = len(plan.jobs)
+    if options.rate.kind != "target_kg" or options.boundaries != "fixed":
+        return False
+    if analysis is not None or motion is not None:
+        return False
+    if not 2 <= n <= BLOCK_PRICED_FRAGMENTS or source.n_frames > MAX_KLT_FRAMES:
+        return False
+    spread = fragment_kg_spread(plan)
+    plan.log["block_pricing"] = {"kg_spread": spread, "threshold": BLOCK_PRICED_SPREAD}
+    return spread >= BLOCK_PRICED_SPREAD
+
+
+def priced_against_block(plan: Plan, source: FrameSource, params, output, options: EncodeOptions,
+                         progress=None, *, cache=None, runner=None):
+    """Code the file both ways in memory -- ``plan``'s fragments and one block of every frame (its own
+    plan, the same parameters) -- and write the smaller: ``(plan, reports, size, data)`` of the one
+    written (``data`` as :func:`write_fragments`). Both reach the KG target (each its own rate
+    control); the choice and both sizes are in ``plan.log["block_pricing"]``. A one-block file is still
+    read fragment by fragment by ``--frames`` (it has one)."""
+    t = time.perf_counter()
+    log = plan.log["block_pricing"]
+    block_options = options.replace(fragment_frames=max(source.n_frames, 1))
+    block = plan_file(source, params, block_options, cache=cache)
+    b_reports, b_size, b_data = write_fragments(block, source, None, block_options, runner=runner)
+    d_reports, d_size, d_data = write_fragments(plan, source, None, options, progress, runner=runner)
+    use_block = b_size < d_size
+    log.update({"default_bytes": int(d_size), "one_block_bytes": int(b_size),
+                "chosen": "one block" if use_block else "fragments", "seconds": time.perf_counter() - t})
+    if use_block:
+        block.log["block_pricing"] = log
+        plan, reports, size, data = block, b_reports, b_size, b_data
+    else:
+        reports, size, data = d_reports, d_size, d_data
+    if output is not None:
+        if isinstance(output, (str, Path)):
+            with atomic_open(output) as out:
+                out.write(data)
+        else:
+            output.write(data)
+        data = None
+    return plan, reports, size, data
 
 
 def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOptions, progress=None, *,
