@@ -469,6 +469,46 @@ def test_default_fragments_cost_about_one_block(kg, tmp_path):
         assert part.bytes_read < shared + f["bytes"] + min(g["bytes"] for g in frags if g is not f)
 
 
+def settling_creature(n_frames: int = 192, moving: int = 48, freq: int = 5, seed: int = 3) -> Animation:
+    """The sample creature trotting for ``moving`` frames, then coming to rest (its motion decays with a
+    time constant of 6 frames): an impact followed by near-stillness, like a soft body that settles."""
+    sphere, faces = make_sample.geodesic_sphere(freq)
+    rest, limbs = make_sample.rest_shape(sphere, seed)
+    X = make_sample.animate(rest, limbs, n_frames, cycles=n_frames / 24.0)
+    decay = np.exp(-np.arange(n_frames - moving) / 6.0)[:, None, None]
+    X[moving:] = X[moving - 1] + decay * (X[moving:] - X[moving - 1])
+    return Animation(X, faces, tuple(f"{i + 1:04d}.obj" for i in range(n_frames)))
+
+
+def test_unequal_fragments_are_priced_against_one_block(monkeypatch, tmp_path):
+    """Where the fragments' errors at the common step differ (one holds the motion, the others are
+    still), the default is coded both ways and the smaller file is written: here one block (the three
+    fragments measured 44 % larger at KG 0.5); without the pricing the file is the fragments' own."""
+    from meshlab_motion.codec import encode as enc
+
+    anim = settling_creature()
+    kg = 0.5
+    one = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg, fragment_frames=anim.n_frames))
+    path = tmp_path / "a.mmc"
+    rep = encode_stream(anim, PARAMS, path, EncodeOptions(target_kg=kg))
+    data = path.read_bytes()
+    priced = rep["choices"]["block_pricing"]
+    assert priced["kg_spread"] >= enc.BLOCK_PRICED_SPREAD
+    assert priced["chosen"] == "one block" and priced["one_block_bytes"] < priced["default_bytes"]
+    assert data == one and rep["bytes"] == len(one) and rep["n_fragments"] == 1
+    assert metrics.kg_error(anim.frames, decode_bytes(data).animation.frames) <= kg
+    part = decode_file(path, frames="10:20")  # --frames still works (the one fragment is read)
+    assert_positions_close(part.animation.frames, decode_bytes(data).animation.frames[10:20])
+    monkeypatch.setattr(enc, "BLOCK_PRICED_SPREAD", float("inf"))  # the rule off: main's fragments
+    plain, rep2 = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg), return_report=True)
+    assert len(plain) == priced["default_bytes"] and rep2["n_fragments"] == 3
+    assert rep2["choices"]["block_pricing"]["kg_spread"] == pytest.approx(priced["kg_spread"], rel=1e-9)
+    # a length asked for is kept (no pricing)
+    _, rep3 = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg, fragment_frames=48),
+                               return_report=True)
+    assert "block_pricing" not in rep3["choices"] and rep3["n_fragments"] == 4
+
+
 @pytest.mark.parametrize("coding", [bitstream.WEIGHTS_SECOND_DIFFERENCES, bitstream.WEIGHTS_BANDED])
 def test_shape_weights_round_trip(coding):
     from meshlab_motion.codec.records import encode_weights, read_weights

@@ -51,6 +51,7 @@ from .decode import decode_bytes, decode_file
 from .entropy import write_blob
 from .fragment_coder import EncodeMemo, FragmentContext, Job, curve_job, encode_job, limit_job
 from .options import (
+    DEFAULT_FRAGMENT_FRAMES,
     FREE_BASIS_WORK,
     KNOB_CLUSTERS,
     KNOB_MARGIN,
@@ -657,13 +658,16 @@ def fragment_kg_spread(plan: Plan) -> float:
 
 def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions, analysis, motion) -> bool:
     """Whether the default fragments are priced against one block (:func:`priced_against_block`): a KG
-    target with the global rate pass, equal-length fragments cut by ``fragment_frames`` alone (no
-    analysis or motion model given), at most ``BLOCK_PRICED_FRAGMENTS`` of them (one block of at most
-    ``MAX_KLT_FRAMES``), and fragments whose errors at the common step differ by at least
+    target with the global rate pass, equal-length fragments of the default length
+    ``DEFAULT_FRAGMENT_FRAMES`` (no analysis or motion model given), at most ``BLOCK_PRICED_FRAGMENTS``
+    of them (one block of at most ``MAX_KLT_FRAMES``), and fragments whose errors at the common step
+    differ by at least
     ``BLOCK_PRICED_SPREAD`` (:func:`fragment_kg_spread`) -- where the tuning set's fragments cost up to
     19 % more than one block; elsewhere nothing changes (the same bytes as before)."""
     n = len(plan.jobs)
     if options.rate.kind != "target_kg" or options.boundaries != "fixed":
+        return False
+    if options.fragment_frames != DEFAULT_FRAGMENT_FRAMES:  # a length asked for is a length kept
         return False
     if analysis is not None or motion is not None:
         return False
