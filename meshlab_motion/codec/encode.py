@@ -182,8 +182,10 @@ def encode_stream(
 #: The default fragments are priced against one block (:func:`block_worth_pricing`) when there are at
 #: most this many (the one block's KLT stays small, and both files are held in memory) ...
 BLOCK_PRICED_FRAGMENTS = 8
-#: ... and their KG at the global rate pass's common step differ by at least this ratio (max / min).
+#: ... and their KG at the global rate pass's common step differ by at least this ratio (max / min),
+#: and the one block's positions (float64) take at most ``BLOCK_PRICED_BYTES``.
 BLOCK_PRICED_SPREAD = 2.0
+BLOCK_PRICED_BYTES = 256 << 20
 
 #: Frames of the motion model's pilot window (one default fragment: the model is about time).
 MOTION_PILOT_FRAMES = 64
@@ -660,10 +662,10 @@ def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions,
     """Whether the default fragments are priced against one block (:func:`priced_against_block`): a KG
     target with the global rate pass, equal-length fragments of the default length
     ``DEFAULT_FRAGMENT_FRAMES`` (no analysis or motion model given), at most ``BLOCK_PRICED_FRAGMENTS``
-    of them (one block of at most ``MAX_KLT_FRAMES``), and fragments whose errors at the common step
-    differ by at least
-    ``BLOCK_PRICED_SPREAD`` (:func:`fragment_kg_spread`) -- where the tuning set's fragments cost up to
-    19 % more than one block; elsewhere nothing changes (the same bytes as before)."""
+    of them (one block of at most ``MAX_KLT_FRAMES`` frames and ``BLOCK_PRICED_BYTES``), and fragments
+    whose errors at the common step differ by at least ``BLOCK_PRICED_SPREAD``
+    (:func:`fragment_kg_spread`) -- where the tuning set's fragments cost up to 19 % more than one
+    block; elsewhere nothing changes (the same bytes as before)."""
     n = len(plan.jobs)
     if options.rate.kind != "target_kg" or options.boundaries != "fixed":
         return False
@@ -672,6 +674,8 @@ def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions,
     if analysis is not None or motion is not None:
         return False
     if not 2 <= n <= BLOCK_PRICED_FRAGMENTS or source.n_frames > MAX_KLT_FRAMES:
+        return False
+    if 24 * source.n_frames * source.n_vertices > BLOCK_PRICED_BYTES:  # the block's frames in memory
         return False
     spread = fragment_kg_spread(plan)
     plan.log["block_pricing"] = {"kg_spread": spread, "threshold": BLOCK_PRICED_SPREAD}
