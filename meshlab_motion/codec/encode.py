@@ -184,7 +184,7 @@ def encode_stream(
 BLOCK_PRICED_FRAGMENTS = 8
 #: ... and their KG at the global rate pass's common step differ by at least this ratio (max / min),
 #: and the one block's positions (float64) take at most ``BLOCK_PRICED_BYTES``.
-BLOCK_PRICED_SPREAD = 2.0
+BLOCK_PRICED_SPREAD = 1.5
 BLOCK_PRICED_BYTES = 256 << 20
 
 #: Frames of the motion model's pilot window (one default fragment: the model is about time).
