@@ -59,8 +59,8 @@ CODEC_LABELS = {"ours": "meshlab-motion (compress -o defaults)",
                 "famc": "MPEG-4 FAMC (openFAMC) + SC3DMC first frame"}
 #: What is benchmarked of our codec, the same on every sequence: ``(Params keywords, EncodeOptions
 #: keywords)``. ``ours`` is what ``meshlab-motion compress -o`` does by default (the codec's
-#: ``RECOMMENDED_PARAMS`` with ``choose="auto"`` and, where the revision has it, ``motion="auto"``,
-#: default options otherwise: fragments of
+#: ``RECOMMENDED_PARAMS`` with ``choose="auto"`` and, where the revision has them, ``FILE_DEFAULTS``
+#: (``motion="auto"``, ``max_frame_kg="short"``), default options otherwise: fragments of
 #: ``DEFAULT_FRAGMENT_FRAMES``, the face order kept); ``ours_block`` codes the sequence as one fragment
 #: (what fragments cost); ``ours_any`` lets the connectivity coder reorder faces (what keeping the order
 #: costs). A variant the revision under test
@@ -78,8 +78,12 @@ def ours_variants() -> dict:
     # compress -o chooses the piece size by a pilot's measured bytes (--choose auto) where the codec can
     fields = getattr(codec.EncodeOptions, "__dataclass_fields__", {})
     auto = {"choose": "auto"} if "choose" in fields else {}
-    # and motion compensation where a cheap test and a pilot measure it smaller (--motion auto)
-    if "motion" in fields and getattr(codec.options, "DEFAULT_FILE_MOTION", "off") == "auto":
+    # and compress -o's file defaults where the revision has them (codec.options.FILE_DEFAULTS: motion
+    # compensation chosen by a cheap test and a pilot, every frame of a short sequence bounded)
+    file_defaults = getattr(codec.options, "FILE_DEFAULTS", None)
+    if file_defaults is not None:
+        auto.update(file_defaults)
+    elif "motion" in fields and getattr(codec.options, "DEFAULT_FILE_MOTION", "off") == "auto":
         auto["motion"] = "auto"
     return {name: (rec, auto | opts) for name, opts in OURS_OPTIONS.items()}
 
