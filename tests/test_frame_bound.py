@@ -99,8 +99,8 @@ def test_an_explicit_bound_and_none(hard):
     assert EncodeOptions(**EncodeOptions(target_kg=0.5, max_frame_kg=0.7).as_dict()).frame_bound_for(9) == 0.7
     short = EncodeOptions(target_kg=0.5, max_frame_kg="short")  # compress -o's: one fragment only
     assert short.frame_bound_for(64) == pytest.approx(BOUND) and short.frame_bound_for(65) is None
-    longer = EncodeOptions(target_kg=0.5, max_frame_kg="short", fragment_frames=100)
-    assert longer.frame_bound_for(100) == pytest.approx(BOUND)
+    block = EncodeOptions(target_kg=0.5, max_frame_kg="short", fragment_frames=10**6)  # one block: 64 frames
+    assert block.frame_bound_for(64) == pytest.approx(BOUND) and block.frame_bound_for(100) is None
     assert EncodeOptions(target_kg=0.5, max_frame_kg="short", motion="on").frame_bound_for(10) is None
     with pytest.raises(ParameterError, match="leave max_frame_kg unset"):
         EncodeOptions(target_kg=0.5, max_frame_kg="auto", motion="on")

@@ -345,7 +345,7 @@ def add_rate_arguments(p) -> None:
         metavar="E",
         help=f"with --target-kg: every decoded frame's own KG (the frame against its own spread) <= E "
         f"percent too; 'auto' is {FRAME_KG_FACTOR:g} x the target; 'none': only the sequence's KG; default "
-        "for compress -o and the window: short ('auto' on sequences of at most --fragment-frames frames, "
+        "for compress -o and the window: short ('auto' on sequences of at most 64 frames, "
         "+0.1-1.6 %% bytes on the Blender scenes; none on longer ones, where the bound costs +20 %% on the "
         "tuning corpus and +25 %% on cow: docs/codec.md)",
     )

@@ -90,12 +90,14 @@ DEFAULT_RATE_SCOPE = "global"
 #: hard fragments at 1.1-1.5 x the target.
 FRAME_KG_FACTOR = 1.2
 DEFAULT_MAX_FRAME_KG = None
-#: "short": "auto" on a sequence of at most ``fragment_frames`` frames (one fragment: no allocation between
-#: fragments to lose), none on longer ones. ``compress -o``'s default (``DEFAULT_FILE_MAX_FRAME_KG``):
-#: measured at KG 0.5 % (docs/codec.md, "Per-frame bound") the bound costs +0.1 to +1.6 % on the Blender
-#: scenes (10-48 frames, every frame then within 1.2 x the target) against +20 % over the tuning corpus's
-#: sequences of 200-600 frames, which it leaves unchanged.
+#: "short": "auto" on a sequence of at most ``SHORT_FRAMES`` frames (one default fragment: no allocation
+#: between fragments to lose, and few frames to concentrate the error on), none on longer ones, whatever
+#: ``fragment_frames`` is (one block of 200 frames pays what a long sequence pays). ``compress -o``'s
+#: default (``DEFAULT_FILE_MAX_FRAME_KG``): measured at KG 0.5 % (docs/codec.md, "Per-frame bound") the
+#: bound costs +0.1 to +1.6 % on the Blender scenes (8-20 frames, every frame then within 1.2 x the
+#: target) against +20 % over the tuning corpus's sequences of 200-600 frames, which it leaves unchanged.
 FRAME_BOUND_SHORT = "short"
+SHORT_FRAMES = DEFAULT_FRAGMENT_FRAMES
 DEFAULT_FILE_MAX_FRAME_KG = FRAME_BOUND_SHORT
 #: Under a per-frame bound, frames still over it get their own correction (``codec/correction.py``).
 DEFAULT_FRAME_CORRECTIONS = True
@@ -210,7 +212,7 @@ class EncodeOptions:
         See ``FACE_ORDERS`` (format version 3).
     max_frame_kg : float, "auto", "short" or None
         With ``target_kg``: every decoded frame's own KG (percent) at most this too ("auto":
-        ``FRAME_KG_FACTOR`` x the target; "short": "auto" on sequences of at most ``fragment_frames``
+        ``FRAME_KG_FACTOR`` x the target; "short": "auto" on sequences of at most ``SHORT_FRAMES`` (64)
         frames, none on longer ones; None, the default: only the sequence's KG is bounded). The bound in
         force on ``n`` frames is :meth:`frame_bound_for`.
     frame_corrections : bool
@@ -313,11 +315,11 @@ class EncodeOptions:
 
     def frame_bound_for(self, n_frames: int) -> float | None:
         """The per-frame KG bound in force on a sequence of ``n_frames`` frames (percent; None: none):
-        ``max_frame_kg`` resolved ("short" bounds only sequences of at most ``fragment_frames`` frames,
+        ``max_frame_kg`` resolved ("short" bounds only sequences of at most ``SHORT_FRAMES`` frames,
         and never under ``motion="on"``, which bounds the sequence's KG only)."""
         bound = self.max_frame_kg
         if bound == FRAME_BOUND_SHORT:
-            bound = "auto" if n_frames <= self.fragment_frames and self.motion != "on" else None
+            bound = "auto" if n_frames <= SHORT_FRAMES and self.motion != "on" else None
         if self.rate.kind != "target_kg" or bound is None:
             return None
         if bound == "auto":
