@@ -302,7 +302,7 @@ def test_compress_chooses_motion_by_default(parts, tmp_path, capsys):
     assert "motion compensation: motion off: 40 frames are too few" in capsys.readouterr().out
     assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--max-frame-kg", "auto",
                  "--overwrite"]) == 0
-    assert "motion off: the per-frame bound" in capsys.readouterr().out
+    assert "motion compensation: motion off: 40 frames are too few" in capsys.readouterr().out  # first
     assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--max-frame-kg", "auto",
                  "--motion", "on", "--overwrite", "-q"]) == 2
     err = capsys.readouterr().err

@@ -12,7 +12,8 @@ import pytest
 from golden import make_golden
 
 from meshlab_motion import codec, exchange, pipeline, validation
-from meshlab_motion.cli import main
+from meshlab_motion.cli import build_parser, main
+from meshlab_motion.cli.args import encode_options
 from meshlab_motion.codec import EncodeOptions, RateTarget
 from meshlab_motion.codec.options import options_from_flags
 from meshlab_motion.errors import ParameterError
@@ -145,9 +146,13 @@ def test_pipeline_takes_the_options_untouched(never_read, tmp_path):
 
 def test_the_window_builds_the_same_options():
     s = Settings(codec="target-kg", target_kg=0.25)  # compress -o --target-kg 0.25: the automatic choice
-    assert s.options() == EncodeOptions(target_kg=0.25, choose="auto") and s.rate() == {"target_kg": 0.25}
-    assert Settings().options() == EncodeOptions(choose="auto")  # the window's default: compress -o's
-    assert Settings(codec="target-kg", clusters=2).options() == EncodeOptions(target_kg=0.5)  # -S: fixed
+    file = codec.options.FILE_DEFAULTS  # compress -o's file defaults (motion, per-frame bound)
+    assert s.options() == EncodeOptions(target_kg=0.25, choose="auto", **file)
+    assert s.rate() == {"target_kg": 0.25}
+    assert Settings().options() == EncodeOptions(choose="auto", **file)  # the window's default: compress -o's
+    assert Settings(codec="target-kg", clusters=2).options() == EncodeOptions(target_kg=0.5, **file)  # fixed
+    args = build_parser().parse_args(["compress", "seq", "-o", "x.mmc", "--target-kg", "0.25"])
+    assert encode_options(args, auto_default=True) == s.options()  # the CLI's, built from its flags
     assert Settings(codec="off").options() is None  # the method in memory
     with pytest.raises(ParameterError, match=r"^target-kg must be a positive number, got -1$"):
         Settings(codec="target-kg", target_kg=-1.0).check()

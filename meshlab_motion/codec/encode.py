@@ -305,14 +305,14 @@ def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
     at the rate target's step, on a few GFT patches) above ``MOTION_TEST_RATIO``; otherwise the pilot
     decides. Measured: 0.12-0.30 s CPU on the tuning set (2.5-10k vertices)."""
     F = source.n_frames
+    if F < MOTION_MIN_FRAMES:
+        why = f"{F} frames are too few to carry a model (needs {MOTION_MIN_FRAMES})"
+        return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     if options.frame_bound_for(F) is not None:
         why = "the per-frame bound (--max-frame-kg) is not kept by the mode"
         return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     if options.rate.kind == "target_bpvf":
         why = "the pilot compares sizes at an error, not at a bpvf target"
-        return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
-    if F < MOTION_MIN_FRAMES:
-        why = f"{F} frames are too few to carry a model (needs {MOTION_MIN_FRAMES})"
         return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     idx = np.unique(np.linspace(0, F - 1, min(F, MOTION_TEST_FRAMES)).astype(np.int64))
     sample = np.stack([source.frames(int(i), int(i) + 1)[0] for i in idx])
