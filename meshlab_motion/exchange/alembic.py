@@ -46,12 +46,14 @@ from .onefile import (
     check_output_file,
     chosen_samples,
     combine_parts,
+    distinct_arrays,
     fps_and_start,
     normals_move,
     sample_names,
     split_objects,
     warn_dropped,
     weld_corner_values,
+    world_normal_frames,
 )
 
 
@@ -199,8 +201,8 @@ def _read_polymesh(obj, times, chosen, path: Path, lost: list, Abc, AbcGeom, pos
         if not sampled:
             vals = vals * len(chosen)  # references, no copies
         if moved:
-            vals = _world_normal_frames(vals, mats)
-        normals, normal_index = weld_corner_values(corners, vals[0], nrm[1], more=_distinct(vals[1:]))
+            vals = world_normal_frames(vals, mats)
+        normals, normal_index = weld_corner_values(corners, vals[0], nrm[1], more=distinct_arrays(vals[1:]))
         if sampled:  # the file's own normals of every frame
             ok = normal_index >= 0
             rep = np.zeros(normals.shape[0], dtype=np.int64)
@@ -263,39 +265,6 @@ def _positions(obj, schema, times, chosen, rows, base: str, Abc, AbcGeom) -> np.
         m = _world(obj, times[k], Abc, AbcGeom)
         out[i] = pts if np.array_equal(m, np.eye(4)) else pts @ m[:3, :3] + m[3, :3]
     return out
-
-
-def _world_normal_frames(vals: list, mats: list) -> list:
-    """``_world_normals`` of every frame's ``(normals, transform)``, computed once per distinct pair (the
-    same object for repeats, which :func:`_distinct` then drops)."""
-    done, out = {}, []
-    for v, m in zip(vals, mats, strict=True):
-        key = (id(v), m.tobytes())
-        if key not in done:
-            done[key] = _world_normals(v, m)
-        out.append(done[key])
-    return out
-
-
-def _distinct(arrays: list) -> list:
-    """``arrays`` without repeats of one object: the values ``weld_corner_values`` must agree on (a
-    repeated column of its key changes nothing, and costs a copy of the corners per frame)."""
-    seen, out = set(), []
-    for a in arrays:
-        if id(a) not in seen:
-            seen.add(id(a))
-            out.append(a)
-    return out
-
-
-def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
-    try:
-        inv = np.linalg.inv(m[:3, :3])
-    except np.linalg.LinAlgError:  # a transform scaled to zero (an object hidden so): no normal direction
-        inv = np.linalg.pinv(m[:3, :3])
-    n = normals @ inv.T
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
 def _archive_errors(read):

@@ -442,3 +442,39 @@ def split_objects(surface, n_vertices: int) -> list[SplitObject]:
         info_j = {k: v for k, v in meta.items() if k != "name"}
         out.append(SplitObject(name, verts, range(a, b), part, info_j))
     return out
+
+
+def world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Normals ``(n, 3)`` under the row-vector transform ``m (4, 4)`` (USD's convention): the inverse
+    transpose of its linear part, then unit length."""
+    lin = m[:3, :3]
+    try:
+        inv = np.linalg.inv(lin)
+    except np.linalg.LinAlgError:  # a transform scaled to zero (an object hidden so): no normal direction
+        inv = np.linalg.pinv(lin)
+    n = normals @ inv.T
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def world_normal_frames(vals: list, mats: list) -> list:
+    """``world_normals`` of every frame's ``(normals, transform)``, computed once per distinct pair (the
+    same object for repeats, which :func:`distinct_arrays` then drops)."""
+    done, out = {}, []
+    for v, m in zip(vals, mats, strict=True):
+        key = (id(v), m.tobytes())
+        if key not in done:
+            done[key] = world_normals(v, m)
+        out.append(done[key])
+    return out
+
+
+def distinct_arrays(arrays: list) -> list:
+    """``arrays`` without repeats of one object: the values ``weld_corner_values`` must agree on (a
+    repeated column of its key changes nothing, and costs a copy of the corners per frame)."""
+    seen, out = set(), []
+    for a in arrays:
+        if id(a) not in seen:
+            seen.add(id(a))
+            out.append(a)
+    return out

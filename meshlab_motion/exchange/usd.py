@@ -45,6 +45,7 @@ from .onefile import (
     check_output_file,
     chosen_samples,
     combine_parts,
+    distinct_arrays,
     fps_and_start,
     frame_times,
     linear_colors,
@@ -53,6 +54,7 @@ from .onefile import (
     split_objects,
     warn_dropped,
     weld_corner_values,
+    world_normal_frames,
 )
 
 CUSTOM_KEY = "meshlab_motion"
@@ -354,42 +356,6 @@ def _material_description(stage, name: str, mpath: str) -> dict:
                     emissive=desc["emissive"], base_color_texture=desc["base_color_texture"])
 
 
-def _world_normals(normals: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """Normals ``(n, 3)`` under the row-vector transform ``m (4, 4)`` (USD's convention): the inverse
-    transpose of its linear part, then unit length."""
-    lin = m[:3, :3]
-    try:
-        inv = np.linalg.inv(lin)
-    except np.linalg.LinAlgError:  # a transform scaled to zero (an object hidden so): no normal direction
-        inv = np.linalg.pinv(lin)
-    n = normals @ inv.T
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
-def _world_normal_frames(vals: list, mats: list) -> list:
-    """``_world_normals`` of every frame's ``(normals, transform)``, computed once per distinct pair (the
-    same object for repeats, which :func:`_distinct` then drops)."""
-    done, out = {}, []
-    for v, m in zip(vals, mats, strict=True):
-        key = (id(v), m.tobytes())
-        if key not in done:
-            done[key] = _world_normals(v, m)
-        out.append(done[key])
-    return out
-
-
-def _distinct(arrays: list) -> list:
-    """``arrays`` without repeats of one object: the values ``weld_corner_values`` must agree on (a
-    repeated column of its key changes nothing, and costs a copy of the corners per frame)."""
-    seen, out = set(), []
-    for a in arrays:
-        if id(a) not in seen:
-            seen.add(id(a))
-            out.append(a)
-    return out
-
-
 def _tc(t) -> str:
     return f"time code {t:g}" if isinstance(t, float) else "default time"
 
@@ -495,9 +461,9 @@ def _read_mesh(mprim, times, chosen, path: Path, cache, lost: list, positions: b
                 per_time.append(v if v.shape == got[0].shape else got[0])
         else:
             per_time *= len(chosen)
-        world = _world_normal_frames(per_time, mats) if moved_by_xform else per_time
+        world = world_normal_frames(per_time, mats) if moved_by_xform else per_time
         # time-sampled normals: corners are welded only where they agree at every time
-        normals, normal_index = weld_corner_values(corners, world[0], got[1], more=_distinct(world[1:]))
+        normals, normal_index = weld_corner_values(corners, world[0], got[1], more=distinct_arrays(world[1:]))
         skinned = bool(mprim.GetRelationship("skel:skeleton"))
         if nattr.GetNumTimeSamples() > 1 and not skinned:  # the file's own normals of every frame
             ok = normal_index >= 0
