@@ -11,6 +11,7 @@ from golden import make_golden
 
 from meshlab_motion import gft
 from meshlab_motion.codec import EncodeOptions, bitstream, decode_bytes, encode_animation, file_info
+from meshlab_motion.codec.bitstream import read_container
 from meshlab_motion.codec.transform import change_of_basis, to_geometric, truncated_magnitudes
 from meshlab_motion.errors import BitstreamError, ParameterError
 from meshlab_motion.method import Params
@@ -254,3 +255,19 @@ def test_shapes_in_cotangent_bases_decode_and_the_flag_is_checked(monkeypatch):
         decode_bytes(forged(bitstream.FORMAT_VERSION, bitstream.FLAG_SHAPES_COTANGENT))
     with pytest.raises(BitstreamError, match="flags 9 in a version-4 file"):
         decode_bytes(forged(bitstream.VERSION_4, 9))
+
+
+def test_cotangent_shapes_golden_file():
+    """The version-5 golden file of shapes in cotangent bases (header flag 8, with flag 1) decodes to its
+    frames, whole and by frame range, and the encoder writes the same container again (within 1 % of its
+    size: the search's float path may move a plane; the decoded positions are the check)."""
+    golden = make_golden.GOLDEN_COTANGENT.read_bytes()
+    assert golden[4:6] == bytes([bitstream.FORMAT_VERSION, 0])
+    h = bitstream.unpack_sequence_header(read_container(golden)[bitstream.SECTION_HEADER].data)
+    assert h.flags == bitstream.FLAG_SHAPES_EDGE_LENGTH | bitstream.FLAG_SHAPES_COTANGENT
+    expected = np.load(make_golden.EXPECTED_COTANGENT)
+    assert_positions_close(decode_bytes(golden).animation.frames, expected)
+    assert_positions_close(decode_bytes(golden, frames="40:50").animation.frames, expected[40:50])
+    new = make_golden.encode_golden_cotangent()
+    assert list(read_container(new)) == list(read_container(golden))
+    assert abs(len(new) - len(golden)) <= 0.01 * len(golden)

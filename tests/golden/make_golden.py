@@ -47,6 +47,8 @@ GOLDEN_WARPED = HERE / "warped-grid-v5.mmc"  # an irregular grid: rows in the ed
 EXPECTED_WARPED = HERE / "warped-grid-v5.decoded.npy"
 GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.mmc"  # 96 frames, 3 fragments, edge-length shapes
 EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.decoded.npy"
+GOLDEN_COTANGENT = HERE / "warped-grid-cotangent-v5.mmc"  # the same, shapes in cotangent bases (flag 8)
+EXPECTED_COTANGENT = HERE / "warped-grid-cotangent-v5.decoded.npy"
 GOLDEN_V4 = {  # frozen (the version-4 encoder, commit 13a3482): name -> (file, decoded frames or None)
     name: (HERE / f"{name}-v4.mmc", HERE / f"{name}-v4.decoded.npy" if decoded else None)
     for name, decoded in (
@@ -167,6 +169,19 @@ def encode_golden_warped_shapes() -> bytes:
 
     params = Params(clusters=1, segments=1, max_segment_vertices=150)
     return encode_animation(warped_animation(96), params, EncodeOptions(target_kg=0.2, fragment_frames=32))
+
+
+def encode_golden_cotangent() -> bytes:
+    """:func:`encode_golden_warped_shapes` with shapes 1.. in the cotangent bases of shape 0 (header flag
+    8): the warped grid keeps the edge-length bases by measurement, so the choice is forced here."""
+    from meshlab_motion.codec import fragment_coder, shapes
+
+    kept = shapes.SHAPES_LAPLACIANS, fragment_coder.GEOMETRY_MARGIN
+    shapes.SHAPES_LAPLACIANS, fragment_coder.GEOMETRY_MARGIN = ("cotangent",), -1.0
+    try:
+        return encode_golden_warped_shapes()
+    finally:
+        shapes.SHAPES_LAPLACIANS, fragment_coder.GEOMETRY_MARGIN = kept
 
 
 def golden_params():
@@ -323,6 +338,7 @@ def main() -> None:
         *((lambda o=order: encode_golden_shuffled(o), path, None) for order, path in GOLDEN_SHUFFLED.items()),
         (encode_golden_warped, GOLDEN_WARPED, EXPECTED_WARPED),
         (encode_golden_warped_shapes, GOLDEN_WARPED_SHAPES, EXPECTED_WARPED_SHAPES),
+        (encode_golden_cotangent, GOLDEN_COTANGENT, EXPECTED_COTANGENT),
         (encode_golden_shapes, GOLDEN_SHAPES, EXPECTED_SHAPES),
         (encode_golden_atoms, GOLDEN_ATOMS, EXPECTED_ATOMS),
         (encode_golden_corrected, GOLDEN_CORRECTED, EXPECTED_CORRECTED),
