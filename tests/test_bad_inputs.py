@@ -237,9 +237,8 @@ def test_stored_frame_names_that_are_no_file_names_fall_back_to_sample_names():
 
 
 def test_normals_under_a_transform_scaled_to_zero_have_no_direction_there():
-    from meshlab_motion.exchange import alembic, usd
+    from meshlab_motion.exchange.onefile import world_normals  # the USD and Alembic readers' one rule
 
     m = np.diag([0.0, 2.0, 1.0, 1.0])  # x scaled to zero
     n = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    for world_normals in (usd._world_normals, alembic._world_normals):
-        np.testing.assert_allclose(world_normals(n, m), [[0, 0, 0], [0, 1, 0]])
+    np.testing.assert_allclose(world_normals(n, m), [[0, 0, 0], [0, 1, 0]])
