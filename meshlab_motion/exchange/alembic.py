@@ -51,6 +51,7 @@ from .onefile import (
     normals_move,
     sample_names,
     split_objects,
+    stream_block,
     warn_dropped,
     weld_corner_values,
     world_normal_frames,
@@ -636,13 +637,7 @@ class FrameStream:
 
     def write(self, frames, names, mtllib=()) -> None:
         """Append a block of frames (``mtllib`` is not kept: Alembic has no material libraries)."""
-        f = np.asarray(frames, dtype=np.float64)
-        if f.ndim != 3 or f.shape[1:] != (self.n, 3) or len(self.names) + f.shape[0] > self.n_frames \
-                or len(names) != f.shape[0]:
-            raise ParameterError(
-                f"{self.out.name}: a block of shape {f.shape} ({len(names)} names) after "
-                f"{len(self.names)} of {self.n_frames} frames x {self.n} points"
-            )
+        f = stream_block(self.out, frames, names, len(self.names), self.n_frames, self.n)
         for x in f:
             self._writer.frame(x)
         self.names += list(names)

@@ -478,3 +478,16 @@ def distinct_arrays(arrays: list) -> list:
             seen.add(id(a))
             out.append(a)
     return out
+
+
+def stream_block(out: Path, frames, names, n_written: int, n_frames: int, n_points: int) -> np.ndarray:
+    """A one-file writer's next block of frames ``(f, n_points, 3)`` float64 (``FrameStream.write`` of
+    USD and Alembic), checked against the frames already written and the ``n_frames`` announced."""
+    f = np.asarray(frames, dtype=np.float64)
+    if f.ndim != 3 or f.shape[1:] != (n_points, 3) or n_written + f.shape[0] > n_frames \
+            or len(names) != f.shape[0]:
+        raise errors.ParameterError(
+            f"{out.name}: a block of shape {f.shape} ({len(names)} names) after "
+            f"{n_written} of {n_frames} frames x {n_points} points"
+        )
+    return f

@@ -52,6 +52,7 @@ from .onefile import (
     names_from_file,
     normals_move,
     split_objects,
+    stream_block,
     warn_dropped,
     weld_corner_values,
     world_normal_frames,
@@ -1131,13 +1132,7 @@ class FrameStream:
     def write(self, frames, names, mtllib=()) -> None:
         """Author a block of frames' time samples (``mtllib``: the block's material library names,
         one tuple per frame, kept in the ``customData`` record as the whole writer keeps them)."""
-        f = np.asarray(frames, dtype=np.float64)
-        if f.ndim != 3 or f.shape[1:] != (self.n, 3) or len(self.names) + f.shape[0] > self.n_frames \
-                or len(names) != f.shape[0]:
-            raise ParameterError(
-                f"{self.out.name}: a block of shape {f.shape} ({len(names)} names) after "
-                f"{len(self.names)} of {self.n_frames} frames x {self.n} points"
-            )
+        f = stream_block(self.out, frames, names, len(self.names), self.n_frames, self.n)
         self._writer.frames(f)
         self.names += list(names)
         self._mtllib += list(mtllib)
