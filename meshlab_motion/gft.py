@@ -499,11 +499,15 @@ def edge_length_laplacian(n: int, edges: np.ndarray, positions: np.ndarray) -> n
     w = 1.0 / np.maximum(length, floor if floor > 0 else 1.0)
     # weights rounded to WEIGHT_BITS significant bits: positions that went through another machine's
     # float path (~1e-14 apart) give the same matrix, so the eigenvectors differ only as LAPACK's do
-    m, e = np.frexp(w)
-    w = np.ldexp(np.round(m * 2.0**WEIGHT_BITS) / 2.0**WEIGHT_BITS, e)
-    L[edges[:, 0], edges[:, 1]] = -w
-    L[edges[:, 1], edges[:, 0]] = -w
-    L[np.arange(n), np.arange(n)] = -L.sum(axis=1)
+    return _weighted_laplacian(L, edges[:, 0], edges[:, 1], _rounded_weights(w))
+
+
+def _weighted_laplacian(L: np.ndarray, a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``L`` (zeros, ``(n, n)``) with ``-w`` at the edges ``(a, b)`` both ways and the rows' sums negated
+    on the diagonal: the Laplacian of those edge weights."""
+    L[a, b] = -w
+    L[b, a] = -w
+    L[np.arange(L.shape[0]), np.arange(L.shape[0])] = -L.sum(axis=1)
     return L
 
 
@@ -560,11 +564,7 @@ def cotangent_laplacian(n: int, triangles: np.ndarray, positions: np.ndarray) ->
     key, w = key[order], w[order]
     edges, first = np.unique(key, return_index=True)
     total = _rounded_weights(np.add.reduceat(w, first)) if w.size else w
-    ea, eb = edges // n, edges % n
-    L[ea, eb] = -total
-    L[eb, ea] = -total
-    L[np.arange(n), np.arange(n)] = -L.sum(axis=1)
-    return L
+    return _weighted_laplacian(L, edges // n, edges % n, total)
 
 
 #: The Laplacians :func:`geometric_bases` builds (the SHAPES section's, ``FLAG_SHAPES_COTANGENT``).
