@@ -169,7 +169,7 @@ def test_nan_positions_of_a_point_cache_are_one_line_without_numpy_warnings(tmp_
     path.write_bytes(bytes(data))
     rest = DATA / "blender-cache" / "rest.obj"
     msg = one_error_line(capsys, ["validate", str(path), "--topology", str(rest)])
-    assert msg == "nan.0003.obj (frame 3): non-finite coordinate at vertex 6"
+    assert msg == "nan.pc2 (frame 3): non-finite coordinate at vertex 6"  # the file, not a sample name
 
 
 def test_an_alembic_transform_scaled_to_zero_reads(tmp_path):

@@ -125,7 +125,7 @@ def test_a_bad_sample_is_named_by_the_range_reader(tmp_path):
     pts[3, 1] = np.nan
     mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), t)
     stage.GetRootLayer().Save()
-    message = r"panel\.0006\.obj \(frame 6\): non-finite coordinate at vertex 4"  # the names stored
+    message = r"^bad\.usdc \(frame 6\): non-finite coordinate at vertex 4"  # the file, not the stored name
     with pytest.raises(SequenceError, match=message):
         exchange.open_sequence(bad)
     with pytest.raises(SequenceError, match=message):

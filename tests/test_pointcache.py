@@ -149,7 +149,7 @@ def test_corrupt_caches(tmp_path, rest_obj):
     nan = frames.copy()
     nan[3, 7, 1] = np.nan
     (tmp_path / "n.pc2").write_bytes(reference_pc2(nan, 1.0, 1.0))
-    with pytest.raises(SequenceError, match=r"n\.0004\.obj \(frame 4\): non-finite coordinate at vertex 8"):
+    with pytest.raises(SequenceError, match=r"^n\.pc2 \(frame 4\): non-finite coordinate at vertex 8"):
         exchange.load_sequence(tmp_path / "n.pc2", topology=rest_obj)
 
 

@@ -342,5 +342,5 @@ def test_a_non_finite_point_in_a_cache_is_named(caches, tmp_path):
     off = 32 + 12 * n  # the header, then frame 1: frame 2's vertex 1, x
     data[off : off + 4] = np.float32(np.nan).tobytes()
     (tmp_path / "b.pc2").write_bytes(bytes(data))
-    with pytest.raises(SequenceError, match=r"^b\.0002\.obj \(frame 2\): non-finite coordinate at vertex 1$"):
+    with pytest.raises(SequenceError, match=r"^b\.pc2 \(frame 2\): non-finite coordinate at vertex 1$"):
         exchange.open_sequence(tmp_path / "b.pc2", topology=caches / "rest" / "rest.obj")

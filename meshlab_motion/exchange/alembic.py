@@ -300,7 +300,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     library is one error line, and Alembic's own stderr lines never reach the user."""
     path = Path(path)
     frames_out, surface, names, numbers, _ = _isolated(path, frames, prim, options, positions=True)
-    return RawSequence(frames_out, surface, names, numbers, ())
+    return RawSequence(frames_out, surface, names, numbers, (), source=path.name)
 
 
 @_archive_errors

@@ -91,6 +91,9 @@ class RawSequence:
         1-based frame numbers used in messages (position in the ordered listing / time samples).
     notices : tuple of str
         One-line remarks the reader made (what it repaired or ignored).
+    source : str, optional
+        The one-file input's name (``walk.pc2``): messages about a frame name it, not the frame's
+        ``names`` entry, which is only what the frame is called when written out.
     """
 
     frames: np.ndarray
@@ -98,6 +101,7 @@ class RawSequence:
     names: tuple
     numbers: tuple
     notices: tuple = ()
+    source: str | None = None
 
 
 @dataclass(eq=False)

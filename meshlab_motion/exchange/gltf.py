@@ -678,7 +678,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
     surface = dataclasses.replace(surface, extras=ex)
     names = names_from_file(stored_names, path, chosen, times.size)
     numbers = tuple(k + 1 for k in chosen)
-    return RawSequence(np.ascontiguousarray(out), surface, names, numbers, tuple(notices))
+    return RawSequence(np.ascontiguousarray(out), surface, names, numbers, tuple(notices), source=path.name)
 
 
 def _foreign_sequence(gltf, evaluated, mats, path: Path, extras: dict):

@@ -799,9 +799,9 @@ class _ReaderStore:
 def _finite_job(ctx, a: int, b: int) -> bool:
     """Frames ``a .. b-1`` of a file read by range checked finite, read by the job (one line naming the
     frame); whether any of them differs from frame 1 (``onefile.mark_moving_normals``)."""
-    reader, names, numbers, first = ctx
+    reader, names, numbers, first, source = ctx
     X = reader(a, b)
-    _check_finite(X, names[a:b], numbers[a:b])
+    _check_finite(X, names[a:b], numbers[a:b], source)
     return first is not None and not bool((X == first).all())
 
 
@@ -828,7 +828,7 @@ def _open_by_range(path: Path, fmt, frames, progress, workers, scheduler, runner
     with contextlib.ExitStack() as stack:
         if runner is None:
             runner = stack.enter_context(Runner(workers, scheduler))
-        checks = runner.run_ordered(_finite_job, jobs, context=(reader, names, numbers, first),
+        checks = runner.run_ordered(_finite_job, jobs, context=(reader, names, numbers, first, path.name),
                                     describe=lambda job: f"{path}: frames {job[0] + 1}-{job[1]}")
         for (_, b), differs in zip(jobs, checks, strict=True):
             moved |= bool(differs)
@@ -986,7 +986,7 @@ def finish_sequence(raw: RawSequence, *, max_vertices: int | None = None, clean:
     data, surface = raw.frames, raw.surface
     if max_vertices is not None:
         data, surface = cap_vertices(data, surface, max_vertices)
-    _check_finite(data, raw.names, raw.numbers)
+    _check_finite(data, raw.names, raw.numbers, raw.source)
     surface = with_custom_normals(data, surface)
     triangles, _ = surface.triangles()
     if not clean:
@@ -1024,8 +1024,10 @@ def cap_vertices(frames: np.ndarray, surface: Surface, max_vertices: int) -> tup
     return np.ascontiguousarray(frames[:, :k]), capped
 
 
-def _check_finite(frames: np.ndarray, names, numbers) -> None:
-    """Every coordinate finite and within ``sequence.MAX_COORDINATE``, else one line naming the frame."""
+def _check_finite(frames: np.ndarray, names, numbers, source: str | None = None) -> None:
+    """Every coordinate finite and within ``sequence.MAX_COORDINATE``, else one line naming the frame
+    (in the one-file input ``source`` when given, else by its name)."""
     bad = coordinate_problem(frames)
     if bad is not None:
-        raise SequenceError(f"{names[bad[0]]} (frame {numbers[bad[0]]}): {bad[2]}")
+        shown = names[bad[0]] if source is None else source
+        raise SequenceError(f"{shown} (frame {numbers[bad[0]]}): {bad[2]}")

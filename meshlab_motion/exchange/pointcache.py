@@ -216,6 +216,7 @@ def read_sequence(path: Path, *, frames=None, topology=None, **options):
         sample_names(path, chosen),
         tuple(k + 1 for k in chosen),
         notices,
+        source=path.name,
     )
 
 

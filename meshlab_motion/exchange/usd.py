@@ -562,7 +562,7 @@ def read_sequence(path: Path, *, frames=None, prim=None, **options):
         Path of one Mesh prim (or its object's name) to read alone.
     """
     frames_out, surface, names, numbers, notices, _ = _read(path, frames, prim, options, positions=True)
-    return RawSequence(frames_out, surface, names, numbers, notices)
+    return RawSequence(frames_out, surface, names, numbers, notices, source=Path(path).name)
 
 
 @_stage_errors
