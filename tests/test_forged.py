@@ -259,16 +259,17 @@ def test_forged_counts_are_refused_within_32_mib(make, match, before, inner_chec
     ("make", "match"),
     [
         (lambda: _with_segment_counts(GOLDEN, 4000, n_vertices=16_000_000, n_original=16_000_000),
-         "12 frames of 16000000 vertices are 576000000 values"),
-        (lambda: _stretched(2**20), "1048585 frames of 81 vertices are 254806155 values"),
-        (_label_set_forged, "12 frames of 16777216 vertices are 603979776 values"),
+         "3 frames of 16000000 vertices are 144000000 values"),
+        (lambda: _stretched(2**20), "1048576 frames of 81 vertices are 254803968 values"),
+        (_label_set_forged, "3 frames of 16777216 vertices are 150994944 values"),
     ],
     ids=["labels-16M", "fragment-2^20-frames", "label-set-2^24"],
 )
 def test_the_values_a_header_describes_are_bounded_by_the_file_bytes(make, match):
-    """F x N0 x 3 against the file's bytes, before the shared sections allocate anything per frame or
-    vertex: nothing is allocated (the traced peak stays under 1 MiB)."""
-    assert _traced_peak(_refused(make(), f"header section: {match}, more than a file of")) < 2**20
+    """The longest fragment's T x N0 x 3 against the file's bytes, before the shared sections allocate
+    anything per frame or vertex: nothing is allocated (the traced peak stays under 1 MiB)."""
+    refused = _refused(make(), rf"header section \(longest fragment\): {match}, more than a file of")
+    assert _traced_peak(refused) < 2**20
 
 
 def test_decoded_values_are_bounded_by_the_file_bytes(monkeypatch):
@@ -279,13 +280,40 @@ def test_decoded_values_are_bounded_by_the_file_bytes(monkeypatch):
     decode.check_values(2**20, 2, 3312, "x")  # 6.3M values: within the floor
     with pytest.raises(BitstreamError, match="^x: 4 frames of 2796203 vertices are 33554436 values, more"):
         decode.check_values(4, 2796203, 3312, "x")
-    decode.check_values(4, 2796203, 2**15 + 1, "x")  # 1024 per byte of a 32 kB file
-    monkeypatch.setattr(decode, "VALUES_FLOOR", 900)  # the golden's 12 x 81 x 3 = 2916 values
-    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 0)
+    decode.check_values(4, 2796203, 2**15 + 1, "x")  # 1024 per byte of a 32 kB file (a fragment)
+    decode.check_values(4, 2796203, 2**9 + 1, "x", decode.SEQUENCE_VALUES_PER_BYTE)  # the whole: 2^16
+    monkeypatch.setattr(decode, "VALUES_FLOOR", 900)  # the golden's 12 x 81 x 3 = 2916 values (3 x 81 x 3
+    monkeypatch.setattr(decode, "SEQUENCE_VALUES_PER_BYTE", 0)  # in its longest fragment: within the floor)
     with pytest.raises(BitstreamError, match="^g.mmc: header section: 12 frames of 81 vertices"):
         decode_bytes(GOLDEN, name="g.mmc")
-    monkeypatch.setattr(decode, "VALUES_PER_BYTE", 1)  # 3312 bytes: 3312 values allowed
+    monkeypatch.setattr(decode, "SEQUENCE_VALUES_PER_BYTE", 1)  # 3312 bytes: 3312 values allowed
     assert decode_bytes(GOLDEN).animation.frames.shape == (12, 81, 3)
+
+
+@pytest.mark.slow
+def test_a_still_sequence_carrying_more_than_1024_values_per_byte_decodes():
+    """A legitimate file may describe far more values per byte than a fragment does: 1,500 frames of a
+    still 45 x 45 grid code in a few kB (the 2,000 x 50k file of benchmarks/cold_start.py is 2,273 values
+    per byte). The per-byte bound of a fragment applied to the whole sequence refused such files."""
+    from meshlab_motion import Animation
+    from meshlab_motion.codec import RECOMMENDED_PARAMS, EncodeOptions, decode, encode_animation
+    from meshlab_motion.method import Params
+
+    n, T = 45, 1500
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    grid = np.stack([x.ravel(), y.ravel(), 0.1 * np.sin(3 * x.ravel()) * np.cos(2 * y.ravel())], 1)
+    q = np.arange(n * n).reshape(n, n)
+    a, b, c, d = q[:-1, :-1].ravel(), q[:-1, 1:].ravel(), q[1:, :-1].ravel(), q[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
+    frames = np.repeat(grid[None], T, axis=0)
+    anim = Animation(frames, faces, [f"{k:04d}.obj" for k in range(T)])
+    data = encode_animation(anim, Params(**RECOMMENDED_PARAMS), EncodeOptions(target_kg=0.5))
+    values = 3 * T * n * n
+    assert values > max(decode.VALUES_FLOOR, decode.VALUES_PER_BYTE * len(data))  # refused before
+    out = decode_bytes(data).animation.frames
+    assert out.shape == frames.shape
+    # the target's error: KG 0.5 % of the bounding-box diagonal (sqrt(2) here) bounds every coordinate loosely
+    assert np.abs(out - frames).max() < 0.05
 
 
 def test_an_entropy_stream_decoded_past_its_end_raises_where_its_count_is_checked():

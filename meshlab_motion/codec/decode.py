@@ -419,7 +419,7 @@ def _what(k: int, first: int, n: int) -> str:
 
 def decode_fragment(
     state: SharedState, record: bytes, what: str, head: FragmentHead | None = None, frames=None,
-    corrections: bytes | None = None,
+    corrections: bytes | None = None, base=None,
 ):
     """Frames of one fragment record (possibly cut short inside its chunks).
 
@@ -430,7 +430,9 @@ def decode_fragment(
     ``compensation.apply_motion``) and the per-frame corrections (``state.corrections``,
     ``FLAG_FRAME_CORRECTIONS``), applied to the frames when the record holds the block whole; a record
     cut short before its end decodes without them (``complete`` is then False); ``corrections``: that
-    block read apart (a byte budget cutting the chunks keeps it).
+    block read apart (a byte budget cutting the chunks keeps it). ``base``: :func:`decode_base` of a
+    record with the same bytes up to the end of its chunks, all frames (the encoder decodes a record
+    before and after its corrections block is added: the chunks are decoded once).
 
     Returns
     -------
@@ -440,8 +442,12 @@ def decode_fragment(
         Bit-planes decoded.
     complete : bool
     """
-    h = head if head is not None else unpack_fragment_head(record, what)
-    X, h, planes, complete = _decode_base(state, record, what, h, frames)
+    if base is not None and frames is None:
+        X, h, planes, complete = base
+        X = X.copy()
+    else:
+        h = head if head is not None else unpack_fragment_head(record, what)
+        X, h, planes, complete = _decode_base(state, record, what, h, frames)
     pos = h.length  # the record's chunks end here; its version-5 blocks follow
     if state.motion is not None and len(record) > pos:  # a record cut inside its chunks has no motion block
         pos = read_tail(record, pos, what)
@@ -480,6 +486,12 @@ def correction_block(record: bytes, h: FragmentHead, what: str, motion: bool = F
     if end != len(tail):
         raise BitstreamError(f"{what}: {len(tail) - end} trailing bytes after the frame corrections")
     return block
+
+
+def decode_base(state: SharedState, record: bytes, what: str) -> tuple:
+    """``(X, head, planes, complete)`` of a whole record's chunks (every frame), before its version-5
+    blocks: what :func:`decode_fragment` takes as ``base``."""
+    return _decode_base(state, record, what, unpack_fragment_head(record, what), None)
 
 
 def _decode_base(state: SharedState, record: bytes, what: str, h: FragmentHead, frames):
@@ -693,7 +705,9 @@ class V2File:
         # the values the header describes (F x N0 x 3: positions and removed vertices) against the bytes,
         # before the shared sections allocate anything per frame (a cut file: the bytes it should have)
         h = self.header
-        check_values(h.n_frames, h.n_original, max(src.size, self.expected), "header section")
+        size = max(src.size, self.expected)
+        check_values(h.max_fragment, h.n_original, size, "header section (longest fragment)")
+        check_values(h.n_frames, h.n_original, size, "header section", SEQUENCE_VALUES_PER_BYTE)
         cache = CodecCache() if cache is None else cache
         key = (self.version, *_shared_key(sections))  # the version says which modes are allowed
         cached = cache.shared_part(key, lambda: _parse_shared(sections, cache, self.version))
@@ -1073,23 +1087,33 @@ def _physical_memory() -> int | None:
 #: Decoded values (coordinates) a file may ask to hold at once whatever its size: 2^23 float64, 64 MiB
 #: (with the decoder's working arrays about 256 MB at the most).
 VALUES_FLOOR = 1 << 23
-#: ... and per byte of the file beyond that: a real file carries at least 3 / VALUES_PER_BYTE bytes per
-#: vertex and frame (0.023 bits; the lowest rates coded are near 0.1 bits, i.e. 240 values per byte),
-#: so only a sequence that does not move at all could need more; a forged count asking for more
-#: is refused before anything is allocated from it.
+#: ... and per byte of the file beyond that, for what a decoder holds at once (one fragment's T x N0
+#: x 3: its coefficients and positions): a real file carries at least 3 / VALUES_PER_BYTE bytes per
+#: vertex and frame of its longest fragment (0.023 bits; a fragment that does not move at all could
+#: need more); a forged count asking for more is refused before anything is allocated from it.
 VALUES_PER_BYTE = 1024
+#: ... and for the whole sequence (F x N0 x 3: every frame decoded). Real files go far below 0.1 bits
+#: per vertex and frame over many frames when little moves: the 2,000 x 50,412 file of
+#: ``benchmarks/cold_start.py`` is 0.0106 bpvf, 2,273 values per byte (the fragment bound, applied to
+#: the whole, refused it), and a still sequence pays only its first frame and a few bytes per fragment
+#: (about 6 x F values per byte over F frames). 2^16 admits files down to 0.00037 bpvf; a whole decode
+#: in memory is also bounded by the machine's memory (``_check_memory``).
+SEQUENCE_VALUES_PER_BYTE = 1 << 16
 
 
-def check_values(n_frames: int, n_vertices: int, file_bytes: int, what: str) -> None:
-    """Refuse ``(n_frames, n_vertices, 3)`` values (what a header describes: every fragment's
-    coefficients and every decode's positions are within them) more than ``max(VALUES_FLOOR,
-    VALUES_PER_BYTE * file_bytes)``: counts a file of ``file_bytes`` bytes cannot carry."""
+def check_values(n_frames: int, n_vertices: int, file_bytes: int, what: str,
+                 per_byte: int | None = None) -> None:
+    """Refuse ``(n_frames, n_vertices, 3)`` values (what a header describes) more than
+    ``max(VALUES_FLOOR, per_byte * file_bytes)`` (``per_byte``: ``VALUES_PER_BYTE`` by default, for a
+    fragment's frames; ``SEQUENCE_VALUES_PER_BYTE`` for the whole sequence): counts a file of
+    ``file_bytes`` bytes cannot carry."""
+    per_byte = VALUES_PER_BYTE if per_byte is None else per_byte
     values = 3 * int(n_frames) * int(n_vertices)
-    allowed = max(VALUES_FLOOR, VALUES_PER_BYTE * int(file_bytes))
+    allowed = max(VALUES_FLOOR, per_byte * int(file_bytes))
     if values > allowed:
         raise BitstreamError(
             f"{what}: {n_frames} frames of {n_vertices} vertices are {values} values, more than a file of "
-            f"{file_bytes} bytes can carry (at most {allowed}: {VALUES_PER_BYTE} per byte): forged or corrupt"
+            f"{file_bytes} bytes can carry (at most {allowed}: {per_byte} per byte): forged or corrupt"
         )
 
 
