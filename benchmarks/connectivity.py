@@ -9,6 +9,11 @@ For every fixture (the first frame's faces; the input's triangles, fan triangles
   traversal order), split into the *structure* (Edgebreaker symbols, handle pairs, boundary cones,
   non-manifold splits, degenerate faces) and the *vertex labels* (which input vertex every traversal
   vertex is: ours always keeps the vertex order; Draco does not);
+* **labels (model)**: the vertex labels' bytes and their chain model (``permutation.CHAINS_*``: 0/1
+  stride-1 chains over neighbours, 2 strides over earlier neighbours);
+* **face order (key)**: the bytes of the face order block of the traversal keeping the order (the
+  traversal mode forced, so that it is listed when another mode is smaller) and ``key`` when it is coded
+  relative to the faces sorted by their vertex labels (``FLAG_FACE_KEY``);
 * **version 2 coders**: the smallest of the modes 0-2 (what a version-2 file holds);
 * **keep, shuffled**: ours keeping the order of the same faces shuffled (seed 0): the order then costs
   about ``log2(F!)``, which the table lists beside it;
@@ -26,6 +31,7 @@ shared 2-core machine.
 
     .venv/bin/python benchmarks/connectivity.py            # -> results/connectivity.{json,md}
     .venv/bin/python benchmarks/connectivity.py --fixtures horse cow
+    .venv/bin/python benchmarks/connectivity.py --corpus /work/lab/corpus   # + every sequence's first frame
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from meshlab_motion import exchange  # noqa: E402
 from meshlab_motion.codec import connectivity as cn  # noqa: E402
+from meshlab_motion.codec.entropy import read_blob, read_uvarints  # noqa: E402
 
 DATA = ROOT / ".." / "shared" / "data"
 RESULTS = ROOT / "benchmarks" / "results"
@@ -99,6 +106,16 @@ def draco_sizes(faces: np.ndarray, vertices: np.ndarray) -> dict:
     return {"q1": s1, "q2": s2, "level": level, "estimate": est if est > 0 else None, "orders_kept": kept}
 
 
+def _block(data: bytes, name: str) -> bytes:
+    """One block of a traversal connectivity code (``cn.TRAVERSAL_BLOCKS``)."""
+    pos = cn.connectivity_parts(data)["head"]
+    for block in cn.TRAVERSAL_BLOCKS:
+        b, pos = read_blob(data, pos, name)
+        if block == name:
+            return b
+    raise KeyError(name)
+
+
 def measure(name: str, faces: np.ndarray, n_vertices: int, vertices: np.ndarray) -> dict:
     M = int(faces.shape[0])
     t = time.perf_counter()
@@ -115,6 +132,10 @@ def measure(name: str, faces: np.ndarray, n_vertices: int, vertices: np.ndarray)
     shuffled = faces[np.random.default_rng(0).permutation(M)]
     keep_shuffled = len(cn.encode_faces(shuffled, n_vertices))
     v2 = len(cn.encode_faces(faces, n_vertices, modes=cn.MODES_V2))
+    tr = cn.encode_faces(faces, n_vertices, modes=[cn.MODE_TRAVERSAL])
+    labels = _block(tr, "labels")
+    _, lpos = read_uvarints(labels, 1, 0)
+    order = _block(tr, "face order") if tr[1] & cn.FLAG_ORDER_KEPT else b""
     row = {
         "fixture": name,
         "triangles": M,
@@ -127,6 +148,8 @@ def measure(name: str, faces: np.ndarray, n_vertices: int, vertices: np.ndarray)
             "structure": sum(parts.get(k, 0) for k in STRUCTURE) if traversal else None,
             "labels": sum(parts.get(k, 0) for k in LABELS) if traversal else None,
         },
+        "labels": {"bytes": len(labels), "model": int(labels[lpos])},
+        "face_order": {"bytes": len(order), "keyed": bool(tr[1] & cn.FLAG_FACE_KEY)},
         "keep_shuffled": keep_shuffled,
         "version2_coders": v2,
         "log2_factorial_bytes": log2_factorial(M) / 8,
@@ -145,8 +168,8 @@ def bpt(n_bytes, M) -> str:
 def table(rows: list[dict]) -> str:
     head = (
         "| fixture | triangles | version 2 coders | ours keep: bytes (mode) | bits/tri | ours any: bytes "
-        "| bits/tri | structure | labels | keep, shuffled | log2(F!) bytes | Draco q1 | Draco est. "
-        "| bits/tri (est.) | Draco, orders kept |\n|" + "---|" * 15
+        "| bits/tri | structure | labels | labels (model) | face order (key) | keep, shuffled "
+        "| log2(F!) bytes | Draco q1 | Draco est. | bits/tri (est.) | Draco, orders kept |\n|" + "---|" * 17
     )
     lines = [head]
     for r in rows:
@@ -157,7 +180,10 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['fixture']} | {M} | {r['version2_coders']} | {k['bytes']} ({k['mode']}) "
             f"| {bpt(k['bytes'], M)} "
-            f"| {a['bytes']} ({a['mode']}) | {bpt(a['bytes'], M)} | {st} | {lab} | {r['keep_shuffled']} "
+            f"| {a['bytes']} ({a['mode']}) | {bpt(a['bytes'], M)} | {st} | {lab} "
+            f"| {r['labels']['bytes']} ({r['labels']['model']}) "
+            f"| {r['face_order']['bytes']}{' (key)' if r['face_order']['keyed'] else ''} "
+            f"| {r['keep_shuffled']} "
             f"| {r['log2_factorial_bytes']:.0f} | {d.get('q1', '–')} | {d.get('estimate') or '–'} "
             f"| {bpt(d.get('estimate'), M)} | {d.get('orders_kept', '–')} |"
         )
@@ -168,8 +194,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fixtures", nargs="*", default=None, help=f"subset of {list(FIXTURES)}")
     ap.add_argument("--out", default=str(RESULTS / "connectivity"), help="output prefix (.json, .md)")
+    ap.add_argument("--corpus", default=None, help="a folder of sequences: adds each one's first frame")
     args = ap.parse_args(argv)
-    names = args.fixtures or list(FIXTURES)
+    names = args.fixtures if args.fixtures is not None else list(FIXTURES)
+    if args.corpus:
+        for d in sorted(p for p in Path(args.corpus).iterdir() if p.is_dir()):
+            first = sorted(d.glob("*.obj"))[:1]
+            if first:
+                FIXTURES[f"corpus {d.name}"] = lambda f=first[0]: _first_frame(f)
+                names.append(f"corpus {d.name}")
     rows = []
     for name in names:
         try:

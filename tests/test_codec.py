@@ -526,7 +526,8 @@ def test_shuffled_golden_files_code_the_face_order_they_were_asked_for(face_orde
     golden = make_golden.GOLDEN_SHUFFLED[face_order].read_bytes()
     assert golden[4] == bitstream.FORMAT_VERSION
     conn = read_container(golden)[bitstream.SECTION_CONNECTIVITY].data
-    assert conn[:2] == bytes([3, 1 if face_order == "keep" else 0])  # MODE_TRAVERSAL, order block or not
+    # MODE_TRAVERSAL, the order block or not (keep: FLAG_ORDER_KEPT, with or without FLAG_FACE_KEY)
+    assert conn[0] == 3 and (conn[1] & 1, conn[1] & ~3) == (int(face_order == "keep"), 0)
     info = file_info(golden)["connectivity"]
     assert info["mode"] == 3 and info["bytes"] == len(conn)
     assert info["face_order"] == ("input" if face_order == "keep" else "traversal")

@@ -88,6 +88,23 @@ def _check_round_trip(faces, n_vertices, face_order):
     return code
 
 
+def assert_bit_flips_raise_or_stay_in_range(data: bytes, M: int, N: int, rng, *, first: int) -> None:
+    """300 single-bit flips of ``data`` (from byte ``first`` on): each decode raises BitstreamError or
+    gives ``M`` faces with indices in range, and more than half of them raise."""
+    flips = 0
+    for _ in range(300):
+        b = bytearray(data)
+        i = int(rng.integers(first, len(b)))
+        b[i] ^= 1 << int(rng.integers(0, 8))
+        try:
+            out = cn.decode_faces(bytes(b), M, N)
+        except BitstreamError:
+            flips += 1
+            continue
+        assert out.shape == (M, 3) and out.min() >= 0 and out.max() < N
+    assert flips > 150
+
+
 @pytest.mark.parametrize("face_order", cn.FACE_ORDERS)
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_traversal_round_trip(name, face_order):
@@ -196,18 +213,7 @@ def test_corrupt_traversal_streams_raise_bitstream_error(face_order):
         cn.decode_faces(data + b"\x00", M, N)
     with pytest.raises(BitstreamError, match="connectivity section"):
         cn.decode_faces(data, M + 1, N)
-    flips = 0
-    for _ in range(300):  # a flipped bit either raises or gives faces in range
-        b = bytearray(data)
-        i = int(rng.integers(1, len(b)))
-        b[i] ^= 1 << int(rng.integers(0, 8))
-        try:
-            out = cn.decode_faces(bytes(b), M, N)
-        except BitstreamError:
-            flips += 1
-            continue
-        assert out.shape == (M, 3) and out.min() >= 0 and out.max() < N
-    assert flips > 150
+    assert_bit_flips_raise_or_stay_in_range(data, M, N, rng, first=1)
 
 
 def test_edgebreaker_structure_of_a_torus_glues_its_handles_explicitly():
@@ -265,3 +271,150 @@ def test_face_order_is_an_encode_option_checked_when_built():
     with pytest.raises(ParameterError, match="face_order"):
         EncodeOptions(face_order="random")
     assert EncodeOptions.flag("face_order") == "--face-order"
+
+
+# ---------------------------------------------------------------------------------------------------
+# orders that follow a pattern: strided vertex labels (CHAINS_STRIDES), keyed face orders (FLAG_FACE_KEY)
+# ---------------------------------------------------------------------------------------------------
+
+
+def grid_items(W: int, H: int):
+    """Vertices of a ``W x H`` grid as items in a sweep order (by diagonal, like a traversal front) and
+    their grid neighbours as candidates, latest item first: ``(row, col, cand)``."""
+    r, c = np.divmod(np.arange(W * H), W)
+    items = np.lexsort((r, r + c))  # item -> vertex
+    item_of = np.empty(W * H, dtype=np.int64)
+    item_of[items] = np.arange(W * H)
+    r, c = r[items], c[items]
+    nb = []
+    for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        rr, cc = r + dr, c + dc
+        ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+        nb.append(np.where(ok, item_of[np.clip(rr, 0, H - 1) * W + np.clip(cc, 0, W - 1)], -1))
+    return r, c, -np.sort(-np.stack(nb, axis=1), axis=1)
+
+
+def chains_model(buf: bytes) -> int:
+    _, pos = pm.read_uvarints(buf, 1, 0)
+    return buf[pos]
+
+
+def test_strided_chains_round_trip_grid_orders_and_cost_no_more():
+    W, H = 40, 30
+    n = W * H
+    r, c, cand = grid_items(W, H)
+    rng = np.random.default_rng(5)
+    x = c + 0.37 * r + 0.01 * rng.random(n)  # a spatial sort (the sample's order: by a coordinate)
+    targets = {
+        "row-major": r * W + c,
+        "column-major": c * H + r,
+        "spatial sort": np.argsort(np.argsort(x)),
+        "random": rng.permutation(n),
+    }
+    sizes = {}
+    for name, t in targets.items():
+        old = pm.encode_chains(t, cand)
+        new = pm.encode_chains(t, cand, strides=True)
+        np.testing.assert_array_equal(pm.decode_chains(new, cand), t)
+        assert len(new) <= len(old), name  # the encoder keeps the smaller code: never bigger
+        sizes[name] = (len(old), len(new), chains_model(new))
+    for name in ("row-major", "column-major"):
+        assert 8 * sizes[name][1] < 0.5 * n, sizes  # a grid order: a fraction of a bit per vertex
+    old, new, model = sizes["spatial sort"]
+    assert model == pm.CHAINS_STRIDES and new < 0.5 * old, sizes
+    assert sizes["random"][1] == sizes["random"][0]  # random: strides do not pay, old code kept
+    assert 8 * sizes["random"][1] < lfact(n) + 0.3 * n
+
+
+def test_strided_code_forced_round_trips_and_rejects_forgeries():
+    W, H = 12, 9
+    r, c, cand = grid_items(W, H)
+    for t in (c * H + r, np.random.default_rng(1).permutation(W * H)):
+        buf = pm._encode_strides(t, cand)
+        assert chains_model(buf) == pm.CHAINS_STRIDES
+        np.testing.assert_array_equal(pm.decode_chains(buf, cand), t)
+    K, pos = pm.read_uvarints(buf, 1, 0)
+    head, body = buf[: pos + 1], buf[pos + 2 :]  # the stride count is one varint byte here
+    for k in (0, pm.MAX_STRIDES + 1, 127):
+        with pytest.raises(BitstreamError, match="strides"):
+            pm.decode_chains(head + bytes([k]) + body, cand)
+    with pytest.raises(BitstreamError, match="residual items"):
+        pm.decode_chains(pm.write_uvarints([int(K[0]) + 1]) + buf[pos:], cand)
+    with pytest.raises(BitstreamError):
+        pm.decode_chains(buf[:-3], cand)
+    with pytest.raises(BitstreamError):  # the same code read with other candidates: not a permutation
+        pm.decode_chains(buf, np.roll(cand, 1, axis=0))
+
+
+def relabelled_sheet(n: int, m: int, key) -> np.ndarray:
+    """:func:`sheet` with its vertices renumbered in the order of ``key(row, col)``."""
+    faces = sheet(n, m)
+    i, j = np.divmod(np.arange(n * m), m)
+    rank = np.empty(n * m, dtype=np.int64)
+    rank[np.lexsort((j, i, key(i, j)))] = np.arange(n * m)
+    return rank[faces]
+
+
+def traversal_block(data: bytes, name: str) -> bytes:
+    parts = cn.connectivity_parts(data)
+    pos = parts["head"]
+    for block in cn.TRAVERSAL_BLOCKS:
+        b, nxt = pm.read_blob(data, pos, "test")
+        if block == name:
+            return b
+        pos = nxt
+    raise KeyError(name)
+
+
+def test_spatially_sorted_vertex_labels_cost_less_and_round_trip(monkeypatch):
+    faces = relabelled_sheet(40, 40, lambda i, j: j + 0.43 * i)  # sorted by a coordinate, as the sample
+    code = _check_round_trip(faces, None, "any")
+    labels = traversal_block(code.data, "labels")
+    assert chains_model(labels) == pm.CHAINS_STRIDES
+    with monkeypatch.context() as m:  # what the stride-1 chains alone give
+        m.setattr(cn, "encode_chains", lambda t, c, strides=False: pm.encode_chains(t, c))
+        old = traversal_block(cn.encode_faces(faces, face_order="any", modes=[cn.MODE_TRAVERSAL]), "labels")
+    assert chains_model(old) != pm.CHAINS_STRIDES and len(labels) < 0.8 * len(old)  # measured 0.73
+
+
+@pytest.mark.parametrize("key", ["ascending", "descending", "corners"])
+def test_face_orders_sorted_by_vertex_labels_cost_little(key, monkeypatch):
+    faces = relabelled_sheet(25, 20, lambda i, j: i)  # row-major vertices, as Blender numbers a grid
+    rng = np.random.default_rng(4)
+    faces = rolled(faces, rng.integers(0, 3, len(faces)))  # any corner rotation ...
+    s = np.sort(faces, axis=1)
+    order = {  # ... and the faces in an order the decoder can rebuild from the vertex labels
+        "ascending": np.lexsort((s[:, 2], s[:, 1], s[:, 0])),
+        "descending": np.lexsort((s[:, 0], s[:, 1], s[:, 2])),
+        "corners": np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0])),
+    }[key]
+    faces = faces[order]
+    M = len(faces)
+    code = _check_round_trip(faces, None, "keep")
+    assert code.data[1] == cn.FLAG_ORDER_KEPT | cn.FLAG_FACE_KEY
+    block = traversal_block(code.data, "face order")
+    assert 8 * len(block) < (math.log2(3) + 0.3) * M  # the random rotations, and the order nearly free
+    with monkeypatch.context() as m:  # without the keys: chains over neighbouring faces only
+        m.setattr(cn, "FACE_KEYS", ())
+        old = traversal_block(cn.encode_faces(faces, modes=[cn.MODE_TRAVERSAL]), "face order")
+        shuffled = faces[rng.permutation(M)]  # no pattern: the key does not help, nothing is lost
+        before = cn.encode_faces(shuffled, modes=[cn.MODE_TRAVERSAL])
+    assert len(block) < 0.7 * len(old)
+    after = cn.encode_faces(shuffled, modes=[cn.MODE_TRAVERSAL])
+    assert len(after) <= len(before)
+
+
+def test_corrupt_strided_and_keyed_streams_raise_bitstream_error():
+    faces = relabelled_sheet(20, 20, lambda i, j: j + 0.05 * i)
+    s = np.sort(faces, axis=1)
+    faces = faces[np.lexsort((s[:, 2], s[:, 1], s[:, 0]))]
+    M, N = len(faces), int(faces.max()) + 1
+    data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    assert data[1] == cn.FLAG_ORDER_KEPT | cn.FLAG_FACE_KEY
+    assert chains_model(traversal_block(data, "labels")) == pm.CHAINS_STRIDES
+    for cut in (3, len(data) // 2, len(data) - 1):
+        with pytest.raises(BitstreamError, match="connectivity section"):
+            cn.decode_faces(data[:cut], M, N)
+    with pytest.raises(BitstreamError, match="unknown flags"):
+        cn.decode_faces(data[:1] + bytes([cn.FLAG_FACE_KEY]) + data[2:], M, N)
+    assert_bit_flips_raise_or_stay_in_range(data, M, N, np.random.default_rng(12), first=2)

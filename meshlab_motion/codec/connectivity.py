@@ -30,7 +30,11 @@ included), then which input vertex every traversal vertex is (chains over mesh n
 permutation, :mod:`.permutation`: the vertex order is always kept), then -- unless
 ``face_order="any"`` -- every face's corner rotation and input position relative to the traversal
 (chains over neighbouring faces, in the input's corner order): an input in the traversal's order pays
-nothing for it, a shuffled one about ``log2(F!)`` and its rotations. Field by field:
+nothing for it, a shuffled one about ``log2(F!)`` and its rotations. The labels may be strides over
+earlier neighbours (``permutation.CHAINS_STRIDES``: spatially sorted or gridded vertex numberings), and
+the face order may be coded relative to the faces sorted by a key of their vertex labels
+(``FLAG_FACE_KEY``: faces listed in the order of their vertices); the encoder keeps the smallest code.
+Field by field:
 ``docs/bitstream.md`` section 4.1; measured: ``benchmarks/connectivity.py``.
 :func:`encode_faces` writes whichever mode is smallest; the first byte names the mode.
 """
@@ -57,7 +61,7 @@ from .entropy import (
     write_uvarints,
     zigzag,
 )
-from .permutation import decode_chains, encode_chains
+from .permutation import decode_chains, decode_permutation, encode_chains, encode_permutation
 
 WINDOW = 2
 NEW = 3 * WINDOW
@@ -435,6 +439,9 @@ MODE_TRAVERSAL = 3  # frozen on-disk ID (format version 3 and later)
 MODES_V2 = (MODE_SYMBOLS, MODE_LZMA, MODE_COPY_LZMA)  # what a version-1 or -2 file may hold
 MODES = (*MODES_V2, MODE_TRAVERSAL)
 FLAG_ORDER_KEPT = 1  # the face order block is present: faces come back in the input's order
+#: with FLAG_ORDER_KEPT: the face order is coded relative to the faces sorted by their vertex labels
+#: (a key byte and a coding byte after the corner shifts; docs/bitstream.md section 4.1)
+FLAG_FACE_KEY = 2
 FACE_ORDERS = ("keep", "any")
 #: Candidates per vertex for the label chains (its neighbours, latest class first).
 LABEL_CANDIDATES = 12
@@ -632,14 +639,17 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
         write_blob(_sorted_set(dups)),
         write_blob(encode_uints(dups - dup_of[dups]) if dups.size else b""),
         write_blob(_label_set(used, N)),
-        write_blob(encode_chains(target, cand)),
+        write_blob(encode_chains(target, cand, strides=True)),
         write_blob(encode_uints(faces[rest_idx].ravel()) if rest_idx.size else b""),
     ]
     n_unordered = sum(len(b) for b in parts)  # the code without an order block (flags 0)
     if keep:
         labels = np.concatenate([lab[cls[real_pos]], faces[rest_idx]])
         fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
-        parts.append(write_blob(_encode_face_order(order, shift, labels, fcand)))
+        block, keyed = _encode_face_order(order, shift, labels, fcand)
+        parts.append(write_blob(block))
+        if keyed:
+            parts[0] = bytes([MODE_TRAVERSAL, FLAG_ORDER_KEPT | FLAG_FACE_KEY])
         order, shift = np.arange(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
     return b"".join(parts), order, shift, n_unordered
 
@@ -698,10 +708,44 @@ def _by_input_corner(cand: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return cand[np.arange(cand.shape[0])[:, None], cols[shift]]
 
 
-def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray) -> bytes:
-    """The corner shift of every decoded face, then its input position: shift model byte (the smaller
-    of the two), ``blob`` section 11 integers of the 3 shift counts, ``blob`` their ANS stream, then the
-    chains of ``order`` over the candidates in the input's corner order (:func:`_by_input_corner`)."""
+KEY_ASCENDING = 0  # faces sorted by (least, middle, greatest) vertex label
+KEY_DESCENDING = 1  # by (greatest, middle, least)
+KEY_CORNERS = 2  # by the labels of input corners 0, 1, 2
+FACE_KEYS = (KEY_ASCENDING, KEY_DESCENDING, KEY_CORNERS)
+KEYED_PERMUTATION = 0  # the input position of the faces in key order, as a permutation
+KEYED_CHAINS = 1  # chains over the face before it in key order, then the FACE_CANDIDATES
+
+
+def _key_order(rolled: np.ndarray, key: int) -> np.ndarray:
+    """``(M,)`` the decoded faces sorted by ``key`` of their vertex labels in the input's corner order
+    ``rolled (M, 3)`` (ties keep the decoded order)."""
+    if key == KEY_CORNERS:
+        return np.lexsort((rolled[:, 2], rolled[:, 1], rolled[:, 0]))
+    s = np.sort(rolled, axis=1)
+    if key == KEY_DESCENDING:
+        return np.lexsort((s[:, 0], s[:, 1], s[:, 2]))
+    return np.lexsort((s[:, 2], s[:, 1], s[:, 0]))
+
+
+def _keyed_candidates(srt: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """``(M, 1 + FACE_CANDIDATES)``: the face before each one in key order (``srt``), then ``cand``."""
+    prev = np.full(cand.shape[0], -1, dtype=np.int64)
+    prev[srt[1:]] = srt[:-1]
+    return np.concatenate([prev[:, None], cand], axis=1)
+
+
+def _roll_input(decoded: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """The decoded faces' corners in the input's order (corner ``j`` = decoded ``(j - shift) % 3``)."""
+    return decoded[np.arange(decoded.shape[0])[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
+
+
+def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray):
+    """``(bytes, keyed)``: the corner shift of every decoded face, then its input position: shift model
+    byte (the smaller of the two), ``blob`` section 11 integers of the 3 shift counts, ``blob`` their
+    ANS stream, then the smallest of: the chains of ``order`` over the candidates in the input's corner
+    order (:func:`_by_input_corner`; ``keyed`` False), or (``keyed`` True, ``FLAG_FACE_KEY``) a key byte
+    and a coding byte and the order relative to the faces sorted by that key of their vertex labels
+    (:func:`_key_order`): a permutation, or chains with the face before in key order as candidate 0."""
     best = None
     for model in (SHIFT_DECODED, SHIFT_BY_LABEL):
         sym = _shift_symbols(shift, labels, model)
@@ -711,10 +755,25 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
         out = bytes([model]) + write_blob(encode_uints(counts.ravel())) + write_blob(w.finish())
         if best is None or len(out) < len(best):
             best = out
-    return best + encode_chains(order, _by_input_corner(cand, shift))
+    cand = _by_input_corner(cand, shift)
+    options = [(encode_chains(order, cand), False)]
+    rolled = _roll_input(labels, shift)
+    if FACE_KEYS:  # the key under which most faces follow their key predecessor (one ordered pair)
+        srts = [_key_order(rolled, key) for key in FACE_KEYS]
+        hits = [int((np.diff(order[srt]) == 1).sum()) for srt in srts]
+        key = FACE_KEYS[int(np.argmax(hits))]
+        srt = srts[int(np.argmax(hits))]
+        if 64 * max(hits) >= order.size:  # some order under the key (else the chains are smaller)
+            options.append((bytes([key, KEYED_PERMUTATION]) + encode_permutation(order[srt]), True))
+        chains = encode_chains(order, _keyed_candidates(srt, cand))
+        options.append((bytes([key, KEYED_CHAINS]) + chains, True))
+    tail, keyed = min(options, key=lambda o: len(o[0]))
+    return best + tail, keyed
 
 
-def _decode_face_order(obuf: bytes, decoded: np.ndarray, cand: np.ndarray, what: str) -> np.ndarray:
+def _decode_face_order(
+    obuf: bytes, decoded: np.ndarray, cand: np.ndarray, keyed: bool, what: str
+) -> np.ndarray:
     """Inverse of :func:`_encode_face_order`: the faces in the input's order and corner order."""
     M = decoded.shape[0]
     if not obuf or obuf[0] not in (SHIFT_DECODED, SHIFT_BY_LABEL):
@@ -728,8 +787,20 @@ def _decode_face_order(obuf: bytes, decoded: np.ndarray, cand: np.ndarray, what:
     one = np.zeros(M, dtype=np.int64)  # one context
     sym = StreamReader(sb, what=what).categorical_by_context(one, probabilities_from_counts(counts))
     shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
-    target = decode_chains(obuf[p:], _by_input_corner(cand, shift), what=what)
-    rolled = decoded[np.arange(M)[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
+    rolled = _roll_input(decoded, shift)
+    cand = _by_input_corner(cand, shift)
+    if not keyed:
+        target = decode_chains(obuf[p:], cand, what=what)
+    else:
+        codings = (KEYED_PERMUTATION, KEYED_CHAINS)
+        if p + 2 > len(obuf) or obuf[p] not in FACE_KEYS or obuf[p + 1] not in codings:
+            raise BitstreamError(f"{what}: bad face order key")
+        srt = _key_order(rolled, obuf[p])
+        if obuf[p + 1] == KEYED_PERMUTATION:
+            target = np.empty(M, dtype=np.int64)
+            target[srt] = decode_permutation(obuf[p + 2 :], M, what=what)
+        else:
+            target = decode_chains(obuf[p + 2 :], _keyed_candidates(srt, cand), what=what)
     out = np.empty_like(rolled)
     out[target] = rolled
     return out
@@ -741,7 +812,7 @@ def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
     if len(buf) < 1:
         raise BitstreamError(f"{what}: missing flags")
     flags = buf[0]
-    if flags & ~FLAG_ORDER_KEPT:
+    if flags & ~(FLAG_ORDER_KEPT | FLAG_FACE_KEY) or flags == FLAG_FACE_KEY:
         raise BitstreamError(f"{what}: unknown flags {flags}")
     (T, K, n_rest, n_explicit), pos = read_uvarints(buf, 4, 1, what=what)
     # a traversal triangle is an input face or a cone over one of its (at most 3) boundary edges
@@ -793,4 +864,5 @@ def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
     if not flags & FLAG_ORDER_KEPT:
         return decoded
     opp = eb.glued_opposite(w, partner)
-    return _decode_face_order(blocks[8], decoded, _face_candidates(opp, real_pos, T, n_rest), what)
+    fcand = _face_candidates(opp, real_pos, T, n_rest)
+    return _decode_face_order(blocks[8], decoded, fcand, bool(flags & FLAG_FACE_KEY), what)

@@ -19,6 +19,13 @@ the target order (``ESC`` when none does: the item starts a *chain*), then the o
 permutation (above). An order that walks from neighbour to neighbour costs a few bits per item; a random
 one ``log2(n!)`` plus the ``ESC`` symbols (near 0 bits each when almost every item escapes).
 
+``CHAINS_STRIDES`` (``encode_chains(..., strides=True)``) reads the items in index order instead: an
+item's rank is the rank of one of its *earlier* candidates (a smaller index) plus one of a few strides
+learned per code (``+1``, ``-1``, a grid's row length ...), or, when none fits, that of its latest
+earlier candidate (the previous item if it has none) plus a coded residual: a grid in row-major or
+column-major order, or ranks that follow a spatial sort, cost a few bits per item. Ranks are resolved by
+pointer jumping (every pointer goes to a smaller index, so there is no cycle to check).
+
 Both decoders are vectorized: merges are undone level by level (a Python loop over levels, and inside
 the exactly-coded levels over the positions of a block: at most ``2 * EXACT_BLOCK`` steps per level,
 each a vectorized call over all blocks), chains are resolved by pointer jumping. Every decoded count
@@ -54,6 +61,10 @@ EXACT_BLOCK = 256
 
 CHAINS_FLAT = 0  # chain symbols: one probability row
 CHAINS_BY_CANDIDATES = 1  # one row per number of candidates of the item
+CHAINS_STRIDES = 2  # per item in index order: rank = rank of an earlier candidate + a learned stride
+#: Strides a CHAINS_STRIDES code may hold, and the stride-symbol contexts (earlier candidates, clipped).
+MAX_STRIDES = 16
+STRIDE_CONTEXTS = 4
 
 
 
@@ -217,9 +228,10 @@ def chain_symbols(target: np.ndarray, cand: np.ndarray) -> np.ndarray:
     return np.where(hit.any(axis=1), np.argmax(hit, axis=1), D)
 
 
-def encode_chains(target: np.ndarray, cand: np.ndarray) -> bytes:
+def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False) -> bytes:
     """Code the permutation ``target (n,)`` of items with candidate predecessors ``cand (n, D) int``
-    (item indices, ``-1``: none; the decoder must build the same array)."""
+    (item indices, ``-1``: none; the decoder must build the same array). ``strides``: also try
+    ``CHAINS_STRIDES`` and keep the smaller code."""
     target = np.asarray(target, dtype=np.int64)
     cand = np.asarray(cand, dtype=np.int64)
     n, D = cand.shape
@@ -241,7 +253,141 @@ def encode_chains(target: np.ndarray, cand: np.ndarray) -> bytes:
     w = StreamWriter()
     w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
     best = bytes([kind]) + write_blob(tab) + write_blob(w.finish())
-    return write_uvarints([roots.size]) + best + encode_permutation(rank)
+    out = write_uvarints([roots.size]) + best + encode_permutation(rank)
+    if strides and n:
+        alt = _encode_strides(target, cand)
+        if len(alt) < len(out):
+            return alt
+    return out
+
+
+def earlier_candidates(cand: np.ndarray) -> np.ndarray:
+    """``cand (n, D)`` reduced to the candidates with a smaller index than their item, in their
+    column order, left-aligned (``-1`` padding)."""
+    n, D = cand.shape
+    ok = (cand >= 0) & (cand < np.arange(n)[:, None])
+    col = np.cumsum(ok, axis=1) - 1
+    out = np.full((n, D), -1, dtype=np.int64)
+    r, c = np.nonzero(ok)
+    out[r, col[r, c]] = cand[r, c]
+    return out
+
+
+def _stride_parts(target: np.ndarray, ecand: np.ndarray, S: np.ndarray):
+    """Per item: the stride symbol (``S.size`` = residual), the column of the candidate it follows
+    (``-1`` for residuals), the residual (0 for strides) and the stride-symbol context."""
+    n, D = ecand.shape
+    k = S.size
+    valid = ecand >= 0
+    nctx = valid.sum(axis=1)
+    d = np.where(valid, target[:, None] - target[np.maximum(ecand, 0)], 0)
+    by = np.argsort(S)  # the strides are distinct: a (item, column) pair fits at most one
+    at = np.minimum(np.searchsorted(S[by], d), k - 1)
+    fits = valid & (S[by][at] == d)
+    pair = np.where(fits, np.arange(D)[None, :] * k + by[at], -1)  # (n, D): column * k + stride
+    score = np.bincount(pair[fits], minlength=D * k).astype(np.float64)
+    rows = np.arange(n)
+    for _ in range(2):  # prefer the (column, stride) pairs items use most (ties: the lowest pair)
+        sc = np.where(fits, (score + 1e-3)[np.maximum(pair, 0)], -1.0)
+        pick = np.where(fits.any(axis=1), pair[rows, np.argmax(sc, axis=1)], -1)
+        score = np.bincount(pick[pick >= 0], minlength=D * k).astype(np.float64)
+    s_sym = np.where(pick >= 0, pick % k, k)
+    col = np.where(pick >= 0, pick // k, -1)
+    ref = np.where(nctx > 0, ecand[:, 0], np.arange(n) - 1)
+    res = np.where(pick >= 0, 0, target - np.where(ref >= 0, target[np.maximum(ref, 0)], 0))
+    return s_sym, col, res, np.minimum(nctx, STRIDE_CONTEXTS - 1)
+
+
+def _encode_strides(target: np.ndarray, cand: np.ndarray) -> bytes:
+    """``CHAINS_STRIDES`` (module docstring): ``varint K`` (residual items), ``u8 2``, ``varint k`` and
+    the ``k`` strides (section 11 integers of their zigzags), the count tables (stride symbol by
+    context, column by stride), the ANS stream of the stride symbols then of the columns, then section
+    11 integers of the zigzagged residuals."""
+    n, D = cand.shape
+    ecand = earlier_candidates(cand)
+    valid = ecand >= 0
+    d = (target[:, None] - target[np.maximum(ecand, 0)])[valid]
+    vals, cnt = np.unique(d, return_counts=True)
+    order = np.argsort(-cnt, kind="stable")
+    best = None
+    for k in sorted({min(k, vals.size) for k in (1, 2, 4, 8, MAX_STRIDES)} - {0}):  # estimated sizes
+        S = vals[order[:k]]
+        s_sym, col, res, sctx = _stride_parts(target, ecand, S)
+        sc = np.zeros((STRIDE_CONTEXTS, k + 1), dtype=np.int64)
+        np.add.at(sc, (sctx, s_sym), 1)
+        hit = s_sym < k
+        cc = np.zeros((k, D), dtype=np.int64)
+        np.add.at(cc, (s_sym[hit], col[hit]), 1)
+        tab = encode_uints(np.concatenate([sc.ravel(), cc.ravel()]))
+        resb = encode_uints(zigzag(res[~hit]))
+        size = len(tab) + len(resb) + (static_bits(sc) + static_bits(cc)) / 8
+        if best is None or size < best[0]:
+            best = (size, S, s_sym, col, hit, sctx, sc, cc, tab, resb)
+    _, S, s_sym, col, hit, sctx, sc, cc, tab, resb = best
+    w = StreamWriter()
+    w.categorical_by_context(s_sym, sctx, probabilities_from_counts(sc))
+    w.categorical_by_context(col[hit], s_sym[hit], probabilities_from_counts(cc))
+    return (
+        write_uvarints([int((~hit).sum())])
+        + bytes([CHAINS_STRIDES])
+        + write_uvarints([S.size])
+        + write_blob(encode_uints(zigzag(S)))
+        + write_blob(tab)
+        + write_blob(w.finish())
+        + resb
+    )
+
+
+def _decode_strides(buf: bytes, pos: int, cand: np.ndarray, K: int, what: str) -> np.ndarray:
+    """Inverse of :func:`_encode_strides` from the byte after the model id."""
+    n, D = cand.shape
+    (k,), pos = read_uvarints(buf, 1, pos, what=what)
+    if not 1 <= k <= MAX_STRIDES:
+        raise BitstreamError(f"{what}: {k} strides")
+    k = int(k)
+    sb, pos = read_blob(buf, pos, what)
+    S = unzigzag(decode_uints(sb, k, what=what))
+    tb, pos = read_blob(buf, pos, what)
+    tab = decode_uints(tb, STRIDE_CONTEXTS * (k + 1) + k * D, what=what)
+    sc = tab[: STRIDE_CONTEXTS * (k + 1)].reshape(STRIDE_CONTEXTS, k + 1)
+    cc = tab[STRIDE_CONTEXTS * (k + 1) :].reshape(k, D)
+    ecand = earlier_candidates(cand)
+    nctx = (ecand >= 0).sum(axis=1)
+    sctx = np.minimum(nctx, STRIDE_CONTEXTS - 1)
+    if not np.array_equal(sc.sum(axis=1), np.bincount(sctx, minlength=STRIDE_CONTEXTS)):
+        raise BitstreamError(f"{what}: stride counts do not match {n} items")
+    if int(sc[:, k].sum()) != K or int(cc.sum()) != n - K:
+        raise BitstreamError(f"{what}: {int(sc[:, k].sum())} residual items, {K} announced")
+    stream, pos = read_blob(buf, pos, what)
+    r = StreamReader(stream, what=what)
+    s_sym = r.categorical_by_context(sctx, probabilities_from_counts(sc))
+    hit = s_sym < k
+    if not np.array_equal(np.bincount(s_sym[hit], minlength=k), cc.sum(axis=1)):
+        raise BitstreamError(f"{what}: column counts do not match the strides")
+    col = np.full(n, -1, dtype=np.int64)
+    col[hit] = r.categorical_by_context(s_sym[hit], probabilities_from_counts(cc))
+    idx = np.arange(n)
+    if (hit & (col >= nctx)).any():
+        raise BitstreamError(f"{what}: an item follows a candidate it does not have")
+    res = unzigzag(decode_uints(buf[pos:], K, what=what))
+    ptr = np.where(hit, ecand[idx, np.maximum(col, 0)], np.where(nctx > 0, ecand[:, 0], idx - 1))
+    val = np.zeros(n, dtype=np.int64)
+    val[hit] = S[s_sym[hit]]
+    val[~hit] = res
+    ptr = np.where(ptr < 0, idx, ptr)  # item 0: its residual is its rank
+    # pointer jumping: val = the offsets from an item down to (not including) ptr; ptr == item: done
+    for _ in range(max(n, 1).bit_length() + 1):
+        live = ptr != idx
+        if not live.any():
+            break
+        p = ptr
+        val = np.where(live, val + val[p], val)
+        ptr = np.where(live & (p[p] != p), p[p], idx)
+    if (ptr != idx).any():  # pragma: no cover - every pointer goes to a smaller index
+        raise BitstreamError(f"{what}: unresolved ranks")
+    if n and (val.min() < 0 or val.max() >= n or np.bincount(val, minlength=n).max() != 1):
+        raise BitstreamError(f"{what}: not a permutation of {n} items")
+    return val
 
 
 def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains") -> np.ndarray:
@@ -255,6 +401,8 @@ def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains") -> np.n
         raise BitstreamError(f"{what}: truncated")
     kind = buf[pos]
     pos += 1
+    if kind == CHAINS_STRIDES:
+        return _decode_strides(buf, pos, cand, int(K), what)
     if kind not in (CHAINS_FLAT, CHAINS_BY_CANDIDATES):
         raise BitstreamError(f"{what}: unknown chain model {kind}")
     rows = D + 1 if kind == CHAINS_BY_CANDIDATES else 1
