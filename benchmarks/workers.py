@@ -96,8 +96,10 @@ def child(argv: list[str]) -> None:
 def measure(mode: str, seq: Path, out: Path, extra: list[str]) -> dict:
     load0 = os.getloadavg()[0]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.run([sys.executable, __file__, "--child", mode, str(seq), str(out), *extra],
-                          capture_output=True, text=True, cwd=ROOT, env=env)
+    with tempfile.TemporaryDirectory() as cold:  # every mode builds its bases: no mode reads another's
+        env.setdefault("MESHLAB_MOTION_CACHE", cold)
+        proc = subprocess.run([sys.executable, __file__, "--child", mode, str(seq), str(out), *extra],
+                              capture_output=True, text=True, cwd=ROOT, env=env)
     if proc.returncode != 0:
         err = proc.stderr.strip().splitlines()
         raise SystemExit(f"{mode}: {err[-1] if err else proc.returncode}")

@@ -271,6 +271,88 @@ def test_motion_golden_file():
     assert abs(len(new) - len(golden)) <= 0.01 * len(golden)
 
 
+def bending_bar(frames: int = 64, n: int = 24):
+    """A ribbon of ``n`` x 4 vertices (every one on a triangle) whose two halves turn apart about its
+    middle (up to 60 degrees) with a wobble: two rigid parts whose blended weights meet where it bends."""
+    from meshlab_motion.sequence import Animation
+
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-0.1, 0.1, 4), indexing="ij")
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    idx = np.arange(V.shape[0]).reshape(n, 4)
+    quads = [(idx[i, j], idx[i + 1, j], idx[i + 1, j + 1]) for i in range(n - 1) for j in range(3)]
+    quads += [(idx[i, j + 1], idx[i, j], idx[i + 1, j + 1]) for i in range(n - 1) for j in range(3)]
+    F = np.asarray(quads, dtype=np.int64)
+    t = np.arange(frames)
+    angle = np.radians(60) * np.sin(2 * np.pi * t / frames) + 0.02 * np.sin(1.3 * t)
+    X = np.repeat(V[None], frames, axis=0)
+    for f in range(frames):
+        for side in (-1, 1):
+            a = side * angle[f] / 2
+            R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            sel = np.sign(V[:, 0]) == side
+            X[f, sel] = V[sel] @ R.T
+    return Animation(X, F, [f"{k:04d}.obj" for k in range(frames)])
+
+
+def test_decoded_error_is_the_error_the_input_sees_over_the_contraction():
+    """``fragment_coder.decoded_error2`` of frames with the motion removed is the squared error of the
+    same frames with the motion put back (``apply_motion``), over the model's contraction; the pilot's
+    contraction of a bending bar is below 1 (its parts' blended weights shrink an error) and a file
+    coded with it reaches its target from below, closer than the denominators' scaling alone."""
+    from meshlab_motion.codec import plan as pl
+    from meshlab_motion.codec.encode import choose_motion
+    from meshlab_motion.codec.fragment_coder import EncodeMemo, Job, decoded_error2
+    from meshlab_motion.codec.shared import CodecCache
+
+    anim = bending_bar()
+    source = FrameSource.from_animation(anim)
+    opts = EncodeOptions(target_kg=0.5, motion="on", shapes=0)
+    model, log, _ = choose_motion(source, PARAMS, opts, CodecCache())
+    assert 0.5 < log["contraction"] < 1.0 and model.contraction == log["contraction"]
+    frames = np.arange(anim.n_frames)
+    Y = mc.remove_motion(anim.frames, model, frames)
+    Yhat = Y + np.random.default_rng(0).normal(scale=1e-3, size=Y.shape)
+    ctx = pl.pilot_context(source, PARAMS, opts.replace(motion="off"), EncodeMemo(CodecCache()), Y, model)
+    seen = ((mc.apply_motion(Y, model, frames) - mc.apply_motion(Yhat, model, frames)) ** 2).sum()
+    job = Job(0, 0, anim.n_frames, 0)
+    assert decoded_error2(ctx, job, Y, Yhat) == pytest.approx(seen / model.contraction, rel=1e-9)
+    data = encode_animation(anim, PARAMS, opts)
+    kg = input_kg(anim, decode_bytes(data).animation.frames)
+    assert 0.5 * np.sqrt(model.contraction) < kg <= 0.5 * (1 + 1e-6)
+
+
+def test_motion_on_short_sequence_has_no_frame_bound(parts):
+    """``motion="on"`` with ``max_frame_kg="short"`` (``compress -o``'s default) on a 40-frame sequence:
+    the frames with the motion removed are coded without the short-sequence bound (the model bounds the
+    sequence's KG only), and the file decodes (a bound there made a per-frame corrections block, which
+    the writer put before the motion block: a file its decoder refused)."""
+    anim = parts[0]
+    opts = EncodeOptions(target_kg=0.2, motion="on", max_frame_kg="short", choose="auto")
+    data, rep = encode_animation(anim, PARAMS, opts, return_report=True)
+    flags = forge.parse(data).header["flags"]
+    assert flags & B.FLAG_MOTION and not flags & B.FLAG_FRAME_CORRECTIONS
+    assert input_kg(anim, decode_bytes(data).animation.frames) <= 0.2 * (1 + 1e-6)
+
+
+def test_motion_block_goes_before_the_frame_corrections():
+    """The writer puts version 5's motion block right after a record's chunks, before its per-frame
+    corrections block: where the decoder (``decode.correction_block``) reads them."""
+    from meshlab_motion.codec.decode import correction_block
+    from meshlab_motion.codec.encode import with_motion_block
+    from meshlab_motion.codec.entropy import write_blob
+
+    anim = rigid_parts(24, 6)[0]
+    data = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, max_frame_kg=0.5, shapes=0))
+    (entry,) = forge.parse(data).table
+    rec = data[entry["offset"] : entry["offset"] + entry["length"]]
+    head = B.unpack_fragment_head(rec, "fragment")
+    coded = rec[: head.length] + write_blob(b"corrections")  # a record whose corrections are not empty
+    assert with_motion_block(coded, False) == coded
+    written = with_motion_block(coded, True)
+    assert written == rec[: head.length] + write_blob(b"") + write_blob(b"corrections")
+    assert correction_block(written, head, "fragment 0", motion=True) == b"corrections"
+
+
 def test_compress_motion_flag(parts, tmp_path, capsys):
     """``compress -o --motion on`` writes the mode's file and says so; ``--motion-parts 0`` is one
     line naming the flag."""
@@ -284,6 +366,8 @@ def test_compress_motion_flag(parts, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "motion compensation: asked for (motion on)" in text
     assert forge.parse(out.read_bytes()).header["flags"] & B.FLAG_MOTION
+    # the model bounds the sequence's KG only: no per-frame bound on a short sequence either
+    assert not forge.parse(out.read_bytes()).header["flags"] & B.FLAG_FRAME_CORRECTIONS
     assert main(["compress", str(src), "-o", str(out), "--motion", "on", "--motion-parts", "0",
                  "--overwrite", "-q"]) == 2
     assert "--motion-parts" in capsys.readouterr().err
@@ -307,3 +391,27 @@ def test_compress_chooses_motion_by_default(parts, tmp_path, capsys):
                  "--motion", "on", "--overwrite", "-q"]) == 2
     err = capsys.readouterr().err
     assert "max_frame_kg" in err or "--max-frame-kg" in err, err
+
+
+def test_auto_decides_the_same_for_fragments_and_one_block():
+    """The choice is priced at the default fragment length whatever length is asked for
+    (``encode.pricing_options``): the default's fragments and one block get the same model, the same
+    estimates and the same on/off (they used to be priced on what each wrote: the one block's pilot
+    window against its own single fragment); at the default length the file reuses the winner's plan
+    and its bytes are those of a plan made afresh."""
+    anim = rigid_parts(72)[0]  # 2 default fragments: both plans price the shapes' pilot
+    opts = dict(target_kg=0.2, motion="auto")
+    frag, rf = encode_animation(anim, PARAMS, EncodeOptions(**opts), return_report=True)
+    one = EncodeOptions(**opts, fragment_frames=10**6)
+    block, rb = encode_animation(anim, PARAMS, one, return_report=True)
+    mf, mb = rf["motion"], rb["motion"]
+    assert mf["priced"] == mb["priced"] == "plans", mf["reason"]
+    assert mf["chosen"] == mb["chosen"], (mf["reason"], mb["reason"])
+    assert mf["estimated_bytes"] == mb["estimated_bytes"]
+    assert mf["section_bytes"] == mb["section_bytes"]
+    assert len(rb["fragments"]) == 1 and len(rf["fragments"]) == 2
+    # the estimate of the file written is its size within 10 %
+    est = mf["estimated_bytes"][mf["chosen"]]
+    assert abs(est / len(frag) - 1.0) < 0.1, (mf["estimated_bytes"], len(frag))
+    # the reused plan writes what a fresh plan writes ("on" and "off" plan afresh)
+    assert frag == encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.2, motion=mf["chosen"]))

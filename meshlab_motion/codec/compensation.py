@@ -71,6 +71,9 @@ class MotionModel:
     shift_step: float
     smoothing: int
     faces: np.ndarray = field(repr=False)
+    #: the encoder's measured ratio of a coded error once the motion is put back to that error (at
+    #: most 1: blends of rotations shrink it; ``encode.measured_contraction``); not in the file
+    contraction: float = 1.0
 
     @property
     def n_parts(self) -> int:
@@ -241,6 +244,18 @@ def apply_motion(Y: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.nd
         L, b = _vertex_transforms(model, frames[a : a + _CHUNK])
         X[a : a + _CHUNK] = np.einsum("tnij,tnj->tni", L, Y[a : a + _CHUNK]) + b
     return X
+
+
+def linear_motion(D: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:
+    """``L D``: differences ``D (T, N, 3)`` of coded frames at ``frames (T,)`` as they come out once
+    the motion is put back (the shifts cancel): a coding error as the input sees it, at most as large
+    (the linear parts are blends of rotations)."""
+    frames = np.asarray(frames, dtype=np.int64)
+    out = np.empty_like(D)
+    for a in range(0, frames.size, _CHUNK):
+        L, _ = _vertex_transforms(model, frames[a : a + _CHUNK])
+        out[a : a + _CHUNK] = np.einsum("tnij,tnj->tni", L, D[a : a + _CHUNK])
+    return out
 
 
 def remove_motion(X: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:

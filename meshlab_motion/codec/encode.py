@@ -45,6 +45,7 @@ from .bitstream import (
     TABLE_ENTRY_SIZE,
     TRAILER_SIZE,
     ContainerWriter,
+    unpack_fragment_head,
 )
 from .compensation import (
     MOTION_SHIFT_PRECISION,
@@ -68,7 +69,19 @@ from .options import (
     PILOT_MIN_FRAMES,
     EncodeOptions,
 )
-from .plan import Plan, estimated_bytes, labels_bytes, pilot_cost, pilot_window, plan_file
+from .plan import (
+    Plan,
+    draft_plan,
+    estimated_bytes,
+    finished_plan,
+    labels_bytes,
+    pilot_contraction,
+    pilot_cost,
+    pilot_window,
+    plan_file,
+    planned_bytes,
+    shapes_job,
+)
 from .rate import FRAME_LIMIT_ROUNDS, common_step_budgets, frame_limited
 from .shared import CodecCache
 
@@ -138,28 +151,40 @@ def encode_stream(
         if runner is None:
             runner = stack.enter_context(Runner(options.workers, options.scheduler))
         remote = source.reader is not None and not runner.local  # the pilots run on a worker too
-        motion, motion_log, source_x, asked = None, None, source, options
-        if options.motion != "off":
+        motion, motion_log, source_x, asked, priced = None, None, source, options, None
+        plan = None
+        if remote and analysis is None:  # the pilots at once, on the workers
             cache = CodecCache() if cache is None else cache
-            motion, motion_log = choose_motion(source, params, options, cache)
-            if motion is not None:  # the frames with the motion removed are read here (no reader)
-                source, options = motion_source(source, motion), motion_options(options, motion_log)
-                remote = False
-        if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
+            motion, motion_log, params, choice, plan = pilots_on_workers(
+                source, params, options, runner, progress=progress, cache=cache
+            )
+        elif options.motion != "off":
             cache = CodecCache() if cache is None else cache
-            if remote:
-                job = (shipped_source(source), params, options)
-                params, choice = next(runner.run_ordered(choose_params, [job]))
-            else:
+            motion, motion_log, priced = choose_motion(source, params, options, cache)
+        if motion is not None:  # the frames with the motion removed (by the jobs, with workers)
+            source, options = motion_source(source, motion), motion_options(options, motion_log)
+            if remote and analysis is None:  # the choice and the shapes again, of those frames
+                _, _, params, choice, plan = pilots_on_workers(
+                    source, params, options, runner, progress=progress, cache=cache, motion=motion,
+                    priced=plan,  # the model's pricing planned these frames (on its worker)
+                )
+        if plan is None:
+            priced_params = params
+            if options.choose == "auto" and analysis is None:  # the pilot's bases serve the file too
+                cache = CodecCache() if cache is None else cache
                 params, choice = choose_params(source, params, options, cache=cache)
-        plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache,
-                         runner=runner if remote else None, motion=motion)
+            if (priced is not None and analysis is None and options.fragment_frames == DEFAULT_FRAGMENT_FRAMES
+                    and params.to_dict() == priced_params.to_dict()):
+                plan = priced  # the motion pricing planned this very file (price_motion)
+            else:
+                plan = plan_file(source, params, options, analysis=analysis, progress=progress, cache=cache,
+                                 runner=runner if remote else None, motion=motion)
         t_enc = time.perf_counter()
         if plan.context.rate.measures_first(options.rate_scope) and len(plan.jobs) > 1:
             measure_budgets(plan, source, options, progress, runner=runner)
-        if block_worth_pricing(plan, source, options, analysis, motion):
+        if block_worth_pricing(plan, source, options, analysis):
             plan, reports, size, data = priced_against_block(plan, source, params, output, options, progress,
-                                                             cache=cache, runner=runner)
+                                                             cache=cache, runner=runner, motion=motion)
         else:
             reports, size, data = write_fragments(plan, source, output, options, progress, runner=runner)
     seconds = {**plan.seconds, "fragments": time.perf_counter() - t_enc, "encode": time.perf_counter() - t0}
@@ -194,12 +219,14 @@ BLOCK_PRICED_FRAGMENTS = 8
 BLOCK_PRICED_SPREAD = 1.5
 BLOCK_PRICED_BYTES = 256 << 20
 
-#: Frames of the motion model's pilot window (one default fragment: the model is about time).
+#: Frames of the motion model's pilot window where the plans price nothing (``price_motion``).
 MOTION_PILOT_FRAMES = 64
-#: The model is kept when the pilot's estimate with it is smaller by more than this fraction: the
-#: estimate leaves the shared shapes out (measured, tuning set: quadruped-actions at KG 0.5 %
-#: estimated 2.5 % smaller came out 5.9 % larger; at 0.2 % 11.2 % smaller came out 9.9 % smaller).
-MOTION_MARGIN = 0.05
+#: The model is kept when the file's estimate with it is smaller by more than this fraction. The plans'
+#: estimate (``plan.planned_bytes``) of on / off against the whole files' (tuning set, first 200 frames,
+#: KG 0.5 / 0.2 / 0.1 %): robot-arm 0.80 / 0.60 / 0.49 against 0.78 / 0.58 / 0.47, quadruped-actions
+#: 1.02 / 0.93 / 0.85 against 1.03 / 0.93 / 0.84, softbody-cube 1.08 / 1.11 / 1.01 against 1.06 / 0.93
+#: / 1.03 (/work/lab/pilot17/REPORT.md); the window pilot this replaced needed 5 %.
+MOTION_MARGIN = 0.02
 
 
 class MotionRead:
@@ -216,8 +243,10 @@ class MotionRead:
 
 def motion_source(source: FrameSource, model: MotionModel) -> FrameSource:
     """``source`` with the motion of ``model`` removed from every frame read (what the fragments
-    code); its jobs get their frames from this process (no ``reader``)."""
-    return dataclasses.replace(source, read=MotionRead(source.read, model), reader=None)
+    code); a source whose jobs read their own frames (a ``reader``) keeps one, which removes the
+    motion from what it reads."""
+    reader = None if source.reader is None else MotionRead(source.reader, model)
+    return dataclasses.replace(source, read=MotionRead(source.read, model), reader=reader)
 
 
 def _input_den(source: FrameSource, X: np.ndarray, a: int) -> float:
@@ -243,12 +272,15 @@ def motion_dens(source: FrameSource, model: MotionModel, a: int = 0, b: int | No
 
 def motion_options(options: EncodeOptions, log: dict) -> EncodeOptions:
     """``options`` for the frames with the motion removed: a KG target scaled by the denominators'
-    ratio, so that the coded squared error is the one the target allows for the input (the model's
-    linear parts are blends of rotations: an error is at most as large once the motion is put back),
-    without motion compensation (the frames have it removed already)."""
-    changes = {"motion": "off"}
-    if options.rate.kind == "target_kg":
-        ratio = log["den"] / max(log["den_removed"], 1e-300)
+    ratio and over the error's measured contraction once the motion is put back (``log["contraction"]``,
+    :func:`measured_contraction`; the model's linear parts are blends of rotations: an error is at most
+    as large there), so that the coded squared error is the one the target allows for the input;
+    without motion compensation (the frames have it removed already) and without a per-frame bound
+    (the model bounds the sequence's KG only: ``max_frame_kg="short"`` would bound the frames with the
+    motion removed on a short sequence, against a target meant for the input)."""
+    changes = {"motion": "off", "max_frame_kg": None}
+    if options.rate.kind == "target_kg":  # over the measured contraction too (measured_contraction)
+        ratio = log["den"] / max(log["den_removed"], 1e-300) / log.get("contraction", 1.0)
         changes["target_kg"] = options.rate.value * float(np.sqrt(ratio))
     return options.replace(**changes)
 
@@ -344,56 +376,124 @@ def _test_step(sample: np.ndarray, options: EncodeOptions) -> float:
 
 
 def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
-    """``(model or None, log)``: the motion model (``compensation.fit_motion``, ``options.motion_parts``)
-    and, with ``options.motion == "auto"``, whether it is kept: first :func:`motion_test` (off there
-    without a model: the per-frame bound, too few frames, or the rigid parts explain too little), then
-    the middle ``MOTION_PILOT_FRAMES``
-    frames coded as one fragment with and without it (``plan.pilot_cost``), each
-    priced over the sequence with the MOTION section added to the one with it; kept when smaller by
-    more than ``MOTION_MARGIN``. ``log``: ``chosen``, ``parts``, ``section_bytes``, the pilot's
-    estimates, ``den`` / ``den_removed`` (the KG denominators with and without the motion, where the
-    model is used), ``seconds``."""
+    """``(model or None, log, plan or None)``: the motion model (``compensation.fit_motion``,
+    ``options.motion_parts``) and, with ``options.motion == "auto"``, whether it is kept: first
+    :func:`motion_test` (off there without a model: the per-frame bound, too few frames, or the rigid
+    parts explain too little), then both files priced as they will be written (:func:`price_motion`)
+    and the model kept when the one with it is smaller by more than ``MOTION_MARGIN``. ``plan``: the
+    winner's plan at the default fragment length (:func:`price_motion`; None without that pricing),
+    which the file reuses when its options and parameters are those priced. ``log``: ``chosen``,
+    ``parts``, ``section_bytes``, the estimates, ``den`` / ``den_removed`` (the KG denominators with and
+    without the motion, where the model is fitted), ``seconds``."""
     t = time.perf_counter()
-    F = source.n_frames
+    model, log = fitted_motion(source, params, options, cache)
+    if model is None or options.motion == "on":
+        return model, {**log, "seconds": time.perf_counter() - t}, None
+    keep, plan = price_motion(source, params, options, cache, model, log)
+    return motion_decided(model, keep, plan, log, t)
+
+
+def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
+    """:func:`choose_motion` up to the pricing: ``(model or None, log)`` -- None where
+    :func:`motion_test` says off (``options.motion == "auto"``); the model fitted, its section's bytes,
+    the KG denominators and its measured contraction otherwise (``log["chosen"]`` set for "on")."""
     if options.motion == "auto":
         test = motion_test(source, options)
         if test["chosen"] == "off":
-            return None, {"mode": "auto", **test, "seconds": time.perf_counter() - t}
+            return None, {"mode": "auto", **test}
     model = fit_motion(source, options.motion_parts, shift_step=motion_shift_step(source, options))
     section = len(encode_motion_section(model))
     log = {"mode": options.motion, "parts": model.n_parts, "section_bytes": section}
+    log["den"], log["den_removed"] = motion_dens(source, model)
+    model = measured_contraction(source, params, options, cache, model, log)
     if options.motion == "on":
-        log["den"], log["den_removed"] = motion_dens(source, model)
-        log.update(chosen="on", reason="asked for (motion on)", seconds=time.perf_counter() - t)
-        return model, log
-    log["test"] = test
-    a, b = pilot_window(F, MOTION_PILOT_FRAMES)
-    X = source.frames(a, b)
-    Y = remove_motion(X, model, np.arange(a, b))
-    # the KLT columns chosen by size as the file will: with every column sent (the knobs' quick pilot)
-    # the frames with the motion removed measured 15 % smaller than without on the sample creature,
-    # whose file is 8 % larger with it
-    quick = options.replace(motion="off")
-    off = pilot_cost(source, params, quick, EncodeMemo(cache), X, a)
-    dx, dy = _input_den(source, X, a), _input_den(source, Y, a)
-    on_opts = motion_options(quick, {"den": dx, "den_removed": dy})
-    on = pilot_cost(motion_source(source, model), params, on_opts, EncodeMemo(cache), Y, a)
-    est_off = off["bytes"] * F / (b - a)
-    est_on = on["bytes"] * F / (b - a) + section
-    keep = est_on < (1.0 - MOTION_MARGIN) * est_off
-    if keep:  # the KG denominators of the whole sequence (a pass over it) only for the model kept
-        log["den"], log["den_removed"] = motion_dens(source, model)
+        log.update(chosen="on", reason="asked for (motion on)")
+    else:
+        log["test"] = test
+    return model, log
+
+
+def motion_decided(model: MotionModel, keep: bool, plan, log: dict, started: float):
+    """:func:`choose_motion`'s result once :func:`price_motion` has decided ``keep``."""
+    if not keep:
+        del log["den"], log["den_removed"]
+    log["seconds"] = time.perf_counter() - started
+    return (model if keep else None), log, plan
+
+
+def measured_contraction(source: FrameSource, params, options: EncodeOptions, cache: CodecCache,
+                         model: MotionModel, log: dict) -> MotionModel:
+    """``model`` with its ``contraction`` measured at a KG target (``plan.pilot_contraction``: the middle
+    ``MOTION_PILOT_FRAMES`` frames with the motion removed, coded and decoded), in ``log`` too: the
+    fragments then aim at the error the input sees (``motion_options``; the check decode of every
+    fragment measures it, ``fragment_coder.decoded_error2``). Measured on cow at KG 0.5 %: the file at
+    KG 0.474 % without it (every fragment's error shrank by 0.88-0.95 where parts meet)."""
+    if options.rate.kind != "target_kg":
+        return model
+    a, b = pilot_window(source.n_frames, MOTION_PILOT_FRAMES)
+    Y = remove_motion(source.frames(a, b), model, np.arange(a, b))
+    at = motion_options(pricing_options(options), log)
+    c = pilot_contraction(motion_source(source, model), params, at, EncodeMemo(cache), Y, a, model)
+    log["contraction"] = c
+    return dataclasses.replace(model, contraction=c)
+
+
+def pricing_options(options: EncodeOptions) -> EncodeOptions:
+    """The options :func:`price_motion` prices both files with: ``options`` without motion
+    compensation and at the default fragment length, so that the choice is the same for every
+    fragment length asked for (one block included)."""
+    return options.replace(motion="off", fragment_frames=DEFAULT_FRAGMENT_FRAMES)
+
+
+def price_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache, model: MotionModel,
+                 log: dict, *, off=None, on=None):
+    """``(keep, plan)``: whether the model ``model`` is kept, the file with it (its MOTION section,
+    the frames with the motion removed at the target scaled by ``log``'s denominators) against the
+    file without, each priced by its own plan at the default fragment length
+    (:func:`pricing_options`, ``plan.planned_bytes``: the shared sections -- shapes included -- as
+    they will be written plus each fragment at the shapes choice's pilot record); ``plan`` is the
+    winner's, for the file to reuse. Where a plan prices nothing (a single fragment, several
+    segments, no shapes), the middle ``MOTION_PILOT_FRAMES`` frames coded as one fragment both ways
+    (``plan.pilot_cost``) and scaled to the sequence decide instead (``plan`` None). Fills ``log``.
+    ``off`` / ``on``: those plans made already (:func:`pilots_on_workers`: on two workers at once)."""
+    F = source.n_frames
+    section = log["section_bytes"]
+    quick = pricing_options(options)
+    plans = {"off": plan_file(source, params, quick, cache=cache) if off is None else off,
+             "on": priced_on_plan(source, params, options, cache, model, log) if on is None else on}
+    est = {k: planned_bytes(p) for k, p in plans.items()}
+    if None not in est.values():
+        how = f"{len(plans['off'].jobs)} fragments planned"
+        window = None
+    else:  # no pilot in the plans: the middle window as one fragment both ways
+        plans = None
+        a, b = window = pilot_window(F, MOTION_PILOT_FRAMES)
+        X = source.frames(a, b)
+        Y = remove_motion(X, model, np.arange(a, b))
+        off = pilot_cost(source, params, quick, EncodeMemo(cache), X, a)
+        dx, dy = _input_den(source, X, a), _input_den(source, Y, a)
+        window_opts = motion_options(quick, {"den": dx, "den_removed": dy,
+                                             "contraction": log.get("contraction", 1.0)})
+        on = pilot_cost(motion_source(source, model), params, window_opts, EncodeMemo(cache), Y, a)
+        est = {"off": int(off["bytes"] * F / (b - a)), "on": int(on["bytes"] * F / (b - a) + section)}
+        log.update(window=[a, b], pilot_bytes={"off": off["bytes"], "on": on["bytes"]})
+        how = f"frames {a}..{b - 1} coded {off['bytes']} B without, {on['bytes']} B with"
+    keep = est["on"] < (1.0 - MOTION_MARGIN) * est["off"]
+    test = log["test"]
     log.update(
-        chosen="on" if keep else "off", window=[a, b],
-        estimated_bytes={"off": int(est_off), "on": int(est_on)},
-        pilot_bytes={"off": off["bytes"], "on": on["bytes"]},
-        reason=(f"motion {'on' if keep else 'off'}: {test['summary']}; frames {a}..{b - 1} coded "
-                f"{off['bytes']} B without, "
-                f"{on['bytes']} B with {model.n_parts} parts (+ {section} B of model): estimated "
-                f"{int(est_off)} B against {int(est_on)} B"),
-        seconds=time.perf_counter() - t,
+        chosen="on" if keep else "off", estimated_bytes=est, priced="plans" if window is None else "window",
+        reason=(f"motion {'on' if keep else 'off'}: {test['summary']}; {how}, {model.n_parts} parts "
+                f"({section} B of model): estimated {est['off']} B without, {est['on']} B with"),
     )
-    return (model if keep else None), log
+    return keep, (None if plans is None else plans["on" if keep else "off"])
+
+
+def priced_on_plan(source: FrameSource, params, options: EncodeOptions, cache: CodecCache, model: MotionModel,
+                   log: dict):
+    """:func:`price_motion`'s plan of the file with ``model``: the frames with the motion removed at the
+    default fragment length and the target ``log`` scales (:func:`motion_options`)."""
+    on_opts = motion_options(pricing_options(options), log)
+    return plan_file(motion_source(source, model), params, on_opts, cache=cache, motion=model)
 
 
 def _measured_errors(file, source: FrameSource, cache: CodecCache | None) -> dict | None:
@@ -620,6 +720,86 @@ class ReadingContext:
     names: tuple
 
 
+def call_job(fn, args: tuple):
+    """``fn(*args)``: jobs of several functions in one ``Runner.run_ordered`` pass (run at once)."""
+    return fn(*args)
+
+
+def motion_job(source: FrameSource, params, options: EncodeOptions):
+    """:func:`choose_motion` as a job (``parallel.Runner``; its bases go to the worker's own cache):
+    ``(model or None, log, plan or None)``, the plan the file's when the model is kept."""
+    model, log, plan = choose_motion(source, params, options, CodecCache())
+    return model, log, (plan if model is not None else None)
+
+
+def motion_on_job(source: FrameSource, params, options: EncodeOptions):
+    """:func:`choose_motion` up to the plan of the file with the model (:func:`fitted_motion`, then
+    :func:`priced_on_plan`), as a job: ``(model or None, log, plan of the file with it or None)``; the
+    file without it is planned beside it (``pilots_on_workers``), and the parent decides."""
+    cache = CodecCache()
+    model, log = fitted_motion(source, params, options, cache)
+    if model is None or options.motion == "on":
+        return model, log, None
+    return model, log, priced_on_plan(source, params, options, cache, model, log)
+
+
+def pilots_on_workers(source: FrameSource, params, options: EncodeOptions, runner: Runner, *,
+                      progress=None, cache: CodecCache | None = None, motion=None, priced=None):
+    """The encoder's pilots as jobs run at once on ``runner``'s workers, the frames read by the jobs:
+    the parameter choice (:func:`choose_params`, ``options.choose == "auto"``), the shapes' choice of
+    the plan with ``params`` (``plan.shapes_job``) and the motion decision (:func:`motion_job`,
+    ``options.motion`` not "off"). Each used to wait for the one before, whose result it takes; they are
+    started together on what the usual outcome is -- the motion model left out and ``params`` kept --
+    and a pilot whose premise the results refute runs again after them: with the chosen parameters
+    (the shapes' choice, ``plan.plan_file``), or with the model (the choice again on the frames with
+    it removed, in a second call with ``motion`` and ``priced``). At the default fragment length the
+    motion job plans only the file with the model (:func:`motion_on_job`) and the decision is made
+    here, the plan drafted here being the file without it (:func:`price_motion`'s ``off``). The
+    results are those of the pilots one after the other, so the file is the same bytes.
+    ``(motion model or None, motion log, params, choice, plan or None)``;
+    with the model kept, ``plan`` is the one its pricing made of the frames with the motion removed
+    (:func:`price_motion`, on its worker; None without one), for the call that follows.
+    ``motion``: the model already chosen (``source`` has it removed, ``options.motion`` is "off");
+    ``priced``: that pricing's plan, the file's when the choice keeps ``params`` at the default
+    fragment length (as without workers): its shapes' choice is not run again."""
+    shipped = shipped_source(source)
+    sent = options.replace(workers=None, scheduler=None)  # a Dask client does not travel (nor matters)
+    drafts: list = []
+    reuse = priced is not None and options.fragment_frames == DEFAULT_FRAGMENT_FRAMES
+    # at the default fragment length the plan drafted here is the pricing's file without the model:
+    # the motion job plans only the one with it, and the decision is made here
+    split = options.motion == "auto" and options.fragment_frames == DEFAULT_FRAGMENT_FRAMES
+    t = time.perf_counter()
+
+    def jobs():  # consumed as the runner submits: the choice starts before the draft is made
+        if options.choose == "auto":
+            yield (choose_params, (shipped, params, sent))
+        if reuse:
+            return
+        drafts.append(draft_plan(source, params, options, progress=progress, cache=cache, motion=motion))
+        if drafts[0].shapes_input is not None:
+            yield (shapes_job, drafts[0].shapes_job(source))
+        if options.motion != "off":
+            yield (motion_on_job if split else motion_job, (shipped, params, sent))
+
+    results = list(runner.run_ordered(call_job, jobs()))
+    chosen, choice = results.pop(0) if options.choose == "auto" else (params, None)
+    shapes = results.pop(0) if not reuse and drafts[0].shapes_input is not None else None
+    model, motion_log, plan = results.pop(0) if not reuse and options.motion != "off" else (None, None, None)
+    drafted = None if reuse else finished_plan(drafts[0], shapes)
+    if split and model is not None:  # priced here: the file without the model is the draft's
+        keep, plan = price_motion(source, params, options, cache, model, motion_log, off=drafted, on=plan)
+        model, motion_log, plan = motion_decided(model, keep, plan, motion_log, t)
+    elif split and motion_log is not None:
+        motion_log["seconds"] = time.perf_counter() - t
+    if model is not None:  # the choice and the shapes were of the frames with the motion: again
+        return model, motion_log, params, None, plan
+    if chosen == params:
+        return None, motion_log, chosen, choice, (priced if reuse else drafted)
+    plan = plan_file(source, chosen, options, progress=progress, cache=cache, runner=runner, motion=motion)
+    return None, motion_log, chosen, choice, plan
+
+
 def shipped_source(source: FrameSource) -> FrameSource:
     """``source`` as a job on another process reads it: its frames through its ``reader``."""
     return dataclasses.replace(source, read=source.reader)
@@ -735,20 +915,20 @@ def fragment_kg_spread(plan: Plan) -> float:
     return float(kg.max() / kg.min()) if kg.min() > 0 else float("inf")
 
 
-def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions, analysis, motion) -> bool:
+def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions, analysis) -> bool:
     """Whether the default fragments are priced against one block (:func:`priced_against_block`): a KG
     target with the global rate pass, equal-length fragments of the default length
-    ``DEFAULT_FRAGMENT_FRAMES`` (no analysis or motion model given), at most ``BLOCK_PRICED_FRAGMENTS``
-    of them (one block of at most ``MAX_KLT_FRAMES`` frames and ``BLOCK_PRICED_BYTES``), and fragments
-    whose errors at the common step differ by at least ``BLOCK_PRICED_SPREAD``
-    (:func:`fragment_kg_spread`) -- where the tuning set's fragments cost up to 19 % more than one
-    block; elsewhere nothing changes (the same bytes as before)."""
+    ``DEFAULT_FRAGMENT_FRAMES`` (no analysis given; with a motion model both files carry it), at most
+    ``BLOCK_PRICED_FRAGMENTS`` of them (one block of at most ``MAX_KLT_FRAMES`` frames and
+    ``BLOCK_PRICED_BYTES``), and fragments whose errors at the common step differ by at least
+    ``BLOCK_PRICED_SPREAD`` (:func:`fragment_kg_spread`) -- where the tuning set's fragments cost up
+    to 19 % more than one block; elsewhere nothing changes (the same bytes as before)."""
     n = len(plan.jobs)
     if options.rate.kind != "target_kg" or options.boundaries != "fixed":
         return False
     if options.fragment_frames != DEFAULT_FRAGMENT_FRAMES:  # a length asked for is a length kept
         return False
-    if analysis is not None or motion is not None:
+    if analysis is not None:
         return False
     if not 2 <= n <= BLOCK_PRICED_FRAGMENTS or source.n_frames > MAX_KLT_FRAMES:
         return False
@@ -760,16 +940,17 @@ def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions,
 
 
 def priced_against_block(plan: Plan, source: FrameSource, params, output, options: EncodeOptions,
-                         progress=None, *, cache=None, runner=None):
+                         progress=None, *, cache=None, runner=None, motion=None):
     """Code the file both ways in memory -- ``plan``'s fragments and one block of every frame (its own
-    plan, the same parameters) -- and write the smaller: ``(plan, reports, size, data)`` of the one
-    written (``data`` as :func:`write_fragments`). Both reach the KG target (each its own rate
-    control); the choice and both sizes are in ``plan.log["block_pricing"]``. A one-block file is still
-    read fragment by fragment by ``--frames`` (it has one)."""
+    plan, the same parameters and motion model: ``source`` then gives the frames with it removed) --
+    and write the smaller: ``(plan, reports, size, data)`` of the one written (``data`` as
+    :func:`write_fragments`). Both reach the KG target (each its own rate control); the choice and
+    both sizes are in ``plan.log["block_pricing"]``. A one-block file is still read fragment by
+    fragment by ``--frames`` (it has one)."""
     t = time.perf_counter()
     log = plan.log["block_pricing"]
     block_options = options.replace(fragment_frames=max(source.n_frames, 1))
-    block = plan_file(source, params, block_options, cache=cache)
+    block = plan_file(source, params, block_options, cache=cache, motion=motion)
     b_reports, b_size, b_data = write_fragments(block, source, None, block_options, runner=runner)
     d_reports, d_size, d_data = write_fragments(plan, source, None, options, progress, runner=runner)
     use_block = b_size < d_size
@@ -807,9 +988,9 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         with sink as out:
             writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (5)
             runs = run_fragments(plan, source, runner, "encode")
-            tail = write_blob(b"") if plan.header.flags & FLAG_MOTION else b""  # version 5's motion block
+            motion = bool(plan.header.flags & FLAG_MOTION)
             for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
-                writer.add(job.start, job.stop - job.start, rec + tail, job.segmentation)
+                writer.add(job.start, job.stop - job.start, with_motion_block(rec, motion), job.segmentation)
                 reports.append(rep)
                 if progress is not None:
                     progress(f"fragment {len(reports)}/{len(plan.jobs)}")
@@ -817,6 +998,16 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
             data = out.getvalue() if output is None else None
     plan.context.memory().coders.clear()  # the first pass's coders are of no use any more
     return reports, size, data
+
+
+def with_motion_block(record: bytes, motion: bool) -> bytes:
+    """``record`` (a fragment coder's: its chunks, then its per-frame corrections block if any) with
+    version 5's motion block (an empty blob, ``FLAG_MOTION``) where the decoder reads it: right after the
+    chunks, before the corrections."""
+    if not motion:
+        return record
+    end = unpack_fragment_head(record, "fragment").length
+    return record[:end] + write_blob(b"") + record[end:]
 
 
 def file_report(plan: Plan, reports: list, size: int, source: FrameSource, options: EncodeOptions) -> dict:

@@ -44,8 +44,9 @@ from .bitstream import (
     FragmentHead,
     pack_fragment,
 )
+from .compensation import MotionModel, linear_motion
 from .correction import frame_corrections
-from .decode import decode_fragment
+from .decode import decode_base, decode_fragment
 from .entropy import write_blob, write_uvarints
 from .quantize import dequantize, quantization_error2, quantization_error2_parts, quantize
 from .rate import FragmentRate
@@ -70,6 +71,7 @@ from .transform import (
     klt_bits,
     klt_quantize,
     layout_of,
+    segments_to_geometric,
     to_geometric,
 )
 
@@ -130,6 +132,15 @@ QUANTIZED_KEPT = 3
 #: ... and its bit-plane layouts of the last row counts (the quantizer's, the record's, the estimates').
 LAYOUTS_KEPT = 4
 QUANTIZED_BYTES = 96 << 20
+#: ``FragmentCoder.record`` and ``frame_error2`` keep their last results by the quantization's key and
+#: step (the per-frame bound's choices code and measure the step chosen again; a record with frame
+#: corrections costs a decode).
+RECORDS_KEPT = 2
+#: ... and the searches' error measures (a point evaluated again) and the integers of the last exact
+#: measures (what quantize() at the point a search settles on takes).
+ERRORS_KEPT = 16
+BLOCKS_KEPT = 1
+FRAME_ERRORS_KEPT = 4
 #: Shared states (one per context: contexts differ by their shapes) an :class:`EncodeMemo` keeps.
 STATES_KEPT = 2
 
@@ -211,6 +222,7 @@ class FragmentContext:
     weight_leakage: float = WEIGHT_LEAKAGE  # precision of the shape weights (quantize_weights)
     n_frames: int = 0  # of the file (WEIGHTS_ATOMS)
     corrections: bool = False  # records end with per-frame corrections (FLAG_FRAME_CORRECTIONS, version 5)
+    motion: MotionModel | None = None  # FLAG_MOTION: the frames have it removed; errors checked with it back
     memo: EncodeMemo | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict:
@@ -291,6 +303,7 @@ def coder_for(ctx: FragmentContext, job: Job, frames, removed, keep: bool) -> Fr
         fc._yb = None
         fc._quantized = []
         fc._layouts = {}
+        fc._records, fc._frame_errors, fc._blocks, fc._base_decodes = [], [], [], []
         if fc.nbytes() + sum(c.nbytes() for c in coders.values()) <= CODER_CACHE_BYTES:
             coders[key] = fc
     return fc
@@ -394,6 +407,7 @@ class QuantizedFragment:
     tbits: np.ndarray | None
     B: np.ndarray | None
     Yb: np.ndarray | None = None  # GEOMETRY_EDGE_LENGTH: rows 1.. in the edge-length bases
+    memo: tuple | None = None  # (quantize's key, its Geometry): what the record and frame errors are kept by
 
 
 @dataclass
@@ -459,6 +473,11 @@ class FragmentCoder:
         self.geo: Geometry | None = None  # edge-length bases of rows 1.. (choose_geometry)
         self._yg = None  # (basis key, Yb with rows 1.. in the edge-length bases)
         self._weights_bytes = None
+        self._records: list = []  # the last record() results: (key, geometry, record, info)
+        self._frame_errors: list = []  # the last frame_error2() results: (key, geometry, (T,) array)
+        self._base_decodes: list = []  # the last (record without its corrections block, decode_base of it)
+        self._errors: dict = {}  # the last estimate_error2 / exact_error2 results (_error_key)
+        self._blocks: list = []  # the last _quantize_block results of exact_error2: (key, (Q, extra))
         self.stride, self._sub = self._column_sample()
         self.seconds = {"prepare": time.perf_counter() - t0}
 
@@ -538,7 +557,7 @@ class FragmentCoder:
             memo_key = (float(step),)
             qz = self._recall(memo_key)
             if qz is None:
-                Q, _ = self._quantize_block(self.Y, step)
+                Q, _ = self._shared_block(self.Y, None, step, T)
                 qz = self._remember(memo_key, QuantizedFragment(Q, T, None, None, None))
             return qz
         key, bits, q, B = self._basis(step, k1, leakage)
@@ -551,7 +570,7 @@ class FragmentCoder:
         if self.geo is not None:
             Yb = self._geometric(key, Yb)
         cap = T if self.rows_cap is None else min(self.rows_cap, T)
-        Q, _ = self._quantize_block(Yb[:cap], step)
+        Q, _ = self._shared_block(Yb, key, step, cap)
         if self.geo is not None:  # row 0 as chosen (the bases of rows 1.. are built from it)
             Q[0] = self.geo.Q0
         if cap < T:  # the rows past the cap are coded as 0
@@ -570,6 +589,7 @@ class FragmentCoder:
 
     def _remember(self, memo_key, qz: QuantizedFragment) -> QuantizedFragment:
         qz.Q.setflags(write=False)
+        qz.memo = (memo_key, self.geo)
         kept = [e for e in self._quantized if e[2].Q.nbytes + qz.Q.nbytes <= QUANTIZED_BYTES]
         self._quantized = [*kept[-(QUANTIZED_KEPT - 1) :], (memo_key, self.geo, qz)]
         return qz
@@ -581,6 +601,35 @@ class FragmentCoder:
             Yg[1:] = to_geometric(Yb[1:], self.bases, self.geo.M)
             self._yg = (key, Yg)
         return self._yg[1]
+
+    def _shared_block(self, Y: np.ndarray, key, step: float, cap: int) -> tuple[np.ndarray, float]:
+        """``_quantize_block(Y[:cap], step)`` of the coefficients of basis ``key`` (None: no KLT) in
+        the combinatorial bases: the one :meth:`exact_error2` measured at that point if kept (taken
+        out: :meth:`quantize` keeps its integers), else made."""
+        if self.geo is None:
+            want = (key, float(step), int(cap))
+            for i, (k, block) in enumerate(self._blocks):
+                if k == want:
+                    del self._blocks[i]
+                    return block
+        return self._quantize_block(Y[:cap], step)
+
+    def _error_key(self, name: str, step: float, k1, leakage) -> tuple:
+        """What :meth:`estimate_error2` / :meth:`exact_error2` at these arguments depend on besides the
+        fragment: the step, the KLT columns and precision asked, the rows cap and the bases in force."""
+        k = None if self.tid != TEMPORAL_KLT else min(self.k1 if k1 is None else int(k1), self.T)
+        return (name, float(step), k, leakage, self.rows_cap, id(self.geo))
+
+    def _kept_error(self, key: tuple, compute) -> float:
+        """``compute()``, kept by ``key`` (the last ``ERRORS_KEPT``; the searches evaluate a point again)."""
+        got = self._errors.get(key)
+        if got is not None and got[1] is self.geo:
+            return got[0]
+        e2 = compute()
+        if len(self._errors) >= ERRORS_KEPT:
+            del self._errors[next(iter(self._errors))]
+        self._errors[key] = (e2, self.geo)
+        return e2
 
     def _dequantized(self, qz: QuantizedFragment, step: float) -> np.ndarray:
         """What the decoder dequantizes (row 0 at its own step with edge-length bases)."""
@@ -636,6 +685,10 @@ class FragmentCoder:
         measure."""
         if self._sub is None or self.geo is not None:
             return self.exact_error2(step, k1, leakage)
+        return self._kept_error(self._error_key("estimate", step, k1, leakage),
+                                lambda: self._estimate_error2(step, k1, leakage))
+
+    def _estimate_error2(self, step: float, k1, leakage) -> float:
         top, sample, scale, e_rest, e_sample = self._sub
         if self.tid == TEMPORAL_KLT:
             _, _, _, B = self._basis(step, k1, leakage)
@@ -654,6 +707,11 @@ class FragmentCoder:
         duplicates need the vertex-domain term (same per-element operations; the sum's order differs)."""
         if duplicate_rows(self.ctx, self.g) or self.geo is not None:
             return self.error2(self.quantize(step, k1, leakage), step)
+        return self._kept_error(self._error_key("exact", step, k1, leakage),
+                                lambda: self._exact_error2(step, k1, leakage))
+
+    def _exact_error2(self, step: float, k1, leakage) -> float:
+        key = None
         if self.tid == TEMPORAL_KLT:
             key, _, _, B = self._basis(step, k1, leakage)
             Y = self._product(key, B)
@@ -663,7 +721,12 @@ class FragmentCoder:
         cap = Y.shape[0] if self.rows_cap is None else min(self.rows_cap, Y.shape[0])
         extra = float(np.einsum("ijk,ijk->", Y[cap:], Y[cap:])) if cap < Y.shape[0] else 0.0
         if RDO_KAPPA > 0:  # the plain quantizer's error plus what the last plane's choices add
-            extra += self._quantize_block(Y[:cap], step)[1]
+            block = self._quantize_block(Y[:cap], step)
+            extra += block[1]
+            memo_key = (float(step),) if key is None else (float(step), key, self.rows_cap)
+            if block[0].nbytes <= QUANTIZED_BYTES // 4 and self._recall(memo_key) is None:
+                # quantize() at this point may follow (the search's answer): it takes these integers
+                self._blocks = [*self._blocks, ((key, float(step), int(cap)), block)][-BLOCKS_KEPT:]
         return quantization_error2(Y[:cap], step, rnd, bias) + extra
 
     def error2(self, qz: QuantizedFragment, step: float) -> float:
@@ -673,7 +736,11 @@ class FragmentCoder:
         err = float(np.einsum("ijk,ijk->", E, E))
         T = self.T
         if self.geo is not None and duplicate_rows(self.ctx, self.g):  # the rows' errors in the GFT's terms
-            E[1:] = to_geometric(E[1:], self.bases, self.geo.M, transpose=True)
+            # (only the segments holding a merged duplicate: each segment's product is its own)
+            starts = np.cumsum([0] + [b.size for b in self.bases])
+            used = sorted({int(np.searchsorted(starts, start, side="right")) - 1
+                           for _v, _w, start, _u in duplicate_rows(self.ctx, self.g)})
+            E[1:] = segments_to_geometric(E[1:], self.bases, self.geo.M, used, transpose=True)
         for _v, w, start, u in duplicate_rows(self.ctx, self.g):
             Es = E[:, start : start + u.size, :]  # (T, n, 3) coefficient errors of the segment
             if self.tid == TEMPORAL_KLT:
@@ -687,11 +754,25 @@ class FragmentCoder:
     def frame_error2(self, qz: QuantizedFragment, step: float) -> np.ndarray:
         """``(T,)`` squared error of every decoded frame over the input's vertices (the per-frame
         terms of :meth:`error2`: the coefficient errors taken back along time)."""
+        key = self._kept_key(qz, step)
+        for k, geo, e2 in self._frame_errors:
+            if key is not None and k == key and geo is self.geo:
+                return e2.copy()
         Y = qz.Yb if self.tid == TEMPORAL_KLT else self.Y
         E = Y - self._dequantized(qz, step)
         if self.geo is not None:  # rows 1.. back in the combinatorial bases (every row in one basis)
             E[1:] = to_geometric(E[1:], self.bases, self.geo.M, transpose=True)
-        return self._frames_of(E, qz.B)
+        e2 = self._frames_of(E, qz.B)
+        if key is not None:
+            self._frame_errors = [*self._frame_errors[-(FRAME_ERRORS_KEPT - 1) :], (key, self.geo, e2.copy())]
+        return e2
+
+    def _kept_key(self, qz: QuantizedFragment, step: float):
+        """What a result computed from ``qz`` at ``step`` is kept by: its :meth:`quantize` key and the
+        step (None for a quantization not made by :meth:`quantize` under the bases in force)."""
+        if qz.memo is None or qz.memo[1] is not self.geo:
+            return None
+        return (qz.memo[0], float(step))
 
     def corrected_error2(self, step: float, k1=None, leakage=None) -> float:
         """Squared error of the fragment at ``step`` once the frames over the per-frame bound are
@@ -740,7 +821,12 @@ class FragmentCoder:
     # -- records and sizes --------------------------------------------------------------------------
 
     def record(self, qz: QuantizedFragment, step: float) -> tuple[bytes, dict]:
-        """The fragment record and its sizes."""
+        """The fragment record and its sizes (the last ``RECORDS_KEPT`` kept: the same quantization at
+        the same step gives the same bytes)."""
+        key = self._kept_key(qz, step)
+        for k, geo, rec, info in self._records:
+            if key is not None and k == key and geo is self.geo:
+                return rec, _copied_info(info)
         t = time.perf_counter()
         Qr = qz.Q[: qz.rows]
         P, index, chunks = encode_planes_block(Qr, self._layout_of(qz.rows))
@@ -779,6 +865,8 @@ class FragmentCoder:
             rec += write_blob(block)
             sizes["frame corrections"] = len(write_blob(block))
         self.seconds["coding"] = self.seconds.get("coding", 0.0) + time.perf_counter() - t
+        if key is not None:
+            self._records = [*self._records[-(RECORDS_KEPT - 1) :], (key, self.geo, rec, _copied_info(info))]
         return rec, info
 
     def corrections(self, rec: bytes) -> tuple[bytes, dict]:
@@ -788,7 +876,12 @@ class FragmentCoder:
         rate = self.ctx.rate
         if getattr(rate, "frame_percent", None) is None:
             return b"", {}
-        Xhat = decode_fragment(self.state, rec + write_blob(b""), f"fragment {self.index}")[0]
+        plain = rec + write_blob(b"")
+        what = f"fragment {self.index}"
+        base = decode_base(self.state, plain, what)
+        # the check decode of the record with its block reads the same chunks again
+        self._base_decodes = [*self._base_decodes, (rec, base)][-RECORDS_KEPT:]
+        Xhat = decode_fragment(self.state, plain, what, base=base)[0]
         e2 = input_frame_error2(self.ctx, self.X, Xhat)
         b2 = rate.frame_budgets2(self.den_frames)
         over = np.flatnonzero((b2 > 0) & (e2 > b2))
@@ -798,6 +891,15 @@ class FragmentCoder:
         block, _, steps = frame_corrections(self.X, Xhat, over, b2, self.bases, self.ctx.rounding,
                                             self.ctx.bias, w)
         return block, steps
+
+    def decoded_base(self, rec: bytes):
+        """``decode.decode_base`` of record ``rec`` if :meth:`corrections` decoded it already: the same
+        bytes up to the record's chunks (its corrections block follows them), else None."""
+        for plain, base in reversed(self._base_decodes):
+            n = base[1].length
+            if len(rec) >= n and len(plain) >= n and rec[:n] == plain[:n]:
+                return base
+        return None
 
     def size(self, step: float, k1=None, leakage=None) -> int:
         return len(self.record(self.quantize(step, k1, leakage), step)[0])
@@ -935,6 +1037,11 @@ class FragmentCoder:
             self.cap_rows(step, log)
 
 
+def _copied_info(info: dict) -> dict:
+    """A record's ``info`` with its dicts copied (a kept record's is handed out again)."""
+    return {k: dict(v) if isinstance(v, dict) else v for k, v in info.items()}
+
+
 def quantize_block(
     Y: np.ndarray, step: float, rounding: float, bias: float, layout: bitplane.Layout
 ) -> tuple[np.ndarray, float]:
@@ -959,6 +1066,30 @@ def input_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> float
     D = X - Xhat
     e = np.einsum("tnk,tnk->n", D, D)
     return float((e * input_multiplicity(ctx.to_clean, X.shape[1])).sum())
+
+
+def decoded_error2(ctx: FragmentContext, job: Job, X: np.ndarray, Xhat: np.ndarray) -> float:
+    """:func:`input_error2` of a decoded fragment as its budget counts it. With the file's motion model
+    (``ctx.motion``) the frames are coded with the motion removed and the budgets are of that error
+    over the model's measured ``contraction`` (``encode.motion_options``): the error here is the one
+    the input sees -- the difference through the model's linear parts (``compensation.linear_motion``),
+    as the decoder puts the motion back -- over that contraction, so that the fragments within their
+    budgets keep the input within the target wherever the contraction was measured."""
+    if ctx.motion is None:
+        return input_error2(ctx, X, Xhat)
+    D = linear_motion(X - Xhat, ctx.motion, np.arange(job.start, job.start + X.shape[0]))
+    e = np.einsum("tnk,tnk->n", D, D)
+    return float((e * input_multiplicity(ctx.to_clean, X.shape[1])).sum()) / ctx.motion.contraction
+
+
+def decoded_pilot(ctx: FragmentContext, job: Job, frames, removed) -> np.ndarray:
+    """Frames ``(T, N, 3)`` of one fragment coded at ``ctx``'s rate target and decoded (a pilot: no
+    check, no report)."""
+    with gft.single_thread():
+        fc = coder_for(ctx, job, frames, removed, keep=False)
+        step = ctx.rate.fragment_step(fc, {}, job.budget2)
+        rec, _ = fc.record(fc.quantize(step, fc.k1, fc.leakage), step)
+        return decode_fragment(fc.state, rec, f"fragment {job.index}", base=fc.decoded_base(rec))[0]
 
 
 def input_frame_error2(ctx: FragmentContext, X: np.ndarray, Xhat: np.ndarray) -> np.ndarray:
@@ -991,6 +1122,23 @@ def encode_fragment(ctx: FragmentContext, job: Job, frames, removed, verify: boo
         return rec, _fragment_report(fc, job, rec, info, qz, step, err2, log, errors)
 
 
+#: A fragment with a motion model over its budget once decoded is searched again this much under the
+#: budget its own contraction asks for (:func:`_motion_retry_step`).
+MOTION_RETRY_MARGIN = 0.005
+
+
+def _motion_retry_step(fc: FragmentCoder, job: Job, Xhat: np.ndarray, err2: float) -> float:
+    """The step of a fragment coded with the motion removed whose decoded error ``err2`` (as its budget
+    counts it, :func:`decoded_error2`) is over the budget: the budget's search again
+    (``rate.fragment_step``) at the coded error this fragment's own contraction allows -- where the
+    pilot's (``MotionModel.contraction``) shrank the error more than this fragment's does -- rather than
+    a walk of small steps."""
+    budget2 = fc.ctx.rate.budget2(fc.den) if job.budget2 is None else job.budget2
+    coded = input_error2(fc.ctx, fc.X, Xhat)
+    goal2 = budget2 * coded / err2 * (1.0 - MOTION_RETRY_MARGIN)
+    return fc.ctx.rate.fragment_step(fc, {}, goal2)
+
+
 def _checked(fc: FragmentCoder, job: Job, removed, rec, info, qz, step):
     """Decode the record exactly as a reader will, for the report (and the KG target's guarantee):
     the step made finer until the decoded error is within the budget (only float rounding between the
@@ -999,16 +1147,21 @@ def _checked(fc: FragmentCoder, job: Job, removed, rec, info, qz, step):
     ctx = fc.ctx
     tries = 0
     while True:
-        Xhat = decode_fragment(fc.state, rec, f"fragment {job.index}")[0]
-        err2 = input_error2(ctx, fc.X, Xhat)
+        Xhat = decode_fragment(fc.state, rec, f"fragment {job.index}", base=fc.decoded_base(rec))[0]
+        err2 = decoded_error2(ctx, job, fc.X, Xhat)
         if ctx.rate.within(err2, fc.den, job.budget2) and ctx.rate.frames_within(
             input_frame_error2(ctx, fc.X, Xhat), fc.den_frames
         ):
             break
         tries += 1
-        step *= 0.9 if tries > 2 else 0.99
+        if tries == 1 and ctx.motion is not None:  # this fragment's own contraction, not the pilot's
+            step = min(_motion_retry_step(fc, job, Xhat, err2), step * 0.99)
+        else:
+            step *= 0.9 if tries > 2 else 0.99
         qz = fc.quantize(step, fc.k1, fc.leakage)
         rec, info = fc.record(qz, step)
+    if ctx.motion is not None:  # the report's figures are of the frames with the motion removed
+        err2 = input_error2(ctx, fc.X, Xhat)
     acc = ErrorAccumulator()  # the report's figures of the decoded fragment over the input's vertices
     acc.add(restore_input_order(fc.X, ctx, removed), restore_input_order(Xhat, ctx, removed))
     return rec, info, qz, step, err2, acc.state()

@@ -18,7 +18,9 @@ Method parameters that do not fit the sequence are refused before any frame is r
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import hashlib
 import time
 from dataclasses import dataclass, field
 
@@ -58,8 +60,11 @@ from .fragment_coder import (
     FragmentContext,
     Job,
     context_token,
+    decoded_error2,
+    decoded_pilot,
     derived_context,
     encode_fragment,
+    input_error2,
     weight_leakage,
 )
 from .options import EncodeOptions
@@ -132,6 +137,50 @@ def plan_file(
         Where the shapes' choice runs (:func:`add_shapes` as one job, ``shapes_job``: the source then
         needs a ``reader``); default: here.
     """
+    draft = draft_plan(source, params, options, analysis=analysis, progress=progress, cache=cache,
+                       motion=motion)
+    shapes = None
+    if draft.shapes_input is not None:
+        if runner is None:
+            shapes = shapes_job(source, *draft.shapes_input)
+        else:  # on a worker, which reads the samples and the pilot itself
+            shapes = next(runner.run_ordered(shapes_job, [draft.shapes_job(source)]))
+    return finished_plan(draft, shapes)
+
+
+@dataclass
+class PlanDraft:
+    """A plan before its shared shapes (:func:`draft_plan`): what :func:`shapes_job` needs and what
+    :func:`finished_plan` completes. ``shapes_input``: ``(r, sections, header, context, fragments)``
+    of the shapes' choice, None when the file takes no shapes."""
+
+    analysis: fr.CodecAnalysis
+    sections: list
+    header: SequenceHeader
+    context: FragmentContext
+    frags: list
+    seconds: dict
+    log: dict
+    shapes_input: tuple | None
+    started: float
+
+    def shapes_job(self, source: fr.FrameSource) -> tuple:
+        """The arguments of :func:`shapes_job` run elsewhere: ``source`` read through its ``reader``."""
+        return (dataclasses.replace(source, read=source.reader), *self.shapes_input)
+
+
+def draft_plan(
+    source: fr.FrameSource,
+    params,
+    options: EncodeOptions,
+    *,
+    analysis=None,
+    progress=None,
+    cache: CodecCache | None = None,
+    motion=None,
+) -> PlanDraft:
+    """:func:`plan_file` up to the shapes' choice (the analysis, the shared sections, the rate context):
+    the part that runs where the plan is made, whatever runs the shapes' choice."""
     fr.check_fits(source, params, analysis)  # before any frame is read
     encode_names(source.names)  # a name the file cannot store fails now too
     if options.temporal_id == TEMPORAL_KLT and min(options.fragment_frames, source.n_frames) > MAX_KLT_FRAMES:
@@ -161,7 +210,7 @@ def plan_file(
         header = dataclasses.replace(header, flags=header.flags | FLAG_MOTION)
     surface = attributes_section(source, exact=options.exact_attributes)
     log: dict = {}
-    code, faces = file_faces(source, options.face_order, surface, log)
+    code, faces = kept_file_faces(source, options.face_order, surface, log, cache)
     sections = [
         (SECTION_HEADER, pack_sequence_header(header)),
         *shared_sections(source, ca, surface, code=code, faces=faces),
@@ -172,18 +221,23 @@ def plan_file(
                          options.frame_corrections)
     rate = rate.fitted(outside_bytes(sections, len(frags)), source.n_frames, source.cleaning.n_original)
     memo = EncodeMemo(cache or CodecCache())
-    ctx = fragment_context(source, ca.segment_labels, options, rate, memo, faces=faces)
+    ctx = fragment_context(source, ca.segment_labels, options, rate, memo, faces=faces, motion=motion)
+    shapes_input = None
     if options.shapes > 0 and len(ca.segment_labels) == 1 and len(frags) > 1:
-        if runner is None:
-            sections, header, ctx = add_shapes(source, options.shapes, sections, header, ctx, frags, log)
-        else:  # on a worker, which reads the samples and the pilot itself
-            shipped = dataclasses.replace(source, read=source.reader)
-            job = (shipped, options.shapes, sections, header, ctx, frags)
-            sections, header, ctx, shapes_log = next(runner.run_ordered(shapes_job, [job]))
-            log.update(shapes_log)
-    seconds["side_info"] = time.perf_counter() - t
-    jobs = [Job(k, a, b, g) for k, (a, b, g) in enumerate(frags)]
-    return Plan(ca, sections, header, ctx, jobs, seconds, log)
+        shapes_input = (options.shapes, sections, header, ctx, frags)
+    return PlanDraft(ca, sections, header, ctx, frags, seconds, log, shapes_input, t)
+
+
+def finished_plan(draft: PlanDraft, shapes: tuple | None) -> Plan:
+    """The :class:`Plan` of ``draft`` with :func:`shapes_job`'s result ``shapes`` (None: no shapes'
+    choice was made)."""
+    sections, header, ctx, log = draft.sections, draft.header, draft.context, draft.log
+    if shapes is not None:
+        sections, header, ctx, shapes_log = shapes
+        log.update(shapes_log)
+    seconds = {**draft.seconds, "side_info": time.perf_counter() - draft.started}
+    jobs = [Job(k, a, b, g) for k, (a, b, g) in enumerate(draft.frags)]
+    return Plan(draft.analysis, sections, header, ctx, jobs, seconds, log)
 
 
 def scan_for(source: fr.FrameSource, params, options: EncodeOptions, analysis, progress) -> fr.Scan | None:
@@ -228,6 +282,30 @@ def sequence_header(source: fr.FrameSource, ca: fr.CodecAnalysis, n_shapes: int 
         max_fragment=max(b - a for a, b, _ in frags),
         n_shapes=int(n_shapes),
     )
+
+
+def kept_file_faces(source: fr.FrameSource, face_order: str, attributes: bytes | None, log: dict,
+                    cache: CodecCache | None):
+    """:func:`file_faces`, kept in ``cache`` by the digest of the faces, cleaning and ATTRIBUTES section
+    it codes (a sequence priced against one block is planned twice: its connectivity coded once)."""
+    if cache is None:
+        return file_faces(source, face_order, attributes, log)
+    cl = source.cleaning
+    h = hashlib.blake2b(f"file_faces {face_order} {cl.n_original}".encode(), digest_size=20)
+    for a in (cl.original_faces, cl.to_clean, source.faces):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.shape} {a.dtype}".encode())
+        h.update(a.tobytes())
+    h.update(b"attributes" + attributes if attributes is not None else b"no attributes")
+
+    def build():
+        sub: dict = {}
+        code, faces = file_faces(source, face_order, attributes, sub)
+        return code, faces, sub
+
+    code, faces, sub = cache.kept(h.digest(), build)
+    log.update(copy.deepcopy(sub))
+    return code, faces
 
 
 def file_faces(source: fr.FrameSource, face_order: str, attributes: bytes | None, log: dict):
@@ -290,16 +368,19 @@ def fragment_context(
     rate: FragmentRate,
     memo: EncodeMemo | None = None,
     faces=None,
+    motion=None,
 ) -> FragmentContext:
     """What every fragment job receives besides its frames (no shapes yet); ``memo``: the call's
     (default: a new one, with its own cache); ``faces``: the cleaned faces in the decoder's order
-    (default ``source.faces``)."""
+    (default ``source.faces``); ``motion``: the file's motion model (``source`` gives the frames with it
+    removed; the fragments' checks measure their errors with it put back)."""
     cl = source.cleaning
     to_clean = np.asarray(cl.to_clean, dtype=np.int64)
     faces = source.faces if faces is None else faces
     return FragmentContext(
         token=context_token(faces, *segment_labels, to_clean, options.temporal_id, options.rounding,
-                            options.bias, rate),
+                            options.bias, rate,
+                            *(() if motion is None else (motion.labels, motion.q, motion.contraction))),
         n_vertices=source.n_vertices,
         faces=faces,
         segment_labels=tuple(segment_labels),
@@ -312,6 +393,7 @@ def fragment_context(
         klt_search=options.klt_search,
         n_frames=source.n_frames,
         corrections=rate.corrects(),
+        motion=motion,
         memo=EncodeMemo(CodecCache()) if memo is None else memo,
     )
 
@@ -418,13 +500,7 @@ def pilot_cost(
 
     ``memo``: this pilot's own (a memo keeps one segmentation's bases); its cache carries the bases
     by content, so the file coded next reuses those of the winner."""
-    p = dataclasses.replace(params, clusters=1)
-    ca = fr.analyse_source(source, p, fragment_frames=source.n_frames, boundaries="fixed")
-    flat = window.reshape(-1, 3)
-    diagonal = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
-    rate = fragment_rate(options.rate, diagonal, options.frame_bound_for(source.n_frames),
-                         options.frame_corrections)
-    ctx = fragment_context(source, ca.segment_labels, options, rate, memo)
+    ctx = pilot_context(source, params, options, memo, window)
     cuts = np.linspace(0, window.shape[0], parts + 1).round().astype(int)
     removed = source.cleaning.removed_positions
     n = err2 = den = 0.0
@@ -437,6 +513,54 @@ def pilot_cost(
         steps.append(rep["step"])
     kg = 100.0 * np.sqrt(err2 / den) if den > 0 else 0.0
     return {"bytes": int(n), "kg": float(kg), "step": float(np.median(steps))}
+
+
+def pilot_context(source: fr.FrameSource, params, options: EncodeOptions, memo: EncodeMemo,
+                  window: np.ndarray, motion=None) -> FragmentContext:
+    """The context a pilot codes ``window`` (frames as read) with: the segmentation of ``params`` (one
+    temporal cluster), ``options``' rate target (quality: the window's own box)."""
+    p = dataclasses.replace(params, clusters=1)
+    ca = fr.analyse_source(source, p, fragment_frames=source.n_frames, boundaries="fixed")
+    flat = window.reshape(-1, 3)
+    diagonal = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
+    rate = fragment_rate(options.rate, diagonal, options.frame_bound_for(source.n_frames),
+                         options.frame_corrections)
+    return fragment_context(source, ca.segment_labels, options, rate, memo, motion=motion)
+
+
+def pilot_contraction(source: fr.FrameSource, params, options: EncodeOptions, memo: EncodeMemo,
+                      window: np.ndarray, first: int, model) -> float:
+    """How much a coding error of the frames with the motion removed shrinks once the decoder puts the
+    motion of ``model`` back: ``window`` (frames ``first ..``, the motion removed, as ``source``
+    reads them) coded as one fragment at ``options``' target and decoded, the squared error through
+    the model's linear parts (``compensation.linear_motion``) over the coded one, over the input's
+    vertices -- at most 1 (the blends of rotations where parts meet shrink it), 1 without an error."""
+    ctx = pilot_context(source, params, options, memo, window)
+    job = Job(0, first, first + window.shape[0], 0)
+    removed = np.ascontiguousarray(source.cleaning.removed_positions[job.start : job.stop])
+    Xhat = decoded_pilot(ctx, job, window, removed)
+    coded = input_error2(ctx, window, Xhat)
+    seen = decoded_error2(dataclasses.replace(ctx, motion=model), job, window, Xhat)
+    return float(min(1.0, seen / coded)) if coded > 0 else 1.0
+
+
+def planned_bytes(plan: Plan) -> int | None:
+    """A file's bytes as its plan prices them, None where the plan coded no pilot (no shared shapes
+    tried: one fragment, several segments, ``shapes=0``): the bytes outside the fragment records (the
+    shared sections as they will be written, the shapes included) plus, per fragment, the shapes
+    choice's pilot record (``shapes.choose_shapes``: the middle and a typical fragment without shapes
+    or the best trial's with them; its ``score`` less the shapes' share)."""
+    shapes = plan.log.get("shapes")
+    if not shapes or not shapes.get("tried"):
+        return None
+    n = len(plan.jobs)
+    kept = plan.header.n_shapes > 0
+    tried = [t for t in shapes["tried"] if (t["k"] is not None) == kept]
+    if not tried:
+        return None
+    best = min(tried, key=lambda t: t["score"])
+    record = best["score"] - best["shapes_bytes"] / n
+    return int(round(outside_bytes(plan.sections, n) + n * record))
 
 
 def estimated_bytes(side: int, per_frame: float, cut: float, n_frames: int, n_fragments: int) -> float:

@@ -63,6 +63,19 @@ class CodecCache:
         self._files: dict = {}
         self._temporal: dict = {}
         self._geometric: dict = {}
+        self._kept: dict = {}
+
+    def kept(self, key: bytes, build):
+        """``build()``, kept by ``key`` (a digest of everything it depends on; the last
+        ``GEOMETRIC_KEPT``): what two plans of one sequence compute alike (its faces' connectivity
+        code, for a file priced against one block)."""
+        got = self._kept.get(key)
+        if got is None:
+            got = build()
+            while len(self._kept) >= GEOMETRIC_KEPT:
+                del self._kept[next(iter(self._kept))]
+            self._kept[key] = got
+        return got
 
     def geometric_bases(
         self, faces: np.ndarray, bases: list, positions: np.ndarray, laplacian: str = "edge-length"

@@ -295,11 +295,20 @@ def to_geometric(Y: np.ndarray, bases: list, M: list, transpose: bool = False) -
     """Coefficients ``(R, N, 3)`` in the combinatorial bases -> the same signals in the edge-length
     bases, ``M`` their :func:`change_of_basis` (``transpose``: the other way). Both bases are
     orthonormal, so a squared error is the same in both."""
-    out = np.empty_like(Y)
+    return segments_to_geometric(Y, bases, M, range(len(bases)), transpose)
+
+
+def segments_to_geometric(Y: np.ndarray, bases: list, M: list, segments, transpose: bool = False
+                          ) -> np.ndarray:
+    """:func:`to_geometric` of the coefficients of ``segments`` (indices) alone, the same products bit
+    for bit; the other segments' coefficients of the result are 0."""
+    segments = list(segments)
+    out = np.empty_like(Y) if len(segments) == len(bases) else np.zeros_like(Y)
     starts = np.concatenate([[0], np.cumsum([b.size for b in bases])]).astype(int)
     R = Y.shape[0]
     with gft.single_thread():
-        for k, (b, m) in enumerate(zip(bases, M, strict=True)):
+        for k in segments:
+            b, m = bases[k], M[k]
             a, z = starts[k], starts[k + 1]
             Yk = Y[:, a:z].transpose(1, 0, 2).reshape(b.size, R * 3)
             out[:, a:z] = ((m.T if transpose else m) @ Yk).reshape(b.size, R, 3).transpose(1, 0, 2)
