@@ -5,6 +5,8 @@ motion blocks, the options' checks."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import forge
 import numpy as np
 import pytest
@@ -84,6 +86,21 @@ def test_section_round_trip(parts):
     assert back.smoothing == model.smoothing
     # the blend weights are rebuilt from the decoded labels (sparse smoothing): within float rounding
     np.testing.assert_allclose(back.weights(), model.weights(), rtol=0, atol=1e-12)
+
+
+def test_section_round_trip_whatever_the_first_frame(parts):
+    """The section's integers come back whatever frame 0's parameters: a fit from frame 0 gives
+    ``q[0] = 0``, and until 2026-12-25 the encoder's second differences were the decoder's inverse only
+    then (a model with ``q[0] != 0`` decoded to other rotations: "implausible rotation", or a file far
+    off its KG)."""
+    anim = parts[0]
+    model = mc.fit_motion(FrameSource.from_animation(anim), 8)
+    assert not model.q[0].any()
+    rng = np.random.default_rng(5)
+    shifted = dataclasses.replace(model, q=model.q + rng.integers(-40, 41, size=(1, *model.q.shape[1:])))
+    back = mc.decode_motion_section(mc.encode_motion_section(shifted), anim.n_vertices, anim.n_frames,
+                                    anim.faces)
+    assert np.array_equal(back.q, shifted.q)
 
 
 def test_file_with_motion(coded):

@@ -329,10 +329,12 @@ def fit_motion(source, n_parts: int, smoothing: int = MOTION_SMOOTHING, faces=No
 
 
 def _second_differences(q: np.ndarray) -> np.ndarray:
-    d = q.copy()
-    d[1:] -= q[:-1]
-    d[2:] -= q[1:-1] - q[:-2]
-    return d
+    """The inverse of :func:`_undo_second_differences` (two cumulative sums along time), whatever
+    ``q[0]``: ``d[0] = q[0]``, ``d[1] = q[1] - 2 q[0]``, then ``q[k] - 2 q[k-1] + q[k-2]``. A fit from
+    frame 0 has ``q[0] = 0``, where this is the plain second difference (until 2026-12-25 the encoder
+    wrote ``q[1] - q[0]`` for ``d[1]``, which the decoder reads back only when ``q[0] = 0``)."""
+    first = np.diff(q, axis=0, prepend=np.zeros_like(q[:1]))
+    return np.diff(first, axis=0, prepend=np.zeros_like(q[:1]))
 
 
 def _undo_second_differences(d: np.ndarray) -> np.ndarray:
