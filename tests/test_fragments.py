@@ -448,11 +448,20 @@ FRAGMENT_COST_MARGIN = 1.10
 
 
 @pytest.mark.parametrize("kg", [0.5, 0.2])
-def test_default_fragments_cost_about_one_block(kg, tmp_path):
+def test_default_fragments_cost_about_one_block(kg, tmp_path, monkeypatch):
+    """The default is priced against one block and keeps the smaller (here one block); the fragments
+    themselves, the pricing turned off, cost at most ``FRAGMENT_COST_MARGIN`` more and each decodes
+    from the shared sections and its own bytes."""
+    from meshlab_motion.codec import encode as enc
+
     anim = changing_creature()
     one = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg, fragment_frames=anim.n_frames))
+    priced, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg), return_report=True)
+    assert rep["choices"]["block_pricing"]["chosen"] == "one block" and priced == one
+    monkeypatch.setattr(enc, "BLOCK_PRICED_SPREAD", float("inf"))  # the fragments' own file
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=kg), return_report=True)
     assert rep["n_fragments"] == 3 and rep["shapes"] > 0
+    assert rep["choices"]["block_pricing"]["kg_spread"] >= 1.0  # measured, not priced (the rule off)
     assert len(data) <= FRAGMENT_COST_MARGIN * len(one)
     full = decode_bytes(data)
     assert metrics.kg_error(anim.frames, full.animation.frames) <= kg

@@ -215,8 +215,13 @@ def encode_stream(
 #: most this many (the one block's KLT stays small, and both files are held in memory) ...
 BLOCK_PRICED_FRAGMENTS = 8
 #: ... and their KG at the global rate pass's common step differ by at least this ratio (max / min),
-#: and the one block's positions (float64) take at most ``BLOCK_PRICED_BYTES``.
-BLOCK_PRICED_SPREAD = 1.5
+#: and the one block's positions (float64) take at most ``BLOCK_PRICED_BYTES``. 1: whenever the pass
+#: ran (max / min >= 1). It was 1.5 (only fragments of unequal errors, where they cost up to 19 % more),
+#: but fragments of even errors still pay their heads, table entries and weights: on the tuning corpus
+#: (first 256 frames, KG 0.5 / 0.2 / 0.1 %) robot-arm +2.6 / +2.2 / +1.9 %, cloth-flag +0.9 % at 0.5
+#: and +2.3 % at 0.1 over one block, none of them priced; priced always, the file is the smaller of the
+#: two for +10 to +24 % of the encode's CPU (robot-arm, cloth-flag) on the sequences it adds.
+BLOCK_PRICED_SPREAD = 1.0
 BLOCK_PRICED_BYTES = 256 << 20
 
 #: Frames of the motion model's pilot window where the plans price nothing (``price_motion``).
@@ -921,8 +926,9 @@ def block_worth_pricing(plan: Plan, source: FrameSource, options: EncodeOptions,
     ``DEFAULT_FRAGMENT_FRAMES`` (no analysis given; with a motion model both files carry it), at most
     ``BLOCK_PRICED_FRAGMENTS`` of them (one block of at most ``MAX_KLT_FRAMES`` frames and
     ``BLOCK_PRICED_BYTES``), and fragments whose errors at the common step differ by at least
-    ``BLOCK_PRICED_SPREAD`` (:func:`fragment_kg_spread`) -- where the tuning set's fragments cost up
-    to 19 % more than one block; elsewhere nothing changes (the same bytes as before)."""
+    ``BLOCK_PRICED_SPREAD`` (:func:`fragment_kg_spread`; 1: any spread): one block is not always the
+    smaller (humanoid-actions' fragments are 8-24 % smaller on the tuning set, soft bodies' up to 19 %
+    larger), so both are coded."""
     n = len(plan.jobs)
     if options.rate.kind != "target_kg" or options.boundaries != "fixed":
         return False
