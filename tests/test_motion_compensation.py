@@ -410,12 +410,16 @@ def test_compress_chooses_motion_by_default(parts, tmp_path, capsys):
     assert "max_frame_kg" in err or "--max-frame-kg" in err, err
 
 
-def test_auto_decides_the_same_for_fragments_and_one_block():
+def test_auto_decides_the_same_for_fragments_and_one_block(monkeypatch):
     """The choice is priced at the default fragment length whatever length is asked for
     (``encode.pricing_options``): the default's fragments and one block get the same model, the same
     estimates and the same on/off (they used to be priced on what each wrote: the one block's pilot
     window against its own single fragment); at the default length the file reuses the winner's plan
-    and its bytes are those of a plan made afresh."""
+    and its bytes are those of a plan made afresh. (The default's own pricing against one block is
+    turned off: it would write the one block here, and the estimate checked is the fragments'.)"""
+    from meshlab_motion.codec import encode as enc
+
+    monkeypatch.setattr(enc, "BLOCK_PRICED_SPREAD", float("inf"))
     anim = rigid_parts(72)[0]  # 2 default fragments: both plans price the shapes' pilot
     opts = dict(target_kg=0.2, motion="auto")
     frag, rf = encode_animation(anim, PARAMS, EncodeOptions(**opts), return_report=True)

@@ -391,6 +391,8 @@ def test_the_pipeline_checks_its_file_with_the_encoders_bases(monkeypatch):
     real = gft._eigenbasis
     monkeypatch.setattr(gft, "_eigenbasis", lambda L: calls.append(1) or real(L))
     monkeypatch.setattr("meshlab_motion.codec.fragment_coder.GEOMETRY_MAX_WORK", 0.0)  # as above
+    # one file coded (not also priced as one block, whose plan builds bases of its own)
+    monkeypatch.setattr(encode, "BLOCK_PRICED_SPREAD", float("inf"))
     anim = make_golden.golden_animation()
     params, options = make_golden.golden_params(), EncodeOptions(target_kg=0.5)
     encode.encode_animation(anim, params, options)
