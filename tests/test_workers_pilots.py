@@ -104,3 +104,35 @@ def test_motion_priced_on_two_workers_gives_the_bytes_of_one_process(tmp_path, k
     assert data2 == data1
     assert rep2["motion"]["chosen"] == rep1["motion"]["chosen"] == chosen  # both branches of the decision
     assert rep2["motion"]["estimated_bytes"] == rep1["motion"]["estimated_bytes"]
+
+
+@pytest.mark.slow
+def test_a_file_priced_against_one_block_is_coded_at_once_with_the_same_bytes(tmp_path):
+    """The default fragments priced against one block (``encode.priced_against_block``): the block's job
+    and the fragments' go to the workers in one pass (``encode.run_plans``, the block first); the file
+    and the choice are the one process's, on 2 local workers and on a Dask ``LocalCluster``."""
+    distributed = pytest.importorskip("distributed", reason="Dask distributed not installed (extra [dask])")
+    from golden import make_golden
+
+    from meshlab_motion.exchange.write import write_sequence
+
+    folder = tmp_path / "slabs"
+    write_sequence(folder, make_golden.rigid_parts(130, 8)[0])  # 3 default fragments
+    options = EncodeOptions(target_kg=0.2, motion="off")
+    with Runner(1) as one:
+        data1, rep1, _ = encoded(folder, Params(**FILE), options, one)
+    priced = rep1["choices"]["block_pricing"]
+    assert {"default_bytes", "one_block_bytes", "chosen"} <= set(priced)
+    with Runner(2) as two:
+        data2, rep2, placed = encoded(folder, Params(**FILE), options, two)
+    assert data2 == data1 and rep2["choices"]["block_pricing"]["chosen"] == priced["chosen"]
+    assert {w for _, w in placed[-4:]} == {0, 1}  # the block's job beside the fragments'
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as c,
+        distributed.Client(c) as client,
+    ):
+        pipeline.compress(folder, tmp_path / "d.mmc", params=Params(**FILE),
+                          options=EncodeOptions(target_kg=0.2, motion="off", scheduler=client))
+    assert (tmp_path / "d.mmc").read_bytes() == data1

@@ -861,11 +861,45 @@ def run_fragments(plan: Plan, source: FrameSource, runner: Runner, which: str, j
     if source.reader is None:
         return runner.run_ordered(shipped, job_inputs(plan, source, jobs), context=plan.context,
                                   affinity=lambda item: item[0].index, describe=describe_job)
+    return runner.run_ordered(reading, job_inputs(plan, source, jobs, positions=False),
+                              context=reading_context(plan, source), affinity=lambda item: item[0].index,
+                              describe=describe_job)
+
+
+def reading_context(plan: Plan, source: FrameSource) -> ReadingContext:
+    """``plan``'s :class:`ReadingContext` for ``source`` (one object for every pass: sent once per
+    worker)."""
     rc = plan.reading
-    if rc is None or rc.context is not plan.context:  # one object for every pass: sent once per worker
+    if rc is None or rc.context is not plan.context:
         rc = plan.reading = ReadingContext(plan.context, source.reader, source.n_vertices, source.names)
-    return runner.run_ordered(reading, job_inputs(plan, source, jobs, positions=False), context=rc,
-                              affinity=lambda item: item[0].index, describe=describe_job)
+    return rc
+
+
+def plans_job(contexts: tuple, which: str, k: int, *item):
+    """One job of :func:`run_plans`: pass ``which`` of a fragment of plan ``k`` (``contexts[k]``)."""
+    shipped, reading = PASS_JOBS[which]
+    ctx = contexts[k]
+    return (reading if isinstance(ctx, ReadingContext) else shipped)(ctx, *item)
+
+
+def run_plans(plans: list, source: FrameSource, runner: Runner, which: str) -> list[list]:
+    """:func:`run_fragments` of several plans of one source in one pass, their jobs in order (the
+    first plan's first): with workers, one plan's fragments are coded while another's are, e.g. one
+    block beside the default fragments it is priced against. Returns the results of each plan."""
+    if source.reader is None:
+        contexts = tuple(p.context for p in plans)
+        inputs = ((which, k, *item) for k, p in enumerate(plans) for item in job_inputs(p, source))
+    else:
+        contexts = tuple(reading_context(p, source) for p in plans)
+        inputs = ((which, k, *item) for k, p in enumerate(plans)
+                  for item in job_inputs(p, source, positions=False))
+    results = iter(runner.run_ordered(plans_job, inputs, context=contexts,
+                                      affinity=lambda item: (item[1], item[2].index),
+                                      describe=lambda item: describe_job(item[2:])))
+    out = [[next(results) for _ in p.jobs] for p in plans]
+    if next(results, None) is not None:  # pragma: no cover - one result per job
+        raise RuntimeError("run_plans: more results than jobs")
+    return out
 
 
 def describe_job(item) -> str:
@@ -957,8 +991,14 @@ def priced_against_block(plan: Plan, source: FrameSource, params, output, option
     log = plan.log["block_pricing"]
     block_options = options.replace(fragment_frames=max(source.n_frames, 1))
     block = plan_file(source, params, block_options, cache=cache, motion=motion)
-    b_reports, b_size, b_data = write_fragments(block, source, None, block_options, runner=runner)
-    d_reports, d_size, d_data = write_fragments(plan, source, None, options, progress, runner=runner)
+    with contextlib.ExitStack() as stack:
+        if runner is None:
+            runner = stack.enter_context(Runner(options.workers, options.scheduler))
+        b_runs, d_runs = run_plans([block, plan], source, runner, "encode")  # the block's job first
+        b_reports, b_size, b_data = write_fragments(block, source, None, block_options, runner=runner,
+                                                    runs=b_runs)
+        d_reports, d_size, d_data = write_fragments(plan, source, None, options, progress, runner=runner,
+                                                    runs=d_runs)
     use_block = b_size < d_size
     log.update({"default_bytes": int(d_size), "one_block_bytes": int(b_size),
                 "chosen": "one block" if use_block else "fragments", "seconds": time.perf_counter() - t})
@@ -978,9 +1018,10 @@ def priced_against_block(plan: Plan, source: FrameSource, params, output, option
 
 
 def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOptions, progress=None, *,
-                    runner: Runner | None = None):
+                    runner: Runner | None = None, runs=None):
     """Code every fragment (in order, possibly in parallel) and write the file as they come back:
-    ``(fragment reports, file size, the bytes when output is None)``."""
+    ``(fragment reports, file size, the bytes when output is None)``. ``runs``: the fragments'
+    ``(record, report)`` already coded (:func:`run_plans`)."""
     if output is None:
         sink = contextlib.nullcontext(io.BytesIO())
     elif isinstance(output, (str, Path)):
@@ -993,7 +1034,8 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
             runner = stack.enter_context(Runner(options.workers, options.scheduler))
         with sink as out:
             writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (5)
-            runs = run_fragments(plan, source, runner, "encode")
+            if runs is None:
+                runs = run_fragments(plan, source, runner, "encode")
             motion = bool(plan.header.flags & FLAG_MOTION)
             for job, (rec, rep) in zip(plan.jobs, runs, strict=True):
                 writer.add(job.start, job.stop - job.start, with_motion_block(rec, motion), job.segmentation)
