@@ -334,6 +334,9 @@ def compress(
                 f"{f['kg_error']:.4g} % ({f['bpvf']:.4g} bpvf), the file written",
                 RateWarning, stacklevel=2,
             )
+        over = kg_over_target(rep["file"], options)
+        if over is not None:
+            warnings.warn(f"{output}: {over}", RateWarning, stacklevel=2)
     written: dict = {}
     if file_mode:
         written["output"] = Path(output)
@@ -476,6 +479,24 @@ def _encode_streamed(source, params, output, options, seconds: dict, progress, f
     if source.notices:
         out["notices"] = list(source.notices)
     return out, analysis
+
+
+#: A file's decoded KG may pass its KG target by float rounding alone (the encoder's guarantee is
+#: checked by decoding each fragment as a reader does); by more than this fraction it is an encoder
+#: fault, which the user is told rather than left to find in the report.
+KG_TARGET_SLACK = 1e-3
+
+
+def kg_over_target(file_report: dict, options) -> str | None:
+    """One line when the written file's measured KG error (``file_report["kg_error"]``, from decoding
+    it) is over the ``--target-kg`` asked for by more than ``KG_TARGET_SLACK``; None otherwise (no KG
+    target, not measured, or within it)."""
+    rate = options.rate
+    kg = file_report.get("kg_error")
+    if rate.kind != "target_kg" or kg is None or kg <= rate.value * (1.0 + KG_TARGET_SLACK):
+        return None
+    return (f"the file decodes at KG {kg:.4g} %, over the --target-kg {rate.value:g} asked for (an encoder "
+            "fault: please report it with the input)")
 
 
 def _file_report(rep: dict, options, kg: float, n_frames: int) -> dict:

@@ -52,6 +52,26 @@ def test_a_kg_target_out_of_reach_says_what_was_reached(tmp_path, capsys):
     assert "out of reach" not in capsys.readouterr().err
 
 
+def test_a_file_over_its_kg_target_is_said_in_one_line(tmp_path, capsys, monkeypatch):
+    """The file's KG is measured by decoding it; over the target (an encoder fault: the MOTION section's
+    second differences once decoded to other rotations, a file at KG 303 % with exit 0) it is one warning
+    line, and a file within its target says nothing."""
+    from meshlab_motion import pipeline
+
+    seq = write_wave(tmp_path / "wave", n_frames=8)
+    assert main(["compress", str(seq), "-o", str(tmp_path / "a.mmc"), "--target-kg", "0.5", "-q"]) == 0
+    assert capsys.readouterr().err == ""
+    real = pipeline._file_report
+    monkeypatch.setattr(pipeline, "_file_report", lambda rep, options, kg, n: real(rep, options, 3 * kg, n))
+    assert main(["compress", str(seq), "-o", str(tmp_path / "b.mmc"), "--target-kg", "0.5", "-q"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"meshlab-motion: warning: {tmp_path / 'b.mmc'}: the file "
+                                               "decodes at KG 1."), err
+    assert "over the --target-kg 0.5 asked for" in err[0]
+    within = {"kg_error": 0.5 * (1 + 1e-4)}  # float rounding over the target is not a fault
+    assert pipeline.kg_over_target(within, pipeline.codec.EncodeOptions(target_kg=0.5)) is None
+
+
 def test_the_runtime_dir_is_set_to_a_private_folder_only_when_missing(monkeypatch, tmp_path):
     from meshlab_motion.vis.viewer import ensure_runtime_dir
 
