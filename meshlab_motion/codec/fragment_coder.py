@@ -1127,7 +1127,7 @@ def encode_fragment(ctx: FragmentContext, job: Job, frames, removed, verify: boo
 MOTION_RETRY_MARGIN = 0.005
 
 
-def _motion_retry_step(fc: FragmentCoder, job: Job, Xhat: np.ndarray, err2: float) -> float:
+def _motion_retry_step(fc: FragmentCoder, job: Job, Xhat: np.ndarray, err2: float, step: float) -> float:
     """The step of a fragment coded with the motion removed whose decoded error ``err2`` (as its budget
     counts it, :func:`decoded_error2`) is over the budget: the budget's search again
     (``rate.fragment_step``) at the coded error this fragment's own contraction allows -- where the
@@ -1136,7 +1136,8 @@ def _motion_retry_step(fc: FragmentCoder, job: Job, Xhat: np.ndarray, err2: floa
     budget2 = fc.ctx.rate.budget2(fc.den) if job.budget2 is None else job.budget2
     coded = input_error2(fc.ctx, fc.X, Xhat)
     goal2 = budget2 * coded / err2 * (1.0 - MOTION_RETRY_MARGIN)
-    return fc.ctx.rate.fragment_step(fc, {}, goal2)
+    finer = fc.ctx.rate.finer_step(fc, step, goal2, {})
+    return fc.ctx.rate.fragment_step(fc, {}, goal2) if finer is None else finer
 
 
 def _checked(fc: FragmentCoder, job: Job, removed, rec, info, qz, step):
@@ -1155,7 +1156,7 @@ def _checked(fc: FragmentCoder, job: Job, removed, rec, info, qz, step):
             break
         tries += 1
         if tries == 1 and ctx.motion is not None:  # this fragment's own contraction, not the pilot's
-            step = min(_motion_retry_step(fc, job, Xhat, err2), step * 0.99)
+            step = min(_motion_retry_step(fc, job, Xhat, err2, step), step * 0.99)
         else:
             step *= 0.9 if tries > 2 else 0.99
         qz = fc.quantize(step, fc.k1, fc.leakage)

@@ -344,6 +344,11 @@ class FragmentRate:
         """Whether a decoded fragment with squared error ``err2`` (KG denominator ``den``) is accepted."""
         return True
 
+    def finer_step(self, fc, step: float, budget2: float, log: dict) -> float | None:
+        """A step finer than ``step`` within ``budget2``, searched from ``step`` (None: search again
+        with :meth:`fragment_step`)."""
+        return None
+
     def frames_within(self, err2_frames: np.ndarray, den_frames: np.ndarray) -> bool:
         """Whether a decoded fragment's frames (squared errors and KG denominators, ``(T,)`` each)
         are accepted: a per-frame bound's check."""
@@ -471,6 +476,27 @@ class KGTarget(FragmentRate):
         goal_kg = 100.0 * np.sqrt(goal2 / fc.den)
         log["coarsest"] = bool(q <= 0.0 and at_end and at_end[-1] < 0.9 * goal_kg)
         return fc.diag * 2.0**-q
+
+    def finer_step(self, fc, step: float, budget2: float, log: dict) -> float | None:
+        """The largest step at most ``step`` whose exact error (the KLT choices in force kept) is within
+        ``budget2``: a check's retry when the decoded error of a fragment coded at ``step`` is a little
+        over its budget, searched from ``step`` only, not chosen again from the coarsest step (which
+        chose the columns: on cow's 204-frame block with motion, 3.1 of its 9 CPU-s). None where the
+        per-frame bound is in force (its search weighs the columns again) or no such step is found."""
+        if self.frame_percent is not None or fc.den <= 0:
+            return None
+        goal2 = budget2 * (1.0 + ROUNDING_TOLERANCE)
+        evals = log.setdefault("kg_evaluations", [])
+        q_now = float(np.log2(fc.diag / step))
+
+        def g(q):
+            e2 = fc.exact_error2(fc.diag * 2.0**-q, fc.k1, fc.leakage)
+            evals.append([q, 100.0 * np.sqrt(e2 / fc.den), True])
+            return kg_ratio(e2, goal2)
+
+        q = lowest_quality(g, q_now, KG_TOLERANCES[2], log.setdefault("kg_steps", []),
+                           lo=q_now, hi=QUALITY_LIMITS[1])
+        return None if q is None else fc.diag * 2.0**-q
 
     def frame_budgets2(self, den_frames: np.ndarray) -> np.ndarray:
         """Every frame's budget of squared error ``(T,)`` under the per-frame bound (frames that are
