@@ -220,7 +220,7 @@ def test_least_squares_weights_match_lstsq_with_zero_and_dependent_shapes():
     got = fragment_coder.least_squares_weights(Z, C)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
     assert np.all(got[:, 2] == 0)
-    Z[4] = Z[3]  # dependent shapes: the factorization is refused, lstsq answers
+    Z[4] = Z[3]  # dependent shapes: the factorization is refused, the eigen-solve gives lstsq's answer
     want = np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T
     np.testing.assert_allclose(fragment_coder.least_squares_weights(Z, C), want, rtol=1e-9, atol=1e-9)
 

@@ -319,15 +319,16 @@ def least_squares_weights(Z: np.ndarray, C: np.ndarray) -> np.ndarray:
 
     Normal equations with a Cholesky factor of the Gram matrix of the non-zero shapes (the weights are
     quantized and sent, so the encoder may solve them any way; a zero shape -- coarsely quantized --
-    gets weight 0, as the minimum-norm solution gives it); ``lstsq`` when that matrix is ill-conditioned.
+    gets weight 0, as the minimum-norm solution gives it); where that matrix is ill-conditioned, the
+    minimum-norm solution on its eigenvectors above 1e-12 of its largest eigenvalue.
     """
     return weights_and_products(Z, C)[0]
 
 
 class ShapeProducts(NamedTuple):
     """The products :func:`weights_and_products` formed: the Gram matrix ``G = Z Z^T (r, r)`` of all
-    the shapes, the non-zero shapes ``live`` and ``ZC = Z[live] C^T (len(live), m)`` (None where the
-    solve went through ``lstsq``)."""
+    the shapes, the non-zero shapes ``live`` and ``ZC = Z[live] C^T (len(live), m)`` (None where no
+    shape is live)."""
 
     G: np.ndarray
     live: np.ndarray
@@ -358,7 +359,16 @@ def weights_and_products(
             return A, ShapeProducts(G, live, ZC)
     except np.linalg.LinAlgError:
         pass
-    return np.linalg.lstsq(Z.T, C.T, rcond=None)[0].T, ShapeProducts(G, live, None)
+    # ill-conditioned: the minimum-norm solution on the Gram matrix's eigenvectors above 1e-12 of its
+    # largest eigenvalue (shapes' singular values above 1e-6 of the largest); an SVD of Z, which
+    # resolves smaller ones, took 0.1 s a call on cow (16 calls, 10 % of its encode) for weights that
+    # are quantized and sent anyway
+    Zl = Z if live.size == Z.shape[0] else Z[live]
+    ZC = Zl @ C.T
+    lam, V = np.linalg.eigh(Gl)
+    keep = lam > 1e-12 * lam[-1]
+    A[:, live] = ((ZC.T @ V[:, keep]) / lam[keep]) @ V[:, keep].T
+    return A, ShapeProducts(G, live, ZC)
 
 
 def quantize_weights(
