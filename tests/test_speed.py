@@ -559,3 +559,28 @@ def test_lowest_grid_quality_does_not_depend_on_the_search_path():
     assert len(ends) > 1 and len(grid) == 1
     (q,) = grid
     assert g(q) <= 0 and g(q - tol) > 0 and abs(q * 1024 - round(q * 1024)) < 1e-9
+
+
+def test_a_retry_searches_finer_from_its_own_step_with_its_columns_kept():
+    # rate.KGTarget.finer_step (a motion fragment a little over its budget once decoded): the largest
+    # step at most the one coded whose exact error, with the KLT choices in force, is within the
+    # budget -- on the 1/512-octave tolerance of the exact search; never coarser; None under a
+    # per-frame bound (that search weighs the columns again)
+    from types import SimpleNamespace
+
+    from meshlab_motion.codec.rate import KG_TOLERANCES, KGTarget
+
+    calls = []
+
+    def exact_error2(step, k1, leakage):
+        calls.append((k1, leakage))
+        return 3.0 * step**2  # an error growing as the step squared
+
+    fc = SimpleNamespace(diag=1.0, den=1.0, k1=7, leakage=0.05, exact_error2=exact_error2)
+    step = 2.0**-10
+    budget2 = 3.0 * step**2 / 1.02  # coded at `step`, 2 % over
+    got = KGTarget(percent=0.2).finer_step(fc, step, budget2, {})
+    assert got < step and 3.0 * got**2 <= budget2 * (1 + 1e-9)
+    assert np.log2(step / got) <= 0.5 * np.log2(1.02) + KG_TOLERANCES[2] + 1e-12
+    assert set(calls) == {(7, 0.05)}
+    assert KGTarget(percent=0.2, frame_percent=0.24).finer_step(fc, step, budget2, {}) is None
