@@ -418,3 +418,64 @@ def test_corrupt_strided_and_keyed_streams_raise_bitstream_error():
     with pytest.raises(BitstreamError, match="unknown flags"):
         cn.decode_faces(data[:1] + bytes([cn.FLAG_FACE_KEY]) + data[2:], M, N)
     assert_bit_flips_raise_or_stay_in_range(data, M, N, np.random.default_rng(12), first=2)
+
+
+def fan_quads(n: int, m: int, seed: int) -> np.ndarray:
+    """An ``n x m`` quad torus with row-major vertex labels, fan-triangulated as the OBJ reader does,
+    the quads in a seeded random order, each starting at its greatest label (a pattern of the labels'
+    ranks, as Blender's subdivided meshes have), one in five at a random corner."""
+    rng = np.random.default_rng(seed)
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+
+    def v(a, b):
+        return (a % n) * m + (b % m)
+
+    quads = np.stack([v(i, j), v(i + 1, j), v(i + 1, j + 1), v(i, j + 1)], -1).reshape(-1, 4)
+    start = np.where(rng.random(len(quads)) < 0.2, rng.integers(0, 4, len(quads)), np.argmax(quads, axis=1))
+    quads = quads[np.arange(len(quads))[:, None], (np.arange(4)[None, :] + start[:, None]) % 4]
+    quads = quads[rng.permutation(len(quads))]
+    return fan_triangulate(np.full(len(quads), 4), quads.ravel())[0]
+
+
+def face_order_block(faces: np.ndarray) -> bytes:
+    return traversal_block(cn.encode_faces(faces, modes=[cn.MODE_TRAVERSAL]), "face order")
+
+
+@pytest.mark.parametrize("model", cn.SHIFT_MODELS)
+@pytest.mark.parametrize("name", ["torus", "two components", "degenerate", "quads and an n-gon", "fan quads"])
+def test_every_corner_shift_model_round_trips(name, model, monkeypatch):
+    faces, n = (fan_quads(6, 5, 1), None) if name == "fan quads" else CASES[name]
+    faces = rolled(faces, np.random.default_rng(3).integers(0, 3, len(faces)))
+    N = n if n is not None else int(faces.max()) + 1
+    with monkeypatch.context() as m:  # the encoder may only use ``model``; the decoder reads them all
+        m.setattr(cn, "SHIFT_MODELS", (model,))
+        data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    assert traversal_block(data, "face order")[0] == model
+    np.testing.assert_array_equal(cn.decode_faces(data, len(faces), N), faces)
+
+
+def test_corner_shifts_in_context_cost_less_on_fan_triangulated_quads(monkeypatch):
+    faces = fan_quads(40, 30, 7)  # 2,400 quads: a shift model of ranks and traversal symbols pays
+    block = face_order_block(faces)
+    assert block[0] in (cn.SHIFT_BY_RANKS, cn.SHIFT_BY_RANKS_AND_SYMBOL)
+    with monkeypatch.context() as m:  # the two context-free models of format version 3
+        m.setattr(cn, "SHIFT_MODELS", (cn.SHIFT_DECODED, cn.SHIFT_BY_LABEL))
+        old = face_order_block(faces)
+    assert len(block) < len(old) - 0.4 * len(faces) / 8  # measured: 0.59 bit per face less (seed 7)
+
+
+def test_corrupt_corner_shift_contexts_raise_bitstream_error(monkeypatch):
+    faces = fan_quads(12, 10, 5)
+    M, N = len(faces), int(faces.max()) + 1
+    with monkeypatch.context() as m:
+        m.setattr(cn, "SHIFT_MODELS", (cn.SHIFT_BY_RANKS_AND_SYMBOL,))
+        data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    block = traversal_block(data, "face order")
+    at = data.index(block)
+    for model in (cn.SHIFT_DECODED, cn.SHIFT_BY_RANKS, len(cn.SHIFT_MODELS)):  # other count tables
+        forged = data[:at] + bytes([model]) + data[at + 1 :]
+        with pytest.raises(BitstreamError, match="connectivity section: "):
+            cn.decode_faces(forged, M, N)
+    with pytest.raises(BitstreamError, match="bad corner shift model"):  # not in a version-4 file
+        cn.decode_faces(data, M, N, shift_models=cn.SHIFT_MODELS_V4)
+    assert_bit_flips_raise_or_stay_in_range(data, M, N, np.random.default_rng(21), first=at)

@@ -356,9 +356,11 @@ def _read_corner_symbols(r, counts: np.ndarray, M: int, what: str) -> np.ndarray
     return sym
 
 
-def decode_faces(buf: bytes, n_faces: int, n_vertices: int, *, modes=None) -> np.ndarray:
+def decode_faces(buf: bytes, n_faces: int, n_vertices: int, *, modes=None, shift_models=None) -> np.ndarray:
     """Inverse of :func:`encode_faces`; every index is checked against ``n_vertices``. ``modes``: the
-    modes the file may use (default ``MODES``; ``MODES_V2`` for a version-1 or -2 file).
+    modes the file may use (default ``MODES``; ``MODES_V2`` for a version-1 or -2 file);
+    ``shift_models``: the corner shift models of the face order block it may use (default
+    ``SHIFT_MODELS``; ``SHIFT_MODELS_V4`` for a file of version 4 or older).
 
     Returns
     -------
@@ -377,7 +379,8 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int, *, modes=None) -> np
     if buf[0] == MODE_COPY_LZMA:
         return _decode_copy_lzma(buf[1:], M, n_vertices)
     if buf[0] == MODE_TRAVERSAL:
-        return _decode_traversal(buf[1:], M, int(n_vertices))
+        models = SHIFT_MODELS if shift_models is None else shift_models
+        return _decode_traversal(buf[1:], M, int(n_vertices), models)
     if buf[0] != MODE_SYMBOLS:
         raise BitstreamError(f"{what}: unknown coding mode {buf[0]}")
     buf = buf[1:]
@@ -646,7 +649,9 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
     if keep:
         labels = np.concatenate([lab[cls[real_pos]], faces[rest_idx]])
         fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
-        block, keyed = _encode_face_order(order, shift, labels, fcand)
+        w = eb.wrap(st.symbols, st.n_components)
+        fsym = face_symbols(st.symbols, w.symbol_position, real_pos, T, rest_idx.size)
+        block, keyed = _encode_face_order(order, shift, labels, fcand, fsym)
         parts.append(write_blob(block))
         if keyed:
             parts[0] = bytes([MODE_TRAVERSAL, FLAG_ORDER_KEPT | FLAG_FACE_KEY])
@@ -691,11 +696,39 @@ def connectivity_parts(buf: bytes) -> dict:
 
 SHIFT_DECODED = 0  # corner shift coded as is
 SHIFT_BY_LABEL = 1  # coded as the input corner that holds the face's least vertex label
+SHIFT_BY_RANKS = 2  # as is, one context per decoded corner of the least and of the greatest label
+SHIFT_BY_RANKS_AND_SYMBOL = 3  # as is, context: those corners and the face's traversal symbol
+SHIFT_MODELS = (SHIFT_DECODED, SHIFT_BY_LABEL, SHIFT_BY_RANKS, SHIFT_BY_RANKS_AND_SYMBOL)
+SHIFT_MODELS_V4 = (SHIFT_DECODED, SHIFT_BY_LABEL)  # what a file of version 3 or 4 may hold
+#: Traversal "symbol" of a decoded face beyond ``C L E R S`` (0-4): a component's root, a degenerate face.
+FACE_ROOT, FACE_REST = eb.N_SYMBOLS, eb.N_SYMBOLS + 1
+N_FACE_SYMBOLS = eb.N_SYMBOLS + 2
 
 
 def _shift_symbols(shift: np.ndarray, labels: np.ndarray, model: int) -> np.ndarray:
     """The coded symbol of every face's corner shift (``labels``: the decoded faces' vertex labels)."""
-    return shift if model == SHIFT_DECODED else (shift + np.argmin(labels, axis=1)) % 3
+    return (shift + np.argmin(labels, axis=1)) % 3 if model == SHIFT_BY_LABEL else shift
+
+
+def _shift_contexts(labels: np.ndarray, face_symbol: np.ndarray, model: int) -> tuple[np.ndarray, int]:
+    """``(contexts (M,), rows)`` of the shift symbols under ``model``: the decoded corners of the least
+    and greatest vertex label (``3 argmin + argmax``: 9 rows, ties included) and, for
+    ``SHIFT_BY_RANKS_AND_SYMBOL``, the face's traversal symbol (:func:`face_symbols`)."""
+    if model in (SHIFT_DECODED, SHIFT_BY_LABEL):
+        return np.zeros(labels.shape[0], dtype=np.int64), 1
+    ranks = 3 * np.argmin(labels, axis=1) + np.argmax(labels, axis=1)
+    if model == SHIFT_BY_RANKS:
+        return ranks, 9
+    return ranks * N_FACE_SYMBOLS + face_symbol, 9 * N_FACE_SYMBOLS
+
+
+def face_symbols(symbols: np.ndarray, symbol_position: np.ndarray, real_pos: np.ndarray, n_triangles: int,
+                 n_rest: int) -> np.ndarray:
+    """``(n_real + n_rest,)``: per decoded face the Edgebreaker symbol of its traversal position
+    (``FACE_ROOT`` for a component's root), then ``FACE_REST`` for every degenerate face."""
+    at = np.full(n_triangles, FACE_ROOT, dtype=np.int64)
+    at[symbol_position] = symbols
+    return np.concatenate([at[real_pos], np.full(n_rest, FACE_REST, dtype=np.int64)])
 
 
 def _by_input_corner(cand: np.ndarray, shift: np.ndarray) -> np.ndarray:
@@ -739,19 +772,22 @@ def _roll_input(decoded: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return decoded[np.arange(decoded.shape[0])[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
 
 
-def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray):
+def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray, cand: np.ndarray,
+                       face_symbol: np.ndarray):
     """``(bytes, keyed)``: the corner shift of every decoded face, then its input position: shift model
-    byte (the smaller of the two), ``blob`` section 11 integers of the 3 shift counts, ``blob`` their
-    ANS stream, then the smallest of: the chains of ``order`` over the candidates in the input's corner
+    byte (the smallest of ``SHIFT_MODELS``), ``blob`` section 11 integers of the shift counts (3 per
+    context row, :func:`_shift_contexts`), ``blob`` their ANS stream, then the smallest of: the chains
+    of ``order`` over the candidates in the input's corner
     order (:func:`_by_input_corner`; ``keyed`` False), or (``keyed`` True, ``FLAG_FACE_KEY``) a key byte
     and a coding byte and the order relative to the faces sorted by that key of their vertex labels
     (:func:`_key_order`): a permutation, or chains with the face before in key order as candidate 0."""
     best = None
-    for model in (SHIFT_DECODED, SHIFT_BY_LABEL):
+    for model in SHIFT_MODELS:
         sym = _shift_symbols(shift, labels, model)
-        counts = np.bincount(sym, minlength=3).reshape(1, 3)
+        ctx, rows = _shift_contexts(labels, face_symbol, model)
+        counts = np.bincount(ctx * 3 + sym, minlength=3 * rows).reshape(rows, 3)
         w = StreamWriter()
-        w.categorical_by_context(sym, np.zeros(sym.size, dtype=np.int64), probabilities_from_counts(counts))
+        w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
         out = bytes([model]) + write_blob(encode_uints(counts.ravel())) + write_blob(w.finish())
         if best is None or len(out) < len(best):
             best = out
@@ -772,21 +808,22 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
 
 
 def _decode_face_order(
-    obuf: bytes, decoded: np.ndarray, cand: np.ndarray, keyed: bool, what: str
+    obuf: bytes, decoded: np.ndarray, cand: np.ndarray, keyed: bool, face_symbol: np.ndarray,
+    shift_models, what: str,
 ) -> np.ndarray:
     """Inverse of :func:`_encode_face_order`: the faces in the input's order and corner order."""
     M = decoded.shape[0]
-    if not obuf or obuf[0] not in (SHIFT_DECODED, SHIFT_BY_LABEL):
+    if not obuf or obuf[0] not in shift_models:
         raise BitstreamError(f"{what}: bad corner shift model")
     model = obuf[0]
+    ctx, rows = _shift_contexts(decoded, face_symbol, model)
     tb, p = read_blob(obuf, 1, what)
-    counts = decode_uints(tb, 3, what=what).reshape(1, 3)
-    if counts.sum() != M:
+    counts = decode_uints(tb, 3 * rows, what=what).reshape(rows, 3)
+    if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
         raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
     sb, p = read_blob(obuf, p, what)
-    one = np.zeros(M, dtype=np.int64)  # one context
-    sym = StreamReader(sb, what=what).categorical_by_context(one, probabilities_from_counts(counts))
-    shift = sym if model == SHIFT_DECODED else (sym - np.argmin(decoded, axis=1)) % 3
+    sym = StreamReader(sb, what=what).categorical_by_context(ctx, probabilities_from_counts(counts))
+    shift = (sym - np.argmin(decoded, axis=1)) % 3 if model == SHIFT_BY_LABEL else sym
     rolled = _roll_input(decoded, shift)
     cand = _by_input_corner(cand, shift)
     if not keyed:
@@ -806,7 +843,7 @@ def _decode_face_order(
     return out
 
 
-def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
+def _decode_traversal(buf: bytes, M: int, N: int, shift_models=SHIFT_MODELS) -> np.ndarray:
 
     what = "connectivity section"
     if len(buf) < 1:
@@ -865,4 +902,6 @@ def _decode_traversal(buf: bytes, M: int, N: int) -> np.ndarray:
         return decoded
     opp = eb.glued_opposite(w, partner)
     fcand = _face_candidates(opp, real_pos, T, n_rest)
-    return _decode_face_order(blocks[8], decoded, fcand, bool(flags & FLAG_FACE_KEY), what)
+    fsym = face_symbols(symbols, w.symbol_position, real_pos, T, n_rest)
+    keyed = bool(flags & FLAG_FACE_KEY)
+    return _decode_face_order(blocks[8], decoded, fcand, keyed, fsym, shift_models, what)

@@ -65,6 +65,7 @@ from .bitstream import (
     VERSION_1,
     VERSION_3,
     VERSION_4,
+    VERSION_5,
     WEIGHTS_MIN_VERSION,
     ByteSource,
     FragmentEntry,
@@ -80,7 +81,16 @@ from .bitstream import (
     unpack_trailer,
 )
 from .compensation import apply_motion, decode_motion_section, read_tail
-from .connectivity import FLAG_ORDER_KEPT, MODE_TRAVERSAL, MODES, MODES_V2, connectivity_parts, decode_faces
+from .connectivity import (
+    FLAG_ORDER_KEPT,
+    MODE_TRAVERSAL,
+    MODES,
+    MODES_V2,
+    SHIFT_MODELS,
+    SHIFT_MODELS_V4,
+    connectivity_parts,
+    decode_faces,
+)
 from .correction import apply_corrections, read_corrections
 from .entropy import decode_uints, read_blob, read_uvarints, unzigzag
 from .quantize import dequantize
@@ -384,7 +394,8 @@ def _ranges(frames: np.ndarray) -> str:
     return ", ".join(f"{a}..{b}" if a != b else f"{a}" for a, b in zip(starts, stops, strict=True))
 
 
-def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray, modes=MODES_V2):
+def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray, modes=MODES_V2,
+                             shift_models=SHIFT_MODELS_V4):
     # varint length + cleaning record, then a flag byte (1: explicit cleaned faces follow)
     (n,), pos = read_uvarints(cbuf, 1, 0, what="cleaning section")
     if pos + n > len(cbuf):
@@ -398,7 +409,7 @@ def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray,
             raise BitstreamError("cleaning section: trailing bytes")
         faces = derive_clean_faces(original_faces, to_clean)
     elif rest[0] == 1:
-        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices, modes=modes)
+        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices, modes=modes, shift_models=shift_models)
     else:
         raise BitstreamError(f"cleaning section: unknown faces flag {rest[0]}")
     if faces.shape[0] != h.n_faces:
@@ -637,18 +648,20 @@ def _connectivity_info(buf: bytes) -> dict:
     return info
 
 
-def _names_faces_cleaning(sections: dict, h, modes=MODES_V2) -> tuple:
+def _names_faces_cleaning(sections: dict, h, modes=MODES_V2, shift_models=SHIFT_MODELS_V4) -> tuple:
     """The sections every version shares: names, input faces, cleaning map, removed positions, cleaned
     faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set).
-    ``modes``: the connectivity modes the file's version may use."""
+    ``modes``, ``shift_models``: the connectivity modes and face order shift models the file's
+    version may use."""
     names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
     original_faces = decode_faces(
-        sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original, modes=modes
+        sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original, modes=modes,
+        shift_models=shift_models,
     )
     cbuf = sections[SECTION_CLEANING].data
     if not cbuf:
         raise BitstreamError("cleaning section: empty")
-    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces, modes)
+    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces, modes, shift_models)
     return names, original_faces, to_clean, removed, faces
 
 
@@ -659,7 +672,8 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     labels = sections[SECTION_LABELS].data
     segment_counts(labels, h.n_segmentations, h.n_vertices, h.max_segment)  # N vs the labels' bytes first
     modes = MODES if version >= VERSION_3 else MODES_V2
-    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h, modes)
+    shift_models = SHIFT_MODELS if version >= VERSION_5 else SHIFT_MODELS_V4
+    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h, modes, shift_models)
     segment_labels = decode_segmentations(labels, h.n_segmentations, h.n_vertices, faces, h.max_segment)
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
