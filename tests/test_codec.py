@@ -549,6 +549,31 @@ def test_shuffled_golden_files_code_the_face_order_they_were_asked_for(face_orde
     assert_positions_close(dec.frames, keep)
 
 
+def test_fan_golden_file_codes_its_corner_shifts_in_context():
+    from meshlab_motion.codec.bitstream import write_container
+    from meshlab_motion.codec.connectivity import (
+        SHIFT_BY_RANKS,
+        SHIFT_BY_RANKS_AND_SYMBOL,
+        connectivity_parts,
+    )
+
+    golden = make_golden.GOLDEN_FANS.read_bytes()
+    assert golden[4] == bitstream.FORMAT_VERSION
+    conn = read_container(golden)[bitstream.SECTION_CONNECTIVITY].data
+    assert conn[:2] == bytes([3, 1])  # MODE_TRAVERSAL, FLAG_ORDER_KEPT
+    assert connectivity_parts(conn)["shift model"] in (SHIFT_BY_RANKS, SHIFT_BY_RANKS_AND_SYMBOL)
+    _assert_reencodes_like(make_golden.encode_golden_fans(), golden)
+    anim = make_golden.fan_animation()
+    np.testing.assert_array_equal(decode_bytes(golden).animation.cleaning.original_faces,
+                                  anim.cleaning.original_faces)
+    # the shift models in context are version 5's: the same sections in a version-4 container are refused
+    sections = [(sid, sec.data) for sid, sec in read_container(golden).items()]
+    head = write_container(sections, bitstream.FORMAT_VERSION)
+    as_v4 = write_container(sections, bitstream.VERSION_4) + golden[len(head) :]
+    with pytest.raises(BitstreamError, match="bad corner shift model"):
+        decode_bytes(as_v4)
+
+
 def test_version_1_golden_file_still_decodes_bit_identically():
     old = make_golden.GOLDEN_V1.read_bytes()
     assert old[4] == 1

@@ -675,7 +675,8 @@ TRAVERSAL_BLOCKS = (
 def connectivity_parts(buf: bytes) -> dict:
     """Bytes of every part of a connectivity block: ``{"mode": m, "bytes": n}``, and for the traversal
     mode the bytes of its head and of every block of ``TRAVERSAL_BLOCKS`` present (docs/bitstream.md,
-    section 4.1) -- what ``benchmarks/connectivity.py`` reports."""
+    section 4.1) and the face order's corner ``"shift model"`` -- what ``benchmarks/connectivity.py``
+    reports."""
     what = "connectivity section"
     if not buf:
         raise BitstreamError(f"{what}: empty")
@@ -689,8 +690,10 @@ def connectivity_parts(buf: bytes) -> dict:
     n_blocks = len(TRAVERSAL_BLOCKS) if buf[1] & FLAG_ORDER_KEPT else len(TRAVERSAL_BLOCKS) - 1
     for name in TRAVERSAL_BLOCKS[:n_blocks]:
         start = pos
-        _, pos = read_blob(buf, pos, what)
+        block, pos = read_blob(buf, pos, what)
         out[name] = pos - start
+        if name == "face order" and block:
+            out["shift model"] = int(block[0])
     return out
 
 

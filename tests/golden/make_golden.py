@@ -8,7 +8,9 @@ What this script writes (format version 5): ``wave-grid-v5.mmc`` (two temporal c
 fragments), ``quad-grid-v5.mmc`` (the grid as quads with UVs and materials), the grid with its
 triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal
 connectivity mode: ``shuffled-grid-keep-v5.mmc`` (the face order kept) and ``shuffled-grid-any-v5.mmc``
-(``face_order="any"``: the faces come back in the decoder's traversal order), and ``warped-grid-v5.mmc``
+(``face_order="any"``: the faces come back in the decoder's traversal order), ``fan-grid-keep-v5.mmc``
+(the 17 x 17 grid's quads fan-triangulated, in a seeded order: the kept face order's corner shifts
+coded in context, shift model 2 or 3), and ``warped-grid-v5.mmc``
 (an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
 bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
 ``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
@@ -43,6 +45,7 @@ GOLDEN = HERE / "wave-grid-v5.mmc"
 EXPECTED = HERE / "wave-grid-v5.decoded.npy"
 GOLDEN_QUADS = HERE / "quad-grid-v5.mmc"  # the grid as quads with UVs, materials, an object name
 GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v5.mmc" for order in ("keep", "any")}
+GOLDEN_FANS = HERE / "fan-grid-keep-v5.mmc"  # fan-triangulated quads, corner shifts in context
 GOLDEN_WARPED = HERE / "warped-grid-v5.mmc"  # an irregular grid: rows in the edge-length bases
 EXPECTED_WARPED = HERE / "warped-grid-v5.decoded.npy"
 GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.mmc"  # 96 frames, 3 fragments, edge-length shapes
@@ -119,6 +122,28 @@ def shuffled_animation():
     f = faces[rng.permutation(len(faces))]
     f = f[np.arange(len(f))[:, None], (np.arange(3)[None, :] + rng.integers(0, 3, len(f))[:, None]) % 3]
     return Animation(X, f, names)
+
+
+def fan_animation():
+    """The wave grid (17 x 17) as its 256 quads fan-triangulated, each from its greatest vertex label
+    (one in five from a seeded random corner), the quads in a seeded random order and the vertices
+    numbered at random (which the traversal mode codes best): the kept face order
+    codes its corner shifts in context (shift model 2 or 3, format version 5)."""
+    from meshlab_motion import Animation
+    from meshlab_motion.sequence import fan_triangulate
+
+    n = 17
+    X, _, names = wave_grid(n)
+    rng = np.random.default_rng(23)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    label = rng.permutation(n * n)  # vertex k of the grid is vertex label[k] of the file
+    X = X[:, np.argsort(label)]
+    quads = label[np.stack([a, a + n, a + n + 1, a + 1], 1)]
+    start = np.where(rng.random(len(quads)) < 0.2, rng.integers(0, 4, len(quads)), np.argmax(quads, axis=1))
+    quads = quads[np.arange(len(quads))[:, None], (np.arange(4)[None, :] + start[:, None]) % 4]
+    quads = quads[rng.permutation(len(quads))]
+    return Animation(X, fan_triangulate(np.full(len(quads), 4), quads.ravel())[0], names)
 
 
 def quad_animation():
@@ -209,6 +234,13 @@ def encode_golden_shuffled(face_order: str) -> bytes:
 
     options = EncodeOptions(step=STEP, fragment_frames=FRAGMENT_FRAMES, face_order=face_order)
     return encode_animation(shuffled_animation(), golden_params(), options)
+
+
+def encode_golden_fans() -> bytes:
+    from meshlab_motion.codec import EncodeOptions, encode_animation
+
+    options = EncodeOptions(step=STEP, fragment_frames=FRAGMENT_FRAMES)
+    return encode_animation(fan_animation(), golden_params(), options)
 
 
 def shapes_animation():
@@ -336,6 +368,7 @@ def main() -> None:
         (encode_golden, GOLDEN, EXPECTED),
         (encode_golden_quads, GOLDEN_QUADS, None),
         *((lambda o=order: encode_golden_shuffled(o), path, None) for order, path in GOLDEN_SHUFFLED.items()),
+        (encode_golden_fans, GOLDEN_FANS, None),
         (encode_golden_warped, GOLDEN_WARPED, EXPECTED_WARPED),
         (encode_golden_warped_shapes, GOLDEN_WARPED_SHAPES, EXPECTED_WARPED_SHAPES),
         (encode_golden_cotangent, GOLDEN_COTANGENT, EXPECTED_COTANGENT),
