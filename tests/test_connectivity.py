@@ -258,7 +258,7 @@ def test_connectivity_parts_add_up():
         parts = cn.connectivity_parts(data)
         assert parts["mode"] == cn.MODE_TRAVERSAL and parts["bytes"] == len(data)
         assert ("face order" in parts) == (face_order == "keep")
-        assert sum(v for k, v in parts.items() if k not in ("mode", "bytes")) == len(data)
+        assert sum(v for k, v in parts.items() if k not in ("mode", "bytes", "shift model")) == len(data)
     lz = cn.encode_faces(faces, modes=[cn.MODE_LZMA])
     assert cn.connectivity_parts(lz) == {"mode": cn.MODE_LZMA, "bytes": len(lz)}
 
@@ -477,5 +477,33 @@ def test_corrupt_corner_shift_contexts_raise_bitstream_error(monkeypatch):
         with pytest.raises(BitstreamError, match="connectivity section: "):
             cn.decode_faces(forged, M, N)
     with pytest.raises(BitstreamError, match="bad corner shift model"):  # not in a version-4 file
-        cn.decode_faces(data, M, N, shift_models=cn.SHIFT_MODELS_V4)
+        cn.decode_faces(data, M, N, contexts=False)
     assert_bit_flips_raise_or_stay_in_range(data, M, N, np.random.default_rng(21), first=at)
+
+
+def test_hinted_chains_round_trip_and_need_their_hint():
+    W, H = 40, 30
+    r, c, cand = grid_items(W, H)
+    rng = np.random.default_rng(2)
+    t = rng.permutation(W * H)
+    sym = pm.chain_symbols(t, cand)
+    hint = (sym == 0).astype(np.int64)  # a hint that knows the symbol: the chains cost their roots only
+    buf = pm.encode_chains(t, cand, hint=hint, n_hints=2)
+    assert chains_model(buf) in (pm.CHAINS_BY_HINT, pm.CHAINS_BY_HINT_AND_CANDIDATES)
+    assert len(buf) < len(pm.encode_chains(t, cand))
+    np.testing.assert_array_equal(pm.decode_chains(buf, cand, hint=hint, n_hints=2), t)
+    with pytest.raises(BitstreamError, match="unknown chain model"):  # a reader without the hint
+        pm.decode_chains(buf, cand)
+    with pytest.raises(BitstreamError):  # another hint: the counts do not fit its rows, or no permutation
+        pm.decode_chains(buf, cand, hint=1 - hint, n_hints=2)
+
+
+def test_fan_hint_makes_the_kept_order_of_fan_triangulated_quads_cheaper(monkeypatch):
+    faces = fan_quads(40, 30, 7)
+    block = face_order_block(faces)
+    with monkeypatch.context() as m:  # without the hint (format version 4's chain models)
+        m.setattr(cn, "_fan_hint", lambda rolled, cand: None)
+        old = face_order_block(faces)
+    assert len(block) < len(old) - 0.5 * len(faces) / 8  # measured: 0.70 bit per face less (seed 7)
+    np.testing.assert_array_equal(cn.decode_faces(cn.encode_faces(faces), len(faces), int(faces.max()) + 1),
+                                  faces)

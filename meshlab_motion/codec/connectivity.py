@@ -356,11 +356,13 @@ def _read_corner_symbols(r, counts: np.ndarray, M: int, what: str) -> np.ndarray
     return sym
 
 
-def decode_faces(buf: bytes, n_faces: int, n_vertices: int, *, modes=None, shift_models=None) -> np.ndarray:
+def decode_faces(
+    buf: bytes, n_faces: int, n_vertices: int, *, modes=None, contexts: bool = True
+) -> np.ndarray:
     """Inverse of :func:`encode_faces`; every index is checked against ``n_vertices``. ``modes``: the
-    modes the file may use (default ``MODES``; ``MODES_V2`` for a version-1 or -2 file);
-    ``shift_models``: the corner shift models of the face order block it may use (default
-    ``SHIFT_MODELS``; ``SHIFT_MODELS_V4`` for a file of version 4 or older).
+    modes the file may use (default ``MODES``; ``MODES_V2`` for a version-1 or -2 file); ``contexts``:
+    the face order block may use format version 5's context models (corner shift models 2 and 3, the
+    chains counted by the fan hint; ``False`` for a file of version 4 or older).
 
     Returns
     -------
@@ -379,8 +381,7 @@ def decode_faces(buf: bytes, n_faces: int, n_vertices: int, *, modes=None, shift
     if buf[0] == MODE_COPY_LZMA:
         return _decode_copy_lzma(buf[1:], M, n_vertices)
     if buf[0] == MODE_TRAVERSAL:
-        models = SHIFT_MODELS if shift_models is None else shift_models
-        return _decode_traversal(buf[1:], M, int(n_vertices), models)
+        return _decode_traversal(buf[1:], M, int(n_vertices), bool(contexts))
     if buf[0] != MODE_SYMBOLS:
         raise BitstreamError(f"{what}: unknown coding mode {buf[0]}")
     buf = buf[1:]
@@ -701,8 +702,9 @@ SHIFT_DECODED = 0  # corner shift coded as is
 SHIFT_BY_LABEL = 1  # coded as the input corner that holds the face's least vertex label
 SHIFT_BY_RANKS = 2  # as is, one context per decoded corner of the least and of the greatest label
 SHIFT_BY_RANKS_AND_SYMBOL = 3  # as is, context: those corners and the face's traversal symbol
-SHIFT_MODELS = (SHIFT_DECODED, SHIFT_BY_LABEL, SHIFT_BY_RANKS, SHIFT_BY_RANKS_AND_SYMBOL)
 SHIFT_MODELS_V4 = (SHIFT_DECODED, SHIFT_BY_LABEL)  # what a file of version 3 or 4 may hold
+SHIFT_MODELS_V5 = (*SHIFT_MODELS_V4, SHIFT_BY_RANKS, SHIFT_BY_RANKS_AND_SYMBOL)
+SHIFT_MODELS = SHIFT_MODELS_V5  # the models the encoder tries
 #: Traversal "symbol" of a decoded face beyond ``C L E R S`` (0-4): a component's root, a degenerate face.
 FACE_ROOT, FACE_REST = eb.N_SYMBOLS, eb.N_SYMBOLS + 1
 N_FACE_SYMBOLS = eb.N_SYMBOLS + 2
@@ -770,6 +772,16 @@ def _keyed_candidates(srt: np.ndarray, cand: np.ndarray) -> np.ndarray:
     return np.concatenate([prev[:, None], cand], axis=1)
 
 
+def _fan_hint(rolled: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """``(M,)`` 1 where a face may continue a fan (the OBJ reader's triangulation of a polygon): the
+    face across the edge opposite its input corner 2 (column 2 of ``cand`` in the input's corner
+    order) has the same corner 0 and, as corner 2, this face's corner 1 -- so it likely comes just
+    before it. ``rolled``: the faces' labels in the input's corner order."""
+    g = cand[:, 2]
+    h = np.maximum(g, 0)
+    return ((g >= 0) & (rolled[h, 0] == rolled[:, 0]) & (rolled[h, 2] == rolled[:, 1])).astype(np.int64)
+
+
 def _roll_input(decoded: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """The decoded faces' corners in the input's order (corner ``j`` = decoded ``(j - shift) % 3``)."""
     return decoded[np.arange(decoded.shape[0])[:, None], (np.arange(3)[None, :] - shift[:, None]) % 3]
@@ -795,8 +807,9 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
         if best is None or len(out) < len(best):
             best = out
     cand = _by_input_corner(cand, shift)
-    options = [(encode_chains(order, cand), False)]
     rolled = _roll_input(labels, shift)
+    hint = _fan_hint(rolled, cand)
+    options = [(encode_chains(order, cand, hint=hint, n_hints=2), False)]
     if FACE_KEYS:  # the key under which most faces follow their key predecessor (one ordered pair)
         srts = [_key_order(rolled, key) for key in FACE_KEYS]
         hits = [int((np.diff(order[srt]) == 1).sum()) for srt in srts]
@@ -804,7 +817,7 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
         srt = srts[int(np.argmax(hits))]
         if 64 * max(hits) >= order.size:  # some order under the key (else the chains are smaller)
             options.append((bytes([key, KEYED_PERMUTATION]) + encode_permutation(order[srt]), True))
-        chains = encode_chains(order, _keyed_candidates(srt, cand))
+        chains = encode_chains(order, _keyed_candidates(srt, cand), hint=hint, n_hints=2)
         options.append((bytes([key, KEYED_CHAINS]) + chains, True))
     tail, keyed = min(options, key=lambda o: len(o[0]))
     return best + tail, keyed
@@ -812,11 +825,12 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
 
 def _decode_face_order(
     obuf: bytes, decoded: np.ndarray, cand: np.ndarray, keyed: bool, face_symbol: np.ndarray,
-    shift_models, what: str,
+    contexts: bool, what: str,
 ) -> np.ndarray:
-    """Inverse of :func:`_encode_face_order`: the faces in the input's order and corner order."""
+    """Inverse of :func:`_encode_face_order`: the faces in the input's order and corner order
+    (``contexts``: version 5's models allowed)."""
     M = decoded.shape[0]
-    if not obuf or obuf[0] not in shift_models:
+    if not obuf or obuf[0] not in (SHIFT_MODELS_V5 if contexts else SHIFT_MODELS_V4):
         raise BitstreamError(f"{what}: bad corner shift model")
     model = obuf[0]
     ctx, rows = _shift_contexts(decoded, face_symbol, model)
@@ -829,8 +843,9 @@ def _decode_face_order(
     shift = (sym - np.argmin(decoded, axis=1)) % 3 if model == SHIFT_BY_LABEL else sym
     rolled = _roll_input(decoded, shift)
     cand = _by_input_corner(cand, shift)
+    hint = _fan_hint(rolled, cand) if contexts else None
     if not keyed:
-        target = decode_chains(obuf[p:], cand, what=what)
+        target = decode_chains(obuf[p:], cand, what=what, hint=hint, n_hints=2)
     else:
         codings = (KEYED_PERMUTATION, KEYED_CHAINS)
         if p + 2 > len(obuf) or obuf[p] not in FACE_KEYS or obuf[p + 1] not in codings:
@@ -840,13 +855,14 @@ def _decode_face_order(
             target = np.empty(M, dtype=np.int64)
             target[srt] = decode_permutation(obuf[p + 2 :], M, what=what)
         else:
-            target = decode_chains(obuf[p + 2 :], _keyed_candidates(srt, cand), what=what)
+            target = decode_chains(obuf[p + 2 :], _keyed_candidates(srt, cand), what=what, hint=hint,
+                                   n_hints=2)
     out = np.empty_like(rolled)
     out[target] = rolled
     return out
 
 
-def _decode_traversal(buf: bytes, M: int, N: int, shift_models=SHIFT_MODELS) -> np.ndarray:
+def _decode_traversal(buf: bytes, M: int, N: int, contexts: bool = True) -> np.ndarray:
 
     what = "connectivity section"
     if len(buf) < 1:
@@ -907,4 +923,4 @@ def _decode_traversal(buf: bytes, M: int, N: int, shift_models=SHIFT_MODELS) -> 
     fcand = _face_candidates(opp, real_pos, T, n_rest)
     fsym = face_symbols(symbols, w.symbol_position, real_pos, T, n_rest)
     keyed = bool(flags & FLAG_FACE_KEY)
-    return _decode_face_order(blocks[8], decoded, fcand, keyed, fsym, shift_models, what)
+    return _decode_face_order(blocks[8], decoded, fcand, keyed, fsym, contexts, what)

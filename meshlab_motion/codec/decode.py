@@ -86,8 +86,6 @@ from .connectivity import (
     MODE_TRAVERSAL,
     MODES,
     MODES_V2,
-    SHIFT_MODELS,
-    SHIFT_MODELS_V4,
     connectivity_parts,
     decode_faces,
 )
@@ -395,7 +393,7 @@ def _ranges(frames: np.ndarray) -> str:
 
 
 def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray, modes=MODES_V2,
-                             shift_models=SHIFT_MODELS_V4):
+                             contexts: bool = False):
     # varint length + cleaning record, then a flag byte (1: explicit cleaned faces follow)
     (n,), pos = read_uvarints(cbuf, 1, 0, what="cleaning section")
     if pos + n > len(cbuf):
@@ -409,7 +407,7 @@ def _decode_cleaning_section(cbuf: bytes, h: Header, original_faces: np.ndarray,
             raise BitstreamError("cleaning section: trailing bytes")
         faces = derive_clean_faces(original_faces, to_clean)
     elif rest[0] == 1:
-        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices, modes=modes, shift_models=shift_models)
+        faces = decode_faces(rest[1:], h.n_faces, h.n_vertices, modes=modes, contexts=contexts)
     else:
         raise BitstreamError(f"cleaning section: unknown faces flag {rest[0]}")
     if faces.shape[0] != h.n_faces:
@@ -648,20 +646,20 @@ def _connectivity_info(buf: bytes) -> dict:
     return info
 
 
-def _names_faces_cleaning(sections: dict, h, modes=MODES_V2, shift_models=SHIFT_MODELS_V4) -> tuple:
+def _names_faces_cleaning(sections: dict, h, modes=MODES_V2, contexts: bool = False) -> tuple:
     """The sections every version shares: names, input faces, cleaning map, removed positions, cleaned
     faces (the cleaning record is followed by one flag byte, + explicit cleaned faces when set).
-    ``modes``, ``shift_models``: the connectivity modes and face order shift models the file's
-    version may use."""
+    ``modes``, ``contexts``: the connectivity modes the file's version may use, and whether its face
+    order may use version 5's context models (``connectivity.decode_faces``)."""
     names = decode_names(sections[SECTION_NAMES].data, h.n_frames)
     original_faces = decode_faces(
         sections[SECTION_CONNECTIVITY].data, h.n_original_faces, h.n_original, modes=modes,
-        shift_models=shift_models,
+        contexts=contexts,
     )
     cbuf = sections[SECTION_CLEANING].data
     if not cbuf:
         raise BitstreamError("cleaning section: empty")
-    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces, modes, shift_models)
+    to_clean, removed, faces = _decode_cleaning_section(cbuf, h, original_faces, modes, contexts)
     return names, original_faces, to_clean, removed, faces
 
 
@@ -672,8 +670,8 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     labels = sections[SECTION_LABELS].data
     segment_counts(labels, h.n_segmentations, h.n_vertices, h.max_segment)  # N vs the labels' bytes first
     modes = MODES if version >= VERSION_3 else MODES_V2
-    shift_models = SHIFT_MODELS if version >= VERSION_5 else SHIFT_MODELS_V4
-    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h, modes, shift_models)
+    contexts = version >= VERSION_5
+    names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h, modes, contexts)
     segment_labels = decode_segmentations(labels, h.n_segmentations, h.n_vertices, faces, h.max_segment)
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):

@@ -19,6 +19,10 @@ the target order (``ESC`` when none does: the item starts a *chain*), then the o
 permutation (above). An order that walks from neighbour to neighbour costs a few bits per item; a random
 one ``log2(n!)`` plus the ``ESC`` symbols (near 0 bits each when almost every item escapes).
 
+``CHAINS_BY_HINT`` and ``CHAINS_BY_HINT_AND_CANDIDATES`` (``encode_chains(..., hint=h, n_hints=H)``)
+count the chain symbols per value of a hint the caller derives per item as its decoder will (e.g.
+"this face probably continues the fan across its edge 2"), alone or with the number of candidates.
+
 ``CHAINS_STRIDES`` (``encode_chains(..., strides=True)``) reads the items in index order instead: an
 item's rank is the rank of one of its *earlier* candidates (a smaller index) plus one of a few strides
 learned per code (``+1``, ``-1``, a grid's row length ...), or, when none fits, that of its latest
@@ -62,6 +66,8 @@ EXACT_BLOCK = 256
 CHAINS_FLAT = 0  # chain symbols: one probability row
 CHAINS_BY_CANDIDATES = 1  # one row per number of candidates of the item
 CHAINS_STRIDES = 2  # per item in index order: rank = rank of an earlier candidate + a learned stride
+CHAINS_BY_HINT = 3  # one row per value of a hint the caller derives (as the decoder will) per item
+CHAINS_BY_HINT_AND_CANDIDATES = 4  # one row per (hint, number of candidates)
 #: Strides a CHAINS_STRIDES code may hold, and the stride-symbol contexts (earlier candidates, clipped).
 MAX_STRIDES = 16
 STRIDE_CONTEXTS = 4
@@ -228,10 +234,25 @@ def chain_symbols(target: np.ndarray, cand: np.ndarray) -> np.ndarray:
     return np.where(hit.any(axis=1), np.argmax(hit, axis=1), D)
 
 
-def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False) -> bytes:
+def _chain_contexts(kind: int, cand: np.ndarray, hint, n_hints: int) -> tuple[np.ndarray, int]:
+    """``(contexts (n,), rows)`` of the chain symbols under model ``kind``."""
+    n, D = cand.shape
+    if kind == CHAINS_FLAT:
+        return np.zeros(n, dtype=np.int64), 1
+    n_cand = (cand >= 0).sum(axis=1)
+    if kind == CHAINS_BY_CANDIDATES:
+        return n_cand, D + 1
+    if kind == CHAINS_BY_HINT:
+        return hint, n_hints
+    return hint * (D + 1) + n_cand, n_hints * (D + 1)
+
+
+def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False, hint=None,
+                  n_hints: int = 0) -> bytes:
     """Code the permutation ``target (n,)`` of items with candidate predecessors ``cand (n, D) int``
     (item indices, ``-1``: none; the decoder must build the same array). ``strides``: also try
-    ``CHAINS_STRIDES`` and keep the smaller code."""
+    ``CHAINS_STRIDES`` and keep the smaller code. ``hint (n,)``: a value ``0 .. n_hints - 1`` per item
+    that the decoder derives too (before the chains); the symbols may then be counted per hint."""
     target = np.asarray(target, dtype=np.int64)
     cand = np.asarray(cand, dtype=np.int64)
     n, D = cand.shape
@@ -240,9 +261,12 @@ def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False
     rank = np.empty(roots.size, dtype=np.int64)
     rank[np.argsort(target[roots], kind="stable")] = np.arange(roots.size)
     best = None
-    for kind in (CHAINS_FLAT, CHAINS_BY_CANDIDATES):
-        ctx = (cand >= 0).sum(axis=1) if kind == CHAINS_BY_CANDIDATES else np.zeros(n, dtype=np.int64)
-        rows = D + 1 if kind == CHAINS_BY_CANDIDATES else 1
+    kinds = [CHAINS_FLAT, CHAINS_BY_CANDIDATES]
+    if hint is not None and n_hints > 1:
+        hint = np.asarray(hint, dtype=np.int64)
+        kinds += [CHAINS_BY_HINT, CHAINS_BY_HINT_AND_CANDIDATES]
+    for kind in kinds:
+        ctx, rows = _chain_contexts(kind, cand, hint, n_hints)
         counts = np.zeros((rows, D + 1), dtype=np.int64)
         np.add.at(counts, (ctx, sym), 1)
         tab = encode_uints(counts.ravel())
@@ -390,8 +414,9 @@ def _decode_strides(buf: bytes, pos: int, cand: np.ndarray, K: int, what: str) -
     return val
 
 
-def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains") -> np.ndarray:
-    """Inverse of :func:`encode_chains` given the same candidates: ``target (n,) int64``."""
+def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains", hint=None,
+                  n_hints: int = 0) -> np.ndarray:
+    """Inverse of :func:`encode_chains` given the same candidates (and hints): ``target (n,) int64``."""
     cand = np.asarray(cand, dtype=np.int64)
     n, D = cand.shape
     (K,), pos = read_uvarints(buf, 1, 0, what=what)
@@ -403,12 +428,12 @@ def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains") -> np.n
     pos += 1
     if kind == CHAINS_STRIDES:
         return _decode_strides(buf, pos, cand, int(K), what)
-    if kind not in (CHAINS_FLAT, CHAINS_BY_CANDIDATES):
+    hinted = (CHAINS_BY_HINT, CHAINS_BY_HINT_AND_CANDIDATES)
+    if kind not in (CHAINS_FLAT, CHAINS_BY_CANDIDATES, *hinted) or (kind in hinted and hint is None):
         raise BitstreamError(f"{what}: unknown chain model {kind}")
-    rows = D + 1 if kind == CHAINS_BY_CANDIDATES else 1
+    ctx, rows = _chain_contexts(kind, cand, None if hint is None else np.asarray(hint, np.int64), n_hints)
     tab, pos = read_blob(buf, pos, what)
     counts = decode_uints(tab, rows * (D + 1), what=what).reshape(rows, D + 1)
-    ctx = (cand >= 0).sum(axis=1) if kind == CHAINS_BY_CANDIDATES else np.zeros(n, dtype=np.int64)
     if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
         raise BitstreamError(f"{what}: symbol counts do not match {n} items")
     stream, pos = read_blob(buf, pos, what)
