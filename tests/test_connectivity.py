@@ -507,3 +507,40 @@ def test_fan_hint_makes_the_kept_order_of_fan_triangulated_quads_cheaper(monkeyp
     assert len(block) < len(old) - 0.5 * len(faces) / 8  # measured: 0.70 bit per face less (seed 7)
     np.testing.assert_array_equal(cn.decode_faces(cn.encode_faces(faces), len(faces), int(faces.max()) + 1),
                                   faces)
+
+
+def test_chain_order_relative_to_a_root_key_round_trips():
+    W, H = 40, 30
+    r, c, cand = grid_items(W, H)
+    col = np.random.default_rng(5).permutation(W)[c]
+    t = col * H + r  # chains up the columns, the columns in a shuffled order ...
+    key = col  # ... which this key gives: with it the chains' order is the identity
+    for root_key in (None, key, np.random.default_rng(3).permutation(W * H)):
+        buf = pm.encode_chains(t, cand, root_key=root_key)
+        np.testing.assert_array_equal(pm.decode_chains(buf, cand, root_key=root_key), t)
+    assert len(pm.encode_chains(t, cand, root_key=key)) < len(pm.encode_chains(t, cand))
+    # read without its key, the code gives the chains in another order
+    assert not np.array_equal(pm.decode_chains(pm.encode_chains(t, cand, root_key=key), cand), t)
+
+
+def test_kept_face_order_codes_its_chains_order_relative_to_the_key(monkeypatch):
+    faces = fan_quads(40, 30, 9)
+    quad_max = faces.reshape(-1, 2, 3).max(axis=(1, 2))  # the quads listed by their greatest label
+    faces = faces.reshape(-1, 2, 3)[np.argsort(quad_max, kind="stable")].reshape(-1, 3)
+    M, N = len(faces), int(faces.max()) + 1
+    data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    block = traversal_block(data, "face order")
+    assert data[1] == cn.FLAG_ORDER_KEPT | cn.FLAG_FACE_KEY
+    _, p = pm.read_blob(block, 1, "test")
+    _, p = pm.read_blob(block, p, "test")
+    assert block[p] == cn.KEY_DESCENDING and block[p + 1] in (cn.KEYED_ROOTS, cn.KEYED_CHAINS_ROOTS)
+    np.testing.assert_array_equal(cn.decode_faces(data, M, N), faces)
+    with monkeypatch.context() as m:  # a version-4 shift model: the key coding is what a v4 reader refuses
+        m.setattr(cn, "SHIFT_MODELS", (cn.SHIFT_DECODED,))
+        v4_shifts = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    with pytest.raises(BitstreamError, match="bad face order key"):
+        cn.decode_faces(v4_shifts, M, N, contexts=False)
+    with monkeypatch.context() as m:  # what the keyed codings of version 4 give
+        m.setattr(cn, "KEYED_ROOT_ORDERS", False)
+        old = traversal_block(cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL]), "face order")
+    assert len(block) < 0.9 * len(old)  # measured: 0.83 (587 / 705 bytes)

@@ -750,8 +750,13 @@ KEY_ASCENDING = 0  # faces sorted by (least, middle, greatest) vertex label
 KEY_DESCENDING = 1  # by (greatest, middle, least)
 KEY_CORNERS = 2  # by the labels of input corners 0, 1, 2
 FACE_KEYS = (KEY_ASCENDING, KEY_DESCENDING, KEY_CORNERS)
+KEYED_ROOT_ORDERS = True  # the encoder also tries KEYED_ROOTS and KEYED_CHAINS_ROOTS
 KEYED_PERMUTATION = 0  # the input position of the faces in key order, as a permutation
 KEYED_CHAINS = 1  # chains over the face before it in key order, then the FACE_CANDIDATES
+KEYED_ROOTS = 2  # chains over the FACE_CANDIDATES, their order relative to key order (version 5)
+KEYED_CHAINS_ROOTS = 3  # KEYED_CHAINS, their order relative to key order (version 5)
+KEYED_CODINGS_V4 = (KEYED_PERMUTATION, KEYED_CHAINS)
+KEYED_CODINGS_V5 = (*KEYED_CODINGS_V4, KEYED_ROOTS, KEYED_CHAINS_ROOTS)
 
 
 def _key_order(rolled: np.ndarray, key: int) -> np.ndarray:
@@ -763,6 +768,13 @@ def _key_order(rolled: np.ndarray, key: int) -> np.ndarray:
     if key == KEY_DESCENDING:
         return np.lexsort((s[:, 0], s[:, 1], s[:, 2]))
     return np.lexsort((s[:, 2], s[:, 1], s[:, 0]))
+
+
+def _key_rank(srt: np.ndarray) -> np.ndarray:
+    """``(M,)`` every face's position in key order ``srt``."""
+    rank = np.empty(srt.size, dtype=np.int64)
+    rank[srt] = np.arange(srt.size)
+    return rank
 
 
 def _keyed_candidates(srt: np.ndarray, cand: np.ndarray) -> np.ndarray:
@@ -819,6 +831,12 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
             options.append((bytes([key, KEYED_PERMUTATION]) + encode_permutation(order[srt]), True))
         chains = encode_chains(order, _keyed_candidates(srt, cand), hint=hint, n_hints=2)
         options.append((bytes([key, KEYED_CHAINS]) + chains, True))
+        if KEYED_ROOT_ORDERS:  # the chains' order relative to key order, under every key
+            for key, srt in zip(FACE_KEYS, srts, strict=True):
+                rk = _key_rank(srt)
+                for coding, cd in ((KEYED_ROOTS, cand), (KEYED_CHAINS_ROOTS, _keyed_candidates(srt, cand))):
+                    chains = encode_chains(order, cd, hint=hint, n_hints=2, root_key=rk)
+                    options.append((bytes([key, coding]) + chains, True))
     tail, keyed = min(options, key=lambda o: len(o[0]))
     return best + tail, keyed
 
@@ -847,16 +865,18 @@ def _decode_face_order(
     if not keyed:
         target = decode_chains(obuf[p:], cand, what=what, hint=hint, n_hints=2)
     else:
-        codings = (KEYED_PERMUTATION, KEYED_CHAINS)
+        codings = KEYED_CODINGS_V5 if contexts else KEYED_CODINGS_V4
         if p + 2 > len(obuf) or obuf[p] not in FACE_KEYS or obuf[p + 1] not in codings:
             raise BitstreamError(f"{what}: bad face order key")
         srt = _key_order(rolled, obuf[p])
-        if obuf[p + 1] == KEYED_PERMUTATION:
+        coding = obuf[p + 1]
+        if coding == KEYED_PERMUTATION:
             target = np.empty(M, dtype=np.int64)
             target[srt] = decode_permutation(obuf[p + 2 :], M, what=what)
         else:
-            target = decode_chains(obuf[p + 2 :], _keyed_candidates(srt, cand), what=what, hint=hint,
-                                   n_hints=2)
+            cd = cand if coding == KEYED_ROOTS else _keyed_candidates(srt, cand)
+            rk = _key_rank(srt) if coding in (KEYED_ROOTS, KEYED_CHAINS_ROOTS) else None
+            target = decode_chains(obuf[p + 2 :], cd, what=what, hint=hint, n_hints=2, root_key=rk)
     out = np.empty_like(rolled)
     out[target] = rolled
     return out

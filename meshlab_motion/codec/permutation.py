@@ -248,11 +248,13 @@ def _chain_contexts(kind: int, cand: np.ndarray, hint, n_hints: int) -> tuple[np
 
 
 def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False, hint=None,
-                  n_hints: int = 0) -> bytes:
+                  n_hints: int = 0, root_key=None) -> bytes:
     """Code the permutation ``target (n,)`` of items with candidate predecessors ``cand (n, D) int``
     (item indices, ``-1``: none; the decoder must build the same array). ``strides``: also try
     ``CHAINS_STRIDES`` and keep the smaller code. ``hint (n,)``: a value ``0 .. n_hints - 1`` per item
-    that the decoder derives too (before the chains); the symbols may then be counted per hint."""
+    that the decoder derives too (before the chains); the symbols may then be counted per hint.
+    ``root_key (n,)``: the chains' order is coded relative to their first items sorted by this key
+    (ties by index; the decoder must be given the same key), not in index order."""
     target = np.asarray(target, dtype=np.int64)
     cand = np.asarray(cand, dtype=np.int64)
     n, D = cand.shape
@@ -277,6 +279,8 @@ def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False
     w = StreamWriter()
     w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
     best = bytes([kind]) + write_blob(tab) + write_blob(w.finish())
+    if root_key is not None:
+        rank = rank[np.argsort(np.asarray(root_key)[roots], kind="stable")]
     out = write_uvarints([roots.size]) + best + encode_permutation(rank)
     if strides and n:
         alt = _encode_strides(target, cand)
@@ -415,8 +419,9 @@ def _decode_strides(buf: bytes, pos: int, cand: np.ndarray, K: int, what: str) -
 
 
 def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains", hint=None,
-                  n_hints: int = 0) -> np.ndarray:
-    """Inverse of :func:`encode_chains` given the same candidates (and hints): ``target (n,) int64``."""
+                  n_hints: int = 0, root_key=None) -> np.ndarray:
+    """Inverse of :func:`encode_chains` given the same candidates (hints, root key): ``target (n,)
+    int64``."""
     cand = np.asarray(cand, dtype=np.int64)
     n, D = cand.shape
     (K,), pos = read_uvarints(buf, 1, 0, what=what)
@@ -442,6 +447,10 @@ def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains", hint=No
     if int(is_root.sum()) != K:
         raise BitstreamError(f"{what}: {int(is_root.sum())} chain starts, {K} announced")
     rank = decode_permutation(buf[pos:], K, what=what)
+    if root_key is not None:  # the permutation lists the chains with their first items in key order
+        keyed = rank
+        rank = np.empty(K, dtype=np.int64)
+        rank[np.argsort(np.asarray(root_key)[is_root], kind="stable")] = keyed
     idx = np.arange(n)
     ptr = np.where(is_root, idx, cand[idx, np.minimum(sym, D - 1)] if D else idx)
     if (ptr < 0).any():
