@@ -574,6 +574,16 @@ def test_fan_golden_file_codes_its_corner_shifts_in_context():
         decode_bytes(as_v4)
 
 
+def test_golden_delta_context_permutation_decodes_and_reencodes_identically():
+    from meshlab_motion.codec import permutation as pm
+
+    golden = make_golden.GOLDEN_PERMUTATION.read_bytes()  # integers only: exact on every machine
+    assert golden[0] == pm.PERM_DELTA_CONTEXT
+    p = make_golden.golden_permutation()
+    np.testing.assert_array_equal(pm.decode_permutation(golden, p.size), p)
+    assert make_golden.encode_golden_permutation() == golden
+
+
 def test_version_1_golden_file_still_decodes_bit_identically():
     old = make_golden.GOLDEN_V1.read_bytes()
     assert old[4] == 1

@@ -544,3 +544,39 @@ def test_kept_face_order_codes_its_chains_order_relative_to_the_key(monkeypatch)
         m.setattr(cn, "KEYED_ROOT_ORDERS", False)
         old = traversal_block(cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL]), "face order")
     assert len(block) < 0.9 * len(old)  # measured: 0.83 (587 / 705 bytes)
+
+
+def alternating_jumps(n_blocks: int, seed: int) -> np.ndarray:
+    """A permutation of blocks of 4 whose deltas alternate: three steps of +1, then a jump of a random
+    size -- deltas whose classes are predictable from their neighbours', not from their frequencies."""
+    rng = np.random.default_rng(seed)
+    starts = rng.permutation(n_blocks) * 4
+    return (starts[:, None] + np.arange(4)[None, :]).ravel()
+
+
+def test_permutation_deltas_coded_in_context_round_trip_and_cost_less():
+    p = alternating_jumps(500, 1)
+    buf = pm.encode_permutation(p)
+    assert buf[0] == pm.PERM_DELTA_CONTEXT
+    np.testing.assert_array_equal(pm.decode_permutation(buf, p.size), p)
+    plain = bytes([pm.PERM_DELTA]) + pm.encode_uints(pm.zigzag(np.diff(p, prepend=-1) - 1))
+    assert len(buf) < 0.9 * len(plain)  # measured: 0.83 (796 / 957 bytes)
+    for levels in range(1, pm.PERM_MAX_LEVELS + 1):  # every level count the decoder may read
+        d = pm.zigzag(np.diff(p, prepend=-1) - 1)
+        forced = pm._encode_delta_context(d, levels)
+        np.testing.assert_array_equal(pm.decode_permutation(forced, p.size), p)
+    with pytest.raises(BitstreamError, match="unknown permutation mode 3"):  # not in version 4
+        pm.decode_permutation(buf, p.size, contexts=False)
+    for forged in (buf[:1] + bytes([0]) + buf[2:], buf[:1] + bytes([pm.PERM_MAX_LEVELS + 1]) + buf[2:],
+                   buf[: len(buf) // 2]):
+        with pytest.raises(BitstreamError):
+            pm.decode_permutation(forged, p.size)
+    rng = np.random.default_rng(4)
+    for _ in range(200):  # bit flips: an error or some permutation, never anything else
+        b = bytearray(buf)
+        b[int(rng.integers(1, len(b)))] ^= 1 << int(rng.integers(0, 8))
+        try:
+            q = pm.decode_permutation(bytes(b), p.size)
+        except BitstreamError:
+            continue
+        assert np.array_equal(np.sort(q), np.arange(p.size))

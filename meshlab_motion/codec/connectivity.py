@@ -863,7 +863,7 @@ def _decode_face_order(
     cand = _by_input_corner(cand, shift)
     hint = _fan_hint(rolled, cand) if contexts else None
     if not keyed:
-        target = decode_chains(obuf[p:], cand, what=what, hint=hint, n_hints=2)
+        target = decode_chains(obuf[p:], cand, what=what, hint=hint, n_hints=2, contexts=contexts)
     else:
         codings = KEYED_CODINGS_V5 if contexts else KEYED_CODINGS_V4
         if p + 2 > len(obuf) or obuf[p] not in FACE_KEYS or obuf[p + 1] not in codings:
@@ -872,11 +872,12 @@ def _decode_face_order(
         coding = obuf[p + 1]
         if coding == KEYED_PERMUTATION:
             target = np.empty(M, dtype=np.int64)
-            target[srt] = decode_permutation(obuf[p + 2 :], M, what=what)
+            target[srt] = decode_permutation(obuf[p + 2 :], M, what=what, contexts=contexts)
         else:
             cd = cand if coding == KEYED_ROOTS else _keyed_candidates(srt, cand)
             rk = _key_rank(srt) if coding in (KEYED_ROOTS, KEYED_CHAINS_ROOTS) else None
-            target = decode_chains(obuf[p + 2 :], cd, what=what, hint=hint, n_hints=2, root_key=rk)
+            target = decode_chains(obuf[p + 2 :], cd, what=what, hint=hint, n_hints=2, root_key=rk,
+                                   contexts=contexts)
     out = np.empty_like(rolled)
     out[target] = rolled
     return out
@@ -926,7 +927,7 @@ def _decode_traversal(buf: bytes, M: int, N: int, contexts: bool = True) -> np.n
     item, n_items = _class_items(n_cls, classes, apex, dup_of)
     labels_of_rank = _read_label_set(blocks[5], N, n_items, what)
     cand = _label_candidates(item[cls[real_pos]], n_items)
-    target = decode_chains(blocks[6], cand, what=what)
+    target = decode_chains(blocks[6], cand, what=what, contexts=contexts)
     item_label = labels_of_rank[target]
     class_label = np.where(item >= 0, item_label[np.maximum(item, 0)], -1)
     rest = (

@@ -320,6 +320,7 @@ def static_bits(counts: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------------------
 
 _MAX_CLASS = 48
+MAX_CLASS = _MAX_CLASS  # classes of encode_uints (values below 2**47)
 
 
 def encode_uints(values: np.ndarray) -> bytes:
@@ -333,25 +334,48 @@ def encode_uints(values: np.ndarray) -> bytes:
         return write_uvarints([0])
     if v.min() < 0:
         raise ValueError("encode_uints takes non-negative values")
+    cls = uint_classes(v)
+    C = int(cls.max()) + 1
+    counts = np.bincount(cls, minlength=C)
+    w = StreamWriter()
+    w.categorical(cls, probabilities_from_counts(counts[None, :])[0])
+    write_mantissas(w, v, cls)
+    return write_uvarints([C]) + write_uvarints(counts) + w.finish()
+
+
+def uint_classes(v: np.ndarray) -> np.ndarray:
+    """The class of every non-negative value: 0 for 0, else its bit length."""
     cls = np.zeros(v.size, dtype=np.int64)
     nz = v > 0
     cls[nz] = np.floor(np.log2(v[nz].astype(np.float64))).astype(np.int64) + 1
     # fix float rounding of log2 near powers of two
     cls[nz] += (v[nz] >= (np.int64(1) << cls[nz])).astype(np.int64)
     cls[nz] -= (v[nz] < (np.int64(1) << (cls[nz] - 1))).astype(np.int64)
-    C = int(cls.max()) + 1
-    counts = np.bincount(cls, minlength=C)
-    w = StreamWriter()
-    w.categorical(cls, probabilities_from_counts(counts[None, :])[0])
+    return cls
+
+
+def write_mantissas(w: StreamWriter, v: np.ndarray, cls: np.ndarray) -> None:
+    """The bits of every value below its leading one, MSB first, value after value (p = 1/2)."""
     nb = np.maximum(cls - 1, 0)
     if nb.any():
-        # mantissa bits below the leading one, MSB first
         rep = np.repeat(np.arange(v.size), nb)
         offs = np.arange(rep.size) - np.repeat(np.cumsum(nb) - nb, nb)
         shift = nb[rep] - 1 - offs
-        bits = (v[rep] >> shift) & 1
-        w.bits(bits, 0.5)
-    return write_uvarints([C]) + write_uvarints(counts) + w.finish()
+        w.bits((v[rep] >> shift) & 1, 0.5)
+
+
+def read_mantissas(r: StreamReader, cls: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`write_mantissas`: the values of classes ``cls`` (checked ``< _MAX_CLASS``)."""
+    nb = np.maximum(cls - 1, 0)
+    v = np.where(cls > 0, np.int64(1) << nb, 0).astype(np.int64)
+    total = int(nb.sum())
+    if total:
+        bits = r.bits(total, 0.5)
+        rep = np.repeat(np.arange(cls.size), nb)
+        offs = np.arange(total) - np.repeat(np.cumsum(nb) - nb, nb)
+        shift = nb[rep] - 1 - offs
+        np.add.at(v, rep, bits << shift)
+    return v
 
 
 def decode_uints(buf: bytes, count: int, *, what: str = "integers") -> np.ndarray:
@@ -368,14 +392,6 @@ def decode_uints(buf: bytes, count: int, *, what: str = "integers") -> np.ndarra
     cls = r.categorical(count, probabilities_from_counts(counts[None, :])[0])
     if not np.array_equal(np.bincount(cls, minlength=int(C)), counts):
         raise BitstreamError(f"{what}: the decoded classes do not match their counts (corrupt or forged)")
-    nb = np.maximum(cls - 1, 0)
-    v = np.where(cls > 0, np.int64(1) << np.maximum(cls - 1, 0), 0).astype(np.int64)
-    total = int(nb.sum())
-    if total:
-        bits = r.bits(total, 0.5)
-        rep = np.repeat(np.arange(count), nb)
-        offs = np.arange(total) - np.repeat(np.cumsum(nb) - nb, nb)
-        shift = nb[rep] - 1 - offs
-        np.add.at(v, rep, bits << shift)
+    v = read_mantissas(r, cls)
     r.end()
     return v

@@ -1,11 +1,15 @@
 """Lossless coding of permutations: an order relative to another, at about its entropy.
 
 :func:`encode_permutation` codes ``p``, a permutation of ``0..n-1`` (``p[i]`` = the rank of item
-``i``), in the smallest of three modes (first byte):
+``i``), in the smallest of its modes (first byte):
 
 * ``PERM_IDENTITY``: ``p[i] = i``, nothing else;
 * ``PERM_DELTA``: ``zigzag(p[i] - p[i-1] - 1)`` (``p[-1] = -1``) as integers (``entropy.encode_uints``):
   an order made of long increasing runs costs little;
+* ``PERM_DELTA_CONTEXT`` (format version 5): the integers of ``PERM_DELTA``, their classes coded in
+  dyadic batches (as ``edgebreaker`` codes its symbols), each in the context of the classes of the
+  values already known on either side: deltas that come in patterns (a jump after every few steps)
+  cost what the pattern leaves unknown;
 * ``PERM_MERGE``: the bits of a bottom-up merge sort of ``p`` (blocks of ``2^l`` items merged in pairs;
   a bit per element of a merged block: it came from the right block), coded with the exact counts of
   the block being merged for blocks of at most ``EXACT_BLOCK`` elements (the uniform distribution over
@@ -42,16 +46,20 @@ import numpy as np
 
 from ..errors import BitstreamError
 from .entropy import (
+    MAX_CLASS,
     StreamReader,
     StreamWriter,
     decode_uints,
     encode_uints,
     probabilities_from_counts,
     read_blob,
+    read_mantissas,
     read_uvarints,
     static_bits,
+    uint_classes,
     unzigzag,
     write_blob,
+    write_mantissas,
     write_uvarints,
     zigzag,
 )
@@ -60,6 +68,12 @@ from .entropy import (
 PERM_IDENTITY = 0
 PERM_DELTA = 1
 PERM_MERGE = 2
+PERM_DELTA_CONTEXT = 3  # PERM_DELTA's integers, their classes coded in context (format version 5)
+#: PERM_DELTA_CONTEXT: the most dyadic levels, the classes a context distinguishes (larger are merged),
+#: and the fewest items the encoder tries it on (below, its count tables cost more than they save).
+PERM_MAX_LEVELS = 4
+PERM_CONTEXT_CLASSES = 6
+PERM_CONTEXT_MIN_ITEMS = 256
 #: Merges of blocks of at most this many elements are coded with exact counts (larger: static p).
 EXACT_BLOCK = 256
 
@@ -88,7 +102,11 @@ def encode_permutation(p: np.ndarray) -> bytes:
     n = p.size
     if n == 0 or np.array_equal(p, np.arange(n)):
         return bytes([PERM_IDENTITY])
-    delta = bytes([PERM_DELTA]) + encode_uints(zigzag(np.diff(p, prepend=-1) - 1))
+    d = zigzag(np.diff(p, prepend=-1) - 1)
+    delta = bytes([PERM_DELTA]) + encode_uints(d)
+    if n >= PERM_CONTEXT_MIN_ITEMS:
+        delta = min([delta] + [_encode_delta_context(d, levels) for levels in range(1, PERM_MAX_LEVELS + 1)],
+                    key=len)
     # the merge mode costs log2(n!) and 0.02 to 0.06 bit per item more: not tried when delta is smaller
     if len(delta) * 8 < float(np.sum(np.log2(np.arange(2, n + 1)))):
         return delta
@@ -96,8 +114,84 @@ def encode_permutation(p: np.ndarray) -> bytes:
     return min(delta, merge, key=len)
 
 
-def decode_permutation(buf: bytes, n: int, *, what: str = "permutation") -> np.ndarray:
-    """Inverse of :func:`encode_permutation`: ``(n,) int64``, checked to be a permutation."""
+def _delta_batches(n: int, levels: int):
+    """``(positions, gap)`` of PERM_DELTA_CONTEXT, batch after batch: every ``2^levels``-th value
+    (gap 0: one context), then per level ``j`` from ``levels - 1`` down the values ``2^j`` (mod
+    ``2^(j+1)``), between two known ones (as ``edgebreaker`` codes its symbols)."""
+    idx = np.arange(n, dtype=np.int64)
+    yield idx[idx % (1 << levels) == 0], 0
+    for j in range(levels - 1, -1, -1):
+        yield idx[idx % (2 << j) == (1 << j)], 1 << j
+
+
+def _delta_context(cls: np.ndarray, at: np.ndarray, gap: int) -> np.ndarray:
+    """Context of positions ``at``: the classes ``gap`` before and after, merged above
+    ``PERM_CONTEXT_CLASSES - 1`` (``PERM_CONTEXT_CLASSES`` after: past the end)."""
+    K = PERM_CONTEXT_CLASSES
+    after = at + gap
+    right = np.where(after < cls.size, np.minimum(cls[np.minimum(after, cls.size - 1)], K - 1), K)
+    return np.minimum(cls[at - gap], K - 1) * (K + 1) + right
+
+
+def _delta_rows(gap: int) -> int:
+    return 1 if gap == 0 else PERM_CONTEXT_CLASSES * (PERM_CONTEXT_CLASSES + 1)
+
+
+def _encode_delta_context(d: np.ndarray, levels: int) -> bytes:
+    """PERM_DELTA_CONTEXT: mode byte, ``u8 levels``, ``varint C`` (classes: 0, then bit lengths), the
+    count tables (section 11 integers: per batch of :func:`_delta_batches` its rows of
+    :func:`_delta_context` x C), then one ANS stream: the classes batch after batch, then every
+    value's bits below its leading one (p = 1/2) in index order."""
+    cls = uint_classes(d)
+    C = int(cls.max()) + 1
+    batches = []
+    for at, gap in _delta_batches(d.size, levels):
+        ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _delta_context(cls, at, gap)
+        counts = np.bincount(ctx * C + cls[at], minlength=_delta_rows(gap) * C).reshape(-1, C)
+        batches.append((at, ctx, counts))
+    w = StreamWriter()
+    for at, ctx, counts in batches:
+        w.categorical_by_context(cls[at], ctx, probabilities_from_counts(counts))
+    write_mantissas(w, d, cls)
+    tables = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
+    return bytes([PERM_DELTA_CONTEXT, levels]) + write_uvarints([C]) + write_blob(tables) + w.finish()
+
+
+def _decode_delta_context(buf: bytes, n: int, what: str) -> np.ndarray:
+    """Inverse of :func:`_encode_delta_context` from the byte after the mode: the ``n`` integers."""
+    if not buf:
+        raise BitstreamError(f"{what}: truncated permutation")
+    levels = buf[0]
+    if not 1 <= levels <= PERM_MAX_LEVELS:
+        raise BitstreamError(f"{what}: {levels} permutation context levels")
+    (C,), pos = read_uvarints(buf, 1, 1, what=what)
+    if not 1 <= C <= MAX_CLASS:
+        raise BitstreamError(f"{what}: bad class count {C}")
+    C = int(C)
+    batches = list(_delta_batches(n, levels))
+    tb, pos = read_blob(buf, pos, what)
+    tables = decode_uints(tb, sum(_delta_rows(g) for _, g in batches) * C, what=what)
+    r = StreamReader(buf[pos:], what=what)
+    cls = np.zeros(n, dtype=np.int64)
+    t0 = 0
+    for at, gap in batches:
+        rows = _delta_rows(gap)
+        counts = tables[t0 : t0 + rows * C].reshape(rows, C)
+        t0 += rows * C
+        ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _delta_context(cls, at, gap)
+        if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
+            raise BitstreamError(f"{what}: permutation class counts do not match {n} items")
+        cls[at] = r.categorical_by_context(ctx, probabilities_from_counts(counts))
+    v = read_mantissas(r, cls)
+    r.end()
+    return v
+
+
+def decode_permutation(
+    buf: bytes, n: int, *, what: str = "permutation", contexts: bool = True
+) -> np.ndarray:
+    """Inverse of :func:`encode_permutation`: ``(n,) int64``, checked to be a permutation.
+    ``contexts``: ``PERM_DELTA_CONTEXT`` allowed (format version 5)."""
     if not buf:
         raise BitstreamError(f"{what}: empty")
     mode = buf[0]
@@ -109,6 +203,8 @@ def decode_permutation(buf: bytes, n: int, *, what: str = "permutation") -> np.n
         p = np.cumsum(unzigzag(decode_uints(buf[1:], n, what=what)) + 1) - 1
     elif mode == PERM_MERGE:
         p = _decode_merge(buf[1:], n, what)
+    elif mode == PERM_DELTA_CONTEXT and contexts:
+        p = np.cumsum(unzigzag(_decode_delta_context(buf[1:], n, what)) + 1) - 1
     else:
         raise BitstreamError(f"{what}: unknown permutation mode {mode}")
     if n and (p.min() < 0 or p.max() >= n or np.bincount(p, minlength=n).max() != 1):
@@ -419,7 +515,7 @@ def _decode_strides(buf: bytes, pos: int, cand: np.ndarray, K: int, what: str) -
 
 
 def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains", hint=None,
-                  n_hints: int = 0, root_key=None) -> np.ndarray:
+                  n_hints: int = 0, root_key=None, contexts: bool = True) -> np.ndarray:
     """Inverse of :func:`encode_chains` given the same candidates (hints, root key): ``target (n,)
     int64``."""
     cand = np.asarray(cand, dtype=np.int64)
@@ -446,7 +542,7 @@ def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains", hint=No
     is_root = sym == D
     if int(is_root.sum()) != K:
         raise BitstreamError(f"{what}: {int(is_root.sum())} chain starts, {K} announced")
-    rank = decode_permutation(buf[pos:], K, what=what)
+    rank = decode_permutation(buf[pos:], K, what=what, contexts=contexts)
     if root_key is not None:  # the permutation lists the chains with their first items in key order
         keyed = rank
         rank = np.empty(K, dtype=np.int64)

@@ -10,7 +10,8 @@ triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded w
 connectivity mode: ``shuffled-grid-keep-v5.mmc`` (the face order kept) and ``shuffled-grid-any-v5.mmc``
 (``face_order="any"``: the faces come back in the decoder's traversal order), ``fan-grid-keep-v5.mmc``
 (the 17 x 17 grid's quads fan-triangulated, in a seeded order: the kept face order's corner shifts
-coded in context, shift model 2 or 3), and ``warped-grid-v5.mmc``
+coded in context, shift model 2 or 3), ``delta-context-permutation-v5.bin`` (not a file: one permutation
+code of mode ``PERM_DELTA_CONTEXT``, as the face order's chains hold it), and ``warped-grid-v5.mmc``
 (an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
 bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
 ``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
@@ -46,6 +47,7 @@ EXPECTED = HERE / "wave-grid-v5.decoded.npy"
 GOLDEN_QUADS = HERE / "quad-grid-v5.mmc"  # the grid as quads with UVs, materials, an object name
 GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v5.mmc" for order in ("keep", "any")}
 GOLDEN_FANS = HERE / "fan-grid-keep-v5.mmc"  # fan-triangulated quads, corner shifts in context
+GOLDEN_PERMUTATION = HERE / "delta-context-permutation-v5.bin"  # a PERM_DELTA_CONTEXT permutation code
 GOLDEN_WARPED = HERE / "warped-grid-v5.mmc"  # an irregular grid: rows in the edge-length bases
 EXPECTED_WARPED = HERE / "warped-grid-v5.decoded.npy"
 GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.mmc"  # 96 frames, 3 fragments, edge-length shapes
@@ -243,6 +245,19 @@ def encode_golden_fans() -> bytes:
     return encode_animation(fan_animation(), golden_params(), options)
 
 
+def golden_permutation() -> np.ndarray:
+    """2,000 items in 500 blocks of 4 consecutive ones, the blocks in a seeded order: deltas of +1 three
+    times, then a jump (the pattern ``permutation.PERM_DELTA_CONTEXT`` codes in context)."""
+    starts = np.random.default_rng(1).permutation(500) * 4
+    return (starts[:, None] + np.arange(4)[None, :]).ravel()
+
+
+def encode_golden_permutation() -> bytes:
+    from meshlab_motion.codec.permutation import encode_permutation
+
+    return encode_permutation(golden_permutation())
+
+
 def shapes_animation():
     """The wave grid over 24 frames (coded as three fragments on shared shapes)."""
     from meshlab_motion import Animation
@@ -369,6 +384,7 @@ def main() -> None:
         (encode_golden_quads, GOLDEN_QUADS, None),
         *((lambda o=order: encode_golden_shuffled(o), path, None) for order, path in GOLDEN_SHUFFLED.items()),
         (encode_golden_fans, GOLDEN_FANS, None),
+        (encode_golden_permutation, GOLDEN_PERMUTATION, None),
         (encode_golden_warped, GOLDEN_WARPED, EXPECTED_WARPED),
         (encode_golden_warped_shapes, GOLDEN_WARPED_SHAPES, EXPECTED_WARPED_SHAPES),
         (encode_golden_cotangent, GOLDEN_COTANGENT, EXPECTED_COTANGENT),
