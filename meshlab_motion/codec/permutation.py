@@ -104,9 +104,12 @@ def encode_permutation(p: np.ndarray) -> bytes:
         return bytes([PERM_IDENTITY])
     d = zigzag(np.diff(p, prepend=-1) - 1)
     delta = bytes([PERM_DELTA]) + encode_uints(d)
-    if n >= PERM_CONTEXT_MIN_ITEMS:
-        delta = min([delta] + [_encode_delta_context(d, levels) for levels in range(1, PERM_MAX_LEVELS + 1)],
-                    key=len)
+    if n >= PERM_CONTEXT_MIN_ITEMS:  # the level count of the smallest estimate, coded if it is smaller
+        cls = uint_classes(d)
+        sizes = [_delta_context_estimate(cls, levels) for levels in range(1, PERM_MAX_LEVELS + 1)]
+        levels = 1 + int(np.argmin(sizes))
+        if min(sizes) < len(delta):
+            delta = min(delta, _encode_delta_context(d, levels), key=len)
     # the merge mode costs log2(n!) and 0.02 to 0.06 bit per item more: not tried when delta is smaller
     if len(delta) * 8 < float(np.sum(np.log2(np.arange(2, n + 1)))):
         return delta
@@ -137,6 +140,26 @@ def _delta_rows(gap: int) -> int:
     return 1 if gap == 0 else PERM_CONTEXT_CLASSES * (PERM_CONTEXT_CLASSES + 1)
 
 
+def _delta_context_tables(cls: np.ndarray, levels: int) -> list:
+    """``[(positions, contexts, counts)]`` of every batch of PERM_DELTA_CONTEXT for classes ``cls``."""
+    C = int(cls.max()) + 1
+    batches = []
+    for at, gap in _delta_batches(cls.size, levels):
+        ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _delta_context(cls, at, gap)
+        counts = np.bincount(ctx * C + cls[at], minlength=_delta_rows(gap) * C).reshape(-1, C)
+        batches.append((at, ctx, counts))
+    return batches
+
+
+def _delta_context_estimate(cls: np.ndarray, levels: int) -> float:
+    """Bytes :func:`_encode_delta_context` would take (its tables, the classes' entropy, the
+    mantissas), without coding."""
+    batches = _delta_context_tables(cls, levels)
+    tables = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
+    bits = sum(static_bits(c) for _, _, c in batches) + float(np.maximum(cls - 1, 0).sum())
+    return 4 + len(tables) + bits / 8
+
+
 def _encode_delta_context(d: np.ndarray, levels: int) -> bytes:
     """PERM_DELTA_CONTEXT: mode byte, ``u8 levels``, ``varint C`` (classes: 0, then bit lengths), the
     count tables (section 11 integers: per batch of :func:`_delta_batches` its rows of
@@ -144,11 +167,7 @@ def _encode_delta_context(d: np.ndarray, levels: int) -> bytes:
     value's bits below its leading one (p = 1/2) in index order."""
     cls = uint_classes(d)
     C = int(cls.max()) + 1
-    batches = []
-    for at, gap in _delta_batches(d.size, levels):
-        ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _delta_context(cls, at, gap)
-        counts = np.bincount(ctx * C + cls[at], minlength=_delta_rows(gap) * C).reshape(-1, C)
-        batches.append((at, ctx, counts))
+    batches = _delta_context_tables(cls, levels)
     w = StreamWriter()
     for at, ctx, counts in batches:
         w.categorical_by_context(cls[at], ctx, probabilities_from_counts(counts))
