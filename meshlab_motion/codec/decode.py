@@ -669,6 +669,9 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     h = unpack_sequence_header(sections[SECTION_HEADER].data)
     labels = sections[SECTION_LABELS].data
     segment_counts(labels, h.n_segmentations, h.n_vertices, h.max_segment)  # N vs the labels' bytes first
+    for flag, need in FLAG_MIN_VERSION.items():  # the header's own fields first
+        if h.flags & flag and version < need:
+            raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file")
     modes = MODES if version >= VERSION_3 else MODES_V2
     contexts = version >= VERSION_5
     names, original_faces, to_clean, removed, faces = _names_faces_cleaning(sections, h, modes, contexts)
@@ -676,9 +679,6 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     check_segments(segment_labels)
     if (SECTION_SHAPES in sections) != (h.n_shapes > 0):
         raise BitstreamError(f"shapes section {'missing' if h.n_shapes else 'unexpected'}")
-    for flag, need in FLAG_MIN_VERSION.items():
-        if h.flags & flag and version < need:
-            raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file")
     if h.flags & FLAG_SHAPES_EDGE_LENGTH and not h.n_shapes:
         raise BitstreamError(f"header section: flags {h.flags} in a version-{version} file without shapes")
     if h.flags & FLAG_SHAPES_COTANGENT and not h.flags & FLAG_SHAPES_EDGE_LENGTH:
