@@ -580,3 +580,13 @@ def test_permutation_deltas_coded_in_context_round_trip_and_cost_less():
         except BitstreamError:
             continue
         assert np.array_equal(np.sort(q), np.arange(p.size))
+
+
+@pytest.mark.parametrize("kind", ["random", "runs", "jumps"])
+def test_permutation_estimate_is_close_to_the_code(kind):
+    n = 3000
+    p = {"random": np.random.default_rng(6).permutation(n),
+         "runs": np.concatenate([np.arange(n // 2, n), np.arange(n // 2)]),
+         "jumps": alternating_jumps(n // 4, 2)}[kind]
+    size = len(pm.encode_permutation(p))
+    assert abs(pm.permutation_estimate(p) - size) <= 0.05 * size + 16  # what the encoder ranks by

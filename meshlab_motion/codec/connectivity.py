@@ -61,7 +61,13 @@ from .entropy import (
     write_uvarints,
     zigzag,
 )
-from .permutation import decode_chains, decode_permutation, encode_chains, encode_permutation
+from .permutation import (
+    decode_chains,
+    decode_permutation,
+    encode_chains,
+    encode_permutation,
+    permutation_estimate,
+)
 
 WINDOW = 2
 NEW = 3 * WINDOW
@@ -751,6 +757,8 @@ KEY_DESCENDING = 1  # by (greatest, middle, least)
 KEY_CORNERS = 2  # by the labels of input corners 0, 1, 2
 FACE_KEYS = (KEY_ASCENDING, KEY_DESCENDING, KEY_CORNERS)
 KEYED_ROOT_ORDERS = True  # the encoder also tries KEYED_ROOTS and KEYED_CHAINS_ROOTS
+#: The face order codings the encoder codes in full, of smallest estimated size (the others: estimated).
+FACE_ORDER_CODED = 2
 KEYED_PERMUTATION = 0  # the input position of the faces in key order, as a permutation
 KEYED_CHAINS = 1  # chains over the face before it in key order, then the FACE_CANDIDATES
 KEYED_ROOTS = 2  # chains over the FACE_CANDIDATES, their order relative to key order (version 5)
@@ -821,23 +829,34 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
     cand = _by_input_corner(cand, shift)
     rolled = _roll_input(labels, shift)
     hint = _fan_hint(rolled, cand)
-    options = [(encode_chains(order, cand, hint=hint, n_hints=2), False)]
+    # (prefix, chains arguments or a permutation, keyed): estimated first, the best few coded
+    options = [(b"", dict(cand=cand), False)]
     if FACE_KEYS:  # the key under which most faces follow their key predecessor (one ordered pair)
         srts = [_key_order(rolled, key) for key in FACE_KEYS]
         hits = [int((np.diff(order[srt]) == 1).sum()) for srt in srts]
         key = FACE_KEYS[int(np.argmax(hits))]
         srt = srts[int(np.argmax(hits))]
         if 64 * max(hits) >= order.size:  # some order under the key (else the chains are smaller)
-            options.append((bytes([key, KEYED_PERMUTATION]) + encode_permutation(order[srt]), True))
-        chains = encode_chains(order, _keyed_candidates(srt, cand), hint=hint, n_hints=2)
-        options.append((bytes([key, KEYED_CHAINS]) + chains, True))
+            options.append((bytes([key, KEYED_PERMUTATION]), order[srt], True))
+        options.append((bytes([key, KEYED_CHAINS]), dict(cand=_keyed_candidates(srt, cand)), True))
         if KEYED_ROOT_ORDERS:  # the chains' order relative to key order, under every key
             for key, srt in zip(FACE_KEYS, srts, strict=True):
                 rk = _key_rank(srt)
                 for coding, cd in ((KEYED_ROOTS, cand), (KEYED_CHAINS_ROOTS, _keyed_candidates(srt, cand))):
-                    chains = encode_chains(order, cd, hint=hint, n_hints=2, root_key=rk)
-                    options.append((bytes([key, coding]) + chains, True))
-    tail, keyed = min(options, key=lambda o: len(o[0]))
+                    options.append((bytes([key, coding]), dict(cand=cd, root_key=rk), True))
+
+    def estimated(o):
+        if isinstance(o[1], dict):
+            return len(o[0]) + encode_chains(order, hint=hint, n_hints=2, estimate=True, **o[1])
+        return len(o[0]) + permutation_estimate(o[1])
+
+    def coded(o):
+        if isinstance(o[1], dict):
+            return o[0] + encode_chains(order, hint=hint, n_hints=2, **o[1])
+        return o[0] + encode_permutation(o[1])
+
+    ranked = sorted(options, key=estimated)[:FACE_ORDER_CODED]
+    tail, keyed = min(((coded(o), o[2]) for o in ranked), key=lambda t: len(t[0]))
     return best + tail, keyed
 
 

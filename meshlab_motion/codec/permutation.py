@@ -362,14 +362,32 @@ def _chain_contexts(kind: int, cand: np.ndarray, hint, n_hints: int) -> tuple[np
     return hint * (D + 1) + n_cand, n_hints * (D + 1)
 
 
+def permutation_estimate(p: np.ndarray) -> float:
+    """About the bytes :func:`encode_permutation` takes for ``p`` (the entropy of its modes' integer
+    classes, their mantissas and tables; ``log2(n!)`` for the merge mode), without coding."""
+    p = np.asarray(p, dtype=np.int64).ravel()
+    n = p.size
+    if n == 0 or np.array_equal(p, np.arange(n)):
+        return 1.0
+    cls = uint_classes(zigzag(np.diff(p, prepend=-1) - 1))
+    counts = np.bincount(cls)
+    mantissas = float(np.maximum(cls - 1, 0).sum())
+    delta = 4 + len(write_uvarints(counts)) + (static_bits(counts[None, :]) + mantissas) / 8
+    if n >= PERM_CONTEXT_MIN_ITEMS:
+        delta = min([delta] + [_delta_context_estimate(cls, lv) for lv in range(1, PERM_MAX_LEVELS + 1)])
+    merge = 8 + float(np.sum(np.log2(np.arange(2, n + 1))) + 0.06 * n) / 8
+    return min(delta, merge)
+
+
 def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False, hint=None,
-                  n_hints: int = 0, root_key=None) -> bytes:
+                  n_hints: int = 0, root_key=None, estimate: bool = False):
     """Code the permutation ``target (n,)`` of items with candidate predecessors ``cand (n, D) int``
     (item indices, ``-1``: none; the decoder must build the same array). ``strides``: also try
     ``CHAINS_STRIDES`` and keep the smaller code. ``hint (n,)``: a value ``0 .. n_hints - 1`` per item
     that the decoder derives too (before the chains); the symbols may then be counted per hint.
     ``root_key (n,)``: the chains' order is coded relative to their first items sorted by this key
-    (ties by index; the decoder must be given the same key), not in index order."""
+    (ties by index; the decoder must be given the same key), not in index order. ``estimate``: return
+    about the bytes of the code (a float, without coding; ``strides`` not tried)."""
     target = np.asarray(target, dtype=np.int64)
     cand = np.asarray(cand, dtype=np.int64)
     n, D = cand.shape
@@ -384,18 +402,19 @@ def encode_chains(target: np.ndarray, cand: np.ndarray, *, strides: bool = False
         kinds += [CHAINS_BY_HINT, CHAINS_BY_HINT_AND_CANDIDATES]
     for kind in kinds:
         ctx, rows = _chain_contexts(kind, cand, hint, n_hints)
-        counts = np.zeros((rows, D + 1), dtype=np.int64)
-        np.add.at(counts, (ctx, sym), 1)
+        counts = np.bincount(ctx * (D + 1) + sym, minlength=rows * (D + 1)).reshape(rows, D + 1)
         tab = encode_uints(counts.ravel())
         size = len(tab) + static_bits(counts) / 8
         if best is None or size < best[0]:
             best = (size, kind, tab, ctx, counts)
+    if root_key is not None:
+        rank = rank[np.argsort(np.asarray(root_key)[roots], kind="stable")]
+    if estimate:
+        return best[0] + 4 + permutation_estimate(rank)
     _, kind, tab, ctx, counts = best
     w = StreamWriter()
     w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
     best = bytes([kind]) + write_blob(tab) + write_blob(w.finish())
-    if root_key is not None:
-        rank = rank[np.argsort(np.asarray(root_key)[roots], kind="stable")]
     out = write_uvarints([roots.size]) + best + encode_permutation(rank)
     if strides and n:
         alt = _encode_strides(target, cand)
