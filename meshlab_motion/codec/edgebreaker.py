@@ -51,11 +51,14 @@ from ..errors import BitstreamError
 from .entropy import (
     StreamReader,
     StreamWriter,
+    batch_counts,
+    batch_table_size,
     decode_uints,
     encode_uints,
-    probabilities_from_counts,
+    read_batches,
     read_uvarints,
     static_bits,
+    write_batches,
     write_uvarints,
 )
 
@@ -597,45 +600,24 @@ def encode_structure(triangles: np.ndarray) -> Structure | None:
 MAX_SYMBOL_LEVELS = 6
 
 
-def _symbol_batches(n: int, levels: int):
-    """Positions coded batch after batch: every ``2^levels``-th first, then per level ``j`` (from
-    ``levels - 1`` down) the positions ``2^j (mod 2^(j+1))`` between two known ones."""
-    idx = np.arange(n, dtype=np.int64)
-    yield idx[idx % (1 << levels) == 0], 0
-    for j in range(levels - 1, -1, -1):
-        yield idx[idx % (2 << j) == (1 << j)], 1 << j
-
-
-def _symbol_context(s: np.ndarray, at: np.ndarray, gap: int) -> np.ndarray:
-    """Context of positions ``at``: the symbols ``gap`` before and after (``N_SYMBOLS``: past the end)."""
-    after = at + gap
-    right = np.where(after < s.size, s[np.minimum(after, s.size - 1)], N_SYMBOLS)
-    return s[at - gap] * (N_SYMBOLS + 1) + right
-
-
 def encode_symbols(symbols: np.ndarray) -> bytes:
     """Edgebreaker symbols, entropy-coded: byte ``levels``, §11 integers of the count tables (one row
-    of 5 for the first batch, then per level 30 rows of 5: context = symbols ``2^j`` before and after),
-    the ANS stream of the batches in order. The encoder keeps the number of levels that codes smallest."""
+    of 5 for the first batch, then per level 30 rows of 5: context = symbols ``2^j`` before and after;
+    ``entropy.batch_counts``), the ANS stream of the batches in order. The encoder keeps the number of
+    levels that codes smallest."""
     s = np.asarray(symbols, dtype=np.int64)
     n = s.size
+    zero = np.zeros(n, dtype=np.int64)
     best = None
     for levels in range(0, min(MAX_SYMBOL_LEVELS, max(n - 1, 0).bit_length()) + 1):
-        batches = []
-        for at, gap in _symbol_batches(n, levels):
-            rows = 1 if gap == 0 else N_SYMBOLS * (N_SYMBOLS + 1)
-            ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _symbol_context(s, at, gap)
-            counts = np.zeros((rows, N_SYMBOLS), dtype=np.int64)
-            np.add.at(counts, (ctx, s[at]), 1)
-            batches.append((at, ctx, counts))
+        batches = batch_counts(s, zero, 1, N_SYMBOLS, N_SYMBOLS, levels)
         tab = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
         size = len(tab) + sum(static_bits(c) for _, _, c in batches) / 8
         if best is None or size < best[0]:
             best = (size, levels, tab, batches)
     _, levels, tab, batches = best
     w = StreamWriter()
-    for at, ctx, counts in batches:
-        w.categorical_by_context(s[at], ctx, probabilities_from_counts(counts))
+    write_batches(w, s, batches)
     return bytes([levels]) + write_uvarints([len(tab)]) + tab + w.finish()
 
 
@@ -649,17 +631,7 @@ def decode_symbols(buf: bytes, n: int, *, what: str = "connectivity section") ->
     (tl,), pos = read_uvarints(buf, 1, 1, what=what)
     if pos + tl > len(buf):
         raise BitstreamError(f"{what}: truncated symbol tables")
-    batches = list(_symbol_batches(n, levels))
-    rows = [1 if gap == 0 else N_SYMBOLS * (N_SYMBOLS + 1) for _, gap in batches]
-    tables = decode_uints(buf[pos : pos + tl], sum(rows) * N_SYMBOLS, what=what)
+    size = batch_table_size(n, 1, N_SYMBOLS, N_SYMBOLS, levels)
+    tables = decode_uints(buf[pos : pos + tl], size, what=what)
     r = StreamReader(buf[pos + tl :], what=what)
-    s = np.zeros(n, dtype=np.int64)
-    t0 = 0
-    for (at, gap), nr in zip(batches, rows, strict=True):
-        counts = tables[t0 : t0 + nr * N_SYMBOLS].reshape(nr, N_SYMBOLS)
-        t0 += nr * N_SYMBOLS
-        ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _symbol_context(s, at, gap)
-        if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=nr)):
-            raise BitstreamError(f"{what}: symbol counts do not match {n} symbols")
-        s[at] = r.categorical_by_context(ctx, probabilities_from_counts(counts))
-    return s
+    return read_batches(r, tables, n, np.zeros(n, dtype=np.int64), 1, N_SYMBOLS, N_SYMBOLS, levels, what)

@@ -395,3 +395,75 @@ def decode_uints(buf: bytes, count: int, *, what: str = "integers") -> np.ndarra
     v = read_mantissas(r, cls)
     r.end()
     return v
+
+
+# ----------------------------------------------------------------------------------------------------
+# symbols in dyadic batches, each in the context of its neighbours already known
+# ----------------------------------------------------------------------------------------------------
+
+
+def dyadic_batches(n: int, levels: int):
+    """``(positions, gap)`` of ``n`` symbols coded batch after batch: every ``2^levels``-th first (gap
+    0), then per level ``j`` from ``levels - 1`` down the positions ``2^j`` (mod ``2^(j+1)``), each
+    between two known ones ``gap = 2^j`` away."""
+    idx = np.arange(n, dtype=np.int64)
+    yield idx[idx % (1 << levels) == 0], 0
+    for j in range(levels - 1, -1, -1):
+        yield idx[idx % (2 << j) == (1 << j)], 1 << j
+
+
+def batch_rows(gap: int, n_base: int, S: int) -> int:
+    """Context rows of a batch: ``n_base`` for the first, ``n_base * S * (S + 1)`` for the others."""
+    return n_base if gap == 0 else n_base * S * (S + 1)
+
+
+def batch_context(sym: np.ndarray, at: np.ndarray, gap: int, base: np.ndarray, S: int) -> np.ndarray:
+    """Context of positions ``at``: ``base[at]`` for the first batch, else ``(base * S + left) * (S +
+    1) + right`` with ``left``, ``right`` the symbols ``gap`` before and after, merged at ``S - 1``
+    (``right = S`` past the end)."""
+    if gap == 0:
+        return base[at]
+    after = at + gap
+    right = np.where(after < sym.size, np.minimum(sym[np.minimum(after, sym.size - 1)], S - 1), S)
+    return (base[at] * S + np.minimum(sym[at - gap], S - 1)) * (S + 1) + right
+
+
+def batch_counts(sym: np.ndarray, base: np.ndarray, n_base: int, S: int, C: int, levels: int) -> list:
+    """The encoder's ``[(positions, contexts, counts (rows, C))]`` of every batch of ``sym`` (symbols
+    ``0 .. C - 1``; ``base (n,)`` a context ``0 .. n_base - 1`` both sides know beforehand)."""
+    out = []
+    for at, gap in dyadic_batches(sym.size, levels):
+        ctx = batch_context(sym, at, gap, base, S)
+        rows = batch_rows(gap, n_base, S)
+        out.append((at, ctx, np.bincount(ctx * C + sym[at], minlength=rows * C).reshape(rows, C)))
+    return out
+
+
+def write_batches(w: StreamWriter, sym: np.ndarray, batches: list) -> None:
+    """The symbols of :func:`batch_counts`' batches, in order, each with its rows' probabilities."""
+    for at, ctx, counts in batches:
+        w.categorical_by_context(sym[at], ctx, probabilities_from_counts(counts))
+
+
+def read_batches(r: StreamReader, tables: np.ndarray, n: int, base: np.ndarray, n_base: int, S: int,
+                 C: int, levels: int, what: str) -> np.ndarray:
+    """Inverse of :func:`write_batches`: ``n`` symbols from the counts ``tables`` (every batch's rows
+    of ``C``, concatenated), each batch's row sums checked against its contexts."""
+    sym = np.zeros(n, dtype=np.int64)
+    t0 = 0
+    for at, gap in dyadic_batches(n, levels):
+        rows = batch_rows(gap, n_base, S)
+        if t0 + rows * C > tables.size:
+            raise BitstreamError(f"{what}: truncated count tables")
+        counts = tables[t0 : t0 + rows * C].reshape(rows, C)
+        t0 += rows * C
+        ctx = batch_context(sym, at, gap, base, S)
+        if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
+            raise BitstreamError(f"{what}: symbol counts do not match {n} symbols")
+        sym[at] = r.categorical_by_context(ctx, probabilities_from_counts(counts))
+    return sym
+
+
+def batch_table_size(n: int, n_base: int, S: int, C: int, levels: int) -> int:
+    """Count-table entries of :func:`batch_counts` for ``n`` symbols."""
+    return sum(batch_rows(g, n_base, S) for _, g in dyadic_batches(n, levels)) * C

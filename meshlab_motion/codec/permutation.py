@@ -49,15 +49,19 @@ from .entropy import (
     MAX_CLASS,
     StreamReader,
     StreamWriter,
+    batch_counts,
+    batch_table_size,
     decode_uints,
     encode_uints,
     probabilities_from_counts,
+    read_batches,
     read_blob,
     read_mantissas,
     read_uvarints,
     static_bits,
     uint_classes,
     unzigzag,
+    write_batches,
     write_blob,
     write_mantissas,
     write_uvarints,
@@ -117,38 +121,12 @@ def encode_permutation(p: np.ndarray) -> bytes:
     return min(delta, merge, key=len)
 
 
-def _delta_batches(n: int, levels: int):
-    """``(positions, gap)`` of PERM_DELTA_CONTEXT, batch after batch: every ``2^levels``-th value
-    (gap 0: one context), then per level ``j`` from ``levels - 1`` down the values ``2^j`` (mod
-    ``2^(j+1)``), between two known ones (as ``edgebreaker`` codes its symbols)."""
-    idx = np.arange(n, dtype=np.int64)
-    yield idx[idx % (1 << levels) == 0], 0
-    for j in range(levels - 1, -1, -1):
-        yield idx[idx % (2 << j) == (1 << j)], 1 << j
-
-
-def _delta_context(cls: np.ndarray, at: np.ndarray, gap: int) -> np.ndarray:
-    """Context of positions ``at``: the classes ``gap`` before and after, merged above
-    ``PERM_CONTEXT_CLASSES - 1`` (``PERM_CONTEXT_CLASSES`` after: past the end)."""
-    K = PERM_CONTEXT_CLASSES
-    after = at + gap
-    right = np.where(after < cls.size, np.minimum(cls[np.minimum(after, cls.size - 1)], K - 1), K)
-    return np.minimum(cls[at - gap], K - 1) * (K + 1) + right
-
-
-def _delta_rows(gap: int) -> int:
-    return 1 if gap == 0 else PERM_CONTEXT_CLASSES * (PERM_CONTEXT_CLASSES + 1)
-
-
 def _delta_context_tables(cls: np.ndarray, levels: int) -> list:
-    """``[(positions, contexts, counts)]`` of every batch of PERM_DELTA_CONTEXT for classes ``cls``."""
-    C = int(cls.max()) + 1
-    batches = []
-    for at, gap in _delta_batches(cls.size, levels):
-        ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _delta_context(cls, at, gap)
-        counts = np.bincount(ctx * C + cls[at], minlength=_delta_rows(gap) * C).reshape(-1, C)
-        batches.append((at, ctx, counts))
-    return batches
+    """``[(positions, contexts, counts)]`` of every batch of PERM_DELTA_CONTEXT for classes ``cls``
+    (``entropy.batch_counts``: the classes ``2^j`` before and after, merged above
+    ``PERM_CONTEXT_CLASSES - 1``)."""
+    zero = np.zeros(cls.size, dtype=np.int64)
+    return batch_counts(cls, zero, 1, PERM_CONTEXT_CLASSES, int(cls.max()) + 1, levels)
 
 
 def _delta_context_estimate(cls: np.ndarray, levels: int) -> float:
@@ -162,15 +140,14 @@ def _delta_context_estimate(cls: np.ndarray, levels: int) -> float:
 
 def _encode_delta_context(d: np.ndarray, levels: int) -> bytes:
     """PERM_DELTA_CONTEXT: mode byte, ``u8 levels``, ``varint C`` (classes: 0, then bit lengths), the
-    count tables (section 11 integers: per batch of :func:`_delta_batches` its rows of
-    :func:`_delta_context` x C), then one ANS stream: the classes batch after batch, then every
+    count tables (section 11 integers: per batch of ``entropy.batch_counts`` its rows x C), then one
+    ANS stream: the classes batch after batch, then every
     value's bits below its leading one (p = 1/2) in index order."""
     cls = uint_classes(d)
     C = int(cls.max()) + 1
     batches = _delta_context_tables(cls, levels)
     w = StreamWriter()
-    for at, ctx, counts in batches:
-        w.categorical_by_context(cls[at], ctx, probabilities_from_counts(counts))
+    write_batches(w, cls, batches)
     write_mantissas(w, d, cls)
     tables = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
     return bytes([PERM_DELTA_CONTEXT, levels]) + write_uvarints([C]) + write_blob(tables) + w.finish()
@@ -187,20 +164,11 @@ def _decode_delta_context(buf: bytes, n: int, what: str) -> np.ndarray:
     if not 1 <= C <= MAX_CLASS:
         raise BitstreamError(f"{what}: bad class count {C}")
     C = int(C)
-    batches = list(_delta_batches(n, levels))
     tb, pos = read_blob(buf, pos, what)
-    tables = decode_uints(tb, sum(_delta_rows(g) for _, g in batches) * C, what=what)
+    K = PERM_CONTEXT_CLASSES
+    tables = decode_uints(tb, batch_table_size(n, 1, K, C, levels), what=what)
     r = StreamReader(buf[pos:], what=what)
-    cls = np.zeros(n, dtype=np.int64)
-    t0 = 0
-    for at, gap in batches:
-        rows = _delta_rows(gap)
-        counts = tables[t0 : t0 + rows * C].reshape(rows, C)
-        t0 += rows * C
-        ctx = np.zeros(at.size, dtype=np.int64) if gap == 0 else _delta_context(cls, at, gap)
-        if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
-            raise BitstreamError(f"{what}: permutation class counts do not match {n} items")
-        cls[at] = r.categorical_by_context(ctx, probabilities_from_counts(counts))
+    cls = read_batches(r, tables, n, np.zeros(n, dtype=np.int64), 1, K, C, levels, what)
     v = read_mantissas(r, cls)
     r.end()
     return v
