@@ -584,6 +584,18 @@ def test_golden_delta_context_permutation_decodes_and_reencodes_identically():
     assert make_golden.encode_golden_permutation() == golden
 
 
+def test_golden_creature_connectivity_decodes_and_reencodes_identically():
+    from meshlab_motion.codec import connectivity as cn
+
+    golden = make_golden.GOLDEN_CREATURE_FACES.read_bytes()  # integers only: exact on every machine
+    assert cn.connectivity_parts(golden)["shift model"] == cn.SHIFT_BATCHED
+    faces, n = make_golden.creature_faces()
+    np.testing.assert_array_equal(cn.decode_faces(golden, len(faces), n), faces)
+    with pytest.raises(BitstreamError, match="bad corner shift model"):  # not in a version-4 file
+        cn.decode_faces(golden, len(faces), n, contexts=False)
+    assert make_golden.encode_golden_creature_faces() == golden
+
+
 def test_version_1_golden_file_still_decodes_bit_identically():
     old = make_golden.GOLDEN_V1.read_bytes()
     assert old[4] == 1

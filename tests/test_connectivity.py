@@ -454,10 +454,25 @@ def test_every_corner_shift_model_round_trips(name, model, monkeypatch):
     np.testing.assert_array_equal(cn.decode_faces(data, len(faces), N), faces)
 
 
+def test_batched_corner_shifts_reject_bad_levels(monkeypatch):
+    faces = fan_quads(12, 10, 5)
+    M, N = len(faces), int(faces.max()) + 1
+    with monkeypatch.context() as m:
+        m.setattr(cn, "SHIFT_MODELS", (cn.SHIFT_BATCHED,))
+        data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    np.testing.assert_array_equal(cn.decode_faces(data, M, N), faces)
+    block = traversal_block(data, "face order")
+    at = data.index(block)
+    assert data[at] == cn.SHIFT_BATCHED and 1 <= data[at + 1] <= cn.SHIFT_MAX_LEVELS
+    for levels in (0, cn.SHIFT_MAX_LEVELS + 1):
+        with pytest.raises(BitstreamError, match="bad corner shift levels"):
+            cn.decode_faces(data[: at + 1] + bytes([levels]) + data[at + 2 :], M, N)
+
+
 def test_corner_shifts_in_context_cost_less_on_fan_triangulated_quads(monkeypatch):
     faces = fan_quads(40, 30, 7)  # 2,400 quads: a shift model of ranks and traversal symbols pays
     block = face_order_block(faces)
-    assert block[0] in (cn.SHIFT_BY_RANKS, cn.SHIFT_BY_RANKS_AND_SYMBOL)
+    assert block[0] in (cn.SHIFT_BY_RANKS, cn.SHIFT_BY_RANKS_AND_SYMBOL, cn.SHIFT_BATCHED)
     with monkeypatch.context() as m:  # the two context-free models of format version 3
         m.setattr(cn, "SHIFT_MODELS", (cn.SHIFT_DECODED, cn.SHIFT_BY_LABEL))
         old = face_order_block(faces)
@@ -472,7 +487,7 @@ def test_corrupt_corner_shift_contexts_raise_bitstream_error(monkeypatch):
         data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
     block = traversal_block(data, "face order")
     at = data.index(block)
-    for model in (cn.SHIFT_DECODED, cn.SHIFT_BY_RANKS, len(cn.SHIFT_MODELS)):  # other count tables
+    for model in (cn.SHIFT_DECODED, cn.SHIFT_BY_RANKS, cn.SHIFT_BATCHED, len(cn.SHIFT_MODELS)):  # others
         forged = data[:at] + bytes([model]) + data[at + 1 :]
         with pytest.raises(BitstreamError, match="connectivity section: "):
             cn.decode_faces(forged, M, N)

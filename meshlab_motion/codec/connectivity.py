@@ -51,12 +51,17 @@ from . import edgebreaker as eb
 from .entropy import (
     StreamReader,
     StreamWriter,
+    batch_counts,
+    batch_table_size,
     decode_uints,
     encode_uints,
     probabilities_from_counts,
+    read_batches,
     read_blob,
     read_uvarints,
+    static_bits,
     unzigzag,
+    write_batches,
     write_blob,
     write_uvarints,
     zigzag,
@@ -708,8 +713,11 @@ SHIFT_DECODED = 0  # corner shift coded as is
 SHIFT_BY_LABEL = 1  # coded as the input corner that holds the face's least vertex label
 SHIFT_BY_RANKS = 2  # as is, one context per decoded corner of the least and of the greatest label
 SHIFT_BY_RANKS_AND_SYMBOL = 3  # as is, context: those corners and the face's traversal symbol
+SHIFT_BATCHED = 4  # model 3's context and the shifts of the faces 2^j before and after (dyadic batches)
+#: SHIFT_BATCHED: the dyadic levels the encoder tries.
+SHIFT_MAX_LEVELS = 4
 SHIFT_MODELS_V4 = (SHIFT_DECODED, SHIFT_BY_LABEL)  # what a file of version 3 or 4 may hold
-SHIFT_MODELS_V5 = (*SHIFT_MODELS_V4, SHIFT_BY_RANKS, SHIFT_BY_RANKS_AND_SYMBOL)
+SHIFT_MODELS_V5 = (*SHIFT_MODELS_V4, SHIFT_BY_RANKS, SHIFT_BY_RANKS_AND_SYMBOL, SHIFT_BATCHED)
 SHIFT_MODELS = SHIFT_MODELS_V5  # the models the encoder tries
 #: Traversal "symbol" of a decoded face beyond ``C L E R S`` (0-4): a component's root, a degenerate face.
 FACE_ROOT, FACE_REST = eb.N_SYMBOLS, eb.N_SYMBOLS + 1
@@ -730,7 +738,35 @@ def _shift_contexts(labels: np.ndarray, face_symbol: np.ndarray, model: int) -> 
     ranks = 3 * np.argmin(labels, axis=1) + np.argmax(labels, axis=1)
     if model == SHIFT_BY_RANKS:
         return ranks, 9
-    return ranks * N_FACE_SYMBOLS + face_symbol, 9 * N_FACE_SYMBOLS
+    return ranks * N_FACE_SYMBOLS + face_symbol, 9 * N_FACE_SYMBOLS  # also SHIFT_BATCHED's base
+
+
+def _encode_batched_shifts(sym: np.ndarray, base: np.ndarray, n_base: int) -> bytes:
+    """SHIFT_BATCHED: ``u8 4``, ``u8 levels`` (1 .. SHIFT_MAX_LEVELS, the smallest estimate), ``blob``
+    section 11 integers of the count tables (``entropy.batch_counts``: the first batch per ``base``
+    row, then per level ``base`` x the shifts ``2^j`` before and after), ``blob`` the ANS stream."""
+    best = None
+    for levels in range(1, min(SHIFT_MAX_LEVELS, max(sym.size - 1, 1).bit_length()) + 1):
+        batches = batch_counts(sym, base, n_base, 3, 3, levels)
+        tab = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
+        size = len(tab) + sum(static_bits(c) for _, _, c in batches) / 8
+        if best is None or size < best[0]:
+            best = (size, levels, tab, batches)
+    _, levels, tab, batches = best
+    w = StreamWriter()
+    write_batches(w, sym, batches)
+    return bytes([SHIFT_BATCHED, levels]) + write_blob(tab) + write_blob(w.finish())
+
+
+def _decode_batched_shifts(obuf: bytes, base: np.ndarray, n_base: int, what: str):
+    """Inverse of :func:`_encode_batched_shifts`: ``(shifts, position after the block)``."""
+    if len(obuf) < 2 or not 1 <= obuf[1] <= SHIFT_MAX_LEVELS:
+        raise BitstreamError(f"{what}: bad corner shift levels")
+    levels, n = obuf[1], base.size
+    tb, p = read_blob(obuf, 2, what)
+    tables = decode_uints(tb, batch_table_size(n, n_base, 3, 3, levels), what=what)
+    sb, p = read_blob(obuf, p, what)
+    return read_batches(StreamReader(sb, what=what), tables, n, base, n_base, 3, 3, levels, what), p
 
 
 def face_symbols(symbols: np.ndarray, symbol_position: np.ndarray, real_pos: np.ndarray, n_triangles: int,
@@ -820,10 +856,13 @@ def _encode_face_order(order: np.ndarray, shift: np.ndarray, labels: np.ndarray,
     for model in SHIFT_MODELS:
         sym = _shift_symbols(shift, labels, model)
         ctx, rows = _shift_contexts(labels, face_symbol, model)
-        counts = np.bincount(ctx * 3 + sym, minlength=3 * rows).reshape(rows, 3)
-        w = StreamWriter()
-        w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
-        out = bytes([model]) + write_blob(encode_uints(counts.ravel())) + write_blob(w.finish())
+        if model == SHIFT_BATCHED:
+            out = _encode_batched_shifts(sym, ctx, rows)
+        else:
+            counts = np.bincount(ctx * 3 + sym, minlength=3 * rows).reshape(rows, 3)
+            w = StreamWriter()
+            w.categorical_by_context(sym, ctx, probabilities_from_counts(counts))
+            out = bytes([model]) + write_blob(encode_uints(counts.ravel())) + write_blob(w.finish())
         if best is None or len(out) < len(best):
             best = out
     cand = _by_input_corner(cand, shift)
@@ -871,12 +910,15 @@ def _decode_face_order(
         raise BitstreamError(f"{what}: bad corner shift model")
     model = obuf[0]
     ctx, rows = _shift_contexts(decoded, face_symbol, model)
-    tb, p = read_blob(obuf, 1, what)
-    counts = decode_uints(tb, 3 * rows, what=what).reshape(rows, 3)
-    if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
-        raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
-    sb, p = read_blob(obuf, p, what)
-    sym = StreamReader(sb, what=what).categorical_by_context(ctx, probabilities_from_counts(counts))
+    if model == SHIFT_BATCHED:
+        sym, p = _decode_batched_shifts(obuf, ctx, rows, what)
+    else:
+        tb, p = read_blob(obuf, 1, what)
+        counts = decode_uints(tb, 3 * rows, what=what).reshape(rows, 3)
+        if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
+            raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
+        sb, p = read_blob(obuf, p, what)
+        sym = StreamReader(sb, what=what).categorical_by_context(ctx, probabilities_from_counts(counts))
     shift = (sym - np.argmin(decoded, axis=1)) % 3 if model == SHIFT_BY_LABEL else sym
     rolled = _roll_input(decoded, shift)
     cand = _by_input_corner(cand, shift)

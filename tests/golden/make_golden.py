@@ -11,7 +11,9 @@ connectivity mode: ``shuffled-grid-keep-v5.mmc`` (the face order kept) and ``shu
 (``face_order="any"``: the faces come back in the decoder's traversal order), ``fan-grid-keep-v5.mmc``
 (the 17 x 17 grid's quads fan-triangulated, in a seeded order: the kept face order's corner shifts
 coded in context, shift model 2 or 3), ``delta-context-permutation-v5.bin`` (not a file: one permutation
-code of mode ``PERM_DELTA_CONTEXT``, as the face order's chains hold it), and ``warped-grid-v5.mmc``
+code of mode ``PERM_DELTA_CONTEXT``, as the face order's chains hold it), ``creature-connectivity-v5.bin``
+(not a file either: the connectivity section of ``samples/creature``'s first frame, its corner shifts
+in dyadic batches, ``SHIFT_BATCHED``), and ``warped-grid-v5.mmc``
 (an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
 bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
 ``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
@@ -48,6 +50,7 @@ GOLDEN_QUADS = HERE / "quad-grid-v5.mmc"  # the grid as quads with UVs, material
 GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v5.mmc" for order in ("keep", "any")}
 GOLDEN_FANS = HERE / "fan-grid-keep-v5.mmc"  # fan-triangulated quads, corner shifts in context
 GOLDEN_PERMUTATION = HERE / "delta-context-permutation-v5.bin"  # a PERM_DELTA_CONTEXT permutation code
+GOLDEN_CREATURE_FACES = HERE / "creature-connectivity-v5.bin"  # the sample's connectivity section
 GOLDEN_WARPED = HERE / "warped-grid-v5.mmc"  # an irregular grid: rows in the edge-length bases
 EXPECTED_WARPED = HERE / "warped-grid-v5.decoded.npy"
 GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.mmc"  # 96 frames, 3 fragments, edge-length shapes
@@ -258,6 +261,21 @@ def encode_golden_permutation() -> bytes:
     return encode_permutation(golden_permutation())
 
 
+def creature_faces() -> tuple[np.ndarray, int]:
+    """The triangles and vertex count of ``samples/creature/0001.obj`` (as the reader gives them)."""
+    from meshlab_motion import exchange
+
+    anim = exchange.load_sequence(HERE.parents[1] / "samples" / "creature" / "0001.obj")
+    return anim.cleaning.original_faces, int(anim.cleaning.n_original)
+
+
+def encode_golden_creature_faces() -> bytes:
+    from meshlab_motion.codec.connectivity import encode_faces
+
+    faces, n = creature_faces()
+    return encode_faces(faces, n)
+
+
 def shapes_animation():
     """The wave grid over 24 frames (coded as three fragments on shared shapes)."""
     from meshlab_motion import Animation
@@ -385,6 +403,7 @@ def main() -> None:
         *((lambda o=order: encode_golden_shuffled(o), path, None) for order, path in GOLDEN_SHUFFLED.items()),
         (encode_golden_fans, GOLDEN_FANS, None),
         (encode_golden_permutation, GOLDEN_PERMUTATION, None),
+        (encode_golden_creature_faces, GOLDEN_CREATURE_FACES, None),
         (encode_golden_warped, GOLDEN_WARPED, EXPECTED_WARPED),
         (encode_golden_warped_shapes, GOLDEN_WARPED_SHAPES, EXPECTED_WARPED_SHAPES),
         (encode_golden_cotangent, GOLDEN_COTANGENT, EXPECTED_COTANGENT),
