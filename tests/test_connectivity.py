@@ -454,12 +454,18 @@ def test_every_corner_shift_model_round_trips(name, model, monkeypatch):
     np.testing.assert_array_equal(cn.decode_faces(data, len(faces), N), faces)
 
 
-def test_batched_corner_shifts_reject_bad_levels(monkeypatch):
+def forced_shift_code(model: int, monkeypatch):
+    """``(faces, M, N, data)``: a fan-quad torus coded with the corner shift ``model`` only."""
     faces = fan_quads(12, 10, 5)
     M, N = len(faces), int(faces.max()) + 1
     with monkeypatch.context() as m:
-        m.setattr(cn, "SHIFT_MODELS", (cn.SHIFT_BATCHED,))
+        m.setattr(cn, "SHIFT_MODELS", (model,))
         data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    return faces, M, N, data
+
+
+def test_batched_corner_shifts_reject_bad_levels(monkeypatch):
+    faces, M, N, data = forced_shift_code(cn.SHIFT_BATCHED, monkeypatch)
     np.testing.assert_array_equal(cn.decode_faces(data, M, N), faces)
     block = traversal_block(data, "face order")
     at = data.index(block)
@@ -480,11 +486,7 @@ def test_corner_shifts_in_context_cost_less_on_fan_triangulated_quads(monkeypatc
 
 
 def test_corrupt_corner_shift_contexts_raise_bitstream_error(monkeypatch):
-    faces = fan_quads(12, 10, 5)
-    M, N = len(faces), int(faces.max()) + 1
-    with monkeypatch.context() as m:
-        m.setattr(cn, "SHIFT_MODELS", (cn.SHIFT_BY_RANKS_AND_SYMBOL,))
-        data = cn.encode_faces(faces, N, modes=[cn.MODE_TRAVERSAL])
+    faces, M, N, data = forced_shift_code(cn.SHIFT_BY_RANKS_AND_SYMBOL, monkeypatch)
     block = traversal_block(data, "face order")
     at = data.index(block)
     for model in (cn.SHIFT_DECODED, cn.SHIFT_BY_RANKS, cn.SHIFT_BATCHED, len(cn.SHIFT_MODELS)):  # others

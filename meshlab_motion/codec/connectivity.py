@@ -51,7 +51,6 @@ from . import edgebreaker as eb
 from .entropy import (
     StreamReader,
     StreamWriter,
-    batch_counts,
     batch_table_size,
     decode_uints,
     encode_uints,
@@ -59,7 +58,7 @@ from .entropy import (
     read_batches,
     read_blob,
     read_uvarints,
-    static_bits,
+    smallest_batches,
     unzigzag,
     write_batches,
     write_blob,
@@ -745,14 +744,9 @@ def _encode_batched_shifts(sym: np.ndarray, base: np.ndarray, n_base: int) -> by
     """SHIFT_BATCHED: ``u8 4``, ``u8 levels`` (1 .. SHIFT_MAX_LEVELS, the smallest estimate), ``blob``
     section 11 integers of the count tables (``entropy.batch_counts``: the first batch per ``base``
     row, then per level ``base`` x the shifts ``2^j`` before and after), ``blob`` the ANS stream."""
-    best = None
-    for levels in range(1, min(SHIFT_MAX_LEVELS, max(sym.size - 1, 1).bit_length()) + 1):
-        batches = batch_counts(sym, base, n_base, 3, 3, levels)
-        tab = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
-        size = len(tab) + sum(static_bits(c) for _, _, c in batches) / 8
-        if best is None or size < best[0]:
-            best = (size, levels, tab, batches)
-    _, levels, tab, batches = best
+    levels, tab, batches = smallest_batches(
+        sym, base, n_base, 3, 3, range(1, min(SHIFT_MAX_LEVELS, max(sym.size - 1, 1).bit_length()) + 1)
+    )
     w = StreamWriter()
     write_batches(w, sym, batches)
     return bytes([SHIFT_BATCHED, levels]) + write_blob(tab) + write_blob(w.finish())

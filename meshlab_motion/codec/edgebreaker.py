@@ -51,13 +51,11 @@ from ..errors import BitstreamError
 from .entropy import (
     StreamReader,
     StreamWriter,
-    batch_counts,
     batch_table_size,
     decode_uints,
-    encode_uints,
     read_batches,
     read_uvarints,
-    static_bits,
+    smallest_batches,
     write_batches,
     write_uvarints,
 )
@@ -608,14 +606,9 @@ def encode_symbols(symbols: np.ndarray) -> bytes:
     s = np.asarray(symbols, dtype=np.int64)
     n = s.size
     zero = np.zeros(n, dtype=np.int64)
-    best = None
-    for levels in range(0, min(MAX_SYMBOL_LEVELS, max(n - 1, 0).bit_length()) + 1):
-        batches = batch_counts(s, zero, 1, N_SYMBOLS, N_SYMBOLS, levels)
-        tab = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
-        size = len(tab) + sum(static_bits(c) for _, _, c in batches) / 8
-        if best is None or size < best[0]:
-            best = (size, levels, tab, batches)
-    _, levels, tab, batches = best
+    levels, tab, batches = smallest_batches(
+        s, zero, 1, N_SYMBOLS, N_SYMBOLS, range(0, min(MAX_SYMBOL_LEVELS, max(n - 1, 0).bit_length()) + 1)
+    )
     w = StreamWriter()
     write_batches(w, s, batches)
     return bytes([levels]) + write_uvarints([len(tab)]) + tab + w.finish()

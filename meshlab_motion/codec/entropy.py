@@ -439,6 +439,19 @@ def batch_counts(sym: np.ndarray, base: np.ndarray, n_base: int, S: int, C: int,
     return out
 
 
+def smallest_batches(sym: np.ndarray, base: np.ndarray, n_base: int, S: int, C: int, levels) -> tuple:
+    """``(levels, tables, batches)`` of the level count in ``levels`` whose :func:`batch_counts` code
+    smallest (estimated: the count tables' bytes, ``tables``, and the symbols' entropy)."""
+    best = None
+    for lv in levels:
+        batches = batch_counts(sym, base, n_base, S, C, lv)
+        tab = encode_uints(np.concatenate([c.ravel() for _, _, c in batches]))
+        size = len(tab) + sum(static_bits(c) for _, _, c in batches) / 8
+        if best is None or size < best[0]:
+            best = (size, lv, tab, batches)
+    return best[1:]
+
+
 def write_batches(w: StreamWriter, sym: np.ndarray, batches: list) -> None:
     """The symbols of :func:`batch_counts`' batches, in order, each with its rows' probabilities."""
     for at, ctx, counts in batches:
