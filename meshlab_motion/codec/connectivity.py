@@ -660,8 +660,7 @@ def _encode_traversal(faces: np.ndarray, N: int, keep: bool):
     if keep:
         labels = np.concatenate([lab[cls[real_pos]], faces[rest_idx]])
         fcand = _face_candidates(st.opposite, real_pos, T, rest_idx.size)
-        w = eb.wrap(st.symbols, st.n_components)
-        fsym = face_symbols(st.symbols, w.symbol_position, real_pos, T, rest_idx.size)
+        fsym = face_symbols(st.symbols, st.symbol_position, real_pos, T, rest_idx.size)
         block, keyed = _encode_face_order(order, shift, labels, fcand, fsym)
         parts.append(write_blob(block))
         if keyed:

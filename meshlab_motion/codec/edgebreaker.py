@@ -512,7 +512,8 @@ class Structure:
     """What :func:`encode_structure` found: the symbols and what the decoder will rebuild.
 
     ``classes`` are the decoder's vertex classes of its corners and ``class_vertex`` their input
-    vertex (``-1``: cone apex); ``surface_corner`` maps every decoded corner to the surface's.
+    vertex (``-1``: cone apex); ``surface_corner`` maps every decoded corner to the surface's;
+    ``symbol_position`` is the traversal position of every symbol (``Wrapped.symbol_position``).
     """
 
     symbols: np.ndarray
@@ -524,6 +525,7 @@ class Structure:
     surface_corner: np.ndarray
     opposite: np.ndarray
     n_input: int
+    symbol_position: np.ndarray
 
 
 def encode_structure(triangles: np.ndarray) -> Structure | None:
@@ -534,7 +536,7 @@ def encode_structure(triangles: np.ndarray) -> Structure | None:
     T = surface.opposite.size // 3
     if T == 0:
         z = np.zeros(0, dtype=np.int64)
-        return Structure(z, 0, np.zeros((0, 2), dtype=np.int64), 0, z, z, z, z, 0)
+        return Structure(z, 0, np.zeros((0, 2), dtype=np.int64), 0, z, z, z, z, 0, z)
     # a root per component: its first input triangle, entered by corner 0 (the decoded corner order of
     # a root is its input order)
     tri_of = np.arange(3 * T, dtype=np.int64) // 3
@@ -586,7 +588,7 @@ def encode_structure(triangles: np.ndarray) -> Structure | None:
     opp[x], opp[y] = y, x
     return Structure(
         trav.symbols, trav.n_components, explicit, n_cls, cls, class_vertex, surface_corner, opp,
-        surface.n_input,
+        surface.n_input, w.symbol_position,
     )
 
 
