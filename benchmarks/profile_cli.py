@@ -52,7 +52,7 @@ STAGES = [
     ("  inverse GFT (inverse_spatial)", "codec/transform.py", "inverse_spatial"),
     ("input-order copies (restore_input_order)", "meshlab_motion/sequence.py", "restore_input_order"),
     ("error report (metrics.error_report)", "meshlab_motion/metrics.py", "error_report"),
-    ("OBJ frames written (frame_text)", "exchange/obj.py", "frame_text"),
+    ("OBJ frames written (frame_bytes)", "exchange/obj.py", "frame_bytes"),
 ]
 
 

@@ -37,6 +37,7 @@ from ..sequence import Surface, frame_normals, triangle_surface, validate_arrays
 from .atomic import AtomicFiles, atomic_write_bytes
 from .frame import Format, FrameMesh
 from .frame import where as _where
+from .numtext import g17_rows
 from .onefile import srgb_colors
 from .outputs import check_outputs
 
@@ -712,7 +713,7 @@ class _ObjLayout:
         self.surface = surface
         self.n = n_vertices
         self.vdigits = 17 if precision is None else int(precision)
-        self.short_digits = None  # see frame_text
+        self.short_digits = None  # see frame_bytes
         decimals = surface.extras.get("obj", {}).get("vn_decimals") if surface.extras else None
         if precision is not None:
             self.nfmt = "vn " + " ".join([f"%.{int(precision)}g"] * 3) + "\n"
@@ -748,17 +749,18 @@ class _ObjLayout:
             nrm = _rows_text("vn", surface.normals, _digits_exact(surface.normals))
         self.colors = surface.colors
         self.cdigits = _digits_exact(surface.colors) if surface.colors is not None else 0
-        # static pieces between the per-frame v (and vn) blocks
+        # static pieces between the per-frame v (and vn) blocks, encoded once
         self.blocks = []
         lo = np.zeros(4, dtype=np.int64)
         for i, hi in enumerate(self.ends):
             self.blocks.append(
                 (
                     (int(lo[0]), int(hi[0])),
-                    "".join(uv[lo[1]:hi[1]]),
+                    "".join(uv[lo[1]:hi[1]]).encode("utf-8"),
                     (int(lo[2]), int(hi[2])),
-                    "".join(nrm[lo[2]:hi[2]]) if nrm else None,
-                    "".join(faces[lo[3]:hi[3]]) + (self.statement_lines[i] if i < len(st) else ""),
+                    "".join(nrm[lo[2]:hi[2]]).encode("utf-8") if nrm else None,
+                    ("".join(faces[lo[3]:hi[3]]) + (self.statement_lines[i] if i < len(st) else "")).encode(
+                        "utf-8"),
                 )
             )
             lo = hi
@@ -769,30 +771,35 @@ class _ObjLayout:
             fields += [f"%.{self.cdigits}g"] * self.colors.shape[1]
         return "v " + " ".join(fields) + "\n"
 
-    def frame_text(self, positions: np.ndarray, normals: np.ndarray | None, mtllib) -> str:
-        """One frame's OBJ text. With ``short_digits`` set, ``v`` values are written with that many
-        significant digits when they read back exactly (checked block by block), else with 17."""
+    def frame_bytes(self, positions: np.ndarray, normals: np.ndarray | None, mtllib) -> bytes:
+        """One frame's OBJ text, UTF-8. With ``short_digits`` set, ``v`` values are written with that many
+        significant digits when they read back exactly (checked block by block), else with 17 (``%.17g``:
+        ``numtext.g17_rows`` when there are no colours, the same bytes)."""
         vals = positions if self.colors is None else np.concatenate([positions, self.colors], axis=1)
         short = self.short_digits
         vfmt = self._vfmt(self.vdigits if short is None else short)
-        parts = [f"mtllib {name}\n" for name in mtllib]
+        exact = short is None and self.vdigits == 17 and self.colors is None
+        parts = [f"mtllib {name}\n".encode() for name in mtllib]
         nfmt = self.nfmt
         for (a, b), uv_text, (na, nb), nrm_text, tail in self.blocks:
             if b > a:
                 block = vals[a:b]
-                text = (vfmt * (b - a)) % tuple(block.ravel().tolist())
-                if short is not None:
-                    back = np.fromstring(text.replace("v ", " "), sep=" ")
-                    if not np.array_equal(back, block.ravel()):
-                        text = (self._vfmt(17) * (b - a)) % tuple(block.ravel().tolist())
-                parts.append(text)
+                if exact:
+                    parts.append(g17_rows("v", block))
+                else:
+                    text = (vfmt * (b - a)) % tuple(block.ravel().tolist())
+                    if short is not None:
+                        back = np.fromstring(text.replace("v ", " "), sep=" ")
+                        if not np.array_equal(back, block.ravel()):
+                            text = (self._vfmt(17) * (b - a)) % tuple(block.ravel().tolist())
+                    parts.append(text.encode("ascii"))
             parts.append(uv_text)
             if nrm_text is not None:
                 parts.append(nrm_text)
             elif normals is not None and nb > na:
-                parts.append((nfmt * (nb - na)) % tuple(normals[na:nb].ravel().tolist()))
+                parts.append(((nfmt * (nb - na)) % tuple(normals[na:nb].ravel().tolist())).encode("ascii"))
             parts.append(tail)
-        return "".join(parts)
+        return b"".join(parts)
 
 
 def _mtl_outputs(surface: Surface, n_frames: int) -> tuple[list[tuple[str, ...]], dict[str, bytes]]:
@@ -977,18 +984,21 @@ class FrameStream:
 
 
 def _frame_bytes(layout: _ObjLayout, positions, normals, mtllib) -> bytes:
-    return layout.frame_text(positions, normals, mtllib).encode("utf-8")
+    return layout.frame_bytes(positions, normals, mtllib)
 
 
 def _obj_bytes(vertices: np.ndarray, faces: np.ndarray, precision: int | None, header: str | None) -> bytes:
-    p = 17 if precision is None else int(precision)
-    vfmt = f"v %.{p}g %.{p}g %.{p}g\n"
     parts = []
     if header:
-        parts.append("".join(f"# {line}\n" for line in header.splitlines()))
-    parts.append((vfmt * vertices.shape[0]) % tuple(vertices.ravel().tolist()))
-    parts.append(("f %d %d %d\n" * faces.shape[0]) % tuple((faces.ravel() + 1).tolist()))
-    return "".join(parts).encode("ascii")
+        parts.append("".join(f"# {line}\n" for line in header.splitlines()).encode("ascii"))
+    if precision is None:  # %.17g
+        parts.append(g17_rows("v", vertices))
+    else:
+        p = int(precision)
+        vfmt = f"v %.{p}g %.{p}g %.{p}g\n"
+        parts.append(((vfmt * vertices.shape[0]) % tuple(vertices.ravel().tolist())).encode("ascii"))
+    parts.append((("f %d %d %d\n" * faces.shape[0]) % tuple((faces.ravel() + 1).tolist())).encode("ascii"))
+    return b"".join(parts)
 
 
 def write_obj(path, vertices, faces, *, precision: int | None = None, header: str | None = None) -> None:
