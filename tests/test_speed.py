@@ -584,3 +584,32 @@ def test_a_retry_searches_finer_from_its_own_step_with_its_columns_kept():
     assert np.log2(step / got) <= 0.5 * np.log2(1.02) + KG_TOLERANCES[2] + 1e-12
     assert set(calls) == {(7, 0.05)}
     assert KGTarget(percent=0.2, frame_percent=0.24).finer_step(fc, step, budget2, {}) is None
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sparse_shapes_decode_equals_the_reference_and_the_dense_integers(seed):
+    """Many rows, few values not zero (the shared shapes): the decoder's lists of significant
+    coefficients give the reference's integers, as arrays or as ``(idx, values)``; ``dequantize_sparse``
+    of those gives ``dequantize``'s floats bit for bit."""
+    from meshlab_motion.codec.quantize import dequantize_sparse
+
+    rng = np.random.default_rng(100 + seed)
+    spec = np.concatenate([np.arange(n) for n in rng.integers(20, 200, size=6)])
+    T = 60
+    s = 40.0 / (1 + spec[None, :, None]) ** 1.5 / (1 + np.arange(T)[:, None, None]) ** 0.5
+    Q = np.round(rng.laplace(size=(T, spec.size, 3)) * s).astype(np.int64)
+    lay = bitplane.Layout(T, spec)
+    P, levels, chunks = bitplane.encode_planes([Q], [lay])
+    for cut in (P, max(P - 2, 1)):
+        part = [[b if row < cut else None for b in r] for row, r in enumerate(chunks)]
+        (dense,), low = bitplane.decode_planes([bitplane.Layout(T, spec)], P, levels, part)
+        ((idx, values),), low2 = bitplane.decode_planes([bitplane.Layout(T, spec)], P, levels, part,
+                                                        sparse=True)
+        (ref,), rlow = _reference_decode_planes([lay], P, levels, part)
+        assert low == low2 == rlow and np.array_equal(dense, ref)
+        assert np.array_equal(idx, np.flatnonzero(ref)) and np.array_equal(values, ref.reshape(-1)[idx])
+        for step, rnd, bias in ((0.01, 0.4, 0.3), (0.37, 0.15, 0.45)):
+            got = dequantize_sparse(idx, values, ref.shape, step, rnd, bias)
+            assert got.tobytes() == dequantize(ref, step, rnd, bias, 0).tobytes()
+    assert bitplane.Layout(T, spec).base.tobytes() == (
+        lay.spectral_base[None, :] + lay.temporal_base[:, None]).tobytes()

@@ -83,11 +83,19 @@ class Layout:
         s = np.asarray(spectral_index, dtype=np.int64)
         self.shape = (int(n_times), int(s.shape[0]), 3)
         self.has_prev = s > 0  # position i-1 is in the same segment
-        sb = _band(s, N_SPECTRAL_BANDS)
-        tb = _half_band(np.arange(n_times), N_TEMPORAL_BANDS)
-        # (sb * 17 + tb) * 5, (T, N), in one pass over the output
-        self.base = np.empty((self.shape[0], self.shape[1]), dtype=np.int64)
-        np.add((sb * (N_TEMPORAL_BANDS * N_NEIGHBOUR))[None, :], (tb * N_NEIGHBOUR)[:, None], out=self.base)
+        # the base context (sb * 17 + tb) * 5 of (t, i) is spectral_base[i] + temporal_base[t]
+        self.spectral_base = _band(s, N_SPECTRAL_BANDS) * (N_TEMPORAL_BANDS * N_NEIGHBOUR)
+        self.temporal_base = _half_band(np.arange(n_times), N_TEMPORAL_BANDS) * N_NEIGHBOUR
+        self._base = None
+
+    @property
+    def base(self) -> np.ndarray:
+        """Base (neighbourhood-free) context ``(T, N) int64`` of every position, built on first use (the
+        decoder's sparse planes do without it: 89 MB for 221 shapes x 50k vertices)."""
+        if self._base is None:
+            self._base = np.empty((self.shape[0], self.shape[1]), dtype=np.int64)
+            np.add(self.spectral_base[None, :], self.temporal_base[:, None], out=self._base)
+        return self._base
 
     def significance_contexts(self, sig: np.ndarray) -> np.ndarray:
         """Context ``(T, N)`` of the not-yet-significant coefficients at every position."""
@@ -167,11 +175,10 @@ class _BaseGroups:
     group of a (spectral, temporal) band pair is the outer sum of the band's times and indices: no sort.
     """
 
-    def __init__(self, base: np.ndarray):
-        T, N = base.shape
-        tband = (base[:, 0] // N_NEIGHBOUR) % N_TEMPORAL_BANDS
-        sband = (base[0, :] // N_NEIGHBOUR) // N_TEMPORAL_BANDS
-        self.n = N
+    def __init__(self, layout: Layout):
+        tband = layout.temporal_base // N_NEIGHBOUR
+        sband = layout.spectral_base // (N_NEIGHBOUR * N_TEMPORAL_BANDS)
+        self.n = layout.shape[1]
         self.times = [np.flatnonzero(tband == b) for b in range(N_TEMPORAL_BANDS)]
         self.index = [np.flatnonzero(sband == a) for a in range(N_SPECTRAL_BANDS)]
         sizes = np.zeros(N_CONTEXTS, dtype=np.int64)
@@ -225,7 +232,7 @@ class _ClusterPlanes:
         self.n_pos = self.base.size
         self.top = int(f.max()) if f.size else -1
         self.base_counts = 3 * np.bincount(self.base, minlength=N_CONTEXTS)
-        self.groups = _BaseGroups(layout.base)
+        self.groups = _BaseGroups(layout)
         # m: the plane above which a position is not quiet (its axes' and its neighbours' f)
         f3 = self.f3
         m = np.maximum(np.maximum(np.maximum(f3[:, 0], f3[:, 1]), np.maximum(f3[:, 2], self.gs)), self.gt)
@@ -349,7 +356,9 @@ def decode_planes(
     levels: np.ndarray,
     chunks: list[list[bytes | None]],
     clusters: list[int] | None = None,
-) -> tuple[list[np.ndarray | None], list[int]]:
+    *,
+    sparse: bool = False,
+) -> tuple[list, list[int]]:
     """Decode the chunks present, cluster by cluster.
 
     Parameters
@@ -362,6 +371,9 @@ def decode_planes(
         before it.
     clusters : list of int, optional
         Clusters to decode (default all); the others are returned as ``None``.
+    sparse : bool
+        Each cluster as ``(idx, values)`` instead: the flat indices (ascending) into its ``(T_c, N, 3)``
+        array of the values not zero, and those values (int64).
 
     Returns
     -------
@@ -376,20 +388,22 @@ def decode_planes(
     for c in todo:
         rows = [chunks[row][c] for row in range(n_planes)]
         n_rows = next((i for i, d in enumerate(rows) if d is None), n_planes)
-        out[c] = _decode_cluster(layouts[c], n_planes, levels, rows[:n_rows], c)
+        out[c] = _decode_cluster(layouts[c], n_planes, levels, rows[:n_rows], c, sparse)
         if n_rows:
             low[c] = n_planes - n_rows
     return out, low
 
 
-def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[bytes], c: int) -> np.ndarray:
-    """Signed magnitudes ``(T, N, 3)`` of one cluster from its first ``len(rows)`` plane chunks."""
+def _decode_cluster(lay: Layout, n_planes: int, levels: np.ndarray, rows: list[bytes], c: int,
+                    sparse: bool = False):
+    """Signed magnitudes ``(T, N, 3)`` of one cluster from its first ``len(rows)`` plane chunks (``sparse``:
+    ``(idx, values)`` of those not zero)."""
     dec = _ClusterDecoder(lay)
     for row, data in enumerate(rows):
         p = n_planes - 1 - row
         r = StreamReader(data, what=f"coefficient chunk (plane {p}, cluster {c})")
         dec.read_plane(p, np.asarray(levels[row], dtype=np.int64), r)
-    return dec.signed()
+    return dec.signed_sparse() if sparse else dec.signed()
 
 
 class _ClusterDecoder:
@@ -399,74 +413,82 @@ class _ClusterDecoder:
     positions with no significant axis and no significant neighbour (*quiet*) have their base context,
     so while few positions are not quiet a plane is decoded from those and from the quiet positions of
     the base contexts that carry symbols (``SPARSE_FRACTION``), else from a scan of all positions.
+
+    Per position it keeps the significant axes (a count and a bit mask) and whether it is quiet; the
+    significant coefficients are a list (ascending flat indices) with their magnitudes, signs and planes
+    of significance beside them: no array of the cluster's coefficients until :meth:`signed` (the shared
+    shapes of a file, 221 x 50k x 3 coefficients of which 0.3 % are not zero, decode in lists of that
+    size: :meth:`signed_sparse`).
     """
 
     def __init__(self, lay: Layout):
         T, N, _ = lay.shape
         self.N = N
         self.n_pos = n_pos = T * N
-        n = 3 * n_pos
         self.shape = lay.shape
         self.layout = lay
-        self.mag = np.zeros(n, dtype=np.int64)
-        self.neg = np.zeros(n, dtype=bool)
-        self.sig = np.zeros(n, dtype=bool)
-        self.sig3 = self.sig.reshape(n_pos, 3)
-        self.fp1 = np.zeros(n, dtype=np.int8)  # 1 + the plane in which a coefficient became significant
         self.ax = np.zeros(n_pos, dtype=np.int8)  # significant axes of each position
+        self.axm = np.zeros(n_pos, dtype=np.uint8)  # which: bit a for axis a
         self.act = np.zeros(n_pos, dtype=bool)  # a significant axis or neighbour: not quiet
-        self.base = lay.base.reshape(-1).astype(np.intp, copy=False)
-        hp = np.asarray(lay.has_prev, dtype=bool)
-        self.hp_prev = np.tile(hp, T)  # (t, i - 1) is a spectral neighbour
-        nxt = np.zeros(N, dtype=bool)
-        nxt[:-1] = hp[1:]
-        self.hp_next = np.tile(nxt, T)  # (t, i + 1) is one
+        self.active = np.zeros(0, dtype=np.intp)  # the positions of act, ascending
+        self.hp = np.asarray(lay.has_prev, dtype=bool)  # (t, i - 1) is a spectral neighbour
+        self.hn = np.zeros(N, dtype=bool)  # (t, i + 1) is one
+        self.hn[:-1] = self.hp[1:]
+        self._dense = None  # (base, has-prev, has-next) per position, for planes scanned whole
         self.groups: _BaseGroups | None = None  # built the first time a plane may be sparse
         self.old = np.zeros(0, dtype=np.intp)  # the significant coefficients, ascending (refined next)
+        self.mag = np.zeros(0, dtype=np.int64)  # their magnitudes decoded so far
+        self.neg = np.zeros(0, dtype=bool)  # their signs
+        self.fp1 = np.zeros(0, dtype=np.int8)  # 1 + the plane in which each became significant
 
     def contexts(self, q: np.ndarray) -> np.ndarray:
         """Context of positions ``q`` in the current state."""
         N, ax = self.N, self.ax
-        anys = ax > 0
+        t, i = np.divmod(q, N)
         h = ax[q].copy()
         nb = np.zeros(q.size, dtype=bool)
-        m = self.hp_prev[q]
-        nb[m] = anys[q[m] - 1]
-        m = self.hp_next[q]
-        nb[m] |= anys[q[m] + 1]
+        m = self.hp[i]
+        nb[m] = ax[q[m] - 1] > 0
+        m = self.hn[i]
+        nb[m] |= ax[q[m] + 1] > 0
         h += nb.view(np.int8)
         nb[:] = False
         m = q >= N
-        nb[m] = anys[q[m] - N]
+        nb[m] = ax[q[m] - N] > 0
         m = q < self.n_pos - N
-        nb[m] |= anys[q[m] + N]
+        nb[m] |= ax[q[m] + N] > 0
         h += nb.view(np.int8)
-        return self.base[q] + h
+        return self.layout.temporal_base[t] + self.layout.spectral_base[i] + h
 
     def all_contexts(self) -> np.ndarray:
         """Context of every position: the neighbours by shifted slices of the flat ``(T*N,)`` arrays."""
+        if self._dense is None:
+            T = self.shape[0]
+            base = self.layout.base.reshape(-1).astype(np.intp, copy=False)
+            self._dense = (base, np.tile(self.hp, T), np.tile(self.hn, T))
+        base, hp_prev, hp_next = self._dense
         N, ax = self.N, self.ax
         anys = ax > 0
         h = ax.copy()
         nb = np.zeros(self.n_pos, dtype=bool)
-        nb[1:] = anys[:-1] & self.hp_prev[1:]
-        nb[:-1] |= anys[1:] & self.hp_next[:-1]
+        nb[1:] = anys[:-1] & hp_prev[1:]
+        nb[:-1] |= anys[1:] & hp_next[:-1]
         h += nb.view(np.int8)
         nb[:] = False
         nb[N:] = anys[:-N]
         nb[:-N] |= anys[N:]
         h += nb.view(np.int8)
-        return self.base + h
+        return base + h
 
     def candidate_positions(self, some_tab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (ascending) with candidates in contexts ``some_tab`` marks, and their contexts."""
         act, ax = self.act, self.ax
-        sparse = int(np.count_nonzero(act)) <= SPARSE_FRACTION * self.n_pos
+        sparse = self.active.size <= SPARSE_FRACTION * self.n_pos
         if sparse:
-            self.groups = self.groups or _BaseGroups(self.layout.base)
+            self.groups = self.groups or _BaseGroups(self.layout)
             sparse = self.groups.size(some_tab) <= SPARSE_FRACTION * self.n_pos
         if sparse:
-            A = np.flatnonzero(act)
+            A = self.active
             ctx_a = self.contexts(A)
             q = self.groups.positions(some_tab)
             pos = np.sort(np.concatenate([q[~act[q]], A[some_tab[ctx_a] & (ax[A] < 3)]]))
@@ -483,7 +505,8 @@ class _ClusterDecoder:
         some_tab = lev > 0  # contexts whose candidates are coded or all ones
         p_tab = LEVEL_P[lev]
         pos, ctx = self.candidate_positions(some_tab)
-        cand = ~self.sig3[pos]  # (m, 3): candidates in C order are the row-major True entries
+        # (m, 3): candidates (axes not significant) in C order are the row-major True entries
+        cand = (self.axm[pos][:, None] & _AXIS_BITS) == 0
         cctx = np.repeat(ctx, 3 - self.ax[pos])
         coded = coded_tab[cctx]
         bits = ones_tab[cctx]
@@ -492,45 +515,58 @@ class _ClusterDecoder:
         hit[cand] = bits
         f = np.flatnonzero(hit)  # (position slot, axis) of the newly significant, ascending
         new_idx = 3 * pos[f // 3] + f % 3
-        self.neg[new_idx] = r.bits(new_idx.size, 0.5).astype(bool)
+        neg = r.bits(new_idx.size, 0.5).astype(bool)
         bit = np.int64(1) << p
-        old = self.old  # refined: significant before this plane
-        if old.size:
-            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.fp1[old] - (p + 1), N_REF_CONTEXTS).astype(np.intp)
+        if self.old.size:  # refined: significant before this plane
+            ctx_r = (N_SIG_CONTEXTS - 1) + np.minimum(self.fp1 - (p + 1), N_REF_CONTEXTS).astype(np.intp)
             lr = lev[ctx_r]
             coded = (lr > 0) & (lr < LEVELS - 1)
             b_r = lr == LEVELS - 1
             b_r[coded] = r.bits(int(coded.sum()), p_tab[ctx_r[coded]]).astype(bool)
-            self.mag[old[b_r]] |= bit
+            self.mag[b_r] |= bit
         r.end()
         if new_idx.size:
-            self.mark_significant(new_idx, p)
+            self.mark_significant(new_idx, neg, p)
 
-    def mark_significant(self, new_idx: np.ndarray, p: int) -> None:
-        """Coefficients ``new_idx`` (ascending flat indices) became significant in plane ``p``."""
+    def mark_significant(self, new_idx: np.ndarray, neg: np.ndarray, p: int) -> None:
+        """Coefficients ``new_idx`` (ascending flat indices, signs ``neg``) became significant in plane
+        ``p``."""
         N, n_pos, act = self.N, self.n_pos, self.act
-        self.mag[new_idx] |= np.int64(1) << p
-        self.sig[new_idx] = True
-        self.fp1[new_idx] = p + 1
-        # merge into the ascending list of significant coefficients (as np.flatnonzero(self.sig) would
-        # give it, without a scan of every coefficient per plane)
-        self.old = np.insert(self.old, np.searchsorted(self.old, new_idx), new_idx)
-        q = new_idx // 3  # ascending: runs of one position
+        # merged into the ascending list of significant coefficients (as np.flatnonzero of a dense
+        # significance array would give it)
+        at = np.searchsorted(self.old, new_idx)
+        self.old = np.insert(self.old, at, new_idx)
+        self.mag = np.insert(self.mag, at, np.int64(1) << p)
+        self.neg = np.insert(self.neg, at, neg)
+        self.fp1 = np.insert(self.fp1, at, np.int8(p + 1))
+        q, axis = np.divmod(new_idx, 3)  # q ascending: runs of one position
         first = np.flatnonzero(np.concatenate([[True], q[1:] != q[:-1]]))
         u = q[first]
         self.ax[u] += np.diff(np.append(first, q.size)).astype(np.int8)
-        act[u] = True
-        act[u[self.hp_prev[u]] - 1] = True
-        act[u[self.hp_next[u]] + 1] = True
-        act[u[u >= N] - N] = True
-        act[u[u < n_pos - N] + N] = True
+        self.axm[u] |= np.bitwise_or.reduceat(_AXIS_BITS[axis], first)
+        i = u % N
+        near = np.concatenate([u, u[self.hp[i]] - 1, u[self.hn[i]] + 1, u[u >= N] - N, u[u < n_pos - N] + N])
+        near = near[~act[near]]  # not active before: the positions to add (a position can come twice)
+        near.sort()
+        near = near[np.concatenate([[True], near[1:] != near[:-1]])] if near.size else near
+        act[near] = True
+        self.active = np.insert(self.active, np.searchsorted(self.active, near), near)
 
     def signed(self) -> np.ndarray:
-        """The signed magnitudes ``(T, N, 3)`` int64 decoded so far (unknown low bits zero): the decoder's
-        last step, negating its magnitudes in place (no other copy of a cluster's size)."""
-        np.negative(self.mag, out=self.mag, where=self.neg)
-        self.neg[:] = False
-        return self.mag.reshape(self.shape)
+        """The signed magnitudes ``(T, N, 3)`` int64 decoded so far (unknown low bits zero)."""
+        out = np.zeros(self.shape, dtype=np.int64)
+        idx, values = self.signed_sparse()
+        out.reshape(-1)[idx] = values
+        return out
+
+    def signed_sparse(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(idx, values)``: the flat indices (ascending) of the coefficients known not to be zero and
+        their signed magnitudes (int64): :meth:`signed` without its zeros."""
+        return self.old, np.where(self.neg, -self.mag, self.mag)
+
+
+#: Bit of each axis in ``_ClusterDecoder.axm``.
+_AXIS_BITS = np.array([1, 2, 4], dtype=np.uint8)
 
 
 def pack_levels(levels: np.ndarray) -> bytes:

@@ -91,7 +91,7 @@ from .connectivity import (
 )
 from .correction import apply_corrections, read_corrections
 from .entropy import decode_uints, read_blob, read_uvarints, unzigzag
-from .quantize import dequantize
+from .quantize import dequantize, dequantize_sparse
 from .records import (
     decode_cleaning,
     decode_labels,
@@ -624,11 +624,15 @@ def read_shapes(
             f"{what}: {len(buf) - pos} bytes of chunks, the index describes {int(lengths.sum())}"
         )
     chunks, _ = split_chunks(buf[pos:], lengths, crcs, what)
-    Qs, low = bitplane.decode_planes([layout_of(bases, int(r))], P, levels, [[c] for c in chunks])
-    if edge_length is None:
-        return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0)
+    layout = layout_of(bases, int(r))
+    # the shapes are mostly zeros (221 x 50k x 3 of which 0.3 % are not): decoded as lists of those
+    (idx, values), = bitplane.decode_planes([layout], P, levels, [[c] for c in chunks], sparse=True)[0]
+    if edge_length is None:  # dequantized_shapes of the integers, without them
+        return dequantize_sparse(idx, values, layout.shape, step, rnd / 65536.0, bias / 65536.0)
+    Q = np.zeros(layout.shape, dtype=np.int64)
+    Q.reshape(-1)[idx] = values
     faces, cache, *kind = edge_length
-    return dequantized_shapes(Qs[0], step, rnd / 65536.0, bias / 65536.0, low_plane, step1=step1,
+    return dequantized_shapes(Q, step, rnd / 65536.0, bias / 65536.0, low_plane, step1=step1,
                               faces=faces, bases=bases, cache=cache,
                               laplacian=kind[0] if kind else "edge-length")
 

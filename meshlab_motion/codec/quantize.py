@@ -139,6 +139,30 @@ def dequantize(
     return out.reshape(q.shape)
 
 
+def dequantize_sparse(
+    idx: np.ndarray, values: np.ndarray, shape: tuple, step: float, rounding: float = 0.5, bias: float = 0.5
+) -> np.ndarray:
+    """:func:`dequantize` (``low_plane = 0``) of the integer array ``shape`` that is zero but at the flat
+    indices ``idx``, where it holds ``values`` (not zero): the same floats (zeros are +0.0, the others go
+    through the same element-wise operations), without the integer array.
+
+    Parameters
+    ----------
+    idx : (k,) int array, flat indices into ``shape``
+    values : (k,) signed integer array, not zero
+    shape : tuple
+    step, rounding, bias : float
+
+    Returns
+    -------
+    shape float64 array
+    """
+    out = np.zeros(shape, dtype=np.float64)
+    if len(idx):
+        out.reshape(-1)[idx] = dequantize(np.asarray(values), step, rounding, bias, 0)
+    return out
+
+
 def quantization_error2(c: np.ndarray, step: float, rounding: float = 0.5, bias: float = 0.5) -> float:
     """``sum((c - dequantize(quantize(c, step, rounding), step, rounding, bias)) ** 2)`` without the
     integer and dequantized arrays (fully decoded values: ``low_plane = 0``).
