@@ -94,14 +94,29 @@ def _digits(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return text.view(np.uint8)[:, 3:], 16 - trailing
 
 
+#: Per field length ``L`` (characters after the sign column), the columns of a field that hold its
+#: text (the sign column apart), as three 8-byte words: ``_KEEP[L].view(bool)`` is ``arange(24) <= L``.
+_KEEP = (np.arange(WIDTH)[None, :] <= np.arange(WIDTH)[:, None]).view(np.uint64)
+
+
+#: Values formatted at a time: the temporaries stay small (in cache, and reused rather than mapped
+#: afresh: whole-frame temporaries made every frame cost twice as much, in page faults).
+BLOCK = 1 << 13
+
+
 def g17_into(out: np.ndarray, keep: np.ndarray, x: np.ndarray) -> None:
-    """Write the ``%.17g`` text of every value of ``x (m,) float64`` into ``out (m, WIDTH) uint8`` (views
-    allowed), marking its characters in ``keep (m, WIDTH) bool``: ``out[i][keep[i]]`` is
-    ``b"%.17g" % x[i]`` (the other columns hold anything)."""
+    """Write the ``%.17g`` text of every value of ``x (m,) float64`` into ``out (m, WIDTH) uint8``,
+    marking its characters in ``keep (m, WIDTH) bool``: ``out[i][keep[i]]`` is ``b"%.17g" % x[i]`` (the
+    other columns hold anything). Both may be views whose rows are contiguous."""
     x = np.asarray(x, dtype=np.float64).reshape(-1)
-    m = x.size
+    for a in range(0, x.size, BLOCK):
+        _g17_block(out[a : a + BLOCK], keep[a : a + BLOCK], x[a : a + BLOCK])
+
+
+def _g17_block(out: np.ndarray, keep: np.ndarray, x: np.ndarray) -> None:
+    out64, keep64 = out.view(np.uint64), keep.view(np.uint64)
     out[:, :2] = _ZERO
-    length = np.ones(m, dtype=np.int64)  # characters after the sign column (zeros: "0")
+    length = np.ones(x.size, dtype=np.int64)  # characters after the sign column (zeros: "0")
     a = np.abs(x)
     finite = np.isfinite(a)
     nz = np.flatnonzero(finite & (a != 0.0))
@@ -120,7 +135,8 @@ def g17_into(out: np.ndarray, keep: np.ndarray, x: np.ndarray) -> None:
             order = np.argsort(E.astype(np.int8), kind="stable")
             nz, q, E = nz[order], q[order], E[order]
         digits, last = _digits(q)
-        buf = np.full((nz.size, WIDTH), _ZERO, dtype=np.uint8)
+        buf = np.full((nz.size, WIDTH), _ZERO, dtype=np.uint8)  # the fields, in this order
+        blen = np.empty(nz.size, dtype=np.int64)
         bounds = np.flatnonzero(np.diff(E)) + 1
         for lo, hi in zip([0, *bounds.tolist()], [*bounds.tolist(), nz.size], strict=True):
             e, d, ls = int(E[lo]), digits[lo:hi], last[lo:hi]
@@ -128,14 +144,15 @@ def g17_into(out: np.ndarray, keep: np.ndarray, x: np.ndarray) -> None:
                 buf[lo:hi, 1 : e + 2] = d[:, : e + 1]
                 buf[lo:hi, e + 2] = _POINT
                 buf[lo:hi, e + 3 : 19] = d[:, e + 1 :]
-                length[nz[lo:hi]] = np.where(ls <= e, e + 1, ls + 2)
+                blen[lo:hi] = np.where(ls <= e, e + 1, ls + 2)
             else:  # "0.", -e - 1 zeros, the 17 digits
                 lead = 1 - e
                 buf[lo:hi, 2] = _POINT
                 buf[lo:hi, lead + 1 : lead + 18] = d
-                length[nz[lo:hi]] = lead + ls + 1
-        out[nz] = buf
-    np.less_equal(np.arange(WIDTH)[None, :], length[:, None], out=keep)
+                blen[lo:hi] = lead + ls + 1
+        out64[nz] = buf.view(np.uint64)
+        length[nz] = blen
+    keep64[:] = _KEEP[length]
     keep[:, 0] = np.signbit(x)
     out[:, 0] = _MINUS
     for i in other.tolist():  # not finite, |x| < 1e-4 or >= 1e17: Python's own text
@@ -151,7 +168,8 @@ def g17_rows(prefix: str, values: np.ndarray) -> bytes:
     Parameters
     ----------
     prefix : str
-        ASCII text starting every line (``"v"``), followed by a space before each value.
+        ASCII text starting every line (``"v"``, at most 6 characters), followed by a space before each
+        value.
     values : (n, k) float array
 
     Returns
@@ -163,14 +181,24 @@ def g17_rows(prefix: str, values: np.ndarray) -> bytes:
     if n == 0:
         return b""
     pre = ("\n" + prefix + " ").encode("ascii")
-    head = len(pre)  # each value's cell: a head ("\n" prefix " " before a line's first value, else " ")
-    cells = np.empty((n * k, head + WIDTH), dtype=np.uint8)
-    mask = np.empty(cells.shape, dtype=bool)
-    g17_into(cells[:, head:], mask[:, head:], values.reshape(-1))
-    c3, m3 = cells.reshape(n, k, -1), mask.reshape(n, k, -1)
-    c3[:, :, :head] = np.frombuffer(pre, dtype=np.uint8)
-    m3[:, 0, :head] = True
-    m3[:, 1:, : head - 1] = False
-    m3[:, 1:, head - 1] = True
-    m3[0, 0, 0] = False  # no newline before the first line
-    return cells[mask].tobytes() + b"\n"
+    if len(pre) > 8:
+        raise ValueError(f"prefix {prefix!r} is longer than 6 characters")
+    # each value's cell: 8 bytes of head (a line's first value: "\n" prefix " " right-aligned, else " ")
+    # and its field; 32 bytes, so fields go in and out as 8-byte words. Lines go block by block through
+    # the same two buffers (small: in cache, no fresh pages per frame)
+    rows = max(1, BLOCK // k)
+    cells = np.empty((min(n, rows), k, 8 + WIDTH), dtype=np.uint8)
+    mask = np.zeros(cells.shape, dtype=bool)
+    cells[:, :, 8 - len(pre) : 8] = np.frombuffer(pre, dtype=np.uint8)
+    mask[:, 0, 8 - len(pre) : 8] = True
+    mask[:, 1:, 7] = True
+    flat_values = values.reshape(-1)
+    parts = []
+    for a in range(0, n, rows):
+        b = min(n, a + rows)
+        c, m = cells[: b - a].reshape(-1, 8 + WIDTH), mask[: b - a].reshape(-1, 8 + WIDTH)
+        g17_into(c[:, 8:], m[:, 8:], flat_values[a * k : b * k])
+        parts.append(c[m].tobytes())
+    parts[0] = parts[0][1:]  # no newline before the first line
+    parts.append(b"\n")
+    return b"".join(parts)
