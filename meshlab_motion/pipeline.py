@@ -511,6 +511,8 @@ def _file_report(rep: dict, options, kg: float, n_frames: int) -> dict:
         "max_frame_kg": options.frame_bound_for(n_frames),  # the bound in force (percent), None: none
         "options": options.as_dict(),
         "face_order": rep.get("choices", {}).get("face_order", {}),
+        # the default fragments coded both ways (encode.priced_against_block): both sizes, the choice
+        "block_pricing": rep.get("choices", {}).get("block_pricing"),
         "fragments": [
             {k: f[k] for k in ("frames", "bytes", "bpvf", "step", "kg", "worst_frame", "corrected_frames")
              if k in f}

@@ -807,3 +807,25 @@ def test_target_kg_reached_from_below_within_a_fraction(coded, trot):
     data, rep = coded
     kg = metrics.kg_error(trot.frames, decode_bytes(data).animation.frames)
     assert 0.5 * (1.0 - 0.004) <= kg <= 0.5
+
+
+@pytest.mark.slow
+def test_long_sequences_are_priced_against_one_block():
+    """Every default cut one block can code is priced (``BLOCK_PRICED_FRAGMENTS``: up to
+    ``MAX_KLT_FRAMES`` frames, 16 default fragments): a 600-frame clip (10 fragments, not priced before
+    2026-12-25) gets both sizes and the smaller; over ``MAX_KLT_FRAMES`` frames nothing is priced (one
+    block cannot code them)."""
+    from meshlab_motion.codec import encode as enc
+    from meshlab_motion.codec.bitstream import MAX_KLT_FRAMES
+
+    assert enc.BLOCK_PRICED_FRAGMENTS * enc.DEFAULT_FRAGMENT_FRAMES == MAX_KLT_FRAMES
+    anim = changing_creature(n_frames=600, freq=3)
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5), return_report=True)
+    priced = rep["choices"]["block_pricing"]
+    assert priced["chosen"] in ("one block", "fragments") and rep["bytes"] == len(data)
+    assert len(data) == min(priced["one_block_bytes"], priced["default_bytes"])
+    assert rep["n_fragments"] == (1 if priced["chosen"] == "one block" else 10)
+    assert metrics.kg_error(anim.frames, decode_bytes(data).animation.frames) <= 0.5
+    longer = changing_creature(n_frames=MAX_KLT_FRAMES + 40, freq=2)
+    _, rep2 = encode_animation(longer, PARAMS, EncodeOptions(target_kg=0.5), return_report=True)
+    assert "block_pricing" not in rep2["choices"] and rep2["n_fragments"] == 17

@@ -136,8 +136,16 @@ def test_compress_prints_the_choice_and_reports_it(creature, tmp_path, capsys):
     assert res.report["params"]["max_segment_vertices"] == int(choice["chosen"].split("<=")[1])
     assert out.read_bytes() == (tmp_path / "d.mmc").read_bytes()  # compress -o chooses by default
     assert main(["compress", str(seq), "-o", str(tmp_path / "e.mmc"), "--target-kg", "0.5"]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("method parameters: ")]
+    printed = capsys.readouterr().out.splitlines()
+    lines = [ln for ln in printed if ln.startswith("method parameters: ")]
     assert len(lines) == 1 and choice["reason"] in lines[0]
+    # two default fragments: coded both ways, the choice and both sizes reported and printed
+    bp = res.report["file"]["block_pricing"]
+    assert bp["chosen"] in ("one block", "fragments")
+    assert res.report["file"]["bytes"] == min(bp["default_bytes"], bp["one_block_bytes"])
+    lines = [ln for ln in printed if ln.startswith("fragments: coded both ways")]
+    assert len(lines) == 1 and f"{bp['default_bytes']:,} bytes" in lines[0]
+    assert f"{bp['one_block_bytes']:,} in one block" in lines[0]
 
 
 def test_no_pilot_where_it_would_cost_more_than_the_budget(creature, monkeypatch):

@@ -117,6 +117,18 @@ def face_order_line(report: dict) -> str | None:
     return None
 
 
+def block_pricing_line(report: dict) -> str | None:
+    """Whether the default fragments or one block was written, with both sizes, one line (None when
+    the file was not coded both ways: ``encode.block_worth_pricing``)."""
+    bp = (report.get("file") or {}).get("block_pricing") or {}
+    if "chosen" not in bp:
+        return None
+    n = len((report.get("file") or {}).get("fragments") or ())
+    kept = "one block" if bp["chosen"] == "one block" else f"the {n} default fragments"
+    return (f"fragments: coded both ways, {kept} written ({bp['default_bytes']:,} bytes in default "
+            f"fragments, {bp['one_block_bytes']:,} in one block; --fragment-frames N keeps a length)")
+
+
 def run_compress(args) -> int:
     """``compress``: ``pipeline.compress`` with the command line's settings; prints the summary."""
     from .. import pipeline
@@ -156,6 +168,8 @@ def run_compress(args) -> int:
         choice = (report.get("file") or {}).get("choice")
         if choice is not None:
             print(f"method parameters: {choice['reason']}")
+        if block_pricing_line(report):
+            print(block_pricing_line(report))
         motion = (report.get("file") or {}).get("motion")
         if motion is not None:
             print(f"motion compensation: {motion['reason']}")

@@ -212,8 +212,11 @@ def encode_stream(
 
 
 #: The default fragments are priced against one block (:func:`block_worth_pricing`) when there are at
-#: most this many (the one block's KLT stays small, and both files are held in memory) ...
-BLOCK_PRICED_FRAGMENTS = 8
+#: most this many: every default cut of a sequence one block can code (``MAX_KLT_FRAMES``; both files
+#: are held in memory, the block's positions bounded by ``BLOCK_PRICED_BYTES``). It was 8 (512 frames)
+#: until 2026-12-25: a 1,000-frame robot arm was then 8.7 % larger than one block at KG 0.1 %
+#: (docs/codec.md, "Long sequences") ...
+BLOCK_PRICED_FRAGMENTS = MAX_KLT_FRAMES // DEFAULT_FRAGMENT_FRAMES
 #: ... and their KG at the global rate pass's common step differ by at least this ratio (max / min),
 #: and the one block's positions (float64) take at most ``BLOCK_PRICED_BYTES``. 1: whenever the pass
 #: ran (max / min >= 1). It was 1.5 (only fragments of unequal errors, where they cost up to 19 % more),
