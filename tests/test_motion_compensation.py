@@ -52,6 +52,22 @@ def test_rotations_round_trip():
     np.testing.assert_allclose(mc.rotation_vectors(R), rv, atol=1e-9)
 
 
+def test_solve3_inverts_blended_rotations():
+    """The encoder's adjugate solve against LAPACK's on blends of two rotations (what ``L`` is): equal
+    to 1e-13 of the result's size (the blends' condition numbers reach 183 at this seed, median 1.6:
+    1e-13 leaves a factor of 2 over 183 x eps x the sizes), and ``L solve3(L, r) == r`` to the same."""
+    rng = np.random.default_rng(3)
+    rv = rng.normal(size=(2, 4, 500, 3))
+    R = mc.rotation_matrices(rv.reshape(-1, 3)).reshape(2, 4, 500, 3, 3)
+    w = rng.uniform(0.2, 0.8, size=(4, 500, 1, 1))
+    L = w * R[0] + (1 - w) * R[1]
+    r = rng.normal(size=(4, 500, 3)) * 10
+    y = mc.solve3(L, r)
+    scale = np.abs(y).max()
+    np.testing.assert_allclose(y, np.linalg.solve(L, r[..., None])[..., 0], rtol=0, atol=1e-13 * scale)
+    np.testing.assert_allclose(np.einsum("...ij,...j->...i", L, y), r, rtol=0, atol=1e-13 * scale)
+
+
 def test_fit_recovers_analytic_motion(parts):
     anim, labels, truth = parts
     fitted = mc.fit_parts(anim.frames[0], anim.frames, labels)

@@ -258,13 +258,28 @@ def linear_motion(D: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.n
     return out
 
 
+def solve3(L: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``L^-1 r`` of 3 x 3 matrices ``L (..., 3, 3)`` and vectors ``r (..., 3)`` by the adjugate
+    (``np.linalg.solve`` calls LAPACK once per matrix: 2.3x slower on 16 x 50k blended rotations, the
+    two within 4e-15 there). The encoder's only solve: the decoder puts the motion back as ``L Y + b``."""
+    (a, b, c), (d, e, f), (g, h, i) = np.moveaxis(L, (-2, -1), (0, 1))
+    x, y, z = np.moveaxis(r, -1, 0)
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    inv_det = 1.0 / (a * A + b * B + c * C)
+    out = np.empty_like(r)
+    out[..., 0] = (A * x + (c * h - b * i) * y + (b * f - c * e) * z) * inv_det
+    out[..., 1] = (B * x + (a * i - c * g) * y + (c * d - a * f) * z) * inv_det
+    out[..., 2] = (C * x + (b * g - a * h) * y + (a * e - b * d) * z) * inv_det
+    return out
+
+
 def remove_motion(X: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.ndarray:
     """``Y = L^-1 (X - b)`` (what the encoder codes) of frames ``X (T, N, 3)`` at ``frames (T,)``."""
     frames = np.asarray(frames, dtype=np.int64)
     Y = np.empty_like(X)
     for a in range(0, frames.size, _CHUNK):
         L, b = _vertex_transforms(model, frames[a : a + _CHUNK])
-        Y[a : a + _CHUNK] = np.linalg.solve(L, (X[a : a + _CHUNK] - b)[..., None])[..., 0]
+        Y[a : a + _CHUNK] = solve3(L, X[a : a + _CHUNK] - b)
     return Y
 
 
