@@ -68,6 +68,19 @@ def test_solve3_inverts_blended_rotations():
     np.testing.assert_allclose(np.einsum("...ij,...j->...i", L, y), r, rtol=0, atol=1e-13 * scale)
 
 
+def test_solve3_of_a_singular_blend_is_finite():
+    """Two rotations half a turn apart blended half and half (``L`` of rank 1 about the axis): the
+    least-squares answer, finite, whose ``L y`` is ``r``'s component along the axis (what ``L``
+    reaches), not an infinity; the regular matrix beside it is solved as before."""
+    R = mc.rotation_matrices(np.array([[0.0, 0.0, 0.3], [0.0, 0.0, 0.3 + np.pi]]))
+    L = np.stack([0.5 * R[0] + 0.5 * R[1], R[0]])
+    r = np.array([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
+    y = mc.solve3(L, r)
+    assert np.isfinite(y).all()
+    np.testing.assert_allclose(L[0] @ y[0], [0.0, 0.0, 3.0], atol=1e-12)
+    np.testing.assert_allclose(L[1] @ y[1], r[1], atol=1e-12)
+
+
 def test_fit_recovers_analytic_motion(parts):
     anim, labels, truth = parts
     fitted = mc.fit_parts(anim.frames[0], anim.frames, labels)

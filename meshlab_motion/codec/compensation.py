@@ -258,18 +258,32 @@ def linear_motion(D: np.ndarray, model: MotionModel, frames: np.ndarray) -> np.n
     return out
 
 
+#: ``|det L|`` at or under which :func:`solve3` takes the least-squares solution.
+SINGULAR_DET = 1e-12
+
+
 def solve3(L: np.ndarray, r: np.ndarray) -> np.ndarray:
     """``L^-1 r`` of 3 x 3 matrices ``L (..., 3, 3)`` and vectors ``r (..., 3)`` by the adjugate
     (``np.linalg.solve`` calls LAPACK once per matrix: 2.3x slower on 16 x 50k blended rotations, the
-    two within 4e-15 there). The encoder's only solve: the decoder puts the motion back as ``L Y + b``."""
+    two within 4e-15 there). The encoder's only solve: the decoder puts the motion back as ``L Y + b``.
+    A (near) singular ``L`` -- ``|det L| <= SINGULAR_DET``: two parts' rotations about half a turn
+    apart, blended about half and half -- gets the least-squares solution of least norm
+    (``np.linalg.pinv``, singular values under 1e-9 of the largest dropped) instead of values of the
+    order of ``1 / det``: its vertex then decodes to the part of ``r`` that ``L`` reaches, an error the rate
+    control sees. The blends' entries are at most 1 in size, so the bound is absolute."""
     (a, b, c), (d, e, f), (g, h, i) = np.moveaxis(L, (-2, -1), (0, 1))
     x, y, z = np.moveaxis(r, -1, 0)
     A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    inv_det = 1.0 / (a * A + b * B + c * C)
-    out = np.empty_like(r)
-    out[..., 0] = (A * x + (c * h - b * i) * y + (b * f - c * e) * z) * inv_det
-    out[..., 1] = (B * x + (a * i - c * g) * y + (c * d - a * f) * z) * inv_det
-    out[..., 2] = (C * x + (b * g - a * h) * y + (a * e - b * d) * z) * inv_det
+    det = a * A + b * B + c * C
+    bad = ~(np.abs(det) > SINGULAR_DET)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_det = 1.0 / det
+        out = np.empty_like(r)
+        out[..., 0] = (A * x + (c * h - b * i) * y + (b * f - c * e) * z) * inv_det
+        out[..., 1] = (B * x + (a * i - c * g) * y + (c * d - a * f) * z) * inv_det
+        out[..., 2] = (C * x + (b * g - a * h) * y + (a * e - b * d) * z) * inv_det
+    if bad.any():
+        out[bad] = np.einsum("nij,nj->ni", np.linalg.pinv(L[bad], rcond=1e-9), r[bad])
     return out
 
 
