@@ -74,6 +74,8 @@ def test_other_prefixes_and_widths_and_empty():
 
 
 def test_reads_back_exactly():
+    """Exact on purpose: 17 significant digits identify every double (IEEE 754), and parsing is
+    correctly rounded, so the text reads back bit for bit on any CPU (no BLAS is involved)."""
     v = np.random.default_rng(12).normal(size=(5000, 3))
     back = np.array(g17_rows("v", v).decode().replace("v ", " ").split(), dtype=np.float64)
     assert np.array_equal(back, v.ravel())

@@ -590,7 +590,8 @@ def test_a_retry_searches_finer_from_its_own_step_with_its_columns_kept():
 def test_sparse_shapes_decode_equals_the_reference_and_the_dense_integers(seed):
     """Many rows, few values not zero (the shared shapes): the decoder's lists of significant
     coefficients give the reference's integers, as arrays or as ``(idx, values)``; ``dequantize_sparse``
-    of those gives ``dequantize``'s floats bit for bit."""
+    of those gives ``dequantize``'s floats bit for bit. Exact on purpose: the planes are integers, and
+    the floats come from the same element-wise IEEE operations on the same inputs (no BLAS, no sum)."""
     from meshlab_motion.codec.quantize import dequantize_sparse
 
     rng = np.random.default_rng(100 + seed)

@@ -168,8 +168,9 @@ def run_compress(args) -> int:
         choice = (report.get("file") or {}).get("choice")
         if choice is not None:
             print(f"method parameters: {choice['reason']}")
-        if block_pricing_line(report):
-            print(block_pricing_line(report))
+        priced = block_pricing_line(report)
+        if priced:
+            print(priced)
         motion = (report.get("file") or {}).get("motion")
         if motion is not None:
             print(f"motion compensation: {motion['reason']}")
