@@ -35,7 +35,8 @@ def test_container_round_trip():
         assert struct.unpack_from("<H", v, 4)[0] == version
         with pytest.raises(BitstreamError, match=f"unknown section coefficients in a version-{version} file"):
             bitstream.read_container(v)
-    assert bitstream.FORMAT_VERSION == bitstream.VERSION_5 == 5 and bitstream.READ_VERSIONS == (1, 2, 3, 4, 5)
+    assert bitstream.FORMAT_VERSION == bitstream.VERSION_6 == 6
+    assert bitstream.READ_VERSIONS == (1, 2, 3, 4, 5, 6)
 
 
 def _full(payloads=None):
@@ -64,7 +65,7 @@ def test_container_rejects_bad_magic_version_and_crc():
         bitstream.read_container(b"MM")
     newer = bytearray(data)
     newer[4:6] = struct.pack("<H", max(bitstream.READ_VERSIONS) + 1)
-    with pytest.raises(UnsupportedVersionError, match="format version 6 is not supported"):
+    with pytest.raises(UnsupportedVersionError, match="format version 7 is not supported"):
         bitstream.read_container(bytes(newer))
     d = bytearray(data)
     d[10] ^= 0x40  # inside the directory
@@ -99,7 +100,7 @@ def test_frozen_section_ids():
     assert {v: k for k, v in bitstream.SECTION_NAMES_BY_ID.items()} == ids
     assert (bitstream.FLAG_SHAPES_EDGE_LENGTH, bitstream.FLAG_MOTION) == (1, 2)
     assert bitstream.SECTION_ATTRIBUTES == 9 and bitstream.SECTION_FRAGMENTS == 10
-    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3, 4, 5)
+    assert bitstream.MAGIC == b"MMC\x1a" and bitstream.READ_VERSIONS == (1, 2, 3, 4, 5, 6)
     # connectivity modes: 0-2 in every version, the traversal (3) from version 3 on
     assert connectivity.MODES_V2 == (0, 1, 2) and connectivity.MODE_TRAVERSAL == 3
     assert connectivity.MODES == (0, 1, 2, 3)

@@ -420,12 +420,19 @@ def test_integer_streams_are_coded_exactly_as_the_golden_file_does():
     import hashlib
 
     assert hashlib.sha256(index + chunks).hexdigest() == PLANES_SHA256
+    from meshlab_motion.codec.entropy import stream_sentinels
+
+    with stream_sentinels(False):  # the same integers as versions 2 to 5 code them
+        _, index5, chunks5 = encode_planes_block(Q, lay)
+    assert hashlib.sha256(index5 + chunks5).hexdigest() == PLANES_SHA256_V5
 
 
-#: sha256 of the bit-plane block of the seeded integers above (index + chunks), format version 2.
-#: Integers in, bytes out: the same on every machine (constriction's ANS coder and zlib's deflate at
-#: level 9 are part of the format; a zlib-ng build would be the one thing to change these bytes).
-PLANES_SHA256 = "3b6c40df267e04d7352d338cae184655ad3202525fd77d48b58778075a57f72d"
+#: sha256 of the bit-plane block of the seeded integers above (index + chunks), format version 6
+#: (``PLANES_SHA256_V5``: versions 2 to 5, without the streams' sentinels). Integers in, bytes out: the
+#: same on every machine (constriction's ANS coder and zlib's deflate at level 9 are part of the
+#: format; a zlib-ng build would be the one thing to change these bytes).
+PLANES_SHA256 = "4d7f2c38b0a4f907cbcdff70fd0887dc142c242589676becee3b42a0c0b04332"
+PLANES_SHA256_V5 = "3b6c40df267e04d7352d338cae184655ad3202525fd77d48b58778075a57f72d"
 
 
 def test_quad_golden_file_keeps_polygons_uvs_and_materials():
@@ -485,6 +492,69 @@ def test_version_4_golden_files_still_decode(name):
     np.testing.assert_array_equal(dec.animation.cleaning.original_faces, now.cleaning.original_faces)
 
 
+_CURRENT_TWIN = {  # the version-6 golden file coded as each frozen version-5 one was
+    "wave-grid": "GOLDEN", "quad-grid": "GOLDEN_QUADS", "fan-grid-keep": "GOLDEN_FANS",
+    "warped-grid": "GOLDEN_WARPED", "warped-grid-shapes": "GOLDEN_WARPED_SHAPES",
+    "warped-grid-cotangent": "GOLDEN_COTANGENT", "wave-grid-shapes": "GOLDEN_SHAPES",
+    "jitter-grid-atoms": "GOLDEN_ATOMS", "hard-frame-corrected": "GOLDEN_CORRECTED",
+    "rigid-parts-motion": "GOLDEN_MOTION",
+}
+
+
+def _current_twin(name: str):
+    if name.startswith("shuffled-grid-"):
+        return make_golden.GOLDEN_SHUFFLED[name.rsplit("-", 1)[1]]
+    return getattr(make_golden, _CURRENT_TWIN[name])
+
+
+@pytest.mark.parametrize("name", sorted(make_golden.GOLDEN_V5))
+def test_version_5_golden_files_still_decode(name):
+    """Version 6 only adds the streams' sentinels: a frozen version-5 file decodes (sentinels off) to
+    its committed frames, and to its version-6 twin's, whose sections are its own plus a sentinel per
+    non-empty stream (a few bytes each); a version-5 file relabelled 6 is refused (no sentinels)."""
+    path, expected = make_golden.GOLDEN_V5[name]
+    old, dec = _decoded_old_golden(path.read_bytes(), 5)
+    new = _current_twin(name).read_bytes()
+    now = decode_bytes(new)
+    assert now.version == bitstream.FORMAT_VERSION == bitstream.VERSION_6
+    if expected is not None:
+        assert_positions_close(dec.animation.frames, np.load(expected))
+    assert_positions_close(dec.animation.frames, now.animation.frames)
+    faces = now.animation.cleaning.original_faces
+    np.testing.assert_array_equal(dec.animation.cleaning.original_faces, faces)
+    a, b = read_container(old), read_container(new)
+    assert list(a) == list(b)
+    assert min(len(b[sid].data) - len(a[sid].data) for sid in a) >= 0  # a sentinel per stream, or
+    assert len(old) < len(new) < 1.02 * len(old)  # nothing: it fits in the last word's slack
+    relabelled = bytearray(old)
+    relabelled[4] = bitstream.VERSION_6
+    sections = [(sid, sec.data) for sid, sec in a.items()]
+    head = bitstream.write_container(sections, bitstream.VERSION_5)
+    assert old.startswith(head)
+    as_v6 = bitstream.write_container(sections, bitstream.VERSION_6) + old[len(head):]
+    with pytest.raises(BitstreamError, match="not read exactly to its end"):
+        decode_bytes(as_v6)
+
+
+def test_version_5_integer_streams_still_decode():
+    """The frozen version-5 permutation code and connectivity section decode with the sentinels off
+    (integers: exact) and are refused with them on."""
+    from meshlab_motion.codec import connectivity as cn
+    from meshlab_motion.codec import permutation as pm
+    from meshlab_motion.codec.entropy import stream_sentinels
+
+    p = make_golden.golden_permutation()
+    faces, n = make_golden.creature_faces()
+    perm = make_golden.GOLDEN_PERMUTATION_V5.read_bytes()
+    conn = make_golden.GOLDEN_CREATURE_FACES_V5.read_bytes()
+    with stream_sentinels(False):
+        np.testing.assert_array_equal(pm.decode_permutation(perm, p.size), p)
+        np.testing.assert_array_equal(cn.decode_faces(conn, len(faces), n), faces)
+        assert make_golden.encode_golden_creature_faces() == conn  # the version-5 encoder's bytes
+    with pytest.raises(BitstreamError, match="not read exactly to its end"):
+        cn.decode_faces(conn, len(faces), n)
+
+
 def test_version_3_golden_files_still_decode():
     old, dec = _decoded_old_golden(make_golden.GOLDEN_V3.read_bytes(), 3)
     assert_positions_close(dec.animation.frames, np.load(make_golden.EXPECTED_V3))
@@ -500,9 +570,9 @@ def test_version_3_golden_files_still_decode():
 def test_version_3_file_may_not_use_the_edge_length_bases():
     from meshlab_motion.codec.bitstream import write_container
 
-    v4 = make_golden.GOLDEN_WARPED.read_bytes()
+    v4 = make_golden.GOLDEN_V5["warped-grid"][0].read_bytes()  # (no sentinels, as a version 3 file)
     sections = [(sid, sec.data) for sid, sec in read_container(v4).items()]
-    head = write_container(sections, bitstream.FORMAT_VERSION)
+    head = write_container(sections, bitstream.VERSION_5)
     assert v4.startswith(head)
     as_v3 = write_container(sections, bitstream.VERSION_3) + v4[len(head) :]
     with pytest.raises(BitstreamError, match="geometry mode 1 in a version-3 file"):
@@ -567,8 +637,9 @@ def test_fan_golden_file_codes_its_corner_shifts_in_context():
     np.testing.assert_array_equal(decode_bytes(golden).animation.cleaning.original_faces,
                                   anim.cleaning.original_faces)
     # the shift models in context are version 5's: the same sections in a version-4 container are refused
+    golden = make_golden.GOLDEN_V5["fan-grid-keep"][0].read_bytes()  # (no sentinels, as version 4)
     sections = [(sid, sec.data) for sid, sec in read_container(golden).items()]
-    head = write_container(sections, bitstream.FORMAT_VERSION)
+    head = write_container(sections, bitstream.VERSION_5)
     as_v4 = write_container(sections, bitstream.VERSION_4) + golden[len(head) :]
     with pytest.raises(BitstreamError, match="bad corner shift model"):
         decode_bytes(as_v4)

@@ -237,7 +237,7 @@ def test_permutation_round_trip_and_cost(n):
         assert 8 * len(buf) < lfact(n) + 0.1 * n + 64  # + mode byte, block length, ANS flush
     assert pm.encode_permutation(np.arange(n)) == bytes([pm.PERM_IDENTITY])
     runs = np.concatenate([np.arange(n // 2, n), np.arange(n // 2)])  # two increasing runs
-    assert len(pm.encode_permutation(runs)) <= 8 + n // 4
+    assert len(pm.encode_permutation(runs)) <= 12 + n // 4  # (12: with a stream sentinel word, version 6)
     np.testing.assert_array_equal(pm.decode_permutation(pm.encode_permutation(runs), n), runs)
 
 

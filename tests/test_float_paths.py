@@ -130,17 +130,29 @@ def test_partial_and_full_decode_paths_agree(coded, wave):
 
 
 def test_inputs_perturbed_by_1e_12_decode_to_the_same_positions(wave):
-    # at a fixed step the quantized integers only change where a coefficient lies within ~1e-12 of a
-    # quantization threshold, which moves a decoded position by at most one step
+    """At a fixed step the quantized integers only change where a coefficient lies within ~1e-12 of a
+    quantization threshold, which moves a decoded position by at most one step. That holds where the
+    encoder's discrete choices are the same; a choice made by comparing coded sizes can flip at a near
+    tie, and on this fixture the shared shapes' choice does (format version 6: its sentinel bytes moved
+    the candidates' sizes; every position then differs by up to a step). So the strict check is made
+    with the shapes off, and with them (the default) both files must code their own input alike: sizes
+    within 3 %, the same error within 10 %."""
     from meshlab_motion import Animation
+    from meshlab_motion.metrics import kg_error
 
     step = 1e-3
     noise = np.random.default_rng(3).standard_normal(wave.frames.shape)
     moved = Animation(wave.frames + PERTURBATION * noise, wave.faces, wave.names)
-    options = EncodeOptions(step=step, fragment_frames=4)
+    options = EncodeOptions(step=step, fragment_frames=4, shapes=0)
     a = decode_bytes(encode_animation(wave, PARAMS, options)).animation.frames
     b = decode_bytes(encode_animation(moved, PARAMS, options)).animation.frames
     diff = np.abs(a - b)
     assert diff.max() <= step
     close = diff <= FLOAT_PATH_RTOL * 10 + PERTURBATION * 10
     assert close.mean() >= 0.99
+    options = EncodeOptions(step=step, fragment_frames=4)
+    da, db = encode_animation(wave, PARAMS, options), encode_animation(moved, PARAMS, options)
+    assert abs(len(da) - len(db)) <= 0.03 * len(da)
+    ka = kg_error(wave.frames, decode_bytes(da).animation.frames)
+    kb = kg_error(moved.frames, decode_bytes(db).animation.frames)
+    assert abs(ka - kb) <= 0.1 * ka

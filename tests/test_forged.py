@@ -19,6 +19,7 @@ from meshlab_motion.codec.entropy import (
     decode_uints,
     encode_uints,
     read_uvarints,
+    stream_sentinels,
     write_uvarints,
 )
 from meshlab_motion.errors import BitstreamError, SequenceError
@@ -45,10 +46,17 @@ def test_a_stream_read_short_of_its_end_raises():
     w.categorical(np.arange(40) % 5, np.full(5, 0.2))
     r = StreamReader(w.finish(), what="s")
     r.categorical(20, np.full(5, 0.2))
-    with pytest.raises(BitstreamError, match="^s: [0-9]+ bits of the entropy-coded stream are left unread"):
+    with pytest.raises(BitstreamError, match="^s: the entropy-coded stream was not read exactly to its end"):
         r.end()
-    r.categorical(20, np.full(5, 0.2))
-    r.end()
+    with stream_sentinels(False):  # version 5: words left over
+        w = StreamWriter()
+        w.categorical(np.arange(40) % 5, np.full(5, 0.2))
+        r = StreamReader(w.finish(), what="s")
+        r.categorical(20, np.full(5, 0.2))
+        with pytest.raises(BitstreamError, match="^s: [0-9]+ bits of the entropy-coded stream are left"):
+            r.end()
+        r.categorical(20, np.full(5, 0.2))
+        r.end()
 
 
 def test_integers_whose_classes_contradict_their_counts_raise():
@@ -316,18 +324,57 @@ def test_a_still_sequence_carrying_more_than_1024_values_per_byte_decodes():
     assert np.abs(out - frames).max() < 0.05
 
 
-def test_an_entropy_stream_decoded_past_its_end_raises_where_its_count_is_checked():
-    """constriction's stack ANS decoder, once its state is back at 0 (all words read), returns symbol 0
-    at no cost, exactly as the encoder stores trailing zero symbols for free: a read past the end is a
-    valid stream of the same words with zeros after it, which no decoder of format 5 can tell apart
-    (a sentinel would: see docs/bitstream.md). What the decoders check is the count: the integers'
-    class counts (every integer stream), the stream read to its end (words left over) and a cut
-    stream."""
+def test_an_entropy_stream_decoded_past_its_end_raises():
+    """Version 6: every stream ends with a sentinel (``entropy.SENTINEL``), so a read past its last
+    symbol fails at ``end()`` whatever the models (constriction's leaky models give no symbol
+    probability 1): checked on 600 seeded streams of skewed, uniform and categorical symbols read 1 to 3
+    symbols too far. An empty stream refuses any read. Version 5 had no sentinel: constriction's stack
+    decoder, once its state is back at 0, returns symbol 0 at no cost, exactly as the encoder stores
+    trailing zero symbols for free, so a read past the end was a valid stream with zeros after it and
+    only the counts around a stream caught it (below: the integers' class counts, cut streams)."""
     w = StreamWriter()
     w.categorical(np.array([3, 1, 4, 1]), np.full(5, 0.2))
-    r = StreamReader(w.finish(), what="s")
-    np.testing.assert_array_equal(r.categorical(6, np.full(5, 0.2)), [3, 1, 4, 1, 0, 0])  # the v5 semantics
-    r.end()  # (cannot say the last two were past the end)
+    data = w.finish()
+    r = StreamReader(data, what="s")
+    r.categorical(6, np.full(5, 0.2))
+    with pytest.raises(BitstreamError, match="^s: the entropy-coded stream was not read exactly to its end"):
+        r.end()
+    with stream_sentinels(False):  # the version-5 semantics, kept for older files
+        w = StreamWriter()
+        w.categorical(np.array([3, 1, 4, 1]), np.full(5, 0.2))
+        r = StreamReader(w.finish(), what="s")
+        np.testing.assert_array_equal(r.categorical(6, np.full(5, 0.2)), [3, 1, 4, 1, 0, 0])
+        r.end()  # (cannot say the last two were past the end)
+    with pytest.raises(BitstreamError, match="^e: 3 symbols read from an empty entropy-coded stream"):
+        StreamReader(b"", what="e").bits(3, 0.5)
+    rng = np.random.default_rng(6)
+    for trial in range(600):
+        n = int(rng.integers(1, 80))
+        w = StreamWriter()
+        kind = trial % 3
+        if kind == 0:  # skewed bits: p(1) from 1e-5 to 0.5
+            p = 10 ** rng.uniform(-5, -0.3)
+            w.bits((rng.random(n) < p).astype(np.int64), p)
+        elif kind == 1:
+            w.bits(rng.integers(0, 2, n), 0.5)
+        else:
+            k = int(rng.integers(2, 9))
+            probs = rng.dirichlet(np.full(k, 0.3)) + 1e-6
+            probs /= probs.sum()
+            w.categorical(rng.choice(k, n, p=probs), probs)
+        data = w.finish()
+        extra = int(rng.integers(1, 4))
+        r = StreamReader(data, what="t")
+        if kind == 2:
+            r.categorical(n + extra, probs)
+        else:
+            r.bits(n + extra, p if kind == 0 else 0.5)
+        with pytest.raises(BitstreamError, match="not read exactly to its end"):
+            r.end()
+
+
+def test_integer_streams_cut_or_miscounted_raise():
+    """The counts around a stream (every version): the integers' class counts, and cut streams."""
     values = np.array([0, 1, 2, 3, 7, 100, 5, 9])
     buf = encode_uints(values)
     (C,), pos = read_uvarints(buf, 1)

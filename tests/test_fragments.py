@@ -575,22 +575,28 @@ def test_files_with_shapes_code_their_weights_in_the_dct_domain():
     heads = fragment_heads(data)
     assert all(h.weights == bitstream.WEIGHTS_DCT for h in heads if h.n_shapes)
     dec = decode_bytes(data)
-    assert dec.version == 5 and file_info(data)["format_version"] == 5
+    assert dec.version == 6 and file_info(data)["format_version"] == 6
     assert metrics.kg_error(anim.frames, dec.animation.frames) <= 0.5
     # the same file declared version 3 is refused: by its header flag where its shapes are in the
-    # edge-length bases (FLAG_SHAPES_EDGE_LENGTH), else where a fragment's weights need version 4
+    # edge-length bases (FLAG_SHAPES_EDGE_LENGTH), else where a fragment's weights need version 4 (the
+    # file coded without the version-6 stream sentinels, as a version-3 file would be)
+    from meshlab_motion.codec.entropy import stream_sentinels
+
+    with stream_sentinels(False):
+        data = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32))
     flagged = bitstream.unpack_sequence_header(_section(data, bitstream.SECTION_HEADER)).flags
     with pytest.raises(BitstreamError, match="flags 1 in a version-3 file" if flagged else
                        "shape weights coding 2 in a version-3 file"):
         decode_bytes(_as_version(data, 3))
     from golden import make_golden
 
-    golden = make_golden.GOLDEN_SHAPES.read_bytes()  # DCT weights on combinatorial shapes: no flag
+    golden = make_golden.GOLDEN_V5["wave-grid-shapes"][0].read_bytes()  # DCT weights, combinatorial
+    # shapes: no flag (version 5: no sentinels)
     assert bitstream.unpack_sequence_header(_section(golden, bitstream.SECTION_HEADER)).flags == 0
     with pytest.raises(BitstreamError, match="shape weights coding 2 in a version-3 file"):
         decode_bytes(_as_version(golden, 3))
     plain = encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.5, fragment_frames=32, shapes=0))
-    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([5, 0])
+    assert plain[4:6] == bytes([bitstream.FORMAT_VERSION, 0]) == bytes([6, 0])
 
 
 def jitter_grid(n: int = 12, frames: int = 48, seed: int = 3) -> Animation:
@@ -676,7 +682,7 @@ def _as_version(data: bytes, version: int) -> bytes:
     """``data`` with its container head rewritten to declare ``version`` (directory CRC recomputed)."""
     sections = list(_sections(data))
     head = bitstream.write_container(sections, version)
-    assert data.startswith(bitstream.write_container(sections, bitstream.FORMAT_VERSION)[6:], 6)
+    assert data.startswith(bitstream.write_container(sections, data[4]))  # (its own version: the same head)
     return head + data[len(head):]
 
 

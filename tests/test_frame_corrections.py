@@ -72,7 +72,7 @@ def _bases(data: bytes):
 
 def test_golden_corrected_file(coded):
     golden = make_golden.GOLDEN_CORRECTED.read_bytes()
-    assert golden[4] == bitstream.FORMAT_VERSION == bitstream.VERSION_5
+    assert golden[4] == bitstream.FORMAT_VERSION == bitstream.VERSION_6
     assert header_flags(golden) == bitstream.FLAG_FRAME_CORRECTIONS
     assert_positions_close(decode_bytes(golden).animation.frames, np.load(make_golden.EXPECTED_CORRECTED))
     assert abs(len(coded) - len(golden)) <= 0.01 * len(golden)

@@ -164,7 +164,7 @@ def test_more_structure_aware_forgeries():
 #: the bytes that carry it before anything is allocated from it. The issue's bound ("a file under 1 MB
 #: never takes more than ~256 MB") for files of a few kB.
 MEMORY_BOUND = 256 * 2**20
-GOLDEN_V5 = sorted(make_golden.HERE.glob("*-v5.mmc"))
+GOLDEN_CURRENT = sorted(make_golden.HERE.glob(f"*-v{B.FORMAT_VERSION}.mmc"))  # the version written
 
 
 def _forge_varint(f: forge.File, rng) -> None:
@@ -189,9 +189,9 @@ COUNT_FORGERIES = [_forge_varint, _forge_varint, _forge_counts, _stretch, *FORGE
 
 
 def count_forgeries(n: int, seed: int):
-    """``(file name, bytes)`` of ``n`` forgeries of the version-5 golden files, CRCs recomputed."""
+    """``(file name, bytes)`` of ``n`` forgeries of the current version's golden files, CRCs recomputed."""
     rng = np.random.default_rng(seed)
-    datas = [p.read_bytes() for p in GOLDEN_V5]
+    datas = [p.read_bytes() for p in GOLDEN_CURRENT]
     for _ in range(n):
         j = int(rng.integers(len(datas)))
         f = forge.parse(datas[j])
@@ -201,7 +201,7 @@ def count_forgeries(n: int, seed: int):
             data = forge.build(f)
         except struct.error:  # a forged value that does not fit its field: not a file
             continue
-        yield GOLDEN_V5[j].name, data
+        yield GOLDEN_CURRENT[j].name, data
 
 
 def run_bounded(cases, label) -> dict:
@@ -225,8 +225,9 @@ def run_bounded(cases, label) -> dict:
 
 def test_forged_counts_are_refused_in_bounded_memory():
     """Header counts, fragment lengths, table entries and any varint of a section, side block or tail
-    forged (CRCs recomputed) over every version-5 golden file: decoded or one BitstreamError naming
-    the file, and never more than MEMORY_BOUND (a few seconds; the slow test runs 1,500)."""
+    forged (CRCs recomputed) over every golden file of the current version: decoded or one
+    BitstreamError naming the file, and never more than MEMORY_BOUND (a few seconds; the slow test runs
+    1,500)."""
     seen = run_bounded(count_forgeries(60, seed=15), "counts")
     assert seen["refused"] > 30, seen
 

@@ -3,7 +3,7 @@
 Layout (all integers little-endian; see ``docs/bitstream.md``)::
 
     magic        4 bytes  b"MMC\\x1a"
-    version      u16      1 to 5 (FORMAT_VERSION = 5 is written)
+    version      u16      1 to 6 (FORMAT_VERSION = 6 is written)
     n_sections   u16
     directory    n_sections x (id u16, flags u16, length u32, crc32 u32)
     dir_crc      u32      CRC32 of the 8 bytes before the directory and of the directory
@@ -36,7 +36,7 @@ from ..errors import BitstreamError, UnsupportedVersionError
 # Frozen on-disk constants. DO NOT CHANGE: files in the wild depend on them. Add new IDs, never reuse.
 # ---------------------------------------------------------------------------------------------------
 MAGIC = b"MMC\x1a"
-FORMAT_VERSION = 5  # the version written
+FORMAT_VERSION = 6  # the version written
 VERSION_1 = 1  # one temporal block (still read)
 VERSION_2 = 2  # fragments (still read)
 VERSION_3 = 3  # version 2 + the traversal connectivity mode (connectivity.MODE_TRAVERSAL) and the banded
@@ -47,7 +47,9 @@ VERSION_4 = 4  # version 3 + a fragment's KLT rows after the first in the edge-l
 #              or not sent (WEIGHTS_ATOMS); each read from its own byte, any combination
 VERSION_5 = 5  # version 4 + this round's coding modes (docs/bitstream.md "Version 5"); a version-5 file that
 #              uses none of them holds exactly what a version-4 file would, but for this field
-READ_VERSIONS = (1, 2, 3, 4, 5)
+VERSION_6 = 6  # version 5 + every non-empty entropy-coded stream ends with a sentinel (entropy.SENTINEL),
+#              so a read past a stream's end is caught (docs/bitstream.md section 12); nothing else changes
+READ_VERSIONS = (1, 2, 3, 4, 5, 6)
 FRAGMENT_MAGIC = b"MMFR"  # starts every fragment record (version 2)
 TRAILER_MAGIC = b"\x1aCMM"  # ends a complete version-2 file
 
@@ -686,7 +688,7 @@ class ContainerWriter:
     sections : list of (section id, bytes)
         The shared sections, HEADER first.
     version : int
-        ``FORMAT_VERSION`` (5; older versions are only read).
+        ``FORMAT_VERSION`` (6; older versions are only read).
     """
 
     def __init__(self, out, sections: list[tuple[int, bytes]], version: int = FORMAT_VERSION):

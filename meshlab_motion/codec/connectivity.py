@@ -759,7 +759,10 @@ def _decode_batched_shifts(obuf: bytes, base: np.ndarray, n_base: int, what: str
     tb, p = read_blob(obuf, 2, what)
     tables = decode_uints(tb, batch_table_size(n, n_base, 3, 3, levels), what=what)
     sb, p = read_blob(obuf, p, what)
-    return read_batches(StreamReader(sb, what=what), tables, n, base, n_base, 3, 3, levels, what), p
+    r = StreamReader(sb, what=what)
+    sym = read_batches(r, tables, n, base, n_base, 3, 3, levels, what)
+    r.end()
+    return sym, p
 
 
 def face_symbols(symbols: np.ndarray, symbol_position: np.ndarray, real_pos: np.ndarray, n_triangles: int,
@@ -911,7 +914,9 @@ def _decode_face_order(
         if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
             raise BitstreamError(f"{what}: corner shift counts do not match {M} faces")
         sb, p = read_blob(obuf, p, what)
-        sym = StreamReader(sb, what=what).categorical_by_context(ctx, probabilities_from_counts(counts))
+        r = StreamReader(sb, what=what)
+        sym = r.categorical_by_context(ctx, probabilities_from_counts(counts))
+        r.end()
     shift = (sym - np.argmin(decoded, axis=1)) % 3 if model == SHIFT_BY_LABEL else sym
     rolled = _roll_input(decoded, shift)
     cand = _by_input_corner(cand, shift)

@@ -66,6 +66,7 @@ from .bitstream import (
     VERSION_3,
     VERSION_4,
     VERSION_5,
+    VERSION_6,
     WEIGHTS_MIN_VERSION,
     ByteSource,
     FragmentEntry,
@@ -90,7 +91,7 @@ from .connectivity import (
     decode_faces,
 )
 from .correction import apply_corrections, read_corrections
-from .entropy import decode_uints, read_blob, read_uvarints, unzigzag
+from .entropy import decode_uints, read_blob, read_uvarints, stream_sentinels, unzigzag
 from .quantize import dequantize, dequantize_sparse
 from .records import (
     decode_cleaning,
@@ -236,7 +237,13 @@ def _read_temporal(buf: bytes, h: Header, T: np.ndarray) -> tuple[list[int], lis
     return rows, bases
 
 
-def _decode_v1(
+def _decode_v1(data: bytes, cache: CodecCache, **kw) -> Decoded:
+    """:func:`_decode_v1_streams` with the entropy-coded streams of version 1 (no sentinels)."""
+    with stream_sentinels(False):
+        return _decode_v1_streams(data, cache, **kw)
+
+
+def _decode_v1_streams(
     data: bytes, cache: CodecCache, *, max_bytes: int | None = None, frames=None, name: str | None = None
 ) -> Decoded:
     """Decode a version-1 file (one temporal block; see ``docs/bitstream.md`` section 11). A file cut
@@ -708,6 +715,16 @@ class V2File:
     def __init__(self, src: ByteSource, cache: CodecCache | None = None):
         self.src = src
         self.version = read_prefix(src)[0]
+        with self.streams():
+            self._open(cache)
+
+    def streams(self):
+        """The entropy-coded streams of this file's version: with sentinels from version 6 on
+        (``entropy.stream_sentinels``); every method that decodes a stream runs inside it."""
+        return stream_sentinels(self.version >= VERSION_6)
+
+    def _open(self, cache: CodecCache | None) -> None:
+        src = self.src
         sections = read_container(src)
         self.sections = sections
         last = list(sections.values())[-1]
@@ -873,15 +890,18 @@ class V2File:
 
     def shapes(self) -> np.ndarray | None:
         if self.header.n_shapes and self.state.shapes is None:
-            edge = None
-            if self.header.flags & FLAG_SHAPES_EDGE_LENGTH:
-                kind = "cotangent" if self.header.flags & FLAG_SHAPES_COTANGENT else "edge-length"
-                edge = (self.state.faces, self.state.cache, kind)
-            self.state.shapes = read_shapes(
-                self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0),
-                edge_length=edge,
-            )
+            with self.streams():
+                self._read_shapes()
         return self.state.shapes
+
+    def _read_shapes(self) -> None:
+        edge = None
+        if self.header.flags & FLAG_SHAPES_EDGE_LENGTH:
+            kind = "cotangent" if self.header.flags & FLAG_SHAPES_COTANGENT else "edge-length"
+            edge = (self.state.faces, self.state.cache, kind)
+        self.state.shapes = read_shapes(
+            self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0), edge_length=edge
+        )
 
     def coefficient_bytes(self) -> list[int]:
         """Chunk bytes of every fragment (from the heads, read once)."""
@@ -965,6 +985,10 @@ class V2File:
 
     def decode_fragment(self, k: int, phi: float | None = None, frames=None):
         """``(X (T, N, 3), head, planes, complete)`` of fragment ``k`` (``frames``: local indices)."""
+        with self.streams():
+            return self._decode_fragment(k, phi, frames)
+
+    def _decode_fragment(self, k: int, phi: float | None, frames):
         e = self.entries[k]
         what = _what(k, e.first_frame, e.n_frames)
         if self._partial and k == len(self.entries) - 1:  # decoded already by usable_stop
@@ -984,12 +1008,12 @@ class V2File:
             raise _Missing(f"file truncated: {what}: its side information is cut")
         if phi is None and e.crc >= 0 and zlib.crc32(record) != e.crc:
             raise BitstreamError(f"CRC mismatch in {what} (corrupt file)")
-        if head.n_shapes:
-            self.shapes()
+        if head.n_shapes:  # (the head's fields against the version before any stream is decoded)
             if WEIGHTS_MIN_VERSION[head.weights] > self.version:
                 raise BitstreamError(
                     f"{what}: shape weights coding {head.weights} in a version-{self.version} file"
                 )
+            self.shapes()
         if self.state.corrections and block is None and len(record) == e.length:
             block = correction_block(record, head, what, self.state.motion is not None)  # must be whole
         X, head, planes, complete = decode_fragment(self.state, record, what, head, frames, block)
@@ -1365,6 +1389,11 @@ def _file_info(src: ByteSource) -> dict:
     if version == VERSION_1:
         return _file_info_v1(src.read(0, src.size))
     f = V2File(src)
+    with f.streams():
+        return _file_info_v2(src, version, f)
+
+
+def _file_info_v2(src: ByteSource, version: int, f: V2File) -> dict:
     h = f.header
     F, N0 = h.n_frames, h.n_original
     secs = [

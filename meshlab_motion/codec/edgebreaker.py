@@ -629,4 +629,6 @@ def decode_symbols(buf: bytes, n: int, *, what: str = "connectivity section") ->
     size = batch_table_size(n, 1, N_SYMBOLS, N_SYMBOLS, levels)
     tables = decode_uints(buf[pos : pos + tl], size, what=what)
     r = StreamReader(buf[pos + tl :], what=what)
-    return read_batches(r, tables, n, np.zeros(n, dtype=np.int64), 1, N_SYMBOLS, N_SYMBOLS, levels, what)
+    sym = read_batches(r, tables, n, np.zeros(n, dtype=np.int64), 1, N_SYMBOLS, N_SYMBOLS, levels, what)
+    r.end()
+    return sym

@@ -7,9 +7,18 @@ and any decoder (any machine, any thread count) build bit-identical model parame
 
 Streams are sequences of little-endian ``uint32`` words (constriction's native unit). A stream holds
 several arrays coded one after the other; decode them in the same order.
+
+From format version 6 every non-empty stream ends with a *sentinel*: the encoder pushes the value
+``SENTINEL`` of a uniform 24-bit alphabet before anything else, so the decoder pops it last
+(:meth:`StreamReader.end`) and a read past the stream's last symbol is caught (docs/bitstream.md
+section 12). Whether streams carry it is :func:`stream_sentinels`' setting (on unless a decoder of an
+older file turns it off).
 """
 
 from __future__ import annotations
+
+import contextlib
+import contextvars
 
 import numpy as np
 
@@ -21,6 +30,7 @@ try:  # constriction is a hard dependency; import it once here.
     _ANS = constriction.stream.stack.AnsCoder
     _BERNOULLI = constriction.stream.model.Bernoulli(perfect=False)
     _CATEGORICAL = constriction.stream.model.Categorical(perfect=False)
+    _SENTINEL_MODEL = constriction.stream.model.Uniform(1 << 24)
 except ImportError as exc:  # pragma: no cover - declared dependency
     raise ImportError("meshlab_motion.codec needs the 'constriction' package") from exc
 
@@ -106,6 +116,30 @@ def unzigzag(u: np.ndarray) -> np.ndarray:
 # ANS streams
 # ----------------------------------------------------------------------------------------------------
 
+#: The sentinel of a version-6 stream: the top value of a uniform 24-bit alphabet (probability 2^-24,
+#: 24 bits; about 1.3 bytes per stream after the last word's slack, measured). Pushed first on an empty
+#: coder (state 0) it leaves the state at ``SENTINEL``; a read past the last data symbol pops the
+#: sentinel's state with a data model, leaving a state ``< p(symbol) <= 2^24 - 1`` (constriction's
+#: models are leaky: no symbol has probability 1), which cannot decode as ``SENTINEL`` again: every
+#: read past the end is caught, whatever the models.
+SENTINEL = (1 << 24) - 1
+_SENTINELS = contextvars.ContextVar("meshlab_motion_stream_sentinels", default=True)
+
+
+@contextlib.contextmanager
+def stream_sentinels(on: bool):
+    """Within the block, streams are written and read with (``on``) or without the version-6 sentinel.
+
+    The default is on (the version written); the decoder of a file of version 5 or older turns it off
+    around each of its calls (``decode.V2File``), never across a ``yield``.
+    """
+    token = _SENTINELS.set(bool(on))
+    try:
+        yield
+    finally:
+        _SENTINELS.reset(token)
+
+
 
 class StreamWriter:
     """Collects arrays of symbols with their models; :meth:`finish` codes them into one word stream.
@@ -152,8 +186,10 @@ class StreamWriter:
 
     def finish(self) -> bytes:
         if not self._parts:
-            return b""
+            return b""  # no symbols: no sentinel either (a reader reads nothing from an empty stream)
         coder = _ANS()
+        if _SENTINELS.get():
+            coder.encode_reverse(np.array([SENTINEL], dtype=np.int32), _SENTINEL_MODEL)
         for kind, sym, par in reversed(self._parts):
             if kind == "g":
                 rows, counts = par
@@ -183,15 +219,25 @@ class StreamReader:
         if len(data) % 4:
             raise BitstreamError(f"{what}: length {len(data)} is not a multiple of 4")
         self.what = what
+        self._sentinel = _SENTINELS.get()
+        self._empty = len(data) == 0
         words = np.frombuffer(data, dtype="<u4").astype(np.uint32)
         try:
             self._coder = _ANS(words)
         except Exception as exc:  # constriction rejects e.g. a zero top word
             raise BitstreamError(f"{what}: corrupt entropy-coded stream ({exc})") from None
 
+    def _past_end(self, n: int) -> None:
+        """An empty stream holds no symbols: with sentinels, any read from it is past its end."""
+        if self._empty and self._sentinel and n:
+            raise BitstreamError(
+                f"{self.what}: {n} symbols read from an empty entropy-coded stream (corrupt or forged counts)"
+            )
+
     def bits(self, n: int, p: np.ndarray | float) -> np.ndarray:
         if n == 0:
             return np.zeros(0, dtype=np.int64)
+        self._past_end(n)
         p = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=np.float64), (n,)))
         try:
             return self._coder.decode(_BERNOULLI, p).astype(np.int64)
@@ -207,6 +253,7 @@ class StreamReader:
             return out
         if ctx.min() < 0 or ctx.max() >= rows.shape[0]:
             raise BitstreamError(f"{self.what}: context out of range")
+        self._past_end(ctx.size)
         order = np.argsort(ctx, kind="stable")
         counts = np.bincount(ctx, minlength=rows.shape[0])
         got = []
@@ -225,6 +272,7 @@ class StreamReader:
         probs = np.asarray(probs, dtype=np.float64)
         if probs.shape[-1] == 1:
             return np.zeros(n, dtype=np.int64)
+        self._past_end(n)
         if probs.ndim == 1:
             rows = max(1, _PROBABILITY_ENTRIES // probs.size)
             if n > rows:  # one model for all: decoded in pieces, the same symbols (a stack pops in order)
@@ -247,13 +295,26 @@ class StreamReader:
                                for a in range(0, rows.size, step)])
 
     def end(self) -> None:
-        """Check that the stream was read to its end: words left over mean a forged count or length.
+        """Check that the stream was read exactly to its end.
 
-        (The other way round cannot be checked in the stream itself: constriction's decoder, once its
-        words are used up, returns symbol 0 at no cost, exactly as the encoder stores a stream's
-        trailing zero symbols, so a read past the end gives zeros; the decoders check what they
-        read against the counts the file sends.)
+        With sentinels (version 6), pop the sentinel: a read past the last data symbol has consumed its
+        state, and a read short of it leaves data above it, so neither decodes it with the coder then
+        empty. Without (version 5 and older) only words left over can be seen: constriction's decoder,
+        once its words are used up, returns symbol 0 at no cost, exactly as the encoder stores a stream's
+        trailing zero symbols, so a read past the end gives zeros (the decoders check what they read
+        against the counts the file sends).
         """
+        if self._sentinel and not self._empty:
+            try:
+                got = int(self._coder.decode(_SENTINEL_MODEL))
+            except Exception as exc:
+                raise BitstreamError(f"{self.what}: corrupt entropy-coded stream ({exc})") from None
+            if got != SENTINEL or not self._coder.is_empty():
+                raise BitstreamError(
+                    f"{self.what}: the entropy-coded stream was not read exactly to its end (read past "
+                    "it or short of it: corrupt or forged counts)"
+                )
+            return
         if not self._coder.is_empty():
             raise BitstreamError(
                 f"{self.what}: {self._coder.num_valid_bits()} bits of the entropy-coded stream are "

@@ -259,6 +259,7 @@ def _decode_merge(buf: bytes, n: int, what: str) -> np.ndarray:
         else:
             _exact_level(None, r, bits, a, b)
         arr = _split(arr, bits, a, level)
+    r.end()
     if raw.size - used >= 8:
         raise BitstreamError(f"{what}: trailing merge bits")
     return arr
@@ -496,6 +497,7 @@ def _decode_strides(buf: bytes, pos: int, cand: np.ndarray, K: int, what: str) -
         raise BitstreamError(f"{what}: column counts do not match the strides")
     col = np.full(n, -1, dtype=np.int64)
     col[hit] = r.categorical_by_context(s_sym[hit], probabilities_from_counts(cc))
+    r.end()
     idx = np.arange(n)
     if (hit & (col >= nctx)).any():
         raise BitstreamError(f"{what}: an item follows a candidate it does not have")
@@ -544,7 +546,9 @@ def decode_chains(buf: bytes, cand: np.ndarray, *, what: str = "chains", hint=No
     if not np.array_equal(counts.sum(axis=1), np.bincount(ctx, minlength=rows)):
         raise BitstreamError(f"{what}: symbol counts do not match {n} items")
     stream, pos = read_blob(buf, pos, what)
-    sym = StreamReader(stream, what=what).categorical_by_context(ctx, probabilities_from_counts(counts))
+    r = StreamReader(stream, what=what)
+    sym = r.categorical_by_context(ctx, probabilities_from_counts(counts))
+    r.end()
     is_root = sym == D
     if int(is_root.sum()) != K:
         raise BitstreamError(f"{what}: {int(is_root.sum())} chain starts, {K} announced")

@@ -4,37 +4,40 @@ The animation is analytic (a waving 9 x 9 grid, 12 frames), the parameters fixed
 must give the committed bytes exactly while the format version stays the same. Regenerate only on a
 deliberate format change (and bump ``FORMAT_VERSION`` in ``meshlab_motion/codec/bitstream.py``).
 
-What this script writes (format version 5): ``wave-grid-v5.mmc`` (two temporal clusters, four
-fragments), ``quad-grid-v5.mmc`` (the grid as quads with UVs and materials), the grid with its
+What this script writes (format version 6): ``wave-grid-v6.mmc`` (two temporal clusters, four
+fragments), ``quad-grid-v6.mmc`` (the grid as quads with UVs and materials), the grid with its
 triangles shuffled and their corners rotated (seeded; 17 x 17 vertices), coded with the traversal
-connectivity mode: ``shuffled-grid-keep-v5.mmc`` (the face order kept) and ``shuffled-grid-any-v5.mmc``
-(``face_order="any"``: the faces come back in the decoder's traversal order), ``fan-grid-keep-v5.mmc``
+connectivity mode: ``shuffled-grid-keep-v6.mmc`` (the face order kept) and ``shuffled-grid-any-v6.mmc``
+(``face_order="any"``: the faces come back in the decoder's traversal order), ``fan-grid-keep-v6.mmc``
 (the 17 x 17 grid's quads fan-triangulated, in a seeded order: the kept face order's corner shifts
-coded in context, shift model 2 or 3), ``delta-context-permutation-v5.bin`` (not a file: one permutation
-code of mode ``PERM_DELTA_CONTEXT``, as the face order's chains hold it), ``creature-connectivity-v5.bin``
+coded in context, shift model 2 or 3), ``delta-context-permutation-v6.bin`` (not a file: one permutation
+code of mode ``PERM_DELTA_CONTEXT``, as the face order's chains hold it), ``creature-connectivity-v6.bin``
 (not a file either: the connectivity section of ``samples/creature``'s first frame, its corner shifts
-in dyadic batches, ``SHIFT_BATCHED``), and ``warped-grid-v5.mmc``
+in dyadic batches, ``SHIFT_BATCHED``), and ``warped-grid-v6.mmc``
 (an irregularly spaced grid whose fragment codes its KLT rows after the first in the edge-length
-bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v5.decoded.npy``) and
-``warped-grid-shapes-v5.mmc`` (96 frames of it in three fragments on shared shapes coded in the
-edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v5.mmc`` (the grid
+bases, ``GEOMETRY_EDGE_LENGTH``; decodes to ``warped-grid-v6.decoded.npy``) and
+``warped-grid-shapes-v6.mmc`` (96 frames of it in three fragments on shared shapes coded in the
+edge-length bases of shape 0, ``FLAG_SHAPES_EDGE_LENGTH``), and ``wave-grid-shapes-v6.mmc`` (the grid
 over 24 frames, one temporal cluster, three fragments of 8 frames on shared shapes: their weights coded
-in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v5.decoded.npy``), and
-``jitter-grid-atoms-v5.mmc`` (every vertex of the grid on its own smooth path: three fragments on the
-shared DCT atoms, no weights sent, ``WEIGHTS_ATOMS``; decodes to ``jitter-grid-atoms-v5.decoded.npy``), and
-``hard-frame-corrected-v5.mmc`` (a 16 x 16 sheet over 32 frames, one fragment, whose frame 12 is
+in the DCT domain, ``WEIGHTS_DCT``; decodes to ``wave-grid-shapes-v6.decoded.npy``), and
+``jitter-grid-atoms-v6.mmc`` (every vertex of the grid on its own smooth path: three fragments on the
+shared DCT atoms, no weights sent, ``WEIGHTS_ATOMS``; decodes to ``jitter-grid-atoms-v6.decoded.npy``), and
+``hard-frame-corrected-v6.mmc`` (a 16 x 16 sheet over 32 frames, one fragment, whose frame 12 is
 shrunk about its centre: coded at ``target_kg=0.5, max_frame_kg="auto"``, that frame carries a
-per-frame correction, ``FLAG_FRAME_CORRECTIONS``; decodes to ``hard-frame-corrected-v5.decoded.npy``), and
-``rigid-parts-motion-v5.mmc`` (three separate slabs moving rigidly, 24 frames in three fragments, coded
+per-frame correction, ``FLAG_FRAME_CORRECTIONS``; decodes to ``hard-frame-corrected-v6.decoded.npy``), and
+``rigid-parts-motion-v6.mmc`` (three separate slabs moving rigidly, 24 frames in three fragments, coded
 with motion compensation: the MOTION section and ``FLAG_MOTION``; decodes to
-``rigid-parts-motion-v5.decoded.npy``).
+``rigid-parts-motion-v6.decoded.npy``).
 
 Frozen, never regenerated, checked to still decode: ``wave-grid-v1.mmc`` (the version-1 encoder, one
 temporal block, commit 416b61c; decodes to ``wave-grid-v1.decoded.npy``), ``wave-grid-v2.mmc`` and
 ``quad-grid-v2.mmc`` (the version-2 encoder, commit c2c62d0; ``wave-grid-v2.decoded.npy``), and the
 version-3 files ``wave-grid-v3.mmc``, ``quad-grid-v3.mmc``, ``shuffled-grid-{keep,any}-v3.mmc`` (the
 version-3 encoder, commit 6e2d9ab; ``wave-grid-v3.decoded.npy``), and the version-4 files ``*-v4.mmc``
-(the version-4 encoder, commit 13a3482; their ``*-v4.decoded.npy``).
+(the version-4 encoder, commit 13a3482; their ``*-v4.decoded.npy``), and the version-5 files
+``*-v5.mmc`` with ``delta-context-permutation-v5.bin`` and ``creature-connectivity-v5.bin`` (the version-5
+encoder, commit 5756b5d: the same coding as version 6 without the streams' sentinels; their
+``*-v5.decoded.npy``).
 """
 
 from __future__ import annotations
@@ -44,19 +47,19 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GOLDEN = HERE / "wave-grid-v5.mmc"
-EXPECTED = HERE / "wave-grid-v5.decoded.npy"
-GOLDEN_QUADS = HERE / "quad-grid-v5.mmc"  # the grid as quads with UVs, materials, an object name
-GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v5.mmc" for order in ("keep", "any")}
-GOLDEN_FANS = HERE / "fan-grid-keep-v5.mmc"  # fan-triangulated quads, corner shifts in context
-GOLDEN_PERMUTATION = HERE / "delta-context-permutation-v5.bin"  # a PERM_DELTA_CONTEXT permutation code
-GOLDEN_CREATURE_FACES = HERE / "creature-connectivity-v5.bin"  # the sample's connectivity section
-GOLDEN_WARPED = HERE / "warped-grid-v5.mmc"  # an irregular grid: rows in the edge-length bases
-EXPECTED_WARPED = HERE / "warped-grid-v5.decoded.npy"
-GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.mmc"  # 96 frames, 3 fragments, edge-length shapes
-EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v5.decoded.npy"
-GOLDEN_COTANGENT = HERE / "warped-grid-cotangent-v5.mmc"  # the same, shapes in cotangent bases (flag 8)
-EXPECTED_COTANGENT = HERE / "warped-grid-cotangent-v5.decoded.npy"
+GOLDEN = HERE / "wave-grid-v6.mmc"
+EXPECTED = HERE / "wave-grid-v6.decoded.npy"
+GOLDEN_QUADS = HERE / "quad-grid-v6.mmc"  # the grid as quads with UVs, materials, an object name
+GOLDEN_SHUFFLED = {order: HERE / f"shuffled-grid-{order}-v6.mmc" for order in ("keep", "any")}
+GOLDEN_FANS = HERE / "fan-grid-keep-v6.mmc"  # fan-triangulated quads, corner shifts in context
+GOLDEN_PERMUTATION = HERE / "delta-context-permutation-v6.bin"  # a PERM_DELTA_CONTEXT permutation code
+GOLDEN_CREATURE_FACES = HERE / "creature-connectivity-v6.bin"  # the sample's connectivity section
+GOLDEN_WARPED = HERE / "warped-grid-v6.mmc"  # an irregular grid: rows in the edge-length bases
+EXPECTED_WARPED = HERE / "warped-grid-v6.decoded.npy"
+GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v6.mmc"  # 96 frames, 3 fragments, edge-length shapes
+EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v6.decoded.npy"
+GOLDEN_COTANGENT = HERE / "warped-grid-cotangent-v6.mmc"  # the same, shapes in cotangent bases (flag 8)
+EXPECTED_COTANGENT = HERE / "warped-grid-cotangent-v6.decoded.npy"
 GOLDEN_V4 = {  # frozen (the version-4 encoder, commit 13a3482): name -> (file, decoded frames or None)
     name: (HERE / f"{name}-v4.mmc", HERE / f"{name}-v4.decoded.npy" if decoded else None)
     for name, decoded in (
@@ -69,19 +72,39 @@ GOLDEN_V4 = {  # frozen (the version-4 encoder, commit 13a3482): name -> (file, 
         ("wave-grid-shapes", True),
     )
 }
-GOLDEN_CORRECTED = HERE / "hard-frame-corrected-v5.mmc"  # one fragment, frame 12 corrected (version 5)
-EXPECTED_CORRECTED = HERE / "hard-frame-corrected-v5.decoded.npy"
+GOLDEN_V5 = {  # frozen (the version-5 encoder, commit 5756b5d): name -> (file, decoded frames or None)
+    name: (HERE / f"{name}-v5.mmc", HERE / f"{name}-v5.decoded.npy" if decoded else None)
+    for name, decoded in (
+        ("wave-grid", True),
+        ("quad-grid", False),
+        ("shuffled-grid-keep", False),
+        ("shuffled-grid-any", False),
+        ("fan-grid-keep", False),
+        ("warped-grid", True),
+        ("warped-grid-shapes", True),
+        ("warped-grid-cotangent", True),
+        ("wave-grid-shapes", True),
+        ("jitter-grid-atoms", True),
+        ("hard-frame-corrected", True),
+        ("rigid-parts-motion", True),
+    )
+}
+#: frozen version-5 integer streams (no sentinels): a permutation code and a connectivity section
+GOLDEN_PERMUTATION_V5 = HERE / "delta-context-permutation-v5.bin"
+GOLDEN_CREATURE_FACES_V5 = HERE / "creature-connectivity-v5.bin"
+GOLDEN_CORRECTED = HERE / "hard-frame-corrected-v6.mmc"  # one fragment, frame 12 corrected (version 6)
+EXPECTED_CORRECTED = HERE / "hard-frame-corrected-v6.decoded.npy"
 HARD_FRAME = 12
 GOLDEN_V3 = HERE / "wave-grid-v3.mmc"  # frozen (the version-3 encoder, commit 6e2d9ab)
 EXPECTED_V3 = HERE / "wave-grid-v3.decoded.npy"
 GOLDEN_QUADS_V3 = HERE / "quad-grid-v3.mmc"  # frozen
 GOLDEN_SHUFFLED_V3 = {order: HERE / f"shuffled-grid-{order}-v3.mmc" for order in ("keep", "any")}  # frozen
-GOLDEN_SHAPES = HERE / "wave-grid-shapes-v5.mmc"  # shared shapes, weights WEIGHTS_DCT (version 5)
-EXPECTED_SHAPES = HERE / "wave-grid-shapes-v5.decoded.npy"
-GOLDEN_ATOMS = HERE / "jitter-grid-atoms-v5.mmc"  # full-rank motion: DCT atoms as shapes, WEIGHTS_ATOMS
-EXPECTED_ATOMS = HERE / "jitter-grid-atoms-v5.decoded.npy"
-GOLDEN_MOTION = HERE / "rigid-parts-motion-v5.mmc"  # three rigid slabs, motion compensation (version 5)
-EXPECTED_MOTION = HERE / "rigid-parts-motion-v5.decoded.npy"
+GOLDEN_SHAPES = HERE / "wave-grid-shapes-v6.mmc"  # shared shapes, weights WEIGHTS_DCT (version 6)
+EXPECTED_SHAPES = HERE / "wave-grid-shapes-v6.decoded.npy"
+GOLDEN_ATOMS = HERE / "jitter-grid-atoms-v6.mmc"  # full-rank motion: DCT atoms as shapes, WEIGHTS_ATOMS
+EXPECTED_ATOMS = HERE / "jitter-grid-atoms-v6.decoded.npy"
+GOLDEN_MOTION = HERE / "rigid-parts-motion-v6.mmc"  # three rigid slabs, motion compensation (version 6)
+EXPECTED_MOTION = HERE / "rigid-parts-motion-v6.decoded.npy"
 GOLDEN_V1 = HERE / "wave-grid-v1.mmc"  # frozen (see the module docstring)
 EXPECTED_V1 = HERE / "wave-grid-v1.decoded.npy"
 GOLDEN_V2 = HERE / "wave-grid-v2.mmc"  # frozen
