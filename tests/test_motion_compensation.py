@@ -465,3 +465,32 @@ def test_auto_decides_the_same_for_fragments_and_one_block(monkeypatch):
     assert abs(est / len(frag) - 1.0) < 0.1, (mf["estimated_bytes"], len(frag))
     # the reused plan writes what a fresh plan writes ("on" and "off" plan afresh)
     assert frag == encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.2, motion=mf["chosen"]))
+
+
+def test_the_fit_and_the_kg_denominators_share_one_read_of_the_frames(parts):
+    """``encode.fit_motion_dens``: the model and both KG denominators from the fit's one pass over the
+    frames are those of the fit followed by a second pass (the same blocks, the same sums in the same
+    order: equal floats), and the frames are read once, 64 at a time."""
+    from meshlab_motion.codec import encode as E
+
+    anim, _, _ = parts
+    source = FrameSource.from_animation(anim)
+    reads = []
+
+    class Counted:  # the source, its reads of more than one frame counted (the parts' sample reads 1)
+        def __getattr__(self, name):
+            return getattr(source, name)
+
+        def frames(self, a, b):
+            reads.append((a, b))
+            return source.frames(a, b)
+
+    options = EncodeOptions(target_kg=0.2, motion="on")
+    model, den, den_removed = E.fit_motion_dens(Counted(), options)
+    assert [r for r in reads if r[1] - r[0] > 1] == [(0, anim.n_frames)]  # one block of 40 frames
+    again = mc.fit_motion(source, options.motion_parts, shift_step=E.motion_shift_step(source, options))
+    np.testing.assert_array_equal(model.q, again.q)  # integers
+    X = anim.frames
+    ks = np.arange(anim.n_frames)
+    assert den == E._input_den(source, X, 0)
+    assert den_removed == E._input_den(source, mc.remove_motion(X, again, ks), 0)

@@ -325,7 +325,7 @@ def connected_parts(labels: np.ndarray, faces: np.ndarray, min_size: int) -> np.
 
 
 def fit_motion(source, n_parts: int, smoothing: int = MOTION_SMOOTHING, faces=None, random_state: int = 0,
-               shift_step: float | None = None, block: int = 64) -> MotionModel:
+               shift_step: float | None = None, block: int = 64, visit=None) -> MotionModel:
     """The motion model of ``source`` (a ``FrameSource``: frames read ``block`` at a time): ``n_parts``
     k-means parts from up to 40 frames spread over the sequence (:func:`motion_parts`), split into
     connected pieces (:func:`connected_parts`, pieces of at least 1 % of the vertices) and the pieces
@@ -333,7 +333,9 @@ def fit_motion(source, n_parts: int, smoothing: int = MOTION_SMOOTHING, faces=No
     part motion from frame 0, translations quantized at ``shift_step`` (default
     ``MOTION_SHIFT_PRECISION`` x the first frame's diagonal), rotations at ``2 shift_step / diagonal``
     radians (a rotation's rounding moves a vertex half a diagonal from the axis as far as a
-    translation's)."""
+    translation's). ``visit(a, X, model)``: called with every block of frames ``X`` (from frame ``a``)
+    once its motion is fitted, ``model`` final for frames ``< a + len(X)`` (one read of the frames for
+    what else needs them with the model: ``encode.fitted_motion``'s KG denominators)."""
     F, N = source.n_frames, source.n_vertices
     faces = source.faces if faces is None else np.asarray(faces, dtype=np.int64)
     idx = np.unique(np.linspace(0, F - 1, min(F, 40)).astype(np.int64))
@@ -345,11 +347,14 @@ def fit_motion(source, n_parts: int, smoothing: int = MOTION_SMOOTHING, faces=No
     labels = merge_parts(sample, labels, MOTION_MERGE_TOLERANCE * diag)
     shift_step = MOTION_SHIFT_PRECISION * diag if shift_step is None else float(shift_step)
     rot_step = 2.0 * shift_step / diag
-    q = np.concatenate([
-        quantize_parts(fit_parts(ref, source.frames(a, min(a + block, F)), labels), rot_step, shift_step)
-        for a in range(0, F, block)
-    ])
-    return MotionModel(labels, q, rot_step, shift_step, int(smoothing), faces)
+    q = np.zeros((F, int(labels.max()) + 1, 6), dtype=np.int64)
+    model = MotionModel(labels, q, rot_step, shift_step, int(smoothing), faces)
+    for a in range(0, F, block):
+        X = source.frames(a, min(a + block, F))
+        q[a : a + X.shape[0]] = quantize_parts(fit_parts(ref, X, labels), rot_step, shift_step)
+        if visit is not None:
+            visit(a, X, model)
+    return model
 
 
 # ---------------------------------------------------------------------------------------------------

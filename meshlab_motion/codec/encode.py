@@ -266,16 +266,20 @@ def _input_den(source: FrameSource, X: np.ndarray, a: int) -> float:
     return float((C**2).sum())
 
 
-def motion_dens(source: FrameSource, model: MotionModel, a: int = 0, b: int | None = None,
-                block: int = 64) -> tuple[float, float]:
-    """KG denominators ``(of the frames, of the frames with the motion removed)`` over ``[a, b)``."""
-    b = source.n_frames if b is None else b
-    dx = dy = 0.0
-    for s in range(a, b, block):
-        X = source.frames(s, min(s + block, b))
-        dx += _input_den(source, X, s)
-        dy += _input_den(source, remove_motion(X, model, np.arange(s, s + X.shape[0])), s)
-    return dx, dy
+def fit_motion_dens(source: FrameSource, options: EncodeOptions) -> tuple[MotionModel, float, float]:
+    """``(model, den, den_removed)``: the motion model (``compensation.fit_motion``) and the KG
+    denominators of the frames and of the frames with its motion removed, in the fit's one read of the
+    frames (block by block: each block's motion is fitted before it is removed). Reading the frames
+    once more for the denominators was 27 of the motion decision's 90 s on 1,000 x 50k (docs/scale.md)."""
+    dens = [0.0, 0.0]
+
+    def visit(a: int, X: np.ndarray, model: MotionModel) -> None:
+        dens[0] += _input_den(source, X, a)
+        dens[1] += _input_den(source, remove_motion(X, model, np.arange(a, a + X.shape[0])), a)
+
+    step = motion_shift_step(source, options)
+    model = fit_motion(source, options.motion_parts, shift_step=step, visit=visit)
+    return model, dens[0], dens[1]
 
 
 def motion_options(options: EncodeOptions, log: dict) -> EncodeOptions:
@@ -409,10 +413,10 @@ def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
         test = motion_test(source, options)
         if test["chosen"] == "off":
             return None, {"mode": "auto", **test}
-    model = fit_motion(source, options.motion_parts, shift_step=motion_shift_step(source, options))
+    model, den, den_removed = fit_motion_dens(source, options)
     section = len(encode_motion_section(model))
     log = {"mode": options.motion, "parts": model.n_parts, "section_bytes": section}
-    log["den"], log["den_removed"] = motion_dens(source, model)
+    log["den"], log["den_removed"] = den, den_removed
     model = measured_contraction(source, params, options, cache, model, log)
     if options.motion == "on":
         log.update(chosen="on", reason="asked for (motion on)")
@@ -1036,7 +1040,7 @@ def write_fragments(plan: Plan, source: FrameSource, output, options: EncodeOpti
         if runner is None:
             runner = stack.enter_context(Runner(options.workers, options.scheduler))
         with sink as out:
-            writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (5)
+            writer = ContainerWriter(out, plan.sections)  # FORMAT_VERSION (6)
             if runs is None:
                 runs = run_fragments(plan, source, runner, "encode")
             motion = bool(plan.header.flags & FLAG_MOTION)
