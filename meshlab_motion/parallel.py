@@ -31,9 +31,11 @@ worker processes of :meth:`Runner.run_ordered`.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import signal
+import sys
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -60,6 +62,17 @@ LOCAL_RETRIES = 1
 KILL_WORKER_ENV = "MESHLAB_MOTION_TEST_KILL_WORKER"
 #: A job's context kept per worker process (the newest; a call's contexts are few).
 CONTEXTS_KEPT = 4
+#: Dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (its default
+#: ``distributed.nanny.pre-spawn-environ``). Setting that threshold also turns glibc's dynamic mmap
+#: threshold off, so every numpy temporary over 128 kB is mapped, faulted in and unmapped again: on
+#: 1,000 x 50k (``benchmarks/workers.py --modes dask=2``) a LocalCluster of 2 took 174.8 s and its
+#: workers 279 CPU-s, against 130.6 s and 211 CPU-s with that variable left out (the local workers:
+#: 127.8 s, 205 CPU-s). A job on a worker started with it sets glibc's thresholds to where its own
+#: dynamic rule ends (``M_MMAP_THRESHOLD`` 32 MiB, its maximum on 64-bit; ``M_TRIM_THRESHOLD`` twice
+#: that), once per process: ``(M_TRIM_THRESHOLD, M_MMAP_THRESHOLD)`` values of glibc's ``mallopt``.
+MALLOC_THRESHOLDS = (64 << 20, 32 << 20)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
+_malloc_tuned: list = []  # [whether mallopt took them] once tried in this process
 
 
 def dask_client(scheduler):
@@ -327,11 +340,30 @@ def _dask_call(fn, *args):
     :class:`_Failed` value rather than raised: a retry would fail the same way."""
     from distributed import get_worker
 
+    numpy_malloc()
     try:
         value = fn(*args)
     except MeshlabMotionError as e:
         value = _Failed(e)
     return value, get_worker().address
+
+
+def numpy_malloc() -> bool:
+    """Undo the trimming threshold a Dask nanny gives its workers (``MALLOC_THRESHOLDS``): on glibc,
+    once per process and only where ``MALLOC_TRIM_THRESHOLD_`` is set; whether glibc took the values
+    (False elsewhere: another C library, macOS, Windows, or the variable unset)."""
+    if not _malloc_tuned:
+        ok = False
+        if sys.platform.startswith("linux") and "MALLOC_TRIM_THRESHOLD_" in os.environ:
+            try:
+                libc = ctypes.CDLL("libc.so.6")
+                trim, mmap = MALLOC_THRESHOLDS
+                ok = bool(libc.mallopt(_M_TRIM_THRESHOLD, trim))
+                ok = bool(libc.mallopt(_M_MMAP_THRESHOLD, mmap)) and ok
+            except (OSError, AttributeError):  # not glibc
+                ok = False
+        _malloc_tuned.append(ok)
+    return _malloc_tuned[0]
 
 
 def run_jobs(
@@ -397,6 +429,7 @@ def _new_pool() -> ProcessPoolExecutor:
 
 
 def _call(key, fn, ordinal: int, attempt: int, *item):
+    numpy_malloc()  # (a local worker inherits the parent's environment: unset, nothing is done)
     _test_kill_hook(fn, ordinal, attempt)
     return fn(*item) if key is None else fn(_WORKER_CONTEXTS[key], *item)
 

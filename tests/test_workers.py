@@ -344,3 +344,23 @@ def test_a_non_finite_point_in_a_cache_is_named(caches, tmp_path):
     (tmp_path / "b.pc2").write_bytes(bytes(data))
     with pytest.raises(SequenceError, match=r"^b\.pc2 \(frame 2\): non-finite coordinate at vertex 1$"):
         exchange.open_sequence(tmp_path / "b.pc2", topology=caches / "rest" / "rest.obj")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_jobs_on_dask_workers_undo_the_nannys_malloc_trim_threshold(cluster):
+    """Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_`` set, which turns glibc's dynamic mmap
+    threshold off (1,000 x 50k on 2 Dask workers: 174.8 s against 132.7 s once undone,
+    benchmarks/results/workers.md); every job there calls ``parallel.numpy_malloc`` first, which sets
+    the thresholds back with ``mallopt``. In this process (no such variable) it does nothing."""
+    from meshlab_motion import parallel
+
+    assert list(parallel.run_ordered(os.getenv, [("MALLOC_TRIM_THRESHOLD_",)] * 2, scheduler=cluster)) == [
+        "65536"
+    ] * 2  # the nanny's
+    assert list(parallel.run_ordered(parallel.numpy_malloc, [()] * 4, scheduler=cluster)) == [True] * 4
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+        assert parallel.numpy_malloc() is False
+    code = "from meshlab_motion import parallel as p; print(p.numpy_malloc(), p.numpy_malloc())"
+    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "True"]  # once per process, the same answer after
