@@ -41,18 +41,20 @@ def test_forge_rebuilds_the_golden_file_byte_for_byte():
     assert forge.build(forge.parse(GOLDEN)) == GOLDEN
 
 
-def test_a_stream_read_short_of_its_end_raises():
+def _half_read() -> StreamReader:
+    """A stream of 40 symbols of which 20 are read."""
     w = StreamWriter()
     w.categorical(np.arange(40) % 5, np.full(5, 0.2))
     r = StreamReader(w.finish(), what="s")
     r.categorical(20, np.full(5, 0.2))
+    return r
+
+
+def test_a_stream_read_short_of_its_end_raises():
     with pytest.raises(BitstreamError, match="^s: the entropy-coded stream was not read exactly to its end"):
-        r.end()
+        _half_read().end()
     with stream_sentinels(False):  # version 5: words left over
-        w = StreamWriter()
-        w.categorical(np.arange(40) % 5, np.full(5, 0.2))
-        r = StreamReader(w.finish(), what="s")
-        r.categorical(20, np.full(5, 0.2))
+        r = _half_read()
         with pytest.raises(BitstreamError, match="^s: [0-9]+ bits of the entropy-coded stream are left"):
             r.end()
         r.categorical(20, np.full(5, 0.2))

@@ -60,35 +60,24 @@ GOLDEN_WARPED_SHAPES = HERE / "warped-grid-shapes-v6.mmc"  # 96 frames, 3 fragme
 EXPECTED_WARPED_SHAPES = HERE / "warped-grid-shapes-v6.decoded.npy"
 GOLDEN_COTANGENT = HERE / "warped-grid-cotangent-v6.mmc"  # the same, shapes in cotangent bases (flag 8)
 EXPECTED_COTANGENT = HERE / "warped-grid-cotangent-v6.decoded.npy"
-GOLDEN_V4 = {  # frozen (the version-4 encoder, commit 13a3482): name -> (file, decoded frames or None)
-    name: (HERE / f"{name}-v4.mmc", HERE / f"{name}-v4.decoded.npy" if decoded else None)
-    for name, decoded in (
-        ("wave-grid", True),
-        ("quad-grid", False),
-        ("shuffled-grid-keep", False),
-        ("shuffled-grid-any", False),
-        ("warped-grid", True),
-        ("warped-grid-shapes", True),
-        ("wave-grid-shapes", True),
-    )
-}
-GOLDEN_V5 = {  # frozen (the version-5 encoder, commit 5756b5d): name -> (file, decoded frames or None)
-    name: (HERE / f"{name}-v5.mmc", HERE / f"{name}-v5.decoded.npy" if decoded else None)
-    for name, decoded in (
-        ("wave-grid", True),
-        ("quad-grid", False),
-        ("shuffled-grid-keep", False),
-        ("shuffled-grid-any", False),
-        ("fan-grid-keep", False),
-        ("warped-grid", True),
-        ("warped-grid-shapes", True),
-        ("warped-grid-cotangent", True),
-        ("wave-grid-shapes", True),
-        ("jitter-grid-atoms", True),
-        ("hard-frame-corrected", True),
-        ("rigid-parts-motion", True),
-    )
-}
+
+
+def _frozen(version: int, names: dict) -> dict:
+    """``name -> (file, its decoded frames or None)`` of the frozen golden files of ``version``."""
+    return {n: (HERE / f"{n}-v{version}.mmc", HERE / f"{n}-v{version}.decoded.npy" if d else None)
+            for n, d in names.items()}
+
+
+GOLDEN_V4 = _frozen(4, {  # frozen (the version-4 encoder, commit 13a3482)
+    "wave-grid": True, "quad-grid": False, "shuffled-grid-keep": False, "shuffled-grid-any": False,
+    "warped-grid": True, "warped-grid-shapes": True, "wave-grid-shapes": True,
+})
+GOLDEN_V5 = _frozen(5, {  # frozen (the version-5 encoder, commit 5756b5d)
+    "wave-grid": True, "quad-grid": False, "shuffled-grid-keep": False, "shuffled-grid-any": False,
+    "fan-grid-keep": False, "warped-grid": True, "warped-grid-shapes": True, "warped-grid-cotangent": True,
+    "wave-grid-shapes": True, "jitter-grid-atoms": True, "hard-frame-corrected": True,
+    "rigid-parts-motion": True,
+})
 #: frozen version-5 integer streams (no sentinels): a permutation code and a connectivity section
 GOLDEN_PERMUTATION_V5 = HERE / "delta-context-permutation-v5.bin"
 GOLDEN_CREATURE_FACES_V5 = HERE / "creature-connectivity-v5.bin"
