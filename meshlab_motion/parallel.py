@@ -67,10 +67,14 @@ CONTEXTS_KEPT = 4
 #: threshold off, so every numpy temporary over 128 kB is mapped, faulted in and unmapped again: on
 #: 1,000 x 50k (``benchmarks/workers.py --modes dask=2``) a LocalCluster of 2 took 174.8 s and its
 #: workers 279 CPU-s, against 130.6 s and 211 CPU-s with that variable left out (the local workers:
-#: 127.8 s, 205 CPU-s). A job on a worker started with it sets glibc's thresholds to where its own
-#: dynamic rule ends (``M_MMAP_THRESHOLD`` 32 MiB, its maximum on 64-bit; ``M_TRIM_THRESHOLD`` twice
-#: that), once per process: ``(M_TRIM_THRESHOLD, M_MMAP_THRESHOLD)`` values of glibc's ``mallopt``.
+#: 127.8 s, 205 CPU-s). A job on a worker started with Dask's value sets glibc's thresholds to where
+#: its own dynamic rule ends (``M_MMAP_THRESHOLD`` 32 MiB, its maximum on 64-bit; ``M_TRIM_THRESHOLD``
+#: twice that), once per process: ``(M_TRIM_THRESHOLD, M_MMAP_THRESHOLD)`` values of glibc's
+#: ``mallopt``. The price: freed memory goes back to the system less eagerly (the largest worker's peak
+#: RSS 2,296 -> 2,550 MB on that run), for the rest of the worker's life. Any other value of the
+#: variable is someone's choice, and kept.
 MALLOC_THRESHOLDS = (64 << 20, 32 << 20)
+DASK_MALLOC_TRIM = "65536"  # distributed.nanny.pre-spawn-environ's MALLOC_TRIM_THRESHOLD_
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
 _malloc_tuned: list = []  # [whether mallopt took them] once tried in this process
 
@@ -350,11 +354,12 @@ def _dask_call(fn, *args):
 
 def numpy_malloc() -> bool:
     """Undo the trimming threshold a Dask nanny gives its workers (``MALLOC_THRESHOLDS``): on glibc,
-    once per process and only where ``MALLOC_TRIM_THRESHOLD_`` is set; whether glibc took the values
-    (False elsewhere: another C library, macOS, Windows, or the variable unset)."""
+    once per process and only where ``MALLOC_TRIM_THRESHOLD_`` is Dask's ``DASK_MALLOC_TRIM``; whether
+    glibc took the values (False elsewhere: another C library, macOS, Windows, the variable unset or
+    set to another value)."""
     if not _malloc_tuned:
         ok = False
-        if sys.platform.startswith("linux") and "MALLOC_TRIM_THRESHOLD_" in os.environ:
+        if sys.platform.startswith("linux") and os.environ.get("MALLOC_TRIM_THRESHOLD_") == DASK_MALLOC_TRIM:
             try:
                 libc = ctypes.CDLL("libc.so.6")
                 trim, mmap = MALLOC_THRESHOLDS
@@ -429,7 +434,7 @@ def _new_pool() -> ProcessPoolExecutor:
 
 
 def _call(key, fn, ordinal: int, attempt: int, *item):
-    numpy_malloc()  # (a local worker inherits the parent's environment: unset, nothing is done)
+    numpy_malloc()  # (a local worker inherits the parent's environment: usually unset, then nothing)
     _test_kill_hook(fn, ordinal, attempt)
     return fn(*item) if key is None else fn(_WORKER_CONTEXTS[key], *item)
 

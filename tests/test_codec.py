@@ -526,8 +526,6 @@ def test_version_5_golden_files_still_decode(name):
     assert list(a) == list(b)
     assert min(len(b[sid].data) - len(a[sid].data) for sid in a) >= 0  # a sentinel per stream, or
     assert len(old) < len(new) < 1.02 * len(old)  # nothing: it fits in the last word's slack
-    relabelled = bytearray(old)
-    relabelled[4] = bitstream.VERSION_6
     sections = [(sid, sec.data) for sid, sec in a.items()]
     head = bitstream.write_container(sections, bitstream.VERSION_5)
     assert old.startswith(head)

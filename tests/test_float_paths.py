@@ -133,8 +133,9 @@ def test_inputs_perturbed_by_1e_12_decode_to_the_same_positions(wave):
     """At a fixed step the quantized integers only change where a coefficient lies within ~1e-12 of a
     quantization threshold, which moves a decoded position by at most one step. That holds where the
     encoder's discrete choices are the same; a choice made by comparing coded sizes can flip at a near
-    tie, and on this fixture the shared shapes' choice does (format version 6: its sentinel bytes moved
-    the candidates' sizes; every position then differs by up to a step). So the strict check is made
+    tie, and on this fixture the shared shapes' search does (their count and step octave; format
+    version 6: its sentinel bytes moved the candidates' sizes; every position then differs by up to a
+    step). So the strict check is made
     with the shapes off, and with them (the default) both files must code their own input alike: sizes
     within 3 %, the same error within 10 %."""
     from meshlab_motion import Animation

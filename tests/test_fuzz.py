@@ -164,7 +164,11 @@ def test_more_structure_aware_forgeries():
 #: the bytes that carry it before anything is allocated from it. The issue's bound ("a file under 1 MB
 #: never takes more than ~256 MB") for files of a few kB.
 MEMORY_BOUND = 256 * 2**20
-GOLDEN_CURRENT = sorted(make_golden.HERE.glob(f"*-v{B.FORMAT_VERSION}.mmc"))  # the version written
+#: The golden files forged: the version written and the last one before it (any file may declare version
+#: 5 and be decoded without the streams' sentinels, so that path is forged too).
+GOLDEN_FORGED = sorted(make_golden.HERE.glob(f"*-v{B.FORMAT_VERSION}.mmc")) + sorted(
+    make_golden.HERE.glob(f"*-v{B.FORMAT_VERSION - 1}.mmc")
+)
 
 
 def _forge_varint(f: forge.File, rng) -> None:
@@ -189,19 +193,22 @@ COUNT_FORGERIES = [_forge_varint, _forge_varint, _forge_counts, _stretch, *FORGE
 
 
 def count_forgeries(n: int, seed: int):
-    """``(file name, bytes)`` of ``n`` forgeries of the current version's golden files, CRCs recomputed."""
+    """``(file name, bytes)`` of ``n`` forgeries of :data:`GOLDEN_FORGED`, CRCs recomputed."""
+    from meshlab_motion.codec.entropy import stream_sentinels
+
     rng = np.random.default_rng(seed)
-    datas = [p.read_bytes() for p in GOLDEN_CURRENT]
+    datas = [p.read_bytes() for p in GOLDEN_FORGED]
     for _ in range(n):
         j = int(rng.integers(len(datas)))
-        f = forge.parse(datas[j])
+        with stream_sentinels(datas[j][4] >= B.VERSION_6):  # (forge parses the side blocks' streams)
+            f = forge.parse(datas[j])
         try:
             for _ in range(int(rng.integers(1, 3))):
                 COUNT_FORGERIES[int(rng.integers(len(COUNT_FORGERIES)))](f, rng)
             data = forge.build(f)
         except struct.error:  # a forged value that does not fit its field: not a file
             continue
-        yield GOLDEN_CURRENT[j].name, data
+        yield GOLDEN_FORGED[j].name, data
 
 
 def run_bounded(cases, label) -> dict:
@@ -225,7 +232,7 @@ def run_bounded(cases, label) -> dict:
 
 def test_forged_counts_are_refused_in_bounded_memory():
     """Header counts, fragment lengths, table entries and any varint of a section, side block or tail
-    forged (CRCs recomputed) over every golden file of the current version: decoded or one
+    forged (CRCs recomputed) over every golden file of versions 6 and 5: decoded or one
     BitstreamError naming the file, and never more than MEMORY_BOUND (a few seconds; the slow test runs
     1,500)."""
     seen = run_bounded(count_forgeries(60, seed=15), "counts")

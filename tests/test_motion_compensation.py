@@ -467,13 +467,13 @@ def test_auto_decides_the_same_for_fragments_and_one_block(monkeypatch):
     assert frag == encode_animation(anim, PARAMS, EncodeOptions(target_kg=0.2, motion=mf["chosen"]))
 
 
-def test_the_fit_and_the_kg_denominators_share_one_read_of_the_frames(parts):
+def test_the_fit_and_the_kg_denominators_share_one_read_of_the_frames():
     """``encode.fit_motion_dens``: the model and both KG denominators from the fit's one pass over the
     frames are those of the fit followed by a second pass (the same blocks, the same sums in the same
-    order: equal floats), and the frames are read once, 64 at a time."""
+    order: equal floats), and the frames are read once, 64 at a time (150 frames: three blocks)."""
     from meshlab_motion.codec import encode as E
 
-    anim, _, _ = parts
+    anim = rigid_parts(150)[0]
     source = FrameSource.from_animation(anim)
     reads = []
 
@@ -487,10 +487,13 @@ def test_the_fit_and_the_kg_denominators_share_one_read_of_the_frames(parts):
 
     options = EncodeOptions(target_kg=0.2, motion="on")
     model, den, den_removed = E.fit_motion_dens(Counted(), options)
-    assert [r for r in reads if r[1] - r[0] > 1] == [(0, anim.n_frames)]  # one block of 40 frames
+    blocks = [(a, min(a + 64, 150)) for a in range(0, 150, 64)]
+    assert [r for r in reads if r[1] - r[0] > 1] == blocks
     again = mc.fit_motion(source, options.motion_parts, shift_step=E.motion_shift_step(source, options))
     np.testing.assert_array_equal(model.q, again.q)  # integers
-    X = anim.frames
-    ks = np.arange(anim.n_frames)
-    assert den == E._input_den(source, X, 0)
-    assert den_removed == E._input_den(source, mc.remove_motion(X, again, ks), 0)
+    dx = dy = 0.0  # the second pass the fit replaced (encode.motion_dens until 2026-12-25)
+    for a, b in blocks:
+        X = source.frames(a, b)
+        dx += E._input_den(source, X, a)
+        dy += E._input_den(source, mc.remove_motion(X, again, np.arange(a, b)), a)
+    assert (den, den_removed) == (dx, dy)

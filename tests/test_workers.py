@@ -364,3 +364,6 @@ def test_jobs_on_dask_workers_undo_the_nannys_malloc_trim_threshold(cluster):
     env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["True", "True"]  # once per process, the same answer after
+    env["MALLOC_TRIM_THRESHOLD_"] = "131072"  # someone's own value: kept
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]

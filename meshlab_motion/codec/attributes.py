@@ -46,6 +46,7 @@ from scipy.sparse.csgraph import connected_components
 from ..errors import BitstreamError, ParameterError, SequenceError
 from ..sequence import RULE_LOCAL, RULE_NAMES, Surface, fan_triangulate, polygons_from_fan
 from .entropy import (
+    UINTS_SENTINEL,
     StreamReader,
     StreamWriter,
     decode_uints,
@@ -232,7 +233,7 @@ def _uints(r: _Reader, count: int) -> np.ndarray:
     if int(counts.sum()) != count:
         raise BitstreamError(f"{what}: class counts sum to {int(counts.sum())}, expected {count}")
     probs = probabilities_from_counts(counts[None, :])[0]
-    sr = StreamReader(buf[pos:], what=what)
+    sr = StreamReader(buf[pos:], what=what, sentinel=UINTS_SENTINEL)  # encode_uints' bytes
     cls = np.concatenate([sr.categorical(min(_CHUNK, count - i), probs) for i in range(0, count, _CHUNK)])
     if not np.array_equal(np.bincount(cls, minlength=int(n_cls)), counts):
         raise BitstreamError(f"{what}: corrupt integer classes")

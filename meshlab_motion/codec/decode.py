@@ -947,6 +947,10 @@ class V2File:
 
     def _top_chunk(self, k: int) -> int:
         """Bytes of fragment ``k``'s top bit-plane chunk (from its side information)."""
+        with self.streams():
+            return self._top_chunk_of(k)
+
+    def _top_chunk_of(self, k: int) -> int:
         e = self.entries[k]
         what = _what(k, e.first_frame, e.n_frames)
         head = self._head(k)

@@ -8,11 +8,11 @@ and any decoder (any machine, any thread count) build bit-identical model parame
 Streams are sequences of little-endian ``uint32`` words (constriction's native unit). A stream holds
 several arrays coded one after the other; decode them in the same order.
 
-From format version 6 every non-empty stream ends with a *sentinel*: the encoder pushes the value
-``SENTINEL`` of a uniform 24-bit alphabet before anything else, so the decoder pops it last
-(:meth:`StreamReader.end`) and a read past the stream's last symbol is caught (docs/bitstream.md
-section 12). Whether streams carry it is :func:`stream_sentinels`' setting (on unless a decoder of an
-older file turns it off).
+From format version 6 every non-empty stream but the integer blocks of :func:`encode_uints` ends with
+a *sentinel*: the encoder pushes the value ``SENTINEL`` of a uniform 24-bit alphabet before anything
+else, so the decoder pops it last (:meth:`StreamReader.end`) and a read past the stream's last symbol
+is caught (docs/bitstream.md section 12). Whether streams carry it is :func:`stream_sentinels`'
+setting (on unless a decoder of an older file turns it off) and the stream's own ``sentinel=``.
 """
 
 from __future__ import annotations
@@ -147,8 +147,9 @@ class StreamWriter:
     The decoder reads them back in the same order with :class:`StreamReader`.
     """
 
-    def __init__(self):
+    def __init__(self, *, sentinel: bool = True):
         self._parts = []  # (kind, symbols, params)
+        self._sentinel = sentinel  # (version 6) this stream ends with the sentinel
 
     def bits(self, bits: np.ndarray, p: np.ndarray | float) -> None:
         """Binary symbols with p(1) per symbol (scalar or array of the same length)."""
@@ -188,7 +189,7 @@ class StreamWriter:
         if not self._parts:
             return b""  # no symbols: no sentinel either (a reader reads nothing from an empty stream)
         coder = _ANS()
-        if _SENTINELS.get():
+        if self._sentinel and _SENTINELS.get():
             coder.encode_reverse(np.array([SENTINEL], dtype=np.int32), _SENTINEL_MODEL)
         for kind, sym, par in reversed(self._parts):
             if kind == "g":
@@ -215,11 +216,11 @@ def _fixed_categorical(p: np.ndarray):
 class StreamReader:
     """Reads back, in order, what a :class:`StreamWriter` coded."""
 
-    def __init__(self, data: bytes, *, what: str = "stream"):
+    def __init__(self, data: bytes, *, what: str = "stream", sentinel: bool = True):
         if len(data) % 4:
             raise BitstreamError(f"{what}: length {len(data)} is not a multiple of 4")
         self.what = what
-        self._sentinel = _SENTINELS.get()
+        self._sentinel = sentinel and _SENTINELS.get()
         self._empty = len(data) == 0
         words = np.frombuffer(data, dtype="<u4").astype(np.uint32)
         try:
@@ -382,6 +383,13 @@ def static_bits(counts: np.ndarray) -> float:
 
 _MAX_CLASS = 48
 MAX_CLASS = _MAX_CLASS  # classes of encode_uints (values below 2**47)
+#: Whether :func:`encode_uints`' stream ends with the version-6 sentinel: no. Its class counts are sent
+#: and checked against what is decoded (the counts set the model, so a count forged to read further
+#: decodes other classes), and its streams often end in long runs of zeros in decode order (the motion
+#: section's still parts, a table's empty rows), which constriction's coder stores for nothing only
+#: from its empty state: with a sentinel first, the MOTION section of 600 frames of three rigid parts
+#: grew 1,531 -> 1,779 B and moved a motion decision (review of 2026-12-25; docs/bitstream.md).
+UINTS_SENTINEL = False
 
 
 def encode_uints(values: np.ndarray) -> bytes:
@@ -398,7 +406,7 @@ def encode_uints(values: np.ndarray) -> bytes:
     cls = uint_classes(v)
     C = int(cls.max()) + 1
     counts = np.bincount(cls, minlength=C)
-    w = StreamWriter()
+    w = StreamWriter(sentinel=UINTS_SENTINEL)
     w.categorical(cls, probabilities_from_counts(counts[None, :])[0])
     write_mantissas(w, v, cls)
     return write_uvarints([C]) + write_uvarints(counts) + w.finish()
@@ -449,7 +457,7 @@ def decode_uints(buf: bytes, count: int, *, what: str = "integers") -> np.ndarra
     counts, pos = read_uvarints(buf, int(C), pos, what=what)
     if counts.sum() != count:
         raise BitstreamError(f"{what}: class counts sum to {int(counts.sum())}, expected {count}")
-    r = StreamReader(buf[pos:], what=what)
+    r = StreamReader(buf[pos:], what=what, sentinel=UINTS_SENTINEL)
     cls = r.categorical(count, probabilities_from_counts(counts[None, :])[0])
     if not np.array_equal(np.bincount(cls, minlength=int(C)), counts):
         raise BitstreamError(f"{what}: the decoded classes do not match their counts (corrupt or forged)")
