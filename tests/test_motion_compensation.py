@@ -496,4 +496,4 @@ def test_the_fit_and_the_kg_denominators_share_one_read_of_the_frames():
         X = source.frames(a, b)
         dx += E._input_den(source, X, a)
         dy += E._input_den(source, mc.remove_motion(X, again, np.arange(a, b)), a)
-    assert (den, den_removed) == (dx, dy)
+    assert (den, den_removed) == (dx, dy)  # exact: the same float operations in the same order, one process
