@@ -521,7 +521,7 @@ def test_version_5_golden_files_still_decode(name):
         assert_positions_close(dec.animation.frames, np.load(expected))
     assert_positions_close(dec.animation.frames, now.animation.frames)
     faces = now.animation.cleaning.original_faces
-    np.testing.assert_array_equal(dec.animation.cleaning.original_faces, faces)
+    np.testing.assert_array_equal(dec.animation.cleaning.original_faces, faces)  # integers: exact
     a, b = read_container(old), read_container(new)
     assert list(a) == list(b)
     assert min(len(b[sid].data) - len(a[sid].data) for sid in a) >= 0  # a sentinel per stream, or
@@ -546,7 +546,7 @@ def test_version_5_integer_streams_still_decode():
     perm = make_golden.GOLDEN_PERMUTATION_V5.read_bytes()
     conn = make_golden.GOLDEN_CREATURE_FACES_V5.read_bytes()
     with stream_sentinels(False):
-        np.testing.assert_array_equal(pm.decode_permutation(perm, p.size), p)
+        np.testing.assert_array_equal(pm.decode_permutation(perm, p.size), p)  # integers: exact
         np.testing.assert_array_equal(cn.decode_faces(conn, len(faces), n), faces)
         assert make_golden.encode_golden_creature_faces() == conn  # the version-5 encoder's bytes
     with pytest.raises(BitstreamError, match="not read exactly to its end"):

@@ -345,7 +345,7 @@ def test_an_entropy_stream_decoded_past_its_end_raises():
         w = StreamWriter()
         w.categorical(np.array([3, 1, 4, 1]), np.full(5, 0.2))
         r = StreamReader(w.finish(), what="s")
-        np.testing.assert_array_equal(r.categorical(6, np.full(5, 0.2)), [3, 1, 4, 1, 0, 0])
+        np.testing.assert_array_equal(r.categorical(6, np.full(5, 0.2)), [3, 1, 4, 1, 0, 0])  # symbols
         r.end()  # (cannot say the last two were past the end)
     with pytest.raises(BitstreamError, match="^e: 3 symbols read from an empty entropy-coded stream"):
         StreamReader(b"", what="e").bits(3, 0.5)

@@ -22,6 +22,7 @@ progressively; a cut anywhere before it raises ``BitstreamError``.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import struct
 import warnings
@@ -706,6 +707,18 @@ def _parse_shared(sections: dict, cache: CodecCache, version: int) -> tuple:
     return h, names, original_faces, to_clean, removed, faces, segment_labels, state
 
 
+def _in_file_streams(method):
+    """A ``V2File`` method that decodes entropy-coded streams, run under the file's version's streams
+    (:meth:`V2File.streams`)."""
+
+    @functools.wraps(method)
+    def wrapped(self, *args, **kwargs):
+        with self.streams():
+            return method(self, *args, **kwargs)
+
+    return wrapped
+
+
 class V2File:
     """An open version-2 file: shared sections parsed, fragment table loaded (or the records walked
     when the file is cut short). Fragments are read from the source only when decoded; the parsed side
@@ -888,20 +901,18 @@ class V2File:
             raise BitstreamError(f"{what}: its head says fragment {head.index} at frame {head.first_frame}")
         return head
 
+    @_in_file_streams
     def shapes(self) -> np.ndarray | None:
         if self.header.n_shapes and self.state.shapes is None:
-            with self.streams():
-                self._read_shapes()
+            edge = None
+            if self.header.flags & FLAG_SHAPES_EDGE_LENGTH:
+                kind = "cotangent" if self.header.flags & FLAG_SHAPES_COTANGENT else "edge-length"
+                edge = (self.state.faces, self.state.cache, kind)
+            self.state.shapes = read_shapes(
+                self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0),
+                edge_length=edge,
+            )
         return self.state.shapes
-
-    def _read_shapes(self) -> None:
-        edge = None
-        if self.header.flags & FLAG_SHAPES_EDGE_LENGTH:
-            kind = "cotangent" if self.header.flags & FLAG_SHAPES_COTANGENT else "edge-length"
-            edge = (self.state.faces, self.state.cache, kind)
-        self.state.shapes = read_shapes(
-            self.sections[SECTION_SHAPES].data, self.header.n_shapes, self.state.bases_of(0), edge_length=edge
-        )
 
     def coefficient_bytes(self) -> list[int]:
         """Chunk bytes of every fragment (from the heads, read once)."""
@@ -945,12 +956,9 @@ class V2File:
             need += 1
         return need
 
+    @_in_file_streams
     def _top_chunk(self, k: int) -> int:
         """Bytes of fragment ``k``'s top bit-plane chunk (from its side information)."""
-        with self.streams():
-            return self._top_chunk_of(k)
-
-    def _top_chunk_of(self, k: int) -> int:
         e = self.entries[k]
         what = _what(k, e.first_frame, e.n_frames)
         head = self._head(k)
@@ -987,12 +995,9 @@ class V2File:
             )
         return sorted({int(k) for k in np.searchsorted(starts, sel, side="right") - 1})
 
+    @_in_file_streams
     def decode_fragment(self, k: int, phi: float | None = None, frames=None):
         """``(X (T, N, 3), head, planes, complete)`` of fragment ``k`` (``frames``: local indices)."""
-        with self.streams():
-            return self._decode_fragment(k, phi, frames)
-
-    def _decode_fragment(self, k: int, phi: float | None, frames):
         e = self.entries[k]
         what = _what(k, e.first_frame, e.n_frames)
         if self._partial and k == len(self.entries) - 1:  # decoded already by usable_stop
