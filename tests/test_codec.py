@@ -734,6 +734,17 @@ def _cli(*args):
     )
 
 
+@pytest.mark.parametrize("path", sorted(make_golden.GOLDEN.parent.glob("*.mmc")), ids=lambda p: p.name)
+def test_info_json_of_every_golden_file(path, capsys):
+    """``info --json`` serializes every version's sections (a traversal-mode connectivity block's part
+    sizes were numpy integers, which ``json`` refuses: a traceback on ``fan-grid-keep``)."""
+    from meshlab_motion.cli import main
+
+    assert main(["info", str(path), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["bytes"] == path.stat().st_size
+
+
 def test_cli_decompress_refuses_a_cut_file_unless_partial(tmp_path, coded, capsys):
     from meshlab_motion.cli import main
     from meshlab_motion.exchange import load_sequence

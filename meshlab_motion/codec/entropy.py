@@ -96,6 +96,7 @@ def read_blob(buf: bytes, pos: int, what: str) -> tuple[bytes, int]:
     """The block :func:`write_blob` wrote at ``buf[pos:]``: ``(bytes, new_pos)``; one line naming ``what``
     when the buffer holds less than the block announces."""
     (n,), pos = read_uvarints(buf, 1, pos, what=what)
+    n = int(n)  # a Python int: positions go into ``file_info`` (JSON) and slices
     if pos + n > len(buf):
         raise BitstreamError(f"{what}: truncated block ({n} bytes announced, {len(buf) - pos} left)")
     return buf[pos : pos + n], pos + n
