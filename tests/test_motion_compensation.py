@@ -16,7 +16,8 @@ from golden import make_golden
 from meshlab_motion.codec import EncodeOptions, decode_bytes, encode_animation
 from meshlab_motion.codec import bitstream as B
 from meshlab_motion.codec import compensation as mc
-from meshlab_motion.codec.encode import input_kg
+from meshlab_motion.codec.encode import MOTION_MIN_FRAMES, MOTION_PILOT_FRAMES, input_kg
+from meshlab_motion.codec.options import FRAME_KG_FACTOR
 from meshlab_motion.errors import BitstreamError, DamagedFileWarning, ParameterError
 from meshlab_motion.method import Params
 from meshlab_motion.sequence import FrameSource
@@ -26,6 +27,15 @@ PARAMS = Params(clusters=1, segments=1)
 
 def rigid_parts(frames: int = 40, n: int = 8):
     return make_golden.rigid_parts(frames, n)
+
+
+def _assert_frames_within(anim, data: bytes, bound: float) -> None:
+    """Every decoded frame's own KG (against its own spread, over the input's vertices) within ``bound``
+    percent: the per-frame bound is kept in the input's frames, the motion put back."""
+    X, Xhat = anim.frames, decode_bytes(data).animation.frames
+    C = X - X.mean(axis=1, keepdims=True)
+    kg = 100 * np.sqrt(((X - Xhat) ** 2).sum(axis=(1, 2)) / (C**2).sum(axis=(1, 2)))
+    assert kg.max() <= bound * (1 + 1e-9), kg.max()
 
 
 @pytest.fixture(scope="module")
@@ -246,6 +256,20 @@ def test_auto_keeps_it_where_it_pays():
     assert "rigid parts leave" in m["reason"] and "estimated" in m["reason"]
 
 
+def test_auto_prices_a_short_clip_whole(parts):
+    """40 frames of rigid slabs, fewer than the pilot's window and one default fragment: the pilot is
+    the whole clip coded both ways, the mode is kept and the file is the one ``on`` writes."""
+    anim = parts[0]
+    assert MOTION_MIN_FRAMES <= anim.n_frames < MOTION_PILOT_FRAMES
+    opts = dict(target_kg=0.2, shapes=0)
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(**opts, motion="auto"), return_report=True)
+    m = rep["motion"]
+    assert m["chosen"] == "on" and m["priced"] == "window" and m["window"] == [0, anim.n_frames], m
+    assert m["estimated_bytes"]["on"] < 0.9 * m["estimated_bytes"]["off"], m
+    assert data == encode_animation(anim, PARAMS, EncodeOptions(**opts, motion="on"))
+    assert len(data) < 0.9 * len(encode_animation(anim, PARAMS, EncodeOptions(**opts)))
+
+
 def test_auto_left_off_by_the_cheap_test():
     """A waving sheet: the rigid parts explain little (ratio above ``MOTION_TEST_RATIO``), so no model
     is fitted and no pilot coded; the file is the one without the mode, byte for byte."""
@@ -261,20 +285,22 @@ def test_auto_left_off_by_the_cheap_test():
     assert data == encode_animation(anim, PARAMS, EncodeOptions(**opts))
 
 
-def test_auto_off_on_few_frames_and_under_a_frame_bound(parts):
-    """``auto`` is off without a model on fewer than ``MOTION_MIN_FRAMES`` frames, and under
-    ``max_frame_kg`` (which ``on`` refuses): the file is the one without the mode."""
-    anim = parts[0]  # 40 frames
+def test_auto_off_on_few_frames_and_on_under_a_frame_bound():
+    """``auto`` is off without a model on fewer than ``MOTION_MIN_FRAMES`` frames (the file is the one
+    without the mode); under ``max_frame_kg`` it is tried and kept as elsewhere, every frame within the
+    bound."""
+    anim = rigid_parts(MOTION_MIN_FRAMES - 1)[0]
     opts = dict(target_kg=0.2, fragment_frames=16, shapes=0)
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(**opts, motion="auto"), return_report=True)
-    assert rep["motion"]["chosen"] == "off" and "40 frames are too few" in rep["motion"]["reason"]
+    assert rep["motion"]["chosen"] == "off" and "15 frames are too few" in rep["motion"]["reason"]
     assert data == encode_animation(anim, PARAMS, EncodeOptions(**opts))
     long = rigid_parts(72)[0]
     bound = dict(opts, max_frame_kg="auto")
     data, rep = encode_animation(long, PARAMS, EncodeOptions(**bound, motion="auto"), return_report=True)
-    assert rep["motion"]["chosen"] == "off" and "--max-frame-kg" in rep["motion"]["reason"]
-    assert not forge.parse(data).header["flags"] & B.FLAG_MOTION
-    assert data == encode_animation(long, PARAMS, EncodeOptions(**bound))
+    assert rep["motion"]["chosen"] == "on", rep["motion"]["reason"]
+    assert forge.parse(data).header["flags"] & B.FLAG_MOTION
+    assert len(data) < 0.9 * len(encode_animation(long, PARAMS, EncodeOptions(**bound)))
+    _assert_frames_within(long, data, FRAME_KG_FACTOR * 0.2)
 
 
 def test_rigid_residual_ratio():
@@ -294,12 +320,11 @@ def test_rigid_residual_ratio():
 def test_options():
     with pytest.raises(ParameterError, match="motion"):
         EncodeOptions(motion="yes")
-    with pytest.raises(ParameterError, match="max_frame_kg"):
-        EncodeOptions(target_kg=0.2, motion="on", max_frame_kg="auto")
     with pytest.raises(ParameterError, match="motion_parts"):
         EncodeOptions(motion="on", motion_parts=0)
     assert EncodeOptions().motion == "off"
-    assert EncodeOptions(target_kg=0.2, motion="auto", max_frame_kg="auto").motion == "auto"  # then off
+    assert EncodeOptions(target_kg=0.2, motion="auto", max_frame_kg="auto").motion == "auto"
+    assert EncodeOptions(target_kg=0.2, motion="on", max_frame_kg=0.3).max_frame_kg == 0.3
 
 
 def test_motion_golden_file():
@@ -367,17 +392,17 @@ def test_decoded_error_is_the_error_the_input_sees_over_the_contraction():
     assert 0.5 * np.sqrt(model.contraction) < kg <= 0.5 * (1 + 1e-6)
 
 
-def test_motion_on_short_sequence_has_no_frame_bound(parts):
+def test_motion_on_keeps_the_short_sequence_bound(parts):
     """``motion="on"`` with ``max_frame_kg="short"`` (``compress -o``'s default) on a 40-frame sequence:
-    the frames with the motion removed are coded without the short-sequence bound (the model bounds the
-    sequence's KG only), and the file decodes (a bound there made a per-frame corrections block, which
-    the writer put before the motion block: a file its decoder refused)."""
+    the frames with the motion removed are coded within the bound measured against the input's frames
+    (``FragmentCoder._frame_dens``), and every decoded frame is within it (the mode used to drop the
+    bound; a corrections block, which the writer once put before the motion block, then decodes)."""
     anim = parts[0]
     opts = EncodeOptions(target_kg=0.2, motion="on", max_frame_kg="short", choose="auto")
     data, rep = encode_animation(anim, PARAMS, opts, return_report=True)
-    flags = forge.parse(data).header["flags"]
-    assert flags & B.FLAG_MOTION and not flags & B.FLAG_FRAME_CORRECTIONS
+    assert forge.parse(data).header["flags"] & B.FLAG_MOTION
     assert input_kg(anim, decode_bytes(data).animation.frames) <= 0.2 * (1 + 1e-6)
+    _assert_frames_within(anim, data, FRAME_KG_FACTOR * 0.2)
 
 
 def test_motion_block_goes_before_the_frame_corrections():
@@ -412,16 +437,16 @@ def test_compress_motion_flag(parts, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "motion compensation: asked for (motion on)" in text
     assert forge.parse(out.read_bytes()).header["flags"] & B.FLAG_MOTION
-    # the model bounds the sequence's KG only: no per-frame bound on a short sequence either
-    assert not forge.parse(out.read_bytes()).header["flags"] & B.FLAG_FRAME_CORRECTIONS
+    assert "bound 0.24%" in text  # the short sequence's per-frame bound is kept with the mode
     assert main(["compress", str(src), "-o", str(out), "--motion", "on", "--motion-parts", "0",
                  "--overwrite", "-q"]) == 2
     assert "--motion-parts" in capsys.readouterr().err
 
 
 def test_compress_chooses_motion_by_default(parts, tmp_path, capsys):
-    """``compress -o`` is ``--motion auto`` by default and prints what it chose; ``--max-frame-kg``
-    then simply means off, while ``--motion on`` beside it is still refused (one line, exit 2)."""
+    """``compress -o`` is ``--motion auto`` by default and prints what it chose, on a short sequence
+    (40 frames: the pilot is the whole clip) under its per-frame bound too; ``--motion on`` goes with
+    ``--max-frame-kg``."""
     from meshlab_motion.cli import main
     from meshlab_motion.exchange.write import write_sequence
 
@@ -429,14 +454,14 @@ def test_compress_chooses_motion_by_default(parts, tmp_path, capsys):
     write_sequence(src, parts[0])
     out = tmp_path / "slabs.mmc"
     assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2"]) == 0
-    assert "motion compensation: motion off: 40 frames are too few" in capsys.readouterr().out
-    assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--max-frame-kg", "auto",
-                 "--overwrite"]) == 0
-    assert "motion compensation: motion off: 40 frames are too few" in capsys.readouterr().out  # first
-    assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--max-frame-kg", "auto",
-                 "--motion", "on", "--overwrite", "-q"]) == 2
-    err = capsys.readouterr().err
-    assert "max_frame_kg" in err or "--max-frame-kg" in err, err
+    text = capsys.readouterr().out
+    assert "motion compensation: motion on: " in text and "frames 0..39 coded" in text, text
+    assert "bound 0.24%" in text
+    assert main(["compress", str(src), "-o", str(out), "--target-kg", "0.2", "--max-frame-kg", "0.3",
+                 "--motion", "on", "--overwrite"]) == 0
+    text = capsys.readouterr().out
+    assert "asked for (motion on)" in text and "bound 0.3%" in text, text
+    _assert_frames_within(parts[0], out.read_bytes(), 0.3)
 
 
 def test_auto_decides_the_same_for_fragments_and_one_block(monkeypatch):

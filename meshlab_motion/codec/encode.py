@@ -162,7 +162,8 @@ def encode_stream(
             cache = CodecCache() if cache is None else cache
             motion, motion_log, priced = choose_motion(source, params, options, cache)
         if motion is not None:  # the frames with the motion removed (by the jobs, with workers)
-            source, options = motion_source(source, motion), motion_options(options, motion_log)
+            options = motion_options(options, motion_log, source.n_frames)
+            source = motion_source(source, motion)
             if remote and analysis is None:  # the choice and the shapes again, of those frames
                 _, _, params, choice, plan = pilots_on_workers(
                     source, params, options, runner, progress=progress, cache=cache, motion=motion,
@@ -282,15 +283,16 @@ def fit_motion_dens(source: FrameSource, options: EncodeOptions) -> tuple[Motion
     return model, dens[0], dens[1]
 
 
-def motion_options(options: EncodeOptions, log: dict) -> EncodeOptions:
+def motion_options(options: EncodeOptions, log: dict, n_frames: int) -> EncodeOptions:
     """``options`` for the frames with the motion removed: a KG target scaled by the denominators'
     ratio and over the error's measured contraction once the motion is put back (``log["contraction"]``,
     :func:`measured_contraction`; the model's linear parts are blends of rotations: an error is at most
     as large there), so that the coded squared error is the one the target allows for the input;
-    without motion compensation (the frames have it removed already) and without a per-frame bound
-    (the model bounds the sequence's KG only: ``max_frame_kg="short"`` would bound the frames with the
-    motion removed on a short sequence, against a target meant for the input)."""
-    changes = {"motion": "off", "max_frame_kg": None}
+    without motion compensation (the frames have it removed already). The per-frame bound in force
+    on the ``n_frames`` frames stays the input's (resolved against the target asked for, not the
+    scaled one): the fragments keep it in the frames coded against the input's own frames' spread
+    (``FragmentCoder._frame_dens``), and the error only shrinks on the way back."""
+    changes = {"motion": "off", "max_frame_kg": options.frame_bound_for(n_frames)}
     if options.rate.kind == "target_kg":  # over the measured contraction too (measured_contraction)
         ratio = log["den"] / max(log["den_removed"], 1e-300) / log.get("contraction", 1.0)
         changes["target_kg"] = options.rate.value * float(np.sqrt(ratio))
@@ -327,9 +329,11 @@ def motion_shift_step(source: FrameSource, options: EncodeOptions) -> float | No
 
 
 #: The cheap test (:func:`motion_test`) leaves the mode off without a model or a pilot on fewer frames
-#: than this (one default fragment: the model's section is not carried; horse-gallop, 48 frames: 1.01-1.07
-#: x the file without at KG 0.5-0.1 %, the sample creature, 50 frames: 1.06-1.08 x) ...
-MOTION_MIN_FRAMES = 64
+#: than this (its ``MOTION_TEST_FRAMES`` distinct frames). Below ``MOTION_PILOT_FRAMES`` the pilot is the
+#: whole sequence coded both ways. It was 64 (one default fragment, "the section is not carried"), which
+#: turned the mode off on every short clip: tuning set, 48 frames (100..147), ``--motion on`` against off
+#: at KG 0.5 / 0.2 / 0.1 %: robot-arm 0.85 / 0.71 / 0.61 x, quadruped-actions 1.02 / 0.97 / 0.90 x.
+MOTION_MIN_FRAMES = 16
 #: ... or where the rigid parts leave more than this fraction of the proxy's bits
 #: (``compensation.rigid_residual_ratio``; tuning set, first 200 frames, at KG 0.5 / 0.2 / 0.1 %: the
 #: wins robot-arm 0.25-0.29, quadruped-actions 0.52, face-rig 0.68, softbody-cube 0.71-0.77, cow
@@ -342,8 +346,7 @@ MOTION_TEST_FRAMES = 16
 
 def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
     """The cheap test before any model or pilot of ``--motion auto``: ``{"chosen": "off" | "pilot",
-    "summary", "reason", ...}``. Off under a per-frame bound (``options.frame_bound_for``: the mode
-    bounds the sequence's KG only), at a ``target_bpvf`` (the pilot compares sizes at one error), on
+    "summary", "reason", ...}``. Off at a ``target_bpvf`` (the pilot compares sizes at one error), on
     fewer than ``MOTION_MIN_FRAMES`` frames, or where the rigid parts of ``MOTION_TEST_FRAMES`` frames spread
     over the sequence leave a ``rigid_ratio`` of the proxy's bits (``compensation.rigid_residual_ratio``
     at the rate target's step, on a few GFT patches) above ``MOTION_TEST_RATIO``; otherwise the pilot
@@ -351,9 +354,6 @@ def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
     F = source.n_frames
     if F < MOTION_MIN_FRAMES:
         why = f"{F} frames are too few to carry a model (needs {MOTION_MIN_FRAMES})"
-        return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
-    if options.frame_bound_for(F) is not None:
-        why = "the per-frame bound (--max-frame-kg) is not kept by the mode"
         return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     if options.rate.kind == "target_bpvf":
         why = "the pilot compares sizes at an error, not at a bpvf target"
@@ -390,7 +390,7 @@ def _test_step(sample: np.ndarray, options: EncodeOptions) -> float:
 def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
     """``(model or None, log, plan or None)``: the motion model (``compensation.fit_motion``,
     ``options.motion_parts``) and, with ``options.motion == "auto"``, whether it is kept: first
-    :func:`motion_test` (off there without a model: the per-frame bound, too few frames, or the rigid
+    :func:`motion_test` (off there without a model: a bpvf target, too few frames, or the rigid
     parts explain too little), then both files priced as they will be written (:func:`price_motion`)
     and the model kept when the one with it is smaller by more than ``MOTION_MARGIN``. ``plan``: the
     winner's plan at the default fragment length (:func:`price_motion`; None without that pricing),
@@ -402,13 +402,14 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     if model is None or options.motion == "on":
         return model, {**log, "seconds": time.perf_counter() - t}, None
     keep, plan = price_motion(source, params, options, cache, model, log)
-    return motion_decided(model, keep, plan, log, t)
+    return motion_decided(source, params, options, cache, model, keep, plan, log, t)
 
 
 def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
     """:func:`choose_motion` up to the pricing: ``(model or None, log)`` -- None where
     :func:`motion_test` says off (``options.motion == "auto"``); the model fitted, its section's bytes,
-    the KG denominators and its measured contraction otherwise (``log["chosen"]`` set for "on")."""
+    the KG denominators and its measured contraction otherwise (``log["chosen"]`` set for "on"; where
+    the whole clip is the pilot, measured only once the model is kept: :func:`contraction_deferred`)."""
     if options.motion == "auto":
         test = motion_test(source, options)
         if test["chosen"] == "off":
@@ -417,7 +418,8 @@ def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     section = len(encode_motion_section(model))
     log = {"mode": options.motion, "parts": model.n_parts, "section_bytes": section}
     log["den"], log["den_removed"] = den, den_removed
-    model = measured_contraction(source, params, options, cache, model, log)
+    if not contraction_deferred(source, options):
+        model = measured_contraction(source, params, options, cache, model, log)
     if options.motion == "on":
         log.update(chosen="on", reason="asked for (motion on)")
     else:
@@ -425,10 +427,22 @@ def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     return model, log
 
 
-def motion_decided(model: MotionModel, keep: bool, plan, log: dict, started: float):
-    """:func:`choose_motion`'s result once :func:`price_motion` has decided ``keep``."""
+def contraction_deferred(source: FrameSource, options: EncodeOptions) -> bool:
+    """Whether ``--motion auto`` prices the model before its contraction is measured: on a clip of at
+    most ``MOTION_PILOT_FRAMES`` frames the pilot is the whole clip, and the contraction's own pilot
+    (one more coding and decoding of it) would double what a model turned down costs; the file with
+    it is priced at contraction 1 (at most the error the input sees: priced a little large)."""
+    return options.motion == "auto" and source.n_frames <= MOTION_PILOT_FRAMES
+
+
+def motion_decided(source: FrameSource, params, options: EncodeOptions, cache: CodecCache, model: MotionModel,
+                   keep: bool, plan, log: dict, started: float):
+    """:func:`choose_motion`'s result once :func:`price_motion` has decided ``keep`` (the contraction
+    measured then where it was deferred: :func:`contraction_deferred`)."""
     if not keep:
         del log["den"], log["den_removed"]
+    elif contraction_deferred(source, options):
+        model = measured_contraction(source, params, options, cache, model, log)
     log["seconds"] = time.perf_counter() - started
     return (model if keep else None), log, plan
 
@@ -444,7 +458,7 @@ def measured_contraction(source: FrameSource, params, options: EncodeOptions, ca
         return model
     a, b = pilot_window(source.n_frames, MOTION_PILOT_FRAMES)
     Y = remove_motion(source.frames(a, b), model, np.arange(a, b))
-    at = motion_options(pricing_options(options), log)
+    at = motion_options(pricing_options(options), log, source.n_frames)
     c = pilot_contraction(motion_source(source, model), params, at, EncodeMemo(cache), Y, a, model)
     log["contraction"] = c
     return dataclasses.replace(model, contraction=c)
@@ -485,7 +499,7 @@ def price_motion(source: FrameSource, params, options: EncodeOptions, cache: Cod
         off = pilot_cost(source, params, quick, EncodeMemo(cache), X, a)
         dx, dy = _input_den(source, X, a), _input_den(source, Y, a)
         window_opts = motion_options(quick, {"den": dx, "den_removed": dy,
-                                             "contraction": log.get("contraction", 1.0)})
+                                             "contraction": log.get("contraction", 1.0)}, F)
         on = pilot_cost(motion_source(source, model), params, window_opts, EncodeMemo(cache), Y, a)
         est = {"off": int(off["bytes"] * F / (b - a)), "on": int(on["bytes"] * F / (b - a) + section)}
         log.update(window=[a, b], pilot_bytes={"off": off["bytes"], "on": on["bytes"]})
@@ -504,7 +518,7 @@ def priced_on_plan(source: FrameSource, params, options: EncodeOptions, cache: C
                    log: dict):
     """:func:`price_motion`'s plan of the file with ``model``: the frames with the motion removed at the
     default fragment length and the target ``log`` scales (:func:`motion_options`)."""
-    on_opts = motion_options(pricing_options(options), log)
+    on_opts = motion_options(pricing_options(options), log, source.n_frames)
     return plan_file(motion_source(source, model), params, on_opts, cache=cache, motion=model)
 
 
@@ -801,7 +815,8 @@ def pilots_on_workers(source: FrameSource, params, options: EncodeOptions, runne
     drafted = None if reuse else finished_plan(drafts[0], shapes)
     if split and model is not None:  # priced here: the file without the model is the draft's
         keep, plan = price_motion(source, params, options, cache, model, motion_log, off=drafted, on=plan)
-        model, motion_log, plan = motion_decided(model, keep, plan, motion_log, t)
+        model, motion_log, plan = motion_decided(source, params, options, cache or CodecCache(), model, keep,
+                                                 plan, motion_log, t)
     elif split and motion_log is not None:
         motion_log["seconds"] = time.perf_counter() - t
     if model is not None:  # the choice and the shapes were of the frames with the motion: again

@@ -44,7 +44,7 @@ from .bitstream import (
     FragmentHead,
     pack_fragment,
 )
-from .compensation import MotionModel, linear_motion
+from .compensation import MotionModel, apply_motion, linear_motion
 from .correction import frame_corrections
 from .decode import decode_base, decode_fragment
 from .entropy import write_blob, write_uvarints
@@ -470,7 +470,7 @@ class FragmentCoder:
         Xin = restore_input_order(X, ctx, removed)
         Cin = Xin - Xin.mean(axis=1, keepdims=True)
         self.den = float((Cin**2).sum())
-        self.den_frames = np.einsum("tnk,tnk->t", Cin, Cin)  # (T,) each frame's own (per-frame KG)
+        self.den_frames = self._frame_dens(Cin, removed)  # (T,) each frame's own (per-frame KG)
         lo, hi = X.reshape(-1, 3).min(axis=0), X.reshape(-1, 3).max(axis=0)
         self.diag = max(float(np.linalg.norm(hi - lo)), 1e-300)
         self.k1 = self.T
@@ -760,6 +760,19 @@ class FragmentCoder:
             ev = np.einsum("n,tnk->tk", u, Es)
             err += w * float(np.einsum("tk,tk->", ev, ev))
         return err
+
+    def _frame_dens(self, Cin: np.ndarray, removed) -> np.ndarray:
+        """Every frame's own KG denominator ``(T,)``, over the input's vertices: of the frames coded
+        (``Cin``, centred) or, with the file's motion model, of the input's frames (the motion put
+        back). A per-frame bound is then kept in the frames coded against the input's spread: their
+        error is at least the input's (``compensation.linear_motion``: a blend of rotations), so the
+        input's frames are within it too."""
+        if self.ctx.motion is None:
+            return np.einsum("tnk,tnk->t", Cin, Cin)
+        X = apply_motion(self.X, self.ctx.motion, np.arange(self.first, self.first + self.T))
+        Xin = restore_input_order(X, self.ctx, removed)
+        C = Xin - Xin.mean(axis=1, keepdims=True)
+        return np.einsum("tnk,tnk->t", C, C)
 
     def frame_error2(self, qz: QuantizedFragment, step: float) -> np.ndarray:
         """``(T,)`` squared error of every decoded frame over the input's vertices (the per-frame

@@ -300,11 +300,6 @@ class EncodeOptions:
             "motion": check_choice(motion, "motion", MOTION_MODES),
             "motion_parts": check_integer(motion_parts, "motion_parts", min_val=1, max_val=255),
         }
-        if values["motion"] == "on" and values["max_frame_kg"] not in (None, FRAME_BOUND_SHORT):  # auto: off
-            raise ParameterError(
-                "motion compensation bounds the sequence's KG, not every frame's: leave max_frame_kg unset",
-                option="motion",
-            )
         if values["choose"] == "auto" and rate.kind == "target_bpvf":
             raise ParameterError(
                 "choose auto measures the candidates at a KG, step or quality target, not at a bpvf target",
@@ -315,11 +310,10 @@ class EncodeOptions:
 
     def frame_bound_for(self, n_frames: int) -> float | None:
         """The per-frame KG bound in force on a sequence of ``n_frames`` frames (percent; None: none):
-        ``max_frame_kg`` resolved ("short" bounds only sequences of at most ``SHORT_FRAMES`` frames,
-        and never under ``motion="on"``, which bounds the sequence's KG only)."""
+        ``max_frame_kg`` resolved ("short" bounds only sequences of at most ``SHORT_FRAMES`` frames)."""
         bound = self.max_frame_kg
         if bound == FRAME_BOUND_SHORT:
-            bound = "auto" if n_frames <= SHORT_FRAMES and self.motion != "on" else None
+            bound = "auto" if n_frames <= SHORT_FRAMES else None
         if self.rate.kind != "target_kg" or bound is None:
             return None
         if bound == "auto":
