@@ -101,9 +101,11 @@ def test_an_explicit_bound_and_none(hard):
     assert short.frame_bound_for(64) == pytest.approx(BOUND) and short.frame_bound_for(65) is None
     block = EncodeOptions(target_kg=0.5, max_frame_kg="short", fragment_frames=10**6)  # one block: 64 frames
     assert block.frame_bound_for(64) == pytest.approx(BOUND) and block.frame_bound_for(100) is None
-    assert EncodeOptions(target_kg=0.5, max_frame_kg="short", motion="on").frame_bound_for(10) is None
-    with pytest.raises(ParameterError, match="leave max_frame_kg unset"):
-        EncodeOptions(target_kg=0.5, max_frame_kg="auto", motion="on")
+    # motion compensation keeps the bound (tests/test_motion_compensation.py checks the decoded frames)
+    on = EncodeOptions(target_kg=0.5, max_frame_kg="short", motion="on")
+    assert on.frame_bound_for(10) == pytest.approx(BOUND) and on.frame_bound_for(65) is None
+    on = EncodeOptions(target_kg=0.5, max_frame_kg="auto", motion="on")
+    assert on.frame_bound_for(1000) == pytest.approx(BOUND)
     assert [frame_bound_arg(s) for s in ("0.7", "auto", "None", "short")] == [0.7, "auto", "none", "short"]
 
 

@@ -522,3 +522,25 @@ def test_the_fit_and_the_kg_denominators_share_one_read_of_the_frames():
         dx += E._input_den(source, X, a)
         dy += E._input_den(source, mc.remove_motion(X, again, np.arange(a, b)), a)
     assert (den, den_removed) == (dx, dy)  # exact: the same float operations in the same order, one process
+
+
+@pytest.mark.slow
+def test_short_clip_kept_on_two_workers_gives_the_bytes_of_one_process(parts, tmp_path):
+    """The short clip's decision on workers (the model planned on a worker, priced and its contraction
+    measured in the parent: ``encode.contraction_deferred``) writes the file of one process."""
+    from meshlab_motion import exchange
+    from meshlab_motion.codec import encode_stream
+    from meshlab_motion.exchange.write import write_sequence
+    from meshlab_motion.parallel import Runner
+
+    src = tmp_path / "slabs"
+    write_sequence(src, parts[0])
+    options = EncodeOptions(target_kg=0.2, max_frame_kg="short", motion="auto")
+    out = []
+    for n in (1, 2):
+        with Runner(n) as runner:
+            source = exchange.open_sequence(src, runner=runner)
+            rep = encode_stream(source, PARAMS, None, options, runner=runner)
+        out.append((rep.pop("data"), rep["motion"]))
+    assert out[1][0] == out[0][0]
+    assert out[0][1]["chosen"] == out[1][1]["chosen"] == "on" and "contraction" in out[1][1]

@@ -414,8 +414,8 @@ def add_rate_arguments(p) -> None:
         choices=MOTION_MODES,
         default=None,
         help="per-part rigid motion compensation (format version 5): on, off, or auto (a cheap test of "
-        "16 frames first, then, where it may win, a 64-frame pilot coded with and without it; pays on "
-        f"rigid parts, e.g. a robot; off under --max-frame-kg) (default: {DEFAULT_FILE_MOTION} for "
+        "16 frames first, then, where it may win, a pilot of up to 64 frames coded with and without it; "
+        f"pays on rigid parts, e.g. a robot; keeps --max-frame-kg) (default: {DEFAULT_FILE_MOTION} for "
         f"compress -o, {DEFAULT_MOTION} for batch and the Python API)",
     )
     g.add_argument(
