@@ -458,7 +458,7 @@ def measured_contraction(source: FrameSource, params, options: EncodeOptions, ca
         return model
     a, b = pilot_window(source.n_frames, MOTION_PILOT_FRAMES)
     Y = remove_motion(source.frames(a, b), model, np.arange(a, b))
-    at = motion_options(pricing_options(options), log, source.n_frames)
+    at = motion_options(pricing_options(options).replace(max_frame_kg=None), log, source.n_frames)  # a ratio
     c = pilot_contraction(motion_source(source, model), params, at, EncodeMemo(cache), Y, a, model)
     log["contraction"] = c
     return dataclasses.replace(model, contraction=c)
@@ -493,6 +493,9 @@ def price_motion(source: FrameSource, params, options: EncodeOptions, cache: Cod
         window = None
     else:  # no pilot in the plans: the middle window as one fragment both ways
         plans = None
+        # without a per-frame bound: both ways alike, and its corrections were 15 of the 26 s of a
+        # 48-frame, 10k-vertex clip's encode (humanoid-actions, tuning set); nothing priced is reused
+        quick = quick.replace(max_frame_kg=None)
         a, b = window = pilot_window(F, MOTION_PILOT_FRAMES)
         X = source.frames(a, b)
         Y = remove_motion(X, model, np.arange(a, b))
