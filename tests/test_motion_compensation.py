@@ -13,6 +13,7 @@ import pytest
 from conftest import assert_positions_close
 from golden import make_golden
 
+from meshlab_motion import Animation
 from meshlab_motion.codec import EncodeOptions, decode_bytes, encode_animation
 from meshlab_motion.codec import bitstream as B
 from meshlab_motion.codec import compensation as mc
@@ -285,10 +286,11 @@ def test_auto_left_off_by_the_cheap_test():
     assert data == encode_animation(anim, PARAMS, EncodeOptions(**opts))
 
 
-def test_auto_off_on_few_frames_and_on_under_a_frame_bound():
-    """``auto`` is off without a model on fewer than ``MOTION_MIN_FRAMES`` frames (the file is the one
-    without the mode); under ``max_frame_kg`` it is tried and kept as elsewhere, every frame within the
-    bound."""
+def test_auto_off_on_few_frames_and_under_a_long_sequence_bound():
+    """``auto`` is off without a model on fewer than ``MOTION_MIN_FRAMES`` frames, and under a
+    per-frame bound on more than ``MOTION_PILOT_FRAMES`` frames (the plans' pilots miss the fragment
+    the bound makes dearest): the file is the one without the mode. ``on`` keeps that bound, every
+    frame within it, and pays on the rigid slabs."""
     anim = rigid_parts(MOTION_MIN_FRAMES - 1)[0]
     opts = dict(target_kg=0.2, fragment_frames=16, shapes=0)
     data, rep = encode_animation(anim, PARAMS, EncodeOptions(**opts, motion="auto"), return_report=True)
@@ -297,10 +299,11 @@ def test_auto_off_on_few_frames_and_on_under_a_frame_bound():
     long = rigid_parts(72)[0]
     bound = dict(opts, max_frame_kg="auto")
     data, rep = encode_animation(long, PARAMS, EncodeOptions(**bound, motion="auto"), return_report=True)
-    assert rep["motion"]["chosen"] == "on", rep["motion"]["reason"]
-    assert forge.parse(data).header["flags"] & B.FLAG_MOTION
-    assert len(data) < 0.9 * len(encode_animation(long, PARAMS, EncodeOptions(**bound)))
-    _assert_frames_within(long, data, FRAME_KG_FACTOR * 0.2)
+    assert rep["motion"]["chosen"] == "off" and "--max-frame-kg" in rep["motion"]["reason"]
+    assert data == encode_animation(long, PARAMS, EncodeOptions(**bound))
+    on = encode_animation(long, PARAMS, EncodeOptions(**bound, motion="on"))
+    assert forge.parse(on).header["flags"] & B.FLAG_MOTION and len(on) < 0.9 * len(data)
+    _assert_frames_within(long, on, FRAME_KG_FACTOR * 0.2)
 
 
 def test_rigid_residual_ratio():
@@ -422,6 +425,51 @@ def test_motion_block_goes_before_the_frame_corrections():
     written = with_motion_block(coded, True)
     assert written == rec[: head.length] + write_blob(b"") + write_blob(b"corrections")
     assert correction_block(written, head, "fragment 0", motion=True) == b"corrections"
+
+
+def blended_strip(frames: int = 40, nx: int = 24, ny: int = 8, noise: float = 2e-3):
+    """A connected strip whose halves turn about different axes: the parts' weights blend across the
+    joint (contraction about 0.95), with seeded noise, a duplicate of vertex 5 used by one face (merged by
+    the cleaning) and an unreferenced vertex far away (removed): the per-frame bound must be kept in the
+    input's frames through the blend, the cleaning and the corrections."""
+    u, v = np.meshgrid(np.linspace(0, 2, nx), np.linspace(0, 0.5, ny), indexing="ij")
+    V0 = np.stack([u.ravel(), v.ravel(), np.zeros(nx * ny)], 1)
+    k = np.arange(nx * ny).reshape(nx, ny)[:-1, :-1].ravel()  # quads (k, k + ny, k + ny + 1, k + 1)
+    faces = np.stack([np.stack([k, k + ny, k + ny + 1], 1), np.stack([k, k + ny + 1, k + 1], 1)], 1)
+    faces = faces.reshape(-1, 3)
+    t = np.linspace(0, 1, frames)
+    left = V0[:, 0] < 1.0
+    c = np.array([1.0, 0.25, 0.0])
+    X = np.empty((frames, len(V0), 3))
+    for f in range(frames):
+        R1 = mc.rotation_matrices(np.array([0, 0.0, 1.5 * t[f]]))
+        R2 = mc.rotation_matrices(np.array([0, -2.5 * t[f], 0.3 * t[f]]))
+        X[f, left] = (V0[left] - c) @ R1.T + c + [0, 0.3 * t[f], 0]
+        X[f, ~left] = (V0[~left] - c) @ R2.T + c + [0.1 * t[f], 0, 0.2 * t[f]]
+    rng = np.random.default_rng(0)
+    X += noise * rng.standard_normal(X.shape)
+    X = np.concatenate([X, X[:, 5:6], 3 * rng.standard_normal((frames, 1, 3))], 1)
+    first = int(np.flatnonzero((faces == 5).any(axis=1))[0])
+    faces[first][faces[first] == 5] = len(V0)
+    return Animation(X, faces, tuple(f"{f + 1:04d}.obj" for f in range(frames)))
+
+
+def test_frame_bound_kept_through_blended_parts_and_corrections():
+    """Where parts blend, the frames coded (motion removed) have another spread than the input's: the
+    bound is measured against the input's (``FragmentCoder._frame_dens``; with Y's own spread a frame of
+    this strip decoded at KG 0.238 % under a 0.21 % bound), some frames get corrections (in Y, before
+    the motion is put back), and every decoded input frame is within the bound, whole or by range."""
+    anim = blended_strip()
+    opts = EncodeOptions(target_kg=0.2, max_frame_kg=0.21, motion="on", shapes=0, fragment_frames=16)
+    data, rep = encode_animation(anim, PARAMS, opts, return_report=True)
+    flags = forge.parse(data).header["flags"]
+    assert flags & B.FLAG_MOTION and flags & B.FLAG_FRAME_CORRECTIONS
+    assert rep["motion"]["contraction"] < 0.99  # the parts blend
+    _assert_frames_within(anim, data, 0.21)
+    assert any(f["corrected_frames"] for f in rep["fragments"]), rep["fragments"]
+    whole = decode_bytes(data).animation.frames
+    # a range takes other floating-point paths than the whole (conftest.FLOAT_PATH_RTOL says why)
+    assert_positions_close(decode_bytes(data, frames=(5, 23)).animation.frames, whole[5:23])
 
 
 def test_compress_motion_flag(parts, tmp_path, capsys):

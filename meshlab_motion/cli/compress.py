@@ -69,8 +69,7 @@ def worst_frame_text(report: dict) -> str:
     target = (f.get("options") or {}).get("target_kg")
     if bound is not None:
         where += f"; bound {bound:.4g}%"
-    elif (target is not None and w["kg"] > FRAME_KG_FACTOR * target
-          and (f.get("options") or {}).get("motion", "off") != "on"):  # how to bound it (auto: then off)
+    elif target is not None and w["kg"] > FRAME_KG_FACTOR * target:  # how to bound it
         where += f"; --max-frame-kg auto bounds every frame at {FRAME_KG_FACTOR * target:.4g}%"
     return f"worst frame {w['kg']:.4g}% ({where}), "
 

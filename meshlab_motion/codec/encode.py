@@ -340,13 +340,20 @@ MOTION_MIN_FRAMES = 16
 #: 0.81-0.84; the losses the sample creature 0.85, gait-trot 0.90, ocean and wave-pool 1.00,
 #: cloth-flag, cloth-drape and deform-stack 1.5-2.2).
 MOTION_TEST_RATIO = 0.87
+#: Under a per-frame bound (``--max-frame-kg``) :func:`motion_test` says off on more than
+#: ``MOTION_PILOT_FRAMES`` frames, where the plans price two pilot fragments and miss the one the bound
+#: makes dearest: tuning set, frames 60..219 at KG 0.2 % with ``--max-frame-kg auto``, the model kept
+#: made humanoid-actions 90,571 B against 74,217 without (its last fragment 21 kB with 10 corrected
+#: frames, 1 kB unbounded; the plans estimated 69,912 with, 84,867 without), though it made robot-arm
+#: 13,037 B against 25,399 and quadruped-actions 48,601 against 52,583. ``--motion on`` keeps the bound.
 #: Frames of the cheap test, spread over the sequence (as ``motion_shift_step`` samples them).
 MOTION_TEST_FRAMES = 16
 
 
 def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
     """The cheap test before any model or pilot of ``--motion auto``: ``{"chosen": "off" | "pilot",
-    "summary", "reason", ...}``. Off at a ``target_bpvf`` (the pilot compares sizes at one error), on
+    "summary", "reason", ...}``. Off at a ``target_bpvf`` (the pilot compares sizes at one error), under
+    a per-frame bound on more than ``MOTION_PILOT_FRAMES`` frames (measured above ``MOTION_TEST_FRAMES``), on
     fewer than ``MOTION_MIN_FRAMES`` frames, or where the rigid parts of ``MOTION_TEST_FRAMES`` frames spread
     over the sequence leave a ``rigid_ratio`` of the proxy's bits (``compensation.rigid_residual_ratio``
     at the rate target's step, on a few GFT patches) above ``MOTION_TEST_RATIO``; otherwise the pilot
@@ -357,6 +364,10 @@ def motion_test(source: FrameSource, options: EncodeOptions) -> dict:
         return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     if options.rate.kind == "target_bpvf":
         why = "the pilot compares sizes at an error, not at a bpvf target"
+        return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
+    if F > MOTION_PILOT_FRAMES and options.frame_bound_for(F) is not None:
+        why = (f"the per-frame bound (--max-frame-kg) on more than {MOTION_PILOT_FRAMES} frames: the pricing "
+               "does not see the fragments it makes dearest (--motion on keeps the bound)")
         return {"chosen": "off", "summary": why, "reason": f"motion off: {why}"}
     idx = np.unique(np.linspace(0, F - 1, min(F, MOTION_TEST_FRAMES)).astype(np.int64))
     sample = np.stack([source.frames(int(i), int(i) + 1)[0] for i in idx])
@@ -432,7 +443,8 @@ def contraction_deferred(source: FrameSource, options: EncodeOptions) -> bool:
     most ``MOTION_PILOT_FRAMES`` frames the pilot is the whole clip, and the contraction's own pilot
     (one more coding and decoding of it) would double what a model turned down costs; the file with
     it is priced at contraction 1 (at most the error the input sees: priced a little large)."""
-    return options.motion == "auto" and source.n_frames <= MOTION_PILOT_FRAMES
+    # one default fragment (the plans price nothing) and the pilot's window the whole clip
+    return options.motion == "auto" and source.n_frames <= min(MOTION_PILOT_FRAMES, DEFAULT_FRAGMENT_FRAMES)
 
 
 def motion_decided(source: FrameSource, params, options: EncodeOptions, cache: CodecCache, model: MotionModel,
@@ -818,8 +830,8 @@ def pilots_on_workers(source: FrameSource, params, options: EncodeOptions, runne
     drafted = None if reuse else finished_plan(drafts[0], shapes)
     if split and model is not None:  # priced here: the file without the model is the draft's
         keep, plan = price_motion(source, params, options, cache, model, motion_log, off=drafted, on=plan)
-        model, motion_log, plan = motion_decided(source, params, options, cache or CodecCache(), model, keep,
-                                                 plan, motion_log, t)
+        model, motion_log, plan = motion_decided(source, params, options, cache, model, keep, plan,
+                                                 motion_log, t)
     elif split and motion_log is not None:
         motion_log["seconds"] = time.perf_counter() - t
     if model is not None:  # the choice and the shapes were of the frames with the motion: again

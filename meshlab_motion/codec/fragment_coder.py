@@ -767,7 +767,7 @@ class FragmentCoder:
         back). A per-frame bound is then kept in the frames coded against the input's spread: their
         error is at least the input's (``compensation.linear_motion``: a blend of rotations), so the
         input's frames are within it too."""
-        if self.ctx.motion is None:
+        if self.ctx.motion is None or getattr(self.ctx.rate, "frame_percent", None) is None:  # no bound
             return np.einsum("tnk,tnk->t", Cin, Cin)
         X = apply_motion(self.X, self.ctx.motion, np.arange(self.first, self.first + self.T))
         Xin = restore_input_order(X, self.ctx, removed)

@@ -220,8 +220,8 @@ class EncodeOptions:
         correction (format version 5; the smaller of that and a finer fragment is kept); False: the
         bound refines the fragments' steps only (as before version 5).
     motion : {"off", "on", "auto"}
-        Per-part motion compensation (``MOTION_MODES``; "on" not with ``max_frame_kg``, "auto" then
-        leaves it off).
+        Per-part motion compensation (``MOTION_MODES``); a per-frame bound is kept with it ("auto"
+        leaves it off under a bound on more than ``encode.MOTION_PILOT_FRAMES`` frames).
     motion_parts : int
         k-means parts of the motion model before the split into connected pieces and the merge
         (1..255, ``compensation.MOTION_PARTS`` by default).
