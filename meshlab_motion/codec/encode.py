@@ -413,7 +413,7 @@ def choose_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     if model is None or options.motion == "on":
         return model, {**log, "seconds": time.perf_counter() - t}, None
     keep, plan = price_motion(source, params, options, cache, model, log)
-    return motion_decided(source, params, options, cache, model, keep, plan, log, t)
+    return motion_decided(source, options, model, keep, plan, log, t)
 
 
 def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: CodecCache):
@@ -438,23 +438,32 @@ def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     return model, log
 
 
+def one_pricing_fragment(n_frames: int) -> bool:
+    """Whether :func:`price_motion` sees one fragment at the default length (``pricing_options``; a
+    motion cut does not change the count): its plans would price nothing, the window decides."""
+    return n_frames <= DEFAULT_FRAGMENT_FRAMES
+
+
 def contraction_deferred(source: FrameSource, options: EncodeOptions) -> bool:
     """Whether ``--motion auto`` prices the model before its contraction is measured: on a clip of at
     most ``MOTION_PILOT_FRAMES`` frames the pilot is the whole clip, and the contraction's own pilot
     (one more coding and decoding of it) would double what a model turned down costs; the file with
-    it is priced at contraction 1 (at most the error the input sees: priced a little large)."""
-    # one default fragment (the plans price nothing) and the pilot's window the whole clip
-    return options.motion == "auto" and source.n_frames <= min(MOTION_PILOT_FRAMES, DEFAULT_FRAGMENT_FRAMES)
+    it is priced at contraction 1 (at most the error the input sees: priced a little large), and that
+    pilot, decoded, measures the contraction (``plan.pilot_cost`` with the model)."""
+    # one default fragment (the window decides) and the pilot's window the whole clip
+    F = source.n_frames
+    return options.motion == "auto" and one_pricing_fragment(F) and F <= MOTION_PILOT_FRAMES
 
 
-def motion_decided(source: FrameSource, params, options: EncodeOptions, cache: CodecCache, model: MotionModel,
-                   keep: bool, plan, log: dict, started: float):
+def motion_decided(source: FrameSource, options: EncodeOptions, model: MotionModel, keep: bool, plan,
+                   log: dict, started: float):
     """:func:`choose_motion`'s result once :func:`price_motion` has decided ``keep`` (the contraction
-    measured then where it was deferred: :func:`contraction_deferred`)."""
+    the pricing's pilot measured set then where it was deferred: :func:`contraction_deferred`)."""
     if not keep:
         del log["den"], log["den_removed"]
-    elif contraction_deferred(source, options):
-        model = measured_contraction(source, params, options, cache, model, log)
+        log.pop("contraction", None)
+    elif contraction_deferred(source, options):  # measured by the pricing's pilot with the model
+        model = dataclasses.replace(model, contraction=log["contraction"])
     log["seconds"] = time.perf_counter() - started
     return (model if keep else None), log, plan
 
@@ -497,9 +506,11 @@ def price_motion(source: FrameSource, params, options: EncodeOptions, cache: Cod
     F = source.n_frames
     section = log["section_bytes"]
     quick = pricing_options(options)
-    plans = {"off": plan_file(source, params, quick, cache=cache) if off is None else off,
-             "on": priced_on_plan(source, params, options, cache, model, log) if on is None else on}
-    est = {k: planned_bytes(p) for k, p in plans.items()}
+    est = {"off": None}
+    if not one_pricing_fragment(F):  # (one fragment: the plans would price nothing)
+        plans = {"off": plan_file(source, params, quick, cache=cache) if off is None else off,
+                 "on": priced_on_plan(source, params, options, cache, model, log) if on is None else on}
+        est = {k: planned_bytes(p) for k, p in plans.items()}
     if None not in est.values():
         how = f"{len(plans['off'].jobs)} fragments planned"
         window = None
@@ -515,7 +526,11 @@ def price_motion(source: FrameSource, params, options: EncodeOptions, cache: Cod
         dx, dy = _input_den(source, X, a), _input_den(source, Y, a)
         window_opts = motion_options(quick, {"den": dx, "den_removed": dy,
                                              "contraction": log.get("contraction", 1.0)}, F)
-        on = pilot_cost(motion_source(source, model), params, window_opts, EncodeMemo(cache), Y, a)
+        deferred = contraction_deferred(source, options)  # measured on this pilot: one coding less
+        on = pilot_cost(motion_source(source, model), params, window_opts, EncodeMemo(cache), Y, a,
+                        model=model if deferred else None)
+        if deferred:
+            log["contraction"] = on["contraction"]
         est = {"off": int(off["bytes"] * F / (b - a)), "on": int(on["bytes"] * F / (b - a) + section)}
         log.update(window=[a, b], pilot_bytes={"off": off["bytes"], "on": on["bytes"]})
         how = f"frames {a}..{b - 1} coded {off['bytes']} B without, {on['bytes']} B with"
@@ -779,7 +794,7 @@ def motion_on_job(source: FrameSource, params, options: EncodeOptions):
     file without it is planned beside it (``pilots_on_workers``), and the parent decides."""
     cache = CodecCache()
     model, log = fitted_motion(source, params, options, cache)
-    if model is None or options.motion == "on":
+    if model is None or options.motion == "on" or one_pricing_fragment(source.n_frames):
         return model, log, None
     return model, log, priced_on_plan(source, params, options, cache, model, log)
 
@@ -830,8 +845,7 @@ def pilots_on_workers(source: FrameSource, params, options: EncodeOptions, runne
     drafted = None if reuse else finished_plan(drafts[0], shapes)
     if split and model is not None:  # priced here: the file without the model is the draft's
         keep, plan = price_motion(source, params, options, cache, model, motion_log, off=drafted, on=plan)
-        model, motion_log, plan = motion_decided(source, params, options, cache, model, keep, plan,
-                                                 motion_log, t)
+        model, motion_log, plan = motion_decided(source, options, model, keep, plan, motion_log, t)
     elif split and motion_log is not None:
         motion_log["seconds"] = time.perf_counter() - t
     if model is not None:  # the choice and the shapes were of the frames with the motion: again

@@ -54,6 +54,7 @@ from .bitstream import (
 )
 from .compensation import encode_motion_section
 from .connectivity import encode_connectivity, encode_faces
+from .decode import decode_fragment
 from .entropy import write_uvarints
 from .fragment_coder import (
     EncodeMemo,
@@ -492,18 +493,21 @@ def pilot_cost(
     window: np.ndarray,
     first: int,
     parts: int = 1,
+    model=None,
 ) -> dict:
     """Frames ``first .. first + len(window) - 1`` (``window``, as read) coded as ``parts`` equal
     fragments with the segmentation of ``params`` (one temporal cluster) at ``options``' rate target,
     each fragment on its own target (quality: the window's own box), without the decoding check, and
-    no shared section coded: ``{"bytes", "kg", "step"}`` of the records.
+    no shared section coded: ``{"bytes", "kg", "step"}`` of the records. With the motion ``model``
+    the window has removed, the records are decoded too and ``"contraction"`` is
+    :func:`pilot_contraction`'s measure on them (the error through the model over the coded one).
 
     ``memo``: this pilot's own (a memo keeps one segmentation's bases); its cache carries the bases
     by content, so the file coded next reuses those of the winner."""
     ctx = pilot_context(source, params, options, memo, window)
     cuts = np.linspace(0, window.shape[0], parts + 1).round().astype(int)
     removed = source.cleaning.removed_positions
-    n = err2 = den = 0.0
+    n = err2 = den = coded = seen = 0.0
     steps = []
     for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
         job = Job(k, first + int(a), first + int(b), 0)
@@ -511,8 +515,15 @@ def pilot_cost(
         rec, rep = encode_fragment(ctx, job, window[a:b], rem, verify=False)
         n, err2, den = n + len(rec), err2 + rep["err2"], den + rep["den"]
         steps.append(rep["step"])
+        if model is not None:
+            Xhat = decode_fragment(ctx.memory().state(ctx), rec, f"pilot fragment {k}")[0]
+            coded += input_error2(ctx, window[a:b], Xhat)
+            seen += decoded_error2(dataclasses.replace(ctx, motion=model), job, window[a:b], Xhat)
     kg = 100.0 * np.sqrt(err2 / den) if den > 0 else 0.0
-    return {"bytes": int(n), "kg": float(kg), "step": float(np.median(steps))}
+    out = {"bytes": int(n), "kg": float(kg), "step": float(np.median(steps))}
+    if model is not None:
+        out["contraction"] = float(min(1.0, seen / coded)) if coded > 0 else 1.0
+    return out
 
 
 def pilot_context(source: fr.FrameSource, params, options: EncodeOptions, memo: EncodeMemo,
