@@ -737,12 +737,20 @@ def _cli(*args):
 @pytest.mark.parametrize("path", sorted(make_golden.GOLDEN.parent.glob("*.mmc")), ids=lambda p: p.name)
 def test_info_json_of_every_golden_file(path, capsys):
     """``info --json`` serializes every version's sections (a traversal-mode connectivity block's part
-    sizes were numpy integers, which ``json`` refuses: a traceback on ``fan-grid-keep``)."""
+    sizes were numpy integers, which ``json`` refuses: a traceback on ``fan-grid-keep``) and gives the
+    smallest byte budget of every fragmented file."""
     from meshlab_motion.cli import main
 
     assert main(["info", str(path), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["bytes"] == path.stat().st_size
+    # the smallest byte budget is found on every complete fragmented file (the edge-length rows' geometry
+    # block was not skipped: "114 contexts, this coder has 1023", None in info, and a BitstreamError
+    # instead of "ask for at least N bytes" under a budget), and decodes
+    if info["format_version"] >= 2:
+        budget = info["min_budget_bytes"]
+        assert budget is not None and info["side_info_bytes"] <= budget <= info["bytes"]
+        assert decode_bytes(path.read_bytes(), max_bytes=budget).animation.n_frames > 0
 
 
 def test_cli_decompress_refuses_a_cut_file_unless_partial(tmp_path, coded, capsys):

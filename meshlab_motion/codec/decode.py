@@ -521,26 +521,12 @@ def _decode_base(state: SharedState, record: bytes, what: str, h: FragmentHead, 
         raise BitstreamError(f"{what}: uses {h.n_shapes} shapes, the file has {n_sh}")
     side = record[FRAGMENT_HEAD_SIZE : FRAGMENT_HEAD_SIZE + h.side_length]
     T, N = h.n_frames, state.n_vertices
-    pos = 0
-    A = None
-    if h.n_shapes:
-        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights, h.first_frame, state.n_frames)
+    A, klt, geometry, (levels, lengths, crcs) = read_fragment_side(side, h, what, state.n_frames)
     tbasis = None
     rows = T
-    if h.temporal == TEMPORAL_KLT:
-        rows, q, bits, pos = read_temporal_block(side, pos, T, KLT_MAX_BITS, what)
+    if klt is not None:
+        rows, q, bits = klt
         tbasis = state.cache.temporal_basis(q, bits, T, rows)
-    geometry = None
-    if h.geometry == GEOMETRY_EDGE_LENGTH:
-        if h.n_shapes or pos + GEOMETRY_BLOCK.size > len(side):
-            raise BitstreamError(f"{what}: edge-length bases with shapes, or a truncated geometry block")
-        geometry = GEOMETRY_BLOCK.unpack_from(side, pos)
-        pos += GEOMETRY_BLOCK.size
-        if not (0 < geometry[0] < float("inf")) or geometry[1] >= max(h.n_planes, 1):
-            raise BitstreamError(f"{what}: implausible geometry block {geometry}")
-    levels, lengths, crcs, pos = read_planes_index(side, pos, h.n_planes, what)
-    if pos != len(side):
-        raise BitstreamError(f"{what}: {len(side) - pos} trailing bytes of side information")
     if int(lengths.sum()) != h.coeff_length:
         raise BitstreamError(f"{what}: chunks of {int(lengths.sum())} bytes, head says {h.coeff_length}")
     chunks, complete = split_chunks(record[FRAGMENT_HEAD_SIZE + h.side_length :], lengths, crcs, what)
@@ -567,6 +553,30 @@ def _decode_base(state: SharedState, record: bytes, what: str, h: FragmentHead, 
     if frames is not None:
         C = C[np.asarray(frames, dtype=np.int64)]
     return inverse_spatial(C, bases, N), h, h.n_planes - low[0], complete
+
+
+def read_fragment_side(side: bytes, h: FragmentHead, what: str, n_file_frames: int) -> tuple:
+    """A fragment's side information, in its order: ``(weights (T, r) or None, (rows, q, bits) of the
+    KLT block or None, the edge-length geometry block or None, (levels, lengths, crcs) of its planes
+    index)``, checked (to its last byte). What the decoder and ``V2File``'s budget both read."""
+    T = h.n_frames
+    pos = 0
+    A = klt = geometry = None
+    if h.n_shapes:
+        A, pos = read_weights(side, pos, T, h.n_shapes, what, h.weights, h.first_frame, n_file_frames)
+    if h.temporal == TEMPORAL_KLT:
+        *klt, pos = read_temporal_block(side, pos, T, KLT_MAX_BITS, what)
+    if h.geometry == GEOMETRY_EDGE_LENGTH:
+        if h.n_shapes or pos + GEOMETRY_BLOCK.size > len(side):
+            raise BitstreamError(f"{what}: edge-length bases with shapes, or a truncated geometry block")
+        geometry = GEOMETRY_BLOCK.unpack_from(side, pos)
+        pos += GEOMETRY_BLOCK.size
+        if not (0 < geometry[0] < float("inf")) or geometry[1] >= max(h.n_planes, 1):
+            raise BitstreamError(f"{what}: implausible geometry block {geometry}")
+    levels, lengths, crcs, pos = read_planes_index(side, pos, h.n_planes, what)
+    if pos != len(side):
+        raise BitstreamError(f"{what}: {len(side) - pos} trailing bytes of side information")
+    return A, (None if klt is None else tuple(klt)), geometry, (levels, lengths, crcs)
 
 
 def _shapes_only(state: SharedState, A: np.ndarray | None, h: FragmentHead, T: int, N: int) -> np.ndarray:
@@ -963,15 +973,7 @@ class V2File:
         what = _what(k, e.first_frame, e.n_frames)
         head = self._head(k)
         side = self.src.read(e.offset + FRAGMENT_HEAD_SIZE, head.side_length)
-        pos = 0
-        if head.n_shapes:
-            _, pos = read_weights(
-                side, pos, head.n_frames, head.n_shapes, what, head.weights, head.first_frame,
-                self.state.n_frames,
-            )
-        if head.temporal == TEMPORAL_KLT:
-            *_, pos = read_temporal_block(side, pos, head.n_frames, KLT_MAX_BITS, what)
-        lengths = read_planes_index(side, pos, head.n_planes, what)[1]
+        lengths = read_fragment_side(side, head, what, self.state.n_frames)[3][1]  # (its geometry block too)
         return int(lengths[0]) if lengths.size else 0
 
     def kept_bytes(self, k: int, phi: float | None) -> int:
