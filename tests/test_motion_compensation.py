@@ -592,3 +592,15 @@ def test_short_clip_kept_on_two_workers_gives_the_bytes_of_one_process(parts, tm
         out.append((rep.pop("data"), rep["motion"]))
     assert out[1][0] == out[0][0]
     assert out[0][1]["chosen"] == out[1][1]["chosen"] == "on" and "contraction" in out[1][1]
+
+
+def test_short_clip_at_a_quality_keeps_contraction_one(parts):
+    """The short clip's deferred contraction is a KG target's only (a quality or step target scales
+    nothing by it): kept at a quality, the model's contraction is 1, as ``measured_contraction`` leaves
+    it, and the file is the one ``on`` writes."""
+    anim = parts[0]
+    data, rep = encode_animation(anim, PARAMS, EncodeOptions(quality=10, shapes=0, motion="auto"),
+                                 return_report=True)
+    m = rep["motion"]
+    assert m["chosen"] == "on" and m["priced"] == "window" and "contraction" not in m, m
+    assert data == encode_animation(anim, PARAMS, EncodeOptions(quality=10, shapes=0, motion="on"))

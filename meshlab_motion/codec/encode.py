@@ -450,9 +450,11 @@ def contraction_deferred(source: FrameSource, options: EncodeOptions) -> bool:
     (one more coding and decoding of it) would double what a model turned down costs; the file with
     it is priced at contraction 1 (at most the error the input sees: priced a little large), and that
     pilot, decoded, measures the contraction (``plan.pilot_cost`` with the model)."""
-    # one default fragment (the window decides) and the pilot's window the whole clip
+    # one default fragment (the window decides), the pilot's window the whole clip, and a KG target
+    # (the only one the contraction scales: measured_contraction measures nothing at the others)
     F = source.n_frames
-    return options.motion == "auto" and one_pricing_fragment(F) and F <= MOTION_PILOT_FRAMES
+    return (options.motion == "auto" and one_pricing_fragment(F) and F <= MOTION_PILOT_FRAMES
+            and options.rate.kind == "target_kg")
 
 
 def motion_decided(source: FrameSource, options: EncodeOptions, model: MotionModel, keep: bool, plan,
