@@ -582,7 +582,8 @@ def test_short_clip_kept_on_two_workers_gives_the_bytes_of_one_process(parts, tm
     from meshlab_motion.parallel import Runner
 
     src = tmp_path / "slabs"
-    write_sequence(src, parts[0])
+    write_sequence(src, parts[0])  # (separate slabs: contraction 1; no short clip of the fixtures that
+    # blends passes the cheap test, so the contraction's own agreement is checked on the slabs only)
     options = EncodeOptions(target_kg=0.2, max_frame_kg="short", motion="auto")
     out = []
     for n in (1, 2):
@@ -591,7 +592,8 @@ def test_short_clip_kept_on_two_workers_gives_the_bytes_of_one_process(parts, tm
             rep = encode_stream(source, PARAMS, None, options, runner=runner)
         out.append((rep.pop("data"), rep["motion"]))
     assert out[1][0] == out[0][0]
-    assert out[0][1]["chosen"] == out[1][1]["chosen"] == "on" and "contraction" in out[1][1]
+    assert out[0][1]["chosen"] == out[1][1]["chosen"] == "on"
+    assert out[1][1]["contraction"] == out[0][1]["contraction"]  # in the parent both times
 
 
 def test_short_clip_at_a_quality_keeps_contraction_one(parts):

@@ -420,7 +420,8 @@ def fitted_motion(source: FrameSource, params, options: EncodeOptions, cache: Co
     """:func:`choose_motion` up to the pricing: ``(model or None, log)`` -- None where
     :func:`motion_test` says off (``options.motion == "auto"``); the model fitted, its section's bytes,
     the KG denominators and its measured contraction otherwise (``log["chosen"]`` set for "on"; where
-    the whole clip is the pilot, measured only once the model is kept: :func:`contraction_deferred`)."""
+    the whole clip is the pilot, :func:`price_motion`'s pilot with the model measures it:
+    :func:`contraction_deferred`)."""
     if options.motion == "auto":
         test = motion_test(source, options)
         if test["chosen"] == "off":
@@ -463,7 +464,8 @@ def motion_decided(source: FrameSource, options: EncodeOptions, model: MotionMod
     the pricing's pilot measured set then where it was deferred: :func:`contraction_deferred`)."""
     if not keep:
         del log["den"], log["den_removed"]
-        log.pop("contraction", None)
+        if contraction_deferred(source, options):  # the pricing's measure of a model turned down
+            log.pop("contraction", None)
     elif contraction_deferred(source, options):  # measured by the pricing's pilot with the model
         model = dataclasses.replace(model, contraction=log["contraction"])
     log["seconds"] = time.perf_counter() - started
@@ -525,6 +527,7 @@ def price_motion(source: FrameSource, params, options: EncodeOptions, cache: Cod
         X = source.frames(a, b)
         Y = remove_motion(X, model, np.arange(a, b))
         off = pilot_cost(source, params, quick, EncodeMemo(cache), X, a)
+        # (on a clip of at most 64 frames these equal log's: fit_motion reads blocks of 64 frames)
         dx, dy = _input_den(source, X, a), _input_den(source, Y, a)
         window_opts = motion_options(quick, {"den": dx, "den_removed": dy,
                                              "contraction": log.get("contraction", 1.0)}, F)
@@ -792,8 +795,9 @@ def motion_job(source: FrameSource, params, options: EncodeOptions):
 
 def motion_on_job(source: FrameSource, params, options: EncodeOptions):
     """:func:`choose_motion` up to the plan of the file with the model (:func:`fitted_motion`, then
-    :func:`priced_on_plan`), as a job: ``(model or None, log, plan of the file with it or None)``; the
-    file without it is planned beside it (``pilots_on_workers``), and the parent decides."""
+    :func:`priced_on_plan`, except on one pricing fragment, where the parent's window decides), as a
+    job: ``(model or None, log, plan of the file with it or None)``; the file without it is planned
+    beside it (``pilots_on_workers``), and the parent decides."""
     cache = CodecCache()
     model, log = fitted_motion(source, params, options, cache)
     if model is None or options.motion == "on" or one_pricing_fragment(source.n_frames):
