@@ -467,6 +467,15 @@ def test_frame_bound_kept_through_blended_parts_and_corrections():
     assert rep["motion"]["contraction"] < 0.99  # the parts blend
     _assert_frames_within(anim, data, 0.21)
     assert any(f["corrected_frames"] for f in rep["fragments"]), rep["fragments"]
+    # each fragment's reported worst frame is the input's (the motion put back), as the file decodes:
+    # the same frame and its KG to float rounding (the encoder's frames went through the motion twice)
+    X, Xhat = anim.frames, decode_bytes(data).animation.frames
+    C = X - X.mean(axis=1, keepdims=True)
+    kg = 100 * np.sqrt(((X - Xhat) ** 2).sum(axis=(1, 2)) / (C**2).sum(axis=(1, 2)))
+    for f in rep["fragments"]:
+        a, b = f["frames"]
+        frame, worst = f["worst_frame"]
+        assert frame == a + int(np.argmax(kg[a:b])) and worst == pytest.approx(kg[a:b].max(), rel=1e-9)
     whole = decode_bytes(data).animation.frames
     # a range takes other floating-point paths than the whole (conftest.FLOAT_PATH_RTOL says why)
     assert_positions_close(decode_bytes(data, frames=(5, 23)).animation.frames, whole[5:23])

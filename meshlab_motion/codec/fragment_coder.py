@@ -1184,10 +1184,13 @@ def _checked(fc: FragmentCoder, job: Job, removed, rec, info, qz, step):
             step *= 0.9 if tries > 2 else 0.99
         qz = fc.quantize(step, fc.k1, fc.leakage)
         rec, info = fc.record(qz, step)
-    if ctx.motion is not None:  # the report's figures are of the frames with the motion removed
+    X = fc.X
+    if ctx.motion is not None:  # err2 of the frames with the motion removed (what the budget aimed at)
         err2 = input_error2(ctx, fc.X, Xhat)
+        local = np.arange(job.start, job.start + fc.T)  # the figures below: the input's, motion put back
+        X, Xhat = apply_motion(fc.X, ctx.motion, local), apply_motion(Xhat, ctx.motion, local)
     acc = ErrorAccumulator()  # the report's figures of the decoded fragment over the input's vertices
-    acc.add(restore_input_order(fc.X, ctx, removed), restore_input_order(Xhat, ctx, removed))
+    acc.add(restore_input_order(X, ctx, removed), restore_input_order(Xhat, ctx, removed))
     return rec, info, qz, step, err2, acc.state()
 
 
