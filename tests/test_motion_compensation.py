@@ -13,7 +13,7 @@ import pytest
 from conftest import assert_positions_close
 from golden import make_golden
 
-from meshlab_motion import Animation
+from meshlab_motion import Animation, metrics
 from meshlab_motion.codec import EncodeOptions, decode_bytes, encode_animation
 from meshlab_motion.codec import bitstream as B
 from meshlab_motion.codec import compensation as mc
@@ -33,9 +33,7 @@ def rigid_parts(frames: int = 40, n: int = 8):
 def _assert_frames_within(anim, data: bytes, bound: float) -> None:
     """Every decoded frame's own KG (against its own spread, over the input's vertices) within ``bound``
     percent: the per-frame bound is kept in the input's frames, the motion put back."""
-    X, Xhat = anim.frames, decode_bytes(data).animation.frames
-    C = X - X.mean(axis=1, keepdims=True)
-    kg = 100 * np.sqrt(((X - Xhat) ** 2).sum(axis=(1, 2)) / (C**2).sum(axis=(1, 2)))
+    kg = metrics.per_frame_kg(anim.frames, decode_bytes(data).animation.frames)
     assert kg.max() <= bound * (1 + 1e-9), kg.max()
 
 
@@ -468,15 +466,15 @@ def test_frame_bound_kept_through_blended_parts_and_corrections():
     _assert_frames_within(anim, data, 0.21)
     assert any(f["corrected_frames"] for f in rep["fragments"]), rep["fragments"]
     # each fragment's reported worst frame is the input's (the motion put back), as the file decodes:
-    # the same frame and its KG to float rounding (the encoder's frames went through the motion twice)
-    X, Xhat = anim.frames, decode_bytes(data).animation.frames
-    C = X - X.mean(axis=1, keepdims=True)
-    kg = 100 * np.sqrt(((X - Xhat) ** 2).sum(axis=(1, 2)) / (C**2).sum(axis=(1, 2)))
+    # its KG to float rounding (the encoder's frames went through the motion twice; 1e-9 relative, far
+    # above ~1e-14 of rounding and far below the 1.07 x of Y's spread the fix removed)
+    whole = decode_bytes(data).animation.frames
+    kg = metrics.per_frame_kg(anim.frames, whole)
     for f in rep["fragments"]:
         a, b = f["frames"]
         frame, worst = f["worst_frame"]
-        assert frame == a + int(np.argmax(kg[a:b])) and worst == pytest.approx(kg[a:b].max(), rel=1e-9)
-    whole = decode_bytes(data).animation.frames
+        assert a <= frame < b and worst == pytest.approx(kg[a:b].max(), rel=1e-9)
+        assert kg[frame] == pytest.approx(worst, rel=1e-9)  # (not argmax: a near tie may flip it)
     # a range takes other floating-point paths than the whole (conftest.FLOAT_PATH_RTOL says why)
     assert_positions_close(decode_bytes(data, frames=(5, 23)).animation.frames, whole[5:23])
 
